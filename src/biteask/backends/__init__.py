@@ -1,0 +1,1 @@
+"""Backends: where module outputs come from (simulator, recording, model server)."""

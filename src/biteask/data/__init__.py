@@ -1,0 +1,1 @@
+"""Built-in data files: the food catalog, the dishes and the simulator profile."""

@@ -1,0 +1,191 @@
+"""The JSON Lines recording of model outputs: one sample (one model answer) per line.
+
+A recording is what ``biteask record`` writes and ``--backend replay:PATH``
+reads. Every line is one JSON object::
+
+    {"schema": "biteask.recording/1",
+     "instance": "dessert/5_color.png#banana",   # the plate image and the target item
+     "dish": "dessert", "split": "calibration",
+     "image": {"path": "images/dessert/5_color.png", "sha256": "…"},
+     "items": [{"label": "brownie", "action": "skewer"}, …],   # ground truth on the plate
+     "target": {"label": "banana", "action": "skewer"},        # the item this sample is about
+     "module": "m1", "purpose": "calibration", "trial": 0,
+     "input_label": null,                        # m2 only: the food label it was asked about
+     "prompt_sha256": "…", "backend": "openai", "model": "gpt-4o",
+     "outputs": [[{"token": "banana", "confidence": 97.1}, …], …],
+     "usage": {"prompt_tokens": 812, "completion_tokens": 9, "cost_usd": 0.0021}}
+
+An *instance* is one plate image with one target item (``image#label``); an
+image with several target items gives several instances, whose m1 samples of
+the same trial are the same model answer (the cache makes them one call).
+For m1, ``outputs`` holds one ranked candidate list per food item the model
+named on the plate. For m2, ``outputs`` holds exactly one ranked list (the
+actions) for the food label ``input_label`` that m1 gave or the person
+confirmed; a recording holds m2 samples for every label the protocol may ask
+about (each label m1 named in that trial, and the ground truth). ``purpose`` is
+``calibration`` (the calibration dataset of Section II-A, trial 0) or
+``simulation`` (trial ``(t-1)·N_batch + j`` for timestep t and batch trial j).
+
+A recording is append-only: a sample is identified by its :func:`sample_key`,
+and a key appears at most once.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from biteask.errors import BiteaskInputError
+from biteask.outputs import Candidate, ModuleOutput
+
+RECORDING_SCHEMA = "biteask.recording/1"
+
+SampleKey = tuple[str, str, str, int, str]
+
+
+class RecordedCandidate(BaseModel):
+    """One ranked candidate as stored on disk."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    token: str = Field(min_length=1)
+    confidence: float = Field(ge=0.0, le=100.0)
+
+
+class ImageRef(BaseModel):
+    """Which image a sample was made from."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    path: str | None = None
+    sha256: str = Field(min_length=1)
+
+
+class RecordedItem(BaseModel):
+    """A ground-truth food item: label and high-level action."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    label: str = Field(min_length=1)
+    action: str = Field(min_length=1)
+
+
+class RecordedSample(BaseModel):
+    """One line of a recording (see the module docstring for the layout)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    schema_name: Literal["biteask.recording/1"] = Field(alias="schema")
+    instance: str = Field(min_length=1)
+    dish: str = Field(min_length=1)
+    split: Literal["calibration", "test"]
+    image: ImageRef
+    items: list[RecordedItem] = Field(min_length=1)
+    target: RecordedItem
+    module: Literal["m1", "m2"]
+    purpose: Literal["calibration", "simulation"]
+    trial: int = Field(ge=0)
+    input_label: str | None = None
+    prompt_sha256: str = ""
+    backend: str = Field(min_length=1)
+    model: str = Field(min_length=1)
+    outputs: list[list[RecordedCandidate]]
+    usage: dict[str, float] | None = None
+
+    @field_validator("outputs")
+    @classmethod
+    def _ranked(cls, value: list[list[RecordedCandidate]]) -> list[list[RecordedCandidate]]:
+        for index, cands in enumerate(value):
+            if not cands:
+                raise ValueError(f"outputs[{index}] is an empty candidate list")
+            confs = [c.confidence for c in cands]
+            if any(b > a for a, b in zip(confs, confs[1:], strict=False)):
+                raise ValueError(f"outputs[{index}] is not ranked best first: {confs}")
+            tokens = [c.token for c in cands]
+            if len(set(tokens)) != len(tokens):
+                raise ValueError(f"outputs[{index}] repeats a token: {tokens}")
+        return value
+
+    def model_post_init(self, _context: object) -> None:
+        if self.module == "m2":
+            if self.input_label is None:
+                raise ValueError("an m2 sample needs `input_label`, the food label it was asked about")
+            if len(self.outputs) != 1:
+                raise ValueError("an m2 sample has exactly one ranked list in `outputs`")
+        if self.target not in self.items:
+            raise ValueError("`target` must be one of `items`")
+
+    @property
+    def key(self) -> SampleKey:
+        """The identity of this sample in its recording."""
+        return sample_key(self.instance, self.module, self.purpose, self.trial, self.input_label)
+
+    def module_outputs(self) -> list[ModuleOutput]:
+        """The ranked lists as :class:`ModuleOutput` objects."""
+        return [
+            ModuleOutput(tuple(Candidate(c.token, c.confidence) for c in cands))
+            for cands in self.outputs
+        ]
+
+    def to_line(self) -> str:
+        """The sample as one JSON line (with trailing newline), keys in a fixed order."""
+        return json.dumps(self.model_dump(by_alias=True), ensure_ascii=False) + "\n"
+
+
+def sample_key(
+    instance: str, module: str, purpose: str, trial: int, input_label: str | None
+) -> SampleKey:
+    """The key that identifies one sample: instance, module, purpose, trial, m2's input."""
+    return (instance, module, purpose, trial, input_label or "")
+
+
+def iter_recording(path: Path) -> Iterator[tuple[int, RecordedSample]]:
+    """Yield ``(line_number, sample)`` for every line, with errors that name the line."""
+    try:
+        handle = path.open(encoding="utf-8")
+    except OSError as exc:
+        raise BiteaskInputError(str(path), f"cannot read the recording ({exc.strerror})") from None
+    with handle:
+        for number, line in enumerate(handle, start=1):
+            if not line.strip():
+                continue
+            where = f"{path}:{number}"
+            if not line.endswith("\n"):
+                raise BiteaskInputError(
+                    where,
+                    "the last line is cut off (an interrupted recording?); rerun "
+                    "`biteask record` to repair and finish it",
+                )
+            try:
+                raw = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise BiteaskInputError(where, f"is not valid JSON ({exc.msg})") from None
+            try:
+                yield number, RecordedSample.model_validate(raw)
+            except ValidationError as exc:
+                raise BiteaskInputError(where, _describe(exc)) from None
+
+
+def read_recording(path: Path) -> list[RecordedSample]:
+    """Read a whole recording, rejecting repeated samples."""
+    seen: dict[SampleKey, int] = {}
+    samples: list[RecordedSample] = []
+    for number, sample in iter_recording(path):
+        first = seen.get(sample.key)
+        if first is not None:
+            raise BiteaskInputError(
+                f"{path}:{number}", f"repeats the sample of line {first} (key {sample.key})"
+            )
+        seen[sample.key] = number
+        samples.append(sample)
+    if not samples:
+        raise BiteaskInputError(str(path), "the recording holds no samples")
+    return samples
+
+
+def _describe(exc: ValidationError) -> str:
+    parts = []
+    for error in exc.errors():
+        loc = ".".join(str(p) for p in error["loc"]) or "line"
+        parts.append(f"field `{loc}`: {error['msg']}")
+    return "; ".join(parts)
