@@ -1,0 +1,397 @@
+"""Calibration data and intervals of Section II-A.
+
+* :func:`resolve_targets` — which of m1's detections answers for each target
+  item of a plate image, with the paper's substitute rule for items m1 did not
+  identify.
+* :class:`ConfidenceIntervals` — μ*, σ*, μ+, σ+ of the top and second
+  confidences over a calibration dataset, and the closed intervals
+  I_TopConf = [μ*−σ*, μ*+σ*] and I_SecondTopConf = [μ+−σ+, μ++σ+] used by
+  Rules 1a and 1b.
+* :class:`SuccessRateIntervals` — s*, σ*, s+, σ+ and the majority token of a
+  batch of N_batch trials, and I_TopSucc, I_SecondTopSucc used by Rule 2.
+
+Standard deviations are population standard deviations (ddof = 0), for the
+confidences as for the binary successes. A missing second candidate counts
+as confidence 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.foods import PlateImage
+from biteask.outputs import (
+    NO_TOKEN,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    ModuleOutput,
+    OutputArrays,
+    Vocabulary,
+)
+
+#: Slack for the closed-interval tests: confidences have two decimals, and
+#: μ ± σ computed in floating point may land 1e-14 off a decimal boundary.
+INTERVAL_TOLERANCE = 1e-9
+
+
+def resolve_targets(
+    detection_top_ids: IntArray,
+    plate_label_ids: IntArray,
+    target_label_ids: IntArray,
+    rng: np.random.Generator,
+) -> tuple[IntArray, BoolArray]:
+    """Pick, for every target item, the m1 detection that stands for it.
+
+    Arrays are batched over images (first axis):
+
+    * ``detection_top_ids[n, d]`` — top token id of each detection
+      (``NO_TOKEN`` for an unused slot);
+    * ``plate_label_ids[n, p]`` — ground-truth labels on the plate (padded with
+      ``NO_TOKEN``);
+    * ``target_label_ids[n, m]`` — the targets to resolve, in order (padded).
+
+    A target is *identified* when a detection's top token is its label; that
+    detection stands for it. Otherwise, as Section II-A says, a substitute is
+    drawn uniformly from the remaining *unmatched* detections of the image
+    (those whose top token is no label on the plate, not yet used as a
+    substitute for an earlier target); if none remain, a *matched* detection
+    of the same image is reused (drawn uniformly). If the image has no
+    detection at all, the result is ``-1``.
+
+    Returns ``(detection_index[n, m], identified[n, m])``.
+    """
+    n, d = detection_top_ids.shape
+    m = target_label_ids.shape[1]
+    valid = detection_top_ids != NO_TOKEN
+    on_plate = (detection_top_ids[:, :, None] == plate_label_ids[:, None, :]) & (
+        plate_label_ids[:, None, :] != NO_TOKEN
+    )
+    matched = valid & on_plate.any(axis=2)
+    used = np.zeros((n, d), dtype=bool)
+    chosen = np.full((n, m), -1, dtype=np.int64)
+    identified = np.zeros((n, m), dtype=bool)
+    rows = np.arange(n)
+    for j in range(m):
+        target = target_label_ids[:, j]
+        active = target != NO_TOKEN
+        hits = valid & (detection_top_ids == target[:, None]) & active[:, None]
+        found = hits.any(axis=1)
+        first_hit = np.argmax(hits, axis=1)
+        # One uniform key per detection: the available detection with the
+        # largest key is a uniform draw among the available ones.
+        keys = rng.random((n, d))
+        pick = np.full(n, -1, dtype=np.int64)
+        for pool in (valid & ~matched & ~used, valid & matched, valid):
+            need = active & ~found & (pick < 0) & pool.any(axis=1)
+            drawn = np.argmax(np.where(pool, keys, -1.0), axis=1)
+            pick = np.where(need, drawn, pick)
+        pick = np.where(found, first_hit, pick)
+        substitute = active & ~found & (pick >= 0)
+        used[rows[substitute], pick[substitute]] |= ~matched[rows[substitute], pick[substitute]]
+        chosen[:, j] = np.where(active, pick, -1)
+        identified[:, j] = found
+    return chosen, identified
+
+
+def gather_detections(detections: OutputArrays, index: IntArray) -> OutputArrays:
+    """Select detections: ``detections`` is ``(..., d, k)``, ``index`` is ``(..., m)``.
+
+    Returns ``(..., m, k)``; positions with index ``-1`` get an empty output
+    (``NO_TOKEN``, NaN).
+    """
+    safe = np.maximum(index, 0)[..., None]
+    ids = np.take_along_axis(detections.token_ids, safe, axis=-2)
+    conf = np.take_along_axis(detections.confidences, safe, axis=-2)
+    missing = (index < 0)[..., None]
+    return OutputArrays(
+        detections.vocabulary, np.where(missing, NO_TOKEN, ids), np.where(missing, np.nan, conf)
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationEntry:
+    """One calibration entry: an instance, the output standing for it, the truth."""
+
+    instance_id: str
+    output: ModuleOutput
+    ground_truth: str
+    identified: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ConfidenceIntervals:
+    """Instance-independent confidence intervals of one module (Section II-A).
+
+    >>> ci = ConfidenceIntervals(93.62, 12.51, 5.82, 11.66)
+    >>> ci.in_top(81.12), ci.in_top(81.10), ci.in_second(17.48)
+    (True, False, True)
+    """
+
+    top_mean: float
+    top_std: float
+    second_mean: float
+    second_std: float
+    n_entries: int = 0
+
+    @classmethod
+    def from_confidences(
+        cls, top: Sequence[float] | FloatArray, second: Sequence[float] | FloatArray
+    ) -> ConfidenceIntervals:
+        """μ and population σ of top and second confidences (NaN second → 0)."""
+        top_arr = np.asarray(top, dtype=np.float64)
+        second_arr = np.nan_to_num(np.asarray(second, dtype=np.float64), nan=0.0)
+        if top_arr.size == 0:
+            raise ValueError("cannot compute confidence intervals from an empty calibration set")
+        if top_arr.shape != second_arr.shape:
+            raise ValueError("top and second confidences must pair up")
+        return cls(
+            float(np.mean(top_arr)),
+            float(np.std(top_arr)),
+            float(np.mean(second_arr)),
+            float(np.std(second_arr)),
+            int(top_arr.size),
+        )
+
+    @classmethod
+    def from_entries(cls, entries: Sequence[CalibrationEntry]) -> ConfidenceIntervals:
+        """The intervals of a calibration dataset."""
+        top = [e.output.top.confidence for e in entries]
+        second = [e.output.second.confidence if e.output.second else 0.0 for e in entries]
+        return cls.from_confidences(top, second)
+
+    @property
+    def top_interval(self) -> tuple[float, float]:
+        """I_TopConf = [μ* − σ*, μ* + σ*]."""
+        return (self.top_mean - self.top_std, self.top_mean + self.top_std)
+
+    @property
+    def second_interval(self) -> tuple[float, float]:
+        """I_SecondTopConf = [μ+ − σ+, μ+ + σ+]."""
+        return (self.second_mean - self.second_std, self.second_mean + self.second_std)
+
+    def in_top(self, confidence: float) -> bool:
+        """Whether ``confidence`` lies in the closed I_TopConf."""
+        return bool(in_closed(np.asarray(confidence), self.top_interval))
+
+    def in_second(self, confidence: float) -> bool:
+        """Whether ``confidence`` lies in the closed I_SecondTopConf."""
+        return bool(in_closed(np.asarray(confidence), self.second_interval))
+
+    def as_dict(self) -> dict[str, float | int]:
+        """Plain numbers for reports."""
+        return {
+            "top_mean": round(self.top_mean, 2),
+            "top_std": round(self.top_std, 2),
+            "second_mean": round(self.second_mean, 2),
+            "second_std": round(self.second_std, 2),
+            "n_entries": self.n_entries,
+        }
+
+
+def in_closed(values: FloatArray, interval: tuple[float, float]) -> BoolArray:
+    """Elementwise membership of a closed interval (with :data:`INTERVAL_TOLERANCE`)."""
+    low, high = interval
+    result: BoolArray = (values >= low - INTERVAL_TOLERANCE) & (values <= high + INTERVAL_TOLERANCE)
+    return result
+
+
+@dataclass(frozen=True)
+class BatchStatistics:
+    """Per-batch statistics of N trials, vectorised over leading axes.
+
+    ``majority`` is the majority top token id; ``s_top``/``sigma_top`` the
+    success rate of the top choice against it and its population standard
+    deviation; ``s_second``/``sigma_second`` the same for the second choice;
+    ``mean_top`` the mean top confidence (Rule 1b's c̄*).
+    """
+
+    majority: IntArray
+    s_top: FloatArray
+    sigma_top: FloatArray
+    s_second: FloatArray
+    sigma_second: FloatArray
+    mean_top: FloatArray
+
+
+def majority_ids(top_ids: IntArray) -> IntArray:
+    """Majority token id along the last axis; ties go to the tied id seen first.
+
+    ``NO_TOKEN`` entries never win unless every trial is empty.
+    """
+    eq = top_ids[..., :, None] == top_ids[..., None, :]
+    counts = np.where(top_ids == NO_TOKEN, 0, eq.sum(axis=-2))
+    # argmax returns the first maximum: the earliest trial of the most common id.
+    best = np.argmax(counts, axis=-1)
+    result: IntArray = np.take_along_axis(top_ids, best[..., None], axis=-1)[..., 0]
+    return result
+
+
+def batch_statistics(batch: OutputArrays) -> BatchStatistics:
+    """Success-rate statistics of trials along the second-to-last axis of ``batch``.
+
+    ``batch`` has shape ``(..., n_trials, k)``.
+    """
+    top = batch.top_ids
+    second = batch.second_ids
+    majority = majority_ids(top)
+    top_success = (top == majority[..., None]) & (top != NO_TOKEN)
+    second_success = (second == majority[..., None]) & (second != NO_TOKEN)
+    s_top = top_success.mean(axis=-1)
+    s_second = second_success.mean(axis=-1)
+    top_conf = np.nan_to_num(batch.top_confidences, nan=0.0)
+    return BatchStatistics(
+        majority=majority,
+        s_top=s_top,
+        sigma_top=np.sqrt(s_top * (1.0 - s_top)),
+        s_second=s_second,
+        sigma_second=np.sqrt(s_second * (1.0 - s_second)),
+        mean_top=top_conf.mean(axis=-1),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class SuccessRateIntervals:
+    """Instance-specific success-rate intervals from N_batch trials (Section II-A).
+
+    >>> from biteask.outputs import Candidate
+    >>> skewer = ModuleOutput((Candidate("skewer", 80.0), Candidate("scoop", 15.0)))
+    >>> scoop = ModuleOutput((Candidate("scoop", 55.0), Candidate("skewer", 40.0)))
+    >>> sr = SuccessRateIntervals.from_outputs([skewer] * 8 + [scoop] * 2)
+    >>> sr.majority_token, sr.s_top, sr.s_second, round(sr.sigma_top, 4)
+    ('skewer', 0.8, 0.2, 0.4)
+    """
+
+    majority_token: str
+    s_top: float
+    sigma_top: float
+    s_second: float
+    sigma_second: float
+    n_trials: int
+
+    @classmethod
+    def from_outputs(cls, outputs: Sequence[ModuleOutput]) -> SuccessRateIntervals:
+        """Statistics of one batch of trials on one instance."""
+        if not outputs:
+            raise ValueError("success-rate intervals need at least one trial (N_batch >= 1)")
+        arrays = OutputArrays.from_outputs(outputs, Vocabulary())
+        stats = batch_statistics(
+            OutputArrays(arrays.vocabulary, arrays.token_ids[None], arrays.confidences[None])
+        )
+        return cls(
+            majority_token=arrays.vocabulary.token(int(stats.majority[0])),
+            s_top=float(stats.s_top[0]),
+            sigma_top=float(stats.sigma_top[0]),
+            s_second=float(stats.s_second[0]),
+            sigma_second=float(stats.sigma_second[0]),
+            n_trials=len(outputs),
+        )
+
+    @property
+    def top_interval(self) -> tuple[float, float]:
+        """I_TopSucc = [s* − σ*, s* + σ*]."""
+        return (self.s_top - self.sigma_top, self.s_top + self.sigma_top)
+
+    @property
+    def second_interval(self) -> tuple[float, float]:
+        """I_SecondTopSucc = [s+ − σ+, s+ + σ+]."""
+        return (self.s_second - self.sigma_second, self.s_second + self.sigma_second)
+
+    @property
+    def gap(self) -> float:
+        """Rule 2's G = (s+ + σ+) − (s* − σ*): how far the two intervals overlap."""
+        return gap_value(self.s_top, self.sigma_top, self.s_second, self.sigma_second)
+
+
+def gap_value(s_top: float, sigma_top: float, s_second: float, sigma_second: float) -> float:
+    """G = (s+ + σ+) − (s* − σ*), rounded to 12 decimals against float noise."""
+    return round((s_second + sigma_second) - (s_top - sigma_top), 12)
+
+
+@dataclass(frozen=True)
+class CalibrationData:
+    """The calibration datasets of m1 and m2 and their confidence intervals."""
+
+    m1_entries: tuple[CalibrationEntry, ...]
+    m2_entries: tuple[CalibrationEntry, ...]
+    m1: ConfidenceIntervals
+    m2: ConfidenceIntervals
+
+    def intervals(self, module: str) -> ConfidenceIntervals:
+        """The intervals of ``module`` ("m1" or "m2")."""
+        return self.m1 if module == "m1" else self.m2
+
+
+def calibration_instances(images: Sequence[PlateImage]) -> list[list[PlateImage]]:
+    """Per distinct plate image, one instance per food item on it (every item is a target)."""
+    seen: dict[str, PlateImage] = {}
+    for image in images:
+        seen.setdefault(image.image_id, image)
+    return [
+        [replace(image, target=item) for item in image.items] for image in seen.values()
+    ]
+
+
+def build_calibration(
+    backend: Backend,
+    images: Sequence[PlateImage],
+    rng: np.random.Generator,
+    label_vocabulary: Vocabulary,
+    action_vocabulary: Vocabulary,
+) -> CalibrationData:
+    """Build both calibration datasets exactly as Section II-A describes.
+
+    m1 is run once on every distinct image of ``images``; every food item on
+    an image is a target, resolved with :func:`resolve_targets` (substitute
+    rule, drawn with ``rng``). m2 is then asked, for each target, about the
+    label that stands for it (identified or substituted).
+    """
+    groups = calibration_instances(images)
+    if not groups:
+        raise ValueError("the calibration set is empty: no calibration dish has a plate image")
+    heads = [group[0] for group in groups]
+    detections = backend.detect_foods(DetectionRequests(heads, "calibration", 1), label_vocabulary)
+    per_image = OutputArrays(label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0])
+    width = max(len(group) for group in groups)
+    plate = np.full((len(groups), width), NO_TOKEN, dtype=np.int64)
+    for g, group in enumerate(groups):
+        plate[g, : len(group)] = [label_vocabulary.id(inst.target.label) for inst in group]
+    chosen, identified = resolve_targets(per_image.top_ids, plate, plate, rng)
+    resolved = gather_detections(per_image, chosen)  # (n_images, width, k)
+
+    instances = [inst for group in groups for inst in group]
+    flat = [(g, j) for g, group in enumerate(groups) for j in range(len(group))]
+    m1_entries = []
+    label_ids = np.empty(len(flat), dtype=np.int64)
+    for r, ((g, j), inst) in enumerate(zip(flat, instances, strict=True)):
+        top = int(resolved.top_ids[g, j])
+        label_ids[r] = top if top != NO_TOKEN else label_vocabulary.id("other")
+        if top != NO_TOKEN:
+            m1_entries.append(CalibrationEntry(inst.instance_id, resolved.output((g, j)), inst.target.label, bool(identified[g, j])))
+    requests = ActionRequests(
+        images=instances,
+        image_index=np.arange(len(instances)),
+        target_index=np.array([inst.items.index(inst.target) for inst in instances], dtype=np.int64),
+        label_ids=label_ids,
+        trials=np.zeros(len(instances), dtype=np.int64),
+        label_vocabulary=label_vocabulary,
+        purpose="calibration",
+    )
+    actions = backend.select_actions(requests, action_vocabulary)
+    m2_entries = [
+        CalibrationEntry(inst.instance_id, actions.output(r), inst.target.action, bool(actions.top_ids[r] == action_vocabulary.id(inst.target.action)))
+        for r, inst in enumerate(instances)
+        if actions.top_ids[r] != NO_TOKEN
+    ]
+    if not m1_entries or not m2_entries:
+        raise ValueError("the calibration set is empty: the model gave no answer on any calibration image")
+    return CalibrationData(
+        tuple(m1_entries),
+        tuple(m2_entries),
+        ConfidenceIntervals.from_entries(m1_entries),
+        ConfidenceIntervals.from_entries(m2_entries),
+    )

@@ -1,0 +1,450 @@
+"""The paper's two modules as prompts and answer parsers: m1 FoodDetector, m2 ActionSelector.
+
+Nothing here talks to a server. A module builds the chat messages for one
+question and turns one answer — the ``choices[i].logprobs.content`` list of a
+chat completion — into ranked :class:`~biteask.outputs.ModuleOutput` objects.
+
+Answer formats (what the prompts ask for):
+
+* **m1** names the food items on the plate, **one label per line**, lower case,
+  only labels from the given vocabulary, no numbering or other text. The
+  parser is lenient: commas and semicolons also separate items, and list
+  markers (``-``, ``*``, ``•``, ``1.``) and trailing full stops are ignored.
+* **m2** answers **one word**, the action, from the given action space.
+
+From tokens to candidates (Section II-A):
+
+1. The answer text is rebuilt from the tokens (from their ``bytes`` where
+   given, so split UTF-8 is rebuilt correctly) and split into items.
+2. For each item, the token at which the item's label *starts* (the token
+   holding its first letter) is the decision point; its ``top_logprobs`` are
+   the alternatives the model weighed there.
+3. The sampled token maps to the label the whole item spells out
+   (``"m" "ashed" " potatoes"`` → ``mashed potatoes``), through
+   :meth:`~biteask.foods.FoodCatalog.canonical_label` (aliases, spelling
+   variants such as *fettucine*, plurals, capitals, spaces).
+4. Every other alternative is only the first piece of some answer, so it
+   maps to a label by its text: first as a whole word (``" Bananas"`` →
+   ``banana``); else, if exactly one label or alias *starts with* the piece
+   (``"fett"`` → ``fettuccine``, ``"Straw"`` → ``strawberry``), to that
+   label. A piece that starts several labels (``"m"``: mashed potatoes,
+   meatball, mango) or none (``"-"``, ``"The"``) cannot be decided from one
+   token and goes to the token ``other``.
+5. Alternatives that map to the same token are merged by summing their
+   probabilities; confidences are ``round(exp(log p) * 100, 2)``
+   (:func:`~biteask.outputs.confidence_from_logprob`), ranked best first.
+
+m2 does the same with the action space and
+:meth:`~biteask.foods.FoodCatalog.canonical_action` (``"Sk"`` → ``skewer``).
+
+Answers that cannot be used raise :class:`AnswerProblem` with a reason
+(refusal, nothing from the vocabulary named, …) so that the caller can skip
+the sample and count it instead of recording garbage.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from biteask.foods import FoodCatalog, normalise_token
+from biteask.outputs import Candidate, ModuleOutput, confidence_from_logprob
+
+#: The token alternatives go to when they name no label (or no single label).
+OTHER = "other"
+
+Message = dict[str, Any]
+ProblemKind = Literal["refusal", "unparseable", "short_top_logprobs", "no_logprobs"]
+
+# Openings of answers that decline the task; such an answer is not a food list.
+_REFUSAL = re.compile(
+    r"^\s*(i['’]?m sorry|i am sorry|sorry\b|i can(?:['’]?t|not)\b|i am unable|i['’]?m unable|"
+    r"unfortunately\b|as an ai\b|i won['’]?t\b)",
+    re.IGNORECASE,
+)
+_ITEM_SEPARATORS = re.compile(r"[\n,;]")
+_LIST_MARKER = re.compile(r"^\s*(?:[-*•·]+|\d+[.)])?\s*")
+
+
+class AnswerProblem(ValueError):
+    """An answer that must not become a recorded sample (the caller skips and counts it)."""
+
+    def __init__(self, kind: ProblemKind, detail: str) -> None:
+        self.kind = kind
+        self.detail = detail
+        super().__init__(f"{kind}: {detail}")
+
+
+@dataclass(frozen=True, slots=True)
+class TopLogprob:
+    """One alternative the model weighed at a position."""
+
+    token: str
+    logprob: float
+
+
+@dataclass(frozen=True, slots=True)
+class TokenLogprob:
+    """One generated token with its log-probability and the alternatives at its position."""
+
+    token: str
+    logprob: float
+    top_logprobs: tuple[TopLogprob, ...] = ()
+
+    @property
+    def text(self) -> str:
+        """The token's text."""
+        return self.token
+
+
+def _field(obj: Any, name: str) -> Any:
+    return obj.get(name) if isinstance(obj, Mapping) else getattr(obj, name, None)
+
+
+def _token_text(obj: Any) -> str:
+    # `bytes` is the exact UTF-8 of the token; `token` may hold an escaped
+    # placeholder for a partial character. Prefer bytes when they decode.
+    raw = _field(obj, "bytes")
+    if isinstance(raw, list) and raw and all(isinstance(b, int) and 0 <= b < 256 for b in raw):
+        try:
+            return bytes(raw).decode("utf-8")
+        except UnicodeDecodeError:
+            pass
+    token = _field(obj, "token")
+    return token if isinstance(token, str) else ""
+
+
+def _logprob(obj: Any) -> float:
+    value = _field(obj, "logprob")
+    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+        raise AnswerProblem("unparseable", f"a token has no numeric logprob ({value!r})")
+    return min(float(value), 0.0)
+
+
+def token_logprobs(content: Iterable[Any]) -> list[TokenLogprob]:
+    """Convert ``choices[i].logprobs.content`` (SDK objects or plain dicts) to :class:`TokenLogprob`."""
+    tokens: list[TokenLogprob] = []
+    for entry in content:
+        tops = _field(entry, "top_logprobs") or []
+        tokens.append(
+            TokenLogprob(
+                _token_text(entry),
+                _logprob(entry),
+                tuple(TopLogprob(_token_text(t), _logprob(t)) for t in tops),
+            )
+        )
+    return tokens
+
+
+# ------------------------------------------------------------ token mapping ---
+
+
+@dataclass(frozen=True)
+class TokenMapper:
+    """Maps a token (a whole answer or its first piece) to a vocabulary entry.
+
+    ``canonical`` maps a whole spelling ("Fettucine", "bananas") to an entry;
+    ``spellings`` lists every normalised spelling (entries and aliases) with
+    its entry, for prefix matches of first pieces ("fett" → fettuccine).
+    """
+
+    canonical: Callable[[str], str | None]
+    spellings: Mapping[str, str]
+    _prefix_cache: dict[str, str | None] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def for_labels(cls, catalog: FoodCatalog) -> TokenMapper:
+        """The mapper of m1: food labels, their aliases and plurals."""
+        spellings = {label: label for label in catalog.labels}
+        spellings.update(catalog.aliases)
+        return cls(catalog.canonical_label, spellings)
+
+    @classmethod
+    def for_actions(cls, catalog: FoodCatalog) -> TokenMapper:
+        """The mapper of m2: the action space."""
+        return cls(catalog.canonical_action, {a: a for a in catalog.actions})
+
+    def whole(self, text: str) -> str | None:
+        """The entry a complete answer spells out, or ``None``."""
+        norm = normalise_token(text)
+        return self.canonical(norm) if norm else None
+
+    def piece(self, text: str) -> str | None:
+        """The entry a first piece of an answer leads to, or ``None`` when undecidable."""
+        norm = normalise_token(text)
+        if not norm:
+            return None
+        if norm in self._prefix_cache:
+            return self._prefix_cache[norm]
+        found = self.canonical(norm)
+        if found is None:
+            # Pieces carry no trailing space, so " green" must match "green beans".
+            matches = {entry for spelling, entry in self.spellings.items()
+                       if spelling.startswith(norm)}
+            found = matches.pop() if len(matches) == 1 else None
+        self._prefix_cache[norm] = found
+        return found
+
+
+def merge_alternatives(
+    sampled: TokenLogprob, sampled_entry: str | None, mapper: TokenMapper, skip_prefix: str = ""
+) -> ModuleOutput:
+    """Ranked candidates from the alternatives at one decision token.
+
+    ``sampled_entry`` is what the sampled token turned out to spell (from the
+    whole item); other alternatives are mapped by :meth:`TokenMapper.piece`.
+    ``skip_prefix`` is text the sampled token holds before the label starts
+    (a newline or a comma glued to the label); it is removed from
+    alternatives that share it.
+    """
+    probs: dict[str, float] = {}
+    seen_sampled = False
+    alternatives = list(sampled.top_logprobs)
+    if not any(alt.token == sampled.token for alt in alternatives):
+        # A sample drawn from outside the top list still counts with its own logprob.
+        alternatives.append(TopLogprob(sampled.token, sampled.logprob))
+    for alt in alternatives:
+        if alt.token == sampled.token and not seen_sampled:
+            seen_sampled = True
+            entry = sampled_entry
+        else:
+            text = alt.token
+            if skip_prefix and text.startswith(skip_prefix):
+                text = text[len(skip_prefix):]
+            entry = mapper.piece(_strip_marker(text))
+        key = entry if entry is not None else OTHER
+        probs[key] = probs.get(key, 0.0) + math.exp(alt.logprob)
+    candidates = [
+        Candidate(token, confidence_from_logprob(math.log(min(p, 1.0))))
+        for token, p in probs.items()
+        if p > 0.0
+    ]
+    if not candidates:
+        raise AnswerProblem("unparseable", "every alternative has probability 0")
+    return ModuleOutput.ranked(candidates)
+
+
+def _strip_marker(text: str) -> str:
+    return _LIST_MARKER.sub("", text, count=1)
+
+
+# ------------------------------------------------------------------- items ---
+
+
+@dataclass(frozen=True, slots=True)
+class _Item:
+    text: str          # the item as written, markers stripped
+    token_index: int   # the token holding its first letter
+    skip_prefix: str   # text of that token before the first letter
+
+
+def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
+    starts: list[int] = []
+    pos = 0
+    for tok in tokens:
+        starts.append(pos)
+        pos += len(tok.text)
+    text = "".join(tok.text for tok in tokens)
+    items: list[_Item] = []
+    offset = 0
+    for part in _ITEM_SEPARATORS.split(text):
+        part_start = offset
+        offset += len(part) + 1
+        marker = _LIST_MARKER.match(part)
+        lead = marker.end() if marker else 0
+        body = part[lead:].strip().rstrip(".!").strip()
+        if not body:
+            continue
+        first = part_start + lead + (len(part[lead:]) - len(part[lead:].lstrip()))
+        index = next(i for i, tok in enumerate(tokens)
+                     if starts[i] <= first < starts[i] + len(tok.text))
+        items.append(_Item(body, index, text[starts[index]:first]))
+    return items
+
+
+def answer_text(tokens: Sequence[TokenLogprob]) -> str:
+    """The answer the tokens spell."""
+    return "".join(tok.text for tok in tokens)
+
+
+def check_refusal(text: str, refusal: str | None = None) -> None:
+    """Raise :class:`AnswerProblem` if the model declined to answer."""
+    if refusal:
+        raise AnswerProblem("refusal", f"the model refused: {refusal[:120]!r}")
+    if _REFUSAL.match(text):
+        raise AnswerProblem("refusal", f"the model declined: {text[:120]!r}")
+
+
+def _check_top(tok: TokenLogprob, expected: int) -> None:
+    if len(tok.top_logprobs) < expected:
+        raise AnswerProblem(
+            "short_top_logprobs",
+            f"token {tok.token!r} has {len(tok.top_logprobs)} top_logprobs, {expected} were asked",
+        )
+
+
+# ------------------------------------------------------------------ prompts ---
+
+
+@dataclass(frozen=True, slots=True)
+class Example:
+    """An in-context example: an image (as a data URL) and the answer the model should give.
+
+    For m2, ``label`` is the food item the example asks about.
+    """
+
+    image_url: str
+    answer: str
+    label: str | None = None
+
+
+def _image_part(url: str) -> Message:
+    return {"type": "image_url", "image_url": {"url": url}}
+
+
+@dataclass(frozen=True)
+class FoodDetector:
+    """m1: names the food items on a plate image, from a fixed label vocabulary."""
+
+    catalog: FoodCatalog
+    examples: tuple[Example, ...] = ()
+    top_logprobs: int = 5
+
+    @property
+    def mapper(self) -> TokenMapper:
+        """How tokens map to labels."""
+        return TokenMapper.for_labels(self.catalog)
+
+    def instructions(self) -> str:
+        """The system prompt: task, vocabulary and answer format."""
+        vocab = ", ".join(self.catalog.labels)
+        return (
+            "You are the perception module of a robot that feeds a person. "
+            "Look at the image of a plate of food and name every distinct kind of food item "
+            "on it.\n"
+            f"Use only labels from this list: {vocab}.\n"
+            "Answer with one label per line, in lower case, each kind of food once, "
+            "and nothing else: no numbering, no punctuation, no explanation."
+        )
+
+    def messages(self, image_url: str) -> list[Message]:
+        """Chat messages asking m1 about one plate image (after the in-context examples)."""
+        question = "Which food items are on this plate?"
+        messages: list[Message] = [{"role": "system", "content": self.instructions()}]
+        for example in self.examples:
+            messages.append({"role": "user", "content": [
+                {"type": "text", "text": question}, _image_part(example.image_url)]})
+            messages.append({"role": "assistant", "content": example.answer})
+        messages.append({"role": "user", "content": [
+            {"type": "text", "text": question}, _image_part(image_url)]})
+        return messages
+
+    def parse(
+        self, content: Iterable[Any], refusal: str | None = None
+    ) -> tuple[list[ModuleOutput], list[str]]:
+        """Ranked label candidates, one :class:`ModuleOutput` per item the model named.
+
+        Returns ``(outputs, dropped)``: items whose best candidate is
+        ``other`` (a food outside the vocabulary) and repeats of a label
+        already named are dropped and listed in ``dropped``. Raises
+        :class:`AnswerProblem` for a refusal, an answer naming no label of the
+        vocabulary, or fewer ``top_logprobs`` than :attr:`top_logprobs`.
+        """
+        tokens = token_logprobs(content)
+        if not tokens:
+            raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
+        text = answer_text(tokens)
+        check_refusal(text, refusal)
+        mapper = self.mapper
+        outputs: list[ModuleOutput] = []
+        dropped: list[str] = []
+        named: set[str] = set()
+        for item in _items(tokens):
+            tok = tokens[item.token_index]
+            _check_top(tok, self.top_logprobs)
+            output = merge_alternatives(tok, mapper.whole(item.text), mapper, item.skip_prefix)
+            if output.top.token == OTHER or output.top.token in named:
+                dropped.append(item.text)
+                continue
+            named.add(output.top.token)
+            outputs.append(output)
+        if not outputs:
+            raise AnswerProblem(
+                "unparseable", f"the answer names no food of the vocabulary: {text[:120]!r}"
+            )
+        return outputs, dropped
+
+
+@dataclass(frozen=True)
+class ActionSelector:
+    """m2: picks the high-level action that acquires a named food item."""
+
+    catalog: FoodCatalog
+    examples: tuple[Example, ...] = ()
+    top_logprobs: int | None = None
+
+    @property
+    def n_top(self) -> int:
+        """How many alternatives to ask for: |A_h| unless set."""
+        return self.top_logprobs if self.top_logprobs is not None else len(self.catalog.actions)
+
+    @property
+    def mapper(self) -> TokenMapper:
+        """How tokens map to actions."""
+        return TokenMapper.for_actions(self.catalog)
+
+    def instructions(self) -> str:
+        """The system prompt: task, action space and answer format."""
+        actions = ", ".join(self.catalog.actions)
+        return (
+            "You are the action-selection module of a robot that feeds a person with a fork. "
+            "Given an image of a plate and one food item on it, choose the high-level action "
+            "that picks up a bite of that item.\n"
+            f"Actions: {actions}.\n"
+            "Answer with exactly one action, in lower case, and nothing else."
+        )
+
+    @staticmethod
+    def question(label: str) -> str:
+        """The user question for one food label."""
+        return f"Food item: {label}\nWhich action acquires it?"
+
+    def messages(self, image_url: str, label: str) -> list[Message]:
+        """Chat messages asking m2 about ``label`` on one plate image."""
+        messages: list[Message] = [{"role": "system", "content": self.instructions()}]
+        for example in self.examples:
+            messages.append({"role": "user", "content": [
+                {"type": "text", "text": self.question(example.label or "")},
+                _image_part(example.image_url)]})
+            messages.append({"role": "assistant", "content": example.answer})
+        messages.append({"role": "user", "content": [
+            {"type": "text", "text": self.question(label)}, _image_part(image_url)]})
+        return messages
+
+    def parse(self, content: Iterable[Any], refusal: str | None = None) -> ModuleOutput:
+        """Ranked action candidates from one answer.
+
+        The first token holding a letter is the decision point. An answer
+        that is not an action but a single short word (``"push"``) is a real,
+        wrong answer and gives top token ``other``; a longer answer that is
+        no action, or a refusal, raises :class:`AnswerProblem`.
+        """
+        tokens = token_logprobs(content)
+        if not tokens:
+            raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
+        text = answer_text(tokens)
+        check_refusal(text, refusal)
+        items = _items(tokens)
+        if not items:
+            raise AnswerProblem("unparseable", f"the answer is empty: {text!r}")
+        item = items[0]
+        mapper = self.mapper
+        entry = mapper.whole(item.text)
+        if entry is None and len(item.text.split()) > 2:
+            raise AnswerProblem("unparseable", f"the answer is not an action: {text[:120]!r}")
+        tok = tokens[item.token_index]
+        _check_top(tok, self.n_top)
+        return merge_alternatives(tok, entry, mapper, item.skip_prefix)

@@ -1,0 +1,328 @@
+"""The offline simulation of Section IV-A.
+
+For every dish, item by item, for up to T timesteps: the module is run (one
+trial for Rule 1a and the baseline, N_batch trials for Rules 1b and 2), the
+rule decides whether to ask, and
+
+* a query always succeeds (the person answers correctly);
+* not asking and being right is a success (for batch rules: the majority top
+  token matches the ground truth);
+* not asking and being wrong is a failure, and the module is rerun on the same
+  item at the next timestep; after T timesteps the item fails.
+
+Every decision is kept in a :class:`DecisionTable` (one row per module,
+item and timestep), which is what metrics and reports read.
+
+Samples are drawn once per split and shared by every rule and ε (trial
+``(t−1)·N_batch + j`` is batch trial j of timestep t; single-trial rules use
+j = 0), so rules are compared on the same model answers.
+
+The simulation advances all dishes of a split in lockstep, item position by
+item position and timestep by timestep, so its cost is linear in the number
+of items with a small constant; each dish is one workload session (its query
+history starts empty).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.calibration import gather_detections, resolve_targets
+from biteask.foods import Dish, FoodCatalog, PlateImage
+from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
+from biteask.rules import QueryRule, TimestepFeatures
+from biteask.workload import QueryType, WorkloadModel
+
+MODULES: tuple[str, ...] = ("m1", "m2")
+QUERY_TYPE_OF_MODULE: dict[str, QueryType] = {"m1": "label", "m2": "action"}
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """T (timesteps per item) and N_batch (trials per timestep for batch rules)."""
+
+    max_timesteps: int = 5
+    n_batch: int = 10
+
+    def __post_init__(self) -> None:
+        if self.max_timesteps < 1:
+            raise ValueError(f"T (max timesteps) must be >= 1, got {self.max_timesteps}")
+        if self.n_batch < 1:
+            raise ValueError(f"N_batch must be >= 1, got {self.n_batch}")
+
+    @property
+    def n_trials(self) -> int:
+        """Samples per module and instance: T × N_batch."""
+        return self.max_timesteps * self.n_batch
+
+
+@dataclass(frozen=True)
+class ModuleSamples:
+    """One module's answers on every instance of a split, per trial.
+
+    ``outputs`` has shape ``(n_instances, T·N_batch, k)``; ``truth`` holds the
+    ground-truth token id per instance.
+    """
+
+    outputs: OutputArrays
+    truth: IntArray
+    settings: SimulationSettings
+
+    @property
+    def correct(self) -> BoolArray:
+        """Whether each trial's top token is the ground truth, ``(n, T·N_batch)``."""
+        result: BoolArray = self.outputs.top_ids == self.truth[:, None]
+        return result
+
+    def batches(self) -> OutputArrays:
+        """The outputs reshaped to ``(n, T, N_batch, k)``."""
+        n, _, k = self.outputs.token_ids.shape
+        shape = (n, self.settings.max_timesteps, self.settings.n_batch, k)
+        return OutputArrays(
+            self.outputs.vocabulary,
+            self.outputs.token_ids.reshape(shape),
+            self.outputs.confidences.reshape(shape),
+        )
+
+
+@dataclass(frozen=True)
+class ModuleFeatures:
+    """Per-instance, per-timestep features and correctness, ``(n_instances, T)``."""
+
+    features: TimestepFeatures
+    correct_single: BoolArray
+    correct_majority: BoolArray
+    vocabulary: Vocabulary
+
+    @classmethod
+    def from_samples(cls, samples: ModuleSamples) -> ModuleFeatures:
+        """Features of every timestep's batch."""
+        features = TimestepFeatures.from_batch(samples.batches())
+        n_batch = samples.settings.n_batch
+        correct_single = samples.correct[:, ::n_batch]
+        correct_majority = features.majority_id == samples.truth[:, None]
+        return cls(features, correct_single, correct_majority, samples.outputs.vocabulary)
+
+    def correct_for(self, rule: QueryRule) -> BoolArray:
+        """Correctness as the rule sees it: majority token for batch rules, else trial 0."""
+        return self.correct_majority if rule.uses_batch else self.correct_single
+
+
+@dataclass(frozen=True)
+class SplitSamples:
+    """Everything the simulation needs for one split: instances, layout, samples."""
+
+    instances: tuple[PlateImage, ...]
+    dishes: tuple[Dish, ...]
+    #: ``layout[d, p]`` — instance index of item p of dish d, or -1.
+    layout: IntArray
+    m1: ModuleSamples
+    #: m2 asked about the label m1 gave in the same trial.
+    m2: ModuleSamples
+    #: m2 asked about the ground-truth label (what it gets after an m1 query).
+    m2_on_truth: ModuleSamples
+    #: m1's label id per (instance, trial), in ``label_vocabulary``.
+    m1_labels: IntArray
+    label_vocabulary: Vocabulary
+    action_vocabulary: Vocabulary
+
+
+def dish_layout(dishes: Sequence[Dish]) -> tuple[tuple[PlateImage, ...], IntArray]:
+    """Flatten dishes into instances and a (dish, position) → instance table."""
+    instances: list[PlateImage] = []
+    width = max((len(d.images) for d in dishes), default=0)
+    layout = np.full((len(dishes), width), -1, dtype=np.int64)
+    for d, dish in enumerate(dishes):
+        for p, image in enumerate(dish.images):
+            layout[d, p] = len(instances)
+            instances.append(image)
+    return tuple(instances), layout
+
+
+def collect_split_samples(
+    backend: Backend,
+    dishes: Sequence[Dish],
+    catalog: FoodCatalog,
+    settings: SimulationSettings,
+    rng: np.random.Generator,
+    label_vocabulary: Vocabulary,
+    action_vocabulary: Vocabulary,
+) -> SplitSamples:
+    """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``."""
+    instances, layout = dish_layout(dishes)
+    n, trials = len(instances), settings.n_trials
+    detections = backend.detect_foods(DetectionRequests(instances, "simulation", trials), label_vocabulary)
+    m1_outputs, truth_labels = resolve_instance_outputs(detections, instances, label_vocabulary, rng)
+    m1 = ModuleSamples(m1_outputs, truth_labels, settings)
+    m1_labels = m1_outputs.top_ids.copy()
+    # m1 named nothing: m2 is asked about an unplaceable label.
+    m1_labels[m1_labels == NO_TOKEN] = label_vocabulary.id("other")
+
+    image_index = np.repeat(np.arange(n), trials)
+    target_index = np.array(
+        [img.items.index(img.target) for img in instances], dtype=np.int64
+    ).repeat(trials)
+    trial_index = np.tile(np.arange(trials), n)
+    truth_actions = np.array([action_vocabulary.id(img.target.action) for img in instances], dtype=np.int64)
+
+    def ask(label_ids: IntArray, rows: IntArray) -> OutputArrays:
+        return backend.select_actions(
+            ActionRequests(
+                instances, image_index[rows], target_index[rows], label_ids[rows],
+                trial_index[rows], label_vocabulary, "simulation",
+            ),
+            action_vocabulary,
+        )
+
+    every = np.arange(n * trials)
+    flat_labels = m1_labels.reshape(-1)
+    on_m1 = ask(flat_labels, every)
+    m2 = ModuleSamples(_reshape(on_m1, n, trials), truth_actions, settings)
+    # After an m1 query m2 hears the true label; ask only where m1 named another.
+    truth_flat = truth_labels.repeat(trials)
+    differs = np.flatnonzero(flat_labels != truth_flat)
+    ids = on_m1.token_ids.copy()
+    conf = on_m1.confidences.copy()
+    if differs.size:
+        extra = ask(truth_flat, differs)
+        ids[differs], conf[differs] = extra.token_ids, extra.confidences
+    m2_truth = ModuleSamples(
+        _reshape(OutputArrays(action_vocabulary, ids, conf), n, trials), truth_actions, settings
+    )
+    return SplitSamples(
+        instances, tuple(dishes), layout, m1, m2, m2_truth, m1_labels, label_vocabulary, action_vocabulary
+    )
+
+
+def _reshape(arrays: OutputArrays, n: int, trials: int) -> OutputArrays:
+    k = arrays.token_ids.shape[-1]
+    return OutputArrays(
+        arrays.vocabulary,
+        arrays.token_ids.reshape(n, trials, k),
+        arrays.confidences.reshape(n, trials, k),
+    )
+
+
+def resolve_instance_outputs(
+    detections: OutputArrays,
+    instances: Sequence[PlateImage],
+    vocabulary: Vocabulary,
+    rng: np.random.Generator,
+) -> tuple[OutputArrays, IntArray]:
+    """m1's output standing for each instance's target in every trial (substitute rule).
+
+    ``detections`` has shape ``(n, trials, d, k)``; returns outputs
+    ``(n, trials, k)`` and the target label id per instance.
+    """
+    n, trials, d, _ = detections.token_ids.shape
+    plate_width = max((len(img.items) for img in instances), default=1)
+    plate = np.full((n, plate_width), NO_TOKEN, dtype=np.int64)
+    for i, img in enumerate(instances):
+        plate[i, : len(img.items)] = [vocabulary.id(label) for label in img.labels]
+    target = np.array([vocabulary.id(img.target.label) for img in instances], dtype=np.int64)
+    chosen, _ = resolve_targets(
+        detections.top_ids.reshape(n * trials, d),
+        np.repeat(plate, trials, axis=0),
+        np.repeat(target, trials)[:, None],
+        rng,
+    )
+    picked = gather_detections(detections, chosen[:, 0].reshape(n, trials, 1))
+    return (
+        OutputArrays(vocabulary, picked.token_ids[:, :, 0], picked.confidences[:, :, 0]),
+        target,
+    )
+
+
+@dataclass
+class DecisionTable:
+    """Decisions of one run (one module, rule, ε, split and mode), as columns.
+
+    Row order is dish, item position, timestep. ``instance`` indexes the
+    split's instances; ``answer`` is the module's answer token id (trial 0, or
+    the batch's majority for batch rules).
+    """
+
+    module: str
+    rule: str
+    epsilon: float | None
+    split: str
+    mode: str
+    dish: IntArray
+    position: IntArray
+    instance: IntArray
+    timestep: IntArray
+    clock: IntArray
+    queried: BoolArray
+    correct: BoolArray
+    workload: FloatArray
+    answer: IntArray
+    quantities: dict[str, FloatArray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.queried)
+
+
+def simulate_module(
+    layout: IntArray,
+    module_features: ModuleFeatures,
+    rule: QueryRule,
+    workload_model: WorkloadModel,
+    module: str,
+    split: str,
+    max_timesteps: int,
+) -> DecisionTable:
+    """Run one rule on one module over every dish of a split (all dishes in lockstep)."""
+    n_dishes, width = layout.shape
+    tracker = workload_model.tracker(n_dishes)
+    clock = np.zeros(n_dishes, dtype=np.int64)
+    query_type = QUERY_TYPE_OF_MODULE[module]
+    correct_all = module_features.correct_for(rule)
+    feats = module_features.features
+    answers_all = feats.majority_id if rule.uses_batch else feats.top_id
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("dish", "position", "instance", "timestep", "clock", "queried", "correct", "workload", "answer")}
+    quantity_parts: dict[str, list[FloatArray]] = {}
+    for p in range(width):
+        lanes = np.flatnonzero(layout[:, p] >= 0)
+        for t in range(max_timesteps):
+            if lanes.size == 0:
+                break
+            inst = layout[lanes, p]
+            w = tracker.predict(lanes, query_type)
+            verdicts = rule.decide_many(feats.take((inst, np.full_like(inst, t))), w)
+            correct = correct_all[inst, t]
+            for key, value in (
+                ("dish", lanes), ("position", np.full_like(lanes, p)), ("instance", inst),
+                ("timestep", np.full_like(lanes, t + 1)), ("clock", clock[lanes]),
+                ("queried", verdicts.queried), ("correct", correct), ("workload", w),
+                ("answer", answers_all[inst, t]),
+            ):
+                parts[key].append(value)
+            for key, value in verdicts.quantities.items():
+                quantity_parts.setdefault(key, []).append(value)
+            tracker.observe(lanes, query_type, verdicts.queried)
+            tracker.tick(lanes)
+            clock[lanes] += 1
+            lanes = lanes[~(verdicts.queried | correct)]
+    cols = {k: np.concatenate(v) if v else np.zeros(0, dtype=np.int64) for k, v in parts.items()}
+    order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
+    return DecisionTable(
+        module=module,
+        rule=rule.name,
+        epsilon=rule.epsilon,
+        split=split,
+        mode="module",
+        dish=cols["dish"][order],
+        position=cols["position"][order],
+        instance=cols["instance"][order],
+        timestep=cols["timestep"][order],
+        clock=cols["clock"][order],
+        queried=cols["queried"][order].astype(bool),
+        correct=cols["correct"][order].astype(bool),
+        workload=cols["workload"][order].astype(np.float64),
+        answer=cols["answer"][order],
+        quantities={k: np.concatenate(v)[order] for k, v in quantity_parts.items()},
+    )
