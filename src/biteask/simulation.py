@@ -326,3 +326,90 @@ def simulate_module(
         answer=cols["answer"][order],
         quantities={k: np.concatenate(v)[order] for k, v in quantity_parts.items()},
     )
+
+
+def _select(mask: BoolArray, when_true: TimestepFeatures, when_false: TimestepFeatures) -> TimestepFeatures:
+    """Elementwise choice between two feature sets."""
+    names = ("c_star", "c_bar_star", "s_top", "sigma_top", "s_second", "sigma_second", "top_id", "majority_id")
+    return TimestepFeatures(
+        *(np.where(mask, getattr(when_true, n), getattr(when_false, n)) for n in names)
+    )
+
+
+def simulate_end_to_end(
+    samples: SplitSamples,
+    rules: dict[str, QueryRule],
+    workload_model: WorkloadModel,
+    split: str,
+    max_timesteps: int,
+) -> tuple[DecisionTable, DecisionTable]:
+    """Both modules in order at every timestep; an item succeeds only if both end up right.
+
+    m1 decides first; m2 then hears the true label if m1 asked, else m1's own
+    label. Both questions count in the same workload session. Returns the two
+    modules' decision tables (mode ``end_to_end``); their rows pair up.
+    """
+    layout = samples.layout
+    n_dishes, width = layout.shape
+    tracker = workload_model.tracker(n_dishes)
+    clock = np.zeros(n_dishes, dtype=np.int64)
+    f1 = ModuleFeatures.from_samples(samples.m1)
+    f2 = ModuleFeatures.from_samples(samples.m2)
+    f2_truth = ModuleFeatures.from_samples(samples.m2_on_truth)
+    rows: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in MODULES}
+    quantity_rows: dict[str, dict[str, list[FloatArray]]] = {m: {} for m in MODULES}
+
+    def keep(module: str, **cols: np.ndarray) -> None:
+        for key, value in cols.items():
+            rows[module].setdefault(key, []).append(value)
+
+    for p in range(width):
+        lanes = np.flatnonzero(layout[:, p] >= 0)
+        for t in range(max_timesteps):
+            if lanes.size == 0:
+                break
+            inst = layout[lanes, p]
+            at = (inst, np.full_like(inst, t))
+            ok = np.ones(lanes.size, dtype=bool)
+            heard_truth = np.zeros(lanes.size, dtype=bool)
+            for module in MODULES:
+                rule = rules[module]
+                if module == "m1":
+                    feats = f1.features.take(at)
+                    correct = f1.correct_for(rule)[at]
+                    answers = (feats.majority_id if rule.uses_batch else feats.top_id)
+                else:
+                    feats = _select(heard_truth, f2_truth.features.take(at), f2.features.take(at))
+                    correct = np.where(heard_truth, f2_truth.correct_for(rule)[at], f2.correct_for(rule)[at])
+                    answers = (feats.majority_id if rule.uses_batch else feats.top_id)
+                query_type = QUERY_TYPE_OF_MODULE[module]
+                w = tracker.predict(lanes, query_type)
+                verdicts = rule.decide_many(feats, w)
+                tracker.observe(lanes, query_type, verdicts.queried)
+                keep(module, dish=lanes, position=np.full_like(lanes, p), instance=inst,
+                     timestep=np.full_like(lanes, t + 1), clock=clock[lanes], queried=verdicts.queried,
+                     correct=correct, workload=w, answer=answers)
+                for key, value in verdicts.quantities.items():
+                    quantity_rows[module].setdefault(key, []).append(value)
+                ok &= verdicts.queried | correct
+                if module == "m1":
+                    heard_truth = verdicts.queried
+            tracker.tick(lanes)
+            clock[lanes] += 1
+            lanes = lanes[~ok]
+    tables = []
+    for module in MODULES:
+        cols = {k: np.concatenate(v) for k, v in rows[module].items()}
+        order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
+        tables.append(
+            DecisionTable(
+                module=module, rule=rules[module].name, epsilon=rules[module].epsilon, split=split,
+                mode="end_to_end", dish=cols["dish"][order], position=cols["position"][order],
+                instance=cols["instance"][order], timestep=cols["timestep"][order],
+                clock=cols["clock"][order], queried=cols["queried"][order].astype(bool),
+                correct=cols["correct"][order].astype(bool), workload=cols["workload"][order],
+                answer=cols["answer"][order],
+                quantities={k: np.concatenate(v)[order] for k, v in quantity_rows[module].items()},
+            )
+        )
+    return tables[0], tables[1]

@@ -1,0 +1,120 @@
+"""Replay a recording of model outputs (``--backend replay:PATH``).
+
+The recording (JSON Lines, :mod:`biteask.recording`) defines the dishes too:
+instances are grouped by dish in order of first appearance, and each keeps its
+split, plate items and target. Every answer is looked up by its sample key,
+so a replay is identical on every run; a sample the protocol needs but the
+recording lacks is an error that names it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.errors import BiteaskInputError
+from biteask.foods import Dish, FoodCatalog, FoodItem, PlateImage, Split
+from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
+from biteask.recording import RecordedSample, SampleKey, read_recording, sample_key
+
+
+class ReplayBackend:
+    """Answers from a recording, by key."""
+
+    name = "replay"
+    simulated = False
+
+    def __init__(self, path: Path, catalog: FoodCatalog) -> None:
+        self.path = path
+        self.catalog = catalog
+        samples = read_recording(path)
+        self._samples: dict[SampleKey, RecordedSample] = {s.key: s for s in samples}
+        models = sorted({f"{s.backend}:{s.model}" for s in samples})
+        self.model = f"{path.name} ({', '.join(models)})"
+        self._dishes = self._build_dishes(samples)
+
+    def _build_dishes(self, samples: Sequence[RecordedSample]) -> tuple[Dish, ...]:
+        order: dict[str, list[PlateImage]] = {}
+        splits: dict[str, Split] = {}
+        seen: set[str] = set()
+        for s in samples:
+            if s.module != "m1" or s.purpose != "simulation" or s.instance in seen:
+                continue
+            seen.add(s.instance)
+            where = f"{self.path}: instance {s.instance}"
+            if splits.setdefault(s.dish, s.split) != s.split:
+                raise BiteaskInputError(where, f"dish {s.dish!r} appears in both splits")
+            items = tuple(self._item(i.label, i.action, where) for i in s.items)
+            target = self._item(s.target.label, s.target.action, where)
+            image_id = s.instance.rsplit("#", 1)[0]
+            order.setdefault(s.dish, []).append(
+                PlateImage(image_id, s.dish, s.split, items, target,
+                           Path(s.image.path) if s.image.path else None, s.image.sha256)
+            )
+        if not order:
+            raise BiteaskInputError(str(self.path), "holds no m1 simulation samples, so no dishes to simulate")
+        return tuple(Dish(name, splits[name], "", tuple(images)) for name, images in order.items())
+
+    def _item(self, label: str, action: str, where: str) -> FoodItem:
+        if action not in self.catalog.actions:
+            raise BiteaskInputError(where, f"action {action!r} is not in the action space {self.catalog.actions}")
+        return FoodItem(self.catalog.canonical_label(label) or label, action)
+
+    def dishes(self) -> tuple[Dish, ...]:
+        """The dishes the recording was made on."""
+        return self._dishes
+
+    def _get(self, key: SampleKey) -> RecordedSample:
+        found = self._samples.get(key)
+        if found is None:
+            instance, module, purpose, trial, label = key
+            about = f", food label {label!r}" if label else ""
+            raise BiteaskInputError(
+                str(self.path),
+                f"no {module} {purpose} sample for instance {instance!r}, trial {trial}{about}; "
+                "record it with `biteask record` (with the same T and N_batch)",
+            )
+        return found
+
+    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
+        """m1's recorded detections for every instance and trial."""
+        answers = [
+            [self._get(sample_key(img.instance_id, "m1", requests.purpose, trial, None)).module_outputs()
+             for trial in range(requests.n_trials)]
+            for img in requests.images
+        ]
+        width = max((len(d) for per_img in answers for d in per_img), default=1) or 1
+        k = max((len(o.candidates) for per_img in answers for d in per_img for o in d), default=1)
+        ids = np.full((len(answers), requests.n_trials, width, k), NO_TOKEN, dtype=np.int64)
+        conf = np.full(ids.shape, np.nan)
+        for i, per_img in enumerate(answers):
+            for t, detections in enumerate(per_img):
+                for d, output in enumerate(detections):
+                    self._fill(ids[i, t, d], conf[i, t, d], output, vocabulary, True)
+        return OutputArrays(vocabulary, ids, conf)
+
+    def _fill(self, ids: np.ndarray, conf: np.ndarray, output: ModuleOutput, vocabulary: Vocabulary, labels: bool) -> None:
+        for r, cand in enumerate(output.candidates):
+            token = self.catalog.canonical_label(cand.token) if labels else None
+            ids[r] = vocabulary.id(token or cand.token)
+            conf[r] = cand.confidence
+
+    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
+        """m2's recorded answer for every request."""
+        outputs = []
+        for r in range(len(requests)):
+            image = requests.images[int(requests.image_index[r])]
+            target = image.items[int(requests.target_index[r])]
+            instance = f"{image.image_id}#{target.label}"
+            outputs.append(
+                self._get(sample_key(instance, "m2", requests.purpose, int(requests.trials[r]), requests.label(r))).module_outputs()[0]
+            )
+        k = max((len(o.candidates) for o in outputs), default=1)
+        ids = np.full((len(outputs), k), NO_TOKEN, dtype=np.int64)
+        conf = np.full(ids.shape, np.nan)
+        for r, output in enumerate(outputs):
+            self._fill(ids[r], conf[r], output, vocabulary, False)
+        return OutputArrays(vocabulary, ids, conf)

@@ -1,0 +1,257 @@
+"""The ``biteask`` command.
+
+``biteask reproduce`` runs the paper's protocol and writes a report folder;
+``biteask metrics`` prints the metrics of any decision log; ``biteask record``
+records a real model's answers for replay.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from biteask.backends.base import Backend
+from biteask.errors import BiteaskInputError
+from biteask.experiment import DEFAULT_SEED, EPSILON_GRID, ProtocolConfig, progress_steps, run_protocol
+from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
+from biteask.rules import PAPER_RULES, RULE_NAMES, RULE_TITLES
+from biteask.simulation import SimulationSettings
+from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
+
+app = typer.Typer(
+    help="Decide when a robot driven by foundation models should ask its user for help.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+# Tables are wide; when output is not a terminal (a file, CI log) do not wrap at 80.
+console = Console() if sys.stdout.isatty() else Console(width=160)
+err_console = Console(stderr=True)
+
+T = TypeVar("T")
+
+
+def _fail(message: str) -> None:
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code=2)
+
+
+def _guard(action: Callable[[], T]) -> T:
+    """Run ``action``; bad input becomes one clear line and exit code 2."""
+    try:
+        return action()
+    except BiteaskInputError as exc:
+        _fail(str(exc))
+    except ValueError as exc:
+        _fail(str(exc))
+    raise AssertionError("unreachable")
+
+
+def make_backend(
+    spec: str,
+    catalog: FoodCatalog,
+    seed: int,
+    difficulty: float,
+    temperature: float,
+    simulator_profile: Path | None,
+) -> tuple[Backend, tuple[Dish, ...] | None]:
+    """Build the backend named by ``--backend`` (and the dishes it brings, if any)."""
+    if spec == "simulated":
+        from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+
+        profile = load_simulator_profile(catalog, simulator_profile)
+        return SimulatedBackend(catalog, profile, seed, difficulty, temperature), None
+    if spec.startswith("replay:"):
+        from biteask.backends.replay import ReplayBackend
+
+        path = Path(spec.removeprefix("replay:"))
+        if not str(path) or str(path) == ".":
+            raise BiteaskInputError("--backend", "replay needs a path: --backend replay:RECORDING.jsonl")
+        replay = ReplayBackend(path, catalog)
+        return replay, replay.dishes()
+    raise BiteaskInputError(
+        "--backend", f"unknown backend {spec!r}; expected 'simulated' or 'replay:PATH'"
+    )
+
+
+def _parse_rules(text: str) -> tuple[str, ...]:
+    rules = tuple(r.strip() for r in text.split(",") if r.strip())
+    for rule in rules:
+        if rule not in RULE_NAMES:
+            raise BiteaskInputError("--rules", f"unknown rule {rule!r}; expected some of {', '.join(RULE_NAMES)}")
+    if not rules:
+        raise BiteaskInputError("--rules", "name at least one rule")
+    return rules
+
+
+def _parse_epsilons(text: str | None) -> tuple[float, ...]:
+    if text is None:
+        return EPSILON_GRID
+    values = []
+    for part in text.split(","):
+        try:
+            value = float(part)
+        except ValueError:
+            raise BiteaskInputError("--epsilons", f"{part!r} is not a number") from None
+        if not 0.0 < value <= 1.0:
+            raise BiteaskInputError("--epsilons", f"epsilon must be in (0, 1], got {value}")
+        values.append(round(value, 10))
+    return tuple(values)
+
+
+@app.command()
+def reproduce(
+    backend: Annotated[str, typer.Option(help="Where answers come from: 'simulated' (built-in simulator) or 'replay:PATH' (a recording).")] = "simulated",
+    out: Annotated[Path, typer.Option(help="Report folder to write.")] = Path("biteask-report"),
+    seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = DEFAULT_SEED,
+    rules: Annotated[str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")] = ",".join(PAPER_RULES),
+    epsilons: Annotated[str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")] = None,
+    n_batch: Annotated[int, typer.Option("--n-batch", help="Trials per timestep for Rules 1b and 2 (N_batch).")] = 10,
+    max_timesteps: Annotated[int, typer.Option("--max-timesteps", help="Timesteps per item before it fails (T).")] = 5,
+    profile: Annotated[str, typer.Option(help=f"User profile for the workload model: {', '.join(INITIAL_WORKLOAD)}.")] = "mobility_limited",
+    foods: Annotated[Path | None, typer.Option(help="Food catalog TOML (label vocabulary and action space).")] = None,
+    dishes: Annotated[Path | None, typer.Option(help="Dishes TOML (ignored with replay: the recording brings its dishes).")] = None,
+    sim_difficulty: Annotated[float, typer.Option("--sim-difficulty", help="Simulator: multiply every food and dish difficulty.")] = 1.0,
+    sim_temperature: Annotated[float, typer.Option("--sim-temperature", help="Simulator: multiply its temperature (< 1: more overconfident).")] = 1.0,
+    sim_profile: Annotated[Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")] = None,
+    compare_paper: Annotated[bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")] = False,
+    plots: Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")] = True,
+    end_to_end: Annotated[bool, typer.Option(help="Also simulate both modules together.")] = True,
+) -> None:
+    """Run the paper's protocol and print Tables I and II; write a report folder."""
+    started = time.perf_counter()
+
+    def setup() -> tuple[Backend, tuple[Dish, ...], FoodCatalog, ProtocolConfig, DecayingWorkload]:
+        if n_batch < 1:
+            raise BiteaskInputError("--n-batch", f"N_batch must be >= 1, got {n_batch}")
+        if max_timesteps < 1:
+            raise BiteaskInputError("--max-timesteps", f"T must be >= 1, got {max_timesteps}")
+        if profile not in INITIAL_WORKLOAD:
+            raise BiteaskInputError("--profile", f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}")
+        if sim_difficulty < 0:
+            raise BiteaskInputError("--sim-difficulty", f"must be >= 0, got {sim_difficulty}")
+        if sim_temperature <= 0:
+            raise BiteaskInputError("--sim-temperature", f"must be > 0, got {sim_temperature}")
+        catalog = load_catalog(foods)
+        chosen, brought = make_backend(backend, catalog, seed, sim_difficulty, sim_temperature, sim_profile)
+        dish_list = brought if brought is not None else load_dishes(catalog, dishes)
+        config = ProtocolConfig(
+            rules=_parse_rules(rules),
+            epsilons=_parse_epsilons(epsilons),
+            settings=SimulationSettings(max_timesteps, n_batch),
+            seed=seed,
+            end_to_end=end_to_end,
+        )
+        return chosen, dish_list, catalog, config, DecayingWorkload.for_profile(profile)  # type: ignore[arg-type]
+
+    chosen, dish_list, catalog, config, workload = _guard(setup)
+    if chosen.simulated:
+        err_console.print("[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM simulator, not a real model.")
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(), console=err_console, transient=True,
+    ) as bar:
+        task = bar.add_task("protocol", total=progress_steps(config))
+
+        def tick(label: str, steps: int) -> None:
+            bar.update(task, advance=steps, description=label)
+
+        result = _guard(lambda: run_protocol(chosen, dish_list, catalog, config, workload, tick))
+    from biteask.report import write_report
+
+    print_tables(result, compare_paper)
+    written = write_report(result, out, compare_paper, plots=plots and _have_matplotlib())
+    if plots and not _have_matplotlib():
+        err_console.print("[yellow]plots skipped:[/] install matplotlib with pip install 'biteask[plots]'")
+    console.print(f"\nReport: {out}/ ({', '.join(p.name for p in written)}) in {time.perf_counter() - started:.2f} s")
+
+
+def _have_matplotlib() -> bool:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def print_tables(result: object, compare_paper: bool) -> None:
+    """Print Tables I and II with rich."""
+    from biteask.experiment import ProtocolResult
+    from biteask.report import SIMULATOR_BANNER, table_rows
+
+    assert isinstance(result, ProtocolResult)
+    if result.simulated:
+        console.print(f"[bold yellow]{SIMULATOR_BANNER}[/]")
+    console.print(f"Backend: {result.backend_name} — {result.backend_model}")
+    for module in ("m1", "m2"):
+        ci = result.calibration.intervals(module)
+        console.print(
+            f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  μ+ {ci.second_mean:.2f}  "
+            f"σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
+        )
+    for table, title in (("I", "TABLE I"), ("II", "TABLE II")):
+        for module in ("m1", "m2"):
+            header, rows = table_rows(result, table, module, compare_paper)
+            out = Table(title=f"{title} — {module}{' (SIMULATED)' if result.simulated else ''}")
+            for name in header:
+                out.add_column(name)
+            for row in rows:
+                out.add_row(*row)
+            console.print(out)
+    if result.end_to_end:
+        out = Table(title="End to end (both modules; an item succeeds only if both are right)")
+        for name in ("Rules", "Calibration N_q, SR", "Test N_q, SR"):
+            out.add_column(name)
+        for rule in result.config.rules:
+            cal, test = result.end_to_end[(rule, "calibration")], result.end_to_end[(rule, "test")]
+            out.add_row(RULE_TITLES[rule], f"{cal.n_queries}, {cal.success_rate:.2f}", f"{test.n_queries}, {test.success_rate:.2f}")
+        console.print(out)
+
+
+@app.command()
+def metrics(
+    decisions: Annotated[Path, typer.Argument(help="A decision log (JSON Lines) written by `biteask reproduce`.")],
+) -> None:
+    """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
+    from biteask.decisions import group_confusions, read_decision_log
+
+    records = _guard(lambda: read_decision_log(decisions))
+    if any(r.simulated for r in records):
+        console.print("[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]")
+    out = Table(title=f"Metrics of {decisions.name}")
+    for name in ("mode", "module", "rule", "split", "ε", "TP", "TN", "FP", "FN", "N_q", "MCC", "nMCC", "SR"):
+        out.add_column(name)
+    for key, c in group_confusions(records).items():
+        out.add_row(
+            key.mode, key.module, key.rule, key.split, "-" if key.epsilon < 0 else f"{key.epsilon:.2f}",
+            str(c.tp), str(c.tn), str(c.fp), str(c.fn), str(c.n_queries),
+            f"{c.mcc:.3f}", f"{c.nmcc:.3f}", f"{c.success_rate:.3f}",
+        )
+    console.print(out)
+
+
+def _register_optional_commands() -> None:
+    try:
+        from biteask import cli_record
+    except ImportError:  # pragma: no cover - the record command ships with the package
+        return
+    cli_record.register(app)
+
+
+_register_optional_commands()
+
+
+def main() -> None:
+    """Entry point of the ``biteask`` script."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,162 @@
+"""Decision logs: JSON Lines, one decision per line, and reading them back.
+
+Each line records one decision of one rule on one module at one timestep::
+
+    {"schema": "biteask.decisions/1", "module": "m1", "rule": "rule_1a",
+     "epsilon": 0.4, "split": "test", "mode": "module", "dish": "fruit_salad",
+     "item": 1, "instance": "fruit_salad/step-1#watermelon", "target": "watermelon",
+     "timestep": 1, "clock": 0, "queried": true, "correct": false,
+     "answer": "cherry tomato", "workload": 0.35,
+     "quantities": {"c_star": 62.1, "w": 0.35, "epsilon": 0.4},
+     "backend": "simulated", "model": "biteask-simulator/1 (…)", "simulated": true}
+
+``item`` counts from 1 within the dish, ``timestep`` from 1 within the item,
+``clock`` from 0 within the dish (the workload session). ``mode`` is
+``module`` (each module simulated on its own, as Tables I and II) or
+``end_to_end``. Metrics are computed from these lines alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from biteask.errors import BiteaskInputError
+from biteask.metrics import Confusion
+from biteask.simulation import DecisionTable, SplitSamples
+
+DECISIONS_SCHEMA = "biteask.decisions/1"
+
+
+class DecisionRecord(BaseModel):
+    """One line of a decision log."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    schema_name: Literal["biteask.decisions/1"] = Field(alias="schema")
+    module: str = Field(min_length=1)
+    rule: str = Field(min_length=1)
+    epsilon: float | None
+    split: str = Field(min_length=1)
+    mode: Literal["module", "end_to_end"]
+    dish: str
+    item: int = Field(ge=1)
+    instance: str
+    target: str
+    timestep: int = Field(ge=1)
+    clock: int = Field(ge=0)
+    queried: bool
+    correct: bool
+    answer: str | None
+    workload: float = Field(ge=0.0, le=1.0)
+    quantities: dict[str, float]
+    backend: str
+    model: str
+    simulated: bool
+
+
+def _number(value: float) -> float | None:
+    return None if math.isnan(value) else round(float(value), 6)
+
+
+def table_lines(
+    table: DecisionTable, samples: SplitSamples, backend: str, model: str, simulated: bool
+) -> Iterator[str]:
+    """The JSON lines of one decision table (keys in a fixed order)."""
+    vocab = samples.label_vocabulary if table.module == "m1" else samples.action_vocabulary
+    for r in range(len(table)):
+        instance = samples.instances[int(table.instance[r])]
+        answer_id = int(table.answer[r])
+        record = {
+            "schema": DECISIONS_SCHEMA,
+            "module": table.module,
+            "rule": table.rule,
+            "epsilon": table.epsilon,
+            "split": table.split,
+            "mode": table.mode,
+            "dish": samples.dishes[int(table.dish[r])].name,
+            "item": int(table.position[r]) + 1,
+            "instance": instance.instance_id,
+            "target": instance.target.label if table.module == "m1" else instance.target.action,
+            "timestep": int(table.timestep[r]),
+            "clock": int(table.clock[r]),
+            "queried": bool(table.queried[r]),
+            "correct": bool(table.correct[r]),
+            "answer": vocab.token(answer_id) if answer_id >= 0 else None,
+            "workload": _number(table.workload[r]),
+            "quantities": {k: _number(v[r]) for k, v in sorted(table.quantities.items())},
+            "backend": backend,
+            "model": model,
+            "simulated": simulated,
+        }
+        yield json.dumps(record, ensure_ascii=False) + "\n"
+
+
+def write_tables(
+    handle: IO[str],
+    tables: Iterable[tuple[DecisionTable, SplitSamples]],
+    backend: str,
+    model: str,
+    simulated: bool,
+) -> int:
+    """Write decision tables as JSON lines; returns the number of lines."""
+    count = 0
+    for table, samples in tables:
+        for line in table_lines(table, samples, backend, model, simulated):
+            handle.write(line)
+            count += 1
+    return count
+
+
+def read_decision_log(path: Path) -> list[DecisionRecord]:
+    """Read a decision log, with errors that name the file and line."""
+    try:
+        handle = path.open(encoding="utf-8")
+    except OSError as exc:
+        raise BiteaskInputError(str(path), f"cannot read the decision log ({exc.strerror})") from None
+    records = []
+    with handle:
+        for number, line in enumerate(handle, start=1):
+            if not line.strip():
+                continue
+            where = f"{path}:{number}"
+            try:
+                raw = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise BiteaskInputError(where, f"is not valid JSON ({exc.msg})") from None
+            try:
+                records.append(DecisionRecord.model_validate(raw))
+            except ValidationError as exc:
+                fields = "; ".join(
+                    f"field `{'.'.join(str(p) for p in e['loc']) or 'line'}`: {e['msg']}"
+                    for e in exc.errors()
+                )
+                raise BiteaskInputError(where, fields) from None
+    if not records:
+        raise BiteaskInputError(str(path), "the decision log holds no decisions")
+    return records
+
+
+@dataclass(frozen=True, order=True)
+class GroupKey:
+    """How metrics group a decision log: one row per key."""
+
+    mode: str
+    module: str
+    rule: str
+    split: str
+    epsilon: float
+
+
+def group_confusions(records: Iterable[DecisionRecord]) -> dict[GroupKey, Confusion]:
+    """Confusion per (mode, module, rule, split, ε); ε is -1 for rules without one."""
+    counts: dict[GroupKey, list[tuple[bool, bool]]] = {}
+    for rec in records:
+        key = GroupKey(rec.mode, rec.module, rec.rule, rec.split, -1.0 if rec.epsilon is None else rec.epsilon)
+        counts.setdefault(key, []).append((rec.queried, rec.correct))
+    return {key: Confusion.from_decisions(pairs) for key, pairs in sorted(counts.items())}
