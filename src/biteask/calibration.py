@@ -331,9 +331,7 @@ def calibration_instances(images: Sequence[PlateImage]) -> list[list[PlateImage]
     seen: dict[str, PlateImage] = {}
     for image in images:
         seen.setdefault(image.image_id, image)
-    return [
-        [replace(image, target=item) for item in image.items] for image in seen.values()
-    ]
+    return [[replace(image, target=item) for item in image.items] for image in seen.values()]
 
 
 def build_calibration(
@@ -355,7 +353,9 @@ def build_calibration(
         raise ValueError("the calibration set is empty: no calibration dish has a plate image")
     heads = [group[0] for group in groups]
     detections = backend.detect_foods(DetectionRequests(heads, "calibration", 1), label_vocabulary)
-    per_image = OutputArrays(label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0])
+    per_image = OutputArrays(
+        label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0]
+    )
     width = max(len(group) for group in groups)
     plate = np.full((len(groups), width), NO_TOKEN, dtype=np.int64)
     for g, group in enumerate(groups):
@@ -371,11 +371,20 @@ def build_calibration(
         top = int(resolved.top_ids[g, j])
         label_ids[r] = top if top != NO_TOKEN else label_vocabulary.id("other")
         if top != NO_TOKEN:
-            m1_entries.append(CalibrationEntry(inst.instance_id, resolved.output((g, j)), inst.target.label, bool(identified[g, j])))
+            m1_entries.append(
+                CalibrationEntry(
+                    inst.instance_id,
+                    resolved.output((g, j)),
+                    inst.target.label,
+                    bool(identified[g, j]),
+                )
+            )
     requests = ActionRequests(
         images=instances,
         image_index=np.arange(len(instances)),
-        target_index=np.array([inst.items.index(inst.target) for inst in instances], dtype=np.int64),
+        target_index=np.array(
+            [inst.items.index(inst.target) for inst in instances], dtype=np.int64
+        ),
         label_ids=label_ids,
         trials=np.zeros(len(instances), dtype=np.int64),
         label_vocabulary=label_vocabulary,
@@ -383,12 +392,19 @@ def build_calibration(
     )
     actions = backend.select_actions(requests, action_vocabulary)
     m2_entries = [
-        CalibrationEntry(inst.instance_id, actions.output(r), inst.target.action, bool(actions.top_ids[r] == action_vocabulary.id(inst.target.action)))
+        CalibrationEntry(
+            inst.instance_id,
+            actions.output(r),
+            inst.target.action,
+            bool(actions.top_ids[r] == action_vocabulary.id(inst.target.action)),
+        )
         for r, inst in enumerate(instances)
         if actions.top_ids[r] != NO_TOKEN
     ]
     if not m1_entries or not m2_entries:
-        raise ValueError("the calibration set is empty: the model gave no answer on any calibration image")
+        raise ValueError(
+            "the calibration set is empty: the model gave no answer on any calibration image"
+        )
     return CalibrationData(
         tuple(m1_entries),
         tuple(m2_entries),

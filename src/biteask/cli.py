@@ -20,7 +20,13 @@ from rich.table import Table
 
 from biteask.backends.base import Backend
 from biteask.errors import BiteaskInputError
-from biteask.experiment import DEFAULT_SEED, EPSILON_GRID, ProtocolConfig, progress_steps, run_protocol
+from biteask.experiment import (
+    DEFAULT_SEED,
+    EPSILON_GRID,
+    ProtocolConfig,
+    progress_steps,
+    run_protocol,
+)
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.rules import PAPER_RULES, RULE_NAMES, RULE_TITLES
 from biteask.simulation import SimulationSettings
@@ -73,7 +79,9 @@ def make_backend(
 
         path = Path(spec.removeprefix("replay:"))
         if not str(path) or str(path) == ".":
-            raise BiteaskInputError("--backend", "replay needs a path: --backend replay:RECORDING.jsonl")
+            raise BiteaskInputError(
+                "--backend", "replay needs a path: --backend replay:RECORDING.jsonl"
+            )
         replay = ReplayBackend(path, catalog)
         return replay, replay.dishes()
     raise BiteaskInputError(
@@ -85,7 +93,9 @@ def _parse_rules(text: str) -> tuple[str, ...]:
     rules = tuple(r.strip() for r in text.split(",") if r.strip())
     for rule in rules:
         if rule not in RULE_NAMES:
-            raise BiteaskInputError("--rules", f"unknown rule {rule!r}; expected some of {', '.join(RULE_NAMES)}")
+            raise BiteaskInputError(
+                "--rules", f"unknown rule {rule!r}; expected some of {', '.join(RULE_NAMES)}"
+            )
     if not rules:
         raise BiteaskInputError("--rules", "name at least one rule")
     return rules
@@ -108,21 +118,60 @@ def _parse_epsilons(text: str | None) -> tuple[float, ...]:
 
 @app.command()
 def reproduce(
-    backend: Annotated[str, typer.Option(help="Where answers come from: 'simulated' (built-in simulator) or 'replay:PATH' (a recording).")] = "simulated",
+    backend: Annotated[
+        str,
+        typer.Option(
+            help="Where answers come from: 'simulated' (the built-in simulator) "
+            "or 'replay:PATH' (a recording)."
+        ),
+    ] = "simulated",
     out: Annotated[Path, typer.Option(help="Report folder to write.")] = Path("biteask-report"),
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = DEFAULT_SEED,
-    rules: Annotated[str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")] = ",".join(PAPER_RULES),
-    epsilons: Annotated[str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")] = None,
-    n_batch: Annotated[int, typer.Option("--n-batch", help="Trials per timestep for Rules 1b and 2 (N_batch).")] = 10,
-    max_timesteps: Annotated[int, typer.Option("--max-timesteps", help="Timesteps per item before it fails (T).")] = 5,
-    profile: Annotated[str, typer.Option(help=f"User profile for the workload model: {', '.join(INITIAL_WORKLOAD)}.")] = "mobility_limited",
-    foods: Annotated[Path | None, typer.Option(help="Food catalog TOML (label vocabulary and action space).")] = None,
-    dishes: Annotated[Path | None, typer.Option(help="Dishes TOML (ignored with replay: the recording brings its dishes).")] = None,
-    sim_difficulty: Annotated[float, typer.Option("--sim-difficulty", help="Simulator: multiply every food and dish difficulty.")] = 1.0,
-    sim_temperature: Annotated[float, typer.Option("--sim-temperature", help="Simulator: multiply its temperature (< 1: more overconfident).")] = 1.0,
-    sim_profile: Annotated[Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")] = None,
-    compare_paper: Annotated[bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")] = False,
-    plots: Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")] = True,
+    rules: Annotated[
+        str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")
+    ] = ",".join(PAPER_RULES),
+    epsilons: Annotated[
+        str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")
+    ] = None,
+    n_batch: Annotated[
+        int, typer.Option("--n-batch", help="Trials per timestep for Rules 1b and 2 (N_batch).")
+    ] = 10,
+    max_timesteps: Annotated[
+        int, typer.Option("--max-timesteps", help="Timesteps per item before it fails (T).")
+    ] = 5,
+    profile: Annotated[
+        str,
+        typer.Option(help=f"User profile for the workload model: {', '.join(INITIAL_WORKLOAD)}."),
+    ] = "mobility_limited",
+    foods: Annotated[
+        Path | None, typer.Option(help="Food catalog TOML (label vocabulary and action space).")
+    ] = None,
+    dishes: Annotated[
+        Path | None,
+        typer.Option(help="Dishes TOML (ignored with replay: the recording brings its dishes)."),
+    ] = None,
+    sim_difficulty: Annotated[
+        float,
+        typer.Option(
+            "--sim-difficulty", help="Simulator: multiply every food and dish difficulty."
+        ),
+    ] = 1.0,
+    sim_temperature: Annotated[
+        float,
+        typer.Option(
+            "--sim-temperature",
+            help="Simulator: multiply its temperature (< 1: more overconfident).",
+        ),
+    ] = 1.0,
+    sim_profile: Annotated[
+        Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")
+    ] = None,
+    compare_paper: Annotated[
+        bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")
+    ] = False,
+    plots: Annotated[
+        bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")
+    ] = True,
     end_to_end: Annotated[bool, typer.Option(help="Also simulate both modules together.")] = True,
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
@@ -134,13 +183,18 @@ def reproduce(
         if max_timesteps < 1:
             raise BiteaskInputError("--max-timesteps", f"T must be >= 1, got {max_timesteps}")
         if profile not in INITIAL_WORKLOAD:
-            raise BiteaskInputError("--profile", f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}")
+            raise BiteaskInputError(
+                "--profile",
+                f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
+            )
         if sim_difficulty < 0:
             raise BiteaskInputError("--sim-difficulty", f"must be >= 0, got {sim_difficulty}")
         if sim_temperature <= 0:
             raise BiteaskInputError("--sim-temperature", f"must be > 0, got {sim_temperature}")
         catalog = load_catalog(foods)
-        chosen, brought = make_backend(backend, catalog, seed, sim_difficulty, sim_temperature, sim_profile)
+        chosen, brought = make_backend(
+            backend, catalog, seed, sim_difficulty, sim_temperature, sim_profile
+        )
         dish_list = brought if brought is not None else load_dishes(catalog, dishes)
         config = ProtocolConfig(
             rules=_parse_rules(rules),
@@ -153,10 +207,17 @@ def reproduce(
 
     chosen, dish_list, catalog, config, workload = _guard(setup)
     if chosen.simulated:
-        err_console.print("[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM simulator, not a real model.")
+        err_console.print(
+            "[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM "
+            "simulator, not a real model."
+        )
     with Progress(
-        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-        TimeElapsedColumn(), console=err_console, transient=True,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=True,
     ) as bar:
         task = bar.add_task("protocol", total=progress_steps(config))
 
@@ -169,8 +230,11 @@ def reproduce(
     print_tables(result, compare_paper)
     written = write_report(result, out, compare_paper, plots=plots and _have_matplotlib())
     if plots and not _have_matplotlib():
-        err_console.print("[yellow]plots skipped:[/] install matplotlib with pip install 'biteask[plots]'")
-    console.print(f"\nReport: {out}/ ({', '.join(p.name for p in written)}) in {time.perf_counter() - started:.2f} s")
+        err_console.print(
+            "[yellow]plots skipped:[/] install matplotlib with pip install 'biteask[plots]'"
+        )
+    names = ", ".join(p.name for p in written)
+    console.print(f"\nReport: {out}/ ({names}) in {time.perf_counter() - started:.2f} s")
 
 
 def _have_matplotlib() -> bool:
@@ -193,8 +257,8 @@ def print_tables(result: object, compare_paper: bool) -> None:
     for module in ("m1", "m2"):
         ci = result.calibration.intervals(module)
         console.print(
-            f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  μ+ {ci.second_mean:.2f}  "
-            f"σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
+            f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
+            f"μ+ {ci.second_mean:.2f}  σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
         )
     for table, title in (("I", "TABLE I"), ("II", "TABLE II")):
         for module in ("m1", "m2"):
@@ -211,28 +275,60 @@ def print_tables(result: object, compare_paper: bool) -> None:
             out.add_column(name)
         for rule in result.config.rules:
             cal, test = result.end_to_end[(rule, "calibration")], result.end_to_end[(rule, "test")]
-            out.add_row(RULE_TITLES[rule], f"{cal.n_queries}, {cal.success_rate:.2f}", f"{test.n_queries}, {test.success_rate:.2f}")
+            out.add_row(
+                RULE_TITLES[rule],
+                f"{cal.n_queries}, {cal.success_rate:.2f}",
+                f"{test.n_queries}, {test.success_rate:.2f}",
+            )
         console.print(out)
 
 
 @app.command()
 def metrics(
-    decisions: Annotated[Path, typer.Argument(help="A decision log (JSON Lines) written by `biteask reproduce`.")],
+    decisions: Annotated[
+        Path, typer.Argument(help="A decision log (JSON Lines) written by `biteask reproduce`.")
+    ],
 ) -> None:
     """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
     from biteask.decisions import group_confusions, read_decision_log
 
     records = _guard(lambda: read_decision_log(decisions))
     if any(r.simulated for r in records):
-        console.print("[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]")
+        console.print(
+            "[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]"
+        )
     out = Table(title=f"Metrics of {decisions.name}")
-    for name in ("mode", "module", "rule", "split", "ε", "TP", "TN", "FP", "FN", "N_q", "MCC", "nMCC", "SR"):
+    for name in (
+        "mode",
+        "module",
+        "rule",
+        "split",
+        "ε",
+        "TP",
+        "TN",
+        "FP",
+        "FN",
+        "N_q",
+        "MCC",
+        "nMCC",
+        "SR",
+    ):
         out.add_column(name)
     for key, c in group_confusions(records).items():
         out.add_row(
-            key.mode, key.module, key.rule, key.split, "-" if key.epsilon < 0 else f"{key.epsilon:.2f}",
-            str(c.tp), str(c.tn), str(c.fp), str(c.fn), str(c.n_queries),
-            f"{c.mcc:.3f}", f"{c.nmcc:.3f}", f"{c.success_rate:.3f}",
+            key.mode,
+            key.module,
+            key.rule,
+            key.split,
+            "-" if key.epsilon < 0 else f"{key.epsilon:.2f}",
+            str(c.tp),
+            str(c.tn),
+            str(c.fp),
+            str(c.fn),
+            str(c.n_queries),
+            f"{c.mcc:.3f}",
+            f"{c.nmcc:.3f}",
+            f"{c.success_rate:.3f}",
         )
     console.print(out)
 
@@ -254,4 +350,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    main()

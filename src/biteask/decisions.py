@@ -118,7 +118,9 @@ def read_decision_log(path: Path) -> list[DecisionRecord]:
     try:
         handle = path.open(encoding="utf-8")
     except OSError as exc:
-        raise BiteaskInputError(str(path), f"cannot read the decision log ({exc.strerror})") from None
+        raise BiteaskInputError(
+            str(path), f"cannot read the decision log ({exc.strerror})"
+        ) from None
     records = []
     with handle:
         for number, line in enumerate(handle, start=1):
@@ -157,6 +159,8 @@ def group_confusions(records: Iterable[DecisionRecord]) -> dict[GroupKey, Confus
     """Confusion per (mode, module, rule, split, ε); ε is -1 for rules without one."""
     counts: dict[GroupKey, list[tuple[bool, bool]]] = {}
     for rec in records:
-        key = GroupKey(rec.mode, rec.module, rec.rule, rec.split, -1.0 if rec.epsilon is None else rec.epsilon)
+        key = GroupKey(
+            rec.mode, rec.module, rec.rule, rec.split, -1.0 if rec.epsilon is None else rec.epsilon
+        )
         counts.setdefault(key, []).append((rec.queried, rec.correct))
     return {key: Confusion.from_decisions(pairs) for key, pairs in sorted(counts.items())}

@@ -202,7 +202,7 @@ def load_catalog(path: Path | None = None) -> FoodCatalog:
     """Load a food catalog from TOML (the built-in one when ``path`` is None)."""
     data, where = _read_toml(path, "foods.toml")
     if data.get("schema") != "biteask.foods/1":
-        raise BiteaskInputError(where, "expected `schema = \"biteask.foods/1\"` at the top")
+        raise BiteaskInputError(where, 'expected `schema = "biteask.foods/1"` at the top')
     actions = data.get("actions", list(DEFAULT_ACTIONS))
     if (
         not isinstance(actions, list)
@@ -239,7 +239,7 @@ def load_dishes(catalog: FoodCatalog, path: Path | None = None) -> tuple[Dish, .
     """Load dishes from TOML (the paper's when ``path`` is None), checking every label."""
     data, where = _read_toml(path, "dishes.toml")
     if data.get("schema") != "biteask.dishes/1":
-        raise BiteaskInputError(where, "expected `schema = \"biteask.dishes/1\"` at the top")
+        raise BiteaskInputError(where, 'expected `schema = "biteask.dishes/1"` at the top')
     raw_dishes = data.get("dishes")
     if not isinstance(raw_dishes, list) or not raw_dishes:
         raise BiteaskInputError(where, "expected at least one [[dishes]] table")
@@ -265,8 +265,10 @@ def load_dishes(catalog: FoodCatalog, path: Path | None = None) -> tuple[Dish, .
             raise BiteaskInputError(
                 f"{dish_where} ({name})", "field `items` must be a non-empty list"
             )
-        items = [_parse_item(catalog, item, f"{dish_where} ({name}).items[{i}]")
-                 for i, item in enumerate(raw_items)]
+        items = [
+            _parse_item(catalog, item, f"{dish_where} ({name}).items[{i}]")
+            for i, item in enumerate(raw_items)
+        ]
         dishes.append(
             Dish(name, split, str(raw.get("description", "")), virtual_images(name, split, items))
         )
@@ -278,7 +280,10 @@ def _parse_item(catalog: FoodCatalog, raw: object, where: str) -> FoodItem:
     if isinstance(raw, dict):
         label_text, action_text = raw.get("label"), raw.get("action")
         if action_text is not None:
-            if not isinstance(action_text, str) or normalise_token(action_text) not in catalog.actions:
+            if (
+                not isinstance(action_text, str)
+                or normalise_token(action_text) not in catalog.actions
+            ):
                 raise BiteaskInputError(
                     where, f"field `action` must be one of {catalog.actions}, got {action_text!r}"
                 )

@@ -67,7 +67,9 @@ class Confusion:
         )
 
     def __add__(self, other: Confusion) -> Confusion:
-        return Confusion(self.tp + other.tp, self.tn + other.tn, self.fp + other.fp, self.fn + other.fn)
+        return Confusion(
+            self.tp + other.tp, self.tn + other.tn, self.fp + other.fp, self.fn + other.fn
+        )
 
     @property
     def n(self) -> int:
@@ -82,7 +84,9 @@ class Confusion:
     @property
     def mcc(self) -> float:
         """Matthews correlation coefficient; 0 where undefined."""
-        denominator = (self.tp + self.fp) * (self.tp + self.fn) * (self.tn + self.fp) * (self.tn + self.fn)
+        denominator = (
+            (self.tp + self.fp) * (self.tp + self.fn) * (self.tn + self.fp) * (self.tn + self.fn)
+        )
         if denominator == 0:
             return 0.0
         return (self.tp * self.tn - self.fp * self.fn) / math.sqrt(denominator)

@@ -16,6 +16,7 @@ import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -82,7 +83,7 @@ class ModuleOutput:
         tokens = [c.token for c in cands]
         if len(set(tokens)) != len(tokens):
             raise ValueError(f"candidate tokens must be distinct, got {tokens}")
-        for earlier, later in zip(cands, cands[1:], strict=False):
+        for earlier, later in pairwise(cands):
             if later.confidence > earlier.confidence:
                 raise ValueError(
                     "candidates must be ranked best first: "

@@ -8,12 +8,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from biteask.experiment import ProtocolResult
 from biteask.rules import RULE_TITLES, rule_takes_epsilon
 
 
-def _pyplot():  # type: ignore[no-untyped-def]
+def _pyplot() -> Any:
     try:
         import matplotlib
 
@@ -37,7 +38,9 @@ def plot_sweeps(result: ProtocolResult, path: Path) -> Path:
     plt = _pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
     for row, module in enumerate(("m1", "m2")):
-        for col, (metric, label) in enumerate((("nmcc", "nMCC"), ("success_rate", "SR"), ("n_queries", "N_q"))):
+        for col, (metric, label) in enumerate(
+            (("nmcc", "nMCC"), ("success_rate", "SR"), ("n_queries", "N_q"))
+        ):
             ax = axes[row][col]
             for rule in result.config.rules:
                 points = result.sweep[(module, rule)]
@@ -46,8 +49,12 @@ def plot_sweeps(result: ProtocolResult, path: Path) -> Path:
                     ys = [getattr(p.confusion, metric) for p in points]
                     ax.plot(xs, ys, marker="o", label=RULE_TITLES[rule])
                 else:
-                    ax.axhline(getattr(points[0].confusion, metric), linestyle="--", color="grey",
-                               label=RULE_TITLES[rule])
+                    ax.axhline(
+                        getattr(points[0].confusion, metric),
+                        linestyle="--",
+                        color="grey",
+                        label=RULE_TITLES[rule],
+                    )
             ax.set_title(f"{module}: {label} on calibration dishes")
             ax.set_xlabel("ε")
             ax.grid(alpha=0.3)
@@ -67,7 +74,12 @@ def plot_tradeoff(result: ProtocolResult, path: Path) -> Path:
         for rule in result.config.rules:
             c = result.results[(module, rule, "test")]
             ax.scatter([c.n_queries], [c.success_rate], s=60)
-            ax.annotate(RULE_TITLES[rule], (c.n_queries, c.success_rate), textcoords="offset points", xytext=(5, 5))
+            ax.annotate(
+                RULE_TITLES[rule],
+                (c.n_queries, c.success_rate),
+                textcoords="offset points",
+                xytext=(5, 5),
+            )
         ax.set_xlabel("N_q (queries on test dishes)")
         ax.set_ylabel("SR")
         ax.set_ylim(0, 1.05)

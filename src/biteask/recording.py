@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
+from itertools import pairwise
 from pathlib import Path
 from typing import Literal
 
@@ -99,7 +100,7 @@ class RecordedSample(BaseModel):
             if not cands:
                 raise ValueError(f"outputs[{index}] is an empty candidate list")
             confs = [c.confidence for c in cands]
-            if any(b > a for a, b in zip(confs, confs[1:], strict=False)):
+            if any(b > a for a, b in pairwise(confs)):
                 raise ValueError(f"outputs[{index}] is not ranked best first: {confs}")
             tokens = [c.token for c in cands]
             if len(set(tokens)) != len(tokens):
@@ -109,7 +110,9 @@ class RecordedSample(BaseModel):
     def model_post_init(self, _context: object) -> None:
         if self.module == "m2":
             if self.input_label is None:
-                raise ValueError("an m2 sample needs `input_label`, the food label it was asked about")
+                raise ValueError(
+                    "an m2 sample needs `input_label`, the food label it was asked about"
+                )
             if len(self.outputs) != 1:
                 raise ValueError("an m2 sample has exactly one ranked list in `outputs`")
         if self.target not in self.items:

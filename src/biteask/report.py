@@ -61,7 +61,15 @@ def table_rows(
     what = "FP↓, FN↓, TP↑, TN↑" if table == "I" else "N_q↓, nMCC↑, SR↑"
     header = ["Rules", "Best ε", f"Calibration {what}", f"Test {what}"]
     if compare_paper:
-        header = ["Rules", "Best ε", "Paper ε", f"Calibration {what}", "Paper", f"Test {what}", "Paper"]
+        header = [
+            "Rules",
+            "Best ε",
+            "Paper ε",
+            f"Calibration {what}",
+            "Paper",
+            f"Test {what}",
+            "Paper",
+        ]
     rows = []
     fmt = _counts if table == "I" else _scores
     paper_fmt = _paper_counts if table == "I" else _paper_scores
@@ -76,8 +84,11 @@ def table_rows(
                 row += ["n/a", cal, "n/a", test, "n/a"]
             else:
                 row += [
-                    _eps(theirs["best_epsilon"]), cal, paper_fmt(theirs["calibration"]),
-                    test, paper_fmt(theirs["test"]),
+                    _eps(theirs["best_epsilon"]),
+                    cal,
+                    paper_fmt(theirs["calibration"]),
+                    test,
+                    paper_fmt(theirs["test"]),
                 ]
         else:
             row += [cal, test]
@@ -114,15 +125,34 @@ def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
     rows = []
     for module in ("m1", "m2"):
         ci = result.calibration.intervals(module)
-        rows.append([module, f"{ci.top_mean:.2f}", f"{ci.top_std:.2f}", f"{ci.second_mean:.2f}",
-                     f"{ci.second_std:.2f}", str(ci.n_entries)])
+        rows.append(
+            [
+                module,
+                f"{ci.top_mean:.2f}",
+                f"{ci.top_std:.2f}",
+                f"{ci.second_mean:.2f}",
+                f"{ci.second_std:.2f}",
+                str(ci.n_entries),
+            ]
+        )
         if compare_paper:
             p = paper[module]
-            rows.append([f"{module} (paper)", f"{p['top_mean']:.2f}", f"{p['top_std']:.2f}",
-                         f"{p['second_mean']:.2f}", f"{p['second_std']:.2f}", "-"])
+            rows.append(
+                [
+                    f"{module} (paper)",
+                    f"{p['top_mean']:.2f}",
+                    f"{p['top_std']:.2f}",
+                    f"{p['second_mean']:.2f}",
+                    f"{p['second_std']:.2f}",
+                    "-",
+                ]
+            )
     parts += [_markdown_table(header, rows), ""]
     for table, title in (("I", "Table I — FP, FN, TP, TN"), ("II", "Table II — N_q, nMCC, SR")):
-        for module, name in (("m1", "food item detector m1"), ("m2", "high-level action selector m2")):
+        for module, name in (
+            ("m1", "food item detector m1"),
+            ("m2", "high-level action selector m2"),
+        ):
             h, r = table_rows(result, table, module, compare_paper)
             parts += [f"## {title}: {name}", "", _markdown_table(h, r), ""]
     if result.end_to_end:
@@ -132,9 +162,14 @@ def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
         ]
         h = ["Rules", "Calibration N_q, SR", "Test N_q, SR"]
         r = [
-            [RULE_TITLES[rule],
-             f"{result.end_to_end[(rule, 'calibration')].n_queries}, {result.end_to_end[(rule, 'calibration')].success_rate:.2f}",
-             f"{result.end_to_end[(rule, 'test')].n_queries}, {result.end_to_end[(rule, 'test')].success_rate:.2f}"]
+            [RULE_TITLES[rule]]
+            + [
+                f"{c.n_queries}, {c.success_rate:.2f}"
+                for c in (
+                    result.end_to_end[(rule, "calibration")],
+                    result.end_to_end[(rule, "test")],
+                )
+            ]
             for rule in result.config.rules
         ]
         parts += [_markdown_table(h, r), ""]
@@ -145,14 +180,42 @@ def tables_csv(result: ProtocolResult) -> str:
     """One CSV row per module, rule and split at the best ε."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(["module", "rule", "best_epsilon", "split", "FP", "FN", "TP", "TN", "Nq", "nMCC", "SR", "simulated"])
+    writer.writerow(
+        [
+            "module",
+            "rule",
+            "best_epsilon",
+            "split",
+            "FP",
+            "FN",
+            "TP",
+            "TN",
+            "Nq",
+            "nMCC",
+            "SR",
+            "simulated",
+        ]
+    )
     for module in ("m1", "m2"):
         for rule in result.config.rules:
             for split in ("calibration", "test"):
                 c = result.results[(module, rule, split)]
-                writer.writerow([module, rule, _eps(result.best_epsilon[(module, rule)]), split,
-                                 c.fp, c.fn, c.tp, c.tn, c.n_queries, f"{c.nmcc:.4f}",
-                                 f"{c.success_rate:.4f}", result.simulated])
+                writer.writerow(
+                    [
+                        module,
+                        rule,
+                        _eps(result.best_epsilon[(module, rule)]),
+                        split,
+                        c.fp,
+                        c.fn,
+                        c.tp,
+                        c.tn,
+                        c.n_queries,
+                        f"{c.nmcc:.4f}",
+                        f"{c.success_rate:.4f}",
+                        result.simulated,
+                    ]
+                )
     return out.getvalue()
 
 
@@ -184,18 +247,25 @@ def results_json(result: ProtocolResult) -> dict[str, Any]:
         "n_batch": settings.n_batch,
         "epsilon_grid": list(result.config.epsilons),
         "tie_break": "nMCC, then SR, then the largest epsilon",
-        "calibration_intervals": {m: result.calibration.intervals(m).as_dict() for m in ("m1", "m2")},
+        "calibration_intervals": {
+            m: result.calibration.intervals(m).as_dict() for m in ("m1", "m2")
+        },
         "items": {split: len(s.instances) for split, s in result.samples.items()},
         "modules": modules,
         "end_to_end": {
-            rule: {split: result.end_to_end[(rule, split)].as_dict() for split in ("calibration", "test")}
+            rule: {
+                split: result.end_to_end[(rule, split)].as_dict()
+                for split in ("calibration", "test")
+            }
             for rule in result.config.rules
             if (rule, "test") in result.end_to_end
         },
     }
 
 
-def write_report(result: ProtocolResult, folder: Path, compare_paper: bool = False, plots: bool = True) -> list[Path]:
+def write_report(
+    result: ProtocolResult, folder: Path, compare_paper: bool = False, plots: bool = True
+) -> list[Path]:
     """Write tables.md, tables.csv, results.json, decisions.jsonl and plots into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     written = []

@@ -114,10 +114,17 @@ class Decision:
 class QueryRule(Protocol):
     """A querying rule: one verb, ``decide``; ``decide_many`` is its vectorised twin."""
 
-    name: str
-    #: Whether the rule looks at a batch of N_batch trials (else at one trial).
-    uses_batch: bool
-    epsilon: float | None
+    @property
+    def name(self) -> str:
+        """The rule's name in logs and tables ("rule_1a", …)."""
+
+    @property
+    def uses_batch(self) -> bool:
+        """Whether the rule looks at a batch of N_batch trials (else at one trial)."""
+
+    @property
+    def epsilon(self) -> float | None:
+        """The workload threshold ε, or None for rules without one."""
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
         """Verdicts for many instances at once."""
@@ -174,7 +181,10 @@ class NeverQuery(_RuleBase):
     name = "baseline"
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
-        return Verdicts(np.zeros(len(workload), dtype=bool), {"c_star": features.c_star, **self._common(workload)})
+        return Verdicts(
+            np.zeros(len(workload), dtype=bool),
+            {"c_star": features.c_star, **self._common(workload)},
+        )
 
 
 class AlwaysQuery(_RuleBase):
@@ -183,7 +193,10 @@ class AlwaysQuery(_RuleBase):
     name = "always"
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
-        return Verdicts(np.ones(len(workload), dtype=bool), {"c_star": features.c_star, **self._common(workload)})
+        return Verdicts(
+            np.ones(len(workload), dtype=bool),
+            {"c_star": features.c_star, **self._common(workload)},
+        )
 
 
 class Rule1a(_RuleBase):

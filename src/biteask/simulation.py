@@ -155,8 +155,12 @@ def collect_split_samples(
     """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``."""
     instances, layout = dish_layout(dishes)
     n, trials = len(instances), settings.n_trials
-    detections = backend.detect_foods(DetectionRequests(instances, "simulation", trials), label_vocabulary)
-    m1_outputs, truth_labels = resolve_instance_outputs(detections, instances, label_vocabulary, rng)
+    detections = backend.detect_foods(
+        DetectionRequests(instances, "simulation", trials), label_vocabulary
+    )
+    m1_outputs, truth_labels = resolve_instance_outputs(
+        detections, instances, label_vocabulary, rng
+    )
     m1 = ModuleSamples(m1_outputs, truth_labels, settings)
     m1_labels = m1_outputs.top_ids.copy()
     # m1 named nothing: m2 is asked about an unplaceable label.
@@ -167,13 +171,20 @@ def collect_split_samples(
         [img.items.index(img.target) for img in instances], dtype=np.int64
     ).repeat(trials)
     trial_index = np.tile(np.arange(trials), n)
-    truth_actions = np.array([action_vocabulary.id(img.target.action) for img in instances], dtype=np.int64)
+    truth_actions = np.array(
+        [action_vocabulary.id(img.target.action) for img in instances], dtype=np.int64
+    )
 
     def ask(label_ids: IntArray, rows: IntArray) -> OutputArrays:
         return backend.select_actions(
             ActionRequests(
-                instances, image_index[rows], target_index[rows], label_ids[rows],
-                trial_index[rows], label_vocabulary, "simulation",
+                instances,
+                image_index[rows],
+                target_index[rows],
+                label_ids[rows],
+                trial_index[rows],
+                label_vocabulary,
+                "simulation",
             ),
             action_vocabulary,
         )
@@ -194,7 +205,15 @@ def collect_split_samples(
         _reshape(OutputArrays(action_vocabulary, ids, conf), n, trials), truth_actions, settings
     )
     return SplitSamples(
-        instances, tuple(dishes), layout, m1, m2, m2_truth, m1_labels, label_vocabulary, action_vocabulary
+        instances,
+        tuple(dishes),
+        layout,
+        m1,
+        m2,
+        m2_truth,
+        m1_labels,
+        label_vocabulary,
+        action_vocabulary,
     )
 
 
@@ -283,7 +302,20 @@ def simulate_module(
     correct_all = module_features.correct_for(rule)
     feats = module_features.features
     answers_all = feats.majority_id if rule.uses_batch else feats.top_id
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("dish", "position", "instance", "timestep", "clock", "queried", "correct", "workload", "answer")}
+    parts: dict[str, list[np.ndarray]] = {
+        k: []
+        for k in (
+            "dish",
+            "position",
+            "instance",
+            "timestep",
+            "clock",
+            "queried",
+            "correct",
+            "workload",
+            "answer",
+        )
+    }
     quantity_parts: dict[str, list[FloatArray]] = {}
     for p in range(width):
         lanes = np.flatnonzero(layout[:, p] >= 0)
@@ -295,9 +327,14 @@ def simulate_module(
             verdicts = rule.decide_many(feats.take((inst, np.full_like(inst, t))), w)
             correct = correct_all[inst, t]
             for key, value in (
-                ("dish", lanes), ("position", np.full_like(lanes, p)), ("instance", inst),
-                ("timestep", np.full_like(lanes, t + 1)), ("clock", clock[lanes]),
-                ("queried", verdicts.queried), ("correct", correct), ("workload", w),
+                ("dish", lanes),
+                ("position", np.full_like(lanes, p)),
+                ("instance", inst),
+                ("timestep", np.full_like(lanes, t + 1)),
+                ("clock", clock[lanes]),
+                ("queried", verdicts.queried),
+                ("correct", correct),
+                ("workload", w),
                 ("answer", answers_all[inst, t]),
             ):
                 parts[key].append(value)
@@ -328,9 +365,20 @@ def simulate_module(
     )
 
 
-def _select(mask: BoolArray, when_true: TimestepFeatures, when_false: TimestepFeatures) -> TimestepFeatures:
+def _select(
+    mask: BoolArray, when_true: TimestepFeatures, when_false: TimestepFeatures
+) -> TimestepFeatures:
     """Elementwise choice between two feature sets."""
-    names = ("c_star", "c_bar_star", "s_top", "sigma_top", "s_second", "sigma_second", "top_id", "majority_id")
+    names = (
+        "c_star",
+        "c_bar_star",
+        "s_top",
+        "sigma_top",
+        "s_second",
+        "sigma_second",
+        "top_id",
+        "majority_id",
+    )
     return TimestepFeatures(
         *(np.where(mask, getattr(when_true, n), getattr(when_false, n)) for n in names)
     )
@@ -377,18 +425,29 @@ def simulate_end_to_end(
                 if module == "m1":
                     feats = f1.features.take(at)
                     correct = f1.correct_for(rule)[at]
-                    answers = (feats.majority_id if rule.uses_batch else feats.top_id)
+                    answers = feats.majority_id if rule.uses_batch else feats.top_id
                 else:
                     feats = _select(heard_truth, f2_truth.features.take(at), f2.features.take(at))
-                    correct = np.where(heard_truth, f2_truth.correct_for(rule)[at], f2.correct_for(rule)[at])
-                    answers = (feats.majority_id if rule.uses_batch else feats.top_id)
+                    correct = np.where(
+                        heard_truth, f2_truth.correct_for(rule)[at], f2.correct_for(rule)[at]
+                    )
+                    answers = feats.majority_id if rule.uses_batch else feats.top_id
                 query_type = QUERY_TYPE_OF_MODULE[module]
                 w = tracker.predict(lanes, query_type)
                 verdicts = rule.decide_many(feats, w)
                 tracker.observe(lanes, query_type, verdicts.queried)
-                keep(module, dish=lanes, position=np.full_like(lanes, p), instance=inst,
-                     timestep=np.full_like(lanes, t + 1), clock=clock[lanes], queried=verdicts.queried,
-                     correct=correct, workload=w, answer=answers)
+                keep(
+                    module,
+                    dish=lanes,
+                    position=np.full_like(lanes, p),
+                    instance=inst,
+                    timestep=np.full_like(lanes, t + 1),
+                    clock=clock[lanes],
+                    queried=verdicts.queried,
+                    correct=correct,
+                    workload=w,
+                    answer=answers,
+                )
                 for key, value in verdicts.quantities.items():
                     quantity_rows[module].setdefault(key, []).append(value)
                 ok &= verdicts.queried | correct
@@ -403,11 +462,19 @@ def simulate_end_to_end(
         order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
         tables.append(
             DecisionTable(
-                module=module, rule=rules[module].name, epsilon=rules[module].epsilon, split=split,
-                mode="end_to_end", dish=cols["dish"][order], position=cols["position"][order],
-                instance=cols["instance"][order], timestep=cols["timestep"][order],
-                clock=cols["clock"][order], queried=cols["queried"][order].astype(bool),
-                correct=cols["correct"][order].astype(bool), workload=cols["workload"][order],
+                module=module,
+                rule=rules[module].name,
+                epsilon=rules[module].epsilon,
+                split=split,
+                mode="end_to_end",
+                dish=cols["dish"][order],
+                position=cols["position"][order],
+                instance=cols["instance"][order],
+                timestep=cols["timestep"][order],
+                clock=cols["clock"][order],
+                queried=cols["queried"][order].astype(bool),
+                correct=cols["correct"][order].astype(bool),
+                workload=cols["workload"][order],
                 answer=cols["answer"][order],
                 quantities={k: np.concatenate(v)[order] for k, v in quantity_rows[module].items()},
             )

@@ -76,7 +76,9 @@ class WorkloadTracker(Protocol):
 class WorkloadModel(Protocol):
     """A predictive workload model: what asking a question now would cost."""
 
-    def predict(self, query_type: QueryType, timestep: float, history: Sequence[PastQuery]) -> float:
+    def predict(
+        self, query_type: QueryType, timestep: float, history: Sequence[PastQuery]
+    ) -> float:
         """Predicted workload in [0, 1] of asking ``query_type`` at ``timestep``."""
 
     def tracker(self, n_lanes: int) -> WorkloadTracker:
@@ -95,9 +97,7 @@ class DecayingWorkload:
     """
 
     initial: float = INITIAL_WORKLOAD["mobility_limited"]
-    increments: Mapping[QueryType, float] = field(
-        default_factory=lambda: dict(DEFAULT_INCREMENTS)
-    )
+    increments: Mapping[QueryType, float] = field(default_factory=lambda: dict(DEFAULT_INCREMENTS))
     decay_rate: float = DEFAULT_DECAY_RATE
 
     def __post_init__(self) -> None:
@@ -113,7 +113,9 @@ class DecayingWorkload:
     def for_profile(cls, profile: Profile, **overrides: float) -> DecayingWorkload:
         """The default model for a user profile ("mobility_limited" or "no_limitations")."""
         if profile not in INITIAL_WORKLOAD:
-            raise ValueError(f"unknown user profile {profile!r}; expected one of {list(INITIAL_WORKLOAD)}")
+            raise ValueError(
+                f"unknown user profile {profile!r}; expected one of {list(INITIAL_WORKLOAD)}"
+            )
         decay = overrides.pop("decay_rate", DEFAULT_DECAY_RATE)
         increments = dict(DEFAULT_INCREMENTS)
         increments.update(overrides)
@@ -128,7 +130,9 @@ class DecayingWorkload:
                 f"unknown query type {query_type!r}; expected one of {list(self.increments)}"
             ) from None
 
-    def predict(self, query_type: QueryType, timestep: float, history: Sequence[PastQuery]) -> float:
+    def predict(
+        self, query_type: QueryType, timestep: float, history: Sequence[PastQuery]
+    ) -> float:
         """min(1, w0 + Δ_q + Σ_j Δ_{q_j} e^{−λ (t − t_j)}) over past queries t_j ≤ t."""
         load = self.initial + self.increment(query_type)
         for past in history:
@@ -167,16 +171,24 @@ class DecayingWorkload:
 
         def unpack(theta: NDArray[np.float64]) -> DecayingWorkload:
             lam = float(theta[-1]) if fit_decay else float(decay_rate or 0.0)
-            return cls(float(theta[0]), dict(zip(types, map(float, theta[1 : 1 + len(types)]), strict=True)), lam)
+            return cls(
+                float(theta[0]),
+                dict(zip(types, map(float, theta[1 : 1 + len(types)]), strict=True)),
+                lam,
+            )
 
         rated = np.array([o.rated_workload for o in observations])
 
         def residuals(theta: NDArray[np.float64]) -> NDArray[np.float64]:
             model = unpack(theta)
             predicted = [model.predict(o.query_type, o.timestep, o.history) for o in observations]
-            return np.asarray(predicted) - rated
+            result: NDArray[np.float64] = np.asarray(predicted) - rated
+            return result
 
-        start = [INITIAL_WORKLOAD["mobility_limited"], *(DEFAULT_INCREMENTS.get(q, 0.1) for q in types)]
+        start = [
+            INITIAL_WORKLOAD["mobility_limited"],
+            *(DEFAULT_INCREMENTS.get(q, 0.1) for q in types),
+        ]
         low = [0.0] * (1 + len(types))
         high = [1.0] * (1 + len(types))
         if fit_decay:
@@ -197,7 +209,8 @@ class DecayingTracker:
     def predict(self, lanes: IntArray, query_type: QueryType) -> FloatArray:
         """w0 + Δ_q + decayed load, clamped at 1, per lane."""
         raw = self.model.initial + self.model.increment(query_type) + self.load[lanes]
-        return np.round(np.minimum(1.0, raw), WORKLOAD_DECIMALS)
+        result: FloatArray = np.round(np.minimum(1.0, raw), WORKLOAD_DECIMALS).astype(np.float64)
+        return result
 
     def observe(self, lanes: IntArray, query_type: QueryType, asked: BoolArray) -> None:
         """Add Δ_q to the lanes that asked."""

@@ -82,13 +82,9 @@ class Backend(Protocol):
     #: True when the answers are made up by a simulator, not a model.
     simulated: bool
 
-    def detect_foods(
-        self, requests: DetectionRequests, vocabulary: Vocabulary
-    ) -> OutputArrays: ...
+    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays: ...
 
-    def select_actions(
-        self, requests: ActionRequests, vocabulary: Vocabulary
-    ) -> OutputArrays: ...
+    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays: ...
 
 
 def label_vocabulary(catalog: FoodCatalog) -> Vocabulary:

@@ -51,16 +51,27 @@ class ReplayBackend:
             target = self._item(s.target.label, s.target.action, where)
             image_id = s.instance.rsplit("#", 1)[0]
             order.setdefault(s.dish, []).append(
-                PlateImage(image_id, s.dish, s.split, items, target,
-                           Path(s.image.path) if s.image.path else None, s.image.sha256)
+                PlateImage(
+                    image_id,
+                    s.dish,
+                    s.split,
+                    items,
+                    target,
+                    Path(s.image.path) if s.image.path else None,
+                    s.image.sha256,
+                )
             )
         if not order:
-            raise BiteaskInputError(str(self.path), "holds no m1 simulation samples, so no dishes to simulate")
+            raise BiteaskInputError(
+                str(self.path), "holds no m1 simulation samples, so no dishes to simulate"
+            )
         return tuple(Dish(name, splits[name], "", tuple(images)) for name, images in order.items())
 
     def _item(self, label: str, action: str, where: str) -> FoodItem:
         if action not in self.catalog.actions:
-            raise BiteaskInputError(where, f"action {action!r} is not in the action space {self.catalog.actions}")
+            raise BiteaskInputError(
+                where, f"action {action!r} is not in the action space {self.catalog.actions}"
+            )
         return FoodItem(self.catalog.canonical_label(label) or label, action)
 
     def dishes(self) -> tuple[Dish, ...]:
@@ -82,8 +93,12 @@ class ReplayBackend:
     def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
         """m1's recorded detections for every instance and trial."""
         answers = [
-            [self._get(sample_key(img.instance_id, "m1", requests.purpose, trial, None)).module_outputs()
-             for trial in range(requests.n_trials)]
+            [
+                self._get(
+                    sample_key(img.instance_id, "m1", requests.purpose, trial, None)
+                ).module_outputs()
+                for trial in range(requests.n_trials)
+            ]
             for img in requests.images
         ]
         width = max((len(d) for per_img in answers for d in per_img), default=1) or 1
@@ -96,7 +111,14 @@ class ReplayBackend:
                     self._fill(ids[i, t, d], conf[i, t, d], output, vocabulary, True)
         return OutputArrays(vocabulary, ids, conf)
 
-    def _fill(self, ids: np.ndarray, conf: np.ndarray, output: ModuleOutput, vocabulary: Vocabulary, labels: bool) -> None:
+    def _fill(
+        self,
+        ids: np.ndarray,
+        conf: np.ndarray,
+        output: ModuleOutput,
+        vocabulary: Vocabulary,
+        labels: bool,
+    ) -> None:
         for r, cand in enumerate(output.candidates):
             token = self.catalog.canonical_label(cand.token) if labels else None
             ids[r] = vocabulary.id(token or cand.token)
@@ -110,7 +132,11 @@ class ReplayBackend:
             target = image.items[int(requests.target_index[r])]
             instance = f"{image.image_id}#{target.label}"
             outputs.append(
-                self._get(sample_key(instance, "m2", requests.purpose, int(requests.trials[r]), requests.label(r))).module_outputs()[0]
+                self._get(
+                    sample_key(
+                        instance, "m2", requests.purpose, int(requests.trials[r]), requests.label(r)
+                    )
+                ).module_outputs()[0]
             )
         k = max((len(o.candidates) for o in outputs), default=1)
         ids = np.full((len(outputs), k), NO_TOKEN, dtype=np.int64)

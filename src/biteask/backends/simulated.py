@@ -96,7 +96,9 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
         raise BiteaskInputError(where, 'expected `schema = "biteask.simulator/1"` at the top')
     modules = {name: _module_profile(data.get(name), f"{where}: [{name}]") for name in ("m1", "m2")}
     clutter = data.get("clutter", {})
-    if not isinstance(clutter, dict) or not all(isinstance(v, int | float) for v in clutter.values()):
+    if not isinstance(clutter, dict) or not all(
+        isinstance(v, int | float) for v in clutter.values()
+    ):
         raise BiteaskInputError(where, "[clutter] must map dish names to numbers")
     foods: dict[str, FoodProfile] = {}
     for label, spec in dict(data.get("foods", {})).items():
@@ -108,7 +110,9 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
             raise BiteaskInputError(fwhere, "must be a table")
         confusable = spec.get("confusable", [])
         if not isinstance(confusable, list) or len(confusable) > _MAX_CONFUSABLE:
-            raise BiteaskInputError(fwhere, f"`confusable` must list at most {_MAX_CONFUSABLE} foods")
+            raise BiteaskInputError(
+                fwhere, f"`confusable` must list at most {_MAX_CONFUSABLE} foods"
+            )
         mapped = []
         for other in confusable:
             other_label = catalog.canonical_label(str(other))
@@ -119,10 +123,14 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
         if wrong is not None and wrong not in catalog.actions:
             raise BiteaskInputError(fwhere, f"`wrong_action` must be one of {catalog.actions}")
         try:
-            foods[canonical] = FoodProfile(float(spec.get("m1", 0.0)), float(spec.get("m2", 0.0)), tuple(mapped), wrong)
+            foods[canonical] = FoodProfile(
+                float(spec.get("m1", 0.0)), float(spec.get("m2", 0.0)), tuple(mapped), wrong
+            )
         except (TypeError, ValueError):
             raise BiteaskInputError(fwhere, "`m1` and `m2` must be numbers") from None
-    return SimulatorProfile(modules["m1"], modules["m2"], {str(k): float(v) for k, v in clutter.items()}, foods)
+    return SimulatorProfile(
+        modules["m1"], modules["m2"], {str(k): float(v) for k, v in clutter.items()}, foods
+    )
 
 
 def _module_profile(raw: Any, where: str) -> ModuleProfile:
@@ -156,13 +164,15 @@ def _stable_normal(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
 def _call_rng(seed: int, module: str, purpose: str, keys: Sequence[str]) -> np.random.Generator:
     """The generator for one batch of calls: fixed by the seed and what is asked."""
     digest = zlib.crc32("\n".join(keys).encode())
-    return np.random.default_rng([seed, zlib.crc32(module.encode()), zlib.crc32(purpose.encode()), digest])
+    return np.random.default_rng(
+        [seed, zlib.crc32(module.encode()), zlib.crc32(purpose.encode()), digest]
+    )
 
 
 def _softmax_top(
     logits: FloatArray, rest: FloatArray, temperature: float, keep: int
 ) -> tuple[IntArray, FloatArray]:
-    """Rank candidates by probability; return (column order, confidences in %) of the top ``keep``."""
+    """Rank candidates by probability: (column order, confidence in %) of the top ``keep``."""
     scaled = np.concatenate([logits, rest[..., None]], axis=-1) / temperature
     scaled -= scaled.max(axis=-1, keepdims=True)
     weights = np.exp(scaled)
@@ -221,12 +231,21 @@ class SimulatedBackend:
         row += [""] * (1 + _MAX_CONFUSABLE - len(row)) + ranked[:_N_DISTRACTORS]
         return [self._label_index[x] if x else -1 for x in row]
 
-    def _truth_logits(self, module: str, images: Sequence[PlateImage], labels: Sequence[str]) -> FloatArray:
+    def _truth_logits(
+        self, module: str, images: Sequence[PlateImage], labels: Sequence[str]
+    ) -> FloatArray:
         prof = self.profile.m1 if module == "m1" else self.profile.m2
         difficulty = np.array(
-            [getattr(self._food(label), module) + self.profile.clutter.get(img.dish, 0.0) for img, label in zip(images, labels, strict=True)]
+            [
+                getattr(self._food(label), module) + self.profile.clutter.get(img.dish, 0.0)
+                for img, label in zip(images, labels, strict=True)
+            ]
         )
-        offsets = _stable_normal(self.seed, module, [f"{img.image_id}#{label}" for img, label in zip(images, labels, strict=True)])
+        offsets = _stable_normal(
+            self.seed,
+            module,
+            [f"{img.image_id}#{label}" for img, label in zip(images, labels, strict=True)],
+        )
         return prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
 
     # ------------------------------------------------------------------ m1 --
@@ -271,7 +290,9 @@ class SimulatedBackend:
             logits = base[sl][:, None] + noise[..., :width]
             rest = prof.rest + noise[..., width]
             order, top_conf = _softmax_top(logits, rest, temperature, _M1_TOP)
-            chosen = np.take_along_axis(np.broadcast_to(cand[sl][:, None], logits.shape), order, axis=-1)
+            chosen = np.take_along_axis(
+                np.broadcast_to(cand[sl][:, None], logits.shape), order, axis=-1
+            )
             live = chosen >= 0
             ids[sl] = np.where(live, vocab_of_catalog[chosen], NO_TOKEN)
             conf[sl] = np.where(live, top_conf, np.nan)
@@ -293,18 +314,30 @@ class SimulatedBackend:
             return OutputArrays(vocabulary, ids, conf)
         action_ids = np.array([vocabulary.id(a) for a in actions])
         images = requests.images
-        pairs = sorted({(int(i), int(t)) for i, t in zip(requests.image_index, requests.target_index, strict=True)})
+        pairs = sorted(
+            {
+                (int(i), int(t))
+                for i, t in zip(requests.image_index, requests.target_index, strict=True)
+            }
+        )
         pair_row = {p: k for k, p in enumerate(pairs)}
         pair_images = [images[i] for i, _ in pairs]
         pair_targets = [images[i].items[t].label for i, t in pairs]
         truth = self._truth_logits("m2", pair_images, pair_targets)
         wrong = np.array([self._wrong_action(label) for label in pair_targets])
-        req_pair = np.array([pair_row[(int(i), int(t))] for i, t in zip(requests.image_index, requests.target_index, strict=True)])
+        req_pair = np.array(
+            [
+                pair_row[(int(i), int(t))]
+                for i, t in zip(requests.image_index, requests.target_index, strict=True)
+            ]
+        )
         label_tokens = requests.label_vocabulary.tokens
         belief_of_label = {}
         for lid in np.unique(requests.label_ids):
             token = label_tokens[int(lid)] if lid >= 0 else ""
-            belief_of_label[int(lid)] = actions.index(self.catalog.action_of(token)) if token in self._label_index else -1
+            belief_of_label[int(lid)] = (
+                actions.index(self.catalog.action_of(token)) if token in self._label_index else -1
+            )
         belief = np.array([belief_of_label[int(lid)] for lid in requests.label_ids])
         # A label the model cannot place (not a food it knows): it falls back to the wrong action.
         belief = np.where(belief < 0, wrong[req_pair], belief)
@@ -315,9 +348,18 @@ class SimulatedBackend:
         base[np.arange(r), runner_up] = 0.0
         base[np.arange(r), belief] = truth[req_pair]
         prof = self.profile.m2
-        rng = _call_rng(self.seed, "m2", requests.purpose, [f"{images[int(i)].instance_id}|{t}" for i, t in zip(requests.image_index, requests.trials, strict=True)][:1000] + [str(r)])
+        keys = [
+            f"{images[int(i)].instance_id}|{requests.label(k)}|{t}"
+            for k, (i, t) in enumerate(zip(requests.image_index, requests.trials, strict=True))
+        ]
+        rng = _call_rng(self.seed, "m2", requests.purpose, keys)
         noise = rng.standard_normal((r, n_act + 1)) * prof.call_noise
-        order, top_conf = _softmax_top(base + noise[:, :n_act], prof.rest + noise[:, n_act], prof.temperature * self.temperature_scale, n_act)
+        order, top_conf = _softmax_top(
+            base + noise[:, :n_act],
+            prof.rest + noise[:, n_act],
+            prof.temperature * self.temperature_scale,
+            n_act,
+        )
         return OutputArrays(vocabulary, action_ids[order], top_conf)
 
     def _wrong_action(self, label: str) -> int:
