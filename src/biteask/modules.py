@@ -125,7 +125,7 @@ def _logprob(obj: Any) -> float:
 
 
 def token_logprobs(content: Iterable[Any]) -> list[TokenLogprob]:
-    """Convert ``choices[i].logprobs.content`` (SDK objects or plain dicts) to :class:`TokenLogprob`."""
+    """Convert ``choices[i].logprobs.content`` (SDK objects or dicts) to :class:`TokenLogprob`."""
     tokens: list[TokenLogprob] = []
     for entry in content:
         tops = _field(entry, "top_logprobs") or []

@@ -29,6 +29,16 @@ def _pyplot() -> Any:
     return plt
 
 
+#: One colour per rule in every plot.
+RULE_COLOURS = {
+    "baseline": "grey",
+    "always": "black",
+    "rule_1a": "tab:blue",
+    "rule_1b": "tab:orange",
+    "rule_2": "tab:green",
+}
+
+
 def _title_suffix(result: ProtocolResult) -> str:
     return " (SIMULATED backend)" if result.simulated else f" ({result.backend_name})"
 
@@ -47,12 +57,12 @@ def plot_sweeps(result: ProtocolResult, path: Path) -> Path:
                 if rule_takes_epsilon(rule):
                     xs = [p.epsilon for p in points]
                     ys = [getattr(p.confusion, metric) for p in points]
-                    ax.plot(xs, ys, marker="o", label=RULE_TITLES[rule])
+                    ax.plot(xs, ys, marker="o", color=RULE_COLOURS[rule], label=RULE_TITLES[rule])
                 else:
                     ax.axhline(
                         getattr(points[0].confusion, metric),
                         linestyle="--",
-                        color="grey",
+                        color=RULE_COLOURS[rule],
                         label=RULE_TITLES[rule],
                     )
             ax.set_title(f"{module}: {label} on calibration dishes")
@@ -73,7 +83,7 @@ def plot_tradeoff(result: ProtocolResult, path: Path) -> Path:
     for ax, module in zip(axes, ("m1", "m2"), strict=True):
         for rule in result.config.rules:
             c = result.results[(module, rule, "test")]
-            ax.scatter([c.n_queries], [c.success_rate], s=60)
+            ax.scatter([c.n_queries], [c.success_rate], s=60, color=RULE_COLOURS[rule])
             ax.annotate(
                 RULE_TITLES[rule],
                 (c.n_queries, c.success_rate),

@@ -39,6 +39,8 @@ from biteask.workload import QueryType, WorkloadModel
 
 MODULES: tuple[str, ...] = ("m1", "m2")
 QUERY_TYPE_OF_MODULE: dict[str, QueryType] = {"m1": "label", "m2": "action"}
+#: Instances per m1 request batch in the simulation (bounds memory at any scale).
+DETECTION_CHUNK = 4096
 
 
 @dataclass(frozen=True)
@@ -155,12 +157,26 @@ def collect_split_samples(
     """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``."""
     instances, layout = dish_layout(dishes)
     n, trials = len(instances), settings.n_trials
-    detections = backend.detect_foods(
-        DetectionRequests(instances, "simulation", trials), label_vocabulary
+    # m1 answers with one ranked list per item on the plate; only the one that
+    # stands for the target is kept, so ask in chunks to bound memory.
+    resolved = [
+        resolve_instance_outputs(
+            backend.detect_foods(DetectionRequests(chunk, "simulation", trials), label_vocabulary),
+            chunk,
+            label_vocabulary,
+            rng,
+        )
+        for chunk in (
+            instances[start : start + DETECTION_CHUNK] for start in range(0, n, DETECTION_CHUNK)
+        )
+    ]
+    width = max(part.token_ids.shape[-1] for part, _ in resolved)
+    m1_outputs = OutputArrays(
+        label_vocabulary,
+        np.concatenate([_pad(part.token_ids, width, NO_TOKEN) for part, _ in resolved]),
+        np.concatenate([_pad(part.confidences, width, np.nan) for part, _ in resolved]),
     )
-    m1_outputs, truth_labels = resolve_instance_outputs(
-        detections, instances, label_vocabulary, rng
-    )
+    truth_labels = np.concatenate([truth for _, truth in resolved])
     m1 = ModuleSamples(m1_outputs, truth_labels, settings)
     m1_labels = m1_outputs.top_ids.copy()
     # m1 named nothing: m2 is asked about an unplaceable label.
@@ -215,6 +231,15 @@ def collect_split_samples(
         label_vocabulary,
         action_vocabulary,
     )
+
+
+def _pad(array: np.ndarray, width: int, fill: float) -> np.ndarray:
+    """Pad the rank axis (last) of ``array`` to ``width``."""
+    missing = width - array.shape[-1]
+    if missing == 0:
+        return array
+    pad = [(0, 0)] * (array.ndim - 1) + [(0, missing)]
+    return np.pad(array, pad, constant_values=fill)
 
 
 def _reshape(arrays: OutputArrays, n: int, trials: int) -> OutputArrays:

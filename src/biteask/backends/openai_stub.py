@@ -20,11 +20,13 @@ serve one by hand.
 from __future__ import annotations
 
 import base64
+import contextlib
 import hashlib
 import json
 import math
 import random
 import re
+import socket
 import threading
 import time
 from collections import deque
@@ -301,6 +303,12 @@ class StubServer:
         class Handler(BaseHTTPRequestHandler):
             protocol_version = "HTTP/1.1"
 
+            def setup(self) -> None:
+                super().setup()
+                # Headers and body go out in two writes; without this, Nagle's
+                # algorithm and delayed ACKs add ~40 ms to every local request.
+                self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
             def do_POST(self) -> None:
                 length = int(self.headers.get("content-length", "0"))
                 raw = self.rfile.read(length)
@@ -313,10 +321,9 @@ class StubServer:
                     self._send(400, json.dumps({"error": {"message": "bad json"}}), {})
                     return
                 status, text, headers = _respond(stub_state, body)
-                try:
+                # The client may have given up already (a timeout test).
+                with contextlib.suppress(BrokenPipeError, ConnectionResetError):
                     self._send(status, text, headers)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass  # the client gave up (a timeout test)
 
             def _send(self, status: int, text: str, headers: Mapping[str, str]) -> None:
                 data = text.encode()

@@ -161,9 +161,13 @@ def _stable_normal(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
     return result
 
 
-def _call_rng(seed: int, module: str, purpose: str, keys: Sequence[str]) -> np.random.Generator:
+def _call_rng(
+    seed: int, module: str, purpose: str, keys: Sequence[str], extra: Sequence[IntArray] = ()
+) -> np.random.Generator:
     """The generator for one batch of calls: fixed by the seed and what is asked."""
     digest = zlib.crc32("\n".join(keys).encode())
+    for array in extra:
+        digest = zlib.crc32(np.ascontiguousarray(array, dtype=np.int64).tobytes(), digest)
     return np.random.default_rng(
         [seed, zlib.crc32(module.encode()), zlib.crc32(purpose.encode()), digest]
     )
@@ -314,45 +318,46 @@ class SimulatedBackend:
             return OutputArrays(vocabulary, ids, conf)
         action_ids = np.array([vocabulary.id(a) for a in actions])
         images = requests.images
-        pairs = sorted(
-            {
-                (int(i), int(t))
-                for i, t in zip(requests.image_index, requests.target_index, strict=True)
-            }
-        )
-        pair_row = {p: k for k, p in enumerate(pairs)}
-        pair_images = [images[i] for i, _ in pairs]
-        pair_targets = [images[i].items[t].label for i, t in pairs]
+        # One persistent truth logit per distinct (image, target) pair.
+        width = max(len(img.items) for img in images)
+        pair_key = requests.image_index * width + requests.target_index
+        pairs, req_pair = np.unique(pair_key, return_inverse=True)
+        pair_images = [images[int(k) // width] for k in pairs]
+        pair_targets = [images[int(k) // width].items[int(k) % width].label for k in pairs]
         truth = self._truth_logits("m2", pair_images, pair_targets)
-        wrong = np.array([self._wrong_action(label) for label in pair_targets])
-        req_pair = np.array(
+        wrong = np.array([self._wrong_action(label) for label in pair_targets], dtype=np.int64)
+        # The action m2 believes in: that of the food label it is told about.
+        belief_of_label = np.array(
             [
-                pair_row[(int(i), int(t))]
-                for i, t in zip(requests.image_index, requests.target_index, strict=True)
-            ]
-        )
-        label_tokens = requests.label_vocabulary.tokens
-        belief_of_label = {}
-        for lid in np.unique(requests.label_ids):
-            token = label_tokens[int(lid)] if lid >= 0 else ""
-            belief_of_label[int(lid)] = (
                 actions.index(self.catalog.action_of(token)) if token in self._label_index else -1
-            )
-        belief = np.array([belief_of_label[int(lid)] for lid in requests.label_ids])
-        # A label the model cannot place (not a food it knows): it falls back to the wrong action.
-        belief = np.where(belief < 0, wrong[req_pair], belief)
+                for token in requests.label_vocabulary.tokens
+            ],
+            dtype=np.int64,
+        )
         wrong_req = wrong[req_pair]
+        belief = belief_of_label[np.maximum(requests.label_ids, 0)]
+        # A label the model cannot place (no food it knows): it falls back to the wrong action.
+        belief = np.where((belief < 0) | (requests.label_ids < 0), wrong_req, belief)
         # If the believed action is the food's usual wrong one, the runner-up is the next action.
         runner_up = np.where(wrong_req == belief, (belief + 1) % n_act, wrong_req)
         base = np.full((r, n_act), -2.0)
         base[np.arange(r), runner_up] = 0.0
         base[np.arange(r), belief] = truth[req_pair]
         prof = self.profile.m2
-        keys = [
-            f"{images[int(i)].instance_id}|{requests.label(k)}|{t}"
-            for k, (i, t) in enumerate(zip(requests.image_index, requests.trials, strict=True))
-        ]
-        rng = _call_rng(self.seed, "m2", requests.purpose, keys)
+        rng = _call_rng(
+            self.seed,
+            "m2",
+            requests.purpose,
+            [img.instance_id for img in images],
+            extra=(
+                requests.image_index,
+                requests.target_index,
+                requests.trials,
+                np.array([zlib.crc32(t.encode()) for t in requests.label_vocabulary.tokens])[
+                    np.maximum(requests.label_ids, 0)
+                ],
+            ),
+        )
         noise = rng.standard_normal((r, n_act + 1)) * prof.call_noise
         order, top_conf = _softmax_top(
             base + noise[:, :n_act],
