@@ -313,13 +313,80 @@ def gap_value(s_top: float, sigma_top: float, s_second: float, sigma_second: flo
 
 
 @dataclass(frozen=True)
+class ModuleCalibration:
+    """One module's calibration dataset, as arrays, and its confidence intervals.
+
+    Row r is the instance ``instance_ids[r]``: the ranked output that stands
+    for it (``outputs``, shape ``(n, k)``), its ground truth, and whether the
+    output was right (for m1: whether the target was identified).
+    """
+
+    instance_ids: tuple[str, ...]
+    outputs: OutputArrays
+    ground_truth: tuple[str, ...]
+    identified: BoolArray
+    intervals: ConfidenceIntervals
+
+    @classmethod
+    def from_arrays(
+        cls,
+        instance_ids: Sequence[str],
+        outputs: OutputArrays,
+        ground_truth: Sequence[str],
+        identified: BoolArray,
+    ) -> ModuleCalibration:
+        """Keep the rows with an answer and compute the intervals over them."""
+        answered = outputs.top_ids != NO_TOKEN
+        if not answered.any():
+            raise ValueError(
+                "the calibration set is empty: the model gave no answer on any calibration image"
+            )
+        kept = np.flatnonzero(answered)
+        arrays = OutputArrays(
+            outputs.vocabulary, outputs.token_ids[kept], outputs.confidences[kept]
+        )
+        return cls(
+            tuple(instance_ids[i] for i in kept),
+            arrays,
+            tuple(ground_truth[i] for i in kept),
+            identified[kept],
+            ConfidenceIntervals.from_confidences(arrays.top_confidences, arrays.second_confidences),
+        )
+
+    def entries(self) -> tuple[CalibrationEntry, ...]:
+        """The dataset as :class:`CalibrationEntry` objects."""
+        return tuple(
+            CalibrationEntry(iid, self.outputs.output(r), truth, bool(self.identified[r]))
+            for r, (iid, truth) in enumerate(zip(self.instance_ids, self.ground_truth, strict=True))
+        )
+
+
+@dataclass(frozen=True)
 class CalibrationData:
     """The calibration datasets of m1 and m2 and their confidence intervals."""
 
-    m1_entries: tuple[CalibrationEntry, ...]
-    m2_entries: tuple[CalibrationEntry, ...]
-    m1: ConfidenceIntervals
-    m2: ConfidenceIntervals
+    m1_data: ModuleCalibration
+    m2_data: ModuleCalibration
+
+    @property
+    def m1(self) -> ConfidenceIntervals:
+        """m1's intervals."""
+        return self.m1_data.intervals
+
+    @property
+    def m2(self) -> ConfidenceIntervals:
+        """m2's intervals."""
+        return self.m2_data.intervals
+
+    @property
+    def m1_entries(self) -> tuple[CalibrationEntry, ...]:
+        """m1's calibration entries."""
+        return self.m1_data.entries()
+
+    @property
+    def m2_entries(self) -> tuple[CalibrationEntry, ...]:
+        """m2's calibration entries."""
+        return self.m2_data.entries()
 
     def intervals(self, module: str) -> ConfidenceIntervals:
         """The intervals of ``module`` ("m1" or "m2")."""
@@ -364,21 +431,19 @@ def build_calibration(
     resolved = gather_detections(per_image, chosen)  # (n_images, width, k)
 
     instances = [inst for group in groups for inst in group]
-    flat = [(g, j) for g, group in enumerate(groups) for j in range(len(group))]
-    m1_entries = []
-    label_ids = np.empty(len(flat), dtype=np.int64)
-    for r, ((g, j), inst) in enumerate(zip(flat, instances, strict=True)):
-        top = int(resolved.top_ids[g, j])
-        label_ids[r] = top if top != NO_TOKEN else label_vocabulary.id("other")
-        if top != NO_TOKEN:
-            m1_entries.append(
-                CalibrationEntry(
-                    inst.instance_id,
-                    resolved.output((g, j)),
-                    inst.target.label,
-                    bool(identified[g, j]),
-                )
-            )
+    rows = np.array([g for g, group in enumerate(groups) for _ in group], dtype=np.int64)
+    cols = np.array([j for group in groups for j in range(len(group))], dtype=np.int64)
+    m1_outputs = OutputArrays(
+        label_vocabulary, resolved.token_ids[rows, cols], resolved.confidences[rows, cols]
+    )
+    ids = [inst.instance_id for inst in instances]
+    m1 = ModuleCalibration.from_arrays(
+        ids, m1_outputs, [inst.target.label for inst in instances], identified[rows, cols]
+    )
+    # m2 hears the label that stands for the target (identified or substituted).
+    label_ids = np.where(
+        m1_outputs.top_ids == NO_TOKEN, label_vocabulary.id("other"), m1_outputs.top_ids
+    )
     requests = ActionRequests(
         images=instances,
         image_index=np.arange(len(instances)),
@@ -391,23 +456,8 @@ def build_calibration(
         purpose="calibration",
     )
     actions = backend.select_actions(requests, action_vocabulary)
-    m2_entries = [
-        CalibrationEntry(
-            inst.instance_id,
-            actions.output(r),
-            inst.target.action,
-            bool(actions.top_ids[r] == action_vocabulary.id(inst.target.action)),
-        )
-        for r, inst in enumerate(instances)
-        if actions.top_ids[r] != NO_TOKEN
-    ]
-    if not m1_entries or not m2_entries:
-        raise ValueError(
-            "the calibration set is empty: the model gave no answer on any calibration image"
-        )
-    return CalibrationData(
-        tuple(m1_entries),
-        tuple(m2_entries),
-        ConfidenceIntervals.from_entries(m1_entries),
-        ConfidenceIntervals.from_entries(m2_entries),
+    truth_actions = np.array([action_vocabulary.id(inst.target.action) for inst in instances])
+    m2 = ModuleCalibration.from_arrays(
+        ids, actions, [inst.target.action for inst in instances], actions.top_ids == truth_actions
     )
+    return CalibrationData(m1, m2)

@@ -177,10 +177,12 @@ def _softmax_top(
     logits: FloatArray, rest: FloatArray, temperature: float, keep: int
 ) -> tuple[IntArray, FloatArray]:
     """Rank candidates by probability: (column order, confidence in %) of the top ``keep``."""
-    scaled = np.concatenate([logits, rest[..., None]], axis=-1) / temperature
-    scaled -= scaled.max(axis=-1, keepdims=True)
-    weights = np.exp(scaled)
-    probs = weights[..., :-1] / weights.sum(axis=-1, keepdims=True)
+    # Softmax over the shown candidates and the rest mass, without building
+    # a concatenated copy (this is the simulator's hot path).
+    top = np.maximum(logits.max(axis=-1), rest)
+    weights = np.exp((logits - top[..., None]) / temperature)
+    rest_weight = np.exp((rest - top) / temperature)
+    probs = weights / (weights.sum(axis=-1) + rest_weight)[..., None]
     order = np.argsort(-probs, axis=-1, kind="stable")[..., :keep]
     conf = np.round(np.take_along_axis(probs, order, axis=-1) * 100.0, 2)
     return order, conf
@@ -216,6 +218,10 @@ class SimulatedBackend:
         self._labels = list(catalog.labels)
         self._label_index = {label: i for i, label in enumerate(self._labels)}
         self._candidates = np.array([self._candidate_row(label) for label in self._labels])
+        self._difficulty = {
+            module: {label: float(getattr(self._food(label), module)) for label in self._labels}
+            for module in ("m1", "m2")
+        }
 
     def _food(self, label: str) -> FoodProfile:
         return self.profile.foods.get(label, FoodProfile())
@@ -239,9 +245,11 @@ class SimulatedBackend:
         self, module: str, images: Sequence[PlateImage], labels: Sequence[str]
     ) -> FloatArray:
         prof = self.profile.m1 if module == "m1" else self.profile.m2
+        food_difficulty = self._difficulty[module]
+        clutter = self.profile.clutter
         difficulty = np.array(
             [
-                getattr(self._food(label), module) + self.profile.clutter.get(img.dish, 0.0)
+                food_difficulty[label] + clutter.get(img.dish, 0.0)
                 for img, label in zip(images, labels, strict=True)
             ]
         )
@@ -291,18 +299,19 @@ class SimulatedBackend:
             sl = slice(start, min(n, start + step))
             m = sl.stop - sl.start
             noise = rng.standard_normal((m, trials, plate, width + 1)) * prof.call_noise
-            logits = base[sl][:, None] + noise[..., :width]
-            rest = prof.rest + noise[..., width]
-            order, top_conf = _softmax_top(logits, rest, temperature, _M1_TOP)
+            # Only the slots that hold an item (plates shrink as a dish is eaten).
+            rows, slots = np.nonzero(slot_label[sl] >= 0)
+            picked = noise[rows, :, slots]  # (n_slots, trials, width + 1)
+            logits = base[sl][rows, slots][:, None, :] + picked[..., :width]
+            order, top_conf = _softmax_top(
+                logits, prof.rest + picked[..., width], temperature, _M1_TOP
+            )
             chosen = np.take_along_axis(
-                np.broadcast_to(cand[sl][:, None], logits.shape), order, axis=-1
+                np.broadcast_to(cand[sl][rows, slots][:, None, :], logits.shape), order, axis=-1
             )
             live = chosen >= 0
-            ids[sl] = np.where(live, vocab_of_catalog[chosen], NO_TOKEN)
-            conf[sl] = np.where(live, top_conf, np.nan)
-        # Slots beyond an image's items hold no detection.
-        empty = slot_label < 0
-        ids[np.broadcast_to(empty[:, None, :, None], ids.shape)] = NO_TOKEN
+            ids[sl.start + rows, :, slots] = np.where(live, vocab_of_catalog[chosen], NO_TOKEN)
+            conf[sl.start + rows, :, slots] = np.where(live, top_conf, np.nan)
         return OutputArrays(vocabulary, ids, conf)
 
     # ------------------------------------------------------------------ m2 --
