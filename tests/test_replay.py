@@ -1,0 +1,226 @@
+"""Replay of recordings: a recording of the simulator replays to the same results."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.backends.replay import ReplayBackend
+from biteask.backends.simulated import SimulatedBackend
+from biteask.cli import app
+from biteask.errors import BiteaskInputError
+from biteask.experiment import ProtocolConfig, run_protocol
+from biteask.foods import FoodCatalog, PlateImage, default_catalog, load_dishes
+from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
+from biteask.recording import (
+    ImageRef,
+    RecordedCandidate,
+    RecordedItem,
+    RecordedSample,
+    read_recording,
+)
+from biteask.simulation import SimulationSettings
+
+
+def _sample(
+    image: PlateImage,
+    module: str,
+    purpose: str,
+    trial: int,
+    outputs: list[ModuleOutput],
+    target_label: str,
+    input_label: str | None = None,
+) -> RecordedSample:
+    target = next(i for i in image.items if i.label == target_label)
+    return RecordedSample.model_validate(
+        {
+            "schema": "biteask.recording/1",
+            "instance": f"{image.image_id}#{target_label}",
+            "dish": image.dish,
+            "split": image.split,
+            "image": ImageRef(path=None, sha256=image.sha256),
+            "items": [RecordedItem(label=i.label, action=i.action) for i in image.items],
+            "target": RecordedItem(label=target.label, action=target.action),
+            "module": module,
+            "purpose": purpose,
+            "trial": trial,
+            "input_label": input_label,
+            "backend": "simulated",
+            "model": "test",
+            "outputs": [
+                [RecordedCandidate(token=c.token, confidence=c.confidence) for c in o.candidates]
+                for o in outputs
+            ],
+        }
+    )
+
+
+class RecordingProxy:
+    """Answers like ``inner`` and keeps every answer as a recording line."""
+
+    def __init__(self, inner: SimulatedBackend) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.model = inner.model
+        self.simulated = inner.simulated
+        self.samples: list[RecordedSample] = []
+
+    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
+        out = self.inner.detect_foods(requests, vocabulary)
+        for i, image in enumerate(requests.images):
+            for t in range(requests.n_trials):
+                detections = [
+                    out.output((i, t, d))
+                    for d in range(out.token_ids.shape[2])
+                    if out.token_ids[i, t, d, 0] != NO_TOKEN
+                ]
+                self.samples.append(
+                    _sample(image, "m1", requests.purpose, t, detections, image.target.label)
+                )
+        return out
+
+    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
+        out = self.inner.select_actions(requests, vocabulary)
+        for r in range(len(requests)):
+            image = requests.images[int(requests.image_index[r])]
+            target = image.items[int(requests.target_index[r])]
+            self.samples.append(
+                _sample(
+                    image,
+                    "m2",
+                    requests.purpose,
+                    int(requests.trials[r]),
+                    [out.output(r)],
+                    target.label,
+                    requests.label(r),
+                )
+            )
+        return out
+
+
+def _record(catalog: FoodCatalog, path: Path, seed: int) -> None:
+    proxy = RecordingProxy(SimulatedBackend(catalog, seed=seed))
+    run_protocol(proxy, load_dishes(catalog), catalog, ProtocolConfig(seed=seed))
+    seen = set()
+    with path.open("w") as handle:
+        for sample in proxy.samples:
+            # The calibration head and a later target of the same image ask the same key once.
+            if sample.key not in seen:
+                seen.add(sample.key)
+                handle.write(sample.to_line())
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "recording.jsonl"
+    _record(default_catalog(), path, seed=13)
+    return path
+
+
+def test_replaying_a_recording_of_the_simulator_gives_the_same_tables(recording: Path) -> None:
+    catalog = default_catalog()
+    direct = run_protocol(SimulatedBackend(catalog, seed=13), load_dishes(catalog), catalog)
+    replay = ReplayBackend(recording, catalog)
+    replayed = run_protocol(replay, replay.dishes(), catalog)
+    assert replayed.results == direct.results
+    assert replayed.best_epsilon == direct.best_epsilon
+    assert replayed.calibration.m1 == direct.calibration.m1
+    assert not replayed.simulated
+    assert [d.name for d in replay.dishes()] == [d.name for d in load_dishes(catalog)]
+
+
+def test_replay_through_the_cli_is_identical_on_every_run(recording: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    for name in ("a", "b"):
+        result = runner.invoke(
+            app,
+            [
+                "reproduce",
+                "--backend",
+                f"replay:{recording}",
+                "--out",
+                str(tmp_path / name),
+                "--no-plots",
+            ],
+        )
+        assert result.exit_code == 0, result.output
+        assert "SIMULATED backend" not in result.output
+    assert (tmp_path / "a" / "decisions.jsonl").read_bytes() == (
+        tmp_path / "b" / "decisions.jsonl"
+    ).read_bytes()
+    first = json.loads((tmp_path / "a" / "decisions.jsonl").read_text().splitlines()[0])
+    assert first["backend"] == "replay" and first["simulated"] is False
+
+
+def test_a_recording_without_enough_trials_names_the_missing_sample(recording: Path) -> None:
+    catalog = default_catalog()
+    replay = ReplayBackend(recording, catalog)
+    with pytest.raises(
+        BiteaskInputError, match=r"no m1 simulation sample for instance .* trial 50"
+    ):
+        run_protocol(
+            replay, replay.dishes(), catalog, ProtocolConfig(settings=SimulationSettings(6, 10))
+        )
+
+
+def _lines(recording: Path) -> list[str]:
+    return recording.read_text().splitlines(keepends=True)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        (lambda line: "{not json\n", "is not valid JSON"),
+        (lambda line: line.replace('"module": "m1"', '"module": "m3"'), "field `module`"),
+        (lambda line: line.replace('"trial": 0', '"trial": -1'), "field `trial`"),
+        (
+            lambda line: re.sub(r'"confidence": [0-9.]+', '"confidence": 1000.0', line, count=1),
+            "field `outputs",
+        ),
+        (
+            lambda line: line.replace('"schema": "biteask.recording/1"', '"schema": "other/9"'),
+            "field `schema`",
+        ),
+    ],
+)
+def test_malformed_recording_lines_name_file_and_line(
+    recording: Path, tmp_path: Path, mutate: Callable[[str], str], message: str
+) -> None:
+    lines = _lines(recording)
+    lines[2] = mutate(lines[2])
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("".join(lines))
+    with pytest.raises(BiteaskInputError, match=rf"{bad}:3: .*{message}"):
+        read_recording(bad)
+
+
+def test_truncated_and_duplicated_recordings_are_rejected(recording: Path, tmp_path: Path) -> None:
+    lines = _lines(recording)
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text("".join(lines[:5]) + lines[5][:40])
+    with pytest.raises(BiteaskInputError, match=r"cut.jsonl:6: the last line is cut off"):
+        read_recording(cut)
+    twice = tmp_path / "twice.jsonl"
+    twice.write_text("".join(lines[:5]) + lines[1])
+    with pytest.raises(BiteaskInputError, match=r"twice.jsonl:6: repeats the sample of line 2"):
+        read_recording(twice)
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("\n")
+    with pytest.raises(BiteaskInputError, match="holds no samples"):
+        read_recording(empty)
+
+
+def test_recorded_outputs_round_trip(recording: Path) -> None:
+    samples = read_recording(recording)
+    assert {s.module for s in samples} == {"m1", "m2"}
+    m2 = next(s for s in samples if s.module == "m2")
+    (output,) = m2.module_outputs()
+    assert output.top.confidence >= (output.second.confidence if output.second else 0.0)
+    assert np.isclose(sum(c.confidence for c in output.candidates), 100.0, atol=5.0)
