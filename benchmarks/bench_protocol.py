@@ -59,7 +59,9 @@ def best_of(repeats: int, action: object) -> list[float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="small sizes only (for a smoke run)")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
@@ -72,6 +74,7 @@ def main() -> None:
     print("(a) the reproduce protocol on the built-in default")
     protocol = best_of(args.repeats, lambda: run_protocol(backend, dishes, catalog, config))
     with tempfile.TemporaryDirectory() as tmp:
+
         def with_report() -> None:
             result = run_protocol(backend, dishes, catalog, config)
             write_report(result, Path(tmp) / "report")
@@ -85,12 +88,20 @@ def main() -> None:
                 capture_output=True,
             ),
         )
-    print(f"  protocol only            median {statistics.median(protocol):7.3f} s  (n={len(protocol)})")
-    print(f"  protocol + report/plots  median {statistics.median(report):7.3f} s  (n={len(report)})")
-    print(f"  `biteask reproduce` CLI  median {statistics.median(cli):7.3f} s  (n={len(cli)}, with start-up)")
+    print(
+        f"  protocol only            median {statistics.median(protocol):7.3f} s  (n={len(protocol)})"
+    )
+    print(
+        f"  protocol + report/plots  median {statistics.median(report):7.3f} s  (n={len(report)})"
+    )
+    print(
+        f"  `biteask reproduce` CLI  median {statistics.median(cli):7.3f} s  (n={len(cli)}, with start-up)"
+    )
 
     sizes = [1_000, 3_000, 10_000] if args.quick else [1_000, 10_000, 30_000, 100_000]
-    print("\n(b) scaled simulated benchmark (calibration + test items; sweep of 10 ε, 3 rules + baseline,")
+    print(
+        "\n(b) scaled simulated benchmark (calibration + test items; sweep of 10 ε, 3 rules + baseline,"
+    )
     print("    2 modules, end to end; T = 5, N_batch = 10)")
     print(f"  {'items':>8} {'seconds':>9} {'µs / item':>10} {'decisions':>10}")
     per_item = []
