@@ -310,6 +310,21 @@ class DecisionTable:
         return len(self.queried)
 
 
+@dataclass(frozen=True)
+class Stage:
+    """One module's step within a timestep: its rule and what it sees.
+
+    ``after_query`` are the features (and correctness) the module has where
+    the previous stage of the same timestep asked the person — for m2, its
+    answers about the true label.
+    """
+
+    module: str
+    rule: QueryRule
+    features: ModuleFeatures
+    after_query: ModuleFeatures | None = None
+
+
 def simulate_module(
     layout: IntArray,
     module_features: ModuleFeatures,
@@ -320,63 +335,137 @@ def simulate_module(
     max_timesteps: int,
 ) -> DecisionTable:
     """Run one rule on one module over every dish of a split (all dishes in lockstep)."""
+    stage = Stage(module, rule, module_features)
+    (table,) = simulate_stages(layout, [stage], workload_model, split, max_timesteps, "module")
+    return table
+
+
+def simulate_end_to_end(
+    samples: SplitSamples,
+    rules: dict[str, QueryRule],
+    workload_model: WorkloadModel,
+    split: str,
+    max_timesteps: int,
+) -> tuple[DecisionTable, DecisionTable]:
+    """Both modules in order at every timestep; an item succeeds only if both end up right.
+
+    m1 decides first; m2 then hears the true label if m1 asked, else m1's own
+    label. Both questions count in the same workload session. Returns the two
+    modules' decision tables (mode ``end_to_end``); their rows pair up.
+    """
+    stages = [
+        Stage("m1", rules["m1"], ModuleFeatures.from_samples(samples.m1)),
+        Stage(
+            "m2",
+            rules["m2"],
+            ModuleFeatures.from_samples(samples.m2),
+            ModuleFeatures.from_samples(samples.m2_on_truth),
+        ),
+    ]
+    m1, m2 = simulate_stages(
+        samples.layout, stages, workload_model, split, max_timesteps, "end_to_end"
+    )
+    return m1, m2
+
+
+def _at(
+    features: ModuleFeatures, rule: QueryRule, at: tuple[IntArray, IntArray]
+) -> tuple[TimestepFeatures, BoolArray]:
+    return features.features.take(at), features.correct_for(rule)[at]
+
+
+def simulate_stages(
+    layout: IntArray,
+    stages: Sequence[Stage],
+    workload_model: WorkloadModel,
+    split: str,
+    max_timesteps: int,
+    mode: str,
+) -> list[DecisionTable]:
+    """The simulation engine: every dish in lockstep, item by item, timestep by timestep.
+
+    At each timestep the stages decide in order; the item succeeds when every
+    stage asked or was right, else it is retried, up to ``max_timesteps``.
+    All questions of a dish share one workload session.
+    """
     n_dishes, width = layout.shape
     tracker = workload_model.tracker(n_dishes)
     clock = np.zeros(n_dishes, dtype=np.int64)
-    query_type = QUERY_TYPE_OF_MODULE[module]
-    correct_all = module_features.correct_for(rule)
-    feats = module_features.features
-    answers_all = feats.majority_id if rule.uses_batch else feats.top_id
-    parts: dict[str, list[np.ndarray]] = {
-        k: []
-        for k in (
-            "dish",
-            "position",
-            "instance",
-            "timestep",
-            "clock",
-            "queried",
-            "correct",
-            "workload",
-            "answer",
-        )
-    }
-    quantity_parts: dict[str, list[FloatArray]] = {}
+    columns: list[dict[str, list[np.ndarray]]] = [{} for _ in stages]
+    quantities: list[dict[str, list[FloatArray]]] = [{} for _ in stages]
     for p in range(width):
         lanes = np.flatnonzero(layout[:, p] >= 0)
         for t in range(max_timesteps):
             if lanes.size == 0:
                 break
             inst = layout[lanes, p]
-            w = tracker.predict(lanes, query_type)
-            verdicts = rule.decide_many(feats.take((inst, np.full_like(inst, t))), w)
-            correct = correct_all[inst, t]
-            for key, value in (
-                ("dish", lanes),
-                ("position", np.full_like(lanes, p)),
-                ("instance", inst),
-                ("timestep", np.full_like(lanes, t + 1)),
-                ("clock", clock[lanes]),
-                ("queried", verdicts.queried),
-                ("correct", correct),
-                ("workload", w),
-                ("answer", answers_all[inst, t]),
-            ):
-                parts[key].append(value)
-            for key, value in verdicts.quantities.items():
-                quantity_parts.setdefault(key, []).append(value)
-            tracker.observe(lanes, query_type, verdicts.queried)
+            at = (inst, np.full_like(inst, t))
+            done = np.ones(lanes.size, dtype=bool)
+            asked_before = np.zeros(lanes.size, dtype=bool)
+            for k, stage in enumerate(stages):
+                feats, correct = _at(stage.features, stage.rule, at)
+                if stage.after_query is not None:
+                    told, told_correct = _at(stage.after_query, stage.rule, at)
+                    feats = _select(asked_before, told, feats)
+                    correct = np.where(asked_before, told_correct, correct)
+                query_type = QUERY_TYPE_OF_MODULE[stage.module]
+                w = tracker.predict(lanes, query_type)
+                verdicts = stage.rule.decide_many(feats, w)
+                tracker.observe(lanes, query_type, verdicts.queried)
+                answer = feats.majority_id if stage.rule.uses_batch else feats.top_id
+                for key, value in (
+                    ("dish", lanes),
+                    ("position", np.full_like(lanes, p)),
+                    ("instance", inst),
+                    ("timestep", np.full_like(lanes, t + 1)),
+                    ("clock", clock[lanes]),
+                    ("queried", verdicts.queried),
+                    ("correct", correct),
+                    ("workload", w),
+                    ("answer", answer),
+                ):
+                    columns[k].setdefault(key, []).append(value)
+                for key, value in verdicts.quantities.items():
+                    quantities[k].setdefault(key, []).append(value)
+                done &= verdicts.queried | correct
+                asked_before = verdicts.queried
             tracker.tick(lanes)
             clock[lanes] += 1
-            lanes = lanes[~(verdicts.queried | correct)]
-    cols = {k: np.concatenate(v) if v else np.zeros(0, dtype=np.int64) for k, v in parts.items()}
+            lanes = lanes[~done]
+    return [
+        _table(stage, cols, quants, split, mode)
+        for stage, cols, quants in zip(stages, columns, quantities, strict=True)
+    ]
+
+
+def _table(
+    stage: Stage,
+    parts: dict[str, list[np.ndarray]],
+    quantity_parts: dict[str, list[FloatArray]],
+    split: str,
+    mode: str,
+) -> DecisionTable:
+    names = (
+        "dish",
+        "position",
+        "instance",
+        "timestep",
+        "clock",
+        "queried",
+        "correct",
+        "workload",
+        "answer",
+    )
+    cols = {
+        k: np.concatenate(parts[k]) if parts.get(k) else np.zeros(0, dtype=np.int64) for k in names
+    }
     order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
     return DecisionTable(
-        module=module,
-        rule=rule.name,
-        epsilon=rule.epsilon,
+        module=stage.module,
+        rule=stage.rule.name,
+        epsilon=stage.rule.epsilon,
         split=split,
-        mode="module",
+        mode=mode,
         dish=cols["dish"][order],
         position=cols["position"][order],
         instance=cols["instance"][order],
@@ -407,101 +496,3 @@ def _select(
     return TimestepFeatures(
         *(np.where(mask, getattr(when_true, n), getattr(when_false, n)) for n in names)
     )
-
-
-def simulate_end_to_end(
-    samples: SplitSamples,
-    rules: dict[str, QueryRule],
-    workload_model: WorkloadModel,
-    split: str,
-    max_timesteps: int,
-) -> tuple[DecisionTable, DecisionTable]:
-    """Both modules in order at every timestep; an item succeeds only if both end up right.
-
-    m1 decides first; m2 then hears the true label if m1 asked, else m1's own
-    label. Both questions count in the same workload session. Returns the two
-    modules' decision tables (mode ``end_to_end``); their rows pair up.
-    """
-    layout = samples.layout
-    n_dishes, width = layout.shape
-    tracker = workload_model.tracker(n_dishes)
-    clock = np.zeros(n_dishes, dtype=np.int64)
-    f1 = ModuleFeatures.from_samples(samples.m1)
-    f2 = ModuleFeatures.from_samples(samples.m2)
-    f2_truth = ModuleFeatures.from_samples(samples.m2_on_truth)
-    rows: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in MODULES}
-    quantity_rows: dict[str, dict[str, list[FloatArray]]] = {m: {} for m in MODULES}
-
-    def keep(module: str, **cols: np.ndarray) -> None:
-        for key, value in cols.items():
-            rows[module].setdefault(key, []).append(value)
-
-    for p in range(width):
-        lanes = np.flatnonzero(layout[:, p] >= 0)
-        for t in range(max_timesteps):
-            if lanes.size == 0:
-                break
-            inst = layout[lanes, p]
-            at = (inst, np.full_like(inst, t))
-            ok = np.ones(lanes.size, dtype=bool)
-            heard_truth = np.zeros(lanes.size, dtype=bool)
-            for module in MODULES:
-                rule = rules[module]
-                if module == "m1":
-                    feats = f1.features.take(at)
-                    correct = f1.correct_for(rule)[at]
-                    answers = feats.majority_id if rule.uses_batch else feats.top_id
-                else:
-                    feats = _select(heard_truth, f2_truth.features.take(at), f2.features.take(at))
-                    correct = np.where(
-                        heard_truth, f2_truth.correct_for(rule)[at], f2.correct_for(rule)[at]
-                    )
-                    answers = feats.majority_id if rule.uses_batch else feats.top_id
-                query_type = QUERY_TYPE_OF_MODULE[module]
-                w = tracker.predict(lanes, query_type)
-                verdicts = rule.decide_many(feats, w)
-                tracker.observe(lanes, query_type, verdicts.queried)
-                keep(
-                    module,
-                    dish=lanes,
-                    position=np.full_like(lanes, p),
-                    instance=inst,
-                    timestep=np.full_like(lanes, t + 1),
-                    clock=clock[lanes],
-                    queried=verdicts.queried,
-                    correct=correct,
-                    workload=w,
-                    answer=answers,
-                )
-                for key, value in verdicts.quantities.items():
-                    quantity_rows[module].setdefault(key, []).append(value)
-                ok &= verdicts.queried | correct
-                if module == "m1":
-                    heard_truth = verdicts.queried
-            tracker.tick(lanes)
-            clock[lanes] += 1
-            lanes = lanes[~ok]
-    tables = []
-    for module in MODULES:
-        cols = {k: np.concatenate(v) for k, v in rows[module].items()}
-        order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
-        tables.append(
-            DecisionTable(
-                module=module,
-                rule=rules[module].name,
-                epsilon=rules[module].epsilon,
-                split=split,
-                mode="end_to_end",
-                dish=cols["dish"][order],
-                position=cols["position"][order],
-                instance=cols["instance"][order],
-                timestep=cols["timestep"][order],
-                clock=cols["clock"][order],
-                queried=cols["queried"][order].astype(bool),
-                correct=cols["correct"][order].astype(bool),
-                workload=cols["workload"][order],
-                answer=cols["answer"][order],
-                quantities={k: np.concatenate(v)[order] for k, v in quantity_rows[module].items()},
-            )
-        )
-    return tables[0], tables[1]
