@@ -176,6 +176,28 @@ def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
     return "\n".join(parts)
 
 
+def tables_latex(result: ProtocolResult) -> str:
+    """Tables I and II as LaTeX ``tabular`` environments (booktabs), one per module."""
+    parts = []
+    if result.simulated:
+        parts.append(f"% {SIMULATOR_BANNER}")
+    for table, caption in (("I", "FP, FN, TP, TN"), ("II", "$N_q$, nMCC, SR")):
+        for module in ("m1", "m2"):
+            _, rows = table_rows(result, table, module, compare_paper=False)
+            parts += [
+                f"% Table {table} ({caption}), module {module}",
+                "\\begin{tabular}{llll}",
+                "\\toprule",
+                "Rules & Best $\\epsilon$ & Calibration & Test \\\\",
+                "\\midrule",
+                *(" & ".join(row) + " \\\\" for row in rows),
+                "\\bottomrule",
+                "\\end{tabular}",
+                "",
+            ]
+    return "\n".join(parts)
+
+
 def tables_csv(result: ProtocolResult) -> str:
     """One CSV row per module, rule and split at the best ε."""
     out = io.StringIO()
@@ -266,12 +288,13 @@ def results_json(result: ProtocolResult) -> dict[str, Any]:
 def write_report(
     result: ProtocolResult, folder: Path, compare_paper: bool = False, plots: bool = True
 ) -> list[Path]:
-    """Write tables.md, tables.csv, results.json, decisions.jsonl and plots into ``folder``."""
+    """Write tables (md, csv, tex), results.json, decisions.jsonl and plots into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for name, text in (
         ("tables.md", tables_markdown(result, compare_paper)),
         ("tables.csv", tables_csv(result)),
+        ("tables.tex", tables_latex(result)),
         ("results.json", json.dumps(results_json(result), indent=2, ensure_ascii=False) + "\n"),
     ):
         path = folder / name
