@@ -269,6 +269,13 @@ def load_dishes(catalog: FoodCatalog, path: Path | None = None) -> tuple[Dish, .
             _parse_item(catalog, item, f"{dish_where} ({name}).items[{i}]")
             for i, item in enumerate(raw_items)
         ]
+        labels = [item.label for item in items]
+        repeated = sorted({label for label in labels if labels.count(label) > 1})
+        if repeated:
+            raise BiteaskInputError(
+                f"{dish_where} ({name})",
+                f"food {repeated[0]!r} is listed twice; each food is one item of the dish",
+            )
         dishes.append(
             Dish(name, split, str(raw.get("description", "")), virtual_images(name, split, items))
         )

@@ -59,6 +59,10 @@ class Confusion:
         """Count decisions given as two boolean arrays of equal length."""
         q = np.asarray(queried, dtype=bool)
         c = np.asarray(correct, dtype=bool)
+        if q.shape != c.shape:
+            raise ValueError(
+                f"queried and correct must have the same shape, got {q.shape} and {c.shape}"
+            )
         return cls(
             tp=int(np.sum(q & ~c)),
             tn=int(np.sum(~q & c)),

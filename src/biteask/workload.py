@@ -11,9 +11,10 @@ type q, and the sum runs over the queries already asked at timesteps
 t_j ≤ t. The defaults (w0 = 0.20 for a user with mobility limitations,
 0.10 without; Δ_label = 0.15, Δ_action = 0.10, Δ_confirm = 0.05;
 λ = 0.5 per timestep) are chosen so that ε matters on the paper's grid: a
-first food-label question costs 0.35 and a first action question 0.30, so
-both are allowed from ε = 0.35 up (Rule 1a asks only when w < ε), and a burst
-of questions pushes w past 0.4.
+first food-label question costs 0.35 and a first action question 0.30, and
+the rules ask only when w < ε, so an action question is allowed from
+ε = 0.35 up and a food-label question from ε = 0.40 up (the paper's best ε
+values are 0.35–0.45); a burst of questions pushes w past 0.4.
 """
 
 from __future__ import annotations

@@ -104,6 +104,10 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
     for label, spec in dict(data.get("foods", {})).items():
         fwhere = f"{where}: [foods.{label}]"
         canonical = catalog.canonical_label(label)
+        if canonical is None and path is None:
+            # The built-in profile covers the built-in catalog; a smaller
+            # catalog (--foods) simply has fewer foods to describe.
+            continue
         if canonical is None:
             raise BiteaskInputError(fwhere, f"food {label!r} is not in the food catalog")
         if not isinstance(spec, dict):
@@ -116,6 +120,8 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
         mapped = []
         for other in confusable:
             other_label = catalog.canonical_label(str(other))
+            if other_label is None and path is None:
+                continue
             if other_label is None or other_label == canonical:
                 raise BiteaskInputError(fwhere, f"confusable {other!r} is not another catalog food")
             mapped.append(other_label)
@@ -238,7 +244,10 @@ class SimulatedBackend:
             confusable = ranked[:2]
             ranked = ranked[2:]
         row = [label, *confusable]
-        row += [""] * (1 + _MAX_CONFUSABLE - len(row)) + ranked[:_N_DISTRACTORS]
+        distractors = ranked[:_N_DISTRACTORS]
+        # A small catalog may not have enough foods: "" pads an unused column.
+        row += [""] * (1 + _MAX_CONFUSABLE - len(row)) + distractors
+        row += [""] * (_N_DISTRACTORS - len(distractors))
         return [self._label_index[x] if x else -1 for x in row]
 
     def _truth_logits(
