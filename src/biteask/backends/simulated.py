@@ -309,18 +309,18 @@ class SimulatedBackend:
             m = sl.stop - sl.start
             noise = rng.standard_normal((m, trials, plate, width + 1)) * prof.call_noise
             # Only the slots that hold an item (plates shrink as a dish is eaten).
-            rows, slots = np.nonzero(slot_label[sl] >= 0)
-            picked = noise[rows, :, slots]  # (n_slots, trials, width + 1)
-            logits = base[sl][rows, slots][:, None, :] + picked[..., :width]
+            occupied, slots = np.nonzero(slot_label[sl] >= 0)
+            picked = noise[occupied, :, slots]  # (n_slots, trials, width + 1)
+            logits = base[sl][occupied, slots][:, None, :] + picked[..., :width]
             order, top_conf = _softmax_top(
                 logits, prof.rest + picked[..., width], temperature, _M1_TOP
             )
             chosen = np.take_along_axis(
-                np.broadcast_to(cand[sl][rows, slots][:, None, :], logits.shape), order, axis=-1
+                np.broadcast_to(cand[sl][occupied, slots][:, None, :], logits.shape), order, axis=-1
             )
             live = chosen >= 0
-            ids[sl.start + rows, :, slots] = np.where(live, vocab_of_catalog[chosen], NO_TOKEN)
-            conf[sl.start + rows, :, slots] = np.where(live, top_conf, np.nan)
+            ids[sl.start + occupied, :, slots] = np.where(live, vocab_of_catalog[chosen], NO_TOKEN)
+            conf[sl.start + occupied, :, slots] = np.where(live, top_conf, np.nan)
         return OutputArrays(vocabulary, ids, conf)
 
     # ------------------------------------------------------------------ m2 --
