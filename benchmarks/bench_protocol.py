@@ -88,21 +88,17 @@ def main() -> None:
                 capture_output=True,
             ),
         )
-    print(
-        f"  protocol only            median {statistics.median(protocol):7.3f} s  (n={len(protocol)})"
-    )
-    print(
-        f"  protocol + report/plots  median {statistics.median(report):7.3f} s  (n={len(report)})"
-    )
-    print(
-        f"  `biteask reproduce` CLI  median {statistics.median(cli):7.3f} s  (n={len(cli)}, with start-up)"
-    )
+    for label, times in (
+        ("protocol only", protocol),
+        ("protocol + report/plots", report),
+        ("`biteask reproduce` CLI", cli),
+    ):
+        print(f"  {label:<24} median {statistics.median(times):7.3f} s  (n={len(times)})")
+    print("  (the CLI time includes interpreter start-up and imports)")
 
     sizes = [1_000, 3_000, 10_000] if args.quick else [1_000, 10_000, 30_000, 100_000]
-    print(
-        "\n(b) scaled simulated benchmark (calibration + test items; sweep of 10 ε, 3 rules + baseline,"
-    )
-    print("    2 modules, end to end; T = 5, N_batch = 10)")
+    print("\n(b) scaled simulated benchmark: calibration + test items; sweep of 10 ε,")
+    print("    3 rules + baseline, 2 modules, end to end; T = 5, N_batch = 10")
     print(f"  {'items':>8} {'seconds':>9} {'µs / item':>10} {'decisions':>10}")
     per_item = []
     for n in sizes:

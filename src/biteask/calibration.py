@@ -346,9 +346,9 @@ class ModuleCalibration:
             outputs.vocabulary, outputs.token_ids[kept], outputs.confidences[kept]
         )
         return cls(
-            tuple(instance_ids[i] for i in kept),
+            tuple(instance_ids[int(i)] for i in kept),
             arrays,
-            tuple(ground_truth[i] for i in kept),
+            tuple(ground_truth[int(i)] for i in kept),
             identified[kept],
             ConfidenceIntervals.from_confidences(arrays.top_confidences, arrays.second_confidences),
         )
