@@ -10,8 +10,10 @@ truth of the images it is shown and sometimes gets them wrong.
 
 Faults can be queued to test clients: each request takes the next fault from
 :attr:`StubState.faults` (``"429"``, ``"500"``, ``"timeout"``, ``"malformed"``,
-``"no_choices"``, ``"refusal"``, ``"no_logprobs"``, ``"short_top"``), and
-standing options refuse ``n > 1`` or drop logprobs on every request.
+``"no_choices"``, ``"refusal"``, ``"no_logprobs"``, ``"short_top"``; any other
+name, e.g. ``"ok"``, is a normal answer), and
+standing options refuse ``n > 1`` (400), ignore it (one choice), reject
+``logprobs`` (400, as reasoning models do) or drop them silently.
 
 Run ``python -m biteask.backends.openai_stub --port 8011 --latency 0.2`` to
 serve one by hand.
@@ -229,12 +231,18 @@ class StubState:
     responder: Responder
     latency: float = 0.0
     refuse_n: bool = False
+    ignore_n: bool = False
+    reject_logprobs: bool = False
     drop_logprobs: bool = False
+    force_status: int | None = None
     top_cap: int = 20
     timeout_sleep: float = 5.0
     faults: deque[str] = field(default_factory=deque)
     requests: list[Json] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self.faults = deque(self.faults)
 
     def next_fault(self) -> str | None:
         with self.lock:
@@ -255,7 +263,13 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
     if fault == "500":
         return 500, json.dumps({"error": {"message": "The server had an error",
                                           "type": "server_error"}}), {}
-    n = int(body.get("n") or 1)
+    if state.force_status is not None:
+        return state.force_status, json.dumps({"error": {"message": "nope"}}), {}
+    if state.reject_logprobs and body.get("logprobs"):
+        return 400, json.dumps({"error": {
+            "message": "logprobs is not supported with reasoning models", "type":
+            "invalid_request_error", "param": "logprobs"}}), {}
+    n = 1 if state.ignore_n else int(body.get("n") or 1)
     if n > 1 and state.refuse_n:
         return 400, json.dumps({"error": {
             "message": "n > 1 is not supported by this server; use n=1", "type":
@@ -340,7 +354,8 @@ class StubServer:
 
         self._server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
         self._server.daemon_threads = True
-        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+        self._thread = threading.Thread(target=self._server.serve_forever, args=(0.02,),
+                                        daemon=True)
 
     @property
     def base_url(self) -> str:

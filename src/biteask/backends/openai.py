@@ -1,0 +1,836 @@
+"""m1 and m2 on a real model: any server that speaks OpenAI's chat-completions protocol.
+
+GPT-4o on api.openai.com, or a local vLLM, llama.cpp or Ollama server
+(``base_url``). The official ``openai`` SDK is the client; it is imported only
+when a backend is made, so the rest of biteask works without it
+(``pip install 'biteask[openai]'``).
+
+Each request sends the plate image as a base64 data URL (see
+:func:`encode_image` for the size cap), ``logprobs=true`` and
+``top_logprobs`` (5 for m1, |A_h| for m2, at most 20), and asks for all
+missing samples of one question at once with ``n``. A server that refuses
+``n > 1`` (or silently returns fewer choices) is asked with concurrent
+single requests instead; :attr:`OpenAIBackend.n_mode` and the log say which.
+
+The first answer is a capability probe: if logprobs are missing or shorter
+than asked, :class:`BackendCapabilityError` stops the run with what is missing
+and which server settings usually fix it.
+
+Calls time out, and 429 / 5xx / connection errors are retried with
+exponential backoff (our own loop, so that it is logged and testable; the
+SDK's own retries are off). Other 4xx answers are a clear error. A malformed
+body or one without choices is retried, then its samples are skipped; a
+refusal, an unusable answer or short ``top_logprobs`` skips that sample. Skips
+are counted in :attr:`OpenAIBackend.meter` and never cached or recorded.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import re
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
+
+import numpy as np
+
+from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.backends.cache import ResponseCache, cache_key
+from biteask.errors import BiteaskInputError
+from biteask.foods import FoodCatalog, PlateImage
+from biteask.modules import ActionSelector, AnswerProblem, Example, FoodDetector, Message
+from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
+
+if TYPE_CHECKING:
+    from openai import OpenAI
+
+log = logging.getLogger("biteask.openai")
+
+#: Longest image side sent to the API, in pixels (OpenAI scales larger images down anyway).
+MAX_IMAGE_SIDE = 2048
+#: Largest encoded image sent, in bytes (OpenAI's limit per image is 20 MB).
+MAX_IMAGE_BYTES = 20 * 1024 * 1024
+#: The API's limit on ``top_logprobs``.
+MAX_TOP_LOGPROBS = 20
+
+#: US$ per million tokens (input, output), OpenAI list prices; longest prefix wins.
+DEFAULT_PRICES: dict[str, tuple[float, float]] = {
+    "gpt-4o": (2.50, 10.00),
+    "gpt-4o-2024-05-13": (5.00, 15.00),
+    "gpt-4o-mini": (0.15, 0.60),
+    "gpt-4.1": (2.00, 8.00),
+    "gpt-4.1-mini": (0.40, 1.60),
+    "gpt-4.1-nano": (0.10, 0.40),
+    "gpt-4-turbo": (10.00, 30.00),
+}
+
+Module = Literal["m1", "m2"]
+_T = TypeVar("_T")
+#: A parsed choice: its outputs and the items m1 dropped.
+_Parsed = tuple[tuple[ModuleOutput, ...], tuple[str, ...]]
+_R = TypeVar("_R")
+
+
+class OpenAIBackendError(BiteaskInputError):
+    """The server or its answers are not usable (names the server and the problem)."""
+
+
+class BackendCapabilityError(OpenAIBackendError):
+    """The server does not give what the protocol needs (token logprobs)."""
+
+
+class BudgetExhausted(Exception):
+    """A call would exceed ``max_calls`` or ``max_cost`` (a clean stop, not an error)."""
+
+
+def _sdk() -> Any:
+    try:
+        import openai
+    except ImportError:
+        raise BiteaskInputError(
+            "backend openai",
+            "the `openai` package is not installed; run: pip install 'biteask[openai]'",
+        ) from None
+    return openai
+
+
+# ------------------------------------------------------------------ images ---
+
+
+@dataclass(frozen=True, slots=True)
+class EncodedImage:
+    """An image ready to send: data URL, digest of the file bytes, and what was done to it.
+
+    ``size`` is the size sent; ``reencoded`` is False when the file's own bytes are sent.
+    """
+
+    url: str
+    sha256: str
+    size: tuple[int, int]
+    reencoded: bool
+
+
+def encode_image(
+    path: Path, max_side: int = MAX_IMAGE_SIDE, max_bytes: int = MAX_IMAGE_BYTES
+) -> EncodedImage:
+    """Read, check and encode an image as a data URL.
+
+    PNG and JPEG files within the caps are sent byte for byte. Anything else
+    (other formats, a longest side over ``max_side``, a file over
+    ``max_bytes``) is decoded, scaled down to fit ``max_side``, and re-encoded
+    as PNG (images with transparency) or JPEG (quality 90, lowered until it
+    fits ``max_bytes``). Unreadable, truncated or non-image files raise
+    :class:`~biteask.errors.BiteaskInputError` naming the file.
+    """
+    try:
+        from PIL import Image, UnidentifiedImageError
+    except ImportError:
+        raise BiteaskInputError(
+            str(path), "Pillow is needed to send images; run: pip install 'biteask[openai]'"
+        ) from None
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise BiteaskInputError(str(path), f"cannot read the image ({exc.strerror})") from None
+    digest = hashlib.sha256(data).hexdigest()
+    try:
+        with Image.open(io.BytesIO(data)) as probe:
+            fmt = probe.format
+            probe.load()  # decodes every pixel: catches truncated files
+            image = probe.copy()
+    except UnidentifiedImageError:
+        raise BiteaskInputError(str(path), "is not an image Pillow can read") from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise BiteaskInputError(str(path), f"is a damaged or truncated image ({exc})") from None
+    width, height = image.size
+    if fmt in ("PNG", "JPEG") and max(width, height) <= max_side and len(data) <= max_bytes:
+        mime = "image/png" if fmt == "PNG" else "image/jpeg"
+        return EncodedImage(_data_url(mime, data), digest, (width, height), False)
+    scale = min(1.0, max_side / max(width, height))
+    if scale < 1.0:
+        image = image.resize((max(1, round(width * scale)), max(1, round(height * scale))),
+                             Image.Resampling.LANCZOS)
+    has_alpha = image.mode in ("RGBA", "LA") or "transparency" in image.info
+    for quality in (90, 80, 70, 55, 40):
+        out = io.BytesIO()
+        if has_alpha and quality == 90:
+            image.save(out, format="PNG", optimize=True)
+            mime = "image/png"
+        else:
+            image.convert("RGB").save(out, format="JPEG", quality=quality)
+            mime = "image/jpeg"
+        if out.tell() <= max_bytes:
+            return EncodedImage(_data_url(mime, out.getvalue()), digest, image.size, True)
+    raise BiteaskInputError(str(path), f"does not fit {max_bytes} bytes even as a small JPEG")
+
+
+def _data_url(mime: str, data: bytes) -> str:
+    return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+
+
+# ------------------------------------------------------------------- usage ---
+
+
+def price_of(model: str, prices: Mapping[str, tuple[float, float]]) -> tuple[float, float] | None:
+    """Price per million (input, output) tokens: exact model name, else its longest prefix."""
+    if model in prices:
+        return prices[model]
+    matches = [name for name in prices if model.startswith(name + "-")]
+    return prices[max(matches, key=len)] if matches else None
+
+
+@dataclass
+class Meter:
+    """Calls, tokens, cost and problems of a backend over its life (one run)."""
+
+    calls: int = 0
+    retries: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cost_usd: float = 0.0
+    samples_fresh: int = 0
+    samples_cached: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def tokens(self) -> int:
+        """Prompt plus completion tokens."""
+        return self.prompt_tokens + self.completion_tokens
+
+    def note(self, text: str) -> None:
+        """Log a note once."""
+        if text not in self.notes:
+            self.notes.append(text)
+            log.warning(text)
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One answer: ranked outputs (m1: one per item; m2: exactly one) and its usage share."""
+
+    outputs: tuple[ModuleOutput, ...]
+    text: str
+    prompt_sha256: str
+    usage: dict[str, float]
+    cached: bool
+    dropped: tuple[str, ...] = ()
+
+
+@dataclass
+class BatchResult:
+    """The samples of one question (one decision's batch), by sample id; skips with the reason.
+
+    ``stopped`` holds the budget message when the budget ran out midway.
+    ``calls``, tokens and ``cost_usd`` are what this question cost (0 when cached).
+    """
+
+    samples: dict[str, Sample] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+    stopped: str | None = None
+    calls: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cost_usd: float = 0.0
+
+
+# ----------------------------------------------------------------- config ---
+
+
+@dataclass(frozen=True)
+class OpenAIConfig:
+    """Where to send requests and how.
+
+    ``api_key_env`` names the environment variable with the key; local servers
+    accept any value (``OPENAI_API_KEY=dummy``). ``max_n`` caps ``n`` per
+    request; ``use_n=False`` asks one sample per request from the start;
+    ``concurrency`` caps parallel requests. Backoff waits
+    ``backoff_base * 2**attempt`` seconds (at most ``backoff_max``).
+    """
+
+    model: str = "gpt-4o"
+    base_url: str | None = None
+    api_key_env: str = "OPENAI_API_KEY"
+    timeout: float = 60.0
+    max_retries: int = 5
+    backoff_base: float = 1.0
+    backoff_max: float = 30.0
+    temperature: float = 1.0
+    max_tokens_m1: int = 60
+    max_tokens_m2: int = 5
+    top_logprobs_m1: int = 5
+    top_logprobs_m2: int | None = None
+    max_n: int = 10
+    use_n: bool = True
+    concurrency: int = 8
+    max_image_side: int = MAX_IMAGE_SIDE
+    max_image_bytes: int = MAX_IMAGE_BYTES
+    prices: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_PRICES))
+    max_calls: int | None = None
+    max_cost: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("top_logprobs_m1", "top_logprobs_m2"):
+            value = getattr(self, name)
+            if value is not None and not 1 <= value <= MAX_TOP_LOGPROBS:
+                raise BiteaskInputError(f"option {name}",
+                                        f"must be 1..{MAX_TOP_LOGPROBS}, got {value}")
+        if self.max_n < 1 or self.concurrency < 1:
+            raise BiteaskInputError("options max_n/concurrency", "must be at least 1")
+
+
+_N_REFUSED = re.compile(
+    r"(\bn\b\s*(must|should|>|=|is not|can ?not|only)|'n'|\"n\"|param(eter)?\s*n\b|"
+    r"only one (completion )?choice|n > 1|n>1|multiple (choices|completions))",
+    re.IGNORECASE,
+)
+_LOGPROBS_REFUSED = re.compile(r"logprob", re.IGNORECASE)
+
+_FIX_HINT = (
+    "Servers that usually work: OpenAI gpt-4o / gpt-4o-mini / gpt-4.1 (not reasoning models "
+    "such as o1/o3/gpt-5, which refuse logprobs); vLLM started with `--max-logprobs 20` "
+    "(a lower cap cuts top_logprobs); a recent llama.cpp llama-server whose "
+    "/v1/chat/completions maps `logprobs`/`top_logprobs` (older builds and llamafile drop "
+    "them; their native `n_probs` / `--n-probs` is not read by the OpenAI endpoint); "
+    "Ollama 0.12.11 or newer (older versions drop logprobs)."
+)
+
+
+@dataclass(frozen=True, slots=True)
+class _Request:
+    module: Module
+    messages: list[Message]
+    top_logprobs: int
+    max_tokens: int
+
+
+class OpenAIBackend:
+    """A :class:`~biteask.backends.base.Backend` whose m1 and m2 are a chat-completions model."""
+
+    name = "openai"
+    simulated = False
+
+    def __init__(
+        self,
+        config: OpenAIConfig,
+        catalog: FoodCatalog,
+        cache: ResponseCache | None = None,
+        client: OpenAI | None = None,
+        m1_examples: Sequence[Example] = (),
+        m2_examples: Sequence[Example] = (),
+    ) -> None:
+        self.config = config
+        self.model = config.model
+        self.catalog = catalog
+        self.cache = cache
+        self.detector = FoodDetector(catalog, tuple(m1_examples), config.top_logprobs_m1)
+        self.selector = ActionSelector(catalog, tuple(m2_examples), config.top_logprobs_m2)
+        if self.selector.n_top > MAX_TOP_LOGPROBS:
+            raise BiteaskInputError("option top_logprobs_m2",
+                                    f"|A_h| = {self.selector.n_top} exceeds {MAX_TOP_LOGPROBS}")
+        self.meter = Meter()
+        #: "n": samples come as n choices of one request; "single": one request per sample.
+        self.n_mode: Literal["n", "single"] = "n" if config.use_n else "single"
+        self._probed: set[int] = set()
+        self._lock = threading.Lock()
+        self._images: dict[Path, EncodedImage] = {}
+        self._client = client if client is not None else self._make_client()
+        self._price = price_of(config.model, config.prices)
+        if self._price is None:
+            self.meter.note(f"no price known for model {config.model!r}: its cost is counted as 0")
+
+    def _make_client(self) -> OpenAI:
+        openai = _sdk()
+        key = os.environ.get(self.config.api_key_env)
+        if not key:
+            if self.config.base_url is None:
+                raise BiteaskInputError(
+                    f"environment variable {self.config.api_key_env}",
+                    "is not set; put your OpenAI API key there (any value works for a local "
+                    "server given with --base-url)",
+                )
+            key = "sk-no-key"  # local servers accept anything
+        client: OpenAI = openai.OpenAI(api_key=key, base_url=self.config.base_url,
+                                       timeout=self.config.timeout, max_retries=0)
+        return client
+
+    # -------------------------------------------------------------- images ---
+
+    def image(self, path: Path) -> EncodedImage:
+        """The encoded image at ``path`` (memoised)."""
+        with self._lock:
+            found = self._images.get(path)
+        if found is None:
+            found = encode_image(path, self.config.max_image_side, self.config.max_image_bytes)
+            with self._lock:
+                self._images[path] = found
+        return found
+
+    def _plate_image(self, image: PlateImage) -> EncodedImage:
+        if image.path is None:
+            raise BiteaskInputError(f"image {image.image_id}",
+                                    "has no file; the openai backend needs real plate images")
+        return self.image(image.path)
+
+    # ----------------------------------------------------------- questions ---
+
+    def detect(self, image: EncodedImage, sample_ids: Sequence[str]) -> BatchResult:
+        """m1's answers for one image, one sample per id (e.g. ``"simulation/7"``)."""
+        request = _Request("m1", self.detector.messages(image.url),
+                           self.config.top_logprobs_m1, self.config.max_tokens_m1)
+        return self._ask(request, image, sample_ids, self._parse_m1)
+
+    def select(self, image: EncodedImage, label: str, sample_ids: Sequence[str]) -> BatchResult:
+        """m2's answers for food ``label`` on one image, one sample per id."""
+        request = _Request("m2", self.selector.messages(image.url, label),
+                           self.selector.n_top, self.config.max_tokens_m2)
+        return self._ask(request, image, sample_ids, self._parse_m2)
+
+    def _parse_m1(self, choice: Mapping[str, Any]) -> _Parsed:
+        outputs, dropped = self.detector.parse(_content(choice), _refusal(choice))
+        return tuple(outputs), tuple(dropped)
+
+    def _parse_m2(self, choice: Mapping[str, Any]) -> _Parsed:
+        return (self.selector.parse(_content(choice), _refusal(choice)),), ()
+
+    def prompt_template_sha256(self, module: Module) -> str:
+        """SHA-256 of a module's prompt with a placeholder for the plate image.
+
+        Example images count by their digest, so the hash is stable across runs.
+        """
+        placeholder = "data:image/png;base64,PLATE"
+        if module == "m1":
+            messages = self.detector.messages(placeholder)
+        else:
+            messages = self.selector.messages(placeholder, "{label}")
+        return hashlib.sha256(json.dumps(messages, sort_keys=True).encode()).hexdigest()
+
+    # -------------------------------------------------------------- engine ---
+
+    def _prompt_sha(self, request: _Request, images: Iterable[EncodedImage]) -> str:
+        text = json.dumps(request.messages, sort_keys=True)
+        for img in images:  # hash the image digest, not its base64
+            text = text.replace(img.url, f"sha256:{img.sha256}")
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def _params(self, request: _Request) -> dict[str, Any]:
+        return {"temperature": self.config.temperature, "max_tokens": request.max_tokens,
+                "logprobs": True, "top_logprobs": request.top_logprobs,
+                "image_cap": [self.config.max_image_side, self.config.max_image_bytes]}
+
+    def _ask(
+        self,
+        request: _Request,
+        image: EncodedImage,
+        sample_ids: Sequence[str],
+        parse: Callable[[Mapping[str, Any]], _Parsed],
+    ) -> BatchResult:
+        prompt_sha = self._prompt_sha(request, [image])
+        params = self._params(request)
+        keys = {sid: cache_key({"image": image.sha256, "prompt": prompt_sha,
+                                "model": self.config.model, "params": params, "sample": sid})
+                for sid in sample_ids}
+        result = BatchResult()
+        missing: list[str] = []
+        for sid in sample_ids:
+            stored = self.cache.get(keys[sid]) if self.cache is not None else None
+            if stored is not None:
+                result.samples[sid] = _sample_from_cache(stored, prompt_sha)
+                with self._lock:
+                    self.meter.samples_cached += 1
+            else:
+                missing.append(sid)
+        if not missing:
+            return result
+
+        def store(sid: str, choice: Mapping[str, Any], usage: dict[str, float]) -> None:
+            try:
+                outputs, dropped = parse(choice)
+            except AnswerProblem as problem:
+                self._skip(result, sid, problem.kind, problem.detail)
+                return
+            sample = Sample(outputs, _text(choice), prompt_sha, usage, False, dropped)
+            if dropped:
+                with self._lock:
+                    self.meter.skipped["dropped_item"] += len(dropped)
+                log.info("m1 named items outside the vocabulary or twice, dropped: %s", dropped)
+            result.samples[sid] = sample
+            with self._lock:
+                self.meter.samples_fresh += 1
+            if self.cache is not None:
+                self.cache.put(keys[sid], _sample_to_cache(sample))
+
+        self._fetch(request, missing, store, result)
+        return result
+
+    def _skip(self, result: BatchResult, sid: str, kind: str, detail: str) -> None:
+        with self._lock:
+            self.meter.skipped[kind] += 1
+            result.skipped[sid] = f"{kind}: {detail}"
+        log.warning("skipped sample %s: %s: %s", sid, kind, detail)
+
+    def _fetch(
+        self,
+        request: _Request,
+        sample_ids: list[str],
+        store: Callable[[str, Mapping[str, Any], dict[str, float]], None],
+        result: BatchResult,
+    ) -> None:
+        pending = list(sample_ids)
+        # The very first request runs alone so that the capability probe and an
+        # n-refusal are settled before anything runs in parallel.
+        if not self._probed and pending:
+            chunk = pending[: self._chunk_size(len(pending))]
+            pending = pending[len(chunk):]
+            pending = self._run_chunk(request, chunk, store, result) + pending
+        while pending and result.stopped is None:
+            size = self._chunk_size(len(pending))
+            chunks = [pending[i:i + size] for i in range(0, len(pending), size)]
+            pending = []
+            workers = min(self.config.concurrency, len(chunks))
+            if workers == 1:
+                leftovers = [self._run_chunk(request, c, store, result) for c in chunks]
+            else:
+                with ThreadPoolExecutor(workers) as pool:
+                    leftovers = list(pool.map(
+                        lambda c: self._run_chunk(request, c, store, result), chunks))
+            for rest in leftovers:
+                pending.extend(rest)
+
+    def _chunk_size(self, count: int) -> int:
+        return 1 if self.n_mode == "single" else min(count, self.config.max_n)
+
+    def _run_chunk(
+        self,
+        request: _Request,
+        chunk: list[str],
+        store: Callable[[str, Mapping[str, Any], dict[str, float]], None],
+        result: BatchResult,
+    ) -> list[str]:
+        """Ask for ``len(chunk)`` samples in one request; return ids still to ask for."""
+        if result.stopped is not None:
+            return []
+        try:
+            body = self._call(request, len(chunk))
+        except BudgetExhausted as stop:
+            with self._lock:
+                result.stopped = str(stop)
+            return []
+        except _NRefused:
+            return chunk  # asked again, now one by one
+        except _BadBody as bad:
+            for sid in chunk:
+                self._skip(result, sid, bad.kind, bad.detail)
+            return []
+        choices = sorted(body["choices"], key=lambda c: int(c.get("index", 0)))
+        usage = self._account(body, len(choices))
+        with self._lock:
+            result.calls += 1
+            result.prompt_tokens += round(usage["prompt_tokens"] * len(choices))
+            result.completion_tokens += round(usage["completion_tokens"] * len(choices))
+            result.cost_usd += usage["cost_usd"] * len(choices)
+        for sid, choice in zip(chunk, choices, strict=False):
+            store(sid, choice, usage)
+        if len(choices) < len(chunk):
+            # The server ignores n (Ollama does): ask for the rest one by one.
+            self._switch_to_single(f"asked for n={len(chunk)}, got {len(choices)} choices")
+            return chunk[len(choices):]
+        return []
+
+    def _switch_to_single(self, why: str) -> None:
+        with self._lock:
+            if self.n_mode == "single":
+                return
+            self.n_mode = "single"
+        self.meter.note(f"server {self.config.base_url or 'api.openai.com'} does not honour "
+                        f"n > 1 ({why}); using concurrent single requests instead")
+
+    def _account(self, body: Mapping[str, Any], n_choices: int) -> dict[str, float]:
+        usage = body.get("usage") if isinstance(body.get("usage"), dict) else None
+        if usage is None:
+            self.meter.note("the server reports no token usage; tokens and cost count as 0")
+            usage = {}
+        prompt = _int(usage.get("prompt_tokens"))
+        completion = _int(usage.get("completion_tokens"))
+        cost = 0.0
+        if self._price is not None:
+            cost = (prompt * self._price[0] + completion * self._price[1]) / 1e6
+        with self._lock:
+            self.meter.prompt_tokens += prompt
+            self.meter.completion_tokens += completion
+            self.meter.cost_usd += cost
+        share = max(1, n_choices)
+        # Each sample carries its share of the request (the prompt is paid once per request).
+        return {"prompt_tokens": round(prompt / share, 3),
+                "completion_tokens": round(completion / share, 3),
+                "cost_usd": round(cost / share, 8)}
+
+    def _check_budget(self) -> None:
+        cfg = self.config
+        with self._lock:
+            if cfg.max_calls is not None and self.meter.calls >= cfg.max_calls:
+                raise BudgetExhausted(f"budget reached: {self.meter.calls} calls (--max-calls "
+                                      f"{cfg.max_calls})")
+            if cfg.max_cost is not None and self.meter.cost_usd >= cfg.max_cost:
+                raise BudgetExhausted(f"budget reached: ${self.meter.cost_usd:.4f} spent "
+                                      f"(--max-cost {cfg.max_cost})")
+            self.meter.calls += 1
+
+    def _call(self, request: _Request, n: int) -> dict[str, Any]:
+        """One chat completion with retries; returns the decoded JSON body."""
+        openai = _sdk()
+        where = f"server {self.config.base_url or 'api.openai.com'} (model {self.config.model})"
+        attempt = 0
+        while True:
+            self._check_budget()
+            kwargs: dict[str, Any] = {
+                "model": self.config.model, "messages": request.messages,
+                "temperature": self.config.temperature, "max_tokens": request.max_tokens,
+                "logprobs": True, "top_logprobs": request.top_logprobs,
+            }
+            if n > 1:
+                kwargs["n"] = n
+            problem: str
+            try:
+                raw = self._client.chat.completions.with_raw_response.create(**kwargs)
+                body = _decode(raw.text)
+                self._probe(body, request, n)
+                return body
+            except (openai.RateLimitError, openai.InternalServerError) as exc:
+                problem = f"HTTP {exc.status_code}"
+                retry_after = _retry_after(exc)
+            except openai.APITimeoutError:
+                problem, retry_after = f"timed out after {self.config.timeout} s", None
+            except openai.APIConnectionError as exc:
+                problem, retry_after = f"connection failed ({exc})", None
+            except openai.APIStatusError as exc:
+                message = _error_message(exc)
+                if n > 1 and exc.status_code in (400, 422) and _N_REFUSED.search(message):
+                    self._switch_to_single(f"HTTP {exc.status_code}: {message}")
+                    raise _NRefused from None
+                if exc.status_code in (400, 422) and _LOGPROBS_REFUSED.search(message):
+                    raise BackendCapabilityError(
+                        where, f"refuses logprobs (HTTP {exc.status_code}: {message}). {_FIX_HINT}"
+                    ) from None
+                raise OpenAIBackendError(
+                    where, f"answered HTTP {exc.status_code}: {message}"
+                    + (" (check the API key)" if exc.status_code in (401, 403) else "")
+                    + (" (check --model and --base-url)" if exc.status_code == 404 else "")
+                ) from None
+            except _BadBody as bad:
+                problem, retry_after = f"{bad.kind}: {bad.detail}", None
+                if attempt >= self.config.max_retries:
+                    raise
+            if attempt >= self.config.max_retries:
+                raise OpenAIBackendError(
+                    where, f"failed after {attempt + 1} attempts; last: {problem}")
+            wait = min(self.config.backoff_max, self.config.backoff_base * 2 ** attempt)
+            if retry_after is not None:
+                wait = min(self.config.backoff_max, max(wait, retry_after))
+            with self._lock:
+                self.meter.retries += 1
+            log.warning("%s: %s; retry %d of %d in %.2f s", where, problem, attempt + 1,
+                        self.config.max_retries, wait)
+            time.sleep(wait)
+            attempt += 1
+
+    def _probe(self, body: Mapping[str, Any], request: _Request, n: int) -> None:
+        """On the first answer for each top_logprobs size: are logprobs there, and complete?"""
+        with self._lock:
+            if request.top_logprobs in self._probed:
+                return
+        where = f"server {self.config.base_url or 'api.openai.com'} (model {self.config.model})"
+        for choice in body["choices"]:
+            if _refusal(choice):
+                continue  # a refusal says nothing about capabilities
+            content = _content(choice)
+            if not content:
+                raise BackendCapabilityError(
+                    where, "answered without token logprobs (`choices[].logprobs.content` is "
+                    f"missing) although logprobs=true was asked; with images some servers drop "
+                    f"them silently. {_FIX_HINT}")
+            tops = [len(t.get("top_logprobs") or []) for t in content if isinstance(t, dict)]
+            if not tops or max(tops) < request.top_logprobs:
+                raise BackendCapabilityError(
+                    where, f"returns at most {max(tops, default=0)} top_logprobs per token, "
+                    f"{request.top_logprobs} were asked. {_FIX_HINT}")
+            with self._lock:
+                self._probed.add(request.top_logprobs)
+            return
+
+    # ------------------------------------------------------ Backend protocol ---
+
+    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
+        """m1's answers as arrays ``(n_images, n_trials, n_detections, k)``.
+
+        Trial ``t`` is sample ``"{purpose}/{t}"``; a skipped sample leaves its
+        slots empty (``NO_TOKEN``/NaN). Raises :class:`BudgetExhausted` if
+        the budget stops the run.
+        """
+        ids = [f"{requests.purpose}/{t}" for t in range(requests.n_trials)]
+        results = _map_first_alone(
+            lambda img: self.detect(self._plate_image(img), ids), list(requests.images),
+            self.config.concurrency)
+        grid = [[list(r.samples[sid].outputs) if sid in r.samples else [] for sid in ids]
+                for r in results]
+        _raise_if_stopped(results)
+        n_det = max([1, *(len(o) for row in grid for o in row)])
+        k = max([1, *(len(out.candidates) for row in grid for o in row for out in o)])
+        shape = (len(grid), requests.n_trials, n_det, k)
+        token_ids = np.full(shape, NO_TOKEN, dtype=np.int64)
+        conf = np.full(shape, np.nan, dtype=np.float64)
+        for i, row in enumerate(grid):
+            for t, outs in enumerate(row):
+                for d, out in enumerate(outs):
+                    for r, cand in enumerate(out.candidates):
+                        token_ids[i, t, d, r] = vocabulary.id(cand.token)
+                        conf[i, t, d, r] = cand.confidence
+        return OutputArrays(vocabulary, token_ids, conf)
+
+    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
+        """m2's answers, shape ``(len(requests), k)``; trials of one question share a request."""
+        groups: dict[tuple[int, str], list[int]] = {}
+        for r in range(len(requests)):
+            groups.setdefault((int(requests.image_index[r]), requests.label(r)), []).append(r)
+        keys = list(groups)
+
+        def run(key: tuple[int, str]) -> BatchResult:
+            rows = groups[key]
+            ids = list(dict.fromkeys(f"{requests.purpose}/{int(requests.trials[r])}" for r in rows))
+            return self.select(self._plate_image(requests.images[key[0]]), key[1], ids)
+
+        results = _map_first_alone(run, keys, self.config.concurrency)
+        _raise_if_stopped(results)
+        outputs: list[ModuleOutput | None] = [None] * len(requests)
+        for key, res in zip(keys, results, strict=True):
+            for r in groups[key]:
+                sample = res.samples.get(f"{requests.purpose}/{int(requests.trials[r])}")
+                outputs[r] = sample.outputs[0] if sample else None
+        k = max([1, *(len(o.candidates) for o in outputs if o is not None)])
+        token_ids = np.full((len(requests), k), NO_TOKEN, dtype=np.int64)
+        conf = np.full((len(requests), k), np.nan, dtype=np.float64)
+        for r, out in enumerate(outputs):
+            for rank, cand in enumerate(out.candidates if out else ()):
+                token_ids[r, rank] = vocabulary.id(cand.token)
+                conf[r, rank] = cand.confidence
+        return OutputArrays(vocabulary, token_ids, conf)
+
+
+# ----------------------------------------------------------------- helpers ---
+
+
+class _NRefused(Exception):
+    pass
+
+
+class _BadBody(Exception):
+    def __init__(self, kind: str, detail: str) -> None:
+        self.kind = kind
+        self.detail = detail
+        super().__init__(f"{kind}: {detail}")
+
+
+def _decode(text: str) -> dict[str, Any]:
+    try:
+        body = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise _BadBody("malformed_body",
+                       f"the body is not JSON ({exc.msg}): {text[:80]!r}") from None
+    if not isinstance(body, dict):
+        raise _BadBody("malformed_body", f"the body is not a JSON object: {text[:80]!r}")
+    choices = body.get("choices")
+    if not isinstance(choices, list) or not choices:
+        raise _BadBody("no_choices", f"the answer holds no choices: {text[:120]!r}")
+    if not all(isinstance(c, dict) for c in choices):
+        raise _BadBody("malformed_body", "a choice is not a JSON object")
+    return body
+
+
+def _content(choice: Mapping[str, Any]) -> list[Any]:
+    logprobs = choice.get("logprobs")
+    content = logprobs.get("content") if isinstance(logprobs, dict) else None
+    return content if isinstance(content, list) else []
+
+
+def _refusal(choice: Mapping[str, Any]) -> str | None:
+    message = choice.get("message")
+    refusal = message.get("refusal") if isinstance(message, dict) else None
+    if choice.get("finish_reason") == "content_filter":
+        return refusal or "the content filter stopped the answer"
+    return refusal if isinstance(refusal, str) and refusal else None
+
+
+def _text(choice: Mapping[str, Any]) -> str:
+    message = choice.get("message")
+    content = message.get("content") if isinstance(message, dict) else None
+    return content if isinstance(content, str) else ""
+
+
+def _int(value: Any) -> int:
+    return int(value) if isinstance(value, int | float) and math.isfinite(value) else 0
+
+
+def _error_message(exc: Any) -> str:
+    body = getattr(exc, "body", None)
+    if isinstance(body, dict):
+        err = body.get("error", body)
+        if isinstance(err, dict) and err.get("message"):
+            param = err.get("param")
+            return str(err["message"]) + (f" (param {param})" if param else "")
+        if body.get("message"):
+            return str(body["message"])
+    return str(getattr(exc, "message", exc))
+
+
+def _retry_after(exc: Any) -> float | None:
+    response = getattr(exc, "response", None)
+    value = response.headers.get("retry-after") if response is not None else None
+    try:
+        return float(value) if value is not None else None
+    except ValueError:
+        return None
+
+
+def _sample_to_cache(sample: Sample) -> dict[str, Any]:
+    return {
+        "outputs": [[{"token": c.token, "confidence": c.confidence} for c in o.candidates]
+                    for o in sample.outputs],
+        "text": sample.text, "usage": sample.usage, "dropped": list(sample.dropped),
+    }
+
+
+def _sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
+    from biteask.outputs import Candidate
+
+    outputs = tuple(ModuleOutput(tuple(Candidate(c["token"], c["confidence"]) for c in o))
+                    for o in value["outputs"])
+    return Sample(outputs, str(value.get("text", "")), prompt_sha,
+                  dict(value.get("usage", {})), True, tuple(value.get("dropped", ())))
+
+
+def _map_first_alone(fn: Callable[[_T], _R], items: list[_T], workers: int) -> list[_R]:
+    # The first item runs alone (capability probe, n-refusal), the rest in parallel.
+    if not items:
+        return []
+    first = fn(items[0])
+    if len(items) == 1 or workers == 1:
+        return [first, *(fn(x) for x in items[1:])]
+    with ThreadPoolExecutor(min(workers, len(items) - 1)) as pool:
+        return [first, *pool.map(fn, items[1:])]
+
+
+def _raise_if_stopped(results: Iterable[BatchResult]) -> None:
+    for res in results:
+        if res.stopped:
+            raise BudgetExhausted(res.stopped)

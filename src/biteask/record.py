@@ -1,0 +1,475 @@
+"""``biteask record``: run m1 and m2 on real plate images and write a recording.
+
+The input is a *manifest* of plate images, a JSON list of entries (the format
+of FLAIR's ``manifest.json``)::
+
+    [{"file": "images/dessert/5_color.png",      # relative to the manifest
+      "dish": "dessert",
+      "items": {"brownie": "skewer", "banana": "skewer", "chocolate sauce": "dip"},
+      "split": "calibration"},                    # optional
+     …]
+
+Other fields are ignored. An item whose action is one of the action space is
+a *target*: each (image, target) is one instance. Items whose action is
+``null`` or outside the action space (FLAIR's ``dip``) stay on the plate as
+context but are not targets; they are counted and may have labels the food
+catalog does not know. A target's label must be in the catalog. The split of
+an entry is its ``split`` field, else ``test`` if its dish is given with
+``--test-dish``, else ``calibration``; a dish has one split.
+
+For each image the recorder asks, and for each of its instances writes (see
+:mod:`biteask.recording`): m1 calibration trial 0; m2 calibration trial 0 for
+every label m1 named then, plus the instance's ground truth; m1 simulation
+trials ``0 … T·N_batch − 1``; m2 simulation for each trial, for every label m1
+named in that trial plus the ground truth. All instances of an image share
+the image's m1 answers (one call per sample), and m2 answers are shared by
+label.
+
+The recording is append-only and safe to kill: each line is written whole,
+flushed and fsynced; on restart a torn last line is cut away (and reported)
+and samples already written are not asked again. Answers are also kept in
+the SQLite cache, so a rerun after a crash pays only for what was never
+answered.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from biteask.backends.openai import BatchResult, EncodedImage, OpenAIBackend, Sample
+from biteask.errors import BiteaskInputError
+from biteask.foods import SPLITS, FoodCatalog, FoodItem, PlateImage, Split, normalise_token
+from biteask.outputs import ModuleOutput
+from biteask.recording import (
+    RECORDING_SCHEMA,
+    RecordedSample,
+    SampleKey,
+    iter_recording,
+    sample_key,
+)
+
+log = logging.getLogger("biteask.record")
+
+#: Action written for context items whose action the manifest leaves ``null``.
+UNKNOWN_ACTION = "unknown"
+
+
+# ---------------------------------------------------------------- manifest ---
+
+
+@dataclass(frozen=True)
+class ManifestImage:
+    """One plate image of a manifest: its instances (one per target) and context items."""
+
+    entry: int
+    file: str
+    path: Path
+    image_id: str
+    dish: str
+    split: Split
+    items: tuple[FoodItem, ...]
+    targets: tuple[FoodItem, ...]
+    sha256: str
+
+    def instances(self) -> tuple[PlateImage, ...]:
+        """One :class:`PlateImage` per target item."""
+        return tuple(
+            PlateImage(self.image_id, self.dish, self.split, self.items, target, self.path,
+                       self.sha256)
+            for target in self.targets
+        )
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """The images of a manifest, and what was set aside while reading it."""
+
+    path: Path
+    images: tuple[ManifestImage, ...]
+    context_items: Counter[str] = field(default_factory=Counter)
+    images_without_targets: tuple[str, ...] = ()
+
+    @property
+    def instances(self) -> tuple[PlateImage, ...]:
+        """Every instance, in manifest order."""
+        return tuple(inst for image in self.images for inst in image.instances())
+
+
+def load_manifest(
+    path: Path, catalog: FoodCatalog, test_dishes: Sequence[str] = ()
+) -> Manifest:
+    """Read and check a manifest (see the module docstring for the format)."""
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise BiteaskInputError(str(path), f"cannot read the manifest ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise BiteaskInputError(f"{path}:{exc.lineno}", f"is not valid JSON ({exc.msg})") from None
+    if not isinstance(raw, list) or not raw:
+        raise BiteaskInputError(str(path), "must be a non-empty JSON list of image entries")
+    base = path.parent
+    dishes_seen = {e.get("dish") for e in raw if isinstance(e, dict)}
+    for test_dish in test_dishes:
+        if test_dish not in dishes_seen:
+            raise BiteaskInputError(f"option --test-dish {test_dish}", "no entry of the manifest "
+                                    f"has this dish; dishes: {sorted(map(str, dishes_seen))}")
+    images: list[ManifestImage] = []
+    context: Counter[str] = Counter()
+    no_targets: list[str] = []
+    dish_split: dict[str, tuple[Split, int]] = {}
+    ids: dict[str, int] = {}
+    for index, entry in enumerate(raw):
+        where = f"{path}: entry {index}"
+        if not isinstance(entry, dict):
+            raise BiteaskInputError(where, "must be a JSON object")
+        file, dish, items = entry.get("file"), entry.get("dish"), entry.get("items")
+        if not isinstance(file, str) or not file:
+            raise BiteaskInputError(where, "field `file` must be a non-empty path string")
+        where = f"{path}: entry {index} ({file})"
+        if not isinstance(dish, str) or not dish.strip():
+            raise BiteaskInputError(where, "field `dish` must be a non-empty string")
+        if not isinstance(items, dict) or not items:
+            raise BiteaskInputError(where, "field `items` must map food labels to actions")
+        split = entry.get("split")
+        if split is None:
+            split = "test" if dish in test_dishes else "calibration"
+        if split not in SPLITS:
+            raise BiteaskInputError(where, f"field `split` must be one of {SPLITS}, got {split!r}")
+        first = dish_split.setdefault(dish, (split, index))
+        if first[0] != split:
+            raise BiteaskInputError(where, f"dish {dish!r} is {split} here but {first[0]} in "
+                                    f"entry {first[1]}; a dish has one split")
+        plate: list[FoodItem] = []
+        targets: list[FoodItem] = []
+        for label_text, action_text in items.items():
+            action = normalise_token(action_text) if isinstance(action_text, str) else None
+            label = catalog.canonical_label(label_text)
+            if action is None or action not in catalog.actions:
+                # Context only: on the plate, never a target.
+                context[f"{label or normalise_token(label_text)} ({action_text})"] += 1
+                plate.append(FoodItem(label or normalise_token(label_text),
+                                      action or UNKNOWN_ACTION))
+                continue
+            if label is None:
+                raise BiteaskInputError(
+                    f"{where}: items.{label_text}",
+                    f"unknown food {label_text!r}; add it to the food catalog (--foods), or "
+                    "make it context only with action null")
+            item = FoodItem(label, action)
+            if item in targets:
+                raise BiteaskInputError(f"{where}: items.{label_text}",
+                                        f"names food {label!r} twice")
+            plate.append(item)
+            targets.append(item)
+        image_path = (base / file).resolve()
+        if not image_path.is_file():
+            raise BiteaskInputError(f"{where}: file", f"no such image file: {image_path}")
+        image_id = file[len("images/"):] if file.startswith("images/") else file
+        if image_id in ids:
+            raise BiteaskInputError(where, f"repeats the image of entry {ids[image_id]}")
+        ids[image_id] = index
+        if not targets:
+            no_targets.append(file)
+            continue
+        digest = hashlib.sha256(image_path.read_bytes()).hexdigest()
+        images.append(ManifestImage(index, file, image_path, image_id, dish, split,
+                                    tuple(plate), tuple(targets), digest))
+    if not images:
+        raise BiteaskInputError(str(path), "no entry has a target item (an action of "
+                                f"{catalog.actions}); nothing to record")
+    return Manifest(path, tuple(images), context, tuple(no_targets))
+
+
+# --------------------------------------------------------------- the file ---
+
+
+class RecordingWriter:
+    """Appends samples to a recording, one fsynced line at a time, and knows what is there."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.repaired_bytes = repair_torn_tail(path)
+        self.samples: dict[SampleKey, RecordedSample] = {}
+        if path.exists():
+            for number, sample in iter_recording(path):
+                if sample.key in self.samples:
+                    raise BiteaskInputError(f"{path}:{number}",
+                                            f"repeats sample {sample.key}; the file is damaged")
+                self.samples[sample.key] = sample
+        self.existing = len(self.samples)
+        self.written = 0
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._handle = path.open("a", encoding="utf-8")
+
+    def __contains__(self, key: SampleKey) -> bool:
+        return key in self.samples
+
+    def write(self, sample: RecordedSample) -> None:
+        """Append one sample (skipped, not repeated, if its key is already there)."""
+        if sample.key in self.samples:
+            return
+        self._handle.write(sample.to_line())
+        self._handle.flush()
+        os.fsync(self._handle.fileno())
+        self.samples[sample.key] = sample
+        self.written += 1
+
+    def close(self) -> None:
+        """Close the file."""
+        self._handle.close()
+
+
+def repair_torn_tail(path: Path) -> int:
+    """Cut a last line that lacks its newline (a write killed midway); return bytes removed."""
+    if not path.exists():
+        return 0
+    with path.open("rb+") as handle:
+        size = handle.seek(0, os.SEEK_END)
+        if size == 0:
+            return 0
+        handle.seek(size - 1)
+        if handle.read(1) == b"\n":
+            return 0
+        # Walk back to the last newline in blocks.
+        pos = size
+        keep = 0
+        while pos > 0:
+            step = min(65536, pos)
+            pos -= step
+            handle.seek(pos)
+            block = handle.read(step)
+            nl = block.rfind(b"\n")
+            if nl >= 0:
+                keep = pos + nl + 1
+                break
+        handle.truncate(keep)
+        handle.flush()
+        os.fsync(handle.fileno())
+        return size - keep
+
+
+# ---------------------------------------------------------------- recorder ---
+
+
+@dataclass(frozen=True)
+class RecordPlan:
+    """How many trials: ``timesteps`` (T) × ``batch`` (N_batch) simulation trials."""
+
+    timesteps: int = 5
+    batch: int = 10
+
+    @property
+    def simulation_trials(self) -> int:
+        """T · N_batch."""
+        return self.timesteps * self.batch
+
+
+@dataclass
+class RecordSummary:
+    """What a run did."""
+
+    images: int = 0
+    instances: int = 0
+    lines_before: int = 0
+    lines_written: int = 0
+    repaired_bytes: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    missing_samples: int = 0
+    stopped: str | None = None
+
+
+class Recorder:
+    """Records a manifest through an :class:`OpenAIBackend` into a :class:`RecordingWriter`.
+
+    A line's ``items`` are the image's target items; context-only items are
+    left out unless ``keep_context_items`` (the replay backend requires every
+    plate item to have an action of the action space).
+    """
+
+    def __init__(self, backend: OpenAIBackend, writer: RecordingWriter, plan: RecordPlan,
+                 keep_context_items: bool = False) -> None:
+        self.backend = backend
+        self.keep_context_items = keep_context_items
+        self.writer = writer
+        self.plan = plan
+        self.summary = RecordSummary(lines_before=writer.existing,
+                                     repaired_bytes=writer.repaired_bytes)
+        # Answers already in the file, shared by the instances of an image.
+        self._m1: dict[tuple[str, str, int], list[ModuleOutput]] = {}
+        self._m2: dict[tuple[str, str, int, str], ModuleOutput] = {}
+        for sample in writer.samples.values():
+            if sample.model != backend.model:
+                raise BiteaskInputError(
+                    str(writer.path), f"was recorded with model {sample.model!r}, not "
+                    f"{backend.model!r}; record into another file")
+            image_id = sample.instance.rsplit("#", 1)[0]
+            outs = sample.module_outputs()
+            if sample.module == "m1":
+                self._m1[(image_id, sample.purpose, sample.trial)] = outs
+            else:
+                self._m2[(image_id, sample.purpose, sample.trial, sample.input_label or "")] = \
+                    outs[0]
+
+    def run(self, manifest: Manifest, on_image: Any = None) -> RecordSummary:
+        """Record every image (stopping cleanly if the budget runs out)."""
+        for image in manifest.images:
+            if self.summary.stopped:
+                break
+            self.summary.images += 1
+            self.summary.instances += len(image.targets)
+            self._record_image(image)
+            if on_image is not None:
+                on_image(image)
+        self.summary.skipped = Counter(self.backend.meter.skipped)
+        return self.summary
+
+    # One image: four steps, each written as soon as its answers are in.
+    def _record_image(self, image: ManifestImage) -> None:
+        instances = image.instances()
+        encoded: EncodedImage | None = None
+
+        def enc() -> EncodedImage:
+            nonlocal encoded
+            if encoded is None:
+                encoded = self.backend.image(image.path)
+            return encoded
+
+        for purpose, trials in (("calibration", [0]),
+                                ("simulation", list(range(self.plan.simulation_trials)))):
+            if self.summary.stopped:
+                return
+            m1 = self._m1_answers(image, instances, purpose, trials, enc)
+            for trial in trials:
+                if trial not in m1:
+                    continue
+                outs, usage = m1[trial]
+                for inst in instances:
+                    self._write(image, inst, "m1", purpose, trial, None, outs, usage)
+            if self.summary.stopped:
+                return
+            needed: dict[str, list[int]] = {}
+            for trial in trials:
+                if trial not in m1:
+                    continue  # m1 skipped: its m2 inputs are unknown, a rerun asks again
+                named = [o.top.token for o in m1[trial][0]]
+                for inst in instances:
+                    for label in dict.fromkeys([*named, inst.target.label]):
+                        if sample_key(inst.instance_id, "m2", purpose, trial, label) \
+                                not in self.writer:
+                            needed.setdefault(label, [])
+                            if trial not in needed[label]:
+                                needed[label].append(trial)
+            for label, label_trials in needed.items():
+                if self.summary.stopped:
+                    return
+                m2 = self._m2_answers(image, purpose, label, label_trials, enc)
+                for trial, (out, usage) in m2.items():
+                    named = [o.top.token for o in m1[trial][0]]
+                    for inst in instances:
+                        if label in named or label == inst.target.label:
+                            self._write(image, inst, "m2", purpose, trial, label, [out], usage)
+
+    def _m1_answers(
+        self, image: ManifestImage, instances: Sequence[PlateImage], purpose: str,
+        trials: list[int], enc: Any,
+    ) -> dict[int, tuple[list[ModuleOutput], dict[str, float] | None]]:
+        answers: dict[int, tuple[list[ModuleOutput], dict[str, float] | None]] = {}
+        ask: list[int] = []
+        for trial in trials:
+            known = self._m1.get((image.image_id, purpose, trial))
+            if known is not None:
+                answers[trial] = (known, self._usage_of(instances, "m1", purpose, trial, None))
+            else:
+                ask.append(trial)
+        if ask:
+            result = self.backend.detect(enc(), [f"{purpose}/{t}" for t in ask])
+            self._note(result, image)
+            for trial in ask:
+                sample = result.samples.get(f"{purpose}/{trial}")
+                if sample is not None:
+                    answers[trial] = (list(sample.outputs), _usage(sample))
+                    self._m1[(image.image_id, purpose, trial)] = list(sample.outputs)
+        return answers
+
+    def _m2_answers(
+        self, image: ManifestImage, purpose: str, label: str, trials: list[int], enc: Any
+    ) -> dict[int, tuple[ModuleOutput, dict[str, float] | None]]:
+        answers: dict[int, tuple[ModuleOutput, dict[str, float] | None]] = {}
+        ask: list[int] = []
+        for trial in trials:
+            known = self._m2.get((image.image_id, purpose, trial, label))
+            if known is not None:
+                answers[trial] = (known, self._usage_of(image.instances(), "m2", purpose,
+                                                        trial, label))
+            else:
+                ask.append(trial)
+        if ask:
+            result = self.backend.select(enc(), label, [f"{purpose}/{t}" for t in ask])
+            self._note(result, image)
+            for trial in ask:
+                sample = result.samples.get(f"{purpose}/{trial}")
+                if sample is not None:
+                    answers[trial] = (sample.outputs[0], _usage(sample))
+                    self._m2[(image.image_id, purpose, trial, label)] = sample.outputs[0]
+        return answers
+
+    def _usage_of(self, instances: Sequence[PlateImage], module: str, purpose: str,
+                  trial: int, label: str | None) -> dict[str, float] | None:
+        for inst in instances:
+            found = self.writer.samples.get(sample_key(inst.instance_id, module, purpose,
+                                                       trial, label))
+            if found is not None:
+                return found.usage
+        return None
+
+    def _note(self, result: BatchResult, image: ManifestImage) -> None:
+        self.summary.missing_samples += len(result.skipped)
+        for sid, why in result.skipped.items():
+            log.warning("%s: sample %s skipped (%s)", image.file, sid, why)
+        if result.stopped:
+            self.summary.stopped = result.stopped
+
+    def _write(self, image: ManifestImage, inst: PlateImage, module: str, purpose: str,
+               trial: int, label: str | None, outputs: Sequence[ModuleOutput],
+               usage: dict[str, float] | None) -> None:
+        key = sample_key(inst.instance_id, module, purpose, trial, label)
+        if key in self.writer:
+            return
+        sample = RecordedSample.model_validate({
+            "schema": RECORDING_SCHEMA,
+            "instance": inst.instance_id,
+            "dish": inst.dish,
+            "split": inst.split,
+            "image": {"path": image.file, "sha256": image.sha256},
+            "items": [{"label": it.label, "action": it.action} for it in inst.items
+                      if self.keep_context_items or it in image.targets],
+            "target": {"label": inst.target.label, "action": inst.target.action},
+            "module": module, "purpose": purpose, "trial": trial,
+            "input_label": label,
+            "prompt_sha256": self._prompt_sha(module),
+            "backend": self.backend.name, "model": self.backend.model,
+            "outputs": [[{"token": c.token, "confidence": c.confidence} for c in o.candidates]
+                        for o in outputs],
+            "usage": usage,
+        })
+        self.writer.write(sample)
+        self.summary.lines_written += 1
+
+    def _prompt_sha(self, module: str) -> str:
+        # The prompt without the plate image (instructions, question, examples), so the
+        # hash says which prompt produced the line and is the same on every rerun.
+        return self.backend.prompt_template_sha256("m1" if module == "m1" else "m2")
+
+
+def _usage(sample: Sample) -> dict[str, float]:
+    usage = dict(sample.usage)
+    usage["cached"] = 1.0 if sample.cached else 0.0
+    return usage

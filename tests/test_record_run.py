@@ -1,0 +1,263 @@
+"""`biteask record` end to end: a stub server on 127.0.0.1, real images, the real SDK."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from biteask import cli_record
+from biteask.backends.openai_stub import StubServer
+from biteask.foods import default_catalog
+from biteask.record import load_manifest
+from biteask.recording import RecordedSample, SampleKey, read_recording
+from openai_testkit import FLAIR, FLAIR_MISSING, REPO, make_png, stub, truth_of, write_manifest
+
+CATALOG = default_catalog()
+FAST = ["--timeout", "2", "--retries", "2", "--backoff", "0.01", "--no-progress"]
+
+
+def app() -> typer.Typer:
+    app = typer.Typer()
+
+    @app.callback()
+    def _root() -> None:
+        """Throwaway app for the tests."""
+
+    cli_record.register(app)
+    return app
+
+
+def record(server: StubServer, manifest: Path, out: Path, *extra: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app(), ["record", str(manifest), "--out", str(out),
+                                        "--base-url", server.base_url, *FAST, *extra])
+    if result.exception and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return result.exit_code, " ".join(result.output.split())  # undo rich's line wrapping
+
+
+def expected_keys(manifest: Path, samples: Sequence[RecordedSample], timesteps: int,
+                  batch: int, test_dishes: Sequence[str] = ()) -> set[SampleKey]:
+    """Every key the protocol needs, given the m1 answers in the recording."""
+    named: dict[tuple[str, str, int], set[str]] = {}
+    for s in samples:
+        if s.module == "m1":
+            tops = {o[0].token for o in s.outputs}
+            image = s.instance.rsplit("#", 1)[0]
+            # Every instance of an image holds the same m1 answer of a trial.
+            assert named.setdefault((image, s.purpose, s.trial), tops) == tops
+    keys: set[SampleKey] = set()
+    for inst in load_manifest(manifest, CATALOG, test_dishes).instances:
+        for purpose, trials in (("calibration", [0]), ("simulation",
+                                                         range(timesteps * batch))):
+            for t in trials:
+                keys.add((inst.instance_id, "m1", purpose, t, ""))
+                for label in named[(inst.image_id, purpose, t)] | {inst.target.label}:
+                    keys.add((inst.instance_id, "m2", purpose, t, label))
+    return keys
+
+
+@pytest.fixture
+def plates(tmp_path: Path) -> Path:
+    entries: list[dict[str, Any]] = [
+        {"file": "images/dessert/1.png", "dish": "dessert",
+         "items": {"brownie": "skewer", "banana": "skewer", "chocolate sauce": "dip"}},
+        {"file": "images/dessert/2.png", "dish": "dessert", "items": {"banana": "skewer"}},
+        {"file": "images/pasta/3.png", "dish": "pasta",
+         "items": {"fettuccine": "twirl", "chicken": "skewer", "broccoli": "skewer"}},
+    ]
+    for i, entry in enumerate(entries):
+        make_png(tmp_path / entry["file"], color=(40 + 60 * i, 90, 30))
+    return write_manifest(tmp_path / "manifest.json", entries)
+
+
+@pytest.fixture
+def server(plates: Path) -> Iterator[StubServer]:
+    with stub(truth_of(plates), seed=7) as running:
+        yield running
+
+
+def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
+        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rec.jsonl"
+    code, output = record(server, plates, out, "-T", "2", "--batch", "2", "--test-dish", "pasta")
+    assert code == 0, output
+    samples = read_recording(out)
+    keys = expected_keys(plates, samples, 2, 2, ["pasta"])
+    assert {s.key for s in samples} == keys and len(samples) == len(keys)
+    assert "complete." in output and "n choices" in output
+    by_instance = {s.instance for s in samples}
+    assert by_instance == {"dessert/1.png#brownie", "dessert/1.png#banana",
+                           "dessert/2.png#banana", "pasta/3.png#fettuccine",
+                           "pasta/3.png#chicken", "pasta/3.png#broccoli"}
+    for s in samples:
+        assert s.image.path is not None
+        assert s.image.sha256 == hashlib.sha256((plates.parent / s.image.path).read_bytes()
+                                                ).hexdigest()
+        assert s.split == ("test" if s.dish == "pasta" else "calibration")
+        assert "chocolate sauce" not in {i.label for i in s.items}
+        assert s.usage is not None and s.usage["prompt_tokens"] > 0
+        assert s.backend == "openai" and s.model == "gpt-4o" and len(s.prompt_sha256) == 64
+    calls = len(server.state.requests)
+    # m1: per image 1 calibration + 1 simulation request (n=4); m2 one request per label.
+    assert calls == len({(s.instance.split("#")[0], s.module, s.purpose, s.input_label)
+                         for s in samples if s.module == "m2"}) + 3 * 2
+    code, output = record(server, plates, out, "-T", "2", "--batch", "2", "--test-dish", "pasta")
+    assert code == 0 and "0 samples written" in output and "0 calls" in output
+    assert len(server.state.requests) == calls and read_recording(out) == samples
+
+
+def test_replay_and_reproduce_read_the_recording(server: StubServer, plates: Path,
+                                                 tmp_path: Path) -> None:
+    replay = pytest.importorskip("biteask.backends.replay")
+    out = tmp_path / "rec.jsonl"
+    assert record(server, plates, out, "-T", "1", "--batch", "2", "--test-dish", "pasta")[0] == 0
+    dishes = replay.ReplayBackend(out, CATALOG).dishes()
+    assert [(d.name, d.split, len(d.images)) for d in dishes] == [
+        ("dessert", "calibration", 3), ("pasta", "test", 3)]
+    cli = pytest.importorskip("biteask.cli")
+    report = tmp_path / "report"
+    args = ["reproduce", "--backend", f"replay:{out}", "--n-batch", "2", "--max-timesteps", "1",
+            "--out", str(report)]
+    first = CliRunner().invoke(cli.app, args)
+    assert first.exit_code == 0, first.output
+    tables = (report / "tables.md").read_text()
+    again = CliRunner().invoke(cli.app, args)
+    assert again.exit_code == 0 and (report / "tables.md").read_text() == tables
+
+
+def test_context_items_can_be_kept(server: StubServer, plates: Path, tmp_path: Path) -> None:
+    out = tmp_path / "ctx.jsonl"
+    code, _ = record(server, plates, out, "-T", "1", "--batch", "1", "--keep-context-items")
+    assert code == 0
+    first = read_recording(out)[0]
+    assert [(i.label, i.action) for i in first.items] == [
+        ("brownie", "skewer"), ("banana", "skewer"), ("chocolate sauce", "dip")]
+
+
+def test_budget_stop_keeps_everything_and_a_rerun_finishes(
+        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rec.jsonl"
+    args = ["-T", "1", "--batch", "3"]
+    code, output = record(server, plates, out, *args, "--max-calls", "4")
+    assert code == cli_record.EXIT_BUDGET
+    assert "budget reached: 4 calls (--max-calls 4)" in output
+    partial = read_recording(out)
+    assert partial and len(server.state.requests) == 4
+    code, output = record(server, plates, out, *args)
+    assert code == 0 and f"resuming: {len(partial)} samples" in output
+    samples = read_recording(out)
+    assert samples[: len(partial)] == partial
+    assert {s.key for s in samples} == expected_keys(plates, samples, 1, 3)
+
+
+def test_max_cost_stops_cleanly(server: StubServer, plates: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rec.jsonl"
+    # One m1 request of these images costs about $0.004 at gpt-4o prices.
+    code, output = record(server, plates, out, "-T", "1", "--batch", "1", "--max-cost", "0.001")
+    assert code == cli_record.EXIT_BUDGET and len(server.state.requests) == 1
+    assert "(--max-cost 0.001)" in output and "Everything answered is kept" in output
+    assert [s.module for s in read_recording(out)] == ["m1", "m1"]  # both dessert/1 targets
+
+
+def test_a_torn_last_line_is_repaired_and_rewritten(
+        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rec.jsonl"
+    assert record(server, plates, out, "-T", "1", "--batch", "1")[0] == 0
+    whole = out.read_bytes()
+    out.write_bytes(whole[:-40])  # a write killed midway through the last line
+    calls = len(server.state.requests)
+    code, output = record(server, plates, out, "-T", "1", "--batch", "1")
+    assert code == 0 and "cut a torn last line" in output
+    assert out.read_bytes() == whole  # the same answer again, from the cache
+    assert len(server.state.requests) == calls
+
+
+def test_refusals_are_skipped_then_asked_again(server: StubServer, plates: Path,
+                                               tmp_path: Path) -> None:
+    out = tmp_path / "rec.jsonl"
+    server.state.faults.extend(["ok", "refusal"])  # the 2nd request (m2 calibration) refuses
+    code, output = record(server, plates, out, "-T", "1", "--batch", "1")
+    assert code == cli_record.EXIT_INCOMPLETE and "refusal × 1" in output
+    assert "rerun the same command" in output
+    code, _ = record(server, plates, out, "-T", "1", "--batch", "1")
+    samples = read_recording(out)
+    assert code == 0 and {s.key for s in samples} == expected_keys(plates, samples, 1, 1)
+
+
+@pytest.mark.parametrize(("option", "message"), [
+    ({"drop_logprobs": True}, "--max-logprobs"),
+    ({"force_status": 401}, "check the API key"),
+])
+def test_server_problems_exit_1_with_the_reason(plates: Path, tmp_path: Path,
+                                                option: dict[str, Any], message: str) -> None:
+    out = tmp_path / "rec.jsonl"
+    with stub(**option) as srv:
+        code, output = record(srv, plates, out, "-T", "1", "--batch", "1")
+    assert code == 1 and message in output
+    assert not out.exists() or out.read_text() == ""
+
+
+def test_an_unknown_target_food_exits_1_naming_the_entry(tmp_path: Path) -> None:
+    make_png(tmp_path / "a.png")
+    manifest = write_manifest(tmp_path / "m.json",
+                              [{"file": "a.png", "dish": "d", "items": {"kiwi": "skewer"}}])
+    with stub() as srv:
+        code, output = record(srv, manifest, tmp_path / "r.jsonl")
+    assert code == 1 and "entry 0 (a.png): items.kiwi: unknown food 'kiwi'" in output
+
+
+@pytest.mark.skipif(not FLAIR.is_dir(), reason=FLAIR_MISSING)
+def test_record_the_real_flair_images(tmp_path: Path) -> None:
+    manifest = FLAIR / "manifest.json"
+    out = tmp_path / "flair.jsonl"
+    with stub(truth_of(manifest), seed=11) as srv:
+        code, output = record(srv, manifest, out, "-T", "1", "--batch", "2",
+                              "--test-dish", "noodles")
+    assert code == 0, output
+    samples = read_recording(out)
+    assert {s.key for s in samples} == expected_keys(manifest, samples, 1, 2, ["noodles"])
+    assert len({s.instance for s in samples}) == 146
+    digests = {str(s.image.path): s.image.sha256 for s in samples}
+    for path, digest in list(digests.items())[::15]:
+        assert hashlib.sha256((FLAIR / path).read_bytes()).hexdigest() == digest
+    assert {s.dish for s in samples if s.split == "test"} == {"noodles"}
+    assert "5 images have no target item" in output
+
+
+def test_killed_midway_the_rerun_finishes_with_every_sample_once(
+        plates: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rec.jsonl"
+    with stub(truth_of(plates), seed=3, latency=0.01) as srv:
+        args = [sys.executable, "-m", "biteask.cli_record", "record", str(plates),
+                "--out", str(out), "--base-url", srv.base_url, "-T", "2", "--batch", "3",
+                "--max-n", "2", *FAST]
+        env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+        proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.exists() and out.read_bytes().count(b"\n") >= 25:
+                break
+            time.sleep(0.005)
+        assert proc.poll() is None, "the recording finished before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        killed_lines = out.read_bytes().count(b"\n")
+        finish = subprocess.run(args, env=env, capture_output=True, text=True, timeout=60)
+    assert finish.returncode == 0, finish.stderr
+    assert f"resuming: {killed_lines} samples" in " ".join(finish.stderr.split())
+    samples = read_recording(out)  # rejects a repeated key
+    keys = expected_keys(plates, samples, 2, 3)
+    assert [s.key for s in samples if s.key in keys] == [s.key for s in samples]
+    assert {s.key for s in samples} == keys and len(samples) == len(keys)
