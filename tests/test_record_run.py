@@ -105,7 +105,10 @@ def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
         assert s.image.sha256 == hashlib.sha256((plates.parent / s.image.path).read_bytes()
                                                 ).hexdigest()
         assert s.split == ("test" if s.dish == "pasta" else "calibration")
-        assert "chocolate sauce" not in {i.label for i in s.items}
+        # Context items stay on the plate but are never targets.
+        on_plate = {i.label for i in s.items}
+        assert ("chocolate sauce" in on_plate) == s.instance.startswith("dessert/1.png")
+        assert s.target.label != "chocolate sauce"
         assert s.usage is not None and s.usage["prompt_tokens"] > 0
         assert s.backend == "openai" and s.model == "gpt-4o" and len(s.prompt_sha256) == 64
     calls = len(server.state.requests)
@@ -136,13 +139,18 @@ def test_replay_and_reproduce_read_the_recording(server: StubServer, plates: Pat
     assert again.exit_code == 0 and (report / "tables.md").read_text() == tables
 
 
-def test_context_items_can_be_kept(server: StubServer, plates: Path, tmp_path: Path) -> None:
+def test_context_items_are_kept_unless_dropped(
+        server: StubServer, plates: Path, tmp_path: Path) -> None:
     out = tmp_path / "ctx.jsonl"
-    code, _ = record(server, plates, out, "-T", "1", "--batch", "1", "--keep-context-items")
+    code, _ = record(server, plates, out, "-T", "1", "--batch", "1")
     assert code == 0
     first = read_recording(out)[0]
     assert [(i.label, i.action) for i in first.items] == [
         ("brownie", "skewer"), ("banana", "skewer"), ("chocolate sauce", "dip")]
+    dropped = tmp_path / "dropped.jsonl"
+    code, _ = record(server, plates, dropped, "-T", "1", "--batch", "1", "--drop-context-items")
+    assert code == 0
+    assert [i.label for i in read_recording(dropped)[0].items] == ["brownie", "banana"]
 
 
 def test_budget_stop_keeps_everything_and_a_rerun_finishes(

@@ -224,3 +224,81 @@ def test_recorded_outputs_round_trip(recording: Path) -> None:
     (output,) = m2.module_outputs()
     assert output.top.confidence >= (output.second.confidence if output.second else 0.0)
     assert np.isclose(sum(c.confidence for c in output.candidates), 100.0, atol=5.0)
+
+
+def _rewrite(recording: Path, target: Path, change: Callable[[dict[str, object]], None]) -> None:
+    lines = []
+    for line in _lines(recording):
+        raw = json.loads(line)
+        change(raw)
+        lines.append(json.dumps(raw) + "\n")
+    target.write_text("".join(lines))
+
+
+def test_context_items_outside_the_action_space_replay_unchanged(
+    recording: Path, tmp_path: Path
+) -> None:
+    def add_sauce(raw: dict[str, object]) -> None:
+        items = raw["items"]
+        assert isinstance(items, list)
+        items.append({"label": "chocolate sauce", "action": "dip"})
+
+    saucy = tmp_path / "saucy.jsonl"
+    _rewrite(recording, saucy, add_sauce)
+    catalog = default_catalog()
+    plain, with_sauce = ReplayBackend(recording, catalog), ReplayBackend(saucy, catalog)
+    assert with_sauce.dishes()[0].images[0].labels[-1] == "chocolate sauce"
+    assert (
+        run_protocol(with_sauce, with_sauce.dishes(), catalog).results
+        == run_protocol(plain, plain.dishes(), catalog).results
+    )
+
+
+def test_a_target_with_an_action_outside_the_space_is_rejected(
+    recording: Path, tmp_path: Path
+) -> None:
+    def dip(raw: dict[str, object]) -> None:
+        target = raw["target"]
+        assert isinstance(target, dict)
+        for item in raw["items"]:  # type: ignore[attr-defined]
+            if item == target:
+                item["action"] = "dip"
+        target["action"] = "dip"
+
+    bad = tmp_path / "dip.jsonl"
+    _rewrite(recording, bad, dip)
+    with pytest.raises(
+        BiteaskInputError, match="the target's action 'dip' is not in the action space"
+    ):
+        ReplayBackend(bad, default_catalog())
+
+
+def test_a_trial_where_m1_named_nothing_counts_as_wrong_and_m2_is_not_asked(
+    recording: Path, tmp_path: Path
+) -> None:
+    first_test = next(
+        s
+        for s in read_recording(recording)
+        if s.split == "test" and s.module == "m1" and s.purpose == "simulation"
+    )
+
+    def blank(raw: dict[str, object]) -> None:
+        if (raw["instance"], raw["module"], raw["purpose"], raw["trial"]) == (
+            first_test.instance,
+            "m1",
+            "simulation",
+            0,
+        ):
+            raw["outputs"] = []
+
+    blanked = tmp_path / "blank.jsonl"
+    _rewrite(recording, blanked, blank)
+    catalog = default_catalog()
+    replay = ReplayBackend(blanked, catalog)
+    result = run_protocol(replay, replay.dishes(), catalog, ProtocolConfig(end_to_end=False))
+    test = result.samples["test"]
+    i = next(k for k, inst in enumerate(test.instances) if inst.instance_id == first_test.instance)
+    assert not test.m1.correct[i, 0]
+    assert test.m1_labels[i, 0] == NO_TOKEN
+    assert test.m2.outputs.top_ids[i, 0] == NO_TOKEN  # m2 had no label to act on
+    assert not test.m2.correct[i, 0]

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.backends.base import ActionRequests, Backend, DetectionRequests, ask_actions
 from biteask.foods import PlateImage
 from biteask.outputs import (
     NO_TOKEN,
@@ -393,12 +393,22 @@ class CalibrationData:
         return self.m1 if module == "m1" else self.m2
 
 
-def calibration_instances(images: Sequence[PlateImage]) -> list[list[PlateImage]]:
-    """Per distinct plate image, one instance per food item on it (every item is a target)."""
+def calibration_instances(
+    images: Sequence[PlateImage], actions: Sequence[str]
+) -> list[list[PlateImage]]:
+    """Per distinct plate image, one instance per food item on it that a robot acquires.
+
+    Every item whose action is in ``actions`` is a target; other items (a
+    sauce to dip in) stay on the plate as context but are not targets.
+    """
     seen: dict[str, PlateImage] = {}
     for image in images:
         seen.setdefault(image.image_id, image)
-    return [[replace(image, target=item) for item in image.items] for image in seen.values()]
+    groups = [
+        [replace(image, target=item) for item in image.items if item.action in actions]
+        for image in seen.values()
+    ]
+    return [group for group in groups if group]
 
 
 def build_calibration(
@@ -407,15 +417,18 @@ def build_calibration(
     rng: np.random.Generator,
     label_vocabulary: Vocabulary,
     action_vocabulary: Vocabulary,
+    actions: Sequence[str] | None = None,
 ) -> CalibrationData:
     """Build both calibration datasets exactly as Section II-A describes.
 
     m1 is run once on every distinct image of ``images``; every food item on
     an image is a target, resolved with :func:`resolve_targets` (substitute
     rule, drawn with ``rng``). m2 is then asked, for each target, about the
-    label that stands for it (identified or substituted).
+    label that stands for it (identified or substituted). ``actions`` is the
+    action space (default: the tokens of ``action_vocabulary``); items with
+    another action are context, not targets.
     """
-    groups = calibration_instances(images)
+    groups = calibration_instances(images, actions or tuple(action_vocabulary.tokens))
     if not groups:
         raise ValueError("the calibration set is empty: no calibration dish has a plate image")
     heads = [group[0] for group in groups]
@@ -424,10 +437,12 @@ def build_calibration(
         label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0]
     )
     width = max(len(group) for group in groups)
-    plate = np.full((len(groups), width), NO_TOKEN, dtype=np.int64)
+    targets = np.full((len(groups), width), NO_TOKEN, dtype=np.int64)
+    plate = np.full((len(groups), max(len(g[0].items) for g in groups)), NO_TOKEN, dtype=np.int64)
     for g, group in enumerate(groups):
-        plate[g, : len(group)] = [label_vocabulary.id(inst.target.label) for inst in group]
-    chosen, identified = resolve_targets(per_image.top_ids, plate, plate, rng)
+        targets[g, : len(group)] = [label_vocabulary.id(inst.target.label) for inst in group]
+        plate[g, : len(group[0].items)] = [label_vocabulary.id(x) for x in group[0].labels]
+    chosen, identified = resolve_targets(per_image.top_ids, plate, targets, rng)
     resolved = gather_detections(per_image, chosen)  # (n_images, width, k)
 
     instances = [inst for group in groups for inst in group]
@@ -441,9 +456,8 @@ def build_calibration(
         ids, m1_outputs, [inst.target.label for inst in instances], identified[rows, cols]
     )
     # m2 hears the label that stands for the target (identified or substituted).
-    label_ids = np.where(
-        m1_outputs.top_ids == NO_TOKEN, label_vocabulary.id("other"), m1_outputs.top_ids
-    )
+    # Where m1 named nothing (NO_TOKEN), m2 is not asked (see ask_actions).
+    label_ids = m1_outputs.top_ids
     requests = ActionRequests(
         images=instances,
         image_index=np.arange(len(instances)),
@@ -455,9 +469,12 @@ def build_calibration(
         label_vocabulary=label_vocabulary,
         purpose="calibration",
     )
-    actions = backend.select_actions(requests, action_vocabulary)
+    m2_answers = ask_actions(backend, requests, action_vocabulary)
     truth_actions = np.array([action_vocabulary.id(inst.target.action) for inst in instances])
     m2 = ModuleCalibration.from_arrays(
-        ids, actions, [inst.target.action for inst in instances], actions.top_ids == truth_actions
+        ids,
+        m2_answers,
+        [inst.target.action for inst in instances],
+        m2_answers.top_ids == truth_actions,
     )
     return CalibrationData(m1, m2)

@@ -118,8 +118,9 @@ def record(
         help="US$ per million output tokens.")] = None,
     examples: Annotated[Path | None, typer.Option(help="In-context examples JSON.")] = None,
     keep_context_items: Annotated[bool, typer.Option(
-        help="Also write context-only items (action null/outside the action space) to each "
-        "line's `items`.")] = False,
+        "--keep-context-items/--drop-context-items",
+        help="Write context-only items (action null/outside the action space) to each "
+        "line's `items`, as plate context for the substitute rule.")] = True,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:

@@ -289,13 +289,13 @@ class RecordSummary:
 class Recorder:
     """Records a manifest through an :class:`OpenAIBackend` into a :class:`RecordingWriter`.
 
-    A line's ``items`` are the image's target items; context-only items are
-    left out unless ``keep_context_items`` (the replay backend requires every
-    plate item to have an action of the action space).
+    A line's ``items`` are every item on the plate: targets and, unless
+    ``keep_context_items`` is false, context-only items (a sauce to dip in),
+    which the substitute rule needs to tell matched from unmatched predictions.
     """
 
     def __init__(self, backend: OpenAIBackend, writer: RecordingWriter, plan: RecordPlan,
-                 keep_context_items: bool = False) -> None:
+                 keep_context_items: bool = True) -> None:
         self.backend = backend
         self.keep_context_items = keep_context_items
         self.writer = writer

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.backends.base import ActionRequests, Backend, DetectionRequests, ask_actions
 from biteask.calibration import gather_detections, resolve_targets
 from biteask.foods import Dish, FoodCatalog, PlateImage
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
@@ -178,9 +178,8 @@ def collect_split_samples(
     )
     truth_labels = np.concatenate([truth for _, truth in resolved])
     m1 = ModuleSamples(m1_outputs, truth_labels, settings)
+    # NO_TOKEN where m1 named nothing: m2 is then not asked (see ask_actions).
     m1_labels = m1_outputs.top_ids.copy()
-    # m1 named nothing: m2 is asked about an unplaceable label.
-    m1_labels[m1_labels == NO_TOKEN] = label_vocabulary.id("other")
 
     image_index = np.repeat(np.arange(n), trials)
     target_index = np.array(
@@ -192,7 +191,8 @@ def collect_split_samples(
     )
 
     def ask(label_ids: IntArray, rows: IntArray) -> OutputArrays:
-        return backend.select_actions(
+        return ask_actions(
+            backend,
             ActionRequests(
                 instances,
                 image_index[rows],

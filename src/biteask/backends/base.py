@@ -15,8 +15,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
+import numpy as np
+
 from biteask.foods import FoodCatalog, PlateImage
-from biteask.outputs import IntArray, OutputArrays, Vocabulary
+from biteask.outputs import NO_TOKEN, IntArray, OutputArrays, Vocabulary
 
 #: Why a sample is asked for: the calibration dataset of Section II-A, or the
 #: repeated trials of the offline simulation of Section IV-A.
@@ -63,6 +65,18 @@ class ActionRequests:
         """The food label of request ``r``."""
         return self.label_vocabulary.token(int(self.label_ids[r]))
 
+    def subset(self, rows: IntArray) -> ActionRequests:
+        """The requests at ``rows``."""
+        return ActionRequests(
+            self.images,
+            self.image_index[rows],
+            self.target_index[rows],
+            self.label_ids[rows],
+            self.trials[rows],
+            self.label_vocabulary,
+            self.purpose,
+        )
+
 
 @runtime_checkable
 class Backend(Protocol):
@@ -95,3 +109,23 @@ def label_vocabulary(catalog: FoodCatalog) -> Vocabulary:
 def action_vocabulary(catalog: FoodCatalog) -> Vocabulary:
     """A vocabulary that starts with the action space, in order."""
     return Vocabulary(list(catalog.actions))
+
+
+def ask_actions(backend: Backend, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
+    """m2's answers, where m1 gave a food label to ask about.
+
+    A request whose label is ``NO_TOKEN`` (m1 named no food on the plate) is
+    not sent: m2 has nothing to act on, and its answer is empty (a failure).
+    """
+    labelled = np.flatnonzero(requests.label_ids != NO_TOKEN)
+    if labelled.size == len(requests):
+        return backend.select_actions(requests, vocabulary)
+    answered = (
+        backend.select_actions(requests.subset(labelled), vocabulary) if labelled.size else None
+    )
+    width = answered.token_ids.shape[-1] if answered is not None else 1
+    ids = np.full((len(requests), width), NO_TOKEN, dtype=np.int64)
+    conf = np.full((len(requests), width), np.nan)
+    if answered is not None:
+        ids[labelled], conf[labelled] = answered.token_ids, answered.confidences
+    return OutputArrays(vocabulary, ids, conf)

@@ -47,7 +47,12 @@ class ReplayBackend:
             where = f"{self.path}: instance {s.instance}"
             if splits.setdefault(s.dish, s.split) != s.split:
                 raise BiteaskInputError(where, f"dish {s.dish!r} appears in both splits")
-            items = tuple(self._item(i.label, i.action, where) for i in s.items)
+            # Context items (a sauce to dip in) may carry actions outside the
+            # action space; they matter only as labels on the plate.
+            items = tuple(
+                FoodItem(self.catalog.canonical_label(i.label) or i.label, i.action)
+                for i in s.items
+            )
             target = self._item(s.target.label, s.target.action, where)
             image_id = s.instance.rsplit("#", 1)[0]
             order.setdefault(s.dish, []).append(
@@ -70,7 +75,8 @@ class ReplayBackend:
     def _item(self, label: str, action: str, where: str) -> FoodItem:
         if action not in self.catalog.actions:
             raise BiteaskInputError(
-                where, f"action {action!r} is not in the action space {self.catalog.actions}"
+                where,
+                f"the target's action {action!r} is not in the action space {self.catalog.actions}",
             )
         return FoodItem(self.catalog.canonical_label(label) or label, action)
 
