@@ -20,9 +20,13 @@ FLAIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "flair"
 FLAIR_MISSING = "real FLAIR images not found at ../shared/data/flair (shared folder absent)"
 
 
-def make_png(path: Path, size: tuple[int, int] = (64, 48),
-             color: tuple[int, int, int] = (200, 80, 40), mode: str = "RGB",
-             fmt: str = "PNG") -> Path:
+def make_png(
+    path: Path,
+    size: tuple[int, int] = (64, 48),
+    color: tuple[int, int, int] = (200, 80, 40),
+    mode: str = "RGB",
+    fmt: str = "PNG",
+) -> Path:
     """Write a small solid image (distinct colours give distinct bytes)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fill: Any = (*color, 128) if mode == "RGBA" else color
@@ -56,15 +60,22 @@ def _sent_digest(url: str) -> str:
 
 def fast_config(base_url: str, **changes: Any) -> OpenAIConfig:
     """A config with short timeouts and tiny backoffs for tests."""
-    values: dict[str, Any] = {"model": "gpt-4o", "base_url": base_url, "timeout": 2.0,
-                              "max_retries": 2, "backoff_base": 0.01, "backoff_max": 0.05}
+    values: dict[str, Any] = {
+        "model": "gpt-4o",
+        "base_url": base_url,
+        "timeout": 2.0,
+        "max_retries": 2,
+        "backoff_base": 0.01,
+        "backoff_max": 0.05,
+    }
     values.update(changes)
     return OpenAIConfig(**values)
 
 
 @contextmanager
-def stub(truth: dict[str, list[str]] | None = None, seed: int = 0, p_wrong: float = 0.15,
-         **options: Any) -> Iterator[StubServer]:
+def stub(
+    truth: dict[str, list[str]] | None = None, seed: int = 0, p_wrong: float = 0.15, **options: Any
+) -> Iterator[StubServer]:
     """A running stub server with a :class:`PlateResponder`; ``options`` go to the state."""
     responder = PlateResponder(default_catalog(), truth or {}, p_wrong=p_wrong, seed=seed)
     state = StubState(responder, **options)
@@ -72,7 +83,8 @@ def stub(truth: dict[str, list[str]] | None = None, seed: int = 0, p_wrong: floa
         yield server
 
 
-def backend(server: StubServer, cache: ResponseCache | None = None, **changes: Any
-            ) -> OpenAIBackend:
+def backend(
+    server: StubServer, cache: ResponseCache | None = None, **changes: Any
+) -> OpenAIBackend:
     """An :class:`OpenAIBackend` on ``server`` with the fast config."""
     return OpenAIBackend(fast_config(server.base_url, **changes), default_catalog(), cache)

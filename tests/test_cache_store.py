@@ -14,17 +14,26 @@ import pytest
 from biteask.backends.cache import ResponseCache, cache_key
 from biteask.errors import BiteaskInputError
 
-BASE = {"image": "ab" * 32, "prompt": "cd" * 32, "model": "gpt-4o",
-        "params": {"temperature": 1.0, "top_logprobs": 5}, "sample": "simulation/3"}
+BASE = {
+    "image": "ab" * 32,
+    "prompt": "cd" * 32,
+    "model": "gpt-4o",
+    "params": {"temperature": 1.0, "top_logprobs": 5},
+    "sample": "simulation/3",
+}
 
 
 def test_the_key_depends_on_every_part_and_not_on_order() -> None:
     key = cache_key(BASE)
     assert key == cache_key(dict(reversed(list(BASE.items()))))
     assert len(key) == 64
-    changed = [{**BASE, "image": "00" * 32}, {**BASE, "prompt": "x"}, {**BASE, "model": "o"},
-               {**BASE, "params": {"temperature": 0.0, "top_logprobs": 5}},
-               {**BASE, "sample": "simulation/4"}]
+    changed = [
+        {**BASE, "image": "00" * 32},
+        {**BASE, "prompt": "x"},
+        {**BASE, "model": "o"},
+        {**BASE, "params": {"temperature": 0.0, "top_logprobs": 5}},
+        {**BASE, "sample": "simulation/4"},
+    ]
     assert len({cache_key(c) for c in changed} | {key}) == 6
 
 
@@ -36,7 +45,7 @@ def test_put_get_reopen_and_write_only_mode(tmp_path: Path) -> None:
         assert cache.get("missing") is None and (cache.hits, cache.misses) == (1, 1)
     with ResponseCache(path, read=False) as cache:
         assert cache.get("k") is None  # --no-cache: never read...
-        cache.put("k2", {"v": 2})       # ...but still written
+        cache.put("k2", {"v": 2})  # ...but still written
     with ResponseCache(path) as cache:
         assert len(cache) == 2 and cache.get("k2") == {"v": 2}
     mode = sqlite3.connect(path).execute("PRAGMA journal_mode").fetchone()[0]

@@ -26,6 +26,7 @@ from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_di
 from biteask.metrics import Confusion
 from biteask.rules import QueryRule, make_rule, rule_takes_epsilon
 from biteask.simulation import (
+    DECISION_COLUMNS,
     DecisionTable,
     ModuleFeatures,
     SimulationSettings,
@@ -347,17 +348,7 @@ def _fresh_protocol(seed: int) -> ProtocolResult:
     )
 
 
-COLUMNS = (
-    "dish",
-    "position",
-    "instance",
-    "timestep",
-    "clock",
-    "queried",
-    "correct",
-    "workload",
-    "answer",
-)
+COLUMNS = DECISION_COLUMNS
 
 
 def _tables_equal(a: DecisionTable, b: DecisionTable) -> bool:

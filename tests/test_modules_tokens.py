@@ -25,14 +25,18 @@ DETECTOR = FoodDetector(CATALOG)
 SELECTOR = ActionSelector(CATALOG)
 
 
-def tok(token: str, p: float, alts: list[tuple[str, float]] | None = None,
-        with_bytes: bool = True) -> dict[str, Any]:
+def tok(
+    token: str, p: float, alts: list[tuple[str, float]] | None = None, with_bytes: bool = True
+) -> dict[str, Any]:
     """One entry of ``logprobs.content`` as the API sends it."""
-    entry: dict[str, Any] = {"token": token, "logprob": math.log(p),
-                             "top_logprobs": [
-                                 {"token": t, "logprob": math.log(q),
-                                  "bytes": list(t.encode()) if with_bytes else None}
-                                 for t, q in (alts or [(token, p)])]}
+    entry: dict[str, Any] = {
+        "token": token,
+        "logprob": math.log(p),
+        "top_logprobs": [
+            {"token": t, "logprob": math.log(q), "bytes": list(t.encode()) if with_bytes else None}
+            for t, q in (alts or [(token, p)])
+        ],
+    }
     if with_bytes:
         entry["bytes"] = list(token.encode())
     return entry
@@ -56,8 +60,12 @@ def test_label_split_over_three_tokens_with_ambiguous_and_unique_pieces() -> Non
     outputs, dropped = DETECTOR.parse(content)
     # "m" is what the model wrote: "mashed potatoes". "me" starts only "meatball";
     # "M" starts mashed potatoes, meatball, mango… (undecidable) and "-" nothing: both "other".
-    assert ranked(outputs[0]) == [("mashed potatoes", 80.0), ("meatball", 7.0),
-                                  ("other", 6.0), ("strawberry", 5.0)]
+    assert ranked(outputs[0]) == [
+        ("mashed potatoes", 80.0),
+        ("meatball", 7.0),
+        ("other", 6.0),
+        ("strawberry", 5.0),
+    ]
     # "str" starts "strawberry" and "string beans" (an alias of green beans): undecidable.
     assert TokenMapper.for_labels(CATALOG).piece("str") is None
     assert dropped == []
@@ -65,9 +73,13 @@ def test_label_split_over_three_tokens_with_ambiguous_and_unique_pieces() -> Non
 
 def test_spelling_variants_and_capitals_merge_into_one_label() -> None:
     content = [
-        tok("fett", 0.70, [("fett", 0.70), ("Fett", 0.10), ("fet", 0.05),
-                           ("spag", 0.10), ("ling", 0.03)]),
-        tok("uc", 0.9), tok("ine", 0.9),  # "fettucine", the catalog's alias
+        tok(
+            "fett",
+            0.70,
+            [("fett", 0.70), ("Fett", 0.10), ("fet", 0.05), ("spag", 0.10), ("ling", 0.03)],
+        ),
+        tok("uc", 0.9),
+        tok("ine", 0.9),  # "fettucine", the catalog's alias
     ]
     outputs, _ = DETECTOR.parse(content)
     assert ranked(outputs[0]) == [("fettuccine", 85.0), ("spaghetti", 10.0), ("linguine", 3.0)]
@@ -78,20 +90,28 @@ def test_comma_separated_items_with_leading_spaces_and_plurals() -> None:
         tok("ban", 0.9, pad([("ban", 0.9), ("Ban", 0.05), ("brown", 0.03)])),
         tok("ana", 0.99),
         tok(",", 0.95),
-        tok(" Straw", 0.6, pad([(" Straw", 0.6), (" straw", 0.2), (" Rasp", 0.15),
-                                (" Blueberries", 0.04)])),
+        tok(
+            " Straw",
+            0.6,
+            pad([(" Straw", 0.6), (" straw", 0.2), (" Rasp", 0.15), (" Blueberries", 0.04)]),
+        ),
         tok("berries", 0.99),
     ]
     outputs, _ = DETECTOR.parse(content)
     assert [o.top.token for o in outputs] == ["banana", "strawberry"]
     assert ranked(outputs[0])[:2] == [("banana", 95.0), ("brownie", 3.0)]
-    assert ranked(outputs[1]) == [("strawberry", 80.0), ("raspberry", 15.0), ("blueberry", 4.0),
-                                  ("other", 0.0)]
+    assert ranked(outputs[1]) == [
+        ("strawberry", 80.0),
+        ("raspberry", 15.0),
+        ("blueberry", 4.0),
+        ("other", 0.0),
+    ]
 
 
 def test_newline_glued_to_the_next_label_and_numbered_lists() -> None:
     content = [
-        tok("1", 0.99), tok(".", 0.99),
+        tok("1", 0.99),
+        tok(".", 0.99),
         tok(" chicken", 0.9, pad([(" chicken", 0.9), (" tofu", 0.08)])),
         tok("\nbro", 0.7, pad([("\nbro", 0.7), ("\ncaul", 0.2), ("\n", 0.05)])),
         tok("ccoli", 0.99),
@@ -104,11 +124,15 @@ def test_newline_glued_to_the_next_label_and_numbered_lists() -> None:
 
 def test_sample_outside_the_top_list_still_counts() -> None:
     # At temperature 1 the sampled token may not be among the top_logprobs.
-    content = [tok("grape", 0.02, [("cherry", 0.6), ("Cherry", 0.2), ("olive", 0.1),
-                                   ("-", 0.05), ("plum", 0.03)])]
+    content = [
+        tok(
+            "grape",
+            0.02,
+            [("cherry", 0.6), ("Cherry", 0.2), ("olive", 0.1), ("-", 0.05), ("plum", 0.03)],
+        )
+    ]
     outputs, _ = DETECTOR.parse(content)
-    assert ranked(outputs[0]) == [("cherry", 80.0), ("olive", 10.0), ("other", 8.0),
-                                  ("grape", 2.0)]
+    assert ranked(outputs[0]) == [("cherry", 80.0), ("olive", 10.0), ("other", 8.0), ("grape", 2.0)]
 
 
 def test_bytes_rebuild_split_utf8_and_unknown_tokens_go_to_other() -> None:
@@ -122,9 +146,12 @@ def test_bytes_rebuild_split_utf8_and_unknown_tokens_go_to_other() -> None:
 
 def test_an_item_whose_best_candidate_is_other_is_dropped() -> None:
     # The model wrote "lettuce", but most of the mass at that token names no food.
-    content = [tok("lett", 0.2, [("lett", 0.2), ("I", 0.5), ("The", 0.2), ("x", 0.05),
-                                 ("y", 0.05)]), tok("uce", 0.99),
-               tok("\n", 0.99), tok("rice", 0.9, pad([("rice", 0.9)]))]
+    content = [
+        tok("lett", 0.2, [("lett", 0.2), ("I", 0.5), ("The", 0.2), ("x", 0.05), ("y", 0.05)]),
+        tok("uce", 0.99),
+        tok("\n", 0.99),
+        tok("rice", 0.9, pad([("rice", 0.9)])),
+    ]
     outputs, dropped = DETECTOR.parse(content)
     assert [o.top.token for o in outputs] == ["rice"]
     assert dropped == ["lettuce"]
@@ -132,17 +159,23 @@ def test_an_item_whose_best_candidate_is_other_is_dropped() -> None:
 
 def test_items_outside_the_vocabulary_and_repeats_are_dropped() -> None:
     content = [
-        tok("brown", 0.9, pad([("brown", 0.9)])), tok("ie", 0.99), tok("\n", 0.99),
-        tok("chocolate", 0.9, pad([("chocolate", 0.9)])), tok(" sauce", 0.99), tok("\n", 0.99),
-        tok("Brown", 0.9, pad([("Brown", 0.9)])), tok("ies", 0.99),
+        tok("brown", 0.9, pad([("brown", 0.9)])),
+        tok("ie", 0.99),
+        tok("\n", 0.99),
+        tok("chocolate", 0.9, pad([("chocolate", 0.9)])),
+        tok(" sauce", 0.99),
+        tok("\n", 0.99),
+        tok("Brown", 0.9, pad([("Brown", 0.9)])),
+        tok("ies", 0.99),
     ]
     outputs, dropped = DETECTOR.parse(content)
     assert [o.top.token for o in outputs] == ["brownie"]
     assert dropped == ["chocolate sauce", "Brownies"]
 
 
-@pytest.mark.parametrize("text", ["I'm sorry, but I can't help with that.",
-                                  "I cannot identify food in this image."])
+@pytest.mark.parametrize(
+    "text", ["I'm sorry, but I can't help with that.", "I cannot identify food in this image."]
+)
 def test_refusals_are_problems_not_answers(text: str) -> None:
     with pytest.raises(AnswerProblem) as info:
         DETECTOR.parse([tok(text, 0.9, pad([(text, 0.9)]))])
@@ -154,8 +187,9 @@ def test_refusals_are_problems_not_answers(text: str) -> None:
 
 def test_answer_naming_no_label_and_short_top_logprobs() -> None:
     with pytest.raises(AnswerProblem) as info:
-        DETECTOR.parse([tok("Plate", 0.9, pad([("Plate", 0.9)])), tok(" of", 0.9),
-                        tok(" food", 0.9)])
+        DETECTOR.parse(
+            [tok("Plate", 0.9, pad([("Plate", 0.9)])), tok(" of", 0.9), tok(" food", 0.9)]
+        )
     assert info.value.kind == "unparseable"
     with pytest.raises(AnswerProblem) as info:
         DETECTOR.parse([tok("banana", 0.9, [("banana", 0.9), ("Banana", 0.05)])])
@@ -173,25 +207,32 @@ def test_m2_actions_from_pieces() -> None:
     content = [tok("tw", 0.6, [("tw", 0.6), ("s", 0.3), ("Tw", 0.1)]), tok("irl", 0.99)]
     assert ranked(SELECTOR.parse(content)) == [("twirl", 70.0), ("other", 30.0)]
     content = [tok(" Scooping", 0.8, [(" Scooping", 0.8), (" sk", 0.15), ("push", 0.05)])]
-    assert ranked(SELECTOR.parse(content)) == [("scoop", 80.0), ("skewer", 15.0),
-                                               ("other", 5.0)]
+    assert ranked(SELECTOR.parse(content)) == [("scoop", 80.0), ("skewer", 15.0), ("other", 5.0)]
 
 
 def test_m2_a_wrong_one_word_answer_is_kept_a_sentence_is_not() -> None:
     out = SELECTOR.parse([tok("push", 0.7, [("push", 0.7), ("sc", 0.2), ("sk", 0.1)])])
     assert ranked(out) == [("other", 70.0), ("scoop", 20.0), ("skewer", 10.0)]
     with pytest.raises(AnswerProblem) as info:
-        SELECTOR.parse([tok("It", 0.7, [("It", 0.7), ("sc", 0.2), ("sk", 0.1)]),
-                        tok(" depends on the", 0.9), tok(" fork", 0.9)])
+        SELECTOR.parse(
+            [
+                tok("It", 0.7, [("It", 0.7), ("sc", 0.2), ("sk", 0.1)]),
+                tok(" depends on the", 0.9),
+                tok(" fork", 0.9),
+            ]
+        )
     assert info.value.kind == "unparseable"
 
 
 def test_sdk_objects_parse_like_dicts() -> None:
     from openai.types.chat.chat_completion_token_logprob import ChatCompletionTokenLogprob
 
-    entries = [ChatCompletionTokenLogprob.model_validate(
-        tok("sk", 0.9, [("sk", 0.9), ("sc", 0.06), ("tw", 0.04)])), ChatCompletionTokenLogprob
-        .model_validate(tok("ewer", 0.99))]
+    entries = [
+        ChatCompletionTokenLogprob.model_validate(
+            tok("sk", 0.9, [("sk", 0.9), ("sc", 0.06), ("tw", 0.04)])
+        ),
+        ChatCompletionTokenLogprob.model_validate(tok("ewer", 0.99)),
+    ]
     assert ranked(SELECTOR.parse(entries)) == [("skewer", 90.0), ("scoop", 6.0), ("twirl", 4.0)]
 
 
@@ -205,7 +246,8 @@ def test_prompts_list_the_vocabulary_and_in_context_examples() -> None:
     assert messages[2]["content"] == "banana\nbrownie"
     assert messages[-1]["content"][1]["image_url"]["url"] == "data:image/png;base64,BBB"
     m2 = ActionSelector(CATALOG, (Example("data:x", "twirl", "spaghetti"),)).messages(
-        "data:y", "oatmeal")
+        "data:y", "oatmeal"
+    )
     assert "skewer, scoop, twirl" in m2[0]["content"]
     assert m2[1]["content"][0]["text"].startswith("Food item: spaghetti")
     assert m2[-1]["content"][0]["text"].startswith("Food item: oatmeal")
@@ -213,20 +255,28 @@ def test_prompts_list_the_vocabulary_and_in_context_examples() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(label=st.sampled_from(CATALOG.labels), space=st.booleans(), capital=st.booleans(),
-       plural=st.booleans())
-def test_any_catalog_label_spelled_loosely_maps_back(label: str, space: bool, capital: bool,
-                                                     plural: bool) -> None:
+@given(
+    label=st.sampled_from(CATALOG.labels),
+    space=st.booleans(),
+    capital=st.booleans(),
+    plural=st.booleans(),
+)
+def test_any_catalog_label_spelled_loosely_maps_back(
+    label: str, space: bool, capital: bool, plural: bool
+) -> None:
     text = label + ("s" if plural and not label.endswith("s") else "")
     text = (" " if space else "") + (text.capitalize() if capital else text)
     assert TokenMapper.for_labels(CATALOG).whole(text) == label
 
 
 @settings(max_examples=60, deadline=None)
-@given(labelled=st.lists(st.floats(0.35, 1.0), min_size=3, max_size=3),
-       junk=st.lists(st.floats(0.001, 0.3), min_size=2, max_size=2))
-def test_merged_confidences_add_up_to_the_probability_mass(labelled: list[float],
-                                                           junk: list[float]) -> None:
+@given(
+    labelled=st.lists(st.floats(0.35, 1.0), min_size=3, max_size=3),
+    junk=st.lists(st.floats(0.001, 0.3), min_size=2, max_size=2),
+)
+def test_merged_confidences_add_up_to_the_probability_mass(
+    labelled: list[float], junk: list[float]
+) -> None:
     probs = labelled + junk  # banana's spellings outweigh the rest: banana stays the label
     total = sum(probs)
     norm = [p / total * 0.999 for p in probs]

@@ -44,7 +44,8 @@ def test_n_samples_come_from_one_request_with_usage_and_cost(plate: Path) -> Non
     assert len(server.state.requests) == 1
     assert body["n"] == 4 and body["logprobs"] is True and body["top_logprobs"] == 5
     assert body["messages"][-1]["content"][1]["image_url"]["url"].startswith(
-        "data:image/png;base64,")
+        "data:image/png;base64,"
+    )
     assert sorted(result.samples) == ids(4) and not result.skipped
     assert b.n_mode == "n" and b.meter.calls == 1 and b.meter.samples_fresh == 4
     for sample in result.samples.values():
@@ -171,8 +172,9 @@ def test_refusals_are_skipped_counted_and_never_cached(plate: Path, tmp_path: Pa
     assert len(again.samples) == 2 and not any(s.cached for s in again.samples.values())
 
 
-@pytest.mark.parametrize(("status", "hint"), [(401, "check the API key"),
-                                              (404, "check --model and --base-url")])
+@pytest.mark.parametrize(
+    ("status", "hint"), [(401, "check the API key"), (404, "check --model and --base-url")]
+)
 def test_other_4xx_are_clear_errors_without_retry(plate: Path, status: int, hint: str) -> None:
     with stub(force_status=status) as server, pytest.raises(OpenAIBackendError) as info:
         backend(server).detect(encode_image(plate), ids(1))
@@ -191,8 +193,9 @@ def test_cache_makes_a_rerun_free_and_no_cache_asks_again(plate: Path, tmp_path:
         forced = fresh.detect(image, ids(3))
         assert len(server.state.requests) == 2
     assert rerun.meter.calls == 0 and rerun.meter.samples_cached == 3
-    assert {k: s.outputs for k, s in again.samples.items()} == \
-        {k: s.outputs for k, s in first.samples.items()}
+    assert {k: s.outputs for k, s in again.samples.items()} == {
+        k: s.outputs for k, s in first.samples.items()
+    }
     assert fresh.meter.calls == 1 and not any(s.cached for s in forced.samples.values())
     assert len(ResponseCache(path)) == 3  # fresh answers replaced the old ones
 
@@ -208,11 +211,14 @@ def test_budget_stops_between_requests(plate: Path) -> None:
 def test_backend_protocol_arrays(tmp_path: Path) -> None:
     catalog = default_catalog()
     paths = [make_png(tmp_path / f"{i}.png", color=(i * 40, 10, 10)) for i in range(2)]
-    truth = {encode_image(paths[0]).sha256: ["banana", "brownie", "strawberry"],
-             encode_image(paths[1]).sha256: ["oatmeal"]}
+    truth = {
+        encode_image(paths[0]).sha256: ["banana", "brownie", "strawberry"],
+        encode_image(paths[1]).sha256: ["oatmeal"],
+    }
     items = (FoodItem("banana", "skewer"), FoodItem("brownie", "skewer"))
-    images = [PlateImage(f"img{i}", "d", "calibration", items, items[0], p) for i, p in
-              enumerate(paths)]
+    images = [
+        PlateImage(f"img{i}", "d", "calibration", items, items[0], p) for i, p in enumerate(paths)
+    ]
     with stub(truth, p_wrong=0.0) as server:
         b = backend(server)
         assert isinstance(b, Backend)
@@ -225,9 +231,15 @@ def test_backend_protocol_arrays(tmp_path: Path) -> None:
         assert np.isnan(arrays.confidences[1, :, 1:]).all()
         before = len(server.state.requests)
         actions = Vocabulary(list(catalog.actions))
-        req = ActionRequests(images, np.array([0, 0, 0, 1]), np.array([0, 0, 0, 0]),
-                             np.array([labels.id("banana")] * 4), np.array([0, 1, 2, 0]),
-                             labels, "simulation")
+        req = ActionRequests(
+            images,
+            np.array([0, 0, 0, 1]),
+            np.array([0, 0, 0, 0]),
+            np.array([labels.id("banana")] * 4),
+            np.array([0, 1, 2, 0]),
+            labels,
+            "simulation",
+        )
         out = b.select_actions(req, actions)
         m2_requests = server.state.requests[before:]
     assert out.token_ids.shape[0] == 4
@@ -246,8 +258,9 @@ def test_missing_sdk_key_and_unknown_price(monkeypatch: pytest.MonkeyPatch) -> N
     with pytest.raises(BiteaskInputError) as info:
         OpenAIBackend(OpenAIConfig(), default_catalog())
     assert "OPENAI_API_KEY" in str(info.value)
-    local = OpenAIBackend(OpenAIConfig(model="qwen2.5-vl", base_url="http://127.0.0.1:9/v1"),
-                          default_catalog())
+    local = OpenAIBackend(
+        OpenAIConfig(model="qwen2.5-vl", base_url="http://127.0.0.1:9/v1"), default_catalog()
+    )
     assert local.meter.notes == ["no price known for model 'qwen2.5-vl': its cost is counted as 0"]
 
 

@@ -37,6 +37,7 @@ def test_a_huge_image_is_resized_to_the_stated_cap(tmp_path: Path) -> None:
     assert Image.open(io.BytesIO(data)).size == (2048, 512)
     # The cache key uses the file's digest, not the re-encoded bytes.
     import hashlib
+
     assert encoded.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
 
 
@@ -65,8 +66,11 @@ def test_truncated_non_image_and_missing_files_name_the_file(tmp_path: Path) -> 
     cut.write_bytes(good[: len(good) // 2])
     text = tmp_path / "notes.png"
     text.write_text("this is not an image")
-    cases = [(cut, "damaged or truncated"), (text, "is not an image"),
-             (tmp_path / "gone.png", "cannot read the image")]
+    cases = [
+        (cut, "damaged or truncated"),
+        (text, "is not an image"),
+        (tmp_path / "gone.png", "cannot read the image"),
+    ]
     for path, problem in cases:
         with pytest.raises(BiteaskInputError) as info:
             encode_image(path)

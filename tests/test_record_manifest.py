@@ -22,29 +22,47 @@ def manifest(tmp_path: Path, entries: list[dict[str, Any]]) -> Path:
 
 
 def test_targets_context_items_and_instances(tmp_path: Path) -> None:
-    path = manifest(tmp_path, [
-        {"file": "images/dessert/1.png", "dish": "dessert",
-         "items": {"Brownies": "skewer", "banana": "skewer", "chocolate sauce": "dip"}},
-        {"file": "images/mix/2.png", "dish": "mix", "items": {"shrimp": None, "noodles": None}},
-        {"file": "images/pasta/3.png", "dish": "pasta", "items": {"fettucine": "twirl"},
-         "split": "test"},
-    ])
+    path = manifest(
+        tmp_path,
+        [
+            {
+                "file": "images/dessert/1.png",
+                "dish": "dessert",
+                "items": {"Brownies": "skewer", "banana": "skewer", "chocolate sauce": "dip"},
+            },
+            {"file": "images/mix/2.png", "dish": "mix", "items": {"shrimp": None, "noodles": None}},
+            {
+                "file": "images/pasta/3.png",
+                "dish": "pasta",
+                "items": {"fettucine": "twirl"},
+                "split": "test",
+            },
+        ],
+    )
     loaded = load_manifest(path, CATALOG)
     assert [i.instance_id for i in loaded.instances] == [
-        "dessert/1.png#brownie", "dessert/1.png#banana", "pasta/3.png#fettuccine"]
+        "dessert/1.png#brownie",
+        "dessert/1.png#banana",
+        "pasta/3.png#fettuccine",
+    ]
     first = loaded.images[0]
     assert [t.label for t in first.targets] == ["brownie", "banana"]
     assert [(i.label, i.action) for i in first.items][-1] == ("chocolate sauce", "dip")
-    assert loaded.context_items == {"chocolate sauce (dip)": 1, "shrimp (None)": 1,
-                                    "noodles (None)": 1}
+    assert loaded.context_items == {
+        "chocolate sauce (dip)": 1,
+        "shrimp (None)": 1,
+        "noodles (None)": 1,
+    }
     assert loaded.images_without_targets == ("images/mix/2.png",)
     assert [i.split for i in loaded.images] == ["calibration", "test"]
     assert first.path == (tmp_path / "images/dessert/1.png").resolve()
 
 
 def test_test_dish_option_and_split_conflicts(tmp_path: Path) -> None:
-    entries = [{"file": "a.png", "dish": "soup", "items": {"oatmeal": "scoop"}},
-               {"file": "b.png", "dish": "soup", "items": {"oatmeal": "scoop"}}]
+    entries = [
+        {"file": "a.png", "dish": "soup", "items": {"oatmeal": "scoop"}},
+        {"file": "b.png", "dish": "soup", "items": {"oatmeal": "scoop"}},
+    ]
     path = manifest(tmp_path, entries)
     assert {i.split for i in load_manifest(path, CATALOG, ["soup"]).images} == {"test"}
     with pytest.raises(BiteaskInputError) as info:
@@ -57,15 +75,22 @@ def test_test_dish_option_and_split_conflicts(tmp_path: Path) -> None:
     assert "entry 1 (b.png)" in str(info.value) and "a dish has one split" in str(info.value)
 
 
-@pytest.mark.parametrize(("entry", "problem"), [
-    ({"file": "x.png", "dish": "d", "items": {"dragonfruit": "skewer"}},
-     "entry 0 (x.png): items.dragonfruit: unknown food 'dragonfruit'"),
-    ({"file": "x.png", "dish": "d", "items": {"banana": "skewer"}, "split": "train"},
-     "field `split` must be one of"),
-    ({"file": "x.png", "dish": "", "items": {"banana": "skewer"}}, "field `dish`"),
-    ({"file": "x.png", "dish": "d", "items": []}, "field `items`"),
-    ({"dish": "d", "items": {"banana": "skewer"}}, "field `file`"),
-])
+@pytest.mark.parametrize(
+    ("entry", "problem"),
+    [
+        (
+            {"file": "x.png", "dish": "d", "items": {"dragonfruit": "skewer"}},
+            "entry 0 (x.png): items.dragonfruit: unknown food 'dragonfruit'",
+        ),
+        (
+            {"file": "x.png", "dish": "d", "items": {"banana": "skewer"}, "split": "train"},
+            "field `split` must be one of",
+        ),
+        ({"file": "x.png", "dish": "", "items": {"banana": "skewer"}}, "field `dish`"),
+        ({"file": "x.png", "dish": "d", "items": []}, "field `items`"),
+        ({"dish": "d", "items": {"banana": "skewer"}}, "field `file`"),
+    ],
+)
 def test_bad_entries_are_named(tmp_path: Path, entry: dict[str, Any], problem: str) -> None:
     make_png(tmp_path / "x.png")
     path = write_manifest(tmp_path / "m.json", [entry])
@@ -75,8 +100,9 @@ def test_bad_entries_are_named(tmp_path: Path, entry: dict[str, Any], problem: s
 
 
 def test_missing_image_bad_json_and_nothing_to_record(tmp_path: Path) -> None:
-    path = write_manifest(tmp_path / "m.json",
-                          [{"file": "nope.png", "dish": "d", "items": {"banana": "skewer"}}])
+    path = write_manifest(
+        tmp_path / "m.json", [{"file": "nope.png", "dish": "d", "items": {"banana": "skewer"}}]
+    )
     with pytest.raises(BiteaskInputError) as info:
         load_manifest(path, CATALOG)
     assert "entry 0 (nope.png): file" in str(info.value)
@@ -86,8 +112,9 @@ def test_missing_image_bad_json_and_nothing_to_record(tmp_path: Path) -> None:
         load_manifest(bad, CATALOG)
     assert f"{bad}:2" in str(info.value)
     make_png(tmp_path / "c.png")
-    ctx = write_manifest(tmp_path / "ctx.json",
-                         [{"file": "c.png", "dish": "d", "items": {"banana": None}}])
+    ctx = write_manifest(
+        tmp_path / "ctx.json", [{"file": "c.png", "dish": "d", "items": {"banana": None}}]
+    )
     with pytest.raises(BiteaskInputError) as info:
         load_manifest(ctx, CATALOG)
     assert "nothing to record" in str(info.value)

@@ -39,15 +39,22 @@ def app() -> typer.Typer:
 
 
 def record(server: StubServer, manifest: Path, out: Path, *extra: str) -> tuple[int, str]:
-    result = CliRunner().invoke(app(), ["record", str(manifest), "--out", str(out),
-                                        "--base-url", server.base_url, *FAST, *extra])
+    result = CliRunner().invoke(
+        app(),
+        ["record", str(manifest), "--out", str(out), "--base-url", server.base_url, *FAST, *extra],
+    )
     if result.exception and not isinstance(result.exception, SystemExit):
         raise result.exception
     return result.exit_code, " ".join(result.output.split())  # undo rich's line wrapping
 
 
-def expected_keys(manifest: Path, samples: Sequence[RecordedSample], timesteps: int,
-                  batch: int, test_dishes: Sequence[str] = ()) -> set[SampleKey]:
+def expected_keys(
+    manifest: Path,
+    samples: Sequence[RecordedSample],
+    timesteps: int,
+    batch: int,
+    test_dishes: Sequence[str] = (),
+) -> set[SampleKey]:
     """Every key the protocol needs, given the m1 answers in the recording."""
     named: dict[tuple[str, str, int], set[str]] = {}
     for s in samples:
@@ -58,8 +65,7 @@ def expected_keys(manifest: Path, samples: Sequence[RecordedSample], timesteps: 
             assert named.setdefault((image, s.purpose, s.trial), tops) == tops
     keys: set[SampleKey] = set()
     for inst in load_manifest(manifest, CATALOG, test_dishes).instances:
-        for purpose, trials in (("calibration", [0]), ("simulation",
-                                                         range(timesteps * batch))):
+        for purpose, trials in (("calibration", [0]), ("simulation", range(timesteps * batch))):
             for t in trials:
                 keys.add((inst.instance_id, "m1", purpose, t, ""))
                 for label in named[(inst.image_id, purpose, t)] | {inst.target.label}:
@@ -70,11 +76,17 @@ def expected_keys(manifest: Path, samples: Sequence[RecordedSample], timesteps: 
 @pytest.fixture
 def plates(tmp_path: Path) -> Path:
     entries: list[dict[str, Any]] = [
-        {"file": "images/dessert/1.png", "dish": "dessert",
-         "items": {"brownie": "skewer", "banana": "skewer", "chocolate sauce": "dip"}},
+        {
+            "file": "images/dessert/1.png",
+            "dish": "dessert",
+            "items": {"brownie": "skewer", "banana": "skewer", "chocolate sauce": "dip"},
+        },
         {"file": "images/dessert/2.png", "dish": "dessert", "items": {"banana": "skewer"}},
-        {"file": "images/pasta/3.png", "dish": "pasta",
-         "items": {"fettuccine": "twirl", "chicken": "skewer", "broccoli": "skewer"}},
+        {
+            "file": "images/pasta/3.png",
+            "dish": "pasta",
+            "items": {"fettuccine": "twirl", "chicken": "skewer", "broccoli": "skewer"},
+        },
     ]
     for i, entry in enumerate(entries):
         make_png(tmp_path / entry["file"], color=(40 + 60 * i, 90, 30))
@@ -88,7 +100,8 @@ def server(plates: Path) -> Iterator[StubServer]:
 
 
 def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
-        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "rec.jsonl"
     code, output = record(server, plates, out, "-T", "2", "--batch", "2", "--test-dish", "pasta")
     assert code == 0, output
@@ -97,13 +110,20 @@ def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
     assert {s.key for s in samples} == keys and len(samples) == len(keys)
     assert "complete." in output and "n choices" in output
     by_instance = {s.instance for s in samples}
-    assert by_instance == {"dessert/1.png#brownie", "dessert/1.png#banana",
-                           "dessert/2.png#banana", "pasta/3.png#fettuccine",
-                           "pasta/3.png#chicken", "pasta/3.png#broccoli"}
+    assert by_instance == {
+        "dessert/1.png#brownie",
+        "dessert/1.png#banana",
+        "dessert/2.png#banana",
+        "pasta/3.png#fettuccine",
+        "pasta/3.png#chicken",
+        "pasta/3.png#broccoli",
+    }
     for s in samples:
         assert s.image.path is not None
-        assert s.image.sha256 == hashlib.sha256((plates.parent / s.image.path).read_bytes()
-                                                ).hexdigest()
+        assert (
+            s.image.sha256
+            == hashlib.sha256((plates.parent / s.image.path).read_bytes()).hexdigest()
+        )
         assert s.split == ("test" if s.dish == "pasta" else "calibration")
         # Context items stay on the plate but are never targets.
         on_plate = {i.label for i in s.items}
@@ -113,25 +133,46 @@ def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
         assert s.backend == "openai" and s.model == "gpt-4o" and len(s.prompt_sha256) == 64
     calls = len(server.state.requests)
     # m1: per image 1 calibration + 1 simulation request (n=4); m2 one request per label.
-    assert calls == len({(s.instance.split("#")[0], s.module, s.purpose, s.input_label)
-                         for s in samples if s.module == "m2"}) + 3 * 2
+    assert (
+        calls
+        == len(
+            {
+                (s.instance.split("#")[0], s.module, s.purpose, s.input_label)
+                for s in samples
+                if s.module == "m2"
+            }
+        )
+        + 3 * 2
+    )
     code, output = record(server, plates, out, "-T", "2", "--batch", "2", "--test-dish", "pasta")
     assert code == 0 and "0 samples written" in output and "0 calls" in output
     assert len(server.state.requests) == calls and read_recording(out) == samples
 
 
-def test_replay_and_reproduce_read_the_recording(server: StubServer, plates: Path,
-                                                 tmp_path: Path) -> None:
+def test_replay_and_reproduce_read_the_recording(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
     replay = pytest.importorskip("biteask.backends.replay")
     out = tmp_path / "rec.jsonl"
     assert record(server, plates, out, "-T", "1", "--batch", "2", "--test-dish", "pasta")[0] == 0
     dishes = replay.ReplayBackend(out, CATALOG).dishes()
     assert [(d.name, d.split, len(d.images)) for d in dishes] == [
-        ("dessert", "calibration", 3), ("pasta", "test", 3)]
+        ("dessert", "calibration", 3),
+        ("pasta", "test", 3),
+    ]
     cli = pytest.importorskip("biteask.cli")
     report = tmp_path / "report"
-    args = ["reproduce", "--backend", f"replay:{out}", "--n-batch", "2", "--max-timesteps", "1",
-            "--out", str(report)]
+    args = [
+        "reproduce",
+        "--backend",
+        f"replay:{out}",
+        "--n-batch",
+        "2",
+        "--max-timesteps",
+        "1",
+        "--out",
+        str(report),
+    ]
     first = CliRunner().invoke(cli.app, args)
     assert first.exit_code == 0, first.output
     tables = (report / "tables.md").read_text()
@@ -140,13 +181,17 @@ def test_replay_and_reproduce_read_the_recording(server: StubServer, plates: Pat
 
 
 def test_context_items_are_kept_unless_dropped(
-        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "ctx.jsonl"
     code, _ = record(server, plates, out, "-T", "1", "--batch", "1")
     assert code == 0
     first = read_recording(out)[0]
     assert [(i.label, i.action) for i in first.items] == [
-        ("brownie", "skewer"), ("banana", "skewer"), ("chocolate sauce", "dip")]
+        ("brownie", "skewer"),
+        ("banana", "skewer"),
+        ("chocolate sauce", "dip"),
+    ]
     dropped = tmp_path / "dropped.jsonl"
     code, _ = record(server, plates, dropped, "-T", "1", "--batch", "1", "--drop-context-items")
     assert code == 0
@@ -154,7 +199,8 @@ def test_context_items_are_kept_unless_dropped(
 
 
 def test_budget_stop_keeps_everything_and_a_rerun_finishes(
-        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "rec.jsonl"
     args = ["-T", "1", "--batch", "3"]
     code, output = record(server, plates, out, *args, "--max-calls", "4")
@@ -179,7 +225,8 @@ def test_max_cost_stops_cleanly(server: StubServer, plates: Path, tmp_path: Path
 
 
 def test_a_torn_last_line_is_repaired_and_rewritten(
-        server: StubServer, plates: Path, tmp_path: Path) -> None:
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "rec.jsonl"
     assert record(server, plates, out, "-T", "1", "--batch", "1")[0] == 0
     whole = out.read_bytes()
@@ -191,8 +238,9 @@ def test_a_torn_last_line_is_repaired_and_rewritten(
     assert len(server.state.requests) == calls
 
 
-def test_refusals_are_skipped_then_asked_again(server: StubServer, plates: Path,
-                                               tmp_path: Path) -> None:
+def test_refusals_are_skipped_then_asked_again(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "rec.jsonl"
     server.state.faults.extend(["ok", "refusal"])  # the 2nd request (m2 calibration) refuses
     code, output = record(server, plates, out, "-T", "1", "--batch", "1")
@@ -203,12 +251,16 @@ def test_refusals_are_skipped_then_asked_again(server: StubServer, plates: Path,
     assert code == 0 and {s.key for s in samples} == expected_keys(plates, samples, 1, 1)
 
 
-@pytest.mark.parametrize(("option", "message"), [
-    ({"drop_logprobs": True}, "--max-logprobs"),
-    ({"force_status": 401}, "check the API key"),
-])
-def test_server_problems_exit_1_with_the_reason(plates: Path, tmp_path: Path,
-                                                option: dict[str, Any], message: str) -> None:
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        ({"drop_logprobs": True}, "--max-logprobs"),
+        ({"force_status": 401}, "check the API key"),
+    ],
+)
+def test_server_problems_exit_1_with_the_reason(
+    plates: Path, tmp_path: Path, option: dict[str, Any], message: str
+) -> None:
     out = tmp_path / "rec.jsonl"
     with stub(**option) as srv:
         code, output = record(srv, plates, out, "-T", "1", "--batch", "1")
@@ -218,8 +270,9 @@ def test_server_problems_exit_1_with_the_reason(plates: Path, tmp_path: Path,
 
 def test_an_unknown_target_food_exits_1_naming_the_entry(tmp_path: Path) -> None:
     make_png(tmp_path / "a.png")
-    manifest = write_manifest(tmp_path / "m.json",
-                              [{"file": "a.png", "dish": "d", "items": {"kiwi": "skewer"}}])
+    manifest = write_manifest(
+        tmp_path / "m.json", [{"file": "a.png", "dish": "d", "items": {"kiwi": "skewer"}}]
+    )
     with stub() as srv:
         code, output = record(srv, manifest, tmp_path / "r.jsonl")
     assert code == 1 and "entry 0 (a.png): items.kiwi: unknown food 'kiwi'" in output
@@ -230,8 +283,9 @@ def test_record_the_real_flair_images(tmp_path: Path) -> None:
     manifest = FLAIR / "manifest.json"
     out = tmp_path / "flair.jsonl"
     with stub(truth_of(manifest), seed=11) as srv:
-        code, output = record(srv, manifest, out, "-T", "1", "--batch", "2",
-                              "--test-dish", "noodles")
+        code, output = record(
+            srv, manifest, out, "-T", "1", "--batch", "2", "--test-dish", "noodles"
+        )
     assert code == 0, output
     samples = read_recording(out)
     assert {s.key for s in samples} == expected_keys(manifest, samples, 1, 2, ["noodles"])
@@ -244,15 +298,30 @@ def test_record_the_real_flair_images(tmp_path: Path) -> None:
 
 
 def test_killed_midway_the_rerun_finishes_with_every_sample_once(
-        plates: Path, tmp_path: Path) -> None:
+    plates: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "rec.jsonl"
     with stub(truth_of(plates), seed=3, latency=0.01) as srv:
-        args = [sys.executable, "-m", "biteask.cli_record", "record", str(plates),
-                "--out", str(out), "--base-url", srv.base_url, "-T", "2", "--batch", "3",
-                "--max-n", "2", *FAST]
+        args = [
+            sys.executable,
+            "-m",
+            "biteask.cli_record",
+            "record",
+            str(plates),
+            "--out",
+            str(out),
+            "--base-url",
+            srv.base_url,
+            "-T",
+            "2",
+            "--batch",
+            "3",
+            "--max-n",
+            "2",
+            *FAST,
+        ]
         env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-        proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and proc.poll() is None:
             if out.exists() and out.read_bytes().count(b"\n") >= 25:

@@ -180,7 +180,8 @@ def virtual_images(name: str, split: Split, items: Sequence[FoodItem]) -> tuple[
 # ---------------------------------------------------------------- loading ---
 
 
-def _read_toml(path: Path | None, builtin: str) -> tuple[dict[str, Any], str]:
+def read_toml(path: Path | None, builtin: str) -> tuple[dict[str, Any], str]:
+    """Parse a TOML file (or the built-in data file ``builtin``); returns (data, where)."""
     if path is None:
         text = resources.files("biteask.data").joinpath(builtin).read_text(encoding="utf-8")
         where = f"built-in {builtin}"
@@ -200,7 +201,7 @@ def _read_toml(path: Path | None, builtin: str) -> tuple[dict[str, Any], str]:
 
 def load_catalog(path: Path | None = None) -> FoodCatalog:
     """Load a food catalog from TOML (the built-in one when ``path`` is None)."""
-    data, where = _read_toml(path, "foods.toml")
+    data, where = read_toml(path, "foods.toml")
     if data.get("schema") != "biteask.foods/1":
         raise BiteaskInputError(where, 'expected `schema = "biteask.foods/1"` at the top')
     actions = data.get("actions", list(DEFAULT_ACTIONS))
@@ -237,7 +238,7 @@ def load_catalog(path: Path | None = None) -> FoodCatalog:
 
 def load_dishes(catalog: FoodCatalog, path: Path | None = None) -> tuple[Dish, ...]:
     """Load dishes from TOML (the paper's when ``path`` is None), checking every label."""
-    data, where = _read_toml(path, "dishes.toml")
+    data, where = read_toml(path, "dishes.toml")
     if data.get("schema") != "biteask.dishes/1":
         raise BiteaskInputError(where, 'expected `schema = "biteask.dishes/1"` at the top')
     raw_dishes = data.get("dishes")

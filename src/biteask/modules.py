@@ -182,8 +182,9 @@ class TokenMapper:
         found = self.canonical(norm)
         if found is None:
             # Pieces carry no trailing space, so " green" must match "green beans".
-            matches = {entry for spelling, entry in self.spellings.items()
-                       if spelling.startswith(norm)}
+            matches = {
+                entry for spelling, entry in self.spellings.items() if spelling.startswith(norm)
+            }
             found = matches.pop() if len(matches) == 1 else None
         self._prefix_cache[norm] = found
         return found
@@ -213,7 +214,7 @@ def merge_alternatives(
         else:
             text = alt.token
             if skip_prefix and text.startswith(skip_prefix):
-                text = text[len(skip_prefix):]
+                text = text[len(skip_prefix) :]
             entry = mapper.piece(_strip_marker(text))
         key = entry if entry is not None else OTHER
         probs[key] = probs.get(key, 0.0) + math.exp(alt.logprob)
@@ -236,9 +237,9 @@ def _strip_marker(text: str) -> str:
 
 @dataclass(frozen=True, slots=True)
 class _Item:
-    text: str          # the item as written, markers stripped
-    token_index: int   # the token holding its first letter
-    skip_prefix: str   # text of that token before the first letter
+    text: str  # the item as written, markers stripped
+    token_index: int  # the token holding its first letter
+    skip_prefix: str  # text of that token before the first letter
 
 
 def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
@@ -259,9 +260,10 @@ def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
         if not body:
             continue
         first = part_start + lead + (len(part[lead:]) - len(part[lead:].lstrip()))
-        index = next(i for i, tok in enumerate(tokens)
-                     if starts[i] <= first < starts[i] + len(tok.text))
-        items.append(_Item(body, index, text[starts[index]:first]))
+        index = next(
+            i for i, tok in enumerate(tokens) if starts[i] <= first < starts[i] + len(tok.text)
+        )
+        items.append(_Item(body, index, text[starts[index] : first]))
     return items
 
 
@@ -335,11 +337,19 @@ class FoodDetector:
         question = "Which food items are on this plate?"
         messages: list[Message] = [{"role": "system", "content": self.instructions()}]
         for example in self.examples:
-            messages.append({"role": "user", "content": [
-                {"type": "text", "text": question}, _image_part(example.image_url)]})
+            messages.append(
+                {
+                    "role": "user",
+                    "content": [{"type": "text", "text": question}, _image_part(example.image_url)],
+                }
+            )
             messages.append({"role": "assistant", "content": example.answer})
-        messages.append({"role": "user", "content": [
-            {"type": "text", "text": question}, _image_part(image_url)]})
+        messages.append(
+            {
+                "role": "user",
+                "content": [{"type": "text", "text": question}, _image_part(image_url)],
+            }
+        )
         return messages
 
     def parse(
@@ -416,12 +426,22 @@ class ActionSelector:
         """Chat messages asking m2 about ``label`` on one plate image."""
         messages: list[Message] = [{"role": "system", "content": self.instructions()}]
         for example in self.examples:
-            messages.append({"role": "user", "content": [
-                {"type": "text", "text": self.question(example.label or "")},
-                _image_part(example.image_url)]})
+            messages.append(
+                {
+                    "role": "user",
+                    "content": [
+                        {"type": "text", "text": self.question(example.label or "")},
+                        _image_part(example.image_url),
+                    ],
+                }
+            )
             messages.append({"role": "assistant", "content": example.answer})
-        messages.append({"role": "user", "content": [
-            {"type": "text", "text": self.question(label)}, _image_part(image_url)]})
+        messages.append(
+            {
+                "role": "user",
+                "content": [{"type": "text", "text": self.question(label)}, _image_part(image_url)],
+            }
+        )
         return messages
 
     def parse(self, content: Iterable[Any], refusal: str | None = None) -> ModuleOutput:

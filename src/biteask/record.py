@@ -82,8 +82,9 @@ class ManifestImage:
     def instances(self) -> tuple[PlateImage, ...]:
         """One :class:`PlateImage` per target item."""
         return tuple(
-            PlateImage(self.image_id, self.dish, self.split, self.items, target, self.path,
-                       self.sha256)
+            PlateImage(
+                self.image_id, self.dish, self.split, self.items, target, self.path, self.sha256
+            )
             for target in self.targets
         )
 
@@ -103,9 +104,7 @@ class Manifest:
         return tuple(inst for image in self.images for inst in image.instances())
 
 
-def load_manifest(
-    path: Path, catalog: FoodCatalog, test_dishes: Sequence[str] = ()
-) -> Manifest:
+def load_manifest(path: Path, catalog: FoodCatalog, test_dishes: Sequence[str] = ()) -> Manifest:
     """Read and check a manifest (see the module docstring for the format)."""
     try:
         raw = json.loads(path.read_text(encoding="utf-8"))
@@ -119,8 +118,10 @@ def load_manifest(
     dishes_seen = {e.get("dish") for e in raw if isinstance(e, dict)}
     for test_dish in test_dishes:
         if test_dish not in dishes_seen:
-            raise BiteaskInputError(f"option --test-dish {test_dish}", "no entry of the manifest "
-                                    f"has this dish; dishes: {sorted(map(str, dishes_seen))}")
+            raise BiteaskInputError(
+                f"option --test-dish {test_dish}",
+                f"no entry of the manifest has this dish; dishes: {sorted(map(str, dishes_seen))}",
+            )
     images: list[ManifestImage] = []
     context: Counter[str] = Counter()
     no_targets: list[str] = []
@@ -145,8 +146,11 @@ def load_manifest(
             raise BiteaskInputError(where, f"field `split` must be one of {SPLITS}, got {split!r}")
         first = dish_split.setdefault(dish, (split, index))
         if first[0] != split:
-            raise BiteaskInputError(where, f"dish {dish!r} is {split} here but {first[0]} in "
-                                    f"entry {first[1]}; a dish has one split")
+            raise BiteaskInputError(
+                where,
+                f"dish {dish!r} is {split} here but {first[0]} in "
+                f"entry {first[1]}; a dish has one split",
+            )
         plate: list[FoodItem] = []
         targets: list[FoodItem] = []
         for label_text, action_text in items.items():
@@ -155,24 +159,27 @@ def load_manifest(
             if action is None or action not in catalog.actions:
                 # Context only: on the plate, never a target.
                 context[f"{label or normalise_token(label_text)} ({action_text})"] += 1
-                plate.append(FoodItem(label or normalise_token(label_text),
-                                      action or UNKNOWN_ACTION))
+                plate.append(
+                    FoodItem(label or normalise_token(label_text), action or UNKNOWN_ACTION)
+                )
                 continue
             if label is None:
                 raise BiteaskInputError(
                     f"{where}: items.{label_text}",
                     f"unknown food {label_text!r}; add it to the food catalog (--foods), or "
-                    "make it context only with action null")
+                    "make it context only with action null",
+                )
             item = FoodItem(label, action)
             if item in targets:
-                raise BiteaskInputError(f"{where}: items.{label_text}",
-                                        f"names food {label!r} twice")
+                raise BiteaskInputError(
+                    f"{where}: items.{label_text}", f"names food {label!r} twice"
+                )
             plate.append(item)
             targets.append(item)
         image_path = (base / file).resolve()
         if not image_path.is_file():
             raise BiteaskInputError(f"{where}: file", f"no such image file: {image_path}")
-        image_id = file[len("images/"):] if file.startswith("images/") else file
+        image_id = file[len("images/") :] if file.startswith("images/") else file
         if image_id in ids:
             raise BiteaskInputError(where, f"repeats the image of entry {ids[image_id]}")
         ids[image_id] = index
@@ -180,11 +187,16 @@ def load_manifest(
             no_targets.append(file)
             continue
         digest = hashlib.sha256(image_path.read_bytes()).hexdigest()
-        images.append(ManifestImage(index, file, image_path, image_id, dish, split,
-                                    tuple(plate), tuple(targets), digest))
+        images.append(
+            ManifestImage(
+                index, file, image_path, image_id, dish, split, tuple(plate), tuple(targets), digest
+            )
+        )
     if not images:
-        raise BiteaskInputError(str(path), "no entry has a target item (an action of "
-                                f"{catalog.actions}); nothing to record")
+        raise BiteaskInputError(
+            str(path),
+            f"no entry has a target item (an action of {catalog.actions}); nothing to record",
+        )
     return Manifest(path, tuple(images), context, tuple(no_targets))
 
 
@@ -201,8 +213,9 @@ class RecordingWriter:
         if path.exists():
             for number, sample in iter_recording(path):
                 if sample.key in self.samples:
-                    raise BiteaskInputError(f"{path}:{number}",
-                                            f"repeats sample {sample.key}; the file is damaged")
+                    raise BiteaskInputError(
+                        f"{path}:{number}", f"repeats sample {sample.key}; the file is damaged"
+                    )
                 self.samples[sample.key] = sample
         self.existing = len(self.samples)
         self.written = 0
@@ -294,29 +307,38 @@ class Recorder:
     which the substitute rule needs to tell matched from unmatched predictions.
     """
 
-    def __init__(self, backend: OpenAIBackend, writer: RecordingWriter, plan: RecordPlan,
-                 keep_context_items: bool = True) -> None:
+    def __init__(
+        self,
+        backend: OpenAIBackend,
+        writer: RecordingWriter,
+        plan: RecordPlan,
+        keep_context_items: bool = True,
+    ) -> None:
         self.backend = backend
         self.keep_context_items = keep_context_items
         self.writer = writer
         self.plan = plan
-        self.summary = RecordSummary(lines_before=writer.existing,
-                                     repaired_bytes=writer.repaired_bytes)
+        self.summary = RecordSummary(
+            lines_before=writer.existing, repaired_bytes=writer.repaired_bytes
+        )
         # Answers already in the file, shared by the instances of an image.
         self._m1: dict[tuple[str, str, int], list[ModuleOutput]] = {}
         self._m2: dict[tuple[str, str, int, str], ModuleOutput] = {}
         for sample in writer.samples.values():
             if sample.model != backend.model:
                 raise BiteaskInputError(
-                    str(writer.path), f"was recorded with model {sample.model!r}, not "
-                    f"{backend.model!r}; record into another file")
+                    str(writer.path),
+                    f"was recorded with model {sample.model!r}, not "
+                    f"{backend.model!r}; record into another file",
+                )
             image_id = sample.instance.rsplit("#", 1)[0]
             outs = sample.module_outputs()
             if sample.module == "m1":
                 self._m1[(image_id, sample.purpose, sample.trial)] = outs
             else:
-                self._m2[(image_id, sample.purpose, sample.trial, sample.input_label or "")] = \
-                    outs[0]
+                self._m2[(image_id, sample.purpose, sample.trial, sample.input_label or "")] = outs[
+                    0
+                ]
 
     def run(self, manifest: Manifest, on_image: Any = None) -> RecordSummary:
         """Record every image (stopping cleanly if the budget runs out)."""
@@ -342,8 +364,10 @@ class Recorder:
                 encoded = self.backend.image(image.path)
             return encoded
 
-        for purpose, trials in (("calibration", [0]),
-                                ("simulation", list(range(self.plan.simulation_trials)))):
+        for purpose, trials in (
+            ("calibration", [0]),
+            ("simulation", list(range(self.plan.simulation_trials))),
+        ):
             if self.summary.stopped:
                 return
             m1 = self._m1_answers(image, instances, purpose, trials, enc)
@@ -362,8 +386,10 @@ class Recorder:
                 named = [o.top.token for o in m1[trial][0]]
                 for inst in instances:
                     for label in dict.fromkeys([*named, inst.target.label]):
-                        if sample_key(inst.instance_id, "m2", purpose, trial, label) \
-                                not in self.writer:
+                        if (
+                            sample_key(inst.instance_id, "m2", purpose, trial, label)
+                            not in self.writer
+                        ):
                             needed.setdefault(label, [])
                             if trial not in needed[label]:
                                 needed[label].append(trial)
@@ -378,8 +404,12 @@ class Recorder:
                             self._write(image, inst, "m2", purpose, trial, label, [out], usage)
 
     def _m1_answers(
-        self, image: ManifestImage, instances: Sequence[PlateImage], purpose: str,
-        trials: list[int], enc: Any,
+        self,
+        image: ManifestImage,
+        instances: Sequence[PlateImage],
+        purpose: str,
+        trials: list[int],
+        enc: Any,
     ) -> dict[int, tuple[list[ModuleOutput], dict[str, float] | None]]:
         answers: dict[int, tuple[list[ModuleOutput], dict[str, float] | None]] = {}
         ask: list[int] = []
@@ -407,8 +437,10 @@ class Recorder:
         for trial in trials:
             known = self._m2.get((image.image_id, purpose, trial, label))
             if known is not None:
-                answers[trial] = (known, self._usage_of(image.instances(), "m2", purpose,
-                                                        trial, label))
+                answers[trial] = (
+                    known,
+                    self._usage_of(image.instances(), "m2", purpose, trial, label),
+                )
             else:
                 ask.append(trial)
         if ask:
@@ -421,11 +453,18 @@ class Recorder:
                     self._m2[(image.image_id, purpose, trial, label)] = sample.outputs[0]
         return answers
 
-    def _usage_of(self, instances: Sequence[PlateImage], module: str, purpose: str,
-                  trial: int, label: str | None) -> dict[str, float] | None:
+    def _usage_of(
+        self,
+        instances: Sequence[PlateImage],
+        module: str,
+        purpose: str,
+        trial: int,
+        label: str | None,
+    ) -> dict[str, float] | None:
         for inst in instances:
-            found = self.writer.samples.get(sample_key(inst.instance_id, module, purpose,
-                                                       trial, label))
+            found = self.writer.samples.get(
+                sample_key(inst.instance_id, module, purpose, trial, label)
+            )
             if found is not None:
                 return found.usage
         return None
@@ -437,29 +476,47 @@ class Recorder:
         if result.stopped:
             self.summary.stopped = result.stopped
 
-    def _write(self, image: ManifestImage, inst: PlateImage, module: str, purpose: str,
-               trial: int, label: str | None, outputs: Sequence[ModuleOutput],
-               usage: dict[str, float] | None) -> None:
+    def _write(
+        self,
+        image: ManifestImage,
+        inst: PlateImage,
+        module: str,
+        purpose: str,
+        trial: int,
+        label: str | None,
+        outputs: Sequence[ModuleOutput],
+        usage: dict[str, float] | None,
+    ) -> None:
         key = sample_key(inst.instance_id, module, purpose, trial, label)
         if key in self.writer:
             return
-        sample = RecordedSample.model_validate({
-            "schema": RECORDING_SCHEMA,
-            "instance": inst.instance_id,
-            "dish": inst.dish,
-            "split": inst.split,
-            "image": {"path": image.file, "sha256": image.sha256},
-            "items": [{"label": it.label, "action": it.action} for it in inst.items
-                      if self.keep_context_items or it in image.targets],
-            "target": {"label": inst.target.label, "action": inst.target.action},
-            "module": module, "purpose": purpose, "trial": trial,
-            "input_label": label,
-            "prompt_sha256": self._prompt_sha(module),
-            "backend": self.backend.name, "model": self.backend.model,
-            "outputs": [[{"token": c.token, "confidence": c.confidence} for c in o.candidates]
-                        for o in outputs],
-            "usage": usage,
-        })
+        sample = RecordedSample.model_validate(
+            {
+                "schema": RECORDING_SCHEMA,
+                "instance": inst.instance_id,
+                "dish": inst.dish,
+                "split": inst.split,
+                "image": {"path": image.file, "sha256": image.sha256},
+                "items": [
+                    {"label": it.label, "action": it.action}
+                    for it in inst.items
+                    if self.keep_context_items or it in image.targets
+                ],
+                "target": {"label": inst.target.label, "action": inst.target.action},
+                "module": module,
+                "purpose": purpose,
+                "trial": trial,
+                "input_label": label,
+                "prompt_sha256": self._prompt_sha(module),
+                "backend": self.backend.name,
+                "model": self.backend.model,
+                "outputs": [
+                    [{"token": c.token, "confidence": c.confidence} for c in o.candidates]
+                    for o in outputs
+                ],
+                "usage": usage,
+            }
+        )
         self.writer.write(sample)
         self.summary.lines_written += 1
 

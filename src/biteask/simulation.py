@@ -39,6 +39,18 @@ from biteask.workload import QueryType, WorkloadModel
 
 MODULES: tuple[str, ...] = ("m1", "m2")
 QUERY_TYPE_OF_MODULE: dict[str, QueryType] = {"m1": "label", "m2": "action"}
+#: The per-decision columns of a :class:`DecisionTable` (besides its quantities).
+DECISION_COLUMNS: tuple[str, ...] = (
+    "dish",
+    "position",
+    "instance",
+    "timestep",
+    "clock",
+    "queried",
+    "correct",
+    "workload",
+    "answer",
+)
 #: Instances per m1 request batch in the simulation (bounds memory at any scale).
 DETECTION_CHUNK = 4096
 
@@ -445,19 +457,9 @@ def _table(
     split: str,
     mode: str,
 ) -> DecisionTable:
-    names = (
-        "dish",
-        "position",
-        "instance",
-        "timestep",
-        "clock",
-        "queried",
-        "correct",
-        "workload",
-        "answer",
-    )
     cols = {
-        k: np.concatenate(parts[k]) if parts.get(k) else np.zeros(0, dtype=np.int64) for k in names
+        k: np.concatenate(parts[k]) if parts.get(k) else np.zeros(0, dtype=np.int64)
+        for k in DECISION_COLUMNS
     }
     order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
     return DecisionTable(

@@ -55,9 +55,7 @@ class ResponseCache:
                 " key TEXT PRIMARY KEY, value TEXT NOT NULL, created REAL NOT NULL)"
             )
             self._db.execute("CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT)")
-            self._db.execute(
-                "INSERT OR IGNORE INTO meta VALUES ('schema', ?)", (CACHE_SCHEMA,)
-            )
+            self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?)", (CACHE_SCHEMA,))
             self._db.commit()
             row = self._db.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
         except sqlite3.DatabaseError as exc:

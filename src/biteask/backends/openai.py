@@ -159,8 +159,9 @@ def encode_image(
         return EncodedImage(_data_url(mime, data), digest, (width, height), False)
     scale = min(1.0, max_side / max(width, height))
     if scale < 1.0:
-        image = image.resize((max(1, round(width * scale)), max(1, round(height * scale))),
-                             Image.Resampling.LANCZOS)
+        image = image.resize(
+            (max(1, round(width * scale)), max(1, round(height * scale))), Image.Resampling.LANCZOS
+        )
     has_alpha = image.mode in ("RGBA", "LA") or "transparency" in image.info
     for quality in (90, 80, 70, 55, 40):
         out = io.BytesIO()
@@ -284,8 +285,9 @@ class OpenAIConfig:
         for name in ("top_logprobs_m1", "top_logprobs_m2"):
             value = getattr(self, name)
             if value is not None and not 1 <= value <= MAX_TOP_LOGPROBS:
-                raise BiteaskInputError(f"option {name}",
-                                        f"must be 1..{MAX_TOP_LOGPROBS}, got {value}")
+                raise BiteaskInputError(
+                    f"option {name}", f"must be 1..{MAX_TOP_LOGPROBS}, got {value}"
+                )
         if self.max_n < 1 or self.concurrency < 1:
             raise BiteaskInputError("options max_n/concurrency", "must be at least 1")
 
@@ -337,8 +339,10 @@ class OpenAIBackend:
         self.detector = FoodDetector(catalog, tuple(m1_examples), config.top_logprobs_m1)
         self.selector = ActionSelector(catalog, tuple(m2_examples), config.top_logprobs_m2)
         if self.selector.n_top > MAX_TOP_LOGPROBS:
-            raise BiteaskInputError("option top_logprobs_m2",
-                                    f"|A_h| = {self.selector.n_top} exceeds {MAX_TOP_LOGPROBS}")
+            raise BiteaskInputError(
+                "option top_logprobs_m2",
+                f"|A_h| = {self.selector.n_top} exceeds {MAX_TOP_LOGPROBS}",
+            )
         self.meter = Meter()
         #: "n": samples come as n choices of one request; "single": one request per sample.
         self.n_mode: Literal["n", "single"] = "n" if config.use_n else "single"
@@ -361,8 +365,9 @@ class OpenAIBackend:
                     "server given with --base-url)",
                 )
             key = "sk-no-key"  # local servers accept anything
-        client: OpenAI = openai.OpenAI(api_key=key, base_url=self.config.base_url,
-                                       timeout=self.config.timeout, max_retries=0)
+        client: OpenAI = openai.OpenAI(
+            api_key=key, base_url=self.config.base_url, timeout=self.config.timeout, max_retries=0
+        )
         return client
 
     # -------------------------------------------------------------- images ---
@@ -379,22 +384,31 @@ class OpenAIBackend:
 
     def _plate_image(self, image: PlateImage) -> EncodedImage:
         if image.path is None:
-            raise BiteaskInputError(f"image {image.image_id}",
-                                    "has no file; the openai backend needs real plate images")
+            raise BiteaskInputError(
+                f"image {image.image_id}", "has no file; the openai backend needs real plate images"
+            )
         return self.image(image.path)
 
     # ----------------------------------------------------------- questions ---
 
     def detect(self, image: EncodedImage, sample_ids: Sequence[str]) -> BatchResult:
         """m1's answers for one image, one sample per id (e.g. ``"simulation/7"``)."""
-        request = _Request("m1", self.detector.messages(image.url),
-                           self.config.top_logprobs_m1, self.config.max_tokens_m1)
+        request = _Request(
+            "m1",
+            self.detector.messages(image.url),
+            self.config.top_logprobs_m1,
+            self.config.max_tokens_m1,
+        )
         return self._ask(request, image, sample_ids, self._parse_m1)
 
     def select(self, image: EncodedImage, label: str, sample_ids: Sequence[str]) -> BatchResult:
         """m2's answers for food ``label`` on one image, one sample per id."""
-        request = _Request("m2", self.selector.messages(image.url, label),
-                           self.selector.n_top, self.config.max_tokens_m2)
+        request = _Request(
+            "m2",
+            self.selector.messages(image.url, label),
+            self.selector.n_top,
+            self.config.max_tokens_m2,
+        )
         return self._ask(request, image, sample_ids, self._parse_m2)
 
     def _parse_m1(self, choice: Mapping[str, Any]) -> _Parsed:
@@ -425,9 +439,13 @@ class OpenAIBackend:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def _params(self, request: _Request) -> dict[str, Any]:
-        return {"temperature": self.config.temperature, "max_tokens": request.max_tokens,
-                "logprobs": True, "top_logprobs": request.top_logprobs,
-                "image_cap": [self.config.max_image_side, self.config.max_image_bytes]}
+        return {
+            "temperature": self.config.temperature,
+            "max_tokens": request.max_tokens,
+            "logprobs": True,
+            "top_logprobs": request.top_logprobs,
+            "image_cap": [self.config.max_image_side, self.config.max_image_bytes],
+        }
 
     def _ask(
         self,
@@ -438,9 +456,18 @@ class OpenAIBackend:
     ) -> BatchResult:
         prompt_sha = self._prompt_sha(request, [image])
         params = self._params(request)
-        keys = {sid: cache_key({"image": image.sha256, "prompt": prompt_sha,
-                                "model": self.config.model, "params": params, "sample": sid})
-                for sid in sample_ids}
+        keys = {
+            sid: cache_key(
+                {
+                    "image": image.sha256,
+                    "prompt": prompt_sha,
+                    "model": self.config.model,
+                    "params": params,
+                    "sample": sid,
+                }
+            )
+            for sid in sample_ids
+        }
         result = BatchResult()
         missing: list[str] = []
         for sid in sample_ids:
@@ -492,19 +519,20 @@ class OpenAIBackend:
         # n-refusal are settled before anything runs in parallel.
         if not self._probed and pending:
             chunk = pending[: self._chunk_size(len(pending))]
-            pending = pending[len(chunk):]
+            pending = pending[len(chunk) :]
             pending = self._run_chunk(request, chunk, store, result) + pending
         while pending and result.stopped is None:
             size = self._chunk_size(len(pending))
-            chunks = [pending[i:i + size] for i in range(0, len(pending), size)]
+            chunks = [pending[i : i + size] for i in range(0, len(pending), size)]
             pending = []
             workers = min(self.config.concurrency, len(chunks))
             if workers == 1:
                 leftovers = [self._run_chunk(request, c, store, result) for c in chunks]
             else:
                 with ThreadPoolExecutor(workers) as pool:
-                    leftovers = list(pool.map(
-                        lambda c: self._run_chunk(request, c, store, result), chunks))
+                    leftovers = list(
+                        pool.map(lambda c: self._run_chunk(request, c, store, result), chunks)
+                    )
             for rest in leftovers:
                 pending.extend(rest)
 
@@ -545,7 +573,7 @@ class OpenAIBackend:
         if len(choices) < len(chunk):
             # The server ignores n (Ollama does): ask for the rest one by one.
             self._switch_to_single(f"asked for n={len(chunk)}, got {len(choices)} choices")
-            return chunk[len(choices):]
+            return chunk[len(choices) :]
         return []
 
     def _switch_to_single(self, why: str) -> None:
@@ -553,8 +581,10 @@ class OpenAIBackend:
             if self.n_mode == "single":
                 return
             self.n_mode = "single"
-        self.meter.note(f"server {self.config.base_url or 'api.openai.com'} does not honour "
-                        f"n > 1 ({why}); using concurrent single requests instead")
+        self.meter.note(
+            f"server {self.config.base_url or 'api.openai.com'} does not honour "
+            f"n > 1 ({why}); using concurrent single requests instead"
+        )
 
     def _account(self, body: Mapping[str, Any], n_choices: int) -> dict[str, float]:
         usage = body.get("usage") if isinstance(body.get("usage"), dict) else None
@@ -572,19 +602,23 @@ class OpenAIBackend:
             self.meter.cost_usd += cost
         share = max(1, n_choices)
         # Each sample carries its share of the request (the prompt is paid once per request).
-        return {"prompt_tokens": round(prompt / share, 3),
-                "completion_tokens": round(completion / share, 3),
-                "cost_usd": round(cost / share, 8)}
+        return {
+            "prompt_tokens": round(prompt / share, 3),
+            "completion_tokens": round(completion / share, 3),
+            "cost_usd": round(cost / share, 8),
+        }
 
     def _check_budget(self) -> None:
         cfg = self.config
         with self._lock:
             if cfg.max_calls is not None and self.meter.calls >= cfg.max_calls:
-                raise BudgetExhausted(f"budget reached: {self.meter.calls} calls (--max-calls "
-                                      f"{cfg.max_calls})")
+                raise BudgetExhausted(
+                    f"budget reached: {self.meter.calls} calls (--max-calls {cfg.max_calls})"
+                )
             if cfg.max_cost is not None and self.meter.cost_usd >= cfg.max_cost:
-                raise BudgetExhausted(f"budget reached: ${self.meter.cost_usd:.4f} spent "
-                                      f"(--max-cost {cfg.max_cost})")
+                raise BudgetExhausted(
+                    f"budget reached: ${self.meter.cost_usd:.4f} spent (--max-cost {cfg.max_cost})"
+                )
             self.meter.calls += 1
 
     def _call(self, request: _Request, n: int) -> dict[str, Any]:
@@ -595,9 +629,12 @@ class OpenAIBackend:
         while True:
             self._check_budget()
             kwargs: dict[str, Any] = {
-                "model": self.config.model, "messages": request.messages,
-                "temperature": self.config.temperature, "max_tokens": request.max_tokens,
-                "logprobs": True, "top_logprobs": request.top_logprobs,
+                "model": self.config.model,
+                "messages": request.messages,
+                "temperature": self.config.temperature,
+                "max_tokens": request.max_tokens,
+                "logprobs": True,
+                "top_logprobs": request.top_logprobs,
             }
             if n > 1:
                 kwargs["n"] = n
@@ -624,9 +661,10 @@ class OpenAIBackend:
                         where, f"refuses logprobs (HTTP {exc.status_code}: {message}). {_FIX_HINT}"
                     ) from None
                 raise OpenAIBackendError(
-                    where, f"answered HTTP {exc.status_code}: {message}"
+                    where,
+                    f"answered HTTP {exc.status_code}: {message}"
                     + (" (check the API key)" if exc.status_code in (401, 403) else "")
-                    + (" (check --model and --base-url)" if exc.status_code == 404 else "")
+                    + (" (check --model and --base-url)" if exc.status_code == 404 else ""),
                 ) from None
             except _BadBody as bad:
                 problem, retry_after = f"{bad.kind}: {bad.detail}", None
@@ -634,14 +672,21 @@ class OpenAIBackend:
                     raise
             if attempt >= self.config.max_retries:
                 raise OpenAIBackendError(
-                    where, f"failed after {attempt + 1} attempts; last: {problem}")
-            wait = min(self.config.backoff_max, self.config.backoff_base * 2 ** attempt)
+                    where, f"failed after {attempt + 1} attempts; last: {problem}"
+                )
+            wait = min(self.config.backoff_max, self.config.backoff_base * 2**attempt)
             if retry_after is not None:
                 wait = min(self.config.backoff_max, max(wait, retry_after))
             with self._lock:
                 self.meter.retries += 1
-            log.warning("%s: %s; retry %d of %d in %.2f s", where, problem, attempt + 1,
-                        self.config.max_retries, wait)
+            log.warning(
+                "%s: %s; retry %d of %d in %.2f s",
+                where,
+                problem,
+                attempt + 1,
+                self.config.max_retries,
+                wait,
+            )
             time.sleep(wait)
             attempt += 1
 
@@ -657,14 +702,18 @@ class OpenAIBackend:
             content = _content(choice)
             if not content:
                 raise BackendCapabilityError(
-                    where, "answered without token logprobs (`choices[].logprobs.content` is "
+                    where,
+                    "answered without token logprobs (`choices[].logprobs.content` is "
                     f"missing) although logprobs=true was asked; with images some servers drop "
-                    f"them silently. {_FIX_HINT}")
+                    f"them silently. {_FIX_HINT}",
+                )
             tops = [len(t.get("top_logprobs") or []) for t in content if isinstance(t, dict)]
             if not tops or max(tops) < request.top_logprobs:
                 raise BackendCapabilityError(
-                    where, f"returns at most {max(tops, default=0)} top_logprobs per token, "
-                    f"{request.top_logprobs} were asked. {_FIX_HINT}")
+                    where,
+                    f"returns at most {max(tops, default=0)} top_logprobs per token, "
+                    f"{request.top_logprobs} were asked. {_FIX_HINT}",
+                )
             with self._lock:
                 self._probed.add(request.top_logprobs)
             return
@@ -680,10 +729,14 @@ class OpenAIBackend:
         """
         ids = [f"{requests.purpose}/{t}" for t in range(requests.n_trials)]
         results = _map_first_alone(
-            lambda img: self.detect(self._plate_image(img), ids), list(requests.images),
-            self.config.concurrency)
-        grid = [[list(r.samples[sid].outputs) if sid in r.samples else [] for sid in ids]
-                for r in results]
+            lambda img: self.detect(self._plate_image(img), ids),
+            list(requests.images),
+            self.config.concurrency,
+        )
+        grid = [
+            [list(r.samples[sid].outputs) if sid in r.samples else [] for sid in ids]
+            for r in results
+        ]
         _raise_if_stopped(results)
         n_det = max([1, *(len(o) for row in grid for o in row)])
         k = max([1, *(len(out.candidates) for row in grid for o in row for out in o)])
@@ -745,8 +798,9 @@ def _decode(text: str) -> dict[str, Any]:
     try:
         body = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise _BadBody("malformed_body",
-                       f"the body is not JSON ({exc.msg}): {text[:80]!r}") from None
+        raise _BadBody(
+            "malformed_body", f"the body is not JSON ({exc.msg}): {text[:80]!r}"
+        ) from None
     if not isinstance(body, dict):
         raise _BadBody("malformed_body", f"the body is not a JSON object: {text[:80]!r}")
     choices = body.get("choices")
@@ -804,19 +858,31 @@ def _retry_after(exc: Any) -> float | None:
 
 def _sample_to_cache(sample: Sample) -> dict[str, Any]:
     return {
-        "outputs": [[{"token": c.token, "confidence": c.confidence} for c in o.candidates]
-                    for o in sample.outputs],
-        "text": sample.text, "usage": sample.usage, "dropped": list(sample.dropped),
+        "outputs": [
+            [{"token": c.token, "confidence": c.confidence} for c in o.candidates]
+            for o in sample.outputs
+        ],
+        "text": sample.text,
+        "usage": sample.usage,
+        "dropped": list(sample.dropped),
     }
 
 
 def _sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
     from biteask.outputs import Candidate
 
-    outputs = tuple(ModuleOutput(tuple(Candidate(c["token"], c["confidence"]) for c in o))
-                    for o in value["outputs"])
-    return Sample(outputs, str(value.get("text", "")), prompt_sha,
-                  dict(value.get("usage", {})), True, tuple(value.get("dropped", ())))
+    outputs = tuple(
+        ModuleOutput(tuple(Candidate(c["token"], c["confidence"]) for c in o))
+        for o in value["outputs"]
+    )
+    return Sample(
+        outputs,
+        str(value.get("text", "")),
+        prompt_sha,
+        dict(value.get("usage", {})),
+        True,
+        tuple(value.get("dropped", ())),
+    )
 
 
 def _map_first_alone(fn: Callable[[_T], _R], items: list[_T], workers: int) -> list[_R]:

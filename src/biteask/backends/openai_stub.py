@@ -88,20 +88,25 @@ def choice_json(choice: StubChoice, index: int, top_n: int, with_logprobs: bool 
     content = []
     for piece, alts in zip(choice.pieces, choice.alternatives, strict=True):
         own = dict(alts).get(piece, 1.0)
-        content.append({
-            "token": piece,
-            "logprob": _lp(own),
-            "bytes": list(piece.encode("utf-8")),
-            "top_logprobs": [
-                {"token": t, "logprob": _lp(p), "bytes": list(t.encode("utf-8"))}
-                for t, p in alts[:top_n]
-            ],
-        })
+        content.append(
+            {
+                "token": piece,
+                "logprob": _lp(own),
+                "bytes": list(piece.encode("utf-8")),
+                "top_logprobs": [
+                    {"token": t, "logprob": _lp(p), "bytes": list(t.encode("utf-8"))}
+                    for t, p in alts[:top_n]
+                ],
+            }
+        )
     text = "".join(choice.pieces)
     return {
         "index": index,
-        "message": {"role": "assistant", "content": None if choice.refusal else text,
-                    "refusal": choice.refusal},
+        "message": {
+            "role": "assistant",
+            "content": None if choice.refusal else text,
+            "refusal": choice.refusal,
+        },
         "logprobs": {"content": content, "refusal": None} if with_logprobs else None,
         "finish_reason": "stop",
     }
@@ -123,8 +128,28 @@ def _pad(alts: list[tuple[str, float]], n: int, filler: Sequence[str]) -> list[t
     return alts
 
 
-_FILLER = ("-", "The", " ", "I", "*", "1", "\n", "A", "There", "Here", "This", "**", "Plate",
-           "Food", "The plate", "Items", "#", "Sure", "Okay", "It")
+_FILLER = (
+    "-",
+    "The",
+    " ",
+    "I",
+    "*",
+    "1",
+    "\n",
+    "A",
+    "There",
+    "Here",
+    "This",
+    "**",
+    "Plate",
+    "Food",
+    "The plate",
+    "Items",
+    "#",
+    "Sure",
+    "Okay",
+    "It",
+)
 
 
 @dataclass
@@ -162,8 +187,11 @@ class PlateResponder:
         alts: list[tuple[tuple[str, float], ...]] = []
         pool = list(self.catalog.labels)
         for number, label in enumerate(labels):
-            said = rng.choice([x for x in pool if x != label]) if rng.random() < self.p_wrong \
+            said = (
+                rng.choice([x for x in pool if x != label])
+                if rng.random() < self.p_wrong
                 else label
+            )
             word = "fettucine" if said == "fettuccine" and rng.random() < 0.3 else said
             if number:
                 pieces.append("\n")
@@ -173,9 +201,12 @@ class PlateResponder:
             rest = 1.0 - p_top
             rival = rng.choice([x for x in pool if x not in (said, label)])
             first = word_pieces[0]
-            start = [(first, p_top), (first.capitalize(), rest * 0.3),
-                     (split_word(label)[0] if label != said else split_word(rival)[0], rest * 0.4),
-                     ("-", rest * 0.1)]
+            start = [
+                (first, p_top),
+                (first.capitalize(), rest * 0.3),
+                (split_word(label)[0] if label != said else split_word(rival)[0], rest * 0.4),
+                ("-", rest * 0.1),
+            ]
             start = _dedupe(start)
             alts.append(tuple(_pad(start, 20, _FILLER)))
             pieces.append(first)
@@ -190,8 +221,9 @@ class PlateResponder:
         label = self.catalog.canonical_label(match.group(1)) if match else None
         actions = list(self.catalog.actions)
         truth = self.catalog.action_of(label) if label else rng.choice(actions)
-        said = rng.choice([a for a in actions if a != truth]) if rng.random() < self.p_wrong \
-            else truth
+        said = (
+            rng.choice([a for a in actions if a != truth]) if rng.random() < self.p_wrong else truth
+        )
         pieces = split_word(said)
         p_top = rng.uniform(0.6, 0.999)
         others = [split_word(a)[0] for a in actions if a != said]
@@ -258,22 +290,56 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
     if fault == "timeout":
         time.sleep(state.timeout_sleep)
     if fault == "429":
-        return 429, json.dumps({"error": {"message": "Rate limit reached", "type": "requests",
-                                          "code": "rate_limit_exceeded"}}), {"retry-after": "0"}
+        return (
+            429,
+            json.dumps(
+                {
+                    "error": {
+                        "message": "Rate limit reached",
+                        "type": "requests",
+                        "code": "rate_limit_exceeded",
+                    }
+                }
+            ),
+            {"retry-after": "0"},
+        )
     if fault == "500":
-        return 500, json.dumps({"error": {"message": "The server had an error",
-                                          "type": "server_error"}}), {}
+        return (
+            500,
+            json.dumps({"error": {"message": "The server had an error", "type": "server_error"}}),
+            {},
+        )
     if state.force_status is not None:
         return state.force_status, json.dumps({"error": {"message": "nope"}}), {}
     if state.reject_logprobs and body.get("logprobs"):
-        return 400, json.dumps({"error": {
-            "message": "logprobs is not supported with reasoning models", "type":
-            "invalid_request_error", "param": "logprobs"}}), {}
+        return (
+            400,
+            json.dumps(
+                {
+                    "error": {
+                        "message": "logprobs is not supported with reasoning models",
+                        "type": "invalid_request_error",
+                        "param": "logprobs",
+                    }
+                }
+            ),
+            {},
+        )
     n = 1 if state.ignore_n else int(body.get("n") or 1)
     if n > 1 and state.refuse_n:
-        return 400, json.dumps({"error": {
-            "message": "n > 1 is not supported by this server; use n=1", "type":
-            "invalid_request_error", "param": "n"}}), {}
+        return (
+            400,
+            json.dumps(
+                {
+                    "error": {
+                        "message": "n > 1 is not supported by this server; use n=1",
+                        "type": "invalid_request_error",
+                        "param": "n",
+                    }
+                }
+            ),
+            {},
+        )
     if fault == "malformed":
         return 200, '{"id": "chatcmpl-1", "choices": [{"index": 0, "mess', {}
     top_n = min(int(body.get("top_logprobs") or 0), state.top_cap)
@@ -283,21 +349,26 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
     for i in range(0 if fault == "no_choices" else n):
         choice = state.responder(body, i)
         if fault == "refusal":
-            choice = StubChoice(choice.pieces, choice.alternatives,
-                                refusal="I'm sorry, I can't help with that.")
-        with_lp = bool(body.get("logprobs")) and not state.drop_logprobs \
-            and fault != "no_logprobs"
+            choice = StubChoice(
+                choice.pieces, choice.alternatives, refusal="I'm sorry, I can't help with that."
+            )
+        with_lp = bool(body.get("logprobs")) and not state.drop_logprobs and fault != "no_logprobs"
         choices.append(choice_json(choice, i, top_n, with_logprobs=with_lp))
     completion = sum(len(c["logprobs"]["content"]) if c["logprobs"] else 3 for c in choices)
     text_len = len(json.dumps([m for m in body.get("messages", [])])[:4000])
     images = json.dumps(body.get("messages", [])).count('"image_url"') // 2
     prompt = text_len // 4 + 765 * images
     payload = {
-        "id": f"chatcmpl-stub{len(state.requests)}", "object": "chat.completion",
-        "created": 1_700_000_000, "model": body.get("model", "stub"),
+        "id": f"chatcmpl-stub{len(state.requests)}",
+        "object": "chat.completion",
+        "created": 1_700_000_000,
+        "model": body.get("model", "stub"),
         "choices": choices,
-        "usage": {"prompt_tokens": prompt, "completion_tokens": completion,
-                  "total_tokens": prompt + completion},
+        "usage": {
+            "prompt_tokens": prompt,
+            "completion_tokens": completion,
+            "total_tokens": prompt + completion,
+        },
     }
     return 200, json.dumps(payload), {}
 
@@ -354,8 +425,9 @@ class StubServer:
 
         self._server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
         self._server.daemon_threads = True
-        self._thread = threading.Thread(target=self._server.serve_forever, args=(0.02,),
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._server.serve_forever, args=(0.02,), daemon=True
+        )
 
     @property
     def base_url(self) -> str:
@@ -381,8 +453,9 @@ def main() -> None:
     parser.add_argument("--latency", type=float, default=0.0)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    with StubServer(StubState(PlateResponder(seed=args.seed), latency=args.latency),
-                    port=args.port) as server:
+    with StubServer(
+        StubState(PlateResponder(seed=args.seed), latency=args.latency), port=args.port
+    ) as server:
         print(f"serving on {server.base_url}", flush=True)
         try:
             while True:

@@ -19,11 +19,9 @@ overconfident), ``seed`` fixes every draw.
 from __future__ import annotations
 
 import hashlib
-import tomllib
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +30,7 @@ from scipy.special import ndtri
 
 from biteask.backends.base import ActionRequests, DetectionRequests
 from biteask.errors import BiteaskInputError
-from biteask.foods import FoodCatalog, PlateImage
+from biteask.foods import FoodCatalog, PlateImage, read_toml
 from biteask.outputs import NO_TOKEN, FloatArray, IntArray, OutputArrays, Vocabulary
 
 #: Candidates per m1 detection before the top-5 cut: the true label, up to
@@ -79,19 +77,7 @@ class SimulatorProfile:
 
 def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> SimulatorProfile:
     """Load and check a simulator profile (the built-in one when ``path`` is None)."""
-    if path is None:
-        text = resources.files("biteask.data").joinpath("simulator.toml").read_text("utf-8")
-        where = "built-in simulator.toml"
-    else:
-        where = str(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise BiteaskInputError(where, f"cannot read the file ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BiteaskInputError(where, f"is not valid TOML ({exc})") from None
+    data, where = read_toml(path, "simulator.toml")
     if data.get("schema") != "biteask.simulator/1":
         raise BiteaskInputError(where, 'expected `schema = "biteask.simulator/1"` at the top')
     modules = {name: _module_profile(data.get(name), f"{where}: [{name}]") for name in ("m1", "m2")}
