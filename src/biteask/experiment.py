@@ -34,7 +34,6 @@ from biteask.rules import PAPER_RULES, RULE_NAMES, make_rule, rule_takes_epsilon
 from biteask.simulation import (
     MODULES,
     DecisionTable,
-    ModuleFeatures,
     SimulationSettings,
     SplitSamples,
     collect_split_samples,
@@ -174,11 +173,6 @@ def run_protocol(
     sweep: dict[tuple[str, str], list[SweepPoint]] = {}
     best: dict[tuple[str, str], float | None] = {}
     results: dict[tuple[str, str, Split], Confusion] = {}
-    features = {
-        (split, module): ModuleFeatures.from_samples(getattr(s, module))
-        for split, s in samples.items()
-        for module in MODULES
-    }
     for module in MODULES:
         intervals = calibration.intervals(module)
         for rule_name in config.rules:
@@ -190,7 +184,7 @@ def run_protocol(
                 rule = make_rule(rule_name, eps, intervals)
                 table = simulate_module(
                     samples["calibration"].layout,
-                    features[("calibration", module)],
+                    samples["calibration"].features(module),
                     rule,
                     workload,
                     module,
@@ -207,7 +201,7 @@ def run_protocol(
             rule = make_rule(rule_name, chosen.epsilon, intervals)
             table = simulate_module(
                 samples["test"].layout,
-                features[("test", module)],
+                samples["test"].features(module),
                 rule,
                 workload,
                 module,

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -143,6 +144,26 @@ class SplitSamples:
     m1_labels: IntArray
     label_vocabulary: Vocabulary
     action_vocabulary: Vocabulary
+
+    # Features are computed once per split and shared by every rule and ε.
+    @cached_property
+    def m1_features(self) -> ModuleFeatures:
+        """Per-timestep features of m1."""
+        return ModuleFeatures.from_samples(self.m1)
+
+    @cached_property
+    def m2_features(self) -> ModuleFeatures:
+        """Per-timestep features of m2 asked about m1's labels."""
+        return ModuleFeatures.from_samples(self.m2)
+
+    @cached_property
+    def m2_on_truth_features(self) -> ModuleFeatures:
+        """Per-timestep features of m2 asked about the true labels."""
+        return ModuleFeatures.from_samples(self.m2_on_truth)
+
+    def features(self, module: str) -> ModuleFeatures:
+        """The features of ``module`` ("m1" or "m2", m2 on m1's labels)."""
+        return self.m1_features if module == "m1" else self.m2_features
 
 
 def dish_layout(dishes: Sequence[Dish]) -> tuple[tuple[PlateImage, ...], IntArray]:
@@ -366,12 +387,12 @@ def simulate_end_to_end(
     modules' decision tables (mode ``end_to_end``); their rows pair up.
     """
     stages = [
-        Stage("m1", rules["m1"], ModuleFeatures.from_samples(samples.m1)),
+        Stage("m1", rules["m1"], samples.m1_features),
         Stage(
             "m2",
             rules["m2"],
-            ModuleFeatures.from_samples(samples.m2),
-            ModuleFeatures.from_samples(samples.m2_on_truth),
+            samples.m2_features,
+            samples.m2_on_truth_features,
         ),
     ]
     m1, m2 = simulate_stages(
