@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -16,8 +17,10 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+from biteask import cli as main_cli
 from biteask import cli_record
 from biteask.backends.openai_stub import StubServer
+from biteask.backends.replay import ReplayBackend
 from biteask.foods import default_catalog
 from biteask.record import load_manifest
 from biteask.recording import RecordedSample, SampleKey, read_recording
@@ -152,15 +155,13 @@ def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
 def test_replay_and_reproduce_read_the_recording(
     server: StubServer, plates: Path, tmp_path: Path
 ) -> None:
-    replay = pytest.importorskip("biteask.backends.replay")
     out = tmp_path / "rec.jsonl"
     assert record(server, plates, out, "-T", "1", "--batch", "2", "--test-dish", "pasta")[0] == 0
-    dishes = replay.ReplayBackend(out, CATALOG).dishes()
+    dishes = ReplayBackend(out, CATALOG).dishes()
     assert [(d.name, d.split, len(d.images)) for d in dishes] == [
         ("dessert", "calibration", 3),
         ("pasta", "test", 3),
     ]
-    cli = pytest.importorskip("biteask.cli")
     report = tmp_path / "report"
     args = [
         "reproduce",
@@ -173,10 +174,10 @@ def test_replay_and_reproduce_read_the_recording(
         "--out",
         str(report),
     ]
-    first = CliRunner().invoke(cli.app, args)
+    first = CliRunner().invoke(main_cli.app, args)
     assert first.exit_code == 0, first.output
     tables = (report / "tables.md").read_text()
-    again = CliRunner().invoke(cli.app, args)
+    again = CliRunner().invoke(main_cli.app, args)
     assert again.exit_code == 0 and (report / "tables.md").read_text() == tables
 
 
@@ -295,6 +296,14 @@ def test_record_the_real_flair_images(tmp_path: Path) -> None:
         assert hashlib.sha256((FLAIR / path).read_bytes()).hexdigest() == digest
     assert {s.dish for s in samples if s.split == "test"} == {"noodles"}
     assert "5 images have no target item" in output
+    # The recording runs through the whole protocol.
+    report = tmp_path / "report"
+    args = ["reproduce", "--backend", f"replay:{out}", "--n-batch", "2", "--max-timesteps", "1"]
+    result = CliRunner().invoke(main_cli.app, [*args, "--out", str(report), "--no-plots"])
+    assert result.exit_code == 0, result.output
+    results = json.loads((report / "results.json").read_text())
+    assert results["simulated"] is False and results["backend"] == "replay"
+    assert results["items"]["test"] == len({s.instance for s in samples if s.split == "test"})
 
 
 def test_killed_midway_the_rerun_finishes_with_every_sample_once(
