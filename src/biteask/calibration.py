@@ -304,12 +304,18 @@ class SuccessRateIntervals:
     @property
     def gap(self) -> float:
         """Rule 2's G = (s+ + σ+) − (s* − σ*): how far the two intervals overlap."""
-        return gap_value(self.s_top, self.sigma_top, self.s_second, self.sigma_second)
+        arrays = [
+            np.array([v]) for v in (self.s_top, self.sigma_top, self.s_second, self.sigma_second)
+        ]
+        return float(gap_value(*arrays)[0])
 
 
-def gap_value(s_top: float, sigma_top: float, s_second: float, sigma_second: float) -> float:
-    """G = (s+ + σ+) − (s* − σ*), rounded to 12 decimals against float noise."""
-    return round((s_second + sigma_second) - (s_top - sigma_top), 12)
+def gap_value(
+    s_top: FloatArray, sigma_top: FloatArray, s_second: FloatArray, sigma_second: FloatArray
+) -> FloatArray:
+    """G = (s+ + σ+) − (s* − σ*) elementwise, rounded to 12 decimals against float noise."""
+    result: FloatArray = np.round((s_second + sigma_second) - (s_top - sigma_top), 12)
+    return result
 
 
 @dataclass(frozen=True)

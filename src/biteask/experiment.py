@@ -30,7 +30,7 @@ from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.calibration import CalibrationData, build_calibration
 from biteask.foods import Dish, FoodCatalog, Split, split_dishes
 from biteask.metrics import Confusion
-from biteask.rules import PAPER_RULES, RULE_NAMES, make_rule, rule_takes_epsilon
+from biteask.rules import PAPER_RULES, RULE_NAMES, QueryRule, make_rule, rule_takes_epsilon
 from biteask.simulation import (
     MODULES,
     DecisionTable,
@@ -173,6 +173,21 @@ def run_protocol(
     sweep: dict[tuple[str, str], list[SweepPoint]] = {}
     best: dict[tuple[str, str], float | None] = {}
     results: dict[tuple[str, str, Split], Confusion] = {}
+
+    def run(module: str, rule: QueryRule, split: Split) -> DecisionTable:
+        """One rule on one module over one split; the table is kept for the log."""
+        table = simulate_module(
+            samples[split].layout,
+            samples[split].features(module),
+            rule,
+            workload,
+            module,
+            split,
+            settings.max_timesteps,
+        )
+        tables.append(table)
+        return table
+
     for module in MODULES:
         intervals = calibration.intervals(module)
         for rule_name in config.rules:
@@ -181,37 +196,15 @@ def run_protocol(
             )
             points = []
             for eps in grid:
-                rule = make_rule(rule_name, eps, intervals)
-                table = simulate_module(
-                    samples["calibration"].layout,
-                    samples["calibration"].features(module),
-                    rule,
-                    workload,
-                    module,
-                    "calibration",
-                    settings.max_timesteps,
-                )
-                tables.append(table)
-                points.append(SweepPoint(eps, Confusion.from_arrays(table.queried, table.correct)))
+                table = run(module, make_rule(rule_name, eps, intervals), "calibration")
+                points.append(SweepPoint(eps, table.confusion()))
                 tick(f"sweep {module} {rule_name}", 1)
             chosen = select_best(points)
             sweep[(module, rule_name)] = points
             best[(module, rule_name)] = chosen.epsilon
             results[(module, rule_name, "calibration")] = chosen.confusion
-            rule = make_rule(rule_name, chosen.epsilon, intervals)
-            table = simulate_module(
-                samples["test"].layout,
-                samples["test"].features(module),
-                rule,
-                workload,
-                module,
-                "test",
-                settings.max_timesteps,
-            )
-            tables.append(table)
-            results[(module, rule_name, "test")] = Confusion.from_arrays(
-                table.queried, table.correct
-            )
+            test_table = run(module, make_rule(rule_name, chosen.epsilon, intervals), "test")
+            results[(module, rule_name, "test")] = test_table.confusion()
             tick(f"test {module} {rule_name}", 1)
 
     end_to_end: dict[tuple[str, Split], Confusion] = {}

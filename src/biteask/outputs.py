@@ -153,10 +153,6 @@ class Vocabulary:
             self.tokens.append(token)
         return found
 
-    def find(self, token: str) -> int | None:
-        """The id of ``token`` or ``None`` if it was never added."""
-        return self._ids.get(token)
-
     def token(self, token_id: int) -> str:
         """The token for ``token_id``."""
         return self.tokens[token_id]

@@ -23,7 +23,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from biteask.calibration import ConfidenceIntervals, batch_statistics, in_closed
+from biteask.calibration import ConfidenceIntervals, batch_statistics, gap_value, in_closed
 from biteask.outputs import BoolArray, FloatArray, IntArray, ModuleOutput, OutputArrays, Vocabulary
 
 RULE_NAMES: tuple[str, ...] = ("baseline", "always", "rule_1a", "rule_1b", "rule_2")
@@ -87,7 +87,7 @@ class TimestepFeatures:
     @property
     def gap(self) -> FloatArray:
         """G = (s+ + σ+) − (s* − σ*) per instance (rounded against float noise)."""
-        return np.round((self.s_second + self.sigma_second) - (self.s_top - self.sigma_top), 12)
+        return gap_value(self.s_top, self.sigma_top, self.s_second, self.sigma_second)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ import numpy as np
 from biteask.backends.base import ActionRequests, Backend, DetectionRequests, ask_actions
 from biteask.calibration import gather_detections, resolve_targets
 from biteask.foods import Dish, FoodCatalog, PlateImage
+from biteask.metrics import Confusion
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.rules import QueryRule, TimestepFeatures
 from biteask.workload import QueryType, WorkloadModel
@@ -341,6 +342,10 @@ class DecisionTable:
 
     def __len__(self) -> int:
         return len(self.queried)
+
+    def confusion(self) -> Confusion:
+        """TP, TN, FP, FN over the table's decisions."""
+        return Confusion.from_arrays(self.queried, self.correct)
 
 
 @dataclass(frozen=True)
