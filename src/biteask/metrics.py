@@ -9,7 +9,7 @@ succeeds); nMCC = (MCC + 1) / 2 with MCC = 0 where its denominator is 0.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,5 +115,97 @@ class Confusion:
             "Nq": self.n_queries,
             "MCC": round(self.mcc, 4),
             "nMCC": round(self.nmcc, 4),
+            "SR": round(self.success_rate, 4),
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class EndToEndOutcome:
+    """Timestep-level outcome of both modules run together (end to end).
+
+    At each timestep the modules decide in order. The timestep
+
+    * **succeeds** iff *every* module either asked or was right (a module
+      that stays silent and is wrong sends the item back to the plate, even
+      if the other module asked);
+    * **asked** iff *some* module asked; ``n_queries`` counts such timesteps;
+    * ``questions`` counts the questions themselves: a timestep where both
+      modules asked counts 2.
+
+    ``confusion`` classifies timesteps by (asked, every module's own answer
+    right): TP = asked and some module wrong, FP = asked though all were right,
+    TN = silent and all right, FN = silent and some module wrong. Its own SR
+    would count a TP as a success, which is wrong end to end (the module that
+    was wrong may not be the one that asked), so the SR here is
+    ``successes / timesteps``.
+
+    Two timesteps: m1 asked and m2 was silently wrong (fails), then neither
+    asked and both were right (succeeds):
+
+    >>> import numpy as np
+    >>> e = EndToEndOutcome.from_arrays(
+    ...     [np.array([True, False]), np.array([False, False])],
+    ...     [np.array([False, True]), np.array([False, True])],
+    ... )
+    >>> e.successes, e.timesteps, e.n_queries, e.questions, e.success_rate
+    (1, 2, 1, 1, 0.5)
+    """
+
+    confusion: Confusion
+    successes: int
+    questions: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.successes <= self.confusion.n:
+            raise ValueError(f"successes must be in [0, {self.confusion.n}], got {self.successes}")
+        if self.questions < self.confusion.n_queries:
+            raise ValueError("questions cannot be fewer than the timesteps that had a question")
+
+    @classmethod
+    def from_arrays(
+        cls, queried: Sequence[BoolArray], correct: Sequence[BoolArray]
+    ) -> EndToEndOutcome:
+        """From each module's ``queried`` and ``correct`` arrays, paired row by row."""
+        if not queried or len(queried) != len(correct):
+            raise ValueError("need one queried and one correct array per module (at least one)")
+        shapes = {np.shape(a) for a in (*queried, *correct)}
+        if len(shapes) != 1:
+            raise ValueError(f"queried and correct must have the same shape, got {sorted(shapes)}")
+        q = np.array([np.asarray(a, dtype=bool) for a in queried])
+        c = np.array([np.asarray(a, dtype=bool) for a in correct])
+        succeeded = np.all(q | c, axis=0)
+        return cls(
+            confusion=Confusion.from_arrays(np.any(q, axis=0), np.all(c, axis=0)),
+            successes=int(np.sum(succeeded)),
+            questions=int(np.sum(q)),
+        )
+
+    @property
+    def timesteps(self) -> int:
+        """Number of timesteps (decisions of each module)."""
+        return self.confusion.n
+
+    @property
+    def n_queries(self) -> int:
+        """Timesteps that had at least one question."""
+        return self.confusion.n_queries
+
+    @property
+    def success_rate(self) -> float:
+        """Successful timesteps over timesteps; 0 for none."""
+        return self.successes / self.timesteps if self.timesteps else 0.0
+
+    def as_dict(self) -> dict[str, float | int]:
+        """Counts and metrics (rounded to 4 decimals) for reports."""
+        c = self.confusion
+        return {
+            "FP": c.fp,
+            "FN": c.fn,
+            "TP": c.tp,
+            "TN": c.tn,
+            "Nq": self.n_queries,
+            "questions": self.questions,
+            "successes": self.successes,
+            "timesteps": self.timesteps,
             "SR": round(self.success_rate, 4),
         }

@@ -96,6 +96,21 @@ def table_rows(
     return header, rows
 
 
+def end_to_end_rows(result: ProtocolResult) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the end-to-end table: N_q, questions and SR per split."""
+    header = ["Rules", "Calibration N_q, questions, SR", "Test N_q, questions, SR"]
+    rows = [
+        [RULE_TITLES[rule]]
+        + [
+            f"{e.n_queries}, {e.questions}, {e.success_rate:.2f}"
+            for e in (result.end_to_end[(rule, "calibration")], result.end_to_end[(rule, "test")])
+        ]
+        for rule in result.config.rules
+        if (rule, "test") in result.end_to_end
+    ]
+    return header, rows
+
+
 def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -157,21 +172,13 @@ def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
             parts += [f"## {title}: {name}", "", _markdown_table(h, r), ""]
     if result.end_to_end:
         parts += [
-            "## End to end (both modules at their best ε; an item succeeds only if both are right)",
+            "## End to end (both modules at their best ε)",
+            "",
+            "A timestep succeeds only if every module asked or was right. N_q counts "
+            "timesteps with a question; questions counts every question (2 when both asked).",
             "",
         ]
-        h = ["Rules", "Calibration N_q, SR", "Test N_q, SR"]
-        r = [
-            [RULE_TITLES[rule]]
-            + [
-                f"{c.n_queries}, {c.success_rate:.2f}"
-                for c in (
-                    result.end_to_end[(rule, "calibration")],
-                    result.end_to_end[(rule, "test")],
-                )
-            ]
-            for rule in result.config.rules
-        ]
+        h, r = end_to_end_rows(result)
         parts += [_markdown_table(h, r), ""]
     return "\n".join(parts)
 
@@ -268,7 +275,9 @@ def results_json(result: ProtocolResult) -> dict[str, Any]:
         "max_timesteps": settings.max_timesteps,
         "n_batch": settings.n_batch,
         "epsilon_grid": list(result.config.epsilons),
-        "tie_break": "nMCC, then SR, then the largest epsilon",
+        "selection": f"nMCC, then SR, then the {result.config.tie_break} epsilon",
+        "tie_break": result.config.tie_break,
+        "samples": result.config.samples,
         "calibration_intervals": {
             m: result.calibration.intervals(m).as_dict() for m in ("m1", "m2")
         },

@@ -187,10 +187,17 @@ def collect_split_samples(
     rng: np.random.Generator,
     label_vocabulary: Vocabulary,
     action_vocabulary: Vocabulary,
+    blocks: int = 1,
 ) -> SplitSamples:
-    """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``."""
+    """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``.
+
+    With ``blocks > 1`` it asks for ``blocks`` times as many trials (fresh
+    answers for each of several rules); :func:`split_trial_blocks` cuts them.
+    """
+    if blocks < 1:
+        raise ValueError(f"blocks must be >= 1, got {blocks}")
     instances, layout = dish_layout(dishes)
-    n, trials = len(instances), settings.n_trials
+    n, trials = len(instances), settings.n_trials * blocks
     # m1 answers with one ranked list per item on the plate; only the one that
     # stands for the target is kept, so ask in chunks to bound memory.
     resolved = [
@@ -265,6 +272,46 @@ def collect_split_samples(
         label_vocabulary,
         action_vocabulary,
     )
+
+
+def split_trial_blocks(samples: SplitSamples, blocks: int) -> list[SplitSamples]:
+    """Cut samples drawn with ``blocks`` trial blocks into one SplitSamples per block.
+
+    Block k holds trials ``k·T·N_batch … (k+1)·T·N_batch − 1`` of every
+    instance, renumbered from 0. With one block the samples come back as they are.
+    """
+    if blocks == 1:
+        return [samples]
+    per_block = samples.m1.settings.n_trials
+    total = samples.m1.outputs.token_ids.shape[1]
+    if total != per_block * blocks:
+        raise ValueError(f"samples hold {total} trials, not {blocks} blocks of {per_block}")
+
+    def cut(module: ModuleSamples, k: int) -> ModuleSamples:
+        part = slice(k * per_block, (k + 1) * per_block)
+        outputs = module.outputs
+        return ModuleSamples(
+            OutputArrays(
+                outputs.vocabulary, outputs.token_ids[:, part], outputs.confidences[:, part]
+            ),
+            module.truth,
+            module.settings,
+        )
+
+    return [
+        SplitSamples(
+            samples.instances,
+            samples.dishes,
+            samples.layout,
+            cut(samples.m1, k),
+            cut(samples.m2, k),
+            cut(samples.m2_on_truth, k),
+            samples.m1_labels[:, k * per_block : (k + 1) * per_block],
+            samples.label_vocabulary,
+            samples.action_vocabulary,
+        )
+        for k in range(blocks)
+    ]
 
 
 def _pad(array: np.ndarray, width: int, fill: float) -> np.ndarray:
