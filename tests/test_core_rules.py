@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from biteask.calibration import ConfidenceIntervals, SuccessRateIntervals
 from biteask.experiment import EPSILON_GRID
-from biteask.outputs import Candidate, ModuleOutput, majority_token, mean_top_confidence
+from biteask.outputs import Candidate, ModuleOutput
 from biteask.rules import (
     RULE_NAMES,
     AlwaysQuery,
@@ -82,12 +82,23 @@ def test_rule_1a_truth_table(c_star: float, asks: bool, why: str) -> None:
     assert decision.quantities["epsilon"] == pytest.approx(0.40)
 
 
-@pytest.mark.parametrize(("c_star", "asks", "why"), RULE_1A_TRUTH_TABLE)
-def test_rule_1a_truth_table_vectorised_agrees(c_star: float, asks: bool, why: str) -> None:
-    # Membership helpers say the same as the table.
-    in_top = M1.in_top(c_star)
-    in_second = M1.in_second(c_star)
-    assert ((not in_top) or in_second) is asks, why
+def test_rule_1a_truth_table_vectorised() -> None:
+    # The whole truth table in one decide_many call, at w = 0.35 < ε = 0.40:
+    # the verdicts must be the table's own column, in order.
+    c = np.array([row[0] for row in RULE_1A_TRUTH_TABLE])
+    n = len(c)
+    features = TimestepFeatures(
+        c_star=c,
+        c_bar_star=c,
+        s_top=np.ones(n),
+        sigma_top=np.zeros(n),
+        s_second=np.zeros(n),
+        sigma_second=np.zeros(n),
+        top_id=np.zeros(n, dtype=np.int64),
+        majority_id=np.zeros(n, dtype=np.int64),
+    )
+    verdicts = Rule1a(M1, epsilon=0.40).decide_many(features, np.full(n, 0.35))
+    assert verdicts.queried.tolist() == [row[1] for row in RULE_1A_TRUTH_TABLE]
 
 
 @pytest.mark.parametrize("c_star", [0.0, 17.48, 81.10])
@@ -310,47 +321,57 @@ def test_decide_rejects_bad_input() -> None:
         Rule2(0.4).decide(single(50.0), -0.1)
 
 
-# ------------------------------------------- scalar vs vectorised paths ---
+# ------------------------------------------------ hand-worked batches ---
 
-TOKENS = ("skewer", "scoop", "twirl")
+#: Ten trials by hand, with the paper's m1 intervals (I_TopConf = [81.11, 106.13],
+#: I_SecondTopConf = [-5.84, 17.48]). Each row: the trials' (top token, top
+#: confidence, second token, second confidence), then what the rules must see.
+#:
+#: A) 7 × (banana 90, apple 8), 3 × (apple 60, banana 30):
+#:    majority banana; top-token success s* = 7/10 = 0.7, σ* = √(0.7·0.3) = 0.458258;
+#:    second token apple succeeds as top in 3 of 10: s+ = 0.3, σ+ = 0.458258;
+#:    G = (0.3 + 0.458258) − (0.7 − 0.458258) = 0.516515;
+#:    c̄* = (7·90 + 3·60)/10 = 81.0 < 81.11, so Rule 1b asks (w < ε);
+#:    c* = 90 (first trial) ∈ I_TopConf, so Rule 1a is silent.
+#: B) 10 × (banana 95, apple 3): s* = 1, σ* = 0, s+ = 0, σ+ = 0, G = −1;
+#:    c̄* = 95 ∈ I_TopConf: no rule asks.
+HAND_BATCHES = {
+    "A": ([("banana", 90.0, "apple", 8.0)] * 7 + [("apple", 60.0, "banana", 30.0)] * 3),
+    "B": [("banana", 95.0, "apple", 3.0)] * 10,
+}
 
 
-@st.composite
-def ranked_output(draw: st.DrawFn) -> ModuleOutput:
-    k = draw(st.integers(1, 3))
-    tokens = draw(st.permutations(TOKENS))[:k]
-    confidences = sorted(
-        (draw(st.floats(0.0, 100.0, allow_nan=False)) for _ in range(k)), reverse=True
-    )
-    return ModuleOutput.ranked(Candidate(t, c) for t, c in zip(tokens, confidences, strict=True))
+def hand_batch(name: str) -> list[ModuleOutput]:
+    return [
+        ModuleOutput((Candidate(t1, c1), Candidate(t2, c2)))
+        for t1, c1, t2, c2 in HAND_BATCHES[name]
+    ]
 
 
-@settings(max_examples=100, deadline=None)
-@given(
-    outputs=st.lists(ranked_output(), min_size=1, max_size=10),
-    workload=st.floats(0.0, 1.0, allow_nan=False),
-    epsilon=st.sampled_from(EPSILON_GRID),
-)
-def test_rules_agree_with_the_scalar_definitions(
-    outputs: list[ModuleOutput], workload: float, epsilon: float
-) -> None:
-    sr = SuccessRateIntervals.from_outputs(outputs)
-    assert sr.majority_token == majority_token(outputs)
-    d2 = Rule2(epsilon).decide(outputs, workload)
-    assert d2.quantities["G"] == pytest.approx(sr.gap, abs=1e-9)
-    assert d2.queried is (sr.gap > round(workload * epsilon, 12))
+def test_rule_quantities_on_hand_worked_batches() -> None:
+    a = hand_batch("A")
+    sr = SuccessRateIntervals.from_outputs(a)
+    assert sr.majority_token == "banana"
+    assert sr.s_top == pytest.approx(0.7)
+    assert sr.s_second == pytest.approx(0.3)
+    assert sr.sigma_top == pytest.approx(0.458258, abs=1e-6)
+    assert sr.sigma_second == pytest.approx(0.458258, abs=1e-6)
+    d2 = Rule2(0.5).decide(a, workload=0.4)
+    assert d2.quantities["G"] == pytest.approx(0.516515, abs=1e-6)
+    # G 0.516515 > w·ε = 0.2: asks; at w·ε = 0.52 (w = 1, ε = 0.52) it would not.
+    assert d2.queried is True
+    assert Rule2(0.52).decide(a, workload=1.0).queried is False
+    d1b = Rule1b(M1, 0.40).decide(a, workload=0.35)
+    assert d1b.quantities["c_bar_star"] == pytest.approx(81.0)
+    assert d1b.queried is True
+    assert Rule1b(M1, 0.40).decide(a, workload=0.40).queried is False  # w < ε is strict
+    d1a = Rule1a(M1, 0.40).decide(a, workload=0.35)
+    assert (d1a.quantities["c_star"], d1a.queried) == (90.0, False)
 
-    c_bar = mean_top_confidence(outputs)
-    d1b = Rule1b(M1, epsilon).decide(outputs, workload)
-    assert d1b.quantities["c_bar_star"] == pytest.approx(c_bar)
-    atypical = (not M1.in_top(c_bar)) or M1.in_second(c_bar)
-    assert d1b.queried is (atypical and workload < epsilon)
-
-    c_star = outputs[0].top.confidence
-    d1a = Rule1a(M1, epsilon).decide(outputs, workload)
-    assert d1a.quantities["c_star"] == c_star
-    atypical = (not M1.in_top(c_star)) or M1.in_second(c_star)
-    assert d1a.queried is (atypical and workload < epsilon)
+    b = hand_batch("B")
+    assert Rule2(0.05).decide(b, workload=0.0).quantities["G"] == pytest.approx(-1.0)
+    assert Rule2(0.05).decide(b, workload=0.0).queried is False
+    assert Rule1b(M1, 0.40).decide(b, workload=0.0).queried is False
 
 
 M2 = ConfidenceIntervals(93.64, 13.72, 5.24, 11.20)
