@@ -184,25 +184,45 @@ def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
 
 
 def tables_latex(result: ProtocolResult) -> str:
-    """Tables I and II as LaTeX ``tabular`` environments (booktabs), one per module."""
+    """Tables I and II as LaTeX ``table`` floats (booktabs), one per module.
+
+    Each caption names the backend, and says SIMULATED when the numbers come
+    from the simulator, so a table pasted into a paper carries its provenance.
+    """
     parts = []
     if result.simulated:
         parts.append(f"% {SIMULATOR_BANNER}")
+    source = (
+        "SIMULATED: built-in simulator of a vision-language model, not a real model"
+        if result.simulated
+        else f"backend {result.backend_name}, model {result.backend_model}"
+    )
     for table, caption in (("I", "FP, FN, TP, TN"), ("II", "$N_q$, nMCC, SR")):
         for module in ("m1", "m2"):
             _, rows = table_rows(result, table, module, compare_paper=False)
             parts += [
-                f"% Table {table} ({caption}), module {module}",
+                "\\begin{table}[t]",
+                "\\centering",
+                f"\\caption{{Table {table} ({caption}), module {module}. "
+                f"{_latex_escape(source)}; seed {result.config.seed}.}}",
                 "\\begin{tabular}{llll}",
                 "\\toprule",
                 "Rules & Best $\\epsilon$ & Calibration & Test \\\\",
                 "\\midrule",
-                *(" & ".join(row) + " \\\\" for row in rows),
+                *(" & ".join(_latex_escape(cell) for cell in row) + " \\\\" for row in rows),
                 "\\bottomrule",
                 "\\end{tabular}",
+                "\\end{table}",
                 "",
             ]
     return "\n".join(parts)
+
+
+def _latex_escape(text: str) -> str:
+    """Escape the characters LaTeX treats specially in running text."""
+    for char in ("\\", "&", "%", "$", "#", "_", "{", "}"):
+        text = text.replace(char, "\\" + char if char != "\\" else "\\textbackslash{}")
+    return text
 
 
 def tables_csv(result: ProtocolResult) -> str:

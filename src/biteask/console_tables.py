@@ -1,0 +1,82 @@
+"""Tables I and II, the calibration statistics and the end-to-end table for a terminal.
+
+Laid out to fit 80 columns (no vertical rules; with ``--compare-paper`` the
+paper's row sits under ours rather than beside it), so no cell wraps in a
+default-width terminal or a CI log. The cells are exactly those of
+:func:`biteask.report.table_rows`.
+"""
+
+from __future__ import annotations
+
+from rich import box
+from rich.console import RenderableType
+from rich.markup import escape
+from rich.table import Table
+from rich.text import Text
+
+from biteask.experiment import ProtocolResult
+from biteask.report import SIMULATOR_BANNER, end_to_end_rows, table_rows
+
+#: What a cell of each table holds (the arrows say which way is better).
+CELL_LEGEND = {"I": "FP↓, FN↓, TP↑, TN↑", "II": "N_q↓, nMCC↑, SR↑"}
+
+
+def _table(
+    title: str, header: list[str], rows: list[list[str]], caption: str | None = None
+) -> Table:
+    out = Table(
+        title=title,
+        caption=caption,
+        box=box.SIMPLE_HEAD,
+        title_justify="left",
+        caption_justify="left",
+        pad_edge=False,
+    )
+    for k, name in enumerate(header):
+        out.add_column(name, no_wrap=True, justify="left" if k == 0 else "right")
+    for row in rows:
+        out.add_row(*(escape(cell) for cell in row))
+    return out
+
+
+def protocol_tables(result: ProtocolResult, compare_paper: bool) -> list[RenderableType]:
+    """Everything ``biteask reproduce`` prints, as rich renderables, in order."""
+    parts: list[RenderableType] = []
+    if result.simulated:
+        parts.append(Text(SIMULATOR_BANNER, style="bold yellow"))
+    parts.append(Text(f"Backend: {result.backend_name} — {result.backend_model}"))
+    for module in ("m1", "m2"):
+        ci = result.calibration.intervals(module)
+        parts.append(
+            Text(
+                f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
+                f"μ+ {ci.second_mean:.2f}  σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
+            )
+        )
+    tag = " (SIMULATED)" if result.simulated else ""
+    for table in ("I", "II"):
+        for module in ("m1", "m2"):
+            header, rows = table_rows(result, table, module, compare_paper)
+            if compare_paper:
+                # Rules, ε, paper ε, cal, paper, test, paper → our row, then the paper's.
+                rows = [
+                    line
+                    for r in rows
+                    for line in ([r[0], r[1], r[3], r[5]], ["  paper", r[2], r[4], r[6]])
+                ]
+            header = ["Rules", "Best ε", "Calibration", "Test"]
+            title = f"TABLE {table} — {module}{tag}"
+            parts.append(_table(title, header, rows, f"cells: {CELL_LEGEND[table]}"))
+            parts.append(Text(""))
+    if result.end_to_end:
+        header, rows = end_to_end_rows(result)
+        parts.append(
+            _table(
+                f"END TO END{tag}",
+                ["Rules", "Calibration", "Test"],
+                rows,
+                "cells: N_q (timesteps with a question), questions, SR;\n"
+                "a timestep succeeds only if every module asked or was right",
+            )
+        )
+    return parts
