@@ -31,6 +31,7 @@ def _table(
         title_justify="left",
         caption_justify="left",
         pad_edge=False,
+        padding=(0, 2, 0, 0),
     )
     for k, name in enumerate(header):
         out.add_column(name, no_wrap=True, justify="left" if k == 0 else "right")
