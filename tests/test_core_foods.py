@@ -259,7 +259,10 @@ def test_non_utf8_file_is_an_input_error(tmp_path: Path, catalog: FoodCatalog) -
     path.write_bytes(b'schema = "biteask.dishes/1"\n# caf\xe9\n')
     with pytest.raises(BiteaskInputError) as info:
         load_dishes(catalog, path)
-    assert str(path) in str(info.value)
+    assert str(info.value) == (
+        f"{path}: is not UTF-8 text (byte 0xe9 at byte offset 33, line 2); "
+        "expected a TOML file saved as UTF-8"
+    )
 
 
 def test_input_error_is_a_value_error() -> None:
@@ -299,3 +302,34 @@ def test_the_simulator_runs_with_a_smaller_food_catalog(tmp_path: Path) -> None:
     # Four items, at most T = 5 timesteps each, per module and rule.
     assert 2 <= result.results[("m1", "baseline", "test")].n <= 10
     assert result.calibration.m2.n_entries == 3  # banana+oatmeal, then oatmeal
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (
+            GOOD_FOODS + '[foods.Banana]\naction = "scoop"\n',
+            "[foods.Banana]: food 'banana' is defined twice",
+        ),
+        (
+            GOOD_FOODS + '[foods.grape]\naction = "skewer"\naliases = ["porridge"]\n',
+            "[foods.grape]: alias 'porridge' is already an alias of 'oatmeal'",
+        ),
+        (
+            GOOD_FOODS + '[foods.grape]\naction = "skewer"\naliases = ["banana"]\n',
+            "[foods.grape]: alias 'banana' is the label of another food",
+        ),
+        (
+            GOOD_FOODS.replace('["skewer", "scoop"]', '["skewer", "scoop", "Skewer"]'),
+            "field `actions` lists 'skewer' twice",
+        ),
+    ],
+)
+def test_a_catalog_that_says_one_thing_twice_is_rejected(
+    tmp_path: Path, text: str, expected: str
+) -> None:
+    # Before, the later entry silently replaced the earlier one.
+    path = _write(tmp_path, "foods.toml", text)
+    with pytest.raises(BiteaskInputError) as info:
+        load_catalog(path)
+    assert str(info.value) == f"{path}: {expected}"

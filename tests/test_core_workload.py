@@ -228,3 +228,65 @@ def test_fit_rejects_bad_input() -> None:
     bad = [WorkloadObservation((PastQuery("dance", 0),), "label", 1, 0.4)]
     with pytest.raises(ValueError, match="dance"):
         DecayingWorkload.fit(bad)
+
+
+def _rated(n: int, rated: float = 0.3) -> list[WorkloadObservation]:
+    """n observations covering every query type, each rated ``rated``."""
+    types = ("label", "action", "confirm")
+    return [
+        WorkloadObservation((PastQuery(types[(i + 1) % 3], 0),), types[i % 3], 1, rated)
+        for i in range(n)
+    ]
+
+
+def test_fit_on_too_few_observations_says_how_many_are_needed() -> None:
+    # w0, three Δ and λ: five free coefficients.
+    with pytest.raises(ValueError, match=r"needs at least 5 observations .* got 1") as info:
+        DecayingWorkload.fit(_rated(1))
+    assert "w0, Δ_label, Δ_action, Δ_confirm, λ" in str(info.value)
+    # With λ fixed one observation fewer is enough.
+    with pytest.raises(ValueError, match="needs at least 4 observations"):
+        DecayingWorkload.fit(_rated(3), decay_rate=0.5)
+    DecayingWorkload.fit(_rated(4), decay_rate=0.5)
+
+
+@pytest.mark.parametrize("rated", [1.2, -0.1, math.nan, math.inf])
+def test_fit_rejects_a_rating_outside_0_1_naming_the_observation(rated: float) -> None:
+    observations = _rated(6)
+    observations[3] = WorkloadObservation((), "label", 2, rated)
+    with pytest.raises(ValueError, match=r"observations\[3\]\.rated_workload: must be a number"):
+        DecayingWorkload.fit(observations)
+
+
+def test_fit_rejects_nan_timesteps_and_unknown_types_naming_the_field() -> None:
+    observations = _rated(6)
+    observations[2] = WorkloadObservation((), "label", math.nan, 0.3)
+    with pytest.raises(ValueError, match=r"observations\[2\]\.timestep: must be a finite number"):
+        DecayingWorkload.fit(observations)
+    observations[2] = WorkloadObservation(
+        (PastQuery("label", 0), PastQuery("dance", 1)), "label", 2, 0.3
+    )
+    with pytest.raises(ValueError, match=r"observations\[2\]\.history\[1\]\.query_type: .*'dance'"):
+        DecayingWorkload.fit(observations)
+
+
+def test_fit_rejects_a_query_type_no_observation_mentions() -> None:
+    observations = [WorkloadObservation((), "label", t, 0.35) for t in range(6)]
+    with pytest.raises(ValueError, match=r"no observation asks or has asked query type 'action'"):
+        DecayingWorkload.fit(observations)
+    fitted = DecayingWorkload.fit(observations, query_types=["label"], decay_rate=0.5)
+    assert fitted.predict("label", 0, []) == pytest.approx(0.35, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"decay_rate": math.nan},
+        {"decay_rate": math.inf},
+        {"increments": {"label": math.nan}},
+        {"initial": math.nan},
+    ],
+)
+def test_nan_coefficients_are_rejected(kwargs: dict[str, object]) -> None:
+    with pytest.raises(ValueError, match="must be"):
+        DecayingWorkload(**kwargs)  # type: ignore[arg-type]

@@ -11,10 +11,11 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, TypeVar
+from typing import Annotated, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -28,6 +29,7 @@ from biteask.experiment import (
     run_protocol,
 )
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
+from biteask.paths import check_output_dir
 from biteask.rules import PAPER_RULES, RULE_NAMES, RULE_TITLES
 from biteask.simulation import SimulationSettings
 from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
@@ -44,10 +46,17 @@ err_console = Console(stderr=True)
 T = TypeVar("T")
 
 
-def _fail(message: str) -> None:
-    # soft_wrap: a path in the message must stay on one line, whole.
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+#: Exit codes of ``reproduce`` and ``metrics`` (``record`` has its own, see
+#: cli_record.py); docs/design.md "Exit codes" lists them all.
+EXIT_BAD_INPUT = 2
+
+
+def _fail(message: str) -> NoReturn:
+    # The message is user text (paths, TOML keys such as [foods.strawberry],
+    # "biteask[plots]"): escape it, or rich reads the brackets as markup and
+    # drops them. soft_wrap: a path in the message must stay on one line, whole.
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=EXIT_BAD_INPUT)
 
 
 def _guard(action: Callable[[], T]) -> T:
@@ -99,6 +108,11 @@ def _parse_rules(text: str) -> tuple[str, ...]:
             )
     if not rules:
         raise BiteaskInputError("--rules", "name at least one rule")
+    # A rule named twice would be run twice and fill Tables I and II, the
+    # decision log and the plots with duplicate rows.
+    repeated = sorted({rule for rule in rules if rules.count(rule) > 1})
+    if repeated:
+        raise BiteaskInputError("--rules", f"rule {repeated[0]!r} is listed twice")
     return rules
 
 
@@ -113,6 +127,9 @@ def _parse_epsilons(text: str | None) -> tuple[float, ...]:
             raise BiteaskInputError("--epsilons", f"{part!r} is not a number") from None
         if not 0.0 < value <= 1.0:
             raise BiteaskInputError("--epsilons", f"epsilon must be in (0, 1], got {value}")
+        if round(value, 10) in values:
+            # Same reason as a repeated rule: the sweep would hold the ε twice.
+            raise BiteaskInputError("--epsilons", f"epsilon {value} is listed twice")
         values.append(round(value, 10))
     return tuple(values)
 
@@ -179,6 +196,12 @@ def reproduce(
     started = time.perf_counter()
 
     def setup() -> tuple[Backend, tuple[Dish, ...], FoodCatalog, ProtocolConfig, DecayingWorkload]:
+        # Before the run, not after it: a report folder that cannot be written
+        # would otherwise throw the whole protocol run away with a traceback.
+        check_output_dir(out, "--out")
+        if seed < 0:
+            # numpy's own message ("expected non-negative integer") names no option.
+            raise BiteaskInputError("--seed", f"must be >= 0, got {seed}")
         if n_batch < 1:
             raise BiteaskInputError("--n-batch", f"N_batch must be >= 1, got {n_batch}")
         if max_timesteps < 1:
@@ -229,13 +252,23 @@ def reproduce(
     from biteask.report import write_report
 
     print_tables(result, compare_paper)
-    written = write_report(result, out, compare_paper, plots=plots and _have_matplotlib())
+    try:
+        written = write_report(result, out, compare_paper, plots=plots and _have_matplotlib())
+    except OSError as exc:
+        # check_output_dir ran before the protocol, so this is rarer (a full
+        # disk, a folder where tables.md should go); the tables are on screen.
+        where = exc.filename or out
+        _fail(f"--out: cannot write the report to {where} ({exc.strerror})")
     if plots and not _have_matplotlib():
+        # escape: rich would read "[plots]" as a style tag and print 'biteask'.
         err_console.print(
-            "[yellow]plots skipped:[/] install matplotlib with pip install 'biteask[plots]'"
+            "[yellow]plots skipped:[/] install matplotlib with "
+            + escape("pip install 'biteask[plots]'")
         )
     names = ", ".join(p.name for p in written)
-    console.print(f"\nReport: {out}/ ({names}) in {time.perf_counter() - started:.2f} s")
+    console.print(
+        f"\nReport: {escape(str(out))}/ ({names}) in {time.perf_counter() - started:.2f} s"
+    )
 
 
 def _have_matplotlib() -> bool:
@@ -298,7 +331,9 @@ def metrics(
         console.print(
             "[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]"
         )
-    out = Table(title=f"Metrics of {decisions.name}")
+    # Names and rule/module/split strings come from the user's file: escape
+    # them so that rich prints brackets in them instead of reading markup.
+    out = Table(title=f"Metrics of {escape(decisions.name)}")
     for name in (
         "mode",
         "module",
@@ -318,9 +353,9 @@ def metrics(
     for key, c in group_confusions(records).items():
         out.add_row(
             key.mode,
-            key.module,
-            key.rule,
-            key.split,
+            escape(key.module),
+            escape(key.rule),
+            escape(key.split),
             "-" if key.epsilon < 0 else f"{key.epsilon:.2f}",
             str(c.tp),
             str(c.tn),

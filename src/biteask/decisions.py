@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from biteask.errors import BiteaskInputError
 from biteask.metrics import Confusion
+from biteask.paths import decode_utf8
 from biteask.simulation import DecisionTable, SplitSamples
 
 DECISIONS_SCHEMA = "biteask.decisions/1"
@@ -37,7 +38,11 @@ DECISIONS_SCHEMA = "biteask.decisions/1"
 class DecisionRecord(BaseModel):
     """One line of a decision log."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    # allow_inf_nan=False: json.loads reads the non-standard NaN and Infinity;
+    # a NaN ε or workload would make groups unsortable and metrics meaningless.
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False
+    )
     schema_name: Literal["biteask.decisions/1"] = Field(alias="schema")
     module: str = Field(min_length=1)
     rule: str = Field(min_length=1)
@@ -114,31 +119,37 @@ def write_tables(
 
 
 def read_decision_log(path: Path) -> list[DecisionRecord]:
-    """Read a decision log, with errors that name the file and line."""
+    """Read a decision log, with errors that name the file, line and column or field."""
     try:
-        handle = path.open(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise BiteaskInputError(
             str(path), f"cannot read the decision log ({exc.strerror})"
         ) from None
+    text = decode_utf8(data, str(path), "a decision log (JSON Lines)")
     records = []
-    with handle:
-        for number, line in enumerate(handle, start=1):
-            if not line.strip():
-                continue
-            where = f"{path}:{number}"
-            try:
-                raw = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise BiteaskInputError(where, f"is not valid JSON ({exc.msg})") from None
-            try:
-                records.append(DecisionRecord.model_validate(raw))
-            except ValidationError as exc:
-                fields = "; ".join(
-                    f"field `{'.'.join(str(p) for p in e['loc']) or 'line'}`: {e['msg']}"
-                    for e in exc.errors()
-                )
-                raise BiteaskInputError(where, fields) from None
+    # split("\n"), not splitlines(): JSON strings written with
+    # ensure_ascii=False may hold U+2028, which splitlines() would cut at.
+    for number, line in enumerate(text.split("\n"), start=1):
+        if not line.strip():
+            continue
+        where = f"{path}:{number}"
+        try:
+            raw = json.loads(line)
+        except json.JSONDecodeError as exc:
+            # Each line is its own document, so exc.colno is the column in
+            # this line; exc.msg alone would not say where.
+            raise BiteaskInputError(
+                where, f"is not valid JSON at column {exc.colno}: {exc.msg}"
+            ) from None
+        try:
+            records.append(DecisionRecord.model_validate(raw))
+        except ValidationError as exc:
+            fields = "; ".join(
+                f"field `{'.'.join(str(p) for p in e['loc']) or 'line'}`: {e['msg']}"
+                for e in exc.errors()
+            )
+            raise BiteaskInputError(where, fields) from None
     if not records:
         raise BiteaskInputError(str(path), "the decision log holds no decisions")
     return records

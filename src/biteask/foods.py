@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from biteask.errors import BiteaskInputError
+from biteask.paths import decode_utf8
 
 Split = Literal["calibration", "test"]
 SPLITS: tuple[Split, ...] = ("calibration", "test")
@@ -188,11 +189,10 @@ def read_toml(path: Path | None, builtin: str) -> tuple[dict[str, Any], str]:
     else:
         where = str(path)
         try:
-            text = path.read_text(encoding="utf-8")
+            raw = path.read_bytes()
         except OSError as exc:
             raise BiteaskInputError(where, f"cannot read the file ({exc.strerror})") from None
-        except UnicodeDecodeError:
-            raise BiteaskInputError(where, "is not UTF-8 text; expected a TOML file") from None
+        text = decode_utf8(raw, where, "a TOML file")
     try:
         return tomllib.loads(text), where
     except tomllib.TOMLDecodeError as exc:
@@ -212,6 +212,9 @@ def load_catalog(path: Path | None = None) -> FoodCatalog:
     ):
         raise BiteaskInputError(where, "field `actions` must be a non-empty list of strings")
     actions = [normalise_token(a) for a in actions]
+    repeated = _first_repeated(actions)
+    if repeated is not None:
+        raise BiteaskInputError(where, f"field `actions` lists {repeated!r} twice")
     foods = data.get("foods")
     if not isinstance(foods, dict) or not foods:
         raise BiteaskInputError(where, "expected at least one [foods.<label>] table")
@@ -220,6 +223,10 @@ def load_catalog(path: Path | None = None) -> FoodCatalog:
     for raw_label, spec in foods.items():
         label = normalise_token(raw_label)
         field_where = f"{where}: [foods.{raw_label}]"
+        # "Banana" and "banana" are one label once normalised; the second
+        # table would silently replace the first.
+        if label in food_actions:
+            raise BiteaskInputError(field_where, f"food {label!r} is defined twice")
         if not isinstance(spec, dict):
             raise BiteaskInputError(field_where, "must be a table with an `action` field")
         action = spec.get("action")
@@ -232,8 +239,30 @@ def load_catalog(path: Path | None = None) -> FoodCatalog:
         if not isinstance(spec_aliases, list) or not all(isinstance(a, str) for a in spec_aliases):
             raise BiteaskInputError(field_where, "field `aliases` must be a list of strings")
         for alias in spec_aliases:
-            aliases[normalise_token(alias)] = label
+            norm = normalise_token(alias)
+            if aliases.get(norm, label) != label:
+                raise BiteaskInputError(
+                    field_where, f"alias {alias!r} is already an alias of {aliases[norm]!r}"
+                )
+            aliases[norm] = label
+    # An alias that is another food's label would never be used (labels are
+    # matched first), so the catalog would not mean what it says.
+    for alias, label in aliases.items():
+        if alias in food_actions and alias != label:
+            raise BiteaskInputError(
+                f"{where}: [foods.{label}]", f"alias {alias!r} is the label of another food"
+            )
     return FoodCatalog(tuple(actions), food_actions, aliases)
+
+
+def _first_repeated(values: Iterable[str]) -> str | None:
+    """The first value seen twice, or ``None``."""
+    seen: set[str] = set()
+    for value in values:
+        if value in seen:
+            return value
+        seen.add(value)
+    return None
 
 
 def load_dishes(catalog: FoodCatalog, path: Path | None = None) -> tuple[Dish, ...]:

@@ -20,6 +20,7 @@ values are 0.35–0.45); a burst of questions pushes w past 0.4.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
@@ -27,6 +28,7 @@ from typing import Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray, IntArray
 
 QueryType = str
@@ -102,13 +104,17 @@ class DecayingWorkload:
     decay_rate: float = DEFAULT_DECAY_RATE
 
     def __post_init__(self) -> None:
+        # Written as "not (x >= 0)" so that NaN, which fails every comparison,
+        # is rejected too instead of turning every prediction into NaN.
         if not 0.0 <= self.initial <= 1.0:
             raise ValueError(f"initial workload must be in [0, 1], got {self.initial}")
-        if self.decay_rate < 0:
-            raise ValueError(f"decay rate must be >= 0, got {self.decay_rate}")
+        if not (0.0 <= self.decay_rate < math.inf):
+            raise ValueError(f"decay rate must be a finite number >= 0, got {self.decay_rate}")
         for query_type, delta in self.increments.items():
-            if delta < 0:
-                raise ValueError(f"increment of {query_type!r} must be >= 0, got {delta}")
+            if not (0.0 <= delta < math.inf):
+                raise ValueError(
+                    f"increment of {query_type!r} must be a finite number >= 0, got {delta}"
+                )
 
     @classmethod
     def for_profile(cls, profile: Profile, **overrides: float) -> DecayingWorkload:
@@ -158,17 +164,43 @@ class DecayingWorkload:
 
         Uses :func:`scipy.optimize.least_squares` with w0 ∈ [0, 1], Δ_q ≥ 0,
         λ ≥ 0; the clamp at 1 is part of the model being fitted.
+
+        Raises :class:`~biteask.errors.BiteaskInputError` (a ``ValueError``)
+        when there are fewer observations than free coefficients (w0, one Δ
+        per query type, λ unless given), when no observation mentions one of
+        ``query_types``, or when an observation has a rating outside [0, 1]
+        or NaN, a non-finite timestep, or an unknown query type; the message
+        names the observation's index and field, e.g.
+        ``observations[3].rated_workload``.
         """
         from scipy.optimize import least_squares
 
-        if not observations:
-            raise ValueError("fitting a workload model needs at least one observation")
         types = list(query_types)
-        for obs in observations:
-            for q in (obs.query_type, *(p.query_type for p in obs.history)):
-                if q not in types:
-                    raise ValueError(f"observation uses unknown query type {q!r}; known: {types}")
         fit_decay = decay_rate is None
+        if decay_rate is not None and not (0.0 <= decay_rate < math.inf):
+            raise BiteaskInputError("decay_rate", f"must be a finite number >= 0, got {decay_rate}")
+        for index, obs in enumerate(observations):
+            _check_observation(index, obs, types)
+        free = ["w0", *(f"Δ_{q}" for q in types), *(["λ"] if fit_decay else [])]
+        # Fewer ratings than coefficients leave the fit underdetermined:
+        # least_squares would return its starting point or an arbitrary
+        # minimiser, and the model would look fitted when it is not.
+        if len(observations) < len(free):
+            raise BiteaskInputError(
+                "observations",
+                f"fitting {', '.join(free)} needs at least {len(free)} observations "
+                f"(one per free coefficient), got {len(observations)}",
+            )
+        # The same holds for a query type no observation mentions: its Δ would
+        # stay at the starting value and be reported as if it had been fitted.
+        seen = {q for o in observations for q in (o.query_type, *(p.query_type for p in o.history))}
+        unseen = [q for q in types if q not in seen]
+        if unseen:
+            raise BiteaskInputError(
+                "observations",
+                f"no observation asks or has asked query type {unseen[0]!r}, so Δ_{unseen[0]} "
+                f"cannot be fitted; pass query_types={[q for q in types if q in seen]}",
+            )
 
         def unpack(theta: NDArray[np.float64]) -> DecayingWorkload:
             lam = float(theta[-1]) if fit_decay else float(decay_rate or 0.0)
@@ -198,6 +230,35 @@ class DecayingWorkload:
             high.append(10.0)
         solution = least_squares(residuals, np.asarray(start), bounds=(low, high))
         return unpack(solution.x)
+
+
+def _check_observation(index: int, obs: WorkloadObservation, types: Sequence[QueryType]) -> None:
+    """Reject a rating or timestep the model cannot fit, naming the observation and field."""
+    where = f"observations[{index}]"
+    rated = obs.rated_workload
+    # NaN fails both comparisons, so it is caught here too.
+    if not (isinstance(rated, numbers.Real) and 0.0 <= rated <= 1.0):
+        raise BiteaskInputError(
+            f"{where}.rated_workload", f"must be a number in [0, 1], got {rated!r}"
+        )
+    if not (isinstance(obs.timestep, numbers.Real) and math.isfinite(obs.timestep)):
+        raise BiteaskInputError(
+            f"{where}.timestep", f"must be a finite number, got {obs.timestep!r}"
+        )
+    if obs.query_type not in types:
+        raise BiteaskInputError(
+            f"{where}.query_type", f"unknown query type {obs.query_type!r}; known: {list(types)}"
+        )
+    for k, past in enumerate(obs.history):
+        if not (isinstance(past.timestep, numbers.Real) and math.isfinite(past.timestep)):
+            raise BiteaskInputError(
+                f"{where}.history[{k}].timestep", f"must be a finite number, got {past.timestep!r}"
+            )
+        if past.query_type not in types:
+            raise BiteaskInputError(
+                f"{where}.history[{k}].query_type",
+                f"unknown query type {past.query_type!r}; known: {list(types)}",
+            )
 
 
 @dataclass
