@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Annotated, NoReturn, TypeVar
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -24,13 +25,15 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import (
     DEFAULT_SEED,
     EPSILON_GRID,
+    SAMPLE_SHARING,
+    TIE_BREAKS,
     ProtocolConfig,
     progress_steps,
     run_protocol,
 )
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
-from biteask.rules import PAPER_RULES, RULE_NAMES, RULE_TITLES
+from biteask.rules import PAPER_RULES, RULE_NAMES
 from biteask.simulation import SimulationSettings
 from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
 
@@ -40,7 +43,7 @@ app = typer.Typer(
     add_completion=False,
 )
 # Tables are wide; when output is not a terminal (a file, CI log) do not wrap at 80.
-console = Console() if sys.stdout.isatty() else Console(width=160)
+console = Console() if sys.stdout.isatty() else Console(width=80)
 err_console = Console(stderr=True)
 
 T = TypeVar("T")
@@ -191,6 +194,22 @@ def reproduce(
         bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")
     ] = True,
     end_to_end: Annotated[bool, typer.Option(help="Also simulate both modules together.")] = True,
+    tie_break: Annotated[
+        str,
+        typer.Option(
+            "--tie-break",
+            help="Which ε wins when several share the best nMCC and SR: "
+            f"{' or '.join(TIE_BREAKS)} (the paper's choices follow 'smallest').",
+        ),
+    ] = "smallest",
+    samples: Annotated[
+        str,
+        typer.Option(
+            "--samples",
+            help="'shared': every rule sees the same model answers (paired comparisons); "
+            "'per-rule': fresh answers for each rule, as the paper drew them.",
+        ),
+    ] = "shared",
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
@@ -215,6 +234,14 @@ def reproduce(
             raise BiteaskInputError("--sim-difficulty", f"must be >= 0, got {sim_difficulty}")
         if sim_temperature <= 0:
             raise BiteaskInputError("--sim-temperature", f"must be > 0, got {sim_temperature}")
+        if tie_break not in TIE_BREAKS:
+            raise BiteaskInputError(
+                "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
+            )
+        if samples not in SAMPLE_SHARING:
+            raise BiteaskInputError(
+                "--samples", f"expected one of {', '.join(SAMPLE_SHARING)}, got {samples!r}"
+            )
         catalog = load_catalog(foods)
         chosen, brought = make_backend(
             backend, catalog, seed, sim_difficulty, sim_temperature, sim_profile
@@ -226,6 +253,8 @@ def reproduce(
             settings=SimulationSettings(max_timesteps, n_batch),
             seed=seed,
             end_to_end=end_to_end,
+            tie_break=tie_break,  # type: ignore[arg-type]
+            samples=samples,  # type: ignore[arg-type]
         )
         return chosen, dish_list, catalog, config, DecayingWorkload.for_profile(profile)  # type: ignore[arg-type]
 
@@ -280,41 +309,13 @@ def _have_matplotlib() -> bool:
 
 
 def print_tables(result: object, compare_paper: bool) -> None:
-    """Print Tables I and II with rich."""
+    """Print Tables I and II with rich, laid out for 80 columns."""
+    from biteask.console_tables import protocol_tables
     from biteask.experiment import ProtocolResult
-    from biteask.report import SIMULATOR_BANNER, table_rows
 
     assert isinstance(result, ProtocolResult)
-    if result.simulated:
-        console.print(f"[bold yellow]{SIMULATOR_BANNER}[/]")
-    console.print(f"Backend: {result.backend_name} — {result.backend_model}")
-    for module in ("m1", "m2"):
-        ci = result.calibration.intervals(module)
-        console.print(
-            f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
-            f"μ+ {ci.second_mean:.2f}  σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
-        )
-    for table, title in (("I", "TABLE I"), ("II", "TABLE II")):
-        for module in ("m1", "m2"):
-            header, rows = table_rows(result, table, module, compare_paper)
-            out = Table(title=f"{title} — {module}{' (SIMULATED)' if result.simulated else ''}")
-            for name in header:
-                out.add_column(name)
-            for row in rows:
-                out.add_row(*row)
-            console.print(out)
-    if result.end_to_end:
-        out = Table(title="End to end (both modules; an item succeeds only if both are right)")
-        for name in ("Rules", "Calibration N_q, SR", "Test N_q, SR"):
-            out.add_column(name)
-        for rule in result.config.rules:
-            cal, test = result.end_to_end[(rule, "calibration")], result.end_to_end[(rule, "test")]
-            out.add_row(
-                RULE_TITLES[rule],
-                f"{cal.n_queries}, {cal.success_rate:.2f}",
-                f"{test.n_queries}, {test.success_rate:.2f}",
-            )
-        console.print(out)
+    for part in protocol_tables(result, compare_paper):
+        console.print(part)
 
 
 @app.command()
@@ -333,26 +334,21 @@ def metrics(
         )
     # Names and rule/module/split strings come from the user's file: escape
     # them so that rich prints brackets in them instead of reading markup.
-    out = Table(title=f"Metrics of {escape(decisions.name)}")
-    for name in (
-        "mode",
-        "module",
-        "rule",
-        "split",
-        "ε",
-        "TP",
-        "TN",
-        "FP",
-        "FN",
-        "N_q",
-        "MCC",
-        "nMCC",
-        "SR",
+    # Laid out for 80 columns: no vertical rules, "e2e" for end_to_end.
+    out = Table(
+        title=f"Metrics of {escape(decisions.name)}",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+        padding=(0, 0),
+        title_justify="left",
+    )
+    for k, name in enumerate(
+        ("mode", "module", "rule", "split", "ε", "TP", "TN", "FP", "FN", "N_q", "MCC", "nMCC", "SR")
     ):
-        out.add_column(name)
+        out.add_column(name, no_wrap=True, justify="left" if k < 4 else "right")
     for key, c in group_confusions(records).items():
         out.add_row(
-            key.mode,
+            "e2e" if key.mode == "end_to_end" else key.mode,
             escape(key.module),
             escape(key.rule),
             escape(key.split),
@@ -362,9 +358,9 @@ def metrics(
             str(c.fp),
             str(c.fn),
             str(c.n_queries),
-            f"{c.mcc:.3f}",
-            f"{c.nmcc:.3f}",
-            f"{c.success_rate:.3f}",
+            f"{c.mcc:.2f}",
+            f"{c.nmcc:.2f}",
+            f"{c.success_rate:.2f}",
         )
     console.print(out)
 
