@@ -57,14 +57,23 @@ Best ε: on the calibration dish nothing is asked at any ε, so ε = 0.5 and
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.decisions import group_end_to_end, read_decision_log
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import Dish, FoodCatalog, Split, virtual_images
 from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
-from biteask.report import end_to_end_rows, results_json, table_rows, tables_markdown
+from biteask.report import (
+    end_to_end_rows,
+    results_json,
+    table_rows,
+    tables_markdown,
+    write_report,
+)
 from biteask.simulation import SimulationSettings
 from biteask.workload import DecayingWorkload
 
@@ -253,3 +262,17 @@ def test_per_rule_samples_give_each_rule_fresh_answers() -> None:
     e2e = fresh.end_to_end[("rule_1a", "test")]
     assert (e2e.timesteps, e2e.successes, e2e.questions) == (2, 2, 0)
     assert results_json(fresh)["samples"] == "per-rule"
+
+
+def test_decision_log_gives_back_the_end_to_end_outcome(
+    result: ProtocolResult, tmp_path: Path
+) -> None:
+    write_report(result, tmp_path, plots=False)
+    outcomes = group_end_to_end(read_decision_log(tmp_path / "decisions.jsonl"))
+    assert set(outcomes) == {
+        (r, s) for r in ("baseline", "rule_1a") for s in ("calibration", "test")
+    }
+    e = outcomes[("rule_1a", "test")]
+    # As worked out in the module docstring: 4 timesteps, 2 successes, N_q 2, questions 3.
+    assert (e.timesteps, e.successes, e.n_queries, e.questions) == (4, 2, 2, 3)
+    assert outcomes == {key: result.end_to_end[key] for key in outcomes}  # type: ignore[index]

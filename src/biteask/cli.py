@@ -325,7 +325,7 @@ def metrics(
     ],
 ) -> None:
     """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
-    from biteask.decisions import group_confusions, read_decision_log
+    from biteask.decisions import group_confusions, group_end_to_end, read_decision_log
 
     records = _guard(lambda: read_decision_log(decisions))
     if any(r.simulated for r in records):
@@ -363,6 +363,29 @@ def metrics(
             f"{c.success_rate:.2f}",
         )
     console.print(out)
+    outcomes = _guard(lambda: group_end_to_end(records))
+    if outcomes:
+        e2e = Table(
+            title="End to end: a timestep succeeds only if every module asked or was right",
+            box=box.SIMPLE_HEAD,
+            pad_edge=False,
+            title_justify="left",
+        )
+        for k, name in enumerate(
+            ("rule", "split", "timesteps", "N_q", "questions", "successes", "SR")
+        ):
+            e2e.add_column(name, no_wrap=True, justify="left" if k < 2 else "right")
+        for (rule, split), e in outcomes.items():
+            e2e.add_row(
+                escape(rule),
+                escape(split),
+                str(e.timesteps),
+                str(e.n_queries),
+                str(e.questions),
+                str(e.successes),
+                f"{e.success_rate:.2f}",
+            )
+        console.print(e2e)
 
 
 def _register_optional_commands() -> None:

@@ -25,10 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from biteask.errors import BiteaskInputError
-from biteask.metrics import Confusion
+from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.paths import decode_utf8
 from biteask.simulation import DecisionTable, SplitSamples
 
@@ -175,3 +176,40 @@ def group_confusions(records: Iterable[DecisionRecord]) -> dict[GroupKey, Confus
         )
         counts.setdefault(key, []).append((rec.queried, rec.correct))
     return {key: Confusion.from_decisions(pairs) for key, pairs in sorted(counts.items())}
+
+
+def group_end_to_end(
+    records: Iterable[DecisionRecord],
+) -> dict[tuple[str, str], EndToEndOutcome]:
+    """End-to-end outcome per (rule, split), from a log's ``end_to_end`` lines.
+
+    The modules' lines pair up by (dish, item, timestep); a timestep succeeds
+    iff every module asked or was right (see :class:`EndToEndOutcome`). A
+    timestep that lacks some module's line is an error: the log is incomplete.
+    """
+    steps: dict[tuple[str, str], dict[tuple[str, int, int], dict[str, DecisionRecord]]] = {}
+    modules: dict[tuple[str, str], set[str]] = {}
+    for rec in records:
+        if rec.mode != "end_to_end":
+            continue
+        group = (rec.rule, rec.split)
+        modules.setdefault(group, set()).add(rec.module)
+        steps.setdefault(group, {}).setdefault((rec.dish, rec.item, rec.timestep), {})[
+            rec.module
+        ] = rec
+    outcomes: dict[tuple[str, str], EndToEndOutcome] = {}
+    for group in sorted(steps):
+        names = sorted(modules[group])
+        rows = list(steps[group].items())
+        for (dish, item, timestep), by_module in rows:
+            missing = [m for m in names if m not in by_module]
+            if missing:
+                raise BiteaskInputError(
+                    "decision log",
+                    f"end-to-end rule {group[0]!r}, split {group[1]!r}: dish {dish!r} item "
+                    f"{item} timestep {timestep} has no line for {', '.join(missing)}",
+                )
+        queried = [np.array([r[m].queried for _, r in rows], dtype=bool) for m in names]
+        correct = [np.array([r[m].correct for _, r in rows], dtype=bool) for m in names]
+        outcomes[group] = EndToEndOutcome.from_arrays(queried, correct)
+    return outcomes
