@@ -28,25 +28,31 @@ byte.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import copy
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.calibration import CalibrationData, build_calibration
-from biteask.foods import Dish, FoodCatalog, Split, split_dishes
+from biteask.foods import SPLITS, Dish, FoodCatalog, Split, split_dishes
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.rules import PAPER_RULES, RULE_NAMES, QueryRule, make_rule, rule_takes_epsilon
 from biteask.simulation import (
+    DETECTION_CHUNK,
     MODULES,
     DecisionTable,
+    RunOutcome,
     SimulationSettings,
+    SplitFeatures,
     SplitSamples,
+    Stage,
+    chunk_dishes,
     collect_split_samples,
-    simulate_end_to_end,
-    simulate_module,
+    end_to_end_stages,
+    simulate_runs,
     split_trial_blocks,
 )
 from biteask.workload import DecayingWorkload, WorkloadModel
@@ -77,6 +83,10 @@ class ProtocolConfig:
     end_to_end: bool = True
     tie_break: TieBreak = "smallest"
     samples: SampleSharing = "shared"
+    #: Samples are asked for in chunks of whole dishes of at most this many
+    #: instances (memory stays flat). A split larger than this is answered
+    #: chunk by chunk, which changes the simulator's draws for that split.
+    chunk_items: int = DETECTION_CHUNK
 
     def __post_init__(self) -> None:
         for rule in self.rules:
@@ -103,6 +113,8 @@ class ProtocolConfig:
         for eps in self.epsilons:
             if not 0.0 < eps <= 1.0:
                 raise ValueError(f"epsilon must be in (0, 1], got {eps}")
+        if self.chunk_items < 1:
+            raise ValueError(f"chunk_items must be >= 1, got {self.chunk_items}")
 
 
 @dataclass(frozen=True)
@@ -122,7 +134,8 @@ class ProtocolResult:
     simulated: bool
     config: ProtocolConfig
     calibration: CalibrationData
-    #: The samples of each split (with ``samples="per-rule"``: the first rule's).
+    #: The samples of each split (with ``samples="per-rule"``: the first rule's);
+    #: empty when the run kept no tables (``keep_tables=False``).
     samples: dict[Split, SplitSamples]
     #: (module, rule) → the calibration-dish result at every ε.
     sweep: dict[tuple[str, str], list[SweepPoint]]
@@ -131,7 +144,10 @@ class ProtocolResult:
     results: dict[tuple[str, str, Split], Confusion]
     #: (rule, split) → timestep-level result of both modules together.
     end_to_end: dict[tuple[str, Split], EndToEndOutcome]
+    #: Every decision table (empty when the run kept no tables).
     tables: list[DecisionTable]
+    #: Instances (plate image, target) per split.
+    n_items: dict[Split, int] = field(default_factory=dict)
 
 
 def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:
@@ -171,10 +187,21 @@ def run_protocol(
     config: ProtocolConfig | None = None,
     workload: WorkloadModel | None = None,
     progress: Progress | None = None,
+    keep_tables: bool = True,
 ) -> ProtocolResult:
     """Run the paper's protocol on ``dishes`` with answers from ``backend``.
 
     ``progress(label, steps)`` is called as work is done (for progress bars).
+
+    With ``keep_tables=False`` the result holds no decision tables and no
+    samples (``tables == []``, ``samples == {}``), only the metrics: that is
+    what a study of many seeds or a very large run needs. The samples are then
+    drawn, turned into features and simulated one chunk of dishes at a time
+    (``config.chunk_items``), so memory does not grow with the number of
+    items; the numbers are the same as with ``keep_tables=True``. (When the
+    calibration dishes span several chunks, their samples are asked for
+    twice — for the ε sweep, then end to end — with the same random state,
+    so the answers are the same; a live model backend would be called twice.)
     """
     config = config or ProtocolConfig()
     workload = workload or DecayingWorkload()
@@ -186,99 +213,365 @@ def run_protocol(
         )
     if not test_dishes:
         raise ValueError("no test dishes: the protocol evaluates on dishes with split = test")
-    tick = progress or (lambda _label, _steps: None)
-    rng = np.random.default_rng(config.seed)
-    labels, actions = label_vocabulary(catalog), action_vocabulary(catalog)
-    calibration = build_calibration(
-        backend, [img for d in calibration_dishes for img in d.images], rng, labels, actions
+    run = _Run(
+        backend,
+        catalog,
+        config,
+        workload,
+        progress or (lambda _label, _steps: None),
+        np.random.default_rng(config.seed),
     )
-    tick("calibration", 1)
-    samples: dict[Split, SplitSamples] = {}
-    splits: tuple[tuple[Split, tuple[Dish, ...]], ...] = (
-        ("calibration", calibration_dishes),
-        ("test", test_dishes),
-    )
-    # With per-rule samples, each rule reads its own block of trials.
-    blocks = len(config.rules) if config.samples == "per-rule" else 1
-    rule_samples: dict[tuple[str, Split], SplitSamples] = {}
-    for split, group in splits:
+    run.calibrate(calibration_dishes)
+    if keep_tables:
+        return run.keeping_tables(calibration_dishes, test_dishes)
+    return run.lean(calibration_dishes, test_dishes)
+
+
+@dataclass
+class _Run:
+    """One protocol run: its inputs, random state and calibration."""
+
+    backend: Backend
+    catalog: FoodCatalog
+    config: ProtocolConfig
+    workload: WorkloadModel
+    tick: Progress
+    rng: np.random.Generator
+    calibration: CalibrationData | None = None
+
+    def __post_init__(self) -> None:
+        self.labels = label_vocabulary(self.catalog)
+        self.actions = action_vocabulary(self.catalog)
+        # With per-rule samples, each rule reads its own block of trials.
+        self.blocks = len(self.config.rules) if self.config.samples == "per-rule" else 1
+
+    def calibrate(self, calibration_dishes: Sequence[Dish]) -> None:
+        """Section II-A: the calibration datasets and intervals (first draws of the rng)."""
+        self.calibration = build_calibration(
+            self.backend,
+            [img for d in calibration_dishes for img in d.images],
+            self.rng,
+            self.labels,
+            self.actions,
+        )
+        self.tick("calibration", 1)
+
+    @property
+    def intervals(self) -> CalibrationData:
+        assert self.calibration is not None, "calibrate first"
+        return self.calibration
+
+    def grid(self, rule_name: str) -> Sequence[float | None]:
+        """The ε values swept for ``rule_name`` (one None for rules without ε)."""
+        return self.config.epsilons if rule_takes_epsilon(rule_name) else (None,)
+
+    def rule(self, module: str, rule_name: str, epsilon: float | None) -> QueryRule:
+        return make_rule(rule_name, epsilon, self.intervals.intervals(module))
+
+    def features(
+        self, dishes: Sequence[Dish], rng: np.random.Generator
+    ) -> dict[str, SplitFeatures]:
+        """Features each rule reads on ``dishes`` (the raw samples are dropped)."""
+        _, features = self.draw(dishes, rng)
+        return features
+
+    def draw(
+        self, dishes: Sequence[Dish], rng: np.random.Generator
+    ) -> tuple[SplitSamples, dict[str, SplitFeatures]]:
+        """Samples of ``dishes`` (the first trial block's) and the features each rule reads."""
         drawn = collect_split_samples(
-            backend, group, catalog, config.settings, rng, labels, actions, blocks=blocks
+            self.backend,
+            dishes,
+            self.catalog,
+            self.config.settings,
+            rng,
+            self.labels,
+            self.actions,
+            blocks=self.blocks,
+            chunk_items=self.config.chunk_items,
         )
-        parts = split_trial_blocks(drawn, blocks)
-        samples[split] = parts[0]
-        for k, rule_name in enumerate(config.rules):
-            rule_samples[(rule_name, split)] = parts[k if blocks > 1 else 0]
-        tick(f"samples ({split})", 1)
+        parts = split_trial_blocks(drawn, self.blocks)
+        features = [part.simulation_features() for part in parts]
+        per_rule = {
+            name: features[k if self.blocks > 1 else 0] for k, name in enumerate(self.config.rules)
+        }
+        return parts[0], per_rule
 
-    settings = config.settings
-    tables: list[DecisionTable] = []
-    sweep: dict[tuple[str, str], list[SweepPoint]] = {}
-    best: dict[tuple[str, str], float | None] = {}
-    results: dict[tuple[str, str, Split], Confusion] = {}
+    # -------------------------------------------------------------- runs ---
 
-    def run(module: str, rule: QueryRule, split: Split) -> DecisionTable:
-        """One rule on one module over one split; the table is kept for the log."""
-        own = rule_samples[(rule.name, split)]
-        table = simulate_module(
-            own.layout,
-            own.features(module),
-            rule,
-            workload,
-            module,
-            split,
-            settings.max_timesteps,
-        )
-        tables.append(table)
-        return table
+    def sweep_runs(self, module: str, features: dict[str, SplitFeatures]) -> list[list[Stage]]:
+        """One run per rule and ε of the grid, in rule order then ε order."""
+        return [
+            [Stage(module, self.rule(module, name, eps), features[name].features(module))]
+            for name in self.config.rules
+            for eps in self.grid(name)
+        ]
 
-    for module in MODULES:
-        intervals = calibration.intervals(module)
-        for rule_name in config.rules:
-            grid: Sequence[float | None] = (
-                config.epsilons if rule_takes_epsilon(rule_name) else (None,)
+    def test_runs(
+        self,
+        module: str,
+        best: dict[tuple[str, str], float | None],
+        features: dict[str, SplitFeatures],
+    ) -> list[list[Stage]]:
+        """One run per rule at its best ε."""
+        return [
+            [
+                Stage(
+                    module,
+                    self.rule(module, name, best[(module, name)]),
+                    features[name].features(module),
+                )
+            ]
+            for name in self.config.rules
+        ]
+
+    def end_to_end_runs(
+        self, best: dict[tuple[str, str], float | None], features: dict[str, SplitFeatures]
+    ) -> list[list[Stage]]:
+        """One run per rule: both modules at their best ε."""
+        return [
+            end_to_end_stages(
+                features[name],
+                {m: self.rule(m, name, best[(m, name)]) for m in MODULES},
             )
-            points = []
-            for eps in grid:
-                table = run(module, make_rule(rule_name, eps, intervals), "calibration")
-                points.append(SweepPoint(eps, table.confusion()))
-                tick(f"sweep {module} {rule_name}", 1)
-            chosen = select_best(points, config.tie_break)
-            sweep[(module, rule_name)] = points
-            best[(module, rule_name)] = chosen.epsilon
-            results[(module, rule_name, "calibration")] = chosen.confusion
-            test_table = run(module, make_rule(rule_name, chosen.epsilon, intervals), "test")
-            results[(module, rule_name, "test")] = test_table.confusion()
-            tick(f"test {module} {rule_name}", 1)
+            for name in self.config.rules
+        ]
 
-    end_to_end: dict[tuple[str, Split], EndToEndOutcome] = {}
-    if config.end_to_end:
-        for rule_name in config.rules:
-            pair = {
-                module: make_rule(
-                    rule_name, best[(module, rule_name)], calibration.intervals(module)
+    def simulate(
+        self,
+        features: dict[str, SplitFeatures],
+        runs: list[list[Stage]],
+        split: Split,
+        mode: str,
+        keep_tables: bool,
+    ) -> list[RunOutcome]:
+        layout = next(iter(features.values())).layout
+        return simulate_runs(
+            layout,
+            runs,
+            self.workload,
+            split,
+            self.config.settings.max_timesteps,
+            mode,
+            keep_tables,
+        )
+
+    def select(
+        self, module: str, sweep_results: list[Confusion]
+    ) -> tuple[dict[str, list[SweepPoint]], dict[str, SweepPoint]]:
+        """The sweep points of each rule (in run order) and the best of each."""
+        points: dict[str, list[SweepPoint]] = {}
+        chosen: dict[str, SweepPoint] = {}
+        results = iter(sweep_results)
+        for name in self.config.rules:
+            points[name] = [SweepPoint(eps, next(results)) for eps in self.grid(name)]
+            chosen[name] = select_best(points[name], self.config.tie_break)
+            self.tick(f"sweep {module} {name}", len(points[name]))
+        return points, chosen
+
+    def result(
+        self,
+        samples: dict[Split, SplitSamples],
+        n_items: dict[Split, int],
+        sweep: dict[tuple[str, str], list[SweepPoint]],
+        best: dict[tuple[str, str], float | None],
+        results: dict[tuple[str, str, Split], Confusion],
+        end_to_end: dict[tuple[str, Split], EndToEndOutcome],
+        tables: list[DecisionTable],
+    ) -> ProtocolResult:
+        return ProtocolResult(
+            backend_name=self.backend.name,
+            backend_model=self.backend.model,
+            simulated=self.backend.simulated,
+            config=self.config,
+            calibration=self.intervals,
+            samples=samples,
+            sweep=sweep,
+            best_epsilon=best,
+            results=results,
+            end_to_end=end_to_end,
+            tables=tables,
+            n_items=n_items,
+        )
+
+    # ------------------------------------------------------------ paths ---
+
+    def keeping_tables(
+        self, calibration_dishes: Sequence[Dish], test_dishes: Sequence[Dish]
+    ) -> ProtocolResult:
+        """Every split's samples and every decision table are kept (reports, logs)."""
+        samples: dict[Split, SplitSamples] = {}
+        features: dict[Split, dict[str, SplitFeatures]] = {}
+        groups: tuple[tuple[Split, Sequence[Dish]], ...] = (
+            ("calibration", calibration_dishes),
+            ("test", test_dishes),
+        )
+        for split, group in groups:
+            samples[split], features[split] = self.draw(group, self.rng)
+            self.tick(f"samples ({split})", 1)
+
+        tables: list[DecisionTable] = []
+        sweep: dict[tuple[str, str], list[SweepPoint]] = {}
+        best: dict[tuple[str, str], float | None] = {}
+        results: dict[tuple[str, str, Split], Confusion] = {}
+        for module in MODULES:
+            swept = self.simulate(
+                features["calibration"],
+                self.sweep_runs(module, features["calibration"]),
+                "calibration",
+                "module",
+                True,
+            )
+            points, chosen = self.select(module, [o.confusions[0] for o in swept])
+            for name in self.config.rules:
+                sweep[(module, name)] = points[name]
+                best[(module, name)] = chosen[name].epsilon
+                results[(module, name, "calibration")] = chosen[name].confusion
+            tested = self.simulate(
+                features["test"],
+                self.test_runs(module, best, features["test"]),
+                "test",
+                "module",
+                True,
+            )
+            swept_tables = iter(o.tables[0] for o in swept)
+            for name, outcome in zip(self.config.rules, tested, strict=True):
+                # Table order as the report and log expect: a rule's sweep, then its test.
+                tables.extend(next(swept_tables) for _ in self.grid(name))
+                tables.append(outcome.tables[0])
+                results[(module, name, "test")] = outcome.confusions[0]
+                self.tick(f"test {module} {name}", 1)
+
+        end_to_end: dict[tuple[str, Split], EndToEndOutcome] = {}
+        if self.config.end_to_end:
+            by_split = {
+                split: self.simulate(
+                    features[split],
+                    self.end_to_end_runs(best, features[split]),
+                    split,
+                    "end_to_end",
+                    True,
                 )
-                for module in MODULES
+                for split in SPLITS
             }
-            for split, _ in splits:
-                m1_table, m2_table = simulate_end_to_end(
-                    rule_samples[(rule_name, split)], pair, workload, split, settings.max_timesteps
+            for k, name in enumerate(self.config.rules):
+                for split in SPLITS:
+                    outcome = by_split[split][k]
+                    tables.extend(outcome.tables)
+                    end_to_end[(name, split)] = outcome.end_to_end
+                self.tick(f"end to end {name}", 1)
+        n_items = {split: len(s.instances) for split, s in samples.items()}
+        return self.result(samples, n_items, sweep, best, results, end_to_end, tables)
+
+    def lean(
+        self, calibration_dishes: Sequence[Dish], test_dishes: Sequence[Dish]
+    ) -> ProtocolResult:
+        """Metrics only, one chunk of dishes at a time (see :func:`run_protocol`)."""
+        chunk_items = self.config.chunk_items
+        calibration_chunks = chunk_dishes(calibration_dishes, chunk_items)
+        n_sweep = {m: sum(len(self.grid(r)) for r in self.config.rules) for m in MODULES}
+        swept: dict[str, list[Confusion]] = {m: [_NO_DECISIONS] * n_sweep[m] for m in MODULES}
+        # End to end needs the calibration chunks again, at the best ε. Their
+        # features are kept up to KEPT_FEATURES_ITEMS instances; beyond, a
+        # chunk is drawn again from the random state it started with (the
+        # same answers, since backends answer by what is asked).
+        states: list[Mapping[str, Any]] = []
+        kept: list[dict[str, SplitFeatures] | None] = []
+        budget = KEPT_FEATURES_ITEMS // self.blocks
+        for chunk in calibration_chunks:
+            states.append(copy.deepcopy(self.rng.bit_generator.state))
+            features = self.features(chunk, self.rng)
+            size = sum(len(d.images) for d in chunk)
+            kept.append(features if size <= budget else None)
+            budget -= size if size <= budget else 0
+            for module in MODULES:
+                outcomes = self.simulate(
+                    features, self.sweep_runs(module, features), "calibration", "module", False
                 )
-                tables.extend((m1_table, m2_table))
-                end_to_end[(rule_name, split)] = end_to_end_outcome(m1_table, m2_table)
-            tick(f"end to end {rule_name}", 1)
-    return ProtocolResult(
-        backend_name=backend.name,
-        backend_model=backend.model,
-        simulated=backend.simulated,
-        config=config,
-        calibration=calibration,
-        samples=samples,
-        sweep=sweep,
-        best_epsilon=best,
-        results=results,
-        end_to_end=end_to_end,
-        tables=tables,
+                swept[module] = [
+                    a + o.confusions[0] for a, o in zip(swept[module], outcomes, strict=True)
+                ]
+        self.tick("samples (calibration)", 1)
+
+        sweep: dict[tuple[str, str], list[SweepPoint]] = {}
+        best: dict[tuple[str, str], float | None] = {}
+        results: dict[tuple[str, str, Split], Confusion] = {}
+        for module in MODULES:
+            points, chosen = self.select(module, swept[module])
+            for name in self.config.rules:
+                sweep[(module, name)] = points[name]
+                best[(module, name)] = chosen[name].epsilon
+                results[(module, name, "calibration")] = chosen[name].confusion
+
+        rules = self.config.rules
+        tested = {m: [_NO_DECISIONS] * len(rules) for m in MODULES}
+        together: dict[Split, list[EndToEndOutcome]] = {
+            split: [_NO_OUTCOME] * len(rules) for split in SPLITS
+        }
+        for chunk in chunk_dishes(test_dishes, chunk_items):
+            features = self.features(chunk, self.rng)
+            for module in MODULES:
+                outcomes = self.simulate(
+                    features, self.test_runs(module, best, features), "test", "module", False
+                )
+                tested[module] = [
+                    a + o.confusions[0] for a, o in zip(tested[module], outcomes, strict=True)
+                ]
+            if self.config.end_to_end:
+                outcomes = self.simulate(
+                    features, self.end_to_end_runs(best, features), "test", "end_to_end", False
+                )
+                together["test"] = [
+                    _add(a, o.end_to_end) for a, o in zip(together["test"], outcomes, strict=True)
+                ]
+        self.tick("samples (test)", 1)
+        for module in MODULES:
+            for name, confusion in zip(rules, tested[module], strict=True):
+                results[(module, name, "test")] = confusion
+                self.tick(f"test {module} {name}", 1)
+
+        end_to_end: dict[tuple[str, Split], EndToEndOutcome] = {}
+        if self.config.end_to_end:
+            for chunk, state, features_kept in zip(calibration_chunks, states, kept, strict=True):
+                if features_kept is not None:
+                    features = features_kept
+                else:
+                    again = np.random.Generator(type(self.rng.bit_generator)())
+                    again.bit_generator.state = state
+                    features = self.features(chunk, again)
+                outcomes = self.simulate(
+                    features,
+                    self.end_to_end_runs(best, features),
+                    "calibration",
+                    "end_to_end",
+                    False,
+                )
+                together["calibration"] = [
+                    _add(a, o.end_to_end)
+                    for a, o in zip(together["calibration"], outcomes, strict=True)
+                ]
+            for k, name in enumerate(rules):
+                for split in SPLITS:
+                    end_to_end[(name, split)] = together[split][k]
+                self.tick(f"end to end {name}", 1)
+        n_items: dict[Split, int] = {
+            "calibration": sum(len(d.images) for d in calibration_dishes),
+            "test": sum(len(d.images) for d in test_dishes),
+        }
+        return self.result({}, n_items, sweep, best, results, end_to_end, [])
+
+
+#: Calibration instances whose features a lean run keeps for its end-to-end
+#: pass (about 1 KB each with shared samples) instead of drawing them again.
+KEPT_FEATURES_ITEMS = 131_072
+_NO_DECISIONS = Confusion(0, 0, 0, 0)
+_NO_OUTCOME = EndToEndOutcome(_NO_DECISIONS, 0, 0)
+
+
+def _add(a: EndToEndOutcome, b: EndToEndOutcome) -> EndToEndOutcome:
+    """Two end-to-end outcomes over disjoint dishes, together."""
+    return EndToEndOutcome(
+        a.confusion + b.confusion, a.successes + b.successes, a.questions + b.questions
     )
 
 

@@ -20,11 +20,19 @@ j = 0), so rules are compared on the same model answers.
 The simulation advances all dishes of a split in lockstep, item position by
 item position and timestep by timestep, so its cost is linear in the number
 of items with a small constant; each dish is one workload session (its query
-history starts empty).
+history starts empty). :func:`simulate_runs` goes further and advances many
+*runs* (rules, ε values) in the same lockstep: a lane is one (run, dish)
+pair, so a whole ε sweep costs one pass instead of one pass per ε.
+
+Samples are asked for in chunks of whole dishes (at most ``chunk_items``
+instances each, :func:`chunk_dishes`), so memory stays flat at any scale; a
+split that fits in one chunk is asked in one request per module, as before
+chunking existed.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -34,9 +42,9 @@ import numpy as np
 from biteask.backends.base import ActionRequests, Backend, DetectionRequests, ask_actions
 from biteask.calibration import gather_detections, resolve_targets
 from biteask.foods import Dish, FoodCatalog, PlateImage
-from biteask.metrics import Confusion
+from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
-from biteask.rules import QueryRule, TimestepFeatures
+from biteask.rules import QueryRule, Rule1a, Rule1b, Rule2, TimestepFeatures, Verdicts
 from biteask.workload import QueryType, WorkloadModel
 
 MODULES: tuple[str, ...] = ("m1", "m2")
@@ -53,7 +61,9 @@ DECISION_COLUMNS: tuple[str, ...] = (
     "workload",
     "answer",
 )
-#: Instances per m1 request batch in the simulation (bounds memory at any scale).
+#: Instances per request batch in the simulation: samples are asked for in
+#: chunks of whole dishes of at most this many instances (bounds memory at any
+#: scale; a larger split is asked chunk by chunk).
 DETECTION_CHUNK = 4096
 
 
@@ -127,6 +137,19 @@ class ModuleFeatures:
         """Correctness as the rule sees it: majority token for batch rules, else trial 0."""
         return self.correct_majority if rule.uses_batch else self.correct_single
 
+    def compact(self) -> ModuleFeatures:
+        """The same features in arrays of their own.
+
+        Some arrays are views into the raw outputs (the top token of trial 0,
+        trial-0 correctness); copying them lets the outputs be freed.
+        """
+        return ModuleFeatures(
+            TimestepFeatures(*(_own(getattr(self.features, n)) for n in _FEATURE_NAMES)),
+            _own(self.correct_single),
+            _own(self.correct_majority),
+            self.vocabulary,
+        )
+
 
 @dataclass(frozen=True)
 class SplitSamples:
@@ -166,6 +189,61 @@ class SplitSamples:
         """The features of ``module`` ("m1" or "m2", m2 on m1's labels)."""
         return self.m1_features if module == "m1" else self.m2_features
 
+    def simulation_features(self) -> SplitFeatures:
+        """What the simulation reads of this split (compact: no view keeps raw outputs alive)."""
+        return SplitFeatures(
+            self.layout,
+            len(self.instances),
+            self.m1_features.compact(),
+            self.m2_features.compact(),
+            self.m2_on_truth_features.compact(),
+        )
+
+
+@dataclass(frozen=True)
+class SplitFeatures:
+    """What the simulation reads of a split: its layout and per-module features.
+
+    Far smaller than :class:`SplitSamples` (``(n, T)`` arrays instead of
+    ``(n, T·N_batch, k)`` outputs), so a study or a large run can keep this
+    and drop the model answers.
+    """
+
+    #: ``layout[d, p]`` — instance index of item p of dish d, or -1.
+    layout: IntArray
+    n_instances: int
+    m1: ModuleFeatures
+    #: m2 asked about the label m1 gave in the same trial.
+    m2: ModuleFeatures
+    #: m2 asked about the ground-truth label (what it gets after an m1 query).
+    m2_on_truth: ModuleFeatures
+
+    def features(self, module: str) -> ModuleFeatures:
+        """The features of ``module`` ("m1" or "m2", m2 on m1's labels)."""
+        return self.m1 if module == "m1" else self.m2
+
+
+def chunk_dishes(dishes: Sequence[Dish], chunk_items: int) -> list[tuple[Dish, ...]]:
+    """Consecutive dishes grouped into chunks of at most ``chunk_items`` instances.
+
+    A chunk holds whole dishes only (a dish is one workload session), and at
+    least one dish, so a dish larger than ``chunk_items`` is a chunk of its own.
+    """
+    if chunk_items < 1:
+        raise ValueError(f"chunk_items must be >= 1, got {chunk_items}")
+    chunks: list[tuple[Dish, ...]] = []
+    current: list[Dish] = []
+    size = 0
+    for dish in dishes:
+        if current and size + len(dish.images) > chunk_items:
+            chunks.append(tuple(current))
+            current, size = [], 0
+        current.append(dish)
+        size += len(dish.images)
+    if current:
+        chunks.append(tuple(current))
+    return chunks
+
 
 def dish_layout(dishes: Sequence[Dish]) -> tuple[tuple[PlateImage, ...], IntArray]:
     """Flatten dishes into instances and a (dish, position) → instance table."""
@@ -188,18 +266,52 @@ def collect_split_samples(
     label_vocabulary: Vocabulary,
     action_vocabulary: Vocabulary,
     blocks: int = 1,
+    chunk_items: int = DETECTION_CHUNK,
 ) -> SplitSamples:
     """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``.
 
     With ``blocks > 1`` it asks for ``blocks`` times as many trials (fresh
     answers for each of several rules); :func:`split_trial_blocks` cuts them.
+    The dishes are asked for in chunks of whole dishes (:func:`chunk_dishes`);
+    substitutes are drawn from ``rng`` chunk by chunk, in dish order.
     """
     if blocks < 1:
         raise ValueError(f"blocks must be >= 1, got {blocks}")
+    chunks = chunk_dishes(dishes, chunk_items) or [tuple(dishes)]
+    parts = [
+        _collect_chunk(
+            backend,
+            chunk,
+            settings,
+            rng,
+            label_vocabulary,
+            action_vocabulary,
+            blocks,
+            chunk_items,
+        )
+        for chunk in chunks
+    ]
+    if len(parts) == 1:
+        return parts[0]
+    return _concatenate(parts, tuple(dishes))
+
+
+def _collect_chunk(
+    backend: Backend,
+    dishes: tuple[Dish, ...],
+    settings: SimulationSettings,
+    rng: np.random.Generator,
+    label_vocabulary: Vocabulary,
+    action_vocabulary: Vocabulary,
+    blocks: int,
+    chunk_items: int,
+) -> SplitSamples:
+    """The samples of one chunk of dishes (see :func:`collect_split_samples`)."""
     instances, layout = dish_layout(dishes)
     n, trials = len(instances), settings.n_trials * blocks
     # m1 answers with one ranked list per item on the plate; only the one that
-    # stands for the target is kept, so ask in chunks to bound memory.
+    # stands for the target is kept, so ask in chunks to bound memory (a chunk
+    # of dishes is split further only when a single dish is larger than it).
     resolved = [
         resolve_instance_outputs(
             backend.detect_foods(DetectionRequests(chunk, "simulation", trials), label_vocabulary),
@@ -207,9 +319,7 @@ def collect_split_samples(
             label_vocabulary,
             rng,
         )
-        for chunk in (
-            instances[start : start + DETECTION_CHUNK] for start in range(0, n, DETECTION_CHUNK)
-        )
+        for chunk in (instances[start : start + chunk_items] for start in range(0, n, chunk_items))
     ]
     width = max(part.token_ids.shape[-1] for part, _ in resolved)
     m1_outputs = OutputArrays(
@@ -271,6 +381,35 @@ def collect_split_samples(
         m1_labels,
         label_vocabulary,
         action_vocabulary,
+    )
+
+
+def _concatenate(parts: Sequence[SplitSamples], dishes: tuple[Dish, ...]) -> SplitSamples:
+    """The samples of consecutive chunks of dishes as one split."""
+    instances, layout = dish_layout(dishes)
+
+    def join(modules: Sequence[ModuleSamples]) -> ModuleSamples:
+        width = max(m.outputs.token_ids.shape[-1] for m in modules)
+        return ModuleSamples(
+            OutputArrays(
+                modules[0].outputs.vocabulary,
+                np.concatenate([_pad(m.outputs.token_ids, width, NO_TOKEN) for m in modules]),
+                np.concatenate([_pad(m.outputs.confidences, width, np.nan) for m in modules]),
+            ),
+            np.concatenate([m.truth for m in modules]),
+            modules[0].settings,
+        )
+
+    return SplitSamples(
+        instances,
+        dishes,
+        layout,
+        join([p.m1 for p in parts]),
+        join([p.m2 for p in parts]),
+        join([p.m2_on_truth for p in parts]),
+        np.concatenate([p.m1_labels for p in parts]),
+        parts[0].label_vocabulary,
+        parts[0].action_vocabulary,
     )
 
 
@@ -410,6 +549,21 @@ class Stage:
     after_query: ModuleFeatures | None = None
 
 
+@dataclass(frozen=True)
+class RunOutcome:
+    """What one run of :func:`simulate_runs` gave.
+
+    ``confusions`` has one entry per stage (module); ``end_to_end`` is the
+    timestep-level outcome of all stages together (with one stage, that
+    stage's own outcome); ``tables`` holds one decision table per stage, or
+    nothing when tables were not kept.
+    """
+
+    confusions: tuple[Confusion, ...]
+    end_to_end: EndToEndOutcome
+    tables: tuple[DecisionTable, ...] = ()
+
+
 def simulate_module(
     layout: IntArray,
     module_features: ModuleFeatures,
@@ -426,7 +580,7 @@ def simulate_module(
 
 
 def simulate_end_to_end(
-    samples: SplitSamples,
+    samples: SplitSamples | SplitFeatures,
     rules: dict[str, QueryRule],
     workload_model: WorkloadModel,
     split: str,
@@ -438,25 +592,24 @@ def simulate_end_to_end(
     label. Both questions count in the same workload session. Returns the two
     modules' decision tables (mode ``end_to_end``); their rows pair up.
     """
-    stages = [
-        Stage("m1", rules["m1"], samples.m1_features),
-        Stage(
-            "m2",
-            rules["m2"],
-            samples.m2_features,
-            samples.m2_on_truth_features,
-        ),
-    ]
+    features = samples if isinstance(samples, SplitFeatures) else samples.simulation_features()
     m1, m2 = simulate_stages(
-        samples.layout, stages, workload_model, split, max_timesteps, "end_to_end"
+        features.layout,
+        end_to_end_stages(features, rules),
+        workload_model,
+        split,
+        max_timesteps,
+        "end_to_end",
     )
     return m1, m2
 
 
-def _at(
-    features: ModuleFeatures, rule: QueryRule, at: tuple[IntArray, IntArray]
-) -> tuple[TimestepFeatures, BoolArray]:
-    return features.features.take(at), features.correct_for(rule)[at]
+def end_to_end_stages(features: SplitFeatures, rules: dict[str, QueryRule]) -> list[Stage]:
+    """The two stages of an end-to-end run: m1, then m2 (told the truth after an m1 query)."""
+    return [
+        Stage("m1", rules["m1"], features.m1),
+        Stage("m2", rules["m2"], features.m2, features.m2_on_truth),
+    ]
 
 
 def simulate_stages(
@@ -467,73 +620,294 @@ def simulate_stages(
     max_timesteps: int,
     mode: str,
 ) -> list[DecisionTable]:
-    """The simulation engine: every dish in lockstep, item by item, timestep by timestep.
+    """One run of the simulation engine (see :func:`simulate_runs`); its decision tables."""
+    (outcome,) = simulate_runs(layout, [stages], workload_model, split, max_timesteps, mode)
+    return list(outcome.tables)
 
-    At each timestep the stages decide in order; the item succeeds when every
-    stage asked or was right, else it is retried, up to ``max_timesteps``.
-    All questions of a dish share one workload session.
+
+# Rules whose decide_many reads ε only as ``self.epsilon`` in elementwise
+# comparisons (w < ε, G > w·ε): runs of one of them that differ only in ε can
+# decide in one call with a per-lane ε array. tests/test_study_engine.py holds
+# such merged runs equal, bit for bit, to separate runs.
+_EPSILON_ELEMENTWISE: tuple[type, ...] = (Rule1a, Rule1b, Rule2)
+
+
+def _merge_key(stage: Stage) -> tuple[object, ...] | None:
+    """Stages with the same key may share one decide call (None: never merged)."""
+    rule = stage.rule
+    if type(rule) not in _EPSILON_ELEMENTWISE or rule.epsilon is None:
+        return None
+    intervals = getattr(rule, "intervals", None)
+    return (type(rule), intervals, id(stage.features), id(stage.after_query))
+
+
+@dataclass
+class _Block:
+    """Consecutive runs that decide together in one stage: runs ``start`` … ``stop − 1``."""
+
+    start: int
+    stop: int
+    stages: list[Stage]
+    #: A copy of the first rule that is given the ε of each lane (merged blocks only).
+    lane_rule: QueryRule | None = None
+    epsilons: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    @classmethod
+    def group(cls, stages: Sequence[Stage]) -> list[_Block]:
+        """Split one stage of every run into blocks of mergeable consecutive runs."""
+        blocks: list[_Block] = []
+        for r, stage in enumerate(stages):
+            key = _merge_key(stage)
+            last = blocks[-1] if blocks else None
+            if last is not None and key is not None and _merge_key(last.stages[0]) == key:
+                last.stop = r + 1
+                last.stages.append(stage)
+            else:
+                blocks.append(cls(r, r + 1, [stage]))
+        for block in blocks:
+            if len(block.stages) > 1:
+                block.lane_rule = copy.copy(block.stages[0].rule)
+                block.epsilons = np.array([s.rule.epsilon for s in block.stages], dtype=np.float64)
+        return blocks
+
+    @property
+    def uses_batch(self) -> bool:
+        return self.stages[0].rule.uses_batch
+
+    def decide(self, features: TimestepFeatures, workload: FloatArray, runs: IntArray) -> Verdicts:
+        """Verdicts of this block's lanes (``runs``: the run index of each lane)."""
+        if self.lane_rule is None:
+            return self.stages[0].rule.decide_many(features, workload)
+        # The copy's ε becomes an array with each lane's own ε; the rule's
+        # arithmetic is elementwise, so every lane decides as its run's rule would.
+        self.lane_rule.__dict__["epsilon"] = self.epsilons[runs - self.start]
+        return self.lane_rule.decide_many(features, workload)
+
+
+def simulate_runs(
+    layout: IntArray,
+    runs: Sequence[Sequence[Stage]],
+    workload_model: WorkloadModel,
+    split: str,
+    max_timesteps: int,
+    mode: str,
+    keep_tables: bool = True,
+) -> list[RunOutcome]:
+    """The simulation engine: many runs and every dish in lockstep, item by item, step by step.
+
+    A run is a sequence of stages (one per module, in the order they decide);
+    every run has the same modules in the same order. At each timestep the
+    stages decide in order; the item succeeds when every stage asked or was
+    right, else it is retried, up to ``max_timesteps``. All questions of one
+    dish in one run share one workload session.
+
+    Runs are independent: lane ``r · n_dishes + d`` is dish d of run r, and
+    a run's outcome is exactly what it would be alone. Doing them together
+    saves the per-step overhead (a sweep of ten ε is one pass, not ten), and
+    consecutive runs of one rule that differ only in ε decide in one call.
+
+    With ``keep_tables=False`` only the counts are kept (no decision tables),
+    which is what a study of many seeds or a very large split needs.
     """
+    if not runs:
+        return []
+    n_stages = len(runs[0])
+    modules = [stage.module for stage in runs[0]]
+    for run in runs:
+        if [stage.module for stage in run] != modules:
+            raise ValueError("every run must have the same modules in the same order")
+    n_runs = len(runs)
     n_dishes, width = layout.shape
-    tracker = workload_model.tracker(n_dishes)
-    clock = np.zeros(n_dishes, dtype=np.int64)
-    columns: list[dict[str, list[np.ndarray]]] = [{} for _ in stages]
-    quantities: list[dict[str, list[FloatArray]]] = [{} for _ in stages]
+    tracker = workload_model.tracker(n_runs * n_dishes)
+    clock = np.zeros(n_runs * n_dishes, dtype=np.int64)
+    blocks = [_Block.group([run[k] for run in runs]) for k in range(n_stages)]
+    # Where every run of a stage reads the same features, gather them once per step.
+    shared = [
+        len({(id(run[k].features), id(run[k].after_query)) for run in runs}) == 1
+        for k in range(n_stages)
+    ]
+    edges = [np.array([b.start for b in bl] + [n_runs], dtype=np.int64) * n_dishes for bl in blocks]
+    row_lanes: list[IntArray] = []
+    row_queried: list[list[BoolArray]] = [[] for _ in range(n_stages)]
+    row_correct: list[list[BoolArray]] = [[] for _ in range(n_stages)]
+    columns: list[list[dict[str, list[np.ndarray]]]] = [[{} for _ in bl] for bl in blocks]
+    quantities: list[list[dict[str, list[FloatArray]]]] = [[{} for _ in bl] for bl in blocks]
     for p in range(width):
-        lanes = np.flatnonzero(layout[:, p] >= 0)
+        lanes = np.flatnonzero(np.tile(layout[:, p] >= 0, n_runs))
         for t in range(max_timesteps):
             if lanes.size == 0:
                 break
-            inst = layout[lanes, p]
-            at = (inst, np.full_like(inst, t))
+            inst = layout[lanes % n_dishes, p]
+            run_of = lanes // n_dishes
             done = np.ones(lanes.size, dtype=bool)
             asked_before = np.zeros(lanes.size, dtype=bool)
-            for k, stage in enumerate(stages):
-                feats, correct = _at(stage.features, stage.rule, at)
-                if stage.after_query is not None:
-                    told, told_correct = _at(stage.after_query, stage.rule, at)
-                    feats = _select(asked_before, told, feats)
-                    correct = np.where(asked_before, told_correct, correct)
-                query_type = QUERY_TYPE_OF_MODULE[stage.module]
+            row_lanes.append(lanes)
+            for k in range(n_stages):
+                query_type = QUERY_TYPE_OF_MODULE[modules[k]]
                 w = tracker.predict(lanes, query_type)
-                verdicts = stage.rule.decide_many(feats, w)
-                tracker.observe(lanes, query_type, verdicts.queried)
-                answer = feats.majority_id if stage.rule.uses_batch else feats.top_id
-                for key, value in (
-                    ("dish", lanes),
-                    ("position", np.full_like(lanes, p)),
-                    ("instance", inst),
-                    ("timestep", np.full_like(lanes, t + 1)),
-                    ("clock", clock[lanes]),
-                    ("queried", verdicts.queried),
-                    ("correct", correct),
-                    ("workload", w),
-                    ("answer", answer),
-                ):
-                    columns[k].setdefault(key, []).append(value)
-                for key, value in verdicts.quantities.items():
-                    quantities[k].setdefault(key, []).append(value)
-                done &= verdicts.queried | correct
-                asked_before = verdicts.queried
+                queried = np.empty(lanes.size, dtype=bool)
+                correct = np.empty(lanes.size, dtype=bool)
+                common = _gather(runs[0][k], inst, t, asked_before) if shared[k] else None
+                bounds = np.searchsorted(lanes, edges[k])
+                for b, block in enumerate(blocks[k]):
+                    lo, hi = int(bounds[b]), int(bounds[b + 1])
+                    if lo == hi:
+                        continue
+                    if common is not None and hi - lo == lanes.size:
+                        feats = common[0]
+                        ok = common[2] if block.uses_batch else common[1]
+                    elif common is not None:
+                        feats = _slice(common[0], lo, hi)
+                        ok = (common[2] if block.uses_batch else common[1])[lo:hi]
+                    else:
+                        gathered = _gather(block.stages[0], inst[lo:hi], t, asked_before[lo:hi])
+                        feats = gathered[0]
+                        ok = gathered[2] if block.uses_batch else gathered[1]
+                    verdicts = block.decide(feats, w[lo:hi], run_of[lo:hi])
+                    queried[lo:hi] = verdicts.queried
+                    correct[lo:hi] = ok
+                    if keep_tables:
+                        answer = feats.majority_id if block.uses_batch else feats.top_id
+                        part = lanes[lo:hi]
+                        for key, value in (
+                            ("lane", part),
+                            ("position", np.full_like(part, p)),
+                            ("instance", inst[lo:hi]),
+                            ("timestep", np.full_like(part, t + 1)),
+                            ("clock", clock[part]),
+                            ("queried", verdicts.queried),
+                            ("correct", ok),
+                            ("workload", w[lo:hi]),
+                            ("answer", answer),
+                        ):
+                            columns[k][b].setdefault(key, []).append(value)
+                        for key, value in verdicts.quantities.items():
+                            quantities[k][b].setdefault(key, []).append(value)
+                tracker.observe(lanes, query_type, queried)
+                row_queried[k].append(queried)
+                row_correct[k].append(correct)
+                done &= queried | correct
+                asked_before = queried
             tracker.tick(lanes)
             clock[lanes] += 1
             lanes = lanes[~done]
+    outcomes = _outcomes(row_lanes, row_queried, row_correct, n_runs, n_dishes)
+    if not keep_tables:
+        return outcomes
+    tables: list[list[DecisionTable]] = [[] for _ in runs]
+    for k in range(n_stages):
+        for b, block in enumerate(blocks[k]):
+            for r, stage in zip(range(block.start, block.stop), block.stages, strict=True):
+                tables[r].append(
+                    _table(stage, columns[k][b], quantities[k][b], r, n_dishes, split, mode)
+                )
     return [
-        _table(stage, cols, quants, split, mode)
-        for stage, cols, quants in zip(stages, columns, quantities, strict=True)
+        RunOutcome(o.confusions, o.end_to_end, tuple(t))
+        for o, t in zip(outcomes, tables, strict=True)
     ]
+
+
+def _gather(
+    stage: Stage, inst: IntArray, t: int, asked_before: BoolArray
+) -> tuple[TimestepFeatures, BoolArray, BoolArray]:
+    """Features, trial-0 correctness and majority correctness of ``stage`` at timestep t.
+
+    Where the previous stage asked, the stage sees its ``after_query`` features.
+    """
+    at = (inst, np.full_like(inst, t))
+    source = stage.features
+    feats = source.features.take(at)
+    single, majority = source.correct_single[at], source.correct_majority[at]
+    told = stage.after_query
+    if told is not None:
+        feats = _select(asked_before, told.features.take(at), feats)
+        single = np.where(asked_before, told.correct_single[at], single)
+        majority = np.where(asked_before, told.correct_majority[at], majority)
+    return feats, single, majority
+
+
+_FEATURE_NAMES = (
+    "c_star",
+    "c_bar_star",
+    "s_top",
+    "sigma_top",
+    "s_second",
+    "sigma_second",
+    "top_id",
+    "majority_id",
+)
+
+
+def _own(array: np.ndarray) -> np.ndarray:
+    """``array``, copied if it is a view into a larger one."""
+    return array.copy() if array.base is not None else array
+
+
+def _slice(features: TimestepFeatures, lo: int, hi: int) -> TimestepFeatures:
+    """Lanes ``lo`` … ``hi − 1`` of ``features`` (views, no copies)."""
+    return TimestepFeatures(*(getattr(features, n)[lo:hi] for n in _FEATURE_NAMES))
+
+
+def _outcomes(
+    row_lanes: list[IntArray],
+    row_queried: list[list[BoolArray]],
+    row_correct: list[list[BoolArray]],
+    n_runs: int,
+    n_dishes: int,
+) -> list[RunOutcome]:
+    """Per-run confusions and end-to-end outcomes, counted from every decision."""
+    run = np.concatenate(row_lanes) // n_dishes if row_lanes else np.zeros(0, dtype=np.int64)
+    queried = [_join_bool(q) for q in row_queried]
+    correct = [_join_bool(c) for c in row_correct]
+
+    def counts(q: BoolArray, c: BoolArray) -> IntArray:
+        # Column 0: silent and wrong (FN), 1: silent and right (TN),
+        # 2: asked and wrong (TP), 3: asked and right (FP).
+        code = run * 4 + q.astype(np.int64) * 2 + c.astype(np.int64)
+        result: IntArray = np.bincount(code, minlength=4 * n_runs).reshape(n_runs, 4)
+        return result
+
+    def confusion(row: IntArray) -> Confusion:
+        return Confusion(tp=int(row[2]), tn=int(row[1]), fp=int(row[3]), fn=int(row[0]))
+
+    per_stage = [counts(q, c) for q, c in zip(queried, correct, strict=True)]
+    # End to end (EndToEndOutcome): a timestep asked if some stage asked, and
+    # succeeded only if every stage asked or was right.
+    q_all, c_all = np.array(queried), np.array(correct)
+    together = counts(np.any(q_all, axis=0), np.all(c_all, axis=0))
+    successes = np.bincount(run[(q_all | c_all).all(axis=0)], minlength=n_runs)
+    questions = np.bincount(run, weights=q_all.sum(axis=0), minlength=n_runs)
+    return [
+        RunOutcome(
+            tuple(confusion(stage[r]) for stage in per_stage),
+            EndToEndOutcome(confusion(together[r]), int(successes[r]), int(questions[r])),
+        )
+        for r in range(n_runs)
+    ]
+
+
+def _join_bool(parts: list[BoolArray]) -> BoolArray:
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
 
 
 def _table(
     stage: Stage,
     parts: dict[str, list[np.ndarray]],
     quantity_parts: dict[str, list[FloatArray]],
+    run: int,
+    n_dishes: int,
     split: str,
     mode: str,
 ) -> DecisionTable:
+    """The decision table of run ``run`` from its block's recorded columns."""
+    lane = np.concatenate(parts["lane"]) if parts.get("lane") else np.zeros(0, dtype=np.int64)
+    mine = np.flatnonzero(lane // n_dishes == run)
     cols = {
-        k: np.concatenate(parts[k]) if parts.get(k) else np.zeros(0, dtype=np.int64)
+        k: np.concatenate(parts[k])[mine] if parts.get(k) else np.zeros(0, dtype=np.int64)
         for k in DECISION_COLUMNS
+        if k != "dish"
     }
+    cols["dish"] = lane[mine] % n_dishes
     order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
     return DecisionTable(
         module=stage.module,
@@ -550,7 +924,7 @@ def _table(
         correct=cols["correct"][order].astype(bool),
         workload=cols["workload"][order].astype(np.float64),
         answer=cols["answer"][order],
-        quantities={k: np.concatenate(v)[order] for k, v in quantity_parts.items()},
+        quantities={k: np.concatenate(v)[mine][order] for k, v in quantity_parts.items()},
     )
 
 
@@ -558,16 +932,6 @@ def _select(
     mask: BoolArray, when_true: TimestepFeatures, when_false: TimestepFeatures
 ) -> TimestepFeatures:
     """Elementwise choice between two feature sets."""
-    names = (
-        "c_star",
-        "c_bar_star",
-        "s_top",
-        "sigma_top",
-        "s_second",
-        "sigma_second",
-        "top_id",
-        "majority_id",
-    )
     return TimestepFeatures(
-        *(np.where(mask, getattr(when_true, n), getattr(when_false, n)) for n in names)
+        *(np.where(mask, getattr(when_true, n), getattr(when_false, n)) for n in _FEATURE_NAMES)
     )
