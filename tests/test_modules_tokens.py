@@ -42,6 +42,19 @@ def tok(
     return entry
 
 
+def detect(content: list[Any], refusal: str | None = None) -> tuple[list[ModuleOutput], list[str]]:
+    """m1's outputs and dropped items."""
+    parsed = DETECTOR.parse(content, refusal)
+    return list(parsed.outputs), list(parsed.dropped)
+
+
+def select(content: list[Any], refusal: str | None = None) -> ModuleOutput:
+    """m2's one output."""
+    parsed = SELECTOR.parse(content, refusal)
+    assert len(parsed.outputs) == 1
+    return parsed.outputs[0]
+
+
 def ranked(output: ModuleOutput) -> list[tuple[str, float]]:
     return [(c.token, c.confidence) for c in output.candidates]
 
@@ -57,7 +70,7 @@ def test_label_split_over_three_tokens_with_ambiguous_and_unique_pieces() -> Non
         tok("ashed", 0.99),
         tok(" potatoes", 0.99),
     ]
-    outputs, dropped = DETECTOR.parse(content)
+    outputs, dropped = detect(content)
     # "m" is what the model wrote: "mashed potatoes". "me" starts only "meatball";
     # "M" starts mashed potatoes, meatball, mango… (undecidable) and "-" nothing: both "other".
     assert ranked(outputs[0]) == [
@@ -81,7 +94,7 @@ def test_spelling_variants_and_capitals_merge_into_one_label() -> None:
         tok("uc", 0.9),
         tok("ine", 0.9),  # "fettucine", the catalog's alias
     ]
-    outputs, _ = DETECTOR.parse(content)
+    outputs, _ = detect(content)
     assert ranked(outputs[0]) == [("fettuccine", 85.0), ("spaghetti", 10.0), ("linguine", 3.0)]
 
 
@@ -97,7 +110,7 @@ def test_comma_separated_items_with_leading_spaces_and_plurals() -> None:
         ),
         tok("berries", 0.99),
     ]
-    outputs, _ = DETECTOR.parse(content)
+    outputs, _ = detect(content)
     assert [o.top.token for o in outputs] == ["banana", "strawberry"]
     assert ranked(outputs[0])[:2] == [("banana", 95.0), ("brownie", 3.0)]
     assert ranked(outputs[1]) == [
@@ -116,7 +129,7 @@ def test_newline_glued_to_the_next_label_and_numbered_lists() -> None:
         tok("\nbro", 0.7, pad([("\nbro", 0.7), ("\ncaul", 0.2), ("\n", 0.05)])),
         tok("ccoli", 0.99),
     ]
-    outputs, _ = DETECTOR.parse(content)
+    outputs, _ = detect(content)
     assert ranked(outputs[0])[:2] == [("chicken", 90.0), ("tofu", 8.0)]
     # The newline in front of the label is stripped from every alternative.
     assert ranked(outputs[1])[:3] == [("broccoli", 70.0), ("cauliflower", 20.0), ("other", 5.0)]
@@ -131,7 +144,7 @@ def test_sample_outside_the_top_list_still_counts() -> None:
             [("cherry", 0.6), ("Cherry", 0.2), ("olive", 0.1), ("-", 0.05), ("plum", 0.03)],
         )
     ]
-    outputs, _ = DETECTOR.parse(content)
+    outputs, _ = detect(content)
     assert ranked(outputs[0]) == [("cherry", 80.0), ("olive", 10.0), ("other", 8.0), ("grape", 2.0)]
 
 
@@ -140,7 +153,7 @@ def test_bytes_rebuild_split_utf8_and_unknown_tokens_go_to_other() -> None:
     content = [tok("lett", 0.55, alts), tok("uce", 0.99)]
     # A partial UTF-8 token: its `token` is an escape, its bytes do not decode alone.
     content[0]["top_logprobs"][1]["bytes"] = [0xE2, 0x80]
-    outputs, _ = DETECTOR.parse(content)
+    outputs, _ = detect(content)
     assert ranked(outputs[0]) == [("lettuce", 55.0), ("other", 45.0)]
 
 
@@ -152,7 +165,7 @@ def test_an_item_whose_best_candidate_is_other_is_dropped() -> None:
         tok("\n", 0.99),
         tok("rice", 0.9, pad([("rice", 0.9)])),
     ]
-    outputs, dropped = DETECTOR.parse(content)
+    outputs, dropped = detect(content)
     assert [o.top.token for o in outputs] == ["rice"]
     assert dropped == ["lettuce"]
 
@@ -168,7 +181,7 @@ def test_items_outside_the_vocabulary_and_repeats_are_dropped() -> None:
         tok("Brown", 0.9, pad([("Brown", 0.9)])),
         tok("ies", 0.99),
     ]
-    outputs, dropped = DETECTOR.parse(content)
+    outputs, dropped = detect(content)
     assert [o.top.token for o in outputs] == ["brownie"]
     assert dropped == ["chocolate sauce", "Brownies"]
 
@@ -176,52 +189,61 @@ def test_items_outside_the_vocabulary_and_repeats_are_dropped() -> None:
 @pytest.mark.parametrize(
     "text", ["I'm sorry, but I can't help with that.", "I cannot identify food in this image."]
 )
-def test_refusals_are_problems_not_answers(text: str) -> None:
-    with pytest.raises(AnswerProblem) as info:
-        DETECTOR.parse([tok(text, 0.9, pad([(text, 0.9)]))])
-    assert info.value.kind == "refusal"
-    with pytest.raises(AnswerProblem) as info:
-        SELECTOR.parse([tok("x", 0.9, pad([("x", 0.9)], 3))], refusal="no")
-    assert info.value.kind == "refusal"
+def test_refusals_are_wrong_answers_with_their_confidence(text: str) -> None:
+    # p("I…") = 0.9, p("ban") = 0.1: the refusal is `other` at 90.00, and what the
+    # model weighed instead at that position stays a candidate (banana 10.00).
+    parsed = DETECTOR.parse([tok(text, 0.9, pad([(text, 0.9), ("ban", 0.1)]))])
+    assert parsed.failure == "refusal" and not parsed.usable
+    assert [ranked(o) for o in parsed.outputs] == [[("other", 90.0), ("banana", 10.0)]]
+    # The API's refusal field, with the refusal's tokens: p("x") = 0.9 → other 90.00.
+    parsed = SELECTOR.parse([tok("x", 0.9, pad([("x", 0.9)], 3))], refusal="no")
+    assert parsed.failure == "refusal" and ranked(parsed.outputs[0]) == [("other", 90.0)]
+    # A refusal without any token (the content filter): the answer is known, its
+    # probability is not, so it counts as certain.
+    parsed = SELECTOR.parse([], refusal="the content filter stopped the answer")
+    assert parsed.failure == "refusal" and ranked(parsed.outputs[0]) == [("other", 100.0)]
 
 
-def test_answer_naming_no_label_and_short_top_logprobs() -> None:
+def test_an_answer_naming_no_label_is_off_list_and_short_top_logprobs_are_problems() -> None:
+    # "Plate of food": p("Plate") = 0.9 → other 90.00 (nothing of the vocabulary).
+    parsed = DETECTOR.parse(
+        [tok("Plate", 0.9, pad([("Plate", 0.9)])), tok(" of", 0.9), tok(" food", 0.9)]
+    )
+    assert parsed.failure == "off_list" and parsed.text == "Plate of food"
+    assert [ranked(o) for o in parsed.outputs] == [[("other", 90.0)]]
     with pytest.raises(AnswerProblem) as info:
-        DETECTOR.parse(
-            [tok("Plate", 0.9, pad([("Plate", 0.9)])), tok(" of", 0.9), tok(" food", 0.9)]
-        )
-    assert info.value.kind == "unparseable"
-    with pytest.raises(AnswerProblem) as info:
-        DETECTOR.parse([tok("banana", 0.9, [("banana", 0.9), ("Banana", 0.05)])])
+        detect([tok("banana", 0.9, [("banana", 0.9), ("Banana", 0.05)])])
     assert info.value.kind == "short_top_logprobs"
     assert "2 top_logprobs, 5 were asked" in info.value.detail
     with pytest.raises(AnswerProblem) as info:
-        DETECTOR.parse([])
+        detect([])
     assert info.value.kind == "no_logprobs"
 
 
 def test_m2_actions_from_pieces() -> None:
     content = [tok("sk", 0.9, [("sk", 0.9), ("sc", 0.05), ("Sk", 0.03)]), tok("ewer", 0.99)]
-    assert ranked(SELECTOR.parse(content)) == [("skewer", 93.0), ("scoop", 5.0)]
+    assert ranked(select(content)) == [("skewer", 93.0), ("scoop", 5.0)]
     # "s" starts skewer and scoop: undecidable, so "other".
     content = [tok("tw", 0.6, [("tw", 0.6), ("s", 0.3), ("Tw", 0.1)]), tok("irl", 0.99)]
-    assert ranked(SELECTOR.parse(content)) == [("twirl", 70.0), ("other", 30.0)]
+    assert ranked(select(content)) == [("twirl", 70.0), ("other", 30.0)]
     content = [tok(" Scooping", 0.8, [(" Scooping", 0.8), (" sk", 0.15), ("push", 0.05)])]
-    assert ranked(SELECTOR.parse(content)) == [("scoop", 80.0), ("skewer", 15.0), ("other", 5.0)]
+    assert ranked(select(content)) == [("scoop", 80.0), ("skewer", 15.0), ("other", 5.0)]
 
 
-def test_m2_a_wrong_one_word_answer_is_kept_a_sentence_is_not() -> None:
-    out = SELECTOR.parse([tok("push", 0.7, [("push", 0.7), ("sc", 0.2), ("sk", 0.1)])])
-    assert ranked(out) == [("other", 70.0), ("scoop", 20.0), ("skewer", 10.0)]
-    with pytest.raises(AnswerProblem) as info:
-        SELECTOR.parse(
-            [
-                tok("It", 0.7, [("It", 0.7), ("sc", 0.2), ("sk", 0.1)]),
-                tok(" depends on the", 0.9),
-                tok(" fork", 0.9),
-            ]
-        )
-    assert info.value.kind == "unparseable"
+def test_m2_a_wrong_word_and_a_sentence_are_both_wrong_answers() -> None:
+    parsed = SELECTOR.parse([tok("push", 0.7, [("push", 0.7), ("sc", 0.2), ("sk", 0.1)])])
+    assert parsed.failure == "off_list"
+    assert ranked(parsed.outputs[0]) == [("other", 70.0), ("scoop", 20.0), ("skewer", 10.0)]
+    # A sentence is what the model answered too: `other` at its first token, p("It") = 0.7.
+    parsed = SELECTOR.parse(
+        [
+            tok("It", 0.7, [("It", 0.7), ("sc", 0.2), ("sk", 0.1)]),
+            tok(" depends on the", 0.9),
+            tok(" fork", 0.9),
+        ]
+    )
+    assert parsed.failure == "off_list"
+    assert ranked(parsed.outputs[0]) == [("other", 70.0), ("scoop", 20.0), ("skewer", 10.0)]
 
 
 def test_sdk_objects_parse_like_dicts() -> None:
@@ -233,7 +255,7 @@ def test_sdk_objects_parse_like_dicts() -> None:
         ),
         ChatCompletionTokenLogprob.model_validate(tok("ewer", 0.99)),
     ]
-    assert ranked(SELECTOR.parse(entries)) == [("skewer", 90.0), ("scoop", 6.0), ("twirl", 4.0)]
+    assert ranked(select(entries)) == [("skewer", 90.0), ("scoop", 6.0), ("twirl", 4.0)]
 
 
 def test_prompts_list_the_vocabulary_and_in_context_examples() -> None:
@@ -281,7 +303,7 @@ def test_merged_confidences_add_up_to_the_probability_mass(
     total = sum(probs)
     norm = [p / total * 0.999 for p in probs]
     alts = list(zip(["banana", "Banana", " bananas", "str", "-"], norm, strict=True))
-    out, _ = DETECTOR.parse([tok("banana", norm[0], alts)])
+    out, _ = detect([tok("banana", norm[0], alts)])
     conf = dict(ranked(out[0]))
     assert set(conf) <= {"banana", "strawberry", OTHER}
     assert conf["banana"] == pytest.approx((norm[0] + norm[1] + norm[2]) * 100, abs=0.01)

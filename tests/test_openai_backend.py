@@ -159,17 +159,27 @@ def test_malformed_body_and_no_choices_are_retried_then_skipped(plate: Path) -> 
     assert "the body is not JSON" in result.skipped["simulation/0"]
 
 
-def test_refusals_are_skipped_counted_and_never_cached(plate: Path, tmp_path: Path) -> None:
+def test_refusals_are_wrong_answers_counted_and_cached(plate: Path, tmp_path: Path) -> None:
     cache = ResponseCache(tmp_path / "c.sqlite")
     with stub() as server:
         b = backend(server, cache)
         b.detect(encode_image(plate), ids(1))
         server.state.faults.append("refusal")
         result = b.detect(encode_image(plate), ["simulation/1", "simulation/2"])
-        assert b.meter.skipped["refusal"] == 2 and result.samples == {}
-        assert "I'm sorry" in result.skipped["simulation/1"]
-        again = b.detect(encode_image(plate), ["simulation/1", "simulation/2"])
-    assert len(again.samples) == 2 and not any(s.cached for s in again.samples.values())
+        calls = len(server.state.requests)
+        again = backend(server, cache).detect(encode_image(plate), ["simulation/1", "simulation/2"])
+        assert len(server.state.requests) == calls  # kept like any answer: never asked again
+    assert not result.skipped and b.meter.failures["refusal"] == 2
+    sample = result.samples["simulation/1"]
+    # The refusal's first token: "I" 0.90 and "Sorry" 0.06 name no food (other 0.96),
+    # "ban" 0.04 starts only banana.
+    assert sample.failure == "refusal" and sample.text == "I'm sorry"
+    assert [(c.token, c.confidence) for c in sample.outputs[0].candidates] == [
+        ("other", 96.0),
+        ("banana", 4.0),
+    ]
+    assert again.samples["simulation/1"].outputs == sample.outputs
+    assert again.samples["simulation/1"].failure == "refusal"
 
 
 @pytest.mark.parametrize(

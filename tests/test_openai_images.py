@@ -82,3 +82,49 @@ def test_flair_images_are_sent_unchanged() -> None:
     for path in sorted((FLAIR / "images").glob("*/*"))[:10]:
         encoded = encode_image(path)
         assert not encoded.reencoded and decoded(encoded.url)[1] == path.read_bytes()
+
+
+def test_exif_orientation_is_applied_before_sending(tmp_path: Path) -> None:
+    # A phone's portrait photo: stored as 40×20 landscape pixels (left half red,
+    # right half blue) with EXIF orientation 6, "turn 90° clockwise to view".
+    stored = Image.new("RGB", (40, 20), (255, 0, 0))
+    stored.paste((0, 0, 255), (20, 0, 40, 20))
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    path = tmp_path / "portrait.jpg"
+    stored.save(path, format="JPEG", exif=exif.tobytes(), quality=95)
+    encoded = encode_image(path)
+    head, data = decoded(encoded.url)
+    sent = Image.open(io.BytesIO(data))
+    assert encoded.rotated and encoded.reencoded and head == "data:image/jpeg;base64"
+    # Upright: 20 wide, 40 tall; turned clockwise, the left (red) half is now on top.
+    assert encoded.size == (20, 40) and sent.size == (20, 40)
+    red, blue = sent.convert("RGB").getpixel((10, 8)), sent.convert("RGB").getpixel((10, 32))
+    assert isinstance(red, tuple) and isinstance(blue, tuple)
+    assert red[0] > 200 and red[2] < 60 and blue[2] > 200 and blue[0] < 60
+    assert sent.getexif().get(0x0112, 1) == 1  # the tag is gone: nobody turns it twice
+    # An upright photo with orientation 1 is still sent byte for byte.
+    exif[0x0112] = 1
+    upright = tmp_path / "upright.jpg"
+    stored.save(upright, format="JPEG", exif=exif.tobytes())
+    plain = encode_image(upright)
+    assert not plain.rotated and decoded(plain.url)[1] == upright.read_bytes()
+
+
+def test_the_server_is_sent_the_turned_image(tmp_path: Path) -> None:
+    from biteask.backends.cache import ResponseCache
+    from openai_testkit import backend, stub
+
+    exif = Image.Exif()
+    exif[0x0112] = 3  # upside down
+    path = tmp_path / "flipped.jpg"
+    Image.new("RGB", (30, 20), (10, 200, 10)).save(path, format="JPEG", exif=exif.tobytes())
+    cache = ResponseCache(tmp_path / "c.sqlite")
+    with stub() as server:
+        b = backend(server, cache)
+        b.detect(b.image(path), ["simulation/0"])
+        sent = server.state.requests[0]["messages"][-1]["content"][1]["image_url"]["url"]
+    # What went out is the turned image (no tag left), not the file's bytes.
+    assert decoded(sent)[1] != path.read_bytes()
+    assert Image.open(io.BytesIO(decoded(sent)[1])).getexif().get(0x0112, 1) == 1
+    assert len(cache) == 1 and not b.meter.skipped

@@ -239,13 +239,15 @@ def test_a_torn_last_line_is_repaired_and_rewritten(
     assert len(server.state.requests) == calls
 
 
-def test_refusals_are_skipped_then_asked_again(
+def test_unreadable_answers_are_skipped_then_asked_again(
     server: StubServer, plates: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "rec.jsonl"
-    server.state.faults.extend(["ok", "refusal"])  # the 2nd request (m2 calibration) refuses
+    # The 3rd request (m2's second question, after its capability probe) comes back
+    # with too few top_logprobs: a transport problem, not the model's answer.
+    server.state.faults.extend(["ok", "ok", "short_top"])
     code, output = record(server, plates, out, "-T", "1", "--batch", "1")
-    assert code == cli_record.EXIT_INCOMPLETE and "refusal × 1" in output
+    assert code == cli_record.EXIT_INCOMPLETE and "short_top_logprobs × " in output, output
     assert "rerun the same command" in output
     code, _ = record(server, plates, out, "-T", "1", "--batch", "1")
     samples = read_recording(out)

@@ -2,23 +2,30 @@
 
 Nothing here talks to a server. A module builds the chat messages for one
 question and turns one answer — the ``choices[i].logprobs.content`` list of a
-chat completion — into ranked :class:`~biteask.outputs.ModuleOutput` objects.
+chat completion — into a :class:`ParsedAnswer`: ranked
+:class:`~biteask.outputs.ModuleOutput` objects, and whether the model named
+anything from its list at all.
 
 Answer formats (what the prompts ask for):
 
 * **m1** names the food items on the plate, **one label per line**, lower case,
   only labels from the given vocabulary, no numbering or other text. The
-  parser is lenient: commas and semicolons also separate items, and list
-  markers (``-``, ``*``, ``•``, ``1.``) and trailing full stops are ignored.
+  parser is lenient: commas and semicolons also separate items; quotes,
+  brackets, backticks, list and markdown markers (``-``, ``*``, ``**``, ``•``,
+  ``1.``) around a label, a lead-in ending in a colon (``Foods: banana``) and
+  trailing full stops are ignored, so ``["banana", "brownie"]``, ``'banana'``
+  and ``- **banana**`` read as the labels they quote.
 * **m2** answers **one word**, the action, from the given action space.
 
 From tokens to candidates (Section II-A):
 
 1. The answer text is rebuilt from the tokens (from their ``bytes`` where
    given, so split UTF-8 is rebuilt correctly) and split into items.
-2. For each item, the token at which the item's label *starts* (the token
-   holding its first letter) is the decision point; its ``top_logprobs`` are
-   the alternatives the model weighed there.
+2. For each item, the token holding the first letter of its label — its
+   first *content* token, after any quote, bracket or list marker — is the
+   decision point; its ``top_logprobs`` are the alternatives the model
+   weighed there. (The token of an opening quote is nearly certain, 99 %,
+   whatever the label: its probability says nothing about the food.)
 3. The sampled token maps to the label the whole item spells out
    (``"m" "ashed" " potatoes"`` → ``mashed potatoes``), through
    :meth:`~biteask.foods.FoodCatalog.canonical_label` (aliases, spelling
@@ -37,9 +44,16 @@ From tokens to candidates (Section II-A):
 m2 does the same with the action space and
 :meth:`~biteask.foods.FoodCatalog.canonical_action` (``"Sk"`` → ``skewer``).
 
-Answers that cannot be used raise :class:`AnswerProblem` with a reason
-(refusal, nothing from the vocabulary named, …) so that the caller can skip
-the sample and count it instead of recording garbage.
+**Model failures are answers.** A refusal ("I'm sorry, …", or the API's
+``refusal`` field) and an answer that names nothing from the list (a food
+outside the vocabulary, a sentence, ``push`` for m2) are what the model did,
+so they are parsed like any answer and come out as the token ``other`` with
+the confidence of their first content token (:attr:`ParsedAnswer.failure`
+says which). Skipping and re-asking them would drop real m1/m2 failures and
+make the model look better than it is. Only answers that cannot be read at
+all — no token logprobs, fewer ``top_logprobs`` than asked, a token without
+a numeric logprob — raise :class:`AnswerProblem`, so that the caller can
+skip the sample and ask again.
 """
 
 from __future__ import annotations
@@ -57,7 +71,14 @@ from biteask.outputs import Candidate, ModuleOutput, confidence_from_logprob
 OTHER = "other"
 
 Message = dict[str, Any]
-ProblemKind = Literal["refusal", "unparseable", "short_top_logprobs", "no_logprobs"]
+ProblemKind = Literal["unparseable", "short_top_logprobs", "no_logprobs"]
+#: Why an answer was recorded as ``other``: the model declined, or named nothing from its list.
+FailureKind = Literal["refusal", "off_list"]
+
+#: Confidence given to a refusal that arrives without any token logprobs (the
+#: API's content filter): the model's answer is known, its probability is not,
+#: and nothing else was on offer.
+UNSCORED_REFUSAL_CONFIDENCE = 100.0
 
 # Openings of answers that decline the task; such an answer is not a food list.
 _REFUSAL = re.compile(
@@ -66,11 +87,15 @@ _REFUSAL = re.compile(
     re.IGNORECASE,
 )
 _ITEM_SEPARATORS = re.compile(r"[\n,;]")
-_LIST_MARKER = re.compile(r"^\s*(?:[-*•·]+|\d+[.)])?\s*")
+# What may stand in front of a label: white space, quotes, brackets, backticks,
+# list and markdown markers ("-", "*", "**", "•", "#", ">", "1.", "2)").
+_LEAD = re.compile(r"(?:[\s\"'`*_#>+~\[\](){}“”‘’«»•·-]|\d+[.)](?!\d))*")
+# What may follow it: closing quotes and brackets, markers, full stops.
+_TRAIL = re.compile(r"[\s\"'`*_\[\](){}“”‘’«».!?:;]+$")
 
 
 class AnswerProblem(ValueError):
-    """An answer that must not become a recorded sample (the caller skips and counts it)."""
+    """An answer that cannot be read (the caller skips it, counts it and asks again)."""
 
     def __init__(self, kind: ProblemKind, detail: str) -> None:
         self.kind = kind
@@ -98,6 +123,28 @@ class TokenLogprob:
     def text(self) -> str:
         """The token's text."""
         return self.token
+
+
+@dataclass(frozen=True, slots=True)
+class ParsedAnswer:
+    """One answer read into ranked outputs (m1: one per item named; m2: exactly one).
+
+    ``failure`` is ``None`` when the model named something from its list;
+    ``"refusal"`` or ``"off_list"`` when it did not, and ``outputs`` then
+    holds one output whose top token is (nearly always) :data:`OTHER`, with
+    the confidence of the answer's first content token. ``dropped`` lists m1
+    items left out of a usable answer (foods outside the vocabulary, repeats).
+    """
+
+    outputs: tuple[ModuleOutput, ...]
+    text: str
+    dropped: tuple[str, ...] = ()
+    failure: FailureKind | None = None
+
+    @property
+    def usable(self) -> bool:
+        """Whether the answer names something from the module's list."""
+        return self.failure is None
 
 
 def _field(obj: Any, name: str) -> Any:
@@ -196,9 +243,10 @@ def merge_alternatives(
     """Ranked candidates from the alternatives at one decision token.
 
     ``sampled_entry`` is what the sampled token turned out to spell (from the
-    whole item); other alternatives are mapped by :meth:`TokenMapper.piece`.
+    whole item); other alternatives are mapped by :meth:`TokenMapper.piece`
+    after any quote, bracket or list marker in front of them is removed.
     ``skip_prefix`` is text the sampled token holds before the label starts
-    (a newline or a comma glued to the label); it is removed from
+    (a newline, a comma or a quote glued to the label); it is removed from
     alternatives that share it.
     """
     probs: dict[str, float] = {}
@@ -215,7 +263,7 @@ def merge_alternatives(
             text = alt.token
             if skip_prefix and text.startswith(skip_prefix):
                 text = text[len(skip_prefix) :]
-            entry = mapper.piece(_strip_marker(text))
+            entry = mapper.piece(_strip_lead(text))
         key = entry if entry is not None else OTHER
         probs[key] = probs.get(key, 0.0) + math.exp(alt.logprob)
     candidates = [
@@ -228,8 +276,13 @@ def merge_alternatives(
     return ModuleOutput.ranked(candidates)
 
 
-def _strip_marker(text: str) -> str:
-    return _LIST_MARKER.sub("", text, count=1)
+def _strip_lead(text: str) -> str:
+    return text[_lead_end(text, 0) :]
+
+
+def _lead_end(text: str, pos: int) -> int:
+    match = _LEAD.match(text, pos)
+    return match.end() if match else pos
 
 
 # ------------------------------------------------------------------- items ---
@@ -237,9 +290,13 @@ def _strip_marker(text: str) -> str:
 
 @dataclass(frozen=True, slots=True)
 class _Item:
-    text: str  # the item as written, markers stripped
+    text: str  # the label as written: quotes, brackets, markers and lead-ins stripped
     token_index: int  # the token holding its first letter
     skip_prefix: str  # text of that token before the first letter
+
+
+def _token_at(tokens: Sequence[TokenLogprob], starts: Sequence[int], char: int) -> int:
+    return next(i for i, tok in enumerate(tokens) if starts[i] <= char < starts[i] + len(tok.text))
 
 
 def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
@@ -254,17 +311,26 @@ def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
     for part in _ITEM_SEPARATORS.split(text):
         part_start = offset
         offset += len(part) + 1
-        marker = _LIST_MARKER.match(part)
-        lead = marker.end() if marker else 0
-        body = part[lead:].strip().rstrip(".!").strip()
+        lead = _lead_end(part, 0)
+        colon = part.rfind(":")
+        if colon >= lead:
+            # A lead-in ("Foods: banana", '{"foods": ["banana"'): no label holds a colon.
+            lead = _lead_end(part, colon + 1)
+        body = _TRAIL.sub("", part[lead:])
         if not body:
             continue
-        first = part_start + lead + (len(part[lead:]) - len(part[lead:].lstrip()))
-        index = next(
-            i for i, tok in enumerate(tokens) if starts[i] <= first < starts[i] + len(tok.text)
-        )
+        first = part_start + lead
+        index = _token_at(tokens, starts, first)
         items.append(_Item(body, index, text[starts[index] : first]))
     return items
+
+
+def _first_content(tokens: Sequence[TokenLogprob], items: Sequence[_Item]) -> _Item:
+    """Where an answer starts: its first item, else its first token with any visible text."""
+    if items:
+        return items[0]
+    index = next((i for i, tok in enumerate(tokens) if tok.text.strip()), 0)
+    return _Item(tokens[index].text.strip(), index, "")
 
 
 def answer_text(tokens: Sequence[TokenLogprob]) -> str:
@@ -272,12 +338,9 @@ def answer_text(tokens: Sequence[TokenLogprob]) -> str:
     return "".join(tok.text for tok in tokens)
 
 
-def check_refusal(text: str, refusal: str | None = None) -> None:
-    """Raise :class:`AnswerProblem` if the model declined to answer."""
-    if refusal:
-        raise AnswerProblem("refusal", f"the model refused: {refusal[:120]!r}")
-    if _REFUSAL.match(text):
-        raise AnswerProblem("refusal", f"the model declined: {text[:120]!r}")
+def is_refusal(text: str, refusal: str | None = None) -> bool:
+    """Whether the model declined to answer (the API's ``refusal`` field, or "I'm sorry…")."""
+    return bool(refusal) or _REFUSAL.match(_strip_lead(text)) is not None
 
 
 def _check_top(tok: TokenLogprob, expected: int) -> None:
@@ -286,6 +349,41 @@ def _check_top(tok: TokenLogprob, expected: int) -> None:
             "short_top_logprobs",
             f"token {tok.token!r} has {len(tok.top_logprobs)} top_logprobs, {expected} were asked",
         )
+
+
+def _failed(
+    tokens: Sequence[TokenLogprob],
+    items: Sequence[_Item],
+    mapper: TokenMapper,
+    expected_top: int,
+    kind: FailureKind,
+    text: str,
+) -> ParsedAnswer:
+    """A refusal or an off-list answer: the alternatives at its first content token.
+
+    The sampled token counts as :data:`OTHER` (it named nothing usable); the
+    other alternatives are mapped as usual, so a model that weighed "banana"
+    at 5 % before writing "I'm sorry" still shows banana 5.0.
+    """
+    start = _first_content(tokens, items)
+    tok = tokens[start.token_index]
+    _check_top(tok, expected_top)
+    output = merge_alternatives(tok, None, mapper, start.skip_prefix)
+    return ParsedAnswer((output,), text, failure=kind)
+
+
+def _unscored_refusal(refusal: str) -> ParsedAnswer:
+    output = ModuleOutput((Candidate(OTHER, UNSCORED_REFUSAL_CONFIDENCE),))
+    return ParsedAnswer((output,), refusal, failure="refusal")
+
+
+def _read(content: Iterable[Any], refusal: str | None) -> list[TokenLogprob] | ParsedAnswer:
+    tokens = token_logprobs(content)
+    if tokens:
+        return tokens
+    if refusal:
+        return _unscored_refusal(refusal)
+    raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
 
 
 # ------------------------------------------------------------------ prompts ---
@@ -320,6 +418,14 @@ class FoodDetector:
         """How tokens map to labels."""
         return TokenMapper.for_labels(self.catalog)
 
+    @property
+    def expected_format(self) -> str:
+        """What an answer should look like, for error messages."""
+        return (
+            "food labels from the vocabulary, one per line (e.g. 'banana\\nbrownie'; quotes, "
+            "brackets and list markers around them are fine)"
+        )
+
     def instructions(self) -> str:
         """The system prompt: task, vocabulary and answer format."""
         vocab = ", ".join(self.catalog.labels)
@@ -352,27 +458,29 @@ class FoodDetector:
         )
         return messages
 
-    def parse(
-        self, content: Iterable[Any], refusal: str | None = None
-    ) -> tuple[list[ModuleOutput], list[str]]:
+    def parse(self, content: Iterable[Any], refusal: str | None = None) -> ParsedAnswer:
         """Ranked label candidates, one :class:`ModuleOutput` per item the model named.
 
-        Returns ``(outputs, dropped)``: items whose best candidate is
-        ``other`` (a food outside the vocabulary) and repeats of a label
-        already named are dropped and listed in ``dropped``. Raises
-        :class:`AnswerProblem` for a refusal, an answer naming no label of the
-        vocabulary, or fewer ``top_logprobs`` than :attr:`top_logprobs`.
+        Items whose best candidate is ``other`` (a food outside the
+        vocabulary) and repeats of a label already named are left out and
+        listed in :attr:`ParsedAnswer.dropped`. A refusal, or an answer that
+        names no label of the vocabulary, is a model failure: one output
+        from its first content token, top token ``other``. Raises
+        :class:`AnswerProblem` when the answer carries no logprobs, or fewer
+        ``top_logprobs`` than :attr:`top_logprobs` at a decision token.
         """
-        tokens = token_logprobs(content)
-        if not tokens:
-            raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
+        tokens = _read(content, refusal)
+        if isinstance(tokens, ParsedAnswer):
+            return tokens
         text = answer_text(tokens)
-        check_refusal(text, refusal)
         mapper = self.mapper
+        items = _items(tokens)
+        if is_refusal(text, refusal):
+            return _failed(tokens, items, mapper, self.top_logprobs, "refusal", text)
         outputs: list[ModuleOutput] = []
         dropped: list[str] = []
         named: set[str] = set()
-        for item in _items(tokens):
+        for item in items:
             tok = tokens[item.token_index]
             _check_top(tok, self.top_logprobs)
             output = merge_alternatives(tok, mapper.whole(item.text), mapper, item.skip_prefix)
@@ -382,10 +490,8 @@ class FoodDetector:
             named.add(output.top.token)
             outputs.append(output)
         if not outputs:
-            raise AnswerProblem(
-                "unparseable", f"the answer names no food of the vocabulary: {text[:120]!r}"
-            )
-        return outputs, dropped
+            return _failed(tokens, items, mapper, self.top_logprobs, "off_list", text)
+        return ParsedAnswer(tuple(outputs), text, tuple(dropped))
 
 
 @dataclass(frozen=True)
@@ -405,6 +511,11 @@ class ActionSelector:
     def mapper(self) -> TokenMapper:
         """How tokens map to actions."""
         return TokenMapper.for_actions(self.catalog)
+
+    @property
+    def expected_format(self) -> str:
+        """What an answer should look like, for error messages."""
+        return f"exactly one action of {', '.join(self.catalog.actions)} (e.g. 'skewer')"
 
     def instructions(self) -> str:
         """The system prompt: task, action space and answer format."""
@@ -444,27 +555,29 @@ class ActionSelector:
         )
         return messages
 
-    def parse(self, content: Iterable[Any], refusal: str | None = None) -> ModuleOutput:
-        """Ranked action candidates from one answer.
+    def parse(self, content: Iterable[Any], refusal: str | None = None) -> ParsedAnswer:
+        """Ranked action candidates from one answer (exactly one output).
 
-        The first token holding a letter is the decision point. An answer
-        that is not an action but a single short word (``"push"``) is a real,
-        wrong answer and gives top token ``other``; a longer answer that is
-        no action, or a refusal, raises :class:`AnswerProblem`.
+        The first content token of the first item is the decision point. An
+        answer that names no action (``push``, a sentence) or declines is a
+        model failure: top token ``other`` with that token's confidence.
+        Raises :class:`AnswerProblem` when the answer carries no logprobs or
+        too few ``top_logprobs``.
         """
-        tokens = token_logprobs(content)
-        if not tokens:
-            raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
+        tokens = _read(content, refusal)
+        if isinstance(tokens, ParsedAnswer):
+            return tokens
         text = answer_text(tokens)
-        check_refusal(text, refusal)
-        items = _items(tokens)
-        if not items:
-            raise AnswerProblem("unparseable", f"the answer is empty: {text!r}")
-        item = items[0]
         mapper = self.mapper
-        entry = mapper.whole(item.text)
-        if entry is None and len(item.text.split()) > 2:
-            raise AnswerProblem("unparseable", f"the answer is not an action: {text[:120]!r}")
+        items = _items(tokens)
+        if is_refusal(text, refusal):
+            return _failed(tokens, items, mapper, self.n_top, "refusal", text)
+        if not items:
+            return _failed(tokens, items, mapper, self.n_top, "off_list", text)
+        item = items[0]
         tok = tokens[item.token_index]
         _check_top(tok, self.n_top)
-        return merge_alternatives(tok, entry, mapper, item.skip_prefix)
+        output = merge_alternatives(tok, mapper.whole(item.text), mapper, item.skip_prefix)
+        return ParsedAnswer(
+            (output,), text, failure="off_list" if output.top.token == OTHER else None
+        )

@@ -18,10 +18,21 @@ and which server settings usually fix it.
 
 Calls time out, and 429 / 5xx / connection errors are retried with
 exponential backoff (our own loop, so that it is logged and testable; the
-SDK's own retries are off). Other 4xx answers are a clear error. A malformed
-body or one without choices is retried, then its samples are skipped; a
-refusal, an unusable answer or short ``top_logprobs`` skips that sample. Skips
-are counted in :attr:`OpenAIBackend.meter` and never cached or recorded.
+SDK's own retries are off). A 429 that says ``insufficient_quota`` is not
+retried: waiting does not refill an account, so :class:`QuotaExhausted`
+stops the run with the server's message. Other 4xx answers are a clear
+error. A malformed body or one without choices is retried, then its samples
+are skipped; so is an answer without logprobs or with short ``top_logprobs``.
+Skips are counted in :attr:`OpenAIBackend.meter` and never cached or recorded.
+
+Refusals and answers that name nothing from the module's list are *model*
+failures, not transport failures: they are kept as the token ``other`` with
+their confidence (see :mod:`biteask.modules`), counted in
+``meter.failures``, cached and recorded like any answer. A systematic format
+problem is caught early instead: when a module's first
+:attr:`OpenAIConfig.format_check` answers are all unusable,
+:class:`AnswerFormatError` stops the run, naming what the model answered and
+what was expected, and none of those answers is kept.
 """
 
 from __future__ import annotations
@@ -49,7 +60,16 @@ from biteask.backends.base import ActionRequests, DetectionRequests
 from biteask.backends.cache import ResponseCache, cache_key
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, PlateImage
-from biteask.modules import ActionSelector, AnswerProblem, Example, FoodDetector, Message
+from biteask.modules import (
+    OTHER,
+    ActionSelector,
+    AnswerProblem,
+    Example,
+    FailureKind,
+    FoodDetector,
+    Message,
+    ParsedAnswer,
+)
 from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
 
 if TYPE_CHECKING:
@@ -77,8 +97,6 @@ DEFAULT_PRICES: dict[str, tuple[float, float]] = {
 
 Module = Literal["m1", "m2"]
 _T = TypeVar("_T")
-#: A parsed choice: its outputs and the items m1 dropped.
-_Parsed = tuple[tuple[ModuleOutput, ...], tuple[str, ...]]
 _R = TypeVar("_R")
 
 
@@ -88,6 +106,14 @@ class OpenAIBackendError(BiteaskInputError):
 
 class BackendCapabilityError(OpenAIBackendError):
     """The server does not give what the protocol needs (token logprobs)."""
+
+
+class AnswerFormatError(OpenAIBackendError):
+    """A module's first answers all name nothing from its list: a systematic format problem."""
+
+
+class QuotaExhausted(OpenAIBackendError):
+    """The account has no quota left (HTTP 429 ``insufficient_quota``); retrying cannot help."""
 
 
 class BudgetExhausted(Exception):
@@ -108,17 +134,24 @@ def _sdk() -> Any:
 # ------------------------------------------------------------------ images ---
 
 
+#: The EXIF tag that says how a camera held the picture (1: upright).
+EXIF_ORIENTATION = 0x0112
+
+
 @dataclass(frozen=True, slots=True)
 class EncodedImage:
     """An image ready to send: data URL, digest of the file bytes, and what was done to it.
 
-    ``size`` is the size sent; ``reencoded`` is False when the file's own bytes are sent.
+    ``size`` is the size sent; ``reencoded`` is False when the file's own bytes
+    are sent; ``rotated`` is True when the pixels were turned upright by the
+    file's EXIF orientation.
     """
 
     url: str
     sha256: str
     size: tuple[int, int]
     reencoded: bool
+    rotated: bool = False
 
 
 def encode_image(
@@ -128,13 +161,15 @@ def encode_image(
 
     PNG and JPEG files within the caps are sent byte for byte. Anything else
     (other formats, a longest side over ``max_side``, a file over
-    ``max_bytes``) is decoded, scaled down to fit ``max_side``, and re-encoded
-    as PNG (images with transparency) or JPEG (quality 90, lowered until it
-    fits ``max_bytes``). Unreadable, truncated or non-image files raise
-    :class:`~biteask.errors.BiteaskInputError` naming the file.
+    ``max_bytes``, a photo whose EXIF orientation says it is stored sideways
+    or upside down) is decoded, turned upright, scaled down to fit
+    ``max_side``, and re-encoded as PNG (images with transparency) or JPEG
+    (quality 90, lowered until it fits ``max_bytes``). Unreadable, truncated
+    or non-image files raise :class:`~biteask.errors.BiteaskInputError`
+    naming the file.
     """
     try:
-        from PIL import Image, UnidentifiedImageError
+        from PIL import Image, ImageOps, UnidentifiedImageError
     except ImportError:
         raise BiteaskInputError(
             str(path), "Pillow is needed to send images; run: pip install 'biteask[openai]'"
@@ -148,13 +183,23 @@ def encode_image(
         with Image.open(io.BytesIO(data)) as probe:
             fmt = probe.format
             probe.load()  # decodes every pixel: catches truncated files
-            image = probe.copy()
+            orientation = probe.getexif().get(EXIF_ORIENTATION, 1)
+            # A phone stores a portrait photo as landscape pixels plus an EXIF
+            # tag; a server that ignores the tag would show the model a plate
+            # on its side. Turn the pixels upright (and drop the tag) first.
+            rotated = orientation not in (1, None)
+            image = ImageOps.exif_transpose(probe) if rotated else probe.copy()
     except UnidentifiedImageError:
         raise BiteaskInputError(str(path), "is not an image Pillow can read") from None
     except (OSError, SyntaxError, ValueError) as exc:
         raise BiteaskInputError(str(path), f"is a damaged or truncated image ({exc})") from None
     width, height = image.size
-    if fmt in ("PNG", "JPEG") and max(width, height) <= max_side and len(data) <= max_bytes:
+    if (
+        fmt in ("PNG", "JPEG")
+        and not rotated
+        and max(width, height) <= max_side
+        and len(data) <= max_bytes
+    ):
         mime = "image/png" if fmt == "PNG" else "image/jpeg"
         return EncodedImage(_data_url(mime, data), digest, (width, height), False)
     scale = min(1.0, max_side / max(width, height))
@@ -172,7 +217,7 @@ def encode_image(
             image.convert("RGB").save(out, format="JPEG", quality=quality)
             mime = "image/jpeg"
         if out.tell() <= max_bytes:
-            return EncodedImage(_data_url(mime, out.getvalue()), digest, image.size, True)
+            return EncodedImage(_data_url(mime, out.getvalue()), digest, image.size, True, rotated)
     raise BiteaskInputError(str(path), f"does not fit {max_bytes} bytes even as a small JPEG")
 
 
@@ -191,9 +236,27 @@ def price_of(model: str, prices: Mapping[str, tuple[float, float]]) -> tuple[flo
     return prices[max(matches, key=len)] if matches else None
 
 
+@dataclass(frozen=True, slots=True)
+class Spend:
+    """Requests sent, tokens and estimated cost (US$), e.g. of a recording's earlier runs."""
+
+    calls: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cost_usd: float = 0.0
+
+
 @dataclass
 class Meter:
-    """Calls, tokens, cost and problems of a backend over its life (one run)."""
+    """Calls, tokens, cost and problems of a backend over its life (one run).
+
+    ``prior`` is what earlier runs of the same recording spent: the budget
+    (``max_calls``, ``max_cost``) holds for :attr:`total`, this run and those
+    together. ``skipped`` counts samples that could not be read (asked again on
+    a rerun); ``failures`` counts fresh answers kept as the token ``other``
+    (refusals, off-list answers); ``dropped_items`` counts m1 items left out of
+    usable answers.
+    """
 
     calls: int = 0
     retries: int = 0
@@ -203,12 +266,25 @@ class Meter:
     samples_fresh: int = 0
     samples_cached: int = 0
     skipped: Counter[str] = field(default_factory=Counter)
+    failures: Counter[str] = field(default_factory=Counter)
+    dropped_items: int = 0
     notes: list[str] = field(default_factory=list)
+    prior: Spend = field(default_factory=Spend)
 
     @property
     def tokens(self) -> int:
         """Prompt plus completion tokens."""
         return self.prompt_tokens + self.completion_tokens
+
+    @property
+    def total(self) -> Spend:
+        """What the recording has cost so far: earlier runs plus this one."""
+        return Spend(
+            self.prior.calls + self.calls,
+            self.prior.prompt_tokens + self.prompt_tokens,
+            self.prior.completion_tokens + self.completion_tokens,
+            self.prior.cost_usd + self.cost_usd,
+        )
 
     def note(self, text: str) -> None:
         """Log a note once."""
@@ -219,7 +295,11 @@ class Meter:
 
 @dataclass(frozen=True, slots=True)
 class Sample:
-    """One answer: ranked outputs (m1: one per item; m2: exactly one) and its usage share."""
+    """One answer: ranked outputs (m1: one per item; m2: exactly one) and its usage share.
+
+    ``failure`` says why a model failure (top token ``other``) was one: a
+    ``"refusal"`` or an ``"off_list"`` answer; ``None`` for a usable answer.
+    """
 
     outputs: tuple[ModuleOutput, ...]
     text: str
@@ -227,6 +307,12 @@ class Sample:
     usage: dict[str, float]
     cached: bool
     dropped: tuple[str, ...] = ()
+    failure: FailureKind | None = None
+
+    @property
+    def usable(self) -> bool:
+        """Whether the answer named something from the module's list."""
+        return self.failure is None
 
 
 @dataclass
@@ -258,6 +344,8 @@ class OpenAIConfig:
     request; ``use_n=False`` asks one sample per request from the start;
     ``concurrency`` caps parallel requests. Backoff waits
     ``backoff_base * 2**attempt`` seconds (at most ``backoff_max``).
+    ``format_check``: stop with :class:`AnswerFormatError` when a module's
+    first this-many fresh answers all name nothing from its list (0: never).
     """
 
     model: str = "gpt-4o"
@@ -280,6 +368,7 @@ class OpenAIConfig:
     prices: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_PRICES))
     max_calls: int | None = None
     max_cost: float | None = None
+    format_check: int = 3
 
     def __post_init__(self) -> None:
         for name in ("top_logprobs_m1", "top_logprobs_m2"):
@@ -346,8 +435,16 @@ class OpenAIBackend:
         self.meter = Meter()
         #: "n": samples come as n choices of one request; "single": one request per sample.
         self.n_mode: Literal["n", "single"] = "n" if config.use_n else "single"
+        #: Called with :attr:`Meter.total` whenever it changes (``biteask record``
+        #: persists it, so that a resumed run knows what was spent).
+        self.on_spend: Callable[[Spend], None] | None = None
         self._probed: set[int] = set()
+        # The format check: modules whose answers passed it, and the texts of
+        # the unusable answers each module gave before it passed.
+        self._format_ok: set[Module] = set()
+        self._unusable: dict[Module, list[str]] = {"m1": [], "m2": []}
         self._lock = threading.Lock()
+        self._spend_lock = threading.Lock()
         self._images: dict[Path, EncodedImage] = {}
         self._client = client if client is not None else self._make_client()
         self._price = price_of(config.model, config.prices)
@@ -411,12 +508,21 @@ class OpenAIBackend:
         )
         return self._ask(request, image, sample_ids, self._parse_m2)
 
-    def _parse_m1(self, choice: Mapping[str, Any]) -> _Parsed:
-        outputs, dropped = self.detector.parse(_content(choice), _refusal(choice))
-        return tuple(outputs), tuple(dropped)
+    def _parse_m1(self, choice: Mapping[str, Any]) -> ParsedAnswer:
+        return self.detector.parse(_content(choice), _refusal(choice))
 
-    def _parse_m2(self, choice: Mapping[str, Any]) -> _Parsed:
-        return (self.selector.parse(_content(choice), _refusal(choice)),), ()
+    def _parse_m2(self, choice: Mapping[str, Any]) -> ParsedAnswer:
+        return self.selector.parse(_content(choice), _refusal(choice))
+
+    def trust_format(self, module: Module) -> None:
+        """Let ``module`` skip the format check: its answers were usable before.
+
+        ``biteask record`` calls this when a resumed recording already holds
+        a usable answer of the module, so that a run that starts on hard
+        images is not stopped for them.
+        """
+        with self._lock:
+            self._format_ok.add(module)
 
     def prompt_template_sha256(self, module: Module) -> str:
         """SHA-256 of a module's prompt with a placeholder for the plate image.
@@ -452,7 +558,7 @@ class OpenAIBackend:
         request: _Request,
         image: EncodedImage,
         sample_ids: Sequence[str],
-        parse: Callable[[Mapping[str, Any]], _Parsed],
+        parse: Callable[[Mapping[str, Any]], ParsedAnswer],
     ) -> BatchResult:
         prompt_sha = self._prompt_sha(request, [image])
         params = self._params(request)
@@ -460,6 +566,8 @@ class OpenAIBackend:
             sid: cache_key(
                 {
                     "image": image.sha256,
+                    # Only for turned images, so that every other key stays as it was.
+                    **({"rotated": True} if image.rotated else {}),
                     "prompt": prompt_sha,
                     "model": self.config.model,
                     "params": params,
@@ -473,33 +581,109 @@ class OpenAIBackend:
         for sid in sample_ids:
             stored = self.cache.get(keys[sid]) if self.cache is not None else None
             if stored is not None:
-                result.samples[sid] = _sample_from_cache(stored, prompt_sha)
+                sample = _sample_from_cache(stored, prompt_sha)
+                result.samples[sid] = sample
                 with self._lock:
                     self.meter.samples_cached += 1
+                if sample.usable:
+                    self.trust_format(request.module)  # it passed the check when it was kept
             else:
                 missing.append(sid)
         if not missing:
             return result
+        # Unusable answers wait here until the format check has passed (then
+        # they are kept) or failed (then they are dropped, never cached).
+        held: list[tuple[str, Sample]] = []
 
-        def store(sid: str, choice: Mapping[str, Any], usage: dict[str, float]) -> None:
-            try:
-                outputs, dropped = parse(choice)
-            except AnswerProblem as problem:
-                self._skip(result, sid, problem.kind, problem.detail)
-                return
-            sample = Sample(outputs, _text(choice), prompt_sha, usage, False, dropped)
-            if dropped:
-                with self._lock:
-                    self.meter.skipped["dropped_item"] += len(dropped)
-                log.info("m1 named items outside the vocabulary or twice, dropped: %s", dropped)
+        def keep(sid: str, sample: Sample) -> None:
             result.samples[sid] = sample
             with self._lock:
                 self.meter.samples_fresh += 1
+                self.meter.dropped_items += len(sample.dropped)
+                if sample.failure is not None:
+                    self.meter.failures[sample.failure] += 1
+            if sample.dropped:
+                log.info(
+                    "m1 named items outside the vocabulary or twice, dropped: %s", sample.dropped
+                )
+            if sample.failure is not None:
+                log.info(
+                    "%s answered %s, kept as %r: %r",
+                    request.module,
+                    sample.failure,
+                    OTHER,
+                    sample.text[:120],
+                )
             if self.cache is not None:
                 self.cache.put(keys[sid], _sample_to_cache(sample))
 
+        def store(sid: str, choice: Mapping[str, Any], usage: dict[str, float]) -> None:
+            try:
+                parsed = parse(choice)
+            except AnswerProblem as problem:
+                self._skip(result, sid, problem.kind, problem.detail)
+                return
+            sample = Sample(
+                parsed.outputs,
+                _text(choice) or parsed.text,
+                prompt_sha,
+                usage,
+                False,
+                parsed.dropped,
+                parsed.failure,
+            )
+            for ready in self._admit(request.module, sid, sample, held):
+                keep(*ready)
+
         self._fetch(request, missing, store, result)
+        # The question ended before the check could tell: these are answers like any.
+        for sid, sample in held:
+            keep(sid, sample)
         return result
+
+    def _admit(
+        self, module: Module, sid: str, sample: Sample, held: list[tuple[str, Sample]]
+    ) -> list[tuple[str, Sample]]:
+        """The format check: which answers may be kept now (raises when it fails)."""
+        limit = self.config.format_check
+        with self._lock:
+            if limit <= 0 or module in self._format_ok:
+                return [(sid, sample)]
+            if sample.usable:
+                self._format_ok.add(module)
+                ready = [*held, (sid, sample)]
+                held.clear()
+                return ready
+            seen = self._unusable[module]
+            seen.append(sample.text)
+            held.append((sid, sample))
+            if len(seen) < limit:
+                return []
+            kept = len(seen) - len(held)
+        raise self._format_error(module, seen, kept)
+
+    def _format_error(self, module: Module, texts: Sequence[str], kept: int) -> AnswerFormatError:
+        if module == "m1":
+            lists, expected = "no food of the vocabulary", self.detector.expected_format
+        else:
+            lists, expected = "no action of the action space", self.selector.expected_format
+        shown = "; ".join(repr(t[:100]) for t in texts)
+        recorded = (
+            "None of them was recorded."
+            if kept == 0
+            else f"{kept} of them were recorded (as {OTHER!r}) before the check could tell."
+        )
+        return AnswerFormatError(
+            self._where(),
+            f"{module}'s first {len(texts)} answers name {lists}, so the answer format (or "
+            f"the server's chat template) is probably wrong, and asking on would spend the "
+            f"budget on answers that cannot be used. The model answered: {shown}. "
+            f"Expected: {expected}. {recorded} Fix the prompt (--examples), the model or the "
+            "server, then rerun.",
+        )
+
+    def _where(self) -> str:
+        return f"server {self.config.base_url or 'api.openai.com'} (model {self.config.model})"
 
     def _skip(self, result: BatchResult, sid: str, kind: str, detail: str) -> None:
         with self._lock:
@@ -515,9 +699,10 @@ class OpenAIBackend:
         result: BatchResult,
     ) -> None:
         pending = list(sample_ids)
-        # The very first request runs alone so that the capability probe and an
-        # n-refusal are settled before anything runs in parallel.
-        if not self._probed and pending:
+        # Requests run one at a time until the capability probe, an n-refusal
+        # and the format check are settled, so that a server that cannot serve
+        # the protocol costs one request, not `concurrency` of them.
+        while pending and result.stopped is None and not self._settled(request):
             chunk = pending[: self._chunk_size(len(pending))]
             pending = pending[len(chunk) :]
             pending = self._run_chunk(request, chunk, store, result) + pending
@@ -535,6 +720,12 @@ class OpenAIBackend:
                     )
             for rest in leftovers:
                 pending.extend(rest)
+
+    def _settled(self, request: _Request) -> bool:
+        with self._lock:
+            return request.top_logprobs in self._probed and (
+                self.config.format_check <= 0 or request.module in self._format_ok
+            )
 
     def _chunk_size(self, count: int) -> int:
         return 1 if self.n_mode == "single" else min(count, self.config.max_n)
@@ -600,6 +791,7 @@ class OpenAIBackend:
             self.meter.prompt_tokens += prompt
             self.meter.completion_tokens += completion
             self.meter.cost_usd += cost
+        self._spent()
         share = max(1, n_choices)
         # Each sample carries its share of the request (the prompt is paid once per request).
         return {
@@ -611,20 +803,35 @@ class OpenAIBackend:
     def _check_budget(self) -> None:
         cfg = self.config
         with self._lock:
-            if cfg.max_calls is not None and self.meter.calls >= cfg.max_calls:
+            total, prior = self.meter.total, self.meter.prior
+            if cfg.max_calls is not None and total.calls >= cfg.max_calls:
+                earlier = f", {prior.calls} of them in earlier runs" if prior.calls else ""
                 raise BudgetExhausted(
-                    f"budget reached: {self.meter.calls} calls (--max-calls {cfg.max_calls})"
+                    f"budget reached: {total.calls} calls{earlier} (--max-calls {cfg.max_calls})"
                 )
-            if cfg.max_cost is not None and self.meter.cost_usd >= cfg.max_cost:
+            if cfg.max_cost is not None and total.cost_usd >= cfg.max_cost:
+                earlier = f", ${prior.cost_usd:.4f} of it in earlier runs" if prior.calls else ""
                 raise BudgetExhausted(
-                    f"budget reached: ${self.meter.cost_usd:.4f} spent (--max-cost {cfg.max_cost})"
+                    f"budget reached: ${total.cost_usd:.4f} spent{earlier} "
+                    f"(--max-cost {cfg.max_cost})"
                 )
+            # Counted before it is sent: a run killed while waiting still paid for it.
             self.meter.calls += 1
+        self._spent()
+
+    def _spent(self) -> None:
+        if self.on_spend is None:
+            return
+        # One at a time and read under the lock, so totals reach the hook in order.
+        with self._spend_lock:
+            with self._lock:
+                total = self.meter.total
+            self.on_spend(total)
 
     def _call(self, request: _Request, n: int) -> dict[str, Any]:
         """One chat completion with retries; returns the decoded JSON body."""
         openai = _sdk()
-        where = f"server {self.config.base_url or 'api.openai.com'} (model {self.config.model})"
+        where = self._where()
         attempt = 0
         while True:
             self._check_budget()
@@ -644,7 +851,19 @@ class OpenAIBackend:
                 body = _decode(raw.text)
                 self._probe(body, request, n)
                 return body
-            except (openai.RateLimitError, openai.InternalServerError) as exc:
+            except openai.RateLimitError as exc:
+                if _is_quota(exc):
+                    # Waiting does not refill an account: retrying would only
+                    # spend the time of `retries` backoffs before the same stop.
+                    raise QuotaExhausted(
+                        where,
+                        f"answered HTTP 429 insufficient_quota: {_error_message(exc)} "
+                        "(not retried: add credit or raise the account's limit, then rerun "
+                        "the same command to resume)",
+                    ) from None
+                problem = f"HTTP {exc.status_code}"
+                retry_after = _retry_after(exc)
+            except openai.InternalServerError as exc:
                 problem = f"HTTP {exc.status_code}"
                 retry_after = _retry_after(exc)
             except openai.APITimeoutError:
@@ -695,7 +914,7 @@ class OpenAIBackend:
         with self._lock:
             if request.top_logprobs in self._probed:
                 return
-        where = f"server {self.config.base_url or 'api.openai.com'} (model {self.config.model})"
+        where = self._where()
         for choice in body["choices"]:
             if _refusal(choice):
                 continue  # a refusal says nothing about capabilities
@@ -812,9 +1031,20 @@ def _decode(text: str) -> dict[str, Any]:
 
 
 def _content(choice: Mapping[str, Any]) -> list[Any]:
+    """The answer's token logprobs; for a refusal, those of its ``refusal`` text."""
     logprobs = choice.get("logprobs")
-    content = logprobs.get("content") if isinstance(logprobs, dict) else None
-    return content if isinstance(content, list) else []
+    if not isinstance(logprobs, dict):
+        return []
+    for name in ("content", "refusal"):
+        tokens = logprobs.get(name)
+        if isinstance(tokens, list) and tokens:
+            return tokens
+    return []
+
+
+def _is_quota(exc: Any) -> bool:
+    """A 429 that means the account is out of credit, not that it asks too fast."""
+    return "insufficient_quota" in (getattr(exc, "code", None), getattr(exc, "type", None))
 
 
 def _refusal(choice: Mapping[str, Any]) -> str | None:
@@ -865,6 +1095,7 @@ def _sample_to_cache(sample: Sample) -> dict[str, Any]:
         "text": sample.text,
         "usage": sample.usage,
         "dropped": list(sample.dropped),
+        "failure": sample.failure,
     }
 
 
@@ -882,7 +1113,14 @@ def _sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
         dict(value.get("usage", {})),
         True,
         tuple(value.get("dropped", ())),
+        _failure(value.get("failure")),
     )
+
+
+def _failure(value: Any) -> FailureKind | None:
+    if value == "refusal":
+        return "refusal"
+    return "off_list" if value == "off_list" else None
 
 
 def _map_first_alone(fn: Callable[[_T], _R], items: list[_T], workers: int) -> list[_R]:

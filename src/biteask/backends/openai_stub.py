@@ -9,11 +9,22 @@ lists), and ``usage``. What it answers comes from a *responder*; the default
 truth of the images it is shown and sometimes gets them wrong.
 
 Faults can be queued to test clients: each request takes the next fault from
-:attr:`StubState.faults` (``"429"``, ``"500"``, ``"timeout"``, ``"malformed"``,
-``"no_choices"``, ``"refusal"``, ``"no_logprobs"``, ``"short_top"``; any other
-name, e.g. ``"ok"``, is a normal answer), and
-standing options refuse ``n > 1`` (400), ignore it (one choice), reject
-``logprobs`` (400, as reasoning models do) or drop them silently.
+:attr:`StubState.faults`, or :attr:`StubState.default_fault` when the queue is
+empty. Transport faults: ``"429"``, ``"quota"`` (429 ``insufficient_quota``,
+as OpenAI sends it for an account out of credit), ``"500"``, ``"timeout"``,
+``"malformed"``, ``"no_choices"``, ``"no_logprobs"``, ``"short_top"``. Model
+failures (every choice of the request): ``"refusal"`` (the API's ``refusal``
+field, its tokens in ``logprobs.refusal``), ``"refusal_text"`` ("I'm sorry…"
+as the answer), ``"content_filter"`` (no text, no logprobs), ``"off_list"``
+(m1 names a food outside the vocabulary, m2 says ``push``) and ``"prose"`` (a
+sentence instead of a list). Any other name, e.g. ``"ok"``, is a normal
+answer. Standing options refuse ``n > 1`` (400), ignore it (one choice),
+reject ``logprobs`` (400, as reasoning models do) or drop them silently, and
+:attr:`StubState.style` writes every answer in another format: quoted
+(``"banana"``), single-quoted, a JSON list (``["banana", "brownie"]``), a
+markdown list (``- banana``), a numbered list (``1. banana``) or bold
+(``**banana**``), tokenised as a BPE tokenizer would (``["`` and ``",`` are
+tokens of their own, a space is glued to the word after a list marker).
 
 Run ``python -m biteask.backends.openai_stub --port 8011 --latency 0.2`` to
 serve one by hand.
@@ -83,8 +94,17 @@ class StubChoice:
     refusal: str | None = None
 
 
-def choice_json(choice: StubChoice, index: int, top_n: int, with_logprobs: bool = True) -> Json:
-    """The JSON of one chat-completion choice, with ``top_n`` alternatives per token."""
+def choice_json(
+    choice: StubChoice,
+    index: int,
+    top_n: int,
+    with_logprobs: bool = True,
+    finish_reason: str = "stop",
+) -> Json:
+    """The JSON of one chat-completion choice, with ``top_n`` alternatives per token.
+
+    A refusal carries its tokens in ``logprobs.refusal`` and no ``content``, as OpenAI sends it.
+    """
     content = []
     for piece, alts in zip(choice.pieces, choice.alternatives, strict=True):
         own = dict(alts).get(piece, 1.0)
@@ -100,15 +120,22 @@ def choice_json(choice: StubChoice, index: int, top_n: int, with_logprobs: bool 
             }
         )
     text = "".join(choice.pieces)
+    logprobs: Json | None = None
+    if with_logprobs:
+        logprobs = (
+            {"content": None, "refusal": content}
+            if choice.refusal
+            else {"content": content, "refusal": None}
+        )
     return {
         "index": index,
         "message": {
             "role": "assistant",
-            "content": None if choice.refusal else text,
+            "content": None if choice.refusal or not choice.pieces else text,
             "refusal": choice.refusal,
         },
-        "logprobs": {"content": content, "refusal": None} if with_logprobs else None,
-        "finish_reason": "stop",
+        "logprobs": logprobs,
+        "finish_reason": finish_reason,
     }
 
 
@@ -152,6 +179,163 @@ _FILLER = (
 )
 
 
+def _exact(alts: Sequence[tuple[str, float]]) -> tuple[tuple[str, float], ...]:
+    # Pad to 20 alternatives with tokens of probability 0 (logprob -9999), so
+    # that a test can compute every confidence by hand from the listed ones.
+    padded = list(alts)
+    used = {t for t, _ in padded}
+    for filler in (*_FILLER, *(f"<|pad{i}|>" for i in range(20))):
+        if len(padded) >= 20:
+            break
+        if filler not in used:
+            padded.append((filler, 0.0))
+            used.add(filler)
+    return tuple(padded)
+
+
+#: One piece of a scripted answer: the alternatives at its position, the piece itself first.
+Piece = Sequence[tuple[str, float]]
+
+
+def scripted_choice(*items: Sequence[Piece], refusal: str | None = None) -> StubChoice:
+    """A choice whose items (joined by newlines) and probabilities are given exactly.
+
+    ``scripted_choice([[("ban", 0.9), ("app", 0.1)], [("ana", 1.0)]])`` is the
+    answer ``banana``, whose first token ``ban`` had p = 0.9 and ``app`` 0.1.
+    Alternatives are padded to 20 with probability-0 tokens.
+    """
+    pieces: list[str] = []
+    alts: list[tuple[tuple[str, float], ...]] = []
+    for number, item in enumerate(items):
+        if number:
+            pieces.append("\n")
+            alts.append(_exact([("\n", 1.0)]))
+        for piece in item:
+            pieces.append(piece[0][0])
+            alts.append(_exact(piece))
+    return StubChoice(tuple(pieces), tuple(alts), refusal)
+
+
+@dataclass(frozen=True)
+class ScriptedResponder:
+    """Answers every m1 question with ``m1`` and every m2 question with ``m2``."""
+
+    m1: StubChoice
+    m2: StubChoice
+
+    def __call__(self, body: Json, index: int) -> StubChoice:
+        return self.m2 if is_m2_request(body) else self.m1
+
+
+def is_m2_request(body: Json) -> bool:
+    """Whether a request asks m2 (its system prompt lists the actions)."""
+    return "Actions:" in str(body["messages"][0].get("content", ""))
+
+
+#: Canned model failures (see the module docstring), with exact probabilities:
+#: (m1 answer, m2 answer).
+REFUSAL_TEXT = "I'm sorry, but I can't help with that."
+FAILURES: dict[str, tuple[StubChoice, StubChoice]] = {
+    "refusal": (
+        scripted_choice(
+            [[("I", 0.9), ("Sorry", 0.06), ("ban", 0.04)], [("'m sorry", 1.0)]],
+            refusal="I'm sorry",
+        ),
+        scripted_choice(
+            [[("I", 0.9), ("Sorry", 0.06), ("sk", 0.04)], [("'m sorry", 1.0)]],
+            refusal="I'm sorry",
+        ),
+    ),
+    "refusal_text": (
+        scripted_choice(
+            [
+                [("I", 0.8), ("ban", 0.15), ("Sorry", 0.05)],
+                [("'m sorry", 1.0)],
+                [(", but I can't help with that.", 1.0)],
+            ]
+        ),
+        scripted_choice([[("I", 0.8), ("sk", 0.15), ("Sorry", 0.05)], [("'m sorry", 1.0)]]),
+    ),
+    "content_filter": (StubChoice((), ()), StubChoice((), ())),
+    "off_list": (
+        scripted_choice([[("dragon", 0.7), ("ban", 0.2), ("kiwi", 0.1)], [("fruit", 1.0)]]),
+        scripted_choice([[("push", 0.6), ("sk", 0.3), ("sc", 0.1)]]),
+    ),
+    "prose": (
+        scripted_choice(
+            [
+                [("The", 0.75), ("This", 0.2), ("ban", 0.05)],
+                [(" plate holds several foods.", 1.0)],
+            ]
+        ),
+        scripted_choice(
+            [[("It", 0.75), ("This", 0.2), ("sk", 0.05)], [(" depends on the food.", 1.0)]]
+        ),
+    ),
+}
+
+#: The answer formats of :attr:`StubState.style`.
+STYLES = ("plain", "quoted", "single_quoted", "json_list", "markdown", "numbered", "bold")
+
+
+def _wrappers(style: str, number: int, last: bool) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The marker tokens before and after item ``number`` in ``style``."""
+    if style == "json_list":
+        return ('["' if number == 0 else ' "',), ('"]' if last else '",',)
+    wrappers: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+        "plain": ((), ()),
+        "quoted": (('"',), ('"',)),
+        "single_quoted": (("'",), ("'",)),
+        "markdown": (("-",), ()),
+        "numbered": ((str(number + 1), "."), ()),
+        "bold": (("**",), ("**",)),
+    }
+    if style not in wrappers:
+        raise ValueError(f"unknown stub style {style!r}; styles: {STYLES}")
+    return wrappers[style]
+
+
+def restyle(choice: StubChoice, style: str) -> StubChoice:
+    """``choice`` (items separated by ``"\\n"`` pieces) written in another ``style``.
+
+    Marker tokens are nearly certain (p = 0.995), as a model that writes a
+    format writes its quotes: a parser that took their probability for the
+    label's would read 99.5 for every food. After a list marker the first
+    word carries a leading space, as BPE tokenizers glue it (``" ban"``).
+    """
+    if style == "plain" or choice.refusal or not choice.pieces:
+        return choice
+    items: list[list[tuple[str, tuple[tuple[str, float], ...]]]] = [[]]
+    for piece, alts in zip(choice.pieces, choice.alternatives, strict=True):
+        if piece == "\n":
+            items.append([])
+        else:
+            items[-1].append((piece, alts))
+    items = [item for item in items if item]
+    pieces: list[str] = []
+    out: list[tuple[tuple[str, float], ...]] = []
+
+    def marker(token: str) -> None:
+        pieces.append(token)
+        out.append(_exact([(token, 0.995), ("\n", 0.005)]))
+
+    space = style in ("markdown", "numbered")
+    for number, item in enumerate(items):
+        if number and style != "json_list":
+            marker("\n")
+        opening, closing = _wrappers(style, number, number == len(items) - 1)
+        for token in opening:
+            marker(token)
+        for position, (piece, alts) in enumerate(item):
+            if position == 0 and space:
+                piece, alts = " " + piece, tuple((" " + t, p) for t, p in alts)
+            pieces.append(piece)
+            out.append(alts)
+        for token in closing:
+            marker(token)
+    return StubChoice(tuple(pieces), tuple(out))
+
+
 @dataclass
 class PlateResponder:
     """A seeded make-believe VLM that knows the truth of the images it is shown.
@@ -175,9 +359,8 @@ class PlateResponder:
             count = self._counter
         digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
         rng = random.Random(f"{self.seed}:{digest}:{index}:{count}")
-        system = str(body["messages"][0].get("content", ""))
         image = last_image_sha256(body)
-        if "Actions:" in system:
+        if is_m2_request(body):
             return self._action(body, rng)
         labels = list(self.truth.get(image or "", ())) or rng.sample(self.catalog.labels, 2)
         return self._labels(labels, rng)
@@ -269,7 +452,9 @@ class StubState:
     force_status: int | None = None
     top_cap: int = 20
     timeout_sleep: float = 5.0
+    style: str = "plain"
     faults: deque[str] = field(default_factory=deque)
+    default_fault: str | None = None
     requests: list[Json] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -277,8 +462,9 @@ class StubState:
         self.faults = deque(self.faults)
 
     def next_fault(self) -> str | None:
+        """The fault of the next request: the queue's next, else the default."""
         with self.lock:
-            return self.faults.popleft() if self.faults else None
+            return self.faults.popleft() if self.faults else self.default_fault
 
 
 def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
@@ -302,6 +488,23 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
                 }
             ),
             {"retry-after": "0"},
+        )
+    if fault == "quota":
+        # OpenAI's answer for an account without credit: a 429 that no wait fixes.
+        return (
+            429,
+            json.dumps(
+                {
+                    "error": {
+                        "message": "You exceeded your current quota, please check your plan "
+                        "and billing details.",
+                        "type": "insufficient_quota",
+                        "param": None,
+                        "code": "insufficient_quota",
+                    }
+                }
+            ),
+            {},
         )
     if fault == "500":
         return (
@@ -347,14 +550,21 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
         top_n = max(1, top_n - 2)
     choices = []
     for i in range(0 if fault == "no_choices" else n):
-        choice = state.responder(body, i)
-        if fault == "refusal":
-            choice = StubChoice(
-                choice.pieces, choice.alternatives, refusal="I'm sorry, I can't help with that."
-            )
-        with_lp = bool(body.get("logprobs")) and not state.drop_logprobs and fault != "no_logprobs"
-        choices.append(choice_json(choice, i, top_n, with_logprobs=with_lp))
-    completion = sum(len(c["logprobs"]["content"]) if c["logprobs"] else 3 for c in choices)
+        if fault in FAILURES:
+            choice = FAILURES[fault][1 if is_m2_request(body) else 0]
+        else:
+            choice = restyle(state.responder(body, i), state.style)
+        with_lp = (
+            bool(body.get("logprobs"))
+            and not state.drop_logprobs
+            and fault not in ("no_logprobs", "content_filter")
+        )
+        finish = "content_filter" if fault == "content_filter" else "stop"
+        choices.append(choice_json(choice, i, top_n, with_logprobs=with_lp, finish_reason=finish))
+    completion = sum(
+        len(c["logprobs"]["content"] or c["logprobs"]["refusal"]) if c["logprobs"] else 3
+        for c in choices
+    )
     text_len = len(json.dumps([m for m in body.get("messages", [])])[:4000])
     images = json.dumps(body.get("messages", [])).count('"image_url"') // 2
     prompt = text_len // 4 + 765 * images
