@@ -8,8 +8,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import typer
 from PIL import Image
+from typer.testing import CliRunner
 
+from biteask import cli_record
 from biteask.backends.cache import ResponseCache
 from biteask.backends.openai import OpenAIBackend, OpenAIConfig, encode_image
 from biteask.backends.openai_stub import PlateResponder, StubServer, StubState
@@ -88,3 +91,50 @@ def backend(
 ) -> OpenAIBackend:
     """An :class:`OpenAIBackend` on ``server`` with the fast config."""
     return OpenAIBackend(fast_config(server.base_url, **changes), default_catalog(), cache)
+
+
+#: Options that make `biteask record` fast in tests.
+FAST = ["--timeout", "2", "--retries", "2", "--backoff", "0.01", "--no-progress"]
+
+
+def record_app() -> typer.Typer:
+    """A throwaway app with only the ``record`` command."""
+    app = typer.Typer()
+
+    @app.callback()
+    def _root() -> None:
+        """Throwaway app for the tests."""
+
+    cli_record.register(app)
+    return app
+
+
+def run_record(server: StubServer, manifest: Path, out: Path, *extra: str) -> tuple[int, str]:
+    """Run ``biteask record`` against ``server``; its exit code and output on one line."""
+    result = CliRunner().invoke(
+        record_app(),
+        ["record", str(manifest), "--out", str(out), "--base-url", server.base_url, *FAST, *extra],
+    )
+    if result.exception and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return result.exit_code, " ".join(result.output.split())  # undo rich's line wrapping
+
+
+def three_plates(folder: Path) -> Path:
+    """A manifest of three plates (two dishes, a context-only sauce) with their images."""
+    entries: list[dict[str, Any]] = [
+        {
+            "file": "images/dessert/1.png",
+            "dish": "dessert",
+            "items": {"brownie": "skewer", "banana": "skewer", "chocolate sauce": "dip"},
+        },
+        {"file": "images/dessert/2.png", "dish": "dessert", "items": {"banana": "skewer"}},
+        {
+            "file": "images/pasta/3.png",
+            "dish": "pasta",
+            "items": {"fettuccine": "twirl", "chicken": "skewer", "broccoli": "skewer"},
+        },
+    ]
+    for i, entry in enumerate(entries):
+        make_png(folder / entry["file"], color=(40 + 60 * i, 90, 30))
+    return write_manifest(folder / "manifest.json", entries)

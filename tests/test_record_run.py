@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import typer
 from typer.testing import CliRunner
 
 from biteask import cli as main_cli
@@ -24,31 +23,21 @@ from biteask.backends.replay import ReplayBackend
 from biteask.foods import default_catalog
 from biteask.record import load_manifest
 from biteask.recording import RecordedSample, SampleKey, read_recording
-from openai_testkit import FLAIR, FLAIR_MISSING, REPO, make_png, stub, truth_of, write_manifest
+from openai_testkit import (
+    FAST,
+    FLAIR,
+    FLAIR_MISSING,
+    REPO,
+    make_png,
+    run_record,
+    stub,
+    three_plates,
+    truth_of,
+    write_manifest,
+)
 
 CATALOG = default_catalog()
-FAST = ["--timeout", "2", "--retries", "2", "--backoff", "0.01", "--no-progress"]
-
-
-def app() -> typer.Typer:
-    app = typer.Typer()
-
-    @app.callback()
-    def _root() -> None:
-        """Throwaway app for the tests."""
-
-    cli_record.register(app)
-    return app
-
-
-def record(server: StubServer, manifest: Path, out: Path, *extra: str) -> tuple[int, str]:
-    result = CliRunner().invoke(
-        app(),
-        ["record", str(manifest), "--out", str(out), "--base-url", server.base_url, *FAST, *extra],
-    )
-    if result.exception and not isinstance(result.exception, SystemExit):
-        raise result.exception
-    return result.exit_code, " ".join(result.output.split())  # undo rich's line wrapping
+record = run_record
 
 
 def expected_keys(
@@ -78,22 +67,7 @@ def expected_keys(
 
 @pytest.fixture
 def plates(tmp_path: Path) -> Path:
-    entries: list[dict[str, Any]] = [
-        {
-            "file": "images/dessert/1.png",
-            "dish": "dessert",
-            "items": {"brownie": "skewer", "banana": "skewer", "chocolate sauce": "dip"},
-        },
-        {"file": "images/dessert/2.png", "dish": "dessert", "items": {"banana": "skewer"}},
-        {
-            "file": "images/pasta/3.png",
-            "dish": "pasta",
-            "items": {"fettuccine": "twirl", "chicken": "skewer", "broccoli": "skewer"},
-        },
-    ]
-    for i, entry in enumerate(entries):
-        make_png(tmp_path / entry["file"], color=(40 + 60 * i, 90, 30))
-    return write_manifest(tmp_path / "manifest.json", entries)
+    return three_plates(tmp_path)
 
 
 @pytest.fixture
@@ -135,18 +109,10 @@ def test_a_recording_is_complete_consistent_and_a_rerun_is_free(
         assert s.usage is not None and s.usage["prompt_tokens"] > 0
         assert s.backend == "openai" and s.model == "gpt-4o" and len(s.prompt_sha256) == 64
     calls = len(server.state.requests)
-    # m1: per image 1 calibration + 1 simulation request (n=4); m2 one request per label.
-    assert (
-        calls
-        == len(
-            {
-                (s.instance.split("#")[0], s.module, s.purpose, s.input_label)
-                for s in samples
-                if s.module == "m2"
-            }
-        )
-        + 3 * 2
-    )
+    # One m1 request per image (calibration trial 0 and the 4 simulation trials: n=5);
+    # m2 one request per image and label, its calibration and simulation trials together.
+    m2_questions = {(s.instance.split("#")[0], s.input_label) for s in samples if s.module == "m2"}
+    assert calls == len(m2_questions) + 3
     code, output = record(server, plates, out, "-T", "2", "--batch", "2", "--test-dish", "pasta")
     assert code == 0 and "0 samples written" in output and "0 calls" in output
     assert len(server.state.requests) == calls and read_recording(out) == samples
@@ -222,7 +188,8 @@ def test_max_cost_stops_cleanly(server: StubServer, plates: Path, tmp_path: Path
     code, output = record(server, plates, out, "-T", "1", "--batch", "1", "--max-cost", "0.001")
     assert code == cli_record.EXIT_BUDGET and len(server.state.requests) == 1
     assert "(--max-cost 0.001)" in output and "Everything answered is kept" in output
-    assert [s.module for s in read_recording(out)] == ["m1", "m1"]  # both dessert/1 targets
+    # Calibration trial 0 and simulation trial 0 (one request), for both dessert/1 targets.
+    assert [s.module for s in read_recording(out)] == ["m1"] * 4
 
 
 def test_a_torn_last_line_is_repaired_and_rewritten(
@@ -271,14 +238,16 @@ def test_server_problems_exit_1_with_the_reason(
     assert not out.exists() or out.read_text() == ""
 
 
-def test_an_unknown_target_food_exits_1_naming_the_entry(tmp_path: Path) -> None:
+def test_an_unknown_target_food_exits_2_naming_the_entry(tmp_path: Path) -> None:
     make_png(tmp_path / "a.png")
     manifest = write_manifest(
         tmp_path / "m.json", [{"file": "a.png", "dish": "d", "items": {"kiwi": "skewer"}}]
     )
     with stub() as srv:
         code, output = record(srv, manifest, tmp_path / "r.jsonl")
-    assert code == 1 and "entry 0 (a.png): items.kiwi: unknown food 'kiwi'" in output
+    assert code == cli_record.EXIT_BAD_INPUT
+    assert "entry 0 (a.png): items.kiwi: unknown food 'kiwi'" in output
+    assert srv.state.requests == []
 
 
 @pytest.mark.skipif(not FLAIR.is_dir(), reason=FLAIR_MISSING)

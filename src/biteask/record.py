@@ -38,16 +38,19 @@ import hashlib
 import json
 import logging
 import os
+import sys
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from biteask.backends.openai import BatchResult, EncodedImage, OpenAIBackend, Sample
+from biteask.backends.openai import BatchResult, EncodedImage, OpenAIBackend, Sample, Spend
 from biteask.errors import BiteaskInputError
 from biteask.foods import SPLITS, FoodCatalog, FoodItem, PlateImage, Split, normalise_token
+from biteask.modules import OTHER
 from biteask.outputs import ModuleOutput
+from biteask.paths import decode_utf8
 from biteask.recording import (
     RECORDING_SCHEMA,
     RecordedSample,
@@ -106,12 +109,7 @@ class Manifest:
 
 def load_manifest(path: Path, catalog: FoodCatalog, test_dishes: Sequence[str] = ()) -> Manifest:
     """Read and check a manifest (see the module docstring for the format)."""
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise BiteaskInputError(str(path), f"cannot read the manifest ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise BiteaskInputError(f"{path}:{exc.lineno}", f"is not valid JSON ({exc.msg})") from None
+    raw = read_json(path, "the manifest", "a manifest (a JSON list of image entries)")
     if not isinstance(raw, list) or not raw:
         raise BiteaskInputError(str(path), "must be a non-empty JSON list of image entries")
     base = path.parent
@@ -200,7 +198,257 @@ def load_manifest(path: Path, catalog: FoodCatalog, test_dishes: Sequence[str] =
     return Manifest(path, tuple(images), context, tuple(no_targets))
 
 
+def read_json(path: Path, what: str, expected: str) -> Any:
+    """A JSON file, with errors that name the file, and the line and column of bad JSON."""
+    try:
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise BiteaskInputError(str(path), f"is a folder, not {expected}") from None
+    except OSError as exc:
+        raise BiteaskInputError(str(path), f"cannot read {what} ({exc.strerror})") from None
+    text = decode_utf8(data, str(path), expected)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise BiteaskInputError(
+            f"{path}:{exc.lineno}", f"is not valid JSON at column {exc.colno}: {exc.msg}"
+        ) from None
+
+
 # --------------------------------------------------------------- the file ---
+
+
+def companion(recording: Path, suffix: str) -> Path:
+    """A file that goes with a recording: ``rec.jsonl`` → ``rec.lock``, ``rec.state.json``."""
+    path = recording.with_suffix(suffix)
+    return path if path != recording else recording.with_name(recording.name + suffix)
+
+
+class RecordingBusy(BiteaskInputError):
+    """Another recorder is writing the same recording."""
+
+
+class RecordingLock:
+    """An exclusive lock on a recording (``OUT.lock``), held while one recorder writes it.
+
+    Two recorders on one file would each ask and write every sample, and the
+    file could not be repaired. The lock is ``flock`` on the lock file, so the
+    kernel releases it when its process ends, however it ends (a crash, a
+    kill); the file stays behind, empty of meaning, and the next run takes it.
+    """
+
+    def __init__(self, recording: Path) -> None:
+        self.recording = recording
+        self.path = companion(recording, ".lock")
+        self._handle: Any = None
+
+    def acquire(self) -> RecordingLock:
+        """Take the lock, or raise :class:`RecordingBusy` naming the process that holds it."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = self.path.open("a+", encoding="utf-8")
+        try:
+            _lock_exclusive(handle.fileno())
+        except OSError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            handle.close()
+            raise RecordingBusy(
+                str(self.recording),
+                f"another `biteask record` ({holder}) is writing this recording (lock "
+                f"{self.path}); wait for it to finish or stop it. Two recorders on one file "
+                "would each write every sample.",
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()}\n")
+        handle.flush()
+        self._handle = handle
+        return self
+
+    def release(self) -> None:
+        """Let go of the lock (closing the file releases it)."""
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+    def __enter__(self) -> RecordingLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _lock_exclusive(fd: int) -> None:
+    # Non-blocking: a second recorder must say so at once, not wait for hours.
+    if sys.platform == "win32":
+        import msvcrt
+
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+    else:
+        import fcntl
+
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+#: Schema of the state file that goes with a recording.
+RECORD_STATE_SCHEMA = "biteask.record-state/1"
+
+#: Settings that must not change within one recording, and how to name them.
+SETTING_NAMES: dict[str, str] = {
+    "backend": "the backend",
+    "model": "--model",
+    "temperature": "--temperature",
+    "top_logprobs_m1": "--top-logprobs-m1",
+    "top_logprobs_m2": "--top-logprobs-m2",
+    "max_tokens_m1": "max_tokens of m1",
+    "max_tokens_m2": "max_tokens of m2",
+    "max_image_side": "--max-image-side",
+    "max_image_bytes": "the image byte cap",
+    "prompt_sha256_m1": "the m1 prompt (instructions, vocabulary from --foods, --examples)",
+    "prompt_sha256_m2": "the m2 prompt (instructions, action space, --examples)",
+    "context_items": "--keep-context-items/--drop-context-items",
+}
+
+
+def recording_settings(backend: OpenAIBackend, keep_context_items: bool) -> dict[str, Any]:
+    """What determines the answers of a recording: the same on every run that resumes it."""
+    cfg = backend.config
+    return {
+        "backend": backend.name,
+        "model": backend.model,
+        "temperature": cfg.temperature,
+        "top_logprobs_m1": cfg.top_logprobs_m1,
+        "top_logprobs_m2": backend.selector.n_top,
+        "max_tokens_m1": cfg.max_tokens_m1,
+        "max_tokens_m2": cfg.max_tokens_m2,
+        "max_image_side": cfg.max_image_side,
+        "max_image_bytes": cfg.max_image_bytes,
+        "prompt_sha256_m1": backend.prompt_template_sha256("m1"),
+        "prompt_sha256_m2": backend.prompt_template_sha256("m2"),
+        "context_items": keep_context_items,
+    }
+
+
+class RecordState:
+    """The state file of a recording (``OUT.state.json``): its settings and what it cost.
+
+    It is rewritten whole (a new file renamed over the old one) after every
+    request, so that a run killed at any moment leaves the spend of every
+    request it sent, and a resumed run holds ``--max-calls``/``--max-cost``
+    to the whole recording, not to itself.
+    """
+
+    def __init__(self, path: Path, settings: dict[str, Any], spent: Spend) -> None:
+        self.path = path
+        self.settings = settings
+        self.spent = spent
+
+    @classmethod
+    def load(cls, path: Path) -> RecordState | None:
+        """The state at ``path``, or ``None`` when there is none."""
+        if not path.exists():
+            return None
+        raw = read_json(path, "the recording's state file", "a state file (JSON)")
+        where = str(path)
+        if not isinstance(raw, dict) or raw.get("schema") != RECORD_STATE_SCHEMA:
+            raise BiteaskInputError(
+                where, f"is not a state file of biteask record (schema {RECORD_STATE_SCHEMA})"
+            )
+        settings, spent = raw.get("settings"), raw.get("spent")
+        if not isinstance(settings, dict) or not isinstance(spent, dict):
+            raise BiteaskInputError(where, "needs the objects `settings` and `spent`")
+        try:
+            spend = Spend(
+                int(spent["calls"]),
+                int(spent["prompt_tokens"]),
+                int(spent["completion_tokens"]),
+                float(spent["cost_usd"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BiteaskInputError(
+                where,
+                f"field `spent` needs calls, prompt_tokens, completion_tokens and cost_usd ({exc})",
+            ) from None
+        return cls(path, settings, spend)
+
+    def save(self, spent: Spend | None = None) -> None:
+        """Write the state (with ``spent``, when given) atomically."""
+        if spent is not None:
+            self.spent = spent
+        body = {
+            "schema": RECORD_STATE_SCHEMA,
+            "settings": self.settings,
+            "spent": {
+                "calls": self.spent.calls,
+                "prompt_tokens": self.spent.prompt_tokens,
+                "completion_tokens": self.spent.completion_tokens,
+                "cost_usd": round(self.spent.cost_usd, 8),
+            },
+        }
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", encoding="utf-8") as handle:
+            json.dump(body, handle, indent=1, sort_keys=True)
+            handle.write("\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, self.path)
+
+
+def check_resume(
+    recording: Path,
+    recorded: dict[str, Any] | None,
+    now: dict[str, Any],
+    samples: Sequence[RecordedSample],
+    manifest: Manifest,
+) -> None:
+    """Refuse to resume a recording whose answers were asked another way.
+
+    ``recorded`` holds the settings of the state file (``None`` for an older
+    recording without one); the lines themselves say which prompt, model and
+    split each sample had, so those are checked even then. Raises
+    :class:`~biteask.errors.BiteaskInputError` listing every difference.
+    """
+    if not samples:
+        return  # nothing recorded yet: nothing to mix with
+    changes: list[str] = []
+    for key, name in SETTING_NAMES.items():
+        if recorded is not None and key in recorded and recorded[key] != now.get(key):
+            changes.append(
+                f"{name}: {_shown(key, recorded[key])} then, {_shown(key, now[key])} now"
+            )
+    prompts = {"m1": now["prompt_sha256_m1"], "m2": now["prompt_sha256_m2"]}
+    for sample in samples:
+        if sample.prompt_sha256 and sample.prompt_sha256 != prompts[sample.module]:
+            name = SETTING_NAMES[f"prompt_sha256_{sample.module}"]
+            change = f"{name}: changed since the recorded lines were asked"
+            if not any(c.startswith(name) for c in changes):
+                changes.append(change)
+    recorded_split: dict[str, str] = {}
+    for sample in samples:
+        recorded_split.setdefault(sample.dish, sample.split)
+    for image in manifest.images:
+        then = recorded_split.get(image.dish)
+        if then is not None and then != image.split:
+            change = (
+                f"the split of dish {image.dish!r}: {then} then, {image.split} now "
+                "(--test-dish, or the manifest's `split`)"
+            )
+            if change not in changes:
+                changes.append(change)
+    if changes:
+        raise BiteaskInputError(
+            str(recording),
+            "was recorded with other settings, and resuming would mix answers asked two ways "
+            "in one recording: "
+            + "; ".join(changes)
+            + ". Rerun with the recorded settings, or record into another file (--out).",
+        )
+
+
+def _shown(key: str, value: Any) -> str:
+    if key.startswith("prompt_sha256") and isinstance(value, str):
+        return f"sha256 {value[:12]}…"
+    return repr(value) if isinstance(value, str) else str(value)
 
 
 class RecordingWriter:
@@ -287,7 +535,12 @@ class RecordPlan:
 
 @dataclass
 class RecordSummary:
-    """What a run did."""
+    """What a run did.
+
+    ``skipped`` counts samples that could not be read (transport failures,
+    asked again on a rerun); ``failures`` counts fresh model failures kept as
+    the token ``other`` (refusals, off-list answers).
+    """
 
     images: int = 0
     instances: int = 0
@@ -295,8 +548,14 @@ class RecordSummary:
     lines_written: int = 0
     repaired_bytes: int = 0
     skipped: Counter[str] = field(default_factory=Counter)
+    failures: Counter[str] = field(default_factory=Counter)
+    dropped_items: int = 0
     missing_samples: int = 0
     stopped: str | None = None
+
+
+#: A sample of one question: (purpose, trial).
+SampleId = tuple[str, int]
 
 
 class Recorder:
@@ -324,12 +583,13 @@ class Recorder:
         # Answers already in the file, shared by the instances of an image.
         self._m1: dict[tuple[str, str, int], list[ModuleOutput]] = {}
         self._m2: dict[tuple[str, str, int, str], ModuleOutput] = {}
-        for sample in writer.samples.values():
-            if sample.model != backend.model:
+        for number, sample in enumerate(writer.samples.values(), start=1):
+            if (sample.backend, sample.model) != (backend.name, backend.model):
                 raise BiteaskInputError(
                     str(writer.path),
-                    f"was recorded with model {sample.model!r}, not "
-                    f"{backend.model!r}; record into another file",
+                    f"was recorded with {sample.backend} model {sample.model!r} (sample "
+                    f"{number}), not {backend.name} model {backend.model!r}; a recording holds "
+                    "one model: record into another file (--out)",
                 )
             image_id = sample.instance.rsplit("#", 1)[0]
             outs = sample.module_outputs()
@@ -339,21 +599,31 @@ class Recorder:
                 self._m2[(image_id, sample.purpose, sample.trial, sample.input_label or "")] = outs[
                     0
                 ]
+            if any(o.top.token != OTHER for o in outs):
+                # The format check passed when this answer was recorded.
+                backend.trust_format("m1" if sample.module == "m1" else "m2")
 
     def run(self, manifest: Manifest, on_image: Any = None) -> RecordSummary:
         """Record every image (stopping cleanly if the budget runs out)."""
-        for image in manifest.images:
-            if self.summary.stopped:
-                break
-            self.summary.images += 1
-            self.summary.instances += len(image.targets)
-            self._record_image(image)
-            if on_image is not None:
-                on_image(image)
-        self.summary.skipped = Counter(self.backend.meter.skipped)
+        try:
+            for image in manifest.images:
+                if self.summary.stopped:
+                    break
+                self.summary.images += 1
+                self.summary.instances += len(image.targets)
+                self._record_image(image)
+                if on_image is not None:
+                    on_image(image)
+        finally:
+            meter = self.backend.meter
+            self.summary.skipped = Counter(meter.skipped)
+            self.summary.failures = Counter(meter.failures)
+            self.summary.dropped_items = meter.dropped_items
         return self.summary
 
-    # One image: four steps, each written as soon as its answers are in.
+    # One image, two steps, each written as soon as its answers are in: m1 on
+    # every sample (calibration trial 0 and the simulation trials are draws
+    # of the same question, so they share requests), then m2 per label.
     def _record_image(self, image: ManifestImage) -> None:
         instances = image.instances()
         encoded: EncodedImage | None = None
@@ -364,94 +634,85 @@ class Recorder:
                 encoded = self.backend.image(image.path)
             return encoded
 
-        for purpose, trials in (
-            ("calibration", [0]),
-            ("simulation", list(range(self.plan.simulation_trials))),
-        ):
+        sample_ids: list[SampleId] = [("calibration", 0)]
+        sample_ids += [("simulation", t) for t in range(self.plan.simulation_trials)]
+        m1 = self._m1_answers(image, instances, sample_ids, enc)
+        for (purpose, trial), (outs, usage) in m1.items():
+            for inst in instances:
+                self._write(image, inst, "m1", purpose, trial, None, outs, usage)
+        if self.summary.stopped:
+            return
+        needed: dict[str, list[SampleId]] = {}
+        for sid in sample_ids:
+            if sid not in m1:
+                continue  # m1 skipped: its m2 inputs are unknown, a rerun asks again
+            named = [o.top.token for o in m1[sid][0]]
+            for inst in instances:
+                for label in dict.fromkeys([*named, inst.target.label]):
+                    if sample_key(inst.instance_id, "m2", *sid, label) not in self.writer:
+                        wanted = needed.setdefault(label, [])
+                        if sid not in wanted:
+                            wanted.append(sid)
+        # m2 is asked about `other` where m1 named nothing usable; those
+        # questions go last, so that m2's format check is settled on real labels.
+        for label in sorted(needed, key=lambda name: name == OTHER):
             if self.summary.stopped:
                 return
-            m1 = self._m1_answers(image, instances, purpose, trials, enc)
-            for trial in trials:
-                if trial not in m1:
-                    continue
-                outs, usage = m1[trial]
+            m2 = self._m2_answers(image, label, needed[label], enc)
+            for sid, (out, usage) in m2.items():
+                named = [o.top.token for o in m1[sid][0]]
                 for inst in instances:
-                    self._write(image, inst, "m1", purpose, trial, None, outs, usage)
-            if self.summary.stopped:
-                return
-            needed: dict[str, list[int]] = {}
-            for trial in trials:
-                if trial not in m1:
-                    continue  # m1 skipped: its m2 inputs are unknown, a rerun asks again
-                named = [o.top.token for o in m1[trial][0]]
-                for inst in instances:
-                    for label in dict.fromkeys([*named, inst.target.label]):
-                        if (
-                            sample_key(inst.instance_id, "m2", purpose, trial, label)
-                            not in self.writer
-                        ):
-                            needed.setdefault(label, [])
-                            if trial not in needed[label]:
-                                needed[label].append(trial)
-            for label, label_trials in needed.items():
-                if self.summary.stopped:
-                    return
-                m2 = self._m2_answers(image, purpose, label, label_trials, enc)
-                for trial, (out, usage) in m2.items():
-                    named = [o.top.token for o in m1[trial][0]]
-                    for inst in instances:
-                        if label in named or label == inst.target.label:
-                            self._write(image, inst, "m2", purpose, trial, label, [out], usage)
+                    if label in named or label == inst.target.label:
+                        self._write(image, inst, "m2", *sid, label, [out], usage)
 
     def _m1_answers(
         self,
         image: ManifestImage,
         instances: Sequence[PlateImage],
-        purpose: str,
-        trials: list[int],
+        sample_ids: Sequence[SampleId],
         enc: Any,
-    ) -> dict[int, tuple[list[ModuleOutput], dict[str, float] | None]]:
-        answers: dict[int, tuple[list[ModuleOutput], dict[str, float] | None]] = {}
-        ask: list[int] = []
-        for trial in trials:
+    ) -> dict[SampleId, tuple[list[ModuleOutput], dict[str, float] | None]]:
+        answers: dict[SampleId, tuple[list[ModuleOutput], dict[str, float] | None]] = {}
+        ask: list[SampleId] = []
+        for purpose, trial in sample_ids:
             known = self._m1.get((image.image_id, purpose, trial))
             if known is not None:
-                answers[trial] = (known, self._usage_of(instances, "m1", purpose, trial, None))
+                usage = self._usage_of(instances, "m1", purpose, trial, None)
+                answers[(purpose, trial)] = (known, usage)
             else:
-                ask.append(trial)
+                ask.append((purpose, trial))
         if ask:
-            result = self.backend.detect(enc(), [f"{purpose}/{t}" for t in ask])
+            result = self.backend.detect(enc(), [f"{p}/{t}" for p, t in ask])
             self._note(result, image)
-            for trial in ask:
+            for purpose, trial in ask:
                 sample = result.samples.get(f"{purpose}/{trial}")
                 if sample is not None:
-                    answers[trial] = (list(sample.outputs), _usage(sample))
+                    answers[(purpose, trial)] = (list(sample.outputs), _usage(sample))
                     self._m1[(image.image_id, purpose, trial)] = list(sample.outputs)
-        return answers
+        # In sample order, so that lines come out calibration first.
+        return {sid: answers[sid] for sid in sample_ids if sid in answers}
 
     def _m2_answers(
-        self, image: ManifestImage, purpose: str, label: str, trials: list[int], enc: Any
-    ) -> dict[int, tuple[ModuleOutput, dict[str, float] | None]]:
-        answers: dict[int, tuple[ModuleOutput, dict[str, float] | None]] = {}
-        ask: list[int] = []
-        for trial in trials:
+        self, image: ManifestImage, label: str, sample_ids: Sequence[SampleId], enc: Any
+    ) -> dict[SampleId, tuple[ModuleOutput, dict[str, float] | None]]:
+        answers: dict[SampleId, tuple[ModuleOutput, dict[str, float] | None]] = {}
+        ask: list[SampleId] = []
+        for purpose, trial in sample_ids:
             known = self._m2.get((image.image_id, purpose, trial, label))
             if known is not None:
-                answers[trial] = (
-                    known,
-                    self._usage_of(image.instances(), "m2", purpose, trial, label),
-                )
+                usage = self._usage_of(image.instances(), "m2", purpose, trial, label)
+                answers[(purpose, trial)] = (known, usage)
             else:
-                ask.append(trial)
+                ask.append((purpose, trial))
         if ask:
-            result = self.backend.select(enc(), label, [f"{purpose}/{t}" for t in ask])
+            result = self.backend.select(enc(), label, [f"{p}/{t}" for p, t in ask])
             self._note(result, image)
-            for trial in ask:
+            for purpose, trial in ask:
                 sample = result.samples.get(f"{purpose}/{trial}")
                 if sample is not None:
-                    answers[trial] = (sample.outputs[0], _usage(sample))
+                    answers[(purpose, trial)] = (sample.outputs[0], _usage(sample))
                     self._m2[(image.image_id, purpose, trial, label)] = sample.outputs[0]
-        return answers
+        return {sid: answers[sid] for sid in sample_ids if sid in answers}
 
     def _usage_of(
         self,

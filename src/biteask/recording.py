@@ -27,7 +27,8 @@ about (each label m1 named in that trial, and the ground truth). ``purpose`` is
 ``simulation`` (trial ``(t-1)·N_batch + j`` for timestep t and batch trial j).
 
 A recording is append-only: a sample is identified by its :func:`sample_key`,
-and a key appears at most once.
+and a key appears at most once. It holds the answers of one model on one
+backend; :func:`read_recording` refuses a file that mixes them.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from biteask.errors import BiteaskInputError
 from biteask.outputs import Candidate, ModuleOutput
+from biteask.paths import decode_utf8
 
 RECORDING_SCHEMA = "biteask.recording/1"
 
@@ -143,42 +145,64 @@ def sample_key(
 
 
 def iter_recording(path: Path) -> Iterator[tuple[int, RecordedSample]]:
-    """Yield ``(line_number, sample)`` for every line, with errors that name the line."""
+    """Yield ``(line_number, sample)`` for every line, with errors that name the line.
+
+    Bad JSON names the line and column; a file that is not UTF-8 names the
+    offset of its first bad byte.
+    """
     try:
-        handle = path.open(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise BiteaskInputError(str(path), f"cannot read the recording ({exc.strerror})") from None
-    with handle:
-        for number, line in enumerate(handle, start=1):
-            if not line.strip():
-                continue
-            where = f"{path}:{number}"
-            if not line.endswith("\n"):
-                raise BiteaskInputError(
-                    where,
-                    "the last line is cut off (an interrupted recording?); rerun "
-                    "`biteask record` to repair and finish it",
-                )
-            try:
-                raw = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise BiteaskInputError(where, f"is not valid JSON ({exc.msg})") from None
-            try:
-                yield number, RecordedSample.model_validate(raw)
-            except ValidationError as exc:
-                raise BiteaskInputError(where, _describe(exc)) from None
+    text = decode_utf8(data, str(path), "a recording (JSON Lines)")
+    # split("\n"), not splitlines(): JSON strings written with ensure_ascii=False
+    # may hold U+2028, which splitlines() would cut at.
+    lines = text.split("\n")
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        where = f"{path}:{number}"
+        if number == len(lines):
+            raise BiteaskInputError(
+                where,
+                "the last line is cut off (an interrupted recording?); rerun "
+                "`biteask record` to repair and finish it",
+            )
+        try:
+            raw = json.loads(line)
+        except json.JSONDecodeError as exc:
+            # One document per line: exc.colno is the column in this line.
+            raise BiteaskInputError(
+                where, f"is not valid JSON at column {exc.colno}: {exc.msg}"
+            ) from None
+        try:
+            yield number, RecordedSample.model_validate(raw)
+        except ValidationError as exc:
+            raise BiteaskInputError(where, _describe(exc)) from None
 
 
 def read_recording(path: Path) -> list[RecordedSample]:
-    """Read a whole recording, rejecting repeated samples."""
+    """Read a whole recording, rejecting repeated samples and mixed models or backends."""
     seen: dict[SampleKey, int] = {}
     samples: list[RecordedSample] = []
+    first_line = 0
     for number, sample in iter_recording(path):
         first = seen.get(sample.key)
         if first is not None:
             raise BiteaskInputError(
                 f"{path}:{number}", f"repeats the sample of line {first} (key {sample.key})"
             )
+        if samples and (sample.backend, sample.model) != (samples[0].backend, samples[0].model):
+            # Tables from two models' answers mixed together describe neither model.
+            raise BiteaskInputError(
+                f"{path}:{number}",
+                f"was recorded with {sample.backend} model {sample.model!r}, but line "
+                f"{first_line} with {samples[0].backend} model {samples[0].model!r}; a "
+                "recording holds the answers of one model: replay each model's recording "
+                "on its own",
+            )
+        if not samples:
+            first_line = number
         seen[sample.key] = number
         samples.append(sample)
     if not samples:
