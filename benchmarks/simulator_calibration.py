@@ -2,8 +2,10 @@
 
 The calibration set holds only 24 entries per module, so μ and σ move from
 seed to seed. This prints, for seeds 0..N-1, the mean and spread of the eight
-statistics, and which seeds land within ±2 points of the paper on all eight
-(the default seed is the first of them).
+statistics, which seeds land within ±2 points of the paper on all eight, and
+the default seed's values. The profile is tuned so that the *means* land
+within ±2 (with the baseline SR and persistence targets too):
+``benchmarks/simulator_profile.py`` checks that over 200 seeds.
 
 Run: ``python benchmarks/simulator_calibration.py [--seeds 60]``
 """

@@ -429,18 +429,15 @@ def test_paper_shape_baseline_fails_on_the_test_dishes() -> None:
     assert test.n_queries == calibration.n_queries == 0
 
 
-@pytest.mark.parametrize(
-    ("module", "paper"),
-    [("m1", (93.62, 12.51, 5.82, 11.66)), ("m2", (93.64, 13.72, 5.24, 11.20))],
-)
-def test_simulator_calibration_statistics_near_the_paper(
-    module: str, paper: tuple[float, float, float, float]
-) -> None:
+@pytest.mark.parametrize("module", ["m1", "m2"])
+def test_simulator_calibration_statistics_are_well_formed(module: str) -> None:
+    # Closeness to the paper (±2 points) is a property of the mean over seeds,
+    # not of one seed — a 24-entry σ moves by ~2–3 points from seed to seed;
+    # tests/test_simulator_profile.py checks it over 200 seeds.
     ci = protocol(DEFAULT_SEED).calibration.intervals(module)
-    got = (ci.top_mean, ci.top_std, ci.second_mean, ci.second_std)
-    for name, value, expected in zip(("μ*", "σ*", "μ+", "σ+"), got, paper, strict=True):
-        assert abs(value - expected) <= 2.0, f"{module} {name}: {value:.2f} vs paper {expected}"
     assert ci.n_entries == 24
+    assert 0 < ci.second_mean < ci.top_mean <= 100
+    assert ci.top_std > 0 and ci.second_std > 0
 
 
 _DIGEST_SCRIPT = """

@@ -1,14 +1,20 @@
-"""The simulator's knobs do what their names say, through the CLI."""
+"""The simulator's knobs do what their names say, through the CLI, and bad ones are refused."""
 
 from __future__ import annotations
 
 import json
+import math
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
+from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
 from biteask.cli import app
+from biteask.errors import BiteaskInputError
+from biteask.foods import default_catalog
 
 runner = CliRunner()
 
@@ -62,3 +68,80 @@ def test_smaller_batches_and_fewer_timesteps_are_honoured(tmp_path: Path) -> Non
         baseline = data["modules"][module]["baseline"]["test"]
         # 16 items, each one to two timesteps.
         assert 16 <= sum(baseline[k] for k in ("FP", "FN", "TP", "TN")) <= 32
+
+
+# Section 7 of issue 6: a NaN or infinite knob would poison every confidence
+# silently; it is rejected with an error that names the field.
+
+
+@pytest.mark.parametrize(
+    ("knob", "value"),
+    [
+        ("difficulty_scale", math.nan),
+        ("difficulty_scale", math.inf),
+        ("temperature_scale", math.nan),
+        ("temperature_scale", -math.inf),
+    ],
+)
+def test_non_finite_scales_are_rejected_by_name(knob: str, value: float) -> None:
+    with pytest.raises(BiteaskInputError, match=rf"`{knob}` must be a finite number"):
+        scales = {"difficulty_scale": 1.0, "temperature_scale": 1.0, knob: value}
+        SimulatedBackend(
+            default_catalog(),
+            difficulty_scale=scales["difficulty_scale"],
+            temperature_scale=scales["temperature_scale"],
+        )
+
+
+def test_a_nan_scale_on_the_command_line_exits_with_a_clear_error(tmp_path: Path) -> None:
+    result = runner.invoke(
+        app, ["reproduce", "--out", str(tmp_path / "x"), "--no-plots", "--sim-difficulty", "nan"]
+    )
+    assert result.exit_code == 2
+    assert "difficulty_scale" in result.output and "finite" in result.output
+
+
+def _profile_with(tmp_path: Path, old: str, new: str) -> Path:
+    builtin = resources.files("biteask.data").joinpath("simulator.toml").read_text("utf-8")
+    assert old in builtin, old
+    path = tmp_path / "profile.toml"
+    path.write_text(builtin.replace(old, new, 1), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "where"),
+    [
+        ("[m1]\nmargin = ", "[m1]\nmargin = nan\n# was: ", r"\[m1\]: `margin` must be a finite"),
+        ("[m2]\nmargin = ", "[m2]\nmargin = inf\n# was: ", r"\[m2\]: `margin` must be a finite"),
+        ("temperature = ", "temperature = -inf\n# was: ", r"\[m1\]: `temperature` must be a"),
+        ("error_noise = ", "error_noise = nan\n# was: ", r"\[m1\]: `error_noise` must be a"),
+        ("[clutter.m1]\n", "[clutter.m1]\nextra_dish = nan\n", r"\[clutter.m1\]: `extra_dish`"),
+        ("[foods.banana]\nm1 = ", "[foods.banana]\nm1 = inf\n# was: ", r"\[foods.banana\]: `m1`"),
+    ],
+)
+def test_non_finite_profile_numbers_are_rejected_by_name(
+    tmp_path: Path, old: str, new: str, where: str
+) -> None:
+    # TOML spells nan and inf; the first occurrence of each field is replaced
+    # (the [m1] table for temperature and error_noise), the old value commented out.
+    with pytest.raises(BiteaskInputError, match=where):
+        load_simulator_profile(default_catalog(), _profile_with(tmp_path, old, new))
+
+
+def test_negative_spreads_and_a_non_positive_error_margin_are_rejected(tmp_path: Path) -> None:
+    catalog = default_catalog()
+    for old, new, message in (
+        ("call_noise = ", "call_noise = -", "`call_noise` must be >= 0"),
+        ("error_margin = ", "error_margin = -", "`error_margin` must be > 0"),
+    ):
+        with pytest.raises(BiteaskInputError, match=message):
+            load_simulator_profile(catalog, _profile_with(tmp_path, old, new))
+
+
+def test_a_profile_of_the_old_schema_says_what_to_add(tmp_path: Path) -> None:
+    path = _profile_with(
+        tmp_path, 'schema = "biteask.simulator/2"', 'schema = "biteask.simulator/1"'
+    )
+    with pytest.raises(BiteaskInputError, match="error_margin"):
+        load_simulator_profile(default_catalog(), path)

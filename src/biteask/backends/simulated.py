@@ -2,26 +2,55 @@
 
 This is biteask's built-in backend: no network, no key, no GPU. It is a
 **simulator**, and every output that comes from it says so. Its model is
-documented in ``biteask/data/simulator.toml`` (the profile it loads):
+documented in ``biteask/data/simulator.toml`` (the profile it loads).
 
-* per food a difficulty (in logits) for m1 and m2, and the foods it is
-  confused with (cantaloupe/honeydew, chicken/tofu, fettuccine/linguine, …);
-* per dish a clutter term (the test dishes are harder than the calibration dishes);
-* a persistent offset per (image, item), so some images fail on every call;
-* fresh noise at every call (repeated samples differ);
-* a temperature below 1: the model is overconfident.
+Real models fail *systematically*: GPT-4V, on FLAIR's plates, called mashed
+potatoes "push" 64 times out of 82, and every m2 failure in the paper is
+wrong at all five timesteps. So the simulator draws, once per (image, item)
+and module, a persistent latent
+
+    u = margin − difficulty_scale · (difficulty(food) + clutter(dish)) + image_noise · z
+
+with ``z ~ N(0, 1)`` fixed by (seed, module, image, item). Then
+
+* ``u ≥ 0`` — the model reads the item right: the true answer has logit
+  ``u`` (hard items are right with less confidence); for m1 the food's
+  confusables have 0, −1.5, −2.5 and two distractors −3, for m2 the food's
+  ``wrong_action`` 0 and any other action −2; the rest of the vocabulary
+  has ``rest``;
+* ``u < 0`` — a **systematic error**: one wrong answer wins on every call
+  for this image and item — for m1 a wrong label drawn once per image-item
+  with odds ``exp`` of its ordinary logit (so mostly the first confusable),
+  for m2 the food's ``wrong_action`` whatever label it is told — with its
+  own logit
+  ``error_margin · exp(error_noise · z′)`` (``z′ ~ N(0, 1)`` again fixed per
+  image-item: log-normal, so the error always leads, by ``error_margin`` at
+  the median); the true answer is its runner-up at logit 0.
+
+Every call adds fresh Gaussian noise (``call_noise``) to every logit, so
+items near the threshold flip between calls (the mild, one-off failures).
+Probabilities are ``softmax(logits / temperature)``: against the fixed
+logits of the runners-up, the temperature sets how much of the doubt goes
+beyond the second candidate. Confidences are ``round(100 · p, 2)``, top 5
+for m1 and every action for m2.
+
+So ``P(systematic error) = Φ((difficulty_scale · (difficulty + clutter) −
+margin) / image_noise)`` per image-item, and whether an image-item fails is
+decided once, not per call.
 
 Knobs: ``difficulty_scale`` multiplies every difficulty and clutter term,
 ``temperature_scale`` multiplies both temperatures (smaller: more
-overconfident), ``seed`` fixes every draw.
+overconfident), ``seed`` fixes every draw. Every number must be finite;
+a bad one is a :class:`~biteask.errors.BiteaskInputError` naming its field.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -31,28 +60,41 @@ from scipy.special import ndtri
 from biteask.backends.base import ActionRequests, DetectionRequests
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, PlateImage, read_toml
-from biteask.outputs import NO_TOKEN, FloatArray, IntArray, OutputArrays, Vocabulary
+from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 
+SIMULATOR_SCHEMA = "biteask.simulator/2"
+MODULE_NAMES: tuple[str, str] = ("m1", "m2")
 #: Candidates per m1 detection before the top-5 cut: the true label, up to
 #: three confusables and two distractors.
-_MAX_CONFUSABLE = 3
+MAX_CONFUSABLE = 3
 _N_DISTRACTORS = 2
 _M1_TOP = 5
 #: Logits of the first, second and third confusable: the first takes most of the doubt.
-_CONFUSABLE_LOGITS = (0.0, -1.5, -2.5)
+CONFUSABLE_LOGITS = (0.0, -1.5, -2.5)
+#: Logit of a distractor label (m1) and of an action m2 has no reason to pick.
+DISTRACTOR_LOGIT = -3.0
+OTHER_ACTION_LOGIT = -2.0
 #: Work in chunks of this many numbers so memory stays flat at any scale.
 _CHUNK_NUMBERS = 4_000_000
 
 
 @dataclass(frozen=True)
 class ModuleProfile:
-    """Generative parameters of one simulated module (see the module docstring)."""
+    """Generative parameters of one simulated module (see the module docstring).
+
+    ``margin`` and ``image_noise`` set the persistent latent ``u`` (and so how
+    often an image-item is systematically wrong); ``error_margin`` and
+    ``error_noise`` set how confident a systematic error is; ``call_noise``
+    is redrawn at every call; ``rest`` is the logit of the unshown vocabulary.
+    """
 
     margin: float
     temperature: float
     call_noise: float
     image_noise: float
     rest: float
+    error_margin: float
+    error_noise: float
 
 
 @dataclass(frozen=True)
@@ -67,27 +109,56 @@ class FoodProfile:
 
 @dataclass(frozen=True)
 class SimulatorProfile:
-    """All parameters of the simulator."""
+    """All parameters of the simulator.
+
+    ``clutter[module][dish]`` is the dish's extra difficulty for that module
+    (dishes not listed: 0).
+    """
 
     m1: ModuleProfile
     m2: ModuleProfile
-    clutter: Mapping[str, float]
+    clutter: Mapping[str, Mapping[str, float]]
     foods: Mapping[str, FoodProfile]
+
+    def module(self, name: str) -> ModuleProfile:
+        """The profile of module ``name`` ("m1" or "m2")."""
+        return self.m1 if name == "m1" else self.m2
+
+
+def finite_number(value: Any, where: str, field_name: str) -> float:
+    """``value`` as a float, or a :class:`BiteaskInputError` naming ``field_name``.
+
+    TOML can spell ``nan`` and ``inf``; neither means anything as a logit or
+    a temperature, and either would silently poison every confidence.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise BiteaskInputError(where, f"`{field_name}` must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise BiteaskInputError(where, f"`{field_name}` must be a finite number, got {number}")
+    return number
 
 
 def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> SimulatorProfile:
     """Load and check a simulator profile (the built-in one when ``path`` is None)."""
     data, where = read_toml(path, "simulator.toml")
-    if data.get("schema") != "biteask.simulator/1":
-        raise BiteaskInputError(where, 'expected `schema = "biteask.simulator/1"` at the top')
-    modules = {name: _module_profile(data.get(name), f"{where}: [{name}]") for name in ("m1", "m2")}
-    clutter = data.get("clutter", {})
-    if not isinstance(clutter, dict) or not all(
-        isinstance(v, int | float) for v in clutter.values()
-    ):
-        raise BiteaskInputError(where, "[clutter] must map dish names to numbers")
+    schema = data.get("schema")
+    if schema == "biteask.simulator/1":
+        raise BiteaskInputError(
+            where,
+            'schema "biteask.simulator/1" predates systematic errors: add `error_margin` and '
+            "`error_noise` to [m1] and [m2], move [clutter] to [clutter.m1] / [clutter.m2], and "
+            f'set `schema = "{SIMULATOR_SCHEMA}"` (see the built-in simulator.toml)',
+        )
+    if schema != SIMULATOR_SCHEMA:
+        raise BiteaskInputError(where, f'expected `schema = "{SIMULATOR_SCHEMA}"` at the top')
+    modules = {name: _module_profile(data.get(name), f"{where}: [{name}]") for name in MODULE_NAMES}
+    clutter = _clutter(data.get("clutter", {}), where)
+    raw_foods = data.get("foods", {})
+    if not isinstance(raw_foods, dict):
+        raise BiteaskInputError(where, "[foods] must be a table of food tables")
     foods: dict[str, FoodProfile] = {}
-    for label, spec in dict(data.get("foods", {})).items():
+    for label, spec in raw_foods.items():
         fwhere = f"{where}: [foods.{label}]"
         canonical = catalog.canonical_label(label)
         if canonical is None and path is None:
@@ -98,44 +169,71 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
             raise BiteaskInputError(fwhere, f"food {label!r} is not in the food catalog")
         if not isinstance(spec, dict):
             raise BiteaskInputError(fwhere, "must be a table")
+        unknown = set(spec) - {"m1", "m2", "confusable", "wrong_action"}
+        if unknown:
+            raise BiteaskInputError(fwhere, f"unknown field `{sorted(unknown)[0]}`")
         confusable = spec.get("confusable", [])
-        if not isinstance(confusable, list) or len(confusable) > _MAX_CONFUSABLE:
+        if not isinstance(confusable, list) or len(confusable) > MAX_CONFUSABLE:
             raise BiteaskInputError(
-                fwhere, f"`confusable` must list at most {_MAX_CONFUSABLE} foods"
+                fwhere, f"`confusable` must list at most {MAX_CONFUSABLE} foods"
             )
-        mapped = []
+        mapped: list[str] = []
         for other in confusable:
             other_label = catalog.canonical_label(str(other))
             if other_label is None and path is None:
                 continue
-            if other_label is None or other_label == canonical:
-                raise BiteaskInputError(fwhere, f"confusable {other!r} is not another catalog food")
+            if other_label is None or other_label == canonical or other_label in mapped:
+                raise BiteaskInputError(
+                    fwhere, f"confusable {other!r} is not another catalog food (or is repeated)"
+                )
             mapped.append(other_label)
         wrong = spec.get("wrong_action")
         if wrong is not None and wrong not in catalog.actions:
             raise BiteaskInputError(fwhere, f"`wrong_action` must be one of {catalog.actions}")
-        try:
-            foods[canonical] = FoodProfile(
-                float(spec.get("m1", 0.0)), float(spec.get("m2", 0.0)), tuple(mapped), wrong
-            )
-        except (TypeError, ValueError):
-            raise BiteaskInputError(fwhere, "`m1` and `m2` must be numbers") from None
-    return SimulatorProfile(
-        modules["m1"], modules["m2"], {str(k): float(v) for k, v in clutter.items()}, foods
-    )
+        foods[canonical] = FoodProfile(
+            finite_number(spec.get("m1", 0.0), fwhere, "m1"),
+            finite_number(spec.get("m2", 0.0), fwhere, "m2"),
+            tuple(mapped),
+            wrong,
+        )
+    return SimulatorProfile(modules["m1"], modules["m2"], clutter, foods)
+
+
+def _clutter(raw: Any, where: str) -> dict[str, dict[str, float]]:
+    if not isinstance(raw, dict) or not set(raw) <= set(MODULE_NAMES):
+        raise BiteaskInputError(
+            where, "[clutter] must hold the tables [clutter.m1] and [clutter.m2]"
+        )
+    out: dict[str, dict[str, float]] = {}
+    for module in MODULE_NAMES:
+        table = raw.get(module, {})
+        cwhere = f"{where}: [clutter.{module}]"
+        if not isinstance(table, dict):
+            raise BiteaskInputError(cwhere, "must map dish names to numbers")
+        out[module] = {str(k): finite_number(v, cwhere, str(k)) for k, v in table.items()}
+    return out
 
 
 def _module_profile(raw: Any, where: str) -> ModuleProfile:
     if not isinstance(raw, dict):
         raise BiteaskInputError(where, "missing table")
-    try:
-        profile = ModuleProfile(**{k: float(raw[k]) for k in ModuleProfile.__dataclass_fields__})
-    except KeyError as exc:
-        raise BiteaskInputError(where, f"missing field `{exc.args[0]}`") from None
-    except (TypeError, ValueError):
-        raise BiteaskInputError(where, "every field must be a number") from None
+    names = [f.name for f in fields(ModuleProfile)]
+    unknown = set(raw) - set(names)
+    if unknown:
+        raise BiteaskInputError(where, f"unknown field `{sorted(unknown)[0]}`")
+    values = {}
+    for name in names:
+        if name not in raw:
+            raise BiteaskInputError(where, f"missing field `{name}`")
+        values[name] = finite_number(raw[name], where, name)
+    profile = ModuleProfile(**values)
     if profile.temperature <= 0:
         raise BiteaskInputError(where, "`temperature` must be > 0")
+    if profile.error_margin <= 0:
+        raise BiteaskInputError(where, "`error_margin` must be > 0 (a systematic error leads)")
+    for name in ("call_noise", "image_noise", "error_noise"):
+        if getattr(profile, name) < 0:
+            raise BiteaskInputError(where, f"`{name}` must be >= 0 (it is a standard deviation)")
     return profile
 
 
@@ -180,6 +278,21 @@ def _softmax_top(
     return order, conf
 
 
+@dataclass(frozen=True)
+class PersistentState:
+    """What is fixed per (image, item) for one module: see the module docstring.
+
+    ``u`` is the latent, ``stuck`` whether it is a systematic error (u < 0),
+    ``error_logit`` the logit of the wrong answer where stuck, and ``pick`` a
+    uniform number that chooses which wrong label m1 sticks to.
+    """
+
+    u: FloatArray
+    stuck: BoolArray
+    error_logit: FloatArray
+    pick: FloatArray
+
+
 class SimulatedBackend:
     """The built-in simulated VLM (see the module docstring)."""
 
@@ -194,17 +307,23 @@ class SimulatedBackend:
         difficulty_scale: float = 1.0,
         temperature_scale: float = 1.0,
     ) -> None:
+        difficulty_scale = finite_number(difficulty_scale, "simulator", "difficulty_scale")
+        temperature_scale = finite_number(temperature_scale, "simulator", "temperature_scale")
         if difficulty_scale < 0:
-            raise ValueError(f"difficulty scale must be >= 0, got {difficulty_scale}")
+            raise BiteaskInputError(
+                "simulator", f"`difficulty_scale` must be >= 0, got {difficulty_scale}"
+            )
         if temperature_scale <= 0:
-            raise ValueError(f"temperature scale must be > 0, got {temperature_scale}")
+            raise BiteaskInputError(
+                "simulator", f"`temperature_scale` must be > 0, got {temperature_scale}"
+            )
         self.catalog = catalog
         self.profile = profile or load_simulator_profile(catalog)
         self.seed = seed
         self.difficulty_scale = difficulty_scale
         self.temperature_scale = temperature_scale
         self.model = (
-            f"biteask-simulator/1 (seed {seed}, difficulty x{difficulty_scale:g}, "
+            f"biteask-simulator/2 (seed {seed}, difficulty x{difficulty_scale:g}, "
             f"temperature x{temperature_scale:g})"
         )
         self._labels = list(catalog.labels)
@@ -212,7 +331,7 @@ class SimulatedBackend:
         self._candidates = np.array([self._candidate_row(label) for label in self._labels])
         self._difficulty = {
             module: {label: float(getattr(self._food(label), module)) for label in self._labels}
-            for module in ("m1", "m2")
+            for module in MODULE_NAMES
         }
 
     def _food(self, label: str) -> FoodProfile:
@@ -232,28 +351,34 @@ class SimulatedBackend:
         row = [label, *confusable]
         distractors = ranked[:_N_DISTRACTORS]
         # A small catalog may not have enough foods: "" pads an unused column.
-        row += [""] * (1 + _MAX_CONFUSABLE - len(row)) + distractors
+        row += [""] * (1 + MAX_CONFUSABLE - len(row)) + distractors
         row += [""] * (_N_DISTRACTORS - len(distractors))
         return [self._label_index[x] if x else -1 for x in row]
 
-    def _truth_logits(
+    def persistent_state(
         self, module: str, images: Sequence[PlateImage], labels: Sequence[str]
-    ) -> FloatArray:
-        prof = self.profile.m1 if module == "m1" else self.profile.m2
+    ) -> PersistentState:
+        """The per-(image, item) draws of ``module`` for each ``(images[i], labels[i])``."""
+        prof = self.profile.module(module)
         food_difficulty = self._difficulty[module]
-        clutter = self.profile.clutter
+        clutter = self.profile.clutter.get(module, {})
         difficulty = np.array(
             [
                 food_difficulty[label] + clutter.get(img.dish, 0.0)
                 for img, label in zip(images, labels, strict=True)
             ]
         )
-        offsets = _stable_normal(
-            self.seed,
-            module,
-            [f"{img.image_id}#{label}" for img, label in zip(images, labels, strict=True)],
+        keys = [f"{img.image_id}#{label}" for img, label in zip(images, labels, strict=True)]
+        # Three independent draws per image-item, each fixed by (seed, salt, key):
+        # the latent, the error's own confidence, and which wrong label m1 picks.
+        offsets = _stable_normal(self.seed, module, keys)
+        u = prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
+        # Log-normal, so a systematic error always leads (its median lead is error_margin).
+        error_logit = prof.error_margin * np.exp(
+            prof.error_noise * _stable_normal(self.seed, f"{module}|error", keys)
         )
-        return prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
+        pick = _stable_uniform(self.seed, f"{module}|pick", keys)
+        return PersistentState(u, u < 0, error_logit, pick)
 
     # ------------------------------------------------------------------ m1 --
 
@@ -268,7 +393,7 @@ class SimulatedBackend:
         if n == 0:
             return OutputArrays(vocabulary, ids, conf)
         vocab_of_catalog = np.array([vocabulary.id(label) for label in self._labels] + [NO_TOKEN])
-        # Per (image, plate slot): which food, and its persistent true-label logit.
+        # Per (image, plate slot): which food, and its persistent draws.
         slot_label = np.full((n, plate), -1, dtype=np.int64)
         flat_images, flat_labels, flat_pos = [], [], []
         for i, img in enumerate(images):
@@ -277,14 +402,31 @@ class SimulatedBackend:
                 flat_images.append(img)
                 flat_labels.append(item.label)
                 flat_pos.append((i, s))
-        truth = np.full((n, plate), -np.inf)
-        rows, cols = zip(*flat_pos, strict=True)
-        truth[list(rows), list(cols)] = self._truth_logits("m1", flat_images, flat_labels)
+        rows, cols = (np.array(x, dtype=np.int64) for x in zip(*flat_pos, strict=True))
+        state = self.persistent_state("m1", flat_images, flat_labels)
         cand = np.where(slot_label[..., None] >= 0, self._candidates[np.maximum(slot_label, 0)], -1)
+        ordinary = np.array(
+            [0.0, *CONFUSABLE_LOGITS] + [DISTRACTOR_LOGIT] * _N_DISTRACTORS, dtype=np.float64
+        )
         base = np.full((n, plate, width), -np.inf)
-        base[..., 0] = truth
-        base[..., 1 : 1 + _MAX_CONFUSABLE] = _CONFUSABLE_LOGITS
-        base[..., 1 + _MAX_CONFUSABLE :] = -3.0
+        base[rows, cols] = ordinary
+        base[rows, cols, 0] = state.u
+        # A systematic error: a wrong label, chosen once per image-item with odds
+        # exp(its ordinary logit), takes the error logit; the truth is runner-up.
+        live = cand[rows, cols] >= 0
+        odds = np.where(live, np.exp(ordinary), 0.0)
+        odds[:, 0] = 0.0
+        total = odds.sum(axis=1)
+        can_err = state.stuck & (total > 0)
+        cumulative = np.cumsum(odds, axis=1) / np.where(total > 0, total, 1.0)[:, None]
+        reached = cumulative >= state.pick[:, None]
+        # Rounding must not push the pick past the last live wrong label.
+        last_live = width - 1 - np.argmax(odds[:, ::-1] > 0, axis=1)
+        reached[np.arange(len(rows)), last_live] = True
+        wrong_col = np.argmax(reached, axis=1)
+        err_rows, err_cols = rows[can_err], cols[can_err]
+        base[err_rows, err_cols, 0] = 0.0
+        base[err_rows, err_cols, wrong_col[can_err]] = state.error_logit[can_err]
         base = np.where(cand >= 0, base, -np.inf)
         prof = self.profile.m1
         temperature = prof.temperature * self.temperature_scale
@@ -304,9 +446,9 @@ class SimulatedBackend:
             chosen = np.take_along_axis(
                 np.broadcast_to(cand[sl][occupied, slots][:, None, :], logits.shape), order, axis=-1
             )
-            live = chosen >= 0
-            ids[sl.start + occupied, :, slots] = np.where(live, vocab_of_catalog[chosen], NO_TOKEN)
-            conf[sl.start + occupied, :, slots] = np.where(live, top_conf, np.nan)
+            shown = chosen >= 0
+            ids[sl.start + occupied, :, slots] = np.where(shown, vocab_of_catalog[chosen], NO_TOKEN)
+            conf[sl.start + occupied, :, slots] = np.where(shown, top_conf, np.nan)
         return OutputArrays(vocabulary, ids, conf)
 
     # ------------------------------------------------------------------ m2 --
@@ -322,13 +464,13 @@ class SimulatedBackend:
             return OutputArrays(vocabulary, ids, conf)
         action_ids = np.array([vocabulary.id(a) for a in actions])
         images = requests.images
-        # One persistent truth logit per distinct (image, target) pair.
+        # One set of persistent draws per distinct (image, target) pair.
         width = max(len(img.items) for img in images)
         pair_key = requests.image_index * width + requests.target_index
         pairs, req_pair = np.unique(pair_key, return_inverse=True)
         pair_images = [images[int(k) // width] for k in pairs]
         pair_targets = [images[int(k) // width].items[int(k) % width].label for k in pairs]
-        truth = self._truth_logits("m2", pair_images, pair_targets)
+        state = self.persistent_state("m2", pair_images, pair_targets)
         wrong = np.array([self._wrong_action(label) for label in pair_targets], dtype=np.int64)
         # The action m2 believes in: that of the food label it is told about.
         belief_of_label = np.array(
@@ -342,11 +484,17 @@ class SimulatedBackend:
         belief = belief_of_label[np.maximum(requests.label_ids, 0)]
         # A label the model cannot place (no food it knows): it falls back to the wrong action.
         belief = np.where((belief < 0) | (requests.label_ids < 0), wrong_req, belief)
-        # If the believed action is the food's usual wrong one, the runner-up is the next action.
-        runner_up = np.where(wrong_req == belief, (belief + 1) % n_act, wrong_req)
-        base = np.full((r, n_act), -2.0)
+        stuck = state.stuck[req_pair]
+        # Ordinary: the believed action leads with u, the food's wrong action is runner-up.
+        # Systematic error (whatever label it is told): the wrong action leads with the
+        # error logit, and the believed action (or the next one) is runner-up.
+        winner = np.where(stuck, wrong_req, belief)
+        runner_up = np.where(stuck, belief, wrong_req)
+        runner_up = np.where(runner_up == winner, (winner + 1) % n_act, runner_up)
+        lead = np.where(stuck, state.error_logit[req_pair], state.u[req_pair])
+        base = np.full((r, n_act), OTHER_ACTION_LOGIT)
         base[np.arange(r), runner_up] = 0.0
-        base[np.arange(r), belief] = truth[req_pair]
+        base[np.arange(r), winner] = lead
         prof = self.profile.m2
         rng = _call_rng(
             self.seed,

@@ -1,0 +1,233 @@
+"""How the simulator compares with the paper, as means over many seeds.
+
+One seed is one draw of a whole world (which image-items are systematically
+wrong, every call's noise), and the paper is one such draw of GPT-4o's. A
+profile is judged by the **mean over seeds** of each statistic, never by
+one chosen seed. The targets (from ``paper-tables.json``, Tables I and II
+and Section II-A):
+
+* the eight calibration statistics μ*, σ*, μ+, σ+ of m1 and m2, within ±2
+  points of the paper's;
+* the baseline's (never ask) SR per module on the calibration and test
+  dishes, within ±0.08;
+* **persistence**: of the items the baseline gets wrong at the first
+  timestep, the share still wrong at every later timestep (so wrong at all
+  T = 5), within ±0.2. Every m2 failure in the paper is persistent (Table I:
+  FN = 20 = 4 items × 5 timesteps on both splits). m1 on the test dishes:
+  FN 18, TN 13 over 16 items, so 13 items succeed, 3 never do (15 FN) and 3
+  FN fall on items that later recover — on 1 to 3 items, so 4 to 6 items are
+  wrong at first, of which 3 persist: 0.50–0.75. m1 on the calibration
+  dishes has 14 TN and no FN: no item is wrong at first, so the share is
+  undefined; its target is the *count* of items wrong at first, 0 (within
+  +0.5 on average, which the SR target of 1.00 ± 0.08 needs anyway).
+
+A seed where no item is wrong at first has no persistence share; the mean
+is over the seeds that have one (their number is reported).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from biteask.backends.simulated import SimulatedBackend, SimulatorProfile
+from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.foods import Dish, FoodCatalog, Split
+from biteask.outputs import FloatArray
+from biteask.simulation import DecisionTable
+
+STATISTICS = ("top_mean", "top_std", "second_mean", "second_std")
+STATISTIC_NAMES = {"top_mean": "μ*", "top_std": "σ*", "second_mean": "μ+", "second_std": "σ+"}
+SPLITS: tuple[Split, Split] = ("calibration", "test")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One statistic the simulator should match on average: the paper's value and a band."""
+
+    key: str
+    label: str
+    paper: float
+    low: float
+    high: float
+    paper_text: str
+
+    def holds(self, mean: float) -> bool:
+        """Whether a mean over seeds lands in the band."""
+        return self.low - 1e-9 <= mean <= self.high + 1e-9
+
+
+def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
+    """The targets of the module docstring, from the paper's tables."""
+    out: list[Target] = []
+    for module in ("m1", "m2"):
+        paper = tables["calibration_intervals"][module]
+        for stat in STATISTICS:
+            value = float(paper[stat])
+            out.append(
+                Target(
+                    f"{module}.{stat}",
+                    f"{module} {STATISTIC_NAMES[stat]}",
+                    value,
+                    value - 2.0,
+                    value + 2.0,
+                    f"{value:.2f}",
+                )
+            )
+    for module in ("m1", "m2"):
+        for split in SPLITS:
+            row = tables["modules"][module]["baseline"][split]
+            # SR from the counts, not the rounded SR column: 13/31 = 0.419.
+            sr = (row["TP"] + row["FP"] + row["TN"]) / (
+                row["TP"] + row["FP"] + row["TN"] + row["FN"]
+            )
+            out.append(
+                Target(
+                    f"{module}.sr.{split}",
+                    f"{module} baseline SR ({split})",
+                    sr,
+                    sr - 0.08,
+                    sr + 0.08,
+                    f"{sr:.3f}",
+                )
+            )
+    # Persistence, worked out from Table I in the module docstring.
+    out.append(Target("m1.wrong_first.calibration", "m1 wrong at t=1 (calibration)",
+                      0.0, 0.0, 0.5, "0 items"))  # fmt: skip
+    out.append(
+        Target("m1.persistence.test", "m1 persistence (test)", 0.625, 0.3, 0.95, "0.50–0.75")
+    )
+    for split in SPLITS:
+        out.append(
+            Target(f"m2.persistence.{split}", f"m2 persistence ({split})", 1.0, 0.8, 1.0, "1.00")
+        )
+    return out
+
+
+def baseline_table(result: ProtocolResult, module: str, split: str) -> DecisionTable:
+    """The baseline's per-module decision table of ``module`` on ``split``."""
+    for table in result.tables:
+        if (table.mode, table.module, table.rule, table.split) == (
+            "module",
+            module,
+            "baseline",
+            split,
+        ):
+            return table
+    raise ValueError(f"no baseline table for {module} on the {split} dishes")
+
+
+def persistence(table: DecisionTable, max_timesteps: int) -> tuple[int, int]:
+    """(items wrong at the first timestep, of those wrong at all ``max_timesteps``).
+
+    An item is one (dish, position); the baseline never asks, so an item is
+    wrong at every timestep exactly when it has ``max_timesteps`` rows and
+    none of them is correct.
+    """
+    item = table.dish * (int(table.position.max(initial=0)) + 1) + table.position
+    first = table.timestep == 1
+    wrong_first = set(item[first & ~table.correct].tolist())
+    rows = np.bincount(item)
+    rights = np.bincount(item, weights=table.correct.astype(np.float64), minlength=len(rows))
+    persistent = {i for i in wrong_first if rows[i] == max_timesteps and rights[i] == 0}
+    return len(wrong_first), len(persistent)
+
+
+def measure_result(result: ProtocolResult) -> dict[str, float]:
+    """Every target's statistic on one protocol run (NaN where undefined)."""
+    out: dict[str, float] = {}
+    for module in ("m1", "m2"):
+        ci = result.calibration.intervals(module)
+        for stat in STATISTICS:
+            out[f"{module}.{stat}"] = float(getattr(ci, stat))
+        for split in SPLITS:
+            out[f"{module}.sr.{split}"] = result.results[(module, "baseline", split)].success_rate
+            wrong, persistent = persistence(
+                baseline_table(result, module, split), result.config.settings.max_timesteps
+            )
+            out[f"{module}.wrong_first.{split}"] = float(wrong)
+            out[f"{module}.persistence.{split}"] = persistent / wrong if wrong else math.nan
+    return out
+
+
+def measure_seed(
+    catalog: FoodCatalog,
+    dishes: Sequence[Dish],
+    seed: int,
+    profile: SimulatorProfile | None = None,
+    difficulty_scale: float = 1.0,
+    temperature_scale: float = 1.0,
+) -> dict[str, float]:
+    """Run the protocol (baseline only, per module) at ``seed`` and measure it."""
+    backend = SimulatedBackend(catalog, profile, seed, difficulty_scale, temperature_scale)
+    config = ProtocolConfig(rules=("baseline",), seed=seed, end_to_end=False)
+    return measure_result(run_protocol(backend, dishes, catalog, config))
+
+
+def measure_seeds(
+    catalog: FoodCatalog,
+    dishes: Sequence[Dish],
+    seeds: Iterable[int],
+    profile: SimulatorProfile | None = None,
+) -> dict[str, FloatArray]:
+    """Every statistic, one value per seed (NaN where undefined)."""
+    rows = [measure_seed(catalog, dishes, s, profile) for s in seeds]
+    return {key: np.array([row[key] for row in rows]) for key in rows[0]}
+
+
+@dataclass(frozen=True)
+class Summary:
+    """One target against the seeds: mean, 95% interval of the mean, pass or fail."""
+
+    target: Target
+    mean: float
+    ci_low: float
+    ci_high: float
+    n: int
+
+    @property
+    def passed(self) -> bool:
+        """Whether the mean lands in the target's band."""
+        return self.n > 0 and self.target.holds(self.mean)
+
+
+def summarize(targets: Sequence[Target], values: Mapping[str, FloatArray]) -> list[Summary]:
+    """Mean and Student-t 95% interval of the mean per target (over defined seeds)."""
+    out = []
+    for target in targets:
+        x = values[target.key]
+        x = x[np.isfinite(x)]
+        n = len(x)
+        mean = float(x.mean()) if n else math.nan
+        half = (
+            float(stats.t.ppf(0.975, n - 1) * x.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+        )
+        out.append(Summary(target, mean, mean - half, mean + half, n))
+    return out
+
+
+def format_summary(summaries: Sequence[Summary], n_seeds: int) -> str:
+    """The summaries as a fixed-width table (one line per target)."""
+    lines = [
+        f"{'target':34} {'paper':>10} {'mean':>8} {'95% CI of the mean':>20} {'seeds':>6}  result",
+    ]
+    for s in summaries:
+        t = s.target
+        ci = f"[{s.ci_low:.3f}, {s.ci_high:.3f}]"
+        band = f"(band {_short(t.low)}…{_short(t.high)})"
+        lines.append(
+            f"{t.label:34} {t.paper_text:>10} {s.mean:8.3f} {ci:>20} {s.n:>6}  "
+            f"{'PASS' if s.passed else 'FAIL'} {band}"
+        )
+    lines.append(f"over {n_seeds} seeds; persistence is averaged over the seeds that define it")
+    return "\n".join(lines)
+
+
+def _short(value: float) -> str:
+    """A band edge with at most three decimals and no trailing zeros."""
+    return f"{value:.3f}".rstrip("0").rstrip(".")
