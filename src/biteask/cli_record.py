@@ -282,14 +282,8 @@ def _run(
     # input must not cost a request.
     _check_out(out)
     if (price_in is None) != (price_out is None):
-        given, missing = (
-            ("--price-in", "--price-out")
-            if price_out is None
-            else (
-                "--price-out",
-                "--price-in",
-            )
-        )
+        given = "--price-in" if price_out is None else "--price-out"
+        missing = "--price-out" if price_out is None else "--price-in"
         raise BiteaskInputError(
             f"option {given}",
             f"needs {missing} too: a price table entry has an input and an output price "

@@ -219,9 +219,12 @@ def read_json(path: Path, what: str, expected: str) -> Any:
 
 
 def companion(recording: Path, suffix: str) -> Path:
-    """A file that goes with a recording: ``rec.jsonl`` → ``rec.lock``, ``rec.state.json``."""
-    path = recording.with_suffix(suffix)
-    return path if path != recording else recording.with_name(recording.name + suffix)
+    """A file that goes with a recording: ``rec.jsonl`` → ``rec.jsonl.lock``.
+
+    The suffix is added, not swapped in, so that ``rec.jsonl`` and ``rec.json``
+    in one folder never share a lock or a state file.
+    """
+    return recording.with_name(recording.name + suffix)
 
 
 class RecordingBusy(BiteaskInputError):
