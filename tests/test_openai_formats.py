@@ -8,6 +8,8 @@ Confidences are computed by hand from the probabilities the scripted server send
 
 from __future__ import annotations
 
+import json
+import sqlite3
 from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
@@ -226,3 +228,37 @@ def test_insufficient_quota_stops_at_once_with_the_servers_message(plate: Path) 
     message = str(info.value)
     assert "HTTP 429 insufficient_quota: You exceeded your current quota" in message
     assert "not retried" in message
+
+
+def test_cached_answers_the_old_parser_misread_are_asked_again(plate: Path, tmp_path: Path) -> None:
+    path = tmp_path / "cache.sqlite"
+    with StubServer(StubState(ScriptedResponder(M1, M2), style="quoted")) as server:
+        backend(server, ResponseCache(path)).detect(encode_image(plate), ids(1))
+        # Make the entry look like one written before parser version 2: no version,
+        # and the quote's 99.50 as banana's confidence.
+        db = sqlite3.connect(path)
+        (raw,) = db.execute("SELECT value FROM answers").fetchone()
+        old = json.loads(raw)
+        del old["parser"], old["failure"]
+        old["outputs"] = [[{"token": "banana", "confidence": 99.5}]]
+        db.execute("UPDATE answers SET value = ?", (json.dumps(old),))
+        db.commit()
+        db.close()
+        rerun = backend(server, ResponseCache(path)).detect(encode_image(plate), ids(1))
+        assert len(server.state.requests) == 2  # asked again, not read from the cache
+    assert ranked(rerun.samples["simulation/0"].outputs) == M1_EXPECTED
+    # A plain old answer parsed the same then: it is still read from the cache.
+    with StubServer(StubState(ScriptedResponder(M1, M2))) as server:
+        cache = ResponseCache(tmp_path / "plain.sqlite")
+        backend(server, cache).detect(encode_image(plate), ids(1))
+        db = sqlite3.connect(tmp_path / "plain.sqlite")
+        (raw,) = db.execute("SELECT value FROM answers").fetchone()
+        old = json.loads(raw)
+        del old["parser"]
+        db.execute("UPDATE answers SET value = ?", (json.dumps(old),))
+        db.commit()
+        db.close()
+        backend(server, ResponseCache(tmp_path / "plain.sqlite")).detect(
+            encode_image(plate), ids(1)
+        )
+        assert len(server.state.requests) == 1

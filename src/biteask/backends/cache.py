@@ -5,7 +5,8 @@ answer: the digest of the image bytes, the prompt (messages with images
 replaced by their digests), the model, the sampling parameters, and the
 sample id (purpose and trial — sample 3 of a batch is another draw than
 sample 4). The value is the parsed answer (ranked candidates) and the usage of
-the call that produced it, as JSON.
+the call that produced it, as JSON, with the version of the parser that read
+it (the backend asks again for entries an older parser misread).
 
 The database runs in WAL mode: every ``put`` is its own committed
 transaction, so a process killed at any moment leaves the store consistent

@@ -580,6 +580,8 @@ class OpenAIBackend:
         missing: list[str] = []
         for sid in sample_ids:
             stored = self.cache.get(keys[sid]) if self.cache is not None else None
+            if stored is not None and _misread(stored):
+                stored = None  # asked again: the old parser read it wrong
             if stored is not None:
                 sample = _sample_from_cache(stored, prompt_sha)
                 result.samples[sid] = sample
@@ -1086,8 +1088,26 @@ def _retry_after(exc: Any) -> float | None:
         return None
 
 
+#: Version of the answer parser that wrote a cache entry (entries before it have none).
+PARSER_VERSION = 2
+# Before version 2 the decision token of a label was its first token, so an answer
+# that opened with a quote or a bracket ('"banana"', '["banana"]', '`banana`',
+# '(banana)') was stored with the quote's probability. The cache holds parsed
+# candidates, not the logprobs, so such entries cannot be read again: they are
+# asked again. Other old entries (plain lines, list markers, bold) parsed the same.
+_MISREAD_BEFORE_V2 = re.compile(r"[\"`\[({“‘«]")
+
+
+def _misread(value: Mapping[str, Any]) -> bool:
+    """Whether a cached answer was parsed by an older parser that read it wrong."""
+    if value.get("parser", 1) >= PARSER_VERSION:
+        return False
+    return bool(_MISREAD_BEFORE_V2.search(str(value.get("text", ""))))
+
+
 def _sample_to_cache(sample: Sample) -> dict[str, Any]:
     return {
+        "parser": PARSER_VERSION,
         "outputs": [
             [{"token": c.token, "confidence": c.confidence} for c in o.candidates]
             for o in sample.outputs
