@@ -1,0 +1,154 @@
+"""The ``biteask fit-simulator`` command (registered on the main app by :func:`register`).
+
+``biteask fit-simulator RECORDING.jsonl --out profile.toml`` fits the
+simulator's generative model to a recording of a real model (see
+:mod:`biteask.simfit`), writes the profile, and prints what it fitted next
+to what the recording shows and what the fitted profile does on the same
+image-items. ``biteask reproduce --sim-profile profile.toml`` then runs the
+protocol on a simulator that fails the way that model failed.
+
+Exit codes: 0 the profile is written; 2 bad input (the message names the
+file, line or option).
+
+``python -m biteask.cli_fit fit-simulator …`` runs the command without the
+rest of the CLI.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from biteask.backends.simulated import MODULE_NAMES, load_simulator_profile
+from biteask.errors import BiteaskInputError
+from biteask.foods import load_catalog
+from biteask.recording import read_recording
+from biteask.simfit import (
+    FitResult,
+    ModuleStatistics,
+    fit_profile,
+    posterior_check,
+    profile_to_toml,
+)
+
+EXIT_BAD_INPUT = 2
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    return "–" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _report(
+    console: Console,
+    result: FitResult,
+    check: dict[str, ModuleStatistics],
+) -> None:
+    for module in MODULE_NAMES:
+        fit = result.modules[module]
+        prof = fit.profile
+        console.print(
+            f"[bold]{module}[/]: temperature {prof.temperature:.3f}, call_noise "
+            f"{prof.call_noise:.3f}, margin {prof.margin:.3f}, image_noise "
+            f"{prof.image_noise:.3f}, error_margin {prof.error_margin:.3f}, "
+            f"error_noise {prof.error_noise:.3f}"
+        )
+        observed, simulated = result.observed[module], check[module]
+        console.print(
+            f"  persistence P(wrong again | wrong): recording "
+            f"{_fmt(observed.persistence)}, fitted profile {_fmt(simulated.persistence)}"
+        )
+        for note in fit.notes:
+            console.print(f"  note: {note}")
+        table = Table(title=f"{module} per food", title_justify="left")
+        for column in (
+            "food",
+            "image-items",
+            "accuracy recorded",
+            "accuracy fitted",
+            "systematic share recorded",
+            "P(systematic) fitted",
+        ):
+            table.add_column(column, justify="left" if column == "food" else "right")
+        for food, accuracy in observed.accuracy.items():
+            table.add_row(
+                food,
+                str(observed.items[food]),
+                _fmt(accuracy),
+                _fmt(simulated.accuracy.get(food, math.nan)),
+                _fmt(observed.stuck_share[food]),
+                _fmt(result.systematic[module][food]),
+            )
+        console.print(table)
+
+
+def fit_simulator(
+    recording: Annotated[Path, typer.Argument(help="Recording of a real model (JSON Lines).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Profile TOML to write.")] = Path(
+        "profile.toml"
+    ),
+    foods: Annotated[Path | None, typer.Option(help="Food catalog TOML.")] = None,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the check that simulates the fitted profile.")
+    ] = 0,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", help="Write the profile, print nothing.")
+    ] = False,
+) -> None:
+    """Fit a simulator profile (simulator.toml format) to a recording of a real model."""
+    # The per-food table is wide; when output is not a terminal do not wrap it.
+    console = Console() if sys.stdout.isatty() else Console(width=120)
+    try:
+        catalog = load_catalog(foods)
+        samples = read_recording(recording)
+        try:
+            result = fit_profile(samples, catalog)
+        except ValueError as exc:
+            raise BiteaskInputError(str(recording), str(exc)) from None
+        text = profile_to_toml(
+            result.profile,
+            (
+                f"Simulator profile fitted by `biteask fit-simulator` to {recording.name}.",
+                "The generative model is documented in biteask's built-in simulator.toml.",
+            ),
+        )
+        try:
+            out.write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise BiteaskInputError(
+                str(out), f"cannot write the profile ({exc.strerror})"
+            ) from None
+        # What we wrote must load: the same checks as --sim-profile.
+        load_simulator_profile(catalog, out)
+    except BiteaskInputError as exc:
+        Console(stderr=True).print(f"[red]error:[/] {exc}", highlight=False)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    if not quiet:
+        _report(console, result, posterior_check(result, samples, catalog, seed))
+        console.print(f"wrote {out}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``fit-simulator`` command to ``app``."""
+    app.command("fit-simulator")(fit_simulator)
+
+
+def main() -> None:
+    """Run ``fit-simulator`` as its own program."""
+    app = typer.Typer(add_completion=False)
+
+    @app.callback()
+    def _root() -> None:
+        """biteask fit-simulator (stand-alone)."""
+
+    register(app)
+    app()
+
+
+if __name__ == "__main__":
+    main()
