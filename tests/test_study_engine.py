@@ -166,6 +166,8 @@ def test_lean_protocol_gives_the_default_metrics(config: dict[str, object]) -> N
     full, lean = _protocol(7, True, **config), _protocol(7, False, **config)
     _same_metrics(full, lean)
     assert lean.tables == [] and lean.samples == {}
+    # Without tables the calibration datasets are not kept either, only their intervals.
+    assert lean.calibration.m1_entries == ()
     assert full.n_items == {
         split: sum(len(d.images) for d in split_dishes(dishes(), split))
         for split in ("calibration", "test")
@@ -178,10 +180,18 @@ def test_lean_protocol_in_many_chunks(kept: int, monkeypatch: pytest.MonkeyPatch
     # budget the calibration chunks are drawn again for the end-to-end pass.
     monkeypatch.setattr(experiment, "KEPT_FEATURES_ITEMS", kept)
     for config in ({}, {"samples": "per-rule"}):
-        _same_metrics(
-            _protocol(2, True, chunk_items=5, **config),
-            _protocol(2, False, chunk_items=5, **config),
-        )
+        full = _protocol(2, True, chunk_items=5, **config)
+        _same_metrics(full, _protocol(2, False, chunk_items=5, **config))
+        # The calibration set of many chunks holds every entry of the one-chunk set.
+        whole = _protocol(2, True, **config)
+        for module in ("m1", "m2"):
+            assert (
+                full.calibration.intervals(module).n_entries
+                == whole.calibration.intervals(module).n_entries
+            )
+        assert [e.instance_id for e in full.calibration.m1_entries] == [
+            e.instance_id for e in whole.calibration.m1_entries
+        ]
 
 
 def test_chunks_hold_whole_dishes() -> None:

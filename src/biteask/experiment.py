@@ -29,16 +29,22 @@ byte.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
 import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
-from biteask.calibration import CalibrationData, build_calibration
+from biteask.calibration import (
+    CalibrationData,
+    ConfidenceIntervals,
+    ModuleCalibration,
+    build_calibration,
+)
 from biteask.foods import SPLITS, Dish, FoodCatalog, Split, split_dishes
 from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.outputs import NO_TOKEN, OutputArrays
 from biteask.rules import PAPER_RULES, RULE_NAMES, QueryRule, make_rule, rule_takes_epsilon
 from biteask.simulation import (
     DETECTION_CHUNK,
@@ -49,9 +55,9 @@ from biteask.simulation import (
     SplitFeatures,
     SplitSamples,
     Stage,
-    chunk_dishes,
     collect_split_samples,
     end_to_end_stages,
+    iter_dish_chunks,
     simulate_runs,
     split_trial_blocks,
 )
@@ -204,27 +210,53 @@ def run_protocol(
     so the answers are the same; a live model backend would be called twice.)
     """
     config = config or ProtocolConfig()
-    workload = workload or DecayingWorkload()
-    calibration_dishes = split_dishes(dishes, "calibration")
-    test_dishes = split_dishes(dishes, "test")
-    if not calibration_dishes:
-        raise ValueError(
-            "no calibration dishes: the protocol tunes ε on dishes with split = calibration"
-        )
-    if not test_dishes:
-        raise ValueError("no test dishes: the protocol evaluates on dishes with split = test")
     run = _Run(
         backend,
         catalog,
         config,
-        workload,
+        workload or DecayingWorkload(),
         progress or (lambda _label, _steps: None),
         np.random.default_rng(config.seed),
     )
-    run.calibrate(calibration_dishes)
     if keep_tables:
+        calibration_dishes = split_dishes(dishes, "calibration")
+        test_dishes = split_dishes(dishes, "test")
+        _check_splits(bool(calibration_dishes), bool(test_dishes))
+        run.calibrate(calibration_dishes, keep_datasets=True)
         return run.keeping_tables(calibration_dishes, test_dishes)
-    return run.lean(calibration_dishes, test_dishes)
+    # Dishes are read as they are needed, never all held at once: a lazy
+    # sequence of a million items stays lazy.
+    calibration_view, test_view = SplitView(dishes, "calibration"), SplitView(dishes, "test")
+    _check_splits(bool(calibration_view), bool(test_view))
+    run.calibrate(calibration_view, keep_datasets=False)
+    return run.lean(calibration_view, test_view)
+
+
+def _check_splits(calibration: bool, test: bool) -> None:
+    if not calibration:
+        raise ValueError(
+            "no calibration dishes: the protocol tunes ε on dishes with split = calibration"
+        )
+    if not test:
+        raise ValueError("no test dishes: the protocol evaluates on dishes with split = test")
+
+
+class SplitView:
+    """The dishes of one split of a sequence, read lazily each time it is iterated."""
+
+    def __init__(self, dishes: Sequence[Dish], split: Split) -> None:
+        self.dishes = dishes
+        self.split = split
+
+    def __iter__(self) -> Iterator[Dish]:
+        return (dish for dish in self.dishes if dish.split == self.split)
+
+    def __bool__(self) -> bool:
+        return any(True for _ in self)
+
+    def n_items(self) -> int:
+        """Instances (plate images) in the split's dishes."""
+        return sum(len(dish.images) for dish in self)
 
 
 @dataclass
@@ -245,15 +277,25 @@ class _Run:
         # With per-rule samples, each rule reads its own block of trials.
         self.blocks = len(self.config.rules) if self.config.samples == "per-rule" else 1
 
-    def calibrate(self, calibration_dishes: Sequence[Dish]) -> None:
-        """Section II-A: the calibration datasets and intervals (first draws of the rng)."""
-        self.calibration = build_calibration(
-            self.backend,
-            [img for d in calibration_dishes for img in d.images],
-            self.rng,
-            self.labels,
-            self.actions,
-        )
+    def calibrate(self, calibration_dishes: Iterable[Dish], keep_datasets: bool) -> None:
+        """Section II-A: the calibration datasets and intervals (first draws of the rng).
+
+        The calibration dishes are asked for in the same chunks of whole dishes
+        as the samples (one chunk: one request, as before chunking). Without
+        ``keep_datasets`` only the intervals are kept (see :func:`_intervals_only`).
+        """
+        parts: list[CalibrationData] = []
+        for chunk in iter_dish_chunks(calibration_dishes, self.config.chunk_items):
+            part = build_calibration(
+                self.backend,
+                [img for d in chunk for img in d.images],
+                self.rng,
+                self.labels,
+                self.actions,
+            )
+            # Without the datasets, a chunk's part is cut down to its confidences at once.
+            parts.append(part if keep_datasets else _intervals_only([part]))
+        self.calibration = _merge_calibrations(parts) if keep_datasets else _intervals_only(parts)
         self.tick("calibration", 1)
 
     @property
@@ -463,12 +505,10 @@ class _Run:
         n_items = {split: len(s.instances) for split, s in samples.items()}
         return self.result(samples, n_items, sweep, best, results, end_to_end, tables)
 
-    def lean(
-        self, calibration_dishes: Sequence[Dish], test_dishes: Sequence[Dish]
-    ) -> ProtocolResult:
+    def lean(self, calibration_dishes: SplitView, test_dishes: SplitView) -> ProtocolResult:
         """Metrics only, one chunk of dishes at a time (see :func:`run_protocol`)."""
         chunk_items = self.config.chunk_items
-        calibration_chunks = chunk_dishes(calibration_dishes, chunk_items)
+        calibration_chunks = iter_dish_chunks(calibration_dishes, chunk_items)
         n_sweep = {m: sum(len(self.grid(r)) for r in self.config.rules) for m in MODULES}
         swept: dict[str, list[Confusion]] = {m: [_NO_DECISIONS] * n_sweep[m] for m in MODULES}
         # End to end needs the calibration chunks again, at the best ε. Their
@@ -508,7 +548,7 @@ class _Run:
         together: dict[Split, list[EndToEndOutcome]] = {
             split: [_NO_OUTCOME] * len(rules) for split in SPLITS
         }
-        for chunk in chunk_dishes(test_dishes, chunk_items):
+        for chunk in iter_dish_chunks(test_dishes, chunk_items):
             features = self.features(chunk, self.rng)
             for module in MODULES:
                 outcomes = self.simulate(
@@ -532,7 +572,9 @@ class _Run:
 
         end_to_end: dict[tuple[str, Split], EndToEndOutcome] = {}
         if self.config.end_to_end:
-            for chunk, state, features_kept in zip(calibration_chunks, states, kept, strict=True):
+            for chunk, state, features_kept in zip(
+                iter_dish_chunks(calibration_dishes, chunk_items), states, kept, strict=True
+            ):
                 if features_kept is not None:
                     features = features_kept
                 else:
@@ -555,10 +597,67 @@ class _Run:
                     end_to_end[(name, split)] = together[split][k]
                 self.tick(f"end to end {name}", 1)
         n_items: dict[Split, int] = {
-            "calibration": sum(len(d.images) for d in calibration_dishes),
-            "test": sum(len(d.images) for d in test_dishes),
+            "calibration": calibration_dishes.n_items(),
+            "test": test_dishes.n_items(),
         }
         return self.result({}, n_items, sweep, best, results, end_to_end, [])
+
+
+def _merge_calibrations(parts: Sequence[CalibrationData]) -> CalibrationData:
+    """The calibration datasets of consecutive chunks of dishes as one."""
+    if len(parts) == 1:
+        return parts[0]
+
+    def merge(data: Sequence[ModuleCalibration]) -> ModuleCalibration:
+        width = max(d.outputs.token_ids.shape[-1] for d in data)
+        outputs = OutputArrays(
+            data[0].outputs.vocabulary,
+            np.concatenate([_pad_rank(d.outputs.token_ids, width, NO_TOKEN) for d in data]),
+            np.concatenate([_pad_rank(d.outputs.confidences, width, np.nan) for d in data]),
+        )
+        return ModuleCalibration(
+            tuple(i for d in data for i in d.instance_ids),
+            outputs,
+            tuple(g for d in data for g in d.ground_truth),
+            np.concatenate([d.identified for d in data]),
+            ConfidenceIntervals.from_confidences(
+                outputs.top_confidences, outputs.second_confidences
+            ),
+        )
+
+    return CalibrationData(merge([p.m1_data for p in parts]), merge([p.m2_data for p in parts]))
+
+
+def _intervals_only(parts: Sequence[CalibrationData]) -> CalibrationData:
+    """The intervals over every chunk's calibration data, without the datasets.
+
+    Each module keeps, as its "dataset", only the top and second confidences
+    (as a two-column output with no token ids or instance ids), so merging
+    chunks costs 16 bytes per entry; the intervals are computed exactly as
+    from the full datasets. ``entries()`` of such data is empty.
+    """
+
+    def reduce(data: Sequence[ModuleCalibration]) -> ModuleCalibration:
+        top = np.concatenate([d.outputs.top_confidences for d in data])
+        second = np.concatenate([d.outputs.second_confidences for d in data])
+        confidences = np.stack([top, second], axis=-1)
+        ids = np.full(confidences.shape, NO_TOKEN, dtype=np.int64)
+        return ModuleCalibration(
+            (),
+            OutputArrays(data[0].outputs.vocabulary, ids, confidences),
+            (),
+            np.zeros(0, dtype=bool),
+            ConfidenceIntervals.from_confidences(top, second),
+        )
+
+    return CalibrationData(reduce([p.m1_data for p in parts]), reduce([p.m2_data for p in parts]))
+
+
+def _pad_rank(array: np.ndarray, width: int, fill: float) -> np.ndarray:
+    missing = width - array.shape[-1]
+    if missing == 0:
+        return array
+    return np.pad(array, [(0, 0)] * (array.ndim - 1) + [(0, missing)], constant_values=fill)
 
 
 #: Calibration instances whose features a lean run keeps for its end-to-end

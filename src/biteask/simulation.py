@@ -33,7 +33,7 @@ chunking existed.
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -223,26 +223,29 @@ class SplitFeatures:
         return self.m1 if module == "m1" else self.m2
 
 
-def chunk_dishes(dishes: Sequence[Dish], chunk_items: int) -> list[tuple[Dish, ...]]:
+def chunk_dishes(dishes: Iterable[Dish], chunk_items: int) -> list[tuple[Dish, ...]]:
     """Consecutive dishes grouped into chunks of at most ``chunk_items`` instances.
 
     A chunk holds whole dishes only (a dish is one workload session), and at
     least one dish, so a dish larger than ``chunk_items`` is a chunk of its own.
     """
+    return list(iter_dish_chunks(dishes, chunk_items))
+
+
+def iter_dish_chunks(dishes: Iterable[Dish], chunk_items: int) -> Iterator[tuple[Dish, ...]]:
+    """:func:`chunk_dishes`, one chunk at a time (``dishes`` is read lazily)."""
     if chunk_items < 1:
         raise ValueError(f"chunk_items must be >= 1, got {chunk_items}")
-    chunks: list[tuple[Dish, ...]] = []
     current: list[Dish] = []
     size = 0
     for dish in dishes:
         if current and size + len(dish.images) > chunk_items:
-            chunks.append(tuple(current))
+            yield tuple(current)
             current, size = [], 0
         current.append(dish)
         size += len(dish.images)
     if current:
-        chunks.append(tuple(current))
-    return chunks
+        yield tuple(current)
 
 
 def dish_layout(dishes: Sequence[Dish]) -> tuple[tuple[PlateImage, ...], IntArray]:
