@@ -1,0 +1,127 @@
+"""Plots of a study (needs the ``plots`` extra: matplotlib).
+
+* ``distributions.png`` — per rule, the distribution over seeds (box: quartiles,
+  whiskers: 2.5th–97.5th percentiles, the study's ``ci_low``/``ci_high``;
+  triangle: mean) of SR and N_q on the test dishes, for m1, m2 and end to end.
+* ``tradeoff.png`` — SR against questions on the test dishes, one point per
+  rule at the means; thin bars: 2.5th–97.5th percentiles over seeds; thick
+  bars: the 95% CI of the mean.
+
+The same study writes the same bytes (fixed metadata, as :mod:`biteask.plots`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from biteask.plots import RULE_COLOURS, _pyplot
+from biteask.rules import RULE_TITLES
+from biteask.simulation import MODULES
+from biteask.study import SeedMetrics, end_to_end_values, module_values
+
+
+def _suffix(document: dict[str, Any]) -> str:
+    over = "bootstrap resamples" if document["kind"] == "bootstrap" else "seeds"
+    source = "SIMULATED backend" if document["simulated"] else str(document["backend"])
+    return f" — {document['seeds']['count']} {over} ({source})"
+
+
+def _panels(document: dict[str, Any]) -> list[tuple[str, str]]:
+    """(key, title) of every panel row: m1, m2 and, if run, end to end."""
+    rows = [(m, f"{m}") for m in MODULES]
+    if document["end_to_end"]:
+        rows.append(("end_to_end", "end to end"))
+    return rows
+
+
+def plot_distributions(
+    document: dict[str, Any], per_seed: Sequence[SeedMetrics], path: Path
+) -> Path:
+    """Box plots of SR and N_q per rule over seeds (test dishes)."""
+    plt = _pyplot()
+    rules = document["settings"]["rules"]
+    rows = _panels(document)
+    fig, axes = plt.subplots(len(rows), 2, figsize=(11, 3.2 * len(rows)), squeeze=False)
+    for r, (key, title) in enumerate(rows):
+        for c, (metric, label) in enumerate((("SR", "SR"), ("Nq", "N_q"))):
+            ax = axes[r][c]
+            data = [
+                end_to_end_values(per_seed, rule, "test", metric)
+                if key == "end_to_end"
+                else module_values(per_seed, key, rule, "test", metric)
+                for rule in rules
+            ]
+            boxes = ax.boxplot(
+                data, whis=(2.5, 97.5), showmeans=True, patch_artist=True, showfliers=False
+            )
+            for patch, rule in zip(boxes["boxes"], rules, strict=True):
+                patch.set_facecolor(RULE_COLOURS.get(rule, "white"))
+                patch.set_alpha(0.5)
+            # Set ticks by hand: the keyword for box labels changed name in matplotlib 3.9.
+            ax.set_xticks(range(1, len(rules) + 1), [RULE_TITLES[x] for x in rules])
+            if metric == "SR":
+                ax.set_ylim(-0.02, 1.02)
+            ax.set_title(f"{title}: {label} on test dishes")
+            ax.grid(alpha=0.3, axis="y")
+    fig.suptitle("Spread over runs" + _suffix(document))
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
+def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
+    """SR against questions (test dishes) per rule, with intervals."""
+    plt = _pyplot()
+    rules = document["settings"]["rules"]
+    rows = _panels(document)
+    fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4.2), squeeze=False)
+    for ax, (key, title) in zip(axes[0], rows, strict=True):
+        for rule in rules:
+            cell = (
+                document["end_to_end"][rule]["test"]
+                if key == "end_to_end"
+                else document["modules"][key][rule]["test"]
+            )
+            x, y = cell["questions"], cell["SR"]
+            colour = RULE_COLOURS.get(rule, "black")
+            for low, high, width in (
+                ("ci_low", "ci_high", 1.0),
+                ("mean_ci_low", "mean_ci_high", 3.0),
+            ):
+                if x[low] is None or y[low] is None:
+                    continue
+                ax.errorbar(
+                    [x["mean"]],
+                    [y["mean"]],
+                    xerr=[[x["mean"] - x[low]], [x[high] - x["mean"]]],
+                    yerr=[[y["mean"] - y[low]], [y[high] - y["mean"]]],
+                    fmt="none",
+                    ecolor=colour,
+                    elinewidth=width,
+                    capsize=0 if width > 1 else 3,
+                    alpha=0.8,
+                )
+            ax.scatter([x["mean"]], [y["mean"]], s=50, color=colour, zorder=3)
+            ax.annotate(
+                RULE_TITLES[rule],
+                (x["mean"], y["mean"]),
+                textcoords="offset points",
+                xytext=(5, 5),
+            )
+        ax.set_xlabel("questions on test dishes (mean)")
+        ax.set_ylabel("SR (mean)")
+        ax.set_ylim(0, 1.05)
+        ax.set_title(f"{title}: success against questions")
+        ax.grid(alpha=0.3)
+    fig.suptitle(
+        "Thin: 95% of runs (2.5th–97.5th percentile); thick: 95% CI of the mean"
+        + _suffix(document),
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+    plt.close(fig)
+    return path
