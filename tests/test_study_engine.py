@@ -4,7 +4,7 @@
   that differ only in ε decide in one call) give the same decision tables,
   bit for bit, as each run alone;
 * ``run_protocol(keep_tables=False)`` gives the same metrics as the default
-  path, in one chunk or many, with calibration features kept or drawn again;
+  path, in one chunk or many, with calibration features kept in memory or spilled to a file;
 * dish chunks hold whole dishes.
 
 No number of today's simulator is pinned: every check compares two ways of
@@ -177,7 +177,7 @@ def test_lean_protocol_gives_the_default_metrics(config: dict[str, object]) -> N
 @pytest.mark.parametrize("kept", [10**6, 7])
 def test_lean_protocol_in_many_chunks(kept: int, monkeypatch: pytest.MonkeyPatch) -> None:
     # Chunks of at most 5 items: every dish a chunk of its own. With a tiny
-    # budget the calibration chunks are drawn again for the end-to-end pass.
+    # budget most calibration chunks wait in a temporary file for the end-to-end pass.
     monkeypatch.setattr(experiment, "KEPT_FEATURES_ITEMS", kept)
     for config in ({}, {"samples": "per-rule"}):
         full = _protocol(2, True, chunk_items=5, **config)

@@ -28,10 +28,11 @@ byte.
 
 from __future__ import annotations
 
-import copy
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+import pickle
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, get_args
+from typing import IO, Literal, get_args
 
 import numpy as np
 
@@ -204,10 +205,11 @@ def run_protocol(
     what a study of many seeds or a very large run needs. The samples are then
     drawn, turned into features and simulated one chunk of dishes at a time
     (``config.chunk_items``), so memory does not grow with the number of
-    items; the numbers are the same as with ``keep_tables=True``. (When the
-    calibration dishes span several chunks, their samples are asked for
-    twice — for the ε sweep, then end to end — with the same random state,
-    so the answers are the same; a live model backend would be called twice.)
+    items; the numbers are the same as with ``keep_tables=True``. The
+    calibration features wait for the end-to-end pass (which needs the best
+    ε) in memory up to :data:`KEPT_FEATURES_ITEMS` instances, beyond that in
+    an anonymous temporary file; the calibration datasets are reduced to
+    their intervals.
     """
     config = config or ProtocolConfig()
     run = _Run(
@@ -507,23 +509,34 @@ class _Run:
 
     def lean(self, calibration_dishes: SplitView, test_dishes: SplitView) -> ProtocolResult:
         """Metrics only, one chunk of dishes at a time (see :func:`run_protocol`)."""
+        spill = _Spill()
+        try:
+            return self._lean(calibration_dishes, test_dishes, spill)
+        finally:
+            spill.close()
+
+    def _lean(
+        self, calibration_dishes: SplitView, test_dishes: SplitView, spill: _Spill
+    ) -> ProtocolResult:
         chunk_items = self.config.chunk_items
         calibration_chunks = iter_dish_chunks(calibration_dishes, chunk_items)
         n_sweep = {m: sum(len(self.grid(r)) for r in self.config.rules) for m in MODULES}
         swept: dict[str, list[Confusion]] = {m: [_NO_DECISIONS] * n_sweep[m] for m in MODULES}
-        # End to end needs the calibration chunks again, at the best ε. Their
-        # features are kept up to KEPT_FEATURES_ITEMS instances; beyond, a
-        # chunk is drawn again from the random state it started with (the
-        # same answers, since backends answer by what is asked).
-        states: list[Mapping[str, Any]] = []
+        # End to end needs the calibration chunks' features again, at the best
+        # ε. Up to KEPT_FEATURES_ITEMS instances stay in memory; the rest go to
+        # an anonymous temporary file, read back in order: memory stays
+        # bounded, and no backend is asked for a sample twice.
         kept: list[dict[str, SplitFeatures] | None] = []
         budget = KEPT_FEATURES_ITEMS // self.blocks
         for chunk in calibration_chunks:
-            states.append(copy.deepcopy(self.rng.bit_generator.state))
             features = self.features(chunk, self.rng)
             size = sum(len(d.images) for d in chunk)
-            kept.append(features if size <= budget else None)
-            budget -= size if size <= budget else 0
+            if size <= budget:
+                kept.append(features)
+                budget -= size
+            else:
+                kept.append(None)
+                spill.put(features)
             for module in MODULES:
                 outcomes = self.simulate(
                     features, self.sweep_runs(module, features), "calibration", "module", False
@@ -572,15 +585,8 @@ class _Run:
 
         end_to_end: dict[tuple[str, Split], EndToEndOutcome] = {}
         if self.config.end_to_end:
-            for chunk, state, features_kept in zip(
-                iter_dish_chunks(calibration_dishes, chunk_items), states, kept, strict=True
-            ):
-                if features_kept is not None:
-                    features = features_kept
-                else:
-                    again = np.random.Generator(type(self.rng.bit_generator)())
-                    again.bit_generator.state = state
-                    features = self.features(chunk, again)
+            for features_kept in kept:
+                features = features_kept if features_kept is not None else spill.get()
                 outcomes = self.simulate(
                     features,
                     self.end_to_end_runs(best, features),
@@ -660,8 +666,36 @@ def _pad_rank(array: np.ndarray, width: int, fill: float) -> np.ndarray:
     return np.pad(array, [(0, 0)] * (array.ndim - 1) + [(0, missing)], constant_values=fill)
 
 
-#: Calibration instances whose features a lean run keeps for its end-to-end
-#: pass (about 1 KB each with shared samples) instead of drawing them again.
+class _Spill:
+    """Features written to an anonymous temporary file, read back in the same order."""
+
+    def __init__(self) -> None:
+        self.file: IO[bytes] | None = None
+        self.reading = False
+
+    def put(self, features: dict[str, SplitFeatures]) -> None:
+        if self.file is None:
+            # Made on first use: runs that fit in memory never touch the disk.
+            # Closed by close(), which lean() calls whatever happens.
+            self.file = tempfile.TemporaryFile()  # noqa: SIM115
+        pickle.dump(features, self.file, protocol=pickle.HIGHEST_PROTOCOL)
+
+    def get(self) -> dict[str, SplitFeatures]:
+        assert self.file is not None, "nothing was spilled"
+        if not self.reading:
+            self.file.seek(0)
+            self.reading = True
+        features: dict[str, SplitFeatures] = pickle.load(self.file)
+        return features
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+
+
+#: Calibration instances whose features a lean run keeps in memory for its
+#: end-to-end pass (about 1 KB each with shared samples); beyond, they are
+#: spilled to a temporary file.
 KEPT_FEATURES_ITEMS = 131_072
 _NO_DECISIONS = Confusion(0, 0, 0, 0)
 _NO_OUTCOME = EndToEndOutcome(_NO_DECISIONS, 0, 0)
