@@ -160,6 +160,12 @@ def test_metrics_prints_bracketed_names_from_the_log_literally(tmp_path: Path) -
         (["--rules", "baseline, rule_2,baseline"], "--rules: rule 'baseline' is listed twice"),
         (["--epsilons", "0.1,0.10"], "--epsilons: epsilon 0.1 is listed twice"),
         (["--seed", "-1"], "--seed: must be >= 0, got -1"),
+        (["--sim-difficulty", "nan"], "--sim-difficulty: must be a finite number >= 0, got nan"),
+        (["--sim-difficulty", "-1"], "--sim-difficulty: must be a finite number >= 0, got -1.0"),
+        (["--sim-temperature", "inf"], "--sim-temperature: must be a finite number > 0, got inf"),
+        (["--sim-temperature", "0"], "--sim-temperature: must be a finite number > 0, got 0.0"),
+        (["--tie-break", "middle"], "--tie-break: expected one of smallest, largest"),
+        (["--samples", "some"], "--samples: expected one of shared, per-rule"),
     ],
 )
 def test_repeated_or_impossible_options_are_errors(

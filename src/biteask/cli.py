@@ -7,6 +7,7 @@ records a real model's answers for replay.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -100,6 +101,19 @@ def make_backend(
     raise BiteaskInputError(
         "--backend", f"unknown backend {spec!r}; expected 'simulated' or 'replay:PATH'"
     )
+
+
+def check_simulator_knobs(difficulty: float, temperature: float) -> None:
+    """``--sim-difficulty`` must be finite and >= 0, ``--sim-temperature`` finite and > 0."""
+    # NaN passes every comparison test, so finiteness is checked first.
+    if not math.isfinite(difficulty) or difficulty < 0:
+        raise BiteaskInputError(
+            "--sim-difficulty", f"must be a finite number >= 0, got {difficulty}"
+        )
+    if not math.isfinite(temperature) or temperature <= 0:
+        raise BiteaskInputError(
+            "--sim-temperature", f"must be a finite number > 0, got {temperature}"
+        )
 
 
 def _parse_rules(text: str) -> tuple[str, ...]:
@@ -230,10 +244,7 @@ def reproduce(
                 "--profile",
                 f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
             )
-        if sim_difficulty < 0:
-            raise BiteaskInputError("--sim-difficulty", f"must be >= 0, got {sim_difficulty}")
-        if sim_temperature <= 0:
-            raise BiteaskInputError("--sim-temperature", f"must be > 0, got {sim_temperature}")
+        check_simulator_knobs(sim_difficulty, sim_temperature)
         if tie_break not in TIE_BREAKS:
             raise BiteaskInputError(
                 "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
@@ -389,6 +400,9 @@ def metrics(
 
 
 def _register_optional_commands() -> None:
+    from biteask import cli_fit
+
+    cli_fit.register(app)
     try:
         from biteask import cli_record
     except ImportError:  # pragma: no cover - the record command ships with the package
