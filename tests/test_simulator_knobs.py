@@ -98,7 +98,8 @@ def test_a_nan_scale_on_the_command_line_exits_with_a_clear_error(tmp_path: Path
         app, ["reproduce", "--out", str(tmp_path / "x"), "--no-plots", "--sim-difficulty", "nan"]
     )
     assert result.exit_code == 2
-    assert "difficulty_scale" in result.output and "finite" in result.output
+    # The option is named, as the user typed it (not the backend's parameter).
+    assert "--sim-difficulty" in result.output and "finite" in result.output
 
 
 def _profile_with(tmp_path: Path, old: str, new: str) -> Path:
