@@ -76,8 +76,13 @@ def protocol_tables(result: ProtocolResult, compare_paper: bool) -> list[Rendera
                 f"END TO END{tag}",
                 ["Rules", "Calibration", "Test"],
                 rows,
-                "cells: N_q (timesteps with a question), questions, SR;\n"
-                "a timestep succeeds only if every module asked or was right",
+                "cells: N_q, questions, SR",
+            )
+        )
+        parts.append(
+            Text(
+                "N_q counts timesteps with a question, questions every question (2 when both\n"
+                "modules asked); a timestep succeeds only if every module asked or was right."
             )
         )
     return parts
