@@ -104,13 +104,11 @@ def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
                     capsize=0 if width > 1 else 3,
                     alpha=0.8,
                 )
-            ax.scatter([x["mean"]], [y["mean"]], s=50, color=colour, zorder=3)
-            ax.annotate(
-                RULE_TITLES[rule],
-                (x["mean"], y["mean"]),
-                textcoords="offset points",
-                xytext=(5, 5),
+            # A legend, not labels by the points: rules often sit on top of each other.
+            ax.scatter(
+                [x["mean"]], [y["mean"]], s=50, color=colour, zorder=3, label=RULE_TITLES[rule]
             )
+        ax.legend(fontsize=8, loc="lower right")
         ax.set_xlabel("questions on test dishes (mean)")
         ax.set_ylabel("SR (mean)")
         ax.set_ylim(0, 1.05)

@@ -1,0 +1,177 @@
+"""Time ``biteask study`` and the metrics-only protocol at scale; measure peak memory.
+
+(a) N seeds (default 1,000) of the paper's protocol on the built-in simulator,
+    on the local process pool (every core), as ``biteask study`` runs them:
+    seconds in all, per seed, and seeds per second; the same study on one
+    worker for comparison (``--serial``).
+(b) the metrics-only protocol (``run_protocol(keep_tables=False)``, what a
+    study runs) on the scaled simulated benchmark of bench_protocol.py — the
+    paper's dishes copied until the two splits hold N items — at 1k, 10k,
+    100k and 1M items. Each size runs in a fresh process, and its peak
+    resident memory (``ru_maxrss``) is that process's, imports included. The
+    dishes are a lazy sequence, made as they are read, so a million items
+    are never all in memory.
+
+Run: ``python benchmarks/bench_study.py`` (``--quick``: 200 seeds, up to 100k
+items; ``--sizes 1000,10000`` to choose). Targets on a 2-core machine:
+(a) 1,000 seeds under 30 s; (b) at most 1 GB at 100k items, bounded memory
+and a flat time per item up to 1M.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import replace
+from typing import overload
+
+from biteask.foods import Dish, default_catalog, load_dishes, virtual_images
+
+
+class ScaledDishes(Sequence[Dish]):
+    """The dishes of bench_protocol.scaled_dishes (same ids, same order), made when read.
+
+    Copies of ``base`` (image ids ``…/copy-k/step-…``) until ``n_items``
+    items; the last copy may stop part-way through the dish list.
+    """
+
+    def __init__(self, base: Sequence[Dish], n_items: int) -> None:
+        self.base = tuple(base)
+        sizes = [len(d.images) for d in self.base]
+        per_copy = sum(sizes)
+        full, rest = divmod(n_items, per_copy)
+        count, total = 0, 0
+        for size in sizes:
+            if total >= rest:
+                break
+            count, total = count + 1, total + size
+        self.n_dishes = full * len(self.base) + count
+        self.n_items = full * per_copy + total
+
+    def __len__(self) -> int:
+        return self.n_dishes
+
+    @overload
+    def __getitem__(self, index: int) -> Dish: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[Dish]: ...
+
+    def __getitem__(self, index: int | slice) -> Dish | Sequence[Dish]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        if not -len(self) <= index < len(self):
+            raise IndexError(index)
+        copy, k = divmod(index % len(self), len(self.base))
+        dish = self.base[k]
+        images = tuple(
+            replace(img, image_id=img.image_id.replace("/step-", f"/copy-{copy}/step-"))
+            for img in virtual_images(dish.name, dish.split, [i.target for i in dish.images])
+        )
+        return Dish(dish.name, dish.split, dish.description, images)
+
+    def __iter__(self) -> Iterator[Dish]:
+        return (self[i] for i in range(len(self)))
+
+
+def seeds_benchmark(n_seeds: int, workers: int) -> float:
+    """Seconds for ``n_seeds`` seeds of the paper's protocol on ``workers`` processes."""
+    from biteask.executors import make_executor
+    from biteask.study import StudyInfo, StudySpec, aggregate
+
+    spec = StudySpec()
+    seeds = tuple(range(n_seeds))
+    start = time.perf_counter()
+    per_seed = make_executor("local", workers).run(spec, seeds, lambda _n: None)
+    aggregate(StudyInfo(spec, seeds), per_seed)
+    return time.perf_counter() - start
+
+
+def scale_child(n_items: int, keep_tables: bool) -> None:
+    """One size of (b), in this process; prints a JSON line."""
+    from biteask.backends.simulated import SimulatedBackend
+    from biteask.experiment import ProtocolConfig, run_protocol
+
+    catalog = default_catalog()
+    dishes = ScaledDishes(load_dishes(catalog), n_items)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.perf_counter()
+    result = run_protocol(
+        SimulatedBackend(catalog, seed=13),
+        dishes,
+        catalog,
+        ProtocolConfig(),
+        keep_tables=keep_tables,
+    )
+    seconds = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    print(
+        json.dumps(
+            {
+                "items": dishes.n_items,
+                "seconds": seconds,
+                "peak_mb": peak / 1024,
+                "before_mb": before / 1024,
+                "sr": result.results[("m1", "rule_1a", "test")].success_rate,
+            }
+        )
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true", help="200 seeds; sizes up to 100k")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds for (a) (default 1000)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--serial", action="store_true", help="(a) on one worker as well")
+    parser.add_argument("--sizes", default=None, help="comma-separated item counts for (b)")
+    parser.add_argument("--keep-tables", action="store_true", help="(b) with decision tables")
+    parser.add_argument("--skip-seeds", action="store_true")
+    parser.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child is not None:
+        scale_child(args.child, args.keep_tables)
+        return
+
+    if not args.skip_seeds:
+        n_seeds = args.seeds or (200 if args.quick else 1000)
+        print(f"(a) {n_seeds} seeds of the paper protocol (simulator), local process pool")
+        runs = [(args.workers, seeds_benchmark(n_seeds, args.workers))]
+        if args.serial and args.workers != 1:
+            runs.append((1, seeds_benchmark(n_seeds, 1)))
+        for workers, seconds in runs:
+            print(
+                f"  workers {workers}: {seconds:7.2f} s  "
+                f"({1e3 * seconds / n_seeds:.1f} ms / seed, {n_seeds / seconds:.0f} seeds / s)"
+            )
+
+    default_sizes = "1000,10000,100000" if args.quick else "1000,10000,100000,1000000"
+    sizes = [int(x) for x in (args.sizes or default_sizes).split(",")]
+    mode = "keep_tables=True" if args.keep_tables else "keep_tables=False (metrics only)"
+    print(f"\n(b) scaled simulated benchmark, run_protocol {mode}; a fresh process per size")
+    print(
+        f"  {'items':>9} {'seconds':>9} {'µs / item':>10} {'peak RSS MB':>12} {'at start MB':>12}"
+    )
+    for n in sizes:
+        command = [sys.executable, __file__, "--child", str(n)]
+        if args.keep_tables:
+            command.append("--keep-tables")
+        out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+        row = json.loads(out.strip().splitlines()[-1])
+        per_item = 1e6 * row["seconds"] / row["items"]
+        print(
+            f"  {row['items']:>9} {row['seconds']:>9.2f} {per_item:>10.1f}"
+            f" {row['peak_mb']:>12.0f} {row['before_mb']:>12.0f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
