@@ -8,7 +8,8 @@
     study runs) on the scaled simulated benchmark of bench_protocol.py — the
     paper's dishes copied until the two splits hold N items — at 1k, 10k,
     100k and 1M items. Each size runs in a fresh process, and its peak
-    resident memory (``ru_maxrss``) is that process's, imports included. The
+    resident memory (``VmHWM``, else ``ru_maxrss``) is that process's,
+    imports included. The
     dishes are a lazy sequence, made as they are read, so a million items
     are never all in memory.
 
@@ -93,6 +94,23 @@ def seeds_benchmark(n_seeds: int, workers: int) -> float:
     return time.perf_counter() - start
 
 
+def peak_mb() -> float:
+    """Peak resident memory of this process, in MB.
+
+    ``VmHWM`` where Linux has it: it belongs to the address space, which exec
+    replaces, whereas ``ru_maxrss`` of a child starts at its parent's size
+    at fork time.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
 def scale_child(n_items: int, keep_tables: bool) -> None:
     """One size of (b), in this process; prints a JSON line."""
     from biteask.backends.simulated import SimulatedBackend
@@ -100,7 +118,7 @@ def scale_child(n_items: int, keep_tables: bool) -> None:
 
     catalog = default_catalog()
     dishes = ScaledDishes(load_dishes(catalog), n_items)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    before = peak_mb()
     start = time.perf_counter()
     result = run_protocol(
         SimulatedBackend(catalog, seed=13),
@@ -110,14 +128,14 @@ def scale_child(n_items: int, keep_tables: bool) -> None:
         keep_tables=keep_tables,
     )
     seconds = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    peak = peak_mb()
     print(
         json.dumps(
             {
                 "items": dishes.n_items,
                 "seconds": seconds,
-                "peak_mb": peak / 1024,
-                "before_mb": before / 1024,
+                "peak_mb": peak,
+                "before_mb": before,
                 "sr": result.results[("m1", "rule_1a", "test")].success_rate,
             }
         )
