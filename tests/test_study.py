@@ -409,6 +409,8 @@ def test_cli_no_end_to_end_and_no_plots(tmp_path: Path) -> None:
         (["--rules", "rule_9"], "--rules"),
         (["--tie-break", "middle"], "--tie-break"),
         (["--backend", "replay:"], "--backend"),
+        (["--sim-difficulty", "nan"], "--sim-difficulty"),
+        (["--sim-temperature", "0"], "--sim-temperature"),
     ],
 )
 def test_cli_bad_options_are_named_before_any_run(

@@ -30,6 +30,7 @@ from biteask.cli import (
     _have_matplotlib,
     _parse_epsilons,
     _parse_rules,
+    check_simulator_knobs,
     console,
     err_console,
     make_backend,
@@ -153,10 +154,7 @@ def study(
                 "--profile",
                 f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
             )
-        if sim_difficulty < 0:
-            raise BiteaskInputError("--sim-difficulty", f"must be >= 0, got {sim_difficulty}")
-        if sim_temperature <= 0:
-            raise BiteaskInputError("--sim-temperature", f"must be > 0, got {sim_temperature}")
+        check_simulator_knobs(sim_difficulty, sim_temperature)
         if tie_break not in TIE_BREAKS:
             raise BiteaskInputError(
                 "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
