@@ -400,8 +400,10 @@ def metrics(
 
 
 def _register_optional_commands() -> None:
-    from biteask import cli_fit
+    # Imported here, not at the top: these modules use helpers of this one.
+    from biteask import cli_fit, cli_study
 
+    cli_study.register(app)
     cli_fit.register(app)
     try:
         from biteask import cli_record
