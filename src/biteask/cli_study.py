@@ -24,7 +24,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from biteask.cli import (
+from biteask.cli_common import (
     _fail,
     _guard,
     _have_matplotlib,

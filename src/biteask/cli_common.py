@@ -1,0 +1,139 @@
+"""What every ``biteask`` command shares: consoles, the bad-input exit, option parsers.
+
+Kept apart from :mod:`biteask.cli` so that command modules (``cli_study``,
+``cli_fit``, ``cli_record``) can use it without importing the app they are
+registered on (``python -m biteask.cli`` would otherwise import itself twice).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import NoReturn, TypeVar
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from biteask.backends.base import Backend
+from biteask.errors import BiteaskInputError
+from biteask.experiment import EPSILON_GRID
+from biteask.foods import Dish, FoodCatalog
+from biteask.rules import RULE_NAMES
+
+# Tables are laid out for 80 columns; a file or CI log gets exactly 80.
+console = Console() if sys.stdout.isatty() else Console(width=80)
+err_console = Console(stderr=True)
+
+T = TypeVar("T")
+
+
+#: Exit codes of ``reproduce`` and ``metrics`` (``record`` has its own, see
+#: cli_record.py); docs/design.md "Exit codes" lists them all.
+EXIT_BAD_INPUT = 2
+
+
+def _fail(message: str) -> NoReturn:
+    # The message is user text (paths, TOML keys such as [foods.strawberry],
+    # "biteask[plots]"): escape it, or rich reads the brackets as markup and
+    # drops them. soft_wrap: a path in the message must stay on one line, whole.
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=EXIT_BAD_INPUT)
+
+
+def _guard(action: Callable[[], T]) -> T:
+    """Run ``action``; bad input becomes one clear line and exit code 2."""
+    try:
+        return action()
+    except BiteaskInputError as exc:
+        _fail(str(exc))
+    except ValueError as exc:
+        _fail(str(exc))
+    raise AssertionError("unreachable")
+
+
+def make_backend(
+    spec: str,
+    catalog: FoodCatalog,
+    seed: int,
+    difficulty: float,
+    temperature: float,
+    simulator_profile: Path | None,
+) -> tuple[Backend, tuple[Dish, ...] | None]:
+    """Build the backend named by ``--backend`` (and the dishes it brings, if any)."""
+    if spec == "simulated":
+        from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+
+        profile = load_simulator_profile(catalog, simulator_profile)
+        return SimulatedBackend(catalog, profile, seed, difficulty, temperature), None
+    if spec.startswith("replay:"):
+        from biteask.backends.replay import ReplayBackend
+
+        path = Path(spec.removeprefix("replay:"))
+        if not str(path) or str(path) == ".":
+            raise BiteaskInputError(
+                "--backend", "replay needs a path: --backend replay:RECORDING.jsonl"
+            )
+        replay = ReplayBackend(path, catalog)
+        return replay, replay.dishes()
+    raise BiteaskInputError(
+        "--backend", f"unknown backend {spec!r}; expected 'simulated' or 'replay:PATH'"
+    )
+
+
+def check_simulator_knobs(difficulty: float, temperature: float) -> None:
+    """``--sim-difficulty`` must be finite and >= 0, ``--sim-temperature`` finite and > 0."""
+    # NaN passes every comparison test, so finiteness is checked first.
+    if not math.isfinite(difficulty) or difficulty < 0:
+        raise BiteaskInputError(
+            "--sim-difficulty", f"must be a finite number >= 0, got {difficulty}"
+        )
+    if not math.isfinite(temperature) or temperature <= 0:
+        raise BiteaskInputError(
+            "--sim-temperature", f"must be a finite number > 0, got {temperature}"
+        )
+
+
+def _parse_rules(text: str) -> tuple[str, ...]:
+    rules = tuple(r.strip() for r in text.split(",") if r.strip())
+    for rule in rules:
+        if rule not in RULE_NAMES:
+            raise BiteaskInputError(
+                "--rules", f"unknown rule {rule!r}; expected some of {', '.join(RULE_NAMES)}"
+            )
+    if not rules:
+        raise BiteaskInputError("--rules", "name at least one rule")
+    # A rule named twice would be run twice and fill Tables I and II, the
+    # decision log and the plots with duplicate rows.
+    repeated = sorted({rule for rule in rules if rules.count(rule) > 1})
+    if repeated:
+        raise BiteaskInputError("--rules", f"rule {repeated[0]!r} is listed twice")
+    return rules
+
+
+def _parse_epsilons(text: str | None) -> tuple[float, ...]:
+    if text is None:
+        return EPSILON_GRID
+    values = []
+    for part in text.split(","):
+        try:
+            value = float(part)
+        except ValueError:
+            raise BiteaskInputError("--epsilons", f"{part!r} is not a number") from None
+        if not 0.0 < value <= 1.0:
+            raise BiteaskInputError("--epsilons", f"epsilon must be in (0, 1], got {value}")
+        if round(value, 10) in values:
+            # Same reason as a repeated rule: the sweep would hold the ε twice.
+            raise BiteaskInputError("--epsilons", f"epsilon {value} is listed twice")
+        values.append(round(value, 10))
+    return tuple(values)
+
+
+def _have_matplotlib() -> bool:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
