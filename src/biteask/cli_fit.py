@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -29,13 +29,9 @@ from biteask.backends.simulated import MODULE_NAMES, load_simulator_profile
 from biteask.errors import BiteaskInputError
 from biteask.foods import load_catalog
 from biteask.recording import read_recording
-from biteask.simfit import (
-    FitResult,
-    ModuleStatistics,
-    fit_profile,
-    posterior_check,
-    profile_to_toml,
-)
+
+if TYPE_CHECKING:
+    from biteask.simfit import FitResult, ModuleStatistics
 
 EXIT_BAD_INPUT = 2
 
@@ -101,6 +97,9 @@ def fit_simulator(
     ] = False,
 ) -> None:
     """Fit a simulator profile (simulator.toml format) to a recording of a real model."""
+    # Imported here: scipy's optimizers cost every other command half a second.
+    from biteask.simfit import fit_profile, posterior_check, profile_to_toml
+
     # The per-food table is wide; when output is not a terminal do not wrap it.
     console = Console() if sys.stdout.isatty() else Console(width=120)
     try:
