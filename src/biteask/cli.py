@@ -19,30 +19,39 @@ from rich.table import Table
 
 from biteask.backends.base import Backend
 from biteask.cli_common import (
+    DEFAULT_RULES,
+    DishesOption,
+    EndToEndOption,
+    EpsilonsOption,
+    FoodsOption,
+    MaxTimestepsOption,
+    NBatchOption,
+    PlotsOption,
+    ProfileOption,
+    RulesOption,
+    SamplesOption,
+    SimDifficultyOption,
+    SimProfileOption,
+    SimTemperatureOption,
+    TieBreakOption,
     _fail,
     _guard,
     _have_matplotlib,
-    _parse_epsilons,
-    _parse_rules,
-    check_simulator_knobs,
     console,
     err_console,
     make_backend,
+    protocol_config,
 )
 from biteask.errors import BiteaskInputError
 from biteask.experiment import (
     DEFAULT_SEED,
-    SAMPLE_SHARING,
-    TIE_BREAKS,
     ProtocolConfig,
     progress_steps,
     run_protocol,
 )
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
-from biteask.rules import PAPER_RULES, RULE_NAMES
-from biteask.simulation import SimulationSettings
-from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
+from biteask.workload import DecayingWorkload
 
 app = typer.Typer(
     help="Decide when a robot driven by foundation models should ask its user for help.",
@@ -62,68 +71,23 @@ def reproduce(
     ] = "simulated",
     out: Annotated[Path, typer.Option(help="Report folder to write.")] = Path("biteask-report"),
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = DEFAULT_SEED,
-    rules: Annotated[
-        str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")
-    ] = ",".join(PAPER_RULES),
-    epsilons: Annotated[
-        str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")
-    ] = None,
-    n_batch: Annotated[
-        int, typer.Option("--n-batch", help="Trials per timestep for Rules 1b and 2 (N_batch).")
-    ] = 10,
-    max_timesteps: Annotated[
-        int, typer.Option("--max-timesteps", help="Timesteps per item before it fails (T).")
-    ] = 5,
-    profile: Annotated[
-        str,
-        typer.Option(help=f"User profile for the workload model: {', '.join(INITIAL_WORKLOAD)}."),
-    ] = "mobility_limited",
-    foods: Annotated[
-        Path | None, typer.Option(help="Food catalog TOML (label vocabulary and action space).")
-    ] = None,
-    dishes: Annotated[
-        Path | None,
-        typer.Option(help="Dishes TOML (ignored with replay: the recording brings its dishes)."),
-    ] = None,
-    sim_difficulty: Annotated[
-        float,
-        typer.Option(
-            "--sim-difficulty", help="Simulator: multiply every food and dish difficulty."
-        ),
-    ] = 1.0,
-    sim_temperature: Annotated[
-        float,
-        typer.Option(
-            "--sim-temperature",
-            help="Simulator: multiply its temperature (< 1: more overconfident).",
-        ),
-    ] = 1.0,
-    sim_profile: Annotated[
-        Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")
-    ] = None,
+    rules: RulesOption = DEFAULT_RULES,
+    epsilons: EpsilonsOption = None,
+    n_batch: NBatchOption = 10,
+    max_timesteps: MaxTimestepsOption = 5,
+    profile: ProfileOption = "mobility_limited",
+    foods: FoodsOption = None,
+    dishes: DishesOption = None,
+    sim_difficulty: SimDifficultyOption = 1.0,
+    sim_temperature: SimTemperatureOption = 1.0,
+    sim_profile: SimProfileOption = None,
     compare_paper: Annotated[
         bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")
     ] = False,
-    plots: Annotated[
-        bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")
-    ] = True,
-    end_to_end: Annotated[bool, typer.Option(help="Also simulate both modules together.")] = True,
-    tie_break: Annotated[
-        str,
-        typer.Option(
-            "--tie-break",
-            help="Which ε wins when several share the best nMCC and SR: "
-            f"{' or '.join(TIE_BREAKS)} (the paper's choices follow 'smallest').",
-        ),
-    ] = "smallest",
-    samples: Annotated[
-        str,
-        typer.Option(
-            "--samples",
-            help="'shared': every rule sees the same model answers (paired comparisons); "
-            "'per-rule': fresh answers for each rule, as the paper drew them.",
-        ),
-    ] = "shared",
+    plots: PlotsOption = True,
+    end_to_end: EndToEndOption = True,
+    tie_break: TieBreakOption = "smallest",
+    samples: SamplesOption = "shared",
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
@@ -135,38 +99,24 @@ def reproduce(
         if seed < 0:
             # numpy's own message ("expected non-negative integer") names no option.
             raise BiteaskInputError("--seed", f"must be >= 0, got {seed}")
-        if n_batch < 1:
-            raise BiteaskInputError("--n-batch", f"N_batch must be >= 1, got {n_batch}")
-        if max_timesteps < 1:
-            raise BiteaskInputError("--max-timesteps", f"T must be >= 1, got {max_timesteps}")
-        if profile not in INITIAL_WORKLOAD:
-            raise BiteaskInputError(
-                "--profile",
-                f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
-            )
-        check_simulator_knobs(sim_difficulty, sim_temperature)
-        if tie_break not in TIE_BREAKS:
-            raise BiteaskInputError(
-                "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
-            )
-        if samples not in SAMPLE_SHARING:
-            raise BiteaskInputError(
-                "--samples", f"expected one of {', '.join(SAMPLE_SHARING)}, got {samples!r}"
-            )
+        config = protocol_config(
+            rules=rules,
+            epsilons=epsilons,
+            n_batch=n_batch,
+            max_timesteps=max_timesteps,
+            profile=profile,
+            sim_difficulty=sim_difficulty,
+            sim_temperature=sim_temperature,
+            tie_break=tie_break,
+            samples=samples,
+            end_to_end=end_to_end,
+            seed=seed,
+        )
         catalog = load_catalog(foods)
         chosen, brought = make_backend(
             backend, catalog, seed, sim_difficulty, sim_temperature, sim_profile
         )
         dish_list = brought if brought is not None else load_dishes(catalog, dishes)
-        config = ProtocolConfig(
-            rules=_parse_rules(rules),
-            epsilons=_parse_epsilons(epsilons),
-            settings=SimulationSettings(max_timesteps, n_batch),
-            seed=seed,
-            end_to_end=end_to_end,
-            tie_break=tie_break,  # type: ignore[arg-type]
-            samples=samples,  # type: ignore[arg-type]
-        )
         return chosen, dish_list, catalog, config, DecayingWorkload.for_profile(profile)  # type: ignore[arg-type]
 
     chosen, dish_list, catalog, config, workload = _guard(setup)

@@ -11,7 +11,7 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn, TypeVar
+from typing import Annotated, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
@@ -19,9 +19,17 @@ from rich.markup import escape
 
 from biteask.backends.base import Backend
 from biteask.errors import BiteaskInputError
-from biteask.experiment import EPSILON_GRID
+from biteask.experiment import (
+    DEFAULT_SEED,
+    EPSILON_GRID,
+    SAMPLE_SHARING,
+    TIE_BREAKS,
+    ProtocolConfig,
+)
 from biteask.foods import Dish, FoodCatalog
-from biteask.rules import RULE_NAMES
+from biteask.rules import PAPER_RULES, RULE_NAMES
+from biteask.simulation import SimulationSettings
+from biteask.workload import INITIAL_WORKLOAD
 
 # Tables are laid out for 80 columns; a file or CI log gets exactly 80.
 console = Console() if sys.stdout.isatty() else Console(width=80)
@@ -137,3 +145,110 @@ def _have_matplotlib() -> bool:
     except ImportError:
         return False
     return True
+
+
+# ------------------------------------------------ the protocol's options ---
+# One declaration per option, shared by `reproduce` and `study`, so the two
+# commands spell and explain every protocol option the same way.
+
+RulesOption = Annotated[
+    str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")
+]
+EpsilonsOption = Annotated[
+    str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")
+]
+NBatchOption = Annotated[
+    int, typer.Option("--n-batch", help="Trials per timestep for Rules 1b and 2 (N_batch).")
+]
+MaxTimestepsOption = Annotated[
+    int, typer.Option("--max-timesteps", help="Timesteps per item before it fails (T).")
+]
+ProfileOption = Annotated[
+    str, typer.Option(help=f"User profile for the workload model: {', '.join(INITIAL_WORKLOAD)}.")
+]
+FoodsOption = Annotated[
+    Path | None, typer.Option(help="Food catalog TOML (label vocabulary and action space).")
+]
+DishesOption = Annotated[
+    Path | None,
+    typer.Option(help="Dishes TOML (ignored with replay: the recording brings its dishes)."),
+]
+SimDifficultyOption = Annotated[
+    float,
+    typer.Option("--sim-difficulty", help="Simulator: multiply every food and dish difficulty."),
+]
+SimTemperatureOption = Annotated[
+    float,
+    typer.Option(
+        "--sim-temperature", help="Simulator: multiply its temperature (< 1: more overconfident)."
+    ),
+]
+SimProfileOption = Annotated[
+    Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")
+]
+TieBreakOption = Annotated[
+    str,
+    typer.Option(
+        "--tie-break",
+        help="Which ε wins when several share the best nMCC and SR: "
+        f"{' or '.join(TIE_BREAKS)} (the paper's Rule 2 choices follow 'smallest').",
+    ),
+]
+SamplesOption = Annotated[
+    str,
+    typer.Option(
+        "--samples",
+        help="'shared': every rule sees the same model answers (paired comparisons); "
+        "'per-rule': fresh answers for each rule, as the paper drew them.",
+    ),
+]
+PlotsOption = Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")]
+EndToEndOption = Annotated[bool, typer.Option(help="Also simulate both modules together.")]
+
+
+def protocol_config(
+    *,
+    rules: str,
+    epsilons: str | None,
+    n_batch: int,
+    max_timesteps: int,
+    profile: str,
+    sim_difficulty: float,
+    sim_temperature: float,
+    tie_break: str,
+    samples: str,
+    end_to_end: bool,
+    seed: int = DEFAULT_SEED,
+) -> ProtocolConfig:
+    """Check the protocol's options and build its config; bad input names the option."""
+    if n_batch < 1:
+        raise BiteaskInputError("--n-batch", f"N_batch must be >= 1, got {n_batch}")
+    if max_timesteps < 1:
+        raise BiteaskInputError("--max-timesteps", f"T must be >= 1, got {max_timesteps}")
+    if profile not in INITIAL_WORKLOAD:
+        raise BiteaskInputError(
+            "--profile",
+            f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
+        )
+    check_simulator_knobs(sim_difficulty, sim_temperature)
+    if tie_break not in TIE_BREAKS:
+        raise BiteaskInputError(
+            "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
+        )
+    if samples not in SAMPLE_SHARING:
+        raise BiteaskInputError(
+            "--samples", f"expected one of {', '.join(SAMPLE_SHARING)}, got {samples!r}"
+        )
+    return ProtocolConfig(
+        rules=_parse_rules(rules),
+        epsilons=_parse_epsilons(epsilons),
+        settings=SimulationSettings(max_timesteps, n_batch),
+        seed=seed,
+        end_to_end=end_to_end,
+        tie_break=tie_break,  # type: ignore[arg-type]
+        samples=samples,  # type: ignore[arg-type]
+    )
+
+
+#: ``--rules``'s default: the paper's four rules.
+DEFAULT_RULES = ",".join(PAPER_RULES)

@@ -25,25 +25,36 @@ from rich.table import Table
 from rich.text import Text
 
 from biteask.cli_common import (
+    DEFAULT_RULES,
+    DishesOption,
+    EndToEndOption,
+    EpsilonsOption,
+    FoodsOption,
+    MaxTimestepsOption,
+    NBatchOption,
+    PlotsOption,
+    ProfileOption,
+    RulesOption,
+    SamplesOption,
+    SimDifficultyOption,
+    SimProfileOption,
+    SimTemperatureOption,
+    TieBreakOption,
     _fail,
     _guard,
     _have_matplotlib,
-    _parse_epsilons,
-    _parse_rules,
-    check_simulator_knobs,
     console,
     err_console,
     make_backend,
+    protocol_config,
 )
 from biteask.errors import BiteaskInputError
 from biteask.executors import EXECUTORS, make_executor
-from biteask.experiment import SAMPLE_SHARING, TIE_BREAKS, ProtocolConfig
 from biteask.foods import load_catalog, load_dishes
 from biteask.paths import check_output_dir
-from biteask.rules import PAPER_RULES, RULE_NAMES, RULE_TITLES
-from biteask.simulation import MODULES, SimulationSettings
+from biteask.rules import RULE_TITLES
+from biteask.simulation import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, write_study
-from biteask.workload import INITIAL_WORKLOAD
 
 
 def study(
@@ -62,64 +73,20 @@ def study(
         ),
     ] = "simulated",
     out: Annotated[Path, typer.Option(help="Study folder to write.")] = Path("biteask-study"),
-    rules: Annotated[
-        str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")
-    ] = ",".join(PAPER_RULES),
-    epsilons: Annotated[
-        str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")
-    ] = None,
-    n_batch: Annotated[
-        int, typer.Option("--n-batch", help="Trials per timestep for Rules 1b and 2 (N_batch).")
-    ] = 10,
-    max_timesteps: Annotated[
-        int, typer.Option("--max-timesteps", help="Timesteps per item before it fails (T).")
-    ] = 5,
-    profile: Annotated[
-        str,
-        typer.Option(help=f"User profile for the workload model: {', '.join(INITIAL_WORKLOAD)}."),
-    ] = "mobility_limited",
-    foods: Annotated[
-        Path | None, typer.Option(help="Food catalog TOML (label vocabulary and action space).")
-    ] = None,
-    dishes: Annotated[
-        Path | None,
-        typer.Option(help="Dishes TOML (ignored with replay: the recording brings its dishes)."),
-    ] = None,
-    sim_difficulty: Annotated[
-        float,
-        typer.Option(
-            "--sim-difficulty", help="Simulator: multiply every food and dish difficulty."
-        ),
-    ] = 1.0,
-    sim_temperature: Annotated[
-        float,
-        typer.Option(
-            "--sim-temperature",
-            help="Simulator: multiply its temperature (< 1: more overconfident).",
-        ),
-    ] = 1.0,
-    sim_profile: Annotated[
-        Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")
-    ] = None,
-    tie_break: Annotated[
-        str,
-        typer.Option(
-            "--tie-break",
-            help=f"Which ε wins a tie in nMCC and SR: {' or '.join(TIE_BREAKS)}.",
-        ),
-    ] = "smallest",
-    samples: Annotated[
-        str,
-        typer.Option(
-            "--samples",
-            help="'shared': every rule sees the same model answers (paired differences); "
-            "'per-rule': fresh answers for each rule.",
-        ),
-    ] = "shared",
-    plots: Annotated[
-        bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")
-    ] = True,
-    end_to_end: Annotated[bool, typer.Option(help="Also simulate both modules together.")] = True,
+    rules: RulesOption = DEFAULT_RULES,
+    epsilons: EpsilonsOption = None,
+    n_batch: NBatchOption = 10,
+    max_timesteps: MaxTimestepsOption = 5,
+    profile: ProfileOption = "mobility_limited",
+    foods: FoodsOption = None,
+    dishes: DishesOption = None,
+    sim_difficulty: SimDifficultyOption = 1.0,
+    sim_temperature: SimTemperatureOption = 1.0,
+    sim_profile: SimProfileOption = None,
+    tie_break: TieBreakOption = "smallest",
+    samples: SamplesOption = "shared",
+    plots: PlotsOption = True,
+    end_to_end: EndToEndOption = True,
     workers: Annotated[
         int | None,
         typer.Option(help="Worker processes (local) or CPUs (local Ray); default: every core."),
@@ -145,24 +112,18 @@ def study(
         # not in every worker.
         check_output_dir(out, "--out")
         seed_list = parse_seeds(seeds)
-        if n_batch < 1:
-            raise BiteaskInputError("--n-batch", f"N_batch must be >= 1, got {n_batch}")
-        if max_timesteps < 1:
-            raise BiteaskInputError("--max-timesteps", f"T must be >= 1, got {max_timesteps}")
-        if profile not in INITIAL_WORKLOAD:
-            raise BiteaskInputError(
-                "--profile",
-                f"unknown profile {profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
-            )
-        check_simulator_knobs(sim_difficulty, sim_temperature)
-        if tie_break not in TIE_BREAKS:
-            raise BiteaskInputError(
-                "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
-            )
-        if samples not in SAMPLE_SHARING:
-            raise BiteaskInputError(
-                "--samples", f"expected one of {', '.join(SAMPLE_SHARING)}, got {samples!r}"
-            )
+        config = protocol_config(
+            rules=rules,
+            epsilons=epsilons,
+            n_batch=n_batch,
+            max_timesteps=max_timesteps,
+            profile=profile,
+            sim_difficulty=sim_difficulty,
+            sim_temperature=sim_temperature,
+            tie_break=tie_break,
+            samples=samples,
+            end_to_end=end_to_end,
+        )
         if workers is not None and workers < 1:
             raise BiteaskInputError("--workers", f"must be >= 1, got {workers}")
         catalog = load_catalog(foods)
@@ -171,14 +132,6 @@ def study(
         )
         if brought is None:
             load_dishes(catalog, dishes)
-        config = ProtocolConfig(
-            rules=_parse_rules(rules),
-            epsilons=_parse_epsilons(epsilons),
-            settings=SimulationSettings(max_timesteps, n_batch),
-            end_to_end=end_to_end,
-            tie_break=tie_break,  # type: ignore[arg-type]
-            samples=samples,  # type: ignore[arg-type]
-        )
         spec = StudySpec(
             backend=backend,
             config=config,
