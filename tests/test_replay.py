@@ -126,9 +126,12 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_replaying_a_recording_of_the_simulator_gives_the_same_tables(recording: Path) -> None:
     catalog = default_catalog()
-    direct = run_protocol(SimulatedBackend(catalog, seed=13), load_dishes(catalog), catalog)
+    # The recording holds the answers the protocol asks for at seed 13 (its
+    # substitute draws decide which labels m2 is asked about).
+    config = ProtocolConfig(seed=13)
+    direct = run_protocol(SimulatedBackend(catalog, seed=13), load_dishes(catalog), catalog, config)
     replay = ReplayBackend(recording, catalog)
-    replayed = run_protocol(replay, replay.dishes(), catalog)
+    replayed = run_protocol(replay, replay.dishes(), catalog, config)
     assert replayed.results == direct.results
     assert replayed.best_epsilon == direct.best_epsilon
     assert replayed.calibration.m1 == direct.calibration.m1
@@ -145,6 +148,8 @@ def test_replay_through_the_cli_is_identical_on_every_run(recording: Path, tmp_p
                 "reproduce",
                 "--backend",
                 f"replay:{recording}",
+                "--seed",
+                "13",
                 "--out",
                 str(tmp_path / name),
                 "--no-plots",
@@ -166,7 +171,10 @@ def test_a_recording_without_enough_trials_names_the_missing_sample(recording: P
         BiteaskInputError, match=r"no m1 simulation sample for instance .* trial 50"
     ):
         run_protocol(
-            replay, replay.dishes(), catalog, ProtocolConfig(settings=SimulationSettings(6, 10))
+            replay,
+            replay.dishes(),
+            catalog,
+            ProtocolConfig(settings=SimulationSettings(6, 10), seed=13),
         )
 
 
@@ -249,8 +257,8 @@ def test_context_items_outside_the_action_space_replay_unchanged(
     plain, with_sauce = ReplayBackend(recording, catalog), ReplayBackend(saucy, catalog)
     assert with_sauce.dishes()[0].images[0].labels[-1] == "chocolate sauce"
     assert (
-        run_protocol(with_sauce, with_sauce.dishes(), catalog).results
-        == run_protocol(plain, plain.dishes(), catalog).results
+        run_protocol(with_sauce, with_sauce.dishes(), catalog, ProtocolConfig(seed=13)).results
+        == run_protocol(plain, plain.dishes(), catalog, ProtocolConfig(seed=13)).results
     )
 
 
@@ -295,7 +303,9 @@ def test_a_trial_where_m1_named_nothing_counts_as_wrong_and_m2_is_not_asked(
     _rewrite(recording, blanked, blank)
     catalog = default_catalog()
     replay = ReplayBackend(blanked, catalog)
-    result = run_protocol(replay, replay.dishes(), catalog, ProtocolConfig(end_to_end=False))
+    result = run_protocol(
+        replay, replay.dishes(), catalog, ProtocolConfig(end_to_end=False, seed=13)
+    )
     test = result.samples["test"]
     i = next(k for k, inst in enumerate(test.instances) if inst.instance_id == first_test.instance)
     assert not test.m1.correct[i, 0]

@@ -66,9 +66,9 @@ from biteask.workload import DecayingWorkload, WorkloadModel
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
-#: The default seed: seed 13 is the first seed (of 0–59) at which the
-#: simulator's calibration statistics all land within ±2 points of the paper's.
-DEFAULT_SEED = 13
+#: The default seed of a single run. It is not chosen to fit anything: one
+#: seed is an example, and `biteask study` gives the spread over many.
+DEFAULT_SEED = 0
 
 Progress = Callable[[str, int], None]
 #: How ties in (nMCC, SR) between ε values are broken.

@@ -1,0 +1,234 @@
+"""The numbers README.md publishes, computed here and nowhere else.
+
+README.md holds one generated block between ``<!-- numbers:begin -->`` and
+``<!-- numbers:end -->``: Table II and the end-to-end results as means and
+intervals over seeds 0–199 of ``biteask study``, and the simulator's targets
+(``biteask.simcheck``) as means over the same seeds. Nothing in it is typed
+by hand, and ``tests/test_readme_numbers.py`` fails when it drifts from what
+the code computes today.
+
+Run: ``python scripts/readme_numbers.py`` (print the block),
+``--write`` (put it into README.md), ``--check`` (exit 1 if README.md differs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from biteask.experiment import ProtocolConfig, TieBreak
+from biteask.foods import default_catalog, load_dishes
+from biteask.report import paper_tables
+from biteask.rules import RULE_TITLES
+from biteask.simcheck import measure_seeds, paper_targets, summarize
+from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+BEGIN, END = "<!-- numbers:begin -->", "<!-- numbers:end -->"
+SEEDS = tuple(range(200))
+MODULE_NAMES = {"m1": "m1 (food item)", "m2": "m2 (action)"}
+
+
+def _cell(summary: dict[str, Any], digits: int) -> str:
+    """mean [2.5th, 97.5th percentile]."""
+    return (
+        f"{summary['mean']:.{digits}f} "
+        f"[{summary['ci_low']:.{digits}f}, {summary['ci_high']:.{digits}f}]"
+    )
+
+
+def _mean_ci(summary: dict[str, Any]) -> str:
+    """mean (95% CI of the mean)."""
+    return (
+        f"{summary['mean']:+.3f} ({summary['mean_ci_low']:+.3f} to {summary['mean_ci_high']:+.3f})"
+    )
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "| " + " | ".join("---" for _ in header) + " |",
+        *("| " + " | ".join(row) + " |" for row in rows),
+    ]
+
+
+def study_document(tie_break: TieBreak = "smallest") -> dict[str, Any]:
+    """``biteask study --seeds 200`` on the built-in defaults, as study.json's dict."""
+    spec = StudySpec(config=ProtocolConfig(tie_break=tie_break))
+    return aggregate(StudyInfo(spec, SEEDS), run_seeds(spec, SEEDS))
+
+
+def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
+    """What the tie-break does to the test results (N_q and SR, both modules)."""
+    rows = []
+    for rule in doc["settings"]["rules"]:
+        row = [RULE_TITLES[rule]]
+        for module in ("m1", "m2"):
+            for d in (doc, largest):
+                test = d["modules"][module][rule]["test"]
+                row.append(f"{test['Nq']['mean']:.1f}, {test['SR']['mean']:.2f}")
+        rows.append(row)
+    header = ["Rule", "m1 smallest", "m1 largest", "m2 smallest", "m2 largest"]
+    return [
+        "**The tie-break decides much** (mean N_q, mean SR on the test dishes, same seeds, "
+        "`--tie-break smallest` against `--tie-break largest`):",
+        "",
+        *_table(header, rows),
+        "",
+    ]
+
+
+def module_lines(doc: dict[str, Any]) -> list[str]:
+    """Table II on the test dishes: ours over seeds beside the paper's single run."""
+    paper = paper_tables()["modules"]
+    lines: list[str] = []
+    for module in ("m1", "m2"):
+        rows = []
+        for rule in doc["settings"]["rules"]:
+            test = doc["modules"][module][rule]["test"]
+            theirs = paper[module].get(rule, {}).get("test")
+            rows.append(
+                [
+                    RULE_TITLES[rule],
+                    _cell(test["Nq"], 1),
+                    _cell(test["nMCC"], 2),
+                    _cell(test["SR"], 2),
+                    "-"
+                    if theirs is None
+                    else f"{theirs['Nq']}, {theirs['nMCC']:.2f}, {theirs['SR']:.2f}",
+                ]
+            )
+        lines += [
+            f"**{MODULE_NAMES[module]}, test dishes**",
+            "",
+            *_table(["Rule", "N_q", "nMCC", "SR", "paper (N_q, nMCC, SR)"], rows),
+            "",
+        ]
+    return lines
+
+
+def difference_lines(doc: dict[str, Any]) -> list[str]:
+    """Each rule's paired SR gain over the baseline, test dishes, with the CI of its mean."""
+    diffs = doc["differences_vs_baseline"]
+    rows = []
+    for rule in doc["settings"]["rules"]:
+        if rule == diffs["baseline"]:
+            continue
+        row = [RULE_TITLES[rule]]
+        for module in ("m1", "m2"):
+            d = diffs["modules"][module][rule]["test"]["SR"]
+            row.append(f"{_mean_ci(d)}; higher on {d['frac_positive']:.0%} of seeds")
+        d = diffs["end_to_end"][rule]["test"]["SR"]
+        row.append(_mean_ci(d))
+        rows.append(row)
+    return [
+        "**SR gain over the baseline on the same seed, test dishes** "
+        "(mean, 95% CI of the mean):",
+        "",
+        *_table(["Rule", "m1", "m2", "end to end"], rows),
+        "",
+    ]
+
+
+def end_to_end_lines(doc: dict[str, Any]) -> list[str]:
+    """Both modules together, test dishes."""
+    rows = [
+        [
+            RULE_TITLES[rule],
+            _cell(doc["end_to_end"][rule]["test"]["Nq"], 1),
+            _cell(doc["end_to_end"][rule]["test"]["questions"], 1),
+            _cell(doc["end_to_end"][rule]["test"]["SR"], 2),
+        ]
+        for rule in doc["settings"]["rules"]
+    ]
+    return [
+        "**End to end, test dishes** (a timestep succeeds only if every module asked or "
+        "was right; N_q counts timesteps with a question, questions every question):",
+        "",
+        *_table(["Rule", "N_q", "questions", "SR"], rows),
+        "",
+    ]
+
+
+def simulator_lines() -> list[str]:
+    """The simulator's targets: paper, mean over seeds, 95% CI of the mean, band."""
+    catalog = default_catalog()
+    values = measure_seeds(catalog, load_dishes(catalog), SEEDS)
+    rows = [
+        [
+            s.target.label,
+            s.target.paper_text,
+            f"{s.mean:.3f}",
+            f"[{s.ci_low:.3f}, {s.ci_high:.3f}]",
+            f"{s.target.low:.3g} to {s.target.high:.3g}",
+            "pass" if s.passed else "FAIL",
+        ]
+        for s in summarize(paper_targets(paper_tables()), values)
+    ]
+    return [
+        "**The simulator against the paper**, means over the same 200 seeds "
+        "(`python benchmarks/simulator_profile.py`):",
+        "",
+        *_table(["statistic", "paper", "mean", "95% CI of the mean", "target", ""], rows),
+        "",
+    ]
+
+
+def block() -> str:
+    """The generated README block, markers included."""
+    doc = study_document()
+    largest = study_document("largest")
+    n = doc["seeds"]["count"]
+    lines = [
+        BEGIN,
+        "<!-- Generated by `python scripts/readme_numbers.py --write`; "
+        "tests/test_readme_numbers.py keeps it current. Do not edit by hand. -->",
+        "",
+        f"SIMULATED. `biteask study --seeds {n}` on the defaults (T = 5, N_batch = 10, "
+        f"{doc['items']['calibration']} calibration and {doc['items']['test']} test items, "
+        f"best ε by {doc['selection']}). Each cell is the mean over {n} seeds, then "
+        "[2.5th, 97.5th percentile]: where a single run lands 95% of the time.",
+        "",
+        *module_lines(doc),
+        *difference_lines(doc),
+        *end_to_end_lines(doc),
+        *tie_break_lines(doc, largest),
+        *simulator_lines(),
+        END,
+    ]
+    return "\n".join(lines)
+
+
+def replace_block(text: str, new_block: str) -> str:
+    """``text`` with its generated block replaced by ``new_block``."""
+    start, end = text.find(BEGIN), text.find(END)
+    if start < 0 or end < start:
+        raise ValueError(f"README.md has no {BEGIN} … {END} block")
+    return text[:start] + new_block + text[end + len(END) :]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--write", action="store_true", help="write the block into README.md")
+    group.add_argument("--check", action="store_true", help="exit 1 if README.md differs")
+    args = parser.parse_args()
+    new = block()
+    if not (args.write or args.check):
+        print(new)
+        return 0
+    text = README.read_text(encoding="utf-8")
+    updated = replace_block(text, new)
+    if args.check:
+        if updated != text:
+            print("README.md's numbers are stale: run python scripts/readme_numbers.py --write")
+            return 1
+        return 0
+    README.write_text(updated, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
