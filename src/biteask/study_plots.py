@@ -63,6 +63,11 @@ def plot_distributions(
             ax.set_xticks(range(1, len(rules) + 1), [RULE_TITLES[x] for x in rules])
             if metric == "SR":
                 ax.set_ylim(-0.02, 1.02)
+            else:
+                # Questions per run are whole numbers.
+                from matplotlib.ticker import MaxNLocator
+
+                ax.yaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_title(f"{title}: {label} on test dishes")
             ax.grid(alpha=0.3, axis="y")
     fig.suptitle("Spread over runs" + _suffix(document))
