@@ -142,7 +142,7 @@ class ScriptedBackend:
         return OutputArrays(vocabulary, ids, conf)
 
 
-def run(**overrides: object) -> ProtocolResult:
+def run(keep_tables: bool = True, **overrides: object) -> ProtocolResult:
     config = ProtocolConfig(
         rules=("baseline", "rule_1a"),
         epsilons=(0.5, 1.0),
@@ -150,7 +150,9 @@ def run(**overrides: object) -> ProtocolResult:
         seed=0,
         **overrides,  # type: ignore[arg-type]
     )
-    return run_protocol(ScriptedBackend(), DISHES, CATALOG, config, DecayingWorkload())
+    return run_protocol(
+        ScriptedBackend(), DISHES, CATALOG, config, DecayingWorkload(), keep_tables=keep_tables
+    )
 
 
 @pytest.fixture(scope="module")
@@ -276,3 +278,18 @@ def test_decision_log_gives_back_the_end_to_end_outcome(
     # As worked out in the module docstring: 4 timesteps, 2 successes, N_q 2, questions 3.
     assert (e.timesteps, e.successes, e.n_queries, e.questions) == (4, 2, 2, 3)
     assert outcomes == {key: result.end_to_end[key] for key in outcomes}  # type: ignore[index]
+
+
+def test_the_metrics_only_path_gives_the_hand_worked_numbers() -> None:
+    # What `biteask study` runs (no decision tables, counts made in chunks):
+    # the same figures as the docstring, counted by a different code path.
+    lean = run(keep_tables=False)
+    assert lean.tables == []
+    assert counts(lean, "m1", "rule_1a", "test") == (1, 1, 1, 0)
+    assert counts(lean, "m2", "baseline", "test") == (0, 3, 0, 2)
+    e = lean.end_to_end[("rule_1a", "test")]
+    assert (e.timesteps, e.successes, e.n_queries, e.questions) == (4, 2, 2, 3)
+    assert (e.confusion.fp, e.confusion.fn, e.confusion.tp, e.confusion.tn) == (0, 1, 2, 1)
+    base = lean.end_to_end[("baseline", "test")]
+    assert (base.timesteps, base.successes, base.questions) == (5, 2, 0)
+    assert lean.best_epsilon[("m1", "rule_1a")] == 0.5
