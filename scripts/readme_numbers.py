@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from biteask.experiment import ProtocolConfig, TieBreak
+from biteask.backends.simulated import SimulatedBackend
+from biteask.experiment import ProtocolConfig, TieBreak, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.report import paper_tables
 from biteask.rules import RULE_TITLES
@@ -60,8 +61,34 @@ def study_document(tie_break: TieBreak = "smallest") -> dict[str, Any]:
     return aggregate(StudyInfo(spec, SEEDS), run_seeds(spec, SEEDS))
 
 
+def tied_sweeps() -> tuple[int, int]:
+    """(sweeps whose top (nMCC, SR) several ε share, sweeps) over SEEDS, modules and rules."""
+    catalog = default_catalog()
+    dishes = load_dishes(catalog)
+    tied = total = 0
+    for seed in SEEDS:
+        result = run_protocol(
+            SimulatedBackend(catalog, seed=seed),
+            dishes,
+            catalog,
+            ProtocolConfig(seed=seed, end_to_end=False),
+            keep_tables=False,
+        )
+        for points in result.sweep.values():
+            if len(points) < 2:
+                continue  # a rule without ε (the baseline) has nothing to break
+            # Rounded as select_best rounds them.
+            keys = [
+                (round(p.confusion.nmcc, 10), round(p.confusion.success_rate, 10)) for p in points
+            ]
+            total += 1
+            tied += keys.count(max(keys)) > 1
+    return tied, total
+
+
 def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
     """What the tie-break does to the test results (N_q and SR, both modules)."""
+    tied, total = tied_sweeps()
     rows = []
     for rule in doc["settings"]["rules"]:
         row = [RULE_TITLES[rule]]
@@ -72,8 +99,10 @@ def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
         rows.append(row)
     header = ["Rule", "m1 smallest", "m1 largest", "m2 smallest", "m2 largest"]
     return [
-        "**The tie-break decides much** (mean N_q, mean SR on the test dishes, same seeds, "
-        "`--tie-break smallest` against `--tie-break largest`):",
+        f"**The tie-break decides much.** In {tied} of {total} calibration sweeps (seeds × "
+        "modules × rules with an ε), several ε share the top (nMCC, SR), so the tie-break "
+        "picks the ε. Mean N_q and mean SR on the test dishes, same seeds, "
+        "`--tie-break smallest` against `--tie-break largest`:",
         "",
         *_table(header, rows),
         "",
@@ -124,8 +153,7 @@ def difference_lines(doc: dict[str, Any]) -> list[str]:
         row.append(_mean_ci(d))
         rows.append(row)
     return [
-        "**SR gain over the baseline on the same seed, test dishes** "
-        "(mean, 95% CI of the mean):",
+        "**SR gain over the baseline on the same seed, test dishes** (mean, 95% CI of the mean):",
         "",
         *_table(["Rule", "m1", "m2", "end to end"], rows),
         "",
