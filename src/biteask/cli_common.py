@@ -252,3 +252,17 @@ def protocol_config(
 
 #: ``--rules``'s default: the paper's four rules.
 DEFAULT_RULES = ",".join(PAPER_RULES)
+
+
+def run_alone(name: str, register: Callable[[typer.Typer], None]) -> None:
+    """Run one command module as its own program (``python -m biteask.cli_study study …``)."""
+    app = typer.Typer(add_completion=False)
+
+    @app.callback()
+    def _root() -> None:
+        # A callback keeps the command's name on the command line, as under `biteask`.
+        pass
+
+    _root.__doc__ = f"biteask {name} (stand-alone)."
+    register(app)
+    app()

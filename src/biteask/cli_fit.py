@@ -26,6 +26,7 @@ from rich.console import Console
 from rich.table import Table
 
 from biteask.backends.simulated import MODULE_NAMES, load_simulator_profile
+from biteask.cli_common import run_alone
 from biteask.errors import BiteaskInputError
 from biteask.foods import load_catalog
 from biteask.recording import read_recording
@@ -139,14 +140,7 @@ def register(app: typer.Typer) -> None:
 
 def main() -> None:
     """Run ``fit-simulator`` as its own program."""
-    app = typer.Typer(add_completion=False)
-
-    @app.callback()
-    def _root() -> None:
-        """biteask fit-simulator (stand-alone)."""
-
-    register(app)
-    app()
+    run_alone("fit-simulator", register)
 
 
 if __name__ == "__main__":

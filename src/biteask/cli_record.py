@@ -40,6 +40,7 @@ from biteask.backends.openai import (
     OpenAIBackendError,
     OpenAIConfig,
 )
+from biteask.cli_common import run_alone
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog
 from biteask.modules import OTHER, Example
@@ -523,14 +524,7 @@ def register(app: typer.Typer) -> None:
 
 def main() -> None:
     """Run ``record`` as its own program (``python -m biteask.cli_record record …``)."""
-    app = typer.Typer(add_completion=False)
-
-    @app.callback()
-    def _root() -> None:
-        """biteask record (stand-alone)."""
-
-    register(app)
-    app()
+    run_alone("record", register)
 
 
 if __name__ == "__main__":

@@ -47,6 +47,7 @@ from biteask.cli_common import (
     err_console,
     make_backend,
     protocol_config,
+    run_alone,
 )
 from biteask.errors import BiteaskInputError
 from biteask.executors import EXECUTORS, make_executor
@@ -228,14 +229,7 @@ def register(app: typer.Typer) -> None:
 
 def main() -> None:
     """Run ``study`` as its own program (``python -m biteask.cli_study study …``)."""
-    app = typer.Typer(add_completion=False)
-
-    @app.callback()
-    def _root() -> None:
-        """biteask study (stand-alone)."""
-
-    register(app)
-    app()
+    run_alone("study", register)
 
 
 if __name__ == "__main__":  # pragma: no cover
