@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from biteask.errors import BiteaskInputError
 from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.paths import decode_utf8
+from biteask.paths import decode_utf8, load_json_line
 from biteask.simulation import DecisionTable, SplitSamples
 
 DECISIONS_SCHEMA = "biteask.decisions/1"
@@ -135,14 +135,7 @@ def read_decision_log(path: Path) -> list[DecisionRecord]:
         if not line.strip():
             continue
         where = f"{path}:{number}"
-        try:
-            raw = json.loads(line)
-        except json.JSONDecodeError as exc:
-            # Each line is its own document, so exc.colno is the column in
-            # this line; exc.msg alone would not say where.
-            raise BiteaskInputError(
-                where, f"is not valid JSON at column {exc.colno}: {exc.msg}"
-            ) from None
+        raw = load_json_line(line, where)
         try:
             records.append(DecisionRecord.model_validate(raw))
         except ValidationError as exc:

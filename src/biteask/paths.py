@@ -10,6 +10,7 @@ reproduce --out``, and later ``biteask study --out``) calls
 from __future__ import annotations
 
 import codecs
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -106,4 +107,18 @@ def decode_utf8(data: bytes, where: str, expected: str) -> str:
             where,
             f"is not UTF-8 text (byte 0x{data[offset]:02x} at byte offset {offset}, "
             f"line {line}); expected {expected} saved as UTF-8",
+        ) from None
+
+
+def load_json_line(line: str, where: str) -> object:
+    """Parse one line of a JSON Lines file; a bad line names ``where`` and the column.
+
+    Each line is its own document, so the decoder's column is the column in
+    this line (its message alone would not say where).
+    """
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError as exc:
+        raise BiteaskInputError(
+            where, f"is not valid JSON at column {exc.colno}: {exc.msg}"
         ) from None

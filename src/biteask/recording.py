@@ -43,7 +43,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from biteask.errors import BiteaskInputError
 from biteask.outputs import Candidate, ModuleOutput
-from biteask.paths import decode_utf8
+from biteask.paths import decode_utf8, load_json_line
 
 RECORDING_SCHEMA = "biteask.recording/1"
 
@@ -168,13 +168,7 @@ def iter_recording(path: Path) -> Iterator[tuple[int, RecordedSample]]:
                 "the last line is cut off (an interrupted recording?); rerun "
                 "`biteask record` to repair and finish it",
             )
-        try:
-            raw = json.loads(line)
-        except json.JSONDecodeError as exc:
-            # One document per line: exc.colno is the column in this line.
-            raise BiteaskInputError(
-                where, f"is not valid JSON at column {exc.colno}: {exc.msg}"
-            ) from None
+        raw = load_json_line(line, where)
         try:
             yield number, RecordedSample.model_validate(raw)
         except ValidationError as exc:
