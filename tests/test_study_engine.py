@@ -24,6 +24,7 @@ from biteask.backends.simulated import SimulatedBackend
 from biteask.calibration import ConfidenceIntervals
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
+from biteask.metrics import EndToEndOutcome
 from biteask.rules import make_rule
 from biteask.simulation import (
     DECISION_COLUMNS,
@@ -114,7 +115,11 @@ def test_end_to_end_runs_together_equal_runs_alone() -> None:
         alone = simulate_stages(features.layout, run, DecayingWorkload(), "test", 5, "end_to_end")
         for a, b in zip(outcome.tables, alone, strict=True):
             assert_tables_equal(a, b)
-        assert experiment.end_to_end_outcome(*alone) == outcome.end_to_end == counted.end_to_end
+        # The reference: EndToEndOutcome counted from the two tables' rows.
+        reference = EndToEndOutcome.from_arrays(
+            [t.queried for t in alone], [t.correct for t in alone]
+        )
+        assert reference == outcome.end_to_end == counted.end_to_end
         assert counted.tables == () and counted.confusions == outcome.confusions
 
 

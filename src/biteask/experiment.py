@@ -176,17 +176,6 @@ def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") 
     return max(points, key=key)
 
 
-def end_to_end_outcome(m1: DecisionTable, m2: DecisionTable) -> EndToEndOutcome:
-    """Timestep-level outcome of paired end-to-end tables (their rows pair up).
-
-    A timestep succeeds iff every module asked or was right, and asked iff
-    some module asked (see :class:`~biteask.metrics.EndToEndOutcome`).
-    """
-    if len(m1) != len(m2):
-        raise ValueError(f"end-to-end tables must pair up, got {len(m1)} and {len(m2)} rows")
-    return EndToEndOutcome.from_arrays([m1.queried, m2.queried], [m1.correct, m2.correct])
-
-
 def run_protocol(
     backend: Backend,
     dishes: Sequence[Dish],
