@@ -69,7 +69,7 @@ import json
 import math
 import re
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -426,6 +426,31 @@ def end_to_end_values(
     return [end_to_end_metric(m.end_to_end[(rule, split)], metric) for m in per_seed]
 
 
+def _module_tree(
+    rules: Sequence[str], cell: Callable[[str, str, Split, str], dict[str, Any]]
+) -> dict[str, Any]:
+    """``{module: {rule: {split: {metric: cell(module, rule, split, metric)}}}}``."""
+    return {
+        module: {
+            rule: {
+                split: {k: cell(module, rule, split, k) for k in MODULE_METRICS} for split in SPLITS
+            }
+            for rule in rules
+        }
+        for module in MODULES
+    }
+
+
+def _end_to_end_tree(
+    rules: Sequence[str], cell: Callable[[str, Split, str], dict[str, Any]]
+) -> dict[str, Any]:
+    """``{rule: {split: {metric: cell(rule, split, metric)}}}``."""
+    return {
+        rule: {split: {k: cell(rule, split, k) for k in END_TO_END_METRICS} for split in SPLITS}
+        for rule in rules
+    }
+
+
 def _minus(a: Sequence[float], b: Sequence[float]) -> list[float]:
     return [x - y for x, y in zip(a, b, strict=True)]
 
@@ -481,31 +506,14 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
     first = per_seed[0]
     simulated = first.simulated
 
-    modules: dict[str, Any] = {
-        module: {
-            rule: {
-                split: {
-                    metric: summarize(module_values(per_seed, module, rule, split, metric))
-                    for metric in MODULE_METRICS
-                }
-                for split in SPLITS
-            }
-            for rule in rules
-        }
-        for module in MODULES
-    }
+    modules = _module_tree(
+        rules, lambda m, r, sp, k: summarize(module_values(per_seed, m, r, sp, k))
+    )
     end_to_end: dict[str, Any] = {}
     if config.end_to_end:
-        end_to_end = {
-            rule: {
-                split: {
-                    metric: summarize(end_to_end_values(per_seed, rule, split, metric))
-                    for metric in END_TO_END_METRICS
-                }
-                for split in SPLITS
-            }
-            for rule in rules
-        }
+        end_to_end = _end_to_end_tree(
+            rules, lambda r, sp, k: summarize(end_to_end_values(per_seed, r, sp, k))
+        )
     calibration = {
         module: {
             stat: summarize([getattr(m.intervals[module], stat) for m in per_seed])
@@ -561,41 +569,25 @@ def differences(config: ProtocolConfig, per_seed: Sequence[SeedMetrics]) -> dict
     if BASELINE not in config.rules:
         return {"baseline": None, "modules": {}, "end_to_end": {}}
     others = [r for r in config.rules if r != BASELINE]
-    modules = {
-        module: {
-            rule: {
-                split: {
-                    metric: summarize_difference(
-                        _minus(
-                            module_values(per_seed, module, rule, split, metric),
-                            module_values(per_seed, module, BASELINE, split, metric),
-                        )
-                    )
-                    for metric in MODULE_METRICS
-                }
-                for split in SPLITS
-            }
-            for rule in others
-        }
-        for module in MODULES
-    }
-    end_to_end: dict[str, Any] = {}
-    if config.end_to_end:
-        end_to_end = {
-            rule: {
-                split: {
-                    metric: summarize_difference(
-                        _minus(
-                            end_to_end_values(per_seed, rule, split, metric),
-                            end_to_end_values(per_seed, BASELINE, split, metric),
-                        )
-                    )
-                    for metric in END_TO_END_METRICS
-                }
-                for split in SPLITS
-            }
-            for rule in others
-        }
+
+    def module_gain(module: str, rule: str, split: Split, metric: str) -> dict[str, Any]:
+        return summarize_difference(
+            _minus(
+                module_values(per_seed, module, rule, split, metric),
+                module_values(per_seed, module, BASELINE, split, metric),
+            )
+        )
+
+    def end_to_end_gain(rule: str, split: Split, metric: str) -> dict[str, Any]:
+        return summarize_difference(
+            _minus(
+                end_to_end_values(per_seed, rule, split, metric),
+                end_to_end_values(per_seed, BASELINE, split, metric),
+            )
+        )
+
+    modules = _module_tree(others, module_gain)
+    end_to_end = _end_to_end_tree(others, end_to_end_gain) if config.end_to_end else {}
     return {"baseline": BASELINE, "modules": modules, "end_to_end": end_to_end}
 
 
