@@ -34,11 +34,11 @@ from biteask.cli_common import (
     SimProfileOption,
     SimTemperatureOption,
     TieBreakOption,
-    _fail,
-    _guard,
-    _have_matplotlib,
     console,
     err_console,
+    fail,
+    guard,
+    have_matplotlib,
     make_backend,
     protocol_config,
 )
@@ -119,7 +119,7 @@ def reproduce(
         dish_list = brought if brought is not None else load_dishes(catalog, dishes)
         return chosen, dish_list, catalog, config, DecayingWorkload.for_profile(profile)  # type: ignore[arg-type]
 
-    chosen, dish_list, catalog, config, workload = _guard(setup)
+    chosen, dish_list, catalog, config, workload = guard(setup)
     if chosen.simulated:
         err_console.print(
             "[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM "
@@ -138,18 +138,18 @@ def reproduce(
         def tick(label: str, steps: int) -> None:
             bar.update(task, advance=steps, description=label)
 
-        result = _guard(lambda: run_protocol(chosen, dish_list, catalog, config, workload, tick))
+        result = guard(lambda: run_protocol(chosen, dish_list, catalog, config, workload, tick))
     from biteask.report import write_report
 
     print_tables(result, compare_paper)
     try:
-        written = write_report(result, out, compare_paper, plots=plots and _have_matplotlib())
+        written = write_report(result, out, compare_paper, plots=plots and have_matplotlib())
     except OSError as exc:
         # check_output_dir ran before the protocol, so this is rarer (a full
         # disk, a folder where tables.md should go); the tables are on screen.
         where = exc.filename or out
-        _fail(f"--out: cannot write the report to {where} ({exc.strerror})")
-    if plots and not _have_matplotlib():
+        fail(f"--out: cannot write the report to {where} ({exc.strerror})")
+    if plots and not have_matplotlib():
         # escape: rich would read "[plots]" as a style tag and print 'biteask'.
         err_console.print(
             "[yellow]plots skipped:[/] install matplotlib with "
@@ -180,7 +180,7 @@ def metrics(
     """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
     from biteask.decisions import group_confusions, group_end_to_end, read_decision_log
 
-    records = _guard(lambda: read_decision_log(decisions))
+    records = guard(lambda: read_decision_log(decisions))
     if any(r.simulated for r in records):
         console.print(
             "[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]"
@@ -216,7 +216,7 @@ def metrics(
             f"{c.success_rate:.2f}",
         )
     console.print(out)
-    outcomes = _guard(lambda: group_end_to_end(records))
+    outcomes = guard(lambda: group_end_to_end(records))
     if outcomes:
         e2e = Table(
             title="End to end: a timestep succeeds only if every module asked or was right",

@@ -43,7 +43,7 @@ T = TypeVar("T")
 EXIT_BAD_INPUT = 2
 
 
-def _fail(message: str) -> NoReturn:
+def fail(message: str) -> NoReturn:
     # The message is user text (paths, TOML keys such as [foods.strawberry],
     # "biteask[plots]"): escape it, or rich reads the brackets as markup and
     # drops them. soft_wrap: a path in the message must stay on one line, whole.
@@ -51,14 +51,14 @@ def _fail(message: str) -> NoReturn:
     raise typer.Exit(code=EXIT_BAD_INPUT)
 
 
-def _guard(action: Callable[[], T]) -> T:
+def guard(action: Callable[[], T]) -> T:
     """Run ``action``; bad input becomes one clear line and exit code 2."""
     try:
         return action()
     except BiteaskInputError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     except ValueError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     raise AssertionError("unreachable")
 
 
@@ -104,7 +104,8 @@ def check_simulator_knobs(difficulty: float, temperature: float) -> None:
         )
 
 
-def _parse_rules(text: str) -> tuple[str, ...]:
+def parse_rules(text: str) -> tuple[str, ...]:
+    """``--rules``: comma-separated known rule names, each once."""
     rules = tuple(r.strip() for r in text.split(",") if r.strip())
     for rule in rules:
         if rule not in RULE_NAMES:
@@ -121,7 +122,8 @@ def _parse_rules(text: str) -> tuple[str, ...]:
     return rules
 
 
-def _parse_epsilons(text: str | None) -> tuple[float, ...]:
+def parse_epsilons(text: str | None) -> tuple[float, ...]:
+    """``--epsilons``: comma-separated values in (0, 1], each once (default: the paper's grid)."""
     if text is None:
         return EPSILON_GRID
     values = []
@@ -139,7 +141,8 @@ def _parse_epsilons(text: str | None) -> tuple[float, ...]:
     return tuple(values)
 
 
-def _have_matplotlib() -> bool:
+def have_matplotlib() -> bool:
+    """Whether the ``plots`` extra (matplotlib) is installed."""
     try:
         import matplotlib  # noqa: F401
     except ImportError:
@@ -240,8 +243,8 @@ def protocol_config(
             "--samples", f"expected one of {', '.join(SAMPLE_SHARING)}, got {samples!r}"
         )
     return ProtocolConfig(
-        rules=_parse_rules(rules),
-        epsilons=_parse_epsilons(epsilons),
+        rules=parse_rules(rules),
+        epsilons=parse_epsilons(epsilons),
         settings=SimulationSettings(max_timesteps, n_batch),
         seed=seed,
         end_to_end=end_to_end,

@@ -40,11 +40,11 @@ from biteask.cli_common import (
     SimProfileOption,
     SimTemperatureOption,
     TieBreakOption,
-    _fail,
-    _guard,
-    _have_matplotlib,
     console,
     err_console,
+    fail,
+    guard,
+    have_matplotlib,
     make_backend,
     protocol_config,
     run_alone,
@@ -145,8 +145,8 @@ def study(
         )
         return spec, seed_list, chosen.simulated
 
-    spec, seed_list, simulated = _guard(setup)
-    run_on = _guard(lambda: make_executor(executor, workers, ray_address))
+    spec, seed_list, simulated = guard(setup)
+    run_on = guard(lambda: make_executor(executor, workers, ray_address))
     over = "bootstrap resamples" if spec.bootstrap else "seeds"
     if simulated:
         err_console.print(
@@ -162,17 +162,15 @@ def study(
         transient=True,
     ) as bar:
         task = bar.add_task("study", total=len(seed_list))
-        per_seed = _guard(
-            lambda: run_on.run(spec, seed_list, lambda n: bar.update(task, advance=n))
-        )
+        per_seed = guard(lambda: run_on.run(spec, seed_list, lambda n: bar.update(task, advance=n)))
     try:
         document, written = write_study(
-            StudyInfo(spec, seed_list), per_seed, out, plots=plots and _have_matplotlib()
+            StudyInfo(spec, seed_list), per_seed, out, plots=plots and have_matplotlib()
         )
     except OSError as exc:
         where = exc.filename or out
-        _fail(f"--out: cannot write the study to {where} ({exc.strerror})")
-    if plots and not _have_matplotlib():
+        fail(f"--out: cannot write the study to {where} ({exc.strerror})")
+    if plots and not have_matplotlib():
         err_console.print(
             "[yellow]plots skipped:[/] install matplotlib with "
             + escape("pip install 'biteask[plots]'")
