@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator, Sequence
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -138,3 +144,49 @@ def three_plates(folder: Path) -> Path:
     for i, entry in enumerate(entries):
         make_png(folder / entry["file"], color=(40 + 60 * i, 90, 30))
     return write_manifest(folder / "manifest.json", entries)
+
+
+@dataclass
+class Recorder:
+    """`biteask record` running in its own process, so that a test can SIGKILL it."""
+
+    args: list[str]
+    env: dict[str, str]
+    process: subprocess.Popen[bytes]
+
+    def wait_until(self, ready: Callable[[], bool], interval: float = 0.005) -> None:
+        """Poll ``ready`` until it holds, the process ends, or 30 s pass."""
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and self.process.poll() is None:
+            if ready():
+                return
+            time.sleep(interval)
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash would: nothing gets to clean up."""
+        self.process.send_signal(signal.SIGKILL)
+        self.process.wait()
+
+    def rerun(self) -> subprocess.CompletedProcess[str]:
+        """The same command again, to its end."""
+        return subprocess.run(self.args, env=self.env, capture_output=True, text=True, timeout=60)
+
+
+def start_recorder(manifest: Path, out: Path, base_url: str, *options: str) -> Recorder:
+    """Start ``python -m biteask.cli_record record MANIFEST --out OUT`` with ``options``."""
+    args = [
+        sys.executable,
+        "-m",
+        "biteask.cli_record",
+        "record",
+        str(manifest),
+        "--out",
+        str(out),
+        "--base-url",
+        base_url,
+        *options,
+        *FAST,
+    ]
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    process = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return Recorder(args, env, process)

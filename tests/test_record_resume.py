@@ -5,10 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,7 +15,14 @@ from biteask.backends.openai_stub import StubServer
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordingBusy, RecordingLock, RecordState, companion
 from biteask.recording import read_recording
-from openai_testkit import FAST, REPO, make_png, run_record, stub, three_plates, truth_of
+from openai_testkit import (
+    make_png,
+    run_record,
+    start_recorder,
+    stub,
+    three_plates,
+    truth_of,
+)
 
 SMALL = ["-T", "1", "--batch", "2", "--test-dish", "pasta"]
 
@@ -146,43 +149,22 @@ def test_a_lock_stops_a_second_recorder_and_goes_with_its_process(
 ) -> None:
     out = tmp_path / "rec.jsonl"
     with stub(truth_of(plates), seed=3, latency=0.05) as srv:
-        args = [
-            sys.executable,
-            "-m",
-            "biteask.cli_record",
-            "record",
-            str(plates),
-            "--out",
-            str(out),
-            "--base-url",
+        recorder = start_recorder(
+            plates,
+            out,
             srv.base_url,
-            "-T",
-            "2",
-            "--batch",
-            "3",
-            "--max-n",
-            "1",
-            "--concurrency",
-            "1",
-            "--test-dish",
-            "pasta",
-            *FAST,
-        ]
-        env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-        proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and proc.poll() is None:
-            if out.exists() and out.read_bytes().count(b"\n") >= 4:
-                break
-            time.sleep(0.01)
+            *("-T", "2", "--batch", "3", "--max-n", "1", "--concurrency", "1"),
+            *("--test-dish", "pasta"),
+        )
+        proc = recorder.process
+        recorder.wait_until(lambda: out.exists() and out.read_bytes().count(b"\n") >= 4, 0.01)
         assert proc.poll() is None, "the first recorder finished too early"
         code, output = run_record(
             srv, plates, out, "-T", "2", "--batch", "3", "--test-dish", "pasta"
         )
         assert code == cli_record.EXIT_BAD_INPUT
         assert f"another `biteask record` (pid {proc.pid}) is writing this recording" in output
-        proc.send_signal(signal.SIGKILL)  # a crash: nobody unlocks by hand
-        proc.wait()
+        recorder.kill()  # a crash: nobody unlocks by hand
         code, output = run_record(
             srv, plates, out, "-T", "2", "--batch", "3", "--test-dish", "pasta"
         )
@@ -205,30 +187,9 @@ def test_the_lock_is_exclusive_within_a_process_too(tmp_path: Path) -> None:
 def test_spend_survives_a_kill(plates: Path, tmp_path: Path) -> None:
     out = tmp_path / "rec.jsonl"
     with stub(truth_of(plates), seed=4, latency=0.02) as srv:
-        args = [
-            sys.executable,
-            "-m",
-            "biteask.cli_record",
-            "record",
-            str(plates),
-            "--out",
-            str(out),
-            "--base-url",
-            srv.base_url,
-            *SMALL,
-            "--max-n",
-            "1",
-            *FAST,
-        ]
-        env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-        proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(srv.state.requests) >= 12:
-                break
-            time.sleep(0.005)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        recorder = start_recorder(plates, out, srv.base_url, *SMALL, "--max-n", "1")
+        recorder.wait_until(lambda: len(srv.state.requests) >= 12)
+        recorder.kill()
         received = len(srv.state.requests)
         spent = state_of(out).spent
         # Counted before each is sent: every request the server saw is in the state

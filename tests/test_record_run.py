@@ -4,11 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,12 +19,11 @@ from biteask.foods import default_catalog
 from biteask.record import load_manifest
 from biteask.recording import RecordedSample, SampleKey, read_recording
 from openai_testkit import (
-    FAST,
     FLAIR,
     FLAIR_MISSING,
-    REPO,
     make_png,
     run_record,
+    start_recorder,
     stub,
     three_plates,
     truth_of,
@@ -282,36 +276,14 @@ def test_killed_midway_the_rerun_finishes_with_every_sample_once(
 ) -> None:
     out = tmp_path / "rec.jsonl"
     with stub(truth_of(plates), seed=3, latency=0.01) as srv:
-        args = [
-            sys.executable,
-            "-m",
-            "biteask.cli_record",
-            "record",
-            str(plates),
-            "--out",
-            str(out),
-            "--base-url",
-            srv.base_url,
-            "-T",
-            "2",
-            "--batch",
-            "3",
-            "--max-n",
-            "2",
-            *FAST,
-        ]
-        env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-        proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and proc.poll() is None:
-            if out.exists() and out.read_bytes().count(b"\n") >= 25:
-                break
-            time.sleep(0.005)
-        assert proc.poll() is None, "the recording finished before it could be killed"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        recorder = start_recorder(
+            plates, out, srv.base_url, "-T", "2", "--batch", "3", "--max-n", "2"
+        )
+        recorder.wait_until(lambda: out.exists() and out.read_bytes().count(b"\n") >= 25)
+        assert recorder.process.poll() is None, "the recording finished before it could be killed"
+        recorder.kill()
         killed_lines = out.read_bytes().count(b"\n")
-        finish = subprocess.run(args, env=env, capture_output=True, text=True, timeout=60)
+        finish = recorder.rerun()
     assert finish.returncode == 0, finish.stderr
     assert f"resuming: {killed_lines} samples" in " ".join(finish.stderr.split())
     samples = read_recording(out)  # rejects a repeated key
