@@ -98,10 +98,19 @@ def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
                 row.append(f"{test['Nq']['mean']:.1f}, {test['SR']['mean']:.2f}")
         rows.append(row)
     header = ["Rule", "m1 smallest", "m1 largest", "m2 smallest", "m2 largest"]
+    smallest = min(doc["settings"]["epsilons"])
+    chosen = [
+        f"{module} {RULE_TITLES[rule]} on {counts['counts'][repr(float(smallest))]}"
+        for module, by_rule in doc["best_epsilon"].items()
+        for rule, counts in by_rule.items()
+        if rule in ("rule_1a", "rule_1b")
+    ]
     return [
         f"**The tie-break decides much.** In {tied} of {total} calibration sweeps (seeds × "
         "modules × rules with an ε), several ε share the top (nMCC, SR), so the tie-break "
-        "picks the ε. Mean N_q and mean SR on the test dishes, same seeds, "
+        f"picks the ε. With the default, ε = {smallest:.2f} (where w < ε never holds for "
+        f"Rules 1a and 1b) is chosen by {', '.join(chosen)} of the {doc['seeds']['count']} "
+        "seeds. Mean N_q and mean SR on the test dishes, same seeds, "
         "`--tie-break smallest` against `--tie-break largest`:",
         "",
         *_table(header, rows),
