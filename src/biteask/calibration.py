@@ -22,7 +22,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from biteask.backends.base import ActionRequests, Backend, DetectionRequests, ask_actions
+from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.backends.batching import ask_actions, detect_foods
 from biteask.foods import PlateImage
 from biteask.outputs import (
     NO_TOKEN,
@@ -438,7 +439,7 @@ def build_calibration(
     if not groups:
         raise ValueError("the calibration set is empty: no calibration dish has a plate image")
     heads = [group[0] for group in groups]
-    detections = backend.detect_foods(DetectionRequests(heads, "calibration", 1), label_vocabulary)
+    detections = detect_foods(backend, DetectionRequests(heads, "calibration", 1), label_vocabulary)
     per_image = OutputArrays(
         label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0]
     )

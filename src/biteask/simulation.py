@@ -39,7 +39,8 @@ from functools import cached_property
 
 import numpy as np
 
-from biteask.backends.base import ActionRequests, Backend, DetectionRequests, ask_actions
+from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.backends.batching import ask_actions, detect_foods
 from biteask.calibration import gather_detections, resolve_targets
 from biteask.foods import Dish, FoodCatalog, PlateImage
 from biteask.metrics import Confusion, EndToEndOutcome
@@ -317,7 +318,7 @@ def _collect_chunk(
     # of dishes is split further only when a single dish is larger than it).
     resolved = [
         resolve_instance_outputs(
-            backend.detect_foods(DetectionRequests(chunk, "simulation", trials), label_vocabulary),
+            detect_foods(backend, DetectionRequests(chunk, "simulation", trials), label_vocabulary),
             chunk,
             label_vocabulary,
             rng,

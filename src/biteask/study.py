@@ -76,13 +76,13 @@ from typing import Any
 
 import numpy as np
 
-from biteask.backends.base import ActionRequests, Backend, DetectionRequests
+from biteask.backends.base import Answer, Backend, Query
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import SPLITS, Dish, FoodCatalog, PlateImage, Split, load_catalog, load_dishes
 from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.outputs import FloatArray, OutputArrays, Vocabulary
+from biteask.outputs import FloatArray
 from biteask.rules import RULE_TITLES, rule_takes_epsilon
 from biteask.simulation import MODULES
 from biteask.workload import DecayingWorkload
@@ -318,15 +318,9 @@ class AliasedBackend:
         found = self.originals.get(image.image_id)
         return image if found is None else replace(image, image_id=found)
 
-    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        """m1's answers for the originals of the requested images."""
-        images = [self._original(img) for img in requests.images]
-        return self.inner.detect_foods(replace(requests, images=images), vocabulary)
-
-    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        """m2's answers for the originals of the requested images."""
-        images = [self._original(img) for img in requests.images]
-        return self.inner.select_actions(replace(requests, images=images), vocabulary)
+    def ask(self, query: Query) -> list[Answer]:
+        """The original image's answers."""
+        return self.inner.ask(replace(query, image=self._original(query.image)))
 
 
 def run_seeds(

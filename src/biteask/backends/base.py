@@ -1,12 +1,17 @@
 """The protocol every backend speaks, and the requests it answers.
 
 A backend is where module outputs come from: a foundation model, a recording
-of one, or the simulator. It never knows about rules; the simulation asks it
-for answers in bulk and turns them into decisions.
+of one, or the simulator. It never knows about rules.
 
-Both methods answer many requests at once, as :class:`~biteask.outputs.OutputArrays`,
-so that the simulator can be vectorised and a model backend can batch or
-parallelise its calls.
+Every backend speaks one per-request verb, :meth:`Backend.ask`: one
+:class:`Query` (one plate image, one :class:`~biteask.spec.Module`, what the
+module is told from upstream, and which trials) gets one :class:`Answer` of
+ranked candidates per trial. That is all a new backend has to write.
+
+The offline protocol asks for many answers at once as
+:class:`~biteask.outputs.OutputArrays`. A backend may offer that as a fast
+path (:class:`BatchedBackend`, the simulator does); for every other backend
+:mod:`biteask.backends.batching` packs its per-request answers into arrays.
 """
 
 from __future__ import annotations
@@ -15,10 +20,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
-import numpy as np
-
 from biteask.foods import FoodCatalog, PlateImage
-from biteask.outputs import NO_TOKEN, IntArray, OutputArrays, Vocabulary
+from biteask.outputs import IntArray, ModuleOutput, OutputArrays, Vocabulary
+from biteask.spec import Module
 
 #: Why a sample is asked for: the calibration dataset of Section II-A, or the
 #: repeated trials of the offline simulation of Section IV-A.
@@ -78,16 +82,42 @@ class ActionRequests:
         )
 
 
+@dataclass(frozen=True)
+class Query:
+    """One request: ``module`` on ``image``, for each trial number in ``trials``.
+
+    ``image`` is one instance (a plate image and its target item). ``upstream``
+    is what the module is told by the module upstream of it: for m2, the food
+    label m1 gave (or the person confirmed); None for m1.
+    """
+
+    image: PlateImage
+    module: Module
+    purpose: Purpose
+    trials: tuple[int, ...]
+    upstream: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.upstream is None) != (self.module.upstream is None):
+            wanted = "needs" if self.module.upstream is not None else "takes no"
+            raise ValueError(f"a query to {self.module.name} {wanted} an upstream answer")
+
+
+@dataclass(frozen=True)
+class Answer:
+    """One trial's answer: ranked candidates, one list per item found (m1) or one (m2).
+
+    ``outputs`` is empty when the module named nothing it could act on.
+    ``usage`` is what the call cost (tokens, dollars), if the backend knows.
+    """
+
+    outputs: tuple[ModuleOutput, ...]
+    usage: dict[str, float] | None = None
+
+
 @runtime_checkable
 class Backend(Protocol):
-    """Where module outputs come from.
-
-    ``detect_foods`` returns m1's answers as arrays of shape
-    ``(n_images, n_trials, n_detections, k)``: for each image and trial, one
-    ranked candidate list per food item the model detected (an unused
-    detection slot has top id ``NO_TOKEN``). ``select_actions`` returns m2's
-    answers, shape ``(len(requests), k)``.
-    """
+    """Where module outputs come from: one verb, :meth:`ask`."""
 
     #: "simulated", "replay", "openai", …
     name: str
@@ -95,6 +125,23 @@ class Backend(Protocol):
     model: str
     #: True when the answers are made up by a simulator, not a model.
     simulated: bool
+
+    def ask(self, query: Query) -> list[Answer]:
+        """One answer per trial of ``query``, in the order of ``query.trials``."""
+        ...
+
+
+@runtime_checkable
+class BatchedBackend(Backend, Protocol):
+    """A backend with a vectorised fast path for the offline protocol.
+
+    ``detect_foods`` returns m1's answers as arrays of shape
+    ``(n_images, n_trials, n_detections, k)``: for each image and trial, one
+    ranked candidate list per food item the model detected (an unused
+    detection slot has top id ``NO_TOKEN``). ``select_actions`` returns m2's
+    answers, shape ``(len(requests), k)``. The answers must be the ones
+    :meth:`Backend.ask` would give for the same requests asked together.
+    """
 
     def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays: ...
 
@@ -109,23 +156,3 @@ def label_vocabulary(catalog: FoodCatalog) -> Vocabulary:
 def action_vocabulary(catalog: FoodCatalog) -> Vocabulary:
     """A vocabulary that starts with the action space, in order."""
     return Vocabulary(list(catalog.actions))
-
-
-def ask_actions(backend: Backend, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
-    """m2's answers, where m1 gave a food label to ask about.
-
-    A request whose label is ``NO_TOKEN`` (m1 named no food on the plate) is
-    not sent: m2 has nothing to act on, and its answer is empty (a failure).
-    """
-    labelled = np.flatnonzero(requests.label_ids != NO_TOKEN)
-    if labelled.size == len(requests):
-        return backend.select_actions(requests, vocabulary)
-    answered = (
-        backend.select_actions(requests.subset(labelled), vocabulary) if labelled.size else None
-    )
-    width = answered.token_ids.shape[-1] if answered is not None else 1
-    ids = np.full((len(requests), width), NO_TOKEN, dtype=np.int64)
-    conf = np.full((len(requests), width), np.nan)
-    if answered is not None:
-        ids[labelled], conf[labelled] = answered.token_ids, answered.confidences
-    return OutputArrays(vocabulary, ids, conf)

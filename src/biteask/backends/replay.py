@@ -12,12 +12,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
-from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.backends.base import Answer, Query
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, FoodItem, PlateImage, Split
-from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
+from biteask.outputs import Candidate, ModuleOutput
 from biteask.recording import RecordedSample, SampleKey, read_recording, sample_key
 
 
@@ -96,57 +94,23 @@ class ReplayBackend:
             )
         return found
 
-    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        """m1's recorded detections for every instance and trial."""
-        answers = [
-            [
-                self._get(
-                    sample_key(img.instance_id, "m1", requests.purpose, trial, None)
-                ).module_outputs()
-                for trial in range(requests.n_trials)
-            ]
-            for img in requests.images
-        ]
-        width = max((len(d) for per_img in answers for d in per_img), default=1) or 1
-        k = max((len(o.candidates) for per_img in answers for d in per_img for o in d), default=1)
-        ids = np.full((len(answers), requests.n_trials, width, k), NO_TOKEN, dtype=np.int64)
-        conf = np.full(ids.shape, np.nan)
-        for i, per_img in enumerate(answers):
-            for t, detections in enumerate(per_img):
-                for d, output in enumerate(detections):
-                    self._fill(ids[i, t, d], conf[i, t, d], output, vocabulary, True)
-        return OutputArrays(vocabulary, ids, conf)
+    def ask(self, query: Query) -> list[Answer]:
+        """The recorded answers of ``query``, one per trial (an error names a missing one)."""
+        instance = query.image.instance_id
+        answers = []
+        for trial in query.trials:
+            key = sample_key(instance, query.module.name, query.purpose, trial, query.upstream)
+            outputs = self._get(key).module_outputs()
+            if query.module.per_item:
+                outputs = [self._canonical(output) for output in outputs]
+            answers.append(Answer(tuple(outputs)))
+        return answers
 
-    def _fill(
-        self,
-        ids: np.ndarray,
-        conf: np.ndarray,
-        output: ModuleOutput,
-        vocabulary: Vocabulary,
-        labels: bool,
-    ) -> None:
-        for r, cand in enumerate(output.candidates):
-            token = self.catalog.canonical_label(cand.token) if labels else None
-            ids[r] = vocabulary.id(token or cand.token)
-            conf[r] = cand.confidence
-
-    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        """m2's recorded answer for every request."""
-        outputs = []
-        for r in range(len(requests)):
-            image = requests.images[int(requests.image_index[r])]
-            target = image.items[int(requests.target_index[r])]
-            instance = f"{image.image_id}#{target.label}"
-            outputs.append(
-                self._get(
-                    sample_key(
-                        instance, "m2", requests.purpose, int(requests.trials[r]), requests.label(r)
-                    )
-                ).module_outputs()[0]
+    def _canonical(self, output: ModuleOutput) -> ModuleOutput:
+        """m1's tokens as the catalog's labels (an alias recorded as the label it names)."""
+        return ModuleOutput(
+            tuple(
+                Candidate(self.catalog.canonical_label(c.token) or c.token, c.confidence)
+                for c in output.candidates
             )
-        k = max((len(o.candidates) for o in outputs), default=1)
-        ids = np.full((len(outputs), k), NO_TOKEN, dtype=np.int64)
-        conf = np.full(ids.shape, np.nan)
-        for r, output in enumerate(outputs):
-            self._fill(ids[r], conf[r], output, vocabulary, False)
-        return OutputArrays(vocabulary, ids, conf)
+        )

@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtri
 
-from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.backends.base import ActionRequests, Answer, DetectionRequests, Query
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, PlateImage, read_toml
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
@@ -333,6 +333,43 @@ class SimulatedBackend:
             module: {label: float(getattr(self._food(label), module)) for label in self._labels}
             for module in MODULE_NAMES
         }
+
+    def ask(self, query: Query) -> list[Answer]:
+        """One answer per trial of ``query``: the fast path on this one query.
+
+        The draws depend on the seed and on what is asked together, so an
+        answer here equals the fast path's answer to the same query asked
+        alone, not to it asked among other instances.
+        """
+        n_trials = max(query.trials, default=-1) + 1
+        if query.module.per_item:
+            labels = Vocabulary(list(self.catalog.labels))
+            found = self.detect_foods(
+                DetectionRequests([query.image], query.purpose, n_trials), labels
+            )
+            return [
+                Answer(
+                    tuple(
+                        o
+                        for o in (found.output((0, t, d)) for d in range(found.token_ids.shape[2]))
+                        if o.candidates
+                    )
+                )
+                for t in query.trials
+            ]
+        labels = Vocabulary([query.upstream or ""])
+        rows = len(query.trials)
+        requests = ActionRequests(
+            [query.image],
+            np.zeros(rows, dtype=np.int64),
+            np.full(rows, query.image.items.index(query.image.target), dtype=np.int64),
+            np.zeros(rows, dtype=np.int64),
+            np.array(query.trials, dtype=np.int64),
+            labels,
+            query.purpose,
+        )
+        chosen = self.select_actions(requests, Vocabulary(list(self.catalog.actions)))
+        return [Answer((chosen.output(r),)) for r in range(rows)]
 
     def _food(self, label: str) -> FoodProfile:
         return self.profile.foods.get(label, FoodProfile())
