@@ -26,11 +26,11 @@ from pathlib import Path
 from typing import IO, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.errors import BiteaskInputError
+from biteask.jsonl import iter_jsonl
 from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.paths import decode_utf8, load_json_line
 from biteask.simulation import DecisionTable, SplitSamples
 
 DECISIONS_SCHEMA = "biteask.decisions/1"
@@ -121,29 +121,7 @@ def write_tables(
 
 def read_decision_log(path: Path) -> list[DecisionRecord]:
     """Read a decision log, with errors that name the file, line and column or field."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise BiteaskInputError(
-            str(path), f"cannot read the decision log ({exc.strerror})"
-        ) from None
-    text = decode_utf8(data, str(path), "a decision log (JSON Lines)")
-    records = []
-    # split("\n"), not splitlines(): JSON strings written with
-    # ensure_ascii=False may hold U+2028, which splitlines() would cut at.
-    for number, line in enumerate(text.split("\n"), start=1):
-        if not line.strip():
-            continue
-        where = f"{path}:{number}"
-        raw = load_json_line(line, where)
-        try:
-            records.append(DecisionRecord.model_validate(raw))
-        except ValidationError as exc:
-            fields = "; ".join(
-                f"field `{'.'.join(str(p) for p in e['loc']) or 'line'}`: {e['msg']}"
-                for e in exc.errors()
-            )
-            raise BiteaskInputError(where, fields) from None
+    records = [record for _, record in iter_jsonl(path, DecisionRecord, "the decision log")]
     if not records:
         raise BiteaskInputError(str(path), "the decision log holds no decisions")
     return records

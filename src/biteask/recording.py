@@ -39,11 +39,11 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from biteask.errors import BiteaskInputError
+from biteask.jsonl import iter_jsonl
 from biteask.outputs import Candidate, ModuleOutput
-from biteask.paths import decode_utf8, load_json_line
 
 RECORDING_SCHEMA = "biteask.recording/1"
 
@@ -150,29 +150,13 @@ def iter_recording(path: Path) -> Iterator[tuple[int, RecordedSample]]:
     Bad JSON names the line and column; a file that is not UTF-8 names the
     offset of its first bad byte.
     """
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise BiteaskInputError(str(path), f"cannot read the recording ({exc.strerror})") from None
-    text = decode_utf8(data, str(path), "a recording (JSON Lines)")
-    # split("\n"), not splitlines(): JSON strings written with ensure_ascii=False
-    # may hold U+2028, which splitlines() would cut at.
-    lines = text.split("\n")
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        where = f"{path}:{number}"
-        if number == len(lines):
-            raise BiteaskInputError(
-                where,
-                "the last line is cut off (an interrupted recording?); rerun "
-                "`biteask record` to repair and finish it",
-            )
-        raw = load_json_line(line, where)
-        try:
-            yield number, RecordedSample.model_validate(raw)
-        except ValidationError as exc:
-            raise BiteaskInputError(where, _describe(exc)) from None
+    yield from iter_jsonl(
+        path,
+        RecordedSample,
+        "the recording",
+        torn_tail_hint="the last line is cut off (an interrupted recording?); rerun "
+        "`biteask record` to repair and finish it",
+    )
 
 
 def read_recording(path: Path) -> list[RecordedSample]:
@@ -202,11 +186,3 @@ def read_recording(path: Path) -> list[RecordedSample]:
     if not samples:
         raise BiteaskInputError(str(path), "the recording holds no samples")
     return samples
-
-
-def _describe(exc: ValidationError) -> str:
-    parts = []
-    for error in exc.errors():
-        loc = ".".join(str(p) for p in error["loc"]) or "line"
-        parts.append(f"field `{loc}`: {error['msg']}")
-    return "; ".join(parts)

@@ -288,3 +288,37 @@ def make_rule(name: str, epsilon: float | None, intervals: ConfidenceIntervals |
 def rule_takes_epsilon(name: str) -> bool:
     """Whether the rule's behaviour depends on ε (and so is swept)."""
     return name in ("rule_1a", "rule_1b", "rule_2")
+
+
+@dataclass(frozen=True)
+class RuleInfo:
+    """How reports and plots show a rule: its name, title, colour and marker.
+
+    ``takes_epsilon`` says whether the rule depends on ε (and so is swept).
+    """
+
+    name: str
+    title: str
+    colour: str
+    marker: str
+    takes_epsilon: bool
+
+
+_COLOURS = {
+    "baseline": ("grey", "s"),
+    "always": ("black", "D"),
+    "rule_1a": ("tab:blue", "o"),
+    "rule_1b": ("tab:orange", "^"),
+    "rule_2": ("tab:green", "v"),
+}
+
+
+def describe_rule(name: str) -> RuleInfo:
+    """What reports and plots show for the rule called ``name``.
+
+    A name no rule class is known by (a decision log of a rule defined in a
+    file not imported here) is shown by its name, in black with a dot.
+    """
+    colour, marker = _COLOURS.get(name, ("black", "."))
+    title = RULE_TITLES.get(name, name.upper().replace("_", " "))
+    return RuleInfo(name, title, colour, marker, rule_takes_epsilon(name))

@@ -109,10 +109,15 @@ class Answer:
 
     ``outputs`` is empty when the module named nothing it could act on.
     ``usage`` is what the call cost (tokens, dollars), if the backend knows.
+    ``problem`` is set when the sample could not be read at all (no
+    logprobs, a broken body): it is then no answer, and asking again may
+    give one. A refusal or an off-list answer is an answer (top token
+    ``other``), not a problem: it is data about the model.
     """
 
     outputs: tuple[ModuleOutput, ...]
     usage: dict[str, float] | None = None
+    problem: str | None = None
 
 
 @runtime_checkable
