@@ -24,6 +24,7 @@ from biteask.backends.base import (
     action_vocabulary,
     label_vocabulary,
 )
+from biteask.backends.batching import detect_foods
 from biteask.backends.replay import ReplayBackend
 from biteask.backends.simulated import SimulatedBackend
 from biteask.calibration import calibration_instances
@@ -173,8 +174,8 @@ def test_a_copy_is_answered_as_its_original(recorded: Path) -> None:
     original = next(img for d in replay.dishes() for img in d.images if img.image_id == original_id)
     labels = label_vocabulary(catalog)
     aliased = AliasedBackend(replay, aliases)
-    a = aliased.detect_foods(DetectionRequests([copy], "simulation", 2), labels)
-    b = replay.detect_foods(DetectionRequests([original], "simulation", 2), labels)
+    a = detect_foods(aliased, DetectionRequests([copy], "simulation", 2), labels)
+    b = detect_foods(replay, DetectionRequests([original], "simulation", 2), labels)
     assert np.array_equal(a.token_ids, b.token_ids)
     assert np.array_equal(a.confidences, b.confidences, equal_nan=True)
     assert (aliased.name, aliased.simulated) == ("replay", False)
