@@ -1,0 +1,127 @@
+"""Backends by name: what ``--backend NAME[:ARGUMENT]`` builds.
+
+A backend is one file that defines a class speaking
+:class:`~biteask.backends.base.Backend` (``name``, ``model``, ``simulated``,
+``ask``) and a factory ``build(argument, options) -> Backend``. Registering it
+is one line: an entry in :data:`BACKENDS` for a backend of this package, a
+``[project.entry-points."biteask.backends"]`` line in a plugin's
+``pyproject.toml``, or a :func:`register_backend` call::
+
+    register_backend("echo", "my_backends.echo:build")
+
+Factories are named as ``"module:function"`` strings and imported only when
+their backend is asked for, so ``biteask --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Protocol
+
+from biteask.backends.base import Backend
+from biteask.errors import BiteaskInputError
+from biteask.foods import Dish, FoodCatalog
+
+#: The entry-point group plugins register their backends in.
+ENTRY_POINT_GROUP = "biteask.backends"
+
+
+@dataclass(frozen=True)
+class BackendOptions:
+    """What a factory may use: the catalog, the seed, and the simulator's knobs."""
+
+    catalog: FoodCatalog
+    seed: int = 0
+    difficulty: float = 1.0
+    temperature: float = 1.0
+    simulator_profile: Path | None = None
+
+
+class BackendFactory(Protocol):
+    """``build(argument, options)``: ``argument`` is what follows ``NAME:`` (or None)."""
+
+    def __call__(self, argument: str | None, options: BackendOptions) -> Backend: ...
+
+
+def _simulated(argument: str | None, options: BackendOptions) -> Backend:
+    from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+
+    if argument is not None:
+        raise BiteaskInputError("--backend", "the simulated backend takes no argument")
+    profile = load_simulator_profile(options.catalog, options.simulator_profile)
+    return SimulatedBackend(
+        options.catalog, profile, options.seed, options.difficulty, options.temperature
+    )
+
+
+def _replay(argument: str | None, options: BackendOptions) -> Backend:
+    from biteask.backends.replay import ReplayBackend
+
+    if not argument or argument == ".":
+        raise BiteaskInputError(
+            "--backend", "replay needs a path: --backend replay:RECORDING.jsonl"
+        )
+    return ReplayBackend(Path(argument), options.catalog)
+
+
+#: The backends of this package: one line each.
+BACKENDS: dict[str, BackendFactory | str] = {
+    "simulated": _simulated,
+    "replay": _replay,
+}
+
+
+def register_backend(name: str, factory: BackendFactory | str) -> None:
+    """Make ``--backend name`` build with ``factory`` (a callable or ``"module:function"``)."""
+    if not name or ":" in name:
+        raise ValueError(f"a backend name must be non-empty and hold no ':', got {name!r}")
+    BACKENDS[name] = factory
+
+
+def backend_names() -> tuple[str, ...]:
+    """Every registered name: this package's, then the plugins' (entry points)."""
+    plugins = [ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)]
+    return tuple(dict.fromkeys([*BACKENDS, *plugins]))
+
+
+def _factory(name: str) -> BackendFactory:
+    found: BackendFactory | str | None = BACKENDS.get(name)
+    if found is None:
+        for ep in entry_points(group=ENTRY_POINT_GROUP, name=name):
+            found = ep.value
+    if found is None:
+        known = ", ".join(f"'{n}'" for n in backend_names())
+        raise BiteaskInputError(
+            "--backend", f"unknown backend {name!r}; expected one of {known} (replay:PATH)"
+        )
+    if not isinstance(found, str):
+        return found
+    module_name, _, attribute = found.partition(":")
+    try:
+        loaded: Callable[..., Backend] = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as exc:
+        raise BiteaskInputError(
+            "--backend",
+            f"backend {name!r} is registered as {found!r}, which cannot be loaded: {exc}",
+        ) from None
+    return loaded
+
+
+def build_backend(spec: str, options: BackendOptions) -> tuple[Backend, tuple[Dish, ...] | None]:
+    """The backend ``spec`` names (``NAME`` or ``NAME:ARGUMENT``), and the dishes it brings.
+
+    A backend that defines its own dishes (a recording) offers ``dishes()``;
+    the others run on the catalog's dishes (None).
+    """
+    name, sep, argument = spec.partition(":")
+    backend = _factory(name)(argument if sep else None, options)
+    if not isinstance(backend, Backend):
+        raise BiteaskInputError(
+            "--backend", f"backend {name!r} built a {type(backend).__name__}, which has no ask()"
+        )
+    dishes = getattr(backend, "dishes", None)
+    return backend, (tuple(dishes()) if callable(dishes) else None)
