@@ -62,11 +62,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.backends.base import ActionRequests, Answer, Backend, DetectionRequests, Query
 from biteask.decisions import group_end_to_end, read_decision_log
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import Dish, FoodCatalog, Split, virtual_images
-from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
+from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
 from biteask.report import (
     end_to_end_rows,
     results_json,
@@ -101,8 +101,49 @@ M2_SCRIPT = {
 }
 
 
-class ScriptedBackend:
-    """Answers from the scripts above; the truth at 90 (runner-up at 5) elsewhere."""
+class ScriptedOneByOne:
+    """The same script, answering one :class:`Query` at a time (no fast path).
+
+    The protocol then goes through the generic packing of
+    :mod:`biteask.backends.batching`, and must give the same hand-worked numbers.
+    """
+
+    name = "scripted"
+    model = "oracle"
+    simulated = False
+
+    def ask(self, query: Query) -> list[Answer]:
+        image, purpose = query.image, query.purpose
+        answers = []
+        for trial in query.trials:
+            if query.module.per_item:
+                outputs = []
+                for item in image.items:
+                    label, c = item.label, 90.0
+                    if purpose == "simulation" and item == image.target:
+                        label, c = M1_SCRIPT.get((image.instance_id, trial), (label, c))
+                    runner_up = next(x for x in CATALOG.labels if x != label)
+                    outputs.append(_ranked((label, c), (runner_up, 5.0)))
+                answers.append(Answer(tuple(outputs)))
+            else:
+                label = query.upstream or ""
+                action, c = CATALOG.action_of(label), 90.0
+                if purpose == "simulation":
+                    action, c = M2_SCRIPT.get((image.instance_id, trial, label), (action, c))
+                other = next(a for a in CATALOG.actions if a != action)
+                answers.append(Answer((_ranked((action, c), (other, 5.0)),)))
+        return answers
+
+
+def _ranked(*pairs: tuple[str, float]) -> ModuleOutput:
+    return ModuleOutput(tuple(Candidate(token, c) for token, c in pairs))
+
+
+class ScriptedBackend(ScriptedOneByOne):
+    """Answers from the scripts above; the truth at 90 (runner-up at 5) elsewhere.
+
+    This one also has the vectorised fast path, which the protocol then uses.
+    """
 
     name = "scripted"
     model = "oracle"
@@ -142,7 +183,7 @@ class ScriptedBackend:
         return OutputArrays(vocabulary, ids, conf)
 
 
-def run(keep_tables: bool = True, **overrides: object) -> ProtocolResult:
+def run(keep_tables: bool = True, one_by_one: bool = False, **overrides: object) -> ProtocolResult:
     config = ProtocolConfig(
         rules=("baseline", "rule_1a"),
         epsilons=(0.5, 1.0),
@@ -150,14 +191,16 @@ def run(keep_tables: bool = True, **overrides: object) -> ProtocolResult:
         seed=0,
         **overrides,  # type: ignore[arg-type]
     )
+    backend: Backend = ScriptedOneByOne() if one_by_one else ScriptedBackend()
     return run_protocol(
-        ScriptedBackend(), DISHES, CATALOG, config, DecayingWorkload(), keep_tables=keep_tables
+        backend, DISHES, CATALOG, config, DecayingWorkload(), keep_tables=keep_tables
     )
 
 
-@pytest.fixture(scope="module")
-def result() -> ProtocolResult:
-    return run()
+@pytest.fixture(scope="module", params=[False, True], ids=["fast-path", "one-by-one"])
+def result(request: pytest.FixtureRequest) -> ProtocolResult:
+    """The protocol on the scripted backend: on its fast path, and one query at a time."""
+    return run(one_by_one=request.param)
 
 
 def counts(result: ProtocolResult, module: str, rule: str, split: Split) -> tuple[int, ...]:
