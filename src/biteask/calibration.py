@@ -34,6 +34,7 @@ from biteask.outputs import (
     OutputArrays,
     Vocabulary,
 )
+from biteask.spec import M1, Module, module_named
 
 #: Slack for the closed-interval tests: confidences have two decimals, and
 #: μ ± σ computed in floating point may land 1e-14 off a decimal boundary.
@@ -395,9 +396,9 @@ class CalibrationData:
         """m2's calibration entries."""
         return self.m2_data.entries()
 
-    def intervals(self, module: str) -> ConfidenceIntervals:
-        """The intervals of ``module`` ("m1" or "m2")."""
-        return self.m1 if module == "m1" else self.m2
+    def intervals(self, module: Module | str) -> ConfidenceIntervals:
+        """The intervals of ``module`` (an unknown name is a ValueError, not m2)."""
+        return self.m1 if module_named(module) is M1 else self.m2
 
 
 def calibration_instances(
@@ -438,29 +439,10 @@ def build_calibration(
     groups = calibration_instances(images, actions or tuple(action_vocabulary.tokens))
     if not groups:
         raise ValueError("the calibration set is empty: no calibration dish has a plate image")
-    heads = [group[0] for group in groups]
-    detections = detect_foods(backend, DetectionRequests(heads, "calibration", 1), label_vocabulary)
-    per_image = OutputArrays(
-        label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0]
-    )
-    width = max(len(group) for group in groups)
-    targets = np.full((len(groups), width), NO_TOKEN, dtype=np.int64)
-    plate = np.full((len(groups), max(len(g[0].items) for g in groups)), NO_TOKEN, dtype=np.int64)
-    for g, group in enumerate(groups):
-        targets[g, : len(group)] = [label_vocabulary.id(inst.target.label) for inst in group]
-        plate[g, : len(group[0].items)] = [label_vocabulary.id(x) for x in group[0].labels]
-    chosen, identified = resolve_targets(per_image.top_ids, plate, targets, rng)
-    resolved = gather_detections(per_image, chosen)  # (n_images, width, k)
-
-    instances = [inst for group in groups for inst in group]
-    rows = np.array([g for g, group in enumerate(groups) for _ in group], dtype=np.int64)
-    cols = np.array([j for group in groups for j in range(len(group))], dtype=np.int64)
-    m1_outputs = OutputArrays(
-        label_vocabulary, resolved.token_ids[rows, cols], resolved.confidences[rows, cols]
-    )
+    instances, m1_outputs, identified = _calibrate_m1(backend, groups, rng, label_vocabulary)
     ids = [inst.instance_id for inst in instances]
     m1 = ModuleCalibration.from_arrays(
-        ids, m1_outputs, [inst.target.label for inst in instances], identified[rows, cols]
+        ids, m1_outputs, [inst.target.label for inst in instances], identified
     )
     # m2 hears the label that stands for the target (identified or substituted).
     # Where m1 named nothing (NO_TOKEN), m2 is not asked (see ask_actions).
@@ -485,3 +467,33 @@ def build_calibration(
         m2_answers.top_ids == truth_actions,
     )
     return CalibrationData(m1, m2)
+
+
+def _calibrate_m1(
+    backend: Backend,
+    groups: list[list[PlateImage]],
+    rng: np.random.Generator,
+    label_vocabulary: Vocabulary,
+) -> tuple[list[PlateImage], OutputArrays, BoolArray]:
+    """m1 once per image; per target, the output that stands for it and whether m1 named it."""
+    heads = [group[0] for group in groups]
+    detections = detect_foods(backend, DetectionRequests(heads, "calibration", 1), label_vocabulary)
+    per_image = OutputArrays(
+        label_vocabulary, detections.token_ids[:, 0], detections.confidences[:, 0]
+    )
+    width = max(len(group) for group in groups)
+    targets = np.full((len(groups), width), NO_TOKEN, dtype=np.int64)
+    plate = np.full((len(groups), max(len(g[0].items) for g in groups)), NO_TOKEN, dtype=np.int64)
+    for g, group in enumerate(groups):
+        targets[g, : len(group)] = [label_vocabulary.id(inst.target.label) for inst in group]
+        plate[g, : len(group[0].items)] = [label_vocabulary.id(x) for x in group[0].labels]
+    chosen, identified = resolve_targets(per_image.top_ids, plate, targets, rng)
+    resolved = gather_detections(per_image, chosen)  # (n_images, width, k)
+
+    instances = [inst for group in groups for inst in group]
+    rows = np.array([g for g, group in enumerate(groups) for _ in group], dtype=np.int64)
+    cols = np.array([j for group in groups for j in range(len(group))], dtype=np.int64)
+    m1_outputs = OutputArrays(
+        label_vocabulary, resolved.token_ids[rows, cols], resolved.confidences[rows, cols]
+    )
+    return instances, m1_outputs, identified[rows, cols]
