@@ -125,7 +125,12 @@ def test_bracketed_toml_locations_survive_in_error_messages(tmp_path: Path) -> N
     foods = tmp_path / "foods.toml"
     foods.write_text('schema = "biteask.foods/1"\n[foods.strawberry]\naction = "slurp"\n')
     result = _reproduce("--out", str(tmp_path / "r"), "--foods", str(foods), *QUICK)
-    _assert_bad_input(result, f"{foods}: [foods.strawberry]: field `action`", "'slurp'")
+    # The action space is a bracketed list too: rich must not read it as markup.
+    _assert_bad_input(
+        result,
+        f"{foods}: field `foods.strawberry.action`: "
+        "must be one of ['skewer', 'scoop', 'twirl'], got 'slurp'",
+    )
 
 
 def test_the_plots_skipped_hint_keeps_its_extra(

@@ -186,9 +186,10 @@ def test_unknown_food_names_the_dish_and_the_label(tmp_path: Path, catalog: Food
         '[[dishes]]\nname = "bad"\nsplit = "test"\nitems = ["banana", "pizza"]\n'
     )
     error = _dishes_error(tmp_path, catalog, text)
-    assert "dishes[1]" in str(error)
-    assert "pizza" in str(error)
-    assert "items[1]" in str(error)
+    assert error.problem == (
+        "field `dishes.1.items.1`: unknown food 'pizza' of dish 'bad'; "
+        "add it to the food catalog (--foods)"
+    )
 
 
 def test_bad_split(tmp_path: Path, catalog: FoodCatalog) -> None:
@@ -196,9 +197,9 @@ def test_bad_split(tmp_path: Path, catalog: FoodCatalog) -> None:
         'schema = "biteask.dishes/1"\n[[dishes]]\nname = "x"\nsplit = "train"\nitems = ["banana"]\n'
     )
     error = _dishes_error(tmp_path, catalog, text)
-    assert "split" in str(error)
-    assert "train" in str(error)
-    assert "dishes[0]" in str(error)
+    assert error.problem == (
+        "field `dishes.0.split`: must be one of ('calibration', 'test'), got 'train'"
+    )
 
 
 @pytest.mark.parametrize("items", ["[]", '"banana"'])
@@ -277,8 +278,12 @@ def test_a_food_listed_twice_in_a_dish_is_rejected(tmp_path: Path) -> None:
         'schema = "biteask.dishes/1"\n'
         '[[dishes]]\nname = "fruit"\nsplit = "test"\nitems = ["banana", "grape", "Bananas"]\n'
     )
-    with pytest.raises(BiteaskInputError, match=r"dishes\[0\] \(fruit\).*'banana' is listed twice"):
+    with pytest.raises(BiteaskInputError) as info:
         load_dishes(default_catalog(), path)
+    assert str(info.value) == (
+        f"{path}: field `dishes.0.items.2`: food 'banana' is listed twice; "
+        "each food is one item of dish 'fruit'"
+    )
 
 
 def test_the_simulator_runs_with_a_smaller_food_catalog(tmp_path: Path) -> None:
@@ -309,19 +314,19 @@ def test_the_simulator_runs_with_a_smaller_food_catalog(tmp_path: Path) -> None:
     [
         (
             GOOD_FOODS + '[foods.Banana]\naction = "scoop"\n',
-            "[foods.Banana]: food 'banana' is defined twice",
+            "field `foods.Banana`: food 'banana' is defined twice",
         ),
         (
             GOOD_FOODS + '[foods.grape]\naction = "skewer"\naliases = ["porridge"]\n',
-            "[foods.grape]: alias 'porridge' is already an alias of 'oatmeal'",
+            "field `foods.grape.aliases`: alias 'porridge' is already an alias of 'oatmeal'",
         ),
         (
             GOOD_FOODS + '[foods.grape]\naction = "skewer"\naliases = ["banana"]\n',
-            "[foods.grape]: alias 'banana' is the label of another food",
+            "field `foods.grape.aliases`: alias 'banana' is the label of another food",
         ),
         (
             GOOD_FOODS.replace('["skewer", "scoop"]', '["skewer", "scoop", "Skewer"]'),
-            "field `actions` lists 'skewer' twice",
+            "field `actions`: lists 'skewer' twice",
         ),
     ],
 )
