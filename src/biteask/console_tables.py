@@ -15,7 +15,15 @@ from rich.table import Table
 from rich.text import Text
 
 from biteask.experiment import ProtocolResult
-from biteask.report import SIMULATOR_BANNER, end_to_end_rows, table_rows
+from biteask.report import (
+    NOT_IN_LOG,
+    SIMULATOR_BANNER,
+    end_to_end_rows,
+    source_line,
+    table_rows,
+)
+from biteask.results import Results, as_results
+from biteask.spec import MODULES
 
 #: What a cell of each table holds (the arrows say which way is better).
 CELL_LEGEND = {"I": "FP↓, FN↓, TP↑, TN↑", "II": "N_q↓, nMCC↑, SR↑"}
@@ -40,24 +48,33 @@ def _table(
     return out
 
 
-def protocol_tables(result: ProtocolResult, compare_paper: bool) -> list[RenderableType]:
-    """Everything ``biteask reproduce`` prints, as rich renderables, in order."""
-    parts: list[RenderableType] = []
-    if result.simulated:
-        parts.append(Text(SIMULATOR_BANNER, style="bold yellow"))
-    parts.append(Text(f"Backend: {result.backend_name} — {result.backend_model}"))
-    for module in ("m1", "m2"):
-        ci = result.calibration.intervals(module)
-        parts.append(
+def _calibration_lines(rows_of: Results) -> list[Text]:
+    if rows_of.intervals is None:
+        return [Text(f"calibration intervals: {NOT_IN_LOG}")]
+    lines = []
+    for module in MODULES:
+        ci = rows_of.intervals[module.name]
+        lines.append(
             Text(
-                f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
+                f"{module.name} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
                 f"μ+ {ci.second_mean:.2f}  σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
             )
         )
-    tag = " (SIMULATED)" if result.simulated else ""
+    return lines
+
+
+def protocol_tables(result: ProtocolResult | Results, compare_paper: bool) -> list[RenderableType]:
+    """Everything ``biteask reproduce`` (or ``biteask report``) prints, as rich renderables."""
+    rows_of = as_results(result)
+    parts: list[RenderableType] = []
+    if rows_of.run.simulated:
+        parts.append(Text(SIMULATOR_BANNER, style="bold yellow"))
+    parts.append(Text(source_line(rows_of.run)))
+    parts += _calibration_lines(rows_of)
+    tag = " (SIMULATED)" if rows_of.run.simulated else ""
     for table in ("I", "II"):
-        for module in ("m1", "m2"):
-            header, rows = table_rows(result, table, module, compare_paper)
+        for module in MODULES:
+            header, rows = table_rows(rows_of, table, module, compare_paper)
             if compare_paper:
                 # Rules, ε, paper ε, cal, paper, test, paper → our row, then the paper's.
                 rows = [
@@ -66,11 +83,11 @@ def protocol_tables(result: ProtocolResult, compare_paper: bool) -> list[Rendera
                     for line in ([r[0], r[1], r[3], r[5]], ["  paper", r[2], r[4], r[6]])
                 ]
             header = ["Rules", "Best ε", "Calibration", "Test"]
-            title = f"TABLE {table} — {module}{tag}"
+            title = f"TABLE {table} — {module.name}{tag}"
             parts.append(_table(title, header, rows, f"cells: {CELL_LEGEND[table]}"))
             parts.append(Text(""))
-    if result.end_to_end:
-        header, rows = end_to_end_rows(result)
+    if rows_of.end_to_end_rules:
+        header, rows = end_to_end_rows(rows_of)
         parts.append(
             _table(
                 f"END TO END{tag}",

@@ -1,9 +1,13 @@
 """Tables I and II in the paper's layout, the report folder, and plots.
 
-Every number here is computed from the protocol's decision tables
-(:class:`~biteask.experiment.ProtocolResult`), never typed in, except the
-paper's own numbers shown beside ours on request (``--compare-paper``), read
-from ``biteask/data/paper-tables.json``.
+Every renderer here draws from one list of result rows
+(:class:`~biteask.results.Results`), built from a protocol run
+(:class:`~biteask.experiment.ProtocolResult`, which every function also
+accepts) or from a decision log (``biteask report``). No number is typed in,
+except the paper's own numbers shown beside ours on request
+(``--compare-paper``), read from ``biteask/data/paper-tables.json``. What the
+rows do not hold (a decision log has no calibration intervals, seed, T or
+N_batch) is said in words, never made up.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from typing import Any
 from biteask.decisions import write_tables
 from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion
-from biteask.rules import RULE_TITLES
+from biteask.results import Results, RunInfo, as_results, outcome_of
+from biteask.spec import MODULES, Module, Split, module_named
 
 SIMULATOR_BANNER = (
     "SIMULATED: these numbers come from biteask's built-in simulator of a "
@@ -53,12 +58,20 @@ def _paper_scores(row: dict[str, Any]) -> str:
     return f"{row['Nq']}, {row['nMCC']:.2f}, {row['SR']:.2f}"
 
 
+#: What each table's cells hold, in the Markdown and CSV headers.
+_TABLE_CELLS = {"I": "FP↓, FN↓, TP↑, TN↑", "II": "N_q↓, nMCC↑, SR↑"}
+#: What a decision log does not hold, in the words of tables.md and results.json.
+NOT_IN_LOG = "not in the decision log"
+
+
 def table_rows(
-    result: ProtocolResult, table: str, module: str, compare_paper: bool
+    result: ProtocolResult | Results, table: str, module: str | Module, compare_paper: bool
 ) -> tuple[list[str], list[list[str]]]:
     """Header and rows of Table I (``table="I"``) or II for one module."""
-    paper = paper_tables()["modules"][module] if compare_paper else {}
-    what = "FP↓, FN↓, TP↑, TN↑" if table == "I" else "N_q↓, nMCC↑, SR↑"
+    rows_of = as_results(result)
+    name = module_named(module).name
+    paper = paper_tables()["modules"][name] if compare_paper else {}
+    what = _TABLE_CELLS[table]
     header = ["Rules", "Best ε", f"Calibration {what}", f"Test {what}"]
     if compare_paper:
         header = [
@@ -73,11 +86,10 @@ def table_rows(
     rows = []
     fmt = _counts if table == "I" else _scores
     paper_fmt = _paper_counts if table == "I" else _paper_scores
-    for rule in result.config.rules:
-        best = result.best_epsilon[(module, rule)]
-        cal = fmt(result.results[(module, rule, "calibration")])
-        test = fmt(result.results[(module, rule, "test")])
-        row = [RULE_TITLES[rule], _eps(best)]
+    for rule in rows_of.rules:
+        cal = fmt(rows_of.best(name, rule, Split.CALIBRATION).confusion)
+        test = fmt(rows_of.best(name, rule, Split.TEST).confusion)
+        row = [rows_of.rule_info(rule).title, _eps(rows_of.best_epsilon(name, rule))]
         if compare_paper:
             theirs = paper.get(rule)
             if theirs is None:
@@ -96,18 +108,17 @@ def table_rows(
     return header, rows
 
 
-def end_to_end_rows(result: ProtocolResult) -> tuple[list[str], list[list[str]]]:
+def end_to_end_rows(result: ProtocolResult | Results) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the end-to-end table: N_q, questions and SR per split."""
+    rows_of = as_results(result)
     header = ["Rules", "Calibration N_q, questions, SR", "Test N_q, questions, SR"]
-    rows = [
-        [RULE_TITLES[rule]]
-        + [
-            f"{e.n_queries}, {e.questions}, {e.success_rate:.2f}"
-            for e in (result.end_to_end[(rule, "calibration")], result.end_to_end[(rule, "test")])
-        ]
-        for rule in result.config.rules
-        if (rule, "test") in result.end_to_end
-    ]
+    rows = []
+    for rule in rows_of.end_to_end_rules:
+        cells = [rows_of.rule_info(rule).title]
+        for split in Split:
+            e = outcome_of(rows_of.end_to_end(rule, split))
+            cells.append(f"{e.n_queries}, {e.questions}, {e.success_rate:.2f}")
+        rows.append(cells)
     return header, rows
 
 
@@ -117,60 +128,71 @@ def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _source_line(result: ProtocolResult) -> str:
-    return f"Backend: {result.backend_name} — {result.backend_model}"
+def source_line(run: RunInfo) -> str:
+    """``Backend: NAME — MODEL``, as every report's header says it."""
+    return f"Backend: {run.backend} — {run.model}"
 
 
-def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
-    """Tables I and II (and the calibration intervals) as Markdown."""
-    parts = ["# biteask: Tables I and II", ""]
-    if result.simulated:
-        parts += [f"**{SIMULATOR_BANNER}**", ""]
-    settings = result.config.settings
-    parts += [
-        _source_line(result),
-        f"T = {settings.max_timesteps}, N_batch = {settings.n_batch}, seed = {result.config.seed}; "
-        "counts are per-timestep decisions; SR = successful acquisitions / timesteps.",
-        "",
-        "## Calibration intervals (Section II-A)",
-        "",
-    ]
-    header = ["Module", "μ*", "σ*", "μ+", "σ+", "entries"]
+def settings_line(run: RunInfo) -> str:
+    """T, N_batch and seed (or that the source does not hold them), and what counts mean."""
+    values = (("T", run.max_timesteps), ("N_batch", run.n_batch), ("seed", run.seed))
+    known = ", ".join(f"{name} = {value}" for name, value in values if value is not None)
+    unknown = [name for name, value in values if value is None]
+    missing = ""
+    if unknown:
+        names = ", ".join(unknown[:-1]) + " and " + unknown[-1] if len(unknown) > 1 else unknown[0]
+        missing = f"{names}: {NOT_IN_LOG}"
+    said = "; ".join(part for part in (known, missing) if part)
+    return f"{said}; counts are per-timestep decisions; SR = successful acquisitions / timesteps."
+
+
+def _interval_rows(rows_of: Results, compare_paper: bool) -> list[list[str]]:
+    assert rows_of.intervals is not None
     paper = paper_tables()["calibration_intervals"]
     rows = []
-    for module in ("m1", "m2"):
-        ci = result.calibration.intervals(module)
-        rows.append(
-            [
-                module,
-                f"{ci.top_mean:.2f}",
-                f"{ci.top_std:.2f}",
-                f"{ci.second_mean:.2f}",
-                f"{ci.second_std:.2f}",
-                str(ci.n_entries),
-            ]
-        )
+    for module in MODULES:
+        ci = rows_of.intervals[module.name]
+        stats = (ci.top_mean, ci.top_std, ci.second_mean, ci.second_std)
+        rows.append([module.name, *(f"{v:.2f}" for v in stats), str(ci.n_entries)])
         if compare_paper:
-            p = paper[module]
-            rows.append(
-                [
-                    f"{module} (paper)",
-                    f"{p['top_mean']:.2f}",
-                    f"{p['top_std']:.2f}",
-                    f"{p['second_mean']:.2f}",
-                    f"{p['second_std']:.2f}",
-                    "-",
-                ]
-            )
-    parts += [_markdown_table(header, rows), ""]
+            p = paper[module.name]
+            stats = (p["top_mean"], p["top_std"], p["second_mean"], p["second_std"])
+            rows.append([f"{module.name} (paper)", *(f"{v:.2f}" for v in stats), "-"])
+    return rows
+
+
+def _calibration_section(rows_of: Results, compare_paper: bool) -> list[str]:
+    title = "## Calibration intervals (Section II-A)"
+    if rows_of.intervals is None:
+        said = (
+            f"The calibration intervals (μ*, σ*, μ+, σ+) are {NOT_IN_LOG}: they come from "
+            "the calibration set, which the log does not hold. `biteask reproduce` writes them."
+        )
+        return [title, "", said, ""]
+    header = ["Module", "μ*", "σ*", "μ+", "σ+", "entries"]
+    return [title, "", _markdown_table(header, _interval_rows(rows_of, compare_paper)), ""]
+
+
+def tables_markdown(result: ProtocolResult | Results, compare_paper: bool = False) -> str:
+    """Tables I and II (and the calibration intervals) as Markdown."""
+    rows_of = as_results(result)
+    run = rows_of.run
+    parts = ["# biteask: Tables I and II", ""]
+    if run.simulated:
+        parts += [f"**{SIMULATOR_BANNER}**", ""]
+    parts += [source_line(run)]
+    if run.rebuilt_from is not None:
+        parts += [
+            f"Rebuilt from the decision log {run.rebuilt_from}; best ε by nMCC, then SR, "
+            f"then the {run.tie_break} ε."
+        ]
+    parts += [settings_line(run), ""]
+    parts += _calibration_section(rows_of, compare_paper)
     for table, title in (("I", "Table I — FP, FN, TP, TN"), ("II", "Table II — N_q, nMCC, SR")):
-        for module, name in (
-            ("m1", "food item detector m1"),
-            ("m2", "high-level action selector m2"),
-        ):
-            h, r = table_rows(result, table, module, compare_paper)
-            parts += [f"## {title}: {name}", "", _markdown_table(h, r), ""]
-    if result.end_to_end:
+        for module in MODULES:
+            h, r = table_rows(rows_of, table, module, compare_paper)
+            parts += [f"## {title}: {module.title}", "", _markdown_table(h, r), ""]
+    if rows_of.end_to_end_rules:
         parts += [
             "## End to end (both modules at their best ε)",
             "",
@@ -178,33 +200,36 @@ def tables_markdown(result: ProtocolResult, compare_paper: bool = False) -> str:
             "timesteps with a question; questions counts every question (2 when both asked).",
             "",
         ]
-        h, r = end_to_end_rows(result)
+        h, r = end_to_end_rows(rows_of)
         parts += [_markdown_table(h, r), ""]
     return "\n".join(parts)
 
 
-def tables_latex(result: ProtocolResult) -> str:
+def tables_latex(result: ProtocolResult | Results) -> str:
     """Tables I and II as LaTeX ``table`` floats (booktabs), one per module.
 
     Each caption names the backend, and says SIMULATED when the numbers come
     from the simulator, so a table pasted into a paper carries its provenance.
     """
+    rows_of = as_results(result)
+    run = rows_of.run
     parts = []
-    if result.simulated:
+    if run.simulated:
         parts.append(f"% {SIMULATOR_BANNER}")
     source = (
         "SIMULATED: built-in simulator of a vision-language model, not a real model"
-        if result.simulated
-        else f"backend {result.backend_name}, model {result.backend_model}"
+        if run.simulated
+        else f"backend {run.backend}, model {run.model}"
     )
+    seed = f"seed {run.seed}" if run.seed is not None else f"seed {NOT_IN_LOG}"
     for table, caption in (("I", "FP, FN, TP, TN"), ("II", "$N_q$, nMCC, SR")):
-        for module in ("m1", "m2"):
-            _, rows = table_rows(result, table, module, compare_paper=False)
+        for module in MODULES:
+            _, rows = table_rows(rows_of, table, module, compare_paper=False)
             parts += [
                 "\\begin{table}[t]",
                 "\\centering",
-                f"\\caption{{Table {table} ({caption}), module {module}. "
-                f"{_latex_escape(source)}; seed {result.config.seed}.}}",
+                f"\\caption{{Table {table} ({caption}), module {module.name}. "
+                f"{_latex_escape(source)}; {seed}.}}",
                 "\\begin{tabular}{llll}",
                 "\\toprule",
                 "Rules & Best $\\epsilon$ & Calibration & Test \\\\",
@@ -225,110 +250,150 @@ def _latex_escape(text: str) -> str:
     return text
 
 
-def tables_csv(result: ProtocolResult) -> str:
+#: The columns of tables.csv.
+CSV_COLUMNS = (
+    "module",
+    "rule",
+    "best_epsilon",
+    "split",
+    "FP",
+    "FN",
+    "TP",
+    "TN",
+    "Nq",
+    "nMCC",
+    "SR",
+    "simulated",
+)
+
+
+def tables_csv(result: ProtocolResult | Results) -> str:
     """One CSV row per module, rule and split at the best ε."""
+    rows_of = as_results(result)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(
-        [
-            "module",
-            "rule",
-            "best_epsilon",
-            "split",
-            "FP",
-            "FN",
-            "TP",
-            "TN",
-            "Nq",
-            "nMCC",
-            "SR",
-            "simulated",
-        ]
-    )
-    for module in ("m1", "m2"):
-        for rule in result.config.rules:
-            for split in ("calibration", "test"):
-                c = result.results[(module, rule, split)]
-                writer.writerow(
-                    [
-                        module,
-                        rule,
-                        _eps(result.best_epsilon[(module, rule)]),
-                        split,
-                        c.fp,
-                        c.fn,
-                        c.tp,
-                        c.tn,
-                        c.n_queries,
-                        f"{c.nmcc:.4f}",
-                        f"{c.success_rate:.4f}",
-                        result.simulated,
-                    ]
-                )
+    writer.writerow(CSV_COLUMNS)
+    for row in rows_of.module_rows():
+        c = row.confusion
+        writer.writerow(
+            [
+                row.module,
+                row.rule,
+                _eps(rows_of.best_epsilon(row.module, row.rule)),
+                row.split,
+                c.fp,
+                c.fn,
+                c.tp,
+                c.tn,
+                c.n_queries,
+                f"{c.nmcc:.4f}",
+                f"{c.success_rate:.4f}",
+                rows_of.run.simulated,
+            ]
+        )
     return out.getvalue()
 
 
-def results_json(result: ProtocolResult) -> dict[str, Any]:
-    """Everything in the tables, the sweep and the calibration statistics, as plain data."""
-    modules: dict[str, Any] = {}
-    for module in ("m1", "m2"):
-        modules[module] = {
+def _modules_json(rows_of: Results) -> dict[str, Any]:
+    return {
+        module.name: {
             rule: {
-                "best_epsilon": result.best_epsilon[(module, rule)],
-                "calibration": result.results[(module, rule, "calibration")].as_dict(),
-                "test": result.results[(module, rule, "test")].as_dict(),
+                "best_epsilon": rows_of.best_epsilon(module, rule),
+                **{
+                    split.value: rows_of.best(module, rule, split).confusion.as_dict()
+                    for split in Split
+                },
                 "sweep": [
                     {"epsilon": p.epsilon, **p.confusion.as_dict()}
-                    for p in result.sweep[(module, rule)]
+                    for p in rows_of.sweep(module, rule)
                 ],
             }
-            for rule in result.config.rules
+            for rule in rows_of.rules
         }
-    settings = result.config.settings
+        for module in MODULES
+    }
+
+
+def _provenance_json(run: RunInfo) -> dict[str, Any]:
+    """Where a report rebuilt from a decision log came from, and what the log lacks."""
+    if run.rebuilt_from is None:
+        return {}
+    return {
+        "rebuilt_from": run.rebuilt_from,
+        "not_in_log": ["seed", "max_timesteps", "n_batch", "samples", "calibration_intervals"],
+    }
+
+
+def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
+    """Everything in the tables, the sweep and the calibration statistics, as plain data.
+
+    From a decision log, what the log does not hold is null and named in
+    ``not_in_log`` (see docs/study.md, "Rebuilding a report").
+    """
+    rows_of = as_results(result)
+    run = rows_of.run
+    intervals = rows_of.intervals
     return {
         "schema": "biteask.results/1",
-        "simulated": result.simulated,
-        "note": SIMULATOR_BANNER if result.simulated else "answers from a recorded or live model",
-        "backend": result.backend_name,
-        "model": result.backend_model,
-        "seed": result.config.seed,
-        "max_timesteps": settings.max_timesteps,
-        "n_batch": settings.n_batch,
-        "epsilon_grid": list(result.config.epsilons),
-        "selection": f"nMCC, then SR, then the {result.config.tie_break} epsilon",
-        "tie_break": result.config.tie_break,
-        "samples": result.config.samples,
-        "calibration_intervals": {
-            m: result.calibration.intervals(m).as_dict() for m in ("m1", "m2")
-        },
-        "items": {split: len(s.instances) for split, s in result.samples.items()},
-        "modules": modules,
+        "simulated": run.simulated,
+        "note": SIMULATOR_BANNER if run.simulated else "answers from a recorded or live model",
+        **_provenance_json(run),
+        "backend": run.backend,
+        "model": run.model,
+        "seed": run.seed,
+        "max_timesteps": run.max_timesteps,
+        "n_batch": run.n_batch,
+        "epsilon_grid": None if run.epsilons is None else list(run.epsilons),
+        "selection": f"nMCC, then SR, then the {run.tie_break} epsilon",
+        "tie_break": run.tie_break,
+        "samples": run.samples,
+        "calibration_intervals": None
+        if intervals is None
+        else {m.name: intervals[m.name].as_dict() for m in MODULES},
+        "items": dict(rows_of.items),
+        "modules": _modules_json(rows_of),
         "end_to_end": {
             rule: {
-                split: result.end_to_end[(rule, split)].as_dict()
-                for split in ("calibration", "test")
+                split.value: outcome_of(rows_of.end_to_end(rule, split)).as_dict()
+                for split in Split
             }
-            for rule in result.config.rules
-            if (rule, "test") in result.end_to_end
+            for rule in rows_of.end_to_end_rules
         },
     }
+
+
+def write_table_files(rows_of: Results, folder: Path, compare_paper: bool = False) -> list[Path]:
+    """Write tables.md, tables.csv, tables.tex and results.json into ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in (
+        ("tables.md", tables_markdown(rows_of, compare_paper)),
+        ("tables.csv", tables_csv(rows_of)),
+        ("tables.tex", tables_latex(rows_of)),
+        ("results.json", json.dumps(results_json(rows_of), indent=2, ensure_ascii=False) + "\n"),
+    ):
+        path = folder / name
+        path.write_text(text, encoding="utf-8")
+        written.append(path)
+    return written
+
+
+def write_plot_files(rows_of: Results, folder: Path) -> list[Path]:
+    """Write sweep.png and tradeoff.png into ``folder`` (needs matplotlib)."""
+    from biteask.plots import plot_sweeps, plot_tradeoff
+
+    return [
+        plot_sweeps(rows_of, folder / "sweep.png"),
+        plot_tradeoff(rows_of, folder / "tradeoff.png"),
+    ]
 
 
 def write_report(
     result: ProtocolResult, folder: Path, compare_paper: bool = False, plots: bool = True
 ) -> list[Path]:
     """Write tables (md, csv, tex), results.json, decisions.jsonl and plots into ``folder``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, text in (
-        ("tables.md", tables_markdown(result, compare_paper)),
-        ("tables.csv", tables_csv(result)),
-        ("tables.tex", tables_latex(result)),
-        ("results.json", json.dumps(results_json(result), indent=2, ensure_ascii=False) + "\n"),
-    ):
-        path = folder / name
-        path.write_text(text, encoding="utf-8")
-        written.append(path)
+    rows_of = as_results(result)
+    written = write_table_files(rows_of, folder, compare_paper)
     log = folder / "decisions.jsonl"
     with log.open("w", encoding="utf-8") as handle:
         write_tables(
@@ -340,8 +405,5 @@ def write_report(
         )
     written.append(log)
     if plots:
-        from biteask.plots import plot_sweeps, plot_tradeoff
-
-        written.append(plot_sweeps(result, folder / "sweep.png"))
-        written.append(plot_tradeoff(result, folder / "tradeoff.png"))
+        written += write_plot_files(rows_of, folder)
     return written

@@ -16,9 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from biteask.plots import RULE_COLOURS, _pyplot
-from biteask.rules import RULE_TITLES
-from biteask.simulation import MODULES
+from biteask.plots import _pyplot
+from biteask.rules import describe_rule
+from biteask.spec import MODULES
 from biteask.study import SeedMetrics, end_to_end_values, module_values
 
 
@@ -30,7 +30,7 @@ def _suffix(document: dict[str, Any]) -> str:
 
 def _panels(document: dict[str, Any]) -> list[tuple[str, str]]:
     """(key, title) of every panel row: m1, m2 and, if run, end to end."""
-    rows = [(m, f"{m}") for m in MODULES]
+    rows = [(m.name, m.name) for m in MODULES]
     if document["end_to_end"]:
         rows.append(("end_to_end", "end to end"))
     return rows
@@ -57,10 +57,10 @@ def plot_distributions(
                 data, whis=(2.5, 97.5), showmeans=True, patch_artist=True, showfliers=False
             )
             for patch, rule in zip(boxes["boxes"], rules, strict=True):
-                patch.set_facecolor(RULE_COLOURS.get(rule, "white"))
+                patch.set_facecolor(describe_rule(rule).colour)
                 patch.set_alpha(0.5)
             # Set ticks by hand: the keyword for box labels changed name in matplotlib 3.9.
-            ax.set_xticks(range(1, len(rules) + 1), [RULE_TITLES[x] for x in rules])
+            ax.set_xticks(range(1, len(rules) + 1), [describe_rule(x).title for x in rules])
             if metric == "SR":
                 ax.set_ylim(-0.02, 1.02)
             else:
@@ -91,7 +91,8 @@ def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
                 else document["modules"][key][rule]["test"]
             )
             x, y = cell["questions"], cell["SR"]
-            colour = RULE_COLOURS.get(rule, "black")
+            info = describe_rule(rule)
+            colour = info.colour
             for low, high, width in (
                 ("ci_low", "ci_high", 1.0),
                 ("mean_ci_low", "mean_ci_high", 3.0),
@@ -110,9 +111,7 @@ def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
                     alpha=0.8,
                 )
             # A legend, not labels by the points: rules often sit on top of each other.
-            ax.scatter(
-                [x["mean"]], [y["mean"]], s=50, color=colour, zorder=3, label=RULE_TITLES[rule]
-            )
+            ax.scatter([x["mean"]], [y["mean"]], s=50, color=colour, zorder=3, label=info.title)
         ax.legend(fontsize=8, loc="lower right")
         ax.set_xlabel("questions on test dishes (mean)")
         ax.set_ylabel("SR (mean)")

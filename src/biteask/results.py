@@ -1,0 +1,218 @@
+"""One list of result rows: what every renderer of a report draws from.
+
+A report (console tables, ``tables.md``, ``tables.csv``, ``tables.tex``,
+``results.json``, the plots) shows the results of one protocol run. They are
+built once, as :class:`Results`, either from a
+:class:`~biteask.experiment.ProtocolResult` (:func:`from_protocol`) or from a
+decision log (:func:`biteask.results_log.from_decision_log`), and every
+renderer reads the same rows; no renderer walks the protocol's dicts.
+
+Each :class:`ResultRow` is one rule's decisions on one split:
+
+* mode ``module``, split ``calibration``: one row per ε of the sweep, the
+  chosen ε marked ``best``;
+* mode ``module``, split ``test``: one row, at the chosen ε (``best``);
+* mode ``end_to_end``: one row per rule and split, both modules at their own
+  best ε (``epsilon`` is None, ``module`` is :data:`END_TO_END_MODULE`).
+
+What a decision log does not hold (the seed, T, N_batch, the sample sharing,
+the calibration intervals) is None in :class:`RunInfo` and :class:`Results`,
+and every renderer says so instead of showing a number.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+from biteask.calibration import ConfidenceIntervals
+from biteask.experiment import ProtocolResult
+from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.rules import RuleInfo, describe_rule
+from biteask.spec import MODULES, Mode, Module, Split, module_named
+
+#: The ``module`` of an end-to-end row: every module of the pipeline.
+END_TO_END_MODULE = "+".join(m.name for m in MODULES)
+
+
+def rule_name(rule: object) -> str:
+    """The name of a rule given by name (a string) or as a rule class or object."""
+    return rule if isinstance(rule, str) else str(getattr(rule, "name"))  # noqa: B009
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One rule's decisions on one split of one module (or end to end) at one ε."""
+
+    mode: Mode
+    module: str
+    rule: str
+    split: Split
+    epsilon: float | None
+    #: The chosen ε of the sweep (calibration), or the run at it (test, end to end).
+    best: bool
+    confusion: Confusion
+    #: End to end only: the timestep-level outcome of the pipeline.
+    outcome: EndToEndOutcome | None = None
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """How the results were made; None where the source does not say."""
+
+    backend: str
+    model: str
+    simulated: bool
+    tie_break: str
+    seed: int | None = None
+    max_timesteps: int | None = None
+    n_batch: int | None = None
+    #: The ε grid of the sweep (None when no rule takes an ε and the source is a log).
+    epsilons: tuple[float, ...] | None = None
+    samples: str | None = None
+    #: The file name of the decision log the results were rebuilt from (None: a run).
+    rebuilt_from: str | None = None
+
+
+@dataclass(frozen=True)
+class Results:
+    """The rows of one protocol run, with what the report says about the run."""
+
+    run: RunInfo
+    #: Rule names in the order of the tables.
+    rules: tuple[str, ...]
+    rows: tuple[ResultRow, ...]
+    #: Rules whose sweep runs over the ε grid.
+    swept: frozenset[str]
+    #: Instances per split, in split order (empty when the run kept no samples).
+    items: dict[str, int]
+    #: module name → μ*, σ*, μ+, σ+ (None: the source does not hold them).
+    intervals: dict[str, ConfidenceIntervals] | None
+    _index: dict[tuple[str, str, str, str], ResultRow] = field(
+        init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        index = {
+            (row.mode.value, row.module, row.rule, row.split.value): row
+            for row in self.rows
+            if row.best
+        }
+        object.__setattr__(self, "_index", index)
+
+    def rule_info(self, rule: str) -> RuleInfo:
+        """How the reports show ``rule`` (:func:`biteask.rules.describe_rule`)."""
+        return describe_rule(rule)
+
+    def takes_epsilon(self, rule: str) -> bool:
+        """Whether ``rule`` was swept over the ε grid."""
+        return rule in self.swept
+
+    def best(self, module: str | Module, rule: str, split: Split | str) -> ResultRow:
+        """The row of ``module`` and ``rule`` on ``split`` at the chosen ε."""
+        name = module_named(module).name
+        return self._index[(Mode.MODULE.value, name, rule, Split(split).value)]
+
+    def best_epsilon(self, module: str | Module, rule: str) -> float | None:
+        """The ε chosen on the calibration dishes (None for a rule without ε)."""
+        return self.best(module, rule, Split.CALIBRATION).epsilon
+
+    def sweep(self, module: str | Module, rule: str) -> list[ResultRow]:
+        """The calibration rows of ``module`` and ``rule``, one per ε, in sweep order."""
+        name = module_named(module).name
+        return [
+            row
+            for row in self.rows
+            if row.mode is Mode.MODULE
+            and row.split is Split.CALIBRATION
+            and row.module == name
+            and row.rule == rule
+        ]
+
+    def end_to_end(self, rule: str, split: Split | str) -> ResultRow | None:
+        """The end-to-end row of ``rule`` on ``split`` (None when not run)."""
+        return self._index.get((Mode.END_TO_END.value, END_TO_END_MODULE, rule, Split(split).value))
+
+    @property
+    def end_to_end_rules(self) -> tuple[str, ...]:
+        """Rules with end-to-end rows on the test dishes, in table order."""
+        return tuple(r for r in self.rules if self.end_to_end(r, Split.TEST) is not None)
+
+    def module_rows(self) -> Iterator[ResultRow]:
+        """Module, rule and split at the chosen ε, in module, rule, split order."""
+        for module in MODULES:
+            for rule in self.rules:
+                for split in Split:
+                    yield self.best(module, rule, split)
+
+
+def from_protocol(result: ProtocolResult) -> Results:
+    """The rows of a protocol run (every number as the protocol computed it)."""
+    rules = tuple(rule_name(r) for r in result.config.rules)
+    rows: list[ResultRow] = []
+    for module in MODULES:
+        for key, name in zip(result.config.rules, rules, strict=True):
+            best = result.best_epsilon[(module.name, key)]
+            rows += [
+                ResultRow(
+                    Mode.MODULE,
+                    module.name,
+                    name,
+                    Split.CALIBRATION,
+                    p.epsilon,
+                    p.epsilon == best,
+                    p.confusion,
+                )
+                for p in result.sweep[(module.name, key)]
+            ]
+            test = result.results[(module.name, key, Split.TEST.value)]
+            rows.append(ResultRow(Mode.MODULE, module.name, name, Split.TEST, best, True, test))
+    for key, name in zip(result.config.rules, rules, strict=True):
+        for split in Split:
+            outcome = result.end_to_end.get((key, split.value))
+            if outcome is not None:
+                rows.append(end_to_end_row(name, split, outcome))
+    config = result.config
+    run = RunInfo(
+        backend=result.backend_name,
+        model=result.backend_model,
+        simulated=result.simulated,
+        tie_break=config.tie_break,
+        seed=config.seed,
+        max_timesteps=config.settings.max_timesteps,
+        n_batch=config.settings.n_batch,
+        epsilons=tuple(config.epsilons),
+        samples=config.samples,
+    )
+    return Results(
+        run=run,
+        rules=rules,
+        rows=tuple(rows),
+        swept=frozenset(r for r in rules if describe_rule(r).takes_epsilon),
+        items={split: len(s.instances) for split, s in result.samples.items()},
+        intervals={m.name: result.calibration.intervals(m.name) for m in MODULES},
+    )
+
+
+def end_to_end_row(rule: str, split: Split, outcome: EndToEndOutcome) -> ResultRow:
+    """The end-to-end row of ``rule`` on ``split``."""
+    return ResultRow(
+        Mode.END_TO_END, END_TO_END_MODULE, rule, split, None, True, outcome.confusion, outcome
+    )
+
+
+def as_results(source: ProtocolResult | Results) -> Results:
+    """``source`` as rows (a :class:`Results` passes through)."""
+    return source if isinstance(source, Results) else from_protocol(source)
+
+
+def outcome_of(row: ResultRow | None) -> EndToEndOutcome:
+    """The end-to-end outcome of ``row`` (which must be an end-to-end row)."""
+    if row is None or row.outcome is None:
+        raise ValueError("not an end-to-end row")
+    return row.outcome
+
+
+def rows_of(rows: Sequence[ResultRow], mode: Mode) -> list[ResultRow]:
+    """The rows of one mode, in order."""
+    return [row for row in rows if row.mode is mode]
