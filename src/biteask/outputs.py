@@ -185,13 +185,34 @@ class OutputArrays:
         cls, outputs: Sequence[ModuleOutput], vocabulary: Vocabulary, width: int | None = None
     ) -> OutputArrays:
         """Pack a flat sequence of outputs into arrays of shape ``(len(outputs), width)``."""
-        k = width or max((len(o.candidates) for o in outputs), default=1)
-        ids = np.full((len(outputs), k), NO_TOKEN, dtype=np.int64)
-        conf = np.full((len(outputs), k), np.nan, dtype=np.float64)
-        for row, output in enumerate(outputs):
+        return cls.pack(
+            (((row,), output) for row, output in enumerate(outputs)),
+            (len(outputs),),
+            vocabulary,
+            width,
+        )
+
+    @classmethod
+    def pack(
+        cls,
+        cells: Iterable[tuple[tuple[int, ...], ModuleOutput]],
+        shape: tuple[int, ...],
+        vocabulary: Vocabulary,
+        width: int | None = None,
+    ) -> OutputArrays:
+        """Outputs placed at positions of the leading axes ``shape``; the rest stays empty.
+
+        The rank axis is ``width`` wide (default: the longest output, at least
+        1); longer outputs are cut to it.
+        """
+        placed = list(cells)
+        k = width or max((len(o.candidates) for _, o in placed), default=1) or 1
+        ids = np.full((*shape, k), NO_TOKEN, dtype=np.int64)
+        conf = np.full((*shape, k), np.nan, dtype=np.float64)
+        for index, output in placed:
             for rank, cand in enumerate(output.candidates[:k]):
-                ids[row, rank] = vocabulary.id(cand.token)
-                conf[row, rank] = cand.confidence
+                ids[(*index, rank)] = vocabulary.id(cand.token)
+                conf[(*index, rank)] = cand.confidence
         return cls(vocabulary, ids, conf)
 
     def output(self, index: tuple[int, ...] | int) -> ModuleOutput:

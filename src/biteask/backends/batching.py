@@ -28,7 +28,7 @@ from biteask.backends.base import (
     Query,
 )
 from biteask.foods import PlateImage
-from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
+from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
 from biteask.spec import M1, M2
 
 
@@ -58,16 +58,13 @@ def detect_foods(
     queries = [Query(image, M1, requests.purpose, trials) for image in requests.images]
     answers = ask_all(backend, queries)
     width = max((len(a.outputs) for per in answers for a in per), default=1) or 1
-    k = max((len(o.candidates) for per in answers for a in per for o in a.outputs), default=1)
-    ids = np.full((len(answers), requests.n_trials, width, k), NO_TOKEN, dtype=np.int64)
-    conf = np.full(ids.shape, np.nan)
-    for i, per_image in enumerate(answers):
-        for t, answer in enumerate(per_image):
-            for d, output in enumerate(answer.outputs):
-                for rank, cand in enumerate(output.candidates):
-                    ids[i, t, d, rank] = vocabulary.id(cand.token)
-                    conf[i, t, d, rank] = cand.confidence
-    return OutputArrays(vocabulary, ids, conf)
+    cells = (
+        ((i, t, d), output)
+        for i, per_image in enumerate(answers)
+        for t, answer in enumerate(per_image)
+        for d, output in enumerate(answer.outputs)
+    )
+    return OutputArrays.pack(cells, (len(answers), requests.n_trials, width), vocabulary)
 
 
 def select_actions(
@@ -91,18 +88,13 @@ def select_actions(
         trials = tuple(int(requests.trials[r]) for r in rows)
         queries.append(Query(instance, M2, requests.purpose, trials, upstream=label))
     answers = ask_all(backend, queries)
-    outputs: list[ModuleOutput | None] = [None] * len(requests)
-    for rows, per_query in zip(groups.values(), answers, strict=True):
-        for r, answer in zip(rows, per_query, strict=True):
-            outputs[r] = answer.outputs[0] if answer.outputs else None
-    k = max((len(o.candidates) for o in outputs if o is not None), default=1)
-    ids = np.full((len(requests), k), NO_TOKEN, dtype=np.int64)
-    conf = np.full(ids.shape, np.nan)
-    for r, output in enumerate(outputs):
-        for rank, cand in enumerate(output.candidates if output is not None else ()):
-            ids[r, rank] = vocabulary.id(cand.token)
-            conf[r, rank] = cand.confidence
-    return OutputArrays(vocabulary, ids, conf)
+    cells = (
+        ((r,), answer.outputs[0])
+        for rows, per_query in zip(groups.values(), answers, strict=True)
+        for r, answer in zip(rows, per_query, strict=True)
+        if answer.outputs
+    )
+    return OutputArrays.pack(cells, (len(requests),), vocabulary)
 
 
 def _with_target(image: PlateImage, target_index: int) -> PlateImage:
