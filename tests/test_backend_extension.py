@@ -107,3 +107,20 @@ def test_bad_backend_specs_name_the_option(truth_registered: ModuleType) -> None
             build_backend("broken", options)
     finally:
         registry.BACKENDS.pop("broken")
+
+
+def test_a_plugin_registers_the_backend_by_entry_point(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # What `pip install` of a plugin leaves on sys.path: a dist-info folder whose
+    # entry_points.txt names the factory (the pyproject line of the README).
+    info = tmp_path / "truth_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: truth-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[biteask.backends]\ntruth = truth_backend:build\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent))
+    assert "truth" not in registry.BACKENDS
+    assert "truth" in registry.backend_names()
+    backend, _ = build_backend("truth:70", BackendOptions(default_catalog()))
+    assert (backend.name, backend.model) == ("truth", "truth at 70%")
