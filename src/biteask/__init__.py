@@ -14,7 +14,17 @@ from biteask.calibration import ConfidenceIntervals, SuccessRateIntervals
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.metrics import Confusion
 from biteask.outputs import Candidate, ModuleOutput
-from biteask.rules import AlwaysQuery, Decision, NeverQuery, Rule1a, Rule1b, Rule2
+from biteask.rules import (
+    AlwaysQuery,
+    Decision,
+    NeverQuery,
+    Rule,
+    Rule1a,
+    Rule1b,
+    Rule2,
+    describe_rule,
+    resolve_rule,
+)
 from biteask.workload import DecayingWorkload, WorkloadModel
 
 __version__ = "0.1.0"
@@ -30,11 +40,14 @@ __all__ = [
     "NeverQuery",
     "ProtocolConfig",
     "ProtocolResult",
+    "Rule",
     "Rule1a",
     "Rule1b",
     "Rule2",
     "SuccessRateIntervals",
     "WorkloadModel",
     "__version__",
+    "describe_rule",
+    "resolve_rule",
     "run_protocol",
 ]

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from biteask.backends.base import Backend
+from biteask.backends.registry import BackendOptions, backend_names, build_backend
 from biteask.errors import BiteaskInputError
 from biteask.experiment import (
     DEFAULT_SEED,
@@ -27,7 +28,7 @@ from biteask.experiment import (
     ProtocolConfig,
 )
 from biteask.foods import Dish, FoodCatalog
-from biteask.rules import PAPER_RULES, RULE_NAMES
+from biteask.rules import PAPER_RULES, RULE_NAMES, Rule, resolve_rule
 from biteask.simulation import SimulationSettings
 from biteask.workload import INITIAL_WORKLOAD
 
@@ -70,25 +71,13 @@ def make_backend(
     temperature: float,
     simulator_profile: Path | None,
 ) -> tuple[Backend, tuple[Dish, ...] | None]:
-    """Build the backend named by ``--backend`` (and the dishes it brings, if any)."""
-    if spec == "simulated":
-        from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+    """Build the backend named by ``--backend`` (and the dishes it brings, if any).
 
-        profile = load_simulator_profile(catalog, simulator_profile)
-        return SimulatedBackend(catalog, profile, seed, difficulty, temperature), None
-    if spec.startswith("replay:"):
-        from biteask.backends.replay import ReplayBackend
-
-        path = Path(spec.removeprefix("replay:"))
-        if not str(path) or str(path) == ".":
-            raise BiteaskInputError(
-                "--backend", "replay needs a path: --backend replay:RECORDING.jsonl"
-            )
-        replay = ReplayBackend(path, catalog)
-        return replay, replay.dishes()
-    raise BiteaskInputError(
-        "--backend", f"unknown backend {spec!r}; expected 'simulated' or 'replay:PATH'"
-    )
+    A thin call to :func:`biteask.backends.registry.build_backend`: every
+    registered backend (``backend_names()``) can be named.
+    """
+    options = BackendOptions(catalog, seed, difficulty, temperature, simulator_profile)
+    return build_backend(spec, options)
 
 
 def check_simulator_knobs(difficulty: float, temperature: float) -> None:
@@ -104,19 +93,19 @@ def check_simulator_knobs(difficulty: float, temperature: float) -> None:
         )
 
 
-def parse_rules(text: str) -> tuple[str, ...]:
-    """``--rules``: comma-separated known rule names, each once."""
-    rules = tuple(r.strip() for r in text.split(",") if r.strip())
-    for rule in rules:
-        if rule not in RULE_NAMES:
-            raise BiteaskInputError(
-                "--rules", f"unknown rule {rule!r}; expected some of {', '.join(RULE_NAMES)}"
-            )
+def parse_rules(text: str) -> tuple[type[Rule], ...]:
+    """``--rules``: comma-separated rules, each once: built-in names or ``module:Class``.
+
+    Each rule is imported and checked now (:func:`biteask.rules.resolve_rule`),
+    so a bad one fails before the protocol runs.
+    """
+    rules = tuple(resolve_rule(r.strip(), "--rules") for r in text.split(",") if r.strip())
     if not rules:
         raise BiteaskInputError("--rules", "name at least one rule")
     # A rule named twice would be run twice and fill Tables I and II, the
     # decision log and the plots with duplicate rows.
-    repeated = sorted({rule for rule in rules if rules.count(rule) > 1})
+    names = [rule.name for rule in rules]
+    repeated = sorted({name for name in names if names.count(name) > 1})
     if repeated:
         raise BiteaskInputError("--rules", f"rule {repeated[0]!r} is listed twice")
     return rules
@@ -155,7 +144,19 @@ def have_matplotlib() -> bool:
 # commands spell and explain every protocol option the same way.
 
 RulesOption = Annotated[
-    str, typer.Option(help=f"Comma-separated rules, from: {', '.join(RULE_NAMES)}.")
+    str,
+    typer.Option(
+        help=f"Comma-separated rules: {', '.join(RULE_NAMES)}, or a rule class of your "
+        "own as module:Class (a module on the import path or in this folder, or "
+        "path/to/file.py:Class)."
+    ),
+]
+BackendOption = Annotated[
+    str,
+    typer.Option(
+        help=f"Where answers come from: {', '.join(backend_names())} "
+        "(NAME or NAME:ARGUMENT; replay:PATH reads a recording)."
+    ),
 ]
 EpsilonsOption = Annotated[
     str | None, typer.Option(help="Comma-separated ε grid (default 0.05,0.10,…,0.50).")

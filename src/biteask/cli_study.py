@@ -14,6 +14,7 @@ the CLI.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -24,6 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
+from biteask.backends.registry import backend_names
 from biteask.cli_common import (
     DEFAULT_RULES,
     DishesOption,
@@ -53,27 +55,120 @@ from biteask.errors import BiteaskInputError
 from biteask.executors import EXECUTORS, make_executor
 from biteask.foods import load_catalog, load_dishes
 from biteask.paths import check_output_dir
-from biteask.rules import RULE_TITLES
-from biteask.simulation import MODULES
+from biteask.rules import describe_rule
+from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, write_study
+
+SeedsOption = Annotated[
+    str,
+    typer.Option(
+        help="Seeds (or bootstrap resamples with replay): a count N for 0…N−1, "
+        "or a range FIRST-LAST such as 0-199."
+    ),
+]
+StudyBackendOption = Annotated[
+    str,
+    typer.Option(
+        help=f"Where answers come from: {', '.join(backend_names())}; 'simulated' gives "
+        "a seed per run, 'replay:PATH' a bootstrap over the recording's items."
+    ),
+]
+OutOption = Annotated[Path, typer.Option(help="Study folder to write.")]
+WorkersOption = Annotated[
+    int | None,
+    typer.Option(help="Worker processes (local) or CPUs (local Ray); default: every core."),
+]
+ExecutorOption = Annotated[
+    str,
+    typer.Option(
+        help=f"Where seeds run: {', '.join(EXECUTORS)} ('local': 'serial' with one worker, "
+        "else 'process', a local process pool; Ray needs biteask[ray])."
+    ),
+]
+RayAddressOption = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address", help="Ray cluster to connect to (default: RAY_ADDRESS, else a local Ray)."
+    ),
+]
+
+
+@dataclass(frozen=True)
+class StudyOptions:
+    """Every option of ``biteask study`` as typed (checked by :meth:`setup`)."""
+
+    seeds: str
+    backend: str
+    out: Path
+    rules: str
+    epsilons: str | None
+    n_batch: int
+    max_timesteps: int
+    profile: str
+    foods: Path | None
+    dishes: Path | None
+    sim_difficulty: float
+    sim_temperature: float
+    sim_profile: Path | None
+    tie_break: str
+    samples: str
+    plots: bool
+    end_to_end: bool
+    workers: int | None
+    executor: str
+    ray_address: str | None
+
+    def setup(self) -> tuple[StudySpec, tuple[int, ...], bool]:
+        """The study's spec, its seeds, and whether the backend is simulated.
+
+        Everything is checked before the first seed runs, and the backend is
+        built once here so that a bad --backend or --sim-profile fails now,
+        not in every worker.
+        """
+        check_output_dir(self.out, "--out")
+        seed_list = parse_seeds(self.seeds)
+        config = protocol_config(
+            rules=self.rules,
+            epsilons=self.epsilons,
+            n_batch=self.n_batch,
+            max_timesteps=self.max_timesteps,
+            profile=self.profile,
+            sim_difficulty=self.sim_difficulty,
+            sim_temperature=self.sim_temperature,
+            tie_break=self.tie_break,
+            samples=self.samples,
+            end_to_end=self.end_to_end,
+        )
+        if self.workers is not None and self.workers < 1:
+            raise BiteaskInputError("--workers", f"must be >= 1, got {self.workers}")
+        catalog = load_catalog(self.foods)
+        chosen, brought = make_backend(
+            self.backend,
+            catalog,
+            seed_list[0],
+            self.sim_difficulty,
+            self.sim_temperature,
+            self.sim_profile,
+        )
+        if brought is None:
+            load_dishes(catalog, self.dishes)
+        spec = StudySpec(
+            backend=self.backend,
+            config=config,
+            workload_profile=self.profile,
+            foods=self.foods,
+            dishes=self.dishes,
+            sim_difficulty=self.sim_difficulty,
+            sim_temperature=self.sim_temperature,
+            sim_profile=self.sim_profile,
+        )
+        return spec, seed_list, chosen.simulated
 
 
 def study(
-    seeds: Annotated[
-        str,
-        typer.Option(
-            help="Seeds (or bootstrap resamples with replay): a count N for 0…N−1, "
-            "or a range FIRST-LAST such as 0-199."
-        ),
-    ] = "200",
-    backend: Annotated[
-        str,
-        typer.Option(
-            help="'simulated' (a seed per run) or 'replay:PATH' (a bootstrap over the "
-            "recording's items)."
-        ),
-    ] = "simulated",
-    out: Annotated[Path, typer.Option(help="Study folder to write.")] = Path("biteask-study"),
+    seeds: SeedsOption = "200",
+    backend: StudyBackendOption = "simulated",
+    out: OutOption = Path("biteask-study"),
     rules: RulesOption = DEFAULT_RULES,
     epsilons: EpsilonsOption = None,
     n_batch: NBatchOption = 10,
@@ -88,65 +183,42 @@ def study(
     samples: SamplesOption = "shared",
     plots: PlotsOption = True,
     end_to_end: EndToEndOption = True,
-    workers: Annotated[
-        int | None,
-        typer.Option(help="Worker processes (local) or CPUs (local Ray); default: every core."),
-    ] = None,
-    executor: Annotated[
-        str,
-        typer.Option(help=f"Where seeds run: {' or '.join(EXECUTORS)} (Ray needs biteask[ray])."),
-    ] = "local",
-    ray_address: Annotated[
-        str | None,
-        typer.Option(
-            "--ray-address",
-            help="Ray cluster to connect to (default: RAY_ADDRESS, else a local Ray).",
-        ),
-    ] = None,
+    workers: WorkersOption = None,
+    executor: ExecutorOption = "local",
+    ray_address: RayAddressOption = None,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
-    started = time.perf_counter()
-
-    def setup() -> tuple[StudySpec, tuple[int, ...], bool]:
-        # Everything is checked before the first seed runs, and the backend is
-        # built once here so that a bad --backend or --sim-profile fails now,
-        # not in every worker.
-        check_output_dir(out, "--out")
-        seed_list = parse_seeds(seeds)
-        config = protocol_config(
+    run_study(
+        StudyOptions(
+            seeds=seeds,
+            backend=backend,
+            out=out,
             rules=rules,
             epsilons=epsilons,
             n_batch=n_batch,
             max_timesteps=max_timesteps,
             profile=profile,
-            sim_difficulty=sim_difficulty,
-            sim_temperature=sim_temperature,
-            tie_break=tie_break,
-            samples=samples,
-            end_to_end=end_to_end,
-        )
-        if workers is not None and workers < 1:
-            raise BiteaskInputError("--workers", f"must be >= 1, got {workers}")
-        catalog = load_catalog(foods)
-        chosen, brought = make_backend(
-            backend, catalog, seed_list[0], sim_difficulty, sim_temperature, sim_profile
-        )
-        if brought is None:
-            load_dishes(catalog, dishes)
-        spec = StudySpec(
-            backend=backend,
-            config=config,
-            workload_profile=profile,
             foods=foods,
             dishes=dishes,
             sim_difficulty=sim_difficulty,
             sim_temperature=sim_temperature,
             sim_profile=sim_profile,
+            tie_break=tie_break,
+            samples=samples,
+            plots=plots,
+            end_to_end=end_to_end,
+            workers=workers,
+            executor=executor,
+            ray_address=ray_address,
         )
-        return spec, seed_list, chosen.simulated
+    )
 
-    spec, seed_list, simulated = guard(setup)
-    run_on = guard(lambda: make_executor(executor, workers, ray_address))
+
+def run_study(options: StudyOptions) -> None:
+    """Check the options, run every seed, write the study folder and print its summary."""
+    started = time.perf_counter()
+    spec, seed_list, simulated = guard(options.setup)
+    run_on = guard(lambda: make_executor(options.executor, options.workers, options.ray_address))
     over = "bootstrap resamples" if spec.bootstrap else "seeds"
     if simulated:
         err_console.print(
@@ -163,14 +235,14 @@ def study(
     ) as bar:
         task = bar.add_task("study", total=len(seed_list))
         per_seed = guard(lambda: run_on.run(spec, seed_list, lambda n: bar.update(task, advance=n)))
+    plots = options.plots and have_matplotlib()
+    out = options.out
     try:
-        document, written = write_study(
-            StudyInfo(spec, seed_list), per_seed, out, plots=plots and have_matplotlib()
-        )
+        document, written = write_study(StudyInfo(spec, seed_list), per_seed, out, plots=plots)
     except OSError as exc:
         where = exc.filename or out
         fail(f"--out: cannot write the study to {where} ({exc.strerror})")
-    if plots and not have_matplotlib():
+    if options.plots and not plots:
         err_console.print(
             "[yellow]plots skipped:[/] install matplotlib with "
             + escape("pip install 'biteask[plots]'")
@@ -210,9 +282,9 @@ def print_study(document: dict[str, Any]) -> None:
         return f"{s['mean']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
 
     for rule in document["settings"]["rules"]:
-        row = [RULE_TITLES[rule]]
+        row = [describe_rule(rule).title]
         for module in MODULES:
-            test = document["modules"][module][rule]["test"]
+            test = document["modules"][module.name][rule]["test"]
             row += [f"{test['Nq']['mean']:.1f}", sr(test["SR"])]
         if document["end_to_end"]:
             row.append(sr(document["end_to_end"][rule]["test"]["SR"]))

@@ -25,7 +25,7 @@ from biteask.study import SeedMetrics, StudyContext, StudySpec
 
 #: Called with the number of seeds just finished (for progress bars).
 Advance = Callable[[int], None]
-EXECUTORS: tuple[str, ...] = ("local", "ray")
+EXECUTORS: tuple[str, ...] = ("local", "serial", "process", "ray")
 
 
 class Executor(Protocol):
@@ -188,12 +188,19 @@ def import_ray() -> Any:
 def make_executor(
     name: str, workers: int | None, ray_address: str | None = None
 ) -> SerialExecutor | ProcessExecutor | RayExecutor:
-    """The executor named by ``--executor`` (``workers`` defaults to every local core)."""
+    """The executor named by ``--executor`` (``workers`` defaults to every local core).
+
+    ``local`` is ``serial`` with one worker, else ``process``; a rule named as
+    ``module:Class`` reaches process and Ray workers by reference (its module
+    must be importable there: local processes inherit the import path).
+    """
     count = workers if workers is not None else (os.cpu_count() or 1)
     if count < 1:
         raise BiteaskInputError("--workers", f"must be >= 1, got {count}")
-    if name == "local":
-        return SerialExecutor() if count == 1 else ProcessExecutor(count)
+    if name == "serial" or (name == "local" and count == 1):
+        return SerialExecutor()
+    if name in ("local", "process"):
+        return ProcessExecutor(count)
     if name == "ray":
         import_ray()
         return RayExecutor(ray_address, count if workers is not None else None)

@@ -1,0 +1,245 @@
+"""What the protocol runs and what it gives back: :class:`ProtocolConfig`, :class:`ProtocolResult`.
+
+Also the choice of the best ε (:func:`select_best`) and the constants of the
+protocol (the paper's ε grid, the default seed, tie-breaks, sample sharing).
+:mod:`biteask.experiment` re-exports every name here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Literal, get_args
+
+from biteask.calibration import CalibrationData
+from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.rules import PAPER_RULES, Rule, resolve_rule
+from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
+from biteask.spec import MODULES, Module, Split
+
+#: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
+EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
+#: The default seed of a single run. It is not chosen to fit anything: one
+#: seed is an example, and `biteask study` gives the spread over many.
+DEFAULT_SEED = 0
+
+Progress = Callable[[str, int], None]
+#: How ties in (nMCC, SR) between ε values are broken.
+TieBreak = Literal["smallest", "largest"]
+TIE_BREAKS: tuple[str, ...] = get_args(TieBreak)
+#: Whether rules share one draw of model answers or each get their own.
+SampleSharing = Literal["shared", "per-rule"]
+SAMPLE_SHARING: tuple[str, ...] = get_args(SampleSharing)
+#: What names a rule: a built-in name, ``"module:Class"``, or a rule class.
+RuleSpec = str | type[Rule]
+
+
+@dataclass(frozen=True, init=False)
+class ProtocolConfig:
+    """What to run: rules, ε grid, T and N_batch, seed, end to end, tie-break, sampling.
+
+    ``rules`` may name built-in rules, ``"module:Class"`` rules, or be rule
+    classes; each is resolved (and checked) here. ``config.rules`` then holds
+    the rules' names (what logs, tables and reports key on) and
+    ``config.rule_classes`` the classes, in the same order.
+
+    ``chunk_items``: samples are asked for in chunks of whole dishes of at
+    most this many instances (memory stays flat). A split larger than this is
+    answered chunk by chunk, which changes the simulator's draws for that split.
+    """
+
+    rules: tuple[str, ...]
+    epsilons: tuple[float, ...]
+    settings: SimulationSettings
+    seed: int
+    end_to_end: bool
+    tie_break: TieBreak
+    samples: SampleSharing
+    chunk_items: int
+    rule_classes: tuple[type[Rule], ...]
+
+    def __init__(
+        self,
+        rules: Iterable[RuleSpec] = PAPER_RULES,
+        epsilons: tuple[float, ...] = EPSILON_GRID,
+        settings: SimulationSettings | None = None,
+        seed: int = DEFAULT_SEED,
+        end_to_end: bool = True,
+        tie_break: TieBreak = "smallest",
+        samples: SampleSharing = "shared",
+        chunk_items: int = DETECTION_CHUNK,
+        rule_classes: Iterable[type[Rule]] | None = None,
+    ) -> None:
+        # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
+        specs = tuple(rules)
+        classes = tuple(
+            resolve_rule(r, "rules") for r in (specs if rule_classes is None else rule_classes)
+        )
+        names = tuple(cls.name for cls in classes)
+        if rule_classes is not None and names != tuple(str(r) for r in specs):
+            raise ValueError(f"rule_classes {names} do not match rules {specs}")
+        values = dict(
+            rules=names,
+            epsilons=tuple(epsilons),
+            settings=settings or SimulationSettings(),
+            seed=seed,
+            end_to_end=end_to_end,
+            tie_break=tie_break,
+            samples=samples,
+            chunk_items=chunk_items,
+            rule_classes=classes,
+        )
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
+        self._check()
+
+    @property
+    def rule_names(self) -> tuple[str, ...]:
+        """The rules' names, in order (the same as ``rules``)."""
+        return self.rules
+
+    def _check(self) -> None:
+        if not self.rules:
+            raise ValueError("at least one rule is needed")
+        repeated = sorted({r for r in self.rules if self.rules.count(r) > 1})
+        if repeated:
+            raise ValueError(f"rules are listed more than once: {', '.join(repeated)}")
+        if self.tie_break not in TIE_BREAKS:
+            raise ValueError(
+                f"unknown tie-break {self.tie_break!r}; expected one of {', '.join(TIE_BREAKS)}"
+            )
+        if self.samples not in SAMPLE_SHARING:
+            raise ValueError(
+                f"unknown sample sharing {self.samples!r}; "
+                f"expected one of {', '.join(SAMPLE_SHARING)}"
+            )
+        if len(set(self.epsilons)) != len(self.epsilons):
+            raise ValueError("the ε grid lists a value more than once")
+        if not self.epsilons:
+            raise ValueError("the ε grid is empty")
+        for eps in self.epsilons:
+            if not 0.0 < eps <= 1.0:
+                raise ValueError(f"epsilon must be in (0, 1], got {eps}")
+        if self.chunk_items < 1:
+            raise ValueError(f"chunk_items must be >= 1, got {self.chunk_items}")
+
+    def grid(self, rule: str) -> tuple[float | None, ...]:
+        """The ε values swept for ``rule`` (one None for a rule that takes no ε)."""
+        cls = self.rule_classes[self.rules.index(rule)]
+        return self.epsilons if cls.takes_epsilon else (None,)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One ε of the sweep and the calibration-dish result at it."""
+
+    epsilon: float | None
+    confusion: Confusion
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One module and rule on one split, at the rule's best ε."""
+
+    module: Module
+    rule: str
+    split: Split
+    best_epsilon: float | None
+    confusion: Confusion
+
+
+@dataclass
+class ProtocolResult:
+    """Everything the protocol produced; tables and reports are computed from it.
+
+    Read it through the typed accessors (:meth:`confusion`, :meth:`best`,
+    :meth:`sweep_of`, :meth:`end_to_end_of`, :meth:`rows`); the dicts keyed
+    by tuples stay for the readers written against them.
+    """
+
+    backend_name: str
+    backend_model: str
+    simulated: bool
+    config: ProtocolConfig
+    calibration: CalibrationData
+    #: The samples of each split (with ``samples="per-rule"``: the first rule's);
+    #: empty when the run kept no tables (``keep_tables=False``).
+    samples: dict[Split, SplitSamples]
+    #: (module, rule) → the calibration-dish result at every ε.
+    sweep: dict[tuple[str, str], list[SweepPoint]]
+    best_epsilon: dict[tuple[str, str], float | None]
+    #: (module, rule, split) → result at the best ε.
+    results: dict[tuple[str, str, Split], Confusion]
+    #: (rule, split) → timestep-level result of both modules together.
+    end_to_end: dict[tuple[str, Split], EndToEndOutcome]
+    #: Every decision table (empty when the run kept no tables).
+    tables: list[DecisionTable]
+    #: Instances (plate image, target) per split.
+    n_items: dict[Split, int] = field(default_factory=dict)
+
+    def confusion(self, module: Module | str, rule: str, split: Split | str) -> Confusion:
+        """The result of ``rule`` on ``module`` and ``split``, at its best ε."""
+        return self.results[(str(module), rule, Split(split))]
+
+    def best(self, module: Module | str, rule: str) -> float | None:
+        """The ε chosen on the calibration dishes (None for a rule without ε)."""
+        return self.best_epsilon[(str(module), rule)]
+
+    def sweep_of(self, module: Module | str, rule: str) -> list[SweepPoint]:
+        """The calibration-dish result of ``rule`` at every ε of its grid."""
+        return self.sweep[(str(module), rule)]
+
+    def end_to_end_of(self, rule: str, split: Split | str) -> EndToEndOutcome:
+        """Both modules together under ``rule`` (each at its best ε) on ``split``."""
+        return self.end_to_end[(rule, Split(split))]
+
+    def rows(self) -> Iterator[ResultRow]:
+        """Every (module, rule, split) result, modules then rules (config order) then splits."""
+        for module in MODULES:
+            for rule in self.config.rules:
+                for split in Split:
+                    yield ResultRow(
+                        module,
+                        rule,
+                        split,
+                        self.best(module, rule),
+                        self.confusion(module, rule, split),
+                    )
+
+
+@dataclass
+class Tally:
+    """What a protocol run has found so far (the fields of :class:`ProtocolResult`)."""
+
+    sweep: dict[tuple[str, str], list[SweepPoint]] = field(default_factory=dict)
+    best: dict[tuple[str, str], float | None] = field(default_factory=dict)
+    results: dict[tuple[str, str, Split], Confusion] = field(default_factory=dict)
+    end_to_end: dict[tuple[str, Split], EndToEndOutcome] = field(default_factory=dict)
+    tables: list[DecisionTable] = field(default_factory=list)
+    samples: dict[Split, SplitSamples] = field(default_factory=dict)
+    n_items: dict[Split, int] = field(default_factory=dict)
+
+
+def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:
+    """Best ε: highest nMCC, then highest SR, then the smallest (or largest) ε.
+
+    A sweep point without ε (a rule that takes none) sorts as ε = 0.
+    """
+    if not points:
+        raise ValueError("cannot select the best ε of an empty sweep")
+    if tie_break not in TIE_BREAKS:
+        raise ValueError(f"unknown tie-break {tie_break!r}; expected one of {TIE_BREAKS}")
+    sign = -1.0 if tie_break == "smallest" else 1.0
+
+    def key(point: SweepPoint) -> tuple[float, float, float]:
+        c = point.confusion
+        # Rounded so that floating-point noise in nMCC cannot break a real tie.
+        return (round(c.nmcc, 10), round(c.success_rate, 10), sign * (point.epsilon or 0.0))
+
+    return max(points, key=key)
+
+
+def progress_steps(config: ProtocolConfig) -> int:
+    """How many progress ticks :func:`~biteask.experiment.run_protocol` makes (a bar's total)."""
+    per_module = sum(len(config.grid(r)) + 1 for r in config.rules)
+    return 3 + 2 * per_module + (len(config.rules) if config.end_to_end else 0)

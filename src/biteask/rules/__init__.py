@@ -1,0 +1,66 @@
+"""Querying rules (Section III-B): given a module's outputs and the workload, ask or act.
+
+A rule is a class, in the scikit-learn style: parameters in ``__init__``
+(ε), ``fit(calibration)`` learning from the module's calibration data
+(``intervals_``), one vectorised decision verb ``decide_many(features,
+workload) -> Verdicts``, and ``decide(outputs, workload) -> Decision``, the
+same code on one instance. Its name, title, colour and marker are class
+attributes. Adding a rule is one file: subclass :class:`Rule` and name it
+as ``module:Class`` (``--rules``, :class:`~biteask.experiment.ProtocolConfig`).
+
+* ``NeverQuery`` — the paper's baseline: never asks.
+* ``AlwaysQuery`` — asks every time (an upper bound on success, the worst workload).
+* ``Rule1a`` — asks iff (c* ∉ I_TopConf or c* ∈ I_SecondTopConf) and w < ε.
+* ``Rule1b`` — the same with c̄*, the mean top confidence over the batch.
+* ``Rule2`` — asks iff G > w·ε, G = (s+ + σ+) − (s* − σ*).
+"""
+
+from biteask.rules.base import (
+    Decision,
+    NotFittedError,
+    QueryRule,
+    Rule,
+    TimestepFeatures,
+    Verdicts,
+    check_epsilon,
+)
+from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
+from biteask.rules.registry import (
+    BUILTIN_RULES,
+    PAPER_RULES,
+    RULE_NAMES,
+    RULE_TITLES,
+    RuleInfo,
+    build_rule,
+    check_rule_class,
+    describe_rule,
+    make_rule,
+    resolve_rule,
+    rule_takes_epsilon,
+)
+
+__all__ = [
+    "BUILTIN_RULES",
+    "PAPER_RULES",
+    "RULE_NAMES",
+    "RULE_TITLES",
+    "AlwaysQuery",
+    "Decision",
+    "NeverQuery",
+    "NotFittedError",
+    "QueryRule",
+    "Rule",
+    "Rule1a",
+    "Rule1b",
+    "Rule2",
+    "RuleInfo",
+    "TimestepFeatures",
+    "Verdicts",
+    "build_rule",
+    "check_epsilon",
+    "check_rule_class",
+    "describe_rule",
+    "make_rule",
+    "resolve_rule",
+    "rule_takes_epsilon",
+]

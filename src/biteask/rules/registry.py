@@ -1,0 +1,195 @@
+"""Rules by name: the built-in rules, rules named as ``module:Class``, and how reports show them.
+
+:func:`resolve_rule` turns what a user names (a built-in name, a rule class,
+or ``"package.module:ClassName"``, or ``"path/to/file.py:ClassName"``) into a
+rule class, checked at once so that a bad rule fails before the protocol
+runs, not in the report after it. Every class it resolves is remembered, so
+:func:`describe_rule` shows a user's rule with its own title, colour and
+marker.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import cast
+
+from biteask.calibration import ConfidenceIntervals
+from biteask.errors import BiteaskInputError
+from biteask.rules.base import QueryRule, Rule
+from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
+
+#: The rules of this package, by name.
+BUILTIN_RULES: dict[str, type[Rule]] = {
+    cls.name: cls for cls in (NeverQuery, AlwaysQuery, Rule1a, Rule1b, Rule2)
+}
+RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
+#: The rules of the paper's tables, in their order.
+PAPER_RULES: tuple[str, ...] = ("baseline", "rule_1a", "rule_1b", "rule_2")
+#: Rule classes resolved from outside the package, by name.
+_RESOLVED: dict[str, type[Rule]] = {}
+#: What a rule class must define (subclassing :class:`Rule` gives the rest).
+_REQUIRED = ("name", "title", "colour", "decide_many")
+_ENGINE = ("marker", "uses_batch", "takes_epsilon", "epsilon_elementwise", "epsilon", "fit")
+
+
+@dataclass(frozen=True)
+class RuleInfo:
+    """How reports and plots show a rule: its name, title, colour and marker.
+
+    ``takes_epsilon`` says whether the rule depends on ε (and so is swept).
+    """
+
+    name: str
+    title: str
+    colour: str
+    marker: str
+    takes_epsilon: bool
+
+
+def _rule_class(name: str) -> type[Rule] | None:
+    return BUILTIN_RULES.get(name) or _RESOLVED.get(name)
+
+
+def describe_rule(name: str) -> RuleInfo:
+    """What reports and plots show for the rule called ``name``.
+
+    A built-in rule or one :func:`resolve_rule` has seen is shown with its
+    class's attributes. A name no rule class is known by (a decision log of a
+    rule defined in a file not imported here) is shown by its name, in black
+    with a dot.
+    """
+    cls = _rule_class(name)
+    if cls is None:
+        return RuleInfo(name, name.upper().replace("_", " "), "black", ".", False)
+    return RuleInfo(cls.name, cls.title, cls.colour, cls.marker, cls.takes_epsilon)
+
+
+class _Titles(dict[str, str]):
+    """The built-in titles; any other name falls back to :func:`describe_rule`."""
+
+    def __missing__(self, name: str) -> str:
+        return describe_rule(name).title
+
+
+#: Rule name → title (kept for readers of the old table; prefer :func:`describe_rule`).
+RULE_TITLES: dict[str, str] = _Titles({n: c.title for n, c in BUILTIN_RULES.items()})
+
+
+def rule_takes_epsilon(name: str) -> bool:
+    """Whether the rule's behaviour depends on ε (and so is swept)."""
+    return describe_rule(name).takes_epsilon
+
+
+def check_rule_class(cls: object, where: str = "--rules") -> type[Rule]:
+    """``cls`` if it is a usable rule class; else a :class:`BiteaskInputError` saying why."""
+    label = getattr(cls, "__qualname__", repr(cls))
+    if not isinstance(cls, type):
+        raise BiteaskInputError(where, f"{label} is not a class")
+    missing = [a for a in _REQUIRED if not hasattr(cls, a)]
+    missing += [a for a in _ENGINE if not hasattr(cls, a)]
+    if missing:
+        raise BiteaskInputError(
+            where,
+            f"{label} is not a rule: it has no {', '.join(missing)} "
+            "(subclass biteask.rules.Rule and set name, title and colour)",
+        )
+    for attribute in ("name", "title", "colour"):
+        value = getattr(cls, attribute)
+        if not isinstance(value, str) or not value:
+            raise BiteaskInputError(
+                where, f"{label}.{attribute} must be a non-empty string, got {value!r}"
+            )
+    if not callable(getattr(cls, "decide_many")):  # noqa: B009 (cls is not yet a Rule)
+        raise BiteaskInputError(where, f"{label}.decide_many is not a method")
+    rule = cast(type[Rule], cls)
+    builtin = BUILTIN_RULES.get(rule.name)
+    if builtin is not None and builtin is not rule:
+        raise BiteaskInputError(
+            where, f"{label} is named {rule.name!r}, the name of the built-in {builtin.__name__}"
+        )
+    return rule
+
+
+def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
+    """The rule class ``spec`` names: a built-in name, a class, or ``module:Class``.
+
+    ``module`` is a dotted module name on the import path (or in the current
+    directory), or the path of a ``.py`` file (whose folder is then put on the
+    import path, so that worker processes find it too).
+
+    >>> resolve_rule("rule_2").title, resolve_rule("biteask.rules:Rule1b").name
+    ('RULE 2', 'rule_1b')
+    """
+    if isinstance(spec, str):
+        spec = spec.strip()
+        if ":" not in spec:
+            found = _rule_class(spec)
+            if found is None:
+                raise BiteaskInputError(
+                    where,
+                    f"unknown rule {spec!r}; expected some of {', '.join(RULE_NAMES)} "
+                    "or module:Class",
+                )
+            return found
+        cls = check_rule_class(_import_class(spec, where), where)
+    else:
+        cls = check_rule_class(spec, where)
+    if cls.name not in BUILTIN_RULES:
+        _RESOLVED[cls.name] = cls
+    return cls
+
+
+def _import_class(spec: str, where: str) -> object:
+    module_name, _, class_name = spec.rpartition(":")
+    if not module_name or not class_name:
+        raise BiteaskInputError(where, f"{spec!r} is not module:Class")
+    if module_name.endswith(".py"):
+        path = Path(module_name)
+        if not path.is_file():
+            raise BiteaskInputError(where, f"no rule file {module_name} (in {spec!r})")
+        _on_import_path(path.resolve().parent)
+        module_name = path.stem
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name != module_name.partition(".")[0] or not _on_import_path(Path.cwd()):
+            raise BiteaskInputError(where, f"cannot import {module_name!r}: {exc}") from None
+        return _import_class(spec, where)
+    try:
+        return getattr(module, class_name)
+    except AttributeError:
+        raise BiteaskInputError(
+            where, f"module {module_name!r} has no class {class_name!r}"
+        ) from None
+
+
+def _on_import_path(folder: Path) -> bool:
+    """Put ``folder`` on the import path; False if it was there already."""
+    if str(folder) in sys.path:
+        return False
+    sys.path.append(str(folder))
+    return True
+
+
+def make_rule(name: str, epsilon: float | None, intervals: ConfidenceIntervals | None) -> QueryRule:
+    """Build a rule by name (built-in or resolved), with ε and, for Rules 1a/1b, intervals."""
+    cls = _rule_class(name)
+    if cls is None:
+        raise ValueError(f"unknown rule {name!r}; expected one of {', '.join(RULE_NAMES)}")
+    if issubclass(cls, Rule1a) and intervals is None:
+        raise ValueError(f"{name} needs calibration intervals and epsilon")
+    if cls.takes_epsilon and epsilon is None:
+        raise ValueError(f"{name} needs epsilon")
+    if issubclass(cls, Rule1a):
+        return cls(intervals, epsilon)
+    return build_rule(cls, epsilon)
+
+
+def build_rule(cls: type[Rule], epsilon: float | None) -> Rule:
+    """``cls(epsilon=ε)`` for a rule that takes ε, else ``cls()`` (not yet fitted)."""
+    factory: Callable[..., Rule] = cls
+    return factory(epsilon=epsilon) if cls.takes_epsilon else factory()
