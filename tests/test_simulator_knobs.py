@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -113,12 +114,36 @@ def _profile_with(tmp_path: Path, old: str, new: str) -> Path:
 @pytest.mark.parametrize(
     ("old", "new", "where"),
     [
-        ("[m1]\nmargin = ", "[m1]\nmargin = nan\n# was: ", r"\[m1\]: `margin` must be a finite"),
-        ("[m2]\nmargin = ", "[m2]\nmargin = inf\n# was: ", r"\[m2\]: `margin` must be a finite"),
-        ("temperature = ", "temperature = -inf\n# was: ", r"\[m1\]: `temperature` must be a"),
-        ("error_noise = ", "error_noise = nan\n# was: ", r"\[m1\]: `error_noise` must be a"),
-        ("[clutter.m1]\n", "[clutter.m1]\nextra_dish = nan\n", r"\[clutter.m1\]: `extra_dish`"),
-        ("[foods.banana]\nm1 = ", "[foods.banana]\nm1 = inf\n# was: ", r"\[foods.banana\]: `m1`"),
+        (
+            "[m1]\nmargin = ",
+            "[m1]\nmargin = nan\n# was: ",
+            "field `m1.margin`: must be a finite number, got nan",
+        ),
+        (
+            "[m2]\nmargin = ",
+            "[m2]\nmargin = inf\n# was: ",
+            "field `m2.margin`: must be a finite number, got inf",
+        ),
+        (
+            "temperature = ",
+            "temperature = -inf\n# was: ",
+            "field `m1.temperature`: must be a finite number, got -inf",
+        ),
+        (
+            "error_noise = ",
+            "error_noise = nan\n# was: ",
+            "field `m1.error_noise`: must be a finite number, got nan",
+        ),
+        (
+            "[clutter.m1]\n",
+            "[clutter.m1]\nextra_dish = nan\n",
+            "field `clutter.m1.extra_dish`: must be a finite number, got nan",
+        ),
+        (
+            "[foods.banana]\nm1 = ",
+            "[foods.banana]\nm1 = inf\n# was: ",
+            "field `foods.banana.m1`: must be a finite number, got inf",
+        ),
     ],
 )
 def test_non_finite_profile_numbers_are_rejected_by_name(
@@ -126,17 +151,28 @@ def test_non_finite_profile_numbers_are_rejected_by_name(
 ) -> None:
     # TOML spells nan and inf; the first occurrence of each field is replaced
     # (the [m1] table for temperature and error_noise), the old value commented out.
-    with pytest.raises(BiteaskInputError, match=where):
-        load_simulator_profile(default_catalog(), _profile_with(tmp_path, old, new))
+    path = _profile_with(tmp_path, old, new)
+    with pytest.raises(BiteaskInputError) as info:
+        load_simulator_profile(default_catalog(), path)
+    assert str(info.value) == f"{path}: {where}"
 
 
 def test_negative_spreads_and_a_non_positive_error_margin_are_rejected(tmp_path: Path) -> None:
     catalog = default_catalog()
     for old, new, message in (
-        ("call_noise = ", "call_noise = -", "`call_noise` must be >= 0"),
-        ("error_margin = ", "error_margin = -", "`error_margin` must be > 0"),
+        # The built-in [m1] has call_noise = 0.22 and error_margin = 2.3.
+        (
+            "call_noise = ",
+            "call_noise = -",
+            "field `m1.call_noise`: must be >= 0 (it is a standard deviation), got -0.22",
+        ),
+        (
+            "error_margin = ",
+            "error_margin = -",
+            "field `m1.error_margin`: must be > 0 (a systematic error leads), got -2.3",
+        ),
     ):
-        with pytest.raises(BiteaskInputError, match=message):
+        with pytest.raises(BiteaskInputError, match=re.escape(message)):
             load_simulator_profile(catalog, _profile_with(tmp_path, old, new))
 
 

@@ -25,11 +25,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from biteask.backends.simulated import MODULE_NAMES, load_simulator_profile
+from biteask.backends.simulated import load_simulator_profile
 from biteask.cli_common import run_alone
 from biteask.errors import BiteaskInputError
 from biteask.foods import load_catalog
 from biteask.recording import read_recording
+from biteask.spec import MODULES
 
 if TYPE_CHECKING:
     from biteask.simfit import FitResult, ModuleStatistics
@@ -46,7 +47,7 @@ def _report(
     result: FitResult,
     check: dict[str, ModuleStatistics],
 ) -> None:
-    for module in MODULE_NAMES:
+    for module in (m.name for m in MODULES):
         fit = result.modules[module]
         prof = fit.profile
         console.print(

@@ -37,13 +37,14 @@ from scipy import stats
 
 from biteask.backends.simulated import SimulatedBackend, SimulatorProfile
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
-from biteask.foods import Dish, FoodCatalog, Split
+from biteask.foods import Dish, FoodCatalog
 from biteask.outputs import FloatArray
 from biteask.simulation import DecisionTable
+from biteask.spec import M1, M2, MODULES, Mode, Split
 
 STATISTICS = ("top_mean", "top_std", "second_mean", "second_std")
 STATISTIC_NAMES = {"top_mean": "μ*", "top_std": "σ*", "second_mean": "μ+", "second_std": "σ+"}
-SPLITS: tuple[Split, Split] = ("calibration", "test")
+SPLITS: tuple[Split, ...] = tuple(Split)
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,7 @@ class Target:
 def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
     """The targets of the module docstring, from the paper's tables."""
     out: list[Target] = []
-    for module in ("m1", "m2"):
+    for module in (m.name for m in MODULES):
         paper = tables["calibration_intervals"][module]
         for stat in STATISTICS:
             value = float(paper[stat])
@@ -79,7 +80,7 @@ def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
                     f"{value:.2f}",
                 )
             )
-    for module in ("m1", "m2"):
+    for module in (m.name for m in MODULES):
         for split in SPLITS:
             row = tables["modules"][module]["baseline"][split]
             # SR from the counts, not the rounded SR column: 13/31 = 0.419.
@@ -97,14 +98,17 @@ def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
                 )
             )
     # Persistence, worked out from Table I in the module docstring.
-    out.append(Target("m1.wrong_first.calibration", "m1 wrong at t=1 (calibration)",
+    m1, m2 = M1.name, M2.name
+    out.append(Target(f"{m1}.wrong_first.calibration", f"{m1} wrong at t=1 (calibration)",
                       0.0, 0.0, 0.5, "0 items"))  # fmt: skip
     out.append(
-        Target("m1.persistence.test", "m1 persistence (test)", 0.625, 0.3, 0.95, "0.50–0.75")
+        Target(f"{m1}.persistence.test", f"{m1} persistence (test)", 0.625, 0.3, 0.95, "0.50–0.75")
     )
     for split in SPLITS:
         out.append(
-            Target(f"m2.persistence.{split}", f"m2 persistence ({split})", 1.0, 0.8, 1.0, "1.00")
+            Target(
+                f"{m2}.persistence.{split}", f"{m2} persistence ({split})", 1.0, 0.8, 1.0, "1.00"
+            )
         )
     return out
 
@@ -113,7 +117,7 @@ def baseline_table(result: ProtocolResult, module: str, split: str) -> DecisionT
     """The baseline's per-module decision table of ``module`` on ``split``."""
     for table in result.tables:
         if (table.mode, table.module, table.rule, table.split) == (
-            "module",
+            Mode.MODULE,
             module,
             "baseline",
             split,
@@ -141,7 +145,7 @@ def persistence(table: DecisionTable, max_timesteps: int) -> tuple[int, int]:
 def measure_result(result: ProtocolResult) -> dict[str, float]:
     """Every target's statistic on one protocol run (NaN where undefined)."""
     out: dict[str, float] = {}
-    for module in ("m1", "m2"):
+    for module in (m.name for m in MODULES):
         ci = result.calibration.intervals(module)
         for stat in STATISTICS:
             out[f"{module}.{stat}"] = float(getattr(ci, stat))

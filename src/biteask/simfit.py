@@ -46,271 +46,77 @@ fit can be judged against what it was fitted to.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize, stats
 
-from biteask.backends.base import ActionRequests, DetectionRequests, action_vocabulary
-from biteask.backends.base import label_vocabulary as make_label_vocabulary
 from biteask.backends.simulated import (
     CONFUSABLE_LOGITS,
     MAX_CONFUSABLE,
-    MODULE_NAMES,
     OTHER_ACTION_LOGIT,
-    SIMULATOR_SCHEMA,
     FoodProfile,
     ModuleProfile,
     SimulatedBackend,
     SimulatorProfile,
     load_simulator_profile,
 )
-from biteask.foods import FoodCatalog, FoodItem, PlateImage
-from biteask.outputs import NO_TOKEN
-from biteask.recording import RecordedCandidate, RecordedSample
+from biteask.backends.simulated_profile import profile_to_toml
+from biteask.foods import FoodCatalog
+from biteask.recording import RecordedSample
+from biteask.simfit_observe import (
+    EXACT_FLOOR,
+    ROUNDED_AWAY,
+    Answer,
+    ItemObservations,
+    ModuleStatistics,
+    Ranked,
+    Trial,
+    observe,
+    observe_answers,
+    recording_images,
+    simulate_recording,
+    simulated_answers,
+    statistics_of,
+)
+from biteask.spec import M1, M2, MODULES, Module, module_named
 
-#: Confidences (in %) below this are rounding noise: floored in ℓ, left out of spreads.
-EXACT_FLOOR = 0.05
-#: The floor a rounded-away confidence stands for (half the 0.01 rounding step).
-ROUNDED_AWAY = 0.005
+__all__ = [
+    "EXACT_FLOOR",
+    "ROUNDED_AWAY",
+    "Answer",
+    "FitResult",
+    "ItemObservations",
+    "ModuleFit",
+    "ModuleStatistics",
+    "Ranked",
+    "Trial",
+    "fit_profile",
+    "observe",
+    "observe_answers",
+    "p_systematic",
+    "posterior_check",
+    "profile_to_toml",
+    "recording_images",
+    "simulate_recording",
+    "simulated_answers",
+    "statistics_of",
+]
+
 #: The logit gap between the second and third candidates that the model fixes.
-SECOND_THIRD_GAP = {"m1": CONFUSABLE_LOGITS[0] - CONFUSABLE_LOGITS[1], "m2": -OTHER_ACTION_LOGIT}
+SECOND_THIRD_GAP = {
+    M1.name: CONFUSABLE_LOGITS[0] - CONFUSABLE_LOGITS[1],
+    M2.name: -OTHER_ACTION_LOGIT,
+}
 #: Prior standard deviations (logits) of a food's difficulty and a dish's clutter.
 DIFFICULTY_PRIOR_SD = 3.0
 CLUTTER_PRIOR_SD = 1.0
 #: A label is a food's confusable when it is named instead of the food, or
 #: ranked second or third behind it, in at least this share of its trials.
 CONFUSABLE_SHARE = 0.05
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One module answer about one image-item.
-
-    ``ell`` is ``log(p_truth / p_best_other)`` (NaN when the truth is not in
-    the list); ``exact`` whether both confidences were above the rounding
-    floor; ``gap`` is ``log(p2 / p3)`` where both are exact (else NaN).
-    """
-
-    correct: bool
-    ell: float
-    exact: bool
-    gap: float
-    wrong: str | None
-    #: When right: the next two tokens (where the model's doubt goes).
-    behind: tuple[str, ...] = ()
-
-    @property
-    def runner_up(self) -> str | None:
-        """The second token of a right answer."""
-        return self.behind[0] if self.behind else None
-
-
-@dataclass
-class ItemObservations:
-    """Every trial of one module on one image-item (a plate image and a target food)."""
-
-    module: str
-    image_id: str
-    dish: str
-    food: str
-    action: str
-    trials: list[Trial] = field(default_factory=list)
-
-    @property
-    def n_wrong(self) -> int:
-        """Trials with a wrong answer."""
-        return sum(not t.correct for t in self.trials)
-
-    @property
-    def stuck(self) -> bool:
-        """Systematically wrong: wrong in most of its trials."""
-        return 2 * self.n_wrong > len(self.trials)
-
-    def median_ell(self) -> float:
-        """The median ℓ over trials that list the truth (NaN if none do)."""
-        values = [t.ell for t in self.trials if math.isfinite(t.ell)]
-        return float(np.median(values)) if values else math.nan
-
-
-def _log_ratio(a: float, b: float) -> tuple[float, bool]:
-    """``log(a / b)`` of two confidences in %, with rounded-away ones floored."""
-    exact = a >= EXACT_FLOOR and b >= EXACT_FLOOR
-    return math.log(max(a, ROUNDED_AWAY) / max(b, ROUNDED_AWAY)), exact
-
-
-#: A ranked list as plain (token, confidence in %) pairs, best first.
-Ranked = tuple[tuple[str, float], ...]
-
-
-@dataclass(frozen=True)
-class Answer:
-    """One module answer about one instance, from a recording or from the simulator."""
-
-    module: str
-    instance: str
-    dish: str
-    target: str
-    action: str
-    plate: frozenset[str]
-    purpose: str
-    trial: int
-    input_label: str | None
-    #: m1: one ranked list per food named on the plate; m2: exactly one.
-    outputs: tuple[Ranked, ...]
-
-
-def _gap(ranked: Ranked) -> float:
-    if len(ranked) < 3 or ranked[2][1] < EXACT_FLOOR:
-        return math.nan
-    return math.log(ranked[1][1] / ranked[2][1])
-
-
-def _trial(ranked: Ranked, truth: str) -> Trial:
-    """One ranked list read against the true answer."""
-    tokens = [token for token, _ in ranked]
-    confs = [conf for _, conf in ranked]
-    correct = tokens[0] == truth
-    if truth in tokens:
-        k = tokens.index(truth)
-        other = confs[1] if k == 0 and len(confs) > 1 else (confs[0] if k else 0.0)
-        ell, exact = _log_ratio(confs[k], other)
-    else:
-        ell, exact = math.nan, False
-    behind = tuple(tokens[1:3]) if correct else ()
-    return Trial(correct, ell, exact, _gap(ranked), None if correct else tokens[0], behind)
-
-
-def _m1_trial(detections: Sequence[Ranked], truth: str, plate: frozenset[str]) -> Trial:
-    """m1's detections on a plate read against the target food ``truth``.
-
-    The target's list is the detection named ``truth``; failing that, the one
-    that ranks ``truth`` highest (the model saw the item but named it
-    otherwise); failing that, a detection that names no food on the plate.
-    """
-    if not detections:
-        return Trial(False, math.nan, False, math.nan, None)
-    for ranked in detections:
-        if ranked[0][0] == truth:
-            return _trial(ranked, truth)
-    holding = [
-        (conf, n) for n, ranked in enumerate(detections) for token, conf in ranked if token == truth
-    ]
-    if holding:
-        return _trial(detections[max(holding)[1]], truth)
-    stray = [ranked[0][0] for ranked in detections if ranked[0][0] not in plate]
-    return Trial(False, math.nan, False, math.nan, stray[0] if stray else None)
-
-
-def _recorded_answers(samples: Iterable[RecordedSample], catalog: FoodCatalog) -> Iterator[Answer]:
-    """A recording's samples about catalog foods, with every spelling made canonical."""
-    canonical = functools.lru_cache(maxsize=None)(catalog.canonical_label)
-
-    def ranked(cands: Sequence[RecordedCandidate]) -> Ranked:
-        seen: set[str] = set()
-        out = []
-        for cand in cands:
-            token = canonical(cand.token) or cand.token
-            if token not in seen:  # two spellings of one food: keep the better-ranked
-                seen.add(token)
-                out.append((token, cand.confidence))
-        return tuple(out)
-
-    for s in samples:
-        food = canonical(s.target.label)
-        if food is None or s.target.action not in catalog.actions:
-            continue
-        label = canonical(s.input_label) if s.input_label is not None else None
-        yield Answer(
-            s.module,
-            s.instance,
-            s.dish,
-            food,
-            s.target.action,
-            frozenset(canonical(i.label) or i.label for i in s.items),
-            s.purpose,
-            s.trial,
-            label or s.input_label,
-            tuple(ranked(cands) for cands in s.outputs if cands),
-        )
-
-
-def observe_answers(answers: Iterable[Answer]) -> dict[str, list[ItemObservations]]:
-    """Per module, every image-item with its trials.
-
-    m1: every answer about the instance; m2: the answers told the true label.
-    Trials are in (purpose, trial) order, so the result does not depend on
-    the order of a recording's lines.
-    """
-    items: dict[tuple[str, str], ItemObservations] = {}
-    ordered = sorted(answers, key=lambda a: (a.module, a.instance, a.purpose, a.trial))
-    for a in ordered:
-        if a.module == "m1":
-            trial = _m1_trial(a.outputs, a.target, a.plate)
-        elif a.input_label == a.target and a.outputs:
-            trial = _trial(a.outputs[0], a.action)
-        else:
-            continue
-        key = (a.module, a.instance)
-        if key not in items:
-            image_id = a.instance.rsplit("#", 1)[0]
-            items[key] = ItemObservations(a.module, image_id, a.dish, a.target, a.action)
-        items[key].trials.append(trial)
-    out: dict[str, list[ItemObservations]] = {m: [] for m in MODULE_NAMES}
-    for (module, _), obs in sorted(items.items()):
-        out[module].append(obs)
-    return out
-
-
-def observe(
-    samples: Iterable[RecordedSample], catalog: FoodCatalog
-) -> dict[str, list[ItemObservations]]:
-    """Per module, every image-item of a recording (targets in the catalog) with its trials."""
-    return observe_answers(_recorded_answers(samples, catalog))
-
-
-# ------------------------------------------------------------------ statistics --
-
-
-@dataclass(frozen=True)
-class ModuleStatistics:
-    """What a recording (or a simulation) says about one module, in numbers a reader can check.
-
-    ``persistence`` is P(another call is wrong | one call is wrong) on the
-    same image-item: 1 when every failure repeats, near the error rate when
-    failures are one-off.
-    """
-
-    accuracy: Mapping[str, float]
-    items: Mapping[str, int]
-    stuck_share: Mapping[str, float]
-    persistence: float
-    overall_accuracy: float
-
-
-def statistics_of(observations: Sequence[ItemObservations]) -> ModuleStatistics:
-    """Per-food accuracy, image-items and systematic-error share; persistence."""
-    by_food: dict[str, list[ItemObservations]] = defaultdict(list)
-    for obs in observations:
-        by_food[obs.food].append(obs)
-    accuracy, items, stuck = {}, {}, {}
-    for food, group in sorted(by_food.items()):
-        trials = [t for o in group for t in o.trials]
-        accuracy[food] = sum(t.correct for t in trials) / len(trials)
-        items[food] = len(group)
-        stuck[food] = sum(o.stuck for o in group) / len(group)
-    # Over ordered pairs of distinct trials of one item whose first is wrong:
-    # how often the second is wrong too.
-    both = sum(o.n_wrong * (o.n_wrong - 1) for o in observations)
-    first = sum(o.n_wrong * (len(o.trials) - 1) for o in observations)
-    all_trials = [t for o in observations for t in o.trials]
-    overall = sum(t.correct for t in all_trials) / len(all_trials) if all_trials else math.nan
-    return ModuleStatistics(accuracy, items, stuck, both / first if first else math.nan, overall)
-
 
 # ------------------------------------------------------------------------- fit --
 
@@ -337,12 +143,12 @@ class FitResult:
     systematic: Mapping[str, Mapping[str, float]]
 
 
-def _temperature(obs: Sequence[ItemObservations], module: str) -> float | None:
+def _temperature(obs: Sequence[ItemObservations], module: Module) -> float | None:
     """``gap / median(log(p2 / p3))``; None with fewer than 5 usable third candidates."""
     gaps = [t.gap for o in obs for t in o.trials if math.isfinite(t.gap) and t.gap > 0]
     if len(gaps) < 5:
         return None
-    return SECOND_THIRD_GAP[module] / float(np.median(gaps))
+    return SECOND_THIRD_GAP[module.name] / float(np.median(gaps))
 
 
 def _call_noise(obs: Sequence[ItemObservations], temperature: float) -> float | None:
@@ -408,7 +214,9 @@ def _latent_fit(
     )
 
 
-def _fit_module(module: str, obs: Sequence[ItemObservations], builtin: ModuleProfile) -> ModuleFit:
+def _fit_module(
+    module: Module, obs: Sequence[ItemObservations], builtin: ModuleProfile
+) -> ModuleFit:
     notes: list[str] = []
     temperature = _temperature(obs, module)
     if temperature is None:
@@ -504,165 +312,39 @@ def fit_profile(
     base = base or load_simulator_profile(catalog)
     observations = observe(samples, catalog)
     fits: dict[str, ModuleFit] = {}
-    for module in MODULE_NAMES:
-        if not observations[module]:
+    for module in MODULES:
+        if not observations[module.name]:
+            # A module with an upstream is read only where it was told the truth.
+            told = " told its true label" if module.upstream is not None else ""
             raise ValueError(
-                f"the recording holds no {module} sample about a catalog food"
-                + (" told its true label" if module == "m2" else "")
+                f"the recording holds no {module.name} sample about a catalog food{told}"
             )
-        fits[module] = _fit_module(module, observations[module], base.module(module))
-    confusable = _confusables(observations["m1"], catalog)
-    wrong_action = _wrong_actions(observations["m2"])
+        fits[module.name] = _fit_module(module, observations[module.name], base.module(module))
+    confusable = _confusables(observations[M1.name], catalog)
+    wrong_action = _wrong_actions(observations[M2.name])
     foods: dict[str, FoodProfile] = {}
-    for food in sorted(set(fits["m1"].difficulty) | set(fits["m2"].difficulty)):
+    for food in sorted(set(fits[M1.name].difficulty) | set(fits[M2.name].difficulty)):
         action = wrong_action.get(food)
         foods[food] = FoodProfile(
-            m1=fits["m1"].difficulty.get(food, 0.0),
-            m2=fits["m2"].difficulty.get(food, 0.0),
+            m1=fits[M1.name].difficulty.get(food, 0.0),
+            m2=fits[M2.name].difficulty.get(food, 0.0),
             confusable=tuple(confusable.get(food, ())),
             wrong_action=action if action != catalog.action_of(food) else None,
         )
     profile = SimulatorProfile(
-        fits["m1"].profile,
-        fits["m2"].profile,
-        {m: dict(fits[m].clutter) for m in MODULE_NAMES},
+        fits[M1.name].profile,
+        fits[M2.name].profile,
+        {m.name: dict(fits[m.name].clutter) for m in MODULES},
         foods,
     )
-    observed = {m: statistics_of(observations[m]) for m in MODULE_NAMES}
+    observed = {m.name: statistics_of(observations[m.name]) for m in MODULES}
     systematic: dict[str, dict[str, float]] = {}
-    for module in MODULE_NAMES:
+    for module in MODULES:
         per_food: dict[str, list[float]] = defaultdict(list)
-        for o in observations[module]:
+        for o in observations[module.name]:
             per_food[o.food].append(p_systematic(profile, module, o.food, o.dish))
-        systematic[module] = {f: float(np.mean(v)) for f, v in sorted(per_food.items())}
+        systematic[module.name] = {f: float(np.mean(v)) for f, v in sorted(per_food.items())}
     return FitResult(profile, fits, observed, systematic)
-
-
-# ------------------------------------------------------------ simulate & check --
-
-
-def recording_images(samples: Iterable[RecordedSample], catalog: FoodCatalog) -> list[PlateImage]:
-    """The recording's instances as plate images (catalog foods only), in first-seen order."""
-    seen: dict[str, PlateImage] = {}
-    for s in samples:
-        target = catalog.canonical_label(s.target.label)
-        if s.instance in seen or target is None or s.target.action not in catalog.actions:
-            continue
-        items: list[FoodItem] = []
-        for item in s.items:
-            label = catalog.canonical_label(item.label)
-            if label is not None and label not in [i.label for i in items]:
-                items.append(FoodItem(label, catalog.action_of(label)))
-        # The target keeps its recorded action (a dish may override the catalog's).
-        chosen = FoodItem(target, s.target.action)
-        items = [chosen if i.label == target else i for i in items]
-        image_id = s.instance.rsplit("#", 1)[0]
-        seen[s.instance] = PlateImage(
-            image_id, s.dish, s.split, tuple(items), chosen, None, s.image.sha256
-        )
-    return list(seen.values())
-
-
-def simulated_answers(
-    backend: SimulatedBackend, images: Sequence[PlateImage], n_trials: int
-) -> list[Answer]:
-    """``n_trials`` m1 answers per image, and m2's told the true label, as :class:`Answer`."""
-    catalog = backend.catalog
-    labels, actions = make_label_vocabulary(catalog), action_vocabulary(catalog)
-    detected = backend.detect_foods(DetectionRequests(images, "simulation", n_trials), labels)
-    n = len(images)
-    truth = np.array([labels.id(img.target.label) for img in images], dtype=np.int64)
-    requests = ActionRequests(
-        images,
-        np.repeat(np.arange(n), n_trials),
-        np.array([img.items.index(img.target) for img in images], dtype=np.int64).repeat(n_trials),
-        truth.repeat(n_trials),
-        np.tile(np.arange(n_trials), n),
-        labels,
-        "simulation",
-    )
-    chosen = backend.select_actions(requests, actions)
-
-    def ranked(ids: list[int], confs: list[float], tokens: list[str]) -> Ranked:
-        return tuple((tokens[i], c) for i, c in zip(ids, confs, strict=True) if i != NO_TOKEN)
-
-    m1_ids, m1_conf = detected.token_ids.tolist(), detected.confidences.tolist()
-    m2_ids, m2_conf = chosen.token_ids.tolist(), chosen.confidences.tolist()
-    out = []
-    for i, image in enumerate(images):
-        plate = frozenset(image.labels)
-        for t in range(n_trials):
-            lists = tuple(
-                ranked(ids, confs, labels.tokens)
-                for ids, confs in zip(m1_ids[i][t], m1_conf[i][t], strict=True)
-                if ids[0] != NO_TOKEN
-            )
-            out.append(_answer(image, "m1", t, plate, None, lists))
-        for t in range(n_trials):
-            r = i * n_trials + t
-            lists = (ranked(m2_ids[r], m2_conf[r], actions.tokens),)
-            out.append(_answer(image, "m2", t, plate, image.target.label, lists))
-    return out
-
-
-def _answer(
-    image: PlateImage,
-    module: str,
-    trial: int,
-    plate: frozenset[str],
-    input_label: str | None,
-    outputs: tuple[Ranked, ...],
-) -> Answer:
-    return Answer(
-        module,
-        image.instance_id,
-        image.dish,
-        image.target.label,
-        image.target.action,
-        plate,
-        "simulation",
-        trial,
-        input_label,
-        outputs,
-    )
-
-
-def simulate_recording(
-    backend: SimulatedBackend, images: Sequence[PlateImage], n_trials: int
-) -> list[RecordedSample]:
-    """``n_trials`` m1 answers per image and m2 answers told the true label, as recording lines.
-
-    Enough to fit a profile to (not to replay the protocol, which also needs
-    m2 on m1's labels and the calibration samples).
-    """
-    by_instance = {image.instance_id: image for image in images}
-    samples = []
-    for a in simulated_answers(backend, images, n_trials):
-        image = by_instance[a.instance]
-        samples.append(
-            RecordedSample.model_validate(
-                {
-                    "schema": "biteask.recording/1",
-                    "instance": a.instance,
-                    "dish": a.dish,
-                    "split": image.split,
-                    "image": {"path": None, "sha256": image.sha256 or image.image_id},
-                    "items": [{"label": i.label, "action": i.action} for i in image.items],
-                    "target": {"label": a.target, "action": a.action},
-                    "module": a.module,
-                    "purpose": a.purpose,
-                    "trial": a.trial,
-                    "input_label": a.input_label,
-                    "backend": backend.name,
-                    "model": backend.model,
-                    "outputs": [
-                        [{"token": token, "confidence": conf} for token, conf in ranked]
-                        for ranked in a.outputs
-                    ],
-                }
-            )
-        )
-    return samples
 
 
 def posterior_check(
@@ -679,61 +361,24 @@ def posterior_check(
     image-items per food one draw alone would mostly show its own luck.
     """
     images = recording_images(samples, catalog)
-    counts = Counter(s.instance for s in samples if s.module == "m1")
+    counts = Counter(s.instance for s in samples if s.module == M1.name)
     n_trials = max(1, round(float(np.median(list(counts.values()))))) if counts else 1
-    pooled: dict[str, list[ItemObservations]] = {m: [] for m in MODULE_NAMES}
+    pooled: dict[str, list[ItemObservations]] = {m.name: [] for m in MODULES}
     for k in range(repeats):
         backend = SimulatedBackend(catalog, result.profile, seed=seed + k)
         for module, obs in observe_answers(simulated_answers(backend, images, n_trials)).items():
             pooled[module].extend(obs)
-    return {m: statistics_of(pooled[m]) for m in MODULE_NAMES}
+    return {m.name: statistics_of(pooled[m.name]) for m in MODULES}
 
 
-# ------------------------------------------------------------------- write TOML --
-
-
-def _key(name: str) -> str:
-    bare = name.replace("_", "").replace("-", "")
-    return name if bare.isascii() and bare.isalnum() else _string(name)
-
-
-def _string(text: str) -> str:
-    escaped = text.replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{escaped}"'
-
-
-def _number(value: float) -> str:
-    return f"{round(value, 3):.3f}".rstrip("0").rstrip(".") if value else "0.0"
-
-
-def profile_to_toml(profile: SimulatorProfile, comment: Sequence[str] = ()) -> str:
-    """A profile as TOML that :func:`load_simulator_profile` reads back."""
-    lines = [f"# {line}" if line else "#" for line in comment]
-    lines.append(f"schema = {_string(SIMULATOR_SCHEMA)}")
-    for module in MODULE_NAMES:
-        lines += ["", f"[{module}]"]
-        prof = profile.module(module)
-        for name in ModuleProfile.__dataclass_fields__:
-            lines.append(f"{name} = {_number(float(getattr(prof, name)))}")
-    for module in MODULE_NAMES:
-        lines += ["", f"[clutter.{module}]"]
-        for dish, value in sorted(profile.clutter.get(module, {}).items()):
-            lines.append(f"{_key(dish)} = {_number(value)}")
-    for food, spec in sorted(profile.foods.items()):
-        lines += ["", f"[foods.{_key(food)}]"]
-        lines.append(f"m1 = {_number(spec.m1)}")
-        lines.append(f"m2 = {_number(spec.m2)}")
-        lines.append("confusable = [" + ", ".join(_string(c) for c in spec.confusable) + "]")
-        if spec.wrong_action is not None:
-            lines.append(f"wrong_action = {_string(spec.wrong_action)}")
-    return "\n".join(lines) + "\n"
-
-
-def p_systematic(profile: SimulatorProfile, module: str, food: str, dish: str = "") -> float:
+def p_systematic(
+    profile: SimulatorProfile, module: Module | str, food: str, dish: str = ""
+) -> float:
     """P(an image-item of ``food`` on ``dish`` is systematically wrong) under ``profile``."""
-    prof = profile.module(module)
+    name = module_named(module).name
+    prof = profile.module(name)
     spec = profile.foods.get(food, FoodProfile())
-    difficulty = getattr(spec, module) + profile.clutter.get(module, {}).get(dish, 0.0)
+    difficulty = spec.difficulty(name) + profile.clutter.get(name, {}).get(dish, 0.0)
     if prof.image_noise == 0:
         return float(difficulty > prof.margin)
     return float(stats.norm.cdf((difficulty - prof.margin) / prof.image_noise))

@@ -47,26 +47,43 @@ a bad one is a :class:`~biteask.errors.BiteaskInputError` naming its field.
 from __future__ import annotations
 
 import hashlib
-import math
 import zlib
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from pathlib import Path
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import ndtri
 
 from biteask.backends.base import ActionRequests, Answer, DetectionRequests, Query
+from biteask.backends.simulated_profile import (
+    MAX_CONFUSABLE,
+    SIMULATOR_SCHEMA,
+    FoodProfile,
+    ModuleProfile,
+    SimulatorProfile,
+    finite_number,
+    load_simulator_profile,
+)
 from biteask.errors import BiteaskInputError
-from biteask.foods import FoodCatalog, PlateImage, read_toml
+from biteask.foods import FoodCatalog, PlateImage
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
+from biteask.spec import M1, M2, MODULES, Module, module_named
 
-SIMULATOR_SCHEMA = "biteask.simulator/2"
-MODULE_NAMES: tuple[str, str] = ("m1", "m2")
-#: Candidates per m1 detection before the top-5 cut: the true label, up to
-#: three confusables and two distractors.
-MAX_CONFUSABLE = 3
+__all__ = [
+    "CONFUSABLE_LOGITS",
+    "DISTRACTOR_LOGIT",
+    "MAX_CONFUSABLE",
+    "OTHER_ACTION_LOGIT",
+    "SIMULATOR_SCHEMA",
+    "FoodProfile",
+    "ModuleProfile",
+    "PersistentState",
+    "SimulatedBackend",
+    "SimulatorProfile",
+    "finite_number",
+    "load_simulator_profile",
+]
+
 _N_DISTRACTORS = 2
 _M1_TOP = 5
 #: Logits of the first, second and third confusable: the first takes most of the doubt.
@@ -76,165 +93,6 @@ DISTRACTOR_LOGIT = -3.0
 OTHER_ACTION_LOGIT = -2.0
 #: Work in chunks of this many numbers so memory stays flat at any scale.
 _CHUNK_NUMBERS = 4_000_000
-
-
-@dataclass(frozen=True)
-class ModuleProfile:
-    """Generative parameters of one simulated module (see the module docstring).
-
-    ``margin`` and ``image_noise`` set the persistent latent ``u`` (and so how
-    often an image-item is systematically wrong); ``error_margin`` and
-    ``error_noise`` set how confident a systematic error is; ``call_noise``
-    is redrawn at every call; ``rest`` is the logit of the unshown vocabulary.
-    """
-
-    margin: float
-    temperature: float
-    call_noise: float
-    image_noise: float
-    rest: float
-    error_margin: float
-    error_noise: float
-
-
-@dataclass(frozen=True)
-class FoodProfile:
-    """How hard one food is for m1 and m2, and what it is mistaken for."""
-
-    m1: float = 0.0
-    m2: float = 0.0
-    confusable: tuple[str, ...] = ()
-    wrong_action: str | None = None
-
-
-@dataclass(frozen=True)
-class SimulatorProfile:
-    """All parameters of the simulator.
-
-    ``clutter[module][dish]`` is the dish's extra difficulty for that module
-    (dishes not listed: 0).
-    """
-
-    m1: ModuleProfile
-    m2: ModuleProfile
-    clutter: Mapping[str, Mapping[str, float]]
-    foods: Mapping[str, FoodProfile]
-
-    def module(self, name: str) -> ModuleProfile:
-        """The profile of module ``name`` ("m1" or "m2")."""
-        return self.m1 if name == "m1" else self.m2
-
-
-def finite_number(value: Any, where: str, field_name: str) -> float:
-    """``value`` as a float, or a :class:`BiteaskInputError` naming ``field_name``.
-
-    TOML can spell ``nan`` and ``inf``; neither means anything as a logit or
-    a temperature, and either would silently poison every confidence.
-    """
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise BiteaskInputError(where, f"`{field_name}` must be a number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise BiteaskInputError(where, f"`{field_name}` must be a finite number, got {number}")
-    return number
-
-
-def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> SimulatorProfile:
-    """Load and check a simulator profile (the built-in one when ``path`` is None)."""
-    data, where = read_toml(path, "simulator.toml")
-    schema = data.get("schema")
-    if schema == "biteask.simulator/1":
-        raise BiteaskInputError(
-            where,
-            'schema "biteask.simulator/1" predates systematic errors: add `error_margin` and '
-            "`error_noise` to [m1] and [m2], move [clutter] to [clutter.m1] / [clutter.m2], and "
-            f'set `schema = "{SIMULATOR_SCHEMA}"` (see the built-in simulator.toml)',
-        )
-    if schema != SIMULATOR_SCHEMA:
-        raise BiteaskInputError(where, f'expected `schema = "{SIMULATOR_SCHEMA}"` at the top')
-    modules = {name: _module_profile(data.get(name), f"{where}: [{name}]") for name in MODULE_NAMES}
-    clutter = _clutter(data.get("clutter", {}), where)
-    raw_foods = data.get("foods", {})
-    if not isinstance(raw_foods, dict):
-        raise BiteaskInputError(where, "[foods] must be a table of food tables")
-    foods: dict[str, FoodProfile] = {}
-    for label, spec in raw_foods.items():
-        fwhere = f"{where}: [foods.{label}]"
-        canonical = catalog.canonical_label(label)
-        if canonical is None and path is None:
-            # The built-in profile covers the built-in catalog; a smaller
-            # catalog (--foods) simply has fewer foods to describe.
-            continue
-        if canonical is None:
-            raise BiteaskInputError(fwhere, f"food {label!r} is not in the food catalog")
-        if not isinstance(spec, dict):
-            raise BiteaskInputError(fwhere, "must be a table")
-        unknown = set(spec) - {"m1", "m2", "confusable", "wrong_action"}
-        if unknown:
-            raise BiteaskInputError(fwhere, f"unknown field `{sorted(unknown)[0]}`")
-        confusable = spec.get("confusable", [])
-        if not isinstance(confusable, list) or len(confusable) > MAX_CONFUSABLE:
-            raise BiteaskInputError(
-                fwhere, f"`confusable` must list at most {MAX_CONFUSABLE} foods"
-            )
-        mapped: list[str] = []
-        for other in confusable:
-            other_label = catalog.canonical_label(str(other))
-            if other_label is None and path is None:
-                continue
-            if other_label is None or other_label == canonical or other_label in mapped:
-                raise BiteaskInputError(
-                    fwhere, f"confusable {other!r} is not another catalog food (or is repeated)"
-                )
-            mapped.append(other_label)
-        wrong = spec.get("wrong_action")
-        if wrong is not None and wrong not in catalog.actions:
-            raise BiteaskInputError(fwhere, f"`wrong_action` must be one of {catalog.actions}")
-        foods[canonical] = FoodProfile(
-            finite_number(spec.get("m1", 0.0), fwhere, "m1"),
-            finite_number(spec.get("m2", 0.0), fwhere, "m2"),
-            tuple(mapped),
-            wrong,
-        )
-    return SimulatorProfile(modules["m1"], modules["m2"], clutter, foods)
-
-
-def _clutter(raw: Any, where: str) -> dict[str, dict[str, float]]:
-    if not isinstance(raw, dict) or not set(raw) <= set(MODULE_NAMES):
-        raise BiteaskInputError(
-            where, "[clutter] must hold the tables [clutter.m1] and [clutter.m2]"
-        )
-    out: dict[str, dict[str, float]] = {}
-    for module in MODULE_NAMES:
-        table = raw.get(module, {})
-        cwhere = f"{where}: [clutter.{module}]"
-        if not isinstance(table, dict):
-            raise BiteaskInputError(cwhere, "must map dish names to numbers")
-        out[module] = {str(k): finite_number(v, cwhere, str(k)) for k, v in table.items()}
-    return out
-
-
-def _module_profile(raw: Any, where: str) -> ModuleProfile:
-    if not isinstance(raw, dict):
-        raise BiteaskInputError(where, "missing table")
-    names = [f.name for f in fields(ModuleProfile)]
-    unknown = set(raw) - set(names)
-    if unknown:
-        raise BiteaskInputError(where, f"unknown field `{sorted(unknown)[0]}`")
-    values = {}
-    for name in names:
-        if name not in raw:
-            raise BiteaskInputError(where, f"missing field `{name}`")
-        values[name] = finite_number(raw[name], where, name)
-    profile = ModuleProfile(**values)
-    if profile.temperature <= 0:
-        raise BiteaskInputError(where, "`temperature` must be > 0")
-    if profile.error_margin <= 0:
-        raise BiteaskInputError(where, "`error_margin` must be > 0 (a systematic error leads)")
-    for name in ("call_noise", "image_noise", "error_noise"):
-        if getattr(profile, name) < 0:
-            raise BiteaskInputError(where, f"`{name}` must be >= 0 (it is a standard deviation)")
-    return profile
 
 
 def _stable_uniform(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
@@ -293,6 +151,27 @@ class PersistentState:
     pick: FloatArray
 
 
+def _m1_wrong_column(
+    live: BoolArray, ordinary: FloatArray, state: PersistentState
+) -> tuple[IntArray, BoolArray]:
+    """Per image-item: the column of the wrong label m1 sticks to, and whether it can err.
+
+    The wrong label is chosen once per image-item, by the uniform ``state.pick``,
+    with odds exp(its ordinary logit) among the live candidates but the truth.
+    """
+    odds = np.where(live, np.exp(ordinary), 0.0)
+    odds[:, 0] = 0.0
+    total = odds.sum(axis=1)
+    can_err = state.stuck & (total > 0)
+    cumulative = np.cumsum(odds, axis=1) / np.where(total > 0, total, 1.0)[:, None]
+    reached = cumulative >= state.pick[:, None]
+    # Rounding must not push the pick past the last live wrong label.
+    last_live = odds.shape[1] - 1 - np.argmax(odds[:, ::-1] > 0, axis=1)
+    reached[np.arange(len(live)), last_live] = True
+    wrong_col: IntArray = np.argmax(reached, axis=1)
+    return wrong_col, can_err
+
+
 class SimulatedBackend:
     """The built-in simulated VLM (see the module docstring)."""
 
@@ -330,8 +209,8 @@ class SimulatedBackend:
         self._label_index = {label: i for i, label in enumerate(self._labels)}
         self._candidates = np.array([self._candidate_row(label) for label in self._labels])
         self._difficulty = {
-            module: {label: float(getattr(self._food(label), module)) for label in self._labels}
-            for module in MODULE_NAMES
+            module.name: {label: self._food(label).difficulty(module) for label in self._labels}
+            for module in MODULES
         }
 
     def ask(self, query: Query) -> list[Answer]:
@@ -393,12 +272,13 @@ class SimulatedBackend:
         return [self._label_index[x] if x else -1 for x in row]
 
     def persistent_state(
-        self, module: str, images: Sequence[PlateImage], labels: Sequence[str]
+        self, module: Module | str, images: Sequence[PlateImage], labels: Sequence[str]
     ) -> PersistentState:
         """The per-(image, item) draws of ``module`` for each ``(images[i], labels[i])``."""
-        prof = self.profile.module(module)
-        food_difficulty = self._difficulty[module]
-        clutter = self.profile.clutter.get(module, {})
+        name = module_named(module).name
+        prof = self.profile.module(name)
+        food_difficulty = self._difficulty[name]
+        clutter = self.profile.clutter.get(name, {})
         difficulty = np.array(
             [
                 food_difficulty[label] + clutter.get(img.dish, 0.0)
@@ -408,13 +288,13 @@ class SimulatedBackend:
         keys = [f"{img.image_id}#{label}" for img, label in zip(images, labels, strict=True)]
         # Three independent draws per image-item, each fixed by (seed, salt, key):
         # the latent, the error's own confidence, and which wrong label m1 picks.
-        offsets = _stable_normal(self.seed, module, keys)
+        offsets = _stable_normal(self.seed, name, keys)
         u = prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
         # Log-normal, so a systematic error always leads (its median lead is error_margin).
         error_logit = prof.error_margin * np.exp(
-            prof.error_noise * _stable_normal(self.seed, f"{module}|error", keys)
+            prof.error_noise * _stable_normal(self.seed, f"{name}|error", keys)
         )
-        pick = _stable_uniform(self.seed, f"{module}|pick", keys)
+        pick = _stable_uniform(self.seed, f"{name}|pick", keys)
         return PersistentState(u, u < 0, error_logit, pick)
 
     # ------------------------------------------------------------------ m1 --
@@ -424,50 +304,16 @@ class SimulatedBackend:
         images = list(requests.images)
         n, trials = len(images), requests.n_trials
         plate = max((len(img.items) for img in images), default=1)
-        width = self._candidates.shape[1]
         ids = np.full((n, trials, plate, _M1_TOP), NO_TOKEN, dtype=np.int64)
         conf = np.full((n, trials, plate, _M1_TOP), np.nan)
         if n == 0:
             return OutputArrays(vocabulary, ids, conf)
         vocab_of_catalog = np.array([vocabulary.id(label) for label in self._labels] + [NO_TOKEN])
-        # Per (image, plate slot): which food, and its persistent draws.
-        slot_label = np.full((n, plate), -1, dtype=np.int64)
-        flat_images, flat_labels, flat_pos = [], [], []
-        for i, img in enumerate(images):
-            for s, item in enumerate(img.items):
-                slot_label[i, s] = self._label_index[item.label]
-                flat_images.append(img)
-                flat_labels.append(item.label)
-                flat_pos.append((i, s))
-        rows, cols = (np.array(x, dtype=np.int64) for x in zip(*flat_pos, strict=True))
-        state = self.persistent_state("m1", flat_images, flat_labels)
-        cand = np.where(slot_label[..., None] >= 0, self._candidates[np.maximum(slot_label, 0)], -1)
-        ordinary = np.array(
-            [0.0, *CONFUSABLE_LOGITS] + [DISTRACTOR_LOGIT] * _N_DISTRACTORS, dtype=np.float64
-        )
-        base = np.full((n, plate, width), -np.inf)
-        base[rows, cols] = ordinary
-        base[rows, cols, 0] = state.u
-        # A systematic error: a wrong label, chosen once per image-item with odds
-        # exp(its ordinary logit), takes the error logit; the truth is runner-up.
-        live = cand[rows, cols] >= 0
-        odds = np.where(live, np.exp(ordinary), 0.0)
-        odds[:, 0] = 0.0
-        total = odds.sum(axis=1)
-        can_err = state.stuck & (total > 0)
-        cumulative = np.cumsum(odds, axis=1) / np.where(total > 0, total, 1.0)[:, None]
-        reached = cumulative >= state.pick[:, None]
-        # Rounding must not push the pick past the last live wrong label.
-        last_live = width - 1 - np.argmax(odds[:, ::-1] > 0, axis=1)
-        reached[np.arange(len(rows)), last_live] = True
-        wrong_col = np.argmax(reached, axis=1)
-        err_rows, err_cols = rows[can_err], cols[can_err]
-        base[err_rows, err_cols, 0] = 0.0
-        base[err_rows, err_cols, wrong_col[can_err]] = state.error_logit[can_err]
-        base = np.where(cand >= 0, base, -np.inf)
+        slot_label, cand, base = self._m1_logits(images, plate)
         prof = self.profile.m1
         temperature = prof.temperature * self.temperature_scale
-        rng = _call_rng(self.seed, "m1", requests.purpose, [img.instance_id for img in images])
+        rng = _call_rng(self.seed, M1.name, requests.purpose, [img.instance_id for img in images])
+        width = self._candidates.shape[1]
         step = max(1, _CHUNK_NUMBERS // max(1, trials * plate * (width + 1)))
         for start in range(0, n, step):
             sl = slice(start, min(n, start + step))
@@ -488,26 +334,81 @@ class SimulatedBackend:
             conf[sl.start + occupied, :, slots] = np.where(shown, top_conf, np.nan)
         return OutputArrays(vocabulary, ids, conf)
 
+    def _m1_logits(
+        self, images: Sequence[PlateImage], plate: int
+    ) -> tuple[IntArray, IntArray, FloatArray]:
+        """Per (image, plate slot): the food's catalog index (-1: empty), its candidates
+        (catalog indices, -1 pads) and their logits before the call noise."""
+        n, width = len(images), self._candidates.shape[1]
+        slot_label = np.full((n, plate), -1, dtype=np.int64)
+        flat_images, flat_labels, flat_pos = [], [], []
+        for i, img in enumerate(images):
+            for s, item in enumerate(img.items):
+                slot_label[i, s] = self._label_index[item.label]
+                flat_images.append(img)
+                flat_labels.append(item.label)
+                flat_pos.append((i, s))
+        rows, cols = (np.array(x, dtype=np.int64) for x in zip(*flat_pos, strict=True))
+        state = self.persistent_state(M1, flat_images, flat_labels)
+        cand = np.where(slot_label[..., None] >= 0, self._candidates[np.maximum(slot_label, 0)], -1)
+        ordinary = np.array(
+            [0.0, *CONFUSABLE_LOGITS] + [DISTRACTOR_LOGIT] * _N_DISTRACTORS, dtype=np.float64
+        )
+        base = np.full((n, plate, width), -np.inf)
+        base[rows, cols] = ordinary
+        base[rows, cols, 0] = state.u
+        # A systematic error: a wrong label takes the error logit; the truth is runner-up.
+        wrong_col, can_err = _m1_wrong_column(cand[rows, cols] >= 0, ordinary, state)
+        err_rows, err_cols = rows[can_err], cols[can_err]
+        base[err_rows, err_cols, 0] = 0.0
+        base[err_rows, err_cols, wrong_col[can_err]] = state.error_logit[can_err]
+        return slot_label, cand, np.where(cand >= 0, base, -np.inf)
+
     # ------------------------------------------------------------------ m2 --
 
     def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
         """m2: the actions, ranked, for each (image, target, food label, trial)."""
-        actions = list(self.catalog.actions)
-        n_act = len(actions)
-        r = len(requests)
-        ids = np.full((r, n_act), NO_TOKEN, dtype=np.int64)
-        conf = np.full((r, n_act), np.nan)
+        n_act, r = len(self.catalog.actions), len(requests)
         if r == 0:
-            return OutputArrays(vocabulary, ids, conf)
-        action_ids = np.array([vocabulary.id(a) for a in actions])
-        images = requests.images
+            ids = np.full((r, n_act), NO_TOKEN, dtype=np.int64)
+            return OutputArrays(vocabulary, ids, np.full((r, n_act), np.nan))
+        action_ids = np.array([vocabulary.id(a) for a in self.catalog.actions])
+        base = self._m2_logits(requests)
+        prof = self.profile.m2
+        # The call's draws depend on everything asked, the label told included.
+        told = np.array([zlib.crc32(t.encode()) for t in requests.label_vocabulary.tokens])
+        rng = _call_rng(
+            self.seed,
+            M2.name,
+            requests.purpose,
+            [img.instance_id for img in requests.images],
+            extra=(
+                requests.image_index,
+                requests.target_index,
+                requests.trials,
+                told[np.maximum(requests.label_ids, 0)],
+            ),
+        )
+        noise = rng.standard_normal((r, n_act + 1)) * prof.call_noise
+        order, top_conf = _softmax_top(
+            base + noise[:, :n_act],
+            prof.rest + noise[:, n_act],
+            prof.temperature * self.temperature_scale,
+            n_act,
+        )
+        return OutputArrays(vocabulary, action_ids[order], top_conf)
+
+    def _m2_logits(self, requests: ActionRequests) -> FloatArray:
+        """Per request, the logit of every action before the call noise."""
+        actions = list(self.catalog.actions)
+        n_act, r, images = len(actions), len(requests), requests.images
         # One set of persistent draws per distinct (image, target) pair.
         width = max(len(img.items) for img in images)
         pair_key = requests.image_index * width + requests.target_index
         pairs, req_pair = np.unique(pair_key, return_inverse=True)
         pair_images = [images[int(k) // width] for k in pairs]
         pair_targets = [images[int(k) // width].items[int(k) % width].label for k in pairs]
-        state = self.persistent_state("m2", pair_images, pair_targets)
+        state = self.persistent_state(M2, pair_images, pair_targets)
         wrong = np.array([self._wrong_action(label) for label in pair_targets], dtype=np.int64)
         # The action m2 believes in: that of the food label it is told about.
         belief_of_label = np.array(
@@ -532,29 +433,7 @@ class SimulatedBackend:
         base = np.full((r, n_act), OTHER_ACTION_LOGIT)
         base[np.arange(r), runner_up] = 0.0
         base[np.arange(r), winner] = lead
-        prof = self.profile.m2
-        rng = _call_rng(
-            self.seed,
-            "m2",
-            requests.purpose,
-            [img.instance_id for img in images],
-            extra=(
-                requests.image_index,
-                requests.target_index,
-                requests.trials,
-                np.array([zlib.crc32(t.encode()) for t in requests.label_vocabulary.tokens])[
-                    np.maximum(requests.label_ids, 0)
-                ],
-            ),
-        )
-        noise = rng.standard_normal((r, n_act + 1)) * prof.call_noise
-        order, top_conf = _softmax_top(
-            base + noise[:, :n_act],
-            prof.rest + noise[:, n_act],
-            prof.temperature * self.temperature_scale,
-            n_act,
-        )
-        return OutputArrays(vocabulary, action_ids[order], top_conf)
+        return base
 
     def _wrong_action(self, label: str) -> int:
         actions = list(self.catalog.actions)
