@@ -30,14 +30,40 @@ from numpy.typing import NDArray
 
 from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray, IntArray
+from biteask.spec import QueryType
 
-QueryType = str
+__all__ = [
+    "DEFAULT_DECAY_RATE",
+    "DEFAULT_INCREMENTS",
+    "INITIAL_WORKLOAD",
+    "QUERY_TYPES",
+    "WORKLOAD_DECIMALS",
+    "DecayingTracker",
+    "DecayingWorkload",
+    "PastQuery",
+    "Profile",
+    "QueryType",
+    "QueryTypeName",
+    "WorkloadModel",
+    "WorkloadObservation",
+    "WorkloadTracker",
+]
+
+#: A query type as the workload model takes it: a :class:`~biteask.spec.QueryType`
+#: or its value ("label"); a StrEnum member is that very string, so either
+#: finds the same increment.
+QueryTypeName = QueryType | str
 #: Query types of the bite-acquisition pipeline: m1 asks for the food label,
 #: m2 for the acquisition action; a yes/no confirmation is the cheapest.
-QUERY_TYPES: tuple[QueryType, ...] = ("label", "action", "confirm")
+#: Plain values, so that messages and logs print "label", not the enum member.
+QUERY_TYPES: tuple[str, ...] = tuple(q.value for q in QueryType)
 Profile = Literal["mobility_limited", "no_limitations"]
 INITIAL_WORKLOAD: Mapping[str, float] = {"mobility_limited": 0.20, "no_limitations": 0.10}
-DEFAULT_INCREMENTS: Mapping[str, float] = {"label": 0.15, "action": 0.10, "confirm": 0.05}
+DEFAULT_INCREMENTS: Mapping[str, float] = {
+    QueryType.LABEL.value: 0.15,
+    QueryType.ACTION.value: 0.10,
+    QueryType.CONFIRM.value: 0.05,
+}
 DEFAULT_DECAY_RATE = 0.5
 
 #: Workloads are rounded to this many decimals so that decimal thresholds
@@ -49,7 +75,7 @@ WORKLOAD_DECIMALS = 10
 class PastQuery:
     """A question already asked: its type and the timestep it was asked at."""
 
-    query_type: QueryType
+    query_type: QueryTypeName
     timestep: float
 
 
@@ -58,7 +84,7 @@ class WorkloadObservation:
     """A logged pair for fitting: a query history and the workload the person rated."""
 
     history: tuple[PastQuery, ...]
-    query_type: QueryType
+    query_type: QueryTypeName
     timestep: float
     rated_workload: float
 
@@ -66,10 +92,10 @@ class WorkloadObservation:
 class WorkloadTracker(Protocol):
     """Vectorised workload state of many independent sessions ("lanes")."""
 
-    def predict(self, lanes: IntArray, query_type: QueryType) -> FloatArray:
+    def predict(self, lanes: IntArray, query_type: QueryTypeName) -> FloatArray:
         """Predicted workload of asking ``query_type`` now, per lane."""
 
-    def observe(self, lanes: IntArray, query_type: QueryType, asked: BoolArray) -> None:
+    def observe(self, lanes: IntArray, query_type: QueryTypeName, asked: BoolArray) -> None:
         """Record that the lanes where ``asked`` is true asked ``query_type`` now."""
 
     def tick(self, lanes: IntArray) -> None:
@@ -80,7 +106,7 @@ class WorkloadModel(Protocol):
     """A predictive workload model: what asking a question now would cost."""
 
     def predict(
-        self, query_type: QueryType, timestep: float, history: Sequence[PastQuery]
+        self, query_type: QueryTypeName, timestep: float, history: Sequence[PastQuery]
     ) -> float:
         """Predicted workload in [0, 1] of asking ``query_type`` at ``timestep``."""
 
@@ -100,7 +126,7 @@ class DecayingWorkload:
     """
 
     initial: float = INITIAL_WORKLOAD["mobility_limited"]
-    increments: Mapping[QueryType, float] = field(default_factory=lambda: dict(DEFAULT_INCREMENTS))
+    increments: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_INCREMENTS))
     decay_rate: float = DEFAULT_DECAY_RATE
 
     def __post_init__(self) -> None:
@@ -128,7 +154,7 @@ class DecayingWorkload:
         increments.update(overrides)
         return cls(INITIAL_WORKLOAD[profile], increments, decay)
 
-    def increment(self, query_type: QueryType) -> float:
+    def increment(self, query_type: QueryTypeName) -> float:
         """Δ_q, with a clear error for an unknown query type."""
         try:
             return self.increments[query_type]
@@ -138,7 +164,7 @@ class DecayingWorkload:
             ) from None
 
     def predict(
-        self, query_type: QueryType, timestep: float, history: Sequence[PastQuery]
+        self, query_type: QueryTypeName, timestep: float, history: Sequence[PastQuery]
     ) -> float:
         """min(1, w0 + Δ_q + Σ_j Δ_{q_j} e^{−λ (t − t_j)}) over past queries t_j ≤ t."""
         load = self.initial + self.increment(query_type)
@@ -157,7 +183,7 @@ class DecayingWorkload:
     def fit(
         cls,
         observations: Sequence[WorkloadObservation],
-        query_types: Sequence[QueryType] = QUERY_TYPES,
+        query_types: Sequence[QueryTypeName] = QUERY_TYPES,
         decay_rate: float | None = None,
     ) -> DecayingWorkload:
         """Least-squares fit of w0, Δ_q (and λ unless given) to rated workloads.
@@ -179,28 +205,7 @@ class DecayingWorkload:
         fit_decay = decay_rate is None
         if decay_rate is not None and not (0.0 <= decay_rate < math.inf):
             raise BiteaskInputError("decay_rate", f"must be a finite number >= 0, got {decay_rate}")
-        for index, obs in enumerate(observations):
-            _check_observation(index, obs, types)
-        free = ["w0", *(f"Δ_{q}" for q in types), *(["λ"] if fit_decay else [])]
-        # Fewer ratings than coefficients leave the fit underdetermined:
-        # least_squares would return its starting point or an arbitrary
-        # minimiser, and the model would look fitted when it is not.
-        if len(observations) < len(free):
-            raise BiteaskInputError(
-                "observations",
-                f"fitting {', '.join(free)} needs at least {len(free)} observations "
-                f"(one per free coefficient), got {len(observations)}",
-            )
-        # The same holds for a query type no observation mentions: its Δ would
-        # stay at the starting value and be reported as if it had been fitted.
-        seen = {q for o in observations for q in (o.query_type, *(p.query_type for p in o.history))}
-        unseen = [q for q in types if q not in seen]
-        if unseen:
-            raise BiteaskInputError(
-                "observations",
-                f"no observation asks or has asked query type {unseen[0]!r}, so Δ_{unseen[0]} "
-                f"cannot be fitted; pass query_types={[q for q in types if q in seen]}",
-            )
+        _check_fit_inputs(observations, types, fit_decay)
 
         def unpack(theta: NDArray[np.float64]) -> DecayingWorkload:
             lam = float(theta[-1]) if fit_decay else float(decay_rate or 0.0)
@@ -232,7 +237,37 @@ class DecayingWorkload:
         return unpack(solution.x)
 
 
-def _check_observation(index: int, obs: WorkloadObservation, types: Sequence[QueryType]) -> None:
+def _check_fit_inputs(
+    observations: Sequence[WorkloadObservation], types: Sequence[QueryTypeName], fit_decay: bool
+) -> None:
+    """Every observation fittable, and enough of them to determine every coefficient."""
+    for index, obs in enumerate(observations):
+        _check_observation(index, obs, types)
+    free = ["w0", *(f"Δ_{q}" for q in types), *(["λ"] if fit_decay else [])]
+    # Fewer ratings than coefficients leave the fit underdetermined:
+    # least_squares would return its starting point or an arbitrary
+    # minimiser, and the model would look fitted when it is not.
+    if len(observations) < len(free):
+        raise BiteaskInputError(
+            "observations",
+            f"fitting {', '.join(free)} needs at least {len(free)} observations "
+            f"(one per free coefficient), got {len(observations)}",
+        )
+    # The same holds for a query type no observation mentions: its Δ would
+    # stay at the starting value and be reported as if it had been fitted.
+    seen = {q for o in observations for q in (o.query_type, *(p.query_type for p in o.history))}
+    unseen = [q for q in types if q not in seen]
+    if unseen:
+        raise BiteaskInputError(
+            "observations",
+            f"no observation asks or has asked query type {unseen[0]!r}, so Δ_{unseen[0]} "
+            f"cannot be fitted; pass query_types={[q for q in types if q in seen]}",
+        )
+
+
+def _check_observation(
+    index: int, obs: WorkloadObservation, types: Sequence[QueryTypeName]
+) -> None:
     """Reject a rating or timestep the model cannot fit, naming the observation and field."""
     where = f"observations[{index}]"
     rated = obs.rated_workload
@@ -268,13 +303,13 @@ class DecayingTracker:
     model: DecayingWorkload
     load: FloatArray
 
-    def predict(self, lanes: IntArray, query_type: QueryType) -> FloatArray:
+    def predict(self, lanes: IntArray, query_type: QueryTypeName) -> FloatArray:
         """w0 + Δ_q + decayed load, clamped at 1, per lane."""
         raw = self.model.initial + self.model.increment(query_type) + self.load[lanes]
         result: FloatArray = np.round(np.minimum(1.0, raw), WORKLOAD_DECIMALS).astype(np.float64)
         return result
 
-    def observe(self, lanes: IntArray, query_type: QueryType, asked: BoolArray) -> None:
+    def observe(self, lanes: IntArray, query_type: QueryTypeName, asked: BoolArray) -> None:
         """Add Δ_q to the lanes that asked."""
         self.load[lanes[asked]] += self.model.increment(query_type)
 
