@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,12 +25,16 @@ from pathlib import Path
 from PIL import Image
 
 from biteask.backends.openai import OpenAIBackend, OpenAIConfig, encode_image
-from biteask.backends.openai_stub import PlateResponder, StubServer, StubState
 from biteask.foods import default_catalog
 
+# The local chat-completions server is a test tool (tests/chat_server.py), not in the package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from chat_server import PlateResponder, StubServer, StubState
 
-def decision_time(backend: OpenAIBackend, server: StubServer, image_path: Path, samples: int,
-                  tag: str) -> tuple[float, int]:
+
+def decision_time(
+    backend: OpenAIBackend, server: StubServer, image_path: Path, samples: int, tag: str
+) -> tuple[float, int]:
     """Wall time and request count of one decision's samples (fresh ids: no cache)."""
     image = backend.image(image_path)
     before = len(server.state.requests)
@@ -53,30 +58,42 @@ def main() -> None:
         truth = {encode_image(image_path).sha256: ["banana", "brownie"]}
         state = StubState(PlateResponder(catalog, truth, seed=0), latency=args.latency)
         with StubServer(state) as server:
+
             def make(use_n: bool = True, concurrency: int = args.samples) -> OpenAIBackend:
-                config = OpenAIConfig(model="gpt-4o", base_url=server.base_url, timeout=10.0,
-                                      use_n=use_n, concurrency=concurrency)
+                config = OpenAIConfig(
+                    model="gpt-4o",
+                    base_url=server.base_url,
+                    timeout=10.0,
+                    use_n=use_n,
+                    concurrency=concurrency,
+                )
                 return OpenAIBackend(config, catalog)
 
             scenarios = [
                 ("single call (n=1)", make(), 1),
                 (f"n={args.samples} in one request", make(), args.samples),
                 (f"{args.samples} concurrent single requests", make(use_n=False), args.samples),
-                (f"{args.samples} sequential single requests", make(use_n=False, concurrency=1),
-                 args.samples),
+                (
+                    f"{args.samples} sequential single requests",
+                    make(use_n=False, concurrency=1),
+                    args.samples,
+                ),
             ]
             rows: list[tuple[str, int, float]] = []
             for name, backend, samples in scenarios:
                 decision_time(backend, server, image_path, samples, "warmup")  # probe, connect
                 times, requests = [], 0
                 for rep in range(args.repeats):
-                    elapsed, requests = decision_time(backend, server, image_path, samples,
-                                                      f"rep{rep}")
+                    elapsed, requests = decision_time(
+                        backend, server, image_path, samples, f"rep{rep}"
+                    )
                     times.append(elapsed)
                 rows.append((name, requests, statistics.median(times)))
     single = rows[0][2]
-    print(f"latency per request: {args.latency * 1000:.0f} ms; median of {args.repeats} "
-          f"decisions of {args.samples} samples")
+    print(
+        f"latency per request: {args.latency * 1000:.0f} ms; median of {args.repeats} "
+        f"decisions of {args.samples} samples"
+    )
     print(f"{'scenario':38} {'requests':>8} {'wall ms':>9} {'× single':>9}")
     for name, requests, wall in rows:
         print(f"{name:38} {requests:>8} {wall * 1000:>9.1f} {wall / single:>9.2f}")

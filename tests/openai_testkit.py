@@ -21,8 +21,8 @@ from typer.testing import CliRunner
 from biteask import cli_record
 from biteask.backends.cache import ResponseCache
 from biteask.backends.openai import OpenAIBackend, OpenAIConfig, encode_image
-from biteask.backends.openai_stub import PlateResponder, StubServer, StubState
 from biteask.foods import FoodCatalog, default_catalog
+from chat_server import PlateResponder, StubServer, StubState
 
 REPO = Path(__file__).resolve().parents[1]
 FLAIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "flair"

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from biteask.backends import batching
 from biteask.backends.base import ActionRequests, Backend, DetectionRequests
 from biteask.backends.cache import ResponseCache
 from biteask.backends.openai import (
@@ -233,7 +234,7 @@ def test_backend_protocol_arrays(tmp_path: Path) -> None:
         b = backend(server)
         assert isinstance(b, Backend)
         labels = Vocabulary(list(catalog.labels))
-        arrays = b.detect_foods(DetectionRequests(images, "simulation", 3), labels)
+        arrays = batching.detect_foods(b, DetectionRequests(images, "simulation", 3), labels)
         assert arrays.token_ids.shape[:3] == (2, 3, 3)
         assert arrays.vocabulary.token(int(arrays.top_ids[0, 0, 0])) == "banana"
         # Image 1 has one item: detection slots 1 and 2 are unused.
@@ -250,7 +251,7 @@ def test_backend_protocol_arrays(tmp_path: Path) -> None:
             labels,
             "simulation",
         )
-        out = b.select_actions(req, actions)
+        out = batching.select_actions(b, req, actions)
         m2_requests = server.state.requests[before:]
     assert out.token_ids.shape[0] == 4
     # One request per (image, label): image 0's three trials share one with n=3.

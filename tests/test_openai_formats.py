@@ -18,14 +18,14 @@ import pytest
 
 from biteask.backends.cache import ResponseCache
 from biteask.backends.openai import AnswerFormatError, QuotaExhausted, encode_image
-from biteask.backends.openai_stub import (
+from biteask.outputs import ModuleOutput
+from chat_server import (
     STYLES,
     ScriptedResponder,
     StubServer,
     StubState,
     scripted_choice,
 )
-from biteask.outputs import ModuleOutput
 from openai_testkit import backend, make_png
 
 # m1 answers "banana\nbrownie". At "ban": ban 0.90 (logprob -0.105360516), Ban 0.04

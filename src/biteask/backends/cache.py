@@ -1,17 +1,22 @@
 """A content-addressed SQLite store of model answers, so that a rerun costs no calls.
 
 A key is the SHA-256 of a canonical JSON of everything that determines an
-answer: the digest of the image bytes, the prompt (messages with images
-replaced by their digests), the model, the sampling parameters, and the
-sample id (purpose and trial — sample 3 of a batch is another draw than
-sample 4). The value is the parsed answer (ranked candidates) and the usage of
-the call that produced it, as JSON, with the version of the parser that read
-it (the backend asks again for entries an older parser misread).
+answer. For the OpenAI backend that is the request body exactly as it is sent
+(model, messages with the image, sampling parameters; see
+:mod:`biteask.backends.openai.requests`) and the sample id (purpose and
+trial: sample 3 of a batch is another draw than sample 4). The value is the
+parsed answer (ranked candidates) and the usage of the call that produced
+it, as JSON, with the version of the parser that read it (the backend asks
+again for entries an older parser misread).
 
 The database runs in WAL mode: every ``put`` is its own committed
 transaction, so a process killed at any moment leaves the store consistent
 (at worst without its last answer). ``read=False`` (``--no-cache``) skips
 lookups but still stores fresh answers.
+
+:class:`CachingBackend` puts a cache around any backend: the OpenAI backend
+keys a trial by the hash of the request it sends, every other backend by
+what the trial asks (:func:`identity_key`).
 """
 
 from __future__ import annotations
@@ -21,11 +26,15 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from biteask.backends.base import Answer, Backend, Query
+from biteask.backends.batching import ask_all
 from biteask.errors import BiteaskInputError
+from biteask.outputs import Candidate, ModuleOutput
 
 CACHE_SCHEMA = "biteask.cache/1"
 
@@ -103,3 +112,93 @@ class ResponseCache:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def outputs_to_json(outputs: Sequence[ModuleOutput]) -> list[list[dict[str, Any]]]:
+    """Ranked outputs as JSON lists of ``{"token", "confidence"}`` (how entries hold them)."""
+    return [[{"token": c.token, "confidence": c.confidence} for c in o.candidates] for o in outputs]
+
+
+def outputs_from_json(value: Any) -> tuple[ModuleOutput, ...]:
+    """The outputs :func:`outputs_to_json` wrote."""
+    return tuple(
+        ModuleOutput(tuple(Candidate(c["token"], c["confidence"]) for c in o)) for o in value
+    )
+
+
+def identity_key(backend: Backend, query: Query, trial: int) -> str:
+    """The cache key of one trial by what it asks: backend, model, instance, module, sample."""
+    return cache_key(
+        {
+            "backend": backend.name,
+            "model": backend.model,
+            "instance": query.image.instance_id,
+            "module": query.module.name,
+            "purpose": str(query.purpose),
+            "trial": trial,
+            "upstream": query.upstream,
+        }
+    )
+
+
+class CachingBackend:
+    """Any backend, with its answers kept in a :class:`ResponseCache`.
+
+    The key of a trial is ``inner.cache_key(query, trial)`` when the backend
+    offers one (the OpenAI backend's is the hash of the request body it
+    sends), else :func:`identity_key`. Answers with a ``problem`` (a sample
+    that could not be read) are not kept, so a rerun asks for them again.
+    Entries hold ``outputs`` and ``usage`` as the OpenAI backend's own
+    entries do; an answer read back says so in its usage (``cached`` 1.0).
+    """
+
+    def __init__(self, inner: Backend, cache: ResponseCache) -> None:
+        self.inner = inner
+        self.cache = cache
+        self.name = inner.name
+        self.model = inner.model
+        self.simulated = inner.simulated
+
+    def key(self, query: Query, trial: int) -> str:
+        """The cache key of one trial of ``query``."""
+        own = getattr(self.inner, "cache_key", None)
+        if callable(own):
+            return str(own(query, trial))
+        return identity_key(self.inner, query, trial)
+
+    def ask(self, query: Query) -> list[Answer]:
+        """One answer per trial: from the cache, else from the inner backend (then kept)."""
+        return self.ask_many([query])[0]
+
+    def ask_many(self, queries: Sequence[Query]) -> list[list[Answer]]:
+        """Every query's answers; the misses of all queries go to the inner backend together."""
+        keys = [{t: self.key(q, t) for t in q.trials} for q in queries]
+        found: list[dict[int, Answer]] = []
+        misses: list[tuple[int, Query]] = []
+        for index, query in enumerate(queries):
+            hits = {t: a for t, k in keys[index].items() if (a := self._get(k)) is not None}
+            found.append(hits)
+            missing = tuple(t for t in keys[index] if t not in hits)
+            if missing:
+                misses.append((index, replace(query, trials=missing)))
+        if misses:
+            answers = ask_all(self.inner, [miss for _, miss in misses])
+            for (index, miss), got in zip(misses, answers, strict=True):
+                for trial, answer in zip(miss.trials, got, strict=True):
+                    found[index][trial] = answer
+                    if answer.problem is None:
+                        self._put(keys[index][trial], answer)
+        return [[hits[t] for t in q.trials] for q, hits in zip(queries, found, strict=True)]
+
+    def _get(self, key: str) -> Answer | None:
+        value = self.cache.get(key)
+        if value is None:
+            return None
+        usage = value.get("usage")
+        return Answer(
+            outputs_from_json(value["outputs"]),
+            {**usage, "cached": 1.0} if isinstance(usage, dict) else None,
+        )
+
+    def _put(self, key: str, answer: Answer) -> None:
+        self.cache.put(key, {"outputs": outputs_to_json(answer.outputs), "usage": answer.usage})

@@ -1,59 +1,9 @@
-"""The paper's two modules as prompts and answer parsers: m1 FoodDetector, m2 ActionSelector.
+"""From one answer's token logprobs to ranked candidates: the reading of m1 and m2 answers.
 
-Nothing here talks to a server. A module builds the chat messages for one
-question and turns one answer — the ``choices[i].logprobs.content`` list of a
-chat completion — into a :class:`ParsedAnswer`: ranked
-:class:`~biteask.outputs.ModuleOutput` objects, and whether the model named
-anything from its list at all.
-
-Answer formats (what the prompts ask for):
-
-* **m1** names the food items on the plate, **one label per line**, lower case,
-  only labels from the given vocabulary, no numbering or other text. The
-  parser is lenient: commas and semicolons also separate items; quotes,
-  brackets, backticks, list and markdown markers (``-``, ``*``, ``**``, ``•``,
-  ``1.``) around a label, a lead-in ending in a colon (``Foods: banana``) and
-  trailing full stops are ignored, so ``["banana", "brownie"]``, ``'banana'``
-  and ``- **banana**`` read as the labels they quote.
-* **m2** answers **one word**, the action, from the given action space.
-
-From tokens to candidates (Section II-A):
-
-1. The answer text is rebuilt from the tokens (from their ``bytes`` where
-   given, so split UTF-8 is rebuilt correctly) and split into items.
-2. For each item, the token holding the first letter of its label — its
-   first *content* token, after any quote, bracket or list marker — is the
-   decision point; its ``top_logprobs`` are the alternatives the model
-   weighed there. (The token of an opening quote is nearly certain, 99 %,
-   whatever the label: its probability says nothing about the food.)
-3. The sampled token maps to the label the whole item spells out
-   (``"m" "ashed" " potatoes"`` → ``mashed potatoes``), through
-   :meth:`~biteask.foods.FoodCatalog.canonical_label` (aliases, spelling
-   variants such as *fettucine*, plurals, capitals, spaces).
-4. Every other alternative is only the first piece of some answer, so it
-   maps to a label by its text: first as a whole word (``" Bananas"`` →
-   ``banana``); else, if exactly one label or alias *starts with* the piece
-   (``"fett"`` → ``fettuccine``, ``"Straw"`` → ``strawberry``), to that
-   label. A piece that starts several labels (``"m"``: mashed potatoes,
-   meatball, mango) or none (``"-"``, ``"The"``) cannot be decided from one
-   token and goes to the token ``other``.
-5. Alternatives that map to the same token are merged by summing their
-   probabilities; confidences are ``round(exp(log p) * 100, 2)``
-   (:func:`~biteask.outputs.confidence_from_logprob`), ranked best first.
-
-m2 does the same with the action space and
-:meth:`~biteask.foods.FoodCatalog.canonical_action` (``"Sk"`` → ``skewer``).
-
-**Model failures are answers.** A refusal ("I'm sorry, …", or the API's
-``refusal`` field) and an answer that names nothing from the list (a food
-outside the vocabulary, a sentence, ``push`` for m2) are what the model did,
-so they are parsed like any answer and come out as the token ``other`` with
-the confidence of their first content token (:attr:`ParsedAnswer.failure`
-says which). Skipping and re-asking them would drop real m1/m2 failures and
-make the model look better than it is. Only answers that cannot be read at
-all — no token logprobs, fewer ``top_logprobs`` than asked, a token without
-a numeric logprob — raise :class:`AnswerProblem`, so that the caller can
-skip the sample and ask again.
+See :mod:`biteask.modules` for the answer formats and the steps from tokens
+to candidates. :func:`parse_labels` reads an m1 answer (one ranked list per
+food item named), :func:`parse_action` an m2 answer (exactly one ranked
+list). Nothing here talks to a server.
 """
 
 from __future__ import annotations
@@ -70,7 +20,6 @@ from biteask.outputs import Candidate, ModuleOutput, confidence_from_logprob
 #: The token alternatives go to when they name no label (or no single label).
 OTHER = "other"
 
-Message = dict[str, Any]
 ProblemKind = Literal["unparseable", "short_top_logprobs", "no_logprobs"]
 #: Why an answer was recorded as ``other``: the model declined, or named nothing from its list.
 FailureKind = Literal["refusal", "off_list"]
@@ -386,198 +335,64 @@ def _read(content: Iterable[Any], refusal: str | None) -> list[TokenLogprob] | P
     raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
 
 
-# ------------------------------------------------------------------ prompts ---
+def parse_labels(
+    content: Iterable[Any], refusal: str | None, mapper: TokenMapper, top_logprobs: int
+) -> ParsedAnswer:
+    """Ranked label candidates, one :class:`ModuleOutput` per item the model named.
 
-
-@dataclass(frozen=True, slots=True)
-class Example:
-    """An in-context example: an image (as a data URL) and the answer the model should give.
-
-    For m2, ``label`` is the food item the example asks about.
+    Items whose best candidate is ``other`` (a food outside the vocabulary)
+    and repeats of a label already named are left out and listed in
+    :attr:`ParsedAnswer.dropped`. A refusal, or an answer that names no label
+    of the vocabulary, is a model failure: one output from its first content
+    token, top token ``other``. Raises :class:`AnswerProblem` when the answer
+    carries no logprobs, or fewer than ``top_logprobs`` at a decision token.
     """
-
-    image_url: str
-    answer: str
-    label: str | None = None
-
-
-def _image_part(url: str) -> Message:
-    return {"type": "image_url", "image_url": {"url": url}}
-
-
-@dataclass(frozen=True)
-class FoodDetector:
-    """m1: names the food items on a plate image, from a fixed label vocabulary."""
-
-    catalog: FoodCatalog
-    examples: tuple[Example, ...] = ()
-    top_logprobs: int = 5
-
-    @property
-    def mapper(self) -> TokenMapper:
-        """How tokens map to labels."""
-        return TokenMapper.for_labels(self.catalog)
-
-    @property
-    def expected_format(self) -> str:
-        """What an answer should look like, for error messages."""
-        return (
-            "food labels from the vocabulary, one per line (e.g. 'banana\\nbrownie'; quotes, "
-            "brackets and list markers around them are fine)"
-        )
-
-    def instructions(self) -> str:
-        """The system prompt: task, vocabulary and answer format."""
-        vocab = ", ".join(self.catalog.labels)
-        return (
-            "You are the perception module of a robot that feeds a person. "
-            "Look at the image of a plate of food and name every distinct kind of food item "
-            "on it.\n"
-            f"Use only labels from this list: {vocab}.\n"
-            "Answer with one label per line, in lower case, each kind of food once, "
-            "and nothing else: no numbering, no punctuation, no explanation."
-        )
-
-    def messages(self, image_url: str) -> list[Message]:
-        """Chat messages asking m1 about one plate image (after the in-context examples)."""
-        question = "Which food items are on this plate?"
-        messages: list[Message] = [{"role": "system", "content": self.instructions()}]
-        for example in self.examples:
-            messages.append(
-                {
-                    "role": "user",
-                    "content": [{"type": "text", "text": question}, _image_part(example.image_url)],
-                }
-            )
-            messages.append({"role": "assistant", "content": example.answer})
-        messages.append(
-            {
-                "role": "user",
-                "content": [{"type": "text", "text": question}, _image_part(image_url)],
-            }
-        )
-        return messages
-
-    def parse(self, content: Iterable[Any], refusal: str | None = None) -> ParsedAnswer:
-        """Ranked label candidates, one :class:`ModuleOutput` per item the model named.
-
-        Items whose best candidate is ``other`` (a food outside the
-        vocabulary) and repeats of a label already named are left out and
-        listed in :attr:`ParsedAnswer.dropped`. A refusal, or an answer that
-        names no label of the vocabulary, is a model failure: one output
-        from its first content token, top token ``other``. Raises
-        :class:`AnswerProblem` when the answer carries no logprobs, or fewer
-        ``top_logprobs`` than :attr:`top_logprobs` at a decision token.
-        """
-        tokens = _read(content, refusal)
-        if isinstance(tokens, ParsedAnswer):
-            return tokens
-        text = answer_text(tokens)
-        mapper = self.mapper
-        items = _items(tokens)
-        if is_refusal(text, refusal):
-            return _failed(tokens, items, mapper, self.top_logprobs, "refusal", text)
-        outputs: list[ModuleOutput] = []
-        dropped: list[str] = []
-        named: set[str] = set()
-        for item in items:
-            tok = tokens[item.token_index]
-            _check_top(tok, self.top_logprobs)
-            output = merge_alternatives(tok, mapper.whole(item.text), mapper, item.skip_prefix)
-            if output.top.token == OTHER or output.top.token in named:
-                dropped.append(item.text)
-                continue
-            named.add(output.top.token)
-            outputs.append(output)
-        if not outputs:
-            return _failed(tokens, items, mapper, self.top_logprobs, "off_list", text)
-        return ParsedAnswer(tuple(outputs), text, tuple(dropped))
-
-
-@dataclass(frozen=True)
-class ActionSelector:
-    """m2: picks the high-level action that acquires a named food item."""
-
-    catalog: FoodCatalog
-    examples: tuple[Example, ...] = ()
-    top_logprobs: int | None = None
-
-    @property
-    def n_top(self) -> int:
-        """How many alternatives to ask for: |A_h| unless set."""
-        return self.top_logprobs if self.top_logprobs is not None else len(self.catalog.actions)
-
-    @property
-    def mapper(self) -> TokenMapper:
-        """How tokens map to actions."""
-        return TokenMapper.for_actions(self.catalog)
-
-    @property
-    def expected_format(self) -> str:
-        """What an answer should look like, for error messages."""
-        return f"exactly one action of {', '.join(self.catalog.actions)} (e.g. 'skewer')"
-
-    def instructions(self) -> str:
-        """The system prompt: task, action space and answer format."""
-        actions = ", ".join(self.catalog.actions)
-        return (
-            "You are the action-selection module of a robot that feeds a person with a fork. "
-            "Given an image of a plate and one food item on it, choose the high-level action "
-            "that picks up a bite of that item.\n"
-            f"Actions: {actions}.\n"
-            "Answer with exactly one action, in lower case, and nothing else."
-        )
-
-    @staticmethod
-    def question(label: str) -> str:
-        """The user question for one food label."""
-        return f"Food item: {label}\nWhich action acquires it?"
-
-    def messages(self, image_url: str, label: str) -> list[Message]:
-        """Chat messages asking m2 about ``label`` on one plate image."""
-        messages: list[Message] = [{"role": "system", "content": self.instructions()}]
-        for example in self.examples:
-            messages.append(
-                {
-                    "role": "user",
-                    "content": [
-                        {"type": "text", "text": self.question(example.label or "")},
-                        _image_part(example.image_url),
-                    ],
-                }
-            )
-            messages.append({"role": "assistant", "content": example.answer})
-        messages.append(
-            {
-                "role": "user",
-                "content": [{"type": "text", "text": self.question(label)}, _image_part(image_url)],
-            }
-        )
-        return messages
-
-    def parse(self, content: Iterable[Any], refusal: str | None = None) -> ParsedAnswer:
-        """Ranked action candidates from one answer (exactly one output).
-
-        The first content token of the first item is the decision point. An
-        answer that names no action (``push``, a sentence) or declines is a
-        model failure: top token ``other`` with that token's confidence.
-        Raises :class:`AnswerProblem` when the answer carries no logprobs or
-        too few ``top_logprobs``.
-        """
-        tokens = _read(content, refusal)
-        if isinstance(tokens, ParsedAnswer):
-            return tokens
-        text = answer_text(tokens)
-        mapper = self.mapper
-        items = _items(tokens)
-        if is_refusal(text, refusal):
-            return _failed(tokens, items, mapper, self.n_top, "refusal", text)
-        if not items:
-            return _failed(tokens, items, mapper, self.n_top, "off_list", text)
-        item = items[0]
+    tokens = _read(content, refusal)
+    if isinstance(tokens, ParsedAnswer):
+        return tokens
+    text = answer_text(tokens)
+    items = _items(tokens)
+    if is_refusal(text, refusal):
+        return _failed(tokens, items, mapper, top_logprobs, "refusal", text)
+    outputs: list[ModuleOutput] = []
+    dropped: list[str] = []
+    named: set[str] = set()
+    for item in items:
         tok = tokens[item.token_index]
-        _check_top(tok, self.n_top)
+        _check_top(tok, top_logprobs)
         output = merge_alternatives(tok, mapper.whole(item.text), mapper, item.skip_prefix)
-        return ParsedAnswer(
-            (output,), text, failure="off_list" if output.top.token == OTHER else None
-        )
+        if output.top.token == OTHER or output.top.token in named:
+            dropped.append(item.text)
+            continue
+        named.add(output.top.token)
+        outputs.append(output)
+    if not outputs:
+        return _failed(tokens, items, mapper, top_logprobs, "off_list", text)
+    return ParsedAnswer(tuple(outputs), text, tuple(dropped))
+
+
+def parse_action(
+    content: Iterable[Any], refusal: str | None, mapper: TokenMapper, top_logprobs: int
+) -> ParsedAnswer:
+    """Ranked action candidates from one answer (exactly one output).
+
+    The first content token of the first item is the decision point. An
+    answer that names no action (``push``, a sentence) or declines is a model
+    failure: top token ``other`` with that token's confidence. Raises
+    :class:`AnswerProblem` when the answer carries no logprobs or fewer than
+    ``top_logprobs``.
+    """
+    tokens = _read(content, refusal)
+    if isinstance(tokens, ParsedAnswer):
+        return tokens
+    text = answer_text(tokens)
+    items = _items(tokens)
+    if is_refusal(text, refusal):
+        return _failed(tokens, items, mapper, top_logprobs, "refusal", text)
+    if not items:
+        return _failed(tokens, items, mapper, top_logprobs, "off_list", text)
+    item = items[0]
+    tok = tokens[item.token_index]
+    _check_top(tok, top_logprobs)
+    output = merge_alternatives(tok, mapper.whole(item.text), mapper, item.skip_prefix)
+    return ParsedAnswer((output,), text, failure="off_list" if output.top.token == OTHER else None)

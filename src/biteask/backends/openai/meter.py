@@ -1,0 +1,159 @@
+"""What a backend has spent and may spend: calls, tokens, cost, and the budget.
+
+:class:`Meter` holds the counts of one run (plus what earlier runs of the
+same recording spent, :attr:`Meter.prior`); :class:`Ledger` is the one place
+that changes them, under one lock: it charges a call against the budget
+before the call is sent, books a response's token usage and cost, and tells
+the ``on_spend`` hook the new totals, in order.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from biteask.backends.openai.errors import BudgetExhausted
+from biteask.backends.openai.pricing import cost_usd
+
+log = logging.getLogger("biteask.openai")
+
+
+@dataclass(frozen=True, slots=True)
+class Spend:
+    """Requests sent, tokens and estimated cost (US$), e.g. of a recording's earlier runs."""
+
+    calls: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cost_usd: float = 0.0
+
+
+@dataclass
+class Meter:
+    """Calls, tokens, cost and problems of a backend over its life (one run).
+
+    ``prior`` is what earlier runs of the same recording spent: the budget
+    (``max_calls``, ``max_cost``) holds for :attr:`total`, this run and those
+    together. ``skipped`` counts samples that could not be read (asked again on
+    a rerun); ``failures`` counts fresh answers kept as the token ``other``
+    (refusals, off-list answers); ``dropped_items`` counts m1 items left out of
+    usable answers.
+    """
+
+    calls: int = 0
+    retries: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cost_usd: float = 0.0
+    samples_fresh: int = 0
+    samples_cached: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    failures: Counter[str] = field(default_factory=Counter)
+    dropped_items: int = 0
+    notes: list[str] = field(default_factory=list)
+    prior: Spend = field(default_factory=Spend)
+
+    @property
+    def tokens(self) -> int:
+        """Prompt plus completion tokens."""
+        return self.prompt_tokens + self.completion_tokens
+
+    @property
+    def total(self) -> Spend:
+        """What the recording has cost so far: earlier runs plus this one."""
+        return Spend(
+            self.prior.calls + self.calls,
+            self.prior.prompt_tokens + self.prompt_tokens,
+            self.prior.completion_tokens + self.completion_tokens,
+            self.prior.cost_usd + self.cost_usd,
+        )
+
+    def note(self, text: str) -> None:
+        """Log a note once."""
+        if text not in self.notes:
+            self.notes.append(text)
+            log.warning(text)
+
+
+def _int(value: Any) -> int:
+    return int(value) if isinstance(value, int | float) and math.isfinite(value) else 0
+
+
+class Ledger:
+    """Books a backend's spending in its :class:`Meter`, thread-safe, against its budget."""
+
+    def __init__(
+        self,
+        meter: Meter,
+        price: tuple[float, float] | None,
+        max_calls: int | None = None,
+        max_cost: float | None = None,
+    ) -> None:
+        self.meter = meter
+        self.price = price
+        self.max_calls = max_calls
+        self.max_cost = max_cost
+        #: Called with :attr:`Meter.total` whenever it changes.
+        self.on_spend: Callable[[Spend], None] | None = None
+        #: Guards the meter; every thread that counts takes it.
+        self.lock = threading.Lock()
+        self._spend_lock = threading.Lock()
+
+    def charge_call(self) -> None:
+        """Count one request about to be sent; :class:`BudgetExhausted` if none is left."""
+        with self.lock:
+            total, prior = self.meter.total, self.meter.prior
+            if self.max_calls is not None and total.calls >= self.max_calls:
+                earlier = f", {prior.calls} of them in earlier runs" if prior.calls else ""
+                raise BudgetExhausted(
+                    f"budget reached: {total.calls} calls{earlier} (--max-calls {self.max_calls})"
+                )
+            if self.max_cost is not None and total.cost_usd >= self.max_cost:
+                earlier = f", ${prior.cost_usd:.4f} of it in earlier runs" if prior.calls else ""
+                raise BudgetExhausted(
+                    f"budget reached: ${total.cost_usd:.4f} spent{earlier} "
+                    f"(--max-cost {self.max_cost})"
+                )
+            # Counted before it is sent: a run killed while waiting still paid for it.
+            self.meter.calls += 1
+        self.spent()
+
+    def retried(self) -> None:
+        """Count one retry."""
+        with self.lock:
+            self.meter.retries += 1
+
+    def book(self, prompt: Any, completion: Any, n_choices: int) -> dict[str, float]:
+        """Book one response's tokens and cost; each choice's share of them.
+
+        The prompt is paid once per request, so each of its ``n_choices``
+        samples carries ``1 / n_choices`` of the request's usage.
+        """
+        prompt_tokens, completion_tokens = _int(prompt), _int(completion)
+        cost = cost_usd(self.price, prompt_tokens, completion_tokens)
+        with self.lock:
+            self.meter.prompt_tokens += prompt_tokens
+            self.meter.completion_tokens += completion_tokens
+            self.meter.cost_usd += cost
+        self.spent()
+        share = max(1, n_choices)
+        return {
+            "prompt_tokens": round(prompt_tokens / share, 3),
+            "completion_tokens": round(completion_tokens / share, 3),
+            "cost_usd": round(cost / share, 8),
+        }
+
+    def spent(self) -> None:
+        """Tell the hook the new totals."""
+        if self.on_spend is None:
+            return
+        # One at a time and read under the lock, so totals reach the hook in order.
+        with self._spend_lock:
+            with self.lock:
+                total = self.meter.total
+            self.on_spend(total)
