@@ -58,11 +58,13 @@ from biteask.experiment_config import (
     ResultRow,
     RuleSpec,
     SampleSharing,
+    SplitKey,
     SweepPoint,
     Tally,
     TieBreak,
     progress_steps,
     select_best,
+    split_key,
 )
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion, EndToEndOutcome
@@ -93,6 +95,7 @@ __all__ = [
     "ResultRow",
     "RuleSpec",
     "SampleSharing",
+    "SplitKey",
     "SplitView",
     "SweepPoint",
     "TieBreak",
@@ -320,7 +323,7 @@ class _Run:
             self.tick(f"sweep {module} {name}", len(points))
             tally.sweep[(module.name, name)] = points
             tally.best[(module.name, name)] = chosen.epsilon
-            tally.results[(module.name, name, CALIBRATION)] = chosen.confusion
+            tally.results[(module.name, name, split_key(CALIBRATION))] = chosen.confusion
 
     def result(self, tally: Tally) -> ProtocolResult:
         return ProtocolResult(
@@ -347,7 +350,7 @@ class _Run:
         tally = Tally()
         features: dict[Split, dict[str, SplitFeatures]] = {}
         for split, group in ((CALIBRATION, calibration_dishes), (TEST, test_dishes)):
-            tally.samples[split], features[split] = self.draw(group, self.rng)
+            tally.samples[split_key(split)], features[split] = self.draw(group, self.rng)
             self.tick(f"samples ({split})", 1)
         for module in MODULES:
             self.module_with_tables(module, features, tally)
@@ -371,7 +374,7 @@ class _Run:
             # Table order as the report and log expect: a rule's sweep, then its test.
             tally.tables.extend(next(swept_tables) for _ in self.grid(name))
             tally.tables.append(outcome.tables[0])
-            tally.results[(module.name, name, TEST)] = outcome.confusions[0]
+            tally.results[(module.name, name, split_key(TEST))] = outcome.confusions[0]
             self.tick(f"test {module} {name}", 1)
 
     def end_to_end_with_tables(
@@ -392,7 +395,7 @@ class _Run:
             for split in Split:
                 outcome = by_split[split][k]
                 tally.tables.extend(outcome.tables)
-                tally.end_to_end[(name, split)] = outcome.end_to_end
+                tally.end_to_end[(name, split_key(split))] = outcome.end_to_end
             self.tick(f"end to end {name}", 1)
 
     # ------------------------------------------------------- metrics only ---
@@ -410,11 +413,11 @@ class _Run:
             together[CALIBRATION] = self.lean_end_to_end_calibration(kept, spill, tally.best)
             for k, name in enumerate(self.config.rules):
                 for split in Split:
-                    tally.end_to_end[(name, split)] = together[split][k]
+                    tally.end_to_end[(name, split_key(split))] = together[split][k]
                 self.tick(f"end to end {name}", 1)
         tally.n_items = {
-            CALIBRATION: calibration_dishes.n_items(),
-            TEST: test_dishes.n_items(),
+            split_key(CALIBRATION): calibration_dishes.n_items(),
+            split_key(TEST): test_dishes.n_items(),
         }
         return self.result(tally)
 
@@ -471,7 +474,7 @@ class _Run:
         self.tick("samples (test)", 1)
         for module in MODULES:
             for name, confusion in zip(rules, tested[module.name], strict=True):
-                tally.results[(module.name, name, TEST)] = confusion
+                tally.results[(module.name, name, split_key(TEST))] = confusion
                 self.tick(f"test {module} {name}", 1)
         return together
 

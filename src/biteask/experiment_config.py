@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 from biteask.calibration import CalibrationData
+from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.rules import PAPER_RULES, Rule, resolve_rule
 from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
@@ -32,6 +33,15 @@ SampleSharing = Literal["shared", "per-rule"]
 SAMPLE_SHARING: tuple[str, ...] = get_args(SampleSharing)
 #: What names a rule: a built-in name, ``"module:Class"``, or a rule class.
 RuleSpec = str | type[Rule]
+#: A split in a result's keys: its plain name ("calibration", "test"). A
+#: :class:`~biteask.spec.Split` equals and hashes as its name, so it finds the
+#: same entry; the accessors of :class:`ProtocolResult` take either.
+SplitKey = SplitName
+
+
+def split_key(split: Split | str) -> SplitName:
+    """The key the protocol stores for ``split``: its plain name."""
+    return Split(split).value
 
 
 @dataclass(frozen=True, init=False)
@@ -164,22 +174,22 @@ class ProtocolResult:
     calibration: CalibrationData
     #: The samples of each split (with ``samples="per-rule"``: the first rule's);
     #: empty when the run kept no tables (``keep_tables=False``).
-    samples: dict[Split, SplitSamples]
+    samples: dict[SplitKey, SplitSamples]
     #: (module, rule) → the calibration-dish result at every ε.
     sweep: dict[tuple[str, str], list[SweepPoint]]
     best_epsilon: dict[tuple[str, str], float | None]
     #: (module, rule, split) → result at the best ε.
-    results: dict[tuple[str, str, Split], Confusion]
+    results: dict[tuple[str, str, SplitKey], Confusion]
     #: (rule, split) → timestep-level result of both modules together.
-    end_to_end: dict[tuple[str, Split], EndToEndOutcome]
+    end_to_end: dict[tuple[str, SplitKey], EndToEndOutcome]
     #: Every decision table (empty when the run kept no tables).
     tables: list[DecisionTable]
     #: Instances (plate image, target) per split.
-    n_items: dict[Split, int] = field(default_factory=dict)
+    n_items: dict[SplitKey, int] = field(default_factory=dict)
 
     def confusion(self, module: Module | str, rule: str, split: Split | str) -> Confusion:
         """The result of ``rule`` on ``module`` and ``split``, at its best ε."""
-        return self.results[(str(module), rule, Split(split))]
+        return self.results[(str(module), rule, split_key(split))]
 
     def best(self, module: Module | str, rule: str) -> float | None:
         """The ε chosen on the calibration dishes (None for a rule without ε)."""
@@ -191,7 +201,7 @@ class ProtocolResult:
 
     def end_to_end_of(self, rule: str, split: Split | str) -> EndToEndOutcome:
         """Both modules together under ``rule`` (each at its best ε) on ``split``."""
-        return self.end_to_end[(rule, Split(split))]
+        return self.end_to_end[(rule, split_key(split))]
 
     def rows(self) -> Iterator[ResultRow]:
         """Every (module, rule, split) result, modules then rules (config order) then splits."""
@@ -213,11 +223,11 @@ class Tally:
 
     sweep: dict[tuple[str, str], list[SweepPoint]] = field(default_factory=dict)
     best: dict[tuple[str, str], float | None] = field(default_factory=dict)
-    results: dict[tuple[str, str, Split], Confusion] = field(default_factory=dict)
-    end_to_end: dict[tuple[str, Split], EndToEndOutcome] = field(default_factory=dict)
+    results: dict[tuple[str, str, SplitKey], Confusion] = field(default_factory=dict)
+    end_to_end: dict[tuple[str, SplitKey], EndToEndOutcome] = field(default_factory=dict)
     tables: list[DecisionTable] = field(default_factory=list)
-    samples: dict[Split, SplitSamples] = field(default_factory=dict)
-    n_items: dict[Split, int] = field(default_factory=dict)
+    samples: dict[SplitKey, SplitSamples] = field(default_factory=dict)
+    n_items: dict[SplitKey, int] = field(default_factory=dict)
 
 
 def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:
