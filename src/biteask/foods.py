@@ -198,7 +198,7 @@ def load_catalog(path: Path | None = None) -> FoodCatalog:
     data, where = read_toml(path, "foods.toml")
     file = validate_file(FoodsFile, data, where)
     food_actions = {label: spec.action for label, spec in file.foods.items()}
-    return FoodCatalog(file.actions, food_actions, file.aliases())
+    return FoodCatalog(tuple(file.actions), food_actions, file.aliases())
 
 
 def load_dishes(catalog: FoodCatalog, path: Path | None = None) -> tuple[Dish, ...]:

@@ -114,7 +114,7 @@ def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> Si
     modules = {m.name: ModuleProfile.from_spec(getattr(file, m.name)) for m in MODULES}
     clutter = {m.name: dict(getattr(file.clutter, m.name)) for m in MODULES}
     foods = {
-        label: FoodProfile(spec.m1, spec.m2, spec.confusable, spec.wrong_action)
+        label: FoodProfile(spec.m1, spec.m2, tuple(spec.confusable), spec.wrong_action)
         for label, spec in file.foods.items()
     }
     return SimulatorProfile(modules["m1"], modules["m2"], clutter, foods)

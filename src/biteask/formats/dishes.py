@@ -66,7 +66,7 @@ class DishSpec(FileModel):
     name: str
     split: Annotated[Literal["calibration", "test"], BeforeValidator(_a_split)]
     description: str = ""
-    items: tuple[Annotated[DishItem, BeforeValidator(_item_table)], ...]
+    items: list[Annotated[DishItem, BeforeValidator(_item_table)]]
 
     @field_validator("name")
     @classmethod
@@ -77,9 +77,7 @@ class DishSpec(FileModel):
 
     @field_validator("items")
     @classmethod
-    def _catalog_foods(
-        cls, items: tuple[DishItem, ...], info: ValidationInfo
-    ) -> tuple[DishItem, ...]:
+    def _catalog_foods(cls, items: list[DishItem], info: ValidationInfo) -> list[DishItem]:
         """Each label and action made canonical; a food listed twice is an error."""
         if not items:
             raise ValueError("must be a non-empty list")
@@ -108,14 +106,14 @@ class DishSpec(FileModel):
                     f"food {label!r} is listed twice; each food is one item{dish}",
                 )
             out.append(DishItem(label=label, action=action))
-        return tuple(out)
+        return out
 
 
 class DishesFile(FileModel):
     """A whole ``dishes.toml``: at least one dish, each name used once."""
 
     schema_: str = Field(alias="schema")
-    dishes: tuple[DishSpec, ...] = Field((), validate_default=True)
+    dishes: list[DishSpec] = Field(default_factory=list, validate_default=True)
 
     @model_validator(mode="before")
     @classmethod
@@ -125,7 +123,7 @@ class DishesFile(FileModel):
 
     @field_validator("dishes")
     @classmethod
-    def _unique_names(cls, dishes: tuple[DishSpec, ...]) -> tuple[DishSpec, ...]:
+    def _unique_names(cls, dishes: list[DishSpec]) -> list[DishSpec]:
         if not dishes:
             raise ValueError("expected at least one [[dishes]] table")
         seen: set[str] = set()

@@ -36,7 +36,7 @@ class FoodSpec(FileModel):
     """One ``[foods.<label>]`` table: the action that acquires the food, other spellings."""
 
     action: str
-    aliases: tuple[str, ...] = ()
+    aliases: list[str] = Field(default_factory=list)
 
     @field_validator("action")
     @classmethod
@@ -48,7 +48,7 @@ class FoodsFile(FileModel):
     """A whole ``foods.toml``: the action space and the foods, every label and alias unique."""
 
     schema_: str = Field(alias="schema")
-    actions: tuple[str, ...] = DEFAULT_ACTIONS
+    actions: list[str] = Field(default_factory=lambda: list(DEFAULT_ACTIONS))
     foods: dict[str, FoodSpec] = Field(default_factory=dict, validate_default=True)
 
     @model_validator(mode="before")
@@ -59,10 +59,10 @@ class FoodsFile(FileModel):
 
     @field_validator("actions")
     @classmethod
-    def _action_space(cls, actions: tuple[str, ...]) -> tuple[str, ...]:
+    def _action_space(cls, actions: list[str]) -> list[str]:
         if not actions or not all(a.strip() for a in actions):
             raise ValueError("must be a non-empty list of strings")
-        normalised = tuple(normalise_token(a) for a in actions)
+        normalised = [normalise_token(a) for a in actions]
         repeated = first_repeated(normalised)
         if repeated is not None:
             raise ValueError(f"lists {repeated!r} twice")

@@ -73,12 +73,12 @@ class FoodProfileSpec(FileModel):
 
     m1: Finite = 0.0
     m2: Finite = 0.0
-    confusable: tuple[str, ...] = ()
+    confusable: list[str] = Field(default_factory=list)
     wrong_action: str | None = None
 
     @field_validator("confusable")
     @classmethod
-    def _few(cls, confusable: tuple[str, ...]) -> tuple[str, ...]:
+    def _few(cls, confusable: list[str]) -> list[str]:
         if len(confusable) > MAX_CONFUSABLE:
             raise ValueError(f"must list at most {MAX_CONFUSABLE} foods, got {len(confusable)}")
         return confusable
@@ -133,7 +133,7 @@ class SimulatorFile(FileModel):
 
 def _confusables(
     catalog: FoodCatalog, key: str, food: str, spec: FoodProfileSpec, builtin: bool
-) -> tuple[str, ...]:
+) -> list[str]:
     """``[foods.<key>]``'s confusables as labels of other catalog foods, each once.
 
     In the built-in profile, a confusable the catalog lacks is skipped.
@@ -149,4 +149,4 @@ def _confusables(
                 f"{other!r} is not another catalog food (or is repeated)",
             )
         mapped.append(label)
-    return tuple(mapped)
+    return mapped
