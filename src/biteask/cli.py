@@ -1,15 +1,18 @@
 """The ``biteask`` command.
 
 ``biteask reproduce`` runs the paper's protocol and writes a report folder;
-``biteask metrics`` prints the metrics of any decision log; ``biteask record``
-records a real model's answers for replay.
+``biteask metrics`` prints the metrics of any decision log; ``biteask report``
+rebuilds a report folder from a decision log; ``biteask record`` records a
+real model's answers for replay.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich import box
@@ -46,18 +49,114 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import (
     DEFAULT_SEED,
     ProtocolConfig,
+    ProtocolResult,
     progress_steps,
     run_protocol,
 )
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
+from biteask.metrics import EndToEndOutcome
 from biteask.paths import check_output_dir
+from biteask.spec import Mode
 from biteask.workload import DecayingWorkload
+
+if TYPE_CHECKING:
+    from biteask.decisions import DecisionRecord
 
 app = typer.Typer(
     help="Decide when a robot driven by foundation models should ask its user for help.",
     no_args_is_help=True,
     add_completion=False,
 )
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """The options of ``reproduce`` that name its inputs (the rest build the config)."""
+
+    out: Path
+    seed: int
+    backend: str
+    foods: Path | None
+    dishes: Path | None
+    sim_profile: Path | None
+    sim_difficulty: float
+    sim_temperature: float
+    profile: str
+
+
+def _setup(
+    inputs: _Inputs, config_of: Callable[[], ProtocolConfig]
+) -> tuple[Backend, tuple[Dish, ...], FoodCatalog, ProtocolConfig, DecayingWorkload]:
+    """Check every option and input file of ``reproduce``; build what the run needs."""
+    # Before the run, not after it: a report folder that cannot be written
+    # would otherwise throw the whole protocol run away with a traceback.
+    check_output_dir(inputs.out, "--out")
+    if inputs.seed < 0:
+        # numpy's own message ("expected non-negative integer") names no option.
+        raise BiteaskInputError("--seed", f"must be >= 0, got {inputs.seed}")
+    config = config_of()
+    catalog = load_catalog(inputs.foods)
+    chosen, brought = make_backend(
+        inputs.backend,
+        catalog,
+        inputs.seed,
+        inputs.sim_difficulty,
+        inputs.sim_temperature,
+        inputs.sim_profile,
+    )
+    dish_list = brought if brought is not None else load_dishes(catalog, inputs.dishes)
+    workload = DecayingWorkload.for_profile(inputs.profile)  # type: ignore[arg-type]
+    return chosen, dish_list, catalog, config, workload
+
+
+def _run(
+    chosen: Backend,
+    dish_list: tuple[Dish, ...],
+    catalog: FoodCatalog,
+    config: ProtocolConfig,
+    workload: DecayingWorkload,
+) -> ProtocolResult:
+    """The protocol, with a progress bar on stderr."""
+    if chosen.simulated:
+        err_console.print(
+            "[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM "
+            "simulator, not a real model."
+        )
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("protocol", total=progress_steps(config))
+
+        def tick(label: str, steps: int) -> None:
+            bar.update(task, advance=steps, description=label)
+
+        return guard(lambda: run_protocol(chosen, dish_list, catalog, config, workload, tick))
+
+
+def _write_report(
+    result: ProtocolResult, out: Path, compare_paper: bool, plots: bool
+) -> list[Path]:
+    from biteask.report import write_report
+
+    try:
+        written = write_report(result, out, compare_paper, plots=plots and have_matplotlib())
+    except OSError as exc:
+        # check_output_dir ran before the protocol, so this is rarer (a full
+        # disk, a folder where tables.md should go); the tables are on screen.
+        where = exc.filename or out
+        fail(f"--out: cannot write the report to {where} ({exc.strerror})")
+    if plots and not have_matplotlib():
+        # escape: rich would read "[plots]" as a style tag and print 'biteask'.
+        err_console.print(
+            "[yellow]plots skipped:[/] install matplotlib with "
+            + escape("pip install 'biteask[plots]'")
+        )
+    return written
 
 
 @app.command()
@@ -91,70 +190,30 @@ def reproduce(
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
-
-    def setup() -> tuple[Backend, tuple[Dish, ...], FoodCatalog, ProtocolConfig, DecayingWorkload]:
-        # Before the run, not after it: a report folder that cannot be written
-        # would otherwise throw the whole protocol run away with a traceback.
-        check_output_dir(out, "--out")
-        if seed < 0:
-            # numpy's own message ("expected non-negative integer") names no option.
-            raise BiteaskInputError("--seed", f"must be >= 0, got {seed}")
-        config = protocol_config(
-            rules=rules,
-            epsilons=epsilons,
-            n_batch=n_batch,
-            max_timesteps=max_timesteps,
-            profile=profile,
-            sim_difficulty=sim_difficulty,
-            sim_temperature=sim_temperature,
-            tie_break=tie_break,
-            samples=samples,
-            end_to_end=end_to_end,
-            seed=seed,
+    inputs = _Inputs(
+        out, seed, backend, foods, dishes, sim_profile, sim_difficulty, sim_temperature, profile
+    )
+    built = guard(
+        lambda: _setup(
+            inputs,
+            lambda: protocol_config(
+                rules=rules,
+                epsilons=epsilons,
+                n_batch=n_batch,
+                max_timesteps=max_timesteps,
+                profile=profile,
+                sim_difficulty=sim_difficulty,
+                sim_temperature=sim_temperature,
+                tie_break=tie_break,
+                samples=samples,
+                end_to_end=end_to_end,
+                seed=seed,
+            ),
         )
-        catalog = load_catalog(foods)
-        chosen, brought = make_backend(
-            backend, catalog, seed, sim_difficulty, sim_temperature, sim_profile
-        )
-        dish_list = brought if brought is not None else load_dishes(catalog, dishes)
-        return chosen, dish_list, catalog, config, DecayingWorkload.for_profile(profile)  # type: ignore[arg-type]
-
-    chosen, dish_list, catalog, config, workload = guard(setup)
-    if chosen.simulated:
-        err_console.print(
-            "[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM "
-            "simulator, not a real model."
-        )
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total}"),
-        TimeElapsedColumn(),
-        console=err_console,
-        transient=True,
-    ) as bar:
-        task = bar.add_task("protocol", total=progress_steps(config))
-
-        def tick(label: str, steps: int) -> None:
-            bar.update(task, advance=steps, description=label)
-
-        result = guard(lambda: run_protocol(chosen, dish_list, catalog, config, workload, tick))
-    from biteask.report import write_report
-
+    )
+    result = _run(*built)
     print_tables(result, compare_paper)
-    try:
-        written = write_report(result, out, compare_paper, plots=plots and have_matplotlib())
-    except OSError as exc:
-        # check_output_dir ran before the protocol, so this is rarer (a full
-        # disk, a folder where tables.md should go); the tables are on screen.
-        where = exc.filename or out
-        fail(f"--out: cannot write the report to {where} ({exc.strerror})")
-    if plots and not have_matplotlib():
-        # escape: rich would read "[plots]" as a style tag and print 'biteask'.
-        err_console.print(
-            "[yellow]plots skipped:[/] install matplotlib with "
-            + escape("pip install 'biteask[plots]'")
-        )
+    written = _write_report(result, out, compare_paper, plots)
     names = ", ".join(p.name for p in written)
     console.print(
         f"\nReport: {escape(str(out))}/ ({names}) in {time.perf_counter() - started:.2f} s"
@@ -171,29 +230,15 @@ def print_tables(result: object, compare_paper: bool) -> None:
         console.print(part)
 
 
-@app.command()
-def metrics(
-    decisions: Annotated[
-        Path, typer.Argument(help="A decision log (JSON Lines) written by `biteask reproduce`.")
-    ],
-) -> None:
-    """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
-    from biteask.decisions import group_confusions, group_end_to_end, read_decision_log
+def _confusion_table(records: Sequence[DecisionRecord], title: str) -> Table:
+    """TP, TN, FP, FN, N_q, MCC, nMCC, SR per mode, module, rule, split and ε."""
+    from biteask.decisions import group_confusions
 
-    records = guard(lambda: read_decision_log(decisions))
-    if any(r.simulated for r in records):
-        console.print(
-            "[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]"
-        )
     # Names and rule/module/split strings come from the user's file: escape
     # them so that rich prints brackets in them instead of reading markup.
     # Laid out for 80 columns: no vertical rules, "e2e" for end_to_end.
     out = Table(
-        title=f"Metrics of {escape(decisions.name)}",
-        box=box.SIMPLE_HEAD,
-        pad_edge=False,
-        padding=(0, 0),
-        title_justify="left",
+        title=title, box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 0), title_justify="left"
     )
     for k, name in enumerate(
         ("mode", "module", "rule", "split", "ε", "TP", "TN", "FP", "FN", "N_q", "MCC", "nMCC", "SR")
@@ -201,51 +246,63 @@ def metrics(
         out.add_column(name, no_wrap=True, justify="left" if k < 4 else "right")
     for key, c in group_confusions(records).items():
         out.add_row(
-            "e2e" if key.mode == "end_to_end" else key.mode,
+            "e2e" if key.mode == Mode.END_TO_END else key.mode,
             escape(key.module),
             escape(key.rule),
             escape(key.split),
             "-" if key.epsilon < 0 else f"{key.epsilon:.2f}",
-            str(c.tp),
-            str(c.tn),
-            str(c.fp),
-            str(c.fn),
-            str(c.n_queries),
-            f"{c.mcc:.2f}",
-            f"{c.nmcc:.2f}",
-            f"{c.success_rate:.2f}",
+            *(str(v) for v in (c.tp, c.tn, c.fp, c.fn, c.n_queries)),
+            *(f"{v:.2f}" for v in (c.mcc, c.nmcc, c.success_rate)),
         )
-    console.print(out)
-    outcomes = guard(lambda: group_end_to_end(records))
+    return out
+
+
+def _end_to_end_table(outcomes: dict[tuple[str, str], EndToEndOutcome]) -> Table:
+    """Timesteps, N_q, questions, successes and SR per rule and split, end to end."""
+    e2e = Table(
+        title="End to end: a timestep succeeds only if every module asked or was right",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+        title_justify="left",
+    )
+    for k, name in enumerate(("rule", "split", "timesteps", "N_q", "questions", "successes", "SR")):
+        e2e.add_column(name, no_wrap=True, justify="left" if k < 2 else "right")
+    for (rule, split), e in outcomes.items():
+        e2e.add_row(
+            escape(rule),
+            escape(split),
+            *(str(v) for v in (e.timesteps, e.n_queries, e.questions, e.successes)),
+            f"{e.success_rate:.2f}",
+        )
+    return e2e
+
+
+@app.command()
+def metrics(
+    decisions: Annotated[
+        Path, typer.Argument(help="A decision log (JSON Lines) written by `biteask reproduce`.")
+    ],
+) -> None:
+    """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
+    from biteask.decisions import group_end_to_end, read_decision_log
+
+    records = guard(lambda: read_decision_log(decisions))
+    if any(r.simulated for r in records):
+        console.print(
+            "[bold yellow]SIMULATED: this log was made with biteask's built-in simulator.[/]"
+        )
+    console.print(_confusion_table(records, f"Metrics of {escape(decisions.name)}"))
+    outcomes = guard(lambda: group_end_to_end(records, where=str(decisions)))
     if outcomes:
-        e2e = Table(
-            title="End to end: a timestep succeeds only if every module asked or was right",
-            box=box.SIMPLE_HEAD,
-            pad_edge=False,
-            title_justify="left",
-        )
-        for k, name in enumerate(
-            ("rule", "split", "timesteps", "N_q", "questions", "successes", "SR")
-        ):
-            e2e.add_column(name, no_wrap=True, justify="left" if k < 2 else "right")
-        for (rule, split), e in outcomes.items():
-            e2e.add_row(
-                escape(rule),
-                escape(split),
-                str(e.timesteps),
-                str(e.n_queries),
-                str(e.questions),
-                str(e.successes),
-                f"{e.success_rate:.2f}",
-            )
-        console.print(e2e)
+        console.print(_end_to_end_table(outcomes))
 
 
 def _register_optional_commands() -> None:
     # Imported here, not at the top: these modules use helpers of this one.
-    from biteask import cli_fit, cli_study
+    from biteask import cli_fit, cli_report, cli_study
 
     cli_study.register(app)
+    cli_report.register(app)
     cli_fit.register(app)
     try:
         from biteask import cli_record

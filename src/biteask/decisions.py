@@ -32,6 +32,7 @@ from biteask.errors import BiteaskInputError
 from biteask.jsonl import iter_jsonl
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.simulation import DecisionTable, SplitSamples
+from biteask.spec import QueryType, module_named
 
 DECISIONS_SCHEMA = "biteask.decisions/1"
 
@@ -74,7 +75,13 @@ def table_lines(
     table: DecisionTable, samples: SplitSamples, backend: str, model: str, simulated: bool
 ) -> Iterator[str]:
     """The JSON lines of one decision table (keys in a fixed order)."""
-    vocab = samples.label_vocabulary if table.module == "m1" else samples.action_vocabulary
+    module = module_named(table.module)
+    # The answer's space: m1 answers labels, m2 actions (a spec's query type, not its name).
+    vocab = (
+        samples.label_vocabulary
+        if module.query_type is QueryType.LABEL
+        else samples.action_vocabulary
+    )
     for r in range(len(table)):
         instance = samples.instances[int(table.instance[r])]
         answer_id = int(table.answer[r])
@@ -88,7 +95,7 @@ def table_lines(
             "dish": samples.dishes[int(table.dish[r])].name,
             "item": int(table.position[r]) + 1,
             "instance": instance.instance_id,
-            "target": instance.target.label if table.module == "m1" else instance.target.action,
+            "target": module.truth(instance.target),
             "timestep": int(table.timestep[r]),
             "clock": int(table.clock[r]),
             "queried": bool(table.queried[r]),
@@ -150,13 +157,14 @@ def group_confusions(records: Iterable[DecisionRecord]) -> dict[GroupKey, Confus
 
 
 def group_end_to_end(
-    records: Iterable[DecisionRecord],
+    records: Iterable[DecisionRecord], where: str = "decision log"
 ) -> dict[tuple[str, str], EndToEndOutcome]:
     """End-to-end outcome per (rule, split), from a log's ``end_to_end`` lines.
 
     The modules' lines pair up by (dish, item, timestep); a timestep succeeds
     iff every module asked or was right (see :class:`EndToEndOutcome`). A
-    timestep that lacks some module's line is an error: the log is incomplete.
+    timestep that lacks some module's line is an error naming ``where`` (the
+    log's file): the log is incomplete.
     """
     steps: dict[tuple[str, str], dict[tuple[str, int, int], dict[str, DecisionRecord]]] = {}
     modules: dict[tuple[str, str], set[str]] = {}
@@ -176,7 +184,7 @@ def group_end_to_end(
             missing = [m for m in names if m not in by_module]
             if missing:
                 raise BiteaskInputError(
-                    "decision log",
+                    where,
                     f"end-to-end rule {group[0]!r}, split {group[1]!r}: dish {dish!r} item "
                     f"{item} timestep {timestep} has no line for {', '.join(missing)}",
                 )

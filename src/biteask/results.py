@@ -35,11 +35,6 @@ from biteask.spec import MODULES, Mode, Module, Split, module_named
 END_TO_END_MODULE = "+".join(m.name for m in MODULES)
 
 
-def rule_name(rule: object) -> str:
-    """The name of a rule given by name (a string) or as a rule class or object."""
-    return rule if isinstance(rule, str) else str(getattr(rule, "name"))  # noqa: B009
-
-
 @dataclass(frozen=True)
 class ResultRow:
     """One rule's decisions on one split of one module (or end to end) at one ε."""
@@ -148,30 +143,30 @@ class Results:
 
 def from_protocol(result: ProtocolResult) -> Results:
     """The rows of a protocol run (every number as the protocol computed it)."""
-    rules = tuple(rule_name(r) for r in result.config.rules)
+    rules = tuple(result.config.rules)
     rows: list[ResultRow] = []
     for module in MODULES:
-        for key, name in zip(result.config.rules, rules, strict=True):
-            best = result.best_epsilon[(module.name, key)]
+        for rule in rules:
+            best = result.best(module, rule)
             rows += [
                 ResultRow(
                     Mode.MODULE,
                     module.name,
-                    name,
+                    rule,
                     Split.CALIBRATION,
                     p.epsilon,
                     p.epsilon == best,
                     p.confusion,
                 )
-                for p in result.sweep[(module.name, key)]
+                for p in result.sweep_of(module, rule)
             ]
-            test = result.results[(module.name, key, Split.TEST.value)]
-            rows.append(ResultRow(Mode.MODULE, module.name, name, Split.TEST, best, True, test))
-    for key, name in zip(result.config.rules, rules, strict=True):
+            test = result.confusion(module, rule, Split.TEST)
+            rows.append(ResultRow(Mode.MODULE, module.name, rule, Split.TEST, best, True, test))
+    for rule in rules:
         for split in Split:
-            outcome = result.end_to_end.get((key, split.value))
+            outcome = result.end_to_end.get((rule, split))
             if outcome is not None:
-                rows.append(end_to_end_row(name, split, outcome))
+                rows.append(end_to_end_row(rule, split, outcome))
     config = result.config
     run = RunInfo(
         backend=result.backend_name,
@@ -189,8 +184,8 @@ def from_protocol(result: ProtocolResult) -> Results:
         rules=rules,
         rows=tuple(rows),
         swept=frozenset(r for r in rules if describe_rule(r).takes_epsilon),
-        items={split: len(s.instances) for split, s in result.samples.items()},
-        intervals={m.name: result.calibration.intervals(m.name) for m in MODULES},
+        items={Split(split).value: len(s.instances) for split, s in result.samples.items()},
+        intervals={m.name: result.calibration.intervals(m) for m in MODULES},
     )
 
 

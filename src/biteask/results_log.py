@@ -1,0 +1,214 @@
+"""The result rows of a decision log: what ``biteask report`` rebuilds a report from.
+
+A decision log (``decisions.jsonl``) holds every decision of a run: the
+calibration sweep at every ε, the test dishes at the chosen ε, and, if run,
+end to end. From it the rows are rebuilt exactly as the run made them: the
+best ε by the same selection (:func:`biteask.experiment.select_best`, with the
+tie-break the caller names, since the log does not record it), checked
+against the ε the log's test decisions were made at.
+
+The log does not hold the seed, T, N_batch, the sample sharing or the
+calibration intervals; they are None in the :class:`~biteask.results.Results`
+and the report says so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from biteask.decisions import DecisionRecord, group_end_to_end
+from biteask.errors import BiteaskInputError
+from biteask.experiment import TIE_BREAKS, SweepPoint, TieBreak, select_best
+from biteask.jsonl import iter_jsonl
+from biteask.metrics import Confusion
+from biteask.results import ResultRow, Results, RunInfo, end_to_end_row
+from biteask.spec import MODULES, Mode, Split
+
+_MODULE_NAMES = tuple(m.name for m in MODULES)
+
+
+@dataclass
+class _Groups:
+    """The module-mode decisions of a log, grouped (in order of first appearance)."""
+
+    #: (module, rule, split) → ε → (queried, correct) of every decision.
+    decisions: dict[tuple[str, str, str], dict[float | None, list[tuple[bool, bool]]]] = field(
+        default_factory=dict
+    )
+    rules: dict[str, None] = field(default_factory=dict)
+    instances: dict[str, set[str]] = field(default_factory=lambda: {s.value: set() for s in Split})
+
+    def add(self, where: str, record: DecisionRecord) -> None:
+        if record.module not in _MODULE_NAMES:
+            raise BiteaskInputError(
+                where,
+                f"field `module`: {record.module!r} is not a module of the pipeline "
+                f"({', '.join(_MODULE_NAMES)})",
+            )
+        if record.split not in self.instances:
+            raise BiteaskInputError(
+                where,
+                f"field `split`: {record.split!r} is not a split "
+                f"({', '.join(s.value for s in Split)})",
+            )
+        self.rules.setdefault(record.rule, None)
+        self.instances[record.split].add(record.instance)
+        if record.mode == Mode.MODULE.value:
+            by_eps = self.decisions.setdefault((record.module, record.rule, record.split), {})
+            by_eps.setdefault(record.epsilon, []).append((record.queried, record.correct))
+
+
+def read_log(path: Path) -> tuple[RunInfo, _Groups, list[DecisionRecord]]:
+    """Every line of the log, checked to come from one run, and grouped."""
+    groups = _Groups()
+    records: list[DecisionRecord] = []
+    first: tuple[str, str, bool] | None = None
+    for number, record in iter_jsonl(path, DecisionRecord, "the decision log"):
+        where = f"{path}:{number}"
+        source = (record.backend, record.model, record.simulated)
+        if first is None:
+            first = source
+        elif source != first:
+            raise BiteaskInputError(
+                where,
+                f"backend {record.backend!r}, model {record.model!r}: the first line has "
+                f"backend {first[0]!r}, model {first[1]!r}; a report is of one run",
+            )
+        groups.add(where, record)
+        records.append(record)
+    if first is None:
+        raise BiteaskInputError(str(path), "the decision log holds no decisions")
+    if not groups.instances[Split.TEST.value]:
+        raise BiteaskInputError(
+            str(path),
+            "no decisions on the test dishes (split = test): Tables I and II need them; "
+            "a log of a whole `biteask reproduce` run has them",
+        )
+    run = RunInfo(backend=first[0], model=first[1], simulated=first[2], tie_break="smallest")
+    return run, groups, records
+
+
+def _sweep_and_test(
+    path: Path, groups: _Groups, module: str, rule: str, tie_break: TieBreak
+) -> list[ResultRow]:
+    """The calibration rows at every ε (best marked) and the test row of one module and rule."""
+    what = f"{module} {rule}"
+    calibration = groups.decisions.get((module, rule, Split.CALIBRATION.value))
+    test = groups.decisions.get((module, rule, Split.TEST.value))
+    if not calibration or not test:
+        missing = "calibration" if not calibration else "test"
+        raise BiteaskInputError(
+            str(path), f"no {missing} decisions of {what} (mode module): the log is incomplete"
+        )
+    if len(test) != 1:
+        found = ", ".join("-" if e is None else f"{e:g}" for e in test)
+        raise BiteaskInputError(
+            str(path), f"the test decisions of {what} are at several ε ({found}); expected one"
+        )
+    points = [
+        SweepPoint(eps, Confusion.from_decisions(pairs)) for eps, pairs in calibration.items()
+    ]
+    best = select_best(points, tie_break).epsilon
+    (tested,) = test
+    if tested != best:
+        _explain_mismatch(path, what, points, tested, best, tie_break)
+    rows = [
+        ResultRow(
+            Mode.MODULE, module, rule, Split.CALIBRATION, p.epsilon, p.epsilon == best, p.confusion
+        )
+        for p in points
+    ]
+    confusion = Confusion.from_decisions(test[tested])
+    rows.append(ResultRow(Mode.MODULE, module, rule, Split.TEST, best, True, confusion))
+    return rows
+
+
+def _explain_mismatch(
+    path: Path,
+    what: str,
+    points: Sequence[SweepPoint],
+    tested: float | None,
+    best: float | None,
+    tie_break: TieBreak,
+) -> None:
+    """Raise: the test ε is not the one the selection picks (wrong --tie-break, or not one run)."""
+
+    def eps(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}"
+
+    other = next(t for t in TIE_BREAKS if t != tie_break)
+    if select_best(points, other).epsilon == tested:  # type: ignore[arg-type]
+        raise BiteaskInputError(
+            "--tie-break",
+            f"the log's test decisions of {what} are at ε {eps(tested)}, which the {other} "
+            f"tie-break picks ({tie_break} picks {eps(best)}): pass --tie-break {other}",
+        )
+    raise BiteaskInputError(
+        str(path),
+        f"the test decisions of {what} are at ε {eps(tested)}, but its calibration sweep's "
+        f"best ε is {eps(best)} with either tie-break: the log is not one protocol run",
+    )
+
+
+def _end_to_end_rows(
+    path: Path, records: list[DecisionRecord], rules: Sequence[str]
+) -> list[ResultRow]:
+    outcomes = group_end_to_end(records, where=str(path))
+    rows = []
+    for rule in rules:
+        have = [s for s in Split if (rule, s.value) in outcomes]
+        if not have:
+            continue
+        if len(have) != len(Split):
+            raise BiteaskInputError(
+                str(path),
+                f"end-to-end decisions of {rule} on the {have[0].value} dishes only: "
+                "the log is incomplete",
+            )
+        rows += [end_to_end_row(rule, s, outcomes[(rule, s.value)]) for s in Split]
+    return rows
+
+
+def from_decision_log(path: Path, tie_break: str = "smallest") -> Results:
+    """The rows of the run that wrote the decision log ``path``.
+
+    ``tie_break`` is the tie-break the run used (the log does not record it);
+    a log whose test decisions were made at another ε than it picks is an
+    error that says which tie-break would fit.
+    """
+    if tie_break not in TIE_BREAKS:
+        raise BiteaskInputError(
+            "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
+        )
+    chosen: TieBreak = tie_break  # type: ignore[assignment]
+    run, groups, records = read_log(path)
+    rules = tuple(groups.rules)
+    rows = [
+        row
+        for module in _MODULE_NAMES
+        for rule in rules
+        for row in _sweep_and_test(path, groups, module, rule, chosen)
+    ]
+    rows += _end_to_end_rows(path, records, rules)
+    swept = frozenset(
+        r.rule for r in rows if r.split is Split.CALIBRATION and r.epsilon is not None
+    )
+    grid = {r.epsilon: None for r in rows if r.split is Split.CALIBRATION and r.epsilon is not None}
+    run = RunInfo(
+        backend=run.backend,
+        model=run.model,
+        simulated=run.simulated,
+        tie_break=chosen,
+        epsilons=tuple(e for e in grid if e is not None) or None,
+        rebuilt_from=path.name,
+    )
+    return Results(
+        run=run,
+        rules=rules,
+        rows=tuple(rows),
+        swept=swept,
+        items={s.value: len(groups.instances[s.value]) for s in Split},
+        intervals=None,
+    )
