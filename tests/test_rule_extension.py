@@ -230,3 +230,11 @@ def test_a_test_file_rule_reaches_process_workers(tmp_path: Path) -> None:
     serial = study(tmp_path / "serial", rules, "--executor", "serial")
     pooled = study(tmp_path / "pool", rules, "--executor", "process", "--workers", "2")
     assert pooled["modules"]["m1"]["purple"] == serial["modules"]["m1"]["purple"]
+
+
+def test_the_readme_shows_the_example_file_whole() -> None:
+    readme = (EXAMPLE.parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme[readme.index("### Adding a rule") :]
+    shown = section.split("```py\n", 1)[1].split("```", 1)[0]
+    assert shown == EXAMPLE.read_text(encoding="utf-8")
+    assert f"{EXAMPLE.parent.name}/{EXAMPLE.name}:LowConfidence" in section
