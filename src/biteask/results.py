@@ -164,9 +164,8 @@ def from_protocol(result: ProtocolResult) -> Results:
             rows.append(ResultRow(Mode.MODULE, module.name, rule, Split.TEST, best, True, test))
     for rule in rules:
         for split in Split:
-            outcome = result.end_to_end.get((rule, split))
-            if outcome is not None:
-                rows.append(end_to_end_row(rule, split, outcome))
+            if (rule, split) in result.end_to_end:
+                rows.append(end_to_end_row(rule, split, result.end_to_end_of(rule, split)))
     config = result.config
     run = RunInfo(
         backend=result.backend_name,
