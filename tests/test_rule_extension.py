@@ -238,3 +238,11 @@ def test_the_readme_shows_the_example_file_whole() -> None:
     shown = section.split("```py\n", 1)[1].split("```", 1)[0]
     assert shown == EXAMPLE.read_text(encoding="utf-8")
     assert f"{EXAMPLE.parent.name}/{EXAMPLE.name}:LowConfidence" in section
+
+
+def test_ray_workers_get_the_users_rule(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    rules = f"baseline,{EXAMPLE}:LowConfidence"
+    serial = study(tmp_path / "serial", rules, "--executor", "serial")
+    on_ray = study(tmp_path / "ray", rules, "--executor", "ray", "--workers", "2")
+    assert on_ray["modules"] == serial["modules"]

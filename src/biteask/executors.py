@@ -16,8 +16,10 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
 from typing import Any, Protocol
 
 from biteask.errors import BiteaskInputError
@@ -140,12 +142,18 @@ class RayExecutor:
         started = not ray.is_initialized()
         if started:
             local = self.address is None and "RAY_ADDRESS" not in os.environ
+            folders = rule_folders(spec)
             ray.init(
                 address=self.address,
                 num_cpus=self.num_cpus if local else None,
                 include_dashboard=False,
                 log_to_driver=False,
                 logging_level="ERROR",
+                # A local Ray's workers find the user's rule where this process
+                # did; a cluster's workers need the rule's module installed.
+                runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(folders)}}
+                if local and folders
+                else None,
             )
         try:
             cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -170,6 +178,22 @@ class RayExecutor:
             if started:
                 ray.shutdown()
         return [metrics for part in parts for metrics in part]
+
+
+def rule_folders(spec: StudySpec) -> list[str]:
+    """Import-path folders of the study's rules from outside biteask (their modules' roots)."""
+    folders: list[str] = []
+    for cls in spec.config.rule_classes:
+        name = cls.__module__
+        file = getattr(sys.modules.get(name), "__file__", None)
+        if file is None or name.partition(".")[0] == "biteask":
+            continue
+        path = Path(file).resolve()
+        # a.b.c lives in ROOT/a/b/c.py; package a.b in ROOT/a/b/__init__.py.
+        root = path.parents[name.count(".") + (path.name == "__init__.py")]
+        if str(root) not in folders:
+            folders.append(str(root))
+    return folders
 
 
 def import_ray() -> Any:
