@@ -150,7 +150,7 @@ def measure_result(result: ProtocolResult) -> dict[str, float]:
         for stat in STATISTICS:
             out[f"{module}.{stat}"] = float(getattr(ci, stat))
         for split in SPLITS:
-            out[f"{module}.sr.{split}"] = result.results[(module, "baseline", split)].success_rate
+            out[f"{module}.sr.{split}"] = result.confusion(module, "baseline", split).success_rate
             wrong, persistent = persistence(
                 baseline_table(result, module, split), result.config.settings.max_timesteps
             )
