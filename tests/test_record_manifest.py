@@ -84,11 +84,13 @@ def test_test_dish_option_and_split_conflicts(tmp_path: Path) -> None:
         ),
         (
             {"file": "x.png", "dish": "d", "items": {"banana": "skewer"}, "split": "train"},
-            "field `split` must be one of",
+            # The one validation-error formatter: "field `NAME`: PROBLEM".
+            "entry 0 (x.png): field `split`: must be one of ('calibration', 'test'), got 'train'",
         ),
         ({"file": "x.png", "dish": "", "items": {"banana": "skewer"}}, "field `dish`"),
         ({"file": "x.png", "dish": "d", "items": []}, "field `items`"),
         ({"dish": "d", "items": {"banana": "skewer"}}, "field `file`"),
+        ({"file": "x.png", "dish": 3, "items": {"banana": "skewer"}}, "field `dish`"),
     ],
 )
 def test_bad_entries_are_named(tmp_path: Path, entry: dict[str, Any], problem: str) -> None:

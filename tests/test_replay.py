@@ -11,110 +11,26 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from biteask.backends.base import ActionRequests, DetectionRequests
+from biteask.backends.recording import RecordingBackend
 from biteask.backends.replay import ReplayBackend
 from biteask.backends.simulated import SimulatedBackend
 from biteask.cli import app
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, run_protocol
-from biteask.foods import FoodCatalog, PlateImage, default_catalog, load_dishes
-from biteask.outputs import NO_TOKEN, ModuleOutput, OutputArrays, Vocabulary
-from biteask.recording import (
-    ImageRef,
-    RecordedCandidate,
-    RecordedItem,
-    RecordedSample,
-    read_recording,
-)
+from biteask.foods import FoodCatalog, default_catalog, load_dishes
+from biteask.outputs import NO_TOKEN
+from biteask.record_store import RecordingWriter
+from biteask.recording import read_recording
 from biteask.simulation import SimulationSettings
 
 
-def _sample(
-    image: PlateImage,
-    module: str,
-    purpose: str,
-    trial: int,
-    outputs: list[ModuleOutput],
-    target_label: str,
-    input_label: str | None = None,
-) -> RecordedSample:
-    target = next(i for i in image.items if i.label == target_label)
-    return RecordedSample.model_validate(
-        {
-            "schema": "biteask.recording/1",
-            "instance": f"{image.image_id}#{target_label}",
-            "dish": image.dish,
-            "split": image.split,
-            "image": ImageRef(path=None, sha256=image.sha256),
-            "items": [RecordedItem(label=i.label, action=i.action) for i in image.items],
-            "target": RecordedItem(label=target.label, action=target.action),
-            "module": module,
-            "purpose": purpose,
-            "trial": trial,
-            "input_label": input_label,
-            "backend": "simulated",
-            "model": "test",
-            "outputs": [
-                [RecordedCandidate(token=c.token, confidence=c.confidence) for c in o.candidates]
-                for o in outputs
-            ],
-        }
-    )
-
-
-class RecordingProxy:
-    """Answers like ``inner`` and keeps every answer as a recording line."""
-
-    def __init__(self, inner: SimulatedBackend) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.model = inner.model
-        self.simulated = inner.simulated
-        self.samples: list[RecordedSample] = []
-
-    def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        out = self.inner.detect_foods(requests, vocabulary)
-        for i, image in enumerate(requests.images):
-            for t in range(requests.n_trials):
-                detections = [
-                    out.output((i, t, d))
-                    for d in range(out.token_ids.shape[2])
-                    if out.token_ids[i, t, d, 0] != NO_TOKEN
-                ]
-                self.samples.append(
-                    _sample(image, "m1", requests.purpose, t, detections, image.target.label)
-                )
-        return out
-
-    def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        out = self.inner.select_actions(requests, vocabulary)
-        for r in range(len(requests)):
-            image = requests.images[int(requests.image_index[r])]
-            target = image.items[int(requests.target_index[r])]
-            self.samples.append(
-                _sample(
-                    image,
-                    "m2",
-                    requests.purpose,
-                    int(requests.trials[r]),
-                    [out.output(r)],
-                    target.label,
-                    requests.label(r),
-                )
-            )
-        return out
-
-
 def _record(catalog: FoodCatalog, path: Path, seed: int) -> None:
-    proxy = RecordingProxy(SimulatedBackend(catalog, seed=seed))
-    run_protocol(proxy, load_dishes(catalog), catalog, ProtocolConfig(seed=seed))
-    seen = set()
-    with path.open("w") as handle:
-        for sample in proxy.samples:
-            # The calibration head and a later target of the same image ask the same key once.
-            if sample.key not in seen:
-                seen.add(sample.key)
-                handle.write(sample.to_line())
+    # The protocol's own sampling, recorded by the wrapper (what `biteask record
+    # --backend simulated` runs); a key asked twice is written once.
+    writer = RecordingWriter(path)
+    wrapped = RecordingBackend(SimulatedBackend(catalog, seed=seed), writer)
+    run_protocol(wrapped, load_dishes(catalog), catalog, ProtocolConfig(seed=seed))
+    writer.close()
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +51,7 @@ def test_replaying_a_recording_of_the_simulator_gives_the_same_tables(recording:
     assert replayed.results == direct.results
     assert replayed.best_epsilon == direct.best_epsilon
     assert replayed.calibration.m1 == direct.calibration.m1
-    assert not replayed.simulated
+    assert (replayed.backend_name, replayed.simulated) == ("simulated", True)
     assert [d.name for d in replay.dishes()] == [d.name for d in load_dishes(catalog)]
 
 
@@ -156,12 +72,28 @@ def test_replay_through_the_cli_is_identical_on_every_run(recording: Path, tmp_p
             ],
         )
         assert result.exit_code == 0, result.output
-        assert "SIMULATED backend" not in result.output
+        # A recording of the simulator replays as the simulator: its answers are simulated.
+        assert "SIMULATED backend" in result.output
     assert (tmp_path / "a" / "decisions.jsonl").read_bytes() == (
         tmp_path / "b" / "decisions.jsonl"
     ).read_bytes()
     first = json.loads((tmp_path / "a" / "decisions.jsonl").read_text().splitlines()[0])
-    assert first["backend"] == "replay" and first["simulated"] is False
+    assert first["backend"] == "simulated" and first["simulated"] is True
+    assert first["model"] == SimulatedBackend(default_catalog(), seed=13).model
+
+
+def test_a_recording_without_the_flag_replays_as_replay(recording: Path, tmp_path: Path) -> None:
+    def unflag(raw: dict[str, object]) -> None:
+        del raw["simulated"]
+
+    plain = tmp_path / "plain.jsonl"
+    _rewrite(recording, plain, unflag)
+    replay = ReplayBackend(plain, default_catalog())
+    assert (replay.name, replay.simulated) == ("replay", False)
+    assert (
+        replay.model
+        == f"plain.jsonl (simulated:{SimulatedBackend(default_catalog(), seed=13).model})"
+    )
 
 
 def test_a_recording_without_enough_trials_names_the_missing_sample(recording: Path) -> None:

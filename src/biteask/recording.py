@@ -92,6 +92,9 @@ class RecordedSample(BaseModel):
     prompt_sha256: str = ""
     backend: str = Field(min_length=1)
     model: str = Field(min_length=1)
+    #: Written by :class:`~biteask.backends.recording.RecordingBackend` (the answering
+    #: backend's own flag); absent (None) on lines the manifest recorder writes.
+    simulated: bool | None = None
     outputs: list[list[RecordedCandidate]]
     usage: dict[str, float] | None = None
 
@@ -134,7 +137,11 @@ class RecordedSample(BaseModel):
 
     def to_line(self) -> str:
         """The sample as one JSON line (with trailing newline), keys in a fixed order."""
-        return json.dumps(self.model_dump(by_alias=True), ensure_ascii=False) + "\n"
+        # `simulated` is left out when unset, so lines without it keep their bytes.
+        exclude = {"simulated"} if self.simulated is None else set()
+        return (
+            json.dumps(self.model_dump(by_alias=True, exclude=exclude), ensure_ascii=False) + "\n"
+        )
 
 
 def sample_key(

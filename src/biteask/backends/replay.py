@@ -5,6 +5,14 @@ instances are grouped by dish in order of first appearance, and each keeps its
 split, plate items and target. Every answer is looked up by its sample key,
 so a replay is identical on every run; a sample the protocol needs but the
 recording lacks is an error that names it.
+
+A recording made through :class:`~biteask.backends.recording.RecordingBackend`
+(``biteask record --backend simulated``) holds exactly what one run asked, and
+every line says whether its backend is a simulator. Its replay presents that
+backend's ``name``, ``model`` and ``simulated``, so that the report of the
+replay is the report of the run, byte for byte (and says SIMULATED when the
+answers are). Any other recording (``biteask record`` on a manifest, lines
+without the flag) replays as ``replay``, its model naming the file.
 """
 
 from __future__ import annotations
@@ -24,15 +32,29 @@ class ReplayBackend:
 
     name = "replay"
     simulated = False
+    model: str
 
     def __init__(self, path: Path, catalog: FoodCatalog) -> None:
         self.path = path
         self.catalog = catalog
         samples = read_recording(path)
         self._samples: dict[SampleKey, RecordedSample] = {s.key: s for s in samples}
-        models = sorted({f"{s.backend}:{s.model}" for s in samples})
-        self.model = f"{path.name} ({', '.join(models)})"
+        self._present(samples)
         self._dishes = self._build_dishes(samples)
+
+    def _present(self, samples: Sequence[RecordedSample]) -> None:
+        """The name, model and flag the report prints (see the module docstring)."""
+        if all(s.simulated is not None for s in samples):
+            # read_recording holds one backend and model per file.
+            first = samples[0]
+            self.name, self.model, self.simulated = (
+                first.backend,
+                first.model,
+                bool(first.simulated),
+            )
+            return
+        models = sorted({f"{s.backend}:{s.model}" for s in samples})
+        self.model = f"{self.path.name} ({', '.join(models)})"
 
     def _build_dishes(self, samples: Sequence[RecordedSample]) -> tuple[Dish, ...]:
         order: dict[str, list[PlateImage]] = {}

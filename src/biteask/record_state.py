@@ -1,0 +1,155 @@
+"""The state file of a recording (settings and spend) and the check before a resume."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from biteask.backends.openai import Spend
+from biteask.errors import BiteaskInputError
+from biteask.record_manifest import Manifest, read_json
+from biteask.recording import RecordedSample
+
+#: Schema of the state file that goes with a recording.
+RECORD_STATE_SCHEMA = "biteask.record-state/1"
+
+#: Settings that must not change within one recording, and how to name them.
+SETTING_NAMES: dict[str, str] = {
+    "backend": "the backend",
+    "model": "--model",
+    "temperature": "--temperature",
+    "top_logprobs_m1": "--top-logprobs-m1",
+    "top_logprobs_m2": "--top-logprobs-m2",
+    "max_tokens_m1": "max_tokens of m1",
+    "max_tokens_m2": "max_tokens of m2",
+    "max_image_side": "--max-image-side",
+    "max_image_bytes": "the image byte cap",
+    "prompt_sha256_m1": "the m1 prompt (instructions, vocabulary from --foods, --examples)",
+    "prompt_sha256_m2": "the m2 prompt (instructions, action space, --examples)",
+    "context_items": "--keep-context-items/--drop-context-items",
+}
+
+
+class RecordState:
+    """The state file of a recording (``OUT.state.json``): its settings and what it cost.
+
+    It is rewritten whole (a new file renamed over the old one) after every
+    request, so that a run killed at any moment leaves the spend of every
+    request it sent, and a resumed run holds ``--max-calls``/``--max-cost``
+    to the whole recording, not to itself.
+    """
+
+    def __init__(self, path: Path, settings: dict[str, Any], spent: Spend) -> None:
+        self.path = path
+        self.settings = settings
+        self.spent = spent
+
+    @classmethod
+    def load(cls, path: Path) -> RecordState | None:
+        """The state at ``path``, or ``None`` when there is none."""
+        if not path.exists():
+            return None
+        raw = read_json(path, "the recording's state file", "a state file (JSON)")
+        where = str(path)
+        if not isinstance(raw, dict) or raw.get("schema") != RECORD_STATE_SCHEMA:
+            raise BiteaskInputError(
+                where, f"is not a state file of biteask record (schema {RECORD_STATE_SCHEMA})"
+            )
+        settings, spent = raw.get("settings"), raw.get("spent")
+        if not isinstance(settings, dict) or not isinstance(spent, dict):
+            raise BiteaskInputError(where, "needs the objects `settings` and `spent`")
+        try:
+            spend = Spend(
+                int(spent["calls"]),
+                int(spent["prompt_tokens"]),
+                int(spent["completion_tokens"]),
+                float(spent["cost_usd"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BiteaskInputError(
+                where,
+                f"field `spent` needs calls, prompt_tokens, completion_tokens and cost_usd ({exc})",
+            ) from None
+        return cls(path, settings, spend)
+
+    def save(self, spent: Spend | None = None) -> None:
+        """Write the state (with ``spent``, when given) atomically."""
+        if spent is not None:
+            self.spent = spent
+        body = {
+            "schema": RECORD_STATE_SCHEMA,
+            "settings": self.settings,
+            "spent": {
+                "calls": self.spent.calls,
+                "prompt_tokens": self.spent.prompt_tokens,
+                "completion_tokens": self.spent.completion_tokens,
+                "cost_usd": round(self.spent.cost_usd, 8),
+            },
+        }
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", encoding="utf-8") as handle:
+            json.dump(body, handle, indent=1, sort_keys=True)
+            handle.write("\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, self.path)
+
+
+def check_resume(
+    recording: Path,
+    recorded: dict[str, Any] | None,
+    now: dict[str, Any],
+    samples: Sequence[RecordedSample],
+    manifest: Manifest,
+) -> None:
+    """Refuse to resume a recording whose answers were asked another way.
+
+    ``recorded`` holds the settings of the state file (``None`` for an older
+    recording without one); the lines themselves say which prompt, model and
+    split each sample had, so those are checked even then. Raises
+    :class:`~biteask.errors.BiteaskInputError` listing every difference.
+    """
+    if not samples:
+        return  # nothing recorded yet: nothing to mix with
+    changes: list[str] = []
+    for key, name in SETTING_NAMES.items():
+        if recorded is not None and key in recorded and recorded[key] != now.get(key):
+            changes.append(
+                f"{name}: {_shown(key, recorded[key])} then, {_shown(key, now[key])} now"
+            )
+    prompts = {"m1": now["prompt_sha256_m1"], "m2": now["prompt_sha256_m2"]}
+    for sample in samples:
+        if sample.prompt_sha256 and sample.prompt_sha256 != prompts[sample.module]:
+            name = SETTING_NAMES[f"prompt_sha256_{sample.module}"]
+            change = f"{name}: changed since the recorded lines were asked"
+            if not any(c.startswith(name) for c in changes):
+                changes.append(change)
+    recorded_split: dict[str, str] = {}
+    for sample in samples:
+        recorded_split.setdefault(sample.dish, sample.split)
+    for image in manifest.images:
+        then = recorded_split.get(image.dish)
+        if then is not None and then != image.split:
+            change = (
+                f"the split of dish {image.dish!r}: {then} then, {image.split} now "
+                "(--test-dish, or the manifest's `split`)"
+            )
+            if change not in changes:
+                changes.append(change)
+    if changes:
+        raise BiteaskInputError(
+            str(recording),
+            "was recorded with other settings, and resuming would mix answers asked two ways "
+            "in one recording: "
+            + "; ".join(changes)
+            + ". Rerun with the recorded settings, or record into another file (--out).",
+        )
+
+
+def _shown(key: str, value: Any) -> str:
+    if key.startswith("prompt_sha256") and isinstance(value, str):
+        return f"sha256 {value[:12]}…"
+    return repr(value) if isinstance(value, str) else str(value)

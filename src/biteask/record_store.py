@@ -1,0 +1,173 @@
+"""A recording on disk: its lock, its append-only writer and the repair of a torn tail.
+
+Nothing here knows where answers come from: :class:`RecordingWriter` is what
+``biteask record`` and :class:`~biteask.backends.recording.RecordingBackend`
+both append to, one fsynced line at a time.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from biteask.errors import BiteaskInputError
+from biteask.recording import RecordedSample, SampleKey, iter_recording
+
+
+def companion(recording: Path, suffix: str) -> Path:
+    """A file that goes with a recording: ``rec.jsonl`` → ``rec.jsonl.lock``.
+
+    The suffix is added, not swapped in, so that ``rec.jsonl`` and ``rec.json``
+    in one folder never share a lock or a state file.
+    """
+    return recording.with_name(recording.name + suffix)
+
+
+class RecordingBusy(BiteaskInputError):
+    """Another recorder is writing the same recording."""
+
+
+class RecordingLock:
+    """An exclusive lock on a recording (``OUT.lock``), held while one recorder writes it.
+
+    Two recorders on one file would each ask and write every sample, and the
+    file could not be repaired. The lock is ``flock`` on the lock file, so the
+    kernel releases it when its process ends, however it ends (a crash, a
+    kill); the file stays behind, empty of meaning, and the next run takes it.
+    """
+
+    def __init__(self, recording: Path) -> None:
+        self.recording = recording
+        self.path = companion(recording, ".lock")
+        self._handle: Any = None
+
+    def acquire(self) -> RecordingLock:
+        """Take the lock, or raise :class:`RecordingBusy` naming the process that holds it."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = self.path.open("a+", encoding="utf-8")
+        try:
+            _lock_exclusive(handle.fileno())
+        except OSError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            handle.close()
+            raise RecordingBusy(
+                str(self.recording),
+                f"another `biteask record` ({holder}) is writing this recording (lock "
+                f"{self.path}); wait for it to finish or stop it. Two recorders on one file "
+                "would each write every sample.",
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()}\n")
+        handle.flush()
+        self._handle = handle
+        return self
+
+    def release(self) -> None:
+        """Let go of the lock (closing the file releases it)."""
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+    def __enter__(self) -> RecordingLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _lock_exclusive(fd: int) -> None:
+    # Non-blocking: a second recorder must say so at once, not wait for hours.
+    if sys.platform == "win32":
+        import msvcrt
+
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+    else:
+        import fcntl
+
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+class RecordingWriter:
+    """Appends samples to a recording, one fsynced line at a time, and knows what is there."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.repaired_bytes = repair_torn_tail(path)
+        self.samples: dict[SampleKey, RecordedSample] = {}
+        if path.exists():
+            for number, sample in iter_recording(path):
+                if sample.key in self.samples:
+                    raise BiteaskInputError(
+                        f"{path}:{number}", f"repeats sample {sample.key}; the file is damaged"
+                    )
+                self.samples[sample.key] = sample
+        self.existing = len(self.samples)
+        self.written = 0
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._handle = path.open("a", encoding="utf-8")
+
+    def __contains__(self, key: SampleKey) -> bool:
+        return key in self.samples
+
+    def write(self, sample: RecordedSample) -> None:
+        """Append one sample (skipped, not repeated, if its key is already there)."""
+        if sample.key in self.samples:
+            return
+        self._handle.write(sample.to_line())
+        self._handle.flush()
+        os.fsync(self._handle.fileno())
+        self.samples[sample.key] = sample
+        self.written += 1
+
+    def close(self) -> None:
+        """Close the file."""
+        self._handle.close()
+
+
+def repair_torn_tail(path: Path) -> int:
+    """Cut a last line that lacks its newline (a write killed midway); return bytes removed."""
+    if not path.exists():
+        return 0
+    with path.open("rb+") as handle:
+        size = handle.seek(0, os.SEEK_END)
+        if size == 0:
+            return 0
+        handle.seek(size - 1)
+        if handle.read(1) == b"\n":
+            return 0
+        # Walk back to the last newline in blocks.
+        pos = size
+        keep = 0
+        while pos > 0:
+            step = min(65536, pos)
+            pos -= step
+            handle.seek(pos)
+            block = handle.read(step)
+            nl = block.rfind(b"\n")
+            if nl >= 0:
+                keep = pos + nl + 1
+                break
+        handle.truncate(keep)
+        handle.flush()
+        os.fsync(handle.fileno())
+        return size - keep
+
+
+def check_recording_path(out: Path) -> None:
+    """``--out`` must name a file whose folder is (or can become) a folder."""
+    if out.is_dir():
+        raise BiteaskInputError(
+            "option --out",
+            f"{out} is a folder; name the recording file, e.g. {out / 'recording.jsonl'}",
+        )
+    for parent in out.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise BiteaskInputError(
+                    "option --out", f"cannot create {out}: {parent} is a file, not a folder"
+                )
+            break
