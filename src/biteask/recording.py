@@ -26,6 +26,11 @@ about (each label m1 named in that trial, and the ground truth). ``purpose`` is
 ``calibration`` (the calibration dataset of Section II-A, trial 0) or
 ``simulation`` (trial ``(t-1)·N_batch + j`` for timestep t and batch trial j).
 
+Lines written by :class:`~biteask.backends.recording.RecordingBackend` (``biteask
+record --backend NAME``) also hold ``"simulated": true|false``, the answering
+backend's flag, after ``model``; a replay of such a recording presents that
+backend (see :mod:`biteask.backends.replay`). Other lines leave it out.
+
 A recording is append-only: a sample is identified by its :func:`sample_key`,
 and a key appears at most once. It holds the answers of one model on one
 backend; :func:`read_recording` refuses a file that mixes them.
