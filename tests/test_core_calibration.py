@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 
 from biteask.backends.base import (
     ActionRequests,
+    Answer,
     DetectionRequests,
+    Query,
     action_vocabulary,
     label_vocabulary,
 )
@@ -317,6 +319,9 @@ class SpyBackend:
     model: str = "spy"
     simulated: bool = True
     action_requests: list[ActionRequests] = field(default_factory=list)
+
+    def ask(self, query: Query) -> list[Answer]:
+        return self.inner.ask(query)
 
     def detect_foods(self, requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
         return self.inner.detect_foods(requests, vocabulary)

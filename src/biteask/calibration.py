@@ -396,9 +396,13 @@ class CalibrationData:
         """m2's calibration entries."""
         return self.m2_data.entries()
 
+    def of(self, module: Module | str) -> ModuleCalibration:
+        """The calibration dataset of ``module`` (an unknown name is a ValueError, not m2)."""
+        return self.m1_data if module_named(module) is M1 else self.m2_data
+
     def intervals(self, module: Module | str) -> ConfidenceIntervals:
-        """The intervals of ``module`` (an unknown name is a ValueError, not m2)."""
-        return self.m1 if module_named(module) is M1 else self.m2
+        """The intervals of ``module``."""
+        return self.of(module).intervals
 
 
 def calibration_instances(

@@ -24,7 +24,7 @@ import numpy as np
 
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import BoolArray, FloatArray, IntArray
-from biteask.rules import QueryRule, Rule1a, Rule1b, Rule2, TimestepFeatures, Verdicts
+from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.samples import FEATURE_NAMES, ModuleFeatures
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
@@ -116,19 +116,17 @@ class RunOutcome:
     tables: tuple[DecisionTable, ...] = ()
 
 
-# Rules whose decide_many reads ε only as ``self.epsilon`` in elementwise
-# comparisons (w < ε, G > w·ε): runs of one of them that differ only in ε can
-# decide in one call with a per-lane ε array. tests/test_study_engine.py holds
-# such merged runs equal, bit for bit, to separate runs.
-_EPSILON_ELEMENTWISE: tuple[type, ...] = (Rule1a, Rule1b, Rule2)
-
-
+# A rule class whose decide_many reads ε only as ``self.epsilon`` in elementwise
+# comparisons (w < ε, G > w·ε) says so with ``epsilon_elementwise = True``: runs
+# of it that differ only in ε decide in one call with a per-lane ε array.
+# tests/test_study_engine.py holds such merged runs equal, bit for bit, to
+# separate runs.
 def _merge_key(stage: Stage) -> tuple[object, ...] | None:
     """Stages with the same key may share one decide call (None: never merged)."""
     rule = stage.rule
-    if type(rule) not in _EPSILON_ELEMENTWISE or rule.epsilon is None:
+    if not getattr(type(rule), "epsilon_elementwise", False) or rule.epsilon is None:
         return None
-    intervals = getattr(rule, "intervals", None)
+    intervals = getattr(rule, "intervals_", None)
     return (type(rule), intervals, id(stage.features), id(stage.after_query))
 
 

@@ -43,10 +43,15 @@ def describe_validation(exc: ValidationError, prefix: str = "") -> str:
     return "; ".join(parts)
 
 
-def validate(model: type[Model], raw: object, where: str, prefix: str = "") -> Model:
-    """``raw`` as ``model``; a problem is a :class:`BiteaskInputError` naming ``where``."""
+def validate(
+    model: type[Model], raw: object, where: str, prefix: str = "", context: object = None
+) -> Model:
+    """``raw`` as ``model``; a problem is a :class:`BiteaskInputError` naming ``where``.
+
+    ``context`` reaches the model's validators (a catalog to check labels against).
+    """
     try:
-        return model.model_validate(raw)
+        return model.model_validate(raw, context=context)
     except ValidationError as exc:
         raise BiteaskInputError(where, describe_validation(exc, prefix)) from None
 
