@@ -4,7 +4,7 @@ Each file format is one pydantic model (frozen, no unknown fields). Checks
 that involve several fields are validators on the model that holds them all,
 and they report a problem at the field it is about with :func:`fail`, so every
 message reads ``error: FILE: field `foods.strawberry.action`: PROBLEM``
-(formatted by :func:`biteask.jsonl.describe_validation`, the one formatter).
+(formatted by :func:`biteask.jsonl.validate`, the one formatter).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError, mo
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import describe_validation
 from biteask.paths import decode_utf8
 
 Model = TypeVar("Model", bound=BaseModel)
@@ -117,7 +116,4 @@ def validate_file(
     ``context`` is what the validators need from outside the file (the food
     catalog a dish or a simulator profile is checked against).
     """
-    try:
-        return model.model_validate(raw, context=dict(context or {}))
-    except ValidationError as exc:
-        raise BiteaskInputError(where, describe_validation(exc)) from None
+    return validate(model, raw, where, context=dict(context or {}))
