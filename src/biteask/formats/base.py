@@ -20,6 +20,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError, mo
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from biteask.errors import BiteaskInputError
+from biteask.jsonl import validate
 from biteask.paths import decode_utf8
 
 Model = TypeVar("Model", bound=BaseModel)
