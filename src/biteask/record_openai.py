@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 from biteask.backends.base import Answer
 from biteask.backends.openai import BatchResult, OpenAIBackend, Sample
@@ -47,11 +47,12 @@ class OpenAISource:
 
     def prompt_sha256(self, module: Module) -> str:
         """The hash of the module's prompt with a placeholder for the plate image."""
-        return self.backend.prompt_template_sha256(module.name)  # type: ignore[arg-type]
+        # cast: the backend names its modules by a Literal of their names.
+        return self.backend.prompt_template_sha256(cast(Any, module.name))
 
     def trust_format(self, module: Module) -> None:
         """Skip the format check of ``module``: a resumed recording holds usable answers."""
-        self.backend.trust_format(module.name)  # type: ignore[arg-type]
+        self.backend.trust_format(cast(Any, module.name))
 
     def tally(self) -> Tally:
         """Skipped samples, model failures and dropped items, from the backend's meter."""
