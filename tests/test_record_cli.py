@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 from biteask import cli as main_cli
 from biteask import cli_record
-from biteask.backends.openai_stub import ScriptedResponder, StubServer, StubState, scripted_choice
 from biteask.backends.replay import ReplayBackend
 from biteask.errors import BiteaskInputError
 from biteask.foods import default_catalog
 from biteask.record import RecordState, companion
+from chat_server import ScriptedResponder, StubServer, StubState, scripted_choice
 from openai_testkit import make_png, run_record, stub, three_plates, truth_of, write_manifest
 
 SMALL = ["-T", "1", "--batch", "1", "--test-dish", "pasta"]

@@ -17,7 +17,9 @@ from typer.testing import CliRunner
 
 from biteask import cli as main_cli
 from biteask import cli_record
-from biteask.backends.openai_stub import (
+from biteask.foods import default_catalog
+from biteask.recording import read_recording
+from chat_server import (
     FAILURES,
     PlateResponder,
     ScriptedResponder,
@@ -28,8 +30,6 @@ from biteask.backends.openai_stub import (
     last_image_sha256,
     scripted_choice,
 )
-from biteask.foods import default_catalog
-from biteask.recording import read_recording
 from openai_testkit import run_record, three_plates, truth_of
 
 # m1 says "banana" with ban 0.90 (logprob -0.105360516 → 90.00) and chicken's

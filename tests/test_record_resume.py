@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from biteask import cli_record
-from biteask.backends.openai_stub import StubServer
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordingBusy, RecordingLock, RecordState, companion
 from biteask.recording import read_recording
+from chat_server import StubServer
 from openai_testkit import (
     make_png,
     run_record,

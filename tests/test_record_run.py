@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 from biteask import cli as main_cli
 from biteask import cli_record
-from biteask.backends.openai_stub import StubServer
 from biteask.backends.replay import ReplayBackend
 from biteask.foods import default_catalog
 from biteask.record import load_manifest
 from biteask.recording import RecordedSample, SampleKey, read_recording
+from chat_server import StubServer
 from openai_testkit import (
     FLAIR,
     FLAIR_MISSING,
