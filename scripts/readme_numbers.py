@@ -22,8 +22,9 @@ from biteask.backends.simulated import SimulatedBackend
 from biteask.experiment import ProtocolConfig, TieBreak, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.report import paper_tables
-from biteask.rules import RULE_TITLES
+from biteask.rules import describe_rule
 from biteask.simcheck import measure_seeds, paper_targets, summarize
+from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 
 README = Path(__file__).resolve().parent.parent / "README.md"
@@ -91,8 +92,8 @@ def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
     tied, total = tied_sweeps()
     rows = []
     for rule in doc["settings"]["rules"]:
-        row = [RULE_TITLES[rule]]
-        for module in ("m1", "m2"):
+        row = [describe_rule(rule).title]
+        for module in (m.name for m in MODULES):
             for d in (doc, largest):
                 test = d["modules"][module][rule]["test"]
                 row.append(f"{test['Nq']['mean']:.1f}, {test['SR']['mean']:.2f}")
@@ -100,7 +101,7 @@ def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
     header = ["Rule", "m1 smallest", "m1 largest", "m2 smallest", "m2 largest"]
     smallest = min(doc["settings"]["epsilons"])
     chosen = [
-        f"{module} {RULE_TITLES[rule]} on {counts['counts'][repr(float(smallest))]}"
+        f"{module} {describe_rule(rule).title} on {counts['counts'][repr(float(smallest))]}"
         for module, by_rule in doc["best_epsilon"].items()
         for rule, counts in by_rule.items()
         if rule in ("rule_1a", "rule_1b")
@@ -122,14 +123,14 @@ def module_lines(doc: dict[str, Any]) -> list[str]:
     """Table II on the test dishes: ours over seeds beside the paper's single run."""
     paper = paper_tables()["modules"]
     lines: list[str] = []
-    for module in ("m1", "m2"):
+    for module in (m.name for m in MODULES):
         rows = []
         for rule in doc["settings"]["rules"]:
             test = doc["modules"][module][rule]["test"]
             theirs = paper[module].get(rule, {}).get("test")
             rows.append(
                 [
-                    RULE_TITLES[rule],
+                    describe_rule(rule).title,
                     _cell(test["Nq"], 1),
                     _cell(test["nMCC"], 2),
                     _cell(test["SR"], 2),
@@ -154,8 +155,8 @@ def difference_lines(doc: dict[str, Any]) -> list[str]:
     for rule in doc["settings"]["rules"]:
         if rule == diffs["baseline"]:
             continue
-        row = [RULE_TITLES[rule]]
-        for module in ("m1", "m2"):
+        row = [describe_rule(rule).title]
+        for module in (m.name for m in MODULES):
             d = diffs["modules"][module][rule]["test"]["SR"]
             row.append(f"{_mean_ci(d)}; higher on {d['frac_positive']:.0%} of seeds")
         d = diffs["end_to_end"][rule]["test"]["SR"]
@@ -173,7 +174,7 @@ def end_to_end_lines(doc: dict[str, Any]) -> list[str]:
     """Both modules together, test dishes."""
     rows = [
         [
-            RULE_TITLES[rule],
+            describe_rule(rule).title,
             _cell(doc["end_to_end"][rule]["test"]["Nq"], 1),
             _cell(doc["end_to_end"][rule]["test"]["questions"], 1),
             _cell(doc["end_to_end"][rule]["test"]["SR"], 2),
