@@ -26,11 +26,11 @@ from biteask.calibration import (
     ConfidenceIntervals,
     SuccessRateIntervals,
     build_calibration,
-    resolve_targets,
 )
 from biteask.experiment import DEFAULT_SEED
 from biteask.foods import FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.substitute import resolve_targets
 
 X = NO_TOKEN
 # Token ids used below: plate labels 0, 1, 2, 3 (A, B, C, D); foods not on the plate 7, 8, 9.
