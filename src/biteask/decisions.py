@@ -32,7 +32,7 @@ from biteask.errors import BiteaskInputError
 from biteask.jsonl import iter_jsonl
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.simulation import DecisionTable, SplitSamples
-from biteask.spec import QueryType, module_named
+from biteask.spec import Mode, QueryType, module_named
 
 DECISIONS_SCHEMA = "biteask.decisions/1"
 
@@ -169,7 +169,7 @@ def group_end_to_end(
     steps: dict[tuple[str, str], dict[tuple[str, int, int], dict[str, DecisionRecord]]] = {}
     modules: dict[tuple[str, str], set[str]] = {}
     for rec in records:
-        if rec.mode != "end_to_end":
+        if rec.mode != Mode.END_TO_END.value:
             continue
         group = (rec.rule, rec.split)
         modules.setdefault(group, set()).add(rec.module)

@@ -18,7 +18,7 @@ from typing import Any
 
 from biteask.plots import _pyplot
 from biteask.rules import describe_rule
-from biteask.spec import MODULES
+from biteask.spec import MODULES, Mode
 from biteask.study_runs import SeedMetrics
 from biteask.study_summary import end_to_end_values, module_values
 
@@ -33,7 +33,7 @@ def _panels(document: dict[str, Any]) -> list[tuple[str, str]]:
     """(key, title) of every panel row: m1, m2 and, if run, end to end."""
     rows = [(m.name, m.name) for m in MODULES]
     if document["end_to_end"]:
-        rows.append(("end_to_end", "end to end"))
+        rows.append((Mode.END_TO_END.value, "end to end"))
     return rows
 
 
@@ -50,7 +50,7 @@ def plot_distributions(
             ax = axes[r][c]
             data = [
                 end_to_end_values(per_seed, rule, "test", metric)
-                if key == "end_to_end"
+                if key == Mode.END_TO_END
                 else module_values(per_seed, key, rule, "test", metric)
                 for rule in rules
             ]
@@ -88,7 +88,7 @@ def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
         for rule in rules:
             cell = (
                 document["end_to_end"][rule]["test"]
-                if key == "end_to_end"
+                if key == Mode.END_TO_END
                 else document["modules"][key][rule]["test"]
             )
             x, y = cell["questions"], cell["SR"]
