@@ -18,5 +18,5 @@ def test_every_command_is_registered(how: list[str]) -> None:
         [sys.executable, *how, "--help"], capture_output=True, text=True, timeout=120
     )
     assert done.returncode == 0, done.stderr
-    for command in ("reproduce", "study", "metrics", "record", "fit-simulator"):
+    for command in ("reproduce", "study", "metrics", "report", "record", "fit-simulator"):
         assert command in done.stdout
