@@ -41,8 +41,10 @@ from biteask.cli import app
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.outputs import FloatArray
 from biteask.report import write_report
+from biteask.results import from_protocol
 from biteask.rules import Rule, TimestepFeatures, Verdicts, describe_rule
 from biteask.simulation import SimulationSettings
+from biteask.spec import Mode
 from biteask.workload import DecayingWorkload
 from test_oracle_protocol import CATALOG, DISHES, ScriptedBackend
 
@@ -121,10 +123,11 @@ def test_the_new_rule_gives_the_hand_worked_numbers(source: str, keep_tables: bo
 
 
 def test_rows_list_every_module_rule_and_split(result: ProtocolResult) -> None:
-    rows = list(result.rows())
+    # Per module and rule, the chosen ε's calibration row and the test row.
+    rows = [r for r in from_protocol(result).rows if r.mode == Mode.MODULE and r.best]
     assert len(rows) == 2 * 3 * 2
     purple = [r for r in rows if r.rule == "purple" and r.split == "test"]
-    assert [(r.module.name, r.confusion.tp) for r in purple] == [("m1", 1), ("m2", 0)]
+    assert [(r.module, r.confusion.tp) for r in purple] == [("m1", 1), ("m2", 0)]
 
 
 @pytest.fixture

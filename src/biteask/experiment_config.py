@@ -7,7 +7,7 @@ protocol (the paper's ε grid, the default seed, tie-breaks, sample sharing).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
@@ -16,7 +16,7 @@ from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.rules import PAPER_RULES, Rule, resolve_rule
 from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
-from biteask.spec import MODULES, Module, Split
+from biteask.spec import Module, Split
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
@@ -147,24 +147,14 @@ class SweepPoint:
     confusion: Confusion
 
 
-@dataclass(frozen=True)
-class ResultRow:
-    """One module and rule on one split, at the rule's best ε."""
-
-    module: Module
-    rule: str
-    split: Split
-    best_epsilon: float | None
-    confusion: Confusion
-
-
 @dataclass
 class ProtocolResult:
     """Everything the protocol produced; tables and reports are computed from it.
 
     Read it through the typed accessors (:meth:`confusion`, :meth:`best`,
-    :meth:`sweep_of`, :meth:`end_to_end_of`, :meth:`rows`); the dicts keyed
-    by tuples stay for the readers written against them.
+    :meth:`sweep_of`, :meth:`end_to_end_of`), or as the rows every report
+    draws from (:func:`biteask.results.from_protocol`); the dicts keyed by
+    tuples stay for the readers written against them.
     """
 
     backend_name: str
@@ -202,19 +192,6 @@ class ProtocolResult:
     def end_to_end_of(self, rule: str, split: Split | str) -> EndToEndOutcome:
         """Both modules together under ``rule`` (each at its best ε) on ``split``."""
         return self.end_to_end[(rule, split_key(split))]
-
-    def rows(self) -> Iterator[ResultRow]:
-        """Every (module, rule, split) result, modules then rules (config order) then splits."""
-        for module in MODULES:
-            for rule in self.config.rules:
-                for split in Split:
-                    yield ResultRow(
-                        module,
-                        rule,
-                        split,
-                        self.best(module, rule),
-                        self.confusion(module, rule, split),
-                    )
 
 
 @dataclass
