@@ -83,8 +83,8 @@ class ScaledDishes(Sequence[Dish]):
 
 def seeds_benchmark(n_seeds: int, workers: int) -> float:
     """Seconds for ``n_seeds`` seeds of the paper's protocol on ``workers`` processes."""
-    from biteask.executors import make_executor
     from biteask.study import StudyInfo, StudySpec, aggregate
+    from biteask.study.executors import make_executor
 
     spec = StudySpec()
     seeds = tuple(range(n_seeds))

@@ -18,9 +18,9 @@ import typer
 from PIL import Image
 from typer.testing import CliRunner
 
-from biteask import cli_record
 from biteask.backends.cache import ResponseCache
 from biteask.backends.openai import OpenAIBackend, OpenAIConfig, encode_image
+from biteask.cli import record as cli_record
 from biteask.foods import FoodCatalog, default_catalog
 from chat_server import PlateResponder, StubServer, StubState
 
@@ -173,11 +173,11 @@ class Recorder:
 
 
 def start_recorder(manifest: Path, out: Path, base_url: str, *options: str) -> Recorder:
-    """Start ``python -m biteask.cli_record record MANIFEST --out OUT`` with ``options``."""
+    """Start ``python -m biteask.cli.record record MANIFEST --out OUT`` with ``options``."""
     args = [
         sys.executable,
         "-m",
-        "biteask.cli_record",
+        "biteask.cli.record",
         "record",
         str(manifest),
         "--out",

@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner, Result
 
-import biteask.cli
+import biteask.cli.commands
 from biteask.cli import app
 from biteask.paths import check_output_dir
 
@@ -46,7 +46,7 @@ def protocol_never_runs(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
         calls.append(True)
         raise AssertionError("the protocol ran before --out was checked")
 
-    monkeypatch.setattr(biteask.cli, "run_protocol", spy)
+    monkeypatch.setattr(biteask.cli.commands, "run_protocol", spy)
     return calls
 
 

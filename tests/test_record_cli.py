@@ -12,8 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from biteask import cli as main_cli
-from biteask import cli_record
 from biteask.backends.replay import ReplayBackend
+from biteask.cli import record as cli_record
 from biteask.errors import BiteaskInputError
 from biteask.foods import default_catalog
 from biteask.record import RecordState, companion

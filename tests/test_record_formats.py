@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from biteask import cli as main_cli
-from biteask import cli_record
+from biteask.cli import record as cli_record
 from biteask.foods import default_catalog
 from biteask.recording import read_recording
 from chat_server import (

@@ -19,11 +19,11 @@ from biteask.backends.recording import RecordingBackend
 from biteask.backends.replay import ReplayBackend
 from biteask.backends.simulated import SimulatedBackend
 from biteask.cli import app
-from biteask.cli_common import have_matplotlib
+from biteask.cli.common import have_matplotlib
 from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import Dish, PlateImage, default_catalog
 from biteask.record import Manifest, load_manifest
-from biteask.record_store import RecordingWriter
+from biteask.record.store import RecordingWriter
 from biteask.recording import SampleKey, read_recording
 from biteask.simulation import SimulationSettings
 from openai_testkit import run_record, stub, three_plates, truth_of

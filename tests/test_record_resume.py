@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from biteask import cli_record
+from biteask.cli import record as cli_record
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordingBusy, RecordingLock, RecordState, companion
 from biteask.recording import read_recording

@@ -19,7 +19,7 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import FoodCatalog, default_catalog, load_dishes
 from biteask.outputs import NO_TOKEN
-from biteask.record_store import RecordingWriter
+from biteask.record.store import RecordingWriter
 from biteask.recording import read_recording
 from biteask.simulation import SimulationSettings
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from biteask.calibration import ConfidenceIntervals
-from biteask.cli_common import parse_rules
+from biteask.cli.common import parse_rules
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, progress_steps
 from biteask.outputs import Candidate, FloatArray, ModuleOutput

@@ -25,7 +25,7 @@ from biteask.backends.simulated import (
     SimulatorProfile,
     load_simulator_profile,
 )
-from biteask.cli_fit import register
+from biteask.cli.fit import register
 from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog
 from biteask.recording import read_recording
 from biteask.simfit import (

@@ -17,7 +17,7 @@ import typer
 from typer.testing import CliRunner
 
 from biteask.calibration import ConfidenceIntervals
-from biteask.cli_study import register
+from biteask.cli.study import register
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig
 from biteask.foods import Split

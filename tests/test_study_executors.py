@@ -12,7 +12,10 @@ from pathlib import Path
 import pytest
 
 from biteask.errors import BiteaskInputError
-from biteask.executors import (
+from biteask.experiment import ProtocolConfig
+from biteask.simulation import SimulationSettings
+from biteask.study import SeedMetrics, StudyInfo, StudySpec, write_study
+from biteask.study.executors import (
     ProcessExecutor,
     RayExecutor,
     SerialExecutor,
@@ -20,9 +23,6 @@ from biteask.executors import (
     import_ray,
     make_executor,
 )
-from biteask.experiment import ProtocolConfig
-from biteask.simulation import SimulationSettings
-from biteask.study import SeedMetrics, StudyInfo, StudySpec, write_study
 
 SPEC = StudySpec(
     config=ProtocolConfig(

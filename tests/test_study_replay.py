@@ -28,7 +28,7 @@ from biteask.backends.batching import detect_foods
 from biteask.backends.replay import ReplayBackend
 from biteask.backends.simulated import SimulatedBackend
 from biteask.calibration import calibration_instances
-from biteask.cli_study import register
+from biteask.cli.study import register
 from biteask.experiment import ProtocolConfig
 from biteask.foods import FoodCatalog, PlateImage, default_catalog, load_dishes
 from biteask.outputs import NO_TOKEN, ModuleOutput
@@ -262,7 +262,7 @@ def test_a_recording_without_enough_trials_is_a_clear_error(
 def test_ray_reports_bad_input_from_a_worker(recorded: Path) -> None:
     pytest.importorskip("ray")
     from biteask.errors import BiteaskInputError
-    from biteask.executors import RayExecutor
+    from biteask.study.executors import RayExecutor
 
     spec = StudySpec(backend=f"replay:{recorded}", config=ProtocolConfig())
     with pytest.raises(BiteaskInputError, match="no m1 simulation sample"):

@@ -5,7 +5,7 @@
 vectorised fast path (the simulator's ``detect_foods``/``select_actions``),
 that fast path too, so the protocol runs exactly as it would on the inner
 backend. Each answer is appended to a
-:class:`~biteask.record_store.RecordingWriter` as it comes (one fsynced line
+:class:`~biteask.record.store.RecordingWriter` as it comes (one fsynced line
 per (instance, module, purpose, trial, input label); a key already there is
 not written twice), so a run killed midway keeps what it was answered.
 
@@ -17,7 +17,7 @@ hash of its prompt when it has one (``prompt_template_sha256``).
 >>> from biteask.backends.simulated import SimulatedBackend
 >>> from biteask.foods import default_catalog
 >>> import tempfile, pathlib
->>> from biteask.record_store import RecordingWriter
+>>> from biteask.record.store import RecordingWriter
 >>> folder = pathlib.Path(tempfile.mkdtemp())
 >>> writer = RecordingWriter(folder / "rec.jsonl")
 >>> wrapped = RecordingBackend(SimulatedBackend(default_catalog()), writer)
@@ -42,7 +42,7 @@ from biteask.backends.base import (
 from biteask.backends.batching import ask_all
 from biteask.foods import FoodItem, PlateImage
 from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
-from biteask.record_store import RecordingWriter
+from biteask.record.store import RecordingWriter
 from biteask.recording import RECORDING_SCHEMA, RecordedSample
 from biteask.spec import M1, M2, Module
 

@@ -19,8 +19,8 @@ from typing import Any
 from biteask.plots import _pyplot
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode
-from biteask.study_runs import SeedMetrics
-from biteask.study_summary import end_to_end_values, module_values
+from biteask.study.runs import SeedMetrics
+from biteask.study.summary import end_to_end_values, module_values
 
 
 def _suffix(document: dict[str, Any]) -> str:

@@ -21,7 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from biteask.backends.base import Backend
-from biteask.cli_common import (
+from biteask.cli.common import (
     DEFAULT_RULES,
     DishesOption,
     EndToEndOption,
@@ -297,27 +297,19 @@ def metrics(
         console.print(_end_to_end_table(outcomes))
 
 
-def _register_optional_commands() -> None:
+def _register_commands() -> None:
     # Imported here, not at the top: these modules use helpers of this one.
-    from biteask import cli_fit, cli_report, cli_study
+    from biteask.cli import fit, record, report, study
 
-    cli_study.register(app)
-    cli_report.register(app)
-    cli_fit.register(app)
-    try:
-        from biteask import cli_record
-    except ImportError:  # pragma: no cover - the record command ships with the package
-        return
-    cli_record.register(app)
+    study.register(app)
+    report.register(app)
+    fit.register(app)
+    record.register(app)
 
 
-_register_optional_commands()
+_register_commands()
 
 
 def main() -> None:
     """Entry point of the ``biteask`` script."""
     app()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()

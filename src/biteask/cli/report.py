@@ -10,7 +10,7 @@ hold (the calibration intervals, the seed, T, N_batch, the sample sharing) is
 said in the tables and is null in results.json, never made up; see
 ``docs/study.md``.
 
-``python -m biteask.cli_report report …`` runs the command without the rest
+``python -m biteask.cli.report report …`` runs the command without the rest
 of the CLI.
 """
 
@@ -23,7 +23,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from biteask.cli_common import (
+from biteask.cli.common import (
     PlotsOption,
     console,
     err_console,

@@ -60,15 +60,15 @@ Results do not depend on how the seeds are executed: each seed is computed
 on its own and the aggregation runs in seed order, so any executor and any
 number of workers write the same bytes.
 
-The study lives in three rooms: :mod:`biteask.study_runs` (the seeds and
-their compact metrics), :mod:`biteask.study_summary` (the summaries and
-study.json's document) and :mod:`biteask.study_writers` (the files). This
+The study lives in three rooms: :mod:`biteask.study.runs` (the seeds and
+their compact metrics), :mod:`biteask.study.summary` (the summaries and
+study.json's document) and :mod:`biteask.study.writers` (the files). This
 module keeps every public name importable from one place.
 """
 
 from __future__ import annotations
 
-from biteask.study_runs import (
+from biteask.study.runs import (
     RESAMPLE_STREAM,
     AliasedBackend,
     SeedMetrics,
@@ -79,7 +79,7 @@ from biteask.study_runs import (
     run_seeds,
     seed_ranges,
 )
-from biteask.study_summary import (
+from biteask.study.summary import (
     BASELINE,
     CALIBRATION_STATISTICS,
     DECIMALS,
@@ -96,7 +96,7 @@ from biteask.study_summary import (
     summarize,
     summarize_difference,
 )
-from biteask.study_writers import (
+from biteask.study.writers import (
     calibration_csv,
     seeds_csv,
     study_json,

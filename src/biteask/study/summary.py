@@ -1,6 +1,6 @@
 """A study's summaries: every metric over seeds as a mean with intervals, and paired differences.
 
-:func:`aggregate` turns the per-seed :class:`~biteask.study_runs.SeedMetrics`
+:func:`aggregate` turns the per-seed :class:`~biteask.study.runs.SeedMetrics`
 into the study.json document (schema and interval definitions in
 :mod:`biteask.study`).
 """
@@ -22,7 +22,7 @@ from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import FloatArray
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
-from biteask.study_runs import SeedMetrics, StudySpec, seed_ranges
+from biteask.study.runs import SeedMetrics, StudySpec, seed_ranges
 
 STUDY_SCHEMA = "biteask.study/1"
 #: Per-module metrics, end-to-end metrics and calibration statistics summarised.

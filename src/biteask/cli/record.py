@@ -1,11 +1,11 @@
 """The ``biteask record`` command (registered on the main app by :func:`register`).
 
 ``biteask record MANIFEST`` (``--backend openai``, the default) asks a
-chat-completions model about real plate images (:mod:`biteask.cli_record_openai`).
+chat-completions model about real plate images (:mod:`biteask.cli.record_openai`).
 ``biteask record --backend simulated`` (or any backend ``biteask reproduce``
 takes) records what the protocol asks that backend on its dishes, with the
 same ``--seed``, ``--max-timesteps``, ``--n-batch``, ``--rules`` and
-``--samples`` (:mod:`biteask.record_protocol`); ``biteask reproduce
+``--samples`` (:mod:`biteask.record.protocol`); ``biteask reproduce
 --backend replay:OUT`` with those options then writes the same report.
 
 Exit codes (every line written so far is kept in all cases):
@@ -21,7 +21,7 @@ Exit codes (every line written so far is kept in all cases):
 * 4 — some samples could not be read (no logprobs, too few ``top_logprobs``, a
   broken body) — rerun the same command to ask for them again.
 
-``python -m biteask.cli_record record …`` runs the command without the rest
+``python -m biteask.cli.record record …`` runs the command without the rest
 of the CLI.
 """
 
@@ -37,7 +37,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from biteask.backends.openai import BackendCapabilityError, OpenAIBackendError
-from biteask.cli_common import (
+from biteask.cli.common import (
     DEFAULT_RULES,
     DishesOption,
     FoodsOption,
@@ -48,8 +48,8 @@ from biteask.cli_common import (
     SimTemperatureOption,
     run_alone,
 )
-from biteask.cli_record_openai import load_examples, report, run_openai
-from biteask.cli_record_options import (
+from biteask.cli.record_openai import load_examples, report, run_openai
+from biteask.cli.record_options import (
     DEFAULT_IMAGE_SIDE,
     DEFAULT_SEED,
     ApiKeyEnvOption,
@@ -84,7 +84,7 @@ from biteask.cli_record_options import (
     VerboseOption,
 )
 from biteask.errors import BiteaskInputError
-from biteask.record_protocol import ProtocolRecordOptions, record_protocol_command
+from biteask.record.protocol import ProtocolRecordOptions, record_protocol_command
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_BUDGET", "EXIT_INCOMPLETE", "EXIT_SERVER", "load_examples"]
 
@@ -208,7 +208,7 @@ def register(app: typer.Typer) -> None:
 
 
 def main() -> None:
-    """Run ``record`` as its own program (``python -m biteask.cli_record record …``)."""
+    """Run ``record`` as its own program (``python -m biteask.cli.record record …``)."""
     run_alone("record", register)
 
 

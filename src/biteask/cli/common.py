@@ -40,7 +40,7 @@ T = TypeVar("T")
 
 
 #: Exit codes of ``reproduce`` and ``metrics`` (``record`` has its own, see
-#: cli_record.py); docs/design.md "Exit codes" lists them all.
+#: biteask.cli.record); docs/design.md "Exit codes" lists them all.
 EXIT_BAD_INPUT = 2
 
 
@@ -259,7 +259,7 @@ DEFAULT_RULES = ",".join(PAPER_RULES)
 
 
 def run_alone(name: str, register: Callable[[typer.Typer], None]) -> None:
-    """Run one command module as its own program (``python -m biteask.cli_study study …``)."""
+    """Run one command module as its own program (``python -m biteask.cli.study study …``)."""
     app = typer.Typer(add_completion=False)
 
     @app.callback()

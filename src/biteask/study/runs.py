@@ -152,7 +152,7 @@ class StudyContext:
         # The CLI's own backend factory, so that --backend means the same in
         # `biteask study` as in `biteask reproduce` (imported here: the CLI
         # pulls in typer and rich, which a library user need not pay for).
-        from biteask.cli_common import make_backend
+        from biteask.cli.common import make_backend
 
         self.spec = spec
         self.catalog: FoodCatalog = load_catalog(spec.foods)

@@ -1,7 +1,7 @@
 """A study's files: study.json, study.md, seeds.csv, calibration.csv and the plots.
 
 study.md and the plots draw from the study.json document
-(:func:`biteask.study_summary.aggregate`); the CSV files from the per-seed
+(:func:`biteask.study.summary.aggregate`); the CSV files from the per-seed
 metrics. Rules are shown by :func:`biteask.rules.describe_rule`.
 """
 
@@ -17,8 +17,8 @@ from typing import Any
 from biteask.results import END_TO_END_MODULE
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode, Split
-from biteask.study_runs import SeedMetrics
-from biteask.study_summary import (
+from biteask.study.runs import SeedMetrics
+from biteask.study.summary import (
     CALIBRATION_STATISTICS,
     DECIMALS,
     StudyInfo,
@@ -250,7 +250,7 @@ def write_study(
         path.write_text(text, encoding="utf-8")
         written.append(path)
     if plots:
-        from biteask.study_plots import plot_distributions, plot_tradeoff
+        from biteask.study.plots import plot_distributions, plot_tradeoff
 
         written.append(plot_distributions(document, per_seed, folder / "distributions.png"))
         written.append(plot_tradeoff(document, folder / "tradeoff.png"))

@@ -15,8 +15,8 @@ from typing import Any, cast
 
 from biteask.backends.base import Answer
 from biteask.backends.openai import BatchResult, OpenAIBackend, Sample
-from biteask.record_manifest import ManifestImage
-from biteask.record_source import SampleBatch, SampleId, Tally
+from biteask.record.manifest import ManifestImage
+from biteask.record.source import SampleBatch, SampleId, Tally
 from biteask.spec import Module
 
 

@@ -3,7 +3,7 @@
 Any backend of the per-request protocol is a source through
 :class:`ProtocolSource`; a model backend with extras (one request for many
 samples, a budget, a spend meter) brings its own adapter
-(:mod:`biteask.record_openai`).
+(:mod:`biteask.record.openai_source`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 from biteask.backends.base import Answer, Backend, Query
 from biteask.backends.batching import ask_all
 from biteask.backends.recording import prompt_sha256_of
-from biteask.record_manifest import ManifestImage
+from biteask.record.manifest import ManifestImage
 from biteask.spec import Module
 
 #: A sample of one question: (purpose, trial).

@@ -1,6 +1,6 @@
 """``biteask record`` on a manifest: run m1 and m2 on real plate images and write a recording.
 
-For each image of the manifest (see :mod:`biteask.record_manifest`) the
+For each image of the manifest (see :mod:`biteask.record.manifest`) the
 recorder asks, and for each of its instances writes (see
 :mod:`biteask.recording`): m1 calibration trial 0; m2 calibration trial 0 for
 every label m1 named then, plus the instance's ground truth; m1 simulation
@@ -12,14 +12,12 @@ its seed draws); a test holds the two plans together.
 
 The :class:`Recorder` speaks to a :class:`SampleSource`: any
 :class:`~biteask.backends.base.Backend` through :class:`ProtocolSource`, or a
-model backend through its own adapter (:mod:`biteask.record_openai`: budget,
+model backend through its own adapter (:mod:`biteask.record.openai_source`: budget,
 spend meter, format trust, one request for many samples).
 
-The recording is append-only and safe to kill (:mod:`biteask.record_store`);
+The recording is append-only and safe to kill (:mod:`biteask.record.store`);
 on restart samples already written are not asked again.
 
-This module also re-exports the public names of the record modules, so
-``from biteask.record import load_manifest`` keeps working.
 """
 
 from __future__ import annotations
@@ -35,55 +33,17 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import PlateImage
 from biteask.modules import OTHER
 from biteask.outputs import ModuleOutput
-from biteask.record_manifest import (
-    UNKNOWN_ACTION,
+from biteask.record.manifest import (
     Manifest,
-    ManifestEntry,
     ManifestImage,
-    load_manifest,
-    read_json,
 )
-from biteask.record_openai import OpenAISource, recording_settings
-from biteask.record_source import ProtocolSource, SampleBatch, SampleId, SampleSource, Tally
-from biteask.record_state import RECORD_STATE_SCHEMA, SETTING_NAMES, RecordState, check_resume
-from biteask.record_store import (
-    RecordingBusy,
-    RecordingLock,
+from biteask.record.source import ProtocolSource, SampleBatch, SampleId, SampleSource
+from biteask.record.store import (
     RecordingWriter,
-    companion,
-    repair_torn_tail,
 )
 from biteask.recording import sample_key
 from biteask.simulation import SimulationSettings
 from biteask.spec import M1, M2, Module
-
-__all__ = [
-    "RECORD_STATE_SCHEMA",
-    "SETTING_NAMES",
-    "UNKNOWN_ACTION",
-    "Manifest",
-    "ManifestEntry",
-    "ManifestImage",
-    "OpenAISource",
-    "ProtocolSource",
-    "RecordPlan",
-    "RecordState",
-    "RecordSummary",
-    "Recorder",
-    "RecordingBusy",
-    "RecordingLock",
-    "RecordingWriter",
-    "SampleBatch",
-    "SampleId",
-    "SampleSource",
-    "Tally",
-    "check_resume",
-    "companion",
-    "load_manifest",
-    "read_json",
-    "recording_settings",
-    "repair_torn_tail",
-]
 
 log = logging.getLogger("biteask.record")
 

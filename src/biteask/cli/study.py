@@ -7,7 +7,7 @@ recording's items (``--backend replay:PATH``) and writes ``study.json``,
 :mod:`biteask.study` for the intervals and the schema. Seeds run on every
 local core by default, or on Ray with ``--executor ray``.
 
-``python -m biteask.cli_study study …`` runs the command without the rest of
+``python -m biteask.cli.study study …`` runs the command without the rest of
 the CLI.
 """
 
@@ -26,7 +26,7 @@ from rich.table import Table
 from rich.text import Text
 
 from biteask.backends.registry import backend_names
-from biteask.cli_common import (
+from biteask.cli.common import (
     DEFAULT_RULES,
     DishesOption,
     EndToEndOption,
@@ -52,12 +52,12 @@ from biteask.cli_common import (
     run_alone,
 )
 from biteask.errors import BiteaskInputError
-from biteask.executors import EXECUTORS, make_executor
 from biteask.foods import load_catalog, load_dishes
 from biteask.paths import check_output_dir
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, write_study
+from biteask.study.executors import EXECUTORS, make_executor
 
 SeedsOption = Annotated[
     str,
@@ -298,7 +298,7 @@ def register(app: typer.Typer) -> None:
 
 
 def main() -> None:
-    """Run ``study`` as its own program (``python -m biteask.cli_study study …``)."""
+    """Run ``study`` as its own program (``python -m biteask.cli.study study …``)."""
     run_alone("study", register)
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 from biteask.backends.openai import Spend
 from biteask.errors import BiteaskInputError
-from biteask.record_manifest import Manifest, read_json
+from biteask.record.manifest import Manifest, read_json
 from biteask.recording import RecordedSample
 
 #: Schema of the state file that goes with a recording.

@@ -4,7 +4,7 @@ Everything that can be checked without the server is checked first (bad
 input must not cost a request); then the recording is locked, a resumed
 recording's settings are checked against the state file, and the
 :class:`~biteask.record.Recorder` runs through
-:class:`~biteask.record_openai.OpenAISource`.
+:class:`~biteask.record.openai_source.OpenAISource`.
 """
 
 from __future__ import annotations
@@ -21,15 +21,15 @@ from rich.text import Text
 
 from biteask.backends.cache import ResponseCache
 from biteask.backends.openai import Meter, OpenAIBackend, OpenAIConfig
-from biteask.cli_record_options import OpenAIRecordOptions
+from biteask.cli.record_options import OpenAIRecordOptions
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog
 from biteask.modules import OTHER, Example
 from biteask.record import Recorder, RecordSummary
-from biteask.record_manifest import Manifest, load_manifest, read_json
-from biteask.record_openai import OpenAISource, recording_settings
-from biteask.record_state import RecordState, check_resume
-from biteask.record_store import RecordingLock, RecordingWriter, check_recording_path, companion
+from biteask.record.manifest import Manifest, load_manifest, read_json
+from biteask.record.openai_source import OpenAISource, recording_settings
+from biteask.record.state import RecordState, check_resume
+from biteask.record.store import RecordingLock, RecordingWriter, check_recording_path, companion
 from biteask.simulation import SimulationSettings
 
 

@@ -22,11 +22,11 @@ from rich.markup import escape
 from biteask.backends.base import Backend
 from biteask.backends.recording import RecordingBackend
 from biteask.backends.registry import BackendOptions, build_backend
-from biteask.cli_common import check_simulator_knobs, parse_rules
+from biteask.cli.common import check_simulator_knobs, parse_rules
 from biteask.errors import BiteaskInputError
 from biteask.experiment import SAMPLE_SHARING, ProtocolConfig, run_protocol
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
-from biteask.record_store import RecordingLock, RecordingWriter, check_recording_path
+from biteask.record.store import RecordingLock, RecordingWriter, check_recording_path
 from biteask.simulation import SimulationSettings
 
 

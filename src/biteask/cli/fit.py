@@ -10,7 +10,7 @@ protocol on a simulator that fails the way that model failed.
 Exit codes: 0 the profile is written; 2 bad input (the message names the
 file, line or option).
 
-``python -m biteask.cli_fit fit-simulator …`` runs the command without the
+``python -m biteask.cli.fit fit-simulator …`` runs the command without the
 rest of the CLI.
 """
 
@@ -26,7 +26,7 @@ from rich.console import Console
 from rich.table import Table
 
 from biteask.backends.simulated import load_simulator_profile
-from biteask.cli_common import run_alone
+from biteask.cli.common import run_alone
 from biteask.errors import BiteaskInputError
 from biteask.foods import load_catalog
 from biteask.recording import read_recording
