@@ -25,7 +25,7 @@ from pathlib import Path
 from biteask.backends.simulated import SimulatedBackend
 from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import Dish, default_catalog, load_dishes, virtual_images
-from biteask.report import write_report
+from biteask.report.folder import write_report
 
 
 def scaled_dishes(dishes: tuple[Dish, ...], n_items: int) -> tuple[Dish, ...]:

@@ -21,7 +21,7 @@ from biteask.backends.simulated import SimulatedBackend
 from biteask.calibration import build_calibration
 from biteask.experiment import DEFAULT_SEED
 from biteask.foods import default_catalog, load_dishes, split_dishes
-from biteask.report import paper_tables
+from biteask.report.folder import paper_tables
 
 NAMES = ("μ*", "σ*", "μ+", "σ+")
 

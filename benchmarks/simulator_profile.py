@@ -3,7 +3,7 @@
 For seeds FIRST..FIRST+N-1 (default 0..199) this runs the protocol with the
 baseline only (per module, no end-to-end) and prints, per target, the
 paper's value, the mean over seeds, the 95% interval of that mean, and PASS
-or FAIL against the target's band (see ``biteask.simcheck`` for the targets
+or FAIL against the target's band (see ``biteask.simulator.check`` for the targets
 and how Table I gives the persistence ones). A profile is judged by these
 means, never by one chosen seed.
 
@@ -20,8 +20,8 @@ from pathlib import Path
 
 from biteask.backends.simulated import load_simulator_profile
 from biteask.foods import default_catalog, load_dishes
-from biteask.report import paper_tables
-from biteask.simcheck import format_summary, measure_seeds, paper_targets, summarize
+from biteask.report.folder import paper_tables
+from biteask.simulator.check import format_summary, measure_seeds, paper_targets, summarize
 
 
 def main() -> int:

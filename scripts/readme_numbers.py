@@ -3,7 +3,7 @@
 README.md holds one generated block between ``<!-- numbers:begin -->`` and
 ``<!-- numbers:end -->``: Table II and the end-to-end results as means and
 intervals over seeds 0–199 of ``biteask study``, and the simulator's targets
-(``biteask.simcheck``) as means over the same seeds. Nothing in it is typed
+(``biteask.simulator.check``) as means over the same seeds. Nothing in it is typed
 by hand, and ``tests/test_readme_numbers.py`` fails when it drifts from what
 the code computes today.
 
@@ -23,7 +23,7 @@ from biteask.experiment import ProtocolConfig, TieBreak, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.report import paper_tables
 from biteask.rules import describe_rule
-from biteask.simcheck import measure_seeds, paper_targets, summarize
+from biteask.simulator.check import measure_seeds, paper_targets, summarize
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 

@@ -7,10 +7,10 @@ import io
 from rich.console import Console
 
 from biteask.backends.simulated import SimulatedBackend
-from biteask.console_tables import protocol_tables
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.report import tables_latex, tables_markdown
+from biteask.report.console import protocol_tables
 from test_oracle_protocol import run as run_oracle
 
 

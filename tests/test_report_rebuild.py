@@ -18,7 +18,7 @@ from typer.testing import CliRunner, Result
 
 from biteask.cli import app
 from biteask.report import tables_markdown
-from biteask.results_log import from_decision_log
+from biteask.report.from_log import from_decision_log
 
 runner = CliRunner()
 

@@ -41,7 +41,7 @@ from biteask.cli import app
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.outputs import FloatArray
 from biteask.report import write_report
-from biteask.results import from_protocol
+from biteask.report.results import from_protocol
 from biteask.rules import Rule, TimestepFeatures, Verdicts, describe_rule
 from biteask.simulation import SimulationSettings
 from biteask.spec import Mode

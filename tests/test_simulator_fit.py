@@ -28,7 +28,7 @@ from biteask.backends.simulated import (
 from biteask.cli.fit import register
 from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog
 from biteask.recording import read_recording
-from biteask.simfit import (
+from biteask.simulator.fit import (
     ItemObservations,
     ModuleStatistics,
     Trial,

@@ -1,6 +1,6 @@
 """The built-in simulator matches the paper on average over 200 seeds, not at one chosen seed.
 
-Targets (``biteask.simcheck``): the eight calibration statistics within ±2
+Targets (``biteask.simulator.check``): the eight calibration statistics within ±2
 points, the baseline's SR per module and split within ±0.08, and the
 persistence of failures (of the items the baseline gets wrong at the first
 timestep, the share wrong at all five) within ±0.2 of what Table I implies.
@@ -17,15 +17,15 @@ import pytest
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import FloatArray
 from biteask.report import paper_tables
-from biteask.simcheck import (
+from biteask.simulation import DecisionTable
+from biteask.simulator.check import (
     Summary,
     Target,
     paper_targets,
     persistence,
     summarize,
 )
-from biteask.simcheck import measure_seeds as measure
-from biteask.simulation import DecisionTable
+from biteask.simulator.check import measure_seeds as measure
 
 SEEDS = range(1000, 1200)
 TARGETS = paper_targets(paper_tables())

@@ -222,8 +222,8 @@ def reproduce(
 
 def print_tables(result: object, compare_paper: bool) -> None:
     """Print Tables I and II with rich, laid out for 80 columns."""
-    from biteask.console_tables import protocol_tables
     from biteask.experiment import ProtocolResult
+    from biteask.report.console import protocol_tables
 
     assert isinstance(result, ProtocolResult)
     for part in protocol_tables(result, compare_paper):

@@ -2,7 +2,7 @@
 
 ``biteask fit-simulator RECORDING.jsonl --out profile.toml`` fits the
 simulator's generative model to a recording of a real model (see
-:mod:`biteask.simfit`), writes the profile, and prints what it fitted next
+:mod:`biteask.simulator.fit`), writes the profile, and prints what it fitted next
 to what the recording shows and what the fitted profile does on the same
 image-items. ``biteask reproduce --sim-profile profile.toml`` then runs the
 protocol on a simulator that fails the way that model failed.
@@ -33,7 +33,7 @@ from biteask.recording import read_recording
 from biteask.spec import MODULES
 
 if TYPE_CHECKING:
-    from biteask.simfit import FitResult, ModuleStatistics
+    from biteask.simulator.fit import FitResult, ModuleStatistics
 
 EXIT_BAD_INPUT = 2
 
@@ -100,7 +100,7 @@ def fit_simulator(
 ) -> None:
     """Fit a simulator profile (simulator.toml format) to a recording of a real model."""
     # Imported here: scipy's optimizers cost every other command half a second.
-    from biteask.simfit import fit_profile, posterior_check, profile_to_toml
+    from biteask.simulator.fit import fit_profile, posterior_check, profile_to_toml
 
     # The per-food table is wide; when output is not a terminal do not wrap it.
     console = Console() if sys.stdout.isatty() else Console(width=120)

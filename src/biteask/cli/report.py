@@ -34,7 +34,7 @@ from biteask.cli.common import (
 )
 from biteask.errors import BiteaskInputError
 from biteask.paths import check_output_dir
-from biteask.results import Results
+from biteask.report.results import Results
 
 
 def _same_folder(log: Path, out: Path) -> bool:
@@ -46,7 +46,7 @@ def _same_folder(log: Path, out: Path) -> bool:
 
 def _load(decisions: Path, out: Path, tie_break: str) -> Results:
     """Check ``--out`` and the options, then read the log (before anything is written)."""
-    from biteask.results_log import from_decision_log
+    from biteask.report.from_log import from_decision_log
 
     check_output_dir(out, "--out")
     if _same_folder(decisions, out):
@@ -93,7 +93,7 @@ def report(
     plots: PlotsOption = True,
 ) -> None:
     """Rebuild a report folder (tables, results.json, plots) from a decision log."""
-    from biteask.console_tables import protocol_tables
+    from biteask.report.console import protocol_tables
 
     started = time.perf_counter()
     rows = guard(lambda: _load(decisions, out, tie_break))

@@ -7,7 +7,7 @@
   rule at the means; thin bars: 2.5th–97.5th percentiles over seeds; thick
   bars: the 95% CI of the mean.
 
-The same study writes the same bytes (fixed metadata, as :mod:`biteask.plots`).
+The same study writes the same bytes (fixed metadata, as :mod:`biteask.report.plots`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from biteask.plots import _pyplot
+from biteask.report.plots import _pyplot
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode
 from biteask.study.runs import SeedMetrics

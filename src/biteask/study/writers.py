@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from biteask.results import END_TO_END_MODULE
+from biteask.report.results import END_TO_END_MODULE
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode, Split
 from biteask.study.runs import SeedMetrics

@@ -23,7 +23,7 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import TIE_BREAKS, SweepPoint, TieBreak, select_best
 from biteask.jsonl import iter_jsonl
 from biteask.metrics import Confusion
-from biteask.results import ResultRow, Results, RunInfo, end_to_end_row
+from biteask.report.results import ResultRow, Results, RunInfo, end_to_end_row
 from biteask.spec import MODULES, Mode, Split
 
 _MODULE_NAMES = tuple(m.name for m in MODULES)

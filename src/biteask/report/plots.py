@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from biteask.experiment import ProtocolResult
-from biteask.results import ResultRow, Results, as_results
+from biteask.report.results import ResultRow, Results, as_results
 from biteask.spec import MODULES, Split
 
 

@@ -22,7 +22,7 @@ from typing import Any
 from biteask.decisions import write_tables
 from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion
-from biteask.results import Results, RunInfo, as_results, outcome_of
+from biteask.report.results import Results, RunInfo, as_results, outcome_of
 from biteask.spec import MODULES, Module, Split, module_named
 
 SIMULATOR_BANNER = (
@@ -334,7 +334,7 @@ def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
     run = rows_of.run
     intervals = rows_of.intervals
     return {
-        "schema": "biteask.results/1",
+        "schema": "biteask.report.results/1",
         "simulated": run.simulated,
         "note": SIMULATOR_BANNER if run.simulated else "answers from a recorded or live model",
         **_provenance_json(run),
@@ -380,7 +380,7 @@ def write_table_files(rows_of: Results, folder: Path, compare_paper: bool = Fals
 
 def write_plot_files(rows_of: Results, folder: Path) -> list[Path]:
     """Write sweep.png and tradeoff.png into ``folder`` (needs matplotlib)."""
-    from biteask.plots import plot_sweeps, plot_tradeoff
+    from biteask.report.plots import plot_sweeps, plot_tradeoff
 
     return [
         plot_sweeps(rows_of, folder / "sweep.png"),

@@ -15,14 +15,14 @@ from rich.table import Table
 from rich.text import Text
 
 from biteask.experiment import ProtocolResult
-from biteask.report import (
+from biteask.report.folder import (
     NOT_IN_LOG,
     SIMULATOR_BANNER,
     end_to_end_rows,
     source_line,
     table_rows,
 )
-from biteask.results import Results, as_results
+from biteask.report.results import Results, as_results
 from biteask.spec import MODULES
 
 #: What a cell of each table holds (the arrows say which way is better).

@@ -67,7 +67,7 @@ from biteask.backends.simulated import (
 from biteask.backends.simulated_profile import profile_to_toml
 from biteask.foods import FoodCatalog
 from biteask.recording import RecordedSample
-from biteask.simfit_observe import (
+from biteask.simulator.observe import (
     EXACT_FLOOR,
     ROUNDED_AWAY,
     Answer,
