@@ -41,6 +41,8 @@ def test_reproduce_writes_the_report_folder(report: Path) -> None:
 
 def test_results_json_is_labelled_and_matches_the_decision_log(report: Path) -> None:
     results = json.loads((report / "results.json").read_text())
+    # The schema names the file format; it is not a module path.
+    assert results["schema"] == "biteask.results/1"
     assert results["simulated"] is True
     assert results["items"] == {"calibration": 14, "test": 16}
     records = read_decision_log(report / "decisions.jsonl")

@@ -334,7 +334,7 @@ def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
     run = rows_of.run
     intervals = rows_of.intervals
     return {
-        "schema": "biteask.report.results/1",
+        "schema": "biteask.results/1",
         "simulated": run.simulated,
         "note": SIMULATOR_BANNER if run.simulated else "answers from a recorded or live model",
         **_provenance_json(run),
