@@ -19,24 +19,31 @@ def test_the_built_in_table_is_the_data_file() -> None:
 
 
 @pytest.mark.parametrize(
-    ("text", "where", "problem"),
+    ("text", "problem"),
     [
-        ('schema = "x"\n', "prices.toml: schema", "must be 'biteask.prices/1'"),
-        ('schema = "biteask.prices/1"\n', "prices.toml: [models]", "at least one model"),
+        ('schema = "x"\n', 'field `schema`: expected `schema = "biteask.prices/1"`'),
+        ('schema = "biteask.prices/1"\n', "field `models`: Field required"),
+        ('schema = "biteask.prices/1"\nmodels = {}\n', "field `models`: Dictionary should have"),
         (
             'schema = "biteask.prices/1"\n[models.m]\ninput = "2.5"\noutput = 1\n',
-            "prices.toml: [models.'m'].input",
-            "must be a number, got '2.5'",
+            "field `models.m.input`: must be a number, got '2.5'",
         ),
         (
             'schema = "biteask.prices/1"\n[models.m]\ninput = 1\noutput = -1\n',
-            "prices.toml: [models.'m'].output",
-            "must be finite and >= 0, got -1",
+            "field `models.m.output`: must be >= 0, got -1",
         ),
-        ("schema = \n", "prices.toml", "is not valid TOML"),
+        (
+            'schema = "biteask.prices/1"\n[models.m]\ninput = 1\noutput = nan\n',
+            "field `models.m.output`: must be a finite number, got nan",
+        ),
+        (
+            'schema = "biteask.prices/1"\n[models.m]\ninput = 1\noutput = 1\ncached = 0.5\n',
+            "field `models.m.cached`: unknown field; expected one of input, output",
+        ),
+        ("schema = \n", "is not valid TOML"),
     ],
 )
-def test_bad_price_tables_name_the_field(text: str, where: str, problem: str) -> None:
+def test_bad_price_tables_name_the_field(text: str, problem: str) -> None:
     with pytest.raises(BiteaskInputError) as info:
         parse_prices(text, "prices.toml")
-    assert info.value.where == where and problem in info.value.problem
+    assert info.value.where == "prices.toml" and problem in info.value.problem, info.value.problem

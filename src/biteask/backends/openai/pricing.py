@@ -8,15 +8,15 @@ exact name, else its longest listed prefix (``gpt-4o-2024-08-06`` →
 
 from __future__ import annotations
 
-import math
 import tomllib
 from collections.abc import Mapping
 from importlib import resources
-from typing import Any
 
 from biteask.errors import BiteaskInputError
+from biteask.formats.base import validate_file
+from biteask.formats.prices import PRICES_SCHEMA, PricesFile
 
-PRICES_SCHEMA = "biteask.prices/1"
+__all__ = ["PRICES_SCHEMA", "cost_usd", "load_prices", "parse_prices", "price_of"]
 #: Where the built-in table lives, for error messages.
 PRICES_FILE = "biteask/data/prices.toml"
 
@@ -29,28 +29,8 @@ def parse_prices(text: str, where: str = PRICES_FILE) -> dict[str, tuple[float, 
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise BiteaskInputError(where, f"is not valid TOML ({exc})") from None
-    if data.get("schema") != PRICES_SCHEMA:
-        raise BiteaskInputError(
-            f"{where}: schema", f"must be {PRICES_SCHEMA!r}, got {data.get('schema')!r}"
-        )
-    models = data.get("models")
-    if not isinstance(models, dict) or not models:
-        raise BiteaskInputError(f"{where}: [models]", "must list at least one model")
-    return {name: _price(entry, f"{where}: [models.{name!r}]") for name, entry in models.items()}
-
-
-def _price(entry: Any, where: str) -> tuple[float, float]:
-    if not isinstance(entry, dict):
-        raise BiteaskInputError(where, "must be a table with `input` and `output`")
-    values: list[float] = []
-    for field in ("input", "output"):
-        value = entry.get(field)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise BiteaskInputError(f"{where}.{field}", f"must be a number, got {value!r}")
-        if not math.isfinite(value) or value < 0:
-            raise BiteaskInputError(f"{where}.{field}", f"must be finite and >= 0, got {value}")
-        values.append(float(value))
-    return values[0], values[1]
+    table = validate_file(PricesFile, data, where)
+    return {name: (price.input, price.output) for name, price in table.models.items()}
 
 
 def load_prices() -> dict[str, tuple[float, float]]:
