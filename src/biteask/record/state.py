@@ -8,8 +8,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from pydantic import BaseModel, ConfigDict, Field
+
 from biteask.backends.openai import Spend
 from biteask.errors import BiteaskInputError
+from biteask.jsonl import validate
 from biteask.record.manifest import Manifest, read_json
 from biteask.recording import RecordedSample
 
@@ -31,6 +34,25 @@ SETTING_NAMES: dict[str, str] = {
     "prompt_sha256_m2": "the m2 prompt (instructions, action space, --examples)",
     "context_items": "--keep-context-items/--drop-context-items",
 }
+
+
+class SpentFields(BaseModel):
+    """What the recording has cost so far (``spent`` of the state file)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    calls: int = Field(ge=0)
+    prompt_tokens: int = Field(ge=0)
+    completion_tokens: int = Field(ge=0)
+    cost_usd: float = Field(ge=0, allow_inf_nan=False)
+
+
+class StateFile(BaseModel):
+    """The state file, ``OUT.state.json`` (schema ``biteask.record-state/1``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    schema_name: str = Field(alias="schema")
+    settings: dict[str, Any]
+    spent: SpentFields
 
 
 class RecordState:
@@ -58,21 +80,14 @@ class RecordState:
             raise BiteaskInputError(
                 where, f"is not a state file of biteask record (schema {RECORD_STATE_SCHEMA})"
             )
-        settings, spent = raw.get("settings"), raw.get("spent")
-        if not isinstance(settings, dict) or not isinstance(spent, dict):
-            raise BiteaskInputError(where, "needs the objects `settings` and `spent`")
-        try:
-            spend = Spend(
-                int(spent["calls"]),
-                int(spent["prompt_tokens"]),
-                int(spent["completion_tokens"]),
-                float(spent["cost_usd"]),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise BiteaskInputError(
-                where,
-                f"field `spent` needs calls, prompt_tokens, completion_tokens and cost_usd ({exc})",
-            ) from None
+        state = validate(StateFile, raw, where)
+        settings = state.settings
+        spend = Spend(
+            state.spent.calls,
+            state.spent.prompt_tokens,
+            state.spent.completion_tokens,
+            state.spent.cost_usd,
+        )
         return cls(path, settings, spend)
 
     def save(self, spent: Spend | None = None) -> None:
