@@ -11,10 +11,16 @@ from biteask.backends.openai import Spend
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordState
 
-GOOD = {
+SPENT: dict[str, object] = {
+    "calls": 3,
+    "prompt_tokens": 120,
+    "completion_tokens": 30,
+    "cost_usd": 0.0006,
+}
+GOOD: dict[str, object] = {
     "schema": "biteask.record-state/1",
     "settings": {"model": "gpt-4o"},
-    "spent": {"calls": 3, "prompt_tokens": 120, "completion_tokens": 30, "cost_usd": 0.0006},
+    "spent": SPENT,
 }
 
 
@@ -32,7 +38,7 @@ def test_a_saved_state_loads_back(tmp_path: Path) -> None:
     [
         ({"schema": "other/1"}, "is not a state file of biteask record"),
         ({"spent": None}, "field `spent`: Input should be a valid dictionary"),
-        ({"spent": {**GOOD["spent"], "calls": -1}}, "field `spent.calls`: Input should be greater"),
+        ({"spent": {**SPENT, "calls": -1}}, "field `spent.calls`: Input should be greater"),
         ({"spent": {"calls": 1}}, "field `spent.prompt_tokens`: Field required"),
         ({"settings": [1]}, "field `settings`: Input should be a valid dictionary"),
         ({"extra": 1}, "field `extra`: Extra inputs are not permitted"),
