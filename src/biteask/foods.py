@@ -122,8 +122,20 @@ def _singular_forms(norm: str) -> Iterable[str]:
 
 
 def instance_id(image_id: str, target_label: str) -> str:
-    """The id of one instance: a plate image and the target item it is about."""
+    """The id of one instance: a plate image and the target item it is about.
+
+    >>> instance_id("dessert/step-1", "banana")
+    'dessert/step-1#banana'
+    >>> split_instance_id(instance_id("dessert/step-1", "banana"))
+    ('dessert/step-1', 'banana')
+    """
     return f"{image_id}#{target_label}"
+
+
+def split_instance_id(instance: str) -> tuple[str, str]:
+    """(image id, target label) of an instance id made by :func:`instance_id`."""
+    image_id, _, target_label = instance.rpartition("#")
+    return image_id, target_label
 
 
 @dataclass(frozen=True, slots=True)

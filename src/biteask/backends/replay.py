@@ -22,7 +22,7 @@ from pathlib import Path
 
 from biteask.backends.base import Answer, Query
 from biteask.errors import BiteaskInputError
-from biteask.foods import Dish, FoodCatalog, FoodItem, PlateImage, Split
+from biteask.foods import Dish, FoodCatalog, FoodItem, PlateImage, Split, split_instance_id
 from biteask.outputs import Candidate, ModuleOutput
 from biteask.recording import RecordedSample, SampleKey, read_recording, sample_key
 
@@ -74,7 +74,7 @@ class ReplayBackend:
                 for i in s.items
             )
             target = self._item(s.target.label, s.target.action, where)
-            image_id = s.instance.rsplit("#", 1)[0]
+            image_id = split_instance_id(s.instance)[0]
             order.setdefault(s.dish, []).append(
                 PlateImage(
                     image_id,

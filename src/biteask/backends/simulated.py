@@ -65,7 +65,7 @@ from biteask.backends.simulated_profile import (
     load_simulator_profile,
 )
 from biteask.errors import BiteaskInputError
-from biteask.foods import FoodCatalog, PlateImage
+from biteask.foods import FoodCatalog, PlateImage, instance_id
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.spec import M1, M2, MODULES, Module, module_named
 
@@ -285,7 +285,7 @@ class SimulatedBackend:
                 for img, label in zip(images, labels, strict=True)
             ]
         )
-        keys = [f"{img.image_id}#{label}" for img, label in zip(images, labels, strict=True)]
+        keys = [instance_id(img.image_id, label) for img, label in zip(images, labels, strict=True)]
         # Three independent draws per image-item, each fixed by (seed, salt, key):
         # the latent, the error's own confidence, and which wrong label m1 picks.
         offsets = _stable_normal(self.seed, name, keys)

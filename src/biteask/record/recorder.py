@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from biteask.backends.base import Answer, Backend
 from biteask.backends.recording import recorded_sample
 from biteask.errors import BiteaskInputError
-from biteask.foods import PlateImage
+from biteask.foods import PlateImage, split_instance_id
 from biteask.modules import OTHER
 from biteask.outputs import ModuleOutput
 from biteask.record.manifest import (
@@ -116,7 +116,7 @@ class Recorder:
                     f"{number}), not {source.name} model {source.model!r}; a recording holds "
                     "one model: record into another file (--out)",
                 )
-            image_id = sample.instance.rsplit("#", 1)[0]
+            image_id = split_instance_id(sample.instance)[0]
             outs = sample.module_outputs()
             key = (image_id, sample.module, sample.purpose, sample.trial, sample.input_label or "")
             self._known[key] = outs

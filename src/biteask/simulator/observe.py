@@ -24,7 +24,7 @@ import numpy as np
 from biteask.backends.base import ActionRequests, DetectionRequests, action_vocabulary
 from biteask.backends.base import label_vocabulary as make_label_vocabulary
 from biteask.backends.simulated import SimulatedBackend
-from biteask.foods import FoodCatalog, FoodItem, PlateImage
+from biteask.foods import FoodCatalog, FoodItem, PlateImage, split_instance_id
 from biteask.outputs import NO_TOKEN
 from biteask.recording import RecordedCandidate, RecordedSample
 from biteask.spec import M1, M2, MODULES, module_named
@@ -207,7 +207,7 @@ def observe_answers(answers: Iterable[Answer]) -> dict[str, list[ItemObservation
             continue
         key = (a.module, a.instance)
         if key not in items:
-            image_id = a.instance.rsplit("#", 1)[0]
+            image_id = split_instance_id(a.instance)[0]
             items[key] = ItemObservations(a.module, image_id, a.dish, a.target, a.action)
         items[key].trials.append(trial)
     out: dict[str, list[ItemObservations]] = {m.name: [] for m in MODULES}
@@ -277,7 +277,7 @@ def recording_images(samples: Iterable[RecordedSample], catalog: FoodCatalog) ->
         # The target keeps its recorded action (a dish may override the catalog's).
         chosen = FoodItem(target, s.target.action)
         items = [chosen if i.label == target else i for i in items]
-        image_id = s.instance.rsplit("#", 1)[0]
+        image_id = split_instance_id(s.instance)[0]
         seen[s.instance] = PlateImage(
             image_id, s.dish, s.split, tuple(items), chosen, None, s.image.sha256
         )
