@@ -16,8 +16,8 @@ hash of its prompt when it has one (``prompt_template_sha256``).
 
 >>> from biteask.backends.simulated import SimulatedBackend
 >>> from biteask.foods import default_catalog
->>> import tempfile, pathlib
 >>> from biteask.record.store import RecordingWriter
+>>> import tempfile, pathlib
 >>> folder = pathlib.Path(tempfile.mkdtemp())
 >>> writer = RecordingWriter(folder / "rec.jsonl")
 >>> wrapped = RecordingBackend(SimulatedBackend(default_catalog()), writer)
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from biteask.backends.base import (
     ActionRequests,
@@ -42,9 +43,11 @@ from biteask.backends.base import (
 from biteask.backends.batching import ask_all
 from biteask.foods import FoodItem, PlateImage
 from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
-from biteask.record.store import RecordingWriter
 from biteask.recording import RECORDING_SCHEMA, RecordedSample
 from biteask.spec import M1, M2, Module
+
+if TYPE_CHECKING:  # the writer lives with `biteask record`, which imports this module
+    from biteask.record.store import RecordingWriter
 
 DetectFoods = Callable[[DetectionRequests, Vocabulary], OutputArrays]
 SelectActions = Callable[[ActionRequests, Vocabulary], OutputArrays]
