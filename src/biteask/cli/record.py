@@ -5,7 +5,7 @@ chat-completions model about real plate images (:mod:`biteask.cli.record_openai`
 ``biteask record --backend simulated`` (or any backend ``biteask reproduce``
 takes) records what the protocol asks that backend on its dishes, with the
 same ``--seed``, ``--max-timesteps``, ``--n-batch``, ``--rules`` and
-``--samples`` (:mod:`biteask.record.protocol`); ``biteask reproduce
+``--samples`` (:mod:`biteask.cli.record_protocol`); ``biteask reproduce
 --backend replay:OUT`` with those options then writes the same report.
 
 Exit codes (every line written so far is kept in all cases):
@@ -83,8 +83,8 @@ from biteask.cli.record_options import (
     TopM2Option,
     VerboseOption,
 )
+from biteask.cli.record_protocol import ProtocolRecordOptions, record_protocol_command
 from biteask.errors import BiteaskInputError
-from biteask.record.protocol import ProtocolRecordOptions, record_protocol_command
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_BUDGET", "EXIT_INCOMPLETE", "EXIT_SERVER", "load_examples"]
 

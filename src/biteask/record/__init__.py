@@ -3,8 +3,6 @@
 * :mod:`~biteask.record.recorder` — the :class:`Recorder` and its plan per image;
 * :mod:`~biteask.record.source` — where samples come from: any backend
   (:class:`ProtocolSource`) or the OpenAI adapter (:mod:`~biteask.record.openai_source`);
-* :mod:`~biteask.record.protocol` — ``record --backend NAME``: the protocol's own
-  sampling through :class:`~biteask.backends.recording.RecordingBackend`;
 * :mod:`~biteask.record.manifest` — the manifest of plate images (pydantic);
 * :mod:`~biteask.record.store` — append-only writer, torn-tail repair, one recorder per file;
 * :mod:`~biteask.record.state` — ``OUT.state.json``: settings and spend across resumes.

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from biteask.backends.base import Answer, Backend, Query
+from biteask.backends.registry import BackendOptions, build_backend
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
@@ -149,20 +150,14 @@ class StudyContext:
     """
 
     def __init__(self, spec: StudySpec) -> None:
-        # The CLI's own backend factory, so that --backend means the same in
-        # `biteask study` as in `biteask reproduce` (imported here: the CLI
-        # pulls in typer and rich, which a library user need not pay for).
-        from biteask.cli.common import make_backend
-
         self.spec = spec
         self.catalog: FoodCatalog = load_catalog(spec.foods)
-        backend, brought = make_backend(
+        # The backend registry, as for --backend in `biteask reproduce`.
+        backend, brought = build_backend(
             spec.backend,
-            self.catalog,
-            0,
-            spec.sim_difficulty,
-            spec.sim_temperature,
-            spec.sim_profile,
+            BackendOptions(
+                self.catalog, 0, spec.sim_difficulty, spec.sim_temperature, spec.sim_profile
+            ),
         )
         self.backend: Backend = backend
         self.dishes: tuple[Dish, ...] = (

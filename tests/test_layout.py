@@ -1,0 +1,64 @@
+"""The rooms keep their shape: small modules and functions, and no library room imports the CLI."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).parents[1] / "src" / "biteask"
+MODULES = sorted(SRC.rglob("*.py"))
+MAX_MODULE_LINES = 500
+MAX_FUNCTION_LINES = 60
+
+
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
+def test_the_modules_are_found() -> None:
+    assert len(MODULES) > 50 and SRC / "spec.py" in MODULES
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(SRC)))
+def test_no_module_is_over_500_lines(path: Path) -> None:
+    lines = path.read_text(encoding="utf-8").count("\n")
+    assert lines <= MAX_MODULE_LINES, f"{path.relative_to(SRC)} has {lines} lines"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(SRC)))
+def test_no_function_is_over_60_lines(path: Path) -> None:
+    long = [
+        f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for node in ast.walk(_tree(path))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno is not None
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+    ]
+    assert not long, f"{path.relative_to(SRC)}: {', '.join(long)}"
+
+
+def _imported(tree: ast.Module) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+@pytest.mark.parametrize(
+    "path",
+    [p for p in MODULES if "cli" not in p.relative_to(SRC).parts],
+    ids=lambda p: str(p.relative_to(SRC)),
+)
+def test_library_rooms_do_not_import_the_cli(path: Path) -> None:
+    # The CLI builds on the library; the other way round makes import cycles
+    # and makes a library user pay for typer and rich.
+    wrong = sorted(
+        n for n in _imported(_tree(path)) if n == "biteask.cli" or n.startswith("biteask.cli.")
+    )
+    assert not wrong, f"{path.relative_to(SRC)} imports {wrong}"
