@@ -24,13 +24,15 @@ import pytest
 from typer.testing import CliRunner
 
 from biteask.backends import registry
-from biteask.backends.base import Backend, Query
+from biteask.backends.base import Answer, Backend, Query
+from biteask.backends.recording import recorded_sample
 from biteask.backends.registry import BackendOptions, build_backend, register_backend
 from biteask.cli import app
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, run_protocol
-from biteask.foods import default_catalog, load_dishes
+from biteask.foods import default_catalog, load_dishes, virtual_images
 from biteask.metrics import Confusion
+from biteask.outputs import Candidate, ModuleOutput
 from biteask.simulation import SimulationSettings
 from biteask.spec import M1, M2
 from biteask.workload import DecayingWorkload
@@ -124,3 +126,23 @@ def test_a_plugin_registers_the_backend_by_entry_point(
     assert "truth" in registry.backend_names()
     backend, _ = build_backend("truth:70", BackendOptions(default_catalog()))
     assert (backend.name, backend.model) == ("truth", "truth at 70%")
+
+
+def test_a_backend_that_brings_its_dishes_gives_them(tmp_path: Path) -> None:
+    # A recording defines its own dishes: a one-dish recording (not a built-in
+    # dish) must come back as exactly that dish, or reproduce would ask it
+    # about the built-in ones.
+    catalog = default_catalog()
+    items = (catalog.item("banana"), catalog.item("tofu"))
+    images = virtual_images("mine", "test", list(items))
+    answer = Answer((ModuleOutput((Candidate("banana", 90.0),)),))
+    line = recorded_sample(
+        images[0], M1, "simulation", 0, None, answer, backend="x", model="y", prompt_sha256=""
+    )
+    path = tmp_path / "one.jsonl"
+    path.write_text(line.to_line())
+    _, dishes = build_backend(f"replay:{path}", BackendOptions(catalog))
+    assert dishes is not None and [d.name for d in dishes] == ["mine"]
+    assert [img.instance_id for img in dishes[0].images] == [images[0].instance_id]
+    _, none = build_backend("simulated", BackendOptions(catalog))
+    assert none is None
