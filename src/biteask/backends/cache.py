@@ -127,12 +127,17 @@ def outputs_from_json(value: Any) -> tuple[ModuleOutput, ...]:
 
 
 def identity_key(backend: Backend, query: Query, trial: int) -> str:
-    """The cache key of one trial by what it asks: backend, model, instance, module, sample."""
+    """The cache key of one trial by what it asks: backend, model, image, module, sample.
+
+    The image's digest is part of it, so another image under the same id
+    (an edited plate photo) is asked again, not answered from the cache.
+    """
     return cache_key(
         {
             "backend": backend.name,
             "model": backend.model,
             "instance": query.image.instance_id,
+            "image_sha256": query.image.sha256,
             "module": query.module.name,
             "purpose": str(query.purpose),
             "trial": trial,
