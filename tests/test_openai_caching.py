@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from biteask.backends import batching
@@ -101,3 +102,16 @@ def test_unreadable_samples_are_not_cached(tmp_path: Path) -> None:
         assert len(cache) == 2  # trials 0 and 1, the second only once it could be read
     assert broken[0].problem is not None and again[0].problem is None
     assert again[0].usage is not None and again[0].usage["cached"] == 0.0
+
+
+def test_another_image_under_the_same_id_is_asked_again(tmp_path: Path) -> None:
+    image = load_dishes(CATALOG)[0].images[0]
+    edited = replace(image, sha256="0" * 64)
+    counting = Counting(SimulatedBackend(CATALOG, seed=3))
+    with ResponseCache(tmp_path / "cache.sqlite") as cache:
+        wrapped = CachingBackend(counting, cache)
+        wrapped.ask(Query(image, M1, "simulation", (0,)))
+        wrapped.ask(Query(image, M1, "simulation", (0,)))
+        assert counting.trials == 1  # the same image: a hit
+        wrapped.ask(Query(edited, M1, "simulation", (0,)))
+        assert counting.trials == 2  # same instance id, other bytes: a miss
