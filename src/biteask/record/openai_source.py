@@ -17,7 +17,7 @@ from biteask.backends.base import Answer
 from biteask.backends.openai import BatchResult, OpenAIBackend, Sample
 from biteask.record.manifest import ManifestImage
 from biteask.record.source import SampleBatch, SampleId, Tally
-from biteask.spec import Module
+from biteask.spec import M1, M2, Module
 
 
 class OpenAISource:
@@ -91,7 +91,7 @@ def recording_settings(backend: OpenAIBackend, keep_context_items: bool) -> dict
         "max_tokens_m2": cfg.max_tokens_m2,
         "max_image_side": cfg.max_image_side,
         "max_image_bytes": cfg.max_image_bytes,
-        "prompt_sha256_m1": backend.prompt_template_sha256("m1"),
-        "prompt_sha256_m2": backend.prompt_template_sha256("m2"),
+        "prompt_sha256_m1": backend.prompt_template_sha256(M1),
+        "prompt_sha256_m2": backend.prompt_template_sha256(M2),
         "context_items": keep_context_items,
     }

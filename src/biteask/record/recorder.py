@@ -43,7 +43,7 @@ from biteask.record.store import (
 )
 from biteask.recording import sample_key
 from biteask.simulation import SimulationSettings
-from biteask.spec import M1, M2, Module
+from biteask.spec import M1, M2, Module, module_named
 
 log = logging.getLogger("biteask.record")
 
@@ -122,7 +122,7 @@ class Recorder:
             self._known[key] = outs
             if any(o.top.token != OTHER for o in outs):
                 # The format check passed when this answer was recorded.
-                source.trust_format(M1 if sample.module == "m1" else M2)
+                source.trust_format(module_named(sample.module))
 
     def run(
         self, manifest: Manifest, on_image: Callable[[ManifestImage], object] | None = None
