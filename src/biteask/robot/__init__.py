@@ -1,0 +1,17 @@
+"""The robot side of a live session: the protocol, the simulated robot, rosbridge, the registry."""
+
+from biteask.robot.base import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Robot,
+    RobotDisconnected,
+    RobotStatus,
+)
+
+__all__ = [
+    "AcquisitionOutcome",
+    "AcquisitionStatus",
+    "Robot",
+    "RobotDisconnected",
+    "RobotStatus",
+]

@@ -1,0 +1,84 @@
+"""The robot side of a live session: the :class:`Robot` protocol and what it reports.
+
+A robot is asked for one thing: acquire this food with this action. It answers
+with an :class:`AcquisitionOutcome` whose status values are those of the
+``ada_feeding_msgs/action/AcquireFood`` result, so a real feeding robot's
+answer passes through unchanged and the simulated one speaks the same words.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Protocol, runtime_checkable
+
+
+class AcquisitionStatus(IntEnum):
+    """How an acquisition ended: the status constants of ``AcquireFood``'s result."""
+
+    SUCCESS = 0
+    PLANNING_FAILED = 1
+    MOTION_FAILED = 2
+    CANCELED = 3
+    PERCEPTION_FAILED = 4
+    ACTION_NOT_TAKEN = 5
+    UNKNOWN = 99
+
+
+@dataclass(frozen=True)
+class AcquisitionOutcome:
+    """The robot's report of one attempt: its status and, for a person or a log, a detail."""
+
+    status: AcquisitionStatus
+    detail: str = ""
+
+    @property
+    def succeeded(self) -> bool:
+        """Whether the robot says it got the bite (status SUCCESS).
+
+        >>> AcquisitionOutcome(AcquisitionStatus.SUCCESS).succeeded
+        True
+        >>> AcquisitionOutcome(AcquisitionStatus.CANCELED, "stopped").succeeded
+        False
+        """
+        return self.status is AcquisitionStatus.SUCCESS
+
+
+@dataclass(frozen=True)
+class RobotStatus:
+    """Whether the robot is reachable and whether an acquisition is in flight."""
+
+    connected: bool
+    busy: bool
+    detail: str = ""
+
+
+class RobotDisconnected(Exception):
+    """The robot went away (its connection dropped): the session tells the person, stops safely."""
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """What a live session needs from a robot.
+
+    ``acquire`` attempts one bite and returns how it ended; ``cancel`` (STOP)
+    cancels every goal in flight, after which an in-flight ``acquire`` returns
+    CANCELED; ``status`` says whether the robot is reachable and busy. A robot
+    that loses its connection raises :class:`RobotDisconnected` from any of them.
+    """
+
+    name: str
+
+    async def acquire(
+        self, food: str, action: str, item_id: str | None = None
+    ) -> AcquisitionOutcome:
+        """Attempt to acquire ``food`` with ``action`` (optionally the item ``item_id``)."""
+        ...
+
+    async def cancel(self) -> None:
+        """STOP: cancel every goal in flight."""
+        ...
+
+    async def status(self) -> RobotStatus:
+        """Whether the robot is connected and busy."""
+        ...
