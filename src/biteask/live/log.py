@@ -1,0 +1,378 @@
+"""The session log: every event of a live session, in SQLite, committed before the next step.
+
+A live session is event-sourced: what the robot saw, what the models said,
+what the rule decided, each question shown and each answer given, each robot
+command and its outcome are appended as :class:`Event` rows, and the state of
+a session is whatever those events say. :meth:`SessionLog.append` returns
+only after its event is committed and on disk, so the robot never moves on a
+decision the log does not hold, and a session killed at any moment (SIGKILL,
+a power cut) resumes from its last committed event.
+
+An event may carry an idempotency ``key`` (an answer is keyed by the id of
+its question). Appending a key the log already holds writes nothing and
+returns the event already there, so an engine that resumes and replays its
+last step never duplicates an answer.
+
+The file holds two tables: ``meta`` (``schema`` = :data:`LOG_SCHEMA`,
+``created``, and ``meta``: the session settings given to
+:meth:`SessionLog.create`, as JSON) and ``events`` (``seq INTEGER PRIMARY KEY, kind, at, key UNIQUE,
+data``). ``seq`` counts 1, 2, 3, … in append order: events are never deleted
+and a failed append rolls back, so there are no gaps.
+
+Threading: a :class:`SessionLog` belongs to the thread that opened it
+(sqlite3's ``check_same_thread``); an asyncio engine opens it and appends from
+its event-loop thread. An append blocks for one commit (a few milliseconds,
+one ``fsync``) on purpose: the next step must not start before it is durable.
+One process writes a session at a time; others may read it (WAL readers do
+not block the writer).
+
+>>> import tempfile
+>>> from pathlib import Path
+>>> folder = tempfile.mkdtemp()
+>>> with SessionLog.create(Path(folder) / "meal.db", {"rule": "rule2"}) as log:
+...     shown = log.append("question_shown", {"question": "q1"})
+...     first = log.append("answer", {"choice": 1}, key="q1")
+...     again = log.append("answer", {"choice": 1}, key="q1")
+>>> (shown.seq, first.seq, again == first)
+(1, 2, True)
+>>> log = SessionLog.open(Path(folder) / "meal.db")
+>>> log.meta, [e.kind for e in log.events()], log.last("answer") == first
+({'rule': 'rule2'}, ['question_shown', 'answer'], True)
+>>> log.close()
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sqlite3
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from biteask.errors import BiteaskInputError
+from biteask.live.log_json import check_json_object
+
+LOG_SCHEMA = "biteask.session-log/1"
+
+_EVENT_COLUMNS = ("seq", "kind", "at", "key", "data")
+_CREATE_TABLES = (
+    "CREATE TABLE meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "CREATE TABLE events ("
+    " seq INTEGER PRIMARY KEY,"
+    " kind TEXT NOT NULL CHECK (kind <> ''),"
+    " at REAL NOT NULL,"
+    " key TEXT UNIQUE,"
+    " data TEXT NOT NULL)",
+    "CREATE INDEX events_kind ON events (kind, seq)",
+)
+_SELECT = "SELECT seq, kind, at, key, data FROM events"
+
+
+@dataclass(frozen=True)
+class Event:
+    """One committed event of a session log.
+
+    ``seq`` counts 1, 2, 3, … in append order with no gaps; ``kind`` names
+    what happened (``"answer"``, ``"robot_outcome"``, …); ``at`` is
+    ``time.time()`` when it was appended; ``key`` is its idempotency key
+    (unique in the log) or ``None``; ``data`` is its JSON object, as read
+    back from the log.
+    """
+
+    seq: int
+    kind: str
+    at: float
+    key: str | None
+    data: dict[str, Any]
+
+
+def _event(row: tuple[Any, ...]) -> Event:
+    seq, kind, at, key, data = row
+    return Event(seq=int(seq), kind=str(kind), at=float(at), key=key, data=json.loads(data))
+
+
+def _dumps(value: dict[str, Any]) -> str:
+    # Sorted keys: the same data is the same bytes in every log and export.
+    return json.dumps(value, sort_keys=True, ensure_ascii=False, allow_nan=False)
+
+
+class SessionLog:
+    """An append-only, crash-safe log of one live session (see the module docstring).
+
+    Make one with :meth:`create` (a new file) or :meth:`open` (resume an
+    existing one); it is a context manager that closes the file.
+    """
+
+    def __init__(self, path: Path, db: sqlite3.Connection, meta: dict[str, Any]) -> None:
+        """Wrap an open, checked connection; use :meth:`create` or :meth:`open` instead."""
+        self.path = path
+        self._db: sqlite3.Connection | None = db
+        self._meta_text = _dumps(meta)
+
+    @classmethod
+    def create(cls, path: Path, meta: dict[str, Any]) -> SessionLog:
+        """Create a new session log at ``path`` holding the session settings ``meta``.
+
+        The file appears whole or not at all: it is built under a temporary
+        name next to ``path`` and linked into place, so a process killed
+        while creating leaves no half-made log behind. Raises
+        :class:`BiteaskInputError` naming ``path`` when something already
+        exists there, when its folder cannot be written, or when ``meta`` is
+        not a JSON object.
+        """
+        check_json_object(meta, f"{path}: session settings")
+        if path.exists() or path.is_symlink():
+            raise BiteaskInputError(
+                str(path), "already exists; a new session needs a new file (resume one with open)"
+            )
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _build_and_link(path, meta)
+        except FileExistsError:
+            raise BiteaskInputError(
+                str(path), "already exists; a new session needs a new file (resume one with open)"
+            ) from None
+        except (OSError, sqlite3.Error) as exc:
+            raise BiteaskInputError(
+                str(path), f"cannot create a session log here ({exc})"
+            ) from None
+        return cls.open(path)
+
+    @classmethod
+    def open(cls, path: Path) -> SessionLog:
+        """Open the session log at ``path`` to read it or to resume its session.
+
+        Raises :class:`BiteaskInputError` naming ``path`` when there is no
+        file there, when it is a folder, not an SQLite database, an SQLite
+        database that is not a biteask session log, a log of another schema,
+        or a damaged one.
+        """
+        if not path.exists():
+            raise BiteaskInputError(
+                str(path), f"no such file; expected a session log ({LOG_SCHEMA})"
+            )
+        if path.is_dir():
+            raise BiteaskInputError(
+                str(path), f"is a folder; expected a session log file ({LOG_SCHEMA})"
+            )
+        try:
+            # mode=rw: opening must never create or convert a file that is not a log.
+            db = sqlite3.connect(
+                f"{path.resolve().as_uri()}?mode=rw", uri=True, timeout=10.0, isolation_level=None
+            )
+        except sqlite3.Error as exc:
+            raise BiteaskInputError(str(path), f"cannot open as a session log ({exc})") from None
+        try:
+            meta = _check_log(path, db)
+            _set_pragmas(db)
+        except BiteaskInputError:
+            db.close()
+            raise
+        except sqlite3.Error as exc:
+            db.close()
+            raise BiteaskInputError(
+                str(path), f"is not a usable session log ({LOG_SCHEMA}): {exc}"
+            ) from None
+        return cls(path, db, meta)
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """The session settings given to :meth:`create` (a fresh copy each time)."""
+        value: dict[str, Any] = json.loads(self._meta_text)
+        return value
+
+    def append(self, kind: str, data: dict[str, Any], key: str | None = None) -> Event:
+        """Append one event and return it once it is committed and durable.
+
+        With a ``key`` the log already holds, nothing is written and the
+        event already there is returned (a replayed answer is never
+        duplicated); that event must be of the same ``kind``, since one key
+        naming two kinds of event is a bug in the caller's keys. Raises
+        :class:`BiteaskInputError` when ``kind`` is empty, ``key`` is an
+        empty string, or ``data`` is not a JSON object (naming the field
+        that is not JSON: ``data.quantities.g``).
+        """
+        db = self._connection()
+        if not isinstance(kind, str) or not kind:
+            raise BiteaskInputError(
+                f"{self.path}: event kind", f"must be a non-empty string, not {kind!r}"
+            )
+        if key is not None and (not isinstance(key, str) or not key):
+            raise BiteaskInputError(
+                f"{self.path}: {kind} event key", f"must be a non-empty string or None, not {key!r}"
+            )
+        check_json_object(data, f"{self.path}: {kind} event data")
+        text = _dumps(data)
+        try:
+            # IMMEDIATE takes the write lock first, so the key lookup and the
+            # insert see the same log even if another process writes too.
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                existing = self._find(db, key) if key is not None else None
+                if existing is None:
+                    at = time.time()
+                    cursor = db.execute(
+                        "INSERT INTO events (kind, at, key, data) VALUES (?, ?, ?, ?)",
+                        (kind, at, key, text),
+                    )
+                db.execute("COMMIT")
+            except BaseException:
+                # A failed or interrupted append leaves no trace (and no gap in seq).
+                with contextlib.suppress(sqlite3.Error):
+                    db.execute("ROLLBACK")
+                raise
+        except sqlite3.Error as exc:
+            raise BiteaskInputError(
+                str(self.path), f"cannot write the {kind} event ({exc})"
+            ) from None
+        if existing is not None:
+            if existing.kind != kind:
+                raise BiteaskInputError(
+                    f"{self.path}: {kind} event key",
+                    f"{key!r} already names event {existing.seq}, a {existing.kind!r} event",
+                )
+            return existing
+        seq = cursor.lastrowid
+        assert seq is not None
+        return Event(seq=seq, kind=kind, at=at, key=key, data=json.loads(text))
+
+    def find(self, key: str) -> Event | None:
+        """The event with idempotency key ``key``, or ``None``."""
+        return self._find(self._connection(), key)
+
+    def events(self, kind: str | None = None, after: int = 0) -> list[Event]:
+        """Events with ``seq > after`` in append order, only those of ``kind`` if given."""
+        db = self._connection()
+        if isinstance(after, bool) or not isinstance(after, int) or after < 0:
+            raise BiteaskInputError(
+                f"{self.path}: after", f"must be a seq (int >= 0), not {after!r}"
+            )
+        if kind is None:
+            rows = db.execute(f"{_SELECT} WHERE seq > ? ORDER BY seq", (after,)).fetchall()
+        else:
+            rows = db.execute(
+                f"{_SELECT} WHERE kind = ? AND seq > ? ORDER BY seq", (kind, after)
+            ).fetchall()
+        return [_event(row) for row in rows]
+
+    def last(self, kind: str | None = None) -> Event | None:
+        """The most recent event (of ``kind`` if given), or ``None`` when there is none."""
+        db = self._connection()
+        if kind is None:
+            row = db.execute(f"{_SELECT} ORDER BY seq DESC LIMIT 1").fetchone()
+        else:
+            row = db.execute(
+                f"{_SELECT} WHERE kind = ? ORDER BY seq DESC LIMIT 1", (kind,)
+            ).fetchone()
+        return None if row is None else _event(row)
+
+    def close(self) -> None:
+        """Close the file; closing twice is harmless."""
+        if self._db is not None:
+            self._db.close()
+            self._db = None
+
+    def __enter__(self) -> SessionLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._db is None else "open"
+        return f"SessionLog({str(self.path)!r}, {state})"
+
+    def _connection(self) -> sqlite3.Connection:
+        if self._db is None:
+            raise BiteaskInputError(str(self.path), "the session log is closed")
+        return self._db
+
+    @staticmethod
+    def _find(db: sqlite3.Connection, key: str) -> Event | None:
+        row = db.execute(f"{_SELECT} WHERE key = ?", (key,)).fetchone()
+        return None if row is None else _event(row)
+
+
+def _set_pragmas(db: sqlite3.Connection) -> None:
+    # WAL: an append is one small sequential write, readers (an export while
+    # the meal runs) do not block it, and a torn last write is ignored on
+    # recovery. synchronous=FULL: each commit fsyncs the WAL, so a committed
+    # event survives a power cut or an OS crash too, not only a killed
+    # process (NORMAL would keep it only against the latter).
+    mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+    if str(mode).lower() != "wal":
+        raise sqlite3.OperationalError(f"the file system does not allow WAL mode ({mode})")
+    db.execute("PRAGMA synchronous=FULL")
+
+
+def _check_log(path: Path, db: sqlite3.Connection) -> dict[str, Any]:
+    """The session settings of a biteask session log; errors say what the file is instead."""
+    tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    if "meta" not in tables:
+        raise BiteaskInputError(
+            str(path), f"is an SQLite database but not a session log ({LOG_SCHEMA}): no meta table"
+        )
+    rows = dict(db.execute("SELECT name, value FROM meta").fetchall())
+    schema = rows.get("schema")
+    if schema != LOG_SCHEMA:
+        found = "no schema" if schema is None else f"schema {schema!r}"
+        raise BiteaskInputError(
+            str(path), f"has {found}; expected a session log of schema {LOG_SCHEMA!r}"
+        )
+    columns = tuple(row[1] for row in db.execute("PRAGMA table_info(events)"))
+    if columns != _EVENT_COLUMNS:
+        raise BiteaskInputError(
+            str(path), f"is damaged: its events table has columns {columns}, not {_EVENT_COLUMNS}"
+        )
+    check = db.execute("PRAGMA quick_check").fetchone()[0]
+    if check != "ok":
+        raise BiteaskInputError(str(path), f"is damaged (SQLite quick_check: {check})")
+    try:
+        meta = json.loads(rows["meta"])
+    except (KeyError, TypeError, ValueError):
+        raise BiteaskInputError(str(path), "is damaged: its session settings are missing") from None
+    if not isinstance(meta, dict):
+        raise BiteaskInputError(str(path), "is damaged: its session settings are not an object")
+    return meta
+
+
+def _build_and_link(path: Path, meta: dict[str, Any]) -> None:
+    """Write a complete new log under a temporary name, then link it to ``path``.
+
+    ``os.link`` fails if ``path`` exists, so two sessions racing for one
+    file cannot both create it, and ``path`` is never seen half-built.
+    """
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".creating", dir=path.parent)
+    os.close(fd)
+    temporary = Path(name)
+    try:
+        db = sqlite3.connect(str(temporary), isolation_level=None)
+        try:
+            db.execute("PRAGMA synchronous=FULL")
+            db.execute("BEGIN")
+            for statement in _CREATE_TABLES:
+                db.execute(statement)
+            db.executemany(
+                "INSERT INTO meta (name, value) VALUES (?, ?)",
+                [("schema", LOG_SCHEMA), ("created", repr(time.time())), ("meta", _dumps(meta))],
+            )
+            db.execute("COMMIT")
+        finally:
+            db.close()
+        _fsync(temporary)
+        os.link(temporary, path)
+        _fsync(path.parent)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
