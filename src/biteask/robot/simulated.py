@@ -1,0 +1,137 @@
+"""The simulated robot: a seeded success model per food and action, so a meal runs with no arm.
+
+Whether an attempt gets the bite is one draw of the robot's own generator
+against the success probability of (food, action): ``right`` when the action is
+the one the food catalog names for that food, ``wrong`` otherwise, unless
+``overrides`` gives that pair its own probability. The draw is taken when the
+attempt starts, so a cancelled attempt still uses its draw and the attempts
+after it see the same numbers as in a run without the cancel: same seed, same
+sequence of calls, same outcomes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from biteask.errors import BiteaskInputError
+from biteask.foods import FoodCatalog, default_catalog
+from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, RobotDisconnected, RobotStatus
+
+
+@dataclass(frozen=True)
+class SuccessModel:
+    """The probability that one attempt acquires the bite, per food and action.
+
+    ``right`` applies to a food's own action (``catalog.action_of(food)``),
+    ``wrong`` to every other action and to a food the catalog does not know;
+    ``overrides[(food, action)]`` replaces either. The defaults say a robot
+    with the right action usually gets the bite and with a wrong one rarely
+    does (skewering soup is not a plan).
+
+    >>> model = SuccessModel()
+    >>> model.probability("strawberry", "skewer"), model.probability("strawberry", "twirl")
+    (0.9, 0.1)
+    """
+
+    right: float = 0.9
+    wrong: float = 0.1
+    overrides: Mapping[tuple[str, str], float] = field(default_factory=dict)
+    catalog: FoodCatalog = field(default_factory=default_catalog)
+
+    def __post_init__(self) -> None:
+        named = {"right": self.right, "wrong": self.wrong}
+        for (food, action), p in self.overrides.items():
+            named[f"overrides[{food!r}, {action!r}]"] = p
+        for where, p in named.items():
+            if not 0.0 <= p <= 1.0:
+                raise BiteaskInputError(where, f"a probability must be in [0, 1], got {p}")
+
+    def probability(self, food: str, action: str) -> float:
+        """The success probability of acquiring ``food`` with ``action``."""
+        if action not in self.catalog.actions:
+            known = ", ".join(self.catalog.actions)
+            raise BiteaskInputError("action", f"unknown action {action!r}; expected one of {known}")
+        if (food, action) in self.overrides:
+            return self.overrides[(food, action)]
+        known_food = food in self.catalog.food_actions
+        return self.right if known_food and self.catalog.action_of(food) == action else self.wrong
+
+
+class SimulatedRobot:
+    """A :class:`~biteask.robot.base.Robot` that draws each outcome from a :class:`SuccessModel`.
+
+    ``latency`` seconds pass in each attempt (0 by default: tests and
+    benchmarks do not wait); ``cancel()`` ends every attempt in flight with
+    CANCELED. A miss is reported as ``failure_status`` (MOTION_FAILED by
+    default: the motion did not bring the bite). ``disconnect_after=n`` makes
+    attempt ``n + 1`` and everything after it raise
+    :class:`~biteask.robot.base.RobotDisconnected`, the way a robot that goes
+    away mid-meal does, so the session's handling of it can be tried.
+
+    >>> import asyncio
+    >>> robot = SimulatedRobot(seed=0)
+    >>> asyncio.run(robot.acquire("strawberry", "skewer")).status.name
+    'SUCCESS'
+    """
+
+    name = "simulated"
+
+    def __init__(
+        self,
+        *,
+        seed: int = 0,
+        rng: np.random.Generator | None = None,
+        model: SuccessModel | None = None,
+        latency: float = 0.0,
+        failure_status: AcquisitionStatus = AcquisitionStatus.MOTION_FAILED,
+        disconnect_after: int | None = None,
+    ) -> None:
+        if latency < 0:
+            raise BiteaskInputError("latency", f"must be at least 0 seconds, got {latency}")
+        self.model = model or SuccessModel()
+        self.latency = latency
+        self.failure_status = failure_status
+        self.disconnect_after = disconnect_after
+        self.attempts = 0
+        self._rng = rng if rng is not None else np.random.default_rng(seed)
+        self._in_flight: set[asyncio.Event] = set()
+
+    async def acquire(
+        self, food: str, action: str, item_id: str | None = None
+    ) -> AcquisitionOutcome:
+        """Attempt ``food`` with ``action``; ``item_id`` is only echoed in the detail."""
+        if self.disconnect_after is not None and self.attempts >= self.disconnect_after:
+            raise RobotDisconnected(f"simulated robot disconnected after {self.attempts} attempts")
+        p = self.model.probability(food, action)
+        self.attempts += 1
+        hit = bool(self._rng.random() < p)
+        cancelled = asyncio.Event()
+        self._in_flight.add(cancelled)
+        try:
+            if self.latency > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(cancelled.wait(), self.latency)
+        finally:
+            self._in_flight.discard(cancelled)
+        what = f"{action} {food}" + (f" (item {item_id})" if item_id else "")
+        if cancelled.is_set():
+            return AcquisitionOutcome(AcquisitionStatus.CANCELED, f"{what}: cancelled")
+        if hit:
+            return AcquisitionOutcome(AcquisitionStatus.SUCCESS, f"{what}: acquired (p={p:g})")
+        return AcquisitionOutcome(self.failure_status, f"{what}: missed (p={p:g})")
+
+    async def cancel(self) -> None:
+        """STOP: every attempt in flight returns CANCELED."""
+        for event in self._in_flight:
+            event.set()
+
+    async def status(self) -> RobotStatus:
+        """Connected unless past ``disconnect_after``; busy while an attempt is in flight."""
+        if self.disconnect_after is not None and self.attempts >= self.disconnect_after:
+            return RobotStatus(connected=False, busy=False, detail="simulated: disconnected")
+        return RobotStatus(connected=True, busy=bool(self._in_flight), detail="simulated")
