@@ -48,6 +48,7 @@ import json
 import os
 import sqlite3
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -112,6 +113,7 @@ class SessionLog:
         self.path = path
         self._db: sqlite3.Connection | None = db
         self._meta_text = _dumps(meta)
+        self._thread = threading.get_ident()
 
     @classmethod
     def create(cls, path: Path, meta: dict[str, Any]) -> SessionLog:
@@ -131,8 +133,12 @@ class SessionLog:
             )
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BiteaskInputError(str(path), f"cannot create its folder ({exc})") from None
+        try:
             _build_and_link(path, meta)
         except FileExistsError:
+            # Another process created it between the check above and the link.
             raise BiteaskInputError(
                 str(path), "already exists; a new session needs a new file (resume one with open)"
             ) from None
@@ -289,6 +295,13 @@ class SessionLog:
     def _connection(self) -> sqlite3.Connection:
         if self._db is None:
             raise BiteaskInputError(str(self.path), "the session log is closed")
+        if threading.get_ident() != self._thread:
+            # sqlite3 would refuse too (check_same_thread), but deep inside an
+            # append and in its own words; this names the rule.
+            raise RuntimeError(
+                f"{self.path}: a session log is used only from the thread that opened it "
+                "(the engine's event loop)"
+            )
         return self._db
 
     @staticmethod

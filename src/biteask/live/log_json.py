@@ -52,7 +52,8 @@ def _problem(value: Any, field: str, depth: int) -> str | None:
     if isinstance(value, dict):
         for name, item in value.items():
             if not isinstance(name, str):
-                return f"field {field or '(top)'!r} has the key {name!r}; JSON keys are strings"
+                where = f"field {field!r} has" if field else "has"
+                return f"{where} the key {name!r}; JSON keys are strings"
             problem = _problem(item, f"{field}.{name}" if field else name, depth + 1)
             if problem is not None:
                 return problem
