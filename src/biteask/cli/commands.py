@@ -300,11 +300,13 @@ def metrics(
 def _register_commands() -> None:
     # Imported here, not at the top: these modules use helpers of this one.
     from biteask.cli import fit, record, report, study
+    from biteask.cli import session as live_session
 
     study.register(app)
     report.register(app)
     fit.register(app)
     record.register(app)
+    live_session.register(app)
 
 
 _register_commands()

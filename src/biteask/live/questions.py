@@ -1,0 +1,170 @@
+"""The questions a live session puts to the person, in plain words, and reading the replies.
+
+Every question has a deterministic id made from the bite, the timestep and
+what it is about (``bite-1/t-2/m1``), so a question shown again after a
+restart is the same question, and its answer is kept once.
+
+Answers are numbered (``1``, ``2``, …); three controls are always offered:
+``s`` skips this food, ``d`` says the meal is done, ``q`` stops now.
+
+>>> q = label_question("bite-1/t-1/m1", "strawberry", ("strawberry", "banana"))
+>>> q.text
+'Is this the strawberry?'
+>>> [c.text for c in q.choices]
+['Yes, it is the strawberry', 'No, it is the banana', 'Something else']
+>>> parse_reply(q, "2"), parse_reply(q, " q "), parse_reply(q, "7")
+('banana', 'stop', None)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+
+class Control(StrEnum):
+    """What the person can always say instead of an answer."""
+
+    STOP = "stop"
+    SKIP = "skip"
+    DONE = "done"
+
+
+#: The key of each control and its words.
+CONTROL_KEYS: dict[str, tuple[Control, str]] = {
+    "s": (Control.SKIP, "Skip this food"),
+    "d": (Control.DONE, "The meal is done"),
+    "q": (Control.STOP, "Stop now"),
+}
+#: The value of "something else" on a food question (then the whole list is offered).
+SOMETHING_ELSE = "other"
+
+
+class QuestionKind(StrEnum):
+    """What a question is about (the first three are the workload model's query types)."""
+
+    LABEL = "label"
+    ACTION = "action"
+    CONFIRM = "confirm"
+    #: Not a question about the food: "the model server is away, try again?".
+    RETRY = "retry"
+
+
+@dataclass(frozen=True)
+class Choice:
+    """One numbered answer: what is shown and the value it stands for."""
+
+    text: str
+    value: str
+
+
+@dataclass(frozen=True)
+class Question:
+    """A question to the person: its id, kind, words, numbered choices and the controls."""
+
+    id: str
+    kind: QuestionKind
+    text: str
+    choices: tuple[Choice, ...]
+    controls: tuple[str, ...] = field(default=tuple(CONTROL_KEYS))
+
+    def as_dict(self) -> dict[str, Any]:
+        """The question as the log keeps it."""
+        return {
+            "id": self.id,
+            "kind": self.kind.value,
+            "text": self.text,
+            "choices": [{"text": c.text, "value": c.value} for c in self.choices],
+            "controls": list(self.controls),
+        }
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The person's reply: a choice's value or a control, how long it took, and how it came."""
+
+    value: str
+    latency_s: float
+    modality: str
+
+    @property
+    def control(self) -> Control | None:
+        """The control the reply is, if it is one."""
+        return Control(self.value) if self.value in set(Control) else None
+
+
+def question_id(bite: int, timestep: int, about: str) -> str:
+    """The id of a question: bite and timestep (from 1) and what it is about.
+
+    >>> question_id(2, 1, "m2")
+    'bite-2/t-1/m2'
+    """
+    return f"bite-{bite}/t-{timestep}/{about}"
+
+
+def label_question(qid: str, guess: str, plate: Sequence[str]) -> Question:
+    """m1: "Is this the strawberry?": the robot's guess, the plate's other foods, something else."""
+    others = [label for label in dict.fromkeys(plate) if label != guess]
+    choices = (
+        Choice(f"Yes, it is the {guess}", guess),
+        *(Choice(f"No, it is the {label}", label) for label in others),
+        Choice("Something else", SOMETHING_ELSE),
+    )
+    return Question(qid, QuestionKind.LABEL, f"Is this the {guess}?", choices)
+
+
+def other_food_question(qid: str, labels: Sequence[str]) -> Question:
+    """After "something else": every food the robot knows, to pick from."""
+    choices = tuple(Choice(label, label) for label in labels)
+    return Question(qid, QuestionKind.LABEL, "Which food is it?", choices)
+
+
+def _spoken_list(words: Sequence[str]) -> str:
+    if len(words) <= 1:
+        return "".join(words)
+    return ", ".join(words[:-1]) + " or " + words[-1]
+
+
+def action_question(qid: str, food: str, choice: str, actions: Sequence[str]) -> Question:
+    """m2: "Should I skewer, scoop or twirl the banana?", the robot's choice first.
+
+    >>> action_question("x", "banana", "scoop", ("skewer", "scoop", "twirl")).text
+    'Should I scoop, skewer or twirl the banana?'
+    """
+    ordered = [choice, *(a for a in actions if a != choice)]
+    choices = (
+        Choice(f"{ordered[0].capitalize()} it (my choice)", ordered[0]),
+        *(Choice(f"{a.capitalize()} it", a) for a in ordered[1:]),
+    )
+    return Question(
+        qid, QuestionKind.ACTION, f"Should I {_spoken_list(ordered)} the {food}?", choices
+    )
+
+
+def confirm_question(qid: str, food: str) -> Question:
+    """After an attempt: "Did I get it?"."""
+    choices = (Choice(f"Yes, you got the {food}", "yes"), Choice("No, try again", "no"))
+    return Question(qid, QuestionKind.CONFIRM, "Did I get it?", choices)
+
+
+def retry_question(qid: str, problem: str) -> Question:
+    """Something went away (the model server, the robot): try again, or stop."""
+    return Question(
+        qid,
+        QuestionKind.RETRY,
+        f"{problem} Nothing is lost. Try again?",
+        (Choice("Try again", "retry"),),
+        controls=("q",),
+    )
+
+
+def parse_reply(question: Question, text: str) -> str | None:
+    """The value the typed ``text`` stands for, or None if it is not one of the offered keys."""
+    key = text.strip().lower()
+    if key in question.controls:
+        return CONTROL_KEYS[key][0].value
+    if key.isdigit() and 1 <= int(key) <= len(question.choices):
+        return question.choices[int(key) - 1].value
+    return None

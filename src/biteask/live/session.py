@@ -1,0 +1,403 @@
+"""The live session engine: one person, one meal, every step on disk before the next.
+
+Per bite, as the paper's pipeline runs it: a plate image; m1 names the food
+(N_batch trials when its rule uses a batch); m1's rule decides to act or
+ask; m2 picks the action for that food (the person's answer when m1 asked);
+m2's rule decides the same way; the robot attempts; the outcome comes from
+the robot (or the person, "Did I get it?"); a failed attempt is retried, up
+to T timesteps. The workload model sees this person's real questions (their
+type, the meal's timestep they were asked at, and how many).
+
+What the plate and its foods are (dishes or a folder of images) is said in
+:mod:`biteask.live.session_data`. The rules are fitted before the meal (see
+:func:`biteask.live.session_setup.fit_rules`).
+
+**Nothing is lost.** Each step is an event in the :class:`~biteask.live.log.SessionLog`
+under a deterministic key (``bite-1/t-2/m1/decision``) and is looked up there
+before it is computed, so a session restarted from its log walks the same
+path: model answers come from the log (not asked again), answers already
+given are not asked again, and the first step not on disk is where it goes
+on, at the same question. The robot command is on disk before the robot
+moves; a command whose outcome never reached the log is not sent again: the
+person is asked whether the bite was got.
+
+The engine knows no screen: a :class:`FrontEnd` shows questions and messages.
+Model calls run in a worker thread, so the front end is never blocked.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from biteask.backends.base import Answer, Backend, Query
+from biteask.foods import FoodCatalog
+from biteask.live.log import SessionLog
+from biteask.live.questions import (
+    SOMETHING_ELSE,
+    Control,
+    Question,
+    Reply,
+    action_question,
+    confirm_question,
+    label_question,
+    other_food_question,
+    question_id,
+    retry_question,
+)
+from biteask.live.session_data import (
+    Bite,
+    SessionSettings,
+    decode_answers,
+    encode_answers,
+    majority_token,
+    pick_detection,
+)
+from biteask.outputs import ModuleOutput
+from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Robot, RobotDisconnected
+from biteask.rules import Rule
+from biteask.spec import M1, M2, Module, QueryType
+from biteask.workload import PastQuery, WorkloadModel
+
+
+class FrontEnd(Protocol):
+    """Where the person is: a question gets a :class:`Reply`, a message is shown."""
+
+    async def ask(self, question: Question) -> Reply:
+        """Show ``question`` and wait for a valid reply (an unknown one is asked again)."""
+        ...
+
+    async def tell(self, message: str) -> None:
+        """Show ``message`` (it does not wait)."""
+        ...
+
+
+class _Stopped(Exception):
+    """The person said stop, skip this food, or the meal is done."""
+
+    def __init__(self, control: Control) -> None:
+        super().__init__(control.value)
+        self.control = control
+
+
+@dataclass
+class Session:
+    """One meal with one person: run it (or resume it) with :meth:`run`.
+
+    ``rules`` maps a module name to its fitted rule. ``on_decision`` and
+    ``on_question`` (optional) are told when a rule has decided and when a
+    question is handed to the front end (the latency benchmark listens).
+    """
+
+    log: SessionLog
+    backend: Backend
+    robot: Robot
+    front: FrontEnd
+    bites: Sequence[Bite]
+    rules: Mapping[str, Rule]
+    catalog: FoodCatalog
+    settings: SessionSettings
+    workload: WorkloadModel
+    on_decision: Callable[[str], None] | None = None
+    on_question: Callable[[str], None] | None = None
+    history: list[PastQuery] = field(default_factory=list)
+    clock: int = 0
+
+    async def run(self) -> str:
+        """Run the meal to its end; returns how it ended (finished, stop, done)."""
+        ended = self.log.find("end")
+        if ended is not None:
+            await self.front.tell(f"This meal has already ended ({ended.data['reason']}).")
+            return str(ended.data["reason"])
+        reason = "finished"
+        try:
+            for number, bite in enumerate(self.bites, start=1):
+                await self._bite(number, bite)
+        except _Stopped as stop:
+            reason = stop.control.value
+            await self._cancel_robot()
+        self.log.append("stop", {"reason": reason, "questions": len(self.history)}, key="end")
+        await self.front.tell(_farewell(reason))
+        return reason
+
+    async def _cancel_robot(self) -> None:
+        # A robot that is gone has no goal in flight to cancel.
+        with contextlib.suppress(RobotDisconnected):
+            await self.robot.cancel()
+
+    async def _bite(self, number: int, bite: Bite) -> None:
+        image = bite.image
+        self.log.append(
+            "image",
+            {
+                "bite": number,
+                "image_id": image.image_id,
+                "sha256": image.sha256,
+                "path": None if image.path is None else str(image.path),
+                "plate": list(image.labels) if bite.truth_known else None,
+                "target": bite.target_label,
+            },
+            key=f"bite-{number}/image",
+        )
+        for timestep in range(1, self.settings.max_timesteps + 1):
+            try:
+                if await self._timestep(number, timestep, bite):
+                    return
+            except _Stopped as stop:
+                if stop.control is not Control.SKIP:
+                    raise
+                self.log.append("skip", {"bite": number}, key=f"bite-{number}/skip")
+                await self.front.tell("Skipping this food.")
+                return
+        self.log.append("give_up", {"bite": number}, key=f"bite-{number}/give-up")
+        await self.front.tell(f"I could not get it in {self.settings.max_timesteps} tries.")
+
+    async def _timestep(self, number: int, timestep: int, bite: Bite) -> bool:
+        food = await self._module(number, timestep, bite, M1, None)
+        action = await self._module(number, timestep, bite, M2, food)
+        got = await self._attempt(number, timestep, food, action)
+        self.clock += 1
+        return got
+
+    # ---------------------------------------------------------- a module ---
+
+    async def _module(
+        self, number: int, timestep: int, bite: Bite, module: Module, upstream: str | None
+    ) -> str:
+        """One module's step: its answers, its rule's decision, the person's answer if asked."""
+        rule = self.rules[module.name]
+        n = self.settings.n_batch if rule.uses_batch else 1
+        # Fresh trial numbers per timestep: a rerun is a new sample, as offline.
+        trials = tuple(range((timestep - 1) * n, timestep * n))
+        base = question_id(number, timestep, module.name)
+        query = Query(bite.image, module, "simulation", trials, upstream)
+        answers = await self._answers(f"{base}/model", query)
+        decision = self._logged(
+            f"{base}/decision",
+            "decision",
+            lambda: self._decide(number, timestep, bite, module, answers),
+        )
+        if self.on_decision is not None:
+            self.on_decision(base)
+        if not decision["queried"]:
+            return str(decision["answer"])
+        self.history.append(PastQuery(module.query_type, self.clock))
+        guess = decision["answer"] or ""
+        if module is M1:
+            return await self._ask_food(base, guess, decision["plate"])
+        question = action_question(
+            base, upstream or "", guess or self.catalog.actions[0], self.catalog.actions
+        )
+        return (await self._ask(question)).value
+
+    def _decide(
+        self, number: int, timestep: int, bite: Bite, module: Module, answers: Sequence[Answer]
+    ) -> dict[str, Any]:
+        """The rule's decision on this step's outputs, and everything it used."""
+        rule = self.rules[module.name]
+        outputs, picked, plate = self._outputs(number, timestep, bite, module, answers)
+        w = self.workload.predict(module.query_type, self.clock, self.history)
+        if outputs:
+            verdict = rule.decide(outputs, w)
+            queried, quantities = verdict.queried, verdict.quantities
+            answer: str | None = (
+                majority_token(outputs) if rule.uses_batch else outputs[0].top.token
+            )
+        else:
+            # The model named nothing the rule could weigh: only the person can say.
+            queried, quantities, answer = True, {}, None
+        return {
+            "bite": number,
+            "timestep": timestep,
+            "clock": self.clock,
+            "module": module.name,
+            "rule": rule.name,
+            "epsilon": rule.epsilon,
+            "queried": bool(queried),
+            "answer": answer,
+            "workload": w,
+            "quantities": quantities,
+            "picked": picked,
+            "plate": plate,
+            "confidences": [o.top.confidence for o in outputs],
+        }
+
+    def _outputs(
+        self, number: int, timestep: int, bite: Bite, module: Module, answers: Sequence[Answer]
+    ) -> tuple[list[ModuleOutput], list[int | None], list[str]]:
+        """Per trial, the output about the bite's item; which detection it was; the foods seen."""
+        readable = [a for a in answers if a.problem is None]
+        if not module.per_item:
+            outputs = [a.outputs[0] for a in readable if a.outputs]
+            return outputs, [], []
+        seen = [d.top.token for a in readable for d in a.outputs]
+        plate = list(bite.image.labels) if bite.truth_known else list(dict.fromkeys(seen))
+        rng = np.random.default_rng([self.settings.seed, number, timestep])
+        picked = [pick_detection(a.outputs, plate, bite.target_label, rng) for a in readable]
+        outputs = [a.outputs[i] for a, i in zip(readable, picked, strict=True) if i is not None]
+        return outputs, picked, plate
+
+    async def _ask_food(self, base: str, guess: str, plate: Sequence[str]) -> str:
+        if not guess:
+            return (await self._ask(other_food_question(base, self.catalog.labels))).value
+        value = (await self._ask(label_question(base, guess, plate))).value
+        if value != SOMETHING_ELSE:
+            return value
+        which = other_food_question(f"{base}/which", self.catalog.labels)
+        return (await self._ask(which)).value
+
+    async def _answers(self, key: str, query: Query) -> list[Answer]:
+        """The module's answers: from the log, else from the backend (in a thread)."""
+        found = self.log.find(key)
+        if found is not None:
+            return decode_answers(found.data["answers"])
+        for attempt in range(1, 1_000_000):
+            try:
+                answers = await asyncio.to_thread(self.backend.ask, query)
+                break
+            except Exception as exc:  # any backend failure (a server gone) must reach the person
+                await self._trouble(
+                    f"{key}/error-{attempt}",
+                    f"{type(exc).__name__}: {exc}",
+                    "I cannot reach the model.",
+                )
+        self.log.append(
+            "model",
+            {
+                "module": query.module.name,
+                "trials": list(query.trials),
+                "upstream": query.upstream,
+                "answers": encode_answers(answers),
+            },
+            key=key,
+        )
+        return answers
+
+    async def _trouble(self, key: str, error: str, words: str) -> None:
+        """Log a failure, tell the person, and wait until they say try again (or stop)."""
+        self.log.append("error", {"error": error}, key=key)
+        await self._ask(retry_question(f"{key}/retry", words))
+
+    # ----------------------------------------------------- the person ---
+
+    async def _ask(self, question: Question) -> Reply:
+        """Ask (unless the log has the answer); a control ends the step."""
+        answered = self.log.find(f"{question.id}/answer")
+        if answered is not None:
+            reply = Reply(
+                answered.data["value"], answered.data["latency_s"], answered.data["modality"]
+            )
+        else:
+            self.log.append("question", question.as_dict(), key=question.id)
+            if self.on_question is not None:
+                self.on_question(question.id)
+            reply = await self.front.ask(question)
+            self.log.append(
+                "answer",
+                {
+                    "question": question.id,
+                    "kind": question.kind.value,
+                    "value": reply.value,
+                    "latency_s": reply.latency_s,
+                    "modality": reply.modality,
+                },
+                key=f"{question.id}/answer",
+            )
+        if reply.control is not None:
+            raise _Stopped(reply.control)
+        return reply
+
+    def _logged(self, key: str, kind: str, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        found = self.log.find(key)
+        if found is not None:
+            return dict(found.data)
+        return dict(self.log.append(kind, compute(), key=key).data)
+
+    # ------------------------------------------------------- the robot ---
+
+    async def _attempt(self, number: int, timestep: int, food: str, action: str) -> bool:
+        """The robot's attempt and its outcome (from the robot, or the person)."""
+        key = f"{question_id(number, timestep, 'robot')}"
+        done = self.log.find(f"{key}/outcome")
+        if done is not None:
+            self._replay_confirm(done.data)
+            return bool(done.data["succeeded"])
+        sent = self.log.find(key) is not None
+        outcome: AcquisitionOutcome | None = None
+        if not sent:
+            item = f"bite-{number}"
+            self.log.append(
+                "robot_command",
+                {"robot": self.robot.name, "food": food, "action": action, "item_id": item},
+                key=key,
+            )
+            outcome = await self._acquire(key, food, action, item)
+            self.log.append(
+                "robot_outcome",
+                {
+                    "status": outcome.status.name,
+                    "code": int(outcome.status),
+                    "detail": outcome.detail,
+                    "succeeded": outcome.succeeded,
+                },
+                key=f"{key}/robot",
+            )
+        elif (logged := self.log.find(f"{key}/robot")) is not None:
+            outcome = AcquisitionOutcome(
+                AcquisitionStatus(logged.data["code"]), logged.data["detail"]
+            )
+        return await self._outcome(number, timestep, key, food, outcome)
+
+    async def _outcome(
+        self, number: int, timestep: int, key: str, food: str, outcome: AcquisitionOutcome | None
+    ) -> bool:
+        # Without the robot's word (a restart after the command), the person says.
+        ask_person = self.settings.outcome == "person" or outcome is None
+        if ask_person:
+            self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
+            question = confirm_question(question_id(number, timestep, "outcome"), food)
+            got = (await self._ask(question)).value == "yes"
+        else:
+            assert outcome is not None
+            got = outcome.succeeded
+        self.log.append(
+            "outcome",
+            {
+                "bite": number,
+                "timestep": timestep,
+                "succeeded": got,
+                "source": "person" if ask_person else "robot",
+            },
+            key=f"{key}/outcome",
+        )
+        await self.front.tell("Got it." if got else "I missed it.")
+        return got
+
+    def _replay_confirm(self, data: Mapping[str, Any]) -> None:
+        # A replayed step still counts its "Did I get it?" in the workload history.
+        if data["source"] == "person":
+            self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
+
+    async def _acquire(self, key: str, food: str, action: str, item: str) -> AcquisitionOutcome:
+        for attempt in range(1, 1_000_000):
+            try:
+                return await self.robot.acquire(food, action, item)
+            except RobotDisconnected as exc:
+                await self._trouble(
+                    f"{key}/error-{attempt}", str(exc), "The robot is not connected."
+                )
+        raise AssertionError("unreachable")
+
+
+def _farewell(reason: str) -> str:
+    words = {
+        "finished": "The plate is done. Enjoy!",
+        Control.DONE.value: "The meal is done. Thank you!",
+        Control.STOP.value: "Stopped. Everything so far is saved.",
+    }
+    return words.get(reason, "Stopped.")

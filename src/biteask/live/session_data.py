@@ -1,0 +1,208 @@
+"""What a live session is made of: its settings, its bites, and model answers as the log keeps them.
+
+A *bite* is one plate image and the food item the robot points at on it.
+Where the plate comes from decides what the truth is:
+
+* **Dishes** (the simulated backend; the built-in dishes or ``--dishes``): a
+  meal is one dish, eaten one item per plate image, as the offline protocol
+  eats it. The dish says what is on the plate and which item each image's
+  bite is, so the truth is known; m1's answer for the bite is the detection
+  that names the target, else a substitute by the paper's rule
+  (Section II-A), drawn with a generator seeded by the session's seed, the
+  bite and the timestep.
+* **A folder of plate images** (``--images DIR``, a model backend): one bite
+  per image, in file-name order. Nothing says what is on the plate: the
+  robot's bite is m1's first detection, and the truth is what the person
+  says (or, for a module not asked, what the robot's attempt showed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from biteask.backends.base import Answer
+from biteask.errors import BiteaskInputError
+from biteask.foods import FoodItem, PlateImage
+from biteask.outputs import Candidate, ModuleOutput
+
+#: Where the outcome of an attempt comes from: the robot's report, or the person.
+OutcomeSource = Literal["robot", "person"]
+#: The first bytes of the image formats a plate image may have.
+IMAGE_MAGIC: tuple[bytes, ...] = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff", b"GIF8", b"BM")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".gif", ".bmp", ".webp")
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """How a session decides: a rule (and ε) per module, N_batch, T, the person's profile.
+
+    ``outcome`` says who tells whether a bite was got: the robot's report
+    (default) or the person ("Did I get it?"). ``auto_continue`` stays False
+    (WCAG 2.2.1): the session never moves on by itself after telling the
+    person something.
+    """
+
+    rule_m1: str = "rule_2"
+    rule_m2: str = "rule_2"
+    epsilon_m1: float | None = 0.4
+    epsilon_m2: float | None = 0.4
+    n_batch: int = 10
+    max_timesteps: int = 5
+    profile: str = "mobility_limited"
+    outcome: OutcomeSource = "robot"
+    seed: int = 0
+    auto_continue: bool = False
+
+    def as_dict(self) -> dict[str, Any]:
+        """The settings as the log's meta keeps them."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SessionSettings:
+        """Settings back from the log's meta."""
+        return cls(**data)
+
+    def check(self) -> SessionSettings:
+        """Self, or a :class:`BiteaskInputError` naming the option that is out of range."""
+        if self.n_batch < 1:
+            raise BiteaskInputError("--n-batch", f"must be >= 1, got {self.n_batch}")
+        if self.max_timesteps < 1:
+            raise BiteaskInputError("--max-timesteps", f"must be >= 1, got {self.max_timesteps}")
+        if self.outcome not in ("robot", "person"):
+            raise BiteaskInputError("--outcome", f"must be robot or person, got {self.outcome!r}")
+        if self.auto_continue:
+            raise BiteaskInputError("--auto-continue", "auto-continue is not available yet")
+        return self
+
+
+@dataclass(frozen=True)
+class Bite:
+    """One bite: a plate image, and whether its items and target are known (a dish) or not."""
+
+    image: PlateImage
+    truth_known: bool
+
+    @property
+    def target_label(self) -> str | None:
+        """The true label of the bite's item, when the dish says it."""
+        return self.image.target.label if self.truth_known else None
+
+
+def dish_bites(images: Sequence[PlateImage]) -> tuple[Bite, ...]:
+    """The bites of a dish: one per plate image, the truth known."""
+    return tuple(Bite(image, True) for image in images)
+
+
+def check_image(path: Path, where: str) -> bytes:
+    """The bytes of the plate image at ``path``; a clear error if missing or not an image."""
+    if not path.is_file():
+        raise BiteaskInputError(where, f"no image file {path}")
+    data = path.read_bytes()
+    webp = data[:4] == b"RIFF" and data[8:12] == b"WEBP"
+    if not (webp or any(data.startswith(magic) for magic in IMAGE_MAGIC)):
+        raise BiteaskInputError(
+            where, f"{path.name} is not an image (expected PNG, JPEG, GIF, BMP or WebP)"
+        )
+    return data
+
+
+def folder_bites(folder: Path) -> tuple[Bite, ...]:
+    """One bite per plate image of ``folder``, in file-name order (the truth unknown)."""
+    if not folder.is_dir():
+        raise BiteaskInputError("--images", f"{folder} is not a folder")
+    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise BiteaskInputError("--images", f"{folder} holds no plate image ({IMAGE_SUFFIXES})")
+    bites = []
+    # The item is unknown until the person says it; "unknown" stands for it in queries.
+    unknown = FoodItem("unknown", "unknown")
+    for path in paths:
+        data = check_image(path, f"--images {path.name}")
+        image = PlateImage(
+            image_id=path.stem,
+            dish=folder.name,
+            split="test",
+            items=(unknown,),
+            target=unknown,
+            path=path,
+            sha256=hashlib.sha256(data).hexdigest(),
+        )
+        bites.append(Bite(image, False))
+    return tuple(bites)
+
+
+# ------------------------------------------------- model answers in the log ---
+
+
+def encode_answers(answers: Sequence[Answer]) -> list[dict[str, Any]]:
+    """Answers as JSON: per trial, each output as ``[[token, confidence], …]``."""
+    return [
+        {
+            "outputs": [[[c.token, c.confidence] for c in o.candidates] for o in a.outputs],
+            "problem": a.problem,
+        }
+        for a in answers
+    ]
+
+
+def decode_answers(data: Sequence[dict[str, Any]]) -> list[Answer]:
+    """Answers back from :func:`encode_answers`."""
+    return [
+        Answer(
+            tuple(
+                ModuleOutput(tuple(Candidate(str(t), float(c)) for t, c in output))
+                for output in trial["outputs"]
+            ),
+            problem=trial.get("problem"),
+        )
+        for trial in data
+    ]
+
+
+def pick_detection(
+    detections: Sequence[ModuleOutput],
+    plate: Sequence[str],
+    target: str | None,
+    rng: np.random.Generator,
+) -> int | None:
+    """Which of m1's detections answers for the bite's item (None: m1 named nothing).
+
+    With the truth known: the detection naming the target, else a uniform
+    draw among the detections naming nothing on the plate, else among all
+    (the substitute rule of Section II-A). Without it: the first detection.
+
+    >>> from biteask.outputs import Candidate as C
+    >>> d = [ModuleOutput((C("kiwi", 90.0),)), ModuleOutput((C("banana", 80.0),))]
+    >>> pick_detection(d, ["banana"], "banana", np.random.default_rng(0))
+    1
+    """
+    if not detections:
+        return None
+    if target is None:
+        return 0
+    for index, detection in enumerate(detections):
+        if detection.top.token == target:
+            return index
+    unmatched = [i for i, d in enumerate(detections) if d.top.token not in plate]
+    pool = unmatched or list(range(len(detections)))
+    return pool[int(rng.integers(len(pool)))]
+
+
+def majority_token(outputs: Sequence[ModuleOutput]) -> str:
+    """The most frequent top token (ties to the one that came first), as Rules 1b and 2 answer.
+
+    >>> from biteask.outputs import Candidate as C
+    >>> majority_token([ModuleOutput((C(t, 50.0),)) for t in ("a", "b", "b", "a")])
+    'a'
+    """
+    tops = [o.top.token for o in outputs]
+    counts = Counter(tops)
+    best = max(counts.values())
+    return next(token for token in tops if counts[token] == best)

@@ -1,0 +1,177 @@
+"""Getting a session ready: its rules fitted, its bites, and the engine built from a log.
+
+**Fitting the rules.** A rule that learns from calibration data (Rules 1a
+and 1b learn the confidence intervals) is fitted, before the meal, on one
+calibration run of the session's backend on the calibration dishes (the
+built-in ones, or ``--dishes``), exactly as ``biteask reproduce`` builds its
+calibration set (Section II-A), with the session's seed. A rule that learns
+nothing (the baseline, always, Rule 2) costs no calibration call. A resumed
+session fits again from the same seed and dishes; with the simulated
+backend that gives the same rules.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
+from biteask.backends.registry import BackendOptions, build_backend
+from biteask.calibration import build_calibration
+from biteask.errors import BiteaskInputError
+from biteask.experiment_chunks import module_calibration
+from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
+from biteask.live.log import SessionLog
+from biteask.live.session import FrontEnd, Session
+from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
+from biteask.robot.registry import build_robot
+from biteask.rules import Rule, build_rule, resolve_rule
+from biteask.spec import M1, M2, Module
+from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
+
+
+def _needs_fit(rule: Rule) -> bool:
+    # A rule that does not override Rule.fit learns nothing from calibration.
+    return type(rule).fit is not Rule.fit
+
+
+def build_rules(settings: SessionSettings) -> dict[str, Rule]:
+    """The rule of each module, unfitted (a bad name or ε is an error naming its option)."""
+    rules: dict[str, Rule] = {}
+    for module, name, epsilon in (
+        (M1, settings.rule_m1, settings.epsilon_m1),
+        (M2, settings.rule_m2, settings.epsilon_m2),
+    ):
+        option = f"--rule-{module.name}"
+        cls = resolve_rule(name, option)
+        if cls.takes_epsilon and epsilon is None:
+            raise BiteaskInputError(f"--epsilon-{module.name}", f"{cls.name} needs epsilon")
+        try:
+            rules[module.name] = build_rule(cls, epsilon)
+        except ValueError as exc:
+            raise BiteaskInputError(f"--epsilon-{module.name}", str(exc)) from None
+    return rules
+
+
+def fit_rules(
+    rules: Mapping[str, Rule],
+    backend: Backend,
+    dishes: Sequence[Dish],
+    catalog: FoodCatalog,
+    seed: int,
+) -> dict[str, Rule]:
+    """Fit the rules that learn, on one calibration run of ``backend`` on the calibration dishes."""
+    if not any(_needs_fit(rule) for rule in rules.values()):
+        return dict(rules)
+    images = [image for dish in split_dishes(dishes, "calibration") for image in dish.images]
+    if not images:
+        raise BiteaskInputError("--dishes", "the rules need calibration dishes; none is listed")
+    data = build_calibration(
+        backend,
+        images,
+        np.random.default_rng(seed),
+        label_vocabulary(catalog),
+        action_vocabulary(catalog),
+    )
+    modules: dict[str, Module] = {M1.name: M1, M2.name: M2}
+    return {
+        name: rule.fit(module_calibration(data, modules[name])) if _needs_fit(rule) else rule
+        for name, rule in rules.items()
+    }
+
+
+def meal_bites(dishes: Sequence[Dish], dish: str | None, images: Path | None) -> tuple[Bite, ...]:
+    """The meal's bites: a folder of plate images, or one dish (default: the first test dish)."""
+    if images is not None:
+        return folder_bites(images)
+    if dish is None:
+        tests = split_dishes(dishes, "test") or tuple(dishes)
+        if not tests:
+            raise BiteaskInputError("--dishes", "no dish to eat")
+        return dish_bites(tests[0].images)
+    for candidate in dishes:
+        if candidate.name == dish:
+            return dish_bites(candidate.images)
+    known = ", ".join(d.name for d in dishes)
+    raise BiteaskInputError("--dish", f"no dish {dish!r}; the dishes are {known}")
+
+
+@dataclass(frozen=True)
+class SessionSources:
+    """Where a meal's parts come from: the backend and robot specs and the plate's files."""
+
+    backend: str = "simulated"
+    robot: str = "simulated"
+    foods: str | None = None
+    dishes: str | None = None
+    dish: str | None = None
+    images: str | None = None
+
+    def as_dict(self) -> dict[str, str | None]:
+        """The sources as the log's meta keeps them."""
+        return asdict(self)
+
+
+def _path(text: str | None) -> Path | None:
+    return None if text is None else Path(text)
+
+
+def open_session(
+    db: Path,
+    front: FrontEnd,
+    sources: SessionSources | None = None,
+    settings: SessionSettings | None = None,
+    *,
+    resume: bool = False,
+) -> Session:
+    """A new session in ``db`` (which must not exist), or, with ``resume``, the one it holds.
+
+    A resumed session takes its sources and settings from the log (those
+    given here are ignored), so it goes on exactly as it began.
+    """
+    log: SessionLog | None = None
+    if resume:
+        if not db.is_file():
+            raise BiteaskInputError("--db", f"no session {db} to resume")
+        log = SessionLog.open(db)
+        sources = SessionSources(**log.meta["sources"])
+        settings = SessionSettings.from_dict(log.meta["settings"])
+    elif db.exists():
+        raise BiteaskInputError("--db", f"{db} exists; pass --resume to continue that session")
+    sources = sources or SessionSources()
+    settings = (settings or SessionSettings()).check()
+    parts = _build_parts(sources, settings)
+    if log is None:
+        log = SessionLog.create(db, {"sources": sources.as_dict(), "settings": settings.as_dict()})
+    return Session(log=log, front=front, settings=settings, **parts)
+
+
+def _build_parts(sources: SessionSources, settings: SessionSettings) -> dict[str, Any]:
+    """Everything a session is built of, checked before a log file is made."""
+    if settings.profile not in INITIAL_WORKLOAD:
+        raise BiteaskInputError(
+            "--profile",
+            f"unknown profile {settings.profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
+        )
+    catalog = load_catalog(_path(sources.foods))
+    rules = build_rules(settings)
+    backend, brought = build_backend(sources.backend, BackendOptions(catalog, settings.seed))
+    dishes = brought if brought is not None else load_dishes(catalog, _path(sources.dishes))
+    if sources.images is not None and backend.simulated:
+        raise BiteaskInputError(
+            "--images", "the simulator answers only about its dishes; name a model backend"
+        )
+    bites = meal_bites(dishes, sources.dish, _path(sources.images))
+    robot = build_robot(sources.robot, seed=settings.seed)
+    return {
+        "backend": backend,
+        "robot": robot,
+        "bites": bites,
+        "rules": fit_rules(rules, backend, dishes, catalog, settings.seed),
+        "catalog": catalog,
+        "workload": DecayingWorkload.for_profile(settings.profile),  # type: ignore[arg-type]
+    }
