@@ -8,6 +8,11 @@ was killed cannot know whether that answer reached the disk. Every append is
 reported on stdout (``SEQ KIND KEY``, ``KEY`` ``-`` when none; a replayed
 answer as ``replayed SEQ answer KEY``) only after it returned, so every line
 the test reads is an event the log promised to keep.
+
+``python live_log_writer.py --create-many FOLDER`` creates logs
+``0000.db``, ``0001.db``, … in ``FOLDER`` until it is killed, printing each
+name once :meth:`SessionLog.create` returned: the test of a kill while a log
+is being created.
 """
 
 from __future__ import annotations
@@ -53,5 +58,18 @@ def main(path: Path, questions: int) -> None:
             print(f"{event.seq} {event.kind} {event.key or '-'}", flush=True)
 
 
+def create_many(folder: Path) -> None:
+    """Create one small log after another in ``folder`` (until killed)."""
+    print("ready", flush=True)
+    for number in range(100_000):
+        path = folder / f"{number:04d}.db"
+        with SessionLog.create(path, {**META, "number": number}) as log:
+            log.append("session_started", {"number": number})
+        print(path.name, flush=True)
+
+
 if __name__ == "__main__":
-    main(Path(sys.argv[1]), int(sys.argv[2]))
+    if sys.argv[1] == "--create-many":
+        create_many(Path(sys.argv[2]))
+    else:
+        main(Path(sys.argv[1]), int(sys.argv[2]))

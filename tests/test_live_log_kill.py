@@ -125,3 +125,33 @@ def test_twenty_kills_lose_no_answer_and_duplicate_none(tmp_path: Path) -> None:
         f"but killed before their report, {no_log_yet} kills before the log existed, "
         f"{elapsed:.1f} s"
     )
+
+
+def test_a_kill_while_creating_leaves_whole_logs_or_none(tmp_path: Path) -> None:
+    rng = random.Random(80)
+    for run in range(5):
+        folder = tmp_path / f"run{run}"
+        folder.mkdir()
+        proc = subprocess.Popen(
+            [sys.executable, str(WRITER), "--create-many", str(folder)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "ready", proc.communicate()[1]
+        time.sleep(rng.uniform(0.02, 0.2))
+        proc.send_signal(signal.SIGKILL)
+        out, errors = proc.communicate()
+        assert proc.returncode == -signal.SIGKILL, errors
+        reported = set(out.split())
+        logs = {p.name for p in folder.glob("*.db")}
+        # Every reported log is there; at most the one being made when killed is extra.
+        assert reported <= logs and len(logs - reported) <= 1 and len(reported) >= 1
+        for name in logs:
+            # A file under a log's name is a whole log: its settings are there, it opens.
+            with SessionLog.open(folder / name) as log:
+                assert log.meta["person"] == META["person"]
+                assert [e.kind for e in log.events()] in ([], ["session_started"])
+        # Besides, a kill may leave one temporary file, never under a log's name.
+        assert len([p for p in folder.iterdir() if p.name.endswith(".creating")]) <= 1

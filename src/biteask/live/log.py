@@ -121,7 +121,8 @@ class SessionLog:
 
         The file appears whole or not at all: it is built under a temporary
         name next to ``path`` and linked into place, so a process killed
-        while creating leaves no half-made log behind. Raises
+        while creating leaves no half-made log behind (at worst a hidden
+        ``.NAME.*.creating`` file next to it, safe to delete). Raises
         :class:`BiteaskInputError` naming ``path`` when something already
         exists there, when its folder cannot be written, or when ``meta`` is
         not a JSON object.
