@@ -299,6 +299,7 @@ def metrics(
 
 def _register_commands() -> None:
     # Imported here, not at the top: these modules use helpers of this one.
+    from biteask.cli import export as live_export
     from biteask.cli import fit, record, report, study
     from biteask.cli import session as live_session
 
@@ -307,6 +308,7 @@ def _register_commands() -> None:
     fit.register(app)
     record.register(app)
     live_session.register(app)
+    live_export.register(app)
 
 
 _register_commands()

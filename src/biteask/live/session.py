@@ -114,6 +114,17 @@ class Session:
         if ended is not None:
             await self.front.tell(f"This meal has already ended ({ended.data['reason']}).")
             return str(ended.data["reason"])
+        self.log.append(
+            "start",
+            {
+                "backend": self.backend.name,
+                "model": self.backend.model,
+                "simulated": self.backend.simulated,
+                "robot": self.robot.name,
+                "bites": len(self.bites),
+            },
+            key="start",
+        )
         reason = "finished"
         try:
             for number, bite in enumerate(self.bites, start=1):
@@ -137,10 +148,12 @@ class Session:
             {
                 "bite": number,
                 "image_id": image.image_id,
+                "dish": image.dish,
                 "sha256": image.sha256,
                 "path": None if image.path is None else str(image.path),
                 "plate": list(image.labels) if bite.truth_known else None,
                 "target": bite.target_label,
+                "target_action": bite.image.target.action if bite.truth_known else None,
             },
             key=f"bite-{number}/image",
         )

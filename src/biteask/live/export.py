@@ -1,0 +1,211 @@
+"""``biteask export``: a session log as a decision log, and the person's answers as labels.
+
+**Decisions.** Each timestep of a session where both modules decided gives
+two lines of the decision log (:class:`biteask.decisions.DecisionRecord`),
+mode ``end_to_end``, split ``live``, so ``biteask metrics`` and
+``biteask report`` read them as they read ``reproduce``'s. ``dish`` is
+``SESSION/DISH`` (the log's file stem and the dish or image folder), so
+several sessions exported together stay apart; ``item`` is the bite,
+``clock`` the meal's timestep (the workload session).
+
+**What "correct" means live.** A module is correct when its answer (the
+first trial's top token, or the majority for batch rules) is the truth, and
+the truth is, in this order: what the person answered to that module's
+question; else the dish's ground truth (a session on dishes); else (a folder
+of images, nobody asked) the attempt's outcome: a bite got counts an unasked
+module as right, a missed one as wrong. A timestep without both modules'
+decisions, or (the last case) without an outcome, is not exported.
+
+**Labels.** Every answer the person gave to a food, action or "Did I get
+it?" question is one JSON line (schema ``biteask.live-labels/1``): the image
+(id, SHA-256, path), the bite and timestep, the module, what it was told
+from upstream, the model's answer, the person's answer, how long they took
+and how they answered. Later calibration can use them as labelled examples.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from biteask.decisions import DECISIONS_SCHEMA, DecisionRecord
+from biteask.errors import BiteaskInputError
+from biteask.live.log import Event, SessionLog
+from biteask.live.questions import SOMETHING_ELSE, Control
+
+LABELS_SCHEMA = "biteask.live-labels/1"
+_QUESTION = re.compile(r"^bite-(\d+)/t-(\d+)/([a-z0-9]+)(/which)?$")
+
+
+@dataclass(frozen=True)
+class ExportCounts:
+    """What an export wrote: decision lines, label lines, sessions."""
+
+    decisions: int
+    labels: int
+    sessions: int
+
+
+@dataclass
+class _Session:
+    """One session's events, indexed by key."""
+
+    name: str
+    dish: str
+    start: dict[str, Any]
+    by_key: dict[str, Event]
+
+    def data(self, key: str) -> dict[str, Any] | None:
+        event = self.by_key.get(key)
+        return None if event is None else event.data
+
+
+def _load(path: Path) -> _Session:
+    if not path.is_file():
+        raise BiteaskInputError(str(path), "no such session log")
+    log = SessionLog.open(path)
+    try:
+        events = log.events()
+    finally:
+        log.close()
+    by_key = {e.key: e for e in events if e.key is not None}
+    start = by_key.get("start")
+    if start is None:
+        raise BiteaskInputError(str(path), "the session never started (no start event)")
+    first = by_key.get("bite-1/image")
+    place = first.data.get("dish") if first is not None else None
+    return _Session(path.stem, f"{path.stem}/{place or 'meal'}", start.data, by_key)
+
+
+def _person(session: _Session, base: str) -> str | None:
+    """What the person answered to the question ``base`` (following "something else")."""
+    answer = session.data(f"{base}/answer")
+    if answer is None or answer["value"] in set(Control):
+        return None
+    if answer["value"] == SOMETHING_ELSE:
+        which = session.data(f"{base}/which/answer")
+        return None if which is None or which["value"] in set(Control) else str(which["value"])
+    return str(answer["value"])
+
+
+def _truth(session: _Session, decision: dict[str, Any], image: dict[str, Any]) -> str | None:
+    base = f"bite-{decision['bite']}/t-{decision['timestep']}"
+    if decision["queried"]:
+        return _person(session, f"{base}/{decision['module']}")
+    field = "target" if decision["module"] == "m1" else "target_action"
+    if image.get(field) is not None:
+        return str(image[field])
+    outcome = session.data(f"{base}/robot/outcome")
+    if outcome is None:
+        return None
+    # Nobody said the truth: a bite got shows the unasked module was right.
+    answer = decision["answer"]
+    return str(answer) if outcome["succeeded"] else f"not {answer}"
+
+
+def _records(session: _Session) -> Iterator[DecisionRecord]:
+    decisions = [e.data for e in session.by_key.values() if e.kind == "decision"]
+    steps: dict[tuple[int, int], dict[str, dict[str, Any]]] = {}
+    for data in decisions:
+        steps.setdefault((data["bite"], data["timestep"]), {})[data["module"]] = data
+    for (bite, _timestep), modules in sorted(steps.items()):
+        image = session.data(f"bite-{bite}/image") or {}
+        truths = {m: _truth(session, d, image) for m, d in modules.items()}
+        if set(modules) != {"m1", "m2"} or any(t is None for t in truths.values()):
+            continue
+        for name in ("m1", "m2"):
+            data = modules[name]
+            yield _record(session, data, image, str(truths[name]))
+
+
+def _record(
+    session: _Session, data: dict[str, Any], image: dict[str, Any], truth: str
+) -> DecisionRecord:
+    target = image.get("target") or _person(session, f"bite-{data['bite']}/t-{data['timestep']}/m1")
+    return DecisionRecord.model_validate(
+        {
+            "schema": DECISIONS_SCHEMA,
+            "module": data["module"],
+            "rule": data["rule"],
+            "epsilon": data["epsilon"],
+            "split": "live",
+            "mode": "end_to_end",
+            "dish": session.dish,
+            "item": data["bite"],
+            "instance": f"{image.get('image_id', '')}#{target or 'unknown'}",
+            "target": truth,
+            "timestep": data["timestep"],
+            "clock": data["clock"],
+            "queried": data["queried"],
+            "correct": data["answer"] == truth,
+            "answer": data["answer"],
+            "workload": data["workload"],
+            "quantities": {k: float(v) for k, v in data["quantities"].items() if v is not None},
+            "backend": session.start["backend"],
+            "model": session.start["model"],
+            "simulated": session.start["simulated"],
+        }
+    )
+
+
+def _labels(session: _Session) -> Iterator[dict[str, Any]]:
+    for event in session.by_key.values():
+        if event.kind != "answer" or event.data["value"] in set(Control):
+            continue
+        if event.data["value"] == SOMETHING_ELSE or event.data.get("kind") == "retry":
+            continue
+        match = _QUESTION.match(str(event.data["question"]))
+        if match is None:
+            continue
+        bite, timestep, about = int(match[1]), int(match[2]), match[3]
+        base = f"bite-{bite}/t-{timestep}"
+        image = session.data(f"bite-{bite}/image") or {}
+        decision = session.data(f"{base}/{about}/decision") or {}
+        model = session.data(f"{base}/{about}/model") or {}
+        yield {
+            "schema": LABELS_SCHEMA,
+            "session": session.name,
+            "question": event.data["question"],
+            "kind": event.data.get("kind"),
+            "module": about if about in ("m1", "m2") else None,
+            "bite": bite,
+            "timestep": timestep,
+            "image_id": image.get("image_id"),
+            "image_sha256": image.get("sha256"),
+            "image_path": image.get("path"),
+            "upstream": model.get("upstream"),
+            "model_answer": decision.get("answer"),
+            "answer": event.data["value"],
+            "latency_s": event.data["latency_s"],
+            "modality": event.data["modality"],
+        }
+
+
+def export_sessions(paths: Sequence[Path], out: Path) -> ExportCounts:
+    """Write ``decisions.jsonl`` and ``labels.jsonl`` of the sessions at ``paths`` into ``out``."""
+    if not paths:
+        raise BiteaskInputError("SESSION.db", "name at least one session log")
+    sessions = [_load(path) for path in paths]
+    names = [s.name for s in sessions]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise BiteaskInputError(
+            "SESSION.db", f"two session logs are named {repeated[0]!r}; their bites would mix"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    decisions = labels = 0
+    with (out / "decisions.jsonl").open("w", encoding="utf-8") as handle:
+        for session in sessions:
+            for record in _records(session):
+                handle.write(record.model_dump_json(by_alias=True) + "\n")
+                decisions += 1
+    with (out / "labels.jsonl").open("w", encoding="utf-8") as handle:
+        for session in sessions:
+            for line in _labels(session):
+                handle.write(json.dumps(line, ensure_ascii=False) + "\n")
+                labels += 1
+    return ExportCounts(decisions, labels, len(sessions))
