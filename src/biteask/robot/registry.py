@@ -51,9 +51,10 @@ def build_robot(spec: str, *, seed: int = 0, mapping: Path | None = None) -> Rob
 
         return SimulatedRobot(seed=seed)
     if kind == "rosbridge":
+        from biteask.robot.rosbridge import RosbridgeRobot
+
         host, port = parse_rosbridge_address(argument)
-        # RosbridgeRobot lands in the next commit.
-        raise BiteaskInputError("--robot", f"rosbridge {host}:{port}: not available yet")
+        return RosbridgeRobot(host, port, mapping=mapping)
     raise BiteaskInputError(
         "--robot", f"unknown robot {spec!r}; expected simulated, rosbridge or rosbridge:HOST:PORT"
     )

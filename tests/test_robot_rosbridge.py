@@ -1,0 +1,187 @@
+"""RosbridgeRobot against a loopback rosbridge server: the messages biteask sends, the statuses
+it reads, STOP, and a dropped connection."""
+
+from __future__ import annotations
+
+import asyncio
+import copy
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+pytest.importorskip("roslibpy")
+pytest.importorskip("websockets")
+
+from biteask.robot import AcquisitionOutcome, AcquisitionStatus, Robot, RobotDisconnected
+from biteask.robot.rosbridge import RosbridgeRobot
+from rosbridge_server import ActionScript, RosbridgeLoopback
+
+HEADER = {"stamp": {"sec": 12, "nanosec": 5}, "frame_id": "camera_color_optical_frame"}
+CAMERA_INFO = {"height": 480, "width": 640, "k": [1.0] * 9}
+
+
+def mask(item_id: str, confidence: float) -> dict[str, Any]:
+    return {
+        "roi": {"x_offset": 10, "y_offset": 20, "height": 30, "width": 40},
+        "mask": {"format": "png", "data": []},
+        "average_depth": 0.3,
+        "item_id": item_id,
+        "confidence": confidence,
+    }
+
+
+ITEMS = [mask("food_1", 0.6), mask("food_2", 0.9)]
+FEEDBACK = {
+    "is_planning": False,
+    "action_info_populated": True,
+    "action_index": 2,
+    "posthoc": [0.5],
+    "selection_id": "sel-7",
+}
+
+
+@pytest.fixture
+def server() -> Iterator[RosbridgeLoopback]:
+    with RosbridgeLoopback() as loopback:
+        loopback.actions["SegmentAllItems"] = ActionScript(
+            result={
+                "status": 0,
+                "header": HEADER,
+                "camera_info": CAMERA_INFO,
+                "detected_items": copy.deepcopy(ITEMS),
+            }
+        )
+        loopback.actions["AcquireFood"] = ActionScript(result={"status": 0}, feedback=[FEEDBACK])
+        loopback.services["ada_feeding_action_select/action_report"] = lambda args: {
+            "success": True,
+            "status": "Success",
+        }
+        yield loopback
+
+
+def attempt(server: RosbridgeLoopback, item_id: str | None = None) -> AcquisitionOutcome:
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    try:
+        return asyncio.run(robot.acquire("strawberry", "skewer", item_id))
+    finally:
+        robot.close()
+
+
+def test_one_acquisition_sends_segment_acquire_and_report_as_mapped(
+    server: RosbridgeLoopback,
+) -> None:
+    outcome = attempt(server)
+    assert outcome.status is AcquisitionStatus.SUCCESS
+    segment, acquire = server.ops("send_action_goal")
+    assert (segment["action"], segment["action_type"], segment["args"]) == (
+        "SegmentAllItems",
+        "ada_feeding_msgs/action/SegmentAllItems",
+        {},
+    )
+    assert (acquire["action"], acquire["action_type"]) == (
+        "AcquireFood",
+        "ada_feeding_msgs/action/AcquireFood",
+    )
+    # the goal holds exactly AcquireFood's fields; with no item id the surest mask is chosen
+    assert acquire["args"] == {
+        "header": HEADER,
+        "camera_info": CAMERA_INFO,
+        "detected_food": ITEMS[1],
+    }
+    (report,) = server.ops("call_service")
+    assert report["service"] == "ada_feeding_action_select/action_report"
+    assert report["args"] == {"id": "sel-7", "posthoc": [0.5], "action_index": 2, "loss": 0.0}
+
+
+def test_an_item_id_chooses_that_mask(server: RosbridgeLoopback) -> None:
+    attempt(server, item_id="food_1")
+    assert server.ops("send_action_goal")[1]["args"]["detected_food"] == ITEMS[0]
+
+
+def test_an_item_id_not_detected_is_a_perception_failure_and_no_goal(
+    server: RosbridgeLoopback,
+) -> None:
+    outcome = attempt(server, item_id="food_9")
+    assert outcome.status is AcquisitionStatus.PERCEPTION_FAILED
+    assert [goal["action"] for goal in server.ops("send_action_goal")] == ["SegmentAllItems"]
+
+
+def test_a_failed_segmentation_is_a_perception_failure(server: RosbridgeLoopback) -> None:
+    server.actions["SegmentAllItems"] = ActionScript(result={"status": 1})
+    assert attempt(server).status is AcquisitionStatus.PERCEPTION_FAILED
+    assert server.ops("call_service") == []
+
+
+@pytest.mark.parametrize("status", list(AcquisitionStatus))
+def test_each_acquire_food_status_maps_to_its_acquisition_status(
+    server: RosbridgeLoopback, status: AcquisitionStatus
+) -> None:
+    server.actions["AcquireFood"] = ActionScript(
+        result={"status": int(status)}, feedback=[FEEDBACK]
+    )
+    assert attempt(server).status is status
+    (report,) = server.ops("call_service")
+    assert report["args"]["loss"] == (0.0 if status is AcquisitionStatus.SUCCESS else 1.0)
+
+
+def test_a_status_outside_the_mapping_is_unknown(server: RosbridgeLoopback) -> None:
+    server.actions["AcquireFood"] = ActionScript(result={"status": 42}, feedback=[FEEDBACK])
+    outcome = attempt(server)
+    assert outcome.status is AcquisitionStatus.UNKNOWN and "42" in outcome.detail
+
+
+def test_no_report_without_action_info_as_the_web_app(server: RosbridgeLoopback) -> None:
+    server.actions["AcquireFood"] = ActionScript(
+        result={"status": 0}, feedback=[{**FEEDBACK, "action_info_populated": False}]
+    )
+    assert attempt(server).succeeded
+    assert server.ops("call_service") == []
+
+
+def test_stop_cancels_the_goal_in_flight(server: RosbridgeLoopback) -> None:
+    server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+
+    async def go() -> tuple[AcquisitionOutcome, bool]:
+        task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+        await asyncio.sleep(0.05)
+        busy = (await robot.status()).busy
+        await robot.cancel()
+        return await asyncio.wait_for(task, 5.0), busy
+
+    outcome, busy = asyncio.run(go())
+    robot.close()
+    assert outcome.status is AcquisitionStatus.CANCELED and busy
+    goal = server.ops("send_action_goal")[1]
+    (cancel,) = server.ops("cancel_action_goal")
+    assert (cancel["id"], cancel["action"]) == (goal["id"], "AcquireFood")
+
+
+def test_a_server_that_closes_the_connection_raises_robot_disconnected(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions["AcquireFood"] = ActionScript(hold=True)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+
+    async def go() -> AcquisitionOutcome:
+        task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+        server.drop()
+        return await asyncio.wait_for(task, 10.0)
+
+    with pytest.raises(RobotDisconnected, match="closed the connection"):
+        asyncio.run(go())
+
+
+def test_no_server_raises_robot_disconnected() -> None:
+    with RosbridgeLoopback() as loopback:
+        port = loopback.port  # free while nobody listens after the server stops
+    robot = RosbridgeRobot("127.0.0.1", port, connect_timeout=0.5)
+    with pytest.raises(RobotDisconnected, match="cannot reach rosbridge"):
+        asyncio.run(robot.acquire("strawberry", "skewer"))
+
+
+def test_the_rosbridge_robot_speaks_the_robot_protocol() -> None:
+    assert isinstance(RosbridgeRobot("127.0.0.1", 9), Robot)
