@@ -1,0 +1,102 @@
+"""A session killed at a question (SIGKILL) resumes there: no answer lost or duplicated."""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from biteask.live.log import SessionLog
+
+FOUR = """schema = "biteask.dishes/1"
+
+[[dishes]]
+name = "four"
+split = "test"
+description = "Four items."
+items = ["banana", "strawberry", "broccoli", "chicken"]
+"""
+#: 4 bites x (food, action, "Did I get it?") with every answer 1.
+QUESTIONS = 12
+TIMEOUT = 60.0
+
+
+def _start(db: Path, dishes: Path, resume: bool) -> subprocess.Popen[str]:
+    args = [sys.executable, "-m", "biteask.cli", "session", "--db", str(db)]
+    args += ["--dishes", str(dishes), "--rule-m1", "always", "--rule-m2", "always"]
+    args += ["--outcome", "person", *(["--resume"] if resume else [])]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(
+        args,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
+
+
+def _questions(proc: subprocess.Popen[str]) -> queue.Queue[str | None]:
+    """The ids of the questions the process shows, as they appear (None: its output ended)."""
+    shown: queue.Queue[str | None] = queue.Queue()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith("question "):
+                shown.put(line.split()[1])
+        shown.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    return shown
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
+def test_killed_at_every_question_the_session_resumes_there(tmp_path: Path) -> None:
+    dishes = tmp_path / "four.toml"
+    dishes.write_text(FOUR, encoding="utf-8")
+    db = tmp_path / "meal.db"
+    kills, killed_at, resumed_at = 0, [], []
+    resume = False
+    while True:
+        proc = _start(db, dishes, resume)
+        shown = _questions(proc)
+        first = shown.get(timeout=TIMEOUT)
+        if first is None:  # the meal has ended
+            assert proc.wait(timeout=TIMEOUT) == 0
+            break
+        if resume:
+            resumed_at.append(first)
+        # Answer the question on screen, then kill the process at the next one.
+        assert proc.stdin is not None
+        proc.stdin.write("1\n")
+        proc.stdin.flush()
+        following = shown.get(timeout=TIMEOUT)
+        if following is None:
+            assert proc.wait(timeout=TIMEOUT) == 0
+            break
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=TIMEOUT)
+        killed_at.append(following)
+        kills += 1
+        resume = True
+    # Killed at questions 2..12 (the last answer ends the meal, nothing to kill at).
+    assert kills == QUESTIONS - 1
+    assert resumed_at == killed_at
+    with SessionLog.open(db) as log:
+        answers = log.events("answer")
+        questions = log.events("question")
+        end = log.find("end")
+    assert end is not None and end.data["reason"] == "finished"
+    keys = Counter(a.key for a in answers)
+    assert len(answers) == QUESTIONS and max(keys.values()) == 1
+    # A question shown again after a kill is logged once (its key is its id).
+    assert len(questions) == QUESTIONS
+    assert [a.data["question"] for a in answers] == [q.key for q in questions]
