@@ -300,3 +300,13 @@ def test_events_refuses_a_bad_after(log: SessionLog) -> None:
     for after in (-1, 1.5, "3", True):
         with pytest.raises(BiteaskInputError, match=r"meal.db: after: must be a seq"):
             log.events(after=after)  # type: ignore[arg-type]
+
+
+def test_a_file_name_with_uri_characters_opens(tmp_path: Path) -> None:
+    # open() goes through an SQLite URI (mode=rw); '#', '?' and '%' must not cut the name.
+    path = tmp_path / "meal #1 ?50%.db"
+    with SessionLog.create(path, META) as log:
+        log.append("stop", {})
+    with SessionLog.open(path) as log:
+        assert [e.kind for e in log.events()] == ["stop"]
+    assert sorted(p.name for p in tmp_path.glob("meal*")) == [path.name]

@@ -24,7 +24,7 @@ from live_log_writer import META, script
 
 WRITER = Path(__file__).with_name("live_log_writer.py")
 KILLS = 20
-QUESTIONS = 40  # 240 events: more than 20 short runs append, so every kill lands mid-meal
+QUESTIONS = 100  # 600 events: 20 short runs append about 220, so every kill lands mid-meal
 
 
 def _start(path: Path) -> subprocess.Popen[str]:
@@ -96,6 +96,7 @@ def test_twenty_kills_lose_no_answer_and_duplicate_none(tmp_path: Path) -> None:
         assert after >= max(fresh, default=before) >= before  # nothing reported is lost
         committed_unreported += after - max(fresh, default=before)
         reported += run
+    killed_at = _check_prefix(path)
     proc = _start(path)
     out, errors = proc.communicate(timeout=60)
     assert proc.returncode == 0, errors
@@ -120,7 +121,8 @@ def test_twenty_kills_lose_no_answer_and_duplicate_none(tmp_path: Path) -> None:
     replays = [(seq, key) for replayed, seq, _, key in reported if replayed]
     assert replays and all(events[seq].key == key for seq, key in replays)
     print(
-        f"\nkill test: {KILLS} kills, {len(events)} events, {len(answers)} answers, "
+        f"\nkill test: {KILLS} kills over {killed_at} events, {len(events)} events in all, "
+        f"{len(answers)} answers, "
         f"{len(replays)} replayed answers deduplicated, {committed_unreported} events committed "
         f"but killed before their report, {no_log_yet} kills before the log existed, "
         f"{elapsed:.1f} s"
