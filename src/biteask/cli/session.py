@@ -32,6 +32,7 @@ from biteask.cli.common import (
     guard,
     run_alone,
 )
+from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.live.terminal import TerminalFrontEnd
@@ -81,7 +82,7 @@ def session(
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
-    def prepare() -> object:
+    def prepare() -> Session:
         settings = SessionSettings(
             rule_m1=rule_m1,
             rule_m2=rule_m2,
@@ -104,10 +105,11 @@ def session(
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)
 
-    from biteask.live.session import Session
+    _run(guard(prepare), db)
 
-    live = guard(prepare)
-    assert isinstance(live, Session)
+
+def _run(live: Session, db: Path) -> None:
+    """The meal, until it ends; Ctrl-C keeps everything answered (exit 130)."""
     try:
         reason = asyncio.run(live.run())
     except KeyboardInterrupt:
