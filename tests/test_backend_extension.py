@@ -146,3 +146,11 @@ def test_a_backend_that_brings_its_dishes_gives_them(tmp_path: Path) -> None:
     assert [img.instance_id for img in dishes[0].images] == [images[0].instance_id]
     _, none = build_backend("simulated", BackendOptions(catalog))
     assert none is None
+
+
+def test_the_openai_backend_is_registered_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("OPENAI_BASE_URL", "http://127.0.0.1:9/v1")
+    backend, dishes = build_backend("openai:qwen-vl", BackendOptions(default_catalog()))
+    assert (backend.name, backend.model, dishes) == ("openai", "qwen-vl", None)
+    with pytest.raises(BiteaskInputError, match="openai needs a model"):
+        build_backend("openai:", BackendOptions(default_catalog()))

@@ -16,6 +16,7 @@ their backend is asked for, so ``biteask --help`` stays fast.
 from __future__ import annotations
 
 import importlib
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -68,10 +69,24 @@ def _replay(argument: str | None, options: BackendOptions) -> Backend:
     return ReplayBackend(Path(argument), options.catalog)
 
 
+def _openai(argument: str | None, options: BackendOptions) -> Backend:
+    # The SDK's own environment: OPENAI_BASE_URL for a local server (vLLM,
+    # llama.cpp, Ollama), OPENAI_API_KEY for the key. `biteask record` has
+    # flags for every setting; this is the short form for the other commands.
+    from biteask.backends.openai import OpenAIBackend, OpenAIConfig
+
+    if argument == "":
+        raise BiteaskInputError("--backend", "openai needs a model: --backend openai:MODEL")
+    base_url = os.environ.get("OPENAI_BASE_URL") or None
+    config = OpenAIConfig(model=argument or "gpt-4o", base_url=base_url)
+    return OpenAIBackend(config, options.catalog)
+
+
 #: The backends of this package: one line each.
 BACKENDS: dict[str, BackendFactory | str] = {
     "simulated": _simulated,
     "replay": _replay,
+    "openai": _openai,
 }
 
 
