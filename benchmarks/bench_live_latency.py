@@ -10,15 +10,20 @@ test dish, one after another, a fresh log each):
   output, the workload, the rule, logging the decision; target < 50 ms).
 
 Both include the log's fsync per event. The front end answers at once
-("1"), so nothing waits for a person. Run:
-``python benchmarks/bench_live_latency.py [--n-batch 10]``.
+("1"), so nothing waits for a person. The same figures are then taken with
+the OpenAI-compatible backend (the official SDK over HTTP) on the local
+chat-completions server of ``tests/chat_server.py``, with ``--latency``
+seconds added to each request, on a folder of small plate images. Run:
+``python benchmarks/bench_live_latency.py [--n-batch 10] [--latency 0.2]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -54,11 +59,11 @@ class TimedBackend:
         return answers
 
 
-def _meal(folder: Path, dish: str, rule: str, n_batch: int) -> tuple[list[float], list[float]]:
+def _meal(
+    db: Path, sources: SessionSources, rule: str, n_batch: int
+) -> tuple[list[float], list[float]]:
     settings = SessionSettings(rule_m1=rule, rule_m2=rule, n_batch=n_batch, outcome="person")
-    session = open_session(
-        folder / f"{dish}-{rule}.db", InstantFront(), SessionSources(dish=dish), settings
-    )
+    session = open_session(db, InstantFront(), sources, settings)
     timed = TimedBackend(session.backend)
     session.backend = timed
     decided: dict[str, float] = {}
@@ -92,6 +97,7 @@ def _line(name: str, values: list[float], target_ms: float) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-batch", type=int, default=10)
+    parser.add_argument("--latency", type=float, default=0.2, help="seconds added per request")
     args = parser.parse_args()
     catalog = load_catalog(None)
     dishes = [d.name for d in split_dishes(load_dishes(catalog), "test")]
@@ -100,13 +106,39 @@ def main() -> None:
         overhead: list[float] = []
         with tempfile.TemporaryDirectory() as folder:
             for dish in dishes:
-                q, o = _meal(Path(folder), dish, rule, args.n_batch)
+                db = Path(folder) / f"{dish}-{rule}.db"
+                q, o = _meal(db, SessionSources(dish=dish), rule, args.n_batch)
                 to_question += q
                 overhead += o
         print(f"simulated backend, rule {rule} on both modules, N_batch {args.n_batch}:")
         if to_question:
             print("  " + _line("decision -> question", to_question, 200.0))
         print("  " + _line("decision overhead", overhead, 50.0))
+    _model_server(args.n_batch, args.latency)
+
+
+def _model_server(n_batch: int, latency: float) -> None:
+    """The figures with the OpenAI backend on the local chat-completions server."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
+    from PIL import Image
+
+    from chat_server import PlateResponder, StubServer, StubState
+
+    state = StubState(PlateResponder(load_catalog(None), {}, seed=0), latency=latency)
+    with tempfile.TemporaryDirectory() as folder, StubServer(state) as server:
+        plates = Path(folder) / "plates"
+        plates.mkdir()
+        for i in range(4):
+            Image.new("RGB", (64, 48), (40 * i, 120, 200 - 40 * i)).save(plates / f"{i}.png")
+        os.environ["OPENAI_BASE_URL"] = server.base_url
+        sources = SessionSources(backend="openai:bench", images=str(plates))
+        q, o = _meal(Path(folder) / "model.db", sources, "always", n_batch)
+    print(
+        f"OpenAI backend on the local server ({latency * 1000:.0f} ms added per request), "
+        f"rule always, N_batch {n_batch}:"
+    )
+    print("  " + _line("decision -> question", q, 200.0))
+    print("  " + _line("decision overhead", o, 50.0))
 
 
 if __name__ == "__main__":
