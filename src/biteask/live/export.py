@@ -2,8 +2,10 @@
 
 **Decisions.** Each timestep of a session where both modules decided gives
 two lines of the decision log (:class:`biteask.decisions.DecisionRecord`),
-mode ``end_to_end``, split ``live``, so ``biteask metrics`` and
-``biteask report`` read them as they read ``reproduce``'s. ``dish`` is
+mode ``end_to_end``, split ``live``, so ``biteask metrics`` reads them as
+it reads ``reproduce``'s (``biteask report`` rebuilds Tables I and II, which
+need the calibration sweep of the offline protocol, and refuses the split
+``live`` with a one-line error). ``dish`` is
 ``SESSION/DISH`` (the log's file stem and the dish or image folder), so
 several sessions exported together stay apart; ``item`` is the bite,
 ``clock`` the meal's timestep (the workload session).
