@@ -100,3 +100,60 @@ def test_killed_at_every_question_the_session_resumes_there(tmp_path: Path) -> N
     # A question shown again after a kill is logged once (its key is its id).
     assert len(questions) == QUESTIONS
     assert [a.data["question"] for a in answers] == [q.key for q in questions]
+
+
+def _snapshot(db: Path) -> dict[str, dict[str, object]]:
+    """The answers on disk now, by key."""
+    with SessionLog.open(db) as log:
+        return {str(a.key): a.data for a in log.events("answer")}
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
+def test_twenty_kills_at_any_moment_lose_no_answer_and_double_none(tmp_path: Path) -> None:
+    # A kill lands anywhere: while a question waits, just after an answer is
+    # typed (before or after it is logged), during the robot's attempt or
+    # while the next model call is logged. Seeded, so a failure reproduces.
+    import random
+
+    rng = random.Random(20)
+    dishes = tmp_path / "four.toml"
+    dishes.write_text(FOUR, encoding="utf-8")
+    db = tmp_path / "meal.db"
+    seen: dict[str, dict[str, object]] = {}
+    kills, resume = 0, False
+    while True:
+        proc = _start(db, dishes, resume)
+        shown = _questions(proc)
+        # Mostly no answer before the kill, so that 20 kills fit in one meal of 12 questions.
+        answers_before_kill = rng.choice((0, 0, 1)) if kills < 20 else QUESTIONS
+        ended = False
+        for _ in range(answers_before_kill + 1):
+            question = shown.get(timeout=TIMEOUT)
+            if question is None:
+                ended = True
+                break
+            if _ == answers_before_kill:
+                break  # kill while this question waits, or just after the last answer
+            assert proc.stdin is not None
+            proc.stdin.write("1\n")
+            proc.stdin.flush()
+        if ended:
+            assert proc.wait(timeout=TIMEOUT) == 0
+            break
+        threading.Event().wait(rng.uniform(0.0, 0.05))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=TIMEOUT)
+        kills += 1
+        resume = True
+        now = _snapshot(db)
+        # Nothing once on disk is lost or changed by a later kill.
+        assert all(now.get(key) == data for key, data in seen.items())
+        seen = now
+    assert kills == 20
+    with SessionLog.open(db) as log:
+        answers = log.events("answer")
+        end = log.find("end")
+    assert end is not None and end.data["reason"] == "finished"
+    keys = Counter(a.key for a in answers)
+    assert len(answers) == QUESTIONS and max(keys.values()) == 1
+    assert all(_snapshot(db).get(key) == data for key, data in seen.items())
