@@ -157,3 +157,29 @@ def test_twenty_kills_at_any_moment_lose_no_answer_and_double_none(tmp_path: Pat
     keys = Counter(a.key for a in answers)
     assert len(answers) == QUESTIONS and max(keys.values()) == 1
     assert all(_snapshot(db).get(key) == data for key, data in seen.items())
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="flock")
+def test_a_second_session_on_the_same_log_is_refused(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from biteask.cli import app
+
+    dishes = tmp_path / "four.toml"
+    dishes.write_text(FOUR, encoding="utf-8")
+    db = tmp_path / "meal.db"
+    proc = _start(db, dishes, resume=False)
+    try:
+        assert _questions(proc).get(timeout=TIMEOUT) is not None  # it waits at a question
+        args = ["session", "--db", str(db), "--dishes", str(dishes), "--resume"]
+        result = CliRunner().invoke(app, args, input="1\n")
+        assert result.exit_code == 2, result.output
+        assert f"another `biteask session` (pid {proc.pid}) is writing this session log" in (
+            " ".join(result.output.split())
+        )
+    finally:
+        proc.kill()
+        proc.wait(timeout=TIMEOUT)
+    # Once the first is gone, the log resumes.
+    with SessionLog.open(db) as log:
+        assert log.events("question")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -36,6 +37,7 @@ from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.live.terminal import TerminalFrontEnd
+from biteask.record.store import RecordingLock
 
 EXIT_INTERRUPTED = 130
 
@@ -105,7 +107,21 @@ def session(
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)
 
-    _run(guard(prepare), db)
+    _run_locked(prepare, db)
+
+
+def _run_locked(prepare: Callable[[], Session], db: Path) -> None:
+    """Hold the log's lock, prepare the session, run the meal."""
+    # One session per log: two processes resuming one meal would both ask the
+    # person and both move the robot.
+    lock = RecordingLock(
+        db, "biteask session", "Two sessions on one log would both move the robot.", "session log"
+    )
+    guard(lock.acquire)
+    try:
+        _run(guard(prepare), db)
+    finally:
+        lock.release()
 
 
 def _run(live: Session, db: Path) -> None:

@@ -38,9 +38,17 @@ class RecordingLock:
     kill); the file stays behind, empty of meaning, and the next run takes it.
     """
 
-    def __init__(self, recording: Path) -> None:
+    def __init__(
+        self,
+        recording: Path,
+        command: str = "biteask record",
+        why: str = "Two recorders on one file would each write every sample.",
+        what: str = "recording",
+    ) -> None:
         self.recording = recording
         self.path = companion(recording, ".lock")
+        # Who else may hold such a lock, and why only one may: for the message.
+        self.command, self.why, self.what = command, why, what
         self._handle: Any = None
 
     def acquire(self) -> RecordingLock:
@@ -55,9 +63,8 @@ class RecordingLock:
             handle.close()
             raise RecordingBusy(
                 str(self.recording),
-                f"another `biteask record` ({holder}) is writing this recording (lock "
-                f"{self.path}); wait for it to finish or stop it. Two recorders on one file "
-                "would each write every sample.",
+                f"another `{self.command}` ({holder}) is writing this {self.what} (lock "
+                f"{self.path}); wait for it to finish or stop it. {self.why}",
             ) from None
         handle.seek(0)
         handle.truncate()
