@@ -4,14 +4,21 @@ It answers what roslibpy 2.x sends for ROS 2 actions and services:
 ``send_action_goal`` → the scripted ``action_feedback`` messages, then
 ``action_result`` (unless the script holds the goal until a
 ``cancel_action_goal``, which is answered with a CANCELED result);
-``call_service`` → ``service_response``. Every message received is kept in
-``received`` so tests assert what the client sent. ``drop()`` closes every
+``call_service`` → ``service_response``; ``subscribe`` / ``unsubscribe`` add
+and remove the connection as a subscriber of the topic, and
+:meth:`~RosbridgeLoopback.stream` publishes frames on a topic (``publish`` ops
+with a ``sensor_msgs/msg/CompressedImage`` message, its ``data`` base64 as
+rosbridge encodes ``uint8[]``) to its subscribers, as a camera does. Every
+message received is kept in ``received`` so tests assert what the client sent;
+every frame sent is kept in ``published``. ``drop()`` closes every
 connection, as a robot that goes away does.
 """
 
 from __future__ import annotations
 
 import asyncio
+import base64
+import contextlib
 import json
 import threading
 from collections.abc import Callable
@@ -19,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
 
 Json = dict[str, Any]
 
@@ -52,6 +60,10 @@ class RosbridgeLoopback:
         self._held: dict[str, tuple[ServerConnection, Json]] = {}
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self.goal_arrived = threading.Event()
+        self.subscribers: dict[str, list[ServerConnection]] = {}
+        self.subscribed = threading.Event()
+        self.published: list[tuple[str, bytes]] = []
+        self._streams: list[asyncio.Task[None]] = []
 
     def __enter__(self) -> RosbridgeLoopback:
         self._thread.start()
@@ -68,6 +80,8 @@ class RosbridgeLoopback:
         return await serve(self._handle, "127.0.0.1", 0)
 
     async def _stop(self) -> None:
+        for task in self._streams:
+            task.cancel()
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
@@ -86,7 +100,37 @@ class RosbridgeLoopback:
 
         asyncio.run_coroutine_threadsafe(close_all(), self._loop).result(10)
 
+    def stream(self, topic: str, frame: Callable[[int], bytes], period_s: float = 0.05) -> None:
+        """Publish ``frame(0)``, ``frame(1)``, … on ``topic`` every ``period_s``, as a camera."""
+
+        async def run() -> None:
+            for index in range(1_000_000):
+                await asyncio.sleep(period_s)
+                data = frame(index)
+                message = {
+                    "header": {"stamp": {"sec": index, "nanosec": 0}, "frame_id": "camera"},
+                    "format": "jpeg",
+                    "data": base64.b64encode(data).decode("ascii"),
+                }
+                for connection in list(self.subscribers.get(topic, [])):
+                    with contextlib.suppress(ConnectionClosed):
+                        await _send(connection, {"op": "publish", "topic": topic, "msg": message})
+                        self.published.append((topic, data))
+
+        def start() -> None:
+            self._streams.append(self._loop.create_task(run()))
+
+        self._loop.call_soon_threadsafe(start)
+
     async def _handle(self, connection: ServerConnection) -> None:
+        try:
+            await self._serve(connection)
+        finally:
+            for connections in self.subscribers.values():
+                with contextlib.suppress(ValueError):
+                    connections.remove(connection)
+
+    async def _serve(self, connection: ServerConnection) -> None:
         async for raw in connection:
             message: Json = json.loads(raw)
             self.received.append(message)
@@ -95,6 +139,12 @@ class RosbridgeLoopback:
                 await self._goal(connection, message)
             elif op == "cancel_action_goal":
                 await self._cancel(message)
+            elif op == "subscribe":
+                self.subscribers.setdefault(message["topic"], []).append(connection)
+                self.subscribed.set()
+            elif op == "unsubscribe":
+                with contextlib.suppress(ValueError):
+                    self.subscribers.get(message["topic"], []).remove(connection)
             elif op == "call_service":
                 values = self.services[message["service"]](message.get("args", {}))
                 await _send(

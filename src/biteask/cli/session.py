@@ -40,6 +40,14 @@ from biteask.live.terminal import TerminalFrontEnd
 from biteask.record.store import RecordingLock
 
 EXIT_INTERRUPTED = 130
+CameraOption = Annotated[
+    bool,
+    typer.Option(
+        "--camera",
+        help="Plate images from the robot's camera topic (--robot rosbridge:HOST:PORT and a"
+        " model backend): a fresh frame per bite, saved in DB.frames/, until you say done.",
+    ),
+]
 
 
 def _epsilon(text: str | None, option: str) -> float | None:
@@ -70,6 +78,7 @@ def session(
     images: Annotated[
         Path | None, typer.Option(help="A folder of plate images, one bite each (a model backend).")
     ] = None,
+    camera: CameraOption = False,
     rule_m1: Annotated[str, typer.Option("--rule-m1", help="m1's querying rule.")] = "rule_2",
     rule_m2: Annotated[str, typer.Option("--rule-m2", help="m2's querying rule.")] = "rule_2",
     epsilon_m1: Annotated[str | None, typer.Option("--epsilon-m1", help="m1's ε.")] = "0.4",
@@ -103,6 +112,7 @@ def session(
             dishes=None if dishes is None else str(dishes),
             dish=dish,
             images=None if images is None else str(images),
+            camera=camera,
         )
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)
@@ -127,7 +137,8 @@ def _run_locked(prepare: Callable[[], Session], db: Path) -> None:
 def _run(live: Session, db: Path) -> None:
     """The meal, until it ends; Ctrl-C keeps everything answered (exit 130)."""
     try:
-        reason = asyncio.run(live.run())
+        # A camera that sends nothing is bad input met mid-meal: one clear line, exit 2.
+        reason = guard(lambda: asyncio.run(live.run()))
     except KeyboardInterrupt:
         console.print("\nInterrupted: everything answered so far is kept; --resume continues.")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None

@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Callable, Mapping, Sequence
+import itertools
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -37,6 +38,7 @@ import numpy as np
 
 from biteask.backends.base import Answer, Backend, Query
 from biteask.foods import FoodCatalog
+from biteask.live.camera import CameraBites
 from biteask.live.log import SessionLog
 from biteask.live.questions import (
     SOMETHING_ELSE,
@@ -98,7 +100,7 @@ class Session:
     backend: Backend
     robot: Robot
     front: FrontEnd
-    bites: Sequence[Bite]
+    bites: Sequence[Bite] | CameraBites
     rules: Mapping[str, Rule]
     catalog: FoodCatalog
     settings: SessionSettings
@@ -121,13 +123,13 @@ class Session:
                 "model": self.backend.model,
                 "simulated": self.backend.simulated,
                 "robot": self.robot.name,
-                "bites": len(self.bites),
+                "bites": None if isinstance(self.bites, CameraBites) else len(self.bites),
             },
             key="start",
         )
         reason = "finished"
         try:
-            for number, bite in enumerate(self.bites, start=1):
+            async for number, bite in self._each_bite():
                 await self._bite(number, bite)
         except _Stopped as stop:
             reason = stop.control.value
@@ -135,6 +137,28 @@ class Session:
         self.log.append("stop", {"reason": reason, "questions": len(self.history)}, key="end")
         await self.front.tell(_farewell(reason))
         return reason
+
+    async def _each_bite(self) -> AsyncIterator[tuple[int, Bite]]:
+        """The meal's bites in order; from a camera, until the person ends the meal."""
+        if not isinstance(self.bites, CameraBites):
+            for number, bite in enumerate(self.bites, start=1):
+                yield number, bite
+            return
+        for number in itertools.count(1):
+            yield number, await self._camera_bite(self.bites, number)
+
+    async def _camera_bite(self, camera: CameraBites, number: int) -> Bite:
+        """The bite's frame: the one in the log (a resumed bite), else a fresh one."""
+        logged = self.log.find(f"bite-{number}/image")
+        if logged is not None:
+            return camera.saved(number, logged.data)
+        for attempt in itertools.count(1):
+            try:
+                return await camera.take(number)
+            except RobotDisconnected as exc:
+                key = f"bite-{number}/frame/error-{attempt}"
+                await self._trouble(key, str(exc), "The robot is not connected.")
+        raise AssertionError("unreachable")
 
     async def _cancel_robot(self) -> None:
         # A robot that is gone has no goal in flight to cancel.

@@ -25,6 +25,7 @@ from biteask.calibration import build_calibration
 from biteask.errors import BiteaskInputError
 from biteask.experiment_chunks import module_calibration
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
+from biteask.live.camera import Camera, CameraBites, frames_folder
 from biteask.live.log import SessionLog
 from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
@@ -110,6 +111,7 @@ class SessionSources:
     dishes: str | None = None
     dish: str | None = None
     images: str | None = None
+    camera: bool = False
 
     def as_dict(self) -> dict[str, str | None]:
         """The sources as the log's meta keeps them."""
@@ -144,13 +146,15 @@ def open_session(
         raise BiteaskInputError("--db", f"{db} exists; pass --resume to continue that session")
     sources = sources or SessionSources()
     settings = (settings or SessionSettings()).check()
-    parts = _build_parts(sources, settings)
+    parts = _build_parts(sources, settings, frames_folder(db))
     if log is None:
         log = SessionLog.create(db, {"sources": sources.as_dict(), "settings": settings.as_dict()})
     return Session(log=log, front=front, settings=settings, **parts)
 
 
-def _build_parts(sources: SessionSources, settings: SessionSettings) -> dict[str, Any]:
+def _build_parts(
+    sources: SessionSources, settings: SessionSettings, frames: Path
+) -> dict[str, Any]:
     """Everything a session is built of, checked before a log file is made."""
     if settings.profile not in INITIAL_WORKLOAD:
         raise BiteaskInputError(
@@ -161,12 +165,21 @@ def _build_parts(sources: SessionSources, settings: SessionSettings) -> dict[str
     rules = build_rules(settings)
     backend, brought = build_backend(sources.backend, BackendOptions(catalog, settings.seed))
     dishes = brought if brought is not None else load_dishes(catalog, _path(sources.dishes))
-    if sources.images is not None and backend.simulated:
-        raise BiteaskInputError(
-            "--images", "the simulator answers only about its dishes; name a model backend"
-        )
-    bites = meal_bites(dishes, sources.dish, _path(sources.images))
+    for option, given in (("--images", sources.images is not None), ("--camera", sources.camera)):
+        if given and backend.simulated:
+            raise BiteaskInputError(
+                option, "the simulator answers only about its dishes; name a model backend"
+            )
     robot = build_robot(sources.robot, seed=settings.seed)
+    bites: tuple[Bite, ...] | CameraBites
+    if sources.camera:
+        if sources.images is not None:
+            raise BiteaskInputError("--camera", "take the plate images from --images or --camera")
+        if not isinstance(robot, Camera):
+            raise BiteaskInputError("--camera", "the camera needs --robot rosbridge:HOST:PORT")
+        bites = CameraBites(robot, frames)
+    else:
+        bites = meal_bites(dishes, sources.dish, _path(sources.images))
     return {
         "backend": backend,
         "robot": robot,

@@ -9,6 +9,9 @@ A goal or request field is filled from a *source*:
 - ``food``, ``action``, ``item_id``: what the session asked for;
 - ``loss``: 0.0 when the robot reports success, else 1.0 (for the report).
 
+``[camera]`` names the compressed image topic (``sensor_msgs/msg/CompressedImage``)
+that ``biteask session --camera`` takes each bite's plate image from.
+
 The shipped ``data/ada_feeding.toml`` targets ``ada_feeding_msgs``.
 """
 
@@ -106,13 +109,23 @@ class ReportService(FileModel):
         return _check_sources(request, allowed)
 
 
+class CameraTopic(FileModel):
+    """``[camera]``: the compressed image topic a session takes its plate images from."""
+
+    topic: str = Field(min_length=1)
+    type: str = "sensor_msgs/msg/CompressedImage"
+    #: Seconds to wait for the next frame before the session says the camera sends nothing.
+    timeout_s: float = Field(default=5.0, gt=0)
+
+
 class RobotMapping(FileModel):
-    """A whole mapping file: the acquisition action, optionally segmentation and the report."""
+    """A whole mapping file: the acquisition action, optionally segmentation, report, camera."""
 
     schema_: str = Field(alias="schema")
     segment: SegmentAction | None = None
     acquire: AcquireAction
     report: ReportService | None = None
+    camera: CameraTopic | None = None
 
     @model_validator(mode="before")
     @classmethod

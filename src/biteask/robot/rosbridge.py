@@ -6,11 +6,18 @@ status to :class:`~biteask.robot.base.AcquisitionStatus`, then calls the report
 service. roslibpy runs its own (twisted) event loop in a thread; its callbacks
 come back to the session's asyncio loop through ``call_soon_threadsafe``, so a
 goal in flight never blocks the loop and STOP is heard at once.
+
+The camera (the mapping's ``[camera]`` topic, a ``sensor_msgs/msg/CompressedImage``)
+is subscribed to on first use; :meth:`RosbridgeRobot.next_frame` returns the image
+bytes of the first frame published after the call.
 """
 
 from __future__ import annotations
 
 import asyncio
+import base64
+import binascii
+import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,6 +73,8 @@ class RosbridgeRobot:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._in_flight: dict[str, _Goal] = {}
         self._stopped = 0  # bumped by cancel(): an acquisition started before it ends
+        self._topic: Any = None
+        self._frame_waiters: list[asyncio.Future[Values]] = []
 
     @property
     def address(self) -> str:
@@ -91,8 +100,40 @@ class RosbridgeRobot:
         if loop is None:
             return
         problem = RobotDisconnected(f"rosbridge at {self.address} closed the connection")
-        for goal in goals:
-            loop.call_soon_threadsafe(_fail, goal.done, problem)
+        waiting = [goal.done for goal in goals] + list(self._frame_waiters)
+        with contextlib.suppress(RuntimeError):  # the session's loop has already ended
+            for future in waiting:
+                loop.call_soon_threadsafe(_fail, future, problem)
+
+    async def next_frame(self) -> bytes:
+        """The image bytes of the next frame on the camera topic; none in time is an error."""
+        camera = self.mapping.camera
+        if camera is None:
+            raise BiteaskInputError("--camera", "the robot mapping has no [camera] table")
+        ros = await self._connection()
+        waiter: asyncio.Future[Values] = asyncio.get_running_loop().create_future()
+        self._frame_waiters.append(waiter)
+        if self._topic is None:
+            self._topic = self._roslibpy.Topic(ros, camera.topic, camera.type, queue_length=1)
+            self._topic.subscribe(self._frame_arrived)
+        try:
+            message = await asyncio.wait_for(waiter, camera.timeout_s)
+        except TimeoutError:
+            problem = f"no frame on {camera.topic} within {camera.timeout_s:g} s"
+            raise BiteaskInputError("--camera", f"{problem}; is the camera publishing?") from None
+        finally:
+            with contextlib.suppress(ValueError):
+                self._frame_waiters.remove(waiter)
+        return frame_bytes(message, camera.topic)
+
+    def _frame_arrived(self, message: Any) -> None:
+        # Runs on roslibpy's thread: the frame goes to every next_frame() waiting now.
+        loop, waiting = self._loop, list(self._frame_waiters)
+        if loop is None or not waiting:
+            return
+        with contextlib.suppress(RuntimeError):
+            for future in waiting:
+                loop.call_soon_threadsafe(_settle, future, dict(message))
 
     async def _run_action(self, name: str, action_type: str, goal: Values) -> _Goal:
         ros = await self._connection()
@@ -219,6 +260,25 @@ def choose_item(
     if not items:
         return None
     return max(items, key=lambda item: float(item.get(segment.confidence_field) or 0.0))
+
+
+def frame_bytes(message: Values, topic: str) -> bytes:
+    """A CompressedImage message's image bytes (rosbridge sends ``uint8[]`` as base64).
+
+    >>> frame_bytes({"format": "jpeg", "data": "/9j/"}, "/camera")
+    b'\\xff\\xd8\\xff'
+    """
+    data = message.get("data")
+    try:
+        if isinstance(data, str):
+            return base64.b64decode(data, validate=True)
+        if isinstance(data, list):
+            return bytes(data)
+    except (binascii.Error, ValueError, TypeError) as exc:
+        raise BiteaskInputError(
+            f"--camera {topic}", f"a frame's data is not bytes ({exc})"
+        ) from None
+    raise BiteaskInputError(f"--camera {topic}", "a frame has no data (not a CompressedImage?)")
 
 
 def _outcome(acquire: AcquireAction, goal_status: int, values: Values) -> AcquisitionOutcome:
