@@ -30,9 +30,11 @@ from biteask.cli.common import (
     NBatchOption,
     ProfileOption,
     console,
+    fail,
     guard,
     run_alone,
 )
+from biteask.errors import BiteaskInputError
 from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
@@ -137,8 +139,10 @@ def _run_locked(prepare: Callable[[], Session], db: Path) -> None:
 def _run(live: Session, db: Path) -> None:
     """The meal, until it ends; Ctrl-C keeps everything answered (exit 130)."""
     try:
+        reason = asyncio.run(live.run())
+    except BiteaskInputError as exc:
         # A camera that sends nothing is bad input met mid-meal: one clear line, exit 2.
-        reason = guard(lambda: asyncio.run(live.run()))
+        fail(str(exc))
     except KeyboardInterrupt:
         console.print("\nInterrupted: everything answered so far is kept; --resume continues.")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
