@@ -335,6 +335,24 @@ def _read(content: Iterable[Any], refusal: str | None) -> list[TokenLogprob] | P
     raise AnswerProblem("no_logprobs", "the answer carries no token logprobs")
 
 
+def _read_answer(
+    content: Iterable[Any], refusal: str | None, mapper: TokenMapper, top_logprobs: int
+) -> tuple[list[TokenLogprob], list[_Item], str] | ParsedAnswer:
+    """An answer's tokens, items and text; or its :class:`ParsedAnswer` if it is a refusal.
+
+    What both modules' parsers do first: read the content tokens (a refusal
+    without logprobs is unscored), and take a refusal as a model failure.
+    """
+    tokens = _read(content, refusal)
+    if isinstance(tokens, ParsedAnswer):
+        return tokens
+    text = answer_text(tokens)
+    items = _items(tokens)
+    if is_refusal(text, refusal):
+        return _failed(tokens, items, mapper, top_logprobs, "refusal", text)
+    return tokens, items, text
+
+
 def parse_labels(
     content: Iterable[Any], refusal: str | None, mapper: TokenMapper, top_logprobs: int
 ) -> ParsedAnswer:
@@ -347,13 +365,10 @@ def parse_labels(
     token, top token ``other``. Raises :class:`AnswerProblem` when the answer
     carries no logprobs, or fewer than ``top_logprobs`` at a decision token.
     """
-    tokens = _read(content, refusal)
-    if isinstance(tokens, ParsedAnswer):
-        return tokens
-    text = answer_text(tokens)
-    items = _items(tokens)
-    if is_refusal(text, refusal):
-        return _failed(tokens, items, mapper, top_logprobs, "refusal", text)
+    read = _read_answer(content, refusal, mapper, top_logprobs)
+    if isinstance(read, ParsedAnswer):
+        return read  # no content tokens, or a refusal
+    tokens, items, text = read
     outputs: list[ModuleOutput] = []
     dropped: list[str] = []
     named: set[str] = set()
@@ -382,13 +397,10 @@ def parse_action(
     :class:`AnswerProblem` when the answer carries no logprobs or fewer than
     ``top_logprobs``.
     """
-    tokens = _read(content, refusal)
-    if isinstance(tokens, ParsedAnswer):
-        return tokens
-    text = answer_text(tokens)
-    items = _items(tokens)
-    if is_refusal(text, refusal):
-        return _failed(tokens, items, mapper, top_logprobs, "refusal", text)
+    read = _read_answer(content, refusal, mapper, top_logprobs)
+    if isinstance(read, ParsedAnswer):
+        return read  # no content tokens, or a refusal
+    tokens, items, text = read
     if not items:
         return _failed(tokens, items, mapper, top_logprobs, "off_list", text)
     item = items[0]
