@@ -122,3 +122,24 @@ def load_json_line(line: str, where: str) -> object:
         raise BiteaskInputError(
             where, f"is not valid JSON at column {exc.colno}: {exc.msg}"
         ) from None
+
+
+def write_durably(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all: a temporary file, fsynced, renamed.
+
+    A process killed at any moment leaves either the old file or the new one
+    (and perhaps ``NAME.partial``), never half of one; the folder is fsynced
+    too, so the rename survives a power cut.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    with partial.open("wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(partial, path)
+    folder = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(folder)
+    finally:
+        os.close(folder)

@@ -13,15 +13,14 @@ of images, nothing says what is on the plate.
 from __future__ import annotations
 
 import hashlib
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from biteask.errors import BiteaskInputError
-from biteask.foods import FoodItem, PlateImage
-from biteask.live.session_data import Bite
+from biteask.live.session_data import Bite, unknown_bite
+from biteask.paths import write_durably
 
 #: The first bytes of the frame formats a camera may send, and the suffix they are saved with.
 FRAME_SUFFIXES: tuple[tuple[bytes, str], ...] = (
@@ -60,8 +59,8 @@ class CameraBites:
                 "--camera", f"frame for bite {number} is not a JPEG or PNG image ({data[:8]!r})"
             )
         path = self.frames / f"bite-{number}{suffix}"
-        _write_durably(path, data)
-        return _camera_bite(number, path, hashlib.sha256(data).hexdigest())
+        write_durably(path, data)
+        return unknown_bite(f"bite-{number}", "camera", path, hashlib.sha256(data).hexdigest())
 
     def saved(self, number: int, event: Mapping[str, Any]) -> Bite:
         """Bite ``number``'s plate image as the log holds it (the saved frame, checked)."""
@@ -71,35 +70,4 @@ class CameraBites:
         sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
         if sha256 != event["sha256"]:
             raise BiteaskInputError("--resume", f"the frame of bite {number} ({path}) has changed")
-        return _camera_bite(number, path, sha256)
-
-
-def _camera_bite(number: int, path: Path, sha256: str) -> Bite:
-    # The item is unknown until the person says it; "unknown" stands for it in queries.
-    unknown = FoodItem("unknown", "unknown")
-    image = PlateImage(
-        image_id=f"bite-{number}",
-        dish="camera",
-        split="test",
-        items=(unknown,),
-        target=unknown,
-        path=path,
-        sha256=sha256,
-    )
-    return Bite(image, False)
-
-
-def _write_durably(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file, fsynced, then renamed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    with partial.open("wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(partial, path)
-    folder = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(folder)
-    finally:
-        os.close(folder)
+        return unknown_bite(f"bite-{number}", "camera", path, sha256)

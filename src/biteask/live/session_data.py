@@ -121,21 +121,26 @@ def folder_bites(folder: Path) -> tuple[Bite, ...]:
     if not paths:
         raise BiteaskInputError("--images", f"{folder} holds no plate image ({IMAGE_SUFFIXES})")
     bites = []
-    # The item is unknown until the person says it; "unknown" stands for it in queries.
-    unknown = FoodItem("unknown", "unknown")
     for path in paths:
         data = check_image(path, f"--images {path.name}")
-        image = PlateImage(
-            image_id=path.stem,
-            dish=folder.name,
-            split="test",
-            items=(unknown,),
-            target=unknown,
-            path=path,
-            sha256=hashlib.sha256(data).hexdigest(),
-        )
-        bites.append(Bite(image, False))
+        bites.append(unknown_bite(path.stem, folder.name, path, hashlib.sha256(data).hexdigest()))
     return tuple(bites)
+
+
+def unknown_bite(image_id: str, dish: str, path: Path, sha256: str) -> Bite:
+    """A bite on a plate image whose foods nobody has said (a folder image, a camera frame)."""
+    # The item is unknown until the person says it; "unknown" stands for it in queries.
+    unknown = FoodItem("unknown", "unknown")
+    image = PlateImage(
+        image_id=image_id,
+        dish=dish,
+        split="test",
+        items=(unknown,),
+        target=unknown,
+        path=path,
+        sha256=sha256,
+    )
+    return Bite(image, False)
 
 
 # ------------------------------------------------- model answers in the log ---

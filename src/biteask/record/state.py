@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from biteask.backends.openai import Spend
 from biteask.errors import BiteaskInputError
 from biteask.jsonl import validate
+from biteask.paths import write_durably
 from biteask.record.manifest import Manifest, read_json
 from biteask.recording import RecordedSample
 
@@ -104,13 +104,8 @@ class RecordState:
                 "cost_usd": round(self.spent.cost_usd, 8),
             },
         }
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("w", encoding="utf-8") as handle:
-            json.dump(body, handle, indent=1, sort_keys=True)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, self.path)
+        text = json.dumps(body, indent=1, sort_keys=True) + "\n"
+        write_durably(self.path, text.encode("utf-8"))
 
 
 def check_resume(
