@@ -39,7 +39,7 @@ from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.live.terminal import TerminalFrontEnd
-from biteask.record.store import RecordingLock
+from biteask.locking import FileLock
 
 EXIT_INTERRUPTED = 130
 CameraOption = Annotated[
@@ -126,8 +126,8 @@ def _run_locked(prepare: Callable[[], Session], db: Path) -> None:
     """Hold the log's lock, prepare the session, run the meal."""
     # One session per log: two processes resuming one meal would both ask the
     # person and both move the robot.
-    lock = RecordingLock(
-        db, "biteask session", "Two sessions on one log would both move the robot.", "session log"
+    lock = FileLock(
+        db, "biteask session", "session log", "Two sessions on one log would both move the robot."
     )
     guard(lock.acquire)
     try:

@@ -8,12 +8,14 @@ both append to, one fsynced line at a time.
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
-from typing import Any
 
 from biteask.errors import BiteaskInputError
+from biteask.locking import FileBusy, FileLock
 from biteask.recording import RecordedSample, SampleKey, iter_recording
+
+#: Another recorder is writing the same recording (the lock's error).
+RecordingBusy = FileBusy
 
 
 def companion(recording: Path, suffix: str) -> Path:
@@ -25,77 +27,20 @@ def companion(recording: Path, suffix: str) -> Path:
     return recording.with_name(recording.name + suffix)
 
 
-class RecordingBusy(BiteaskInputError):
-    """Another recorder is writing the same recording."""
-
-
-class RecordingLock:
-    """An exclusive lock on a recording (``OUT.lock``), held while one recorder writes it.
+class RecordingLock(FileLock):
+    """The lock of a recording (``OUT.lock``), held while one recorder writes it.
 
     Two recorders on one file would each ask and write every sample, and the
-    file could not be repaired. The lock is ``flock`` on the lock file, so the
-    kernel releases it when its process ends, however it ends (a crash, a
-    kill); the file stays behind, empty of meaning, and the next run takes it.
+    file could not be repaired.
     """
 
-    def __init__(
-        self,
-        recording: Path,
-        command: str = "biteask record",
-        why: str = "Two recorders on one file would each write every sample.",
-        what: str = "recording",
-    ) -> None:
-        self.recording = recording
-        self.path = companion(recording, ".lock")
-        # Who else may hold such a lock, and why only one may: for the message.
-        self.command, self.why, self.what = command, why, what
-        self._handle: Any = None
-
-    def acquire(self) -> RecordingLock:
-        """Take the lock, or raise :class:`RecordingBusy` naming the process that holds it."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        handle = self.path.open("a+", encoding="utf-8")
-        try:
-            _lock_exclusive(handle.fileno())
-        except OSError:
-            handle.seek(0)
-            holder = handle.read().strip() or "another process"
-            handle.close()
-            raise RecordingBusy(
-                str(self.recording),
-                f"another `{self.command}` ({holder}) is writing this {self.what} (lock "
-                f"{self.path}); wait for it to finish or stop it. {self.why}",
-            ) from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"pid {os.getpid()}\n")
-        handle.flush()
-        self._handle = handle
-        return self
-
-    def release(self) -> None:
-        """Let go of the lock (closing the file releases it)."""
-        if self._handle is not None:
-            self._handle.close()
-            self._handle = None
-
-    def __enter__(self) -> RecordingLock:
-        return self.acquire()
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-
-def _lock_exclusive(fd: int) -> None:
-    # Non-blocking: a second recorder must say so at once, not wait for hours.
-    if sys.platform == "win32":
-        import msvcrt
-
-        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
-    else:
-        import fcntl
-
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    def __init__(self, recording: Path) -> None:
+        super().__init__(
+            recording,
+            command="biteask record",
+            what="recording",
+            why="Two recorders on one file would each write every sample.",
+        )
 
 
 class RecordingWriter:
