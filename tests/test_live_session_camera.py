@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,6 +27,7 @@ from typer.testing import CliRunner
 from biteask.cli import app
 from biteask.live.log import Event, SessionLog
 from camera_frames import TOPIC, jpeg_frame
+from live_testkit import question_ids
 from openai_testkit import stub
 from rosbridge_server import ActionScript, RosbridgeLoopback
 
@@ -108,20 +107,6 @@ def _start(db: Path, port: int, base_url: str) -> subprocess.Popen[str]:
     )
 
 
-def _first_question(proc: subprocess.Popen[str]) -> str | None:
-    shown: queue.Queue[str | None] = queue.Queue()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.startswith("question "):
-                shown.put(line.split()[1])
-        shown.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
-    return shown.get(timeout=TIMEOUT)
-
-
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
 def test_a_session_killed_after_its_frame_resumes_on_the_saved_frame(
     tmp_path: Path, robot: RosbridgeLoopback, monkeypatch: pytest.MonkeyPatch
@@ -131,7 +116,7 @@ def test_a_session_killed_after_its_frame_resumes_on_the_saved_frame(
     with stub() as server:
         proc = _start(db, robot.port, server.base_url)
         try:
-            assert _first_question(proc) == "bite-1/t-1/m1"
+            assert question_ids(proc).get(timeout=TIMEOUT) == "bite-1/t-1/m1"
         finally:
             proc.send_signal(signal.SIGKILL)
             proc.wait(timeout=TIMEOUT)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import subprocess
 import sys
@@ -14,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from biteask.live.log import SessionLog
+from live_testkit import question_ids
 
 FOUR = """schema = "biteask.dishes/1"
 
@@ -43,21 +43,6 @@ def _start(db: Path, dishes: Path, resume: bool) -> subprocess.Popen[str]:
     )
 
 
-def _questions(proc: subprocess.Popen[str]) -> queue.Queue[str | None]:
-    """The ids of the questions the process shows, as they appear (None: its output ended)."""
-    shown: queue.Queue[str | None] = queue.Queue()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.startswith("question "):
-                shown.put(line.split()[1])
-        shown.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
-    return shown
-
-
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
 def test_killed_at_every_question_the_session_resumes_there(tmp_path: Path) -> None:
     dishes = tmp_path / "four.toml"
@@ -67,7 +52,7 @@ def test_killed_at_every_question_the_session_resumes_there(tmp_path: Path) -> N
     resume = False
     while True:
         proc = _start(db, dishes, resume)
-        shown = _questions(proc)
+        shown = question_ids(proc)
         first = shown.get(timeout=TIMEOUT)
         if first is None:  # the meal has ended
             assert proc.wait(timeout=TIMEOUT) == 0
@@ -123,7 +108,7 @@ def test_twenty_kills_at_any_moment_lose_no_answer_and_double_none(tmp_path: Pat
     kills, resume = 0, False
     while True:
         proc = _start(db, dishes, resume)
-        shown = _questions(proc)
+        shown = question_ids(proc)
         # Mostly no answer before the kill, so that 20 kills fit in one meal of 12 questions.
         answers_before_kill = rng.choice((0, 0, 1)) if kills < 20 else QUESTIONS
         ended = False
@@ -170,7 +155,7 @@ def test_a_second_session_on_the_same_log_is_refused(tmp_path: Path) -> None:
     db = tmp_path / "meal.db"
     proc = _start(db, dishes, resume=False)
     try:
-        assert _questions(proc).get(timeout=TIMEOUT) is not None  # it waits at a question
+        assert question_ids(proc).get(timeout=TIMEOUT) is not None  # it waits at a question
         args = ["session", "--db", str(db), "--dishes", str(dishes), "--resume"]
         result = CliRunner().invoke(app, args, input="1\n")
         assert result.exit_code == 2, result.output
