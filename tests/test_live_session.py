@@ -252,3 +252,22 @@ def test_a_robot_that_disconnects_is_told_and_the_person_can_stop(
         assert log.find("bite-1/t-1/robot") is not None  # the command is kept
         assert log.events("robot_outcome") == []
         assert len(log.events("error")) == 2
+
+
+def test_the_workload_follows_this_persons_questions(tmp_path: Path, tiny: Path) -> None:
+    # DecayingWorkload for mobility_limited: w0 = 0.20, Δ_label 0.15, Δ_action 0.10,
+    # Δ_confirm 0.05, λ = 0.5; w = w0 + Δ(now) + Σ Δ(past)·e^(−λ·(clock − clock_past)).
+    # "always" asks both modules, and the person says "Did I get it?" (confirm).
+    #   bite 1, clock 0: m1 0.20 + 0.15 = 0.35; then label@0
+    #                    m2 0.20 + 0.10 + 0.15 = 0.45; then action@0, confirm@0
+    #   bite 2, clock 1: m1 0.35 + (0.15 + 0.10 + 0.05)·e^−0.5 = 0.35 + 0.181959 = 0.531959
+    #                    m2 0.30 + 0.181959 + 0.15 (label@1) = 0.631959
+    db = tmp_path / "meal.db"
+    code, output = run_session(db, tiny, "1\n" * 6)
+    assert code == 0, output
+    with SessionLog.open(db) as log:
+        decisions = [
+            (e.data["module"], e.data["clock"], e.data["workload"]) for e in log.events("decision")
+        ]
+    assert [(m, c) for m, c, _ in decisions] == [("m1", 0), ("m2", 0), ("m1", 1), ("m2", 1)]
+    assert [round(w, 6) for _, _, w in decisions] == [0.35, 0.45, 0.531959, 0.631959]
