@@ -300,7 +300,7 @@ def metrics(
 def _register_commands() -> None:
     # Imported here, not at the top: these modules use helpers of this one.
     from biteask.cli import export as live_export
-    from biteask.cli import fit, record, report, study
+    from biteask.cli import fit, record, report, serve, study
     from biteask.cli import session as live_session
 
     study.register(app)
@@ -309,6 +309,7 @@ def _register_commands() -> None:
     record.register(app)
     live_session.register(app)
     live_export.register(app)
+    serve.register(app)
 
 
 _register_commands()

@@ -34,10 +34,22 @@ from biteask.cli.common import (
     guard,
     run_alone,
 )
+from biteask.cli.live_options import (
+    DishOption,
+    EpsilonM1Option,
+    EpsilonM2Option,
+    ImagesOption,
+    OutcomeOption,
+    RobotOption,
+    RuleM1Option,
+    RuleM2Option,
+    SeedOption,
+    meal_settings,
+    meal_sources,
+)
 from biteask.errors import BiteaskInputError
 from biteask.live.session import Session
-from biteask.live.session_data import SessionSettings
-from biteask.live.session_setup import SessionSources, open_session
+from biteask.live.session_setup import open_session
 from biteask.live.terminal import TerminalFrontEnd
 from biteask.locking import FileLock
 
@@ -52,68 +64,49 @@ CameraOption = Annotated[
 ]
 
 
-def _epsilon(text: str | None, option: str) -> float | None:
-    from biteask.errors import BiteaskInputError
-
-    if text is None or text.lower() == "none":
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise BiteaskInputError(option, f"{text!r} is not a number") from None
-
-
 def session(
     db: Annotated[
         Path, typer.Option(help="The session's log (SQLite); must not exist unless --resume.")
     ],
     backend: BackendOption = "simulated",
-    robot: Annotated[
-        str, typer.Option(help="The robot: simulated (or rosbridge:HOST:PORT).")
-    ] = "simulated",
+    robot: RobotOption = "simulated",
     resume: Annotated[bool, typer.Option("--resume", help="Continue the session in --db.")] = False,
-    dish: Annotated[
-        str | None, typer.Option(help="The dish to eat (default: the first test dish).")
-    ] = None,
+    dish: DishOption = None,
     dishes: DishesOption = None,
     foods: FoodsOption = None,
-    images: Annotated[
-        Path | None, typer.Option(help="A folder of plate images, one bite each (a model backend).")
-    ] = None,
+    images: ImagesOption = None,
     camera: CameraOption = False,
-    rule_m1: Annotated[str, typer.Option("--rule-m1", help="m1's querying rule.")] = "rule_2",
-    rule_m2: Annotated[str, typer.Option("--rule-m2", help="m2's querying rule.")] = "rule_2",
-    epsilon_m1: Annotated[str | None, typer.Option("--epsilon-m1", help="m1's ε.")] = "0.4",
-    epsilon_m2: Annotated[str | None, typer.Option("--epsilon-m2", help="m2's ε.")] = "0.4",
+    rule_m1: RuleM1Option = "rule_2",
+    rule_m2: RuleM2Option = "rule_2",
+    epsilon_m1: EpsilonM1Option = "0.4",
+    epsilon_m2: EpsilonM2Option = "0.4",
     n_batch: NBatchOption = 10,
     max_timesteps: MaxTimestepsOption = 5,
     profile: ProfileOption = "mobility_limited",
-    outcome: Annotated[
-        str, typer.Option(help="Who says whether a bite was got: robot or person.")
-    ] = "robot",
-    seed: Annotated[int, typer.Option(help="Seed of the simulator, the robot and the draws.")] = 0,
+    outcome: OutcomeOption = "robot",
+    seed: SeedOption = 0,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
     def prepare() -> Session:
-        settings = SessionSettings(
+        settings = meal_settings(
             rule_m1=rule_m1,
             rule_m2=rule_m2,
-            epsilon_m1=_epsilon(epsilon_m1, "--epsilon-m1"),
-            epsilon_m2=_epsilon(epsilon_m2, "--epsilon-m2"),
+            epsilon_m1=epsilon_m1,
+            epsilon_m2=epsilon_m2,
             n_batch=n_batch,
             max_timesteps=max_timesteps,
             profile=profile,
-            outcome=outcome,  # type: ignore[arg-type]
+            outcome=outcome,
             seed=seed,
         )
-        sources = SessionSources(
+        sources = meal_sources(
             backend=backend,
             robot=robot,
-            foods=None if foods is None else str(foods),
-            dishes=None if dishes is None else str(dishes),
+            foods=foods,
+            dishes=dishes,
             dish=dish,
-            images=None if images is None else str(images),
+            images=images,
             camera=camera,
         )
         front = TerminalFrontEnd(console, sys.stdin)

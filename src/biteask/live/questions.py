@@ -50,6 +50,10 @@ class QuestionKind(StrEnum):
     CONFIRM = "confirm"
     #: Not a question about the food: "the model server is away, try again?".
     RETRY = "retry"
+    #: The robot's motion was stopped (STOP, a lost page): go on, or go back and choose.
+    STOPPED = "stopped"
+    #: The person sets the pace: "Ready for the next bite?" (a page's auto-continue may answer).
+    CONTINUE = "continue"
 
 
 @dataclass(frozen=True)
@@ -157,6 +161,41 @@ def retry_question(qid: str, problem: str) -> Question:
         f"{problem} Nothing is lost. Try again?",
         (Choice("Try again", "retry"),),
         controls=("q",),
+    )
+
+
+#: The values of the choices of a stopped motion.
+RESUME = "resume"
+BACK = "back"
+
+
+def stopped_question(qid: str, food: str, action: str) -> Question:
+    """After STOP (or a lost page) cancelled the robot's motion: go on with it, or go back.
+
+    >>> [c.value for c in stopped_question("x", "banana", "skewer").choices]
+    ['resume', 'back']
+    """
+    choices = (
+        Choice(f"Resume: {action} the {food}", RESUME),
+        Choice("Back: I choose the food and how", BACK),
+    )
+    return Question(qid, QuestionKind.STOPPED, "Stopped. The robot is not moving.", choices)
+
+
+def continue_question(qid: str, got: bool) -> Question:
+    """Between attempts, when the person sets the pace: one choice, go on."""
+    if got:
+        return Question(
+            qid,
+            QuestionKind.CONTINUE,
+            "Got it. Ready for the next bite?",
+            (Choice("Next bite", "continue"),),
+        )
+    return Question(
+        qid,
+        QuestionKind.CONTINUE,
+        "I missed it. Ready for me to try again?",
+        (Choice("Try again", "continue"),),
     )
 
 

@@ -46,12 +46,13 @@ from biteask.live.questions import (
     Question,
     Reply,
     action_question,
-    confirm_question,
+    continue_question,
     label_question,
     other_food_question,
     question_id,
     retry_question,
 )
+from biteask.live.robot_steps import RobotSteps
 from biteask.live.session_data import (
     Bite,
     SessionSettings,
@@ -61,9 +62,9 @@ from biteask.live.session_data import (
     pick_detection,
 )
 from biteask.outputs import ModuleOutput
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Robot, RobotDisconnected
+from biteask.robot.base import Robot, RobotDisconnected
 from biteask.rules import Rule
-from biteask.spec import M1, M2, Module, QueryType
+from biteask.spec import M1, M2, Module
 from biteask.workload import PastQuery, WorkloadModel
 
 
@@ -88,7 +89,7 @@ class _Stopped(Exception):
 
 
 @dataclass
-class Session:
+class Session(RobotSteps):
     """One meal with one person: run it (or resume it) with :meth:`run`.
 
     ``rules`` maps a module name to its fitted rule. ``on_decision`` and
@@ -181,9 +182,15 @@ class Session:
             },
             key=f"bite-{number}/image",
         )
+        last_bite = not isinstance(self.bites, CameraBites) and number == len(self.bites)
         for timestep in range(1, self.settings.max_timesteps + 1):
             try:
-                if await self._timestep(number, timestep, bite):
+                got = await self._timestep(number, timestep, bite)
+                # The pace is the person's: before the next bite, or before a retry.
+                goes_on = not last_bite if got else timestep < self.settings.max_timesteps
+                if self.settings.confirm_next and goes_on:
+                    await self._pace(number, timestep, got)
+                if got:
                     return
             except _Stopped as stop:
                 if stop.control is not Control.SKIP:
@@ -279,6 +286,14 @@ class Session:
         outputs = [a.outputs[i] for a, i in zip(readable, picked, strict=True) if i is not None]
         return outputs, picked, plate
 
+    async def _pace(self, number: int, timestep: int, got: bool) -> None:
+        """The person says when to go on (``confirm_next``): after a bite, or before a retry."""
+        qid = f"bite-{number}/continue" if got else question_id(number, timestep, "continue")
+        await self._ask(continue_question(qid, got))
+
+    async def _tell(self, message: str) -> None:
+        await self.front.tell(message)
+
     async def _ask_food(self, base: str, guess: str, plate: Sequence[str]) -> str:
         if not guess:
             return (await self._ask(other_food_question(base, self.catalog.labels))).value
@@ -354,81 +369,6 @@ class Session:
         if found is not None:
             return dict(found.data)
         return dict(self.log.append(kind, compute(), key=key).data)
-
-    # ------------------------------------------------------- the robot ---
-
-    async def _attempt(self, number: int, timestep: int, food: str, action: str) -> bool:
-        """The robot's attempt and its outcome (from the robot, or the person)."""
-        key = f"{question_id(number, timestep, 'robot')}"
-        done = self.log.find(f"{key}/outcome")
-        if done is not None:
-            self._replay_confirm(done.data)
-            return bool(done.data["succeeded"])
-        sent = self.log.find(key) is not None
-        outcome: AcquisitionOutcome | None = None
-        if not sent:
-            item = f"bite-{number}"
-            self.log.append(
-                "robot_command",
-                {"robot": self.robot.name, "food": food, "action": action, "item_id": item},
-                key=key,
-            )
-            outcome = await self._acquire(key, food, action, item)
-            self.log.append(
-                "robot_outcome",
-                {
-                    "status": outcome.status.name,
-                    "code": int(outcome.status),
-                    "detail": outcome.detail,
-                    "succeeded": outcome.succeeded,
-                },
-                key=f"{key}/robot",
-            )
-        elif (logged := self.log.find(f"{key}/robot")) is not None:
-            outcome = AcquisitionOutcome(
-                AcquisitionStatus(logged.data["code"]), logged.data["detail"]
-            )
-        return await self._outcome(number, timestep, key, food, outcome)
-
-    async def _outcome(
-        self, number: int, timestep: int, key: str, food: str, outcome: AcquisitionOutcome | None
-    ) -> bool:
-        # Without the robot's word (a restart after the command), the person says.
-        ask_person = self.settings.outcome == "person" or outcome is None
-        if ask_person:
-            self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
-            question = confirm_question(question_id(number, timestep, "outcome"), food)
-            got = (await self._ask(question)).value == "yes"
-        else:
-            assert outcome is not None
-            got = outcome.succeeded
-        self.log.append(
-            "outcome",
-            {
-                "bite": number,
-                "timestep": timestep,
-                "succeeded": got,
-                "source": "person" if ask_person else "robot",
-            },
-            key=f"{key}/outcome",
-        )
-        await self.front.tell("Got it." if got else "I missed it.")
-        return got
-
-    def _replay_confirm(self, data: Mapping[str, Any]) -> None:
-        # A replayed step still counts its "Did I get it?" in the workload history.
-        if data["source"] == "person":
-            self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
-
-    async def _acquire(self, key: str, food: str, action: str, item: str) -> AcquisitionOutcome:
-        for attempt in range(1, 1_000_000):
-            try:
-                return await self.robot.acquire(food, action, item)
-            except RobotDisconnected as exc:
-                await self._trouble(
-                    f"{key}/error-{attempt}", str(exc), "The robot is not connected."
-                )
-        raise AssertionError("unreachable")
 
 
 def _farewell(reason: str) -> str:

@@ -44,7 +44,10 @@ class SessionSettings:
     """How a session decides: a rule (and ε) per module, N_batch, T, the person's profile.
 
     ``outcome`` says who tells whether a bite was got: the robot's report
-    (default) or the person ("Did I get it?"). ``auto_continue`` stays False
+    (default) or the person ("Did I get it?"). ``confirm_next`` asks the
+    person to say when to go on, after each bite and before each retry (the
+    web page sets it; its own auto-continue setting may answer for the
+    person). ``auto_continue`` stays False
     (WCAG 2.2.1): the session never moves on by itself after telling the
     person something.
     """
@@ -59,6 +62,7 @@ class SessionSettings:
     outcome: OutcomeSource = "robot"
     seed: int = 0
     auto_continue: bool = False
+    confirm_next: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         """The settings as the log's meta keeps them."""

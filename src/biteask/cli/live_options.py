@@ -1,0 +1,91 @@
+"""The options a live meal is made of, shared by ``biteask session`` and ``biteask serve``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from biteask.errors import BiteaskInputError
+from biteask.live.session_data import SessionSettings
+from biteask.live.session_setup import SessionSources
+
+RobotOption = Annotated[str, typer.Option(help="The robot: simulated (or rosbridge:HOST:PORT).")]
+DishOption = Annotated[
+    str | None, typer.Option(help="The dish to eat (default: the first test dish).")
+]
+ImagesOption = Annotated[
+    Path | None, typer.Option(help="A folder of plate images, one bite each (a model backend).")
+]
+RuleM1Option = Annotated[str, typer.Option("--rule-m1", help="m1's querying rule.")]
+RuleM2Option = Annotated[str, typer.Option("--rule-m2", help="m2's querying rule.")]
+EpsilonM1Option = Annotated[str | None, typer.Option("--epsilon-m1", help="m1's ε.")]
+EpsilonM2Option = Annotated[str | None, typer.Option("--epsilon-m2", help="m2's ε.")]
+OutcomeOption = Annotated[
+    str, typer.Option(help="Who says whether a bite was got: robot or person.")
+]
+SeedOption = Annotated[int, typer.Option(help="Seed of the simulator, the robot and the draws.")]
+
+
+def epsilon_value(text: str | None, option: str) -> float | None:
+    """An ε option's value: a number, or None for ``none`` (a rule without ε)."""
+    if text is None or text.lower() == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise BiteaskInputError(option, f"{text!r} is not a number") from None
+
+
+def path_text(path: Path | None) -> str | None:
+    """A path option as the log's meta keeps it."""
+    return None if path is None else str(path)
+
+
+def meal_settings(
+    *,
+    rule_m1: str,
+    rule_m2: str,
+    epsilon_m1: str | None,
+    epsilon_m2: str | None,
+    n_batch: int,
+    max_timesteps: int,
+    profile: str,
+    outcome: str,
+    seed: int,
+) -> SessionSettings:
+    """The session settings the options say (checked when the session opens)."""
+    return SessionSettings(
+        rule_m1=rule_m1,
+        rule_m2=rule_m2,
+        epsilon_m1=epsilon_value(epsilon_m1, "--epsilon-m1"),
+        epsilon_m2=epsilon_value(epsilon_m2, "--epsilon-m2"),
+        n_batch=n_batch,
+        max_timesteps=max_timesteps,
+        profile=profile,
+        outcome=outcome,  # type: ignore[arg-type]
+        seed=seed,
+    )
+
+
+def meal_sources(
+    *,
+    backend: str,
+    robot: str,
+    foods: Path | None,
+    dishes: Path | None,
+    dish: str | None,
+    images: Path | None,
+    camera: bool = False,
+) -> SessionSources:
+    """Where the meal's parts come from, as the options say."""
+    return SessionSources(
+        backend=backend,
+        robot=robot,
+        foods=path_text(foods),
+        dishes=path_text(dishes),
+        dish=dish,
+        images=path_text(images),
+        camera=camera,
+    )

@@ -1,0 +1,175 @@
+"""The ``biteask serve`` command: the person's web page for live sessions (see :func:`register`).
+
+``biteask serve --dir meals/`` serves every session of ``meals/`` (one SQLite
+log each, resumed when the server starts) and opens a first one when none
+is running; it prints the person's URL and the researcher's. It binds
+127.0.0.1; any other ``--host`` needs the printed token (``docs/web.md``).
+Needs the ``[live]`` extra (FastAPI, uvicorn, Jinja2, sse-starlette).
+
+Exit codes: 0 the server was stopped (Ctrl-C, SIGTERM), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+from rich.markup import escape
+
+from biteask.cli.common import (
+    BackendOption,
+    DishesOption,
+    FoodsOption,
+    MaxTimestepsOption,
+    NBatchOption,
+    ProfileOption,
+    console,
+    guard,
+    run_alone,
+)
+from biteask.cli.live_options import (
+    DishOption,
+    EpsilonM1Option,
+    EpsilonM2Option,
+    ImagesOption,
+    OutcomeOption,
+    RobotOption,
+    RuleM1Option,
+    RuleM2Option,
+    SeedOption,
+    meal_settings,
+    meal_sources,
+)
+from biteask.errors import BiteaskInputError
+
+if TYPE_CHECKING:
+    from biteask.web.hub import SessionHub
+    from biteask.web.security import Access
+
+LIVE_PACKAGES = ("fastapi", "uvicorn", "jinja2", "sse_starlette", "multipart")
+
+
+def _check_extra() -> None:
+    missing = [name for name in LIVE_PACKAGES if importlib.util.find_spec(name) is None]
+    if missing:
+        raise BiteaskInputError(
+            "biteask serve",
+            f"needs the [live] extra (missing {', '.join(missing)}): pip install 'biteask[live]'",
+        )
+
+
+def _positive(value: float, option: str) -> float:
+    if not value > 0:
+        raise BiteaskInputError(option, f"must be more than 0 seconds, got {value}")
+    return value
+
+
+def _check_port(port: int) -> None:
+    if not 0 < port < 65536:
+        raise BiteaskInputError("--port", f"must be in 1-65535, got {port}")
+
+
+def serve(
+    folder: Annotated[
+        Path, typer.Option("--dir", help="The sessions' folder: one SQLite log per session.")
+    ] = Path("biteask-sessions"),
+    host: Annotated[
+        str, typer.Option(help="The address to listen on; any but loopback needs the token.")
+    ] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="The port to listen on.")] = 8000,
+    token: Annotated[
+        str | None,
+        typer.Option(help="The token other hosts must send (default: made once, kept in --dir)."),
+    ] = None,
+    new: Annotated[
+        bool, typer.Option("--new/--no-new", help="Open a session when none is running.")
+    ] = True,
+    backend: BackendOption = "simulated",
+    robot: RobotOption = "simulated",
+    dish: DishOption = None,
+    dishes: DishesOption = None,
+    foods: FoodsOption = None,
+    images: ImagesOption = None,
+    rule_m1: RuleM1Option = "rule_2",
+    rule_m2: RuleM2Option = "rule_2",
+    epsilon_m1: EpsilonM1Option = "0.4",
+    epsilon_m2: EpsilonM2Option = "0.4",
+    n_batch: NBatchOption = 10,
+    max_timesteps: MaxTimestepsOption = 5,
+    profile: ProfileOption = "mobility_limited",
+    outcome: OutcomeOption = "robot",
+    seed: SeedOption = 0,
+    heartbeat_timeout: Annotated[
+        float, typer.Option(help="Seconds without the page's heartbeat before the robot stops.")
+    ] = 4.0,
+    motion_seconds: Annotated[
+        float, typer.Option(help="Seconds the simulated robot takes per attempt.")
+    ] = 2.0,
+) -> None:
+    """Serve the person's web page (one question per screen, STOP during motion) for live meals."""
+    guard(_check_extra)
+    from biteask.web.hub import HubSettings, SessionHub
+    from biteask.web.security import Access
+
+    settings = HubSettings(
+        sources=meal_sources(
+            backend=backend, robot=robot, foods=foods, dishes=dishes, dish=dish, images=images
+        ),
+        settings=guard(
+            lambda: meal_settings(
+                rule_m1=rule_m1,
+                rule_m2=rule_m2,
+                epsilon_m1=epsilon_m1,
+                epsilon_m2=epsilon_m2,
+                n_batch=n_batch,
+                max_timesteps=max_timesteps,
+                profile=profile,
+                outcome=outcome,
+                seed=seed,
+            )
+        ),
+        heartbeat_timeout=guard(lambda: _positive(heartbeat_timeout, "--heartbeat-timeout")),
+        motion_seconds=max(motion_seconds, 0.0),
+    )
+    guard(lambda: _check_port(port))
+    folder.mkdir(parents=True, exist_ok=True)
+    hub = SessionHub(folder, settings)
+    access = Access.for_folder(folder, host, token)
+
+    def open_sessions() -> None:
+        hub.resume_all()
+        if new and not hub.sessions:
+            hub.open_new()
+
+    guard(open_sessions)
+    _listen(hub, access, host, port)
+
+
+def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
+    import uvicorn
+
+    from biteask.web.app import create_app
+
+    shown = f"[{host}]" if ":" in host else host
+    base = f"http://{shown}:{port}"
+
+    def ready(hub: SessionHub) -> None:
+        query = "" if access.token is None else f"?token={access.token}"
+        for sid in hub.sessions:
+            console.print(f"person's page:     {escape(base)}/s/{sid}{escape(query)}")
+            console.print(f"researcher's view: {escape(base)}/s/{sid}/researcher{escape(query)}")
+        console.file.flush()
+
+    app = create_app(hub, access, on_ready=ready)
+    uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning")).run()
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``biteask serve`` to ``app``."""
+    app.command(name="serve")(serve)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    run_alone("serve", register)

@@ -1,0 +1,141 @@
+"""The FastAPI application of ``biteask serve``: security, templates, and the three sets of routes.
+
+:func:`create_app` wires a :class:`~biteask.web.hub.SessionHub` and an
+:class:`~biteask.web.security.Access` into an app. At start (the lifespan)
+every session the hub has open is started (the command opens them first, so
+bad input is one clear line before the server listens); at shutdown every
+robot is stopped and every log closed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI, Request, Response
+from fastapi.exceptions import HTTPException, RequestValidationError
+from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
+from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+from biteask.web.hub import SessionHub
+from biteask.web.security import LOOPBACK_HOSTS, TOKEN_COOKIE, Access
+
+CONTENT_SECURITY_POLICY = (
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data:; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; "
+    "form-action 'self'"
+)
+
+
+def template_environment() -> Environment:
+    """The templates' environment: autoescaped, and an unknown variable is an error."""
+    return Environment(
+        loader=PackageLoader("biteask.web"),
+        autoescape=select_autoescape(),
+        undefined=StrictUndefined,
+    )
+
+
+def create_app(
+    hub: SessionHub,
+    access: Access,
+    *,
+    on_ready: Callable[[SessionHub], None] | None = None,
+) -> FastAPI:
+    """The server's app: pages, API and events for every session of ``hub``."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        hub.start_all()
+        if on_ready is not None:
+            on_ready(hub)
+        try:
+            yield
+        finally:
+            await hub.close()
+
+    app = FastAPI(title="biteask", lifespan=lifespan, docs_url=None, redoc_url=None)
+    app.state.hub = hub
+    app.state.access = access
+    app.state.templates = template_environment()
+    _add_security(app, access)
+    from biteask.web import routes_api, routes_person, routes_researcher
+
+    app.include_router(routes_person.router)
+    app.include_router(routes_researcher.router)
+    app.include_router(routes_api.router)
+    app.mount("/static", StaticFiles(packages=[("biteask.web", "static")]), name="static")
+    _add_error_pages(app)
+    return app
+
+
+def _add_security(app: FastAPI, access: Access) -> None:
+    if access.token is None:
+        # Loopback: the Host header must name this machine (no DNS rebinding).
+        hosts = [h for h in LOOPBACK_HOSTS if h != "::1"] + ["[::1]", "testserver"]
+        app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts)
+
+    @app.middleware("http")
+    async def guard(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        if access.token is not None:
+            given = request.query_params.get("token")
+            if given is not None and access.token_ok(given) and request.method == "GET":
+                # The token leaves the URL at once: it lives in a cookie from here on.
+                target = request.url.remove_query_params("token")
+                response: Response = RedirectResponse(str(target), status_code=303)
+                response.set_cookie(TOKEN_COOKIE, given, httponly=True, samesite="strict", path="/")
+                return _headers(response)
+            if not access.token_ok(_token(request)):
+                return _headers(
+                    JSONResponse({"detail": "a valid session token is required"}, status_code=401)
+                )
+        return _headers(await call_next(request))
+
+
+def _token(request: Request) -> str | None:
+    bearer = request.headers.get("authorization", "")
+    if bearer.lower().startswith("bearer "):
+        return bearer[7:].strip()
+    return request.cookies.get(TOKEN_COOKIE)
+
+
+def _headers(response: Response) -> Response:
+    response.headers["Content-Security-Policy"] = CONTENT_SECURITY_POLICY
+    response.headers["X-Content-Type-Options"] = "nosniff"
+    # The page's URL may carry the token: never send it on.
+    response.headers["Referrer-Policy"] = "no-referrer"
+    response.headers["Cache-Control"] = "no-store"
+    return response
+
+
+def _add_error_pages(app: FastAPI) -> None:
+    @app.exception_handler(HTTPException)
+    async def http_error(request: Request, exc: HTTPException) -> Response:
+        return error_response(request, exc.status_code, str(exc.detail))
+
+    @app.exception_handler(RequestValidationError)
+    async def bad_request(request: Request, exc: RequestValidationError) -> Response:
+        problems = "; ".join(
+            f"field `{'.'.join(str(p) for p in e['loc'][1:])}`: {e['msg']}" for e in exc.errors()
+        )
+        return error_response(request, 422, problems)
+
+
+def error_response(request: Request, status: int, detail: str) -> Response:
+    """An error as JSON (the API, htmx) or as a page (a person's browser)."""
+    wants_page = not request.url.path.startswith("/api/") and "hx-request" not in request.headers
+    if not wants_page:
+        return JSONResponse({"detail": detail}, status_code=status)
+    titles = {401: "Not allowed", 403: "Not allowed", 404: "Not found", 409: "Already answered"}
+    context: dict[str, Any] = {
+        "status": status,
+        "title": titles.get(status, "Something is wrong"),
+        "detail": detail,
+    }
+    html = request.app.state.templates.get_template("error.html").render(**context)
+    return Response(html, status_code=status, media_type="text/html")

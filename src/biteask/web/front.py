@@ -1,0 +1,175 @@
+"""The web front end of a live session: the screen the person's page shows, and their answers.
+
+The engine (:class:`~biteask.live.session.Session`) calls :meth:`WebFrontEnd.ask`
+and waits; the page shows the question and posts an answer, which
+:meth:`WebFrontEnd.answer` checks against the question shown **now**: an
+answer for another question (a stale page, a double press that arrives after
+the screen moved on) is refused with :class:`StaleAnswer`, a value the
+question does not offer with :class:`NotOffered`. Nothing is applied twice.
+
+Every change of the screen bumps its ``version`` and wakes the pages waiting
+in :meth:`WebFrontEnd.changed` (the server-sent events stream).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Literal
+
+from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind, Reply
+
+ScreenKind = Literal["working", "question", "motion", "ended"]
+#: How an answer may arrive (the page says which; ``auto-continue`` is the server's own).
+MODALITIES = ("keyboard", "pointer", "switch-auto", "switch-step", "api", "auto-continue")
+
+
+class StaleAnswer(Exception):
+    """The answer is for a question that is not the one shown now."""
+
+
+class NotOffered(Exception):
+    """The answer is not one of the question's choices or controls."""
+
+
+@dataclass(frozen=True)
+class Screen:
+    """What the page shows now; ``version`` grows by one with every change."""
+
+    kind: ScreenKind
+    version: int
+    question: Question | None = None
+    message: str | None = None
+    #: During motion: (food, action).
+    motion: tuple[str, str] | None = None
+    #: The bite the screen is about (from 1), when it is about one.
+    bite: int | None = None
+    #: Seconds until auto-continue answers the question (a CONTINUE question, when on).
+    auto_continue_s: float | None = None
+
+
+def bite_of(question_id: str) -> int | None:
+    """The bite number a question id names (``bite-3/t-1/m1`` → 3).
+
+    >>> bite_of("bite-3/t-1/m1"), bite_of("other")
+    (3, None)
+    """
+    head = question_id.split("/", 1)[0]
+    number = head.removeprefix("bite-")
+    return int(number) if head.startswith("bite-") and number.isdigit() else None
+
+
+class WebFrontEnd:
+    """The engine's :class:`~biteask.live.session.FrontEnd` for the web page.
+
+    ``auto_continue_s`` (a callable, so it reads the person's settings of the
+    moment) says how long a CONTINUE question waits before the server answers
+    it for the person, or None for never (the default).
+    """
+
+    def __init__(self, auto_continue_s: Callable[[], float | None] | None = None) -> None:
+        self._screen = Screen("working", 1)
+        self._pending: asyncio.Future[Reply] | None = None
+        self._shown_at = 0.0
+        self._changed = asyncio.Condition()
+        self._auto_continue_s = auto_continue_s
+
+    @property
+    def screen(self) -> Screen:
+        """The screen shown now."""
+        return self._screen
+
+    def _show(self, **changes: object) -> None:
+        self._screen = replace(self._screen, version=self._screen.version + 1, **changes)  # type: ignore[arg-type]
+        asyncio.get_running_loop().create_task(self._notify())
+
+    async def _notify(self) -> None:
+        async with self._changed:
+            self._changed.notify_all()
+
+    async def changed(self, after: int, timeout: float) -> Screen:
+        """The screen once its version is past ``after`` (or as it is after ``timeout`` s)."""
+        async with self._changed:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(
+                    self._changed.wait_for(lambda: self._screen.version > after), timeout
+                )
+        return self._screen
+
+    # ------------------------------------------------ the engine's side ---
+
+    async def ask(self, question: Question) -> Reply:
+        """Show ``question`` and wait for the person's answer (or auto-continue's)."""
+        loop = asyncio.get_running_loop()
+        self._pending = loop.create_future()
+        self._shown_at = time.perf_counter()
+        wait = self._auto_wait(question)
+        self._show(
+            kind="question",
+            question=question,
+            motion=None,
+            bite=bite_of(question.id),
+            auto_continue_s=wait,
+        )
+        timer = None if wait is None else loop.call_later(wait, self._auto_answer, question)
+        try:
+            return await self._pending
+        finally:
+            if timer is not None:
+                timer.cancel()
+            self._pending = None
+
+    def _auto_wait(self, question: Question) -> float | None:
+        if question.kind is not QuestionKind.CONTINUE or self._auto_continue_s is None:
+            return None
+        return self._auto_continue_s()
+
+    def _auto_answer(self, question: Question) -> None:
+        if self._screen.question is question and self._pending is not None:
+            self.answer(question.id, question.choices[0].value, "auto-continue")
+
+    async def tell(self, message: str) -> None:
+        """Show ``message`` above whatever comes next (it does not wait)."""
+        self._show(message=message)
+
+    def working(self) -> None:
+        """The engine is busy (the models think, the robot waits for the page)."""
+        self._show(kind="working", question=None, motion=None, auto_continue_s=None)
+
+    def motion_started(self, food: str, action: str, bite: int | None) -> None:
+        """The robot moves: the page shows STOP."""
+        self._show(
+            kind="motion", question=None, motion=(food, action), bite=bite, auto_continue_s=None
+        )
+
+    def motion_ended(self) -> None:
+        """The robot stopped moving."""
+        if self._screen.kind == "motion":
+            self.working()
+
+    def ended(self, text: str) -> None:
+        """The meal is over; ``text`` says how."""
+        self._show(kind="ended", question=None, motion=None, message=text, auto_continue_s=None)
+
+    # ------------------------------------------------ the person's side ---
+
+    def answer(self, question_id: str, value: str, modality: str) -> Reply:
+        """Apply the person's answer to the question shown now; refuse a stale or unknown one."""
+        question = self._screen.question
+        pending = self._pending
+        if question is None or pending is None or pending.done() or question.id != question_id:
+            shown = question.id if question is not None else "none"
+            raise StaleAnswer(f"question {question_id!r} is not the one shown now ({shown})")
+        offered = {c.value for c in question.choices}
+        offered |= {CONTROL_KEYS[key][0].value for key in question.controls}
+        if value not in offered:
+            raise NotOffered(f"{value!r} is not an answer to {question_id!r}")
+        if modality not in MODALITIES:
+            raise NotOffered(f"unknown modality {modality!r}; expected one of {MODALITIES}")
+        reply = Reply(value, round(time.perf_counter() - self._shown_at, 3), modality)
+        pending.set_result(reply)
+        self.working()
+        return reply

@@ -1,0 +1,201 @@
+"""The sessions a server runs: one SQLite log each in its folder, all in one event loop.
+
+``DIR/<sid>.db`` is session ``sid``'s log (the live engine's
+:class:`~biteask.live.log.SessionLog`), locked by this server while it runs
+(``DIR/<sid>.db.lock``), so a second server on the same folder is refused
+instead of asking the person twice. At start every session of the folder
+that has not ended is resumed: the engine replays its log and shows the same
+question again, so a restarted server loses nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from biteask.errors import BiteaskInputError
+from biteask.live.session import Session
+from biteask.live.session_data import SessionSettings
+from biteask.live.session_setup import SessionSources, open_session
+from biteask.locking import FileLock
+from biteask.robot.simulated import SimulatedRobot
+from biteask.web.front import WebFrontEnd
+from biteask.web.motion import PageGuardedRobot
+from biteask.web.person import PersonSettings, load_person, save_person
+
+SESSION_ID = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
+#: The session settings a request may set when it opens a session (JSON API).
+OVERRIDABLE = ("rule_m1", "rule_m2", "epsilon_m1", "epsilon_m2", "seed", "outcome")
+
+
+@dataclass
+class LiveSession:
+    """One running session: its engine, its page's front end, the guarded robot, the person."""
+
+    sid: str
+    engine: Session
+    front: WebFrontEnd
+    robot: PageGuardedRobot
+    person: PersonSettings
+    lock: FileLock
+    task: asyncio.Task[None] | None = None
+    reason: str | None = None
+
+    def set_person(self, settings: PersonSettings) -> None:
+        """The person changed their settings: keep them with the session."""
+        save_person(self.engine.log, settings)
+        self.person = settings
+
+    @property
+    def status(self) -> str:
+        """working, question, motion or ended."""
+        return self.front.screen.kind
+
+
+@dataclass
+class HubSettings:
+    """What every new session of a server starts from, and how the page guards motion."""
+
+    sources: SessionSources = field(default_factory=SessionSources)
+    settings: SessionSettings = field(default_factory=SessionSettings)
+    heartbeat_timeout: float = 4.0
+    #: Seconds a simulated robot takes per attempt (so the page shows the motion and STOP).
+    motion_seconds: float = 2.0
+
+
+class SessionHub:
+    """Every session in ``folder``: create, resume, look up, and stop them all at shutdown."""
+
+    def __init__(self, folder: Path, settings: HubSettings) -> None:
+        self.folder = folder
+        self.settings = settings
+        self.sessions: dict[str, LiveSession] = {}
+        self.on_end: Callable[[LiveSession], None] | None = None
+
+    def path(self, sid: str) -> Path:
+        """The log of session ``sid``."""
+        return self.folder / f"{sid}.db"
+
+    def get(self, sid: str) -> LiveSession:
+        """The running session ``sid``, or KeyError."""
+        return self.sessions[sid]
+
+    def resume_all(self) -> list[str]:
+        """Open every session of the folder that has not ended (started by :meth:`start_all`)."""
+        resumed = []
+        for db in sorted(self.folder.glob("*.db")):
+            sid = db.stem
+            if SESSION_ID.fullmatch(sid) is None or sid in self.sessions:
+                continue
+            live = self._open(sid, resume=True)
+            if live.engine.log.find("end") is not None:
+                self._close(live)
+                continue
+            self.sessions[sid] = live
+            resumed.append(sid)
+        return resumed
+
+    def open_new(self, overrides: Mapping[str, Any] | None = None, dish: str | None = None) -> str:
+        """Open a new session (the next free ``meal-N``), not yet started; its id."""
+        sid = self._next_id()
+        self.sessions[sid] = self._open(sid, resume=False, overrides=overrides or {}, dish=dish)
+        return sid
+
+    def create(self, overrides: Mapping[str, Any] | None = None, dish: str | None = None) -> str:
+        """Open a new session and start it (in the running event loop); its id."""
+        sid = self.open_new(overrides, dish)
+        self._start(self.sessions[sid])
+        return sid
+
+    def start_all(self) -> None:
+        """Start every open session that is not running yet (in the running event loop)."""
+        for live in self.sessions.values():
+            if live.task is None:
+                self._start(live)
+
+    def _next_id(self) -> str:
+        number = 1
+        while self.path(f"meal-{number}").exists() or f"meal-{number}" in self.sessions:
+            number += 1
+        return f"meal-{number}"
+
+    def _open(
+        self,
+        sid: str,
+        *,
+        resume: bool,
+        overrides: Mapping[str, Any] | None = None,
+        dish: str | None = None,
+    ) -> LiveSession:
+        db = self.path(sid)
+        lock = FileLock(
+            db, "biteask serve", "session log", "Two servers would both move the robot."
+        )
+        lock.acquire()
+        try:
+            settings = replace(self.settings.settings, confirm_next=True, **(overrides or {}))
+            sources = self.settings.sources
+            if dish is not None:
+                sources = replace(sources, dish=dish)
+            holder: dict[str, LiveSession] = {}
+            front = WebFrontEnd(lambda: _auto_continue(holder))
+            engine = open_session(db, front, sources, settings, resume=resume)
+        except BaseException:
+            lock.release()
+            raise
+        if isinstance(engine.robot, SimulatedRobot):
+            engine.robot.latency = self.settings.motion_seconds
+        robot = PageGuardedRobot(engine.robot, front, engine.log, self.settings.heartbeat_timeout)
+        engine.robot = robot
+        live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
+        holder["live"] = live
+        return live
+
+    def _start(self, live: LiveSession) -> None:
+        live.task = asyncio.get_running_loop().create_task(self._run(live), name=live.sid)
+
+    async def _run(self, live: LiveSession) -> None:
+        try:
+            live.reason = await live.engine.run()
+            live.front.ended(live.front.screen.message or "The meal has ended.")
+        except BiteaskInputError as exc:
+            live.engine.log.append("error", {"error": str(exc)})
+            live.front.ended(f"The session stopped: {exc}")
+        if self.on_end is not None:
+            self.on_end(live)
+
+    async def stop(self, sid: str) -> None:
+        """STOP: cancel every goal of the session's robot, whatever the screen shows."""
+        live = self.get(sid)
+        live.engine.log.append("stop_pressed", {"screen": live.front.screen.kind})
+        await live.robot.cancel()
+
+    async def close(self) -> None:
+        """Stop every robot, end every task, close every log (the server is going down)."""
+        for live in self.sessions.values():
+            with contextlib.suppress(Exception):
+                await live.robot.cancel()
+            if live.task is not None:
+                live.task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await live.task
+            self._close(live)
+        self.sessions.clear()
+
+    @staticmethod
+    def _close(live: LiveSession) -> None:
+        live.engine.log.close()
+        live.lock.release()
+
+
+def _auto_continue(holder: Mapping[str, LiveSession]) -> float | None:
+    # Read when a CONTINUE question is shown: the person's setting of that moment.
+    live = holder.get("live")
+    if live is None or not live.person.auto_continue:
+        return None
+    return live.person.continue_s

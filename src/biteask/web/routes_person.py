@@ -1,0 +1,203 @@
+"""The person's page: the screen, its event stream, answers, STOP, heartbeats and settings.
+
+Every POST carries the session's CSRF token. An answer names the question it
+answers; one for any other question than the one shown now is refused (409),
+a value the question does not offer too (422), so a late or doubled press
+is never applied to the wrong question. With htmx, a POST answers 204 and the
+next screen comes by the event stream (a late response can never overwrite a
+newer screen); without JavaScript, it redirects to the page.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
+from sse_starlette import EventSourceResponse, ServerSentEvent
+
+from biteask.errors import BiteaskInputError
+from biteask.web.front import NotOffered, StaleAnswer
+from biteask.web.hub import SESSION_ID, LiveSession, SessionHub
+from biteask.web.person import PersonSettings
+from biteask.web.security import CSRF_HEADER, Access
+from biteask.web.views import screen_view
+
+router = APIRouter()
+#: Seconds between keep-alive checks of an idle event stream.
+STREAM_POLL_S = 15.0
+
+
+def hub_of(request: Request) -> SessionHub:
+    """The server's sessions."""
+    hub: SessionHub = request.app.state.hub
+    return hub
+
+
+def live_session(request: Request, sid: str) -> LiveSession:
+    """Session ``sid`` of this server, or 404."""
+    if SESSION_ID.fullmatch(sid) is None:
+        raise HTTPException(404, f"no session {sid!r}")
+    try:
+        return hub_of(request).get(sid)
+    except KeyError:
+        raise HTTPException(404, f"no session {sid!r}") from None
+
+
+async def checked_form(request: Request, scope: str) -> dict[str, str]:
+    """The POST's form fields, once its CSRF token (field or header) is right; else 403."""
+    form = await request.form()
+    fields = {key: value for key, value in form.items() if isinstance(value, str)}
+    access: Access = request.app.state.access
+    given = request.headers.get(CSRF_HEADER) or fields.get("csrf")
+    if not access.csrf_ok(scope, given):
+        raise HTTPException(403, "the CSRF token is missing or wrong; reload the page")
+    return fields
+
+
+def urls(sid: str) -> dict[str, str]:
+    """The session's URLs the page and its script use."""
+    base = f"/s/{sid}"
+    return {
+        "events_url": f"{base}/events",
+        "settings_url": f"{base}/settings",
+        "answer_url": f"{base}/answer",
+        "stop_url": f"{base}/stop",
+        "heartbeat_url": f"{base}/heartbeat",
+    }
+
+
+def screen_context(request: Request, live: LiveSession) -> dict[str, Any]:
+    """What ``screen.html`` is rendered with."""
+    access: Access = request.app.state.access
+    screen = screen_view(live.front.screen, live.engine.log, live.sid)
+    return {"screen": screen, "sid": live.sid, "csrf": access.csrf(live.sid), **urls(live.sid)}
+
+
+def render(request: Request, template: str, context: dict[str, Any]) -> str:
+    """``template`` rendered with ``context``."""
+    return str(request.app.state.templates.get_template(template).render(**context))
+
+
+def _done(request: Request, sid: str) -> Response:
+    if "hx-request" in request.headers:
+        return Response(status_code=204)
+    return RedirectResponse(f"/s/{sid}", status_code=303)
+
+
+@router.get("/s/{sid}", response_class=HTMLResponse)
+async def page(request: Request, sid: str) -> HTMLResponse:
+    """The person's page, the current screen in it."""
+    live = live_session(request, sid)
+    context = screen_context(request, live)
+    context.update(person=live.person.model_dump(), lang="en")
+    return HTMLResponse(render(request, "page.html", context))
+
+
+@router.get("/s/{sid}/screen", response_class=HTMLResponse)
+async def screen(request: Request, sid: str) -> HTMLResponse:
+    """The current screen alone (the fragment the event stream sends)."""
+    live = live_session(request, sid)
+    return HTMLResponse(render(request, "screen.html", screen_context(request, live)))
+
+
+@router.get("/s/{sid}/events")
+async def events(request: Request, sid: str) -> EventSourceResponse:
+    """The screen, now and at every change (server-sent events, event ``screen``)."""
+    live = live_session(request, sid)
+
+    async def stream() -> AsyncIterator[ServerSentEvent]:
+        shown = -1
+        while True:
+            current = live.front.screen
+            if current.version != shown:
+                shown = current.version
+                html = render(request, "screen.html", screen_context(request, live))
+                yield ServerSentEvent(data=html, event="screen", id=str(shown), retry=1000)
+            if await request.is_disconnected():
+                return
+            await live.front.changed(shown, STREAM_POLL_S)
+
+    return EventSourceResponse(stream(), ping=STREAM_POLL_S)
+
+
+@router.post("/s/{sid}/answer")
+async def answer(request: Request, sid: str) -> Response:
+    """The person's answer to the question shown now (409 stale, 422 not offered)."""
+    live = live_session(request, sid)
+    fields = await checked_form(request, sid)
+    missing = [name for name in ("question", "value") if not fields.get(name)]
+    if missing:
+        raise HTTPException(422, f"field `{missing[0]}`: required")
+    apply_answer(live, fields["question"], fields["value"], fields.get("modality") or "pointer")
+    return _done(request, sid)
+
+
+def apply_answer(live: LiveSession, question: str, value: str, modality: str) -> None:
+    """Hand the answer to the engine, or the HTTP error that says why not."""
+    try:
+        live.front.answer(question, value, modality)
+    except StaleAnswer as exc:
+        raise HTTPException(409, str(exc)) from None
+    except NotOffered as exc:
+        raise HTTPException(422, str(exc)) from None
+
+
+@router.post("/s/{sid}/stop")
+async def stop(request: Request, sid: str) -> Response:
+    """STOP: cancel every robot goal of the session."""
+    live_session(request, sid)
+    await checked_form(request, sid)
+    await hub_of(request).stop(sid)
+    return _done(request, sid)
+
+
+@router.post("/s/{sid}/heartbeat")
+async def heartbeat(request: Request, sid: str) -> Response:
+    """The page is alive (the robot moves only while it is)."""
+    live = live_session(request, sid)
+    await checked_form(request, sid)
+    live.robot.beat()
+    return Response(status_code=204)
+
+
+@router.get("/s/{sid}/settings", response_class=HTMLResponse)
+async def settings_page(request: Request, sid: str) -> HTMLResponse:
+    """The person's settings, to change."""
+    live = live_session(request, sid)
+    access: Access = request.app.state.access
+    context = {
+        "sid": sid,
+        "csrf": access.csrf(sid),
+        "person": live.person.model_dump(),
+        "lang": "en",
+        "back_url": f"/s/{sid}",
+        **urls(sid),
+    }
+    return HTMLResponse(render(request, "settings.html", context))
+
+
+@router.post("/s/{sid}/settings")
+async def save_settings(request: Request, sid: str) -> Response:
+    """New settings for the person (422 names the field out of range)."""
+    live = live_session(request, sid)
+    fields = await checked_form(request, sid)
+    try:
+        settings = PersonSettings.from_form(fields)
+    except BiteaskInputError as exc:
+        raise HTTPException(422, str(exc)) from None
+    live.set_person(settings)
+    return RedirectResponse(f"/s/{sid}", status_code=303)
+
+
+@router.get("/s/{sid}/image/{bite}")
+async def plate_image(request: Request, sid: str, bite: int) -> FileResponse:
+    """The photo of bite ``bite``'s plate, when the log names one (never any other file)."""
+    live = live_session(request, sid)
+    image = live.engine.log.find(f"bite-{bite}/image")
+    path = None if image is None else image.data.get("path")
+    if not path or not Path(path).is_file():
+        raise HTTPException(404, f"bite {bite} has no plate photo")
+    return FileResponse(path)

@@ -1,0 +1,217 @@
+"""What the templates are given: the screen of a session as plain data.
+
+:func:`screen_view` turns a :class:`~biteask.web.front.Screen` and the
+session's log into the ``screen`` context of ``screen.html`` (its keys are
+listed in :class:`ScreenView`); :func:`researcher_rows` turns the log's
+decisions into the rows of the researcher's table. Nothing here decides
+anything: it only says in words and numbers what the engine did.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, TypedDict
+
+from biteask.live.log import SessionLog
+from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind
+from biteask.web.front import Screen
+
+#: The icon of a choice, by its value (an action's own name, yes/no, …); food otherwise.
+_CHOICE_ICONS = {
+    "yes": "yes",
+    "no": "no",
+    "skewer": "skewer",
+    "scoop": "scoop",
+    "twirl": "twirl",
+    "other": "other",
+    "retry": "retry",
+    "resume": "resume",
+    "back": "back",
+    "continue": "continue",
+}
+_CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
+#: Eight directions, clockwise from the top, for naming where an item lies on the plate.
+_DIRECTIONS = (
+    "top",
+    "top right",
+    "right",
+    "bottom right",
+    "bottom",
+    "bottom left",
+    "left",
+    "top left",
+)
+
+
+@dataclass(frozen=True)
+class PlateView:
+    """The plate of a screen: a photo, or a drawing of its items (circles in a 0..100 box).
+
+    A class, not a dict: a template's ``plate.items`` must be these items, not ``dict.items``.
+    """
+
+    image_url: str | None
+    alt: str
+    where: str
+    items: list[dict[str, Any]]
+
+
+class ScreenView(TypedDict):
+    """The ``screen`` context of ``screen.html`` (see the web contract in docs/web.md)."""
+
+    kind: str
+    version: int
+    message: str | None
+    speak: str
+    question: dict[str, Any] | None
+    plate: PlateView | None
+    motion: dict[str, str] | None
+    ended: dict[str, str] | None
+
+
+def question_view(question: Question, auto_continue_s: float | None) -> dict[str, Any]:
+    """A question as the template shows it: numbered choices with icons, then the controls."""
+    food_question = question.kind is QuestionKind.LABEL
+    choices = [
+        {
+            "number": number,
+            "text": choice.text,
+            "value": choice.value,
+            "icon": _CHOICE_ICONS.get(choice.value, "food" if food_question else "continue"),
+        }
+        for number, choice in enumerate(question.choices, start=1)
+    ]
+    controls = [
+        {
+            "key": key,
+            "value": CONTROL_KEYS[key][0].value,
+            "text": CONTROL_KEYS[key][1],
+            "icon": _CONTROL_ICONS[CONTROL_KEYS[key][0].value],
+        }
+        for key in question.controls
+    ]
+    return {
+        "id": question.id,
+        "kind": question.kind.value,
+        "text": question.text,
+        "choices": choices,
+        "controls": controls,
+        "auto_continue_s": auto_continue_s,
+    }
+
+
+def plate_view(log: SessionLog, sid: str, bite: int | None) -> PlateView | None:
+    """The bite's plate: its photo (when it has one) or a drawing with the item ringed."""
+    if bite is None:
+        return None
+    image = log.find(f"bite-{bite}/image")
+    if image is None:
+        return None
+    data = image.data
+    if data.get("path"):
+        return PlateView(
+            image_url=f"/s/{sid}/image/{bite}",
+            alt="The plate, as the robot's camera sees it.",
+            where="The robot is looking at one item on this plate.",
+            items=[],
+        )
+    plate = list(data.get("plate") or [])
+    target = plate.index(data["target"]) if data.get("target") in plate else 0
+    count = max(len(plate), 1)
+    items = []
+    for index in range(count):
+        angle = 2 * math.pi * index / count
+        # One item sits in the middle; more go round the plate, the first at the top.
+        radius = 0.0 if count == 1 else 28.0
+        items.append(
+            {
+                "cx": round(50 + radius * math.sin(angle), 1),
+                "cy": round(50 - radius * math.cos(angle), 1),
+                "r": 12 if count <= 4 else 9,
+                "target": index == target,
+            }
+        )
+    where = (
+        "the ringed item, in the middle"
+        if count == 1
+        else f"the ringed item, at the {_DIRECTIONS[round(8 * target / count) % 8]}"
+    )
+    return PlateView(
+        image_url=None,
+        alt=f"A drawing of the plate: {count} items, {where}.",
+        where=f"The robot means {where} of the plate.",
+        items=items,
+    )
+
+
+def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
+    """The ``screen`` context of ``screen.html`` for ``screen``."""
+    question = (
+        question_view(screen.question, screen.auto_continue_s)
+        if screen.kind == "question" and screen.question is not None
+        else None
+    )
+    motion = None
+    if screen.kind == "motion" and screen.motion is not None:
+        food, action = screen.motion
+        motion = {"food": food, "action": action, "text": f"I am going to {action} the {food}."}
+    ended = {"text": screen.message or "The meal has ended."} if screen.kind == "ended" else None
+    return {
+        "kind": screen.kind,
+        "version": screen.version,
+        "message": screen.message,
+        "speak": _speak(screen, question, motion, ended),
+        "question": question,
+        "plate": plate_view(log, sid, screen.bite)
+        if screen.kind in ("question", "motion")
+        else None,
+        "motion": motion,
+        "ended": ended,
+    }
+
+
+def _speak(
+    screen: Screen,
+    question: dict[str, Any] | None,
+    motion: dict[str, str] | None,
+    ended: dict[str, str] | None,
+) -> str:
+    """What the live region says (and speech speaks): the question, the motion, the end."""
+    if question is not None:
+        return str(question["text"])
+    if motion is not None:
+        return f"{motion['text']} Press STOP to stop."
+    if ended is not None:
+        return ended["text"]
+    return "One moment."
+
+
+def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
+    """Every decision so far, newest first: what the rule saw and used, and the person's reply."""
+    rows = []
+    for event in log.events("decision"):
+        data = event.data
+        base = f"bite-{data['bite']}/t-{data['timestep']}/{data['module']}"
+        reply = log.find(f"{base}/answer") if data["queried"] else None
+        rows.append(
+            {
+                "seq": event.seq,
+                "bite": data["bite"],
+                "timestep": data["timestep"],
+                "module": data["module"],
+                "rule": data["rule"],
+                "epsilon": data["epsilon"],
+                "workload": float(data["workload"]),
+                "queried": bool(data["queried"]),
+                "answer": data["answer"],
+                "reply": None if reply is None else reply.data["value"],
+                "confidences": [float(c) for c in data.get("confidences") or []],
+                "quantities": {
+                    name: float(value)
+                    for name, value in data["quantities"].items()
+                    if isinstance(value, int | float)
+                },
+            }
+        )
+    return rows[::-1]
