@@ -6,7 +6,8 @@ is running; it prints the person's URL and the researcher's. It binds
 127.0.0.1; any other ``--host`` needs the printed token (``docs/web.md``).
 Needs the ``[live]`` extra (FastAPI, uvicorn, Jinja2, sse-starlette).
 
-Exit codes: 0 the server was stopped (Ctrl-C, SIGTERM), 2 bad input.
+Exit codes: 2 bad input; after Ctrl-C, 130 (uvicorn passes the signal on), after
+SIGTERM, 0. Either way every robot is stopped and every log closed first.
 """
 
 from __future__ import annotations

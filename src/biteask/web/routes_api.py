@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response
-from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.errors import BiteaskInputError
@@ -135,4 +134,4 @@ async def heartbeat(request: Request, sid: str) -> Response:
     live = live_session(request, sid)
     _check_csrf(request, sid)
     live.robot.beat()
-    return JSONResponse(None, status_code=204)
+    return Response(status_code=204)
