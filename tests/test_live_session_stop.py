@@ -82,9 +82,17 @@ def tiny(tmp_path: Path) -> Path:
 
 
 def _session(
-    db: Path, tiny: Path, front: ScriptedFront, *, pace: bool = False, resume: bool = False
+    db: Path,
+    tiny: Path,
+    front: ScriptedFront,
+    *,
+    pace: bool = False,
+    resume: bool = False,
+    tries: int = 5,
 ) -> Session:
-    settings = SessionSettings(rule_m1="always", rule_m2="always", confirm_next=pace)
+    settings = SessionSettings(
+        rule_m1="always", rule_m2="always", confirm_next=pace, max_timesteps=tries
+    )
     return open_session(db, front, SessionSources(dishes=str(tiny)), settings, resume=resume)
 
 
@@ -170,6 +178,25 @@ def test_the_person_sets_the_pace_between_bites_and_before_a_retry(
         ("bite-1/t-1/continue", "I missed it. Ready for me to try again?"),
         ("bite-1/continue", "Got it. Ready for the next bite?"),
     ]
+
+
+def test_after_giving_up_the_person_says_when_the_next_bite_comes(
+    tmp_path: Path, tiny: Path
+) -> None:
+    # T = 2: bite 1 misses twice and is given up; "skip" at its pace question only goes on.
+    replies = ["banana", "scoop", "continue", "banana", "scoop", "skip", "strawberry", "skewer"]
+    front = ScriptedFront(replies)
+    session = _session(tmp_path / "meal.db", tiny, front, pace=True, tries=2)
+    session.robot = ScriptedRobot([AcquisitionStatus.MOTION_FAILED] * 2)
+    assert asyncio.run(session.run()) == "finished"
+    paced = [(q.id, q.text) for q in front.asked if q.kind is QuestionKind.CONTINUE]
+    assert paced == [
+        ("bite-1/t-1/continue", "I missed it. Ready for me to try again?"),
+        ("bite-1/continue", "I could not get it. Ready for the next bite?"),
+    ]
+    with SessionLog.open(tmp_path / "meal.db") as log:
+        assert log.find("bite-1/give-up") is not None
+        assert log.find("bite-2/t-1/robot/outcome").data["succeeded"] is True  # type: ignore[union-attr]
 
 
 def test_without_pace_nothing_extra_is_asked(tmp_path: Path, tiny: Path) -> None:

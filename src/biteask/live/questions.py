@@ -182,21 +182,22 @@ def stopped_question(qid: str, food: str, action: str) -> Question:
     return Question(qid, QuestionKind.STOPPED, "Stopped. The robot is not moving.", choices)
 
 
-def continue_question(qid: str, got: bool) -> Question:
-    """Between attempts, when the person sets the pace: one choice, go on."""
-    if got:
-        return Question(
-            qid,
-            QuestionKind.CONTINUE,
-            "Got it. Ready for the next bite?",
-            (Choice("Next bite", "continue"),),
-        )
-    return Question(
-        qid,
-        QuestionKind.CONTINUE,
-        "I missed it. Ready for me to try again?",
-        (Choice("Try again", "continue"),),
-    )
+#: What a CONTINUE question says, by what came before it: (its words, its one choice).
+CONTINUE_WORDS = {
+    "got": ("Got it. Ready for the next bite?", "Next bite"),
+    "missed": ("I missed it. Ready for me to try again?", "Try again"),
+    "gave_up": ("I could not get it. Ready for the next bite?", "Next bite"),
+}
+
+
+def continue_question(qid: str, after: str) -> Question:
+    """When the person sets the pace: one choice, go on (``after`` a key of CONTINUE_WORDS).
+
+    >>> continue_question("bite-1/continue", "got").text
+    'Got it. Ready for the next bite?'
+    """
+    text, choice = CONTINUE_WORDS[after]
+    return Question(qid, QuestionKind.CONTINUE, text, (Choice(choice, "continue"),))
 
 
 def parse_reply(question: Question, text: str) -> str | None:

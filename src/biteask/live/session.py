@@ -187,10 +187,12 @@ class Session(RobotSteps):
             try:
                 got = await self._timestep(number, timestep, bite)
                 # The pace is the person's: before the next bite, or before a retry.
-                goes_on = not last_bite if got else timestep < self.settings.max_timesteps
-                if self.settings.confirm_next and goes_on:
-                    await self._pace(number, timestep, got)
+                retry = not got and timestep < self.settings.max_timesteps
+                if retry and self.settings.confirm_next:
+                    await self._pace(question_id(number, timestep, "continue"), "missed")
                 if got:
+                    if not last_bite and self.settings.confirm_next:
+                        await self._pace(f"bite-{number}/continue", "got")
                     return
             except _Stopped as stop:
                 if stop.control is not Control.SKIP:
@@ -200,6 +202,13 @@ class Session(RobotSteps):
                 return
         self.log.append("give_up", {"bite": number}, key=f"bite-{number}/give-up")
         await self.front.tell(f"I could not get it in {self.settings.max_timesteps} tries.")
+        if not last_bite and self.settings.confirm_next:
+            # "Skip this food" here only says go on: the food is already given up.
+            try:
+                await self._pace(f"bite-{number}/continue", "gave_up")
+            except _Stopped as stop:
+                if stop.control is not Control.SKIP:
+                    raise
 
     async def _timestep(self, number: int, timestep: int, bite: Bite) -> bool:
         food = await self._module(number, timestep, bite, M1, None)
@@ -286,10 +295,9 @@ class Session(RobotSteps):
         outputs = [a.outputs[i] for a, i in zip(readable, picked, strict=True) if i is not None]
         return outputs, picked, plate
 
-    async def _pace(self, number: int, timestep: int, got: bool) -> None:
+    async def _pace(self, qid: str, after: str) -> None:
         """The person says when to go on (``confirm_next``): after a bite, or before a retry."""
-        qid = f"bite-{number}/continue" if got else question_id(number, timestep, "continue")
-        await self._ask(continue_question(qid, got))
+        await self._ask(continue_question(qid, after))
 
     async def _tell(self, message: str) -> None:
         await self.front.tell(message)
