@@ -260,6 +260,20 @@ class ModuleCalibration:
     ground_truth: tuple[str, ...]
     identified: BoolArray
     intervals: ConfidenceIntervals
+    #: The model's confidence in the truth, per calibration instance *before*
+    #: unanswered rows are dropped (0 where the truth is not a candidate, as
+    #: where the model gave no answer at all): what conformal rules calibrate
+    #: on. Instance r of m1 and of m2 are the same target, so the two arrays
+    #: pair up (one calibration for a whole bite). None when not computed.
+    truth_confidences: FloatArray | None = None
+
+    @property
+    def truth_scores(self) -> FloatArray:
+        """The conformal scores 1 − c/100 of every instance (c: the truth's confidence)."""
+        if self.truth_confidences is None:
+            raise ValueError("this calibration dataset has no truth confidences")
+        result: FloatArray = 1.0 - self.truth_confidences / 100.0
+        return result
 
     @classmethod
     def from_arrays(
@@ -285,6 +299,7 @@ class ModuleCalibration:
             tuple(ground_truth[int(i)] for i in kept),
             identified[kept],
             ConfidenceIntervals.from_confidences(arrays.top_confidences, arrays.second_confidences),
+            truth_confidence(outputs, ground_truth),
         )
 
     def entries(self) -> tuple[CalibrationEntry, ...]:
@@ -293,6 +308,22 @@ class ModuleCalibration:
             CalibrationEntry(iid, self.outputs.output(r), truth, bool(self.identified[r]))
             for r, (iid, truth) in enumerate(zip(self.instance_ids, self.ground_truth, strict=True))
         )
+
+
+def truth_confidence(outputs: OutputArrays, truth: Sequence[str]) -> FloatArray:
+    """Per row of ``outputs`` (shape ``(n, k)``), the confidence of its true token; 0 if absent.
+
+    A truth the vocabulary has never seen is absent from every answer (the
+    vocabulary is read, not grown).
+    """
+    known = set(outputs.vocabulary.tokens)
+    ids = np.array(
+        [outputs.vocabulary.id(t) if t in known else NO_TOKEN for t in truth], dtype=np.int64
+    )
+    match = (outputs.token_ids == ids[:, None]) & (ids[:, None] != NO_TOKEN)
+    found = np.where(match, np.nan_to_num(outputs.confidences, nan=0.0), 0.0)
+    result: FloatArray = found.max(axis=-1) if found.shape[-1] else np.zeros(len(ids))
+    return result
 
 
 @dataclass(frozen=True)

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.metrics import Confusion, EndToEndOutcome, FirstRows, FirstStep, first_steps
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
-from biteask.samples import FEATURE_NAMES, ModuleFeatures
+from biteask.samples import ModuleFeatures
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
 
@@ -108,12 +108,14 @@ class RunOutcome:
     ``confusions`` has one entry per stage (module); ``end_to_end`` is the
     timestep-level outcome of all stages together (with one stage, that
     stage's own outcome); ``tables`` holds one decision table per stage, or
-    nothing when tables were not kept.
+    nothing when tables were not kept. ``first_step`` holds each stage's
+    first-timestep decisions, then those of all stages together.
     """
 
     confusions: tuple[Confusion, ...]
     end_to_end: EndToEndOutcome
     tables: tuple[DecisionTable, ...] = ()
+    first_step: tuple[FirstStep, ...] = ()
 
 
 # A rule class whose decide_many reads ε only as ``self.epsilon`` in elementwise
@@ -210,12 +212,11 @@ def simulate_runs(
     outcomes = _outcomes(
         lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct, len(runs), layout.shape[0]
     )
-    if not keep_tables:
-        return outcomes
-    tables = lockstep.tables(split, mode)
+    firsts = first_steps(lockstep.first, len(runs), layout.shape[0])
+    tables = lockstep.tables(split, mode) if keep_tables else [[] for _ in runs]
     return [
-        RunOutcome(o.confusions, o.end_to_end, tuple(t))
-        for o, t in zip(outcomes, tables, strict=True)
+        RunOutcome(o.confusions, o.end_to_end, tuple(t), f)
+        for o, t, f in zip(outcomes, tables, firsts, strict=True)
     ]
 
 
@@ -247,6 +248,7 @@ class _Lockstep:
         self.row_lanes: list[IntArray] = []
         self.row_queried: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.row_correct: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
+        self.first = FirstRows(self.n_stages)
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -267,7 +269,10 @@ class _Lockstep:
             for k in range(self.n_stages):
                 query_type = self.runs[0][k].spec.query_type
                 w = self.tracker.predict(lanes, query_type)
-                queried, correct = self._decide_stage(k, step, w, asked_before)
+                first: dict[str, FloatArray] | None = {} if t == 0 else None
+                queried, correct = self._decide_stage(k, step, w, asked_before, first)
+                if first is not None:
+                    self.first.add(k, lanes, queried, correct, first)
                 self.tracker.observe(lanes, query_type, queried)
                 self.row_queried[k].append(queried)
                 self.row_correct[k].append(correct)
@@ -278,9 +283,18 @@ class _Lockstep:
             lanes = lanes[~done]
 
     def _decide_stage(
-        self, k: int, step: _Step, w: FloatArray, asked_before: BoolArray
+        self,
+        k: int,
+        step: _Step,
+        w: FloatArray,
+        asked_before: BoolArray,
+        first: dict[str, FloatArray] | None = None,
     ) -> tuple[BoolArray, BoolArray]:
-        """Stage ``k``'s decisions and correctness on every lane of ``step``."""
+        """Stage ``k``'s decisions and correctness on every lane of ``step``.
+
+        ``first`` (first timestep only) receives, per lane, the quantities the
+        rules name in ``first_step_metrics`` (NaN for lanes of other rules).
+        """
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         common = (
@@ -300,6 +314,9 @@ class _Lockstep:
             feats, ok = gathered[0], gathered[2] if block.uses_batch else gathered[1]
             verdicts = block.decide(feats, w[lo:hi], step.run_of[lo:hi])
             queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
+            if first is not None:
+                for key in getattr(block.stages[0].rule, "first_step_metrics", ()):
+                    first.setdefault(key, np.full(n, np.nan))[lo:hi] = verdicts.quantities[key]
             if self.keep_tables:
                 self._keep(k, b, step, slice(lo, hi), feats, verdicts, ok, w)
         return queried, correct
@@ -370,7 +387,7 @@ def _gather(
     single, majority = source.correct_single[at], source.correct_majority[at]
     told = stage.after_query
     if told is not None:
-        feats = _select(asked_before, told.features.take(at), feats)
+        feats = told.features.take(at).select(asked_before, feats)
         single = np.where(asked_before, told.correct_single[at], single)
         majority = np.where(asked_before, told.correct_majority[at], majority)
     return feats, single, majority
@@ -378,7 +395,7 @@ def _gather(
 
 def _slice(features: TimestepFeatures, lo: int, hi: int) -> TimestepFeatures:
     """Lanes ``lo`` … ``hi − 1`` of ``features`` (views, no copies)."""
-    return TimestepFeatures(*(getattr(features, n)[lo:hi] for n in FEATURE_NAMES))
+    return features.map(lambda array: array[lo:hi])
 
 
 def _outcomes(
@@ -458,13 +475,4 @@ def _table(
         workload=cols["workload"][order].astype(np.float64),
         answer=cols["answer"][order],
         quantities={k: np.concatenate(v)[mine][order] for k, v in quantity_parts.items()},
-    )
-
-
-def _select(
-    mask: BoolArray, when_true: TimestepFeatures, when_false: TimestepFeatures
-) -> TimestepFeatures:
-    """Elementwise choice between two feature sets."""
-    return TimestepFeatures(
-        *(np.where(mask, getattr(when_true, n), getattr(when_false, n)) for n in FEATURE_NAMES)
     )

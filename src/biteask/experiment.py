@@ -35,13 +35,16 @@ import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.calibration import CalibrationData, build_calibration
+from biteask.experiment_beyond import (
+    END_TO_END,
+    keep_firsts,
+    keep_sweep_firsts,
+    run_holdout,
+    stage_firsts,
+)
 from biteask.experiment_chunks import (
-    NO_DECISIONS,
-    NO_OUTCOME,
     Spill,
     SplitView,
-    add_confusions,
-    add_outcomes,
     check_splits,
     intervals_only,
     merge_calibrations,
@@ -65,8 +68,9 @@ from biteask.experiment_config import (
     select_best,
     split_key,
 )
+from biteask.experiment_lean import KEPT_FEATURES_ITEMS, LeanRun
 from biteask.foods import Dish, FoodCatalog
-from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.metrics import Confusion, FirstStep
 from biteask.rules import Rule, build_rule
 from biteask.simulation import (
     RunOutcome,
@@ -77,6 +81,7 @@ from biteask.simulation import (
     end_to_end_stages,
     iter_dish_chunks,
     simulate_runs,
+    split_features,
     split_trial_blocks,
 )
 from biteask.spec import MODULES, Mode, Module, Split
@@ -102,10 +107,6 @@ __all__ = [
     "select_best",
 ]
 
-#: Calibration instances whose features a lean run keeps in memory for its
-#: end-to-end pass (about 1 KB each with shared samples); beyond, they are
-#: spilled to a temporary file.
-KEPT_FEATURES_ITEMS = 131_072
 CALIBRATION, TEST = Split.CALIBRATION, Split.TEST
 
 
@@ -163,7 +164,7 @@ def run_protocol(
 
 
 @dataclass
-class _Run:
+class _Run(LeanRun):
     """One protocol run: its inputs, random state and calibration."""
 
     backend: Backend
@@ -182,6 +183,8 @@ class _Run:
         )
         # With per-rule samples, each rule reads its own block of trials.
         self.blocks = len(self.config.rules) if self.config.samples == "per-rule" else 1
+        #: A lean run's first steps so far: per module (sweep runs), per split (end to end).
+        self.firsts: dict[str, list[FirstStep]] = {}
 
     def calibrate(self, calibration_dishes: Iterable[Dish], keep_datasets: bool) -> None:
         """Section II-A: the calibration datasets and intervals (first draws of the rng).
@@ -205,6 +208,11 @@ class _Run:
         self.tick("calibration", 1)
 
     @property
+    def kept_features_items(self) -> int:
+        """:data:`KEPT_FEATURES_ITEMS`, read when used (a test may patch this module's)."""
+        return KEPT_FEATURES_ITEMS
+
+    @property
     def intervals(self) -> CalibrationData:
         assert self.calibration is not None, "calibrate first"
         return self.calibration
@@ -214,8 +222,11 @@ class _Run:
         return self.config.grid(rule_name)
 
     def rule(self, module: Module, rule_name: str, epsilon: float | None) -> Rule:
-        """The rule at ``epsilon``, fitted on ``module``'s calibration data."""
-        rule = build_rule(self.classes[rule_name], epsilon)
+        """The rule at ``epsilon``, fitted on ``module``'s calibration data (or both modules')."""
+        rule = build_rule(self.classes[rule_name], epsilon, self.config.alpha)
+        fit_bite = getattr(rule, "fit_bite", None)  # one calibration for the whole bite
+        if fit_bite is not None:
+            return fit_bite(self.intervals, module)  # type: ignore[no-any-return]
         return rule.fit(module_calibration(self.intervals, module))
 
     def features(
@@ -241,7 +252,7 @@ class _Run:
             chunk_items=self.config.chunk_items,
         )
         parts = split_trial_blocks(drawn, self.blocks)
-        features = [part.simulation_features() for part in parts]
+        features = [split_features(part, self.config.needs_candidates) for part in parts]
         per_rule = {
             name: features[k if self.blocks > 1 else 0] for k, name in enumerate(self.config.rules)
         }
@@ -337,6 +348,7 @@ class _Run:
             end_to_end=tally.end_to_end,
             tables=tally.tables,
             n_items=tally.n_items,
+            first_step=tally.first_step,
         )
 
     # ------------------------------------------------- keeping every table ---
@@ -355,6 +367,8 @@ class _Run:
         if self.config.end_to_end:
             self.end_to_end_with_tables(features, tally)
         tally.n_items = {split: len(s.instances) for split, s in tally.samples.items()}
+        if self.config.holdout:
+            run_holdout(self, calibration_dishes, tally)
         return self.result(tally)
 
     def module_with_tables(
@@ -364,9 +378,11 @@ class _Run:
         cal, test = features[CALIBRATION], features[TEST]
         swept = self.simulate(cal, self.sweep_runs(module, cal), CALIBRATION, Mode.MODULE, True)
         self.choose(module, [o.confusions[0] for o in swept], tally)
+        keep_sweep_firsts(tally, self.config, module, stage_firsts(swept, 0))
         tested = self.simulate(
             test, self.test_runs(module, tally.best, test), TEST, Mode.MODULE, True
         )
+        keep_firsts(tally, module.name, self.config.rules, TEST, stage_firsts(tested, 0))
         swept_tables = iter(o.tables[0] for o in swept)
         for name, outcome in zip(self.config.rules, tested, strict=True):
             # Table order as the report and log expect: a rule's sweep, then its test.
@@ -394,99 +410,5 @@ class _Run:
                 outcome = by_split[split][k]
                 tally.tables.extend(outcome.tables)
                 tally.end_to_end[(name, split_key(split))] = outcome.end_to_end
+                tally.first_step[(END_TO_END, name, split_key(split))] = outcome.first_step[-1]
             self.tick(f"end to end {name}", 1)
-
-    # ------------------------------------------------------- metrics only ---
-
-    def lean(
-        self, calibration_dishes: SplitView, test_dishes: SplitView, spill: Spill
-    ) -> ProtocolResult:
-        """Metrics only, one chunk of dishes at a time (see :func:`run_protocol`)."""
-        tally = Tally()
-        swept, kept = self.lean_sweep(calibration_dishes, spill)
-        for module in MODULES:
-            self.choose(module, swept[module.name], tally)
-        together = self.lean_test(test_dishes, tally)
-        if self.config.end_to_end:
-            together[CALIBRATION] = self.lean_end_to_end_calibration(kept, spill, tally.best)
-            for k, name in enumerate(self.config.rules):
-                for split in Split:
-                    tally.end_to_end[(name, split_key(split))] = together[split][k]
-                self.tick(f"end to end {name}", 1)
-        tally.n_items = {
-            split_key(CALIBRATION): calibration_dishes.n_items(),
-            split_key(TEST): test_dishes.n_items(),
-        }
-        return self.result(tally)
-
-    def lean_sweep(
-        self, calibration_dishes: SplitView, spill: Spill
-    ) -> tuple[dict[str, list[Confusion]], list[dict[str, SplitFeatures] | None]]:
-        """Every module's sweep over the calibration chunks, and the features kept for later.
-
-        End to end needs the calibration chunks' features again, at the best
-        ε. Up to KEPT_FEATURES_ITEMS instances stay in memory (None in the
-        list: that chunk is in ``spill``); the rest go to an anonymous
-        temporary file, read back in order: memory stays bounded, and no
-        backend is asked for a sample twice.
-        """
-        n_sweep = sum(len(self.grid(r)) for r in self.config.rules)
-        swept = {m.name: [NO_DECISIONS] * n_sweep for m in MODULES}
-        kept: list[dict[str, SplitFeatures] | None] = []
-        budget = KEPT_FEATURES_ITEMS // self.blocks
-        for chunk in iter_dish_chunks(calibration_dishes, self.config.chunk_items):
-            features = self.features(chunk, self.rng)
-            size = sum(len(d.images) for d in chunk)
-            if size <= budget:
-                kept.append(features)
-                budget -= size
-            else:
-                kept.append(None)
-                spill.put(features)
-            for module in MODULES:
-                runs = self.sweep_runs(module, features)
-                outcomes = self.simulate(features, runs, CALIBRATION, Mode.MODULE, False)
-                swept[module.name] = add_confusions(
-                    swept[module.name], [o.confusions[0] for o in outcomes]
-                )
-        self.tick("samples (calibration)", 1)
-        return swept, kept
-
-    def lean_test(self, test_dishes: SplitView, tally: Tally) -> dict[Split, list[EndToEndOutcome]]:
-        """Every module's test at its best ε, chunk by chunk; the end-to-end test outcomes."""
-        rules = self.config.rules
-        tested = {m.name: [NO_DECISIONS] * len(rules) for m in MODULES}
-        together = {split: [NO_OUTCOME] * len(rules) for split in Split}
-        for chunk in iter_dish_chunks(test_dishes, self.config.chunk_items):
-            features = self.features(chunk, self.rng)
-            for module in MODULES:
-                runs = self.test_runs(module, tally.best, features)
-                outcomes = self.simulate(features, runs, TEST, Mode.MODULE, False)
-                tested[module.name] = add_confusions(
-                    tested[module.name], [o.confusions[0] for o in outcomes]
-                )
-            if self.config.end_to_end:
-                runs = self.end_to_end_runs(tally.best, features)
-                outcomes = self.simulate(features, runs, TEST, Mode.END_TO_END, False)
-                together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in outcomes])
-        self.tick("samples (test)", 1)
-        for module in MODULES:
-            for name, confusion in zip(rules, tested[module.name], strict=True):
-                tally.results[(module.name, name, split_key(TEST))] = confusion
-                self.tick(f"test {module} {name}", 1)
-        return together
-
-    def lean_end_to_end_calibration(
-        self,
-        kept: list[dict[str, SplitFeatures] | None],
-        spill: Spill,
-        best: dict[tuple[str, str], float | None],
-    ) -> list[EndToEndOutcome]:
-        """Every rule end to end on the calibration chunks, from kept or spilled features."""
-        together = [NO_OUTCOME] * len(self.config.rules)
-        for features_kept in kept:
-            features = features_kept if features_kept is not None else spill.get()
-            runs = self.end_to_end_runs(best, features)
-            outcomes = self.simulate(features, runs, CALIBRATION, Mode.END_TO_END, False)
-            together = add_outcomes(together, [o.end_to_end for o in outcomes])
-        return together

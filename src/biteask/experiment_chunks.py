@@ -19,7 +19,7 @@ import numpy as np
 from biteask.calibration import CalibrationData, ConfidenceIntervals, ModuleCalibration
 from biteask.foods import Dish
 from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.outputs import NO_TOKEN, OutputArrays
+from biteask.outputs import NO_TOKEN, FloatArray, OutputArrays
 from biteask.simulation import SplitFeatures
 from biteask.spec import M1, M2, Module, Split
 
@@ -71,9 +71,17 @@ def merge_calibrations(parts: Sequence[CalibrationData]) -> CalibrationData:
             ConfidenceIntervals.from_confidences(
                 outputs.top_confidences, outputs.second_confidences
             ),
+            _join_truth(data),
         )
 
     return CalibrationData(merge([p.m1_data for p in parts]), merge([p.m2_data for p in parts]))
+
+
+def _join_truth(data: Sequence[ModuleCalibration]) -> FloatArray | None:
+    """The chunks' truth confidences in order (None if a chunk has none)."""
+    parts = [d.truth_confidences for d in data]
+    present = [p for p in parts if p is not None]
+    return np.concatenate(present) if len(present) == len(parts) else None
 
 
 def intervals_only(parts: Sequence[CalibrationData]) -> CalibrationData:
@@ -82,7 +90,9 @@ def intervals_only(parts: Sequence[CalibrationData]) -> CalibrationData:
     Each module keeps, as its "dataset", only the top and second confidences
     (as a two-column output with no token ids or instance ids), so merging
     chunks costs 16 bytes per entry; the intervals are computed exactly as
-    from the full datasets. ``entries()`` of such data is empty.
+    from the full datasets. ``entries()`` of such data is empty. The truth
+    confidences (conformal rules) and whether each answered entry was right
+    (the calibration error of the confidences) are kept too.
     """
 
     def reduce(data: Sequence[ModuleCalibration]) -> ModuleCalibration:
@@ -94,8 +104,9 @@ def intervals_only(parts: Sequence[CalibrationData]) -> CalibrationData:
             (),
             OutputArrays(data[0].outputs.vocabulary, ids, confidences),
             (),
-            np.zeros(0, dtype=bool),
+            np.concatenate([d.identified for d in data]),
             ConfidenceIntervals.from_confidences(top, second),
+            _join_truth(data),
         )
 
     return CalibrationData(reduce([p.m1_data for p in parts]), reduce([p.m2_data for p in parts]))

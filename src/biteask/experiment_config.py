@@ -13,8 +13,9 @@ from typing import Literal, get_args
 
 from biteask.calibration import CalibrationData
 from biteask.foods import Split as SplitName
-from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.rules import PAPER_RULES, Rule, resolve_rule
+from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
+from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule
+from biteask.rules.conformal import DEFAULT_ALPHA
 from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
 from biteask.spec import Module, Split
 
@@ -56,6 +57,11 @@ class ProtocolConfig:
     ``chunk_items``: samples are asked for in chunks of whole dishes of at
     most this many instances (memory stays flat). A split larger than this is
     answered chunk by chunk, which changes the simulator's draws for that split.
+
+    ``alpha``: α (or the schedule α(w)) of the conformal rules. ``holdout``:
+    also run every rule, at its best ε, on an independent draw of the
+    calibration dishes (split ``holdout``, first-timestep metrics only;
+    simulator only, see :func:`~biteask.experiment_beyond.holdout_dishes`).
     """
 
     rules: tuple[str, ...]
@@ -67,6 +73,8 @@ class ProtocolConfig:
     samples: SampleSharing
     chunk_items: int
     rule_classes: tuple[type[Rule], ...]
+    alpha: AlphaSchedule
+    holdout: bool
 
     def __init__(
         self,
@@ -79,6 +87,8 @@ class ProtocolConfig:
         samples: SampleSharing = "shared",
         chunk_items: int = DETECTION_CHUNK,
         rule_classes: Iterable[type[Rule]] | None = None,
+        alpha: AlphaSchedule | float = DEFAULT_ALPHA,
+        holdout: bool = False,
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -98,10 +108,17 @@ class ProtocolConfig:
             samples=samples,
             chunk_items=chunk_items,
             rule_classes=classes,
+            alpha=alpha if isinstance(alpha, AlphaSchedule) else AlphaSchedule(alpha),
+            holdout=holdout,
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)
         self._check()
+
+    @property
+    def needs_candidates(self) -> bool:
+        """Whether some rule reads the candidates' confidences (conformal sets)."""
+        return any(getattr(cls, "uses_candidates", False) for cls in self.rule_classes)
 
     @property
     def rule_names(self) -> tuple[str, ...]:
@@ -176,6 +193,9 @@ class ProtocolResult:
     tables: list[DecisionTable]
     #: Instances (plate image, target) per split.
     n_items: dict[SplitKey, int] = field(default_factory=dict)
+    #: (module or "end_to_end", rule, split) → first-timestep decisions at the
+    #: best ε (splits calibration, test and, with ``config.holdout``, holdout).
+    first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
 
     def confusion(self, module: Module | str, rule: str, split: Split | str) -> Confusion:
         """The result of ``rule`` on ``module`` and ``split``, at its best ε."""
@@ -205,6 +225,7 @@ class Tally:
     tables: list[DecisionTable] = field(default_factory=list)
     samples: dict[SplitKey, SplitSamples] = field(default_factory=dict)
     n_items: dict[SplitKey, int] = field(default_factory=dict)
+    first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
 
 
 def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from biteask.outputs import BoolArray
+from biteask.outputs import BoolArray, FloatArray, IntArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,3 +209,171 @@ class EndToEndOutcome:
             "timesteps": self.timesteps,
             "SR": round(self.success_rate, 4),
         }
+
+
+@dataclass(frozen=True, slots=True)
+class FirstStep:
+    """First-timestep decisions of one run: what a conformal guarantee speaks about.
+
+    Later timesteps are conditioned on earlier failures (an item comes back
+    only after a wrong silent answer), so only the first decision on each
+    item is exchangeable with the calibration set. ``confusion`` counts them
+    (end to end: asked = some module asked, right = every module right), so
+    its FN are the decisions that acted alone and were wrong. ``covered`` and
+    ``set_size`` are sums over the same decisions of what the rule reported
+    (None for a rule that reports no prediction set; end to end, covered
+    means every module's set held its truth).
+
+    Ten decisions, two asked (one needlessly), one acted and was wrong, nine
+    sets held the truth, twelve candidates in all:
+
+    >>> f = FirstStep(Confusion(tp=1, tn=7, fp=1, fn=1), covered=9.0, set_size=12.0)
+    >>> f.help_rate, f.autonomous_error, f.coverage, f.mean_set_size
+    (0.2, 0.1, 0.9, 1.2)
+    """
+
+    confusion: Confusion
+    covered: float | None = None
+    set_size: float | None = None
+
+    def __add__(self, other: FirstStep) -> FirstStep:
+        return FirstStep(
+            self.confusion + other.confusion,
+            _add_optional(self.covered, other.covered),
+            _add_optional(self.set_size, other.set_size),
+        )
+
+    @property
+    def decisions(self) -> int:
+        """First-timestep decisions (one per item)."""
+        return self.confusion.n
+
+    @property
+    def help_rate(self) -> float:
+        """The share of first decisions that asked."""
+        return self.confusion.n_queries / self.decisions if self.decisions else 0.0
+
+    @property
+    def autonomous_error(self) -> float:
+        """The share of first decisions that acted alone and were wrong (FN / n)."""
+        return self.confusion.fn / self.decisions if self.decisions else 0.0
+
+    @property
+    def coverage(self) -> float | None:
+        """The share of first decisions whose prediction set held the truth."""
+        if self.covered is None or not self.decisions:
+            return None
+        return self.covered / self.decisions
+
+    @property
+    def mean_set_size(self) -> float | None:
+        """The mean size of the prediction sets."""
+        if self.set_size is None or not self.decisions:
+            return None
+        return self.set_size / self.decisions
+
+
+def _add_optional(a: float | None, b: float | None) -> float | None:
+    # A chunk with no decisions of a rule reports nothing; it adds nothing.
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return a + b
+
+
+def asking_rates(confusion: Confusion) -> dict[str, float]:
+    """IntroPlan's asking quality over every decision: overask = FP / n, overstep = FN / n.
+
+    Overask: asked though the module's answer was right; overstep: acted
+    though it was wrong. Both are shares of all decisions (0 for none).
+
+    >>> asking_rates(Confusion(tp=2, tn=11, fp=3, fn=9))
+    {'overask': 0.12, 'overstep': 0.36}
+    """
+    n = confusion.n
+    return {
+        "overask": confusion.fp / n if n else 0.0,
+        "overstep": confusion.fn / n if n else 0.0,
+    }
+
+
+class FirstRows:
+    """The engine's first-timestep rows, per stage: lanes, asked, right, reported quantities."""
+
+    def __init__(self, n_stages: int) -> None:
+        self.rows: list[list[tuple[IntArray, BoolArray, BoolArray, dict[str, FloatArray]]]] = [
+            [] for _ in range(n_stages)
+        ]
+
+    def add(
+        self,
+        stage: int,
+        lanes: IntArray,
+        queried: BoolArray,
+        correct: BoolArray,
+        quantities: dict[str, FloatArray],
+    ) -> None:
+        """Stage ``stage``'s first decisions on ``lanes`` (one item position of every dish)."""
+        self.rows[stage].append((lanes, queried, correct, quantities))
+
+
+def first_steps(first: FirstRows, n_runs: int, n_dishes: int) -> list[tuple[FirstStep, ...]]:
+    """Per run: each stage's :class:`FirstStep`, then all stages together.
+
+    Lane ``r · n_dishes + d`` is dish d of run r, as in the engine.
+    """
+    stages = first.rows
+    if not stages or not stages[0]:
+        empty = FirstStep(Confusion(0, 0, 0, 0))
+        return [(empty,) * (len(stages) + 1) for _ in range(n_runs)]
+    run = np.concatenate([lanes for lanes, *_ in stages[0]]) // n_dishes
+    asked = np.array([np.concatenate([r[1] for r in rows]) for rows in stages])
+    right = np.array([np.concatenate([r[2] for r in rows]) for rows in stages])
+    covered = np.array([_joined(rows, "covered", len(run)) for rows in stages])
+    sizes = [_joined(rows, "set_size", len(run)) for rows in stages]
+    # End to end: every module's set held its truth (NaN if some module has no set).
+    together = [(asked.any(axis=0), right.all(axis=0), covered.prod(axis=0), None)]
+    per_stage = [(asked[k], right[k], covered[k], sizes[k]) for k in range(len(stages))]
+    columns = [_per_run(run, n_runs, *parts) for parts in per_stage + together]
+    return [tuple(column[r] for column in columns) for r in range(n_runs)]
+
+
+def _joined(
+    rows: Sequence[tuple[IntArray, BoolArray, BoolArray, dict[str, FloatArray]]],
+    key: str,
+    n: int,
+) -> FloatArray:
+    if not any(key in r[3] for r in rows):
+        return np.full(n, np.nan)
+    return np.concatenate([r[3].get(key, np.full(len(r[0]), np.nan)) for r in rows])
+
+
+def _per_run(
+    run: IntArray,
+    n_runs: int,
+    asked: BoolArray,
+    right: BoolArray,
+    covered: FloatArray,
+    sizes: FloatArray | None,
+) -> list[FirstStep]:
+    def count(mask: BoolArray) -> IntArray:
+        result: IntArray = np.bincount(run[mask], minlength=n_runs)
+        return result
+
+    def total(values: FloatArray | None) -> list[float | None]:
+        if values is None:
+            return [None] * n_runs
+        present = ~np.isnan(values)
+        sums = np.bincount(run[present], weights=values[present], minlength=n_runs)
+        seen = count(present)
+        return [float(sums[r]) if seen[r] else None for r in range(n_runs)]
+
+    tp, tn, fp, fn = (
+        count(m) for m in (asked & ~right, ~asked & right, asked & right, ~asked & ~right)
+    )
+    cov, size = total(covered), total(sizes)
+    return [
+        FirstStep(Confusion(int(tp[r]), int(tn[r]), int(fp[r]), int(fn[r])), cov[r], size[r])
+        for r in range(n_runs)
+    ]

@@ -33,6 +33,9 @@ chunking existed.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
 
 from biteask.engine import (
     DECISION_COLUMNS,
@@ -88,6 +91,7 @@ __all__ = [
     "simulate_module",
     "simulate_runs",
     "simulate_stages",
+    "split_features",
     "split_trial_blocks",
 ]
 
@@ -151,3 +155,36 @@ def simulate_stages(
     """One run of the simulation engine (see :func:`simulate_runs`); its decision tables."""
     (outcome,) = simulate_runs(layout, [stages], workload_model, split, max_timesteps, mode)
     return list(outcome.tables)
+
+
+def split_features(samples: SplitSamples, candidates: bool = False) -> SplitFeatures:
+    """What the simulation reads of ``samples``; with ``candidates``, also conformal inputs.
+
+    ``candidates`` adds, per instance and timestep, the first trial's ranked
+    confidences and its confidence in the truth (see
+    :class:`~biteask.rules.TimestepFeatures`), which rules with
+    ``uses_candidates`` read. Without it this is
+    :meth:`SplitSamples.simulation_features`.
+    """
+    features = samples.simulation_features()
+    if not candidates:
+        return features
+    return replace(
+        features,
+        m1=_with_candidates(features.m1, samples.m1),
+        m2=_with_candidates(features.m2, samples.m2),
+        m2_on_truth=_with_candidates(features.m2_on_truth, samples.m2_on_truth),
+    )
+
+
+def _with_candidates(features: ModuleFeatures, samples: ModuleSamples) -> ModuleFeatures:
+    """``features`` with the first trial's candidates and truth confidence of every timestep."""
+    batches = samples.batches()
+    tokens = batches.token_ids[:, :, 0, :]
+    confidences = batches.confidences[:, :, 0, :].copy()  # its own array: the samples may go
+    match = tokens == samples.truth[:, None, None]
+    found = np.where(match, np.nan_to_num(confidences, nan=0.0), 0.0)
+    truth = found.max(axis=-1) if found.shape[-1] else np.zeros(tokens.shape[:2])
+    return replace(
+        features, features=replace(features.features, candidates=confidences, c_truth=truth)
+    )

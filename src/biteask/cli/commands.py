@@ -23,6 +23,8 @@ from rich.table import Table
 from biteask.backends.base import Backend
 from biteask.cli.common import (
     DEFAULT_RULES,
+    AlphaOption,
+    AlphaScheduleOption,
     DishesOption,
     EndToEndOption,
     EpsilonsOption,
@@ -187,6 +189,8 @@ def reproduce(
     end_to_end: EndToEndOption = True,
     tie_break: TieBreakOption = "smallest",
     samples: SamplesOption = "shared",
+    alpha: AlphaOption = "0.1",
+    alpha_schedule: AlphaScheduleOption = None,
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
@@ -208,10 +212,18 @@ def reproduce(
                 samples=samples,
                 end_to_end=end_to_end,
                 seed=seed,
+                alpha=alpha,
+                alpha_schedule=alpha_schedule,
             ),
         )
     )
-    result = _run(*built)
+    _show_and_write(_run(*built), out, compare_paper, plots, started)
+
+
+def _show_and_write(
+    result: ProtocolResult, out: Path, compare_paper: bool, plots: bool, started: float
+) -> None:
+    """The tables on the console, the report folder, and one line saying where it is."""
     print_tables(result, compare_paper)
     written = _write_report(result, out, compare_paper, plots)
     names = ", ".join(p.name for p in written)

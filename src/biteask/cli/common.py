@@ -28,7 +28,7 @@ from biteask.experiment import (
     ProtocolConfig,
 )
 from biteask.foods import Dish, FoodCatalog
-from biteask.rules import PAPER_RULES, RULE_NAMES, Rule, resolve_rule
+from biteask.rules import PAPER_RULES, RULE_NAMES, AlphaSchedule, Rule, resolve_rule
 from biteask.simulation import SimulationSettings
 from biteask.workload import INITIAL_WORKLOAD
 
@@ -206,6 +206,22 @@ SamplesOption = Annotated[
         "'per-rule': fresh answers for each rule, as the paper drew them.",
     ),
 ]
+AlphaOption = Annotated[
+    str,
+    typer.Option(
+        "--alpha",
+        help="α of the conformal rules: the set holds the truth with probability ≥ 1 − α "
+        "(set by you, never tuned on the calibration split).",
+    ),
+]
+AlphaScheduleOption = Annotated[
+    str | None,
+    typer.Option(
+        "--alpha-schedule",
+        help="α(w), non-decreasing in the workload: 'W:ALPHA,…' (as '0.4:0.2'), α from "
+        "workload W on; --alpha below the first W. The guarantee holds at the largest α.",
+    ),
+]
 PlotsOption = Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")]
 EndToEndOption = Annotated[bool, typer.Option(help="Also simulate both modules together.")]
 
@@ -223,6 +239,9 @@ def protocol_config(
     samples: str,
     end_to_end: bool,
     seed: int = DEFAULT_SEED,
+    alpha: str = "0.1",
+    alpha_schedule: str | None = None,
+    holdout: bool = False,
 ) -> ProtocolConfig:
     """Check the protocol's options and build its config; bad input names the option."""
     if n_batch < 1:
@@ -251,6 +270,8 @@ def protocol_config(
         end_to_end=end_to_end,
         tie_break=tie_break,  # type: ignore[arg-type]
         samples=samples,  # type: ignore[arg-type]
+        alpha=AlphaSchedule.parse(alpha, alpha_schedule),
+        holdout=holdout,
     )
 
 

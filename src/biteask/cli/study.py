@@ -14,7 +14,7 @@ the CLI.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -28,6 +28,8 @@ from rich.text import Text
 from biteask.backends.registry import backend_names
 from biteask.cli.common import (
     DEFAULT_RULES,
+    AlphaOption,
+    AlphaScheduleOption,
     DishesOption,
     EndToEndOption,
     EpsilonsOption,
@@ -52,6 +54,7 @@ from biteask.cli.common import (
     run_alone,
 )
 from biteask.errors import BiteaskInputError
+from biteask.experiment import ProtocolConfig
 from biteask.foods import load_catalog, load_dishes
 from biteask.paths import check_output_dir
 from biteask.rules import describe_rule
@@ -117,6 +120,9 @@ class StudyOptions:
     workers: int | None
     executor: str
     ray_address: str | None
+    alpha: str = "0.1"
+    alpha_schedule: str | None = None
+    holdout: bool | None = None
 
     def setup(self) -> tuple[StudySpec, tuple[int, ...], bool]:
         """The study's spec, its seeds, and whether the backend is simulated.
@@ -138,6 +144,8 @@ class StudyOptions:
             tie_break=self.tie_break,
             samples=self.samples,
             end_to_end=self.end_to_end,
+            alpha=self.alpha,
+            alpha_schedule=self.alpha_schedule,
         )
         if self.workers is not None and self.workers < 1:
             raise BiteaskInputError("--workers", f"must be >= 1, got {self.workers}")
@@ -152,6 +160,7 @@ class StudyOptions:
         )
         if brought is None:
             load_dishes(catalog, self.dishes)
+        config = replace(config, holdout=self._holdout(config, chosen.name))
         spec = StudySpec(
             backend=self.backend,
             config=config,
@@ -163,6 +172,21 @@ class StudyOptions:
             sim_profile=self.sim_profile,
         )
         return spec, seed_list, chosen.simulated
+
+    def _holdout(self, config: ProtocolConfig, backend_name: str) -> bool:
+        """--holdout, by default on when a conformal rule runs on the simulator.
+
+        The holdout split draws the calibration dishes afresh, which only the
+        simulator can: a recording holds one answer per image.
+        """
+        wanted = config.needs_candidates if self.holdout is None else self.holdout
+        if wanted and backend_name != "simulated":
+            if self.holdout:
+                raise BiteaskInputError(
+                    "--holdout", "needs the simulator (a recording cannot draw fresh images)"
+                )
+            return False
+        return wanted
 
 
 def study(
@@ -186,6 +210,16 @@ def study(
     workers: WorkersOption = None,
     executor: ExecutorOption = "local",
     ray_address: RayAddressOption = None,
+    alpha: AlphaOption = "0.1",
+    alpha_schedule: AlphaScheduleOption = None,
+    holdout: Annotated[
+        bool | None,
+        typer.Option(
+            "--holdout/--no-holdout",
+            help="Also judge every rule on a fresh draw of the calibration dishes (split "
+            "'holdout'); default: on when a conformal rule runs on the simulator.",
+        ),
+    ] = None,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
     run_study(
@@ -210,6 +244,9 @@ def study(
             workers=workers,
             executor=executor,
             ray_address=ray_address,
+            alpha=alpha,
+            alpha_schedule=alpha_schedule,
+            holdout=holdout,
         )
     )
 

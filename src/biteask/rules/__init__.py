@@ -13,6 +13,11 @@ as ``module:Class`` (``--rules``, :class:`~biteask.experiment.ProtocolConfig`).
 * ``Rule1a`` — asks iff (c* ∉ I_TopConf or c* ∈ I_SecondTopConf) and w < ε.
 * ``Rule1b`` — the same with c̄*, the mean top confidence over the batch.
 * ``Rule2`` — asks iff G > w·ε, G = (s+ + σ+) − (s* − σ*).
+
+Beyond the paper (``docs/rules.md``):
+
+* ``Conformal`` — asks iff the split-conformal prediction set is not one candidate.
+* ``ConformalJoint`` — the same with one calibration for the whole bite.
 """
 
 from biteask.rules.base import (
@@ -25,7 +30,9 @@ from biteask.rules.base import (
     check_epsilon,
 )
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
+from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, conformal_quantile
 from biteask.rules.registry import (
+    BEYOND_PAPER_RULES,
     BUILTIN_RULES,
     PAPER_RULES,
     RULE_NAMES,
@@ -40,11 +47,15 @@ from biteask.rules.registry import (
 )
 
 __all__ = [
+    "BEYOND_PAPER_RULES",
     "BUILTIN_RULES",
     "PAPER_RULES",
     "RULE_NAMES",
     "RULE_TITLES",
+    "AlphaSchedule",
     "AlwaysQuery",
+    "Conformal",
+    "ConformalJoint",
     "Decision",
     "NeverQuery",
     "NotFittedError",
@@ -59,6 +70,7 @@ __all__ = [
     "build_rule",
     "check_epsilon",
     "check_rule_class",
+    "conformal_quantile",
     "describe_rule",
     "make_rule",
     "resolve_rule",

@@ -14,9 +14,9 @@ the engine must know (``uses_batch``, ``takes_epsilon``,
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import ClassVar, Protocol, Self
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Protocol, Self
 
 import numpy as np
 
@@ -31,6 +31,14 @@ class TimestepFeatures:
     ``c_star`` is the first trial's top confidence, ``c_bar_star`` the mean
     top confidence over the batch; ``s_*``/``sigma_*`` are the success-rate
     statistics of the batch against its majority token.
+
+    Two optional arrays serve rules beyond the paper (conformal sets), and are
+    filled only where such a rule runs (``Rule.uses_candidates``):
+    ``candidates`` holds the first trial's ranked confidences (one more axis,
+    of length k; NaN past the last candidate) and ``c_truth`` the first
+    trial's confidence in the ground truth (0 where it is not a candidate).
+    Only the simulation knows the truth; a rule reads ``c_truth`` to report
+    coverage, never to decide.
     """
 
     c_star: FloatArray
@@ -41,6 +49,8 @@ class TimestepFeatures:
     sigma_second: FloatArray
     top_id: IntArray
     majority_id: IntArray
+    candidates: FloatArray | None = None
+    c_truth: FloatArray | None = None
 
     @classmethod
     def from_batch(cls, batch: OutputArrays) -> TimestepFeatures:
@@ -55,20 +65,36 @@ class TimestepFeatures:
             sigma_second=stats.sigma_second,
             top_id=batch.top_ids[..., 0],
             majority_id=stats.majority,
+            candidates=batch.confidences[..., 0, :],
         )
 
     def take(self, index: IntArray | tuple[IntArray, IntArray]) -> TimestepFeatures:
         """The features at ``index`` (fancy indexing on every array)."""
-        return TimestepFeatures(
-            self.c_star[index],
-            self.c_bar_star[index],
-            self.s_top[index],
-            self.sigma_top[index],
-            self.s_second[index],
-            self.sigma_second[index],
-            self.top_id[index],
-            self.majority_id[index],
-        )
+        return self.map(lambda array: array[index])
+
+    def map(self, function: Callable[[np.ndarray], np.ndarray]) -> TimestepFeatures:
+        """The features with ``function`` applied to every array (the optional ones if present)."""
+        mapped: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            mapped[f.name] = None if value is None else function(value)
+        return TimestepFeatures(**mapped)
+
+    def select(self, mask: BoolArray, other: TimestepFeatures) -> TimestepFeatures:
+        """Elementwise: these features where ``mask`` holds, ``other``'s elsewhere.
+
+        An optional array present on one side only is dropped.
+        """
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            mine, theirs = getattr(self, f.name), getattr(other, f.name)
+            if mine is None or theirs is None:
+                out[f.name] = None
+                continue
+            # ``candidates`` has one axis more than the mask.
+            lanes = mask.reshape(mask.shape + (1,) * (mine.ndim - mask.ndim))
+            out[f.name] = np.where(lanes, mine, theirs)
+        return TimestepFeatures(**out)
 
     @property
     def gap(self) -> FloatArray:
@@ -152,6 +178,12 @@ class Rule:
     #: arithmetic, so the engine may decide runs that differ only in ε in one
     #: call, with an array of ε (set True only when that holds).
     epsilon_elementwise: ClassVar[bool] = False
+    #: Whether the rule reads ``candidates`` and ``c_truth`` of its features
+    #: (the protocol computes them only when some rule does).
+    uses_candidates: ClassVar[bool] = False
+    #: Quantities of ``Verdicts`` the engine sums over first-timestep
+    #: decisions (``covered``, ``set_size``): the conformal guarantee's terms.
+    first_step_metrics: ClassVar[tuple[str, ...]] = ()
     epsilon: float | None = None
 
     def fit(self, calibration: ModuleCalibration) -> Self:

@@ -21,14 +21,18 @@ from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
 from biteask.rules.base import QueryRule, Rule
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
+from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint
 
 #: The rules of this package, by name.
 BUILTIN_RULES: dict[str, type[Rule]] = {
-    cls.name: cls for cls in (NeverQuery, AlwaysQuery, Rule1a, Rule1b, Rule2)
+    cls.name: cls
+    for cls in (NeverQuery, AlwaysQuery, Rule1a, Rule1b, Rule2, Conformal, ConformalJoint)
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
 #: The rules of the paper's tables, in their order.
 PAPER_RULES: tuple[str, ...] = ("baseline", "rule_1a", "rule_1b", "rule_2")
+#: The rules beyond the paper (issue 10; ``docs/rules.md``).
+BEYOND_PAPER_RULES: tuple[str, ...] = ("conformal", "conformal_joint")
 #: Rule classes resolved from outside the package, by name.
 _RESOLVED: dict[str, type[Rule]] = {}
 #: What a rule class must define (subclassing :class:`Rule` gives the rest).
@@ -189,7 +193,16 @@ def make_rule(name: str, epsilon: float | None, intervals: ConfidenceIntervals |
     return build_rule(cls, epsilon)
 
 
-def build_rule(cls: type[Rule], epsilon: float | None) -> Rule:
-    """``cls(epsilon=ε)`` for a rule that takes ε, else ``cls()`` (not yet fitted)."""
+def build_rule(cls: type[Rule], epsilon: float | None, alpha: AlphaSchedule | None = None) -> Rule:
+    """``cls(epsilon=ε)`` for a rule that takes ε, else ``cls()`` (not yet fitted).
+
+    A rule with ``takes_alpha`` (the conformal rules) is given ``alpha=`` too
+    when ``alpha`` is set.
+    """
     factory: Callable[..., Rule] = cls
-    return factory(epsilon=epsilon) if cls.takes_epsilon else factory()
+    options: dict[str, object] = {}
+    if cls.takes_epsilon:
+        options["epsilon"] = epsilon
+    if alpha is not None and getattr(cls, "takes_alpha", False):
+        options["alpha"] = alpha
+    return factory(**options)
