@@ -70,15 +70,24 @@ class ScreenView(TypedDict):
     ended: dict[str, str] | None
 
 
+def _choice_icon(question: Question, number: int, value: str) -> str:
+    """A choice's icon: its own (an action, yes, no, …); on "Is this the …?", yes, then foods."""
+    if value in _CHOICE_ICONS:
+        return _CHOICE_ICONS[value]
+    if question.kind is QuestionKind.LABEL:
+        # The robot's guess reads "Yes, it is the …" ("Which food is it?" has no guess).
+        return "yes" if question.choices[number - 1].text.startswith("Yes") else "food"
+    return "continue"
+
+
 def question_view(question: Question, auto_continue_s: float | None) -> dict[str, Any]:
     """A question as the template shows it: numbered choices with icons, then the controls."""
-    food_question = question.kind is QuestionKind.LABEL
     choices = [
         {
             "number": number,
             "text": choice.text,
             "value": choice.value,
-            "icon": _CHOICE_ICONS.get(choice.value, "food" if food_question else "continue"),
+            "icon": _choice_icon(question, number, choice.value),
         }
         for number, choice in enumerate(question.choices, start=1)
     ]
