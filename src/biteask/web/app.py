@@ -68,6 +68,12 @@ def create_app(
     app.include_router(routes_researcher.router)
     app.include_router(routes_api.router)
     app.mount("/static", StaticFiles(packages=[("biteask.web", "static")]), name="static")
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def no_icon() -> Response:
+        # Browsers ask for it on every page; "no content" keeps their consoles quiet.
+        return Response(status_code=204)
+
     _add_error_pages(app)
     return app
 
