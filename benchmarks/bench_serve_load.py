@@ -1,0 +1,85 @@
+"""Load on ``biteask serve``: N sessions answered through whole meals at once, and the latencies.
+
+The load test's clients (``tests/test_web_load.py``) on one real server
+(``--rule-m1 always --rule-m2 always``, the simulated robot moving
+``--motion-seconds`` per attempt): every session is opened through the JSON
+API and answered by its own client at the same time. Once every meal has
+ended the server is stopped and the logs are checked against what the
+clients were told. Printed: sessions, answers (accepted), double presses
+refused, lost and misapplied answers, answers in a log that were never
+accepted, meals not ended, and answer latency p50/p95/max in ms, both the
+answer POST's round trip and the time from sending an answer to reading the
+next question from the state (the clients poll every ``POLL_S`` when no
+question is shown, so that figure is up to that much late), and the wall
+time. Run:
+``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from test_web_load import POLL_S, Audit, Limits, MealRun, audit, percentile, run_meals
+from web_server import ServeProcess
+
+
+def _latency(name: str, values: list[float]) -> str:
+    if not values:
+        return f"{name:<28} (none)"
+    figures = (percentile(values, 0.5), percentile(values, 0.95), max(values))
+    return f"{name:<28} p50 {figures[0]:7.1f}  p95 {figures[1]:7.1f}  max {figures[2]:7.1f}"
+
+
+def report(runs: list[MealRun], found: Audit, wall: float) -> None:
+    """Print the figures of one load run."""
+    refused = sum(len(run.refused) for run in runs)
+    print(f"sessions                     {len(runs)}")
+    print(f"answers (accepted)           {found.answers}")
+    print(f"double presses refused (409) {refused}")
+    print(f"lost answers                 {len(found.lost)}")
+    print(f"misapplied answers           {len(found.misapplied)}")
+    print(f"logged but never accepted    {len(found.unaccepted)}")
+    print(f"meals not ended              {len(found.not_ended)}")
+    print("answer latency, ms:")
+    print("  " + _latency("POST round trip", [p for run in runs for p in run.post_ms]))
+    print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
+    print(f"wall time                    {wall:.1f} s")
+    for problem in found.lost + found.misapplied + found.unaccepted + found.not_ended:
+        print(f"  problem: {problem}")
+
+
+def main() -> int:
+    """Run the load once and print its figures; 1 when an answer was lost or misapplied."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=20)
+    parser.add_argument("--motion-seconds", type=float, default=0.05)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--deadline", type=float, default=300.0, help="seconds per meal, at most")
+    args = parser.parse_args()
+    serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
+    serve_args += ["--motion-seconds", str(args.motion_seconds)]
+    print(f"biteask serve {' '.join(serve_args)}; clients poll every {POLL_S * 1000:.0f} ms")
+    with tempfile.TemporaryDirectory() as name:
+        folder = Path(name)
+        server = ServeProcess.start(folder, *serve_args)
+        try:
+            started = time.perf_counter()
+            limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
+            runs = asyncio.run(run_meals(server.base, args.sessions, limits, args.seed))
+            wall = time.perf_counter() - started
+        finally:
+            server.stop()
+        found = audit(folder, runs)
+    report(runs, found, wall)
+    return 1 if found.lost or found.misapplied or found.unaccepted or found.not_ended else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

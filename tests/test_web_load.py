@@ -1,0 +1,261 @@
+"""Load: 20 sessions on one ``biteask serve``, each answered through a whole meal at once.
+
+Every session is opened through the JSON API and answered by its own client
+(asyncio + httpx, one connection each, as one page per person), all at the
+same time. Each client is a bounded loop: at most ``max_iterations`` rounds
+and a deadline, after which it fails saying which session, after how many
+rounds and what it last saw. A round sends a heartbeat (twice a second at
+most), reads the state, and answers the question shown: mostly the robot's
+guess, sometimes another choice, sometimes "something else" then a food;
+sometimes it presses again at once with another value (a double press), which
+the server must refuse (409) and never apply.
+
+Then the server is stopped and each session's log is read: every accepted
+answer is there exactly once, under its question id, with the value sent (0
+lost, 0 misapplied); no answer is there that was not accepted; every meal
+ended. ``benchmarks/bench_serve_load.py`` runs the same with more figures.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import statistics
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from biteask.live.log import SessionLog
+from web_server import ServeProcess
+
+#: The server's options: every step asks, the simulated robot moves for 50 ms.
+SERVE_ARGS = ("--rule-m1", "always", "--rule-m2", "always", "--motion-seconds", "0.05")
+#: Seconds between a client's heartbeats (the server's timeout is 4 s).
+BEAT_EVERY_S = 0.5
+#: Seconds a client waits before reading the state again when no question is shown.
+POLL_S = 0.02
+#: The value of "something else" on a food question.
+SOMETHING_ELSE = "other"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """How far one client's loop may go before it fails."""
+
+    max_iterations: int = 3000
+    deadline_s: float = 120.0
+
+
+@dataclass
+class MealRun:
+    """What one client sent and what the server said, for one session."""
+
+    sid: str
+    #: (question id, value) of every answer the server accepted (200), in order.
+    accepted: list[tuple[str, str]] = field(default_factory=list)
+    #: (question id, value, status) of every answer it refused.
+    refused: list[tuple[str, str, int]] = field(default_factory=list)
+    #: Milliseconds of each accepted answer's POST round trip.
+    post_ms: list[float] = field(default_factory=list)
+    #: Milliseconds from an answer sent to the next question read from the state.
+    next_ms: list[float] = field(default_factory=list)
+    iterations: int = 0
+    ended: bool = False
+
+
+@dataclass
+class Audit:
+    """The logs against what the clients were told (see :func:`audit`)."""
+
+    answers: int = 0
+    lost: list[str] = field(default_factory=list)
+    misapplied: list[str] = field(default_factory=list)
+    unaccepted: list[str] = field(default_factory=list)
+    doubled: list[str] = field(default_factory=list)
+    not_ended: list[str] = field(default_factory=list)
+
+
+def choose(question: dict[str, Any], rng: random.Random) -> str:
+    """The value to answer: the robot's guess (first) mostly, else another choice.
+
+    On a food question "something else" is picked about one time in five (the
+    next question then offers every food).
+    """
+    values = [str(choice["value"]) for choice in question["choices"]]
+    others = [v for v in values[1:] if v != SOMETHING_ELSE]
+    roll = rng.random()
+    if SOMETHING_ELSE in values and roll < 0.2:
+        return SOMETHING_ELSE
+    if others and roll < 0.45:
+        return rng.choice(others)
+    return values[0]
+
+
+def double_press(question: dict[str, Any], sent: str, rng: random.Random) -> str | None:
+    """About one time in five, another value to press at once after ``sent``."""
+    values = [str(choice["value"]) for choice in question["choices"]]
+    other = [v for v in values if v != sent]
+    return rng.choice(other) if other and rng.random() < 0.2 else None
+
+
+class MealClient:
+    """One session's client: heartbeat, read the state, answer, until the meal ends."""
+
+    def __init__(self, client: httpx.AsyncClient, sid: str, csrf: str, seed: int) -> None:
+        self.client = client
+        self.sid = sid
+        self.headers = {"X-CSRF-Token": csrf}
+        self.rng = random.Random(seed)
+        self.run = MealRun(sid)
+        self._last_beat = float("-inf")
+        self._answered_at: float | None = None
+
+    async def _beat(self) -> None:
+        now = time.perf_counter()
+        if now - self._last_beat < BEAT_EVERY_S:
+            return
+        response = await self.client.post(
+            f"/api/sessions/{self.sid}/heartbeat", headers=self.headers
+        )
+        assert response.status_code == 204, f"{self.sid}: heartbeat → {response.status_code}"
+        self._last_beat = now
+
+    async def _answer(self, question: dict[str, Any], value: str) -> int:
+        started = time.perf_counter()
+        response = await self.client.post(
+            f"/api/sessions/{self.sid}/answer",
+            json={"question": question["id"], "value": value},
+            headers=self.headers,
+        )
+        if response.status_code == 200:
+            self.run.accepted.append((question["id"], value))
+            self.run.post_ms.append((time.perf_counter() - started) * 1000)
+            self._answered_at = started
+        elif response.status_code == 409:
+            self.run.refused.append((question["id"], value, 409))
+        else:
+            raise AssertionError(f"{self.sid}: answer {value!r} → {response.status_code}")
+        return response.status_code
+
+    async def meal(self, limits: Limits) -> MealRun:
+        """Answer the session's questions until its meal ends (bounded: see :class:`Limits`)."""
+        deadline = time.perf_counter() + limits.deadline_s
+        state: dict[str, Any] = {}
+        for iteration in range(1, limits.max_iterations + 1):
+            self.run.iterations = iteration
+            if time.perf_counter() > deadline:
+                raise AssertionError(
+                    f"{self.sid}: no end after {limits.deadline_s} s ({iteration} rounds); "
+                    f"last state {state}"
+                )
+            await self._beat()
+            response = await self.client.get(f"/api/sessions/{self.sid}")
+            assert response.status_code == 200, f"{self.sid}: state → {response.status_code}"
+            state = response.json()
+            if state["status"] == "ended":
+                self.run.ended = True
+                return self.run
+            question = state["question"]
+            if question is None:
+                await asyncio.sleep(POLL_S)
+                continue
+            if self._answered_at is not None:
+                self.run.next_ms.append((time.perf_counter() - self._answered_at) * 1000)
+                self._answered_at = None
+            value = choose(question, self.rng)
+            if await self._answer(question, value) == 200:
+                again = double_press(question, value, self.rng)
+                if again is not None:
+                    status = await self._answer(question, again)
+                    assert status == 409, f"{self.sid}: a double press was accepted"
+        raise AssertionError(
+            f"{self.sid}: no end after {limits.max_iterations} rounds; last state {state}"
+        )
+
+
+async def open_sessions(base: str, count: int) -> list[tuple[str, str]]:
+    """Open ``count`` sessions through the API; (id, CSRF token) of each."""
+    opened = []
+    async with httpx.AsyncClient(base_url=base, timeout=30.0) as client:
+        api_csrf = (await client.get("/api/csrf")).json()["csrf"]
+        for number in range(count):
+            # Half the meals ask the person whether the bite was got (more kinds of question).
+            body = {"seed": number, "outcome": "person" if number % 2 else "robot"}
+            response = await client.post(
+                "/api/sessions", json=body, headers={"X-CSRF-Token": api_csrf}
+            )
+            assert response.status_code == 201, response.text
+            opened.append((response.json()["id"], response.json()["csrf"]))
+    return opened
+
+
+async def run_meals(base: str, count: int, limits: Limits, seed: int = 0) -> list[MealRun]:
+    """Open ``count`` sessions and answer all their meals at the same time."""
+    opened = await open_sessions(base, count)
+
+    async def one(sid: str, csrf: str, number: int) -> MealRun:
+        pool = httpx.Limits(max_connections=1)
+        async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=pool) as client:
+            return await MealClient(client, sid, csrf, seed * 1000 + number).meal(limits)
+
+    return list(await asyncio.gather(*(one(sid, csrf, n) for n, (sid, csrf) in enumerate(opened))))
+
+
+def audit(folder: Path, runs: list[MealRun]) -> Audit:
+    """Each session's log against its client's record (read after the server stopped)."""
+    result = Audit()
+    for run in runs:
+        with SessionLog.open(folder / f"{run.sid}.db") as log:
+            logged = [(e.data["question"], e.data["value"]) for e in log.events("answer")]
+            ended = log.find("end")
+        result.answers += len(run.accepted)
+        counts = Counter(qid for qid, _ in logged)
+        values = dict(logged)
+        sent = dict(run.accepted)
+        for qid, value in run.accepted:
+            if qid not in values:
+                result.lost.append(f"{run.sid} {qid}")
+            elif values[qid] != value:
+                result.misapplied.append(f"{run.sid} {qid}: sent {value!r}, log {values[qid]!r}")
+        result.unaccepted += [f"{run.sid} {qid}" for qid in values if qid not in sent]
+        result.doubled += [f"{run.sid} {qid}" for qid, n in counts.items() if n > 1]
+        if ended is None or not run.ended:
+            result.not_ended.append(run.sid)
+    return result
+
+
+def percentile(values: list[float], share: float) -> float:
+    """The ``share`` quantile of ``values`` (nearest rank).
+
+    >>> percentile([1.0, 2.0, 3.0, 4.0], 0.5), percentile([1.0, 2.0, 3.0, 4.0], 0.95)
+    (2.0, 4.0)
+    """
+    ranked = sorted(values)
+    index = max(0, min(len(ranked) - 1, round(share * len(ranked) + 0.5) - 1))
+    return ranked[index]
+
+
+def test_twenty_meals_at_once_lose_and_misapply_no_answer(tmp_path: Path) -> None:
+    server = ServeProcess.start(tmp_path, *SERVE_ARGS)
+    try:
+        started = time.perf_counter()
+        runs = asyncio.run(run_meals(server.base, 20, Limits(deadline_s=90.0)))
+        wall = time.perf_counter() - started
+    finally:
+        code = server.stop()
+    assert code == 130  # Ctrl-C: the robots stopped and the logs closed (serve's docstring)
+    found = audit(tmp_path, runs)
+    assert len(runs) == 20 and all(run.ended for run in runs)
+    assert found.lost == [] and found.misapplied == [] and found.doubled == []
+    assert found.unaccepted == [] and found.not_ended == []
+    # Every meal asks at least m1 and m2 for each bite, so well over 20 x 2 answers.
+    assert found.answers > 40
+    # The double presses were all refused, and some were sent (the seed makes ~20%).
+    assert all(status == 409 for run in runs for *_, status in run.refused)
+    assert sum(len(run.refused) for run in runs) > 0
+    assert wall < 60, f"20 meals took {wall:.1f} s"
+    assert statistics.median(p for run in runs for p in run.post_ms) < 1000
