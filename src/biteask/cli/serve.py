@@ -46,7 +46,7 @@ from biteask.cli.live_options import (
 from biteask.errors import BiteaskInputError
 
 if TYPE_CHECKING:
-    from biteask.web.hub import SessionHub
+    from biteask.web.hub import HubSettings, SessionHub
     from biteask.web.security import Access
 
 LIVE_PACKAGES = ("fastapi", "uvicorn", "jinja2", "sse_starlette", "multipart")
@@ -72,21 +72,32 @@ def _check_port(port: int) -> None:
         raise BiteaskInputError("--port", f"must be in 1-65535, got {port}")
 
 
+DirOption = Annotated[
+    Path, typer.Option("--dir", help="The sessions' folder: one SQLite log per session.")
+]
+HostOption = Annotated[
+    str, typer.Option(help="The address to listen on; any but loopback needs the token.")
+]
+PortOption = Annotated[int, typer.Option(help="The port to listen on.")]
+TokenOption = Annotated[
+    str | None,
+    typer.Option(help="The token other hosts must send (default: made once, kept in --dir)."),
+]
+NewOption = Annotated[
+    bool, typer.Option("--new/--no-new", help="Open a session when none is running.")
+]
+HeartbeatOption = Annotated[
+    float, typer.Option(help="Seconds without the page's heartbeat before the robot stops.")
+]
+MotionOption = Annotated[float, typer.Option(help="Seconds the simulated robot takes per attempt.")]
+
+
 def serve(
-    folder: Annotated[
-        Path, typer.Option("--dir", help="The sessions' folder: one SQLite log per session.")
-    ] = Path("biteask-sessions"),
-    host: Annotated[
-        str, typer.Option(help="The address to listen on; any but loopback needs the token.")
-    ] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="The port to listen on.")] = 8000,
-    token: Annotated[
-        str | None,
-        typer.Option(help="The token other hosts must send (default: made once, kept in --dir)."),
-    ] = None,
-    new: Annotated[
-        bool, typer.Option("--new/--no-new", help="Open a session when none is running.")
-    ] = True,
+    folder: DirOption = Path("biteask-sessions"),
+    host: HostOption = "127.0.0.1",
+    port: PortOption = 8000,
+    token: TokenOption = None,
+    new: NewOption = True,
     backend: BackendOption = "simulated",
     robot: RobotOption = "simulated",
     dish: DishOption = None,
@@ -102,42 +113,56 @@ def serve(
     profile: ProfileOption = "mobility_limited",
     outcome: OutcomeOption = "robot",
     seed: SeedOption = 0,
-    heartbeat_timeout: Annotated[
-        float, typer.Option(help="Seconds without the page's heartbeat before the robot stops.")
-    ] = 4.0,
-    motion_seconds: Annotated[
-        float, typer.Option(help="Seconds the simulated robot takes per attempt.")
-    ] = 2.0,
+    heartbeat_timeout: HeartbeatOption = 4.0,
+    motion_seconds: MotionOption = 2.0,
 ) -> None:
     """Serve the person's web page (one question per screen, STOP during motion) for live meals."""
     guard(_check_extra)
-    from biteask.web.hub import HubSettings, SessionHub
-    from biteask.web.security import Access
+    guard(lambda: _check_port(port))
+    from biteask.web.hub import HubSettings
 
+    meal = guard(
+        lambda: meal_settings(
+            rule_m1=rule_m1,
+            rule_m2=rule_m2,
+            epsilon_m1=epsilon_m1,
+            epsilon_m2=epsilon_m2,
+            n_batch=n_batch,
+            max_timesteps=max_timesteps,
+            profile=profile,
+            outcome=outcome,
+            seed=seed,
+        )
+    )
     settings = HubSettings(
         sources=meal_sources(
             backend=backend, robot=robot, foods=foods, dishes=dishes, dish=dish, images=images
         ),
-        settings=guard(
-            lambda: meal_settings(
-                rule_m1=rule_m1,
-                rule_m2=rule_m2,
-                epsilon_m1=epsilon_m1,
-                epsilon_m2=epsilon_m2,
-                n_batch=n_batch,
-                max_timesteps=max_timesteps,
-                profile=profile,
-                outcome=outcome,
-                seed=seed,
-            )
-        ),
+        settings=meal,
         heartbeat_timeout=guard(lambda: _positive(heartbeat_timeout, "--heartbeat-timeout")),
         motion_seconds=max(motion_seconds, 0.0),
     )
-    guard(lambda: _check_port(port))
-    folder.mkdir(parents=True, exist_ok=True)
+    _open_and_listen(folder, host, port, token, new, settings)
+
+
+def _open_and_listen(
+    folder: Path, host: str, port: int, token: str | None, new: bool, settings: HubSettings
+) -> None:
+    """Open the folder's sessions (bad input: one line, exit 2), then serve them."""
+    from biteask.web.hub import SessionHub
+    from biteask.web.security import Access
+
+    def prepare() -> Access:
+        if folder.exists() and not folder.is_dir():
+            raise BiteaskInputError("--dir", f"{folder} is a file; the sessions need a folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            return Access.for_folder(folder, host, token)
+        except OSError as exc:
+            raise BiteaskInputError("--dir", f"{folder}: {exc.strerror or exc}") from None
+
+    access = guard(prepare)
     hub = SessionHub(folder, settings)
-    access = Access.for_folder(folder, host, token)
 
     def open_sessions() -> None:
         hub.resume_all()
