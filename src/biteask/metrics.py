@@ -377,3 +377,42 @@ def _per_run(
         FirstStep(Confusion(int(tp[r]), int(tn[r]), int(fp[r]), int(fn[r])), cov[r], size[r])
         for r in range(n_runs)
     ]
+
+
+#: Equal-width confidence bins of the calibration error.
+CALIBRATION_BINS = 10
+
+
+def reliability_bins(
+    confidence: FloatArray, correct: BoolArray, n_bins: int = CALIBRATION_BINS
+) -> tuple[tuple[int, float, float], ...]:
+    """Per equal-width bin of c/100 in [0, 1]: (count, sum of c/100, number right).
+
+    Sums, not means, so that bins of many seeds add up (a pooled diagram).
+    A confidence of exactly 100 falls in the last bin.
+
+    >>> reliability_bins(np.array([95.0, 85.0, 91.0]), np.array([True, False, True]), 2)
+    ((0, 0.0, 0.0), (3, 2.71, 2.0))
+    """
+    p = np.clip(np.nan_to_num(np.asarray(confidence, dtype=np.float64), nan=0.0) / 100.0, 0, 1)
+    which = np.minimum((p * n_bins).astype(np.int64), n_bins - 1)
+    count = np.bincount(which, minlength=n_bins)
+    total = np.bincount(which, weights=p, minlength=n_bins)
+    right = np.bincount(which, weights=np.asarray(correct, dtype=np.float64), minlength=n_bins)
+    return tuple(
+        (int(count[b]), round(float(total[b]), 10), float(right[b])) for b in range(n_bins)
+    )
+
+
+def expected_calibration_error(bins: Sequence[tuple[int, float, float]]) -> float:
+    """ECE = Σ_b (n_b / n) · |accuracy_b − mean confidence_b| over the bins (0 for none).
+
+    One bin of 3 answers at mean confidence 0.9033 with 2 right: |0.6667 − 0.9033| = 0.2367.
+
+    >>> round(expected_calibration_error([(0, 0.0, 0.0), (3, 2.71, 2.0)]), 4)
+    0.2367
+    """
+    n = sum(b[0] for b in bins)
+    if n == 0:
+        return 0.0
+    return sum(abs(right - total) for count, total, right in bins if count) / n

@@ -23,7 +23,7 @@ from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
 from biteask.foods import Dish, FoodCatalog, PlateImage, load_catalog, load_dishes
-from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.metrics import Confusion, EndToEndOutcome, FirstStep, reliability_bins
 from biteask.spec import MODULES
 from biteask.workload import DecayingWorkload
 
@@ -125,6 +125,11 @@ class SeedMetrics:
     backend_name: str
     backend_model: str
     simulated: bool
+    #: (module or "end_to_end", rule, split) → first-timestep decisions (issue 10).
+    first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
+    #: module → the reliability bins of its calibration set (top confidence
+    #: against whether the top answer was right), see :func:`reliability_bins`.
+    reliability: dict[str, tuple[tuple[int, float, float], ...]] = field(default_factory=dict)
 
     @classmethod
     def from_result(cls, seed: int, result: ProtocolResult) -> SeedMetrics:
@@ -139,6 +144,14 @@ class SeedMetrics:
             backend_name=result.backend_name,
             backend_model=result.backend_model,
             simulated=result.simulated,
+            first_step=dict(result.first_step),
+            reliability={
+                m.name: reliability_bins(
+                    result.calibration.of(m).outputs.top_confidences,
+                    result.calibration.of(m).identified,
+                )
+                for m in MODULES
+            },
         )
 
 

@@ -22,6 +22,7 @@ from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import FloatArray
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
+from biteask.study.beyond import beyond_sections
 from biteask.study.runs import SeedMetrics, StudySpec, seed_ranges
 
 STUDY_SCHEMA = "biteask.study/1"
@@ -269,6 +270,7 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
         "calibration_intervals": _calibration_summary(per_seed),
         "best_epsilon": _best_epsilon_summary(config, per_seed),
         "differences_vs_baseline": differences(config, per_seed),
+        **beyond_sections(config, per_seed, summarize),
     }
 
 

@@ -17,6 +17,7 @@ from typing import Any
 from biteask.report.results import END_TO_END_MODULE
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode, Split
+from biteask.study.beyond import beyond_markdown
 from biteask.study.runs import SeedMetrics
 from biteask.study.summary import (
     CALIBRATION_STATISTICS,
@@ -162,6 +163,7 @@ def study_markdown(document: dict[str, Any]) -> str:
     if document["end_to_end"]:
         parts += _end_to_end_section(document)
     parts += _calibration_and_best_sections(document)
+    parts += beyond_markdown(document, lambda rule: describe_rule(rule).title)
     return "\n".join(parts)
 
 
