@@ -102,7 +102,13 @@ def test_the_researcher_sees_each_decision_newest_first_with_the_persons_reply(
         "quantities": {"set_size": 2, "note": "text is not a quantity"},
     }
     with _log(tmp_path) as log:
-        log.append("decision", decision, key="bite-1/t-1/m1/decision")
+        # Two trials; the first's bite is its second detection (picked 1): kiwi, then grape.
+        answers = [
+            {"outputs": [[["pear", 90.0]], [["kiwi", 70.5], ["grape", 20.0]]], "problem": None},
+            {"outputs": [[["kiwi", 65.0]]], "problem": None},
+        ]
+        log.append("model", {"answers": answers}, key="bite-1/t-1/m1/model")
+        log.append("decision", {**decision, "picked": [1, 0]}, key="bite-1/t-1/m1/decision")
         log.append("answer", {"value": "grape"}, key="bite-1/t-1/m1/answer")
         log.append("decision", {**decision, "module": "m2", "queried": False}, key="m2")
         rows = researcher_rows(log)
@@ -112,3 +118,5 @@ def test_the_researcher_sees_each_decision_newest_first_with_the_persons_reply(
     ]
     assert rows[1]["quantities"] == {"set_size": 2.0}
     assert rows[1]["confidences"] == [70.5, 65.0] and rows[1]["workload"] == 0.35
+    assert rows[1]["candidates"] == [["kiwi", 70.5], ["grape", 20.0]]
+    assert rows[0]["candidates"] == []  # m2's model answers are not in this log

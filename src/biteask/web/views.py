@@ -215,6 +215,7 @@ def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
                 "queried": bool(data["queried"]),
                 "answer": data["answer"],
                 "reply": None if reply is None else reply.data["value"],
+                "candidates": _first_candidates(log, base, data.get("picked") or []),
                 "confidences": [float(c) for c in data.get("confidences") or []],
                 "quantities": {
                     name: float(value)
@@ -224,3 +225,15 @@ def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
             }
         )
     return rows[::-1]
+
+
+def _first_candidates(log: SessionLog, base: str, picked: list[int | None]) -> list[list[Any]]:
+    """The model's ranked candidates in the first readable trial (m1: the bite's detection)."""
+    model = log.find(f"{base}/model")
+    readable = [a for a in (model.data["answers"] if model else []) if a.get("problem") is None]
+    if not readable or not readable[0]["outputs"]:
+        return []
+    index = picked[0] if picked and picked[0] is not None else 0
+    outputs = readable[0]["outputs"]
+    chosen = outputs[index] if index < len(outputs) else outputs[0]
+    return [[str(token), float(confidence)] for token, confidence in chosen[:3]]
