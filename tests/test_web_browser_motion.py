@@ -1,0 +1,111 @@
+"""The robot in motion, in Chromium: Escape is STOP, and a lost page stops the robot.
+
+The simulated robot takes 5 s per attempt (``--motion-seconds 5``), so a test has
+time to act while it moves; each stop must show in the log within about a second.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from biteask.live.log import Event
+from browser import (
+    Meal,
+    Page,
+    Person,
+    choice_values,
+    chromium_fixture,  # noqa: F401  (a fixture)
+    expect,
+    page_fixture,  # noqa: F401  (a fixture)
+    question_kind,
+    serve_fixture,  # noqa: F401  (a fixture)
+    wait_kind,
+    wait_past,
+)
+
+#: How soon after the stop the log must hold the cancelled outcome.
+STOP_WITHIN_S = 1.0
+
+
+def to_motion(page: Page, meal: Meal) -> Person:
+    """Open the page and answer the item and the action (the guesses): the robot moves."""
+    person = Person(page)
+    page.goto(meal.url)
+    first = wait_kind(page, "question")
+    person.press("Digit1")
+    wait_past(page, first.question)
+    person.press("Digit1")
+    wait_kind(page, "motion")
+    expect(page.locator("#stop")).to_be_visible()
+    return person
+
+
+def canceled(meal: Meal) -> list[Event]:
+    """The robot outcomes the log holds with status CANCELED."""
+    return [e for e in meal.events("robot_outcome") if e.data.get("status") == "CANCELED"]
+
+
+def test_escape_during_motion_stops_the_robot_then_resume_moves_it_again(
+    page: Page, serve: Callable[..., Meal]
+) -> None:
+    meal = serve("--motion-seconds", "5")
+    person = to_motion(page, meal)
+    assert meal.find("bite-1/t-1/robot") is not None
+    pressed = time.time()
+    person.press("Escape")
+
+    cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
+    stops = meal.events("stop_pressed")
+    assert len(stops) == 1
+    # The stop reached the robot at once, not when the 5 s motion would have ended.
+    assert cancel.at - stops[0].at < STOP_WITHIN_S
+    assert cancel.at - pressed < STOP_WITHIN_S
+    assert cancel.seq > stops[0].seq
+
+    stopped = wait_past(page, "")
+    assert stopped.kind == "question"
+    assert question_kind(page) == "stopped"
+    assert stopped.heading == "Stopped. The robot is not moving."
+    assert choice_values(page) == ["resume", "back"]
+    person.press("Digit1")  # Resume
+    wait_kind(page, "motion")
+    again = meal.wait_for(lambda: meal.find("bite-1/t-1/robot-2"))
+    first = meal.find("bite-1/t-1/robot")
+    assert first is not None
+    # Resume sends the same food and action again.
+    assert (again.data["food"], again.data["action"]) == (first.data["food"], first.data["action"])
+    assert meal.events("answer")[-1].data["value"] == "resume"
+
+
+def test_a_lost_heartbeat_during_motion_stops_the_robot(
+    page: Page, serve: Callable[..., Meal]
+) -> None:
+    meal = serve("--motion-seconds", "5", "--heartbeat-timeout", "1")
+    to_motion(page, meal)
+    # The page is still there but its heartbeats no longer arrive (a dead network).
+    page.route("**/heartbeat", lambda route: route.abort())
+    cut = time.time()
+    cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
+    lost = meal.events("heartbeat_lost")
+    assert len(lost) == 1
+    # Stopped after the 1 s timeout and well before the 5 s motion would have ended
+    # (the last beat may have come up to 1 s before the cut).
+    assert cancel.at - cut < 1.0 + STOP_WITHIN_S + 0.5
+    assert cancel.seq > lost[0].seq
+    assert meal.events("stop_pressed") == []
+    # The page, which still hears the server, offers Resume and Back.
+    wait_past(page, "")
+    assert question_kind(page) == "stopped"
+
+
+def test_closing_the_page_during_motion_stops_the_robot(
+    page: Page, serve: Callable[..., Meal]
+) -> None:
+    meal = serve("--motion-seconds", "5", "--heartbeat-timeout", "1")
+    to_motion(page, meal)
+    closed = time.time()
+    page.close()
+    cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
+    assert len(meal.events("heartbeat_lost")) == 1
+    assert cancel.at - closed < 1.0 + STOP_WITHIN_S + 0.5
