@@ -22,7 +22,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from biteask.metrics import Confusion, EndToEndOutcome, FirstRows, FirstStep, first_steps
+from biteask.metrics import (
+    Confusion,
+    EndToEndOutcome,
+    FirstRows,
+    FirstStep,
+    first_steps,
+    run_counts,
+)
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.samples import ModuleFeatures
@@ -209,14 +216,14 @@ def simulate_runs(
     lockstep = _Lockstep(layout, runs, workload_model, keep_tables)
     for position in range(layout.shape[1]):
         lockstep.advance_position(position, max_timesteps)
-    outcomes = _outcomes(
+    counted = run_counts(
         lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct, len(runs), layout.shape[0]
     )
     firsts = first_steps(lockstep.first, len(runs), layout.shape[0])
     tables = lockstep.tables(split, mode) if keep_tables else [[] for _ in runs]
     return [
-        RunOutcome(o.confusions, o.end_to_end, tuple(t), f)
-        for o, t, f in zip(outcomes, tables, firsts, strict=True)
+        RunOutcome(confusions, together, tuple(t), f)
+        for (confusions, together), t, f in zip(counted, tables, firsts, strict=True)
     ]
 
 
@@ -249,6 +256,8 @@ class _Lockstep:
         self.row_queried: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.row_correct: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.first = FirstRows(self.n_stages)
+        #: m2's question as planned at m1's turn, per lane (rules with ``plans_bite``).
+        self.planned = np.zeros(self.n_runs * self.n_dishes, dtype=bool)
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -312,7 +321,10 @@ class _Lockstep:
             else:
                 gathered = (_slice(common[0], lo, hi), common[1][lo:hi], common[2][lo:hi])
             feats, ok = gathered[0], gathered[2] if block.uses_batch else gathered[1]
-            verdicts = block.decide(feats, w[lo:hi], step.run_of[lo:hi])
+            if self.n_stages == 2 and getattr(block.stages[0].rule, "plans_bite", False):
+                verdicts = self._planned(k, block, step, slice(lo, hi), feats, w)
+            else:
+                verdicts = block.decide(feats, w[lo:hi], step.run_of[lo:hi])
             queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
             if first is not None:
                 for key in getattr(block.stages[0].rule, "first_step_metrics", ()):
@@ -320,6 +332,30 @@ class _Lockstep:
             if self.keep_tables:
                 self._keep(k, b, step, slice(lo, hi), feats, verdicts, ok, w)
         return queried, correct
+
+    def _planned(
+        self,
+        k: int,
+        block: _Block,
+        step: _Step,
+        rows: slice,
+        feats: TimestepFeatures,
+        w: FloatArray,
+    ) -> Verdicts:
+        """A bite-planning rule: both questions chosen at m1's turn; m2 follows the plan."""
+        lanes = step.lanes[rows]
+        if k == 1:
+            told = block.decide(feats, w[rows], step.run_of[rows])
+            return Verdicts(self.planned[lanes], told.quantities)
+        peer = self.runs[block.start][1]
+        at = (step.inst[rows], np.full(lanes.size, step.t))
+        after = peer.after_query if peer.after_query is not None else peer.features
+        plan = getattr(block.stages[0].rule, "plan")  # noqa: B009 (not in QueryRule)
+        ask1, ask2, quantities = plan(
+            feats, peer.features.features.take(at), after.features.take(at), w[rows]
+        )
+        self.planned[lanes] = ask2
+        return Verdicts(ask1, quantities)
 
     def _keep(
         self,
@@ -396,48 +432,6 @@ def _gather(
 def _slice(features: TimestepFeatures, lo: int, hi: int) -> TimestepFeatures:
     """Lanes ``lo`` … ``hi − 1`` of ``features`` (views, no copies)."""
     return features.map(lambda array: array[lo:hi])
-
-
-def _outcomes(
-    row_lanes: list[IntArray],
-    row_queried: list[list[BoolArray]],
-    row_correct: list[list[BoolArray]],
-    n_runs: int,
-    n_dishes: int,
-) -> list[RunOutcome]:
-    """Per-run confusions and end-to-end outcomes, counted from every decision."""
-    run = np.concatenate(row_lanes) // n_dishes if row_lanes else np.zeros(0, dtype=np.int64)
-    queried = [_join_bool(q) for q in row_queried]
-    correct = [_join_bool(c) for c in row_correct]
-
-    def counts(q: BoolArray, c: BoolArray) -> IntArray:
-        # Column 0: silent and wrong (FN), 1: silent and right (TN),
-        # 2: asked and wrong (TP), 3: asked and right (FP).
-        code = run * 4 + q.astype(np.int64) * 2 + c.astype(np.int64)
-        result: IntArray = np.bincount(code, minlength=4 * n_runs).reshape(n_runs, 4)
-        return result
-
-    def confusion(row: IntArray) -> Confusion:
-        return Confusion(tp=int(row[2]), tn=int(row[1]), fp=int(row[3]), fn=int(row[0]))
-
-    per_stage = [counts(q, c) for q, c in zip(queried, correct, strict=True)]
-    # End to end (EndToEndOutcome): a timestep asked if some stage asked, and
-    # succeeded only if every stage asked or was right.
-    q_all, c_all = np.array(queried), np.array(correct)
-    together = counts(np.any(q_all, axis=0), np.all(c_all, axis=0))
-    successes = np.bincount(run[(q_all | c_all).all(axis=0)], minlength=n_runs)
-    questions = np.bincount(run, weights=q_all.sum(axis=0), minlength=n_runs)
-    return [
-        RunOutcome(
-            tuple(confusion(stage[r]) for stage in per_stage),
-            EndToEndOutcome(confusion(together[r]), int(successes[r]), int(questions[r])),
-        )
-        for r in range(n_runs)
-    ]
-
-
-def _join_bool(parts: list[BoolArray]) -> BoolArray:
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
 
 
 def _table(

@@ -416,3 +416,49 @@ def expected_calibration_error(bins: Sequence[tuple[int, float, float]]) -> floa
     if n == 0:
         return 0.0
     return sum(abs(right - total) for count, total, right in bins if count) / n
+
+
+def run_counts(
+    row_lanes: list[IntArray],
+    row_queried: list[list[BoolArray]],
+    row_correct: list[list[BoolArray]],
+    n_runs: int,
+    n_dishes: int,
+) -> list[tuple[tuple[Confusion, ...], EndToEndOutcome]]:
+    """Per-run confusions (one per stage) and end-to-end outcomes, from every decision.
+
+    The engine's rows: ``row_lanes`` per step, and per stage its ``queried``
+    and ``correct`` per step (lane ``r · n_dishes + d`` is dish d of run r).
+    """
+    run = np.concatenate(row_lanes) // n_dishes if row_lanes else np.zeros(0, dtype=np.int64)
+    queried = [_join_bool(q) for q in row_queried]
+    correct = [_join_bool(c) for c in row_correct]
+
+    def counts(q: BoolArray, c: BoolArray) -> IntArray:
+        # Column 0: silent and wrong (FN), 1: silent and right (TN),
+        # 2: asked and wrong (TP), 3: asked and right (FP).
+        code = run * 4 + q.astype(np.int64) * 2 + c.astype(np.int64)
+        result: IntArray = np.bincount(code, minlength=4 * n_runs).reshape(n_runs, 4)
+        return result
+
+    def confusion(row: IntArray) -> Confusion:
+        return Confusion(tp=int(row[2]), tn=int(row[1]), fp=int(row[3]), fn=int(row[0]))
+
+    per_stage = [counts(q, c) for q, c in zip(queried, correct, strict=True)]
+    # End to end (EndToEndOutcome): a timestep asked if some stage asked, and
+    # succeeded only if every stage asked or was right.
+    q_all, c_all = np.array(queried), np.array(correct)
+    together = counts(np.any(q_all, axis=0), np.all(c_all, axis=0))
+    successes = np.bincount(run[(q_all | c_all).all(axis=0)], minlength=n_runs)
+    questions = np.bincount(run, weights=q_all.sum(axis=0), minlength=n_runs)
+    return [
+        (
+            tuple(confusion(stage[r]) for stage in per_stage),
+            EndToEndOutcome(confusion(together[r]), int(successes[r]), int(questions[r])),
+        )
+        for r in range(n_runs)
+    ]
+
+
+def _join_bool(parts: list[BoolArray]) -> BoolArray:
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)

@@ -18,6 +18,9 @@ Beyond the paper (``docs/rules.md``):
 
 * ``Conformal`` — asks iff the split-conformal prediction set is not one candidate.
 * ``ConformalJoint`` — the same with one calibration for the whole bite.
+* ``WhichModule`` — asks none, m1, m2 or both, whichever minimises
+  w·Σ costs + (1 − w)·(1 − expected success); ``AskBoth``, ``AskM1First``:
+  the same objective over fewer options.
 """
 
 from biteask.rules.base import (
@@ -45,6 +48,7 @@ from biteask.rules.registry import (
     resolve_rule,
     rule_takes_epsilon,
 )
+from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 __all__ = [
     "BEYOND_PAPER_RULES",
@@ -54,6 +58,8 @@ __all__ = [
     "RULE_TITLES",
     "AlphaSchedule",
     "AlwaysQuery",
+    "AskBoth",
+    "AskM1First",
     "Conformal",
     "ConformalJoint",
     "Decision",
@@ -67,6 +73,7 @@ __all__ = [
     "RuleInfo",
     "TimestepFeatures",
     "Verdicts",
+    "WhichModule",
     "build_rule",
     "check_epsilon",
     "check_rule_class",

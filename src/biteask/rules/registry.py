@@ -22,17 +22,35 @@ from biteask.errors import BiteaskInputError
 from biteask.rules.base import QueryRule, Rule
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint
+from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 #: The rules of this package, by name.
 BUILTIN_RULES: dict[str, type[Rule]] = {
     cls.name: cls
-    for cls in (NeverQuery, AlwaysQuery, Rule1a, Rule1b, Rule2, Conformal, ConformalJoint)
+    for cls in (
+        NeverQuery,
+        AlwaysQuery,
+        Rule1a,
+        Rule1b,
+        Rule2,
+        Conformal,
+        ConformalJoint,
+        WhichModule,
+        AskBoth,
+        AskM1First,
+    )
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
 #: The rules of the paper's tables, in their order.
 PAPER_RULES: tuple[str, ...] = ("baseline", "rule_1a", "rule_1b", "rule_2")
 #: The rules beyond the paper (issue 10; ``docs/rules.md``).
-BEYOND_PAPER_RULES: tuple[str, ...] = ("conformal", "conformal_joint")
+BEYOND_PAPER_RULES: tuple[str, ...] = (
+    "conformal",
+    "conformal_joint",
+    "which_module",
+    "which_module_both",
+    "which_module_m1_first",
+)
 #: Rule classes resolved from outside the package, by name.
 _RESOLVED: dict[str, type[Rule]] = {}
 #: What a rule class must define (subclassing :class:`Rule` gives the rest).
