@@ -1,0 +1,330 @@
+// biteask: what the person's page does in the browser. Plain ES2020, no build step.
+//
+// The page works without it (real buttons in real forms); this adds what a person
+// with little hand use needs: number keys, Escape for STOP, switch scanning (auto and
+// step), repeat suppression against tremor, speech, the heartbeat that keeps the robot
+// allowed to move, and the "Reconnecting…" notice. Settings and URLs come from the
+// JSON in <script id="config">, so no inline script is needed (CSP script-src 'self').
+(() => {
+  "use strict";
+
+  const configElement = document.getElementById("config");
+  if (!configElement) return;
+  const config = JSON.parse(configElement.textContent);
+  const repeatMs = Number(config.repeat_ms) || 0;
+  const dwellMs = Math.max(100, Number(config.dwell_s) * 1000 || 2500);
+
+  const state = {
+    signature: "", // kind|version|question of the screen shown
+    element: null, // the <main id="screen"> that signature was read from
+    lastPress: -Infinity, // when the last press was accepted (performance.now())
+    synthetic: false, // true while this script clicks a button itself
+    answered: false, // one answer per screen: a second press waits for the next one
+    scanIndex: -1,
+    scanTimer: 0,
+    countdownTimer: 0,
+    countdownEnd: 0,
+  };
+
+  const screen = () => document.getElementById("screen");
+  const scanTargets = () => Array.from(screen()?.querySelectorAll("[data-scan]") ?? []);
+  const signatureOf = (el) => [el.dataset.kind, el.dataset.version, el.dataset.question].join("|");
+
+  // ---- presses --------------------------------------------------------------------
+
+  // A press within repeat_ms of the last accepted one is a tremor's double press.
+  // STOP is never refused: a second STOP is harmless, a lost one is not.
+  function accept(isStop) {
+    const now = performance.now();
+    if (!isStop && now - state.lastPress < repeatMs) return false;
+    state.lastPress = now;
+    return true;
+  }
+
+  function setModality(button, modality) {
+    const input = button.form?.querySelector('input[name="modality"]');
+    if (input) input.value = modality;
+  }
+
+  function cancelSpeech() {
+    if (config.speech && window.speechSynthesis) window.speechSynthesis.cancel();
+  }
+
+  // Press a button for the person (number key, switch, Escape), saying how it came.
+  function press(button, modality) {
+    setModality(button, modality);
+    state.synthetic = true;
+    try {
+      button.click();
+    } finally {
+      state.synthetic = false;
+    }
+  }
+
+  // Every click on a screen button passes here first: a pointer's, a native
+  // Enter/Space on a focused button (detail 0), or one of press()'s.
+  function onClick(event) {
+    const button = event.target instanceof Element ? event.target.closest("#screen button") : null;
+    if (!button) return;
+    const isStop = button.id === "stop";
+    const refuse = () => {
+      event.preventDefault();
+      event.stopImmediatePropagation();
+    };
+    if (!state.synthetic) {
+      if (!accept(isStop)) return refuse();
+      setModality(button, event.detail === 0 ? "keyboard" : "pointer");
+    }
+    if (!isStop) {
+      if (state.answered) return refuse();
+      state.answered = true;
+    }
+    stopScan();
+    cancelSpeech();
+  }
+
+  // ---- keys -----------------------------------------------------------------------
+
+  const isSwitchKey = (key) => key === " " || key === "Enter";
+  const switchModality = () => (config.scan === "auto" ? "switch-auto" : "switch-step");
+
+  function onEscape(el) {
+    if (el.dataset.kind === "motion") {
+      const stop = document.getElementById("stop");
+      if (stop && accept(true)) press(stop, "keyboard");
+      return;
+    }
+    // On a question, Escape only goes to "Stop now": one more press ends the meal.
+    const control = el.querySelector('[data-control="stop"]');
+    if (!control) return;
+    const index = scanTargets().indexOf(control);
+    if (config.scan !== "off" && index >= 0) {
+      highlight(index);
+      restartDwell();
+    } else {
+      control.focus();
+    }
+  }
+
+  function onKeyDown(event) {
+    if (event.altKey || event.ctrlKey || event.metaKey) return;
+    const el = screen();
+    if (!el) return;
+    const key = event.key;
+    if (key === "Escape") {
+      event.preventDefault();
+      if (!event.repeat) onEscape(el);
+      return;
+    }
+    if (el.dataset.kind === "motion") {
+      // Scanning in motion: STOP is the only target, any switch press is STOP.
+      if (config.scan !== "off" && isSwitchKey(key)) {
+        event.preventDefault();
+        const stop = document.getElementById("stop");
+        if (stop && !event.repeat && accept(true)) press(stop, switchModality());
+      }
+      return;
+    }
+    if (/^[1-9]$/.test(key)) {
+      const choice = el.querySelector(`[data-choice="${key}"]`);
+      if (!choice) return;
+      event.preventDefault();
+      if (!event.repeat && accept(false)) press(choice, "keyboard");
+      return;
+    }
+    if (!isSwitchKey(key)) return;
+    if (config.scan === "off") {
+      // Native Enter/Space on the focused button; only a held key's repeats are dropped.
+      if (event.repeat) event.preventDefault();
+      return;
+    }
+    event.preventDefault();
+    if (event.repeat || !accept(false)) return;
+    if (config.scan === "step" && key === " ") {
+      advance();
+      restartDwell();
+    } else {
+      const target = scanTargets()[state.scanIndex];
+      if (target) press(target, switchModality());
+    }
+  }
+
+  // A button activates on Space's keyup: while scanning, this script decides instead.
+  function onKeyUp(event) {
+    if (config.scan !== "off" && event.key === " ") event.preventDefault();
+  }
+
+  // ---- scanning -------------------------------------------------------------------
+
+  function highlight(index) {
+    const targets = scanTargets();
+    targets.forEach((t) => {
+      t.classList.remove("scan-focus");
+      t.removeAttribute("aria-current");
+    });
+    const target = targets[index];
+    if (!target) return;
+    state.scanIndex = index;
+    target.classList.add("scan-focus");
+    target.setAttribute("aria-current", "true");
+    target.focus({ preventScroll: true });
+    target.scrollIntoView({ block: "nearest" });
+  }
+
+  function advance() {
+    const count = scanTargets().length;
+    if (count > 0) highlight((state.scanIndex + 1) % count);
+  }
+
+  function stopScan() {
+    window.clearInterval(state.scanTimer);
+    state.scanTimer = 0;
+  }
+
+  function restartDwell() {
+    stopScan();
+    if (config.scan === "auto" && scanTargets().length > 1) {
+      state.scanTimer = window.setInterval(advance, dwellMs);
+    }
+  }
+
+  function startScan() {
+    stopScan();
+    state.scanIndex = -1;
+    if (config.scan === "off" || scanTargets().length === 0) return;
+    highlight(0);
+    restartDwell();
+  }
+
+  // ---- each new screen ------------------------------------------------------------
+
+  function say(text) {
+    const region = document.getElementById("announce");
+    if (region) {
+      // Emptied first, so a repeated sentence is announced again.
+      region.textContent = "";
+      window.setTimeout(() => {
+        region.textContent = text;
+      }, 50);
+    }
+    if (config.speech && window.speechSynthesis && text) {
+      window.speechSynthesis.cancel();
+      const utterance = new SpeechSynthesisUtterance(text);
+      utterance.lang = document.documentElement.lang || "en";
+      window.speechSynthesis.speak(utterance);
+    }
+  }
+
+  // The page only shows the time left; the server answers when it runs out.
+  function startCountdown(el, isNew) {
+    window.clearInterval(state.countdownTimer);
+    const box = el.querySelector("[data-countdown-s]");
+    const left = box?.querySelector(".countdown-left");
+    if (!box || !left) return;
+    if (isNew || !state.countdownEnd) {
+      state.countdownEnd = performance.now() + Number(box.dataset.countdownS) * 1000;
+    }
+    const tick = () => {
+      const seconds = Math.max(0, Math.ceil((state.countdownEnd - performance.now()) / 1000));
+      left.textContent = String(seconds);
+      if (seconds === 0) window.clearInterval(state.countdownTimer);
+    };
+    tick();
+    state.countdownTimer = window.setInterval(tick, 250);
+  }
+
+  function focusFirst(el) {
+    const first = el.dataset.kind === "motion" ? document.getElementById("stop") : el.querySelector(".choice");
+    first?.focus({ preventScroll: true });
+  }
+
+  // Called after every swap (answers, SSE, reconnects); speaks only when the screen is new.
+  function onScreen() {
+    const el = screen();
+    if (!el) return;
+    const signature = signatureOf(el);
+    const isNew = signature !== state.signature;
+    // The same element with the same screen: a later event of the same swap, nothing to do.
+    if (!isNew && el === state.element) return;
+    state.element = el;
+    state.signature = signature;
+    state.answered = false;
+    if (el.dataset.title) document.title = el.dataset.title;
+    if (isNew) {
+      state.countdownEnd = 0;
+      say(el.dataset.speak || "");
+    }
+    focusFirst(el);
+    startScan();
+    startCountdown(el, isNew);
+  }
+
+  // ---- the connection -------------------------------------------------------------
+
+  function showConnection(lost) {
+    const notice = document.getElementById("connection");
+    if (notice) notice.hidden = !lost;
+  }
+
+  // The stream sends the current screen on every (re)connect: the same screen is not
+  // swapped again, so focus, scanning and the countdown are not reset under the person.
+  function onSseMessage(event) {
+    const data = event.detail?.data;
+    if (typeof data !== "string") return;
+    const incoming = new DOMParser().parseFromString(data, "text/html").getElementById("screen");
+    if (incoming && screen() && signatureOf(incoming) === state.signature) event.preventDefault();
+  }
+
+  function screenUrl() {
+    return `/s/${encodeURIComponent(config.sid)}/screen`;
+  }
+
+  function onResponseError(event) {
+    state.answered = false;
+    // 409: the question had changed; fetch the one shown now.
+    if (event.detail?.xhr?.status === 409 && window.htmx) {
+      window.htmx.ajax("GET", screenUrl(), { target: "#screen", swap: "outerHTML" });
+    }
+  }
+
+  function heartbeat() {
+    fetch(config.heartbeat_url, {
+      method: "POST",
+      headers: { "X-CSRF-Token": config.csrf },
+      credentials: "same-origin",
+      cache: "no-store",
+    }).catch(() => {
+      // A lost heartbeat is the server's signal to stop the robot; nothing to do here.
+    });
+  }
+
+  // ---- wiring ---------------------------------------------------------------------
+
+  document.addEventListener("click", onClick, true);
+  document.addEventListener("keydown", onKeyDown);
+  document.addEventListener("keyup", onKeyUp);
+  document.body.addEventListener("htmx:afterSettle", onScreen);
+  document.body.addEventListener("htmx:sseBeforeMessage", onSseMessage);
+  document.body.addEventListener("htmx:sseOpen", () => showConnection(false));
+  document.body.addEventListener("htmx:sseError", () => showConnection(true));
+  document.body.addEventListener("htmx:sendError", () => {
+    state.answered = false;
+    showConnection(true);
+  });
+  document.body.addEventListener("htmx:responseError", onResponseError);
+  // htmx settles a swapped element's attributes a moment after inserting it; watching
+  // them too catches every screen, whichever way it came.
+  const live = document.getElementById("live");
+  if (live) {
+    // Not the subtree's children: the countdown's ticks must not count as a new screen.
+    new MutationObserver(onScreen).observe(live, { childList: true });
+    new MutationObserver(onScreen).observe(live, {
+      subtree: true,
+      attributes: true,
+      attributeFilter: ["data-kind", "data-version", "data-question"],
+    });
+  }
+  onScreen();
+  heartbeat();
+  window.setInterval(heartbeat, Number(config.heartbeat_ms) || 1000);
+})();
