@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from biteask.metrics import (
 )
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
+from biteask.rules.memory import AnswerMemory
 from biteask.samples import ModuleFeatures
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
@@ -190,6 +191,7 @@ def simulate_runs(
     max_timesteps: int,
     mode: str,
     keep_tables: bool = True,
+    memory: bool = False,
 ) -> list[RunOutcome]:
     """The simulation engine: many runs and every dish in lockstep, item by item, step by step.
 
@@ -205,7 +207,9 @@ def simulate_runs(
     consecutive runs of one rule that differ only in ε decide in one call.
 
     With ``keep_tables=False`` only the counts are kept (no decision tables),
-    which is what a study of many seeds or a very large split needs.
+    which is what a study of many seeds or a very large split needs. With
+    ``memory`` a question answered before in the meal is not asked again
+    (:mod:`biteask.rules.memory`); repeat questions are counted either way.
     """
     if not runs:
         return []
@@ -213,13 +217,13 @@ def simulate_runs(
     for run in runs:
         if [stage.module for stage in run] != modules:
             raise ValueError("every run must have the same modules in the same order")
-    lockstep = _Lockstep(layout, runs, workload_model, keep_tables)
+    lockstep = _Lockstep(layout, runs, workload_model, keep_tables, memory)
     for position in range(layout.shape[1]):
         lockstep.advance_position(position, max_timesteps)
     counted = run_counts(
         lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct, len(runs), layout.shape[0]
     )
-    firsts = first_steps(lockstep.first, len(runs), layout.shape[0])
+    firsts = lockstep.with_repeats(first_steps(lockstep.first, len(runs), layout.shape[0]))
     tables = lockstep.tables(split, mode) if keep_tables else [[] for _ in runs]
     return [
         RunOutcome(confusions, together, tuple(t), f)
@@ -236,6 +240,7 @@ class _Lockstep:
         runs: Sequence[Sequence[Stage]],
         workload_model: WorkloadModel,
         keep_tables: bool,
+        memory: bool = False,
     ) -> None:
         self.layout, self.runs, self.keep_tables = layout, runs, keep_tables
         self.n_runs, self.n_dishes = len(runs), layout.shape[0]
@@ -258,6 +263,8 @@ class _Lockstep:
         self.first = FirstRows(self.n_stages)
         #: m2's question as planned at m1's turn, per lane (rules with ``plans_bite``).
         self.planned = np.zeros(self.n_runs * self.n_dishes, dtype=bool)
+        n_instances = int(layout.max()) + 1 if layout.size else 0
+        self.memory = AnswerMemory(self.n_stages, self.n_runs, n_instances, memory)
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -282,6 +289,7 @@ class _Lockstep:
                 queried, correct = self._decide_stage(k, step, w, asked_before, first)
                 if first is not None:
                     self.first.add(k, lanes, queried, correct, first)
+                self.memory.note(k, step.run_of, step.inst, queried)
                 self.tracker.observe(lanes, query_type, queried)
                 self.row_queried[k].append(queried)
                 self.row_correct[k].append(correct)
@@ -325,6 +333,8 @@ class _Lockstep:
                 verdicts = self._planned(k, block, step, slice(lo, hi), feats, w)
             else:
                 verdicts = block.decide(feats, w[lo:hi], step.run_of[lo:hi])
+            if self.memory.enabled:
+                verdicts, ok = self._recalled(k, step, slice(lo, hi), verdicts, ok)
             queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
             if first is not None:
                 for key in getattr(block.stages[0].rule, "first_step_metrics", ()):
@@ -332,6 +342,23 @@ class _Lockstep:
             if self.keep_tables:
                 self._keep(k, b, step, slice(lo, hi), feats, verdicts, ok, w)
         return queried, correct
+
+    def _recalled(
+        self, k: int, step: _Step, rows: slice, verdicts: Verdicts, ok: BoolArray
+    ) -> tuple[Verdicts, BoolArray]:
+        """With memory: a question answered before is not asked, and the module is right."""
+        known = self.memory.recall(k, step.run_of[rows], step.inst[rows])
+        quantities = {**verdicts.quantities, "remembered": known.astype(np.float64)}
+        return Verdicts(verdicts.queried & ~known, quantities), ok | known
+
+    def with_repeats(self, firsts: list[tuple[FirstStep, ...]]) -> list[tuple[FirstStep, ...]]:
+        """Each run's first steps with its repeat questions (per stage; all stages together)."""
+        out = []
+        for r, per_run in enumerate(firsts):
+            counts = self.memory.repeats_of(r)
+            stages = [replace(f, repeats=n) for f, n in zip(per_run[:-1], counts, strict=True)]
+            out.append((*stages, replace(per_run[-1], repeats=sum(counts))))
+        return out
 
     def _planned(
         self,

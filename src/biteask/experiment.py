@@ -321,6 +321,7 @@ class _Run(LeanRun):
             self.config.settings.max_timesteps,
             mode,
             keep_tables,
+            self.config.memory,
         )
 
     def choose(self, module: Module, sweep_results: list[Confusion], tally: Tally) -> None:

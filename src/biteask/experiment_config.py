@@ -62,6 +62,8 @@ class ProtocolConfig:
     also run every rule, at its best ε, on an independent draw of the
     calibration dishes (split ``holdout``, first-timestep metrics only;
     simulator only, see :func:`~biteask.experiment_beyond.holdout_dishes`).
+    ``memory``: a question answered before in the meal (dish) is not asked
+    again, the answer is used instead (:mod:`biteask.rules.memory`).
     """
 
     rules: tuple[str, ...]
@@ -75,6 +77,7 @@ class ProtocolConfig:
     rule_classes: tuple[type[Rule], ...]
     alpha: AlphaSchedule
     holdout: bool
+    memory: bool
 
     def __init__(
         self,
@@ -89,6 +92,7 @@ class ProtocolConfig:
         rule_classes: Iterable[type[Rule]] | None = None,
         alpha: AlphaSchedule | float = DEFAULT_ALPHA,
         holdout: bool = False,
+        memory: bool = False,
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -110,6 +114,7 @@ class ProtocolConfig:
             rule_classes=classes,
             alpha=alpha if isinstance(alpha, AlphaSchedule) else AlphaSchedule(alpha),
             holdout=holdout,
+            memory=memory,
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)

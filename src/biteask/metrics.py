@@ -222,7 +222,10 @@ class FirstStep:
     its FN are the decisions that acted alone and were wrong. ``covered`` and
     ``set_size`` are sums over the same decisions of what the rule reported
     (None for a rule that reports no prediction set; end to end, covered
-    means every module's set held its truth).
+    means every module's set held its truth). ``repeats`` is not about the
+    first timestep: it counts the run's questions, at any timestep, about an
+    item the same module had asked about before in the meal (end to end: of
+    every module); see :mod:`biteask.rules.memory`.
 
     Ten decisions, two asked (one needlessly), one acted and was wrong, nine
     sets held the truth, twelve candidates in all:
@@ -235,12 +238,14 @@ class FirstStep:
     confusion: Confusion
     covered: float | None = None
     set_size: float | None = None
+    repeats: int = 0
 
     def __add__(self, other: FirstStep) -> FirstStep:
         return FirstStep(
             self.confusion + other.confusion,
             _add_optional(self.covered, other.covered),
             _add_optional(self.set_size, other.set_size),
+            self.repeats + other.repeats,
         )
 
     @property

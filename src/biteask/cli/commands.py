@@ -30,6 +30,7 @@ from biteask.cli.common import (
     EpsilonsOption,
     FoodsOption,
     MaxTimestepsOption,
+    MemoryOption,
     NBatchOption,
     PlotsOption,
     ProfileOption,
@@ -191,6 +192,7 @@ def reproduce(
     samples: SamplesOption = "shared",
     alpha: AlphaOption = "0.1",
     alpha_schedule: AlphaScheduleOption = None,
+    memory: MemoryOption = False,
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
@@ -214,6 +216,7 @@ def reproduce(
                 seed=seed,
                 alpha=alpha,
                 alpha_schedule=alpha_schedule,
+                memory=memory,
             ),
         )
     )

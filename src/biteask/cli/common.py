@@ -222,6 +222,14 @@ AlphaScheduleOption = Annotated[
         "workload W on; --alpha below the first W. The guarantee holds at the largest α.",
     ),
 ]
+MemoryOption = Annotated[
+    bool,
+    typer.Option(
+        "--memory",
+        help="Remember each answer for the meal: a question answered before is not asked "
+        "again (any rule; the repeat-question rate is counted either way).",
+    ),
+]
 PlotsOption = Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")]
 EndToEndOption = Annotated[bool, typer.Option(help="Also simulate both modules together.")]
 
@@ -242,6 +250,7 @@ def protocol_config(
     alpha: str = "0.1",
     alpha_schedule: str | None = None,
     holdout: bool = False,
+    memory: bool = False,
 ) -> ProtocolConfig:
     """Check the protocol's options and build its config; bad input names the option."""
     if n_batch < 1:
@@ -272,6 +281,7 @@ def protocol_config(
         samples=samples,  # type: ignore[arg-type]
         alpha=AlphaSchedule.parse(alpha, alpha_schedule),
         holdout=holdout,
+        memory=memory,
     )
 
 

@@ -35,6 +35,7 @@ from biteask.cli.common import (
     EpsilonsOption,
     FoodsOption,
     MaxTimestepsOption,
+    MemoryOption,
     NBatchOption,
     PlotsOption,
     ProfileOption,
@@ -62,6 +63,14 @@ from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, write_study
 from biteask.study.executors import EXECUTORS, make_executor
 
+HoldoutOption = Annotated[
+    bool | None,
+    typer.Option(
+        "--holdout/--no-holdout",
+        help="Also judge every rule on a fresh draw of the calibration dishes (split "
+        "'holdout'); default: on when a conformal rule runs on the simulator.",
+    ),
+]
 SeedsOption = Annotated[
     str,
     typer.Option(
@@ -123,6 +132,7 @@ class StudyOptions:
     alpha: str = "0.1"
     alpha_schedule: str | None = None
     holdout: bool | None = None
+    memory: bool = False
 
     def setup(self) -> tuple[StudySpec, tuple[int, ...], bool]:
         """The study's spec, its seeds, and whether the backend is simulated.
@@ -146,6 +156,7 @@ class StudyOptions:
             end_to_end=self.end_to_end,
             alpha=self.alpha,
             alpha_schedule=self.alpha_schedule,
+            memory=self.memory,
         )
         if self.workers is not None and self.workers < 1:
             raise BiteaskInputError("--workers", f"must be >= 1, got {self.workers}")
@@ -212,14 +223,8 @@ def study(
     ray_address: RayAddressOption = None,
     alpha: AlphaOption = "0.1",
     alpha_schedule: AlphaScheduleOption = None,
-    holdout: Annotated[
-        bool | None,
-        typer.Option(
-            "--holdout/--no-holdout",
-            help="Also judge every rule on a fresh draw of the calibration dishes (split "
-            "'holdout'); default: on when a conformal rule runs on the simulator.",
-        ),
-    ] = None,
+    holdout: HoldoutOption = None,
+    memory: MemoryOption = False,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
     run_study(
@@ -247,6 +252,7 @@ def study(
             alpha=alpha,
             alpha_schedule=alpha_schedule,
             holdout=holdout,
+            memory=memory,
         )
     )
 

@@ -14,6 +14,10 @@ paper's rules writes the same bytes as before):
 * ``calibration_error`` — per module, the ECE of the top confidence on the
   calibration set (10 equal-width bins): per seed (summarised) and pooled over
   seeds, with the pooled reliability bins.
+* ``repeat_questions`` — per module (and end to end), rule and split: the
+  questions about an item the same module had asked about before in the meal
+  (``repeats``) and their share of all questions (``rate``, 0 for none), with
+  or without ``--memory`` (``memory`` says which).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ GUARANTEE_NOTE = (
 
 def reports_beyond(config: ProtocolConfig) -> bool:
     """Whether study.json carries the sections of this module."""
-    return config.needs_candidates or config.holdout
+    return config.needs_candidates or config.holdout or config.memory
 
 
 def first_step_value(first: FirstStep, metric: str) -> float | None:
@@ -186,6 +190,34 @@ def beyond_sections(
         "conformal": conformal_section(config, per_seed, summarize),
         "asking": asking_section(config, per_seed, summarize),
         "calibration_error": calibration_error_section(per_seed, summarize),
+        "repeat_questions": repeat_section(config, per_seed, summarize),
+    }
+
+
+def _questions(m: SeedMetrics, module: str, rule: str, split: SplitKey) -> int:
+    if module == END_TO_END:
+        return m.end_to_end[(rule, split)].questions
+    return m.confusions[(module, rule, split)].n_queries
+
+
+def repeat_section(
+    config: ProtocolConfig, per_seed: Sequence[SeedMetrics], summarize: Any
+) -> dict[str, Any]:
+    """``repeat_questions`` of study.json: repeat questions and their share, per seed."""
+    splits: tuple[SplitKey, ...] = ("calibration", "test")
+    modules = [m.name for m in MODULES] + ([END_TO_END] if config.end_to_end else [])
+
+    def cell(module: str, rule: str, split: SplitKey) -> dict[str, Any]:
+        repeats = [m.first_step[(module, rule, split)].repeats for m in per_seed]
+        asked = [_questions(m, module, rule, split) for m in per_seed]
+        rates = [r / q if q else 0.0 for r, q in zip(repeats, asked, strict=True)]
+        return {"repeats": summarize(repeats), "rate": summarize(rates)}
+
+    return {
+        "memory": config.memory,
+        "definition": "a question about an item the same module asked about before in the "
+        "meal (dish); rate = repeats / questions",
+        **{m: {r: {s: cell(m, r, s) for s in splits} for r in config.rules} for m in modules},
     }
 
 
