@@ -36,13 +36,20 @@ if not CHROMIUM.exists():
     pytest.skip(f"the browser tests need Debian's Chromium at {CHROMIUM}", allow_module_level=True)
 
 # After the skips above, on purpose: without Playwright there is nothing to import.
-from playwright.sync_api import Browser, Locator, Page, expect, sync_playwright  # noqa: E402
+from playwright.sync_api import (  # noqa: E402
+    Browser,
+    Locator,
+    Page,
+    Route,
+    expect,
+    sync_playwright,
+)
 
 from biteask.live.log import Event, SessionLog  # noqa: E402
 from web_server import ServeProcess  # noqa: E402
 
 # The test modules take Playwright's names from here, so that this module's skip comes first.
-__all__ = ["Browser", "Locator", "Page", "expect"]
+__all__ = ["Browser", "Locator", "Page", "Route", "expect"]
 
 #: Chromium's switches: no sandbox (root in CI) and no traffic to anywhere but the server.
 CHROMIUM_ARGS = (

@@ -12,6 +12,7 @@ from browser import (
     Meal,
     Page,
     Person,
+    Route,
     Shown,
     answers,
     choice_values,
@@ -155,6 +156,10 @@ def test_speech_speaks_each_question_and_stops_on_an_answer(
     settings_form(page, meal, speech=True)
     screens: list[Shown] = []
     person = Person(page)
+    # Answers are held back on their way to the server, so no next screen can speak
+    # before the test has seen what the press itself did.
+    held: list[Route] = []
+    page.route("**/answer", held.append)
     current = wait_kind(page, "question")
     for _ in range(4):
         page.wait_for_function(
@@ -165,15 +170,20 @@ def test_speech_speaks_each_question_and_stops_on_an_answer(
         heard = len(spoken(page))
         screens.append(current)
         person.press("Digit1")
-        # The answer cancels whatever was being said, before the next screen speaks.
+        # The press cancels whatever was being said (the answer has not even arrived).
         page.wait_for_function(
             "n => window.__speech.slice(n).some(c => c.call === 'cancel')", arg=heard
         )
+        assert [c["call"] for c in spoken(page)[heard:]] == ["cancel"]
+        assert len(held) == 1
+        held.pop().continue_()
         current = wait_past(page, current.question)
     texts = [c["text"] for c in spoken(page) if c["call"] == "speak"]
+    # Each question was spoken once, when it came (the item, the action, "did I get it?",
+    # and the continue question: four different sentences).
     for screen in screens:
-        assert any(screen.heading in text for text in texts), (screen.heading, texts)
-    assert len({s.question for s in screens}) == 4
+        assert sum(screen.heading in text for text in texts) == 1, (screen.heading, texts)
+    assert len({s.heading for s in screens}) == 4
 
 
 def test_no_speech_when_it_is_off(page: Page, serve: Callable[..., Meal]) -> None:
