@@ -197,6 +197,8 @@ def test_every_page_is_accessible(browser: Browser, name: str, size: str) -> Non
             if not (f["outline"] >= 3 and f["style"] != "none") and f["shadow"] == "none"
         ]
         assert unseen == [], f"focus not visible on {unseen}"
+        # Reflow (1.4.10): nothing wider than the screen; the researcher's table scrolls in its box.
+        assert page.evaluate("document.scrollingElement.scrollWidth") <= viewport["width"]
         if name == "motion":
             stop = page.evaluate(_STOP_JS)
             assert stop["text"] == "STOP"
@@ -204,6 +206,23 @@ def test_every_page_is_accessible(browser: Browser, name: str, size: str) -> Non
             r, g, b = _rgb(stop["bg"])
             assert r >= 150 and g <= 60 and b <= 60, f"STOP is not red: {stop['bg']}"
             assert contrast(stop["bg"], stop["fg"]) >= 4.5
+        page.context.close()
+
+
+@pytest.mark.parametrize("name", [*samples.SCREENS, "settings"])
+def test_the_largest_text_fits_a_phone(browser: Browser, name: str) -> None:
+    # text_size 200: the root font is 32 px; the words wrap, the page does not widen.
+    first = samples.SCREENS.get(name, samples.SCREENS["working"])
+    with samples.FakeServer(first, {"text_size": 200}) as server:
+        path = None if name in samples.SCREENS else f"/sample/{name}"
+        page = _open(browser, server, samples.PHONE, path=path)
+        assert page.evaluate("getComputedStyle(document.documentElement).fontSize") == "32px"
+        assert page.evaluate("document.scrollingElement.scrollWidth") <= samples.PHONE["width"]
+        small = [
+            b for b in page.evaluate(_BOXES_JS, "button, a[href]") if b["w"] < 44 or b["h"] < 44
+        ]
+        assert small == []
+        assert _serious(page) == []
         page.context.close()
 
 
@@ -291,14 +310,14 @@ def test_escape_is_stop_in_motion_and_goes_to_stop_now_on_a_question(browser: Br
         page.context.close()
 
 
-_SCAN_RECORDER = """() => { window.scanLog = [];
+# Installed before the page's own script: logs each target as it gains the highlight.
+_SCAN_RECORDER = """window.scanLog = [];
   new MutationObserver(() => {
     const t = document.querySelector('#screen .scan-focus');
     const last = window.scanLog[window.scanLog.length - 1];
     const name = t ? (t.dataset.choice || t.dataset.control || t.id) : null;
     if (t && (!last || last.name !== name)) window.scanLog.push({name, at: performance.now()});
-  }).observe(document.getElementById('live'), {subtree: true, attributes: true,
-                                               attributeFilter: ['class']}); }"""
+  }).observe(document, {subtree: true, attributes: true, attributeFilter: ['class']});"""
 
 # Read the highlighted target and press the switch in one go, so the dwell cannot move it between.
 _PRESS_HIGHLIGHTED = """key => { const t = document.querySelector('#screen .scan-focus');
@@ -309,23 +328,20 @@ _PRESS_HIGHLIGHTED = """key => { const t = document.querySelector('#screen .scan
 def test_auto_scan_moves_every_dwell_and_a_switch_selects(browser: Browser) -> None:
     person = {"scan": "auto", "dwell_s": 0.2, "repeat_ms": 0}
     with samples.FakeServer(samples.SCREENS["label-question"], person) as server:
-        page = _open(browser, server)
+        page = _open(browser, server, init_script=_SCAN_RECORDER)
         highlighted = page.locator("#screen .scan-focus")
-        assert highlighted.get_attribute("data-choice") == "1"  # the guess first
         assert highlighted.get_attribute("aria-current") == "true"
         style = page.evaluate(
             "(() => { const s = getComputedStyle(document.querySelector('.scan-focus'));"
             " return [parseFloat(s.outlineWidth), s.backgroundColor]; })()"
         )
         assert style[0] >= 8 and style[1] == "rgb(0, 0, 0)"  # thick ring, inverted fill
-        page.evaluate(_SCAN_RECORDER)
         page.wait_for_timeout(1300)
         log = page.evaluate("window.scanLog")
         names = [entry["name"] for entry in log]
-        # 7 targets (4 choices, 3 controls) in DOM order, wrapping round.
+        # The guess first, then the 7 targets (4 choices, 3 controls) in DOM order, round.
         order = ["1", "2", "3", "4", "skip", "done", "stop"]
-        start = order.index(names[0])
-        assert names == [order[(start + i) % 7] for i in range(len(names))]
+        assert names == [order[i % 7] for i in range(len(names))]
         gaps = [b["at"] - a["at"] for a, b in itertools.pairwise(log)]
         # Every 200 ms: never sooner (timer slack aside), and on the whole on time even
         # on a busy machine (the median; one late timer is the machine's, not the page's).
@@ -360,6 +376,33 @@ def test_step_scan_space_moves_enter_selects_and_repeats_are_ignored(browser: Br
         page.wait_for_timeout(200)
         assert [p.form["value"] for p in server.posts("/answer")] == ["twirl"]
         assert server.posts("/answer")[0].form["modality"] == "switch-step"
+        page.context.close()
+
+
+def test_escape_while_scanning_highlights_stop_now(browser: Browser) -> None:
+    with samples.FakeServer(samples.SCREENS["label-question"], {"scan": "step"}) as server:
+        page = _open(browser, server)
+        page.keyboard.press("Escape")
+        current = page.locator("#screen .scan-focus")
+        assert current.get_attribute("data-control") == "stop"
+        assert page.evaluate("document.activeElement.dataset.control") == "stop"
+        assert server.posts("/answer") == []
+        page.context.close()
+
+
+def test_a_refused_stale_answer_fetches_the_question_shown_now(browser: Browser) -> None:
+    with samples.FakeServer(samples.SCREENS["label-question"]) as server:
+        page = _open(browser, server)
+        # The server moved on without this tab hearing it (its stream held back), and
+        # refuses the old question's answer with 409, as the real one does.
+        server.state.answer_status = 409
+        with server.state.lock:
+            server.state.screen = samples.SCREENS["action-question"]
+        page.keyboard.press("1")
+        page.wait_for_function(
+            "document.getElementById('screen').dataset.question === 'bite-1/t-2/m2'"
+        )
+        assert len(server.posts("/answer")) == 1
         page.context.close()
 
 

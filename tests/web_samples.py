@@ -356,6 +356,8 @@ class FakeState:
     screen: dict[str, Any]
     person: dict[str, Any]
     posts: list[Post] = field(default_factory=list)
+    #: The status answers get (409: the question had changed, as a stale tab's would).
+    answer_status: int = 200
     #: The screen an answer leads to (default: "working", one version on).
     after_answer: Callable[[dict[str, Any], dict[str, str]], dict[str, Any]] | None = None
     listeners: list[queue.Queue[dict[str, Any]]] = field(default_factory=list)
@@ -463,6 +465,8 @@ class _Handler(BaseHTTPRequestHandler):
         state.posts.append(Post(path, form, headers, time.monotonic()))
         if path.endswith("/heartbeat"):
             return self._send(204, b"", "text/plain")
+        if path.endswith("/answer") and state.answer_status != 200:
+            return self._send(state.answer_status, b'{"detail": "refused"}', "application/json")
         if path.endswith("/answer"):
             state.show(_next_screen(state, form))
         elif path.endswith("/stop"):

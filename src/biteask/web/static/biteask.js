@@ -312,6 +312,10 @@
     showConnection(true);
   });
   document.body.addEventListener("htmx:responseError", onResponseError);
+  // An answer that got through proves the server is there again.
+  document.body.addEventListener("htmx:afterRequest", (event) => {
+    if (event.detail?.successful) showConnection(false);
+  });
   // htmx settles a swapped element's attributes a moment after inserting it; watching
   // them too catches every screen, whichever way it came.
   const live = document.getElementById("live");
