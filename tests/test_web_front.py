@@ -1,0 +1,203 @@
+"""The web front end alone (no server): the screen shown, its version, and which answers it takes.
+
+:class:`~biteask.web.front.WebFrontEnd` is driven as the engine drives it
+(``ask`` awaited in a task) and answered as the page answers it, in one
+event loop: an answer for another question than the one shown is refused
+(:class:`StaleAnswer`), so is a second answer to it, and a value it does not
+offer (:class:`NotOffered`). Auto-continue answers a CONTINUE question, and
+only that kind, after its time, and only when it is on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Coroutine
+from typing import Any, TypeVar
+
+import pytest
+
+from biteask.live.questions import (
+    Question,
+    Reply,
+    continue_question,
+    label_question,
+    stopped_question,
+)
+from biteask.web.front import NotOffered, StaleAnswer, WebFrontEnd
+
+T = TypeVar("T")
+LABEL = label_question("bite-1/t-1/m1", "banana", ("banana", "strawberry"))
+
+
+def run(test: Callable[[], Coroutine[Any, Any, T]]) -> T:
+    return asyncio.run(test())
+
+
+async def shown(front: WebFrontEnd, question: Question) -> asyncio.Task[Reply]:
+    """The engine's ``ask`` running in a task, once the question is on screen."""
+    task = asyncio.ensure_future(front.ask(question))
+    await asyncio.sleep(0)
+    assert front.screen.question is question
+    return task
+
+
+def test_an_answer_to_the_question_shown_is_handed_to_the_engine_once() -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        assert (front.screen.kind, front.screen.version) == ("working", 1)
+        task = await shown(front, LABEL)
+        assert (front.screen.kind, front.screen.version, front.screen.bite) == ("question", 2, 1)
+        reply = front.answer(LABEL.id, "strawberry", "keyboard")
+        assert (reply.value, reply.modality) == ("strawberry", "keyboard")
+        assert reply.latency_s >= 0
+        assert await task == reply
+        # Answered: the screen is "working" again, one version on.
+        assert (front.screen.kind, front.screen.version, front.screen.question) == (
+            "working",
+            3,
+            None,
+        )
+        with pytest.raises(StaleAnswer, match="none"):
+            front.answer(LABEL.id, "banana", "keyboard")  # the double press
+
+    run(go)
+
+
+def test_an_answer_for_another_question_is_refused_and_the_question_stays() -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        task = await shown(front, LABEL)
+        with pytest.raises(StaleAnswer, match="bite-1/t-1/m2"):
+            front.answer("bite-1/t-1/m2", "banana", "pointer")
+        with pytest.raises(StaleAnswer):
+            front.answer("", "banana", "pointer")
+        assert front.screen.question is LABEL and front.screen.version == 2
+        assert not task.done()
+        front.answer(LABEL.id, "banana", "pointer")
+        await task
+
+    run(go)
+
+
+def test_a_value_or_modality_not_offered_is_refused() -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        task = await shown(front, LABEL)
+        # "continue" and "resume" are other questions' values; "Banana" is not "banana".
+        for value in ("pizza", "continue", "resume", "Banana", "", "1"):
+            with pytest.raises(NotOffered, match=repr(value)):
+                front.answer(LABEL.id, value, "keyboard")
+        with pytest.raises(NotOffered, match="modality"):
+            front.answer(LABEL.id, "banana", "telepathy")
+        assert not task.done() and front.screen.version == 2
+        # The controls are always offered.
+        assert front.answer(LABEL.id, "stop", "switch-step").control is not None
+        assert (await task).value == "stop"
+
+    run(go)
+
+
+def test_no_answer_is_taken_when_no_question_is_shown() -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        with pytest.raises(StaleAnswer, match="none"):
+            front.answer(LABEL.id, "banana", "keyboard")
+        front.motion_started("banana", "skewer", 1)
+        with pytest.raises(StaleAnswer):
+            front.answer(LABEL.id, "banana", "keyboard")
+
+    run(go)
+
+
+def test_every_change_of_the_screen_grows_the_version_by_one() -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        await front.tell("Got it.")
+        assert (front.screen.version, front.screen.message) == (2, "Got it.")
+        front.motion_started("banana", "skewer", 1)
+        screen = front.screen
+        assert (screen.kind, screen.version, screen.motion) == ("motion", 3, ("banana", "skewer"))
+        front.motion_ended()
+        assert (front.screen.kind, front.screen.version) == ("working", 4)
+        front.motion_ended()  # not moving: nothing changes
+        assert front.screen.version == 4
+        front.working()
+        assert front.screen.version == 5
+        front.ended("The plate is done. Enjoy!")
+        assert (front.screen.kind, front.screen.version) == ("ended", 6)
+        assert front.screen.message == "The plate is done. Enjoy!"
+
+    run(go)
+
+
+def test_changed_wakes_a_waiting_page_at_the_next_version() -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        waiting = asyncio.ensure_future(front.changed(1, timeout=5.0))
+        await asyncio.sleep(0.01)
+        assert not waiting.done()
+        front.motion_started("banana", "skewer", 1)
+        screen = await asyncio.wait_for(waiting, 1.0)
+        assert (screen.kind, screen.version) == ("motion", 2)
+        # Nothing newer: it gives back the screen as it is after its timeout.
+        assert (await front.changed(2, timeout=0.02)).version == 2
+
+    run(go)
+
+
+def test_auto_continue_answers_a_continue_question_after_its_time() -> None:
+    async def go() -> None:
+        front = WebFrontEnd(lambda: 0.05)
+        question = continue_question("bite-1/continue", "got")
+        task = await shown(front, question)
+        assert front.screen.auto_continue_s == 0.05
+        await asyncio.sleep(0.02)
+        assert not task.done()  # not before its time
+        reply = await asyncio.wait_for(task, 2.0)
+        assert (reply.value, reply.modality) == ("continue", "auto-continue")
+        assert reply.latency_s >= 0.05
+
+    run(go)
+
+
+def test_auto_continue_answers_no_other_kind_of_question() -> None:
+    async def go() -> None:
+        front = WebFrontEnd(lambda: 0.01)
+        for question in (LABEL, stopped_question("bite-1/t-1/stopped", "banana", "skewer")):
+            task = await shown(front, question)
+            assert front.screen.auto_continue_s is None
+            await asyncio.sleep(0.05)
+            assert not task.done(), question.kind
+            front.answer(question.id, question.choices[0].value, "keyboard")
+            await task
+
+    run(go)
+
+
+def test_auto_continue_off_waits_for_the_person() -> None:
+    async def go() -> None:
+        # Off, as by default (no callable) and as the person's setting says (None).
+        for front in (WebFrontEnd(), WebFrontEnd(lambda: None)):
+            question = continue_question("bite-1/continue", "got")
+            task = await shown(front, question)
+            assert front.screen.auto_continue_s is None
+            await asyncio.sleep(0.05)
+            assert not task.done()
+            front.answer(question.id, "continue", "switch-auto")
+            assert (await task).modality == "switch-auto"
+
+    run(go)
+
+
+def test_a_person_answering_first_beats_auto_continue() -> None:
+    async def go() -> None:
+        front = WebFrontEnd(lambda: 0.03)
+        question = continue_question("bite-1/continue", "got")
+        task = await shown(front, question)
+        front.answer(question.id, "continue", "keyboard")
+        assert (await task).modality == "keyboard"
+        version = front.screen.version
+        await asyncio.sleep(0.06)  # the timer was cancelled: no second answer, no change
+        assert front.screen.version == version
+
+    run(go)
