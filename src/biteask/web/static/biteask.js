@@ -279,8 +279,14 @@
     return `/s/${encodeURIComponent(config.sid)}/screen`;
   }
 
-  function onResponseError(event) {
+  // The press did not take: the person may press again, and scanning goes on.
+  function pressFailed() {
     state.answered = false;
+    restartDwell();
+  }
+
+  function onResponseError(event) {
+    pressFailed();
     // 409: the question had changed; fetch the one shown now.
     if (event.detail?.xhr?.status === 409 && window.htmx) {
       window.htmx.ajax("GET", screenUrl(), { target: "#screen", swap: "outerHTML" });
@@ -308,7 +314,7 @@
   document.body.addEventListener("htmx:sseOpen", () => showConnection(false));
   document.body.addEventListener("htmx:sseError", () => showConnection(true));
   document.body.addEventListener("htmx:sendError", () => {
-    state.answered = false;
+    pressFailed();
     showConnection(true);
   });
   document.body.addEventListener("htmx:responseError", onResponseError);
