@@ -22,6 +22,7 @@ import asyncio
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -42,6 +43,8 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     refused = sum(len(run.refused) for run in runs)
     print(f"sessions                     {len(runs)}")
     print(f"answers (accepted)           {found.answers}")
+    kinds = sum((run.kinds for run in runs), Counter[str]())
+    print("  by kind: " + ", ".join(f"{kind} {n}" for kind, n in sorted(kinds.items())))
     print(f"double presses refused (409) {refused}")
     print(f"lost answers                 {len(found.lost)}")
     print(f"misapplied answers           {len(found.misapplied)}")
@@ -51,6 +54,7 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("  " + _latency("POST round trip", [p for run in runs for p in run.post_ms]))
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
     print(f"wall time                    {wall:.1f} s")
+    print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
     for problem in found.lost + found.misapplied + found.unaccepted + found.not_ended:
         print(f"  problem: {problem}")
 

@@ -63,8 +63,13 @@ class MealRun:
     post_ms: list[float] = field(default_factory=list)
     #: Milliseconds from an answer sent to the next question read from the state.
     next_ms: list[float] = field(default_factory=list)
+    #: How many answers were accepted, by the kind of question (label, action, …).
+    kinds: Counter[str] = field(default_factory=Counter)
     iterations: int = 0
     ended: bool = False
+    #: perf_counter() when the client began and when it saw the meal end.
+    began: float = 0.0
+    finished: float = 0.0
 
 
 @dataclass
@@ -72,6 +77,8 @@ class Audit:
     """The logs against what the clients were told (see :func:`audit`)."""
 
     answers: int = 0
+    #: Events in the logs, all kinds (each one committed, and fsynced, before the next step).
+    events: int = 0
     lost: list[str] = field(default_factory=list)
     misapplied: list[str] = field(default_factory=list)
     unaccepted: list[str] = field(default_factory=list)
@@ -133,6 +140,7 @@ class MealClient:
         )
         if response.status_code == 200:
             self.run.accepted.append((question["id"], value))
+            self.run.kinds[question["kind"]] += 1
             self.run.post_ms.append((time.perf_counter() - started) * 1000)
             self._answered_at = started
         elif response.status_code == 409:
@@ -143,7 +151,8 @@ class MealClient:
 
     async def meal(self, limits: Limits) -> MealRun:
         """Answer the session's questions until its meal ends (bounded: see :class:`Limits`)."""
-        deadline = time.perf_counter() + limits.deadline_s
+        self.run.began = time.perf_counter()
+        deadline = self.run.began + limits.deadline_s
         state: dict[str, Any] = {}
         for iteration in range(1, limits.max_iterations + 1):
             self.run.iterations = iteration
@@ -157,7 +166,7 @@ class MealClient:
             assert response.status_code == 200, f"{self.sid}: state → {response.status_code}"
             state = response.json()
             if state["status"] == "ended":
-                self.run.ended = True
+                self.run.ended, self.run.finished = True, time.perf_counter()
                 return self.run
             question = state["question"]
             if question is None:
@@ -212,6 +221,7 @@ def audit(folder: Path, runs: list[MealRun]) -> Audit:
         with SessionLog.open(folder / f"{run.sid}.db") as log:
             logged = [(e.data["question"], e.data["value"]) for e in log.events("answer")]
             ended = log.find("end")
+            result.events += len(log.events())
         result.answers += len(run.accepted)
         counts = Counter(qid for qid, _ in logged)
         values = dict(logged)
@@ -223,7 +233,8 @@ def audit(folder: Path, runs: list[MealRun]) -> Audit:
                 result.misapplied.append(f"{run.sid} {qid}: sent {value!r}, log {values[qid]!r}")
         result.unaccepted += [f"{run.sid} {qid}" for qid in values if qid not in sent]
         result.doubled += [f"{run.sid} {qid}" for qid, n in counts.items() if n > 1]
-        if ended is None or not run.ended:
+        # Nobody pressed stop or done: each meal ends by finishing its plate.
+        if ended is None or ended.data["reason"] != "finished" or not run.ended:
             result.not_ended.append(run.sid)
     return result
 
@@ -257,5 +268,11 @@ def test_twenty_meals_at_once_lose_and_misapply_no_answer(tmp_path: Path) -> Non
     # The double presses were all refused, and some were sent (the seed makes ~20%).
     assert all(status == 409 for run in runs for *_, status in run.refused)
     assert sum(len(run.refused) for run in runs) > 0
+    # The meals ran at the same time: the last to begin began before the first ended.
+    assert max(run.began for run in runs) < min(run.finished for run in runs)
+    # The answers varied: "something else" then a food, another action, "did I get it?".
+    kinds = sum((run.kinds for run in runs), Counter[str]())
+    assert {"label", "action", "confirm", "continue"} <= set(kinds), kinds
+    assert any(qid.endswith("/which") for run in runs for qid, _ in run.accepted)
     assert wall < 60, f"20 meals took {wall:.1f} s"
     assert statistics.median(p for run in runs for p in run.post_ms) < 1000

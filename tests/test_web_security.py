@@ -166,7 +166,7 @@ def test_loopback_needs_no_token_but_refuses_a_foreign_host(loopback: ServeProce
 
 def test_any_other_host_needs_the_token_on_every_route(exposed: ServeProcess) -> None:
     with _client(exposed) as client:
-        for path in PAGES:
+        for path in (*PAGES, f"/s/{SID}/image/1", "/favicon.ico", "/static/htmx.min.js"):
             assert client.get(path).status_code == 401, path
         for path in STREAMS:
             with client.stream("GET", path) as response:
