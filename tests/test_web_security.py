@@ -282,6 +282,9 @@ def test_every_response_carries_the_security_headers(loopback: ServeProcess) -> 
             assert response.headers["content-security-policy"] == csp, where
             assert response.headers["x-content-type-options"] == "nosniff", where
             assert response.headers["referrer-policy"] == "no-referrer", where
+        # No CORS: a page of another origin cannot read the CSRF token.
+        foreign = client.get("/api/csrf", headers={"Origin": "http://evil.example"})
+        assert not any(name.startswith("access-control-") for name in foreign.headers)
 
 
 # ------------------------------------------------------------- options ---
