@@ -6,6 +6,8 @@
 * ``tradeoff.png`` — SR against questions on the test dishes, one point per
   rule at the means; thin bars: 2.5th–97.5th percentiles over seeds; thick
   bars: the 95% CI of the mean.
+* ``reliability.png`` (a study beyond the paper's rules) — per module, the
+  pooled reliability diagram of the calibration sets' top confidences.
 
 The same study writes the same bytes (fixed metadata, as :mod:`biteask.report.plots`).
 """
@@ -124,6 +126,53 @@ def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
         + _suffix(document),
         fontsize=10,
     )
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
+def plot_reliability(document: dict[str, Any], path: Path) -> Path:
+    """``reliability.png``: per module, accuracy against confidence in the pooled bins.
+
+    The calibration sets of every seed pooled (``calibration_error`` of
+    study.json): bars at each bin's accuracy, dots at its mean confidence, the
+    diagonal where they would meet if the confidences were calibrated.
+    """
+    plt = _pyplot()
+    error = document["calibration_error"]
+    fig, axes = plt.subplots(1, len(MODULES), figsize=(4.6 * len(MODULES), 4.2), squeeze=False)
+    for ax, module in zip(axes[0], MODULES, strict=True):
+        bins = [b for b in error[module.name]["reliability"] if b["count"]]
+        width = 1.0 / error["bins"]
+        ax.bar(
+            [b["low"] for b in bins],
+            [b["accuracy"] for b in bins],
+            width=width,
+            align="edge",
+            color="tab:blue",
+            alpha=0.6,
+            edgecolor="black",
+            label="accuracy",
+        )
+        ax.scatter(
+            [b["confidence"] for b in bins],
+            [b["accuracy"] for b in bins],
+            color="black",
+            s=12,
+            zorder=3,
+            label="mean confidence",
+        )
+        ax.plot([0, 1], [0, 1], color="grey", linestyle="--", linewidth=0.8)
+        ece = error[module.name]["ece_pooled"]
+        ax.set_title(f"{module.name}: top confidence, ECE {ece:.3f} (pooled)")
+        ax.set_xlabel("top confidence / 100 (calibration set)")
+        ax.set_ylabel("share right")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.05)
+        ax.legend(fontsize=8, loc="upper left")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Reliability of the confidences" + _suffix(document), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
     plt.close(fig)

@@ -256,4 +256,8 @@ def write_study(
 
         written.append(plot_distributions(document, per_seed, folder / "distributions.png"))
         written.append(plot_tradeoff(document, folder / "tradeoff.png"))
+        if "calibration_error" in document:
+            from biteask.study.plots import plot_reliability
+
+            written.append(plot_reliability(document, folder / "reliability.png"))
     return document, written

@@ -1,0 +1,327 @@
+"""The numbers of README.md's "Rules beyond the paper" section, computed here and nowhere else.
+
+README.md holds one generated block between ``<!-- rules-numbers:begin -->``
+and ``<!-- rules-numbers:end -->``: every rule's SR and questions on the test
+dishes (means over seeds 0–199 with the 95% CI of the mean), the questions
+each rule needs at the paper's best test SR, the conformal guarantee's terms
+on the holdout split, and the repeat-question rate with and without memory.
+``tests/test_rules_numbers.py`` fails when it drifts from what the code
+computes today. The Pareto figure (``docs/rules-pareto.png``) is drawn from
+the same numbers with ``--plot``.
+
+"Questions at the paper's best SR": the target is the highest mean test SR of
+the paper's rules (the baseline included); the best paper rule is the one
+that reaches it, and its mean questions are the reference. A conformal rule
+is traced over α ∈ ALPHAS (its points joined in order of questions, linearly
+interpolated); a rule without a knob is one point, and needs its own
+questions if its SR reaches the target, else it does not reach it.
+
+Run: ``python scripts/rules_numbers.py`` (print the block), ``--write`` (put it
+into README.md), ``--check`` (exit 1 if README.md differs), ``--plot PATH``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from biteask.experiment import ProtocolConfig
+from biteask.rules import PAPER_RULES, describe_rule
+from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+FIGURE = Path(__file__).resolve().parent.parent / "docs" / "rules-pareto.png"
+BEGIN, END = "<!-- rules-numbers:begin -->", "<!-- rules-numbers:end -->"
+SEEDS = tuple(range(200))
+#: The α of each conformal rule's curve (the default, 0.1, among them).
+ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
+CONFORMAL = ("conformal", "conformal_joint")
+KNOBLESS = ("which_module", "which_module_both", "which_module_m1_first")
+RULES = (*PAPER_RULES, *CONFORMAL, *KNOBLESS)
+MEMORY_RULES = ("rule_2", "conformal", "which_module")
+SCOPES = (("m1", "m1 (food item)"), ("m2", "m2 (action)"), ("end_to_end", "end to end"))
+
+
+@dataclass(frozen=True)
+class Point:
+    """One rule at one setting: SR and questions on the test dishes (summaries over seeds)."""
+
+    rule: str
+    alpha: float | None
+    sr: dict[str, Any]
+    questions: dict[str, Any]
+
+
+def study(config: ProtocolConfig, seeds: Sequence[int]) -> dict[str, Any]:
+    """``biteask study`` with ``config`` over ``seeds``, as study.json's dict."""
+    spec = StudySpec(config=config)
+    return aggregate(StudyInfo(spec, tuple(seeds)), run_seeds(spec, tuple(seeds)))
+
+
+def documents(seeds: Sequence[int]) -> dict[str, Any]:
+    """Every study the block reads: all rules, the α sweep (holdout at α = 0.1), memory."""
+    sweep = {
+        alpha: study(
+            ProtocolConfig(rules=CONFORMAL, alpha=alpha, epsilons=(0.05,), holdout=alpha == 0.1),
+            seeds,
+        )
+        for alpha in ALPHAS
+    }
+    return {
+        "main": study(ProtocolConfig(rules=RULES), seeds),
+        "sweep": sweep,
+        "memory": study(ProtocolConfig(rules=MEMORY_RULES, memory=True), seeds),
+    }
+
+
+def _cell(document: dict[str, Any], scope: str, rule: str) -> dict[str, Any]:
+    if scope == "end_to_end":
+        result: dict[str, Any] = document["end_to_end"][rule]["test"]
+    else:
+        result = document["modules"][scope][rule]["test"]
+    return result
+
+
+def points(docs: dict[str, Any], scope: str) -> dict[str, list[Point]]:
+    """Per rule, its points on the test dishes (a conformal rule: one per α)."""
+    out: dict[str, list[Point]] = {}
+    for rule in RULES:
+        if rule in CONFORMAL:
+            cells = [(a, _cell(d, scope, rule)) for a, d in docs["sweep"].items()]
+        else:
+            cells = [(None, _cell(docs["main"], scope, rule))]
+        out[rule] = [Point(rule, a, c["SR"], c["questions"]) for a, c in cells]
+    return out
+
+
+def questions_at(curve: Sequence[Point], target: float) -> float | None:
+    """The fewest questions at which the curve's mean SR reaches ``target`` (None: never)."""
+    ordered = sorted(curve, key=lambda p: (p.questions["mean"], p.sr["mean"]))
+    previous: Point | None = None
+    for point in ordered:
+        q, sr = point.questions["mean"], point.sr["mean"]
+        if sr >= target:
+            if previous is None or previous.sr["mean"] >= sr:
+                return float(q)
+            q0, sr0 = previous.questions["mean"], previous.sr["mean"]
+            return float(q0 + (q - q0) * (target - sr0) / (sr - sr0))
+        if previous is None or sr > previous.sr["mean"]:
+            previous = point
+    return None
+
+
+def _mean_ci(summary: dict[str, Any], digits: int) -> str:
+    low, high = summary["mean_ci_low"], summary["mean_ci_high"]
+    return f"{summary['mean']:.{digits}f} ({low:.{digits}f}–{high:.{digits}f})"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "| " + " | ".join("---" for _ in header) + " |",
+        *("| " + " | ".join(row) + " |" for row in rows),
+    ]
+
+
+def target_of(curves: dict[str, list[Point]]) -> tuple[str, Point]:
+    """The paper's rule with the best mean test SR (ties: fewer questions) and its point."""
+    best = max(
+        PAPER_RULES, key=lambda r: (curves[r][0].sr["mean"], -curves[r][0].questions["mean"])
+    )
+    return best, curves[best][0]
+
+
+def equal_success_lines(docs: dict[str, Any], scope: str, title: str) -> list[str]:
+    """The table of one scope: each rule at its default and at the paper's best SR."""
+    curves = points(docs, scope)
+    best, reference = target_of(curves)
+    target, reference_q = reference.sr["mean"], reference.questions["mean"]
+    header = ["Rule", "SR", "questions", "questions at SR ≥ target", "× best paper rule's"]
+    rows = []
+    for rule in RULES:
+        default = next(p for p in curves[rule] if p.alpha in (None, 0.1))
+        needed = questions_at(curves[rule], target)
+        ratio = "-" if needed is None or reference_q == 0 else f"{needed / reference_q:.2f}"
+        # One point: reaching the target with q questions says "at most q".
+        bound = "≤ " if rule in KNOBLESS else ""
+        rows.append(
+            [
+                describe_rule(rule).title,
+                _mean_ci(default.sr, 3),
+                _mean_ci(default.questions, 2),
+                "not reached" if needed is None else f"{bound}{needed:.2f}",
+                "-" if ratio == "-" else f"{bound}{ratio}",
+            ]
+        )
+    said = (
+        f"**{title}**: target SR = {target:.3f}, the best paper rule's "
+        f"({describe_rule(best).title}, {reference_q:.2f} questions)."
+    )
+    return [said, "", *_table(header, rows), ""]
+
+
+def guarantee_lines(main: dict[str, Any]) -> list[str]:
+    """Coverage and autonomous error on the holdout split at α = 0.1 (first timestep)."""
+    conformal = main["conformal"]
+    header = ["Rule", "scope", "coverage", "autonomous error", "help rate", "set size"]
+    rows = []
+    for rule in conformal["rules"]:
+        for scope, tree in (
+            *((m, conformal["modules"][m]) for m in ("m1", "m2")),
+            ("end to end", conformal["end_to_end"]),
+        ):
+            cell = tree[rule]["holdout"]
+            size = cell.get("set_size")
+            rows.append(
+                [describe_rule(rule).title, scope]
+                + [_mean_ci(cell[k], 3) for k in ("coverage", "autonomous_error", "help_rate")]
+                + ["-" if size is None else _mean_ci(size, 2)]
+            )
+    return [*_table(header, rows), ""]
+
+
+def memory_lines(docs: dict[str, Any]) -> list[str]:
+    """End to end, test dishes: repeat-question rate, questions and SR, without and with memory."""
+    header = [
+        "Rule",
+        "repeat rate",
+        "questions",
+        "SR",
+        "repeat rate (memory)",
+        "questions (memory)",
+        "SR (memory)",
+    ]
+    rows = []
+    for rule in MEMORY_RULES:
+        cells = []
+        for doc in (docs["main"], docs["memory"]):
+            repeat = doc["repeat_questions"]["end_to_end"][rule]["test"]["rate"]
+            e2e = doc["end_to_end"][rule]["test"]
+            cells += [_mean_ci(repeat, 3), _mean_ci(e2e["questions"], 2), _mean_ci(e2e["SR"], 3)]
+        rows.append([describe_rule(rule).title, *cells])
+    return [*_table(header, rows), ""]
+
+
+def _alphas() -> str:
+    return ", ".join(f"{a:g}" for a in ALPHAS)
+
+
+def block(seeds: Sequence[int] = SEEDS, docs: dict[str, Any] | None = None) -> str:
+    """The generated block, markers included."""
+    docs = docs or documents(seeds)
+    lines = [
+        BEGIN,
+        "<!-- Generated by `python scripts/rules_numbers.py --write`; "
+        "tests/test_rules_numbers.py keeps it current. Do not edit by hand. -->",
+        "",
+        f"SIMULATED. `biteask study --seeds {len(seeds)}` on the defaults, test dishes; "
+        "each cell: mean over seeds (95% CI of the mean). Conformal rules at α = 0.1; "
+        f'their "questions at SR ≥ target" interpolate over α ∈ {{{_alphas()}}}; a rule '
+        "without a knob reaches the target at most with its own questions (≤).",
+        "",
+    ]
+    for scope, title in SCOPES:
+        lines += equal_success_lines(docs, scope, title)
+    lines += [
+        "**The guarantee on `holdout`** (a fresh draw of the calibration dishes), α = 0.1, "
+        "first-timestep decisions:",
+        "",
+        *guarantee_lines(docs["sweep"][0.1]),
+        "**Repeat questions, end to end** (a question the same module asked before in the meal), "
+        "without and with `--memory`:",
+        "",
+        *memory_lines(docs),
+        END,
+    ]
+    return "\n".join(lines)
+
+
+def plot(docs: dict[str, Any], path: Path) -> Path:
+    """SR against questions per rule and scope, with the CIs of the means: the Pareto figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SCOPES), figsize=(5.2 * len(SCOPES), 4.4))
+    for ax, (scope, title) in zip(axes, SCOPES, strict=True):
+        curves = points(docs, scope)
+        _, reference = target_of(curves)
+        ax.axhline(reference.sr["mean"], color="grey", linestyle="--", linewidth=0.8)
+        for rule, curve in curves.items():
+            info = describe_rule(rule)
+            ordered = sorted(curve, key=lambda p: p.questions["mean"])
+            xs = [p.questions["mean"] for p in ordered]
+            ys = [p.sr["mean"] for p in ordered]
+            ax.errorbar(
+                xs,
+                ys,
+                xerr=[
+                    [p.questions["mean"] - p.questions["mean_ci_low"] for p in ordered],
+                    [p.questions["mean_ci_high"] - p.questions["mean"] for p in ordered],
+                ],
+                yerr=[
+                    [p.sr["mean"] - p.sr["mean_ci_low"] for p in ordered],
+                    [p.sr["mean_ci_high"] - p.sr["mean"] for p in ordered],
+                ],
+                fmt=("--" if rule == "conformal_joint" else "-" if len(curve) > 1 else "")
+                + info.marker,
+                color=info.colour,
+                label=info.title,
+                markersize=5,
+                linewidth=1,
+                capsize=2,
+            )
+        ax.set_title(f"{title}: SR against questions (test)")
+        ax.set_xlabel("questions (mean over seeds)")
+        ax.set_ylabel("SR (mean over seeds)")
+        ax.set_ylim(0, 1.05)
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    fig.suptitle(
+        "SIMULATED: every rule (conformal rules over α), 95% CIs of the means; "
+        "grey dashes: the paper's best SR"
+    )
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
+def replace_block(text: str, new_block: str) -> str:
+    """``text`` with the block between the markers (markers included) replaced."""
+    start, end = text.index(BEGIN), text.index(END) + len(END)
+    return text[:start] + new_block + text[end:]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--write", action="store_true", help="write the block into README.md")
+    group.add_argument("--check", action="store_true", help="exit 1 if README.md differs")
+    parser.add_argument("--plot", type=Path, help="also draw the Pareto figure here")
+    parser.add_argument("--seeds", type=int, default=len(SEEDS), help="seeds 0…N−1 (default 200)")
+    args = parser.parse_args()
+    seeds = tuple(range(args.seeds))
+    docs = documents(seeds)
+    new_block = block(seeds, docs)
+    if args.plot is not None:
+        plot(docs, args.plot)
+    if args.write or args.check:
+        text = README.read_text(encoding="utf-8")
+        updated = replace_block(text, new_block)
+        if args.check:
+            return 0 if updated == text else 1
+        README.write_text(updated, encoding="utf-8")
+        return 0
+    sys.stdout.write(new_block + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
