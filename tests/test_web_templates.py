@@ -16,6 +16,7 @@ import re
 import statistics
 import time
 from collections.abc import Iterator
+from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +86,56 @@ def test_the_countdown_is_shown_only_with_auto_continue() -> None:
     assert 'data-countdown-s="10.0"' in html and '<span class="countdown-left">10</span>' in html
     label = samples.render("screen.html", samples.screen_context(samples.SCREENS["label-question"]))
     assert "countdown" not in label
+
+
+class _FormReader(HTMLParser):
+    """The fields a browser would send from a page's form, and each number field's limits."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sent: dict[str, str] = {}
+        self.options: dict[str, list[str]] = {}
+        self.limits: dict[str, tuple[float, float]] = {}
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        a = {k: v or "" for k, v in attrs}
+        if tag != "input" or "name" not in a:
+            return
+        kind, name = a.get("type", "text"), a["name"]
+        if kind == "radio":
+            self.options.setdefault(name, []).append(a["value"])
+        if kind in ("radio", "checkbox") and "checked" not in a:
+            return  # an unticked box or radio sends nothing
+        self.sent[name] = a.get("value", "on")
+        if kind == "number":
+            self.limits[name] = (float(a["min"]), float(a["max"]))
+
+
+@pytest.mark.parametrize(
+    "person",
+    [
+        {},
+        {"text_size": 200, "speech": True, "scan": "step", "dwell_s": 0.5, "repeat_ms": 2000},
+        {"auto_continue": True, "continue_s": 300.0, "scan": "auto", "dwell_s": 30.0},
+    ],
+)
+def test_the_settings_form_sends_back_the_settings_it_shows(person: dict[str, Any]) -> None:
+    person_module = pytest.importorskip("biteask.web.person")
+    settings = person_module.PersonSettings(**person)
+    reader = _FormReader()
+    reader.feed(samples.render("settings.html", samples.settings_context(settings.model_dump())))
+    assert reader.sent.pop("csrf") == samples.CSRF
+    # Saved unchanged, the form gives the same settings back (every field is on the form).
+    assert person_module.PersonSettings.from_form(reader.sent) == settings
+    assert set(reader.sent) | {"speech", "auto_continue"} == set(
+        person_module.PersonSettings.model_fields
+    )
+    assert reader.options["text_size"] == [str(size) for size in person_module.TEXT_SIZES]
+    assert reader.options["scan"] == ["off", "auto", "step"]
+    # The browser refuses what the server would refuse: the same limits as the model's.
+    schema = person_module.PersonSettings.model_json_schema()["properties"]
+    for name, (low, high) in reader.limits.items():
+        assert (low, high) == (schema[name]["minimum"], schema[name]["maximum"]), name
 
 
 # ---- the browser --------------------------------------------------------------------------
