@@ -225,3 +225,18 @@ def test_cli_alpha_is_checked_before_the_run(tmp_path: object) -> None:
     result = CliRunner().invoke(app, ["reproduce", "--rules", "conformal", "--alpha", "2"])
     assert result.exit_code == 2
     assert "--alpha" in result.output
+
+
+def test_results_json_names_alpha_only_when_a_conformal_rule_ran() -> None:
+    from biteask.report.folder import results_json
+
+    catalog = default_catalog()
+    dishes = load_dishes(catalog)
+    paper = run_protocol(SimulatedBackend(catalog, seed=0), dishes, catalog, ProtocolConfig())
+    assert not {"alpha", "memory", "conformal"} & set(results_json(paper))
+    config = ProtocolConfig(rules=("baseline", "conformal"), alpha=0.2, memory=True)
+    ours = results_json(run_protocol(SimulatedBackend(catalog, seed=0), dishes, catalog, config))
+    assert (ours["alpha"], ours["memory"]) == ("0.2", True)
+    test = ours["conformal"]["m1"]["conformal"]["test"]
+    assert test["decisions"] == 16 and 0.0 <= test["coverage"] <= 1.0
+    assert "baseline" not in ours["conformal"]["m1"]  # no prediction sets

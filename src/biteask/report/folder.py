@@ -347,6 +347,10 @@ def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
         "selection": f"nMCC, then SR, then the {run.tie_break} epsilon",
         "tie_break": run.tie_break,
         "samples": run.samples,
+        # Beyond the paper only: a run of the paper's rules writes the same keys as before.
+        **({} if run.alpha is None else {"alpha": run.alpha}),
+        **({} if run.memory is None else {"memory": run.memory}),
+        **({} if run.conformal is None else {"conformal": run.conformal}),
         "calibration_intervals": None
         if intervals is None
         else {m.name: intervals[m.name].as_dict() for m in MODULES},

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from biteask.calibration import ConfidenceIntervals
 from biteask.experiment import ProtocolResult
@@ -67,6 +68,12 @@ class RunInfo:
     samples: str | None = None
     #: The file name of the decision log the results were rebuilt from (None: a run).
     rebuilt_from: str | None = None
+    #: Beyond the paper: α of the conformal rules (None: none ran, or a log),
+    #: whether answers were remembered (None: not said), and the first-timestep
+    #: terms of the rules with prediction sets, as results.json's ``conformal``.
+    alpha: str | None = None
+    memory: bool | None = None
+    conformal: dict[str, Any] | None = field(default=None, hash=False)
 
 
 @dataclass(frozen=True)
@@ -177,6 +184,9 @@ def from_protocol(result: ProtocolResult) -> Results:
         n_batch=config.settings.n_batch,
         epsilons=tuple(config.epsilons),
         samples=config.samples,
+        alpha=config.alpha.describe() if config.needs_candidates else None,
+        memory=True if config.memory else None,
+        conformal=conformal_terms(result) if config.needs_candidates else None,
     )
     return Results(
         run=run,
@@ -210,3 +220,25 @@ def outcome_of(row: ResultRow | None) -> EndToEndOutcome:
 def rows_of(rows: Sequence[ResultRow], mode: Mode) -> list[ResultRow]:
     """The rows of one mode, in order."""
     return [row for row in rows if row.mode is mode]
+
+
+def conformal_terms(result: ProtocolResult) -> dict[str, Any]:
+    """``{module or "end_to_end": {rule: {split: {coverage, autonomous_error, …}}}}``.
+
+    First-timestep decisions of the rules that report prediction sets (see
+    :class:`~biteask.metrics.FirstStep`), rounded to 4 decimals.
+    """
+    out: dict[str, Any] = {}
+    for (module, rule, split), first in sorted(result.first_step.items()):
+        if first.coverage is None:
+            continue
+        terms = {
+            "decisions": first.decisions,
+            "coverage": round(first.coverage, 4),
+            "autonomous_error": round(first.autonomous_error, 4),
+            "help_rate": round(first.help_rate, 4),
+        }
+        if first.mean_set_size is not None:
+            terms["set_size"] = round(first.mean_set_size, 4)
+        out.setdefault(module, {}).setdefault(rule, {})[split] = terms
+    return out
