@@ -6,7 +6,7 @@ The load test's clients (``tests/test_web_load.py``) on one real server
 API and answered by its own client at the same time. Once every meal has
 ended the server is stopped and the logs are checked against what the
 clients were told. Printed: sessions, answers (accepted), double presses
-refused, lost and misapplied answers, answers in a log that were never
+refused, STOPs sent during motion, lost and misapplied answers, answers in a log that were never
 accepted, meals not ended, and answer latency p50/p95/max in ms, both the
 answer POST's round trip and the time from sending an answer to reading the
 next question from the state (the clients poll every ``POLL_S`` when no
@@ -46,6 +46,7 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     kinds = sum((run.kinds for run in runs), Counter[str]())
     print("  by kind: " + ", ".join(f"{kind} {n}" for kind, n in sorted(kinds.items())))
     print(f"double presses refused (409) {refused}")
+    print(f"STOPs sent during motion     {sum(run.stops for run in runs)}")
     print(f"lost answers                 {len(found.lost)}")
     print(f"misapplied answers           {len(found.misapplied)}")
     print(f"logged but never accepted    {len(found.unaccepted)}")
@@ -55,7 +56,8 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
-    for problem in found.lost + found.misapplied + found.unaccepted + found.not_ended:
+    problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
+    for problem in problems + found.stops_unlogged:
         print(f"  problem: {problem}")
 
 
@@ -82,7 +84,8 @@ def main() -> int:
             server.stop()
         found = audit(folder, runs)
     report(runs, found, wall)
-    return 1 if found.lost or found.misapplied or found.unaccepted or found.not_ended else 0
+    problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
+    return 1 if problems or found.stops_unlogged else 0
 
 
 if __name__ == "__main__":

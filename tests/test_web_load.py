@@ -8,12 +8,14 @@ rounds and what it last saw. A round sends a heartbeat (twice a second at
 most), reads the state, and answers the question shown: mostly the robot's
 guess, sometimes another choice, sometimes "something else" then a food;
 sometimes it presses again at once with another value (a double press), which
-the server must refuse (409) and never apply.
+the server must refuse (409) and never apply. Now and then it presses STOP
+while the robot moves (and answers the "Stopped" question that may follow).
 
 Then the server is stopped and each session's log is read: every accepted
 answer is there exactly once, under its question id, with the value sent (0
-lost, 0 misapplied); no answer is there that was not accepted; every meal
-ended. ``benchmarks/bench_serve_load.py`` runs the same with more figures.
+lost, 0 misapplied); no answer is there that was not accepted; every STOP
+is logged once; every meal ended. ``benchmarks/bench_serve_load.py`` runs
+the same with more figures.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ SERVE_ARGS = ("--rule-m1", "always", "--rule-m2", "always", "--motion-seconds", 
 BEAT_EVERY_S = 0.5
 #: Seconds a client waits before reading the state again when no question is shown.
 POLL_S = 0.02
+#: The share of the motions a client sees that it stops (then answers Resume or Back).
+STOP_SHARE = 0.1
 #: The value of "something else" on a food question.
 SOMETHING_ELSE = "other"
 
@@ -65,6 +69,8 @@ class MealRun:
     next_ms: list[float] = field(default_factory=list)
     #: How many answers were accepted, by the kind of question (label, action, …).
     kinds: Counter[str] = field(default_factory=Counter)
+    #: STOPs sent during a motion (and accepted).
+    stops: int = 0
     iterations: int = 0
     ended: bool = False
     #: perf_counter() when the client began and when it saw the meal end.
@@ -83,6 +89,8 @@ class Audit:
     misapplied: list[str] = field(default_factory=list)
     unaccepted: list[str] = field(default_factory=list)
     doubled: list[str] = field(default_factory=list)
+    #: Sessions whose log holds another number of STOPs than were accepted.
+    stops_unlogged: list[str] = field(default_factory=list)
     not_ended: list[str] = field(default_factory=list)
 
 
@@ -149,6 +157,11 @@ class MealClient:
             raise AssertionError(f"{self.sid}: answer {value!r} → {response.status_code}")
         return response.status_code
 
+    async def _stop(self) -> None:
+        response = await self.client.post(f"/api/sessions/{self.sid}/stop", headers=self.headers)
+        assert response.status_code == 200, f"{self.sid}: stop → {response.status_code}"
+        self.run.stops += 1
+
     async def meal(self, limits: Limits) -> MealRun:
         """Answer the session's questions until its meal ends (bounded: see :class:`Limits`)."""
         self.run.began = time.perf_counter()
@@ -168,6 +181,8 @@ class MealClient:
             if state["status"] == "ended":
                 self.run.ended, self.run.finished = True, time.perf_counter()
                 return self.run
+            if state["status"] == "motion" and self.rng.random() < STOP_SHARE:
+                await self._stop()
             question = state["question"]
             if question is None:
                 await asyncio.sleep(POLL_S)
@@ -221,6 +236,7 @@ def audit(folder: Path, runs: list[MealRun]) -> Audit:
         with SessionLog.open(folder / f"{run.sid}.db") as log:
             logged = [(e.data["question"], e.data["value"]) for e in log.events("answer")]
             ended = log.find("end")
+            stops = len(log.events("stop_pressed"))
             result.events += len(log.events())
         result.answers += len(run.accepted)
         counts = Counter(qid for qid, _ in logged)
@@ -232,6 +248,8 @@ def audit(folder: Path, runs: list[MealRun]) -> Audit:
             elif values[qid] != value:
                 result.misapplied.append(f"{run.sid} {qid}: sent {value!r}, log {values[qid]!r}")
         result.unaccepted += [f"{run.sid} {qid}" for qid in values if qid not in sent]
+        if stops != run.stops:
+            result.stops_unlogged.append(f"{run.sid}: {run.stops} sent, {stops} logged")
         result.doubled += [f"{run.sid} {qid}" for qid, n in counts.items() if n > 1]
         # Nobody pressed stop or done: each meal ends by finishing its plate.
         if ended is None or ended.data["reason"] != "finished" or not run.ended:
@@ -262,7 +280,7 @@ def test_twenty_meals_at_once_lose_and_misapply_no_answer(tmp_path: Path) -> Non
     found = audit(tmp_path, runs)
     assert len(runs) == 20 and all(run.ended for run in runs)
     assert found.lost == [] and found.misapplied == [] and found.doubled == []
-    assert found.unaccepted == [] and found.not_ended == []
+    assert found.unaccepted == [] and found.not_ended == [] and found.stops_unlogged == []
     # Every meal asks at least m1 and m2 for each bite, so well over 20 x 2 answers.
     assert found.answers > 40
     # The double presses were all refused, and some were sent (the seed makes ~20%).
