@@ -13,6 +13,8 @@ With n = 9, k = ⌈(n+1)(1−α)⌉ = ⌈10(1−α)⌉ and q̂ is the k-th small
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -221,7 +223,7 @@ def test_first_step_counts_match_the_decision_table() -> None:
     assert step.covered == pytest.approx(float(table.quantities["covered"][first].sum()))
 
 
-def test_cli_alpha_is_checked_before_the_run(tmp_path: object) -> None:
+def test_cli_alpha_is_checked_before_the_run() -> None:
     result = CliRunner().invoke(app, ["reproduce", "--rules", "conformal", "--alpha", "2"])
     assert result.exit_code == 2
     assert "--alpha" in result.output
@@ -240,3 +242,17 @@ def test_results_json_names_alpha_only_when_a_conformal_rule_ran() -> None:
     test = ours["conformal"]["m1"]["conformal"]["test"]
     assert test["decisions"] == 16 and 0.0 <= test["coverage"] <= 1.0
     assert "baseline" not in ours["conformal"]["m1"]  # no prediction sets
+
+
+def test_holdout_is_refused_on_a_recording(tmp_path: Path) -> None:
+    # A replay of a simulator's recording calls itself "simulated", but it
+    # cannot draw fresh plate images: --holdout names the problem; by default
+    # the holdout split is simply not run on it.
+    runner = CliRunner()
+    recording = tmp_path / "sim.jsonl"
+    made = runner.invoke(app, ["record", "--backend", "simulated", "--out", str(recording)])
+    assert made.exit_code == 0, made.output
+    args = ["study", "--backend", f"replay:{recording}", "--rules", "conformal", "--seeds", "1"]
+    refused = runner.invoke(app, [*args, "--holdout", "--out", str(tmp_path / "s")])
+    assert refused.exit_code == 2
+    assert "--holdout" in refused.output

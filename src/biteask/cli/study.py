@@ -171,7 +171,7 @@ class StudyOptions:
         )
         if brought is None:
             load_dishes(catalog, self.dishes)
-        config = replace(config, holdout=self._holdout(config, chosen.name))
+        config = replace(config, holdout=self._holdout(config))
         spec = StudySpec(
             backend=self.backend,
             config=config,
@@ -184,14 +184,16 @@ class StudyOptions:
         )
         return spec, seed_list, chosen.simulated
 
-    def _holdout(self, config: ProtocolConfig, backend_name: str) -> bool:
+    def _holdout(self, config: ProtocolConfig) -> bool:
         """--holdout, by default on when a conformal rule runs on the simulator.
 
         The holdout split draws the calibration dishes afresh, which only the
-        simulator can: a recording holds one answer per image.
+        simulator can: a recording holds one answer per image (and a replay of
+        a simulator's recording presents itself as "simulated", so the
+        option's own word decides).
         """
         wanted = config.needs_candidates if self.holdout is None else self.holdout
-        if wanted and backend_name != "simulated":
+        if wanted and self.backend.partition(":")[0] != "simulated":
             if self.holdout:
                 raise BiteaskInputError(
                     "--holdout", "needs the simulator (a recording cannot draw fresh images)"
