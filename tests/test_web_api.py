@@ -148,6 +148,31 @@ def test_a_value_not_offered_is_refused_and_the_question_stays(
     assert client.post(url, json=skip, headers=csrf).status_code == 200
 
 
+def test_only_the_server_answers_as_auto_continue(
+    client: httpx.Client, server: ServeProcess
+) -> None:
+    # "auto-continue" is the server's own modality (front.py): a page or script claiming it
+    # would make the log say nobody answered when someone did.
+    sid, csrf = _open(client)
+    question = _question(client, sid)
+    claim = {"question": question["id"], "value": "other", "modality": "auto-continue"}
+    api = client.post(f"/api/sessions/{sid}/answer", json=claim, headers=csrf)
+    assert api.status_code == 422, api.text
+    form = {**claim, "csrf": csrf["X-CSRF-Token"]}
+    page = client.post(f"/s/{sid}/answer", data=form, headers={"HX-Request": "true"})
+    assert page.status_code == 422, page.text
+    assert _answers(server.folder, sid) == []
+
+
+def test_an_answers_words_come_back_escaped(client: httpx.Client) -> None:
+    sid, csrf = _open(client)
+    _question(client, sid)
+    form = {"question": "<script>alert(1)</script>", "value": "x", "csrf": csrf["X-CSRF-Token"]}
+    page = client.post(f"/s/{sid}/answer", data=form)
+    assert page.status_code == 409 and page.headers["content-type"].startswith("text/html")
+    assert "<script>alert" not in page.text and "&lt;script&gt;alert(1)" in page.text
+
+
 def test_a_missing_field_is_a_422_naming_it(client: httpx.Client, server: ServeProcess) -> None:
     sid, csrf = _open(client)
     question = _question(client, sid)
