@@ -3,7 +3,8 @@
 Each sample of ``tests/web_samples.py`` (the same contexts the browser tests check)
 is served by the samples' fake server, opened in Debian's Chromium and saved as
 ``docs/screenshots/<name>-<size>.png`` (``label-question-phone.png``…). The page is
-shown as a person first sees it: focus on the robot's guess (or on STOP), no scanning.
+shown as a person first sees it: focus on the robot's guess (or on STOP), no scanning;
+two extra views show the step-scan highlight and the largest text (200%).
 
 Run: ``python scripts/web_screenshots.py`` (needs playwright and /usr/bin/chromium).
 """
@@ -24,9 +25,18 @@ import web_samples as samples  # noqa: E402 - found through the path set just ab
 OUT = ROOT / "docs" / "screenshots"
 
 
+#: Extra views: a screen as a person with another setting sees it (name → screen, settings).
+EXTRA: dict[str, tuple[str, dict[str, object]]] = {
+    "label-question-scanning": ("label-question", {"scan": "step"}),
+    "label-question-largest-text": ("label-question", {"text_size": 200}),
+}
+
+
 def _shoot(page: Page, server: samples.FakeServer, name: str, out: Path) -> None:
-    if name in samples.SCREENS:
-        server.state.show(samples.SCREENS[name])
+    screen, person = EXTRA.get(name, (name, {}))
+    server.state.person = {**samples.PERSON, **person}
+    if screen in samples.SCREENS:
+        server.state.show(samples.SCREENS[screen])
         page.goto(server.url)
     else:
         page.goto(server.url.replace(f"/s/{samples.SID}", f"/sample/{name}"))
@@ -41,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=OUT, help="folder for the PNGs")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    names = [*samples.SCREENS, "settings", "researcher"]
+    names = [*samples.SCREENS, *EXTRA, "settings", "researcher"]
     with samples.FakeServer(samples.SCREENS["label-question"]) as server, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=samples.CHROMIUM, args=samples.CHROMIUM_ARGS)
         for size, viewport in samples.SIZES.items():

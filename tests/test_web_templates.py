@@ -528,6 +528,17 @@ def test_a_pushed_screen_replaces_the_old_one_and_the_same_one_is_not_reswapped(
         page.context.close()
 
 
+def test_a_new_screen_starts_at_its_top(browser: Browser) -> None:
+    with samples.FakeServer(samples.SCREENS["label-question"]) as server:
+        page = _open(browser, server, samples.PHONE)
+        page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
+        assert page.evaluate("window.scrollY") > 300  # down at the controls
+        server.state.show(samples.SCREENS["action-question"])
+        page.wait_for_function("document.getElementById('screen').dataset.version === '4'")
+        page.wait_for_function("window.scrollY === 0")
+        page.context.close()
+
+
 def test_the_connection_notice_shows_while_the_stream_is_down(browser: Browser) -> None:
     with samples.FakeServer(samples.SCREENS["working"]) as server:
         page = _open(browser, server)

@@ -252,6 +252,8 @@
     if (el.dataset.title) document.title = el.dataset.title;
     if (isNew) {
       state.countdownEnd = 0;
+      // A new screen starts at its top (the plate, the question), wherever the last one was left.
+      window.scrollTo(0, 0);
       say(el.dataset.speak || "");
     }
     focusFirst(el);
