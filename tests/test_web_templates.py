@@ -12,6 +12,7 @@ the heartbeat, the modality each press reports, the SSE swap and the countdown.
 from __future__ import annotations
 
 import itertools
+import json
 import re
 import statistics
 import time
@@ -76,6 +77,20 @@ def test_the_screen_fragment_follows_the_dom_contract() -> None:
     motion = samples.render("screen.html", samples.screen_context(samples.SCREENS["motion"]))
     assert '<button id="stop" class="stop" type="submit" data-scan>' in motion
     assert 'action="/s/demo/stop"' in motion and motion.count("data-scan") == 1
+
+
+def test_words_from_the_models_and_the_log_are_escaped_everywhere() -> None:
+    # A food name, a message or a setting may come from a model or a file: it is text, never markup.
+    evil = '<img src=x onerror="alert(1)"></script>'
+    question = {**samples.LABEL, "text": evil, "id": evil}
+    shown = samples.screen("question", 3, question=question, plate=samples.PLATE, message=evil)
+    html = samples.render("page.html", samples.page_context(shown, {"scan": evil}))
+    assert "<img src=x" not in html and '</script>"' not in html
+    assert "&lt;img src=x onerror=&#34;alert(1)&#34;&gt;" in html
+    config = re.search(r'<script type="application/json" id="config">(.*?)</script>', html, re.S)
+    assert config is not None and json.loads(config.group(1))["scan"] == evil
+    rows = [{**samples.ROWS[0], "answer": evil, "reply": evil}]
+    assert "<img" not in samples.render("researcher_rows.html", {"rows": rows})
 
 
 def test_the_countdown_is_shown_only_with_auto_continue() -> None:
