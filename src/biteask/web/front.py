@@ -23,8 +23,11 @@ from typing import Literal
 from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind, Reply
 
 ScreenKind = Literal["working", "question", "motion", "ended"]
-#: How an answer may arrive (the page says which; ``auto-continue`` is the server's own).
-MODALITIES = ("keyboard", "pointer", "switch-auto", "switch-step", "api", "auto-continue")
+#: How a person's answer may arrive (the page or a script says which).
+MODALITIES = ("keyboard", "pointer", "switch-auto", "switch-step", "api")
+#: The server's own answer to a CONTINUE question when the person turned auto-continue on;
+#: no client may claim it, or the log would say nobody answered when someone did.
+AUTO_CONTINUE = "auto-continue"
 
 
 class StaleAnswer(Exception):
@@ -129,7 +132,7 @@ class WebFrontEnd:
 
     def _auto_answer(self, question: Question) -> None:
         if self._screen.question is question and self._pending is not None:
-            self.answer(question.id, question.choices[0].value, "auto-continue")
+            self._apply(question.id, question.choices[0].value, AUTO_CONTINUE)
 
     async def tell(self, message: str) -> None:
         """Show ``message`` above whatever comes next (it does not wait)."""
@@ -158,6 +161,11 @@ class WebFrontEnd:
 
     def answer(self, question_id: str, value: str, modality: str) -> Reply:
         """Apply the person's answer to the question shown now; refuse a stale or unknown one."""
+        if modality not in MODALITIES:
+            raise NotOffered(f"unknown modality {modality!r}; expected one of {MODALITIES}")
+        return self._apply(question_id, value, modality)
+
+    def _apply(self, question_id: str, value: str, modality: str) -> Reply:
         question = self._screen.question
         pending = self._pending
         if question is None or pending is None or pending.done() or question.id != question_id:
@@ -167,8 +175,6 @@ class WebFrontEnd:
         offered |= {CONTROL_KEYS[key][0].value for key in question.controls}
         if value not in offered:
             raise NotOffered(f"{value!r} is not an answer to {question_id!r}")
-        if modality not in MODALITIES:
-            raise NotOffered(f"unknown modality {modality!r}; expected one of {MODALITIES}")
         reply = Reply(value, round(time.perf_counter() - self._shown_at, 3), modality)
         pending.set_result(reply)
         self.working()
