@@ -32,10 +32,10 @@ from browser import (
 #: Shift+Tab go there and back; a number key picks its choice wherever the focus is.
 KEY_TURNS: tuple[tuple[tuple[str, ...], int], ...] = (
     (("Digit1",), 1),
+    (("Digit2",), 2),
     (("Enter",), 1),
     (("Space",), 1),
     (("Tab", "Shift+Tab", "Enter"), 1),
-    (("Digit2",), 2),
 )
 
 GUESS_FOCUSED = (
@@ -84,9 +84,13 @@ def test_a_whole_meal_by_keyboard_only(page: Page, serve: Callable[..., Meal]) -
     given = eat_by_keyboard(Person(page))
 
     expect(page.locator("#screen")).to_have_attribute("data-kind", "ended")
-    # Two bites, each: the item, the action, "did I get it?", and a continue after the
-    # first: 7 questions at least (a robot that misses adds a "no" turn; here none does).
-    assert len(given) >= 7
+    # Two bites, each: the item, the action, "did I get it?" (the person says yes), and
+    # "next bite?" between them: 7 questions, answered by the turns of KEY_TURNS in order
+    # (turn 2 pressed 2 on bite 1's action: skewer, not the guess scoop; turn 6 is turn 1
+    # again, 1 on bite 2's action: the guess skewer).
+    assert [v for _, v in given] == [
+        "banana", "skewer", "yes", "continue", "strawberry", "skewer", "yes",
+    ]  # fmt: skip
     logged = answers(meal)
     shown_ids = [e.data["id"] for e in meal.events("question")]
     # Nothing lost, nothing doubled: each question shown has exactly one answer, the one
@@ -95,8 +99,10 @@ def test_a_whole_meal_by_keyboard_only(page: Page, serve: Callable[..., Meal]) -
     assert len(meal.events("answer")) == len(given)
     assert {q: logged[q]["value"] for q, _ in given} == dict(given)
     assert {a["modality"] for a in logged.values()} == {"keyboard"}
-    # The fifth turn pressed 2 on an action question: a choice other than the guess.
-    assert any(v in ("skewer", "scoop", "twirl") and v != given[0][1] for _, v in given)
+    # The robot was sent what the keys chose.
+    command = meal.find("bite-1/t-1/robot")
+    assert command is not None
+    assert (command.data["food"], command.data["action"]) == ("banana", "skewer")
     stop = meal.events("stop")
     assert [e.data["reason"] for e in stop] == ["finished"]
 

@@ -52,8 +52,9 @@ def test_escape_during_motion_stops_the_robot_then_resume_moves_it_again(
     meal = serve("--motion-seconds", "5")
     person = to_motion(page, meal)
     assert meal.find("bite-1/t-1/robot") is not None
+    # STOP is never held back by repeat suppression: pressed straight away.
     pressed = time.time()
-    person.press("Escape")
+    page.keyboard.press("Escape")
 
     cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
     stops = meal.events("stop_pressed")
