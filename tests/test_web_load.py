@@ -16,6 +16,10 @@ answer is there exactly once, under its question id, with the value sent (0
 lost, 0 misapplied); no answer is there that was not accepted; every STOP
 is logged once; every meal ended. ``benchmarks/bench_serve_load.py`` runs
 the same with more figures.
+
+A second test kills the server (SIGKILL) twice mid-meal and restarts it on
+the same folder; the clients wait it out. An answer sent as the server died
+may or may not be in the log (no reply came back); every other check holds.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import random
 import statistics
 import time
 from collections import Counter
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +47,8 @@ BEAT_EVERY_S = 0.5
 POLL_S = 0.02
 #: The share of the motions a client sees that it stops (then answers Resume or Back).
 STOP_SHARE = 0.1
+#: Seconds a client waits when the server is away before it tries again.
+OUTAGE_WAIT_S = 0.2
 #: The value of "something else" on a food question.
 SOMETHING_ELSE = "other"
 
@@ -71,6 +78,14 @@ class MealRun:
     kinds: Counter[str] = field(default_factory=Counter)
     #: STOPs sent during a motion (and accepted).
     stops: int = 0
+    #: Answers and STOPs sent when the server went away: applied or not, no one can say.
+    uncertain: list[tuple[str, str]] = field(default_factory=list)
+    uncertain_stops: int = 0
+    #: Rounds that found no server (it was killed and is coming back).
+    outages: int = 0
+    #: The meal ended while the server was away: a restarted server does not serve an
+    #: ended meal again (docs/web.md), so the client saw 404 and not "ended".
+    ended_unseen: bool = False
     iterations: int = 0
     ended: bool = False
     #: perf_counter() when the client began and when it saw the meal end.
@@ -120,12 +135,17 @@ def double_press(question: dict[str, Any], sent: str, rng: random.Random) -> str
 class MealClient:
     """One session's client: heartbeat, read the state, answer, until the meal ends."""
 
-    def __init__(self, client: httpx.AsyncClient, sid: str, csrf: str, seed: int) -> None:
+    def __init__(
+        self, client: httpx.AsyncClient, sid: str, csrf: str, seed: int, outages: bool = False
+    ) -> None:
         self.client = client
         self.sid = sid
         self.headers = {"X-CSRF-Token": csrf}
         self.rng = random.Random(seed)
         self.run = MealRun(sid)
+        #: Whether the server may go away (killed and restarted): wait for it, as a page does.
+        self.outages = outages
+        self.state: dict[str, Any] = {}
         self._last_beat = float("-inf")
         self._answered_at: float | None = None
 
@@ -136,16 +156,28 @@ class MealClient:
         response = await self.client.post(
             f"/api/sessions/{self.sid}/heartbeat", headers=self.headers
         )
+        if self._gone(response):
+            return
         assert response.status_code == 204, f"{self.sid}: heartbeat → {response.status_code}"
         self._last_beat = now
 
+    def _gone(self, response: httpx.Response) -> bool:
+        """Whether a restarted server no longer serves this meal (it ended meanwhile)."""
+        if response.status_code == 404 and self.run.outages > 0:
+            self.run.ended_unseen = True
+        return self.run.ended_unseen
+
     async def _answer(self, question: dict[str, Any], value: str) -> int:
         started = time.perf_counter()
-        response = await self.client.post(
-            f"/api/sessions/{self.sid}/answer",
-            json={"question": question["id"], "value": value},
-            headers=self.headers,
-        )
+        try:
+            response = await self.client.post(
+                f"/api/sessions/{self.sid}/answer",
+                json={"question": question["id"], "value": value},
+                headers=self.headers,
+            )
+        except httpx.TransportError:
+            self.run.uncertain.append((question["id"], value))
+            raise
         if response.status_code == 200:
             self.run.accepted.append((question["id"], value))
             self.run.kinds[question["kind"]] += 1
@@ -158,7 +190,13 @@ class MealClient:
         return response.status_code
 
     async def _stop(self) -> None:
-        response = await self.client.post(f"/api/sessions/{self.sid}/stop", headers=self.headers)
+        try:
+            response = await self.client.post(
+                f"/api/sessions/{self.sid}/stop", headers=self.headers
+            )
+        except httpx.TransportError:
+            self.run.uncertain_stops += 1
+            raise
         assert response.status_code == 200, f"{self.sid}: stop → {response.status_code}"
         self.run.stops += 1
 
@@ -166,39 +204,53 @@ class MealClient:
         """Answer the session's questions until its meal ends (bounded: see :class:`Limits`)."""
         self.run.began = time.perf_counter()
         deadline = self.run.began + limits.deadline_s
-        state: dict[str, Any] = {}
         for iteration in range(1, limits.max_iterations + 1):
             self.run.iterations = iteration
             if time.perf_counter() > deadline:
                 raise AssertionError(
                     f"{self.sid}: no end after {limits.deadline_s} s ({iteration} rounds); "
-                    f"last state {state}"
+                    f"last state {self.state}"
                 )
-            await self._beat()
-            response = await self.client.get(f"/api/sessions/{self.sid}")
-            assert response.status_code == 200, f"{self.sid}: state → {response.status_code}"
-            state = response.json()
-            if state["status"] == "ended":
-                self.run.ended, self.run.finished = True, time.perf_counter()
-                return self.run
-            if state["status"] == "motion" and self.rng.random() < STOP_SHARE:
-                await self._stop()
-            question = state["question"]
-            if question is None:
-                await asyncio.sleep(POLL_S)
-                continue
-            if self._answered_at is not None:
-                self.run.next_ms.append((time.perf_counter() - self._answered_at) * 1000)
-                self._answered_at = None
-            value = choose(question, self.rng)
-            if await self._answer(question, value) == 200:
-                again = double_press(question, value, self.rng)
-                if again is not None:
-                    status = await self._answer(question, again)
-                    assert status == 409, f"{self.sid}: a double press was accepted"
+            try:
+                if await self._round():
+                    return self.run
+            except httpx.TransportError:
+                if not self.outages:
+                    raise
+                self.run.outages += 1
+                self._last_beat = float("-inf")
+                await asyncio.sleep(OUTAGE_WAIT_S)
         raise AssertionError(
-            f"{self.sid}: no end after {limits.max_iterations} rounds; last state {state}"
+            f"{self.sid}: no end after {limits.max_iterations} rounds; last state {self.state}"
         )
+
+    async def _round(self) -> bool:
+        """One round: heartbeat, read the state, answer what is shown; whether the meal ended."""
+        await self._beat()
+        response = await self.client.get(f"/api/sessions/{self.sid}")
+        if self._gone(response):
+            return True
+        assert response.status_code == 200, f"{self.sid}: state → {response.status_code}"
+        self.state = response.json()
+        if self.state["status"] == "ended":
+            self.run.ended, self.run.finished = True, time.perf_counter()
+            return True
+        if self.state["status"] == "motion" and self.rng.random() < STOP_SHARE:
+            await self._stop()
+        question = self.state["question"]
+        if question is None:
+            await asyncio.sleep(POLL_S)
+            return False
+        if self._answered_at is not None:
+            self.run.next_ms.append((time.perf_counter() - self._answered_at) * 1000)
+            self._answered_at = None
+        value = choose(question, self.rng)
+        if await self._answer(question, value) == 200:
+            again = double_press(question, value, self.rng)
+            if again is not None:
+                status = await self._answer(question, again)
+                assert status == 409, f"{self.sid}: a double press was accepted"
+        return False
 
 
 async def open_sessions(base: str, count: int) -> list[tuple[str, str]]:
@@ -217,16 +269,31 @@ async def open_sessions(base: str, count: int) -> list[tuple[str, str]]:
     return opened
 
 
-async def run_meals(base: str, count: int, limits: Limits, seed: int = 0) -> list[MealRun]:
-    """Open ``count`` sessions and answer all their meals at the same time."""
+async def run_meals(
+    base: str,
+    count: int,
+    limits: Limits,
+    seed: int = 0,
+    meanwhile: Callable[[], Awaitable[None]] | None = None,
+) -> list[MealRun]:
+    """Open ``count`` sessions and answer all their meals at the same time.
+
+    ``meanwhile`` runs alongside (it kills and restarts the server, say); the
+    clients then wait out the server's absences.
+    """
     opened = await open_sessions(base, count)
 
     async def one(sid: str, csrf: str, number: int) -> MealRun:
         pool = httpx.Limits(max_connections=1)
         async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=pool) as client:
-            return await MealClient(client, sid, csrf, seed * 1000 + number).meal(limits)
+            meal = MealClient(client, sid, csrf, seed * 1000 + number, meanwhile is not None)
+            return await meal.meal(limits)
 
-    return list(await asyncio.gather(*(one(sid, csrf, n) for n, (sid, csrf) in enumerate(opened))))
+    meals = asyncio.gather(*(one(sid, csrf, n) for n, (sid, csrf) in enumerate(opened)))
+    if meanwhile is None:
+        return list(await meals)
+    runs, _ = await asyncio.gather(meals, meanwhile())
+    return list(runs)
 
 
 def audit(folder: Path, runs: list[MealRun]) -> Audit:
@@ -239,22 +306,29 @@ def audit(folder: Path, runs: list[MealRun]) -> Audit:
             stops = len(log.events("stop_pressed"))
             result.events += len(log.events())
         result.answers += len(run.accepted)
-        counts = Counter(qid for qid, _ in logged)
-        values = dict(logged)
-        sent = dict(run.accepted)
-        for qid, value in run.accepted:
-            if qid not in values:
-                result.lost.append(f"{run.sid} {qid}")
-            elif values[qid] != value:
-                result.misapplied.append(f"{run.sid} {qid}: sent {value!r}, log {values[qid]!r}")
-        result.unaccepted += [f"{run.sid} {qid}" for qid in values if qid not in sent]
-        if stops != run.stops:
+        _audit_answers(run, logged, result)
+        if not run.stops <= stops <= run.stops + run.uncertain_stops:
             result.stops_unlogged.append(f"{run.sid}: {run.stops} sent, {stops} logged")
-        result.doubled += [f"{run.sid} {qid}" for qid, n in counts.items() if n > 1]
         # Nobody pressed stop or done: each meal ends by finishing its plate.
-        if ended is None or ended.data["reason"] != "finished" or not run.ended:
+        seen = run.ended or run.ended_unseen
+        if ended is None or ended.data["reason"] != "finished" or not seen:
             result.not_ended.append(run.sid)
     return result
+
+
+def _audit_answers(run: MealRun, logged: list[tuple[str, str]], result: Audit) -> None:
+    """Every accepted answer logged once as sent; none logged that was not sent."""
+    values = dict(logged)
+    for qid, value in run.accepted:
+        if qid not in values:
+            result.lost.append(f"{run.sid} {qid}")
+        elif values[qid] != value:
+            result.misapplied.append(f"{run.sid} {qid}: sent {value!r}, log {values[qid]!r}")
+    # An answer sent as the server was killed may or may not have been applied; only those.
+    sent = set(run.accepted) | set(run.uncertain)
+    result.unaccepted += [f"{run.sid} {q} {v!r}" for q, v in logged if (q, v) not in sent]
+    counts = Counter(qid for qid, _ in logged)
+    result.doubled += [f"{run.sid} {qid}" for qid, n in counts.items() if n > 1]
 
 
 def percentile(values: list[float], share: float) -> float:
@@ -294,3 +368,26 @@ def test_twenty_meals_at_once_lose_and_misapply_no_answer(tmp_path: Path) -> Non
     assert any(qid.endswith("/which") for run in runs for qid, _ in run.accepted)
     assert wall < 60, f"20 meals took {wall:.1f} s"
     assert statistics.median(p for run in runs for p in run.post_ms) < 1000
+
+
+def test_meals_answered_through_server_kills_lose_and_misapply_no_answer(tmp_path: Path) -> None:
+    server = ServeProcess.start(tmp_path, *SERVE_ARGS)
+    kills = 0
+
+    async def kill_twice() -> None:
+        nonlocal kills
+        for _ in range(2):
+            await asyncio.sleep(2.5)
+            await asyncio.to_thread(server.kill)  # a power cut, mid-meal
+            kills += 1
+            await asyncio.to_thread(server.restart)
+
+    try:
+        runs = asyncio.run(run_meals(server.base, 8, Limits(deadline_s=90.0), 1, kill_twice))
+    finally:
+        server.stop()
+    found = audit(tmp_path, runs)
+    assert kills == 2 and all(run.ended or run.ended_unseen for run in runs)
+    assert sum(run.outages for run in runs) > 0  # the clients did find the server gone
+    assert found.lost == [] and found.misapplied == [] and found.doubled == []
+    assert found.unaccepted == [] and found.not_ended == [] and found.stops_unlogged == []
