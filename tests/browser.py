@@ -210,10 +210,14 @@ class Person:
         self.gap_s = repeat_ms / 1000 + 0.05
         self.last = -1e9
 
-    def press(self, key: str) -> None:
-        """Press ``key`` (a Playwright key name) once the repeat window has passed."""
+    def press(self, key: str, *, at_once: bool = False) -> None:
+        """Press ``key`` (a Playwright key name) once the repeat window has passed.
+
+        ``at_once`` presses it now (STOP, which the page never holds back); the press
+        still opens a repeat window for the next one.
+        """
         wait = self.last + self.gap_s - time.monotonic()
-        if wait > 0:
+        if wait > 0 and not at_once:
             time.sleep(wait)
         self.page.keyboard.press(key)
         self.last = time.monotonic()

@@ -54,7 +54,7 @@ def test_escape_during_motion_stops_the_robot_then_resume_moves_it_again(
     assert meal.find("bite-1/t-1/robot") is not None
     # STOP is never held back by repeat suppression: pressed straight away.
     pressed = time.time()
-    page.keyboard.press("Escape")
+    person.press("Escape", at_once=True)
 
     cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
     stops = meal.events("stop_pressed")
