@@ -12,7 +12,9 @@ answer POST's round trip and the time from sending an answer to reading the
 next question from the state (the clients poll every ``POLL_S`` when no
 question is shown, so that figure is up to that much late), and the wall
 time. Run:
-``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``.
+``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``
+(``--kills N``: SIGKILL the server N times mid-meal, ``--kill-every`` seconds apart,
+restarting it on the same folder each time).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -56,9 +59,25 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
+    if any(run.outages for run in runs):
+        uncertain = sum(len(run.uncertain) for run in runs)
+        print(f"rounds without a server      {sum(run.outages for run in runs)}")
+        print(f"answers sent as it died      {uncertain} (applied or not: no reply came)")
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
     for problem in problems + found.stops_unlogged:
         print(f"  problem: {problem}")
+
+
+def _killer(server: ServeProcess, kills: int, every: float) -> Callable[[], Awaitable[None]]:
+    """Kill the server (SIGKILL) ``kills`` times, ``every`` seconds, restarting it each time."""
+
+    async def kill() -> None:
+        for _ in range(kills):
+            await asyncio.sleep(every)
+            await asyncio.to_thread(server.kill)
+            await asyncio.to_thread(server.restart)
+
+    return kill
 
 
 def main() -> int:
@@ -68,6 +87,10 @@ def main() -> int:
     parser.add_argument("--motion-seconds", type=float, default=0.05)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--deadline", type=float, default=300.0, help="seconds per meal, at most")
+    parser.add_argument(
+        "--kills", type=int, default=0, help="SIGKILL and restart the server N times"
+    )
+    parser.add_argument("--kill-every", type=float, default=2.5, help="seconds between kills")
     args = parser.parse_args()
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
@@ -78,7 +101,8 @@ def main() -> int:
         try:
             started = time.perf_counter()
             limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
-            runs = asyncio.run(run_meals(server.base, args.sessions, limits, args.seed))
+            meanwhile = _killer(server, args.kills, args.kill_every) if args.kills else None
+            runs = asyncio.run(run_meals(server.base, args.sessions, limits, args.seed, meanwhile))
             wall = time.perf_counter() - started
         finally:
             server.stop()
