@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import itertools
 import re
 import socket
 import sqlite3
@@ -201,6 +202,11 @@ def test_the_token_in_a_page_url_becomes_a_cookie(exposed: ServeProcess) -> None
         assert "httponly" in cookie and "samesite=strict" in cookie and "path=/" in cookie
         for path in PAGES[:-1]:
             assert client.get(path).status_code == 200, path
+        # The page's event stream rides on the same cookie: the screen comes at once.
+        with client.stream("GET", f"/s/{SID}/events") as events:
+            assert events.status_code == 200
+            first = list(itertools.takewhile(bool, events.iter_lines()))
+            assert "event: screen" in first and any(line.startswith("data: ") for line in first)
     with _client(exposed, headers={"Authorization": f"Bearer {token}"}) as script:
         assert script.get(f"/api/sessions/{SID}").json()["id"] == SID
 
