@@ -205,8 +205,8 @@ def test_the_token_in_a_page_url_becomes_a_cookie(exposed: ServeProcess) -> None
         # The page's event stream rides on the same cookie: the screen comes at once.
         with client.stream("GET", f"/s/{SID}/events") as events:
             assert events.status_code == 200
-            first = list(itertools.takewhile(bool, events.iter_lines()))
-            assert "event: screen" in first and any(line.startswith("data: ") for line in first)
+            event = list(itertools.takewhile(bool, events.iter_lines()))
+            assert "event: screen" in event and any(line.startswith("data: ") for line in event)
     with _client(exposed, headers={"Authorization": f"Bearer {token}"}) as script:
         assert script.get(f"/api/sessions/{SID}").json()["id"] == SID
 
