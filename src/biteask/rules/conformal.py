@@ -129,8 +129,11 @@ def conformal_quantile(scores: FloatArray, alpha: FloatArray | float) -> FloatAr
     is 9, not 9.000000000000002. Scores lie in [0, 1], so q̂ = 1 is a set of
     every label, as an infinite q̂ would be.
 
-    >>> conformal_quantile(np.array([0.3, 0.1, 0.2, 0.0]), np.array([0.2, 0.4])).tolist()
-    [1.0, 0.2]
+    Four scores, sorted 0.0, 0.1, 0.2, 0.3: α = 0.1 gives k = ⌈4.5⌉ = 5 > 4, so
+    q̂ = 1; α = 0.2, k = ⌈4.0⌉ = 4: 0.3; α = 0.4, k = ⌈3.0⌉ = 3: 0.2.
+
+    >>> conformal_quantile(np.array([0.3, 0.1, 0.2, 0.0]), np.array([0.1, 0.2, 0.4])).tolist()
+    [1.0, 0.3, 0.2]
     """
     ordered = np.sort(np.asarray(scores, dtype=np.float64))
     n = ordered.size
