@@ -12,6 +12,9 @@ The browser flow tests (``test_web_browser_*.py``) share this harness:
   button gains the scan highlight (``window.__scanAt``) so a switch press can be timed.
 - :class:`Meal`: one session of a server, its log read through
   :meth:`biteask.live.log.SessionLog.open` while the server writes it.
+- :class:`Person`: presses keys no faster than the page's repeat suppression accepts.
+- :func:`shown`, :func:`wait_past`, :func:`wait_kind`: what ``#screen`` shows, and
+  waiting on it (never on the clock).
 
 A test module imports the fixtures (``chromium_fixture``, ``page_fixture``,
 ``serve_fixture``) and Playwright's names (``Page``, ``expect``) from here.
@@ -270,8 +273,8 @@ def page_fixture(chromium: Browser) -> Iterator[Page]:
 def serve_fixture(tmp_path: Path) -> Iterator[Callable[..., Meal]]:
     """``serve(*args)`` starts a server on a fresh folder and the tiny dish; its first meal.
 
-    ``args`` go after :data:`ASK_EVERYTHING` (a later option wins). Every server is
-    stopped (SIGINT) at teardown.
+    ``args`` (e.g. ``--motion-seconds 5``) are added to the dish, the seed and
+    :data:`ASK_EVERYTHING`. Every server is stopped (SIGINT) at teardown.
     """
     started: list[ServeProcess] = []
     dish = tmp_path / "tiny.toml"
