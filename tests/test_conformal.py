@@ -256,3 +256,40 @@ def test_holdout_is_refused_on_a_recording(tmp_path: Path) -> None:
     refused = runner.invoke(app, [*args, "--holdout", "--out", str(tmp_path / "s")])
     assert refused.exit_code == 2
     assert "--holdout" in refused.output
+
+
+def test_online_answers_join_a_rolling_window_by_hand() -> None:
+    # The window starts as the nine scores above; at α = 0.3, k = 7: q̂ = 0.50.
+    # Two answers whose truth had confidence 10 (score 0.90) replace the two
+    # oldest scores, 0.05 and 0.10: the window sorted is 0.12, 0.20, 0.25,
+    # 0.40, 0.50, 0.70, 0.90, 0.90, 1.00 and its 7th smallest is 0.90. The
+    # other lane keeps the calibration set.
+    from biteask.rules import ConformalOnline
+
+    rule = ConformalOnline(0.3).fit(calibration())
+    asked = features([[55.0, 40.0], [55.0, 40.0]], truth=[10.0, 10.0])
+    for _ in range(2):
+        rule.lanes_ = np.array([0, 1])
+        rule.decide_many(asked, np.full(2, 0.2))
+        rule.learn(asked, np.array([True, False]))
+    rule.lanes_ = np.array([0, 1])
+    assert rule.lane_q_hat(np.full(2, 0.3)).tolist() == pytest.approx([0.90, 0.50])
+    # Outside the engine (no lanes) it is the plain conformal rule.
+    del rule.lanes_
+    assert rule.lane_q_hat(np.full(1, 0.3)).tolist() == pytest.approx([0.50])
+
+
+def test_online_rule_runs_and_starts_every_meal_from_the_calibration_set() -> None:
+    catalog = default_catalog()
+    config = ProtocolConfig(rules=("conformal", "conformal_online"), alpha=0.2)
+    result = run_protocol(SimulatedBackend(catalog, seed=4), load_dishes(catalog), catalog, config)
+    lean = run_protocol(
+        SimulatedBackend(catalog, seed=4), load_dishes(catalog), catalog, config, keep_tables=False
+    )
+    assert lean.results == result.results and lean.first_step == result.first_step
+    plain, online = (
+        t for t in result.tables if t.split == "test" and t.module == "m2" and t.mode == "module"
+    )
+    # The first decision of each meal is made before any answer joined the window.
+    first = (plain.position == 0) & (plain.timestep == 1)
+    assert (plain.quantities["q_hat"][first] == online.quantities["q_hat"][first]).all()

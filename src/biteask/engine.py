@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -223,7 +223,7 @@ def simulate_runs(
     counted = run_counts(
         lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct, len(runs), layout.shape[0]
     )
-    firsts = lockstep.with_repeats(first_steps(lockstep.first, len(runs), layout.shape[0]))
+    firsts = lockstep.memory.with_repeats(first_steps(lockstep.first, len(runs), layout.shape[0]))
     tables = lockstep.tables(split, mode) if keep_tables else [[] for _ in runs]
     return [
         RunOutcome(confusions, together, tuple(t), f)
@@ -329,10 +329,17 @@ class _Lockstep:
             else:
                 gathered = (_slice(common[0], lo, hi), common[1][lo:hi], common[2][lo:hi])
             feats, ok = gathered[0], gathered[2] if block.uses_batch else gathered[1]
-            if self.n_stages == 2 and getattr(block.stages[0].rule, "plans_bite", False):
+            rule = block.stages[0].rule
+            # A rule that learns from answers as the meal goes (learns_online) sees its lanes.
+            learns = getattr(rule, "learns_online", False)
+            if learns:
+                rule.lanes_ = step.lanes[lo:hi]  # type: ignore[attr-defined]
+            if self.n_stages == 2 and getattr(rule, "plans_bite", False):
                 verdicts = self._planned(k, block, step, slice(lo, hi), feats, w)
             else:
                 verdicts = block.decide(feats, w[lo:hi], step.run_of[lo:hi])
+            if learns:
+                rule.learn(feats, verdicts.queried)  # type: ignore[attr-defined]
             if self.memory.enabled:
                 verdicts, ok = self._recalled(k, step, slice(lo, hi), verdicts, ok)
             queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
@@ -350,15 +357,6 @@ class _Lockstep:
         known = self.memory.recall(k, step.run_of[rows], step.inst[rows])
         quantities = {**verdicts.quantities, "remembered": known.astype(np.float64)}
         return Verdicts(verdicts.queried & ~known, quantities), ok | known
-
-    def with_repeats(self, firsts: list[tuple[FirstStep, ...]]) -> list[tuple[FirstStep, ...]]:
-        """Each run's first steps with its repeat questions (per stage; all stages together)."""
-        out = []
-        for r, per_run in enumerate(firsts):
-            counts = self.memory.repeats_of(r)
-            stages = [replace(f, repeats=n) for f, n in zip(per_run[:-1], counts, strict=True)]
-            out.append((*stages, replace(per_run[-1], repeats=sum(counts))))
-        return out
 
     def _planned(
         self,

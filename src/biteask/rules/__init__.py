@@ -18,6 +18,8 @@ Beyond the paper (``docs/rules.md``):
 
 * ``Conformal`` — asks iff the split-conformal prediction set is not one candidate.
 * ``ConformalJoint`` — the same with one calibration for the whole bite.
+* ``ConformalOnline`` — ``Conformal`` whose calibration takes in the answers
+  over a rolling window (no guarantee).
 * ``WhichModule`` — asks none, m1, m2 or both, whichever minimises
   w·Σ costs + (1 − w)·(1 − expected success); ``AskBoth``, ``AskM1First``:
   the same objective over fewer options.
@@ -33,7 +35,13 @@ from biteask.rules.base import (
     check_epsilon,
 )
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
-from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, conformal_quantile
+from biteask.rules.conformal import (
+    AlphaSchedule,
+    Conformal,
+    ConformalJoint,
+    ConformalOnline,
+    conformal_quantile,
+)
 from biteask.rules.registry import (
     BEYOND_PAPER_RULES,
     BUILTIN_RULES,
@@ -62,6 +70,7 @@ __all__ = [
     "AskM1First",
     "Conformal",
     "ConformalJoint",
+    "ConformalOnline",
     "Decision",
     "NeverQuery",
     "NotFittedError",

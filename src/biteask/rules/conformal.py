@@ -36,7 +36,7 @@ import numpy as np
 
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.errors import BiteaskInputError
-from biteask.outputs import FloatArray
+from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules.base import NotFittedError, Rule, TimestepFeatures, Verdicts
 from biteask.spec import MODULES, Module
 
@@ -179,12 +179,16 @@ class Conformal(Rule):
             raise NotFittedError(f"{self.name} has no calibration scores: call fit first") from None
         return conformal_quantile(scores, alpha)
 
+    def lane_q_hat(self, alpha: FloatArray) -> FloatArray:
+        """q̂ of each lane being decided (the same calibration for every lane here)."""
+        return self.q_hat(alpha)
+
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
         """Ask iff the set {candidates with score ≤ q̂(α(w))} is not exactly one candidate."""
         if features.candidates is None:
             raise ValueError(f"{self.name} needs the candidates' confidences (uses_candidates)")
         alpha = self.schedule.alphas(workload)
-        q_hat = self.q_hat(alpha)
+        q_hat = self.lane_q_hat(alpha)
         limit = q_hat + SCORE_TOLERANCE
         # A missing candidate (NaN) has no score: it is never in the set.
         scores = 1.0 - np.nan_to_num(features.candidates, nan=-np.inf) / 100.0
@@ -232,3 +236,63 @@ class ConformalJoint(Conformal):
         self.scores_ = np.maximum(*scores)
         self.n_labels_ = len(calibration.of(module).outputs.vocabulary)
         return self
+
+
+class ConformalOnline(Conformal):
+    """``conformal`` whose calibration set takes in the person's answers over a rolling window.
+
+    Each meal (dish) starts from the module's n calibration scores; every
+    answer the person gives (a question's truth, score 1 − c/100 of the
+    model's confidence in it) replaces the oldest score, so the window stays
+    n long. **No guarantee**: the answers that join are those the rule chose
+    to ask about, so the window is no longer exchangeable with new items.
+    """
+
+    name = "conformal_online"
+    title = "CONFORMAL ONLINE"
+    colour = "tab:cyan"
+    marker = "p"
+    #: The engine shows the rule its lanes (``lanes_``) and calls :meth:`learn`.
+    learns_online: ClassVar[bool] = True
+    lanes_: IntArray
+    windows_: FloatArray
+    oldest_: IntArray
+
+    def fit(self, calibration: ModuleCalibration) -> Self:
+        """The calibration scores, and no meal begun yet."""
+        super().fit(calibration)
+        self.windows_ = np.zeros((0, self.scores_.size))
+        self.oldest_ = np.zeros(0, dtype=np.int64)
+        return self
+
+    def _grow(self, lanes: IntArray) -> None:
+        """A window per lane up to the largest seen, each starting as the calibration set."""
+        missing = int(lanes.max(initial=-1)) + 1 - len(self.oldest_)
+        if missing > 0:
+            fresh = np.tile(self.scores_, (missing, 1))
+            self.windows_ = np.concatenate([self.windows_, fresh])
+            self.oldest_ = np.concatenate([self.oldest_, np.zeros(missing, dtype=np.int64)])
+
+    def lane_q_hat(self, alpha: FloatArray) -> FloatArray:
+        """q̂ of each lane's own window (outside the engine: the calibration set's)."""
+        lanes = getattr(self, "lanes_", None)
+        if lanes is None or lanes.size != np.size(alpha):
+            return self.q_hat(alpha)
+        self._grow(lanes)
+        ordered = np.sort(self.windows_[lanes], axis=1)
+        n = ordered.shape[1]
+        k = np.ceil(np.round((n + 1) * (1.0 - np.asarray(alpha)), 9)).astype(int)
+        picked = ordered[np.arange(lanes.size), np.clip(k, 1, n) - 1]
+        result: FloatArray = np.where(k > n, 1.0, picked)
+        return result
+
+    def learn(self, features: TimestepFeatures, queried: BoolArray) -> None:
+        """The answers of this step join their lanes' windows (the oldest score leaves)."""
+        lanes = self.lanes_
+        del self.lanes_
+        if features.c_truth is None or not queried.any():
+            return
+        self._grow(lanes)
+        asked = lanes[queried]
+        self.windows_[asked, self.oldest_[asked]] = 1.0 - features.c_truth[queried] / 100.0
+        self.oldest_[asked] = (self.oldest_[asked] + 1) % self.windows_.shape[1]

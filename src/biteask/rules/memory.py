@@ -19,8 +19,11 @@ rate with and without it.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
+from biteask.metrics import FirstStep
 from biteask.outputs import BoolArray, IntArray
 
 
@@ -47,3 +50,12 @@ class AnswerMemory:
     def repeats_of(self, run: int) -> tuple[int, ...]:
         """The repeat questions of one run, per stage."""
         return tuple(int(x) for x in self.repeats[:, run])
+
+    def with_repeats(self, firsts: list[tuple[FirstStep, ...]]) -> list[tuple[FirstStep, ...]]:
+        """Each run's first steps with its repeats (per stage, then all stages together)."""
+        out = []
+        for r, per_run in enumerate(firsts):
+            counts = self.repeats_of(r)
+            stages = [replace(f, repeats=n) for f, n in zip(per_run[:-1], counts, strict=True)]
+            out.append((*stages, replace(per_run[-1], repeats=sum(counts))))
+        return out

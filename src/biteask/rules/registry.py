@@ -21,7 +21,7 @@ from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
 from biteask.rules.base import QueryRule, Rule
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
-from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint
+from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 #: The rules of this package, by name.
@@ -35,6 +35,7 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         Rule2,
         Conformal,
         ConformalJoint,
+        ConformalOnline,
         WhichModule,
         AskBoth,
         AskM1First,
@@ -47,6 +48,7 @@ PAPER_RULES: tuple[str, ...] = ("baseline", "rule_1a", "rule_1b", "rule_2")
 BEYOND_PAPER_RULES: tuple[str, ...] = (
     "conformal",
     "conformal_joint",
+    "conformal_online",
     "which_module",
     "which_module_both",
     "which_module_m1_first",
