@@ -39,7 +39,7 @@ BEGIN, END = "<!-- rules-numbers:begin -->", "<!-- rules-numbers:end -->"
 SEEDS = tuple(range(200))
 #: The α of each conformal rule's curve (the default, 0.1, among them).
 ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
-CONFORMAL = ("conformal", "conformal_joint")
+CONFORMAL = ("conformal", "conformal_joint", "conformal_online")
 KNOBLESS = ("which_module", "which_module_both", "which_module_m1_first")
 RULES = (*PAPER_RULES, *CONFORMAL, *KNOBLESS)
 MEMORY_RULES = ("rule_2", "conformal", "which_module")
