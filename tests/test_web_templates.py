@@ -543,6 +543,30 @@ def test_a_pushed_screen_replaces_the_old_one_and_the_same_one_is_not_reswapped(
         page.context.close()
 
 
+# Presses the guess of the first screen swapped in, in the very moment it appears.
+_PRESS_ON_ARRIVAL = """() => { window.__same_page = true;
+  new MutationObserver((records, observer) => {
+    const choice = document.querySelector('#screen [data-choice="1"]');
+    if (!choice) return;
+    observer.disconnect();
+    choice.click();
+  }).observe(document.getElementById('live'), {childList: true}); }"""
+
+
+def test_a_press_the_moment_a_screen_arrives_goes_through_htmx(browser: Browser) -> None:
+    # htmx readies a swapped-in form only when it settles; until then a press would post
+    # the plain form and reload the page. The page settles at once (defaultSettleDelay 0).
+    with samples.FakeServer(samples.SCREENS["working"]) as server:
+        page = _open(browser, server)
+        page.evaluate(_PRESS_ON_ARRIVAL)
+        server.state.show(samples.SCREENS["confirm-question"])
+        _wait_posts(server, "/answer", 1)
+        _settled(page, "working")
+        assert "hx-request" in server.posts("/answer")[0].headers
+        assert page.evaluate("window.__same_page") is True  # no reload
+        page.context.close()
+
+
 def test_a_new_screen_starts_at_its_top(browser: Browser) -> None:
     with samples.FakeServer(samples.SCREENS["label-question"]) as server:
         page = _open(browser, server, samples.PHONE)

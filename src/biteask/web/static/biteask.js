@@ -324,8 +324,8 @@
   document.body.addEventListener("htmx:afterRequest", (event) => {
     if (event.detail?.successful) showConnection(false);
   });
-  // htmx settles a swapped element's attributes a moment after inserting it; watching
-  // them too catches every screen, whichever way it came.
+  // htmx gives a swapped-in element its own attributes when it settles (at once here,
+  // base.html sets no settle delay); watching them too keeps this right whatever the delay.
   const live = document.getElementById("live");
   if (live) {
     // Not the subtree's children: the countdown's ticks must not count as a new screen.
