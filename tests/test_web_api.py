@@ -205,7 +205,7 @@ def test_a_page_answer_redirects_and_an_htmx_one_answers_204(
     assert (plain.status_code, plain.headers["location"]) == (303, f"/s/{sid}")
     which = _question(client, sid, after=first["id"])
     assert (which["id"], which["text"]) == ("bite-1/t-1/m1/which", "Which food is it?")
-    food = which["choices"][-1]["value"]
+    food = which["choices"][0]["value"]  # the last is "More foods" (pages of eight)
     form = {"question": which["id"], "value": food, "csrf": csrf["X-CSRF-Token"]}
     hx = client.post(f"/s/{sid}/answer", data=form, headers={"HX-Request": "true"})
     assert (hx.status_code, hx.content) == (204, b"")

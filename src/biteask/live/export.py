@@ -27,6 +27,7 @@ and how they answered. Later calibration can use them as labelled examples.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 from collections.abc import Iterator, Sequence
@@ -37,10 +38,10 @@ from typing import Any
 from biteask.decisions import DECISIONS_SCHEMA, DecisionRecord
 from biteask.errors import BiteaskInputError
 from biteask.live.log import Event, SessionLog
-from biteask.live.questions import SOMETHING_ELSE, Control
+from biteask.live.questions import MORE_FOODS, SOMETHING_ELSE, Control, food_page_id
 
 LABELS_SCHEMA = "biteask.live-labels/1"
-_QUESTION = re.compile(r"^bite-(\d+)/t-(\d+)/([a-z0-9]+)(/which)?$")
+_QUESTION = re.compile(r"^bite-(\d+)/t-(\d+)/([a-z0-9]+)(/which)?(/page-\d+)?$")
 
 
 @dataclass(frozen=True)
@@ -83,15 +84,35 @@ def _load(path: Path) -> _Session:
     return _Session(path.stem, f"{path.stem}/{place or 'meal'}", start.data, by_key)
 
 
+def _picked(session: _Session, qid: str) -> str | None:
+    """The answer to ``qid``, following "More foods" through the pages of foods."""
+    for shown in itertools.count(1):
+        answer = session.data(f"{food_page_id(qid, shown)}/answer")
+        if answer is None or answer["value"] in set(Control):
+            return None
+        if answer["value"] != MORE_FOODS:
+            return str(answer["value"])
+    raise AssertionError("unreachable")
+
+
 def _person(session: _Session, base: str) -> str | None:
     """What the person answered to the question ``base`` (following "something else")."""
-    answer = session.data(f"{base}/answer")
-    if answer is None or answer["value"] in set(Control):
-        return None
-    if answer["value"] == SOMETHING_ELSE:
-        which = session.data(f"{base}/which/answer")
-        return None if which is None or which["value"] in set(Control) else str(which["value"])
-    return str(answer["value"])
+    value = _picked(session, base)
+    if value == SOMETHING_ELSE:
+        return _picked(session, f"{base}/which")
+    return value
+
+
+def _timestep_outcome(session: _Session, base: str) -> dict[str, Any] | None:
+    """The outcome of the timestep ``base``: its last attempt's (earlier ones were stopped)."""
+    for attempt in itertools.count(1):
+        key = f"{base}/robot" if attempt == 1 else f"{base}/robot-{attempt}"
+        outcome = session.data(f"{key}/outcome")
+        if outcome is not None:
+            return outcome
+        if session.data(key) is None:
+            return None
+    raise AssertionError("unreachable")
 
 
 def _truth(session: _Session, decision: dict[str, Any], image: dict[str, Any]) -> str | None:
@@ -101,7 +122,7 @@ def _truth(session: _Session, decision: dict[str, Any], image: dict[str, Any]) -
     field = "target" if decision["module"] == "m1" else "target_action"
     if image.get(field) is not None:
         return str(image[field])
-    outcome = session.data(f"{base}/robot/outcome")
+    outcome = _timestep_outcome(session, base)
     if outcome is None:
         return None
     # Nobody said the truth: a bite got shows the unasked module was right.
@@ -158,7 +179,10 @@ def _labels(session: _Session) -> Iterator[dict[str, Any]]:
     for event in session.by_key.values():
         if event.kind != "answer" or event.data["value"] in set(Control):
             continue
-        if event.data["value"] == SOMETHING_ELSE or event.data.get("kind") == "retry":
+        if event.data["value"] in (SOMETHING_ELSE, MORE_FOODS):
+            continue
+        # Not answers about the food: "try again?", "ready?", "stopped: resume or back?".
+        if event.data.get("kind") in ("retry", "continue", "stopped"):
             continue
         match = _QUESTION.match(str(event.data["question"]))
         if match is None:

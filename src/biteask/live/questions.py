@@ -119,10 +119,47 @@ def label_question(qid: str, guess: str, plate: Sequence[str]) -> Question:
     return Question(qid, QuestionKind.LABEL, f"Is this the {guess}?", choices)
 
 
-def other_food_question(qid: str, labels: Sequence[str]) -> Question:
-    """After "something else": every food the robot knows, to pick from."""
-    choices = tuple(Choice(label, label) for label in labels)
-    return Question(qid, QuestionKind.LABEL, "Which food is it?", choices)
+#: Foods on one page of "Which food is it?": the number keys 1–8, and 9 is "More foods".
+FOODS_PER_PAGE = 8
+#: The value of "More foods" (the next page of foods; after the last, the first again).
+MORE_FOODS = "more"
+
+
+def food_pages(labels: Sequence[str]) -> int:
+    """How many pages "Which food is it?" takes.
+
+    >>> food_pages(["kiwi"] * 8), food_pages(["kiwi"] * 9), food_pages(["kiwi"] * 45)
+    (1, 2, 6)
+    """
+    return max(1, -(-len(labels) // FOODS_PER_PAGE))
+
+
+def other_food_question(qid: str, labels: Sequence[str], page: int = 1) -> Question:
+    """After "something else": the foods the robot knows, eight to a page, then "More foods".
+
+    A long list is paged so that a switch user's scan cycle stays short and
+    every food has a number key. The last page's "More foods" goes back to the first.
+
+    >>> q = other_food_question("x", [f"food {n}" for n in range(1, 11)], page=2)
+    >>> [c.text for c in q.choices]
+    ['food 9', 'food 10', 'More foods (page 1 of 2)']
+    """
+    pages = food_pages(labels)
+    start = (page - 1) * FOODS_PER_PAGE
+    choices = [Choice(label, label) for label in labels[start : start + FOODS_PER_PAGE]]
+    if pages > 1:
+        following = page % pages + 1
+        choices.append(Choice(f"More foods (page {following} of {pages})", MORE_FOODS))
+    return Question(qid, QuestionKind.LABEL, "Which food is it?", tuple(choices))
+
+
+def food_page_id(qid: str, shown: int) -> str:
+    """The id of the ``shown``-th page of foods asked under ``qid`` (the first keeps ``qid``).
+
+    >>> food_page_id("bite-1/t-1/m1/which", 1), food_page_id("bite-1/t-1/m1/which", 3)
+    ('bite-1/t-1/m1/which', 'bite-1/t-1/m1/which/page-3')
+    """
+    return qid if shown == 1 else f"{qid}/page-{shown}"
 
 
 def _spoken_list(words: Sequence[str]) -> str:

@@ -41,12 +41,15 @@ from biteask.foods import FoodCatalog
 from biteask.live.camera import CameraBites
 from biteask.live.log import SessionLog
 from biteask.live.questions import (
+    MORE_FOODS,
     SOMETHING_ELSE,
     Control,
     Question,
     Reply,
     action_question,
     continue_question,
+    food_page_id,
+    food_pages,
     label_question,
     other_food_question,
     question_id,
@@ -304,12 +307,22 @@ class Session(RobotSteps):
 
     async def _ask_food(self, base: str, guess: str, plate: Sequence[str]) -> str:
         if not guess:
-            return (await self._ask(other_food_question(base, self.catalog.labels))).value
+            return await self._which_food(base)
         value = (await self._ask(label_question(base, guess, plate))).value
         if value != SOMETHING_ELSE:
             return value
-        which = other_food_question(f"{base}/which", self.catalog.labels)
-        return (await self._ask(which)).value
+        return await self._which_food(f"{base}/which")
+
+    async def _which_food(self, qid: str) -> str:
+        """ "Which food is it?", page after page until the person picks one."""
+        labels = self.catalog.labels
+        for shown in itertools.count(1):
+            page = (shown - 1) % food_pages(labels) + 1
+            question = other_food_question(food_page_id(qid, shown), labels, page)
+            value = (await self._ask(question)).value
+            if value != MORE_FOODS:
+                return value
+        raise AssertionError("unreachable")
 
     async def _answers(self, key: str, query: Query) -> list[Answer]:
         """The module's answers: from the log, else from the backend (in a thread)."""
