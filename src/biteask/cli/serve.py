@@ -184,8 +184,13 @@ def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
     def ready(hub: SessionHub) -> None:
         query = "" if access.token is None else f"?token={access.token}"
         for sid in hub.sessions:
-            console.print(f"person's page:     {escape(base)}/s/{sid}{escape(query)}")
-            console.print(f"researcher's view: {escape(base)}/s/{sid}/researcher{escape(query)}")
+            console.print(
+                f"person's page:     {escape(base)}/s/{sid}{escape(query)}", soft_wrap=True
+            )
+            console.print(
+                f"researcher's view: {escape(base)}/s/{sid}/researcher{escape(query)}",
+                soft_wrap=True,
+            )
         console.file.flush()
 
     app = create_app(hub, access, on_ready=ready)
