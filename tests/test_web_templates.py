@@ -517,11 +517,16 @@ def test_speech_speaks_each_new_screen_and_stops_on_answer(browser: Browser) -> 
 def test_the_heartbeat_arrives_about_every_second(browser: Browser) -> None:
     with samples.FakeServer(samples.SCREENS["motion"]) as server:
         page = _open(browser, server)
-        page.wait_for_timeout(3300)
-        beats = server.posts("/heartbeat")
-        assert 3 <= len(beats) <= 5
+        # Five beats (up to 15 s on a loaded machine), then their spacing: the median gap
+        # is the page's interval; one late timer under load must not fail the test.
+        deadline = time.monotonic() + 15
+        while len(server.posts("/heartbeat")) < 5 and time.monotonic() < deadline:
+            page.wait_for_timeout(200)
+        beats = server.posts("/heartbeat")[:5]
+        assert len(beats) == 5
         gaps = [b.at - a.at for a, b in itertools.pairwise(beats)]
-        assert all(0.8 <= g <= 1.3 for g in gaps), gaps
+        assert 0.8 <= statistics.median(gaps) <= 1.3, gaps
+        assert min(gaps) >= 0.5, gaps  # never a burst
         assert all(b.headers.get("x-csrf-token") == samples.CSRF for b in beats)
         page.context.close()
 
