@@ -26,6 +26,25 @@ OutcomeOption = Annotated[
     str, typer.Option(help="Who says whether a bite was got: robot or person.")
 ]
 SeedOption = Annotated[int, typer.Option(help="Seed of the simulator, the robot and the draws.")]
+MemoryFileOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--memory-file",
+        help="Remember answers across meals in this SQLite file (read at the start, appended to"
+        " on every answer); implies --memory.",
+    ),
+]
+
+
+def alpha_value(text: str) -> float:
+    """``--alpha``'s value: a number in (0, 1) (a live session takes no schedule)."""
+    try:
+        alpha = float(text)
+    except ValueError:
+        raise BiteaskInputError("--alpha", f"{text!r} is not a number") from None
+    if not 0.0 < alpha < 1.0:
+        raise BiteaskInputError("--alpha", f"must be in (0, 1), got {text}")
+    return alpha
 
 
 def epsilon_value(text: str | None, option: str) -> float | None:
@@ -54,8 +73,15 @@ def meal_settings(
     profile: str,
     outcome: str,
     seed: int,
+    alpha: str = "0.1",
+    memory: bool = False,
+    memory_file: Path | None = None,
 ) -> SessionSettings:
-    """The session settings the options say (checked when the session opens)."""
+    """The session settings the options say (checked when the session opens).
+
+    ``--memory-file`` implies ``--memory``: answers from other meals are
+    looked up only where this meal's are.
+    """
     return SessionSettings(
         rule_m1=rule_m1,
         rule_m2=rule_m2,
@@ -66,6 +92,9 @@ def meal_settings(
         profile=profile,
         outcome=outcome,  # type: ignore[arg-type]
         seed=seed,
+        alpha=alpha_value(alpha),
+        memory=memory or memory_file is not None,
+        memory_file=path_text(memory_file),
     )
 
 

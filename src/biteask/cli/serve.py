@@ -20,6 +20,7 @@ import typer
 from rich.markup import escape
 
 from biteask.cli.common import (
+    AlphaOption,
     BackendOption,
     DishesOption,
     FoodsOption,
@@ -113,6 +114,7 @@ def serve(
     profile: ProfileOption = "mobility_limited",
     outcome: OutcomeOption = "robot",
     seed: SeedOption = 0,
+    alpha: AlphaOption = "0.1",
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:
@@ -132,6 +134,7 @@ def serve(
             profile=profile,
             outcome=outcome,
             seed=seed,
+            alpha=alpha,
         )
     )
     settings = HubSettings(

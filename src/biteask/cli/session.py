@@ -23,6 +23,7 @@ import typer
 from rich.markup import escape
 
 from biteask.cli.common import (
+    AlphaOption,
     BackendOption,
     DishesOption,
     FoodsOption,
@@ -85,6 +86,7 @@ def session(
     profile: ProfileOption = "mobility_limited",
     outcome: OutcomeOption = "robot",
     seed: SeedOption = 0,
+    alpha: AlphaOption = "0.1",
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
@@ -99,6 +101,7 @@ def session(
             profile=profile,
             outcome=outcome,
             seed=seed,
+            alpha=alpha,
         )
         sources = meal_sources(
             backend=backend,

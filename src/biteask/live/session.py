@@ -30,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import math
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -260,7 +261,7 @@ class Session(RobotSteps):
         w = self.workload.predict(module.query_type, self.clock, self.history)
         if outputs:
             verdict = rule.decide(outputs, w)
-            queried, quantities = verdict.queried, verdict.quantities
+            queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
             answer: str | None = (
                 majority_token(outputs) if rule.uses_batch else outputs[0].top.token
             )
@@ -390,6 +391,15 @@ class Session(RobotSteps):
         if found is not None:
             return dict(found.data)
         return dict(self.log.append(kind, compute(), key=key).data)
+
+
+def _json_quantities(quantities: Mapping[str, float]) -> dict[str, float | None]:
+    """The rule's quantities as the log keeps them: one not known live is null.
+
+    A live decision does not know the truth, so a quantity that needs it
+    (the conformal rules' ``covered``) is NaN, which JSON cannot hold.
+    """
+    return {k: v if math.isfinite(v) else None for k, v in quantities.items()}
 
 
 def _farewell(reason: str) -> str:

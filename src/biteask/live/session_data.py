@@ -47,7 +47,9 @@ class SessionSettings:
     (default) or the person ("Did I get it?"). ``confirm_next`` asks the
     person to say when to go on, after each bite and before each retry (the
     web page sets it; its own auto-continue setting may answer for the
-    person). ``auto_continue`` stays False
+    person). ``alpha`` is the conformal rules' α. ``memory`` remembers the
+    person's answers for the meal, and ``memory_file`` (an SQLite file) across
+    meals (see :mod:`biteask.live.memory`). ``auto_continue`` stays False
     (WCAG 2.2.1): the session never moves on by itself after telling the
     person something.
     """
@@ -63,6 +65,9 @@ class SessionSettings:
     seed: int = 0
     auto_continue: bool = False
     confirm_next: bool = False
+    alpha: float = 0.1
+    memory: bool = False
+    memory_file: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The settings as the log's meta keeps them."""
@@ -81,6 +86,8 @@ class SessionSettings:
             raise BiteaskInputError("--max-timesteps", f"must be >= 1, got {self.max_timesteps}")
         if self.outcome not in ("robot", "person"):
             raise BiteaskInputError("--outcome", f"must be robot or person, got {self.outcome!r}")
+        if not (isinstance(self.alpha, int | float) and 0.0 < self.alpha < 1.0):
+            raise BiteaskInputError("--alpha", f"must be in (0, 1), got {self.alpha!r}")
         if self.auto_continue:
             raise BiteaskInputError("--auto-continue", "auto-continue is not available yet")
         return self

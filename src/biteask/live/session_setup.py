@@ -4,7 +4,9 @@
 and 1b learn the confidence intervals) is fitted, before the meal, on one
 calibration run of the session's backend on the calibration dishes (the
 built-in ones, or ``--dishes``), exactly as ``biteask reproduce`` builds its
-calibration set (Section II-A), with the session's seed. A rule that learns
+calibration set (Section II-A), with the session's seed (a rule with
+``fit_bite``, the joint conformal and which-module rules, on both modules'
+data; the conformal rules at the session's ``alpha``). A rule that learns
 nothing (the baseline, always, Rule 2) costs no calibration call. A resumed
 session fits again from the same seed and dishes; with the simulated
 backend that gives the same rules.
@@ -21,7 +23,7 @@ import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.backends.registry import BackendOptions, build_backend
-from biteask.calibration import build_calibration
+from biteask.calibration import CalibrationData, build_calibration
 from biteask.errors import BiteaskInputError
 from biteask.experiment_chunks import module_calibration
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
@@ -31,13 +33,24 @@ from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
+from biteask.rules.conformal import AlphaSchedule
 from biteask.spec import M1, M2, Module
 from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
 
 
 def _needs_fit(rule: Rule) -> bool:
-    # A rule that does not override Rule.fit learns nothing from calibration.
-    return type(rule).fit is not Rule.fit
+    # A rule that does not override Rule.fit learns nothing from calibration;
+    # one with fit_bite (the joint and which-module rules) is fitted on the bite.
+    return hasattr(rule, "fit_bite") or type(rule).fit is not Rule.fit
+
+
+def _fit(rule: Rule, data: CalibrationData, module: Module) -> Rule:
+    """``rule`` fitted: on the whole bite's calibration when it has ``fit_bite``, else on
+    ``module``'s (as ``biteask reproduce`` fits them)."""
+    fit_bite = getattr(rule, "fit_bite", None)
+    if fit_bite is not None:
+        return fit_bite(data, module)  # type: ignore[no-any-return]
+    return rule.fit(module_calibration(data, module))
 
 
 def build_rules(settings: SessionSettings) -> dict[str, Rule]:
@@ -52,7 +65,7 @@ def build_rules(settings: SessionSettings) -> dict[str, Rule]:
         if cls.takes_epsilon and epsilon is None:
             raise BiteaskInputError(f"--epsilon-{module.name}", f"{cls.name} needs epsilon")
         try:
-            rules[module.name] = build_rule(cls, epsilon)
+            rules[module.name] = build_rule(cls, epsilon, AlphaSchedule(settings.alpha))
         except ValueError as exc:
             raise BiteaskInputError(f"--epsilon-{module.name}", str(exc)) from None
     return rules
@@ -80,7 +93,7 @@ def fit_rules(
     )
     modules: dict[str, Module] = {M1.name: M1, M2.name: M2}
     return {
-        name: rule.fit(module_calibration(data, modules[name])) if _needs_fit(rule) else rule
+        name: _fit(rule, data, modules[name]) if _needs_fit(rule) else rule
         for name, rule in rules.items()
     }
 
