@@ -25,6 +25,7 @@ from biteask.cli.common import (
     DishesOption,
     FoodsOption,
     MaxTimestepsOption,
+    MemoryOption,
     NBatchOption,
     ProfileOption,
     console,
@@ -115,6 +116,7 @@ def serve(
     outcome: OutcomeOption = "robot",
     seed: SeedOption = 0,
     alpha: AlphaOption = "0.1",
+    memory: MemoryOption = False,
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:
@@ -135,6 +137,7 @@ def serve(
             outcome=outcome,
             seed=seed,
             alpha=alpha,
+            memory=memory,
         )
     )
     settings = HubSettings(

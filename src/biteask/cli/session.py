@@ -28,6 +28,7 @@ from biteask.cli.common import (
     DishesOption,
     FoodsOption,
     MaxTimestepsOption,
+    MemoryOption,
     NBatchOption,
     ProfileOption,
     console,
@@ -87,6 +88,7 @@ def session(
     outcome: OutcomeOption = "robot",
     seed: SeedOption = 0,
     alpha: AlphaOption = "0.1",
+    memory: MemoryOption = False,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
@@ -102,6 +104,7 @@ def session(
             outcome=outcome,
             seed=seed,
             alpha=alpha,
+            memory=memory,
         )
         sources = meal_sources(
             backend=backend,

@@ -41,6 +41,7 @@ from biteask.backends.base import Answer, Backend, Query
 from biteask.foods import FoodCatalog
 from biteask.live.camera import CameraBites
 from biteask.live.log import SessionLog
+from biteask.live.memory import LiveMemory, bite_question
 from biteask.live.questions import (
     MORE_FOODS,
     SOMETHING_ELSE,
@@ -99,6 +100,8 @@ class Session(RobotSteps):
     ``rules`` maps a module name to its fitted rule. ``on_decision`` and
     ``on_question`` (optional) are told when a rule has decided and when a
     question is handed to the front end (the latency benchmark listens).
+    ``memory`` (with ``--memory``) holds the person's answers by question
+    (:mod:`biteask.live.memory`).
     """
 
     log: SessionLog
@@ -112,6 +115,7 @@ class Session(RobotSteps):
     workload: WorkloadModel
     on_decision: Callable[[str], None] | None = None
     on_question: Callable[[str], None] | None = None
+    memory: LiveMemory | None = None
     history: list[PastQuery] = field(default_factory=list)
     clock: int = 0
 
@@ -237,7 +241,7 @@ class Session(RobotSteps):
         decision = self._logged(
             f"{base}/decision",
             "decision",
-            lambda: self._decide(number, timestep, bite, module, answers),
+            lambda: self._decide(number, timestep, bite, module, answers, upstream),
         )
         if self.on_decision is not None:
             self.on_decision(base)
@@ -246,29 +250,58 @@ class Session(RobotSteps):
         self.history.append(PastQuery(module.query_type, self.clock))
         guess = decision["answer"] or ""
         if module is M1:
-            return await self._ask_food(base, guess, decision["plate"])
-        question = action_question(
-            base, upstream or "", guess or self.catalog.actions[0], self.catalog.actions
+            value = await self._ask_food(base, guess, decision["plate"])
+        else:
+            question = action_question(
+                base, upstream or "", guess or self.catalog.actions[0], self.catalog.actions
+            )
+            value = (await self._ask(question)).value
+        self._remember(base, bite, module, upstream, value)
+        return value
+
+    def _remember(
+        self, base: str, bite: Bite, module: Module, upstream: str | None, answer: str
+    ) -> None:
+        """With memory, the person's answer as a ``remember`` event, and in the memory."""
+        if self.memory is None:
+            return
+        question = bite_question(bite, module, upstream)
+        key = f"{base}/remember"
+        # A resumed walk finds the event again: the memory grows as it first did.
+        event = self.log.find(key) or self.log.append(
+            "remember", {**question.as_dict(), "answer": answer}, key=key
         )
-        return (await self._ask(question)).value
+        self.memory.note(event.data, event.at)
 
     def _decide(
-        self, number: int, timestep: int, bite: Bite, module: Module, answers: Sequence[Answer]
+        self,
+        number: int,
+        timestep: int,
+        bite: Bite,
+        module: Module,
+        answers: Sequence[Answer],
+        upstream: str | None,
     ) -> dict[str, Any]:
-        """The rule's decision on this step's outputs, and everything it used."""
+        """The rule's decision on this step's outputs (or a remembered answer), and its inputs."""
         rule = self.rules[module.name]
         outputs, picked, plate = self._outputs(number, timestep, bite, module, answers)
         w = self.workload.predict(module.query_type, self.clock, self.history)
-        if outputs:
+        recalled = None
+        if self.memory is not None:
+            recalled = self.memory.recall(bite_question(bite, module, upstream))
+        answer: str | None
+        quantities: dict[str, float | None]
+        if recalled is not None:
+            # The person answered this question before: the rule is not consulted.
+            queried, quantities, answer = False, {}, recalled
+        elif outputs:
             verdict = rule.decide(outputs, w)
             queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
-            answer: str | None = (
-                majority_token(outputs) if rule.uses_batch else outputs[0].top.token
-            )
+            answer = majority_token(outputs) if rule.uses_batch else outputs[0].top.token
         else:
             # The model named nothing the rule could weigh: only the person can say.
             queried, quantities, answer = True, {}, None
-        return {
+        decision = {
             "bite": number,
             "timestep": timestep,
             "clock": self.clock,
@@ -283,6 +316,9 @@ class Session(RobotSteps):
             "plate": plate,
             "confidences": [o.top.confidence for o in outputs],
         }
+        if recalled is not None:
+            decision["remembered"] = True
+        return decision
 
     def _outputs(
         self, number: int, timestep: int, bite: Bite, module: Module, answers: Sequence[Answer]

@@ -29,6 +29,7 @@ from biteask.experiment_chunks import module_calibration
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.live.camera import Camera, CameraBites, frames_folder
 from biteask.live.log import SessionLog
+from biteask.live.memory import LiveMemory
 from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
 from biteask.robot.registry import build_robot
@@ -200,4 +201,12 @@ def _build_parts(
         "rules": fit_rules(rules, backend, dishes, catalog, settings.seed),
         "catalog": catalog,
         "workload": DecayingWorkload.for_profile(settings.profile),  # type: ignore[arg-type]
+        "memory": _memory(settings),
     }
+
+
+def _memory(settings: SessionSettings) -> LiveMemory | None:
+    """The session's memory of answers: none, this meal's, or also the file's."""
+    if not (settings.memory or settings.memory_file is not None):
+        return None
+    return LiveMemory(_path(settings.memory_file))
