@@ -13,8 +13,8 @@ next question from the state (the clients poll every ``POLL_S`` when no
 question is shown, so that figure is up to that much late), and the wall
 time. Run:
 ``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``
-(``--kills N``: SIGKILL the server N times mid-meal, ``--kill-every`` seconds apart,
-restarting it on the same folder each time).
+(``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
+answers, restarting it on the same folder each time).
 """
 
 from __future__ import annotations
@@ -25,12 +25,22 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from test_web_load import POLL_S, Audit, Limits, MealRun, audit, percentile, run_meals
+from test_web_load import (
+    POLL_S,
+    Audit,
+    Limits,
+    MealRun,
+    Meanwhile,
+    audit,
+    percentile,
+    run_meals,
+    wait_for_answers,
+)
 from web_server import ServeProcess
 
 
@@ -68,12 +78,12 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
         print(f"  problem: {problem}")
 
 
-def _killer(server: ServeProcess, kills: int, every: float) -> Callable[[], Awaitable[None]]:
-    """Kill the server (SIGKILL) ``kills`` times, ``every`` seconds, restarting it each time."""
+def _killer(server: ServeProcess, kills: int, every: int) -> Meanwhile:
+    """Kill the server (SIGKILL) ``kills`` times, every ``every`` answers, restarting it."""
 
-    async def kill() -> None:
-        for _ in range(kills):
-            await asyncio.sleep(every)
+    async def kill(answered: Callable[[], int]) -> None:
+        for number in range(1, kills + 1):
+            await wait_for_answers(answered, number * every, timeout=300.0)
             await asyncio.to_thread(server.kill)
             await asyncio.to_thread(server.restart)
 
@@ -90,7 +100,7 @@ def main() -> int:
     parser.add_argument(
         "--kills", type=int, default=0, help="SIGKILL and restart the server N times"
     )
-    parser.add_argument("--kill-every", type=float, default=2.5, help="seconds between kills")
+    parser.add_argument("--kill-every", type=int, default=200, help="answers between kills")
     args = parser.parse_args()
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]

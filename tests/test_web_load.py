@@ -136,13 +136,14 @@ class MealClient:
     """One session's client: heartbeat, read the state, answer, until the meal ends."""
 
     def __init__(
-        self, client: httpx.AsyncClient, sid: str, csrf: str, seed: int, outages: bool = False
+        self, client: httpx.AsyncClient, run: MealRun, csrf: str, seed: int, outages: bool = False
     ) -> None:
         self.client = client
-        self.sid = sid
+        self.sid = run.sid
         self.headers = {"X-CSRF-Token": csrf}
         self.rng = random.Random(seed)
-        self.run = MealRun(sid)
+        #: What is sent and said, filled in as the meal goes (others may read it meanwhile).
+        self.run = run
         #: Whether the server may go away (killed and restarted): wait for it, as a page does.
         self.outages = outages
         self.state: dict[str, Any] = {}
@@ -269,12 +270,16 @@ async def open_sessions(base: str, count: int) -> list[tuple[str, str]]:
     return opened
 
 
+#: Something run alongside the meals, given the number of answers accepted so far.
+Meanwhile = Callable[[Callable[[], int]], Awaitable[None]]
+
+
 async def run_meals(
     base: str,
     count: int,
     limits: Limits,
     seed: int = 0,
-    meanwhile: Callable[[], Awaitable[None]] | None = None,
+    meanwhile: Meanwhile | None = None,
 ) -> list[MealRun]:
     """Open ``count`` sessions and answer all their meals at the same time.
 
@@ -282,18 +287,28 @@ async def run_meals(
     clients then wait out the server's absences.
     """
     opened = await open_sessions(base, count)
+    runs = [MealRun(sid) for sid, _ in opened]
 
-    async def one(sid: str, csrf: str, number: int) -> MealRun:
+    async def one(csrf: str, number: int) -> MealRun:
         pool = httpx.Limits(max_connections=1)
         async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=pool) as client:
-            meal = MealClient(client, sid, csrf, seed * 1000 + number, meanwhile is not None)
+            meal = MealClient(client, runs[number], csrf, seed * 1000 + number, outages)
             return await meal.meal(limits)
 
-    meals = asyncio.gather(*(one(sid, csrf, n) for n, (sid, csrf) in enumerate(opened)))
+    outages = meanwhile is not None
+    meals = asyncio.gather(*(one(csrf, n) for n, (_, csrf) in enumerate(opened)))
     if meanwhile is None:
         return list(await meals)
-    runs, _ = await asyncio.gather(meals, meanwhile())
-    return list(runs)
+    done, _ = await asyncio.gather(meals, meanwhile(lambda: sum(len(r.accepted) for r in runs)))
+    return list(done)
+
+
+async def wait_for_answers(answered: Callable[[], int], target: int, timeout: float) -> None:
+    """Until ``target`` answers were accepted (bounded: fails after ``timeout`` seconds)."""
+    deadline = time.perf_counter() + timeout
+    while answered() < target:
+        assert time.perf_counter() < deadline, f"{answered()} answers after {timeout} s"
+        await asyncio.sleep(0.02)
 
 
 def audit(folder: Path, runs: list[MealRun]) -> Audit:
@@ -374,10 +389,11 @@ def test_meals_answered_through_server_kills_lose_and_misapply_no_answer(tmp_pat
     server = ServeProcess.start(tmp_path, *SERVE_ARGS)
     kills = 0
 
-    async def kill_twice() -> None:
+    async def kill_twice(answered: Callable[[], int]) -> None:
         nonlocal kills
-        for _ in range(2):
-            await asyncio.sleep(2.5)
+        # 8 meals of some 40 answers each: after 40 and 120 answers, every meal is mid-way.
+        for target in (40, 120):
+            await wait_for_answers(answered, target, timeout=60.0)
             await asyncio.to_thread(server.kill)  # a power cut, mid-meal
             kills += 1
             await asyncio.to_thread(server.restart)
