@@ -9,10 +9,12 @@ has a second timestep on the same plate image: the same two questions again.
 from __future__ import annotations
 
 import asyncio
+import sqlite3
 from pathlib import Path
 
 import pytest
 
+from biteask.errors import BiteaskInputError
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, Recall
 from biteask.live.session import Session
@@ -166,3 +168,71 @@ def test_a_log_of_old_settings_opens_without_memory(tmp_path: Path, tiny: Path) 
     session.log.close()
     with SessionLog.open(tmp_path / "meal.db") as log:
         assert log.meta["settings"]["memory"] is False
+
+
+# ----------------------------------------------------- across meals ---
+
+
+def _meal_with_file(db: Path, tiny: Path, file: Path, replies: list[str]) -> ScriptedFront:
+    front = ScriptedFront(replies)
+    settings = SessionSettings(rule_m1="always", rule_m2="always", memory_file=str(file))
+    session = open_session(db, front, SessionSources(dishes=str(tiny)), settings)
+    session.robot = ScriptedRobot([])
+    assert asyncio.run(session.run()) == "finished"
+    session.log.close()
+    return front
+
+
+def test_a_second_meal_on_the_same_dish_asks_fewer_questions(tmp_path: Path, tiny: Path) -> None:
+    file = tmp_path / "answers.db"
+    first = _meal_with_file(
+        tmp_path / "one.db", tiny, file, ["banana", "scoop", "strawberry", "skewer"]
+    )
+    assert len(first.asked) == 4  # a new file knows nothing: both bites ask food and action
+    rows = sqlite3.connect(file).execute(
+        "SELECT sha256 IS NOT NULL, dish, position, module, upstream, answer FROM answers"
+    )
+    assert sorted(rows) == [
+        (1, "tiny", 0, "m1", None, "banana"),
+        (1, "tiny", 0, "m1", None, "strawberry"),
+        (1, "tiny", 0, "m2", "banana", "scoop"),
+        (1, "tiny", 0, "m2", "strawberry", "skewer"),
+    ]
+    # The same dish the next day: the same plate images, every answer known. Nothing is asked.
+    second = _meal_with_file(tmp_path / "two.db", tiny, file, [])
+    assert second.asked == []
+    with SessionLog.open(tmp_path / "two.db") as log:
+        decisions = log.events("decision")
+        assert [d.data["answer"] for d in decisions] == ["banana", "scoop", "strawberry", "skewer"]
+        assert all(d.data["remembered"] and not d.data["queried"] for d in decisions)
+
+
+def test_resuming_appends_no_answer_twice(tmp_path: Path, tiny: Path) -> None:
+    file = tmp_path / "answers.db"
+    db = tmp_path / "meal.db"
+    settings = SessionSettings(rule_m1="always", rule_m2="always", memory_file=str(file))
+    session = open_session(
+        db, ScriptedFront(["banana", "scoop"]), SessionSources(dishes=str(tiny)), settings
+    )
+    session.robot = ScriptedRobot([])
+    with pytest.raises(Crash):
+        asyncio.run(session.run())
+    session.log.close()
+    again = open_session(db, ScriptedFront(["strawberry", "skewer"]), resume=True)
+    again.robot = ScriptedRobot([])
+    assert asyncio.run(again.run()) == "finished"
+    again.log.close()
+    # Bite 1's two answers came back from the log on the resumed walk: still one row each.
+    count = sqlite3.connect(file).execute("SELECT COUNT(*) FROM answers").fetchone()
+    assert count == (4,)
+
+
+def test_a_file_that_is_no_memory_file_is_a_clear_error(tmp_path: Path, tiny: Path) -> None:
+    file = tmp_path / "answers.db"
+    file.write_text("not a database, just words" * 10, encoding="utf-8")
+    settings = SessionSettings(memory_file=str(file))
+    with pytest.raises(BiteaskInputError, match=r"--memory-file.*is not a memory file"):
+        open_session(
+            tmp_path / "meal.db", ScriptedFront([]), SessionSources(dishes=str(tiny)), settings
+        )
+    assert not (tmp_path / "meal.db").exists()  # checked before the log is made

@@ -37,6 +37,7 @@ from biteask.cli.live_options import (
     EpsilonM1Option,
     EpsilonM2Option,
     ImagesOption,
+    MemoryFileOption,
     OutcomeOption,
     RobotOption,
     RuleM1Option,
@@ -117,6 +118,7 @@ def serve(
     seed: SeedOption = 0,
     alpha: AlphaOption = "0.1",
     memory: MemoryOption = False,
+    memory_file: MemoryFileOption = None,
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:
@@ -138,6 +140,7 @@ def serve(
             seed=seed,
             alpha=alpha,
             memory=memory,
+            memory_file=memory_file,
         )
     )
     settings = HubSettings(

@@ -41,6 +41,7 @@ from biteask.cli.live_options import (
     EpsilonM1Option,
     EpsilonM2Option,
     ImagesOption,
+    MemoryFileOption,
     OutcomeOption,
     RobotOption,
     RuleM1Option,
@@ -89,6 +90,7 @@ def session(
     seed: SeedOption = 0,
     alpha: AlphaOption = "0.1",
     memory: MemoryOption = False,
+    memory_file: MemoryFileOption = None,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
@@ -105,6 +107,7 @@ def session(
             seed=seed,
             alpha=alpha,
             memory=memory,
+            memory_file=memory_file,
         )
         sources = meal_sources(
             backend=backend,
