@@ -74,7 +74,7 @@ class ServeProcess:
                 self.output.append(line)
                 if line.startswith(READY_PREFIX):
                     self.urls.append(line.split(":", 1)[1].strip())
-                if line.startswith("researcher's view:"):
+                if line.startswith("serving "):
                     ready.set()
             ready.set()
 

@@ -175,7 +175,7 @@ def _open_and_listen(
 
     def open_sessions() -> None:
         hub.resume_all()
-        if new and not hub.sessions:
+        if new and not hub.unfinished():
             hub.open_new()
 
     guard(open_sessions)
@@ -200,6 +200,8 @@ def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
                 f"researcher's view: {escape(base)}/s/{sid}/researcher{escape(query)}",
                 soft_wrap=True,
             )
+        # The last line: the server listens once it is printed (scripts and tests wait for it).
+        console.print(f"serving {escape(str(hub.folder))} on {escape(base)}", soft_wrap=True)
         console.file.flush()
 
     app = create_app(hub, access, on_ready=ready)

@@ -86,19 +86,25 @@ class SessionHub:
         return self.sessions[sid]
 
     def resume_all(self) -> list[str]:
-        """Open every session of the folder that has not ended (started by :meth:`start_all`)."""
+        """Open every session of the folder (started by :meth:`start_all`); the unfinished ones.
+
+        An ended meal is served too: its page says how it ended (a page that
+        missed the end while the server was down finds it, not a 404).
+        """
         resumed = []
         for db in sorted(self.folder.glob("*.db")):
             sid = db.stem
             if SESSION_ID.fullmatch(sid) is None or sid in self.sessions:
                 continue
             live = self._open(sid, resume=True)
-            if live.engine.log.find("end") is not None:
-                self._close(live)
-                continue
             self.sessions[sid] = live
-            resumed.append(sid)
+            if live.engine.log.find("end") is None:
+                resumed.append(sid)
         return resumed
+
+    def unfinished(self) -> list[str]:
+        """The sessions whose meal has not ended."""
+        return [sid for sid, live in self.sessions.items() if live.engine.log.find("end") is None]
 
     def open_new(self, overrides: Mapping[str, Any] | None = None, dish: str | None = None) -> str:
         """Open a new session (the next free ``meal-N``), not yet started; its id."""

@@ -115,7 +115,7 @@ async def answer(request: Request, sid: str, body: AnswerIn) -> dict[str, bool]:
     """Answer the question shown now (409 stale, 422 not offered)."""
     live = live_session(request, sid)
     _check_csrf(request, sid)
-    apply_answer(live, body.question, body.value, body.modality)
+    await apply_answer(live, body.question, body.value, body.modality)
     return {"accepted": True}
 
 

@@ -10,6 +10,7 @@ newer screen); without JavaScript, it redirects to the page.
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -131,18 +132,39 @@ async def answer(request: Request, sid: str) -> Response:
     missing = [name for name in ("question", "value") if not fields.get(name)]
     if missing:
         raise HTTPException(422, f"field `{missing[0]}`: required")
-    apply_answer(live, fields["question"], fields["value"], fields.get("modality") or "pointer")
+    await apply_answer(
+        live, fields["question"], fields["value"], fields.get("modality") or "pointer"
+    )
     return _done(request, sid)
 
 
-def apply_answer(live: LiveSession, question: str, value: str, modality: str) -> None:
-    """Hand the answer to the engine, or the HTTP error that says why not."""
+#: How long an answer's request waits for the engine to commit it (it takes milliseconds).
+COMMIT_WAIT_S = 5.0
+#: Longest question id the server reads (ids are short: ``bite-3/t-2/m1/which/page-2``).
+MAX_ID_LENGTH = 200
+
+
+async def apply_answer(live: LiveSession, question: str, value: str, modality: str) -> None:
+    """Hand the answer to the engine and wait until it is on disk; or the HTTP error saying why not.
+
+    "Accepted" means committed: the request answers only once the answer's
+    event is in the log (the engine writes it as soon as it wakes), so a
+    server killed right after a 200 has not lost it.
+    """
+    if len(question) > MAX_ID_LENGTH or len(value) > MAX_ID_LENGTH:
+        raise HTTPException(422, f"field `question` or `value`: longer than {MAX_ID_LENGTH}")
     try:
         live.front.answer(question, value, modality)
     except StaleAnswer as exc:
         raise HTTPException(409, str(exc)) from None
     except NotOffered as exc:
         raise HTTPException(422, str(exc)) from None
+    key = f"{question}/answer"
+    deadline = asyncio.get_running_loop().time() + COMMIT_WAIT_S
+    while live.engine.log.find(key) is None:
+        if asyncio.get_running_loop().time() > deadline:
+            raise HTTPException(503, "the answer was taken but is not on disk yet; reload")
+        await asyncio.sleep(0.002)
 
 
 @router.post("/s/{sid}/stop")
