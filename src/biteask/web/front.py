@@ -78,7 +78,7 @@ class WebFrontEnd:
         self._pending: asyncio.Future[Reply] | None = None
         self._shown_at = 0.0
         self._changed = asyncio.Condition()
-        self._auto_continue_s = auto_continue_s
+        self.auto_continue_s = auto_continue_s
 
     @property
     def screen(self) -> Screen:
@@ -126,9 +126,9 @@ class WebFrontEnd:
             self._pending = None
 
     def _auto_wait(self, question: Question) -> float | None:
-        if question.kind is not QuestionKind.CONTINUE or self._auto_continue_s is None:
+        if question.kind is not QuestionKind.CONTINUE or self.auto_continue_s is None:
             return None
-        return self._auto_continue_s()
+        return self.auto_continue_s()
 
     def _auto_answer(self, question: Question) -> None:
         if self._screen.question is question and self._pending is not None:

@@ -51,6 +51,10 @@ class LiveSession:
         save_person(self.engine.log, settings)
         self.person = settings
 
+    def auto_continue_wait(self) -> float | None:
+        """Seconds a CONTINUE question waits for the person (None: forever), as set now."""
+        return self.person.continue_s if self.person.auto_continue else None
+
     @property
     def status(self) -> str:
         """working, question, motion or ended."""
@@ -148,8 +152,7 @@ class SessionHub:
             sources = self.settings.sources
             if dish is not None:
                 sources = replace(sources, dish=dish)
-            holder: dict[str, LiveSession] = {}
-            front = WebFrontEnd(lambda: _auto_continue(holder))
+            front = WebFrontEnd()
             engine = open_session(db, front, sources, settings, resume=resume)
         except BaseException:
             lock.release()
@@ -159,7 +162,7 @@ class SessionHub:
         robot = PageGuardedRobot(engine.robot, front, engine.log, self.settings.heartbeat_timeout)
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
-        holder["live"] = live
+        front.auto_continue_s = live.auto_continue_wait
         return live
 
     def _start(self, live: LiveSession) -> None:
@@ -197,11 +200,3 @@ class SessionHub:
     def _close(live: LiveSession) -> None:
         live.engine.log.close()
         live.lock.release()
-
-
-def _auto_continue(holder: Mapping[str, LiveSession]) -> float | None:
-    # Read when a CONTINUE question is shown: the person's setting of that moment.
-    live = holder.get("live")
-    if live is None or not live.person.auto_continue:
-        return None
-    return live.person.continue_s

@@ -11,7 +11,7 @@ newer screen); without JavaScript, it redirects to the page.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
@@ -108,15 +108,26 @@ async def screen(request: Request, sid: str) -> HTMLResponse:
 async def events(request: Request, sid: str) -> EventSourceResponse:
     """The screen, now and at every change (server-sent events, event ``screen``)."""
     live = live_session(request, sid)
+    return screen_stream(
+        request,
+        live,
+        "screen",
+        lambda: render(request, "screen.html", screen_context(request, live)),
+    )
+
+
+def screen_stream(
+    request: Request, live: LiveSession, event: str, html: Callable[[], str]
+) -> EventSourceResponse:
+    """Server-sent events ``event``: ``html()`` now and at every change of the session's screen."""
 
     async def stream() -> AsyncIterator[ServerSentEvent]:
         shown = -1
         while True:
-            current = live.front.screen
-            if current.version != shown:
-                shown = current.version
-                html = render(request, "screen.html", screen_context(request, live))
-                yield ServerSentEvent(data=html, event="screen", id=str(shown), retry=1000)
+            version = live.front.screen.version
+            if version != shown:
+                shown = version
+                yield ServerSentEvent(data=html(), event=event, id=str(shown), retry=1000)
             if await request.is_disconnected():
                 return
             await live.front.changed(shown, STREAM_POLL_S)

@@ -8,15 +8,14 @@ and the confidence), newest first, with the number of questions so far.
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
 from typing import Any
 
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
-from sse_starlette import EventSourceResponse, ServerSentEvent
+from sse_starlette import EventSourceResponse
 
 from biteask.web.hub import LiveSession
-from biteask.web.routes_person import STREAM_POLL_S, live_session, render
+from biteask.web.routes_person import live_session, render, screen_stream
 from biteask.web.views import researcher_rows
 
 router = APIRouter()
@@ -46,17 +45,6 @@ async def researcher(request: Request, sid: str) -> HTMLResponse:
 async def researcher_events(request: Request, sid: str) -> EventSourceResponse:
     """The decisions table, now and whenever the session moves (event ``decisions``)."""
     live = live_session(request, sid)
-
-    async def stream() -> AsyncIterator[ServerSentEvent]:
-        shown = -1
-        while True:
-            version = live.front.screen.version
-            if version != shown:
-                shown = version
-                html = render(request, "researcher_rows.html", _context(live))
-                yield ServerSentEvent(data=html, event="decisions", id=str(shown), retry=1000)
-            if await request.is_disconnected():
-                return
-            await live.front.changed(shown, STREAM_POLL_S)
-
-    return EventSourceResponse(stream(), ping=STREAM_POLL_S)
+    return screen_stream(
+        request, live, "decisions", lambda: render(request, "researcher_rows.html", _context(live))
+    )
