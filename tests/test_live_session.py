@@ -132,11 +132,12 @@ def test_stop_skip_and_done(tmp_path: Path, tiny: Path) -> None:
         end = log.find("end")
         assert end is not None and end.data["reason"] == "done"
         assert log.events("robot_command") == []
-    # The end of stdin stops the session (nothing lost; --resume goes on).
+    # The end of stdin is not an answer (nothing lost; --resume goes on: see
+    # tests/test_live_terminal_meal.py).
     db = tmp_path / "eof.db"
     code, _ = run_session(db, tiny, "1\n")
     assert code == 0
-    assert kinds(db)["answer"] == 2
+    assert kinds(db)["answer"] == 1 and kinds(db)["input_ended"] == 1
 
 
 # ------------------------------------------------------------- bad input ---

@@ -175,8 +175,8 @@ def test_the_person_sets_the_pace_between_bites_and_before_a_retry(
     paced = [(q.id, q.text) for q in front.asked if q.kind is QuestionKind.CONTINUE]
     # After the last bite nothing is asked: the meal is over.
     assert paced == [
-        ("bite-1/t-1/continue", "I missed it. Ready for me to try again?"),
-        ("bite-1/continue", "Got it. Ready for the next bite?"),
+        ("bite-1/t-1/continue", "Ready for me to try again?"),
+        ("bite-1/continue", "Ready for the next bite?"),
     ]
 
 
@@ -191,8 +191,8 @@ def test_after_giving_up_the_person_says_when_the_next_bite_comes(
     assert asyncio.run(session.run()) == "finished"
     paced = [(q.id, q.text) for q in front.asked if q.kind is QuestionKind.CONTINUE]
     assert paced == [
-        ("bite-1/t-1/continue", "I missed it. Ready for me to try again?"),
-        ("bite-1/continue", "I could not get it. Ready for the next bite?"),
+        ("bite-1/t-1/continue", "Ready for me to try again?"),
+        ("bite-1/continue", "Ready for the next bite?"),
     ]
     with SessionLog.open(tmp_path / "meal.db") as log:
         assert log.find("bite-1/give-up") is not None

@@ -2,12 +2,14 @@
 
 ``biteask session --backend simulated --robot simulated --db meal.db`` runs
 one meal with one person: questions with numbered answers (number keys and
-Enter; ``s`` skips a food, ``d`` says the meal is done, ``q`` stops). Every
+Enter; ``s`` skips a food, ``d`` says the meal is done, ``q`` stops, once
+confirmed with ``y``). Every
 event is in ``meal.db`` before the next step; ``--resume`` continues a
 session that was stopped or killed, at the same question. Replies are read
-from stdin when it is not a terminal, so a script can drive a meal.
+from stdin when it is not a terminal, so a script can drive a meal; when its
+input ends, the log says ``input_ended`` and ``--resume`` goes on from there.
 
-Exit codes: 0 the meal ended (finished, done or stopped), 2 bad input, 130
+Exit codes: 0 the meal ended (finished, done or stopped) or its input ended, 2 bad input, 130
 interrupted (Ctrl-C; everything answered so far is kept).
 """
 
@@ -53,7 +55,7 @@ from biteask.cli.live_options import (
 from biteask.errors import BiteaskInputError
 from biteask.live.session import Session
 from biteask.live.session_setup import open_session
-from biteask.live.terminal import TerminalFrontEnd
+from biteask.live.terminal import InputEnded, TerminalFrontEnd
 from biteask.locking import FileLock
 
 EXIT_INTERRUPTED = 130
@@ -145,6 +147,13 @@ def _run(live: Session, db: Path) -> None:
     except BiteaskInputError as exc:
         # A camera that sends nothing is bad input met mid-meal: one clear line, exit 2.
         fail(str(exc))
+    except InputEnded as exc:
+        # Not the person's stop: the meal is unfinished, and --resume asks this question again.
+        live.log.append("input_ended", {"question": exc.question})
+        console.print(
+            f"Input ended at question {escape(exc.question)}: nothing is lost; --resume continues."
+        )
+        reason = "input ended"
     except KeyboardInterrupt:
         console.print("\nInterrupted: everything answered so far is kept; --resume continues.")
         raise typer.Exit(code=EXIT_INTERRUPTED) from None

@@ -134,6 +134,20 @@ def food_pages(labels: Sequence[str]) -> int:
     return max(1, -(-len(labels) // FOODS_PER_PAGE))
 
 
+def plate_first(plate: Sequence[str], labels: Sequence[str]) -> list[str]:
+    """The known foods with the plate's own first (in plate order), then the rest in order.
+
+    A switch user's scan reaches the foods that are likely first: every food of a
+    plate of up to eight is on the first page of "Which food is it?".
+
+    >>> plate_first(["kiwi", "apple", "kiwi", "rock"], ["apple", "pear", "kiwi"])
+    ['kiwi', 'apple', 'pear']
+    """
+    known = set(labels)
+    first = [label for label in dict.fromkeys(plate) if label in known]
+    return [*first, *(label for label in labels if label not in set(first))]
+
+
 def other_food_question(qid: str, labels: Sequence[str], page: int = 1) -> Question:
     """After "something else": the foods the robot knows, eight to a page, then "More foods".
 
@@ -219,22 +233,69 @@ def stopped_question(qid: str, food: str, action: str) -> Question:
     return Question(qid, QuestionKind.STOPPED, "Stopped. The robot is not moving.", choices)
 
 
-#: What a CONTINUE question says, by what came before it: (its words, its one choice).
+#: What a CONTINUE question says, by what came before it: (its words, its one choice). The
+#: outcome itself ("I got the banana at the top.") is told just before, so it is not said twice.
 CONTINUE_WORDS = {
-    "got": ("Got it. Ready for the next bite?", "Next bite"),
-    "missed": ("I missed it. Ready for me to try again?", "Try again"),
-    "gave_up": ("I could not get it. Ready for the next bite?", "Next bite"),
+    "got": ("Ready for the next bite?", "Next bite"),
+    "missed": ("Ready for me to try again?", "Try again"),
+    "gave_up": ("Ready for the next bite?", "Next bite"),
 }
+#: After a bite that was got or given up there is no food left to skip: done and stop only.
+_NO_SKIP = ("d", "q")
 
 
 def continue_question(qid: str, after: str) -> Question:
     """When the person sets the pace: one choice, go on (``after`` a key of CONTINUE_WORDS).
 
-    >>> continue_question("bite-1/continue", "got").text
-    'Got it. Ready for the next bite?'
+    >>> q = continue_question("bite-1/continue", "got")
+    >>> q.text, q.controls
+    ('Ready for the next bite?', ('d', 'q'))
     """
     text, choice = CONTINUE_WORDS[after]
-    return Question(qid, QuestionKind.CONTINUE, text, (Choice(choice, "continue"),))
+    controls = tuple(CONTROL_KEYS) if after == "missed" else _NO_SKIP
+    return Question(qid, QuestionKind.CONTINUE, text, (Choice(choice, "continue"),), controls)
+
+
+#: Eight directions, clockwise from the top, for naming where an item lies on the plate.
+DIRECTIONS = (
+    "top",
+    "top right",
+    "right",
+    "bottom right",
+    "bottom",
+    "bottom left",
+    "left",
+    "top left",
+)
+
+
+def place_on_plate(plate: Sequence[str] | None, target: str | None) -> str | None:
+    """Where the ``target`` item lies on a drawn plate (the first at the top, then clockwise).
+
+    None when the plate is not known (a photo without ground truth).
+
+    >>> place_on_plate(["kiwi", "banana", "grape"], "banana"), place_on_plate(["kiwi"], "kiwi")
+    ('at the bottom right', 'in the middle')
+    """
+    if not plate:
+        return None
+    items = list(plate)
+    index = items.index(target) if target in items else 0
+    if len(items) == 1:
+        return "in the middle"
+    return f"at the {DIRECTIONS[round(8 * index / len(items)) % 8]}"
+
+
+def outcome_words(got: bool, food: str, where: str | None) -> str:
+    """What the robot says after an attempt, naming the food and where it is.
+
+    >>> outcome_words(False, "strawberry", "at the top left")
+    'I missed the strawberry at the top left.'
+    >>> outcome_words(True, "banana", None)
+    'I got the banana.'
+    """
+    place = f" {where}" if where else ""
+    return f"I {'got' if got else 'missed'} the {food}{place}."
 
 
 def parse_reply(question: Question, text: str) -> str | None:

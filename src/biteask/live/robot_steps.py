@@ -25,6 +25,8 @@ from biteask.live.questions import (
     Reply,
     action_question,
     confirm_question,
+    outcome_words,
+    place_on_plate,
     question_id,
     stopped_question,
 )
@@ -147,7 +149,10 @@ class RobotSteps:
             },
             key=f"{key}/outcome",
         )
-        await self._tell("Got it." if got else "I missed it.")
+        image = self.log.find(f"bite-{number}/image")
+        # Where the bite's item lies (the robot went for it, whatever it is called).
+        where = None if image is None else place_on_plate(image.data["plate"], image.data["target"])
+        await self._tell(outcome_words(got, food, where))
         return got
 
     def _replay_confirm(self, data: Mapping[str, Any]) -> None:

@@ -54,6 +54,7 @@ from biteask.live.questions import (
     food_pages,
     label_question,
     other_food_question,
+    plate_first,
     question_id,
     retry_question,
 )
@@ -344,15 +345,15 @@ class Session(RobotSteps):
 
     async def _ask_food(self, base: str, guess: str, plate: Sequence[str]) -> str:
         if not guess:
-            return await self._which_food(base)
+            return await self._which_food(base, plate)
         value = (await self._ask(label_question(base, guess, plate))).value
         if value != SOMETHING_ELSE:
             return value
-        return await self._which_food(f"{base}/which")
+        return await self._which_food(f"{base}/which", plate)
 
-    async def _which_food(self, qid: str) -> str:
-        """ "Which food is it?", page after page until the person picks one."""
-        labels = self.catalog.labels
+    async def _which_food(self, qid: str, plate: Sequence[str]) -> str:
+        """ "Which food is it?", the plate's foods first, page after page until one is picked."""
+        labels = plate_first(plate, self.catalog.labels)
         for shown in itertools.count(1):
             page = (shown - 1) % food_pages(labels) + 1
             question = other_food_question(food_page_id(qid, shown), labels, page)

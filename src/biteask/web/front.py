@@ -177,5 +177,6 @@ class WebFrontEnd:
             raise NotOffered(f"{value!r} is not an answer to {question_id!r}")
         reply = Reply(value, round(time.perf_counter() - self._shown_at, 3), modality)
         pending.set_result(reply)
-        self.working()
+        # The message was said with this question: the next screen starts without it.
+        self._show(kind="working", question=None, motion=None, auto_continue_s=None, message=None)
         return reply

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any, TypedDict
 
 from biteask.live.log import SessionLog
-from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind
+from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind, place_on_plate
 from biteask.web.front import Screen
 
 #: The icon of a choice, by its value (an action's own name, yes/no, …); food otherwise.
@@ -31,17 +31,6 @@ _CHOICE_ICONS = {
     "continue": "continue",
 }
 _CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
-#: Eight directions, clockwise from the top, for naming where an item lies on the plate.
-_DIRECTIONS = (
-    "top",
-    "top right",
-    "right",
-    "bottom right",
-    "bottom",
-    "bottom left",
-    "left",
-    "top left",
-)
 
 
 @dataclass(frozen=True)
@@ -141,11 +130,7 @@ def plate_view(log: SessionLog, sid: str, bite: int | None) -> PlateView | None:
                 "target": index == target,
             }
         )
-    where = (
-        "the ringed item, in the middle"
-        if count == 1
-        else f"the ringed item, at the {_DIRECTIONS[round(8 * target / count) % 8]}"
-    )
+    where = f"the ringed item, {place_on_plate(plate or [''], plate[target] if plate else '')}"
     return PlateView(
         image_url=None,
         alt=f"A drawing of the plate: {count} items, {where}.",
@@ -166,11 +151,13 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
         food, action = screen.motion
         motion = {"food": food, "action": action, "text": f"I am going to {action} the {food}."}
     ended = {"text": screen.message or "The meal has ended."} if screen.kind == "ended" else None
+    # The end's words are its heading: not said a second time above it.
+    message = None if ended is not None and screen.message == ended["text"] else screen.message
     return {
         "kind": screen.kind,
         "version": screen.version,
-        "message": screen.message,
-        "speak": _speak(screen, question, motion, ended),
+        "message": message,
+        "speak": _speak(message, question, motion, ended),
         "question": question,
         "plate": plate_view(log, sid, screen.bite)
         if screen.kind in ("question", "motion")
@@ -181,19 +168,24 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
 
 
 def _speak(
-    screen: Screen,
+    message: str | None,
     question: dict[str, Any] | None,
     motion: dict[str, str] | None,
     ended: dict[str, str] | None,
 ) -> str:
-    """What the live region says (and speech speaks): the question, the motion, the end."""
+    """What the live region says (and speech speaks): an outcome, a question, the motion, the end.
+
+    Only those: a screen between them ("One moment") says nothing, so the person
+    hears each question and each outcome once and nothing else.
+    """
     if question is not None:
-        return str(question["text"])
+        # The message before a question is an outcome ("I missed the kiwi at the top.").
+        return f"{message} {question['text']}" if message else str(question["text"])
     if motion is not None:
         return f"{motion['text']} Press STOP to stop."
     if ended is not None:
         return ended["text"]
-    return "One moment."
+    return ""
 
 
 def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
