@@ -88,3 +88,22 @@ def test_export_bad_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["export", str(junk), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2, result.output
     assert "junk.db" in result.output
+
+
+def test_a_meal_that_ends_at_an_action_question_exports_that_timestep(tmp_path: Path) -> None:
+    dishes = tmp_path / "tiny.toml"
+    dishes.write_text(TINY, encoding="utf-8")
+    db = tmp_path / "carol.db"
+    args = ["session", "--db", str(db), "--dishes", str(dishes), "--outcome", "person"]
+    args += ["--rule-m1", "always", "--rule-m2", "always"]
+    # Bite 1: food, action, got it. Bite 2: the food (1), then stop (q, y) at "Should I …?".
+    result = CliRunner().invoke(app, args, input="1\n1\n1\n1\nq\ny\n")
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "export"
+    assert CliRunner().invoke(app, ["export", str(db), "--out", str(out)]).exit_code == 0
+    records = read_decision_log(out / "decisions.jsonl")
+    # Both timesteps, both modules: 4 lines. Bite 2's m2 was asked but never answered:
+    # its truth is the dish's (strawberry's action is skewer).
+    assert [(r.item, r.module) for r in records] == [(1, "m1"), (1, "m2"), (2, "m1"), (2, "m2")]
+    assert records[2].target == "strawberry"
+    assert records[3].queried and records[3].target == "skewer"

@@ -120,3 +120,34 @@ def test_the_researcher_sees_each_decision_newest_first_with_the_persons_reply(
     assert rows[1]["confidences"] == [70.5, 65.0] and rows[1]["workload"] == 0.35
     assert rows[1]["candidates"] == [["kiwi", 70.5], ["grape", 20.0]]
     assert rows[0]["candidates"] == []  # m2's model answers are not in this log
+
+
+def test_the_researcher_sees_the_food_chosen_after_something_else(tmp_path: Path) -> None:
+    decision = {"bite": 1, "timestep": 1, "module": "m1", "rule": "always", "epsilon": None}
+    decision |= {"workload": 0.2, "queried": True, "answer": "kiwi", "quantities": {}}
+    with _log(tmp_path) as log:
+        log.append("decision", decision, key="bite-1/t-1/m1/decision")
+        log.append("answer", {"value": "other"}, key="bite-1/t-1/m1/answer")
+        # Still choosing: nothing to show yet (not "other").
+        assert researcher_rows(log)[0]["reply"] is None
+        # Page 1 of "Which food is it?": "More foods"; page 2: pear.
+        log.append("answer", {"value": "more"}, key="bite-1/t-1/m1/which/answer")
+        log.append("answer", {"value": "pear"}, key="bite-1/t-1/m1/which/page-2/answer")
+        assert researcher_rows(log)[0]["reply"] == "pear"
+
+
+def test_each_text_is_said_once_and_nothing_but_questions_and_outcomes(tmp_path: Path) -> None:
+    question = label_question("bite-2/t-1/m1", "kiwi", ["kiwi"])
+    with _log(tmp_path) as log:
+        ended = screen_view(Screen("ended", 9, message="The meal is done. Thank you!"), log, "m")
+        working = screen_view(Screen("working", 2, message="I got the kiwi."), log, "m")
+        asking = screen_view(
+            Screen("question", 3, question=question, message="I got the kiwi."), log, "m"
+        )
+    # The end's words are its heading, not a message above it too.
+    assert ended["ended"] == {"text": "The meal is done. Thank you!"}
+    assert ended["message"] is None and ended["speak"] == "The meal is done. Thank you!"
+    # Between screens nothing is spoken ("One moment." was); the outcome is said with
+    # the question that follows it.
+    assert working["speak"] == ""
+    assert asking["speak"] == "I got the kiwi. Is this the kiwi?"

@@ -131,7 +131,7 @@ def screen(
         "kind": kind,
         "version": version,
         "message": message,
-        "speak": speak or message or "One moment.",
+        "speak": speak or message or "",
         "question": question,
         "plate": plate,
         "motion": motion,

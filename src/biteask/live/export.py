@@ -13,10 +13,14 @@ several sessions exported together stay apart; ``item`` is the bite,
 **What "correct" means live.** A module is correct when its answer (the
 first trial's top token, or the majority for batch rules) is the truth, and
 the truth is, in this order: what the person answered to that module's
-question; else the dish's ground truth (a session on dishes); else (a folder
-of images, nobody asked) the attempt's outcome: a bite got counts an unasked
-module as right, a missed one as wrong. A timestep without both modules'
-decisions, or (the last case) without an outcome, is not exported.
+question; else (nobody asked, or the meal ended at that question) the dish's
+ground truth (a session on dishes); else (a folder of images) the attempt's
+outcome: a bite got counts an unasked module as right, a missed one as wrong.
+Every decision of an ended meal is exported, the timestep it ended at too: when
+nothing of the above says its truth (a folder of images, the meal stopped
+before the outcome), its target is ``unknown`` and it counts as not correct. In
+a meal that has not ended, such a timestep is not exported yet (``--resume``
+may still say it), nor is a timestep without both modules' decisions.
 
 **Labels.** Every answer the person gave to a food, action or "Did I get
 it?" question is one JSON line (schema ``biteask.live-labels/1``): the image
@@ -115,16 +119,24 @@ def _timestep_outcome(session: _Session, base: str) -> dict[str, Any] | None:
     raise AssertionError("unreachable")
 
 
+#: The target of a decision of an ended meal whose truth nothing says (see the module's doc).
+UNKNOWN_TRUTH = "unknown"
+
+
 def _truth(session: _Session, decision: dict[str, Any], image: dict[str, Any]) -> str | None:
     base = f"bite-{decision['bite']}/t-{decision['timestep']}"
     if decision["queried"]:
-        return _person(session, f"{base}/{decision['module']}")
+        answered = _person(session, f"{base}/{decision['module']}")
+        # The meal may have ended at this question (stop, done): the dish still knows.
+        if answered is not None:
+            return answered
     field = "target" if decision["module"] == "m1" else "target_action"
     if image.get(field) is not None:
         return str(image[field])
     outcome = _timestep_outcome(session, base)
     if outcome is None:
-        return None
+        # An ended meal keeps every decision; an unfinished one's last step may yet be said.
+        return UNKNOWN_TRUTH if "end" in session.by_key else None
     # Nobody said the truth: a bite got shows the unasked module was right.
     answer = decision["answer"]
     return str(answer) if outcome["succeeded"] else f"not {answer}"

@@ -9,12 +9,21 @@ anything: it only says in words and numbers what the engine did.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any, TypedDict
 
 from biteask.live.log import SessionLog
-from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind, place_on_plate
+from biteask.live.questions import (
+    CONTROL_KEYS,
+    MORE_FOODS,
+    SOMETHING_ELSE,
+    Question,
+    QuestionKind,
+    food_page_id,
+    place_on_plate,
+)
 from biteask.web.front import Screen
 
 #: The icon of a choice, by its value (an action's own name, yes/no, …); food otherwise.
@@ -194,7 +203,6 @@ def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
     for event in log.events("decision"):
         data = event.data
         base = f"bite-{data['bite']}/t-{data['timestep']}/{data['module']}"
-        reply = log.find(f"{base}/answer") if data["queried"] else None
         rows.append(
             {
                 "seq": event.seq,
@@ -206,7 +214,7 @@ def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
                 "workload": float(data["workload"]),
                 "queried": bool(data["queried"]),
                 "answer": data["answer"],
-                "reply": None if reply is None else reply.data["value"],
+                "reply": _reply(log, base) if data["queried"] else None,
                 "candidates": _first_candidates(log, base, data.get("picked") or []),
                 "confidences": [float(c) for c in data.get("confidences") or []],
                 "quantities": {
@@ -217,6 +225,21 @@ def researcher_rows(log: SessionLog) -> list[dict[str, Any]]:
             }
         )
     return rows[::-1]
+
+
+def _reply(log: SessionLog, base: str) -> str | None:
+    """The person's answer to ``base``: after "Something else", the food they then chose.
+
+    None while they have not answered (or are still choosing among the pages of foods).
+    """
+    answer = log.find(f"{base}/answer")
+    if answer is None or answer.data["value"] != SOMETHING_ELSE:
+        return None if answer is None else str(answer.data["value"])
+    for shown in itertools.count(1):
+        page = log.find(f"{food_page_id(f'{base}/which', shown)}/answer")
+        if page is None or page.data["value"] != MORE_FOODS:
+            return None if page is None else str(page.data["value"])
+    raise AssertionError("unreachable")
 
 
 def _first_candidates(log: SessionLog, base: str, picked: list[int | None]) -> list[list[Any]]:
