@@ -183,10 +183,11 @@ def test_any_other_host_needs_the_token_on_every_route(exposed: ServeProcess) ->
 
 def test_the_printed_url_is_one_line_carrying_the_token(exposed: ServeProcess) -> None:
     # One whole line, to copy or to open: a URL wrapped at 80 columns opens without its token.
+    # For 0.0.0.0, this machine's addresses (0.0.0.0 opens nowhere): see test_web_serve_urls.py.
     token = _token(exposed)
-    assert exposed.urls == [f"http://0.0.0.0:{exposed.port}/s/{SID}?token={token}"]
+    assert exposed.urls[-1] == f"http://127.0.0.1:{exposed.port}/s/{SID}?token={token}"
     views = [line.split(":", 1)[1].strip() for line in exposed.output if "researcher" in line]
-    assert views == [f"http://0.0.0.0:{exposed.port}/s/{SID}/researcher?token={token}"]
+    assert views[-1] == f"http://127.0.0.1:{exposed.port}/s/{SID}/researcher?token={token}"
 
 
 def test_the_token_in_a_page_url_becomes_a_cookie(exposed: ServeProcess) -> None:

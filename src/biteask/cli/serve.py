@@ -2,8 +2,11 @@
 
 ``biteask serve --dir meals/`` serves every session of ``meals/`` (one SQLite
 log each, resumed when the server starts) and opens a first one when none
-is running; it prints the person's URL and the researcher's. It binds
-127.0.0.1; any other ``--host`` needs the printed token (``docs/web.md``).
+is running; once it listens, it prints the person's URL and the researcher's
+(a busy port: one line, exit 2, no URL). It binds 127.0.0.1; any other
+``--host`` needs the printed token (``docs/web.md``); for ``0.0.0.0`` the URLs
+name this machine's LAN addresses and 127.0.0.1, which a tablet can open.
+``/`` leads to the meal.
 Needs the ``[live]`` extra (FastAPI, uvicorn, Jinja2, sse-starlette).
 
 Exit codes: 2 bad input; after Ctrl-C, 130 (uvicorn passes the signal on), after
@@ -185,27 +188,35 @@ def _open_and_listen(
 def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
     import uvicorn
 
+    from biteask.cli.serve_net import bind, reachable_hosts
     from biteask.web.app import create_app
 
-    shown = f"[{host}]" if ":" in host else host
-    base = f"http://{shown}:{port}"
+    # Bound first: a busy port is one clear line, and no URL is printed that is not ours.
+    sock = guard(lambda: bind(host, port))
+    bases = [f"http://{name}:{port}" for name in reachable_hosts(host)]
 
     def ready(hub: SessionHub) -> None:
         query = "" if access.token is None else f"?token={access.token}"
         for sid in hub.sessions:
-            console.print(
-                f"person's page:     {escape(base)}/s/{sid}{escape(query)}", soft_wrap=True
-            )
-            console.print(
-                f"researcher's view: {escape(base)}/s/{sid}/researcher{escape(query)}",
-                soft_wrap=True,
-            )
+            for base in bases:
+                console.print(
+                    f"person's page:     {escape(base)}/s/{sid}{escape(query)}", soft_wrap=True
+                )
+            for base in bases:
+                console.print(
+                    f"researcher's view: {escape(base)}/s/{sid}/researcher{escape(query)}",
+                    soft_wrap=True,
+                )
         # The last line: the server listens once it is printed (scripts and tests wait for it).
-        console.print(f"serving {escape(str(hub.folder))} on {escape(base)}", soft_wrap=True)
+        console.print(f"serving {escape(str(hub.folder))} on {escape(bases[0])}", soft_wrap=True)
         console.file.flush()
 
     app = create_app(hub, access, on_ready=ready)
-    uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning")).run()
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    try:
+        server.run(sockets=[sock])
+    finally:
+        sock.close()
 
 
 def register(app: typer.Typer) -> None:

@@ -4,7 +4,7 @@
 :class:`~biteask.web.security.Access` into an app. At start (the lifespan)
 every session the hub has open is started (the command opens them first, so
 bad input is one clear line before the server listens); at shutdown every
-robot is stopped and every log closed.
+robot is stopped and every log closed. ``/`` redirects to the current meal's page.
 """
 
 from __future__ import annotations
@@ -69,6 +69,15 @@ def create_app(
     app.include_router(routes_api.router)
     app.mount("/static", StaticFiles(packages=[("biteask.web", "static")]), name="static")
 
+    @app.get("/", include_in_schema=False)
+    async def root() -> Response:
+        # The address a person types or bookmarks leads to the meal (the token, if any,
+        # was checked and moved to a cookie before this).
+        sid = current_session(hub)
+        if sid is None:
+            raise HTTPException(404, "no meal is being served; start one with POST /api/sessions")
+        return RedirectResponse(f"/s/{sid}", status_code=303)
+
     @app.get("/favicon.ico", include_in_schema=False)
     async def no_icon() -> Response:
         # Browsers ask for it on every page; "no content" keeps their consoles quiet.
@@ -76,6 +85,14 @@ def create_app(
 
     _add_error_pages(app)
     return app
+
+
+def current_session(hub: SessionHub) -> str | None:
+    """The meal ``/`` leads to: the newest one not ended, else the newest (None: no meal)."""
+    unfinished = hub.unfinished()
+    if unfinished:
+        return unfinished[-1]
+    return next(reversed(hub.sessions), None)
 
 
 def _add_security(app: FastAPI, access: Access) -> None:
