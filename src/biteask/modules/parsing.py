@@ -37,10 +37,17 @@ _REFUSAL = re.compile(
 )
 _ITEM_SEPARATORS = re.compile(r"[\n,;]")
 # What may stand in front of a label: white space, quotes, brackets, backticks,
-# list and markdown markers ("-", "*", "**", "•", "#", ">", "1.", "2)").
-_LEAD = re.compile(r"(?:[\s\"'`*_#>+~\[\](){}“”‘’«»•·-]|\d+[.)](?!\d))*")
-# What may follow it: closing quotes and brackets, markers, full stops.
-_TRAIL = re.compile(r"[\s\"'`*_\[\](){}“”‘’«».!?:;]+$")
+# list and markdown markers ("-", "*", "**", "•", "#", ">", "1.", "2)"), and
+# markup tags ("<answer>").
+_LEAD = re.compile(
+    r"(?:[\s\"'`*_#>+~\[\](){}“”‘’«»•·-]|\d+[.)](?!\d)|</?[A-Za-z][\w-]*>)*"
+)
+# What may follow it: closing quotes and brackets, markers, full stops, closing tags.
+_TRAIL = re.compile(r"(?:[\s\"'`*_\[\](){}“”‘’«».!?:;]|</?[A-Za-z][\w-]*>)+$")
+# A remark after the label: "banana (sliced)", "banana [ripe]".
+_REMARK = re.compile(r"\s*[(\[][^()\[\]]*[)\]]?$")
+# A value that says the key before it is absent: '{"banana": false}', "Banana: no".
+_ABSENT = re.compile(r"(?:false|no|none|null|0|absent|not present)", re.IGNORECASE)
 
 
 class AnswerProblem(ValueError):
@@ -248,7 +255,7 @@ def _token_at(tokens: Sequence[TokenLogprob], starts: Sequence[int], char: int) 
     return next(i for i, tok in enumerate(tokens) if starts[i] <= char < starts[i] + len(tok.text))
 
 
-def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
+def _items(tokens: Sequence[TokenLogprob], mapper: TokenMapper) -> list[_Item]:
     starts: list[int] = []
     pos = 0
     for tok in tokens:
@@ -260,18 +267,49 @@ def _items(tokens: Sequence[TokenLogprob]) -> list[_Item]:
     for part in _ITEM_SEPARATORS.split(text):
         part_start = offset
         offset += len(part) + 1
-        lead = _lead_end(part, 0)
-        colon = part.rfind(":")
-        if colon >= lead:
-            # A lead-in ("Foods: banana", '{"foods": ["banana"'): no label holds a colon.
-            lead = _lead_end(part, colon + 1)
-        body = _TRAIL.sub("", part[lead:])
-        if not body:
+        found = _item_in(part, mapper)
+        if found is None:
             continue
+        body, lead = found
         first = part_start + lead
         index = _token_at(tokens, starts, first)
         items.append(_Item(body, index, text[starts[index] : first]))
     return items
+
+
+def _item_in(part: str, mapper: TokenMapper) -> tuple[str, int] | None:
+    """The label one item of an answer writes, and where it starts; ``None`` for none.
+
+    After a colon comes the label of a lead-in ("Foods: banana", '{"foods":
+    ["banana"'); when what follows the colon is no entry but what precedes it
+    is, the label is the key ('{"banana": true}', "Banana: yes"), unless the
+    value says it is absent ('{"banana": false}'). A remark in brackets after
+    the label ("banana (sliced)") is left out.
+    """
+    start = _lead_end(part, 0)
+    colon = part.rfind(":")
+    if colon < start:
+        return _written(part[start:], start, mapper)
+    after = _lead_end(part, colon + 1)
+    value = _written(part[after:], after, mapper)
+    if value is not None and mapper.whole(value[0]) is not None:
+        return value
+    key = _written(part[start:colon], start, mapper)
+    if key is not None and mapper.whole(key[0]) is not None:
+        return None if _ABSENT.fullmatch(_TRAIL.sub("", part[after:])) else key
+    return value
+
+
+def _written(text: str, lead: int, mapper: TokenMapper) -> tuple[str, int] | None:
+    """``text`` without what may follow a label (and a remark, if that leaves an entry)."""
+    body = _TRAIL.sub("", text)
+    if not body:
+        return None
+    if mapper.whole(body) is None:
+        shorter = _TRAIL.sub("", _REMARK.sub("", body))
+        if shorter and mapper.whole(shorter) is not None:
+            return shorter, lead
+    return body, lead
 
 
 def _first_content(tokens: Sequence[TokenLogprob], items: Sequence[_Item]) -> _Item:
@@ -347,7 +385,7 @@ def _read_answer(
     if isinstance(tokens, ParsedAnswer):
         return tokens
     text = answer_text(tokens)
-    items = _items(tokens)
+    items = _items(tokens, mapper)
     if is_refusal(text, refusal):
         return _failed(tokens, items, mapper, top_logprobs, "refusal", text)
     return tokens, items, text

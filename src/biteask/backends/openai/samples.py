@@ -73,7 +73,7 @@ class BatchResult:
 
 
 #: Version of the answer parser that wrote a cache entry (entries before it have none).
-PARSER_VERSION = 2
+PARSER_VERSION = 3
 # Before version 2 the decision token of a label was its first token, so an answer
 # that opened with a quote or a bracket ('"banana"', '["banana"]', '`banana`',
 # '(banana)') was stored with the quote's probability. The cache holds parsed
@@ -82,11 +82,21 @@ PARSER_VERSION = 2
 _MISREAD_BEFORE_V2 = re.compile(r"[\"`\[({“‘«]")
 
 
+# Before version 3 a label written as a key ('{"banana": true}', "Banana: yes"), with a
+# remark ("banana (sliced)") or in tags ("<answer>banana</answer>") was read as off the
+# list: such off-list entries are asked again.
+_MISREAD_BEFORE_V3 = re.compile(r"[:(\[<]")
+
+
 def misread(value: Mapping[str, Any]) -> bool:
     """Whether a cached answer was parsed by an older parser that read it wrong."""
-    if value.get("parser", 1) >= PARSER_VERSION:
+    version = value.get("parser", 1)
+    if version >= PARSER_VERSION:
         return False
-    return bool(_MISREAD_BEFORE_V2.search(str(value.get("text", ""))))
+    text = str(value.get("text", ""))
+    if version < 2 and _MISREAD_BEFORE_V2.search(text):
+        return True
+    return value.get("failure") == "off_list" and bool(_MISREAD_BEFORE_V3.search(text))
 
 
 def sample_to_cache(sample: Sample) -> dict[str, Any]:
