@@ -51,18 +51,19 @@ def ask(tmp_path: Path, m1: list[Piece], m2: list[Piece]) -> tuple[Sample, Sampl
 
 
 @pytest.mark.parametrize("form", ["json_key", "key_yes", "remark", "tags"])
-def test_a_label_inside_other_words_is_read_at_its_first_token(
-    tmp_path: Path, form: str
-) -> None:
+def test_a_label_inside_other_words_is_read_at_its_first_token(tmp_path: Path, form: str) -> None:
     m1, m2 = ask(tmp_path, forms(BANANA)[form], forms(SKEWER)[form])
     assert m1.failure is None and ranked(m1.outputs) == [BANANA_EXPECTED]
     assert m2.failure is None and ranked(m2.outputs) == [SKEWER_EXPECTED]
-    assert m1.text == {
-        "json_key": '{"banana": true}',
-        "key_yes": "banana: yes",
-        "remark": "banana (sliced)",
-        "tags": "<answer>banana</answer>",
-    }[form]
+    assert (
+        m1.text
+        == {
+            "json_key": '{"banana": true}',
+            "key_yes": "banana: yes",
+            "remark": "banana (sliced)",
+            "tags": "<answer>banana</answer>",
+        }[form]
+    )
 
 
 @pytest.mark.parametrize(

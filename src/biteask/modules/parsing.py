@@ -39,9 +39,7 @@ _ITEM_SEPARATORS = re.compile(r"[\n,;]")
 # What may stand in front of a label: white space, quotes, brackets, backticks,
 # list and markdown markers ("-", "*", "**", "•", "#", ">", "1.", "2)"), and
 # markup tags ("<answer>").
-_LEAD = re.compile(
-    r"(?:[\s\"'`*_#>+~\[\](){}“”‘’«»•·-]|\d+[.)](?!\d)|</?[A-Za-z][\w-]*>)*"
-)
+_LEAD = re.compile(r"(?:[\s\"'`*_#>+~\[\](){}“”‘’«»•·-]|\d+[.)](?!\d)|</?[A-Za-z][\w-]*>)*")
 # What may follow it: closing quotes and brackets, markers, full stops, closing tags.
 _TRAIL = re.compile(r"(?:[\s\"'`*_\[\](){}“”‘’«».!?:;]|</?[A-Za-z][\w-]*>)+$")
 # A remark after the label: "banana (sliced)", "banana [ripe]".
