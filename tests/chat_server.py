@@ -16,7 +16,9 @@ Faults can be queued to test clients: each request takes the next fault from
 :attr:`StubState.faults`, or :attr:`StubState.default_fault` when the queue is
 empty. Transport faults: ``"429"``, ``"quota"`` (429 ``insufficient_quota``,
 as OpenAI sends it for an account out of credit), ``"500"``, ``"timeout"``,
-``"malformed"``, ``"no_choices"``, ``"no_logprobs"``, ``"short_top"``. Model
+``"malformed"``, ``"no_choices"``, ``"no_logprobs"``, ``"short_top"``, and
+valid JSON of the wrong shape (:data:`WRONG_SHAPES`: ``"choices_string"``,
+``"choices_null"``, ``"message_string"``). Model
 failures (every choice of the request): ``"refusal"`` (the API's ``refusal``
 field, its tokens in ``logprobs.refusal``), ``"refusal_text"`` ("I'm sorry…"
 as the answer), ``"content_filter"`` (no text, no logprobs), ``"off_list"``
@@ -32,7 +34,12 @@ tokens of their own, a space is glued to the word after a list marker).
 
 :attr:`StubState.in_flight` counts the requests being served right now and
 :attr:`StubState.max_in_flight` the most there ever were at once, so a test
-can check a client's concurrency limit.
+can check a client's concurrency limit. :attr:`StubState.served_prompt_tokens`
+and :attr:`StubState.served_completion_tokens` count the tokens of every answer
+it sent, so a test can check that a client killed midway booked no less.
+:attr:`StubState.retry_headers` are the headers of a 429 (``Retry-After`` in
+seconds or as an HTTP date, ``retry-after-ms``), :attr:`StubState.served_model`
+the ``model`` it says it served.
 
 Run ``python tests/chat_server.py --port 8011 --latency 0.2`` to serve one by
 hand.
@@ -464,6 +471,14 @@ class StubState:
     faults: deque[str] = field(default_factory=deque)
     default_fault: str | None = None
     requests: list[Json] = field(default_factory=list)
+    #: The headers of a ``"429"`` fault (``Retry-After``, ``retry-after-ms``).
+    retry_headers: dict[str, str] = field(default_factory=lambda: {"retry-after": "0"})
+    #: The ``model`` of every answer (``None``: the model the request named), as an
+    #: alias answers with the snapshot it served (``gpt-4o`` → ``gpt-4o-2024-08-06``).
+    served_model: str | None = None
+    #: Tokens of every answer sent (its ``usage``), also of answers the client never read.
+    served_prompt_tokens: int = 0
+    served_completion_tokens: int = 0
     #: Requests being served now, and the most that were served at once.
     in_flight: int = 0
     max_in_flight: int = 0
@@ -498,7 +513,7 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
                     }
                 }
             ),
-            {"retry-after": "0"},
+            dict(state.retry_headers),
         )
     if fault == "quota":
         # OpenAI's answer for an account without credit: a 429 that no wait fixes.
@@ -556,6 +571,8 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
         )
     if fault == "malformed":
         return 200, '{"id": "chatcmpl-1", "choices": [{"index": 0, "mess', {}
+    if fault in WRONG_SHAPES:
+        return 200, WRONG_SHAPES[fault], {}
     top_n = min(int(body.get("top_logprobs") or 0), state.top_cap)
     if fault == "short_top":
         top_n = max(1, top_n - 2)
@@ -583,7 +600,7 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
         "id": f"chatcmpl-stub{len(state.requests)}",
         "object": "chat.completion",
         "created": 1_700_000_000,
-        "model": body.get("model", "stub"),
+        "model": state.served_model or body.get("model", "stub"),
         "choices": choices,
         "usage": {
             "prompt_tokens": prompt,
@@ -591,7 +608,20 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
             "total_tokens": prompt + completion,
         },
     }
+    with state.lock:
+        state.served_prompt_tokens += prompt
+        state.served_completion_tokens += completion
     return 200, json.dumps(payload), {}
+
+
+#: Valid JSON of the wrong shape, sent with status 200 (faults of those names).
+WRONG_SHAPES: dict[str, str] = {
+    "choices_string": '{"id": "chatcmpl-1", "object": "chat.completion", "choices": "oops"}',
+    "choices_null": '{"id": "chatcmpl-1", "object": "chat.completion", "choices": [null]}',
+    "message_string": json.dumps(
+        {"id": "c", "choices": [{"index": 0, "message": "banana", "finish_reason": "stop"}]}
+    ),
+}
 
 
 class StubServer:

@@ -29,7 +29,13 @@ from biteask.record import Recorder, RecordSummary
 from biteask.record.manifest import Manifest, load_manifest, read_json
 from biteask.record.openai_source import OpenAISource, recording_settings
 from biteask.record.state import RecordState, check_resume
-from biteask.record.store import RecordingLock, RecordingWriter, check_recording_path, companion
+from biteask.record.store import (
+    RecordingLock,
+    RecordingWriter,
+    check_recording_path,
+    companion,
+    real_recording,
+)
 from biteask.simulation import SimulationSettings
 
 
@@ -94,6 +100,8 @@ def run_openai(
     catalog = load_catalog(options.foods)
     loaded = load_manifest(options.manifest, catalog, options.test_dishes)
     _note_manifest(console, loaded)
+    # The real file: its lock, state file and cache go with it, whatever name it was given.
+    options = replace(options, out=real_recording(options.out))
     with RecordingLock(options.out):
         return _record_locked(loaded, options, _config(options), catalog, console)
 

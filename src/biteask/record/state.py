@@ -124,6 +124,7 @@ def check_resume(
     """
     if not samples:
         return  # nothing recorded yet: nothing to mix with
+    _check_model(recording, now, samples[0])
     changes: list[str] = []
     for key, name in SETTING_NAMES.items():
         if recorded is not None and key in recorded and recorded[key] != now.get(key):
@@ -156,6 +157,22 @@ def check_resume(
             "in one recording: "
             + "; ".join(changes)
             + ". Rerun with the recorded settings, or record into another file (--out).",
+        )
+
+
+def _check_model(recording: Path, now: dict[str, Any], first: RecordedSample) -> None:
+    """The lines' model is the one asked now; checked before any state is written.
+
+    Without a state file the settings check has nothing to compare, and a
+    wrong ``--model`` caught later (by the recorder) would already have
+    written its state, so that the right ``--model`` would be refused next.
+    """
+    if (first.backend, first.model) != (now.get("backend"), now.get("model")):
+        raise BiteaskInputError(
+            str(recording),
+            f"was recorded with {first.backend} model {first.model!r}, not "
+            f"{now.get('backend')} model {now.get('model')!r}; a recording holds one model: "
+            f"resume it with --model {first.model}, or record into another file (--out)",
         )
 
 

@@ -27,20 +27,31 @@ def companion(recording: Path, suffix: str) -> Path:
     return recording.with_name(recording.name + suffix)
 
 
+def real_recording(out: Path) -> Path:
+    """The file ``out`` names, every symlink resolved: what its lock and state go with.
+
+    Two recorders given two names of one file (``link.jsonl`` → ``rec.jsonl``)
+    must meet at one lock, and share one state file, or both would write it.
+    """
+    return Path(os.path.realpath(out))
+
+
 class RecordingLock(FileLock):
-    """The lock of a recording (``OUT.lock``), held while one recorder writes it.
+    """The lock of a recording (``REAL.lock``, next to the real file), held while one writes.
 
     Two recorders on one file would each ask and write every sample, and the
-    file could not be repaired.
+    file could not be repaired. The lock goes with the file, not with the
+    name it was given: a symlink to the recording locks the recording.
     """
 
     def __init__(self, recording: Path) -> None:
         super().__init__(
-            recording,
+            real_recording(recording),
             command="biteask record",
             what="recording",
             why="Two recorders on one file would each write every sample.",
         )
+        self.target = recording  # messages name the file as it was given
 
 
 class RecordingWriter:

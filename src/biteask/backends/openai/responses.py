@@ -1,14 +1,18 @@
 """Reading the SDK's typed answers: choices, token logprobs, refusals, usage and errors.
 
 Bodies are parsed by the SDK into :class:`openai.types.chat.ChatCompletion`
-objects; nothing here decodes JSON itself. A body that is not JSON, or holds
-no choices, is a :class:`BadBody` (retried, then its samples are skipped).
+objects, once their shape is checked (:mod:`.shape`). A body that is not JSON,
+holds no choices or has the wrong shape is a :class:`BadBody` (retried, then its
+samples are skipped).
 """
 
 from __future__ import annotations
 
+import json
 import re
 from typing import TYPE_CHECKING, Any
+
+from biteask.backends.openai.shape import shape_problem
 
 if TYPE_CHECKING:
     from openai.types.chat import ChatCompletion, ChatCompletionTokenLogprob
@@ -43,6 +47,9 @@ def read_completion(raw: Any) -> ChatCompletion:
         raise BadBody("malformed_body", f"the body is not a completion: {str(raw.text)[:80]!r}")
     if not completion.choices:
         raise BadBody("no_choices", f"the answer holds no choices: {str(raw.text)[:120]!r}")
+    problem = shape_problem(json.loads(raw.text))
+    if problem is not None:
+        raise BadBody("malformed_body", f"the body is not a completion: {problem}")
     completion.choices.sort(key=lambda c: c.index if isinstance(c.index, int) else 0)
     result: ChatCompletion = completion
     return result

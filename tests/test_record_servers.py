@@ -1,0 +1,86 @@
+"""`biteask record` against servers that answer in ways the happy path does not: a wrong
+--model on a recording without its state file, a second name (symlink) for a recording
+in use, and valid JSON of the wrong shape."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from biteask.cli import record as cli_record
+from biteask.record import companion
+from biteask.recording import read_recording
+from chat_server import WRONG_SHAPES, StubServer
+from openai_testkit import run_record, start_recorder, stub, three_plates, truth_of
+
+SMALL = ["-T", "1", "--batch", "2", "--test-dish", "pasta"]
+
+
+@pytest.fixture
+def plates(tmp_path: Path) -> Path:
+    return three_plates(tmp_path)
+
+
+@pytest.fixture
+def server(plates: Path) -> Iterator[StubServer]:
+    with stub(truth_of(plates), seed=9) as running:
+        yield running
+
+
+def test_a_wrong_model_writes_no_state_and_the_right_one_resumes(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rec.jsonl"
+    assert run_record(server, plates, out, *SMALL, "--max-calls", "3")[0] == cli_record.EXIT_BUDGET
+    state = companion(out, ".state.json")
+    state.unlink()  # a recording without its state file (an older biteask, a copy)
+    before, calls = out.read_bytes(), len(server.state.requests)
+    code, output = run_record(server, plates, out, *SMALL, "--model", "gpt-4o-mini")
+    assert code == cli_record.EXIT_BAD_INPUT, output
+    assert "was recorded with openai model 'gpt-4o', not openai model 'gpt-4o-mini'" in output
+    assert "resume it with --model gpt-4o" in output
+    assert not state.exists() and out.read_bytes() == before
+    assert len(server.state.requests) == calls
+    code, output = run_record(server, plates, out, *SMALL)
+    assert code == 0, output
+
+
+def test_a_symlink_to_a_recording_in_use_is_refused(plates: Path, tmp_path: Path) -> None:
+    real = tmp_path / "rec.jsonl"
+    link = tmp_path / "link.jsonl"
+    link.symlink_to(real)
+    options = ("-T", "2", "--batch", "3", "--max-n", "1", "--concurrency", "1")
+    with stub(truth_of(plates), seed=3, latency=0.05) as srv:
+        first = start_recorder(plates, real, srv.base_url, *options, "--test-dish", "pasta")
+        first.wait_until(lambda: real.exists() and real.read_bytes().count(b"\n") >= 4, 0.01)
+        assert first.process.poll() is None, "the first recorder finished too early"
+        code, output = run_record(srv, plates, link, *options, "--test-dish", "pasta")
+        assert code == cli_record.EXIT_BAD_INPUT, output
+        assert f"another `biteask record` (pid {first.process.pid})" in output
+        first.kill()
+        code, output = run_record(srv, plates, link, *options, "--test-dish", "pasta")
+    assert code == 0, output
+    samples = read_recording(real)  # each sample once: a repeat is refused
+    assert len({s.key for s in samples}) == len(samples)
+    # One state file, the real recording's: what the first run spent is counted on.
+    assert companion(real, ".state.json").exists()
+    assert not companion(link, ".state.json").exists()
+
+
+@pytest.mark.parametrize("shape", sorted(WRONG_SHAPES))
+def test_valid_json_of_the_wrong_shape_skips_its_samples(
+    server: StubServer, plates: Path, tmp_path: Path, shape: str
+) -> None:
+    server.state.default_fault = shape
+    out = tmp_path / "rec.jsonl"
+    code, output = run_record(server, plates, out, *SMALL)
+    assert code == cli_record.EXIT_INCOMPLETE, output
+    assert "Traceback" not in output
+    assert "skipped: malformed_body" in output
+    # Each request was tried 1 + --retries 2 times, then its samples were skipped.
+    assert len(server.state.requests) % 3 == 0
+    server.state.default_fault = None
+    code, output = run_record(server, plates, out, *SMALL)
+    assert code == 0, output
