@@ -65,6 +65,7 @@ from biteask.cli.record_options import (
     MaxCostOption,
     MaxImageSideOption,
     MaxNOption,
+    MaxRetryWaitOption,
     MaxTimestepsAliases,
     ModelOption,
     NBatchAliases,
@@ -124,6 +125,7 @@ def record(
     timeout: TimeoutOption = 60.0,
     retries: RetriesOption = 5,
     backoff: BackoffOption = 1.0,
+    max_retry_wait: MaxRetryWaitOption = 120.0,
     max_image_side: MaxImageSideOption = DEFAULT_IMAGE_SIDE,
     price_in: PriceInOption = None,
     price_out: PriceOutOption = None,
@@ -150,6 +152,7 @@ def record(
         max_timesteps, n_batch, cache, no_cache, max_calls, max_cost, temperature,
         top_logprobs_m1, top_logprobs_m2, max_n, concurrency, timeout, retries, backoff,
         max_image_side, price_in, price_out, examples, keep_context_items, progress,
+        max_retry_wait,
     )  # fmt: skip
     _record_openai(options, console)
 

@@ -114,6 +114,7 @@ def _config(o: OpenAIRecordOptions) -> OpenAIConfig:
         timeout=o.timeout,
         max_retries=o.retries,
         backoff_base=o.backoff,
+        max_retry_wait=o.max_retry_wait,
         temperature=o.temperature,
         top_logprobs_m1=o.top_logprobs_m1,
         top_logprobs_m2=o.top_logprobs_m2,

@@ -84,6 +84,14 @@ ConcurrencyOption = Annotated[int, typer.Option(min=1)]
 TimeoutOption = Annotated[float, typer.Option(help="Seconds per request.")]
 RetriesOption = Annotated[int, typer.Option(min=0)]
 BackoffOption = Annotated[float, typer.Option(help="First backoff wait, seconds.")]
+MaxRetryWaitOption = Annotated[
+    float,
+    typer.Option(
+        min=0.0,
+        help="Longest wait a server may ask for before a retry (Retry-After, retry-after-ms), "
+        "seconds; a longer one stops the run (rerun later to resume).",
+    ),
+]
 MaxImageSideOption = Annotated[int, typer.Option(min=64)]
 PriceInOption = Annotated[
     float | None,
@@ -144,6 +152,7 @@ class OpenAIRecordOptions:
     examples: Path | None
     keep_context_items: bool
     progress: bool
+    max_retry_wait: float = 120.0
 
 
 #: The default of --max-image-side (re-exported for the command's signature).

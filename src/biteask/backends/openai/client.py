@@ -42,7 +42,9 @@ class OpenAIConfig:
     request; ``use_n=False`` asks one sample per request from the start;
     ``concurrency`` caps the requests in flight at once, over the whole
     backend. Backoff waits ``backoff_base * 2**attempt`` seconds (at most
-    ``backoff_max``). ``format_check``: stop with
+    ``backoff_max``), or longer when the server asks (``retry-after-ms``,
+    ``Retry-After``); a server that asks for more than ``max_retry_wait``
+    seconds stops the run. ``format_check``: stop with
     :class:`~biteask.backends.openai.errors.AnswerFormatError` when a
     module's first this-many fresh answers all name nothing from its list
     (0: never).
@@ -55,6 +57,7 @@ class OpenAIConfig:
     max_retries: int = 5
     backoff_base: float = 1.0
     backoff_max: float = 30.0
+    max_retry_wait: float = 120.0
     temperature: float = 1.0
     max_tokens_m1: int = 60
     max_tokens_m2: int = 5

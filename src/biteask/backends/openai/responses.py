@@ -9,7 +9,10 @@ samples are skipped).
 from __future__ import annotations
 
 import json
+import math
 import re
+from datetime import UTC, datetime
+from email.utils import parsedate_to_datetime
 from typing import TYPE_CHECKING, Any
 
 from biteask.backends.openai.shape import shape_problem
@@ -103,11 +106,32 @@ def error_message(exc: Any) -> str:
     return str(getattr(exc, "message", exc))
 
 
-def retry_after(exc: Any) -> float | None:
-    """The server's ``Retry-After``, in seconds, if it sent one."""
+def retry_after(exc: Any, now: datetime | None = None) -> float | None:
+    """How long the server asks to wait before a retry, in seconds; ``None`` if it does not say.
+
+    Read as the SDK reads it: ``retry-after-ms`` (milliseconds) first, then
+    ``Retry-After`` in seconds, then ``Retry-After`` as an HTTP date (the
+    time from ``now`` until then; a date in the past is 0).
+    """
     response = getattr(exc, "response", None)
-    value = response.headers.get("retry-after") if response is not None else None
-    try:
-        return float(value) if value is not None else None
-    except ValueError:
+    headers = response.headers if response is not None else {}
+    for header, unit in (("retry-after-ms", 1000.0), ("retry-after", 1.0)):
+        value = headers.get(header)
+        if value is None:
+            continue
+        try:
+            seconds = float(value) / unit
+        except ValueError:
+            continue  # not a number: an HTTP date, read below
+        if not math.isnan(seconds):
+            return max(0.0, seconds)  # an infinite wait stays longer than any cap
+    value = headers.get("retry-after")
+    if value is None:
         return None
+    try:
+        when = parsedate_to_datetime(value)
+    except (TypeError, ValueError, IndexError):
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)  # RFC 9110: HTTP dates are in GMT
+    return max(0.0, (when - (now or datetime.now(UTC))).total_seconds())

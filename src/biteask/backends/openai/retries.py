@@ -9,6 +9,13 @@ attempt is charged against the budget before it is sent, logged and counted
 (:attr:`Meter.retries`). It does use the SDK's typed errors to tell the
 cases apart, and its typed responses (:func:`read_completion`).
 
+A server's own wait (``retry-after-ms``, ``Retry-After`` in seconds or as an
+HTTP date, read as the SDK reads them) is honoured in full when it is longer
+than the backoff, up to ``max_retry_wait`` (``--max-retry-wait``, 120 s as the
+SDK's own limit); a server that asks for longer stops the run with an error
+that says so, as the SDK does not retry then either: a silently shortened
+wait would only be refused again.
+
 Every HTTP request holds one slot of the backend's semaphore while it is in
 flight (not while it waits to retry), so ``concurrency`` is the most
 requests a backend ever has open at once.
@@ -19,7 +26,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -70,6 +77,8 @@ class Transport:
     config: OpenAIConfig
     ledger: Ledger
     slots: threading.BoundedSemaphore
+    #: How a wait before a retry is spent (a test records the waits instead).
+    sleep: Callable[[float], None] = time.sleep
 
     def send(self, body: Mapping[str, Any]) -> ChatCompletion:
         """One chat completion for ``body``, retried as the module docstring says."""
@@ -97,7 +106,15 @@ class Transport:
         cfg = self.config
         wait = min(cfg.backoff_max, cfg.backoff_base * 2**attempt)
         if retry.retry_after is not None:
-            wait = min(cfg.backoff_max, max(wait, retry.retry_after))
+            if retry.retry_after > cfg.max_retry_wait:
+                # A shorter wait than asked would only be refused again (and counted).
+                raise OpenAIBackendError(
+                    cfg.where,
+                    f"answered {retry.problem} and asks to wait {retry.retry_after:.0f} s before "
+                    f"a retry (Retry-After), longer than --max-retry-wait {cfg.max_retry_wait:g} "
+                    "s; rerun later to resume, or allow a longer wait",
+                )
+            wait = max(wait, retry.retry_after)
         self.ledger.retried()
         log.warning(
             "%s: %s; retry %d of %d in %.2f s",
@@ -107,7 +124,7 @@ class Transport:
             cfg.max_retries,
             wait,
         )
-        time.sleep(wait)
+        self.sleep(wait)
 
     def _classify(self, exc: Exception, n: int) -> _Retry:
         """What to retry after ``exc``; raises for what no retry can fix."""
