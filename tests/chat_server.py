@@ -476,6 +476,8 @@ class StubState:
     #: The ``model`` of every answer (``None``: the model the request named), as an
     #: alias answers with the snapshot it served (``gpt-4o`` → ``gpt-4o-2024-08-06``).
     served_model: str | None = None
+    #: Snapshots the next answers say they came from, one per request, before ``served_model``.
+    served_models: deque[str] = field(default_factory=deque)
     #: Tokens of every answer sent (its ``usage``), also of answers the client never read.
     served_prompt_tokens: int = 0
     served_completion_tokens: int = 0
@@ -486,6 +488,7 @@ class StubState:
 
     def __post_init__(self) -> None:
         self.faults = deque(self.faults)
+        self.served_models = deque(self.served_models)
 
     def next_fault(self) -> str | None:
         """The fault of the next request: the queue's next, else the default."""
@@ -596,11 +599,13 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
     text_len = len(json.dumps([m for m in body.get("messages", [])])[:4000])
     images = json.dumps(body.get("messages", [])).count('"image_url"') // 2
     prompt = text_len // 4 + 765 * images
+    with state.lock:
+        served = state.served_models.popleft() if state.served_models else state.served_model
     payload = {
         "id": f"chatcmpl-stub{len(state.requests)}",
         "object": "chat.completion",
         "created": 1_700_000_000,
-        "model": state.served_model or body.get("model", "stub"),
+        "model": served or body.get("model", "stub"),
         "choices": choices,
         "usage": {
             "prompt_tokens": prompt,

@@ -15,11 +15,11 @@ from biteask.cli import record as cli_record
 from openai_testkit import backend, make_png, run_record, stub, three_plates, truth_of
 
 
-def waits_after_one_429(tmp_path: Path, headers: dict[str, str], **config: float) -> list[float]:
+def waits_after_one_429(tmp_path: Path, headers: dict[str, str]) -> list[float]:
     """The waits the backend chose after one HTTP 429 with ``headers`` (then an answer)."""
     waits: list[float] = []
     with stub(faults=deque(["429"]), retry_headers=headers) as server:
-        b = backend(server, **config)
+        b = backend(server)
         b.sampler.transport.sleep = waits.append  # what it would sleep, recorded
         result = b.detect(encode_image(make_png(tmp_path / "plate.png")), ["simulation/0"])
         assert set(result.samples) == {"simulation/0"}  # answered after the wait

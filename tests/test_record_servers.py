@@ -4,6 +4,8 @@ in use, and valid JSON of the wrong shape."""
 
 from __future__ import annotations
 
+import json
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -84,3 +86,66 @@ def test_valid_json_of_the_wrong_shape_skips_its_samples(
     server.state.default_fault = None
     code, output = run_record(server, plates, out, *SMALL)
     assert code == 0, output
+
+
+def snapshots(out: Path) -> list[str | None]:
+    return [s.served_model for s in read_recording(out)]
+
+
+def test_the_served_snapshot_is_recorded_on_every_line(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
+    server.state.served_model = "gpt-4o-2024-08-06"  # what an alias answers with
+    out = tmp_path / "rec.jsonl"
+    assert run_record(server, plates, out, *SMALL)[0] == 0
+    assert set(snapshots(out)) == {"gpt-4o-2024-08-06"}
+    line = json.loads(out.read_text(encoding="utf-8").splitlines()[0])
+    assert list(line).index("served_model") == list(line).index("model") + 1
+
+
+def test_older_lines_without_a_snapshot_keep_their_bytes(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rec.jsonl"
+    assert run_record(server, plates, out, *SMALL, "--max-calls", "2")[0] == cli_record.EXIT_BUDGET
+    lines = out.read_text(encoding="utf-8").splitlines(keepends=True)
+    old = [json.dumps({k: v for k, v in json.loads(t).items() if k != "served_model"}) + "\n"
+           for t in lines]  # fmt: skip
+    out.write_text("".join(old), encoding="utf-8")
+    samples = read_recording(out)
+    assert {s.served_model for s in samples} == {None}
+    assert [s.to_line() for s in samples] == old
+    code, output = run_record(server, plates, out, *SMALL)  # resumed: new lines say it
+    assert code == 0, output
+    assert set(snapshots(out)[len(old) :]) == {"gpt-4o"}
+
+
+def test_resuming_on_a_new_snapshot_is_refused(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
+    server.state.served_model = "gpt-4o-2024-08-06"
+    out = tmp_path / "rec.jsonl"
+    assert run_record(server, plates, out, *SMALL, "--max-calls", "2")[0] == cli_record.EXIT_BUDGET
+    before = out.read_bytes()
+    server.state.served_model = "gpt-4o-2024-11-20"  # the alias moved
+    code, output = run_record(server, plates, out, *SMALL)
+    assert code == cli_record.EXIT_BAD_INPUT, output
+    assert (
+        f"now serves model 'gpt-4o-2024-11-20', but the lines of {out} came from "
+        "'gpt-4o-2024-08-06'" in output
+    )
+    assert "record the new one into another file (--out)" in output
+    assert out.read_bytes() == before  # the new snapshot's answers are not used
+
+
+def test_a_snapshot_change_mid_run_stops_before_its_answers_are_used(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
+    server.state.served_models = deque(["gpt-4o-2024-08-06"] * 3)
+    server.state.served_model = "gpt-4o-2024-11-20"  # from the fourth request on
+    out = tmp_path / "rec.jsonl"
+    code, output = run_record(server, plates, out, *SMALL, "--concurrency", "1")
+    assert code == cli_record.EXIT_BAD_INPUT, output
+    assert "now serves model 'gpt-4o-2024-11-20', but this run's first answer came from" in output
+    assert len(server.state.requests) == 4
+    assert snapshots(out) and set(snapshots(out)) == {"gpt-4o-2024-08-06"}

@@ -12,6 +12,7 @@ reads. Every line is one JSON object::
      "module": "m1", "purpose": "calibration", "trial": 0,
      "input_label": null,                        # m2 only: the food label it was asked about
      "prompt_sha256": "…", "backend": "openai", "model": "gpt-4o",
+     "served_model": "gpt-4o-2024-08-06",        # the snapshot the server said it served
      "outputs": [[{"token": "banana", "confidence": 97.1}, …], …],
      "usage": {"prompt_tokens": 812, "completion_tokens": 9, "cost_usd": 0.0021}}
 
@@ -30,6 +31,11 @@ Lines written by :class:`~biteask.backends.recording.RecordingBackend` (``biteas
 record --backend NAME``) also hold ``"simulated": true|false``, the answering
 backend's flag, after ``model``; a replay of such a recording presents that
 backend (see :mod:`biteask.backends.replay`). Other lines leave it out.
+
+``served_model`` is the response's ``model``: the snapshot an alias such as
+``gpt-4o`` was served by. It is left out where the backend does not say (older
+lines, :class:`~biteask.backends.recording.RecordingBackend`); a recording
+holds one snapshot, and :func:`read_recording` refuses a file that mixes two.
 
 A recording is append-only: a sample is identified by its :func:`sample_key`,
 and a key appears at most once. It holds the answers of one model on one
@@ -97,6 +103,9 @@ class RecordedSample(BaseModel):
     prompt_sha256: str = ""
     backend: str = Field(min_length=1)
     model: str = Field(min_length=1)
+    #: The model snapshot the server said it served (the response's ``model``); absent
+    #: (None) on older lines and where the backend does not say.
+    served_model: str | None = Field(default=None, min_length=1)
     #: Written by :class:`~biteask.backends.recording.RecordingBackend` (the answering
     #: backend's own flag); absent (None) on lines the manifest recorder writes.
     simulated: bool | None = None
@@ -142,8 +151,9 @@ class RecordedSample(BaseModel):
 
     def to_line(self) -> str:
         """The sample as one JSON line (with trailing newline), keys in a fixed order."""
-        # `simulated` is left out when unset, so lines without it keep their bytes.
-        exclude = {"simulated"} if self.simulated is None else set()
+        # `simulated` and `served_model` are left out when unset, so lines without them
+        # keep their bytes.
+        exclude = {name for name in ("simulated", "served_model") if getattr(self, name) is None}
         return (
             json.dumps(self.model_dump(by_alias=True, exclude=exclude), ensure_ascii=False) + "\n"
         )
@@ -174,6 +184,7 @@ def iter_recording(path: Path) -> Iterator[tuple[int, RecordedSample]]:
 def read_recording(path: Path) -> list[RecordedSample]:
     """Read a whole recording, rejecting repeated samples and mixed models or backends."""
     seen: dict[SampleKey, int] = {}
+    served: dict[str, int] = {}
     samples: list[RecordedSample] = []
     first_line = 0
     for number, sample in iter_recording(path):
@@ -191,6 +202,7 @@ def read_recording(path: Path) -> list[RecordedSample]:
                 "recording holds the answers of one model: replay each model's recording "
                 "on its own",
             )
+        _check_snapshot(path, number, sample, served)
         if not samples:
             first_line = number
         seen[sample.key] = number
@@ -198,3 +210,19 @@ def read_recording(path: Path) -> list[RecordedSample]:
     if not samples:
         raise BiteaskInputError(str(path), "the recording holds no samples")
     return samples
+
+
+def _check_snapshot(
+    path: Path, number: int, sample: RecordedSample, served: dict[str, int]
+) -> None:
+    """A line from another snapshot than the lines before is refused (``served`` remembers)."""
+    if sample.served_model is None:
+        return
+    first = next(iter(served.items()), None)
+    if first is not None and first[0] != sample.served_model:
+        raise BiteaskInputError(
+            f"{path}:{number}",
+            f"was answered by model snapshot {sample.served_model!r}, but line {first[1]} by "
+            f"{first[0]!r}; a recording holds the answers of one snapshot",
+        )
+    served.setdefault(sample.served_model, number)

@@ -67,6 +67,7 @@ def recorded_sample(
     image_path: str | None = None,
     items: Sequence[FoodItem] | None = None,
     simulated: bool | None = None,
+    served_model: str | None = None,
 ) -> RecordedSample:
     """One recording line: ``answer`` to ``module`` about ``instance`` (the one line builder).
 
@@ -92,6 +93,7 @@ def recorded_sample(
             "prompt_sha256": prompt_sha256,
             "backend": backend,
             "model": model,
+            "served_model": served_model,
             "simulated": simulated,
             "outputs": [
                 [{"token": c.token, "confidence": c.confidence} for c in o.candidates]

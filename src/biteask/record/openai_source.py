@@ -45,6 +45,15 @@ class OpenAISource:
             result = self.backend.select(encoded, upstream or "", names)
         return _batch(result, ids)
 
+    @property
+    def served_model(self) -> str | None:
+        """The snapshot the server says it serves (every answer used comes from it)."""
+        return self.backend.served_model
+
+    def expect_served(self, snapshot: str, source: str) -> None:
+        """Refuse answers from any other snapshot than ``snapshot`` (named by ``source``)."""
+        self.backend.expect_served(snapshot, source)
+
     def prompt_sha256(self, module: Module) -> str:
         """The hash of the module's prompt with a placeholder for the plate image."""
         # cast: the backend names its modules by a Literal of their names.

@@ -108,6 +108,18 @@ class Recorder:
 
     def _load_existing(self) -> None:
         source = self.source
+        snapshots = (s.served_model for s in self.writer.samples.values())
+        served = [snapshot for snapshot in dict.fromkeys(snapshots) if snapshot is not None]
+        if len(served) > 1:
+            # read_recording refuses a file of two snapshots; so does a resume.
+            raise BiteaskInputError(
+                str(self.writer.path),
+                f"holds answers of two model snapshots, {served[0]!r} and {served[1]!r}; a "
+                "recording holds one: record into another file (--out)",
+            )
+        if served:
+            # The first fresh answer of another snapshot stops the run before it is used.
+            source.expect_served(served[0], f"the lines of {self.writer.path}")
         for number, sample in enumerate(self.writer.samples.values(), start=1):
             if (sample.backend, sample.model) != (source.name, source.model):
                 raise BiteaskInputError(
@@ -262,6 +274,7 @@ class Recorder:
             Answer(tuple(outputs), usage),
             backend=self.source.name,
             model=self.source.model,
+            served_model=self.source.served_model,
             # The prompt without the plate image (instructions, question, examples), so the
             # hash says which prompt produced the line and is the same on every rerun.
             prompt_sha256=self._prompts[module.name],

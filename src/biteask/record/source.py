@@ -51,6 +51,15 @@ class SampleSource(Protocol):
     name: str
     model: str
 
+    @property
+    def served_model(self) -> str | None:
+        """The model snapshot the answers come from, when the server says (else ``None``)."""
+        ...
+
+    def expect_served(self, snapshot: str, source: str) -> None:
+        """A resumed recording's lines came from ``snapshot``: refuse answers of another."""
+        ...
+
     def sample(
         self, image: ManifestImage, module: Module, upstream: str | None, ids: Sequence[SampleId]
     ) -> SampleBatch:
@@ -83,6 +92,14 @@ class ProtocolSource:
         self.name = backend.name
         self.model = backend.model
         self._tally = Tally()
+
+    @property
+    def served_model(self) -> str | None:
+        """``None``: the per-request protocol does not say which snapshot answered."""
+        return None
+
+    def expect_served(self, snapshot: str, source: str) -> None:
+        """Nothing to hold: a protocol backend does not say which snapshot answered."""
 
     def sample(
         self, image: ManifestImage, module: Module, upstream: str | None, ids: Sequence[SampleId]

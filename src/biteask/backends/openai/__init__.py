@@ -48,6 +48,7 @@ from biteask.backends.openai.meter import Meter, Spend
 from biteask.backends.openai.pricing import DEFAULT_PRICES, load_prices, price_of
 from biteask.backends.openai.requests import ChatRequest, PreparedRequest, prepare
 from biteask.backends.openai.samples import PARSER_VERSION, BatchResult, Sample
+from biteask.backends.openai.snapshot import ServedModelChanged
 
 __all__ = [
     "DEFAULT_PRICES",
@@ -69,6 +70,7 @@ __all__ = [
     "PreparedRequest",
     "QuotaExhausted",
     "Sample",
+    "ServedModelChanged",
     "Spend",
     "_sdk",
     "encode_image",

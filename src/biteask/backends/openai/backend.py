@@ -115,6 +115,15 @@ class OpenAIBackend:
         return self.sampler.n_mode
 
     @property
+    def served_model(self) -> str | None:
+        """The snapshot the server says it serves (a response's ``model``), once one said."""
+        return self.sampler.served.snapshot
+
+    def expect_served(self, snapshot: str, source: str) -> None:
+        """Refuse answers of any snapshot but ``snapshot`` (the lines of a resumed recording)."""
+        self.sampler.served.expect(snapshot, source)
+
+    @property
     def on_spend(self) -> Callable[[Spend], None] | None:
         """Called with :attr:`Meter.total` whenever it changes (``biteask record`` saves it)."""
         return self.ledger.on_spend
@@ -256,6 +265,7 @@ class OpenAIBackend:
                 missing.append(sid)
                 continue
             sample = sample_from_cache(stored, prompt_sha)
+            self.sampler.served.check(sample.served_model)  # a cache shared by recordings
             result.samples[sid] = sample
             with self.ledger.lock:
                 self.meter.samples_cached += 1
@@ -294,7 +304,7 @@ class _Question:
         for sid, sample in self.held:
             self.keep(sid, sample)
 
-    def store(self, sid: str, choice: Choice, usage: dict[str, float]) -> None:
+    def store(self, sid: str, choice: Choice, usage: dict[str, float], served: str | None) -> None:
         """Parse one choice into a sample and pass it through the format check."""
         try:
             parsed = self.reader.parse(content_tokens(choice), refusal_of(choice))
@@ -303,7 +313,14 @@ class _Question:
             return
         text = text_of(choice) or parsed.text
         sample = Sample(
-            parsed.outputs, text, self.prompt_sha, usage, False, parsed.dropped, parsed.failure
+            parsed.outputs,
+            text,
+            self.prompt_sha,
+            usage,
+            False,
+            parsed.dropped,
+            parsed.failure,
+            served,
         )
         expected = (self.reader.names_nothing, self.reader.expected_format)
         for ready in self.backend.format_check.admit(self.module, expected, sid, sample, self.held):

@@ -27,6 +27,7 @@ from biteask.backends.openai.requests import PreparedRequest
 from biteask.backends.openai.responses import BadBody, content_tokens, refusal_of, top_counts
 from biteask.backends.openai.retries import NRefused, Transport
 from biteask.backends.openai.samples import BatchResult
+from biteask.backends.openai.snapshot import ServedModel
 
 if TYPE_CHECKING:
     from openai.types.chat import ChatCompletion
@@ -34,8 +35,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("biteask.openai")
 
-#: Called with (sample id, choice, the choice's usage share) for every answer received.
-Store = Callable[[str, "Choice", dict[str, float]], None]
+#: Called with (sample id, choice, the choice's usage share, the model the server says
+#: it served) for every answer received.
+Store = Callable[[str, "Choice", dict[str, float], str | None], None]
 
 
 class Sampler:
@@ -44,6 +46,8 @@ class Sampler:
     def __init__(self, transport: Transport) -> None:
         self.transport = transport
         config = transport.config
+        #: The snapshot every answer must come from (the response's ``model``).
+        self.served = ServedModel(config.where)
         #: "n": samples come as n choices of one request; "single": one request per sample.
         self.n_mode: Literal["n", "single"] = "n" if config.use_n else "single"
         self._probed: set[int] = set()
@@ -116,8 +120,11 @@ class Sampler:
         self._probe(completion, prepared.request.top_logprobs)
         choices = completion.choices
         usage = self._book(completion, result)
+        # Paid for, but not used when it comes from another snapshot.
+        served = completion.model if isinstance(completion.model, str) else None
+        self.served.check(served)
         for sid, choice in zip(chunk, choices, strict=False):
-            store(sid, choice, usage)
+            store(sid, choice, usage, served or None)
         if len(choices) < len(chunk):
             # The server ignores n (Ollama does): ask for the rest one by one.
             self.switch_to_single(f"asked for n={len(chunk)}, got {len(choices)} choices")

@@ -33,6 +33,8 @@ class Sample:
     cached: bool
     dropped: tuple[str, ...] = ()
     failure: FailureKind | None = None
+    #: The model the server says it served (the response's ``model``), if it said.
+    served_model: str | None = None
 
     @property
     def usable(self) -> bool:
@@ -108,12 +110,14 @@ def sample_to_cache(sample: Sample) -> dict[str, Any]:
         "usage": sample.usage,
         "dropped": list(sample.dropped),
         "failure": sample.failure,
+        "served_model": sample.served_model,
     }
 
 
 def sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
     """The sample a cache entry holds (marked ``cached``)."""
     failure = value.get("failure")
+    served = value.get("served_model")
     return Sample(
         outputs_from_json(value["outputs"]),
         str(value.get("text", "")),
@@ -122,4 +126,5 @@ def sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
         True,
         tuple(value.get("dropped", ())),
         failure if failure in ("refusal", "off_list") else None,
+        served if isinstance(served, str) and served else None,
     )
