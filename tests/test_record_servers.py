@@ -5,14 +5,17 @@ in use, and valid JSON of the wrong shape."""
 from __future__ import annotations
 
 import json
+import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
+from biteask.backends.openai import DEFAULT_PRICES, Spend, price_of
+from biteask.backends.openai.pricing import cost_usd
 from biteask.cli import record as cli_record
-from biteask.record import companion
+from biteask.record import RecordState, companion
 from biteask.recording import read_recording
 from chat_server import WRONG_SHAPES, StubServer
 from openai_testkit import run_record, start_recorder, stub, three_plates, truth_of
@@ -149,3 +152,47 @@ def test_a_snapshot_change_mid_run_stops_before_its_answers_are_used(
     assert "now serves model 'gpt-4o-2024-11-20', but this run's first answer came from" in output
     assert len(server.state.requests) == 4
     assert snapshots(out) and set(snapshots(out)) == {"gpt-4o-2024-08-06"}
+
+
+def test_sigkills_never_leave_less_spent_than_the_server_served(
+    plates: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rec.jsonl"
+    price = price_of("gpt-4o", DEFAULT_PRICES)
+    options = (*SMALL, "--max-n", "1")
+    # Slow answers: at every kill some requests are in flight, and the server still
+    # answers them (and counts their tokens) after the recorder is gone.
+    with stub(truth_of(plates), seed=5, latency=0.3) as srv:
+        seen = 0
+        for kill in range(3):
+            recorder = start_recorder(plates, out, srv.base_url, *options)
+            wanted = seen + 3
+            recorder.wait_until(
+                lambda: srv.state.in_flight >= 2 and len(srv.state.requests) >= wanted  # noqa: B023
+            )
+            assert recorder.process.poll() is None, f"kill {kill}: the recorder finished first"
+            recorder.kill()
+            wait_for(lambda: srv.state.in_flight == 0)
+            seen = len(srv.state.requests)
+            spent = spent_of(out)
+            served = (srv.state.served_prompt_tokens, srv.state.served_completion_tokens)
+            assert spent.prompt_tokens >= served[0] and spent.completion_tokens >= served[1]
+            assert spent.cost_usd >= cost_usd(price, *served) - 1e-9
+        code, output = run_record(srv, plates, out, *options)
+        assert code == 0, output
+        spent = spent_of(out)
+        assert spent.prompt_tokens >= srv.state.served_prompt_tokens
+        assert spent.completion_tokens >= srv.state.served_completion_tokens
+
+
+def spent_of(out: Path) -> Spend:
+    state = RecordState.load(companion(out, ".state.json"))
+    assert state is not None
+    return state.spent
+
+
+def wait_for(condition: Callable[[], bool], seconds: float = 60.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline, "the condition never held"
+        time.sleep(0.01)

@@ -57,6 +57,9 @@ class Meter:
     dropped_items: int = 0
     notes: list[str] = field(default_factory=list)
     prior: Spend = field(default_factory=Spend)
+    #: The bound of every request in flight (:mod:`.reserve`): counted in :attr:`total`
+    #: until its answer's own usage replaces it.
+    reserved: Spend = field(default_factory=Spend)
 
     @property
     def tokens(self) -> int:
@@ -65,12 +68,13 @@ class Meter:
 
     @property
     def total(self) -> Spend:
-        """What the recording has cost so far: earlier runs plus this one."""
+        """What the recording has cost so far: earlier runs, this one, and requests in flight."""
+        prior, held = self.prior, self.reserved
         return Spend(
-            self.prior.calls + self.calls,
-            self.prior.prompt_tokens + self.prompt_tokens,
-            self.prior.completion_tokens + self.completion_tokens,
-            self.prior.cost_usd + self.cost_usd,
+            prior.calls + self.calls,
+            prior.prompt_tokens + self.prompt_tokens + held.prompt_tokens,
+            prior.completion_tokens + self.completion_tokens + held.completion_tokens,
+            prior.cost_usd + self.cost_usd + held.cost_usd,
         )
 
     def note(self, text: str) -> None:
@@ -78,6 +82,16 @@ class Meter:
         if text not in self.notes:
             self.notes.append(text)
             log.warning(text)
+
+
+def _plus(held: Spend, bound: Spend, sign: int) -> Spend:
+    """``held`` with ``bound`` added (``sign`` 1) or taken away (-1); never below 0."""
+    return Spend(
+        held.calls,
+        max(0, held.prompt_tokens + sign * bound.prompt_tokens),
+        max(0, held.completion_tokens + sign * bound.completion_tokens),
+        max(0.0, held.cost_usd + sign * bound.cost_usd),
+    )
 
 
 def _int(value: Any) -> int:
@@ -104,8 +118,12 @@ class Ledger:
         self.lock = threading.Lock()
         self._spend_lock = threading.Lock()
 
-    def charge_call(self) -> None:
-        """Count one request about to be sent; :class:`BudgetExhausted` if none is left."""
+    def charge_call(self, bound: Spend | None = None) -> None:
+        """Count one request about to be sent and reserve its ``bound``.
+
+        Raises :class:`BudgetExhausted` if none is left: the budget holds for
+        the total, in which the bounds of requests in flight count.
+        """
         with self.lock:
             total, prior = self.meter.total, self.meter.prior
             if self.max_calls is not None and total.calls >= self.max_calls:
@@ -121,6 +139,27 @@ class Ledger:
                 )
             # Counted before it is sent: a run killed while waiting still paid for it.
             self.meter.calls += 1
+            if bound is not None:
+                self.meter.reserved = _plus(self.meter.reserved, bound, 1)
+        self.spent()
+
+    def release(self, bound: Spend) -> None:
+        """A request that was not paid for (an HTTP error): its reservation goes."""
+        with self.lock:
+            self.meter.reserved = _plus(self.meter.reserved, bound, -1)
+        self.spent()
+
+    def keep(self, bound: Spend) -> None:
+        """A request perhaps paid for, usage unknown (a timeout, a bad body): its bound counts."""
+        with self.lock:
+            self.meter.reserved = _plus(self.meter.reserved, bound, -1)
+            self.meter.prompt_tokens += bound.prompt_tokens
+            self.meter.completion_tokens += bound.completion_tokens
+            self.meter.cost_usd += bound.cost_usd
+        self.meter.note(
+            "some requests were sent but their usage never came back (timeouts, broken "
+            "bodies): each is counted at the most it could have cost"
+        )
         self.spent()
 
     def retried(self) -> None:
@@ -128,15 +167,27 @@ class Ledger:
         with self.lock:
             self.meter.retries += 1
 
-    def book(self, prompt: Any, completion: Any, n_choices: int) -> dict[str, float]:
-        """Book one response's tokens and cost; each choice's share of them.
+    def book(
+        self, prompt: Any, completion: Any, n_choices: int, bound: Spend | None = None
+    ) -> dict[str, float]:
+        """Book one response's tokens and cost in place of its ``bound``; each choice's share.
 
         The prompt is paid once per request, so each of its ``n_choices``
         samples carries ``1 / n_choices`` of the request's usage.
         """
         prompt_tokens, completion_tokens = _int(prompt), _int(completion)
         cost = cost_usd(self.price, prompt_tokens, completion_tokens)
+        if bound is not None and (
+            prompt_tokens > bound.prompt_tokens or completion_tokens > bound.completion_tokens
+        ):
+            self.meter.note(
+                f"an answer counted {prompt_tokens} + {completion_tokens} tokens, more than the "
+                f"{bound.prompt_tokens} + {bound.completion_tokens} reserved for it: a run "
+                "killed while such a request is in flight counts less than the server"
+            )
         with self.lock:
+            if bound is not None:
+                self.meter.reserved = _plus(self.meter.reserved, bound, -1)
             self.meter.prompt_tokens += prompt_tokens
             self.meter.completion_tokens += completion_tokens
             self.meter.cost_usd += cost

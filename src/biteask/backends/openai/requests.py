@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from biteask.backends.cache import cache_key
+from biteask.backends.openai.reserve import prompt_token_bound
 from biteask.modules import Message
 from biteask.spec import Module
 
@@ -61,6 +62,8 @@ class PreparedRequest:
     request: ChatRequest
     body: Mapping[str, Any]
     digest: str
+    #: The most prompt tokens the body can be counted as (:mod:`.reserve`).
+    prompt_bound: int = 0
 
     def key(self, sample_id: str) -> str:
         """The cache key of sample ``sample_id`` (``"simulation/3"``) of this request."""
@@ -78,7 +81,7 @@ def prepare(config: OpenAIConfig, request: ChatRequest) -> PreparedRequest:
         "messages": request.messages,
         **sampling_params(config, request),
     }
-    return PreparedRequest(request, body, body_digest(body))
+    return PreparedRequest(request, body, body_digest(body), prompt_token_bound(request.messages))
 
 
 def prompt_sha256(messages: list[Message], images: Iterable[EncodedImage]) -> str:

@@ -37,7 +37,7 @@ from biteask.backends.openai.errors import (
     OpenAIBackendError,
     QuotaExhausted,
 )
-from biteask.backends.openai.meter import Ledger
+from biteask.backends.openai.meter import Ledger, Spend
 from biteask.backends.openai.responses import (
     LOGPROBS_REFUSED,
     N_REFUSED,
@@ -80,20 +80,30 @@ class Transport:
     #: How a wait before a retry is spent (a test records the waits instead).
     sleep: Callable[[float], None] = time.sleep
 
-    def send(self, body: Mapping[str, Any]) -> ChatCompletion:
-        """One chat completion for ``body``, retried as the module docstring says."""
+    def send(self, body: Mapping[str, Any], bound: Spend | None = None) -> ChatCompletion:
+        """One chat completion for ``body``, retried as the module docstring says.
+
+        Each attempt reserves ``bound`` (the most it can cost) before it is
+        sent; an attempt that fails gives it back when nothing was paid for
+        (an HTTP error) and keeps it when the server may have counted tokens
+        that never came back (a timeout, a broken body). The answer's own
+        reservation is the caller's to settle (:meth:`Ledger.book`).
+        """
         attempt = 0
+        bound = bound or Spend()
         while True:
-            self.ledger.charge_call()
+            self.ledger.charge_call(bound)
             try:
                 with self.slots:
                     raw = self.client.chat.completions.with_raw_response.create(**body)
                 return read_completion(raw)
             except BadBody as bad:
+                self.ledger.keep(bound)  # answered 200: paid for, its usage unreadable
                 if attempt >= self.config.max_retries:
                     raise
                 retry = _Retry(f"{bad.kind}: {bad.detail}")
             except Exception as exc:  # the SDK's errors, sorted by _classify
+                self._unreserve(exc, bound)
                 retry = self._classify(exc, int(body.get("n", 1)))
             if attempt >= self.config.max_retries:
                 raise OpenAIBackendError(
@@ -125,6 +135,13 @@ class Transport:
             wait,
         )
         self.sleep(wait)
+
+    def _unreserve(self, exc: Exception, bound: Spend) -> None:
+        """Give back the bound of a request that failed with ``exc``, unless it may be paid."""
+        if isinstance(exc, sdk().APIStatusError):
+            self.ledger.release(bound)  # the server refused it: nothing was generated
+        else:
+            self.ledger.keep(bound)  # a timeout or a lost connection: it may have been
 
     def _classify(self, exc: Exception, n: int) -> _Retry:
         """What to retry after ``exc``; raises for what no retry can fix."""

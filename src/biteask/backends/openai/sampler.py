@@ -23,7 +23,9 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Literal
 
 from biteask.backends.openai.errors import FIX_HINT, BackendCapabilityError, BudgetExhausted
+from biteask.backends.openai.meter import Spend
 from biteask.backends.openai.requests import PreparedRequest
+from biteask.backends.openai.reserve import request_bound
 from biteask.backends.openai.responses import BadBody, content_tokens, refusal_of, top_counts
 from biteask.backends.openai.retries import NRefused, Transport
 from biteask.backends.openai.samples import BatchResult
@@ -104,8 +106,12 @@ class Sampler:
         """Ask for ``len(chunk)`` samples in one request; return ids still to ask for."""
         if result.stopped is not None:
             return []
+        ledger = self.transport.ledger
+        bound = request_bound(
+            prepared.prompt_bound, prepared.request.max_tokens, len(chunk), ledger.price
+        )
         try:
-            completion = self.transport.send(prepared.body_for(len(chunk)))
+            completion = self.transport.send(prepared.body_for(len(chunk)), bound)
         except BudgetExhausted as stop:
             with self.meter_lock:
                 result.stopped = str(stop)
@@ -117,9 +123,10 @@ class Sampler:
             for sid in chunk:
                 self.skip(result, sid, bad.kind, bad.detail)
             return []
+        # Booked first, in place of its reservation: whatever happens next, it is counted.
+        usage = self._book(completion, result, bound)
         self._probe(completion, prepared.request.top_logprobs)
         choices = completion.choices
-        usage = self._book(completion, result)
         # Paid for, but not used when it comes from another snapshot.
         served = completion.model if isinstance(completion.model, str) else None
         self.served.check(served)
@@ -131,7 +138,9 @@ class Sampler:
             return chunk[len(choices) :]
         return []
 
-    def _book(self, completion: ChatCompletion, result: BatchResult) -> dict[str, float]:
+    def _book(
+        self, completion: ChatCompletion, result: BatchResult, bound: Spend
+    ) -> dict[str, float]:
         """Book the request's usage; each choice's share of it."""
         ledger = self.transport.ledger
         usage = completion.usage
@@ -139,7 +148,7 @@ class Sampler:
             ledger.meter.note("the server reports no token usage; tokens and cost count as 0")
         n = len(completion.choices)
         share = ledger.book(
-            usage.prompt_tokens if usage else 0, usage.completion_tokens if usage else 0, n
+            usage.prompt_tokens if usage else 0, usage.completion_tokens if usage else 0, n, bound
         )
         with self.meter_lock:
             result.calls += 1
