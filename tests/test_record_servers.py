@@ -15,6 +15,7 @@ import pytest
 from biteask.backends.openai import DEFAULT_PRICES, Spend, price_of
 from biteask.backends.openai.pricing import cost_usd
 from biteask.cli import record as cli_record
+from biteask.errors import BiteaskInputError
 from biteask.record import RecordState, companion
 from biteask.recording import read_recording
 from chat_server import WRONG_SHAPES, StubServer
@@ -196,3 +197,26 @@ def wait_for(condition: Callable[[], bool], seconds: float = 60.0) -> None:
     while not condition():
         assert time.monotonic() < deadline, "the condition never held"
         time.sleep(0.01)
+
+
+def test_a_recording_of_two_snapshots_is_refused(
+    server: StubServer, plates: Path, tmp_path: Path
+) -> None:
+    server.state.served_model = "gpt-4o-2024-08-06"
+    out = tmp_path / "rec.jsonl"
+    assert run_record(server, plates, out, *SMALL, "--max-calls", "2")[0] == cli_record.EXIT_BUDGET
+    lines = out.read_text(encoding="utf-8").splitlines(keepends=True)
+    lines[-1] = lines[-1].replace("gpt-4o-2024-08-06", "gpt-4o-2024-11-20")
+    out.write_text("".join(lines), encoding="utf-8")
+    with pytest.raises(BiteaskInputError) as info:
+        read_recording(out)
+    assert str(info.value) == (
+        f"{out}:{len(lines)}: was answered by model snapshot 'gpt-4o-2024-11-20', but line 1 "
+        "by 'gpt-4o-2024-08-06'; a recording holds the answers of one snapshot"
+    )
+    code, output = run_record(server, plates, out, *SMALL)  # nor is it resumed
+    assert code == cli_record.EXIT_BAD_INPUT
+    assert (
+        "holds answers of two model snapshots, 'gpt-4o-2024-08-06' and 'gpt-4o-2024-11-20'"
+        in output
+    )
