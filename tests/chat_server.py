@@ -672,11 +672,14 @@ class StubServer:
                     self._send(400, json.dumps({"error": {"message": "bad json"}}), {})
                     return
                 status, text, headers = _respond(stub_state, body)
-                # The client may have given up already (a timeout test).
-                with contextlib.suppress(BrokenPipeError, ConnectionResetError):
-                    self._send(status, text, headers)
+                self._send(status, text, headers)
 
             def _send(self, status: int, text: str, headers: Mapping[str, str]) -> None:
+                # The client may have given up already (a timeout test, a killed client).
+                with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+                    self._write(status, text, headers)
+
+            def _write(self, status: int, text: str, headers: Mapping[str, str]) -> None:
                 data = text.encode()
                 self.send_response(status)
                 self.send_header("content-type", "application/json")
