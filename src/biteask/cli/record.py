@@ -12,14 +12,16 @@ Exit codes (every line written so far is kept in all cases):
 
 * 0 — the recording is complete;
 * 1 — the server or the model cannot serve the protocol: no logprobs, an HTTP
-  error, retries exhausted, no quota left (``insufficient_quota``), or answers
-  in a format that never parses;
+  error, retries exhausted, a retry wait longer than ``--max-retry-wait``, no
+  quota left (``insufficient_quota``), or answers in a format that never parses;
 * 2 — bad input: an option, the manifest, the examples, ``--out`` (a folder,
-  in use by another recorder, recorded with other settings); also usage errors;
+  in use by another recorder under any name, recorded with other settings,
+  another model or another served snapshot); also usage errors;
 * 3 — the budget (``--max-calls`` / ``--max-cost``, over the whole recording)
   stopped the run;
 * 4 — some samples could not be read (no logprobs, too few ``top_logprobs``, a
-  broken body) — rerun the same command to ask for them again.
+  broken body or one of the wrong shape) — rerun the same command to ask for
+  them again.
 
 ``python -m biteask.cli.record record …`` runs the command without the rest
 of the CLI.

@@ -58,10 +58,11 @@ class StateFile(BaseModel):
 class RecordState:
     """The state file of a recording (``OUT.state.json``): its settings and what it cost.
 
-    It is rewritten whole (a new file renamed over the old one) after every
-    request, so that a run killed at any moment leaves the spend of every
-    request it sent, and a resumed run holds ``--max-calls``/``--max-cost``
-    to the whole recording, not to itself.
+    It is rewritten whole (a new file renamed over the old one) before every
+    request is sent (with the most it can cost reserved) and after every
+    answer (with its own usage instead), so that a run killed at any moment
+    leaves no less than the spend of every request it sent, and a resumed run
+    holds ``--max-calls``/``--max-cost`` to the whole recording, not to itself.
     """
 
     def __init__(self, path: Path, settings: dict[str, Any], spent: Spend) -> None:

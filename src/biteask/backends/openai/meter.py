@@ -3,8 +3,11 @@
 :class:`Meter` holds the counts of one run (plus what earlier runs of the
 same recording spent, :attr:`Meter.prior`); :class:`Ledger` is the one place
 that changes them, under one lock: it charges a call against the budget
-before the call is sent, books a response's token usage and cost, and tells
-the ``on_spend`` hook the new totals, in order.
+before the call is sent and reserves the most it can cost
+(:mod:`.reserve`), books a response's token usage and cost in place of that
+reservation, and tells the ``on_spend`` hook the new totals, in order. The
+totals count the reservations of requests in flight, so a run killed at any
+moment has saved no less than the server counted.
 """
 
 from __future__ import annotations
