@@ -14,6 +14,7 @@ import pytest
 
 from biteask.backends.openai import DEFAULT_PRICES, Spend, price_of
 from biteask.backends.openai.pricing import cost_usd
+from biteask.backends.openai.shape import shape_problem
 from biteask.cli import record as cli_record
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordState, companion
@@ -220,3 +221,17 @@ def test_a_recording_of_two_snapshots_is_refused(
         "holds answers of two model snapshots, 'gpt-4o-2024-08-06' and 'gpt-4o-2024-11-20'"
         in output
     )
+
+
+def test_the_shape_check_names_the_field_and_lets_extra_fields_through() -> None:
+    assert shape_problem(json.loads(WRONG_SHAPES["choices_null"])) == (
+        "choices.0: Input should be a valid dictionary or instance of _Choice (got None)"
+    )
+    assert shape_problem({"choices": "oops"}) == (
+        "choices: Input should be a valid list (got 'oops')"
+    )
+    lenient = {  # fields biteask does not read, content as parts, no usage
+        "choices": [{"index": "0", "message": {"content": [{"type": "text"}]}, "extra": 1}],
+        "system_fingerprint": "fp",
+    }
+    assert shape_problem(lenient) is None

@@ -21,8 +21,9 @@ class _Shape(BaseModel):
 
 
 class _Alternative(_Shape):
+    # `logprob` is checked by the parser, which names the token (an unparseable answer).
     token: str | None = None
-    bytes: list[int] | None = None
+    bytes: list[Any] | None = None
 
 
 class _Token(_Alternative):
@@ -35,15 +36,16 @@ class _Logprobs(_Shape):
 
 
 class _Message(_Shape):
-    content: str | None = None
+    # Some servers send content as a list of parts; biteask reads the logprobs then.
+    content: str | list[Any] | None = None
     refusal: str | None = None
 
 
 class _Choice(_Shape):
-    index: int | None = None
+    # `index` and `finish_reason` are read whatever their type (a non-integer index
+    # sorts as 0, an unknown finish reason is no content filter).
     message: _Message | None = None
     logprobs: _Logprobs | None = None
-    finish_reason: str | None = None
 
 
 class _Usage(_Shape):
