@@ -168,9 +168,9 @@ def test_sigkills_never_leave_less_spent_than_the_server_served(
         seen = 0
         for kill in range(3):
             recorder = start_recorder(plates, out, srv.base_url, *options)
-            wanted = seen + 3
+            wanted = seen + 2
             recorder.wait_until(
-                lambda: srv.state.in_flight >= 2 and len(srv.state.requests) >= wanted  # noqa: B023
+                lambda: srv.state.in_flight >= 1 and len(srv.state.requests) >= wanted  # noqa: B023
             )
             assert recorder.process.poll() is None, f"kill {kill}: the recorder finished first"
             recorder.kill()

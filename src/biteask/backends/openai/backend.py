@@ -6,8 +6,9 @@
 :meth:`~OpenAIBackend.select` (answers by sample id, with skips and the
 budget stop). The work is done by the package's modules: the request and its
 cache key (:mod:`.requests`), the samples with n-fallback and probe
-(:mod:`.sampler`), retries (:mod:`.retries`), cost and budget (:mod:`.meter`),
-the format check (:mod:`.formatcheck`).
+(:mod:`.sampler`), retries (:mod:`.retries`), cost and budget (:mod:`.meter`,
+:mod:`.reserve`), the shape of a body (:mod:`.shape`), the served snapshot
+(:mod:`.snapshot`), the format check (:mod:`.formatcheck`).
 """
 
 from __future__ import annotations
