@@ -12,14 +12,16 @@ Exit codes (every line written so far is kept in all cases):
 
 * 0 — the recording is complete;
 * 1 — the server or the model cannot serve the protocol: no logprobs, an HTTP
-  error, retries exhausted, no quota left (``insufficient_quota``), or answers
-  in a format that never parses;
+  error, retries exhausted, a retry wait longer than ``--max-retry-wait``, no
+  quota left (``insufficient_quota``), or answers in a format that never parses;
 * 2 — bad input: an option, the manifest, the examples, ``--out`` (a folder,
-  in use by another recorder, recorded with other settings); also usage errors;
+  in use by another recorder under any name, recorded with other settings,
+  another model or another served snapshot); also usage errors;
 * 3 — the budget (``--max-calls`` / ``--max-cost``, over the whole recording)
   stopped the run;
 * 4 — some samples could not be read (no logprobs, too few ``top_logprobs``, a
-  broken body) — rerun the same command to ask for them again.
+  broken body or one of the wrong shape) — rerun the same command to ask for
+  them again.
 
 ``python -m biteask.cli.record record …`` runs the command without the rest
 of the CLI.
@@ -65,6 +67,7 @@ from biteask.cli.record_options import (
     MaxCostOption,
     MaxImageSideOption,
     MaxNOption,
+    MaxRetryWaitOption,
     MaxTimestepsAliases,
     ModelOption,
     NBatchAliases,
@@ -124,6 +127,7 @@ def record(
     timeout: TimeoutOption = 60.0,
     retries: RetriesOption = 5,
     backoff: BackoffOption = 1.0,
+    max_retry_wait: MaxRetryWaitOption = 120.0,
     max_image_side: MaxImageSideOption = DEFAULT_IMAGE_SIDE,
     price_in: PriceInOption = None,
     price_out: PriceOutOption = None,
@@ -150,6 +154,7 @@ def record(
         max_timesteps, n_batch, cache, no_cache, max_calls, max_cost, temperature,
         top_logprobs_m1, top_logprobs_m2, max_n, concurrency, timeout, retries, backoff,
         max_image_side, price_in, price_out, examples, keep_context_items, progress,
+        max_retry_wait,
     )  # fmt: skip
     _record_openai(options, console)
 

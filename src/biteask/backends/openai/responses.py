@@ -1,14 +1,21 @@
 """Reading the SDK's typed answers: choices, token logprobs, refusals, usage and errors.
 
 Bodies are parsed by the SDK into :class:`openai.types.chat.ChatCompletion`
-objects; nothing here decodes JSON itself. A body that is not JSON, or holds
-no choices, is a :class:`BadBody` (retried, then its samples are skipped).
+objects, once their shape is checked (:mod:`.shape`). A body that is not JSON,
+holds no choices or has the wrong shape is a :class:`BadBody` (retried, then its
+samples are skipped).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import re
+from datetime import UTC, datetime
+from email.utils import parsedate_to_datetime
 from typing import TYPE_CHECKING, Any
+
+from biteask.backends.openai.shape import shape_problem
 
 if TYPE_CHECKING:
     from openai.types.chat import ChatCompletion, ChatCompletionTokenLogprob
@@ -43,6 +50,9 @@ def read_completion(raw: Any) -> ChatCompletion:
         raise BadBody("malformed_body", f"the body is not a completion: {str(raw.text)[:80]!r}")
     if not completion.choices:
         raise BadBody("no_choices", f"the answer holds no choices: {str(raw.text)[:120]!r}")
+    problem = shape_problem(json.loads(raw.text))
+    if problem is not None:
+        raise BadBody("malformed_body", f"the body is not a completion: {problem}")
     completion.choices.sort(key=lambda c: c.index if isinstance(c.index, int) else 0)
     result: ChatCompletion = completion
     return result
@@ -96,11 +106,32 @@ def error_message(exc: Any) -> str:
     return str(getattr(exc, "message", exc))
 
 
-def retry_after(exc: Any) -> float | None:
-    """The server's ``Retry-After``, in seconds, if it sent one."""
+def retry_after(exc: Any, now: datetime | None = None) -> float | None:
+    """How long the server asks to wait before a retry, in seconds; ``None`` if it does not say.
+
+    Read as the SDK reads it: ``retry-after-ms`` (milliseconds) first, then
+    ``Retry-After`` in seconds, then ``Retry-After`` as an HTTP date (the
+    time from ``now`` until then; a date in the past is 0).
+    """
     response = getattr(exc, "response", None)
-    value = response.headers.get("retry-after") if response is not None else None
-    try:
-        return float(value) if value is not None else None
-    except ValueError:
+    headers = response.headers if response is not None else {}
+    for header, unit in (("retry-after-ms", 1000.0), ("retry-after", 1.0)):
+        value = headers.get(header)
+        if value is None:
+            continue
+        try:
+            seconds = float(value) / unit
+        except ValueError:
+            continue  # not a number: an HTTP date, read below
+        if not math.isnan(seconds):
+            return max(0.0, seconds)  # an infinite wait stays longer than any cap
+    value = headers.get("retry-after")
+    if value is None:
         return None
+    try:
+        when = parsedate_to_datetime(value)
+    except (TypeError, ValueError, IndexError):
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)  # RFC 9110: HTTP dates are in GMT
+    return max(0.0, (when - (now or datetime.now(UTC))).total_seconds())

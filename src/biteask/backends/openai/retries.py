@@ -9,6 +9,13 @@ attempt is charged against the budget before it is sent, logged and counted
 (:attr:`Meter.retries`). It does use the SDK's typed errors to tell the
 cases apart, and its typed responses (:func:`read_completion`).
 
+A server's own wait (``retry-after-ms``, ``Retry-After`` in seconds or as an
+HTTP date, read as the SDK reads them) is honoured in full when it is longer
+than the backoff, up to ``max_retry_wait`` (``--max-retry-wait``, 120 s as the
+SDK's own limit); a server that asks for longer stops the run with an error
+that says so, as the SDK does not retry then either: a silently shortened
+wait would only be refused again.
+
 Every HTTP request holds one slot of the backend's semaphore while it is in
 flight (not while it waits to retry), so ``concurrency`` is the most
 requests a backend ever has open at once.
@@ -19,7 +26,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -30,7 +37,7 @@ from biteask.backends.openai.errors import (
     OpenAIBackendError,
     QuotaExhausted,
 )
-from biteask.backends.openai.meter import Ledger
+from biteask.backends.openai.meter import Ledger, Spend
 from biteask.backends.openai.responses import (
     LOGPROBS_REFUSED,
     N_REFUSED,
@@ -70,21 +77,33 @@ class Transport:
     config: OpenAIConfig
     ledger: Ledger
     slots: threading.BoundedSemaphore
+    #: How a wait before a retry is spent (a test records the waits instead).
+    sleep: Callable[[float], None] = time.sleep
 
-    def send(self, body: Mapping[str, Any]) -> ChatCompletion:
-        """One chat completion for ``body``, retried as the module docstring says."""
+    def send(self, body: Mapping[str, Any], bound: Spend | None = None) -> ChatCompletion:
+        """One chat completion for ``body``, retried as the module docstring says.
+
+        Each attempt reserves ``bound`` (the most it can cost) before it is
+        sent; an attempt that fails gives it back when nothing was paid for
+        (an HTTP error) and keeps it when the server may have counted tokens
+        that never came back (a timeout, a broken body). The answer's own
+        reservation is the caller's to settle (:meth:`Ledger.book`).
+        """
         attempt = 0
+        bound = bound or Spend()
         while True:
-            self.ledger.charge_call()
+            self.ledger.charge_call(bound)
             try:
                 with self.slots:
                     raw = self.client.chat.completions.with_raw_response.create(**body)
                 return read_completion(raw)
             except BadBody as bad:
+                self.ledger.keep(bound)  # answered 200: paid for, its usage unreadable
                 if attempt >= self.config.max_retries:
                     raise
                 retry = _Retry(f"{bad.kind}: {bad.detail}")
             except Exception as exc:  # the SDK's errors, sorted by _classify
+                self._unreserve(exc, bound)
                 retry = self._classify(exc, int(body.get("n", 1)))
             if attempt >= self.config.max_retries:
                 raise OpenAIBackendError(
@@ -97,7 +116,15 @@ class Transport:
         cfg = self.config
         wait = min(cfg.backoff_max, cfg.backoff_base * 2**attempt)
         if retry.retry_after is not None:
-            wait = min(cfg.backoff_max, max(wait, retry.retry_after))
+            if retry.retry_after > cfg.max_retry_wait:
+                # A shorter wait than asked would only be refused again (and counted).
+                raise OpenAIBackendError(
+                    cfg.where,
+                    f"answered {retry.problem} and asks to wait {retry.retry_after:.0f} s before "
+                    f"a retry (Retry-After), longer than --max-retry-wait {cfg.max_retry_wait:g} "
+                    "s; rerun later to resume, or allow a longer wait",
+                )
+            wait = max(wait, retry.retry_after)
         self.ledger.retried()
         log.warning(
             "%s: %s; retry %d of %d in %.2f s",
@@ -107,7 +134,14 @@ class Transport:
             cfg.max_retries,
             wait,
         )
-        time.sleep(wait)
+        self.sleep(wait)
+
+    def _unreserve(self, exc: Exception, bound: Spend) -> None:
+        """Give back the bound of a request that failed with ``exc``, unless it may be paid."""
+        if isinstance(exc, sdk().APIStatusError):
+            self.ledger.release(bound)  # the server refused it: nothing was generated
+        else:
+            self.ledger.keep(bound)  # a timeout or a lost connection: it may have been
 
     def _classify(self, exc: Exception, n: int) -> _Retry:
         """What to retry after ``exc``; raises for what no retry can fix."""
