@@ -6,9 +6,11 @@ says whether a bite was got) and checks the page and the session log together.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 from browser import (
+    SCREEN_TIMEOUT_MS,
     Meal,
     Page,
     Person,
@@ -154,6 +156,18 @@ def spoken(page: Page) -> list[dict[str, str]]:
     return calls
 
 
+def hold_one(page: Page, held: list[Route], timeout_s: float = SCREEN_TIMEOUT_MS / 1000) -> None:
+    """Wait until exactly one answer's request is held by the route (fail after ``timeout_s``).
+
+    A page.wait_for_* cannot see a Python list, so Playwright is pumped in short
+    waits until the condition holds; on a loaded machine that takes as long as it takes.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not held and time.monotonic() < deadline:
+        page.wait_for_timeout(20)
+    assert len(held) == 1, f"{len(held)} answers held after {timeout_s:.0f} s"
+
+
 def test_speech_speaks_each_question_and_stops_on_an_answer(
     page: Page, serve: Callable[..., Meal]
 ) -> None:
@@ -181,7 +195,9 @@ def test_speech_speaks_each_question_and_stops_on_an_answer(
             "n => window.__speech.slice(n).some(c => c.call === 'cancel')", arg=heard
         )
         assert [c["call"] for c in spoken(page)[heard:]] == ["cancel"]
-        assert len(held) == 1
+        # The cancel comes in the click, before the answer's request is even sent: wait
+        # for the route to hold it (its handler runs only while Playwright is pumped).
+        hold_one(page, held)
         held.pop().continue_()
         current = wait_past(page, current.question)
     texts = [c["text"] for c in spoken(page) if c["call"] == "speak"]
