@@ -35,8 +35,21 @@ from biteask.backends.base import Answer, Backend, Query
 from biteask.backends.batching import ask_all
 from biteask.errors import BiteaskInputError
 from biteask.outputs import Candidate, ModuleOutput
+from biteask.sqlite_store import Schema, connect
 
 CACHE_SCHEMA = "biteask.cache/1"
+#: The cache file's migrations (see :mod:`biteask.sqlite_store`); 1: as before versions.
+CACHE_FILE = Schema(
+    "an answer cache",
+    (
+        (
+            "CREATE TABLE IF NOT EXISTS answers ("
+            " key TEXT PRIMARY KEY, value TEXT NOT NULL, created REAL NOT NULL)",
+            "CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT)",
+            f"INSERT OR IGNORE INTO meta VALUES ('schema', '{CACHE_SCHEMA}')",
+        ),
+    ),
+)
 
 
 def cache_key(parts: Mapping[str, Any]) -> str:
@@ -56,17 +69,16 @@ class ResponseCache:
         self._lock = threading.Lock()
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(str(path), check_same_thread=False, timeout=30.0)
-            self._db.execute("PRAGMA journal_mode=WAL")
             # NORMAL is durable against a killed process in WAL mode (not a power cut).
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.execute(
-                "CREATE TABLE IF NOT EXISTS answers ("
-                " key TEXT PRIMARY KEY, value TEXT NOT NULL, created REAL NOT NULL)"
+            self._db = connect(
+                path,
+                str(path),
+                CACHE_FILE,
+                wal=True,
+                synchronous="NORMAL",
+                timeout=30.0,
+                check_same_thread=False,
             )
-            self._db.execute("CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT)")
-            self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?)", (CACHE_SCHEMA,))
-            self._db.commit()
             row = self._db.execute("SELECT value FROM meta WHERE name='schema'").fetchone()
         except sqlite3.DatabaseError as exc:
             raise BiteaskInputError(str(path), f"is not a usable cache database ({exc})") from None

@@ -17,7 +17,8 @@ The file holds two tables: ``meta`` (``schema`` = :data:`LOG_SCHEMA`,
 ``created``, and ``meta``: the session settings given to
 :meth:`SessionLog.create`, as JSON) and ``events`` (``seq INTEGER PRIMARY KEY, kind, at, key UNIQUE,
 data``). ``seq`` counts 1, 2, 3, … in append order: events are never deleted
-and a failed append rolls back, so there are no gaps.
+and a failed append rolls back, so there are no gaps. ``PRAGMA user_version``
+is the version of this layout (:data:`LOG_FILE`, see :mod:`biteask.sqlite_store`).
 
 Threading: a :class:`SessionLog` belongs to the thread that opened it
 (sqlite3's ``check_same_thread``); an asyncio engine opens it and appends from
@@ -56,19 +57,26 @@ from typing import Any
 
 from biteask.errors import BiteaskInputError
 from biteask.live.log_json import check_json_object
+from biteask.sqlite_store import Schema, migrate, refuse_newer
 
 LOG_SCHEMA = "biteask.session-log/1"
 
 _EVENT_COLUMNS = ("seq", "kind", "at", "key", "data")
-_CREATE_TABLES = (
-    "CREATE TABLE meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)",
-    "CREATE TABLE events ("
-    " seq INTEGER PRIMARY KEY,"
-    " kind TEXT NOT NULL CHECK (kind <> ''),"
-    " at REAL NOT NULL,"
-    " key TEXT UNIQUE,"
-    " data TEXT NOT NULL)",
-    "CREATE INDEX events_kind ON events (kind, seq)",
+#: The log file's migrations (see :mod:`biteask.sqlite_store`); 1: as before versions.
+LOG_FILE = Schema(
+    "a session log",
+    (
+        (
+            "CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)",
+            "CREATE TABLE IF NOT EXISTS events ("
+            " seq INTEGER PRIMARY KEY,"
+            " kind TEXT NOT NULL CHECK (kind <> ''),"
+            " at REAL NOT NULL,"
+            " key TEXT UNIQUE,"
+            " data TEXT NOT NULL)",
+            "CREATE INDEX IF NOT EXISTS events_kind ON events (kind, seq)",
+        ),
+    ),
 )
 _SELECT = "SELECT seq, kind, at, key, data FROM events"
 
@@ -174,8 +182,11 @@ class SessionLog:
         except sqlite3.Error as exc:
             raise BiteaskInputError(str(path), f"cannot open as a session log ({exc})") from None
         try:
+            # A log of a newer biteask is said so, not called damaged for its new columns.
+            refuse_newer(db, str(path), str(path), LOG_FILE)
             meta = _check_log(path, db)
             _set_pragmas(db)
+            migrate(db, str(path), str(path), LOG_FILE)
         except BiteaskInputError:
             db.close()
             raise
@@ -368,7 +379,7 @@ def _build_and_link(path: Path, meta: dict[str, Any]) -> None:
         try:
             db.execute("PRAGMA synchronous=FULL")
             db.execute("BEGIN")
-            for statement in _CREATE_TABLES:
+            for statement in LOG_FILE.statements():
                 db.execute(statement)
             db.executemany(
                 "INSERT INTO meta (name, value) VALUES (?, ?)",

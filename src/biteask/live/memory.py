@@ -36,12 +36,17 @@ from typing import Any
 from biteask.errors import BiteaskInputError
 from biteask.live.session_data import Bite
 from biteask.spec import Module
+from biteask.sqlite_store import Schema, connect
 
 #: The one table of a memory file; a row is one answer. ``at`` is the time
 #: of the answer's ``remember`` event in its session's log (seconds since
 #: the epoch), so a resumed session appending it again adds nothing.
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS answers (
+#: Migration 1 (see :mod:`biteask.sqlite_store`) is the schema as before versions.
+MEMORY_FILE = Schema(
+    "a memory file",
+    (
+        (
+            """CREATE TABLE IF NOT EXISTS answers (
     sha256 TEXT,
     dish TEXT,
     plate TEXT,
@@ -50,12 +55,14 @@ CREATE TABLE IF NOT EXISTS answers (
     upstream TEXT,
     answer TEXT NOT NULL,
     at REAL NOT NULL
-);
-CREATE UNIQUE INDEX IF NOT EXISTS answers_once ON answers (
+)""",
+            """CREATE UNIQUE INDEX IF NOT EXISTS answers_once ON answers (
     IFNULL(sha256, ''), IFNULL(dish, ''), IFNULL(plate, ''), IFNULL(position, -1), module,
     IFNULL(upstream, ''), answer, at
-);
-"""
+)""",
+        ),
+    ),
+)
 #: How long an append waits for another session writing the same file.
 BUSY_SECONDS = 10.0
 
@@ -155,9 +162,8 @@ def _row(question: Recall) -> tuple[Any, ...]:
 def _connect(file: Path) -> sqlite3.Connection:
     """The memory file, its table made if new; a file that is not one is a clear error."""
     try:
-        db = sqlite3.connect(file, timeout=BUSY_SECONDS)
+        db = connect(file, "--memory-file", MEMORY_FILE, timeout=BUSY_SECONDS)
         db.row_factory = sqlite3.Row
-        db.executescript(SCHEMA)
     except sqlite3.Error as exc:
         raise BiteaskInputError("--memory-file", f"{file} is not a memory file: {exc}") from None
     return db
