@@ -1,9 +1,11 @@
 """`biteask report DECISIONS.jsonl --out DIR`: a report folder rebuilt from a decision log.
 
-The rebuilt folder is compared with the one `biteask reproduce` wrote: every
-file is the same bytes except where the log lacks something (the calibration
-intervals, the seed, T, N_batch, the sample sharing), and there exactly the
-lines that say so differ.
+From a ``biteask.decisions/2`` log (what `biteask reproduce` writes: a run line,
+then the decisions) the rebuilt folder is the same bytes, file for file, as the
+one `biteask reproduce` wrote. From an old ``biteask.decisions/1`` log (no run
+line) every file is the same bytes except where the log lacks something (the
+calibration intervals, the seed, T, N_batch, the sample sharing), and there
+exactly the lines that say so differ.
 """
 
 from __future__ import annotations
@@ -33,23 +35,97 @@ def _invoke(*args: str) -> Result:
     return runner.invoke(app, list(args))
 
 
+def as_v1(text: str) -> str:
+    """A decisions/2 log as biteask wrote it as decisions/1: no run line, the old schema."""
+    lines = text.splitlines(keepends=True)
+    assert json.loads(lines[0])["kind"] == "run"
+    return "".join(lines[1:]).replace('"biteask.decisions/2"', '"biteask.decisions/1"')
+
+
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """A reproduce folder A and the folder B rebuilt from A/decisions.jsonl."""
+    """A reproduce folder A and the folder B rebuilt from the decisions/1 form of its log."""
     a = tmp_path_factory.mktemp("reproduced")
-    b = tmp_path_factory.mktemp("base") / "rebuilt"
+    base = tmp_path_factory.mktemp("base")
+    b = base / "rebuilt"
     done = _invoke("reproduce", "--out", str(a))
     assert done.exit_code == 0, done.output
-    done = _invoke("report", str(a / "decisions.jsonl"), "--out", str(b))
+    old = base / "old" / "decisions.jsonl"
+    old.parent.mkdir()
+    old.write_text(as_v1((a / "decisions.jsonl").read_text(encoding="utf-8")), encoding="utf-8")
+    done = _invoke("report", str(old), "--out", str(b))
     assert done.exit_code == 0, done.output
     assert "rebuilt from decisions.jsonl" in " ".join(done.output.split())
     return a, b
 
 
-def test_tables_csv_log_and_plots_are_the_same_bytes(folders: tuple[Path, Path]) -> None:
+def _same_folders(a: Path, b: Path) -> None:
+    assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
+    for path in a.iterdir():
+        assert path.read_bytes() == (b / path.name).read_bytes(), path.name
+
+
+def test_a_decisions_2_log_rebuilds_the_report_byte_for_byte(
+    folders: tuple[Path, Path], tmp_path: Path
+) -> None:
+    a, _ = folders
+    first = json.loads((a / "decisions.jsonl").read_text(encoding="utf-8").splitlines()[0])
+    # The run line holds what the report shows besides the decisions.
+    assert (first["schema"], first["kind"], first["seed"], first["max_timesteps"]) == (
+        "biteask.decisions/2",
+        "run",
+        0,
+        5,
+    )
+    assert (first["n_batch"], first["samples"], first["tie_break"]) == (10, "shared", "smallest")
+    assert first["calibration_intervals"]["m1"]["n_entries"] == 24
+    done = _invoke("report", str(a / "decisions.jsonl"), "--out", str(tmp_path / "b"))
+    assert done.exit_code == 0, done.output
+    _same_folders(a, tmp_path / "b")
+
+
+def test_a_run_beyond_the_defaults_rebuilds_byte_for_byte(tmp_path: Path) -> None:
+    # Every setting the run line keeps, away from its default: the seed, T, N_batch,
+    # the sharing, the tie-break, the ε grid, α, memory and the conformal terms.
+    a, b = tmp_path / "a", tmp_path / "b"
+    run = ["--rules", "baseline,rule_2,conformal,which_module", "--memory", "--alpha", "0.2"]
+    run += ["--seed", "3", "--max-timesteps", "4", "--n-batch", "7", "--samples", "per-rule"]
+    run += ["--tie-break", "largest", "--epsilons", "0.1,0.3", "--no-plots"]
+    assert _invoke("reproduce", "--out", str(a), *run).exit_code == 0
+    done = _invoke("report", str(a / "decisions.jsonl"), "--out", str(b), "--no-plots")
+    assert done.exit_code == 0, done.output
+    _same_folders(a, b)
+    ours = json.loads((a / "results.json").read_text(encoding="utf-8"))
+    assert (ours["seed"], ours["max_timesteps"], ours["n_batch"]) == (3, 4, 7)
+    assert (ours["alpha"], ours["memory"], ours["samples"]) == ("0.2", True, "per-rule")
+    assert "conformal" in ours["conformal"]["m1"]
+    # The run line says the tie-break: a --tie-break that contradicts it is refused.
+    wrong = _invoke("report", str(a / "decisions.jsonl"), "--out", str(tmp_path / "c"))
+    assert wrong.exit_code == 0, wrong.output  # left out: the log's own, largest
+    refused = _invoke(
+        "report",
+        str(a / "decisions.jsonl"),
+        "--out",
+        str(tmp_path / "e"),
+        "--tie-break",
+        "smallest",
+    )
+    assert refused.exit_code == 2
+    assert refused.output.startswith(
+        "error: --tie-break: the log's run line says the run used the largest tie-break, "
+        "not smallest"
+    )
+
+
+def test_tables_csv_log_and_plots_of_an_old_log_are_the_same_bytes(
+    folders: tuple[Path, Path],
+) -> None:
     a, b = folders
-    for name in ("tables.csv", "decisions.jsonl", *PLOTS):
+    for name in ("tables.csv", *PLOTS):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    # The copy of the log is the old log's own bytes.
+    old = as_v1((a / "decisions.jsonl").read_text(encoding="utf-8"))
+    assert (b / "decisions.jsonl").read_text(encoding="utf-8") == old
     assert {p.name for p in a.iterdir()} == {p.name for p in b.iterdir()}
 
 
@@ -99,18 +175,19 @@ def test_results_json_holds_null_for_what_the_log_lacks(folders: tuple[Path, Pat
     assert rebuilt == {**ours, **dict.fromkeys(lacking)}
 
 
-def test_a_largest_tie_break_log_needs_the_option_and_then_matches(tmp_path: Path) -> None:
+def test_an_old_largest_tie_break_log_needs_the_option_and_then_matches(tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
     quick = ["--no-plots", "--rules", "baseline,rule_1a,rule_2", "--no-end-to-end"]
     assert _invoke("reproduce", "--out", str(a), "--tie-break", "largest", *quick).exit_code == 0
-    log = str(a / "decisions.jsonl")
-    refused = _invoke("report", log, "--out", str(b), "--no-plots")
+    log = tmp_path / "old.jsonl"
+    log.write_text(as_v1((a / "decisions.jsonl").read_text(encoding="utf-8")), encoding="utf-8")
+    refused = _invoke("report", str(log), "--out", str(b), "--no-plots")
     assert refused.exit_code == 2, refused.output
     # Seed 0's m1 Rule 1a sweep is flat at the top: smallest picks 0.05, largest 0.50.
     assert refused.output.startswith("error: --tie-break: the log's test decisions of m1 rule_1a")
     assert "pass --tie-break largest" in refused.output
     assert not b.exists()
-    done = _invoke("report", log, "--out", str(b), "--no-plots", "--tie-break", "largest")
+    done = _invoke("report", str(log), "--out", str(b), "--no-plots", "--tie-break", "largest")
     assert done.exit_code == 0, done.output
     assert (a / "tables.csv").read_bytes() == (b / "tables.csv").read_bytes()
     assert "END TO END" not in done.output  # the run had no end to end: neither has the report
@@ -121,7 +198,7 @@ def test_a_rule_the_package_does_not_know_gets_into_every_table_and_plot(
 ) -> None:
     a, _ = folders
     # The same log with Rule 2 renamed: a rule defined in someone's own file.
-    text = (a / "decisions.jsonl").read_text(encoding="utf-8")
+    text = as_v1((a / "decisions.jsonl").read_text(encoding="utf-8"))
     log = tmp_path / "decisions.jsonl"
     log.write_text(text.replace('"rule": "rule_2"', '"rule": "my_rule"'), encoding="utf-8")
     out = tmp_path / "out"
@@ -152,6 +229,7 @@ def _bad(result: Result, start: str, out: Path) -> None:
 def test_bad_logs_are_one_clear_line_and_exit_2(folders: tuple[Path, Path], tmp_path: Path) -> None:
     a, _ = folders
     good = (a / "decisions.jsonl").read_text(encoding="utf-8")
+    lines = good.splitlines(True)
     out = tmp_path / "out"
     cases = {
         "empty.jsonl": ("", "the decision log holds no decisions"),
@@ -165,6 +243,19 @@ def test_bad_logs_are_one_clear_line_and_exit_2(folders: tuple[Path, Path], tmp_
             "no-test.jsonl: no decisions on the test dishes (split = test)",
         ),
         "m3.jsonl": (good.replace('"module": "m2"', '"module": "m3"', 1), "m3.jsonl:"),
+        "late-run.jsonl": (
+            "".join([lines[1], lines[0], *lines[2:]]),
+            "late-run.jsonl:2: a run line (kind run) may only be the first line",
+        ),
+        "bad-run.jsonl": (
+            good.replace('"seed": 0,', '"seed": "zero",', 1),
+            "bad-run.jsonl:1: field `seed`",
+        ),
+        "rules-run.jsonl": (
+            good.replace('"rules": ["baseline",', '"rules": ["oracle",', 1),
+            "rules-run.jsonl: the run line names the rules oracle, rule_1a, rule_1b, rule_2, "
+            "the decisions baseline, rule_1a, rule_1b, rule_2: the log is not one protocol run",
+        ),
     }
     for name, (text, expected) in cases.items():
         path = tmp_path / name

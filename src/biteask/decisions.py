@@ -2,7 +2,7 @@
 
 Each line records one decision of one rule on one module at one timestep::
 
-    {"schema": "biteask.decisions/1", "module": "m1", "rule": "rule_1a",
+    {"schema": "biteask.decisions/2", "module": "m1", "rule": "rule_1a",
      "epsilon": 0.4, "split": "test", "mode": "module", "dish": "fruit_salad",
      "item": 1, "instance": "fruit_salad/step-1#watermelon", "target": "watermelon",
      "timestep": 1, "clock": 0, "queried": true, "correct": false,
@@ -14,6 +14,16 @@ Each line records one decision of one rule on one module at one timestep::
 ``clock`` from 0 within the dish (the workload session). ``mode`` is
 ``module`` (each module simulated on its own, as Tables I and II) or
 ``end_to_end``. Metrics are computed from these lines alone.
+
+A log of ``biteask.decisions/2`` written by ``biteask reproduce`` starts with
+one *run line* (``"kind": "run"``, :class:`RunRecord`): how the run was made
+and what its report shows besides the decisions (the seed, T, N_batch, the
+sample sharing, the tie-break, the ε grid, the calibration intervals, the
+items per split, the rules in table order, and beyond the paper α, memory and
+the conformal terms). From it and the decisions, ``biteask report`` rebuilds
+the report byte for byte. A log without a run line (a ``biteask.decisions/1``
+log, or one exported from live sessions, which are no protocol run) still
+reads: its report says what it lacks.
 """
 
 from __future__ import annotations
@@ -23,18 +33,20 @@ import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Literal
+from typing import IO, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import iter_jsonl
+from biteask.jsonl import iter_jsonl, validate
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.simulation import DecisionTable, SplitSamples
 from biteask.spec import Mode, QueryType, module_named
 
-DECISIONS_SCHEMA = "biteask.decisions/1"
+DECISIONS_SCHEMA = "biteask.decisions/2"
+#: The schemas a decision line may have (a /1 line is a /2 line of the old name).
+DecisionSchema = Literal["biteask.decisions/1", "biteask.decisions/2"]
 
 
 class DecisionRecord(BaseModel):
@@ -45,7 +57,7 @@ class DecisionRecord(BaseModel):
     model_config = ConfigDict(
         extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False
     )
-    schema_name: Literal["biteask.decisions/1"] = Field(alias="schema")
+    schema_name: DecisionSchema = Field(alias="schema")
     module: str = Field(min_length=1)
     rule: str = Field(min_length=1)
     epsilon: float | None
@@ -65,6 +77,51 @@ class DecisionRecord(BaseModel):
     backend: str
     model: str
     simulated: bool
+
+
+class IntervalsRecord(BaseModel):
+    """One module's calibration intervals, unrounded (the report rounds them itself)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    top_mean: float
+    top_std: float
+    second_mean: float
+    second_std: float
+    n_entries: int = Field(ge=0)
+
+
+class RunRecord(BaseModel):
+    """The first line of a ``biteask.decisions/2`` log: the run, besides its decisions."""
+
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False
+    )
+    schema_name: Literal["biteask.decisions/2"] = Field(alias="schema")
+    kind: Literal["run"]
+    backend: str
+    model: str
+    simulated: bool
+    seed: int | None
+    max_timesteps: int | None = Field(ge=1)
+    n_batch: int | None = Field(ge=1)
+    samples: str | None
+    tie_break: Literal["smallest", "largest"]
+    #: The ε grid of the sweep.
+    epsilons: list[float] | None
+    #: Rules in the order of the tables, and those swept over the ε grid.
+    rules: list[str] = Field(min_length=1)
+    swept: list[str]
+    #: Instances per split, in the order results.json lists them.
+    items: dict[str, int]
+    calibration_intervals: dict[str, IntervalsRecord] | None
+    alpha: str | None = None
+    memory: bool | None = None
+    conformal: dict[str, Any] | None = None
+
+
+def run_line(run: RunRecord) -> str:
+    """The run line of a log (fields in the model's order)."""
+    return json.dumps(run.model_dump(by_alias=True), ensure_ascii=False) + "\n"
 
 
 def _number(value: float) -> float | None:
@@ -126,9 +183,35 @@ def write_tables(
     return count
 
 
+class _Line(BaseModel):
+    """Any JSON object: which record a line is, its ``kind`` says."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+def read_decision_lines(path: Path) -> tuple[RunRecord | None, list[tuple[int, DecisionRecord]]]:
+    """The run line (None: the log has none) and (line number, decision) of every decision.
+
+    Errors name the file, line and column or field; a run line anywhere but
+    first is an error.
+    """
+    run: RunRecord | None = None
+    records: list[tuple[int, DecisionRecord]] = []
+    for number, line in iter_jsonl(path, _Line, "the decision log"):
+        raw = line.model_extra or {}
+        where = f"{path}:{number}"
+        if raw.get("kind") == "run":
+            if run is not None or records:
+                raise BiteaskInputError(where, "a run line (kind run) may only be the first line")
+            run = validate(RunRecord, raw, where)
+        else:
+            records.append((number, validate(DecisionRecord, raw, where)))
+    return run, records
+
+
 def read_decision_log(path: Path) -> list[DecisionRecord]:
-    """Read a decision log, with errors that name the file, line and column or field."""
-    records = [record for _, record in iter_jsonl(path, DecisionRecord, "the decision log")]
+    """The decisions of a log, with errors that name the file, line and column or field."""
+    records = [record for _, record in read_decision_lines(path)[1]]
     if not records:
         raise BiteaskInputError(str(path), "the decision log holds no decisions")
     return records

@@ -4,11 +4,13 @@
 decision log written by ``biteask reproduce``: Tables I and II, the
 end-to-end table, ``tables.md``, ``tables.csv``, ``tables.tex``,
 ``results.json``, the plots, and a copy of the log. The best ε comes from the
-log's calibration sweep by the same selection as ``reproduce`` (the log does
-not record the tie-break: ``--tie-break`` names it). What the log does not
-hold (the calibration intervals, the seed, T, N_batch, the sample sharing) is
-said in the tables and is null in results.json, never made up; see
-``docs/study.md``.
+log's calibration sweep by the same selection as ``reproduce``. A
+``biteask.decisions/2`` log starts with its run line (the seed, T, N_batch,
+the sample sharing, the tie-break, the calibration intervals, …): every file
+comes out the same bytes as the folder the run wrote. An older log
+(``biteask.decisions/1``) lacks them: ``--tie-break`` names the tie-break,
+and what the log does not hold is said in the tables and is null in
+results.json, never made up; see ``docs/study.md``.
 
 ``python -m biteask.cli.report report …`` runs the command without the rest
 of the CLI.
@@ -44,7 +46,7 @@ def _same_folder(log: Path, out: Path) -> bool:
         return False
 
 
-def _load(decisions: Path, out: Path, tie_break: str) -> Results:
+def _load(decisions: Path, out: Path, tie_break: str | None) -> Results:
     """Check ``--out`` and the options, then read the log (before anything is written)."""
     from biteask.report.from_log import from_decision_log
 
@@ -80,13 +82,14 @@ def report(
     ],
     out: Annotated[Path, typer.Option(help="Report folder to write (not the log's own).")],
     tie_break: Annotated[
-        str,
+        str | None,
         typer.Option(
             "--tie-break",
-            help="The tie-break the run used (the log does not record it): "
-            "smallest (reproduce's default) or largest.",
+            help="The tie-break of a log without a run line (biteask.decisions/1): "
+            "smallest (reproduce's default, taken when left out) or largest. "
+            "A decisions/2 log says its own.",
         ),
-    ] = "smallest",
+    ] = None,
     compare_paper: Annotated[
         bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")
     ] = False,

@@ -6,8 +6,8 @@ Every renderer here draws from one list of result rows
 accepts) or from a decision log (``biteask report``). No number is typed in,
 except the paper's own numbers shown beside ours on request
 (``--compare-paper``), read from ``biteask/data/paper-tables.json``. What the
-rows do not hold (a decision log has no calibration intervals, seed, T or
-N_batch) is said in words, never made up.
+rows do not hold (a decision log without a run line has no calibration
+intervals, seed, T or N_batch) is said in words, never made up.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from biteask.decisions import write_tables
+from biteask.decisions import run_line, write_tables
 from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion
+from biteask.report.from_log import run_record
 from biteask.report.results import Results, RunInfo, as_results, outcome_of
 from biteask.spec import MODULES, Module, Split, module_named
 
@@ -400,6 +401,8 @@ def write_report(
     written = write_table_files(rows_of, folder, compare_paper)
     log = folder / "decisions.jsonl"
     with log.open("w", encoding="utf-8") as handle:
+        # The run line first: with it, `biteask report` rebuilds this folder byte for byte.
+        handle.write(run_line(run_record(rows_of)))
         write_tables(
             handle,
             ((t, result.samples[t.split]) for t in result.tables),  # type: ignore[index]

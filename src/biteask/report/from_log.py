@@ -3,25 +3,37 @@
 A decision log (``decisions.jsonl``) holds every decision of a run: the
 calibration sweep at every ε, the test dishes at the chosen ε, and, if run,
 end to end. From it the rows are rebuilt exactly as the run made them: the
-best ε by the same selection (:func:`biteask.experiment.select_best`, with the
-tie-break the caller names, since the log does not record it), checked
-against the ε the log's test decisions were made at.
+best ε by the same selection (:func:`biteask.experiment.select_best`),
+checked against the ε the log's test decisions were made at.
 
-The log does not hold the seed, T, N_batch, the sample sharing or the
-calibration intervals; they are None in the :class:`~biteask.results.Results`
-and the report says so.
+A ``biteask.decisions/2`` log of ``biteask reproduce`` starts with a run line
+(:class:`~biteask.decisions.RunRecord`, written by :func:`run_record`): the
+seed, T, N_batch, the sample sharing, the tie-break, the ε grid, the
+calibration intervals, the items and the rules' order. With it the
+:class:`~biteask.report.results.Results` are those of the run, and every
+file of the report comes out the same bytes. A log without one (a
+``biteask.decisions/1`` log, an export of live sessions) lacks those: they
+are None in the results, the tie-break is the caller's, and the report says
+so.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from biteask.decisions import DecisionRecord, group_end_to_end
+from biteask.calibration import ConfidenceIntervals
+from biteask.decisions import (
+    DECISIONS_SCHEMA,
+    DecisionRecord,
+    IntervalsRecord,
+    RunRecord,
+    group_end_to_end,
+    read_decision_lines,
+)
 from biteask.errors import BiteaskInputError
 from biteask.experiment import TIE_BREAKS, SweepPoint, TieBreak, select_best
-from biteask.jsonl import iter_jsonl
 from biteask.metrics import Confusion
 from biteask.report.results import ResultRow, Results, RunInfo, end_to_end_row
 from biteask.spec import MODULES, Mode, Split
@@ -60,25 +72,27 @@ class _Groups:
             by_eps.setdefault(record.epsilon, []).append((record.queried, record.correct))
 
 
-def read_log(path: Path) -> tuple[RunInfo, _Groups, list[DecisionRecord]]:
-    """Every line of the log, checked to come from one run, and grouped."""
+def read_log(path: Path) -> tuple[RunInfo, _Groups, list[DecisionRecord], RunRecord | None]:
+    """Every line of the log, checked to come from one run, and grouped; and its run line."""
     groups = _Groups()
     records: list[DecisionRecord] = []
-    first: tuple[str, str, bool] | None = None
-    for number, record in iter_jsonl(path, DecisionRecord, "the decision log"):
+    header, lines = read_decision_lines(path)
+    first = None if header is None else (header.backend, header.model, header.simulated)
+    for number, record in lines:
         where = f"{path}:{number}"
         source = (record.backend, record.model, record.simulated)
         if first is None:
             first = source
         elif source != first:
+            said = "the run line has" if header is not None else "the first line has"
             raise BiteaskInputError(
                 where,
-                f"backend {record.backend!r}, model {record.model!r}: the first line has "
+                f"backend {record.backend!r}, model {record.model!r}: {said} "
                 f"backend {first[0]!r}, model {first[1]!r}; a report is of one run",
             )
         groups.add(where, record)
         records.append(record)
-    if first is None:
+    if first is None or not records:
         raise BiteaskInputError(str(path), "the decision log holds no decisions")
     if not groups.instances[Split.TEST.value]:
         raise BiteaskInputError(
@@ -87,7 +101,7 @@ def read_log(path: Path) -> tuple[RunInfo, _Groups, list[DecisionRecord]]:
             "a log of a whole `biteask reproduce` run has them",
         )
     run = RunInfo(backend=first[0], model=first[1], simulated=first[2], tie_break="smallest")
-    return run, groups, records
+    return run, groups, records, header
 
 
 def _sweep_and_test(
@@ -171,20 +185,104 @@ def _end_to_end_rows(
     return rows
 
 
-def from_decision_log(path: Path, tie_break: str = "smallest") -> Results:
+def run_record(rows: Results) -> RunRecord:
+    """The run line of ``rows``' decision log: everything a report shows besides the decisions."""
+    run = rows.run
+    intervals = rows.intervals
+    return RunRecord.model_validate(
+        {
+            "schema": DECISIONS_SCHEMA,
+            "kind": "run",
+            "backend": run.backend,
+            "model": run.model,
+            "simulated": run.simulated,
+            "seed": run.seed,
+            "max_timesteps": run.max_timesteps,
+            "n_batch": run.n_batch,
+            "samples": run.samples,
+            "tie_break": run.tie_break,
+            "epsilons": None if run.epsilons is None else list(run.epsilons),
+            "rules": list(rows.rules),
+            "swept": [r for r in rows.rules if r in rows.swept],
+            "items": dict(rows.items),
+            "calibration_intervals": None
+            if intervals is None
+            else {name: IntervalsRecord(**asdict(ci)) for name, ci in intervals.items()},
+            "alpha": run.alpha,
+            "memory": run.memory,
+            "conformal": run.conformal,
+        }
+    )
+
+
+def _tie_break(header: RunRecord | None, given: str | None) -> TieBreak:
+    """The run line's tie-break (``given`` must agree), else ``given`` or smallest."""
+    if given is not None and given not in TIE_BREAKS:
+        raise BiteaskInputError(
+            "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {given!r}"
+        )
+    if header is not None:
+        if given is not None and given != header.tie_break:
+            raise BiteaskInputError(
+                "--tie-break",
+                f"the log's run line says the run used the {header.tie_break} tie-break, "
+                f"not {given}: leave --tie-break out",
+            )
+        return header.tie_break
+    chosen: TieBreak = given or "smallest"  # type: ignore[assignment]
+    return chosen
+
+
+def _from_header(header: RunRecord, rows: list[ResultRow]) -> Results:
+    """The results of the run, its settings from the run line (the report as the run wrote it)."""
+    run = RunInfo(
+        backend=header.backend,
+        model=header.model,
+        simulated=header.simulated,
+        tie_break=header.tie_break,
+        seed=header.seed,
+        max_timesteps=header.max_timesteps,
+        n_batch=header.n_batch,
+        epsilons=None if header.epsilons is None else tuple(header.epsilons),
+        samples=header.samples,
+        alpha=header.alpha,
+        memory=header.memory,
+        conformal=header.conformal,
+    )
+    intervals = header.calibration_intervals
+    return Results(
+        run=run,
+        rules=tuple(header.rules),
+        rows=tuple(rows),
+        swept=frozenset(header.swept),
+        items=dict(header.items),
+        intervals=None
+        if intervals is None
+        else {name: ConfidenceIntervals(**ci.model_dump()) for name, ci in intervals.items()},
+    )
+
+
+def from_decision_log(path: Path, tie_break: str | None = None) -> Results:
     """The rows of the run that wrote the decision log ``path``.
 
-    ``tie_break`` is the tie-break the run used (the log does not record it);
-    a log whose test decisions were made at another ε than it picks is an
+    A log with a run line (``biteask.decisions/2``) gives the run's results
+    whole, and says its tie-break itself (``tie_break``, if given, must
+    agree). Without one, ``tie_break`` is the run's (default smallest); a
+    log whose test decisions were made at another ε than it picks is an
     error that says which tie-break would fit.
     """
-    if tie_break not in TIE_BREAKS:
-        raise BiteaskInputError(
-            "--tie-break", f"expected one of {', '.join(TIE_BREAKS)}, got {tie_break!r}"
-        )
-    chosen: TieBreak = tie_break  # type: ignore[assignment]
-    run, groups, records = read_log(path)
+    _tie_break(None, tie_break)  # a bad option is refused before the log is read
+    run, groups, records, header = read_log(path)
+    chosen = _tie_break(header, tie_break)
     rules = tuple(groups.rules)
+    if header is not None:
+        if set(header.rules) != set(rules):
+            raise BiteaskInputError(
+                str(path),
+                f"the run line names the rules {', '.join(header.rules)}, the decisions "
+                f"{', '.join(rules)}: the log is not one protocol run",
+            )
+        rules = tuple(header.rules)  # the tables' order, as the run had it
     rows = [
         row
         for module in _MODULE_NAMES
@@ -192,6 +290,8 @@ def from_decision_log(path: Path, tie_break: str = "smallest") -> Results:
         for row in _sweep_and_test(path, groups, module, rule, chosen)
     ]
     rows += _end_to_end_rows(path, records, rules)
+    if header is not None:
+        return _from_header(header, rows)
     swept = frozenset(
         r.rule for r in rows if r.split is Split.CALIBRATION and r.epsilon is not None
     )
