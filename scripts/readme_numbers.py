@@ -4,11 +4,18 @@ README.md holds one generated block between ``<!-- numbers:begin -->`` and
 ``<!-- numbers:end -->``: Table II and the end-to-end results as means and
 intervals over seeds 0–199 of ``biteask study``, and the simulator's targets
 (``biteask.simulator.check``) as means over the same seeds. Nothing in it is typed
-by hand, and ``tests/test_readme_numbers.py`` fails when it drifts from what
-the code computes today.
+by hand.
+
+``--write`` runs the studies (minutes), puts the block into README.md and
+keeps what it was rendered from in ``scripts/readme_numbers.json``, with the
+same block over seeds 0–2 and the hashes of the code it came from (see
+``scripts/numbers_store.py``). ``tests/test_readme_numbers.py`` checks the
+README against that file and recomputes only the three seeds.
 
 Run: ``python scripts/readme_numbers.py`` (print the block),
-``--write`` (put it into README.md), ``--check`` (exit 1 if README.md differs).
+``--write`` (README.md and the JSON), ``--check`` (exit 1 if README.md differs
+from a full recomputation), ``--probe`` (the three-seed block and the code's
+hashes, as JSON: what the test runs).
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from biteask.backends.simulated import SimulatedBackend
 from biteask.experiment import ProtocolConfig, TieBreak, run_protocol
 from biteask.foods import default_catalog, load_dishes
@@ -26,10 +35,14 @@ from biteask.rules import describe_rule
 from biteask.simulator.check import measure_seeds, paper_targets, summarize
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
+from numbers_store import Reads, probe_output, read_store, run_probe, write_store
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+SCRIPT = Path(__file__).resolve()
+README = SCRIPT.parent.parent / "README.md"
 BEGIN, END = "<!-- numbers:begin -->", "<!-- numbers:end -->"
 SEEDS = tuple(range(200))
+#: The seeds the test recomputes (the block over these is kept in the JSON).
+PROBE_SEEDS = (0, 1, 2)
 MODULE_NAMES = {"m1": "m1 (food item)", "m2": "m2 (action)"}
 
 
@@ -56,18 +69,18 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     ]
 
 
-def study_document(tie_break: TieBreak = "smallest") -> dict[str, Any]:
-    """``biteask study --seeds 200`` on the built-in defaults, as study.json's dict."""
+def study_document(seeds: tuple[int, ...], tie_break: TieBreak = "smallest") -> dict[str, Any]:
+    """``biteask study`` over ``seeds`` on the built-in defaults, as study.json's dict."""
     spec = StudySpec(config=ProtocolConfig(tie_break=tie_break))
-    return aggregate(StudyInfo(spec, SEEDS), run_seeds(spec, SEEDS))
+    return aggregate(StudyInfo(spec, seeds), run_seeds(spec, seeds))
 
 
-def tied_sweeps() -> tuple[int, int]:
-    """(sweeps whose top (nMCC, SR) several ε share, sweeps) over SEEDS, modules and rules."""
+def tied_sweeps(seeds: tuple[int, ...]) -> dict[str, int]:
+    """Sweeps whose top (nMCC, SR) several ε share (``tied``) of all (``total``) over seeds."""
     catalog = default_catalog()
     dishes = load_dishes(catalog)
     tied = total = 0
-    for seed in SEEDS:
+    for seed in seeds:
         result = run_protocol(
             SimulatedBackend(catalog, seed=seed),
             dishes,
@@ -84,12 +97,14 @@ def tied_sweeps() -> tuple[int, int]:
             ]
             total += 1
             tied += keys.count(max(keys)) > 1
-    return tied, total
+    return {"tied": tied, "total": total}
 
 
-def tie_break_lines(doc: dict[str, Any], largest: dict[str, Any]) -> list[str]:
+def tie_break_lines(
+    doc: dict[str, Any], largest: dict[str, Any], ties: dict[str, Any]
+) -> list[str]:
     """What the tie-break does to the test results (N_q and SR, both modules)."""
-    tied, total = tied_sweeps()
+    tied, total = ties["tied"], ties["total"]
     rows = []
     for rule in doc["settings"]["rules"]:
         row = [describe_rule(rule).title]
@@ -190,10 +205,16 @@ def end_to_end_lines(doc: dict[str, Any]) -> list[str]:
     ]
 
 
-def simulator_lines() -> list[str]:
-    """The simulator's targets: paper, mean over seeds, 95% CI of the mean, band."""
+def simulator_values(seeds: tuple[int, ...]) -> dict[str, list[float]]:
+    """Each simulator statistic's value on each seed."""
     catalog = default_catalog()
-    values = measure_seeds(catalog, load_dishes(catalog), SEEDS)
+    measured = measure_seeds(catalog, load_dishes(catalog), seeds)
+    return {key: [float(v) for v in values] for key, values in measured.items()}
+
+
+def simulator_lines(measured: dict[str, Any], n_seeds: int) -> list[str]:
+    """The simulator's targets: paper, mean over seeds, 95% CI of the mean, band."""
+    values = {key: np.asarray(v, dtype=float) for key, v in measured.items()}
     rows = [
         [
             s.target.label,
@@ -206,7 +227,7 @@ def simulator_lines() -> list[str]:
         for s in summarize(paper_targets(paper_tables()), values)
     ]
     return [
-        "**The simulator against the paper**, means over the same 200 seeds "
+        f"**The simulator against the paper**, means over the same {n_seeds} seeds "
         "(`python benchmarks/simulator_profile.py`):",
         "",
         *_table(["statistic", "paper", "mean", "95% CI of the mean", "target", ""], rows),
@@ -214,10 +235,19 @@ def simulator_lines() -> list[str]:
     ]
 
 
-def block() -> str:
-    """The generated README block, markers included."""
-    doc = study_document()
-    largest = study_document("largest")
+def compute(seeds: tuple[int, ...]) -> dict[str, Any]:
+    """Everything the block is rendered from, over ``seeds`` (the slow part)."""
+    return {
+        "study": study_document(seeds),
+        "largest": study_document(seeds, "largest"),
+        "ties": tied_sweeps(seeds),
+        "simulator": simulator_values(seeds),
+    }
+
+
+def render(inputs: dict[str, Any]) -> str:
+    """The generated README block, markers included, from :func:`compute`'s inputs."""
+    doc = inputs["study"]
     n = doc["seeds"]["count"]
     lines = [
         BEGIN,
@@ -232,8 +262,8 @@ def block() -> str:
         *module_lines(doc),
         *difference_lines(doc),
         *end_to_end_lines(doc),
-        *tie_break_lines(doc, largest),
-        *simulator_lines(),
+        *tie_break_lines(doc, inputs["largest"], inputs["ties"]),
+        *simulator_lines(inputs["simulator"], n),
         END,
     ]
     return "\n".join(lines)
@@ -247,24 +277,47 @@ def replace_block(text: str, new_block: str) -> str:
     return text[:start] + new_block + text[end + len(END) :]
 
 
+def block(seeds: tuple[int, ...] = SEEDS) -> str:
+    """The block computed now over ``seeds`` (minutes for the 200 seeds)."""
+    return render(compute(seeds))
+
+
+def write() -> None:
+    """Compute over SEEDS, keep what the block reads (and the probe) in the JSON, write README."""
+    inputs = Reads(compute(SEEDS))
+    new = render(inputs)
+    kept = inputs.kept()
+    if render(kept) != new:  # pragma: no cover - a renderer that tests keys without reading them
+        raise RuntimeError("the block rendered from the kept inputs differs from the full one")
+    write_store(SCRIPT, kept, run_probe(SCRIPT))
+    README.write_text(replace_block(README.read_text(encoding="utf-8"), new), encoding="utf-8")
+
+
+def committed_block() -> str:
+    """The block rendered from the committed ``scripts/readme_numbers.json``."""
+    return render(read_store(SCRIPT)["inputs"])
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--write", action="store_true", help="write the block into README.md")
+    group.add_argument("--write", action="store_true", help="write README.md and the JSON")
     group.add_argument("--check", action="store_true", help="exit 1 if README.md differs")
+    group.add_argument("--probe", action="store_true", help="the block over PROBE_SEEDS, as JSON")
     args = parser.parse_args()
+    if args.probe:
+        print(probe_output(SCRIPT, block(PROBE_SEEDS)))
+        return 0
+    if args.write:
+        write()
+        return 0
     new = block()
-    if not (args.write or args.check):
+    if not args.check:
         print(new)
         return 0
-    text = README.read_text(encoding="utf-8")
-    updated = replace_block(text, new)
-    if args.check:
-        if updated != text:
-            print("README.md's numbers are stale: run python scripts/readme_numbers.py --write")
-            return 1
-        return 0
-    README.write_text(updated, encoding="utf-8")
+    if replace_block(README.read_text(encoding="utf-8"), new) != README.read_text(encoding="utf-8"):
+        print("README.md's numbers are stale: run python scripts/readme_numbers.py --write")
+        return 1
     return 0
 
 

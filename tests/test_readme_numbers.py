@@ -1,4 +1,15 @@
-"""README.md publishes numbers; this keeps them equal to what the code computes today."""
+"""README.md publishes numbers; this keeps them equal to what the code computes.
+
+What it checks, and what not: the block in README.md is the one rendered from
+``scripts/readme_numbers.json`` (the 200-seed studies' numbers, kept by
+``python scripts/readme_numbers.py --write``); the same block over seeds 0–2,
+recomputed now in a fresh process, is the one kept in that file; and no file the
+numbers come from (the script, every ``biteask`` module the computation
+imports, ``biteask/data``) changed since. It does not rerun the 200 seeds: a
+change to the code fails here through its file's hash even when only later
+seeds would move, and the cure for either failure is one command,
+``python scripts/readme_numbers.py --write``.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +19,13 @@ from pathlib import Path
 from types import ModuleType
 
 ROOT = Path(__file__).resolve().parent.parent
+REGENERATE = "python scripts/readme_numbers.py --write"
 
 
 def _script() -> ModuleType:
     path = ROOT / "scripts" / "readme_numbers.py"
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))  # the script imports numbers_store beside it
     spec = importlib.util.spec_from_file_location("readme_numbers", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -20,12 +34,22 @@ def _script() -> ModuleType:
     return module
 
 
-def test_readme_numbers_are_current() -> None:
+def test_readme_block_is_the_one_rendered_from_the_committed_numbers() -> None:
     script = _script()
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    expected = script.replace_block(text, script.block())
     # On failure: python scripts/readme_numbers.py --write
-    assert text == expected
+    assert text == script.replace_block(text, script.committed_block()), REGENERATE
+
+
+def test_the_committed_numbers_match_the_code_on_three_seeds() -> None:
+    script = _script()
+    from numbers_store import changed_code, read_store, run_probe
+
+    stored = read_store(script.SCRIPT)
+    now = run_probe(script.SCRIPT)
+    changed = changed_code(stored["code"], now["code"])
+    assert not changed, f"changed since the numbers were written: {changed}; run {REGENERATE}"
+    assert now["probe"] == stored["probe"], f"seeds 0-2 give other numbers now; run {REGENERATE}"
 
 
 def test_the_block_is_replaced_between_its_markers_only() -> None:
@@ -64,3 +88,15 @@ def test_readme_python_examples_print_what_their_comments_say() -> None:
                 assert value == expected, f"README: {line.strip()}"
                 checked += 1
     assert checked >= 8  # the examples whose comments give their value
+
+
+def test_only_what_the_block_reads_is_kept() -> None:
+    _script()
+    from numbers_store import Reads, changed_code
+
+    doc = Reads({"a": {"x": 1, "y": 2}, "b": [1, 2], "c": 3, "d": {"e": {"f": 4}}})
+    assert doc["a"]["x"] == 1 and doc.get("b") == [1, 2] and doc.get("z") is None
+    assert [k for k, _ in doc["d"].items()] == ["e"]
+    # "y" and "c" were never read; "d" was walked but "e" not looked into.
+    assert doc.kept() == {"a": {"x": 1}, "b": [1, 2], "d": {"e": {}}}
+    assert changed_code({"p": "1", "q": "2"}, {"p": "1", "q": "3", "r": "4"}) == ["q", "r"]

@@ -1,7 +1,14 @@
-"""README's "Rules beyond the paper" numbers; this keeps them equal to what the code computes today.
+"""README's "Rules beyond the paper" numbers; this keeps them equal to what the code computes.
 
-The block takes the whole study of ``scripts/rules_numbers.py`` (200 seeds,
-the α sweep and a study with memory): about a minute and a half here.
+What it checks, and what not: the block in README.md is the one rendered from
+``scripts/rules_numbers.json`` (the 200-seed studies' numbers: every rule, the
+α sweep, memory, kept by ``python scripts/rules_numbers.py --write``); the same
+block over seeds 0–1, recomputed now in a fresh process (seconds, where the
+whole study takes minutes), is the one kept there; and no file the numbers
+come from (the script, every ``biteask`` module the computation imports,
+``biteask/data``) changed since. It does not rerun the 200 seeds: a change to
+the code fails here through its file's hash even when only later seeds would
+move; the cure is one command, ``python scripts/rules_numbers.py --write``.
 """
 
 from __future__ import annotations
@@ -12,10 +19,13 @@ from pathlib import Path
 from types import ModuleType
 
 ROOT = Path(__file__).resolve().parent.parent
+REGENERATE = "python scripts/rules_numbers.py --write --plot docs/rules-pareto.png"
 
 
 def _script() -> ModuleType:
     path = ROOT / "scripts" / "rules_numbers.py"
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))  # the script imports numbers_store beside it
     spec = importlib.util.spec_from_file_location("rules_numbers", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -24,11 +34,21 @@ def _script() -> ModuleType:
     return module
 
 
-def test_readme_rules_numbers_are_current() -> None:
+def test_readme_rules_block_is_the_one_rendered_from_the_committed_numbers() -> None:
     script = _script()
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    # On failure: python scripts/rules_numbers.py --write --plot docs/rules-pareto.png
-    assert text == script.replace_block(text, script.block())
+    assert text == script.replace_block(text, script.committed_block()), REGENERATE
+
+
+def test_the_committed_numbers_match_the_code_on_two_seeds() -> None:
+    script = _script()
+    from numbers_store import changed_code, read_store, run_probe
+
+    stored = read_store(script.SCRIPT)
+    now = run_probe(script.SCRIPT)
+    changed = changed_code(stored["code"], now["code"])
+    assert not changed, f"changed since the numbers were written: {changed}; run {REGENERATE}"
+    assert now["probe"] == stored["probe"], f"seeds 0-1 give other numbers now; run {REGENERATE}"
 
 
 def test_only_the_rules_block_is_replaced() -> None:
