@@ -11,7 +11,8 @@ them once and keeps, in a small JSON file beside the script
 * ``probe``: the same block computed over a few seeds only;
 * ``code``: the SHA-256 of every file those numbers come from (the script,
   this module, every ``biteask`` module the computation imported, and
-  ``biteask/data/*``), as the probe's process found them.
+  ``biteask/data/*``), as the probe's process found them; of a module, its
+  syntax tree without docstrings (a comment or docstring edit is no change).
 
 A test then checks, in seconds: the README block is the one rendered from
 ``inputs``; the probe recomputed now (a few seeds, in a fresh process) is the
@@ -22,6 +23,7 @@ is caught only through ``code`` (some file changed), not by its numbers.
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import subprocess
@@ -80,8 +82,34 @@ class Reads(dict[str, Any]):
         return out
 
 
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+def _code(path: Path) -> bytes:
+    """What a file contributes to the numbers: a module's syntax tree without docstrings.
+
+    Comments, docstrings and layout do not change what the code computes, so
+    editing them does not make the numbers stale; anything else (a data file)
+    counts byte for byte.
+    """
+    data = path.read_bytes()
+    if path.suffix != ".py":
+        return data
+    tree = ast.parse(data)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (
+            isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+            and isinstance(body, list)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree).encode("utf-8")
+
+
+def code_hash(path: Path) -> str:
+    """SHA-256 (16 hex digits) of what ``path`` contributes to the numbers."""
+    return hashlib.sha256(_code(path)).hexdigest()[:16]
 
 
 def code_files(script: Path) -> dict[str, str]:
@@ -106,7 +134,7 @@ def code_files(script: Path) -> dict[str, str]:
             return "biteask/" + path.relative_to(package).as_posix()
         return path.relative_to(ROOT).as_posix()
 
-    return {key(p): _sha(p) for p in sorted(files, key=key)}
+    return {key(p): code_hash(p) for p in sorted(files, key=key)}
 
 
 def run_probe(script: Path) -> dict[str, Any]:

@@ -100,3 +100,19 @@ def test_only_what_the_block_reads_is_kept() -> None:
     # "y" and "c" were never read; "d" was walked but "e" not looked into.
     assert doc.kept() == {"a": {"x": 1}, "b": [1, 2], "d": {"e": {}}}
     assert changed_code({"p": "1", "q": "2"}, {"p": "1", "q": "3", "r": "4"}) == ["q", "r"]
+
+
+def test_a_docstring_or_comment_is_no_change_of_the_code(tmp_path: Path) -> None:
+    _script()
+    from numbers_store import code_hash
+
+    def sha(name: str, text: str) -> str:
+        path = tmp_path / name
+        path.write_text(text, encoding="utf-8")
+        return str(code_hash(path))
+
+    plain = sha("a.py", "def f(x):\n    return x + 1\n")
+    documented = '"""Doc."""\n\n\ndef f(x):  # why\n    """F."""\n    return x + 1\n'
+    assert sha("b.py", documented) == plain
+    assert sha("c.py", "def f(x):\n    return x + 2\n") != plain
+    assert sha("d.toml", "a = 1\n") != sha("e.toml", "a = 1 # n\n")  # data: byte for byte

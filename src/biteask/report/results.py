@@ -15,9 +15,10 @@ Each :class:`ResultRow` is one rule's decisions on one split:
 * mode ``end_to_end``: one row per rule and split, both modules at their own
   best ε (``epsilon`` is None, ``module`` is :data:`END_TO_END_MODULE`).
 
-What a decision log does not hold (the seed, T, N_batch, the sample sharing,
-the calibration intervals) is None in :class:`RunInfo` and :class:`Results`,
-and every renderer says so instead of showing a number.
+What a decision log without a run line does not hold (the seed, T, N_batch,
+the sample sharing, the calibration intervals) is None in :class:`RunInfo`
+and :class:`Results`, and every renderer says so instead of showing a number;
+a ``biteask.decisions/2`` log's run line holds them all.
 """
 
 from __future__ import annotations
