@@ -142,9 +142,15 @@ def test_a_kill_while_creating_leaves_whole_logs_or_none(tmp_path: Path) -> None
         )
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "ready", proc.communicate()[1]
+        # Wait for the first whole log before the random delay: on a loaded machine the
+        # first create can take longer than any fixed delay, and a kill before it proves
+        # nothing about a log cut short.
+        first = proc.stdout.readline().strip()
+        assert first.endswith(".db"), proc.communicate()[1]
         time.sleep(rng.uniform(0.02, 0.2))
         proc.send_signal(signal.SIGKILL)
         out, errors = proc.communicate()
+        out = f"{first}\n{out}"
         assert proc.returncode == -signal.SIGKILL, errors
         reported = set(out.split())
         logs = {p.name for p in folder.glob("*.db")}
