@@ -22,11 +22,12 @@ from typer.testing import CliRunner
 from biteask.backends.simulated import SimulatedBackend
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.cli.commands import app
+from biteask.engine_gather import Gathered
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
-from biteask.rules import AlphaSchedule, Conformal, ConformalJoint, TimestepFeatures
+from biteask.rules import AlphaSchedule, Conformal, ConformalJoint, TimestepFeatures, Verdicts
 from biteask.rules.conformal import conformal_quantile
 
 LABELS = ["apple", "banana", "carrot", "date"]
@@ -68,7 +69,7 @@ def test_q_hat_is_the_kth_smallest_score(alpha: float, q_hat: float) -> None:
     assert Conformal(alpha).fit(calibration()).q_hat(alpha)[()] == pytest.approx(q_hat)
 
 
-def features(rows: list[list[float]], truth: list[float] | None = None) -> TimestepFeatures:
+def features(rows: list[list[float]], meal: list[int] | None = None) -> TimestepFeatures:
     """Features of instances whose first trial has the ranked ``rows`` of confidences."""
     width = max(len(r) for r in rows)
     candidates = np.array([r + [np.nan] * (width - len(r)) for r in rows])
@@ -84,24 +85,35 @@ def features(rows: list[list[float]], truth: list[float] | None = None) -> Times
         ids,
         ids,
         candidates=candidates,
-        c_truth=None if truth is None else np.array(truth),
+        meal=None if meal is None else np.array(meal),
     )
 
 
 #: Three answers: A (92, 5, 3), B (55, 40, 5), C (45, 30, 25). Their truths
-#: have confidence 92, 40 and 25.
+#: are candidates 0, 1 and 2 (confidence 92, 40 and 25).
 ROWS = [[92.0, 5.0, 3.0], [55.0, 40.0, 5.0], [45.0, 30.0, 25.0]]
-TRUTHS = [92.0, 40.0, 25.0]
+TRUTH_RANKS = [0, 1, 2]
+
+
+def covered(verdicts: Verdicts, ranks: list[int]) -> list[float]:
+    """Whether each prediction set holds the truth, as the engine (which alone knows it) says."""
+    n = len(ranks)
+    known = Gathered(
+        features(ROWS[:1] * n), np.zeros(n, bool), np.zeros(n, bool), np.array(ranks), None
+    )
+    result = known.coverage(verdicts.prediction_set)
+    assert result is not None
+    return [float(x) for x in result]
 
 
 def test_sets_and_verdicts_at_alpha_030() -> None:
     # q̂ = 0.50, c ≥ 50: A → {92} (act), B → {55} (act), C → {} (ask).
     # Covered: A yes (score 0.08 ≤ 0.5), B no (0.60), C no (0.75).
     rule = Conformal(0.30).fit(calibration())
-    verdicts = rule.decide_many(features(ROWS, TRUTHS), np.full(3, 0.2))
+    verdicts = rule.decide_many(features(ROWS), np.full(3, 0.2))
     assert verdicts.quantities["set_size"].tolist() == [1.0, 1.0, 0.0]
     assert verdicts.queried.tolist() == [False, False, True]
-    assert verdicts.quantities["covered"].tolist() == [1.0, 0.0, 0.0]
+    assert covered(verdicts, TRUTH_RANKS) == [1.0, 0.0, 0.0]
     assert verdicts.quantities["q_hat"].tolist() == pytest.approx([0.5, 0.5, 0.5])
 
 
@@ -109,19 +121,19 @@ def test_sets_and_verdicts_at_alpha_020() -> None:
     # q̂ = 0.70, c ≥ 30: A → {92} (act), B → {55, 40} (ask), C → {45, 30} (ask).
     # Covered: A (0.08), B (0.60 ≤ 0.70), C no (0.75 > 0.70).
     rule = Conformal(0.20).fit(calibration())
-    verdicts = rule.decide_many(features(ROWS, TRUTHS), np.full(3, 0.2))
+    verdicts = rule.decide_many(features(ROWS), np.full(3, 0.2))
     assert verdicts.quantities["set_size"].tolist() == [1.0, 2.0, 2.0]
     assert verdicts.queried.tolist() == [False, True, True]
-    assert verdicts.quantities["covered"].tolist() == [1.0, 1.0, 0.0]
+    assert covered(verdicts, TRUTH_RANKS) == [1.0, 1.0, 0.0]
 
 
 def test_q_hat_one_is_every_label_and_always_asks() -> None:
     # α = 0.10: q̂ = 1, every label of the four is in the set, even A's.
     rule = Conformal(0.10).fit(calibration())
-    verdicts = rule.decide_many(features(ROWS, TRUTHS), np.full(3, 0.2))
+    verdicts = rule.decide_many(features(ROWS), np.full(3, 0.2))
     assert verdicts.quantities["set_size"].tolist() == [4.0, 4.0, 4.0]
     assert verdicts.queried.all()
-    assert verdicts.quantities["covered"].tolist() == [1.0, 1.0, 1.0]
+    assert covered(verdicts, TRUTH_RANKS) == [1.0, 1.0, 1.0]
 
 
 def test_one_instance_through_decide_without_the_truth() -> None:
@@ -130,7 +142,7 @@ def test_one_instance_through_decide_without_the_truth() -> None:
     decision = rule.decide([out], workload=0.2)
     assert decision.queried is False
     assert decision.quantities["set_size"] == 1.0
-    assert np.isnan(decision.quantities["covered"])  # the truth is not known here
+    assert "covered" not in decision.quantities  # the truth is not known here
 
 
 def test_the_alpha_schedule_rises_with_the_workload() -> None:
@@ -267,16 +279,14 @@ def test_online_answers_join_a_rolling_window_by_hand() -> None:
     from biteask.rules import ConformalOnline
 
     rule = ConformalOnline(0.3).fit(calibration())
-    asked = features([[55.0, 40.0], [55.0, 40.0]], truth=[10.0, 10.0])
+    asked = features([[55.0, 40.0], [55.0, 40.0]], meal=[0, 1])
     for _ in range(2):
-        rule.lanes_ = np.array([0, 1])
         rule.decide_many(asked, np.full(2, 0.2))
-        rule.learn(asked, np.array([True, False]))
-    rule.lanes_ = np.array([0, 1])
-    assert rule.lane_q_hat(np.full(2, 0.3)).tolist() == pytest.approx([0.90, 0.50])
-    # Outside the engine (no lanes) it is the plain conformal rule.
-    del rule.lanes_
-    assert rule.lane_q_hat(np.full(1, 0.3)).tolist() == pytest.approx([0.50])
+        rule.learn(asked, np.array([True, False]), np.array([10.0, np.nan]))
+    assert rule.lane_q_hat(np.full(2, 0.3), asked).tolist() == pytest.approx([0.90, 0.50])
+    # Without meals (one instance through decide) it is the plain conformal rule.
+    alone = features([[55.0, 40.0]])
+    assert rule.lane_q_hat(np.full(1, 0.3), alone).tolist() == pytest.approx([0.50])
 
 
 def test_online_rule_runs_and_starts_every_meal_from_the_calibration_set() -> None:

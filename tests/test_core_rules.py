@@ -295,7 +295,7 @@ def test_make_rule_by_name() -> None:
     assert isinstance(make_rule("rule_1a", 0.4, M1), Rule1a)
     r1b = make_rule("rule_1b", 0.4, M1)
     assert isinstance(r1b, Rule1b)
-    assert r1b.uses_batch is True
+    assert r1b.tags.uses_batch is True
     assert isinstance(make_rule("rule_2", 0.05, None), Rule2)
     with pytest.raises(ValueError):
         make_rule("rule_1a", None, M1)

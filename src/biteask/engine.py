@@ -16,12 +16,14 @@ item and timestep), which is what metrics and reports read.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
+from biteask.decision_table import DecisionTable, table_of
+from biteask.engine_gather import Gathered, gather, history
 from biteask.metrics import (
     Confusion,
     EndToEndOutcome,
@@ -32,56 +34,11 @@ from biteask.metrics import (
 )
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
+from biteask.rules.base import ElementwiseEpsilon, tags_of
 from biteask.rules.memory import AnswerMemory
 from biteask.samples import ModuleFeatures
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
-
-#: The per-decision columns of a :class:`DecisionTable` (besides its quantities).
-DECISION_COLUMNS: tuple[str, ...] = (
-    "dish",
-    "position",
-    "instance",
-    "timestep",
-    "clock",
-    "queried",
-    "correct",
-    "workload",
-    "answer",
-)
-
-
-@dataclass
-class DecisionTable:
-    """Decisions of one run (one module, rule, ε, split and mode), as columns.
-
-    Row order is dish, item position, timestep. ``instance`` indexes the
-    split's instances; ``answer`` is the module's answer token id (trial 0, or
-    the batch's majority for batch rules).
-    """
-
-    module: str
-    rule: str
-    epsilon: float | None
-    split: str
-    mode: str
-    dish: IntArray
-    position: IntArray
-    instance: IntArray
-    timestep: IntArray
-    clock: IntArray
-    queried: BoolArray
-    correct: BoolArray
-    workload: FloatArray
-    answer: IntArray
-    quantities: dict[str, FloatArray] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.queried)
-
-    def confusion(self) -> Confusion:
-        """TP, TN, FP, FN over the table's decisions."""
-        return Confusion.from_arrays(self.queried, self.correct)
 
 
 @dataclass(frozen=True)
@@ -126,15 +83,15 @@ class RunOutcome:
     first_step: tuple[FirstStep, ...] = ()
 
 
-# A rule class whose decide_many reads ε only as ``self.epsilon`` in elementwise
-# comparisons (w < ε, G > w·ε) says so with ``epsilon_elementwise = True``: runs
-# of it that differ only in ε decide in one call with a per-lane ε array.
-# tests/test_study_engine.py holds such merged runs equal, bit for bit, to
-# separate runs.
+# A rule class whose decide_many takes ``epsilon=`` and reads ε only in
+# elementwise comparisons (w < ε, G > w·ε) says so with the tag
+# ``epsilon_elementwise``: runs of it that differ only in ε decide in one call,
+# given a per-lane ε array. tests/test_study_engine.py (and check_rule) hold
+# such merged runs equal, bit for bit, to separate runs.
 def _merge_key(stage: Stage) -> tuple[object, ...] | None:
     """Stages with the same key may share one decide call (None: never merged)."""
     rule = stage.rule
-    if not getattr(type(rule), "epsilon_elementwise", False) or rule.epsilon is None:
+    if not tags_of(rule).epsilon_elementwise or rule.epsilon is None:
         return None
     intervals = getattr(rule, "intervals_", None)
     return (type(rule), intervals, id(stage.features), id(stage.after_query))
@@ -147,9 +104,8 @@ class _Block:
     start: int
     stop: int
     stages: list[Stage]
-    #: A copy of the first rule that is given the ε of each lane (merged blocks only).
-    lane_rule: QueryRule | None = None
-    epsilons: FloatArray = field(default_factory=lambda: np.zeros(0))
+    #: The ε of each run (merged blocks only: the first rule decides for all, given them).
+    epsilons: FloatArray | None = None
 
     @classmethod
     def group(cls, stages: Sequence[Stage]) -> list[_Block]:
@@ -165,22 +121,22 @@ class _Block:
                 blocks.append(cls(r, r + 1, [stage]))
         for block in blocks:
             if len(block.stages) > 1:
-                block.lane_rule = copy.copy(block.stages[0].rule)
                 block.epsilons = np.array([s.rule.epsilon for s in block.stages], dtype=np.float64)
         return blocks
 
     @property
     def uses_batch(self) -> bool:
-        return self.stages[0].rule.uses_batch
+        return tags_of(self.stages[0].rule).uses_batch
 
     def decide(self, features: TimestepFeatures, workload: FloatArray, runs: IntArray) -> Verdicts:
         """Verdicts of this block's lanes (``runs``: the run index of each lane)."""
-        if self.lane_rule is None:
-            return self.stages[0].rule.decide_many(features, workload)
-        # The copy's ε becomes an array with each lane's own ε; the rule's
-        # arithmetic is elementwise, so every lane decides as its run's rule would.
-        self.lane_rule.__dict__["epsilon"] = self.epsilons[runs - self.start]
-        return self.lane_rule.decide_many(features, workload)
+        rule = self.stages[0].rule
+        if self.epsilons is None:
+            return rule.decide_many(features, workload)
+        # Each lane is given its run's ε; the rule's arithmetic is elementwise,
+        # so every lane decides as its run's rule would.
+        lanes_rule = cast(ElementwiseEpsilon, rule)
+        return lanes_rule.decide_many(features, workload, epsilon=self.epsilons[runs - self.start])
 
 
 def simulate_runs(
@@ -314,41 +270,68 @@ class _Lockstep:
         """
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        stage0 = self.runs[0][k]
         common = (
-            _gather(self.runs[0][k], step.inst, step.t, asked_before) if self.shared[k] else None
+            gather(stage0.features, stage0.after_query, step.inst, step.t, asked_before)
+            if self.shared[k]
+            else None
         )
+        # What this module asked before about each item, read before this step notes its own.
+        asked = self.memory.recall(k, step.run_of, step.inst)
         bounds = np.searchsorted(step.lanes, self.edges[k])
         for b, block in enumerate(self.blocks[k]):
             lo, hi = int(bounds[b]), int(bounds[b + 1])
             if lo == hi:
                 continue
             if common is None:
-                gathered = _gather(block.stages[0], step.inst[lo:hi], step.t, asked_before[lo:hi])
-            elif hi - lo == n:
-                gathered = common
+                stage = block.stages[0]
+                got = gather(
+                    stage.features, stage.after_query, step.inst[lo:hi], step.t, asked_before[lo:hi]
+                )
             else:
-                gathered = (_slice(common[0], lo, hi), common[1][lo:hi], common[2][lo:hi])
-            feats, ok = gathered[0], gathered[2] if block.uses_batch else gathered[1]
-            rule = block.stages[0].rule
-            # A rule that learns from answers as the meal goes (learns_online) sees its lanes.
-            learns = getattr(rule, "learns_online", False)
-            if learns:
-                rule.lanes_ = step.lanes[lo:hi]  # type: ignore[attr-defined]
-            if self.n_stages == 2 and getattr(rule, "plans_bite", False):
-                verdicts = self._planned(k, block, step, slice(lo, hi), feats, w)
-            else:
-                verdicts = block.decide(feats, w[lo:hi], step.run_of[lo:hi])
-            if learns:
-                rule.learn(feats, verdicts.queried)  # type: ignore[attr-defined]
+                got = common if hi - lo == n else common.part(lo, hi)
+            feats = got.features.with_history(
+                history(step.t, asked[lo:hi], asked_before[lo:hi], step.lanes[lo:hi])
+            )
+            ok = got.correct(block.uses_batch)
+            verdicts = self._verdicts(k, block, step, slice(lo, hi), feats, w, got)
             if self.memory.enabled:
                 verdicts, ok = self._recalled(k, step, slice(lo, hi), verdicts, ok)
             queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
             if first is not None:
-                for key in getattr(block.stages[0].rule, "first_step_metrics", ()):
+                for key in tags_of(block.stages[0].rule).first_step_metrics:
                     first.setdefault(key, np.full(n, np.nan))[lo:hi] = verdicts.quantities[key]
             if self.keep_tables:
                 self._keep(k, b, step, slice(lo, hi), feats, verdicts, ok, w)
         return queried, correct
+
+    def _verdicts(
+        self,
+        k: int,
+        block: _Block,
+        step: _Step,
+        rows: slice,
+        feats: TimestepFeatures,
+        w: FloatArray,
+        got: Gathered,
+    ) -> Verdicts:
+        """The block's verdicts, with what needs the truth (``covered``) added by the engine."""
+        rule = block.stages[0].rule
+        tags = tags_of(rule)
+        if self.n_stages == 2 and tags.plans_bite:
+            verdicts = self._planned(k, block, step, rows, feats, w)
+        else:
+            verdicts = block.decide(feats, w[rows], step.run_of[rows])
+        if tags.learns_online:
+            # A rule that learns as the meal goes is told the answers of those it asked.
+            learner: Any = rule
+            learner.learn(feats, verdicts.queried, got.answer_confidence(verdicts.queried))
+        covered = got.coverage(verdicts.prediction_set)
+        if covered is None:
+            return verdicts
+        return Verdicts(
+            verdicts.queried, {**verdicts.quantities, "covered": covered}, verdicts.prediction_set
+        )
 
     def _recalled(
         self, k: int, step: _Step, rows: slice, verdicts: Verdicts, ok: BoolArray
@@ -375,10 +358,16 @@ class _Lockstep:
         peer = self.runs[block.start][1]
         at = (step.inst[rows], np.full(lanes.size, step.t))
         after = peer.after_query if peer.after_query is not None else peer.features
-        plan = getattr(block.stages[0].rule, "plan")  # noqa: B009 (not in QueryRule)
-        ask1, ask2, quantities = plan(
-            feats, peer.features.features.take(at), after.features.take(at), w[rows]
+        # m2's history as it will stand at its turn (upstream_asked: as planned for m1).
+        asked2 = self.memory.recall(1, step.run_of[rows], step.inst[rows])
+        m2, m2_told = (
+            f.features.take(at).with_history(
+                history(step.t, asked2, np.full(lanes.size, told), lanes)
+            )
+            for f, told in ((peer.features, False), (after, True))
         )
+        planner: Any = block.stages[0].rule  # plan() is not in QueryRule
+        ask1, ask2, quantities = planner.plan(feats, m2, m2_told, w[rows])
         self.planned[lanes] = ask2
         return Verdicts(ask1, quantities)
 
@@ -419,7 +408,16 @@ class _Lockstep:
                 for r, stage in zip(range(block.start, block.stop), block.stages, strict=True):
                     columns, quantities = self.columns[k][b], self.quantities[k][b]
                     tables[r].append(
-                        _table(stage, columns, quantities, r, self.n_dishes, split, mode)
+                        table_of(
+                            stage.spec.name,
+                            stage.rule,
+                            columns,
+                            quantities,
+                            r,
+                            self.n_dishes,
+                            split,
+                            mode,
+                        )
                     )
         return tables
 
@@ -433,65 +431,3 @@ class _Step:
     lanes: IntArray
     inst: IntArray
     run_of: IntArray
-
-
-def _gather(
-    stage: Stage, inst: IntArray, t: int, asked_before: BoolArray
-) -> tuple[TimestepFeatures, BoolArray, BoolArray]:
-    """Features, trial-0 correctness and majority correctness of ``stage`` at timestep t.
-
-    Where the previous stage asked, the stage sees its ``after_query`` features.
-    """
-    at = (inst, np.full_like(inst, t))
-    source = stage.features
-    feats = source.features.take(at)
-    single, majority = source.correct_single[at], source.correct_majority[at]
-    told = stage.after_query
-    if told is not None:
-        feats = told.features.take(at).select(asked_before, feats)
-        single = np.where(asked_before, told.correct_single[at], single)
-        majority = np.where(asked_before, told.correct_majority[at], majority)
-    return feats, single, majority
-
-
-def _slice(features: TimestepFeatures, lo: int, hi: int) -> TimestepFeatures:
-    """Lanes ``lo`` … ``hi − 1`` of ``features`` (views, no copies)."""
-    return features.map(lambda array: array[lo:hi])
-
-
-def _table(
-    stage: Stage,
-    parts: dict[str, list[np.ndarray]],
-    quantity_parts: dict[str, list[FloatArray]],
-    run: int,
-    n_dishes: int,
-    split: str,
-    mode: str,
-) -> DecisionTable:
-    """The decision table of run ``run`` from its block's recorded columns."""
-    lane = np.concatenate(parts["lane"]) if parts.get("lane") else np.zeros(0, dtype=np.int64)
-    mine = np.flatnonzero(lane // n_dishes == run)
-    cols = {
-        k: np.concatenate(parts[k])[mine] if parts.get(k) else np.zeros(0, dtype=np.int64)
-        for k in DECISION_COLUMNS
-        if k != "dish"
-    }
-    cols["dish"] = lane[mine] % n_dishes
-    order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
-    return DecisionTable(
-        module=stage.spec.name,
-        rule=stage.rule.name,
-        epsilon=stage.rule.epsilon,
-        split=split,
-        mode=mode,
-        dish=cols["dish"][order],
-        position=cols["position"][order],
-        instance=cols["instance"][order],
-        timestep=cols["timestep"][order],
-        clock=cols["clock"][order],
-        queried=cols["queried"][order].astype(bool),
-        correct=cols["correct"][order].astype(bool),
-        workload=cols["workload"][order].astype(np.float64),
-        answer=cols["answer"][order],
-        quantities={k: np.concatenate(v)[mine][order] for k, v in quantity_parts.items()},
-    )

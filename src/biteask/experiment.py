@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -71,7 +72,7 @@ from biteask.experiment_config import (
 from biteask.experiment_lean import KEPT_FEATURES_ITEMS, LeanRun
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion, FirstStep
-from biteask.rules import Rule, build_rule
+from biteask.rules import Rule, build_rule, tags_of
 from biteask.simulation import (
     RunOutcome,
     SplitFeatures,
@@ -224,9 +225,9 @@ class _Run(LeanRun):
     def rule(self, module: Module, rule_name: str, epsilon: float | None) -> Rule:
         """The rule at ``epsilon``, fitted on ``module``'s calibration data (or both modules')."""
         rule = build_rule(self.classes[rule_name], epsilon, self.config.alpha)
-        fit_bite = getattr(rule, "fit_bite", None)  # one calibration for the whole bite
-        if fit_bite is not None:
-            return fit_bite(self.intervals, module)  # type: ignore[no-any-return]
+        if tags_of(rule).fits_bite:  # one calibration for the whole bite
+            bite_rule: Any = rule
+            return bite_rule.fit_bite(self.intervals, module)  # type: ignore[no-any-return]
         return rule.fit(module_calibration(self.intervals, module))
 
     def features(

@@ -14,7 +14,7 @@ from typing import Literal, get_args
 from biteask.calibration import CalibrationData
 from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
-from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule
+from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
 from biteask.rules.conformal import DEFAULT_ALPHA
 from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
 from biteask.spec import Module, Split
@@ -123,7 +123,7 @@ class ProtocolConfig:
     @property
     def needs_candidates(self) -> bool:
         """Whether some rule reads the candidates' confidences (conformal sets)."""
-        return any(getattr(cls, "uses_candidates", False) for cls in self.rule_classes)
+        return any(tags_of(cls).uses_candidates for cls in self.rule_classes)
 
     @property
     def rule_names(self) -> tuple[str, ...]:
@@ -158,7 +158,7 @@ class ProtocolConfig:
     def grid(self, rule: str) -> tuple[float | None, ...]:
         """The ε values swept for ``rule`` (one None for a rule that takes no ε)."""
         cls = self.rule_classes[self.rules.index(rule)]
-        return self.epsilons if cls.takes_epsilon else (None,)
+        return self.epsilons if tags_of(cls).takes_epsilon else (None,)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,9 @@ from functools import cached_property
 import numpy as np
 
 from biteask.foods import Dish, PlateImage
-from biteask.outputs import BoolArray, IntArray, OutputArrays, Vocabulary
+from biteask.outputs import BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.rules import QueryRule, TimestepFeatures
+from biteask.rules.base import tags_of
 from biteask.spec import M1, Module, module_named
 
 
@@ -69,12 +70,20 @@ class ModuleSamples:
 
 @dataclass(frozen=True)
 class ModuleFeatures:
-    """Per-instance, per-timestep features and correctness, ``(n_instances, T)``."""
+    """Per-instance, per-timestep features and correctness, ``(n_instances, T)``.
+
+    ``features`` is what a rule may see. The rest is the engine's own, never a
+    rule's: correctness, and (where conformal rules run) ``truth_rank``, the
+    rank of the truth among the first trial's candidates (-1: not one), and
+    ``truth_confidence``, the first trial's confidence in it (0 if not one).
+    """
 
     features: TimestepFeatures
     correct_single: BoolArray
     correct_majority: BoolArray
     vocabulary: Vocabulary
+    truth_rank: IntArray | None = None
+    truth_confidence: FloatArray | None = None
 
     @classmethod
     def from_samples(cls, samples: ModuleSamples) -> ModuleFeatures:
@@ -87,7 +96,7 @@ class ModuleFeatures:
 
     def correct_for(self, rule: QueryRule) -> BoolArray:
         """Correctness as the rule sees it: majority token for batch rules, else trial 0."""
-        return self.correct_majority if rule.uses_batch else self.correct_single
+        return self.correct_majority if tags_of(rule).uses_batch else self.correct_single
 
     def compact(self) -> ModuleFeatures:
         """The same features in arrays of their own.
@@ -100,6 +109,8 @@ class ModuleFeatures:
             _own(self.correct_single),
             _own(self.correct_majority),
             self.vocabulary,
+            None if self.truth_rank is None else _own(self.truth_rank),
+            None if self.truth_confidence is None else _own(self.truth_confidence),
         )
 
 

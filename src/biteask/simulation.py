@@ -37,13 +37,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from biteask.engine import (
-    DECISION_COLUMNS,
-    DecisionTable,
-    RunOutcome,
-    Stage,
-    simulate_runs,
-)
+from biteask.decision_table import DECISION_COLUMNS, DecisionTable
+from biteask.engine import RunOutcome, Stage, simulate_runs
 from biteask.outputs import IntArray
 from biteask.rules import QueryRule
 from biteask.samples import (
@@ -161,9 +156,9 @@ def split_features(samples: SplitSamples, candidates: bool = False) -> SplitFeat
     """What the simulation reads of ``samples``; with ``candidates``, also conformal inputs.
 
     ``candidates`` adds, per instance and timestep, the first trial's ranked
-    confidences and its confidence in the truth (see
-    :class:`~biteask.rules.TimestepFeatures`), which rules with
-    ``uses_candidates`` read. Without it this is
+    confidences (see :class:`~biteask.rules.TimestepFeatures`), which rules
+    tagged ``uses_candidates`` read, and, for the engine alone, the truth's
+    rank and confidence among them. Without it this is
     :meth:`SplitSamples.simulation_features`.
     """
     features = samples.simulation_features()
@@ -178,13 +173,21 @@ def split_features(samples: SplitSamples, candidates: bool = False) -> SplitFeat
 
 
 def _with_candidates(features: ModuleFeatures, samples: ModuleSamples) -> ModuleFeatures:
-    """``features`` with the first trial's candidates and truth confidence of every timestep."""
+    """``features`` with the first trial's candidates of every timestep (the truth's aside)."""
     batches = samples.batches()
     tokens = batches.token_ids[:, :, 0, :]
     confidences = batches.confidences[:, :, 0, :].copy()  # its own array: the samples may go
     match = tokens == samples.truth[:, None, None]
     found = np.where(match, np.nan_to_num(confidences, nan=0.0), 0.0)
     truth = found.max(axis=-1) if found.shape[-1] else np.zeros(tokens.shape[:2])
+    rank = (
+        np.where(match.any(axis=-1), match.argmax(axis=-1), -1)
+        if match.shape[-1]
+        else (np.full(tokens.shape[:2], -1))
+    )
     return replace(
-        features, features=replace(features.features, candidates=confidences, c_truth=truth)
+        features,
+        features=replace(features.features, candidates=confidences),
+        truth_rank=rank.astype(np.int64),
+        truth_confidence=truth,
     )

@@ -40,6 +40,7 @@ import numpy as np
 from biteask.backends.base import Answer, Backend, Query
 from biteask.foods import FoodCatalog
 from biteask.live.camera import CameraBites
+from biteask.live.history import item_history
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, bite_question
 from biteask.live.questions import (
@@ -68,7 +69,7 @@ from biteask.live.session_data import (
 )
 from biteask.outputs import ModuleOutput
 from biteask.robot.base import Robot, RobotDisconnected
-from biteask.rules import Rule
+from biteask.rules import Rule, tags_of
 from biteask.spec import M1, M2, Module
 from biteask.workload import PastQuery, WorkloadModel
 
@@ -232,7 +233,7 @@ class Session(RobotSteps):
     ) -> str:
         """One module's step: its answers, its rule's decision, the person's answer if asked."""
         rule = self.rules[module.name]
-        n = self.settings.n_batch if rule.uses_batch else 1
+        n = self.settings.n_batch if tags_of(rule).uses_batch else 1
         # Fresh trial numbers per timestep: a rerun is a new sample, as offline.
         trials = tuple(range((timestep - 1) * n, timestep * n))
         base = question_id(number, timestep, module.name)
@@ -295,9 +296,9 @@ class Session(RobotSteps):
             # The person answered this question before: the rule is not consulted.
             queried, quantities, answer = False, {}, recalled
         elif outputs:
-            verdict = rule.decide(outputs, w)
+            verdict = rule.decide(outputs, w, item_history(self.log, number, timestep, module))
             queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
-            answer = majority_token(outputs) if rule.uses_batch else outputs[0].top.token
+            answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
         else:
             # The model named nothing the rule could weigh: only the person can say.
             queried, quantities, answer = True, {}, None

@@ -34,6 +34,7 @@ from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
+from biteask.rules.base import tags_of
 from biteask.rules.conformal import AlphaSchedule
 from biteask.spec import M1, M2, Module
 from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
@@ -42,15 +43,15 @@ from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
 def _needs_fit(rule: Rule) -> bool:
     # A rule that does not override Rule.fit learns nothing from calibration;
     # one with fit_bite (the joint and which-module rules) is fitted on the bite.
-    return hasattr(rule, "fit_bite") or type(rule).fit is not Rule.fit
+    return tags_of(rule).fits_bite or type(rule).fit is not Rule.fit
 
 
 def _fit(rule: Rule, data: CalibrationData, module: Module) -> Rule:
-    """``rule`` fitted: on the whole bite's calibration when it has ``fit_bite``, else on
+    """``rule`` fitted: on the whole bite's calibration when tagged ``fits_bite``, else on
     ``module``'s (as ``biteask reproduce`` fits them)."""
-    fit_bite = getattr(rule, "fit_bite", None)
-    if fit_bite is not None:
-        return fit_bite(data, module)  # type: ignore[no-any-return]
+    if tags_of(rule).fits_bite:
+        bite_rule: Any = rule
+        return bite_rule.fit_bite(data, module)  # type: ignore[no-any-return]
     return rule.fit(module_calibration(data, module))
 
 
@@ -63,7 +64,7 @@ def build_rules(settings: SessionSettings) -> dict[str, Rule]:
     ):
         option = f"--rule-{module.name}"
         cls = resolve_rule(name, option)
-        if cls.takes_epsilon and epsilon is None:
+        if tags_of(cls).takes_epsilon and epsilon is None:
             raise BiteaskInputError(f"--epsilon-{module.name}", f"{cls.name} needs epsilon")
         try:
             rules[module.name] = build_rule(cls, epsilon, AlphaSchedule(settings.alpha))

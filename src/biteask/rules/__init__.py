@@ -27,12 +27,17 @@ Beyond the paper (``docs/rules.md``):
 
 from biteask.rules.base import (
     Decision,
+    HistoryArrays,
+    ItemHistory,
     NotFittedError,
+    PredictionSet,
     QueryRule,
     Rule,
+    RuleTags,
     TimestepFeatures,
     Verdicts,
     check_epsilon,
+    tags_of,
 )
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import (
@@ -72,14 +77,18 @@ __all__ = [
     "ConformalJoint",
     "ConformalOnline",
     "Decision",
+    "HistoryArrays",
+    "ItemHistory",
     "NeverQuery",
     "NotFittedError",
+    "PredictionSet",
     "QueryRule",
     "Rule",
     "Rule1a",
     "Rule1b",
     "Rule2",
     "RuleInfo",
+    "RuleTags",
     "TimestepFeatures",
     "Verdicts",
     "WhichModule",
@@ -91,4 +100,5 @@ __all__ = [
     "make_rule",
     "resolve_rule",
     "rule_takes_epsilon",
+    "tags_of",
 ]

@@ -7,15 +7,20 @@ calibration data and stores what it learned with a trailing underscore
 :class:`TimestepFeatures` of many instances at once, and :meth:`Rule.decide`
 is a thin adapter that runs that same code on one instance.
 
-How reports and plots show a rule (``title``, ``colour``, ``marker``) and what
-the engine must know (``uses_batch``, ``takes_epsilon``,
-``epsilon_elementwise``) are class attributes, so a rule is one class.
+How reports and plots show a rule (``title``, ``colour``, ``marker``) are
+class attributes, and what the engine must know of it is one
+:class:`RuleTags` (``tags``), so a rule is one class.
+
+A rule sees the item's history (``attempt``, ``failures``, ``asked``,
+``upstream_asked``), never its truth: whatever needs the truth (coverage of a
+prediction set) the engine computes from what the rule returns.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar, Protocol, Self
 
 import numpy as np
@@ -32,13 +37,22 @@ class TimestepFeatures:
     top confidence over the batch; ``s_*``/``sigma_*`` are the success-rate
     statistics of the batch against its majority token.
 
-    Two optional arrays serve rules beyond the paper (conformal sets), and are
-    filled only where such a rule runs (``Rule.uses_candidates``):
     ``candidates`` holds the first trial's ranked confidences (one more axis,
-    of length k; NaN past the last candidate) and ``c_truth`` the first
-    trial's confidence in the ground truth (0 where it is not a candidate).
-    Only the simulation knows the truth; a rule reads ``c_truth`` to report
-    coverage, never to decide.
+    of length k; NaN past the last candidate), for rules beyond the paper
+    (conformal sets, ``RuleTags.uses_candidates``).
+
+    The item's history, filled when a rule decides (by the offline engine,
+    the metrics-only run and the live session alike; :class:`ItemHistory`
+    for one instance): ``attempt`` is 1 for the first try at this item, 2
+    after one failed attempt, …; ``failures`` the earlier attempts of this
+    item that failed (as the robot or the person reported them); ``asked``
+    whether this module already asked the person about this item;
+    ``upstream_asked`` whether the module upstream of this one (whose answer
+    this module is told) asked at this attempt (False for the first module);
+    ``meal`` an id of the meal (one workload session) each instance belongs
+    to, for a rule that learns as a meal goes.
+
+    The truth is never here: a rule cannot read it, even to report coverage.
     """
 
     c_star: FloatArray
@@ -50,7 +64,11 @@ class TimestepFeatures:
     top_id: IntArray
     majority_id: IntArray
     candidates: FloatArray | None = None
-    c_truth: FloatArray | None = None
+    attempt: IntArray | None = None
+    failures: IntArray | None = None
+    asked: BoolArray | None = None
+    upstream_asked: BoolArray | None = None
+    meal: IntArray | None = None
 
     @classmethod
     def from_batch(cls, batch: OutputArrays) -> TimestepFeatures:
@@ -96,10 +114,75 @@ class TimestepFeatures:
             out[f.name] = np.where(lanes, mine, theirs)
         return TimestepFeatures(**out)
 
+    def with_history(self, history: HistoryArrays) -> TimestepFeatures:
+        """These features with the item's history of every instance."""
+        return replace(
+            self,
+            attempt=history.attempt,
+            failures=history.failures,
+            asked=history.asked,
+            upstream_asked=history.upstream_asked,
+            meal=history.meal,
+        )
+
     @property
     def gap(self) -> FloatArray:
         """G = (s+ + σ+) − (s* − σ*) per instance (rounded against float noise)."""
         return gap_value(self.s_top, self.sigma_top, self.s_second, self.sigma_second)
+
+
+@dataclass(frozen=True)
+class HistoryArrays:
+    """The item's history of many instances (see :class:`TimestepFeatures`)."""
+
+    attempt: IntArray
+    failures: IntArray
+    asked: BoolArray
+    upstream_asked: BoolArray
+    meal: IntArray | None = None
+
+
+@dataclass(frozen=True)
+class ItemHistory:
+    """The item's history of one instance, for :meth:`Rule.decide`.
+
+    >>> ItemHistory(attempt=2, failures=1).arrays().attempt.tolist()
+    [2]
+    """
+
+    attempt: int = 1
+    failures: int = 0
+    asked: bool = False
+    upstream_asked: bool = False
+
+    def __post_init__(self) -> None:
+        if self.attempt < 1 or not 0 <= self.failures < self.attempt:
+            raise ValueError(
+                f"an item's history needs attempt >= 1 and 0 <= failures < attempt, got "
+                f"attempt {self.attempt}, failures {self.failures}"
+            )
+
+    def arrays(self) -> HistoryArrays:
+        """This history as arrays of one instance."""
+        return HistoryArrays(
+            np.array([self.attempt], dtype=np.int64),
+            np.array([self.failures], dtype=np.int64),
+            np.array([self.asked]),
+            np.array([self.upstream_asked]),
+        )
+
+
+@dataclass(frozen=True)
+class PredictionSet:
+    """The labels a rule's prediction set holds, per instance, as the engine checks them.
+
+    ``members[i, r]``: candidate r (of ``candidates``' ranking) is in the set;
+    ``others[i]``: every label that is no candidate is in it too. The engine,
+    which alone knows the truth, computes coverage from this.
+    """
+
+    members: BoolArray
+    others: BoolArray
 
 
 @dataclass(frozen=True)
@@ -108,6 +191,8 @@ class Verdicts:
 
     queried: BoolArray
     quantities: dict[str, FloatArray] = field(default_factory=dict)
+    #: A rule that forms prediction sets returns them here (coverage is the engine's).
+    prediction_set: PredictionSet | None = None
 
 
 @dataclass(frozen=True)
@@ -123,16 +208,70 @@ class Decision:
     quantities: dict[str, float]
 
 
+@dataclass(frozen=True)
+class RuleTags:
+    """What the engine must know of a rule class, in one place (``Rule.tags``).
+
+    Tags describe the class's own ``decide_many``: a subclass that writes its
+    own ``decide_many`` without setting ``tags`` loses ``epsilon_elementwise``
+    (a promise about code it no longer runs).
+    """
+
+    #: The rule looks at N_batch trials per timestep (else at trial 0).
+    uses_batch: bool = False
+    #: The rule depends on ε (and so is swept over the ε grid); built as ``cls(epsilon=ε)``.
+    takes_epsilon: bool = False
+    #: ``decide_many`` takes ``epsilon=`` (a per-instance array) and reads ε only in
+    #: elementwise arithmetic, so runs that differ only in ε may decide in one call.
+    epsilon_elementwise: bool = False
+    #: The rule reads ``candidates`` (computed only when some rule does).
+    uses_candidates: bool = False
+    #: Built with ``alpha=`` from the protocol's ``--alpha`` (and schedule).
+    takes_alpha: bool = False
+    #: Quantities of ``Verdicts`` the engine sums over first-timestep decisions
+    #: (``covered`` is computed by the engine from ``Verdicts.prediction_set``).
+    first_step_metrics: tuple[str, ...] = ()
+    #: The engine plans both modules' questions at m1's turn (``plan``).
+    plans_bite: bool = False
+    #: The engine calls ``learn(features, queried, answer_confidence)`` after each decision.
+    learns_online: bool = False
+    #: Fitted on the whole bite's calibration (``fit_bite(data, module)``), not one module's.
+    fits_bite: bool = False
+
+
+#: Old-style class flags (before :class:`RuleTags`), still read from a rule's class body.
+LEGACY_FLAGS: tuple[str, ...] = tuple(f.name for f in fields(RuleTags))
+
+
+def tags_of(rule: object) -> RuleTags:
+    """The tags of a rule class or instance (a class without ``tags``: its old-style flags)."""
+    cls = rule if isinstance(rule, type) else type(rule)
+    tags = getattr(cls, "tags", None)
+    if isinstance(tags, RuleTags):
+        return tags
+    flags = {n: getattr(cls, n) for n in LEGACY_FLAGS if hasattr(cls, n)}
+    return _honest(cls, RuleTags(**flags))
+
+
+def _honest(cls: type, tags: RuleTags) -> RuleTags:
+    """``tags``, without ``epsilon_elementwise`` if ``decide_many`` takes no ``epsilon=``."""
+    if not tags.epsilon_elementwise:
+        return tags
+    try:
+        parameters = inspect.signature(getattr(cls, "decide_many")).parameters  # noqa: B009
+    except (TypeError, ValueError):
+        parameters = {}  # type: ignore[assignment]
+    return tags if "epsilon" in parameters else replace(tags, epsilon_elementwise=False)
+
+
 class QueryRule(Protocol):
     """What the simulation engine needs of a rule instance (every :class:`Rule` is one)."""
+
+    tags: ClassVar[RuleTags]
 
     @property
     def name(self) -> str:
         """The rule's name in logs and tables ("rule_1a", …)."""
-
-    @property
-    def uses_batch(self) -> bool:
-        """Whether the rule looks at a batch of N_batch trials (else at one trial)."""
 
     @property
     def epsilon(self) -> float | None:
@@ -141,8 +280,22 @@ class QueryRule(Protocol):
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
         """Verdicts for many instances at once."""
 
-    def decide(self, outputs: Sequence[ModuleOutput], workload: float) -> Decision:
-        """Ask or act for one instance, given its outputs this timestep and w."""
+    def decide(
+        self,
+        outputs: Sequence[ModuleOutput],
+        workload: float,
+        history: ItemHistory | None = None,
+    ) -> Decision:
+        """Ask or act for one instance, given its outputs this timestep, w and its history."""
+
+
+class ElementwiseEpsilon(Protocol):
+    """A rule tagged ``epsilon_elementwise``: it decides with a per-instance ε given."""
+
+    def decide_many(
+        self, features: TimestepFeatures, workload: FloatArray, epsilon: FloatArray | None = None
+    ) -> Verdicts:
+        """Verdicts, each instance at its own ε."""
 
 
 class NotFittedError(ValueError, AttributeError):
@@ -160,9 +313,12 @@ class Rule:
     """The base of every querying rule: subclass it, set its attributes, write ``decide_many``.
 
     ``name`` is the rule's key in logs, tables and ``--rules``; ``title``,
-    ``colour`` and ``marker`` are how reports and plots show it. A rule with
-    ``takes_epsilon = True`` is built as ``cls(epsilon=ε)`` for every ε of the
-    sweep (and must accept that keyword); any other rule as ``cls()``.
+    ``colour`` and ``marker`` are how reports and plots show it; ``tags``
+    (a :class:`RuleTags`) what the engine must know. A rule tagged
+    ``takes_epsilon`` is built as ``cls(epsilon=ε)`` for every ε of the sweep
+    (and must accept that keyword); any other rule as ``cls()``. Its
+    parameters are its constructor's (:meth:`get_params`, :meth:`clone`):
+    nothing outside the rule writes into it.
     """
 
     name: ClassVar[str]
@@ -170,21 +326,33 @@ class Rule:
     colour: ClassVar[str]
     #: A matplotlib marker.
     marker: ClassVar[str] = "o"
-    #: Whether the rule looks at N_batch trials per timestep (else at trial 0).
-    uses_batch: ClassVar[bool] = False
-    #: Whether the rule depends on ε (and so is swept over the ε grid).
-    takes_epsilon: ClassVar[bool] = False
-    #: Whether ``decide_many`` reads ε only as ``self.epsilon`` in elementwise
-    #: arithmetic, so the engine may decide runs that differ only in ε in one
-    #: call, with an array of ε (set True only when that holds).
-    epsilon_elementwise: ClassVar[bool] = False
-    #: Whether the rule reads ``candidates`` and ``c_truth`` of its features
-    #: (the protocol computes them only when some rule does).
-    uses_candidates: ClassVar[bool] = False
-    #: Quantities of ``Verdicts`` the engine sums over first-timestep
-    #: decisions (``covered``, ``set_size``): the conformal guarantee's terms.
-    first_step_metrics: ClassVar[tuple[str, ...]] = ()
+    tags: ClassVar[RuleTags] = RuleTags()
     epsilon: float | None = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__
+        tags = own.get("tags", cls.tags)
+        if "tags" not in own and "decide_many" in own and tags.epsilon_elementwise:
+            tags = replace(tags, epsilon_elementwise=False)
+        # A rule written before RuleTags sets flags in its class body (uses_batch = True).
+        legacy = {n: own[n] for n in LEGACY_FLAGS if n in own}
+        if "fit_bite" in own:
+            legacy.setdefault("fits_bite", True)
+        cls.tags = _honest(cls, replace(tags, **legacy))
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor's parameters, as this rule holds them (scikit-learn style)."""
+        names = [
+            p.name
+            for p in inspect.signature(type(self).__init__).parameters.values()
+            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        ]
+        return {n: getattr(self, n) for n in names if hasattr(self, n)}
+
+    def clone(self, **changes: Any) -> Self:
+        """A new, unfitted rule with these parameters, ``changes`` applied."""
+        return type(self)(**{**self.get_params(), **changes})
 
     def fit(self, calibration: ModuleCalibration) -> Self:
         """Learn from one module's calibration data; the base rule learns nothing.
@@ -198,24 +366,36 @@ class Rule:
         """Verdicts for many instances at once (every subclass writes this one)."""
         raise NotImplementedError(f"{type(self).__name__} does not define decide_many")
 
-    def decide(self, outputs: Sequence[ModuleOutput], workload: float) -> Decision:
-        """Ask or act for one instance (the first output only, unless the rule uses a batch)."""
+    def decide(
+        self,
+        outputs: Sequence[ModuleOutput],
+        workload: float,
+        history: ItemHistory | None = None,
+    ) -> Decision:
+        """Ask or act for one instance (the first output only, unless the rule uses a batch).
+
+        ``history`` is the item's (default: a first attempt, nothing asked).
+        """
         if not outputs:
             raise ValueError(f"{self.name} needs at least one module output for the timestep")
         if not 0.0 <= workload <= 1.0:
             raise ValueError(f"workload must be in [0, 1], got {workload}")
-        used = outputs if self.uses_batch else outputs[:1]
+        used = outputs if tags_of(self).uses_batch else outputs[:1]
         arrays = OutputArrays.from_outputs(used, Vocabulary())
         features = TimestepFeatures.from_batch(
             OutputArrays(arrays.vocabulary, arrays.token_ids[None], arrays.confidences[None])
-        )
+        ).with_history((history or ItemHistory()).arrays())
         verdicts = self.decide_many(features, np.array([workload]))
         quantities = {k: float(v[0]) for k, v in verdicts.quantities.items()}
         return Decision(self.name, bool(verdicts.queried[0]), quantities)
 
-    def common(self, workload: FloatArray) -> dict[str, FloatArray]:
+    def common(
+        self, workload: FloatArray, epsilon: FloatArray | None = None
+    ) -> dict[str, FloatArray]:
         """The quantities every rule logs: w, and ε when the rule has one."""
         out = {"w": workload}
-        if self.epsilon is not None:
+        if epsilon is not None:
+            out["epsilon"] = np.broadcast_to(epsilon, workload.shape).astype(np.float64)
+        elif self.epsilon is not None:
             out["epsilon"] = np.full(workload.shape, self.epsilon)
         return out

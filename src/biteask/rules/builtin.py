@@ -15,7 +15,14 @@ import numpy as np
 
 from biteask.calibration import ConfidenceIntervals, ModuleCalibration, in_closed
 from biteask.outputs import FloatArray
-from biteask.rules.base import NotFittedError, Rule, TimestepFeatures, Verdicts, check_epsilon
+from biteask.rules.base import (
+    NotFittedError,
+    Rule,
+    RuleTags,
+    TimestepFeatures,
+    Verdicts,
+    check_epsilon,
+)
 
 
 class NeverQuery(Rule):
@@ -74,8 +81,7 @@ class Rule1a(Rule):
     title = "RULE 1A"
     colour = "tab:blue"
     marker = "o"
-    takes_epsilon = True
-    epsilon_elementwise = True
+    tags = RuleTags(takes_epsilon=True, epsilon_elementwise=True)
     intervals_: ConfidenceIntervals
 
     def __init__(
@@ -86,6 +92,10 @@ class Rule1a(Rule):
         self.epsilon = check_epsilon(epsilon)
         if intervals is not None:
             self.intervals_ = intervals
+
+    def get_params(self) -> dict[str, object]:
+        """ε, and the intervals when they were given (not learned)."""
+        return {"intervals": self.__dict__.get("intervals_"), "epsilon": self.epsilon}
 
     def fit(self, calibration: ModuleCalibration) -> Self:
         """I_TopConf and I_SecondTopConf of the module's calibration data."""
@@ -105,16 +115,22 @@ class Rule1a(Rule):
     def _confidence(self, features: TimestepFeatures) -> tuple[str, FloatArray]:
         return "c_star", features.c_star
 
-    def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
-        """Atypical confidence (outside I_TopConf or inside I_SecondTopConf) and w < ε."""
+    def decide_many(
+        self, features: TimestepFeatures, workload: FloatArray, epsilon: FloatArray | None = None
+    ) -> Verdicts:
+        """Atypical confidence (outside I_TopConf or inside I_SecondTopConf) and w < ε.
+
+        ``epsilon`` (per instance) stands for ``self.epsilon`` in a merged ε sweep.
+        """
         key, confidence = self._confidence(features)
         intervals = self.intervals
         atypical = ~in_closed(confidence, intervals.top_interval) | in_closed(
             confidence, intervals.second_interval
         )
-        assert self.epsilon is not None
-        queried = atypical & (workload < self.epsilon)
-        return Verdicts(queried, {key: confidence, **self.common(workload)})
+        threshold = self.epsilon if epsilon is None else epsilon
+        assert threshold is not None
+        queried = atypical & (workload < threshold)
+        return Verdicts(queried, {key: confidence, **self.common(workload, epsilon)})
 
 
 class Rule1b(Rule1a):
@@ -124,7 +140,7 @@ class Rule1b(Rule1a):
     title = "RULE 1B"
     colour = "tab:orange"
     marker = "^"
-    uses_batch = True
+    tags = RuleTags(uses_batch=True, takes_epsilon=True, epsilon_elementwise=True)
 
     def _confidence(self, features: TimestepFeatures) -> tuple[str, FloatArray]:
         return "c_bar_star", features.c_bar_star
@@ -148,18 +164,19 @@ class Rule2(Rule):
     title = "RULE 2"
     colour = "tab:green"
     marker = "v"
-    uses_batch = True
-    takes_epsilon = True
-    epsilon_elementwise = True
+    tags = RuleTags(uses_batch=True, takes_epsilon=True, epsilon_elementwise=True)
 
     def __init__(self, epsilon: float | None = None) -> None:
         if epsilon is None:
             raise ValueError(f"{self.name} needs epsilon")
         self.epsilon = check_epsilon(epsilon)
 
-    def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
-        """The success-rate gap against w·ε."""
+    def decide_many(
+        self, features: TimestepFeatures, workload: FloatArray, epsilon: FloatArray | None = None
+    ) -> Verdicts:
+        """The success-rate gap against w·ε (``epsilon`` per instance in a merged sweep)."""
         gap = features.gap
-        assert self.epsilon is not None
-        queried = gap > np.round(workload * self.epsilon, 12)
-        return Verdicts(queried, {"G": gap, **self.common(workload)})
+        threshold = self.epsilon if epsilon is None else epsilon
+        assert threshold is not None
+        queried = gap > np.round(workload * threshold, 12)
+        return Verdicts(queried, {"G": gap, **self.common(workload, epsilon)})

@@ -29,15 +29,22 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
-from typing import ClassVar, Self
+from dataclasses import dataclass, replace
+from typing import Self
 
 import numpy as np
 
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray, IntArray
-from biteask.rules.base import NotFittedError, Rule, TimestepFeatures, Verdicts
+from biteask.rules.base import (
+    NotFittedError,
+    PredictionSet,
+    Rule,
+    RuleTags,
+    TimestepFeatures,
+    Verdicts,
+)
 from biteask.spec import MODULES, Module
 
 #: Slack for score ≤ q̂: confidences have two decimals and 1 − c/100 is
@@ -149,21 +156,27 @@ class Conformal(Rule):
 
     Fitted on the module's calibration scores; α(w) from ``alpha`` (a number
     or an :class:`AlphaSchedule`). Looks at the first trial of a timestep.
+    It returns its prediction set (``Verdicts.prediction_set``); whether the
+    set holds the truth (``covered``) is the engine's to say.
     """
 
     name = "conformal"
     title = "CONFORMAL"
     colour = "tab:red"
     marker = "*"
-    uses_candidates = True
-    first_step_metrics = ("covered", "set_size")
-    #: Built with ``alpha=`` from the protocol's ``--alpha`` (and schedule).
-    takes_alpha: ClassVar[bool] = True
+    tags = RuleTags(
+        uses_candidates=True, takes_alpha=True, first_step_metrics=("covered", "set_size")
+    )
     scores_: FloatArray
     n_labels_: int
 
     def __init__(self, alpha: AlphaSchedule | float = DEFAULT_ALPHA) -> None:
-        self.schedule = alpha if isinstance(alpha, AlphaSchedule) else AlphaSchedule(alpha)
+        self.alpha = alpha if isinstance(alpha, AlphaSchedule) else AlphaSchedule(alpha)
+
+    @property
+    def schedule(self) -> AlphaSchedule:
+        """α(w), the ``alpha`` parameter as a schedule."""
+        return self.alpha
 
     def fit(self, calibration: ModuleCalibration) -> Self:
         """The calibration scores 1 − c/100 of the module (every calibration instance)."""
@@ -179,8 +192,8 @@ class Conformal(Rule):
             raise NotFittedError(f"{self.name} has no calibration scores: call fit first") from None
         return conformal_quantile(scores, alpha)
 
-    def lane_q_hat(self, alpha: FloatArray) -> FloatArray:
-        """q̂ of each lane being decided (the same calibration for every lane here)."""
+    def lane_q_hat(self, alpha: FloatArray, features: TimestepFeatures) -> FloatArray:
+        """q̂ of each instance being decided (the same calibration for every one here)."""
         return self.q_hat(alpha)
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
@@ -188,27 +201,21 @@ class Conformal(Rule):
         if features.candidates is None:
             raise ValueError(f"{self.name} needs the candidates' confidences (uses_candidates)")
         alpha = self.schedule.alphas(workload)
-        q_hat = self.lane_q_hat(alpha)
+        q_hat = self.lane_q_hat(alpha, features)
         limit = q_hat + SCORE_TOLERANCE
         # A missing candidate (NaN) has no score: it is never in the set.
         scores = 1.0 - np.nan_to_num(features.candidates, nan=-np.inf) / 100.0
-        size = (scores <= limit[:, None]).sum(axis=-1).astype(np.float64)
+        members = scores <= limit[:, None]
+        size = members.sum(axis=-1).astype(np.float64)
         # q̂ = 1 admits every label, candidate or not (a label that is no
         # candidate has score 1).
         size = np.where(q_hat >= 1.0 - SCORE_TOLERANCE, float(max(self.n_labels_, 2)), size)
-        covered = (
-            np.full(len(workload), np.nan)
-            if features.c_truth is None
-            else ((1.0 - features.c_truth / 100.0) <= limit).astype(np.float64)
+        quantities = {"c_star": features.c_star, "q_hat": q_hat, "alpha": alpha, "set_size": size}
+        return Verdicts(
+            size != 1,
+            {**quantities, **self.common(workload)},
+            PredictionSet(members, limit >= 1.0),
         )
-        quantities = {
-            "c_star": features.c_star,
-            "q_hat": q_hat,
-            "alpha": alpha,
-            "set_size": size,
-            "covered": covered,
-        }
-        return Verdicts(size != 1, {**quantities, **self.common(workload)})
 
 
 class ConformalJoint(Conformal):
@@ -223,6 +230,7 @@ class ConformalJoint(Conformal):
     title = "CONFORMAL JOINT"
     colour = "tab:brown"
     marker = "X"
+    tags = replace(Conformal.tags, fits_bite=True)
 
     def fit(self, calibration: ModuleCalibration) -> Self:
         """Refused: the joint rule is fitted on both modules (:meth:`fit_bite`)."""
@@ -241,20 +249,19 @@ class ConformalJoint(Conformal):
 class ConformalOnline(Conformal):
     """``conformal`` whose calibration set takes in the person's answers over a rolling window.
 
-    Each meal (dish) starts from the module's n calibration scores; every
-    answer the person gives (a question's truth, score 1 − c/100 of the
-    model's confidence in it) replaces the oldest score, so the window stays
-    n long. **No guarantee**: the answers that join are those the rule chose
-    to ask about, so the window is no longer exchangeable with new items.
+    Each meal (``features.meal``) starts from the module's n calibration
+    scores; every answer the person gives (score 1 − c/100 of the model's
+    confidence c in it) replaces the oldest score, so the window stays n
+    long. **No guarantee**: the answers that join are those the rule chose to
+    ask about, so the window is no longer exchangeable with new items.
     """
 
     name = "conformal_online"
     title = "CONFORMAL ONLINE"
     colour = "tab:cyan"
     marker = "p"
-    #: The engine shows the rule its lanes (``lanes_``) and calls :meth:`learn`.
-    learns_online: ClassVar[bool] = True
-    lanes_: IntArray
+    #: The engine calls :meth:`learn` after each decision.
+    tags = replace(Conformal.tags, learns_online=True)
     windows_: FloatArray
     oldest_: IntArray
 
@@ -265,34 +272,38 @@ class ConformalOnline(Conformal):
         self.oldest_ = np.zeros(0, dtype=np.int64)
         return self
 
-    def _grow(self, lanes: IntArray) -> None:
-        """A window per lane up to the largest seen, each starting as the calibration set."""
-        missing = int(lanes.max(initial=-1)) + 1 - len(self.oldest_)
+    def _grow(self, meals: IntArray) -> None:
+        """A window per meal up to the largest seen, each starting as the calibration set."""
+        missing = int(meals.max(initial=-1)) + 1 - len(self.oldest_)
         if missing > 0:
             fresh = np.tile(self.scores_, (missing, 1))
             self.windows_ = np.concatenate([self.windows_, fresh])
             self.oldest_ = np.concatenate([self.oldest_, np.zeros(missing, dtype=np.int64)])
 
-    def lane_q_hat(self, alpha: FloatArray) -> FloatArray:
-        """q̂ of each lane's own window (outside the engine: the calibration set's)."""
-        lanes = getattr(self, "lanes_", None)
-        if lanes is None or lanes.size != np.size(alpha):
+    def lane_q_hat(self, alpha: FloatArray, features: TimestepFeatures) -> FloatArray:
+        """q̂ of each instance's meal window (without meals: the calibration set's)."""
+        meals = features.meal
+        if meals is None:
             return self.q_hat(alpha)
-        self._grow(lanes)
-        ordered = np.sort(self.windows_[lanes], axis=1)
+        self._grow(meals)
+        ordered = np.sort(self.windows_[meals], axis=1)
         n = ordered.shape[1]
         k = np.ceil(np.round((n + 1) * (1.0 - np.asarray(alpha)), 9)).astype(int)
-        picked = ordered[np.arange(lanes.size), np.clip(k, 1, n) - 1]
+        picked = ordered[np.arange(meals.size), np.clip(k, 1, n) - 1]
         result: FloatArray = np.where(k > n, 1.0, picked)
         return result
 
-    def learn(self, features: TimestepFeatures, queried: BoolArray) -> None:
-        """The answers of this step join their lanes' windows (the oldest score leaves)."""
-        lanes = self.lanes_
-        del self.lanes_
-        if features.c_truth is None or not queried.any():
+    def learn(
+        self, features: TimestepFeatures, queried: BoolArray, answer_confidence: FloatArray
+    ) -> None:
+        """The answers of this step join their meals' windows (the oldest score leaves).
+
+        ``answer_confidence``: per instance, the model's first-trial confidence
+        in the person's answer (read only where ``queried``).
+        """
+        if features.meal is None or not queried.any():
             return
-        self._grow(lanes)
-        asked = lanes[queried]
-        self.windows_[asked, self.oldest_[asked]] = 1.0 - features.c_truth[queried] / 100.0
+        self._grow(features.meal)
+        asked = features.meal[queried]
+        self.windows_[asked, self.oldest_[asked]] = 1.0 - answer_confidence[queried] / 100.0
         self.oldest_[asked] = (self.oldest_[asked] + 1) % self.windows_.shape[1]

@@ -19,7 +19,7 @@ from typing import cast
 
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
-from biteask.rules.base import QueryRule, Rule
+from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
@@ -57,7 +57,7 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
 _RESOLVED: dict[str, type[Rule]] = {}
 #: What a rule class must define (subclassing :class:`Rule` gives the rest).
 _REQUIRED = ("name", "title", "colour", "decide_many")
-_ENGINE = ("marker", "uses_batch", "takes_epsilon", "epsilon_elementwise", "epsilon", "fit")
+_ENGINE = ("marker", "epsilon", "fit")
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ def describe_rule(name: str) -> RuleInfo:
     cls = _rule_class(name)
     if cls is None:
         return RuleInfo(name, name.upper().replace("_", " "), "black", ".", False)
-    return RuleInfo(cls.name, cls.title, cls.colour, cls.marker, cls.takes_epsilon)
+    return RuleInfo(cls.name, cls.title, cls.colour, cls.marker, tags_of(cls).takes_epsilon)
 
 
 class _Titles(dict[str, str]):
@@ -206,7 +206,7 @@ def make_rule(name: str, epsilon: float | None, intervals: ConfidenceIntervals |
         raise ValueError(f"unknown rule {name!r}; expected one of {', '.join(RULE_NAMES)}")
     if issubclass(cls, Rule1a) and intervals is None:
         raise ValueError(f"{name} needs calibration intervals and epsilon")
-    if cls.takes_epsilon and epsilon is None:
+    if tags_of(cls).takes_epsilon and epsilon is None:
         raise ValueError(f"{name} needs epsilon")
     if issubclass(cls, Rule1a):
         return cls(intervals, epsilon)
@@ -221,8 +221,9 @@ def build_rule(cls: type[Rule], epsilon: float | None, alpha: AlphaSchedule | No
     """
     factory: Callable[..., Rule] = cls
     options: dict[str, object] = {}
-    if cls.takes_epsilon:
+    tags = tags_of(cls)
+    if tags.takes_epsilon:
         options["epsilon"] = epsilon
-    if alpha is not None and getattr(cls, "takes_alpha", False):
+    if alpha is not None and tags.takes_alpha:
         options["alpha"] = alpha
     return factory(**options)

@@ -31,7 +31,7 @@ import numpy as np
 
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.outputs import BoolArray, FloatArray
-from biteask.rules.base import NotFittedError, Rule, TimestepFeatures, Verdicts
+from biteask.rules.base import NotFittedError, Rule, RuleTags, TimestepFeatures, Verdicts
 from biteask.spec import M1, Module, module_named
 from biteask.workload import DEFAULT_INCREMENTS
 
@@ -77,7 +77,7 @@ class WhichModule(Rule):
     colour = "tab:purple"
     marker = "P"
     #: The engine plans both modules' questions at m1's turn (end to end).
-    plans_bite: ClassVar[bool] = True
+    tags = RuleTags(plans_bite=True, fits_bite=True)
     options: ClassVar[tuple[tuple[bool, bool], ...]] = ALL_OPTIONS
     module_: Module
 
@@ -86,7 +86,12 @@ class WhichModule(Rule):
         label_cost: float = DEFAULT_INCREMENTS["label"],
         action_cost: float = DEFAULT_INCREMENTS["action"],
     ) -> None:
-        self.costs = (float(label_cost), float(action_cost))
+        self.label_cost, self.action_cost = float(label_cost), float(action_cost)
+
+    @property
+    def costs(self) -> tuple[float, float]:
+        """(m1's question's cost, m2's)."""
+        return (self.label_cost, self.action_cost)
 
     def fit(self, calibration: ModuleCalibration) -> Self:
         """Refused: the rule must know its module (:meth:`fit_bite`)."""

@@ -1,0 +1,99 @@
+"""What a run of the engine decided, as columns: :class:`DecisionTable`, one per module and run.
+
+Metrics and reports read these; :mod:`biteask.engine` fills them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from biteask.metrics import Confusion
+from biteask.outputs import BoolArray, FloatArray, IntArray
+from biteask.rules import QueryRule
+
+#: The per-decision columns of a :class:`DecisionTable` (besides its quantities).
+DECISION_COLUMNS: tuple[str, ...] = (
+    "dish",
+    "position",
+    "instance",
+    "timestep",
+    "clock",
+    "queried",
+    "correct",
+    "workload",
+    "answer",
+)
+
+
+@dataclass
+class DecisionTable:
+    """Decisions of one run (one module, rule, ε, split and mode), as columns.
+
+    Row order is dish, item position, timestep. ``instance`` indexes the
+    split's instances; ``answer`` is the module's answer token id (trial 0, or
+    the batch's majority for batch rules).
+    """
+
+    module: str
+    rule: str
+    epsilon: float | None
+    split: str
+    mode: str
+    dish: IntArray
+    position: IntArray
+    instance: IntArray
+    timestep: IntArray
+    clock: IntArray
+    queried: BoolArray
+    correct: BoolArray
+    workload: FloatArray
+    answer: IntArray
+    quantities: dict[str, FloatArray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.queried)
+
+    def confusion(self) -> Confusion:
+        """TP, TN, FP, FN over the table's decisions."""
+        return Confusion.from_arrays(self.queried, self.correct)
+
+
+def table_of(
+    module: str,
+    rule: QueryRule,
+    parts: dict[str, list[np.ndarray]],
+    quantity_parts: dict[str, list[FloatArray]],
+    run: int,
+    n_dishes: int,
+    split: str,
+    mode: str,
+) -> DecisionTable:
+    """The decision table of run ``run`` of ``module`` (``rule``) from its block's columns."""
+    lane = np.concatenate(parts["lane"]) if parts.get("lane") else np.zeros(0, dtype=np.int64)
+    mine = np.flatnonzero(lane // n_dishes == run)
+    cols = {
+        k: np.concatenate(parts[k])[mine] if parts.get(k) else np.zeros(0, dtype=np.int64)
+        for k in DECISION_COLUMNS
+        if k != "dish"
+    }
+    cols["dish"] = lane[mine] % n_dishes
+    order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
+    return DecisionTable(
+        module=module,
+        rule=rule.name,
+        epsilon=rule.epsilon,
+        split=split,
+        mode=mode,
+        dish=cols["dish"][order],
+        position=cols["position"][order],
+        instance=cols["instance"][order],
+        timestep=cols["timestep"][order],
+        clock=cols["clock"][order],
+        queried=cols["queried"][order].astype(bool),
+        correct=cols["correct"][order].astype(bool),
+        workload=cols["workload"][order].astype(np.float64),
+        answer=cols["answer"][order],
+        quantities={k: np.concatenate(v)[mine][order] for k, v in quantity_parts.items()},
+    )
