@@ -40,6 +40,7 @@ from biteask.rules.base import (
     tags_of,
 )
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
+from biteask.rules.check import CHECKS, RuleCheckError, check_rule
 from biteask.rules.conformal import (
     AlphaSchedule,
     Conformal,
@@ -66,6 +67,7 @@ from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 __all__ = [
     "BEYOND_PAPER_RULES",
     "BUILTIN_RULES",
+    "CHECKS",
     "PAPER_RULES",
     "RULE_NAMES",
     "RULE_TITLES",
@@ -87,6 +89,7 @@ __all__ = [
     "Rule1a",
     "Rule1b",
     "Rule2",
+    "RuleCheckError",
     "RuleInfo",
     "RuleTags",
     "TimestepFeatures",
@@ -94,6 +97,7 @@ __all__ = [
     "WhichModule",
     "build_rule",
     "check_epsilon",
+    "check_rule",
     "check_rule_class",
     "conformal_quantile",
     "describe_rule",
