@@ -5,8 +5,10 @@ action of the food it is told (so m2 fails when m1 named the wrong food). No
 real model does this well; it is a ceiling to hold a rule against, and the
 smallest complete backend: ``name``, ``model``, ``simulated`` and ``ask``.
 
-Register it with one line, ``register_backend("truth", build)`` (or an entry
-point in a plugin's ``pyproject.toml``), then run ``--backend truth``.
+Run it by its file, ``--backend examples/truth_backend.py:build`` (or
+``…:build:70`` for 70 %), or register it with one line,
+``register_backend("truth", build)`` (or an entry point in a plugin's
+``pyproject.toml``), then run ``--backend truth``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ class TruthBackend:
 
     name = "truth"
     simulated = True
+    #: What banners and report captions say the answers come from.
+    description = "a made-up model that knows the truth (examples/truth_backend.py)"
 
     def __init__(self, catalog: FoodCatalog, confidence: float = 90.0) -> None:
         self.catalog = catalog

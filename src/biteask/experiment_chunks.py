@@ -17,6 +17,7 @@ from typing import IO
 import numpy as np
 
 from biteask.calibration import CalibrationData, ConfidenceIntervals, ModuleCalibration
+from biteask.errors import BiteaskInputError
 from biteask.foods import Dish
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import NO_TOKEN, FloatArray, OutputArrays
@@ -169,8 +170,11 @@ def add_outcomes(
 def check_splits(calibration: bool, test: bool) -> None:
     """A protocol needs calibration dishes (to tune ε) and test dishes (to judge)."""
     if not calibration:
-        raise ValueError(
-            "no calibration dishes: the protocol tunes ε on dishes with split = calibration"
+        raise BiteaskInputError(
+            "--dishes",
+            "no calibration dishes: the protocol tunes ε on dishes with split = calibration",
         )
     if not test:
-        raise ValueError("no test dishes: the protocol evaluates on dishes with split = test")
+        raise BiteaskInputError(
+            "--dishes", "no test dishes: the protocol evaluates on dishes with split = test"
+        )

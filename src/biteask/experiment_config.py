@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 from biteask.calibration import CalibrationData
+from biteask.errors import BiteaskInputError
 from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
 from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
@@ -132,28 +133,32 @@ class ProtocolConfig:
 
     def _check(self) -> None:
         if not self.rules:
-            raise ValueError("at least one rule is needed")
+            raise BiteaskInputError("--rules", "at least one rule is needed")
         repeated = sorted({r for r in self.rules if self.rules.count(r) > 1})
         if repeated:
-            raise ValueError(f"rules are listed more than once: {', '.join(repeated)}")
+            raise BiteaskInputError(
+                "--rules", f"rules are listed more than once: {', '.join(repeated)}"
+            )
         if self.tie_break not in TIE_BREAKS:
-            raise ValueError(
-                f"unknown tie-break {self.tie_break!r}; expected one of {', '.join(TIE_BREAKS)}"
+            raise BiteaskInputError(
+                "--tie-break",
+                f"unknown tie-break {self.tie_break!r}; expected one of {', '.join(TIE_BREAKS)}",
             )
         if self.samples not in SAMPLE_SHARING:
-            raise ValueError(
+            raise BiteaskInputError(
+                "--samples",
                 f"unknown sample sharing {self.samples!r}; "
-                f"expected one of {', '.join(SAMPLE_SHARING)}"
+                f"expected one of {', '.join(SAMPLE_SHARING)}",
             )
         if len(set(self.epsilons)) != len(self.epsilons):
-            raise ValueError("the ε grid lists a value more than once")
+            raise BiteaskInputError("--epsilons", "the ε grid lists a value more than once")
         if not self.epsilons:
-            raise ValueError("the ε grid is empty")
+            raise BiteaskInputError("--epsilons", "the ε grid is empty")
         for eps in self.epsilons:
             if not 0.0 < eps <= 1.0:
-                raise ValueError(f"epsilon must be in (0, 1], got {eps}")
+                raise BiteaskInputError("--epsilons", f"epsilon must be in (0, 1], got {eps}")
         if self.chunk_items < 1:
-            raise ValueError(f"chunk_items must be >= 1, got {self.chunk_items}")
+            raise BiteaskInputError("chunk_items", f"must be >= 1, got {self.chunk_items}")
 
     def grid(self, rule: str) -> tuple[float | None, ...]:
         """The ε values swept for ``rule`` (one None for a rule that takes no ε)."""

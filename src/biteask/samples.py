@@ -13,6 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
+from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, PlateImage
 from biteask.outputs import BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.rules import QueryRule, TimestepFeatures
@@ -29,9 +30,11 @@ class SimulationSettings:
 
     def __post_init__(self) -> None:
         if self.max_timesteps < 1:
-            raise ValueError(f"T (max timesteps) must be >= 1, got {self.max_timesteps}")
+            raise BiteaskInputError(
+                "--max-timesteps", f"T (max timesteps) must be >= 1, got {self.max_timesteps}"
+            )
         if self.n_batch < 1:
-            raise ValueError(f"N_batch must be >= 1, got {self.n_batch}")
+            raise BiteaskInputError("--n-batch", f"N_batch must be >= 1, got {self.n_batch}")
 
     @property
     def n_trials(self) -> int:

@@ -133,21 +133,27 @@ class DecayingWorkload:
         # Written as "not (x >= 0)" so that NaN, which fails every comparison,
         # is rejected too instead of turning every prediction into NaN.
         if not 0.0 <= self.initial <= 1.0:
-            raise ValueError(f"initial workload must be in [0, 1], got {self.initial}")
+            raise BiteaskInputError(
+                "workload", f"initial workload must be in [0, 1], got {self.initial}"
+            )
         if not (0.0 <= self.decay_rate < math.inf):
-            raise ValueError(f"decay rate must be a finite number >= 0, got {self.decay_rate}")
+            raise BiteaskInputError(
+                "workload", f"decay rate must be a finite number >= 0, got {self.decay_rate}"
+            )
         for query_type, delta in self.increments.items():
             if not (0.0 <= delta < math.inf):
-                raise ValueError(
-                    f"increment of {query_type!r} must be a finite number >= 0, got {delta}"
+                raise BiteaskInputError(
+                    "workload",
+                    f"increment of {query_type!r} must be a finite number >= 0, got {delta}",
                 )
 
     @classmethod
     def for_profile(cls, profile: Profile, **overrides: float) -> DecayingWorkload:
         """The default model for a user profile ("mobility_limited" or "no_limitations")."""
         if profile not in INITIAL_WORKLOAD:
-            raise ValueError(
-                f"unknown user profile {profile!r}; expected one of {list(INITIAL_WORKLOAD)}"
+            raise BiteaskInputError(
+                "--profile",
+                f"unknown user profile {profile!r}; expected one of {list(INITIAL_WORKLOAD)}",
             )
         decay = overrides.pop("decay_rate", DEFAULT_DECAY_RATE)
         increments = dict(DEFAULT_INCREMENTS)

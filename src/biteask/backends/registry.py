@@ -10,12 +10,18 @@ is one line: an entry in :data:`BACKENDS` for a backend of this package, a
     register_backend("echo", "my_backends.echo:build")
 
 Factories are named as ``"module:function"`` strings and imported only when
-their backend is asked for, so ``biteask --help`` stays fast.
+their backend is asked for, so ``biteask --help`` stays fast. A backend in a
+file of its own needs no registration: ``--backend path/to/file.py:build``
+(or ``file.py:build:ARGUMENT``), as rules are named ``path.py:Class``.
+
+A backend may say what it is in a ``description`` attribute ("a model that
+knows the truth"); banners and captions quote it (:func:`describe_backend`).
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -126,14 +132,51 @@ def _factory(name: str) -> BackendFactory:
     return loaded
 
 
+#: What the package's own backends are, for those that do not say (``description``).
+_DESCRIPTIONS = {"simulated": "biteask's built-in VLM simulator"}
+
+
+def describe_backend(backend: Backend) -> str:
+    """What ``backend`` is, in words: its own ``description``, else its name and model."""
+    own = getattr(backend, "description", None)
+    if isinstance(own, str) and own:
+        return own
+    known = _DESCRIPTIONS.get(backend.name)
+    return known if known is not None else f"the {backend.name} backend ({backend.model})"
+
+
+def _file_factory(path: str, rest: str) -> tuple[BackendFactory, str | None]:
+    """The factory ``FUNCTION`` of ``path`` (a ``.py`` file) and the argument after it."""
+    function, sep, argument = rest.partition(":")
+    where = "--backend"
+    if not Path(path).is_file():
+        raise BiteaskInputError(where, f"no backend file {path}")
+    if not function:
+        raise BiteaskInputError(where, f"name the factory: --backend {path}:build")
+    spec = importlib.util.spec_from_file_location(Path(path).stem, path)
+    if spec is None or spec.loader is None:
+        raise BiteaskInputError(where, f"cannot load {path} as Python")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    found = getattr(module, function, None)
+    if not callable(found):
+        raise BiteaskInputError(where, f"{path} has no function {function!r}")
+    return found, (argument if sep else None)
+
+
 def build_backend(spec: str, options: BackendOptions) -> tuple[Backend, tuple[Dish, ...] | None]:
-    """The backend ``spec`` names (``NAME`` or ``NAME:ARGUMENT``), and the dishes it brings.
+    """The backend ``spec`` names (``NAME``, ``NAME:ARGUMENT`` or ``FILE.py:FUNCTION[:ARG]``),
+    and the dishes it brings.
 
     A backend that defines its own dishes (a recording) offers ``dishes()``;
     the others run on the catalog's dishes (None).
     """
     name, sep, argument = spec.partition(":")
-    backend = _factory(name)(argument if sep else None, options)
+    if name.endswith(".py"):
+        factory, given = _file_factory(name, argument)
+        backend = factory(given, options)
+    else:
+        backend = _factory(name)(argument if sep else None, options)
     if not isinstance(backend, Backend):
         raise BiteaskInputError(
             "--backend", f"backend {name!r} built a {type(backend).__name__}, which has no ask()"

@@ -21,6 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from biteask.backends.base import Backend
+from biteask.backends.registry import backend_names
 from biteask.cli.common import (
     DEFAULT_RULES,
     AlphaOption,
@@ -47,6 +48,7 @@ from biteask.cli.common import (
     have_matplotlib,
     make_backend,
     protocol_config,
+    simulated_banner,
 )
 from biteask.errors import BiteaskInputError
 from biteask.experiment import (
@@ -121,10 +123,7 @@ def _run(
 ) -> ProtocolResult:
     """The protocol, with a progress bar on stderr."""
     if chosen.simulated:
-        err_console.print(
-            "[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM "
-            "simulator, not a real model."
-        )
+        simulated_banner(chosen)
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -167,8 +166,9 @@ def reproduce(
     backend: Annotated[
         str,
         typer.Option(
-            help="Where answers come from: 'simulated' (the built-in simulator) "
-            "or 'replay:PATH' (a recording)."
+            help=f"Where answers come from: {', '.join(backend_names())} "
+            "(NAME or NAME:ARGUMENT; replay:PATH reads a recording; FILE.py:FUNCTION "
+            "builds a backend of your own)."
         ),
     ] = "simulated",
     out: Annotated[Path, typer.Option(help="Report folder to write.")] = Path("biteask-report"),

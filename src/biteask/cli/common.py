@@ -18,7 +18,12 @@ from rich.console import Console
 from rich.markup import escape
 
 from biteask.backends.base import Backend
-from biteask.backends.registry import BackendOptions, backend_names, build_backend
+from biteask.backends.registry import (
+    BackendOptions,
+    backend_names,
+    build_backend,
+    describe_backend,
+)
 from biteask.errors import BiteaskInputError
 from biteask.experiment import (
     DEFAULT_SEED,
@@ -53,14 +58,25 @@ def fail(message: str) -> NoReturn:
 
 
 def guard(action: Callable[[], T]) -> T:
-    """Run ``action``; bad input becomes one clear line and exit code 2."""
+    """Run ``action``; bad input (:class:`BiteaskInputError`) becomes one clear line, exit 2.
+
+    Any other error, a ``ValueError`` raised inside a rule or a backend among
+    them, is a bug, not bad input: it goes on up, and the command exits 1
+    with a traceback that names the file it came from.
+    """
     try:
         return action()
     except BiteaskInputError as exc:
         fail(str(exc))
-    except ValueError as exc:
-        fail(str(exc))
     raise AssertionError("unreachable")
+
+
+def simulated_banner(backend: Backend) -> None:
+    """Say on stderr that a simulated backend's answers come from no real model."""
+    err_console.print(
+        f"[yellow]SIMULATED backend:[/] answers come from {escape(describe_backend(backend))}, "
+        "not a real model."
+    )
 
 
 def make_backend(
@@ -155,7 +171,8 @@ BackendOption = Annotated[
     str,
     typer.Option(
         help=f"Where answers come from: {', '.join(backend_names())} "
-        "(NAME or NAME:ARGUMENT; replay:PATH reads a recording)."
+        "(NAME or NAME:ARGUMENT; replay:PATH reads a recording; FILE.py:FUNCTION "
+        "builds a backend of your own)."
     ),
 ]
 EpsilonsOption = Annotated[

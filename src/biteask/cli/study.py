@@ -25,7 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from biteask.backends.registry import backend_names
+from biteask.backends.registry import backend_names, describe_backend
 from biteask.cli.common import (
     DEFAULT_RULES,
     AlphaOption,
@@ -134,8 +134,8 @@ class StudyOptions:
     holdout: bool | None = None
     memory: bool = False
 
-    def setup(self) -> tuple[StudySpec, tuple[int, ...], bool]:
-        """The study's spec, its seeds, and whether the backend is simulated.
+    def setup(self) -> tuple[StudySpec, tuple[int, ...], str | None]:
+        """The study's spec, its seeds, and what the backend is if it is simulated.
 
         Everything is checked before the first seed runs, and the backend is
         built once here so that a bad --backend or --sim-profile fails now,
@@ -182,7 +182,7 @@ class StudyOptions:
             sim_temperature=self.sim_temperature,
             sim_profile=self.sim_profile,
         )
-        return spec, seed_list, chosen.simulated
+        return spec, seed_list, describe_backend(chosen) if chosen.simulated else None
 
     def _holdout(self, config: ProtocolConfig) -> bool:
         """--holdout, by default on when a conformal rule runs on the simulator.
@@ -267,8 +267,8 @@ def run_study(options: StudyOptions) -> None:
     over = "bootstrap resamples" if spec.bootstrap else "seeds"
     if simulated:
         err_console.print(
-            "[yellow]SIMULATED backend:[/] answers come from biteask's built-in VLM "
-            "simulator, not a real model."
+            f"[yellow]SIMULATED backend:[/] answers come from {escape(simulated)}, "
+            "not a real model."
         )
     with Progress(
         TextColumn(f"study ({escape(over)})"),

@@ -17,8 +17,8 @@ from rich.text import Text
 from biteask.experiment import ProtocolResult
 from biteask.report.folder import (
     NOT_IN_LOG,
-    SIMULATOR_BANNER,
     end_to_end_rows,
+    simulator_banner,
     source_line,
     table_rows,
 )
@@ -68,7 +68,8 @@ def protocol_tables(result: ProtocolResult | Results, compare_paper: bool) -> li
     rows_of = as_results(result)
     parts: list[RenderableType] = []
     if rows_of.run.simulated:
-        parts.append(Text(SIMULATOR_BANNER, style="bold yellow"))
+        banner = simulator_banner(rows_of.run.backend, rows_of.run.model)
+        parts.append(Text(banner, style="bold yellow"))
     parts.append(Text(source_line(rows_of.run)))
     parts += _calibration_lines(rows_of)
     tag = " (SIMULATED)" if rows_of.run.simulated else ""

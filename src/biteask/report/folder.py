@@ -31,6 +31,19 @@ SIMULATOR_BANNER = (
 )
 
 
+def simulator_banner(backend: str, model: str) -> str:
+    """The SIMULATED banner of a run's report: the built-in simulator's, or the backend's own."""
+    if backend == "simulated":
+        return SIMULATOR_BANNER
+    return f"SIMULATED: these numbers come from the {backend} backend ({model}), not a real model."
+
+
+def _source_caption(backend: str, model: str) -> str:
+    if backend == "simulated":
+        return "SIMULATED: built-in simulator of a vision-language model, not a real model"
+    return f"SIMULATED: the {backend} backend ({model}), not a real model"
+
+
 def paper_tables() -> dict[str, Any]:
     """The paper's Tables I and II and calibration statistics."""
     text = resources.files("biteask.data").joinpath("paper-tables.json").read_text("utf-8")
@@ -179,7 +192,7 @@ def tables_markdown(result: ProtocolResult | Results, compare_paper: bool = Fals
     run = rows_of.run
     parts = ["# biteask: Tables I and II", ""]
     if run.simulated:
-        parts += [f"**{SIMULATOR_BANNER}**", ""]
+        parts += [f"**{simulator_banner(run.backend, run.model)}**", ""]
     parts += [source_line(run)]
     if run.rebuilt_from is not None:
         parts += [
@@ -215,9 +228,9 @@ def tables_latex(result: ProtocolResult | Results) -> str:
     run = rows_of.run
     parts = []
     if run.simulated:
-        parts.append(f"% {SIMULATOR_BANNER}")
+        parts.append(f"% {simulator_banner(run.backend, run.model)}")
     source = (
-        "SIMULATED: built-in simulator of a vision-language model, not a real model"
+        _source_caption(run.backend, run.model)
         if run.simulated
         else f"backend {run.backend}, model {run.model}"
     )
@@ -336,7 +349,9 @@ def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
     return {
         "schema": "biteask.results/1",
         "simulated": run.simulated,
-        "note": SIMULATOR_BANNER if run.simulated else "answers from a recorded or live model",
+        "note": simulator_banner(run.backend, run.model)
+        if run.simulated
+        else "answers from a recorded or live model",
         **_provenance_json(run),
         "backend": run.backend,
         "model": run.model,

@@ -26,6 +26,7 @@ from typing import Any, ClassVar, Protocol, Self
 import numpy as np
 
 from biteask.calibration import ModuleCalibration, batch_statistics, gap_value
+from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray, IntArray, ModuleOutput, OutputArrays, Vocabulary
 
 
@@ -305,7 +306,7 @@ class NotFittedError(ValueError, AttributeError):
 def check_epsilon(epsilon: float) -> float:
     """ε must lie in (0, 1]; returned rounded to 10 decimals (0.35, not 0.35000000000000003)."""
     if not (isinstance(epsilon, int | float) and 0.0 < float(epsilon) <= 1.0):
-        raise ValueError(f"epsilon must be in (0, 1], got {epsilon!r}")
+        raise BiteaskInputError("epsilon", f"must be in (0, 1], got {epsilon!r}")
     return round(float(epsilon), 10)
 
 

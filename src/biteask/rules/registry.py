@@ -14,6 +14,7 @@ import importlib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import cast
 
@@ -151,11 +152,12 @@ def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
     if isinstance(spec, str):
         spec = spec.strip()
         if ":" not in spec:
-            found = _rule_class(spec)
+            found = _rule_class(spec) or _plugin_rule(spec, where)
             if found is None:
                 raise BiteaskInputError(
                     where,
-                    f"unknown rule {spec!r}; expected some of {', '.join(RULE_NAMES)} "
+                    f"unknown rule {spec!r}; expected some of "
+                    f"{', '.join((*RULE_NAMES, *plugin_rule_names()))} "
                     "or module:Class",
                 )
             return found
@@ -165,6 +167,30 @@ def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
     if cls.name not in BUILTIN_RULES:
         _RESOLVED[cls.name] = cls
     return cls
+
+
+#: The entry-point group plugins register their rules in (``name = "module:Class"``).
+ENTRY_POINT_GROUP = "biteask.rules"
+
+
+def plugin_rule_names() -> tuple[str, ...]:
+    """The names rules are registered under by installed plugins (entry points)."""
+    return tuple(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+
+
+def _plugin_rule(name: str, where: str) -> type[Rule] | None:
+    """The rule class a plugin registers as ``name``, checked (None: no such plugin)."""
+    for ep in entry_points(group=ENTRY_POINT_GROUP, name=name):
+        try:
+            loaded = ep.load()
+        except (ImportError, AttributeError) as exc:
+            raise BiteaskInputError(
+                where, f"rule {name!r} is registered as {ep.value!r}, which cannot be loaded: {exc}"
+            ) from None
+        cls = check_rule_class(loaded, where)
+        _RESOLVED[cls.name] = cls
+        return cls
+    return None
 
 
 def _import_class(spec: str, where: str) -> object:
