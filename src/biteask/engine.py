@@ -271,13 +271,15 @@ class _Lockstep:
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         stage0 = self.runs[0][k]
+        # What this module asked before about each item, read before this step notes its own.
+        past = history(
+            step.t, self.memory.recall(k, step.run_of, step.inst), asked_before, step.lanes
+        )
         common = (
-            gather(stage0.features, stage0.after_query, step.inst, step.t, asked_before)
+            gather(stage0.features, stage0.after_query, step.inst, step.t, asked_before, past)
             if self.shared[k]
             else None
         )
-        # What this module asked before about each item, read before this step notes its own.
-        asked = self.memory.recall(k, step.run_of, step.inst)
         bounds = np.searchsorted(step.lanes, self.edges[k])
         for b, block in enumerate(self.blocks[k]):
             lo, hi = int(bounds[b]), int(bounds[b + 1])
@@ -286,13 +288,16 @@ class _Lockstep:
             if common is None:
                 stage = block.stages[0]
                 got = gather(
-                    stage.features, stage.after_query, step.inst[lo:hi], step.t, asked_before[lo:hi]
+                    stage.features,
+                    stage.after_query,
+                    step.inst[lo:hi],
+                    step.t,
+                    asked_before[lo:hi],
+                    past.part(lo, hi),
                 )
             else:
                 got = common if hi - lo == n else common.part(lo, hi)
-            feats = got.features.with_history(
-                history(step.t, asked[lo:hi], asked_before[lo:hi], step.lanes[lo:hi])
-            )
+            feats = got.features
             ok = got.correct(block.uses_batch)
             verdicts = self._verdicts(k, block, step, slice(lo, hi), feats, w, got)
             if self.memory.enabled:

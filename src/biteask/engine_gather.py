@@ -10,7 +10,7 @@ learns as the meal goes, the model's confidence in the person's answer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -75,19 +75,21 @@ def gather(
     inst: IntArray,
     t: int,
     asked_before: BoolArray,
+    past: HistoryArrays,
 ) -> Gathered:
     """What a stage has of instances ``inst`` at timestep ``t`` (0-based).
 
     Where the previous stage asked (``asked_before``), the stage sees ``told``'s
-    features (for m2: its answers about the true label).
+    features (for m2: its answers about the true label); its features carry
+    the items' history ``past``.
     """
     at = (inst, np.full_like(inst, t))
     got = _take(source, at)
     if told is None:
-        return got
+        return replace(got, features=got.features.with_history(past))
     after = _take(told, at)
     return Gathered(
-        after.features.select(asked_before, got.features),
+        after.features.select(asked_before, got.features).with_history(past),
         np.where(asked_before, after.correct_single, got.correct_single),
         np.where(asked_before, after.correct_majority, got.correct_majority),
         _either(asked_before, after.truth_rank, got.truth_rank),

@@ -142,6 +142,16 @@ class HistoryArrays:
     upstream_asked: BoolArray
     meal: IntArray | None = None
 
+    def part(self, lo: int, hi: int) -> HistoryArrays:
+        """Instances ``lo`` … ``hi − 1`` (views)."""
+        return HistoryArrays(
+            self.attempt[lo:hi],
+            self.failures[lo:hi],
+            self.asked[lo:hi],
+            self.upstream_asked[lo:hi],
+            None if self.meal is None else self.meal[lo:hi],
+        )
+
 
 @dataclass(frozen=True)
 class ItemHistory:
