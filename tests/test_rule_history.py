@@ -19,9 +19,11 @@ from biteask.backends.simulated import SimulatedBackend
 from biteask.cli import app
 from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes
+from biteask.live.history import item_history
 from biteask.live.log import SessionLog
 from biteask.outputs import FloatArray
 from biteask.rules import ItemHistory, Rule, RuleTags, TimestepFeatures, Verdicts
+from biteask.spec import M1, M2
 
 EXAMPLE = Path(__file__).parents[1] / "examples" / "ask_at_retry_rule.py"
 RETRY = f"{EXAMPLE}:AskAtRetry"
@@ -74,7 +76,7 @@ def test_no_feature_holds_the_truth() -> None:
 
 def test_a_truth_peeking_user_rule_cannot_see_the_truth() -> None:
     # On the old features it read c_truth and reached m1 SR 1.000.
-    with pytest.raises(AttributeError, match="c_truth"):
+    with pytest.raises(AttributeError, match="never sees the truth"):
         protocol(PeekTruth)
 
 
@@ -173,3 +175,7 @@ def test_ask_at_retry_runs_in_a_session(tmp_path: Path) -> None:
     assert decided["bite-1/t-1/m1/decision"]["queried"] is False
     assert decided["bite-1/t-2/m1/decision"]["queried"] is True
     assert decided["bite-1/t-2/m1/decision"]["quantities"]["attempt"] == 2
+    # m2 at the retry: one failure reported by the person, m1 asked just before it.
+    with SessionLog.open(db) as log:
+        assert item_history(log, 1, 2, M2) == ItemHistory(2, 1, False, True)
+        assert item_history(log, 1, 2, M1) == ItemHistory(2, 1, False, False)

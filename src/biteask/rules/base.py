@@ -21,7 +21,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, ClassVar, Protocol, Self
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import numpy as np
 
@@ -114,6 +114,17 @@ class TimestepFeatures:
             lanes = mask.reshape(mask.shape + (1,) * (mine.ndim - mask.ndim))
             out[f.name] = np.where(lanes, mine, theirs)
         return TimestepFeatures(**out)
+
+    if not TYPE_CHECKING:  # type checkers keep flagging unknown features
+
+        def __getattr__(self, name: str) -> Any:
+            # Only called for a name that is no field: say why the truth feature is gone.
+            if name == "c_truth":
+                raise AttributeError(
+                    "TimestepFeatures has no c_truth: a rule never sees the truth; return "
+                    "its prediction set (Verdicts.prediction_set), the engine computes coverage"
+                )
+            raise AttributeError(f"TimestepFeatures has no feature {name!r}")
 
     def with_history(self, history: HistoryArrays) -> TimestepFeatures:
         """These features with the item's history of every instance."""
