@@ -33,6 +33,8 @@ class Sample:
     cached: bool
     dropped: tuple[str, ...] = ()
     failure: FailureKind | None = None
+    #: The model the server says it served (the response's ``model``), if it said.
+    served_model: str | None = None
 
     @property
     def usable(self) -> bool:
@@ -73,7 +75,7 @@ class BatchResult:
 
 
 #: Version of the answer parser that wrote a cache entry (entries before it have none).
-PARSER_VERSION = 2
+PARSER_VERSION = 3
 # Before version 2 the decision token of a label was its first token, so an answer
 # that opened with a quote or a bracket ('"banana"', '["banana"]', '`banana`',
 # '(banana)') was stored with the quote's probability. The cache holds parsed
@@ -82,11 +84,21 @@ PARSER_VERSION = 2
 _MISREAD_BEFORE_V2 = re.compile(r"[\"`\[({“‘«]")
 
 
+# Before version 3 a label written as a key ('{"banana": true}', "Banana: yes"), with a
+# remark ("banana (sliced)") or in tags ("<answer>banana</answer>") was read as off the
+# list: such off-list entries are asked again.
+_MISREAD_BEFORE_V3 = re.compile(r"[:(\[<]")
+
+
 def misread(value: Mapping[str, Any]) -> bool:
     """Whether a cached answer was parsed by an older parser that read it wrong."""
-    if value.get("parser", 1) >= PARSER_VERSION:
+    version = value.get("parser", 1)
+    if version >= PARSER_VERSION:
         return False
-    return bool(_MISREAD_BEFORE_V2.search(str(value.get("text", ""))))
+    text = str(value.get("text", ""))
+    if version < 2 and _MISREAD_BEFORE_V2.search(text):
+        return True
+    return value.get("failure") == "off_list" and bool(_MISREAD_BEFORE_V3.search(text))
 
 
 def sample_to_cache(sample: Sample) -> dict[str, Any]:
@@ -98,12 +110,14 @@ def sample_to_cache(sample: Sample) -> dict[str, Any]:
         "usage": sample.usage,
         "dropped": list(sample.dropped),
         "failure": sample.failure,
+        "served_model": sample.served_model,
     }
 
 
 def sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
     """The sample a cache entry holds (marked ``cached``)."""
     failure = value.get("failure")
+    served = value.get("served_model")
     return Sample(
         outputs_from_json(value["outputs"]),
         str(value.get("text", "")),
@@ -112,4 +126,5 @@ def sample_from_cache(value: Mapping[str, Any], prompt_sha: str) -> Sample:
         True,
         tuple(value.get("dropped", ())),
         failure if failure in ("refusal", "off_list") else None,
+        served if isinstance(served, str) and served else None,
     )
