@@ -13,6 +13,8 @@ next question from the state (the clients poll every ``POLL_S`` when no
 question is shown, so that figure is up to that much late), and the wall
 time. Run:
 ``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``
+(``--stop-share 0.5``: stop half the motions a client sees, for more STOP figures: the
+STOP POST's round trip p50/p95/max, the cancel sent before it answers)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
 answers, restarting it on the same folder each time).
 """
@@ -60,6 +62,7 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("  by kind: " + ", ".join(f"{kind} {n}" for kind, n in sorted(kinds.items())))
     print(f"double presses refused (409) {refused}")
     print(f"STOPs sent during motion     {sum(run.stops for run in runs)}")
+    print(f"answers held (423, < window) {sum(run.held for run in runs)}")
     print(f"lost answers                 {len(found.lost)}")
     print(f"misapplied answers           {len(found.misapplied)}")
     print(f"logged but never accepted    {len(found.unaccepted)}")
@@ -67,6 +70,8 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("answer latency, ms:")
     print("  " + _latency("POST round trip", [p for run in runs for p in run.post_ms]))
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
+    print("STOP latency, ms (POST round trip, the cancel sent before it answers):")
+    print("  " + _latency("STOP POST round trip", [p for run in runs for p in run.stop_ms]))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
     if any(run.outages for run in runs):
@@ -101,6 +106,9 @@ def main() -> int:
         "--kills", type=int, default=0, help="SIGKILL and restart the server N times"
     )
     parser.add_argument("--kill-every", type=int, default=200, help="answers between kills")
+    parser.add_argument(
+        "--stop-share", type=float, default=0.1, help="share of the motions seen that are stopped"
+    )
     args = parser.parse_args()
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
@@ -112,7 +120,10 @@ def main() -> int:
             started = time.perf_counter()
             limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
             meanwhile = _killer(server, args.kills, args.kill_every) if args.kills else None
-            runs = asyncio.run(run_meals(server.base, args.sessions, limits, args.seed, meanwhile))
+            meals = run_meals(
+                server.base, args.sessions, limits, args.seed, meanwhile, args.stop_share
+            )
+            runs = asyncio.run(meals)
             wall = time.perf_counter() - started
         finally:
             server.stop()

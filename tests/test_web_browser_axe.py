@@ -78,7 +78,7 @@ def eat_and_audit(page: Page, audit: Audit) -> None:
             current = wait_past(page, current.question)
             audit.check("question:label (something else)")
         elif current.question == "bite-1/t-1/m2":
-            # The robot moves; STOP; Resume.
+            # The robot moves; STOP; Back.
             person.press("Digit1")
             wait_kind(page, "motion")
             audit.check("motion")
@@ -86,6 +86,8 @@ def eat_and_audit(page: Page, audit: Audit) -> None:
             current = wait_past(page, current.question)
             assert question_kind(page) == "stopped"
             audit.check("question:stopped")
+            # No press is taken within the window after STOP; then 1 is Back.
+            page.wait_for_selector("#screen .hold-note", state="hidden")
         person.press("Digit1")
         current = wait_past(page, current.question)
     audit.check("ended")

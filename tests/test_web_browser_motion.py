@@ -1,5 +1,7 @@
 """The robot in motion, in Chromium: Escape is STOP, and a lost page stops the robot.
 
+(A second press after STOP: ``test_web_browser_stop.py``.)
+
 The simulated robot takes 5 s per attempt (``--motion-seconds 5``), so a test has
 time to act while it moves; each stop must show in the log within about a second.
 """
@@ -57,19 +59,22 @@ def test_escape_during_motion_stops_the_robot_then_resume_moves_it_again(
     person.press("Escape", at_once=True)
 
     cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
-    stops = meal.events("stop_pressed")
+    stops = meal.wait_for(lambda: meal.events("stop_pressed"))
     assert len(stops) == 1
     # The stop reached the robot at once, not when the 5 s motion would have ended.
-    assert cancel.at - stops[0].at < STOP_WITHIN_S
+    assert abs(cancel.at - stops[0].at) < STOP_WITHIN_S
     assert cancel.at - pressed < STOP_WITHIN_S
-    assert cancel.seq > stops[0].seq
+    # The cancel went out before the press was written (the log says how soon).
+    assert 0 <= stops[0].data["cancel_ms"] < STOP_WITHIN_S * 1000
 
     stopped = wait_past(page, "")
     assert stopped.kind == "question"
     assert question_kind(page) == "stopped"
     assert stopped.heading == "Stopped. The robot is not moving."
-    assert choice_values(page) == ["resume", "back"]
-    person.press("Digit1")  # Resume
+    # Back, which moves nothing, first; Resume is taken only after the window after STOP.
+    assert choice_values(page) == ["back", "resume"]
+    page.wait_for_selector("#screen .hold-note", state="hidden")
+    person.press("Digit2")  # Resume
     wait_kind(page, "motion")
     again = meal.wait_for(lambda: meal.find("bite-1/t-1/robot-2"))
     first = meal.find("bite-1/t-1/robot")

@@ -4,7 +4,8 @@
 (``ask`` awaited in a task) and answered as the page answers it, in one
 event loop: an answer for another question than the one shown is refused
 (:class:`StaleAnswer`), so is a second answer to it, and a value it does not
-offer (:class:`NotOffered`). Auto-continue answers a CONTINUE question, and
+offer (:class:`NotOffered`), and any answer within the guard window after
+STOP (:class:`Held`). Auto-continue answers a CONTINUE question, and
 only that kind, after its time, and only when it is on.
 """
 
@@ -23,7 +24,7 @@ from biteask.live.questions import (
     label_question,
     stopped_question,
 )
-from biteask.web.front import NotOffered, StaleAnswer, WebFrontEnd
+from biteask.web.front import Held, NotOffered, StaleAnswer, WebFrontEnd
 
 T = TypeVar("T")
 LABEL = label_question("bite-1/t-1/m1", "banana", ("banana", "strawberry"))
@@ -199,5 +200,53 @@ def test_a_person_answering_first_beats_auto_continue() -> None:
         version = front.screen.version
         await asyncio.sleep(0.06)  # the timer was cancelled: no second answer, no change
         assert front.screen.version == version
+
+    run(go)
+
+
+class Clock:
+    """A clock the test moves by hand (seconds)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_no_answer_is_taken_within_the_window_after_stop() -> None:
+    async def go() -> None:
+        clock = Clock()
+        front = WebFrontEnd(stop_guard_s=lambda: 3.0, clock=clock)
+        assert front.held_for() == 0.0  # no STOP yet: nothing held
+        question = stopped_question("bite-1/t-1/robot/stopped", "banana", "skewer")
+        front.stop_pressed()
+        task = await shown(front, question)
+        clock.now += 0.4  # the double press, 0.4 s after STOP, on Resume
+        with pytest.raises(Held, match=r"2\.6 s left"):
+            front.answer(question.id, "resume", "pointer")
+        clock.now += 0.4
+        front.stop_pressed()  # STOP again: the window starts again
+        clock.now += 2.9
+        with pytest.raises(Held):
+            front.answer(question.id, "back", "keyboard")
+        assert not task.done() and front.screen.question is question
+        clock.now += 0.1  # 3 s after the last STOP: the person's own press is taken
+        assert front.held_for() == 0.0
+        front.answer(question.id, "resume", "keyboard")
+        assert (await task).value == "resume"
+
+    run(go)
+
+
+def test_auto_continue_waits_out_the_window_after_stop() -> None:
+    async def go() -> None:
+        front = WebFrontEnd(lambda: 0.01, stop_guard_s=lambda: 0.2)
+        front.stop_pressed()
+        task = await shown(front, continue_question("bite-1/continue", "got"))
+        await asyncio.sleep(0.1)
+        assert not task.done()  # its 10 ms are up, but the window after STOP is not
+        reply = await asyncio.wait_for(task, 2.0)
+        assert reply.modality == "auto-continue" and reply.latency_s >= 0.2
 
     run(go)

@@ -78,6 +78,10 @@ class MealRun:
     kinds: Counter[str] = field(default_factory=Counter)
     #: STOPs sent during a motion (and accepted).
     stops: int = 0
+    #: Milliseconds of each accepted STOP's POST round trip.
+    stop_ms: list[float] = field(default_factory=list)
+    #: Answers refused because they came within the guard window after a STOP (423).
+    held: int = 0
     #: Answers and STOPs sent when the server went away: applied or not, no one can say.
     uncertain: list[tuple[str, str]] = field(default_factory=list)
     uncertain_stops: int = 0
@@ -149,6 +153,8 @@ class MealClient:
         self.state: dict[str, Any] = {}
         self._last_beat = float("-inf")
         self._answered_at: float | None = None
+        #: The share of the motions seen that this client stops.
+        self.stop_share = STOP_SHARE
 
     async def _beat(self) -> None:
         now = time.perf_counter()
@@ -186,11 +192,15 @@ class MealClient:
             self._answered_at = started
         elif response.status_code == 409:
             self.run.refused.append((question["id"], value, 409))
+        elif response.status_code == 423:
+            # Within the guard window after STOP: not taken; asked again once it has passed.
+            self.run.held += 1
         else:
             raise AssertionError(f"{self.sid}: answer {value!r} → {response.status_code}")
         return response.status_code
 
     async def _stop(self) -> None:
+        started = time.perf_counter()
         try:
             response = await self.client.post(
                 f"/api/sessions/{self.sid}/stop", headers=self.headers
@@ -199,6 +209,7 @@ class MealClient:
             self.run.uncertain_stops += 1
             raise
         assert response.status_code == 200, f"{self.sid}: stop → {response.status_code}"
+        self.run.stop_ms.append((time.perf_counter() - started) * 1000)
         self.run.stops += 1
 
     async def meal(self, limits: Limits) -> MealRun:
@@ -236,11 +247,15 @@ class MealClient:
         if self.state["status"] == "ended":
             self.run.ended, self.run.finished = True, time.perf_counter()
             return True
-        if self.state["status"] == "motion" and self.rng.random() < STOP_SHARE:
+        if self.state["status"] == "motion" and self.rng.random() < self.stop_share:
             await self._stop()
         question = self.state["question"]
         if question is None:
             await asyncio.sleep(POLL_S)
+            return False
+        if self.state.get("hold_s"):
+            # After STOP no answer is taken for a while (the person's guard window): wait it out.
+            await asyncio.sleep(self.state["hold_s"])
             return False
         if self._answered_at is not None:
             self.run.next_ms.append((time.perf_counter() - self._answered_at) * 1000)
@@ -280,11 +295,13 @@ async def run_meals(
     limits: Limits,
     seed: int = 0,
     meanwhile: Meanwhile | None = None,
+    stop_share: float = STOP_SHARE,
 ) -> list[MealRun]:
     """Open ``count`` sessions and answer all their meals at the same time.
 
     ``meanwhile`` runs alongside (it kills and restarts the server, say); the
-    clients then wait out the server's absences.
+    clients then wait out the server's absences. ``stop_share``: the share of
+    the motions a client sees that it stops.
     """
     opened = await open_sessions(base, count)
     runs = [MealRun(sid) for sid, _ in opened]
@@ -293,6 +310,7 @@ async def run_meals(
         pool = httpx.Limits(max_connections=1)
         async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=pool) as client:
             meal = MealClient(client, runs[number], csrf, seed * 1000 + number, outages)
+            meal.stop_share = stop_share
             return await meal.meal(limits)
 
     outages = meanwhile is not None

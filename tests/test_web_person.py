@@ -21,6 +21,8 @@ def test_the_defaults_are_the_contracts() -> None:
         "repeat_ms": 300,
         "auto_continue": False,  # WCAG 2.2.1: nothing moves on by itself unless asked
         "continue_s": 10.0,
+        # After STOP no press is taken for 3 s: a panicked second press is within it.
+        "stop_guard_s": 3.0,
     }
 
 
@@ -36,6 +38,8 @@ def test_the_defaults_are_the_contracts() -> None:
         ("continue_s", 1.0),
         ("continue_s", 300.0),  # 30 times the default of 10 s (2.2.1 asks at least 10 times)
         ("scan", "step"),
+        ("stop_guard_s", 1.0),
+        ("stop_guard_s", 30.0),
     ],
 )
 def test_the_limits_themselves_are_allowed(field: str, value: object) -> None:
@@ -57,6 +61,11 @@ def test_the_limits_themselves_are_allowed(field: str, value: object) -> None:
         ("continue_s", "0.9", "greater than or equal to 1"),
         ("continue_s", "301", "less than or equal to 300"),
         ("scan", "sideways", "'off', 'auto' or 'step'"),
+        # No window shorter than a second: a double press comes within 0.4 to 0.8 s.
+        ("stop_guard_s", "0.5", "greater than or equal to 1"),
+        ("stop_guard_s", "0", "greater than or equal to 1"),
+        ("stop_guard_s", "31", "less than or equal to 30"),
+        ("stop_guard_s", "nan", "30"),
     ],
 )
 def test_a_bad_form_value_is_an_error_naming_its_field(field: str, value: str, says: str) -> None:

@@ -62,6 +62,7 @@ PERSON: dict[str, Any] = {
     "repeat_ms": 300,
     "auto_continue": False,
     "continue_s": 10.0,
+    "stop_guard_s": 3.0,
 }
 
 CONTROLS = [
@@ -178,8 +179,8 @@ STOPPED = _question(
     "stopped",
     "Stopped. The robot is not moving.",
     _choices(
-        ("Resume: skewer the strawberry", "resume", "resume"),
         ("Back: I choose the food and how", "back", "back"),
+        ("Resume: skewer the strawberry", "resume", "resume"),
     ),
 )
 CONTINUE = _question(

@@ -204,17 +204,23 @@ def retry_question(qid: str, problem: str) -> Question:
 #: The values of the choices of a stopped motion.
 RESUME = "resume"
 BACK = "back"
+#: Seconds after a STOP in which no press is taken (a person's setting on the page; the
+#: terminal's window): a panicked second press or a tremor must not move the robot again.
+STOP_GUARD_S = 3.0
 
 
 def stopped_question(qid: str, food: str, action: str) -> Question:
-    """After STOP (or a lost page) cancelled the robot's motion: go on with it, or go back.
+    """After STOP (or a lost page) cancelled the robot's motion: go back, or go on with it.
+
+    Back, which moves nothing, comes first (the focus, the scan's start, key 1): a
+    second press meant for STOP never lands on Resume.
 
     >>> [c.value for c in stopped_question("x", "banana", "skewer").choices]
-    ['resume', 'back']
+    ['back', 'resume']
     """
     choices = (
-        Choice(f"Resume: {action} the {food}", RESUME),
         Choice("Back: I choose the food and how", BACK),
+        Choice(f"Resume: {action} the {food}", RESUME),
     )
     return Question(qid, QuestionKind.STOPPED, "Stopped. The robot is not moving.", choices)
 

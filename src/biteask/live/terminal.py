@@ -10,27 +10,51 @@ the modality is logged as ``stdin``; at the end of stdin the session stops
 
 Reading a line runs in a worker thread, so the engine's event loop is never
 blocked while the person thinks.
+
+After a stopped motion ("Stopped. The robot is not moving.") nothing typed at
+the keyboard is taken for ``stop_guard_s`` seconds (3 s): the question waits,
+then drops every key typed meanwhile or before it (a key pressed in a panic
+with the stop, a tremor's), and only then reads. Its first answer is Back,
+which moves nothing. Lines piped from a script are answers in order and are
+read as they come.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from typing import TextIO
 
 from rich.console import Console
 from rich.markup import escape
 
-from biteask.live.questions import CONTROL_KEYS, Control, Question, Reply, parse_reply
+from biteask.live.questions import (
+    CONTROL_KEYS,
+    STOP_GUARD_S,
+    Control,
+    Question,
+    QuestionKind,
+    Reply,
+    parse_reply,
+)
+
+try:
+    import termios
+except ImportError:  # pragma: no cover - not a POSIX system: no terminal buffer to drop
+    termios = None  # type: ignore[assignment]
 
 
 class TerminalFrontEnd:
     """Questions on a rich console, replies from ``stream`` (stdin)."""
 
-    def __init__(self, console: Console, stream: TextIO) -> None:
+    def __init__(
+        self, console: Console, stream: TextIO, stop_guard_s: float = STOP_GUARD_S
+    ) -> None:
         self.console = console
         self.stream = stream
         self.modality = "keyboard" if stream.isatty() else "stdin"
+        self.stop_guard_s = stop_guard_s
 
     def _show(self, question: Question) -> None:
         self.console.print()
@@ -46,6 +70,8 @@ class TerminalFrontEnd:
         """Show ``question``; read lines until one is a valid key (EOF: stop)."""
         self._show(question)
         started = time.perf_counter()
+        if question.kind is QuestionKind.STOPPED:
+            await self._hold()
         while True:
             line = await asyncio.to_thread(self.stream.readline)
             if not line:
@@ -58,6 +84,19 @@ class TerminalFrontEnd:
                 f"I did not understand {escape(repr(line.strip()))}. "
                 f"Please type {keys} or {', '.join(question.controls)}, then Enter."
             )
+
+    async def _hold(self) -> None:
+        """After a stop: wait out the guard window, then drop every key typed until now."""
+        if not self.stream.isatty():
+            return
+        self.console.print(
+            f"[bold]Wait {self.stop_guard_s:g} seconds:[/] keys typed now are not taken."
+        )
+        await asyncio.sleep(self.stop_guard_s)
+        if termios is not None:
+            with contextlib.suppress(termios.error, OSError, ValueError):
+                termios.tcflush(self.stream.fileno(), termios.TCIFLUSH)
+        self.console.print("Now type your answer, then Enter.")
 
     async def tell(self, message: str) -> None:
         """Print ``message``."""

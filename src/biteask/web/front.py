@@ -7,6 +7,12 @@ answer for another question (a stale page, a double press that arrives after
 the screen moved on) is refused with :class:`StaleAnswer`, a value the
 question does not offer with :class:`NotOffered`. Nothing is applied twice.
 
+After STOP (:meth:`WebFrontEnd.stop_pressed`) no answer is taken for the
+person's guard window (``stop_guard_s``, a callable reading their settings):
+one that arrives within it is refused with :class:`Held` and not applied, so a
+panicked second press, a tremor's or one buffered behind STOP cannot move the
+robot again, whatever the page's script did or did not hold back.
+
 Every change of the screen bumps its ``version`` and wakes the pages waiting
 in :meth:`WebFrontEnd.changed` (the server-sent events stream).
 """
@@ -20,7 +26,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Literal
 
-from biteask.live.questions import CONTROL_KEYS, Question, QuestionKind, Reply
+from biteask.live.questions import (
+    CONTROL_KEYS,
+    STOP_GUARD_S,
+    Question,
+    QuestionKind,
+    Reply,
+)
 
 ScreenKind = Literal["working", "question", "motion", "ended"]
 #: How a person's answer may arrive (the page or a script says which).
@@ -36,6 +48,10 @@ class StaleAnswer(Exception):
 
 class NotOffered(Exception):
     """The answer is not one of the question's choices or controls."""
+
+
+class Held(Exception):
+    """The answer came within the guard window after STOP: it is not taken."""
 
 
 @dataclass(frozen=True)
@@ -73,12 +89,20 @@ class WebFrontEnd:
     it for the person, or None for never (the default).
     """
 
-    def __init__(self, auto_continue_s: Callable[[], float | None] | None = None) -> None:
+    def __init__(
+        self,
+        auto_continue_s: Callable[[], float | None] | None = None,
+        stop_guard_s: Callable[[], float] = lambda: STOP_GUARD_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self._screen = Screen("working", 1)
         self._pending: asyncio.Future[Reply] | None = None
         self._shown_at = 0.0
         self._changed = asyncio.Condition()
         self.auto_continue_s = auto_continue_s
+        self.stop_guard_s = stop_guard_s
+        self._clock = clock
+        self._stopped_at: float | None = None
 
     @property
     def screen(self) -> Screen:
@@ -131,8 +155,14 @@ class WebFrontEnd:
         return self.auto_continue_s()
 
     def _auto_answer(self, question: Question) -> None:
-        if self._screen.question is question and self._pending is not None:
-            self._apply(question.id, question.choices[0].value, AUTO_CONTINUE)
+        if self._screen.question is not question or self._pending is None:
+            return
+        left = self.held_for()
+        if left > 0:
+            # Not even the server's own answer goes on within the window after STOP.
+            asyncio.get_running_loop().call_later(left, self._auto_answer, question)
+            return
+        self._apply(question.id, question.choices[0].value, AUTO_CONTINUE)
 
     async def tell(self, message: str) -> None:
         """Show ``message`` above whatever comes next (it does not wait)."""
@@ -159,10 +189,29 @@ class WebFrontEnd:
 
     # ------------------------------------------------ the person's side ---
 
+    def stop_pressed(self) -> None:
+        """STOP was pressed: the guard window starts (again) now. Memory only, no disk."""
+        self._stopped_at = self._clock()
+
+    def held_for(self) -> float:
+        """Seconds left of the guard window after the last STOP (0.0 when none is open)."""
+        if self._stopped_at is None:
+            return 0.0
+        return max(0.0, self._stopped_at + self.stop_guard_s() - self._clock())
+
     def answer(self, question_id: str, value: str, modality: str) -> Reply:
-        """Apply the person's answer to the question shown now; refuse a stale or unknown one."""
+        """Apply the person's answer to the question shown now; refuse a stale or unknown one.
+
+        Within the guard window after STOP every answer is refused (:class:`Held`).
+        """
         if modality not in MODALITIES:
             raise NotOffered(f"unknown modality {modality!r}; expected one of {MODALITIES}")
+        left = self.held_for()
+        if left > 0:
+            raise Held(
+                f"STOP was pressed {self.stop_guard_s() - left:.1f} s ago: no answer is taken "
+                f"for {self.stop_guard_s():g} s after STOP ({left:.1f} s left)"
+            )
         return self._apply(question_id, value, modality)
 
     def _apply(self, question_id: str, value: str, modality: str) -> Reply:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import re
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -163,6 +164,7 @@ class SessionHub:
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
         front.auto_continue_s = live.auto_continue_wait
+        front.stop_guard_s = lambda: live.person.stop_guard_s
         return live
 
     def _start(self, live: LiveSession) -> None:
@@ -178,11 +180,34 @@ class SessionHub:
         if self.on_end is not None:
             self.on_end(live)
 
-    async def stop(self, sid: str) -> None:
-        """STOP: cancel every goal of the session's robot, whatever the screen shows."""
+    async def stop(self, sid: str) -> dict[str, Any]:
+        """STOP: cancel every goal of the session's robot, whatever the screen shows.
+
+        The guard window starts first (memory only: from now no answer is taken
+        for the person's ``stop_guard_s`` seconds), then the cancel goes out,
+        and nothing is written to disk before it: the press's record is
+        returned, for :meth:`log_stop` once the answer to STOP is sent (one
+        commit waits behind every other meal's on a busy server). A cancel
+        that fails is logged at once.
+        """
         live = self.get(sid)
-        live.engine.log.append("stop_pressed", {"screen": live.front.screen.kind})
-        await live.robot.cancel()
+        pressed = time.perf_counter()
+        live.front.stop_pressed()
+        press: dict[str, Any] = {"screen": live.front.screen.kind}
+        try:
+            await live.robot.cancel()
+        except BaseException as exc:
+            live.engine.log.append("stop_pressed", {**press, "cancel_failed": repr(exc)})
+            raise
+        # How long the cancel took to go out once the press was read (the log's own figure).
+        press["cancel_ms"] = round((time.perf_counter() - pressed) * 1000, 3)
+        return press
+
+    async def log_stop(self, sid: str, press: dict[str, Any]) -> None:
+        """Write a STOP's record (from :meth:`stop`) to its session's log, if it is still open."""
+        live = self.sessions.get(sid)
+        if live is not None:
+            live.engine.log.append("stop_pressed", press)
 
     async def close(self) -> None:
         """Stop every robot, end every task, close every log (the server is going down)."""

@@ -10,6 +10,11 @@ Auto-continue is off by default (WCAG 2.2.1); when on, it waits
 ``continue_s`` (default 10 s) and the person may set anything up to 300 s,
 thirty times the default.
 
+After STOP no press of any kind is taken for ``stop_guard_s`` seconds (default
+3 s, from 1 to 30): a panicked second press, a tremor's, or a key or switch
+press buffered behind STOP must not move the robot again. The server holds
+to it too (an answer within the window is refused), not only the page.
+
 >>> PersonSettings().scan, PersonSettings().dwell_s
 ('off', 2.5)
 >>> PersonSettings.from_form({"text_size": "150", "speech": "on", "scan": "auto"}).text_size
@@ -26,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from biteask.errors import BiteaskInputError
 from biteask.jsonl import describe_validation
 from biteask.live.log import SessionLog
+from biteask.live.questions import STOP_GUARD_S
 
 TEXT_SIZES = (100, 125, 150, 200)
 SETTINGS_EVENT = "person_settings"
@@ -58,6 +64,12 @@ class PersonSettings(BaseModel):
     )
     continue_s: float = Field(
         default=10.0, ge=1.0, le=300.0, description="Auto-continue's wait, seconds."
+    )
+    stop_guard_s: float = Field(
+        default=STOP_GUARD_S,
+        ge=1.0,
+        le=30.0,
+        description="After STOP, seconds in which no press is taken (1 to 30).",
     )
 
     @field_validator("text_size")

@@ -3,14 +3,15 @@
 Every POST carries a CSRF token in the ``X-CSRF-Token`` header: the
 server's token for ``api`` (``GET /api/csrf``) to open a session, the
 session's own (in its state) for the rest. The answer rules are the page's:
-409 for a stale question, 422 for a value not offered.
+409 for a stale question, 422 for a value not offered, 423 for an answer
+within the guard window after STOP (the state's ``hold_s`` says how long).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, BackgroundTasks, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.errors import BiteaskInputError
@@ -107,12 +108,14 @@ async def state(request: Request, sid: str) -> dict[str, Any]:
         if screen.motion is None
         else dict(zip(("food", "action"), screen.motion, strict=True)),
         "reason": live.reason,
+        # Seconds left of the guard window after STOP: no answer is taken until then.
+        "hold_s": round(live.front.held_for(), 3),
     }
 
 
 @router.post("/sessions/{sid}/answer")
 async def answer(request: Request, sid: str, body: AnswerIn) -> dict[str, bool]:
-    """Answer the question shown now (409 stale, 422 not offered)."""
+    """Answer the question shown now (409 stale, 422 not offered, 423 within STOP's window)."""
     live = live_session(request, sid)
     _check_csrf(request, sid)
     await apply_answer(live, body.question, body.value, body.modality)
@@ -120,11 +123,12 @@ async def answer(request: Request, sid: str, body: AnswerIn) -> dict[str, bool]:
 
 
 @router.post("/sessions/{sid}/stop")
-async def stop(request: Request, sid: str) -> dict[str, bool]:
-    """STOP: cancel every robot goal of the session."""
+async def stop(request: Request, sid: str, background: BackgroundTasks) -> dict[str, bool]:
+    """STOP: cancel every robot goal of the session (the press is logged after the answer)."""
     live_session(request, sid)
     _check_csrf(request, sid)
-    await hub_of(request).stop(sid)
+    press = await hub_of(request).stop(sid)
+    background.add_task(hub_of(request).log_stop, sid, press)
     return {"stopped": True}
 
 

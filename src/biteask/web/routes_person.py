@@ -2,7 +2,8 @@
 
 Every POST carries the session's CSRF token. An answer names the question it
 answers; one for any other question than the one shown now is refused (409),
-a value the question does not offer too (422), so a late or doubled press
+a value the question does not offer too (422), one within the guard window
+after STOP too (423, see :mod:`biteask.web.front`), so a late or doubled press
 is never applied to the wrong question. With htmx, a POST answers 204 and the
 next screen comes by the event stream (a late response can never overwrite a
 newer screen); without JavaScript, it redirects to the page.
@@ -15,12 +16,12 @@ from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, BackgroundTasks, HTTPException, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from sse_starlette import EventSourceResponse, ServerSentEvent
 
 from biteask.errors import BiteaskInputError
-from biteask.web.front import NotOffered, StaleAnswer
+from biteask.web.front import Held, NotOffered, StaleAnswer
 from biteask.web.hub import SESSION_ID, LiveSession, SessionHub
 from biteask.web.person import PersonSettings
 from biteask.web.security import CSRF_HEADER, Access
@@ -74,7 +75,14 @@ def screen_context(request: Request, live: LiveSession) -> dict[str, Any]:
     """What ``screen.html`` is rendered with."""
     access: Access = request.app.state.access
     screen = screen_view(live.front.screen, live.engine.log, live.sid)
-    return {"screen": screen, "sid": live.sid, "csrf": access.csrf(live.sid), **urls(live.sid)}
+    return {
+        "screen": screen,
+        "sid": live.sid,
+        "csrf": access.csrf(live.sid),
+        # What is left of the guard window after STOP, so a reloaded page holds too.
+        "hold_ms": round(live.front.held_for() * 1000),
+        **urls(live.sid),
+    }
 
 
 def render(request: Request, template: str, context: dict[str, Any]) -> str:
@@ -149,6 +157,9 @@ async def answer(request: Request, sid: str) -> Response:
     return _done(request, sid)
 
 
+#: The answer came within the guard window after STOP and was not taken (423 Locked: the
+#: page is held, not wrong; the same press is taken once the window has passed).
+HELD_STATUS = 423
 #: How long an answer's request waits for the engine to commit it (it takes milliseconds).
 COMMIT_WAIT_S = 5.0
 #: Longest question id the server reads (ids are short: ``bite-3/t-2/m1/which/page-2``).
@@ -170,6 +181,8 @@ async def apply_answer(live: LiveSession, question: str, value: str, modality: s
         raise HTTPException(409, str(exc)) from None
     except NotOffered as exc:
         raise HTTPException(422, str(exc)) from None
+    except Held as exc:
+        raise HTTPException(HELD_STATUS, str(exc)) from None
     key = f"{question}/answer"
     deadline = asyncio.get_running_loop().time() + COMMIT_WAIT_S
     while live.engine.log.find(key) is None:
@@ -179,11 +192,12 @@ async def apply_answer(live: LiveSession, question: str, value: str, modality: s
 
 
 @router.post("/s/{sid}/stop")
-async def stop(request: Request, sid: str) -> Response:
-    """STOP: cancel every robot goal of the session."""
+async def stop(request: Request, sid: str, background: BackgroundTasks) -> Response:
+    """STOP: cancel every robot goal of the session; the press is logged after the answer."""
     live_session(request, sid)
     await checked_form(request, sid)
-    await hub_of(request).stop(sid)
+    press = await hub_of(request).stop(sid)
+    background.add_task(hub_of(request).log_stop, sid, press)
     return _done(request, sid)
 
 

@@ -13,6 +13,9 @@
   const config = JSON.parse(configElement.textContent);
   const repeatMs = Number(config.repeat_ms) || 0;
   const dwellMs = Math.max(100, Number(config.dwell_s) * 1000 || 2500);
+  // After STOP no press but STOP is taken for this long (the person's setting; the server
+  // refuses answers within it too). Never less than a second, whatever the config says.
+  const guardMs = Math.max(1000, Number(config.stop_guard_s) * 1000 || 3000);
 
   const state = {
     signature: "", // kind|version|question of the screen shown
@@ -24,6 +27,8 @@
     scanTimer: 0,
     countdownTimer: 0,
     countdownEnd: 0,
+    holdUntil: 0, // no press but STOP is taken before this (performance.now())
+    holdTimer: 0,
   };
 
   const screen = () => document.getElementById("screen");
@@ -32,13 +37,47 @@
 
   // ---- presses --------------------------------------------------------------------
 
-  // A press within repeat_ms of the last accepted one is a tremor's double press.
+  // A press within repeat_ms of the last accepted one is a tremor's double press, and
+  // within the guard window after STOP a panicked one: neither is taken.
   // STOP is never refused: a second STOP is harmless, a lost one is not.
   function accept(isStop) {
     const now = performance.now();
-    if (!isStop && now - state.lastPress < repeatMs) return false;
+    if (!isStop && (now < state.holdUntil || now - state.lastPress < repeatMs)) return false;
     state.lastPress = now;
     return true;
+  }
+
+  const held = () => performance.now() < state.holdUntil;
+
+  // Hold every press but STOP for ms from now (or to the later end already set): the
+  // buttons look held, scanning waits at the first (non-moving) target, and once the
+  // window has passed everything starts again from there.
+  function hold(ms) {
+    const until = performance.now() + ms;
+    if (until <= state.holdUntil) return;
+    state.holdUntil = until;
+    window.clearTimeout(state.holdTimer);
+    state.holdTimer = window.setTimeout(release, ms);
+    showHeld(true);
+  }
+
+  function showHeld(on) {
+    const el = screen();
+    if (!el) return;
+    el.querySelectorAll("button:not(#stop)").forEach((b) => {
+      b.classList.toggle("held", on);
+      if (on) b.setAttribute("aria-disabled", "true");
+      else b.removeAttribute("aria-disabled");
+    });
+    el.querySelectorAll("[data-hold-ms]").forEach((note) => {
+      note.hidden = !on;
+    });
+  }
+
+  function release() {
+    state.holdTimer = 0;
+    showHeld(false);
+    startScan();
   }
 
   function setModality(button, modality) {
@@ -75,6 +114,7 @@
       if (!accept(isStop)) return refuse();
       setModality(button, event.detail === 0 ? "keyboard" : "pointer");
     }
+    if (isStop) hold(guardMs);
     if (!isStop) {
       if (state.answered) return refuse();
       state.answered = true;
@@ -183,7 +223,8 @@
 
   function restartDwell() {
     stopScan();
-    if (config.scan === "auto" && scanTargets().length > 1) {
+    // Held after STOP: the highlight stays on the first target until the window has passed.
+    if (config.scan === "auto" && scanTargets().length > 1 && !held()) {
       state.scanTimer = window.setInterval(advance, dwellMs);
     }
   }
@@ -256,6 +297,10 @@
       window.scrollTo(0, 0);
       say(el.dataset.speak || "");
     }
+    // A screen rendered within the window after STOP says what is left of it (a reload too).
+    const note = el.querySelector("[data-hold-ms]");
+    if (note) hold(Number(note.dataset.holdMs) || 0);
+    showHeld(held());
     focusFirst(el);
     startScan();
     startCountdown(el, isNew);
