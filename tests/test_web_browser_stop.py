@@ -9,6 +9,8 @@ nothing. Each test stops a motion by touch, Enter, auto-scan Space or step-scan
 Enter, presses the same way again 0.4 s and 0.8 s after STOP and once more on the
 Stopped screen, then, once the window has passed, presses once on purpose: the
 log holds that one deliberate answer (Back) and one robot command, never a second.
+A last test lays the motion screen and the Stopped screen side by side on tablets,
+laptops and a phone: Resume is nowhere in the area STOP took.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from browser import (
     wait_kind,
     wait_past,
 )
+from web_samples import SCREENS, FakeServer
 
 #: The person's window, long enough that the presses below fall in it on a loaded machine.
 GUARD_S = 6.0
@@ -187,3 +190,43 @@ def test_a_second_step_scan_enter_after_stop_does_not_resume(
     wait_released(page)
     page.keyboard.press("Enter")
     assert_one_deliberate_back(meal, "switch-step")
+
+
+def _rect(page: Page, selector: str) -> dict[str, float]:
+    box = page.locator(selector).bounding_box()
+    assert box is not None, selector
+    return box
+
+
+def _overlap(a: dict[str, float], b: dict[str, float]) -> bool:
+    return not (
+        b["x"] >= a["x"] + a["width"]
+        or b["x"] + b["width"] <= a["x"]
+        or b["y"] >= a["y"] + a["height"]
+        or b["y"] + b["height"] <= a["y"]
+    )
+
+
+@pytest.mark.parametrize(
+    ("width", "height"),
+    [(1024, 768), (1180, 820), (1366, 768), (1920, 1080), (820, 1180), (768, 1024), (390, 844)],
+)
+def test_resume_is_nowhere_stop_was(chromium: Browser, width: int, height: int) -> None:
+    context = chromium.new_context(viewport={"width": width, "height": height})
+    try:
+        with (
+            FakeServer(SCREENS["motion"]) as motion,
+            FakeServer(SCREENS["stopped-question"]) as stopped,
+        ):
+            page = context.new_page()
+            page.goto(motion.url)
+            stop = _rect(page, "#stop")
+            page.goto(stopped.url)
+            resume = _rect(page, "#screen button.choice[value=resume]")
+            assert not _overlap(stop, resume), (stop, resume)
+            # The first choice, which has the focus, is Back.
+            first = page.eval_on_selector("#screen button.choice", "el => el.value")
+            assert first == "back"
+            assert page.evaluate("document.activeElement.value") == "back"
+    finally:
+        context.close()

@@ -281,7 +281,12 @@ async def open_sessions(base: str, count: int) -> list[tuple[str, str]]:
                 "/api/sessions", json=body, headers={"X-CSRF-Token": api_csrf}
             )
             assert response.status_code == 201, response.text
-            opened.append((response.json()["id"], response.json()["csrf"]))
+            sid, csrf = response.json()["id"], response.json()["csrf"]
+            # The shortest guard window after STOP (1 s): the clients stop often and wait it out.
+            form = {"text_size": "125", "scan": "off", "stop_guard_s": "1", "csrf": csrf}
+            saved = await client.post(f"/s/{sid}/settings", data=form)
+            assert saved.status_code == 303, saved.text
+            opened.append((sid, csrf))
     return opened
 
 
