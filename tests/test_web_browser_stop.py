@@ -48,7 +48,9 @@ STOPPED = "bite-1/t-1/robot/stopped"
 @pytest.fixture(name="touch_page")
 def touch_page_fixture(chromium: Browser) -> Iterator[Page]:
     """A fresh page on a touch screen (a tablet), with the harness's init script."""
-    context = chromium.new_context(viewport={"width": 1024, "height": 768}, has_touch=True)
+    # The tablet of the issue (1180 x 820, landscape): STOP spans the width, the choices sit
+    # on the right, where STOP was.
+    context = chromium.new_context(viewport={"width": 1180, "height": 820}, has_touch=True)
     context.add_init_script(INIT_SCRIPT)
     context.set_default_timeout(SCREEN_TIMEOUT_MS)
     yield context.new_page()
@@ -76,8 +78,11 @@ def stop_spot(page: Page) -> tuple[float, float]:
     return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
 
 
-def press_twice_more(page: Page, press: Callable[[], None]) -> float:
-    """STOP by ``press``, the same press 0.4 s and 0.8 s later and on the Stopped screen.
+def press_twice_more(
+    page: Page, press: Callable[[], None], last: Callable[[], None] | None = None
+) -> float:
+    """STOP by ``press``, the same press 0.4 s and 0.8 s later, and ``last`` (the same
+    press by default) on the Stopped screen.
 
     Returns when STOP was pressed (``time.monotonic()``).
     """
@@ -88,7 +93,7 @@ def press_twice_more(page: Page, press: Callable[[], None]) -> float:
         press()
     wait_past(page, "")
     assert question_kind(page) == "stopped"
-    press()
+    (last or press)()
     assert time.monotonic() - stopped_at < GUARD_S, "the presses came after the window"
     return stopped_at
 
@@ -98,11 +103,14 @@ def assert_held_and_safe(
 ) -> None:
     """Within the window: held, ``focus`` focused, no Resume where STOP was; nothing was sent.
 
-    After a tap on no button the focus is nowhere (``None``); after keys it is on Back.
+    After keys the focus is on Back; after taps it is where they landed (``focus`` None),
+    never on Resume.
     """
     expect(page.locator("#screen .hold-note")).to_be_visible()
     focused = page.evaluate("document.activeElement && document.activeElement.value || null")
-    assert focused == focus
+    assert focused != "resume"
+    if focus is not None:
+        assert focused == focus
     under_stop = page.evaluate(
         "([x, y]) => { const b = document.elementFromPoint(x, y)?.closest('button');"
         " return b ? b.value || b.id : null; }",
@@ -139,7 +147,16 @@ def test_a_second_touch_where_stop_was_does_not_resume(
     meal = serve(*MOTION)
     to_motion(page, meal)
     spot = stop_spot(page)
-    press_twice_more(page, lambda: page.touchscreen.tap(*spot))
+    box = page.locator("#stop").bounding_box()
+    assert box is not None
+
+    def taps_all_over_stop() -> None:
+        # A panicked hand lands anywhere STOP was: nine taps across its area.
+        for fx in (0.15, 0.5, 0.85):
+            for fy in (0.15, 0.5, 0.85):
+                page.touchscreen.tap(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
+
+    press_twice_more(page, lambda: page.touchscreen.tap(*spot), taps_all_over_stop)
     assert_held_and_safe(page, meal, spot, focus=None)
     wait_released(page)
     # Where STOP was there is no Resume after the window either: a tap there moves nothing.
