@@ -32,6 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from biteask.live.log import SessionLog
 from test_web_load import (
     POLL_S,
     Audit,
@@ -53,7 +54,16 @@ def _latency(name: str, values: list[float]) -> str:
     return f"{name:<28} p50 {figures[0]:7.1f}  p95 {figures[1]:7.1f}  max {figures[2]:7.1f}"
 
 
-def report(runs: list[MealRun], found: Audit, wall: float) -> None:
+def cancel_ms(folder: Path) -> list[float]:
+    """Each STOP's ``cancel_ms`` from the logs: the press read to the cancel sent, in the server."""
+    found = []
+    for db in sorted(folder.glob("*.db")):
+        with SessionLog.open(db) as log:
+            found += [float(e.data["cancel_ms"]) for e in log.events("stop_pressed")]
+    return found
+
+
+def report(runs: list[MealRun], found: Audit, wall: float, cancels: list[float]) -> None:
     """Print the figures of one load run."""
     refused = sum(len(run.refused) for run in runs)
     print(f"sessions                     {len(runs)}")
@@ -72,6 +82,7 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
     print("STOP latency, ms (POST round trip, the cancel sent before it answers):")
     print("  " + _latency("STOP POST round trip", [p for run in runs for p in run.stop_ms]))
+    print("  " + _latency("press read -> cancel sent", cancels))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
     if any(run.outages for run in runs):
@@ -128,7 +139,8 @@ def main() -> int:
         finally:
             server.stop()
         found = audit(folder, runs)
-    report(runs, found, wall)
+        cancels = cancel_ms(folder)
+    report(runs, found, wall, cancels)
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
     return 1 if problems or found.stops_unlogged else 0
 

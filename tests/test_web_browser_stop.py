@@ -212,7 +212,7 @@ def test_a_second_step_scan_enter_after_stop_does_not_resume(
 def _rect(page: Page, selector: str) -> dict[str, float]:
     box = page.locator(selector).bounding_box()
     assert box is not None, selector
-    return box
+    return {"x": box["x"], "y": box["y"], "width": box["width"], "height": box["height"]}
 
 
 def _overlap(a: dict[str, float], b: dict[str, float]) -> bool:
