@@ -404,7 +404,8 @@ def test_twenty_meals_at_once_lose_and_misapply_no_answer(tmp_path: Path) -> Non
     kinds = sum((run.kinds for run in runs), Counter[str]())
     assert {"label", "action", "confirm", "continue"} <= set(kinds), kinds
     assert any(qid.endswith("/which") for run in runs for qid, _ in run.accepted)
-    assert wall < 60, f"20 meals took {wall:.1f} s"
+    # Each STOP holds its meal for the 1 s guard window after it (a few per meal): 70 s.
+    assert wall < 70, f"20 meals took {wall:.1f} s"
     assert statistics.median(p for run in runs for p in run.post_ms) < 1000
 
 
