@@ -59,7 +59,9 @@ def cancel_ms(folder: Path) -> list[float]:
     found = []
     for db in sorted(folder.glob("*.db")):
         with SessionLog.open(db) as log:
-            found += [float(e.data["cancel_ms"]) for e in log.events("stop_pressed")]
+            stops = log.events("stop_pressed")
+            # A server from before cancel_ms was logged has none: then the line says "(none)".
+            found += [float(e.data["cancel_ms"]) for e in stops if "cancel_ms" in e.data]
     return found
 
 
