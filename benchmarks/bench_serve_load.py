@@ -13,8 +13,11 @@ next question from the state (the clients poll every ``POLL_S`` when no
 question is shown, so that figure is up to that much late), and the wall
 time. Run:
 ``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``
-(``--stop-share 0.5``: stop half the motions a client sees, for more STOP figures: the
-STOP POST's round trip p50/p95/max, the cancel sent before it answers)
+(``--stop-share 0.2``: the share of the rounds in motion in which a client presses STOP,
+for more STOP figures: the STOP POST's round trip p50/p95/max, which answers once the
+cancel is sent; the server's own time from reading the press to the cancel sent, from
+the logs' ``cancel_ms``; and the clients' own event-loop lag, which every round trip
+they time includes)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
 answers, restarting it on the same folder each time).
 """
@@ -27,7 +30,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -65,7 +68,32 @@ def cancel_ms(folder: Path) -> list[float]:
     return found
 
 
-def report(runs: list[MealRun], found: Audit, wall: float, cancels: list[float]) -> None:
+async def with_lag(meals: Awaitable[list[MealRun]]) -> tuple[list[MealRun], list[float]]:
+    """The meals, and the clients' own event-loop lag meanwhile (ms late on a 10 ms sleep).
+
+    The clients share one process: when its loop is late, every round trip it
+    times is late by as much, whatever the server did.
+    """
+    lag: list[float] = []
+    done = asyncio.Event()
+
+    async def watch() -> None:
+        while not done.is_set():
+            started = time.perf_counter()
+            await asyncio.sleep(0.01)
+            lag.append((time.perf_counter() - started - 0.01) * 1000)
+
+    watcher = asyncio.ensure_future(watch())
+    try:
+        return await meals, lag
+    finally:
+        done.set()
+        await watcher
+
+
+def report(
+    runs: list[MealRun], found: Audit, wall: float, cancels: list[float], lag: list[float]
+) -> None:
     """Print the figures of one load run."""
     refused = sum(len(run.refused) for run in runs)
     print(f"sessions                     {len(runs)}")
@@ -85,6 +113,7 @@ def report(runs: list[MealRun], found: Audit, wall: float, cancels: list[float])
     print("STOP latency, ms (POST round trip, the cancel sent before it answers):")
     print("  " + _latency("STOP POST round trip", [p for run in runs for p in run.stop_ms]))
     print("  " + _latency("press read -> cancel sent", cancels))
+    print("  " + _latency("clients' own loop lag", lag))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
     if any(run.outages for run in runs):
@@ -136,13 +165,13 @@ def main() -> int:
             meals = run_meals(
                 server.base, args.sessions, limits, args.seed, meanwhile, args.stop_share
             )
-            runs = asyncio.run(meals)
+            runs, lag = asyncio.run(with_lag(meals))
             wall = time.perf_counter() - started
         finally:
             server.stop()
         found = audit(folder, runs)
         cancels = cancel_ms(folder)
-    report(runs, found, wall, cancels)
+    report(runs, found, wall, cancels, lag)
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
     return 1 if problems or found.stops_unlogged else 0
 
