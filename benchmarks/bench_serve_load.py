@@ -13,6 +13,11 @@ next question from the state (the clients poll every ``POLL_S`` when no
 question is shown, so that figure is up to that much late), and the wall
 time. Run:
 ``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``
+(``--stop-share 0.2``: the share of the rounds in motion in which a client presses STOP,
+for more STOP figures: the STOP POST's round trip p50/p95/max, which answers once the
+cancel is sent; the server's own time from reading the press to the cancel sent, from
+the logs' ``cancel_ms``; and the clients' own event-loop lag, which every round trip
+they time includes)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
 answers, restarting it on the same folder each time).
 """
@@ -25,11 +30,12 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from biteask.live.log import SessionLog
 from test_web_load import (
     POLL_S,
     Audit,
@@ -51,7 +57,43 @@ def _latency(name: str, values: list[float]) -> str:
     return f"{name:<28} p50 {figures[0]:7.1f}  p95 {figures[1]:7.1f}  max {figures[2]:7.1f}"
 
 
-def report(runs: list[MealRun], found: Audit, wall: float) -> None:
+def cancel_ms(folder: Path) -> list[float]:
+    """Each STOP's ``cancel_ms`` from the logs: the press read to the cancel sent, in the server."""
+    found = []
+    for db in sorted(folder.glob("*.db")):
+        with SessionLog.open(db) as log:
+            stops = log.events("stop_pressed")
+            # A server from before cancel_ms was logged has none: then the line says "(none)".
+            found += [float(e.data["cancel_ms"]) for e in stops if "cancel_ms" in e.data]
+    return found
+
+
+async def with_lag(meals: Awaitable[list[MealRun]]) -> tuple[list[MealRun], list[float]]:
+    """The meals, and the clients' own event-loop lag meanwhile (ms late on a 10 ms sleep).
+
+    The clients share one process: when its loop is late, every round trip it
+    times is late by as much, whatever the server did.
+    """
+    lag: list[float] = []
+    done = asyncio.Event()
+
+    async def watch() -> None:
+        while not done.is_set():
+            started = time.perf_counter()
+            await asyncio.sleep(0.01)
+            lag.append((time.perf_counter() - started - 0.01) * 1000)
+
+    watcher = asyncio.ensure_future(watch())
+    try:
+        return await meals, lag
+    finally:
+        done.set()
+        await watcher
+
+
+def report(
+    runs: list[MealRun], found: Audit, wall: float, cancels: list[float], lag: list[float]
+) -> None:
     """Print the figures of one load run."""
     refused = sum(len(run.refused) for run in runs)
     print(f"sessions                     {len(runs)}")
@@ -60,6 +102,7 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("  by kind: " + ", ".join(f"{kind} {n}" for kind, n in sorted(kinds.items())))
     print(f"double presses refused (409) {refused}")
     print(f"STOPs sent during motion     {sum(run.stops for run in runs)}")
+    print(f"answers held (423, < window) {sum(run.held for run in runs)}")
     print(f"lost answers                 {len(found.lost)}")
     print(f"misapplied answers           {len(found.misapplied)}")
     print(f"logged but never accepted    {len(found.unaccepted)}")
@@ -67,6 +110,10 @@ def report(runs: list[MealRun], found: Audit, wall: float) -> None:
     print("answer latency, ms:")
     print("  " + _latency("POST round trip", [p for run in runs for p in run.post_ms]))
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
+    print("STOP latency, ms (POST round trip, the cancel sent before it answers):")
+    print("  " + _latency("STOP POST round trip", [p for run in runs for p in run.stop_ms]))
+    print("  " + _latency("press read -> cancel sent", cancels))
+    print("  " + _latency("clients' own loop lag", lag))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
     if any(run.outages for run in runs):
@@ -101,6 +148,9 @@ def main() -> int:
         "--kills", type=int, default=0, help="SIGKILL and restart the server N times"
     )
     parser.add_argument("--kill-every", type=int, default=200, help="answers between kills")
+    parser.add_argument(
+        "--stop-share", type=float, default=0.1, help="share of the motions seen that are stopped"
+    )
     args = parser.parse_args()
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
@@ -112,12 +162,16 @@ def main() -> int:
             started = time.perf_counter()
             limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
             meanwhile = _killer(server, args.kills, args.kill_every) if args.kills else None
-            runs = asyncio.run(run_meals(server.base, args.sessions, limits, args.seed, meanwhile))
+            meals = run_meals(
+                server.base, args.sessions, limits, args.seed, meanwhile, args.stop_share
+            )
+            runs, lag = asyncio.run(with_lag(meals))
             wall = time.perf_counter() - started
         finally:
             server.stop()
         found = audit(folder, runs)
-    report(runs, found, wall)
+        cancels = cancel_ms(folder)
+    report(runs, found, wall, cancels, lag)
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
     return 1 if problems or found.stops_unlogged else 0
 
