@@ -63,6 +63,7 @@ from biteask.backends.simulated_profile import (
     SimulatorProfile,
     finite_number,
     load_simulator_profile,
+    profile_label,
 )
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, PlateImage, instance_id
@@ -202,8 +203,9 @@ class SimulatedBackend:
         self.difficulty_scale = difficulty_scale
         self.temperature_scale = temperature_scale
         self.model = (
-            f"biteask-simulator/2 (seed {seed}, difficulty x{difficulty_scale:g}, "
-            f"temperature x{temperature_scale:g})"
+            f"biteask-simulator/{self.profile.schema.rsplit('/', 1)[-1]} "
+            f"(seed {seed}, difficulty x{difficulty_scale:g}, "
+            f"temperature x{temperature_scale:g}; profile {profile_label(self.profile)})"
         )
         self._labels = list(catalog.labels)
         self._label_index = {label: i for i, label in enumerate(self._labels)}
@@ -290,8 +292,11 @@ class SimulatedBackend:
         # the latent, the error's own confidence, and which wrong label m1 picks.
         offsets = _stable_normal(self.seed, name, keys)
         u = prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
-        # Log-normal, so a systematic error always leads (its median lead is error_margin).
-        error_logit = prof.error_margin * np.exp(
+        # The lead grows with how far u is past the boundary (error_gain), so with
+        # error_margin = 0 the confidence is continuous in u: an error just past
+        # 0 is as unsure as a right answer just before it. The log-normal
+        # factor keeps the lead positive (a systematic error always leads).
+        error_logit = (prof.error_margin + prof.error_gain * np.maximum(-u, 0.0)) * np.exp(
             prof.error_noise * _stable_normal(self.seed, f"{name}|error", keys)
         )
         pick = _stable_uniform(self.seed, f"{name}|pick", keys)
@@ -357,10 +362,13 @@ class SimulatedBackend:
         base = np.full((n, plate, width), -np.inf)
         base[rows, cols] = ordinary
         base[rows, cols, 0] = state.u
-        # A systematic error: a wrong label takes the error logit; the truth is runner-up.
+        # A systematic error: a wrong label takes the error logit. Under /3 the
+        # truth takes that label's ordinary logit (at u = 0 both sides of the
+        # boundary hold the same logits); under /2 the truth is runner-up at 0.
         wrong_col, can_err = _m1_wrong_column(cand[rows, cols] >= 0, ordinary, state)
         err_rows, err_cols = rows[can_err], cols[can_err]
-        base[err_rows, err_cols, 0] = 0.0
+        truth_logit = ordinary[wrong_col[can_err]] if self.profile.swaps_truth else 0.0
+        base[err_rows, err_cols, 0] = truth_logit
         base[err_rows, err_cols, wrong_col[can_err]] = state.error_logit[can_err]
         return slot_label, cand, np.where(cand >= 0, base, -np.inf)
 

@@ -19,10 +19,19 @@ from pydantic import TypeAdapter, ValidationError
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog
 from biteask.formats.base import Finite, read_toml, validate_file
-from biteask.formats.simulator import MAX_CONFUSABLE, SIMULATOR_SCHEMA, ModuleSpec, SimulatorFile
+from biteask.formats.simulator import (
+    MAX_CONFUSABLE,
+    SIMULATOR_SCHEMA,
+    SIMULATOR_SCHEMA_2,
+    ModuleSpec,
+    ModuleSpec2,
+    file_model,
+)
 from biteask.spec import MODULES, Module, module_named
 
 __all__ = [
+    "BUILTIN_PROFILES",
+    "DEFAULT_PROFILE",
     "MAX_CONFUSABLE",
     "SIMULATOR_SCHEMA",
     "FoodProfile",
@@ -30,8 +39,17 @@ __all__ = [
     "SimulatorProfile",
     "finite_number",
     "load_simulator_profile",
+    "profile_label",
     "profile_to_toml",
 ]
+
+#: The built-in profiles ``--sim-profile`` takes by name, and their data files.
+BUILTIN_PROFILES: dict[str, str] = {
+    "paper": "simulator.toml",
+    "confident-errors": "simulator-confident-errors.toml",
+    "informative": "simulator-informative.toml",
+}
+DEFAULT_PROFILE = "paper"
 
 _FINITE: TypeAdapter[float] = TypeAdapter(Finite)
 
@@ -41,9 +59,11 @@ class ModuleProfile:
     """Generative parameters of one simulated module (see :mod:`biteask.backends.simulated`).
 
     ``margin`` and ``image_noise`` set the persistent latent ``u`` (and so how
-    often an image-item is systematically wrong); ``error_margin`` and
-    ``error_noise`` set how confident a systematic error is; ``call_noise``
-    is redrawn at every call; ``rest`` is the logit of the unshown vocabulary.
+    often an image-item is systematically wrong); ``error_margin``,
+    ``error_gain`` and ``error_noise`` set how confident a systematic error is
+    (its lead is ``(error_margin + error_gain · (−u)) · exp(error_noise · z′)``);
+    ``call_noise`` is redrawn at every call; ``rest`` is the logit of the
+    unshown vocabulary.
     """
 
     margin: float
@@ -53,9 +73,10 @@ class ModuleProfile:
     rest: float
     error_margin: float
     error_noise: float
+    error_gain: float = 0.0
 
     @classmethod
-    def from_spec(cls, spec: ModuleSpec) -> ModuleProfile:
+    def from_spec(cls, spec: ModuleSpec | ModuleSpec2) -> ModuleProfile:
         """The profile a validated ``[m1]`` / ``[m2]`` table describes."""
         return cls(**{f.name: getattr(spec, f.name) for f in fields(cls)})
 
@@ -80,13 +101,25 @@ class SimulatorProfile:
     """All parameters of the simulator.
 
     ``clutter[module][dish]`` is the dish's extra difficulty for that module
-    (dishes not listed: 0).
+    (dishes not listed: 0). ``schema`` is the file's: under /2 a systematic
+    error of m1 keeps the truth as runner-up at logit 0; under /3 the truth
+    takes the wrong label's ordinary logit (the two swap), so at ``u = 0``
+    both sides of the boundary have the same logits. ``name`` and
+    ``description`` say what the profile is.
     """
 
     m1: ModuleProfile
     m2: ModuleProfile
     clutter: Mapping[str, Mapping[str, float]]
     foods: Mapping[str, FoodProfile]
+    schema: str = SIMULATOR_SCHEMA
+    name: str = ""
+    description: str = ""
+
+    @property
+    def swaps_truth(self) -> bool:
+        """Whether m1's truth takes the wrong label's logit in a systematic error (/3)."""
+        return self.schema != SIMULATOR_SCHEMA_2
 
     def module(self, module: Module | str) -> ModuleProfile:
         """The profile of ``module`` (a spec or its name); an unknown name is a ValueError."""
@@ -106,18 +139,54 @@ def finite_number(value: Any, where: str, field_name: str) -> float:
         raise BiteaskInputError(where, f"`{field_name}` {problem}") from None
 
 
-def load_simulator_profile(catalog: FoodCatalog, path: Path | None = None) -> SimulatorProfile:
-    """Load and check a simulator profile (the built-in one when ``path`` is None)."""
-    data, where = read_toml(path, "simulator.toml")
-    context = {"catalog": catalog, "builtin": path is None}
-    file = validate_file(SimulatorFile, data, where, context)
+def load_simulator_profile(
+    catalog: FoodCatalog, path: Path | str | None = None
+) -> SimulatorProfile:
+    """Load and check a simulator profile: ``path`` is a built-in name, a TOML file or None.
+
+    None is the default profile (``paper``). A name of :data:`BUILTIN_PROFILES`
+    wins over a file of the same name (write ``./paper`` for the file); any
+    other value must be a readable file, or the error names ``--sim-profile``
+    and the built-in names.
+    """
+    builtin = _builtin_file(path)
+    if builtin is None:
+        file_path = Path(path or "")
+        if not file_path.is_file():
+            names = ", ".join(BUILTIN_PROFILES)
+            raise BiteaskInputError(
+                "--sim-profile",
+                f"{str(path)!r} is neither a built-in simulator profile ({names}) "
+                "nor an existing TOML file",
+            )
+        data, where = read_toml(file_path, "")
+    else:
+        data, where = read_toml(None, builtin)
+    context = {"catalog": catalog, "builtin": builtin is not None}
+    file = validate_file(file_model(data), data, where, context)
     modules = {m.name: ModuleProfile.from_spec(getattr(file, m.name)) for m in MODULES}
     clutter = {m.name: dict(getattr(file.clutter, m.name)) for m in MODULES}
     foods = {
         label: FoodProfile(spec.m1, spec.m2, tuple(spec.confusable), spec.wrong_action)
         for label, spec in file.foods.items()
     }
-    return SimulatorProfile(modules["m1"], modules["m2"], clutter, foods)
+    name = file.name or (Path(where).stem if builtin is None else "")
+    return SimulatorProfile(
+        modules["m1"], modules["m2"], clutter, foods, file.schema_, name, file.description
+    )
+
+
+def _builtin_file(path: Path | str | None) -> str | None:
+    """The data file of a built-in profile name (None: not a name, a file path)."""
+    if path is None:
+        return BUILTIN_PROFILES[DEFAULT_PROFILE]
+    return BUILTIN_PROFILES.get(str(path))
+
+
+def profile_label(profile: SimulatorProfile) -> str:
+    """One line saying which profile this is: ``name — description`` (reports print it)."""
+    name = profile.name or "unnamed"
+    return f"{name} — {profile.description}" if profile.description else name
 
 
 # ------------------------------------------------------------------- write TOML --
@@ -141,6 +210,10 @@ def profile_to_toml(profile: SimulatorProfile, comment: Sequence[str] = ()) -> s
     """A profile as TOML that :func:`load_simulator_profile` reads back."""
     lines = [f"# {line}" if line else "#" for line in comment]
     lines.append(f"schema = {_string(SIMULATOR_SCHEMA)}")
+    if profile.name:
+        lines.append(f"name = {_string(profile.name)}")
+    if profile.description:
+        lines.append(f"description = {_string(profile.description)}")
     for module in MODULES:
         lines += ["", f"[{module.name}]"]
         prof = profile.module(module)

@@ -1,8 +1,12 @@
-"""The simulator profile, ``simulator.toml`` (schema ``biteask.simulator/2``).
+"""The simulator profile, ``simulator.toml`` (schema ``biteask.simulator/3``, and /2 still read).
 
 What ``--sim-profile`` reads and ``biteask fit-simulator`` writes; the
 generative model behind each number is documented in the built-in file and
-in :mod:`biteask.backends.simulated`. Validating needs the food catalog:
+in :mod:`biteask.backends.simulated`. Schema /3 adds ``error_gain`` (the
+error's lead grows with how far the latent is past the boundary, so the
+confidence has no jump there) and an optional ``name`` and ``description``;
+a /2 file keeps its meaning (an error's lead does not depend on the latent).
+Validating needs the food catalog:
 ``SimulatorFile.model_validate(data, context={"catalog": catalog, "builtin": False})``.
 Every food and confusable must be a catalog food, except in the built-in
 profile (``builtin``), which covers the built-in catalog: with a smaller
@@ -20,13 +24,17 @@ from biteask.formats.base import FileModel, Finite, fail
 if TYPE_CHECKING:
     from biteask.foods import FoodCatalog
 
-SIMULATOR_SCHEMA = "biteask.simulator/2"
+SIMULATOR_SCHEMA = "biteask.simulator/3"
+#: The previous schema, still read (its errors lead by ``error_margin`` alone).
+SIMULATOR_SCHEMA_2 = "biteask.simulator/2"
+SCHEMAS = (SIMULATOR_SCHEMA, SIMULATOR_SCHEMA_2)
 #: Candidates per m1 detection before the top-5 cut: the true label, up to
 #: three confusables and two distractors.
 MAX_CONFUSABLE = 3
 _OLD_SCHEMA = (
-    'schema "biteask.simulator/1" predates systematic errors: add `error_margin` and '
-    "`error_noise` to [m1] and [m2], move [clutter] to [clutter.m1] / [clutter.m2], and "
+    'schema "biteask.simulator/1" predates systematic errors: add `error_margin`, '
+    "`error_gain` and `error_noise` to [m1] and [m2], move [clutter] to [clutter.m1] / "
+    "[clutter.m2], and "
     f'set `schema = "{SIMULATOR_SCHEMA}"` (see the built-in simulator.toml)'
 )
 
@@ -49,8 +57,8 @@ def _spread(value: float) -> float:
 Spread = Annotated[Finite, AfterValidator(_spread)]
 
 
-class ModuleSpec(FileModel):
-    """``[m1]`` or ``[m2]``: the generative parameters of one simulated module."""
+class ModuleSpec2(FileModel):
+    """``[m1]`` or ``[m2]`` of a /2 file: a systematic error leads by ``error_margin``."""
 
     margin: Finite
     temperature: Annotated[Finite, _positive("")]
@@ -59,6 +67,44 @@ class ModuleSpec(FileModel):
     rest: Finite
     error_margin: Annotated[Finite, _positive(" (a systematic error leads)")]
     error_noise: Spread
+
+    @property
+    def error_gain(self) -> float:
+        """/2 has no gain: the lead does not grow with the latent."""
+        return 0.0
+
+
+def _non_negative(value: float) -> float:
+    if value < 0:
+        raise ValueError(f"must be >= 0, got {value}")
+    return value
+
+
+class ModuleSpec(FileModel):
+    """``[m1]`` or ``[m2]``: the generative parameters of one simulated module.
+
+    A systematic error leads by ``(error_margin + error_gain · (−u)) ·
+    exp(error_noise · z′)``: with ``error_margin = 0`` its confidence is
+    continuous in the latent ``u`` at the boundary.
+    """
+
+    margin: Finite
+    temperature: Annotated[Finite, _positive("")]
+    call_noise: Spread
+    image_noise: Spread
+    rest: Finite
+    error_margin: Annotated[Finite, AfterValidator(_non_negative)]
+    error_gain: Annotated[Finite, AfterValidator(_non_negative)]
+    error_noise: Spread
+
+    @model_validator(mode="after")
+    def _errors_lead(self) -> ModuleSpec:
+        if self.error_margin + self.error_gain <= 0:
+            fail(
+                ("error_gain",),
+                "error_margin and error_gain are both 0: a systematic error must lead",
+            )
+        return self
 
 
 class ClutterSpec(FileModel):
@@ -88,6 +134,9 @@ class SimulatorFile(FileModel):
     """A whole simulator profile; ``foods`` keyed by catalog label once validated."""
 
     schema_: str = Field(alias="schema")
+    #: A short name and one sentence saying what the profile is (reports print them).
+    name: str = ""
+    description: str = ""
     m1: ModuleSpec
     m2: ModuleSpec
     clutter: ClutterSpec = Field(default_factory=ClutterSpec)
@@ -96,10 +145,7 @@ class SimulatorFile(FileModel):
     @model_validator(mode="before")
     @classmethod
     def _schema_first(cls, data: Any) -> Any:
-        if isinstance(data, dict) and data.get("schema") == "biteask.simulator/1":
-            fail(("schema",), _OLD_SCHEMA)
-        if isinstance(data, dict) and data.get("schema") != SIMULATOR_SCHEMA:
-            fail(("schema",), f'expected `schema = "{SIMULATOR_SCHEMA}"` at the top')
+        check_simulator_schema(data, SIMULATOR_SCHEMA)
         return data
 
     @field_validator("foods")
@@ -129,6 +175,34 @@ class SimulatorFile(FileModel):
             confusable = _confusables(catalog, label, canonical, spec, builtin)
             out[canonical] = spec.model_copy(update={"confusable": confusable})
         return out
+
+
+class SimulatorFile2(SimulatorFile):
+    """A /2 profile: the same tables, errors that lead by ``error_margin`` alone."""
+
+    m1: ModuleSpec2  # type: ignore[assignment]
+    m2: ModuleSpec2  # type: ignore[assignment]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _schema_first(cls, data: Any) -> Any:
+        check_simulator_schema(data, SIMULATOR_SCHEMA_2)
+        return data
+
+
+def file_model(data: Any) -> type[SimulatorFile]:
+    """The model a parsed profile is validated with, by its ``schema`` (/3 unless it says /2)."""
+    if isinstance(data, dict) and data.get("schema") == SIMULATOR_SCHEMA_2:
+        return SimulatorFile2
+    return SimulatorFile
+
+
+def check_simulator_schema(data: Any, expected: str) -> None:
+    """The ``schema`` line first: /1 gets its migration, anything unknown the expected line."""
+    if isinstance(data, dict) and data.get("schema") == "biteask.simulator/1":
+        fail(("schema",), _OLD_SCHEMA)
+    if isinstance(data, dict) and data.get("schema") != expected:
+        fail(("schema",), f'expected `schema = "{SIMULATOR_SCHEMA}"` at the top')
 
 
 def _confusables(

@@ -23,6 +23,19 @@ and Section II-A):
 
 A seed where no item is wrong at first has no persistence share; the mean
 is over the seeds that have one (their number is reported).
+
+Two kinds of targets say whether the confidences carry the signal the
+paper's did (issue 17), not just its averages:
+
+* **AUROC**: on the test dishes, first attempts (timestep 1, trial 0), the
+  AUROC of −c* as a score for "this answer is wrong", per module, between
+  0.55 and 0.80 (the paper's GPT-4o flagged some of its errors, not all:
+  Rule 1a on m1 caught 2 of 11 wrong timesteps and 3 of 14 right ones);
+* **paper's cells**: at the paper's ε, Rules 1a and 2 on the test dishes,
+  per module: the share of seeds whose balanced accuracy
+  ``(TP/(TP+FN) + TN/(TN+FP)) / 2`` matches or beats the paper's cell of
+  Table I, at least 0.20 — the paper's point is an ordinary draw of the
+  simulator, not a lucky one.
 """
 
 from __future__ import annotations
@@ -37,14 +50,21 @@ from scipy import stats
 
 from biteask.backends.simulated import SimulatedBackend, SimulatorProfile
 from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.experiment_config import split_key
 from biteask.foods import Dish, FoodCatalog
+from biteask.metrics import Confusion
 from biteask.outputs import FloatArray
+from biteask.report.folder import paper_tables
 from biteask.simulation import DecisionTable
 from biteask.spec import M1, M2, MODULES, Mode, Split
 
 STATISTICS = ("top_mean", "top_std", "second_mean", "second_std")
 STATISTIC_NAMES = {"top_mean": "μ*", "top_std": "σ*", "second_mean": "μ+", "second_std": "σ+"}
 SPLITS: tuple[Split, ...] = tuple(Split)
+#: The rules whose paper cells a profile must reach (Table I, test dishes).
+CELL_RULES = ("rule_1a", "rule_2")
+AUROC_BAND = (0.55, 0.80)
+CELL_SHARE = 0.20
 
 
 @dataclass(frozen=True)
@@ -110,7 +130,66 @@ def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
                 f"{m2}.persistence.{split}", f"{m2} persistence ({split})", 1.0, 0.8, 1.0, "1.00"
             )
         )
+    out += auroc_targets(*AUROC_BAND)
+    out += cell_targets(tables)
     return out
+
+
+def auroc_targets(low: float, high: float) -> list[Target]:
+    """First-attempt AUROC of −c* for "wrong" on the test dishes, per module, in [low, high]."""
+    return [
+        Target(f"{m.name}.auroc.test", f"{m.name} AUROC −c* vs wrong (test)", math.nan,
+               low, high, "—")
+        for m in MODULES
+    ]  # fmt: skip
+
+
+def cell_targets(tables: Mapping[str, Any]) -> list[Target]:
+    """Per module and rule of :data:`CELL_RULES`: share of seeds reaching the paper's cell."""
+    out = []
+    for module in (m.name for m in MODULES):
+        for rule in CELL_RULES:
+            cell = tables["modules"][module][rule]
+            paper = balanced_accuracy(_confusion(cell["test"]))
+            out.append(
+                Target(
+                    f"{module}.{rule}.reaches_paper",
+                    f"{module} {rule} ε={cell['best_epsilon']:g} ≥ paper",
+                    paper,
+                    CELL_SHARE,
+                    1.0,
+                    f"bal {paper:.3f}",
+                )
+            )
+    return out
+
+
+def _confusion(row: Mapping[str, int]) -> Confusion:
+    return Confusion(tp=row["TP"], tn=row["TN"], fp=row["FP"], fn=row["FN"])
+
+
+def balanced_accuracy(c: Confusion) -> float:
+    """``(TP/(TP+FN) + TN/(TN+FP)) / 2``; a side with no decisions counts 0.5."""
+    tpr = c.tp / (c.tp + c.fn) if c.tp + c.fn else 0.5
+    tnr = c.tn / (c.tn + c.fp) if c.tn + c.fp else 0.5
+    return (tpr + tnr) / 2.0
+
+
+def first_attempt_auroc(result: ProtocolResult, module: str, split: Split) -> float:
+    """AUROC of −c* (trial 0, first timestep) as a score for "the answer is wrong".
+
+    Mann–Whitney's U over (wrong, right) pairs, ties counting one half (what
+    ``sklearn.metrics.roc_auc_score`` gives); NaN when every answer is right or
+    every one wrong.
+    """
+    features = result.samples[split_key(split)].features(module)
+    score = -np.asarray(features.features.c_star[:, 0], dtype=np.float64)
+    wrong = ~np.asarray(features.correct_single[:, 0], dtype=bool)
+    n_wrong, n_right = int(wrong.sum()), int((~wrong).sum())
+    if n_wrong == 0 or n_right == 0:
+        return math.nan
+    u = stats.mannwhitneyu(score[wrong], score[~wrong], alternative="two-sided").statistic
+    return float(u) / (n_wrong * n_right)
 
 
 def baseline_table(result: ProtocolResult, module: str, split: str) -> DecisionTable:
@@ -143,9 +222,10 @@ def persistence(table: DecisionTable, max_timesteps: int) -> tuple[int, int]:
 
 
 def measure_result(result: ProtocolResult) -> dict[str, float]:
-    """Every target's statistic on one protocol run (NaN where undefined)."""
+    """Every baseline target's statistic on one protocol run (NaN where undefined)."""
     out: dict[str, float] = {}
     for module in (m.name for m in MODULES):
+        out[f"{module}.auroc.test"] = first_attempt_auroc(result, module, Split.TEST)
         ci = result.calibration.intervals(module)
         for stat in STATISTICS:
             out[f"{module}.{stat}"] = float(getattr(ci, stat))
@@ -170,7 +250,34 @@ def measure_seed(
     """Run the protocol (baseline only, per module) at ``seed`` and measure it."""
     backend = SimulatedBackend(catalog, profile, seed, difficulty_scale, temperature_scale)
     config = ProtocolConfig(rules=("baseline",), seed=seed, end_to_end=False)
-    return measure_result(run_protocol(backend, dishes, catalog, config))
+    out = measure_result(run_protocol(backend, dishes, catalog, config))
+    out.update(measure_cells(backend, catalog, dishes, seed, paper_tables()))
+    return out
+
+
+def measure_cells(
+    backend: SimulatedBackend,
+    catalog: FoodCatalog,
+    dishes: Sequence[Dish],
+    seed: int,
+    tables: Mapping[str, Any],
+) -> dict[str, float]:
+    """Per module and rule of :data:`CELL_RULES`, at the paper's ε: 1.0 if the test
+    dishes' balanced accuracy matches or beats the paper's cell, else 0.0."""
+    out: dict[str, float] = {}
+    for rule in CELL_RULES:
+        by_epsilon: dict[float, list[str]] = {}
+        for module in (m.name for m in MODULES):
+            epsilon = float(tables["modules"][module][rule]["best_epsilon"])
+            by_epsilon.setdefault(epsilon, []).append(module)
+        for epsilon, modules in by_epsilon.items():
+            config = ProtocolConfig(rules=(rule,), epsilons=(epsilon,), seed=seed, end_to_end=False)
+            result = run_protocol(backend, dishes, catalog, config, keep_tables=False)
+            for module in modules:
+                paper = balanced_accuracy(_confusion(tables["modules"][module][rule]["test"]))
+                got = balanced_accuracy(result.confusion(module, rule, Split.TEST))
+                out[f"{module}.{rule}.reaches_paper"] = float(got >= paper - 1e-12)
+    return out
 
 
 def measure_seeds(
