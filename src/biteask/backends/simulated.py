@@ -361,7 +361,7 @@ class SimulatedBackend:
         )
         base = np.full((n, plate, width), -np.inf)
         base[rows, cols] = ordinary
-        base[rows, cols, 0] = state.u
+        base[rows, cols, 0] = state.u + self.profile.m1.right_margin
         # A systematic error: a wrong label takes the error logit. Under /3 the
         # truth takes that label's ordinary logit (at u = 0 both sides of the
         # boundary hold the same logits); under /2 the truth is runner-up at 0.
@@ -437,7 +437,8 @@ class SimulatedBackend:
         winner = np.where(stuck, wrong_req, belief)
         runner_up = np.where(stuck, belief, wrong_req)
         runner_up = np.where(runner_up == winner, (winner + 1) % n_act, runner_up)
-        lead = np.where(stuck, state.error_logit[req_pair], state.u[req_pair])
+        right = state.u[req_pair] + self.profile.m2.right_margin
+        lead = np.where(stuck, state.error_logit[req_pair], right)
         base = np.full((r, n_act), OTHER_ACTION_LOGIT)
         base[np.arange(r), runner_up] = 0.0
         base[np.arange(r), winner] = lead

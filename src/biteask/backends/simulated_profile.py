@@ -63,7 +63,9 @@ class ModuleProfile:
     ``error_gain`` and ``error_noise`` set how confident a systematic error is
     (its lead is ``(error_margin + error_gain · (−u)) · exp(error_noise · z′)``);
     ``call_noise`` is redrawn at every call; ``rest`` is the logit of the
-    unshown vocabulary.
+    unshown vocabulary. ``right_margin`` (default 0) is added to a right
+    answer's lead ``u``: above 0, right answers are sure even at the boundary
+    (a jump the other way, for a profile whose confidences tell errors apart).
     """
 
     margin: float
@@ -74,6 +76,7 @@ class ModuleProfile:
     error_margin: float
     error_noise: float
     error_gain: float = 0.0
+    right_margin: float = 0.0
 
     @classmethod
     def from_spec(cls, spec: ModuleSpec | ModuleSpec2) -> ModuleProfile:

@@ -73,6 +73,11 @@ class ModuleSpec2(FileModel):
         """/2 has no gain: the lead does not grow with the latent."""
         return 0.0
 
+    @property
+    def right_margin(self) -> float:
+        """/2 has no right margin: a right answer leads by ``u``."""
+        return 0.0
+
 
 def _non_negative(value: float) -> float:
     if value < 0:
@@ -84,8 +89,9 @@ class ModuleSpec(FileModel):
     """``[m1]`` or ``[m2]``: the generative parameters of one simulated module.
 
     A systematic error leads by ``(error_margin + error_gain · (−u)) ·
-    exp(error_noise · z′)``: with ``error_margin = 0`` its confidence is
-    continuous in the latent ``u`` at the boundary.
+    exp(error_noise · z′)`` and a right answer by ``right_margin + u``: with
+    both margins 0 the confidence is continuous in the latent ``u`` at the
+    boundary.
     """
 
     margin: Finite
@@ -96,6 +102,7 @@ class ModuleSpec(FileModel):
     error_margin: Annotated[Finite, AfterValidator(_non_negative)]
     error_gain: Annotated[Finite, AfterValidator(_non_negative)]
     error_noise: Spread
+    right_margin: Annotated[Finite, AfterValidator(_non_negative)] = 0.0
 
     @model_validator(mode="after")
     def _errors_lead(self) -> ModuleSpec:

@@ -65,6 +65,12 @@ SPLITS: tuple[Split, ...] = tuple(Split)
 CELL_RULES = ("rule_1a", "rule_2")
 AUROC_BAND = (0.55, 0.80)
 CELL_SHARE = 0.20
+#: The AUROC band each built-in profile is made for (``paper``'s is :data:`AUROC_BAND`).
+AUROC_BANDS: dict[str, tuple[float, float]] = {
+    "paper": AUROC_BAND,
+    "confident-errors": (0.45, 0.55),
+    "informative": (0.85, 1.0),
+}
 
 
 @dataclass(frozen=True)
@@ -83,8 +89,14 @@ class Target:
         return self.low - 1e-9 <= mean <= self.high + 1e-9
 
 
-def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
-    """The targets of the module docstring, from the paper's tables."""
+def paper_targets(
+    tables: Mapping[str, Any], auroc_band: tuple[float, float] = AUROC_BAND
+) -> list[Target]:
+    """The targets of the module docstring, from the paper's tables.
+
+    ``auroc_band`` replaces the paper's AUROC band (for a profile made to
+    miss it on purpose, see :data:`AUROC_BANDS`).
+    """
     out: list[Target] = []
     for module in (m.name for m in MODULES):
         paper = tables["calibration_intervals"][module]
@@ -130,7 +142,7 @@ def paper_targets(tables: Mapping[str, Any]) -> list[Target]:
                 f"{m2}.persistence.{split}", f"{m2} persistence ({split})", 1.0, 0.8, 1.0, "1.00"
             )
         )
-    out += auroc_targets(*AUROC_BAND)
+    out += auroc_targets(*auroc_band)
     out += cell_targets(tables)
     return out
 
@@ -246,12 +258,17 @@ def measure_seed(
     profile: SimulatorProfile | None = None,
     difficulty_scale: float = 1.0,
     temperature_scale: float = 1.0,
+    cells: bool = True,
 ) -> dict[str, float]:
-    """Run the protocol (baseline only, per module) at ``seed`` and measure it."""
+    """Run the protocol (baseline only, per module) at ``seed`` and measure it.
+
+    With ``cells``, also Rules 1a and 2 at the paper's ε (:func:`measure_cells`).
+    """
     backend = SimulatedBackend(catalog, profile, seed, difficulty_scale, temperature_scale)
     config = ProtocolConfig(rules=("baseline",), seed=seed, end_to_end=False)
     out = measure_result(run_protocol(backend, dishes, catalog, config))
-    out.update(measure_cells(backend, catalog, dishes, seed, paper_tables()))
+    if cells:
+        out.update(measure_cells(backend, catalog, dishes, seed, paper_tables()))
     return out
 
 
@@ -285,9 +302,10 @@ def measure_seeds(
     dishes: Sequence[Dish],
     seeds: Iterable[int],
     profile: SimulatorProfile | None = None,
+    cells: bool = True,
 ) -> dict[str, FloatArray]:
     """Every statistic, one value per seed (NaN where undefined)."""
-    rows = [measure_seed(catalog, dishes, s, profile) for s in seeds]
+    rows = [measure_seed(catalog, dishes, s, profile, cells=cells) for s in seeds]
     return {key: np.array([row[key] for row in rows]) for key in rows[0]}
 
 
