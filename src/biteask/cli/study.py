@@ -42,7 +42,6 @@ from biteask.cli.common import (
     RulesOption,
     SamplesOption,
     SimDifficultyOption,
-    SimProfileOption,
     SimTemperatureOption,
     TieBreakOption,
     console,
@@ -60,8 +59,10 @@ from biteask.foods import load_catalog, load_dishes
 from biteask.paths import check_output_dir
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
-from biteask.study import StudyInfo, StudySpec, parse_seeds, write_study
+from biteask.backends.simulated_profile import BUILTIN_PROFILES, load_simulator_profile
+from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
 from biteask.study.executors import EXECUTORS, make_executor
+from biteask.study.profiles import PROFILES_FOLDER, combine_profiles, profiles_markdown
 
 HoldoutOption = Annotated[
     bool | None,
@@ -86,6 +87,14 @@ StudyBackendOption = Annotated[
     ),
 ]
 OutOption = Annotated[Path, typer.Option(help="Study folder to write.")]
+StudySimProfileOption = Annotated[
+    str | None,
+    typer.Option(
+        "--sim-profile",
+        help=f"Simulator profile: a built-in name ({', '.join(BUILTIN_PROFILES)}; default "
+        "paper) or a TOML file; several, comma-separated, run side by side.",
+    ),
+]
 WorkersOption = Annotated[
     int | None,
     typer.Option(help="Worker processes (local) or CPUs (local Ray); default: every core."),
@@ -121,7 +130,7 @@ class StudyOptions:
     dishes: Path | None
     sim_difficulty: float
     sim_temperature: float
-    sim_profile: Path | None
+    sim_profile: str | None
     tie_break: str
     samples: str
     plots: bool
@@ -161,13 +170,14 @@ class StudyOptions:
         if self.workers is not None and self.workers < 1:
             raise BiteaskInputError("--workers", f"must be >= 1, got {self.workers}")
         catalog = load_catalog(self.foods)
+        sim_profile = None if self.sim_profile is None else Path(self.sim_profile)
         chosen, brought = make_backend(
             self.backend,
             catalog,
             seed_list[0],
             self.sim_difficulty,
             self.sim_temperature,
-            self.sim_profile,
+            sim_profile,
         )
         if brought is None:
             load_dishes(catalog, self.dishes)
@@ -180,9 +190,27 @@ class StudyOptions:
             dishes=self.dishes,
             sim_difficulty=self.sim_difficulty,
             sim_temperature=self.sim_temperature,
-            sim_profile=self.sim_profile,
+            sim_profile=sim_profile,
         )
         return spec, seed_list, chosen.simulated
+
+    def profile_list(self) -> list[str]:
+        """The profiles of ``--sim-profile`` (comma-separated), each once; [] for the default."""
+        if self.sim_profile is None:
+            return []
+        names = [part.strip() for part in self.sim_profile.split(",")]
+        if any(not name for name in names):
+            raise BiteaskInputError(
+                "--sim-profile", f"an empty profile name in {self.sim_profile!r}"
+            )
+        repeated = sorted({name for name in names if names.count(name) > 1})
+        if repeated:
+            raise BiteaskInputError("--sim-profile", f"{repeated[0]!r} is given twice")
+        if len(names) > 1 and self.backend.partition(":")[0] != "simulated":
+            raise BiteaskInputError(
+                "--sim-profile", f"several profiles need the simulator, not {self.backend!r}"
+            )
+        return names
 
     def _holdout(self, config: ProtocolConfig) -> bool:
         """--holdout, by default on when a conformal rule runs on the simulator.
@@ -215,7 +243,7 @@ def study(
     dishes: DishesOption = None,
     sim_difficulty: SimDifficultyOption = 1.0,
     sim_temperature: SimTemperatureOption = 1.0,
-    sim_profile: SimProfileOption = None,
+    sim_profile: StudySimProfileOption = None,
     tie_break: TieBreakOption = "smallest",
     samples: SamplesOption = "shared",
     plots: PlotsOption = True,
@@ -260,8 +288,59 @@ def study(
 
 
 def run_study(options: StudyOptions) -> None:
-    """Check the options, run every seed, write the study folder and print its summary."""
+    """Check the options, run every seed, write the study folder and print its summary.
+
+    With several ``--sim-profile`` values, each profile is a study of its own
+    under ``profiles/<name>/`` and the top-level files put them side by side
+    (:mod:`biteask.study.profiles`).
+    """
+    profiles = guard(options.profile_list)
+    if len(profiles) > 1:
+        _run_profiles(options, profiles)
+        return
     started = time.perf_counter()
+    document, names, count, over = _run_one(options)
+    print_study(document)
+    console.print(
+        f"\nStudy: {escape(str(options.out))}/ ({names}); {count} {over} "
+        f"in {time.perf_counter() - started:.2f} s"
+    )
+
+
+def _run_profiles(options: StudyOptions, profiles: list[str]) -> None:
+    """One study per profile under ``profiles/<name>/``, then the side-by-side files."""
+    started = time.perf_counter()
+    out = guard(lambda: check_output_dir(options.out, "--out"))
+    catalog = guard(lambda: load_catalog(options.foods))
+    loaded = {value: guard(lambda v=value: load_simulator_profile(catalog, v)) for value in profiles}
+    named = {value: profile.name or value for value, profile in loaded.items()}
+    clash = sorted({n for n in named.values() if list(named.values()).count(n) > 1})
+    if clash:
+        fail(f"--sim-profile: two profiles are both named {clash[0]!r}")
+    documents: dict[str, dict[str, Any]] = {}
+    for value, name in named.items():
+        err_console.print(f"profile {escape(name)}:")
+        sub = replace(options, sim_profile=value, out=out / PROFILES_FOLDER / name)
+        documents[name], _, count, over = _run_one(sub)
+    descriptions = {named[v]: p.description for v, p in loaded.items()}
+    combined = combine_profiles(documents, descriptions)
+    try:
+        (out / "study.json").write_text(study_json(combined), encoding="utf-8")
+        (out / "study.md").write_text(profiles_markdown(combined), encoding="utf-8")
+    except OSError as exc:
+        fail(f"--out: cannot write the study to {exc.filename or out} ({exc.strerror})")
+    for name, document in documents.items():
+        console.print(f"\n[bold]profile {escape(name)}[/]: {escape(descriptions[name])}")
+        print_study(document)
+    console.print(
+        f"\nStudy: {escape(str(out))}/ (study.json, study.md, {PROFILES_FOLDER}/"
+        f"{{{','.join(documents)}}}/); {len(documents)} profiles × {count} {over} "
+        f"in {time.perf_counter() - started:.2f} s"
+    )
+
+
+def _run_one(options: StudyOptions) -> tuple[dict[str, Any], str, int, str]:
+    """Run one study and write its folder: (document, files written, seeds, their word)."""
     spec, seed_list, simulated = guard(options.setup)
     run_on = guard(lambda: make_executor(options.executor, options.workers, options.ray_address))
     over = "bootstrap resamples" if spec.bootstrap else "seeds"
@@ -292,12 +371,7 @@ def run_study(options: StudyOptions) -> None:
             "[yellow]plots skipped:[/] install matplotlib with "
             + escape("pip install 'biteask[plots]'")
         )
-    print_study(document)
-    names = ", ".join(p.name for p in written)
-    console.print(
-        f"\nStudy: {escape(str(out))}/ ({names}); {len(seed_list)} {over} "
-        f"in {time.perf_counter() - started:.2f} s"
-    )
+    return document, ", ".join(p.name for p in written), len(seed_list), over
 
 
 def print_study(document: dict[str, Any]) -> None:
