@@ -26,6 +26,11 @@ from rich.table import Table
 from rich.text import Text
 
 from biteask.backends.registry import backend_names
+from biteask.backends.simulated_profile import (
+    BUILTIN_PROFILES,
+    SimulatorProfile,
+    load_simulator_profile,
+)
 from biteask.cli.common import (
     DEFAULT_RULES,
     AlphaOption,
@@ -55,11 +60,10 @@ from biteask.cli.common import (
 )
 from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig
-from biteask.foods import load_catalog, load_dishes
+from biteask.foods import FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
-from biteask.backends.simulated_profile import BUILTIN_PROFILES, load_simulator_profile
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
 from biteask.study.executors import EXECUTORS, make_executor
 from biteask.study.profiles import PROFILES_FOLDER, combine_profiles, profiles_markdown
@@ -312,7 +316,7 @@ def _run_profiles(options: StudyOptions, profiles: list[str]) -> None:
     started = time.perf_counter()
     out = guard(lambda: check_output_dir(options.out, "--out"))
     catalog = guard(lambda: load_catalog(options.foods))
-    loaded = {value: guard(lambda v=value: load_simulator_profile(catalog, v)) for value in profiles}
+    loaded = {value: _load_profile(catalog, value) for value in profiles}
     named = {value: profile.name or value for value, profile in loaded.items()}
     clash = sorted({n for n in named.values() if list(named.values()).count(n) > 1})
     if clash:
@@ -337,6 +341,10 @@ def _run_profiles(options: StudyOptions, profiles: list[str]) -> None:
         f"{{{','.join(documents)}}}/); {len(documents)} profiles × {count} {over} "
         f"in {time.perf_counter() - started:.2f} s"
     )
+
+
+def _load_profile(catalog: FoodCatalog, value: str) -> SimulatorProfile:
+    return guard(lambda: load_simulator_profile(catalog, value))
 
 
 def _run_one(options: StudyOptions) -> tuple[dict[str, Any], str, int, str]:

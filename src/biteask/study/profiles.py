@@ -43,7 +43,8 @@ def combine_profiles(
 
 
 def _cell(summary: Mapping[str, float], digits: int) -> str:
-    return f"{summary['mean']:.{digits}f} [{summary['ci_low']:.{digits}f}, {summary['ci_high']:.{digits}f}]"
+    low, high = summary["ci_low"], summary["ci_high"]
+    return f"{summary['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
