@@ -1,7 +1,7 @@
 """simulator.toml as one pydantic model, checked against a catalog: each check names file and field.
 
 Each case edits the built-in profile in one place; the built-in ``[m1]`` has
-margin 4.7, temperature 0.71, image_noise 0.33, and ``[foods.strawberry]``
+margin 4.6, temperature 0.71, image_noise 0.33, and ``[foods.strawberry]``
 (the first food) confusable = ["raspberry", "cherry tomato"], wrong_action "scoop".
 """
 
@@ -34,35 +34,39 @@ def _message(tmp_path: Path, text: str) -> str:
     return info.value.problem
 
 
-MODULE_FIELDS = "call_noise, error_margin, error_noise, image_noise, margin, rest, temperature"
+MODULE_FIELDS = (
+    "call_noise, error_gain, error_margin, error_noise, image_noise, margin, rest, "
+    "right_margin, temperature"
+)
 
 
 @pytest.mark.parametrize(
     ("old", "new", "expected"),
     [
         (
-            'schema = "biteask.simulator/2"',
+            'schema = "biteask.simulator/3"',
             'schema = "x"',
-            'field `schema`: expected `schema = "biteask.simulator/2"` at the top',
+            'field `schema`: expected `schema = "biteask.simulator/3"` at the top',
         ),
         (
             "[m2]\n",
             "[m9]\n",
-            "field `m9`: unknown field; expected one of clutter, foods, m1, m2, schema",
+            "field `m9`: unknown field; expected one of "
+            "clutter, description, foods, m1, m2, name, schema",
         ),
         (
             "[m1]\nmargin",
             "[m1]\ncolour = 1\nmargin",
             f"field `m1.colour`: unknown field; expected one of {MODULE_FIELDS}",
         ),
-        ("[m1]\nmargin = 4.7\n", "[m1]\n", "field `m1.margin`: Field required"),
+        ("[m1]\nmargin = 4.6\n", "[m1]\n", "field `m1.margin`: Field required"),
         (
-            "[m1]\nmargin = 4.7",
+            "[m1]\nmargin = 4.6",
             "[m1]\nmargin = '4.7'",
             "field `m1.margin`: must be a number, got '4.7'",
         ),
         (
-            "[m1]\nmargin = 4.7",
+            "[m1]\nmargin = 4.6",
             "[m1]\nmargin = true",
             "field `m1.margin`: must be a number, got True",
         ),
@@ -141,10 +145,10 @@ def test_each_check_names_the_file_and_field(
 
 
 def test_the_old_schema_says_what_to_add(tmp_path: Path) -> None:
-    text = _edited('schema = "biteask.simulator/2"', 'schema = "biteask.simulator/1"')
+    text = _edited('schema = "biteask.simulator/3"', 'schema = "biteask.simulator/1"')
     assert _message(tmp_path, text).startswith(
         'field `schema`: schema "biteask.simulator/1" predates systematic errors: '
-        "add `error_margin` and `error_noise` to [m1] and [m2]"
+        "add `error_margin`, `error_gain` and `error_noise` to [m1] and [m2]"
     )
 
 

@@ -35,7 +35,7 @@ def _plate(catalog: FoodCatalog, name: str, label: str) -> PlateImage:
 
 
 def _noiseless(catalog: FoodCatalog, **foods: tuple[float, float]) -> SimulatorProfile:
-    """margin 3, temperature 1, rest −4, error margin 2, no noise anywhere.
+    """margin 3, temperature 1, rest −4, error margin 2 (no gain), no noise anywhere.
 
     Every food has difficulty 0 except those given as ``label=(m1, m2)``; the
     built-in confusables and wrong actions stay.
@@ -50,6 +50,8 @@ def _noiseless(catalog: FoodCatalog, **foods: tuple[float, float]) -> SimulatorP
         rest=-4.0,
         error_margin=2.0,
         error_noise=0.0,
+        error_gain=0.0,
+        right_margin=0.0,
     )
     table = {label: replace(spec, m1=0.0, m2=0.0) for label, spec in base.foods.items()}
     for label, (d1, d2) in foods.items():

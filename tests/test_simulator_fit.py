@@ -66,7 +66,11 @@ register(app)
 
 
 def known_profile(catalog: FoodCatalog) -> SimulatorProfile:
-    """The built-in profile with other knobs: what the fit has to find."""
+    """The built-in profile with other knobs: what the fit has to find.
+
+    The fit models the /2 error (a lead of ``error_margin · exp(error_noise · z′)``,
+    the truth runner-up at 0), so the known profile is a /2 one: no gain.
+    """
     base = load_simulator_profile(catalog)
     foods = dict(base.foods)
     for food, (d1, d2) in FOODS.items():
@@ -79,6 +83,7 @@ def known_profile(catalog: FoodCatalog) -> SimulatorProfile:
         image_noise=1.2,
         error_margin=2.5,
         error_noise=0.4,
+        error_gain=0.0,
     )
     m2 = replace(
         base.m2,
@@ -88,8 +93,9 @@ def known_profile(catalog: FoodCatalog) -> SimulatorProfile:
         image_noise=1.5,
         error_margin=3.0,
         error_noise=0.5,
+        error_gain=0.0,
     )
-    return SimulatorProfile(m1, m2, {"m1": {}, "m2": {}}, foods)
+    return SimulatorProfile(m1, m2, {"m1": {}, "m2": {}}, foods, schema="biteask.simulator/2")
 
 
 def plates(catalog: FoodCatalog, per_food: int, tag: str) -> list[PlateImage]:

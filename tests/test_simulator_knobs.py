@@ -157,28 +157,58 @@ def test_non_finite_profile_numbers_are_rejected_by_name(
     assert str(info.value) == f"{path}: {where}"
 
 
-def test_negative_spreads_and_a_non_positive_error_margin_are_rejected(tmp_path: Path) -> None:
+def test_negative_spreads_and_an_error_that_cannot_lead_are_rejected(tmp_path: Path) -> None:
     catalog = default_catalog()
     for old, new, message in (
-        # The built-in [m1] has call_noise = 0.22 and error_margin = 2.3.
+        # The built-in [m1] has call_noise = 0.18, error_margin = 0.0, error_gain = 1.2.
         (
             "call_noise = ",
             "call_noise = -",
-            "field `m1.call_noise`: must be >= 0 (it is a standard deviation), got -0.22",
+            "field `m1.call_noise`: must be >= 0 (it is a standard deviation), got -0.18",
         ),
         (
-            "error_margin = ",
-            "error_margin = -",
-            "field `m1.error_margin`: must be > 0 (a systematic error leads), got -2.3",
+            "error_gain = ",
+            "error_gain = -",
+            "field `m1.error_gain`: must be >= 0, got -1.2",
+        ),
+        (
+            "error_gain = 1.2",
+            "error_gain = 0",
+            "field `m1.error_gain`: error_margin and error_gain are both 0: "
+            "a systematic error must lead",
         ),
     ):
         with pytest.raises(BiteaskInputError, match=re.escape(message)):
             load_simulator_profile(catalog, _profile_with(tmp_path, old, new))
 
 
+def test_a_schema_2_profile_still_needs_a_positive_error_margin(tmp_path: Path) -> None:
+    # /2 has no error_gain: its error leads by error_margin alone, so 0 is refused.
+    text = _profile_with(tmp_path, "error_gain = 1.2\n", "").read_text("utf-8")
+    text = text.replace('schema = "biteask.simulator/3"', 'schema = "biteask.simulator/2"')
+    path = tmp_path / "two.toml"
+    path.write_text(_without_v3_fields(text), encoding="utf-8")
+    with pytest.raises(BiteaskInputError, match=re.escape(
+        "field `m1.error_margin`: must be > 0 (a systematic error leads), got 0.0"
+    )):  # fmt: skip
+        load_simulator_profile(catalog := default_catalog(), path)
+    path.write_text(path.read_text("utf-8").replace("error_margin = 0.0", "error_margin = 2.3"))
+    assert load_simulator_profile(catalog, path).m1.error_margin == 2.3
+
+
+def _without_v3_fields(text: str) -> str:
+    """A /3 profile's text without what /2 does not know (name, description, error_gain)."""
+    keep = [
+        line
+        for line in text.splitlines()
+        if not line.startswith(("name = ", "description = ", "error_gain = ", "right_margin = "))
+    ]
+    return "\n".join(keep) + "\n"
+
+
 def test_a_profile_of_the_old_schema_says_what_to_add(tmp_path: Path) -> None:
     path = _profile_with(
-        tmp_path, 'schema = "biteask.simulator/2"', 'schema = "biteask.simulator/1"'
+        tmp_path, 'schema = "biteask.simulator/3"', 'schema = "biteask.simulator/1"'
     )
     with pytest.raises(BiteaskInputError, match="error_margin"):
         load_simulator_profile(default_catalog(), path)

@@ -411,6 +411,10 @@ def test_cli_no_end_to_end_and_no_plots(tmp_path: Path) -> None:
         (["--backend", "replay:"], "--backend"),
         (["--sim-difficulty", "nan"], "--sim-difficulty"),
         (["--sim-temperature", "0"], "--sim-temperature"),
+        (["--sim-profile", "papr"], "--sim-profile"),
+        (["--sim-profile", "paper,,informative"], "--sim-profile"),
+        (["--sim-profile", "paper,paper"], "--sim-profile"),
+        (["--sim-profile", "paper,papr"], "--sim-profile"),
     ],
 )
 def test_cli_bad_options_are_named_before_any_run(
