@@ -188,7 +188,12 @@ SimTemperatureOption = Annotated[
     ),
 ]
 SimProfileOption = Annotated[
-    Path | None, typer.Option("--sim-profile", help="Simulator profile TOML.")
+    Path | None,
+    typer.Option(
+        "--sim-profile",
+        help="Simulator profile: a built-in name (paper, confident-errors, informative) "
+        "or a TOML file.",
+    ),
 ]
 TieBreakOption = Annotated[
     str,
