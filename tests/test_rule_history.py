@@ -139,7 +139,9 @@ def test_ask_at_retry_runs_in_reproduce(tmp_path: Path) -> None:
     done = CliRunner().invoke(app, args)
     assert done.exit_code == 0, done.output
     rows = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
-    mine = [r for r in rows if r["rule"] == "ask_at_retry"]
+    # The first line of a biteask.decisions/2 log is the run line, not a decision.
+    assert rows[0]["kind"] == "run"
+    mine = [r for r in rows[1:] if r["rule"] == "ask_at_retry"]
     assert mine and {r["queried"] for r in mine} == {True, False}
     for row in mine:
         assert row["queried"] == (row["timestep"] >= 2)

@@ -237,14 +237,19 @@ class _Lockstep:
             step = _Step(p, t, lanes, self.layout[lanes % self.n_dishes, p], lanes // self.n_dishes)
             done = np.ones(lanes.size, dtype=bool)
             asked_before = np.zeros(lanes.size, dtype=bool)
+            # Whether the upstream module's label is the person's (asked now, or a
+            # remembered answer): the next stage is then told the truth.
+            informed = asked_before
             self.row_lanes.append(lanes)
             for k in range(self.n_stages):
                 query_type = self.runs[0][k].spec.query_type
                 w = self.tracker.predict(lanes, query_type)
                 first: dict[str, FloatArray] | None = {} if t == 0 else None
-                queried, correct = self._decide_stage(k, step, w, asked_before, first)
+                queried, correct = self._decide_stage(k, step, w, (asked_before, informed), first)
                 if first is not None:
                     self.first.add(k, lanes, queried, correct, first)
+                remembered = self.memory.recall(k, step.run_of, step.inst)
+                informed = queried | remembered if self.memory.enabled else queried
                 self.memory.note(k, step.run_of, step.inst, queried)
                 self.tracker.observe(lanes, query_type, queried)
                 self.row_queried[k].append(queried)
@@ -260,14 +265,17 @@ class _Lockstep:
         k: int,
         step: _Step,
         w: FloatArray,
-        asked_before: BoolArray,
+        upstream: tuple[BoolArray, BoolArray],
         first: dict[str, FloatArray] | None = None,
     ) -> tuple[BoolArray, BoolArray]:
         """Stage ``k``'s decisions and correctness on every lane of ``step``.
 
+        ``upstream`` is, per lane, whether the previous stage asked and whether
+        its label is the person's (asked, or remembered with memory on).
         ``first`` (first timestep only) receives, per lane, the quantities the
         rules name in ``first_step_metrics`` (NaN for lanes of other rules).
         """
+        asked_before, informed = upstream
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         stage0 = self.runs[0][k]
@@ -276,7 +284,7 @@ class _Lockstep:
             step.t, self.memory.recall(k, step.run_of, step.inst), asked_before, step.lanes
         )
         common = (
-            gather(stage0.features, stage0.after_query, step.inst, step.t, asked_before, past)
+            gather(stage0.features, stage0.after_query, step.inst, step.t, informed, past)
             if self.shared[k]
             else None
         )
@@ -292,7 +300,7 @@ class _Lockstep:
                     stage.after_query,
                     step.inst[lo:hi],
                     step.t,
-                    asked_before[lo:hi],
+                    informed[lo:hi],
                     past.part(lo, hi),
                 )
             else:

@@ -74,13 +74,14 @@ def gather(
     told: ModuleFeatures | None,
     inst: IntArray,
     t: int,
-    asked_before: BoolArray,
+    informed: BoolArray,
     past: HistoryArrays,
 ) -> Gathered:
     """What a stage has of instances ``inst`` at timestep ``t`` (0-based).
 
-    Where the previous stage asked (``asked_before``), the stage sees ``told``'s
-    features (for m2: its answers about the true label); its features carry
+    Where the previous stage's label is the person's (``informed``: it asked, or
+    its answer was remembered), the stage sees ``told``'s features (for m2: its
+    answers about the true label); its features carry
     the items' history ``past``.
     """
     at = (inst, np.full_like(inst, t))
@@ -89,11 +90,11 @@ def gather(
         return replace(got, features=got.features.with_history(past))
     after = _take(told, at)
     return Gathered(
-        after.features.select(asked_before, got.features).with_history(past),
-        np.where(asked_before, after.correct_single, got.correct_single),
-        np.where(asked_before, after.correct_majority, got.correct_majority),
-        _either(asked_before, after.truth_rank, got.truth_rank),
-        _either(asked_before, after.truth_confidence, got.truth_confidence),
+        after.features.select(informed, got.features).with_history(past),
+        np.where(informed, after.correct_single, got.correct_single),
+        np.where(informed, after.correct_majority, got.correct_majority),
+        _either(informed, after.truth_rank, got.truth_rank),
+        _either(informed, after.truth_confidence, got.truth_confidence),
     )
 
 
