@@ -11,7 +11,18 @@ with a ``sensor_msgs/msg/CompressedImage`` message, its ``data`` base64 as
 rosbridge encodes ``uint8[]``) to its subscribers, as a camera does. Every
 message received is kept in ``received`` so tests assert what the client sent;
 every frame sent is kept in ``published``. ``drop()`` closes every
-connection, as a robot that goes away does.
+connection, as a robot that goes away does: a held goal stays active (the arm
+does not stop because its client went), as on a ROS 2 action server.
+
+It speaks ada_feeding's names (``speak_ada_feeding``): the masks of a
+segmentation are named ``food_id_N`` as ``ada_feeding_perception`` names them,
+the action servers are ``SegmentAllItems`` and ``AcquireFood``, the report
+service ``/ada_feeding_action_select/action_report``. Every action also has
+the ROS 2 action's own interfaces: ``ACTION/_action/cancel_goal``
+(``action_msgs/srv/CancelGoal``; a zero goal id cancels all its goals) and
+``ACTION/_action/status`` (``action_msgs/msg/GoalStatusArray``, sent at once
+to a new subscriber, as its transient-local QoS does, and on every change).
+``most_active`` is the most goals of one action active at once.
 """
 
 from __future__ import annotations
@@ -31,8 +42,40 @@ from websockets.exceptions import ConnectionClosed
 Json = dict[str, Any]
 
 #: action_msgs/GoalStatus values rosbridge puts in action_result's "status"
+GOAL_EXECUTING = 2
 GOAL_SUCCEEDED = 4
 GOAL_CANCELED = 5
+#: As ada_feeding's report service is named (ada_feeding_launch.xml remaps ~/action_report).
+REPORT_SERVICE = "/ada_feeding_action_select/action_report"
+HEADER = {"stamp": {"sec": 12, "nanosec": 5}, "frame_id": "camera_color_optical_frame"}
+CAMERA_INFO = {"height": 480, "width": 640, "k": [1.0] * 9}
+FEEDBACK = {
+    "is_planning": False,
+    "action_info_populated": True,
+    "action_index": 2,
+    "posthoc": [0.5],
+    "selection_id": "sel-7",
+}
+
+
+def mask(item_id: str, confidence: float) -> Json:
+    """One ``ada_feeding_msgs/Mask`` as rosbridge sends it."""
+    return {
+        "roi": {"x_offset": 10, "y_offset": 20, "height": 30, "width": 40},
+        "mask": {"format": "png", "data": []},
+        "average_depth": 0.3,
+        "item_id": item_id,
+        "confidence": confidence,
+    }
+
+
+def ada_feeding_masks(confidences: list[float]) -> list[Json]:
+    """Masks named as ada_feeding_perception names them: ``food_id_0``, ``food_id_1``, …
+
+    (``segment_from_point.py``: ``item_id = f"food_id_{mask_num:d}"``, surest first.)
+    """
+    ranked = sorted(confidences, reverse=True)
+    return [mask(f"food_id_{number:d}", score) for number, score in enumerate(ranked)]
 
 
 @dataclass
@@ -58,6 +101,7 @@ class RosbridgeLoopback:
         self._loop = asyncio.new_event_loop()
         self._server: Server | None = None
         self._held: dict[str, tuple[ServerConnection, Json]] = {}
+        self.most_active = 0
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self.goal_arrived = threading.Event()
         self.subscribers: dict[str, list[ServerConnection]] = {}
@@ -85,6 +129,38 @@ class RosbridgeLoopback:
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
+
+    def speak_ada_feeding(self, items: list[Json] | None = None, hold: bool = False) -> None:
+        """Answer as ada_feeding does: segmentation, AcquireFood (held if ``hold``), report."""
+        detected = items if items is not None else ada_feeding_masks([0.9, 0.6])
+        self.actions["SegmentAllItems"] = ActionScript(
+            result={
+                "status": 0,
+                "header": HEADER,
+                "camera_info": CAMERA_INFO,
+                "detected_items": detected,
+            }
+        )
+        self.actions["AcquireFood"] = ActionScript(
+            result={"status": 0}, feedback=[FEEDBACK], hold=hold
+        )
+        self.services[REPORT_SERVICE] = lambda args: {"success": True, "status": "Success"}
+
+    def active(self, action: str) -> list[str]:
+        """The ids of the goals of ``action`` active now (held, not cancelled)."""
+        return [gid for gid, (_, goal) in self._held.items() if goal["action"] == action]
+
+    def finish(self, action: str, values: Json) -> None:
+        """End every held goal of ``action`` with ``values`` (the arm got there)."""
+
+        async def run() -> None:
+            for gid in self.active(action):
+                connection, goal = self._held.pop(gid)
+                with contextlib.suppress(ConnectionClosed):
+                    await _send(connection, _result(goal, values, GOAL_SUCCEEDED))
+            await self._publish_status(action)
+
+        asyncio.run_coroutine_threadsafe(run(), self._loop).result(10)
 
     def ops(self, op: str) -> list[Json]:
         """The received messages of one op, in order."""
@@ -142,6 +218,11 @@ class RosbridgeLoopback:
             elif op == "subscribe":
                 self.subscribers.setdefault(message["topic"], []).append(connection)
                 self.subscribed.set()
+                if message["topic"].endswith("/_action/status"):
+                    action = message["topic"].removesuffix("/_action/status")
+                    await _send(connection, self._status_message(action))
+            elif op == "call_service" and message["service"].endswith("/_action/cancel_goal"):
+                await self._cancel_all(connection, message)
             elif op == "unsubscribe":
                 with contextlib.suppress(ValueError):
                     self.subscribers.get(message["topic"], []).remove(connection)
@@ -172,7 +253,9 @@ class RosbridgeLoopback:
             )
         if script.hold:
             self._held[message["id"]] = (connection, message)
+            self.most_active = max(self.most_active, len(self.active(message["action"])))
             self.goal_arrived.set()
+            await self._publish_status(message["action"])
             return
         await _send(connection, _result(message, script.result, GOAL_SUCCEEDED))
 
@@ -180,7 +263,32 @@ class RosbridgeLoopback:
         held = self._held.pop(message["id"], None)
         if held is not None:
             connection, goal = held
-            await _send(connection, _result(goal, {"status": 3}, GOAL_CANCELED))
+            # The goal's own client may be gone (a dropped link): its result goes nowhere.
+            with contextlib.suppress(ConnectionClosed):
+                await _send(connection, _result(goal, {"status": 3}, GOAL_CANCELED))
+            await self._publish_status(goal["action"])
+
+    async def _cancel_all(self, connection: ServerConnection, message: Json) -> None:
+        action = message["service"].removesuffix("/_action/cancel_goal")
+        canceling = self.active(action)
+        for gid in canceling:
+            await self._cancel({"id": gid})
+        values = {"return_code": 0, "goals_canceling": [{"goal_id": gid} for gid in canceling]}
+        response = {"op": "service_response", "id": message.get("id"), "values": values}
+        await _send(connection, {**response, "service": message["service"], "result": True})
+
+    def _status_message(self, action: str) -> Json:
+        goals = [
+            {"goal_info": {"goal_id": gid}, "status": GOAL_EXECUTING} for gid in self.active(action)
+        ]
+        topic = f"{action}/_action/status"
+        return {"op": "publish", "topic": topic, "msg": {"status_list": goals}}
+
+    async def _publish_status(self, action: str) -> None:
+        message = self._status_message(action)
+        for connection in list(self.subscribers.get(message["topic"], [])):
+            with contextlib.suppress(ConnectionClosed):
+                await _send(connection, message)
 
 
 def _result(goal: Json, values: Json, status: int) -> Json:

@@ -20,7 +20,7 @@ from biteask.live.memory import LiveMemory, Recall
 from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus
+from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt
 from test_live_session_stop import TINY, Crash, ScriptedFront, ScriptedRobot
 
 MISS = AcquisitionStatus.MOTION_FAILED
@@ -104,12 +104,19 @@ class CrashOnce(ScriptedRobot):
         self.crashed = False
 
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
         if not self.crashed:
             self.crashed = True
+            if attempt is not None:
+                attempt.sent()  # the goal went out, then the process died
             raise Crash("robot")
-        return await super().acquire(food, action, item_id)
+        return await super().acquire(food, action, item_id, attempt=attempt)
 
 
 def test_a_resumed_session_rebuilds_its_memory_from_the_log(tmp_path: Path, tiny: Path) -> None:

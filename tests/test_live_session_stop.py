@@ -18,7 +18,7 @@ from biteask.live.questions import Question, QuestionKind, Reply
 from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, RobotStatus
+from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt, RobotStatus
 
 TINY = """schema = "biteask.dishes/1"
 
@@ -62,9 +62,16 @@ class ScriptedRobot:
         self.commands: list[tuple[str, str]] = []
 
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
         self.commands.append((food, action))
+        if attempt is not None:
+            attempt.sent()
         return AcquisitionOutcome(next(self.statuses, AcquisitionStatus.SUCCESS), "scripted")
 
     async def cancel(self) -> None:

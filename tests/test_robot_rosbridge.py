@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import copy
 from collections.abc import Iterator
-from typing import Any
 
 import pytest
 
@@ -15,48 +14,24 @@ pytest.importorskip("websockets")
 
 from biteask.robot import AcquisitionOutcome, AcquisitionStatus, Robot, RobotDisconnected
 from biteask.robot.rosbridge import RosbridgeRobot
-from rosbridge_server import ActionScript, RosbridgeLoopback
+from rosbridge_server import (
+    CAMERA_INFO,
+    FEEDBACK,
+    HEADER,
+    REPORT_SERVICE,
+    ActionScript,
+    RosbridgeLoopback,
+    mask,
+)
 
-HEADER = {"stamp": {"sec": 12, "nanosec": 5}, "frame_id": "camera_color_optical_frame"}
-CAMERA_INFO = {"height": 480, "width": 640, "k": [1.0] * 9}
-
-
-def mask(item_id: str, confidence: float) -> dict[str, Any]:
-    return {
-        "roi": {"x_offset": 10, "y_offset": 20, "height": 30, "width": 40},
-        "mask": {"format": "png", "data": []},
-        "average_depth": 0.3,
-        "item_id": item_id,
-        "confidence": confidence,
-    }
-
-
-ITEMS = [mask("food_1", 0.6), mask("food_2", 0.9)]
-FEEDBACK = {
-    "is_planning": False,
-    "action_info_populated": True,
-    "action_index": 2,
-    "posthoc": [0.5],
-    "selection_id": "sel-7",
-}
+# As ada_feeding_perception names masks (food_id_N), in the order it returns them.
+ITEMS = [mask("food_id_0", 0.6), mask("food_id_1", 0.9)]
 
 
 @pytest.fixture
 def server() -> Iterator[RosbridgeLoopback]:
     with RosbridgeLoopback() as loopback:
-        loopback.actions["SegmentAllItems"] = ActionScript(
-            result={
-                "status": 0,
-                "header": HEADER,
-                "camera_info": CAMERA_INFO,
-                "detected_items": copy.deepcopy(ITEMS),
-            }
-        )
-        loopback.actions["AcquireFood"] = ActionScript(result={"status": 0}, feedback=[FEEDBACK])
-        loopback.services["ada_feeding_action_select/action_report"] = lambda args: {
-            "success": True,
-            "status": "Success",
-        }
+        loopback.speak_ada_feeding(copy.deepcopy(ITEMS))
         yield loopback
 
 
@@ -90,19 +65,19 @@ def test_one_acquisition_sends_segment_acquire_and_report_as_mapped(
         "detected_food": ITEMS[1],
     }
     (report,) = server.ops("call_service")
-    assert report["service"] == "ada_feeding_action_select/action_report"
+    assert report["service"] == REPORT_SERVICE
     assert report["args"] == {"id": "sel-7", "posthoc": [0.5], "action_index": 2, "loss": 0.0}
 
 
 def test_an_item_id_chooses_that_mask(server: RosbridgeLoopback) -> None:
-    attempt(server, item_id="food_1")
+    attempt(server, item_id="food_id_0")
     assert server.ops("send_action_goal")[1]["args"]["detected_food"] == ITEMS[0]
 
 
 def test_an_item_id_not_detected_is_a_perception_failure_and_no_goal(
     server: RosbridgeLoopback,
 ) -> None:
-    outcome = attempt(server, item_id="food_9")
+    outcome = attempt(server, item_id="food_id_9")
     assert outcome.status is AcquisitionStatus.PERCEPTION_FAILED
     assert [goal["action"] for goal in server.ops("send_action_goal")] == ["SegmentAllItems"]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from biteask.live.log import SessionLog
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, RobotStatus
+from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt, RobotStatus
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import WATCH_INTERVAL_S, PageGuardedRobot
 
@@ -48,9 +48,16 @@ class HeldRobot:
         self._done: asyncio.Future[AcquisitionStatus] | None = None
 
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
         self.commands.append((food, action, item_id))
+        if attempt is not None:
+            attempt.sent()
         self._done = asyncio.get_running_loop().create_future()
         return AcquisitionOutcome(await self._done)
 

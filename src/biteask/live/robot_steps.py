@@ -1,9 +1,16 @@
 """The robot's part of a live session: each attempt, a stopped motion, and the outcome.
 
-An attempt is a robot command, logged before it is sent, and the robot's
-report, logged when it comes. When the report is CANCELED (the person pressed
-STOP, or the page's heartbeat was lost and the motion was stopped), the
-attempt neither got nor missed the bite: the person is asked what now,
+An attempt is a robot command, logged before it is sent (``robot_command``),
+marked sent once the robot says its goal went out (``robot_sent``), and the
+robot's report, logged when it comes (``robot_outcome``). A resumed session
+that finds a command without a report cancels every goal first and waits until
+the robot reports none (:func:`~biteask.robot.safety.settle`); then a command
+that was sent is asked about ("Did I get it?"), and one never sent is marked
+``robot_not_sent`` and sent: it was no attempt. A link that drops during a
+motion is settled the same way before "Try again?" is offered.
+
+When the report is CANCELED (the person pressed STOP, or the page's
+heartbeat was lost and the motion was stopped), the attempt neither got nor missed the bite: the person is asked what now,
 **Resume** (the same food and action again) or **Back** (they choose the food
 and the action themselves), and the timestep goes on with a new attempt. The
 keys say which attempt a step belongs to: the first attempt of a timestep is
@@ -26,12 +33,22 @@ from biteask.live.questions import (
     action_question,
     confirm_question,
     question_id,
+    retry_question,
     stopped_question,
 )
 from biteask.live.session_data import SessionSettings
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Robot, RobotDisconnected
+from biteask.robot.base import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Attempt,
+    Robot,
+    RobotDisconnected,
+)
+from biteask.robot.safety import settle
 from biteask.spec import QueryType
 from biteask.workload import PastQuery
+
+NOT_CONNECTED = "The robot is not connected."
 
 
 def attempt_key(number: int, timestep: int, attempt: int) -> str:
@@ -60,9 +77,6 @@ class RobotSteps:
     async def _ask_food(self, base: str, guess: str, plate: list[str]) -> str:
         raise NotImplementedError
 
-    async def _trouble(self, key: str, error: str, words: str) -> None:
-        raise NotImplementedError
-
     async def _tell(self, message: str) -> None:
         raise NotImplementedError
 
@@ -84,31 +98,41 @@ class RobotSteps:
     async def _command(
         self, number: int, key: str, food: str, action: str
     ) -> AcquisitionOutcome | None:
-        """Send the command (logged first) and log the report; None if a restart lost it."""
-        if self.log.find(key) is None:
-            item = f"bite-{number}"
+        """Send the command and log the report; None if a crash lost the report of a sent one."""
+        logged = self.log.find(f"{key}/robot")
+        if logged is not None:
+            return AcquisitionOutcome(AcquisitionStatus(logged.data["code"]), logged.data["detail"])
+        if self.log.find(key) is not None:
+            # A resumed session: the arm may still move on a goal of the killed process.
+            await self._settle_after_crash(key)
+            if self.log.find(f"{key}/sent") is not None:
+                return None  # sent, its report lost: the person says whether it got the bite
+            # Logged but never sent: no attempt happened. Marked so, and sent now.
+            self.log.append("robot_not_sent", {"command": key}, key=f"{key}/not-sent")
+        else:
             self.log.append(
                 "robot_command",
-                {"robot": self.robot.name, "food": food, "action": action, "item_id": item},
+                {"robot": self.robot.name, "food": food, "action": action, "bite": number},
                 key=key,
             )
-            outcome = await self._acquire(key, food, action, item)
-            self.log.append(
-                "robot_outcome",
-                {
-                    "status": outcome.status.name,
-                    "code": int(outcome.status),
-                    "detail": outcome.detail,
-                    "succeeded": outcome.succeeded,
-                },
-                key=f"{key}/robot",
-            )
-            return outcome
-        logged = self.log.find(f"{key}/robot")
-        if logged is None:
-            # Sent before a restart, its report never logged: not sent again.
-            return None
-        return AcquisitionOutcome(AcquisitionStatus(logged.data["code"]), logged.data["detail"])
+        outcome = await self._acquire(key, food, action)
+        self.log.append(
+            "robot_outcome",
+            {
+                "status": outcome.status.name,
+                "code": int(outcome.status),
+                "detail": outcome.detail,
+                "succeeded": outcome.succeeded,
+            },
+            key=f"{key}/robot",
+        )
+        return outcome
+
+    async def _settle_after_crash(self, key: str) -> None:
+        """Cancel every goal until the robot reports none, before anything is asked or sent."""
+        if self.log.find(f"{key}/settled") is None:
+            looks = await settle(self.robot)
+            self.log.append("robot_settled", {"command": key, "looks": looks}, key=f"{key}/settled")
 
     async def _after_stop(
         self, number: int, timestep: int, key: str, food: str, action: str
@@ -155,12 +179,37 @@ class RobotSteps:
         if data["source"] == "person":
             self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
 
-    async def _acquire(self, key: str, food: str, action: str, item: str) -> AcquisitionOutcome:
+    async def _acquire(self, key: str, food: str, action: str) -> AcquisitionOutcome:
+        """The robot's report of one command; a dropped link is settled, then "Try again?"."""
         for attempt in range(1, 1_000_000):
+            sent = _SentMark(self.log, key)
             try:
-                return await self.robot.acquire(food, action, item)
+                return await self.robot.acquire(food, action, attempt=Attempt(key, sent))
             except RobotDisconnected as exc:
-                await self._trouble(
-                    f"{key}/error-{attempt}", str(exc), "The robot is not connected."
-                )
+                self.log.append("error", {"error": str(exc)}, key=f"{key}/error-{attempt}")
+                if sent.done or await _maybe_busy(self.robot):
+                    await self._tell("The robot is not connected. It may still be moving.")
+                    await settle(self.robot)
+                question = retry_question(f"{key}/error-{attempt}/retry", NOT_CONNECTED)
+                await self._ask(question)
         raise AssertionError("unreachable")
+
+
+class _SentMark:
+    """An attempt's ``sent``: logs ``robot_sent`` once, when the robot says the goal went out."""
+
+    def __init__(self, log: SessionLog, key: str) -> None:
+        self.log, self.key, self.done = log, key, False
+
+    def __call__(self) -> None:
+        if not self.done:
+            self.done = True
+            self.log.append("robot_sent", {"command": self.key}, key=f"{self.key}/sent")
+
+
+async def _maybe_busy(robot: Robot) -> bool:
+    """Whether the robot may have a goal active; one that cannot say is taken as busy."""
+    try:
+        return (await robot.status()).busy
+    except RobotDisconnected:
+        return True

@@ -3,6 +3,7 @@
 from biteask.robot.base import (
     AcquisitionOutcome,
     AcquisitionStatus,
+    Attempt,
     Robot,
     RobotDisconnected,
     RobotStatus,
@@ -11,6 +12,7 @@ from biteask.robot.base import (
 __all__ = [
     "AcquisitionOutcome",
     "AcquisitionStatus",
+    "Attempt",
     "Robot",
     "RobotDisconnected",
     "RobotStatus",

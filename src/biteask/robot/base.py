@@ -8,7 +8,8 @@ answer passes through unchanged and the simulated one speaks the same words.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Protocol, runtime_checkable
 
@@ -53,6 +54,25 @@ class RobotStatus:
     detail: str = ""
 
 
+def _nothing() -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """Which attempt of the meal a command is, and how the robot says its goal has gone out.
+
+    ``key`` is the session's key of the attempt (``bite-1/t-2/robot-2``): the
+    simulated robot keys its random draw by it, a page shows the bite it names.
+    ``sent`` is called once, when the goal that moves the arm has been handed to
+    the robot: the session logs the command as sent then, so a command logged
+    but never sent is known for what it is after a crash.
+    """
+
+    key: str
+    sent: Callable[[], None] = field(default=_nothing, compare=False)
+
+
 class RobotDisconnected(Exception):
     """The robot went away (its connection dropped): the session tells the person, stops safely."""
 
@@ -61,22 +81,31 @@ class RobotDisconnected(Exception):
 class Robot(Protocol):
     """What a live session needs from a robot.
 
-    ``acquire`` attempts one bite and returns how it ended; ``cancel`` (STOP)
-    cancels every goal in flight, after which an in-flight ``acquire`` returns
-    CANCELED; ``status`` says whether the robot is reachable and busy. A robot
-    that loses its connection raises :class:`RobotDisconnected` from any of them.
+    ``acquire`` attempts one bite and returns how it ended (``attempt`` says
+    which one, and is told when the goal has gone out); ``cancel`` (STOP)
+    cancels every goal of this session, also one a dropped connection left
+    behind, after which an in-flight ``acquire`` returns CANCELED; ``status``
+    says whether the robot is reachable and whether it may have a goal active
+    (``busy``: a session sends no new goal until the robot reports none). A
+    robot that loses its connection raises :class:`RobotDisconnected` from any
+    of them.
     """
 
     name: str
 
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
         """Attempt to acquire ``food`` with ``action`` (optionally the item ``item_id``)."""
         ...
 
     async def cancel(self) -> None:
-        """STOP: cancel every goal in flight."""
+        """STOP: cancel every goal of this session (in flight, or left by a dropped link)."""
         ...
 
     async def status(self) -> RobotStatus:

@@ -7,6 +7,17 @@ service. roslibpy runs its own (twisted) event loop in a thread; its callbacks
 come back to the session's asyncio loop through ``call_soon_threadsafe``, so a
 goal in flight never blocks the loop and STOP is heard at once.
 
+A dropped link does not end the arm's goal: the goals in flight when it
+dropped are kept as *orphans*, and the first thing sent on the next connection
+(roslibpy reconnects by itself) is a cancel of every goal of those actions:
+the ROS 2 ``ACTION/_action/cancel_goal`` service (``action_msgs/srv/CancelGoal``)
+with a zero goal id and stamp, which cancels all goals of that action server.
+:meth:`RosbridgeRobot.cancel` then watches ``ACTION/_action/status``
+(``action_msgs/msg/GoalStatusArray``) until the robot reports no goal accepted,
+executing or canceling; until then :meth:`RosbridgeRobot.status` says busy. A
+robot just made (a session resumed after a crash) does the same on its first
+``cancel``: a killed process's goal ids died with it.
+
 The camera (the mapping's ``[camera]`` topic, a ``sensor_msgs/msg/CompressedImage``)
 is subscribed to on first use; :meth:`RosbridgeRobot.next_frame` returns the image
 bytes of the first frame published after the call.
@@ -23,10 +34,21 @@ from pathlib import Path
 from typing import Any
 
 from biteask.errors import BiteaskInputError
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, RobotDisconnected, RobotStatus
+from biteask.robot.base import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Attempt,
+    RobotDisconnected,
+    RobotStatus,
+)
 from biteask.robot.mapping import AcquireAction, RobotMapping, SegmentAction, load_mapping
 
 Values = dict[str, Any]
+
+#: action_msgs/msg/GoalStatus values of a goal still active: ACCEPTED, EXECUTING, CANCELING.
+ACTIVE_GOAL_STATUSES = frozenset({1, 2, 3})
+#: A CancelGoal request with a zero goal id and stamp: cancel every goal of the action.
+CANCEL_ALL = {"goal_info": {"goal_id": {"uuid": [0] * 16}, "stamp": {"sec": 0, "nanosec": 0}}}
 
 
 def import_roslibpy() -> Any:
@@ -72,6 +94,9 @@ class RosbridgeRobot:
         self._ros: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._in_flight: dict[str, _Goal] = {}
+        #: Actions that may still have a goal of this session active (a link dropped, a restart).
+        self._orphans: set[str] = set()
+        self._unknown = True  # made after a crash? the first cancel cancels all goals
         self._stopped = 0  # bumped by cancel(): an acquisition started before it ends
         self._topic: Any = None
         self._frame_waiters: list[asyncio.Future[Values]] = []
@@ -88,15 +113,30 @@ class RosbridgeRobot:
         if self._ros is None:
             self._ros = self._roslibpy.Ros(host=self.host, port=self.port)
             self._ros.on("close", self._connection_lost)
+            # Registered first: on a reconnect, the cancel goes out before anything else.
+            self._ros.on("ready", self._connected)
         try:
             await asyncio.to_thread(self._ros.run, self.connect_timeout)
         except Exception as exc:
             raise RobotDisconnected(f"cannot reach rosbridge at {self.address} ({exc})") from exc
         return self._ros
 
+    def _connected(self, *_: object) -> None:
+        # Runs on roslibpy's thread at every (re)connect: a goal left by a drop is cancelled.
+        for action in sorted(self._orphans):
+            self._send_cancel_all(action)
+
+    def _send_cancel_all(self, action: str) -> Any:
+        service = self._roslibpy.Service(
+            self._ros, f"{action}/_action/cancel_goal", "action_msgs/srv/CancelGoal"
+        )
+        service.call(self._roslibpy.ServiceRequest(CANCEL_ALL), _ignore, _ignore)
+        return service
+
     def _connection_lost(self, *_: object) -> None:
-        # Runs on roslibpy's thread: every goal in flight has lost its result.
+        # Runs on roslibpy's thread: every goal in flight has lost its result, not its motion.
         loop, goals = self._loop, list(self._in_flight.values())
+        self._orphans.update(goal.client.name for goal in goals)
         if loop is None:
             return
         problem = RobotDisconnected(f"rosbridge at {self.address} closed the connection")
@@ -135,7 +175,9 @@ class RosbridgeRobot:
             for future in waiting:
                 loop.call_soon_threadsafe(_settle, future, dict(message))
 
-    async def _run_action(self, name: str, action_type: str, goal: Values) -> _Goal:
+    async def _run_action(
+        self, name: str, action_type: str, goal: Values, attempt: Attempt | None = None
+    ) -> _Goal:
         ros = await self._connection()
         loop = asyncio.get_running_loop()
         client = self._roslibpy.ActionClient(ros, name, action_type)
@@ -155,6 +197,9 @@ class RosbridgeRobot:
         goal_id = client.send_goal(self._roslibpy.Goal(goal), resultback, on_feedback, resultback)
         flight = _Goal(client, goal_id, done, feedback)
         self._in_flight[goal_id] = flight
+        self._unknown = False
+        if attempt is not None:
+            attempt.sent()
         try:
             await done
         finally:
@@ -162,9 +207,19 @@ class RosbridgeRobot:
         return flight
 
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
-        """Segment (if mapped), send the goal for the chosen item, report how it went."""
+        """Segment (if mapped), send the goal for the chosen item, report how it went.
+
+        ``item_id`` names one of the segmentation's masks (ada_feeding names
+        them ``food_id_N``); without it the mask labelled ``food`` is chosen,
+        else the surest. ``attempt.sent`` is called once the AcquireFood goal is out.
+        """
         stopped = self._stopped
         context: dict[str, Any] = {"food": food, "action": action, "item_id": item_id}
         segment = self.mapping.segment
@@ -178,7 +233,7 @@ class RosbridgeRobot:
             )
         acquire = self.mapping.acquire
         goal = {name: _source(source, context) for name, source in acquire.goal.items()}
-        flight = await self._run_action(acquire.action, acquire.type, goal)
+        flight = await self._run_action(acquire.action, acquire.type, goal, attempt)
         outcome = _outcome(acquire, *flight.done.result())
         context["feedback"] = flight.feedback[-1] if flight.feedback else {}
         context["loss"] = 0.0 if outcome.succeeded else 1.0
@@ -230,15 +285,62 @@ class RosbridgeRobot:
             ) from None
 
     async def cancel(self) -> None:
-        """STOP: send ``cancel_action_goal`` for every goal in flight."""
+        """STOP: ``cancel_action_goal`` for every goal in flight, then settle any orphans.
+
+        Goals a dropped link left (or, on a robot just made, any goal at all)
+        are cancelled with the action's ``cancel_goal`` service, and this
+        returns once ``_action/status`` reports none active; a robot out of
+        reach raises :class:`RobotDisconnected` (the caller tries again).
+        """
         self._stopped += 1
         for flight in list(self._in_flight.values()):
             flight.client.cancel_goal(flight.goal_id)
+        if self._unknown and not self._in_flight:
+            self._orphans.update(self._actions())
+        if self._orphans:
+            await self._clear_orphans()
+        self._unknown = False
+
+    def _actions(self) -> list[str]:
+        """The actions this robot sends goals to."""
+        segment = self.mapping.segment
+        return [self.mapping.acquire.action] + ([segment.action] if segment is not None else [])
+
+    async def _clear_orphans(self) -> None:
+        ros = await self._connection()
+        for action in sorted(self._orphans):
+            self._send_cancel_all(action)  # again: harmless if the reconnect sent it already
+            await self._until_idle(ros, action)
+            self._orphans.discard(action)
+
+    async def _until_idle(self, ros: Any, action: str) -> None:
+        """Return once ``action/_action/status`` reports no active goal (else RobotDisconnected)."""
+        loop = asyncio.get_running_loop()
+        idle: asyncio.Future[None] = loop.create_future()
+
+        def on_status(message: Any) -> None:
+            statuses = [goal.get("status") for goal in message.get("status_list") or []]
+            if not ACTIVE_GOAL_STATUSES.intersection(statuses):
+                loop.call_soon_threadsafe(_settle, idle, None)
+
+        topic = self._roslibpy.Topic(
+            ros, f"{action}/_action/status", "action_msgs/msg/GoalStatusArray"
+        )
+        topic.subscribe(on_status)
+        try:
+            await asyncio.wait_for(idle, self.service_timeout)
+        except TimeoutError:
+            raise RobotDisconnected(
+                f"{action} still reports an active goal after {self.service_timeout:g} s"
+            ) from None
+        finally:
+            topic.unsubscribe()
 
     async def status(self) -> RobotStatus:
-        """Connected if the WebSocket is open; busy while a goal is in flight."""
+        """Connected if the WebSocket is open; busy while a goal is in flight or orphaned."""
         connected = self._ros is not None and bool(self._ros.is_connected)
-        return RobotStatus(connected, bool(self._in_flight), self.address)
+        busy = bool(self._in_flight) or bool(self._orphans)
+        return RobotStatus(connected, busy, self.address)
 
     def close(self) -> None:
         """Close the WebSocket (roslibpy's loop keeps running for other connections)."""
@@ -299,6 +401,10 @@ def _source(source: str, context: dict[str, Any]) -> Any:
 def _settle(future: asyncio.Future[Any], value: Any) -> None:
     if not future.done():
         future.set_result(value)
+
+
+def _ignore(_: object) -> None:
+    return None
 
 
 def _fail(future: asyncio.Future[Any], problem: BaseException) -> None:

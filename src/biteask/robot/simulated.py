@@ -1,18 +1,21 @@
 """The simulated robot: a seeded success model per food and action, so a meal runs with no arm.
 
-Whether an attempt gets the bite is one draw of the robot's own generator
-against the success probability of (food, action): ``right`` when the action is
-the one the food catalog names for that food, ``wrong`` otherwise, unless
-``overrides`` gives that pair its own probability. The draw is taken when the
-attempt starts, so a cancelled attempt still uses its draw and the attempts
-after it see the same numbers as in a run without the cancel: same seed, same
-sequence of calls, same outcomes.
+Whether an attempt gets the bite is one draw against the success probability
+of (food, action): ``right`` when the action is the one the food catalog names
+for that food, ``wrong`` otherwise, unless ``overrides`` gives that pair its
+own probability. A session names each attempt (its key, ``bite-1/t-2/robot``),
+and the draw of that attempt comes from a generator keyed by the meal's seed
+and that key alone (:func:`attempt_draw`): a meal killed and resumed any number
+of times draws the same number for the same attempt as the meal never killed.
+A call without an attempt (a script, a doctest) draws from the robot's own
+sequential generator instead: same seed, same sequence of calls, same outcomes.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -20,7 +23,31 @@ import numpy as np
 
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, default_catalog
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, RobotDisconnected, RobotStatus
+from biteask.robot.base import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Attempt,
+    RobotDisconnected,
+    RobotStatus,
+)
+
+
+def attempt_draw(seed: int, key: str) -> float:
+    """The uniform draw in [0, 1) of the attempt ``key`` of the meal seeded ``seed``.
+
+    The key is hashed with SHA-256 (stable across processes, unlike ``hash``)
+    into the entropy of a :class:`numpy.random.SeedSequence` with the seed, so
+    each (seed, attempt) pair has its own stream, independent of every other.
+
+    >>> attempt_draw(0, "bite-1/t-1/robot") == attempt_draw(0, "bite-1/t-1/robot")
+    True
+    >>> attempt_draw(0, "bite-1/t-1/robot") != attempt_draw(0, "bite-1/t-1/robot-2")
+    True
+    """
+    digest = hashlib.sha256(key.encode("utf-8")).digest()
+    words = [int.from_bytes(digest[i : i + 4], "big") for i in range(0, 16, 4)]
+    sequence = np.random.SeedSequence([seed, *words])
+    return float(np.random.default_rng(sequence).random())
 
 
 @dataclass(frozen=True)
@@ -98,18 +125,27 @@ class SimulatedRobot:
         self.failure_status = failure_status
         self.disconnect_after = disconnect_after
         self.attempts = 0
+        self.seed = seed
         self._rng = rng if rng is not None else np.random.default_rng(seed)
         self._in_flight: set[asyncio.Event] = set()
 
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
         """Attempt ``food`` with ``action``; ``item_id`` is only echoed in the detail."""
         if self.disconnect_after is not None and self.attempts >= self.disconnect_after:
             raise RobotDisconnected(f"simulated robot disconnected after {self.attempts} attempts")
         p = self.model.probability(food, action)
         self.attempts += 1
-        hit = bool(self._rng.random() < p)
+        draw = self._rng.random() if attempt is None else attempt_draw(self.seed, attempt.key)
+        hit = bool(draw < p)
+        if attempt is not None:
+            attempt.sent()
         cancelled = asyncio.Event()
         self._in_flight.add(cancelled)
         try:

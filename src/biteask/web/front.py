@@ -52,6 +52,8 @@ class Screen:
     bite: int | None = None
     #: Seconds until auto-continue answers the question (a CONTINUE question, when on).
     auto_continue_s: float | None = None
+    #: During motion: the robot's link dropped and its goal may still be active.
+    link_lost: bool = False
 
 
 def bite_of(question_id: str) -> int | None:
@@ -140,13 +142,25 @@ class WebFrontEnd:
 
     def working(self) -> None:
         """The engine is busy (the models think, the robot waits for the page)."""
-        self._show(kind="working", question=None, motion=None, auto_continue_s=None)
+        self._show(
+            kind="working", question=None, motion=None, auto_continue_s=None, link_lost=False
+        )
 
     def motion_started(self, food: str, action: str, bite: int | None) -> None:
         """The robot moves: the page shows STOP."""
         self._show(
-            kind="motion", question=None, motion=(food, action), bite=bite, auto_continue_s=None
+            kind="motion",
+            question=None,
+            motion=(food, action),
+            bite=bite,
+            auto_continue_s=None,
+            link_lost=False,
         )
+
+    def link_lost(self) -> None:
+        """The robot's link dropped mid-motion: STOP stays, the page says it may still move."""
+        if self._screen.kind == "motion":
+            self._show(link_lost=True)
 
     def motion_ended(self) -> None:
         """The robot stopped moving."""

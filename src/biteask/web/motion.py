@@ -7,6 +7,12 @@ screen cannot show STOP. While the robot moves, the screen shows STOP; if the
 heartbeats stop (the tablet slept, the browser closed, the network went), the
 robot is stopped (:meth:`Robot.cancel`), which the engine handles as a STOP:
 the person is asked Resume or Back when the page is back.
+
+If the robot's link drops while a goal is out, the screen keeps STOP and says
+the robot may still be moving while the robot is settled (every goal
+cancelled, until it reports none: :func:`~biteask.robot.safety.settle`); only
+then does the engine offer "Try again?". A motion never starts within the
+guard window after a STOP (:func:`~biteask.robot.safety.motion_allowed`).
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ import time
 from collections.abc import Callable
 
 from biteask.live.log import SessionLog
-from biteask.robot.base import AcquisitionOutcome, Robot, RobotStatus
+from biteask.robot.base import AcquisitionOutcome, Attempt, Robot, RobotDisconnected, RobotStatus
+from biteask.robot.safety import GUARD_S, motion_allowed, settle
 from biteask.web.front import WebFrontEnd, bite_of
 
 #: How often the watchdog looks at the heartbeat during a motion, seconds.
@@ -33,6 +40,7 @@ class PageGuardedRobot:
         log: SessionLog,
         heartbeat_timeout: float,
         clock: Callable[[], float] = time.monotonic,
+        guard_s: Callable[[], float] = lambda: GUARD_S,
     ) -> None:
         self.robot = robot
         self.name = robot.name
@@ -42,6 +50,9 @@ class PageGuardedRobot:
         self._clock = clock
         self._last_beat: float | None = None
         self._beat = asyncio.Event()
+        #: The person's guard window after STOP (a callable: their settings of the moment).
+        self.guard_s = guard_s
+        self._stopped_at: float | None = None
 
     def beat(self) -> None:
         """The page is alive (one heartbeat)."""
@@ -58,13 +69,28 @@ class PageGuardedRobot:
             self._beat.clear()
             await self._beat.wait()
 
+    async def _wait_for_guard(self) -> None:
+        # Woken by nothing: the window is short, and a second STOP only lengthens it.
+        while not motion_allowed(self._clock(), self._stopped_at, self.guard_s()):
+            await asyncio.sleep(WATCH_INTERVAL_S)
+
     async def acquire(
-        self, food: str, action: str, item_id: str | None = None
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
     ) -> AcquisitionOutcome:
-        """Wait for the page, show STOP, move; stop the robot if the page goes away."""
+        """Wait for the page and the guard window, show STOP, move; stop if the page goes."""
         await self._wait_for_page()
-        self.front.motion_started(food, action, None if item_id is None else bite_of(item_id))
-        moving = asyncio.ensure_future(self.robot.acquire(food, action, item_id))
+        await self._wait_for_guard()
+        named = attempt.key if attempt is not None else item_id
+        self.front.motion_started(food, action, None if named is None else bite_of(named))
+        sent = _Sent(attempt)
+        moving = asyncio.ensure_future(
+            self.robot.acquire(food, action, item_id, attempt=sent.attempt)
+        )
         try:
             while not moving.done():
                 await asyncio.wait({moving}, timeout=WATCH_INTERVAL_S)
@@ -76,6 +102,12 @@ class PageGuardedRobot:
                     await self.robot.cancel()
                     await moving
             return moving.result()
+        except RobotDisconnected:
+            if sent.sent:
+                # STOP stays on screen until the robot reports no goal.
+                self.front.link_lost()
+                await settle(self.robot)
+            raise
         finally:
             if not moving.done():
                 # The session itself was cancelled (a server shutting down): stop the arm.
@@ -83,9 +115,24 @@ class PageGuardedRobot:
             self.front.motion_ended()
 
     async def cancel(self) -> None:
-        """STOP: cancel every goal of the robot."""
+        """STOP: cancel every goal of the robot; no motion starts in the guard window."""
+        self._stopped_at = self._clock()
         await self.robot.cancel()
 
     async def status(self) -> RobotStatus:
         """The robot's own status."""
         return await self.robot.status()
+
+
+class _Sent:
+    """An attempt whose ``sent`` is also noted here (the page keeps STOP once a goal is out)."""
+
+    def __init__(self, attempt: Attempt | None) -> None:
+        self.sent = attempt is None  # a caller that names no attempt: assume the goal went out
+        self._outer = attempt
+        self.attempt = None if attempt is None else Attempt(attempt.key, self._mark)
+
+    def _mark(self) -> None:
+        self.sent = True
+        if self._outer is not None:
+            self._outer.sent()

@@ -31,6 +31,8 @@ _CHOICE_ICONS = {
     "continue": "continue",
 }
 _CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
+#: The motion screen's words when the robot's link dropped with a goal out.
+LINK_LOST = "The robot is not connected. It may still be moving."
 #: Eight directions, clockwise from the top, for naming where an item lies on the plate.
 _DIRECTIONS = (
     "top",
@@ -165,6 +167,8 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
     if screen.kind == "motion" and screen.motion is not None:
         food, action = screen.motion
         motion = {"food": food, "action": action, "text": f"I am going to {action} the {food}."}
+        if screen.link_lost:
+            motion["note"] = LINK_LOST
     ended = {"text": screen.message or "The meal has ended."} if screen.kind == "ended" else None
     return {
         "kind": screen.kind,
@@ -190,7 +194,7 @@ def _speak(
     if question is not None:
         return str(question["text"])
     if motion is not None:
-        return f"{motion['text']} Press STOP to stop."
+        return f"{motion.get('note', motion['text'])} Press STOP to stop."
     if ended is not None:
         return ended["text"]
     return "One moment."

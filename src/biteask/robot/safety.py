@@ -1,0 +1,58 @@
+"""The two checks every motion passes: the guard window after STOP, and no goal left on the robot.
+
+:func:`motion_allowed` is the one place that says whether a motion may start
+now, given when STOP was last pressed: not within ``guard_s`` seconds of it (a
+tremor or a panicked second press must not restart the arm). :func:`settle`
+is what a session does when the robot's link dropped while a goal may be
+active, and when it resumes after a crash with a command that has no outcome:
+cancel every goal of the session, again and again, until the robot itself
+reports that it is connected and has no goal. Only then is the person asked
+anything that could send a new goal ("Try again?", "Did I get it?"), so at most
+one goal is ever in flight. The invariants are written out in docs/session.md
+("Safety model").
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+from collections.abc import Awaitable, Callable
+
+from biteask.robot.base import Robot, RobotDisconnected
+
+#: The guard window's default, seconds after STOP in which no motion starts.
+GUARD_S = 2.0
+#: Seconds between two looks at a robot whose link dropped.
+SETTLE_INTERVAL_S = 0.5
+
+
+def motion_allowed(now: float, stopped_at: float | None, guard_s: float = GUARD_S) -> bool:
+    """Whether a motion may start at ``now``: never within ``guard_s`` s after STOP.
+
+    >>> motion_allowed(10.0, None), motion_allowed(10.0, 9.0), motion_allowed(10.0, 7.5)
+    (True, False, True)
+    """
+    return stopped_at is None or now - stopped_at >= guard_s
+
+
+async def settle(
+    robot: Robot,
+    pause: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    interval_s: float = SETTLE_INTERVAL_S,
+) -> int:
+    """Cancel every goal until the robot reports connected and idle; how many looks it took.
+
+    A robot out of reach raises :class:`RobotDisconnected` from ``cancel``; it
+    is tried again after ``interval_s`` (the rosbridge robot reconnects, and the
+    first thing it sends on the new connection is the cancel). This never
+    gives up: while it runs, the person's screen shows STOP.
+    """
+    for looks in itertools.count(1):
+        with contextlib.suppress(RobotDisconnected):
+            await robot.cancel()
+            status = await robot.status()
+            if status.connected and not status.busy:
+                return looks
+        await pause(interval_s)
+    raise AssertionError("unreachable")
