@@ -10,7 +10,8 @@ that was sent is asked about ("Did I get it?"), and one never sent is marked
 motion is settled the same way before "Try again?" is offered.
 
 When the report is CANCELED (the person pressed STOP, or the page's
-heartbeat was lost and the motion was stopped), the attempt neither got nor missed the bite: the person is asked what now,
+heartbeat was lost and the motion was stopped), the attempt neither got nor
+missed the bite: the person is asked what now,
 **Resume** (the same food and action again) or **Back** (they choose the food
 and the action themselves), and the timestep goes on with a new attempt. The
 keys say which attempt a step belongs to: the first attempt of a timestep is
