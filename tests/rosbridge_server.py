@@ -102,6 +102,8 @@ class RosbridgeLoopback:
         self._server: Server | None = None
         self._held: dict[str, tuple[ServerConnection, Json]] = {}
         self.most_active = 0
+        #: The first message of each connection, in the order the connections came.
+        self.first_messages: list[Json] = []
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self.goal_arrived = threading.Event()
         self.subscribers: dict[str, list[ServerConnection]] = {}
@@ -207,9 +209,13 @@ class RosbridgeLoopback:
                     connections.remove(connection)
 
     async def _serve(self, connection: ServerConnection) -> None:
+        first = True
         async for raw in connection:
             message: Json = json.loads(raw)
             self.received.append(message)
+            if first:
+                self.first_messages.append(message)
+                first = False
             op = message.get("op")
             if op == "send_action_goal":
                 await self._goal(connection, message)

@@ -13,8 +13,17 @@ from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
+import pytest
+
 from biteask.live.log import SessionLog
-from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt, RobotStatus
+from biteask.robot.base import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Attempt,
+    RobotDisconnected,
+    RobotStatus,
+)
+from biteask.robot.safety import GUARD_S
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import WATCH_INTERVAL_S, PageGuardedRobot
 
@@ -191,6 +200,74 @@ def test_a_session_cancelled_mid_motion_stops_the_robot(tmp_path: Path) -> None:
         moving.cancel()  # the server shutting down
         await asyncio.gather(moving, return_exceptions=True)
         assert robot.cancels == 1 and _kind(guarded) == "working"
+        log.close()
+
+    run(go)
+
+
+class DroppingRobot(HeldRobot):
+    """Its link drops once the goal is out; it reports busy for ``busy_looks`` looks after."""
+
+    def __init__(self, guarded_front: WebFrontEnd, busy_looks: int) -> None:
+        super().__init__()
+        self.front = guarded_front
+        self.busy_looks = busy_looks
+        self.screens: list[tuple[str, bool]] = []
+
+    async def acquire(
+        self,
+        food: str,
+        action: str,
+        item_id: str | None = None,
+        *,
+        attempt: Attempt | None = None,
+    ) -> AcquisitionOutcome:
+        if attempt is not None:
+            attempt.sent()
+        raise RobotDisconnected("link dropped")
+
+    async def status(self) -> RobotStatus:
+        # What the person sees while the robot is looked at.
+        self.screens.append((self.front.screen.kind, self.front.screen.link_lost))
+        self.busy_looks -= 1
+        return RobotStatus(connected=True, busy=self.busy_looks >= 0)
+
+
+def test_a_dropped_link_keeps_stop_on_screen_until_the_robot_reports_no_goal(
+    tmp_path: Path,
+) -> None:
+    async def go() -> None:
+        front = WebFrontEnd()
+        robot = DroppingRobot(front, busy_looks=2)
+        log = SessionLog.create(tmp_path / "meal.db", {})
+        guarded = PageGuardedRobot(robot, front, log, TIMEOUT_S, clock=FakeClock())
+        guarded.beat()
+        with pytest.raises(RobotDisconnected):
+            await guarded.acquire("banana", "skewer", attempt=Attempt(ITEM))
+        # STOP and "may still be moving" on each look; cancelled each time; then no STOP.
+        assert robot.screens == [("motion", True)] * 3 and robot.cancels == 3
+        assert front.screen.kind == "working" and not front.screen.link_lost
+        log.close()
+
+    run(go)
+
+
+def test_no_motion_starts_within_the_guard_window_after_stop(tmp_path: Path) -> None:
+    async def go() -> None:
+        guarded, robot, clock, log = _guarded(tmp_path)
+        guarded.beat()
+        await guarded.cancel()  # STOP at 100.0; the window is GUARD_S = 2 s
+        moving = asyncio.ensure_future(guarded.acquire("banana", "skewer", ITEM))
+        clock.now += GUARD_S - 0.01
+        guarded.beat()
+        await _watch()
+        assert robot.commands == []
+        clock.now += 0.01
+        guarded.beat()
+        await _watch()
+        assert len(robot.commands) == 1
+        robot.finish()
+        await moving
         log.close()
 
     run(go)
