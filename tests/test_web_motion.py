@@ -228,7 +228,7 @@ class DroppingRobot(HeldRobot):
 
     async def status(self) -> RobotStatus:
         # What the person sees while the robot is looked at.
-        self.screens.append((self.front.screen.kind, self.front.screen.link_lost))
+        self.screens.append((self.front.screen.kind, self.front.screen.may_move))
         self.busy_looks -= 1
         return RobotStatus(connected=True, busy=self.busy_looks >= 0)
 
@@ -246,7 +246,7 @@ def test_a_dropped_link_keeps_stop_on_screen_until_the_robot_reports_no_goal(
             await guarded.acquire("banana", "skewer", attempt=Attempt(ITEM))
         # STOP and "may still be moving" on each look; cancelled each time; then no STOP.
         assert robot.screens == [("motion", True)] * 3 and robot.cancels == 3
-        assert front.screen.kind == "working" and not front.screen.link_lost
+        assert front.screen.kind == "working" and not front.screen.may_move
         log.close()
 
     run(go)

@@ -45,7 +45,7 @@ from biteask.robot.base import (
     Robot,
     RobotDisconnected,
 )
-from biteask.robot.safety import settle
+from biteask.robot.safety import Settles, settle
 from biteask.spec import QueryType
 from biteask.workload import PastQuery
 
@@ -105,7 +105,7 @@ class RobotSteps:
             return AcquisitionOutcome(AcquisitionStatus(logged.data["code"]), logged.data["detail"])
         if self.log.find(key) is not None:
             # A resumed session: the arm may still move on a goal of the killed process.
-            await self._settle_after_crash(key)
+            await self._settle_after_crash(key, food, action)
             if self.log.find(f"{key}/sent") is not None:
                 return None  # sent, its report lost: the person says whether it got the bite
             # Logged but never sent: no attempt happened. Marked so, and sent now.
@@ -129,10 +129,14 @@ class RobotSteps:
         )
         return outcome
 
-    async def _settle_after_crash(self, key: str) -> None:
+    async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""
         if self.log.find(f"{key}/settled") is None:
-            looks = await settle(self.robot)
+            robot = self.robot
+            if isinstance(robot, Settles):  # the web page shows STOP meanwhile
+                looks = await robot.settle(food, action, key)
+            else:
+                looks = await settle(robot)
             self.log.append("robot_settled", {"command": key, "looks": looks}, key=f"{key}/settled")
 
     async def _after_stop(

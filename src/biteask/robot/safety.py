@@ -18,6 +18,7 @@ import asyncio
 import contextlib
 import itertools
 from collections.abc import Awaitable, Callable
+from typing import Protocol, runtime_checkable
 
 from biteask.robot.base import Robot, RobotDisconnected
 
@@ -56,3 +57,12 @@ async def settle(
                 return looks
         await pause(interval_s)
     raise AssertionError("unreachable")
+
+
+@runtime_checkable
+class Settles(Protocol):
+    """A robot wrapper that settles its robot itself (the web page's: STOP on screen meanwhile)."""
+
+    async def settle(self, food: str, action: str, key: str) -> int:
+        """:func:`settle` the robot after the command ``key`` (``food``, ``action``) was lost."""
+        ...

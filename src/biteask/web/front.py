@@ -52,8 +52,9 @@ class Screen:
     bite: int | None = None
     #: Seconds until auto-continue answers the question (a CONTINUE question, when on).
     auto_continue_s: float | None = None
-    #: During motion: the robot's link dropped and its goal may still be active.
-    link_lost: bool = False
+    #: During motion: the robot may still move on a goal (its link dropped, or the server
+    #: restarted mid-motion) while the session cancels every goal until it reports none.
+    may_move: bool = False
 
 
 def bite_of(question_id: str) -> int | None:
@@ -142,9 +143,7 @@ class WebFrontEnd:
 
     def working(self) -> None:
         """The engine is busy (the models think, the robot waits for the page)."""
-        self._show(
-            kind="working", question=None, motion=None, auto_continue_s=None, link_lost=False
-        )
+        self._show(kind="working", question=None, motion=None, auto_continue_s=None, may_move=False)
 
     def motion_started(self, food: str, action: str, bite: int | None) -> None:
         """The robot moves: the page shows STOP."""
@@ -154,13 +153,13 @@ class WebFrontEnd:
             motion=(food, action),
             bite=bite,
             auto_continue_s=None,
-            link_lost=False,
+            may_move=False,
         )
 
-    def link_lost(self) -> None:
-        """The robot's link dropped mid-motion: STOP stays, the page says it may still move."""
+    def robot_may_move(self) -> None:
+        """The robot may still move (its link dropped): STOP stays, the page says so."""
         if self._screen.kind == "motion":
-            self._show(link_lost=True)
+            self._show(may_move=True)
 
     def motion_ended(self) -> None:
         """The robot stopped moving."""

@@ -159,7 +159,9 @@ class SessionHub:
             raise
         if isinstance(engine.robot, SimulatedRobot):
             engine.robot.latency = self.settings.motion_seconds
-        robot = PageGuardedRobot(engine.robot, front, engine.log, self.settings.heartbeat_timeout)
+        robot = PageGuardedRobot(
+            engine.robot, front, engine.log, self.settings.heartbeat_timeout, resumed=resume
+        )
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
         front.auto_continue_s = live.auto_continue_wait

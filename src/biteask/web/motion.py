@@ -18,6 +18,7 @@ guard window after a STOP (:func:`~biteask.robot.safety.motion_allowed`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Callable
 
@@ -41,6 +42,8 @@ class PageGuardedRobot:
         heartbeat_timeout: float,
         clock: Callable[[], float] = time.monotonic,
         guard_s: Callable[[], float] = lambda: GUARD_S,
+        *,
+        resumed: bool = False,
     ) -> None:
         self.robot = robot
         self.name = robot.name
@@ -52,7 +55,8 @@ class PageGuardedRobot:
         self._beat = asyncio.Event()
         #: The person's guard window after STOP (a callable: their settings of the moment).
         self.guard_s = guard_s
-        self._stopped_at: float | None = None
+        # A server restarted mid-meal may have died just after a STOP: the window counts from now.
+        self._stopped_at: float | None = clock() if resumed else None
 
     def beat(self) -> None:
         """The page is alive (one heartbeat)."""
@@ -105,7 +109,7 @@ class PageGuardedRobot:
         except RobotDisconnected:
             if sent.sent:
                 # STOP stays on screen until the robot reports no goal.
-                self.front.link_lost()
+                self.front.robot_may_move()
                 await settle(self.robot)
             raise
         finally:
@@ -117,7 +121,18 @@ class PageGuardedRobot:
     async def cancel(self) -> None:
         """STOP: cancel every goal of the robot; no motion starts in the guard window."""
         self._stopped_at = self._clock()
-        await self.robot.cancel()
+        # A robot out of reach: the session's settle keeps cancelling while a goal may be out.
+        with contextlib.suppress(RobotDisconnected):
+            await self.robot.cancel()
+
+    async def settle(self, food: str, action: str, key: str) -> int:
+        """Settle the robot after a lost command: STOP on screen (it may move) until it is done."""
+        self.front.motion_started(food, action, bite_of(key))
+        self.front.robot_may_move()
+        try:
+            return await settle(self.robot)
+        finally:
+            self.front.motion_ended()
 
     async def status(self) -> RobotStatus:
         """The robot's own status."""

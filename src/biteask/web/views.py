@@ -31,8 +31,8 @@ _CHOICE_ICONS = {
     "continue": "continue",
 }
 _CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
-#: The motion screen's words when the robot's link dropped with a goal out.
-LINK_LOST = "The robot is not connected. It may still be moving."
+#: The motion screen's words while a goal may still be active (a dropped link, a restart).
+MAY_MOVE = "The robot may still be moving. I am stopping it."
 #: Eight directions, clockwise from the top, for naming where an item lies on the plate.
 _DIRECTIONS = (
     "top",
@@ -167,8 +167,8 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
     if screen.kind == "motion" and screen.motion is not None:
         food, action = screen.motion
         motion = {"food": food, "action": action, "text": f"I am going to {action} the {food}."}
-        if screen.link_lost:
-            motion["note"] = LINK_LOST
+        if screen.may_move:
+            motion["note"] = MAY_MOVE
     ended = {"text": screen.message or "The meal has ended."} if screen.kind == "ended" else None
     return {
         "kind": screen.kind,
