@@ -1,7 +1,7 @@
 """The same meal after kills: a terminal meal SIGKILLed N times and resumed, against the meal never
 killed, compared by their exported ``decisions.jsonl``.
 
-The meal of ``tests/kill_meal.py`` (six bites, m1's rule "always", the default
+The meal of ``tests/kill_meal.py`` (six bites, the rules "always", the default
 ``--outcome robot``, every answer "1"). ``--anywhere`` kills 0-50 ms after an
 answer, wherever the meal is then; without it every kill lands while a question
 waits. Printed: kills, decision lines of each export, lines equal, and whether the

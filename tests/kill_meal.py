@@ -2,7 +2,7 @@
 
 Shared by ``test_live_session_same_meal.py`` (a few kills) and
 ``benchmarks/kill_same_meal.py`` (20 kills, measured). The meal is ``biteask
-session`` on the dish "six" with m1's rule "always" (so there are questions to
+session`` on the dish "six" with the rules "always" (so there are questions to
 kill at) and everything else default, among it ``--outcome robot``: the
 simulated robot says whether each bite was got. Every question is answered
 "1".
@@ -35,7 +35,8 @@ ANSWERS = "1\n" * 400
 
 def _start(db: Path, dishes: Path, seed: int, resume: bool) -> subprocess.Popen[str]:
     args = [sys.executable, "-m", "biteask.cli", "session", "--db", str(db)]
-    args += ["--dishes", str(dishes), "--rule-m1", "always", "--seed", str(seed)]
+    args += ["--dishes", str(dishes), "--rule-m1", "always", "--rule-m2", "always"]
+    args += ["--seed", str(seed)]
     args += ["--resume"] if resume else []
     return subprocess.Popen(
         args,

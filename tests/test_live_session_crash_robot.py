@@ -98,8 +98,8 @@ def test_a_command_sent_before_the_crash_is_cancelled_first_then_asked(
     assert journal.entries[:2] == ["cancel", "ask bite-1/t-1/outcome"]
     assert journal.entries.count("goal banana scoop") == 0  # not sent again
     with SessionLog.open(tmp_path / "meal.db") as log:
-        settled = log.find("bite-1/t-1/robot/settled")
-        assert settled is not None and settled.data["looks"] == 1
+        settled = log.events("robot_settled")
+        assert [e.data for e in settled] == [{"command": "bite-1/t-1/robot", "looks": 1}]
         outcome = log.find("bite-1/t-1/robot/outcome")
         assert outcome is not None and outcome.data["source"] == "person"
 

@@ -131,13 +131,13 @@ class RobotSteps:
 
     async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""
-        if self.log.find(f"{key}/settled") is None:
-            robot = self.robot
-            if isinstance(robot, Settles):  # the web page shows STOP meanwhile
-                looks = await robot.settle(food, action, key)
-            else:
-                looks = await settle(robot)
-            self.log.append("robot_settled", {"command": key, "looks": looks}, key=f"{key}/settled")
+        # Every resumed process settles again: the one before may have sent the command anew.
+        robot = self.robot
+        if isinstance(robot, Settles):  # the web page shows STOP meanwhile
+            looks = await robot.settle(food, action, key)
+        else:
+            looks = await settle(robot)
+        self.log.append("robot_settled", {"command": key, "looks": looks})
 
     async def _after_stop(
         self, number: int, timestep: int, key: str, food: str, action: str

@@ -23,7 +23,14 @@ import time
 from collections.abc import Callable
 
 from biteask.live.log import SessionLog
-from biteask.robot.base import AcquisitionOutcome, Attempt, Robot, RobotDisconnected, RobotStatus
+from biteask.robot.base import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Attempt,
+    Robot,
+    RobotDisconnected,
+    RobotStatus,
+)
 from biteask.robot.safety import GUARD_S, motion_allowed, settle
 from biteask.web.front import WebFrontEnd, bite_of
 
@@ -92,9 +99,7 @@ class PageGuardedRobot:
         named = attempt.key if attempt is not None else item_id
         self.front.motion_started(food, action, None if named is None else bite_of(named))
         sent = _Sent(attempt)
-        moving = asyncio.ensure_future(
-            self.robot.acquire(food, action, item_id, attempt=sent.attempt)
-        )
+        moving = asyncio.ensure_future(self._move(food, action, item_id, sent.attempt))
         try:
             while not moving.done():
                 await asyncio.wait({moving}, timeout=WATCH_INTERVAL_S)
@@ -117,6 +122,14 @@ class PageGuardedRobot:
                 # The session itself was cancelled (a server shutting down): stop the arm.
                 await self.robot.cancel()
             self.front.motion_ended()
+
+    async def _move(
+        self, food: str, action: str, item_id: str | None, attempt: Attempt | None
+    ) -> AcquisitionOutcome:
+        # A STOP that came after the guard check but before the goal went out stops it here.
+        if not motion_allowed(self._clock(), self._stopped_at, self.guard_s()):
+            return AcquisitionOutcome(AcquisitionStatus.CANCELED, "STOP before the goal went out")
+        return await self.robot.acquire(food, action, item_id, attempt=attempt)
 
     async def cancel(self) -> None:
         """STOP: cancel every goal of the robot; no motion starts in the guard window."""
