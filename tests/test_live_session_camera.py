@@ -29,7 +29,7 @@ from biteask.live.log import Event, SessionLog
 from camera_frames import TOPIC, jpeg_frame
 from live_testkit import question_ids
 from openai_testkit import stub
-from rosbridge_server import ActionScript, RosbridgeLoopback
+from rosbridge_server import RosbridgeLoopback
 
 ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
 TIMEOUT = 60.0
@@ -38,11 +38,7 @@ TIMEOUT = 60.0
 @pytest.fixture
 def robot() -> Iterator[RosbridgeLoopback]:
     with RosbridgeLoopback() as loopback:
-        items = [{"item_id": f"bite-{n}", "confidence": 0.9} for n in range(1, 6)]
-        loopback.actions["SegmentAllItems"] = ActionScript(
-            result={"status": 0, "header": {}, "camera_info": {}, "detected_items": items}
-        )
-        loopback.actions["AcquireFood"] = ActionScript(result={"status": 0})
+        loopback.speak_ada_feeding()  # masks named food_id_N, as ada_feeding names them
         yield loopback
 
 

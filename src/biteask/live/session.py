@@ -18,8 +18,10 @@ before it is computed, so a session restarted from its log walks the same
 path: model answers come from the log (not asked again), answers already
 given are not asked again, and the first step not on disk is where it goes
 on, at the same question. The robot command is on disk before the robot
-moves; a command whose outcome never reached the log is not sent again: the
-person is asked whether the bite was got.
+moves and is marked sent once its goal is out; a resumed command without an
+outcome first settles the robot (every goal cancelled until it reports none),
+then a sent one is not sent again (the person is asked whether the bite was
+got) and one never sent is sent (:mod:`biteask.live.robot_steps`).
 
 The engine knows no screen: a :class:`FrontEnd` shows questions and messages.
 Model calls run in a worker thread, so the front end is never blocked.
