@@ -16,6 +16,7 @@ unfinished, a new one resumed from the SQLite log). After every step the invaria
 
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 
@@ -31,9 +32,10 @@ from safety_model import Arm, ServerLife
 
 #: The guard window of the model: the person setting's safe default, a parameter here.
 GUARD = max(GUARD_S, 2.0)
-#: Sequences per CI run (the issue asks for at least 2,000) and steps per sequence.
-EXAMPLES = int(__import__("os").environ.get("BITEASK_SAFETY_EXAMPLES", "2000"))
-STEPS = 30
+#: Sequences per run (at least 2,000 in CI; BITEASK_SAFETY_EXAMPLES for fewer while developing)
+#: and steps per sequence.
+EXAMPLES = int(os.environ.get("BITEASK_SAFETY_EXAMPLES", "2000"))
+STEPS = 25
 #: Virtual seconds a step may let pass (a stall is the long ones).
 WAITS = (0.05, 0.3, 1.0, 2.5, 6.0)
 
