@@ -104,6 +104,8 @@ class RosbridgeLoopback:
         self.most_active = 0
         #: The first message of each connection, in the order the connections came.
         self.first_messages: list[Json] = []
+        #: While true, a new connection is closed at once (the robot is still out of reach).
+        self.refusing = False
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self.goal_arrived = threading.Event()
         self.subscribers: dict[str, list[ServerConnection]] = {}
@@ -201,6 +203,9 @@ class RosbridgeLoopback:
         self._loop.call_soon_threadsafe(start)
 
     async def _handle(self, connection: ServerConnection) -> None:
+        if self.refusing:
+            await connection.close()
+            return
         try:
             await self._serve(connection)
         finally:

@@ -1,4 +1,5 @@
-"""The robot in motion, in Chromium: Escape is STOP, and a lost page stops the robot.
+"""The robot in motion, in Chromium: Escape is STOP, a lost page stops the robot, and a lost
+robot link keeps STOP on screen until every goal is cancelled.
 
 The simulated robot takes 5 s per attempt (``--motion-seconds 5``), so a test has
 time to act while it moves; each stop must show in the log within about a second.
@@ -23,6 +24,7 @@ from browser import (
     wait_kind,
     wait_past,
 )
+from rosbridge_server import RosbridgeLoopback
 
 #: How soon after the stop the log must hold the cancelled outcome.
 STOP_WITHIN_S = 1.0
@@ -110,3 +112,35 @@ def test_closing_the_page_during_motion_stops_the_robot(
     cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
     assert len(meal.events("heartbeat_lost")) == 1
     assert cancel.at - closed < 1.0 + STOP_WITHIN_S + 0.5
+
+
+def test_a_dropped_robot_link_keeps_stop_until_every_goal_is_cancelled(
+    page: Page, serve: Callable[..., Meal]
+) -> None:
+    with RosbridgeLoopback() as robot:
+        robot.speak_ada_feeding(hold=True)
+        meal = serve("--robot", f"rosbridge:127.0.0.1:{robot.port}")
+        person = to_motion(page, meal)
+        assert robot.goal_arrived.wait(20)
+        robot.refusing = True  # the robot stays out of reach for a while
+        robot.drop()
+        # The arm may still move: STOP stays, and the page says so; no "Try again" yet.
+        expect(page.locator(".layout-motion .message")).to_have_text(
+            "The robot may still be moving. I am stopping it.", timeout=10_000
+        )
+        expect(page.locator("#stop")).to_be_visible()
+        page.wait_for_timeout(1500)  # roslibpy tries again meanwhile, and is refused
+        assert wait_kind(page, "motion").kind == "motion"
+        assert robot.active("AcquireFood") != []
+        robot.refusing = False
+        retry = wait_kind(page, "question", timeout=30_000)
+        assert question_kind(page) == "retry" and retry.heading.endswith("Try again?")
+        # "Try again" came once the robot had no goal, after one cancel of every goal, which
+        # was the first message of the new link; one AcquireFood goal was ever sent.
+        assert robot.active("AcquireFood") == []
+        assert robot.first_messages[-1]["service"] == "AcquireFood/_action/cancel_goal"
+        assert [g["action"] for g in robot.ops("send_action_goal")].count("AcquireFood") == 1
+        robot.actions["AcquireFood"].hold = False
+        person.press("Digit1")  # Try again
+        meal.wait_for(lambda: meal.find("bite-1/t-1/robot/robot"), timeout=30)
+        assert robot.most_active == 1
