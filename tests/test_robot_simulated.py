@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from biteask.errors import BiteaskInputError
-from biteask.robot import AcquisitionOutcome, AcquisitionStatus, Robot, RobotDisconnected
-from biteask.robot.simulated import SimulatedRobot, SuccessModel
+from biteask.robot import (
+    AcquisitionOutcome,
+    AcquisitionStatus,
+    Attempt,
+    Robot,
+    RobotDisconnected,
+)
+from biteask.robot.simulated import SimulatedRobot, SuccessModel, attempt_draw
 
 S = AcquisitionStatus
 
@@ -120,3 +126,39 @@ def test_bad_input_names_where() -> None:
         SuccessModel(right=1.5)
     with pytest.raises(BiteaskInputError, match=r"^latency: "):
         SimulatedRobot(latency=-1.0)
+
+
+def test_an_attempts_draw_is_keyed_by_the_seed_and_the_attempt_alone() -> None:
+    keys = ["bite-1/t-1/robot", "bite-1/t-2/robot", "bite-2/t-1/robot-2"]
+    p = 0.5  # a success when the draw is below 0.5
+
+    def outcomes(robot: SimulatedRobot, order: list[str]) -> dict[str, AcquisitionStatus]:
+        async def go() -> dict[str, AcquisitionStatus]:
+            got = {}
+            for key in order:
+                outcome = await robot.acquire("strawberry", "skewer", attempt=Attempt(key))
+                got[key] = outcome.status
+            return got
+
+        return asyncio.run(go())
+
+    model = SuccessModel(overrides={("strawberry", "skewer"): p})
+    draws = {key: attempt_draw(3, key) for key in keys}
+    expected = {key: S.SUCCESS if draws[key] < p else S.MOTION_FAILED for key in keys}
+    # The same outcomes in any order and from a fresh robot (a resumed process), ...
+    assert outcomes(SimulatedRobot(seed=3, model=model), keys) == expected
+    assert outcomes(SimulatedRobot(seed=3, model=model), keys[::-1]) == expected
+    # ... even after unkeyed calls have used the robot's own generator.
+    robot = SimulatedRobot(seed=3, model=model)
+    run_all(robot, [("banana", "skewer")] * 5)
+    assert outcomes(robot, keys[1:]) == {key: expected[key] for key in keys[1:]}
+    # Another seed, other draws; and each draw is a number in [0, 1).
+    assert [attempt_draw(4, key) for key in keys] != list(draws.values())
+    assert all(0.0 <= d < 1.0 for d in draws.values())
+
+
+def test_a_keyed_attempt_says_its_goal_went_out() -> None:
+    sent: list[str] = []
+    attempt = Attempt("bite-1/t-1/robot", lambda: sent.append("sent"))
+    asyncio.run(SimulatedRobot(seed=0).acquire("strawberry", "skewer", attempt=attempt))
+    assert sent == ["sent"]
