@@ -160,3 +160,59 @@ def test_no_server_raises_robot_disconnected() -> None:
 
 def test_the_rosbridge_robot_speaks_the_robot_protocol() -> None:
     assert isinstance(RosbridgeRobot("127.0.0.1", 9), Robot)
+
+
+def test_a_robot_made_after_a_crash_cancels_every_goal_the_dead_one_left(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
+    dead = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+
+    async def send_and_die() -> None:
+        asyncio.get_running_loop().create_task(dead.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+
+    asyncio.run(send_and_die())  # the process is gone; its goal is not
+    dead.close()
+    assert len(server.active("AcquireFood")) == 1
+    fresh = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+
+    async def settle() -> tuple[bool, bool]:
+        before = (await fresh.status()).busy
+        await fresh.cancel()
+        return before, (await fresh.status()).busy
+
+    try:
+        assert asyncio.run(settle()) == (False, False)
+    finally:
+        fresh.close()
+    assert server.active("AcquireFood") == []
+    # Every goal of each action, by the ROS 2 action's own cancel service, then its status.
+    services = [call["service"] for call in server.ops("call_service")]
+    assert services == ["AcquireFood/_action/cancel_goal", "SegmentAllItems/_action/cancel_goal"]
+    topics = [sub["topic"] for sub in server.ops("subscribe")]
+    assert topics == ["AcquireFood/_action/status", "SegmentAllItems/_action/status"]
+
+
+def test_after_a_dropped_link_the_robot_is_busy_until_its_goal_is_cancelled(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+
+    async def go() -> tuple[bool, bool]:
+        task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+        server.drop()
+        with pytest.raises(RobotDisconnected):
+            await asyncio.wait_for(task, 10.0)
+        busy = (await robot.status()).busy  # the arm may still move
+        await robot.cancel()  # reconnects; the cancel is the new link's first message
+        return busy, (await robot.status()).busy
+
+    try:
+        assert asyncio.run(go()) == (True, False)
+    finally:
+        robot.close()
+    assert server.active("AcquireFood") == []
+    assert server.first_messages[1]["service"] == "AcquireFood/_action/cancel_goal"

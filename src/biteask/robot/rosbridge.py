@@ -97,6 +97,7 @@ class RosbridgeRobot:
         #: Actions that may still have a goal of this session active (a link dropped, a restart).
         self._orphans: set[str] = set()
         self._unknown = True  # made after a crash? the first cancel cancels all goals
+        self._connects = 0  # links opened (roslibpy reopens a dropped one by itself)
         self._stopped = 0  # bumped by cancel(): an acquisition started before it ends
         self._topic: Any = None
         self._frame_waiters: list[asyncio.Future[Values]] = []
@@ -123,6 +124,7 @@ class RosbridgeRobot:
 
     def _connected(self, *_: object) -> None:
         # Runs on roslibpy's thread at every (re)connect: a goal left by a drop is cancelled.
+        self._connects += 1
         for action in sorted(self._orphans):
             self._send_cancel_all(action)
 
@@ -307,9 +309,11 @@ class RosbridgeRobot:
         return [self.mapping.acquire.action] + ([segment.action] if segment is not None else [])
 
     async def _clear_orphans(self) -> None:
+        connects = self._connects
         ros = await self._connection()
         for action in sorted(self._orphans):
-            self._send_cancel_all(action)  # again: harmless if the reconnect sent it already
+            if self._connects == connects:  # no new link: its first message did not cancel
+                self._send_cancel_all(action)
             await self._until_idle(ros, action)
             self._orphans.discard(action)
 
