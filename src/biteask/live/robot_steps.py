@@ -21,8 +21,9 @@ keys say which attempt a step belongs to: the first attempt of a timestep is
 
 from __future__ import annotations
 
+import asyncio
 import itertools
-from collections.abc import Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
 
 from biteask.foods import FoodCatalog
@@ -52,6 +53,7 @@ from biteask.spec import QueryType
 from biteask.workload import PastQuery
 
 NOT_CONNECTED = "The robot is not connected."
+MAY_MOVE = "The robot is not connected. It may still be moving: use its emergency stop if it does."
 
 
 def attempt_key(number: int, timestep: int, attempt: int) -> str:
@@ -198,11 +200,22 @@ class RobotSteps:
             except RobotDisconnected as exc:
                 self.log.append("error", {"error": str(exc)}, key=f"{key}/error-{attempt}")
                 if sent.done or await _maybe_busy(self.robot):
-                    await self._tell("The robot is not connected. It may still be moving.")
-                    await settle(self.robot)
+                    await settle(self.robot, self._pause_telling(MAY_MOVE))
                 question = retry_question(f"{key}/error-{attempt}/retry", NOT_CONNECTED)
                 await self._ask(question)
         raise AssertionError("unreachable")
+
+    def _pause_telling(self, words: str) -> Callable[[float], Awaitable[None]]:
+        """A pause for :func:`settle` that tells ``words`` once, before the first wait."""
+        told: list[bool] = []
+
+        async def pause(seconds: float) -> None:
+            if not told:
+                told.append(True)
+                await self._tell(words)
+            await asyncio.sleep(seconds)
+
+        return pause
 
 
 class _SentMark:
