@@ -58,10 +58,11 @@ class StateFile(BaseModel):
 class RecordState:
     """The state file of a recording (``OUT.state.json``): its settings and what it cost.
 
-    It is rewritten whole (a new file renamed over the old one) after every
-    request, so that a run killed at any moment leaves the spend of every
-    request it sent, and a resumed run holds ``--max-calls``/``--max-cost``
-    to the whole recording, not to itself.
+    It is rewritten whole (a new file renamed over the old one) before every
+    request is sent (with the most it can cost reserved) and after every
+    answer (with its own usage instead), so that a run killed at any moment
+    leaves no less than the spend of every request it sent, and a resumed run
+    holds ``--max-calls``/``--max-cost`` to the whole recording, not to itself.
     """
 
     def __init__(self, path: Path, settings: dict[str, Any], spent: Spend) -> None:
@@ -124,6 +125,7 @@ def check_resume(
     """
     if not samples:
         return  # nothing recorded yet: nothing to mix with
+    _check_model(recording, now, samples[0])
     changes: list[str] = []
     for key, name in SETTING_NAMES.items():
         if recorded is not None and key in recorded and recorded[key] != now.get(key):
@@ -156,6 +158,22 @@ def check_resume(
             "in one recording: "
             + "; ".join(changes)
             + ". Rerun with the recorded settings, or record into another file (--out).",
+        )
+
+
+def _check_model(recording: Path, now: dict[str, Any], first: RecordedSample) -> None:
+    """The lines' model is the one asked now; checked before any state is written.
+
+    Without a state file the settings check has nothing to compare, and a
+    wrong ``--model`` caught later (by the recorder) would already have
+    written its state, so that the right ``--model`` would be refused next.
+    """
+    if (first.backend, first.model) != (now.get("backend"), now.get("model")):
+        raise BiteaskInputError(
+            str(recording),
+            f"was recorded with {first.backend} model {first.model!r}, not "
+            f"{now.get('backend')} model {now.get('model')!r}; a recording holds one model: "
+            f"resume it with --model {first.model}, or record into another file (--out)",
         )
 
 

@@ -6,8 +6,8 @@ Every renderer here draws from one list of result rows
 accepts) or from a decision log (``biteask report``). No number is typed in,
 except the paper's own numbers shown beside ours on request
 (``--compare-paper``), read from ``biteask/data/paper-tables.json``. What the
-rows do not hold (a decision log has no calibration intervals, seed, T or
-N_batch) is said in words, never made up.
+rows do not hold (a decision log without a run line has no calibration
+intervals, seed, T or N_batch) is said in words, never made up.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from biteask.decisions import write_tables
+from biteask.decisions import run_line, write_tables
 from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion
+from biteask.report.from_log import run_record
 from biteask.report.results import Results, RunInfo, as_results, outcome_of
 from biteask.spec import MODULES, Module, Split, module_named
 
@@ -29,6 +30,19 @@ SIMULATOR_BANNER = (
     "SIMULATED: these numbers come from biteask's built-in simulator of a "
     "vision-language model, not from a real model."
 )
+
+
+def simulator_banner(backend: str, model: str) -> str:
+    """The SIMULATED banner of a run's report: the built-in simulator's, or the backend's own."""
+    if backend == "simulated":
+        return SIMULATOR_BANNER
+    return f"SIMULATED: these numbers come from the {backend} backend ({model}), not a real model."
+
+
+def _source_caption(backend: str, model: str) -> str:
+    if backend == "simulated":
+        return "SIMULATED: built-in simulator of a vision-language model, not a real model"
+    return f"SIMULATED: the {backend} backend ({model}), not a real model"
 
 
 def paper_tables() -> dict[str, Any]:
@@ -179,7 +193,7 @@ def tables_markdown(result: ProtocolResult | Results, compare_paper: bool = Fals
     run = rows_of.run
     parts = ["# biteask: Tables I and II", ""]
     if run.simulated:
-        parts += [f"**{SIMULATOR_BANNER}**", ""]
+        parts += [f"**{simulator_banner(run.backend, run.model)}**", ""]
     parts += [source_line(run)]
     if run.rebuilt_from is not None:
         parts += [
@@ -215,9 +229,9 @@ def tables_latex(result: ProtocolResult | Results) -> str:
     run = rows_of.run
     parts = []
     if run.simulated:
-        parts.append(f"% {SIMULATOR_BANNER}")
+        parts.append(f"% {simulator_banner(run.backend, run.model)}")
     source = (
-        "SIMULATED: built-in simulator of a vision-language model, not a real model"
+        _source_caption(run.backend, run.model)
         if run.simulated
         else f"backend {run.backend}, model {run.model}"
     )
@@ -336,7 +350,9 @@ def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
     return {
         "schema": "biteask.results/1",
         "simulated": run.simulated,
-        "note": SIMULATOR_BANNER if run.simulated else "answers from a recorded or live model",
+        "note": simulator_banner(run.backend, run.model)
+        if run.simulated
+        else "answers from a recorded or live model",
         **_provenance_json(run),
         "backend": run.backend,
         "model": run.model,
@@ -400,6 +416,8 @@ def write_report(
     written = write_table_files(rows_of, folder, compare_paper)
     log = folder / "decisions.jsonl"
     with log.open("w", encoding="utf-8") as handle:
+        # The run line first: with it, `biteask report` rebuilds this folder byte for byte.
+        handle.write(run_line(run_record(rows_of)))
         write_tables(
             handle,
             ((t, result.samples[t.split]) for t in result.tables),  # type: ignore[index]

@@ -14,12 +14,13 @@ import importlib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import cast
 
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
-from biteask.rules.base import QueryRule, Rule
+from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
@@ -57,7 +58,7 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
 _RESOLVED: dict[str, type[Rule]] = {}
 #: What a rule class must define (subclassing :class:`Rule` gives the rest).
 _REQUIRED = ("name", "title", "colour", "decide_many")
-_ENGINE = ("marker", "uses_batch", "takes_epsilon", "epsilon_elementwise", "epsilon", "fit")
+_ENGINE = ("marker", "epsilon", "fit")
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def describe_rule(name: str) -> RuleInfo:
     cls = _rule_class(name)
     if cls is None:
         return RuleInfo(name, name.upper().replace("_", " "), "black", ".", False)
-    return RuleInfo(cls.name, cls.title, cls.colour, cls.marker, cls.takes_epsilon)
+    return RuleInfo(cls.name, cls.title, cls.colour, cls.marker, tags_of(cls).takes_epsilon)
 
 
 class _Titles(dict[str, str]):
@@ -151,11 +152,12 @@ def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
     if isinstance(spec, str):
         spec = spec.strip()
         if ":" not in spec:
-            found = _rule_class(spec)
+            found = _rule_class(spec) or _plugin_rule(spec, where)
             if found is None:
                 raise BiteaskInputError(
                     where,
-                    f"unknown rule {spec!r}; expected some of {', '.join(RULE_NAMES)} "
+                    f"unknown rule {spec!r}; expected some of "
+                    f"{', '.join((*RULE_NAMES, *plugin_rule_names()))} "
                     "or module:Class",
                 )
             return found
@@ -165,6 +167,30 @@ def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
     if cls.name not in BUILTIN_RULES:
         _RESOLVED[cls.name] = cls
     return cls
+
+
+#: The entry-point group plugins register their rules in (``name = "module:Class"``).
+ENTRY_POINT_GROUP = "biteask.rules"
+
+
+def plugin_rule_names() -> tuple[str, ...]:
+    """The names rules are registered under by installed plugins (entry points)."""
+    return tuple(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+
+
+def _plugin_rule(name: str, where: str) -> type[Rule] | None:
+    """The rule class a plugin registers as ``name``, checked (None: no such plugin)."""
+    for ep in entry_points(group=ENTRY_POINT_GROUP, name=name):
+        try:
+            loaded = ep.load()
+        except (ImportError, AttributeError) as exc:
+            raise BiteaskInputError(
+                where, f"rule {name!r} is registered as {ep.value!r}, which cannot be loaded: {exc}"
+            ) from None
+        cls = check_rule_class(loaded, where)
+        _RESOLVED[cls.name] = cls
+        return cls
+    return None
 
 
 def _import_class(spec: str, where: str) -> object:
@@ -206,7 +232,7 @@ def make_rule(name: str, epsilon: float | None, intervals: ConfidenceIntervals |
         raise ValueError(f"unknown rule {name!r}; expected one of {', '.join(RULE_NAMES)}")
     if issubclass(cls, Rule1a) and intervals is None:
         raise ValueError(f"{name} needs calibration intervals and epsilon")
-    if cls.takes_epsilon and epsilon is None:
+    if tags_of(cls).takes_epsilon and epsilon is None:
         raise ValueError(f"{name} needs epsilon")
     if issubclass(cls, Rule1a):
         return cls(intervals, epsilon)
@@ -221,8 +247,9 @@ def build_rule(cls: type[Rule], epsilon: float | None, alpha: AlphaSchedule | No
     """
     factory: Callable[..., Rule] = cls
     options: dict[str, object] = {}
-    if cls.takes_epsilon:
+    tags = tags_of(cls)
+    if tags.takes_epsilon:
         options["epsilon"] = epsilon
-    if alpha is not None and getattr(cls, "takes_alpha", False):
+    if alpha is not None and tags.takes_alpha:
         options["alpha"] = alpha
     return factory(**options)

@@ -23,10 +23,13 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Literal
 
 from biteask.backends.openai.errors import FIX_HINT, BackendCapabilityError, BudgetExhausted
+from biteask.backends.openai.meter import Spend
 from biteask.backends.openai.requests import PreparedRequest
+from biteask.backends.openai.reserve import request_bound
 from biteask.backends.openai.responses import BadBody, content_tokens, refusal_of, top_counts
 from biteask.backends.openai.retries import NRefused, Transport
 from biteask.backends.openai.samples import BatchResult
+from biteask.backends.openai.snapshot import ServedModel
 
 if TYPE_CHECKING:
     from openai.types.chat import ChatCompletion
@@ -34,8 +37,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("biteask.openai")
 
-#: Called with (sample id, choice, the choice's usage share) for every answer received.
-Store = Callable[[str, "Choice", dict[str, float]], None]
+#: Called with (sample id, choice, the choice's usage share, the model the server says
+#: it served) for every answer received.
+Store = Callable[[str, "Choice", dict[str, float], str | None], None]
 
 
 class Sampler:
@@ -44,6 +48,8 @@ class Sampler:
     def __init__(self, transport: Transport) -> None:
         self.transport = transport
         config = transport.config
+        #: The snapshot every answer must come from (the response's ``model``).
+        self.served = ServedModel(config.where)
         #: "n": samples come as n choices of one request; "single": one request per sample.
         self.n_mode: Literal["n", "single"] = "n" if config.use_n else "single"
         self._probed: set[int] = set()
@@ -100,8 +106,12 @@ class Sampler:
         """Ask for ``len(chunk)`` samples in one request; return ids still to ask for."""
         if result.stopped is not None:
             return []
+        ledger = self.transport.ledger
+        bound = request_bound(
+            prepared.prompt_bound, prepared.request.max_tokens, len(chunk), ledger.price
+        )
         try:
-            completion = self.transport.send(prepared.body_for(len(chunk)))
+            completion = self.transport.send(prepared.body_for(len(chunk)), bound)
         except BudgetExhausted as stop:
             with self.meter_lock:
                 result.stopped = str(stop)
@@ -113,18 +123,24 @@ class Sampler:
             for sid in chunk:
                 self.skip(result, sid, bad.kind, bad.detail)
             return []
+        # Booked first, in place of its reservation: whatever happens next, it is counted.
+        usage = self._book(completion, result, bound)
         self._probe(completion, prepared.request.top_logprobs)
         choices = completion.choices
-        usage = self._book(completion, result)
+        # Paid for, but not used when it comes from another snapshot.
+        served = completion.model if isinstance(completion.model, str) else None
+        self.served.check(served)
         for sid, choice in zip(chunk, choices, strict=False):
-            store(sid, choice, usage)
+            store(sid, choice, usage, served or None)
         if len(choices) < len(chunk):
             # The server ignores n (Ollama does): ask for the rest one by one.
             self.switch_to_single(f"asked for n={len(chunk)}, got {len(choices)} choices")
             return chunk[len(choices) :]
         return []
 
-    def _book(self, completion: ChatCompletion, result: BatchResult) -> dict[str, float]:
+    def _book(
+        self, completion: ChatCompletion, result: BatchResult, bound: Spend
+    ) -> dict[str, float]:
         """Book the request's usage; each choice's share of it."""
         ledger = self.transport.ledger
         usage = completion.usage
@@ -132,7 +148,7 @@ class Sampler:
             ledger.meter.note("the server reports no token usage; tokens and cost count as 0")
         n = len(completion.choices)
         share = ledger.book(
-            usage.prompt_tokens if usage else 0, usage.completion_tokens if usage else 0, n
+            usage.prompt_tokens if usage else 0, usage.completion_tokens if usage else 0, n, bound
         )
         with self.meter_lock:
             result.calls += 1
