@@ -16,6 +16,7 @@ import pytest
 from biteask.live.log import SessionLog
 from biteask.live.questions import Question, Reply
 from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt, RobotStatus
+from biteask.robot.simulated import SimulatedRobot, SuccessModel, attempt_draw
 from test_live_session_stop import TINY, Crash, ScriptedFront, _session
 
 
@@ -116,3 +117,31 @@ def test_a_command_logged_but_never_sent_is_marked_and_not_asked_about(
         outcome = log.find("bite-1/t-1/robot/outcome")
         assert outcome is not None and outcome.data["source"] == "robot"
         assert [e.key for e in log.events("robot_sent")][:1] == ["bite-1/t-1/robot/sent"]
+
+
+def test_the_simulated_robot_recalls_the_attempt_a_crash_cut_off(
+    tmp_path: Path, tiny: Path
+) -> None:
+    db = tmp_path / "meal.db"
+    # One try a bite: bite 1 is not tried again whatever the outcome, so the answers are known.
+    first = _session(db, tiny, ScriptedFront(["banana", "scoop"]), tries=1)
+    first.robot = JournalRobot(Journal(), die="after")
+    with pytest.raises(Crash):
+        asyncio.run(first.run())
+    first.log.close()
+    front = ScriptedFront(["strawberry", "skewer"])
+    again = _session(db, tiny, front, resume=True)
+    again.robot = SimulatedRobot(seed=again.settings.seed)
+    assert asyncio.run(again.run()) == "finished"
+    again.log.close()
+    # Its draw is the attempt's own: the same outcome the killed process would have had.
+    assert "bite-1/t-1/outcome" not in [q.id for q in front.asked]
+    with SessionLog.open(db) as log:
+        report = log.find("bite-1/t-1/robot/robot")
+        outcome = log.find("bite-1/t-1/robot/outcome")
+    assert report is not None and "recalled after a restart" in report.data["detail"]
+    drawn = attempt_draw(again.settings.seed, "bite-1/t-1/robot") < SuccessModel().probability(
+        "banana", "scoop"
+    )
+    assert outcome is not None and outcome.data == {**outcome.data, "succeeded": drawn}
+    assert outcome.data["source"] == "robot"

@@ -48,7 +48,7 @@ from biteask.robot.base import (
     Robot,
     RobotDisconnected,
 )
-from biteask.robot.safety import Settles, settle
+from biteask.robot.safety import Settles, recalled, settle
 from biteask.spec import QueryType
 from biteask.workload import PastQuery
 
@@ -111,7 +111,11 @@ class RobotSteps:
             # A resumed session: the arm may still move on a goal of the killed process.
             await self._settle_after_crash(key, food, action)
             if self.log.find(f"{key}/sent") is not None:
-                return None  # sent, its report lost: the person says whether it got the bite
+                # Sent, its report lost: the robot's word if it has one, else the person's.
+                outcome = recalled(self.robot, food, action, key)
+                if outcome is not None:
+                    self._log_outcome(key, outcome)
+                return outcome
             # Logged but never sent: no attempt happened. Marked so, and sent now.
             self.log.append("robot_not_sent", {"command": key}, key=f"{key}/not-sent")
         else:
@@ -121,6 +125,10 @@ class RobotSteps:
                 key=key,
             )
         outcome = await self._acquire(key, food, action)
+        self._log_outcome(key, outcome)
+        return outcome
+
+    def _log_outcome(self, key: str, outcome: AcquisitionOutcome) -> None:
         self.log.append(
             "robot_outcome",
             {
@@ -131,7 +139,6 @@ class RobotSteps:
             },
             key=f"{key}/robot",
         )
-        return outcome
 
     async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""

@@ -20,7 +20,7 @@ import itertools
 from collections.abc import Awaitable, Callable
 from typing import Protocol, runtime_checkable
 
-from biteask.robot.base import Robot, RobotDisconnected
+from biteask.robot.base import AcquisitionOutcome, Robot, RobotDisconnected
 
 #: The guard window's default, seconds after STOP in which no motion starts.
 GUARD_S = 2.0
@@ -66,3 +66,17 @@ class Settles(Protocol):
     async def settle(self, food: str, action: str, key: str) -> int:
         """:func:`settle` the robot after the command ``key`` (``food``, ``action``) was lost."""
         ...
+
+
+@runtime_checkable
+class Recalls(Protocol):
+    """A robot that can say how a past attempt ended (the simulated one; a real arm cannot)."""
+
+    def recall(self, food: str, action: str, key: str) -> AcquisitionOutcome | None:
+        """The outcome of the attempt ``key``, or None if this robot cannot know it."""
+        ...
+
+
+def recalled(robot: Robot, food: str, action: str, key: str) -> AcquisitionOutcome | None:
+    """``robot.recall(...)`` if the robot can recall, else None (the person is asked)."""
+    return robot.recall(food, action, key) if isinstance(robot, Recalls) else None

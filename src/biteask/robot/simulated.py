@@ -161,6 +161,18 @@ class SimulatedRobot:
             return AcquisitionOutcome(AcquisitionStatus.SUCCESS, f"{what}: acquired (p={p:g})")
         return AcquisitionOutcome(self.failure_status, f"{what}: missed (p={p:g})")
 
+    def recall(self, food: str, action: str, key: str) -> AcquisitionOutcome | None:
+        """How the attempt ``key`` ended, for a session resumed after its report was lost.
+
+        The simulated arm finishes every motion it is sent, and its draw is the
+        attempt's own (:func:`attempt_draw`), so it can say: a killed meal then
+        goes on as the unkilled one. A real arm cannot (the person is asked).
+        """
+        p = self.model.probability(food, action)
+        hit = attempt_draw(self.seed, key) < p
+        status = AcquisitionStatus.SUCCESS if hit else self.failure_status
+        return AcquisitionOutcome(status, f"{action} {food}: recalled after a restart (p={p:g})")
+
     async def cancel(self) -> None:
         """STOP: every attempt in flight returns CANCELED."""
         for event in self._in_flight:

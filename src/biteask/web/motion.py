@@ -31,7 +31,7 @@ from biteask.robot.base import (
     RobotDisconnected,
     RobotStatus,
 )
-from biteask.robot.safety import GUARD_S, motion_allowed, settle
+from biteask.robot.safety import GUARD_S, motion_allowed, recalled, settle
 from biteask.web.front import WebFrontEnd, bite_of
 
 #: How often the watchdog looks at the heartbeat during a motion, seconds.
@@ -137,6 +137,10 @@ class PageGuardedRobot:
         # A robot out of reach: the session's settle keeps cancelling while a goal may be out.
         with contextlib.suppress(RobotDisconnected):
             await self.robot.cancel()
+
+    def recall(self, food: str, action: str, key: str) -> AcquisitionOutcome | None:
+        """The robot's own word on a past attempt, if it has one."""
+        return recalled(self.robot, food, action, key)
 
     async def settle(self, food: str, action: str, key: str) -> int:
         """Settle the robot after a lost command: STOP on screen (it may move) until it is done."""
