@@ -68,6 +68,9 @@ class Screen:
     bite: int | None = None
     #: Seconds until auto-continue answers the question (a CONTINUE question, when on).
     auto_continue_s: float | None = None
+    #: During motion: the robot may still move on a goal (its link dropped, or the server
+    #: restarted mid-motion) while the session cancels every goal until it reports none.
+    may_move: bool = False
 
 
 def bite_of(question_id: str) -> int | None:
@@ -170,13 +173,23 @@ class WebFrontEnd:
 
     def working(self) -> None:
         """The engine is busy (the models think, the robot waits for the page)."""
-        self._show(kind="working", question=None, motion=None, auto_continue_s=None)
+        self._show(kind="working", question=None, motion=None, auto_continue_s=None, may_move=False)
 
     def motion_started(self, food: str, action: str, bite: int | None) -> None:
         """The robot moves: the page shows STOP."""
         self._show(
-            kind="motion", question=None, motion=(food, action), bite=bite, auto_continue_s=None
+            kind="motion",
+            question=None,
+            motion=(food, action),
+            bite=bite,
+            auto_continue_s=None,
+            may_move=False,
         )
+
+    def robot_may_move(self) -> None:
+        """The robot may still move (its link dropped): STOP stays, the page says so."""
+        if self._screen.kind == "motion":
+            self._show(may_move=True)
 
     def motion_ended(self) -> None:
         """The robot stopped moving."""

@@ -40,6 +40,8 @@ _CHOICE_ICONS = {
     "continue": "continue",
 }
 _CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
+#: The motion screen's words while a goal may still be active (a dropped link, a restart).
+MAY_MOVE = "The robot may still be moving. I am stopping it."
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,8 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
     if screen.kind == "motion" and screen.motion is not None:
         food, action = screen.motion
         motion = {"food": food, "action": action, "text": f"I am going to {action} the {food}."}
+        if screen.may_move:
+            motion["note"] = MAY_MOVE
     ended = {"text": screen.message or "The meal has ended."} if screen.kind == "ended" else None
     # The end's words are its heading: not said a second time above it.
     message = None if ended is not None and screen.message == ended["text"] else screen.message
@@ -191,7 +195,7 @@ def _speak(
         # The message before a question is an outcome ("I missed the kiwi at the top.").
         return f"{message} {question['text']}" if message else str(question["text"])
     if motion is not None:
-        return f"{motion['text']} Press STOP to stop."
+        return f"{motion.get('note', motion['text'])} Press STOP to stop."
     if ended is not None:
         return ended["text"]
     return ""
