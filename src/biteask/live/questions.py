@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
+from biteask.robot.safety import GUARD_S
+
 
 class Control(StrEnum):
     """What the person can always say instead of an answer."""
@@ -220,7 +222,7 @@ RESUME = "resume"
 BACK = "back"
 #: Seconds after a STOP in which no press is taken (a person's setting on the page; the
 #: terminal's window): a panicked second press or a tremor must not move the robot again.
-STOP_GUARD_S = 3.0
+STOP_GUARD_S = GUARD_S
 
 
 def stopped_question(qid: str, food: str, action: str) -> Question:

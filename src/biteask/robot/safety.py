@@ -22,8 +22,9 @@ from typing import Protocol, runtime_checkable
 
 from biteask.robot.base import AcquisitionOutcome, Robot, RobotDisconnected
 
-#: The guard window's default, seconds after STOP in which no motion starts.
-GUARD_S = 2.0
+#: The guard window's default, seconds after STOP in which no motion starts and
+#: no answer is taken (the person's ``stop_guard_s`` overrides it on the page).
+GUARD_S = 3.0
 #: Seconds between two looks at a robot whose link dropped.
 SETTLE_INTERVAL_S = 0.5
 

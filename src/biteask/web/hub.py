@@ -166,7 +166,9 @@ class SessionHub:
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
         front.auto_continue_s = live.auto_continue_wait
+        # One guard window, the person's: no answer is taken and no motion starts in it.
         front.stop_guard_s = lambda: live.person.stop_guard_s
+        robot.guard_s = lambda: live.person.stop_guard_s
         return live
 
     def _start(self, live: LiveSession) -> None:
