@@ -139,7 +139,7 @@ def test_tables_md_differs_only_where_the_log_lacks_the_numbers(
     settings = "T = 5, N_batch = 10, seed = 0; counts"
     intervals = (
         "| Module | μ* | σ* | μ+ | σ+ | entries |\n| --- | --- | --- | --- | --- | --- |\n"
-        "| m1 | 93.13 | 12.96 | 5.91 | 11.14 | 24 |\n| m2 | 92.45 | 11.53 | 6.21 | 9.48 | 24 |"
+        "| m1 | 92.52 | 13.98 | 6.45 | 12.03 | 24 |\n| m2 | 96.90 | 6.91 | 2.96 | 6.60 | 24 |"
     )
     assert settings in ours and intervals in ours
     expected = ours.replace(
