@@ -12,6 +12,7 @@ import numpy as np
 from biteask.metrics import Confusion
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule
+from biteask.rules.base import knob_value, tags_of
 
 #: The per-decision columns of a :class:`DecisionTable` (besides its quantities).
 DECISION_COLUMNS: tuple[str, ...] = (
@@ -51,6 +52,9 @@ class DecisionTable:
     workload: FloatArray
     answer: IntArray
     quantities: dict[str, FloatArray] = field(default_factory=dict)
+    #: The name of the rule's own swept knob (``k``, ``p``, …) whose value ``epsilon``
+    #: holds; None for a rule that takes ε or has no knob.
+    knob: str | None = None
 
     def __len__(self) -> int:
         return len(self.queried)
@@ -80,10 +84,13 @@ def table_of(
     }
     cols["dish"] = lane[mine] % n_dishes
     order = np.lexsort((cols["timestep"], cols["position"], cols["dish"]))
+    tags = tags_of(rule)
+    own_knob = None if tags.takes_epsilon else tags.knob
     return DecisionTable(
         module=module,
         rule=rule.name,
-        epsilon=rule.epsilon,
+        epsilon=rule.epsilon if own_knob is None else knob_value(rule),
+        knob=own_knob,
         split=split,
         mode=mode,
         dish=cols["dish"][order],

@@ -77,6 +77,14 @@ class DecisionRecord(BaseModel):
     backend: str
     model: str
     simulated: bool
+    #: A rule with its own knob (not ε): its name and value (``epsilon`` is then null).
+    knob: str | None = None
+    knob_value: float | None = None
+
+    @property
+    def swept_value(self) -> float | None:
+        """The value of the rule's swept knob: ε, or its own knob's."""
+        return self.epsilon if self.knob is None else self.knob_value
 
 
 class IntervalsRecord(BaseModel):
@@ -117,11 +125,17 @@ class RunRecord(BaseModel):
     alpha: str | None = None
     memory: bool | None = None
     conformal: dict[str, Any] | None = None
+    #: Rules with their own knob (not ε): rule → {"name": knob, "grid": values swept}.
+    #: Left out of the line when no rule has one (so ε-only logs keep their bytes).
+    knobs: dict[str, dict[str, Any]] | None = None
 
 
 def run_line(run: RunRecord) -> str:
-    """The run line of a log (fields in the model's order)."""
-    return json.dumps(run.model_dump(by_alias=True), ensure_ascii=False) + "\n"
+    """The run line of a log (fields in the model's order; ``knobs`` only when set)."""
+    fields = run.model_dump(by_alias=True)
+    if fields.get("knobs") is None:
+        fields.pop("knobs", None)
+    return json.dumps(fields, ensure_ascii=False) + "\n"
 
 
 def _number(value: float) -> float | None:
@@ -164,6 +178,10 @@ def table_lines(
             "model": model,
             "simulated": simulated,
         }
+        if table.knob is not None:  # a rule's own knob is named; ε rules' lines stay as they were
+            record["epsilon"] = None
+            record["knob"] = table.knob
+            record["knob_value"] = table.epsilon
         yield json.dumps(record, ensure_ascii=False) + "\n"
 
 
@@ -233,7 +251,11 @@ def group_confusions(records: Iterable[DecisionRecord]) -> dict[GroupKey, Confus
     counts: dict[GroupKey, list[tuple[bool, bool]]] = {}
     for rec in records:
         key = GroupKey(
-            rec.mode, rec.module, rec.rule, rec.split, -1.0 if rec.epsilon is None else rec.epsilon
+            rec.mode,
+            rec.module,
+            rec.rule,
+            rec.split,
+            -1.0 if rec.swept_value is None else rec.swept_value,
         )
         counts.setdefault(key, []).append((rec.queried, rec.correct))
     return {key: Confusion.from_decisions(pairs) for key, pairs in sorted(counts.items())}

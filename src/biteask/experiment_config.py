@@ -161,17 +161,33 @@ class ProtocolConfig:
             raise BiteaskInputError("chunk_items", f"must be >= 1, got {self.chunk_items}")
 
     def grid(self, rule: str) -> tuple[float | None, ...]:
-        """The ε values swept for ``rule`` (one None for a rule that takes no ε)."""
-        cls = self.rule_classes[self.rules.index(rule)]
-        return self.epsilons if tags_of(cls).takes_epsilon else (None,)
+        """The values swept for ``rule``'s knob: the ε grid for a rule that takes ε, a
+        rule's own ``knob_grid`` for its own knob, one None for a rule without a knob."""
+        tags = tags_of(self.rule_classes[self.rules.index(rule)])
+        if tags.takes_epsilon:
+            return self.epsilons
+        return tuple(float(v) for v in tags.knob_grid) if tags.knob is not None else (None,)
+
+    def knob(self, rule: str) -> str | None:
+        """The name of ``rule``'s swept knob (``epsilon``, ``k``, …), None if it has none."""
+        return tags_of(self.rule_classes[self.rules.index(rule)]).swept_knob
 
 
 @dataclass(frozen=True)
 class SweepPoint:
-    """One ε of the sweep and the calibration-dish result at it."""
+    """One value of the sweep and the calibration-dish result at it.
+
+    ``epsilon`` is the value of the rule's swept knob: ε for a rule that
+    takes ε, its own knob's (k, p, …) for another (``knob`` names it).
+    """
 
     epsilon: float | None
     confusion: Confusion
+
+    @property
+    def value(self) -> float | None:
+        """The knob's value (the same as ``epsilon``, under a name for any knob)."""
+        return self.epsilon
 
 
 @dataclass
@@ -239,9 +255,9 @@ class Tally:
 
 
 def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:
-    """Best ε: highest nMCC, then highest SR, then the smallest (or largest) ε.
+    """Best ε (or knob value): highest nMCC, then highest SR, then the smallest (or largest).
 
-    A sweep point without ε (a rule that takes none) sorts as ε = 0.
+    A sweep point without a value (a rule without a knob) sorts as 0.
     """
     if not points:
         raise ValueError("cannot select the best ε of an empty sweep")

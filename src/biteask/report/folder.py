@@ -103,7 +103,8 @@ def table_rows(
     for rule in rows_of.rules:
         cal = fmt(rows_of.best(name, rule, Split.CALIBRATION).confusion)
         test = fmt(rows_of.best(name, rule, Split.TEST).confusion)
-        row = [rows_of.rule_info(rule).title, _eps(rows_of.best_epsilon(name, rule))]
+        info = rows_of.rule_info(rule)
+        row = [info.title, info.format_knob(rows_of.best_epsilon(name, rule))]
         if compare_paper:
             theirs = paper.get(rule)
             if theirs is None:
@@ -293,7 +294,7 @@ def tables_csv(result: ProtocolResult | Results) -> str:
             [
                 row.module,
                 row.rule,
-                _eps(rows_of.best_epsilon(row.module, row.rule)),
+                rows_of.rule_info(row.rule).format_knob(rows_of.best_epsilon(row.module, row.rule)),
                 row.split,
                 c.fp,
                 c.fn,
@@ -310,21 +311,24 @@ def tables_csv(result: ProtocolResult | Results) -> str:
 
 def _modules_json(rows_of: Results) -> dict[str, Any]:
     return {
-        module.name: {
-            rule: {
-                "best_epsilon": rows_of.best_epsilon(module, rule),
-                **{
-                    split.value: rows_of.best(module, rule, split).confusion.as_dict()
-                    for split in Split
-                },
-                "sweep": [
-                    {"epsilon": p.epsilon, **p.confusion.as_dict()}
-                    for p in rows_of.sweep(module, rule)
-                ],
-            }
-            for rule in rows_of.rules
-        }
+        module.name: {rule: _rule_json(rows_of, module, rule) for rule in rows_of.rules}
         for module in MODULES
+    }
+
+
+def _rule_json(rows_of: Results, module: Module, rule: str) -> dict[str, Any]:
+    """One rule's entry: its chosen value, splits and sweep (a rule's own knob named)."""
+    best = rows_of.best_epsilon(module, rule)
+    knob = rows_of.rule_info(rule).knob
+    own = knob not in (None, "epsilon")
+    key = knob if own and knob is not None else "epsilon"
+    head: dict[str, Any] = (
+        {"best_epsilon": None, "knob": knob, "best_knob": best} if own else {"best_epsilon": best}
+    )
+    return {
+        **head,
+        **{split.value: rows_of.best(module, rule, split).confusion.as_dict() for split in Split},
+        "sweep": [{key: p.epsilon, **p.confusion.as_dict()} for p in rows_of.sweep(module, rule)],
     }
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from biteask.calibration import ConfidenceIntervals
 from biteask.decisions import (
@@ -36,6 +37,7 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import TIE_BREAKS, SweepPoint, TieBreak, select_best
 from biteask.metrics import Confusion
 from biteask.report.results import ResultRow, Results, RunInfo, end_to_end_row
+from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode, Split
 
 _MODULE_NAMES = tuple(m.name for m in MODULES)
@@ -69,7 +71,7 @@ class _Groups:
         self.instances[record.split].add(record.instance)
         if record.mode == Mode.MODULE.value:
             by_eps = self.decisions.setdefault((record.module, record.rule, record.split), {})
-            by_eps.setdefault(record.epsilon, []).append((record.queried, record.correct))
+            by_eps.setdefault(record.swept_value, []).append((record.queried, record.correct))
 
 
 def read_log(path: Path) -> tuple[RunInfo, _Groups, list[DecisionRecord], RunRecord | None]:
@@ -211,8 +213,19 @@ def run_record(rows: Results) -> RunRecord:
             "alpha": run.alpha,
             "memory": run.memory,
             "conformal": run.conformal,
+            "knobs": _own_knobs(rows),
         }
     )
+
+
+def _own_knobs(rows: Results) -> dict[str, dict[str, Any]] | None:
+    """Rules swept over their own knob (not ε): its name and grid (None: no such rule)."""
+    knobs = {
+        rule: {"name": knob, "grid": [row.epsilon for row in rows.sweep(MODULES[0], rule)]}
+        for rule in rows.rules
+        if rule in rows.swept and (knob := describe_rule(rule).knob) not in (None, "epsilon")
+    }
+    return knobs or None
 
 
 def _tie_break(header: RunRecord | None, given: str | None) -> TieBreak:
@@ -295,7 +308,13 @@ def from_decision_log(path: Path, tie_break: str | None = None) -> Results:
     swept = frozenset(
         r.rule for r in rows if r.split is Split.CALIBRATION and r.epsilon is not None
     )
-    grid = {r.epsilon: None for r in rows if r.split is Split.CALIBRATION and r.epsilon is not None}
+    grid = {
+        r.epsilon: None
+        for r in rows
+        if r.split is Split.CALIBRATION
+        and r.epsilon is not None
+        and describe_rule(r.rule).knob in (None, "epsilon")
+    }
     run = RunInfo(
         backend=run.backend,
         model=run.model,

@@ -85,7 +85,7 @@ class Results:
     #: Rule names in the order of the tables.
     rules: tuple[str, ...]
     rows: tuple[ResultRow, ...]
-    #: Rules whose sweep runs over the ε grid.
+    #: Rules whose sweep runs over the ε grid or their own knob's grid.
     swept: frozenset[str]
     #: Instances per split, in split order (empty when the run kept no samples).
     items: dict[str, int]
@@ -108,7 +108,7 @@ class Results:
         return describe_rule(rule)
 
     def takes_epsilon(self, rule: str) -> bool:
-        """Whether ``rule`` was swept over the ε grid."""
+        """Whether ``rule`` was swept (over the ε grid, or its own knob's)."""
         return rule in self.swept
 
     def best(self, module: str | Module, rule: str, split: Split | str) -> ResultRow:
@@ -193,7 +193,7 @@ def from_protocol(result: ProtocolResult) -> Results:
         run=run,
         rules=rules,
         rows=tuple(rows),
-        swept=frozenset(r for r in rules if describe_rule(r).takes_epsilon),
+        swept=frozenset(r for r in rules if describe_rule(r).swept),
         items={Split(split).value: len(s.instances) for split, s in result.samples.items()},
         intervals={m.name: result.calibration.intervals(m) for m in MODULES},
     )

@@ -259,10 +259,38 @@ class RuleTags:
     learns_online: bool = False
     #: Fitted on the whole bite's calibration (``fit_bite(data, module)``), not one module's.
     fits_bite: bool = False
+    #: The rule's own knob, swept like ε on the calibration dishes (a rule tagged
+    #: ``takes_epsilon`` has the knob ``epsilon`` and the protocol's ε grid): the name
+    #: of its constructor argument ("k", "p", "cost_ratio"), built as ``cls(**{knob: v})``.
+    knob: str | None = None
+    #: The values of ``knob`` swept by default, in sweep order.
+    knob_grid: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.knob is not None and self.takes_epsilon and self.knob != "epsilon":
+            raise ValueError(f"a rule that takes ε has the knob 'epsilon', not {self.knob!r}")
+        if self.knob not in (None, "epsilon") and not self.knob_grid:
+            raise ValueError(f"the knob {self.knob!r} needs a default grid (knob_grid)")
+
+    @property
+    def swept_knob(self) -> str | None:
+        """The name of the knob the protocol sweeps: ``epsilon``, the rule's own, or None."""
+        return "epsilon" if self.takes_epsilon else self.knob
 
 
 #: Old-style class flags (before :class:`RuleTags`), still read from a rule's class body.
-LEGACY_FLAGS: tuple[str, ...] = tuple(f.name for f in fields(RuleTags))
+LEGACY_FLAGS: tuple[str, ...] = tuple(
+    f.name for f in fields(RuleTags) if f.name not in ("knob", "knob_grid")
+)
+
+
+def knob_value(rule: object) -> float | None:
+    """The value of the rule's swept knob (ε for an ε rule), or None for a rule without one."""
+    knob = tags_of(rule).swept_knob
+    if knob is None:
+        return None
+    value = getattr(rule, knob, None)
+    return None if value is None else float(value)
 
 
 def tags_of(rule: object) -> RuleTags:

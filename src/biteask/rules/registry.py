@@ -11,6 +11,7 @@ marker.
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,7 +66,9 @@ _ENGINE = ("marker", "epsilon", "fit")
 class RuleInfo:
     """How reports and plots show a rule: its name, title, colour and marker.
 
-    ``takes_epsilon`` says whether the rule depends on ε (and so is swept).
+    ``takes_epsilon`` says whether the rule depends on ε; ``knob`` names the
+    knob the protocol sweeps (``epsilon`` for such a rule, a rule's own such as
+    ``k``, None when it is not swept).
     """
 
     name: str
@@ -73,6 +76,20 @@ class RuleInfo:
     colour: str
     marker: str
     takes_epsilon: bool
+    knob: str | None = None
+
+    @property
+    def swept(self) -> bool:
+        """Whether the protocol sweeps a knob of this rule."""
+        return self.knob is not None
+
+    def format_knob(self, value: float | None) -> str:
+        """A chosen knob value as reports show it: ``0.40`` for ε, ``k 3`` for another, ``-``."""
+        if value is None:
+            return "-"
+        if self.knob in (None, "epsilon"):
+            return f"{value:.2f}"
+        return f"{self.knob} {value:g}"
 
 
 def _rule_class(name: str) -> type[Rule] | None:
@@ -90,7 +107,10 @@ def describe_rule(name: str) -> RuleInfo:
     cls = _rule_class(name)
     if cls is None:
         return RuleInfo(name, name.upper().replace("_", " "), "black", ".", False)
-    return RuleInfo(cls.name, cls.title, cls.colour, cls.marker, tags_of(cls).takes_epsilon)
+    tags = tags_of(cls)
+    return RuleInfo(
+        cls.name, cls.title, cls.colour, cls.marker, tags.takes_epsilon, tags.swept_knob
+    )
 
 
 class _Titles(dict[str, str]):
@@ -239,8 +259,18 @@ def make_rule(name: str, epsilon: float | None, intervals: ConfidenceIntervals |
     return build_rule(cls, epsilon)
 
 
+def _knob_type(cls: type[Rule], knob: str, value: float) -> float | int:
+    """``value`` as an int when the knob's default is one (k = 3, not 3.0), else a float."""
+    parameter = inspect.signature(cls.__init__).parameters.get(knob)
+    default = None if parameter is None else parameter.default
+    if isinstance(default, int) and not isinstance(default, bool) and float(value).is_integer():
+        return int(value)
+    return float(value)
+
+
 def build_rule(cls: type[Rule], epsilon: float | None, alpha: AlphaSchedule | None = None) -> Rule:
-    """``cls(epsilon=ε)`` for a rule that takes ε, else ``cls()`` (not yet fitted).
+    """``cls(epsilon=ε)`` for a rule that takes ε, ``cls(**{knob: epsilon})`` for a rule
+    with its own knob (``epsilon`` then holds the knob's value), else ``cls()`` (not fitted).
 
     A rule with ``takes_alpha`` (the conformal rules) is given ``alpha=`` too
     when ``alpha`` is set.
@@ -250,6 +280,9 @@ def build_rule(cls: type[Rule], epsilon: float | None, alpha: AlphaSchedule | No
     tags = tags_of(cls)
     if tags.takes_epsilon:
         options["epsilon"] = epsilon
+    elif tags.knob is not None and epsilon is not None:
+        # ``epsilon`` is the value of the rule's own knob (None: its default).
+        options[tags.knob] = _knob_type(cls, tags.knob, epsilon)
     if alpha is not None and tags.takes_alpha:
         options["alpha"] = alpha
     return factory(**options)

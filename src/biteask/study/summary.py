@@ -217,7 +217,7 @@ def _best_epsilon_summary(
     for module in MODULES:
         best[module.name] = {}
         for rule in config.rules:
-            if not describe_rule(rule).takes_epsilon:
+            if not describe_rule(rule).swept:
                 continue
             values = [m.best_epsilon[(module.name, rule)] for m in per_seed]
             chosen = [float(v) for v in values if v is not None]
@@ -225,7 +225,9 @@ def _best_epsilon_summary(
             # Most often chosen; ties go to the smallest ε (as the selection's default).
             mode = min(counts, key=lambda e: (-counts[e], e))
             best[module.name][rule] = {
-                "counts": {_eps_key(e): counts.get(float(e), 0) for e in config.epsilons},
+                "counts": {
+                    _eps_key(e): counts.get(float(e), 0) for e in config.grid(rule) if e is not None
+                },
                 "mode": mode,
                 "summary": summarize(chosen),
             }

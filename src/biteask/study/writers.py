@@ -98,7 +98,7 @@ def _module_section(document: dict[str, Any], module: str, title: str) -> list[s
                     _fmt(cell["nMCC"], 2),
                     _fmt(cell["SR"], 2),
                     "-" if diff is None else _fmt(diff["SR"], 2),
-                    "-" if best is None else f"{best['mode']:.2f}",
+                    "-" if best is None else describe_rule(rule).format_knob(best["mode"]),
                 ]
             )
     return [f"## {title}", "", _markdown_table(header, rows), ""]
@@ -135,6 +135,7 @@ def _calibration_and_best_sections(document: dict[str, Any]) -> list[str]:
     ]
     parts = ["## Calibration intervals (Section II-A)", "", _markdown_table(header, rows), ""]
     settings = document["settings"]
+    # Rules with their own knob (k, p, …) show it in the module tables, not in this ε table.
     swept = [r for r in settings["rules"] if describe_rule(r).takes_epsilon]
     if swept:
         epsilons = settings["epsilons"]
