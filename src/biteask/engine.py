@@ -17,7 +17,7 @@ item and timestep), which is what metrics and reports read.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, cast
 
 import numpy as np
@@ -36,6 +36,7 @@ from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.rules.base import ElementwiseEpsilon, tags_of
 from biteask.rules.memory import AnswerMemory
+from biteask.rules.reference import oracle_questions
 from biteask.samples import ModuleFeatures
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
@@ -331,6 +332,11 @@ class _Lockstep:
             # A rule that learns as the meal goes is told the answers of those it asked.
             learner: Any = rule
             learner.learn(feats, verdicts.queried, got.answer_confidence(verdicts.queried))
+        if tags.oracle:
+            # The oracle's questions are the engine's: where the module is wrong.
+            verdicts = replace(
+                verdicts, queried=oracle_questions(verdicts.queried, got.correct(block.uses_batch))
+            )
         covered = got.coverage(verdicts.prediction_set)
         if covered is None:
             return verdicts

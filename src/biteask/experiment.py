@@ -69,6 +69,7 @@ from biteask.experiment_config import (
     select_best,
     split_key,
 )
+from biteask.experiment_frontier import add_frontier, frontier_values
 from biteask.experiment_lean import KEPT_FEATURES_ITEMS, LeanRun
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion, FirstStep
@@ -253,7 +254,8 @@ class _Run(LeanRun):
             chunk_items=self.config.chunk_items,
         )
         parts = split_trial_blocks(drawn, self.blocks)
-        features = [split_features(part, self.config.needs_candidates) for part in parts]
+        seed = self.config.seed if self.config.needs_draws else None
+        features = [split_features(part, self.config.needs_candidates, seed) for part in parts]
         per_rule = {
             name: features[k if self.blocks > 1 else 0] for k, name in enumerate(self.config.rules)
         }
@@ -351,6 +353,7 @@ class _Run(LeanRun):
             tables=tally.tables,
             n_items=tally.n_items,
             first_step=tally.first_step,
+            frontier=frontier_values(tally.frontier, tally.frontier_end_to_end),
         )
 
     # ------------------------------------------------- keeping every table ---
@@ -368,6 +371,8 @@ class _Run(LeanRun):
             self.module_with_tables(module, features, tally)
         if self.config.end_to_end:
             self.end_to_end_with_tables(features, tally)
+        if self.config.frontier:
+            add_frontier(self, features[TEST], tally)
         tally.n_items = {split: len(s.instances) for split, s in tally.samples.items()}
         if self.config.holdout:
             run_holdout(self, calibration_dishes, tally)

@@ -65,6 +65,8 @@ class ProtocolConfig:
     simulator only, see :func:`~biteask.experiment_beyond.holdout_dishes`).
     ``memory``: a question answered before in the meal (dish) is not asked
     again, the answer is used instead (:mod:`biteask.rules.memory`).
+    ``frontier``: also run every rule with a knob at every value of its grid
+    on the test dishes (:mod:`biteask.experiment_frontier`; no tables).
     """
 
     rules: tuple[str, ...]
@@ -79,6 +81,7 @@ class ProtocolConfig:
     alpha: AlphaSchedule
     holdout: bool
     memory: bool
+    frontier: bool
 
     def __init__(
         self,
@@ -94,6 +97,7 @@ class ProtocolConfig:
         alpha: AlphaSchedule | float = DEFAULT_ALPHA,
         holdout: bool = False,
         memory: bool = False,
+        frontier: bool = False,
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -116,6 +120,7 @@ class ProtocolConfig:
             alpha=alpha if isinstance(alpha, AlphaSchedule) else AlphaSchedule(alpha),
             holdout=holdout,
             memory=memory,
+            frontier=frontier,
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -125,6 +130,11 @@ class ProtocolConfig:
     def needs_candidates(self) -> bool:
         """Whether some rule reads the candidates' confidences (conformal sets)."""
         return any(tags_of(cls).uses_candidates for cls in self.rule_classes)
+
+    @property
+    def needs_draws(self) -> bool:
+        """Whether some rule asks on the engine's seeded draws (the random reference)."""
+        return any(tags_of(cls).uses_draw for cls in self.rule_classes)
 
     @property
     def rule_names(self) -> tuple[str, ...]:
@@ -222,6 +232,11 @@ class ProtocolResult:
     #: (module or "end_to_end", rule, split) → first-timestep decisions at the
     #: best ε (splits calibration, test and, with ``config.holdout``, holdout).
     first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
+    #: (m1 | m2 | "end_to_end", rule) → (knob value, questions, SR) on the test dishes at
+    #: every value of the rule's grid (``config.frontier`` only; rules with a knob).
+    frontier: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = field(
+        default_factory=dict
+    )
 
     def confusion(self, module: Module | str, rule: str, split: Split | str) -> Confusion:
         """The result of ``rule`` on ``module`` and ``split``, at its best ε."""
@@ -252,6 +267,12 @@ class Tally:
     samples: dict[SplitKey, SplitSamples] = field(default_factory=dict)
     n_items: dict[SplitKey, int] = field(default_factory=dict)
     first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
+    #: (module, rule) → (knob value, test confusion) at every value (the frontier).
+    frontier: dict[tuple[str, str], list[tuple[float, Confusion]]] = field(default_factory=dict)
+    #: rule → (knob value, test end-to-end outcome) at every value.
+    frontier_end_to_end: dict[str, list[tuple[float, EndToEndOutcome]]] = field(
+        default_factory=dict
+    )
 
 
 def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:

@@ -36,8 +36,10 @@ from biteask.experiment_config import (
     Tally,
     split_key,
 )
+from biteask.experiment_frontier import add_frontier
 from biteask.foods import Dish
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
+from biteask.rules import Rule
 from biteask.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
 from biteask.spec import MODULES, Mode, Module, Split
 
@@ -73,6 +75,9 @@ class LeanRun:
     def features(
         self, dishes: Sequence[Dish], rng: np.random.Generator
     ) -> dict[str, SplitFeatures]:
+        raise NotImplementedError
+
+    def rule(self, module: Module, rule_name: str, epsilon: float | None) -> Rule:
         raise NotImplementedError
 
     def sweep_runs(self, module: Module, features: dict[str, SplitFeatures]) -> list[list[Stage]]:
@@ -191,6 +196,8 @@ class LeanRun:
                 outcomes = self.simulate(features, runs, TEST, Mode.END_TO_END, False)
                 together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in outcomes])
                 self.add_firsts(TEST, stage_firsts(outcomes, -1))
+            if self.config.frontier:
+                add_frontier(self, features, tally)
         self.tick("samples (test)", 1)
         for module in MODULES:
             keep_firsts(tally, module.name, rules, TEST, test_firsts[module.name])

@@ -41,6 +41,7 @@ from biteask.decision_table import DECISION_COLUMNS, DecisionTable
 from biteask.engine import RunOutcome, Stage, simulate_runs
 from biteask.outputs import IntArray
 from biteask.rules import QueryRule
+from biteask.rules.reference import module_draws
 from biteask.samples import (
     ModuleFeatures,
     ModuleSamples,
@@ -88,6 +89,7 @@ __all__ = [
     "simulate_stages",
     "split_features",
     "split_trial_blocks",
+    "with_draws",
 ]
 
 
@@ -152,7 +154,9 @@ def simulate_stages(
     return list(outcome.tables)
 
 
-def split_features(samples: SplitSamples, candidates: bool = False) -> SplitFeatures:
+def split_features(
+    samples: SplitSamples, candidates: bool = False, draw_seed: int | None = None
+) -> SplitFeatures:
     """What the simulation reads of ``samples``; with ``candidates``, also conformal inputs.
 
     ``candidates`` adds, per instance and timestep, the first trial's ranked
@@ -162,13 +166,40 @@ def split_features(samples: SplitSamples, candidates: bool = False) -> SplitFeat
     :meth:`SplitSamples.simulation_features`.
     """
     features = samples.simulation_features()
-    if not candidates:
+    if candidates:
+        features = replace(
+            features,
+            m1=_with_candidates(features.m1, samples.m1),
+            m2=_with_candidates(features.m2, samples.m2),
+            m2_on_truth=_with_candidates(features.m2_on_truth, samples.m2_on_truth),
+        )
+    if draw_seed is None:
         return features
+    return with_draws(features, samples, draw_seed)
+
+
+def with_draws(features: SplitFeatures, samples: SplitSamples, seed: int) -> SplitFeatures:
+    """``features`` with every decision's seeded draw (rules tagged ``uses_draw``).
+
+    A draw depends on (seed, module, dish, item, timestep) only, not on the
+    chunk, the lane or the run, so the metrics-only run, a run keeping its
+    tables and any worker see the same draws; m2 draws the same whatever it
+    was told.
+    """
+    dishes = [image.dish for image in samples.instances]
+    items = [image.instance_id for image in samples.instances]
+    steps = samples.m1.settings.max_timesteps
+
+    def drawn(module: ModuleFeatures, draws: np.ndarray) -> ModuleFeatures:
+        return replace(module, features=replace(module.features, draw=draws))
+
+    m1 = module_draws(seed, M1.name, dishes, items, steps)
+    m2 = module_draws(seed, M2.name, dishes, items, steps)
     return replace(
         features,
-        m1=_with_candidates(features.m1, samples.m1),
-        m2=_with_candidates(features.m2, samples.m2),
-        m2_on_truth=_with_candidates(features.m2_on_truth, samples.m2_on_truth),
+        m1=drawn(features.m1, m1),
+        m2=drawn(features.m2, m2),
+        m2_on_truth=drawn(features.m2_on_truth, m2),
     )
 
 

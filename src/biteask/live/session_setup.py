@@ -64,6 +64,12 @@ def build_rules(settings: SessionSettings) -> dict[str, Rule]:
     ):
         option = f"--rule-{module.name}"
         cls = resolve_rule(name, option)
+        if tags_of(cls).reference:
+            raise BiteaskInputError(
+                option,
+                f"{cls.name} is a reference for studies (it asks at random or from the "
+                "truth), not for use with a person",
+            )
         if tags_of(cls).takes_epsilon and epsilon is None:
             raise BiteaskInputError(f"--epsilon-{module.name}", f"{cls.name} needs epsilon")
         try:

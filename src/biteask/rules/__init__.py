@@ -23,6 +23,11 @@ Beyond the paper (``docs/rules.md``):
 * ``WhichModule`` — asks none, m1, m2 or both, whichever minimises
   w·Σ costs + (1 − w)·(1 − expected success); ``AskBoth``, ``AskM1First``:
   the same objective over fewer options.
+
+References, not for use with a person (``rules/reference.py``):
+
+* ``Random`` — asks with probability p at each decision (the engine's seeded draws).
+* ``Oracle`` — asks exactly when the module is wrong (the engine decides it).
 """
 
 from biteask.rules.base import (
@@ -48,10 +53,12 @@ from biteask.rules.conformal import (
     ConformalOnline,
     conformal_quantile,
 )
+from biteask.rules.reference import Oracle, Random
 from biteask.rules.registry import (
     BEYOND_PAPER_RULES,
     BUILTIN_RULES,
     PAPER_RULES,
+    REFERENCE_RULES,
     RULE_NAMES,
     RULE_TITLES,
     RuleInfo,
@@ -69,6 +76,7 @@ __all__ = [
     "BUILTIN_RULES",
     "CHECKS",
     "PAPER_RULES",
+    "REFERENCE_RULES",
     "RULE_NAMES",
     "RULE_TITLES",
     "AlphaSchedule",
@@ -83,8 +91,10 @@ __all__ = [
     "ItemHistory",
     "NeverQuery",
     "NotFittedError",
+    "Oracle",
     "PredictionSet",
     "QueryRule",
+    "Random",
     "Rule",
     "Rule1a",
     "Rule1b",

@@ -53,6 +53,10 @@ class TimestepFeatures:
     ``meal`` an id of the meal (one workload session) each instance belongs
     to, for a rule that learns as a meal goes.
 
+    ``draw`` is a uniform number in [0, 1) fixed per decision, a stable hash
+    of (the run's seed, module, dish, item, timestep), for a rule that asks at
+    random (``RuleTags.uses_draw``; filled only when such a rule runs).
+
     The truth is never here: a rule cannot read it, even to report coverage.
     """
 
@@ -70,6 +74,7 @@ class TimestepFeatures:
     asked: BoolArray | None = None
     upstream_asked: BoolArray | None = None
     meal: IntArray | None = None
+    draw: FloatArray | None = None
 
     @classmethod
     def from_batch(cls, batch: OutputArrays) -> TimestepFeatures:
@@ -135,6 +140,8 @@ class TimestepFeatures:
             asked=history.asked,
             upstream_asked=history.upstream_asked,
             meal=history.meal,
+            # The engine's draws come with the features; one decision's with its history.
+            draw=self.draw if history.draw is None else history.draw,
         )
 
     @property
@@ -152,6 +159,8 @@ class HistoryArrays:
     asked: BoolArray
     upstream_asked: BoolArray
     meal: IntArray | None = None
+    #: The decision's seeded draw (see :class:`TimestepFeatures`), when given with the history.
+    draw: FloatArray | None = None
 
     def part(self, lo: int, hi: int) -> HistoryArrays:
         """Instances ``lo`` … ``hi − 1`` (views)."""
@@ -161,6 +170,7 @@ class HistoryArrays:
             self.asked[lo:hi],
             self.upstream_asked[lo:hi],
             None if self.meal is None else self.meal[lo:hi],
+            None if self.draw is None else self.draw[lo:hi],
         )
 
 
@@ -176,6 +186,8 @@ class ItemHistory:
     failures: int = 0
     asked: bool = False
     upstream_asked: bool = False
+    #: The decision's seeded draw in [0, 1), for a rule that asks at random (None: none).
+    draw: float | None = None
 
     def __post_init__(self) -> None:
         if self.attempt < 1 or not 0 <= self.failures < self.attempt:
@@ -183,6 +195,8 @@ class ItemHistory:
                 f"an item's history needs attempt >= 1 and 0 <= failures < attempt, got "
                 f"attempt {self.attempt}, failures {self.failures}"
             )
+        if self.draw is not None and not 0.0 <= self.draw < 1.0:
+            raise ValueError(f"a decision's draw must lie in [0, 1), got {self.draw}")
 
     def arrays(self) -> HistoryArrays:
         """This history as arrays of one instance."""
@@ -191,6 +205,8 @@ class ItemHistory:
             np.array([self.failures], dtype=np.int64),
             np.array([self.asked]),
             np.array([self.upstream_asked]),
+            None,
+            None if self.draw is None else np.array([self.draw], dtype=np.float64),
         )
 
 
@@ -265,6 +281,13 @@ class RuleTags:
     knob: str | None = None
     #: The values of ``knob`` swept by default, in sweep order.
     knob_grid: tuple[float, ...] = ()
+    #: The rule reads ``draw``, the engine's seeded uniform per decision (computed only then).
+    uses_draw: bool = False
+    #: A reference for studies, not for use with a person (``session``/``serve`` refuse it).
+    reference: bool = False
+    #: The engine asks exactly where the module is wrong, from its own correctness (the
+    #: rule never sees it): the oracle. Its ``decide_many`` says who may be asked.
+    oracle: bool = False
 
     def __post_init__(self) -> None:
         if self.knob is not None and self.takes_epsilon and self.knob != "epsilon":

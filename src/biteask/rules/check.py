@@ -15,7 +15,11 @@ It checks what the engine relies on and cannot see from a rule's attributes:
   a per-instance ε gives, bit for bit, what separate rules at each ε give.
 
 The inputs are many instances of seeded random model outputs over the
-module's answer space, with random item histories. ::
+module's answer space, with random item histories (and each decision's
+draw, for a rule that asks at random). For the oracle (tag ``oracle``) the
+checks apply to its own ``decide_many`` (who may be asked); that the engine
+keeps exactly the wrong answers is not a rule's to check (the engine's tests
+do). ::
 
     from biteask.rules import check_rule
     check_rule("examples/ask_at_retry_rule.py:AskAtRetry")
@@ -136,6 +140,7 @@ class _Inputs:
                 np.array([h.failures for h in histories], dtype=np.int64),
                 np.array([h.asked for h in histories]),
                 np.array([h.upstream_asked for h in histories]),
+                draw=np.array([h.draw for h in histories], dtype=np.float64),
             )
         )
 
@@ -161,9 +166,13 @@ class _Inputs:
                 )
             outputs.append(rows)
         attempts = rng.integers(1, 6, size=n)
+        # Each decision's draw (a rule that asks at random) from a stream of its own.
+        draws = np.random.default_rng([seed, 17]).random(n)
         histories = [
-            ItemHistory(int(a), int(a) - 1, bool(rng.random() < 0.5), bool(rng.random() < 0.5))
-            for a in attempts
+            ItemHistory(
+                int(a), int(a) - 1, bool(rng.random() < 0.5), bool(rng.random() < 0.5), float(d)
+            )
+            for a, d in zip(attempts, draws, strict=True)
         ]
         return cls(outputs, np.round(rng.uniform(0.0, 1.0, size=n), 4), histories)
 

@@ -24,6 +24,7 @@ from biteask.errors import BiteaskInputError
 from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
+from biteask.rules.reference import Oracle, Random
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 #: The rules of this package, by name.
@@ -41,6 +42,8 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         WhichModule,
         AskBoth,
         AskM1First,
+        Random,
+        Oracle,
     )
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
@@ -55,6 +58,8 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
     "which_module_both",
     "which_module_m1_first",
 )
+#: The references every study can run beside the rules (not for use with a person).
+REFERENCE_RULES: tuple[str, ...] = ("random", "oracle")
 #: Rule classes resolved from outside the package, by name.
 _RESOLVED: dict[str, type[Rule]] = {}
 #: What a rule class must define (subclassing :class:`Rule` gives the rest).

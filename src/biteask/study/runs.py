@@ -130,6 +130,11 @@ class SeedMetrics:
     #: module → the reliability bins of its calibration set (top confidence
     #: against whether the top answer was right), see :func:`reliability_bins`.
     reliability: dict[str, tuple[tuple[int, float, float], ...]] = field(default_factory=dict)
+    #: (m1 | m2 | "end_to_end", rule) → (knob value, questions, SR) on the test dishes at
+    #: every value of the rule's grid (see :mod:`biteask.experiment_frontier`).
+    frontier: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = field(
+        default_factory=dict
+    )
 
     @classmethod
     def from_result(cls, seed: int, result: ProtocolResult) -> SeedMetrics:
@@ -152,6 +157,7 @@ class SeedMetrics:
                 )
                 for m in MODULES
             },
+            frontier=dict(result.frontier),
         )
 
 
@@ -196,7 +202,8 @@ class StudyContext:
 
     def run(self, seed: int) -> SeedMetrics:
         """The protocol for one seed (simulator) or one bootstrap resample (replay)."""
-        config = replace(self.spec.config, seed=seed)
+        # Every study holds each rule's frontier (its knob fixed at each value, test dishes).
+        config = replace(self.spec.config, seed=seed, frontier=True)
         backend = self.backend_for(seed)
         dishes = self.dishes
         if self.spec.bootstrap:

@@ -23,6 +23,7 @@ from biteask.outputs import FloatArray
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
 from biteask.study.beyond import beyond_sections
+from biteask.study.frontier import frontier_sections
 from biteask.study.runs import SeedMetrics, StudySpec, seed_ranges
 
 STUDY_SCHEMA = "biteask.study/1"
@@ -273,6 +274,7 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
         "best_epsilon": _best_epsilon_summary(config, per_seed),
         "differences_vs_baseline": differences(config, per_seed),
         **beyond_sections(config, per_seed, summarize),
+        **frontier_sections(config, per_seed, summarize),
     }
 
 

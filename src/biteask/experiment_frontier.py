@@ -1,0 +1,129 @@
+"""The frontier: every rule with a knob at every value of its grid on the test dishes.
+
+The protocol judges a rule at the knob value it chose on the calibration
+dishes. The frontier holds the knob fixed instead, at each value of the grid
+(ε for Rules 1a, 1b and 2, p for ``random``, a rule's own knob), and runs it on
+the test dishes, per module and end to end (both modules at that value): the
+rule's whole trade-off of questions against success, not its one chosen point.
+A study summarises it over seeds (``frontier`` of study.json) and compares
+every rule with the random curve at the rule's own questions.
+
+Its runs keep no decision tables (the logs hold the chosen values only), and a
+run without ``ProtocolConfig.frontier`` computes none of it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from biteask.experiment_beyond import END_TO_END
+from biteask.experiment_config import ProtocolConfig, Tally
+from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.rules import Rule
+from biteask.simulation import RunOutcome, SplitFeatures, Stage, end_to_end_stages
+from biteask.spec import MODULES, Mode, Module, Split
+
+
+class _Runner(Protocol):
+    config: ProtocolConfig
+
+    def rule(self, module: Module, rule_name: str, epsilon: float | None) -> Rule: ...
+
+    def simulate(
+        self,
+        features: dict[str, SplitFeatures],
+        runs: list[list[Stage]],
+        split: Split,
+        mode: Mode,
+        keep_tables: bool,
+    ) -> list[RunOutcome]: ...
+
+
+def frontier_rules(config: ProtocolConfig) -> list[tuple[str, tuple[float, ...]]]:
+    """Every rule with a swept knob, and its grid (in sweep order)."""
+    out = []
+    for name in config.rules:
+        grid = tuple(v for v in config.grid(name) if v is not None)
+        if config.knob(name) is not None and grid:
+            out.append((name, grid))
+    return out
+
+
+def add_frontier(run: _Runner, features: dict[str, SplitFeatures], tally: Tally) -> None:
+    """Every knob value of every rule with one, on these test dishes; added to the tally.
+
+    Called once per chunk of test dishes (the counts add up over chunks).
+    """
+    swept = frontier_rules(run.config)
+    if not swept:
+        return
+    values = [(name, v) for name, grid in swept for v in grid]
+    for module in MODULES:
+        runs = [
+            [Stage(module.name, run.rule(module, name, v), features[name].features(module.name))]
+            for name, v in values
+        ]
+        outcomes = run.simulate(features, runs, Split.TEST, Mode.MODULE, False)
+        _add(tally.frontier, module.name, values, [o.confusions[0] for o in outcomes])
+    if run.config.end_to_end:
+        runs = [
+            end_to_end_stages(features[name], {m.name: run.rule(m, name, v) for m in MODULES})
+            for name, v in values
+        ]
+        outcomes = run.simulate(features, runs, Split.TEST, Mode.END_TO_END, False)
+        _add_outcomes(tally.frontier_end_to_end, values, [o.end_to_end for o in outcomes])
+
+
+def _add(
+    into: dict[tuple[str, str], list[tuple[float, Confusion]]],
+    scope: str,
+    values: Sequence[tuple[str, float]],
+    found: Sequence[Confusion],
+) -> None:
+    for (name, v), confusion in zip(values, found, strict=True):
+        points = into.setdefault((scope, name), [])
+        at = [k for k, (value, _) in enumerate(points) if value == v]
+        if at:
+            points[at[0]] = (v, points[at[0]][1] + confusion)
+        else:
+            points.append((v, confusion))
+
+
+def _add_outcomes(
+    into: dict[str, list[tuple[float, EndToEndOutcome]]],
+    values: Sequence[tuple[str, float]],
+    found: Sequence[EndToEndOutcome],
+) -> None:
+    for (name, v), outcome in zip(values, found, strict=True):
+        points = into.setdefault(name, [])
+        at = [k for k, (value, _) in enumerate(points) if value == v]
+        if not at:
+            points.append((v, outcome))
+            continue
+        old = points[at[0]][1]
+        points[at[0]] = (
+            v,
+            EndToEndOutcome(
+                old.confusion + outcome.confusion,
+                old.successes + outcome.successes,
+                old.questions + outcome.questions,
+            ),
+        )
+
+
+def frontier_values(
+    tally_frontier: dict[tuple[str, str], list[tuple[float, Confusion]]],
+    tally_end_to_end: dict[str, list[tuple[float, EndToEndOutcome]]],
+) -> dict[tuple[str, str], tuple[tuple[float, float, float], ...]]:
+    """(scope, rule) → ((knob value, questions, SR), …) in grid order (scope m1, m2, end_to_end)."""
+    out: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = {}
+    for (scope, name), points in tally_frontier.items():
+        out[(scope, name)] = tuple(
+            (v, float(c.n_queries), float(c.success_rate)) for v, c in points
+        )
+    for name, outcomes in tally_end_to_end.items():
+        out[(END_TO_END, name)] = tuple(
+            (v, float(e.questions), float(e.success_rate)) for v, e in outcomes
+        )
+    return out
