@@ -5,7 +5,9 @@
   triangle: mean) of SR and N_q on the test dishes, for m1, m2 and end to end.
 * ``tradeoff.png`` — SR against questions on the test dishes, one point per
   rule at the means; thin bars: 2.5th–97.5th percentiles over seeds; thick
-  bars: the 95% CI of the mean.
+  bars: the 95% CI of the mean; lines: each rule's frontier (its knob held
+  fixed at each value, study.json ``frontier``), random's bold; the oracle a
+  star (it asks exactly at the wrong answers: SR 1).
 * ``reliability.png`` (a study beyond the paper's rules) — per module, the
   pooled reliability diagram of the calibration sets' top confidences.
 
@@ -80,41 +82,75 @@ def plot_distributions(
     return path
 
 
+def _cell(document: dict[str, Any], key: str, rule: str) -> dict[str, Any]:
+    """The test-dish summaries of ``rule`` in panel ``key`` (a module or end to end)."""
+    if key == Mode.END_TO_END:
+        cell: dict[str, Any] = document["end_to_end"][rule]["test"]
+    else:
+        cell = document["modules"][key][rule]["test"]
+    return cell
+
+
+def _interval_bars(ax: Any, x: dict[str, Any], y: dict[str, Any], colour: str) -> None:
+    """Thin: 2.5th–97.5th percentiles; thick: the CI of the mean; drawn from end to end.
+
+    A percentile interval need not hold the mean (49 seeds at SR 1 and one at
+    0: the mean is 0.98, the 2.5th percentile 1), so the bars are segments
+    between the interval's ends, not error bars around the mean (which would
+    need a negative length there).
+    """
+    for low, high, width in (("ci_low", "ci_high", 1.0), ("mean_ci_low", "mean_ci_high", 3.0)):
+        if x[low] is None or y[low] is None:
+            continue
+        ax.plot([x[low], x[high]], [y["mean"]] * 2, color=colour, linewidth=width, alpha=0.8)
+        ax.plot([x["mean"]] * 2, [y[low], y[high]], color=colour, linewidth=width, alpha=0.8)
+
+
+def _frontier_curves(ax: Any, document: dict[str, Any], key: str) -> None:
+    """Each rule's frontier (knob fixed at each value): random's bold, the others faint."""
+    frontier = document.get("frontier", {}).get(key, {})
+    for rule, points in frontier.items():
+        info = describe_rule(rule)
+        ordered = sorted(points, key=lambda p: p["questions"]["mean"])
+        reference = rule == "random"
+        ax.plot(
+            [p["questions"]["mean"] for p in ordered],
+            [p["sr"]["mean"] for p in ordered],
+            color=info.colour,
+            linewidth=1.6 if reference else 0.8,
+            linestyle="-" if reference else ":",
+            marker=info.marker if reference else None,
+            markersize=4,
+            alpha=0.9 if reference else 0.5,
+            zorder=2,
+            label=f"{info.title} over {document['frontier']['knobs'][rule]}" if reference else None,
+        )
+
+
 def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
-    """SR against questions (test dishes) per rule, with intervals."""
+    """SR against questions (test dishes) per rule, with intervals, and the frontiers."""
     plt = _pyplot()
     rules = document["settings"]["rules"]
     rows = _panels(document)
     fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4.2), squeeze=False)
     for ax, (key, title) in zip(axes[0], rows, strict=True):
+        _frontier_curves(ax, document, key)
         for rule in rules:
-            cell = (
-                document["end_to_end"][rule]["test"]
-                if key == Mode.END_TO_END
-                else document["modules"][key][rule]["test"]
-            )
+            cell = _cell(document, key, rule)
             x, y = cell["questions"], cell["SR"]
             info = describe_rule(rule)
-            colour = info.colour
-            for low, high, width in (
-                ("ci_low", "ci_high", 1.0),
-                ("mean_ci_low", "mean_ci_high", 3.0),
-            ):
-                if x[low] is None or y[low] is None:
-                    continue
-                ax.errorbar(
-                    [x["mean"]],
-                    [y["mean"]],
-                    xerr=[[x["mean"] - x[low]], [x[high] - x["mean"]]],
-                    yerr=[[y["mean"] - y[low]], [y[high] - y["mean"]]],
-                    fmt="none",
-                    ecolor=colour,
-                    elinewidth=width,
-                    capsize=0 if width > 1 else 3,
-                    alpha=0.8,
-                )
+            _interval_bars(ax, x, y, info.colour)
             # A legend, not labels by the points: rules often sit on top of each other.
-            ax.scatter([x["mean"]], [y["mean"]], s=50, color=colour, zorder=3, label=info.title)
+            ax.scatter(
+                [x["mean"]],
+                [y["mean"]],
+                s=90 if rule == "oracle" else 50,
+                color=info.colour,
+                marker=info.marker,
+                edgecolors="black" if rule == "oracle" else None,
+                zorder=3,
+                label=info.title,
+            )
         ax.legend(fontsize=8, loc="lower right")
         ax.set_xlabel("questions on test dishes (mean)")
         ax.set_ylabel("SR (mean)")
@@ -122,8 +158,8 @@ def plot_tradeoff(document: dict[str, Any], path: Path) -> Path:
         ax.set_title(f"{title}: success against questions")
         ax.grid(alpha=0.3)
     fig.suptitle(
-        "Thin: 95% of runs (2.5th–97.5th percentile); thick: 95% CI of the mean"
-        + _suffix(document),
+        "Thin: 95% of runs (2.5th–97.5th percentile); thick: 95% CI of the mean; "
+        "lines: knob held fixed" + _suffix(document),
         fontsize=10,
     )
     fig.tight_layout()
