@@ -298,7 +298,15 @@ def test_study_json_schema_of_a_real_run(tmp_path: Path) -> None:
         "calibration_intervals",
         "best_epsilon",
         "differences_vs_baseline",
+        "frontier",
     }
+    # Each rule with a knob at every value of its grid, on the test dishes (no random: no
+    # versus_random).
+    assert doc["frontier"]["knobs"] == {"rule_1a": "epsilon", "rule_2": "epsilon"}
+    for scope in ("m1", "m2", "end_to_end"):
+        points = doc["frontier"][scope]["rule_2"]
+        assert [p["knob"] for p in points] == [0.2, 0.4]
+        assert set(points[0]["sr"]) == SUMMARY_KEYS and points[0]["questions"]["n"] == 3
     assert doc["simulated"] is True and "SIMULATED" in doc["note"] and doc["kind"] == "seeds"
     assert doc["seeds"] == {"count": 3, "ranges": [[3, 5]]}
     assert doc["settings"]["rules"] == list(SMALL.rules)
