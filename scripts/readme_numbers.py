@@ -31,7 +31,7 @@ from biteask.backends.simulated import SimulatedBackend
 from biteask.experiment import ProtocolConfig, TieBreak, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.report import paper_tables
-from biteask.rules import describe_rule
+from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule
 from biteask.simulator.check import measure_seeds, paper_targets, summarize
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
@@ -44,6 +44,7 @@ SEEDS = tuple(range(200))
 #: The seeds the test recomputes (the block over these is kept in the JSON).
 PROBE_SEEDS = (0, 1, 2)
 MODULE_NAMES = {"m1": "m1 (food item)", "m2": "m2 (action)"}
+RANDOM_COLUMN = "ΔSR vs random at its questions"
 
 
 def _cell(summary: dict[str, Any], digits: int) -> str:
@@ -69,9 +70,14 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     ]
 
 
+#: The paper's rules and the two references (random asking, the oracle).
+RULES = (*PAPER_RULES, *REFERENCE_RULES)
+
+
 def study_document(seeds: tuple[int, ...], tie_break: TieBreak = "smallest") -> dict[str, Any]:
-    """``biteask study`` over ``seeds`` on the built-in defaults, as study.json's dict."""
-    spec = StudySpec(config=ProtocolConfig(tie_break=tie_break))
+    """``biteask study`` over ``seeds`` on the built-in defaults (the references beside the
+    paper's rules), as study.json's dict."""
+    spec = StudySpec(config=ProtocolConfig(rules=RULES, tie_break=tie_break))
     return aggregate(StudyInfo(spec, seeds), run_seeds(spec, seeds))
 
 
@@ -134,6 +140,24 @@ def tie_break_lines(
     ]
 
 
+def versus_random(doc: dict[str, Any], scope: str, rule: str) -> str:
+    """The rule against random at its own questions: ΔSR (95% CI of the mean), paired by seed."""
+    cell = doc.get("versus_random", {}).get(scope, {}).get(rule)
+    if cell is None:
+        return "-"
+    d = cell["sr_difference"]
+    return f"{_mean_ci(d)}: {cell['verdict']}"
+
+
+#: What the column against random is, said once above the tables.
+RANDOM_NOTE = (
+    f"\"{RANDOM_COLUMN}\": the rule's SR minus random asking's SR at the rule's own "
+    "questions on the same seed (random's curve over p of that seed, joined linearly), "
+    "mean (95% CI of the mean), and whether that CI lies above 0 (beats random), below "
+    "it, or holds 0 (no difference)."
+)
+
+
 def module_lines(doc: dict[str, Any]) -> list[str]:
     """Table II on the test dishes: ours over seeds beside the paper's single run."""
     paper = paper_tables()["modules"]
@@ -152,14 +176,11 @@ def module_lines(doc: dict[str, Any]) -> list[str]:
                     "-"
                     if theirs is None
                     else f"{theirs['Nq']}, {theirs['nMCC']:.2f}, {theirs['SR']:.2f}",
+                    versus_random(doc, module, rule),
                 ]
             )
-        lines += [
-            f"**{MODULE_NAMES[module]}, test dishes**",
-            "",
-            *_table(["Rule", "N_q", "nMCC", "SR", "paper (N_q, nMCC, SR)"], rows),
-            "",
-        ]
+        header = ["Rule", "N_q", "nMCC", "SR", "paper (N_q, nMCC, SR)", RANDOM_COLUMN]
+        lines += [f"**{MODULE_NAMES[module]}, test dishes**", "", *_table(header, rows), ""]
     return lines
 
 
@@ -193,6 +214,7 @@ def end_to_end_lines(doc: dict[str, Any]) -> list[str]:
             _cell(doc["end_to_end"][rule]["test"]["Nq"], 1),
             _cell(doc["end_to_end"][rule]["test"]["questions"], 1),
             _cell(doc["end_to_end"][rule]["test"]["SR"], 2),
+            versus_random(doc, "end_to_end", rule),
         ]
         for rule in doc["settings"]["rules"]
     ]
@@ -200,7 +222,7 @@ def end_to_end_lines(doc: dict[str, Any]) -> list[str]:
         "**End to end, test dishes** (a timestep succeeds only if every module asked or "
         "was right; N_q counts timesteps with a question, questions every question):",
         "",
-        *_table(["Rule", "N_q", "questions", "SR"], rows),
+        *_table(["Rule", "N_q", "questions", "SR", RANDOM_COLUMN], rows),
         "",
     ]
 
@@ -257,7 +279,9 @@ def render(inputs: dict[str, Any]) -> str:
         f"SIMULATED. `biteask study --seeds {n}` on the defaults (T = 5, N_batch = 10, "
         f"{doc['items']['calibration']} calibration and {doc['items']['test']} test items, "
         f"best ε by {doc['selection']}). Each cell is the mean over {n} seeds, then "
-        "[2.5th, 97.5th percentile]: where a single run lands 95% of the time.",
+        "[2.5th, 97.5th percentile]: where a single run lands 95% of the time. "
+        "RANDOM asks with probability p (chosen like ε); ORACLE asks exactly when the "
+        f"module is wrong (the engine decides it); both are references. {RANDOM_NOTE}",
         "",
         *module_lines(doc),
         *difference_lines(doc),

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from biteask.experiment import ProtocolConfig
-from biteask.rules import PAPER_RULES, describe_rule
+from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store
 
@@ -86,7 +86,7 @@ def documents(seeds: Sequence[int]) -> dict[str, Any]:
         for alpha in ALPHAS
     }
     return {
-        "main": study(ProtocolConfig(rules=RULES), seeds),
+        "main": study(ProtocolConfig(rules=(*RULES, *REFERENCE_RULES)), seeds),
         "sweep": sweep,
         "memory": study(ProtocolConfig(rules=MEMORY_RULES, memory=True), seeds),
     }
@@ -98,6 +98,24 @@ def _cell(document: dict[str, Any], scope: str, rule: str) -> dict[str, Any]:
     else:
         result = document["modules"][scope][rule]["test"]
     return result
+
+
+def random_curve(docs: dict[str, Any], scope: str) -> list[Point]:
+    """Random asking's points on the test dishes, one per p (the main study's frontier)."""
+    return [
+        Point("random", None, p["sr"], p["questions"])
+        for p in docs["main"]["frontier"][scope]["random"]
+    ]
+
+
+def versus_random(docs: dict[str, Any], scope: str, rule: str) -> str:
+    """ΔSR against random at the rule's own questions, paired by seed, and the verdict."""
+    cell = docs["main"]["versus_random"][scope].get(rule)
+    if cell is None:
+        return "-"
+    d = cell["sr_difference"]
+    low, high = d["mean_ci_low"], d["mean_ci_high"]
+    return f"{d['mean']:+.3f} ({low:+.3f}–{high:+.3f}): {cell['verdict']}"
 
 
 def points(docs: dict[str, Any], scope: str) -> dict[str, list[Point]]:
@@ -156,7 +174,14 @@ def equal_success_lines(docs: dict[str, Any], scope: str, title: str) -> list[st
     curves = points(docs, scope)
     best, reference = target_of(curves)
     target, reference_q = reference.sr["mean"], reference.questions["mean"]
-    header = ["Rule", "SR", "questions", "questions at SR ≥ target", "× best paper rule's"]
+    header = [
+        "Rule",
+        "SR",
+        "questions",
+        "questions at SR ≥ target",
+        "× best paper rule's",
+        "ΔSR vs random at its questions",
+    ]
     rows = []
     for rule in RULES:
         default = next(p for p in curves[rule] if p.alpha in (None, 0.1))
@@ -166,18 +191,53 @@ def equal_success_lines(docs: dict[str, Any], scope: str, title: str) -> list[st
         bound = "≤ " if rule in KNOBLESS else ""
         rows.append(
             [
-                describe_rule(rule).title,
+                row_title(rule, scope),
                 _mean_ci(default.sr, 3),
                 _mean_ci(default.questions, 2),
                 "not reached" if needed is None else f"{bound}{needed:.2f}",
                 "-" if ratio == "-" else f"{bound}{ratio}",
+                versus_random(docs, scope, rule),
             ]
         )
+    rows += reference_rows(docs, scope, target, reference_q)
     said = (
         f"**{title}**: target SR = {target:.3f}, the best paper rule's "
         f"({describe_rule(best).title}, {reference_q:.2f} questions)."
     )
     return [said, "", *_table(header, rows), ""]
+
+
+#: How a per-module row of the joint conformal rule is titled: it is no module's own rule.
+JOINT_NOTE = " (joint bite threshold, not this module's own)"
+
+
+def row_title(rule: str, scope: str) -> str:
+    """The rule's title; ``conformal_joint``'s per-module rows say they hold the joint one."""
+    title = describe_rule(rule).title
+    return title + JOINT_NOTE if rule == "conformal_joint" and scope in ("m1", "m2") else title
+
+
+def reference_rows(
+    docs: dict[str, Any], scope: str, target: float, reference_q: float
+) -> list[list[str]]:
+    """RANDOM (its curve over p) and ORACLE (one point: SR 1) at the same target."""
+    rows = []
+    for rule in REFERENCE_RULES:
+        cell = _cell(docs["main"], scope, rule)
+        curve = random_curve(docs, scope) if rule == "random" else []
+        needed = questions_at(curve, target) if curve else float(cell["questions"]["mean"])
+        ratio = "-" if needed is None or reference_q == 0 else f"{needed / reference_q:.2f}"
+        rows.append(
+            [
+                describe_rule(rule).title,
+                _mean_ci(cell["SR"], 3),
+                _mean_ci(cell["questions"], 2),
+                "not reached" if needed is None else f"{needed:.2f}",
+                ratio,
+                versus_random(docs, scope, rule),
+            ]
+        )
+    return rows
 
 
 def guarantee_lines(main: dict[str, Any]) -> list[str]:
@@ -193,7 +253,7 @@ def guarantee_lines(main: dict[str, Any]) -> list[str]:
             cell = tree[rule]["holdout"]
             size = cell.get("set_size")
             rows.append(
-                [describe_rule(rule).title, scope]
+                [row_title(rule, scope), scope]
                 + [_mean_ci(cell[k], 3) for k in ("coverage", "autonomous_error", "help_rate")]
                 + ["-" if size is None else _mean_ci(size, 2)]
             )
@@ -237,7 +297,13 @@ def block(docs: dict[str, Any]) -> str:
         f"SIMULATED. `biteask study --seeds {n_seeds}` on the defaults, test dishes; "
         "each cell: mean over seeds (95% CI of the mean). Conformal rules at α = 0.1; "
         f'their "questions at SR ≥ target" interpolate over α ∈ {{{_alphas()}}}; a rule '
-        "without a knob reaches the target at most with its own questions (≤).",
+        "without a knob reaches the target at most with its own questions (≤). RANDOM "
+        "(asks with probability p; its row at the p chosen like ε, its questions at the "
+        "target over its curve in p) and ORACLE (asks exactly when the module is wrong) "
+        "are references. \"ΔSR vs random at its questions\": the rule's SR minus random's "
+        "at the rule's own questions on the same seed (random's curve of that seed joined "
+        "linearly), mean (95% CI of the mean) and whether the CI lies above 0, below, or "
+        "holds it.",
         "",
     ]
     for scope, title in SCOPES:
@@ -266,6 +332,7 @@ def plot(docs: dict[str, Any], path: Path) -> Path:
     fig, axes = plt.subplots(1, len(SCOPES), figsize=(5.2 * len(SCOPES), 4.4))
     for ax, (scope, title) in zip(axes, SCOPES, strict=True):
         curves = points(docs, scope)
+        _references(ax, docs, scope)
         _, reference = target_of(curves)
         ax.axhline(reference.sr["mean"], color="grey", linestyle="--", linewidth=0.8)
         for rule, curve in curves.items():
@@ -300,13 +367,41 @@ def plot(docs: dict[str, Any], path: Path) -> Path:
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(
-        "SIMULATED: every rule (conformal rules over α), 95% CIs of the means; "
-        "grey dashes: the paper's best SR"
+        "SIMULATED: every rule (conformal rules over α), 95% CIs of the means; random "
+        "asking over p; the oracle; grey dashes: the paper's best SR"
     )
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=110, metadata={"Software": None})
     plt.close(fig)
     return path
+
+
+def _references(ax: Any, docs: dict[str, Any], scope: str) -> None:
+    """Random asking's curve over p (bold line) and the oracle's point (a star)."""
+    info = describe_rule("random")
+    curve = sorted(random_curve(docs, scope), key=lambda p: p.questions["mean"])
+    ax.plot(
+        [p.questions["mean"] for p in curve],
+        [p.sr["mean"] for p in curve],
+        color=info.colour,
+        marker=info.marker,
+        linewidth=1.8,
+        markersize=5,
+        label=f"{info.title} (over p)",
+        zorder=2,
+    )
+    oracle = describe_rule("oracle")
+    cell = _cell(docs["main"], scope, "oracle")
+    ax.scatter(
+        [cell["questions"]["mean"]],
+        [cell["SR"]["mean"]],
+        s=120,
+        marker=oracle.marker,
+        color=oracle.colour,
+        edgecolors="black",
+        label=oracle.title,
+        zorder=4,
+    )
 
 
 def replace_block(text: str, new_block: str) -> str:

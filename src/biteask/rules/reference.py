@@ -94,7 +94,7 @@ class Random(Rule):
 
     name = "random"
     title = "RANDOM"
-    colour = "tab:olive"
+    colour = "darkslategray"
     marker = "x"
     tags = RuleTags(knob="p", knob_grid=RANDOM_GRID, uses_draw=True, reference=True)
 
