@@ -116,3 +116,26 @@ def test_a_docstring_or_comment_is_no_change_of_the_code(tmp_path: Path) -> None
     assert sha("b.py", documented) == plain
     assert sha("c.py", "def f(x):\n    return x + 2\n") != plain
     assert sha("d.toml", "a = 1\n") != sha("e.toml", "a = 1 # n\n")  # data: byte for byte
+
+
+def test_the_tables_say_whether_a_rule_beats_random_at_its_own_questions() -> None:
+    script = _script()
+
+    def cell(low: float, mean: float, high: float, verdict: str) -> dict[str, object]:
+        d = {"mean": mean, "mean_ci_low": low, "mean_ci_high": high}
+        return {"sr_difference": d, "verdict": verdict}
+
+    doc = {
+        "versus_random": {
+            "m1": {
+                "rule_2": cell(0.02, 0.1, 0.18, "beats random"),
+                "rule_1a": cell(-0.05, -0.01, 0.03, "no difference"),
+            }
+        }
+    }
+    assert script.versus_random(doc, "m1", "rule_2") == "+0.100 (+0.020 to +0.180): beats random"
+    assert script.versus_random(doc, "m1", "rule_1a") == "-0.010 (-0.050 to +0.030): no difference"
+    # Random's own row, and a study without random, have nothing to say.
+    assert script.versus_random(doc, "m1", "random") == "-"
+    assert script.versus_random({}, "m1", "rule_2") == "-"
+    assert script.RULES[-2:] == ("random", "oracle")

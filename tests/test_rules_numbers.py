@@ -71,3 +71,38 @@ def test_questions_at_the_target_interpolate_between_points() -> None:
     assert script.questions_at(curve, 0.5) == 6.0
     assert script.questions_at(curve, 0.95) is None
     assert script.questions_at(curve, 0.2) == 2.0
+
+
+def test_random_reaches_the_target_over_its_curve_and_the_joint_rows_say_what_they_are() -> None:
+    script = _script()
+
+    def summary(mean: float) -> dict[str, float]:
+        return {"mean": mean, "mean_ci_low": mean - 0.01, "mean_ci_high": mean + 0.01}
+
+    # Random over p: (0 questions, SR 0.5), (4, 0.7), (8, 1.0); the target SR 0.6 is
+    # halfway to the second point: 2 questions, 0.5 × the best paper rule's 4.
+    frontier = [
+        {"knob": p, "questions": summary(q), "sr": summary(sr)}
+        for p, q, sr in ((0.0, 0.0, 0.5), (0.5, 4.0, 0.7), (1.0, 8.0, 1.0))
+    ]
+    versus = {
+        "sr_difference": {"mean": 0.4, "mean_ci_low": 0.3, "mean_ci_high": 0.5},
+        "verdict": "beats random",
+    }
+    main = {
+        "frontier": {"m1": {"random": frontier}},
+        "versus_random": {"m1": {"oracle": versus}},
+        "modules": {
+            "m1": {
+                "random": {"test": {"SR": summary(0.5), "questions": summary(0.0)}},
+                "oracle": {"test": {"SR": summary(1.0), "questions": summary(3.0)}},
+            }
+        },
+    }
+    random_row, oracle_row = script.reference_rows({"main": main}, "m1", 0.6, 4.0)
+    assert random_row[0] == "RANDOM" and random_row[3:6] == ["2.00", "0.50", "-"]
+    assert oracle_row[0] == "ORACLE" and oracle_row[3:5] == ["3.00", "0.75"]
+    assert oracle_row[5] == "+0.400 (+0.300–+0.500): beats random"
+    assert "joint" in script.row_title("conformal_joint", "m1")
+    assert script.row_title("conformal_joint", "end_to_end") == "CONFORMAL JOINT"
+    assert script.row_title("conformal", "m1") == "CONFORMAL"
