@@ -29,7 +29,7 @@ from biteask.rules import ItemHistory, NeverQuery, Oracle, Random, TimestepFeatu
 from biteask.rules.reference import RANDOM_GRID, decision_draws, item_key
 from biteask.samples import ModuleFeatures
 from biteask.simulation import SimulationSettings, Stage, simulate_runs
-from biteask.study import SeedMetrics, StudyInfo, StudySpec, aggregate, study_json
+from biteask.study import SeedMetrics, StudyInfo, StudySpec, aggregate, study_json, study_markdown
 from biteask.study.executors import ProcessExecutor, SerialExecutor
 from biteask.study.frontier import random_sr_at, versus_random_section
 from biteask.workload import DecayingWorkload
@@ -188,6 +188,11 @@ def test_one_and_two_workers_write_the_same_study() -> None:
     point = document["frontier"]["m1"]["random"][0]
     assert point["knob"] == 0.0 and {"mean", "ci_low", "ci_high"} <= set(point["sr"])
     assert document["versus_random"]["m1"]["baseline"]["sr_difference"]["mean"] == 0.0
+    # At 0 questions random is p = 0, the baseline itself: the same SR on every seed.
+    assert document["versus_random"]["m1"]["baseline"]["verdict"] == "no difference"
+    text = study_markdown(document)
+    assert "## Against random asking at the rule's own questions" in text
+    assert "| m1 | ORACLE |" in text and "| m1 | RANDOM |" not in text
 
 
 # ------------------------------------------------------ versus random -----

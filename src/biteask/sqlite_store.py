@@ -112,9 +112,7 @@ def migrate(db: sqlite3.Connection, path: str, where: str, schema: Schema) -> in
     return found
 
 
-def set_journal(
-    db: sqlite3.Connection, wal: bool, synchronous: Synchronous | None = None
-) -> None:
+def set_journal(db: sqlite3.Connection, wal: bool, synchronous: Synchronous | None = None) -> None:
     """WAL mode (if the file system allows it: a store that needs it checks) and ``synchronous``."""
     if wal:
         db.execute("PRAGMA journal_mode=WAL")

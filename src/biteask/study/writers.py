@@ -152,6 +152,38 @@ def _calibration_and_best_sections(document: dict[str, Any]) -> list[str]:
     return parts
 
 
+def _versus_random_section(document: dict[str, Any]) -> list[str]:
+    """Every rule against random asking at the rule's own questions (paired by seed)."""
+    versus = document.get("versus_random")
+    if not versus:
+        return []
+    header = ["Scope", "Rule", "questions", "SR", "random's SR there", "ΔSR (95% CI of mean)", ""]
+    rows = []
+    for scope in ("m1", "m2", "end_to_end"):
+        for rule, cell in versus.get(scope, {}).items():
+            own = (
+                document["end_to_end"][rule]["test"]
+                if scope == "end_to_end"
+                else document["modules"][scope][rule]["test"]
+            )
+            d = cell["sr_difference"]
+            low, high = d["mean_ci_low"], d["mean_ci_high"]
+            ci = "" if low is None else f" [{low:+.3f}, {high:+.3f}]"
+            rows.append(
+                [
+                    scope.replace("end_to_end", "end to end"),
+                    describe_rule(rule).title,
+                    f"{cell['questions']['mean']:.2f}",
+                    f"{own['SR']['mean']:.3f}",
+                    f"{cell['random_sr']['mean']:.3f}",
+                    f"{d['mean']:+.3f}{ci}",
+                    cell["verdict"],
+                ]
+            )
+    title = "## Against random asking at the rule's own questions (test dishes)"
+    return [title, "", versus["note"] + ".", "", _markdown_table(header, rows), ""]
+
+
 #: Each module's section title in study.md (m2's is shorter than in tables.md).
 STUDY_TITLES = {"m1": "food item detector m1", "m2": "action selector m2"}
 
@@ -164,6 +196,7 @@ def study_markdown(document: dict[str, Any]) -> str:
     if document["end_to_end"]:
         parts += _end_to_end_section(document)
     parts += _calibration_and_best_sections(document)
+    parts += _versus_random_section(document)
     parts += beyond_markdown(document, lambda rule: describe_rule(rule).title)
     return "\n".join(parts)
 
