@@ -23,6 +23,7 @@ from biteask.outputs import FloatArray
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
 from biteask.study.beyond import beyond_sections
+from biteask.study.frontier import frontier_sections
 from biteask.study.runs import SeedMetrics, StudySpec, seed_ranges
 
 STUDY_SCHEMA = "biteask.study/1"
@@ -217,7 +218,7 @@ def _best_epsilon_summary(
     for module in MODULES:
         best[module.name] = {}
         for rule in config.rules:
-            if not describe_rule(rule).takes_epsilon:
+            if not describe_rule(rule).swept:
                 continue
             values = [m.best_epsilon[(module.name, rule)] for m in per_seed]
             chosen = [float(v) for v in values if v is not None]
@@ -225,7 +226,9 @@ def _best_epsilon_summary(
             # Most often chosen; ties go to the smallest ε (as the selection's default).
             mode = min(counts, key=lambda e: (-counts[e], e))
             best[module.name][rule] = {
-                "counts": {_eps_key(e): counts.get(float(e), 0) for e in config.epsilons},
+                "counts": {
+                    _eps_key(e): counts.get(float(e), 0) for e in config.grid(rule) if e is not None
+                },
                 "mode": mode,
                 "summary": summarize(chosen),
             }
@@ -271,6 +274,7 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
         "best_epsilon": _best_epsilon_summary(config, per_seed),
         "differences_vs_baseline": differences(config, per_seed),
         **beyond_sections(config, per_seed, summarize),
+        **frontier_sections(config, per_seed, summarize),
     }
 
 
