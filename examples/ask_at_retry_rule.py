@@ -23,8 +23,9 @@ from biteask.rules import Rule, TimestepFeatures, Verdicts
 class AskAtRetry(Rule):
     """Ask iff this is a retry of the item (attempt ≥ ``from_attempt``), whatever the workload."""
 
-    name = "ask_at_retry"
-    title = "ASK AT RETRY"
+    # The built-in ``ask_at_retry`` (its k swept like ε) is this rule grown up.
+    name = "example_ask_at_retry"
+    title = "ASK AT RETRY (EXAMPLE)"
     colour = "tab:gray"
     marker = "x"
 

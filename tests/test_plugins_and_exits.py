@@ -101,12 +101,12 @@ def test_a_plugin_registers_a_rule_by_entry_point(
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: retry-plugin\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(
-        "[biteask.rules]\nask_at_retry = ask_at_retry_rule:AskAtRetry\n"
+        "[biteask.rules]\nexample_ask_at_retry = ask_at_retry_rule:AskAtRetry\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.syspath_prepend(str(RETRY.parent))
-    cls = resolve_rule("ask_at_retry")
-    assert (cls.__name__, cls.name) == ("AskAtRetry", "ask_at_retry")
+    cls = resolve_rule("example_ask_at_retry")
+    assert (cls.__name__, cls.name) == ("AskAtRetry", "example_ask_at_retry")
 
 
 def test_a_value_error_inside_a_rule_is_a_bug_not_bad_input(tmp_path: Path) -> None:

@@ -139,7 +139,7 @@ def test_ask_at_retry_runs_in_reproduce(tmp_path: Path) -> None:
     done = CliRunner().invoke(app, args)
     assert done.exit_code == 0, done.output
     rows = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
-    mine = [r for r in rows if r["rule"] == "ask_at_retry"]
+    mine = [r for r in rows if r.get("rule") == "example_ask_at_retry"]  # not the run line
     assert mine and {r["queried"] for r in mine} == {True, False}
     for row in mine:
         assert row["queried"] == (row["timestep"] >= 2)
@@ -152,7 +152,7 @@ def test_ask_at_retry_runs_in_study(tmp_path: Path) -> None:
     done = CliRunner().invoke(app, [*args, "--out", str(out), "--executor", "serial"])
     assert done.exit_code == 0, done.output
     doc = json.loads((out / "study.json").read_text(encoding="utf-8"))
-    test = doc["modules"]["m1"]["ask_at_retry"]["test"]
+    test = doc["modules"]["m1"]["example_ask_at_retry"]["test"]
     # Every question it asks is at a retry, so it asks no more often than it fails first.
     assert test["Nq"]["mean"] > 0
 

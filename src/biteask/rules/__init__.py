@@ -23,6 +23,10 @@ Beyond the paper (``docs/rules.md``):
 * ``WhichModule`` — asks none, m1, m2 or both, whichever minimises
   w·Σ costs + (1 − w)·(1 − expected success); ``AskBoth``, ``AskM1First``:
   the same objective over fewer options.
+* ``AskAtRetry`` — asks iff attempt ≥ k (k swept like ε); ``NAME+retry``
+  (:func:`with_retry`) — any rule on first attempts, asking at every retry.
+* ``ExpectedCost`` — asks iff P(wrong) > cost_ratio · (1 + w), P(wrong)
+  learned on the calibration set with a prior (cost_ratio swept like ε).
 """
 
 from biteask.rules.base import (
@@ -48,6 +52,7 @@ from biteask.rules.conformal import (
     ConformalOnline,
     conformal_quantile,
 )
+from biteask.rules.expected_cost import ExpectedCost
 from biteask.rules.registry import (
     BEYOND_PAPER_RULES,
     BUILTIN_RULES,
@@ -62,6 +67,7 @@ from biteask.rules.registry import (
     resolve_rule,
     rule_takes_epsilon,
 )
+from biteask.rules.retry import AskAtRetry, with_retry
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 __all__ = [
@@ -73,12 +79,14 @@ __all__ = [
     "RULE_TITLES",
     "AlphaSchedule",
     "AlwaysQuery",
+    "AskAtRetry",
     "AskBoth",
     "AskM1First",
     "Conformal",
     "ConformalJoint",
     "ConformalOnline",
     "Decision",
+    "ExpectedCost",
     "HistoryArrays",
     "ItemHistory",
     "NeverQuery",
@@ -105,4 +113,5 @@ __all__ = [
     "resolve_rule",
     "rule_takes_epsilon",
     "tags_of",
+    "with_retry",
 ]

@@ -3,7 +3,8 @@
 It checks what the engine relies on and cannot see from a rule's attributes:
 
 * ``params`` — the rule's parameters are its constructor's: ``clone()``
-  rebuilds it with the same ``get_params()``;
+  rebuilds it with the same ``get_params()``, and each value of its own
+  knob's grid builds a rule that holds it;
 * ``before_fit`` — a rule that learns refuses to decide before ``fit`` with
   :class:`~biteask.rules.NotFittedError`;
 * ``not_mutated`` — deciding changes none of its inputs;
@@ -39,6 +40,7 @@ from biteask.rules.base import (
     Rule,
     TimestepFeatures,
     Verdicts,
+    knob_value,
     tags_of,
 )
 from biteask.rules.conformal import AlphaSchedule
@@ -204,6 +206,7 @@ class _Case:
         return rule.fit(self.data.of(self.module))
 
     def params(self) -> None:
+        self.knob()
         rule = self.build()
         try:
             again = rule.clone()
@@ -224,6 +227,23 @@ class _Case:
                 f"clone() gives {_params(again)}, not {_params(rule)}: store each "
                 "constructor argument under its own name",
             )
+
+    def knob(self) -> None:
+        """Each value of a rule's own knob grid builds a rule holding that value."""
+        tags = tags_of(self.cls)
+        if self.given is not None or tags.takes_epsilon or tags.knob is None:
+            return
+        for value in tags.knob_grid:
+            try:
+                held = knob_value(build_rule(self.cls, value))
+            except Exception as exc:
+                raise self.fail("params", f"{tags.knob}={value} cannot be built: {exc!r}") from exc
+            if held != float(value):
+                raise self.fail(
+                    "params",
+                    f"built with {tags.knob}={value} it holds {tags.knob}={held}: store the "
+                    "knob under its own name",
+                )
 
     def before_fit(self, inputs: _Inputs) -> None:
         learns = tags_of(self.cls).fits_bite or self.cls.fit is not Rule.fit

@@ -24,6 +24,8 @@ from biteask.errors import BiteaskInputError
 from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
+from biteask.rules.expected_cost import ExpectedCost
+from biteask.rules.retry import RETRY_SUFFIX, AskAtRetry, with_retry
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 #: The rules of this package, by name.
@@ -41,6 +43,8 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         WhichModule,
         AskBoth,
         AskM1First,
+        AskAtRetry,
+        ExpectedCost,
     )
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
@@ -54,6 +58,8 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
     "which_module",
     "which_module_both",
     "which_module_m1_first",
+    "ask_at_retry",
+    "expected_cost",
 )
 #: Rule classes resolved from outside the package, by name.
 _RESOLVED: dict[str, type[Rule]] = {}
@@ -160,7 +166,8 @@ def check_rule_class(cls: object, where: str = "--rules") -> type[Rule]:
 
 
 def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
-    """The rule class ``spec`` names: a built-in name, a class, or ``module:Class``.
+    """The rule class ``spec`` names: a built-in name, a class, or ``module:Class``;
+    any of them followed by ``+retry`` (:func:`~biteask.rules.retry.with_retry`).
 
     ``module`` is a dotted module name on the import path (or in the current
     directory), or the path of a ``.py`` file (whose folder is then put on the
@@ -169,6 +176,12 @@ def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
     >>> resolve_rule("rule_2").title, resolve_rule("biteask.rules:Rule1b").name
     ('RULE 2', 'rule_1b')
     """
+    if isinstance(spec, str) and spec.strip().endswith(RETRY_SUFFIX):
+        # NAME+retry: the rule NAME decides first attempts, every retry asks.
+        base = resolve_rule(spec.strip()[: -len(RETRY_SUFFIX)], where)
+        retry = with_retry(base)
+        _RESOLVED[retry.name] = retry
+        return retry
     if isinstance(spec, str):
         spec = spec.strip()
         if ":" not in spec:
