@@ -19,7 +19,7 @@ Answers are numbered (``1``, ``2``, …); three controls are always offered:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -196,6 +196,32 @@ def action_question(qid: str, food: str, choice: str, actions: Sequence[str]) ->
     return Question(
         qid, QuestionKind.ACTION, f"Should I {_spoken_list(ordered)} the {food}?", choices
     )
+
+
+#: How many misses, in words ("I missed it once.").
+_TIMES = {1: "once", 2: "twice"}
+
+
+def missed_reason(failures: int) -> str:
+    """Why a question at a retry is asked: the misses so far ("" before any).
+
+    >>> missed_reason(0), missed_reason(1), missed_reason(3)
+    ('', 'I missed it once.', 'I missed it 3 times.')
+    """
+    if failures < 1:
+        return ""
+    return f"I missed it {_TIMES.get(failures, f'{failures} times')}."
+
+
+def because(question: Question, reason: str) -> Question:
+    """``question`` with its reason said first: "I missed it once. Which food is it?".
+
+    >>> because(confirm_question("x", "kiwi"), "I missed it once.").text
+    'I missed it once. Did I get it?'
+    """
+    if not reason:
+        return question
+    return replace(question, text=f"{reason} {question.text}")
 
 
 def confirm_question(qid: str, food: str) -> Question:

@@ -50,10 +50,12 @@ from biteask.live.questions import (
     Question,
     Reply,
     action_question,
+    because,
     continue_question,
     food_page_id,
     food_pages,
     label_question,
+    missed_reason,
     other_food_question,
     plate_first,
     question_id,
@@ -251,13 +253,15 @@ class Session(RobotSteps):
             return str(decision["answer"])
         self.history.append(PastQuery(module.query_type, self.clock))
         guess = decision["answer"] or ""
+        # At a retry the question says why it is asked ("I missed it once.").
+        reason = missed_reason(item_history(self.log, number, timestep, module).failures)
         if module is M1:
-            value = await self._ask_food(base, guess, decision["plate"])
+            value = await self._ask_food(base, guess, decision["plate"], reason)
         else:
             question = action_question(
                 base, upstream or "", guess or self.catalog.actions[0], self.catalog.actions
             )
-            value = (await self._ask(question)).value
+            value = (await self._ask(because(question, reason))).value
         self._remember(base, bite, module, upstream, value)
         return value
 
@@ -344,20 +348,21 @@ class Session(RobotSteps):
     async def _tell(self, message: str) -> None:
         await self.front.tell(message)
 
-    async def _ask_food(self, base: str, guess: str, plate: Sequence[str]) -> str:
+    async def _ask_food(self, base: str, guess: str, plate: Sequence[str], reason: str = "") -> str:
         if not guess:
-            return await self._which_food(base, plate)
-        value = (await self._ask(label_question(base, guess, plate))).value
+            return await self._which_food(base, plate, reason)
+        value = (await self._ask(because(label_question(base, guess, plate), reason))).value
         if value != SOMETHING_ELSE:
             return value
         return await self._which_food(f"{base}/which", plate)
 
-    async def _which_food(self, qid: str, plate: Sequence[str]) -> str:
+    async def _which_food(self, qid: str, plate: Sequence[str], reason: str = "") -> str:
         """ "Which food is it?", the plate's foods first, page after page until one is picked."""
         labels = plate_first(plate, self.catalog.labels)
         for shown in itertools.count(1):
             page = (shown - 1) % food_pages(labels) + 1
             question = other_food_question(food_page_id(qid, shown), labels, page)
+            question = because(question, reason if shown == 1 else "")
             value = (await self._ask(question)).value
             if value != MORE_FOODS:
                 return value

@@ -67,7 +67,9 @@ def build_rules(settings: SessionSettings) -> dict[str, Rule]:
         if tags_of(cls).takes_epsilon and epsilon is None:
             raise BiteaskInputError(f"--epsilon-{module.name}", f"{cls.name} needs epsilon")
         try:
-            rules[module.name] = build_rule(cls, epsilon, AlphaSchedule(settings.alpha))
+            # ε is for rules that take it; a rule with its own knob runs at its default.
+            value = epsilon if tags_of(cls).takes_epsilon else None
+            rules[module.name] = build_rule(cls, value, AlphaSchedule(settings.alpha))
         except ValueError as exc:
             raise BiteaskInputError(f"--epsilon-{module.name}", str(exc)) from None
     return rules
