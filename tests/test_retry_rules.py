@@ -181,3 +181,19 @@ def test_the_retry_rules_run_in_reproduce_with_their_knobs(tmp_path: Path) -> No
             assert row["queried"] == (q["p_wrong"] > q["cost_ask"])
     results = json.loads((out / "results.json").read_text())
     assert results["modules"]["m1"]["expected_cost"]["knob"] == "cost_ratio"
+
+
+def test_a_study_adds_the_all_attempts_autonomous_error_of_conformal_retry(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    args = ["study", "--rules", "baseline,conformal,conformal+retry", "--seeds", "2"]
+    done = CliRunner().invoke(app, [*args, "--no-plots", "--out", str(out), "--executor", "serial"])
+    assert done.exit_code == 0, done.output
+    doc = json.loads((out / "study.json").read_text(encoding="utf-8"))
+    mine = doc["conformal"]["modules"]["m2"]["conformal+retry"]["test"]
+    # The share of every decision that acted alone and wrong: the asking section's overstep.
+    overstep = doc["asking"]["modules"]["m2"]["conformal+retry"]["test"]["overstep"]
+    assert mine["autonomous_error_all_attempts"] == overstep
+    assert (
+        "autonomous_error_all_attempts"
+        not in doc["conformal"]["modules"]["m2"]["conformal"]["test"]
+    )

@@ -107,6 +107,7 @@ def conformal_section(
         m.name: {r: {s: cell(m.name, r, s, SET_METRICS) for s in splits} for r in rules}
         for m in MODULES
     }
+    _all_attempts(modules, per_seed, summarize)
     together: dict[str, Any] = {}
     if config.end_to_end:
         together = {
@@ -121,6 +122,26 @@ def conformal_section(
         "modules": modules,
         "end_to_end": together,
     }
+
+
+def _all_attempts(modules: dict[str, Any], per_seed: Sequence[SeedMetrics], summarize: Any) -> None:
+    """A ``RULE+retry`` conformal rule's autonomous-error rate over every attempt, added.
+
+    Its guarantee is about first attempts (which are the rule's own); this is
+    the share of all its decisions that acted alone and wrong, on the splits
+    simulated beyond the first timestep (calibration, test; not holdout).
+    """
+    for module, by_rule in modules.items():
+        for rule, by_split in by_rule.items():
+            if not rule.endswith("+retry"):
+                continue
+            for split in ("calibration", "test"):
+                if split in by_split:
+                    rates = [
+                        asking_rates(m.confusions[(module, rule, split)])["overstep"]
+                        for m in per_seed
+                    ]
+                    by_split[split]["autonomous_error_all_attempts"] = summarize(rates)
 
 
 def asking_section(
