@@ -1,0 +1,119 @@
+"""scripts/retry_goals.py on a hand-made study.json in the frontier's documented shape.
+
+Worked by hand (m1, target SR 0.64):
+random (0, 0.40) (4, 0.60) (8, 0.80): 4 + 4 · 0.04/0.20 = 4.8 questions;
+ask_at_retry (2, 0.55) (3, 0.70): 2 + 1 · 0.09/0.15 = 2.6, 2.6/4.8 = 0.54x random;
+oracle (0, 0.40) (2, 0.80): 2 · 0.24/0.40 = 1.2, 2.6/1.2 = 2.17x the oracle;
+rule_2 (1, 0.45) (2, 0.50) never reaches 0.64.
+CI ends: ask_at_retry's ci_high 2.5 + 1 · 0.6 = 3.1 < random's ci_low 3.5 + 4 · 0.2 = 4.3.
+Its frontier: random's SR at 2 is 0.50 < 0.55, at 3 it is 0.55 < 0.70: above.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+SCRIPT = Path(__file__).parents[1] / "scripts" / "retry_goals.py"
+
+
+def _load() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("retry_goals", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["retry_goals"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+goals = _load()
+
+
+def _point(knob: float, q: float, sr: float, spread: float = 0.5) -> dict[str, object]:
+    return {
+        "knob": knob,
+        "questions": {"mean": q, "ci_low": q - spread, "ci_high": q + spread},
+        "sr": {"mean": sr, "ci_low": sr - 0.05, "ci_high": sr + 0.05},
+    }
+
+
+def _frontier(random_spread: float) -> dict[str, object]:
+    return {
+        "knobs": {"random": "p", "ask_at_retry": "k", "rule_2": "epsilon", "oracle": None},
+        "m1": {
+            "random": [
+                _point(0.0, 0, 0.40, 0.0),
+                _point(0.5, 4, 0.60, random_spread),
+                _point(1.0, 8, 0.80, random_spread),
+            ],
+            "oracle": [_point(0.0, 0, 0.40, 0.0), _point(1.0, 2, 0.80, 0.0)],
+            "ask_at_retry": [_point(3, 2, 0.55), _point(2, 3, 0.70)],
+            "rule_2": [_point(0.5, 1, 0.45), _point(0.05, 2, 0.50)],
+        },
+    }
+
+
+def _study(tmp_path: Path) -> Path:
+    conformal = {
+        "alpha": "0.1",
+        "guarantee_alpha": 0.1,
+        "modules": {
+            "m1": {
+                "conformal+retry": {
+                    "holdout": {"coverage": {"mean": 0.92}, "autonomous_error": {"mean": 0.03}}
+                }
+            }
+        },
+    }
+    document = {
+        "profiles": {
+            "paper": {"frontier": _frontier(0.5), "conformal": conformal},
+            # Random's CI as wide as the rule's questions: fewer, but the CIs overlap.
+            "informative": {"frontier": _frontier(3.0)},
+        }
+    }
+    (tmp_path / "study.json").write_text(json.dumps(document), encoding="utf-8")
+    return tmp_path
+
+
+def test_questions_at_the_target_are_interpolated_along_the_frontier() -> None:
+    rows = goals.scope_rows(_frontier(0.5), "m1", "study.json")
+    assert rows["random"]["mean"] == pytest.approx(4.8)
+    assert rows["ask_at_retry"]["mean"] == pytest.approx(2.6)
+    assert rows["oracle"]["mean"] == pytest.approx(1.2)
+    assert rows["rule_2"]["mean"] is None
+    assert rows["ask_at_retry"]["ci_high"] == pytest.approx(3.1)
+    assert rows["random"]["ci_low"] == pytest.approx(4.3)
+    assert goals.best_rule(rows) == "ask_at_retry"
+    assert goals.above_random(rows, "ask_at_retry")
+
+
+def test_the_report_names_each_goal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert goals.main([str(_study(tmp_path))]) == 0
+    out = capsys.readouterr().out
+    assert "| ask_at_retry | 2.60 | [2.10, 3.10] | 0.54 | 2.17 |" in out
+    assert "| rule_2 | - | [-, -] | - | - |" in out
+    assert "PASS paper m1: ask_at_retry needs fewer questions than random (CIs apart)" in out
+    assert "PASS paper m1: ask_at_retry at 0.54x random (goal <= 0.6)" in out
+    assert "PASS paper m1: ask_at_retry's frontier above random's" in out
+    assert "FAIL informative m1: ask_at_retry needs fewer questions than random" in out
+    assert "PASS paper m1: conformal+retry on holdout: coverage 0.920" in out
+
+
+def test_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert goals.main([str(tmp_path)]) == 2
+    assert "study.json: cannot be read" in capsys.readouterr().err
+    (tmp_path / "study.json").write_text(json.dumps({"modules": {}}), encoding="utf-8")
+    assert goals.main([str(tmp_path)]) == 2
+    assert "has no frontier" in capsys.readouterr().err
+    frontier = {"m1": {"ask_at_retry": [_point(2, 2, 0.5)]}}
+    (tmp_path / "study.json").write_text(json.dumps({"frontier": frontier}), encoding="utf-8")
+    assert goals.main([str(tmp_path)]) == 2
+    assert "frontier.m1 has no 'random' rule" in capsys.readouterr().err
