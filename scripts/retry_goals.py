@@ -14,14 +14,19 @@ whether each goal holds:
 
 * on the default profile the best rule needs at most 0.6x random's questions;
 * on every profile it needs fewer than random: the best rule's interpolated
-  ``questions.ci_high`` below random's ``questions.ci_low`` (an unpaired,
+  upper end of the 95% CI of the mean questions (``mean_ci_high``; ``ci_high``
+  where a summary has no such key) below random's lower end (an unpaired,
   conservative check: the study's ``versus_random`` is the paired one);
 * on the default profile the best rule's frontier lies above random's: at
   each of its points, random's mean SR at the same mean questions is lower;
 * every conformal rule keeps coverage >= 1 - alpha and autonomous error <=
   alpha on holdout (``conformal.modules``, first attempts).
 
-A rule that never reaches the target is shown as ``-`` (and cannot be best).
+The oracle has no knob: its line runs from the baseline's point (no question)
+to its own (``modules.<m>.oracle.test``), unless the frontier holds it. A
+point with no question is the baseline for every rule, so the frontier
+comparison skips it. A rule that never reaches the target is shown as ``-``
+(and cannot be best).
 Bad input (no study.json, no frontier, no random) is one line, exit 2.
 """
 
@@ -98,24 +103,66 @@ def profiles_of(document: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return {name: document}
 
 
-def scope_rows(frontier: dict[str, Any], scope: str, where: str) -> dict[str, Any]:
+def _summary(value: float) -> dict[str, float]:
+    return {"mean": value, "mean_ci_low": value, "mean_ci_high": value}
+
+
+def oracle_curve(document: dict[str, Any], scope: str) -> list[dict[str, Any]] | None:
+    """The oracle's line: from the baseline (no question) to the oracle's own point.
+
+    The oracle has no knob, so it is one point of the test dishes
+    (``modules.<m>.oracle.test``, ``end_to_end.oracle.test``); asking a share
+    of its questions moves SR along the straight line from the baseline's.
+    """
+    table = document.get("end_to_end") if scope == "end_to_end" else document.get("modules", {})
+    if not isinstance(table, dict):
+        return None
+    cells = table if scope == "end_to_end" else table.get(scope, {})
+    try:
+        oracle, baseline = cells["oracle"]["test"], cells["baseline"]["test"]
+        key = "questions" if scope == "end_to_end" else "Nq"
+        q, sr, sr0 = (float(x["mean"]) for x in (oracle[key], oracle["SR"], baseline["SR"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+    return [
+        {"questions": _summary(0.0), "sr": _summary(sr0)},
+        {"questions": _summary(q), "sr": _summary(sr)},
+    ]
+
+
+def scope_rows(
+    frontier: dict[str, Any], scope: str, where: str, document: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Per rule: its questions at the target (mean and CI ends) and its points."""
     curves = frontier.get(scope)
     if not isinstance(curves, dict):
         raise GoalsInputError(f"{where}: no frontier.{scope}")
+    curves = dict(curves)
+    line = None if "oracle" in curves or document is None else oracle_curve(document, scope)
+    if line is not None:
+        curves["oracle"] = line
     target = TARGETS[scope]
     rows: dict[str, Any] = {}
     for rule, points in curves.items():
         for k, point in enumerate(points):
             _mean(point.get("questions"), f"{where}: frontier.{scope}.{rule}[{k}].questions")
             _mean(point.get("sr"), f"{where}: frontier.{scope}.{rule}[{k}].sr")
+        low, high = _ci_keys(points)
         rows[rule] = {
             "points": points,
-            **{key: questions_at(points, target, key) for key in ("mean", "ci_low", "ci_high")},
+            "mean": questions_at(points, target),
+            "ci_low": questions_at(points, target, low),
+            "ci_high": questions_at(points, target, high),
         }
     if "random" not in rows:
         raise GoalsInputError(f"{where}: frontier.{scope} has no 'random' rule")
     return rows
+
+
+def _ci_keys(points: Sequence[dict[str, Any]]) -> tuple[str, str]:
+    """The CI of the mean (``mean_ci_*``) when the summaries have it, else ``ci_*``."""
+    have = all("mean_ci_low" in p["questions"] for p in points)
+    return ("mean_ci_low", "mean_ci_high") if have else ("ci_low", "ci_high")
 
 
 def best_rule(rows: dict[str, Any]) -> str | None:
@@ -125,14 +172,29 @@ def best_rule(rows: dict[str, Any]) -> str | None:
     return min(reached)[1] if reached else None
 
 
-def above_random(rows: dict[str, Any], rule: str) -> bool:
-    """Whether, at each of ``rule``'s points within random's questions, its SR is higher."""
+def frontier_margin(rows: dict[str, Any], rule: str) -> tuple[float, Any] | None:
+    """The smallest SR margin of ``rule``'s points over random's curve, and its knob.
+
+    Random's SR is read at each point's mean questions (within random's curve).
+    A point with no question is the baseline for every rule, and one at SR 1
+    cannot lie above anything: both are skipped. None: no point to compare.
+    """
     random_points = rows["random"]["points"]
+    worst: tuple[float, Any] | None = None
     for point in rows[rule]["points"]:
-        theirs = sr_at(random_points, float(point["questions"]["mean"]))
-        if theirs is not None and not float(point["sr"]["mean"]) > theirs:
-            return False
-    return True
+        questions, sr = float(point["questions"]["mean"]), float(point["sr"]["mean"])
+        theirs = sr_at(random_points, questions)
+        if questions == 0 or sr >= 1.0 or theirs is None:
+            continue
+        if worst is None or sr - theirs < worst[0]:
+            worst = (sr - theirs, point.get("knob"))
+    return worst
+
+
+def above_random(rows: dict[str, Any], rule: str) -> bool:
+    """Whether every compared point of ``rule`` lies above random's curve."""
+    margin = frontier_margin(rows, rule)
+    return margin is None or margin[0] > 0
 
 
 def _fmt(value: float | None) -> str:
@@ -176,8 +238,14 @@ def scope_report(profile: str, scope: str, rows: dict[str, Any]) -> tuple[list[s
         ok = ratio is not None and ratio <= RATIO_GOAL
         said = "-" if ratio is None else f"{ratio:.2f}"
         goals.append(_goal(ok, profile, scope, f"{best} at {said}x random (goal <= {RATIO_GOAL})"))
+        margin = frontier_margin(rows, best)
+        said = (
+            "" if margin is None else f" (smallest SR margin {margin[0]:+.3f} at knob {margin[1]})"
+        )
         goals.append(
-            _goal(above_random(rows, best), profile, scope, f"{best}'s frontier above random's")
+            _goal(
+                above_random(rows, best), profile, scope, f"{best}'s frontier above random's{said}"
+            )
         )
     return lines, goals
 
@@ -222,7 +290,8 @@ def report(folder: Path) -> str:
         for scope in TARGETS:
             if scope not in frontier:
                 continue
-            part, said = scope_report(profile, scope, scope_rows(frontier, scope, str(path)))
+            rows = scope_rows(frontier, scope, str(path), doc)
+            part, said = scope_report(profile, scope, rows)
             lines += [*part, ""]
             goals += said
         goals += conformal_goals(profile, doc)

@@ -100,7 +100,11 @@ def test_the_report_names_each_goal(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "| rule_2 | - | [-, -] | - | - |" in out
     assert "PASS paper m1: ask_at_retry needs fewer questions than random (CIs apart)" in out
     assert "PASS paper m1: ask_at_retry at 0.54x random (goal <= 0.6)" in out
-    assert "PASS paper m1: ask_at_retry's frontier above random's" in out
+    # Margins: 0.55 − 0.50 at k 3 (2 questions), 0.70 − 0.55 at k 2 (3 questions).
+    assert (
+        "PASS paper m1: ask_at_retry's frontier above random's "
+        "(smallest SR margin +0.050 at knob 3)" in out
+    )
     assert "FAIL informative m1: ask_at_retry needs fewer questions than random" in out
     assert "PASS paper m1: conformal+retry on holdout: coverage 0.920" in out
 
