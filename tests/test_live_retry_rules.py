@@ -121,3 +121,20 @@ def test_a_served_meal_with_the_retry_rules(tmp_path: Path) -> None:
         ("bite-1/t-2/m1/decision", True),
         ("bite-1/t-2/m2/decision", True),
     ]
+
+
+def test_expected_cost_is_fitted_and_asks_at_the_retry_in_a_session(tmp_path: Path) -> None:
+    db = tmp_path / "s.db"
+    args = ["session", "--db", str(db), "--rule-m1", "expected_cost"]
+    args += ["--rule-m2", "expected_cost", "--outcome", "person"]
+    # "2": missed at the first attempt; then the first choice to every question.
+    done = CliRunner().invoke(app, args, input="2\n" + "1\n" * 40)
+    assert done.exit_code == 0, done.output
+    with SessionLog.open(db) as log:
+        decided = {e.key: e.data for e in log.events("decision")}
+    first, retry = decided["bite-1/t-1/m1/decision"], decided["bite-1/t-2/m1/decision"]
+    for d in (first, retry):
+        q = d["quantities"]
+        assert d["queried"] == (q["p_wrong"] > q["cost_ask"])
+    # After the miss the persistence prior (0.8) puts p above any cost_ask at cost_ratio 0.2.
+    assert retry["quantities"]["p_wrong"] >= 0.8 and retry["queried"] is True
