@@ -42,7 +42,7 @@ from biteask.outputs import FloatArray
 from biteask.rules.base import NotFittedError, Rule, RuleTags, TimestepFeatures, Verdicts
 
 #: The cost ratios swept by default (a question's cost, in failed attempts, at w = 0).
-COST_RATIO_GRID: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7)
+COST_RATIO_GRID: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 
 
 def _logistic() -> Any:
