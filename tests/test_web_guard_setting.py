@@ -1,4 +1,4 @@
-"""One guard window: the person's ``stop_guard_s`` holds the page's answers *and* the robot's motions.
+"""One guard window: the person's ``stop_guard_s`` holds the page's answers and the robot.
 
 The page refuses answers for the person's window after STOP (front), and the
 robot wrapper refuses to start a motion within a window of its own. Were the

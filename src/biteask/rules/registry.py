@@ -24,8 +24,8 @@ from biteask.errors import BiteaskInputError
 from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
-from biteask.rules.reference import Oracle, Random
 from biteask.rules.expected_cost import ExpectedCost
+from biteask.rules.reference import Oracle, Random
 from biteask.rules.retry import RETRY_SUFFIX, AskAtRetry, with_retry
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
