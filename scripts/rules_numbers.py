@@ -52,7 +52,9 @@ PROBE_SEEDS = (0, 1)
 ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 CONFORMAL = ("conformal", "conformal_joint", "conformal_online")
 KNOBLESS = ("which_module", "which_module_both", "which_module_m1_first")
-RULES = (*PAPER_RULES, *CONFORMAL, *KNOBLESS)
+#: The rules that see the bite's history (issue 18): a retry asks.
+RETRY_RULES = ("ask_at_retry", "rule_2+retry", "conformal+retry", "expected_cost")
+RULES = (*PAPER_RULES, *CONFORMAL, *KNOBLESS, *RETRY_RULES)
 MEMORY_RULES = ("rule_2", "conformal", "which_module")
 SCOPES = (("m1", "m1 (food item)"), ("m2", "m2 (action)"), ("end_to_end", "end to end"))
 
@@ -128,7 +130,13 @@ def points(docs: dict[str, Any], scope: str) -> dict[str, list[Point]]:
             ]
         else:
             cells = [(None, _cell(docs["main"], scope, rule))]
-        out[rule] = [Point(rule, a, c["SR"], c["questions"]) for a, c in cells]
+        chosen = [Point(rule, a, c["SR"], c["questions"]) for a, c in cells]
+        # A rule with a knob (ε, p, k, cost ratio) also has its frontier: every knob
+        # value held fixed on the test dishes. The chosen point stays first.
+        frontier = docs["main"].get("frontier", {}).get(scope, {}).get(rule, [])
+        out[rule] = chosen + [
+            Point(rule, None, f["sr"], f["questions"]) for f in frontier if rule not in CONFORMAL
+        ]
     return out
 
 
@@ -297,6 +305,8 @@ def block(docs: dict[str, Any]) -> str:
         f"SIMULATED. `biteask study --seeds {n_seeds}` on the defaults, test dishes; "
         "each cell: mean over seeds (95% CI of the mean). Conformal rules at α = 0.1; "
         f'their "questions at SR ≥ target" interpolate over α ∈ {{{_alphas()}}}; a rule '
+        "with another knob (ε, k, cost ratio) over its frontier (each knob value held "
+        "fixed on the test dishes); a rule "
         "without a knob reaches the target at most with its own questions (≤). RANDOM "
         "(asks with probability p; its row at the p chosen like ε, its questions at the "
         "target over its curve in p) and ORACLE (asks exactly when the module is wrong) "
