@@ -74,6 +74,27 @@ def test_the_robots_words_name_the_food_and_where_it_is(tmp_path: Path, tiny: Pa
     assert "I missed it." not in output and "Got it." not in output
 
 
+def test_giving_up_and_skipping_name_the_food_and_where_it_is(tmp_path: Path, tiny: Path) -> None:
+    # Bite 1 (banana, at the top): yes, the robot's action, "no" (missed), twice: given up
+    # after 2 tries. Bite 2 (strawberry, in the middle): s, skipped before any attempt.
+    replies = "1\n1\n2\n1\n1\n2\ns\n"
+    code, output = _session(tmp_path / "meal.db", tiny, replies, "--max-timesteps", "2")
+    assert code == 0, output
+    assert "I could not get the banana at the top in 2 tries." in output
+    assert "Skipping the food in the middle." in output
+    assert "I could not get it" not in output and "Skipping this food." not in output
+
+
+def test_skipping_after_a_miss_names_the_food_the_robot_went_for(
+    tmp_path: Path, tiny: Path
+) -> None:
+    # Bite 1: yes, the robot's action, "no" (missed the banana), then s at the next question.
+    code, output = _session(tmp_path / "meal.db", tiny, "1\n1\n2\ns\nd\n")
+    assert code == 0, output
+    assert "I missed the banana at the top." in output
+    assert "Skipping the banana at the top." in output
+
+
 def test_q_asks_before_it_ends_the_meal(tmp_path: Path, tiny: Path) -> None:
     db = tmp_path / "meal.db"
     # q, then Enter (go on): the same question again, answered 1; then q, y: the meal ends.

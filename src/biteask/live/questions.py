@@ -306,6 +306,39 @@ def outcome_words(got: bool, food: str, where: str | None) -> str:
     return f"I {'got' if got else 'missed'} the {food}{place}."
 
 
+def bite_words(food: str | None, where: str | None) -> str:
+    """The bite's item as the robot names it: the food it went for and where it lies.
+
+    >>> bite_words("kiwi", "at the top"), bite_words(None, "in the middle"), bite_words(None, None)
+    ('the kiwi at the top', 'the food in the middle', 'this food')
+    """
+    if food is None and where is None:
+        return "this food"
+    return f"the {food or 'food'}{f' {where}' if where else ''}"
+
+
+def gave_up_words(food: str | None, where: str | None, tries: int) -> str:
+    """What the robot says when it gives a bite up, naming the food and where it is.
+
+    >>> gave_up_words("strawberry", "at the top left", 5)
+    'I could not get the strawberry at the top left in 5 tries.'
+    >>> gave_up_words("kiwi", None, 1)
+    'I could not get the kiwi in 1 try.'
+    """
+    return (
+        f"I could not get {bite_words(food, where)} in {tries} {'try' if tries == 1 else 'tries'}."
+    )
+
+
+def skip_words(food: str | None, where: str | None) -> str:
+    """What the robot says when the person skips a bite's food.
+
+    >>> skip_words("banana", "at the top")
+    'Skipping the banana at the top.'
+    """
+    return f"Skipping {bite_words(food, where)}."
+
+
 def parse_reply(question: Question, text: str) -> str | None:
     """The value the typed ``text`` stands for, or None if it is not one of the offered keys."""
     key = text.strip().lower()

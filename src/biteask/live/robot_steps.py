@@ -187,11 +187,20 @@ class RobotSteps:
             },
             key=f"{key}/outcome",
         )
-        image = self.log.find(f"bite-{number}/image")
-        # Where the bite's item lies (the robot went for it, whatever it is called).
-        where = None if image is None else place_on_plate(image.data["plate"], image.data["target"])
-        await self._tell(outcome_words(got, food, where))
+        await self._tell(outcome_words(got, food, self._where(number)))
         return got
+
+    def _where(self, number: int) -> str | None:
+        """Where bite ``number``'s item lies (the robot went for it, whatever it is called)."""
+        image = self.log.find(f"bite-{number}/image")
+        return None if image is None else place_on_plate(image.data["plate"], image.data["target"])
+
+    def _last_food(self, number: int) -> str | None:
+        """The food the robot last went for in bite ``number`` (None before any attempt)."""
+        foods = [
+            e.data["food"] for e in self.log.events("robot_command") if e.data["bite"] == number
+        ]
+        return foods[-1] if foods else None
 
     def _replay_confirm(self, data: Mapping[str, Any]) -> None:
         # A replayed step still counts its "Did I get it?" in the workload history.

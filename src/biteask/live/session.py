@@ -55,11 +55,13 @@ from biteask.live.questions import (
     continue_question,
     food_page_id,
     food_pages,
+    gave_up_words,
     label_question,
     other_food_question,
     plate_first,
     question_id,
     retry_question,
+    skip_words,
 )
 from biteask.live.robot_steps import RobotSteps
 from biteask.live.session_data import (
@@ -210,10 +212,11 @@ class Session(RobotSteps):
                 if stop.control is not Control.SKIP:
                     raise
                 self.log.append("skip", {"bite": number}, key=f"bite-{number}/skip")
-                await self.front.tell("Skipping this food.")
+                await self.front.tell(skip_words(self._last_food(number), self._where(number)))
                 return
         self.log.append("give_up", {"bite": number}, key=f"bite-{number}/give-up")
-        await self.front.tell(f"I could not get it in {self.settings.max_timesteps} tries.")
+        food, tries = self._last_food(number), self.settings.max_timesteps
+        await self.front.tell(gave_up_words(food, self._where(number), tries))
         if not last_bite and self.settings.confirm_next:
             # "Skip this food" here only says go on: the food is already given up.
             try:
