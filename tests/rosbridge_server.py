@@ -22,7 +22,10 @@ the ROS 2 action's own interfaces: ``ACTION/_action/cancel_goal``
 (``action_msgs/srv/CancelGoal``; a zero goal id cancels all its goals) and
 ``ACTION/_action/status`` (``action_msgs/msg/GoalStatusArray``, sent at once
 to a new subscriber, as its transient-local QoS does, and on every change).
-``most_active`` is the most goals of one action active at once.
+``most_active`` is the most goals of one action active at once;
+``goals_and_cancels`` lists the goals and cancels of an action in the order they
+came. While ``refusing`` (a robot still out of reach) a new connection is closed
+at once, and counted in ``refused``.
 """
 
 from __future__ import annotations
@@ -106,6 +109,8 @@ class RosbridgeLoopback:
         self.first_messages: list[Json] = []
         #: While true, a new connection is closed at once (the robot is still out of reach).
         self.refusing = False
+        #: How many connections were closed at once while ``refusing``.
+        self.refused = 0
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self.goal_arrived = threading.Event()
         self.subscribers: dict[str, list[ServerConnection]] = {}
@@ -170,6 +175,24 @@ class RosbridgeLoopback:
         """The received messages of one op, in order."""
         return [message for message in self.received if message.get("op") == op]
 
+    def goals_and_cancels(self, action: str) -> list[str]:
+        """What came for ``action``, in order: ``goal`` (a goal sent), ``cancel`` (one or all).
+
+        A cancel is a ``cancel_action_goal`` of one goal or a call of the action's
+        ``_action/cancel_goal`` service (all its goals).
+        """
+        cancel_all = f"{action}/_action/cancel_goal"
+        came = []
+        for message in self.received:
+            op = message.get("op")
+            if op == "send_action_goal" and message["action"] == action:
+                came.append("goal")
+            elif (op == "cancel_action_goal" and message["action"] == action) or (
+                op == "call_service" and message["service"] == cancel_all
+            ):
+                came.append("cancel")
+        return came
+
     def drop(self) -> None:
         """Close every client connection (the robot went away)."""
 
@@ -204,6 +227,7 @@ class RosbridgeLoopback:
 
     async def _handle(self, connection: ServerConnection) -> None:
         if self.refusing:
+            self.refused += 1
             await connection.close()
             return
         try:

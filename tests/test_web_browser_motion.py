@@ -5,6 +5,11 @@ robot link keeps STOP on screen until every goal is cancelled.
 
 The simulated robot takes 5 s per attempt (``--motion-seconds 5``), so a test has
 time to act while it moves; each stop must show in the log within about a second.
+The dropped link runs against the loopback rosbridge robot (ada_feeding's names,
+the goal held), once per way of pressing (touch, Enter, auto-scan, step-scan):
+STOP pressed while the link is down stays on screen, the cancel is the first
+message of the new link, and "Try again", pressed that way, sends the only
+other goal, after the cancel, never beside the first.
 """
 
 from __future__ import annotations
@@ -12,36 +17,49 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import pytest
+
 from biteask.live.log import Event
 from browser import (
+    Browser,
     Meal,
     Page,
     Person,
+    answers,
     choice_values,
     chromium_fixture,  # noqa: F401  (a fixture)
     expect,
     page_fixture,  # noqa: F401  (a fixture)
     question_kind,
     serve_fixture,  # noqa: F401  (a fixture)
+    shown,
     wait_kind,
     wait_past,
 )
-from rosbridge_server import RosbridgeLoopback
+from browser_ways import (
+    WAY_IDS,
+    WAYS,
+    Way,
+    answer_the_guesses,
+    meal_on,
+    press_first,
+    press_stop,
+    wait_released,
+    way_page,
+)
+from browser_ways import to_motion as to_motion_by
 
 #: How soon after the stop the log must hold the cancelled outcome.
 STOP_WITHIN_S = 1.0
+#: The motion screen's words while the robot's link is down and a goal may be active.
+MAY_MOVE = "The robot may still be moving. I am stopping it."
 
 
 def to_motion(page: Page, meal: Meal) -> Person:
     """Open the page and answer the item and the action (the guesses): the robot moves."""
     person = Person(page)
     page.goto(meal.url)
-    first = wait_kind(page, "question")
-    person.press("Digit1")
-    wait_past(page, first.question)
-    person.press("Digit1")
-    wait_kind(page, "motion")
-    expect(page.locator("#stop")).to_be_visible()
+    answer_the_guesses(page, person)
     return person
 
 
@@ -119,23 +137,29 @@ def test_closing_the_page_during_motion_stops_the_robot(
     assert cancel.at - closed < 1.0 + STOP_WITHIN_S + 0.5
 
 
+@pytest.mark.parametrize("way", WAYS, ids=WAY_IDS)
 def test_a_dropped_robot_link_keeps_stop_until_every_goal_is_cancelled(
-    page: Page, serve: Callable[..., Meal]
+    chromium: Browser, serve: Callable[..., Meal], way: Way
 ) -> None:
-    with RosbridgeLoopback() as robot:
-        robot.speak_ada_feeding(hold=True)
-        meal = serve("--robot", f"rosbridge:127.0.0.1:{robot.port}")
-        person = to_motion(page, meal)
+    with way_page(chromium, way) as page, meal_on(serve, "loopback") as (meal, robot):
+        assert robot is not None
+        to_motion_by(page, meal, way)
         assert robot.goal_arrived.wait(20)
         robot.refusing = True  # the robot stays out of reach for a while
         robot.drop()
         # The arm may still move: STOP stays, and the page says so; no "Try again" yet.
-        expect(page.locator(".layout-motion .message")).to_have_text(
-            "The robot may still be moving. I am stopping it.", timeout=10_000
-        )
+        expect(page.locator(".layout-motion .message")).to_have_text(MAY_MOVE, timeout=10_000)
+        # The person presses STOP their way: it stays, with the same words, while the link is down.
+        press_stop(page, way)
+        # The press is taken at once (the state's hold_s: the guard window runs), though
+        # its cancel cannot reach the robot, and its record waits for it.
+        with meal.server.api() as api:
+            meal.wait_for(lambda: api.get(f"/api/sessions/{meal.sid}").json()["hold_s"] > 0)
         expect(page.locator("#stop")).to_be_visible()
-        page.wait_for_timeout(1500)  # roslibpy tries again meanwhile, and is refused
-        assert wait_kind(page, "motion").kind == "motion"
+        expect(page.locator(".layout-motion .message")).to_have_text(MAY_MOVE)
+        # roslibpy tries again meanwhile, and is refused; the goal is still active.
+        meal.wait_for(lambda: robot.refused >= 1, timeout=30)
+        assert shown(page).kind == "motion"
         assert robot.active("AcquireFood") != []
         robot.refusing = False
         retry = wait_kind(page, "question", timeout=30_000)
@@ -144,8 +168,17 @@ def test_a_dropped_robot_link_keeps_stop_until_every_goal_is_cancelled(
         # was the first message of the new link; one AcquireFood goal was ever sent.
         assert robot.active("AcquireFood") == []
         assert robot.first_messages[-1]["service"] == "AcquireFood/_action/cancel_goal"
-        assert [g["action"] for g in robot.ops("send_action_goal")].count("AcquireFood") == 1
+        assert robot.goals_and_cancels("AcquireFood")[0] == "goal"
+        assert robot.goals_and_cancels("AcquireFood").count("goal") == 1
         robot.actions["AcquireFood"].hold = False
-        person.press("Digit1")  # Try again
+        # "Try again" is first (focused, lit): one press, the person's way, after the window.
+        wait_released(page)
+        press_first(page, way)
         meal.wait_for(lambda: meal.find("bite-1/t-1/robot/robot"), timeout=30)
+        answer = answers(meal)["bite-1/t-1/robot/error-1/retry"]
+        assert (answer["value"], answer["modality"]) == ("retry", way.modality)
+        assert len(meal.wait_for(lambda: meal.events("stop_pressed"), timeout=30)) == 1
+        # The second goal went out after the cancels, and never beside the first.
+        came = robot.goals_and_cancels("AcquireFood")
+        assert came[-1] == "goal" and came.count("goal") == 2, came
         assert robot.most_active == 1

@@ -9,6 +9,9 @@ nothing. Each test stops a motion by touch, Enter, auto-scan Space or step-scan
 Enter, presses the same way again 0.4 s and 0.8 s after STOP and once more on the
 Stopped screen, then, once the window has passed, presses once on purpose: the
 log holds that one deliberate answer (Back) and one robot command, never a second.
+Each runs against the simulated robot and against the loopback rosbridge robot
+(ada_feeding's names, the goal held until cancelled), which says on its side that
+it got one AcquireFood goal, then only cancels, and has none left.
 A last test lays the motion screen and the Stopped screen side by side on tablets,
 laptops and a phone: Resume is nowhere in the area STOP took.
 """
@@ -16,73 +19,47 @@ laptops and a phone: Resume is nowhere in the area STOP took.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from functools import partial
+from typing import TYPE_CHECKING
 
 import pytest
 
 from browser import (
-    INIT_SCRIPT,
-    SCREEN_TIMEOUT_MS,
     Browser,
     Meal,
     Page,
-    Person,
     chromium_fixture,  # noqa: F401  (a fixture)
     expect,
-    page_fixture,  # noqa: F401  (a fixture)
     question_kind,
     serve_fixture,  # noqa: F401  (a fixture)
-    settings_form,
-    wait_kind,
     wait_past,
 )
+from browser_ways import (
+    GUARD_S,
+    ROBOTS,
+    WAY_IDS,
+    WAYS,
+    Way,
+    meal_on,
+    middle,
+    press_first,
+    press_stop,
+    to_motion,
+    wait_released,
+    way_page,
+)
+from rosbridge_server import RosbridgeLoopback
 from web_samples import SCREENS, FakeServer
 
-#: The person's window, long enough that the presses below fall in it on a loaded machine.
-GUARD_S = 6.0
-#: The simulated robot's motion: long, so STOP always comes in the middle of it.
-MOTION = ("--motion-seconds", "20")
+if TYPE_CHECKING:  # only a type: at run time Playwright is imported after browser's skip
+    from playwright.sync_api import FloatRect
+
 STOPPED = "bite-1/t-1/robot/stopped"
 
 
-@pytest.fixture(name="touch_page")
-def touch_page_fixture(chromium: Browser) -> Iterator[Page]:
-    """A fresh page on a touch screen (a tablet), with the harness's init script."""
-    # The tablet of the issue (1180 x 820, landscape): STOP spans the width, the choices sit
-    # on the right, where STOP was.
-    context = chromium.new_context(viewport={"width": 1180, "height": 820}, has_touch=True)
-    context.add_init_script(INIT_SCRIPT)
-    context.set_default_timeout(SCREEN_TIMEOUT_MS)
-    yield context.new_page()
-    context.close()
-
-
-def to_motion(page: Page, meal: Meal, **settings: str) -> Person:
-    """Set the person's settings, answer the guesses by number keys: the robot moves."""
-    settings_form(page, meal, stop_guard_s=str(GUARD_S), **settings)
-    assert meal.events("person_settings")[-1].data["stop_guard_s"] == GUARD_S
-    person = Person(page, repeat_ms=int(settings.get("repeat_ms", "300")))
-    first = wait_kind(page, "question")
-    person.press("Digit1")
-    wait_past(page, first.question)
-    person.press("Digit1")
-    wait_kind(page, "motion")
-    expect(page.locator("#stop")).to_be_visible()
-    return person
-
-
-def stop_spot(page: Page) -> tuple[float, float]:
-    """The middle of STOP on the screen."""
-    box = page.locator("#stop").bounding_box()
-    assert box is not None
-    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-
-
-def press_twice_more(
-    page: Page, press: Callable[[], None], last: Callable[[], None] | None = None
-) -> float:
-    """STOP by ``press``, the same press 0.4 s and 0.8 s later, and ``last`` (the same
-    press by default) on the Stopped screen.
+def press_twice_more(page: Page, press: Callable[[], None], last: Callable[[], None]) -> float:
+    """STOP by ``press``, the same press 0.4 s and 0.8 s later, and ``last`` on the Stopped screen.
 
     Returns when STOP was pressed (``time.monotonic()``).
     """
@@ -93,24 +70,31 @@ def press_twice_more(
         press()
     wait_past(page, "")
     assert question_kind(page) == "stopped"
-    (last or press)()
+    last()
     assert time.monotonic() - stopped_at < GUARD_S, "the presses came after the window"
     return stopped_at
 
 
-def assert_held_and_safe(
-    page: Page, meal: Meal, spot: tuple[float, float], focus: str | None = "back"
-) -> None:
-    """Within the window: held, ``focus`` focused, no Resume where STOP was; nothing was sent.
+def taps_all_over_stop(page: Page, box: FloatRect) -> None:
+    """A panicked hand lands anywhere STOP was (``box``): nine taps across its area."""
+    for fx in (0.15, 0.5, 0.85):
+        for fy in (0.15, 0.5, 0.85):
+            page.touchscreen.tap(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
 
-    After keys the focus is on Back; after taps it is where they landed (``focus`` None),
-    never on Resume.
+
+def assert_held_and_safe(page: Page, meal: Meal, spot: tuple[float, float], way: Way) -> None:
+    """Within the window: held, no Resume focused, lit or where STOP was; nothing was sent.
+
+    After keys the focus is on Back (and the scan's highlight, when scanning); after
+    taps it is where they landed, never on Resume.
     """
     expect(page.locator("#screen .hold-note")).to_be_visible()
     focused = page.evaluate("document.activeElement && document.activeElement.value || null")
     assert focused != "resume"
-    if focus is not None:
-        assert focused == focus
+    if way.key is not None:
+        assert focused == "back"
+    if way.scans:
+        assert page.eval_on_selector("#screen .scan-focus", "el => el.value") == "back"
     under_stop = page.evaluate(
         "([x, y]) => { const b = document.elementFromPoint(x, y)?.closest('button');"
         " return b ? b.value || b.id : null; }",
@@ -119,15 +103,6 @@ def assert_held_and_safe(
     assert under_stop != "resume"
     assert meal.find(f"{STOPPED}/answer") is None
     assert [e.key for e in meal.events("robot_command")] == ["bite-1/t-1/robot"]
-
-
-def wait_released(page: Page) -> None:
-    """Until the guard window has passed on the page (its buttons are no longer held)."""
-    page.wait_for_function(
-        "() => !document.querySelector('#screen .held')"
-        " && document.querySelector('#screen .hold-note')?.hidden !== false",
-        timeout=(GUARD_S + 20) * 1000,
-    )
 
 
 def assert_one_deliberate_back(meal: Meal, modality: str) -> None:
@@ -140,73 +115,44 @@ def assert_one_deliberate_back(meal: Meal, modality: str) -> None:
     assert len(meal.events("stop_pressed")) >= 1
 
 
-def test_a_second_touch_where_stop_was_does_not_resume(
-    touch_page: Page, serve: Callable[..., Meal]
+def assert_one_goal_cancelled(robot: RosbridgeLoopback) -> None:
+    """On the robot's side: one AcquireFood goal came, then only cancels; none is active."""
+    came = robot.goals_and_cancels("AcquireFood")
+    assert came[0] == "goal" and came.count("goal") == 1, came
+    assert "cancel" in came, came
+    assert robot.active("AcquireFood") == []
+    assert robot.most_active == 1
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("way", WAYS, ids=WAY_IDS)
+def test_a_second_press_after_stop_does_not_resume(
+    chromium: Browser, serve: Callable[..., Meal], way: Way, robot: str
 ) -> None:
-    page = touch_page
-    meal = serve(*MOTION)
-    to_motion(page, meal)
-    spot = stop_spot(page)
-    box = page.locator("#stop").bounding_box()
-    assert box is not None
-
-    def taps_all_over_stop() -> None:
-        # A panicked hand lands anywhere STOP was: nine taps across its area.
-        for fx in (0.15, 0.5, 0.85):
-            for fy in (0.15, 0.5, 0.85):
-                page.touchscreen.tap(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
-
-    press_twice_more(page, lambda: page.touchscreen.tap(*spot), taps_all_over_stop)
-    assert_held_and_safe(page, meal, spot, focus=None)
-    wait_released(page)
-    # Where STOP was there is no Resume after the window either: a tap there moves nothing.
-    back = page.locator("#screen button.choice[value=back]").bounding_box()
-    assert back is not None
-    page.touchscreen.tap(back["x"] + back["width"] / 2, back["y"] + back["height"] / 2)
-    assert_one_deliberate_back(meal, "pointer")
-
-
-def test_a_second_enter_after_stop_does_not_resume(page: Page, serve: Callable[..., Meal]) -> None:
-    meal = serve(*MOTION)
-    to_motion(page, meal)
-    # STOP has the focus while the robot moves: Enter is STOP.
-    assert page.evaluate("document.activeElement.id") == "stop"
-    spot = stop_spot(page)
-    press_twice_more(page, lambda: page.keyboard.press("Enter"))
-    assert_held_and_safe(page, meal, spot)
-    wait_released(page)
-    page.keyboard.press("Enter")  # the focused choice: Back
-    assert_one_deliberate_back(meal, "keyboard")
-
-
-def test_a_second_auto_scan_press_after_stop_does_not_resume(
-    page: Page, serve: Callable[..., Meal]
-) -> None:
-    meal = serve(*MOTION)
-    # A long dwell: the highlight stays on the scan's first target while the test looks.
-    to_motion(page, meal, scan="auto", dwell_s="30", repeat_ms="0")
-    spot = stop_spot(page)
-    press_twice_more(page, lambda: page.keyboard.press("Space"))
-    assert_held_and_safe(page, meal, spot)
-    assert page.eval_on_selector("#screen .scan-focus", "el => el.value") == "back"
-    wait_released(page)
-    assert page.eval_on_selector("#screen .scan-focus", "el => el.value") == "back"
-    page.keyboard.press("Space")
-    assert_one_deliberate_back(meal, "switch-auto")
-
-
-def test_a_second_step_scan_enter_after_stop_does_not_resume(
-    page: Page, serve: Callable[..., Meal]
-) -> None:
-    meal = serve(*MOTION)
-    to_motion(page, meal, scan="step", repeat_ms="0")
-    spot = stop_spot(page)
-    press_twice_more(page, lambda: page.keyboard.press("Enter"))
-    assert_held_and_safe(page, meal, spot)
-    assert page.eval_on_selector("#screen .scan-focus", "el => el.value") == "back"
-    wait_released(page)
-    page.keyboard.press("Enter")
-    assert_one_deliberate_back(meal, "switch-step")
+    with way_page(chromium, way) as page, meal_on(serve, robot) as (meal, loopback):
+        to_motion(page, meal, way)
+        # STOP has the focus while the robot moves (and is the only scan target): a key is STOP.
+        if way.key is not None:
+            assert page.evaluate("document.activeElement.id") == "stop"
+        spot = middle(page, "#stop")
+        box = page.locator("#stop").bounding_box()
+        assert box is not None
+        stop = partial(press_stop, page, way, spot)  # the same press each time
+        again = (lambda: taps_all_over_stop(page, box)) if way.key is None else stop
+        press_twice_more(page, stop, again)
+        assert_held_and_safe(page, meal, spot, way)
+        if loopback is not None:
+            assert_one_goal_cancelled(loopback)
+        wait_released(page)
+        if way.scans:
+            assert page.eval_on_selector("#screen .scan-focus", "el => el.value") == "back"
+        # Back is first (focused, lit, and for a tap nowhere near Resume): one deliberate press.
+        press_first(page, way)
+        assert_one_deliberate_back(meal, way.modality)
+        # Back asks for the food again: the robot was sent nothing more.
+        wait_past(page, STOPPED)
+        if loopback is not None:
+            assert_one_goal_cancelled(loopback)
 
 
 def _rect(page: Page, selector: str) -> dict[str, float]:
