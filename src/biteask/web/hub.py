@@ -31,6 +31,9 @@ from biteask.web.person import PersonSettings, load_person, save_person
 
 SESSION_ID = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
 #: The session settings a request may set when it opens a session (JSON API).
+#: Seconds a STOP's answer waits for its cancel to go out: a robot out of reach must
+#: not hold the person's press (the cancel goes on, and the settle loop keeps cancelling).
+STOP_ANSWER_S = 1.0
 OVERRIDABLE = ("rule_m1", "rule_m2", "epsilon_m1", "epsilon_m2", "seed", "outcome")
 
 
@@ -60,6 +63,14 @@ class LiveSession:
     def status(self) -> str:
         """working, question, motion or ended."""
         return self.front.screen.kind
+
+
+def _log_late_cancel(live: LiveSession, press: dict[str, Any], done: asyncio.Future[None]) -> None:
+    """A STOP's cancel that outlasted its answer: log how it ended (never lose its error)."""
+    if done.cancelled() or done.exception() is None:
+        return
+    with contextlib.suppress(Exception):  # the log may be closed by now (the meal ended)
+        live.engine.log.append("stop_pressed", {**press, "cancel_failed": repr(done.exception())})
 
 
 @dataclass
@@ -198,8 +209,15 @@ class SessionHub:
         pressed = time.perf_counter()
         live.front.stop_pressed()
         press: dict[str, Any] = {"screen": live.front.screen.kind}
+        cancel = asyncio.ensure_future(live.robot.cancel())
         try:
-            await live.robot.cancel()
+            # A robot out of reach keeps its cancel waiting for the reconnect (the first
+            # thing sent on it); the person's press is answered meanwhile, not held.
+            await asyncio.wait_for(asyncio.shield(cancel), STOP_ANSWER_S)
+        except TimeoutError:
+            press["cancel_pending"] = True
+            cancel.add_done_callback(lambda done: _log_late_cancel(live, press, done))
+            return press
         except BaseException as exc:
             live.engine.log.append("stop_pressed", {**press, "cancel_failed": repr(exc)})
             raise
