@@ -1,10 +1,12 @@
 """The ``biteask fit-simulator`` command (registered on the main app by :func:`register`).
 
-``biteask fit-simulator RECORDING.jsonl --out profile.toml`` fits the
-simulator's generative model to a recording of a real model (see
-:mod:`biteask.simulator.fit`), writes the profile, and prints what it fitted next
-to what the recording shows and what the fitted profile does on the same
-image-items. ``biteask reproduce --sim-profile profile.toml`` then runs the
+``biteask fit-simulator REC1.jsonl [REC2.jsonl …] --out profile.toml`` fits
+the simulator's generative model to one or more recordings of a real model,
+pooled with each file's image-items kept apart (see
+:mod:`biteask.simulator.fit`), writes the profile with each fitted number's
+95 % interval and which ones the data do not identify as comments, and
+prints what it fitted next to what the recordings show and what the fitted
+profile does on the same image-items. ``biteask reproduce --sim-profile profile.toml`` then runs the
 protocol on a simulator that fails the way that model failed.
 
 Exit codes: 0 the profile is written; 2 bad input (the message names the
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -28,8 +31,8 @@ from rich.table import Table
 from biteask.backends.simulated import load_simulator_profile
 from biteask.cli.common import run_alone
 from biteask.errors import BiteaskInputError
-from biteask.foods import load_catalog
-from biteask.recording import read_recording
+from biteask.foods import FoodCatalog, load_catalog
+from biteask.recording import RecordedSample, read_recording
 from biteask.spec import MODULES
 
 if TYPE_CHECKING:
@@ -61,8 +64,15 @@ def _report(
             f"  persistence P(wrong again | wrong): recording "
             f"{_fmt(observed.persistence)}, fitted profile {_fmt(simulated.persistence)}"
         )
+        for ident in fit.identification:
+            verdict = "identified" if ident.identified else "NOT identified"
+            console.print(
+                f"  {ident.name} = {ident.value:.3f} "
+                f"(95 % {ident.ci_low:.3f}…{ident.ci_high:.3f}): {verdict}",
+                highlight=False,
+            )
         for note in fit.notes:
-            console.print(f"  note: {note}")
+            console.print(f"  note: {note}", highlight=False)
         table = Table(title=f"{module} per food", title_justify="left")
         for column in (
             "food",
@@ -85,8 +95,40 @@ def _report(
         console.print(table)
 
 
+def _comment(result: FitResult, names: Sequence[str]) -> list[str]:
+    """The TOML's header: where it came from, and each fitted scalar's interval and verdict."""
+    lines = [
+        f"Simulator profile fitted by `biteask fit-simulator` to {', '.join(names)}.",
+        "The generative model is documented in biteask's built-in simulator.toml.",
+        "95 % intervals from the observed Fisher information (value ± 1.96 SE):",
+    ]
+    for module in MODULES:
+        for ident in result.modules[module.name].identification:
+            verdict = "identified" if ident.identified else f"NOT identified: {ident.why}"
+            lines.append(
+                f"  {module.name}.{ident.name} = {ident.value:.3f} "
+                f"[{ident.ci_low:.3f}, {ident.ci_high:.3f}] {verdict}"
+            )
+    lines.append("  rest: not identifiable from ranked lists (the built-in value)")
+    return lines
+
+
+def _read_all(recordings: Sequence[Path], catalog: FoodCatalog) -> list[RecordedSample]:
+    """Every recording, read and pooled (their image-items kept apart); errors name the file."""
+    from biteask.simulator.fit import pool_recordings
+
+    read = [(str(path), read_recording(path)) for path in recordings]
+    try:
+        return pool_recordings(read, catalog)
+    except ValueError as exc:
+        where, _, problem = str(exc).partition(": ")
+        raise BiteaskInputError(where, problem) from None
+
+
 def fit_simulator(
-    recording: Annotated[Path, typer.Argument(help="Recording of a real model (JSON Lines).")],
+    recordings: Annotated[
+        list[Path], typer.Argument(help="Recordings of a real model (JSON Lines), pooled.")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Profile TOML to write.")] = Path(
         "profile.toml"
     ),
@@ -98,7 +140,7 @@ def fit_simulator(
         bool, typer.Option("--quiet", help="Write the profile, print nothing.")
     ] = False,
 ) -> None:
-    """Fit a simulator profile (simulator.toml format) to a recording of a real model."""
+    """Fit a simulator profile (simulator.toml format) to recordings of a real model."""
     # Imported here: scipy's optimizers cost every other command half a second.
     from biteask.simulator.fit import fit_profile, posterior_check, profile_to_toml
 
@@ -106,18 +148,12 @@ def fit_simulator(
     console = Console() if sys.stdout.isatty() else Console(width=120)
     try:
         catalog = load_catalog(foods)
-        samples = read_recording(recording)
+        samples = _read_all(recordings, catalog)
         try:
             result = fit_profile(samples, catalog)
         except ValueError as exc:
-            raise BiteaskInputError(str(recording), str(exc)) from None
-        text = profile_to_toml(
-            result.profile,
-            (
-                f"Simulator profile fitted by `biteask fit-simulator` to {recording.name}.",
-                "The generative model is documented in biteask's built-in simulator.toml.",
-            ),
-        )
+            raise BiteaskInputError(", ".join(map(str, recordings)), str(exc)) from None
+        text = profile_to_toml(result.profile, _comment(result, [p.name for p in recordings]))
         try:
             out.write_text(text, encoding="utf-8")
         except OSError as exc:

@@ -1,43 +1,39 @@
-"""Fit a simulator profile to a recording of a real model (``biteask fit-simulator``).
+"""Fit a simulator profile to recordings of a real model (``biteask fit-simulator``).
 
-The simulator's generative model (see :mod:`biteask.backends.simulated`)
+The simulator's generative model (/3, see :mod:`biteask.backends.simulated`)
 has, per module, a persistent latent per image-item ``u ~ N(margin −
 difficulty(food) − clutter(dish), image_noise²)``; ``u < 0`` is a systematic
-error whose wrong answer has logit ``error_margin · exp(error_noise·z′)``; every
+error whose wrong answer leads by ``(error_margin + error_gain·(−u)) ·
+exp(error_noise·z′)``, a right answer leads by ``u + right_margin``; every
 call adds ``N(0, call_noise²)`` to every logit; probabilities are
-``softmax(logits / temperature)``. The fit reads, for every image-item and
-trial of a recording, whether the module was right, what won when it was
-wrong, and the log ratio ``ℓ = log(p_truth / p_best_other)`` — under the
-model ``ℓ = (u + ε) / T`` where the item is read right and ``−(E + ε) / T``
-where it is systematically wrong (``ε`` is the difference of two calls'
-noises, variance ``2·call_noise²``). Then, per module:
+``softmax(logits / temperature)``. Per module:
 
 * **temperature** from the gap between the second and third candidates,
   whose logits the model fixes (0 and −1.5 for m1, 0 and −2 for m2):
-  ``T = gap / median(log(p2 / p3))``;
-* **call_noise** from the spread of ℓ across the trials of one image-item
-  (pooled): ``call_noise = T · sqrt(var / 2)``;
-* **persistence** decides which image-items are systematically wrong: those
-  wrong in most of their trials;
-* **margin, image_noise, difficulty per food, clutter per dish**: maximum
-  likelihood (``scipy.optimize.minimize``) of a censored normal — a
-  systematically wrong item says only ``u < 0``, an item read right gives
-  ``u ≈ T · median(ℓ)`` — with weak normal priors (difficulty sd 3, clutter
-  sd 1 logits) so that a food seen on two images still gets a finite value;
-* **error_margin, error_noise** from ``log(−T · median(ℓ))`` over the
-  systematically wrong items (the error's lead is log-normal);
+  ``T = gap / median(log(p2 / p3))``, over third candidates of at least 0.5 %
+  (a smaller one is mostly rounding);
+* **call_noise** from the spread, across the trials of one image-item, of the
+  signed lead ``± log(p1 / p2)`` (+ where right), pooled:
+  ``call_noise = T · sqrt(var / 2)``;
+* **margin, image_noise, right_margin, error_margin, error_gain,
+  error_noise, difficulty per food, clutter per dish**: maximum likelihood
+  of each image-item's mean signed lead (censored where the runner-up is
+  rounded away), :mod:`biteask.simulator.latent`, with weak normal priors
+  (difficulty sd 3, clutter sd 1 logits); the observed Fisher information
+  gives each scalar a 95 % interval, and one that covers more than half of
+  its plausible range is reported as **not identified** by these data;
 * **confusable** (m1): the labels the food was named as, or ranked second
   or third behind, most often first (each in at least 5 % of its trials);
   **wrong_action** (m2): the action it most often got instead of the right
   one.
 
-What a recording cannot tell (``rest``, and any number without data, such as
-the error confidence when no item is systematically wrong) keeps the
-built-in profile's value, and the report says so. Difficulties are centred
-on 0 (the prior), so ``margin`` is the typical food's: a catalog food the
-recording never shows is simulated as hard as the recording's average food. Confidences below 0.05 %
-are rounding noise, so they enter ℓ floored at 0.005 % and are left out of the
-spread. m2 is read on the samples where it was told the true label.
+What a recording cannot tell (``rest``) keeps the built-in profile's value,
+and the report says so. Only ``margin − difficulty − clutter`` is identified:
+the difficulties are centred on 0 (the prior), so ``margin`` is the typical
+food's, and a catalog food the recordings never show is simulated as hard
+as their average food. m2 is read on the samples where it was told the true
+label. Several recordings are pooled by :func:`pool_recordings`, which keeps
+the image-items of each file apart.
 
 :func:`posterior_check` simulates the fitted profile on the recording's own
 image-items, with the same trials, and measures the same statistics, so the
@@ -52,7 +48,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import stats
 
 from biteask.backends.simulated import (
     CONFUSABLE_LOGITS,
@@ -67,6 +63,7 @@ from biteask.backends.simulated import (
 from biteask.backends.simulated_profile import profile_to_toml
 from biteask.foods import FoodCatalog
 from biteask.recording import RecordedSample
+from biteask.simulator.latent import RANGES, SCALARS, LatentFit, fit_latent
 from biteask.simulator.observe import (
     EXACT_FLOOR,
     ROUNDED_AWAY,
@@ -89,6 +86,7 @@ __all__ = [
     "ROUNDED_AWAY",
     "Answer",
     "FitResult",
+    "Identification",
     "ItemObservations",
     "ModuleFit",
     "ModuleStatistics",
@@ -98,6 +96,7 @@ __all__ = [
     "observe",
     "observe_answers",
     "p_systematic",
+    "pool_recordings",
     "posterior_check",
     "profile_to_toml",
     "recording_images",
@@ -111,14 +110,29 @@ SECOND_THIRD_GAP = {
     M1.name: CONFUSABLE_LOGITS[0] - CONFUSABLE_LOGITS[1],
     M2.name: -OTHER_ACTION_LOGIT,
 }
-#: Prior standard deviations (logits) of a food's difficulty and a dish's clutter.
-DIFFICULTY_PRIOR_SD = 3.0
-CLUTTER_PRIOR_SD = 1.0
 #: A label is a food's confusable when it is named instead of the food, or
 #: ranked second or third behind it, in at least this share of its trials.
 CONFUSABLE_SHARE = 0.05
+#: A scalar whose 95 % interval covers more than this share of its plausible
+#: range (:data:`~biteask.simulator.latent.RANGES`) is "not identified", and so
+#: is one whose estimate is correlated beyond this with another scalar's
+#: (the data fix only a combination of the two).
+UNIDENTIFIED_SHARE = 0.5
+CONFOUNDED_CORRELATION = 0.8
 
 # ------------------------------------------------------------------------- fit --
+
+
+@dataclass(frozen=True)
+class Identification:
+    """How well the data pin one fitted number: its 95 % interval and whether it is identified."""
+
+    name: str
+    value: float
+    ci_low: float
+    ci_high: float
+    identified: bool
+    why: str
 
 
 @dataclass(frozen=True)
@@ -129,6 +143,7 @@ class ModuleFit:
     difficulty: Mapping[str, float]
     clutter: Mapping[str, float]
     notes: tuple[str, ...]
+    identification: tuple[Identification, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -144,19 +159,21 @@ class FitResult:
 
 
 def _temperature(obs: Sequence[ItemObservations], module: Module) -> float | None:
-    """``gap / median(log(p2 / p3))``; None with fewer than 5 usable third candidates."""
-    gaps = [t.gap for o in obs for t in o.trials if math.isfinite(t.gap) and t.gap > 0]
+    """``gap / median(log(p2 / p3))`` over third candidates of at least 0.5 %; None below 5."""
+    gaps = [t.wide_gap for o in obs for t in o.trials if math.isfinite(t.wide_gap)]
+    if len(gaps) < 5:
+        gaps = [t.gap for o in obs for t in o.trials if math.isfinite(t.gap) and t.gap > 0]
     if len(gaps) < 5:
         return None
     return SECOND_THIRD_GAP[module.name] / float(np.median(gaps))
 
 
 def _call_noise(obs: Sequence[ItemObservations], temperature: float) -> float | None:
-    """``T · sqrt(pooled within-item variance of ℓ / 2)`` over exact trials."""
+    """``T · sqrt(pooled within-item variance of the signed lead / 2)`` (all leads exact)."""
     squares, dof = 0.0, 0
     for o in obs:
-        values = np.array([t.ell for t in o.trials if t.exact and math.isfinite(t.ell)])
-        if len(values) >= 2:
+        values = np.array([t.lead if t.correct else -t.lead for t in o.trials])
+        if len(values) >= 2 and np.isfinite(values).all():
             squares += float(((values - values.mean()) ** 2).sum())
             dof += len(values) - 1
     if dof < 5:
@@ -164,54 +181,35 @@ def _call_noise(obs: Sequence[ItemObservations], temperature: float) -> float | 
     return temperature * math.sqrt(squares / dof / 2.0)
 
 
-def _latent_fit(
-    obs: Sequence[ItemObservations], temperature: float, call_noise: float
-) -> tuple[float, float, dict[str, float], dict[str, float]]:
-    """Margin, image noise, food difficulties and dish clutter by penalised maximum likelihood.
-
-    An item read right contributes the normal density of ``û = T·median(ℓ)``
-    (its variance widened by the median's own noise, ``(π/2)·2·call_noise²/K``);
-    a systematically wrong one contributes ``P(u < 0)``.
-    """
-    foods = sorted({o.food for o in obs})
-    dishes = sorted({o.dish for o in obs})
-    food_index = np.array([foods.index(o.food) for o in obs])
-    dish_index = np.array([dishes.index(o.dish) for o in obs])
-    stuck = np.array([o.stuck for o in obs])
-    u_hat = np.array([temperature * o.median_ell() if not o.stuck else 0.0 for o in obs])
-    # An item read right whose ℓ is unknown (truth unlisted) tells only u > 0: drop its density.
-    known = ~stuck & np.isfinite(u_hat)
-    u_hat = np.where(known, np.maximum(u_hat, 1e-3), 0.0)
-    k = np.array([max(1, len(o.trials)) for o in obs], dtype=np.float64)
-    measurement = (math.pi / 2.0) * 2.0 * call_noise**2 / k
-    free_ok = ~stuck & ~known
-    n_f, n_d = len(foods), len(dishes)
-
-    def unpack(x: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
-        return float(x[0]), float(math.exp(x[1])), x[2 : 2 + n_f], x[2 + n_f :]
-
-    def loss(x: np.ndarray) -> float:
-        margin, s, diff, clutter = unpack(x)
-        m = margin - diff[food_index] - clutter[dish_index]
-        wide = np.sqrt(s**2 + measurement)
-        ll = np.where(stuck, stats.norm.logcdf(-m / s), 0.0).sum()
-        ll += np.where(known, stats.norm.logpdf(u_hat, m, wide), 0.0).sum()
-        ll += np.where(free_ok, stats.norm.logcdf(m / s), 0.0).sum()
-        prior = (diff**2).sum() / (2 * DIFFICULTY_PRIOR_SD**2)
-        prior += (clutter**2).sum() / (2 * CLUTTER_PRIOR_SD**2)
-        return float(-ll + prior)
-
-    start_margin = float(np.median(u_hat[known])) if known.any() else 1.0
-    x0 = np.concatenate([[start_margin, 0.0], np.zeros(n_f + n_d)])
-    bounds = [(-20.0, 40.0), (math.log(0.05), math.log(20.0))] + [(-20.0, 20.0)] * (n_f + n_d)
-    result = optimize.minimize(loss, x0, method="L-BFGS-B", bounds=bounds)
-    margin, s, diff, clutter = unpack(result.x)
-    return (
-        margin,
-        s,
-        {f: float(diff[i]) for i, f in enumerate(foods)},
-        {d: float(clutter[i]) for i, d in enumerate(dishes)},
-    )
+def _identification(latent: LatentFit) -> tuple[Identification, ...]:
+    """Each scalar's 95 % interval (value ± 1.96 SE, within its range) and its verdict."""
+    out = []
+    for name in SCALARS:
+        low, high = RANGES[name]
+        value, se = latent.values[name], latent.std_errors[name]
+        ci_low = max(low, value - 1.96 * se) if math.isfinite(se) else low
+        ci_high = min(high, value + 1.96 * se) if math.isfinite(se) else high
+        share = (ci_high - ci_low) / (high - low)
+        identified = share <= UNIDENTIFIED_SHARE
+        why = f"95 % interval covers {share:.0%} of its range {low:g}…{high:g}"
+        partner = max(
+            (k for k in latent.correlation if k[0] == name),
+            key=lambda k: abs(latent.correlation[k]) if math.isfinite(latent.correlation[k]) else 0,
+            default=None,
+        )
+        if partner is not None and abs(latent.correlation[partner]) > CONFOUNDED_CORRELATION:
+            identified = False
+            why += (
+                f"; confounded with {partner[1]} (correlation {latent.correlation[partner]:+.2f})"
+            )
+        if name == "margin":
+            identified = False
+            why = (
+                "only margin − difficulty − clutter is identified (per food and dish); "
+                "the difficulties are centred on 0 by their prior"
+            )
+        out.append(Identification(name, value, ci_low, ci_high, identified, why))
+    return tuple(out)
 
 
 def _fit_module(
@@ -226,33 +224,27 @@ def _fit_module(
     if call_noise is None:
         call_noise = builtin.call_noise
         notes.append("call_noise: too few repeated trials; kept the built-in value")
-    margin, image_noise, difficulty, clutter = _latent_fit(obs, temperature, call_noise)
-    # The error's lead is log-normal: fit on log(Ê), Ê = −T·median(ℓ) > 0 for a stuck item.
-    stuck = [o for o in obs if o.stuck and math.isfinite(o.median_ell()) and o.median_ell() < 0]
-    if len(stuck) >= 2:
-        leads = np.array([-temperature * o.median_ell() for o in stuck])
-        k = np.array([len(o.trials) for o in stuck], dtype=np.float64)
-        error_margin = float(np.exp(np.log(leads).mean()))
-        # The median's own noise on the log scale (delta method), taken out of the spread.
-        noise = float(np.mean((math.pi / 2.0) * 2.0 * call_noise**2 / k / leads**2))
-        error_noise = math.sqrt(max(float(np.var(np.log(leads), ddof=1)) - noise, 0.0))
-    else:
-        error_margin, error_noise = builtin.error_margin, builtin.error_noise
-        notes.append(
-            "error_margin, error_noise: fewer than 2 systematically wrong image-items "
-            "with the truth listed; kept the built-in values"
-        )
+    latent = fit_latent(obs, temperature, call_noise)
+    if not latent.converged:
+        notes.append("the likelihood's optimiser did not report convergence")
+    identification = _identification(latent)
+    for ident in identification:
+        if not ident.identified:
+            notes.append(f"{ident.name}: not identified by these data ({ident.why})")
     notes.append("rest: not identifiable from ranked lists; kept the built-in value")
+    values = latent.values
     profile = ModuleProfile(
-        margin=margin,
+        margin=values["margin"],
         temperature=temperature,
         call_noise=call_noise,
-        image_noise=image_noise,
+        image_noise=values["image_noise"],
         rest=builtin.rest,
-        error_margin=error_margin,
-        error_noise=error_noise,
+        error_margin=values["error_margin"],
+        error_noise=values["error_noise"],
+        error_gain=values["error_gain"],
+        right_margin=values["right_margin"],
     )
-    return ModuleFit(profile, difficulty, clutter, tuple(notes))
+    return ModuleFit(profile, latent.difficulty, latent.clutter, tuple(notes), identification)
 
 
 def _confusables(obs: Sequence[ItemObservations], catalog: FoodCatalog) -> dict[str, list[str]]:
@@ -345,6 +337,30 @@ def fit_profile(
             per_food[o.food].append(p_systematic(profile, module, o.food, o.dish))
         systematic[module.name] = {f: float(np.mean(v)) for f, v in sorted(per_food.items())}
     return FitResult(profile, fits, observed, systematic)
+
+
+def pool_recordings(
+    recordings: Sequence[tuple[str, Sequence[RecordedSample]]], catalog: FoodCatalog
+) -> list[RecordedSample]:
+    """Several recordings as one: each file's instances get the prefix ``<k>:`` (k from 1).
+
+    Recordings of different seeds (or sessions) hold the same image ids with
+    independent draws, so they must not be read as trials of one image-item.
+    A recording with no sample about a catalog food is a ValueError naming it.
+    """
+    pooled: list[RecordedSample] = []
+    for k, (name, samples) in enumerate(recordings, start=1):
+        if not samples:
+            raise ValueError(f"{name}: the recording is empty")
+        about = [s for s in samples if catalog.canonical_label(s.target.label) is not None]
+        if not about:
+            foods = sorted({s.target.label for s in samples})[:5]
+            raise ValueError(
+                f"{name}: no sample is about a food of the catalog (it names "
+                f"{', '.join(foods)}…); recorded with another catalog? pass it with --foods"
+            )
+        pooled += [s.model_copy(update={"instance": f"{k}:{s.instance}"}) for s in samples]
+    return pooled
 
 
 def posterior_check(

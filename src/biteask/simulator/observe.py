@@ -33,6 +33,8 @@ from biteask.spec import M1, M2, MODULES, module_named
 EXACT_FLOOR = 0.05
 #: The floor a rounded-away confidence stands for (half the 0.01 rounding step).
 ROUNDED_AWAY = 0.005
+#: The third confidence (in %) above which its gap to the second is read for the temperature.
+GAP_FLOOR = 0.5
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,13 @@ class Trial:
     wrong: str | None
     #: When right: the next two tokens (where the model's doubt goes).
     behind: tuple[str, ...] = ()
+    #: ``log(p1 / p2)``, the winner's lead over the runner-up (NaN where p2 is
+    #: rounded away); where it is, ``lead_bound`` = ``log(p1 / EXACT_FLOOR)``
+    #: is what the lead is known to exceed (a censored lead).
+    lead: float = math.nan
+    lead_bound: float = math.nan
+    #: ``log(p2 / p3)`` where p3 is at least :data:`GAP_FLOOR` (less biased by rounding).
+    wide_gap: float = math.nan
 
     @property
     def runner_up(self) -> str | None:
@@ -118,6 +127,18 @@ def _gap(ranked: Ranked) -> float:
     return math.log(ranked[1][1] / ranked[2][1])
 
 
+def _lead(confs: Sequence[float]) -> tuple[float, float, float]:
+    """(lead, lead bound, wide gap) of one ranked list's confidences (see :class:`Trial`)."""
+    if len(confs) < 2 or confs[0] <= 0:
+        return math.nan, math.nan, math.nan
+    wide = math.nan
+    if len(confs) >= 3 and confs[2] >= GAP_FLOOR:
+        wide = math.log(confs[1] / confs[2])
+    if confs[1] >= EXACT_FLOOR:
+        return math.log(confs[0] / confs[1]), math.nan, wide
+    return math.nan, math.log(confs[0] / EXACT_FLOOR), wide
+
+
 def _trial(ranked: Ranked, truth: str) -> Trial:
     """One ranked list read against the true answer."""
     tokens = [token for token, _ in ranked]
@@ -130,7 +151,8 @@ def _trial(ranked: Ranked, truth: str) -> Trial:
     else:
         ell, exact = math.nan, False
     behind = tuple(tokens[1:3]) if correct else ()
-    return Trial(correct, ell, exact, _gap(ranked), None if correct else tokens[0], behind)
+    wrong = None if correct else tokens[0]
+    return Trial(correct, ell, exact, _gap(ranked), wrong, behind, *_lead(confs))
 
 
 def _m1_trial(detections: Sequence[Ranked], truth: str, plate: frozenset[str]) -> Trial:

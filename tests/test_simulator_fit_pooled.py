@@ -1,0 +1,186 @@
+"""`biteask fit-simulator` on recordings of 12 seeds of the built-in ``paper`` profile, pooled.
+
+The recordings are what ``biteask record --backend simulated --seed s``
+writes (the protocol's own asks, through :func:`record_protocol`), for seeds
+0–11. The fit must give back the profile's numbers within the tolerances of
+:data:`TOLERANCE` (also in docs/study.md), say which numbers these data do
+not identify, and a study of the fitted profile over 30 seeds must land
+inside the original's 95 % interval for baseline SR (m1, m2, test dishes)
+and first-attempt AUROC.
+
+Bad inputs (a missing file, an empty one, one of another catalog) are
+one-line errors naming the file.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+from biteask.backends.simulated_profile import SimulatorProfile
+from biteask.cli.fit import register
+from biteask.cli.record_protocol import record_protocol
+from biteask.experiment import ProtocolConfig
+from biteask.foods import default_catalog, load_dishes
+from biteask.simulator.check import measure_seeds
+from biteask.simulator.fit import p_systematic
+
+SEEDS = range(12)
+STUDY_SEEDS = range(30)
+#: module → parameter → absolute tolerance on the fitted value (logits, or as the parameter).
+TOLERANCE: dict[str, dict[str, float]] = {
+    "m1": {"temperature": 0.05, "call_noise": 0.03, "image_noise": 0.1, "right_margin": 0.15},
+    "m2": {"temperature": 0.05, "call_noise": 0.03, "image_noise": 0.6, "right_margin": 0.15},
+}
+#: P(systematic error) per food and dish of the recordings: within this of the true one.
+SYSTEMATIC_TOLERANCE = 0.15
+
+app = typer.Typer(add_completion=False)
+
+
+@app.callback()
+def _root() -> None:
+    """fit-simulator only."""
+
+
+register(app)
+
+
+def _record(folder: Path) -> list[Path]:
+    catalog = default_catalog()
+    dishes = load_dishes(catalog)
+    profile = load_simulator_profile(catalog, "paper")
+    paths = []
+    for seed in SEEDS:
+        path = folder / f"seed{seed}.jsonl"
+        backend = SimulatedBackend(catalog, profile, seed=seed)
+        record_protocol(backend, dishes, catalog, ProtocolConfig(seed=seed), path)
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory: pytest.TempPathFactory) -> tuple[SimulatorProfile, str, str]:
+    folder = tmp_path_factory.mktemp("pooled")
+    paths = _record(folder)
+    out = folder / "fitted.toml"
+    result = CliRunner().invoke(
+        app, ["fit-simulator", *map(str, paths), "--out", str(out), "--seed", "5"]
+    )
+    assert result.exit_code == 0, result.output
+    text = out.read_text(encoding="utf-8")
+    return load_simulator_profile(default_catalog(), out), result.output, text
+
+
+def test_the_pooled_fit_recovers_the_identified_parameters(
+    fitted: tuple[SimulatorProfile, str, str],
+) -> None:
+    profile, _, _ = fitted
+    catalog = default_catalog()
+    true = load_simulator_profile(catalog, "paper")
+    for module, tolerances in TOLERANCE.items():
+        for name, tolerance in tolerances.items():
+            got = getattr(profile.module(module), name)
+            want = getattr(true.module(module), name)
+            assert abs(got - want) <= tolerance, (module, name, got, want)
+    # Only margin − difficulty − clutter is identified: judged through P(systematic).
+    dishes = load_dishes(catalog)
+    for module in ("m1", "m2"):
+        for dish in dishes:
+            for food in {i.label for img in dish.images for i in img.items}:
+                got = p_systematic(profile, module, food, dish.name)
+                want = p_systematic(true, module, food, dish.name)
+                assert abs(got - want) <= SYSTEMATIC_TOLERANCE, (module, dish.name, food)
+
+
+def test_the_command_says_what_the_data_do_not_identify(
+    fitted: tuple[SimulatorProfile, str, str],
+) -> None:
+    _, output, text = fitted
+    # Printed, and written into the profile as comments.
+    assert "margin = " in output and "NOT identified" in output
+    assert "rest: not identifiable" in output
+    assert "# 95 % intervals from the observed Fisher information" in text
+    assert "#   m1.image_noise = " in text and "#   m2.margin = " in text
+    assert "seed0.jsonl, seed1.jsonl" in text  # every recording is named
+
+
+def _study(profile: SimulatorProfile) -> dict[str, tuple[float, float, float]]:
+    """Per statistic: (mean, 95 % interval of the mean) over the study seeds."""
+    catalog = default_catalog()
+    values = measure_seeds(catalog, load_dishes(catalog), STUDY_SEEDS, profile, cells=False)
+    out = {}
+    for key in ("m1.sr.test", "m2.sr.test", "m1.auroc.test", "m2.auroc.test"):
+        x = values[key][np.isfinite(values[key])]
+        half = 1.96 * float(x.std(ddof=1)) / math.sqrt(len(x))
+        out[key] = (float(x.mean()), float(x.mean()) - half, float(x.mean()) + half)
+    return out
+
+
+def test_a_study_of_the_fitted_profile_lands_in_the_originals_interval(
+    fitted: tuple[SimulatorProfile, str, str],
+) -> None:
+    profile, _, _ = fitted
+    original = _study(load_simulator_profile(default_catalog(), "paper"))
+    got = _study(profile)
+    for key, (mean, _, _) in got.items():
+        _, low, high = original[key]
+        assert low <= mean <= high, (key, mean, original[key])
+
+
+@pytest.fixture(scope="module")
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+@pytest.fixture(scope="module")
+def one_seed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A good recording: one seed of the protocol."""
+    catalog = default_catalog()
+    path = tmp_path_factory.mktemp("one") / "good.jsonl"
+    record_protocol(
+        SimulatedBackend(catalog, seed=0), load_dishes(catalog), catalog, ProtocolConfig(), path
+    )
+    return path
+
+
+def test_a_missing_recording_among_several_is_named(tmp_path: Path, runner: CliRunner) -> None:
+    good = tmp_path / "good.jsonl"
+    good.write_text("", encoding="utf-8")
+    result = runner.invoke(app, ["fit-simulator", str(tmp_path / "absent.jsonl"), str(good)])
+    assert result.exit_code == 2
+    assert "absent.jsonl" in result.output and "cannot read" in result.output
+
+
+def test_an_empty_recording_is_named(tmp_path: Path, runner: CliRunner, one_seed: Path) -> None:
+    good = one_seed
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("", encoding="utf-8")
+    result = runner.invoke(app, ["fit-simulator", str(good), str(empty)])
+    assert result.exit_code == 2
+    said = " ".join(result.output.split())  # the console wraps long lines
+    assert "empty.jsonl: the recording holds no samples" in said
+
+
+def test_a_recording_of_another_catalog_is_named(
+    tmp_path: Path, runner: CliRunner, one_seed: Path
+) -> None:
+    good = one_seed
+    other = tmp_path / "other.jsonl"
+    # One dish's lines, its two foods renamed to foods the catalog does not know.
+    lines = [
+        line.replace('"strawberry"', '"kumquat"').replace('"oatmeal"', '"natto"')
+        for line in good.read_text(encoding="utf-8").splitlines(keepends=True)
+        if '"dish": "strawberry_oatmeal"' in line
+    ]
+    other.write_text("".join(lines), encoding="utf-8")
+    result = runner.invoke(app, ["fit-simulator", str(good), str(other)])
+    assert result.exit_code == 2, result.output
+    said = " ".join(result.output.split())
+    assert "other.jsonl: no sample is about a food of the catalog" in said
