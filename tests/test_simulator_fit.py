@@ -1,28 +1,19 @@
-"""`biteask fit-simulator`: a recording of the simulator with known knobs is fitted back.
+"""`biteask fit-simulator`'s parts: statistics by hand, the TOML round trip, recording lines.
 
-The recording is made by the simulator itself (``simulate_recording``) on
-synthetic plates: six foods, each the target of 200 two-item plates spread
-over four dishes, 10 trials each. The known profile's foods range from never
-to mostly systematically wrong. The fitted profile is then judged by what
-it *does*: both profiles are simulated on the same fresh plates with the same
-seed (so the per-image draws are shared and only the knobs differ), and
-per-food accuracy and persistence must agree within ±0.1.
+The fit itself (12 pooled seeds of a known profile, recovered within stated
+tolerances) is in ``test_simulator_fit_pooled.py``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
-import pytest
 import typer
 from typer.testing import CliRunner
 
 from biteask.backends.simulated import (
-    FoodProfile,
     SimulatedBackend,
-    SimulatorProfile,
     load_simulator_profile,
 )
 from biteask.cli.fit import register
@@ -30,13 +21,9 @@ from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog
 from biteask.recording import read_recording
 from biteask.simulator.fit import (
     ItemObservations,
-    ModuleStatistics,
     Trial,
-    observe_answers,
-    p_systematic,
     profile_to_toml,
     simulate_recording,
-    simulated_answers,
     statistics_of,
 )
 
@@ -65,39 +52,6 @@ def _root() -> None:
 register(app)
 
 
-def known_profile(catalog: FoodCatalog) -> SimulatorProfile:
-    """The built-in profile with other knobs: what the fit has to find.
-
-    The fit models the /2 error (a lead of ``error_margin · exp(error_noise · z′)``,
-    the truth runner-up at 0), so the known profile is a /2 one: no gain.
-    """
-    base = load_simulator_profile(catalog)
-    foods = dict(base.foods)
-    for food, (d1, d2) in FOODS.items():
-        foods[food] = replace(foods.get(food, FoodProfile()), m1=d1, m2=d2)
-    m1 = replace(
-        base.m1,
-        margin=4.5,
-        temperature=0.8,
-        call_noise=0.35,
-        image_noise=1.2,
-        error_margin=2.5,
-        error_noise=0.4,
-        error_gain=0.0,
-    )
-    m2 = replace(
-        base.m2,
-        margin=4.0,
-        temperature=0.6,
-        call_noise=0.25,
-        image_noise=1.5,
-        error_margin=3.0,
-        error_noise=0.5,
-        error_gain=0.0,
-    )
-    return SimulatorProfile(m1, m2, {"m1": {}, "m2": {}}, foods, schema="biteask.simulator/2")
-
-
 def plates(catalog: FoodCatalog, per_food: int, tag: str) -> list[PlateImage]:
     """Two-item plates: each food is the target of ``per_food`` of them, on four dishes."""
     names = list(FOODS)
@@ -111,82 +65,6 @@ def plates(catalog: FoodCatalog, per_food: int, tag: str) -> list[PlateImage]:
             )
             out.append(PlateImage(f"{tag}-{k}-{food}", f"dish{k % 4}", "test", items, items[0]))
     return out
-
-
-@pytest.fixture(scope="module")
-def fitted(tmp_path_factory: pytest.TempPathFactory) -> tuple[SimulatorProfile, str]:
-    catalog = default_catalog()
-    folder = tmp_path_factory.mktemp("fit")
-    recording = folder / "recording.jsonl"
-    samples = simulate_recording(
-        SimulatedBackend(catalog, known_profile(catalog), seed=3),
-        plates(catalog, PLATES, "rec"),
-        TRIALS,
-    )
-    recording.write_text("".join(s.to_line() for s in samples), encoding="utf-8")
-    out = folder / "profile.toml"
-    result = CliRunner().invoke(app, ["fit-simulator", str(recording), "--out", str(out)])
-    assert result.exit_code == 0, result.output
-    # The written profile loads like any --sim-profile.
-    return load_simulator_profile(catalog, out), result.output
-
-
-def _behaviour(profile: SimulatorProfile) -> dict[str, ModuleStatistics]:
-    catalog = default_catalog()
-    answers = simulated_answers(
-        SimulatedBackend(catalog, profile, seed=11), plates(catalog, PLATES, "fresh"), TRIALS
-    )
-    return {m: statistics_of(o) for m, o in observe_answers(answers).items()}
-
-
-def test_the_fitted_profile_fails_like_the_known_one(fitted: tuple[SimulatorProfile, str]) -> None:
-    profile, _ = fitted
-    known, got = _behaviour(known_profile(default_catalog())), _behaviour(profile)
-    for module in ("m1", "m2"):
-        for food in FOODS:
-            assert abs(got[module].accuracy[food] - known[module].accuracy[food]) <= 0.1, (
-                module,
-                food,
-            )
-        # Persistence: P(another call wrong | one call wrong) on the same image-item.
-        assert abs(got[module].persistence - known[module].persistence) <= 0.1, module
-        assert known[module].persistence > 0.85  # the known model's failures do repeat
-
-
-def test_the_fit_recovers_the_knobs(fitted: tuple[SimulatorProfile, str]) -> None:
-    profile, _ = fitted
-    known = known_profile(default_catalog())
-    for module in ("m1", "m2"):
-        want, got = known.module(module), profile.module(module)
-        assert got.temperature == pytest.approx(want.temperature, rel=0.1), module
-        assert got.call_noise == pytest.approx(want.call_noise, abs=0.05), module
-        assert got.image_noise == pytest.approx(want.image_noise, abs=0.2), module
-        assert got.error_margin == pytest.approx(want.error_margin, abs=0.3), module
-        assert got.error_noise == pytest.approx(want.error_noise, abs=0.2), module
-        for food in FOODS:
-            # P(an image-item is systematically wrong) = Φ((difficulty − margin) / image_noise).
-            assert (
-                abs(p_systematic(profile, module, food) - p_systematic(known, module, food)) <= 0.1
-            )
-            # Only margin − difficulty is identified; it comes back within half a logit.
-            food_margin = got.margin - getattr(profile.foods[food], module)
-            assert food_margin == pytest.approx(
-                want.margin - getattr(known.foods[food], module), abs=0.5
-            )
-        # The plates were not cluttered: no dish gets more than a third of a logit.
-        assert all(abs(c) < 0.35 for c in profile.clutter[module].values())
-    for food in FOODS:
-        assert profile.foods[food].confusable == known.foods[food].confusable, food
-        assert profile.foods[food].wrong_action == known.foods[food].wrong_action, food
-
-
-def test_the_command_prints_recording_and_fit_side_by_side(
-    fitted: tuple[SimulatorProfile, str],
-) -> None:
-    _, output = fitted
-    assert "persistence P(wrong again | wrong): recording" in output
-    assert "accuracy recorded" in output and "accuracy fitted" in output
-    assert "rest: not identifiable" in output  # what it could not fit, it says
 
 
 def test_a_missing_recording_is_a_clear_error(tmp_path: Path) -> None:

@@ -24,6 +24,7 @@ the inverse of a finite-difference Hessian (the observed Fisher information).
 from __future__ import annotations
 
 import math
+from collections import Counter, defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -66,6 +67,10 @@ class ItemSummary:
     lead: FloatArray
     #: Variance of the mean lead from the call noise: ``2·call_noise² / K``.
     noise_var: FloatArray
+    #: Whether a systematic error's lead is over a runner-up at logit 0: its
+    #: wrong answer is the food's usual runner-up (its first confusable). An
+    #: error on a rarer label is read only as ``u < 0``.
+    lead_known: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -101,6 +106,14 @@ def summarise(
 ) -> ItemSummary:
     """Per image-item: its mean signed lead (logits), or its bound when most trials are censored."""
     lead, noise_var, censored, stuck = [], [], [], []
+    usual = _usual_runner_up(obs)
+    known = [
+        Counter(t.wrong for t in o.trials if not t.correct).most_common(1)[0][0]
+        == usual.get(o.food)
+        if o.n_wrong
+        else True
+        for o in obs
+    ]
     for o in obs:
         exact, bounds = _signed_leads(o)
         if len(bounds) > len(exact):
@@ -122,7 +135,18 @@ def summarise(
         np.array(censored, dtype=bool),
         np.where(stuck, np.maximum(-signed, 1e-3), signed),
         np.array(noise_var, dtype=np.float64),
+        np.array(known, dtype=bool),
     )
+
+
+def _usual_runner_up(obs: Sequence[ItemObservations]) -> dict[str, str]:
+    """Per food: the label most often second behind a right answer (its first confusable)."""
+    counts: dict[str, Counter[str]] = defaultdict(Counter)
+    for o in obs:
+        for t in o.trials:
+            if t.runner_up is not None:
+                counts[o.food][t.runner_up] += 1
+    return {food: c.most_common(1)[0][0] for food, c in counts.items()}
 
 
 def _norm_logpdf(x: FloatArray, mean: FloatArray, sd: FloatArray) -> FloatArray:
@@ -162,7 +186,8 @@ def _stuck_loglik(
     density = _norm_logpdf(np.log(lead), location, scale) - np.log(lead)
     above = special.log_ndtr((location - np.log(lead)) / en)
     per_u = np.where(items.censored[:, None], above, density)
-    return np.asarray(p_below + special.logsumexp(per_u, axis=1) - math.log(len(_GRID)))
+    lead_ll = special.logsumexp(per_u, axis=1) - math.log(len(_GRID))
+    return np.asarray(p_below + np.where(items.lead_known, lead_ll, 0.0))
 
 
 #: The negative log-likelihood (plus priors) as a function of the parameter vector.
