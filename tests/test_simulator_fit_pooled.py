@@ -44,8 +44,11 @@ TOLERANCE: dict[str, float] = {
     "error_gain": 0.8,
     "error_noise": 0.4,
 }
-#: P(systematic error) per food and dish of the recordings: within this of the true one.
-SYSTEMATIC_TOLERANCE = 0.15
+#: P(systematic error) per food and dish of the recordings (30 cells per module): the mean
+#: absolute difference from the true one within the first, each cell within the second (a
+#: food on one dish has 12 image-items in 12 seeds: its share alone has an sd up to 0.14).
+SYSTEMATIC_MEAN_TOLERANCE = 0.06
+SYSTEMATIC_CELL_TOLERANCE = 0.25
 
 app = typer.Typer(add_completion=False)
 
@@ -115,11 +118,17 @@ def test_the_pooled_fit_recovers_the_identified_parameters(
     assert checked >= 8  # temperature, call_noise, image_noise, right_margin at least
     # margin − difficulty − clutter is judged through P(systematic) per food and dish.
     for module in ("m1", "m2"):
-        for dish in load_dishes(catalog):
-            for food in {i.label for img in dish.images for i in img.items}:
-                got = p_systematic(profile, module, food, dish.name)
-                want = p_systematic(true, module, food, dish.name)
-                assert abs(got - want) <= SYSTEMATIC_TOLERANCE, (module, dish.name, food)
+        gaps = {
+            (dish.name, food): abs(
+                p_systematic(profile, module, food, dish.name)
+                - p_systematic(true, module, food, dish.name)
+            )
+            for dish in load_dishes(catalog)
+            for food in {i.label for img in dish.images for i in img.items}
+        }
+        assert float(np.mean(list(gaps.values()))) <= SYSTEMATIC_MEAN_TOLERANCE, module
+        worst = max(gaps, key=lambda k: gaps[k])
+        assert gaps[worst] <= SYSTEMATIC_CELL_TOLERANCE, (module, worst, gaps[worst])
 
 
 def test_the_command_says_what_the_data_do_not_identify(
