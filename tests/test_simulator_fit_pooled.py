@@ -206,7 +206,9 @@ def one_seed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_missing_recording_among_several_is_named(tmp_path: Path, runner: CliRunner) -> None:
     good = tmp_path / "good.jsonl"
     good.write_text("", encoding="utf-8")
-    result = runner.invoke(app, ["fit-simulator", str(tmp_path / "absent.jsonl"), str(good)])
+    result = runner.invoke(
+        app, ["fit-simulator", str(tmp_path / "absent.jsonl"), str(good), "-o", str(tmp_path / "p")]
+    )
     assert result.exit_code == 2
     assert "absent.jsonl" in result.output and "cannot read" in result.output
 
@@ -215,7 +217,7 @@ def test_an_empty_recording_is_named(tmp_path: Path, runner: CliRunner, one_seed
     good = one_seed
     empty = tmp_path / "empty.jsonl"
     empty.write_text("", encoding="utf-8")
-    result = runner.invoke(app, ["fit-simulator", str(good), str(empty)])
+    result = runner.invoke(app, ["fit-simulator", str(good), str(empty), "-o", str(tmp_path / "p")])
     assert result.exit_code == 2
     said = " ".join(result.output.split())  # the console wraps long lines
     assert "empty.jsonl: the recording holds no samples" in said
@@ -233,7 +235,7 @@ def test_a_recording_of_another_catalog_is_named(
         if '"dish": "strawberry_oatmeal"' in line
     ]
     other.write_text("".join(lines), encoding="utf-8")
-    result = runner.invoke(app, ["fit-simulator", str(good), str(other)])
+    result = runner.invoke(app, ["fit-simulator", str(good), str(other), "-o", str(tmp_path / "p")])
     assert result.exit_code == 2, result.output
     said = " ".join(result.output.split())
     assert "other.jsonl: no sample is about a food of the catalog" in said
