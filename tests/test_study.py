@@ -369,7 +369,27 @@ def study_app() -> typer.Typer:
 
 
 SMALL_ARGS = ["--rules", "baseline,rule_1a", "--epsilons", "0.2,0.4", "--n-batch", "3"]
-SMALL_ARGS += ["--max-timesteps", "2", "--workers", "1"]
+SMALL_ARGS += ["--max-timesteps", "2", "--workers", "1", "--no-references"]
+
+
+def test_every_study_runs_random_and_oracle_beside_the_rules(tmp_path: Path) -> None:
+    # References by default: the rules' rows and frontiers, then random's and oracle's.
+    small = [a for a in SMALL_ARGS if a != "--no-references"]
+    out = tmp_path / "study"
+    done = CliRunner().invoke(study_app(), ["study", "--seeds", "2", "--out", str(out), *small])
+    assert done.exit_code == 0, done.output
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["settings"]["rules"] == ["baseline", "rule_1a", "random", "oracle"]
+    assert {"rule_1a", "random"} <= set(doc["frontier"]["m1"])
+    off = tmp_path / "off"
+    done = CliRunner().invoke(
+        study_app(), ["study", "--seeds", "2", "--out", str(off), *SMALL_ARGS]
+    )
+    assert done.exit_code == 0, done.output
+    assert json.loads((off / "study.json").read_text())["settings"]["rules"] == [
+        "baseline",
+        "rule_1a",
+    ]
 
 
 def test_cli_study_with_a_few_seeds(tmp_path: Path) -> None:

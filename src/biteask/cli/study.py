@@ -62,12 +62,21 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
-from biteask.rules import describe_rule
+from biteask.rules import REFERENCE_RULES, describe_rule
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
 from biteask.study.executors import EXECUTORS, make_executor
 from biteask.study.profiles import PROFILES_FOLDER, combine_profiles, profiles_markdown
 
+ReferencesOption = Annotated[
+    bool,
+    typer.Option(
+        "--references/--no-references",
+        help="Run the references random (asks with probability p, p swept) and oracle "
+        "(asks exactly when the module is wrong) beside the rules, so every rule is "
+        "judged against asking at random and against the best possible.",
+    ),
+]
 HoldoutOption = Annotated[
     bool | None,
     typer.Option(
@@ -146,6 +155,14 @@ class StudyOptions:
     alpha_schedule: str | None = None
     holdout: bool | None = None
     memory: bool = False
+    references: bool = True
+
+    def rule_list(self) -> str:
+        """``--rules``, with the references after the rules when they are on (each once)."""
+        if not self.references:
+            return self.rules
+        named = [part.strip() for part in self.rules.split(",")]
+        return ",".join([*named, *(r for r in REFERENCE_RULES if r not in named)])
 
     def setup(self) -> tuple[StudySpec, tuple[int, ...], str | None]:
         """The study's spec, its seeds, and what the backend is if it is simulated.
@@ -157,7 +174,7 @@ class StudyOptions:
         check_output_dir(self.out, "--out")
         seed_list = parse_seeds(self.seeds)
         config = protocol_config(
-            rules=self.rules,
+            rules=self.rule_list(),
             epsilons=self.epsilons,
             n_batch=self.n_batch,
             max_timesteps=self.max_timesteps,
@@ -259,6 +276,7 @@ def study(
     alpha_schedule: AlphaScheduleOption = None,
     holdout: HoldoutOption = None,
     memory: MemoryOption = False,
+    references: ReferencesOption = True,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
     run_study(
@@ -287,6 +305,7 @@ def study(
             alpha_schedule=alpha_schedule,
             holdout=holdout,
             memory=memory,
+            references=references,
         )
     )
 
