@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from biteask.experiment import ProtocolConfig
-from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule
+from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule, resolve_rule
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store
 
@@ -221,7 +221,9 @@ JOINT_NOTE = " (joint bite threshold, not this module's own)"
 
 def row_title(rule: str, scope: str) -> str:
     """The rule's title; ``conformal_joint``'s per-module rows say they hold the joint one."""
-    title = describe_rule(rule).title
+    # A NAME+retry rule is known by its title once resolved (a study resolves it; the
+    # block rendered from the committed numbers alone must too).
+    title = describe_rule(resolve_rule(rule).name).title
     return title + JOINT_NOTE if rule == "conformal_joint" and scope in ("m1", "m2") else title
 
 
