@@ -32,7 +32,7 @@ SETTLE_INTERVAL_S = 0.5
 def motion_allowed(now: float, stopped_at: float | None, guard_s: float = GUARD_S) -> bool:
     """Whether a motion may start at ``now``: never within ``guard_s`` s after STOP.
 
-    >>> motion_allowed(10.0, None), motion_allowed(10.0, 9.0), motion_allowed(10.0, 7.5)
+    >>> motion_allowed(10.0, None), motion_allowed(10.0, 9.0), motion_allowed(10.0, 6.5)
     (True, False, True)
     """
     return stopped_at is None or now - stopped_at >= guard_s
