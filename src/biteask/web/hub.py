@@ -65,6 +65,10 @@ class LiveSession:
         return self.front.screen.kind
 
 
+#: Cancels still waiting for a robot out of reach (held here so none is dropped unrun).
+_PENDING: set[asyncio.Future[None]] = set()
+
+
 def _log_late_cancel(live: LiveSession, press: dict[str, Any], done: asyncio.Future[None]) -> None:
     """A STOP's cancel that outlasted its answer: log how it ended (never lose its error)."""
     if done.cancelled() or done.exception() is None:
@@ -209,14 +213,18 @@ class SessionHub:
         pressed = time.perf_counter()
         live.front.stop_pressed()
         press: dict[str, Any] = {"screen": live.front.screen.kind}
-        cancel = asyncio.ensure_future(live.robot.cancel())
         try:
-            # A robot out of reach keeps its cancel waiting for the reconnect (the first
-            # thing sent on it); the person's press is answered meanwhile, not held.
-            await asyncio.wait_for(asyncio.shield(cancel), STOP_ANSWER_S)
+            # Inline, not a task: the cancel goes out before the loop runs anything else.
+            async with asyncio.timeout(STOP_ANSWER_S):
+                await live.robot.cancel()
         except TimeoutError:
+            # A robot out of reach: its cancel waits for the reconnect (the first thing
+            # sent on it). The person's press is answered now; a cancel goes on waiting.
             press["cancel_pending"] = True
-            cancel.add_done_callback(lambda done: _log_late_cancel(live, press, done))
+            pending = asyncio.ensure_future(live.robot.cancel())
+            _PENDING.add(pending)
+            pending.add_done_callback(_PENDING.discard)
+            pending.add_done_callback(lambda done: _log_late_cancel(live, press, done))
             return press
         except BaseException as exc:
             live.engine.log.append("stop_pressed", {**press, "cancel_failed": repr(exc)})
