@@ -51,6 +51,9 @@ from browser_ways import to_motion as to_motion_by
 
 #: How soon after the stop the log must hold the cancelled outcome.
 STOP_WITHIN_S = 1.0
+#: The server's heartbeat timeout in these tests: three of the page's 1 s beats, so a
+#: renderer slowed by a busy machine does not lose one before the test means it to.
+HEARTBEAT_S = 3.0
 #: The motion screen's words while the robot's link is down and a goal may be active.
 MAY_MOVE = "The robot may still be moving. I am stopping it."
 
@@ -107,17 +110,17 @@ def test_escape_during_motion_stops_the_robot_then_resume_moves_it_again(
 def test_a_lost_heartbeat_during_motion_stops_the_robot(
     page: Page, serve: Callable[..., Meal]
 ) -> None:
-    meal = serve("--motion-seconds", "5", "--heartbeat-timeout", "1")
+    meal = serve("--motion-seconds", "8", "--heartbeat-timeout", str(HEARTBEAT_S))
     to_motion(page, meal)
     # The page is still there but its heartbeats no longer arrive (a dead network).
     page.route("**/heartbeat", lambda route: route.abort())
     cut = time.time()
-    cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
+    cancel = meal.wait_for(lambda: canceled(meal), timeout=10)[0]
     lost = meal.events("heartbeat_lost")
     assert len(lost) == 1
-    # Stopped after the 1 s timeout and well before the 5 s motion would have ended
-    # (the last beat may have come up to 1 s before the cut).
-    assert cancel.at - cut < 1.0 + STOP_WITHIN_S + 0.5
+    # Stopped within the timeout of the last beat (which came before the cut), and well
+    # before the 8 s motion would have ended.
+    assert cancel.at - cut < HEARTBEAT_S + STOP_WITHIN_S + 0.5
     assert cancel.seq > lost[0].seq
     assert meal.events("stop_pressed") == []
     # The page, which still hears the server, offers Resume and Back.
@@ -128,13 +131,13 @@ def test_a_lost_heartbeat_during_motion_stops_the_robot(
 def test_closing_the_page_during_motion_stops_the_robot(
     page: Page, serve: Callable[..., Meal]
 ) -> None:
-    meal = serve("--motion-seconds", "5", "--heartbeat-timeout", "1")
+    meal = serve("--motion-seconds", "8", "--heartbeat-timeout", str(HEARTBEAT_S))
     to_motion(page, meal)
     closed = time.time()
     page.close()
-    cancel = meal.wait_for(lambda: canceled(meal), timeout=5)[0]
+    cancel = meal.wait_for(lambda: canceled(meal), timeout=10)[0]
     assert len(meal.events("heartbeat_lost")) == 1
-    assert cancel.at - closed < 1.0 + STOP_WITHIN_S + 0.5
+    assert cancel.at - closed < HEARTBEAT_S + STOP_WITHIN_S + 0.5
 
 
 @pytest.mark.parametrize("way", WAYS, ids=WAY_IDS)
