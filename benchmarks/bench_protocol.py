@@ -22,9 +22,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from biteask.backends.simulated import SimulatedBackend
-from biteask.experiment import ProtocolConfig, run_protocol
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import Dish, default_catalog, load_dishes, virtual_images
+from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.report.folder import write_report
 
 

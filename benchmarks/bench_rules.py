@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from biteask.experiment import ProtocolConfig
+from biteask.protocol.run import ProtocolConfig
 from biteask.rules import BEYOND_PAPER_RULES, PAPER_RULES
 from biteask.study import StudyInfo, StudySpec, aggregate
 from biteask.study.executors import make_executor

@@ -113,8 +113,8 @@ def peak_mb() -> float:
 
 def scale_child(n_items: int, keep_tables: bool) -> None:
     """One size of (b), in this process; prints a JSON line."""
-    from biteask.backends.simulated import SimulatedBackend
-    from biteask.experiment import ProtocolConfig, run_protocol
+    from biteask.backends.simulated.backend import SimulatedBackend
+    from biteask.protocol.run import ProtocolConfig, run_protocol
 
     catalog = default_catalog()
     dishes = ScaledDishes(load_dishes(catalog), n_items)

@@ -4,7 +4,7 @@ For seeds FIRST..FIRST+N-1 (default 0..199) this runs the protocol with the
 baseline (per module, no end-to-end), and Rules 1a and 2 at the paper's ε,
 and prints, per target, the paper's value, the mean over seeds, the 95%
 interval of that mean, and PASS or FAIL against the target's band (see
-``biteask.simulator.check`` for the targets). A profile is judged by these
+``biteask.backends.simulated.check`` for the targets). A profile is judged by these
 means, never by one chosen seed.
 
 Without ``--profile``: every target on the default profile (``paper``), then
@@ -23,11 +23,8 @@ import argparse
 import sys
 import time
 
-from biteask.backends.simulated import load_simulator_profile
-from biteask.backends.simulated_profile import BUILTIN_PROFILES, DEFAULT_PROFILE
-from biteask.foods import default_catalog, load_dishes
-from biteask.report.folder import paper_tables
-from biteask.simulator.check import (
+from biteask.backends.simulated.backend import load_simulator_profile
+from biteask.backends.simulated.check import (
     AUROC_BAND,
     AUROC_BANDS,
     auroc_targets,
@@ -36,6 +33,9 @@ from biteask.simulator.check import (
     paper_targets,
     summarize,
 )
+from biteask.backends.simulated.profile import BUILTIN_PROFILES, DEFAULT_PROFILE
+from biteask.foods import default_catalog, load_dishes
+from biteask.report.folder import paper_tables
 
 
 def main() -> int:

@@ -3,7 +3,7 @@
 README.md holds one generated block between ``<!-- numbers:begin -->`` and
 ``<!-- numbers:end -->``: Table II and the end-to-end results as means and
 intervals over seeds 0–199 of ``biteask study``, and the simulator's targets
-(``biteask.simulator.check``) as means over the same seeds. Nothing in it is typed
+(``biteask.backends.simulated.check``) as means over the same seeds. Nothing in it is typed
 by hand.
 
 ``--write`` runs the studies (minutes), puts the block into README.md and
@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from biteask.backends.simulated import SimulatedBackend
-from biteask.experiment import ProtocolConfig, TieBreak, run_protocol
+from biteask.backends.simulated.backend import SimulatedBackend
+from biteask.backends.simulated.check import measure_seeds, paper_targets, summarize
 from biteask.foods import default_catalog, load_dishes
+from biteask.protocol.run import ProtocolConfig, TieBreak, run_protocol
 from biteask.report import paper_tables
 from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule
-from biteask.simulator.check import measure_seeds, paper_targets, summarize
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store

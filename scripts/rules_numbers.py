@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from biteask.experiment import ProtocolConfig
+from biteask.protocol.run import ProtocolConfig
 from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule, resolve_rule
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store

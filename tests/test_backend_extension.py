@@ -29,11 +29,11 @@ from biteask.backends.recording import recorded_sample
 from biteask.backends.registry import BackendOptions, build_backend, register_backend
 from biteask.cli import app
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes, virtual_images
 from biteask.metrics import Confusion
 from biteask.outputs import Candidate, ModuleOutput
-from biteask.simulation import SimulationSettings
+from biteask.protocol.run import ProtocolConfig, run_protocol
+from biteask.protocol.simulation import SimulationSettings
 from biteask.spec import M1, M2
 from biteask.workload import DecayingWorkload
 

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from biteask.cli import app
-from biteask.decisions import group_confusions, read_decision_log
+from biteask.io.decision_log import group_confusions, read_decision_log
 
 runner = CliRunner()
 

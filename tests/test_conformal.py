@@ -19,14 +19,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.cli.commands import app
-from biteask.engine_gather import Gathered
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.protocol.gather import Gathered
+from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.rules import AlphaSchedule, Conformal, ConformalJoint, TimestepFeatures, Verdicts
 from biteask.rules.conformal import conformal_quantile
 

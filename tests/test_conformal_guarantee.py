@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from biteask.experiment import ProtocolConfig
+from biteask.protocol.run import ProtocolConfig
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 
 SEEDS = tuple(range(40))

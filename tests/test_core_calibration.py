@@ -19,7 +19,7 @@ from biteask.backends.base import (
     action_vocabulary,
     label_vocabulary,
 )
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import (
     CalibrationData,
     CalibrationEntry,
@@ -27,10 +27,10 @@ from biteask.calibration import (
     SuccessRateIntervals,
     build_calibration,
 )
-from biteask.experiment import DEFAULT_SEED
 from biteask.foods import FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
-from biteask.substitute import resolve_targets
+from biteask.protocol.run import DEFAULT_SEED
+from biteask.protocol.substitute import resolve_targets
 
 X = NO_TOKEN
 # Token ids used below: plate labels 0, 1, 2, 3 (A, B, C, D); foods not on the plate 7, 8, 9.

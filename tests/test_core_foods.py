@@ -287,8 +287,8 @@ def test_a_food_listed_twice_in_a_dish_is_rejected(tmp_path: Path) -> None:
 
 
 def test_the_simulator_runs_with_a_smaller_food_catalog(tmp_path: Path) -> None:
-    from biteask.backends.simulated import SimulatedBackend
-    from biteask.experiment import run_protocol
+    from biteask.backends.simulated.backend import SimulatedBackend
+    from biteask.protocol.run import run_protocol
 
     foods = tmp_path / "foods.toml"
     foods.write_text(

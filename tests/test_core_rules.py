@@ -16,8 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from biteask.calibration import ConfidenceIntervals, SuccessRateIntervals
-from biteask.experiment import EPSILON_GRID
 from biteask.outputs import Candidate, ModuleOutput
+from biteask.protocol.run import EPSILON_GRID
 from biteask.rules import (
     RULE_NAMES,
     AlwaysQuery,

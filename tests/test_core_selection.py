@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from biteask.experiment import ProtocolConfig, SweepPoint, select_best
 from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.protocol.run import ProtocolConfig, SweepPoint, select_best
 
 # nMCC of each: MCC's denominator is 0 (no queries), so MCC = 0 and nMCC = 0.5.
 PERFECT = Confusion(tp=0, tn=4, fp=0, fn=0)  # SR 4/4 = 1.00

@@ -19,13 +19,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from biteask.backends.base import action_vocabulary, label_vocabulary
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import ConfidenceIntervals
-from biteask.experiment import DEFAULT_SEED, ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes, virtual_images
 from biteask.metrics import Confusion
-from biteask.rules import QueryRule, make_rule, rule_takes_epsilon
-from biteask.simulation import (
+from biteask.protocol.run import DEFAULT_SEED, ProtocolConfig, ProtocolResult, run_protocol
+from biteask.protocol.simulation import (
     DECISION_COLUMNS,
     DecisionTable,
     ModuleFeatures,
@@ -35,6 +34,7 @@ from biteask.simulation import (
     simulate_end_to_end,
     simulate_module,
 )
+from biteask.rules import QueryRule, make_rule, rule_takes_epsilon
 from biteask.workload import DecayingWorkload, PastQuery
 
 PAPER = {
@@ -442,8 +442,8 @@ def test_simulator_calibration_statistics_are_well_formed(module: str) -> None:
 
 _DIGEST_SCRIPT = """
 import hashlib
-from biteask.backends.simulated import SimulatedBackend
-from biteask.experiment import DEFAULT_SEED, ProtocolConfig, run_protocol
+from biteask.backends.simulated.backend import SimulatedBackend
+from biteask.protocol.run import DEFAULT_SEED, ProtocolConfig, run_protocol
 from biteask.foods import load_catalog, load_dishes
 cat = load_catalog()
 result = run_protocol(SimulatedBackend(cat, seed=DEFAULT_SEED), load_dishes(cat), cat,

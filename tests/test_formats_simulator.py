@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from biteask.backends.simulated import load_simulator_profile
+from biteask.backends.simulated.backend import load_simulator_profile
 from biteask.errors import BiteaskInputError
 from biteask.foods import default_catalog, load_catalog
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biteask.backends.simulated import SimulatedBackend
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import default_catalog, load_dishes
-from biteask.rules.memory import AnswerMemory
+from biteask.protocol.answer_memory import AnswerMemory
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 
 
 def test_memory_counts_repeats_by_hand() -> None:

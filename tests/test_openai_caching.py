@@ -8,7 +8,7 @@ from pathlib import Path
 from biteask.backends import batching
 from biteask.backends.base import Answer, Backend, DetectionRequests, Query
 from biteask.backends.cache import CachingBackend, ResponseCache, identity_key
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import FoodItem, PlateImage, default_catalog, load_dishes
 from biteask.outputs import Vocabulary
 from biteask.spec import M1, M2

@@ -63,10 +63,11 @@ import numpy as np
 import pytest
 
 from biteask.backends.base import ActionRequests, Answer, Backend, DetectionRequests, Query
-from biteask.decisions import group_end_to_end, read_decision_log
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import Dish, FoodCatalog, Split, virtual_images
+from biteask.io.decision_log import group_end_to_end, read_decision_log
 from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.protocol.simulation import SimulationSettings
 from biteask.report import (
     end_to_end_rows,
     results_json,
@@ -74,7 +75,6 @@ from biteask.report import (
     tables_markdown,
     write_report,
 )
-from biteask.simulation import SimulationSettings
 from biteask.workload import DecayingWorkload
 
 CATALOG = FoodCatalog(

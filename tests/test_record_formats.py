@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from biteask import cli as main_cli
 from biteask.cli import record as cli_record
 from biteask.foods import default_catalog
-from biteask.recording import read_recording
+from biteask.record.lines import read_recording
 from chat_server import (
     FAILURES,
     PlateResponder,

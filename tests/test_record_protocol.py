@@ -17,15 +17,15 @@ from typer.testing import CliRunner
 
 from biteask.backends.recording import RecordingBackend
 from biteask.backends.replay import ReplayBackend
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.cli import app
 from biteask.cli.common import have_matplotlib
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import Dish, PlateImage, default_catalog
+from biteask.protocol.run import ProtocolConfig, run_protocol
+from biteask.protocol.simulation import SimulationSettings
 from biteask.record import Manifest, load_manifest
+from biteask.record.lines import SampleKey, read_recording
 from biteask.record.store import RecordingWriter
-from biteask.recording import SampleKey, read_recording
-from biteask.simulation import SimulationSettings
 from openai_testkit import run_record, stub, three_plates, truth_of
 
 REPORT = ("tables.md", "tables.csv", "tables.tex", "results.json", "decisions.jsonl")

@@ -13,7 +13,7 @@ import pytest
 from biteask.cli import record as cli_record
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordingBusy, RecordingLock, RecordState, companion
-from biteask.recording import read_recording
+from biteask.record.lines import read_recording
 from chat_server import StubServer
 from openai_testkit import (
     make_png,

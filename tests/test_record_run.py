@@ -16,7 +16,7 @@ from biteask.backends.replay import ReplayBackend
 from biteask.cli import record as cli_record
 from biteask.foods import default_catalog
 from biteask.record import load_manifest
-from biteask.recording import RecordedSample, SampleKey, read_recording
+from biteask.record.lines import RecordedSample, SampleKey, read_recording
 from chat_server import StubServer
 from openai_testkit import (
     FLAIR,

@@ -18,7 +18,7 @@ from biteask.backends.openai.shape import shape_problem
 from biteask.cli import record as cli_record
 from biteask.errors import BiteaskInputError
 from biteask.record import RecordState, companion
-from biteask.recording import read_recording
+from biteask.record.lines import read_recording
 from chat_server import WRONG_SHAPES, StubServer
 from openai_testkit import run_record, start_recorder, stub, three_plates, truth_of
 

@@ -16,19 +16,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import load_catalog, load_dishes
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import build_rules
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import Vocabulary
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.protocol.samples import ModuleFeatures
+from biteask.protocol.simulation import SimulationSettings, Stage, simulate_runs
 from biteask.rules import ItemHistory, NeverQuery, Oracle, Random, TimestepFeatures, check_rule
 from biteask.rules.reference import RANDOM_GRID, decision_draws, item_key
-from biteask.samples import ModuleFeatures
-from biteask.simulation import SimulationSettings, Stage, simulate_runs
 from biteask.study import SeedMetrics, StudyInfo, StudySpec, aggregate, study_json, study_markdown
 from biteask.study.executors import ProcessExecutor, SerialExecutor
 from biteask.study.frontier import random_sr_at, versus_random_section

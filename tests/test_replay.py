@@ -13,15 +13,15 @@ from typer.testing import CliRunner
 
 from biteask.backends.recording import RecordingBackend
 from biteask.backends.replay import ReplayBackend
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.cli import app
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import FoodCatalog, default_catalog, load_dishes
 from biteask.outputs import NO_TOKEN
+from biteask.protocol.run import ProtocolConfig, run_protocol
+from biteask.protocol.simulation import SimulationSettings
+from biteask.record.lines import read_recording
 from biteask.record.store import RecordingWriter
-from biteask.recording import read_recording
-from biteask.simulation import SimulationSettings
 
 
 def _record(catalog: FoodCatalog, path: Path, seed: int) -> None:

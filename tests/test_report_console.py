@@ -6,9 +6,9 @@ import io
 
 from rich.console import Console
 
-from biteask.backends.simulated import SimulatedBackend
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import default_catalog, load_dishes
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.report import tables_latex, tables_markdown
 from biteask.report.console import protocol_tables
 from test_oracle_protocol import run as run_oracle

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import ModuleCalibration
 from biteask.cli import app
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.rules import (
     AskAtRetry,
     Conformal,

@@ -38,12 +38,12 @@ from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from biteask.cli import app
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.outputs import FloatArray
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.protocol.simulation import SimulationSettings
 from biteask.report import write_report
 from biteask.report.results import from_protocol
 from biteask.rules import Rule, TimestepFeatures, Verdicts, describe_rule
-from biteask.simulation import SimulationSettings
 from biteask.spec import Mode
 from biteask.workload import DecayingWorkload
 from test_oracle_protocol import CATALOG, DISHES, ScriptedBackend

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.cli import app
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import FloatArray
+from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.rules import (
     Rule,
     RuleTags,

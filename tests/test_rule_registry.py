@@ -13,8 +13,8 @@ import pytest
 from biteask.calibration import ConfidenceIntervals
 from biteask.cli.common import parse_rules
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, progress_steps
 from biteask.outputs import Candidate, FloatArray, ModuleOutput
+from biteask.protocol.run import ProtocolConfig, progress_steps
 from biteask.rules import (
     RULE_TITLES,
     NotFittedError,

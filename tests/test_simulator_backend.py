@@ -16,7 +16,7 @@ from biteask.backends.base import (
     action_vocabulary,
     label_vocabulary,
 )
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import PlateImage, default_catalog, load_dishes
 from biteask.spec import M1, M2
 

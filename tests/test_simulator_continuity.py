@@ -26,12 +26,16 @@ from biteask.backends.base import (
     action_vocabulary,
     label_vocabulary,
 )
-from biteask.backends.simulated import SimulatedBackend, SimulatorProfile, load_simulator_profile
-from biteask.backends.simulated_profile import BUILTIN_PROFILES, profile_label
+from biteask.backends.simulated.backend import (
+    SimulatedBackend,
+    SimulatorProfile,
+    load_simulator_profile,
+)
+from biteask.backends.simulated.check import AUROC_BANDS, first_attempt_auroc
+from biteask.backends.simulated.profile import BUILTIN_PROFILES, profile_label
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog, load_dishes
-from biteask.simulator.check import AUROC_BANDS, first_attempt_auroc
+from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.spec import Split
 
 

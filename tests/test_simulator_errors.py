@@ -19,7 +19,7 @@ from biteask.backends.base import (
     action_vocabulary,
     label_vocabulary,
 )
-from biteask.backends.simulated import (
+from biteask.backends.simulated.backend import (
     FoodProfile,
     SimulatedBackend,
     SimulatorProfile,

@@ -12,20 +12,20 @@ from pathlib import Path
 import typer
 from typer.testing import CliRunner
 
-from biteask.backends.simulated import (
+from biteask.backends.simulated.backend import (
     SimulatedBackend,
     load_simulator_profile,
 )
-from biteask.cli.fit import register
-from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog
-from biteask.recording import read_recording
-from biteask.simulator.fit import (
+from biteask.backends.simulated.fit import (
     ItemObservations,
     Trial,
     profile_to_toml,
     simulate_recording,
     statistics_of,
 )
+from biteask.cli.fit import register
+from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog
+from biteask.record.lines import read_recording
 
 #: food → (m1 difficulty, m2 difficulty) of the known profile.
 FOODS = {

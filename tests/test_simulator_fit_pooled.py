@@ -22,14 +22,14 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
-from biteask.backends.simulated_profile import SimulatorProfile
+from biteask.backends.simulated.backend import SimulatedBackend, load_simulator_profile
+from biteask.backends.simulated.check import measure_seeds
+from biteask.backends.simulated.fit import p_systematic
+from biteask.backends.simulated.profile import SimulatorProfile
 from biteask.cli.fit import register
 from biteask.cli.record_protocol import record_protocol
-from biteask.experiment import ProtocolConfig
 from biteask.foods import default_catalog, load_dishes
-from biteask.simulator.check import measure_seeds
-from biteask.simulator.fit import p_systematic
+from biteask.protocol.run import ProtocolConfig
 
 SEEDS = range(12)
 STUDY_SEEDS = range(30)

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+from biteask.backends.simulated.backend import SimulatedBackend, load_simulator_profile
 from biteask.cli import app
 from biteask.errors import BiteaskInputError
 from biteask.foods import default_catalog

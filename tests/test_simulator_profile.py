@@ -1,6 +1,6 @@
 """The built-in simulator matches the paper on average over 200 seeds, not at one chosen seed.
 
-Targets (``biteask.simulator.check``): the eight calibration statistics within ±2
+Targets (``biteask.backends.simulated.check``): the eight calibration statistics within ±2
 points, the baseline's SR per module and split within ±0.08, the
 persistence of failures (of the items the baseline gets wrong at the first
 timestep, the share wrong at all five) within ±0.2 of what Table I implies,
@@ -16,18 +16,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biteask.foods import default_catalog, load_dishes
-from biteask.outputs import FloatArray
-from biteask.report import paper_tables
-from biteask.simulation import DecisionTable
-from biteask.simulator.check import (
+from biteask.backends.simulated.check import (
     Summary,
     Target,
     paper_targets,
     persistence,
     summarize,
 )
-from biteask.simulator.check import measure_seeds as measure
+from biteask.backends.simulated.check import measure_seeds as measure
+from biteask.foods import default_catalog, load_dishes
+from biteask.outputs import FloatArray
+from biteask.protocol.simulation import DecisionTable
+from biteask.report import paper_tables
 
 SEEDS = range(1000, 1200)
 # The paper-cell targets need three more protocol runs per seed (Rules 1a and 2

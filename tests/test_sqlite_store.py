@@ -16,9 +16,9 @@ import pytest
 
 from biteask.backends.cache import CACHE_FILE, ResponseCache
 from biteask.errors import BiteaskInputError
+from biteask.io.sqlite_store import Schema, connect, migrate, user_version
 from biteask.live.log import LOG_FILE, SessionLog
 from biteask.live.memory import MEMORY_FILE, LiveMemory, Recall
-from biteask.sqlite_store import Schema, connect, migrate, user_version
 
 TWO = Schema(
     "a test file",

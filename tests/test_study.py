@@ -19,10 +19,10 @@ from typer.testing import CliRunner
 from biteask.calibration import ConfidenceIntervals
 from biteask.cli.study import register
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig
 from biteask.foods import Split
 from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.simulation import SimulationSettings
+from biteask.protocol.run import ProtocolConfig
+from biteask.protocol.simulation import SimulationSettings
 from biteask.study import (
     STUDY_SCHEMA,
     SeedMetrics,
@@ -338,9 +338,9 @@ def test_study_json_schema_of_a_real_run(tmp_path: Path) -> None:
 
 
 def test_a_seed_of_a_study_is_that_seed_of_reproduce() -> None:
-    from biteask.backends.simulated import SimulatedBackend
-    from biteask.experiment import run_protocol
+    from biteask.backends.simulated.backend import SimulatedBackend
     from biteask.foods import default_catalog, load_dishes
+    from biteask.protocol.run import run_protocol
 
     (metrics,) = run_seeds(StudySpec(config=SMALL), [6])
     catalog = default_catalog()

@@ -18,15 +18,14 @@ import functools
 import numpy as np
 import pytest
 
-import biteask.experiment as experiment
+import biteask.protocol.run as experiment
 from biteask.backends.base import action_vocabulary, label_vocabulary
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import ConfidenceIntervals
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.metrics import EndToEndOutcome
-from biteask.rules import make_rule
-from biteask.simulation import (
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.protocol.simulation import (
     DECISION_COLUMNS,
     DecisionTable,
     SimulationSettings,
@@ -38,6 +37,7 @@ from biteask.simulation import (
     simulate_runs,
     simulate_stages,
 )
+from biteask.rules import make_rule
 from biteask.workload import DecayingWorkload
 
 INTERVALS = ConfidenceIntervals(93.62, 12.51, 5.82, 11.66)

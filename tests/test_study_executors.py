@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig
-from biteask.simulation import SimulationSettings
+from biteask.protocol.run import ProtocolConfig
+from biteask.protocol.simulation import SimulationSettings
 from biteask.study import SeedMetrics, StudyInfo, StudySpec, write_study
 from biteask.study.executors import (
     ProcessExecutor,

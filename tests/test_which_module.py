@@ -18,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import CalibrationData
-from biteask.experiment import ProtocolConfig, run_protocol
 from biteask.foods import default_catalog, load_dishes
+from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.rules import AskBoth, AskM1First, TimestepFeatures, WhichModule
 from biteask.rules.which_module import ALL_OPTIONS, expected_cost
 

@@ -11,9 +11,9 @@ True
 """
 
 from biteask.calibration import ConfidenceIntervals, SuccessRateIntervals
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.metrics import Confusion
 from biteask.outputs import Candidate, ModuleOutput
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.rules import (
     AlwaysQuery,
     Decision,

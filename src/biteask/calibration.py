@@ -1,7 +1,7 @@
 """Calibration data and intervals of Section II-A.
 
 * :func:`build_calibration` — both calibration datasets from a backend, m1's
-  detections resolved to targets by the substitute rule (:mod:`biteask.substitute`).
+  detections resolved to targets by the substitute rule (:mod:`biteask.protocol.substitute`).
 * :class:`ConfidenceIntervals` — μ*, σ*, μ+, σ+ of the top and second
   confidences over a calibration dataset, and the closed intervals
   I_TopConf = [μ*−σ*, μ*+σ*] and I_SecondTopConf = [μ+−σ+, μ++σ+] used by
@@ -33,8 +33,8 @@ from biteask.outputs import (
     OutputArrays,
     Vocabulary,
 )
+from biteask.protocol.substitute import gather_detections, resolve_targets
 from biteask.spec import M1, Module, module_named
-from biteask.substitute import gather_detections, resolve_targets
 
 #: Slack for the closed-interval tests: confidences have two decimals, and
 #: μ ± σ computed in floating point may land 1e-14 off a decimal boundary.

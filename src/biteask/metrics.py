@@ -225,7 +225,7 @@ class FirstStep:
     means every module's set held its truth). ``repeats`` is not about the
     first timestep: it counts the run's questions, at any timestep, about an
     item the same module had asked about before in the meal (end to end: of
-    every module); see :mod:`biteask.rules.memory`.
+    every module); see :mod:`biteask.protocol.answer_memory`.
 
     Ten decisions, two asked (one needlessly), one acted and was wrong, nine
     sets held the truth, twelve candidates in all:

@@ -34,11 +34,11 @@ from typing import Any
 from biteask.backends.base import Answer, Backend, Query
 from biteask.backends.batching import ask_all
 from biteask.errors import BiteaskInputError
+from biteask.io.sqlite_store import Schema, connect
 from biteask.outputs import Candidate, ModuleOutput
-from biteask.sqlite_store import Schema, connect
 
 CACHE_SCHEMA = "biteask.cache/1"
-#: The cache file's migrations (see :mod:`biteask.sqlite_store`); 1: as before versions.
+#: The cache file's migrations (see :mod:`biteask.io.sqlite_store`); 1: as before versions.
 CACHE_FILE = Schema(
     "an answer cache",
     (

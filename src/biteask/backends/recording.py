@@ -14,7 +14,7 @@ name the inner backend and model, carry its ``simulated`` flag (which a replay
 presents again, see :class:`~biteask.backends.replay.ReplayBackend`) and the
 hash of its prompt when it has one (``prompt_template_sha256``).
 
->>> from biteask.backends.simulated import SimulatedBackend
+>>> from biteask.backends.simulated.backend import SimulatedBackend
 >>> from biteask.foods import default_catalog
 >>> from biteask.record.store import RecordingWriter
 >>> import tempfile, pathlib
@@ -43,7 +43,7 @@ from biteask.backends.base import (
 from biteask.backends.batching import ask_all
 from biteask.foods import FoodItem, PlateImage
 from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
-from biteask.recording import RECORDING_SCHEMA, RecordedSample
+from biteask.record.lines import RECORDING_SCHEMA, RecordedSample
 from biteask.spec import M1, M2, Module
 
 if TYPE_CHECKING:  # the writer lives with `biteask record`, which imports this module

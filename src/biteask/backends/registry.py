@@ -55,7 +55,7 @@ class BackendFactory(Protocol):
 
 
 def _simulated(argument: str | None, options: BackendOptions) -> Backend:
-    from biteask.backends.simulated import SimulatedBackend, load_simulator_profile
+    from biteask.backends.simulated.backend import SimulatedBackend, load_simulator_profile
 
     if argument is not None:
         raise BiteaskInputError("--backend", "the simulated backend takes no argument")

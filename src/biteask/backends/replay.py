@@ -1,6 +1,6 @@
 """Replay a recording of model outputs (``--backend replay:PATH``).
 
-The recording (JSON Lines, :mod:`biteask.recording`) defines the dishes too:
+The recording (JSON Lines, :mod:`biteask.record.lines`) defines the dishes too:
 instances are grouped by dish in order of first appearance, and each keeps its
 split, plate items and target. Every answer is looked up by its sample key,
 so a replay is identical on every run; a sample the protocol needs but the
@@ -24,7 +24,7 @@ from biteask.backends.base import Answer, Query
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, FoodItem, PlateImage, Split, split_instance_id
 from biteask.outputs import Candidate, ModuleOutput
-from biteask.recording import RecordedSample, SampleKey, read_recording, sample_key
+from biteask.record.lines import RecordedSample, SampleKey, read_recording, sample_key
 from biteask.spec import M1, module_named
 
 

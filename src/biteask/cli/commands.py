@@ -51,21 +51,21 @@ from biteask.cli.common import (
     simulated_banner,
 )
 from biteask.errors import BiteaskInputError
-from biteask.experiment import (
+from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
+from biteask.metrics import EndToEndOutcome
+from biteask.paths import check_output_dir
+from biteask.protocol.run import (
     DEFAULT_SEED,
     ProtocolConfig,
     ProtocolResult,
     progress_steps,
     run_protocol,
 )
-from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
-from biteask.metrics import EndToEndOutcome
-from biteask.paths import check_output_dir
 from biteask.spec import Mode
 from biteask.workload import DecayingWorkload
 
 if TYPE_CHECKING:
-    from biteask.decisions import DecisionRecord
+    from biteask.io.decision_log import DecisionRecord
 
 app = typer.Typer(
     help="Decide when a robot driven by foundation models should ask its user for help.",
@@ -237,7 +237,7 @@ def _show_and_write(
 
 def print_tables(result: object, compare_paper: bool) -> None:
     """Print Tables I and II with rich, laid out for 80 columns."""
-    from biteask.experiment import ProtocolResult
+    from biteask.protocol.run import ProtocolResult
     from biteask.report.console import protocol_tables
 
     assert isinstance(result, ProtocolResult)
@@ -247,7 +247,7 @@ def print_tables(result: object, compare_paper: bool) -> None:
 
 def _confusion_table(records: Sequence[DecisionRecord], title: str) -> Table:
     """TP, TN, FP, FN, N_q, MCC, nMCC, SR per mode, module, rule, split and ε."""
-    from biteask.decisions import group_confusions
+    from biteask.io.decision_log import group_confusions
 
     # Names and rule/module/split strings come from the user's file: escape
     # them so that rich prints brackets in them instead of reading markup.
@@ -299,7 +299,7 @@ def metrics(
     ],
 ) -> None:
     """Print TP, TN, FP, FN, N_q, MCC, nMCC and SR per module, rule, split and ε."""
-    from biteask.decisions import group_end_to_end, read_decision_log
+    from biteask.io.decision_log import group_end_to_end, read_decision_log
 
     records = guard(lambda: read_decision_log(decisions))
     if any(r.simulated for r in records):

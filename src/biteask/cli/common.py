@@ -25,16 +25,16 @@ from biteask.backends.registry import (
     describe_backend,
 )
 from biteask.errors import BiteaskInputError
-from biteask.experiment import (
+from biteask.foods import Dish, FoodCatalog
+from biteask.protocol.run import (
     DEFAULT_SEED,
     EPSILON_GRID,
     SAMPLE_SHARING,
     TIE_BREAKS,
     ProtocolConfig,
 )
-from biteask.foods import Dish, FoodCatalog
+from biteask.protocol.simulation import SimulationSettings
 from biteask.rules import PAPER_RULES, RULE_NAMES, AlphaSchedule, Rule, resolve_rule
-from biteask.simulation import SimulationSettings
 from biteask.workload import INITIAL_WORKLOAD
 
 # Tables are laid out for 80 columns; a file or CI log gets exactly 80.

@@ -3,7 +3,7 @@
 ``biteask fit-simulator REC1.jsonl [REC2.jsonl …] --out profile.toml`` fits
 the simulator's generative model to one or more recordings of a real model,
 pooled with each file's image-items kept apart (see
-:mod:`biteask.simulator.fit`), writes the profile with each fitted number's
+:mod:`biteask.backends.simulated.fit`), writes the profile with each fitted number's
 95 % interval and which ones the data do not identify as comments, and
 prints what it fitted next to what the recordings show and what the fitted
 profile does on the same image-items. ``biteask reproduce --sim-profile profile.toml`` then runs the
@@ -28,15 +28,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from biteask.backends.simulated import load_simulator_profile
+from biteask.backends.simulated.backend import load_simulator_profile
 from biteask.cli.common import run_alone
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog
-from biteask.recording import RecordedSample, read_recording
+from biteask.record.lines import RecordedSample, read_recording
 from biteask.spec import MODULES
 
 if TYPE_CHECKING:
-    from biteask.simulator.fit import FitResult, ModuleStatistics
+    from biteask.backends.simulated.fit import FitResult, ModuleStatistics
 
 EXIT_BAD_INPUT = 2
 
@@ -115,7 +115,7 @@ def _comment(result: FitResult, names: Sequence[str]) -> list[str]:
 
 def _read_all(recordings: Sequence[Path], catalog: FoodCatalog) -> list[RecordedSample]:
     """Every recording, read and pooled (their image-items kept apart); errors name the file."""
-    from biteask.simulator.fit import pool_recordings
+    from biteask.backends.simulated.fit import pool_recordings
 
     read = [(str(path), read_recording(path)) for path in recordings]
     try:
@@ -142,7 +142,7 @@ def fit_simulator(
 ) -> None:
     """Fit a simulator profile (simulator.toml format) to recordings of a real model."""
     # Imported here: scipy's optimizers cost every other command half a second.
-    from biteask.simulator.fit import fit_profile, posterior_check, profile_to_toml
+    from biteask.backends.simulated.fit import fit_profile, posterior_check, profile_to_toml
 
     # The per-food table is wide; when output is not a terminal do not wrap it.
     console = Console() if sys.stdout.isatty() else Console(width=120)

@@ -25,6 +25,7 @@ from biteask.cli.record_options import OpenAIRecordOptions
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog
 from biteask.modules import OTHER, Example
+from biteask.protocol.simulation import SimulationSettings
 from biteask.record import Recorder, RecordSummary
 from biteask.record.manifest import Manifest, load_manifest, read_json
 from biteask.record.openai_source import OpenAISource, recording_settings
@@ -36,7 +37,6 @@ from biteask.record.store import (
     companion,
     real_recording,
 )
-from biteask.simulation import SimulationSettings
 
 
 class _MeterColumn(ProgressColumn):

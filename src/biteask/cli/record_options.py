@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 
 from biteask.backends.openai import MAX_IMAGE_SIDE
-from biteask.experiment import DEFAULT_SEED
+from biteask.protocol.run import DEFAULT_SEED
 
 __all__ = ["DEFAULT_SEED"]
 

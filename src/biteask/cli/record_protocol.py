@@ -2,7 +2,7 @@
 
 There is one sampling plan, the protocol's own: the calibration samples
 (:func:`~biteask.calibration.build_calibration`) and the simulation trials of
-both splits (:func:`~biteask.simulation.collect_split_samples`), for the
+both splits (:func:`~biteask.protocol.simulation.collect_split_samples`), for the
 same seed, T, N_batch, rules and sample sharing as ``biteask reproduce``.
 Recording runs that protocol with the backend wrapped in a
 :class:`~biteask.backends.recording.RecordingBackend`, so the recording holds
@@ -24,10 +24,10 @@ from biteask.backends.recording import RecordingBackend
 from biteask.backends.registry import BackendOptions, build_backend
 from biteask.cli.common import check_simulator_knobs, parse_rules
 from biteask.errors import BiteaskInputError
-from biteask.experiment import SAMPLE_SHARING, ProtocolConfig, run_protocol
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
+from biteask.protocol.run import SAMPLE_SHARING, ProtocolConfig, run_protocol
+from biteask.protocol.simulation import SimulationSettings
 from biteask.record.store import RecordingLock, RecordingWriter, check_recording_path
-from biteask.simulation import SimulationSettings
 
 
 @dataclass(frozen=True)

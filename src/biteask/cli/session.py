@@ -53,10 +53,10 @@ from biteask.cli.live_options import (
     meal_sources,
 )
 from biteask.errors import BiteaskInputError
+from biteask.io.locking import FileLock
 from biteask.live.session import Session
 from biteask.live.session_setup import open_session
 from biteask.live.terminal import InputEnded, TerminalFrontEnd
-from biteask.locking import FileLock
 
 EXIT_INTERRUPTED = 130
 CameraOption = Annotated[

@@ -26,7 +26,7 @@ from rich.table import Table
 from rich.text import Text
 
 from biteask.backends.registry import backend_names, describe_backend
-from biteask.backends.simulated_profile import (
+from biteask.backends.simulated.profile import (
     BUILTIN_PROFILES,
     SimulatorProfile,
     load_simulator_profile,
@@ -59,9 +59,9 @@ from biteask.cli.common import (
     run_alone,
 )
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
+from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES, describe_rule
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study

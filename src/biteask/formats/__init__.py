@@ -9,5 +9,5 @@
 The runtime objects (:class:`~biteask.foods.FoodCatalog`,
 :class:`~biteask.foods.Dish`, the simulator's profile) are built from the
 validated models by the loaders in :mod:`biteask.foods` and
-:mod:`biteask.backends.simulated_profile`.
+:mod:`biteask.backends.simulated.profile`.
 """

@@ -4,7 +4,7 @@ Each file format is one pydantic model (frozen, no unknown fields). Checks
 that involve several fields are validators on the model that holds them all,
 and they report a problem at the field it is about with :func:`fail`, so every
 message reads ``error: FILE: field `foods.strawberry.action`: PROBLEM``
-(formatted by :func:`biteask.jsonl.validate`, the one formatter).
+(formatted by :func:`biteask.io.jsonl.validate`, the one formatter).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError, mo
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import validate
+from biteask.io.jsonl import validate
 from biteask.paths import decode_utf8
 
 Model = TypeVar("Model", bound=BaseModel)

@@ -2,7 +2,7 @@
 
 What ``--sim-profile`` reads and ``biteask fit-simulator`` writes; the
 generative model behind each number is documented in the built-in file and
-in :mod:`biteask.backends.simulated`. Schema /3 adds ``error_gain`` (the
+in :mod:`biteask.backends.simulated.backend`. Schema /3 adds ``error_gain`` (the
 error's lead grows with how far the latent is past the boundary, so the
 confidence has no jump there) and an optional ``name`` and ``description``;
 a /2 file keeps its meaning (an error's lead does not depend on the latent).

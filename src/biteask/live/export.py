@@ -1,7 +1,7 @@
 """``biteask export``: a session log as a decision log, and the person's answers as labels.
 
 **Decisions.** Each timestep of a session where both modules decided gives
-two lines of the decision log (:class:`biteask.decisions.DecisionRecord`),
+two lines of the decision log (:class:`biteask.io.decision_log.DecisionRecord`),
 mode ``end_to_end``, split ``live``, so ``biteask metrics`` reads them as
 it reads ``reproduce``'s (``biteask report`` rebuilds Tables I and II, which
 need the calibration sweep of the offline protocol, and refuses the split
@@ -39,8 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from biteask.decisions import DECISIONS_SCHEMA, DecisionRecord
 from biteask.errors import BiteaskInputError
+from biteask.io.decision_log import DECISIONS_SCHEMA, DecisionRecord
 from biteask.live.log import Event, SessionLog
 from biteask.live.questions import MORE_FOODS, SOMETHING_ELSE, Control, food_page_id
 

@@ -18,7 +18,7 @@ The file holds two tables: ``meta`` (``schema`` = :data:`LOG_SCHEMA`,
 :meth:`SessionLog.create`, as JSON) and ``events`` (``seq INTEGER PRIMARY KEY, kind, at, key UNIQUE,
 data``). ``seq`` counts 1, 2, 3, … in append order: events are never deleted
 and a failed append rolls back, so there are no gaps. ``PRAGMA user_version``
-is the version of this layout (:data:`LOG_FILE`, see :mod:`biteask.sqlite_store`).
+is the version of this layout (:data:`LOG_FILE`, see :mod:`biteask.io.sqlite_store`).
 
 Threading: a :class:`SessionLog` belongs to the thread that opened it
 (sqlite3's ``check_same_thread``); an asyncio engine opens it and appends from
@@ -56,13 +56,13 @@ from pathlib import Path
 from typing import Any
 
 from biteask.errors import BiteaskInputError
+from biteask.io.sqlite_store import Schema, migrate, refuse_newer
 from biteask.live.log_json import check_json_object
-from biteask.sqlite_store import Schema, migrate, refuse_newer
 
 LOG_SCHEMA = "biteask.session-log/1"
 
 _EVENT_COLUMNS = ("seq", "kind", "at", "key", "data")
-#: The log file's migrations (see :mod:`biteask.sqlite_store`); 1: as before versions.
+#: The log file's migrations (see :mod:`biteask.io.sqlite_store`); 1: as before versions.
 LOG_FILE = Schema(
     "a session log",
     (

@@ -34,14 +34,14 @@ from pathlib import Path
 from typing import Any
 
 from biteask.errors import BiteaskInputError
+from biteask.io.sqlite_store import Schema, connect
 from biteask.live.session_data import Bite
 from biteask.spec import Module
-from biteask.sqlite_store import Schema, connect
 
 #: The one table of a memory file; a row is one answer. ``at`` is the time
 #: of the answer's ``remember`` event in its session's log (seconds since
 #: the epoch), so a resumed session appending it again adds nothing.
-#: Migration 1 (see :mod:`biteask.sqlite_store`) is the schema as before versions.
+#: Migration 1 (see :mod:`biteask.io.sqlite_store`) is the schema as before versions.
 MEMORY_FILE = Schema(
     "a memory file",
     (

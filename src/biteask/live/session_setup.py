@@ -25,13 +25,13 @@ from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.backends.registry import BackendOptions, build_backend
 from biteask.calibration import CalibrationData, build_calibration
 from biteask.errors import BiteaskInputError
-from biteask.experiment_chunks import module_calibration
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.live.camera import Camera, CameraBites, frames_folder
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory
 from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
+from biteask.protocol.chunks import module_calibration
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
 from biteask.rules.base import tags_of

@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, field_validator
 
 from biteask.errors import BiteaskInputError
 from biteask.foods import SPLITS, FoodCatalog, FoodItem, PlateImage, Split, normalise_token
-from biteask.jsonl import validate
+from biteask.io.jsonl import validate
 from biteask.paths import decode_utf8
 
 #: Action written for context items whose action the manifest leaves ``null``.

@@ -2,7 +2,7 @@
 
 For each image of the manifest (see :mod:`biteask.record.manifest`) the
 recorder asks, and for each of its instances writes (see
-:mod:`biteask.recording`): m1 calibration trial 0; m2 calibration trial 0 for
+:mod:`biteask.record.lines`): m1 calibration trial 0; m2 calibration trial 0 for
 every label m1 named then, plus the instance's ground truth; m1 simulation
 trials ``0 … T·N_batch − 1``; m2 simulation for each trial, for every label m1
 named in that trial plus the ground truth. All instances of an image share
@@ -33,6 +33,8 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import PlateImage, split_instance_id
 from biteask.modules import OTHER
 from biteask.outputs import ModuleOutput
+from biteask.protocol.simulation import SimulationSettings
+from biteask.record.lines import sample_key
 from biteask.record.manifest import (
     Manifest,
     ManifestImage,
@@ -41,15 +43,15 @@ from biteask.record.source import ProtocolSource, SampleBatch, SampleId, SampleS
 from biteask.record.store import (
     RecordingWriter,
 )
-from biteask.recording import sample_key
-from biteask.simulation import SimulationSettings
 from biteask.spec import M1, M2, Module, module_named
 
 log = logging.getLogger("biteask.record")
 
 
 def RecordPlan(timesteps: int = 5, batch: int = 10) -> SimulationSettings:
-    """Deprecated (one release): the plan is :class:`~biteask.simulation.SimulationSettings`."""
+    """Deprecated (one release): the plan is
+    :class:`~biteask.protocol.simulation.SimulationSettings`.
+    """
     return SimulationSettings(max_timesteps=timesteps, n_batch=batch)
 
 

@@ -11,10 +11,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.backends.openai import Spend
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import validate
+from biteask.io.jsonl import validate
 from biteask.paths import write_durably
+from biteask.record.lines import RecordedSample
 from biteask.record.manifest import Manifest, read_json
-from biteask.recording import RecordedSample
 
 #: Schema of the state file that goes with a recording.
 RECORD_STATE_SCHEMA = "biteask.record-state/1"

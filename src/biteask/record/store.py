@@ -11,8 +11,8 @@ import os
 from pathlib import Path
 
 from biteask.errors import BiteaskInputError
-from biteask.locking import FileBusy, FileLock
-from biteask.recording import RecordedSample, SampleKey, iter_recording
+from biteask.io.locking import FileBusy, FileLock
+from biteask.record.lines import RecordedSample, SampleKey, iter_recording
 
 #: Another recorder is writing the same recording (the lock's error).
 RecordingBusy = FileBusy

@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
-from biteask.experiment import ProtocolResult
+from biteask.protocol.run import ProtocolResult
 from biteask.report.folder import (
     NOT_IN_LOG,
     end_to_end_rows,

@@ -2,7 +2,7 @@
 
 Every renderer here draws from one list of result rows
 (:class:`~biteask.results.Results`), built from a protocol run
-(:class:`~biteask.experiment.ProtocolResult`, which every function also
+(:class:`~biteask.protocol.run.ProtocolResult`, which every function also
 accepts) or from a decision log (``biteask report``). No number is typed in,
 except the paper's own numbers shown beside ours on request
 (``--compare-paper``), read from ``biteask/data/paper-tables.json``. What the
@@ -19,9 +19,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from biteask.decisions import run_line, write_tables
-from biteask.experiment import ProtocolResult
+from biteask.io.decision_log import run_line, write_tables
 from biteask.metrics import Confusion
+from biteask.protocol.run import ProtocolResult
 from biteask.report.from_log import run_record
 from biteask.report.results import Results, RunInfo, as_results, outcome_of
 from biteask.spec import MODULES, Module, Split, module_named

@@ -3,11 +3,11 @@
 A decision log (``decisions.jsonl``) holds every decision of a run: the
 calibration sweep at every ε, the test dishes at the chosen ε, and, if run,
 end to end. From it the rows are rebuilt exactly as the run made them: the
-best ε by the same selection (:func:`biteask.experiment.select_best`),
+best ε by the same selection (:func:`biteask.protocol.run.select_best`),
 checked against the ε the log's test decisions were made at.
 
 A ``biteask.decisions/2`` log of ``biteask reproduce`` starts with a run line
-(:class:`~biteask.decisions.RunRecord`, written by :func:`run_record`): the
+(:class:`~biteask.io.decision_log.RunRecord`, written by :func:`run_record`): the
 seed, T, N_batch, the sample sharing, the tie-break, the ε grid, the
 calibration intervals, the items and the rules' order. With it the
 :class:`~biteask.report.results.Results` are those of the run, and every
@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from biteask.calibration import ConfidenceIntervals
-from biteask.decisions import (
+from biteask.errors import BiteaskInputError
+from biteask.io.decision_log import (
     DECISIONS_SCHEMA,
     DecisionRecord,
     IntervalsRecord,
@@ -33,9 +34,8 @@ from biteask.decisions import (
     group_end_to_end,
     read_decision_lines,
 )
-from biteask.errors import BiteaskInputError
-from biteask.experiment import TIE_BREAKS, SweepPoint, TieBreak, select_best
 from biteask.metrics import Confusion
+from biteask.protocol.run import TIE_BREAKS, SweepPoint, TieBreak, select_best
 from biteask.report.results import ResultRow, Results, RunInfo, end_to_end_row
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode, Split

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from biteask.experiment import ProtocolResult
+from biteask.protocol.run import ProtocolResult
 from biteask.report.results import ResultRow, Results, as_results
 from biteask.spec import MODULES, Split
 

@@ -3,7 +3,7 @@
 A report (console tables, ``tables.md``, ``tables.csv``, ``tables.tex``,
 ``results.json``, the plots) shows the results of one protocol run. They are
 built once, as :class:`Results`, either from a
-:class:`~biteask.experiment.ProtocolResult` (:func:`from_protocol`) or from a
+:class:`~biteask.protocol.run.ProtocolResult` (:func:`from_protocol`) or from a
 decision log (:func:`biteask.results_log.from_decision_log`), and every
 renderer reads the same rows; no renderer walks the protocol's dicts.
 
@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from biteask.calibration import ConfidenceIntervals
-from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.protocol.run import ProtocolResult
 from biteask.rules import RuleInfo, describe_rule
 from biteask.spec import MODULES, Mode, Module, Split, module_named
 

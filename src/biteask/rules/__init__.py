@@ -6,7 +6,7 @@ A rule is a class, in the scikit-learn style: parameters in ``__init__``
 workload) -> Verdicts``, and ``decide(outputs, workload) -> Decision``, the
 same code on one instance. Its name, title, colour and marker are class
 attributes. Adding a rule is one file: subclass :class:`Rule` and name it
-as ``module:Class`` (``--rules``, :class:`~biteask.experiment.ProtocolConfig`).
+as ``module:Class`` (``--rules``, :class:`~biteask.protocol.run.ProtocolConfig`).
 
 * ``NeverQuery`` — the paper's baseline: never asks.
 * ``AlwaysQuery`` — asks every time (an upper bound on success, the worst workload).

@@ -108,7 +108,7 @@ def check_rule(
 def default_calibration(seed: int = 0) -> CalibrationData:
     """Both modules' calibration data from the built-in simulator and calibration dishes."""
     from biteask.backends.base import action_vocabulary, label_vocabulary
-    from biteask.backends.simulated import SimulatedBackend
+    from biteask.backends.simulated.backend import SimulatedBackend
     from biteask.calibration import build_calibration
     from biteask.foods import default_catalog, load_dishes, split_dishes
 

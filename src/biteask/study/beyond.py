@@ -25,8 +25,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from biteask.experiment import ProtocolConfig, SplitKey
-from biteask.experiment_beyond import END_TO_END, HOLDOUT
 from biteask.metrics import (
     CALIBRATION_BINS,
     Confusion,
@@ -34,6 +32,8 @@ from biteask.metrics import (
     asking_rates,
     expected_calibration_error,
 )
+from biteask.protocol.holdout import END_TO_END, HOLDOUT
+from biteask.protocol.run import ProtocolConfig, SplitKey
 from biteask.spec import MODULES
 from biteask.study.runs import SeedMetrics
 

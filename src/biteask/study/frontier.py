@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from biteask.experiment import ProtocolConfig
-from biteask.experiment_beyond import END_TO_END
+from biteask.protocol.holdout import END_TO_END
+from biteask.protocol.run import ProtocolConfig
 from biteask.study.runs import SeedMetrics
 
 RANDOM = "random"

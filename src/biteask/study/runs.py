@@ -21,9 +21,9 @@ from biteask.backends.base import Answer, Backend, Query
 from biteask.backends.registry import BackendOptions, build_backend
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
 from biteask.foods import Dish, FoodCatalog, PlateImage, load_catalog, load_dishes
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep, reliability_bins
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
 from biteask.spec import MODULES
 from biteask.workload import DecayingWorkload
 
@@ -131,7 +131,7 @@ class SeedMetrics:
     #: against whether the top answer was right), see :func:`reliability_bins`.
     reliability: dict[str, tuple[tuple[int, float, float], ...]] = field(default_factory=dict)
     #: (m1 | m2 | "end_to_end", rule) → (knob value, questions, SR) on the test dishes at
-    #: every value of the rule's grid (see :mod:`biteask.experiment_frontier`).
+    #: every value of the rule's grid (see :mod:`biteask.protocol.frontier`).
     frontier: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = field(
         default_factory=dict
     )
@@ -188,7 +188,7 @@ class StudyContext:
         """The backend of one seed: the simulator seeded with it, or the recording."""
         if self.spec.bootstrap:
             return self.backend
-        from biteask.backends.simulated import SimulatedBackend
+        from biteask.backends.simulated.backend import SimulatedBackend
 
         assert isinstance(self.backend, SimulatedBackend)
         # The profile is parsed once per worker, not once per seed.

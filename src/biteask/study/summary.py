@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from biteask.experiment import ProtocolConfig, SplitKey
 from biteask.foods import SPLITS
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import FloatArray
+from biteask.protocol.run import ProtocolConfig, SplitKey
 from biteask.rules import describe_rule
 from biteask.spec import MODULES
 from biteask.study.beyond import beyond_sections

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from biteask.errors import BiteaskInputError
+from biteask.io.locking import FileLock
 from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
-from biteask.locking import FileLock
 from biteask.robot.simulated import SimulatedRobot
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot

@@ -29,7 +29,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import describe_validation
+from biteask.io.jsonl import describe_validation
 from biteask.live.log import SessionLog
 from biteask.live.questions import STOP_GUARD_S
 

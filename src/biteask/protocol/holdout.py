@@ -25,10 +25,10 @@ from typing import Protocol
 
 import numpy as np
 
-from biteask.experiment_config import ProtocolConfig, Tally
 from biteask.foods import Dish
 from biteask.metrics import Confusion, FirstStep
-from biteask.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
+from biteask.protocol.config import ProtocolConfig, Tally
+from biteask.protocol.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
 from biteask.spec import MODULES, Mode, Module, Split
 
 #: The split name of the independent draw of the calibration dishes.

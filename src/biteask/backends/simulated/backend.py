@@ -55,7 +55,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from biteask.backends.base import ActionRequests, Answer, DetectionRequests, Query
-from biteask.backends.simulated_profile import (
+from biteask.backends.simulated.profile import (
     MAX_CONFUSABLE,
     SIMULATOR_SCHEMA,
     FoodProfile,

@@ -17,11 +17,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from biteask.experiment_beyond import END_TO_END
-from biteask.experiment_config import ProtocolConfig, Tally
 from biteask.metrics import Confusion, EndToEndOutcome
+from biteask.protocol.config import ProtocolConfig, Tally
+from biteask.protocol.holdout import END_TO_END
+from biteask.protocol.simulation import RunOutcome, SplitFeatures, Stage, end_to_end_stages
 from biteask.rules import Rule
-from biteask.simulation import RunOutcome, SplitFeatures, Stage, end_to_end_stages
 from biteask.spec import MODULES, Mode, Module, Split
 
 

@@ -48,14 +48,14 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from biteask.backends.simulated import SimulatedBackend, SimulatorProfile
-from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
-from biteask.experiment_config import split_key
+from biteask.backends.simulated.backend import SimulatedBackend, SimulatorProfile
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion
 from biteask.outputs import FloatArray
+from biteask.protocol.config import split_key
+from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.protocol.simulation import DecisionTable
 from biteask.report.folder import paper_tables
-from biteask.simulation import DecisionTable
 from biteask.spec import M1, M2, MODULES, Mode, Split
 
 STATISTICS = ("top_mean", "top_std", "second_mean", "second_std")

@@ -1,6 +1,6 @@
 """Fit a simulator profile to recordings of a real model (``biteask fit-simulator``).
 
-The simulator's generative model (/3, see :mod:`biteask.backends.simulated`)
+The simulator's generative model (/3, see :mod:`biteask.backends.simulated.backend`)
 has, per module, a persistent latent per image-item ``u ~ N(margin −
 difficulty(food) − clutter(dish), image_noise²)``; ``u < 0`` is a systematic
 error whose wrong answer leads by ``(error_margin + error_gain·(−u)) ·
@@ -18,7 +18,7 @@ call adds ``N(0, call_noise²)`` to every logit; probabilities are
 * **margin, image_noise, right_margin, error_margin, error_gain,
   error_noise, difficulty per food, clutter per dish**: maximum likelihood
   of each image-item's mean signed lead (censored where the runner-up is
-  rounded away), :mod:`biteask.simulator.latent`, with weak normal priors
+  rounded away), :mod:`biteask.backends.simulated.latent`, with weak normal priors
   (difficulty sd 3, clutter sd 1 logits); the observed Fisher information
   gives each scalar a 95 % interval, and one that covers more than half of
   its plausible range is reported as **not identified** by these data;
@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from biteask.backends.simulated import (
+from biteask.backends.simulated.backend import (
     CONFUSABLE_LOGITS,
     MAX_CONFUSABLE,
     OTHER_ACTION_LOGIT,
@@ -60,11 +60,8 @@ from biteask.backends.simulated import (
     SimulatorProfile,
     load_simulator_profile,
 )
-from biteask.backends.simulated_profile import profile_to_toml
-from biteask.foods import FoodCatalog
-from biteask.recording import RecordedSample
-from biteask.simulator.latent import RANGES, SCALARS, LatentFit, fit_latent
-from biteask.simulator.observe import (
+from biteask.backends.simulated.latent import RANGES, SCALARS, LatentFit, fit_latent
+from biteask.backends.simulated.observe import (
     EXACT_FLOOR,
     ROUNDED_AWAY,
     Answer,
@@ -79,6 +76,9 @@ from biteask.simulator.observe import (
     simulated_answers,
     statistics_of,
 )
+from biteask.backends.simulated.profile import profile_to_toml
+from biteask.foods import FoodCatalog
+from biteask.record.lines import RecordedSample
 from biteask.spec import M1, M2, MODULES, Module, module_named
 
 __all__ = [
@@ -114,7 +114,7 @@ SECOND_THIRD_GAP = {
 #: ranked second or third behind it, in at least this share of its trials.
 CONFUSABLE_SHARE = 0.05
 #: A scalar whose 95 % interval covers more than this share of its plausible
-#: range (:data:`~biteask.simulator.latent.RANGES`) is "not identified", and so
+#: range (:data:`~biteask.backends.simulated.latent.RANGES`) is "not identified", and so
 #: is one whose estimate is correlated beyond this with another scalar's
 #: (the data fix only a combination of the two).
 UNIDENTIFIED_SHARE = 0.5

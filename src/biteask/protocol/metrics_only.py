@@ -1,9 +1,9 @@
 """The metrics-only protocol run: one chunk of dishes at a time (``keep_tables=False``).
 
 :class:`LeanRun` holds the methods of a protocol run that keep no decision
-tables; :class:`biteask.experiment._Run` mixes it in. What a lean run keeps of
+tables; :class:`biteask.protocol.run._Run` mixes it in. What a lean run keeps of
 the calibration datasets, and how it parks features, is in
-:mod:`biteask.experiment_chunks`.
+:mod:`biteask.protocol.chunks`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,25 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from biteask.experiment_beyond import (
+from biteask.foods import Dish
+from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
+from biteask.protocol.chunks import (
+    NO_DECISIONS,
+    NO_OUTCOME,
+    Spill,
+    SplitView,
+    add_confusions,
+    add_outcomes,
+)
+from biteask.protocol.config import (
+    Progress,
+    ProtocolConfig,
+    ProtocolResult,
+    Tally,
+    split_key,
+)
+from biteask.protocol.frontier import add_frontier
+from biteask.protocol.holdout import (
     END_TO_END,
     NO_FIRST,
     add_firsts,
@@ -21,26 +39,8 @@ from biteask.experiment_beyond import (
     run_holdout,
     stage_firsts,
 )
-from biteask.experiment_chunks import (
-    NO_DECISIONS,
-    NO_OUTCOME,
-    Spill,
-    SplitView,
-    add_confusions,
-    add_outcomes,
-)
-from biteask.experiment_config import (
-    Progress,
-    ProtocolConfig,
-    ProtocolResult,
-    Tally,
-    split_key,
-)
-from biteask.experiment_frontier import add_frontier
-from biteask.foods import Dish
-from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
+from biteask.protocol.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
 from biteask.rules import Rule
-from biteask.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
 from biteask.spec import MODULES, Mode, Module, Split
 
 #: Calibration instances whose features a lean run keeps in memory for its
@@ -51,9 +51,9 @@ CALIBRATION, TEST = Split.CALIBRATION, Split.TEST
 
 
 class LeanRun:
-    """The metrics-only half of a protocol run (see :func:`~biteask.experiment.run_protocol`).
+    """The metrics-only half of a protocol run (see :func:`~biteask.protocol.run.run_protocol`).
 
-    The other half (:class:`biteask.experiment._Run`) gives the attributes
+    The other half (:class:`biteask.protocol.run._Run`) gives the attributes
     and methods declared here.
     """
 

@@ -37,19 +37,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from biteask.decision_table import DECISION_COLUMNS, DecisionTable
-from biteask.engine import RunOutcome, Stage, simulate_runs
 from biteask.outputs import IntArray
-from biteask.rules import QueryRule
-from biteask.rules.reference import module_draws
-from biteask.samples import (
-    ModuleFeatures,
-    ModuleSamples,
-    SimulationSettings,
-    SplitFeatures,
-    SplitSamples,
-)
-from biteask.sampling import (
+from biteask.protocol.collection import (
     DETECTION_CHUNK,
     chunk_dishes,
     collect_split_samples,
@@ -58,6 +47,17 @@ from biteask.sampling import (
     resolve_instance_outputs,
     split_trial_blocks,
 )
+from biteask.protocol.decision_table import DECISION_COLUMNS, DecisionTable
+from biteask.protocol.engine import RunOutcome, Stage, simulate_runs
+from biteask.protocol.samples import (
+    ModuleFeatures,
+    ModuleSamples,
+    SimulationSettings,
+    SplitFeatures,
+    SplitSamples,
+)
+from biteask.rules import QueryRule
+from biteask.rules.reference import module_draws
 from biteask.spec import M1, M2
 from biteask.spec import MODULES as MODULE_SPECS
 from biteask.workload import WorkloadModel

@@ -5,7 +5,7 @@ the module was right, what won when it was wrong, and the log ratio ``ℓ =
 log(p_truth / p_best_other)``; :func:`statistics_of` sums that up per food
 (accuracy, systematic-error share) and per module (persistence).
 :func:`simulated_answers` asks the simulator the same questions on a
-recording's image-items, so :mod:`biteask.simulator.fit` can fit a profile and check
+recording's image-items, so :mod:`biteask.backends.simulated.fit` can fit a profile and check
 it against the same statistics. Confidences below 0.05 % are rounding noise,
 so they enter ℓ floored at 0.005 % and are left out of the spread. m2 is read
 on the samples where it was told the true label.
@@ -23,10 +23,10 @@ import numpy as np
 
 from biteask.backends.base import ActionRequests, DetectionRequests, action_vocabulary
 from biteask.backends.base import label_vocabulary as make_label_vocabulary
-from biteask.backends.simulated import SimulatedBackend
+from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import FoodCatalog, FoodItem, PlateImage, split_instance_id
 from biteask.outputs import NO_TOKEN
-from biteask.recording import RecordedCandidate, RecordedSample
+from biteask.record.lines import RecordedCandidate, RecordedSample
 from biteask.spec import M1, M2, MODULES, module_named
 
 #: Confidences (in %) below this are rounding noise: floored in ℓ, left out of spreads.

@@ -53,7 +53,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import iter_jsonl
+from biteask.io.jsonl import iter_jsonl
 from biteask.outputs import Candidate, ModuleOutput
 
 RECORDING_SCHEMA = "biteask.recording/1"

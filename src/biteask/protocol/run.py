@@ -36,14 +36,9 @@ import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.calibration import CalibrationData, build_calibration
-from biteask.experiment_beyond import (
-    END_TO_END,
-    keep_firsts,
-    keep_sweep_firsts,
-    run_holdout,
-    stage_firsts,
-)
-from biteask.experiment_chunks import (
+from biteask.foods import Dish, FoodCatalog
+from biteask.metrics import Confusion, FirstStep
+from biteask.protocol.chunks import (
     Spill,
     SplitView,
     check_splits,
@@ -51,7 +46,7 @@ from biteask.experiment_chunks import (
     merge_calibrations,
     module_calibration,
 )
-from biteask.experiment_config import (
+from biteask.protocol.config import (
     DEFAULT_SEED,
     EPSILON_GRID,
     SAMPLE_SHARING,
@@ -69,12 +64,16 @@ from biteask.experiment_config import (
     select_best,
     split_key,
 )
-from biteask.experiment_frontier import add_frontier, frontier_values
-from biteask.experiment_lean import KEPT_FEATURES_ITEMS, LeanRun
-from biteask.foods import Dish, FoodCatalog
-from biteask.metrics import Confusion, FirstStep
-from biteask.rules import Rule, build_rule, tags_of
-from biteask.simulation import (
+from biteask.protocol.frontier import add_frontier, frontier_values
+from biteask.protocol.holdout import (
+    END_TO_END,
+    keep_firsts,
+    keep_sweep_firsts,
+    run_holdout,
+    stage_firsts,
+)
+from biteask.protocol.metrics_only import KEPT_FEATURES_ITEMS, LeanRun
+from biteask.protocol.simulation import (
     RunOutcome,
     SplitFeatures,
     SplitSamples,
@@ -86,6 +85,7 @@ from biteask.simulation import (
     split_features,
     split_trial_blocks,
 )
+from biteask.rules import Rule, build_rule, tags_of
 from biteask.spec import MODULES, Mode, Module, Split
 from biteask.workload import DecayingWorkload, WorkloadModel
 

@@ -2,7 +2,7 @@
 
 The file format and its checks are :class:`biteask.formats.simulator.SimulatorFile`;
 this module holds the runtime objects built from it (what
-:class:`~biteask.backends.simulated.SimulatedBackend` reads), the loader, and
+:class:`~biteask.backends.simulated.backend.SimulatedBackend` reads), the loader, and
 the writer that ``biteask fit-simulator`` uses, so a written profile loads
 back through the same checks.
 """
@@ -56,7 +56,7 @@ _FINITE: TypeAdapter[float] = TypeAdapter(Finite)
 
 @dataclass(frozen=True)
 class ModuleProfile:
-    """Generative parameters of one simulated module (see :mod:`biteask.backends.simulated`).
+    """Generative parameters of one simulated module (see :mod:`.backend`).
 
     ``margin`` and ``image_noise`` set the persistent latent ``u`` (and so how
     often an image-item is systematically wrong); ``error_margin``,

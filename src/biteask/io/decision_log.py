@@ -39,9 +39,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.errors import BiteaskInputError
-from biteask.jsonl import iter_jsonl, validate
+from biteask.io.jsonl import iter_jsonl, validate
 from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.simulation import DecisionTable, SplitSamples
+from biteask.protocol.simulation import DecisionTable, SplitSamples
 from biteask.spec import Mode, QueryType, module_named
 
 DECISIONS_SCHEMA = "biteask.decisions/2"

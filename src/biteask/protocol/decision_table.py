@@ -1,6 +1,6 @@
 """What a run of the engine decided, as columns: :class:`DecisionTable`, one per module and run.
 
-Metrics and reports read these; :mod:`biteask.engine` fills them.
+Metrics and reports read these; :mod:`biteask.protocol.engine` fills them.
 """
 
 from __future__ import annotations

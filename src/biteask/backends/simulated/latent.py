@@ -1,6 +1,6 @@
 """The latent model of one module, fitted by maximum likelihood (``biteask fit-simulator``).
 
-Under the /3 simulator (:mod:`biteask.backends.simulated`) the runner-up of
+Under the /3 simulator (:mod:`biteask.backends.simulated.backend`) the runner-up of
 every answer has logit 0 (right: the first confusable or the food's wrong
 action; systematically wrong: the truth or the first confusable), so the
 winner's lead ``g = T · log(p1 / p2)`` reads, per trial, with noise
@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize, special
 
+from biteask.backends.simulated.observe import ItemObservations
 from biteask.outputs import FloatArray
-from biteask.simulator.observe import ItemObservations
 
 #: Prior standard deviations (logits) of a food's margin ``margin − difficulty`` (around 0:
 #: weak, it only keeps a food that is never wrong finite) and of a dish's clutter.

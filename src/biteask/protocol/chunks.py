@@ -21,7 +21,7 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import Dish
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import NO_TOKEN, FloatArray, OutputArrays
-from biteask.simulation import SplitFeatures
+from biteask.protocol.simulation import SplitFeatures
 from biteask.spec import M1, M2, Module, Split
 
 NO_DECISIONS = Confusion(0, 0, 0, 0)

@@ -2,7 +2,7 @@
 
 Also the choice of the best ε (:func:`select_best`) and the constants of the
 protocol (the paper's ε grid, the default seed, tie-breaks, sample sharing).
-:mod:`biteask.experiment` re-exports every name here.
+:mod:`biteask.protocol.run` re-exports every name here.
 """
 
 from __future__ import annotations
@@ -15,9 +15,14 @@ from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
 from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
+from biteask.protocol.simulation import (
+    DETECTION_CHUNK,
+    DecisionTable,
+    SimulationSettings,
+    SplitSamples,
+)
 from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
 from biteask.rules.conformal import DEFAULT_ALPHA
-from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
 from biteask.spec import Module, Split
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
@@ -62,11 +67,11 @@ class ProtocolConfig:
     ``alpha``: α (or the schedule α(w)) of the conformal rules. ``holdout``:
     also run every rule, at its best ε, on an independent draw of the
     calibration dishes (split ``holdout``, first-timestep metrics only;
-    simulator only, see :func:`~biteask.experiment_beyond.holdout_dishes`).
+    simulator only, see :func:`~biteask.protocol.holdout.holdout_dishes`).
     ``memory``: a question answered before in the meal (dish) is not asked
-    again, the answer is used instead (:mod:`biteask.rules.memory`).
+    again, the answer is used instead (:mod:`biteask.protocol.answer_memory`).
     ``frontier``: also run every rule with a knob at every value of its grid
-    on the test dishes (:mod:`biteask.experiment_frontier`; no tables).
+    on the test dishes (:mod:`biteask.protocol.frontier`; no tables).
     """
 
     rules: tuple[str, ...]
@@ -295,6 +300,6 @@ def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") 
 
 
 def progress_steps(config: ProtocolConfig) -> int:
-    """How many progress ticks :func:`~biteask.experiment.run_protocol` makes (a bar's total)."""
+    """How many progress ticks :func:`~biteask.protocol.run.run_protocol` makes (a bar's total)."""
     per_module = sum(len(config.grid(r)) + 1 for r in config.rules)
     return 3 + 2 * per_module + (len(config.rules) if config.end_to_end else 0)

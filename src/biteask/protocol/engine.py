@@ -22,8 +22,6 @@ from typing import Any, cast
 
 import numpy as np
 
-from biteask.decision_table import DecisionTable, table_of
-from biteask.engine_gather import Gathered, gather, history
 from biteask.metrics import (
     Confusion,
     EndToEndOutcome,
@@ -33,11 +31,13 @@ from biteask.metrics import (
     run_counts,
 )
 from biteask.outputs import BoolArray, FloatArray, IntArray
+from biteask.protocol.answer_memory import AnswerMemory
+from biteask.protocol.decision_table import DecisionTable, table_of
+from biteask.protocol.gather import Gathered, gather, history
+from biteask.protocol.samples import ModuleFeatures
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.rules.base import ElementwiseEpsilon, tags_of
-from biteask.rules.memory import AnswerMemory
 from biteask.rules.reference import oracle_questions
-from biteask.samples import ModuleFeatures
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
 
@@ -166,7 +166,7 @@ def simulate_runs(
     With ``keep_tables=False`` only the counts are kept (no decision tables),
     which is what a study of many seeds or a very large split needs. With
     ``memory`` a question answered before in the meal is not asked again
-    (:mod:`biteask.rules.memory`); repeat questions are counted either way.
+    (:mod:`biteask.protocol.answer_memory`); repeat questions are counted either way.
     """
     if not runs:
         return []

@@ -15,9 +15,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from biteask.outputs import BoolArray, FloatArray, IntArray
+from biteask.protocol.samples import ModuleFeatures
 from biteask.rules import TimestepFeatures
 from biteask.rules.base import HistoryArrays, PredictionSet
-from biteask.samples import ModuleFeatures
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,8 @@ from biteask.backends.base import ActionRequests, Backend, DetectionRequests
 from biteask.backends.batching import ask_actions, detect_foods
 from biteask.foods import Dish, FoodCatalog, PlateImage
 from biteask.outputs import NO_TOKEN, IntArray, OutputArrays, Vocabulary
-from biteask.samples import ModuleSamples, SimulationSettings, SplitSamples
-from biteask.substitute import gather_detections, resolve_targets
+from biteask.protocol.samples import ModuleSamples, SimulationSettings, SplitSamples
+from biteask.protocol.substitute import gather_detections, resolve_targets
 
 #: Instances per request batch in the simulation: samples are asked for in
 #: chunks of whole dishes of at most this many instances (bounds memory at any

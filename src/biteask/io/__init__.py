@@ -1,0 +1,1 @@
+"""Files that must survive: JSON Lines, the decision log, locks, SQLite stores."""
