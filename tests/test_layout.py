@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -62,3 +64,35 @@ def test_library_rooms_do_not_import_the_cli(path: Path) -> None:
         n for n in _imported(_tree(path)) if n == "biteask.cli" or n.startswith("biteask.cli.")
     )
     assert not wrong, f"{path.relative_to(SRC)} imports {wrong}"
+
+
+#: The flat layer of the package holds foundations only; everything else has a room.
+FOUNDATIONS = {
+    "__init__.py",
+    "calibration.py",
+    "errors.py",
+    "foods.py",
+    "metrics.py",
+    "outputs.py",
+    "paths.py",
+    "spec.py",
+    "workload.py",
+}
+
+
+def test_the_flat_layer_holds_at_most_ten_foundations() -> None:
+    flat = {p.name for p in SRC.glob("*.py")}
+    assert len(flat) <= 10 and flat == FOUNDATIONS
+
+
+@pytest.mark.parametrize("room", ["biteask.rules", "biteask.spec", "biteask.outputs"])
+def test_a_room_does_not_load_the_protocol_run(room: str) -> None:
+    # A rule author importing biteask.rules does not pay for the protocol, the report or
+    # the backends' HTTP clients (biteask's public names load on first use).
+    code = (
+        f"import sys, {room}; "
+        "print(sorted(m for m in sys.modules if m.startswith(('biteask.protocol.run', "
+        "'biteask.report', 'biteask.study', 'openai', 'biteask.backends.openai'))))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
