@@ -404,8 +404,10 @@ def test_twenty_meals_at_once_lose_and_misapply_no_answer(tmp_path: Path) -> Non
     kinds = sum((run.kinds for run in runs), Counter[str]())
     assert {"label", "action", "confirm", "continue"} <= set(kinds), kinds
     assert any(qid.endswith("/which") for run in runs for qid, _ in run.accepted)
-    # Each STOP holds its meal for the 1 s guard window after it (a few per meal): 70 s.
-    assert wall < 70, f"20 meals took {wall:.1f} s"
+    # Served together, not one after another: the whole took far less than the meals' own
+    # times added up (a ratio, so a busy machine slowing every meal alike does not fail it).
+    one_by_one = sum(run.finished - run.began for run in runs)
+    assert wall < one_by_one / 4, f"20 meals took {wall:.1f} s, {one_by_one:.1f} s added up"
     assert statistics.median(p for run in runs for p in run.post_ms) < 1000
 
 
