@@ -15,29 +15,16 @@ run without ``ProtocolConfig.frontier`` computes none of it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.protocol.config import ProtocolConfig, Tally
 from biteask.protocol.holdout import END_TO_END
-from biteask.protocol.simulation import RunOutcome, SplitFeatures, Stage, end_to_end_stages
-from biteask.rules import Rule
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.protocol.simulation import SplitFeatures, Stage, end_to_end_stages
+from biteask.spec import MODULES, Mode, Split
 
-
-class _Runner(Protocol):
-    config: ProtocolConfig
-
-    def rule(self, module: Module, rule_name: str, epsilon: float | None) -> Rule: ...
-
-    def simulate(
-        self,
-        features: dict[str, SplitFeatures],
-        runs: list[list[Stage]],
-        split: Split,
-        mode: Mode,
-        keep_tables: bool,
-    ) -> list[RunOutcome]: ...
+if TYPE_CHECKING:  # the run reads this module: a cycle at run time
+    from biteask.protocol.runner import ProtocolRun
 
 
 def frontier_rules(config: ProtocolConfig) -> list[tuple[str, tuple[float, ...]]]:
@@ -50,7 +37,7 @@ def frontier_rules(config: ProtocolConfig) -> list[tuple[str, tuple[float, ...]]
     return out
 
 
-def add_frontier(run: _Runner, features: dict[str, SplitFeatures], tally: Tally) -> None:
+def add_frontier(run: ProtocolRun, features: dict[str, SplitFeatures], tally: Tally) -> None:
     """Every knob value of every rule with one, on these test dishes; added to the tally.
 
     Called once per chunk of test dishes (the counts add up over chunks).

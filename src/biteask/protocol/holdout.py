@@ -21,15 +21,18 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import replace
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from biteask.foods import Dish
 from biteask.metrics import Confusion, FirstStep
 from biteask.protocol.config import ProtocolConfig, Tally
-from biteask.protocol.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
+from biteask.protocol.simulation import RunOutcome, iter_dish_chunks
 from biteask.spec import MODULES, Mode, Module, Split
+
+if TYPE_CHECKING:  # the run reads this module: a cycle at run time
+    from biteask.protocol.runner import ProtocolRun
 
 #: The split name of the independent draw of the calibration dishes.
 HOLDOUT = "holdout"
@@ -40,37 +43,6 @@ HOLDOUT_STREAM = 2
 #: What the holdout's image ids end with.
 HOLDOUT_SUFFIX = "@holdout"
 NO_FIRST = FirstStep(Confusion(0, 0, 0, 0))
-
-
-class _Runner(Protocol):
-    """What :func:`run_holdout` needs of a protocol run."""
-
-    @property
-    def config(self) -> ProtocolConfig: ...
-
-    def features(
-        self, dishes: Sequence[Dish], rng: np.random.Generator
-    ) -> dict[str, SplitFeatures]: ...
-
-    def test_runs(
-        self,
-        module: Module,
-        best: dict[tuple[str, str], float | None],
-        features: dict[str, SplitFeatures],
-    ) -> list[list[Stage]]: ...
-
-    def end_to_end_runs(
-        self, best: dict[tuple[str, str], float | None], features: dict[str, SplitFeatures]
-    ) -> list[list[Stage]]: ...
-
-    def simulate(
-        self,
-        features: dict[str, SplitFeatures],
-        runs: list[list[Stage]],
-        split: Split,
-        mode: Mode,
-        keep_tables: bool,
-    ) -> list[RunOutcome]: ...
 
 
 def holdout_dishes(calibration_dishes: Iterable[Dish]) -> Iterable[Dish]:
@@ -112,7 +84,7 @@ def keep_firsts(
         tally.first_step[(module, name, split)] = first
 
 
-def run_holdout(run: _Runner, calibration_dishes: Iterable[Dish], tally: Tally) -> None:
+def run_holdout(run: ProtocolRun, calibration_dishes: Iterable[Dish], tally: Tally) -> None:
     """Every rule at its best ε on the holdout split: first steps per module and end to end."""
     config = run.config
     rng = np.random.default_rng([config.seed, HOLDOUT_STREAM])
