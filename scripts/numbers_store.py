@@ -184,3 +184,34 @@ def read_store(script: Path) -> dict[str, Any]:
 def changed_code(stored: dict[str, str], now: dict[str, str]) -> list[str]:
     """Files whose hash differs, or that appear in only one of the two."""
     return sorted(k for k in stored.keys() | now.keys() if stored.get(k) != now.get(k))
+
+
+def refresh_code(script: Path) -> list[str]:
+    """After a change that moves code but not numbers: record the code's new hashes.
+
+    Runs the probe; if its block is the stored one, character for character,
+    the stored ``inputs`` are kept and only ``code`` is rewritten; otherwise a
+    RuntimeError says to regenerate with ``--write``. Returns the files whose
+    hash changed. The probe covers a few seeds only, so this is for changes
+    shown byte-identical on the protocol's own outputs first
+    (``scripts/byte_identical.sh``), such as moving modules into packages.
+    """
+    stored = read_store(script)
+    now = run_probe(script)
+    if now["probe"] != stored["probe"]:
+        raise RuntimeError(
+            f"{script.name}: the probe's block changed; regenerate with "
+            f"`python scripts/{script.name} --write`"
+        )
+    write_store(script, stored["inputs"], now)
+    return changed_code(stored["code"], now["code"])
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Record the new code hashes of a numbers store.")
+    parser.add_argument("--refresh", nargs="+", type=Path, required=True, metavar="SCRIPT")
+    for script in parser.parse_args().refresh:
+        moved = refresh_code(script.resolve())
+        print(f"{script}: {len(moved)} files' hashes recorded anew")

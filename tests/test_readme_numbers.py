@@ -14,9 +14,12 @@ seeds would move, and the cure for either failure is one command,
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 from types import ModuleType
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 REGENERATE = "python scripts/readme_numbers.py --write"
@@ -139,3 +142,22 @@ def test_the_tables_say_whether_a_rule_beats_random_at_its_own_questions() -> No
     assert script.versus_random(doc, "m1", "random") == "-"
     assert script.versus_random({}, "m1", "rule_2") == "-"
     assert script.RULES[-2:] == ("random", "oracle")
+
+
+def test_refresh_keeps_the_numbers_and_refuses_a_changed_probe(tmp_path: Path) -> None:
+    _script()
+    from numbers_store import read_store, refresh_code
+
+    # A stand-in script whose probe prints the block "A" and one code hash.
+    script = tmp_path / "fake_numbers.py"
+    printed = {"probe": "A", "code": {"x.py": "new"}}
+    script.write_text(f"print({json.dumps(json.dumps(printed))})\n", encoding="utf-8")
+    stored = {"generated_by": "-", "probe": "A", "code": {"x.py": "old"}, "inputs": {"n": 1}}
+    script.with_suffix(".json").write_text(json.dumps(stored), encoding="utf-8")
+    assert refresh_code(script) == ["x.py"]
+    after = read_store(script)
+    assert (after["probe"], after["code"], after["inputs"]) == ("A", {"x.py": "new"}, {"n": 1})
+    # A probe that computes another block: the numbers moved, so no refresh.
+    script.write_text(f"print({json.dumps(json.dumps({**printed, 'probe': 'B'}))})\n")
+    with pytest.raises(RuntimeError, match="regenerate"):
+        refresh_code(script)
