@@ -23,7 +23,7 @@ from typing import Any, cast
 import numpy as np
 
 from biteask.decision_table import DecisionTable, table_of
-from biteask.engine_gather import Gathered, gather, history
+from biteask.engine_gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.metrics import (
     Confusion,
     EndToEndOutcome,
@@ -35,7 +35,7 @@ from biteask.metrics import (
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.rules.base import ElementwiseEpsilon, tags_of
-from biteask.rules.memory import AnswerMemory
+from biteask.rules.memory import NO_FOOD, AnswerMemory, FoodMemory, meal_verdicts
 from biteask.rules.reference import oracle_questions
 from biteask.samples import ModuleFeatures
 from biteask.spec import Module, module_named
@@ -222,6 +222,7 @@ class _Lockstep:
         self.planned = np.zeros(self.n_runs * self.n_dishes, dtype=bool)
         n_instances = int(layout.max()) + 1 if layout.size else 0
         self.memory = AnswerMemory(self.n_stages, self.n_runs, n_instances, memory)
+        self.food = FoodMemory(self.n_stages)
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -241,16 +242,23 @@ class _Lockstep:
             # Whether the upstream module's label is the person's (asked now, or a
             # remembered answer): the next stage is then told the truth.
             informed = asked_before
+            # The food each item is believed to be: stage 0's answer, or the person's label.
+            food = np.full(lanes.size, NO_FOOD, dtype=np.int64)
             self.row_lanes.append(lanes)
             for k in range(self.n_stages):
                 query_type = self.runs[0][k].spec.query_type
                 w = self.tracker.predict(lanes, query_type)
                 first: dict[str, FloatArray] | None = {} if t == 0 else None
-                queried, correct = self._decide_stage(k, step, w, (asked_before, informed), first)
+                upstream = (asked_before, informed, food)
+                queried, correct = self._decide_stage(k, step, w, upstream, first)
                 if first is not None:
                     self.first.add(k, lanes, queried, correct, first)
                 remembered = self.memory.recall(k, step.run_of, step.inst)
                 informed = queried | remembered if self.memory.enabled else queried
+                truth = true_tokens(self.runs[0][k].features, step.inst)
+                if k == 0:
+                    food = np.where(informed, truth, food)
+                self.food.note_answers(k, lanes, food, queried, truth)
                 self.memory.note(k, step.run_of, step.inst, queried)
                 self.tracker.observe(lanes, query_type, queried)
                 self.row_queried[k].append(queried)
@@ -259,24 +267,27 @@ class _Lockstep:
                 asked_before = queried
             self.tracker.tick(lanes)
             self.clock[lanes] += 1
+            self.food.note_failures(lanes[~done], food[~done])
             lanes = lanes[~done]
+        self.food.next_item()
 
     def _decide_stage(
         self,
         k: int,
         step: _Step,
         w: FloatArray,
-        upstream: tuple[BoolArray, BoolArray],
+        upstream: tuple[BoolArray, BoolArray, IntArray],
         first: dict[str, FloatArray] | None = None,
     ) -> tuple[BoolArray, BoolArray]:
         """Stage ``k``'s decisions and correctness on every lane of ``step``.
 
-        ``upstream`` is, per lane, whether the previous stage asked and whether
-        its label is the person's (asked, or remembered with memory on).
+        ``upstream`` is, per lane, whether the previous stage asked, whether
+        its label is the person's (asked, or remembered with memory on), and the
+        food the item is believed to be (stage 0 writes its own answers there).
         ``first`` (first timestep only) receives, per lane, the quantities the
         rules name in ``first_step_metrics`` (NaN for lanes of other rules).
         """
-        asked_before, informed = upstream
+        asked_before, informed, food = upstream
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         stage0 = self.runs[0][k]
@@ -306,10 +317,12 @@ class _Lockstep:
                 )
             else:
                 got = common if hi - lo == n else common.part(lo, hi)
-            feats = got.features
+            at = (step.lanes[lo:hi], food[lo:hi])
+            feats, recalled = meal_features(self.food, k, got, block.uses_batch, at)
             ok = got.correct(block.uses_batch)
             verdicts = self._verdicts(k, block, step, slice(lo, hi), feats, w, got)
             if self.memory.enabled:
+                verdicts, ok = meal_verdicts(feats, verdicts, ok, recalled)
                 verdicts, ok = self._recalled(k, step, slice(lo, hi), verdicts, ok)
             queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
             if first is not None:

@@ -17,6 +17,7 @@ import numpy as np
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import TimestepFeatures
 from biteask.rules.base import HistoryArrays, PredictionSet
+from biteask.rules.memory import NO_FOOD, NOT_ASKED, FoodMemory
 from biteask.samples import ModuleFeatures
 
 
@@ -29,6 +30,8 @@ class Gathered:
     correct_majority: BoolArray
     truth_rank: IntArray | None = None
     truth_confidence: FloatArray | None = None
+    #: The true token per lane (what a person asked answers), where the features know it.
+    truth: IntArray | None = None
 
     def part(self, lo: int, hi: int) -> Gathered:
         """Lanes ``lo`` … ``hi − 1`` (views, no copies)."""
@@ -38,6 +41,7 @@ class Gathered:
             self.correct_majority[lo:hi],
             None if self.truth_rank is None else self.truth_rank[lo:hi],
             None if self.truth_confidence is None else self.truth_confidence[lo:hi],
+            None if self.truth is None else self.truth[lo:hi],
         )
 
     def correct(self, uses_batch: bool) -> BoolArray:
@@ -95,6 +99,7 @@ def gather(
         np.where(informed, after.correct_majority, got.correct_majority),
         _either(informed, after.truth_rank, got.truth_rank),
         _either(informed, after.truth_confidence, got.truth_confidence),
+        _either(informed, after.truth, got.truth),
     )
 
 
@@ -114,6 +119,33 @@ def history(t: int, asked: BoolArray, upstream_asked: BoolArray, meal: IntArray)
     )
 
 
+def meal_features(
+    memory: FoodMemory, k: int, got: Gathered, uses_batch: bool, at: tuple[IntArray, IntArray]
+) -> tuple[TimestepFeatures, BoolArray | None]:
+    """Stage ``k``'s features with what the meal taught of each item's believed food.
+
+    ``at`` holds the lanes (the meals) and their believed food; stage 0 writes
+    its own answer into the food (the batch's majority for batch rules) before
+    it is looked up. Also, after stage 0, whether the person's earlier answer
+    about the food is right for this item (the engine's truth; None at stage 0).
+    """
+    lanes, food = at
+    if k == 0:
+        food[:] = got.features.majority_id if uses_batch else got.features.top_id
+    failures, answer = memory.recall(k, lanes, food)
+    feats = replace(got.features, food_failures=failures, food_asked=answer != NOT_ASKED)
+    right = None if k == 0 or got.truth is None else answer == got.truth
+    return feats, right
+
+
+def true_tokens(source: ModuleFeatures, inst: IntArray) -> IntArray:
+    """The true token of each instance (what a person asked answers; NO_FOOD: not known)."""
+    if source.truth is None:
+        return np.full(inst.size, NO_FOOD, dtype=np.int64)
+    truth: IntArray = source.truth[inst]
+    return truth
+
+
 def _take(source: ModuleFeatures, at: tuple[IntArray, IntArray]) -> Gathered:
     return Gathered(
         source.features.take(at),
@@ -121,6 +153,7 @@ def _take(source: ModuleFeatures, at: tuple[IntArray, IntArray]) -> Gathered:
         source.correct_majority[at],
         None if source.truth_rank is None else source.truth_rank[at],
         None if source.truth_confidence is None else source.truth_confidence[at],
+        None if source.truth is None else source.truth[at[0]],
     )
 
 

@@ -78,7 +78,8 @@ class ModuleFeatures:
     ``features`` is what a rule may see. The rest is the engine's own, never a
     rule's: correctness, and (where conformal rules run) ``truth_rank``, the
     rank of the truth among the first trial's candidates (-1: not one), and
-    ``truth_confidence``, the first trial's confidence in it (0 if not one).
+    ``truth_confidence``, the first trial's confidence in it (0 if not one);
+    ``truth``, the true token per instance (what a person asked answers).
     """
 
     features: TimestepFeatures
@@ -87,6 +88,7 @@ class ModuleFeatures:
     vocabulary: Vocabulary
     truth_rank: IntArray | None = None
     truth_confidence: FloatArray | None = None
+    truth: IntArray | None = None
 
     @classmethod
     def from_samples(cls, samples: ModuleSamples) -> ModuleFeatures:
@@ -95,7 +97,8 @@ class ModuleFeatures:
         n_batch = samples.settings.n_batch
         correct_single = samples.correct[:, ::n_batch]
         correct_majority = features.majority_id == samples.truth[:, None]
-        return cls(features, correct_single, correct_majority, samples.outputs.vocabulary)
+        vocabulary = samples.outputs.vocabulary
+        return cls(features, correct_single, correct_majority, vocabulary, truth=samples.truth)
 
     def correct_for(self, rule: QueryRule) -> BoolArray:
         """Correctness as the rule sees it: majority token for batch rules, else trial 0."""
@@ -114,6 +117,7 @@ class ModuleFeatures:
             self.vocabulary,
             None if self.truth_rank is None else _own(self.truth_rank),
             None if self.truth_confidence is None else _own(self.truth_confidence),
+            None if self.truth is None else _own(self.truth),
         )
 
 

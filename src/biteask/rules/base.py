@@ -51,7 +51,11 @@ class TimestepFeatures:
     ``upstream_asked`` whether the module upstream of this one (whose answer
     this module is told) asked at this attempt (False for the first module);
     ``meal`` an id of the meal (one workload session) each instance belongs
-    to, for a rule that learns as a meal goes.
+    to, for a rule that learns as a meal goes. What the meal taught, by the
+    food the robot believes the item is (its first module's answer, or the
+    person's label; never the truth): ``food_failures`` the failed attempts at
+    earlier items of this meal believed to be the same food; ``food_asked``
+    whether this module asked the person about an earlier item of that food.
 
     ``draw`` is a uniform number in [0, 1) fixed per decision, a stable hash
     of (the run's seed, module, dish, item, timestep), for a rule that asks at
@@ -75,6 +79,8 @@ class TimestepFeatures:
     upstream_asked: BoolArray | None = None
     meal: IntArray | None = None
     draw: FloatArray | None = None
+    food_failures: IntArray | None = None
+    food_asked: BoolArray | None = None
 
     @classmethod
     def from_batch(cls, batch: OutputArrays) -> TimestepFeatures:
@@ -142,6 +148,8 @@ class TimestepFeatures:
             meal=history.meal,
             # The engine's draws come with the features; one decision's with its history.
             draw=self.draw if history.draw is None else history.draw,
+            food_failures=history.food_failures,
+            food_asked=history.food_asked,
         )
 
     @property
@@ -161,17 +169,16 @@ class HistoryArrays:
     meal: IntArray | None = None
     #: The decision's seeded draw (see :class:`TimestepFeatures`), when given with the history.
     draw: FloatArray | None = None
+    food_failures: IntArray | None = None
+    food_asked: BoolArray | None = None
 
     def part(self, lo: int, hi: int) -> HistoryArrays:
         """Instances ``lo`` … ``hi − 1`` (views)."""
-        return HistoryArrays(
-            self.attempt[lo:hi],
-            self.failures[lo:hi],
-            self.asked[lo:hi],
-            self.upstream_asked[lo:hi],
-            None if self.meal is None else self.meal[lo:hi],
-            None if self.draw is None else self.draw[lo:hi],
-        )
+        parts: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            parts[f.name] = None if value is None else value[lo:hi]
+        return HistoryArrays(**parts)
 
 
 @dataclass(frozen=True)
@@ -188,6 +195,8 @@ class ItemHistory:
     upstream_asked: bool = False
     #: The decision's seeded draw in [0, 1), for a rule that asks at random (None: none).
     draw: float | None = None
+    food_failures: int = 0
+    food_asked: bool = False
 
     def __post_init__(self) -> None:
         if self.attempt < 1 or not 0 <= self.failures < self.attempt:
@@ -195,6 +204,8 @@ class ItemHistory:
                 f"an item's history needs attempt >= 1 and 0 <= failures < attempt, got "
                 f"attempt {self.attempt}, failures {self.failures}"
             )
+        if self.food_failures < 0:
+            raise ValueError(f"food_failures must be >= 0, got {self.food_failures}")
         if self.draw is not None and not 0.0 <= self.draw < 1.0:
             raise ValueError(f"a decision's draw must lie in [0, 1), got {self.draw}")
 
@@ -207,6 +218,8 @@ class ItemHistory:
             np.array([self.upstream_asked]),
             None,
             None if self.draw is None else np.array([self.draw], dtype=np.float64),
+            np.array([self.food_failures], dtype=np.int64),
+            np.array([self.food_asked]),
         )
 
 

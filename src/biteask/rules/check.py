@@ -143,6 +143,8 @@ class _Inputs:
                 np.array([h.asked for h in histories]),
                 np.array([h.upstream_asked for h in histories]),
                 draw=np.array([h.draw for h in histories], dtype=np.float64),
+                food_failures=np.array([h.food_failures for h in histories], dtype=np.int64),
+                food_asked=np.array([h.food_asked for h in histories]),
             )
         )
 
