@@ -6,14 +6,25 @@ the earlier attempts the robot or the person reported failed, whether this
 module already asked about the bite, and whether the module upstream asked
 at this attempt. It is read from the log, so a resumed session sees what the
 first walk saw.
+
+What the meal taught, by food (``food_failures``, ``food_asked``), is read
+from the earlier bites' attempts: each robot command names the food and
+action the robot acted on (its module's answer, or the person's), and its
+outcome whether it failed. The food is the one the robot believed, never
+the plate's truth.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from biteask.live.log import SessionLog
-from biteask.live.questions import question_id
+from biteask.live.questions import missed_reason, question_id
 from biteask.rules import ItemHistory
-from biteask.spec import MODULES, Module
+from biteask.spec import M1, MODULES, Module
+
+#: Why a first attempt asks, with memory on, when its food failed at an earlier bite.
+FOOD_FAILED_REASON = "This food failed earlier in this meal."
 
 
 def _asked(log: SessionLog, bite: int, timestep: int, module: str) -> bool:
@@ -21,8 +32,61 @@ def _asked(log: SessionLog, bite: int, timestep: int, module: str) -> bool:
     return decided is not None and bool(decided.data.get("queried"))
 
 
-def item_history(log: SessionLog, bite: int, timestep: int, module: Module) -> ItemHistory:
-    """The history of bite ``bite`` as ``module`` decides at timestep ``timestep`` (from 1)."""
+@dataclass(frozen=True)
+class MealStep:
+    """One attempt at an earlier bite of the meal, as the log holds it."""
+
+    bite: int
+    timestep: int
+    food: str
+    action: str
+    failed: bool
+
+
+def meal_steps(log: SessionLog, before: int) -> list[MealStep]:
+    """The attempts at bites before ``before``, in order: the food and action acted on."""
+    steps = []
+    for event in log.events("outcome"):
+        bite = int(event.data.get("bite", before))
+        if bite >= before or event.key is None:
+            continue
+        # An outcome's key is its robot command's key and "/outcome".
+        command = log.find(event.key.removesuffix("/outcome"))
+        if command is None:
+            continue
+        steps.append(
+            MealStep(
+                bite,
+                int(event.data["timestep"]),
+                str(command.data["food"]),
+                str(command.data["action"]),
+                not event.data.get("succeeded"),
+            )
+        )
+    return steps
+
+
+def food_answer(log: SessionLog, bite: int, module: Module, food: str) -> str | None:
+    """The person's latest answer to ``module`` about ``food`` at an earlier bite (None: none).
+
+    For m1 the answer is the food itself (the person named it); for a module
+    told the food (m2), the action the robot then took as the person said.
+    """
+    answer = None
+    for step in meal_steps(log, bite):
+        if step.food == food and _asked(log, step.bite, step.timestep, module.name):
+            answer = step.food if module is M1 else step.action
+    return answer
+
+
+def item_history(
+    log: SessionLog, bite: int, timestep: int, module: Module, food: str | None = None
+) -> ItemHistory:
+    """The history of bite ``bite`` as ``module`` decides at timestep ``timestep`` (from 1).
+
+    ``food`` is the food the robot believes the bite is (m1: its answer; m2:
+    the food it is told); without it the meal's food history is empty.
+    """
     failures = sum(
         1
         for event in log.events("outcome")
@@ -32,9 +96,35 @@ def item_history(log: SessionLog, bite: int, timestep: int, module: Module) -> I
     )
     index = [m.name for m in MODULES].index(module.name)
     upstream = MODULES[index - 1].name if index > 0 else None
+    earlier = [] if food is None else [s for s in meal_steps(log, bite) if s.food == food]
     return ItemHistory(
         attempt=timestep,
         failures=min(failures, timestep - 1),
         asked=any(_asked(log, bite, t, module.name) for t in range(1, timestep)),
         upstream_asked=upstream is not None and _asked(log, bite, timestep, upstream),
+        food_failures=sum(s.failed for s in earlier),
+        food_asked=any(_asked(log, s.bite, s.timestep, module.name) for s in earlier),
     )
+
+
+def ask_reason(log: SessionLog, bite: int, timestep: int, module: Module, food_failed: bool) -> str:
+    """Why the question is asked: the misses at this bite, else a food that failed before."""
+    missed = missed_reason(item_history(log, bite, timestep, module).failures)
+    return missed or (FOOD_FAILED_REASON if food_failed else "")
+
+
+def meal_recall(
+    log: SessionLog, bite: int, timestep: int, module: Module, food: str | None
+) -> str | None:
+    """With memory: the person's earlier answer about ``food`` to a module told it (m2).
+
+    Used at a bite's first try only, and only while the food has not failed
+    at an earlier bite (then the module asks). m1 reuses nothing: its question
+    is which food the bite is, which an earlier bite's label does not say.
+    """
+    if module is M1 or food is None:
+        return None
+    history = item_history(log, bite, timestep, module, food)
+    if history.failures or history.food_failures or not history.food_asked:
+        return None
+    return food_answer(log, bite, module, food)

@@ -42,7 +42,7 @@ import numpy as np
 from biteask.backends.base import Answer, Backend, Query
 from biteask.foods import FoodCatalog
 from biteask.live.camera import CameraBites
-from biteask.live.history import item_history
+from biteask.live.history import ask_reason, item_history, meal_recall
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, bite_question
 from biteask.live.questions import (
@@ -58,7 +58,6 @@ from biteask.live.questions import (
     food_pages,
     gave_up_words,
     label_question,
-    missed_reason,
     other_food_question,
     plate_first,
     question_id,
@@ -259,7 +258,8 @@ class Session(RobotSteps):
         self.history.append(PastQuery(module.query_type, self.clock))
         guess = decision["answer"] or ""
         # At a retry the question says why it is asked ("I missed it once.").
-        reason = missed_reason(item_history(self.log, number, timestep, module).failures)
+        food_failed = bool(decision["quantities"].get("food_failed"))
+        reason = ask_reason(self.log, number, timestep, module, food_failed)
         if module is M1:
             value = await self._ask_food(base, guess, decision["plate"], reason)
         else:
@@ -299,16 +299,22 @@ class Session(RobotSteps):
         w = self.workload.predict(module.query_type, self.clock, self.history)
         recalled = None
         if self.memory is not None:
-            recalled = self.memory.recall(bite_question(bite, module, upstream))
+            recalled = self.memory.recall(bite_question(bite, module, upstream)) or meal_recall(
+                self.log, number, timestep, module, upstream
+            )
         answer: str | None
         quantities: dict[str, float | None]
         if recalled is not None:
             # The person answered this question before: the rule is not consulted.
             queried, quantities, answer = False, {}, recalled
         elif outputs:
-            verdict = rule.decide(outputs, w, item_history(self.log, number, timestep, module))
-            queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
             answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
+            history = item_history(self.log, number, timestep, module, upstream or answer)
+            verdict = rule.decide(outputs, w, history)
+            queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
+            if self.memory is not None and history.food_failures:
+                # What the meal taught (--memory): this food failed at an earlier bite.
+                queried, quantities["food_failed"] = True, 1.0
         else:
             # The model named nothing the rule could weigh: only the person can say.
             queried, quantities, answer = True, {}, None
