@@ -160,3 +160,13 @@ def test_meal_verdicts_without_the_food_history_is_a_clear_error() -> None:
         assert "food_failures" in str(error)
     else:
         raise AssertionError("no error")
+
+
+def test_m2_run_alone_does_not_know_the_food_and_learns_nothing_by_food() -> None:
+    # m2 alone (module mode): its own answers are actions, not foods. A's failed
+    # attempt teaches B nothing by food (before the fix B saw food_failures 1, the
+    # failure counted under the action "scoop").
+    Spy.seen = []
+    stage = Stage("m2", Spy(), M2_TWO)
+    simulate_runs(np.array([[0, 1]]), [[stage]], DecayingWorkload(), "test", T, "module")
+    assert Spy.seen == [(1, 0, False), (2, 0, False), (1, 0, False), (2, 0, False), (3, 0, False)]

@@ -222,7 +222,8 @@ class _Lockstep:
         self.planned = np.zeros(self.n_runs * self.n_dishes, dtype=bool)
         n_instances = int(layout.max()) + 1 if layout.size else 0
         self.memory = AnswerMemory(self.n_stages, self.n_runs, n_instances, memory)
-        self.food = FoodMemory(self.n_stages)
+        # The first stage names the food if it sees only the image (m1; not m2 alone).
+        self.food = FoodMemory(self.n_stages, runs[0][0].spec.upstream is None)
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -256,7 +257,7 @@ class _Lockstep:
                 remembered = self.memory.recall(k, step.run_of, step.inst)
                 informed = queried | remembered if self.memory.enabled else queried
                 truth = true_tokens(self.runs[0][k].features, step.inst)
-                if k == 0:
+                if self.food.names(k):
                     food = np.where(informed, truth, food)
                 self.food.note_answers(k, lanes, food, queried, truth)
                 self.memory.note(k, step.run_of, step.inst, queried)
@@ -318,7 +319,7 @@ class _Lockstep:
             else:
                 got = common if hi - lo == n else common.part(lo, hi)
             at = (step.lanes[lo:hi], food[lo:hi])
-            feats, recalled = meal_features(self.food, k, got, block.uses_batch, at)
+            feats, recalled = meal_features(self.food, k, got, at, block.uses_batch)
             ok = got.correct(block.uses_batch)
             verdicts = self._verdicts(k, block, step, slice(lo, hi), feats, w, got)
             if self.memory.enabled:

@@ -120,21 +120,28 @@ def history(t: int, asked: BoolArray, upstream_asked: BoolArray, meal: IntArray)
 
 
 def meal_features(
-    memory: FoodMemory, k: int, got: Gathered, uses_batch: bool, at: tuple[IntArray, IntArray]
+    memory: FoodMemory,
+    k: int,
+    got: Gathered,
+    at: tuple[IntArray, IntArray],
+    uses_batch: bool,
 ) -> tuple[TimestepFeatures, BoolArray | None]:
     """Stage ``k``'s features with what the meal taught of each item's believed food.
 
-    ``at`` holds the lanes (the meals) and their believed food; stage 0 writes
-    its own answer into the food (the batch's majority for batch rules) before
-    it is looked up. Also, after stage 0, whether the person's earlier answer
-    about the food is right for this item (the engine's truth; None at stage 0).
+    ``at`` holds the lanes (the meals) and their believed food. The stage
+    that names the food (``memory.names(k)``: m1) first writes its own
+    answer there (the batch's majority for a batch rule). Without such a
+    stage (m2 run alone) the food is unknown and the meal teaches nothing by
+    food. Also, for a stage told the food, whether the person's earlier
+    answer about it is right for this item (the engine's truth; else None).
     """
     lanes, food = at
-    if k == 0:
+    names_food = memory.names(k)
+    if names_food:
         food[:] = got.features.majority_id if uses_batch else got.features.top_id
     failures, answer = memory.recall(k, lanes, food)
     feats = replace(got.features, food_failures=failures, food_asked=answer != NOT_ASKED)
-    right = None if k == 0 or got.truth is None else answer == got.truth
+    right = None if names_food or got.truth is None else answer == got.truth
     return feats, right
 
 

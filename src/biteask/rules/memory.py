@@ -119,9 +119,17 @@ class FoodMemory:
     are its ``failures`` and ``asked``.
     """
 
-    def __init__(self, n_stages: int) -> None:
+    def __init__(self, n_stages: int, first_names_food: bool = True) -> None:
         self.failed = _Book()
         self.answers = [_Book() for _ in range(n_stages)]
+        self.first_names_food = first_names_food
+
+    def names(self, stage: int) -> bool:
+        """Whether ``stage`` names the food (the first, if it sees only the image: m1).
+
+        Without such a stage (m2 run alone) every food is unknown: nothing is learned.
+        """
+        return stage == 0 and self.first_names_food
 
     @staticmethod
     def keys(meals: IntArray, foods: IntArray) -> IntArray:
