@@ -11,7 +11,10 @@ from typing import ClassVar
 
 import numpy as np
 
+from biteask.backends.simulated import SimulatedBackend
 from biteask.engine import RunOutcome
+from biteask.experiment import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import FloatArray, Vocabulary
 from biteask.rules import AlwaysQuery, NeverQuery, Rule, TimestepFeatures, Verdicts
 from biteask.rules.memory import FoodMemory, meal_verdicts
@@ -170,3 +173,35 @@ def test_m2_run_alone_does_not_know_the_food_and_learns_nothing_by_food() -> Non
     stage = Stage("m2", Spy(), M2_TWO)
     simulate_runs(np.array([[0, 1]]), [[stage]], DecayingWorkload(), "test", T, "module")
     assert Spy.seen == [(1, 0, False), (2, 0, False), (1, 0, False), (2, 0, False), (3, 0, False)]
+
+
+class FoodShy(Rule):
+    """Asks iff this food failed at an earlier item of the meal; logs what it read."""
+
+    name = "food_shy"
+    title = "FOOD SHY"
+    colour = "tab:olive"
+
+    def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
+        assert features.food_failures is not None and features.food_asked is not None
+        logged = {
+            "food_failures": features.food_failures.astype(np.float64),
+            "food_asked": features.food_asked.astype(np.float64),
+        }
+        return Verdicts(features.food_failures > 0, {**logged, **self.common(workload)})
+
+
+def food_shy(keep_tables: bool) -> ProtocolResult:
+    catalog = default_catalog()
+    config = ProtocolConfig(rules=("baseline", FoodShy))  # type: ignore[arg-type]
+    backend = SimulatedBackend(catalog, seed=1)
+    return run_protocol(backend, load_dishes(catalog), catalog, config, keep_tables=keep_tables)
+
+
+def test_the_metrics_only_run_fills_the_food_history_the_same_way() -> None:
+    # Seed 1: on a test dish m1 names a food that failed at an earlier item (the
+    # paper's dishes hold each food once, so only through a wrong answer of m1).
+    full, lean = food_shy(True), food_shy(False)
+    shy = [t for t in full.tables if t.rule == "food_shy" and t.mode == "end_to_end"]
+    assert any(t.quantities["food_failures"].any() for t in shy)
+    assert lean.results == full.results and lean.end_to_end == full.end_to_end

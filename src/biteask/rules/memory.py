@@ -15,6 +15,16 @@ look up a similar image by item position, which the simulator has no use for.
 
 Without memory the repeats are counted, so a study gives the repeat-question
 rate with and without it.
+
+**What the meal teaches, by food** (:class:`FoodMemory`): the outcomes of
+earlier items, keyed by the food the robot believed each was (m1's answer,
+or the person's label; never the truth). Every rule sees them as
+``food_failures`` and ``food_asked``, memory or not; with memory
+:func:`meal_verdicts` changes any rule's verdicts: a food that failed at an
+earlier item is asked about, and m2 uses the person's earlier action for the
+same food at an item's first attempt. The paper's dishes hold each food
+once (a dishes file may not list a food twice), so offline these fire only
+where m1 names a food of an earlier item, mostly wrongly.
 """
 
 from __future__ import annotations
