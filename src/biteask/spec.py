@@ -12,7 +12,9 @@ layer branches on a module's name:
 * what it sees from upstream (m2 sees the label m1 gave, or the person said),
 * its prompt (the system instructions and the question of one request).
 
-A third module (say, "is this bite ready") is one more :class:`Module`.
+A third module (say, "is this bite ready") is one more :class:`Module`; a
+pipeline read from a file (:func:`biteask.formats.modules.load_modules`) is a
+tuple of them, checked by :func:`check_pipeline`.
 
 >>> item = FoodItem("banana", "skewer")
 >>> M2.upstream is M1, M1.truth(item), M2.truth(item)
@@ -25,9 +27,10 @@ True
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
+from itertools import pairwise
 
 from biteask.foods import FoodCatalog, FoodItem
 
@@ -129,6 +132,9 @@ class Module:
     question: Callable[[str | None], str] = field(repr=False)
     upstream: Module | None = None
     per_item: bool = False
+    #: Parameters of the built-in simulator for this module (a module file may
+    #: give them; None: the simulator's profile or its stated default).
+    simulator: Mapping[str, float] | None = field(default=None, repr=False)
 
     def __str__(self) -> str:
         return self.name
@@ -169,3 +175,31 @@ def module_named(name: str | Module, modules: tuple[Module, ...] = MODULES) -> M
             return module
     known = ", ".join(m.name for m in modules)
     raise ValueError(f"unknown module {name!r}; expected one of {known}")
+
+
+def check_pipeline(modules: tuple[Module, ...]) -> None:
+    """Refuse a pipeline the protocol cannot run (ValueError saying why).
+
+    A pipeline is a chain, upstream first: its first module names the items on
+    the plate (``per_item``, m1) and sees only the image; every later module is
+    told the answer of the module just before it, and names are unique.
+    """
+    if not modules:
+        raise ValueError("a pipeline needs at least one module")
+    names = [m.name for m in modules]
+    for name in names:
+        if names.count(name) > 1:
+            raise ValueError(f"module {name!r} appears twice in the pipeline")
+    first = modules[0]
+    if not first.per_item or first.upstream is not None:
+        raise ValueError(
+            f"the first module ({first.name}) must name the plate's items (as m1 does)"
+        )
+    for before, module in pairwise(modules):
+        if module.per_item:
+            raise ValueError(f"only the first module may name the plate's items, not {module.name}")
+        if module.upstream is not before:
+            upstream = module.upstream.name if module.upstream else "nothing"
+            raise ValueError(
+                f"module {module.name} is told {upstream}'s answer, but follows {before.name}"
+            )
