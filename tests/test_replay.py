@@ -241,6 +241,6 @@ def test_a_trial_where_m1_named_nothing_counts_as_wrong_and_m2_is_not_asked(
     test = result.samples["test"]
     i = next(k for k, inst in enumerate(test.instances) if inst.instance_id == first_test.instance)
     assert not test.m1.correct[i, 0]
-    assert test.m1_labels[i, 0] == NO_TOKEN
+    assert test.m1.outputs.top_ids[i, 0] == NO_TOKEN
     assert test.m2.outputs.top_ids[i, 0] == NO_TOKEN  # m2 had no label to act on
     assert not test.m2.correct[i, 0]

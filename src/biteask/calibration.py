@@ -33,7 +33,7 @@ from biteask.outputs import (
     OutputArrays,
     Vocabulary,
 )
-from biteask.spec import M1, Module, module_named
+from biteask.spec import MODULES, Module, module_named
 from biteask.substitute import gather_detections, resolve_targets
 
 #: Slack for the closed-interval tests: confidences have two decimals, and
@@ -326,36 +326,50 @@ def truth_confidence(outputs: OutputArrays, truth: Sequence[str]) -> FloatArray:
     return result
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class CalibrationData:
-    """The calibration datasets of m1 and m2 and their confidence intervals."""
+    """The calibration dataset and confidence intervals of every module, upstream first.
 
-    m1_data: ModuleCalibration
-    m2_data: ModuleCalibration
+    ``CalibrationData(m1, m2)`` holds the paper's two; a longer pipeline names
+    its modules: ``CalibrationData(m1, m2, m3, modules=pipeline)``.
+    """
+
+    datasets: tuple[ModuleCalibration, ...]
+    modules: tuple[Module, ...]
+
+    def __init__(
+        self, *datasets: ModuleCalibration, modules: tuple[Module, ...] | None = None
+    ) -> None:
+        modules = MODULES if modules is None else modules
+        if len(datasets) != len(modules):
+            names = ", ".join(m.name for m in modules)
+            raise ValueError(f"{len(datasets)} calibration datasets for the modules {names}")
+        object.__setattr__(self, "datasets", datasets)
+        object.__setattr__(self, "modules", modules)
 
     @property
     def m1(self) -> ConfidenceIntervals:
         """m1's intervals."""
-        return self.m1_data.intervals
+        return self.intervals("m1")
 
     @property
     def m2(self) -> ConfidenceIntervals:
         """m2's intervals."""
-        return self.m2_data.intervals
+        return self.intervals("m2")
 
     @property
     def m1_entries(self) -> tuple[CalibrationEntry, ...]:
         """m1's calibration entries."""
-        return self.m1_data.entries()
+        return self.of("m1").entries()
 
     @property
     def m2_entries(self) -> tuple[CalibrationEntry, ...]:
         """m2's calibration entries."""
-        return self.m2_data.entries()
+        return self.of("m2").entries()
 
     def of(self, module: Module | str) -> ModuleCalibration:
-        """The calibration dataset of ``module`` (an unknown name is a ValueError, not m2)."""
-        return self.m1_data if module_named(module) is M1 else self.m2_data
+        """The calibration dataset of ``module`` (an unknown name is a ValueError)."""
+        return self.datasets[self.modules.index(module_named(module, self.modules))]
 
     def intervals(self, module: Module | str) -> ConfidenceIntervals:
         """The intervals of ``module``."""
@@ -387,47 +401,54 @@ def build_calibration(
     label_vocabulary: Vocabulary,
     action_vocabulary: Vocabulary,
     actions: Sequence[str] | None = None,
+    modules: tuple[Module, ...] = MODULES,
+    vocabularies: Sequence[Vocabulary] | None = None,
 ) -> CalibrationData:
-    """Build both calibration datasets exactly as Section II-A describes.
+    """Build every module's calibration dataset exactly as Section II-A describes.
 
     m1 is run once on every distinct image of ``images``; every food item on
     an image is a target, resolved with :func:`resolve_targets` (substitute
     rule, drawn with ``rng``). m2 is then asked, for each target, about the
-    label that stands for it (identified or substituted). ``actions`` is the
-    action space (default: the tokens of ``action_vocabulary``); items with
-    another action are context, not targets.
+    label that stands for it (identified or substituted), and each later
+    module about its upstream's answer. ``actions`` is the action space
+    (default: the tokens of ``action_vocabulary``); items with another action
+    are context, not targets. ``vocabularies`` holds every module's answer
+    vocabulary (default: the labels and the actions, for m1 and m2).
     """
+    vocabularies = tuple(vocabularies or (label_vocabulary, action_vocabulary)[: len(modules)])
     groups = calibration_instances(images, actions or tuple(action_vocabulary.tokens))
     if not groups:
         raise ValueError("the calibration set is empty: no calibration dish has a plate image")
-    instances, m1_outputs, identified = _calibrate_m1(backend, groups, rng, label_vocabulary)
+    instances, m1_outputs, identified = _calibrate_m1(backend, groups, rng, vocabularies[0])
     ids = [inst.instance_id for inst in instances]
-    m1 = ModuleCalibration.from_arrays(
-        ids, m1_outputs, [inst.target.label for inst in instances], identified
-    )
-    # m2 hears the label that stands for the target (identified or substituted).
-    # Where m1 named nothing (NO_TOKEN), m2 is not asked (see ask_actions).
-    label_ids = m1_outputs.top_ids
-    requests = ActionRequests(
-        images=instances,
-        image_index=np.arange(len(instances)),
-        target_index=np.array(
-            [inst.items.index(inst.target) for inst in instances], dtype=np.int64
-        ),
-        label_ids=label_ids,
-        trials=np.zeros(len(instances), dtype=np.int64),
-        label_vocabulary=label_vocabulary,
-        purpose="calibration",
-    )
-    m2_answers = ask_actions(backend, requests, action_vocabulary)
-    truth_actions = np.array([action_vocabulary.id(inst.target.action) for inst in instances])
-    m2 = ModuleCalibration.from_arrays(
-        ids,
-        m2_answers,
-        [inst.target.action for inst in instances],
-        m2_answers.top_ids == truth_actions,
-    )
-    return CalibrationData(m1, m2)
+    datasets = [
+        ModuleCalibration.from_arrays(
+            ids, m1_outputs, [inst.target.label for inst in instances], identified
+        )
+    ]
+    told = m1_outputs
+    for module, told_vocabulary, vocabulary in zip(
+        modules[1:], vocabularies[:-1], vocabularies[1:], strict=True
+    ):
+        # A module hears what stands for the target upstream (m2: the identified or
+        # substituted label). Where nothing does (NO_TOKEN), it is not asked.
+        requests = ActionRequests(
+            images=instances,
+            image_index=np.arange(len(instances)),
+            target_index=np.array(
+                [inst.items.index(inst.target) for inst in instances], dtype=np.int64
+            ),
+            label_ids=told.top_ids,
+            trials=np.zeros(len(instances), dtype=np.int64),
+            label_vocabulary=told_vocabulary,
+            purpose="calibration",
+            module=module,
+        )
+        told = ask_actions(backend, requests, vocabulary)
+        truth = [module.truth(inst.target) for inst in instances]
+        truth_ids = np.array([vocabulary.id(t) for t in truth])
+        datasets.append(ModuleCalibration.from_arrays(ids, told, truth, told.top_ids == truth_ids))
+    return CalibrationData(*datasets, modules=modules)
 
 
 def _calibrate_m1(

@@ -42,7 +42,7 @@ from biteask.errors import BiteaskInputError
 from biteask.jsonl import iter_jsonl, validate
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.simulation import DecisionTable, SplitSamples
-from biteask.spec import Mode, QueryType, module_named
+from biteask.spec import Mode, module_named
 
 DECISIONS_SCHEMA = "biteask.decisions/2"
 #: The schemas a decision line may have (a /1 line is a /2 line of the old name).
@@ -146,13 +146,8 @@ def table_lines(
     table: DecisionTable, samples: SplitSamples, backend: str, model: str, simulated: bool
 ) -> Iterator[str]:
     """The JSON lines of one decision table (keys in a fixed order)."""
-    module = module_named(table.module)
-    # The answer's space: m1 answers labels, m2 actions (a spec's query type, not its name).
-    vocab = (
-        samples.label_vocabulary
-        if module.query_type is QueryType.LABEL
-        else samples.action_vocabulary
-    )
+    module = module_named(table.module, samples.modules)
+    vocab = samples.vocabulary(module)
     for r in range(len(table)):
         instance = samples.instances[int(table.instance[r])]
         answer_id = int(table.answer[r])

@@ -82,11 +82,12 @@ from biteask.simulation import (
     collect_split_samples,
     end_to_end_stages,
     iter_dish_chunks,
+    pipeline_vocabularies,
     simulate_runs,
     split_features,
     split_trial_blocks,
 )
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 from biteask.workload import DecayingWorkload, WorkloadModel
 
 __all__ = [
@@ -180,6 +181,10 @@ class _Run(LeanRun):
     def __post_init__(self) -> None:
         self.labels = label_vocabulary(self.catalog)
         self.actions = action_vocabulary(self.catalog)
+        self.modules = self.config.modules
+        self.vocabularies = pipeline_vocabularies(
+            self.modules, self.catalog, self.labels, self.actions
+        )
         self.classes: dict[str, type[Rule]] = dict(
             zip(self.config.rules, self.config.rule_classes, strict=True)
         )
@@ -203,6 +208,8 @@ class _Run(LeanRun):
                 self.rng,
                 self.labels,
                 self.actions,
+                modules=self.modules,
+                vocabularies=self.vocabularies,
             )
             # Without the datasets, a chunk's part is cut down to its confidences at once.
             parts.append(part if keep_datasets else intervals_only([part]))
@@ -252,6 +259,7 @@ class _Run(LeanRun):
             self.actions,
             blocks=self.blocks,
             chunk_items=self.config.chunk_items,
+            modules=self.modules,
         )
         parts = split_trial_blocks(drawn, self.blocks)
         seed = self.config.seed if self.config.needs_draws else None
@@ -268,7 +276,7 @@ class _Run(LeanRun):
         return [
             [
                 Stage(
-                    module.name,
+                    module,
                     self.rule(module, name, eps),
                     features[name].features(module.name),
                 )
@@ -287,7 +295,7 @@ class _Run(LeanRun):
         return [
             [
                 Stage(
-                    module.name,
+                    module,
                     self.rule(module, name, best[(module.name, name)]),
                     features[name].features(module.name),
                 )
@@ -302,7 +310,7 @@ class _Run(LeanRun):
         return [
             end_to_end_stages(
                 features[name],
-                {m.name: self.rule(m, name, best[(m.name, name)]) for m in MODULES},
+                {m.name: self.rule(m, name, best[(m.name, name)]) for m in self.modules},
             )
             for name in self.config.rules
         ]
@@ -367,7 +375,7 @@ class _Run(LeanRun):
         for split, group in ((CALIBRATION, calibration_dishes), (TEST, test_dishes)):
             tally.samples[split_key(split)], features[split] = self.draw(group, self.rng)
             self.tick(f"samples ({split})", 1)
-        for module in MODULES:
+        for module in self.modules:
             self.module_with_tables(module, features, tally)
         if self.config.end_to_end:
             self.end_to_end_with_tables(features, tally)

@@ -29,7 +29,7 @@ from biteask.experiment_config import ProtocolConfig, Tally
 from biteask.foods import Dish
 from biteask.metrics import Confusion, FirstStep
 from biteask.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 
 #: The split name of the independent draw of the calibration dishes.
 HOLDOUT = "holdout"
@@ -116,11 +116,11 @@ def run_holdout(run: _Runner, calibration_dishes: Iterable[Dish], tally: Tally) 
     """Every rule at its best ε on the holdout split: first steps per module and end to end."""
     config = run.config
     rng = np.random.default_rng([config.seed, HOLDOUT_STREAM])
-    per_module = {m.name: [NO_FIRST] * len(config.rules) for m in MODULES}
+    per_module = {m.name: [NO_FIRST] * len(config.rules) for m in config.modules}
     together = [NO_FIRST] * len(config.rules)
     for chunk in iter_dish_chunks(holdout_dishes(calibration_dishes), config.chunk_items):
         features = run.features(chunk, rng)
-        for module in MODULES:
+        for module in config.modules:
             runs = run.test_runs(module, tally.best, features)
             outcomes = run.simulate(features, runs, Split.CALIBRATION, Mode.MODULE, False)
             per_module[module.name] = add_firsts(per_module[module.name], stage_firsts(outcomes, 0))
@@ -128,7 +128,7 @@ def run_holdout(run: _Runner, calibration_dishes: Iterable[Dish], tally: Tally) 
             runs = run.end_to_end_runs(tally.best, features)
             outcomes = run.simulate(features, runs, Split.CALIBRATION, Mode.END_TO_END, False)
             together = add_firsts(together, stage_firsts(outcomes, -1))
-    for module in MODULES:
+    for module in config.modules:
         keep_firsts(tally, module.name, config.rules, HOLDOUT, per_module[module.name])
     if config.end_to_end:
         keep_firsts(tally, END_TO_END, config.rules, HOLDOUT, together)

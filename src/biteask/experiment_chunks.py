@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pickle
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import IO
 
 import numpy as np
@@ -22,7 +22,7 @@ from biteask.foods import Dish
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import NO_TOKEN, FloatArray, OutputArrays
 from biteask.simulation import SplitFeatures
-from biteask.spec import M1, M2, Module, Split
+from biteask.spec import Module, Split
 
 NO_DECISIONS = Confusion(0, 0, 0, 0)
 NO_OUTCOME = EndToEndOutcome(NO_DECISIONS, 0, 0)
@@ -48,8 +48,7 @@ class SplitView:
 
 def module_calibration(data: CalibrationData, module: Module) -> ModuleCalibration:
     """The calibration dataset of ``module`` (what its rules are fitted on)."""
-    by_module = {M1.name: data.m1_data, M2.name: data.m2_data}
-    return by_module[module.name]
+    return data.of(module)
 
 
 def merge_calibrations(parts: Sequence[CalibrationData]) -> CalibrationData:
@@ -75,7 +74,7 @@ def merge_calibrations(parts: Sequence[CalibrationData]) -> CalibrationData:
             _join_truth(data),
         )
 
-    return CalibrationData(merge([p.m1_data for p in parts]), merge([p.m2_data for p in parts]))
+    return _per_module(parts, merge)
 
 
 def _join_truth(data: Sequence[ModuleCalibration]) -> FloatArray | None:
@@ -110,7 +109,18 @@ def intervals_only(parts: Sequence[CalibrationData]) -> CalibrationData:
             _join_truth(data),
         )
 
-    return CalibrationData(reduce([p.m1_data for p in parts]), reduce([p.m2_data for p in parts]))
+    return _per_module(parts, reduce)
+
+
+def _per_module(
+    parts: Sequence[CalibrationData],
+    join: Callable[[Sequence[ModuleCalibration]], ModuleCalibration],
+) -> CalibrationData:
+    """``join`` of every chunk's dataset, module by module."""
+    modules = parts[0].modules
+    return CalibrationData(
+        *(join([p.datasets[k] for p in parts]) for k in range(len(modules))), modules=modules
+    )
 
 
 def _pad_rank(array: np.ndarray, width: int, fill: float) -> np.ndarray:

@@ -18,7 +18,7 @@ from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
 from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
 from biteask.rules.conformal import DEFAULT_ALPHA
 from biteask.simulation import DETECTION_CHUNK, DecisionTable, SimulationSettings, SplitSamples
-from biteask.spec import Module, Split
+from biteask.spec import MODULES, Module, Split, check_pipeline
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
@@ -82,6 +82,7 @@ class ProtocolConfig:
     holdout: bool
     memory: bool
     frontier: bool
+    modules: tuple[Module, ...]
 
     def __init__(
         self,
@@ -98,6 +99,7 @@ class ProtocolConfig:
         holdout: bool = False,
         memory: bool = False,
         frontier: bool = False,
+        modules: tuple[Module, ...] = MODULES,
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -121,6 +123,7 @@ class ProtocolConfig:
             holdout=holdout,
             memory=memory,
             frontier=frontier,
+            modules=tuple(modules),
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -169,6 +172,22 @@ class ProtocolConfig:
                 raise BiteaskInputError("--epsilons", f"epsilon must be in (0, 1], got {eps}")
         if self.chunk_items < 1:
             raise BiteaskInputError("chunk_items", f"must be >= 1, got {self.chunk_items}")
+        self._check_modules()
+
+    def _check_modules(self) -> None:
+        """The pipeline is a chain, and a rule that plans a bite of m1 and m2 gets just those."""
+        try:
+            check_pipeline(self.modules)
+        except ValueError as exc:
+            raise BiteaskInputError("--modules", str(exc)) from None
+        if self.modules == MODULES:
+            return
+        names = "+".join(m.name for m in self.modules)
+        for name, cls in zip(self.rules, self.rule_classes, strict=True):
+            if tags_of(cls).plans_bite:
+                raise BiteaskInputError(
+                    "--rules", f"{name} plans a bite of m1 and m2 only, not of {names}"
+                )
 
     def grid(self, rule: str) -> tuple[float | None, ...]:
         """The values swept for ``rule``'s knob: the ε grid for a rule that takes ε, a

@@ -22,7 +22,7 @@ from biteask.experiment_config import ProtocolConfig, Tally
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.rules import Rule
 from biteask.simulation import RunOutcome, SplitFeatures, Stage, end_to_end_stages
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 
 
 class _Runner(Protocol):
@@ -59,16 +59,18 @@ def add_frontier(run: _Runner, features: dict[str, SplitFeatures], tally: Tally)
     if not swept:
         return
     values = [(name, v) for name, grid in swept for v in grid]
-    for module in MODULES:
+    for module in run.config.modules:
         runs = [
-            [Stage(module.name, run.rule(module, name, v), features[name].features(module.name))]
+            [Stage(module, run.rule(module, name, v), features[name].features(module.name))]
             for name, v in values
         ]
         outcomes = run.simulate(features, runs, Split.TEST, Mode.MODULE, False)
         _add(tally.frontier, module.name, values, [o.confusions[0] for o in outcomes])
     if run.config.end_to_end:
         runs = [
-            end_to_end_stages(features[name], {m.name: run.rule(m, name, v) for m in MODULES})
+            end_to_end_stages(
+                features[name], {m.name: run.rule(m, name, v) for m in run.config.modules}
+            )
             for name, v in values
         ]
         outcomes = run.simulate(features, runs, Split.TEST, Mode.END_TO_END, False)

@@ -41,7 +41,7 @@ from biteask.foods import Dish
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
 from biteask.rules import Rule
 from biteask.simulation import RunOutcome, SplitFeatures, Stage, iter_dish_chunks
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 
 #: Calibration instances whose features a lean run keeps in memory for its
 #: end-to-end pass (about 1 KB each with shared samples); beyond, they are
@@ -118,7 +118,7 @@ class LeanRun:
         """Metrics only, one chunk of dishes at a time (see :func:`run_protocol`)."""
         tally = Tally()
         swept, kept = self.lean_sweep(calibration_dishes, spill)
-        for module in MODULES:
+        for module in self.config.modules:
             self.choose(module, swept[module.name], tally)
             keep_sweep_firsts(tally, self.config, module, self.firsts[module.name])
         together = self.lean_test(test_dishes, tally)
@@ -150,8 +150,8 @@ class LeanRun:
         backend is asked for a sample twice.
         """
         n_sweep = sum(len(self.grid(r)) for r in self.config.rules)
-        swept = {m.name: [NO_DECISIONS] * n_sweep for m in MODULES}
-        self.firsts = {m.name: [NO_FIRST] * n_sweep for m in MODULES}
+        swept = {m.name: [NO_DECISIONS] * n_sweep for m in self.config.modules}
+        self.firsts = {m.name: [NO_FIRST] * n_sweep for m in self.config.modules}
         kept: list[dict[str, SplitFeatures] | None] = []
         budget = self.kept_features_items // self.blocks
         for chunk in iter_dish_chunks(calibration_dishes, self.config.chunk_items):
@@ -163,7 +163,7 @@ class LeanRun:
             else:
                 kept.append(None)
                 spill.put(features)
-            for module in MODULES:
+            for module in self.config.modules:
                 runs = self.sweep_runs(module, features)
                 outcomes = self.simulate(features, runs, CALIBRATION, Mode.MODULE, False)
                 swept[module.name] = add_confusions(
@@ -176,13 +176,13 @@ class LeanRun:
     def lean_test(self, test_dishes: SplitView, tally: Tally) -> dict[Split, list[EndToEndOutcome]]:
         """Every module's test at its best ε, chunk by chunk; the end-to-end test outcomes."""
         rules = self.config.rules
-        tested = {m.name: [NO_DECISIONS] * len(rules) for m in MODULES}
+        tested = {m.name: [NO_DECISIONS] * len(rules) for m in self.config.modules}
         together = {split: [NO_OUTCOME] * len(rules) for split in Split}
-        test_firsts = {m.name: [NO_FIRST] * len(rules) for m in MODULES}
+        test_firsts = {m.name: [NO_FIRST] * len(rules) for m in self.config.modules}
         self.firsts[TEST] = [NO_FIRST] * len(rules)
         for chunk in iter_dish_chunks(test_dishes, self.config.chunk_items):
             features = self.features(chunk, self.rng)
-            for module in MODULES:
+            for module in self.config.modules:
                 runs = self.test_runs(module, tally.best, features)
                 outcomes = self.simulate(features, runs, TEST, Mode.MODULE, False)
                 tested[module.name] = add_confusions(
@@ -199,7 +199,7 @@ class LeanRun:
             if self.config.frontier:
                 add_frontier(self, features, tally)
         self.tick("samples (test)", 1)
-        for module in MODULES:
+        for module in self.config.modules:
             keep_firsts(tally, module.name, rules, TEST, test_firsts[module.name])
             for name, confusion in zip(rules, tested[module.name], strict=True):
                 tally.results[(module.name, name, split_key(TEST))] = confusion

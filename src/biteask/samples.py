@@ -1,7 +1,8 @@
 """The samples the offline simulation runs on, and the features rules read of them.
 
-:class:`SplitSamples` holds every model answer of a split (m1, m2 on m1's
-labels, m2 on the true labels) as arrays; :class:`SplitFeatures` holds only the
+:class:`SplitSamples` holds every model answer of a split (per module of the
+pipeline: told its upstream's answer, and told the upstream's truth) as
+arrays; :class:`SplitFeatures` holds only the
 per-timestep features the engine reads, far smaller, so a study can keep
 those and drop the answers.
 """
@@ -18,7 +19,7 @@ from biteask.foods import Dish, PlateImage
 from biteask.outputs import BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.rules import QueryRule, TimestepFeatures
 from biteask.rules.base import tags_of
-from biteask.spec import M1, Module, module_named
+from biteask.spec import Module, module_named
 
 
 @dataclass(frozen=True)
@@ -119,50 +120,77 @@ class ModuleFeatures:
 
 @dataclass(frozen=True)
 class SplitSamples:
-    """Everything the simulation needs for one split: instances, layout, samples."""
+    """Everything the simulation needs for one split: instances, layout, samples.
+
+    ``told[k]`` holds module k's answers when told its upstream's answer of
+    the same trial (m1: its own; m2: told m1's label; a later module: told the
+    answer its upstream gave about the true upstream input, see
+    :func:`~biteask.sampling.collect_split_samples`); ``on_truth[k]`` its
+    answers when told the upstream's truth, what it hears after the upstream
+    module asked (None for the first module).
+    """
 
     instances: tuple[PlateImage, ...]
     dishes: tuple[Dish, ...]
     #: ``layout[d, p]`` — instance index of item p of dish d, or -1.
     layout: IntArray
-    m1: ModuleSamples
-    #: m2 asked about the label m1 gave in the same trial.
-    m2: ModuleSamples
-    #: m2 asked about the ground-truth label (what it gets after an m1 query).
-    m2_on_truth: ModuleSamples
-    #: m1's label id per (instance, trial), in ``label_vocabulary``.
-    m1_labels: IntArray
-    label_vocabulary: Vocabulary
-    action_vocabulary: Vocabulary
+    modules: tuple[Module, ...]
+    told: tuple[ModuleSamples, ...]
+    on_truth: tuple[ModuleSamples | None, ...]
+    vocabularies: tuple[Vocabulary, ...]
+
+    def index(self, module: Module | str) -> int:
+        """The position of ``module`` in the pipeline; ValueError names the known ones."""
+        return self.modules.index(module_named(module, self.modules))
+
+    def samples(self, module: Module | str) -> ModuleSamples:
+        """``module``'s samples (told its upstream's answer)."""
+        return self.told[self.index(module)]
+
+    def vocabulary(self, module: Module | str) -> Vocabulary:
+        """The vocabulary of ``module``'s answers."""
+        return self.vocabularies[self.index(module)]
+
+    @property
+    def m1(self) -> ModuleSamples:
+        """m1's samples."""
+        return self.samples("m1")
+
+    @property
+    def m2(self) -> ModuleSamples:
+        """m2's samples, asked about m1's labels."""
+        return self.samples("m2")
+
+    @property
+    def m2_on_truth(self) -> ModuleSamples:
+        """m2 asked about the ground-truth label (what it gets after an m1 query)."""
+        found = self.on_truth[self.index("m2")]
+        assert found is not None
+        return found
 
     # Features are computed once per split and shared by every rule and ε.
     @cached_property
-    def m1_features(self) -> ModuleFeatures:
-        """Per-timestep features of m1."""
-        return ModuleFeatures.from_samples(self.m1)
+    def told_features(self) -> tuple[ModuleFeatures, ...]:
+        """Per-timestep features of every module (told its upstream's answer)."""
+        return tuple(ModuleFeatures.from_samples(m) for m in self.told)
 
     @cached_property
-    def m2_features(self) -> ModuleFeatures:
-        """Per-timestep features of m2 asked about m1's labels."""
-        return ModuleFeatures.from_samples(self.m2)
-
-    @cached_property
-    def m2_on_truth_features(self) -> ModuleFeatures:
-        """Per-timestep features of m2 asked about the true labels."""
-        return ModuleFeatures.from_samples(self.m2_on_truth)
+    def on_truth_features(self) -> tuple[ModuleFeatures | None, ...]:
+        """Per-timestep features of every module told its upstream's truth."""
+        return tuple(None if m is None else ModuleFeatures.from_samples(m) for m in self.on_truth)
 
     def features(self, module: Module | str) -> ModuleFeatures:
-        """The features of ``module`` (m2: asked about m1's labels)."""
-        return self.m1_features if module_named(module) is M1 else self.m2_features
+        """The features of ``module`` (told its upstream's answer)."""
+        return self.told_features[self.index(module)]
 
     def simulation_features(self) -> SplitFeatures:
         """What the simulation reads of this split (compact: no view keeps raw outputs alive)."""
         return SplitFeatures(
             self.layout,
             len(self.instances),
-            self.m1_features.compact(),
-            self.m2_features.compact(),
-            self.m2_on_truth_features.compact(),
+            self.modules,
+            tuple(f.compact() for f in self.told_features),
+            tuple(None if f is None else f.compact() for f in self.on_truth_features),
         )
 
 
@@ -172,21 +200,45 @@ class SplitFeatures:
 
     Far smaller than :class:`SplitSamples` (``(n, T)`` arrays instead of
     ``(n, T·N_batch, k)`` outputs), so a study or a large run can keep this
-    and drop the model answers.
+    and drop the model answers. ``told`` and ``on_truth`` are per module, as
+    in :class:`SplitSamples`.
     """
 
     #: ``layout[d, p]`` — instance index of item p of dish d, or -1.
     layout: IntArray
     n_instances: int
-    m1: ModuleFeatures
-    #: m2 asked about the label m1 gave in the same trial.
-    m2: ModuleFeatures
-    #: m2 asked about the ground-truth label (what it gets after an m1 query).
-    m2_on_truth: ModuleFeatures
+    modules: tuple[Module, ...]
+    told: tuple[ModuleFeatures, ...]
+    on_truth: tuple[ModuleFeatures | None, ...]
+
+    def index(self, module: Module | str) -> int:
+        """The position of ``module`` in the pipeline; ValueError names the known ones."""
+        return self.modules.index(module_named(module, self.modules))
 
     def features(self, module: Module | str) -> ModuleFeatures:
-        """The features of ``module`` (m2: asked about m1's labels)."""
-        return self.m1 if module_named(module) is M1 else self.m2
+        """The features of ``module`` (told its upstream's answer)."""
+        return self.told[self.index(module)]
+
+    def after_query(self, module: Module | str) -> ModuleFeatures | None:
+        """The features of ``module`` after its upstream asked (None: the first module)."""
+        return self.on_truth[self.index(module)]
+
+    @property
+    def m1(self) -> ModuleFeatures:
+        """m1's features."""
+        return self.features("m1")
+
+    @property
+    def m2(self) -> ModuleFeatures:
+        """m2's features, asked about m1's labels."""
+        return self.features("m2")
+
+    @property
+    def m2_on_truth(self) -> ModuleFeatures:
+        """m2's features asked about the true labels (what it gets after an m1 query)."""
+        found = self.after_query("m2")
+        assert found is not None
+        return found
 
 
 #: The arrays of :class:`TimestepFeatures`, in order.

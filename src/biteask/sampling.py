@@ -12,6 +12,7 @@ split that fits in one chunk is asked in one request per module.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from biteask.backends.batching import ask_actions, detect_foods
 from biteask.foods import Dish, FoodCatalog, PlateImage
 from biteask.outputs import NO_TOKEN, IntArray, OutputArrays, Vocabulary
 from biteask.samples import ModuleSamples, SimulationSettings, SplitSamples
+from biteask.spec import M1, M2, MODULES, Module
 from biteask.substitute import gather_detections, resolve_targets
 
 #: Instances per request batch in the simulation: samples are asked for in
@@ -75,8 +77,17 @@ def collect_split_samples(
     action_vocabulary: Vocabulary,
     blocks: int = 1,
     chunk_items: int = DETECTION_CHUNK,
+    modules: tuple[Module, ...] = MODULES,
 ) -> SplitSamples:
-    """Ask the backend for T·N_batch trials of m1 and m2 on every instance of ``dishes``.
+    """Ask the backend for T·N_batch trials of every module on every instance of ``dishes``.
+
+    m1 answers first; each later module is then told its upstream's answer of
+    the same trial, and (where that differs) its upstream's truth. A module
+    after m2 is told the answer its upstream gave when told *its* truth: that
+    is the answer the pipeline passes on wherever the attempt can still
+    succeed (every earlier module asked or was right); where an earlier
+    module was silently wrong the attempt has failed already, and the later
+    module's decision is then taken on that answer all the same.
 
     With ``blocks > 1`` it asks for ``blocks`` times as many trials (fresh
     answers for each of several rules); :func:`split_trial_blocks` cuts them.
@@ -86,17 +97,11 @@ def collect_split_samples(
     if blocks < 1:
         raise ValueError(f"blocks must be >= 1, got {blocks}")
     chunks = chunk_dishes(dishes, chunk_items) or [tuple(dishes)]
+    pipeline = _Pipeline(
+        modules, pipeline_vocabularies(modules, catalog, label_vocabulary, action_vocabulary)
+    )
     parts = [
-        _collect_chunk(
-            backend,
-            chunk,
-            settings,
-            rng,
-            label_vocabulary,
-            action_vocabulary,
-            blocks,
-            chunk_items,
-        )
+        _collect_chunk(backend, chunk, settings, rng, pipeline, blocks, chunk_items)
         for chunk in chunks
     ]
     if len(parts) == 1:
@@ -104,44 +109,68 @@ def collect_split_samples(
     return _concatenate(parts, tuple(dishes))
 
 
+def pipeline_vocabularies(
+    modules: Sequence[Module],
+    catalog: FoodCatalog,
+    label_vocabulary: Vocabulary,
+    action_vocabulary: Vocabulary,
+) -> tuple[Vocabulary, ...]:
+    """Each module's answer vocabulary: the given ones for m1 and m2, its space for the rest."""
+    given = {M1.name: label_vocabulary, M2.name: action_vocabulary}
+    return tuple(
+        given[m.name] if m in (M1, M2) else Vocabulary(list(m.space(catalog))) for m in modules
+    )
+
+
+@dataclass(frozen=True)
+class _Pipeline:
+    """The modules asked, upstream first, and the vocabulary of each one's answers."""
+
+    modules: tuple[Module, ...]
+    vocabularies: tuple[Vocabulary, ...]
+
+
 def _collect_chunk(
     backend: Backend,
     dishes: tuple[Dish, ...],
     settings: SimulationSettings,
     rng: np.random.Generator,
-    label_vocabulary: Vocabulary,
-    action_vocabulary: Vocabulary,
+    pipeline: _Pipeline,
     blocks: int,
     chunk_items: int,
 ) -> SplitSamples:
     """The samples of one chunk of dishes (see :func:`collect_split_samples`)."""
     instances, layout = dish_layout(dishes)
     trials = settings.n_trials * blocks
-    m1_outputs, truth_labels = _ask_m1(
-        backend, instances, trials, rng, label_vocabulary, chunk_items
-    )
-    m1 = ModuleSamples(m1_outputs, truth_labels, settings)
-    # NO_TOKEN where m1 named nothing: m2 is then not asked (see ask_actions).
-    m1_labels = m1_outputs.top_ids.copy()
-    m2, m2_truth = _ask_m2(
-        backend,
-        instances,
-        (m1_labels, truth_labels),
-        settings,
-        trials,
-        m1_outputs.vocabulary,
-        action_vocabulary,
-    )
+    labels = pipeline.vocabularies[0]
+    m1_outputs, truth_labels = _ask_m1(backend, instances, trials, rng, labels, chunk_items)
+    told: list[ModuleSamples] = [ModuleSamples(m1_outputs, truth_labels, settings)]
+    on_truth: list[ModuleSamples | None] = [None]
+    for k in range(1, len(pipeline.modules)):
+        # NO_TOKEN where the upstream named nothing: the module is then not asked.
+        upstream = on_truth[k - 1] or told[k - 1]
+        module, vocabulary = pipeline.modules[k], pipeline.vocabularies[k]
+        truth = np.array(
+            [vocabulary.id(module.truth(img.target)) for img in instances], dtype=np.int64
+        )
+        asked, after = _ask_told(
+            backend,
+            module,
+            instances,
+            (upstream.outputs.top_ids.copy(), told[k - 1].truth),
+            (pipeline.vocabularies[k - 1], vocabulary),
+            trials,
+        )
+        told.append(ModuleSamples(asked, truth, settings))
+        on_truth.append(ModuleSamples(after, truth, settings))
     return SplitSamples(
         instances,
         tuple(dishes),
         layout,
-        m1,
-        m2,
-        m2_truth,
-        m1_labels,
-        label_vocabulary,
-        action_vocabulary,
+        pipeline.modules,
+        tuple(told),
+        tuple(on_truth),
+        pipeline.vocabularies,
     )
 
 
@@ -176,30 +205,27 @@ def _ask_m1(
     return outputs, np.concatenate([truth for _, truth in resolved])
 
 
-def _ask_m2(
+def _ask_told(
     backend: Backend,
+    module: Module,
     instances: tuple[PlateImage, ...],
-    labels: tuple[IntArray, IntArray],
-    settings: SimulationSettings,
+    told: tuple[IntArray, IntArray],
+    vocabularies: tuple[Vocabulary, Vocabulary],
     trials: int,
-    label_vocabulary: Vocabulary,
-    action_vocabulary: Vocabulary,
-) -> tuple[ModuleSamples, ModuleSamples]:
-    """m2 asked about m1's labels, and about the true labels (what it hears after a query).
+) -> tuple[OutputArrays, OutputArrays]:
+    """``module`` told its upstream's answers, and told the upstream's truth (after a query).
 
-    ``labels`` holds m1's label id per (instance, trial) and the true label id
-    per instance, both in ``label_vocabulary``.
+    ``told`` holds the upstream's answer id per (instance, trial) and its true
+    id per instance, both in ``vocabularies[0]``; the answers are in
+    ``vocabularies[1]``, shaped ``(n, trials, k)``.
     """
     n = len(instances)
-    m1_labels, truth_labels = labels
+    answers, truth_ids = told
     image_index = np.repeat(np.arange(n), trials)
     target_index = np.array(
         [img.items.index(img.target) for img in instances], dtype=np.int64
     ).repeat(trials)
     trial_index = np.tile(np.arange(trials), n)
-    truth_actions = np.array(
-        [action_vocabulary.id(img.target.action) for img in instances], dtype=np.int64
-    )
 
     def ask(label_ids: IntArray, rows: IntArray) -> OutputArrays:
         requests = ActionRequests(
@@ -208,23 +234,23 @@ def _ask_m2(
             target_index[rows],
             label_ids[rows],
             trial_index[rows],
-            label_vocabulary,
+            vocabularies[0],
             "simulation",
+            module,
         )
-        return ask_actions(backend, requests, action_vocabulary)
+        return ask_actions(backend, requests, vocabularies[1])
 
-    flat_labels = m1_labels.reshape(-1)
-    on_m1 = ask(flat_labels, np.arange(n * trials))
-    m2 = ModuleSamples(_reshape(on_m1, n, trials), truth_actions, settings)
-    # After an m1 query m2 hears the true label; ask only where m1 named another.
-    truth_flat = truth_labels.repeat(trials)
-    differs = np.flatnonzero(flat_labels != truth_flat)
-    ids, conf = on_m1.token_ids.copy(), on_m1.confidences.copy()
+    flat = answers.reshape(-1)
+    on_upstream = ask(flat, np.arange(n * trials))
+    # After the upstream asked, the module hears the truth; ask only where it named another.
+    truth_flat = truth_ids.repeat(trials)
+    differs = np.flatnonzero(flat != truth_flat)
+    ids, conf = on_upstream.token_ids.copy(), on_upstream.confidences.copy()
     if differs.size:
         extra = ask(truth_flat, differs)
         ids[differs], conf[differs] = extra.token_ids, extra.confidences
-    on_truth = OutputArrays(action_vocabulary, ids, conf)
-    return m2, ModuleSamples(_reshape(on_truth, n, trials), truth_actions, settings)
+    on_truth = OutputArrays(vocabularies[1], ids, conf)
+    return _reshape(on_upstream, n, trials), _reshape(on_truth, n, trials)
 
 
 def _concatenate(parts: Sequence[SplitSamples], dishes: tuple[Dish, ...]) -> SplitSamples:
@@ -243,17 +269,24 @@ def _concatenate(parts: Sequence[SplitSamples], dishes: tuple[Dish, ...]) -> Spl
             modules[0].settings,
         )
 
+    first = parts[0]
     return SplitSamples(
         instances,
         dishes,
         layout,
-        join([p.m1 for p in parts]),
-        join([p.m2 for p in parts]),
-        join([p.m2_on_truth for p in parts]),
-        np.concatenate([p.m1_labels for p in parts]),
-        parts[0].label_vocabulary,
-        parts[0].action_vocabulary,
+        first.modules,
+        tuple(join([p.told[k] for p in parts]) for k in range(len(first.modules))),
+        tuple(
+            None if first.on_truth[k] is None else join([_known(p.on_truth[k]) for p in parts])
+            for k in range(len(first.modules))
+        ),
+        first.vocabularies,
     )
+
+
+def _known(samples: ModuleSamples | None) -> ModuleSamples:
+    assert samples is not None  # the chunks of one split have the same modules
+    return samples
 
 
 def split_trial_blocks(samples: SplitSamples, blocks: int) -> list[SplitSamples]:
@@ -264,8 +297,8 @@ def split_trial_blocks(samples: SplitSamples, blocks: int) -> list[SplitSamples]
     """
     if blocks == 1:
         return [samples]
-    per_block = samples.m1.settings.n_trials
-    total = samples.m1.outputs.token_ids.shape[1]
+    per_block = samples.told[0].settings.n_trials
+    total = samples.told[0].outputs.token_ids.shape[1]
     if total != per_block * blocks:
         raise ValueError(f"samples hold {total} trials, not {blocks} blocks of {per_block}")
 
@@ -285,12 +318,10 @@ def split_trial_blocks(samples: SplitSamples, blocks: int) -> list[SplitSamples]
             samples.instances,
             samples.dishes,
             samples.layout,
-            cut(samples.m1, k),
-            cut(samples.m2, k),
-            cut(samples.m2_on_truth, k),
-            samples.m1_labels[:, k * per_block : (k + 1) * per_block],
-            samples.label_vocabulary,
-            samples.action_vocabulary,
+            samples.modules,
+            tuple(cut(m, k) for m in samples.told),
+            tuple(None if m is None else cut(m, k) for m in samples.on_truth),
+            samples.vocabularies,
         )
         for k in range(blocks)
     ]

@@ -55,14 +55,14 @@ from biteask.sampling import (
     collect_split_samples,
     dish_layout,
     iter_dish_chunks,
+    pipeline_vocabularies,
     resolve_instance_outputs,
     split_trial_blocks,
 )
-from biteask.spec import M1, M2
 from biteask.spec import MODULES as MODULE_SPECS
 from biteask.workload import WorkloadModel
 
-#: The modules' names, upstream first (as written in logs and tables).
+#: The paper's modules' names, upstream first (as written in logs and tables).
 MODULES: tuple[str, ...] = tuple(module.name for module in MODULE_SPECS)
 
 __all__ = [
@@ -82,6 +82,7 @@ __all__ = [
     "dish_layout",
     "end_to_end_stages",
     "iter_dish_chunks",
+    "pipeline_vocabularies",
     "resolve_instance_outputs",
     "simulate_end_to_end",
     "simulate_module",
@@ -114,30 +115,37 @@ def simulate_end_to_end(
     workload_model: WorkloadModel,
     split: str,
     max_timesteps: int,
-) -> tuple[DecisionTable, DecisionTable]:
-    """Both modules in order at every timestep; an item succeeds only if both end up right.
+) -> tuple[DecisionTable, ...]:
+    """Every module in order at every timestep; an item succeeds only if all end up right.
 
-    m1 decides first; m2 then hears the true label if m1 asked, else m1's own
-    label. Both questions count in the same workload session. Returns the two
-    modules' decision tables (mode ``end_to_end``); their rows pair up.
+    m1 decides first; each later module then hears its upstream's truth if
+    the upstream asked, else the upstream's own answer. Every question counts
+    in the same workload session. Returns the modules' decision tables (mode
+    ``end_to_end``), upstream first; their rows pair up.
     """
     features = samples if isinstance(samples, SplitFeatures) else samples.simulation_features()
-    m1, m2 = simulate_stages(
-        features.layout,
-        end_to_end_stages(features, rules),
-        workload_model,
-        split,
-        max_timesteps,
-        "end_to_end",
+    return tuple(
+        simulate_stages(
+            features.layout,
+            end_to_end_stages(features, rules),
+            workload_model,
+            split,
+            max_timesteps,
+            "end_to_end",
+        )
     )
-    return m1, m2
 
 
 def end_to_end_stages(features: SplitFeatures, rules: dict[str, QueryRule]) -> list[Stage]:
-    """The two stages of an end-to-end run: m1, then m2 (told the truth after an m1 query)."""
+    """The stages of an end-to-end run, upstream first (each told the truth after a query)."""
+    missing = [m.name for m in features.modules if m.name not in rules]
+    if missing:
+        raise ValueError(f"no rule for module {missing[0]} of the pipeline")
     return [
-        Stage(M1, rules[M1.name], features.m1),
-        Stage(M2, rules[M2.name], features.m2, features.m2_on_truth),
+        Stage(module, rules[module.name], told, after)
+        for module, told, after in zip(
+            features.modules, features.told, features.on_truth, strict=True
+        )
     ]
 
 
@@ -169,9 +177,13 @@ def split_features(
     if candidates:
         features = replace(
             features,
-            m1=_with_candidates(features.m1, samples.m1),
-            m2=_with_candidates(features.m2, samples.m2),
-            m2_on_truth=_with_candidates(features.m2_on_truth, samples.m2_on_truth),
+            told=tuple(
+                _with_candidates(f, m) for f, m in zip(features.told, samples.told, strict=True)
+            ),
+            on_truth=tuple(
+                None if f is None or m is None else _with_candidates(f, m)
+                for f, m in zip(features.on_truth, samples.on_truth, strict=True)
+            ),
         )
     if draw_seed is None:
         return features
@@ -183,23 +195,24 @@ def with_draws(features: SplitFeatures, samples: SplitSamples, seed: int) -> Spl
 
     A draw depends on (seed, module, dish, item, timestep) only, not on the
     chunk, the lane or the run, so the metrics-only run, a run keeping its
-    tables and any worker see the same draws; m2 draws the same whatever it
-    was told.
+    tables and any worker see the same draws; a module draws the same
+    whatever it was told.
     """
     dishes = [image.dish for image in samples.instances]
     items = [image.instance_id for image in samples.instances]
-    steps = samples.m1.settings.max_timesteps
+    steps = samples.told[0].settings.max_timesteps
 
     def drawn(module: ModuleFeatures, draws: np.ndarray) -> ModuleFeatures:
         return replace(module, features=replace(module.features, draw=draws))
 
-    m1 = module_draws(seed, M1.name, dishes, items, steps)
-    m2 = module_draws(seed, M2.name, dishes, items, steps)
+    draws = [module_draws(seed, m.name, dishes, items, steps) for m in features.modules]
     return replace(
         features,
-        m1=drawn(features.m1, m1),
-        m2=drawn(features.m2, m2),
-        m2_on_truth=drawn(features.m2_on_truth, m2),
+        told=tuple(drawn(f, d) for f, d in zip(features.told, draws, strict=True)),
+        on_truth=tuple(
+            None if f is None else drawn(f, d)
+            for f, d in zip(features.on_truth, draws, strict=True)
+        ),
     )
 
 

@@ -22,7 +22,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 from biteask.foods import FoodCatalog, PlateImage
 from biteask.outputs import IntArray, ModuleOutput, OutputArrays, Vocabulary
-from biteask.spec import Module
+from biteask.spec import M2, Module
 
 #: Why a sample is asked for: the calibration dataset of Section II-A, or the
 #: repeated trials of the offline simulation of Section IV-A.
@@ -40,12 +40,14 @@ class DetectionRequests:
 
 @dataclass(frozen=True)
 class ActionRequests:
-    """Ask m2 for the action for one target item per request.
+    """Ask m2 (or ``module``, a later module of the pipeline) about one target item per request.
 
     Request ``r`` concerns ``images[image_index[r]]``, the target item
     ``targets[r]`` (index into that image's ``items``), the food label
     ``label_vocabulary.token(label_ids[r])`` that m1 gave (or the person
-    confirmed), and trial number ``trials[r]``.
+    confirmed), and trial number ``trials[r]``. For a module other than m2,
+    ``label_vocabulary`` holds its upstream's answers (m3: m2's actions) and
+    ``label_ids`` the one it is told.
     """
 
     images: Sequence[PlateImage]
@@ -55,8 +57,12 @@ class ActionRequests:
     trials: IntArray
     label_vocabulary: Vocabulary
     purpose: Purpose
+    #: The module asked: the paper's m2 unless a longer pipeline asks a later one.
+    module: Module = M2
 
     def __post_init__(self) -> None:
+        if self.module.upstream is None:
+            raise ValueError(f"{self.module.name} is told nothing from upstream, not a request")
         n = len(self.image_index)
         for name in ("target_index", "label_ids", "trials"):
             if len(getattr(self, name)) != n:
@@ -79,6 +85,7 @@ class ActionRequests:
             self.trials[rows],
             self.label_vocabulary,
             self.purpose,
+            self.module,
         )
 
 

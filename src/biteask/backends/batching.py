@@ -29,7 +29,7 @@ from biteask.backends.base import (
 )
 from biteask.foods import PlateImage
 from biteask.outputs import NO_TOKEN, OutputArrays, Vocabulary
-from biteask.spec import M1, M2
+from biteask.spec import M1
 
 
 def ask_all(backend: Backend, queries: Sequence[Query]) -> list[list[Answer]]:
@@ -70,7 +70,7 @@ def detect_foods(
 def select_actions(
     backend: Backend, requests: ActionRequests, vocabulary: Vocabulary
 ) -> OutputArrays:
-    """m2's answers to ``requests``, shape ``(len(requests), k)``.
+    """The answers of ``requests.module`` (m2, or a later module), shape ``(len(requests), k)``.
 
     Requests about the same instance, label and purpose become one query of
     their trials, so that a model backend can ask for them in one call.
@@ -86,7 +86,7 @@ def select_actions(
         image = requests.images[image_index]
         instance = _with_target(image, target_index)
         trials = tuple(int(requests.trials[r]) for r in rows)
-        queries.append(Query(instance, M2, requests.purpose, trials, upstream=label))
+        queries.append(Query(instance, requests.module, requests.purpose, trials, upstream=label))
     answers = ask_all(backend, queries)
     cells = (
         ((r,), answer.outputs[0])

@@ -34,6 +34,14 @@ logits of the runners-up, the temperature sets how much of the doubt goes
 beyond the second candidate. Confidences are ``round(100 · p, 2)``, top 5
 for m1 and every action for m2.
 
+A later module of a longer pipeline (m3, told m2's action; see
+:mod:`biteask.formats.modules`) follows m2's model with its own answer space:
+told its upstream's true answer it believes the item's truth, told anything
+else it believes the wrong answer (the one after the truth in its space),
+which is also what a systematic error of it names. Its parameters come from
+its module file's ``[modules.simulator]`` table, else
+:data:`DEFAULT_MODULE_PROFILE`; every food is equally hard for it.
+
 So ``P(systematic error) = Φ((difficulty_scale · (difficulty + clutter) −
 margin) / image_noise)`` per image-item, and whether an image-item fails is
 decided once, not per call.
@@ -66,12 +74,13 @@ from biteask.backends.simulated_profile import (
     profile_label,
 )
 from biteask.errors import BiteaskInputError
-from biteask.foods import FoodCatalog, PlateImage, instance_id
+from biteask.foods import FoodCatalog, FoodItem, PlateImage, instance_id
 from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.spec import M1, M2, MODULES, Module, module_named
 
 __all__ = [
     "CONFUSABLE_LOGITS",
+    "DEFAULT_MODULE_PROFILE",
     "DISTRACTOR_LOGIT",
     "MAX_CONFUSABLE",
     "OTHER_ACTION_LOGIT",
@@ -92,6 +101,19 @@ CONFUSABLE_LOGITS = (0.0, -1.5, -2.5)
 #: Logit of a distractor label (m1) and of an action m2 has no reason to pick.
 DISTRACTOR_LOGIT = -3.0
 OTHER_ACTION_LOGIT = -2.0
+#: The parameters of a module neither the profile nor its module file describes
+#: (a later module such as m3): a systematic error for Φ(−1.5) ≈ 7 % of the
+#: image-items, right answers at temperature 1 with mild call noise.
+DEFAULT_MODULE_PROFILE = ModuleProfile(
+    margin=1.5,
+    temperature=1.0,
+    call_noise=0.5,
+    image_noise=1.0,
+    rest=-4.0,
+    error_margin=1.0,
+    error_noise=0.3,
+    error_gain=0.5,
+)
 #: Work in chunks of this many numbers so memory stays flat at any scale.
 _CHUNK_NUMBERS = 4_000_000
 
@@ -239,7 +261,7 @@ class SimulatedBackend:
                 for t in query.trials
             ]
         labels = Vocabulary([query.upstream or ""])
-        rows = len(query.trials)
+        module, rows = query.module, len(query.trials)
         requests = ActionRequests(
             [query.image],
             np.zeros(rows, dtype=np.int64),
@@ -248,8 +270,9 @@ class SimulatedBackend:
             np.array(query.trials, dtype=np.int64),
             labels,
             query.purpose,
+            module,
         )
-        chosen = self.select_actions(requests, Vocabulary(list(self.catalog.actions)))
+        chosen = self.select_actions(requests, Vocabulary(list(module.space(self.catalog))))
         return [Answer((chosen.output(r),)) for r in range(rows)]
 
     def _food(self, label: str) -> FoodProfile:
@@ -277,13 +300,14 @@ class SimulatedBackend:
         self, module: Module | str, images: Sequence[PlateImage], labels: Sequence[str]
     ) -> PersistentState:
         """The per-(image, item) draws of ``module`` for each ``(images[i], labels[i])``."""
-        name = module_named(module).name
-        prof = self.profile.module(name)
-        food_difficulty = self._difficulty[name]
+        spec = module_named(module)
+        name, prof = spec.name, self.module_profile(spec)
+        # A module the profile does not name finds every food equally hard (0).
+        food_difficulty = self._difficulty.get(name, {})
         clutter = self.profile.clutter.get(name, {})
         difficulty = np.array(
             [
-                food_difficulty[label] + clutter.get(img.dish, 0.0)
+                food_difficulty.get(label, 0.0) + clutter.get(img.dish, 0.0)
                 for img, label in zip(images, labels, strict=True)
             ]
         )
@@ -372,22 +396,24 @@ class SimulatedBackend:
         base[err_rows, err_cols, wrong_col[can_err]] = state.error_logit[can_err]
         return slot_label, cand, np.where(cand >= 0, base, -np.inf)
 
-    # ------------------------------------------------------------------ m2 --
+    # ------------------------------------------- m2 and every later module --
 
     def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        """m2: the actions, ranked, for each (image, target, food label, trial)."""
-        n_act, r = len(self.catalog.actions), len(requests)
+        """m2 (or ``requests.module``): its answers, ranked, per (image, target, told, trial)."""
+        module = requests.module
+        space = module.space(self.catalog)
+        n_act, r = len(space), len(requests)
         if r == 0:
             ids = np.full((r, n_act), NO_TOKEN, dtype=np.int64)
             return OutputArrays(vocabulary, ids, np.full((r, n_act), np.nan))
-        action_ids = np.array([vocabulary.id(a) for a in self.catalog.actions])
-        base = self._m2_logits(requests)
-        prof = self.profile.m2
+        action_ids = np.array([vocabulary.id(a) for a in space])
+        base = self._told_logits(requests, n_act)
+        prof = self.module_profile(module)
         # The call's draws depend on everything asked, the label told included.
         told = np.array([zlib.crc32(t.encode()) for t in requests.label_vocabulary.tokens])
         rng = _call_rng(
             self.seed,
-            M2.name,
+            module.name,
             requests.purpose,
             [img.instance_id for img in requests.images],
             extra=(
@@ -406,18 +432,55 @@ class SimulatedBackend:
         )
         return OutputArrays(vocabulary, action_ids[order], top_conf)
 
-    def _m2_logits(self, requests: ActionRequests) -> FloatArray:
-        """Per request, the logit of every action before the call noise."""
-        actions = list(self.catalog.actions)
-        n_act, r, images = len(actions), len(requests), requests.images
+    def module_profile(self, module: Module) -> ModuleProfile:
+        """The parameters of ``module``: the profile's (m1, m2), the module file's, or the default.
+
+        A module the profile does not name takes the ``[modules.simulator]``
+        table of its module file, else :data:`DEFAULT_MODULE_PROFILE`.
+        """
+        if module is M1 or module is M2:
+            return self.profile.module(module)
+        if module.simulator is not None:
+            return ModuleProfile(**module.simulator)
+        return DEFAULT_MODULE_PROFILE
+
+    def _told_logits(self, requests: ActionRequests, n_act: int) -> FloatArray:
+        """Per request, the logit of every answer before the call noise."""
+        r, images = len(requests), requests.images
         # One set of persistent draws per distinct (image, target) pair.
         width = max(len(img.items) for img in images)
         pair_key = requests.image_index * width + requests.target_index
         pairs, req_pair = np.unique(pair_key, return_inverse=True)
         pair_images = [images[int(k) // width] for k in pairs]
-        pair_targets = [images[int(k) // width].items[int(k) % width].label for k in pairs]
-        state = self.persistent_state(M2, pair_images, pair_targets)
-        wrong = np.array([self._wrong_action(label) for label in pair_targets], dtype=np.int64)
+        pair_items = [images[int(k) // width].items[int(k) % width] for k in pairs]
+        state = self.persistent_state(
+            requests.module, pair_images, [item.label for item in pair_items]
+        )
+        if requests.module is M2:
+            wrong, belief = self._m2_beliefs(requests, pair_items, req_pair)
+        else:
+            wrong, belief = self._later_beliefs(requests, pair_items, req_pair)
+        wrong_req = wrong[req_pair]
+        stuck = state.stuck[req_pair]
+        # Ordinary: the believed answer leads with u, the wrong answer is runner-up.
+        # Systematic error (whatever it is told): the wrong answer leads with the
+        # error logit, and the believed answer (or the next one) is runner-up.
+        winner = np.where(stuck, wrong_req, belief)
+        runner_up = np.where(stuck, belief, wrong_req)
+        runner_up = np.where(runner_up == winner, (winner + 1) % n_act, runner_up)
+        right = state.u[req_pair] + self.module_profile(requests.module).right_margin
+        lead = np.where(stuck, state.error_logit[req_pair], right)
+        base = np.full((r, n_act), OTHER_ACTION_LOGIT)
+        base[np.arange(r), runner_up] = 0.0
+        base[np.arange(r), winner] = lead
+        return base
+
+    def _m2_beliefs(
+        self, requests: ActionRequests, pair_items: Sequence[FoodItem], req_pair: IntArray
+    ) -> tuple[IntArray, IntArray]:
+        """m2: per pair its food's wrong action; per request the action of the label it is told."""
+        actions = list(self.catalog.actions)
+        wrong = np.array([self._wrong_action(item.label) for item in pair_items], dtype=np.int64)
         # The action m2 believes in: that of the food label it is told about.
         belief_of_label = np.array(
             [
@@ -426,23 +489,35 @@ class SimulatedBackend:
             ],
             dtype=np.int64,
         )
-        wrong_req = wrong[req_pair]
         belief = belief_of_label[np.maximum(requests.label_ids, 0)]
         # A label the model cannot place (no food it knows): it falls back to the wrong action.
-        belief = np.where((belief < 0) | (requests.label_ids < 0), wrong_req, belief)
-        stuck = state.stuck[req_pair]
-        # Ordinary: the believed action leads with u, the food's wrong action is runner-up.
-        # Systematic error (whatever label it is told): the wrong action leads with the
-        # error logit, and the believed action (or the next one) is runner-up.
-        winner = np.where(stuck, wrong_req, belief)
-        runner_up = np.where(stuck, belief, wrong_req)
-        runner_up = np.where(runner_up == winner, (winner + 1) % n_act, runner_up)
-        right = state.u[req_pair] + self.profile.m2.right_margin
-        lead = np.where(stuck, state.error_logit[req_pair], right)
-        base = np.full((r, n_act), OTHER_ACTION_LOGIT)
-        base[np.arange(r), runner_up] = 0.0
-        base[np.arange(r), winner] = lead
-        return base
+        belief = np.where((belief < 0) | (requests.label_ids < 0), wrong[req_pair], belief)
+        return wrong, belief
+
+    def _later_beliefs(
+        self, requests: ActionRequests, pair_items: Sequence[FoodItem], req_pair: IntArray
+    ) -> tuple[IntArray, IntArray]:
+        """A later module (m3): it believes the item's truth when told its upstream's truth.
+
+        Told anything else (its upstream erred), it believes the wrong answer,
+        which is the answer after the truth in its answer space.
+        """
+        module, upstream = requests.module, requests.module.upstream
+        assert upstream is not None  # ActionRequests refuses a module told nothing
+        space = list(module.space(self.catalog))
+        truth = np.array([space.index(module.truth(item)) for item in pair_items], dtype=np.int64)
+        wrong = (truth + 1) % len(space)
+        told_right = np.array(
+            [
+                requests.label_vocabulary.id(upstream.truth(item))
+                if upstream.truth(item) in requests.label_vocabulary.tokens
+                else NO_TOKEN
+                for item in pair_items
+            ],
+            dtype=np.int64,
+        )[req_pair]
+        right = (requests.label_ids == told_right) & (requests.label_ids >= 0)
+        return wrong, np.where(right, truth[req_pair], wrong[req_pair])
 
     def _wrong_action(self, label: str) -> int:
         actions = list(self.catalog.actions)

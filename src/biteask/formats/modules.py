@@ -123,6 +123,8 @@ class ModulesFile(FileModel):
             name = entry.builtin or entry.name or ""
             if name in seen:
                 fail(("modules", k, "name"), f"module {name!r} appears twice")
+            if entry.builtin is None and name in BUILTIN_MODULES:
+                fail(("modules", k, "name"), f"{name!r} is a built-in module's name")
             if entry.builtin is None and entry.upstream not in seen:
                 fail(("modules", k, "upstream"), f"{entry.upstream!r} is not an earlier module")
             if catalog is not None and entry.truth is not None:

@@ -45,7 +45,7 @@ from biteask.rules.base import (
     TimestepFeatures,
     Verdicts,
 )
-from biteask.spec import MODULES, Module
+from biteask.spec import Module
 
 #: Slack for score ≤ q̂: confidences have two decimals and 1 − c/100 is
 #: computed in floating point.
@@ -219,7 +219,7 @@ class Conformal(Rule):
 
 
 class ConformalJoint(Conformal):
-    """One calibration for the whole bite: score = max of the m1 and m2 scores.
+    """One calibration for the whole bite: score = max of every module's (m1's and m2's) scores.
 
     Each module asks iff its own set (at the joint q̂) is not one candidate, so
     the robot acts alone only when both sets are single, and the share of
@@ -237,11 +237,12 @@ class ConformalJoint(Conformal):
         raise ValueError(f"{self.name} is fitted on both modules: call fit_bite(data, module)")
 
     def fit_bite(self, calibration: CalibrationData, module: Module | str) -> Self:
-        """max(m1 score, m2 score) per calibration instance; ``module``'s answer space."""
-        scores = [calibration.of(m).truth_scores for m in MODULES]
+        """The largest of every module's score per calibration instance; ``module``'s answers."""
+        scores = [calibration.of(m).truth_scores for m in calibration.modules]
         if len({s.size for s in scores}) != 1:
-            raise ValueError("the m1 and m2 calibration scores do not pair up")
-        self.scores_ = np.maximum(*scores)
+            names = ", ".join(m.name for m in calibration.modules)
+            raise ValueError(f"the calibration scores of {names} do not pair up")
+        self.scores_ = np.maximum.reduce(scores)
         self.n_labels_ = len(calibration.of(module).outputs.vocabulary)
         return self
 

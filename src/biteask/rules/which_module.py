@@ -32,7 +32,7 @@ import numpy as np
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.outputs import BoolArray, FloatArray
 from biteask.rules.base import NotFittedError, Rule, RuleTags, TimestepFeatures, Verdicts
-from biteask.spec import M1, Module, module_named
+from biteask.spec import M1, M2, Module, module_named
 from biteask.workload import DEFAULT_INCREMENTS
 
 #: (ask m1, ask m2), fewer questions first (argmin keeps the first of a tie).
@@ -98,8 +98,15 @@ class WhichModule(Rule):
         raise ValueError(f"{self.name} is fitted per module: call fit_bite(data, module)")
 
     def fit_bite(self, calibration: CalibrationData, module: Module | str) -> Self:
-        """Which module this instance decides for (it learns nothing from calibration)."""
-        self.module_ = module_named(module)
+        """Which module this instance decides for (it learns nothing from calibration).
+
+        The objective is that of the paper's bite (m1, then m2): another module
+        is refused, never priced as one of them.
+        """
+        spec = module_named(module, calibration.modules)
+        if spec is not M1 and spec is not M2:
+            raise ValueError(f"{self.name} decides for the paper's m1 and m2 only, not {spec.name}")
+        self.module_ = spec
         return self
 
     @property
@@ -109,7 +116,7 @@ class WhichModule(Rule):
             module = self.module_
         except AttributeError:
             raise NotFittedError(f"{self.name} does not know its module: call fit_bite") from None
-        return self.costs[0] if module is M1 else self.costs[1]
+        return self.costs[(M1, M2).index(module)]
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
         """One module alone: ask iff w · cost < (1 − w) · (1 − c*/100)."""
