@@ -40,7 +40,7 @@ def test_the_example_is_m1_m2_then_a_bite_size_module_told_m2s_action() -> None:
     assert m3.truth(FoodItem("banana", "skewer")) == "medium"
     assert m3.question("skewer") == "Action: skewer\nHow large a bite?"
     assert "Bite sizes: small, medium, large." in m3.prompt(default_catalog())
-    assert m3.simulator is not None and m3.simulator["margin"] == 1.2
+    assert m3.simulator is not None and m3.simulator["margin"] == 2.5
 
 
 def test_one_module_and_an_item_field_as_truth(tmp_path: Path) -> None:

@@ -128,13 +128,17 @@ class RunRecord(BaseModel):
     #: Rules with their own knob (not ε): rule → {"name": knob, "grid": values swept}.
     #: Left out of the line when no rule has one (so ε-only logs keep their bytes).
     knobs: dict[str, dict[str, Any]] | None = None
+    #: The pipeline's modules, upstream first, as {"name", "title"}; left out of
+    #: the line for the paper's m1, m2 (so their logs keep their bytes).
+    modules: list[dict[str, str]] | None = None
 
 
 def run_line(run: RunRecord) -> str:
     """The run line of a log (fields in the model's order; ``knobs`` only when set)."""
     fields = run.model_dump(by_alias=True)
-    if fields.get("knobs") is None:
-        fields.pop("knobs", None)
+    for optional in ("knobs", "modules"):
+        if fields.get(optional) is None:
+            fields.pop(optional, None)
     return json.dumps(fields, ensure_ascii=False) + "\n"
 
 

@@ -32,6 +32,7 @@ from biteask.cli.common import (
     FoodsOption,
     MaxTimestepsOption,
     MemoryOption,
+    ModulesOption,
     NBatchOption,
     PlotsOption,
     ProfileOption,
@@ -47,6 +48,7 @@ from biteask.cli.common import (
     guard,
     have_matplotlib,
     make_backend,
+    pipeline,
     protocol_config,
     simulated_banner,
 )
@@ -61,7 +63,7 @@ from biteask.experiment import (
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.metrics import EndToEndOutcome
 from biteask.paths import check_output_dir
-from biteask.spec import Mode
+from biteask.spec import Mode, Module
 from biteask.workload import DecayingWorkload
 
 if TYPE_CHECKING:
@@ -87,10 +89,11 @@ class _Inputs:
     sim_difficulty: float
     sim_temperature: float
     profile: str
+    modules: Path | None = None
 
 
 def _setup(
-    inputs: _Inputs, config_of: Callable[[], ProtocolConfig]
+    inputs: _Inputs, config_of: Callable[[tuple[Module, ...]], ProtocolConfig]
 ) -> tuple[Backend, tuple[Dish, ...], FoodCatalog, ProtocolConfig, DecayingWorkload]:
     """Check every option and input file of ``reproduce``; build what the run needs."""
     # Before the run, not after it: a report folder that cannot be written
@@ -99,8 +102,8 @@ def _setup(
     if inputs.seed < 0:
         # numpy's own message ("expected non-negative integer") names no option.
         raise BiteaskInputError("--seed", f"must be >= 0, got {inputs.seed}")
-    config = config_of()
     catalog = load_catalog(inputs.foods)
+    config = config_of(pipeline(inputs.modules, catalog))
     chosen, brought = make_backend(
         inputs.backend,
         catalog,
@@ -193,16 +196,26 @@ def reproduce(
     alpha: AlphaOption = "0.1",
     alpha_schedule: AlphaScheduleOption = None,
     memory: MemoryOption = False,
+    modules: ModulesOption = None,
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
     inputs = _Inputs(
-        out, seed, backend, foods, dishes, sim_profile, sim_difficulty, sim_temperature, profile
+        out,
+        seed,
+        backend,
+        foods,
+        dishes,
+        sim_profile,
+        sim_difficulty,
+        sim_temperature,
+        profile,
+        modules,
     )
     built = guard(
         lambda: _setup(
             inputs,
-            lambda: protocol_config(
+            lambda pipeline_modules: protocol_config(
                 rules=rules,
                 epsilons=epsilons,
                 n_batch=n_batch,
@@ -217,6 +230,7 @@ def reproduce(
                 alpha=alpha,
                 alpha_schedule=alpha_schedule,
                 memory=memory,
+                modules=pipeline_modules,
             ),
         )
     )

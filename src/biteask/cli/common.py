@@ -35,6 +35,7 @@ from biteask.experiment import (
 from biteask.foods import Dish, FoodCatalog
 from biteask.rules import PAPER_RULES, RULE_NAMES, AlphaSchedule, Rule, resolve_rule
 from biteask.simulation import SimulationSettings
+from biteask.spec import MODULES, Module
 from biteask.workload import INITIAL_WORKLOAD
 
 # Tables are laid out for 80 columns; a file or CI log gets exactly 80.
@@ -252,6 +253,14 @@ MemoryOption = Annotated[
         "again (any rule; the repeat-question rate is counted either way).",
     ),
 ]
+ModulesOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--modules",
+        help="A modules file (TOML, schema biteask.modules/1): the pipeline, upstream first "
+        "(default: the paper's m1, m2; see examples/three_modules.toml).",
+    ),
+]
 PlotsOption = Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")]
 EndToEndOption = Annotated[bool, typer.Option(help="Also simulate both modules together.")]
 
@@ -273,6 +282,7 @@ def protocol_config(
     alpha_schedule: str | None = None,
     holdout: bool = False,
     memory: bool = False,
+    modules: tuple[Module, ...] = MODULES,
 ) -> ProtocolConfig:
     """Check the protocol's options and build its config; bad input names the option."""
     if n_batch < 1:
@@ -304,7 +314,17 @@ def protocol_config(
         alpha=AlphaSchedule.parse(alpha, alpha_schedule),
         holdout=holdout,
         memory=memory,
+        modules=modules,
     )
+
+
+def pipeline(path: Path | None, catalog: FoodCatalog) -> tuple[Module, ...]:
+    """The modules of ``--modules`` (checked against ``catalog``), or the paper's m1, m2."""
+    if path is None:
+        return MODULES
+    from biteask.formats.modules import load_modules
+
+    return load_modules(path, catalog)
 
 
 #: ``--rules``'s default: the paper's four rules.

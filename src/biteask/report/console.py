@@ -23,7 +23,6 @@ from biteask.report.folder import (
     table_rows,
 )
 from biteask.report.results import Results, as_results
-from biteask.spec import MODULES
 
 #: What a cell of each table holds (the arrows say which way is better).
 CELL_LEGEND = {"I": "FP↓, FN↓, TP↑, TN↑", "II": "N_q↓, nMCC↑, SR↑"}
@@ -52,11 +51,11 @@ def _calibration_lines(rows_of: Results) -> list[Text]:
     if rows_of.intervals is None:
         return [Text(f"calibration intervals: {NOT_IN_LOG}")]
     lines = []
-    for module in MODULES:
-        ci = rows_of.intervals[module.name]
+    for module in rows_of.modules:
+        ci = rows_of.intervals[module]
         lines.append(
             Text(
-                f"{module.name} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
+                f"{module} calibration: μ* {ci.top_mean:.2f}  σ* {ci.top_std:.2f}  "
                 f"μ+ {ci.second_mean:.2f}  σ+ {ci.second_std:.2f}  ({ci.n_entries} entries)"
             )
         )
@@ -74,7 +73,7 @@ def protocol_tables(result: ProtocolResult | Results, compare_paper: bool) -> li
     parts += _calibration_lines(rows_of)
     tag = " (SIMULATED)" if rows_of.run.simulated else ""
     for table in ("I", "II"):
-        for module in MODULES:
+        for module in rows_of.modules:
             header, rows = table_rows(rows_of, table, module, compare_paper)
             if compare_paper:
                 # Rules, ε, paper ε, cal, paper, test, paper → our row, then the paper's.
@@ -84,7 +83,7 @@ def protocol_tables(result: ProtocolResult | Results, compare_paper: bool) -> li
                     for line in ([r[0], r[1], r[3], r[5]], ["  paper", r[2], r[4], r[6]])
                 ]
             header = ["Rules", "Best ε", "Calibration", "Test"]
-            title = f"TABLE {table} — {module.name}{tag}"
+            title = f"TABLE {table} — {module}{tag}"
             parts.append(_table(title, header, rows, f"cells: {CELL_LEGEND[table]}"))
             parts.append(Text(""))
     if rows_of.end_to_end_rules:

@@ -24,7 +24,7 @@ from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion
 from biteask.report.from_log import run_record
 from biteask.report.results import Results, RunInfo, as_results, outcome_of
-from biteask.spec import MODULES, Module, Split, module_named
+from biteask.spec import Module, Split
 
 SIMULATOR_BANNER = (
     "SIMULATED: these numbers come from biteask's built-in simulator of a "
@@ -83,8 +83,9 @@ def table_rows(
 ) -> tuple[list[str], list[list[str]]]:
     """Header and rows of Table I (``table="I"``) or II for one module."""
     rows_of = as_results(result)
-    name = module_named(module).name
-    paper = paper_tables()["modules"][name] if compare_paper else {}
+    name = rows_of.module_name(module)
+    # A module the paper has no table of (m3) shows "n/a" beside ours.
+    paper = paper_tables()["modules"].get(name, {}) if compare_paper else {}
     what = _TABLE_CELLS[table]
     header = ["Rules", "Best ε", f"Calibration {what}", f"Test {what}"]
     if compare_paper:
@@ -165,14 +166,14 @@ def _interval_rows(rows_of: Results, compare_paper: bool) -> list[list[str]]:
     assert rows_of.intervals is not None
     paper = paper_tables()["calibration_intervals"]
     rows = []
-    for module in MODULES:
-        ci = rows_of.intervals[module.name]
+    for name in rows_of.modules:
+        ci = rows_of.intervals[name]
         stats = (ci.top_mean, ci.top_std, ci.second_mean, ci.second_std)
-        rows.append([module.name, *(f"{v:.2f}" for v in stats), str(ci.n_entries)])
-        if compare_paper:
-            p = paper[module.name]
+        rows.append([name, *(f"{v:.2f}" for v in stats), str(ci.n_entries)])
+        if compare_paper and name in paper:
+            p = paper[name]
             stats = (p["top_mean"], p["top_std"], p["second_mean"], p["second_std"])
-            rows.append([f"{module.name} (paper)", *(f"{v:.2f}" for v in stats), "-"])
+            rows.append([f"{name} (paper)", *(f"{v:.2f}" for v in stats), "-"])
     return rows
 
 
@@ -204,12 +205,14 @@ def tables_markdown(result: ProtocolResult | Results, compare_paper: bool = Fals
     parts += [settings_line(run), ""]
     parts += _calibration_section(rows_of, compare_paper)
     for table, title in (("I", "Table I — FP, FN, TP, TN"), ("II", "Table II — N_q, nMCC, SR")):
-        for module in MODULES:
+        for module in rows_of.modules:
             h, r = table_rows(rows_of, table, module, compare_paper)
-            parts += [f"## {title}: {module.title}", "", _markdown_table(h, r), ""]
+            parts += [f"## {title}: {rows_of.title(module)}", "", _markdown_table(h, r), ""]
     if rows_of.end_to_end_rules:
         parts += [
-            "## End to end (both modules at their best ε)",
+            "## End to end (both modules at their best ε)"
+            if len(rows_of.modules) == 2
+            else f"## End to end (all {len(rows_of.modules)} modules, each at its best ε)",
             "",
             "A timestep succeeds only if every module asked or was right. N_q counts "
             "timesteps with a question; questions counts every question (2 when both asked).",
@@ -238,12 +241,12 @@ def tables_latex(result: ProtocolResult | Results) -> str:
     )
     seed = f"seed {run.seed}" if run.seed is not None else f"seed {NOT_IN_LOG}"
     for table, caption in (("I", "FP, FN, TP, TN"), ("II", "$N_q$, nMCC, SR")):
-        for module in MODULES:
+        for module in rows_of.modules:
             _, rows = table_rows(rows_of, table, module, compare_paper=False)
             parts += [
                 "\\begin{table}[t]",
                 "\\centering",
-                f"\\caption{{Table {table} ({caption}), module {module.name}. "
+                f"\\caption{{Table {table} ({caption}), module {module}. "
                 f"{_latex_escape(source)}; {seed}.}}",
                 "\\begin{tabular}{llll}",
                 "\\toprule",
@@ -311,12 +314,12 @@ def tables_csv(result: ProtocolResult | Results) -> str:
 
 def _modules_json(rows_of: Results) -> dict[str, Any]:
     return {
-        module.name: {rule: _rule_json(rows_of, module, rule) for rule in rows_of.rules}
-        for module in MODULES
+        module: {rule: _rule_json(rows_of, module, rule) for rule in rows_of.rules}
+        for module in rows_of.modules
     }
 
 
-def _rule_json(rows_of: Results, module: Module, rule: str) -> dict[str, Any]:
+def _rule_json(rows_of: Results, module: str, rule: str) -> dict[str, Any]:
     """One rule's entry: its chosen value, splits and sweep (a rule's own knob named)."""
     best = rows_of.best_epsilon(module, rule)
     knob = rows_of.rule_info(rule).knob
@@ -373,7 +376,7 @@ def results_json(result: ProtocolResult | Results) -> dict[str, Any]:
         **({} if run.conformal is None else {"conformal": run.conformal}),
         "calibration_intervals": None
         if intervals is None
-        else {m.name: intervals[m.name].as_dict() for m in MODULES},
+        else {name: intervals[name].as_dict() for name in rows_of.modules},
         "items": dict(rows_of.items),
         "modules": _modules_json(rows_of),
         "end_to_end": {

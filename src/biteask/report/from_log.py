@@ -36,11 +36,11 @@ from biteask.decisions import (
 from biteask.errors import BiteaskInputError
 from biteask.experiment import TIE_BREAKS, SweepPoint, TieBreak, select_best
 from biteask.metrics import Confusion
-from biteask.report.results import ResultRow, Results, RunInfo, end_to_end_row
+from biteask.report.results import MODULE_NAMES, ResultRow, Results, RunInfo, end_to_end_row
 from biteask.rules import describe_rule
 from biteask.spec import MODULES, Mode, Split
 
-_MODULE_NAMES = tuple(m.name for m in MODULES)
+_PAPER_TITLES = tuple(m.title for m in MODULES)
 
 
 @dataclass
@@ -53,13 +53,15 @@ class _Groups:
     )
     rules: dict[str, None] = field(default_factory=dict)
     instances: dict[str, set[str]] = field(default_factory=lambda: {s.value: set() for s in Split})
+    #: The pipeline's modules' names (the run line's, else the paper's m1, m2).
+    modules: tuple[str, ...] = MODULE_NAMES
 
     def add(self, where: str, record: DecisionRecord) -> None:
-        if record.module not in _MODULE_NAMES:
+        if record.module not in self.modules:
             raise BiteaskInputError(
                 where,
                 f"field `module`: {record.module!r} is not a module of the pipeline "
-                f"({', '.join(_MODULE_NAMES)})",
+                f"({', '.join(self.modules)})",
             )
         if record.split not in self.instances:
             raise BiteaskInputError(
@@ -76,9 +78,9 @@ class _Groups:
 
 def read_log(path: Path) -> tuple[RunInfo, _Groups, list[DecisionRecord], RunRecord | None]:
     """Every line of the log, checked to come from one run, and grouped; and its run line."""
-    groups = _Groups()
-    records: list[DecisionRecord] = []
     header, lines = read_decision_lines(path)
+    groups = _Groups(modules=_pipeline(header)[0])
+    records: list[DecisionRecord] = []
     first = None if header is None else (header.backend, header.model, header.simulated)
     for number, record in lines:
         where = f"{path}:{number}"
@@ -168,8 +170,16 @@ def _explain_mismatch(
     )
 
 
+def _pipeline(header: RunRecord | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The modules' names and titles the run line gives (else the paper's m1, m2)."""
+    if header is None or header.modules is None:
+        return MODULE_NAMES, _PAPER_TITLES
+    names = tuple(m.get("name", "") for m in header.modules)
+    return names, tuple(m.get("title", name) for m, name in zip(header.modules, names, strict=True))
+
+
 def _end_to_end_rows(
-    path: Path, records: list[DecisionRecord], rules: Sequence[str]
+    path: Path, records: list[DecisionRecord], rules: Sequence[str], modules: Sequence[str]
 ) -> list[ResultRow]:
     outcomes = group_end_to_end(records, where=str(path))
     rows = []
@@ -183,7 +193,7 @@ def _end_to_end_rows(
                 f"end-to-end decisions of {rule} on the {have[0].value} dishes only: "
                 "the log is incomplete",
             )
-        rows += [end_to_end_row(rule, s, outcomes[(rule, s.value)]) for s in Split]
+        rows += [end_to_end_row(rule, s, outcomes[(rule, s.value)], modules) for s in Split]
     return rows
 
 
@@ -214,6 +224,12 @@ def run_record(rows: Results) -> RunRecord:
             "memory": run.memory,
             "conformal": run.conformal,
             "knobs": _own_knobs(rows),
+            "modules": None
+            if rows.modules == MODULE_NAMES
+            else [
+                {"name": name, "title": title}
+                for name, title in zip(rows.modules, rows.titles, strict=True)
+            ],
         }
     )
 
@@ -221,7 +237,7 @@ def run_record(rows: Results) -> RunRecord:
 def _own_knobs(rows: Results) -> dict[str, dict[str, Any]] | None:
     """Rules swept over their own knob (not ε): its name and grid (None: no such rule)."""
     knobs = {
-        rule: {"name": knob, "grid": [row.epsilon for row in rows.sweep(MODULES[0], rule)]}
+        rule: {"name": knob, "grid": [row.epsilon for row in rows.sweep(rows.modules[0], rule)]}
         for rule in rows.rules
         if rule in rows.swept and (knob := describe_rule(rule).knob) not in (None, "epsilon")
     }
@@ -263,6 +279,7 @@ def _from_header(header: RunRecord, rows: list[ResultRow]) -> Results:
         conformal=header.conformal,
     )
     intervals = header.calibration_intervals
+    names, titles = _pipeline(header)
     return Results(
         run=run,
         rules=tuple(header.rules),
@@ -272,6 +289,8 @@ def _from_header(header: RunRecord, rows: list[ResultRow]) -> Results:
         intervals=None
         if intervals is None
         else {name: ConfidenceIntervals(**ci.model_dump()) for name, ci in intervals.items()},
+        modules=names,
+        titles=titles,
     )
 
 
@@ -298,11 +317,11 @@ def from_decision_log(path: Path, tie_break: str | None = None) -> Results:
         rules = tuple(header.rules)  # the tables' order, as the run had it
     rows = [
         row
-        for module in _MODULE_NAMES
+        for module in groups.modules
         for rule in rules
         for row in _sweep_and_test(path, groups, module, rule, chosen)
     ]
-    rows += _end_to_end_rows(path, records, rules)
+    rows += _end_to_end_rows(path, records, rules, groups.modules)
     if header is not None:
         return _from_header(header, rows)
     swept = frozenset(

@@ -12,7 +12,7 @@ from typing import Any
 
 from biteask.experiment import ProtocolResult
 from biteask.report.results import ResultRow, Results, as_results
-from biteask.spec import MODULES, Split
+from biteask.spec import Split
 
 
 def _pyplot() -> Any:
@@ -77,14 +77,15 @@ def plot_sweeps(result: ProtocolResult | Results, path: Path) -> Path:
     """nMCC, SR and N_q against ε per rule and module; the chosen ε is ringed."""
     rows_of = as_results(result)
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.8), sharex=True)
-    for row, module in enumerate(MODULES):
+    n = len(rows_of.modules)
+    fig, axes = plt.subplots(n, 3, figsize=(12, 3.4 * n), sharex=True, squeeze=False)
+    for row, module in enumerate(rows_of.modules):
         for col, (metric, label) in enumerate(
             (("nmcc", "nMCC"), ("success_rate", "SR"), ("n_queries", "N_q"))
         ):
             ax = axes[row][col]
-            _sweep_panel(ax, rows_of, module.name, metric)
-            ax.set_title(f"{module.name}: {label} on calibration dishes")
+            _sweep_panel(ax, rows_of, module, metric)
+            ax.set_title(f"{module}: {label} on calibration dishes")
             ax.set_xlabel("ε")
             if metric == "n_queries":
                 ax.set_ylim(bottom=0)
@@ -148,15 +149,16 @@ def plot_tradeoff(result: ProtocolResult | Results, path: Path) -> Path:
     """
     rows_of = as_results(result)
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
-    for ax, module in zip(axes, MODULES, strict=True):
-        most = _tradeoff_panel(ax, rows_of, module.name)
+    n = len(rows_of.modules)
+    fig, axes = plt.subplots(1, n, figsize=(5 * n, 4.6), squeeze=False)
+    for ax, module in zip(axes[0], rows_of.modules, strict=True):
+        most = _tradeoff_panel(ax, rows_of, module)
         ax.set_xlabel("N_q (queries on test dishes)")
         ax.set_ylabel("SR")
         ax.set_ylim(0, 1.05)
         ax.set_xlim(-0.8, most + 0.8)
         ax.xaxis.set_major_locator(_integer_locator())
-        ax.set_title(f"{module.name}: success rate against queries")
+        ax.set_title(f"{module}: success rate against queries")
         ax.grid(alpha=0.3)
     fig.suptitle("Task success vs. workload" + _title_suffix(rows_of))
     fig.tight_layout()

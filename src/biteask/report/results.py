@@ -31,10 +31,19 @@ from biteask.calibration import ConfidenceIntervals
 from biteask.experiment import ProtocolResult
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.rules import RuleInfo, describe_rule
-from biteask.spec import MODULES, Mode, Module, Split, module_named
+from biteask.spec import MODULES, Mode, Module, Split
 
-#: The ``module`` of an end-to-end row: every module of the pipeline.
-END_TO_END_MODULE = "+".join(m.name for m in MODULES)
+#: The paper's modules' names, upstream first.
+MODULE_NAMES: tuple[str, ...] = tuple(m.name for m in MODULES)
+
+
+def end_to_end_module(modules: Sequence[str] = MODULE_NAMES) -> str:
+    """The ``module`` of an end-to-end row: every module of the pipeline (``m1+m2``)."""
+    return "+".join(modules)
+
+
+#: The ``module`` of an end-to-end row of the paper's pipeline.
+END_TO_END_MODULE = end_to_end_module()
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,9 @@ class Results:
     items: dict[str, int]
     #: module name → μ*, σ*, μ+, σ+ (None: the source does not hold them).
     intervals: dict[str, ConfidenceIntervals] | None
+    #: The pipeline's modules' names, upstream first, and their titles.
+    modules: tuple[str, ...] = MODULE_NAMES
+    titles: tuple[str, ...] = tuple(m.title for m in MODULES)
     _index: dict[tuple[str, str, str, str], ResultRow] = field(
         init=False, repr=False, compare=False
     )
@@ -113,7 +125,7 @@ class Results:
 
     def best(self, module: str | Module, rule: str, split: Split | str) -> ResultRow:
         """The row of ``module`` and ``rule`` on ``split`` at the chosen ε."""
-        name = module_named(module).name
+        name = self.module_name(module)
         return self._index[(Mode.MODULE.value, name, rule, Split(split).value)]
 
     def best_epsilon(self, module: str | Module, rule: str) -> float | None:
@@ -122,7 +134,7 @@ class Results:
 
     def sweep(self, module: str | Module, rule: str) -> list[ResultRow]:
         """The calibration rows of ``module`` and ``rule``, one per ε, in sweep order."""
-        name = module_named(module).name
+        name = self.module_name(module)
         return [
             row
             for row in self.rows
@@ -132,9 +144,26 @@ class Results:
             and row.rule == rule
         ]
 
+    def module_name(self, module: str | Module) -> str:
+        """The name of ``module``, one of this pipeline's (else a ValueError naming them)."""
+        name = module if isinstance(module, str) else module.name
+        if name not in self.modules:
+            raise ValueError(f"unknown module {name!r}; expected one of {', '.join(self.modules)}")
+        return name
+
+    def title(self, module: str | Module) -> str:
+        """The title of ``module`` ("food item detector m1")."""
+        return self.titles[self.modules.index(self.module_name(module))]
+
+    @property
+    def end_to_end_module(self) -> str:
+        """The ``module`` of this pipeline's end-to-end rows (``m1+m2``)."""
+        return end_to_end_module(self.modules)
+
     def end_to_end(self, rule: str, split: Split | str) -> ResultRow | None:
         """The end-to-end row of ``rule`` on ``split`` (None when not run)."""
-        return self._index.get((Mode.END_TO_END.value, END_TO_END_MODULE, rule, Split(split).value))
+        key = (Mode.END_TO_END.value, self.end_to_end_module, rule, Split(split).value)
+        return self._index.get(key)
 
     @property
     def end_to_end_rules(self) -> tuple[str, ...]:
@@ -143,7 +172,7 @@ class Results:
 
     def module_rows(self) -> Iterator[ResultRow]:
         """Module, rule and split at the chosen ε, in module, rule, split order."""
-        for module in MODULES:
+        for module in self.modules:
             for rule in self.rules:
                 for split in Split:
                     yield self.best(module, rule, split)
@@ -153,7 +182,9 @@ def from_protocol(result: ProtocolResult) -> Results:
     """The rows of a protocol run (every number as the protocol computed it)."""
     rules = tuple(result.config.rules)
     rows: list[ResultRow] = []
-    for module in MODULES:
+    modules = result.config.modules
+    names = tuple(m.name for m in modules)
+    for module in modules:
         for rule in rules:
             best = result.best(module, rule)
             rows += [
@@ -173,7 +204,8 @@ def from_protocol(result: ProtocolResult) -> Results:
     for rule in rules:
         for split in Split:
             if (rule, split) in result.end_to_end:
-                rows.append(end_to_end_row(rule, split, result.end_to_end_of(rule, split)))
+                outcome = result.end_to_end_of(rule, split)
+                rows.append(end_to_end_row(rule, split, outcome, names))
     config = result.config
     run = RunInfo(
         backend=result.backend_name,
@@ -195,14 +227,25 @@ def from_protocol(result: ProtocolResult) -> Results:
         rows=tuple(rows),
         swept=frozenset(r for r in rules if describe_rule(r).swept),
         items={Split(split).value: len(s.instances) for split, s in result.samples.items()},
-        intervals={m.name: result.calibration.intervals(m) for m in MODULES},
+        intervals={m.name: result.calibration.intervals(m) for m in modules},
+        modules=names,
+        titles=tuple(m.title for m in modules),
     )
 
 
-def end_to_end_row(rule: str, split: Split, outcome: EndToEndOutcome) -> ResultRow:
-    """The end-to-end row of ``rule`` on ``split``."""
+def end_to_end_row(
+    rule: str, split: Split, outcome: EndToEndOutcome, modules: Sequence[str] = MODULE_NAMES
+) -> ResultRow:
+    """The end-to-end row of ``rule`` on ``split`` (of the pipeline ``modules``)."""
     return ResultRow(
-        Mode.END_TO_END, END_TO_END_MODULE, rule, split, None, True, outcome.confusion, outcome
+        Mode.END_TO_END,
+        end_to_end_module(modules),
+        rule,
+        split,
+        None,
+        True,
+        outcome.confusion,
+        outcome,
     )
 
 
