@@ -31,6 +31,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from itertools import pairwise
+from typing import Any
 
 from biteask.foods import FoodCatalog, FoodItem
 
@@ -135,9 +136,21 @@ class Module:
     #: Parameters of the built-in simulator for this module (a module file may
     #: give them; None: the simulator's profile or its stated default).
     simulator: Mapping[str, float] | None = field(default=None, repr=False)
+    #: The modules file and the position it was read from (None: built in).
+    source: tuple[str, int] | None = field(default=None, repr=False)
 
     def __str__(self) -> str:
         return self.name
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # Pickled by reference, never by value: a worker process gets the very
+        # spec (m1 is M1, compared by identity), and a module read from a file
+        # is read again from it there (its functions are closures).
+        if self.source is not None:
+            return (_module_from_file, self.source)
+        if any(self is m for m in MODULES):
+            return (module_named, (self.name,))
+        raise TypeError(f"module {self.name} was not read from a file: it cannot be pickled")
 
 
 #: m1, the food item detector: names the items on the plate.
@@ -175,6 +188,13 @@ def module_named(name: str | Module, modules: tuple[Module, ...] = MODULES) -> M
             return module
     known = ", ".join(m.name for m in modules)
     raise ValueError(f"unknown module {name!r}; expected one of {known}")
+
+
+def _module_from_file(path: str, index: int) -> Module:
+    """Module ``index`` of the modules file ``path`` (read once per process)."""
+    from biteask.formats.modules import cached_modules
+
+    return cached_modules(path)[index]
 
 
 def check_pipeline(modules: tuple[Module, ...]) -> None:

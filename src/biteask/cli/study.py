@@ -41,6 +41,7 @@ from biteask.cli.common import (
     FoodsOption,
     MaxTimestepsOption,
     MemoryOption,
+    ModulesOption,
     NBatchOption,
     PlotsOption,
     ProfileOption,
@@ -55,6 +56,7 @@ from biteask.cli.common import (
     guard,
     have_matplotlib,
     make_backend,
+    pipeline,
     protocol_config,
     run_alone,
 )
@@ -63,7 +65,6 @@ from biteask.experiment import ProtocolConfig
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
 from biteask.rules import REFERENCE_RULES, describe_rule
-from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
 from biteask.study.executors import EXECUTORS, make_executor
 from biteask.study.profiles import PROFILES_FOLDER, combine_profiles, profiles_markdown
@@ -156,6 +157,7 @@ class StudyOptions:
     holdout: bool | None = None
     memory: bool = False
     references: bool = True
+    modules: Path | None = None
 
     def rule_list(self) -> str:
         """``--rules``, with the references after the rules when they are on (each once)."""
@@ -202,7 +204,9 @@ class StudyOptions:
         )
         if brought is None:
             load_dishes(catalog, self.dishes)
-        config = replace(config, holdout=self._holdout(config))
+        config = replace(
+            config, holdout=self._holdout(config), modules=pipeline(self.modules, catalog)
+        )
         spec = StudySpec(
             backend=self.backend,
             config=config,
@@ -277,6 +281,7 @@ def study(
     holdout: HoldoutOption = None,
     memory: MemoryOption = False,
     references: ReferencesOption = True,
+    modules: ModulesOption = None,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
     run_study(
@@ -306,6 +311,7 @@ def study(
             holdout=holdout,
             memory=memory,
             references=references,
+            modules=modules,
         )
     )
 
@@ -418,9 +424,9 @@ def print_study(document: dict[str, Any]) -> None:
         # that six columns (three of 17 characters) fit 80 columns.
         padding=0,
     )
-    columns = ["Rule", "m1 N_q", "m1 SR", "m2 N_q", "m2 SR"]
+    columns = ["Rule", *(f"{m} {k}" for m in document["modules"] for k in ("N_q", "SR"))]
     if document["end_to_end"]:
-        columns.append("both SR")
+        columns.append("both SR" if len(document["modules"]) == 2 else "all SR")
     for k, name in enumerate(columns):
         table.add_column(name, no_wrap=True, justify="left" if k == 0 else "right")
 
@@ -429,8 +435,8 @@ def print_study(document: dict[str, Any]) -> None:
 
     for rule in document["settings"]["rules"]:
         row = [describe_rule(rule).title]
-        for module in MODULES:
-            test = document["modules"][module.name][rule]["test"]
+        for module in document["modules"]:
+            test = document["modules"][module][rule]["test"]
             row += [f"{test['Nq']['mean']:.1f}", sr(test["SR"])]
         if document["end_to_end"]:
             row.append(sr(document["end_to_end"][rule]["test"]["SR"]))

@@ -31,6 +31,7 @@ without ``default`` every catalog food must be listed.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -159,8 +160,8 @@ def load_modules(path: Path | str, catalog: FoodCatalog | None = None) -> tuple[
     context = {"catalog": catalog} if catalog is not None else None
     file = validate_file(ModulesFile, data, where, context)
     built: list[Module] = []
-    for entry in file.modules:
-        built.append(_module_of(entry, {m.name: m for m in built}))
+    for k, entry in enumerate(file.modules):
+        built.append(_module_of(entry, {m.name: m for m in built}, (str(file_path.resolve()), k)))
     modules = tuple(built)
     try:
         check_pipeline(modules)
@@ -169,7 +170,15 @@ def load_modules(path: Path | str, catalog: FoodCatalog | None = None) -> tuple[
     return modules
 
 
-def _module_of(entry: ModuleEntry, earlier: Mapping[str, Module]) -> Module:
+@functools.cache
+def cached_modules(path: str) -> tuple[Module, ...]:
+    """:func:`load_modules` of ``path``, read once per process (how a pickled module is read)."""
+    return load_modules(path)
+
+
+def _module_of(
+    entry: ModuleEntry, earlier: Mapping[str, Module], source: tuple[str, int]
+) -> Module:
     """The spec of one validated entry (its upstream among the ``earlier`` ones)."""
     if entry.builtin is not None:
         return BUILTIN_MODULES[entry.builtin]
@@ -186,6 +195,7 @@ def _module_of(entry: ModuleEntry, earlier: Mapping[str, Module]) -> Module:
         prompt=lambda _catalog: prompt.replace("{answers}", ", ".join(answers)),
         question=lambda upstream: template.replace("{upstream}", str(upstream)),
         upstream=earlier[entry.upstream],
+        source=source,
         simulator=None if entry.simulator is None else entry.simulator.model_dump(),
     )
 

@@ -34,7 +34,6 @@ from biteask.metrics import (
     asking_rates,
     expected_calibration_error,
 )
-from biteask.spec import MODULES
 from biteask.study.runs import SeedMetrics
 
 #: What ``conformal`` reports per module, and end to end.
@@ -82,7 +81,7 @@ def _set_rules(config: ProtocolConfig, per_seed: Sequence[SeedMetrics]) -> list[
         for r in config.rules
         if any(
             first.get((m.name, r, "test"), FirstStep(Confusion(0, 0, 0, 0))).covered is not None
-            for m in MODULES
+            for m in config.modules
         )
     ]
 
@@ -105,7 +104,7 @@ def conformal_section(
 
     modules = {
         m.name: {r: {s: cell(m.name, r, s, SET_METRICS) for s in splits} for r in rules}
-        for m in MODULES
+        for m in config.modules
     }
     _all_attempts(modules, per_seed, summarize)
     together: dict[str, Any] = {}
@@ -159,7 +158,7 @@ def asking_section(
             r: {s: rates([x.confusions[(m.name, r, s)] for x in per_seed]) for s in splits}
             for r in config.rules
         }
-        for m in MODULES
+        for m in config.modules
     }
     together: dict[str, Any] = {}
     if config.end_to_end:
@@ -178,13 +177,13 @@ def asking_section(
 def calibration_error_section(per_seed: Sequence[SeedMetrics], summarize: Any) -> dict[str, Any]:
     """``calibration_error`` of study.json: ECE per seed and pooled, and the pooled bins."""
     out: dict[str, Any] = {"bins": CALIBRATION_BINS}
-    for module in MODULES:
-        bins = [m.reliability[module.name] for m in per_seed]
+    for name in per_seed[0].reliability:  # the pipeline's modules, in order
+        bins = [m.reliability[name] for m in per_seed]
         pooled = [
             (sum(b[k][0] for b in bins), sum(b[k][1] for b in bins), sum(b[k][2] for b in bins))
             for k in range(CALIBRATION_BINS)
         ]
-        out[module.name] = {
+        out[name] = {
             "ece": summarize([expected_calibration_error(b) for b in bins]),
             "ece_pooled": round(expected_calibration_error(pooled), 6),
             "reliability": [
@@ -226,7 +225,7 @@ def repeat_section(
 ) -> dict[str, Any]:
     """``repeat_questions`` of study.json: repeat questions and their share, per seed."""
     splits: tuple[SplitKey, ...] = ("calibration", "test")
-    modules = [m.name for m in MODULES] + ([END_TO_END] if config.end_to_end else [])
+    modules = [m.name for m in config.modules] + ([END_TO_END] if config.end_to_end else [])
 
     def cell(module: str, rule: str, split: SplitKey) -> dict[str, Any]:
         repeats = [m.first_step[(module, rule, split)].repeats for m in per_seed]

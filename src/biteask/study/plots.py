@@ -22,9 +22,9 @@ from typing import Any
 
 from biteask.report.plots import _pyplot
 from biteask.rules import describe_rule
-from biteask.spec import MODULES, Mode
+from biteask.spec import Mode
 from biteask.study.runs import SeedMetrics
-from biteask.study.summary import end_to_end_values, module_values
+from biteask.study.summary import end_to_end_values, module_values, study_modules
 
 
 def _suffix(document: dict[str, Any]) -> str:
@@ -35,7 +35,7 @@ def _suffix(document: dict[str, Any]) -> str:
 
 def _panels(document: dict[str, Any]) -> list[tuple[str, str]]:
     """(key, title) of every panel row: m1, m2 and, if run, end to end."""
-    rows = [(m.name, m.name) for m in MODULES]
+    rows = [(name, name) for name, _ in study_modules(document)]
     if document["end_to_end"]:
         rows.append((Mode.END_TO_END.value, "end to end"))
     return rows
@@ -177,9 +177,10 @@ def plot_reliability(document: dict[str, Any], path: Path) -> Path:
     """
     plt = _pyplot()
     error = document["calibration_error"]
-    fig, axes = plt.subplots(1, len(MODULES), figsize=(4.6 * len(MODULES), 4.2), squeeze=False)
-    for ax, module in zip(axes[0], MODULES, strict=True):
-        bins = [b for b in error[module.name]["reliability"] if b["count"]]
+    names = [name for name, _ in study_modules(document)]
+    fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names), 4.2), squeeze=False)
+    for ax, module in zip(axes[0], names, strict=True):
+        bins = [b for b in error[module]["reliability"] if b["count"]]
         width = 1.0 / error["bins"]
         ax.bar(
             [b["low"] for b in bins],
@@ -200,8 +201,8 @@ def plot_reliability(document: dict[str, Any], path: Path) -> Path:
             label="mean confidence",
         )
         ax.plot([0, 1], [0, 1], color="grey", linestyle="--", linewidth=0.8)
-        ece = error[module.name]["ece_pooled"]
-        ax.set_title(f"{module.name}: top confidence, ECE {ece:.3f} (pooled)")
+        ece = error[module]["ece_pooled"]
+        ax.set_title(f"{module}: top confidence, ECE {ece:.3f} (pooled)")
         ax.set_xlabel("top confidence / 100 (calibration set)")
         ax.set_ylabel("share right")
         ax.set_xlim(0, 1)

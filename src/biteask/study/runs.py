@@ -24,7 +24,6 @@ from biteask.errors import BiteaskInputError
 from biteask.experiment import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
 from biteask.foods import Dish, FoodCatalog, PlateImage, load_catalog, load_dishes
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep, reliability_bins
-from biteask.spec import MODULES
 from biteask.workload import DecayingWorkload
 
 #: The second word of every bootstrap resample's seed sequence ([b, 1]), so
@@ -144,7 +143,7 @@ class SeedMetrics:
             confusions=dict(result.results),
             best_epsilon=dict(result.best_epsilon),
             end_to_end=dict(result.end_to_end),
-            intervals={m.name: result.calibration.intervals(m) for m in MODULES},
+            intervals={m.name: result.calibration.intervals(m) for m in result.config.modules},
             n_items=dict(result.n_items),
             backend_name=result.backend_name,
             backend_model=result.backend_model,
@@ -155,7 +154,7 @@ class SeedMetrics:
                     result.calibration.of(m).outputs.top_confidences,
                     result.calibration.of(m).identified,
                 )
-                for m in MODULES
+                for m in result.config.modules
             },
             frontier=dict(result.frontier),
         )

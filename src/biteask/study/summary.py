@@ -21,7 +21,7 @@ from biteask.foods import SPLITS
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import FloatArray
 from biteask.rules import describe_rule
-from biteask.spec import MODULES
+from biteask.spec import MODULES, Module
 from biteask.study.beyond import beyond_sections
 from biteask.study.frontier import frontier_sections
 from biteask.study.runs import SeedMetrics, StudySpec, seed_ranges
@@ -132,7 +132,9 @@ def end_to_end_values(
 
 
 def _module_tree(
-    rules: Sequence[str], cell: Callable[[str, str, SplitKey, str], dict[str, Any]]
+    rules: Sequence[str],
+    cell: Callable[[str, str, SplitKey, str], dict[str, Any]],
+    modules: Sequence[Module],
 ) -> dict[str, Any]:
     """``{module: {rule: {split: {metric: cell(module, rule, split, metric)}}}}``."""
     return {
@@ -143,7 +145,7 @@ def _module_tree(
             }
             for rule in rules
         }
-        for module in MODULES
+        for module in modules
     }
 
 
@@ -202,11 +204,11 @@ class StudyInfo:
 def _calibration_summary(per_seed: Sequence[SeedMetrics]) -> dict[str, Any]:
     """μ*, σ*, μ+, σ+ of each module, summarised over seeds."""
     return {
-        module.name: {
-            stat: summarize([getattr(m.intervals[module.name], stat) for m in per_seed])
+        name: {
+            stat: summarize([getattr(m.intervals[name], stat) for m in per_seed])
             for stat in CALIBRATION_STATISTICS
         }
-        for module in MODULES
+        for name in per_seed[0].intervals  # the pipeline's modules, in order
     }
 
 
@@ -215,7 +217,7 @@ def _best_epsilon_summary(
 ) -> dict[str, Any]:
     """How often each ε was chosen, the most chosen, and a summary, per module and swept rule."""
     best: dict[str, Any] = {}
-    for module in MODULES:
+    for module in config.modules:
         best[module.name] = {}
         for rule in config.rules:
             if not describe_rule(rule).swept:
@@ -249,7 +251,9 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
     simulated = first.simulated
 
     modules = _module_tree(
-        rules, lambda m, r, sp, k: summarize(module_values(per_seed, m, r, sp, k))
+        rules,
+        lambda m, r, sp, k: summarize(module_values(per_seed, m, r, sp, k)),
+        config.modules,
     )
     end_to_end: dict[str, Any] = {}
     if config.end_to_end:
@@ -275,7 +279,26 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
         "differences_vs_baseline": differences(config, per_seed),
         **beyond_sections(config, per_seed, summarize),
         **frontier_sections(config, per_seed, summarize),
+        **pipeline_section(config.modules),
     }
+
+
+STUDY_TITLES = {"m1": "food item detector m1", "m2": "action selector m2"}
+
+
+def study_modules(document: dict[str, Any]) -> list[tuple[str, str]]:
+    """(name, title) of the study's modules: its ``pipeline``, else the paper's m1, m2."""
+    if "pipeline" in document:
+        return [(m["name"], m["title"]) for m in document["pipeline"]]
+    return [(m.name, STUDY_TITLES.get(m.name, m.title)) for m in MODULES]
+
+
+def pipeline_section(modules: Sequence[Module]) -> dict[str, Any]:
+    """``pipeline`` of study.json, the modules' names and titles: only for another pipeline
+    than the paper's m1, m2 (whose study.json keeps its bytes)."""
+    if tuple(modules) == MODULES:
+        return {}
+    return {"pipeline": [{"name": m.name, "title": m.title} for m in modules]}
 
 
 def differences(config: ProtocolConfig, per_seed: Sequence[SeedMetrics]) -> dict[str, Any]:
@@ -300,6 +323,6 @@ def differences(config: ProtocolConfig, per_seed: Sequence[SeedMetrics]) -> dict
             )
         )
 
-    modules = _module_tree(others, module_gain)
+    modules = _module_tree(others, module_gain, config.modules)
     end_to_end = _end_to_end_tree(others, end_to_end_gain) if config.end_to_end else {}
     return {"baseline": BASELINE, "modules": modules, "end_to_end": end_to_end}

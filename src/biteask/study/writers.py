@@ -14,9 +14,9 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from biteask.report.results import END_TO_END_MODULE
+from biteask.report.results import end_to_end_module
 from biteask.rules import describe_rule
-from biteask.spec import MODULES, Mode, Split
+from biteask.spec import Mode, Split
 from biteask.study.beyond import beyond_markdown
 from biteask.study.runs import SeedMetrics
 from biteask.study.summary import (
@@ -26,6 +26,7 @@ from biteask.study.summary import (
     _eps_key,
     _number,
     aggregate,
+    study_modules,
 )
 
 
@@ -122,7 +123,11 @@ def _end_to_end_section(document: dict[str, Any]) -> list[str]:
                     "-" if diff is None else _fmt(diff["SR"], 2),
                 ]
             )
-    title = "## End to end (both modules at their best ε)"
+    title = (
+        "## End to end (both modules at their best ε)"
+        if len(document["modules"]) == 2
+        else f"## End to end (all {len(document['modules'])} modules, each at its best ε)"
+    )
     return [title, "", _markdown_table(header, rows), ""]
 
 
@@ -130,8 +135,8 @@ def _calibration_and_best_sections(document: dict[str, Any]) -> list[str]:
     header = ["Module", "μ*", "σ*", "μ+", "σ+"]
     intervals = document["calibration_intervals"]
     rows = [
-        [module.name] + [_fmt(intervals[module.name][s], 2) for s in CALIBRATION_STATISTICS]
-        for module in MODULES
+        [name] + [_fmt(intervals[name][s], 2) for s in CALIBRATION_STATISTICS]
+        for name, _ in study_modules(document)
     ]
     parts = ["## Calibration intervals (Section II-A)", "", _markdown_table(header, rows), ""]
     settings = document["settings"]
@@ -142,9 +147,9 @@ def _calibration_and_best_sections(document: dict[str, Any]) -> list[str]:
         header = ["Module", "Rule", *(f"{e:.2f}" for e in epsilons)]
         best = document["best_epsilon"]
         rows = [
-            [module.name, describe_rule(rule).title]
-            + [str(best[module.name][rule]["counts"][_eps_key(e)]) for e in epsilons]
-            for module in MODULES
+            [name, describe_rule(rule).title]
+            + [str(best[name][rule]["counts"][_eps_key(e)]) for e in epsilons]
+            for name, _ in study_modules(document)
             for rule in swept
         ]
         title = f"## Best ε: how many {_over(document)} chose each"
@@ -185,14 +190,11 @@ def _versus_random_section(document: dict[str, Any]) -> list[str]:
 
 
 #: Each module's section title in study.md (m2's is shorter than in tables.md).
-STUDY_TITLES = {"m1": "food item detector m1", "m2": "action selector m2"}
-
-
 def study_markdown(document: dict[str, Any]) -> str:
     """study.md: the study's tables (mean [2.5%, 97.5%] over seeds) in Markdown."""
     parts = _markdown_head(document)
-    for module in MODULES:
-        parts += _module_section(document, module.name, STUDY_TITLES.get(module.name, module.title))
+    for name, title in study_modules(document):
+        parts += _module_section(document, name, title)
     if document["end_to_end"]:
         parts += _end_to_end_section(document)
     parts += _calibration_and_best_sections(document)
@@ -235,7 +237,7 @@ def _seed_rows(m: SeedMetrics) -> Iterator[list[object]]:
     for (rule, split), e in m.end_to_end.items():
         c = e.confusion
         yield [
-            *(m.seed, Mode.END_TO_END, END_TO_END_MODULE, rule, split, ""),
+            *(m.seed, Mode.END_TO_END, end_to_end_module(tuple(m.intervals)), rule, split, ""),
             *(c.tp, c.fp, c.tn, c.fn, e.n_queries, e.questions),
             "",
             f"{_number(e.success_rate):.{DECIMALS}f}",
@@ -259,10 +261,9 @@ def calibration_csv(per_seed: Sequence[SeedMetrics]) -> str:
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(["seed", "module", *CALIBRATION_STATISTICS, "n_entries", "simulated"])
     for m in per_seed:
-        for module in MODULES:
-            ci = m.intervals[module.name]
+        for name, ci in m.intervals.items():  # the pipeline's modules, in order
             writer.writerow(
-                [m.seed, module.name]
+                [m.seed, name]
                 + [f"{_number(getattr(ci, s)):.{DECIMALS}f}" for s in CALIBRATION_STATISTICS]
                 + [ci.n_entries, m.simulated]
             )
