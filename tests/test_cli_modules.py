@@ -1,0 +1,91 @@
+"""``--modules``: reproduce, report, study and record on a pipeline read from a file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from biteask.cli import app
+
+runner = CliRunner()
+EXAMPLE = Path(__file__).parent.parent / "examples" / "three_modules.toml"
+FILES = ("results.json", "tables.md", "tables.csv", "tables.tex", "decisions.jsonl")
+
+
+@pytest.fixture(scope="module")
+def three(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("three") / "report"
+    args = ["reproduce", "--modules", str(EXAMPLE), "--no-plots", "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_a_three_module_run_has_m3_rows_everywhere(three: Path) -> None:
+    results = json.loads((three / "results.json").read_text())
+    assert list(results["modules"]) == ["m1", "m2", "m3"]
+    assert list(results["calibration_intervals"]) == ["m1", "m2", "m3"]
+    assert set(results["modules"]["m3"]["rule_2"]) >= {"calibration", "test"}
+    tables = (three / "tables.md").read_text()
+    assert "## Table I — FP, FN, TP, TN: bite size selector m3" in tables
+    assert "## End to end (all 3 modules, each at its best ε)" in tables
+    lines = [json.loads(line) for line in (three / "decisions.jsonl").read_text().splitlines()]
+    assert lines[0]["modules"][2] == {"name": "m3", "title": "bite size selector m3"}
+    m3 = [x for x in lines[1:] if x["module"] == "m3"]
+    assert {x["mode"] for x in m3} == {"module", "end_to_end"}
+    # m3's answers and truths are bite sizes, read from the file's per-food table.
+    assert {x["target"] for x in m3} <= {"small", "medium", "large"}
+    assert any(x["instance"].endswith("#oatmeal") and x["target"] == "large" for x in m3)
+
+
+def test_report_rebuilds_a_three_module_run_byte_for_byte(three: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rebuilt"
+    args = ["report", str(three / "decisions.jsonl"), "--no-plots", "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    for name in FILES:
+        assert (out / name).read_bytes() == (three / name).read_bytes(), name
+
+
+def test_m1_alone(tmp_path: Path) -> None:
+    modules = tmp_path / "m1.toml"
+    modules.write_text('schema = "biteask.modules/1"\n[[modules]]\nbuiltin = "m1"\n')
+    out = tmp_path / "report"
+    result = runner.invoke(
+        app, ["reproduce", "--modules", str(modules), "--no-plots", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["modules"]) == ["m1"]
+    assert "m2" not in (out / "tables.md").read_text()
+
+
+def test_a_bad_modules_file_exits_2_naming_file_and_field(tmp_path: Path) -> None:
+    modules = tmp_path / "bad.toml"
+    modules.write_text('schema = "biteask.modules/1"\n[[modules]]\nbuiltin = "m4"\n')
+    result = runner.invoke(app, ["reproduce", "--modules", str(modules), "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "bad.toml" in result.output and "modules.0.builtin" in result.output
+
+
+def test_a_two_module_rule_on_three_modules_exits_2(tmp_path: Path) -> None:
+    args = ["reproduce", "--modules", str(EXAMPLE), "--rules", "which_module"]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    assert "which_module plans a bite of m1 and m2 only, not of m1+m2+m3" in result.output
+
+
+def test_study_over_three_modules(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    args = ["study", "--modules", str(EXAMPLE), "--seeds", "2", "--no-plots"]
+    result = runner.invoke(app, [*args, "--executor", "serial", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    document = json.loads((out / "study.json").read_text())
+    assert list(document["modules"]) == ["m1", "m2", "m3"]
+    assert [m["name"] for m in document["pipeline"]] == ["m1", "m2", "m3"]
+    assert "## bite size selector m3" in (out / "study.md").read_text()
+    seeds = (out / "seeds.csv").read_text()
+    assert ",m3," in seeds and "m1+m2+m3" in seeds
