@@ -89,3 +89,30 @@ def test_study_over_three_modules(tmp_path: Path) -> None:
     assert "## bite size selector m3" in (out / "study.md").read_text()
     seeds = (out / "seeds.csv").read_text()
     assert ",m3," in seeds and "m1+m2+m3" in seeds
+
+
+def test_record_and_replay_a_three_module_run(three: Path, tmp_path: Path) -> None:
+    recording = tmp_path / "recording.jsonl"
+    args = ["record", "--backend", "simulated", "--modules", str(EXAMPLE)]
+    result = runner.invoke(app, [*args, "--out", str(recording)])
+    assert result.exit_code == 0, result.output
+    lines = [json.loads(line) for line in recording.read_text().splitlines()]
+    m3 = [x for x in lines if x["module"] == "m3"]
+    # m3 is told m2's action: its input is an action, its answer a bite size.
+    assert m3 and {x["input_label"] for x in m3} <= {"skewer", "scoop", "twirl"}
+    assert {x["outputs"][0][0]["token"] for x in m3} <= {"small", "medium", "large"}
+    out = tmp_path / "replayed"
+    args = ["reproduce", "--backend", f"replay:{recording}", "--modules", str(EXAMPLE)]
+    result = runner.invoke(app, [*args, "--no-plots", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    replayed = json.loads((out / "results.json").read_text())
+    direct = json.loads((three / "results.json").read_text())
+    assert replayed["modules"] == direct["modules"]
+    assert replayed["end_to_end"] == direct["end_to_end"]
+
+
+def test_the_openai_recorder_refuses_modules(tmp_path: Path) -> None:
+    args = ["record", "--backend", "openai", "--modules", str(EXAMPLE)]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "r.jsonl")])
+    assert result.exit_code == 2
+    assert "--modules: the openai recorder records m1 and m2 only" in result.output

@@ -50,9 +50,10 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from biteask.errors import BiteaskInputError
+from biteask.formats.base import fail
 from biteask.jsonl import iter_jsonl
 from biteask.outputs import Candidate, ModuleOutput
 
@@ -96,7 +97,8 @@ class RecordedSample(BaseModel):
     image: ImageRef
     items: list[RecordedItem] = Field(min_length=1)
     target: RecordedItem
-    module: Literal["m1", "m2"]
+    #: The module's name: m1, m2, or a later module of a pipeline read from a file.
+    module: str = Field(min_length=1)
     purpose: Literal["calibration", "simulation"]
     trial: int = Field(ge=0)
     input_label: str | None = None
@@ -126,16 +128,19 @@ class RecordedSample(BaseModel):
                 raise ValueError(f"outputs[{index}] repeats a token: {tokens}")
         return value
 
-    def model_post_init(self, _context: object) -> None:
-        if self.module == "m2":
+    @model_validator(mode="after")
+    def _told_upstream(self) -> RecordedSample:
+        # Every module but m1 is told its upstream's answer (m2: a food label).
+        if self.module != "m1":
             if self.input_label is None:
-                raise ValueError(
-                    "an m2 sample needs `input_label`, the food label it was asked about"
-                )
+                what = "the food label" if self.module == "m2" else "the upstream answer"
+                problem = f"an {self.module} sample needs `input_label`, {what} it was told"
+                fail(("module",), problem)
             if len(self.outputs) != 1:
-                raise ValueError("an m2 sample has exactly one ranked list in `outputs`")
+                fail(("outputs",), f"an {self.module} sample has exactly one ranked list")
         if self.target not in self.items:
-            raise ValueError("`target` must be one of `items`")
+            fail(("target",), "`target` must be one of `items`")
+        return self
 
     @property
     def key(self) -> SampleKey:

@@ -131,6 +131,12 @@ class RecordingBackend:
         self.problems = 0
         self._prompts = {m.name: prompt_sha256_of(inner, m) for m in (M1, M2)}
 
+    def _prompt_sha256(self, module: Module) -> str:
+        """The inner backend's prompt digest of ``module`` (a later module's, asked once)."""
+        if module.name not in self._prompts:
+            self._prompts[module.name] = prompt_sha256_of(self.inner, module)
+        return self._prompts[module.name]
+
     # ------------------------------------------------ per-request protocol --
 
     def ask(self, query: Query) -> list[Answer]:
@@ -173,7 +179,7 @@ class RecordingBackend:
             answer,
             backend=self.name,
             model=self.model,
-            prompt_sha256=self._prompts[module.name],
+            prompt_sha256=self._prompt_sha256(module),
             image_path=str(instance.path) if instance.path is not None else None,
             simulated=self.simulated,
         )
@@ -204,7 +210,7 @@ class RecordingBackend:
 
     @property
     def select_actions(self) -> SelectActions:
-        """The inner fast path for m2, recording every request it answers."""
+        """The inner fast path for m2 (or a later module), recording every request it answers."""
         inner = _fast_path(self.inner)
 
         def select(requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
@@ -215,7 +221,9 @@ class RecordingBackend:
                 instance = image if image.target == target else replace(image, target=target)
                 answer = Answer((out.output(r),)) if out.token_ids[r, 0] != NO_TOKEN else Answer(())
                 trial = int(requests.trials[r])
-                self.write(instance, M2, requests.purpose, trial, requests.label(r), answer)
+                self.write(
+                    instance, requests.module, requests.purpose, trial, requests.label(r), answer
+                )
             return out
 
         return select

@@ -25,7 +25,7 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, FoodItem, PlateImage, Split, split_instance_id
 from biteask.outputs import Candidate, ModuleOutput
 from biteask.recording import RecordedSample, SampleKey, read_recording, sample_key
-from biteask.spec import M1, module_named
+from biteask.spec import M1
 
 
 class ReplayBackend:
@@ -62,7 +62,8 @@ class ReplayBackend:
         splits: dict[str, Split] = {}
         seen: set[str] = set()
         for s in samples:
-            if module_named(s.module) is not M1 or s.purpose != "simulation" or s.instance in seen:
+            # m1 answers once per instance and trial: its lines name the dishes (any pipeline).
+            if s.module != M1.name or s.purpose != "simulation" or s.instance in seen:
                 continue
             seen.add(s.instance)
             where = f"{self.path}: instance {s.instance}"

@@ -43,6 +43,7 @@ from biteask.cli.common import (
     DEFAULT_RULES,
     DishesOption,
     FoodsOption,
+    ModulesOption,
     RulesOption,
     SamplesOption,
     SimDifficultyOption,
@@ -135,6 +136,7 @@ def record(
     keep_context_items: KeepContextOption = True,
     progress: ProgressOption = True,
     verbose: VerboseOption = False,
+    modules: ModulesOption = None,
 ) -> None:
     """Record m1 and m2 answers (of a real model on plate images, or of any backend), resumably.
 
@@ -145,10 +147,13 @@ def record(
     if backend != "openai":
         protocol = ProtocolRecordOptions(
             backend, out, manifest, seed, rules, samples, max_timesteps, n_batch, foods, dishes,
-            sim_difficulty, sim_temperature, sim_profile,
+            sim_difficulty, sim_temperature, sim_profile, modules,
         )  # fmt: skip
         _record_protocol(protocol, console)
         return
+    if modules is not None:
+        refused = BiteaskInputError("--modules", "the openai recorder records m1 and m2 only")
+        _fail(console, str(refused), EXIT_BAD_INPUT, None)
     options = OpenAIRecordOptions(
         manifest, out, model, base_url, api_key_env, tuple(test_dish or ()), foods,
         max_timesteps, n_batch, cache, no_cache, max_calls, max_cost, temperature,

@@ -13,7 +13,7 @@ replay:OUT`` with the same options rebuilds the same report, byte for byte.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from rich.console import Console
@@ -22,7 +22,7 @@ from rich.markup import escape
 from biteask.backends.base import Backend
 from biteask.backends.recording import RecordingBackend
 from biteask.backends.registry import BackendOptions, build_backend
-from biteask.cli.common import check_simulator_knobs, parse_rules
+from biteask.cli.common import check_simulator_knobs, parse_rules, pipeline
 from biteask.errors import BiteaskInputError
 from biteask.experiment import SAMPLE_SHARING, ProtocolConfig, run_protocol
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
@@ -95,6 +95,7 @@ class ProtocolRecordOptions:
     sim_difficulty: float
     sim_temperature: float
     sim_profile: Path | None
+    modules: Path | None = None
 
     def config(self) -> ProtocolConfig:
         """The protocol's config; only what decides the samples differs from the defaults."""
@@ -124,6 +125,7 @@ def record_protocol_command(options: ProtocolRecordOptions, console: Console) ->
     check_recording_path(options.out)
     config = options.config()
     catalog = load_catalog(options.foods)
+    config = replace(config, modules=pipeline(options.modules, catalog))
     backend_options = BackendOptions(
         catalog,
         options.seed,
@@ -140,6 +142,6 @@ def record_protocol_command(options: ProtocolRecordOptions, console: Console) ->
         f"{escape(str(options.out))}: {done.lines_written} samples written "
         f"({done.lines_before} were there) from {backend.name} model {escape(backend.model)}. "
         f"Replay: biteask reproduce --backend replay:{escape(str(options.out))} "
-        "with the same --seed, --max-timesteps, --n-batch, --rules and --samples",
+        "with the same --seed, --max-timesteps, --n-batch, --rules, --samples and --modules",
         highlight=False,
     )
