@@ -54,15 +54,20 @@ a bad one is a :class:`~biteask.errors.BiteaskInputError` naming its field.
 
 from __future__ import annotations
 
-import hashlib
 import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
 
 from biteask.backends.base import ActionRequests, Answer, DetectionRequests, Query
+from biteask.backends.simulated_draws import (
+    PersistentState,
+    call_rng,
+    m1_wrong_column,
+    softmax_top,
+    stable_normal,
+    stable_uniform,
+)
 from biteask.backends.simulated_profile import (
     MAX_CONFUSABLE,
     SIMULATOR_SCHEMA,
@@ -75,7 +80,7 @@ from biteask.backends.simulated_profile import (
 )
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, FoodItem, PlateImage, instance_id
-from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
+from biteask.outputs import NO_TOKEN, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.spec import M1, M2, MODULES, Module, module_named
 
 __all__ = [
@@ -116,83 +121,6 @@ DEFAULT_MODULE_PROFILE = ModuleProfile(
 )
 #: Work in chunks of this many numbers so memory stays flat at any scale.
 _CHUNK_NUMBERS = 4_000_000
-
-
-def _stable_uniform(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
-    """A uniform number in (0, 1) per key, fixed by (seed, salt, key) alone."""
-    out = np.empty(len(keys))
-    for i, key in enumerate(keys):
-        digest = hashlib.blake2b(f"{seed}|{salt}|{key}".encode(), digest_size=8).digest()
-        out[i] = (int.from_bytes(digest, "little") + 0.5) / 2.0**64
-    return out
-
-
-def _stable_normal(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
-    result: FloatArray = ndtri(_stable_uniform(seed, salt, keys))
-    return result
-
-
-def _call_rng(
-    seed: int, module: str, purpose: str, keys: Sequence[str], extra: Sequence[IntArray] = ()
-) -> np.random.Generator:
-    """The generator for one batch of calls: fixed by the seed and what is asked."""
-    digest = zlib.crc32("\n".join(keys).encode())
-    for array in extra:
-        digest = zlib.crc32(np.ascontiguousarray(array, dtype=np.int64).tobytes(), digest)
-    return np.random.default_rng(
-        [seed, zlib.crc32(module.encode()), zlib.crc32(purpose.encode()), digest]
-    )
-
-
-def _softmax_top(
-    logits: FloatArray, rest: FloatArray, temperature: float, keep: int
-) -> tuple[IntArray, FloatArray]:
-    """Rank candidates by probability: (column order, confidence in %) of the top ``keep``."""
-    # Softmax over the shown candidates and the rest mass, without building
-    # a concatenated copy (this is the simulator's hot path).
-    top = np.maximum(logits.max(axis=-1), rest)
-    weights = np.exp((logits - top[..., None]) / temperature)
-    rest_weight = np.exp((rest - top) / temperature)
-    probs = weights / (weights.sum(axis=-1) + rest_weight)[..., None]
-    order = np.argsort(-probs, axis=-1, kind="stable")[..., :keep]
-    conf = np.round(np.take_along_axis(probs, order, axis=-1) * 100.0, 2)
-    return order, conf
-
-
-@dataclass(frozen=True)
-class PersistentState:
-    """What is fixed per (image, item) for one module: see the module docstring.
-
-    ``u`` is the latent, ``stuck`` whether it is a systematic error (u < 0),
-    ``error_logit`` the logit of the wrong answer where stuck, and ``pick`` a
-    uniform number that chooses which wrong label m1 sticks to.
-    """
-
-    u: FloatArray
-    stuck: BoolArray
-    error_logit: FloatArray
-    pick: FloatArray
-
-
-def _m1_wrong_column(
-    live: BoolArray, ordinary: FloatArray, state: PersistentState
-) -> tuple[IntArray, BoolArray]:
-    """Per image-item: the column of the wrong label m1 sticks to, and whether it can err.
-
-    The wrong label is chosen once per image-item, by the uniform ``state.pick``,
-    with odds exp(its ordinary logit) among the live candidates but the truth.
-    """
-    odds = np.where(live, np.exp(ordinary), 0.0)
-    odds[:, 0] = 0.0
-    total = odds.sum(axis=1)
-    can_err = state.stuck & (total > 0)
-    cumulative = np.cumsum(odds, axis=1) / np.where(total > 0, total, 1.0)[:, None]
-    reached = cumulative >= state.pick[:, None]
-    # Rounding must not push the pick past the last live wrong label.
-    last_live = odds.shape[1] - 1 - np.argmax(odds[:, ::-1] > 0, axis=1)
-    reached[np.arange(len(live)), last_live] = True
-    wrong_col: IntArray = np.argmax(reached, axis=1)
-    return wrong_col, can_err
 
 
 class SimulatedBackend:
@@ -284,7 +212,7 @@ class SimulatedBackend:
         confusable = list(food.confusable)
         others = [x for x in self._labels if x != label and x not in confusable]
         # Fixed per food (not per call), so a ranked list never repeats a label.
-        keys = _stable_uniform(0, "distractor", [f"{label}|{x}" for x in others])
+        keys = stable_uniform(0, "distractor", [f"{label}|{x}" for x in others])
         ranked = [others[i] for i in np.argsort(keys, kind="stable")]
         if not food.confusable:
             confusable = ranked[:2]
@@ -314,16 +242,16 @@ class SimulatedBackend:
         keys = [instance_id(img.image_id, label) for img, label in zip(images, labels, strict=True)]
         # Three independent draws per image-item, each fixed by (seed, salt, key):
         # the latent, the error's own confidence, and which wrong label m1 picks.
-        offsets = _stable_normal(self.seed, name, keys)
+        offsets = stable_normal(self.seed, name, keys)
         u = prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
         # The lead grows with how far u is past the boundary (error_gain), so with
         # error_margin = 0 the confidence is continuous in u: an error just past
         # 0 is as unsure as a right answer just before it. The log-normal
         # factor keeps the lead positive (a systematic error always leads).
         error_logit = (prof.error_margin + prof.error_gain * np.maximum(-u, 0.0)) * np.exp(
-            prof.error_noise * _stable_normal(self.seed, f"{name}|error", keys)
+            prof.error_noise * stable_normal(self.seed, f"{name}|error", keys)
         )
-        pick = _stable_uniform(self.seed, f"{name}|pick", keys)
+        pick = stable_uniform(self.seed, f"{name}|pick", keys)
         return PersistentState(u, u < 0, error_logit, pick)
 
     # ------------------------------------------------------------------ m1 --
@@ -341,7 +269,7 @@ class SimulatedBackend:
         slot_label, cand, base = self._m1_logits(images, plate)
         prof = self.profile.m1
         temperature = prof.temperature * self.temperature_scale
-        rng = _call_rng(self.seed, M1.name, requests.purpose, [img.instance_id for img in images])
+        rng = call_rng(self.seed, M1.name, requests.purpose, [img.instance_id for img in images])
         width = self._candidates.shape[1]
         step = max(1, _CHUNK_NUMBERS // max(1, trials * plate * (width + 1)))
         for start in range(0, n, step):
@@ -352,7 +280,7 @@ class SimulatedBackend:
             occupied, slots = np.nonzero(slot_label[sl] >= 0)
             picked = noise[occupied, :, slots]  # (n_slots, trials, width + 1)
             logits = base[sl][occupied, slots][:, None, :] + picked[..., :width]
-            order, top_conf = _softmax_top(
+            order, top_conf = softmax_top(
                 logits, prof.rest + picked[..., width], temperature, _M1_TOP
             )
             chosen = np.take_along_axis(
@@ -389,7 +317,7 @@ class SimulatedBackend:
         # A systematic error: a wrong label takes the error logit. Under /3 the
         # truth takes that label's ordinary logit (at u = 0 both sides of the
         # boundary hold the same logits); under /2 the truth is runner-up at 0.
-        wrong_col, can_err = _m1_wrong_column(cand[rows, cols] >= 0, ordinary, state)
+        wrong_col, can_err = m1_wrong_column(cand[rows, cols] >= 0, ordinary, state)
         err_rows, err_cols = rows[can_err], cols[can_err]
         truth_logit = ordinary[wrong_col[can_err]] if self.profile.swaps_truth else 0.0
         base[err_rows, err_cols, 0] = truth_logit
@@ -411,7 +339,7 @@ class SimulatedBackend:
         prof = self.module_profile(module)
         # The call's draws depend on everything asked, the label told included.
         told = np.array([zlib.crc32(t.encode()) for t in requests.label_vocabulary.tokens])
-        rng = _call_rng(
+        rng = call_rng(
             self.seed,
             module.name,
             requests.purpose,
@@ -424,7 +352,7 @@ class SimulatedBackend:
             ),
         )
         noise = rng.standard_normal((r, n_act + 1)) * prof.call_noise
-        order, top_conf = _softmax_top(
+        order, top_conf = softmax_top(
             base + noise[:, :n_act],
             prof.rest + noise[:, n_act],
             prof.temperature * self.temperature_scale,

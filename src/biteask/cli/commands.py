@@ -164,16 +164,22 @@ def _write_report(
     return written
 
 
+ReproduceBackendOption = Annotated[
+    str,
+    typer.Option(
+        help=f"Where answers come from: {', '.join(backend_names())} "
+        "(NAME or NAME:ARGUMENT; replay:PATH reads a recording; FILE.py:FUNCTION "
+        "builds a backend of your own)."
+    ),
+]
+ComparePaperOption = Annotated[
+    bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")
+]
+
+
 @app.command()
 def reproduce(
-    backend: Annotated[
-        str,
-        typer.Option(
-            help=f"Where answers come from: {', '.join(backend_names())} "
-            "(NAME or NAME:ARGUMENT; replay:PATH reads a recording; FILE.py:FUNCTION "
-            "builds a backend of your own)."
-        ),
-    ] = "simulated",
+    backend: ReproduceBackendOption = "simulated",
     out: Annotated[Path, typer.Option(help="Report folder to write.")] = Path("biteask-report"),
     seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = DEFAULT_SEED,
     rules: RulesOption = DEFAULT_RULES,
@@ -186,9 +192,7 @@ def reproduce(
     sim_difficulty: SimDifficultyOption = 1.0,
     sim_temperature: SimTemperatureOption = 1.0,
     sim_profile: SimProfileOption = None,
-    compare_paper: Annotated[
-        bool, typer.Option("--compare-paper", help="Show the paper's numbers beside ours.")
-    ] = False,
+    compare_paper: ComparePaperOption = False,
     plots: PlotsOption = True,
     end_to_end: EndToEndOption = True,
     tie_break: TieBreakOption = "smallest",
@@ -201,17 +205,9 @@ def reproduce(
     """Run the paper's protocol and print Tables I and II; write a report folder."""
     started = time.perf_counter()
     inputs = _Inputs(
-        out,
-        seed,
-        backend,
-        foods,
-        dishes,
-        sim_profile,
-        sim_difficulty,
-        sim_temperature,
-        profile,
+        out, seed, backend, foods, dishes, sim_profile, sim_difficulty, sim_temperature, profile,
         modules,
-    )
+    )  # fmt: skip
     built = guard(
         lambda: _setup(
             inputs,

@@ -151,17 +151,13 @@ def record(
         )  # fmt: skip
         _record_protocol(protocol, console)
         return
-    if modules is not None:
-        refused = BiteaskInputError("--modules", "the openai recorder records m1 and m2 only")
-        _fail(console, str(refused), EXIT_BAD_INPUT, None)
     options = OpenAIRecordOptions(
         manifest, out, model, base_url, api_key_env, tuple(test_dish or ()), foods,
         max_timesteps, n_batch, cache, no_cache, max_calls, max_cost, temperature,
         top_logprobs_m1, top_logprobs_m2, max_n, concurrency, timeout, retries, backoff,
-        max_image_side, price_in, price_out, examples, keep_context_items, progress,
-        max_retry_wait,
+        max_image_side, price_in, price_out, examples, keep_context_items, progress, max_retry_wait,
     )  # fmt: skip
-    _record_openai(options, console)
+    _record_openai(options, console, modules)
 
 
 def _console(verbose: bool) -> Console:
@@ -180,8 +176,13 @@ def _record_protocol(options: ProtocolRecordOptions, console: Console) -> None:
         _fail(console, str(exc), EXIT_BAD_INPUT, None)
 
 
-def _record_openai(options: OpenAIRecordOptions, console: Console) -> None:
+def _record_openai(
+    options: OpenAIRecordOptions, console: Console, modules: Path | None = None
+) -> None:
     out = options.out
+    if modules is not None:
+        refused = BiteaskInputError("--modules", "the openai recorder records m1 and m2 only")
+        _fail(console, str(refused), EXIT_BAD_INPUT, None)
     if options.manifest is None:
         missing = BiteaskInputError("MANIFEST", "the openai backend records a manifest's images")
         _fail(console, str(missing), EXIT_BAD_INPUT, None)
