@@ -259,3 +259,19 @@ def test_which_module_refuses_a_pipeline_other_than_the_papers() -> None:
 def test_truth_is_read_per_food_for_m3() -> None:
     _, _, m3 = load_modules(EXAMPLE, default_catalog())
     assert m3.truth(FoodItem("oatmeal", "scoop")) == "large"
+
+
+def test_a_three_module_run_ticks_as_many_steps_as_it_announces() -> None:
+    from biteask.experiment import progress_steps, run_protocol
+
+    catalog = default_catalog()
+    modules = load_modules(EXAMPLE, catalog)
+    config = ProtocolConfig(rules=("baseline", "rule_1a"), modules=modules)
+    ticks: list[int] = []
+    result = run_protocol(
+        SimulatedBackend(catalog), load_dishes(catalog), catalog, config,
+        progress=lambda _label, steps: ticks.append(steps),
+    )  # fmt: skip
+    # 3 + modules × (sweep of 10 + baseline 1 + a test each) + end to end per rule.
+    assert sum(ticks) == progress_steps(config) == 3 + 3 * (10 + 1 + 2) + 2
+    assert {key[0] for key in result.results} == {"m1", "m2", "m3"}

@@ -316,4 +316,5 @@ def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") 
 def progress_steps(config: ProtocolConfig) -> int:
     """How many progress ticks :func:`~biteask.experiment.run_protocol` makes (a bar's total)."""
     per_module = sum(len(config.grid(r)) + 1 for r in config.rules)
-    return 3 + 2 * per_module + (len(config.rules) if config.end_to_end else 0)
+    together = len(config.rules) if config.end_to_end else 0
+    return 3 + len(config.modules) * per_module + together
