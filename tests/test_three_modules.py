@@ -275,3 +275,17 @@ def test_a_three_module_run_ticks_as_many_steps_as_it_announces() -> None:
     # 3 + modules × (sweep of 10 + baseline 1 + a test each) + end to end per rule.
     assert sum(ticks) == progress_steps(config) == 3 + 3 * (10 + 1 + 2) + 2
     assert {key[0] for key in result.results} == {"m1", "m2", "m3"}
+
+
+def test_the_openai_backend_refuses_a_module_it_has_no_parser_for() -> None:
+    from biteask.backends.openai.backend import OpenAIBackend
+    from biteask.errors import BiteaskInputError
+    from openai_testkit import fast_config
+
+    # No request is sent: the refusal comes while the prompt is built.
+    backend = OpenAIBackend(fast_config("http://127.0.0.1:9"), default_catalog(), None)
+    try:
+        with pytest.raises(BiteaskInputError, match="answers m1 and m2 only, not m3"):
+            backend.prompt_template_sha256(_m3())
+    finally:
+        backend.close()

@@ -224,7 +224,12 @@ class OpenAIBackend:
     # -------------------------------------------------------------- engine ---
 
     def _messages(self, module: Module, url: str, upstream: str | None) -> list[dict[str, object]]:
-        reader = self._readers[module.name]
+        reader = self._readers.get(module.name)
+        if reader is None:
+            # Its answers are read by a parser per module (labels, actions): no other one.
+            raise BiteaskInputError(
+                "--modules", f"the openai backend answers m1 and m2 only, not {module.name}"
+            )
         return chat_messages(module, self.catalog, reader.examples, url, upstream)
 
     def _prepare(
