@@ -252,8 +252,10 @@ def test_which_module_refuses_a_pipeline_other_than_the_papers() -> None:
     with pytest.raises(ValueError, match="decides for the paper's m1 and m2 only, not m3"):
         WhichModule().fit_bite(
             CalibrationData(*(None,) * 3, modules=modules),  # type: ignore[arg-type]
-            "m3",
+            modules[2],
         )
+    with pytest.raises(ValueError, match="unknown module 'm3'; expected one of m1, m2"):
+        WhichModule().fit_bite(CalibrationData.__new__(CalibrationData), "m3")
 
 
 def test_truth_is_read_per_food_for_m3() -> None:

@@ -103,7 +103,7 @@ class WhichModule(Rule):
         The objective is that of the paper's bite (m1, then m2): another module
         is refused, never priced as one of them.
         """
-        spec = module_named(module, calibration.modules)
+        spec = module_named(module)  # a name: m1 or m2; a spec: any, refused below
         if spec is not M1 and spec is not M2:
             raise ValueError(f"{self.name} decides for the paper's m1 and m2 only, not {spec.name}")
         self.module_ = spec
