@@ -291,3 +291,24 @@ def test_the_openai_backend_refuses_a_module_it_has_no_parser_for() -> None:
             backend.prompt_template_sha256(_m3())
     finally:
         backend.close()
+
+
+@pytest.mark.parametrize("chunk_items", [4096, 5])
+def test_three_modules_metrics_only_equal_the_run_with_tables(chunk_items: int) -> None:
+    """The lean path (chunk by chunk, spilled features) gives a three-module run's numbers."""
+    from biteask.experiment import run_protocol
+
+    catalog = default_catalog()
+    modules = load_modules(EXAMPLE, catalog)
+    config = ProtocolConfig(
+        rules=("baseline", "rule_2", "conformal_joint"), modules=modules, chunk_items=chunk_items
+    )
+    dishes = load_dishes(catalog)
+    full = run_protocol(SimulatedBackend(catalog, seed=5), dishes, catalog, config)
+    lean = run_protocol(
+        SimulatedBackend(catalog, seed=5), dishes, catalog, config, keep_tables=False
+    )
+    assert lean.results == full.results and lean.end_to_end == full.end_to_end
+    assert lean.best_epsilon == full.best_epsilon
+    assert {key[0] for key in full.results} == {"m1", "m2", "m3"}
+    assert lean.calibration.intervals("m3") == full.calibration.intervals("m3")
