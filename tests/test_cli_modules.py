@@ -116,3 +116,17 @@ def test_the_openai_recorder_refuses_modules(tmp_path: Path) -> None:
     result = runner.invoke(app, [*args, "--out", str(tmp_path / "r.jsonl")])
     assert result.exit_code == 2
     assert "--modules: the openai recorder records m1 and m2 only" in result.output
+
+
+def test_a_three_module_study_is_the_same_in_worker_processes(tmp_path: Path) -> None:
+    """The modules reach spawned workers by reference (read again from their file)."""
+    runs = {}
+    for executor in ("serial", "process"):
+        out = tmp_path / executor
+        args = ["study", "--modules", str(EXAMPLE), "--seeds", "2", "--no-plots"]
+        result = runner.invoke(
+            app, [*args, "--executor", executor, "--workers", "2", "--out", str(out)]
+        )
+        assert result.exit_code == 0, result.output
+        runs[executor] = (out / "study.json").read_bytes()
+    assert runs["serial"] == runs["process"]
