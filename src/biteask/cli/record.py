@@ -43,6 +43,7 @@ from biteask.cli.common import (
     DEFAULT_RULES,
     DishesOption,
     FoodsOption,
+    ModulesOption,
     RulesOption,
     SamplesOption,
     SimDifficultyOption,
@@ -135,6 +136,7 @@ def record(
     keep_context_items: KeepContextOption = True,
     progress: ProgressOption = True,
     verbose: VerboseOption = False,
+    modules: ModulesOption = None,
 ) -> None:
     """Record m1 and m2 answers (of a real model on plate images, or of any backend), resumably.
 
@@ -145,7 +147,7 @@ def record(
     if backend != "openai":
         protocol = ProtocolRecordOptions(
             backend, out, manifest, seed, rules, samples, max_timesteps, n_batch, foods, dishes,
-            sim_difficulty, sim_temperature, sim_profile,
+            sim_difficulty, sim_temperature, sim_profile, modules,
         )  # fmt: skip
         _record_protocol(protocol, console)
         return
@@ -153,10 +155,9 @@ def record(
         manifest, out, model, base_url, api_key_env, tuple(test_dish or ()), foods,
         max_timesteps, n_batch, cache, no_cache, max_calls, max_cost, temperature,
         top_logprobs_m1, top_logprobs_m2, max_n, concurrency, timeout, retries, backoff,
-        max_image_side, price_in, price_out, examples, keep_context_items, progress,
-        max_retry_wait,
+        max_image_side, price_in, price_out, examples, keep_context_items, progress, max_retry_wait,
     )  # fmt: skip
-    _record_openai(options, console)
+    _record_openai(options, console, modules)
 
 
 def _console(verbose: bool) -> Console:
@@ -175,8 +176,13 @@ def _record_protocol(options: ProtocolRecordOptions, console: Console) -> None:
         _fail(console, str(exc), EXIT_BAD_INPUT, None)
 
 
-def _record_openai(options: OpenAIRecordOptions, console: Console) -> None:
+def _record_openai(
+    options: OpenAIRecordOptions, console: Console, modules: Path | None = None
+) -> None:
     out = options.out
+    if modules is not None:
+        refused = BiteaskInputError("--modules", "the openai recorder records m1 and m2 only")
+        _fail(console, str(refused), EXIT_BAD_INPUT, None)
     if options.manifest is None:
         missing = BiteaskInputError("MANIFEST", "the openai backend records a manifest's images")
         _fail(console, str(missing), EXIT_BAD_INPUT, None)

@@ -42,7 +42,7 @@ from biteask.errors import BiteaskInputError
 from biteask.io.jsonl import iter_jsonl, validate
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.protocol.simulation import DecisionTable, SplitSamples
-from biteask.spec import Mode, QueryType, module_named
+from biteask.spec import Mode, module_named
 
 DECISIONS_SCHEMA = "biteask.decisions/2"
 #: The schemas a decision line may have (a /1 line is a /2 line of the old name).
@@ -128,13 +128,17 @@ class RunRecord(BaseModel):
     #: Rules with their own knob (not ε): rule → {"name": knob, "grid": values swept}.
     #: Left out of the line when no rule has one (so ε-only logs keep their bytes).
     knobs: dict[str, dict[str, Any]] | None = None
+    #: The pipeline's modules, upstream first, as {"name", "title"}; left out of
+    #: the line for the paper's m1, m2 (so their logs keep their bytes).
+    modules: list[dict[str, str]] | None = None
 
 
 def run_line(run: RunRecord) -> str:
     """The run line of a log (fields in the model's order; ``knobs`` only when set)."""
     fields = run.model_dump(by_alias=True)
-    if fields.get("knobs") is None:
-        fields.pop("knobs", None)
+    for optional in ("knobs", "modules"):
+        if fields.get(optional) is None:
+            fields.pop(optional, None)
     return json.dumps(fields, ensure_ascii=False) + "\n"
 
 
@@ -146,13 +150,8 @@ def table_lines(
     table: DecisionTable, samples: SplitSamples, backend: str, model: str, simulated: bool
 ) -> Iterator[str]:
     """The JSON lines of one decision table (keys in a fixed order)."""
-    module = module_named(table.module)
-    # The answer's space: m1 answers labels, m2 actions (a spec's query type, not its name).
-    vocab = (
-        samples.label_vocabulary
-        if module.query_type is QueryType.LABEL
-        else samples.action_vocabulary
-    )
+    module = module_named(table.module, samples.modules)
+    vocab = samples.vocabulary(module)
     for r in range(len(table)):
         instance = samples.instances[int(table.instance[r])]
         answer_id = int(table.answer[r])

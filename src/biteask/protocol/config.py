@@ -23,7 +23,7 @@ from biteask.protocol.simulation import (
 )
 from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
 from biteask.rules.conformal import DEFAULT_ALPHA
-from biteask.spec import Module, Split
+from biteask.spec import MODULES, Module, Split, check_pipeline
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
@@ -87,6 +87,7 @@ class ProtocolConfig:
     holdout: bool
     memory: bool
     frontier: bool
+    modules: tuple[Module, ...]
 
     def __init__(
         self,
@@ -103,6 +104,7 @@ class ProtocolConfig:
         holdout: bool = False,
         memory: bool = False,
         frontier: bool = False,
+        modules: tuple[Module, ...] = MODULES,
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -126,6 +128,7 @@ class ProtocolConfig:
             holdout=holdout,
             memory=memory,
             frontier=frontier,
+            modules=tuple(modules),
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -174,6 +177,22 @@ class ProtocolConfig:
                 raise BiteaskInputError("--epsilons", f"epsilon must be in (0, 1], got {eps}")
         if self.chunk_items < 1:
             raise BiteaskInputError("chunk_items", f"must be >= 1, got {self.chunk_items}")
+        self._check_modules()
+
+    def _check_modules(self) -> None:
+        """The pipeline is a chain, and a rule that plans a bite of m1 and m2 gets just those."""
+        try:
+            check_pipeline(self.modules)
+        except ValueError as exc:
+            raise BiteaskInputError("--modules", str(exc)) from None
+        if self.modules == MODULES:
+            return
+        names = "+".join(m.name for m in self.modules)
+        for name, cls in zip(self.rules, self.rule_classes, strict=True):
+            if tags_of(cls).plans_bite:
+                raise BiteaskInputError(
+                    "--rules", f"{name} plans a bite of m1 and m2 only, not of {names}"
+                )
 
     def grid(self, rule: str) -> tuple[float | None, ...]:
         """The values swept for ``rule``'s knob: the ε grid for a rule that takes ε, a
@@ -302,4 +321,5 @@ def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") 
 def progress_steps(config: ProtocolConfig) -> int:
     """How many progress ticks :func:`~biteask.protocol.run.run_protocol` makes (a bar's total)."""
     per_module = sum(len(config.grid(r)) + 1 for r in config.rules)
-    return 3 + 2 * per_module + (len(config.rules) if config.end_to_end else 0)
+    together = len(config.rules) if config.end_to_end else 0
+    return 3 + len(config.modules) * per_module + together

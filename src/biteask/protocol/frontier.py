@@ -21,7 +21,7 @@ from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.protocol.config import ProtocolConfig, Tally
 from biteask.protocol.holdout import END_TO_END
 from biteask.protocol.simulation import SplitFeatures, Stage, end_to_end_stages
-from biteask.spec import MODULES, Mode, Split
+from biteask.spec import Mode, Split
 
 if TYPE_CHECKING:  # the run reads this module: a cycle at run time
     from biteask.protocol.runner import ProtocolRun
@@ -46,16 +46,18 @@ def add_frontier(run: ProtocolRun, features: dict[str, SplitFeatures], tally: Ta
     if not swept:
         return
     values = [(name, v) for name, grid in swept for v in grid]
-    for module in MODULES:
+    for module in run.config.modules:
         runs = [
-            [Stage(module.name, run.rule(module, name, v), features[name].features(module.name))]
+            [Stage(module, run.rule(module, name, v), features[name].features(module.name))]
             for name, v in values
         ]
         outcomes = run.simulate(features, runs, Split.TEST, Mode.MODULE, False)
         _add(tally.frontier, module.name, values, [o.confusions[0] for o in outcomes])
     if run.config.end_to_end:
         runs = [
-            end_to_end_stages(features[name], {m.name: run.rule(m, name, v) for m in MODULES})
+            end_to_end_stages(
+                features[name], {m.name: run.rule(m, name, v) for m in run.config.modules}
+            )
             for name, v in values
         ]
         outcomes = run.simulate(features, runs, Split.TEST, Mode.END_TO_END, False)

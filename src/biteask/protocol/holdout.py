@@ -29,7 +29,7 @@ from biteask.foods import Dish
 from biteask.metrics import Confusion, FirstStep
 from biteask.protocol.config import ProtocolConfig, Tally
 from biteask.protocol.simulation import RunOutcome, iter_dish_chunks
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 
 if TYPE_CHECKING:  # the run reads this module: a cycle at run time
     from biteask.protocol.runner import ProtocolRun
@@ -88,11 +88,11 @@ def run_holdout(run: ProtocolRun, calibration_dishes: Iterable[Dish], tally: Tal
     """Every rule at its best ε on the holdout split: first steps per module and end to end."""
     config = run.config
     rng = np.random.default_rng([config.seed, HOLDOUT_STREAM])
-    per_module = {m.name: [NO_FIRST] * len(config.rules) for m in MODULES}
+    per_module = {m.name: [NO_FIRST] * len(config.rules) for m in config.modules}
     together = [NO_FIRST] * len(config.rules)
     for chunk in iter_dish_chunks(holdout_dishes(calibration_dishes), config.chunk_items):
         features = run.features(chunk, rng)
-        for module in MODULES:
+        for module in config.modules:
             runs = run.test_runs(module, tally.best, features)
             outcomes = run.simulate(features, runs, Split.CALIBRATION, Mode.MODULE, False)
             per_module[module.name] = add_firsts(per_module[module.name], stage_firsts(outcomes, 0))
@@ -100,7 +100,7 @@ def run_holdout(run: ProtocolRun, calibration_dishes: Iterable[Dish], tally: Tal
             runs = run.end_to_end_runs(tally.best, features)
             outcomes = run.simulate(features, runs, Split.CALIBRATION, Mode.END_TO_END, False)
             together = add_firsts(together, stage_firsts(outcomes, -1))
-    for module in MODULES:
+    for module in config.modules:
         keep_firsts(tally, module.name, config.rules, HOLDOUT, per_module[module.name])
     if config.end_to_end:
         keep_firsts(tally, END_TO_END, config.rules, HOLDOUT, together)

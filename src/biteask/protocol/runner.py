@@ -39,12 +39,13 @@ from biteask.protocol.simulation import (
     collect_split_samples,
     end_to_end_stages,
     iter_dish_chunks,
+    pipeline_vocabularies,
     simulate_runs,
     split_features,
     split_trial_blocks,
 )
 from biteask.rules import Rule, build_rule, tags_of
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 from biteask.workload import WorkloadModel
 
 CALIBRATION = Split.CALIBRATION
@@ -73,6 +74,10 @@ class ProtocolRun:
     def __post_init__(self) -> None:
         self.labels = label_vocabulary(self.catalog)
         self.actions = action_vocabulary(self.catalog)
+        self.modules = self.config.modules
+        self.vocabularies = pipeline_vocabularies(
+            self.modules, self.catalog, self.labels, self.actions
+        )
         self.classes: dict[str, type[Rule]] = dict(
             zip(self.config.rules, self.config.rule_classes, strict=True)
         )
@@ -94,6 +99,8 @@ class ProtocolRun:
                 self.rng,
                 self.labels,
                 self.actions,
+                modules=self.modules,
+                vocabularies=self.vocabularies,
             )
             # Without the datasets, a chunk's part is cut down to its confidences at once.
             parts.append(part if keep_datasets else intervals_only([part]))
@@ -138,6 +145,7 @@ class ProtocolRun:
             self.actions,
             blocks=self.blocks,
             chunk_items=self.config.chunk_items,
+            modules=self.modules,
         )
         parts = split_trial_blocks(drawn, self.blocks)
         seed = self.config.seed if self.config.needs_draws else None
@@ -154,7 +162,7 @@ class ProtocolRun:
         return [
             [
                 Stage(
-                    module.name,
+                    module,
                     self.rule(module, name, eps),
                     features[name].features(module.name),
                 )
@@ -173,7 +181,7 @@ class ProtocolRun:
         return [
             [
                 Stage(
-                    module.name,
+                    module,
                     self.rule(module, name, best[(module.name, name)]),
                     features[name].features(module.name),
                 )
@@ -188,7 +196,7 @@ class ProtocolRun:
         return [
             end_to_end_stages(
                 features[name],
-                {m.name: self.rule(m, name, best[(m.name, name)]) for m in MODULES},
+                {m.name: self.rule(m, name, best[(m.name, name)]) for m in self.modules},
             )
             for name in self.config.rules
         ]

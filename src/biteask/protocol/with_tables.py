@@ -21,7 +21,7 @@ from biteask.protocol.holdout import (
 )
 from biteask.protocol.runner import ProtocolRun
 from biteask.protocol.simulation import SplitFeatures
-from biteask.spec import MODULES, Mode, Module, Split
+from biteask.spec import Mode, Module, Split
 
 CALIBRATION, TEST = Split.CALIBRATION, Split.TEST
 
@@ -35,7 +35,7 @@ def run_with_tables(
     for split, group in ((CALIBRATION, calibration_dishes), (TEST, test_dishes)):
         tally.samples[split_key(split)], features[split] = run.draw(group, run.rng)
         run.tick(f"samples ({split})", 1)
-    for module in MODULES:
+    for module in run.modules:
         _module(run, module, features, tally)
     if run.config.end_to_end:
         _end_to_end(run, features, tally)

@@ -34,6 +34,14 @@ logits of the runners-up, the temperature sets how much of the doubt goes
 beyond the second candidate. Confidences are ``round(100 · p, 2)``, top 5
 for m1 and every action for m2.
 
+A later module of a longer pipeline (m3, told m2's action; see
+:mod:`biteask.formats.modules`) follows m2's model with its own answer space:
+told its upstream's true answer it believes the item's truth, told anything
+else it believes the wrong answer (the one after the truth in its space),
+which is also what a systematic error of it names. Its parameters come from
+its module file's ``[modules.simulator]`` table, else
+:data:`DEFAULT_MODULE_PROFILE`; every food is equally hard for it.
+
 So ``P(systematic error) = Φ((difficulty_scale · (difficulty + clutter) −
 margin) / image_noise)`` per image-item, and whether an image-item fails is
 decided once, not per call.
@@ -46,15 +54,20 @@ a bad one is a :class:`~biteask.errors.BiteaskInputError` naming its field.
 
 from __future__ import annotations
 
-import hashlib
 import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
 
 from biteask.backends.base import ActionRequests, Answer, DetectionRequests, Query
+from biteask.backends.simulated.draws import (
+    PersistentState,
+    call_rng,
+    m1_wrong_column,
+    softmax_top,
+    stable_normal,
+    stable_uniform,
+)
 from biteask.backends.simulated.profile import (
     MAX_CONFUSABLE,
     SIMULATOR_SCHEMA,
@@ -66,12 +79,13 @@ from biteask.backends.simulated.profile import (
     profile_label,
 )
 from biteask.errors import BiteaskInputError
-from biteask.foods import FoodCatalog, PlateImage, instance_id
-from biteask.outputs import NO_TOKEN, BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
+from biteask.foods import FoodCatalog, FoodItem, PlateImage, instance_id
+from biteask.outputs import NO_TOKEN, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.spec import M1, M2, MODULES, Module, module_named
 
 __all__ = [
     "CONFUSABLE_LOGITS",
+    "DEFAULT_MODULE_PROFILE",
     "DISTRACTOR_LOGIT",
     "MAX_CONFUSABLE",
     "OTHER_ACTION_LOGIT",
@@ -92,85 +106,21 @@ CONFUSABLE_LOGITS = (0.0, -1.5, -2.5)
 #: Logit of a distractor label (m1) and of an action m2 has no reason to pick.
 DISTRACTOR_LOGIT = -3.0
 OTHER_ACTION_LOGIT = -2.0
+#: The parameters of a module neither the profile nor its module file describes
+#: (a later module such as m3): a systematic error for Φ(−1.5) ≈ 7 % of the
+#: image-items, right answers at temperature 1 with mild call noise.
+DEFAULT_MODULE_PROFILE = ModuleProfile(
+    margin=1.5,
+    temperature=1.0,
+    call_noise=0.5,
+    image_noise=1.0,
+    rest=-4.0,
+    error_margin=1.0,
+    error_noise=0.3,
+    error_gain=0.5,
+)
 #: Work in chunks of this many numbers so memory stays flat at any scale.
 _CHUNK_NUMBERS = 4_000_000
-
-
-def _stable_uniform(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
-    """A uniform number in (0, 1) per key, fixed by (seed, salt, key) alone."""
-    out = np.empty(len(keys))
-    for i, key in enumerate(keys):
-        digest = hashlib.blake2b(f"{seed}|{salt}|{key}".encode(), digest_size=8).digest()
-        out[i] = (int.from_bytes(digest, "little") + 0.5) / 2.0**64
-    return out
-
-
-def _stable_normal(seed: int, salt: str, keys: Sequence[str]) -> FloatArray:
-    result: FloatArray = ndtri(_stable_uniform(seed, salt, keys))
-    return result
-
-
-def _call_rng(
-    seed: int, module: str, purpose: str, keys: Sequence[str], extra: Sequence[IntArray] = ()
-) -> np.random.Generator:
-    """The generator for one batch of calls: fixed by the seed and what is asked."""
-    digest = zlib.crc32("\n".join(keys).encode())
-    for array in extra:
-        digest = zlib.crc32(np.ascontiguousarray(array, dtype=np.int64).tobytes(), digest)
-    return np.random.default_rng(
-        [seed, zlib.crc32(module.encode()), zlib.crc32(purpose.encode()), digest]
-    )
-
-
-def _softmax_top(
-    logits: FloatArray, rest: FloatArray, temperature: float, keep: int
-) -> tuple[IntArray, FloatArray]:
-    """Rank candidates by probability: (column order, confidence in %) of the top ``keep``."""
-    # Softmax over the shown candidates and the rest mass, without building
-    # a concatenated copy (this is the simulator's hot path).
-    top = np.maximum(logits.max(axis=-1), rest)
-    weights = np.exp((logits - top[..., None]) / temperature)
-    rest_weight = np.exp((rest - top) / temperature)
-    probs = weights / (weights.sum(axis=-1) + rest_weight)[..., None]
-    order = np.argsort(-probs, axis=-1, kind="stable")[..., :keep]
-    conf = np.round(np.take_along_axis(probs, order, axis=-1) * 100.0, 2)
-    return order, conf
-
-
-@dataclass(frozen=True)
-class PersistentState:
-    """What is fixed per (image, item) for one module: see the module docstring.
-
-    ``u`` is the latent, ``stuck`` whether it is a systematic error (u < 0),
-    ``error_logit`` the logit of the wrong answer where stuck, and ``pick`` a
-    uniform number that chooses which wrong label m1 sticks to.
-    """
-
-    u: FloatArray
-    stuck: BoolArray
-    error_logit: FloatArray
-    pick: FloatArray
-
-
-def _m1_wrong_column(
-    live: BoolArray, ordinary: FloatArray, state: PersistentState
-) -> tuple[IntArray, BoolArray]:
-    """Per image-item: the column of the wrong label m1 sticks to, and whether it can err.
-
-    The wrong label is chosen once per image-item, by the uniform ``state.pick``,
-    with odds exp(its ordinary logit) among the live candidates but the truth.
-    """
-    odds = np.where(live, np.exp(ordinary), 0.0)
-    odds[:, 0] = 0.0
-    total = odds.sum(axis=1)
-    can_err = state.stuck & (total > 0)
-    cumulative = np.cumsum(odds, axis=1) / np.where(total > 0, total, 1.0)[:, None]
-    reached = cumulative >= state.pick[:, None]
-    # Rounding must not push the pick past the last live wrong label.
-    last_live = odds.shape[1] - 1 - np.argmax(odds[:, ::-1] > 0, axis=1)
-    reached[np.arange(len(live)), last_live] = True
-    wrong_col: IntArray = np.argmax(reached, axis=1)
-    return wrong_col, can_err
 
 
 class SimulatedBackend:
@@ -239,7 +189,7 @@ class SimulatedBackend:
                 for t in query.trials
             ]
         labels = Vocabulary([query.upstream or ""])
-        rows = len(query.trials)
+        module, rows = query.module, len(query.trials)
         requests = ActionRequests(
             [query.image],
             np.zeros(rows, dtype=np.int64),
@@ -248,8 +198,9 @@ class SimulatedBackend:
             np.array(query.trials, dtype=np.int64),
             labels,
             query.purpose,
+            module,
         )
-        chosen = self.select_actions(requests, Vocabulary(list(self.catalog.actions)))
+        chosen = self.select_actions(requests, Vocabulary(list(module.space(self.catalog))))
         return [Answer((chosen.output(r),)) for r in range(rows)]
 
     def _food(self, label: str) -> FoodProfile:
@@ -261,7 +212,7 @@ class SimulatedBackend:
         confusable = list(food.confusable)
         others = [x for x in self._labels if x != label and x not in confusable]
         # Fixed per food (not per call), so a ranked list never repeats a label.
-        keys = _stable_uniform(0, "distractor", [f"{label}|{x}" for x in others])
+        keys = stable_uniform(0, "distractor", [f"{label}|{x}" for x in others])
         ranked = [others[i] for i in np.argsort(keys, kind="stable")]
         if not food.confusable:
             confusable = ranked[:2]
@@ -277,29 +228,30 @@ class SimulatedBackend:
         self, module: Module | str, images: Sequence[PlateImage], labels: Sequence[str]
     ) -> PersistentState:
         """The per-(image, item) draws of ``module`` for each ``(images[i], labels[i])``."""
-        name = module_named(module).name
-        prof = self.profile.module(name)
-        food_difficulty = self._difficulty[name]
+        spec = module_named(module)
+        name, prof = spec.name, self.module_profile(spec)
+        # A module the profile does not name finds every food equally hard (0).
+        food_difficulty = self._difficulty.get(name, {})
         clutter = self.profile.clutter.get(name, {})
         difficulty = np.array(
             [
-                food_difficulty[label] + clutter.get(img.dish, 0.0)
+                food_difficulty.get(label, 0.0) + clutter.get(img.dish, 0.0)
                 for img, label in zip(images, labels, strict=True)
             ]
         )
         keys = [instance_id(img.image_id, label) for img, label in zip(images, labels, strict=True)]
         # Three independent draws per image-item, each fixed by (seed, salt, key):
         # the latent, the error's own confidence, and which wrong label m1 picks.
-        offsets = _stable_normal(self.seed, name, keys)
+        offsets = stable_normal(self.seed, name, keys)
         u = prof.margin - self.difficulty_scale * difficulty + prof.image_noise * offsets
         # The lead grows with how far u is past the boundary (error_gain), so with
         # error_margin = 0 the confidence is continuous in u: an error just past
         # 0 is as unsure as a right answer just before it. The log-normal
         # factor keeps the lead positive (a systematic error always leads).
         error_logit = (prof.error_margin + prof.error_gain * np.maximum(-u, 0.0)) * np.exp(
-            prof.error_noise * _stable_normal(self.seed, f"{name}|error", keys)
+            prof.error_noise * stable_normal(self.seed, f"{name}|error", keys)
         )
-        pick = _stable_uniform(self.seed, f"{name}|pick", keys)
+        pick = stable_uniform(self.seed, f"{name}|pick", keys)
         return PersistentState(u, u < 0, error_logit, pick)
 
     # ------------------------------------------------------------------ m1 --
@@ -317,7 +269,7 @@ class SimulatedBackend:
         slot_label, cand, base = self._m1_logits(images, plate)
         prof = self.profile.m1
         temperature = prof.temperature * self.temperature_scale
-        rng = _call_rng(self.seed, M1.name, requests.purpose, [img.instance_id for img in images])
+        rng = call_rng(self.seed, M1.name, requests.purpose, [img.instance_id for img in images])
         width = self._candidates.shape[1]
         step = max(1, _CHUNK_NUMBERS // max(1, trials * plate * (width + 1)))
         for start in range(0, n, step):
@@ -328,7 +280,7 @@ class SimulatedBackend:
             occupied, slots = np.nonzero(slot_label[sl] >= 0)
             picked = noise[occupied, :, slots]  # (n_slots, trials, width + 1)
             logits = base[sl][occupied, slots][:, None, :] + picked[..., :width]
-            order, top_conf = _softmax_top(
+            order, top_conf = softmax_top(
                 logits, prof.rest + picked[..., width], temperature, _M1_TOP
             )
             chosen = np.take_along_axis(
@@ -365,29 +317,31 @@ class SimulatedBackend:
         # A systematic error: a wrong label takes the error logit. Under /3 the
         # truth takes that label's ordinary logit (at u = 0 both sides of the
         # boundary hold the same logits); under /2 the truth is runner-up at 0.
-        wrong_col, can_err = _m1_wrong_column(cand[rows, cols] >= 0, ordinary, state)
+        wrong_col, can_err = m1_wrong_column(cand[rows, cols] >= 0, ordinary, state)
         err_rows, err_cols = rows[can_err], cols[can_err]
         truth_logit = ordinary[wrong_col[can_err]] if self.profile.swaps_truth else 0.0
         base[err_rows, err_cols, 0] = truth_logit
         base[err_rows, err_cols, wrong_col[can_err]] = state.error_logit[can_err]
         return slot_label, cand, np.where(cand >= 0, base, -np.inf)
 
-    # ------------------------------------------------------------------ m2 --
+    # ------------------------------------------- m2 and every later module --
 
     def select_actions(self, requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
-        """m2: the actions, ranked, for each (image, target, food label, trial)."""
-        n_act, r = len(self.catalog.actions), len(requests)
+        """m2 (or ``requests.module``): its answers, ranked, per (image, target, told, trial)."""
+        module = requests.module
+        space = module.space(self.catalog)
+        n_act, r = len(space), len(requests)
         if r == 0:
             ids = np.full((r, n_act), NO_TOKEN, dtype=np.int64)
             return OutputArrays(vocabulary, ids, np.full((r, n_act), np.nan))
-        action_ids = np.array([vocabulary.id(a) for a in self.catalog.actions])
-        base = self._m2_logits(requests)
-        prof = self.profile.m2
+        action_ids = np.array([vocabulary.id(a) for a in space])
+        base = self._told_logits(requests, n_act)
+        prof = self.module_profile(module)
         # The call's draws depend on everything asked, the label told included.
         told = np.array([zlib.crc32(t.encode()) for t in requests.label_vocabulary.tokens])
-        rng = _call_rng(
+        rng = call_rng(
             self.seed,
-            M2.name,
+            module.name,
             requests.purpose,
             [img.instance_id for img in requests.images],
             extra=(
@@ -398,7 +352,7 @@ class SimulatedBackend:
             ),
         )
         noise = rng.standard_normal((r, n_act + 1)) * prof.call_noise
-        order, top_conf = _softmax_top(
+        order, top_conf = softmax_top(
             base + noise[:, :n_act],
             prof.rest + noise[:, n_act],
             prof.temperature * self.temperature_scale,
@@ -406,18 +360,55 @@ class SimulatedBackend:
         )
         return OutputArrays(vocabulary, action_ids[order], top_conf)
 
-    def _m2_logits(self, requests: ActionRequests) -> FloatArray:
-        """Per request, the logit of every action before the call noise."""
-        actions = list(self.catalog.actions)
-        n_act, r, images = len(actions), len(requests), requests.images
+    def module_profile(self, module: Module) -> ModuleProfile:
+        """The parameters of ``module``: the profile's (m1, m2), the module file's, or the default.
+
+        A module the profile does not name takes the ``[modules.simulator]``
+        table of its module file, else :data:`DEFAULT_MODULE_PROFILE`.
+        """
+        if module is M1 or module is M2:
+            return self.profile.module(module)
+        if module.simulator is not None:
+            return ModuleProfile(**module.simulator)
+        return DEFAULT_MODULE_PROFILE
+
+    def _told_logits(self, requests: ActionRequests, n_act: int) -> FloatArray:
+        """Per request, the logit of every answer before the call noise."""
+        r, images = len(requests), requests.images
         # One set of persistent draws per distinct (image, target) pair.
         width = max(len(img.items) for img in images)
         pair_key = requests.image_index * width + requests.target_index
         pairs, req_pair = np.unique(pair_key, return_inverse=True)
         pair_images = [images[int(k) // width] for k in pairs]
-        pair_targets = [images[int(k) // width].items[int(k) % width].label for k in pairs]
-        state = self.persistent_state(M2, pair_images, pair_targets)
-        wrong = np.array([self._wrong_action(label) for label in pair_targets], dtype=np.int64)
+        pair_items = [images[int(k) // width].items[int(k) % width] for k in pairs]
+        state = self.persistent_state(
+            requests.module, pair_images, [item.label for item in pair_items]
+        )
+        if requests.module is M2:
+            wrong, belief = self._m2_beliefs(requests, pair_items, req_pair)
+        else:
+            wrong, belief = self._later_beliefs(requests, pair_items, req_pair)
+        wrong_req = wrong[req_pair]
+        stuck = state.stuck[req_pair]
+        # Ordinary: the believed answer leads with u, the wrong answer is runner-up.
+        # Systematic error (whatever it is told): the wrong answer leads with the
+        # error logit, and the believed answer (or the next one) is runner-up.
+        winner = np.where(stuck, wrong_req, belief)
+        runner_up = np.where(stuck, belief, wrong_req)
+        runner_up = np.where(runner_up == winner, (winner + 1) % n_act, runner_up)
+        right = state.u[req_pair] + self.module_profile(requests.module).right_margin
+        lead = np.where(stuck, state.error_logit[req_pair], right)
+        base = np.full((r, n_act), OTHER_ACTION_LOGIT)
+        base[np.arange(r), runner_up] = 0.0
+        base[np.arange(r), winner] = lead
+        return base
+
+    def _m2_beliefs(
+        self, requests: ActionRequests, pair_items: Sequence[FoodItem], req_pair: IntArray
+    ) -> tuple[IntArray, IntArray]:
+        """m2: per pair its food's wrong action; per request the action of the label it is told."""
+        actions = list(self.catalog.actions)
+        wrong = np.array([self._wrong_action(item.label) for item in pair_items], dtype=np.int64)
         # The action m2 believes in: that of the food label it is told about.
         belief_of_label = np.array(
             [
@@ -426,23 +417,35 @@ class SimulatedBackend:
             ],
             dtype=np.int64,
         )
-        wrong_req = wrong[req_pair]
         belief = belief_of_label[np.maximum(requests.label_ids, 0)]
         # A label the model cannot place (no food it knows): it falls back to the wrong action.
-        belief = np.where((belief < 0) | (requests.label_ids < 0), wrong_req, belief)
-        stuck = state.stuck[req_pair]
-        # Ordinary: the believed action leads with u, the food's wrong action is runner-up.
-        # Systematic error (whatever label it is told): the wrong action leads with the
-        # error logit, and the believed action (or the next one) is runner-up.
-        winner = np.where(stuck, wrong_req, belief)
-        runner_up = np.where(stuck, belief, wrong_req)
-        runner_up = np.where(runner_up == winner, (winner + 1) % n_act, runner_up)
-        right = state.u[req_pair] + self.profile.m2.right_margin
-        lead = np.where(stuck, state.error_logit[req_pair], right)
-        base = np.full((r, n_act), OTHER_ACTION_LOGIT)
-        base[np.arange(r), runner_up] = 0.0
-        base[np.arange(r), winner] = lead
-        return base
+        belief = np.where((belief < 0) | (requests.label_ids < 0), wrong[req_pair], belief)
+        return wrong, belief
+
+    def _later_beliefs(
+        self, requests: ActionRequests, pair_items: Sequence[FoodItem], req_pair: IntArray
+    ) -> tuple[IntArray, IntArray]:
+        """A later module (m3): it believes the item's truth when told its upstream's truth.
+
+        Told anything else (its upstream erred), it believes the wrong answer,
+        which is the answer after the truth in its answer space.
+        """
+        module, upstream = requests.module, requests.module.upstream
+        assert upstream is not None  # ActionRequests refuses a module told nothing
+        space = list(module.space(self.catalog))
+        truth = np.array([space.index(module.truth(item)) for item in pair_items], dtype=np.int64)
+        wrong = (truth + 1) % len(space)
+        told_right = np.array(
+            [
+                requests.label_vocabulary.id(upstream.truth(item))
+                if upstream.truth(item) in requests.label_vocabulary.tokens
+                else NO_TOKEN
+                for item in pair_items
+            ],
+            dtype=np.int64,
+        )[req_pair]
+        right = (requests.label_ids == told_right) & (requests.label_ids >= 0)
+        return wrong, np.where(right, truth[req_pair], wrong[req_pair])
 
     def _wrong_action(self, label: str) -> int:
         actions = list(self.catalog.actions)
