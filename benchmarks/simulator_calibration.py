@@ -18,8 +18,8 @@ import numpy as np
 
 from biteask.backends.base import action_vocabulary, label_vocabulary
 from biteask.backends.simulated.backend import SimulatedBackend
-from biteask.calibration import build_calibration
 from biteask.foods import default_catalog, load_dishes, split_dishes
+from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.run import DEFAULT_SEED
 from biteask.report.folder import paper_tables
 

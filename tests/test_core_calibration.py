@@ -25,10 +25,10 @@ from biteask.calibration import (
     CalibrationEntry,
     ConfidenceIntervals,
     SuccessRateIntervals,
-    build_calibration,
 )
 from biteask.foods import FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.outputs import NO_TOKEN, Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.run import DEFAULT_SEED
 from biteask.protocol.substitute import resolve_targets
 

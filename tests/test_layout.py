@@ -96,3 +96,13 @@ def test_a_room_does_not_load_the_protocol_run(room: str) -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("name", sorted(FOUNDATIONS - {"__init__.py"}))
+def test_a_foundation_imports_only_foundations_and_formats(name: str) -> None:
+    flat = {f"biteask.{n.removesuffix('.py')}" for n in FOUNDATIONS}
+    used = {n for n in _imported(_tree(SRC / name)) if n.startswith("biteask.")}
+    # "from biteask.foods import FoodItem" names the module and the module.name pair.
+    modules = {n for n in used if n in flat or n.startswith("biteask.formats")}
+    stray = sorted(n for n in used - modules if n.rsplit(".", 1)[0] not in flat)
+    assert not stray, f"{name} imports {stray}"

@@ -27,10 +27,10 @@ from biteask.backends.base import (
 from biteask.backends.batching import detect_foods
 from biteask.backends.replay import ReplayBackend
 from biteask.backends.simulated.backend import SimulatedBackend
-from biteask.calibration import calibration_instances
 from biteask.cli.study import register
 from biteask.foods import FoodCatalog, PlateImage, default_catalog, load_dishes
 from biteask.outputs import NO_TOKEN, ModuleOutput
+from biteask.protocol.calibrate import calibration_instances
 from biteask.protocol.run import ProtocolConfig
 from biteask.protocol.simulation import SimulationSettings
 from biteask.record.lines import ImageRef, RecordedCandidate, RecordedItem, RecordedSample

@@ -1,7 +1,7 @@
 """``biteask record --backend NAME``: record what the protocol asks any backend, as it asks it.
 
 There is one sampling plan, the protocol's own: the calibration samples
-(:func:`~biteask.calibration.build_calibration`) and the simulation trials of
+(:func:`~biteask.protocol.calibrate.build_calibration`) and the simulation trials of
 both splits (:func:`~biteask.protocol.simulation.collect_split_samples`), for the
 same seed, T, N_batch, rules and sample sharing as ``biteask reproduce``.
 Recording runs that protocol with the backend wrapped in a

@@ -23,7 +23,7 @@ import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.backends.registry import BackendOptions, build_backend
-from biteask.calibration import CalibrationData, build_calibration
+from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.live.camera import Camera, CameraBites, frames_folder
@@ -31,6 +31,7 @@ from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory
 from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
+from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.chunks import module_calibration
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule

@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
-from biteask.calibration import CalibrationData, build_calibration
+from biteask.calibration import CalibrationData
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion
+from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.chunks import intervals_only, merge_calibrations, module_calibration
 from biteask.protocol.config import (
     Progress,

@@ -109,8 +109,8 @@ def default_calibration(seed: int = 0) -> CalibrationData:
     """Both modules' calibration data from the built-in simulator and calibration dishes."""
     from biteask.backends.base import action_vocabulary, label_vocabulary
     from biteask.backends.simulated.backend import SimulatedBackend
-    from biteask.calibration import build_calibration
     from biteask.foods import default_catalog, load_dishes, split_dishes
+    from biteask.protocol.calibrate import build_calibration
 
     catalog = default_catalog()
     dishes = split_dishes(load_dishes(catalog), "calibration")
