@@ -32,6 +32,7 @@ Bad input (no study.json, no frontier, no random) is one line, exit 2.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import json
 import sys
@@ -119,15 +120,24 @@ def oracle_curve(document: dict[str, Any], scope: str) -> list[dict[str, Any]] |
         return None
     cells = table if scope == "end_to_end" else table.get(scope, {})
     try:
-        oracle, baseline = cells["oracle"]["test"], cells["baseline"]["test"]
+        oracle = cells["oracle"]["test"]
         key = "questions" if scope == "end_to_end" else "Nq"
-        q, sr, sr0 = (float(x["mean"]) for x in (oracle[key], oracle["SR"], baseline["SR"]))
-    except (KeyError, TypeError, ValueError):
+        q, sr = (float(x["mean"]) for x in (oracle[key], oracle["SR"]))
+        sr0 = _baseline_sr(document, cells, scope)
+    except (KeyError, TypeError, ValueError, StopIteration):
         return None
     return [
         {"questions": _summary(0.0), "sr": _summary(sr0)},
         {"questions": _summary(q), "sr": _summary(sr)},
     ]
+
+
+def _baseline_sr(document: dict[str, Any], cells: dict[str, Any], scope: str) -> float:
+    """The baseline's mean SR; without the baseline, random's at p = 0 (it never asks)."""
+    if "baseline" in cells:
+        return float(cells["baseline"]["test"]["SR"]["mean"])
+    points = document["frontier"][scope]["random"]
+    return float(next(p["sr"]["mean"] for p in points if float(p["knob"]) == 0))
 
 
 def scope_rows(
@@ -205,34 +215,63 @@ def _ratio(a: float | None, b: float | None) -> str:
     return "-" if a is None or b is None or b == 0 else f"{a / b:.2f}"
 
 
-def scope_report(profile: str, scope: str, rows: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """The lines of one profile and scope, and its goal lines."""
+def _paired(cell: dict[str, Any] | None) -> str:
+    """A paired difference as ``+d [low, high]`` (``-`` where a rule does not reach the target)."""
+    if cell is None or cell.get("difference") is None:
+        return "-"
+    low, high = cell.get("ci_low"), cell.get("ci_high")
+    ci = "" if low is None or high is None else f" [{low:+.2f}, {high:+.2f}]"
+    return f"{cell['difference']:+.2f}{ci}"
+
+
+def scope_report(
+    profile: str, scope: str, rows: dict[str, Any], paired: dict[str, Any] | None = None
+) -> tuple[list[str], list[str]]:
+    """The lines of one profile and scope, and its goal lines.
+
+    ``paired`` (from ``--run``): per rule, ``random`` and ``oracle``, the
+    paired bootstrap difference of questions at the target
+    (:func:`retry_goals_paired.paired_difference`); without it, the columns
+    say ``-`` and "fewer than random" compares the two CIs unpaired.
+    """
     random, oracle = rows["random"]["mean"], rows.get("oracle", {}).get("mean")
+    paired = paired or {}
     lines = [
         f"### {profile} · {scope} · target SR {TARGETS[scope]:.2f}",
-        "| rule | questions | 95% CI | / random | / oracle |",
-        "| --- | --- | --- | --- | --- |",
+        "| rule | questions | 95% CI | / random | / oracle | − random (paired 95% CI) "
+        "| − oracle (paired 95% CI) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in rows.items():
         ci = f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}]"
+        mine = paired.get(name, {})
         lines.append(
             f"| {name} | {_fmt(r['mean'])} | {ci} | {_ratio(r['mean'], random)} "
-            f"| {_ratio(r['mean'], oracle)} |"
+            f"| {_ratio(r['mean'], oracle)} | {_paired(mine.get('random'))} "
+            f"| {_paired(mine.get('oracle'))} |"
         )
     best = best_rule(rows)
-    goals: list[str] = []
     if best is None:
-        goals.append(f"FAIL {profile} {scope}: no biteask rule reaches SR {TARGETS[scope]:.2f}")
-        return lines, goals
-    mine = rows[best]
-    fewer = (
-        mine["ci_high"] is not None
-        and rows["random"]["ci_low"] is not None
-        and mine["ci_high"] < rows["random"]["ci_low"]
-    )
-    goals.append(
-        _goal(fewer, profile, scope, f"{best} needs fewer questions than random (CIs apart)")
-    )
+        return lines, [f"FAIL {profile} {scope}: no biteask rule reaches SR {TARGETS[scope]:.2f}"]
+    return lines, _goals(profile, scope, rows, best, paired.get(best, {}).get("random"))
+
+
+def _goals(
+    profile: str, scope: str, rows: dict[str, Any], best: str, paired: dict[str, Any] | None
+) -> list[str]:
+    """The best rule's goal lines: fewer than random; on the default profile, 0.6x, above."""
+    mine, random = rows[best], rows["random"]["mean"]
+    if paired is not None and paired.get("ci_high") is not None:
+        fewer = paired["ci_high"] < 0
+        how = f"paired CI of the difference [{paired['ci_low']:+.2f}, {paired['ci_high']:+.2f}]"
+    else:
+        fewer = (
+            mine["ci_high"] is not None
+            and rows["random"]["ci_low"] is not None
+            and mine["ci_high"] < rows["random"]["ci_low"]
+        )
+        how = "CIs apart"
+    goals = [_goal(fewer, profile, scope, f"{best} needs fewer questions than random ({how})")]
     if profile == DEFAULT_PROFILE:
         ratio = None if random in (None, 0) else mine["mean"] / random
         ok = ratio is not None and ratio <= RATIO_GOAL
@@ -247,7 +286,7 @@ def scope_report(profile: str, scope: str, rows: dict[str, Any]) -> tuple[list[s
                 above_random(rows, best), profile, scope, f"{best}'s frontier above random's{said}"
             )
         )
-    return lines, goals
+    return goals
 
 
 def _goal(ok: bool, profile: str, scope: str, what: str) -> str:
@@ -274,40 +313,156 @@ def conformal_goals(profile: str, document: dict[str, Any]) -> list[str]:
     return out
 
 
-def report(folder: Path) -> str:
-    """The whole report of a study folder."""
+def read_study(folder: Path) -> dict[str, dict[str, Any]]:
+    """Each profile's document of ``folder/study.json``."""
     path = folder / "study.json"
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise GoalsInputError(f"{path}: cannot be read as JSON ({exc})") from None
+    if not isinstance(document, dict):
+        raise GoalsInputError(f"{path}: not a JSON object")
+    return profiles_of(document)
+
+
+def paired_cells(
+    curves: dict[str, dict[str, Any]], scope: str, resamples: int
+) -> dict[str, dict[str, Any]]:
+    """Per rule, its paired differences of questions at the target with random and the oracle."""
+    from retry_goals_paired import paired_difference
+
+    by_rule = curves.get(scope, {})
+    target = TARGETS[scope]
+    return {
+        rule: {
+            other: paired_difference(seeds, by_rule[other], target, resamples)
+            for other in REFERENCES
+            if other != rule and other in by_rule
+        }
+        for rule, seeds in by_rule.items()
+        if rule not in NOT_CANDIDATES or rule == "oracle"
+    }
+
+
+def _summary_rows(rows: dict[str, Any], paired: dict[str, Any]) -> dict[str, Any]:
+    random, oracle = rows["random"]["mean"], rows.get("oracle", {}).get("mean")
+    return {
+        name: {
+            "questions": r["mean"],
+            "ci_low": r["ci_low"],
+            "ci_high": r["ci_high"],
+            "ratio_random": None if r["mean"] is None or not random else r["mean"] / random,
+            "ratio_oracle": None if r["mean"] is None or not oracle else r["mean"] / oracle,
+            **{f"minus_{k}": v for k, v in paired.get(name, {}).items()},
+        }
+        for name, r in rows.items()
+    }
+
+
+def report(
+    profiles: dict[str, dict[str, Any]],
+    where: str,
+    curves: dict[str, dict[str, Any]] | None = None,
+    resamples: int = 2000,
+) -> tuple[str, dict[str, Any]]:
+    """The report of each profile's study document, and its numbers as a JSON-ready dict.
+
+    ``curves`` (``--run``): per profile, its per-seed curves, for the paired CIs.
+    """
     lines: list[str] = []
     goals: list[str] = []
-    for profile, doc in profiles_of(document).items():
+    numbers: dict[str, Any] = {}
+    for profile, doc in profiles.items():
         frontier = doc.get("frontier")
         if not isinstance(frontier, dict):
-            raise GoalsInputError(f"{path}: profile {profile} has no frontier (run random)")
+            raise GoalsInputError(f"{where}: profile {profile} has no frontier (run random)")
+        numbers[profile] = {}
         for scope in TARGETS:
             if scope not in frontier:
                 continue
-            rows = scope_rows(frontier, scope, str(path), doc)
-            part, said = scope_report(profile, scope, rows)
+            rows = scope_rows(frontier, scope, where, doc)
+            paired = {} if curves is None else paired_cells(curves[profile], scope, resamples)
+            part, said = scope_report(profile, scope, rows, paired)
             lines += [*part, ""]
             goals += said
+            numbers[profile][scope] = {
+                "target_sr": TARGETS[scope],
+                "best": best_rule(rows),
+                "rules": _summary_rows(rows, paired),
+                "goals": said,
+            }
         goals += conformal_goals(profile, doc)
-    return "\n".join([*lines, "## Goals", *goals]) + "\n"
+    text = "\n".join([*lines, "## Goals", *goals]) + "\n"
+    return text, {"goals": goals, "profiles": numbers}
+
+
+def _arguments(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python scripts/retry_goals.py",
+        description="Issue 18's goals: questions at the target SRs against random and the oracle.",
+    )
+    parser.add_argument("folder", nargs="?", type=Path, help="a study folder to read")
+    parser.add_argument("--run", action="store_true", help="run the studies here (paired CIs)")
+    parser.add_argument("--seeds", type=int, default=200, help="seeds 0..N-1 (--run)")
+    parser.add_argument(
+        "--sim-profile", default="paper,confident-errors,informative", help="profiles (--run)"
+    )
+    parser.add_argument(
+        "--rules",
+        default="ask_at_retry,rule_2+retry,expected_cost",
+        help="rules beside random and oracle (--run)",
+    )
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (--run)")
+    parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--raw", type=Path, help="--run: keep the studies and curves here")
+    parser.add_argument("--from-raw", type=Path, help="report on a --raw file, no run")
+    parser.add_argument("--json", type=Path, help="also write the numbers here")
+    return parser.parse_args(list(argv))
+
+
+def _raw(args: argparse.Namespace) -> dict[str, Any]:
+    """The studies with their per-seed curves: run now, or read from ``--from-raw``."""
+    if args.from_raw is not None:
+        try:
+            raw: dict[str, Any] = json.loads(args.from_raw.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise GoalsInputError(f"{args.from_raw}: cannot be read as JSON ({exc})") from None
+        return raw
+    from retry_goals_paired import run_profiles
+
+    if args.seeds < 1 or args.workers < 1:
+        raise GoalsInputError("--seeds and --workers must be >= 1")
+    profiles = [p.strip() for p in args.sim_profile.split(",") if p.strip()]
+    rules = [r.strip() for r in args.rules.split(",") if r.strip()]
+    raw = {
+        "seeds": args.seeds,
+        "profiles": run_profiles(profiles, rules, range(args.seeds), args.workers),
+    }
+    if args.raw is not None:
+        args.raw.write_text(json.dumps(raw), encoding="utf-8")
+    return raw
 
 
 def main(argv: Sequence[str]) -> int:
-    """Print the report of ``argv[0]``; 2 on bad input."""
-    if len(argv) != 1:
-        print("usage: python scripts/retry_goals.py STUDY_FOLDER", file=sys.stderr)
-        return 2
+    """Print the report (a study folder, ``--run`` or ``--from-raw``); 2 on bad input."""
+    args = _arguments(argv)
     try:
-        sys.stdout.write(report(Path(argv[0])))
+        if args.run or args.from_raw is not None:
+            raw = _raw(args)
+            profiles = {p: v["document"] for p, v in raw["profiles"].items()}
+            curves = {p: v["seeds"] for p, v in raw["profiles"].items()}
+            text, numbers = report(profiles, "--run", curves, args.resamples)
+            numbers = {"seeds": raw["seeds"], "resamples": args.resamples, **numbers}
+        elif args.folder is not None:
+            text, numbers = report(read_study(args.folder), str(args.folder / "study.json"))
+        else:
+            raise GoalsInputError("give a STUDY_FOLDER, --run or --from-raw")
     except GoalsInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    sys.stdout.write(text)
+    if args.json is not None:
+        args.json.write_text(json.dumps(numbers, indent=1) + "\n", encoding="utf-8")
     return 0
 
 

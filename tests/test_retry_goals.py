@@ -23,6 +23,8 @@ SCRIPT = Path(__file__).parents[1] / "scripts" / "retry_goals.py"
 
 
 def _load() -> ModuleType:
+    if str(SCRIPT.parent) not in sys.path:
+        sys.path.insert(0, str(SCRIPT.parent))  # the script imports retry_goals_paired beside it
     spec = importlib.util.spec_from_file_location("retry_goals", SCRIPT)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -121,3 +123,56 @@ def test_bad_input_is_one_line_and_exit_2(
     (tmp_path / "study.json").write_text(json.dumps({"frontier": frontier}), encoding="utf-8")
     assert goals.main([str(tmp_path)]) == 2
     assert "frontier.m1 has no 'random' rule" in capsys.readouterr().err
+
+
+# The paired CIs of ``--run`` (scripts/retry_goals_paired.py), on hand-made per-seed curves.
+# Random on every seed: (0, 0.4) (8, 0.8), SR 0.6 at 4 questions.
+RANDOM_SEED_CURVE = [(0.0, 0.4), (8.0, 0.8)]
+
+
+def test_the_paired_difference_is_read_on_the_resampled_mean_curves() -> None:
+    paired = goals_paired()
+    # The rule reaches 0.8 at 2 questions on seed A, never on seed B: the mean curve
+    # (0, 0.4) (2, 0.6) reaches 0.6 at 2, so 2 − 4 = −2. A resample of A twice gives
+    # 1 − 4 = −3 (1 in 4), A and B −2 (1 in 2), B twice never reaches it (1 in 4).
+    mine = [[(0.0, 0.4), (2.0, 0.8)], [(0.0, 0.4), (2.0, 0.4)]]
+    cell = paired.paired_difference(mine, [RANDOM_SEED_CURVE] * 2, 0.6)
+    assert cell["difference"] == pytest.approx(-2.0)
+    assert (cell["ci_low"], cell["ci_high"]) == (pytest.approx(-3.0), pytest.approx(-2.0))
+    assert 400 < cell["unreached"] < 600 and cell["resamples"] == 2000
+
+
+def test_the_report_of_a_run_shows_the_paired_columns_and_uses_them_for_the_goal() -> None:
+    # Two seeds, the same curves on both: every resample gives the same difference.
+    # At SR 0.64 (0.24 of the way from 0.4 to 0.8): random 8 · 0.6 = 4.8, ask_at_retry
+    # 2 · 0.6 = 1.2, the oracle 1 · 0.6 = 0.6; 1.2 − 4.8 = −3.6, 1.2 − 0.6 = +0.6.
+    frontier = {
+        "m1": {
+            "random": [_point(0.0, 0, 0.4, 0.0), _point(1.0, 8, 0.8, 3.0)],
+            "oracle": [_point(0.0, 0, 0.4, 0.0), _point(1.0, 1, 0.8, 0.0)],
+            "ask_at_retry": [_point(5, 0, 0.4, 0.0), _point(2, 2, 0.8, 3.0)],
+        }
+    }
+    seeds = {
+        "m1": {
+            "random": [RANDOM_SEED_CURVE] * 2,
+            "ask_at_retry": [[(0.0, 0.4), (2.0, 0.8)]] * 2,
+            "oracle": [[(0.0, 0.4), (1.0, 0.8)]] * 2,
+        }
+    }
+    text, numbers = goals.report({"paper": {"frontier": frontier}}, "run", {"paper": seeds}, 50)
+    row = "| ask_at_retry | 1.20 | [-0.60, 3.00] | 0.25 | 2.00 | -3.60 [-3.60, -3.60] "
+    assert row + "| +0.60 [+0.60, +0.60] |" in text
+    # Unpaired, its CI's top (3.00) is not below random's bottom (5 · 0.6 = 3.00);
+    # paired, the CI of the difference excludes 0.
+    assert "PASS paper m1: ask_at_retry needs fewer questions than random (paired CI" in text
+    cell = numbers["profiles"]["paper"]["m1"]["rules"]["ask_at_retry"]
+    assert cell["ratio_random"] == pytest.approx(0.25)
+    assert cell["minus_random"]["difference"] == pytest.approx(-3.6)
+
+
+def goals_paired() -> ModuleType:
+    """scripts/retry_goals_paired.py (imported by the script, beside it)."""
+    import retry_goals_paired
+
+    return retry_goals_paired

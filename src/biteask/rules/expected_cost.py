@@ -7,7 +7,8 @@ is wrong, and asks iff
 
 the cost of a failed attempt counted as 1, and a question's cost
 ``cost_ratio`` when the person is fresh (w = 0), twice that when worn out
-(w = 1). ``cost_ratio`` is its knob, swept like ε.
+(w = 1). ``cost_ratio`` is its knob, swept like ε over
+:data:`COST_RATIO_GRID`, from asking every time (0.01) to never (1.0).
 
 **p on a first attempt** is a logistic regression of "wrong" on c*,
 standardised on the module's calibration set (scikit-learn's
@@ -41,8 +42,17 @@ from biteask.errors import BiteaskInputError
 from biteask.outputs import FloatArray
 from biteask.rules.base import NotFittedError, Rule, RuleTags, TimestepFeatures, Verdicts
 
-#: The cost ratios swept by default (a question's cost, in failed attempts, at w = 0).
-COST_RATIO_GRID: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+#: Cost ratios where first attempts are asked or not: p₁ is small (m1's calibration
+#: set often has no failure, so p₁ ≈ 1/(n + 2): 0.025 for 38 right answers), and
+#: 0.01 is below p₁/2, so every first attempt asks even worn out (w = 1): SR 1.
+FIRST_ATTEMPT_RATIOS: tuple[float, ...] = (0.01, 0.02, 0.03, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
+#: Cost ratios where retries are asked or not: a retry's p ≈ persistence (0.8), so
+#: the ratio sets the workload up to which a retry asks (w < p/ratio − 1); at 1.0
+#: nothing asks, since p < 1: no question, the baseline.
+RETRY_RATIOS: tuple[float, ...] = (0.6, 0.65, 0.7, 0.75, 0.8, 1.0)
+#: The cost ratios swept by default (a question's cost, in failed attempts, at w = 0):
+#: from asking every time to never asking, so the frontier spans every SR between.
+COST_RATIO_GRID: tuple[float, ...] = FIRST_ATTEMPT_RATIOS + RETRY_RATIOS
 
 
 def _logistic() -> Any:
