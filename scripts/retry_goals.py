@@ -1,6 +1,17 @@
 """The goals of issue 18 on a study folder: questions at target SRs, per rule, vs random and oracle.
 
     python scripts/retry_goals.py STUDY_FOLDER   # reads STUDY_FOLDER/study.json
+    python scripts/retry_goals.py --run --seeds 200 --workers 2 --json scripts/retry_goals.json
+
+``--run`` runs the studies itself, one per simulator profile (``--sim-profile``,
+default all three; ``--rules``, default the history-aware rules, with random
+and oracle beside them), keeps each seed's curves
+(``scripts/retry_goals_paired.py``) and adds to every row the **paired** 95%
+CI of the difference in questions at the target with random and with the
+oracle (a bootstrap over seeds, the same draw for both rules); "fewer than
+random" then uses that CI. ``--raw PATH`` keeps the studies and curves,
+``--from-raw PATH`` reports on them again without running, ``--json PATH``
+writes the numbers of the report.
 
 It reads ``frontier.<scope>.<rule>`` (a list of ``{knob, questions, sr}``, each
 a ``{mean, ci_low, ci_high}`` summary over seeds, the rule's knob held fixed
@@ -45,7 +56,13 @@ REFERENCES = ("random", "oracle")
 #: Not candidates for "the best biteask rule".
 NOT_CANDIDATES = {"random", "oracle", "baseline", "always"}
 DEFAULT_PROFILE = "paper"
+#: What ``--run`` runs by default: every simulator profile, the history-aware rules
+#: of issue 18 (random and oracle are added).
+RUN_PROFILES = "paper,confident-errors,informative"
+RUN_RULES = "ask_at_retry,rule_2+retry,expected_cost,conformal+retry"
 RATIO_GOAL = 0.6
+#: SR margins over random's curve within this of 0 are ties (see above_random).
+TIE = 0.001
 
 
 class GoalsInputError(Exception):
@@ -202,9 +219,14 @@ def frontier_margin(rows: dict[str, Any], rule: str) -> tuple[float, Any] | None
 
 
 def above_random(rows: dict[str, Any], rule: str) -> bool:
-    """Whether every compared point of ``rule`` lies above random's curve."""
+    """Whether every compared point of ``rule`` lies above random's curve (or ties with it).
+
+    Both curves meet at their ends (no question; every question), and a knob
+    value that asks a hundredth of a question, or all but a hundredth, lies on
+    both: a margin within :data:`TIE` of 0 is a tie there, not "below".
+    """
     margin = frontier_margin(rows, rule)
-    return margin is None or margin[0] > 0
+    return margin is None or margin[0] > -TIE
 
 
 def _fmt(value: float | None) -> str:
@@ -275,11 +297,13 @@ def _goals(
     if profile == DEFAULT_PROFILE:
         ratio = None if random in (None, 0) else mine["mean"] / random
         ok = ratio is not None and ratio <= RATIO_GOAL
-        said = "-" if ratio is None else f"{ratio:.2f}"
+        said = "-" if ratio is None else f"{ratio:.3f}"
         goals.append(_goal(ok, profile, scope, f"{best} at {said}x random (goal <= {RATIO_GOAL})"))
         margin = frontier_margin(rows, best)
         said = (
-            "" if margin is None else f" (smallest SR margin {margin[0]:+.3f} at knob {margin[1]})"
+            ""
+            if margin is None
+            else f" (smallest SR margin {margin[0]:+.4f} at knob {margin[1]}; ties within {TIE:g})"
         )
         goals.append(
             _goal(
@@ -404,12 +428,10 @@ def _arguments(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("folder", nargs="?", type=Path, help="a study folder to read")
     parser.add_argument("--run", action="store_true", help="run the studies here (paired CIs)")
     parser.add_argument("--seeds", type=int, default=200, help="seeds 0..N-1 (--run)")
-    parser.add_argument(
-        "--sim-profile", default="paper,confident-errors,informative", help="profiles (--run)"
-    )
+    parser.add_argument("--sim-profile", default=RUN_PROFILES, help="profiles (--run)")
     parser.add_argument(
         "--rules",
-        default="ask_at_retry,rule_2+retry,expected_cost",
+        default=RUN_RULES,
         help="rules beside random and oracle (--run)",
     )
     parser.add_argument("--workers", type=int, default=1, help="worker processes (--run)")

@@ -31,9 +31,6 @@ from biteask.study.executors import ProcessExecutor
 from biteask.study.runs import SeedMetrics
 
 SCOPES = ("m1", "m2", "end_to_end")
-#: The history-aware rules of issue 18 (the candidates for "the best biteask rule").
-DEFAULT_RULES = ("ask_at_retry", "rule_2+retry", "expected_cost")
-PROFILES = ("paper", "confident-errors", "informative")
 RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
 

@@ -61,3 +61,14 @@ def test_on_the_simulator_the_m1_frontier_reaches_sr_1_and_no_question() -> None
     assert [value for value, _, _ in points] == list(COST_RATIO_GRID)
     assert max(sr for _, _, sr in points) == 1.0
     assert min(q for _, q, _ in points) == 0
+
+
+def test_the_fitted_model_is_reused_only_for_the_same_calibration() -> None:
+    # A study fits the rule once per knob value: the model does not depend on the
+    # cost ratio, so the same calibration gives the same model, another one its own.
+    same = [ExpectedCost(cost_ratio=r).fit(_all_right(38)).model_ for r in COST_RATIO_GRID]
+    assert all(model == same[0] for model in same)
+    other = ExpectedCost().fit(_all_right(8)).model_
+    # (0 + 1) / (8 + 2) = 0.1: the intercept is logit(0.1) = −2.197, not logit(0.025).
+    assert other[0] == pytest.approx(np.log(0.1 / 0.9), abs=0.01)
+    assert same[0][0] == pytest.approx(np.log(0.025 / 0.975), abs=0.01)

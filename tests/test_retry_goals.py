@@ -101,11 +101,11 @@ def test_the_report_names_each_goal(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "| ask_at_retry | 2.60 | [2.10, 3.10] | 0.54 | 2.17 |" in out
     assert "| rule_2 | - | [-, -] | - | - |" in out
     assert "PASS paper m1: ask_at_retry needs fewer questions than random (CIs apart)" in out
-    assert "PASS paper m1: ask_at_retry at 0.54x random (goal <= 0.6)" in out
+    assert "PASS paper m1: ask_at_retry at 0.542x random (goal <= 0.6)" in out
     # Margins: 0.55 − 0.50 at k 3 (2 questions), 0.70 − 0.55 at k 2 (3 questions).
     assert (
         "PASS paper m1: ask_at_retry's frontier above random's "
-        "(smallest SR margin +0.050 at knob 3)" in out
+        "(smallest SR margin +0.0500 at knob 3; ties within 0.001)" in out
     )
     assert "FAIL informative m1: ask_at_retry needs fewer questions than random" in out
     assert "PASS paper m1: conformal+retry on holdout: coverage 0.920" in out
@@ -176,3 +176,17 @@ def goals_paired() -> ModuleType:
     import retry_goals_paired
 
     return retry_goals_paired
+
+
+def test_a_point_within_the_tie_of_random_is_not_below_it() -> None:
+    # Random (0, 0.40) (8, 0.80): at 0.02 questions its SR is 0.40 + 0.02 · 0.05 = 0.401.
+    # A knob value asking 0.02 questions at SR 0.4005 ties (margin −0.0005, within 0.001);
+    # at SR 0.399 it lies below (−0.002).
+    random = [_point(0.0, 0, 0.40, 0.0), _point(1.0, 8, 0.80, 0.0)]
+    for sr, above in ((0.4005, True), (0.399, False)):
+        rule = [_point(0.7, 0.02, sr), _point(0.3, 2, 0.70)]
+        rows = goals.scope_rows({"m1": {"random": random, "expected_cost": rule}}, "m1", "x")
+        margin = goals.frontier_margin(rows, "expected_cost")
+        assert margin is not None and margin[1] == 0.7
+        assert margin[0] == pytest.approx(sr - 0.401)
+        assert goals.above_random(rows, "expected_cost") is above

@@ -26,7 +26,9 @@ Beyond the paper (``docs/rules.md``):
 * ``AskAtRetry`` — asks iff attempt ≥ k (k swept like ε); ``NAME+retry``
   (:func:`with_retry`) — any rule on first attempts, asking at every retry.
 * ``ExpectedCost`` — asks iff P(wrong) > cost_ratio · (1 + w), P(wrong)
-  learned on the calibration set with a prior (cost_ratio swept like ε).
+  learned on the calibration set with a prior (cost_ratio swept like ε);
+  ``ExpectedCostBite`` — the same planned for the whole bite: a retry's
+  failure blamed on the module more likely wrong.
 
 References, not for use with a person (``rules/reference.py``):
 
@@ -58,6 +60,7 @@ from biteask.rules.conformal import (
     conformal_quantile,
 )
 from biteask.rules.expected_cost import ExpectedCost
+from biteask.rules.expected_cost_bite import ExpectedCostBite
 from biteask.rules.reference import Oracle, Random
 from biteask.rules.registry import (
     BEYOND_PAPER_RULES,
@@ -95,6 +98,7 @@ __all__ = [
     "ConformalOnline",
     "Decision",
     "ExpectedCost",
+    "ExpectedCostBite",
     "HistoryArrays",
     "ItemHistory",
     "NeverQuery",

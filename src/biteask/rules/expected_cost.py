@@ -74,6 +74,42 @@ def _positive(name: str, value: float, upper: float | None = None) -> float:
     return float(value)
 
 
+#: Fitted models by (c*, wrong, prior_strength): the model does not depend on
+#: cost_ratio, and a study fits the rule once per knob value, module and scope
+#: (about a hundred identical fits per seed, most of its time, before this cache).
+_MODELS: dict[tuple[bytes, bytes, float], tuple[float, float, float, float]] = {}
+_MODELS_KEPT = 64
+
+
+def fit_model(
+    c: FloatArray, wrong: np.ndarray[Any, np.dtype[np.bool_]], prior_strength: float
+) -> tuple[float, float, float, float]:
+    """(intercept, slope, centre, scale) of the logistic model of "wrong" on c* (module doc)."""
+    key = (c.tobytes(), wrong.tobytes(), prior_strength)
+    if key in _MODELS:
+        return _MODELS[key]
+    # c* standardised on the calibration set, so that C = 1 is the usual unit prior.
+    centre = float(c.mean()) if len(c) else 50.0
+    scale = float(c.std()) if len(c) and c.std() > 0 else 1.0
+    half = prior_strength / 2.0
+    features = np.concatenate([(c - centre) / scale, [0.0, 0.0]])[:, None]
+    labels = np.concatenate([wrong, [True, False]]).astype(int)
+    weights = np.concatenate([np.ones(len(c)), [half, half]])
+    model = _logistic()(C=1.0).fit(features, labels, sample_weight=weights)
+    if len(_MODELS) >= _MODELS_KEPT:
+        _MODELS.clear()
+    _MODELS[key] = (float(model.intercept_[0]), float(model.coef_[0, 0]), centre, scale)
+    return _MODELS[key]
+
+
+def first_attempt_p(model: tuple[float, float, float, float], c_star: FloatArray) -> FloatArray:
+    """P(wrong) at a first attempt under a :func:`fit_model` model, per instance."""
+    intercept, slope, centre, scale = model
+    logit = intercept + slope * (c_star - centre) / scale
+    p: FloatArray = 1.0 / (1.0 + np.exp(-logit))
+    return p
+
+
 class ExpectedCost(Rule):
     """Ask iff P(wrong) > cost_ratio · (1 + w); P(wrong) learned on calibration (module doc)."""
 
@@ -96,27 +132,18 @@ class ExpectedCost(Rule):
         """The logistic model of "wrong" on c*/100, with the base-rate prior (module doc)."""
         c = np.asarray(calibration.outputs.top_confidences, dtype=np.float64)
         wrong = ~np.asarray(calibration.identified, dtype=bool)
-        # c* standardised on the calibration set, so that C = 1 is the usual unit prior.
-        centre = float(c.mean()) if len(c) else 50.0
-        scale = float(c.std()) if len(c) and c.std() > 0 else 1.0
-        half = self.prior_strength / 2.0
-        features = np.concatenate([(c - centre) / scale, [0.0, 0.0]])[:, None]
-        labels = np.concatenate([wrong, [True, False]]).astype(int)
-        weights = np.concatenate([np.ones(len(c)), [half, half]])
-        model = _logistic()(C=1.0).fit(features, labels, sample_weight=weights)
-        self.model_ = (float(model.intercept_[0]), float(model.coef_[0, 0]), centre, scale)
+        self.model_ = fit_model(c, wrong, self.prior_strength)
         return self
 
     def p_wrong(self, features: TimestepFeatures) -> FloatArray:
         """P(the module's answer is wrong) per instance (first attempt, then the retry prior)."""
         try:
-            intercept, slope, centre, scale = self.model_
+            model = self.model_
         except AttributeError:
             raise NotFittedError(
                 f"{self.name} is not fitted: call fit(calibration) first"
             ) from None
-        logit = intercept + slope * (features.c_star - centre) / scale
-        first: FloatArray = 1.0 / (1.0 + np.exp(-logit))
+        first = first_attempt_p(model, features.c_star)
         if features.failures is None:
             return first
         retry = features.failures >= 1

@@ -25,6 +25,7 @@ from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
 from biteask.rules.expected_cost import ExpectedCost
+from biteask.rules.expected_cost_bite import ExpectedCostBite
 from biteask.rules.reference import Oracle, Random
 from biteask.rules.retry import RETRY_SUFFIX, AskAtRetry, with_retry
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
@@ -48,6 +49,7 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         Oracle,
         AskAtRetry,
         ExpectedCost,
+        ExpectedCostBite,
     )
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
@@ -63,6 +65,7 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
     "which_module_m1_first",
     "ask_at_retry",
     "expected_cost",
+    "expected_cost_bite",
 )
 #: The references every study can run beside the rules (not for use with a person).
 REFERENCE_RULES: tuple[str, ...] = ("random", "oracle")
