@@ -59,7 +59,7 @@ DEFAULT_PROFILE = "paper"
 #: What ``--run`` runs by default: every simulator profile, the history-aware rules
 #: of issue 18 (random and oracle are added).
 RUN_PROFILES = "paper,confident-errors,informative"
-RUN_RULES = "ask_at_retry,rule_2+retry,expected_cost,conformal+retry"
+RUN_RULES = "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,conformal+retry"
 RATIO_GOAL = 0.6
 #: SR margins over random's curve within this of 0 are ties (see above_random).
 TIE = 0.001
@@ -437,19 +437,50 @@ def _arguments(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (--run)")
     parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--raw", type=Path, help="--run: keep the studies and curves here")
-    parser.add_argument("--from-raw", type=Path, help="report on a --raw file, no run")
+    parser.add_argument(
+        "--from-raw", help="report on --raw files (comma-separated: their rules side by side)"
+    )
     parser.add_argument("--json", type=Path, help="also write the numbers here")
     return parser.parse_args(list(argv))
+
+
+def merge_raws(raws: Sequence[dict[str, Any]], where: str) -> dict[str, Any]:
+    """The first ``--raw`` file with the other files' rules added, profile by profile.
+
+    The files must hold the same seeds: random's per-seed curves, which every
+    run has, must be equal (else the pairing by seed would be wrong).
+    """
+    merged = raws[0]
+    for other in raws[1:]:
+        for profile, part in other.get("profiles", {}).items():
+            base = merged["profiles"].get(profile)
+            if base is None:
+                merged["profiles"][profile] = part
+                continue
+            for scope, by_rule in part["seeds"].items():
+                if by_rule.get("random") != base["seeds"].get(scope, {}).get("random"):
+                    raise GoalsInputError(
+                        f"{where}: profile {profile} {scope}: random differs between the "
+                        "files (not the same seeds?)"
+                    )
+                frontier = base["document"]["frontier"][scope]
+                for rule, curves in by_rule.items():
+                    base["seeds"][scope].setdefault(rule, curves)
+                    if rule in part["document"]["frontier"][scope]:
+                        frontier.setdefault(rule, part["document"]["frontier"][scope][rule])
+    return merged
 
 
 def _raw(args: argparse.Namespace) -> dict[str, Any]:
     """The studies with their per-seed curves: run now, or read from ``--from-raw``."""
     if args.from_raw is not None:
-        try:
-            raw: dict[str, Any] = json.loads(args.from_raw.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise GoalsInputError(f"{args.from_raw}: cannot be read as JSON ({exc})") from None
-        return raw
+        raws = []
+        for path in (Path(part) for part in args.from_raw.split(",")):
+            try:
+                raws.append(json.loads(path.read_text(encoding="utf-8")))
+            except (OSError, json.JSONDecodeError) as exc:
+                raise GoalsInputError(f"{path}: cannot be read as JSON ({exc})") from None
+        return merge_raws(raws, args.from_raw)
     from retry_goals_paired import run_profiles
 
     if args.seeds < 1 or args.workers < 1:
