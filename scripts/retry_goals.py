@@ -91,6 +91,8 @@ def questions_at(
     ordered = sorted(points, key=lambda p: float(p["questions"]["mean"]))
     previous: tuple[float, float] | None = None
     for point in ordered:
+        if point["questions"].get(key) is None:
+            return None  # one seed: no CI of the mean
         q, sr = float(point["questions"][key]), float(point["sr"]["mean"])
         if sr >= target:
             if previous is None or sr == previous[1]:
@@ -487,10 +489,13 @@ def _raw(args: argparse.Namespace) -> dict[str, Any]:
         raise GoalsInputError("--seeds and --workers must be >= 1")
     profiles = [p.strip() for p in args.sim_profile.split(",") if p.strip()]
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
-    raw = {
-        "seeds": args.seeds,
-        "profiles": run_profiles(profiles, rules, range(args.seeds), args.workers),
-    }
+    from biteask.errors import BiteaskInputError
+
+    try:
+        ran = run_profiles(profiles, rules, range(args.seeds), args.workers)
+    except BiteaskInputError as exc:
+        raise GoalsInputError(str(exc)) from None
+    raw = {"seeds": args.seeds, "profiles": ran}
     if args.raw is not None:
         args.raw.write_text(json.dumps(raw), encoding="utf-8")
     return raw

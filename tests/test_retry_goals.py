@@ -190,3 +190,48 @@ def test_a_point_within_the_tie_of_random_is_not_below_it() -> None:
         assert margin is not None and margin[1] == 0.7
         assert margin[0] == pytest.approx(sr - 0.401)
         assert goals.above_random(rows, "expected_cost") is above
+
+
+def test_run_measures_one_seed_and_writes_its_numbers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, raw = tmp_path / "goals.json", tmp_path / "raw.json"
+    args = ["--run", "--seeds", "1", "--sim-profile", "paper", "--rules", "ask_at_retry"]
+    assert goals.main([*args, "--resamples", "20", "--json", str(out), "--raw", str(raw)]) == 0
+    text = capsys.readouterr().out
+    assert "### paper · end_to_end · target SR 0.50" in text
+    numbers = json.loads(out.read_text(encoding="utf-8"))
+    rules = numbers["profiles"]["paper"]["m2"]["rules"]
+    assert set(rules) == {"ask_at_retry", "random", "oracle"} and numbers["seeds"] == 1
+    # The report on the kept studies, without running, is the same.
+    assert goals.main(["--from-raw", str(raw), "--resamples", "20"]) == 0
+    assert capsys.readouterr().out == text
+
+
+def test_runs_put_side_by_side_must_share_their_seeds(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def raw(rule: str, random_sr: float) -> dict[str, object]:
+        seeds = {"m1": {"random": [[(0.0, random_sr), (8.0, 0.8)]], rule: [[(2.0, 0.7)]]}}
+        frontier = {"m1": {"random": [_point(0, 0, random_sr), _point(1, 8, 0.8)]}}
+        frontier["m1"][rule] = [_point(2, 2, 0.7)]
+        return {
+            "seeds": 1,
+            "profiles": {"paper": {"seeds": seeds, "document": {"frontier": frontier}}},
+        }
+
+    paths = []
+    for name, rule, sr in (
+        ("a", "ask_at_retry", 0.4),
+        ("b", "expected_cost", 0.4),
+        ("c", "x", 0.5),
+    ):
+        (tmp_path / f"{name}.json").write_text(json.dumps(raw(rule, sr)), encoding="utf-8")
+        paths.append(str(tmp_path / f"{name}.json"))
+    assert goals.main(["--from-raw", ",".join(paths[:2]), "--resamples", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "| ask_at_retry |" in out and "| expected_cost |" in out
+    assert goals.main(["--from-raw", f"{paths[0]},{paths[2]}"]) == 2
+    assert "random differs between the files" in capsys.readouterr().err
+    assert goals.main(["--run", "--seeds", "1", "--sim-profile", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
