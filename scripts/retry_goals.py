@@ -351,23 +351,13 @@ def read_study(folder: Path) -> dict[str, dict[str, Any]]:
     return profiles_of(document)
 
 
-def paired_cells(
-    curves: dict[str, dict[str, Any]], scope: str, resamples: int
-) -> dict[str, dict[str, Any]]:
-    """Per rule, its paired differences of questions at the target with random and the oracle."""
-    from retry_goals_paired import paired_difference
+def _paired_cells(curves: dict[str, Any], scope: str, resamples: int) -> dict[str, Any]:
+    """Per rule (the oracle too), its paired differences with random and the oracle."""
+    from retry_goals_paired import paired_cells
 
     by_rule = curves.get(scope, {})
-    target = TARGETS[scope]
-    return {
-        rule: {
-            other: paired_difference(seeds, by_rule[other], target, resamples)
-            for other in REFERENCES
-            if other != rule and other in by_rule
-        }
-        for rule, seeds in by_rule.items()
-        if rule not in NOT_CANDIDATES or rule == "oracle"
-    }
+    rules = [r for r in by_rule if r not in NOT_CANDIDATES or r == "oracle"]
+    return paired_cells(by_rule, rules, REFERENCES, TARGETS[scope], resamples)
 
 
 def _summary_rows(rows: dict[str, Any], paired: dict[str, Any]) -> dict[str, Any]:
@@ -407,7 +397,7 @@ def report(
             if scope not in frontier:
                 continue
             rows = scope_rows(frontier, scope, where, doc)
-            paired = {} if curves is None else paired_cells(curves[profile], scope, resamples)
+            paired = {} if curves is None else _paired_cells(curves[profile], scope, resamples)
             part, said = scope_report(profile, scope, rows, paired)
             lines += [*part, ""]
             goals += said
@@ -446,33 +436,6 @@ def _arguments(argv: Sequence[str]) -> argparse.Namespace:
     return parser.parse_args(list(argv))
 
 
-def merge_raws(raws: Sequence[dict[str, Any]], where: str) -> dict[str, Any]:
-    """The first ``--raw`` file with the other files' rules added, profile by profile.
-
-    The files must hold the same seeds: random's per-seed curves, which every
-    run has, must be equal (else the pairing by seed would be wrong).
-    """
-    merged = raws[0]
-    for other in raws[1:]:
-        for profile, part in other.get("profiles", {}).items():
-            base = merged["profiles"].get(profile)
-            if base is None:
-                merged["profiles"][profile] = part
-                continue
-            for scope, by_rule in part["seeds"].items():
-                if by_rule.get("random") != base["seeds"].get(scope, {}).get("random"):
-                    raise GoalsInputError(
-                        f"{where}: profile {profile} {scope}: random differs between the "
-                        "files (not the same seeds?)"
-                    )
-                frontier = base["document"]["frontier"][scope]
-                for rule, curves in by_rule.items():
-                    base["seeds"][scope].setdefault(rule, curves)
-                    if rule in part["document"]["frontier"][scope]:
-                        frontier.setdefault(rule, part["document"]["frontier"][scope][rule])
-    return merged
-
-
 def _raw(args: argparse.Namespace) -> dict[str, Any]:
     """The studies with their per-seed curves: run now, or read from ``--from-raw``."""
     if args.from_raw is not None:
@@ -482,7 +445,12 @@ def _raw(args: argparse.Namespace) -> dict[str, Any]:
                 raws.append(json.loads(path.read_text(encoding="utf-8")))
             except (OSError, json.JSONDecodeError) as exc:
                 raise GoalsInputError(f"{path}: cannot be read as JSON ({exc})") from None
-        return merge_raws(raws, args.from_raw)
+        from retry_goals_paired import merge_raws
+
+        try:
+            return merge_raws(raws)
+        except ValueError as exc:
+            raise GoalsInputError(f"{args.from_raw}: {exc}") from None
     from retry_goals_paired import run_profiles
 
     if args.seeds < 1 or args.workers < 1:

@@ -115,6 +115,24 @@ def paired_difference(
     }
 
 
+def paired_cells(
+    by_rule: dict[str, list[Curve]],
+    rules: Sequence[str],
+    references: Sequence[str],
+    target: float,
+    resamples: int = RESAMPLES,
+) -> dict[str, dict[str, Any]]:
+    """Per rule of ``rules``, its :func:`paired_difference` with each reference but itself."""
+    return {
+        rule: {
+            other: paired_difference(by_rule[rule], by_rule[other], target, resamples)
+            for other in references
+            if other != rule and other in by_rule
+        }
+        for rule in rules
+    }
+
+
 def run_profile(
     profile: str, rules: Sequence[str], seeds: Sequence[int], workers: int
 ) -> dict[str, Any]:
@@ -137,3 +155,30 @@ def run_profiles(
 ) -> dict[str, Any]:
     """Every profile's :func:`run_profile`, keyed by profile."""
     return {p: run_profile(p, rules, seeds, workers) for p in profiles}
+
+
+def merge_raws(raws: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The first ``--raw`` file with the other files' rules added, profile by profile.
+
+    The files must hold the same seeds: random's per-seed curves, which every
+    run has, must be equal (else the pairing by seed would be wrong).
+    """
+    merged = raws[0]
+    for other in raws[1:]:
+        for profile, part in other.get("profiles", {}).items():
+            base = merged["profiles"].get(profile)
+            if base is None:
+                merged["profiles"][profile] = part
+                continue
+            for scope, by_rule in part["seeds"].items():
+                if by_rule.get("random") != base["seeds"].get(scope, {}).get("random"):
+                    raise ValueError(
+                        f"profile {profile} {scope}: random differs between the files "
+                        "(not the same seeds?)"
+                    )
+                frontier = base["document"]["frontier"][scope]
+                for rule, curves in by_rule.items():
+                    base["seeds"][scope].setdefault(rule, curves)
+                    if rule in part["document"]["frontier"][scope]:
+                        frontier.setdefault(rule, part["document"]["frontier"][scope][rule])
+    return merged
