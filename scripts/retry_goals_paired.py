@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from biteask.experiment import ProtocolConfig
+from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES
 from biteask.study import StudyInfo, StudySpec, aggregate
 from biteask.study.executors import ProcessExecutor

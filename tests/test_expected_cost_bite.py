@@ -26,8 +26,8 @@ import pytest
 
 from biteask.calibration import CalibrationData, ModuleCalibration
 from biteask.errors import BiteaskInputError
-from biteask.experiment import ProtocolConfig
 from biteask.outputs import Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.protocol.run import ProtocolConfig
 from biteask.rules import (
     ExpectedCostBite,
     ItemHistory,

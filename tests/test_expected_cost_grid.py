@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from biteask.calibration import ModuleCalibration
-from biteask.experiment import ProtocolConfig
 from biteask.outputs import Candidate, ModuleOutput, OutputArrays, Vocabulary
+from biteask.protocol.run import ProtocolConfig
 from biteask.rules import ExpectedCost, ItemHistory, check_rule
 from biteask.rules.expected_cost import COST_RATIO_GRID
 from biteask.study import StudySpec, run_seeds
