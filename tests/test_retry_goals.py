@@ -23,6 +23,8 @@ SCRIPT = Path(__file__).parents[1] / "scripts" / "retry_goals.py"
 
 
 def _load() -> ModuleType:
+    if str(SCRIPT.parent) not in sys.path:
+        sys.path.insert(0, str(SCRIPT.parent))  # the script imports retry_goals_paired beside it
     spec = importlib.util.spec_from_file_location("retry_goals", SCRIPT)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -99,11 +101,11 @@ def test_the_report_names_each_goal(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "| ask_at_retry | 2.60 | [2.10, 3.10] | 0.54 | 2.17 |" in out
     assert "| rule_2 | - | [-, -] | - | - |" in out
     assert "PASS paper m1: ask_at_retry needs fewer questions than random (CIs apart)" in out
-    assert "PASS paper m1: ask_at_retry at 0.54x random (goal <= 0.6)" in out
+    assert "PASS paper m1: ask_at_retry at 0.542x random (goal <= 0.6)" in out
     # Margins: 0.55 − 0.50 at k 3 (2 questions), 0.70 − 0.55 at k 2 (3 questions).
     assert (
         "PASS paper m1: ask_at_retry's frontier above random's "
-        "(smallest SR margin +0.050 at knob 3)" in out
+        "(smallest SR margin +0.0500 at knob 3; ties within 0.001)" in out
     )
     assert "FAIL informative m1: ask_at_retry needs fewer questions than random" in out
     assert "PASS paper m1: conformal+retry on holdout: coverage 0.920" in out
@@ -121,3 +123,115 @@ def test_bad_input_is_one_line_and_exit_2(
     (tmp_path / "study.json").write_text(json.dumps({"frontier": frontier}), encoding="utf-8")
     assert goals.main([str(tmp_path)]) == 2
     assert "frontier.m1 has no 'random' rule" in capsys.readouterr().err
+
+
+# The paired CIs of ``--run`` (scripts/retry_goals_paired.py), on hand-made per-seed curves.
+# Random on every seed: (0, 0.4) (8, 0.8), SR 0.6 at 4 questions.
+RANDOM_SEED_CURVE = [(0.0, 0.4), (8.0, 0.8)]
+
+
+def test_the_paired_difference_is_read_on_the_resampled_mean_curves() -> None:
+    paired = goals_paired()
+    # The rule reaches 0.8 at 2 questions on seed A, never on seed B: the mean curve
+    # (0, 0.4) (2, 0.6) reaches 0.6 at 2, so 2 − 4 = −2. A resample of A twice gives
+    # 1 − 4 = −3 (1 in 4), A and B −2 (1 in 2), B twice never reaches it (1 in 4).
+    mine = [[(0.0, 0.4), (2.0, 0.8)], [(0.0, 0.4), (2.0, 0.4)]]
+    cell = paired.paired_difference(mine, [RANDOM_SEED_CURVE] * 2, 0.6)
+    assert cell["difference"] == pytest.approx(-2.0)
+    assert (cell["ci_low"], cell["ci_high"]) == (pytest.approx(-3.0), pytest.approx(-2.0))
+    assert 400 < cell["unreached"] < 600 and cell["resamples"] == 2000
+
+
+def test_the_report_of_a_run_shows_the_paired_columns_and_uses_them_for_the_goal() -> None:
+    # Two seeds, the same curves on both: every resample gives the same difference.
+    # At SR 0.64 (0.24 of the way from 0.4 to 0.8): random 8 · 0.6 = 4.8, ask_at_retry
+    # 2 · 0.6 = 1.2, the oracle 1 · 0.6 = 0.6; 1.2 − 4.8 = −3.6, 1.2 − 0.6 = +0.6.
+    frontier = {
+        "m1": {
+            "random": [_point(0.0, 0, 0.4, 0.0), _point(1.0, 8, 0.8, 3.0)],
+            "oracle": [_point(0.0, 0, 0.4, 0.0), _point(1.0, 1, 0.8, 0.0)],
+            "ask_at_retry": [_point(5, 0, 0.4, 0.0), _point(2, 2, 0.8, 3.0)],
+        }
+    }
+    seeds = {
+        "m1": {
+            "random": [RANDOM_SEED_CURVE] * 2,
+            "ask_at_retry": [[(0.0, 0.4), (2.0, 0.8)]] * 2,
+            "oracle": [[(0.0, 0.4), (1.0, 0.8)]] * 2,
+        }
+    }
+    text, numbers = goals.report({"paper": {"frontier": frontier}}, "run", {"paper": seeds}, 50)
+    row = "| ask_at_retry | 1.20 | [-0.60, 3.00] | 0.25 | 2.00 | -3.60 [-3.60, -3.60] "
+    assert row + "| +0.60 [+0.60, +0.60] |" in text
+    # Unpaired, its CI's top (3.00) is not below random's bottom (5 · 0.6 = 3.00);
+    # paired, the CI of the difference excludes 0.
+    assert "PASS paper m1: ask_at_retry needs fewer questions than random (paired CI" in text
+    cell = numbers["profiles"]["paper"]["m1"]["rules"]["ask_at_retry"]
+    assert cell["ratio_random"] == pytest.approx(0.25)
+    assert cell["minus_random"]["difference"] == pytest.approx(-3.6)
+
+
+def goals_paired() -> ModuleType:
+    """scripts/retry_goals_paired.py (imported by the script, beside it)."""
+    import retry_goals_paired
+
+    return retry_goals_paired
+
+
+def test_a_point_within_the_tie_of_random_is_not_below_it() -> None:
+    # Random (0, 0.40) (8, 0.80): at 0.02 questions its SR is 0.40 + 0.02 · 0.05 = 0.401.
+    # A knob value asking 0.02 questions at SR 0.4005 ties (margin −0.0005, within 0.001);
+    # at SR 0.399 it lies below (−0.002).
+    random = [_point(0.0, 0, 0.40, 0.0), _point(1.0, 8, 0.80, 0.0)]
+    for sr, above in ((0.4005, True), (0.399, False)):
+        rule = [_point(0.7, 0.02, sr), _point(0.3, 2, 0.70)]
+        rows = goals.scope_rows({"m1": {"random": random, "expected_cost": rule}}, "m1", "x")
+        margin = goals.frontier_margin(rows, "expected_cost")
+        assert margin is not None and margin[1] == 0.7
+        assert margin[0] == pytest.approx(sr - 0.401)
+        assert goals.above_random(rows, "expected_cost") is above
+
+
+def test_run_measures_one_seed_and_writes_its_numbers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, raw = tmp_path / "goals.json", tmp_path / "raw.json"
+    args = ["--run", "--seeds", "1", "--sim-profile", "paper", "--rules", "ask_at_retry"]
+    assert goals.main([*args, "--resamples", "20", "--json", str(out), "--raw", str(raw)]) == 0
+    text = capsys.readouterr().out
+    assert "### paper · end_to_end · target SR 0.50" in text
+    numbers = json.loads(out.read_text(encoding="utf-8"))
+    rules = numbers["profiles"]["paper"]["m2"]["rules"]
+    assert set(rules) == {"ask_at_retry", "random", "oracle"} and numbers["seeds"] == 1
+    # The report on the kept studies, without running, is the same.
+    assert goals.main(["--from-raw", str(raw), "--resamples", "20"]) == 0
+    assert capsys.readouterr().out == text
+
+
+def test_runs_put_side_by_side_must_share_their_seeds(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def raw(rule: str, random_sr: float) -> dict[str, object]:
+        seeds = {"m1": {"random": [[(0.0, random_sr), (8.0, 0.8)]], rule: [[(2.0, 0.7)]]}}
+        frontier = {"m1": {"random": [_point(0, 0, random_sr), _point(1, 8, 0.8)]}}
+        frontier["m1"][rule] = [_point(2, 2, 0.7)]
+        return {
+            "seeds": 1,
+            "profiles": {"paper": {"seeds": seeds, "document": {"frontier": frontier}}},
+        }
+
+    paths = []
+    for name, rule, sr in (
+        ("a", "ask_at_retry", 0.4),
+        ("b", "expected_cost", 0.4),
+        ("c", "x", 0.5),
+    ):
+        (tmp_path / f"{name}.json").write_text(json.dumps(raw(rule, sr)), encoding="utf-8")
+        paths.append(str(tmp_path / f"{name}.json"))
+    assert goals.main(["--from-raw", ",".join(paths[:2]), "--resamples", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "| ask_at_retry |" in out and "| expected_cost |" in out
+    assert goals.main(["--from-raw", f"{paths[0]},{paths[2]}"]) == 2
+    assert "random differs between the files" in capsys.readouterr().err
+    assert goals.main(["--run", "--seeds", "1", "--sim-profile", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
