@@ -55,7 +55,7 @@ Model = tuple[float, float, float, float]
 
 
 def _model(data: CalibrationData, module: Module, prior_strength: float) -> Model:
-    calibration = data.m1_data if module is M1 else data.m2_data
+    calibration = data.of(module)
     c = np.asarray(calibration.outputs.top_confidences, dtype=np.float64)
     return fit_model(c, ~np.asarray(calibration.identified, dtype=bool), prior_strength)
 
