@@ -107,8 +107,9 @@ def meal_sources(
     dish: str | None,
     images: Path | None,
     camera: bool = False,
+    modules: Path | None = None,
 ) -> SessionSources:
-    """Where the meal's parts come from, as the options say."""
+    """Where the meal's parts come from, as the options say (``--modules``: the pipeline)."""
     return SessionSources(
         backend=backend,
         robot=robot,
@@ -117,4 +118,5 @@ def meal_sources(
         dish=dish,
         images=path_text(images),
         camera=camera,
+        modules=path_text(modules),
     )

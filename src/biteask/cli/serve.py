@@ -29,6 +29,7 @@ from biteask.cli.common import (
     FoodsOption,
     MaxTimestepsOption,
     MemoryOption,
+    ModulesOption,
     NBatchOption,
     ProfileOption,
     console,
@@ -50,6 +51,8 @@ from biteask.cli.live_options import (
     meal_sources,
 )
 from biteask.errors import BiteaskInputError
+from biteask.live.session_data import SessionSettings
+from biteask.live.session_setup import SessionSources, live_modules
 
 if TYPE_CHECKING:
     from biteask.web.hub import HubSettings, SessionHub
@@ -122,14 +125,13 @@ def serve(
     alpha: AlphaOption = "0.1",
     memory: MemoryOption = False,
     memory_file: MemoryFileOption = None,
+    modules: ModulesOption = None,
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:
     """Serve the person's web page (one question per screen, STOP during motion) for live meals."""
     guard(_check_extra)
     guard(lambda: _check_port(port))
-    from biteask.web.hub import HubSettings
-
     meal = guard(
         lambda: meal_settings(
             rule_m1=rule_m1,
@@ -146,15 +148,31 @@ def serve(
             memory_file=memory_file,
         )
     )
-    settings = HubSettings(
-        sources=meal_sources(
-            backend=backend, robot=robot, foods=foods, dishes=dishes, dish=dish, images=images
-        ),
+    sources = meal_sources(
+        backend=backend,
+        robot=robot,
+        foods=foods,
+        dishes=dishes,
+        dish=dish,
+        images=images,
+        modules=modules,
+    )
+    settings = _hub_settings(meal, sources, heartbeat_timeout, motion_seconds)
+    _open_and_listen(folder, host, port, token, new, settings)
+
+
+def _hub_settings(
+    meal: SessionSettings, sources: SessionSources, heartbeat_timeout: float, motion_seconds: float
+) -> HubSettings:
+    """The hub's settings: each new meal's, and the page's guard (bad input: exit 2)."""
+    from biteask.web.hub import HubSettings
+
+    return HubSettings(
+        sources=sources,
         settings=meal,
         heartbeat_timeout=guard(lambda: _positive(heartbeat_timeout, "--heartbeat-timeout")),
         motion_seconds=max(motion_seconds, 0.0),
     )
-    _open_and_listen(folder, host, port, token, new, settings)
 
 
 def _open_and_listen(
@@ -165,6 +183,8 @@ def _open_and_listen(
     from biteask.web.security import Access
 
     def prepare() -> Access:
+        # A modules file a meal cannot run is refused now, not when the person starts a meal.
+        live_modules(settings.sources)
         if folder.exists() and not folder.is_dir():
             raise BiteaskInputError("--dir", f"{folder} is a file; the sessions need a folder")
         try:

@@ -31,6 +31,7 @@ from biteask.cli.common import (
     FoodsOption,
     MaxTimestepsOption,
     MemoryOption,
+    ModulesOption,
     NBatchOption,
     ProfileOption,
     console,
@@ -93,6 +94,7 @@ def session(
     alpha: AlphaOption = "0.1",
     memory: MemoryOption = False,
     memory_file: MemoryFileOption = None,
+    modules: ModulesOption = None,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
@@ -119,6 +121,7 @@ def session(
             dish=dish,
             images=images,
             camera=camera,
+            modules=modules,
         )
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)

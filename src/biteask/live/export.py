@@ -1,7 +1,8 @@
 """``biteask export``: a session log as a decision log, and the person's answers as labels.
 
-**Decisions.** Each timestep of a session where both modules decided gives
-two lines of the decision log (:class:`biteask.io.decision_log.DecisionRecord`),
+**Decisions.** Each timestep of a session where every module decided gives
+one line per module (two for m1 and m2, three with a ``--modules`` file's m3)
+of the decision log (:class:`biteask.io.decision_log.DecisionRecord`),
 mode ``end_to_end``, split ``live``, so ``biteask metrics`` reads them as
 it reads ``reproduce``'s (``biteask report`` rebuilds Tables I and II, which
 need the calibration sweep of the offline protocol, and refuses the split
@@ -130,9 +131,9 @@ def _truth(session: _Session, decision: dict[str, Any], image: dict[str, Any]) -
         # The meal may have ended at this question (stop, done): the dish still knows.
         if answered is not None:
             return answered
-    field = "target" if decision["module"] == "m1" else "target_action"
-    if image.get(field) is not None:
-        return str(image[field])
+    known = _dish_truth(decision["module"], image)
+    if known is not None:
+        return known
     outcome = _timestep_outcome(session, base)
     if outcome is None:
         # An ended meal keeps every decision; an unfinished one's last step may yet be said.
@@ -140,6 +141,22 @@ def _truth(session: _Session, decision: dict[str, Any], image: dict[str, Any]) -
     # Nobody said the truth: a bite got shows the unasked module was right.
     answer = decision["answer"]
     return str(answer) if outcome["succeeded"] else f"not {answer}"
+
+
+def _dish_truth(module: str, image: dict[str, Any]) -> str | None:
+    """The truth of ``module`` the dish says (m1: the target; m2: its action; later: ``truths``)."""
+    if module == "m1":
+        found = image.get("target")
+    elif module == "m2":
+        found = image.get("target_action")
+    else:
+        found = (image.get("truths") or {}).get(module)
+    return None if found is None else str(found)
+
+
+def _pipeline(session: _Session) -> list[str]:
+    """The session's modules, upstream first (a start event without them: m1 and m2)."""
+    return list(session.start.get("modules", ["m1", "m2"]))
 
 
 def _records(session: _Session) -> Iterator[DecisionRecord]:
@@ -150,9 +167,10 @@ def _records(session: _Session) -> Iterator[DecisionRecord]:
     for (bite, _timestep), modules in sorted(steps.items()):
         image = session.data(f"bite-{bite}/image") or {}
         truths = {m: _truth(session, d, image) for m, d in modules.items()}
-        if set(modules) != {"m1", "m2"} or any(t is None for t in truths.values()):
+        pipeline = _pipeline(session)
+        if set(modules) != set(pipeline) or any(t is None for t in truths.values()):
             continue
-        for name in ("m1", "m2"):
+        for name in pipeline:
             data = modules[name]
             yield _record(session, data, image, str(truths[name]))
 
@@ -209,7 +227,7 @@ def _labels(session: _Session) -> Iterator[dict[str, Any]]:
             "session": session.name,
             "question": event.data["question"],
             "kind": event.data.get("kind"),
-            "module": about if about in ("m1", "m2") else None,
+            "module": about if about in _pipeline(session) else None,
             "bite": bite,
             "timestep": timestep,
             "image_id": image.get("image_id"),

@@ -16,12 +16,12 @@ the plate's truth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from biteask.live.log import SessionLog
 from biteask.live.questions import missed_reason, question_id
 from biteask.rules import ItemHistory
-from biteask.spec import M1, MODULES, Module
+from biteask.spec import M1, M2, Module
 
 #: Why a first attempt asks, with memory on, when its food failed at an earlier bite.
 FOOD_FAILED_REASON = "This food failed earlier in this meal."
@@ -41,6 +41,22 @@ class MealStep:
     food: str
     action: str
     failed: bool
+    #: The answers of the modules after m2 the command carried (``{"m3": "small"}``).
+    extras: dict[str, str] = field(default_factory=dict)
+
+    def answer_of(self, module: Module) -> str:
+        """The answer ``module`` gave (or the person gave it) at this attempt.
+
+        m1's is the food, m2's the action, a later module's its command's
+        extra; a module the command does not name is an error, never another's answer.
+        """
+        answers = {M1.name: self.food, M2.name: self.action, **self.extras}
+        if module.name not in answers:
+            raise ValueError(
+                f"unknown module {module.name!r}: the robot command of bite {self.bite} "
+                f"names {', '.join(answers)}"
+            )
+        return answers[module.name]
 
 
 def meal_steps(log: SessionLog, before: int) -> list[MealStep]:
@@ -61,6 +77,7 @@ def meal_steps(log: SessionLog, before: int) -> list[MealStep]:
                 str(command.data["food"]),
                 str(command.data["action"]),
                 not event.data.get("succeeded"),
+                dict(command.data.get("extras", {})),
             )
         )
     return steps
@@ -69,13 +86,14 @@ def meal_steps(log: SessionLog, before: int) -> list[MealStep]:
 def food_answer(log: SessionLog, bite: int, module: Module, food: str) -> str | None:
     """The person's latest answer to ``module`` about ``food`` at an earlier bite (None: none).
 
-    For m1 the answer is the food itself (the person named it); for a module
-    told the food (m2), the action the robot then took as the person said.
+    For m1 the answer is the food itself (the person named it); for m2 the
+    action the robot then took as the person said; for a later module its
+    answer the robot command carried (:meth:`MealStep.answer_of`).
     """
     answer = None
     for step in meal_steps(log, bite):
         if step.food == food and _asked(log, step.bite, step.timestep, module.name):
-            answer = step.food if module is M1 else step.action
+            answer = step.answer_of(module)
     return answer
 
 
@@ -94,8 +112,7 @@ def item_history(
         and int(event.data.get("timestep", timestep)) < timestep
         and not event.data.get("succeeded")
     )
-    index = [m.name for m in MODULES].index(module.name)
-    upstream = MODULES[index - 1].name if index > 0 else None
+    upstream = None if module.upstream is None else module.upstream.name
     earlier = [] if food is None else [s for s in meal_steps(log, bite) if s.food == food]
     return ItemHistory(
         attempt=timestep,
@@ -116,7 +133,7 @@ def ask_reason(log: SessionLog, bite: int, timestep: int, module: Module, food_f
 def meal_recall(
     log: SessionLog, bite: int, timestep: int, module: Module, food: str | None
 ) -> str | None:
-    """With memory: the person's earlier answer about ``food`` to a module told it (m2).
+    """With memory: the person's earlier answer about ``food`` to a module after m1.
 
     Used at a bite's first try only, and only while the food has not failed
     at an earlier bite (then the module asks). m1 reuses nothing: its question

@@ -23,7 +23,9 @@ from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
+from biteask.foods import FoodCatalog
 from biteask.robot.safety import GUARD_S
+from biteask.spec import M2, Module
 
 
 class Control(StrEnum):
@@ -198,6 +200,49 @@ def action_question(qid: str, food: str, choice: str, actions: Sequence[str]) ->
     return Question(
         qid, QuestionKind.ACTION, f"Should I {_spoken_list(ordered)} the {food}?", choices
     )
+
+
+def module_question(
+    qid: str, module: Module, catalog: FoodCatalog, upstream: str, food: str, guess: str
+) -> Question:
+    """The question about a module after m1: m2's actions, or the module's own words.
+
+    A module of a pipeline file is asked in the last line of its question
+    (its upstream's answer filled in), about ``food``, with its answers as the
+    choices, the robot's ``guess`` first.
+
+    >>> from biteask.spec import QueryType
+    >>> sizes = ("small", "medium", "large")
+    >>> m3 = Module("m3", "bite size", QueryType.ACTION, space=lambda _: sizes, truth=str,
+    ...     prompt=str, question=lambda up: f"Action: {up}\\nHow large a bite?")
+    >>> q = module_question("x", m3, FoodCatalog(("skewer",), {}), "skewer", "banana", "small")
+    >>> q.text, [c.text for c in q.choices]
+    ('The banana: how large a bite?', ['Small (my choice)', 'Medium', 'Large'])
+    """
+    if module is M2:
+        actions = catalog.actions
+        return action_question(qid, upstream, guess or actions[0], actions)
+    answers = module.space(catalog)
+    lines = [line.strip() for line in module.question(upstream).splitlines() if line.strip()]
+    asked = lines[-1] if lines else "Which one?"
+    choice = guess or answers[0]
+    ordered = [choice, *(a for a in answers if a != choice)]
+    choices = (
+        Choice(f"{ordered[0].capitalize()} (my choice)", ordered[0]),
+        *(Choice(a.capitalize(), a) for a in ordered[1:]),
+    )
+    text = f"The {food}: {asked[:1].lower()}{asked[1:]}"
+    return Question(qid, QuestionKind(module.query_type.value), text, choices)
+
+
+def farewell_words(reason: str) -> str:
+    """What the person is told when the meal ends (finished, done, stop)."""
+    words = {
+        "finished": "The plate is done. Enjoy!",
+        Control.DONE.value: "The meal is done. Thank you!",
+        Control.STOP.value: "Stopped. Everything so far is saved.",
+    }
+    return words.get(reason, "Stopped.")
 
 
 #: How many misses, in words ("I missed it once.").

@@ -85,15 +85,26 @@ class RobotSteps:
     async def _tell(self, message: str) -> None:
         raise NotImplementedError
 
-    async def _attempt(self, number: int, timestep: int, food: str, action: str) -> bool:
-        """The timestep's attempts until one ends (not stopped); whether it got the bite."""
+    async def _attempt(
+        self,
+        number: int,
+        timestep: int,
+        food: str,
+        action: str,
+        extras: Mapping[str, str] | None = None,
+    ) -> bool:
+        """The timestep's attempts until one ends (not stopped); whether it got the bite.
+
+        ``extras`` holds the answers of the modules after m2 (``{"m3": "small"}``):
+        the command in the log carries them; the robot is sent the food and action.
+        """
         for attempt in itertools.count(1):
             key = attempt_key(number, timestep, attempt)
             done = self.log.find(f"{key}/outcome")
             if done is not None:
                 self._replay_confirm(done.data)
                 return bool(done.data["succeeded"])
-            outcome = await self._command(number, key, food, action)
+            outcome = await self._command(number, key, food, action, extras or {})
             if outcome is not None and outcome.status is AcquisitionStatus.CANCELED:
                 food, action = await self._after_stop(number, timestep, key, food, action)
                 continue
@@ -101,7 +112,7 @@ class RobotSteps:
         raise AssertionError("unreachable")
 
     async def _command(
-        self, number: int, key: str, food: str, action: str
+        self, number: int, key: str, food: str, action: str, extras: Mapping[str, str]
     ) -> AcquisitionOutcome | None:
         """Send the command and log the report; None if a crash lost the report of a sent one."""
         logged = self.log.find(f"{key}/robot")
@@ -119,11 +130,15 @@ class RobotSteps:
             # Logged but never sent: no attempt happened. Marked so, and sent now.
             self.log.append("robot_not_sent", {"command": key}, key=f"{key}/not-sent")
         else:
-            self.log.append(
-                "robot_command",
-                {"robot": self.robot.name, "food": food, "action": action, "bite": number},
-                key=key,
-            )
+            command: dict[str, Any] = {
+                "robot": self.robot.name,
+                "food": food,
+                "action": action,
+                "bite": number,
+            }
+            if extras:
+                command["extras"] = dict(extras)
+            self.log.append("robot_command", command, key=key)
         outcome = await self._acquire(key, food, action)
         self._log_outcome(key, outcome)
         return outcome

@@ -3,7 +3,9 @@
 Per bite, as the paper's pipeline runs it: a plate image; m1 names the food
 (N_batch trials when its rule uses a batch); m1's rule decides to act or
 ask; m2 picks the action for that food (the person's answer when m1 asked);
-m2's rule decides the same way; the robot attempts; the outcome comes from
+m2's rule decides the same way (and so does each later module of a
+``--modules`` pipeline, told its upstream's answer: m3 the action); the
+robot attempts, its command carrying every module's answer; the outcome comes from
 the robot (or the person, "Did I get it?"); a failed attempt is retried, up
 to T timesteps. The workload model sees this person's real questions (their
 type, the meal's timestep they were asked at, and how many).
@@ -51,13 +53,14 @@ from biteask.live.questions import (
     Control,
     Question,
     Reply,
-    action_question,
     because,
     continue_question,
+    farewell_words,
     food_page_id,
     food_pages,
     gave_up_words,
     label_question,
+    module_question,
     other_food_question,
     plate_first,
     question_id,
@@ -70,13 +73,14 @@ from biteask.live.session_data import (
     SessionSettings,
     decode_answers,
     encode_answers,
+    later_truths,
     majority_token,
     pick_detection,
 )
 from biteask.outputs import ModuleOutput
 from biteask.robot.base import Robot, RobotDisconnected
 from biteask.rules import Rule, tags_of
-from biteask.spec import M1, M2, Module
+from biteask.spec import M1, M2, MODULES, Module
 from biteask.workload import PastQuery, WorkloadModel
 
 
@@ -108,7 +112,8 @@ class Session(RobotSteps):
     ``on_question`` (optional) are told when a rule has decided and when a
     question is handed to the front end (the latency benchmark listens).
     ``memory`` (with ``--memory``) holds the person's answers by question
-    (:mod:`biteask.live.memory`).
+    (:mod:`biteask.live.memory`). ``modules`` is the pipeline, m1 then m2
+    first (a ``--modules`` file may add more, each told the one before).
     """
 
     log: SessionLog
@@ -123,6 +128,7 @@ class Session(RobotSteps):
     on_decision: Callable[[str], None] | None = None
     on_question: Callable[[str], None] | None = None
     memory: LiveMemory | None = None
+    modules: tuple[Module, ...] = MODULES
     history: list[PastQuery] = field(default_factory=list)
     clock: int = 0
 
@@ -140,6 +146,8 @@ class Session(RobotSteps):
                 "simulated": self.backend.simulated,
                 "robot": self.robot.name,
                 "bites": None if isinstance(self.bites, CameraBites) else len(self.bites),
+                # A pipeline beyond the paper's is named (the export reads its rows).
+                **({} if self.modules == MODULES else {"modules": self._names()}),
             },
             key="start",
         )
@@ -151,8 +159,11 @@ class Session(RobotSteps):
             reason = stop.control.value
             await self._cancel_robot()
         self.log.append("stop", {"reason": reason, "questions": len(self.history)}, key="end")
-        await self.front.tell(_farewell(reason))
+        await self.front.tell(farewell_words(reason))
         return reason
+
+    def _names(self) -> list[str]:
+        return [module.name for module in self.modules]
 
     async def _each_bite(self) -> AsyncIterator[tuple[int, Bite]]:
         """The meal's bites in order; from a camera, until the person ends the meal."""
@@ -194,6 +205,7 @@ class Session(RobotSteps):
                 "plate": list(image.labels) if bite.truth_known else None,
                 "target": bite.target_label,
                 "target_action": bite.image.target.action if bite.truth_known else None,
+                **later_truths(bite, self.modules),
             },
             key=f"bite-{number}/image",
         )
@@ -227,18 +239,35 @@ class Session(RobotSteps):
                     raise
 
     async def _timestep(self, number: int, timestep: int, bite: Bite) -> bool:
-        food = await self._module(number, timestep, bite, M1, None)
-        action = await self._module(number, timestep, bite, M2, food)
-        got = await self._attempt(number, timestep, food, action)
+        food = await self._module(number, timestep, bite, M1, None, None)
+        answers = {M1.name: food}
+        told = food
+        for module in self.modules[1:]:
+            # Each module is told its upstream's answer (the person's, if it asked).
+            told = await self._module(number, timestep, bite, module, told, food)
+            answers[module.name] = told
+        action = answers.pop(M2.name)
+        del answers[M1.name]
+        got = await self._attempt(number, timestep, food, action, answers)
         self.clock += 1
         return got
 
     # ---------------------------------------------------------- a module ---
 
     async def _module(
-        self, number: int, timestep: int, bite: Bite, module: Module, upstream: str | None
+        self,
+        number: int,
+        timestep: int,
+        bite: Bite,
+        module: Module,
+        upstream: str | None,
+        food: str | None,
     ) -> str:
-        """One module's step: its answers, its rule's decision, the person's answer if asked."""
+        """One module's step: its answers, its rule's decision, the person's answer if asked.
+
+        ``upstream`` is what the module is told; ``food`` the food the bite is
+        believed to be (None for m1, which names it).
+        """
         rule = self.rules[module.name]
         n = self.settings.n_batch if tags_of(rule).uses_batch else 1
         # Fresh trial numbers per timestep: a rerun is a new sample, as offline.
@@ -249,7 +278,7 @@ class Session(RobotSteps):
         decision = self._logged(
             f"{base}/decision",
             "decision",
-            lambda: self._decide(number, timestep, bite, module, answers, upstream),
+            lambda: self._decide(number, timestep, bite, module, answers, upstream, food),
         )
         if self.on_decision is not None:
             self.on_decision(base)
@@ -263,8 +292,8 @@ class Session(RobotSteps):
         if module is M1:
             value = await self._ask_food(base, guess, decision["plate"], reason)
         else:
-            question = action_question(
-                base, upstream or "", guess or self.catalog.actions[0], self.catalog.actions
+            question = module_question(
+                base, module, self.catalog, upstream or "", food or "", guess
             )
             value = (await self._ask(because(question, reason))).value
         self._remember(base, bite, module, upstream, value)
@@ -292,6 +321,7 @@ class Session(RobotSteps):
         module: Module,
         answers: Sequence[Answer],
         upstream: str | None,
+        food: str | None,
     ) -> dict[str, Any]:
         """The rule's decision on this step's outputs (or a remembered answer), and its inputs."""
         rule = self.rules[module.name]
@@ -300,7 +330,7 @@ class Session(RobotSteps):
         recalled = None
         if self.memory is not None:
             recalled = self.memory.recall(bite_question(bite, module, upstream)) or meal_recall(
-                self.log, number, timestep, module, upstream
+                self.log, number, timestep, module, food
             )
         answer: str | None
         quantities: dict[str, float | None]
@@ -309,7 +339,7 @@ class Session(RobotSteps):
             queried, quantities, answer = False, {}, recalled
         elif outputs:
             answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
-            history = item_history(self.log, number, timestep, module, upstream or answer)
+            history = item_history(self.log, number, timestep, module, food or answer)
             verdict = rule.decide(outputs, w, history)
             queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
             if self.memory is not None and history.food_failures:
@@ -454,12 +484,3 @@ def _json_quantities(quantities: Mapping[str, float]) -> dict[str, float | None]
     (the conformal rules' ``covered``) is NaN, which JSON cannot hold.
     """
     return {k: v if math.isfinite(v) else None for k, v in quantities.items()}
-
-
-def _farewell(reason: str) -> str:
-    words = {
-        "finished": "The plate is done. Enjoy!",
-        Control.DONE.value: "The meal is done. Thank you!",
-        Control.STOP.value: "Stopped. Everything so far is saved.",
-    }
-    return words.get(reason, "Stopped.")

@@ -31,6 +31,7 @@ from biteask.backends.base import Answer
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodItem, PlateImage
 from biteask.outputs import Candidate, ModuleOutput
+from biteask.spec import Module
 
 #: Where the outcome of an attempt comes from: the robot's report, or the person.
 OutcomeSource = Literal["robot", "person"]
@@ -104,6 +105,18 @@ class Bite:
     def target_label(self) -> str | None:
         """The true label of the bite's item, when the dish says it."""
         return self.image.target.label if self.truth_known else None
+
+
+def later_truths(bite: Bite, modules: Sequence[Module]) -> dict[str, dict[str, str | None]]:
+    """The truth of each module after m2 (a dish says it), as the image event keeps it.
+
+    Nothing for the paper's m1 and m2 (their truths are the target and its action).
+    """
+    later = modules[2:]
+    if not later:
+        return {}
+    target = bite.image.target
+    return {"truths": {m.name: m.truth(target) if bite.truth_known else None for m in later}}
 
 
 def dish_bites(images: Sequence[PlateImage]) -> tuple[Bite, ...]:

@@ -10,6 +10,11 @@ data; the conformal rules at the session's ``alpha``). A rule that learns
 nothing (the baseline, always, Rule 2) costs no calibration call. A resumed
 session fits again from the same seed and dishes; with the simulated
 backend that gives the same rules.
+
+**A pipeline from a file** (``--modules FILE``, :mod:`biteask.formats.modules`)
+runs its modules in order at each bite; m1 takes ``--rule-m1``, and m2 and
+every later module take ``--rule-m2`` and its ε. What a live meal cannot run
+is refused before the log is made (:func:`check_live_pipeline`).
 """
 
 from __future__ import annotations
@@ -26,18 +31,21 @@ from biteask.backends.registry import BackendOptions, build_backend
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
+from biteask.formats.modules import load_modules
 from biteask.live.camera import Camera, CameraBites, frames_folder
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory
+from biteask.live.questions import Control
 from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
 from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.chunks import module_calibration
+from biteask.protocol.collection import pipeline_vocabularies
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
 from biteask.rules.base import tags_of
 from biteask.rules.conformal import AlphaSchedule
-from biteask.spec import M1, M2, Module
+from biteask.spec import M1, M2, MODULES, Module
 from biteask.workload import INITIAL_WORKLOAD, DecayingWorkload
 
 
@@ -56,14 +64,20 @@ def _fit(rule: Rule, data: CalibrationData, module: Module) -> Rule:
     return rule.fit(module_calibration(data, module))
 
 
-def build_rules(settings: SessionSettings) -> dict[str, Rule]:
-    """The rule of each module, unfitted (a bad name or ε is an error naming its option)."""
+def build_rules(
+    settings: SessionSettings, modules: tuple[Module, ...] = MODULES
+) -> dict[str, Rule]:
+    """The rule of each module, unfitted (a bad name or ε is an error naming its option).
+
+    m1 takes ``--rule-m1``; m2 and every module after it ``--rule-m2`` (each its own copy).
+    """
     rules: dict[str, Rule] = {}
-    for module, name, epsilon in (
-        (M1, settings.rule_m1, settings.epsilon_m1),
-        (M2, settings.rule_m2, settings.epsilon_m2),
-    ):
-        option = f"--rule-{module.name}"
+    for module in modules:
+        first = module is M1
+        name = settings.rule_m1 if first else settings.rule_m2
+        epsilon = settings.epsilon_m1 if first else settings.epsilon_m2
+        option = "--rule-m1" if first else "--rule-m2"
+        eps_option = "--epsilon-m1" if first else "--epsilon-m2"
         cls = resolve_rule(name, option)
         if tags_of(cls).reference:
             raise BiteaskInputError(
@@ -72,13 +86,13 @@ def build_rules(settings: SessionSettings) -> dict[str, Rule]:
                 "truth), not for use with a person",
             )
         if tags_of(cls).takes_epsilon and epsilon is None:
-            raise BiteaskInputError(f"--epsilon-{module.name}", f"{cls.name} needs epsilon")
+            raise BiteaskInputError(eps_option, f"{cls.name} needs epsilon")
         try:
             # ε is for rules that take it; a rule with its own knob runs at its default.
             value = epsilon if tags_of(cls).takes_epsilon else None
             rules[module.name] = build_rule(cls, value, AlphaSchedule(settings.alpha))
         except ValueError as exc:
-            raise BiteaskInputError(f"--epsilon-{module.name}", str(exc)) from None
+            raise BiteaskInputError(eps_option, str(exc)) from None
     return rules
 
 
@@ -88,6 +102,7 @@ def fit_rules(
     dishes: Sequence[Dish],
     catalog: FoodCatalog,
     seed: int,
+    modules: tuple[Module, ...] = MODULES,
 ) -> dict[str, Rule]:
     """Fit the rules that learn, on one calibration run of ``backend`` on the calibration dishes."""
     if not any(_needs_fit(rule) for rule in rules.values()):
@@ -95,16 +110,19 @@ def fit_rules(
     images = [image for dish in split_dishes(dishes, "calibration") for image in dish.images]
     if not images:
         raise BiteaskInputError("--dishes", "the rules need calibration dishes; none is listed")
+    labels, actions = label_vocabulary(catalog), action_vocabulary(catalog)
     data = build_calibration(
         backend,
         images,
         np.random.default_rng(seed),
-        label_vocabulary(catalog),
-        action_vocabulary(catalog),
+        labels,
+        actions,
+        modules=modules,
+        vocabularies=pipeline_vocabularies(modules, catalog, labels, actions),
     )
-    modules: dict[str, Module] = {M1.name: M1, M2.name: M2}
+    named = {module.name: module for module in modules}
     return {
-        name: _fit(rule, data, modules[name]) if _needs_fit(rule) else rule
+        name: _fit(rule, data, named[name]) if _needs_fit(rule) else rule
         for name, rule in rules.items()
     }
 
@@ -136,10 +154,53 @@ class SessionSources:
     dish: str | None = None
     images: str | None = None
     camera: bool = False
+    #: A ``biteask.modules/1`` file (None: the paper's m1 and m2).
+    modules: str | None = None
 
     def as_dict(self) -> dict[str, str | None]:
-        """The sources as the log's meta keeps them."""
-        return asdict(self)
+        """The sources as the log's meta keeps them (a meal of m1 and m2 as it always did)."""
+        data = asdict(self)
+        if self.modules is None:
+            del data["modules"]
+        return data
+
+
+def check_live_pipeline(
+    modules: tuple[Module, ...], catalog: FoodCatalog, where: str
+) -> tuple[Module, ...]:
+    """``modules`` if a live meal can run them; else a :class:`BiteaskInputError` at ``where``.
+
+    The robot acts on a food and an action, so the second module must be m2
+    (m1 alone names the food but no action to take it with). A person answers
+    a module's question by choosing one of its answers, so no answer may be a
+    word the session keeps for the person's controls (stop, skip, done).
+    """
+    if len(modules) < 2 or modules[1] is not M2:
+        second = modules[1].name if len(modules) > 1 else "nothing"
+        raise BiteaskInputError(
+            where,
+            f"field `modules`: a live meal needs m2 (the action the robot takes) second, "
+            f"after m1; this file has {second}",
+        )
+    controls = {c.value for c in Control}
+    for k, module in enumerate(modules[2:], start=2):
+        clash = sorted(controls.intersection(module.space(catalog)))
+        if clash:
+            raise BiteaskInputError(
+                where,
+                f"field `modules[{k}].answers`: {clash[0]!r} is a word the person says to "
+                "stop, skip or end the meal; it cannot be asked live",
+            )
+    return modules
+
+
+def live_modules(sources: SessionSources, catalog: FoodCatalog | None = None) -> tuple[Module, ...]:
+    """The meal's pipeline: the ``--modules`` file's, checked for a live meal, or m1 and m2."""
+    if sources.modules is None:
+        return MODULES
+    catalog = catalog or load_catalog(_path(sources.foods))
+    modules = load_modules(sources.modules, catalog)
+    return check_live_pipeline(modules, catalog, sources.modules)
 
 
 def _path(text: str | None) -> Path | None:
@@ -186,7 +247,8 @@ def _build_parts(
             f"unknown profile {settings.profile!r}; expected one of {', '.join(INITIAL_WORKLOAD)}",
         )
     catalog = load_catalog(_path(sources.foods))
-    rules = build_rules(settings)
+    modules = live_modules(sources, catalog)
+    rules = build_rules(settings, modules)
     backend, brought = build_backend(sources.backend, BackendOptions(catalog, settings.seed))
     dishes = brought if brought is not None else load_dishes(catalog, _path(sources.dishes))
     for option, given in (("--images", sources.images is not None), ("--camera", sources.camera)):
@@ -208,7 +270,8 @@ def _build_parts(
         "backend": backend,
         "robot": robot,
         "bites": bites,
-        "rules": fit_rules(rules, backend, dishes, catalog, settings.seed),
+        "rules": fit_rules(rules, backend, dishes, catalog, settings.seed, modules),
+        "modules": modules,
         "catalog": catalog,
         "workload": DecayingWorkload.for_profile(settings.profile),  # type: ignore[arg-type]
         "memory": _memory(settings),
