@@ -188,7 +188,7 @@ def check_live_pipeline(
         if clash:
             raise BiteaskInputError(
                 where,
-                f"field `modules[{k}].answers`: {clash[0]!r} is a word the person says to "
+                f"field `modules.{k}.answers`: {clash[0]!r} is a word the person says to "
                 "stop, skip or end the meal; it cannot be asked live",
             )
     return modules
