@@ -24,6 +24,7 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.spec import M2
 from live_testkit import question_ids
+from openai_testkit import make_png, stub
 from web_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -288,3 +289,21 @@ def test_serve_refuses_such_a_pipeline_before_it_listens(tmp_path: Path) -> None
     assert done.returncode == 2, done.stdout + done.stderr
     assert "a live meal needs m2" in done.stdout + done.stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_the_openai_backend_refuses_m3_at_the_start(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    images = tmp_path / "plates"
+    make_png(images / "a.png", color=(200, 80, 40))
+    db = tmp_path / "meal.db"
+    with stub() as server:
+        monkeypatch.setenv("OPENAI_BASE_URL", server.base_url)
+        monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+        args = ["session", "--backend", "openai:test-model", "--images", str(images)]
+        args += ["--db", str(db), *ALWAYS, "--modules", str(THREE)]
+        result = CliRunner().invoke(app, args, input="1\n")
+        requests = len(server.state.requests)
+    assert result.exit_code == 2, result.output
+    assert "--modules: the openai backend answers m1 and m2 only, not m3" in result.output
+    assert requests == 0 and not db.exists()

@@ -203,6 +203,15 @@ def live_modules(sources: SessionSources, catalog: FoodCatalog | None = None) ->
     return check_live_pipeline(modules, catalog, sources.modules)
 
 
+def _check_backend_asks(backend: Backend, modules: tuple[Module, ...]) -> None:
+    """A backend with prompts (openai) refuses now a module it cannot ask, not mid-meal."""
+    # Built the prompt of each later module offline: no request is sent.
+    prompt_of = getattr(backend, "prompt_template_sha256", None)
+    if prompt_of is not None:
+        for module in modules[2:]:
+            prompt_of(module)
+
+
 def _path(text: str | None) -> Path | None:
     return None if text is None else Path(text)
 
@@ -251,6 +260,7 @@ def _build_parts(
     rules = build_rules(settings, modules)
     backend, brought = build_backend(sources.backend, BackendOptions(catalog, settings.seed))
     dishes = brought if brought is not None else load_dishes(catalog, _path(sources.dishes))
+    _check_backend_asks(backend, modules)
     for option, given in (("--images", sources.images is not None), ("--camera", sources.camera)):
         if given and backend.simulated:
             raise BiteaskInputError(
