@@ -307,3 +307,15 @@ def test_the_openai_backend_refuses_m3_at_the_start(
     assert result.exit_code == 2, result.output
     assert "--modules: the openai backend answers m1 and m2 only, not m3" in result.output
     assert requests == 0 and not db.exists()
+
+
+def test_a_rule_that_plans_a_bite_of_m1_and_m2_is_refused_with_more_modules(
+    tmp_path: Path, tiny: Path
+) -> None:
+    db = tmp_path / "meal.db"
+    args = ["session", "--db", str(db), "--dishes", str(tiny), "--modules", str(THREE)]
+    args += ["--rule-m2", "which_module", "--epsilon-m2", "none"]
+    result = CliRunner().invoke(app, args, input="")
+    assert result.exit_code == 2, result.output
+    assert "--rule-m2: which_module plans a bite of m1 and m2 only" in result.output
+    assert not db.exists()

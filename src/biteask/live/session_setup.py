@@ -85,6 +85,11 @@ def build_rules(
                 f"{cls.name} is a reference for studies (it asks at random or from the "
                 "truth), not for use with a person",
             )
+        if tags_of(cls).plans_bite and modules != MODULES:
+            # The which-module rules plan a bite of the paper's m1 and m2 by enumeration.
+            raise BiteaskInputError(
+                option, f"{cls.name} plans a bite of m1 and m2 only; it cannot run --modules"
+            )
         if tags_of(cls).takes_epsilon and epsilon is None:
             raise BiteaskInputError(eps_option, f"{cls.name} needs epsilon")
         try:
