@@ -319,3 +319,25 @@ def test_a_rule_that_plans_a_bite_of_m1_and_m2_is_refused_with_more_modules(
     assert result.exit_code == 2, result.output
     assert "--rule-m2: which_module plans a bite of m1 and m2 only" in result.output
     assert not db.exists()
+
+
+def test_a_second_meal_with_the_memory_file_recalls_m3s_answers(tmp_path: Path, tiny: Path) -> None:
+    settings = SessionSettings(
+        rule_m1="always", rule_m2="always", outcome="person", memory_file=str(tmp_path / "m.db")
+    )
+    sources = SessionSources(dishes=str(tiny), modules=str(THREE))
+    first = ScriptedFront(
+        ["banana", "scoop", "small", "yes", "strawberry", "skewer", "large", "yes"]
+    )
+    meal = open_session(tmp_path / "one.db", first, sources, settings)
+    assert asyncio.run(meal.run()) == "finished"
+    again = ScriptedFront(["yes", "yes"])
+    meal = open_session(tmp_path / "two.db", again, sources, settings)
+    assert asyncio.run(meal.run()) == "finished"
+    # Same plates, same questions: only "Did I get it?" is asked again.
+    assert [q.id for q in again.asked] == ["bite-1/t-1/outcome", "bite-2/t-1/outcome"]
+    with SessionLog.open(tmp_path / "two.db") as log:
+        commands = [(e.data["action"], e.data["extras"]) for e in log.events("robot_command")]
+        m3 = log.find("bite-1/t-1/m3/decision")
+        assert m3 is not None and m3.data["remembered"] and not m3.data["queried"]
+    assert commands == [("scoop", {"m3": "small"}), ("skewer", {"m3": "large"})]
