@@ -1,12 +1,16 @@
-"""`biteask fit-simulator` on recordings of 12 seeds of the built-in ``paper`` profile, pooled.
+"""`biteask fit-simulator` on recordings of 24 seeds of the built-in ``paper`` profile, pooled.
 
 The recordings are what ``biteask record --backend simulated --seed s``
 writes (the protocol's own asks, through :func:`record_protocol`), for seeds
-0–11. The fit must give back the profile's numbers within the tolerances of
-:data:`TOLERANCE` (also in docs/study.md), say which numbers these data do
-not identify, and a study of the fitted profile over 30 seeds must land
-inside the original's 95 % interval for baseline SR (m1, m2, test dishes)
-and first-attempt AUROC.
+0–23. Not 12: a fit can give back only what its recording shows, and seeds
+0–11 of the original are a lucky draw — over them alone its m1 baseline SR
+is 0.480 and m1's AUROC 0.683, against 0.441 and 0.622 (interval 0.573–0.671)
+over the 30 study seeds, so a faithful fit of them lands outside. Over seeds
+0–23 the original has 0.442 and 0.622. The fit must give back the profile's
+numbers within the tolerances of :data:`TOLERANCE` (also in docs/study.md),
+say which numbers these data do not identify, and a study of the fitted
+profile over 30 seeds must land inside the original's 95 % interval for
+baseline SR (m1, m2, test dishes) and first-attempt AUROC, m1's included.
 
 Bad inputs (a missing file, an empty one, one of another catalog) are
 one-line errors naming the file.
@@ -31,7 +35,7 @@ from biteask.foods import default_catalog, load_dishes
 from biteask.simulator.check import measure_seeds
 from biteask.simulator.fit import p_systematic
 
-SEEDS = range(12)
+SEEDS = range(24)
 STUDY_SEEDS = range(30)
 #: parameter → tolerance (absolute, in the parameter's unit; image_noise relative) on the
 #: fitted value of every scalar the fit reports as identified, in m1 and m2.
@@ -46,7 +50,7 @@ TOLERANCE: dict[str, float] = {
 }
 #: P(systematic error) per food and dish of the recordings (30 cells per module): the mean
 #: absolute difference from the true one within the first, each cell within the second (a
-#: food on one dish has 12 image-items in 12 seeds: its share alone has an sd up to 0.14).
+#: food on one dish has 24 image-items in 24 seeds: its share alone has an sd up to 0.10).
 SYSTEMATIC_MEAN_TOLERANCE = 0.06
 SYSTEMATIC_CELL_TOLERANCE = 0.25
 
@@ -173,12 +177,6 @@ def test_a_study_of_the_fitted_profile_lands_in_the_originals_interval(
     assert low <= got[key][0] <= high, (key, got[key], original[key])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: the fit cannot separate m1's error_margin from error_gain (correlation "
-    "−0.98) and the fitted m1 errors are a little less sure than the original's, "
-    "so m1's AUROC comes out about 0.68 against 0.57–0.67",
-)
 def test_the_fitted_m1_auroc_lands_in_the_originals_interval(
     studies: tuple[dict[str, tuple[float, float, float]], dict[str, tuple[float, float, float]]],
 ) -> None:

@@ -22,6 +22,8 @@ call adds ``N(0, call_noise²)`` to every logit; probabilities are
   (difficulty sd 3, clutter sd 1 logits); the observed Fisher information
   gives each scalar a 95 % interval, and one that covers more than half of
   its plausible range is reported as **not identified** by these data;
+  right_margin and error_margin (a jump in confidence at the boundary) stay
+  0 unless a likelihood-ratio test rejects 0;
 * **confusable** (m1): the labels the food was named as, or ranked second
   or third behind, most often first (each in at least 5 % of its trials);
   **wrong_action** (m2): the action it most often got instead of the right
@@ -63,7 +65,7 @@ from biteask.backends.simulated import (
 from biteask.backends.simulated_profile import profile_to_toml
 from biteask.foods import FoodCatalog
 from biteask.recording import RecordedSample
-from biteask.simulator.latent import RANGES, SCALARS, LatentFit, fit_latent
+from biteask.simulator.latent import BOUNDARY_CRITICAL, RANGES, SCALARS, LatentFit, fit_latent
 from biteask.simulator.observe import (
     EXACT_FLOOR,
     ROUNDED_AWAY,
@@ -187,6 +189,13 @@ def _identification(latent: LatentFit) -> tuple[Identification, ...]:
     for name in SCALARS:
         low, high = RANGES[name]
         value, se = latent.values[name], latent.std_errors[name]
+        if name in latent.held:
+            why = (
+                f"held at {low:g}: freeing it gains 2·Δlog-likelihood "
+                f"{latent.held[name]:.2f} < {BOUNDARY_CRITICAL:g}, its 95 % point"
+            )
+            out.append(Identification(name, value, low, low, True, why))
+            continue
         ci_low = max(low, value - 1.96 * se) if math.isfinite(se) else low
         ci_high = min(high, value + 1.96 * se) if math.isfinite(se) else high
         share = (ci_high - ci_low) / (high - low)
@@ -228,6 +237,8 @@ def _fit_module(
     if not latent.converged:
         notes.append("the likelihood's optimiser did not report convergence")
     identification = _identification(latent)
+    for name in latent.held:
+        notes.append(f"{name}: held at 0, no jump in confidence at the boundary (see above)")
     for ident in identification:
         if not ident.identified:
             notes.append(f"{ident.name}: not identified by these data ({ident.why})")

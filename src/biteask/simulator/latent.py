@@ -24,15 +24,15 @@ the inverse of a finite-difference Hessian (the observed Fisher information).
 from __future__ import annotations
 
 import math
-from collections import Counter, defaultdict
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from scipy import optimize, special
 
 from biteask.outputs import FloatArray
-from biteask.simulator.observe import ItemObservations
+from biteask.simulator.observe import EXACT_FLOOR, ItemObservations
 
 #: Prior standard deviations (logits) of a food's margin ``margin − difficulty`` (around 0:
 #: weak, it only keeps a food that is never wrong finite) and of a dish's clutter.
@@ -52,7 +52,28 @@ RANGES: Mapping[str, tuple[float, float]] = {
 }
 #: Quantiles of u below 0 at which a systematic error's likelihood is evaluated.
 _GRID = (np.arange(12) + 0.5) / 12
+#: Gauss–Hermite nodes and log weights over ``z′ ~ N(0, 1)``, the error's log-normal draw.
+_Z_NODES, _Z_WEIGHTS = np.polynomial.hermite_e.hermegauss(16)
+_Z_LOG_WEIGHTS = np.log(_Z_WEIGHTS / _Z_WEIGHTS.sum())
 _TINY = 1e-9
+#: Starts of (error_margin, error_gain, error_noise) tried after the first fit. Where the
+#: errors' leads span a short range of u only their typical size is pinned, and the
+#: likelihood has separate optima along that ridge (a fixed lead with a wide spread, or
+#: a lead growing with u with a narrow one): L-BFGS-B stops in whichever its start is
+#: nearest, so a start in each.
+ERROR_STARTS = ((0.0, 1.0, 0.3), (0.0, 2.0, 0.2), (0.5, 0.5, 1.0), (1.0, 0.2, 1.5))
+_OPTIONS = {"maxfun": 200_000, "maxiter": 5_000}
+#: Scalars whose lower bound, 0, is the simulator's continuous case: no jump in
+#: confidence at the decision boundary (a right answer at u = 0 as unsure as a wrong
+#: one). Only image-items within the call noise of the boundary speak to them, and a
+#: few such items more or less in a recording move their estimate off 0, so each is
+#: held at 0 unless a likelihood-ratio test rejects that (:data:`BOUNDARY_CRITICAL`).
+BOUNDARY_NULL = ("right_margin", "error_margin")
+#: The 95 % point of ``2 · Δ log-likelihood`` for a scalar whose null is on its bound:
+#: a 50:50 mixture of χ²₀ and χ²₁ (Self & Liang 1987), so χ²₁'s 90 % point.
+BOUNDARY_CRITICAL = 2.706
+#: Error scalars this far apart (in any of the three) are another optimum.
+_DISTINCT = 0.05
 
 
 @dataclass(frozen=True)
@@ -65,11 +86,14 @@ class ItemSummary:
     censored: np.ndarray
     #: Mean lead in logits (where not censored) or the lead's bound (where censored).
     lead: FloatArray
+    #: Mean signed lead in logits (+ where right, − where wrong), where not censored:
+    #: the likelihood reads it under both branches, whatever its sign.
+    signed: FloatArray
     #: Variance of the mean lead from the call noise: ``2·call_noise² / K``.
     noise_var: FloatArray
-    #: Whether a systematic error's lead is over a runner-up at logit 0: its
-    #: wrong answer is the food's usual runner-up (its first confusable). An
-    #: error on a rarer label is read only as ``u < 0``.
+    #: Whether any trial has a lead (or a bound): an item whose every list is
+    #: ambiguous (:func:`~biteask.simulator.observe.observe`) is read only as
+    #: right or wrong, ``P(u ≥ 0)`` or ``P(u < 0)``.
     lead_known: np.ndarray
 
 
@@ -84,17 +108,56 @@ class LatentFit:
     difficulty: Mapping[str, float]
     clutter: Mapping[str, float]
     converged: bool
+    #: Scalars held at their bound by the likelihood-ratio test, with its statistic.
+    held: Mapping[str, float] = field(default_factory=dict)
 
 
 def _signed_leads(o: ItemObservations) -> tuple[list[float], list[float]]:
-    """Per trial: the lead, signed + where the answer was right, − where wrong; and the bounds.
+    """Per trial: the truth's lead over the item's wrong answer (− where it trails); the bounds.
 
     Signed, an image-item near the boundary averages to about its ``u``
-    (its right and wrong calls cancel) instead of to the noise's size.
+    (its right and wrong calls cancel) instead of to the noise's size. In a
+    systematic error the lead is that of its wrong answer ``W`` (the one it
+    names most), so a call where another wrong label beats ``W`` counts
+    ``W``'s deficit (a positive signed lead), not that label's lead: the
+    simulator's ``W`` leads a logit-0 runner-up by ``L``, and only
+    ``W``'s lead averages to ``−L`` (the other way it would be ``−|L|``,
+    folded, and a barely-wrong item would look sure).
     """
-    exact = [t.lead if t.correct else -t.lead for t in o.trials if math.isfinite(t.lead)]
+    names = Counter(t.wrong for t in o.trials if not t.correct and t.wrong is not None)
+    usual = names.most_common(1)[0][0] if o.stuck and names else None
+    exact = []
+    for t in o.trials:
+        if not math.isfinite(t.lead):
+            continue
+        if t.correct or usual is None or t.wrong == usual:
+            exact.append(t.lead if t.correct else -t.lead)
+            continue
+        conf = dict(t.ranked).get(usual, 0.0)
+        if conf >= EXACT_FLOOR:
+            exact.append(math.log(t.ranked[0][1] / conf))
     bounds = [t.lead_bound for t in o.trials if math.isfinite(t.lead_bound)]
     return exact, bounds
+
+
+def censored_mean(exact: Sequence[float], bounds: Sequence[float], sd: float) -> float:
+    """The mean of normal trials (sd ``sd``) of which some are only known past a bound.
+
+    The maximum-likelihood mean (a Tobit model): ``exact`` are signed leads,
+    ``bounds`` the magnitudes that censored trials exceed, on the side of the
+    exact trials' mean. The exact trials alone would be the smaller ones
+    (the larger were rounded away) and their mean too small.
+    """
+    sign = 1.0 if float(np.mean(exact)) >= 0 else -1.0
+    x = sign * np.asarray(exact, dtype=np.float64)
+    b = np.asarray(bounds, dtype=np.float64)
+
+    def negative_loglik(m: float) -> float:
+        return float(((x - m) ** 2).sum() / (2 * sd**2) - special.log_ndtr((m - b) / sd).sum())
+
+    low, high = float(x.min()), float(max(x.max(), b.max(initial=x.max()))) + 5 * sd
+    best = optimize.minimize_scalar(negative_loglik, bounds=(low, high), method="bounded")
+    return sign * float(best.x)
 
 
 def summarise(
@@ -105,17 +168,16 @@ def summarise(
     dishes: Sequence[str],
 ) -> ItemSummary:
     """Per image-item: its mean signed lead (logits), or its bound when most trials are censored."""
-    lead, noise_var, censored, stuck = [], [], [], []
-    usual = _usual_runner_up(obs)
-    known = [
-        Counter(t.wrong for t in o.trials if not t.correct).most_common(1)[0][0]
-        == usual.get(o.food)
-        if o.n_wrong
-        else True
-        for o in obs
-    ]
+    lead, noise_var, censored, stuck, known = [], [], [], [], []
+    # A food on a dish where m1 named it as a plate-mate (in any trial of any
+    # image-item): its lists cannot all be told from that mate's, so its
+    # image-items are read only as right or wrong. Decided per food and dish,
+    # not per item, so that which items keep their leads does not depend on
+    # their own latent (that would bias the fit).
+    mixed = {(o.food, o.dish) for o in obs if any(t.ambiguous for t in o.trials)}
     for o in obs:
         exact, bounds = _signed_leads(o)
+        known.append(bool(exact or bounds) and (o.food, o.dish) not in mixed)
         if len(bounds) > len(exact):
             lead.append(temperature * float(np.median(bounds)))
             noise_var.append(0.0)
@@ -123,6 +185,12 @@ def summarise(
             stuck.append(o.stuck)
         else:
             mean = temperature * float(np.mean(exact)) if exact else 0.0
+            if bounds and exact:
+                mean = censored_mean(
+                    [temperature * v for v in exact],
+                    [temperature * b for b in bounds],
+                    math.sqrt(2.0) * call_noise,
+                )
             stuck.append(mean < 0 if exact else o.stuck)
             lead.append(abs(mean))
             noise_var.append(2.0 * call_noise**2 / max(1, len(exact)))
@@ -134,19 +202,10 @@ def summarise(
         np.array(stuck, dtype=bool),
         np.array(censored, dtype=bool),
         np.where(stuck, np.maximum(-signed, 1e-3), signed),
+        signed,
         np.array(noise_var, dtype=np.float64),
         np.array(known, dtype=bool),
     )
-
-
-def _usual_runner_up(obs: Sequence[ItemObservations]) -> dict[str, str]:
-    """Per food: the label most often second behind a right answer (its first confusable)."""
-    counts: dict[str, Counter[str]] = defaultdict(Counter)
-    for o in obs:
-        for t in o.trials:
-            if t.runner_up is not None:
-                counts[o.food][t.runner_up] += 1
-    return {food: c.most_common(1)[0][0] for food, c in counts.items()}
 
 
 def _norm_logpdf(x: FloatArray, mean: FloatArray, sd: FloatArray) -> FloatArray:
@@ -154,40 +213,87 @@ def _norm_logpdf(x: FloatArray, mean: FloatArray, sd: FloatArray) -> FloatArray:
     return np.asarray(-0.5 * z * z - np.log(sd) - 0.5 * math.log(2 * math.pi))
 
 
-def _right_loglik(mu: FloatArray, s: float, rm: float, items: ItemSummary) -> FloatArray:
-    """log P(u ≥ 0, lead) of items read right: a normal convolved, truncated at u = 0."""
-    y = items.lead - rm
-    tau2 = np.maximum(items.noise_var, _TINY)
-    total = s**2 + tau2
-    exact = _norm_logpdf(y, mu, np.sqrt(total))
-    post_mean = (mu * tau2 + y * s**2) / total
-    post_sd = s * np.sqrt(tau2 / total)
-    exact = exact + special.log_ndtr(post_mean / post_sd)
-    # Censored: u > max(0, bound − right_margin), the call noise neglected.
-    floor = np.maximum(0.0, items.lead - rm)
-    censored = special.log_ndtr((mu - floor) / s)
-    out: FloatArray = np.where(items.censored, censored, exact)
-    return out
-
-
-def _stuck_loglik(
-    mu: FloatArray, s: float, em: float, eg: float, en: float, items: ItemSummary
+def linear_truncated(
+    y: FloatArray, loc: FloatArray, slope: FloatArray, mean: FloatArray, sd: float, tau2: FloatArray
 ) -> FloatArray:
-    """log P(u < 0, lead) of systematic errors: the lead's log-normal averaged over u < 0."""
+    """``log ∫_{v>0} N(y; loc + slope·v, τ²) · N(v; mean, sd²) dv``, in closed form.
+
+    A lead that is linear in a normal latent ``v`` truncated at 0, read through
+    the call noise: the normal marginal of ``y`` times the posterior chance
+    that ``v > 0``. Written in ``v`` (not in ``slope·v``) so that it stays
+    right as ``slope → 0`` (then it is ``N(y; loc, τ²) · Φ(mean / sd)``).
+    """
+    total = slope**2 * sd**2 + tau2
+    marginal = _norm_logpdf(y, loc + slope * mean, np.sqrt(total))
+    ratio = (mean * tau2 + slope * (y - loc) * sd**2) / (sd * np.sqrt(tau2 * total))
+    return np.asarray(marginal + special.log_ndtr(ratio))
+
+
+def _exact_loglik(
+    mu: FloatArray, s: float, rm: float, em: float, eg: float, en: float, items: ItemSummary
+) -> FloatArray:
+    """log P(mean signed lead) of an item whose leads are exact, under both branches.
+
+    Read right (``u ≥ 0``) the signed lead is ``u + right_margin``; wrong
+    (``u < 0``) it is ``−(error_margin + error_gain · (−u)) · w`` with ``w =
+    exp(error_noise · z′)``: for each ``w`` linear in ``v = −u``, so both are
+    :func:`linear_truncated`, and ``w`` is integrated by Gauss–Hermite. The
+    item is *not* first classified by the sign of its mean lead: near the
+    boundary the call noise flips that sign, and reading such an item under
+    one branch only biases the fit (the right items kept are those whose
+    noise pushed them up, which a ``right_margin`` above 0 then explains).
+    """
+    tau2 = np.maximum(items.noise_var, _TINY)
+    right = linear_truncated(items.signed, np.asarray(rm), np.asarray(1.0), mu, s, tau2)
+    w = np.exp(en * _Z_NODES)[None, :]
+    wrong = linear_truncated(
+        items.signed[:, None], -em * w, -eg * w, -mu[:, None], s, tau2[:, None]
+    )
+    wrong = special.logsumexp(wrong + _Z_LOG_WEIGHTS[None, :], axis=1)
+    return np.asarray(np.logaddexp(right, wrong))
+
+
+def _censored_loglik(
+    mu: FloatArray, s: float, rm: float, em: float, eg: float, en: float, items: ItemSummary
+) -> FloatArray:
+    """log P(lead above its bound) of an item whose runner-up is rounded away (no sign doubt).
+
+    Right: ``u > max(0, bound − right_margin)``, the call noise neglected.
+    Wrong: ``P(u < 0)`` times the chance the error's log-normal lead exceeds
+    the bound, averaged over a grid of ``u``'s quantiles below 0.
+    """
+    floor = np.maximum(0.0, items.lead - rm)
+    right = special.log_ndtr((mu - floor) / s)
     p_below = special.log_ndtr(-mu / s)
-    # u at the grid's quantiles of N(μ, s²) below 0 (each of equal weight).
     # (clipped: an item far above the boundary has no mass below 0 to place a grid in)
     z = np.maximum(special.ndtri(_GRID[None, :] * np.exp(p_below)[:, None]), -12.0)
     u = mu[:, None] + s * z
     location = np.log(em + eg * np.maximum(-u, 0.0) + _TINY)
-    lead = items.lead[:, None]
-    # The call noise of the mean lead, on the log scale (delta method).
-    scale = np.sqrt(en**2 + items.noise_var[:, None] / lead**2)
-    density = _norm_logpdf(np.log(lead), location, scale) - np.log(lead)
-    above = special.log_ndtr((location - np.log(lead)) / en)
-    per_u = np.where(items.censored[:, None], above, density)
-    lead_ll = special.logsumexp(per_u, axis=1) - math.log(len(_GRID))
-    return np.asarray(p_below + np.where(items.lead_known, lead_ll, 0.0))
+    bound = np.log(np.maximum(items.lead, _TINY))[:, None]
+    above = special.log_ndtr((location - bound) / max(en, _TINY))
+    wrong = p_below + special.logsumexp(above, axis=1) - math.log(len(_GRID))
+    return np.asarray(np.where(items.stuck, wrong, right))
+
+
+def item_loglik(mu: FloatArray, scalars: Sequence[float], items: ItemSummary) -> FloatArray:
+    """Each image-item's log-likelihood at latent means ``mu`` and scalars (``SCALARS[1:]``).
+
+    Exact leads: :func:`_exact_loglik`; censored: :func:`_censored_loglik`;
+    an item with no lead at all: only the side of the boundary it is on.
+    """
+    s, rm, em, eg, en = scalars
+    out = special.log_ndtr(np.where(items.stuck, -mu, mu) / s)
+    for group, branch in (
+        (items.lead_known & ~items.censored, _exact_loglik),
+        (items.lead_known & items.censored, _censored_loglik),
+    ):
+        if group.any():  # each branch on its own items only: the loss is evaluated often
+            out[group] = branch(mu[group], s, rm, em, eg, en, _subset(items, group))
+    return np.asarray(out)
+
+
+def _subset(items: ItemSummary, mask: np.ndarray) -> ItemSummary:
+    return ItemSummary(*(getattr(items, f.name)[mask] for f in fields(ItemSummary)))
 
 
 #: The negative log-likelihood (plus priors) as a function of the parameter vector.
@@ -196,19 +302,82 @@ Loss = Callable[[FloatArray], float]
 
 def _loss_function(items: ItemSummary, n_foods: int, n_dishes: int) -> Loss:
     def loss(x: FloatArray) -> float:
-        s, rm, em, eg, en = (float(v) for v in x[:5])
         food, clutter = x[5 : 5 + n_foods], x[5 + n_foods :]
         mu = food[items.food] - clutter[items.dish]
-        ll = np.where(
-            items.stuck,
-            _stuck_loglik(mu, s, em, eg, en, items),
-            _right_loglik(mu, s, rm, items),
-        ).sum()
+        ll = item_loglik(mu, [float(v) for v in x[:5]], items).sum()
         prior = (food**2).sum() / (2 * FOOD_PRIOR_SD**2)
         prior += (clutter**2).sum() / (2 * CLUTTER_PRIOR_SD**2)
         return float(-ll + prior)
 
     return loss
+
+
+def _minimise(
+    loss: Loss, x0: FloatArray, bounds: Sequence[tuple[float, float]]
+) -> tuple[FloatArray, bool]:
+    """The minimum of ``loss`` by L-BFGS-B from ``x0`` and from each of :data:`ERROR_STARTS`.
+
+    Stage 1 fits everything from ``x0``; stage 2 fits only the five scalars,
+    the three error scalars from each start, the foods and dishes held where
+    stage 1 left them (quick: five numbers, not dozens); from each other
+    optimum they reach, everything is fitted again, and the lowest minimum
+    is kept (with whether its optimiser converged).
+    """
+    first = optimize.minimize(loss, x0, method="L-BFGS-B", bounds=bounds, options=_OPTIONS)
+    best: FloatArray = first.x
+    best_loss, converged = float(first.fun), bool(first.success)
+
+    def scalars_only(e: FloatArray) -> float:
+        return loss(np.concatenate([e, first.x[5:]]))
+
+    tries = [
+        optimize.minimize(
+            scalars_only, np.array([*first.x[:2], *start]), method="L-BFGS-B", bounds=bounds[:5]
+        )
+        for start in ERROR_STARTS
+    ]
+    # Each other optimum the tries found (its foods still stage 1's, so its
+    # loss alone does not rank it): everything fitted again from it.
+    seen = [best[2:5]]
+    for r in sorted(tries, key=lambda r: float(r.fun)):
+        if min(np.abs(r.x[2:5] - x).max() for x in seen) <= _DISTINCT:
+            continue
+        seen.append(r.x[2:5])
+        again = optimize.minimize(
+            loss,
+            np.concatenate([r.x, first.x[5:]]),
+            method="L-BFGS-B",
+            bounds=bounds,
+            options=_OPTIONS,
+        )
+        if float(again.fun) < best_loss:
+            best, best_loss, converged = again.x, float(again.fun), bool(again.success)
+    return best, converged
+
+
+def _hold_at_boundary(
+    loss: Loss, x: FloatArray, bounds: Sequence[tuple[float, float]]
+) -> tuple[FloatArray, dict[str, float]]:
+    """Each of :data:`BOUNDARY_NULL` held at its lower bound unless the data reject that.
+
+    The fit is redone with the scalar fixed there; it is kept if it costs
+    less than :data:`BOUNDARY_CRITICAL` in ``2 · Δ log-likelihood``. Returns
+    the parameters and, per scalar held this way, that statistic.
+    """
+    held: dict[str, float] = {}
+    fixed = list(bounds)
+    for name in BOUNDARY_NULL:
+        i = SCALARS.index(name) - 1
+        low = bounds[i][0]
+        if x[i] <= low:
+            continue
+        trial = [*fixed[:i], (low, low), *fixed[i + 1 :]]  # (one held before stays held)
+        start = np.concatenate([x[:i], [low], x[i + 1 :]])
+        result = optimize.minimize(loss, start, method="L-BFGS-B", bounds=trial, options=_OPTIONS)
+        statistic = max(0.0, 2.0 * (float(result.fun) - loss(x)))
+        if statistic < BOUNDARY_CRITICAL:
+            x, held[name], fixed = result.x, statistic, trial
+    return x, held
 
 
 def _hessian(loss: Loss, x: FloatArray, bounds: Sequence[tuple[float, float]]) -> FloatArray:
@@ -243,19 +412,19 @@ def fit_latent(obs: Sequence[ItemObservations], temperature: float, call_noise: 
     x0 = np.concatenate([[1.0, 0.1, 0.1, 1.0, 0.5], np.full(n_foods, start), np.zeros(len(dishes))])
     bounds = [RANGES[name] for name in SCALARS[1:]] + [(-40.0, 40.0)] * n_foods
     bounds += [(-20.0, 20.0)] * len(dishes)
-    result = optimize.minimize(
-        loss, x0, method="L-BFGS-B", bounds=bounds, options={"maxfun": 200_000, "maxiter": 5_000}
-    )
-    covariance = _covariance(loss, result.x, bounds)
+    x, converged = _minimise(loss, x0, bounds)
+    x, held = _hold_at_boundary(loss, x, bounds)
+    free = np.array([SCALARS[i + 1] not in held for i in range(5)] + [True] * (len(x) - 5))
+    covariance = _covariance(loss, x, bounds, free)
     # margin is the foods' mean margin (the difficulties are centred on 0).
-    food_margin = result.x[5 : 5 + n_foods]
+    food_margin = x[5 : 5 + n_foods]
     margin = float(food_margin.mean())
-    weights = np.zeros(len(result.x))
+    weights = np.zeros(len(x))
     weights[5 : 5 + n_foods] = 1.0 / n_foods
     margin_var = float(weights @ covariance @ weights)
     variance = np.concatenate([[margin_var], np.diag(covariance)[:5]])
     errors = np.where(variance > 0, np.sqrt(np.abs(variance)), math.inf)
-    values = [margin, *(float(v) for v in result.x[:5])]
+    values = [margin, *(float(v) for v in x[:5])]
     sd = np.sqrt(np.abs(np.diag(covariance)[:5]))
     correlation = {
         (a, b): float(covariance[i, j] / (sd[i] * sd[j])) if sd[i] * sd[j] > 0 else math.nan
@@ -268,15 +437,21 @@ def fit_latent(obs: Sequence[ItemObservations], temperature: float, call_noise: 
         {name: float(errors[i]) for i, name in enumerate(SCALARS)},
         correlation,
         {f: margin - float(food_margin[i]) for i, f in enumerate(foods)},
-        {d: float(result.x[5 + n_foods + i]) for i, d in enumerate(dishes)},
-        bool(result.success),
+        {d: float(x[5 + n_foods + i]) for i, d in enumerate(dishes)},
+        converged,
+        held,
     )
 
 
-def _covariance(loss: Loss, x: FloatArray, bounds: Sequence[tuple[float, float]]) -> FloatArray:
-    """The inverse observed information; infinite where the Hessian is singular."""
-    hessian = _hessian(loss, x, bounds)
+def _covariance(
+    loss: Loss, x: FloatArray, bounds: Sequence[tuple[float, float]], free: np.ndarray
+) -> FloatArray:
+    """The inverse observed information of the ``free`` parameters (0 for the others);
+    infinite where the Hessian is singular."""
+    hessian = _hessian(loss, x, bounds)[np.ix_(free, free)]
+    out = np.zeros((len(x), len(x)))
     try:
-        return np.asarray(np.linalg.inv(hessian))
+        out[np.ix_(free, free)] = np.linalg.inv(hessian)
     except np.linalg.LinAlgError:
         return np.full((len(x), len(x)), math.inf)
+    return out

@@ -60,6 +60,11 @@ class Trial:
     lead_bound: float = math.nan
     #: ``log(p2 / p3)`` where p3 is at least :data:`GAP_FLOOR` (less biased by rounding).
     wide_gap: float = math.nan
+    #: The ranked list read (empty where the target's own list is not known).
+    ranked: Ranked = ()
+    #: m1: the target's own list could not be told from another item's (it was
+    #: named as another food on the plate, or two lists were named as it).
+    ambiguous: bool = False
 
     @property
     def runner_up(self) -> str | None:
@@ -152,28 +157,36 @@ def _trial(ranked: Ranked, truth: str) -> Trial:
         ell, exact = math.nan, False
     behind = tuple(tokens[1:3]) if correct else ()
     wrong = None if correct else tokens[0]
-    return Trial(correct, ell, exact, _gap(ranked), wrong, behind, *_lead(confs))
+    return Trial(correct, ell, exact, _gap(ranked), wrong, behind, *_lead(confs), ranked=ranked)
 
 
 def _m1_trial(detections: Sequence[Ranked], truth: str, plate: frozenset[str]) -> Trial:
     """m1's detections on a plate read against the target food ``truth``.
 
-    The target's list is the detection named ``truth``; failing that, the one
-    that ranks ``truth`` highest (the model saw the item but named it
-    otherwise); failing that, a detection that names no food on the plate.
+    The target's list is the one detection named ``truth``; failing that, of
+    the detections that name no food on the plate (the target named as
+    something else), the one that ranks ``truth`` highest. Where neither
+    tells — two detections named ``truth``, or the target named as another
+    food on the plate, whose own list looks just the same — the trial is
+    ``ambiguous``: right or wrong, with no lead (reading the list that ranks
+    ``truth`` highest would often read a neighbour's confident list and make
+    the errors look surer than they are).
     """
     if not detections:
         return Trial(False, math.nan, False, math.nan, None)
-    for ranked in detections:
-        if ranked[0][0] == truth:
-            return _trial(ranked, truth)
-    holding = [
-        (conf, n) for n, ranked in enumerate(detections) for token, conf in ranked if token == truth
-    ]
-    if holding:
-        return _trial(detections[max(holding)[1]], truth)
-    stray = [ranked[0][0] for ranked in detections if ranked[0][0] not in plate]
-    return Trial(False, math.nan, False, math.nan, stray[0] if stray else None)
+    own = [ranked for ranked in detections if ranked[0][0] == truth]
+    if len(own) == 1:
+        return _trial(own[0], truth)
+    if own:
+        return Trial(True, math.nan, False, math.nan, None, ambiguous=True)
+    stray = [ranked for ranked in detections if ranked[0][0] not in plate]
+    if stray:
+        rank = [max((c for t, c in ranked if t == truth), default=-1.0) for ranked in stray]
+        return _trial(stray[int(np.argmax(rank))], truth)
+    # Named as a food on the plate: the one named by more detections than it has items.
+    tops = [ranked[0][0] for ranked in detections]
+    doubled = sorted({t for t in tops if t != truth and tops.count(t) > 1})
+    return Trial(False, math.nan, False, math.nan, doubled[0] if doubled else None, ambiguous=True)
 
 
 def _recorded_answers(samples: Iterable[RecordedSample], catalog: FoodCatalog) -> Iterator[Answer]:
