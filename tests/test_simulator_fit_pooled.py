@@ -120,7 +120,9 @@ def test_the_pooled_fit_recovers_the_identified_parameters(
             assert abs(got - want) <= allowed, (module, name, got, want)
             checked += 1
     assert checked >= 8  # temperature, call_noise, image_noise, right_margin at least
-    # margin − difficulty − clutter is judged through P(systematic) per food and dish.
+    # margin − difficulty − clutter is judged through P(systematic) per food and dish:
+    # on average over every cell, and in each cell the fit does not call NOT identified
+    # (a food m1 named as its plate-mate is read only as right or wrong).
     for module in ("m1", "m2"):
         gaps = {
             (dish.name, food): abs(
@@ -131,7 +133,9 @@ def test_the_pooled_fit_recovers_the_identified_parameters(
             for food in {i.label for img in dish.images for i in img.items}
         }
         assert float(np.mean(list(gaps.values()))) <= SYSTEMATIC_MEAN_TOLERANCE, module
-        worst = max(gaps, key=lambda k: gaps[k])
+        unread = {k for k in gaps if f"#   {module}.systematic {k[0]}/{k[1]}: NOT" in text}
+        assert len(unread) <= 2, unread  # m1: cantaloupe and grape on the fruit salad
+        worst = max(set(gaps) - unread, key=lambda k: gaps[k])
         assert gaps[worst] <= SYSTEMATIC_CELL_TOLERANCE, (module, worst, gaps[worst])
 
 

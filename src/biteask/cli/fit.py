@@ -109,6 +109,11 @@ def _comment(result: FitResult, names: Sequence[str]) -> list[str]:
                 f"  {module.name}.{ident.name} = {ident.value:.3f} "
                 f"[{ident.ci_low:.3f}, {ident.ci_high:.3f}] {verdict}"
             )
+        for food, dish in result.modules[module.name].side_only:
+            lines.append(
+                f"  {module.name}.systematic {dish}/{food}: NOT identified: named as a food "
+                "on its plate (whose list reads the same); read only as right or wrong"
+            )
     lines.append("  rest: not identifiable from ranked lists (the built-in value)")
     return lines
 

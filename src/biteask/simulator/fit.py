@@ -65,7 +65,14 @@ from biteask.backends.simulated import (
 from biteask.backends.simulated_profile import profile_to_toml
 from biteask.foods import FoodCatalog
 from biteask.recording import RecordedSample
-from biteask.simulator.latent import BOUNDARY_CRITICAL, RANGES, SCALARS, LatentFit, fit_latent
+from biteask.simulator.latent import (
+    BOUNDARY_CRITICAL,
+    RANGES,
+    SCALARS,
+    LatentFit,
+    fit_latent,
+    side_only_cells,
+)
 from biteask.simulator.observe import (
     EXACT_FLOOR,
     ROUNDED_AWAY,
@@ -146,6 +153,9 @@ class ModuleFit:
     clutter: Mapping[str, float]
     notes: tuple[str, ...]
     identification: tuple[Identification, ...] = ()
+    #: (food, dish) read only as right or wrong (m1 named the food as a plate-mate,
+    #: whose own list reads the same): their P(systematic) is not identified.
+    side_only: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -237,11 +247,20 @@ def _fit_module(
     if not latent.converged:
         notes.append("the likelihood's optimiser did not report convergence")
     identification = _identification(latent)
-    for name in latent.held:
-        notes.append(f"{name}: held at 0, no jump in confidence at the boundary (see above)")
+    for name, statistic in latent.held.items():
+        notes.append(
+            f"{name}: held at 0, no jump in confidence at the boundary: freeing it gains "
+            f"2·Δlog-likelihood {statistic:.2f} < {BOUNDARY_CRITICAL:g}, its 95 % point"
+        )
     for ident in identification:
         if not ident.identified:
             notes.append(f"{ident.name}: not identified by these data ({ident.why})")
+    side_only = tuple(side_only_cells(obs))
+    for food, dish in side_only:
+        notes.append(
+            f"{food} on {dish}: named as a food on its plate, whose own list reads the same; "
+            "read only as right or wrong, so its P(systematic) is not identified"
+        )
     notes.append("rest: not identifiable from ranked lists; kept the built-in value")
     values = latent.values
     profile = ModuleProfile(
@@ -255,7 +274,9 @@ def _fit_module(
         error_gain=values["error_gain"],
         right_margin=values["right_margin"],
     )
-    return ModuleFit(profile, latent.difficulty, latent.clutter, tuple(notes), identification)
+    return ModuleFit(
+        profile, latent.difficulty, latent.clutter, tuple(notes), identification, side_only
+    )
 
 
 def _confusables(obs: Sequence[ItemObservations], catalog: FoodCatalog) -> dict[str, list[str]]:

@@ -13,12 +13,16 @@ winner's lead ``g = T · log(p1 / p2)`` reads, per trial, with noise
 with ``u ~ N(μ, image_noise²)``, ``μ = margin − difficulty(food) −
 clutter(dish)``. A lead whose runner-up is rounded away is only known to
 exceed its bound (censored). Each image-item contributes the likelihood of
-its mean lead over its trials (or of its bound), integrated over ``u``: in
-closed form where it is read right, on a grid of ``u``'s quantiles below 0
-where it is wrong. :func:`fit_latent` maximises it with
-``scipy.optimize.minimize`` (L-BFGS-B) under weak normal priors on the
-difficulties (sd 3) and clutter (sd 1), and reads the standard errors off
-the inverse of a finite-difference Hessian (the observed Fisher information).
+its mean signed lead over its trials (:func:`censored_mean` where a few are
+censored), integrated over ``u`` on *both* sides of the boundary whatever
+its sign (:func:`item_loglik`: closed form per error draw, Gauss–Hermite
+over ``z′``), or, where most trials are censored, of its bound.
+:func:`fit_latent` maximises it with ``scipy.optimize.minimize`` (L-BFGS-B,
+from several starts of the error scalars: :func:`_minimise`) under weak
+normal priors on the food margins (sd 10) and clutter (sd 1), holds
+``right_margin`` and ``error_margin`` at 0 unless a likelihood-ratio test
+rejects that, and reads the standard errors off the inverse of a
+finite-difference Hessian (the observed Fisher information).
 """
 
 from __future__ import annotations
@@ -140,6 +144,17 @@ def _signed_leads(o: ItemObservations) -> tuple[list[float], list[float]]:
     return exact, bounds
 
 
+def side_only_cells(obs: Sequence[ItemObservations]) -> list[tuple[str, str]]:
+    """(food, dish) where m1 named the food as a plate-mate, in any trial of any image-item.
+
+    Its lists cannot all be told from that mate's, so its image-items are
+    read only as right or wrong. Decided per food and dish, not per item, so
+    that which items keep their leads does not depend on their own latent
+    (that would bias the fit).
+    """
+    return sorted({(o.food, o.dish) for o in obs if any(t.ambiguous for t in o.trials)})
+
+
 def censored_mean(exact: Sequence[float], bounds: Sequence[float], sd: float) -> float:
     """The mean of normal trials (sd ``sd``) of which some are only known past a bound.
 
@@ -169,12 +184,7 @@ def summarise(
 ) -> ItemSummary:
     """Per image-item: its mean signed lead (logits), or its bound when most trials are censored."""
     lead, noise_var, censored, stuck, known = [], [], [], [], []
-    # A food on a dish where m1 named it as a plate-mate (in any trial of any
-    # image-item): its lists cannot all be told from that mate's, so its
-    # image-items are read only as right or wrong. Decided per food and dish,
-    # not per item, so that which items keep their leads does not depend on
-    # their own latent (that would bias the fit).
-    mixed = {(o.food, o.dish) for o in obs if any(t.ambiguous for t in o.trials)}
+    mixed = set(side_only_cells(obs))
     for o in obs:
         exact, bounds = _signed_leads(o)
         known.append(bool(exact or bounds) and (o.food, o.dish) not in mixed)
