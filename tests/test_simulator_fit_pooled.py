@@ -6,7 +6,9 @@ writes (the protocol's own asks, through :func:`record_protocol`), for seeds
 0–11 of the original are a lucky draw — over them alone its m1 baseline SR
 is 0.480 and m1's AUROC 0.683, against 0.441 and 0.622 (interval 0.573–0.671)
 over the 30 study seeds, so a faithful fit of them lands outside. Over seeds
-0–23 the original has 0.442 and 0.622. The fit must give back the profile's
+0–23 the original has 0.442 and 0.622 (and the fit before the likelihood's
+fixes of issue 17 lands inside as well; they show in the error numbers,
+which test_simulator_latent.py checks by hand). The fit must give back the profile's
 numbers within the tolerances of :data:`TOLERANCE` (also in docs/study.md),
 say which numbers these data do not identify, and a study of the fitted
 profile over 30 seeds must land inside the original's 95 % interval for
