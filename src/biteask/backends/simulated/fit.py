@@ -22,6 +22,8 @@ call adds ``N(0, call_noise²)`` to every logit; probabilities are
   (difficulty sd 3, clutter sd 1 logits); the observed Fisher information
   gives each scalar a 95 % interval, and one that covers more than half of
   its plausible range is reported as **not identified** by these data;
+  right_margin and error_margin (a jump in confidence at the boundary) stay
+  0 unless a likelihood-ratio test rejects 0;
 * **confusable** (m1): the labels the food was named as, or ranked second
   or third behind, most often first (each in at least 5 % of its trials);
   **wrong_action** (m2): the action it most often got instead of the right
@@ -60,7 +62,14 @@ from biteask.backends.simulated.backend import (
     SimulatorProfile,
     load_simulator_profile,
 )
-from biteask.backends.simulated.latent import RANGES, SCALARS, LatentFit, fit_latent
+from biteask.backends.simulated.latent import (
+    BOUNDARY_CRITICAL,
+    RANGES,
+    SCALARS,
+    LatentFit,
+    fit_latent,
+    side_only_cells,
+)
 from biteask.backends.simulated.observe import (
     EXACT_FLOOR,
     ROUNDED_AWAY,
@@ -144,6 +153,9 @@ class ModuleFit:
     clutter: Mapping[str, float]
     notes: tuple[str, ...]
     identification: tuple[Identification, ...] = ()
+    #: (food, dish) read only as right or wrong (m1 named the food as a plate-mate,
+    #: whose own list reads the same): their P(systematic) is not identified.
+    side_only: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -187,6 +199,13 @@ def _identification(latent: LatentFit) -> tuple[Identification, ...]:
     for name in SCALARS:
         low, high = RANGES[name]
         value, se = latent.values[name], latent.std_errors[name]
+        if name in latent.held:
+            why = (
+                f"held at {low:g}: freeing it gains 2·Δlog-likelihood "
+                f"{latent.held[name]:.2f} < {BOUNDARY_CRITICAL:g}, its 95 % point"
+            )
+            out.append(Identification(name, value, low, low, True, why))
+            continue
         ci_low = max(low, value - 1.96 * se) if math.isfinite(se) else low
         ci_high = min(high, value + 1.96 * se) if math.isfinite(se) else high
         share = (ci_high - ci_low) / (high - low)
@@ -228,9 +247,20 @@ def _fit_module(
     if not latent.converged:
         notes.append("the likelihood's optimiser did not report convergence")
     identification = _identification(latent)
+    for name, statistic in latent.held.items():
+        notes.append(
+            f"{name}: held at 0, no jump in confidence at the boundary: freeing it gains "
+            f"2·Δlog-likelihood {statistic:.2f} < {BOUNDARY_CRITICAL:g}, its 95 % point"
+        )
     for ident in identification:
         if not ident.identified:
             notes.append(f"{ident.name}: not identified by these data ({ident.why})")
+    side_only = tuple(side_only_cells(obs))
+    for food, dish in side_only:
+        notes.append(
+            f"{food} on {dish}: named as a food on its plate, whose own list reads the same; "
+            "read only as right or wrong, so its P(systematic) is not identified"
+        )
     notes.append("rest: not identifiable from ranked lists; kept the built-in value")
     values = latent.values
     profile = ModuleProfile(
@@ -244,7 +274,9 @@ def _fit_module(
         error_gain=values["error_gain"],
         right_margin=values["right_margin"],
     )
-    return ModuleFit(profile, latent.difficulty, latent.clutter, tuple(notes), identification)
+    return ModuleFit(
+        profile, latent.difficulty, latent.clutter, tuple(notes), identification, side_only
+    )
 
 
 def _confusables(obs: Sequence[ItemObservations], catalog: FoodCatalog) -> dict[str, list[str]]:
