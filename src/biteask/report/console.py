@@ -96,10 +96,11 @@ def protocol_tables(result: ProtocolResult | Results, compare_paper: bool) -> li
                 "cells: N_q, questions, SR",
             )
         )
+        several = "2 when both\nmodules" if len(rows_of.modules) == 2 else "one per\nmodule that"
         parts.append(
             Text(
-                "N_q counts timesteps with a question, questions every question (2 when both\n"
-                "modules asked); a timestep succeeds only if every module asked or was right."
+                f"N_q counts timesteps with a question, questions every question ({several} "
+                "asked); a timestep succeeds only if every module asked or was right."
             )
         )
     return parts

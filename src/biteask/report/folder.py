@@ -215,7 +215,8 @@ def tables_markdown(result: ProtocolResult | Results, compare_paper: bool = Fals
             else f"## End to end (all {len(rows_of.modules)} modules, each at its best ε)",
             "",
             "A timestep succeeds only if every module asked or was right. N_q counts "
-            "timesteps with a question; questions counts every question (2 when both asked).",
+            "timesteps with a question; questions counts every question "
+            + ("(2 when both asked)." if len(rows_of.modules) == 2 else "(one per module asked)."),
             "",
         ]
         h, r = end_to_end_rows(rows_of)
