@@ -6,6 +6,18 @@ import queue
 import subprocess
 import threading
 
+#: A dishes file of one test dish with two items (banana, then strawberry).
+TINY = """schema = "biteask.dishes/1"
+
+[[dishes]]
+name = "tiny"
+split = "test"
+description = "Two items."
+items = ["banana", "strawberry"]
+"""
+#: Every module asks, and the person reports the outcome: a meal driven by answers alone.
+ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
+
 
 def question_ids(proc: subprocess.Popen[str]) -> queue.Queue[str | None]:
     """The ids of the questions ``proc`` shows, as they appear (None: its output ended).

@@ -36,15 +36,8 @@ from biteask.robot.base import (
 )
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot
+from live_testkit import TINY
 
-TINY = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
 HEARTBEAT_TIMEOUT_S = 4.0
 #: Killed lives, unfinished: a SIGKILLed process runs no ``finally``, so its coroutines must
 #: not be closed (which would run theirs) while the run goes on.

@@ -10,15 +10,7 @@ from typer.testing import CliRunner
 
 from biteask.cli import app
 from biteask.io.decision_log import read_decision_log
-
-TINY = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
+from live_testkit import TINY
 
 
 def _meal(tmp_path: Path, name: str) -> Path:

@@ -11,7 +11,8 @@ from biteask.live.log import Event
 from biteask.live.questions import MORE_FOODS, food_pages, other_food_question
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
-from test_live_session_stop import TINY, ScriptedFront, ScriptedRobot
+from live_testkit import TINY
+from test_live_session_stop import ScriptedFront, ScriptedRobot
 
 
 def test_the_built_in_foods_take_six_pages_and_the_last_goes_back_to_the_first() -> None:

@@ -18,7 +18,8 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.robot.base import AcquisitionStatus
 from biteask.spec import M1, M2
-from test_live_session_stop import TINY, ScriptedFront, ScriptedRobot
+from live_testkit import TINY
+from test_live_session_stop import ScriptedFront, ScriptedRobot
 
 
 def _meal(

@@ -21,16 +21,9 @@ from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt
-from test_live_session_stop import TINY, Crash, ScriptedFront, ScriptedRobot
+from test_live_session_stop import Crash, ScriptedFront, ScriptedRobot
 
 MISS = AcquisitionStatus.MOTION_FAILED
-
-
-@pytest.fixture
-def tiny(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY, encoding="utf-8")
-    return path
 
 
 def _session(

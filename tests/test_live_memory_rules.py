@@ -20,7 +20,8 @@ from biteask.live.questions import Question, Reply
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.rules import Conformal, ConformalJoint
-from test_live_session_stop import TINY, ScriptedFront
+from live_testkit import TINY
+from test_live_session_stop import ScriptedFront
 
 #: "tiny", and a calibration dish for the conformal rules to be fitted on.
 DISHES = (

@@ -23,28 +23,12 @@ from biteask.live.questions import Question, Reply
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.spec import M2
-from live_testkit import question_ids
+from live_testkit import ALWAYS, question_ids
 from openai_testkit import make_png, stub
 from web_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 THREE = ROOT / "examples" / "three_modules.toml"
-TINY = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
-ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
-
-
-@pytest.fixture
-def tiny(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY, encoding="utf-8")
-    return path
 
 
 class ScriptedFront:

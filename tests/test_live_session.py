@@ -26,23 +26,7 @@ from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings, check_image, folder_bites
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.robot.simulated import SimulatedRobot
-
-TINY = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
-ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
-
-
-@pytest.fixture
-def tiny(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY, encoding="utf-8")
-    return path
+from live_testkit import ALWAYS
 
 
 def run_session(db: Path, dishes: Path, replies: str, *extra: str) -> tuple[int, str]:

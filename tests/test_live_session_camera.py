@@ -27,11 +27,10 @@ from typer.testing import CliRunner
 from biteask.cli import app
 from biteask.live.log import Event, SessionLog
 from camera_frames import TOPIC, jpeg_frame
-from live_testkit import question_ids
+from live_testkit import ALWAYS, question_ids
 from openai_testkit import stub
 from rosbridge_server import RosbridgeLoopback
 
-ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
 TIMEOUT = 60.0
 
 

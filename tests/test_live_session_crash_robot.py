@@ -17,14 +17,7 @@ from biteask.live.log import SessionLog
 from biteask.live.questions import Question, Reply
 from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt, RobotStatus
 from biteask.robot.simulated import SimulatedRobot, SuccessModel, attempt_draw
-from test_live_session_stop import TINY, Crash, ScriptedFront, _session
-
-
-@pytest.fixture
-def tiny(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY, encoding="utf-8")
-    return path
+from test_live_session_stop import Crash, ScriptedFront, _session
 
 
 class Journal:

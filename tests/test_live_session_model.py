@@ -17,10 +17,10 @@ from typer.testing import CliRunner
 from biteask.cli import app
 from biteask.live.export import export_sessions
 from biteask.live.log import SessionLog
+from live_testkit import ALWAYS
 from openai_testkit import make_png, stub
 
 FLAIR = Path(__file__).parents[2] / "shared" / "data" / "flair" / "images" / "dessert"
-ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
 
 
 def run_meal(

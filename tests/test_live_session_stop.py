@@ -20,15 +20,6 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.robot.base import AcquisitionOutcome, AcquisitionStatus, Attempt, RobotStatus
 
-TINY = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
-
 
 class Crash(Exception):
     """The front end's process died (the replies ran out)."""
@@ -79,13 +70,6 @@ class ScriptedRobot:
 
     async def status(self) -> RobotStatus:
         return RobotStatus(connected=True, busy=False)
-
-
-@pytest.fixture
-def tiny(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY, encoding="utf-8")
-    return path
 
 
 def _session(

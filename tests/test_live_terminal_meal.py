@@ -8,31 +8,14 @@ import re
 import shlex
 from pathlib import Path
 
-import pytest
 from typer.testing import CliRunner
 
 from biteask.cli import app
 from biteask.live.log import SessionLog
 from biteask.live.questions import FOODS_PER_PAGE
+from live_testkit import ALWAYS
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Two items; the drawing puts the first at the top and the second at the bottom.
-TINY = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
-ALWAYS = ["--rule-m1", "always", "--rule-m2", "always", "--outcome", "person"]
-
-
-@pytest.fixture
-def tiny(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY, encoding="utf-8")
-    return path
 
 
 def _session(db: Path, dishes: Path, replies: str, *extra: str) -> tuple[int, str]:

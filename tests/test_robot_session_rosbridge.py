@@ -21,8 +21,9 @@ from biteask.live.questions import Question, QuestionKind, Reply
 from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
+from live_testkit import TINY
 from rosbridge_server import RosbridgeLoopback
-from test_live_session_stop import TINY, ScriptedFront
+from test_live_session_stop import ScriptedFront
 
 TIMEOUT_S = 20.0
 
