@@ -106,3 +106,13 @@ def test_a_foundation_imports_only_foundations_and_formats(name: str) -> None:
     modules = {n for n in used if n in flat or n.startswith("biteask.formats")}
     stray = sorted(n for n in used - modules if n.rsplit(".", 1)[0] not in flat)
     assert not stray, f"{name} imports {stray}"
+
+
+def test_every_public_name_of_biteask_loads_from_its_home() -> None:
+    import biteask
+
+    loaded = {name: getattr(biteask, name) for name in biteask.__all__}
+    assert loaded["run_protocol"].__module__ == "biteask.protocol.run"
+    assert all(value is not None for value in loaded.values()) and len(loaded) == 20
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        biteask.nothing  # noqa: B018
