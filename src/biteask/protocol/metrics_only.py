@@ -59,7 +59,7 @@ class _Pass:
         """Metrics only, one chunk of dishes at a time."""
         tally = Tally()
         swept, kept = self.lean_sweep(calibration_dishes, spill)
-        for module in self.run.config.modules:
+        for module in self.run.modules:
             self.run.choose(module, swept[module.name], tally)
             keep_sweep_firsts(tally, self.run.config, module, self.firsts[module.name])
         together = self.lean_test(test_dishes, tally)
@@ -91,8 +91,8 @@ class _Pass:
         backend is asked for a sample twice.
         """
         n_sweep = sum(len(self.run.grid(r)) for r in self.run.config.rules)
-        swept = {m.name: [NO_DECISIONS] * n_sweep for m in self.run.config.modules}
-        self.firsts = {m.name: [NO_FIRST] * n_sweep for m in self.run.config.modules}
+        swept = {m.name: [NO_DECISIONS] * n_sweep for m in self.run.modules}
+        self.firsts = {m.name: [NO_FIRST] * n_sweep for m in self.run.modules}
         kept: list[dict[str, SplitFeatures] | None] = []
         budget = self.run.kept_features_items // self.run.blocks
         for chunk in iter_dish_chunks(calibration_dishes, self.run.config.chunk_items):
@@ -104,7 +104,7 @@ class _Pass:
             else:
                 kept.append(None)
                 spill.put(features)
-            for module in self.run.config.modules:
+            for module in self.run.modules:
                 runs = self.run.sweep_runs(module, features)
                 outcomes = self.run.simulate(features, runs, CALIBRATION, Mode.MODULE, False)
                 swept[module.name] = add_confusions(
@@ -117,13 +117,13 @@ class _Pass:
     def lean_test(self, test_dishes: SplitView, tally: Tally) -> dict[Split, list[EndToEndOutcome]]:
         """Every module's test at its best ε, chunk by chunk; the end-to-end test outcomes."""
         rules = self.run.config.rules
-        tested = {m.name: [NO_DECISIONS] * len(rules) for m in self.run.config.modules}
+        tested = {m.name: [NO_DECISIONS] * len(rules) for m in self.run.modules}
         together = {split: [NO_OUTCOME] * len(rules) for split in Split}
-        test_firsts = {m.name: [NO_FIRST] * len(rules) for m in self.run.config.modules}
+        test_firsts = {m.name: [NO_FIRST] * len(rules) for m in self.run.modules}
         self.firsts[TEST] = [NO_FIRST] * len(rules)
         for chunk in iter_dish_chunks(test_dishes, self.run.config.chunk_items):
             features = self.run.features(chunk, self.run.rng)
-            for module in self.run.config.modules:
+            for module in self.run.modules:
                 runs = self.run.test_runs(module, tally.best, features)
                 outcomes = self.run.simulate(features, runs, TEST, Mode.MODULE, False)
                 tested[module.name] = add_confusions(
@@ -140,7 +140,7 @@ class _Pass:
             if self.run.config.frontier:
                 add_frontier(self.run, features, tally)
         self.run.tick("samples (test)", 1)
-        for module in self.run.config.modules:
+        for module in self.run.modules:
             keep_firsts(tally, module.name, rules, TEST, test_firsts[module.name])
             for name, confusion in zip(rules, tested[module.name], strict=True):
                 tally.results[(module.name, name, split_key(TEST))] = confusion
