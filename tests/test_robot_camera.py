@@ -27,7 +27,9 @@ def server() -> Iterator[RosbridgeLoopback]:
 
 
 def robot_on(server: RosbridgeLoopback, timeout_s: float = 5.0) -> RosbridgeRobot:
-    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    # A generous connect timeout: a busy machine took over 5 s to connect to the loopback
+    # server (a made connection returns at once); the frame timeout is what is tested.
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
     camera = robot.mapping.camera
     assert camera is not None
     robot.mapping = robot.mapping.model_copy(

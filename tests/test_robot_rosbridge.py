@@ -36,7 +36,7 @@ def server() -> Iterator[RosbridgeLoopback]:
 
 
 def attempt(server: RosbridgeLoopback, item_id: str | None = None) -> AcquisitionOutcome:
-    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
     try:
         return asyncio.run(robot.acquire("strawberry", "skewer", item_id))
     finally:
@@ -116,7 +116,7 @@ def test_no_report_without_action_info_as_the_web_app(server: RosbridgeLoopback)
 
 def test_stop_cancels_the_goal_in_flight(server: RosbridgeLoopback) -> None:
     server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
-    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
 
     async def go() -> tuple[AcquisitionOutcome, bool]:
         task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
@@ -138,7 +138,7 @@ def test_a_server_that_closes_the_connection_raises_robot_disconnected(
     server: RosbridgeLoopback,
 ) -> None:
     server.actions["AcquireFood"] = ActionScript(hold=True)
-    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
 
     async def go() -> AcquisitionOutcome:
         task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
@@ -166,7 +166,7 @@ def test_a_robot_made_after_a_crash_cancels_every_goal_the_dead_one_left(
     server: RosbridgeLoopback,
 ) -> None:
     server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
-    dead = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    dead = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
 
     async def send_and_die() -> None:
         asyncio.get_running_loop().create_task(dead.acquire("strawberry", "skewer"))
@@ -175,7 +175,7 @@ def test_a_robot_made_after_a_crash_cancels_every_goal_the_dead_one_left(
     asyncio.run(send_and_die())  # the process is gone; its goal is not
     dead.close()
     assert len(server.active("AcquireFood")) == 1
-    fresh = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    fresh = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
 
     async def settle() -> tuple[bool, bool]:
         before = (await fresh.status()).busy
@@ -198,7 +198,7 @@ def test_after_a_dropped_link_the_robot_is_busy_until_its_goal_is_cancelled(
     server: RosbridgeLoopback,
 ) -> None:
     server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
-    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0)
+    robot = RosbridgeRobot("127.0.0.1", server.port, connect_timeout=30.0)
 
     async def go() -> tuple[bool, bool]:
         task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
