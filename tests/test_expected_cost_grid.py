@@ -1,22 +1,28 @@
-"""expected_cost's knob grid spans its frontier: from asking every time to never asking.
+"""expected_cost's knob grid spans its frontier: from asking nearly every time to never.
 
-Worked by hand. A calibration set of 38 right answers at one c* leaves the
-slope nothing to learn, so p = (0 + 1) / (38 + 2) = 0.025 at any c* (the
-Laplace prior of ``tests/test_retry_rules.py``), and at a retry
-p = 1 − (1 − 0.025)(1 − 0.8) = 0.805. A question is asked iff
-p > cost_ratio · (1 + w), w ∈ [0, 1]:
+Worked by hand. A calibration set of n right answers at one c* (x₀ = log((100
+− c*)/c*), the stated log-odds of "wrong") pins only the logit z = a + b·x₀
+there. The MAP under the prior a ~ N(0, 1), b ~ N(1, 1) is stationary where
+n·σ(z) + a = 0 and n·σ(z)·x₀ + (b − 1) = 0, so a = −n·σ(z), b = 1 + x₀·a and
+z solves z = x₀ − n·σ(z)·(1 + x₀²): one equation, solved here with brentq
+(the rule uses L-BFGS on both parameters). For 38 right answers at c* 90:
+x₀ = −2.1972, z = −4.5388, p = 0.01057, a = −0.4018, b = 1.8828. A question is
+asked iff p > cost_ratio · (1 + w), w ∈ [0, 1]:
 
-* at the grid's smallest cost ratio, 0.01: 0.025 > 0.01 · 2 = 0.02 even worn
-  out, so every first attempt asks (the old grid's 0.05 never did:
-  0.025 < 0.05 — its frontier stopped short of SR 1 on m1);
-* at its largest, 1.0: 0.805 < 1 · (1 + 0), so not even a retry asks, fresh
-  (the old grid's 0.7 still asked there: 0.805 > 0.7).
+* at the grid's smallest cost ratio, 0.01: an answer at c* 60 (x = −0.405,
+  p = σ(a + b·x) = 0.238) asks even worn out (> 0.02); one at c* 90 asks when
+  the person is fresh (0.0106 > 0.01) but not worn out (< 0.02);
+* at its largest, 1.0: a retry repeating a failed answer has p = 1 − (1 −
+  0.0106)(1 − 0.8) = 0.8021 < 1 · (1 + 0), so not even a retry asks, fresh.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from scipy import optimize, special
 
 from biteask.calibration import ModuleCalibration
 from biteask.outputs import Candidate, ModuleOutput, OutputArrays, Vocabulary
@@ -35,16 +41,38 @@ def _all_right(n: int) -> ModuleCalibration:
     return ModuleCalibration.from_arrays(ids, arrays, ["banana"] * n, np.ones(n, dtype=bool))
 
 
-def test_the_grid_runs_from_asking_every_first_attempt_to_asking_nothing() -> None:
-    out = [ModuleOutput((Candidate("banana", 90.0),))]
+def _map_at_one_c(n: int, c: float) -> tuple[float, float]:
+    """(a, b) of the MAP for n right answers all at c* = c (module doc)."""
+    x0 = math.log((100.0 - c) / c)
+    z = optimize.brentq(lambda z: z - x0 + n * special.expit(z) * (1 + x0 * x0), -50.0, 50.0)
+    a = -n * float(special.expit(z))
+    return a, 1.0 + x0 * a
+
+
+def test_the_fit_is_the_map_worked_by_hand() -> None:
+    a, b = _map_at_one_c(38, 90.0)
+    assert (round(a, 4), round(b, 4)) == (-0.4018, 1.8828)
+    model = ExpectedCost().fit(_all_right(38)).model_
+    assert model == pytest.approx((a, b), abs=1e-4)
+
+
+def test_the_grid_runs_from_asking_nearly_every_first_attempt_to_asking_nothing() -> None:
+    a, b = _map_at_one_c(38, 90.0)
+    p90 = float(special.expit(a + b * math.log(10 / 90)))
+    p60 = float(special.expit(a + b * math.log(40 / 60)))
+    assert (round(p90, 5), round(p60, 3)) == (0.01057, 0.238)
     low, high = min(COST_RATIO_GRID), max(COST_RATIO_GRID)
     asks_all = ExpectedCost(cost_ratio=low).fit(_all_right(38))
-    first = asks_all.decide(out, 1.0)
-    assert first.quantities["p_wrong"] == pytest.approx(0.025, abs=1e-4)
-    assert first.queried is True
+    unsure = [ModuleOutput((Candidate("banana", 60.0),))]
+    sure = [ModuleOutput((Candidate("banana", 90.0),))]
+    worn_out = asks_all.decide(unsure, 1.0)
+    assert worn_out.quantities["p_wrong"] == pytest.approx(p60, abs=1e-4)
+    assert worn_out.queried is True
+    assert asks_all.decide(sure, 0.0).queried is True
+    assert asks_all.decide(sure, 1.0).queried is False
     silent = ExpectedCost(cost_ratio=high).fit(_all_right(38))
-    retry = silent.decide(out, 0.0, ItemHistory(2, 1))
-    assert retry.quantities["p_wrong"] == pytest.approx(0.805, abs=1e-4)
+    retry = silent.decide(sure, 0.0, ItemHistory(2, 1, repeats_failure=True))
+    assert retry.quantities["p_wrong"] == pytest.approx(1 - (1 - p90) * 0.2, abs=1e-4)
     assert retry.queried is False
 
 
@@ -69,6 +97,5 @@ def test_the_fitted_model_is_reused_only_for_the_same_calibration() -> None:
     same = [ExpectedCost(cost_ratio=r).fit(_all_right(38)).model_ for r in COST_RATIO_GRID]
     assert all(model == same[0] for model in same)
     other = ExpectedCost().fit(_all_right(8)).model_
-    # (0 + 1) / (8 + 2) = 0.1: the intercept is logit(0.1) = −2.197, not logit(0.025).
-    assert other[0] == pytest.approx(np.log(0.1 / 0.9), abs=0.01)
-    assert same[0][0] == pytest.approx(np.log(0.025 / 0.975), abs=0.01)
+    assert other == pytest.approx(_map_at_one_c(8, 90.0), abs=1e-4)
+    assert same[0] == pytest.approx(_map_at_one_c(38, 90.0), abs=1e-4)

@@ -103,28 +103,34 @@ def _calibration(confidences: list[float], right: list[bool]) -> ModuleCalibrati
     return ModuleCalibration.from_arrays(ids, arrays, ["banana"] * len(ids), np.array(right))
 
 
-def test_expected_cost_with_no_failure_in_calibration_keeps_the_laplace_prior() -> None:
-    # Four right answers, all at c* = 90: the slope has nothing to learn (every c* the
-    # same), so p = the base rate with one wrong and one right pseudo-instance:
-    # (0 + 1) / (4 + 2) = 1/6 ≈ 0.1667, at any c*.
-    rule = ExpectedCost(cost_ratio=0.15, persistence=0.8).fit(_calibration([90.0] * 4, [True] * 4))
-    out = [ModuleOutput((Candidate("banana", 90.0),))]
-    first = rule.decide(out, 0.0)
-    assert first.quantities["p_wrong"] == pytest.approx(1 / 6, abs=1e-4)
-    # Asks iff p > cost_ratio·(1 + w): 0.1667 > 0.15 at w = 0; not > 0.15·1.2 = 0.18 at w = 0.2.
+def test_expected_cost_with_no_failure_in_calibration_keeps_the_stated_confidence() -> None:
+    # Four right answers, all at c* = 90 (stated log-odds x₀ = log(10/90) = −2.1972): the
+    # MAP under a ~ N(0, 1), b ~ N(1, 1) has a = −4·σ(z), b = 1 + x₀·a where z = a + b·x₀
+    # solves z = x₀ − 4·σ(z)·(1 + x₀²) (tests/test_expected_cost_grid.py): z = −3.1527,
+    # p = σ(z) = 0.04099 at c* 90, a = −0.1639, b = 1.3602; at c* 60 (x = −0.4055)
+    # p = σ(−0.1639 − 1.3602 · 0.4055) = 0.3284: a lower c* is still riskier, though
+    # the calibration set had no failure to learn it from.
+    rule = ExpectedCost(cost_ratio=0.03, persistence=0.8).fit(_calibration([90.0] * 4, [True] * 4))
+    sure, unsure = ([ModuleOutput((Candidate("banana", c),))] for c in (90.0, 60.0))
+    first = rule.decide(sure, 0.0)
+    assert first.quantities["p_wrong"] == pytest.approx(0.04099, abs=1e-4)
+    assert rule.decide(unsure, 0.0).quantities["p_wrong"] == pytest.approx(0.3284, abs=1e-4)
+    # Asks iff p > cost_ratio·(1 + w): 0.041 > 0.03 at w = 0; not > 0.03·1.5 = 0.045 at w = 0.5.
     assert first.queried is True
-    assert rule.decide(out, 0.2).queried is False
+    assert rule.decide(sure, 0.5).queried is False
     assert (
-        rule.clone(cost_ratio=0.2)
+        rule.clone(cost_ratio=0.05)
         .fit(_calibration([90.0] * 4, [True] * 4))
-        .decide(out, 0.0)
+        .decide(sure, 0.0)
         .queried
         is False
     )
-    # After one failure: p = 1 − (1 − 1/6)(1 − 0.8) = 1 − 1/6 = 0.8333 > 0.15·(1 + 1).
-    retry = rule.decide(out, 1.0, ItemHistory(2, 1))
-    assert retry.quantities["p_wrong"] == pytest.approx(5 / 6, abs=1e-4)
+    # A retry repeating the failed answer: p = 1 − (1 − 0.04099)(1 − 0.8) = 0.8082 >
+    # 0.03·(1 + 1); a new answer after the failure is a new try (p = 0.041 < 0.06).
+    retry = rule.decide(sure, 1.0, ItemHistory(2, 1, repeats_failure=True))
+    assert retry.quantities["p_wrong"] == pytest.approx(0.8082, abs=1e-4)
     assert retry.queried is True
+    assert rule.decide(sure, 1.0, ItemHistory(2, 1, repeats_failure=False)).queried is False
 
 
 def test_expected_cost_learns_that_low_confidence_is_wrong() -> None:

@@ -7,8 +7,12 @@ module already asked about the bite, and whether the module upstream asked
 at this attempt. It is read from the log, so a resumed session sees what the
 first walk saw.
 
-What the meal taught, by food (``food_failures``, ``food_asked``), is read
-from the earlier bites' attempts: each robot command names the food and
+Whether the module's answer repeats what the robot acted on at a failed
+attempt of this bite (``repeats_failure``) is read from the robot commands
+of its earlier attempts: the food, action and extras each carried, and
+whether the module asked then (:mod:`biteask.protocol.tried` says why it
+matters). What the meal taught, by food (``food_failures``, ``food_asked``),
+is read from the earlier bites' attempts: each robot command names the food and
 action the robot acted on (its module's answer, or the person's), and its
 outcome whether it failed. The food is the one the robot believed, never
 the plate's truth.
@@ -16,6 +20,7 @@ the plate's truth.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from biteask.live.log import SessionLog
@@ -30,6 +35,16 @@ FOOD_FAILED_REASON = "This food failed earlier in this meal."
 def _asked(log: SessionLog, bite: int, timestep: int, module: str) -> bool:
     decided = log.find(f"{question_id(bite, timestep, module)}/decision")
     return decided is not None and bool(decided.data.get("queried"))
+
+
+def _acted(log: SessionLog, bite: int, timestep: int, module: str) -> bool:
+    """The module acted on its own answer then: it neither asked nor reused the person's."""
+    decided = log.find(f"{question_id(bite, timestep, module)}/decision")
+    return (
+        decided is not None
+        and not decided.data.get("queried")
+        and not decided.data.get("remembered")
+    )
 
 
 @dataclass(frozen=True)
@@ -59,12 +74,12 @@ class MealStep:
         return answers[module.name]
 
 
-def meal_steps(log: SessionLog, before: int) -> list[MealStep]:
-    """The attempts at bites before ``before``, in order: the food and action acted on."""
+def meal_steps(log: SessionLog, before: int, first: int = 1) -> list[MealStep]:
+    """The attempts at bites ``first`` … ``before − 1``, in order: the food and action acted on."""
     steps = []
     for event in log.events("outcome"):
         bite = int(event.data.get("bite", before))
-        if bite >= before or event.key is None:
+        if not first <= bite < before or event.key is None:
             continue
         # An outcome's key is its robot command's key and "/outcome".
         command = log.find(event.key.removesuffix("/outcome"))
@@ -97,13 +112,39 @@ def food_answer(log: SessionLog, bite: int, module: Module, food: str) -> str | 
     return answer
 
 
+def repeats_failure(
+    log: SessionLog, bite: int, timestep: int, module: Module, tried: Sequence[tuple[Module, str]]
+) -> bool:
+    """Whether ``tried`` repeats a failed attempt of this bite that ``module`` acted at.
+
+    ``tried`` holds the answers the robot would act on, from m1 to ``module``
+    (the person's label where a module upstream asked, and ``module``'s own
+    answer last): an earlier attempt of the bite that failed repeats it when
+    its robot command carried every one of them and ``module`` acted then.
+    """
+    return any(
+        step.failed
+        and step.timestep < timestep
+        and _acted(log, bite, step.timestep, module.name)
+        and all(step.answer_of(m) == answer for m, answer in tried)
+        for step in meal_steps(log, bite + 1, first=bite)
+    )
+
+
 def item_history(
-    log: SessionLog, bite: int, timestep: int, module: Module, food: str | None = None
+    log: SessionLog,
+    bite: int,
+    timestep: int,
+    module: Module,
+    food: str | None = None,
+    tried: Sequence[tuple[Module, str]] | None = None,
 ) -> ItemHistory:
     """The history of bite ``bite`` as ``module`` decides at timestep ``timestep`` (from 1).
 
     ``food`` is the food the robot believes the bite is (m1: its answer; m2:
     the food it is told); without it the meal's food history is empty.
+    ``tried``: the answers the robot would act on, m1's to this module's
+    (:func:`repeats_failure`); without them ``repeats_failure`` is None.
     """
     failures = sum(
         1
@@ -121,6 +162,11 @@ def item_history(
         upstream_asked=upstream is not None and _asked(log, bite, timestep, upstream),
         food_failures=sum(s.failed for s in earlier),
         food_asked=any(_asked(log, s.bite, s.timestep, module.name) for s in earlier),
+        repeats_failure=(
+            None
+            if tried is None
+            else bool(failures) and repeats_failure(log, bite, timestep, module, tried)
+        ),
     )
 
 

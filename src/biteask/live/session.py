@@ -34,17 +34,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
-import math
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import numpy as np
-
 from biteask.backends.base import Answer, Backend, Query
 from biteask.foods import FoodCatalog
 from biteask.live.camera import CameraBites
-from biteask.live.history import ask_reason, item_history, meal_recall
+from biteask.live.decisions import ModuleDecisions
+from biteask.live.history import ask_reason
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, bite_question
 from biteask.live.questions import (
@@ -74,10 +72,7 @@ from biteask.live.session_data import (
     decode_answers,
     encode_answers,
     later_truths,
-    majority_token,
-    pick_detection,
 )
-from biteask.outputs import ModuleOutput
 from biteask.robot.base import Robot, RobotDisconnected
 from biteask.rules import Rule, tags_of
 from biteask.spec import M1, M2, MODULES, Module
@@ -105,7 +100,7 @@ class _Stopped(Exception):
 
 
 @dataclass
-class Session(RobotSteps):
+class Session(RobotSteps, ModuleDecisions):
     """One meal with one person: run it (or resume it) with :meth:`run`.
 
     ``rules`` maps a module name to its fitted rule. ``on_decision`` and
@@ -241,11 +236,13 @@ class Session(RobotSteps):
     async def _timestep(self, number: int, timestep: int, bite: Bite) -> bool:
         food = await self._module(number, timestep, bite, M1, None, None)
         answers = {M1.name: food}
+        chain: tuple[tuple[Module, str], ...] = ((M1, food),)
         told = food
         for module in self.modules[1:]:
             # Each module is told its upstream's answer (the person's, if it asked).
-            told = await self._module(number, timestep, bite, module, told, food)
+            told = await self._module(number, timestep, bite, module, told, food, chain)
             answers[module.name] = told
+            chain += ((module, told),)
         action = answers.pop(M2.name)
         del answers[M1.name]
         got = await self._attempt(number, timestep, food, action, answers)
@@ -262,11 +259,14 @@ class Session(RobotSteps):
         module: Module,
         upstream: str | None,
         food: str | None,
+        chain: tuple[tuple[Module, str], ...] = (),
     ) -> str:
         """One module's step: its answers, its rule's decision, the person's answer if asked.
 
         ``upstream`` is what the module is told; ``food`` the food the bite is
-        believed to be (None for m1, which names it).
+        believed to be (None for m1, which names it); ``chain`` the answers
+        the robot will act on from the modules upstream (the person's where
+        one asked).
         """
         rule = self.rules[module.name]
         n = self.settings.n_batch if tags_of(rule).uses_batch else 1
@@ -278,7 +278,7 @@ class Session(RobotSteps):
         decision = self._logged(
             f"{base}/decision",
             "decision",
-            lambda: self._decide(number, timestep, bite, module, answers, upstream, food),
+            lambda: self._decide(number, timestep, bite, module, answers, (upstream, food), chain),
         )
         if self.on_decision is not None:
             self.on_decision(base)
@@ -312,75 +312,6 @@ class Session(RobotSteps):
             "remember", {**question.as_dict(), "answer": answer}, key=key
         )
         self.memory.note(event.data, event.at)
-
-    def _decide(
-        self,
-        number: int,
-        timestep: int,
-        bite: Bite,
-        module: Module,
-        answers: Sequence[Answer],
-        upstream: str | None,
-        food: str | None,
-    ) -> dict[str, Any]:
-        """The rule's decision on this step's outputs (or a remembered answer), and its inputs."""
-        rule = self.rules[module.name]
-        outputs, picked, plate = self._outputs(number, timestep, bite, module, answers)
-        w = self.workload.predict(module.query_type, self.clock, self.history)
-        recalled = None
-        if self.memory is not None:
-            recalled = self.memory.recall(bite_question(bite, module, upstream)) or meal_recall(
-                self.log, number, timestep, module, food
-            )
-        answer: str | None
-        quantities: dict[str, float | None]
-        if recalled is not None:
-            # The person answered this question before: the rule is not consulted.
-            queried, quantities, answer = False, {}, recalled
-        elif outputs:
-            answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
-            history = item_history(self.log, number, timestep, module, food or answer)
-            verdict = rule.decide(outputs, w, history)
-            queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
-            if self.memory is not None and history.food_failures:
-                # What the meal taught (--memory): this food failed at an earlier bite.
-                queried, quantities["food_failed"] = True, 1.0
-        else:
-            # The model named nothing the rule could weigh: only the person can say.
-            queried, quantities, answer = True, {}, None
-        decision = {
-            "bite": number,
-            "timestep": timestep,
-            "clock": self.clock,
-            "module": module.name,
-            "rule": rule.name,
-            "epsilon": rule.epsilon,
-            "queried": bool(queried),
-            "answer": answer,
-            "workload": w,
-            "quantities": quantities,
-            "picked": picked,
-            "plate": plate,
-            "confidences": [o.top.confidence for o in outputs],
-        }
-        if recalled is not None:
-            decision["remembered"] = True
-        return decision
-
-    def _outputs(
-        self, number: int, timestep: int, bite: Bite, module: Module, answers: Sequence[Answer]
-    ) -> tuple[list[ModuleOutput], list[int | None], list[str]]:
-        """Per trial, the output about the bite's item; which detection it was; the foods seen."""
-        readable = [a for a in answers if a.problem is None]
-        if not module.per_item:
-            outputs = [a.outputs[0] for a in readable if a.outputs]
-            return outputs, [], []
-        seen = [d.top.token for a in readable for d in a.outputs]
-        plate = list(bite.image.labels) if bite.truth_known else list(dict.fromkeys(seen))
-        rng = np.random.default_rng([self.settings.seed, number, timestep])
-        picked = [pick_detection(a.outputs, plate, bite.target_label, rng) for a in readable]
-        outputs = [a.outputs[i] for a, i in zip(readable, picked, strict=True) if i is not None]
-        return outputs, picked, plate
 
     async def _pace(self, qid: str, after: str) -> None:
         """The person says when to go on (``confirm_next``): after a bite, or before a retry."""
@@ -475,12 +406,3 @@ class Session(RobotSteps):
         if found is not None:
             return dict(found.data)
         return dict(self.log.append(kind, compute(), key=key).data)
-
-
-def _json_quantities(quantities: Mapping[str, float]) -> dict[str, float | None]:
-    """The rule's quantities as the log keeps them: one not known live is null.
-
-    A live decision does not know the truth, so a quantity that needs it
-    (the conformal rules' ``covered``) is NaN, which JSON cannot hold.
-    """
-    return {k: v if math.isfinite(v) else None for k, v in quantities.items()}

@@ -35,6 +35,7 @@ from biteask.protocol.answer_memory import NO_FOOD, AnswerMemory, FoodMemory, me
 from biteask.protocol.decision_table import DecisionTable, table_of
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.protocol.samples import ModuleFeatures
+from biteask.protocol.tried import KeyArray, TriedAnswers, chain, roots
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.rules.base import ElementwiseEpsilon, tags_of
 from biteask.rules.reference import oracle_questions
@@ -220,10 +221,15 @@ class _Lockstep:
         self.first = FirstRows(self.n_stages)
         #: m2's question as planned at m1's turn, per lane (rules with ``plans_bite``).
         self.planned = np.zeros(self.n_runs * self.n_dishes, dtype=bool)
+        #: A bite rule that decides in turn (``first``, ``second``): m1's lanes, features
+        #: and questions at this timestep, per run.
+        self.turn_context: dict[int, tuple[IntArray, TimestepFeatures, BoolArray]] = {}
         n_instances = int(layout.max()) + 1 if layout.size else 0
         self.memory = AnswerMemory(self.n_stages, self.n_runs, n_instances, memory)
         # The first stage names the food if it sees only the image (m1; not m2 alone).
         self.food = FoodMemory(self.n_stages, runs[0][0].spec.upstream is None)
+        #: What each stage acted on at the current item's failed attempts (sized at the first item).
+        self.tried: TriedAnswers | None = None
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -234,6 +240,9 @@ class _Lockstep:
     def advance_position(self, p: int, max_timesteps: int) -> None:
         """Item position ``p`` of every dish, timestep by timestep, until done or T."""
         lanes = np.flatnonzero(np.tile(self.layout[:, p] >= 0, self.n_runs))
+        if self.tried is None:
+            self.tried = TriedAnswers(self.n_stages, self.n_runs * self.n_dishes, max_timesteps)
+        tried = self.tried
         for t in range(max_timesteps):
             if lanes.size == 0:
                 break
@@ -245,18 +254,22 @@ class _Lockstep:
             informed = asked_before
             # The food each item is believed to be: stage 0's answer, or the person's label.
             food = np.full(lanes.size, NO_FOOD, dtype=np.int64)
+            # The answers acted on upstream, chained (tried.py): what a repeat is told.
+            prefix = roots(lanes.size)
             self.row_lanes.append(lanes)
             for k in range(self.n_stages):
                 query_type = self.runs[0][k].spec.query_type
                 w = self.tracker.predict(lanes, query_type)
                 first: dict[str, FloatArray] | None = {} if t == 0 else None
-                upstream = (asked_before, informed, food)
-                queried, correct = self._decide_stage(k, step, w, upstream, first)
+                upstream = (asked_before, informed, food, prefix)
+                queried, correct, answer = self._decide_stage(k, step, w, upstream, first)
                 if first is not None:
                     self.first.add(k, lanes, queried, correct, first)
                 remembered = self.memory.recall(k, step.run_of, step.inst)
                 informed = queried | remembered if self.memory.enabled else queried
                 truth = true_tokens(self.runs[0][k].features, step.inst)
+                tried.note(k, lanes, t, chain(prefix, answer), ~informed)
+                prefix = chain(prefix, np.where(informed, truth, answer))
                 if self.food.names(k):
                     food = np.where(informed, truth, food)
                 self.food.note_answers(k, lanes, food, queried, truth)
@@ -277,20 +290,22 @@ class _Lockstep:
         k: int,
         step: _Step,
         w: FloatArray,
-        upstream: tuple[BoolArray, BoolArray, IntArray],
+        upstream: tuple[BoolArray, BoolArray, IntArray, KeyArray],
         first: dict[str, FloatArray] | None = None,
-    ) -> tuple[BoolArray, BoolArray]:
-        """Stage ``k``'s decisions and correctness on every lane of ``step``.
+    ) -> tuple[BoolArray, BoolArray, IntArray]:
+        """Stage ``k``'s decisions, correctness and answers on every lane of ``step``.
 
         ``upstream`` is, per lane, whether the previous stage asked, whether
-        its label is the person's (asked, or remembered with memory on), and the
-        food the item is believed to be (stage 0 writes its own answers there).
+        its label is the person's (asked, or remembered with memory on), the
+        food the item is believed to be (stage 0 writes its own answers there),
+        and the chain of answers acted on upstream (:mod:`biteask.protocol.tried`).
         ``first`` (first timestep only) receives, per lane, the quantities the
         rules name in ``first_step_metrics`` (NaN for lanes of other rules).
         """
-        asked_before, informed, food = upstream
+        asked_before, informed, food, prefix = upstream
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        answer = np.empty(n, dtype=np.int64)
         stage0 = self.runs[0][k]
         # What this module asked before about each item, read before this step notes its own.
         past = history(
@@ -320,6 +335,8 @@ class _Lockstep:
                 got = common if hi - lo == n else common.part(lo, hi)
             at = (step.lanes[lo:hi], food[lo:hi])
             feats, recalled = meal_features(self.food, k, got, at, block.uses_batch)
+            answer[lo:hi] = feats.majority_id if block.uses_batch else feats.top_id
+            feats = self._with_repeats(k, step, slice(lo, hi), feats, prefix[lo:hi], answer[lo:hi])
             ok = got.correct(block.uses_batch)
             verdicts = self._verdicts(k, block, step, slice(lo, hi), feats, w, got)
             if self.memory.enabled:
@@ -331,7 +348,21 @@ class _Lockstep:
                     first.setdefault(key, np.full(n, np.nan))[lo:hi] = verdicts.quantities[key]
             if self.keep_tables:
                 self._keep(k, b, step, slice(lo, hi), feats, verdicts, ok, w)
-        return queried, correct
+        return queried, correct, answer
+
+    def _with_repeats(
+        self,
+        k: int,
+        step: _Step,
+        rows: slice,
+        feats: TimestepFeatures,
+        prefix: KeyArray,
+        answer: IntArray,
+    ) -> TimestepFeatures:
+        """``feats`` with ``repeats_failure``: stage ``k`` would act on what failed before."""
+        assert self.tried is not None
+        key = chain(prefix, answer)
+        return replace(feats, repeats_failure=self.tried.repeats(k, step.lanes[rows], step.t, key))
 
     def _verdicts(
         self,
@@ -383,8 +414,14 @@ class _Lockstep:
         feats: TimestepFeatures,
         w: FloatArray,
     ) -> Verdicts:
-        """A bite-planning rule: both questions chosen at m1's turn; m2 follows the plan."""
+        """A bite-planning rule: both questions chosen at m1's turn; m2 follows the plan.
+
+        A rule with ``second`` decides in turn instead (:meth:`_in_turn`).
+        """
         lanes = step.lanes[rows]
+        planner: Any = block.stages[0].rule  # plan() is not in QueryRule
+        if hasattr(planner, "second"):
+            return self._in_turn(k, block, step, rows, planner, feats, w[rows])
         if k == 1:
             told = block.decide(feats, w[rows], step.run_of[rows])
             return Verdicts(self.planned[lanes], told.quantities)
@@ -399,10 +436,35 @@ class _Lockstep:
             )
             for f, told in ((peer.features, False), (after, True))
         )
-        planner: Any = block.stages[0].rule  # plan() is not in QueryRule
         ask1, ask2, quantities = planner.plan(feats, m2, m2_told, w[rows])
         self.planned[lanes] = ask2
         return Verdicts(ask1, quantities)
+
+    def _in_turn(
+        self,
+        k: int,
+        block: _Block,
+        step: _Step,
+        rows: slice,
+        rule: Any,
+        feats: TimestepFeatures,
+        w: FloatArray,
+    ) -> Verdicts:
+        """A bite rule that decides in turn: m1 with ``first``, m2 with ``second``.
+
+        m1 is told whether m2 asked about the item before; m2 is given m1's
+        features and questions of this timestep (kept per run).
+        """
+        lanes = step.lanes[rows]
+        if k == 0:
+            m2_asked = self.memory.recall(1, step.run_of[rows], step.inst[rows])
+            verdicts: Verdicts = rule.first(feats, w, m2_asked)
+            self.turn_context[block.start] = (lanes, feats, verdicts.queried)
+            return verdicts
+        m1_lanes, m1, asked1 = self.turn_context.pop(block.start)
+        assert np.array_equal(m1_lanes, lanes), "m2 decides on the lanes m1 decided on"
+        second: Verdicts = rule.second(m1, asked1, feats, w)
+        return second
 
     def _keep(
         self,

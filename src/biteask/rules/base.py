@@ -56,6 +56,10 @@ class TimestepFeatures:
     person's label; never the truth): ``food_failures`` the failed attempts at
     earlier items of this meal believed to be the same food; ``food_asked``
     whether this module asked the person about an earlier item of that food.
+    ``repeats_failure``: this module's answer, told the same upstream answers,
+    is one the robot acted on at an earlier failed attempt of this item
+    (:mod:`biteask.protocol.tried`): alone, a module that repeats a failed
+    answer is wrong for sure; False at a first attempt or after asking.
 
     ``draw`` is a uniform number in [0, 1) fixed per decision, a stable hash
     of (the run's seed, module, dish, item, timestep), for a rule that asks at
@@ -81,6 +85,7 @@ class TimestepFeatures:
     draw: FloatArray | None = None
     food_failures: IntArray | None = None
     food_asked: BoolArray | None = None
+    repeats_failure: BoolArray | None = None
 
     @classmethod
     def from_batch(cls, batch: OutputArrays) -> TimestepFeatures:
@@ -150,6 +155,7 @@ class TimestepFeatures:
             draw=self.draw if history.draw is None else history.draw,
             food_failures=history.food_failures,
             food_asked=history.food_asked,
+            repeats_failure=history.repeats_failure,
         )
 
     @property
@@ -171,6 +177,7 @@ class HistoryArrays:
     draw: FloatArray | None = None
     food_failures: IntArray | None = None
     food_asked: BoolArray | None = None
+    repeats_failure: BoolArray | None = None
 
     def part(self, lo: int, hi: int) -> HistoryArrays:
         """Instances ``lo`` … ``hi − 1`` (views)."""
@@ -197,6 +204,10 @@ class ItemHistory:
     draw: float | None = None
     food_failures: int = 0
     food_asked: bool = False
+    #: This module's answer now is one the robot acted on at a failed attempt of this
+    #: item; None where the answers tried are not known (a rule then takes every
+    #: retry to repeat one).
+    repeats_failure: bool | None = None
 
     def __post_init__(self) -> None:
         if self.attempt < 1 or not 0 <= self.failures < self.attempt:
@@ -206,6 +217,8 @@ class ItemHistory:
             )
         if self.food_failures < 0:
             raise ValueError(f"food_failures must be >= 0, got {self.food_failures}")
+        if self.repeats_failure and not self.failures:
+            raise ValueError("repeats_failure needs an earlier failed attempt (failures >= 1)")
         if self.draw is not None and not 0.0 <= self.draw < 1.0:
             raise ValueError(f"a decision's draw must lie in [0, 1), got {self.draw}")
 
@@ -220,6 +233,7 @@ class ItemHistory:
             None if self.draw is None else np.array([self.draw], dtype=np.float64),
             np.array([self.food_failures], dtype=np.int64),
             np.array([self.food_asked]),
+            None if self.repeats_failure is None else np.array([self.repeats_failure]),
         )
 
 
@@ -282,7 +296,10 @@ class RuleTags:
     #: Quantities of ``Verdicts`` the engine sums over first-timestep decisions
     #: (``covered`` is computed by the engine from ``Verdicts.prediction_set``).
     first_step_metrics: tuple[str, ...] = ()
-    #: The engine plans both modules' questions at m1's turn (``plan``).
+    #: A rule of the whole bite of m1 and m2: the engine plans both questions at m1's
+    #: turn (``plan(m1, m2, m2_told, w)``), or, for a rule with ``first`` and
+    #: ``second``, decides m1 with ``first(m1, w, m2_asked)`` and m2 at its own
+    #: turn with ``second(m1, m1_asked, m2, w)``.
     plans_bite: bool = False
     #: The engine calls ``learn(features, queried, answer_confidence)`` after each decision.
     learns_online: bool = False
@@ -462,16 +479,25 @@ class Rule:
 
         ``history`` is the item's (default: a first attempt, nothing asked).
         """
-        if not outputs:
-            raise ValueError(f"{self.name} needs at least one module output for the timestep")
         if not 0.0 <= workload <= 1.0:
             raise ValueError(f"workload must be in [0, 1], got {workload}")
+        verdicts = self.decide_many(self.features_of(outputs, history), np.array([workload]))
+        return self.decision(verdicts)
+
+    def features_of(
+        self, outputs: Sequence[ModuleOutput], history: ItemHistory | None = None
+    ) -> TimestepFeatures:
+        """The features of one instance, as :meth:`decide` gives them to ``decide_many``."""
+        if not outputs:
+            raise ValueError(f"{self.name} needs at least one module output for the timestep")
         used = outputs if tags_of(self).uses_batch else outputs[:1]
         arrays = OutputArrays.from_outputs(used, Vocabulary())
-        features = TimestepFeatures.from_batch(
+        return TimestepFeatures.from_batch(
             OutputArrays(arrays.vocabulary, arrays.token_ids[None], arrays.confidences[None])
         ).with_history((history or ItemHistory()).arrays())
-        verdicts = self.decide_many(features, np.array([workload]))
+
+    def decision(self, verdicts: Verdicts) -> Decision:
+        """The :class:`Decision` of one instance's verdicts."""
         quantities = {k: float(v[0]) for k, v in verdicts.quantities.items()}
         return Decision(self.name, bool(verdicts.queried[0]), quantities)
 

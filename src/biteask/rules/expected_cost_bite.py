@@ -1,38 +1,54 @@
-"""``expected_cost_bite``: expected_cost planned for the whole bite (end to end).
+"""``expected_cost_bite``: expected_cost with the whole bite in view (end to end).
 
 End to end a bite fails if either module acts and is wrong, and after a
 failed attempt :class:`~biteask.rules.expected_cost.ExpectedCost` on each
-module takes *its own* answer to be wrong again with probability about
+module takes *its own* repeated answer to be wrong again with probability
 ``persistence`` — so both modules ask at a retry, though one of them was
-usually right. This rule plans both questions at m1's turn (as
-``which_module`` does) with both modules' models:
+usually right. This rule decides each module in turn, each time for the
+least expected cost of the whole bite:
 
 * p₁, p₂: each module's first-attempt P(wrong) from its own c* (the same
   logistic model and prior as ``expected_cost``, fitted on each module's
-  calibration set; m2's read on its confidence after hearing the true label
-  when m1 asks);
-* at a retry (``failures ≥ 1``) the failure is blamed by Bayes:
-  P(module i was wrong | the bite failed) = pᵢ / (1 − (1 − p₁)(1 − p₂)), and
-  1 for a module when only the *other* one asked about this item before (a
-  module that asked was told the truth, so the other was wrong); the failure
-  persists with ``persistence``: rᵢ = persistence · blameᵢ + (1 −
-  persistence) · pᵢ. At a first attempt rᵢ = pᵢ;
-* it asks the set S ⊆ {m1, m2} of least expected cost
+  calibration set); p₂′: the mean of m2's P(wrong) over its calibration set
+  (where m2 is always told the true label), m2's risk before it has answered;
+* at a retry (``failures ≥ 1``) a module whose answer repeats one the robot
+  acted on at a failed attempt (``repeats_failure``) is blamed by Bayes:
+  P(module i was wrong | the bite failed) = bᵢ = pᵢ / (1 − (1 − p₁)(1 − p₂)),
+  and 1 for a module when only the *other* one asked about this item before
+  (a module that asked was told the truth, so the other was wrong); the
+  failure persists with ``persistence``: rᵢ = persistence · bᵢ + (1 −
+  persistence) · pᵢ. A module with a new answer, and every module at a first
+  attempt, has rᵢ = pᵢ;
+* the expected cost of asking the set S ⊆ {m1, m2} is
 
       J(S) = cost_ratio · (1 + w) · |S| + P(the bite fails | S),
-      P(fails | S) = 1 − ∏_{i ∉ S} (1 − rᵢ),
+      P(fails | S) = 1 − ∏_{i ∉ S} (1 − rᵢ)   (r₂ = p₂′ once m1 asks),
 
-  ties to fewer questions: one failed attempt costs 1, a question
-  ``cost_ratio`` when fresh, as in ``expected_cost``. So at a retry it asks
-  the module more likely at fault, and both only when the other's risk alone
-  is worth a question.
+  one failed attempt costing 1, a question ``cost_ratio`` when fresh, as in
+  ``expected_cost``. When *both* answers repeat the failed bite, acting alone
+  repeats it: P(fails | ∅) = persistence + (1 − persistence) · (1 − (1 −
+  p₁)(1 − p₂)), and asking m1 alone leaves m2 at fault where m1 was right:
+  P(fails | {m1}) = (1 − b₁) · (persistence + (1 − persistence) · p₂′) + b₁ · p₂′;
+* **m1's turn** (:meth:`ExpectedCostBite.first`): m2 has not answered yet,
+  so p₂ = p₂′, and m2 is taken to repeat its answer exactly where m1 repeats
+  its own (told the same label); m1 asks iff the S of least J (ties to fewer
+  questions) holds m1;
+* **m2's turn** (:meth:`ExpectedCostBite.second`), m1's decision made and
+  m2's answer in: where m1 asked, m2 asks iff r₂ > cost_ratio · (1 + w) (and
+  if m2 repeats a failed answer though the person just gave the label, the
+  label it failed with was right, so the failure was m2's: b₂ = 1);
+  where m1 acted, iff P(fails | ∅) − r₁ > cost_ratio · (1 + w), what asking m2
+  saves.
 
-Alone on one module (the per-module tables) it is ``expected_cost``.
-``cost_ratio`` is its knob, swept over the same grid.
+So at a retry it asks the module more likely at fault, and both only when
+the other's risk alone is worth a question. The same two calls decide
+offline and in a live session. Alone on one module (the per-module tables) it
+is ``expected_cost``. ``cost_ratio`` is its knob, swept over the same grid.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Self
 
 import numpy as np
@@ -40,8 +56,14 @@ import numpy as np
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray
-from biteask.rules.base import NotFittedError, RuleTags, TimestepFeatures
-from biteask.rules.expected_cost import COST_RATIO_GRID, ExpectedCost, first_attempt_p, fit_model
+from biteask.rules.base import NotFittedError, RuleTags, TimestepFeatures, Verdicts
+from biteask.rules.expected_cost import (
+    COST_RATIO_GRID,
+    ExpectedCost,
+    Model,
+    first_attempt_p,
+    fit_model,
+)
 from biteask.spec import M1, M2, Module, module_named
 
 #: (ask m1, ask m2), fewer questions first (argmin keeps the first of a tie).
@@ -51,7 +73,6 @@ OPTIONS: tuple[tuple[bool, bool], ...] = (
     (False, True),
     (True, True),
 )
-Model = tuple[float, float, float, float]
 
 
 def _model(data: CalibrationData, module: Module, prior_strength: float) -> Model:
@@ -81,8 +102,21 @@ def blamed(
     return b1, b2
 
 
+@dataclass(frozen=True)
+class BiteRisks:
+    """Per lane: first-attempt P(wrong) pᵢ, P(wrong) now rᵢ, m1's blame b₁ (p₁ where
+    m1's answer is new), and whether both answers repeat the failed bite (module doc)."""
+
+    p1: FloatArray
+    p2: FloatArray
+    r1: FloatArray
+    r2: FloatArray
+    b1: FloatArray
+    both_repeat: BoolArray
+
+
 class ExpectedCostBite(ExpectedCost):
-    """expected_cost with both modules' questions planned at m1's turn (module doc)."""
+    """expected_cost deciding each module in turn for the whole bite's least cost (module doc)."""
 
     name = "expected_cost_bite"
     title = "EXPECTED COST (BITE)"
@@ -91,6 +125,8 @@ class ExpectedCostBite(ExpectedCost):
     tags = RuleTags(knob="cost_ratio", knob_grid=COST_RATIO_GRID, plans_bite=True, fits_bite=True)
     #: Both modules' models, (m1's, m2's).
     models_: tuple[Model, Model]
+    #: p₂′: m2's mean P(wrong) over its calibration set, told the true label.
+    m2_told_risk_: float
 
     def __init__(
         self,
@@ -112,64 +148,136 @@ class ExpectedCostBite(ExpectedCost):
             _model(calibration, M1, self.prior_strength),
             _model(calibration, M2, self.prior_strength),
         )
+        m2_c = np.asarray(calibration.of(M2).outputs.top_confidences, dtype=np.float64)
+        self.m2_told_risk_ = float(first_attempt_p(self.models_[1], m2_c).mean())
         self.model_ = self.models_[0] if module_named(module) is M1 else self.models_[1]
         return self
 
-    def risks(
-        self, m1: TimestepFeatures, m2: TimestepFeatures, m2_told: TimestepFeatures
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(r₁, r₂, r₂ after an m1 question): each module's P(wrong) now (module doc)."""
+    def risks(self, m1: TimestepFeatures, m2: TimestepFeatures) -> BiteRisks:
+        """Each module's P(wrong) now, and what a retry says of the failed bite (module doc)."""
         try:
             model1, model2 = self.models_
         except AttributeError:
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
-        p1, p2, p2_told = (
-            first_attempt_p(model, f.c_star)
-            for model, f in ((model1, m1), (model2, m2), (model2, m2_told))
-        )
-        if m1.failures is None:
-            return p1, p2, p2_told
+        p1, p2 = first_attempt_p(model1, m1.c_star), first_attempt_p(model2, m2.c_star)
         none = np.zeros(p1.shape, dtype=bool)
+        if m1.failures is None:
+            return BiteRisks(p1, p2, p1, p2, p1, none)
         asked1 = none if m1.asked is None else m1.asked
         asked2 = none if m2.asked is None else m2.asked
         b1, b2 = blamed(p1, p2, asked1, asked2)
         retry, keep = m1.failures >= 1, self.persistence
-        r1 = np.where(retry, keep * b1 + (1 - keep) * p1, p1)
-        r2 = np.where(retry, keep * b2 + (1 - keep) * p2, p2)
-        r2_told = np.where(retry, keep * b2 + (1 - keep) * p2_told, p2_told)
-        return r1, r2, r2_told
+        # Without the answers tried (an older log), every retry is taken to repeat.
+        rep1 = retry if m1.repeats_failure is None else retry & m1.repeats_failure
+        rep2 = retry if m2.repeats_failure is None else retry & m2.repeats_failure
+        r1 = np.where(rep1, keep * b1 + (1 - keep) * p1, p1)
+        r2 = np.where(rep2, keep * b2 + (1 - keep) * p2, p2)
+        return BiteRisks(p1, p2, r1, r2, np.where(rep1, b1, p1), rep1 & rep2)
 
-    def plan(
-        self,
-        m1: TimestepFeatures,
-        m2: TimestepFeatures,
-        m2_told: TimestepFeatures,
-        workload: FloatArray,
-    ) -> tuple[BoolArray, BoolArray, dict[str, FloatArray]]:
-        """Both modules' questions for one timestep: the S of least J (module doc)."""
-        r1, r2, r2_told = self.risks(m1, m2, m2_told)
+    def fails_acting(self, risks: BiteRisks) -> FloatArray:
+        """P(the bite fails) if neither module asks (module doc)."""
+        keep = self.persistence
+        either = 1.0 - (1.0 - risks.p1) * (1.0 - risks.p2)
+        repeated = keep + (1 - keep) * either
+        out: FloatArray = np.where(
+            risks.both_repeat, repeated, 1.0 - (1.0 - risks.r1) * (1.0 - risks.r2)
+        )
+        return out
+
+    def fails_asking_m1(self, risks: BiteRisks) -> FloatArray:
+        """P(the bite fails) if m1 asks and m2, told the true label, acts (module doc)."""
+        keep, told, b1 = self.persistence, self.m2_told_risk_, risks.b1
+        repeated = (1 - b1) * (keep + (1 - keep) * told) + b1 * told
+        out: FloatArray = np.where(risks.both_repeat, repeated, told)
+        return out
+
+    def unheard(self, m1: TimestepFeatures, m2_asked: BoolArray | None = None) -> BiteRisks:
+        """The bite's risks at m1's turn, before m2 has answered (module doc).
+
+        m2's risk is p₂′, its calibration mean; told the label it was told
+        before, m2 is taken to repeat its answer exactly where m1 repeats its
+        own. ``m2_asked``: whether m2 asked the person about this item before.
+        """
+        try:
+            model1 = self.models_[0]
+        except AttributeError:
+            raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
+        p1 = first_attempt_p(model1, m1.c_star)
+        p2 = np.full(p1.shape, self.m2_told_risk_)
+        none = np.zeros(p1.shape, dtype=bool)
+        if m1.failures is None:
+            return BiteRisks(p1, p2, p1, p2, p1, none)
+        asked1 = none if m1.asked is None else m1.asked
+        b1, b2 = blamed(p1, p2, asked1, none if m2_asked is None else m2_asked)
+        retry, keep = m1.failures >= 1, self.persistence
+        rep = retry if m1.repeats_failure is None else retry & m1.repeats_failure
+        r1 = np.where(rep, keep * b1 + (1 - keep) * p1, p1)
+        r2 = np.where(rep, keep * b2 + (1 - keep) * p2, p2)
+        return BiteRisks(p1, p2, r1, r2, np.where(rep, b1, p1), rep)
+
+    def first(
+        self, m1: TimestepFeatures, workload: FloatArray, m2_asked: BoolArray | None = None
+    ) -> Verdicts:
+        """m1's question at its turn: the S of least J, m2 not yet heard (module doc).
+
+        ``m2_asked``: whether m2 asked about this item before (then m1 is to
+        blame for the failure). m2 decides again at its own turn
+        (:meth:`second`), with its answer.
+        """
+        risks = self.unheard(m1, m2_asked)
         ask = self.cost_ratio * (1.0 + self.workload_weight * workload)
+        fails = (self.fails_acting(risks), self.fails_asking_m1(risks), risks.r1, 0.0 * ask)
         costs = np.stack(
             [
-                np.round(
-                    ask * (a1 + a2)
-                    + 1.0
-                    - (1.0 if a1 else 1.0 - r1) * (1.0 if a2 else 1.0 - (r2_told if a1 else r2)),
-                    12,
-                )
-                for a1, a2 in OPTIONS
+                np.round(ask * sum(option) + chance, 12)
+                for option, chance in zip(OPTIONS, fails, strict=True)
             ]
         )
         best = np.argmin(costs, axis=0)
         chosen = np.array(OPTIONS)[best]
         quantities = {
             "c_star": m1.c_star,
-            "p_wrong": r1,
-            "p_wrong_m2": r2,
+            "p_wrong": risks.r1,
+            "p_wrong_m2": risks.r2,
             "cost_ask": ask,
             "J": costs[best, np.arange(best.size)],
             "option": best.astype(np.float64),
             "cost_ratio": np.full(workload.shape, self.cost_ratio),
             **self.common(workload),
         }
-        return chosen[:, 0], chosen[:, 1], quantities
+        return Verdicts(chosen[:, 0], quantities)
+
+    def second(
+        self,
+        m1: TimestepFeatures,
+        asked1: BoolArray,
+        m2: TimestepFeatures,
+        workload: FloatArray,
+    ) -> Verdicts:
+        """m2's question at its own turn, m1's decision made: ask iff that lowers J.
+
+        ``m2`` is what m2 answered now (told the person's label where m1
+        asked). Where m1 asked, the bite fails only if m2 acts and is wrong
+        (r₂); and if m2 then repeats a failed answer, the label it failed with
+        was the person's now, so the failure was m2's: b₂ = 1. Where m1 acted,
+        asking m2 leaves m1's risk r₁ alone.
+        """
+        risks = self.risks(m1, m2)
+        keep, p2 = self.persistence, risks.p2
+        retry = np.zeros(p2.shape, dtype=bool) if m2.failures is None else m2.failures >= 1
+        # Without the answers tried (an older log), every retry is taken to repeat.
+        confirmed = asked1 & (retry if m2.repeats_failure is None else retry & m2.repeats_failure)
+        r2 = np.where(confirmed, keep + (1 - keep) * p2, risks.r2)
+        gain = np.where(asked1, r2, self.fails_acting(risks) - risks.r1)
+        ask = self.cost_ratio * (1.0 + self.workload_weight * workload)
+        asks: BoolArray = np.round(gain, 12) > np.round(ask, 12)
+        quantities = {
+            "c_star": m2.c_star,
+            "p_wrong": np.where(asked1, r2, risks.r2),
+            "p_wrong_m1": risks.r1,
+            "gain": gain,
+            "cost_ask": ask,
+            "cost_ratio": np.full(workload.shape, self.cost_ratio),
+            **self.common(workload),
+        }
+        return Verdicts(asks, quantities)

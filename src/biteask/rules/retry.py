@@ -129,6 +129,16 @@ def with_retry(base: type[Rule]) -> type[Rule]:
             return ask1 | retry, ask2 | retry, quantities
 
         namespace["plan"] = plan
+    if tags.plans_bite and hasattr(base, "second"):
+
+        def first(self: Rule, m1: TimestepFeatures, *args: Any) -> Verdicts:
+            return _retry_verdicts(self, m1, cast(Any, super(cls, self)).first(m1, *args))
+
+        def second(self: Rule, m1: TimestepFeatures, *args: Any) -> Verdicts:
+            verdicts: Verdicts = cast(Any, super(cls, self)).second(m1, *args)
+            return _retry_verdicts(self, m1, verdicts)
+
+        namespace["first"], namespace["second"] = first, second
     cls = cast(type[Rule], type(base.__name__ + "Retry", (base,), namespace))
     _CACHE[base] = cls
     return cls
