@@ -59,7 +59,10 @@ DEFAULT_PROFILE = "paper"
 #: What ``--run`` runs by default: every simulator profile, the history-aware rules
 #: of issue 18 (random and oracle are added).
 RUN_PROFILES = "paper,confident-errors,informative"
-RUN_RULES = "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,conformal+retry"
+RUN_RULES = (
+    "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,"
+    "conformal,conformal+retry,conformal_joint,conformal_online"
+)
 RATIO_GOAL = 0.6
 #: SR margins over random's curve within this of 0 are ties (see above_random).
 TIE = 0.001

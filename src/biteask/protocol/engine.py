@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -32,12 +32,14 @@ from biteask.metrics import (
 )
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.protocol.answer_memory import NO_FOOD, AnswerMemory, FoodMemory, meal_verdicts
+from biteask.protocol.blocks import Block
 from biteask.protocol.decision_table import DecisionTable, table_of
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.tried import KeyArray, TriedAnswers, chain, roots
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts
-from biteask.rules.base import ElementwiseEpsilon, tags_of
+from biteask.rules.base import tags_of
+from biteask.rules.history import HistoryArrays
 from biteask.rules.reference import oracle_questions
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
@@ -83,62 +85,6 @@ class RunOutcome:
     end_to_end: EndToEndOutcome
     tables: tuple[DecisionTable, ...] = ()
     first_step: tuple[FirstStep, ...] = ()
-
-
-# A rule class whose decide_many takes ``epsilon=`` and reads ε only in
-# elementwise comparisons (w < ε, G > w·ε) says so with the tag
-# ``epsilon_elementwise``: runs of it that differ only in ε decide in one call,
-# given a per-lane ε array. tests/test_study_engine.py (and check_rule) hold
-# such merged runs equal, bit for bit, to separate runs.
-def _merge_key(stage: Stage) -> tuple[object, ...] | None:
-    """Stages with the same key may share one decide call (None: never merged)."""
-    rule = stage.rule
-    if not tags_of(rule).epsilon_elementwise or rule.epsilon is None:
-        return None
-    intervals = getattr(rule, "intervals_", None)
-    return (type(rule), intervals, id(stage.features), id(stage.after_query))
-
-
-@dataclass
-class _Block:
-    """Consecutive runs that decide together in one stage: runs ``start`` … ``stop − 1``."""
-
-    start: int
-    stop: int
-    stages: list[Stage]
-    #: The ε of each run (merged blocks only: the first rule decides for all, given them).
-    epsilons: FloatArray | None = None
-
-    @classmethod
-    def group(cls, stages: Sequence[Stage]) -> list[_Block]:
-        """Split one stage of every run into blocks of mergeable consecutive runs."""
-        blocks: list[_Block] = []
-        for r, stage in enumerate(stages):
-            key = _merge_key(stage)
-            last = blocks[-1] if blocks else None
-            if last is not None and key is not None and _merge_key(last.stages[0]) == key:
-                last.stop = r + 1
-                last.stages.append(stage)
-            else:
-                blocks.append(cls(r, r + 1, [stage]))
-        for block in blocks:
-            if len(block.stages) > 1:
-                block.epsilons = np.array([s.rule.epsilon for s in block.stages], dtype=np.float64)
-        return blocks
-
-    @property
-    def uses_batch(self) -> bool:
-        return tags_of(self.stages[0].rule).uses_batch
-
-    def decide(self, features: TimestepFeatures, workload: FloatArray, runs: IntArray) -> Verdicts:
-        """Verdicts of this block's lanes (``runs``: the run index of each lane)."""
-        rule = self.stages[0].rule
-        if self.epsilons is None:
-            return rule.decide_many(features, workload)
-        # Each lane is given its run's ε; the rule's arithmetic is elementwise,
-        # so every lane decides as its run's rule would.
-        lanes_rule = cast(ElementwiseEpsilon, rule)
-        return lanes_rule.decide_many(features, workload, epsilon=self.epsilons[runs - self.start])
 
 
 def simulate_runs(
@@ -205,7 +151,7 @@ class _Lockstep:
         self.n_stages = len(runs[0])
         self.tracker = workload_model.tracker(self.n_runs * self.n_dishes)
         self.clock = np.zeros(self.n_runs * self.n_dishes, dtype=np.int64)
-        self.blocks = [_Block.group([run[k] for run in runs]) for k in range(self.n_stages)]
+        self.blocks = [Block.group([run[k] for run in runs]) for k in range(self.n_stages)]
         # Where every run of a stage reads the same features, gather them once per step.
         self.shared = [
             len({(id(run[k].features), id(run[k].after_query)) for run in runs}) == 1
@@ -321,34 +267,51 @@ class _Lockstep:
             lo, hi = int(bounds[b]), int(bounds[b + 1])
             if lo == hi:
                 continue
-            if common is None:
-                stage = block.stages[0]
-                got = gather(
-                    stage.features,
-                    stage.after_query,
-                    step.inst[lo:hi],
-                    step.t,
-                    informed[lo:hi],
-                    past.part(lo, hi),
-                )
-            else:
-                got = common if hi - lo == n else common.part(lo, hi)
-            at = (step.lanes[lo:hi], food[lo:hi])
-            feats, recalled = meal_features(self.food, k, got, at, block.uses_batch)
-            answer[lo:hi] = feats.majority_id if block.uses_batch else feats.top_id
-            feats = self._with_repeats(k, step, slice(lo, hi), feats, prefix[lo:hi], answer[lo:hi])
+            rows = slice(lo, hi)
+            got = self._gathered(block, step, rows, common, informed, past)
+            feats, recalled = meal_features(
+                self.food, k, got, (step.lanes[rows], food[rows]), block.uses_batch
+            )
+            answer[rows] = feats.majority_id if block.uses_batch else feats.top_id
+            feats = self._with_repeats(k, step, rows, feats, prefix[rows], answer[rows])
             ok = got.correct(block.uses_batch)
-            verdicts = self._verdicts(k, block, step, slice(lo, hi), feats, w, got)
+            verdicts = self._verdicts(k, block, step, rows, feats, w, got)
             if self.memory.enabled:
                 verdicts, ok = meal_verdicts(feats, verdicts, ok, recalled)
-                verdicts, ok = self._recalled(k, step, slice(lo, hi), verdicts, ok)
-            queried[lo:hi], correct[lo:hi] = verdicts.queried, ok
+                verdicts, ok = self._recalled(k, step, rows, verdicts, ok)
+            queried[rows], correct[rows] = verdicts.queried, ok
             if first is not None:
                 for key in tags_of(block.stages[0].rule).first_step_metrics:
-                    first.setdefault(key, np.full(n, np.nan))[lo:hi] = verdicts.quantities[key]
+                    first.setdefault(key, np.full(n, np.nan))[rows] = verdicts.quantities[key]
             if self.keep_tables:
-                self._keep(k, b, step, slice(lo, hi), feats, verdicts, ok, w)
+                self._keep(k, b, step, rows, feats, verdicts, ok, w)
         return queried, correct, answer
+
+    def _gathered(
+        self,
+        block: Block,
+        step: _Step,
+        rows: slice,
+        common: Gathered | None,
+        informed: BoolArray,
+        past: HistoryArrays,
+    ) -> Gathered:
+        """What block's lanes ``rows`` see: a part of ``common``, or their own stage's."""
+        if common is not None:
+            return (
+                common
+                if rows.stop - rows.start == step.lanes.size
+                else common.part(rows.start, rows.stop)
+            )
+        stage = block.stages[0]
+        return gather(
+            stage.features,
+            stage.after_query,
+            step.inst[rows],
+            step.t,
+            informed[rows],
+            past.part(rows.start, rows.stop),
+        )
 
     def _with_repeats(
         self,
@@ -367,7 +330,7 @@ class _Lockstep:
     def _verdicts(
         self,
         k: int,
-        block: _Block,
+        block: Block,
         step: _Step,
         rows: slice,
         feats: TimestepFeatures,
@@ -408,7 +371,7 @@ class _Lockstep:
     def _planned(
         self,
         k: int,
-        block: _Block,
+        block: Block,
         step: _Step,
         rows: slice,
         feats: TimestepFeatures,
@@ -443,7 +406,7 @@ class _Lockstep:
     def _in_turn(
         self,
         k: int,
-        block: _Block,
+        block: Block,
         step: _Step,
         rows: slice,
         rule: Any,

@@ -18,7 +18,8 @@ from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.protocol.answer_memory import NO_FOOD, NOT_ASKED, FoodMemory
 from biteask.protocol.samples import ModuleFeatures
 from biteask.rules import TimestepFeatures
-from biteask.rules.base import HistoryArrays, PredictionSet
+from biteask.rules.base import PredictionSet
+from biteask.rules.history import HistoryArrays
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,6 @@ References, not for use with a person (``rules/reference.py``):
 
 from biteask.rules.base import (
     Decision,
-    HistoryArrays,
-    ItemHistory,
     NotFittedError,
     PredictionSet,
     QueryRule,
@@ -61,6 +59,7 @@ from biteask.rules.conformal import (
 )
 from biteask.rules.expected_cost import ExpectedCost
 from biteask.rules.expected_cost_bite import ExpectedCostBite
+from biteask.rules.history import HistoryArrays, ItemHistory
 from biteask.rules.reference import Oracle, Random
 from biteask.rules.registry import (
     BEYOND_PAPER_RULES,

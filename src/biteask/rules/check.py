@@ -38,8 +38,6 @@ import numpy as np
 from biteask.calibration import CalibrationData
 from biteask.outputs import Candidate, FloatArray, ModuleOutput, OutputArrays, Vocabulary
 from biteask.rules.base import (
-    HistoryArrays,
-    ItemHistory,
     NotFittedError,
     Rule,
     TimestepFeatures,
@@ -48,6 +46,7 @@ from biteask.rules.base import (
     tags_of,
 )
 from biteask.rules.conformal import AlphaSchedule
+from biteask.rules.history import HistoryArrays, ItemHistory
 from biteask.rules.registry import build_rule, resolve_rule
 from biteask.spec import Module, module_named
 

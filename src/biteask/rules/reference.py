@@ -86,7 +86,7 @@ class Random(Rule):
     """Ask with probability ``p`` at each decision, whatever the confidence (a reference).
 
     >>> from biteask.outputs import Candidate, ModuleOutput
-    >>> from biteask.rules.base import ItemHistory
+    >>> from biteask.rules.history import ItemHistory
     >>> out = [ModuleOutput((Candidate("tofu", 99.0),))]
     >>> [Random(p=0.3).decide(out, 0.5, ItemHistory(draw=d)).queried for d in (0.29, 0.3)]
     [True, False]

@@ -37,7 +37,7 @@ class AskAtRetry(Rule):
     """Ask iff this is attempt ``k`` or later at the item (``k`` ≥ 2: the first acts alone).
 
     >>> from biteask.outputs import Candidate, ModuleOutput
-    >>> from biteask.rules.base import ItemHistory
+    >>> from biteask.rules.history import ItemHistory
     >>> out = [ModuleOutput((Candidate("banana", 40.0),))]
     >>> rule = AskAtRetry(k=3)
     >>> [rule.decide(out, 0.9, ItemHistory(a, a - 1)).queried for a in (1, 2, 3, 4)]
@@ -122,26 +122,34 @@ def with_retry(base: type[Rule]) -> type[Rule]:
 
         namespace["decide_many"] = decide
     if tags.plans_bite:
-
-        def plan(self: Rule, m1: TimestepFeatures, *args: Any) -> tuple[Any, ...]:
-            ask1, ask2, quantities = cast(Any, super(cls, self)).plan(m1, *args)
-            retry = _attempts(self, m1) >= 2
-            return ask1 | retry, ask2 | retry, quantities
-
-        namespace["plan"] = plan
-    if tags.plans_bite and hasattr(base, "second"):
-
-        def first(self: Rule, m1: TimestepFeatures, *args: Any) -> Verdicts:
-            return _retry_verdicts(self, m1, cast(Any, super(cls, self)).first(m1, *args))
-
-        def second(self: Rule, m1: TimestepFeatures, *args: Any) -> Verdicts:
-            verdicts: Verdicts = cast(Any, super(cls, self)).second(m1, *args)
-            return _retry_verdicts(self, m1, verdicts)
-
-        namespace["first"], namespace["second"] = first, second
+        namespace.update(_bite_methods(base))
     cls = cast(type[Rule], type(base.__name__ + "Retry", (base,), namespace))
     _CACHE[base] = cls
     return cls
+
+
+def _bite_methods(base: type[Rule]) -> dict[str, Any]:
+    """A bite rule's own calls (``plan``, or ``first`` and ``second``), every retry asking."""
+    planner: Any = base  # the bite calls are not in QueryRule
+    methods: dict[str, Any] = {}
+    if hasattr(base, "plan"):
+
+        def plan(self: Rule, m1: TimestepFeatures, *args: Any) -> tuple[Any, ...]:
+            ask1, ask2, quantities = planner.plan(self, m1, *args)
+            retry = _attempts(self, m1) >= 2
+            return ask1 | retry, ask2 | retry, quantities
+
+        methods["plan"] = plan
+    if hasattr(base, "second"):
+
+        def first(self: Rule, m1: TimestepFeatures, *args: Any) -> Verdicts:
+            return _retry_verdicts(self, m1, planner.first(self, m1, *args))
+
+        def second(self: Rule, m1: TimestepFeatures, *args: Any) -> Verdicts:
+            return _retry_verdicts(self, m1, planner.second(self, m1, *args))
+
+        methods["first"], methods["second"] = first, second
+    return methods
 
 
 def _pickle_name(base: type[Rule]) -> str:

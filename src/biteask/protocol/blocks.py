@@ -1,0 +1,78 @@
+"""Which runs of one stage decide in one call: blocks of consecutive runs.
+
+The engine runs many runs in lockstep, lane ``r · n_dishes + d`` for dish d
+of run r; the runs of a stage are cut into :class:`Block` s, each deciding in
+one ``decide_many`` call on its lanes. Runs of one rule that differ only in ε
+share a block when the rule is tagged ``epsilon_elementwise``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
+
+import numpy as np
+
+from biteask.outputs import FloatArray, IntArray
+from biteask.rules import TimestepFeatures, Verdicts
+from biteask.rules.base import ElementwiseEpsilon, tags_of
+
+if TYPE_CHECKING:  # the engine imports this module
+    from biteask.protocol.engine import Stage
+
+
+# A rule class whose decide_many takes ``epsilon=`` and reads ε only in
+# elementwise comparisons (w < ε, G > w·ε) says so with the tag
+# ``epsilon_elementwise``: runs of it that differ only in ε decide in one call,
+# given a per-lane ε array. tests/test_study_engine.py (and check_rule) hold
+# such merged runs equal, bit for bit, to separate runs.
+def merge_key(stage: Stage) -> tuple[object, ...] | None:
+    """Stages with the same key may share one decide call (None: never merged)."""
+    rule = stage.rule
+    if not tags_of(rule).epsilon_elementwise or rule.epsilon is None:
+        return None
+    intervals = getattr(rule, "intervals_", None)
+    return (type(rule), intervals, id(stage.features), id(stage.after_query))
+
+
+@dataclass
+class Block:
+    """Consecutive runs that decide together in one stage: runs ``start`` … ``stop − 1``."""
+
+    start: int
+    stop: int
+    stages: list[Stage]
+    #: The ε of each run (merged blocks only: the first rule decides for all, given them).
+    epsilons: FloatArray | None = None
+
+    @classmethod
+    def group(cls, stages: Sequence[Stage]) -> list[Block]:
+        """Split one stage of every run into blocks of mergeable consecutive runs."""
+        blocks: list[Block] = []
+        for r, stage in enumerate(stages):
+            key = merge_key(stage)
+            last = blocks[-1] if blocks else None
+            if last is not None and key is not None and merge_key(last.stages[0]) == key:
+                last.stop = r + 1
+                last.stages.append(stage)
+            else:
+                blocks.append(cls(r, r + 1, [stage]))
+        for block in blocks:
+            if len(block.stages) > 1:
+                block.epsilons = np.array([s.rule.epsilon for s in block.stages], dtype=np.float64)
+        return blocks
+
+    @property
+    def uses_batch(self) -> bool:
+        return tags_of(self.stages[0].rule).uses_batch
+
+    def decide(self, features: TimestepFeatures, workload: FloatArray, runs: IntArray) -> Verdicts:
+        """Verdicts of this block's lanes (``runs``: the run index of each lane)."""
+        rule = self.stages[0].rule
+        if self.epsilons is None:
+            return rule.decide_many(features, workload)
+        # Each lane is given its run's ε; the rule's arithmetic is elementwise,
+        # so every lane decides as its run's rule would.
+        lanes_rule = cast(ElementwiseEpsilon, rule)
+        return lanes_rule.decide_many(features, workload, epsilon=self.epsilons[runs - self.start])
