@@ -7,6 +7,7 @@ history has one failure, ``ask_at_retry`` asks, and its question begins
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import time
 from pathlib import Path
@@ -73,12 +74,16 @@ def _question(client: Any, sid: str, token: dict[str, str], after: str | None) -
     raise AssertionError(f"{sid} shows no new question after 40 s")
 
 
-def test_a_served_meal_with_the_retry_rules(tmp_path: Path) -> None:
+def _served_meal(tmp_path: Path, rule: str, tiny: bool = True) -> tuple[list[dict[str, Any]], Path]:
+    """A served meal's first bite (of one banana with ``tiny``, else the default dishes,
+    whose calibration dishes a fitted rule needs): "no" to the first "Did I get it?",
+    then each question's first choice until "yes"; the questions seen and the log."""
     dishes = tmp_path / "tiny.toml"
     dishes.write_text(TINY, encoding="utf-8")
     server = ServeProcess.start(
         tmp_path / "serve",
-        *("--dishes", str(dishes), "--rule-m1", "ask_at_retry", "--rule-m2", "ask_at_retry"),
+        *(("--dishes", str(dishes)) if tiny else ()),
+        *("--rule-m1", rule, "--rule-m2", rule),
         *("--outcome", "person", "--motion-seconds", "0.05"),
     )
     try:
@@ -90,8 +95,6 @@ def test_a_served_meal_with_the_retry_rules(tmp_path: Path) -> None:
             url = f"/api/sessions/{sid}/answer"
             seen: list[dict[str, Any]] = []
             last = None
-            # Answer "no" to the first "Did I get it?", then the first choice of each
-            # question, until the meal ends at "yes".
             for _ in range(8):
                 question = _question(client, sid, token, last)
                 seen.append(question)
@@ -104,23 +107,47 @@ def test_a_served_meal_with_the_retry_rules(tmp_path: Path) -> None:
                     break
     finally:
         server.stop()
+    return seen, server.folder / f"{sid}.db"
+
+
+def _decisions(path: Path) -> list[tuple[str, dict[str, Any]]]:
+    uri = f"{path.resolve().as_uri()}?mode=ro"
+    with sqlite3.connect(uri, uri=True) as db:
+        rows = db.execute(
+            "SELECT key, data FROM events WHERE kind = 'decision' ORDER BY seq"
+        ).fetchall()
+    return [(key, json.loads(data)) for key, data in rows]
+
+
+def test_a_served_meal_with_the_retry_rules(tmp_path: Path) -> None:
+    seen, log = _served_meal(tmp_path, "ask_at_retry")
     # Pace questions ("Ready for me to try again?") left out.
     texts = [q["text"] for q in seen if not q["text"].startswith("Ready")]
     assert texts[0] == "Did I get it?"
     assert texts[1] == "I missed it once. Is this the banana?"
     assert texts[2].startswith("I missed it once. Should I ")
-    uri = f"{(server.folder / f'{sid}.db').resolve().as_uri()}?mode=ro"
-    with sqlite3.connect(uri, uri=True) as db:
-        rows = db.execute(
-            "SELECT key, json_extract(data, '$.queried') FROM events WHERE kind = 'decision'"
-            " ORDER BY seq"
-        ).fetchall()
-    assert [(k, bool(q)) for k, q in rows][:4] == [
+    assert [(k, bool(d["queried"])) for k, d in _decisions(log)][:4] == [
         ("bite-1/t-1/m1/decision", False),
         ("bite-1/t-1/m2/decision", False),
         ("bite-1/t-2/m1/decision", True),
         ("bite-1/t-2/m2/decision", True),
     ]
+
+
+def test_a_served_meal_decides_expected_cost_bite_in_turn(tmp_path: Path) -> None:
+    _, log = _served_meal(tmp_path, "expected_cost_bite", tiny=False)
+    decided = dict(_decisions(log))
+    assert {"bite-1/t-1/m1/decision", "bite-1/t-2/m2/decision"} <= set(decided)
+    for key, data in decided.items():
+        q = data["quantities"]
+        if key.endswith("/m1/decision"):
+            # m1's turn holds the bite's plan; it asks iff the plan asks m1.
+            assert {"J", "option", "p_wrong_m2"} <= set(q)
+            assert data["queried"] == (q["option"] in (1.0, 3.0))
+        else:
+            # m2's turn: what asking it saves against the cost of a question.
+            assert {"gain", "p_wrong_m1"} <= set(q)
+            assert data["queried"] == (q["gain"] > q["cost_ask"])
 
 
 def test_expected_cost_is_fitted_and_asks_at_the_retry_in_a_session(tmp_path: Path) -> None:
