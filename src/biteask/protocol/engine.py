@@ -280,6 +280,8 @@ class _Lockstep:
                 verdicts, ok = meal_verdicts(feats, verdicts, ok, recalled)
                 verdicts, ok = self._recalled(k, step, rows, verdicts, ok)
             queried[rows], correct[rows] = verdicts.queried, ok
+            if k == 0 and block.start in self.turn_context:
+                self._m1_informed(block, step, rows, verdicts.queried)
             if first is not None:
                 for key in tags_of(block.stages[0].rule).first_step_metrics:
                     first.setdefault(key, np.full(n, np.nan))[rows] = verdicts.quantities[key]
@@ -402,6 +404,12 @@ class _Lockstep:
         ask1, ask2, quantities = planner.plan(feats, m2, m2_told, w[rows])
         self.planned[lanes] = ask2
         return Verdicts(ask1, quantities)
+
+    def _m1_informed(self, block: Block, step: _Step, rows: slice, asked: BoolArray) -> None:
+        """m2's turn reads whether m1's label is the person's: asked, or remembered."""
+        m1_lanes, m1, _ = self.turn_context[block.start]
+        known = self.memory.recall(0, step.run_of[rows], step.inst[rows]) & self.memory.enabled
+        self.turn_context[block.start] = (m1_lanes, m1, asked | known)
 
     def _in_turn(
         self,
