@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 from biteask.cli import app
 from biteask.live.log import SessionLog
 from biteask.live.questions import because, confirm_question, missed_reason
+from live_testkit import missed_once
 from web_server import ServeProcess
 
 TINY = (
@@ -151,14 +152,7 @@ def test_a_served_meal_decides_expected_cost_bite_in_turn(tmp_path: Path) -> Non
 
 
 def test_expected_cost_is_fitted_and_asks_at_the_retry_in_a_session(tmp_path: Path) -> None:
-    db = tmp_path / "s.db"
-    args = ["session", "--db", str(db), "--rule-m1", "expected_cost"]
-    args += ["--rule-m2", "expected_cost", "--outcome", "person"]
-    # "2": missed at the first attempt; then the first choice to every question.
-    done = CliRunner().invoke(app, args, input="2\n" + "1\n" * 40)
-    assert done.exit_code == 0, done.output
-    with SessionLog.open(db) as log:
-        decided = {e.key: e.data for e in log.events("decision")}
+    decided = missed_once(tmp_path, "expected_cost")
     first, retry = decided["bite-1/t-1/m1/decision"], decided["bite-1/t-2/m1/decision"]
     for d in (first, retry):
         q = d["quantities"]

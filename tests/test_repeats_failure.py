@@ -11,10 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from biteask.backends.simulated.backend import SimulatedBackend
-from biteask.cli import app
 from biteask.foods import default_catalog, load_dishes
 from biteask.live.history import item_history
 from biteask.live.log import SessionLog
@@ -23,6 +21,7 @@ from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.protocol.tried import TriedAnswers, chain, roots
 from biteask.rules import ItemHistory, Rule, TimestepFeatures, Verdicts
 from biteask.spec import M1, M2
+from live_testkit import missed_once
 
 
 class RepeatSpy(Rule):
@@ -41,7 +40,7 @@ class RepeatSpy(Rule):
 
 def _protocol(keep_tables: bool = True, seed: int = 2) -> object:
     catalog = default_catalog()
-    config = ProtocolConfig(rules=(RepeatSpy,), seed=seed)  # type: ignore[arg-type]
+    config = ProtocolConfig(rules=(RepeatSpy,), seed=seed)
     backend = SimulatedBackend(catalog, seed=seed)
     return run_protocol(backend, load_dishes(catalog), catalog, config, keep_tables=keep_tables)
 
@@ -166,14 +165,7 @@ def test_item_history_needs_a_failure_to_repeat() -> None:
 
 
 def test_expected_cost_bite_decides_in_turn_in_a_session(tmp_path: Path) -> None:
-    db = tmp_path / "s.db"
-    args = ["session", "--db", str(db), "--rule-m1", "expected_cost_bite"]
-    args += ["--rule-m2", "expected_cost_bite", "--outcome", "person"]
-    # "2": missed at the first attempt; then the first choice to every question.
-    done = CliRunner().invoke(app, args, input="2\n" + "1\n" * 60)
-    assert done.exit_code == 0, done.output
-    with SessionLog.open(db) as log:
-        decided = {e.key: e.data for e in log.events("decision")}
+    decided = missed_once(tmp_path, "expected_cost_bite")
     m1, m2 = decided["bite-1/t-2/m1/decision"], decided["bite-1/t-2/m2/decision"]
     # m1 decided with first (the bite's plan: J and its option), m2 with second (the gain).
     assert {"J", "option", "p_wrong_m2"} <= set(m1["quantities"])
