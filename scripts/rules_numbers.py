@@ -377,12 +377,13 @@ def plot(docs: dict[str, Any], path: Path) -> Path:
         ax.set_ylim(0, 1.05)
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    # Two rows: one row of every rule ran off the figure's edge.
+    fig.legend(handles, labels, loc="lower center", ncol=(len(labels) + 1) // 2, fontsize=8)
     fig.suptitle(
         "SIMULATED: every rule (conformal rules over α), 95% CIs of the means; random "
         "asking over p; the oracle; grey dashes: the paper's best SR"
     )
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     fig.savefig(path, dpi=110, metadata={"Software": None})
     plt.close(fig)
     return path
@@ -447,8 +448,14 @@ def main() -> int:
     group.add_argument("--check", action="store_true", help="exit 1 if README.md differs")
     group.add_argument("--probe", action="store_true", help="the block over PROBE_SEEDS, as JSON")
     parser.add_argument("--plot", type=Path, help="also draw the Pareto figure here")
+    group.add_argument(
+        "--replot", type=Path, help="only draw the figure here, from the stored numbers"
+    )
     parser.add_argument("--seeds", type=int, default=len(SEEDS), help="seeds 0…N−1 (default 200)")
     args = parser.parse_args()
+    if args.replot is not None:
+        plot(read_store(SCRIPT)["inputs"], args.replot)
+        return 0
     if args.probe:
         print(probe_output(SCRIPT, block(documents(PROBE_SEEDS))))
         return 0

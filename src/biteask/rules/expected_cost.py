@@ -147,7 +147,7 @@ class ExpectedCost(Rule):
 
     name = "expected_cost"
     title = "EXPECTED COST"
-    colour = "tab:pink"
+    colour = "magenta"
     marker = "*"
     tags = RuleTags(knob="cost_ratio", knob_grid=COST_RATIO_GRID)
     #: (a, b): logit P(wrong) = a + b · log((100 − c*)/c*).

@@ -120,7 +120,7 @@ class ExpectedCostBite(ExpectedCost):
 
     name = "expected_cost_bite"
     title = "EXPECTED COST (BITE)"
-    colour = "tab:brown"
+    colour = "teal"
     marker = "X"
     tags = RuleTags(knob="cost_ratio", knob_grid=COST_RATIO_GRID, plans_bite=True, fits_bite=True)
     #: Both modules' models, (m1's, m2's).

@@ -46,7 +46,7 @@ class AskAtRetry(Rule):
 
     name = "ask_at_retry"
     title = "ASK AT RETRY"
-    colour = "tab:brown"
+    colour = "darkgoldenrod"
     marker = "P"
     tags = RuleTags(knob="k", knob_grid=(2, 3, 4, 5))
 
