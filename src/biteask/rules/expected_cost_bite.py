@@ -160,16 +160,27 @@ class ExpectedCostBite(ExpectedCost):
         except AttributeError:
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
         p1, p2 = first_attempt_p(model1, m1.c_star), first_attempt_p(model2, m2.c_star)
+        return self._bite(m1, p1, p2, m2.asked, m2.repeats_failure)
+
+    def _bite(
+        self,
+        m1: TimestepFeatures,
+        p1: FloatArray,
+        p2: FloatArray,
+        asked2: BoolArray | None,
+        repeats2: BoolArray | None,
+    ) -> BiteRisks:
+        """The bite's risks from p₁, p₂, m1's history and m2's (whether it asked about the
+        item before, whether its answer repeats a failed one): Bayes' blame at a retry."""
         none = np.zeros(p1.shape, dtype=bool)
         if m1.failures is None:
             return BiteRisks(p1, p2, p1, p2, p1, none)
         asked1 = none if m1.asked is None else m1.asked
-        asked2 = none if m2.asked is None else m2.asked
-        b1, b2 = blamed(p1, p2, asked1, asked2)
+        b1, b2 = blamed(p1, p2, asked1, none if asked2 is None else asked2)
         retry, keep = m1.failures >= 1, self.persistence
         # Without the answers tried (an older log), every retry is taken to repeat.
         rep1 = retry if m1.repeats_failure is None else retry & m1.repeats_failure
-        rep2 = retry if m2.repeats_failure is None else retry & m2.repeats_failure
+        rep2 = retry if repeats2 is None else retry & repeats2
         r1 = np.where(rep1, keep * b1 + (1 - keep) * p1, p1)
         r2 = np.where(rep2, keep * b2 + (1 - keep) * p2, p2)
         return BiteRisks(p1, p2, r1, r2, np.where(rep1, b1, p1), rep1 & rep2)
@@ -204,16 +215,7 @@ class ExpectedCostBite(ExpectedCost):
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
         p1 = first_attempt_p(model1, m1.c_star)
         p2 = np.full(p1.shape, self.m2_told_risk_)
-        none = np.zeros(p1.shape, dtype=bool)
-        if m1.failures is None:
-            return BiteRisks(p1, p2, p1, p2, p1, none)
-        asked1 = none if m1.asked is None else m1.asked
-        b1, b2 = blamed(p1, p2, asked1, none if m2_asked is None else m2_asked)
-        retry, keep = m1.failures >= 1, self.persistence
-        rep = retry if m1.repeats_failure is None else retry & m1.repeats_failure
-        r1 = np.where(rep, keep * b1 + (1 - keep) * p1, p1)
-        r2 = np.where(rep, keep * b2 + (1 - keep) * p2, p2)
-        return BiteRisks(p1, p2, r1, r2, np.where(rep, b1, p1), rep)
+        return self._bite(m1, p1, p2, m2_asked, m1.repeats_failure)
 
     def first(
         self, m1: TimestepFeatures, workload: FloatArray, m2_asked: BoolArray | None = None
