@@ -38,9 +38,22 @@ class RepeatSpy(Rule):
         return Verdicts(repeats.copy(), quantities)
 
 
-def _protocol(keep_tables: bool = True, seed: int = 2) -> object:
+class AskFirstSpy(RepeatSpy):
+    """m1 asks at the first attempt (m2, told the person's label, acts), then as RepeatSpy:
+    a retry after m2 failed follows an attempt at which m1 asked and tried nothing."""
+
+    name = "ask_first_spy"
+
+    def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
+        spied = super().decide_many(features, workload)
+        assert features.attempt is not None and features.upstream_asked is not None
+        first = (features.attempt == 1) & ~features.upstream_asked
+        return Verdicts(spied.queried | first, spied.quantities)
+
+
+def _protocol(keep_tables: bool = True, seed: int = 2, spy: type[Rule] = RepeatSpy) -> object:
     catalog = default_catalog()
-    config = ProtocolConfig(rules=(RepeatSpy,), seed=seed)
+    config = ProtocolConfig(rules=(spy,), seed=seed)
     backend = SimulatedBackend(catalog, seed=seed)
     return run_protocol(backend, load_dishes(catalog), catalog, config, keep_tables=keep_tables)
 
@@ -75,8 +88,10 @@ def test_alone_a_module_repeats_exactly_the_answers_it_acted_on_and_they_are_wro
     assert seen_repeat
 
 
-def test_end_to_end_m1_repeats_its_answers_and_m2_the_pair(spied: object) -> None:
-    ends = [t for t in spied.tables if t.mode == "end_to_end"]  # type: ignore[attr-defined]
+@pytest.mark.parametrize("spy", [RepeatSpy, AskFirstSpy])
+def test_end_to_end_m1_repeats_its_answers_and_m2_the_pair(spy: type[Rule]) -> None:
+    result = _protocol(spy=spy)
+    ends = [t for t in result.tables if t.mode == "end_to_end"]  # type: ignore[attr-defined]
     m1, m2 = ends[0], ends[1]
     assert (m1.module, m2.module) == ("m1", "m2")
     rep1, rep2 = (t.quantities["repeats"].astype(bool) for t in (m1, m2))
@@ -94,7 +109,13 @@ def test_end_to_end_m1_repeats_its_answers_and_m2_the_pair(spied: object) -> Non
                     assert rep2[r]
             if rep2[r]:
                 assert any(not m2.queried[e] and m2.answer[e] == m2.answer[r] for e in rows[:k])
-    assert rep1.any() and rep2.any()
+    assert rep2.any()
+    if spy is AskFirstSpy:
+        # m1 asked at every first attempt: at a second attempt it has tried nothing yet.
+        second = m1.timestep == 2
+        assert second.any() and not rep1[second].any()
+    else:
+        assert rep1.any()
 
 
 def test_metrics_only_runs_see_the_same_repeats(spied: object) -> None:
