@@ -49,6 +49,7 @@ from playwright.sync_api import (  # noqa: E402
 )
 
 from biteask.live.log import Event, SessionLog  # noqa: E402
+from live_testkit import ALWAYS, TINY  # noqa: E402
 from web_server import ServeProcess  # noqa: E402
 
 # The test modules take Playwright's names from here, so that this module's skip comes first.
@@ -62,18 +63,10 @@ CHROMIUM_ARGS = (
     "--disable-sync",
 )
 
-#: The dish every flow eats: two items, so a meal is two bites.
-TINY_DISH = """schema = "biteask.dishes/1"
-
-[[dishes]]
-name = "tiny"
-split = "test"
-description = "Two items."
-items = ["banana", "strawberry"]
-"""
-
-#: Every step asks; the person says whether a bite was got, so a meal's length is known.
-ASK_EVERYTHING = ("--rule-m1", "always", "--rule-m2", "always", "--outcome", "person")
+#: The dish every flow eats (two items, so a meal is two bites), and every step asking
+#: with the person saying whether a bite was got, so a meal's length is known.
+TINY_DISH = TINY
+ASK_EVERYTHING = tuple(ALWAYS)
 
 #: Runs before the page's own scripts: the speech stub and the scan-highlight clock.
 INIT_SCRIPT = """
