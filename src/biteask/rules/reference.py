@@ -44,7 +44,8 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
         z = x + np.uint64(0x9E3779B97F4A7C15)
         z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
         z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        return z ^ (z >> np.uint64(31))
+        finished: np.ndarray = z ^ (z >> np.uint64(31))
+        return finished
 
 
 def decision_draws(keys: np.ndarray, timesteps: int) -> FloatArray:
@@ -59,7 +60,8 @@ def decision_draws(keys: np.ndarray, timesteps: int) -> FloatArray:
     with np.errstate(over="ignore"):
         mixed = _splitmix64(base ^ _splitmix64(steps * np.uint64(0xD1B54A32D192ED03)))
     # The top 53 bits as a double in [0, 1).
-    return (mixed >> np.uint64(11)).astype(np.float64) / float(2**53)
+    unit: FloatArray = (mixed >> np.uint64(11)).astype(np.float64) / float(2**53)
+    return unit
 
 
 def module_draws(
