@@ -48,7 +48,7 @@ def installed_closure(root: str, extras: set[str]) -> dict[str, str]:
         for text in dist.requires or []:
             req = Requirement(text)
             # Evaluate the marker once with no extra, then once per extra asked for.
-            base: dict[str, str] = dict(default_environment())
+            base = {key: str(value) for key, value in default_environment().items()}
             envs = [{**base, "extra": e} for e in ("", *wanted)]
             if req.marker is not None and not any(req.marker.evaluate(env) for env in envs):
                 continue
