@@ -5,9 +5,10 @@
 vectorised fast path (the simulator's ``detect_foods``/``select_actions``),
 that fast path too, so the protocol runs exactly as it would on the inner
 backend. Each answer is appended to a
-:class:`~biteask.record.store.RecordingWriter` as it comes (one fsynced line
-per (instance, module, purpose, trial, input label); a key already there is
-not written twice), so a run killed midway keeps what it was answered.
+:class:`~biteask.record.store.RecordingWriter` as it comes (one line per
+(instance, module, purpose, trial, input label), fsynced once per response
+or fast-path call; a key already there is not written twice), so a run
+killed midway keeps what it was answered.
 
 An answer whose ``problem`` is set is no answer and is not written. The lines
 name the inner backend and model, carry its ``simulated`` flag (which a replay
@@ -153,8 +154,9 @@ class RecordingBackend:
         return answers
 
     def _keep(self, query: Query, answers: Sequence[Answer]) -> None:
-        for trial, answer in zip(query.trials, answers, strict=True):
-            self.write(query.image, query.module, query.purpose, trial, query.upstream, answer)
+        with self.writer.batch():  # one response's trials: one fsync
+            for trial, answer in zip(query.trials, answers, strict=True):
+                self.write(query.image, query.module, query.purpose, trial, query.upstream, answer)
 
     def write(
         self,
@@ -196,14 +198,15 @@ class RecordingBackend:
 
         def detect(requests: DetectionRequests, vocabulary: Vocabulary) -> OutputArrays:
             out = inner.detect_foods(requests, vocabulary)
-            for i, image in enumerate(requests.images):
-                for t in range(requests.n_trials):
-                    found = [
-                        out.output((i, t, d))
-                        for d in range(out.token_ids.shape[2])
-                        if out.token_ids[i, t, d, 0] != NO_TOKEN
-                    ]
-                    self.write(image, M1, requests.purpose, t, None, Answer(tuple(found)))
+            with self.writer.batch():  # one call's answers: one fsync
+                for i, image in enumerate(requests.images):
+                    for t in range(requests.n_trials):
+                        found = [
+                            out.output((i, t, d))
+                            for d in range(out.token_ids.shape[2])
+                            if out.token_ids[i, t, d, 0] != NO_TOKEN
+                        ]
+                        self.write(image, M1, requests.purpose, t, None, Answer(tuple(found)))
             return out
 
         return detect
@@ -215,15 +218,23 @@ class RecordingBackend:
 
         def select(requests: ActionRequests, vocabulary: Vocabulary) -> OutputArrays:
             out = inner.select_actions(requests, vocabulary)
-            for r in range(len(requests)):
-                image = requests.images[int(requests.image_index[r])]
-                target = image.items[int(requests.target_index[r])]
-                instance = image if image.target == target else replace(image, target=target)
-                answer = Answer((out.output(r),)) if out.token_ids[r, 0] != NO_TOKEN else Answer(())
-                trial = int(requests.trials[r])
-                self.write(
-                    instance, requests.module, requests.purpose, trial, requests.label(r), answer
-                )
+            with self.writer.batch():  # one call's answers: one fsync
+                for r in range(len(requests)):
+                    image = requests.images[int(requests.image_index[r])]
+                    target = image.items[int(requests.target_index[r])]
+                    instance = image if image.target == target else replace(image, target=target)
+                    answer = (
+                        Answer((out.output(r),)) if out.token_ids[r, 0] != NO_TOKEN else Answer(())
+                    )
+                    trial = int(requests.trials[r])
+                    self.write(
+                        instance,
+                        requests.module,
+                        requests.purpose,
+                        trial,
+                        requests.label(r),
+                        answer,
+                    )
             return out
 
         return select

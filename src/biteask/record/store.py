@@ -2,12 +2,14 @@
 
 Nothing here knows where answers come from: :class:`RecordingWriter` is what
 ``biteask record`` and :class:`~biteask.backends.recording.RecordingBackend`
-both append to, one fsynced line at a time.
+both append to, one line per sample, fsynced per line or per :meth:`RecordingWriter.batch`.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from biteask.errors import BiteaskInputError
@@ -70,6 +72,7 @@ class RecordingWriter:
                 self.samples[sample.key] = sample
         self.existing = len(self.samples)
         self.written = 0
+        self._deferred = 0  # depth of open batch() blocks: their lines sync once, at the end
         path.parent.mkdir(parents=True, exist_ok=True)
         self._handle = path.open("a", encoding="utf-8")
 
@@ -81,10 +84,31 @@ class RecordingWriter:
         if sample.key in self.samples:
             return
         self._handle.write(sample.to_line())
-        self._handle.flush()
-        os.fsync(self._handle.fileno())
+        if not self._deferred:
+            self._sync()
         self.samples[sample.key] = sample
         self.written += 1
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """Lines written inside are flushed and fsynced once, when the block ends.
+
+        For answers that came together (one response's trials, one call of a
+        vectorised fast path): a crash inside loses only answers that arrived
+        in that one piece, and a torn last line is cut on the next open. One
+        fsync per line made recording the simulator 86 % fsync.
+        """
+        self._deferred += 1
+        try:
+            yield
+        finally:
+            self._deferred -= 1
+            if not self._deferred:
+                self._sync()
+
+    def _sync(self) -> None:
+        self._handle.flush()
+        os.fsync(self._handle.fileno())
 
     def close(self) -> None:
         """Close the file."""
