@@ -309,21 +309,80 @@ def _subset(items: ItemSummary, mask: np.ndarray) -> ItemSummary:
 #: The negative log-likelihood (plus priors) as a function of the parameter vector.
 Loss = Callable[[FloatArray], float]
 
+#: The forward-difference step of scipy's own gradient (``approx_derivative``'s
+#: "2-point": ``sqrt(eps) · max(1, |x|)``), which these gradients replace.
+_STEP = math.sqrt(float(np.finfo(np.float64).eps))
 
-def _loss_function(items: ItemSummary, n_foods: int, n_dishes: int) -> Loss:
-    def loss(x: FloatArray) -> float:
-        food, clutter = x[5 : 5 + n_foods], x[5 + n_foods :]
-        mu = food[items.food] - clutter[items.dish]
-        ll = item_loglik(mu, [float(v) for v in x[:5]], items).sum()
+
+class PenalisedLoss:
+    """The loss of :func:`fit_latent`, its value and its gradient, for L-BFGS-B.
+
+    The log-likelihood is a sum over image-items, and an item reads only the
+    five scalars, its food's margin and its dish's clutter. So the gradient
+    needs 8 evaluations of :func:`item_loglik`, not one per parameter (35 and
+    more): one per scalar, one with every food's margin stepped at once (an
+    item moves with its own food only, so each item's change, summed by food,
+    is that food's difference), and one with every dish's clutter stepped.
+    Each difference is the forward difference scipy would take, but per item,
+    so no large total cancels against another; the priors' terms are exact.
+    """
+
+    def __init__(
+        self, items: ItemSummary, n_foods: int, bounds: Sequence[tuple[float, float]]
+    ) -> None:
+        self.items = items
+        self.n_foods = n_foods
+        self.n_dishes = len(bounds) - 5 - n_foods
+        self.upper = np.array([b[1] for b in bounds], dtype=np.float64)
+
+    def _parts(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        food, clutter = x[5 : 5 + self.n_foods], x[5 + self.n_foods :]
+        return food, clutter, food[self.items.food] - clutter[self.items.dish]
+
+    @staticmethod
+    def _prior(food: FloatArray, clutter: FloatArray) -> float:
         prior = (food**2).sum() / (2 * FOOD_PRIOR_SD**2)
-        prior += (clutter**2).sum() / (2 * CLUTTER_PRIOR_SD**2)
-        return float(-ll + prior)
+        return float(prior + (clutter**2).sum() / (2 * CLUTTER_PRIOR_SD**2))
 
-    return loss
+    def __call__(self, x: FloatArray) -> float:
+        food, clutter, mu = self._parts(x)
+        ll = item_loglik(mu, [float(v) for v in x[:5]], self.items).sum()
+        return float(-ll + self._prior(food, clutter))
+
+    def _steps(self, x: FloatArray) -> FloatArray:
+        """Forward steps, turned backward where a step would leave the upper bound."""
+        h = _STEP * np.maximum(1.0, np.abs(x))
+        return np.where(x + h > self.upper, -h, h)
+
+    def value_and_gradient(self, x: FloatArray) -> tuple[float, FloatArray]:
+        """The loss at ``x`` and its gradient (``jac=True`` for :func:`scipy.optimize.minimize`)."""
+        items = self.items
+        food, clutter, mu = self._parts(x)
+        scalars = [float(v) for v in x[:5]]
+        ll = item_loglik(mu, scalars, items)
+        total = float(ll.sum())
+        h = self._steps(x)
+        gradient = np.empty(len(x))
+        for j in range(5):
+            stepped = list(scalars)
+            stepped[j] += float(h[j])
+            gradient[j] = (total - float(item_loglik(mu, stepped, items).sum())) / h[j]
+        h_food, h_dish = h[5 : 5 + self.n_foods], h[5 + self.n_foods :]
+        by_food = item_loglik(mu + h_food[items.food], scalars, items) - ll
+        by_dish = item_loglik(mu - h_dish[items.dish], scalars, items) - ll
+        gradient[5 : 5 + self.n_foods] = (
+            -np.bincount(items.food, by_food, minlength=self.n_foods) / h_food
+            + food / FOOD_PRIOR_SD**2
+        )
+        gradient[5 + self.n_foods :] = (
+            -np.bincount(items.dish, by_dish, minlength=self.n_dishes) / h_dish
+            + clutter / CLUTTER_PRIOR_SD**2
+        )
+        return -total + self._prior(food, clutter), gradient
 
 
 def _minimise(
-    loss: Loss, x0: FloatArray, bounds: Sequence[tuple[float, float]]
+    loss: PenalisedLoss, x0: FloatArray, bounds: Sequence[tuple[float, float]]
 ) -> tuple[FloatArray, bool]:
     """The minimum of ``loss`` by L-BFGS-B from ``x0`` and from each of :data:`ERROR_STARTS`.
 
@@ -333,16 +392,22 @@ def _minimise(
     optimum they reach, everything is fitted again, and the lowest minimum
     is kept (with whether its optimiser converged).
     """
-    first = optimize.minimize(loss, x0, method="L-BFGS-B", bounds=bounds, options=_OPTIONS)
+    fit = loss.value_and_gradient
+    first = optimize.minimize(fit, x0, jac=True, method="L-BFGS-B", bounds=bounds, options=_OPTIONS)
     best: FloatArray = first.x
     best_loss, converged = float(first.fun), bool(first.success)
 
-    def scalars_only(e: FloatArray) -> float:
-        return loss(np.concatenate([e, first.x[5:]]))
+    def scalars_only(e: FloatArray) -> tuple[float, FloatArray]:
+        value, gradient = fit(np.concatenate([e, first.x[5:]]))
+        return value, gradient[:5]
 
     tries = [
         optimize.minimize(
-            scalars_only, np.array([*first.x[:2], *start]), method="L-BFGS-B", bounds=bounds[:5]
+            scalars_only,
+            np.array([*first.x[:2], *start]),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=bounds[:5],
         )
         for start in ERROR_STARTS
     ]
@@ -354,8 +419,9 @@ def _minimise(
             continue
         seen.append(r.x[2:5])
         again = optimize.minimize(
-            loss,
+            fit,
             np.concatenate([r.x, first.x[5:]]),
+            jac=True,
             method="L-BFGS-B",
             bounds=bounds,
             options=_OPTIONS,
@@ -366,7 +432,7 @@ def _minimise(
 
 
 def _hold_at_boundary(
-    loss: Loss, x: FloatArray, bounds: Sequence[tuple[float, float]]
+    loss: PenalisedLoss, x: FloatArray, bounds: Sequence[tuple[float, float]]
 ) -> tuple[FloatArray, dict[str, float]]:
     """Each of :data:`BOUNDARY_NULL` held at its lower bound unless the data reject that.
 
@@ -383,7 +449,14 @@ def _hold_at_boundary(
             continue
         trial = [*fixed[:i], (low, low), *fixed[i + 1 :]]  # (one held before stays held)
         start = np.concatenate([x[:i], [low], x[i + 1 :]])
-        result = optimize.minimize(loss, start, method="L-BFGS-B", bounds=trial, options=_OPTIONS)
+        result = optimize.minimize(
+            loss.value_and_gradient,
+            start,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=trial,
+            options=_OPTIONS,
+        )
         statistic = max(0.0, 2.0 * (float(result.fun) - loss(x)))
         if statistic < BOUNDARY_CRITICAL:
             x, held[name], fixed = result.x, statistic, trial
@@ -415,13 +488,13 @@ def fit_latent(obs: Sequence[ItemObservations], temperature: float, call_noise: 
     foods = sorted({o.food for o in obs})
     dishes = sorted({o.dish for o in obs})
     items = summarise(obs, temperature, call_noise, foods, dishes)
-    loss = _loss_function(items, len(foods), len(dishes))
-    right = ~items.stuck & ~items.censored
-    start = float(np.median(items.lead[right])) if right.any() else 1.0
     n_foods = len(foods)
-    x0 = np.concatenate([[1.0, 0.1, 0.1, 1.0, 0.5], np.full(n_foods, start), np.zeros(len(dishes))])
     bounds = [RANGES[name] for name in SCALARS[1:]] + [(-40.0, 40.0)] * n_foods
     bounds += [(-20.0, 20.0)] * len(dishes)
+    loss = PenalisedLoss(items, n_foods, bounds)
+    right = ~items.stuck & ~items.censored
+    start = float(np.median(items.lead[right])) if right.any() else 1.0
+    x0 = np.concatenate([[1.0, 0.1, 0.1, 1.0, 0.5], np.full(n_foods, start), np.zeros(len(dishes))])
     x, converged = _minimise(loss, x0, bounds)
     x, held = _hold_at_boundary(loss, x, bounds)
     free = np.array([SCALARS[i + 1] not in held for i in range(5)] + [True] * (len(x) - 5))
