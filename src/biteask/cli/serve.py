@@ -9,14 +9,19 @@ name this machine's LAN addresses and 127.0.0.1, which a tablet can open.
 ``/`` leads to the meal.
 Needs the ``[live]`` extra (FastAPI, uvicorn, Jinja2, sse-starlette).
 
-Exit codes: 2 bad input; after Ctrl-C, 130 (uvicorn passes the signal on), after
-SIGTERM, 0. Either way every robot is stopped and every log closed first.
+Exit codes: 2 bad input; after Ctrl-C (SIGINT), 130; after SIGTERM, 0. Either
+way every robot is stopped and every log closed first. The code is set from
+the signal the server received (:class:`_SignalledServer`), not left to
+uvicorn's re-raise of it through asyncio's own Ctrl-C handler.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import signal
+import socket
 from pathlib import Path
+from types import FrameType
 from typing import TYPE_CHECKING, Annotated
 
 import typer
@@ -55,6 +60,8 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, live_modules
 
 if TYPE_CHECKING:
+    import uvicorn
+
     from biteask.web.hub import HubSettings, SessionHub
     from biteask.web.security import Access
 
@@ -232,11 +239,40 @@ def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
         console.file.flush()
 
     app = create_app(hub, access, on_ready=ready)
-    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
     try:
-        server.run(sockets=[sock])
+        _run_until_signalled(uvicorn.Config(app, host=host, port=port, log_level="warning"), sock)
     finally:
         sock.close()
+
+
+#: Exit code after Ctrl-C (128 + SIGINT), as a shell reports it.
+EXIT_INTERRUPTED = 130
+
+
+def _run_until_signalled(config: uvicorn.Config, sock: socket.socket) -> None:
+    """Serve until a signal; Ctrl-C (SIGINT) ends in exit 130, SIGTERM in 0.
+
+    uvicorn passes a signal on by raising it again once it has shut down, and
+    under asyncio that lands in asyncio's own Ctrl-C handler, which only turns
+    it into KeyboardInterrupt by cancelling the main task: a loaded machine
+    saw exit 0 after Ctrl-C. So the signals uvicorn received are remembered
+    here, and the code follows from them.
+    """
+    import uvicorn
+
+    received: list[int] = []
+
+    class SignalledServer(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+            received.append(sig)
+            super().handle_exit(sig, frame)
+
+    try:
+        SignalledServer(config).run(sockets=[sock])
+    except KeyboardInterrupt:
+        raise typer.Exit(code=EXIT_INTERRUPTED) from None
+    if signal.SIGINT in received:
+        raise typer.Exit(code=EXIT_INTERRUPTED)
 
 
 def register(app: typer.Typer) -> None:
