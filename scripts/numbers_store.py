@@ -1,7 +1,7 @@
-"""The committed summary behind a generated README block, and how a test checks it cheaply.
+"""The committed summary behind a generated block of numbers, and how a test checks it cheaply.
 
 ``scripts/readme_numbers.py`` and ``scripts/rules_numbers.py`` each compute the
-numbers of one README block from 200-seed studies (minutes). ``--write`` runs
+numbers of one block of docs/results.md from 200-seed studies (minutes). ``--write`` runs
 them once and keeps, in a small JSON file beside the script
 (``scripts/<name>.json``):
 
@@ -14,7 +14,7 @@ them once and keeps, in a small JSON file beside the script
   ``biteask/data/*``), as the probe's process found them; of a module, its
   syntax tree without docstrings (a comment or docstring edit is no change).
 
-A test then checks, in seconds: the README block is the one rendered from
+A test then checks, in seconds: the block is the one rendered from
 ``inputs``; the probe recomputed now (a few seeds, in a fresh process) is the
 same text; and no file of ``code`` changed. What it does not do is rerun the
 200 seeds: a change that leaves the probe's seeds alone but moves the others

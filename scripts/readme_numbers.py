@@ -1,19 +1,20 @@
-"""The numbers README.md publishes, computed here and nowhere else.
+"""The paper's rules' numbers that docs/results.md publishes, computed here and nowhere else.
 
-README.md holds one generated block between ``<!-- numbers:begin -->`` and
+docs/results.md holds one generated block between ``<!-- numbers:begin -->`` and
 ``<!-- numbers:end -->``: Table II and the end-to-end results as means and
 intervals over seeds 0–199 of ``biteask study``, and the simulator's targets
 (``biteask.backends.simulated.check``) as means over the same seeds. Nothing in it is typed
 by hand.
 
-``--write`` runs the studies (minutes), puts the block into README.md and
+``--write`` runs the studies (minutes), puts the block into docs/results.md and
 keeps what it was rendered from in ``scripts/readme_numbers.json``, with the
 same block over seeds 0–2 and the hashes of the code it came from (see
 ``scripts/numbers_store.py``). ``tests/test_readme_numbers.py`` checks the
-README against that file and recomputes only the three seeds.
+block against that file and recomputes only the three seeds. (The script's
+name is from when the block lived in the README.)
 
 Run: ``python scripts/readme_numbers.py`` (print the block),
-``--write`` (README.md and the JSON), ``--check`` (exit 1 if README.md differs
+``--write`` (docs/results.md and the JSON), ``--check`` (exit 1 if it differs
 from a full recomputation), ``--probe`` (the three-seed block and the code's
 hashes, as JSON: what the test runs).
 """
@@ -38,7 +39,8 @@ from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store
 
 SCRIPT = Path(__file__).resolve()
-README = SCRIPT.parent.parent / "README.md"
+#: The page that holds the block.
+DOC = SCRIPT.parent.parent / "docs" / "results.md"
 BEGIN, END = "<!-- numbers:begin -->", "<!-- numbers:end -->"
 SEEDS = tuple(range(200))
 #: The seeds the test recomputes (the block over these is kept in the JSON).
@@ -268,7 +270,7 @@ def compute(seeds: tuple[int, ...]) -> dict[str, Any]:
 
 
 def render(inputs: dict[str, Any]) -> str:
-    """The generated README block, markers included, from :func:`compute`'s inputs."""
+    """The generated block, markers included, from :func:`compute`'s inputs."""
     doc = inputs["study"]
     n = doc["seeds"]["count"]
     lines = [
@@ -297,7 +299,7 @@ def replace_block(text: str, new_block: str) -> str:
     """``text`` with its generated block replaced by ``new_block``."""
     start, end = text.find(BEGIN), text.find(END)
     if start < 0 or end < start:
-        raise ValueError(f"README.md has no {BEGIN} … {END} block")
+        raise ValueError(f"{DOC.name} has no {BEGIN} … {END} block")
     return text[:start] + new_block + text[end + len(END) :]
 
 
@@ -307,14 +309,14 @@ def block(seeds: tuple[int, ...] = SEEDS) -> str:
 
 
 def write() -> None:
-    """Compute over SEEDS, keep what the block reads (and the probe) in the JSON, write README."""
+    """Compute over SEEDS, keep what the block reads (and the probe) in the JSON, write the doc."""
     inputs = Reads(compute(SEEDS))
     new = render(inputs)
     kept = inputs.kept()
     if render(kept) != new:  # pragma: no cover - a renderer that tests keys without reading them
         raise RuntimeError("the block rendered from the kept inputs differs from the full one")
     write_store(SCRIPT, kept, run_probe(SCRIPT))
-    README.write_text(replace_block(README.read_text(encoding="utf-8"), new), encoding="utf-8")
+    DOC.write_text(replace_block(DOC.read_text(encoding="utf-8"), new), encoding="utf-8")
 
 
 def committed_block() -> str:
@@ -325,8 +327,8 @@ def committed_block() -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--write", action="store_true", help="write README.md and the JSON")
-    group.add_argument("--check", action="store_true", help="exit 1 if README.md differs")
+    group.add_argument("--write", action="store_true", help="write docs/results.md and the JSON")
+    group.add_argument("--check", action="store_true", help="exit 1 if docs/results.md differs")
     group.add_argument("--probe", action="store_true", help="the block over PROBE_SEEDS, as JSON")
     args = parser.parse_args()
     if args.probe:
@@ -339,8 +341,8 @@ def main() -> int:
     if not args.check:
         print(new)
         return 0
-    if replace_block(README.read_text(encoding="utf-8"), new) != README.read_text(encoding="utf-8"):
-        print("README.md's numbers are stale: run python scripts/readme_numbers.py --write")
+    if replace_block(DOC.read_text(encoding="utf-8"), new) != DOC.read_text(encoding="utf-8"):
+        print("docs/results.md's numbers are stale: run python scripts/readme_numbers.py --write")
         return 1
     return 0
 

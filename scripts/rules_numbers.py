@@ -1,6 +1,6 @@
-"""The numbers of README.md's "Rules beyond the paper" section, computed here and nowhere else.
+"""The numbers of docs/results.md's "Rules beyond the paper", computed here and nowhere else.
 
-README.md holds one generated block between ``<!-- rules-numbers:begin -->``
+docs/results.md holds one generated block between ``<!-- rules-numbers:begin -->``
 and ``<!-- rules-numbers:end -->``: every rule's SR and questions on the test
 dishes (means over seeds 0–199 with the 95% CI of the mean), the questions
 each rule needs at the paper's best test SR, the conformal guarantee's terms
@@ -8,11 +8,11 @@ on the holdout split, and the repeat-question rate with and without memory.
 The Pareto figure (``docs/rules-pareto.png``) is drawn from the same numbers
 with ``--plot``.
 
-``--write`` runs the studies (minutes), puts the block into README.md and
+``--write`` runs the studies (minutes), puts the block into docs/results.md and
 keeps what it was rendered from in ``scripts/rules_numbers.json``, with the
 same block over seeds 0–1 and the hashes of the code it came from (see
 ``scripts/numbers_store.py``). ``tests/test_rules_numbers.py`` checks the
-README against that file and recomputes only the two seeds.
+block against that file and recomputes only the two seeds.
 
 "Questions at the paper's best SR": the target is the highest mean test SR of
 the paper's rules (the baseline included); the best paper rule is the one
@@ -21,8 +21,8 @@ is traced over α ∈ ALPHAS (its points joined in order of questions, linearly
 interpolated); a rule without a knob is one point, and needs its own
 questions if its SR reaches the target, else it does not reach it.
 
-Run: ``python scripts/rules_numbers.py`` (print the block), ``--write`` (README.md
-and the JSON), ``--check`` (exit 1 if README.md differs from a full
+Run: ``python scripts/rules_numbers.py`` (print the block), ``--write``
+(docs/results.md and the JSON), ``--check`` (exit 1 if it differs from a full
 recomputation), ``--plot PATH``, ``--probe`` (the two-seed block and the code's
 hashes, as JSON: what the test runs).
 """
@@ -42,7 +42,8 @@ from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store
 
 SCRIPT = Path(__file__).resolve()
-README = SCRIPT.parent.parent / "README.md"
+#: The page that holds the block (and readme_numbers.py's).
+DOC = SCRIPT.parent.parent / "docs" / "results.md"
 FIGURE = Path(__file__).resolve().parent.parent / "docs" / "rules-pareto.png"
 BEGIN, END = "<!-- rules-numbers:begin -->", "<!-- rules-numbers:end -->"
 SEEDS = tuple(range(200))
@@ -424,7 +425,7 @@ def replace_block(text: str, new_block: str) -> str:
 
 
 def write(seeds: Sequence[int], figure: Path | None) -> None:
-    """Compute, keep what the block (and the figure) read in the JSON, write README.md."""
+    """Compute, keep what the block (and the figure) read in the JSON, write the doc."""
     docs = Reads(documents(seeds))
     new_block = block(docs)
     if figure is not None:
@@ -433,7 +434,7 @@ def write(seeds: Sequence[int], figure: Path | None) -> None:
     if block(kept) != new_block:  # pragma: no cover - a renderer testing keys it does not read
         raise RuntimeError("the block rendered from the kept inputs differs from the full one")
     write_store(SCRIPT, kept, run_probe(SCRIPT))
-    README.write_text(replace_block(README.read_text(encoding="utf-8"), new_block), "utf-8")
+    DOC.write_text(replace_block(DOC.read_text(encoding="utf-8"), new_block), "utf-8")
 
 
 def committed_block() -> str:
@@ -444,8 +445,8 @@ def committed_block() -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--write", action="store_true", help="write README.md and the JSON")
-    group.add_argument("--check", action="store_true", help="exit 1 if README.md differs")
+    group.add_argument("--write", action="store_true", help="write docs/results.md and the JSON")
+    group.add_argument("--check", action="store_true", help="exit 1 if docs/results.md differs")
     group.add_argument("--probe", action="store_true", help="the block over PROBE_SEEDS, as JSON")
     parser.add_argument("--plot", type=Path, help="also draw the Pareto figure here")
     group.add_argument(
@@ -468,7 +469,7 @@ def main() -> int:
     if args.plot is not None:
         plot(docs, args.plot)
     if args.check:
-        text = README.read_text(encoding="utf-8")
+        text = DOC.read_text(encoding="utf-8")
         return 0 if replace_block(text, new_block) == text else 1
     sys.stdout.write(new_block + "\n")
     return 0

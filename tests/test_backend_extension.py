@@ -115,7 +115,7 @@ def test_a_plugin_registers_the_backend_by_entry_point(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # What `pip install` of a plugin leaves on sys.path: a dist-info folder whose
-    # entry_points.txt names the factory (the pyproject line of the README).
+    # entry_points.txt names the factory (the pyproject line of docs/extending.md).
     info = tmp_path / "truth_plugin-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: truth-plugin\nVersion: 0.1\n")

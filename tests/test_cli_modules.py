@@ -132,11 +132,12 @@ def test_a_three_module_study_is_the_same_in_worker_processes(tmp_path: Path) ->
     assert runs["serial"] == runs["process"]
 
 
-def test_the_readme_quotes_the_three_module_run_of_seed_0(three: Path) -> None:
-    # The README's sentence on `reproduce --modules examples/three_modules.toml` (seed 0).
+def test_the_docs_quote_the_three_module_run_of_seed_0(three: Path) -> None:
+    # docs/extending.md's sentence on `reproduce --modules examples/three_modules.toml` (seed 0).
     ends = json.loads((three / "results.json").read_text(encoding="utf-8"))["end_to_end"]
     rules = ("baseline", "rule_1a", "rule_1b", "rule_2")
     sr = [f"{ends[rule]['test']['SR']:.2f}" for rule in rules]
-    readme = " ".join((EXAMPLE.parents[1] / "README.md").read_text(encoding="utf-8").split())
+    page = (EXAMPLE.parents[1] / "docs" / "extending.md").read_text(encoding="utf-8")
+    words = " ".join(page.split())
     said = f"the end-to-end test SR is {sr[0]} for the baseline and {sr[1]}, {sr[2]}, {sr[3]} for"
-    assert said in readme
+    assert said in words

@@ -1,6 +1,7 @@
-"""README.md publishes numbers; this keeps them equal to what the code computes.
+"""docs/results.md publishes numbers; this keeps them equal to what the code computes.
 
-What it checks, and what not: the block in README.md is the one rendered from
+What it checks, and what not: the paper's rules' block in docs/results.md
+(which the README's short table quotes) is the one rendered from
 ``scripts/readme_numbers.json`` (the 200-seed studies' numbers, kept by
 ``python scripts/readme_numbers.py --write``); the same block over seeds 0–2,
 recomputed now in a fresh process, is the one kept in that file; and no file the
@@ -8,7 +9,9 @@ numbers come from (the script, every ``biteask`` module the computation
 imports, ``biteask/data``) changed since. It does not rerun the 200 seeds: a
 change to the code fails here through its file's hash even when only later
 seeds would move, and the cure for either failure is one command,
-``python scripts/readme_numbers.py --write``.
+``python scripts/readme_numbers.py --write``. It also runs the Python examples of
+docs/python-api.md and docs/extending.md. (The file's name is from when the
+block lived in README.md.)
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from types import ModuleType
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results.md"
 REGENERATE = "python scripts/readme_numbers.py --write"
 
 
@@ -37,9 +41,10 @@ def _script() -> ModuleType:
     return module
 
 
-def test_readme_block_is_the_one_rendered_from_the_committed_numbers() -> None:
+def test_the_results_block_is_the_one_rendered_from_the_committed_numbers() -> None:
     script = _script()
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert script.DOC == RESULTS
+    text = RESULTS.read_text(encoding="utf-8")
     # On failure: python scripts/readme_numbers.py --write
     assert text == script.replace_block(text, script.committed_block()), REGENERATE
 
@@ -61,18 +66,19 @@ def test_the_block_is_replaced_between_its_markers_only() -> None:
     assert script.replace_block(text, "NEW") == "before\nNEW\nafter\n"
 
 
-def _python_blocks() -> list[str]:
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    api = text[text.index("## Python API") : text.index("## Choices where the paper is silent")]
-    return [part.split("```", 1)[0] for part in api.split("```python\n")[1:]]
+def _python_blocks(page: str) -> list[str]:
+    text = (ROOT / "docs" / page).read_text(encoding="utf-8")
+    return [part.split("```", 1)[0] for part in text.split("```python\n")[1:]]
 
 
-def test_readme_python_examples_print_what_their_comments_say() -> None:
+@pytest.mark.parametrize(("page", "values"), [("python-api.md", 8), ("extending.md", 2)])
+def test_the_python_examples_print_what_their_comments_say(page: str, values: int) -> None:
+    # Each page runs in a namespace of its own, its blocks in order (as a reader would).
     import ast
 
     namespace: dict[str, object] = {}
     checked = 0
-    for block in _python_blocks():
+    for block in _python_blocks(page):
         for line in block.splitlines():
             code, _, comment = line.partition("  # ")
             if not code.strip() or "..." in code:
@@ -82,15 +88,15 @@ def test_readme_python_examples_print_what_their_comments_say() -> None:
             except (ValueError, SyntaxError):
                 expected = None
             try:
-                compiled = compile(code.strip(), "README.md", "eval")
+                compiled = compile(code.strip(), page, "eval")
             except SyntaxError:
-                exec(compile(code.strip(), "README.md", "exec"), namespace)
+                exec(compile(code.strip(), page, "exec"), namespace)
                 continue
             value = eval(compiled, namespace)
             if expected is not None:
-                assert value == expected, f"README: {line.strip()}"
+                assert value == expected, f"{page}: {line.strip()}"
                 checked += 1
-    assert checked >= 8  # the examples whose comments give their value
+    assert checked >= values  # the examples whose comments give their value
 
 
 def test_only_what_the_block_reads_is_kept() -> None:

@@ -237,12 +237,12 @@ def test_runs_put_side_by_side_must_share_their_seeds(
     assert "nope" in capsys.readouterr().err
 
 
-def test_the_readme_goals_table_is_the_committed_measurement() -> None:
-    # README's "On every profile, at issue 18's targets" table, row by row, from
+def test_the_results_goals_table_is_the_committed_measurement() -> None:
+    # docs/results.md's "On every profile, at issue 18's targets" table, row by row, from
     # scripts/retry_goals.json (the 200-seed run): best rule, random, oracle, × random.
     root = Path(__file__).resolve().parents[1]
     measured = json.loads((root / "scripts" / "retry_goals.json").read_text(encoding="utf-8"))
-    readme = (root / "README.md").read_text(encoding="utf-8")
+    results = (root / "docs" / "results.md").read_text(encoding="utf-8")
     for profile, scopes in measured["profiles"].items():
         cells = []
         for scope in ("m1", "m2", "end_to_end"):
@@ -250,4 +250,4 @@ def test_the_readme_goals_table_is_the_committed_measurement() -> None:
             best = rules[scopes[scope]["best"]]
             q = [best["questions"], rules["random"]["questions"], rules["oracle"]["questions"]]
             cells.append(", ".join(f"{x:.2f}" for x in q) + f" ({best['ratio_random']:.2f}×)")
-        assert f"| {profile} | {' | '.join(cells)} |" in readme
+        assert f"| {profile} | {' | '.join(cells)} |" in results

@@ -17,7 +17,7 @@ on the calibration dish and every module has TN = 2 there):
            → 4 timesteps, 2 successes, SR 0.50; N_q 1 timestep, questions 2;
              TP 1 (B t2), FN 2 (A t1, B t1), TN 1 (A t2), FP 0
 
-examples/low_confidence_rule.py (the README's example) is the same rule with
+examples/low_confidence_rule.py (docs/extending.md's example) is the same rule with
 a threshold parameter, and must give the same numbers.
 """
 
@@ -236,9 +236,9 @@ def test_a_test_file_rule_reaches_process_workers(tmp_path: Path) -> None:
     assert pooled["modules"]["m1"]["purple"] == serial["modules"]["m1"]["purple"]
 
 
-def test_the_readme_shows_the_example_file_whole() -> None:
-    readme = (EXAMPLE.parents[1] / "README.md").read_text(encoding="utf-8")
-    section = readme[readme.index("### Adding a rule") :]
+def test_the_extending_page_shows_the_example_file_whole() -> None:
+    page = (EXAMPLE.parents[1] / "docs" / "extending.md").read_text(encoding="utf-8")
+    section = page[page.index("## Adding a rule") :]
     shown = section.split("```py\n", 1)[1].split("```", 1)[0]
     assert shown == EXAMPLE.read_text(encoding="utf-8")
     assert f"{EXAMPLE.parent.name}/{EXAMPLE.name}:LowConfidence" in section

@@ -1,6 +1,6 @@
-"""README's "Rules beyond the paper" numbers; this keeps them equal to what the code computes.
+"""The numbers of docs/results.md's "Rules beyond the paper", kept equal to what the code computes.
 
-What it checks, and what not: the block in README.md is the one rendered from
+What it checks, and what not: the block in docs/results.md is the one rendered from
 ``scripts/rules_numbers.json`` (the 200-seed studies' numbers: every rule, the
 α sweep, memory, kept by ``python scripts/rules_numbers.py --write``); the same
 block over seeds 0–1, recomputed now in a fresh process (seconds, where the
@@ -19,6 +19,7 @@ from pathlib import Path
 from types import ModuleType
 
 ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results.md"
 REGENERATE = "python scripts/rules_numbers.py --write --plot docs/rules-pareto.png"
 
 
@@ -34,9 +35,10 @@ def _script() -> ModuleType:
     return module
 
 
-def test_readme_rules_block_is_the_one_rendered_from_the_committed_numbers() -> None:
+def test_the_rules_block_is_the_one_rendered_from_the_committed_numbers() -> None:
     script = _script()
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert script.DOC == RESULTS
+    text = RESULTS.read_text(encoding="utf-8")
     assert text == script.replace_block(text, script.committed_block()), REGENERATE
 
 
