@@ -102,8 +102,8 @@ def run_openai(
     _note_manifest(console, loaded)
     # The real file: its lock, state file and cache go with it, whatever name it was given.
     options = replace(options, out=real_recording(options.out))
-    with RecordingLock(options.out):
-        return _record_locked(loaded, options, _config(options), catalog, console)
+    with RecordingLock(options.out) as lock:
+        return _record_locked(loaded, options, _config(options), catalog, console, lock)
 
 
 def _config(o: OpenAIRecordOptions) -> OpenAIConfig:
@@ -135,34 +135,60 @@ def _record_locked(
     config: OpenAIConfig,
     catalog: FoodCatalog,
     console: Console,
+    lock: RecordingLock,
 ) -> tuple[RecordSummary, OpenAIBackend]:
     """The run, while this process holds the recording's lock."""
     out = options.out
-    existed = out.exists()
-    store = ResponseCache(
-        options.cache or out.with_suffix(".cache.sqlite"), read=not options.no_cache
-    )
     try:
-        backend = OpenAIBackend(config, catalog, store)
-        if options.examples is not None:
-            m1_ex, m2_ex = load_examples(options.examples, backend.image)
-            backend = OpenAIBackend(config, catalog, store, m1_examples=m1_ex, m2_examples=m2_ex)
-        writer = RecordingWriter(out)
+        backend, writer, state = _prepare(loaded, options, config, catalog, console, lock)
     except BaseException:
-        store.close()
+        # Refused before anything was asked: no empty recording, cache or folder is left.
+        lock.discard()
         raise
+    store = backend.cache
     try:
-        keep = options.keep_context_items
-        state = _resume(out, existed, writer, backend, keep, loaded, console)
+        state.save()
         _say_repaired_and_resumed(console, writer, out)
         backend.on_spend = state.save
         plan = SimulationSettings(options.max_timesteps, options.n_batch)
-        recorder = Recorder(OpenAISource(backend), writer, plan, keep)
+        recorder = Recorder(OpenAISource(backend), writer, plan, options.keep_context_items)
         summary = _run_with_progress(recorder, loaded, backend.meter, options.progress, console)
     finally:
         writer.close()
-        store.close()
+        if store is not None:
+            store.close()
     return summary, backend
+
+
+def _prepare(
+    loaded: Manifest,
+    options: OpenAIRecordOptions,
+    config: OpenAIConfig,
+    catalog: FoodCatalog,
+    console: Console,
+    lock: RecordingLock,
+) -> tuple[OpenAIBackend, RecordingWriter, RecordState]:
+    """Every check that needs the lock, then the cache: the backend, the writer, the state.
+
+    Nothing is written here but the cache, made last, once every check has
+    passed (the state file is saved by the caller).
+    """
+    out = options.out
+    backend = OpenAIBackend(config, catalog)
+    if options.examples is not None:
+        m1_ex, m2_ex = load_examples(options.examples, backend.image)
+        backend = OpenAIBackend(config, catalog, m1_examples=m1_ex, m2_examples=m2_ex)
+    writer = RecordingWriter(out)
+    try:
+        keep = options.keep_context_items
+        state = _resume(out, not lock.created, writer, backend, keep, loaded, console)
+        backend.cache = ResponseCache(
+            options.cache or out.with_suffix(".cache.sqlite"), read=not options.no_cache
+        )
+    except BaseException:
+        writer.close()
+        raise
+    return backend, writer, state
 
 
 def _say_repaired_and_resumed(console: Console, writer: RecordingWriter, out: Path) -> None:
@@ -232,7 +258,7 @@ def _resume(
     loaded: Manifest,
     console: Console,
 ) -> RecordState:
-    """Check a resumed recording's settings; the state to keep, with what was spent."""
+    """Check a resumed recording's settings; the state to keep (not saved yet), with its spend."""
     now = recording_settings(backend, keep_context)
     path = companion(out, ".state.json")
     # A state file without its recording is left from a recording since deleted.
@@ -255,7 +281,6 @@ def _resume(
                 f"~${state.spent.cost_usd:.4f}; --max-calls/--max-cost count those too",
                 highlight=False,
             )
-    state.save()
     return state
 
 
