@@ -81,7 +81,8 @@ def prepare(config: OpenAIConfig, request: ChatRequest) -> PreparedRequest:
         "messages": request.messages,
         **sampling_params(config, request),
     }
-    return PreparedRequest(request, body, body_digest(body), prompt_token_bound(request.messages))
+    bound = prompt_token_bound(request.messages, config.model)
+    return PreparedRequest(request, body, body_digest(body), bound)
 
 
 def prompt_sha256(messages: list[Message], images: Iterable[EncodedImage]) -> str:
