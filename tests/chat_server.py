@@ -478,6 +478,9 @@ class StubState:
     served_model: str | None = None
     #: Snapshots the next answers say they came from, one per request, before ``served_model``.
     served_models: deque[str] = field(default_factory=deque)
+    #: Fields that replace those of every answer's ``usage`` (a server's bad data:
+    #: ``{"prompt_tokens": -5}``, ``{"prompt_tokens": float("nan")}``).
+    usage_override: dict[str, Any] = field(default_factory=dict)
     #: Tokens of every answer sent (its ``usage``), also of answers the client never read.
     served_prompt_tokens: int = 0
     served_completion_tokens: int = 0
@@ -611,6 +614,7 @@ def _respond(state: StubState, body: Json) -> tuple[int, str, dict[str, str]]:
             "prompt_tokens": prompt,
             "completion_tokens": completion,
             "total_tokens": prompt + completion,
+            **state.usage_override,
         },
     }
     with state.lock:

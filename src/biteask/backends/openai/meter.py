@@ -97,8 +97,26 @@ def _plus(held: Spend, bound: Spend, sign: int) -> Spend:
     )
 
 
-def _int(value: Any) -> int:
-    return int(value) if isinstance(value, int | float) and math.isfinite(value) else 0
+#: Said once when a server's usage cannot be true: negative, not a number, infinite.
+BAD_USAGE_NOTE = (
+    "the server reported token usage that cannot be true (negative, not a number or "
+    "infinite): such requests are counted at the most they could have cost, their "
+    "reservation, not at what the server said"
+)
+
+
+def _tokens(value: Any) -> int | None:
+    """A usage count as the server gave it; ``None`` when it cannot be true (bad server data).
+
+    An absent count (``None``) is 0, as for a server that reports no usage.
+    """
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    if not math.isfinite(value) or value < 0:
+        return None
+    return int(value)
 
 
 class Ledger:
@@ -178,7 +196,16 @@ class Ledger:
         The prompt is paid once per request, so each of its ``n_choices``
         samples carries ``1 / n_choices`` of the request's usage.
         """
-        prompt_tokens, completion_tokens = _int(prompt), _int(completion)
+        read = _tokens(prompt), _tokens(completion)
+        if read[0] is None or read[1] is None:
+            # Negative or NaN usage would lower the spend below what was sent, and a
+            # negative total saved in the state file would refuse every resume: the
+            # reservation stands instead, as for an answer whose usage never came.
+            self.meter.note(BAD_USAGE_NOTE)
+            held = bound or Spend()
+            prompt_tokens, completion_tokens = held.prompt_tokens, held.completion_tokens
+        else:
+            prompt_tokens, completion_tokens = read[0], read[1]
         cost = cost_usd(self.price, prompt_tokens, completion_tokens)
         if bound is not None and (
             prompt_tokens > bound.prompt_tokens or completion_tokens > bound.completion_tokens
