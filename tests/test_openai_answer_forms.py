@@ -98,3 +98,54 @@ def test_off_list_answers_and_refusals_stay_other(
     detected, _ = ask(tmp_path, m1, SKEWER)
     assert detected.failure == failure
     assert ranked(detected.outputs) == [expected]
+
+
+BROWNIE: list[Piece] = [[("brown", 0.90), ("ban", 0.10)], [("ie", 1.0)]]
+BROWNIE_EXPECTED = [("brownie", 90.0), ("banana", 10.0)]
+SCOOP: list[Piece] = [[("sc", 0.60), ("sk", 0.40)], [("oop", 1.0)]]
+
+
+def tagged(tag: str, *labels: list[Piece], between: str = "") -> list[Piece]:
+    pieces: list[Piece] = []
+    for number, label in enumerate(labels):
+        if number and between:
+            pieces.extend(certain(between))
+        pieces.extend([*certain("<", tag, ">"), *label, *certain("</", tag, ">")])
+    return pieces
+
+
+@pytest.mark.parametrize("between", ["", " "])
+def test_adjacent_tags_are_one_item_each(tmp_path: Path, between: str) -> None:
+    # m1: two tags name two foods, as two lines do; m2 has one decision: the first tag's.
+    m1, m2 = ask(
+        tmp_path,
+        tagged("food", BANANA, BROWNIE, between=between),
+        tagged("action", SKEWER, SCOOP, between=between),
+    )
+    assert m1.text == f"<food>banana</food>{between}<food>brownie</food>"
+    assert m1.failure is None and ranked(m1.outputs) == [BANANA_EXPECTED, BROWNIE_EXPECTED]
+    assert m2.failure is None and ranked(m2.outputs) == [SKEWER_EXPECTED]
+
+
+def test_a_repeated_tag_is_dropped_like_a_repeated_line(tmp_path: Path) -> None:
+    m1, _ = ask(tmp_path, tagged("food", BANANA, BANANA), SKEWER)
+    assert ranked(m1.outputs) == [BANANA_EXPECTED] and m1.dropped == ("banana",)
+
+
+@pytest.mark.parametrize(
+    ("entry", "asked_again"),
+    [
+        ({"text": "<food>banana</food><food>brownie</food>", "failure": "off_list"}, True),
+        ({"text": "apple\n<food>kiwi</food><food>pea</food>", "dropped": ["kiwi</food><f"]}, True),
+        ({"text": "<answer>banana</answer>", "failure": None}, False),
+        ({"text": "<answer>kiwi</answer>.", "failure": "off_list"}, False),
+        ({"text": "dragon fruit", "failure": "off_list"}, False),
+    ],
+)
+def test_cached_answers_version_3_misread_for_adjacent_tags_are_asked_again(
+    entry: dict[str, object], asked_again: bool
+) -> None:
+    from biteask.backends.openai.samples import PARSER_VERSION, misread
+
+    assert misread({"parser": 3, **entry}) is asked_again
+    assert not misread({"parser": PARSER_VERSION, **entry})

@@ -16,7 +16,13 @@ Answer formats (what the prompts ask for):
   brackets, backticks, list and markdown markers (``-``, ``*``, ``**``, ``•``,
   ``1.``) around a label, a lead-in ending in a colon (``Foods: banana``) and
   trailing full stops are ignored, so ``["banana", "brownie"]``, ``'banana'``
-  and ``- **banana**`` read as the labels they quote.
+  and ``- **banana**`` read as the labels they quote. A closing markup tag
+  also ends an item, so adjacent tags ``<food>banana</food><food>brownie</food>``
+  name two items, as two lines would.
+* Several answers where one is asked are read as several lines are: for m1
+  each is an item (one ranked list each, repeats dropped); for **m2**, which
+  has exactly one decision, the first one counts, as the first line of a
+  multi-line m2 answer does.
 * **m2** answers **one word**, the action, from the given action space.
 
 From tokens to candidates (Section II-A):

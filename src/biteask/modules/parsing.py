@@ -35,7 +35,9 @@ _REFUSAL = re.compile(
     r"unfortunately\b|as an ai\b|i won['’]?t\b)",
     re.IGNORECASE,
 )
-_ITEM_SEPARATORS = re.compile(r"[\n,;]")
+# What ends an item: a newline, a comma, a semicolon, or a closing markup tag, so that
+# adjacent tags ("<food>banana</food><food>brownie</food>") are one item each.
+_ITEM_SEPARATORS = re.compile(r"[\n,;]|</[A-Za-z][\w-]*>")
 # What may stand in front of a label: white space, quotes, brackets, backticks,
 # list and markdown markers ("-", "*", "**", "•", "#", ">", "1.", "2)"), and
 # markup tags ("<answer>").
@@ -261,10 +263,7 @@ def _items(tokens: Sequence[TokenLogprob], mapper: TokenMapper) -> list[_Item]:
         pos += len(tok.text)
     text = "".join(tok.text for tok in tokens)
     items: list[_Item] = []
-    offset = 0
-    for part in _ITEM_SEPARATORS.split(text):
-        part_start = offset
-        offset += len(part) + 1
+    for part, part_start in _parts(text):
         found = _item_in(part, mapper)
         if found is None:
             continue
@@ -273,6 +272,17 @@ def _items(tokens: Sequence[TokenLogprob], mapper: TokenMapper) -> list[_Item]:
         index = _token_at(tokens, starts, first)
         items.append(_Item(body, index, text[starts[index] : first]))
     return items
+
+
+def _parts(text: str) -> list[tuple[str, int]]:
+    """The pieces of ``text`` between item separators, each with where it starts."""
+    parts: list[tuple[str, int]] = []
+    start = 0
+    for sep in _ITEM_SEPARATORS.finditer(text):
+        parts.append((text[start : sep.start()], start))
+        start = sep.end()
+    parts.append((text[start:], start))
+    return parts
 
 
 def _item_in(part: str, mapper: TokenMapper) -> tuple[str, int] | None:

@@ -75,7 +75,7 @@ class BatchResult:
 
 
 #: Version of the answer parser that wrote a cache entry (entries before it have none).
-PARSER_VERSION = 3
+PARSER_VERSION = 4
 # Before version 2 the decision token of a label was its first token, so an answer
 # that opened with a quote or a bracket ('"banana"', '["banana"]', '`banana`',
 # '(banana)') was stored with the quote's probability. The cache holds parsed
@@ -88,6 +88,11 @@ _MISREAD_BEFORE_V2 = re.compile(r"[\"`\[({“‘«]")
 # remark ("banana (sliced)") or in tags ("<answer>banana</answer>") was read as off the
 # list: such off-list entries are asked again.
 _MISREAD_BEFORE_V3 = re.compile(r"[:(\[<]")
+# Before version 4 a closing tag did not end an item, so adjacent tags
+# ("<food>banana</food><food>brownie</food>") read as one off-list item: entries
+# whose answer has a letter after a closing tag within one item, and that were off
+# the list or dropped an item, are asked again.
+_MISREAD_BEFORE_V4 = re.compile(r"</[A-Za-z][\w-]*>[^\n,;]*?[A-Za-z]")
 
 
 def misread(value: Mapping[str, Any]) -> bool:
@@ -98,7 +103,10 @@ def misread(value: Mapping[str, Any]) -> bool:
     text = str(value.get("text", ""))
     if version < 2 and _MISREAD_BEFORE_V2.search(text):
         return True
-    return value.get("failure") == "off_list" and bool(_MISREAD_BEFORE_V3.search(text))
+    off_list = value.get("failure") == "off_list"
+    if version < 3 and off_list and _MISREAD_BEFORE_V3.search(text):
+        return True
+    return (off_list or bool(value.get("dropped"))) and bool(_MISREAD_BEFORE_V4.search(text))
 
 
 def sample_to_cache(sample: Sample) -> dict[str, Any]:
