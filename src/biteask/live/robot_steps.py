@@ -17,13 +17,19 @@ and the action themselves), and the timestep goes on with a new attempt. The
 keys say which attempt a step belongs to: the first attempt of a timestep is
 ``bite-1/t-2/robot`` (as before there was a second), the next
 ``bite-1/t-2/robot-2``, its stop question ``bite-1/t-2/robot-2/stopped``.
+
+:class:`RobotSteps` is given what these steps need, by the session: its log,
+robot, catalogue and settings, how to ask the person (the session's ``ask``
+looks the answer up in the log first), how to tell them, and how to note a
+question in the workload history. It is no part of the session's class.
 """
 
 from __future__ import annotations
 
 import asyncio
 import itertools
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from biteask.foods import FoodCatalog
@@ -50,7 +56,6 @@ from biteask.robot.base import (
 )
 from biteask.robot.safety import Settles, recalled, settle
 from biteask.spec import QueryType
-from biteask.workload import PastQuery
 
 NOT_CONNECTED = "The robot is not connected."
 MAY_MOVE = "The robot is not connected. It may still be moving: use its emergency stop if it does."
@@ -66,26 +71,36 @@ def attempt_key(number: int, timestep: int, attempt: int) -> str:
     return question_id(number, timestep, about)
 
 
+#: How the steps ask the person: a question, its reply (a control ends the step).
+Ask = Callable[[Question], Awaitable[Reply]]
+#: How the steps ask which food it is: the question's id, the guess, the plate's foods.
+AskFood = Callable[[str, str, Sequence[str]], Awaitable[str]]
+#: How the steps tell the person something (it does not wait for them).
+Tell = Callable[[str], Awaitable[None]]
+#: How the steps note a question of this type in the session's workload history.
+Note = Callable[[QueryType], None]
+
+
+@dataclass(frozen=True)
 class RobotSteps:
-    """The session's robot steps (a mixin of :class:`~biteask.live.session.Session`)."""
+    """A timestep's robot attempts: each command, a stopped motion, the outcome.
+
+    Everything is given, nothing inherited: ``ask`` and ``ask_food`` put a
+    question to the person, ``tell`` shows a message, ``note`` counts a
+    question in the workload history. The steps keep no state of their own;
+    what happened is in ``log``.
+    """
 
     log: SessionLog
     robot: Robot
     catalog: FoodCatalog
     settings: SessionSettings
-    history: list[PastQuery]
-    clock: int
+    ask: Ask
+    ask_food: AskFood
+    tell: Tell
+    note: Note
 
-    async def _ask(self, question: Question) -> Reply:
-        raise NotImplementedError
-
-    async def _ask_food(self, base: str, guess: str, plate: list[str]) -> str:
-        raise NotImplementedError
-
-    async def _tell(self, message: str) -> None:
-        raise NotImplementedError
-
-    async def _attempt(
+    async def attempt(
         self,
         number: int,
         timestep: int,
@@ -169,16 +184,16 @@ class RobotSteps:
         self, number: int, timestep: int, key: str, food: str, action: str
     ) -> tuple[str, str]:
         """A stopped motion: Resume keeps the food and action, Back lets the person choose."""
-        reply = await self._ask(stopped_question(f"{key}/stopped", food, action))
+        reply = await self.ask(stopped_question(f"{key}/stopped", food, action))
         if reply.value == RESUME:
             return food, action
         decided = self.log.find(f"{question_id(number, timestep, 'm1')}/decision")
         plate = list(decided.data["plate"]) if decided is not None else []
-        self.history.append(PastQuery(QueryType.LABEL, self.clock))
-        food = await self._ask_food(f"{key}/back/m1", food, plate)
-        self.history.append(PastQuery(QueryType.ACTION, self.clock))
+        self.note(QueryType.LABEL)
+        food = await self.ask_food(f"{key}/back/m1", food, plate)
+        self.note(QueryType.ACTION)
         question = action_question(f"{key}/back/m2", food, action, self.catalog.actions)
-        return food, (await self._ask(question)).value
+        return food, (await self.ask(question)).value
 
     async def _outcome(
         self, number: int, timestep: int, key: str, food: str, outcome: AcquisitionOutcome | None
@@ -186,9 +201,9 @@ class RobotSteps:
         # Without the robot's word (a restart after the command), the person says.
         ask_person = self.settings.outcome == "person" or outcome is None
         if ask_person:
-            self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
+            self.note(QueryType.CONFIRM)
             question = confirm_question(question_id(number, timestep, "outcome"), food)
-            got = (await self._ask(question)).value == "yes"
+            got = (await self.ask(question)).value == "yes"
         else:
             assert outcome is not None
             got = outcome.succeeded
@@ -202,25 +217,13 @@ class RobotSteps:
             },
             key=f"{key}/outcome",
         )
-        await self._tell(outcome_words(got, food, self._where(number)))
+        await self.tell(outcome_words(got, food, where(self.log, number)))
         return got
-
-    def _where(self, number: int) -> str | None:
-        """Where bite ``number``'s item lies (the robot went for it, whatever it is called)."""
-        image = self.log.find(f"bite-{number}/image")
-        return None if image is None else place_on_plate(image.data["plate"], image.data["target"])
-
-    def _last_food(self, number: int) -> str | None:
-        """The food the robot last went for in bite ``number`` (None before any attempt)."""
-        foods = [
-            e.data["food"] for e in self.log.events("robot_command") if e.data["bite"] == number
-        ]
-        return foods[-1] if foods else None
 
     def _replay_confirm(self, data: Mapping[str, Any]) -> None:
         # A replayed step still counts its "Did I get it?" in the workload history.
         if data["source"] == "person":
-            self.history.append(PastQuery(QueryType.CONFIRM, self.clock))
+            self.note(QueryType.CONFIRM)
 
     async def _acquire(self, key: str, food: str, action: str) -> AcquisitionOutcome:
         """The robot's report of one command; a dropped link is settled, then "Try again?"."""
@@ -233,7 +236,7 @@ class RobotSteps:
                 if sent.done or await _maybe_busy(self.robot):
                     await settle(self.robot, self._pause_telling(MAY_MOVE))
                 question = retry_question(f"{key}/error-{attempt}/retry", NOT_CONNECTED)
-                await self._ask(question)
+                await self.ask(question)
         raise AssertionError("unreachable")
 
     def _pause_telling(self, words: str) -> Callable[[float], Awaitable[None]]:
@@ -243,10 +246,22 @@ class RobotSteps:
         async def pause(seconds: float) -> None:
             if not told:
                 told.append(True)
-                await self._tell(words)
+                await self.tell(words)
             await asyncio.sleep(seconds)
 
         return pause
+
+
+def where(log: SessionLog, number: int) -> str | None:
+    """Where bite ``number``'s item lies (the robot went for it, whatever it is called)."""
+    image = log.find(f"bite-{number}/image")
+    return None if image is None else place_on_plate(image.data["plate"], image.data["target"])
+
+
+def last_food(log: SessionLog, number: int) -> str | None:
+    """The food the robot last went for in bite ``number`` (None before any attempt)."""
+    foods = [e.data["food"] for e in log.events("robot_command") if e.data["bite"] == number]
+    return foods[-1] if foods else None
 
 
 class _SentMark:

@@ -65,7 +65,7 @@ from biteask.live.questions import (
     retry_question,
     skip_words,
 )
-from biteask.live.robot_steps import RobotSteps
+from biteask.live.robot_steps import RobotSteps, last_food, where
 from biteask.live.session_data import (
     Bite,
     SessionSettings,
@@ -75,7 +75,7 @@ from biteask.live.session_data import (
 )
 from biteask.robot.base import Robot, RobotDisconnected
 from biteask.rules import Rule, tags_of
-from biteask.spec import M1, M2, MODULES, Module
+from biteask.spec import M1, M2, MODULES, Module, QueryType
 from biteask.workload import PastQuery, WorkloadModel
 
 
@@ -100,7 +100,7 @@ class _Stopped(Exception):
 
 
 @dataclass
-class Session(RobotSteps, ModuleDecisions):
+class Session(ModuleDecisions):
     """One meal with one person: run it (or resume it) with :meth:`run`.
 
     ``rules`` maps a module name to its fitted rule. ``on_decision`` and
@@ -109,6 +109,8 @@ class Session(RobotSteps, ModuleDecisions):
     ``memory`` (with ``--memory``) holds the person's answers by question
     (:mod:`biteask.live.memory`). ``modules`` is the pipeline, m1 then m2
     first (a ``--modules`` file may add more, each told the one before).
+    A timestep's robot attempts are a :class:`~biteask.live.robot_steps.RobotSteps`
+    the session hands its log, robot and ways to ask and tell.
     """
 
     log: SessionLog
@@ -220,11 +222,12 @@ class Session(RobotSteps, ModuleDecisions):
                 if stop.control is not Control.SKIP:
                     raise
                 self.log.append("skip", {"bite": number}, key=f"bite-{number}/skip")
-                await self.front.tell(skip_words(self._last_food(number), self._where(number)))
+                food = last_food(self.log, number)
+                await self.front.tell(skip_words(food, where(self.log, number)))
                 return
         self.log.append("give_up", {"bite": number}, key=f"bite-{number}/give-up")
-        food, tries = self._last_food(number), self.settings.max_timesteps
-        await self.front.tell(gave_up_words(food, self._where(number), tries))
+        food, tries = last_food(self.log, number), self.settings.max_timesteps
+        await self.front.tell(gave_up_words(food, where(self.log, number), tries))
         if not last_bite and self.settings.confirm_next:
             # "Skip this food" here only says go on: the food is already given up.
             try:
@@ -245,7 +248,7 @@ class Session(RobotSteps, ModuleDecisions):
             chain += ((module, told),)
         action = answers.pop(M2.name)
         del answers[M1.name]
-        got = await self._attempt(number, timestep, food, action, answers)
+        got = await self._robot_steps().attempt(number, timestep, food, action, answers)
         self.clock += 1
         return got
 
@@ -284,7 +287,7 @@ class Session(RobotSteps, ModuleDecisions):
             self.on_decision(base)
         if not decision["queried"]:
             return str(decision["answer"])
-        self.history.append(PastQuery(module.query_type, self.clock))
+        self._note(module.query_type)
         guess = decision["answer"] or ""
         # At a retry the question says why it is asked ("I missed it once.").
         food_failed = bool(decision["quantities"].get("food_failed"))
@@ -317,8 +320,26 @@ class Session(RobotSteps, ModuleDecisions):
         """The person says when to go on (``confirm_next``): after a bite, or before a retry."""
         await self._ask(continue_question(qid, after))
 
-    async def _tell(self, message: str) -> None:
-        await self.front.tell(message)
+    def _robot_steps(self) -> RobotSteps:
+        """The robot's part of a timestep, given what it needs from this session.
+
+        Made for each timestep's attempts, so a robot put in after the session
+        was built (the web hub wraps it in the page's guard) is the one used.
+        """
+        return RobotSteps(
+            log=self.log,
+            robot=self.robot,
+            catalog=self.catalog,
+            settings=self.settings,
+            ask=self._ask,
+            ask_food=self._ask_food,
+            tell=self.front.tell,
+            note=self._note,
+        )
+
+    def _note(self, query_type: QueryType) -> None:
+        """A question of ``query_type`` asked now, in the history the workload model sees."""
+        self.history.append(PastQuery(query_type, self.clock))
 
     async def _ask_food(self, base: str, guess: str, plate: Sequence[str], reason: str = "") -> str:
         if not guess:
