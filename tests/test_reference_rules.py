@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from biteask.backends.base import action_vocabulary, label_vocabulary
 from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
@@ -24,9 +25,16 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import build_rules
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.outputs import Vocabulary
+from biteask.protocol.blocks import Block
 from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.protocol.samples import ModuleFeatures
-from biteask.protocol.simulation import SimulationSettings, Stage, simulate_runs
+from biteask.protocol.simulation import (
+    SimulationSettings,
+    Stage,
+    collect_split_samples,
+    simulate_runs,
+    split_features,
+)
 from biteask.rules import ItemHistory, NeverQuery, Oracle, Random, TimestepFeatures, check_rule
 from biteask.rules.reference import RANDOM_GRID, decision_draws, item_key
 from biteask.study import SeedMetrics, StudyInfo, StudySpec, aggregate, study_json, study_markdown
@@ -135,6 +143,36 @@ def test_draws_are_a_stable_hash_and_random_asks_at_rate_p() -> None:
         rule.decide_many(flat(1), np.zeros(1))
     with pytest.raises(ValueError, match=r"\[0, 1\)"):
         ItemHistory(draw=1.0)
+
+
+def test_a_sweep_of_p_decides_in_one_call_and_equals_each_p_alone() -> None:
+    """Random's p sweep is one block of the engine (tag knob_elementwise), bit for bit as alone."""
+    catalog = load_catalog()
+    calibration = [d for d in load_dishes(catalog) if d.split == "calibration"]
+    drawn = collect_split_samples(
+        SimulatedBackend(catalog, seed=4),
+        calibration,
+        catalog,
+        SimulationSettings(),
+        np.random.default_rng(4),
+        label_vocabulary(catalog),
+        action_vocabulary(catalog),
+    )
+    features = split_features(drawn, draw_seed=4)
+    runs = [[Stage("m1", Random(p=p), features.features("m1"))] for p in RANDOM_GRID]
+    assert len(Block.group([run[0] for run in runs])) == 1
+    together = simulate_runs(features.layout, runs, DecayingWorkload(), "test", 5, "module")
+    asked = []
+    for run, outcome in zip(runs, together, strict=True):
+        (alone,) = simulate_runs(features.layout, [run], DecayingWorkload(), "test", 5, "module")
+        assert outcome.confusions == alone.confusions
+        a, b = outcome.tables[0], alone.tables[0]
+        assert np.array_equal(a.queried, b.queried) and np.array_equal(a.timestep, b.timestep)
+        for key, values in a.quantities.items():
+            assert np.array_equal(values, b.quantities[key], equal_nan=True), key
+        asked.append(outcome.confusions[0].n_queries)
+    # p = 0 never asks, p = 1 asks at every item's first attempt.
+    assert asked[0] == 0 and asked[-1] == features.layout.size - int((features.layout < 0).sum())
 
 
 def test_the_frontier_has_every_knob_value_in_grid_order_and_its_ends() -> None:

@@ -3,14 +3,15 @@
 The engine runs many runs in lockstep, lane ``r · n_dishes + d`` for dish d
 of run r; the runs of a stage are cut into :class:`Block` s, each deciding in
 one ``decide_many`` call on its lanes. Runs of one rule that differ only in ε
-share a block when the rule is tagged ``epsilon_elementwise``.
+share a block when the rule is tagged ``epsilon_elementwise``; runs that differ
+only in the rule's own knob (random's p) when it is tagged ``knob_elementwise``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -30,10 +31,22 @@ if TYPE_CHECKING:  # the engine imports this module
 def merge_key(stage: Stage) -> tuple[object, ...] | None:
     """Stages with the same key may share one decide call (None: never merged)."""
     rule = stage.rule
-    if not tags_of(rule).epsilon_elementwise or rule.epsilon is None:
+    tags = tags_of(rule)
+    if tags.knob_elementwise and tags.knob is not None:
+        # The rule's one parameter is its knob (random's p): nothing else to match.
+        return (type(rule), tags.knob, id(stage.features), id(stage.after_query))
+    if not tags.epsilon_elementwise or rule.epsilon is None:
         return None
     intervals = getattr(rule, "intervals_", None)
     return (type(rule), intervals, id(stage.features), id(stage.after_query))
+
+
+def _knob(stage: Stage) -> str:
+    """The keyword a merged block passes its per-lane values under: ``epsilon`` or the knob."""
+    tags = tags_of(stage.rule)
+    if tags.knob_elementwise and tags.knob is not None:
+        return tags.knob
+    return "epsilon"
 
 
 @dataclass
@@ -43,8 +56,11 @@ class Block:
     start: int
     stop: int
     stages: list[Stage]
-    #: The ε of each run (merged blocks only: the first rule decides for all, given them).
+    #: The ε (or knob value) of each run (merged blocks only: the first rule decides for
+    #: all, given them).
     epsilons: FloatArray | None = None
+    #: The keyword ``epsilons`` are given under (``epsilon``, or the rule's knob).
+    knob: str = "epsilon"
 
     @classmethod
     def group(cls, stages: Sequence[Stage]) -> list[Block]:
@@ -60,7 +76,10 @@ class Block:
                 blocks.append(cls(r, r + 1, [stage]))
         for block in blocks:
             if len(block.stages) > 1:
-                block.epsilons = np.array([s.rule.epsilon for s in block.stages], dtype=np.float64)
+                block.knob = _knob(block.stages[0])
+                block.epsilons = np.array(
+                    [getattr(s.rule, block.knob) for s in block.stages], dtype=np.float64
+                )
         return blocks
 
     @property
@@ -72,7 +91,11 @@ class Block:
         rule = self.stages[0].rule
         if self.epsilons is None:
             return rule.decide_many(features, workload)
-        # Each lane is given its run's ε; the rule's arithmetic is elementwise,
-        # so every lane decides as its run's rule would.
+        # Each lane is given its run's ε (or knob value); the rule's arithmetic is
+        # elementwise, so every lane decides as its run's rule would.
+        values = self.epsilons[runs - self.start]
+        if self.knob != "epsilon":
+            decide: Any = rule.decide_many
+            return decide(features, workload, **{self.knob: values})  # type: ignore[no-any-return]
         lanes_rule = cast(ElementwiseEpsilon, rule)
-        return lanes_rule.decide_many(features, workload, epsilon=self.epsilons[runs - self.start])
+        return lanes_rule.decide_many(features, workload, epsilon=values)

@@ -239,6 +239,10 @@ class RuleTags:
     knob: str | None = None
     #: The values of ``knob`` swept by default, in sweep order.
     knob_grid: tuple[float, ...] = ()
+    #: ``decide_many`` takes the knob by name (``p=``, a per-instance array) and reads
+    #: it only elementwise, so runs that differ only in the knob decide in one call
+    #: (what ``epsilon_elementwise`` is for ε).
+    knob_elementwise: bool = False
     #: The rule reads ``draw``, the engine's seeded uniform per decision (computed only then).
     uses_draw: bool = False
     #: A reference for studies, not for use with a person (``session``/``serve`` refuse it).
@@ -252,6 +256,8 @@ class RuleTags:
             raise ValueError(f"a rule that takes ε has the knob 'epsilon', not {self.knob!r}")
         if self.knob not in (None, "epsilon") and not self.knob_grid:
             raise ValueError(f"the knob {self.knob!r} needs a default grid (knob_grid)")
+        if self.knob_elementwise and self.knob in (None, "epsilon"):
+            raise ValueError("knob_elementwise needs a knob of the rule's own (not ε)")
 
     @property
     def swept_knob(self) -> str | None:
@@ -261,7 +267,7 @@ class RuleTags:
 
 #: Old-style class flags (before :class:`RuleTags`), still read from a rule's class body.
 LEGACY_FLAGS: tuple[str, ...] = tuple(
-    f.name for f in fields(RuleTags) if f.name not in ("knob", "knob_grid")
+    f.name for f in fields(RuleTags) if f.name not in ("knob", "knob_grid", "knob_elementwise")
 )
 
 
@@ -364,8 +370,9 @@ class Rule:
         super().__init_subclass__(**kwargs)
         own = cls.__dict__
         tags = own.get("tags", cls.tags)
-        if "tags" not in own and "decide_many" in own and tags.epsilon_elementwise:
-            tags = replace(tags, epsilon_elementwise=False)
+        if "tags" not in own and "decide_many" in own:
+            # A promise about a decide_many the subclass no longer runs.
+            tags = replace(tags, epsilon_elementwise=False, knob_elementwise=False)
         # A rule written before RuleTags sets flags in its class body (uses_batch = True).
         legacy = {n: own[n] for n in LEGACY_FLAGS if n in own}
         if "fit_bite" in own:

@@ -98,18 +98,26 @@ class Random(Rule):
     title = "RANDOM"
     colour = "darkslategray"
     marker = "x"
-    tags = RuleTags(knob="p", knob_grid=RANDOM_GRID, uses_draw=True, reference=True)
+    tags = RuleTags(
+        knob="p", knob_grid=RANDOM_GRID, knob_elementwise=True, uses_draw=True, reference=True
+    )
 
     def __init__(self, p: float = 0.1) -> None:
         if not 0.0 <= float(p) <= 1.0:
             raise ValueError(f"random's p must be in [0, 1], got {p!r}")
         self.p = float(p)
 
-    def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
-        """Ask where the decision's draw is below p."""
+    def decide_many(
+        self, features: TimestepFeatures, workload: FloatArray, p: FloatArray | None = None
+    ) -> Verdicts:
+        """Ask where the decision's draw is below p.
+
+        ``p`` (per instance) stands for ``self.p`` when the engine runs a sweep of
+        p in one call (tag ``knob_elementwise``): the comparison is elementwise.
+        """
         draw = _draws(features, self.name)
         return Verdicts(
-            draw < self.p,
+            draw < (self.p if p is None else p),
             {"c_star": features.c_star, "draw": draw.astype(np.float64), **self.common(workload)},
         )
 
