@@ -21,7 +21,7 @@ from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.protocol.config import ProtocolConfig, Tally
 from biteask.protocol.holdout import END_TO_END
 from biteask.protocol.simulation import SplitFeatures, Stage, end_to_end_stages
-from biteask.spec import Mode, Split
+from biteask.spec import Mode, Module, Split
 
 if TYPE_CHECKING:  # the run reads this module: a cycle at run time
     from biteask.protocol.runner import ProtocolRun
@@ -37,31 +37,90 @@ def frontier_rules(config: ProtocolConfig) -> list[tuple[str, tuple[float, ...]]
     return out
 
 
+def frontier_points(config: ProtocolConfig) -> list[tuple[str, float]]:
+    """Every (rule, knob value) of the frontier, in sweep order."""
+    return [(name, v) for name, grid in frontier_rules(config) for v in grid]
+
+
+def module_frontier_runs(
+    run: ProtocolRun, module: Module, features: dict[str, SplitFeatures]
+) -> list[list[Stage]]:
+    """One run of ``module`` per point of :func:`frontier_points`."""
+    return [
+        [Stage(module, run.rule(module, name, v), features[name].features(module.name))]
+        for name, v in frontier_points(run.config)
+    ]
+
+
+def end_to_end_frontier_runs(
+    run: ProtocolRun, features: dict[str, SplitFeatures]
+) -> list[list[Stage]]:
+    """One run of every module together per point of :func:`frontier_points`."""
+    return [
+        end_to_end_stages(
+            features[name], {m.name: run.rule(m, name, v) for m in run.config.modules}
+        )
+        for name, v in frontier_points(run.config)
+    ]
+
+
+def add_module_frontier(
+    tally: Tally, config: ProtocolConfig, module: str, found: Sequence[Confusion]
+) -> None:
+    """Add one chunk's confusions of ``module`` (one per frontier point) to the tally."""
+    _add(tally.frontier, module, frontier_points(config), found)
+
+
+def add_end_to_end_frontier(
+    tally: Tally, config: ProtocolConfig, found: Sequence[EndToEndOutcome]
+) -> None:
+    """Add one chunk's end-to-end outcomes (one per frontier point) to the tally."""
+    _add_outcomes(tally.frontier_end_to_end, frontier_points(config), found)
+
+
+def beside(
+    rules: Sequence[str],
+    runs: Sequence[list[Stage]],
+    points: Sequence[tuple[str, float]],
+    extra: Sequence[list[Stage]],
+) -> tuple[list[list[Stage]], list[int], list[int]]:
+    """One rule's runs (one per rule) and the frontier's, interleaved to simulate as one.
+
+    Each rule's frontier runs follow its own run, so runs of one rule that
+    differ only in the knob stand next to each other and the engine decides
+    them in one call (runs are independent: an outcome is the same in any
+    company). Returns the runs and where ``runs`` and ``extra`` went in them.
+    """
+    together: list[list[Stage]] = []
+    at_runs: list[int] = []
+    at_extra = [0] * len(extra)
+    for name, run in zip(rules, runs, strict=True):
+        at_runs.append(len(together))
+        together.append(run)
+        for j, (point_rule, _) in enumerate(points):
+            if point_rule == name:
+                at_extra[j] = len(together)
+                together.append(extra[j])
+    return together, at_runs, at_extra
+
+
 def add_frontier(run: ProtocolRun, features: dict[str, SplitFeatures], tally: Tally) -> None:
     """Every knob value of every rule with one, on these test dishes; added to the tally.
 
-    Called once per chunk of test dishes (the counts add up over chunks).
+    Called once per chunk of test dishes (the counts add up over chunks). The
+    metrics-only run simulates the same runs beside its test runs instead
+    (:mod:`biteask.protocol.metrics_only`), in one pass of the engine.
     """
-    swept = frontier_rules(run.config)
-    if not swept:
+    if not frontier_points(run.config):
         return
-    values = [(name, v) for name, grid in swept for v in grid]
     for module in run.config.modules:
-        runs = [
-            [Stage(module, run.rule(module, name, v), features[name].features(module.name))]
-            for name, v in values
-        ]
+        runs = module_frontier_runs(run, module, features)
         outcomes = run.simulate(features, runs, Split.TEST, Mode.MODULE, False)
-        _add(tally.frontier, module.name, values, [o.confusions[0] for o in outcomes])
+        add_module_frontier(tally, run.config, module.name, [o.confusions[0] for o in outcomes])
     if run.config.end_to_end:
-        runs = [
-            end_to_end_stages(
-                features[name], {m.name: run.rule(m, name, v) for m in run.config.modules}
-            )
-            for name, v in values
-        ]
+        runs = end_to_end_frontier_runs(run, features)
         outcomes = run.simulate(features, runs, Split.TEST, Mode.END_TO_END, False)
-        _add_outcomes(tally.frontier_end_to_end, values, [o.end_to_end for o in outcomes])
+        add_end_to_end_frontier(tally, run.config, [o.end_to_end for o in outcomes])
 
 
 def _add(

@@ -18,7 +18,14 @@ from biteask.protocol.chunks import (
     add_outcomes,
 )
 from biteask.protocol.config import ProtocolResult, Tally, split_key
-from biteask.protocol.frontier import add_frontier
+from biteask.protocol.frontier import (
+    add_end_to_end_frontier,
+    add_module_frontier,
+    beside,
+    end_to_end_frontier_runs,
+    frontier_points,
+    module_frontier_runs,
+)
 from biteask.protocol.holdout import (
     END_TO_END,
     NO_FIRST,
@@ -121,24 +128,43 @@ class _Pass:
         together = {split: [NO_OUTCOME] * len(rules) for split in Split}
         test_firsts = {m.name: [NO_FIRST] * len(rules) for m in self.run.modules}
         self.firsts[TEST] = [NO_FIRST] * len(rules)
-        for chunk in iter_dish_chunks(test_dishes, self.run.config.chunk_items):
+        config = self.run.config
+        points = frontier_points(config) if config.frontier else []
+        for chunk in iter_dish_chunks(test_dishes, config.chunk_items):
             features = self.run.features(chunk, self.run.rng)
             for module in self.run.modules:
-                runs = self.run.test_runs(module, tally.best, features)
+                # The frontier's runs go beside the test runs: one pass of the engine.
+                runs, at_test, at_frontier = beside(
+                    rules,
+                    self.run.test_runs(module, tally.best, features),
+                    points,
+                    module_frontier_runs(self.run, module, features) if points else [],
+                )
                 outcomes = self.run.simulate(features, runs, TEST, Mode.MODULE, False)
+                tested_now = [outcomes[k] for k in at_test]
                 tested[module.name] = add_confusions(
-                    tested[module.name], [o.confusions[0] for o in outcomes]
+                    tested[module.name], [o.confusions[0] for o in tested_now]
                 )
                 test_firsts[module.name] = add_firsts(
-                    test_firsts[module.name], stage_firsts(outcomes, 0)
+                    test_firsts[module.name], stage_firsts(tested_now, 0)
                 )
-            if self.run.config.end_to_end:
-                runs = self.run.end_to_end_runs(tally.best, features)
+                if points:
+                    found = [outcomes[k].confusions[0] for k in at_frontier]
+                    add_module_frontier(tally, config, module.name, found)
+            if config.end_to_end:
+                runs, at_test, at_frontier = beside(
+                    rules,
+                    self.run.end_to_end_runs(tally.best, features),
+                    points,
+                    end_to_end_frontier_runs(self.run, features) if points else [],
+                )
                 outcomes = self.run.simulate(features, runs, TEST, Mode.END_TO_END, False)
-                together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in outcomes])
-                self.add_firsts(TEST, stage_firsts(outcomes, -1))
-            if self.run.config.frontier:
-                add_frontier(self.run, features, tally)
+                tested_now = [outcomes[k] for k in at_test]
+                together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in tested_now])
+                self.add_firsts(TEST, stage_firsts(tested_now, -1))
+                if points:
+                    found_e2e = [outcomes[k].end_to_end for k in at_frontier]
+                    add_end_to_end_frontier(tally, config, found_e2e)
         self.run.tick("samples (test)", 1)
         for module in self.run.modules:
             keep_firsts(tally, module.name, rules, TEST, test_firsts[module.name])
