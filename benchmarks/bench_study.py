@@ -1,9 +1,16 @@
 """Time ``biteask study`` and the metrics-only protocol at scale; measure peak memory.
 
 (a) N seeds (default 1,000) of the paper's protocol on the built-in simulator,
-    on the local process pool (every core), as ``biteask study`` runs them:
-    seconds in all, per seed, and seeds per second; the same study on one
-    worker for comparison (``--serial``).
+    on the local process pool (every core), as ``biteask study`` runs them
+    (its spec built by the CLI's own option handling): with the references
+    ``random`` and ``oracle`` (the default of ``biteask study``) and without
+    them (``biteask study --no-references``); seconds in all, per seed, seeds
+    per second, and the **ratio** to one reproduce measured in the same run
+    (``run_protocol`` + ``write_report`` in this process, plots included: what
+    ``biteask reproduce`` does after start-up; the median of ``--repeats``
+    runs, taken before, between and after the studies). On a machine shared
+    with other work, the ratios mean more than the seconds. The same study on
+    one worker for comparison (``--serial``).
 (b) the metrics-only protocol (``run_protocol(keep_tables=False)``, what a
     study runs) on the scaled simulated benchmark of bench_protocol.py — the
     paper's dishes copied until the two splits hold N items — at 1k, 10k,
@@ -14,9 +21,11 @@
     are never all in memory.
 
 Run: ``python benchmarks/bench_study.py`` (``--quick``: 200 seeds, up to 100k
-items; ``--sizes 1000,10000`` to choose). Targets on a 2-core machine:
-(a) 1,000 seeds under 30 s; (b) at most 1 GB at 100k items, bounded memory
-and a flat time per item up to 1M.
+items; ``--sizes 1000,10000`` to choose; ``--skip-scale`` for (a) alone;
+``--references only|none|both``). Targets on a 2-core machine: (a) 1,000
+seeds with the references under 25 s and at most 30× one reproduce, without
+them at most 25×; (b) at most 1 GB at 100k items, bounded memory and a flat
+time per item up to 1M.
 """
 
 from __future__ import annotations
@@ -25,14 +34,18 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import overload
 
 from biteask.foods import Dish, default_catalog, load_dishes, virtual_images
+from biteask.study import StudySpec
 
 
 class ScaledDishes(Sequence[Dish]):
@@ -81,17 +94,90 @@ class ScaledDishes(Sequence[Dish]):
         return (self[i] for i in range(len(self)))
 
 
-def seeds_benchmark(n_seeds: int, workers: int) -> float:
-    """Seconds for ``n_seeds`` seeds of the paper's protocol on ``workers`` processes."""
-    from biteask.study import StudyInfo, StudySpec, aggregate
+def study_spec(references: bool) -> StudySpec:
+    """The spec ``biteask study`` runs by default (``--no-references``: without them)."""
+    from biteask.cli.common import DEFAULT_RULES
+    from biteask.cli.study import StudyOptions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        options = StudyOptions(
+            seeds="1",
+            backend="simulated",
+            out=Path(tmp) / "study",
+            rules=DEFAULT_RULES,
+            epsilons=None,
+            n_batch=10,
+            max_timesteps=5,
+            profile="mobility_limited",
+            foods=None,
+            dishes=None,
+            sim_difficulty=1.0,
+            sim_temperature=1.0,
+            sim_profile=None,
+            tie_break="smallest",
+            samples="shared",
+            plots=False,
+            end_to_end=True,
+            workers=None,
+            executor="local",
+            ray_address=None,
+            references=references,
+        )
+        spec, _, _ = options.setup()
+    return spec
+
+
+def seeds_benchmark(n_seeds: int, workers: int, references: bool = True) -> float:
+    """Seconds for ``n_seeds`` seeds of the study's protocol on ``workers`` processes."""
+    from biteask.study import StudyInfo, aggregate
     from biteask.study.executors import make_executor
 
-    spec = StudySpec()
+    spec = study_spec(references)
     seeds = tuple(range(n_seeds))
     start = time.perf_counter()
     per_seed = make_executor("local", workers).run(spec, seeds, lambda _n: None)
     aggregate(StudyInfo(spec, seeds), per_seed)
     return time.perf_counter() - start
+
+
+def reproduce_seconds() -> float:
+    """One ``biteask reproduce`` after start-up: the protocol and its report folder, plots too."""
+    from biteask.backends.simulated.backend import SimulatedBackend
+    from biteask.protocol.run import ProtocolConfig, run_protocol
+    from biteask.report.folder import write_report
+
+    catalog = default_catalog()
+    dishes = load_dishes(catalog)
+    config = ProtocolConfig()
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        result = run_protocol(SimulatedBackend(catalog, seed=config.seed), dishes, catalog, config)
+        write_report(result, Path(tmp) / "report")
+        return time.perf_counter() - start
+
+
+def ratio_benchmark(n_seeds: int, workers: int, which: str, repeats: int) -> None:
+    """(a): each study once per repeat, reproduces around them; the ratios of the medians."""
+    reproduce_seconds()  # imports, fonts and caches, not timed
+    variants = {"both": (True, False), "only": (True,), "none": (False,)}[which]
+    reproduces = [reproduce_seconds() for _ in range(repeats)]
+    studies: dict[bool, list[float]] = {v: [] for v in variants}
+    for _ in range(repeats):
+        for references in variants:
+            studies[references].append(seeds_benchmark(n_seeds, workers, references))
+            reproduces.extend(reproduce_seconds() for _ in range(repeats))
+    one = statistics.median(reproduces)
+    print(f"  one reproduce (protocol + report, plots): median {one:.3f} s (n={len(reproduces)})")
+    for references in variants:
+        times = studies[references]
+        seconds = statistics.median(times)
+        label = "with references   " if references else "without references"
+        print(
+            f"  {label} workers {workers}: {seconds:7.2f} s  "
+            f"({1e3 * seconds / n_seeds:.1f} ms / seed, {n_seeds / seconds:.0f} seeds / s)  "
+            f"= {seconds / one:5.1f} × one reproduce  "
+            f"(runs: {', '.join(f'{t:.2f}' for t in times)} s)"
+        )
 
 
 def peak_mb() -> float:
@@ -153,6 +239,16 @@ def main() -> None:
     parser.add_argument("--sizes", default=None, help="comma-separated item counts for (b)")
     parser.add_argument("--keep-tables", action="store_true", help="(b) with decision tables")
     parser.add_argument("--skip-seeds", action="store_true")
+    parser.add_argument("--skip-scale", action="store_true", help="(a) only")
+    parser.add_argument(
+        "--references",
+        choices=("both", "only", "none"),
+        default="both",
+        help="(a) with the references random and oracle, without them, or both (default)",
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=1, help="(a): runs of each study (reproduce: 1 + this)"
+    )
     parser.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
@@ -162,14 +258,15 @@ def main() -> None:
     if not args.skip_seeds:
         n_seeds = args.seeds or (200 if args.quick else 1000)
         print(f"(a) {n_seeds} seeds of the paper protocol (simulator), local process pool")
-        runs = [(args.workers, seeds_benchmark(n_seeds, args.workers))]
+        ratio_benchmark(n_seeds, args.workers, args.references, args.repeats)
         if args.serial and args.workers != 1:
-            runs.append((1, seeds_benchmark(n_seeds, 1)))
-        for workers, seconds in runs:
+            seconds = seeds_benchmark(n_seeds, 1, args.references != "none")
             print(
-                f"  workers {workers}: {seconds:7.2f} s  "
+                f"  workers 1: {seconds:7.2f} s  "
                 f"({1e3 * seconds / n_seeds:.1f} ms / seed, {n_seeds / seconds:.0f} seeds / s)"
             )
+    if args.skip_scale:
+        return
 
     default_sizes = "1000,10000,100000" if args.quick else "1000,10000,100000,1000000"
     sizes = [int(x) for x in (args.sizes or default_sizes).split(",")]

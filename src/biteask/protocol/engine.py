@@ -327,7 +327,9 @@ class _Lockstep:
         """``feats`` with ``repeats_failure``: stage ``k`` would act on what failed before."""
         assert self.tried is not None
         key = chain(prefix, answer)
-        return replace(feats, repeats_failure=self.tried.repeats(k, step.lanes[rows], step.t, key))
+        return feats.with_values(
+            repeats_failure=self.tried.repeats(k, step.lanes[rows], step.t, key)
+        )
 
     def _verdicts(
         self,

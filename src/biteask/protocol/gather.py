@@ -141,7 +141,7 @@ def meal_features(
     if names_food:
         food[:] = got.features.majority_id if uses_batch else got.features.top_id
     failures, answer = memory.recall(k, lanes, food)
-    feats = replace(got.features, food_failures=failures, food_asked=answer != NOT_ASKED)
+    feats = got.features.with_values(food_failures=failures, food_asked=answer != NOT_ASKED)
     right = None if names_food or got.truth is None else answer == got.truth
     return feats, right
 

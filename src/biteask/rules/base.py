@@ -110,11 +110,28 @@ class TimestepFeatures:
 
     def map(self, function: Callable[[np.ndarray], np.ndarray]) -> TimestepFeatures:
         """The features with ``function`` applied to every array (the optional ones if present)."""
-        mapped: dict[str, Any] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            mapped[f.name] = None if value is None else function(value)
-        return TimestepFeatures(**mapped)
+        # The engine calls this for every block of every timestep: the instance's
+        # __dict__ holds exactly the fields, in order (cheaper than fields()).
+        return self._of({k: None if v is None else function(v) for k, v in self.__dict__.items()})
+
+    def with_values(self, **changes: np.ndarray | None) -> TimestepFeatures:
+        """These features with the named arrays replaced: ``dataclasses.replace``, faster.
+
+        The engine replaces a few arrays at every block of every timestep;
+        ``replace`` would check every field and run ``__init__`` each time.
+        Names must be fields (checked, as ``replace`` does).
+        """
+        unknown = changes.keys() - self.__dict__.keys()
+        if unknown:
+            raise TypeError(f"TimestepFeatures has no field {sorted(unknown)[0]!r}")
+        return self._of({**self.__dict__, **changes})
+
+    @classmethod
+    def _of(cls, values: dict[str, Any]) -> TimestepFeatures:
+        """An instance holding ``values`` (every field, in order), without ``__init__``."""
+        made = object.__new__(cls)
+        made.__dict__.update(values)
+        return made
 
     def select(self, mask: BoolArray, other: TimestepFeatures) -> TimestepFeatures:
         """Elementwise: these features where ``mask`` holds, ``other``'s elsewhere.
@@ -122,15 +139,16 @@ class TimestepFeatures:
         An optional array present on one side only is dropped.
         """
         out: dict[str, Any] = {}
-        for f in fields(self):
-            mine, theirs = getattr(self, f.name), getattr(other, f.name)
+        theirs_all = other.__dict__
+        for name, mine in self.__dict__.items():
+            theirs = theirs_all[name]
             if mine is None or theirs is None:
-                out[f.name] = None
+                out[name] = None
                 continue
             # ``candidates`` has one axis more than the mask.
             lanes = mask.reshape(mask.shape + (1,) * (mine.ndim - mask.ndim))
-            out[f.name] = np.where(lanes, mine, theirs)
-        return TimestepFeatures(**out)
+            out[name] = np.where(lanes, mine, theirs)
+        return self._of(out)
 
     if not TYPE_CHECKING:  # type checkers keep flagging unknown features
 
@@ -145,8 +163,7 @@ class TimestepFeatures:
 
     def with_history(self, history: HistoryArrays) -> TimestepFeatures:
         """These features with the item's history of every instance."""
-        return replace(
-            self,
+        return self.with_values(
             attempt=history.attempt,
             failures=history.failures,
             asked=history.asked,
