@@ -161,6 +161,14 @@ class _Lockstep:
             np.array([b.start for b in bl] + [self.n_runs], dtype=np.int64) * self.n_dishes
             for bl in self.blocks
         ]
+        #: Per stage and lane, whether the lane's rule acts on the batch's majority.
+        self.batch_lanes = [
+            np.repeat(
+                np.array([b.uses_batch for b in bl], dtype=bool),
+                [(b.stop - b.start) * self.n_dishes for b in bl],
+            )
+            for bl in self.blocks
+        ]
         self.row_lanes: list[IntArray] = []
         self.row_queried: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.row_correct: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
@@ -262,6 +270,20 @@ class _Lockstep:
             if self.shared[k]
             else None
         )
+        recalled_all: BoolArray | None = None
+        if common is not None:
+            # Every run reads the same features: what the meal taught and the repeats
+            # are elementwise lookups per lane, made once for the whole step, not per
+            # block (each lane acts on its own rule's answer).
+            everywhere = slice(0, n)
+            answer[:] = np.where(
+                self.batch_lanes[k][step.lanes],
+                common.features.majority_id,
+                common.features.top_id,
+            )
+            taught, recalled_all = meal_features(self.food, k, common, (step.lanes, food), answer)
+            taught = self._with_repeats(k, step, everywhere, taught, prefix, answer)
+            common = replace(common, features=taught)
         bounds = np.searchsorted(step.lanes, self.edges[k])
         for b, block in enumerate(self.blocks[k]):
             lo, hi = int(bounds[b]), int(bounds[b + 1])
@@ -269,11 +291,16 @@ class _Lockstep:
                 continue
             rows = slice(lo, hi)
             got = self._gathered(block, step, rows, common, informed, past)
-            feats, recalled = meal_features(
-                self.food, k, got, (step.lanes[rows], food[rows]), block.uses_batch
-            )
-            answer[rows] = feats.majority_id if block.uses_batch else feats.top_id
-            feats = self._with_repeats(k, step, rows, feats, prefix[rows], answer[rows])
+            if common is not None:
+                feats = got.features
+                recalled = None if recalled_all is None else recalled_all[rows]
+            else:
+                mine = got.features.majority_id if block.uses_batch else got.features.top_id
+                feats, recalled = meal_features(
+                    self.food, k, got, (step.lanes[rows], food[rows]), mine
+                )
+                answer[rows] = mine
+                feats = self._with_repeats(k, step, rows, feats, prefix[rows], answer[rows])
             ok = got.correct(block.uses_batch)
             verdicts = self._verdicts(k, block, step, rows, feats, w, got)
             if self.memory.enabled:

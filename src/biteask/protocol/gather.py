@@ -125,13 +125,14 @@ def meal_features(
     k: int,
     got: Gathered,
     at: tuple[IntArray, IntArray],
-    uses_batch: bool,
+    answer: IntArray,
 ) -> tuple[TimestepFeatures, BoolArray | None]:
     """Stage ``k``'s features with what the meal taught of each item's believed food.
 
-    ``at`` holds the lanes (the meals) and their believed food. The stage
-    that names the food (``memory.names(k)``: m1) first writes its own
-    answer there (the batch's majority for a batch rule). Without such a
+    ``at`` holds the lanes (the meals) and their believed food; ``answer``
+    what the stage acts on per lane (the batch's majority for a batch rule,
+    else the first trial's top answer). The stage that names the food
+    (``memory.names(k)``: m1) first writes that answer there. Without such a
     stage (m2 run alone) the food is unknown and the meal teaches nothing by
     food. Also, for a stage told the food, whether the person's earlier
     answer about it is right for this item (the engine's truth; else None).
@@ -139,10 +140,10 @@ def meal_features(
     lanes, food = at
     names_food = memory.names(k)
     if names_food:
-        food[:] = got.features.majority_id if uses_batch else got.features.top_id
-    failures, answer = memory.recall(k, lanes, food)
-    feats = got.features.with_values(food_failures=failures, food_asked=answer != NOT_ASKED)
-    right = None if names_food or got.truth is None else answer == got.truth
+        food[:] = answer
+    failures, told = memory.recall(k, lanes, food)
+    feats = got.features.with_values(food_failures=failures, food_asked=told != NOT_ASKED)
+    right = None if names_food or got.truth is None else told == got.truth
     return feats, right
 
 
