@@ -210,3 +210,40 @@ def test_chunks_hold_whole_dishes() -> None:
         chunk_dishes(all_dishes, 0)
     with pytest.raises(ValueError, match="chunk_items"):
         ProtocolConfig(chunk_items=0)
+
+
+def test_with_values_is_replace_and_refuses_an_unknown_feature() -> None:
+    from dataclasses import replace
+
+    from biteask.rules import TimestepFeatures
+
+    ones, ids = np.ones(3), np.arange(3)
+    features = TimestepFeatures(ones, ones, ones, ones, ones, ones, ids, ids)
+    failures = np.array([0, 1, 2])
+    fast = features.with_values(failures=failures)
+    slow = replace(features, failures=failures)
+    assert features.failures is None and type(fast) is TimestepFeatures
+    for a, b in ((fast, slow), (fast.take(np.array([2, 0])), slow.take(np.array([2, 0])))):
+        assert list(vars(a)) == list(vars(b))
+        for name, value in vars(a).items():
+            other = getattr(b, name)
+            assert (value is None and other is None) or np.array_equal(value, other), name
+    with pytest.raises(TypeError, match="no field 'c_truth'"):
+        features.with_values(c_truth=ones)
+
+
+def test_beside_puts_each_rules_frontier_after_its_run_and_says_where() -> None:
+    from biteask.protocol.frontier import beside
+
+    runs = [["b"], ["r1"], ["r2"]]
+    extra = [["r1@0.1"], ["r1@0.2"], ["r2@0.3"]]
+    points = [("rule_1a", 0.1), ("rule_1a", 0.2), ("rule_2", 0.3)]
+    together, at_runs, at_extra = beside(
+        ["baseline", "rule_1a", "rule_2"],
+        runs,  # type: ignore[arg-type]
+        points,
+        extra,  # type: ignore[arg-type]
+    )
+    assert together == [["b"], ["r1"], ["r1@0.1"], ["r1@0.2"], ["r2"], ["r2@0.3"]]
+    assert [together[k] for k in at_runs] == runs
+    assert [together[k] for k in at_extra] == extra
