@@ -14,6 +14,7 @@ computing the same thing.
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import numpy as np
 import pytest
@@ -235,15 +236,12 @@ def test_with_values_is_replace_and_refuses_an_unknown_feature() -> None:
 def test_beside_puts_each_rules_frontier_after_its_run_and_says_where() -> None:
     from biteask.protocol.frontier import beside
 
-    runs = [["b"], ["r1"], ["r2"]]
-    extra = [["r1@0.1"], ["r1@0.2"], ["r2@0.3"]]
+    # Strings stand for the stages: beside() only moves runs about.
+    runs: Any = [["b"], ["r1"], ["r2"]]
+    extra: Any = [["r1@0.1"], ["r1@0.2"], ["r2@0.3"]]
     points = [("rule_1a", 0.1), ("rule_1a", 0.2), ("rule_2", 0.3)]
-    together, at_runs, at_extra = beside(
-        ["baseline", "rule_1a", "rule_2"],
-        runs,  # type: ignore[arg-type]
-        points,
-        extra,  # type: ignore[arg-type]
-    )
+    together: Any
+    together, at_runs, at_extra = beside(["baseline", "rule_1a", "rule_2"], runs, points, extra)
     assert together == [["b"], ["r1"], ["r1@0.1"], ["r1@0.2"], ["r2"], ["r2@0.3"]]
     assert [together[k] for k in at_runs] == runs
     assert [together[k] for k in at_extra] == extra
