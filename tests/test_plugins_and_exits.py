@@ -87,11 +87,11 @@ def test_the_banner_and_captions_come_from_the_backend(tmp_path: Path) -> None:
 
 
 def test_backend_help_lists_every_registered_name() -> None:
-    for command in ("reproduce", "study"):
-        done = CliRunner().invoke(app, [command, "--help"], env={"COLUMNS": "300"})
-        text = " ".join(done.output.replace("│", " ").split())
-        assert ", ".join(backend_names()) in text, command
-        assert "FILE.py:FUNCTION" in text or command == "study"
+    # `study` runs only the simulator and replays (tests/test_study_backends.py).
+    done = CliRunner().invoke(app, ["reproduce", "--help"], env={"COLUMNS": "300"})
+    text = " ".join(done.output.replace("│", " ").split())
+    assert ", ".join(backend_names()) in text
+    assert "FILE.py:FUNCTION" in text
 
 
 def test_a_plugin_registers_a_rule_by_entry_point(

@@ -25,7 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from biteask.backends.registry import backend_names, describe_backend
+from biteask.backends.registry import describe_backend
 from biteask.backends.simulated.profile import (
     BUILTIN_PROFILES,
     SimulatorProfile,
@@ -66,6 +66,7 @@ from biteask.paths import check_output_dir
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES, describe_rule
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
+from biteask.study.runs import check_study_backend
 from biteask.study.executors import EXECUTORS, make_executor
 from biteask.study.profiles import PROFILES_FOLDER, combine_profiles, profiles_markdown
 
@@ -96,8 +97,9 @@ SeedsOption = Annotated[
 StudyBackendOption = Annotated[
     str,
     typer.Option(
-        help=f"Where answers come from: {', '.join(backend_names())}; 'simulated' gives "
-        "a seed per run, 'replay:PATH' a bootstrap over the recording's items."
+        help="Where answers come from: 'simulated' (a seed per run) or 'replay:PATH' (a "
+        "bootstrap over a recording's items). To study another backend, record it first "
+        "(biteask record --backend …) and study the replay."
     ),
 ]
 OutOption = Annotated[Path, typer.Option(help="Study folder to write.")]
@@ -174,6 +176,7 @@ class StudyOptions:
         not in every worker.
         """
         check_output_dir(self.out, "--out")
+        check_study_backend(self.backend)
         seed_list = parse_seeds(self.seeds)
         config = protocol_config(
             rules=self.rule_list(),

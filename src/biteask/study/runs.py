@@ -30,6 +30,9 @@ from biteask.workload import DecayingWorkload
 #: that the resampling stream differs from the protocol's own (seed b).
 RESAMPLE_STREAM = 1
 
+#: What ``--backend`` may name in a study: the simulator and a recording's replay.
+STUDY_BACKENDS: tuple[str, ...] = ("simulated", "replay:PATH")
+
 _SEEDS_HELP = "a count N (seeds 0 … N−1), a range FIRST-LAST (inclusive), or both, comma-separated"
 
 
@@ -68,6 +71,25 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     if repeated:
         raise BiteaskInputError("--seeds", f"seed {repeated[0]} is named more than once")
     return tuple(sorted(seeds))
+
+
+def check_study_backend(backend: str) -> None:
+    """A study runs the simulator (a seed per run) or a replay; any other backend is refused.
+
+    Only the simulator can be seeded afresh for each run, and only a recording
+    can be resampled; a real model (or a backend of your own) is recorded once
+    with ``biteask record`` and its replay studied, so that every run reads
+    the same answers and the study costs one recording, not one per seed.
+    """
+    name = backend.partition(":")[0]
+    if name in ("simulated", "replay"):
+        return
+    raise BiteaskInputError(
+        "--backend",
+        f"a study runs only {' or '.join(repr(b) for b in STUDY_BACKENDS)}, not {backend!r}; "
+        "record its answers first (biteask record), then study the replay "
+        "(--backend replay:RECORDING.jsonl)",
+    )
 
 
 def seed_ranges(seeds: Sequence[int]) -> list[list[int]]:
@@ -168,6 +190,7 @@ class StudyContext:
     """
 
     def __init__(self, spec: StudySpec) -> None:
+        check_study_backend(spec.backend)
         self.spec = spec
         self.catalog: FoodCatalog = load_catalog(spec.foods)
         # The backend registry, as for --backend in `biteask reproduce`.
@@ -189,7 +212,13 @@ class StudyContext:
             return self.backend
         from biteask.backends.simulated.backend import SimulatedBackend
 
-        assert isinstance(self.backend, SimulatedBackend)
+        if not isinstance(self.backend, SimulatedBackend):
+            # 'simulated' re-registered as another backend: it cannot be seeded per run.
+            raise BiteaskInputError(
+                "--backend",
+                f"'simulated' built a {type(self.backend).__name__}, not the simulator a "
+                "study seeds per run; record it and study the replay (--backend replay:PATH)",
+            )
         # The profile is parsed once per worker, not once per seed.
         return SimulatedBackend(
             self.catalog,
