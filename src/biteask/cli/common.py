@@ -261,7 +261,10 @@ ModulesOption = Annotated[
         "(default: the paper's m1, m2; see examples/three_modules.toml).",
     ),
 ]
-PlotsOption = Annotated[bool, typer.Option(help="Write plots (needs matplotlib: biteask[plots]).")]
+# Help is rich markup: a literal bracket is escaped, or "biteask[plots]" shows as "biteask".
+PlotsOption = Annotated[
+    bool, typer.Option(help=f"Write plots (needs matplotlib: {escape('biteask[plots]')}).")
+]
 EndToEndOption = Annotated[bool, typer.Option(help="Also simulate both modules together.")]
 
 

@@ -119,7 +119,7 @@ ExecutorOption = Annotated[
     str,
     typer.Option(
         help=f"Where seeds run: {', '.join(EXECUTORS)} ('local': 'serial' with one worker, "
-        "else 'process', a local process pool; Ray needs biteask[ray])."
+        f"else 'process', a local process pool; Ray needs {escape('biteask[ray]')})."
     ),
 ]
 RayAddressOption = Annotated[
