@@ -66,9 +66,9 @@ from biteask.paths import check_output_dir
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES, describe_rule
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
-from biteask.study.runs import check_study_backend
 from biteask.study.executors import EXECUTORS, make_executor
 from biteask.study.profiles import PROFILES_FOLDER, combine_profiles, profiles_markdown
+from biteask.study.runs import check_study_backend
 
 ReferencesOption = Annotated[
     bool,
