@@ -21,7 +21,6 @@ knows the truth"); banners and captions quote it (:func:`describe_backend`).
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from typing import Protocol
 from biteask.backends.base import Backend
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog
+from biteask.plugins.files import file_module
 
 #: The entry-point group plugins register their backends in.
 ENTRY_POINT_GROUP = "biteask.backends"
@@ -149,16 +149,9 @@ def _file_factory(path: str, rest: str) -> tuple[BackendFactory, str | None]:
     """The factory ``FUNCTION`` of ``path`` (a ``.py`` file) and the argument after it."""
     function, sep, argument = rest.partition(":")
     where = "--backend"
-    if not Path(path).is_file():
-        raise BiteaskInputError(where, f"no backend file {path}")
     if not function:
         raise BiteaskInputError(where, f"name the factory: --backend {path}:build")
-    spec = importlib.util.spec_from_file_location(Path(path).stem, path)
-    if spec is None or spec.loader is None:
-        raise BiteaskInputError(where, f"cannot load {path} as Python")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    found = getattr(module, function, None)
+    found = getattr(file_module(path, where, "backend file"), function, None)
     if not callable(found):
         raise BiteaskInputError(where, f"{path} has no function {function!r}")
     return found, (argument if sep else None)

@@ -21,6 +21,7 @@ from typing import cast
 
 from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
+from biteask.plugins.files import load_file_object
 from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
@@ -178,8 +179,9 @@ def resolve_rule(spec: str | type, where: str = "--rules") -> type[Rule]:
     any of them followed by ``+retry`` (:func:`~biteask.rules.retry.with_retry`).
 
     ``module`` is a dotted module name on the import path (or in the current
-    directory), or the path of a ``.py`` file (whose folder is then put on the
-    import path, so that worker processes find it too).
+    directory), or the path of a ``.py`` file, loaded by its path under a name
+    of its own (:func:`biteask.plugins.file_module`; worker processes get it
+    through :class:`biteask.plugins.Portable`).
 
     >>> resolve_rule("rule_2").title, resolve_rule("biteask.rules:Rule1b").name
     ('RULE 2', 'rule_1b')
@@ -239,11 +241,8 @@ def _import_class(spec: str, where: str) -> object:
     if not module_name or not class_name:
         raise BiteaskInputError(where, f"{spec!r} is not module:Class")
     if module_name.endswith(".py"):
-        path = Path(module_name)
-        if not path.is_file():
-            raise BiteaskInputError(where, f"no rule file {module_name} (in {spec!r})")
-        _on_import_path(path.resolve().parent)
-        module_name = path.stem
+        # By its path, under a name of its own: never a module of the same stem.
+        return load_file_object(module_name, class_name, where, "rule file")
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from biteask.errors import BiteaskInputError
+from biteask.plugins.files import Portable
 from biteask.study import SeedMetrics, StudyContext, StudySpec
 
 #: Called with the number of seeds just finished (for progress bars).
@@ -66,8 +67,13 @@ class WorkerInputError(BiteaskInputError):
 _CONTEXTS: dict[StudySpec, StudyContext] = {}
 
 
-def run_chunk(spec: StudySpec, seeds: Sequence[int]) -> list[SeedMetrics]:
-    """Run ``seeds`` in this process, building the study's context on first use."""
+def run_chunk(shipped: Portable[StudySpec], seeds: Sequence[int]) -> list[SeedMetrics]:
+    """Run ``seeds`` in this process, building the study's context on first use.
+
+    The spec comes :class:`Portable`: the rule (and backend) files the parent
+    loaded are loaded here first, so the config's classes unpickle.
+    """
+    spec = shipped.value
     try:
         context = _CONTEXTS.get(spec)
         if context is None:
@@ -111,9 +117,10 @@ class ProcessExecutor:
             return SerialExecutor().run(spec, seeds, advance)
         results: list[list[SeedMetrics] | None] = [None] * len(chunks)
         context = multiprocessing.get_context("spawn")
+        shipped = Portable(spec)
         with ProcessPoolExecutor(min(self.workers, len(chunks)), mp_context=context) as pool:
             pending: dict[Future[list[SeedMetrics]], int] = {
-                pool.submit(run_chunk, spec, chunk): k for k, chunk in enumerate(chunks)
+                pool.submit(run_chunk, shipped, chunk): k for k, chunk in enumerate(chunks)
             }
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -143,6 +150,10 @@ class RayExecutor:
         if started:
             local = self.address is None and "RAY_ADDRESS" not in os.environ
             folders = rule_folders(spec)
+            if folders:
+                # The driver's own PYTHONPATH stays first: workers import the same biteask.
+                inherited = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+                folders = list(dict.fromkeys([*inherited, *folders]))
             ray.init(
                 address=self.address,
                 num_cpus=self.num_cpus if local else None,
@@ -159,7 +170,7 @@ class RayExecutor:
             cpus = int(ray.cluster_resources().get("CPU", 1))
             chunks = chunked(seeds, cpus)
             task = ray.remote(run_chunk)
-            shared = ray.put(spec)
+            shared = ray.put(Portable(spec))
             refs = [task.remote(shared, chunk) for chunk in chunks]
             size = {ref: len(chunk) for ref, chunk in zip(refs, chunks, strict=True)}
             remaining = list(refs)
