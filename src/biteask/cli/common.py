@@ -35,6 +35,7 @@ from biteask.protocol.run import (
 )
 from biteask.protocol.simulation import SimulationSettings
 from biteask.rules import PAPER_RULES, RULE_NAMES, AlphaSchedule, Rule, resolve_rule
+from biteask.rules.runtime import RuleFault
 from biteask.spec import MODULES, Module
 from biteask.workload import INITIAL_WORKLOAD
 
@@ -58,17 +59,32 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(code=EXIT_BAD_INPUT)
 
 
+#: A rule that broke the run's contract (:class:`~biteask.rules.runtime.RuleFault`): a bug.
+EXIT_BAD_RULE = 1
+
+
+def bad_rule(fault: RuleFault) -> NoReturn:
+    """Say which rule (and file) broke the run and how, in one line; exit 1."""
+    err_console.print(f"[bold red]error:[/] {escape(str(fault))}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=EXIT_BAD_RULE)
+
+
 def guard(action: Callable[[], T]) -> T:
     """Run ``action``; bad input (:class:`BiteaskInputError`) becomes one clear line, exit 2.
 
-    Any other error, a ``ValueError`` raised inside a rule or a backend among
-    them, is a bug, not bad input: it goes on up, and the command exits 1
-    with a traceback that names the file it came from.
+    A rule whose verdicts the run cannot use, or that writes into its inputs
+    (:class:`~biteask.rules.runtime.RuleFault`), is one line naming the rule,
+    its file and the problem, exit 1. Any other error, a ``ValueError`` raised
+    inside a rule or a backend among them, is a bug, not bad input: it goes
+    on up, and the command exits 1 with a traceback that names the file it
+    came from.
     """
     try:
         return action()
     except BiteaskInputError as exc:
         fail(str(exc))
+    except RuleFault as exc:
+        bad_rule(exc)
     raise AssertionError("unreachable")
 
 

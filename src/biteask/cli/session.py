@@ -34,6 +34,7 @@ from biteask.cli.common import (
     ModulesOption,
     NBatchOption,
     ProfileOption,
+    bad_rule,
     console,
     fail,
     guard,
@@ -58,6 +59,7 @@ from biteask.io.locking import FileLock
 from biteask.live.session import Session
 from biteask.live.session_setup import open_session
 from biteask.live.terminal import InputEnded, TerminalFrontEnd
+from biteask.rules.runtime import RuleFault
 
 EXIT_INTERRUPTED = 130
 CameraOption = Annotated[
@@ -150,6 +152,9 @@ def _run(live: Session, db: Path) -> None:
     except BiteaskInputError as exc:
         # A camera that sends nothing is bad input met mid-meal: one clear line, exit 2.
         fail(str(exc))
+    except RuleFault as exc:
+        # A rule broke the contract mid-meal: what is answered is kept, the rule is named.
+        bad_rule(exc)
     except InputEnded as exc:
         # Not the person's stop: the meal is unfinished, and --resume asks this question again.
         live.log.append("input_ended", {"question": exc.question})

@@ -17,6 +17,7 @@ import numpy as np
 from biteask.outputs import FloatArray, IntArray
 from biteask.rules import TimestepFeatures, Verdicts
 from biteask.rules.base import ElementwiseEpsilon, tags_of
+from biteask.rules.runtime import decide_checked
 
 if TYPE_CHECKING:  # the engine imports this module
     from biteask.protocol.engine import Stage
@@ -70,9 +71,10 @@ class Block:
     def decide(self, features: TimestepFeatures, workload: FloatArray, runs: IntArray) -> Verdicts:
         """Verdicts of this block's lanes (``runs``: the run index of each lane)."""
         rule = self.stages[0].rule
+        # Read-only inputs, verdicts checked: a bad rule is named here (biteask.rules.runtime).
         if self.epsilons is None:
-            return rule.decide_many(features, workload)
+            return decide_checked(rule, features, workload)
         # Each lane is given its run's ε; the rule's arithmetic is elementwise,
         # so every lane decides as its run's rule would.
         lanes_rule = cast(ElementwiseEpsilon, rule)
-        return lanes_rule.decide_many(features, workload, epsilon=self.epsilons[runs - self.start])
+        return decide_checked(lanes_rule, features, workload, self.epsilons[runs - self.start])

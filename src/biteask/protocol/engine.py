@@ -41,6 +41,7 @@ from biteask.rules import QueryRule, TimestepFeatures, Verdicts
 from biteask.rules.base import tags_of
 from biteask.rules.history import HistoryArrays
 from biteask.rules.reference import oracle_questions
+from biteask.rules.runtime import check_verdicts
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
 
@@ -343,7 +344,9 @@ class _Lockstep:
         rule = block.stages[0].rule
         tags = tags_of(rule)
         if self.n_stages == 2 and tags.plans_bite:
-            verdicts = self._planned(k, block, step, rows, feats, w)
+            verdicts = check_verdicts(
+                rule, self._planned(k, block, step, rows, feats, w), len(w[rows])
+            )
         else:
             verdicts = block.decide(feats, w[rows], step.run_of[rows])
         if tags.learns_online:

@@ -409,7 +409,9 @@ class Rule:
         """
         if not 0.0 <= workload <= 1.0:
             raise ValueError(f"workload must be in [0, 1], got {workload}")
-        verdicts = self.decide_many(self.features_of(outputs, history), np.array([workload]))
+        from biteask.rules.runtime import decide_checked  # it imports this module
+
+        verdicts = decide_checked(self, self.features_of(outputs, history), np.array([workload]))
         return self.decision(verdicts)
 
     def features_of(

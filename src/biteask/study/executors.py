@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 from biteask.errors import BiteaskInputError
 from biteask.plugins.files import Portable
+from biteask.rules.runtime import RuleFault
 from biteask.study import SeedMetrics, StudyContext, StudySpec
 
 #: Called with the number of seeds just finished (for progress bars).
@@ -184,6 +185,8 @@ class RayExecutor:
                 # Bad input found on a worker: the same clear error as locally.
                 if isinstance(exc.cause, BiteaskInputError):
                     raise BiteaskInputError(exc.cause.where, exc.cause.problem) from None
+                if isinstance(exc.cause, RuleFault):
+                    raise RuleFault(exc.cause.rule, exc.cause.file, exc.cause.problem) from None
                 raise
         finally:
             if started:
