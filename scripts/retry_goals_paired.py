@@ -26,11 +26,12 @@ import numpy as np
 
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES
+from biteask.spec import END_TO_END, Scope
 from biteask.study import StudyInfo, StudySpec, aggregate
 from biteask.study.executors import ProcessExecutor
 from biteask.study.runs import SeedMetrics
 
-SCOPES = ("m1", "m2", "end_to_end")
+SCOPES = (Scope.of("m1"), Scope.of("m2"), END_TO_END)
 RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
 
@@ -72,14 +73,14 @@ def seed_curves(metrics: SeedMetrics, rules: Sequence[str]) -> dict[str, dict[st
             if (scope, rule) in metrics.frontier
         }
         baseline = next(sr for p, _, sr in metrics.frontier[(scope, "random")] if p == 0)
-        if scope == "end_to_end":
+        if scope.end_to_end:
             end = metrics.end_to_end[("oracle", "test")]
             oracle = (float(end.questions), float(end.success_rate))
         else:
-            cell = metrics.confusions[(scope, "oracle", "test")]
+            cell = metrics.confusions[(scope.name, "oracle", "test")]
             oracle = (float(cell.n_queries), float(cell.success_rate))
         curves["oracle"] = [(0.0, float(baseline)), oracle]
-        out[scope] = curves
+        out[scope.name] = curves
     return out
 
 

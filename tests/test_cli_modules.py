@@ -140,3 +140,22 @@ def test_the_readme_quotes_the_three_module_run_of_seed_0(three: Path) -> None:
     readme = " ".join((EXAMPLE.parents[1] / "README.md").read_text(encoding="utf-8").split())
     said = f"the end-to-end test SR is {sr[0]} for the baseline and {sr[1]}, {sr[2]}, {sr[3]} for"
     assert said in readme
+
+
+@pytest.mark.parametrize("name", ["end_to_end", "holdout", "test", "calibration", "module"])
+@pytest.mark.parametrize("command", ["reproduce", "study"])
+def test_a_reserved_module_name_exits_2_naming_file_and_field(
+    tmp_path: Path, name: str, command: str
+) -> None:
+    # A module named "end_to_end" was read as the end-to-end scope (study.json's
+    # coverage 0.5 where it is 1.0); split names share keys with modules too.
+    text = EXAMPLE.read_text(encoding="utf-8").replace('name = "m3"', f'name = "{name}"')
+    modules = tmp_path / "reserved.toml"
+    modules.write_text(text, encoding="utf-8")
+    args = [command, "--modules", str(modules), "--out", str(tmp_path / "out")]
+    result = runner.invoke(app, [*args, *(["--seeds", "2"] if command == "study" else [])])
+    assert result.exit_code == 2, result.output
+    text = " ".join(result.output.split())
+    assert "reserved.toml" in text and "modules.2.name" in text
+    assert f"{name!r} is reserved" in text
+    assert not (tmp_path / "out" / "study.json").exists()

@@ -29,6 +29,7 @@ from biteask.protocol.gather import Gathered
 from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.rules import AlphaSchedule, Conformal, ConformalJoint, TimestepFeatures, Verdicts
 from biteask.rules.conformal import conformal_quantile
+from biteask.spec import Scope
 
 LABELS = ["apple", "banana", "carrot", "date"]
 TRUTH_CONFIDENCES = [95.0, 90.0, 88.0, 80.0, 75.0, 60.0, 50.0, 30.0, 0.0]
@@ -214,11 +215,11 @@ def test_protocol_first_steps_agree_with_and_without_tables(keep_tables: bool) -
     )
     assert other.first_step == kept.first_step
     assert other.results == kept.results
-    first = kept.first_step[("m1", "conformal", "test")]
+    first = kept.first_step[(Scope.of("m1"), "conformal", "test")]
     # One first decision per test item, and each conformal decision reports a set.
     assert first.decisions == kept.n_items["test"]
     assert first.coverage is not None and first.mean_set_size is not None
-    assert kept.first_step[("m1", "baseline", "test")].coverage is None
+    assert kept.first_step[(Scope.of("m1"), "baseline", "test")].coverage is None
 
 
 def test_first_step_counts_match_the_decision_table() -> None:
@@ -229,7 +230,7 @@ def test_first_step_counts_match_the_decision_table() -> None:
         t for t in result.tables if t.split == "test" and t.module == "m2" and t.mode == "module"
     ]
     first = table.timestep == 1
-    step = result.first_step[("m2", "conformal", "test")]
+    step = result.first_step[(Scope.of("m2"), "conformal", "test")]
     assert step.confusion.n_queries == int(table.queried[first].sum())
     assert step.confusion.fn == int((~table.queried[first] & ~table.correct[first]).sum())
     assert step.covered == pytest.approx(float(table.quantities["covered"][first].sum()))

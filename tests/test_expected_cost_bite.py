@@ -48,6 +48,7 @@ from biteask.rules import (
     TimestepFeatures,
     check_rule,
 )
+from biteask.spec import END_TO_END
 from biteask.study import StudySpec, run_seeds
 
 
@@ -171,7 +172,7 @@ def test_alone_on_one_module_it_is_expected_cost_and_it_passes_check_rule() -> N
 def test_it_runs_end_to_end_in_a_study_seed_with_its_frontier() -> None:
     spec = StudySpec(config=ProtocolConfig(rules=("expected_cost_bite",)))
     (metrics,) = run_seeds(spec, (0,))
-    points = metrics.frontier[("end_to_end", "expected_cost_bite")]
+    points = metrics.frontier[(END_TO_END, "expected_cost_bite")]
     # From nearly every question (16 items, both modules: 32; the surest answers act)
     # to none; asking more never loses success.
     assert 28 <= points[0][1] <= 32 and points[0][2] >= 0.95

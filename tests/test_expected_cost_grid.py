@@ -29,6 +29,7 @@ from biteask.outputs import Candidate, ModuleOutput, OutputArrays, Vocabulary
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import ExpectedCost, ItemHistory, check_rule
 from biteask.rules.expected_cost import COST_RATIO_GRID
+from biteask.spec import Scope
 from biteask.study import StudySpec, run_seeds
 
 
@@ -85,7 +86,7 @@ def test_on_the_simulator_the_m1_frontier_reaches_sr_1_and_no_question() -> None
     # One seed of the default study: the frontier holds the knob at every grid value.
     spec = StudySpec(config=ProtocolConfig(rules=("expected_cost",), end_to_end=False))
     (metrics,) = run_seeds(spec, (0,))
-    points = metrics.frontier[("m1", "expected_cost")]
+    points = metrics.frontier[(Scope.of("m1"), "expected_cost")]
     assert [value for value, _, _ in points] == list(COST_RATIO_GRID)
     assert max(sr for _, _, sr in points) == 1.0
     assert min(q for _, q, _ in points) == 0

@@ -14,6 +14,7 @@ from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import default_catalog, load_dishes
 from biteask.protocol.answer_memory import AnswerMemory
 from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
+from biteask.spec import END_TO_END
 
 
 def test_memory_counts_repeats_by_hand() -> None:
@@ -52,16 +53,16 @@ def test_memory_removes_exactly_the_repeat_questions(seed: int) -> None:
             without.end_to_end_of("conformal", split),
             with_memory.end_to_end_of("conformal", split),
         )
-        repeats = without.first_step[("end_to_end", "conformal", split)].repeats
+        repeats = without.first_step[(END_TO_END, "conformal", split)].repeats
         assert plain.questions - kept.questions == repeats
         assert plain.timesteps == kept.timesteps
         assert plain.successes == kept.successes
-        assert with_memory.first_step[("end_to_end", "conformal", split)].repeats == 0
+        assert with_memory.first_step[(END_TO_END, "conformal", split)].repeats == 0
 
 
 def test_repeats_happen_without_memory_over_seeds() -> None:
     repeats = sum(
-        run("conformal", False, seed).first_step[("end_to_end", "conformal", "test")].repeats
+        run("conformal", False, seed).first_step[(END_TO_END, "conformal", "test")].repeats
         for seed in range(8)
     )
     assert repeats > 0

@@ -29,6 +29,7 @@ from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.simulation import SimulationSettings, Stage, simulate_runs
 from biteask.rules import ItemHistory, NeverQuery, Oracle, Random, TimestepFeatures, check_rule
 from biteask.rules.reference import RANDOM_GRID, decision_draws, item_key
+from biteask.spec import END_TO_END, Scope
 from biteask.study import SeedMetrics, StudyInfo, StudySpec, aggregate, study_json, study_markdown
 from biteask.study.executors import ProcessExecutor, SerialExecutor
 from biteask.study.frontier import random_sr_at, versus_random_section
@@ -93,7 +94,7 @@ def test_the_oracle_in_the_protocol_asks_at_every_wrong_first_attempt_and_succee
     result = protocol()
     for module in ("m1", "m2"):
         oracle = result.confusion(module, "oracle", "test")
-        wrong_first = result.first_step[(module, "baseline", "test")].confusion.fn
+        wrong_first = result.first_step[(Scope.of(module), "baseline", "test")].confusion.fn
         assert oracle.success_rate == 1.0
         assert oracle.n_queries == wrong_first == oracle.tp and oracle.fp == 0
     assert result.end_to_end_of("oracle", "test").success_rate == 1.0
@@ -140,26 +141,26 @@ def test_draws_are_a_stable_hash_and_random_asks_at_rate_p() -> None:
 def test_the_frontier_has_every_knob_value_in_grid_order_and_its_ends() -> None:
     result = protocol()
     n_test = result.n_items["test"]
-    for scope in ("m1", "m2", "end_to_end"):
+    for scope in (Scope.of("m1"), Scope.of("m2"), END_TO_END):
         random = result.frontier[(scope, "random")]
         assert [p for p, _, _ in random] == list(RANDOM_GRID)
         assert [p for p, _, _ in result.frontier[(scope, "rule_2")]] == [0.1, 0.3, 0.5]
         assert (scope, "baseline") not in result.frontier  # no knob, no frontier
         # p = 0 is the baseline; p = 1 asks at every first attempt (SR 1).
-        if scope == "end_to_end":
+        if scope.end_to_end:
             baseline = result.end_to_end_of("baseline", "test").success_rate
             assert random[-1][1:] == (2 * n_test, 1.0)
         else:
-            baseline = result.confusion(scope, "baseline", "test").success_rate
+            baseline = result.confusion(scope.name, "baseline", "test").success_rate
             assert random[-1][1:] == (n_test, 1.0)
         assert random[0][1:] == (0.0, baseline)
         # Module by module, a larger p asks at a superset of the first attempts.
         questions = [q for _, q, _ in random]
-        if scope != "end_to_end":
+        if not scope.end_to_end:
             assert questions == sorted(questions)
     # The frontier's point at the chosen ε is the test result.
     best = result.best("m1", "rule_2")
-    (point,) = [p for p in result.frontier[("m1", "rule_2")] if p[0] == best]
+    (point,) = [p for p in result.frontier[(Scope.of("m1"), "rule_2")] if p[0] == best]
     chosen = result.confusion("m1", "rule_2", "test")
     assert point[1:] == (chosen.n_queries, chosen.success_rate)
 
@@ -211,7 +212,7 @@ def seed_metrics(
         backend_name="simulated",
         backend_model="",
         simulated=True,
-        frontier={(s, "random"): curve for s in ("m1", "m2", "end_to_end")},
+        frontier={(s, "random"): curve for s in (Scope.of("m1"), Scope.of("m2"), END_TO_END)},
     )
 
 

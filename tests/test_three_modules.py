@@ -8,6 +8,7 @@ then — what m1 did does not decide what m3 hears.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,16 @@ from biteask.protocol.simulation import simulate_end_to_end
 from biteask.rules import QueryRule, Rule, TimestepFeatures, Verdicts
 from biteask.rules.conformal import ConformalJoint
 from biteask.rules.which_module import WhichModule
-from biteask.spec import M1, M2, Module, QueryType, check_pipeline
+from biteask.spec import (
+    END_TO_END,
+    M1,
+    M2,
+    RESERVED_MODULE_NAMES,
+    Module,
+    QueryType,
+    Scope,
+    check_pipeline,
+)
 from biteask.workload import DecayingWorkload
 
 EXAMPLE = Path(__file__).parent.parent / "examples" / "three_modules.toml"
@@ -312,3 +322,18 @@ def test_three_modules_metrics_only_equal_the_run_with_tables(chunk_items: int) 
     assert lean.best_epsilon == full.best_epsilon
     assert {key[0] for key in full.results} == {"m1", "m2", "m3"}
     assert lean.calibration.intervals("m3") == full.calibration.intervals("m3")
+
+
+def test_a_reserved_module_name_is_refused_and_scopes_are_typed() -> None:
+    assert {"end_to_end", "holdout", "test", "calibration"} <= RESERVED_MODULE_NAMES
+    m3 = next(m for m in load_modules(EXAMPLE, default_catalog()) if m.name == "m3")
+    with pytest.raises(ValueError, match="may not be named 'end_to_end'"):
+        check_pipeline((M1, M2, replace(m3, name="end_to_end")))
+    # A module's scope is never the end-to-end scope, whatever its name.
+    assert Scope.of("end_to_end") != END_TO_END
+    assert len({Scope.of("end_to_end"), END_TO_END}) == 2
+    assert sorted([END_TO_END, Scope.of("m2"), Scope.of("m1")]) == [
+        END_TO_END,
+        Scope.of("m1"),
+        Scope.of("m2"),
+    ]

@@ -50,6 +50,42 @@ class Mode(StrEnum):
     END_TO_END = "end_to_end"
 
 
+#: The split of the independent draw of the calibration dishes (``biteask.protocol.holdout``).
+HOLDOUT_SPLIT = "holdout"
+#: Words results use as keys beside module names: the modes and the splits. A module may
+#: not take one (a module named "end_to_end" or "test" would be read as that key).
+RESERVED_MODULE_NAMES: frozenset[str] = frozenset({*Mode, *Split, HOLDOUT_SPLIT})
+
+
+@dataclass(frozen=True, order=True)
+class Scope:
+    """What a per-rule figure is about: one module, or every module together end to end.
+
+    Result keys (first steps, frontiers) hold a Scope, never a bare string, so
+    no module name can pass for the end-to-end scope. ``name`` is the word
+    reports and study.json write (the module's name, or ``"end_to_end"``);
+    scopes sort by it, as those words did.
+
+    >>> Scope.of("m1") < END_TO_END, END_TO_END.name, Scope.of("end_to_end") == END_TO_END
+    (False, 'end_to_end', False)
+    """
+
+    name: str
+    end_to_end: bool = False
+
+    @classmethod
+    def of(cls, module: str | Module) -> Scope:
+        """The scope of one module (by name or spec)."""
+        return cls(module if isinstance(module, str) else module.name)
+
+    def __str__(self) -> str:
+        return self.name
+
+
+#: The scope of every module together, end to end.
+END_TO_END = Scope(Mode.END_TO_END.value, end_to_end=True)
+
+
 class Purpose(StrEnum):
     """Why a sample is asked for: the calibration set (Section II-A) or the trials (IV-A)."""
 
@@ -208,6 +244,11 @@ def check_pipeline(modules: tuple[Module, ...]) -> None:
         raise ValueError("a pipeline needs at least one module")
     names = [m.name for m in modules]
     for name in names:
+        if name in RESERVED_MODULE_NAMES:
+            raise ValueError(
+                f"a module may not be named {name!r}: results use it as a key "
+                f"(reserved: {', '.join(sorted(RESERVED_MODULE_NAMES))})"
+            )
         if names.count(name) > 1:
             raise ValueError(f"module {name!r} appears twice in the pipeline")
     first = modules[0]

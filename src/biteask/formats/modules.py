@@ -41,7 +41,7 @@ from pydantic import Field, ValidationInfo, model_validator
 from biteask.errors import BiteaskInputError
 from biteask.formats.base import FileModel, check_schema, fail, read_toml, validate_file
 from biteask.formats.simulator import ModuleSpec
-from biteask.spec import M1, M2, Module, QueryType, check_pipeline
+from biteask.spec import M1, M2, RESERVED_MODULE_NAMES, Module, QueryType, check_pipeline
 
 if TYPE_CHECKING:
     from biteask.foods import FoodCatalog, FoodItem
@@ -124,6 +124,11 @@ class ModulesFile(FileModel):
             name = entry.builtin or entry.name or ""
             if name in seen:
                 fail(("modules", k, "name"), f"module {name!r} appears twice")
+            if name in RESERVED_MODULE_NAMES:
+                reserved = ", ".join(sorted(RESERVED_MODULE_NAMES))
+                fail(
+                    ("modules", k, "name"), f"{name!r} is reserved (results use {reserved} as keys)"
+                )
             if entry.builtin is None and name in BUILTIN_MODULES:
                 fail(("modules", k, "name"), f"{name!r} is a built-in module's name")
             if entry.builtin is None and entry.upstream not in seen:

@@ -23,7 +23,7 @@ from biteask.protocol.simulation import (
 )
 from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
 from biteask.rules.conformal import DEFAULT_ALPHA
-from biteask.spec import MODULES, Module, Split, check_pipeline
+from biteask.spec import MODULES, Module, Scope, Split, check_pipeline
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
@@ -253,12 +253,12 @@ class ProtocolResult:
     tables: list[DecisionTable]
     #: Instances (plate image, target) per split.
     n_items: dict[SplitKey, int] = field(default_factory=dict)
-    #: (module or "end_to_end", rule, split) → first-timestep decisions at the
+    #: (scope: a module or END_TO_END, rule, split) → first-timestep decisions at the
     #: best ε (splits calibration, test and, with ``config.holdout``, holdout).
-    first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
-    #: (m1 | m2 | "end_to_end", rule) → (knob value, questions, SR) on the test dishes at
-    #: every value of the rule's grid (``config.frontier`` only; rules with a knob).
-    frontier: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = field(
+    first_step: dict[tuple[Scope, str, str], FirstStep] = field(default_factory=dict)
+    #: (scope: a module or END_TO_END, rule) → (knob value, questions, SR) on the test
+    #: dishes at every value of the rule's grid (``config.frontier`` only; rules with a knob).
+    frontier: dict[tuple[Scope, str], tuple[tuple[float, float, float], ...]] = field(
         default_factory=dict
     )
 
@@ -290,7 +290,7 @@ class Tally:
     tables: list[DecisionTable] = field(default_factory=list)
     samples: dict[SplitKey, SplitSamples] = field(default_factory=dict)
     n_items: dict[SplitKey, int] = field(default_factory=dict)
-    first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
+    first_step: dict[tuple[Scope, str, str], FirstStep] = field(default_factory=dict)
     #: (module, rule) → (knob value, test confusion) at every value (the frontier).
     frontier: dict[tuple[str, str], list[tuple[float, Confusion]]] = field(default_factory=dict)
     #: rule → (knob value, test end-to-end outcome) at every value.

@@ -19,9 +19,8 @@ from typing import TYPE_CHECKING
 
 from biteask.metrics import Confusion, EndToEndOutcome
 from biteask.protocol.config import ProtocolConfig, Tally
-from biteask.protocol.holdout import END_TO_END
 from biteask.protocol.simulation import SplitFeatures, Stage, end_to_end_stages
-from biteask.spec import Mode, Split
+from biteask.spec import END_TO_END, Mode, Scope, Split
 
 if TYPE_CHECKING:  # the run reads this module: a cycle at run time
     from biteask.protocol.runner import ProtocolRun
@@ -104,11 +103,11 @@ def _add_outcomes(
 def frontier_values(
     tally_frontier: dict[tuple[str, str], list[tuple[float, Confusion]]],
     tally_end_to_end: dict[str, list[tuple[float, EndToEndOutcome]]],
-) -> dict[tuple[str, str], tuple[tuple[float, float, float], ...]]:
-    """(scope, rule) → ((knob value, questions, SR), …) in grid order (scope m1, m2, end_to_end)."""
-    out: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = {}
-    for (scope, name), points in tally_frontier.items():
-        out[(scope, name)] = tuple(
+) -> dict[tuple[Scope, str], tuple[tuple[float, float, float], ...]]:
+    """(scope, rule) → ((knob value, questions, SR), …) in grid order (each module, END_TO_END)."""
+    out: dict[tuple[Scope, str], tuple[tuple[float, float, float], ...]] = {}
+    for (module, name), points in tally_frontier.items():
+        out[(Scope.of(module), name)] = tuple(
             (v, float(c.n_queries), float(c.success_rate)) for v, c in points
         )
     for name, outcomes in tally_end_to_end.items():

@@ -29,15 +29,13 @@ from biteask.foods import Dish
 from biteask.metrics import Confusion, FirstStep
 from biteask.protocol.config import ProtocolConfig, Tally
 from biteask.protocol.simulation import RunOutcome, iter_dish_chunks
-from biteask.spec import Mode, Module, Split
+from biteask.spec import END_TO_END, HOLDOUT_SPLIT, Mode, Module, Scope, Split
 
 if TYPE_CHECKING:  # the run reads this module: a cycle at run time
     from biteask.protocol.runner import ProtocolRun
 
 #: The split name of the independent draw of the calibration dishes.
-HOLDOUT = "holdout"
-#: The "module" of end-to-end first steps in :attr:`ProtocolResult.first_step`.
-END_TO_END = "end_to_end"
+HOLDOUT = HOLDOUT_SPLIT
 #: The second word of the holdout's seed sequence ([seed, 2]); 1 is the bootstrap's.
 HOLDOUT_STREAM = 2
 #: What the holdout's image ids end with.
@@ -73,15 +71,15 @@ def keep_sweep_firsts(
         for epsilon in config.grid(name):
             first = next(found)
             if epsilon == tally.best[(module.name, name)]:
-                tally.first_step[(module.name, name, Split.CALIBRATION.value)] = first
+                tally.first_step[(Scope.of(module), name, Split.CALIBRATION.value)] = first
 
 
 def keep_firsts(
-    tally: Tally, module: str, rules: Sequence[str], split: str, firsts: Sequence[FirstStep]
+    tally: Tally, scope: Scope, rules: Sequence[str], split: str, firsts: Sequence[FirstStep]
 ) -> None:
-    """One split's first steps of every rule, in rule order."""
+    """One split's first steps of every rule, in rule order (one module's, or end to end)."""
     for name, first in zip(rules, firsts, strict=True):
-        tally.first_step[(module, name, split)] = first
+        tally.first_step[(scope, name, split)] = first
 
 
 def run_holdout(run: ProtocolRun, calibration_dishes: Iterable[Dish], tally: Tally) -> None:
@@ -101,6 +99,6 @@ def run_holdout(run: ProtocolRun, calibration_dishes: Iterable[Dish], tally: Tal
             outcomes = run.simulate(features, runs, Split.CALIBRATION, Mode.END_TO_END, False)
             together = add_firsts(together, stage_firsts(outcomes, -1))
     for module in config.modules:
-        keep_firsts(tally, module.name, config.rules, HOLDOUT, per_module[module.name])
+        keep_firsts(tally, Scope.of(module), config.rules, HOLDOUT, per_module[module.name])
     if config.end_to_end:
         keep_firsts(tally, END_TO_END, config.rules, HOLDOUT, together)

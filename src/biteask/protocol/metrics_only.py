@@ -20,7 +20,6 @@ from biteask.protocol.chunks import (
 from biteask.protocol.config import ProtocolResult, Tally, split_key
 from biteask.protocol.frontier import add_frontier
 from biteask.protocol.holdout import (
-    END_TO_END,
     NO_FIRST,
     add_firsts,
     keep_firsts,
@@ -30,7 +29,7 @@ from biteask.protocol.holdout import (
 )
 from biteask.protocol.runner import ProtocolRun
 from biteask.protocol.simulation import SplitFeatures, iter_dish_chunks
-from biteask.spec import Mode, Split
+from biteask.spec import END_TO_END, Mode, Scope, Split
 
 CALIBRATION, TEST = Split.CALIBRATION, Split.TEST
 
@@ -45,13 +44,15 @@ def metrics_only(
 class _Pass:
     """One metrics-only pass over a run: the first steps it has added up so far.
 
-    ``firsts`` holds them per module (the sweep runs, in sweep order) and per
-    split (end to end, in rule order), chunk by chunk.
+    ``firsts`` holds them per scope and split, chunk by chunk: each module's on
+    the calibration split (the sweep runs, in sweep order), and end to end's
+    on each split (in rule order). Keyed by :class:`Scope`, so that a module
+    name never meets a split's.
     """
 
     def __init__(self, run: ProtocolRun) -> None:
         self.run = run
-        self.firsts: dict[str, list[FirstStep]] = {}
+        self.firsts: dict[tuple[Scope, Split], list[FirstStep]] = {}
 
     def carry_out(
         self, calibration_dishes: SplitView, test_dishes: SplitView, spill: Spill
@@ -61,7 +62,8 @@ class _Pass:
         swept, kept = self.lean_sweep(calibration_dishes, spill)
         for module in self.run.modules:
             self.run.choose(module, swept[module.name], tally)
-            keep_sweep_firsts(tally, self.run.config, module, self.firsts[module.name])
+            firsts = self.firsts[(Scope.of(module), CALIBRATION)]
+            keep_sweep_firsts(tally, self.run.config, module, firsts)
         together = self.lean_test(test_dishes, tally)
         if self.run.config.end_to_end:
             together[CALIBRATION] = self.lean_end_to_end_calibration(kept, spill, tally.best)
@@ -70,7 +72,8 @@ class _Pass:
                     tally.end_to_end[(name, split_key(split))] = together[split][k]
                 self.run.tick(f"end to end {name}", 1)
             for split in Split:
-                keep_firsts(tally, END_TO_END, self.run.config.rules, split, self.firsts[split])
+                firsts = self.firsts[(END_TO_END, split)]
+                keep_firsts(tally, END_TO_END, self.run.config.rules, split, firsts)
         if self.run.config.holdout:
             run_holdout(self.run, calibration_dishes, tally)
         tally.n_items = {
@@ -92,7 +95,7 @@ class _Pass:
         """
         n_sweep = sum(len(self.run.grid(r)) for r in self.run.config.rules)
         swept = {m.name: [NO_DECISIONS] * n_sweep for m in self.run.modules}
-        self.firsts = {m.name: [NO_FIRST] * n_sweep for m in self.run.modules}
+        self.firsts = {(Scope.of(m), CALIBRATION): [NO_FIRST] * n_sweep for m in self.run.modules}
         kept: list[dict[str, SplitFeatures] | None] = []
         budget = self.run.kept_features_items // self.run.blocks
         for chunk in iter_dish_chunks(calibration_dishes, self.run.config.chunk_items):
@@ -110,7 +113,7 @@ class _Pass:
                 swept[module.name] = add_confusions(
                     swept[module.name], [o.confusions[0] for o in outcomes]
                 )
-                self.add_firsts(module.name, stage_firsts(outcomes, 0))
+                self.add_firsts((Scope.of(module), CALIBRATION), stage_firsts(outcomes, 0))
         self.run.tick("samples (calibration)", 1)
         return swept, kept
 
@@ -120,7 +123,7 @@ class _Pass:
         tested = {m.name: [NO_DECISIONS] * len(rules) for m in self.run.modules}
         together = {split: [NO_OUTCOME] * len(rules) for split in Split}
         test_firsts = {m.name: [NO_FIRST] * len(rules) for m in self.run.modules}
-        self.firsts[TEST] = [NO_FIRST] * len(rules)
+        self.firsts[(END_TO_END, TEST)] = [NO_FIRST] * len(rules)
         for chunk in iter_dish_chunks(test_dishes, self.run.config.chunk_items):
             features = self.run.features(chunk, self.run.rng)
             for module in self.run.modules:
@@ -136,12 +139,12 @@ class _Pass:
                 runs = self.run.end_to_end_runs(tally.best, features)
                 outcomes = self.run.simulate(features, runs, TEST, Mode.END_TO_END, False)
                 together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in outcomes])
-                self.add_firsts(TEST, stage_firsts(outcomes, -1))
+                self.add_firsts((END_TO_END, TEST), stage_firsts(outcomes, -1))
             if self.run.config.frontier:
                 add_frontier(self.run, features, tally)
         self.run.tick("samples (test)", 1)
         for module in self.run.modules:
-            keep_firsts(tally, module.name, rules, TEST, test_firsts[module.name])
+            keep_firsts(tally, Scope.of(module), rules, TEST, test_firsts[module.name])
             for name, confusion in zip(rules, tested[module.name], strict=True):
                 tally.results[(module.name, name, split_key(TEST))] = confusion
                 self.run.tick(f"test {module} {name}", 1)
@@ -155,15 +158,15 @@ class _Pass:
     ) -> list[EndToEndOutcome]:
         """Every rule end to end on the calibration chunks, from kept or spilled features."""
         together = [NO_OUTCOME] * len(self.run.config.rules)
-        self.firsts[CALIBRATION] = [NO_FIRST] * len(self.run.config.rules)
+        self.firsts[(END_TO_END, CALIBRATION)] = [NO_FIRST] * len(self.run.config.rules)
         for features_kept in kept:
             features = features_kept if features_kept is not None else spill.get()
             runs = self.run.end_to_end_runs(best, features)
             outcomes = self.run.simulate(features, runs, CALIBRATION, Mode.END_TO_END, False)
             together = add_outcomes(together, [o.end_to_end for o in outcomes])
-            self.add_firsts(CALIBRATION, stage_firsts(outcomes, -1))
+            self.add_firsts((END_TO_END, CALIBRATION), stage_firsts(outcomes, -1))
         return together
 
-    def add_firsts(self, key: str, parts: list[FirstStep]) -> None:
+    def add_firsts(self, key: tuple[Scope, Split], parts: list[FirstStep]) -> None:
         """Add one chunk's first steps to the lean run's running totals under ``key``."""
         self.firsts[key] = add_firsts(self.firsts[key], parts)

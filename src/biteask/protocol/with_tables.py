@@ -13,7 +13,6 @@ from biteask.foods import Dish
 from biteask.protocol.config import ProtocolResult, Tally, split_key
 from biteask.protocol.frontier import add_frontier
 from biteask.protocol.holdout import (
-    END_TO_END,
     keep_firsts,
     keep_sweep_firsts,
     run_holdout,
@@ -21,7 +20,7 @@ from biteask.protocol.holdout import (
 )
 from biteask.protocol.runner import ProtocolRun
 from biteask.protocol.simulation import SplitFeatures
-from biteask.spec import Mode, Module, Split
+from biteask.spec import END_TO_END, Mode, Module, Scope, Split
 
 CALIBRATION, TEST = Split.CALIBRATION, Split.TEST
 
@@ -56,7 +55,7 @@ def _module(
     run.choose(module, [o.confusions[0] for o in swept], tally)
     keep_sweep_firsts(tally, run.config, module, stage_firsts(swept, 0))
     tested = run.simulate(test, run.test_runs(module, tally.best, test), TEST, Mode.MODULE, True)
-    keep_firsts(tally, module.name, run.config.rules, TEST, stage_firsts(tested, 0))
+    keep_firsts(tally, Scope.of(module), run.config.rules, TEST, stage_firsts(tested, 0))
     swept_tables = iter(o.tables[0] for o in swept)
     for name, outcome in zip(run.config.rules, tested, strict=True):
         # Table order as the report and log expect: a rule's sweep, then its test.

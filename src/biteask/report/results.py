@@ -273,7 +273,8 @@ def conformal_terms(result: ProtocolResult) -> dict[str, Any]:
     :class:`~biteask.metrics.FirstStep`), rounded to 4 decimals.
     """
     out: dict[str, Any] = {}
-    for (module, rule, split), first in sorted(result.first_step.items()):
+    # Scopes sort by their word, so the keys come out in the order they always had.
+    for (scope, rule, split), first in sorted(result.first_step.items()):
         if first.coverage is None:
             continue
         terms = {
@@ -284,5 +285,5 @@ def conformal_terms(result: ProtocolResult) -> dict[str, Any]:
         }
         if first.mean_set_size is not None:
             terms["set_size"] = round(first.mean_set_size, 4)
-        out.setdefault(module, {}).setdefault(rule, {})[split] = terms
+        out.setdefault(scope.name, {}).setdefault(rule, {})[split] = terms
     return out

@@ -32,8 +32,9 @@ from biteask.metrics import (
     asking_rates,
     expected_calibration_error,
 )
-from biteask.protocol.holdout import END_TO_END, HOLDOUT
+from biteask.protocol.holdout import HOLDOUT
 from biteask.protocol.run import ProtocolConfig, SplitKey
+from biteask.spec import END_TO_END, Scope
 from biteask.study.runs import SeedMetrics
 
 #: What ``conformal`` reports per module, and end to end.
@@ -80,7 +81,8 @@ def _set_rules(config: ProtocolConfig, per_seed: Sequence[SeedMetrics]) -> list[
         r
         for r in config.rules
         if any(
-            first.get((m.name, r, "test"), FirstStep(Confusion(0, 0, 0, 0))).covered is not None
+            first.get((Scope.of(m), r, "test"), FirstStep(Confusion(0, 0, 0, 0))).covered
+            is not None
             for m in config.modules
         )
     ]
@@ -92,18 +94,18 @@ def conformal_section(
     """``conformal`` of study.json (``summarize``: the study's summary of per-seed values)."""
     splits, rules = _splits(per_seed), _set_rules(config, per_seed)
 
-    def cell(module: str, rule: str, split: str, metrics: Sequence[str]) -> dict[str, Any]:
+    def cell(scope: Scope, rule: str, split: str, metrics: Sequence[str]) -> dict[str, Any]:
         out: dict[str, Any] = {}
         for metric in metrics:
             values = [
-                first_step_value(m.first_step[(module, rule, split)], metric) for m in per_seed
+                first_step_value(m.first_step[(scope, rule, split)], metric) for m in per_seed
             ]
             present = [v for v in values if v is not None]
             out[metric] = summarize(present) if present else None
         return out
 
     modules = {
-        m.name: {r: {s: cell(m.name, r, s, SET_METRICS) for s in splits} for r in rules}
+        m.name: {r: {s: cell(Scope.of(m), r, s, SET_METRICS) for s in splits} for r in rules}
         for m in config.modules
     }
     _all_attempts(modules, per_seed, summarize)
@@ -214,10 +216,10 @@ def beyond_sections(
     }
 
 
-def _questions(m: SeedMetrics, module: str, rule: str, split: SplitKey) -> int:
-    if module == END_TO_END:
+def _questions(m: SeedMetrics, scope: Scope, rule: str, split: SplitKey) -> int:
+    if scope.end_to_end:
         return m.end_to_end[(rule, split)].questions
-    return m.confusions[(module, rule, split)].n_queries
+    return m.confusions[(scope.name, rule, split)].n_queries
 
 
 def repeat_section(
@@ -225,11 +227,11 @@ def repeat_section(
 ) -> dict[str, Any]:
     """``repeat_questions`` of study.json: repeat questions and their share, per seed."""
     splits: tuple[SplitKey, ...] = ("calibration", "test")
-    modules = [m.name for m in config.modules] + ([END_TO_END] if config.end_to_end else [])
+    scopes = [Scope.of(m) for m in config.modules] + ([END_TO_END] if config.end_to_end else [])
 
-    def cell(module: str, rule: str, split: SplitKey) -> dict[str, Any]:
-        repeats = [m.first_step[(module, rule, split)].repeats for m in per_seed]
-        asked = [_questions(m, module, rule, split) for m in per_seed]
+    def cell(scope: Scope, rule: str, split: SplitKey) -> dict[str, Any]:
+        repeats = [m.first_step[(scope, rule, split)].repeats for m in per_seed]
+        asked = [_questions(m, scope, rule, split) for m in per_seed]
         rates = [r / q if q else 0.0 for r, q in zip(repeats, asked, strict=True)]
         return {"repeats": summarize(repeats), "rate": summarize(rates)}
 
@@ -237,7 +239,10 @@ def repeat_section(
         "memory": config.memory,
         "definition": "a question about an item the same module asked about before in the "
         "meal (dish); rate = repeats / questions",
-        **{m: {r: {s: cell(m, r, s) for s in splits} for r in config.rules} for m in modules},
+        **{
+            scope.name: {r: {s: cell(scope, r, s) for s in splits} for r in config.rules}
+            for scope in scopes
+        },
     }
 
 

@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from biteask.protocol.holdout import END_TO_END
 from biteask.protocol.run import ProtocolConfig
+from biteask.spec import END_TO_END, Scope
 from biteask.study.runs import SeedMetrics
 
 RANDOM = "random"
-SCOPES: tuple[str, ...] = ("m1", "m2", END_TO_END)
+SCOPES: tuple[Scope, ...] = (Scope.of("m1"), Scope.of("m2"), END_TO_END)
 #: What study.json says of the comparison with random.
 VERSUS_RANDOM_NOTE = (
     "rule SR minus random's SR at the rule's own questions on the same seed (random's "
@@ -39,7 +39,7 @@ VERSUS_RANDOM_NOTE = (
 Summarize = Callable[[Sequence[float]], dict[str, Any]]
 
 
-def _scopes(config: ProtocolConfig) -> tuple[str, ...]:
+def _scopes(config: ProtocolConfig) -> tuple[Scope, ...]:
     return SCOPES if config.end_to_end else SCOPES[:2]
 
 
@@ -53,10 +53,10 @@ def frontier_section(
         return {}
     out: dict[str, Any] = {"knobs": {r: config.knob(r) for r in rules}}
     for scope in _scopes(config):
-        out[scope] = {}
+        out[scope.name] = {}
         for rule in rules:
             curves = [m.frontier[(scope, rule)] for m in per_seed]
-            out[scope][rule] = [
+            out[scope.name][rule] = [
                 {
                     "knob": value,
                     "questions": summarize([c[k][1] for c in curves]),
@@ -82,10 +82,10 @@ def random_sr_at(curve: Sequence[tuple[float, float, float]], questions: float) 
 
 
 def _rule_points(
-    per_seed: Sequence[SeedMetrics], scope: str, rule: str
+    per_seed: Sequence[SeedMetrics], scope: Scope, rule: str
 ) -> list[tuple[float, float]]:
     """(questions, SR) of the rule at its chosen knob on the test dishes, per seed."""
-    if scope == END_TO_END:
+    if scope.end_to_end:
         return [
             (
                 float(m.end_to_end[(rule, "test")].questions),
@@ -95,8 +95,8 @@ def _rule_points(
         ]
     return [
         (
-            float(m.confusions[(scope, rule, "test")].n_queries),
-            m.confusions[(scope, rule, "test")].success_rate,
+            float(m.confusions[(scope.name, rule, "test")].n_queries),
+            m.confusions[(scope.name, rule, "test")].success_rate,
         )
         for m in per_seed
     ]
@@ -122,7 +122,7 @@ def versus_random_section(
         return {}
     out: dict[str, Any] = {"note": VERSUS_RANDOM_NOTE}
     for scope in _scopes(config):
-        out[scope] = {}
+        out[scope.name] = {}
         for rule in config.rules:
             if rule == RANDOM:
                 continue
@@ -134,7 +134,7 @@ def versus_random_section(
             difference = summarize_difference(
                 [sr - r for (_, sr), r in zip(mine, theirs, strict=True)]
             )
-            out[scope][rule] = {
+            out[scope.name][rule] = {
                 "questions": summarize([q for q, _ in mine]),
                 "random_sr": summarize(theirs),
                 "sr_difference": difference,

@@ -24,6 +24,7 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, PlateImage, load_catalog, load_dishes
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep, reliability_bins
 from biteask.protocol.run import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
+from biteask.spec import Scope
 from biteask.workload import DecayingWorkload
 
 #: The second word of every bootstrap resample's seed sequence ([b, 1]), so
@@ -146,14 +147,14 @@ class SeedMetrics:
     backend_name: str
     backend_model: str
     simulated: bool
-    #: (module or "end_to_end", rule, split) → first-timestep decisions (issue 10).
-    first_step: dict[tuple[str, str, str], FirstStep] = field(default_factory=dict)
+    #: (scope: a module or END_TO_END, rule, split) → first-timestep decisions (issue 10).
+    first_step: dict[tuple[Scope, str, str], FirstStep] = field(default_factory=dict)
     #: module → the reliability bins of its calibration set (top confidence
     #: against whether the top answer was right), see :func:`reliability_bins`.
     reliability: dict[str, tuple[tuple[int, float, float], ...]] = field(default_factory=dict)
-    #: (m1 | m2 | "end_to_end", rule) → (knob value, questions, SR) on the test dishes at
-    #: every value of the rule's grid (see :mod:`biteask.protocol.frontier`).
-    frontier: dict[tuple[str, str], tuple[tuple[float, float, float], ...]] = field(
+    #: (scope: a module or END_TO_END, rule) → (knob value, questions, SR) on the test
+    #: dishes at every value of the rule's grid (see :mod:`biteask.protocol.frontier`).
+    frontier: dict[tuple[Scope, str], tuple[tuple[float, float, float], ...]] = field(
         default_factory=dict
     )
 
