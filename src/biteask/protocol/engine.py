@@ -37,11 +37,10 @@ from biteask.protocol.decision_table import DecisionTable, table_of
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.tried import KeyArray, TriedAnswers, chain, roots
-from biteask.rules import QueryRule, TimestepFeatures, Verdicts
+from biteask.rules import QueryRule, TimestepFeatures, Verdicts, check_verdicts
 from biteask.rules.base import tags_of
 from biteask.rules.history import HistoryArrays
 from biteask.rules.reference import oracle_questions
-from biteask.rules.runtime import check_verdicts
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
 
@@ -344,9 +343,8 @@ class _Lockstep:
         rule = block.stages[0].rule
         tags = tags_of(rule)
         if self.n_stages == 2 and tags.plans_bite:
-            verdicts = check_verdicts(
-                rule, self._planned(k, block, step, rows, feats, w), len(w[rows])
-            )
+            planned = self._planned(k, block, step, rows, feats, w)
+            verdicts = check_verdicts(rule, planned, rows.stop - rows.start)
         else:
             verdicts = block.decide(feats, w[rows], step.run_of[rows])
         if tags.learns_online:

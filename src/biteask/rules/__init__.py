@@ -77,6 +77,7 @@ from biteask.rules.registry import (
     rule_takes_epsilon,
 )
 from biteask.rules.retry import AskAtRetry, with_retry
+from biteask.rules.runtime import RuleFault, check_verdicts, decide_checked
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
 __all__ = [
@@ -111,6 +112,7 @@ __all__ = [
     "Rule1b",
     "Rule2",
     "RuleCheckError",
+    "RuleFault",
     "RuleInfo",
     "RuleTags",
     "TimestepFeatures",
@@ -120,7 +122,9 @@ __all__ = [
     "check_epsilon",
     "check_rule",
     "check_rule_class",
+    "check_verdicts",
     "conformal_quantile",
+    "decide_checked",
     "describe_rule",
     "make_rule",
     "resolve_rule",
