@@ -127,3 +127,16 @@ def test_a_fault_pickles_whole() -> None:
         "queried must be …",
         "rule 'short' (short_rule.py): queried must be …",
     )
+
+
+def test_only_biteasks_own_rules_skip_the_read_only_views(tmp_path: Path) -> None:
+    from biteask.rules import Rule2, with_retry
+    from biteask.rules.runtime import shipped
+
+    # biteask's rules (each passes check_rule in tests/test_rule_check.py) are
+    # handed the arrays as they are; a user's rule, or a user's subclass of a
+    # built-in, or a built-in wrapper around a user's rule, gets read-only views.
+    user = resolve_rule(f"{rule_file(tmp_path, 'writer_rule.py', WRITER)}:Writer")
+    subclass = type("Mine", (Rule2,), {"__module__": "my_rules"})
+    assert shipped(Rule2) and shipped(with_retry(Rule2))
+    assert not any(shipped(c) for c in (user, subclass, with_retry(user)))

@@ -4,10 +4,13 @@ and that its inputs stay untouched.
 :func:`check_rule` checks a rule once, on random inputs, when its author runs
 it; a run cannot assume that was done. Every decision of the offline engine
 (``reproduce``, ``study``) and of the live session goes through
-:func:`decide_checked`: the features and the workload are handed over
-read-only (views with ``writeable=False``, no copy: a write raises), and the
-verdicts are checked as check_rule's ``shapes`` check does (a few
-attribute reads per call, no pass over the data). A rule that fails is a
+:func:`decide_checked`: the verdicts of every rule are checked as
+check_rule's ``shapes`` check does (a few attribute reads per call, no pass
+over the data), and a rule from outside biteask is handed its features and
+workload read-only (views with ``writeable=False``, no copy: a write
+raises). biteask's own rules, which each pass check_rule in the test suite,
+are given the arrays as they are: the views cost more than a built-in rule's
+whole decision, at every call of a study. A rule that fails is a
 :class:`RuleFault` naming the rule, its file and what was wrong, not an
 error deep in the engine.
 """
@@ -15,6 +18,7 @@ error deep in the engine.
 from __future__ import annotations
 
 import inspect
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -57,16 +61,46 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return view
 
 
+#: The fields of TimestepFeatures, read once (dataclasses.fields() per call is slow).
+_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(TimestepFeatures))
+
+
 def read_only(features: TimestepFeatures) -> TimestepFeatures:
-    """The same features as read-only views (no array is copied)."""
-    return features.map(_frozen)
+    """The same features as read-only views (no array is copied).
+
+    Filled field by field, not through ``__init__`` (a frozen dataclass's
+    ``__init__`` costs more than the views): this runs at every decision.
+    """
+    frozen = object.__new__(TimestepFeatures)
+    held = frozen.__dict__
+    for name in _FIELDS:
+        value = getattr(features, name)
+        held[name] = None if value is None else _frozen(value)
+    return frozen
+
+
+#: Rule class → whether it is biteask's own (asked at every decision: kept).
+_SHIPPED: dict[type, bool] = {}
+
+
+def shipped(cls: type) -> bool:
+    """Whether every class of ``cls``'s MRO is biteask's own (a user's subclass is not)."""
+    found = _SHIPPED.get(cls)
+    if found is None:
+        found = all(k is object or k.__module__.startswith("biteask.") for k in cls.__mro__)
+        _SHIPPED[cls] = found
+    return found
 
 
 def decide_checked(
     rule: Any, features: TimestepFeatures, workload: FloatArray, epsilon: FloatArray | None = None
 ) -> Verdicts:
-    """``rule.decide_many`` on read-only inputs (``epsilon=`` if given), its verdicts checked."""
-    frozen, w = read_only(features), _frozen(workload)
+    """``rule.decide_many`` (``epsilon=`` if given), its verdicts checked; read-only inputs
+    for a rule from outside biteask."""
+    if shipped(type(rule)):
+        frozen, w = features, workload
+    else:
+        frozen, w = read_only(features), _frozen(workload)
     try:
         if epsilon is None:
             verdicts = rule.decide_many(frozen, w)
@@ -92,21 +126,20 @@ def check_verdicts(rule: object, verdicts: object, n: int) -> Verdicts:
     """
     if not isinstance(verdicts, Verdicts):
         raise fault(rule, f"decide_many returned a {type(verdicts).__name__}, not Verdicts")
-    queried = verdicts.queried
-    if not (isinstance(queried, np.ndarray) and queried.dtype == bool and queried.shape == (n,)):
+    # dtype.kind, not dtype == bool or np.issubdtype: the same tests, at a fraction of the cost.
+    queried, shape = verdicts.queried, (n,)
+    if not (
+        isinstance(queried, np.ndarray) and queried.dtype.kind == "b" and queried.shape == shape
+    ):
         raise fault(rule, f"queried must be a bool array of shape ({n},), got {_kind(queried)}")
     for key, value in verdicts.quantities.items():
-        if not (
-            isinstance(value, np.ndarray)
-            and value.shape == (n,)
-            and np.issubdtype(value.dtype, np.floating)
-        ):
+        if not (isinstance(value, np.ndarray) and value.shape == shape and value.dtype.kind == "f"):
             raise fault(
                 rule, f"quantity {key!r} must be a float array of shape ({n},), got {_kind(value)}"
             )
     # "covered" is the engine's, from the prediction set; the others are the rule's.
     summed = tags_of(rule).first_step_metrics
-    missing = [k for k in summed if k != "covered" and k not in verdicts.quantities]
+    missing = summed and [k for k in summed if k != "covered" and k not in verdicts.quantities]
     if missing:
         raise fault(
             rule, f"tags.first_step_metrics names {missing[0]!r}, a quantity its verdicts lack"
