@@ -18,6 +18,7 @@ import numpy as np
 from biteask.outputs import FloatArray, IntArray
 from biteask.rules import TimestepFeatures, Verdicts
 from biteask.rules.base import ElementwiseEpsilon, tags_of
+from biteask.rules.runtime import decide_checked
 
 if TYPE_CHECKING:  # the engine imports this module
     from biteask.protocol.engine import Stage
@@ -89,13 +90,10 @@ class Block:
     def decide(self, features: TimestepFeatures, workload: FloatArray, runs: IntArray) -> Verdicts:
         """Verdicts of this block's lanes (``runs``: the run index of each lane)."""
         rule = self.stages[0].rule
+        # Read-only inputs, verdicts checked: a bad rule is named here (biteask.rules.runtime).
         if self.epsilons is None:
-            return rule.decide_many(features, workload)
+            return decide_checked(rule, features, workload)
         # Each lane is given its run's ε (or knob value); the rule's arithmetic is
         # elementwise, so every lane decides as its run's rule would.
         values = self.epsilons[runs - self.start]
-        if self.knob != "epsilon":
-            decide: Any = rule.decide_many
-            return decide(features, workload, **{self.knob: values})  # type: ignore[no-any-return]
-        lanes_rule = cast(ElementwiseEpsilon, rule)
-        return lanes_rule.decide_many(features, workload, epsilon=values)
+        return decide_checked(rule, features, workload, values, self.knob)
