@@ -11,13 +11,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from biteask.outputs import FloatArray, IntArray
 from biteask.rules import TimestepFeatures, Verdicts
-from biteask.rules.base import ElementwiseEpsilon, tags_of
+from biteask.rules.base import tags_of
 from biteask.rules.runtime import decide_checked
 
 if TYPE_CHECKING:  # the engine imports this module
