@@ -18,11 +18,12 @@ from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.calibration import CalibrationData
 from biteask.foods import FoodItem, default_catalog, load_dishes
 from biteask.formats.modules import load_modules
-from biteask.outputs import FloatArray, IntArray, OutputArrays, Vocabulary
+from biteask.outputs import BoolArray, FloatArray, IntArray, OutputArrays, Vocabulary
 from biteask.protocol.run import ProtocolConfig
 from biteask.protocol.samples import ModuleFeatures, SplitFeatures
 from biteask.protocol.simulation import simulate_end_to_end
 from biteask.rules import QueryRule, Rule, TimestepFeatures, Verdicts
+from biteask.rules.base import RuleTags
 from biteask.rules.conformal import ConformalJoint
 from biteask.rules.which_module import WhichModule
 from biteask.spec import M1, M2, Module, QueryType, check_pipeline
@@ -312,3 +313,58 @@ def test_three_modules_metrics_only_equal_the_run_with_tables(chunk_items: int) 
     assert lean.best_epsilon == full.best_epsilon
     assert {key[0] for key in full.results} == {"m1", "m2", "m3"}
     assert lean.calibration.intervals("m3") == full.calibration.intervals("m3")
+
+
+class PlanM2Only(Rule):
+    """A bite rule that plans m2's question and never m1's (alone it never asks)."""
+
+    name = "plan_m2_only"
+    title = "PLAN M2"
+    tags = RuleTags(plans_bite=True)
+
+    def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
+        return Verdicts(np.zeros(workload.size, dtype=bool), dict(self.common(workload)))
+
+    def plan(
+        self,
+        m1: TimestepFeatures,
+        m2: TimestepFeatures,
+        m2_told: TimestepFeatures,
+        workload: FloatArray,
+    ) -> tuple[BoolArray, BoolArray, dict[str, FloatArray]]:
+        n = workload.size
+        return np.zeros(n, dtype=bool), np.ones(n, dtype=bool), dict(self.common(workload))
+
+
+def _hand_features() -> SplitFeatures:
+    return SplitFeatures(
+        np.array([[0, 1]], dtype=np.int64),
+        2,
+        (M1, M2, _m3()),
+        (M1_TOLD, M2_TOLD, M3_TOLD),
+        (None, M2_AFTER, M3_AFTER),
+    )
+
+
+def test_a_bite_rule_plans_the_first_two_of_three_modules_and_m3_keeps_its_own_rule() -> None:
+    """m2 follows the plan (it asks at every attempt, where alone it never would); m3, after
+    m2 asked, decides by its own rule on the truth-told features: item 0 c*=10 asks at t1 and
+    t2 (m1 silently wrong at t1), item 1 c*=60 is silent and wrong at every timestep."""
+    rules: dict[str, QueryRule] = {"m1": PlanM2Only(), "m2": PlanM2Only(), "m3": AskBelowHalf()}
+    t1, t2, t3 = simulate_end_to_end(_hand_features(), rules, DecayingWorkload(), "test", 3)
+    assert t1.queried.tolist() == [False] * 5
+    assert t2.queried.tolist() == [True] * 5
+    assert [(int(i), int(t)) for i, t in zip(t3.instance, t3.timestep, strict=True)] == [
+        (0, 1),
+        (0, 2),
+        (1, 1),
+        (1, 2),
+        (1, 3),
+    ]
+    assert t3.queried.tolist() == [True, True, False, False, False]
+
+
+def test_a_bite_rule_on_only_one_module_of_the_pair_is_refused() -> None:
+    rules: dict[str, QueryRule] = {"m1": AskBelowHalf(), "m2": PlanM2Only(), "m3": AskBelowHalf()}
+    with pytest.raises(ValueError, match="plans m1 and m2 together, but only m2 runs one"):
+        simulate_end_to_end(_hand_features(), rules, DecayingWorkload(), "test", 3)

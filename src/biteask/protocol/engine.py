@@ -32,6 +32,7 @@ from biteask.metrics import (
 )
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.protocol.answer_memory import NO_FOOD, AnswerMemory, FoodMemory, meal_verdicts
+from biteask.protocol.bite_plan import BitePlan
 from biteask.protocol.blocks import Block
 from biteask.protocol.decision_table import DecisionTable, table_of
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
@@ -165,13 +166,11 @@ class _Lockstep:
         self.row_queried: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.row_correct: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.first = FirstRows(self.n_stages)
-        #: m2's question as planned at m1's turn, per lane (rules with ``plans_bite``).
-        self.planned = np.zeros(self.n_runs * self.n_dishes, dtype=bool)
-        #: A bite rule that decides in turn (``first``, ``second``): m1's lanes, features
-        #: and questions at this timestep, per run.
-        self.turn_context: dict[int, tuple[IntArray, TimestepFeatures, BoolArray]] = {}
         n_instances = int(layout.max()) + 1 if layout.size else 0
         self.memory = AnswerMemory(self.n_stages, self.n_runs, n_instances, memory)
+        #: Where a bite rule decides the first module and the one after it (rules with
+        #: ``plans_bite``), it does so here.
+        self.plan = BitePlan(runs, self.memory, self.n_runs * self.n_dishes)
         # The first stage names the food if it sees only the image (m1; not m2 alone).
         self.food = FoodMemory(self.n_stages, runs[0][0].spec.upstream is None)
         #: What each stage acted on at the current item's failed attempts (sized at the first item).
@@ -275,13 +274,11 @@ class _Lockstep:
             answer[rows] = feats.majority_id if block.uses_batch else feats.top_id
             feats = self._with_repeats(k, step, rows, feats, prefix[rows], answer[rows])
             ok = got.correct(block.uses_batch)
-            verdicts = self._verdicts(k, block, step, rows, feats, w, got)
+            verdicts = self._verdicts(k, block, step, rows, feats, w, got, informed)
             if self.memory.enabled:
                 verdicts, ok = meal_verdicts(feats, verdicts, ok, recalled)
                 verdicts, ok = self._recalled(k, step, rows, verdicts, ok)
             queried[rows], correct[rows] = verdicts.queried, ok
-            if k == 0 and block.start in self.turn_context:
-                self._m1_informed(block, step, rows, verdicts.queried)
             if first is not None:
                 for key in tags_of(block.stages[0].rule).first_step_metrics:
                     first.setdefault(key, np.full(n, np.nan))[rows] = verdicts.quantities[key]
@@ -338,12 +335,19 @@ class _Lockstep:
         feats: TimestepFeatures,
         w: FloatArray,
         got: Gathered,
+        informed: BoolArray,
     ) -> Verdicts:
-        """The block's verdicts, with what needs the truth (``covered``) added by the engine."""
+        """The block's verdicts, with what needs the truth (``covered``) added by the engine.
+
+        A bite rule decides the first module and the one after it through
+        :class:`~biteask.protocol.bite_plan.BitePlan` (``informed``: per lane of
+        ``step``, whether the upstream label is the person's).
+        """
         rule = block.stages[0].rule
         tags = tags_of(rule)
-        if self.n_stages == 2 and tags.plans_bite:
-            verdicts = self._planned(k, block, step, rows, feats, w)
+        planned = self.plan.verdicts(k, block, step, rows, feats, w, informed)
+        if planned is not None:
+            verdicts = planned
         else:
             verdicts = block.decide(feats, w[rows], step.run_of[rows])
         if tags.learns_online:
@@ -369,73 +373,6 @@ class _Lockstep:
         known = self.memory.recall(k, step.run_of[rows], step.inst[rows])
         quantities = {**verdicts.quantities, "remembered": known.astype(np.float64)}
         return Verdicts(verdicts.queried & ~known, quantities), ok | known
-
-    def _planned(
-        self,
-        k: int,
-        block: Block,
-        step: _Step,
-        rows: slice,
-        feats: TimestepFeatures,
-        w: FloatArray,
-    ) -> Verdicts:
-        """A bite-planning rule: both questions chosen at m1's turn; m2 follows the plan.
-
-        A rule with ``second`` decides in turn instead (:meth:`_in_turn`).
-        """
-        lanes = step.lanes[rows]
-        planner: Any = block.stages[0].rule  # plan() is not in QueryRule
-        if hasattr(planner, "second"):
-            return self._in_turn(k, block, step, rows, planner, feats, w[rows])
-        if k == 1:
-            told = block.decide(feats, w[rows], step.run_of[rows])
-            return Verdicts(self.planned[lanes], told.quantities)
-        peer = self.runs[block.start][1]
-        at = (step.inst[rows], np.full(lanes.size, step.t))
-        after = peer.after_query if peer.after_query is not None else peer.features
-        # m2's history as it will stand at its turn (upstream_asked: as planned for m1).
-        asked2 = self.memory.recall(1, step.run_of[rows], step.inst[rows])
-        m2, m2_told = (
-            f.features.take(at).with_history(
-                history(step.t, asked2, np.full(lanes.size, told), lanes)
-            )
-            for f, told in ((peer.features, False), (after, True))
-        )
-        ask1, ask2, quantities = planner.plan(feats, m2, m2_told, w[rows])
-        self.planned[lanes] = ask2
-        return Verdicts(ask1, quantities)
-
-    def _m1_informed(self, block: Block, step: _Step, rows: slice, asked: BoolArray) -> None:
-        """m2's turn reads whether m1's label is the person's: asked, or remembered."""
-        m1_lanes, m1, _ = self.turn_context[block.start]
-        known = self.memory.recall(0, step.run_of[rows], step.inst[rows]) & self.memory.enabled
-        self.turn_context[block.start] = (m1_lanes, m1, asked | known)
-
-    def _in_turn(
-        self,
-        k: int,
-        block: Block,
-        step: _Step,
-        rows: slice,
-        rule: Any,
-        feats: TimestepFeatures,
-        w: FloatArray,
-    ) -> Verdicts:
-        """A bite rule that decides in turn: m1 with ``first``, m2 with ``second``.
-
-        m1 is told whether m2 asked about the item before; m2 is given m1's
-        features and questions of this timestep (kept per run).
-        """
-        lanes = step.lanes[rows]
-        if k == 0:
-            m2_asked = self.memory.recall(1, step.run_of[rows], step.inst[rows])
-            verdicts: Verdicts = rule.first(feats, w, m2_asked)
-            self.turn_context[block.start] = (lanes, feats, verdicts.queried)
-            return verdicts
-        m1_lanes, m1, asked1 = self.turn_context.pop(block.start)
-        assert np.array_equal(m1_lanes, lanes), "m2 decides on the lanes m1 decided on"
-        second: Verdicts = rule.second(m1, asked1, feats, w)
-        return second
 
     def _keep(
         self,
