@@ -325,3 +325,73 @@ def test_a_second_meal_with_the_memory_file_recalls_m3s_answers(tmp_path: Path, 
         m3 = log.find("bite-1/t-1/m3/decision")
         assert m3 is not None and m3.data["remembered"] and not m3.data["queried"]
     assert commands == [("scoop", {"m3": "small"}), ("skewer", {"m3": "large"})]
+
+
+def _queried_by_module(db: Path) -> dict[str, list[bool]]:
+    with SessionLog.open(db) as log:
+        asked: dict[str, list[bool]] = {}
+        for event in log.events("decision"):
+            asked.setdefault(str(event.data["module"]), []).append(bool(event.data["queried"]))
+    return asked
+
+
+@pytest.mark.parametrize("own", [True, False])
+def test_m3_with_its_own_rule_decides_apart_from_m2(tmp_path: Path, tiny: Path, own: bool) -> None:
+    # m2 never asks (baseline); with --rule m3=always m3 asks at every decision, without it m3
+    # takes m2's rule and never asks.
+    db = tmp_path / "meal.db"
+    args = ["session", "--db", str(db), "--dishes", str(tiny), "--modules", str(THREE)]
+    args += ["--rule-m1", "always", "--rule-m2", "baseline", "--outcome", "person"]
+    args += ["--rule", "m3=always"] if own else []
+    result = CliRunner().invoke(app, args, input="1\n" * 40)
+    assert result.exit_code == 0, result.output
+    asked = _queried_by_module(db)
+    assert asked["m1"] and all(asked["m1"])
+    assert len(asked["m3"]) == len(asked["m2"]) == len(asked["m1"])
+    assert not any(asked["m2"])
+    assert asked["m3"] == [own] * len(asked["m3"])
+    with SessionLog.open(db) as log:
+        assert log.meta["settings"].get("rules") == ([["m3", "always"]] if own else None)
+
+
+def test_rule_m2_given_as_rule_m2_equals_is_the_same_meal(tmp_path: Path, tiny: Path) -> None:
+    runs = {}
+    for name, option in (("alias", ["--rule", "m2=baseline"]), ("old", ["--rule-m2", "baseline"])):
+        db = tmp_path / f"{name}.db"
+        args = ["session", "--db", str(db), "--dishes", str(tiny), "--modules", str(THREE)]
+        args += ["--rule-m1", "always", "--outcome", "person", *option]
+        assert CliRunner().invoke(app, args, input="1\n" * 40).exit_code == 0
+        runs[name] = _queried_by_module(db)
+    assert runs["alias"] == runs["old"]
+    assert not any(runs["alias"]["m2"])
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [
+        ("m4=always", "--rule: 'm4' is not a module of the pipeline; expected one of m1, m2, m3"),
+        ("m3=nope", "--rule m3: unknown rule 'nope'; expected some of baseline, always"),
+        ("m3", "--rule: expected MODULE=NAME (e.g. m3=always), got 'm3'"),
+    ],
+)
+def test_a_bad_rule_option_exits_2_on_one_line(
+    tmp_path: Path, tiny: Path, rule: str, message: str
+) -> None:
+    db = tmp_path / "meal.db"
+    args = ["session", "--db", str(db), "--dishes", str(tiny), "--modules", str(THREE)]
+    result = CliRunner().invoke(app, [*args, *ALWAYS, "--rule", rule], input="")
+    assert result.exit_code == 2, result.output
+    assert message in " ".join(result.output.split())
+    assert "Traceback" not in result.output
+    assert not db.exists()
+
+
+def test_serve_refuses_a_rule_for_a_module_not_in_the_pipeline_before_it_listens(
+    tmp_path: Path,
+) -> None:
+    args = [sys.executable, "-m", "biteask.cli", "serve", "--dir", str(tmp_path / "s")]
+    args += ["--port", str(free_port()), "--modules", str(THREE), "--rule", "m4=always"]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "--rule: 'm4' is not a module of the pipeline" in done.stdout + done.stderr
+    assert not (tmp_path / "s").exists()

@@ -20,6 +20,14 @@ ImagesOption = Annotated[
 ]
 RuleM1Option = Annotated[str, typer.Option("--rule-m1", help="m1's querying rule.")]
 RuleM2Option = Annotated[str, typer.Option("--rule-m2", help="m2's querying rule.")]
+ModuleRuleOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--rule",
+        help="MODULE=NAME: that module's querying rule (repeatable; m1 and m2 as --rule-m1 and"
+        " --rule-m2; a module after m2 not named takes --rule-m2's rule, at --epsilon-m2).",
+    ),
+]
 EpsilonM1Option = Annotated[str | None, typer.Option("--epsilon-m1", help="m1's ε.")]
 EpsilonM2Option = Annotated[str | None, typer.Option("--epsilon-m2", help="m2's ε.")]
 OutcomeOption = Annotated[
@@ -57,6 +65,25 @@ def epsilon_value(text: str | None, option: str) -> float | None:
         raise BiteaskInputError(option, f"{text!r} is not a number") from None
 
 
+def module_rules(texts: list[str] | None) -> dict[str, str]:
+    """``--rule MODULE=NAME`` options: module name → rule name, each module once.
+
+    Whether the module is in the pipeline and the rule in the registry is
+    checked when the session opens (:func:`~biteask.live.session_setup.build_rules`).
+    """
+    rules: dict[str, str] = {}
+    for text in texts or ():
+        module, equals, rule = (part.strip() for part in text.partition("="))
+        if not equals or not module or not rule:
+            raise BiteaskInputError(
+                "--rule", f"expected MODULE=NAME (e.g. m3=always), got {text!r}"
+            )
+        if module in rules:
+            raise BiteaskInputError("--rule", f"module {module!r} is given a rule twice")
+        rules[module] = rule
+    return rules
+
+
 def path_text(path: Path | None) -> str | None:
     """A path option as the log's meta keeps it."""
     return None if path is None else str(path)
@@ -76,15 +103,19 @@ def meal_settings(
     alpha: str = "0.1",
     memory: bool = False,
     memory_file: Path | None = None,
+    rule: list[str] | None = None,
 ) -> SessionSettings:
     """The session settings the options say (checked when the session opens).
 
     ``--memory-file`` implies ``--memory``: answers from other meals are
-    looked up only where this meal's are.
+    looked up only where this meal's are. ``--rule m1=NAME`` and ``--rule
+    m2=NAME`` stand for ``--rule-m1`` and ``--rule-m2`` (and win over them).
     """
+    named = module_rules(rule)
     return SessionSettings(
-        rule_m1=rule_m1,
-        rule_m2=rule_m2,
+        rule_m1=named.pop("m1", rule_m1),
+        rule_m2=named.pop("m2", rule_m2),
+        rules=tuple(named.items()),
         epsilon_m1=epsilon_value(epsilon_m1, "--epsilon-m1"),
         epsilon_m2=epsilon_value(epsilon_m2, "--epsilon-m2"),
         n_batch=n_batch,

@@ -47,6 +47,7 @@ from biteask.cli.live_options import (
     EpsilonM2Option,
     ImagesOption,
     MemoryFileOption,
+    ModuleRuleOption,
     OutcomeOption,
     RobotOption,
     RuleM1Option,
@@ -57,7 +58,7 @@ from biteask.cli.live_options import (
 )
 from biteask.errors import BiteaskInputError
 from biteask.live.session_data import SessionSettings
-from biteask.live.session_setup import SessionSources, live_modules
+from biteask.live.session_setup import SessionSources, build_rules, live_modules
 
 if TYPE_CHECKING:
     import uvicorn
@@ -122,6 +123,7 @@ def serve(
     images: ImagesOption = None,
     rule_m1: RuleM1Option = "rule_2",
     rule_m2: RuleM2Option = "rule_2",
+    rule: ModuleRuleOption = None,
     epsilon_m1: EpsilonM1Option = "0.4",
     epsilon_m2: EpsilonM2Option = "0.4",
     n_batch: NBatchOption = 10,
@@ -153,6 +155,7 @@ def serve(
             alpha=alpha,
             memory=memory,
             memory_file=memory_file,
+            rule=rule,
         )
     )
     sources = meal_sources(
@@ -190,8 +193,9 @@ def _open_and_listen(
     from biteask.web.security import Access
 
     def prepare() -> Access:
-        # A modules file a meal cannot run is refused now, not when the person starts a meal.
-        live_modules(settings.sources)
+        # A modules file a meal cannot run is refused now, not when the person starts a meal;
+        # so is a rule (--rule MODULE=NAME) for a module the pipeline does not have.
+        build_rules(settings.settings, live_modules(settings.sources))
         if folder.exists() and not folder.is_dir():
             raise BiteaskInputError("--dir", f"{folder} is a file; the sessions need a folder")
         try:

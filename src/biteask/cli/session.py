@@ -45,6 +45,7 @@ from biteask.cli.live_options import (
     EpsilonM2Option,
     ImagesOption,
     MemoryFileOption,
+    ModuleRuleOption,
     OutcomeOption,
     RobotOption,
     RuleM1Option,
@@ -84,6 +85,7 @@ def session(
     camera: CameraOption = False,
     rule_m1: RuleM1Option = "rule_2",
     rule_m2: RuleM2Option = "rule_2",
+    rule: ModuleRuleOption = None,
     epsilon_m1: EpsilonM1Option = "0.4",
     epsilon_m2: EpsilonM2Option = "0.4",
     n_batch: NBatchOption = 10,
@@ -112,6 +114,7 @@ def session(
             alpha=alpha,
             memory=memory,
             memory_file=memory_file,
+            rule=rule,
         )
         sources = meal_sources(
             backend=backend,

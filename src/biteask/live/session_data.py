@@ -52,7 +52,9 @@ class SessionSettings:
     person's answers for the meal, and ``memory_file`` (an SQLite file) across
     meals (see :mod:`biteask.live.memory`). ``auto_continue`` stays False
     (WCAG 2.2.1): the session never moves on by itself after telling the
-    person something.
+    person something. ``rules`` names the rule of a module after m2 (pairs
+    of module and rule, from ``--rule MODULE=NAME``); a module it does not
+    name takes ``rule_m2``.
     """
 
     rule_m1: str = "rule_2"
@@ -69,15 +71,31 @@ class SessionSettings:
     alpha: float = 0.1
     memory: bool = False
     memory_file: str | None = None
+    rules: tuple[tuple[str, str], ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
-        """The settings as the log's meta keeps them."""
-        return asdict(self)
+        """The settings as the log's meta keeps them (no ``rules`` when none is named, so a
+        meal without ``--rule`` keeps the meta it always had)."""
+        data = asdict(self)
+        if not self.rules:
+            del data["rules"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SessionSettings:
         """Settings back from the log's meta."""
-        return cls(**data)
+        rules = tuple((str(m), str(r)) for m, r in data.get("rules", ()))
+        return cls(**{**data, "rules": rules})
+
+    def rule_of(self, module: str, first: bool) -> tuple[str, str]:
+        """The rule named for ``module`` and the option that named it: ``--rule-m1`` for
+        the first module, ``--rule MODULE=`` where ``rules`` names it, else ``--rule-m2``."""
+        if first:
+            return self.rule_m1, "--rule-m1"
+        named = dict(self.rules)
+        if module in named:
+            return named[module], f"--rule {module}"
+        return self.rule_m2, "--rule-m2"
 
     def check(self) -> SessionSettings:
         """Self, or a :class:`BiteaskInputError` naming the option that is out of range."""

@@ -13,8 +13,9 @@ backend that gives the same rules.
 
 **A pipeline from a file** (``--modules FILE``, :mod:`biteask.formats.modules`)
 runs its modules in order at each bite; m1 takes ``--rule-m1``, and m2 and
-every later module take ``--rule-m2`` and its ε. What a live meal cannot run
-is refused before the log is made (:func:`check_live_pipeline`).
+every later module take ``--rule-m2`` and its ε, unless ``--rule MODULE=NAME``
+gives a module its own rule (at ``--epsilon-m2``'s ε). What a live meal cannot
+run is refused before the log is made (:func:`check_live_pipeline`).
 """
 
 from __future__ import annotations
@@ -69,14 +70,21 @@ def build_rules(
 ) -> dict[str, Rule]:
     """The rule of each module, unfitted (a bad name or ε is an error naming its option).
 
-    m1 takes ``--rule-m1``; m2 and every module after it ``--rule-m2`` (each its own copy).
+    m1 takes ``--rule-m1``; m2 and every module after it ``--rule-m2`` (each its own copy),
+    unless ``--rule MODULE=NAME`` names the module's own (``settings.rules``).
     """
+    names = [module.name for module in modules]
+    for named, _ in settings.rules:
+        if named not in names:
+            raise BiteaskInputError(
+                "--rule",
+                f"{named!r} is not a module of the pipeline; expected one of {', '.join(names)}",
+            )
     rules: dict[str, Rule] = {}
     for module in modules:
         first = module is M1
-        name = settings.rule_m1 if first else settings.rule_m2
+        name, option = settings.rule_of(module.name, first)
         epsilon = settings.epsilon_m1 if first else settings.epsilon_m2
-        option = "--rule-m1" if first else "--rule-m2"
         eps_option = "--epsilon-m1" if first else "--epsilon-m2"
         cls = resolve_rule(name, option)
         if tags_of(cls).reference:
