@@ -23,13 +23,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from biteask.backends.simulated.latent import (
-    ItemSummary,
-    _signed_leads,
-    censored_mean,
-    item_loglik,
-    linear_truncated,
-)
+from biteask.backends.simulated.latent import _signed_leads, censored_mean
+from biteask.backends.simulated.likelihood import ItemSummary, item_loglik, linear_truncated
 from biteask.backends.simulated.observe import ItemObservations, Trial, _m1_trial
 
 

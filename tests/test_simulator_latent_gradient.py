@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biteask.backends.simulated import latent
-from biteask.backends.simulated.latent import ItemSummary, PenalisedLoss
+from biteask.backends.simulated import likelihood
+from biteask.backends.simulated.likelihood import ItemSummary, PenalisedLoss
 
 
 def _items(rng: np.random.Generator, n: int, n_foods: int, n_dishes: int) -> ItemSummary:
@@ -59,13 +59,13 @@ def test_the_gradient_takes_eight_likelihood_evaluations(
 ) -> None:
     loss, x = problem
     calls = []
-    real = latent.item_loglik
+    real = likelihood.item_loglik
 
     def counting(*args: object, **kwargs: object) -> np.ndarray:
         calls.append(1)
         return real(*args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(latent, "item_loglik", counting)
+    monkeypatch.setattr(likelihood, "item_loglik", counting)
     loss.value_and_gradient(x)
     assert len(calls) == 8  # 1 + 5 scalars + foods + dishes, whatever the number of foods
 
