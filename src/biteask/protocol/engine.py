@@ -259,30 +259,15 @@ class _Lockstep:
         n = step.lanes.size
         queried, correct = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         answer = np.empty(n, dtype=np.int64)
-        stage0 = self.runs[0][k]
         # What this module asked before about each item, read before this step notes its own.
         past = history(
             step.t, self.memory.recall(k, step.run_of, step.inst), asked_before, step.lanes
         )
-        common = (
-            gather(stage0.features, stage0.after_query, step.inst, step.t, informed, past)
+        common, recalled_all = (
+            self._shared_step(k, step, informed, past, food, prefix, answer)
             if self.shared[k]
-            else None
+            else (None, None)
         )
-        recalled_all: BoolArray | None = None
-        if common is not None:
-            # Every run reads the same features: what the meal taught and the repeats
-            # are elementwise lookups per lane, made once for the whole step, not per
-            # block (each lane acts on its own rule's answer).
-            everywhere = slice(0, n)
-            answer[:] = np.where(
-                self.batch_lanes[k][step.lanes],
-                common.features.majority_id,
-                common.features.top_id,
-            )
-            taught, recalled_all = meal_features(self.food, k, common, (step.lanes, food), answer)
-            taught = self._with_repeats(k, step, everywhere, taught, prefix, answer)
-            common = replace(common, features=taught)
         bounds = np.searchsorted(step.lanes, self.edges[k])
         for b, block in enumerate(self.blocks[k]):
             lo, hi = int(bounds[b]), int(bounds[b + 1])
@@ -312,6 +297,31 @@ class _Lockstep:
             if self.keep_tables:
                 self._keep(k, b, step, rows, feats, verdicts, ok, w)
         return queried, correct, answer
+
+    def _shared_step(
+        self,
+        k: int,
+        step: _Step,
+        informed: BoolArray,
+        past: HistoryArrays,
+        food: IntArray,
+        prefix: KeyArray,
+        answer: IntArray,
+    ) -> tuple[Gathered, BoolArray | None]:
+        """Stage ``k``'s features for every lane of ``step`` when every run reads the same.
+
+        What the meal taught and the repeats are elementwise lookups per lane,
+        made once for the whole step, not per block (each lane acts on its own
+        rule's answer, written into ``answer``).
+        """
+        stage0 = self.runs[0][k]
+        common = gather(stage0.features, stage0.after_query, step.inst, step.t, informed, past)
+        answer[:] = np.where(
+            self.batch_lanes[k][step.lanes], common.features.majority_id, common.features.top_id
+        )
+        taught, recalled = meal_features(self.food, k, common, (step.lanes, food), answer)
+        taught = self._with_repeats(k, step, slice(0, step.lanes.size), taught, prefix, answer)
+        return replace(common, features=taught), recalled
 
     def _gathered(
         self,
