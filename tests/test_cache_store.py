@@ -14,6 +14,8 @@ import pytest
 from biteask.backends.cache import ResponseCache, cache_key
 from biteask.errors import BiteaskInputError
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 BASE = {
     "image": "ab" * 32,
     "prompt": "cd" * 32,

@@ -118,6 +118,7 @@ def test_the_openai_recorder_refuses_modules(tmp_path: Path) -> None:
     assert "--modules: the openai recorder records m1 and m2 only" in result.output
 
 
+@pytest.mark.slow
 def test_a_three_module_study_is_the_same_in_worker_processes(tmp_path: Path) -> None:
     """The modules reach spawned workers by reference (read again from their file)."""
     runs = {}

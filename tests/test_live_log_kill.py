@@ -19,9 +19,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import pytest
+
 from biteask.live.log import SessionLog
 from live_log_writer import META, script
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 WRITER = Path(__file__).with_name("live_log_writer.py")
 KILLS = 20
 QUESTIONS = 100  # 600 events: 20 short runs append about 220, so every kill lands mid-meal

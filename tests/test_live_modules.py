@@ -27,6 +27,8 @@ from live_testkit import ALWAYS, question_ids
 from openai_testkit import make_png, stub
 from web_server import free_port
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 THREE = ROOT / "examples" / "three_modules.toml"
 

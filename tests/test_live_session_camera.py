@@ -31,6 +31,8 @@ from live_testkit import ALWAYS, question_ids
 from openai_testkit import stub
 from rosbridge_server import RosbridgeLoopback
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 TIMEOUT = 60.0
 
 

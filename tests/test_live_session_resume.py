@@ -15,6 +15,8 @@ import pytest
 from biteask.live.log import SessionLog
 from live_testkit import question_ids
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 FOUR = """schema = "biteask.dishes/1"
 
 [[dishes]]

@@ -15,6 +15,8 @@ import pytest
 
 from kill_meal import dishes_file, exported, run_killed, run_whole
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 KILLS = 6
 
 

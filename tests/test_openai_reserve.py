@@ -21,6 +21,8 @@ from biteask.errors import BiteaskInputError
 from biteask.record import RecordState, companion
 from openai_testkit import make_png, start_recorder, stub, truth_of, write_manifest
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 
 def test_the_published_rules_give_openais_worked_examples() -> None:
     gpt_4o, mini = IMAGE_RULES["gpt-4o"], IMAGE_RULES["gpt-4o-mini"]

@@ -17,6 +17,8 @@ from biteask.record.lines import read_recording
 from chat_server import StubServer
 from openai_testkit import run_record, start_recorder, stub, three_plates, truth_of
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SMALL = ["-T", "1", "--batch", "2", "--test-dish", "pasta"]
 
 

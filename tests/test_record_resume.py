@@ -24,6 +24,8 @@ from openai_testkit import (
     truth_of,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SMALL = ["-T", "1", "--batch", "2", "--test-dish", "pasta"]
 
 

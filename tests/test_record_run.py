@@ -30,6 +30,8 @@ from openai_testkit import (
     write_manifest,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 CATALOG = default_catalog()
 record = run_record
 

@@ -214,6 +214,7 @@ def test_biteask_study_runs_a_rule_named_by_its_file(tmp_path: Path) -> None:
     assert test["Nq"]["mean"] >= doc["modules"]["m1"]["baseline"]["test"]["Nq"]["mean"]
 
 
+@pytest.mark.slow
 def test_process_workers_get_the_users_rule(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -226,6 +227,7 @@ def test_process_workers_get_the_users_rule(
     assert "low_confidence" in pooled["modules"]["m2"]
 
 
+@pytest.mark.slow
 def test_a_test_file_rule_reaches_process_workers(tmp_path: Path) -> None:
     # This module is importable by name in a spawned worker (pytest put its
     # folder on sys.path, which spawned processes inherit).
@@ -244,6 +246,7 @@ def test_the_extending_page_shows_the_example_file_whole() -> None:
     assert f"{EXAMPLE.parent.name}/{EXAMPLE.name}:LowConfidence" in section
 
 
+@pytest.mark.slow
 def test_ray_workers_get_the_users_rule(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     rules = f"baseline,{EXAMPLE}:LowConfidence"

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
 from biteask.backends.registry import BackendOptions, build_backend
@@ -99,6 +100,7 @@ def study(out: Path, rules: str, *extra: str) -> dict[str, Any]:
     return document
 
 
+@pytest.mark.slow
 def test_a_rule_file_runs_under_the_process_executor(tmp_path: Path) -> None:
     # The file's folder is not on the workers' import path by name: they get
     # the file itself (Portable), under the name the parent gave it.

@@ -93,7 +93,7 @@ def test_reproduce_names_a_bad_rule(
     assert_named(done.output, path, rule, problem)
 
 
-@pytest.mark.parametrize("executor", ["serial", "process"])
+@pytest.mark.parametrize("executor", ["serial", pytest.param("process", marks=pytest.mark.slow)])
 @pytest.mark.parametrize(("file", "text", "cls", "rule", "problem"), CASES[:2], ids=IDS[:2])
 def test_study_names_a_bad_rule(
     tmp_path: Path, executor: str, file: str, text: str, cls: str, rule: str, problem: str

@@ -30,6 +30,8 @@ from biteask.robot.safety import GUARD_S
 from biteask.web.front import NotOffered, StaleAnswer
 from safety_model import Arm, ServerLife
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 #: The guard window of the model: the person setting's safe default, a parameter here.
 GUARD = max(GUARD_S, 2.0)
 #: Sequences per run (at least 2,000 in CI; BITEASK_SAFETY_EXAMPLES for fewer while developing)

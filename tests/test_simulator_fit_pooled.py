@@ -37,6 +37,8 @@ from biteask.cli.record_protocol import record_protocol
 from biteask.foods import default_catalog, load_dishes
 from biteask.protocol.run import ProtocolConfig
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SEEDS = range(24)
 STUDY_SEEDS = range(30)
 #: parameter → tolerance (absolute, in the parameter's unit; image_noise relative) on the

@@ -24,6 +24,8 @@ from biteask.study.executors import (
     make_executor,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SPEC = StudySpec(
     config=ProtocolConfig(
         rules=("baseline", "rule_1a", "rule_1b", "rule_2"),

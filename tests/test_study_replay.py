@@ -43,6 +43,8 @@ from biteask.study import (
     run_seeds,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SETTINGS = SimulationSettings(max_timesteps=2, n_batch=2)
 CONFIG = ProtocolConfig(
     rules=("baseline", "rule_1a", "rule_2"), epsilons=(0.2, 0.4), settings=SETTINGS

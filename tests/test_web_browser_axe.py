@@ -33,6 +33,8 @@ pytest.importorskip("axe_playwright_python", reason="the axe tests need axe-play
 # axe-playwright-python ships no type information.
 from axe_playwright_python.sync_playwright import Axe  # type: ignore[import-untyped]
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 #: The impacts that fail a screen.
 BLOCKING = ("serious", "critical")
 

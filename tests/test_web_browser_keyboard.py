@@ -9,6 +9,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import pytest
+
 from browser import (
     SCREEN_TIMEOUT_MS,
     Meal,
@@ -29,6 +31,7 @@ from browser import (
     wait_past,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 #: Keys a keyboard user presses, turn by turn: (what to press, which choice it picks).
 #: Enter and Space act on the focused button (the robot's guess has the focus); Tab then
 #: Shift+Tab go there and back; a number key picks its choice wherever the focus is.

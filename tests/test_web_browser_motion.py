@@ -49,6 +49,8 @@ from browser_ways import (
 )
 from browser_ways import to_motion as to_motion_by
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 #: How soon after the stop the log must hold the cancelled outcome.
 STOP_WITHIN_S = 1.0
 #: The server's heartbeat timeout in these tests: three of the page's 1 s beats, so a

@@ -29,6 +29,8 @@ from browser import (
 )
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 #: Six items: "Is this the watermelon?" has seven choices (the guess, five others,
 #: "Something else"), and its "Which food is it?" nine (eight foods and "More foods").
 SIX_DISH = """schema = "biteask.dishes/1"

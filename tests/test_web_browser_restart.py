@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import pytest
+
 from browser import (
     Meal,
     Page,
@@ -23,6 +25,7 @@ from browser import (
     wait_past,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 #: Answers before the kill: the item, the action, "did I get it?" (yes).
 BEFORE_KILL = 3
 

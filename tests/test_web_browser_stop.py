@@ -52,6 +52,8 @@ from browser_ways import (
 from rosbridge_server import RosbridgeLoopback
 from web_samples import SCREENS, FakeServer
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 if TYPE_CHECKING:  # only a type: at run time Playwright is imported after browser's skip
     from playwright.sync_api import FloatRect
 

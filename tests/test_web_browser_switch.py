@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import pytest
+
 from browser import (
     Meal,
     Page,
@@ -25,6 +27,7 @@ from browser import (
     wait_past,
 )
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 #: Which scan target to choose, by question kind: the robot's guess, except on the
 #: action question, where the second choice shows that the highlight moved on.
 TARGET_BY_KIND = {"action": 1}

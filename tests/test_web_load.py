@@ -35,10 +35,12 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 from biteask.live.log import SessionLog
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 #: The server's options: every step asks, the simulated robot moves for 50 ms.
 SERVE_ARGS = ("--rule-m1", "always", "--rule-m2", "always", "--motion-seconds", "0.05")
 #: Seconds between a client's heartbeats (the server's timeout is 4 s).

@@ -13,6 +13,8 @@ pytest.importorskip("fastapi")
 from biteask.live.log import SessionLog
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 ALWAYS = ("--rule-m1", "always", "--rule-m2", "always", "--motion-seconds", "0.01")
 
 

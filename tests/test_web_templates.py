@@ -37,6 +37,8 @@ if not Path(samples.CHROMIUM).exists():
 from axe_playwright_python.sync_playwright import Axe  # type: ignore[import-untyped]
 from playwright.sync_api import Browser, Page, ViewportSize, sync_playwright
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 # ---- without a browser: the templates and the contract ----------------------------------
 
 
