@@ -148,6 +148,7 @@ def test_a_backend_that_brings_its_dishes_gives_them(tmp_path: Path) -> None:
     assert none is None
 
 
+@pytest.mark.slow
 def test_the_openai_backend_is_registered_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("OPENAI_BASE_URL", "http://127.0.0.1:9/v1")
     backend, dishes = build_backend("openai:qwen-vl", BackendOptions(default_catalog()))

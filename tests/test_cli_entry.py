@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 
 @pytest.mark.parametrize(
     "how", [["-m", "biteask.cli"], ["-c", "from biteask.cli import main; main()"]]

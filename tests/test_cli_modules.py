@@ -78,6 +78,7 @@ def test_a_two_module_rule_on_three_modules_exits_2(tmp_path: Path) -> None:
     assert "which_module plans a bite of m1 and m2 only, not of m1+m2+m3" in result.output
 
 
+@pytest.mark.slow
 def test_study_over_three_modules(tmp_path: Path) -> None:
     out = tmp_path / "study"
     args = ["study", "--modules", str(EXAMPLE), "--seeds", "2", "--no-plots"]
@@ -91,6 +92,7 @@ def test_study_over_three_modules(tmp_path: Path) -> None:
     assert ",m3," in seeds and "m1+m2+m3" in seeds
 
 
+@pytest.mark.slow
 def test_record_and_replay_a_three_module_run(three: Path, tmp_path: Path) -> None:
     recording = tmp_path / "recording.jsonl"
     args = ["record", "--backend", "simulated", "--modules", str(EXAMPLE)]

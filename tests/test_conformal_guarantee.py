@@ -17,6 +17,8 @@ import pytest
 from biteask.protocol.run import ProtocolConfig
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SEEDS = tuple(range(40))
 
 

@@ -457,6 +457,7 @@ print(h.hexdigest())
 """
 
 
+@pytest.mark.slow
 def test_protocol_is_deterministic_across_processes() -> None:
     """No per-process randomness (such as str hashing) leaks into the results."""
     digests = set()

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
 from biteask.cli import app
@@ -21,6 +22,7 @@ from biteask.live.questions import because, confirm_question, missed_reason
 from live_testkit import missed_once
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 TINY = (
     'schema = "biteask.dishes/1"\n\n[[dishes]]\nname = "tiny"\nsplit = "test"\n'
     'description = "One item."\nitems = ["banana"]\n'

@@ -20,6 +20,8 @@ from biteask.live.log import SessionLog
 from live_testkit import ALWAYS
 from openai_testkit import make_png, stub
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 FLAIR = Path(__file__).parents[2] / "shared" / "data" / "flair" / "images" / "dessert"
 
 

@@ -109,6 +109,7 @@ def test_a_plugin_registers_a_rule_by_entry_point(
     assert (cls.__name__, cls.name) == ("AskAtRetry", "example_ask_at_retry")
 
 
+@pytest.mark.slow
 def test_a_value_error_inside_a_rule_is_a_bug_not_bad_input(tmp_path: Path) -> None:
     (tmp_path / "cautious_rule.py").write_text(RAISING_RULE, encoding="utf-8")
     args = ["reproduce", "--rules", "baseline,cautious_rule.py:Cautious", "--no-plots"]
@@ -118,6 +119,7 @@ def test_a_value_error_inside_a_rule_is_a_bug_not_bad_input(tmp_path: Path) -> N
     assert "error:" not in done.stderr  # not the one-line bad-input message
 
 
+@pytest.mark.slow
 def test_a_value_error_inside_a_backend_is_a_bug_not_bad_input(tmp_path: Path) -> None:
     (tmp_path / "flaky_backend.py").write_text(RAISING_BACKEND, encoding="utf-8")
     args = ["reproduce", "--backend", "flaky_backend.py:build", "--rules", "baseline"]

@@ -24,6 +24,8 @@ from types import ModuleType
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results.md"
 REGENERATE = "python scripts/readme_numbers.py --write"

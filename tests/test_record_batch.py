@@ -19,6 +19,8 @@ from biteask.protocol.run import ProtocolConfig
 from biteask.record.lines import RecordedSample, iter_recording
 from biteask.record.store import RecordingWriter
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 
 @pytest.fixture
 def fsyncs(monkeypatch: pytest.MonkeyPatch) -> list[int]:

@@ -28,6 +28,8 @@ from biteask.record.lines import SampleKey, read_recording
 from biteask.record.store import RecordingWriter
 from openai_testkit import run_record, stub, three_plates, truth_of
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 REPORT = ("tables.md", "tables.csv", "tables.tex", "results.json", "decisions.jsonl")
 
 

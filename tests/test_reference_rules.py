@@ -207,6 +207,7 @@ def test_the_frontier_is_the_same_keeping_tables_or_not() -> None:
     assert protocol(keep_tables=True).frontier == protocol(keep_tables=False).frontier
 
 
+@pytest.mark.slow
 def test_one_and_two_workers_write_the_same_study() -> None:
     spec = StudySpec(
         config=ProtocolConfig(

@@ -23,6 +23,8 @@ from biteask.protocol.simulation import SimulationSettings
 from biteask.record.lines import read_recording
 from biteask.record.store import RecordingWriter
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 
 def _record(catalog: FoodCatalog, path: Path, seed: int) -> None:
     # The protocol's own sampling, recorded by the wrapper (what `biteask record

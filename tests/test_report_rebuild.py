@@ -22,6 +22,8 @@ from biteask.cli import app
 from biteask.report import tables_markdown
 from biteask.report.from_log import from_decision_log
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 runner = CliRunner()
 
 PLOTS: tuple[str, ...] = ("sweep.png", "tradeoff.png")

@@ -33,6 +33,7 @@ from biteask.rules import (
     resolve_rule,
     with_retry,
 )
+from biteask.spec import END_TO_END, Scope
 
 EXAMPLE = Path(__file__).parents[1] / "examples" / "ask_at_retry_rule.py"
 
@@ -155,7 +156,7 @@ def _protocol(rules: tuple[str, ...], seed: int, **options: object) -> object:
 def test_conformal_plus_retry_keeps_conformal_first_attempts_on_holdout() -> None:
     result = _protocol(("conformal", "conformal+retry"), seed=3, holdout=True)
     firsts = result.first_step  # type: ignore[attr-defined]
-    for module in ("m1", "m2", "end_to_end"):
+    for module in (Scope.of("m1"), Scope.of("m2"), END_TO_END):
         for split in ("holdout", "test"):
             mine, theirs = (
                 firsts[(module, "conformal+retry", split)],

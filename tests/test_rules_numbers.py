@@ -18,6 +18,9 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
+import pytest
+
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results.md"
 REGENERATE = "python scripts/rules_numbers.py --write --plot docs/rules-pareto.png"

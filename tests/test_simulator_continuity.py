@@ -38,6 +38,8 @@ from biteask.foods import FoodCatalog, FoodItem, PlateImage, default_catalog, lo
 from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.spec import Split
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 
 def _plate(catalog: FoodCatalog, name: str, label: str) -> PlateImage:
     item = FoodItem(label, catalog.action_of(label))

@@ -29,6 +29,8 @@ from biteask.outputs import FloatArray
 from biteask.protocol.simulation import DecisionTable
 from biteask.report import paper_tables
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SEEDS = range(1000, 1200)
 # The paper-cell targets need three more protocol runs per seed (Rules 1a and 2
 # at the paper's ε): the benchmark checks them; the AUROC targets are cheap.

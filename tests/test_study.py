@@ -372,6 +372,7 @@ SMALL_ARGS = ["--rules", "baseline,rule_1a", "--epsilons", "0.2,0.4", "--n-batch
 SMALL_ARGS += ["--max-timesteps", "2", "--workers", "1", "--no-references"]
 
 
+@pytest.mark.slow
 def test_every_study_runs_random_and_oracle_beside_the_rules(tmp_path: Path) -> None:
     # References by default: the rules' rows and frontiers, then random's and oracle's.
     small = [a for a in SMALL_ARGS if a != "--no-references"]
@@ -392,6 +393,7 @@ def test_every_study_runs_random_and_oracle_beside_the_rules(tmp_path: Path) -> 
     ]
 
 
+@pytest.mark.slow
 def test_cli_study_with_a_few_seeds(tmp_path: Path) -> None:
     out = tmp_path / "study"
     result = CliRunner().invoke(

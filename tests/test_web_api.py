@@ -77,6 +77,7 @@ def _events(folder: Path, sid: str, kind: str) -> int:
 # ------------------------------------------------------------- state ---
 
 
+@pytest.mark.slow
 def test_a_sessions_state_is_the_contracts(client: httpx.Client) -> None:
     sid, _ = _open(client, seed=3)
     question = _question(client, sid)

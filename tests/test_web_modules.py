@@ -14,6 +14,8 @@ import pytest
 
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 THREE = Path(__file__).resolve().parents[1] / "examples" / "three_modules.toml"
 ALWAYS = ("--rule-m1", "always", "--rule-m2", "always", "--motion-seconds", "0.05")
 

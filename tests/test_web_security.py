@@ -31,6 +31,8 @@ import pytest
 
 from web_server import ServeProcess, free_port
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SID = "meal-1"
 #: Every step asks: the first session waits on its first question, so its log holds still.
 ALWAYS = ("--rule-m1", "always", "--rule-m2", "always")

@@ -16,6 +16,8 @@ import textwrap
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SCRIPT = textwrap.dedent(
     """
     import os, signal, socket, sys, threading, time

@@ -17,6 +17,8 @@ pytest.importorskip("fastapi")
 
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 ALWAYS = ("--rule-m1", "always", "--rule-m2", "always")
 
 

@@ -19,6 +19,8 @@ import pytest
 from biteask.live.log import SessionLog
 from web_server import ServeProcess
 
+pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
+
 SERVE = ("--rule-m1", "always", "--rule-m2", "always", "--motion-seconds", "20")
 GUARD_S = 4.0
 STOPPED = "bite-1/t-1/robot/stopped"
