@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 MARK = re.compile(r"^pytestmark = pytest\.mark\.slow\b", re.MULTILINE)
@@ -76,6 +78,7 @@ def test_every_test_on_worker_processes_is_in_the_slow_tier() -> None:
     assert unmarked == [], f"mark these @pytest.mark.slow: {unmarked}"
 
 
+@pytest.mark.slow  # it collects the whole suite in a second pytest
 def test_the_fast_tier_keeps_most_of_the_suite() -> None:
     done = subprocess.run(
         [

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from biteask.backends.simulated.backend import load_simulator_profile
@@ -168,7 +169,10 @@ def fit_simulator(
         # What we wrote must load: the same checks as --sim-profile.
         load_simulator_profile(catalog, out)
     except BiteaskInputError as exc:
-        Console(stderr=True).print(f"[red]error:[/] {exc}", highlight=False)
+        # One line, never wrapped: a path broken across lines cannot be copied.
+        Console(stderr=True).print(
+            f"[red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True
+        )
         raise typer.Exit(EXIT_BAD_INPUT) from None
     if not quiet:
         _report(console, result, posterior_check(result, samples, catalog, seed))

@@ -204,7 +204,8 @@ def _record_openai(
 def _fail(console: Console, message: str, code: int, out: Path | None) -> NoReturn:
     # Messages hold user text and server text ("pip install 'biteask[openai]'",
     # a model's answer '["banana"]'): escaped, or rich takes [..] for markup and drops it.
-    console.print(f"[red]error:[/red] {escape(message)}", highlight=False)
+    # One line, never wrapped: a path broken across lines cannot be copied.
+    console.print(f"[red]error:[/red] {escape(message)}", highlight=False, soft_wrap=True)
     if out is not None and out.is_file() and out.stat().st_size:
         console.print(
             f"Everything recorded so far is kept in {escape(str(out))}; rerun to resume.",
