@@ -15,8 +15,9 @@ clutter(dish)``. A lead whose runner-up is rounded away is only known to
 exceed its bound (censored). Each image-item contributes the likelihood of
 its mean signed lead over its trials (:func:`censored_mean` where a few are
 censored), integrated over ``u`` on *both* sides of the boundary whatever
-its sign (:func:`~biteask.backends.simulated.likelihood.item_loglik`: closed form per error draw, Gauss–Hermite
-over ``z′``), or, where most trials are censored, of its bound.
+its sign (:func:`~biteask.backends.simulated.likelihood.item_loglik`:
+closed form per error draw, Gauss–Hermite over ``z′``), or, where most
+trials are censored, of its bound.
 :func:`fit_latent` maximises it with ``scipy.optimize.minimize`` (L-BFGS-B,
 from several starts of the error scalars: :func:`_minimise`) under weak
 normal priors on the food margins (sd 10) and clutter (sd 1), holds
