@@ -25,6 +25,7 @@ from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
 from biteask.robot.simulated import SimulatedRobot
+from biteask.rules.runtime import RuleFault
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot
 from biteask.web.person import PersonSettings, load_person, save_person
@@ -196,6 +197,16 @@ class SessionHub:
         except BiteaskInputError as exc:
             live.engine.log.append("error", {"error": str(exc)})
             live.front.ended(f"The session stopped: {exc}")
+        except RuleFault as exc:
+            # A bug in a rule, not the person's doing: the meal ends, what was answered is
+            # kept, the log names the rule and its file, and the server goes on serving.
+            live.engine.log.append(
+                "rule_fault", {"rule": exc.rule, "file": exc.file, "problem": exc.problem}
+            )
+            live.front.ended(
+                "The session stopped: biteask could not decide what to do next. "
+                "Nothing you answered is lost. Please tell the person who runs the robot."
+            )
         if self.on_end is not None:
             self.on_end(live)
 
