@@ -163,9 +163,15 @@ class EndToEndOutcome:
 
     @classmethod
     def from_arrays(
-        cls, queried: Sequence[BoolArray], correct: Sequence[BoolArray]
+        cls,
+        queried: Sequence[BoolArray],
+        correct: Sequence[BoolArray],
+        slipped: BoolArray | None = None,
     ) -> EndToEndOutcome:
-        """From each module's ``queried`` and ``correct`` arrays, paired row by row."""
+        """From each module's ``queried`` and ``correct`` arrays, paired row by row.
+
+        ``slipped`` marks the timesteps whose right bite the robot fumbled (no success).
+        """
         if not queried or len(queried) != len(correct):
             raise ValueError("need one queried and one correct array per module (at least one)")
         shapes = {np.shape(a) for a in (*queried, *correct)}
@@ -174,6 +180,8 @@ class EndToEndOutcome:
         q = np.array([np.asarray(a, dtype=bool) for a in queried])
         c = np.array([np.asarray(a, dtype=bool) for a in correct])
         succeeded = np.all(q | c, axis=0)
+        if slipped is not None:
+            succeeded &= ~np.asarray(slipped, dtype=bool)
         return cls(
             confusion=Confusion.from_arrays(np.any(q, axis=0), np.all(c, axis=0)),
             successes=int(np.sum(succeeded)),
@@ -429,11 +437,13 @@ def run_counts(
     row_correct: list[list[BoolArray]],
     n_runs: int,
     n_dishes: int,
+    row_slipped: list[BoolArray] | None = None,
 ) -> list[tuple[tuple[Confusion, ...], EndToEndOutcome]]:
     """Per-run confusions (one per stage) and end-to-end outcomes, from every decision.
 
     The engine's rows: ``row_lanes`` per step, and per stage its ``queried``
-    and ``correct`` per step (lane ``r · n_dishes + d`` is dish d of run r).
+    and ``correct`` per step (lane ``r · n_dishes + d`` is dish d of run r);
+    ``row_slipped`` per step, where a right bite slipped (not a success).
     """
     run = np.concatenate(row_lanes) // n_dishes if row_lanes else np.zeros(0, dtype=np.int64)
     queried = [_join_bool(q) for q in row_queried]
@@ -454,7 +464,10 @@ def run_counts(
     # succeeded only if every stage asked or was right.
     q_all, c_all = np.array(queried), np.array(correct)
     together = counts(np.any(q_all, axis=0), np.all(c_all, axis=0))
-    successes = np.bincount(run[(q_all | c_all).all(axis=0)], minlength=n_runs)
+    landed = (q_all | c_all).all(axis=0)
+    if row_slipped is not None:
+        landed &= ~_join_bool(row_slipped)
+    successes = np.bincount(run[landed], minlength=n_runs)
     questions = np.bincount(run, weights=q_all.sum(axis=0), minlength=n_runs)
     return [
         (

@@ -10,7 +10,9 @@ Validating needs the food catalog:
 ``SimulatorFile.model_validate(data, context={"catalog": catalog, "builtin": False})``.
 Every food and confusable must be a catalog food, except in the built-in
 profile (``builtin``), which covers the built-in catalog: with a smaller
-``--foods`` catalog, its other foods are skipped.
+``--foods`` catalog, its other foods are skipped. An optional ``[execution]``
+table (``[execution.actions]``, ``[execution.foods]``) gives the robot's
+success probability of a right bite (:mod:`biteask.execution`).
 """
 
 from __future__ import annotations
@@ -137,6 +139,52 @@ class FoodProfileSpec(FileModel):
         return confusable
 
 
+def _probability(value: float) -> float:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"must be a probability in [0, 1], got {value}")
+    return value
+
+
+Probability = Annotated[Finite, AfterValidator(_probability)]
+
+
+class ExecutionSpec(FileModel):
+    """``[execution]``: how often a right bite is acquired (:mod:`biteask.execution`).
+
+    ``actions`` maps an action of the catalog to its success probability,
+    ``foods`` a catalog food to its own (it wins over its action's).
+    """
+
+    actions: dict[str, Probability] = Field(default_factory=dict)
+    foods: dict[str, Probability] = Field(default_factory=dict)
+
+    @field_validator("actions")
+    @classmethod
+    def _known_actions(cls, actions: dict[str, float], info: ValidationInfo) -> dict[str, float]:
+        catalog: FoodCatalog = (info.context or {})["catalog"]
+        for action in actions:
+            if action not in catalog.actions:
+                fail((action,), f"unknown action {action!r}; expected one of {catalog.actions}")
+        return actions
+
+    @field_validator("foods")
+    @classmethod
+    def _known_foods(cls, foods: dict[str, float], info: ValidationInfo) -> dict[str, float]:
+        context = info.context or {}
+        catalog: FoodCatalog = context["catalog"]
+        out: dict[str, float] = {}
+        for label, p in foods.items():
+            canonical = catalog.canonical_label(label)
+            if canonical is None and context.get("builtin", False):
+                continue  # as [foods]: a smaller --foods catalog has fewer foods
+            if canonical is None:
+                fail((label,), f"food {label!r} is not in the food catalog")
+            if canonical in out:
+                fail((label,), f"food {canonical!r} is given twice")
+            out[canonical] = p
+        return out
+
+
 class SimulatorFile(FileModel):
     """A whole simulator profile; ``foods`` keyed by catalog label once validated."""
 
@@ -148,6 +196,8 @@ class SimulatorFile(FileModel):
     m2: ModuleSpec
     clutter: ClutterSpec = Field(default_factory=ClutterSpec)
     foods: dict[str, FoodProfileSpec] = Field(default_factory=dict)
+    #: Optional: the robot's execution success (absent: a right bite always lands).
+    execution: ExecutionSpec | None = None
 
     @model_validator(mode="before")
     @classmethod

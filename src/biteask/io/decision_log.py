@@ -13,7 +13,11 @@ Each line records one decision of one rule on one module at one timestep::
 ``item`` counts from 1 within the dish, ``timestep`` from 1 within the item,
 ``clock`` from 0 within the dish (the workload session). ``mode`` is
 ``module`` (each module simulated on its own, as Tables I and II) or
-``end_to_end``. Metrics are computed from these lines alone.
+``end_to_end``. Metrics are computed from these lines alone. An end-to-end
+line of a run whose simulator profile has an ``[execution]`` table also holds
+``"slipped"``: whether the robot fumbled that timestep's right bite (the
+item is then retried; :mod:`biteask.protocol.slips`). Without a table the key
+is left out, so such logs keep their bytes.
 
 A log of ``biteask.decisions/2`` written by ``biteask reproduce`` starts with
 one *run line* (``"kind": "run"``, :class:`RunRecord`): how the run was made
@@ -80,6 +84,8 @@ class DecisionRecord(BaseModel):
     #: A rule with its own knob (not ε): its name and value (``epsilon`` is then null).
     knob: str | None = None
     knob_value: float | None = None
+    #: End to end under an execution table: whether the right bite slipped (else absent).
+    slipped: bool | None = None
 
     @property
     def swept_value(self) -> float | None:
@@ -181,6 +187,8 @@ def table_lines(
             record["epsilon"] = None
             record["knob"] = table.knob
             record["knob_value"] = table.epsilon
+        if table.slipped is not None:  # only under an execution table: old logs keep their bytes
+            record["slipped"] = bool(table.slipped[r])
         yield json.dumps(record, ensure_ascii=False) + "\n"
 
 
@@ -294,5 +302,6 @@ def group_end_to_end(
                 )
         queried = [np.array([r[m].queried for _, r in rows], dtype=bool) for m in names]
         correct = [np.array([r[m].correct for _, r in rows], dtype=bool) for m in names]
-        outcomes[group] = EndToEndOutcome.from_arrays(queried, correct)
+        slipped = np.array([any(x.slipped for x in r.values()) for _, r in rows], dtype=bool)
+        outcomes[group] = EndToEndOutcome.from_arrays(queried, correct, slipped)
     return outcomes

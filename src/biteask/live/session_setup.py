@@ -31,6 +31,7 @@ from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.backends.registry import BackendOptions, build_backend
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
+from biteask.execution import execution_of
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.formats.modules import load_modules
 from biteask.live.camera import Camera, CameraBites, frames_folder
@@ -279,7 +280,8 @@ def _build_parts(
             raise BiteaskInputError(
                 option, "the simulator answers only about its dishes; name a model backend"
             )
-    robot = build_robot(sources.robot, seed=settings.seed)
+    # The simulator's execution table (if its profile has one) drives the simulated robot too.
+    robot = build_robot(sources.robot, seed=settings.seed, execution=execution_of(backend))
     bites: tuple[Bite, ...] | CameraBites
     if sources.camera:
         if sources.images is not None:

@@ -55,6 +55,9 @@ class DecisionTable:
     #: The name of the rule's own swept knob (``k``, ``p``, …) whose value ``epsilon``
     #: holds; None for a rule that takes ε or has no knob.
     knob: str | None = None
+    #: Per row, whether the bite slipped (end to end with an execution table; None: no
+    #: table in force, :mod:`biteask.protocol.slips`). The same on every module's row.
+    slipped: BoolArray | None = None
 
     def __len__(self) -> int:
         return len(self.queried)

@@ -8,7 +8,10 @@ the predicted workload), and
 * not asking and being right is a success (for batch rules: the majority top
   token matches the ground truth);
 * not asking and being wrong is a failure, and the module is rerun on the same
-  item at the next timestep; after T timesteps the item fails.
+  item at the next timestep; after T timesteps the item fails;
+* with ``slips`` (an execution table, :mod:`biteask.protocol.slips`), a
+  timestep where every stage asked or was right may still fail: the robot
+  fumbled the right bite, and the item is retried as after a wrong one.
 
 Every decision can be kept in a :class:`DecisionTable` (one row per module,
 item and timestep), which is what metrics and reports read.
@@ -37,6 +40,7 @@ from biteask.protocol.blocks import Block
 from biteask.protocol.decision_table import DecisionTable, table_of
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.protocol.samples import ModuleFeatures
+from biteask.protocol.slips import SlipLog
 from biteask.protocol.tried import KeyArray, TriedAnswers, chain, roots
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts, check_verdicts
 from biteask.rules.base import tags_of
@@ -97,6 +101,7 @@ def simulate_runs(
     mode: str,
     keep_tables: bool = True,
     memory: bool = False,
+    slips: BoolArray | None = None,
 ) -> list[RunOutcome]:
     """The simulation engine: many runs and every dish in lockstep, item by item, step by step.
 
@@ -115,6 +120,7 @@ def simulate_runs(
     which is what a study of many seeds or a very large split needs. With
     ``memory`` a question answered before in the meal is not asked again
     (:mod:`biteask.protocol.answer_memory`); repeat questions are counted either way.
+    ``slips[instance, t]`` (optional) says where a right bite slips.
     """
     if not runs:
         return []
@@ -123,11 +129,12 @@ def simulate_runs(
         if [stage.module for stage in run] != modules:
             raise ValueError("every run must have the same modules in the same order")
     lockstep = _Lockstep(layout, runs, workload_model, keep_tables, memory)
+    lockstep.slipped = SlipLog(slips, keep_tables)
     for position in range(layout.shape[1]):
         lockstep.advance_position(position, max_timesteps)
-    counted = run_counts(
-        lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct, len(runs), layout.shape[0]
-    )
+    rows = (lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct)
+    slipped = lockstep.slipped.rows if lockstep.slipped.enabled else None
+    counted = run_counts(*rows, len(runs), layout.shape[0], slipped)
     firsts = lockstep.memory.with_repeats(first_steps(lockstep.first, len(runs), layout.shape[0]))
     tables = lockstep.tables(split, mode) if keep_tables else [[] for _ in runs]
     return [
@@ -171,6 +178,7 @@ class _Lockstep:
             for bl in self.blocks
         ]
         self.row_lanes: list[IntArray] = []
+        self.slipped = SlipLog(None, keep_tables)
         self.row_queried: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.row_correct: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.first = FirstRows(self.n_stages)
@@ -232,6 +240,7 @@ class _Lockstep:
                 self.row_correct[k].append(correct)
                 done &= queried | correct
                 asked_before = queried
+            done = self.slipped.apply(done, lanes, step.inst, p, t)
             self.tracker.tick(lanes)
             self.clock[lanes] += 1
             self.food.note_failures(lanes[~done], food[~done])
@@ -449,18 +458,19 @@ class _Lockstep:
             for b, block in enumerate(self.blocks[k]):
                 for r, stage in zip(range(block.start, block.stop), block.stages, strict=True):
                     columns, quantities = self.columns[k][b], self.quantities[k][b]
-                    tables[r].append(
-                        table_of(
-                            stage.spec.name,
-                            stage.rule,
-                            columns,
-                            quantities,
-                            r,
-                            self.n_dishes,
-                            split,
-                            mode,
-                        )
+                    table = table_of(
+                        stage.spec.name,
+                        stage.rule,
+                        columns,
+                        quantities,
+                        r,
+                        self.n_dishes,
+                        split,
+                        mode,
                     )
+                    lane = r * self.n_dishes + table.dish
+                    table.slipped = self.slipped.marks(lane, table.position, table.timestep)
+                    tables[r].append(table)
         return tables
 
 

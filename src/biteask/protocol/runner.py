@@ -18,6 +18,7 @@ import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.calibration import CalibrationData
+from biteask.execution import execution_of
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion
 from biteask.protocol.calibrate import build_calibration
@@ -45,6 +46,7 @@ from biteask.protocol.simulation import (
     split_features,
     split_trial_blocks,
 )
+from biteask.protocol.slips import with_slips
 from biteask.rules import Rule, build_rule, tags_of
 from biteask.spec import Mode, Module, Split
 from biteask.workload import WorkloadModel
@@ -84,6 +86,8 @@ class ProtocolRun:
         )
         # With per-rule samples, each rule reads its own block of trials.
         self.blocks = len(self.config.rules) if self.config.samples == "per-rule" else 1
+        #: The simulator profile's execution table (None: a right bite always lands).
+        self.execution = execution_of(self.backend)
 
     def calibrate(self, calibration_dishes: Iterable[Dish], keep_datasets: bool) -> None:
         """Section II-A: the calibration datasets and intervals (first draws of the rng).
@@ -150,7 +154,15 @@ class ProtocolRun:
         )
         parts = split_trial_blocks(drawn, self.blocks)
         seed = self.config.seed if self.config.needs_draws else None
-        features = [split_features(part, self.config.needs_candidates, seed) for part in parts]
+        features = [
+            with_slips(
+                split_features(part, self.config.needs_candidates, seed),
+                part,
+                self.execution,
+                self.config.seed,
+            )
+            for part in parts
+        ]
         per_rule = {
             name: features[k if self.blocks > 1 else 0] for k, name in enumerate(self.config.rules)
         }
@@ -210,9 +222,9 @@ class ProtocolRun:
         mode: Mode,
         keep_tables: bool,
     ) -> list[RunOutcome]:
-        layout = next(iter(features.values())).layout
+        first = next(iter(features.values()))
         return simulate_runs(
-            layout,
+            first.layout,
             runs,
             self.workload,
             split,
@@ -220,6 +232,8 @@ class ProtocolRun:
             mode,
             keep_tables,
             self.config.memory,
+            # A whole bite is carried out end to end only (protocol.slips).
+            first.slips if mode == Mode.END_TO_END else None,
         )
 
     def choose(self, module: Module, sweep_results: list[Confusion], tally: Tally) -> None:

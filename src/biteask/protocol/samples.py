@@ -214,6 +214,9 @@ class SplitFeatures:
     modules: tuple[Module, ...]
     told: tuple[ModuleFeatures, ...]
     on_truth: tuple[ModuleFeatures | None, ...]
+    #: ``(n, T)``: whether a right bite of the instance slips at that timestep (None: no
+    #: execution table, never; :mod:`biteask.protocol.slips`). The engine's, never a rule's.
+    slips: BoolArray | None = None
 
     def index(self, module: Module | str) -> int:
         """The position of ``module`` in the pipeline; ValueError names the known ones."""

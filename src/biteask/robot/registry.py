@@ -10,9 +10,13 @@ driven through the action mapping ``mapping`` (the shipped
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from biteask.errors import BiteaskInputError
 from biteask.robot.base import Robot
+
+if TYPE_CHECKING:
+    from biteask.execution import ExecutionTable
 
 DEFAULT_HOST = "localhost"
 DEFAULT_PORT = 9090
@@ -39,17 +43,26 @@ def parse_rosbridge_address(argument: str) -> tuple[str, int]:
     return host or DEFAULT_HOST, port
 
 
-def build_robot(spec: str, *, seed: int = 0, mapping: Path | None = None) -> Robot:
+def build_robot(
+    spec: str,
+    *,
+    seed: int = 0,
+    mapping: Path | None = None,
+    execution: ExecutionTable | None = None,
+) -> Robot:
     """The robot that ``--robot spec`` names.
+
+    ``execution`` (a simulator profile's table) sets the simulated robot's
+    success on a right bite; None keeps its default (:class:`SuccessModel`).
 
     >>> build_robot("simulated").name
     'simulated'
     """
     kind, _, argument = spec.partition(":")
     if kind == "simulated" and not argument:
-        from biteask.robot.simulated import SimulatedRobot
+        from biteask.robot.simulated import SimulatedRobot, SuccessModel
 
-        return SimulatedRobot(seed=seed)
+        return SimulatedRobot(seed=seed, model=SuccessModel(execution=execution))
     if kind == "rosbridge":
         from biteask.robot.rosbridge import RosbridgeRobot
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from biteask.errors import BiteaskInputError
+from biteask.execution import ExecutionTable, success_probability
 from biteask.foods import FoodCatalog, default_catalog
 from biteask.robot.base import (
     AcquisitionOutcome,
@@ -54,21 +55,29 @@ def attempt_draw(seed: int, key: str) -> float:
 class SuccessModel:
     """The probability that one attempt acquires the bite, per food and action.
 
-    ``right`` applies to a food's own action (``catalog.action_of(food)``),
-    ``wrong`` to every other action and to a food the catalog does not know;
-    ``overrides[(food, action)]`` replaces either. The defaults say a robot
-    with the right action usually gets the bite and with a wrong one rarely
-    does (skewering soup is not a plan).
+    A food's own action (``catalog.action_of(food)``) succeeds with the
+    ``execution`` table's probability of (action, food), the very number the
+    offline engine slips against (:func:`biteask.execution.success_probability`,
+    one source for both simulators); without a table, with ``right``, by
+    default **0.9** (the robot fumbles one right bite in ten). ``wrong``
+    (default 0.1) applies to every other action and to a food the catalog
+    does not know; ``overrides[(food, action)]`` replaces either. The
+    defaults say a robot with the right action usually gets the bite and
+    with a wrong one rarely does (skewering soup is not a plan).
 
     >>> model = SuccessModel()
     >>> model.probability("strawberry", "skewer"), model.probability("strawberry", "twirl")
     (0.9, 0.1)
+    >>> SuccessModel(execution=ExecutionTable({"skewer": 0.71})).probability("banana", "skewer")
+    0.71
     """
 
     right: float = 0.9
     wrong: float = 0.1
     overrides: Mapping[tuple[str, str], float] = field(default_factory=dict)
     catalog: FoodCatalog = field(default_factory=default_catalog)
+    #: A simulator profile's ``[execution]`` table (None: ``right`` for every right bite).
+    execution: ExecutionTable | None = None
 
     def __post_init__(self) -> None:
         named = {"right": self.right, "wrong": self.wrong}
@@ -86,7 +95,9 @@ class SuccessModel:
         if (food, action) in self.overrides:
             return self.overrides[(food, action)]
         known_food = food in self.catalog.food_actions
-        return self.right if known_food and self.catalog.action_of(food) == action else self.wrong
+        if known_food and self.catalog.action_of(food) == action:
+            return success_probability(self.execution, action, food, self.right)
+        return self.wrong
 
 
 class SimulatedRobot:

@@ -17,6 +17,7 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from biteask.errors import BiteaskInputError
+from biteask.execution import ExecutionTable
 from biteask.foods import FoodCatalog
 from biteask.formats.base import Finite, read_toml, validate_file
 from biteask.formats.simulator import (
@@ -48,6 +49,7 @@ BUILTIN_PROFILES: dict[str, str] = {
     "paper": "simulator.toml",
     "confident-errors": "simulator-confident-errors.toml",
     "informative": "simulator-informative.toml",
+    "paper-slips": "simulator-paper-slips.toml",
 }
 DEFAULT_PROFILE = "paper"
 
@@ -108,7 +110,8 @@ class SimulatorProfile:
     error of m1 keeps the truth as runner-up at logit 0; under /3 the truth
     takes the wrong label's ordinary logit (the two swap), so at ``u = 0``
     both sides of the boundary have the same logits. ``name`` and
-    ``description`` say what the profile is.
+    ``description`` say what the profile is. ``execution`` is the robot's
+    success on a right bite (None: it always lands; :mod:`biteask.execution`).
     """
 
     m1: ModuleProfile
@@ -118,6 +121,7 @@ class SimulatorProfile:
     schema: str = SIMULATOR_SCHEMA
     name: str = ""
     description: str = ""
+    execution: ExecutionTable | None = None
 
     @property
     def swaps_truth(self) -> bool:
@@ -174,8 +178,20 @@ def load_simulator_profile(
         for label, spec in file.foods.items()
     }
     name = file.name or (Path(where).stem if builtin is None else "")
+    execution = (
+        None
+        if file.execution is None
+        else ExecutionTable(dict(file.execution.actions), dict(file.execution.foods))
+    )
     return SimulatorProfile(
-        modules["m1"], modules["m2"], clutter, foods, file.schema_, name, file.description
+        modules["m1"],
+        modules["m2"],
+        clutter,
+        foods,
+        file.schema_,
+        name,
+        file.description,
+        execution,
     )
 
 
@@ -233,4 +249,9 @@ def profile_to_toml(profile: SimulatorProfile, comment: Sequence[str] = ()) -> s
         lines.append("confusable = [" + ", ".join(_string(c) for c in spec.confusable) + "]")
         if spec.wrong_action is not None:
             lines.append(f"wrong_action = {_string(spec.wrong_action)}")
+    if profile.execution is not None:
+        for part in ("actions", "foods"):
+            lines += ["", f"[execution.{part}]"]
+            for key, p in sorted(getattr(profile.execution, part).items()):
+                lines.append(f"{_key(key)} = {p!r}")
     return "\n".join(lines) + "\n"
