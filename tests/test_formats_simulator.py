@@ -52,7 +52,7 @@ MODULE_FIELDS = (
             "[m2]\n",
             "[m9]\n",
             "field `m9`: unknown field; expected one of "
-            "clutter, description, foods, m1, m2, name, schema",
+            "clutter, description, execution, foods, m1, m2, name, schema",
         ),
         (
             "[m1]\nmargin",

@@ -198,7 +198,7 @@ def test_an_unknown_profile_name_names_the_option_and_the_choices() -> None:
         load_simulator_profile(default_catalog(), "papr")
     assert str(info.value) == (
         "--sim-profile: 'papr' is neither a built-in simulator profile "
-        "(paper, confident-errors, informative) nor an existing TOML file"
+        "(paper, confident-errors, informative, paper-slips) nor an existing TOML file"
     )
 
 

@@ -24,6 +24,7 @@ from biteask.backends.registry import (
     build_backend,
     describe_backend,
 )
+from biteask.backends.simulated.profile import BUILTIN_PROFILES
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog
 from biteask.protocol.run import (
@@ -225,8 +226,7 @@ SimProfileOption = Annotated[
     Path | None,
     typer.Option(
         "--sim-profile",
-        help="Simulator profile: a built-in name (paper, confident-errors, informative) "
-        "or a TOML file.",
+        help=f"Simulator profile: a built-in name ({', '.join(BUILTIN_PROFILES)}) or a TOML file.",
     ),
 ]
 TieBreakOption = Annotated[

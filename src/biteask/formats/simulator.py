@@ -164,7 +164,8 @@ class ExecutionSpec(FileModel):
         catalog: FoodCatalog = (info.context or {})["catalog"]
         for action in actions:
             if action not in catalog.actions:
-                fail((action,), f"unknown action {action!r}; expected one of {catalog.actions}")
+                known = ", ".join(catalog.actions)
+                fail((action,), f"unknown action {action!r}; expected one of {known}")
         return actions
 
     @field_validator("foods")

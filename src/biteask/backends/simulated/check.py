@@ -70,6 +70,8 @@ AUROC_BANDS: dict[str, tuple[float, float]] = {
     "paper": AUROC_BAND,
     "confident-errors": (0.45, 0.55),
     "informative": (0.85, 1.0),
+    # paper's answers, plus a robot that fumbles (its [execution] table touches no answer).
+    "paper-slips": AUROC_BAND,
 }
 
 
