@@ -15,6 +15,7 @@ from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from biteask.backends.base import action_vocabulary, label_vocabulary
 from biteask.backends.simulated.backend import SimulatedBackend
@@ -157,3 +158,23 @@ def test_the_log_marks_slips_and_rebuilds_the_end_to_end_outcome(tmp_path: Path)
     assert set(rebuilt) == set(result.end_to_end)
     for key, outcome in result.end_to_end.items():
         assert rebuilt[key] == outcome
+
+
+def test_a_metrics_only_run_slips_where_a_run_with_tables_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A study runs metrics only, a chunk of dishes at a time, and spills the calibration
+    # features to a file beyond a budget: the slips are the same draws (they are keyed by
+    # seed, dish, item and timestep, not by lane). The chunk size changes the model's
+    # answers themselves (with or without slips), so both runs take the same.
+    import biteask.protocol.run as run_module
+
+    monkeypatch.setattr(run_module, "KEPT_FEATURES_ITEMS", 1)  # every chunk spilled
+    cat = catalog()
+    backend = SimulatedBackend(cat, load_simulator_profile(cat, "paper-slips"), seed=0)
+    config = ProtocolConfig(seed=0, chunk_items=7)
+    full = run_protocol(backend, load_dishes(cat), cat, config)
+    lean = run_protocol(backend, load_dishes(cat), cat, config, keep_tables=False)
+    assert any(t.slipped is not None and t.slipped.any() for t in full.tables)
+    assert lean.end_to_end == full.end_to_end
+    assert lean.results == full.results
