@@ -1,7 +1,7 @@
 """The ``[execution]`` table of a simulator profile: its checks, paper-slips, and one source.
 
 Both simulators read one table through one function
-(:func:`biteask.execution.success_probability`): the offline engine's slips
+(:func:`biteask.robot.execution.success_probability`): the offline engine's slips
 (:mod:`biteask.protocol.slips`) and the live :class:`SimulatedRobot`.
 """
 
@@ -24,11 +24,11 @@ from biteask.backends.simulated.profile import (
     profile_to_toml,
 )
 from biteask.errors import BiteaskInputError
-from biteask.execution import ExecutionTable, execution_of, success_probability
 from biteask.foods import FoodItem, default_catalog, virtual_images
 from biteask.protocol.samples import SplitSamples
 from biteask.protocol.slips import slip_array
 from biteask.robot.base import AcquisitionStatus, Attempt
+from biteask.robot.execution import ExecutionTable, execution_of, success_probability
 from biteask.robot.registry import build_robot
 from biteask.robot.simulated import SimulatedRobot, SuccessModel
 

@@ -12,7 +12,7 @@ Every food and confusable must be a catalog food, except in the built-in
 profile (``builtin``), which covers the built-in catalog: with a smaller
 ``--foods`` catalog, its other foods are skipped. An optional ``[execution]``
 table (``[execution.actions]``, ``[execution.foods]``) gives the robot's
-success probability of a right bite (:mod:`biteask.execution`).
+success probability of a right bite (:mod:`biteask.robot.execution`).
 """
 
 from __future__ import annotations
@@ -149,7 +149,7 @@ Probability = Annotated[Finite, AfterValidator(_probability)]
 
 
 class ExecutionSpec(FileModel):
-    """``[execution]``: how often a right bite is acquired (:mod:`biteask.execution`).
+    """``[execution]``: how often a right bite is acquired (:mod:`biteask.robot.execution`).
 
     ``actions`` maps an action of the catalog to its success probability,
     ``foods`` a catalog food to its own (it wins over its action's).

@@ -31,7 +31,6 @@ from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.backends.registry import BackendOptions, build_backend
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
-from biteask.execution import execution_of
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, split_dishes
 from biteask.formats.modules import load_modules
 from biteask.live.camera import Camera, CameraBites, frames_folder
@@ -43,6 +42,7 @@ from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_
 from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.chunks import module_calibration
 from biteask.protocol.collection import pipeline_vocabularies
+from biteask.robot.execution import execution_of
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
 from biteask.rules.base import tags_of

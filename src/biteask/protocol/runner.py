@@ -18,7 +18,6 @@ import numpy as np
 
 from biteask.backends.base import Backend, action_vocabulary, label_vocabulary
 from biteask.calibration import CalibrationData
-from biteask.execution import execution_of
 from biteask.foods import Dish, FoodCatalog
 from biteask.metrics import Confusion
 from biteask.protocol.calibrate import build_calibration
@@ -47,6 +46,7 @@ from biteask.protocol.simulation import (
     split_trial_blocks,
 )
 from biteask.protocol.slips import with_slips
+from biteask.robot.execution import execution_of
 from biteask.rules import Rule, build_rule, tags_of
 from biteask.spec import Mode, Module, Split
 from biteask.workload import WorkloadModel

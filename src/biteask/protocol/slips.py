@@ -1,6 +1,6 @@
 """Execution in the offline engine: a right bite that the robot fumbles (issue 25, first part).
 
-With a simulator profile's ``[execution]`` table (:mod:`biteask.execution`),
+With a simulator profile's ``[execution]`` table (:mod:`biteask.robot.execution`),
 a timestep where every module asked or was right — the bite the robot then
 carries out is the right one — **slips** with probability
 ``1 − success(action, food)`` of the item's true food and action. The robot
@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from biteask.execution import ExecutionTable, success_probability
 from biteask.outputs import BoolArray, IntArray
+from biteask.robot.execution import ExecutionTable, success_probability
 from biteask.rules.reference import module_draws
 
 if TYPE_CHECKING:

@@ -16,7 +16,7 @@ from biteask.errors import BiteaskInputError
 from biteask.robot.base import Robot
 
 if TYPE_CHECKING:
-    from biteask.execution import ExecutionTable
+    from biteask.robot.execution import ExecutionTable
 
 DEFAULT_HOST = "localhost"
 DEFAULT_PORT = 9090

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from biteask.errors import BiteaskInputError
-from biteask.execution import ExecutionTable, success_probability
 from biteask.foods import FoodCatalog, default_catalog
 from biteask.robot.base import (
     AcquisitionOutcome,
@@ -31,6 +30,7 @@ from biteask.robot.base import (
     RobotDisconnected,
     RobotStatus,
 )
+from biteask.robot.execution import ExecutionTable, success_probability
 
 
 def attempt_draw(seed: int, key: str) -> float:
@@ -57,7 +57,7 @@ class SuccessModel:
 
     A food's own action (``catalog.action_of(food)``) succeeds with the
     ``execution`` table's probability of (action, food), the very number the
-    offline engine slips against (:func:`biteask.execution.success_probability`,
+    offline engine slips against (:func:`biteask.robot.execution.success_probability`,
     one source for both simulators); without a table, with ``right``, by
     default **0.9** (the robot fumbles one right bite in ten). ``wrong``
     (default 0.1) applies to every other action and to a food the catalog

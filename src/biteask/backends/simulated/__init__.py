@@ -3,7 +3,8 @@
 * :mod:`~biteask.backends.simulated.backend` — :class:`SimulatedBackend`, the
   seeded simulator that answers every module's query;
 * :mod:`~biteask.backends.simulated.profile` — its generative parameters and
-  the built-in profiles (``paper``, ``confident-errors``, ``informative``);
+  the built-in profiles (``paper``, ``confident-errors``, ``informative``,
+  ``paper-slips``);
 * :mod:`~biteask.backends.simulated.check` — its targets against the paper,
   as means over seeds;
 * :mod:`~biteask.backends.simulated.fit`, ``observe``, ``latent`` —

@@ -17,7 +17,6 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from biteask.errors import BiteaskInputError
-from biteask.execution import ExecutionTable
 from biteask.foods import FoodCatalog
 from biteask.formats.base import Finite, read_toml, validate_file
 from biteask.formats.simulator import (
@@ -28,6 +27,7 @@ from biteask.formats.simulator import (
     ModuleSpec2,
     file_model,
 )
+from biteask.robot.execution import ExecutionTable
 from biteask.spec import MODULES, Module, module_named
 
 __all__ = [
@@ -111,7 +111,7 @@ class SimulatorProfile:
     takes the wrong label's ordinary logit (the two swap), so at ``u = 0``
     both sides of the boundary have the same logits. ``name`` and
     ``description`` say what the profile is. ``execution`` is the robot's
-    success on a right bite (None: it always lands; :mod:`biteask.execution`).
+    success on a right bite (None: it always lands; :mod:`biteask.robot.execution`).
     """
 
     m1: ModuleProfile
