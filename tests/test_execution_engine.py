@@ -22,12 +22,15 @@ from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.backends.simulated.profile import load_simulator_profile
 from biteask.calibration import ConfidenceIntervals
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes, virtual_images
-from biteask.io.decision_log import group_end_to_end, read_decision_log, write_tables
+from biteask.io.decision_log import group_end_to_end, read_decision_log, run_line, write_tables
 from biteask.protocol.config import split_key
 from biteask.protocol.engine import simulate_runs
 from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.protocol.samples import ModuleFeatures, SimulationSettings, SplitSamples
 from biteask.protocol.simulation import collect_split_samples, end_to_end_stages
+from biteask.report import tables_markdown
+from biteask.report.from_log import from_decision_log, run_record
+from biteask.report.results import SLIPS_CLAUSE, from_protocol
 from biteask.rules import TimestepFeatures, make_rule
 from biteask.rules.history import HistoryArrays, ItemHistory
 from biteask.workload import DecayingWorkload
@@ -178,3 +181,18 @@ def test_a_metrics_only_run_slips_where_a_run_with_tables_does(
     assert any(t.slipped is not None and t.slipped.any() for t in full.tables)
     assert lean.end_to_end == full.end_to_end
     assert lean.results == full.results
+
+
+def test_the_report_says_a_bite_may_slip_only_when_one_could(tmp_path: Path) -> None:
+    slips, paper = protocol("paper-slips"), protocol("paper")
+    assert SLIPS_CLAUSE in tables_markdown(slips)
+    assert SLIPS_CLAUSE not in tables_markdown(paper)  # old reports keep their bytes
+    # Rebuilt from its decision log (what `biteask report` reads), the report says it too.
+    path = tmp_path / "decisions.jsonl"
+    rows = from_protocol(slips)
+    with path.open("w", encoding="utf-8") as handle:
+        handle.write(run_line(run_record(rows)))
+        tables = [(t, slips.samples[split_key(t.split)]) for t in slips.tables]
+        write_tables(handle, tables, rows.run.backend, rows.run.model, True)
+    rebuilt = from_decision_log(path)
+    assert rebuilt.slips and tables_markdown(rebuilt) == tables_markdown(rows)

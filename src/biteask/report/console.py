@@ -22,7 +22,7 @@ from biteask.report.folder import (
     source_line,
     table_rows,
 )
-from biteask.report.results import Results, as_results
+from biteask.report.results import SLIPS_CLAUSE, Results, as_results
 
 #: What a cell of each table holds (the arrows say which way is better).
 CELL_LEGEND = {"I": "FP↓, FN↓, TP↑, TN↑", "II": "N_q↓, nMCC↑, SR↑"}
@@ -100,7 +100,9 @@ def protocol_tables(result: ProtocolResult | Results, compare_paper: bool) -> li
         parts.append(
             Text(
                 f"N_q counts timesteps with a question, questions every question ({several} "
-                "asked); a timestep succeeds only if every module asked or was right."
+                "asked); a timestep succeeds only if every module asked or was right"
+                + (SLIPS_CLAUSE if rows_of.slips else "")
+                + "."
             )
         )
     return parts

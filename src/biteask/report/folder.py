@@ -23,7 +23,7 @@ from biteask.io.decision_log import run_line, write_tables
 from biteask.metrics import Confusion
 from biteask.protocol.run import ProtocolResult
 from biteask.report.from_log import run_record
-from biteask.report.results import Results, RunInfo, as_results, outcome_of
+from biteask.report.results import SLIPS_CLAUSE, Results, RunInfo, as_results, outcome_of
 from biteask.spec import Module, Split
 
 SIMULATOR_BANNER = (
@@ -214,7 +214,9 @@ def tables_markdown(result: ProtocolResult | Results, compare_paper: bool = Fals
             if len(rows_of.modules) == 2
             else f"## End to end (all {len(rows_of.modules)} modules, each at its best ε)",
             "",
-            "A timestep succeeds only if every module asked or was right. N_q counts "
+            "A timestep succeeds only if every module asked or was right"
+            + (SLIPS_CLAUSE if rows_of.slips else "")
+            + ". N_q counts "
             "timesteps with a question; questions counts every question "
             + ("(2 when both asked)." if len(rows_of.modules) == 2 else "(one per module asked)."),
             "",

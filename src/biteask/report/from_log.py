@@ -20,7 +20,7 @@ so.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -323,7 +323,8 @@ def from_decision_log(path: Path, tie_break: str | None = None) -> Results:
     ]
     rows += _end_to_end_rows(path, records, rules, groups.modules)
     if header is not None:
-        return _from_header(header, rows)
+        slips = any(rec.slipped is not None for rec in records)
+        return replace(_from_header(header, rows), slips=slips)
     swept = frozenset(
         r.rule for r in rows if r.split is Split.CALIBRATION and r.epsilon is not None
     )
@@ -349,4 +350,5 @@ def from_decision_log(path: Path, tie_break: str | None = None) -> Results:
         swept=swept,
         items={s.value: len(groups.instances[s.value]) for s in Split},
         intervals=None,
+        slips=any(rec.slipped is not None for rec in records),
     )

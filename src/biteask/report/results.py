@@ -86,6 +86,10 @@ class RunInfo:
     conformal: dict[str, Any] | None = field(default=None, hash=False)
 
 
+#: What the end-to-end sentence of a report adds when an execution table was in force.
+SLIPS_CLAUSE = " and the robot did not fumble the bite (the profile's execution table)"
+
+
 @dataclass(frozen=True)
 class Results:
     """The rows of one protocol run, with what the report says about the run."""
@@ -103,6 +107,8 @@ class Results:
     #: The pipeline's modules' names, upstream first, and their titles.
     modules: tuple[str, ...] = MODULE_NAMES
     titles: tuple[str, ...] = tuple(m.title for m in MODULES)
+    #: Whether an execution table was in force: a right bite end to end could slip.
+    slips: bool = False
     _index: dict[tuple[str, str, str, str], ResultRow] = field(
         init=False, repr=False, compare=False
     )
@@ -230,6 +236,7 @@ def from_protocol(result: ProtocolResult) -> Results:
         intervals={m.name: result.calibration.intervals(m) for m in modules},
         modules=names,
         titles=tuple(m.title for m in modules),
+        slips=any(t.slipped is not None for t in result.tables),
     )
 
 
