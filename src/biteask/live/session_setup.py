@@ -42,6 +42,7 @@ from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_
 from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.chunks import module_calibration
 from biteask.protocol.collection import pipeline_vocabularies
+from biteask.robot.execution import execution_of
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
 from biteask.rules.base import tags_of
@@ -279,7 +280,8 @@ def _build_parts(
             raise BiteaskInputError(
                 option, "the simulator answers only about its dishes; name a model backend"
             )
-    robot = build_robot(sources.robot, seed=settings.seed)
+    # The simulator's execution table (if its profile has one) drives the simulated robot too.
+    robot = build_robot(sources.robot, seed=settings.seed, execution=execution_of(backend))
     bites: tuple[Bite, ...] | CameraBites
     if sources.camera:
         if sources.images is not None:
