@@ -1,4 +1,4 @@
-"""Execution in the offline engine: a right bite that the robot fumbles (issue 25, first part).
+"""Execution in the offline engine: a right bite that the robot fumbles.
 
 With a simulator profile's ``[execution]`` table (:mod:`biteask.robot.execution`),
 a timestep where every module asked or was right — the bite the robot then
