@@ -187,11 +187,16 @@ def test_a_robot_made_after_a_crash_cancels_every_goal_the_dead_one_left(
     finally:
         fresh.close()
     assert server.active("AcquireFood") == []
-    # Every goal of each action, by the ROS 2 action's own cancel service, then its status.
+    # Every goal of each action, by the ROS 2 action's own cancel service (the new link's
+    # first messages), then rosapi's list of servers; each cancel's reply says what to wait for.
     services = [call["service"] for call in server.ops("call_service")]
-    assert services == ["AcquireFood/_action/cancel_goal", "SegmentAllItems/_action/cancel_goal"]
+    assert services == [
+        "AcquireFood/_action/cancel_goal",
+        "SegmentAllItems/_action/cancel_goal",
+        "/rosapi/action_servers",
+    ]
     topics = [sub["topic"] for sub in server.ops("subscribe")]
-    assert topics == ["AcquireFood/_action/status", "SegmentAllItems/_action/status"]
+    assert topics[:1] == ["AcquireFood/_action/status"]  # the cancelled goal's end is heard
 
 
 def test_after_a_dropped_link_the_robot_is_busy_until_its_goal_is_cancelled(

@@ -66,15 +66,31 @@ class Attempt:
     simulated robot keys its random draw by it, a page shows the bite it names.
     ``sent`` is called once, when the goal that moves the arm has been handed to
     the robot: the session logs the command as sent then, so a command logged
-    but never sent is known for what it is after a crash.
+    but never sent is known for what it is after a crash. ``plate`` names the
+    foods on the plate, when the session knows them (a segmentation that takes
+    labels is given them).
     """
 
     key: str
     sent: Callable[[], None] = field(default=_nothing, compare=False)
+    plate: tuple[str, ...] = ()
 
 
 class RobotDisconnected(Exception):
     """The robot went away (its connection dropped): the session tells the person, stops safely."""
+
+
+class RobotUnreachable(RobotDisconnected):
+    """The robot stayed out of reach past a bounded time while a goal may be active."""
+
+
+class RobotRefused(Exception):
+    """The robot refused the goal: nothing moved, and it was no attempt.
+
+    ada_feeding rejects a goal while another is active or its watchdog is not OK
+    (``create_action_servers.py`` ``get_goal_callback``); rosbridge says an action
+    with no server has none. The message says which and why.
+    """
 
 
 @runtime_checkable

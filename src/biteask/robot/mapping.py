@@ -27,7 +27,7 @@ from biteask.robot.base import AcquisitionStatus
 
 MAPPING_SCHEMA = "biteask.robot-mapping/1"
 BUILTIN_MAPPING = "ada_feeding.toml"
-_PLAIN_SOURCES = frozenset({"item", "food", "action", "item_id", "loss"})
+_PLAIN_SOURCES = frozenset({"item", "food", "action", "item_id", "loss", "plate"})
 _FIELD_SOURCES = ("segment.", "item.", "feedback.")
 
 
@@ -46,7 +46,11 @@ def _check_sources(fields: dict[str, str], allowed: tuple[str, ...]) -> dict[str
 
 
 class SegmentAction(FileModel):
-    """``[segment]``: the action that detects the items on the plate (run first, empty goal)."""
+    """``[segment]``: the action that detects the items on the plate (run first).
+
+    Its ``goal`` is empty unless the action takes fields: ``plate`` is the plate's
+    foods (SegmentAllItems' ``input_labels`` on ada_feeding's semantic-labeling branch).
+    """
 
     action: str = Field(min_length=1)
     type: str = Field(min_length=1)
@@ -57,6 +61,12 @@ class SegmentAction(FileModel):
     confidence_field: str = "confidence"
     #: A result field naming each item's food (absent in ada_feeding_msgs' published action).
     labels_field: str | None = None
+    goal: dict[str, str] = Field(default_factory=dict)
+
+    @field_validator("goal")
+    @classmethod
+    def _goal_sources(cls, goal: dict[str, str]) -> dict[str, str]:
+        return _check_sources(goal, ("food", "action", "plate"))
 
 
 class AcquireAction(FileModel):

@@ -12,11 +12,22 @@ dropped are kept as *orphans*, and the first thing sent on the next connection
 (roslibpy reconnects by itself) is a cancel of every goal of those actions:
 the ROS 2 ``ACTION/_action/cancel_goal`` service (``action_msgs/srv/CancelGoal``)
 with a zero goal id and stamp, which cancels all goals of that action server.
-:meth:`RosbridgeRobot.cancel` then watches ``ACTION/_action/status``
-(``action_msgs/msg/GoalStatusArray``) until the robot reports no goal accepted,
-executing or canceling; until then :meth:`RosbridgeRobot.status` says busy. A
-robot just made (a session resumed after a crash) does the same on its first
-``cancel``: a killed process's goal ids died with it.
+:meth:`RosbridgeRobot.cancel` then reads what answers on ROS 2 (a server
+publishes ``ACTION/_action/status`` only when a goal changes, so silence there
+says nothing): rosapi's ``/rosapi/action_servers`` (an action with no server has
+no goal), and the cancel service's reply, whose ``goals_canceling`` lists the
+goals it stopped (empty: none was active); only those are then watched on
+``ACTION/_action/status`` until they end, for at most ``service_timeout``
+seconds. Until then :meth:`RosbridgeRobot.status` says busy. A robot just made
+(a session resumed after a crash) does the same on its first ``cancel``: a
+killed process's goal ids died with it.
+
+A goal the robot refuses (ada_feeding rejects one while another is active or
+its watchdog fails; an action with no server: rosbridge answers with an error
+text, not a result) raises :class:`~biteask.robot.base.RobotRefused`. After a
+cancel that biteask sent, the acquisition is CANCELED whatever the result says
+(ada_feeding gives 99 for a stopped tree), and if no result comes within
+:data:`STOP_RESULT_S` it is CANCELED too, its action left to be settled.
 
 The camera (the mapping's ``[camera]`` topic, a ``sensor_msgs/msg/CompressedImage``)
 is subscribed to on first use; :meth:`RosbridgeRobot.next_frame` returns the image
@@ -26,9 +37,9 @@ bytes of the first frame published after the call.
 from __future__ import annotations
 
 import asyncio
-import base64
-import binascii
+import concurrent.futures
 import contextlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,16 +50,32 @@ from biteask.robot.base import (
     AcquisitionStatus,
     Attempt,
     RobotDisconnected,
+    RobotRefused,
     RobotStatus,
 )
-from biteask.robot.mapping import AcquireAction, RobotMapping, SegmentAction, load_mapping
+from biteask.robot.mapping import RobotMapping, SegmentAction, load_mapping
+from biteask.robot.ros_messages import (
+    ACTION_SERVERS,
+    CANCEL_ALL,
+    GOAL_CANCELED,
+    Values,
+    action_servers,
+    canceling,
+    choose_item,
+    frame_bytes,
+    outcome,
+    source,
+    still_active,
+)
 
-Values = dict[str, Any]
+__all__ = ["STOP_RESULT_S", "RosbridgeRobot", "choose_item", "frame_bytes", "import_roslibpy"]
 
-#: action_msgs/msg/GoalStatus values of a goal still active: ACCEPTED, EXECUTING, CANCELING.
-ACTIVE_GOAL_STATUSES = frozenset({1, 2, 3})
-#: A CancelGoal request with a zero goal id and stamp: cancel every goal of the action.
-CANCEL_ALL = {"goal_info": {"goal_id": {"uuid": [0] * 16}, "stamp": {"sec": 0, "nanosec": 0}}}
+#: Seconds a goal biteask cancelled has to send its result; then it is taken as stopped (and
+#: its action is settled before the next goal). rosbridge_suite may never answer a cancelled
+#: goal (roslibpy's ActionClient.cancel_goal: rosbridge_suite issue 909).
+STOP_RESULT_S = 2.0
+#: Futures of CancelGoal replies, set on roslibpy's thread.
+Reply = concurrent.futures.Future[Values | None]
 
 
 def import_roslibpy() -> Any:
@@ -70,6 +97,7 @@ class _Goal:
     goal_id: str
     done: asyncio.Future[tuple[int, Values]]
     feedback: list[Values] = field(default_factory=list)
+    action: str = ""
 
 
 class RosbridgeRobot:
@@ -101,6 +129,13 @@ class RosbridgeRobot:
         self._stopped = 0  # bumped by cancel(): an acquisition started before it ends
         self._topic: Any = None
         self._frame_waiters: list[asyncio.Future[Values]] = []
+        #: The replies of the cancels sent as a new link's first messages, by action.
+        self._first_cancels: dict[str, Reply] = {}
+
+    @property
+    def stops(self) -> int:
+        """How many times :meth:`cancel` was called (a session compares it across an outage)."""
+        return self._stopped
 
     @property
     def address(self) -> str:
@@ -126,14 +161,35 @@ class RosbridgeRobot:
         # Runs on roslibpy's thread at every (re)connect: a goal left by a drop is cancelled.
         self._connects += 1
         for action in sorted(self._orphans):
-            self._send_cancel_all(action)
+            self._first_cancels[action] = self._send_cancel_all(action)
 
-    def _send_cancel_all(self, action: str) -> Any:
-        service = self._roslibpy.Service(
-            self._ros, f"{action}/_action/cancel_goal", "action_msgs/srv/CancelGoal"
-        )
-        service.call(self._roslibpy.ServiceRequest(CANCEL_ALL), _ignore, _ignore)
-        return service
+    def _send_cancel_all(self, action: str) -> Reply:
+        """Call ``action``'s CancelGoal for every goal; its reply (None: no such service)."""
+        return self._call(f"{action}/_action/cancel_goal", "action_msgs/srv/CancelGoal", CANCEL_ALL)
+
+    def _call(self, name: str, service_type: str, request: Values) -> Reply:
+        """Call a service (from any thread); the future of its values, None if it failed."""
+        reply: Reply = concurrent.futures.Future()
+
+        def answered(response: Any) -> None:
+            if not reply.done():
+                reply.set_result(dict(response) if isinstance(response, Mapping) else None)
+
+        def failed(_: object) -> None:
+            if not reply.done():
+                reply.set_result(None)
+
+        service = self._roslibpy.Service(self._ros, name, service_type)
+        service.call(self._roslibpy.ServiceRequest(request), answered, failed)
+        return reply
+
+    async def _reply(self, reply: Reply, what: str) -> Values | None:
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(reply), self.service_timeout)
+        except TimeoutError:
+            raise RobotDisconnected(
+                f"{what} did not answer within {self.service_timeout:g} s"
+            ) from None
 
     def _connection_lost(self, *_: object) -> None:
         # Runs on roslibpy's thread: every goal in flight has lost its result, not its motion.
@@ -187,17 +243,21 @@ class RosbridgeRobot:
         feedback: list[Values] = []
 
         def resultback(result: Any) -> None:
-            status = result["status"]
-            values = dict(result.get("values") or {})
-            loop.call_soon_threadsafe(
-                _settle, done, (int(getattr(status, "value", status)), values)
-            )
+            status, values = result.get("status"), result.get("values")
+            if not isinstance(values, dict):
+                # rosbridge_suite sends an error's text, not a result: the goal was rejected
+                # ("Action goal was rejected") or the action has no server.
+                refused = RobotRefused(f"{name}: {values or 'refused'}")
+                loop.call_soon_threadsafe(_fail, done, refused)
+                return
+            code = int(getattr(status, "value", status) or 0)
+            loop.call_soon_threadsafe(_settle, done, (code, dict(values)))
 
         def on_feedback(values: Any) -> None:
             loop.call_soon_threadsafe(feedback.append, dict(values))
 
         goal_id = client.send_goal(self._roslibpy.Goal(goal), resultback, on_feedback, resultback)
-        flight = _Goal(client, goal_id, done, feedback)
+        flight = _Goal(client, goal_id, done, feedback, name)
         self._in_flight[goal_id] = flight
         self._unknown = False
         if attempt is not None:
@@ -222,8 +282,11 @@ class RosbridgeRobot:
         them ``food_id_N``); without it the mask labelled ``food`` is chosen,
         else the surest. ``attempt.sent`` is called once the AcquireFood goal is out.
         """
+        if self._orphans:  # a goal left by a cancel that got no result: no second goal
+            await self._clear_orphans()
         stopped = self._stopped
         context: dict[str, Any] = {"food": food, "action": action, "item_id": item_id}
+        context["plate"] = list(attempt.plate) if attempt is not None else []
         segment = self.mapping.segment
         if segment is not None:
             found = await self._segment(segment, food, item_id, context)
@@ -234,22 +297,27 @@ class RosbridgeRobot:
                 AcquisitionStatus.CANCELED, "stopped before the goal was sent"
             )
         acquire = self.mapping.acquire
-        goal = {name: _source(source, context) for name, source in acquire.goal.items()}
+        goal = {name: source(field, context) for name, field in acquire.goal.items()}
         flight = await self._run_action(acquire.action, acquire.type, goal, attempt)
-        outcome = _outcome(acquire, *flight.done.result())
+        goal_status, values = flight.done.result()
+        stop = self._stopped != stopped or goal_status == GOAL_CANCELED
+        ended = outcome(acquire, goal_status, values, stopped=stop)
         context["feedback"] = flight.feedback[-1] if flight.feedback else {}
-        context["loss"] = 0.0 if outcome.succeeded else 1.0
-        await self._report(context)
-        return outcome
+        context["loss"] = 0.0 if ended.succeeded else 1.0
+        if not stop:  # a stopped goal is no attempt: ada_feeding's selector learns nothing
+            await self._report(context)
+        return ended
 
     async def _segment(
         self, segment: SegmentAction, food: str, item_id: str | None, context: dict[str, Any]
     ) -> AcquisitionOutcome | None:
-        flight = await self._run_action(segment.action, segment.type, {})
+        goal = {name: source(field, context) for name, field in segment.goal.items()}
+        stopped = self._stopped
+        flight = await self._run_action(segment.action, segment.type, goal)
         goal_status, values = flight.done.result()
         if values.get(segment.status_field) != segment.success_status:
             status = AcquisitionStatus.PERCEPTION_FAILED
-            if goal_status == 5:  # action_msgs/GoalStatus CANCELED: STOP during segmentation
+            if goal_status == GOAL_CANCELED or self._stopped != stopped:  # STOP while segmenting
                 status = AcquisitionStatus.CANCELED
             detail = f"{segment.action}: status {values.get(segment.status_field)!r}"
             return AcquisitionOutcome(status, detail)
@@ -269,22 +337,9 @@ class RosbridgeRobot:
             return
         if report.requires is not None and not context["feedback"].get(report.requires):
             return  # as the web app: no selection to report on
-        request = {name: _source(source, context) for name, source in report.request.items()}
-        ros = await self._connection()
-        service = self._roslibpy.Service(ros, report.service, report.type)
-        loop = asyncio.get_running_loop()
-        done: asyncio.Future[object] = loop.create_future()
-        service.call(
-            self._roslibpy.ServiceRequest(request),
-            lambda response: loop.call_soon_threadsafe(_settle, done, response),
-            lambda error: loop.call_soon_threadsafe(_settle, done, error),
-        )
-        try:
-            await asyncio.wait_for(done, self.service_timeout)
-        except TimeoutError:
-            raise RobotDisconnected(
-                f"{report.service} did not answer within {self.service_timeout:g} s"
-            ) from None
+        request = {name: source(field, context) for name, field in report.request.items()}
+        await self._connection()
+        await self._reply(self._call(report.service, report.type, request), report.service)
 
     async def cancel(self) -> None:
         """STOP: ``cancel_action_goal`` for every goal in flight, then settle any orphans.
@@ -295,13 +350,21 @@ class RosbridgeRobot:
         reach raises :class:`RobotDisconnected` (the caller tries again).
         """
         self._stopped += 1
+        loop = asyncio.get_running_loop()
         for flight in list(self._in_flight.values()):
             flight.client.cancel_goal(flight.goal_id)
+            loop.call_later(STOP_RESULT_S, self._no_result, flight)
         if self._unknown and not self._in_flight:
             self._orphans.update(self._actions())
         if self._orphans:
             await self._clear_orphans()
         self._unknown = False
+
+    def _no_result(self, flight: _Goal) -> None:
+        """A cancelled goal that sent no result in time: stopped, and its action settled."""
+        if not flight.done.done():
+            self._orphans.add(flight.action)
+            flight.done.set_result((GOAL_CANCELED, {"detail": "no result after the cancel"}))
 
     def _actions(self) -> list[str]:
         """The actions this robot sends goals to."""
@@ -309,29 +372,45 @@ class RosbridgeRobot:
         return [self.mapping.acquire.action] + ([segment.action] if segment is not None else [])
 
     async def _clear_orphans(self) -> None:
-        connects = self._connects
         ros = await self._connection()
+        servers = await self._servers()
         for action in sorted(self._orphans):
-            if self._connects == connects:  # no new link: its first message did not cancel
-                self._send_cancel_all(action)
-            await self._until_idle(ros, action)
+            first = self._first_cancels.pop(action, None)
+            if servers is None or action in servers:  # no server, no goal
+                await self._until_idle(ros, action, first)
             self._orphans.discard(action)
 
-    async def _until_idle(self, ros: Any, action: str) -> None:
-        """Return once ``action/_action/status`` reports no active goal (else RobotDisconnected)."""
+    async def _servers(self) -> set[str] | None:
+        """The actions rosapi says have a server (None: rosapi did not answer)."""
+        reply = await self._reply(self._call(*ACTION_SERVERS, {}), ACTION_SERVERS[0])
+        return None if reply is None else action_servers(reply)
+
+    async def _until_idle(self, ros: Any, action: str, first: Reply | None) -> None:
+        """Cancel every goal of ``action``; return once those the reply lists have ended.
+
+        The status topic is subscribed before the cancel goes out (``first``: the one a
+        new link sent as its first message), so the change that ends a goal is heard.
+        """
         loop = asyncio.get_running_loop()
         idle: asyncio.Future[None] = loop.create_future()
+        pending: list[set[str]] = []
+        heard: list[Values] = []
 
-        def on_status(message: Any) -> None:
-            statuses = [goal.get("status") for goal in message.get("status_list") or []]
-            if not ACTIVE_GOAL_STATUSES.intersection(statuses):
-                loop.call_soon_threadsafe(_settle, idle, None)
+        def look(message: Values) -> None:
+            heard.append(message)
+            if pending and not still_active(message, pending[0]):
+                _settle(idle, None)
 
         topic = self._roslibpy.Topic(
             ros, f"{action}/_action/status", "action_msgs/msg/GoalStatusArray"
         )
-        topic.subscribe(on_status)
+        topic.subscribe(lambda message: loop.call_soon_threadsafe(look, dict(message)))
         try:
+            reply = await self._reply(first or self._send_cancel_all(action), f"{action} cancel")
+            goals = canceling(reply) if reply is not None else set()  # None: no such service
+            if not goals or (heard and not still_active(heard[-1], goals)):
+                return
+            pending.append(goals)
             await asyncio.wait_for(idle, self.service_timeout)
         except TimeoutError:
             raise RobotDisconnected(
@@ -352,63 +431,9 @@ class RosbridgeRobot:
             self._ros.close()
 
 
-def choose_item(
-    segment: SegmentAction, values: Values, food: str, item_id: str | None
-) -> Values | None:
-    """The detected item to acquire: ``item_id``'s, else one labelled ``food``, else the surest."""
-    items = [item for item in values.get(segment.items_field) or [] if isinstance(item, dict)]
-    if item_id is not None:
-        return next((i for i in items if str(i.get(segment.item_id_field)) == item_id), None)
-    labels = values.get(segment.labels_field) if segment.labels_field else None
-    if isinstance(labels, list) and len(labels) == len(items):
-        labelled = [item for item, label in zip(items, labels, strict=True) if label == food]
-        items = labelled or items
-    if not items:
-        return None
-    return max(items, key=lambda item: float(item.get(segment.confidence_field) or 0.0))
-
-
-def frame_bytes(message: Values, topic: str) -> bytes:
-    """A CompressedImage message's image bytes (rosbridge sends ``uint8[]`` as base64).
-
-    >>> frame_bytes({"format": "jpeg", "data": "/9j/"}, "/camera")
-    b'\\xff\\xd8\\xff'
-    """
-    data = message.get("data")
-    try:
-        if isinstance(data, str):
-            return base64.b64decode(data, validate=True)
-        if isinstance(data, list):
-            return bytes(data)
-    except (binascii.Error, ValueError, TypeError) as exc:
-        raise BiteaskInputError(
-            f"--camera {topic}", f"a frame's data is not bytes ({exc})"
-        ) from None
-    raise BiteaskInputError(f"--camera {topic}", "a frame has no data (not a CompressedImage?)")
-
-
-def _outcome(acquire: AcquireAction, goal_status: int, values: Values) -> AcquisitionOutcome:
-    value = values.get(acquire.status_field)
-    status = acquire.status_of(value)
-    if status is None and goal_status == 5:  # canceled before the server filled a result
-        status = AcquisitionStatus.CANCELED
-    detail = f"{acquire.action}: {acquire.status_field} = {value!r}"
-    return AcquisitionOutcome(status if status is not None else AcquisitionStatus.UNKNOWN, detail)
-
-
-def _source(source: str, context: dict[str, Any]) -> Any:
-    head, _, rest = source.partition(".")
-    value = context.get(head)
-    return value.get(rest) if rest and isinstance(value, dict) else value
-
-
 def _settle(future: asyncio.Future[Any], value: Any) -> None:
     if not future.done():
         future.set_result(value)
-
-
-def _ignore(_: object) -> None:
-    return None
 
 
 def _fail(future: asyncio.Future[Any], problem: BaseException) -> None:

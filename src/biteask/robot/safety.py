@@ -8,25 +8,31 @@ active, and when it resumes after a crash with a command that has no outcome:
 cancel every goal of the session, again and again, until the robot itself
 reports that it is connected and has no goal. Only then is the person asked
 anything that could send a new goal ("Try again?", "Did I get it?"), so at most
-one goal is ever in flight. The invariants are written out in docs/session.md
-("Safety model").
+one goal is ever in flight. It does not try for ever: after
+:data:`SETTLE_GIVE_UP_S` seconds without the robot's word it raises
+:class:`~biteask.robot.base.RobotUnreachable`, which the session turns into the
+"robot unreachable" screen (STOP stays; the person can end the meal, or try
+again). The invariants are written out in docs/session.md ("Safety model").
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 from collections.abc import Awaitable, Callable
 from typing import Protocol, runtime_checkable
 
-from biteask.robot.base import AcquisitionOutcome, Robot, RobotDisconnected
+from biteask.robot.base import AcquisitionOutcome, Robot, RobotDisconnected, RobotUnreachable
 
 #: The guard window's default, seconds after STOP in which no motion starts and
 #: no answer is taken (the person's ``stop_guard_s`` overrides it on the page).
 GUARD_S = 3.0
 #: Seconds between two looks at a robot whose link dropped.
 SETTLE_INTERVAL_S = 0.5
+#: Seconds :func:`settle` keeps cancelling a robot that gives no word (out of reach, or a
+#: look that hangs) before it gives up with RobotUnreachable. With the page's message shown at
+#: once, a person sees a question or "the robot cannot be reached" within 15 s of a fresh stack.
+SETTLE_GIVE_UP_S = 12.0
 
 
 def motion_allowed(now: float, stopped_at: float | None, guard_s: float = GUARD_S) -> bool:
@@ -42,20 +48,37 @@ async def settle(
     robot: Robot,
     pause: Callable[[float], Awaitable[None]] = asyncio.sleep,
     interval_s: float = SETTLE_INTERVAL_S,
+    give_up_s: float | None = None,
 ) -> int:
     """Cancel every goal until the robot reports connected and idle; how many looks it took.
 
     A robot out of reach raises :class:`RobotDisconnected` from ``cancel``; it
     is tried again after ``interval_s`` (the rosbridge robot reconnects, and the
-    first thing it sends on the new connection is the cancel). This never
-    gives up: while it runs, the person's screen shows STOP.
+    first thing it sends on the new connection is the cancel). Each look is cut
+    off at the deadline: after ``give_up_s`` seconds (default
+    :data:`SETTLE_GIVE_UP_S`, on the loop's clock) this raises
+    :class:`RobotUnreachable`. While it runs, the person's screen shows STOP.
     """
+    loop = asyncio.get_running_loop()
+    limit = SETTLE_GIVE_UP_S if give_up_s is None else give_up_s
+    deadline = loop.time() + limit
+    problem = "no answer"
     for looks in itertools.count(1):
-        with contextlib.suppress(RobotDisconnected):
-            await robot.cancel()
-            status = await robot.status()
+        try:
+            async with asyncio.timeout_at(deadline):
+                await robot.cancel()
+                status = await robot.status()
             if status.connected and not status.busy:
                 return looks
+            problem = "it still reports a goal" if status.connected else "it is not connected"
+        except RobotDisconnected as exc:
+            problem = str(exc)
+        except TimeoutError:
+            pass
+        if loop.time() + interval_s >= deadline:
+            raise RobotUnreachable(
+                f"the robot gave no word for {limit:g} s after {looks} looks ({problem})"
+            )
         await pause(interval_s)
     raise AssertionError("unreachable")
 

@@ -1,0 +1,204 @@
+"""RosbridgeRobot against the loopback robot answering as the real stack does (ada_feeding
+ros2-devel behind rosbridge_suite): a cancelled AcquireFood says 99 and CANCELED, the status
+topic is silent while nothing changes, goals are rejected while another is active or the
+watchdog fails, SegmentAllItems has no server on ros2-devel, and a link can stay down.
+
+Each test failed on the code before these behaviours were handled (a hang, a wrong status, or
+a settle that never returns).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Iterator
+
+import pytest
+
+pytest.importorskip("roslibpy")
+pytest.importorskip("websockets")
+
+from biteask.robot import AcquisitionOutcome, AcquisitionStatus, safety
+from biteask.robot.base import RobotDisconnected, RobotRefused, RobotUnreachable
+from biteask.robot.rosbridge import RosbridgeRobot
+from rosbridge_server import FEEDBACK, NO_SERVER, REJECTED, ActionScript, RosbridgeLoopback
+
+#: A bound no test here should reach (the old code hung or waited its 10 s per look).
+QUICK_S = 3.0
+
+
+@pytest.fixture
+def server() -> Iterator[RosbridgeLoopback]:
+    with RosbridgeLoopback() as loopback:
+        loopback.speak_ada_feeding()
+        yield loopback
+
+
+def robot_on(server: RosbridgeLoopback, **kwargs: float) -> RosbridgeRobot:
+    return RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0, **kwargs)
+
+
+def _stop_while_moving(server: RosbridgeLoopback) -> tuple[AcquisitionOutcome, float]:
+    robot = robot_on(server)
+
+    async def go() -> tuple[AcquisitionOutcome, float]:
+        task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+        started = time.monotonic()
+        await robot.cancel()
+        outcome = await asyncio.wait_for(task, 10.0)
+        return outcome, time.monotonic() - started
+
+    try:
+        return asyncio.run(go())
+    finally:
+        robot.close()
+
+
+def test_stop_on_the_real_stack_is_canceled_although_the_result_says_99(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions["AcquireFood"].hold = True
+    outcome, _ = _stop_while_moving(server)
+    # The fake answered as create_action_servers.py does: goal CANCELED, result status 99.
+    (result,) = [m for m in server.received if m.get("op") == "cancel_action_goal"]
+    assert server.goal_statuses["AcquireFood"][result["id"]] == 5
+    assert outcome.status is AcquisitionStatus.CANCELED, outcome
+
+
+def test_stop_with_no_result_after_the_cancel_is_canceled_within_a_bounded_time(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions["AcquireFood"] = ActionScript(feedback=[FEEDBACK], hold=True)
+    server.ignore_cancels = True  # rosbridge_suite issue 909: the cancel op does nothing
+    outcome, took = _stop_while_moving(server)
+    assert outcome.status is AcquisitionStatus.CANCELED, outcome
+    assert took < QUICK_S
+
+
+def _acquire(server: RosbridgeLoopback) -> AcquisitionOutcome:
+    robot = robot_on(server)
+    try:
+        return asyncio.run(asyncio.wait_for(robot.acquire("strawberry", "skewer"), 10.0))
+    finally:
+        robot.close()
+
+
+def test_a_goal_rejected_while_the_watchdog_fails_is_a_refusal_not_a_hang(
+    server: RosbridgeLoopback,
+) -> None:
+    server.watchdog_ok = False
+    with pytest.raises(RobotRefused, match=f"AcquireFood: {REJECTED}"):
+        _acquire(server)
+    assert server.refusals == [("AcquireFood", REJECTED)]
+    assert server.ops("call_service") == []  # no report of an attempt that never was
+
+
+def test_a_goal_rejected_while_another_is_active_is_a_refusal(server: RosbridgeLoopback) -> None:
+    server.actions["AcquireFood"].hold = True
+    other = robot_on(server)
+
+    async def go() -> None:
+        asyncio.get_running_loop().create_task(other.acquire("banana", "scoop"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+        second = robot_on(server)
+        try:
+            with pytest.raises(RobotRefused, match=REJECTED):
+                await asyncio.wait_for(second.acquire("strawberry", "skewer"), 10.0)
+        finally:
+            second.close()
+
+    try:
+        asyncio.run(go())
+    finally:
+        other.close()
+    assert server.most_active == 1
+
+
+def test_segment_all_items_without_a_server_on_ros2_devel_is_a_refusal(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions.clear()
+    server.speak_ada_feeding(segment=False)
+    with pytest.raises(RobotRefused, match=f"SegmentAllItems: {NO_SERVER}"):
+        _acquire(server)
+    assert [goal["action"] for goal in server.ops("send_action_goal")] == ["SegmentAllItems"]
+
+
+def _settle_fresh(server: RosbridgeLoopback) -> tuple[int, float]:
+    fresh = robot_on(server, service_timeout=10.0)
+
+    async def go() -> tuple[int, float]:
+        started = time.monotonic()
+        looks = await asyncio.wait_for(safety.settle(fresh), 30.0)
+        return looks, time.monotonic() - started
+
+    try:
+        return asyncio.run(go())
+    finally:
+        fresh.close()
+
+
+def test_settling_an_idle_real_stack_after_a_crash_returns_at_once(
+    server: RosbridgeLoopback,
+) -> None:
+    looks, took = _settle_fresh(server)  # nothing is published: the cancel's reply says idle
+    assert looks == 1 and took < QUICK_S
+    assert ("/rosapi/action_servers") in [c["service"] for c in server.ops("call_service")]
+
+
+def test_settling_when_segmentation_has_no_server_returns_at_once(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions.clear()
+    server.speak_ada_feeding(segment=False)
+    looks, took = _settle_fresh(server)
+    assert looks == 1 and took < QUICK_S
+    # The new link's first messages cancel both (safety first), but rosapi lists no
+    # SegmentAllItems server: nobody waits for its status, which never comes.
+    topics = [sub["topic"] for sub in server.ops("subscribe")]
+    assert "SegmentAllItems/_action/status" not in topics
+
+
+def test_a_goal_left_by_a_crash_is_cancelled_and_settled_on_the_real_stack(
+    server: RosbridgeLoopback,
+) -> None:
+    server.actions["AcquireFood"].hold = True
+    dead = robot_on(server)
+
+    async def send_and_die() -> None:
+        asyncio.get_running_loop().create_task(dead.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+
+    asyncio.run(send_and_die())
+    dead.close()
+    looks, took = _settle_fresh(server)
+    assert server.active("AcquireFood") == [] and looks == 1 and took < QUICK_S
+
+
+def test_a_link_that_stays_down_gives_up_in_a_bounded_time_and_says_so(
+    server: RosbridgeLoopback, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    server.actions["AcquireFood"].hold = True
+    monkeypatch.setattr(safety, "SETTLE_GIVE_UP_S", 2.0, raising=False)
+    robot = robot_on(server)
+    robot.connect_timeout = 0.5
+
+    async def go() -> float:
+        task = asyncio.create_task(robot.acquire("strawberry", "skewer"))
+        assert await asyncio.to_thread(server.goal_arrived.wait, 5.0)
+        server.refusing = True  # every reconnect is refused from now on
+        server.drop()
+        with pytest.raises(RobotDisconnected):
+            await asyncio.wait_for(task, 10.0)
+        started = time.monotonic()
+        with pytest.raises(RobotUnreachable, match="2 s"):
+            await asyncio.wait_for(safety.settle(robot), 15.0)
+        return time.monotonic() - started
+
+    try:
+        took = asyncio.run(go())
+    finally:
+        robot.close()
+    assert took < 2.0 + QUICK_S and server.refused >= 1
+    assert len(server.active("AcquireFood")) == 1  # the arm's goal is still there
