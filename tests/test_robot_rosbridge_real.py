@@ -34,8 +34,10 @@ def server() -> Iterator[RosbridgeLoopback]:
         yield loopback
 
 
-def robot_on(server: RosbridgeLoopback, **kwargs: float) -> RosbridgeRobot:
-    return RosbridgeRobot("127.0.0.1", server.port, connect_timeout=5.0, **kwargs)
+def robot_on(server: RosbridgeLoopback, service_timeout: float = 10.0) -> RosbridgeRobot:
+    return RosbridgeRobot(
+        "127.0.0.1", server.port, connect_timeout=5.0, service_timeout=service_timeout
+    )
 
 
 def _stop_while_moving(server: RosbridgeLoopback) -> tuple[AcquisitionOutcome, float]:
