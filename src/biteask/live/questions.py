@@ -58,6 +58,8 @@ class QuestionKind(StrEnum):
     STOPPED = "stopped"
     #: The person sets the pace: "Ready for the next bite?" (a page's auto-continue may answer).
     CONTINUE = "continue"
+    #: The robot stayed out of reach while a goal may be active: try again, or end the meal.
+    UNREACHABLE = "unreachable"
 
 
 @dataclass(frozen=True)
@@ -284,6 +286,28 @@ def retry_question(qid: str, problem: str) -> Question:
         QuestionKind.RETRY,
         f"{problem} Nothing is lost. Try again?",
         (Choice("Try again", "retry"),),
+        controls=("q",),
+    )
+
+
+#: What the person is told when the robot stays out of reach (the page shows STOP with it).
+UNREACHABLE_TEXT = (
+    "The robot cannot be reached. If it moves, use the robot's own emergency stop."
+)
+
+
+def unreachable_question(qid: str) -> Question:
+    """The robot stayed out of reach: look again (it only cancels), or end the meal (``q``).
+
+    >>> question = unreachable_question("x")
+    >>> [c.value for c in question.choices], question.controls
+    (['retry'], ('q',))
+    """
+    return Question(
+        qid,
+        QuestionKind.UNREACHABLE,
+        UNREACHABLE_TEXT,
+        (Choice("Look for the robot again", "retry"),),
         controls=("q",),
     )
 

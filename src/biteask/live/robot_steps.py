@@ -7,7 +7,14 @@ that finds a command without a report cancels every goal first and waits until
 the robot reports none (:func:`~biteask.robot.safety.settle`); then a command
 that was sent is asked about ("Did I get it?"), and one never sent is marked
 ``robot_not_sent`` and sent: it was no attempt. A link that drops during a
-motion is settled the same way before "Try again?" is offered.
+motion is settled the same way before "Try again?" is offered; a STOP pressed
+meanwhile makes it a stopped motion ("Stopped", Back first) once the robot is
+back. A robot that stays out of reach past the settle's bound is logged
+(``robot_unreachable``) and the person is told so and asked: look again (it
+only cancels), or end the meal. A goal the robot refuses (``robot_refused``:
+ada_feeding rejects one while another is active or its watchdog fails, or the
+action has no server) is said in plain words ("The robot refused: …") and
+is no attempt: nothing is counted, "Try again" sends it again.
 
 When the report is CANCELED (the person pressed STOP, or the page's
 heartbeat was lost and the motion was stopped), the attempt neither got nor
@@ -26,7 +33,6 @@ question in the workload history. It is no part of the session's class.
 
 from __future__ import annotations
 
-import asyncio
 import itertools
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -45,6 +51,7 @@ from biteask.live.questions import (
     question_id,
     retry_question,
     stopped_question,
+    unreachable_question,
 )
 from biteask.live.session_data import SessionSettings
 from biteask.robot.base import (
@@ -53,8 +60,10 @@ from biteask.robot.base import (
     Attempt,
     Robot,
     RobotDisconnected,
+    RobotRefused,
+    RobotUnreachable,
 )
-from biteask.robot.safety import Settles, recalled, settle
+from biteask.robot.safety import Settles, recalled, settle, stops_of
 from biteask.spec import QueryType
 
 NOT_CONNECTED = "The robot is not connected."
@@ -173,12 +182,37 @@ class RobotSteps:
     async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""
         # Every resumed process settles again: the one before may have sent the command anew.
+        looks = await self._settled(f"{key}/resumed", key, food, action)
+        self.log.append("robot_settled", {"command": key, "looks": looks})
+
+    async def _settled(
+        self,
+        qid: str,
+        key: str,
+        food: str,
+        action: str,
+        gone: RobotUnreachable | None = None,
+    ) -> int:
+        """Settle the robot; while it stays out of reach, say so and ask (``q`` ends the meal)."""
+        for look in itertools.count(1):
+            if gone is None:
+                try:
+                    return await self._settle_once(key, food, action)
+                except RobotUnreachable as exc:
+                    gone = exc
+            where = f"{qid}/unreachable-{look}"
+            data = {"command": key, "error": str(gone)}
+            self.log.append("robot_unreachable", data, key=f"{where}/gone")
+            await self.ask(unreachable_question(where))
+            gone = None
+        raise AssertionError("unreachable")
+
+    async def _settle_once(self, key: str, food: str, action: str) -> int:
         robot = self.robot
         if isinstance(robot, Settles):  # the web page shows STOP meanwhile
-            looks = await robot.settle(food, action, key)
-        else:
-            looks = await settle(robot)
-        self.log.append("robot_settled", {"command": key, "looks": looks})
+            return await robot.settle(food, action, key)
+        await self.tell(MAY_MOVE)  # at once: a look may take seconds
+        return await settle(robot)
 
     async def _after_stop(
         self, number: int, timestep: int, key: str, food: str, action: str
@@ -227,29 +261,34 @@ class RobotSteps:
 
     async def _acquire(self, key: str, food: str, action: str) -> AcquisitionOutcome:
         """The robot's report of one command; a dropped link is settled, then "Try again?"."""
+        plate = tuple(self._plate(key))
         for attempt in range(1, 1_000_000):
             sent = _SentMark(self.log, key)
+            stops = stops_of(self.robot)
             try:
-                return await self.robot.acquire(food, action, attempt=Attempt(key, sent))
+                return await self.robot.acquire(food, action, attempt=Attempt(key, sent, plate))
+            except RobotRefused as exc:
+                # No attempt: nothing moved. Said as the robot said it; sent again on "Try again".
+                where = f"{key}/refused-{attempt}"
+                self.log.append("robot_refused", {"error": str(exc)}, key=where)
+                await self.ask(retry_question(f"{where}/retry", f"The robot refused: {exc}."))
+                continue
             except RobotDisconnected as exc:
-                self.log.append("error", {"error": str(exc)}, key=f"{key}/error-{attempt}")
-                if sent.done or await _maybe_busy(self.robot):
-                    await settle(self.robot, self._pause_telling(MAY_MOVE))
-                question = retry_question(f"{key}/error-{attempt}/retry", NOT_CONNECTED)
-                await self.ask(question)
+                where = f"{key}/error-{attempt}"
+                self.log.append("error", {"error": str(exc)}, key=where)
+                gone = exc if isinstance(exc, RobotUnreachable) else None
+                if gone is not None or sent.done or await _maybe_busy(self.robot):
+                    await self._settled(where, key, food, action, gone)
+            if stops_of(self.robot) != stops:  # STOP while the robot was away: a stopped motion
+                return AcquisitionOutcome(AcquisitionStatus.CANCELED, "STOP while out of reach")
+            await self.ask(retry_question(f"{where}/retry", NOT_CONNECTED))
         raise AssertionError("unreachable")
 
-    def _pause_telling(self, words: str) -> Callable[[float], Awaitable[None]]:
-        """A pause for :func:`settle` that tells ``words`` once, before the first wait."""
-        told: list[bool] = []
-
-        async def pause(seconds: float) -> None:
-            if not told:
-                told.append(True)
-                await self.tell(words)
-            await asyncio.sleep(seconds)
-
-        return pause
+    def _plate(self, key: str) -> list[str]:
+        """The foods on the bite's plate, as its first m1 decision saw them (else none)."""
+        decided = self.log.find(f"{key.split('/', 1)[0]}/t-1/m1/decision")
+        plate = decided.data.get("plate") if decided is not None else None
+        return [str(food) for food in plate] if isinstance(plate, list) else []
 
 
 def where(log: SessionLog, number: int) -> str | None:

@@ -133,11 +133,6 @@ class RosbridgeRobot:
         self._first_cancels: dict[str, Reply] = {}
 
     @property
-    def stops(self) -> int:
-        """How many times :meth:`cancel` was called (a session compares it across an outage)."""
-        return self._stopped
-
-    @property
     def address(self) -> str:
         """The rosbridge URL."""
         return f"ws://{self.host}:{self.port}"

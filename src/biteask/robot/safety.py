@@ -93,6 +93,25 @@ class Settles(Protocol):
 
 
 @runtime_checkable
+class CountsStops(Protocol):
+    """A robot that counts the person's STOPs: a session compares it across an outage.
+
+    The page's guarded robot does (its ``cancel`` is the person's STOP, or a lost
+    page); a bare robot does not, since :func:`settle` cancels it too.
+    """
+
+    @property
+    def stops(self) -> int:
+        """How many STOPs there were."""
+        ...
+
+
+def stops_of(robot: Robot) -> int:
+    """``robot.stops`` if the robot counts its STOPs, else 0 (a STOP then goes unseen)."""
+    return robot.stops if isinstance(robot, CountsStops) else 0
+
+
+@runtime_checkable
 class Recalls(Protocol):
     """A robot that can say how a past attempt ended (the simulated one; a real arm cannot)."""
 

@@ -34,7 +34,7 @@ from biteask.live.questions import (
     Reply,
 )
 
-ScreenKind = Literal["working", "question", "motion", "ended"]
+ScreenKind = Literal["working", "question", "motion", "unreachable", "ended"]
 #: How a person's answer may arrive (the page or a script says which).
 MODALITIES = ("keyboard", "pointer", "switch-auto", "switch-step", "api")
 #: The server's own answer to a CONTINUE question when the person turned auto-continue on;
@@ -138,7 +138,8 @@ class WebFrontEnd:
         self._shown_at = time.perf_counter()
         wait = self._auto_wait(question)
         self._show(
-            kind="question",
+            # The robot out of reach is its own screen (STOP stays on it), with its question.
+            kind="unreachable" if question.kind is QuestionKind.UNREACHABLE else "question",
             question=question,
             motion=None,
             bite=bite_of(question.id),
@@ -190,6 +191,10 @@ class WebFrontEnd:
         """The robot may still move (its link dropped): STOP stays, the page says so."""
         if self._screen.kind == "motion":
             self._show(may_move=True)
+
+    def robot_unreachable(self) -> None:
+        """The robot stayed out of reach while it may move: the page says so, STOP stays."""
+        self._show(kind="unreachable", question=None, auto_continue_s=None, may_move=True)
 
     def motion_ended(self) -> None:
         """The robot stopped moving."""

@@ -30,6 +30,7 @@ from biteask.robot.base import (
     Robot,
     RobotDisconnected,
     RobotStatus,
+    RobotUnreachable,
 )
 from biteask.robot.safety import GUARD_S, motion_allowed, recalled, settle
 from biteask.web.front import WebFrontEnd, bite_of
@@ -64,6 +65,12 @@ class PageGuardedRobot:
         self.guard_s = guard_s
         # A server restarted mid-meal may have died just after a STOP: the window counts from now.
         self._stopped_at: float | None = clock() if resumed else None
+        self._stops = 0
+
+    @property
+    def stops(self) -> int:
+        """How many STOPs (the person's, or a lost page's) this robot was given."""
+        return self._stops
 
     def beat(self) -> None:
         """The page is alive (one heartbeat)."""
@@ -108,14 +115,15 @@ class PageGuardedRobot:
                         "heartbeat_lost",
                         {"item_id": item_id, "timeout_s": self.heartbeat_timeout},
                     )
+                    self._stops += 1
                     await self.robot.cancel()
                     await moving
             return moving.result()
         except RobotDisconnected:
             if sent.sent:
-                # STOP stays on screen until the robot reports no goal.
+                # STOP stays on screen until the robot reports no goal (or a bounded wait ends).
                 self.front.robot_may_move()
-                await settle(self.robot)
+                await self._settle()
             raise
         finally:
             if not moving.done():
@@ -134,6 +142,7 @@ class PageGuardedRobot:
     async def cancel(self) -> None:
         """STOP: cancel every goal of the robot; no motion starts in the guard window."""
         self._stopped_at = self._clock()
+        self._stops += 1
         # A robot out of reach: the session's settle keeps cancelling while a goal may be out.
         with contextlib.suppress(RobotDisconnected):
             await self.robot.cancel()
@@ -147,9 +156,17 @@ class PageGuardedRobot:
         self.front.motion_started(food, action, bite_of(key))
         self.front.robot_may_move()
         try:
-            return await settle(self.robot)
+            return await self._settle()
         finally:
             self.front.motion_ended()
+
+    async def _settle(self) -> int:
+        """:func:`settle` the robot; one that stays out of reach is said so on the page."""
+        try:
+            return await settle(self.robot)
+        except RobotUnreachable:
+            self.front.robot_unreachable()  # STOP stays; the engine asks what now
+            raise
 
     async def status(self) -> RobotStatus:
         """The robot's own status."""

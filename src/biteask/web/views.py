@@ -19,6 +19,7 @@ from biteask.live.questions import (
     CONTROL_KEYS,
     MORE_FOODS,
     SOMETHING_ELSE,
+    UNREACHABLE_TEXT,
     Question,
     QuestionKind,
     food_page_id,
@@ -42,6 +43,9 @@ _CHOICE_ICONS = {
 _CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
 #: The motion screen's words while a goal may still be active (a dropped link, a restart).
 MAY_MOVE = "The robot may still be moving. I am stopping it."
+#: The unreachable screen's words under its heading, and its end-meal button (the ``q`` control).
+UNREACHABLE_HELP = "STOP still works here. You can end the meal."
+END_MEAL = "End the meal"
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,7 @@ class ScreenView(TypedDict):
     question: dict[str, Any] | None
     plate: PlateView | None
     motion: dict[str, str] | None
+    unreachable: dict[str, str] | None
     ended: dict[str, str] | None
 
 
@@ -154,9 +159,15 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
     """The ``screen`` context of ``screen.html`` for ``screen``."""
     question = (
         question_view(screen.question, screen.auto_continue_s)
-        if screen.kind == "question" and screen.question is not None
+        if screen.kind in ("question", "unreachable") and screen.question is not None
         else None
     )
+    unreachable = None
+    if screen.kind == "unreachable":
+        unreachable = {"text": UNREACHABLE_TEXT, "help": UNREACHABLE_HELP}
+        for control in question["controls"] if question is not None else []:
+            if control["value"] == "stop":  # here "Stop now" means the meal: say so
+                control["text"] = END_MEAL
     motion = None
     if screen.kind == "motion" and screen.motion is not None:
         food, action = screen.motion
@@ -170,12 +181,14 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
         "kind": screen.kind,
         "version": screen.version,
         "message": message,
-        "speak": _speak(message, question, motion, ended),
+        "speak": _speak(message, question, motion, ended)
+        or (f"{UNREACHABLE_TEXT} Press STOP to stop." if unreachable else ""),
         "question": question,
         "plate": plate_view(log, sid, screen.bite)
         if screen.kind in ("question", "motion")
         else None,
         "motion": motion,
+        "unreachable": unreachable,
         "ended": ended,
     }
 
@@ -191,6 +204,8 @@ def _speak(
     Only those: a screen between them ("One moment") says nothing, so the person
     hears each question and each outcome once and nothing else.
     """
+    if question is not None and question["kind"] == QuestionKind.UNREACHABLE.value:
+        return f"{question['text']} Press STOP to stop."
     if question is not None:
         # The message before a question is an outcome ("I missed the kiwi at the top.").
         return f"{message} {question['text']}" if message else str(question["text"])
