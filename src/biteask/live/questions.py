@@ -291,9 +291,7 @@ def retry_question(qid: str, problem: str) -> Question:
 
 
 #: What the person is told when the robot stays out of reach (the page shows STOP with it).
-UNREACHABLE_TEXT = (
-    "The robot cannot be reached. If it moves, use the robot's own emergency stop."
-)
+UNREACHABLE_TEXT = "The robot cannot be reached. If it moves, use the robot's own emergency stop."
 
 
 def unreachable_question(qid: str) -> Question:
