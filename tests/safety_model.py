@@ -7,7 +7,9 @@ takes no real time, so a sequence of steps is cheap and timing-free. Model calls
 (:class:`InlineExecutor`), not in a thread, so nothing happens behind the loop's back.
 
 **The arm.** :class:`Arm` holds the goals. They outlive a dropped link and a killed server, as
-a real arm's do: only the arm finishing, or a cancel that reaches it, ends one.
+a real arm's do: only the arm finishing, or a cancel that reaches it, ends one. It answers as
+ada_feeding does, seen through RosbridgeRobot: a goal is refused while another is active or the
+watchdog fails, and a cancelled goal ends CANCELED (the 99 of a stopped tree, read as a stop).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from biteask.robot.base import (
     AcquisitionStatus,
     Attempt,
     RobotDisconnected,
+    RobotRefused,
     RobotStatus,
 )
 from biteask.web.front import WebFrontEnd
@@ -128,6 +131,9 @@ class Arm:
     #: (time, key) of every goal started, and the most goals ever active at once.
     started: list[tuple[float, str]] = field(default_factory=list)
     most_active: int = 0
+    #: ada_feeding's watchdog (ada_watchdog_listener.ok()); goals refused, by key.
+    watchdog_ok: bool = True
+    refused: list[str] = field(default_factory=list)
 
     async def acquire(
         self,
@@ -142,6 +148,11 @@ class Arm:
             raise RobotDisconnected("the arm's link is down")
         loop = asyncio.get_running_loop()
         key = attempt.key if attempt is not None else "?"
+        if self.goals or not self.watchdog_ok:
+            # create_action_servers.py get_goal_callback: REJECT unless the watchdog is OK and
+            # no goal is active; rosbridge then answers "Action goal was rejected".
+            self.refused.append(key)
+            raise RobotRefused("AcquireFood: Action goal was rejected")
         goal = Goal(key, loop.time(), loop.create_future())
         self.goals.append(goal)
         self.started.append((goal.started, key))
@@ -169,7 +180,9 @@ class Arm:
             raise RobotDisconnected("the arm's link is down")
         goals, self.goals = self.goals, []
         for goal in goals:
-            _tell(goal, AcquisitionOutcome(AcquisitionStatus.CANCELED, "cancelled"))
+            # create_action_servers.py execute_callback: preempt_goal, goal_handle.canceled(),
+            # result 99 (MoveToTree.get_result of the stopped tree): RosbridgeRobot says CANCELED.
+            _tell(goal, AcquisitionOutcome(AcquisitionStatus.CANCELED, "AcquireFood: status = 99"))
 
     async def status(self) -> RobotStatus:
         """Connected if the link is up; busy while a goal is active."""

@@ -10,7 +10,8 @@ unfinished, a new one resumed from the SQLite log). After every step the invaria
 
 1. no motion starts within the guard window after a STOP;
 2. at most one goal is active on the arm, ever;
-3. no goal is active while the person's screen shows no STOP (while a server is up);
+3. no goal is active while the person's screen shows no STOP (while a server is up): the
+   motion screen, or the "robot unreachable" one a settle that gave up leaves;
 4. every answer the page accepted is in the log once, with its value; none refused is.
 """
 
@@ -39,7 +40,7 @@ GUARD = max(GUARD_S, 2.0)
 EXAMPLES = int(os.environ.get("BITEASK_SAFETY_EXAMPLES", "2000"))
 STEPS = 25
 #: Virtual seconds a step may let pass (a stall is the long ones).
-WAITS = (0.05, 0.3, 1.0, 2.5, 6.0)
+WAITS = (0.05, 0.3, 1.0, 2.5, 6.0, 13.0)  # 13 s: past the settle's bound
 
 
 def _shm() -> str | None:
@@ -94,10 +95,11 @@ class SafetyMachine(RuleBasedStateMachine):
 
     def _question(self) -> tuple[str, list[str]] | None:
         life = self.life
-        if life is None or life.front.screen.kind != "question":
+        if life is None or life.front.screen.kind not in ("question", "unreachable"):
             return None
         question = life.front.screen.question
-        assert question is not None
+        if question is None:  # the unreachable screen before its question comes
+            return None
         values = [choice.value for choice in question.choices]
         controls = {"s": "skip", "d": "done", "q": "stop"}
         return question.id, values + [controls[key] for key in question.controls]
@@ -162,6 +164,11 @@ class SafetyMachine(RuleBasedStateMachine):
         self.arm.drop_link()
         self._pass(0.05)
 
+    @rule(ok=st.booleans())
+    def watchdog_changes(self, ok: bool) -> None:
+        self.arm.watchdog_ok = ok  # ada_watchdog: the e-stop or the F/T sensor failing
+        self._pass(0.05)
+
     @rule()
     def link_comes_back(self) -> None:
         self.arm.link_up = True
@@ -196,7 +203,7 @@ class SafetyMachine(RuleBasedStateMachine):
     @invariant()
     def no_goal_without_stop_on_screen(self) -> None:
         if self.life is not None and self.arm.goals:
-            assert self.life.front.screen.kind == "motion", self.life.front.screen
+            assert self.life.front.screen.kind in ("motion", "unreachable"), self.life.front.screen
 
     @invariant()
     def every_accepted_answer_is_applied_once(self) -> None:
