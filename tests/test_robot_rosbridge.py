@@ -52,7 +52,7 @@ def test_one_acquisition_sends_segment_acquire_and_report_as_mapped(
     assert (segment["action"], segment["action_type"], segment["args"]) == (
         "SegmentAllItems",
         "ada_feeding_msgs/action/SegmentAllItems",
-        {},
+        {"input_labels": []},  # no plate named: the branch's labels are empty
     )
     assert (acquire["action"], acquire["action_type"]) == (
         "AcquireFood",

@@ -12,14 +12,17 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
 
 import pytest
 
 pytest.importorskip("roslibpy")
 pytest.importorskip("websockets")
 
-from biteask.robot import AcquisitionOutcome, AcquisitionStatus, safety
+from biteask.robot import AcquisitionOutcome, AcquisitionStatus, Attempt, safety
 from biteask.robot.base import RobotDisconnected, RobotRefused, RobotUnreachable
+from biteask.robot.mapping import load_mapping
 from biteask.robot.rosbridge import RosbridgeRobot
 from rosbridge_server import FEEDBACK, NO_SERVER, REJECTED, ActionScript, RosbridgeLoopback
 
@@ -204,3 +207,30 @@ def test_a_link_that_stays_down_gives_up_in_a_bounded_time_and_says_so(
         robot.close()
     assert took < 2.0 + QUICK_S and server.refused >= 1
     assert len(server.active("AcquireFood")) == 1  # the arm's goal is still there
+
+
+def test_segmentation_carries_the_plates_foods_as_input_labels(server: RosbridgeLoopback) -> None:
+    robot = robot_on(server)
+    plate = Attempt("bite-1/t-1/robot", plate=("banana", "strawberry"))
+    try:
+        asyncio.run(robot.acquire("banana", "scoop", attempt=plate))
+    finally:
+        robot.close()
+    segment = server.ops("send_action_goal")[0]
+    # SegmentAllItems.action on sriramk/semantic-labeling: string[] input_labels.
+    assert segment["args"] == {"input_labels": ["banana", "strawberry"]}
+
+
+def test_a_mapping_for_ros2_devel_keeps_the_empty_segmentation_goal(
+    server: RosbridgeLoopback, tmp_path: Path
+) -> None:
+    shipped = (resources.files("biteask") / "data" / "ada_feeding.toml").read_text()
+    devel = tmp_path / "ros2-devel.toml"
+    devel.write_text(shipped.replace('[segment.goal]\ninput_labels = "plate"\n', ""))
+    assert load_mapping(devel).segment.goal == {}  # type: ignore[union-attr]
+    robot = RosbridgeRobot("127.0.0.1", server.port, mapping=devel, connect_timeout=5.0)
+    try:
+        asyncio.run(robot.acquire("banana", "scoop", attempt=Attempt("k", plate=("banana",))))
+    finally:
+        robot.close()
+    assert server.ops("send_action_goal")[0]["args"] == {}

@@ -51,6 +51,11 @@ def test_a_session_against_ada_feeding_names_sends_acquire_food_goals(tmp_path: 
     assert _goals(server) == ["SegmentAllItems", "AcquireFood"] * 2
     acquired = [g["args"]["detected_food"]["item_id"] for g in server.ops("send_action_goal")[1::2]]
     assert acquired == ["food_id_0", "food_id_0"]  # ada_feeding's surest mask
+    # SegmentAllItems (sriramk/semantic-labeling) is told the plate's foods as input_labels.
+    labels = [g["args"]["input_labels"] for g in server.ops("send_action_goal")[::2]]
+    with SessionLog.open(tmp_path / "meal.db") as log:
+        plates = [e.data["plate"] for e in log.events("image")]
+    assert labels == plates and all(labels)
     with SessionLog.open(tmp_path / "meal.db") as log:
         outcomes = [e.data["status"] for e in log.events("robot_outcome")]
         assert outcomes == ["SUCCESS", "SUCCESS"]
