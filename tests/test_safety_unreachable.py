@@ -20,6 +20,9 @@ from biteask.robot.safety import SETTLE_GIVE_UP_S
 from biteask.web.views import END_MEAL, screen_view
 from safety_model import Arm, ServerLife
 
+pytest.importorskip("jinja2", reason="the page's templates need jinja2 (the [live] extra)")
+import web_samples as samples
+
 GUARD = 3.0
 
 
@@ -69,6 +72,10 @@ def test_a_robot_out_of_reach_is_said_so_then_stopped_comes_back_with_back_first
     assert view["unreachable"] is not None and "emergency stop" in view["unreachable"]["text"]
     assert view["question"] is not None
     assert [c["text"] for c in view["question"]["controls"]] == [END_MEAL]
+    html = samples.render("screen.html", samples.screen_context(dict(view)))
+    assert 'data-kind="unreachable"' in html and "use the robot&#39;s own emergency stop" in html
+    assert '<button id="stop"' in html and 'action="/s/demo/stop"' in html  # STOP stays
+    assert 'value="stop"' in html and END_MEAL in html  # the meal ends by the q control
     served.run(0.01, lambda: served.loop.create_task(served.robot.cancel()))  # STOP
     arm.link_up = True
     _pass(served, GUARD + 0.5)

@@ -124,6 +124,7 @@ def screen(
     motion: dict[str, Any] | None = None,
     ended: dict[str, Any] | None = None,
     speak: str | None = None,
+    unreachable: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A screen context with every key present (None where it does not apply)."""
     if speak is None:
@@ -136,6 +137,7 @@ def screen(
         "question": question,
         "plate": plate,
         "motion": motion,
+        "unreachable": unreachable,
         "ended": ended,
     }
 

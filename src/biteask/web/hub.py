@@ -61,7 +61,7 @@ class LiveSession:
 
     @property
     def status(self) -> str:
-        """working, question, motion or ended."""
+        """working, question, motion, unreachable or ended."""
         return self.front.screen.kind
 
 

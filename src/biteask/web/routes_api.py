@@ -96,7 +96,7 @@ async def state(request: Request, sid: str) -> dict[str, Any]:
     screen = live.front.screen
     access: Access = request.app.state.access
     question = None
-    if screen.kind == "question" and screen.question is not None:
+    if screen.kind in ("question", "unreachable") and screen.question is not None:
         question = question_view(screen.question, screen.auto_continue_s)
     return {
         **_summary(live),
