@@ -3,8 +3,9 @@ ros2-devel behind rosbridge_suite): a cancelled AcquireFood says 99 and CANCELED
 topic is silent while nothing changes, goals are rejected while another is active or the
 watchdog fails, SegmentAllItems has no server on ros2-devel, and a link can stay down.
 
-Each test failed on the code before these behaviours were handled (a hang, a wrong status, or
-a settle that never returns).
+Each test of a defect failed on the code before these behaviours were handled (a hang, a wrong
+status, a settle that never returns, an empty segmentation goal); the last one guards what
+ros2-devel's message has (an empty goal), which did not change.
 """
 
 from __future__ import annotations
