@@ -226,6 +226,10 @@ class ServerLife:
 
         return self.loop.run_until_complete(step())
 
+    def dispose(self) -> None:
+        """A test is done with this life: dropped as :meth:`kill` drops it (no process dies)."""
+        self.kill()
+
     def kill(self) -> None:
         """SIGKILL: nothing of this life runs again; its log connection goes with it."""
         GRAVEYARD.append(self.task)

@@ -32,7 +32,7 @@ def life() -> Iterator[tuple[ServerLife, Arm]]:
         arm = Arm()
         served = ServerLife.start(Path(folder) / "meal.db", arm, 1000.0, GUARD)
         yield served, arm
-        served.kill()
+        served.dispose()
 
 
 def _pass(life: ServerLife, seconds: float) -> None:
