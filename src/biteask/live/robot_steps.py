@@ -182,7 +182,7 @@ class RobotSteps:
     async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""
         # Every resumed process settles again: the one before may have sent the command anew.
-        looks = await self._settled(f"{key}/resumed", key, food, action)
+        looks = await self._settled(f"{key}/resumed", key, food, action, tell=None)
         self.log.append("robot_settled", {"command": key, "looks": looks})
 
     async def _settled(
@@ -192,12 +192,17 @@ class RobotSteps:
         food: str,
         action: str,
         gone: RobotUnreachable | None = None,
+        tell: str | None = MAY_MOVE,
     ) -> int:
-        """Settle the robot; while it stays out of reach, say so and ask (``q`` ends the meal)."""
+        """Settle the robot; while it stays out of reach, say so and ask (``q`` ends the meal).
+
+        ``tell`` is said at once before each settle (the terminal shows no STOP screen);
+        a robot on the page is settled with STOP on screen instead.
+        """
         for look in itertools.count(1):
             if gone is None:
                 try:
-                    return await self._settle_once(key, food, action)
+                    return await self._settle_once(key, food, action, tell)
                 except RobotUnreachable as exc:
                     gone = exc
             where = f"{qid}/unreachable-{look}"
@@ -207,11 +212,12 @@ class RobotSteps:
             gone = None
         raise AssertionError("unreachable")
 
-    async def _settle_once(self, key: str, food: str, action: str) -> int:
+    async def _settle_once(self, key: str, food: str, action: str, tell: str | None) -> int:
         robot = self.robot
         if isinstance(robot, Settles):  # the web page shows STOP meanwhile
             return await robot.settle(food, action, key)
-        await self.tell(MAY_MOVE)  # at once: a look may take seconds
+        if tell is not None:
+            await self.tell(tell)  # at once: a look may take seconds
         return await settle(robot)
 
     async def _after_stop(
