@@ -235,3 +235,34 @@ def test_a_mapping_for_ros2_devel_keeps_the_empty_segmentation_goal(
     finally:
         robot.close()
     assert server.ops("send_action_goal")[0]["args"] == {}
+
+
+def test_a_link_lost_as_the_goal_goes_out_fails_the_goal_instead_of_waiting_for_ever(
+    server: RosbridgeLoopback, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The close callback runs on roslibpy's thread; under load it can run between send_goal
+    # and the goal's registration, so it saw no goal in flight: acquire then awaited a result
+    # that never comes (a held goal). Here the drop is delivered in exactly that window.
+    import roslibpy
+
+    server.actions["AcquireFood"].hold = True
+    robot = robot_on(server)
+    sent = roslibpy.ActionClient.send_goal
+
+    def send_then_drop(self: roslibpy.ActionClient, *args: object, **kwargs: object) -> str:
+        goal_id: str = sent(self, *args, **kwargs)
+        if self.name == "AcquireFood":  # not the segmentation goal that goes first
+            robot._connection_lost()
+        return goal_id
+
+    monkeypatch.setattr(roslibpy.ActionClient, "send_goal", send_then_drop)
+
+    async def go() -> None:
+        await asyncio.wait_for(robot.acquire("strawberry", "skewer"), QUICK_S)
+
+    try:
+        with pytest.raises(RobotDisconnected):
+            asyncio.run(go())
+    finally:
+        robot.close()
+    assert "AcquireFood" in robot._orphans  # the next cancel goes to it first

@@ -126,6 +126,7 @@ class RosbridgeRobot:
         self._orphans: set[str] = set()
         self._unknown = True  # made after a crash? the first cancel cancels all goals
         self._connects = 0  # links opened (roslibpy reopens a dropped one by itself)
+        self._drops = 0  # links lost: a goal sent across a drop is failed, not awaited for ever
         self._stopped = 0  # bumped by cancel(): an acquisition started before it ends
         self._topic: Any = None
         self._frame_waiters: list[asyncio.Future[Values]] = []
@@ -188,6 +189,8 @@ class RosbridgeRobot:
 
     def _connection_lost(self, *_: object) -> None:
         # Runs on roslibpy's thread: every goal in flight has lost its result, not its motion.
+        # Counted before the goals are read: a goal registered after this read sees the count.
+        self._drops += 1
         loop, goals = self._loop, list(self._in_flight.values())
         self._orphans.update(goal.client.name for goal in goals)
         if loop is None:
@@ -251,9 +254,15 @@ class RosbridgeRobot:
         def on_feedback(values: Any) -> None:
             loop.call_soon_threadsafe(feedback.append, dict(values))
 
+        drops = self._drops
         goal_id = client.send_goal(self._roslibpy.Goal(goal), resultback, on_feedback, resultback)
         flight = _Goal(client, goal_id, done, feedback, name)
         self._in_flight[goal_id] = flight
+        if self._drops != drops:
+            # The link dropped (on roslibpy's thread) between the send and the line above, so
+            # _connection_lost did not see this goal: it may be moving, and no result will come.
+            self._orphans.add(name)
+            _fail(done, RobotDisconnected(f"rosbridge at {self.address} closed the connection"))
         self._unknown = False
         if attempt is not None:
             attempt.sent()
