@@ -45,7 +45,7 @@ from biteask.protocol.tried import KeyArray, TriedAnswers, chain, roots
 from biteask.rules import QueryRule, TimestepFeatures, Verdicts, check_verdicts
 from biteask.rules.base import tags_of
 from biteask.rules.history import HistoryArrays
-from biteask.rules.reference import oracle_questions
+from biteask.rules.reference import blame_questions, oracle_questions
 from biteask.spec import Module, module_named
 from biteask.workload import WorkloadModel
 
@@ -191,6 +191,8 @@ class _Lockstep:
         self.food = FoodMemory(self.n_stages, runs[0][0].spec.upstream is None)
         #: What each stage acted on at the current item's failed attempts (sized at the first item).
         self.tried: TriedAnswers | None = None
+        #: Per stage and lane: its answer, acted on at the item's last timestep, was wrong.
+        self.at_fault = np.zeros((self.n_stages, self.n_runs * self.n_dishes), dtype=bool)
         self.columns: list[list[dict[str, list[np.ndarray]]]] = [
             [{} for _ in bl] for bl in self.blocks
         ]
@@ -204,6 +206,7 @@ class _Lockstep:
         if self.tried is None:
             self.tried = TriedAnswers(self.n_stages, self.n_runs * self.n_dishes, max_timesteps)
         tried = self.tried
+        self.at_fault[:, lanes] = False
         for t in range(max_timesteps):
             if lanes.size == 0:
                 break
@@ -238,6 +241,7 @@ class _Lockstep:
                 self.tracker.observe(lanes, query_type, queried)
                 self.row_queried[k].append(queried)
                 self.row_correct[k].append(correct)
+                self.at_fault[k, lanes] = ~(queried | correct)
                 done &= queried | correct
                 asked_before = queried
             done = self.slipped.apply(done, lanes, step.inst, p, t)
@@ -407,6 +411,9 @@ class _Lockstep:
             verdicts = replace(
                 verdicts, queried=oracle_questions(verdicts.queried, got.correct(block.uses_batch))
             )
+        if tags.blame:  # perfect blame: where this module was wrong at the last attempt
+            fault = self.at_fault[k, step.lanes[rows]]
+            verdicts = replace(verdicts, queried=blame_questions(verdicts.queried, fault))
         covered = got.coverage(verdicts.prediction_set)
         if covered is None:
             return verdicts

@@ -34,6 +34,8 @@ References, not for use with a person (``rules/reference.py``):
 
 * ``Random`` — asks with probability p at each decision (the engine's seeded draws).
 * ``Oracle`` — asks exactly when the module is wrong (the engine decides it).
+* ``ThinnedOracle`` — the oracle at a random fraction f of the wrong answers.
+* ``PerfectBlame`` — asks a module where it was at fault at the last attempt.
 """
 
 from biteask.rules.base import (
@@ -60,7 +62,7 @@ from biteask.rules.conformal import (
 from biteask.rules.expected_cost import ExpectedCost
 from biteask.rules.expected_cost_bite import ExpectedCostBite
 from biteask.rules.history import HistoryArrays, ItemHistory
-from biteask.rules.reference import Oracle, Random
+from biteask.rules.reference import Oracle, PerfectBlame, Random, ThinnedOracle
 from biteask.rules.registry import (
     BEYOND_PAPER_RULES,
     BUILTIN_RULES,
@@ -104,6 +106,7 @@ __all__ = [
     "NeverQuery",
     "NotFittedError",
     "Oracle",
+    "PerfectBlame",
     "PredictionSet",
     "QueryRule",
     "Random",
@@ -115,6 +118,7 @@ __all__ = [
     "RuleFault",
     "RuleInfo",
     "RuleTags",
+    "ThinnedOracle",
     "TimestepFeatures",
     "Verdicts",
     "WhichModule",

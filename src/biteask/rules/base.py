@@ -267,6 +267,9 @@ class RuleTags:
     #: The engine asks exactly where the module is wrong, from its own correctness (the
     #: rule never sees it): the oracle. Its ``decide_many`` says who may be asked.
     oracle: bool = False
+    #: The engine asks only where this module's answer, acted on at the item's previous
+    #: timestep, was wrong (the truth of the last attempt): perfect_blame.
+    blame: bool = False
 
     def __post_init__(self) -> None:
         if self.knob is not None and self.takes_epsilon and self.knob != "epsilon":

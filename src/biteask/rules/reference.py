@@ -1,4 +1,4 @@
-"""Two references every study can run beside the rules: asking at random, and the oracle.
+"""The references a study can run beside the rules: random, the oracle and two oracle policies.
 
 Neither is for use with a person (``biteask session`` and ``serve`` refuse
 them, tag ``reference``):
@@ -14,11 +14,24 @@ them, tag ``reference``):
   array says the answer is wrong (the rule's ``decide_many`` only says that
   everybody may be asked). With retries, its questions are the number of wrong
   attempts it meets, and its SR is 1.
+* ``ThinnedOracle`` — the oracle as a policy with a knob ``f``: it asks only
+  where the module is wrong, and there only where the decision's draw is
+  below ``f`` (a fraction f of the wrong answers, at random; the same seeded
+  draws as ``random``'s, which depend on no correctness). f = 0 is the
+  baseline, f = 1 the oracle; its frontier over f is the curve the oracle's
+  questions trace, where the oracle alone is one point.
+* ``PerfectBlame`` — knows which module was at fault at the item's previous
+  attempt (its answer, acted on, was wrong), never whether the answer now is:
+  the engine (tag ``blame``) keeps its questions where this module was at
+  fault at the last timestep, and, with its knob ``f``, where the draw is
+  below f. Alone on one module a retry means the module was wrong: it asks
+  at every retry (f = 1), the most the retry signal alone can give.
 """
 
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 
 import numpy as np
 
@@ -28,6 +41,9 @@ from biteask.rules.base import Rule, RuleTags, TimestepFeatures, Verdicts
 #: Random's p swept by default (0 and 1 are the baseline and "always", so the curve
 #: spans every number of questions).
 RANDOM_GRID: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+#: The f of the thinned oracle and of perfect_blame, swept by default: 0 (the baseline),
+#: 0.05, …, 1 (the oracle; perfect blame at every retry).
+FRACTION_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(21))
 
 _MASK = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -144,7 +160,72 @@ class Oracle(Rule):
         )
 
 
+class _Thinned(Rule):
+    """Who may be asked: where the decision's draw is below the knob ``f``."""
+
+    tags = RuleTags(
+        knob="f", knob_grid=FRACTION_GRID, knob_elementwise=True, uses_draw=True, reference=True
+    )
+
+    def __init__(self, f: float = 1.0) -> None:
+        if not 0.0 <= float(f) <= 1.0:
+            raise ValueError(f"{self.name}'s f must be in [0, 1], got {f!r}")
+        self.f = float(f)
+
+    def decide_many(
+        self, features: TimestepFeatures, workload: FloatArray, f: FloatArray | None = None
+    ) -> Verdicts:
+        """May ask where the draw is below f (``f`` per instance in a sweep; elementwise)."""
+        draw = _draws(features, self.name)
+        return Verdicts(
+            draw < (self.f if f is None else f),
+            {"c_star": features.c_star, "draw": draw.astype(np.float64), **self.common(workload)},
+        )
+
+
+class ThinnedOracle(_Thinned):
+    """Ask where the module is wrong, at a random fraction ``f`` of those (a reference).
+
+    Its ``decide_many`` says who may be asked (draw < f); the engine (tag
+    ``oracle``) keeps the questions where the module's answer is wrong.
+
+    >>> from biteask.outputs import Candidate, ModuleOutput
+    >>> from biteask.rules.history import ItemHistory
+    >>> out = [ModuleOutput((Candidate("tofu", 99.0),))]
+    >>> [ThinnedOracle(f=0.5).decide(out, 0.5, ItemHistory(draw=d)).queried for d in (0.4, 0.6)]
+    [True, False]
+    """
+
+    name = "thinned_oracle"
+    title = "THINNED ORACLE"
+    colour = "goldenrod"
+    marker = "P"
+    tags = replace(_Thinned.tags, oracle=True)
+
+
+class PerfectBlame(_Thinned):
+    """Ask a module where it was at fault at the item's last attempt, at a fraction ``f``.
+
+    Its ``decide_many`` says who may be asked (draw < f); the engine (tag
+    ``blame``) keeps the questions where this module's answer, acted on at
+    the previous timestep of this item, was wrong. It never knows whether the
+    answer it decides on now is right.
+    """
+
+    name = "perfect_blame"
+    title = "PERFECT BLAME"
+    colour = "sienna"
+    marker = "X"
+    tags = replace(_Thinned.tags, blame=True)
+
+
 def oracle_questions(may_ask: BoolArray, correct: BoolArray) -> BoolArray:
     """The oracle's questions: where it may ask and the module is wrong."""
     result: BoolArray = may_ask & ~correct
+    return result
+
+
+def blame_questions(may_ask: BoolArray, at_fault: BoolArray) -> BoolArray:
+    """Perfect blame's questions: where it may ask and the module failed last time."""
+    result: BoolArray = may_ask & at_fault
     return result

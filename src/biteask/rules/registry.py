@@ -27,7 +27,7 @@ from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
 from biteask.rules.expected_cost import ExpectedCost
 from biteask.rules.expected_cost_bite import ExpectedCostBite
-from biteask.rules.reference import Oracle, Random
+from biteask.rules.reference import Oracle, PerfectBlame, Random, ThinnedOracle
 from biteask.rules.retry import RETRY_SUFFIX, AskAtRetry, with_retry
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
 
@@ -48,6 +48,8 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         AskM1First,
         Random,
         Oracle,
+        ThinnedOracle,
+        PerfectBlame,
         AskAtRetry,
         ExpectedCost,
         ExpectedCostBite,
@@ -69,7 +71,7 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
     "expected_cost_bite",
 )
 #: The references every study can run beside the rules (not for use with a person).
-REFERENCE_RULES: tuple[str, ...] = ("random", "oracle")
+REFERENCE_RULES: tuple[str, ...] = ("random", "oracle", "thinned_oracle", "perfect_blame")
 #: Rule classes resolved from outside the package, by name.
 _RESOLVED: dict[str, type[Rule]] = {}
 #: What a rule class must define (subclassing :class:`Rule` gives the rest).
