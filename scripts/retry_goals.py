@@ -4,8 +4,8 @@
     python scripts/retry_goals.py --run --seeds 200 --workers 2 --json scripts/retry_goals.json
 
 ``--run`` runs the studies itself, one per simulator profile (``--sim-profile``,
-default all three; ``--rules``, default the history-aware rules, with random
-and oracle beside them), keeps each seed's curves
+default all three; ``--rules``, default the history-aware rules, the references
+beside them), keeps each seed's curves
 (``scripts/retry_goals_paired.py``) and adds to every row the **paired** 95%
 CI of the difference in questions at the target with random and with the
 oracle (a bootstrap over seeds, the same draw for both rules); "fewer than
@@ -33,12 +33,12 @@ whether each goal holds:
 * every conformal rule keeps coverage >= 1 - alpha and autonomous error <=
   alpha on holdout (``conformal.modules``, first attempts).
 
-The oracle has no knob: its line runs from the baseline's point (no question)
-to its own (``modules.<m>.oracle.test``), unless the frontier holds it. A
-point with no question is the baseline for every rule, so the frontier
-comparison skips it. A rule that never reaches the target is shown as ``-``
-(and cannot be best).
-Bad input (no study.json, no frontier, no random) is one line, exit 2.
+Row ``oracle`` is the thinned oracle's curve over f (``frontier.<scope>.thinned_oracle``,
+a policy), ``oracle_line`` the line from the baseline to the oracle's point
+(``modules.<m>.oracle.test``; ``oracle`` itself in a study without the thinned
+oracle). A point with no question is the baseline for every rule: the frontier
+comparison skips it. A rule that never reaches the target is ``-`` (and cannot
+be best). Bad input (no study.json, frontier, random): one line, exit 2.
 """
 
 from __future__ import annotations
@@ -53,11 +53,12 @@ from typing import Any
 
 TARGETS: dict[str, float] = {"m1": 0.64, "m2": 0.58, "end_to_end": 0.50}
 REFERENCES = ("random", "oracle")
+#: References beside random (paired with random and the oracle); none is a candidate.
+OTHER_REFERENCES = ("oracle", "oracle_line", "thinned_oracle", "perfect_blame")
 #: Not candidates for "the best biteask rule".
-NOT_CANDIDATES = {"random", "oracle", "baseline", "always"}
+NOT_CANDIDATES = {"random", "baseline", "always", *OTHER_REFERENCES}
 DEFAULT_PROFILE = "paper"
-#: What ``--run`` runs by default: every simulator profile, the history-aware rules
-#: of issue 18 (random and oracle are added).
+#: What ``--run`` runs: every simulator profile, issue 18's rules (and the references).
 RUN_PROFILES = "paper,confident-errors,informative"
 RUN_RULES = (
     "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,"
@@ -126,8 +127,8 @@ def profiles_of(document: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return {name: document}
 
 
-def _summary(value: float) -> dict[str, float]:
-    return {"mean": value, "mean_ci_low": value, "mean_ci_high": value}
+def _summary(v: float) -> dict[str, float]:
+    return {"mean": v, "mean_ci_low": v, "mean_ci_high": v}
 
 
 def oracle_curve(document: dict[str, Any], scope: str) -> list[dict[str, Any]] | None:
@@ -155,7 +156,7 @@ def oracle_curve(document: dict[str, Any], scope: str) -> list[dict[str, Any]] |
 
 
 def _baseline_sr(document: dict[str, Any], cells: dict[str, Any], scope: str) -> float:
-    """The baseline's mean SR; without the baseline, random's at p = 0 (it never asks)."""
+    # The baseline's mean SR; without the baseline, random's at p = 0 (it never asks).
     if "baseline" in cells:
         return float(cells["baseline"]["test"]["SR"]["mean"])
     points = document["frontier"][scope]["random"]
@@ -170,8 +171,12 @@ def scope_rows(
     if not isinstance(curves, dict):
         raise GoalsInputError(f"{where}: no frontier.{scope}")
     curves = dict(curves)
-    line = None if "oracle" in curves or document is None else oracle_curve(document, scope)
-    if line is not None:
+    line = None if document is None else oracle_curve(document, scope)
+    thinned = curves.pop("thinned_oracle", None)
+    if thinned is not None:  # the oracle as a policy: its curve over f
+        curves["oracle"] = thinned
+        curves.update({} if line is None else {"oracle_line": line})
+    elif line is not None and "oracle" not in curves:
         curves["oracle"] = line
     target = TARGETS[scope]
     rows: dict[str, Any] = {}
@@ -207,9 +212,8 @@ def best_rule(rows: dict[str, Any]) -> str | None:
 def frontier_margin(rows: dict[str, Any], rule: str) -> tuple[float, Any] | None:
     """The smallest SR margin of ``rule``'s points over random's curve, and its knob.
 
-    Random's SR is read at each point's mean questions (within random's curve).
-    A point with no question is the baseline for every rule, and one at SR 1
-    cannot lie above anything: both are skipped. None: no point to compare.
+    Random's SR is read at each point's mean questions (within random's curve). A point
+    with no question (the baseline) or at SR 1 is skipped. None: no point to compare.
     """
     random_points = rows["random"]["points"]
     worst: tuple[float, Any] | None = None
@@ -359,7 +363,7 @@ def _paired_cells(curves: dict[str, Any], scope: str, resamples: int) -> dict[st
     from retry_goals_paired import paired_cells
 
     by_rule = curves.get(scope, {})
-    rules = [r for r in by_rule if r not in NOT_CANDIDATES or r == "oracle"]
+    rules = [r for r in by_rule if r not in NOT_CANDIDATES or r in OTHER_REFERENCES]
     return paired_cells(by_rule, rules, REFERENCES, TARGETS[scope], resamples)
 
 
@@ -424,11 +428,7 @@ def _arguments(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--run", action="store_true", help="run the studies here (paired CIs)")
     parser.add_argument("--seeds", type=int, default=200, help="seeds 0..N-1 (--run)")
     parser.add_argument("--sim-profile", default=RUN_PROFILES, help="profiles (--run)")
-    parser.add_argument(
-        "--rules",
-        default=RUN_RULES,
-        help="rules beside random and oracle (--run)",
-    )
+    parser.add_argument("--rules", default=RUN_RULES, help="rules beside the references (--run)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (--run)")
     parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--raw", type=Path, help="--run: keep the studies and curves here")

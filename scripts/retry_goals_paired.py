@@ -3,9 +3,10 @@
 ``retry_goals.py --run`` calls :func:`run_profiles`: one study per simulator
 profile (the frontier of every rule with a knob is in every study), and from
 each seed's metrics the curves this module keeps (:func:`seed_curves`): per
-scope and rule, the (questions, SR) of each knob value on the test dishes,
-and the oracle's line from the baseline (random at p = 0, which never asks)
-to the oracle's own point.
+scope and rule, the (questions, SR) of each knob value on the test dishes;
+``oracle`` is the thinned oracle's curve over f where the study ran it, with
+``oracle_line`` the line from the baseline (random at p = 0, which never asks)
+to the oracle's own point (``oracle`` itself without the thinned oracle).
 
 The difference in questions at a target SR between two rules is paired by
 seed with a bootstrap over seeds (:func:`paired_difference`): each resample
@@ -79,7 +80,11 @@ def seed_curves(metrics: SeedMetrics, rules: Sequence[str]) -> dict[str, dict[st
         else:
             cell = metrics.confusions[(scope.name, "oracle", "test")]
             oracle = (float(cell.n_queries), float(cell.success_rate))
-        curves["oracle"] = [(0.0, float(baseline)), oracle]
+        line = [(0.0, float(baseline)), oracle]
+        thinned = curves.pop("thinned_oracle", None)  # the oracle as a policy, over f
+        curves["oracle"] = line if thinned is None else thinned
+        if thinned is not None:
+            curves["oracle_line"] = line
         out[scope.name] = curves
     return out
 

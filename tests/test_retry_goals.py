@@ -202,7 +202,9 @@ def test_run_measures_one_seed_and_writes_its_numbers(
     assert "### paper · end_to_end · target SR 0.50" in text
     numbers = json.loads(out.read_text(encoding="utf-8"))
     rules = numbers["profiles"]["paper"]["m2"]["rules"]
-    assert set(rules) == {"ask_at_retry", "random", "oracle"} and numbers["seeds"] == 1
+    # The oracle is the thinned oracle's curve, beside the old line and perfect blame.
+    references = {"random", "oracle", "oracle_line", "perfect_blame"}
+    assert set(rules) == {"ask_at_retry", *references} and numbers["seeds"] == 1
     # The report on the kept studies, without running, is the same.
     assert goals.main(["--from-raw", str(raw), "--resamples", "20"]) == 0
     assert capsys.readouterr().out == text
