@@ -33,10 +33,14 @@ from biteask.backends.simulated.check import measure_seeds, paper_targets, summa
 from biteask.foods import default_catalog, load_dishes
 from biteask.protocol.run import ProtocolConfig, TieBreak, run_protocol
 from biteask.report import paper_tables
-from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule
+from biteask.rules import PAPER_RULES, describe_rule
 from biteask.spec import MODULES
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store
+
+#: The references these numbers were measured with: random and the oracle's single point
+#: (the policy references thinned_oracle and perfect_blame are not in these blocks).
+REFERENCES: tuple[str, ...] = ("random", "oracle")
 
 SCRIPT = Path(__file__).resolve()
 #: The page that holds the block.
@@ -73,7 +77,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 #: The paper's rules and the two references (random asking, the oracle).
-RULES = (*PAPER_RULES, *REFERENCE_RULES)
+RULES = (*PAPER_RULES, *REFERENCES)
 
 
 def study_document(seeds: tuple[int, ...], tie_break: TieBreak = "smallest") -> dict[str, Any]:

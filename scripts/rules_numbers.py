@@ -37,9 +37,13 @@ from pathlib import Path
 from typing import Any
 
 from biteask.protocol.run import ProtocolConfig
-from biteask.rules import PAPER_RULES, REFERENCE_RULES, describe_rule, resolve_rule
+from biteask.rules import PAPER_RULES, describe_rule, resolve_rule
 from biteask.study import StudyInfo, StudySpec, aggregate, run_seeds
 from numbers_store import Reads, probe_output, read_store, run_probe, write_store
+
+#: The references these numbers were measured with: random and the oracle's single point
+#: (the policy references thinned_oracle and perfect_blame are not in these blocks).
+REFERENCES: tuple[str, ...] = ("random", "oracle")
 
 SCRIPT = Path(__file__).resolve()
 #: The page that holds the block (and readme_numbers.py's).
@@ -89,7 +93,7 @@ def documents(seeds: Sequence[int]) -> dict[str, Any]:
         for alpha in ALPHAS
     }
     return {
-        "main": study(ProtocolConfig(rules=(*RULES, *REFERENCE_RULES)), seeds),
+        "main": study(ProtocolConfig(rules=(*RULES, *REFERENCES)), seeds),
         "sweep": sweep,
         "memory": study(ProtocolConfig(rules=MEMORY_RULES, memory=True), seeds),
     }
@@ -233,7 +237,7 @@ def reference_rows(
 ) -> list[list[str]]:
     """RANDOM (its curve over p) and ORACLE (one point: SR 1) at the same target."""
     rows = []
-    for rule in REFERENCE_RULES:
+    for rule in REFERENCES:
         cell = _cell(docs["main"], scope, rule)
         curve = random_curve(docs, scope) if rule == "random" else []
         needed = questions_at(curve, target) if curve else float(cell["questions"]["mean"])

@@ -208,7 +208,8 @@ def study(tmp_path: Path, rules: str, *extra: str) -> dict[str, Any]:
 def test_biteask_study_runs_a_rule_named_by_its_file(tmp_path: Path) -> None:
     doc = study(tmp_path, f"baseline,{EXAMPLE}:LowConfidence", "--executor", "serial")
     # The references run beside the rules in every study.
-    assert doc["settings"]["rules"] == ["baseline", "low_confidence", "random", "oracle"]
+    references = ["random", "oracle", "thinned_oracle", "perfect_blame"]
+    assert doc["settings"]["rules"] == ["baseline", "low_confidence", *references]
     test = doc["modules"]["m1"]["low_confidence"]["test"]
     # It asks whenever c* < 60, so it asks at least as often as the baseline (never).
     assert test["Nq"]["mean"] >= doc["modules"]["m1"]["baseline"]["test"]["Nq"]["mean"]

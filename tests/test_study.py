@@ -380,8 +380,9 @@ def test_every_study_runs_random_and_oracle_beside_the_rules(tmp_path: Path) -> 
     done = CliRunner().invoke(study_app(), ["study", "--seeds", "2", "--out", str(out), *small])
     assert done.exit_code == 0, done.output
     doc = json.loads((out / "study.json").read_text())
-    assert doc["settings"]["rules"] == ["baseline", "rule_1a", "random", "oracle"]
-    assert {"rule_1a", "random"} <= set(doc["frontier"]["m1"])
+    references = ["random", "oracle", "thinned_oracle", "perfect_blame"]
+    assert doc["settings"]["rules"] == ["baseline", "rule_1a", *references]
+    assert {"rule_1a", "random", "thinned_oracle", "perfect_blame"} <= set(doc["frontier"]["m1"])
     off = tmp_path / "off"
     done = CliRunner().invoke(
         study_app(), ["study", "--seeds", "2", "--out", str(off), *SMALL_ARGS]

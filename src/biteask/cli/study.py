@@ -74,8 +74,10 @@ ReferencesOption = Annotated[
     bool,
     typer.Option(
         "--references/--no-references",
-        help="Run the references random (asks with probability p, p swept) and oracle "
-        "(asks exactly when the module is wrong) beside the rules, so every rule is "
+        help="Run the references random (asks with probability p, p swept), oracle "
+        "(asks exactly when the module is wrong), thinned_oracle (the oracle at a random "
+        "fraction f of the wrong answers, f swept) and perfect_blame (asks a module where "
+        "it was at fault at the last attempt, f swept) beside the rules, so every rule is "
         "judged against asking at random and against the best possible.",
     ),
 ]
