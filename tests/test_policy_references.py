@@ -214,11 +214,11 @@ def test_the_frontier_holds_both_curves_and_the_thinned_oracle_ends_at_the_oracl
         blame = result.frontier[(scope, "perfect_blame")]
         assert [f for f, _, _ in thinned] == [f for f, _, _ in blame] == list(FRACTION_GRID)
         if scope.end_to_end:
-            base, oracle = (result.end_to_end_of(r, "test") for r in ("baseline", "oracle"))
-            ends = [(0.0, base.success_rate), (float(oracle.questions), oracle.success_rate)]
+            e2e = [result.end_to_end_of(r, "test") for r in ("baseline", "oracle")]
+            ends = [(0.0, e2e[0].success_rate), (float(e2e[1].questions), e2e[1].success_rate)]
         else:
-            base, oracle = (result.confusion(scope.name, r, "test") for r in ("baseline", "oracle"))
-            ends = [(0.0, base.success_rate), (float(oracle.n_queries), oracle.success_rate)]
+            one = [result.confusion(scope.name, r, "test") for r in ("baseline", "oracle")]
+            ends = [(0.0, one[0].success_rate), (float(one[1].n_queries), one[1].success_rate)]
         assert [thinned[0][1:], thinned[-1][1:]] == ends
         assert blame[0][1:] == ends[0]
 
