@@ -95,6 +95,22 @@ def test_questions_at_the_target_are_interpolated_along_the_frontier() -> None:
     assert goals.above_random(rows, "ask_at_retry")
 
 
+def test_the_oracle_is_the_thinned_oracles_curve_when_the_study_ran_it() -> None:
+    # The thinned oracle (0, 0.40) (0.5, 2, 0.70) (1, 3, 1.0): SR 0.64 lies 0.24/0.30 of
+    # the way from 0 to 2 questions: 1.6. The line from the baseline (SR 0.40) to the
+    # oracle's point (3 questions, SR 1): 3 · 0.24/0.60 = 1.2, kept as oracle_line.
+    thinned = [_point(0.0, 0, 0.40, 0.0), _point(0.5, 2, 0.70, 0.0), _point(1.0, 3, 1.0, 0.0)]
+    random = [_point(0.0, 0, 0.40, 0.0), _point(1.0, 8, 0.80, 0.0)]
+    frontier = {"m1": {"random": random, "thinned_oracle": thinned}}
+    test = {"Nq": {"mean": 3.0}, "SR": {"mean": 1.0}}
+    document = {"modules": {"m1": {"oracle": {"test": test}}}, "frontier": frontier}
+    rows = goals.scope_rows(frontier, "m1", "x", document)
+    assert "thinned_oracle" not in rows
+    assert rows["oracle"]["mean"] == pytest.approx(1.6)
+    assert rows["oracle_line"]["mean"] == pytest.approx(1.2)
+    assert goals.best_rule(rows) is None  # references are no candidates
+
+
 def test_the_report_names_each_goal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert goals.main([str(_study(tmp_path))]) == 0
     out = capsys.readouterr().out
