@@ -222,20 +222,23 @@ def urls(sid: str = SID) -> dict[str, str]:
     }
 
 
-def page_context(screen_: dict[str, Any], person: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The context of ``page.html`` for one screen."""
+def page_context(
+    screen_: dict[str, Any], person: dict[str, Any] | None = None, hold_ms: int = 0
+) -> dict[str, Any]:
+    """The context of ``page.html`` for one screen (``hold_ms``: left of the guard window)."""
     return {
         "sid": SID,
         "csrf": CSRF,
         "person": {**PERSON, **(person or {})},
         "screen": screen_,
         "lang": "en",
+        "hold_ms": hold_ms,
         **urls(),
     }
 
 
-def screen_context(screen_: dict[str, Any]) -> dict[str, Any]:
-    """The context of ``screen.html`` (the fragment)."""
+def screen_context(screen_: dict[str, Any], hold_ms: int = 0) -> dict[str, Any]:
+    """The context of ``screen.html`` (the fragment; ``hold_ms``: left of the guard window)."""
     u = urls()
     return {
         "screen": screen_,
@@ -243,6 +246,7 @@ def screen_context(screen_: dict[str, Any]) -> dict[str, Any]:
         "csrf": CSRF,
         "answer_url": u["answer_url"],
         "stop_url": u["stop_url"],
+        "hold_ms": hold_ms,
     }
 
 
@@ -359,6 +363,8 @@ class FakeState:
     posts: list[Post] = field(default_factory=list)
     #: The status answers get (409: the question had changed, as a stale tab's would).
     answer_status: int = 200
+    #: What is left of the guard window after STOP when a page or screen is rendered (ms).
+    hold_ms: int = 0
     #: The screen an answer leads to (default: "working", one version on).
     after_answer: Callable[[dict[str, Any], dict[str, str]], dict[str, Any]] | None = None
     listeners: list[queue.Queue[dict[str, Any]]] = field(default_factory=list)
@@ -419,9 +425,9 @@ class _Handler(BaseHTTPRequestHandler):
         if path == "/plate.png":
             return self._send(200, plate_png(), "image/png")
         if path == f"/s/{SID}":
-            return self._html("page.html", page_context(state.screen, state.person))
+            return self._html("page.html", page_context(state.screen, state.person, state.hold_ms))
         if path == f"/s/{SID}/screen":
-            return self._html("screen.html", screen_context(state.screen))
+            return self._html("screen.html", screen_context(state.screen, state.hold_ms))
         if path == f"/s/{SID}/settings":
             return self._html("settings.html", settings_context(state.person))
         if path == f"/s/{SID}/events":

@@ -16,6 +16,14 @@
   // After STOP no press but STOP is taken for this long (the person's setting; the server
   // refuses answers within it too). Never less than a second, whatever the config says.
   const guardMs = Math.max(1000, Number(config.stop_guard_s) * 1000 || 3000);
+  // A button drawn where another one was takes no press for this long: after STOP, or
+  // after a motion screen that said the robot may still be moving, the next screen's
+  // buttons wait at least this long from the moment they appear (a tap aimed at STOP
+  // must not land on "Try again"). Only safety screens; a normal motion's end is not held.
+  const settleMs = 1000;
+  // The countdown of the guard window is said at its start, when 10 and 5 seconds are
+  // left (of a longer window, and every 10 s above that), and at its end: not every tick.
+  const sayAtSeconds = (left) => left > 0 && left % 5 === 0;
 
   const state = {
     signature: "", // kind|version|question of the screen shown
@@ -29,6 +37,10 @@
     countdownEnd: 0,
     holdUntil: 0, // no press but STOP is taken before this (performance.now())
     holdTimer: 0,
+    holdTick: 0, // the countdown's interval while a note slot shows the seconds left
+    holdSaid: -1, // the seconds left last said in #hold-announce (-1: nothing said yet)
+    kind: "", // the kind of the screen shown (motion, question, …)
+    mayMove: false, // the motion screen shown says the robot may still be moving
   };
 
   const screen = () => document.getElementById("screen");
@@ -53,6 +65,7 @@
   // buttons look held, scanning waits at the first (non-moving) target, and once the
   // window has passed everything starts again from there.
   function hold(ms) {
+    if (!(ms > 0)) return;
     const until = performance.now() + ms;
     if (until <= state.holdUntil) return;
     state.holdUntil = until;
@@ -61,6 +74,11 @@
     showHeld(true);
   }
 
+  const secondsLeft = () => Math.max(0, Math.ceil((state.holdUntil - performance.now()) / 1000));
+
+  // The hold's note slot (screen.html): while held, the seconds left (shown on every tick,
+  // said at sensible times); after, the other line. Only the slot's text changes, never
+  // its size, so nothing under it moves.
   function showHeld(on) {
     const el = screen();
     if (!el) return;
@@ -69,13 +87,54 @@
       if (on) b.setAttribute("aria-disabled", "true");
       else b.removeAttribute("aria-disabled");
     });
-    el.querySelectorAll("[data-hold-ms]").forEach((note) => {
+    const slot = el.querySelector(".hold-slot");
+    window.clearInterval(state.holdTick);
+    state.holdTick = 0;
+    if (!slot) return;
+    slot.querySelectorAll(".hold-note").forEach((note) => {
       note.hidden = !on;
     });
+    slot.querySelectorAll(".hold-over").forEach((note) => {
+      note.hidden = on;
+    });
+    if (on) {
+      tickHold();
+      state.holdTick = window.setInterval(tickHold, 200);
+    } else if (state.holdSaid >= 0) {
+      state.holdSaid = -1;
+      sayHold(slot.dataset.sayOver || "");
+    }
+  }
+
+  function tickHold() {
+    const slot = screen()?.querySelector(".hold-slot");
+    if (!slot) return;
+    const left = secondsLeft();
+    slot.querySelectorAll(".hold-left").forEach((span) => {
+      span.textContent = String(left);
+    });
+    if (left > 0 && left !== state.holdSaid && (state.holdSaid < 0 || sayAtSeconds(left))) {
+      state.holdSaid = left;
+      const words = left === 1 ? "1 second" : `${left} seconds`;
+      sayHold((slot.dataset.sayWait || "").replace("{n}", words));
+    }
+  }
+
+  // The countdown's own polite live region (page.html), apart from the screen's #announce,
+  // and the page's voice when the person has speech on (queued: the question is not cut).
+  function sayHold(text) {
+    const region = document.getElementById("hold-announce");
+    if (region) region.textContent = text;
+    if (config.speech && window.speechSynthesis && text) {
+      const utterance = new SpeechSynthesisUtterance(text);
+      utterance.lang = document.documentElement.lang || "en";
+      window.speechSynthesis.speak(utterance);
+    }
   }
 
   function release() {
     state.holdTimer = 0;
+    state.holdUntil = 0;
     showHeld(false);
     startScan();
   }
@@ -291,6 +350,13 @@
     state.signature = signature;
     state.answered = false;
     if (el.dataset.title) document.title = el.dataset.title;
+    if (isNew) state.holdSaid = -1;
+    // A screen that replaces a motion screen after STOP, or one that said the robot may
+    // still be moving, holds its buttons for at least settleMs from now.
+    const afterUnsafeMotion = state.kind === "motion" && (held() || state.mayMove);
+    state.kind = el.dataset.kind || "";
+    state.mayMove = Boolean(el.querySelector('.layout-motion [role="alert"]'));
+    if (isNew && afterUnsafeMotion && state.kind !== "motion") hold(settleMs);
     if (isNew) {
       state.countdownEnd = 0;
       // A new screen starts at its top (the plate, the question), wherever the last one was left.
