@@ -198,7 +198,8 @@ class Person:
 
     A press within ``repeat_ms`` of the last accepted one is a tremor's double press
     and the page ignores it (default 300 ms), so a person who means two presses leaves
-    that long between them; so does this, and no longer.
+    that long between them; so does this, and no longer. Nor does it press while the
+    page holds its buttons (after STOP, and a second after a safety screen).
     """
 
     def __init__(self, page: Page, repeat_ms: int = 300) -> None:
@@ -215,6 +216,10 @@ class Person:
         wait = self.last + self.gap_s - time.monotonic()
         if wait > 0 and not at_once:
             time.sleep(wait)
+        if not at_once:
+            # Nor while the buttons are held (dimmed): after STOP, and for a second after
+            # the robot moved or stopped, the page takes no press but STOP.
+            self.page.wait_for_function("() => !document.querySelector('#screen .held')")
         self.page.keyboard.press(key)
         self.last = time.monotonic()
 

@@ -2,7 +2,9 @@
 
 One meal visits each kind of screen: the item, another item ("something else"), the
 action, the robot in motion, STOP's Resume/Back question, "did I get it?", the
-continue question and the end; then the settings page and the researcher's page.
+continue question and the end; then the settings page and the researcher's page. It
+runs on the tablet (1180 x 820) and on a phone (320 x 640) at 200 % text, and audits the
+Stopped screen within its guard window and after it.
 axe-core (``axe-playwright-python``) must find no serious or critical violation on
 any of them; a failure lists the screen and the rule ids.
 """
@@ -14,6 +16,8 @@ from collections.abc import Callable
 import pytest
 
 from browser import (
+    SCREEN_TIMEOUT_MS,
+    Browser,
     Locator,
     Meal,
     Page,
@@ -24,6 +28,7 @@ from browser import (
     page_fixture,  # noqa: F401  (a fixture)
     question_kind,
     serve_fixture,  # noqa: F401  (a fixture)
+    settings_form,
     shown,
     wait_kind,
     wait_past,
@@ -90,16 +95,27 @@ def eat_and_audit(page: Page, audit: Audit) -> None:
             audit.check("question:stopped")
             # No press is taken within the window after STOP; then 1 is Back.
             page.wait_for_selector("#screen .hold-note", state="hidden")
+            audit.check("question:stopped (after the window)")
         person.press("Digit1")
         current = wait_past(page, current.question)
     audit.check("ended")
 
 
+#: The screens of the issue: a tablet at the default text, a phone at the largest.
+SIZES = {"tablet": (1180, 820, "125"), "phone": (320, 640, "200")}
+
+
+@pytest.mark.parametrize("size", list(SIZES))
 def test_axe_finds_no_serious_violation_on_any_screen_of_a_meal(
-    page: Page, serve: Callable[..., Meal]
+    chromium: Browser, serve: Callable[..., Meal], size: str
 ) -> None:
+    width, height, text = SIZES[size]
     meal = serve("--motion-seconds", "3")
+    context = chromium.new_context(viewport={"width": width, "height": height})
+    context.set_default_timeout(SCREEN_TIMEOUT_MS)
+    page = context.new_page()
     page.goto(meal.url)
+    settings_form(page, meal, text_size=text)
     audit = Audit(page)
     eat_and_audit(page, audit)
     page.goto(f"{meal.url}/settings")
@@ -114,6 +130,7 @@ def test_axe_finds_no_serious_violation_on_any_screen_of_a_meal(
         "question:action",
         "motion",
         "question:stopped",
+        "question:stopped (after the window)",
         "question:confirm",
         "question:continue",
         "ended",
@@ -121,6 +138,7 @@ def test_axe_finds_no_serious_violation_on_any_screen_of_a_meal(
         "researcher",
     }
     assert expected <= set(audit.screens), audit.screens
+    context.close()
     assert audit.found == {}, audit.found
 
 

@@ -13,7 +13,9 @@ at both sizes, and each must hold:
 - the question's first answer wholly in view;
 - no word broken inside (a word's characters on two lines), and the styles that say
   so: ``overflow-wrap: normal``, ``word-break: normal``, ``hyphens: manual``;
-- no page wider than the screen (``scrollWidth`` ≤ the viewport's width).
+- no page wider than the screen (``scrollWidth`` ≤ the viewport's width);
+- no serious or critical axe-core violation (the screens a meal reaches are audited in
+  ``test_web_browser_axe.py`` too; these add the notes and "Reconnecting…").
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ import pytest
 
 from browser import Browser, Page, chromium_fixture  # noqa: F401  (a fixture)
 from web_samples import MOTION, PLATE, SCREENS, STOPPED, FakeServer, screen
+
+pytest.importorskip("axe_playwright_python", reason="the axe tests need axe-playwright-python")
+# axe-playwright-python ships no type information.
+from axe_playwright_python.sync_playwright import Axe  # type: ignore[import-untyped]
 
 pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 
@@ -105,6 +111,12 @@ def sized(chromium: Browser, width: int, height: int) -> Iterator[Page]:
         context.close()
 
 
+def serious(page: Page) -> list[str]:
+    """The ids of axe-core's serious and critical violations on the page as it is now."""
+    violations = Axe().run(page).response["violations"]
+    return sorted(v["id"] for v in violations if v.get("impact") in ("serious", "critical"))
+
+
 def problems(found: dict[str, Any]) -> list[str]:
     """What is wrong with a measured page (see MEASURE), in words; [] when nothing."""
     wrong = []
@@ -138,16 +150,17 @@ def test_every_screen_fits_without_breaking_a_word(
                 server.state.hold_ms = hold_ms
                 page.goto(server.url)
                 page.wait_for_selector("#screen", state="attached")
-                wrong = problems(page.evaluate(MEASURE))
+                wrong = problems(page.evaluate(MEASURE)) + [f"axe: {v}" for v in serious(page)]
                 if shown["kind"] == "motion":
                     # The page loses its server for a moment: "Reconnecting…" over the top.
                     page.evaluate("document.body.dispatchEvent(new CustomEvent('htmx:sseError'))")
                     page.wait_for_selector("#connection", state="visible")
                     wrong += [f"reconnecting: {w}" for w in problems(page.evaluate(MEASURE))]
+                    wrong += [f"reconnecting: axe: {v}" for v in serious(page)]
                 if wrong:
                     found[name] = wrong
                 page.goto(f"{server.url}/settings")
-                wrong = problems(page.evaluate(MEASURE))
+                wrong = problems(page.evaluate(MEASURE)) + [f"axe: {v}" for v in serious(page)]
                 if wrong:
                     found["settings"] = wrong
     assert found == {}, found

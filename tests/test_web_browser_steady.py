@@ -309,3 +309,58 @@ def test_the_safety_screens_keep_every_button_in_place(
     print(f"walk: {len(samples)} frames, {len(moved)} moved; shifts {shifts}")
     assert moved == [], (len(moved), moved[:10])
     assert shifts == [], shifts
+
+
+#: Every text the countdown's live region takes, in order (each time it is set).
+HOLD_SAID = """
+(() => {
+  window.__holdSaid = [];
+  document.addEventListener("DOMContentLoaded", () => {
+    const region = document.getElementById("hold-announce");
+    new MutationObserver(() => {
+      if (region.textContent) window.__holdSaid.push(region.textContent);
+    }).observe(region, { childList: true, characterData: true, subtree: true });
+  });
+})();
+"""
+
+
+def test_the_guard_window_counts_down_on_screen_and_in_a_polite_live_region(
+    chromium: Browser, serve: Callable[..., Meal]
+) -> None:
+    view, guard_s = VIEWS[0], 12
+    meal = serve("--motion-seconds", "30")
+    with touch_page(chromium, view) as page:
+        page.add_init_script(HOLD_SAID)
+        page.goto(meal.url)
+        settings_form(page, meal, stop_guard_s=str(guard_s))
+        answer_the_guesses(page, Person(page))
+        stop_by_tap(page)
+        region = page.locator("#hold-announce")
+        assert region.get_attribute("aria-live") == "polite"
+        slot = page.locator("#screen .hold-slot")
+        first_box = slot.bounding_box()
+        seen: list[int] = []
+        while True:
+            # Read at once: whether the countdown shows, its words, and its seconds.
+            showing, text, left = page.eval_on_selector(
+                "#screen .hold-note",
+                "el => [!el.hidden, el.textContent, el.querySelector('.hold-left').textContent]",
+            )
+            if not showing:
+                break
+            assert "Resume can move the robot again in" in text, text
+            seen.append(int(left))
+            # The slot never changes its size or place while the seconds go down.
+            assert slot.bounding_box() == first_box
+            time.sleep(0.5)
+        assert page.locator("#screen .hold-over").inner_text() == "The buttons work again."
+        assert slot.bounding_box() == first_box
+        said = page.evaluate("window.__holdSaid")
+    # Every second is shown, counting down from the window to 1.
+    assert seen == sorted(seen, reverse=True) and seen[0] >= guard_s - 1 and seen[-1] == 1, seen
+    assert set(range(1, guard_s - 1)) <= set(seen), seen
+    # Said at the start, at 10 and 5 seconds left, and at the end: not every second.
+    wait = "Resume can move the robot again in {} seconds."
+    assert said[0] in (wait.format(guard_s), wait.format(guard_s - 1)), said
+    assert said[1:] == [wait.format(10), wait.format(5), "The buttons work again."], said

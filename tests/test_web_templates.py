@@ -224,13 +224,14 @@ def _serious(page: Page) -> list[str]:
     return sorted(v["id"] for v in violations if v["impact"] in ("serious", "critical"))
 
 
+#: Targets on the screen: laid out and seen (the top bar during motion keeps its place unseen).
 _BOXES_JS = """sel => [...document.querySelectorAll(sel)]
-  .filter(e => e.getClientRects().length > 0)
+  .filter(e => e.getClientRects().length > 0 && getComputedStyle(e).visibility === 'visible')
   .map(e => { const r = e.getBoundingClientRect();
     return {text: e.textContent.trim().slice(0, 30), w: r.width, h: r.height}; })"""
 
 _FOCUS_JS = """sel => [...document.querySelectorAll(sel)]
-  .filter(e => e.getClientRects().length > 0)
+  .filter(e => e.getClientRects().length > 0 && getComputedStyle(e).visibility === 'visible')
   .map(e => { e.focus(); const s = getComputedStyle(e);
     return {text: e.textContent.trim().slice(0, 30), outline: parseFloat(s.outlineWidth) || 0,
             style: s.outlineStyle, shadow: s.boxShadow}; })"""

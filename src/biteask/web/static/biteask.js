@@ -16,10 +16,10 @@
   // After STOP no press but STOP is taken for this long (the person's setting; the server
   // refuses answers within it too). Never less than a second, whatever the config says.
   const guardMs = Math.max(1000, Number(config.stop_guard_s) * 1000 || 3000);
-  // A button drawn where another one was takes no press for this long: after STOP, or
-  // after a motion screen that said the robot may still be moving, the next screen's
-  // buttons wait at least this long from the moment they appear (a tap aimed at STOP
-  // must not land on "Try again"). Only safety screens; a normal motion's end is not held.
+  // A button drawn where another one was takes no press for this long: for a second after
+  // a safety screen (data-safety: the robot moving, or stopped) has gone, the buttons of the
+  // screens that follow it take no press (a tap aimed at STOP must not land on "Did I get
+  // it?" or "Try again", nor one aimed at Back on the next question).
   const settleMs = 1000;
   // The countdown of the guard window is said at its start, when 10 and 5 seconds are
   // left (of a longer window, and every 10 s above that), and at its end: not every tick.
@@ -39,8 +39,8 @@
     holdTimer: 0,
     holdTick: 0, // the countdown's interval while a note slot shows the seconds left
     holdSaid: -1, // the seconds left last said in #hold-announce (-1: nothing said yet)
-    kind: "", // the kind of the screen shown (motion, question, …)
-    mayMove: false, // the motion screen shown says the robot may still be moving
+    safety: false, // the screen shown is a safety screen (its main's data-safety)
+    safetyLeftAt: -Infinity, // when a safety screen last gave way to another (performance.now())
   };
 
   const screen = () => document.getElementById("screen");
@@ -351,12 +351,10 @@
     state.answered = false;
     if (el.dataset.title) document.title = el.dataset.title;
     if (isNew) state.holdSaid = -1;
-    // A screen that replaces a motion screen after STOP, or one that said the robot may
-    // still be moving, holds its buttons for at least settleMs from now.
-    const afterUnsafeMotion = state.kind === "motion" && (held() || state.mayMove);
-    state.kind = el.dataset.kind || "";
-    state.mayMove = Boolean(el.querySelector('.layout-motion [role="alert"]'));
-    if (isNew && afterUnsafeMotion && state.kind !== "motion") hold(settleMs);
+    // The screens within settleMs after a safety screen hold their buttons until then.
+    if (isNew && state.safety) state.safetyLeftAt = performance.now();
+    state.safety = el.dataset.safety === "true";
+    if (isNew) hold(state.safetyLeftAt + settleMs - performance.now());
     if (isNew) {
       state.countdownEnd = 0;
       // A new screen starts at its top (the plate, the question), wherever the last one was left.
