@@ -11,7 +11,12 @@ unfinished, a new one resumed from the SQLite log). After every step the invaria
 1. no motion starts within the guard window after a STOP;
 2. at most one goal is active on the arm, ever;
 3. no goal is active while the person's screen shows no STOP (while a server is up);
-4. every answer the page accepted is in the log once, with its value; none refused is.
+4. every answer the page accepted is in the log once, with its value; none refused is;
+5. nothing moves under a finger: with the page's geometry (``safety_geometry.json``, which
+   button Chromium draws under each of a fixed set of points on each form of screen) and its
+   holds (none but STOP within the guard window after STOP, nor for a second after a safety
+   screen has gone), no point shows a button that takes a tap where, within the last second
+   before, a safety screen or one after it drew a different button.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 from biteask.robot.base import AcquisitionStatus
 from biteask.robot.safety import GUARD_S
 from biteask.web.front import NotOffered, StaleAnswer
+from safety_geometry import SETTLE_S, SETTLED_S, form_of, is_safety
+from safety_geometry import load as load_geometry
 from safety_model import Arm, ServerLife
 
 pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
@@ -40,6 +47,8 @@ EXAMPLES = int(os.environ.get("BITEASK_SAFETY_EXAMPLES", "2000"))
 STEPS = 25
 #: Virtual seconds a step may let pass (a stall is the long ones).
 WAITS = (0.05, 0.3, 1.0, 2.5, 6.0)
+#: The page's geometry: each form of screen's button per point (see safety_geometry.py).
+GEOMETRY = load_geometry()
 
 
 def _shm() -> str | None:
@@ -60,6 +69,8 @@ class SafetyMachine(RuleBasedStateMachine):
         self.refused: list[tuple[str, str]] = []
         self.shown: list[str] = []
         self.life: ServerLife | None = None
+        #: The forms of screen the page drew, each from when (virtual s), as seen after a step.
+        self.drawn: list[tuple[float, str]] = []
 
     @initialize()
     def open_meal(self) -> None:
@@ -197,6 +208,39 @@ class SafetyMachine(RuleBasedStateMachine):
     def no_goal_without_stop_on_screen(self) -> None:
         if self.life is not None and self.arm.goals:
             assert self.life.front.screen.kind == "motion", self.life.front.screen
+
+    def _held_until(self) -> float:
+        """Until when the page takes no tap but STOP: the guard window, and the settle rule."""
+        until = max((s + GUARD for s in self.stops), default=-1.0)
+        for (_, form), (left, _) in zip(self.drawn, self.drawn[1:], strict=False):
+            if is_safety(form):
+                until = max(until, left + SETTLE_S)
+        return until
+
+    @invariant()
+    def nothing_moves_under_a_finger(self) -> None:
+        life = self.life
+        if life is None:
+            return
+        now = life.loop.time()
+        held = any(s <= now < s + GUARD for s in self.stops)
+        form = form_of(life.front.screen, held)
+        if not self.drawn or self.drawn[-1][1] != form:
+            self.drawn.append((now, form))
+        if now < self._held_until():
+            return
+        # The safety forms drawn within the last second (each until the next one came).
+        ends = [start for start, _ in self.drawn[1:]] + [now]
+        recent = [
+            f
+            for (_, f), end in zip(self.drawn, ends, strict=True)
+            if end > now - SETTLED_S and is_safety(f)
+        ]
+        for point, button in enumerate(GEOMETRY[form]):
+            if button in ("", "stop"):
+                continue  # no button, or STOP: a tap there stops the robot
+            was = {GEOMETRY[f][point] for f in recent} - {"", button}
+            assert not was, f"{button} at point {point} of {form}, where {was} was ({recent})"
 
     @invariant()
     def every_accepted_answer_is_applied_once(self) -> None:

@@ -27,6 +27,7 @@ Stopped in and after the window, the page's "Reconnecting…" and the robot's
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -35,6 +36,7 @@ from typing import Any
 
 import pytest
 
+import safety_geometry
 from browser import (
     INIT_SCRIPT,
     SCREEN_TIMEOUT_MS,
@@ -51,6 +53,7 @@ from browser import (
     wait_past,
 )
 from browser_ways import answer_the_guesses, middle
+from web_samples import MOTION, PLATE, SCREENS, FakeServer, screen
 
 pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 
@@ -75,6 +78,7 @@ class View:
 VIEWS = (View("tablet", 1180, 820, "125"), View("phone", 320, 640, "200"))
 VIEW_IDS = [v.name for v in VIEWS]
 STOPPED = "bite-1/t-1/robot/stopped"
+MAY_MOVE = "The robot may still be moving. I am stopping it."
 
 #: Installs the recorder: every frame, the button under each grid point (its id or value;
 #: "held:" in front when it takes no press now), and every layout-shift entry.
@@ -364,3 +368,50 @@ def test_the_guard_window_counts_down_on_screen_and_in_a_polite_live_region(
     wait = "Resume can move the robot again in {} seconds."
     assert said[0] in (wait.format(guard_s), wait.format(guard_s - 1)), said
     assert said[1:] == [wait.format(10), wait.format(5), "The buttons work again."], said
+
+
+def geometry_forms() -> dict[str, tuple[dict[str, Any], int]]:
+    """Each form of :mod:`safety_geometry`: its sample screen and hold_ms when rendered."""
+    moving = screen("motion", 5, motion={**MOTION, "note": MAY_MOVE}, plate=PLATE)
+    return {
+        "motion": (SCREENS["motion"], 0),
+        "motion:may-move": (moving, 0),
+        "question:label": (SCREENS["label-question"], 0),
+        "question:action": (SCREENS["action-question"], 0),
+        "question:confirm": (SCREENS["confirm-question"], 0),
+        "question:retry": (SCREENS["retry-question"], 0),
+        "question:continue": (SCREENS["continue-question"], 0),
+        "question:stopped": (SCREENS["stopped-question"], 0),
+        "question:stopped:held": (SCREENS["stopped-question"], 30_000),
+        "working": (SCREENS["working"], 0),
+        "ended": (SCREENS["ended"], 0),
+    }
+
+
+def test_the_state_machines_geometry_is_the_pages(chromium: Browser) -> None:
+    drawn: dict[str, list[str]] = {}
+    context = chromium.new_context(
+        viewport={"width": safety_geometry.WIDTH, "height": safety_geometry.HEIGHT}
+    )
+    try:
+        page = context.new_page()
+        for form, (shown, hold_ms) in geometry_forms().items():
+            with FakeServer(shown, {"text_size": safety_geometry.TEXT_SIZE}) as server:
+                server.state.hold_ms = hold_ms
+                page.goto(server.url)
+                page.wait_for_selector("#screen", state="attached")
+                points = [list(p) for p in safety_geometry.points()]
+                drawn[form] = [str(r) for r in page.evaluate(safety_geometry.ROLES_JS, points)]
+    finally:
+        context.close()
+    if os.environ.get("BITEASK_WRITE_GEOMETRY") == "1":
+        safety_geometry.write(drawn)
+    table = safety_geometry.load()
+    assert set(table) == set(drawn), (sorted(table), sorted(drawn))
+    changed = {
+        form: [i for i, (a, b) in enumerate(zip(roles, table[form], strict=True)) if a != b]
+        for form, roles in drawn.items()
+    }
+    assert all(not c for c in changed.values()), f"the page is not the table: {changed}"
+    # The Stopped screen has one geometry within its guard window and after it.
+    assert table["question:stopped:held"] == table["question:stopped"]
