@@ -65,9 +65,15 @@ def write(forms: dict[str, list[str]]) -> None:
     TABLE.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
 
 
+#: The questions about the food and the pace; every other question is a safety screen.
+FOOD_AND_PACE = ("label", "action", "confirm", "continue")
+
+
 def is_safety(form: str) -> bool:
-    """Whether a form is a safety screen (the robot moving, or stopped): data-safety."""
-    return form.startswith(("motion", "question:stopped"))
+    """Whether a form is a safety screen (screen.html's data-safety): the robot moving, or
+    any question not about the food or the pace (Stopped, "Try again?")."""
+    kind = form.split(":")
+    return kind[0] == "motion" or (kind[0] == "question" and kind[1] not in FOOD_AND_PACE)
 
 
 def form_of(screen: Screen, held: bool) -> str:
