@@ -71,6 +71,10 @@ class SafetyMachine(RuleBasedStateMachine):
         self.life: ServerLife | None = None
         #: The forms of screen the page drew, each from when (virtual s), as seen after a step.
         self.drawn: list[tuple[float, str]] = []
+        #: When a safety screen last gave way to another screen (not to itself after its
+        #: guard window: the same screen, its buttons no longer held).
+        self.safety_left = -1.0
+        self.screen_key: tuple[int, int] | None = None
 
     @initialize()
     def open_meal(self) -> None:
@@ -211,11 +215,7 @@ class SafetyMachine(RuleBasedStateMachine):
 
     def _held_until(self) -> float:
         """Until when the page takes no tap but STOP: the guard window, and the settle rule."""
-        until = max((s + GUARD for s in self.stops), default=-1.0)
-        for (_, form), (left, _) in zip(self.drawn, self.drawn[1:], strict=False):
-            if is_safety(form):
-                until = max(until, left + SETTLE_S)
-        return until
+        return max([s + GUARD for s in self.stops] + [self.safety_left + SETTLE_S])
 
     @invariant()
     def nothing_moves_under_a_finger(self) -> None:
@@ -225,6 +225,10 @@ class SafetyMachine(RuleBasedStateMachine):
         now = life.loop.time()
         held = any(s <= now < s + GUARD for s in self.stops)
         form = form_of(life.front.screen, held)
+        key = (id(life.front), life.front.screen.version)
+        if self.screen_key is not None and key != self.screen_key and is_safety(self.drawn[-1][1]):
+            self.safety_left = now  # the page's settle rule starts (biteask.js, settleMs)
+        self.screen_key = key
         if not self.drawn or self.drawn[-1][1] != form:
             self.drawn.append((now, form))
         if now < self._held_until():
@@ -263,3 +267,25 @@ SafetyMachine.TestCase.settings = settings(
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 class TestSafetyModel(SafetyMachine.TestCase):  # type: ignore[misc,valid-type]
     """The state machine, run by pytest."""
+
+
+def test_a_stop_in_motion_keeps_every_button_in_place_through_the_window() -> None:
+    """The fifth invariant on the path the issue found: the guesses, STOP mid-motion, the
+    Stopped screen within its window, and after it (the random meals reach it rarely)."""
+    machine = SafetyMachine()
+    try:
+        machine.open_meal()
+        for _ in range(10):
+            if machine.life is not None and machine.life.front.screen.kind == "motion":
+                break
+            machine.answer(pick=0, double=False)
+            machine.nothing_moves_under_a_finger()
+        assert machine.life is not None and machine.life.front.screen.kind == "motion"
+        machine.stop(double=False)
+        for seconds in (0.05, 0.3, 1.0, GUARD, 0.3, 1.0):
+            machine.time_passes(seconds)
+            machine.nothing_moves_under_a_finger()
+        forms = [form for _, form in machine.drawn]
+        assert forms[-2:] == ["question:stopped:held", "question:stopped"], forms
+    finally:
+        machine.teardown()
