@@ -21,8 +21,8 @@
   // screens that follow it take no press (a tap aimed at STOP must not land on "Did I get
   // it?" or "Try again", nor one aimed at Back on the next question).
   const settleMs = 1000;
-  // The countdown of the guard window is said at its start, when 10 and 5 seconds are
-  // left (of a longer window, and every 10 s above that), and at its end: not every tick.
+  // The countdown of the guard window is said at its start, whenever a multiple of 5 s is
+  // left (10 and 5 of a 12 s window) and at its end: not every second, nor every tick.
   const sayAtSeconds = (left) => left > 0 && left % 5 === 0;
 
   const state = {
