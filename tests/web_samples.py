@@ -193,6 +193,18 @@ CONTINUE = _question(
     auto_continue_s=10.0,
 )
 MOTION = {"food": "strawberry", "action": "skewer", "text": "I am going to skewer the strawberry."}
+#: The robot stayed out of reach while it may move (views.py's words, web/front.py's kind).
+UNREACHABLE_Q = _question(
+    "bite-1/attempt-1/unreachable-1",
+    "unreachable",
+    "The robot cannot be reached. If it moves, use the robot's own emergency stop.",
+    _choices(("Look for the robot again", "retry", "retry")),
+    controls=[{"key": "q", "value": "stop", "text": "End the meal", "icon": "stop"}],
+)
+UNREACHABLE = {
+    "text": UNREACHABLE_Q["text"],
+    "help": "STOP still works here. You can end the meal.",
+}
 
 #: Every screen the person can see, by the name its screenshots carry.
 SCREENS: dict[str, dict[str, Any]] = {
@@ -203,6 +215,7 @@ SCREENS: dict[str, dict[str, Any]] = {
     "stopped-question": screen("question", 7, question=STOPPED, plate=PLATE),
     "continue-question": screen("question", 8, question=CONTINUE, message=None),
     "motion": screen("motion", 5, motion=MOTION, plate=PLATE),
+    "unreachable": screen("unreachable", 10, question=UNREACHABLE_Q, unreachable=UNREACHABLE),
     "working": screen("working", 2, message="Got it."),
     "ended": screen("ended", 12, ended={"text": "The meal has ended. Thank you."}),
 }

@@ -188,7 +188,8 @@
   const switchModality = () => (config.scan === "auto" ? "switch-auto" : "switch-step");
 
   function onEscape(el) {
-    if (el.dataset.kind === "motion") {
+    // Where the robot may be moving (in motion, or out of reach), Escape is STOP.
+    if (el.dataset.kind === "motion" || el.dataset.kind === "unreachable") {
       const stop = document.getElementById("stop");
       if (stop && accept(true)) press(stop, "keyboard");
       return;
