@@ -51,7 +51,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-TARGETS: dict[str, float] = {"m1": 0.64, "m2": 0.58, "end_to_end": 0.50}
+from biteask.study.targets import TARGETS, questions_at
+
 REFERENCES = ("random", "oracle")
 #: Not candidates for "the best biteask rule".
 NOT_CANDIDATES = {"random", "oracle", "baseline", "always"}
@@ -77,33 +78,6 @@ def _mean(summary: Any, where: str) -> float:
         return float(summary["mean"])
     except (TypeError, KeyError, ValueError):
         raise GoalsInputError(f"{where}: needs a summary with a numeric 'mean'") from None
-
-
-def questions_at(
-    points: Sequence[dict[str, Any]], target: float, key: str = "mean"
-) -> float | None:
-    """Questions (their ``key``: mean, ci_low, ci_high) where mean SR first reaches ``target``.
-
-    >>> curve = ((0, 0.4), (4, 0.6), (8, 0.8))
-    >>> pts = [{"questions": {"mean": q}, "sr": {"mean": s}} for q, s in curve]
-    >>> round(questions_at(pts, 0.7), 6)
-    6.0
-    >>> questions_at(pts, 0.9) is None
-    True
-    """
-    ordered = sorted(points, key=lambda p: float(p["questions"]["mean"]))
-    previous: tuple[float, float] | None = None
-    for point in ordered:
-        if point["questions"].get(key) is None:
-            return None  # one seed: no CI of the mean
-        q, sr = float(point["questions"][key]), float(point["sr"]["mean"])
-        if sr >= target:
-            if previous is None or sr == previous[1]:
-                return q
-            q0, sr0 = previous
-            return q0 + (q - q0) * (target - sr0) / (sr - sr0)
-        previous = (q, sr)
-    return None
 
 
 def sr_at(points: Sequence[dict[str, Any]], questions: float) -> float | None:

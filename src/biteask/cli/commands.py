@@ -325,12 +325,13 @@ def metrics(
 def _register_commands() -> None:
     # Imported here, not at the top: these modules use helpers of this one.
     from biteask.cli import export as live_export
-    from biteask.cli import fit, record, report, serve, study
+    from biteask.cli import family, fit, record, report, serve, study
     from biteask.cli import session as live_session
 
     study.register(app)
     report.register(app)
     fit.register(app)
+    family.register(app)
     record.register(app)
     live_session.register(app)
     live_export.register(app)

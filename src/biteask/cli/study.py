@@ -60,6 +60,7 @@ from biteask.cli.common import (
     protocol_config,
     run_alone,
 )
+from biteask.cli.family import Finish, family_profiles
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
@@ -108,7 +109,8 @@ StudySimProfileOption = Annotated[
     typer.Option(
         "--sim-profile",
         help=f"Simulator profile: a built-in name ({', '.join(BUILTIN_PROFILES)}; default "
-        "paper) or a TOML file; several, comma-separated, run side by side.",
+        "paper) or a TOML file; several, comma-separated, run side by side; family:N "
+        "(or family:PATH.toml:N) draws N profiles of a family and runs them all.",
     ),
 ]
 WorkersOption = Annotated[
@@ -326,6 +328,12 @@ def run_study(options: StudyOptions) -> None:
     under ``profiles/<name>/`` and the top-level files put them side by side
     (:mod:`biteask.study.profiles`).
     """
+    family = guard(
+        lambda: family_profiles(options.sim_profile, options.out, options.foods, options.backend)
+    )
+    if family is not None:
+        _run_profiles(options, family.paths, family.finish)
+        return
     profiles = guard(options.profile_list)
     if len(profiles) > 1:
         _run_profiles(options, profiles)
@@ -339,8 +347,12 @@ def run_study(options: StudyOptions) -> None:
     )
 
 
-def _run_profiles(options: StudyOptions, profiles: list[str]) -> None:
-    """One study per profile under ``profiles/<name>/``, then the side-by-side files."""
+def _run_profiles(options: StudyOptions, profiles: list[str], finish: Finish | None = None) -> None:
+    """One study per profile under ``profiles/<name>/``, then the side-by-side files.
+
+    ``finish`` (a family, :mod:`biteask.cli.family`) adds to the combined document
+    and study.md.
+    """
     started = time.perf_counter()
     out = guard(lambda: check_output_dir(options.out, "--out"))
     catalog = guard(lambda: load_catalog(options.foods))
@@ -355,10 +367,13 @@ def _run_profiles(options: StudyOptions, profiles: list[str]) -> None:
         sub = replace(options, sim_profile=value, out=out / PROFILES_FOLDER / name)
         documents[name], _, count, over = _run_one(sub)
     descriptions = {named[v]: p.description for v, p in loaded.items()}
-    combined = combine_profiles(documents, descriptions)
+    combined, extra = combine_profiles(documents, descriptions), ""
+    if finish is not None:
+        combined, extra = finish(combined)
+    markdown = profiles_markdown(combined) + (f"\n{extra}" if extra else "")
     try:
         (out / "study.json").write_text(study_json(combined), encoding="utf-8")
-        (out / "study.md").write_text(profiles_markdown(combined), encoding="utf-8")
+        (out / "study.md").write_text(markdown, encoding="utf-8")
     except OSError as exc:
         fail(f"--out: cannot write the study to {exc.filename or out} ({exc.strerror})")
     for name, document in documents.items():

@@ -159,6 +159,12 @@ def load_simulator_profile(
     builtin = _builtin_file(path)
     if builtin is None:
         file_path = Path(path or "")
+        if not file_path.is_file() and str(path).startswith("family:"):
+            raise BiteaskInputError(
+                "--sim-profile",
+                f"{str(path)!r} is several profiles: run them with `biteask study "
+                f"--sim-profile {path}` (or write one with `biteask simulator-profile`)",
+            )
         if not file_path.is_file():
             names = ", ".join(BUILTIN_PROFILES)
             raise BiteaskInputError(
