@@ -173,25 +173,33 @@ def test_a_small_family_study(tmp_path: Path) -> None:
     assert (out / "profiles" / "family-1.toml").is_file()
     family = doc["family"]
     assert family["name"] == "default" and family["targets"]["m1"] == 0.64
-    ratios = {}
+    ratios: dict[tuple[str, str, str], float | None] = {}
     for name in ("family-0", "family-1"):
         drawn = family["profiles"][name]
         assert drawn["parameters"] == _expected(int(name[-1]))
         for scope in ("m1", "m2", "end_to_end"):
-            cell = drawn[scope]["rule_2"]
-            assert set(cell) == {"questions", "random_questions", "ratio"}
-            if cell["ratio"] is not None:
-                assert cell["ratio"] == pytest.approx(
-                    cell["questions"] / cell["random_questions"], abs=1e-5
-                )
-            ratios[(name, scope)] = cell["ratio"]
+            random = doc["profiles"][name]["frontier"][scope]["random"]
+            ends = {p["knob"]: p["sr"]["mean"] for p in random}
+            halfway = ends[0.0] + 0.5 * (ends[1.0] - ends[0.0])
+            assert drawn["halfway_targets"][scope] == pytest.approx(halfway, abs=1e-6)
+            for kind, cell in (("fixed", drawn[scope]["rule_2"]),
+                               ("halfway", drawn[scope]["rule_2"]["halfway"])):  # fmt: skip
+                assert {"questions", "random_questions", "ratio"} <= set(cell)
+                if cell["ratio"] is not None:
+                    assert cell["ratio"] == pytest.approx(
+                        cell["questions"] / cell["random_questions"], abs=1e-5
+                    )
+                ratios[(name, scope, kind)] = cell["ratio"]
     for scope in ("m1", "m2", "end_to_end"):
-        worst = family["worst"][scope]["rule_2"]
-        reached = {n: r for (n, s), r in ratios.items() if s == scope and r is not None}
-        if reached:
-            assert worst["ratio"] == max(reached.values())
-            assert reached[worst["profile"]] == worst["ratio"]
-        assert worst["unreached"] == [n for (n, s), r in ratios.items() if s == scope and r is None]
+        for kind in ("fixed", "halfway"):
+            worst = family["worst"][scope]["rule_2"]
+            worst = worst if kind == "fixed" else worst["halfway"]
+            mine = {n: r for (n, s, k), r in ratios.items() if s == scope and k == kind}
+            reached = {n: r for n, r in mine.items() if r is not None}
+            if reached:
+                assert worst["ratio"] == max(reached.values())
+                assert reached[worst["profile"]] == worst["ratio"]
+            assert list(worst["no_ratio"]) == [n for n, r in mine.items() if r is None]
     assert "## Family default: worst ratio to random" in (out / "study.md").read_text("utf-8")
 
 
