@@ -141,7 +141,7 @@ def test_a_users_family_and_its_centre(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "field `centre`" in result.output, result.output
 
 
-@pytest.mark.parametrize("value", ["family:0", "family:x", "family:default:"])
+@pytest.mark.parametrize("value", ["family:0", "family:x", "family:default:", "family:2,paper"])
 def test_bad_counts(tmp_path: Path, value: str) -> None:
     result = CliRunner().invoke(
         app, ["study", "--seeds", "1", "--out", str(tmp_path / "s"), "--sim-profile", value]
@@ -215,3 +215,13 @@ def test_the_study_app_alone_takes_a_family() -> None:
     register(alone)
     result = CliRunner().invoke(alone, ["study", "--help"])
     assert "family:N" in result.output
+
+
+def test_the_option_names_a_family_and_a_count() -> None:
+    from biteask.backends.simulated.family import parse_family_option
+
+    assert parse_family_option("family:4") == ("default", 4)
+    assert parse_family_option("family:default:4") == ("default", 4)
+    assert parse_family_option("family:my/wide.toml:20") == ("my/wide.toml", 20)
+    assert parse_family_option("paper") is None
+    assert parse_family_option("family.toml") is None
