@@ -266,3 +266,31 @@ def test_a_link_lost_as_the_goal_goes_out_fails_the_goal_instead_of_waiting_for_
     finally:
         robot.close()
     assert "AcquireFood" in robot._orphans  # the next cancel goes to it first
+
+
+def test_a_service_call_on_a_link_that_drops_fails_at_once_not_after_its_timeout(
+    server: RosbridgeLoopback, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A settle's look asks rosapi; if the link drops before the answer, none will come. The
+    # look waited its whole service timeout (10 s), and two such looks used up the settle's
+    # 12 s: the page said "unreachable" although the robot was back. Here the call is lost
+    # (the link dies as it goes out) and the drop follows 0.2 s later.
+    import roslibpy
+
+    robot = robot_on(server)
+    monkeypatch.setattr(roslibpy.Service, "call", lambda self, *args, **kwargs: None)
+
+    async def go() -> tuple[str, float]:
+        await robot._connection()
+        asyncio.get_running_loop().call_later(0.2, robot._connection_lost)
+        started = time.monotonic()
+        with pytest.raises(RobotDisconnected) as raised:
+            await robot._reply(robot._call("/rosapi/action_servers", "x", {}), "rosapi")
+        return str(raised.value), time.monotonic() - started
+
+    try:
+        problem, took = asyncio.run(go())
+    finally:
+        robot.close()
+    assert "closed the connection" in problem
+    assert took < QUICK_S

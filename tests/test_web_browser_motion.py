@@ -8,8 +8,8 @@ time to act while it moves; each stop must show in the log within about a second
 The dropped link runs against the loopback rosbridge robot (ada_feeding's names,
 the goal held), once per way of pressing (touch, Enter, auto-scan, step-scan):
 STOP pressed while the link is down stays on screen, the cancel is the first
-message of the new link, and "Try again", pressed that way, sends the only
-other goal, after the cancel, never beside the first.
+message of the new link, and once the robot is back the person sees Stopped with
+Back first (pressed that way, it sends no goal), not "Try again?".
 """
 
 from __future__ import annotations
@@ -167,23 +167,24 @@ def test_a_dropped_robot_link_keeps_stop_until_every_goal_is_cancelled(
         assert shown(page).kind == "motion"
         assert robot.active("AcquireFood") != []
         robot.refusing = False
-        retry = wait_kind(page, "question", timeout=30_000)
-        assert question_kind(page) == "retry" and retry.heading.endswith("Try again?")
-        # "Try again" came once the robot had no goal, after one cancel of every goal, which
-        # was the first message of the new link; one AcquireFood goal was ever sent.
+        stopped = wait_kind(page, "question", timeout=30_000)
+        # STOP was pressed while the robot was away: once it is back the person sees Stopped,
+        # with Back first, not "Try again?" (which would send the goal again).
+        assert question_kind(page) == "stopped", stopped.heading
+        assert choice_values(page)[0] == "back"
+        # Stopped came once the robot had no goal, after one cancel of every goal, which was
+        # the first message of the new link; one AcquireFood goal was ever sent.
         assert robot.active("AcquireFood") == []
         assert robot.first_messages[-1]["service"] == "AcquireFood/_action/cancel_goal"
         assert robot.goals_and_cancels("AcquireFood")[0] == "goal"
         assert robot.goals_and_cancels("AcquireFood").count("goal") == 1
-        robot.actions["AcquireFood"].hold = False
-        # "Try again" is first (focused, lit): one press, the person's way, after the window.
+        # Back is first (focused, lit): one press, the person's way, after the window.
         wait_released(page)
         press_first(page, way)
-        meal.wait_for(lambda: meal.find("bite-1/t-1/robot/robot"), timeout=30)
-        answer = answers(meal)["bite-1/t-1/robot/error-1/retry"]
-        assert (answer["value"], answer["modality"]) == ("retry", way.modality)
+        wait_past(page, stopped.question)
+        back = answers(meal)[stopped.question]
+        assert (back["value"], back["modality"]) == ("back", way.modality)
         assert len(meal.wait_for(lambda: meal.events("stop_pressed"), timeout=30)) == 1
-        # The second goal went out after the cancels, and never beside the first.
-        came = robot.goals_and_cancels("AcquireFood")
-        assert came[-1] == "goal" and came.count("goal") == 2, came
+        # Back sends nothing: the first goal is still the only one, never two at once.
+        assert robot.goals_and_cancels("AcquireFood").count("goal") == 1
         assert robot.most_active == 1

@@ -127,6 +127,8 @@ class RosbridgeRobot:
         self._unknown = True  # made after a crash? the first cancel cancels all goals
         self._connects = 0  # links opened (roslibpy reopens a dropped one by itself)
         self._drops = 0  # links lost: a goal sent across a drop is failed, not awaited for ever
+        #: Service calls not answered yet: a drop fails them (their answer cannot come).
+        self._calls: set[Reply] = set()
         self._stopped = 0  # bumped by cancel(): an acquisition started before it ends
         self._topic: Any = None
         self._frame_waiters: list[asyncio.Future[Values]] = []
@@ -175,9 +177,17 @@ class RosbridgeRobot:
             if not reply.done():
                 reply.set_result(None)
 
+        drops = self._drops
+        self._calls.add(reply)
+        reply.add_done_callback(self._calls.discard)
         service = self._roslibpy.Service(self._ros, name, service_type)
         service.call(self._roslibpy.ServiceRequest(request), answered, failed)
+        if self._drops != drops:  # lost before it was sent: _connection_lost may have missed it
+            _fail_call(reply, self._link_lost())
         return reply
+
+    def _link_lost(self) -> RobotDisconnected:
+        return RobotDisconnected(f"rosbridge at {self.address} closed the connection")
 
     async def _reply(self, reply: Reply, what: str) -> Values | None:
         try:
@@ -195,7 +205,11 @@ class RosbridgeRobot:
         self._orphans.update(goal.client.name for goal in goals)
         if loop is None:
             return
-        problem = RobotDisconnected(f"rosbridge at {self.address} closed the connection")
+        problem = self._link_lost()
+        # A call sent on the lost link is never answered: a settle's look fails now and the
+        # next one goes out on the new link, rather than waiting its service timeout.
+        for call in list(self._calls):
+            _fail_call(call, problem)
         waiting = [goal.done for goal in goals] + list(self._frame_waiters)
         with contextlib.suppress(RuntimeError):  # the session's loop has already ended
             for future in waiting:
@@ -262,7 +276,7 @@ class RosbridgeRobot:
             # The link dropped (on roslibpy's thread) between the send and the line above, so
             # _connection_lost did not see this goal: it may be moving, and no result will come.
             self._orphans.add(name)
-            _fail(done, RobotDisconnected(f"rosbridge at {self.address} closed the connection"))
+            _fail(done, self._link_lost())
         self._unknown = False
         if attempt is not None:
             attempt.sent()
@@ -443,3 +457,9 @@ def _settle(future: asyncio.Future[Any], value: Any) -> None:
 def _fail(future: asyncio.Future[Any], problem: BaseException) -> None:
     if not future.done():
         future.set_exception(problem)
+
+
+def _fail_call(reply: Reply, problem: BaseException) -> None:
+    # From any thread: concurrent futures are thread-safe; one answered meanwhile stays.
+    with contextlib.suppress(concurrent.futures.InvalidStateError):
+        reply.set_exception(problem)
