@@ -16,20 +16,7 @@ pytest.importorskip("fastapi")
 
 from biteask.live.session_data import SessionSettings
 from biteask.web.hub import HubSettings, SessionHub
-
-SHORT = """
-from biteask.rules import Rule, Verdicts
-
-
-class Short(Rule):
-    name = "short"
-    title = "SHORT"
-    colour = "tab:red"
-
-    def decide_many(self, features, workload):
-        # One row too few.
-        return Verdicts(features.c_star[1:] < 60.0, self.common(workload[1:]))
-"""
+from test_rule_runtime import SHORT  # a rule whose verdicts have one row too few
 
 
 def test_a_bad_rule_ends_the_meal_with_a_plain_screen_and_a_logged_fault(tmp_path: Path) -> None:
