@@ -167,6 +167,15 @@ def test_a_dropped_robot_link_keeps_stop_until_every_goal_is_cancelled(
         assert shown(page).kind == "motion"
         assert robot.active("AcquireFood") != []
         robot.refusing = False
+        # roslibpy's reconnect backs off (1 s, 2.7 s, 7.4 s…): on a busy machine the link may
+        # come back after the settle gave up (12 s), and the robot-unreachable screen came
+        # first. Its "Look for the robot again" only looks (and cancels); then Stopped.
+        page.wait_for_selector(
+            "#screen[data-kind=question], #screen[data-kind=unreachable]", timeout=30_000
+        )
+        if shown(page).kind == "unreachable":
+            wait_released(page)
+            page.locator('#screen button.choice[value="retry"]').click()
         stopped = wait_kind(page, "question", timeout=30_000)
         # STOP was pressed while the robot was away: once it is back the person sees Stopped,
         # with Back first, not "Try again?" (which would send the goal again).
