@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import TYPE_CHECKING, Literal, get_args
 
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
 from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
+from biteask.operating.settings import OperatingSettings
 from biteask.protocol.simulation import (
     DETECTION_CHUNK,
     DecisionTable,
@@ -24,6 +25,9 @@ from biteask.protocol.simulation import (
 from biteask.rules import PAPER_RULES, AlphaSchedule, Rule, resolve_rule, tags_of
 from biteask.rules.conformal import DEFAULT_ALPHA
 from biteask.spec import MODULES, Module, Scope, Split, check_pipeline
+
+if TYPE_CHECKING:  # the operating phase reads this module
+    from biteask.protocol.operating import OperatingResult
 
 #: The paper's ε grid: 0.05 to 0.50 in steps of 0.05.
 EPSILON_GRID: tuple[float, ...] = tuple(round(0.05 * k, 2) for k in range(1, 11))
@@ -72,6 +76,8 @@ class ProtocolConfig:
     again, the answer is used instead (:mod:`biteask.protocol.answer_memory`).
     ``frontier``: also run every rule with a knob at every value of its grid
     on the test dishes (:mod:`biteask.protocol.frontier`; no tables).
+    ``operating``: targets and methods of operating points chosen without the
+    test dishes (:mod:`biteask.protocol.operating`; simulator only).
     """
 
     rules: tuple[str, ...]
@@ -88,6 +94,7 @@ class ProtocolConfig:
     memory: bool
     frontier: bool
     modules: tuple[Module, ...]
+    operating: OperatingSettings | None
 
     def __init__(
         self,
@@ -105,6 +112,7 @@ class ProtocolConfig:
         memory: bool = False,
         frontier: bool = False,
         modules: tuple[Module, ...] = MODULES,
+        operating: OperatingSettings | None = None,
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -129,6 +137,7 @@ class ProtocolConfig:
             memory=memory,
             frontier=frontier,
             modules=tuple(modules),
+            operating=operating,
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -261,6 +270,8 @@ class ProtocolResult:
     frontier: dict[tuple[Scope, str], tuple[tuple[float, float, float], ...]] = field(
         default_factory=dict
     )
+    #: Operating points chosen without the test dishes (``config.operating`` only).
+    operating: OperatingResult | None = None
 
     def confusion(self, module: Module | str, rule: str, split: Split | str) -> Confusion:
         """The result of ``rule`` on ``module`` and ``split``, at its best ε."""
@@ -297,6 +308,7 @@ class Tally:
     frontier_end_to_end: dict[str, list[tuple[float, EndToEndOutcome]]] = field(
         default_factory=dict
     )
+    operating: OperatingResult | None = None
 
 
 def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") -> SweepPoint:

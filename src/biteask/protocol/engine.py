@@ -187,6 +187,8 @@ class _Lockstep:
         #: Where a bite rule decides the first module and the one after it (rules with
         #: ``plans_bite``), it does so here.
         self.plan = BitePlan(runs, self.memory, self.n_runs * self.n_dishes)
+        #: Whether any rule is steered online (told each timestep's outcomes).
+        self.steered = any(tags_of(stage.rule).steered for run in runs for stage in run)
         # The first stage names the food if it sees only the image (m1; not m2 alone).
         self.food = FoodMemory(self.n_stages, runs[0][0].spec.upstream is None)
         #: What each stage acted on at the current item's failed attempts (sized at the first item).
@@ -245,11 +247,23 @@ class _Lockstep:
                 done &= queried | correct
                 asked_before = queried
             done = self.slipped.apply(done, lanes, step.inst, p, t)
+            if self.steered:
+                self._tell_steered(lanes, ~done)
             self.tracker.tick(lanes)
             self.clock[lanes] += 1
             self.food.note_failures(lanes[~done], food[~done])
             lanes = lanes[~done]
         self.food.next_item()
+
+    def _tell_steered(self, lanes: IntArray, failed: BoolArray) -> None:
+        """Each steered rule's lanes' outcomes this timestep (the bite's, after every module)."""
+        for k, blocks in enumerate(self.blocks):
+            bounds = np.searchsorted(lanes, self.edges[k])
+            for b, block in enumerate(blocks):
+                lo, hi = int(bounds[b]), int(bounds[b + 1])
+                rule: Any = block.stages[0].rule
+                if lo < hi and tags_of(rule).steered:
+                    rule.observe(failed[lo:hi])
 
     def _decide_stage(
         self,

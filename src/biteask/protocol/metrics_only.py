@@ -34,6 +34,7 @@ from biteask.protocol.holdout import (
     run_holdout,
     stage_firsts,
 )
+from biteask.protocol.operating import run_operating
 from biteask.protocol.runner import ProtocolRun
 from biteask.protocol.simulation import SplitFeatures, iter_dish_chunks
 from biteask.spec import END_TO_END, Mode, Scope, Split
@@ -83,6 +84,7 @@ class _Pass:
                 keep_firsts(tally, END_TO_END, self.run.config.rules, split, firsts)
         if self.run.config.holdout:
             run_holdout(self.run, calibration_dishes, tally)
+        tally.operating = run_operating(self.run, calibration_dishes, test_dishes)
         tally.n_items = {
             split_key(CALIBRATION): calibration_dishes.n_items(),
             split_key(TEST): test_dishes.n_items(),

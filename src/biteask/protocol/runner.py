@@ -130,14 +130,18 @@ class ProtocolRun:
         return rule.fit(module_calibration(self.intervals, module))
 
     def features(
-        self, dishes: Sequence[Dish], rng: np.random.Generator
+        self, dishes: Sequence[Dish], rng: np.random.Generator, draws: bool = False
     ) -> dict[str, SplitFeatures]:
-        """Features each rule reads on ``dishes`` (the raw samples are dropped)."""
-        _, features = self.draw(dishes, rng)
+        """Features each rule reads on ``dishes`` (the raw samples are dropped).
+
+        ``draws``: with the engine's seeded draws even if no rule of the
+        config asks on them (a steered rule's coins).
+        """
+        _, features = self.draw(dishes, rng, draws)
         return features
 
     def draw(
-        self, dishes: Sequence[Dish], rng: np.random.Generator
+        self, dishes: Sequence[Dish], rng: np.random.Generator, draws: bool = False
     ) -> tuple[SplitSamples, dict[str, SplitFeatures]]:
         """Samples of ``dishes`` (the first trial block's) and the features each rule reads."""
         drawn = collect_split_samples(
@@ -153,7 +157,7 @@ class ProtocolRun:
             modules=self.modules,
         )
         parts = split_trial_blocks(drawn, self.blocks)
-        seed = self.config.seed if self.config.needs_draws else None
+        seed = self.config.seed if self.config.needs_draws or draws else None
         features = [
             with_slips(
                 split_features(part, self.config.needs_candidates, seed),
@@ -263,4 +267,5 @@ class ProtocolRun:
             n_items=tally.n_items,
             first_step=tally.first_step,
             frontier=frontier_values(tally.frontier, tally.frontier_end_to_end),
+            operating=tally.operating,
         )

@@ -18,6 +18,7 @@ from biteask.protocol.holdout import (
     run_holdout,
     stage_firsts,
 )
+from biteask.protocol.operating import run_operating
 from biteask.protocol.runner import ProtocolRun
 from biteask.protocol.simulation import SplitFeatures
 from biteask.spec import END_TO_END, Mode, Module, Scope, Split
@@ -43,6 +44,7 @@ def run_with_tables(
     tally.n_items = {split: len(s.instances) for split, s in tally.samples.items()}
     if run.config.holdout:
         run_holdout(run, calibration_dishes, tally)
+    tally.operating = run_operating(run, calibration_dishes, test_dishes)
     return run.result(tally)
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol, Self
 
 import numpy as np
 
@@ -260,6 +260,13 @@ class RuleTags:
     #: it only elementwise, so runs that differ only in the knob decide in one call
     #: (what ``epsilon_elementwise`` is for ε).
     knob_elementwise: bool = False
+    #: Which way of the knob asks more: "larger" (ε of Rules 1a and 1b, random's p) or
+    #: "smaller" (Rule 2's ε, a cost ratio, a retry count). Operating points
+    #: (:mod:`biteask.operating`) order the grid by it, fixed before any data is seen.
+    knob_asks_more: Literal["larger", "smaller"] = "larger"
+    #: The engine tells the rule each timestep's outcome (``observe(features, failed)``
+    #: after every module of the timestep decided): a rule steered online.
+    steered: bool = False
     #: The rule reads ``draw``, the engine's seeded uniform per decision (computed only then).
     uses_draw: bool = False
     #: A reference for studies, not for use with a person (``session``/``serve`` refuse it).
@@ -278,6 +285,10 @@ class RuleTags:
             raise ValueError(f"the knob {self.knob!r} needs a default grid (knob_grid)")
         if self.knob_elementwise and self.knob in (None, "epsilon"):
             raise ValueError("knob_elementwise needs a knob of the rule's own (not ε)")
+        if self.knob_asks_more not in ("larger", "smaller"):
+            raise ValueError(
+                f"knob_asks_more must be 'larger' or 'smaller', not {self.knob_asks_more!r}"
+            )
 
     @property
     def swept_knob(self) -> str | None:
@@ -287,7 +298,9 @@ class RuleTags:
 
 #: Old-style class flags (before :class:`RuleTags`), still read from a rule's class body.
 LEGACY_FLAGS: tuple[str, ...] = tuple(
-    f.name for f in fields(RuleTags) if f.name not in ("knob", "knob_grid", "knob_elementwise")
+    f.name
+    for f in fields(RuleTags)
+    if f.name not in ("knob", "knob_grid", "knob_elementwise", "knob_asks_more")
 )
 
 

@@ -164,7 +164,10 @@ class Rule2(Rule):
     title = "RULE 2"
     colour = "tab:green"
     marker = "v"
-    tags = RuleTags(uses_batch=True, takes_epsilon=True, epsilon_elementwise=True)
+    # It asks where G > w·ε: a larger ε asks less.
+    tags = RuleTags(
+        uses_batch=True, takes_epsilon=True, epsilon_elementwise=True, knob_asks_more="smaller"
+    )
 
     def __init__(self, epsilon: float | None = None) -> None:
         if epsilon is None:

@@ -149,7 +149,7 @@ class ExpectedCost(Rule):
     title = "EXPECTED COST"
     colour = "magenta"
     marker = "*"
-    tags = RuleTags(knob="cost_ratio", knob_grid=COST_RATIO_GRID)
+    tags = RuleTags(knob="cost_ratio", knob_grid=COST_RATIO_GRID, knob_asks_more="smaller")
     #: (a, b): logit P(wrong) = a + b · log((100 − c*)/c*).
     model_: Model
 

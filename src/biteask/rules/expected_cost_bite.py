@@ -122,7 +122,13 @@ class ExpectedCostBite(ExpectedCost):
     title = "EXPECTED COST (BITE)"
     colour = "teal"
     marker = "X"
-    tags = RuleTags(knob="cost_ratio", knob_grid=COST_RATIO_GRID, plans_bite=True, fits_bite=True)
+    tags = RuleTags(
+        knob="cost_ratio",
+        knob_grid=COST_RATIO_GRID,
+        knob_asks_more="smaller",
+        plans_bite=True,
+        fits_bite=True,
+    )
     #: Both modules' models, (m1's, m2's).
     models_: tuple[Model, Model]
     #: p₂′: m2's mean P(wrong) over its calibration set, told the true label.

@@ -48,7 +48,7 @@ class AskAtRetry(Rule):
     title = "ASK AT RETRY"
     colour = "darkgoldenrod"
     marker = "P"
-    tags = RuleTags(knob="k", knob_grid=(2, 3, 4, 5))
+    tags = RuleTags(knob="k", knob_grid=(2, 3, 4, 5), knob_asks_more="smaller")
 
     def __init__(self, k: int = 2) -> None:
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
