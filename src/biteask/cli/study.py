@@ -14,7 +14,7 @@ the CLI.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -61,8 +61,25 @@ from biteask.cli.common import (
     run_alone,
 )
 from biteask.cli.family import Finish, family_profiles
+from biteask.cli.operating_options import (
+    CalibrationRoundsOption,
+    DeltaOption,
+    GammaOption,
+    HoldoutItemsOption,
+    OperatingChoice,
+    OperatingOption,
+    StreamRoundsOption,
+    TargetSrOption,
+)
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
+from biteask.operating.controller import DEFAULT_GAMMA
+from biteask.operating.ltt import DEFAULT_DELTA
+from biteask.operating.settings import (
+    DEFAULT_CALIBRATION_ROUNDS,
+    DEFAULT_HOLDOUT_ITEMS,
+    DEFAULT_STREAM_ROUNDS,
+)
 from biteask.paths import check_output_dir
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES, describe_rule
@@ -164,6 +181,7 @@ class StudyOptions:
     memory: bool = False
     references: bool = True
     modules: Path | None = None
+    operating: OperatingChoice = field(default_factory=OperatingChoice)
 
     def rule_list(self) -> str:
         """``--rules``, with the references after the rules when they are on (each once)."""
@@ -214,6 +232,8 @@ class StudyOptions:
         config = replace(
             config, holdout=self._holdout(config), modules=pipeline(self.modules, catalog)
         )
+        simulated = self.backend.partition(":")[0] == "simulated"
+        config = replace(config, operating=self.operating.settings(config, simulated))
         spec = StudySpec(
             backend=self.backend,
             config=config,
@@ -289,6 +309,13 @@ def study(
     memory: MemoryOption = False,
     references: ReferencesOption = True,
     modules: ModulesOption = None,
+    target_sr: TargetSrOption = None,
+    operating: OperatingOption = None,
+    delta: DeltaOption = DEFAULT_DELTA,
+    gamma: GammaOption = DEFAULT_GAMMA,
+    stream_rounds: StreamRoundsOption = DEFAULT_STREAM_ROUNDS,
+    calibration_rounds: CalibrationRoundsOption = DEFAULT_CALIBRATION_ROUNDS,
+    holdout_items: HoldoutItemsOption = DEFAULT_HOLDOUT_ITEMS,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
     run_study(
@@ -319,6 +346,15 @@ def study(
             memory=memory,
             references=references,
             modules=modules,
+            operating=OperatingChoice(
+                target_sr,
+                operating,
+                delta,
+                gamma,
+                stream_rounds,
+                calibration_rounds,
+                holdout_items,
+            ),
         )
     )
 

@@ -18,12 +18,16 @@ for any stream of D decisions, whatever the data,
 
     failures / D − α ≤ (u_end − u_start) / (γ · D),
 
-so the stream's SR is at least the target minus (u_end − u_start)/(γD). When
+so the stream's SR is at least the target minus (u_end − u_start)/(γD).
+Started at the top rung (``start="top"``), u_end − u_start exceeds 0 only by
+the last batch's climb, at most γ(1 − α)·B: the SR is then at least the
+target minus B/D on *every* stream where the top rung meets it, at the price
+of asking the most at first. When
 the top rung meets the target, u stays below top + γ·B (B: the largest
 batch), and the shortfall is at most (top + γB − u_start)/(γD): it vanishes
-as the stream grows, at rate 1/D. With a cap at the top rung (``top``) the
-position never leaves the ladder; each update the cap cuts short is counted
-(``capped``), and the bound holds for a stream where it never bit. Nothing
+as the stream grows, at rate 1/D. The position is never capped at the top
+rung (a cap would break the sum); updates that end above it are counted
+(``above_top``): many of them mean the top rung cannot hold the target. Nothing
 here assumes the decisions are exchangeable, so the bound holds under the
 calibration→test shift; it says nothing about a short stream, nor about the
 questions asked.
@@ -77,11 +81,12 @@ class KnobController:
     decisions: int = 0
     failures: int = 0
     start: float = field(default=-1.0)
-    #: The top rung (None: no cap). Above it the top rung runs anyway; a capped
-    #: position means the top rung fails more often than the target allows.
+    #: The top rung (None: unknown). The position is not capped there (a cap would
+    #: break the bound); above it the top rung runs.
     top: float | None = None
-    #: Updates the cap cut short: where it bit, the long-run bound does not hold.
-    capped: int = 0
+    #: Updates that ended above the top rung: where the top rung itself fails more
+    #: often than the target allows, they keep coming (the target is out of reach).
+    above_top: int = 0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.target < 1.0:
@@ -104,10 +109,9 @@ class KnobController:
         if outcomes.size == 0:
             return
         f, d = int(outcomes.sum()), int(outcomes.size)
-        moved = max(0.0, round(self.position + self.gamma * (f - self.alpha * d), 12))
-        if self.top is not None and moved > self.top:
-            moved, self.capped = self.top, self.capped + 1
-        self.position = moved
+        self.position = max(0.0, round(self.position + self.gamma * (f - self.alpha * d), 12))
+        if self.top is not None and self.position > self.top:
+            self.above_top += 1
         self.decisions += d
         self.failures += f
 
@@ -127,7 +131,7 @@ class KnobController:
             "failures": self.failures,
             "start": self.start,
             "top": self.top,
-            "capped": self.capped,
+            "above_top": self.above_top,
         }
 
     @classmethod
@@ -142,7 +146,7 @@ class KnobController:
                 failures=int(state["failures"]),
                 start=float(state["start"]),
                 top=None if state.get("top") is None else float(state["top"]),
-                capped=int(state.get("capped", 0)),
+                above_top=int(state.get("above_top", 0)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise BiteaskInputError(

@@ -27,13 +27,17 @@ __all__ = [
 ]
 
 Method = Literal["ltt", "adaptive"]
+#: Where the adaptive controller starts: the top rung (ask most) or LTT's choice.
+Start = Literal["top", "ltt"]
+STARTS: tuple[Start, ...] = get_args(Start)
 METHODS: tuple[Method, ...] = get_args(Method)
 #: What ``--target-sr`` alone runs: the method that holds its target on the test dishes.
 DEFAULT_METHOD: Method = "adaptive"
 #: Rounds of the calibration dishes Learn-then-Test sees (6 dishes, 14 items a round).
 DEFAULT_CALIBRATION_ROUNDS = 10
-#: Rounds of the test dishes in one person's stream of meals (4 dishes, 16 items a round).
-DEFAULT_STREAM_ROUNDS = 5
+#: Rounds of the test dishes in one person's stream of meals (4 dishes, 16 items a
+#: round): 20 rounds are 80 meals, about 420 decisions of m1.
+DEFAULT_STREAM_ROUNDS = 20
 #: Items of the large holdout, a fresh draw of the calibration dishes (0: none).
 DEFAULT_HOLDOUT_ITEMS = 500
 
@@ -94,7 +98,9 @@ class OperatingSettings:
     ``gamma``: the adaptive step (rungs per unit of error);
     ``calibration_rounds``: rounds of the calibration dishes LTT chooses on;
     ``stream_rounds``: rounds of the test dishes in the stream a study runs;
-    ``holdout_items``: items of the large holdout (0: none).
+    ``holdout_items``: items of the large holdout (0: none);
+    ``start``: where the adaptive controller starts, at LTT's choice (the
+    calibration dishes' best guess) or at the top rung (asking most).
     """
 
     targets: tuple[tuple[str, float], ...]
@@ -105,6 +111,7 @@ class OperatingSettings:
     calibration_rounds: int = DEFAULT_CALIBRATION_ROUNDS
     stream_rounds: int = DEFAULT_STREAM_ROUNDS
     holdout_items: int = DEFAULT_HOLDOUT_ITEMS
+    start: Start = "ltt"
 
     def __post_init__(self) -> None:
         checks = (
@@ -130,6 +137,10 @@ class OperatingSettings:
         for name, ok, message in checks:
             if not ok:
                 raise BiteaskInputError(name, message)
+        if self.start not in STARTS:
+            raise BiteaskInputError(
+                "--adaptive-start", f"expected one of {', '.join(STARTS)}, got {self.start!r}"
+            )
         if not self.methods:
             raise BiteaskInputError("--operating", "expected ltt, adaptive or both")
 

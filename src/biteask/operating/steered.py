@@ -43,6 +43,9 @@ class Steering:
 
     ladder: KnobLadder
     source: Position
+    #: Draw a rung at every decision (True), not once per item: a controller's
+    #: climb after a failure then reaches the item's own retry.
+    per_decision: bool = False
     rung_of_meal: dict[int, int] = field(default_factory=dict)
 
     def draw_rungs(self, meals: IntArray, coins: FloatArray) -> None:
@@ -81,7 +84,7 @@ class SteeredRule(Rule):
             raise ValueError(
                 "a steered rule reads the meal, the attempt and the draw of each decision"
             )
-        fresh = attempt == 1
+        fresh = np.ones(attempt.shape, dtype=bool) if self.steering.per_decision else attempt == 1
         if self.leader and fresh.any():
             self.steering.draw_rungs(meals[fresh], item_coins(features.draw[fresh]))
         rungs = self.steering.rungs(meals)

@@ -14,7 +14,9 @@ bytes with and without it):
    the population LTT's guarantee speaks of. On each, every rung runs (the
    rule's own frontier on the same items, for comparison) and the adaptive
    controller runs from LTT's position, round after round, its state carried
-   across the rounds; the meals of one round run side by side. LTT's choice
+   across the rounds; the meals of one round run side by side. The steered
+   rule draws a rung at every decision from the position then (so the climb
+   after a failure reaches the item's retry). LTT's choice
    is read off the rungs' counts: with a coin per item its expected counts are
    exactly the weighted sum of its two rungs' (:mod:`biteask.operating.ladder`).
 
@@ -81,6 +83,8 @@ class OperatingOutcome:
     certified: bool | None = None
     p_value: float | None = None
     shortfall_bound: float | None = None
+    #: Updates of the adaptive controller that ended above the top rung.
+    above_top: int = 0
 
     @property
     def sr(self) -> float:
@@ -166,7 +170,8 @@ class _Runs:
 
     def steered(self, scope: Scope, rule: str, ladder: KnobLadder, source: Position) -> None:
         """One run of the rule steered by ``source`` (key ``(rule, "steered", None)``)."""
-        steering = Steering(ladder, source)
+        # The controller's climb after a failure should reach the item's own retry.
+        steering = Steering(ladder, source, per_decision=True)
         per_value = [self._rules(scope, rule, v) for v in ladder.values]
         names = list(per_value[0])
         made = {
@@ -315,7 +320,7 @@ class _Phase:
             controllers: dict[tuple[Scope, str], Position] = {}
             targets = {}
             for scope, target, rule, ladder in self.pairs:
-                start = ltt[(scope, rule)].position
+                start = ltt[(scope, rule)].position if s.start == "ltt" else ladder.top
                 controllers[(scope, rule)] = KnobController(target, s.gamma, start, top=ladder.top)
                 targets[(scope, rule)] = target
             rung_totals, steered_totals, n_rounds = self.rung_counts(
@@ -355,6 +360,7 @@ class _Phase:
                         (float(c.items), float(c.decisions), float(c.failures), c.questions),
                         n_rounds,
                         shortfall_bound=controller.shortfall_bound(),
+                        above_top=controller.above_top,
                     )
         return OperatingResult(ltt, outcomes, rungs_out)
 

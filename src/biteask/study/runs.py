@@ -23,6 +23,7 @@ from biteask.calibration import ConfidenceIntervals
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, PlateImage, load_catalog, load_dishes
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep, reliability_bins
+from biteask.protocol.operating import OperatingResult
 from biteask.protocol.run import ProtocolConfig, ProtocolResult, SplitKey, run_protocol
 from biteask.spec import Scope
 from biteask.workload import DecayingWorkload
@@ -157,6 +158,8 @@ class SeedMetrics:
     frontier: dict[tuple[Scope, str], tuple[tuple[float, float, float], ...]] = field(
         default_factory=dict
     )
+    #: Operating points chosen without the test dishes (``config.operating`` only).
+    operating: OperatingResult | None = None
 
     @classmethod
     def from_result(cls, seed: int, result: ProtocolResult) -> SeedMetrics:
@@ -180,6 +183,7 @@ class SeedMetrics:
                 for m in result.config.modules
             },
             frontier=dict(result.frontier),
+            operating=result.operating,
         )
 
 

@@ -24,6 +24,7 @@ from biteask.rules import describe_rule
 from biteask.spec import MODULES, Module
 from biteask.study.beyond import beyond_sections
 from biteask.study.frontier import frontier_sections
+from biteask.study.operating import operating_section
 from biteask.study.runs import SeedMetrics, StudySpec, seed_ranges
 
 STUDY_SCHEMA = "biteask.study/1"
@@ -279,6 +280,7 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
         "differences_vs_baseline": differences(config, per_seed),
         **beyond_sections(config, per_seed, summarize),
         **frontier_sections(config, per_seed, summarize),
+        **operating_section(config, per_seed, summarize),
         **pipeline_section(config.modules),
     }
 

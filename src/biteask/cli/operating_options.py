@@ -1,0 +1,119 @@
+"""The options of operating points on ``reproduce`` and ``study``: the person's target and how.
+
+``--target-sr m1=0.64,end_to_end=0.5`` sets a target SR per scope;
+``--operating ltt|adaptive`` how the knob is chosen without the test dishes
+(default :data:`~biteask.operating.settings.DEFAULT_METHOD`); ``--delta``,
+``--gamma``, ``--stream-rounds`` and ``--holdout-items`` set the methods.
+Without ``--target-sr`` nothing changes: the paper's protocol, the same bytes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated
+
+import typer
+
+from biteask.errors import BiteaskInputError
+from biteask.operating.controller import DEFAULT_GAMMA
+from biteask.operating.ltt import DEFAULT_DELTA
+from biteask.operating.settings import (
+    DEFAULT_CALIBRATION_ROUNDS,
+    DEFAULT_HOLDOUT_ITEMS,
+    DEFAULT_METHOD,
+    DEFAULT_STREAM_ROUNDS,
+    OperatingSettings,
+    parse_methods,
+    parse_targets,
+)
+from biteask.protocol.run import ProtocolConfig
+from biteask.spec import END_TO_END
+
+TargetSrOption = Annotated[
+    str | None,
+    typer.Option(
+        "--target-sr",
+        help="Target success rate per scope, SCOPE=SR comma-separated (scopes: the modules, "
+        "e.g. m1 and m2, and end_to_end), e.g. m1=0.64,end_to_end=0.5: every rule with a "
+        "knob also runs at an operating point chosen for it without the test dishes.",
+    ),
+]
+OperatingOption = Annotated[
+    str | None,
+    typer.Option(
+        "--operating",
+        help=f"How the operating point is chosen: ltt (Learn-then-Test on calibration draws, "
+        f"δ-guaranteed there), adaptive (the knob follows the target over the bites seen), "
+        f"or ltt,adaptive; default with --target-sr: {DEFAULT_METHOD}.",
+    ),
+]
+DeltaOption = Annotated[
+    float,
+    typer.Option("--delta", help="LTT's δ: the chance that its certified choice misses."),
+]
+GammaOption = Annotated[
+    float,
+    typer.Option("--gamma", help="The adaptive step, in knob rungs per unit of error."),
+]
+StreamRoundsOption = Annotated[
+    int,
+    typer.Option(
+        "--stream-rounds",
+        help="Rounds of the test dishes in one person's stream of meals (adaptive's state "
+        "carries across them).",
+    ),
+]
+CalibrationRoundsOption = Annotated[
+    int,
+    typer.Option(
+        "--calibration-rounds",
+        help="Fresh draws of the calibration dishes that LTT chooses on (14 items a round).",
+    ),
+]
+HoldoutItemsOption = Annotated[
+    int,
+    typer.Option(
+        "--holdout-items",
+        help="Items of the large holdout (fresh draws of the calibration dishes) that "
+        "operating points are judged on beside the test dishes; 0 for none.",
+    ),
+]
+
+
+@dataclass(frozen=True)
+class OperatingChoice:
+    """The operating options as typed, before they are checked against the config."""
+
+    target_sr: str | None = None
+    operating: str | None = None
+    delta: float = DEFAULT_DELTA
+    gamma: float = DEFAULT_GAMMA
+    stream_rounds: int = DEFAULT_STREAM_ROUNDS
+    calibration_rounds: int = DEFAULT_CALIBRATION_ROUNDS
+    holdout_items: int = DEFAULT_HOLDOUT_ITEMS
+
+    def settings(self, config: ProtocolConfig, simulated: bool) -> OperatingSettings | None:
+        """The checked settings (None: no ``--target-sr``); bad input names the option."""
+        if self.target_sr is None:
+            if self.operating is not None:
+                raise BiteaskInputError("--operating", "needs --target-sr (what to aim at)")
+            return None
+        if not simulated:
+            raise BiteaskInputError(
+                "--target-sr",
+                "operating points need the simulator: they draw the dishes afresh (a "
+                "recording holds one answer per image)",
+            )
+        scopes = [m.name for m in config.modules]
+        if config.end_to_end:
+            scopes.append(END_TO_END.name)
+        methods = parse_methods(self.operating) if self.operating else (DEFAULT_METHOD,)
+        return OperatingSettings(
+            targets=parse_targets(self.target_sr, scopes),
+            methods=methods,
+            delta=self.delta,
+            gamma=self.gamma,
+            calibration_rounds=self.calibration_rounds,
+            stream_rounds=self.stream_rounds,
+            holdout_items=self.holdout_items,
+        )

@@ -1,0 +1,131 @@
+"""study.json's ``operating``: each rule at operating points chosen without the test dishes.
+
+``operating.<scope>.<rule>.<split>.<method>`` (split ``holdout`` or ``test``,
+method ``ltt`` or ``adaptive``; :mod:`biteask.protocol.operating` says how
+each is run) holds, over seeds:
+
+* ``target`` and ``method``; ``position`` and ``knob_value``: where the rule
+  ran (LTT's choice; the adaptive controller's final position), each a
+  summary (mean, std as the spread, intervals);
+* ``sr`` and ``questions`` (per round of the split's dishes, the scale of
+  the frontier), each a summary;
+* ``met_share``: the fraction of seeds whose SR is at or above the target;
+* ``frontier_questions``: the rule's own frontier *on the same stream* (each
+  rung fixed, summarised over seeds) read at the SR reached, with
+  :func:`~biteask.study.targets.questions_at`: the questions that hindsight
+  (choosing the knob on these items) would have needed; ``random_questions``
+  the same on random's frontier, when random runs; ``vs_frontier`` and
+  ``vs_random`` the ratios of the questions to those two;
+* LTT: ``certified_share`` (seeds where a test certified the choice);
+  adaptive: ``above_top_share`` (seeds where the controller climbed past the
+  top rung: the top rung could not hold the target there) and ``shortfall_bound`` (the controller's (u_end − u_start)/(γD)).
+
+``operating.frontier.<scope>.<rule>.<split>`` is that stream's frontier, one
+point per rung, in ladder order (least asking first), and
+``operating.settings`` the settings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from biteask.operating.ltt import KnobCounts
+from biteask.protocol.operating import OPERATING_SPLITS, ladder_of
+from biteask.protocol.run import ProtocolConfig
+from biteask.study.runs import SeedMetrics
+from biteask.study.targets import questions_at
+
+Summarize = Callable[[Sequence[float]], dict[str, Any]]
+RANDOM = "random"
+
+
+def _sr(c: KnobCounts) -> float:
+    return 1.0 - c.failures / c.decisions if c.decisions else 0.0
+
+
+def _stream_frontier(
+    per_seed: Sequence[SeedMetrics], key: tuple[Any, str, str], summarize: Summarize
+) -> list[dict[str, Any]]:
+    """One point per rung of the stream's frontier: questions per round and SR over seeds."""
+    found = [m.operating.rungs[key] for m in per_seed if m.operating is not None]
+    n_rungs = len(found[0][0])
+    return [
+        {
+            "rung": i,
+            "questions": summarize([rungs[i].questions / rounds for rungs, rounds in found]),
+            "sr": summarize([_sr(rungs[i]) for rungs, _ in found]),
+        }
+        for i in range(n_rungs)
+    ]
+
+
+def _ratio(a: float, b: float | None) -> float | None:
+    return None if b is None or b <= 0 else round(a / b, 4)
+
+
+def operating_section(
+    config: ProtocolConfig, per_seed: Sequence[SeedMetrics], summarize: Summarize
+) -> dict[str, Any]:
+    """``operating`` of study.json (empty dict without ``config.operating``)."""
+    settings = config.operating
+    first = per_seed[0].operating
+    if settings is None or first is None:
+        return {}
+    out: dict[str, Any] = {
+        "settings": {
+            "targets": dict(settings.targets),
+            "methods": list(settings.methods),
+            "delta": settings.delta,
+            "mix_steps": settings.mix_steps,
+            "gamma": settings.gamma,
+            "calibration_rounds": settings.calibration_rounds,
+            "stream_rounds": settings.stream_rounds,
+            "holdout_items": settings.holdout_items,
+        },
+        "frontier": {},
+    }
+    for (scope, rule, split), _ in sorted(first.rungs.items(), key=lambda kv: str(kv[0])):
+        ladder = ladder_of(config, rule)
+        assert ladder is not None
+        points = _stream_frontier(per_seed, (scope, rule, split), summarize)
+        for point, value in zip(points, ladder.values, strict=True):
+            point["knob"] = value
+        out["frontier"].setdefault(scope.name, {}).setdefault(rule, {})[split] = points
+    for (scope, rule, method, split), _ in sorted(
+        first.outcomes.items(), key=lambda kv: str(kv[0])
+    ):
+        found = [
+            m.operating.outcomes[(scope, rule, method, split)] for m in per_seed if m.operating
+        ]
+        target = found[0].target
+        sr = summarize([o.sr for o in found])
+        questions = summarize([o.questions for o in found])
+        frontier = out["frontier"][scope.name][rule][split]
+        hindsight = questions_at(frontier, float(sr["mean"]))
+        random_q = None
+        if RANDOM in config.rules and (scope, RANDOM, split) in first.rungs:
+            random_q = questions_at(out["frontier"][scope.name][RANDOM][split], float(sr["mean"]))
+        cell: dict[str, Any] = {
+            "target": target,
+            "method": method,
+            "position": summarize([o.position for o in found]),
+            "knob_value": summarize([o.knob_value for o in found]),
+            "sr": sr,
+            "questions": questions,
+            "met_share": round(sum(o.sr >= target - 1e-12 for o in found) / len(found), 4),
+            "frontier_questions": None if hindsight is None else round(hindsight, 4),
+            "random_questions": None if random_q is None else round(random_q, 4),
+            "vs_frontier": _ratio(float(questions["mean"]), hindsight),
+            "vs_random": _ratio(float(questions["mean"]), random_q),
+        }
+        if method == "ltt":
+            cell["certified_share"] = round(sum(bool(o.certified) for o in found) / len(found), 4)
+        else:
+            bounds = [o.shortfall_bound for o in found if o.shortfall_bound is not None]
+            cell["shortfall_bound"] = summarize(bounds) if bounds else None
+            cell["above_top_share"] = round(sum(o.above_top > 0 for o in found) / len(found), 4)
+        tree = out.setdefault(scope.name, {}).setdefault(rule, {}).setdefault(split, {})
+        tree[method] = cell
+    assert set(OPERATING_SPLITS) >= {s for (_, _, s) in first.rungs}
+    return {"operating": out}
