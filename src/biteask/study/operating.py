@@ -18,7 +18,8 @@ each is run) holds, over seeds:
   ``vs_random`` the ratios of the questions to those two;
 * LTT: ``certified_share`` (seeds where a test certified the choice);
   adaptive: ``above_top_share`` (seeds where the controller climbed past the
-  top rung: the top rung could not hold the target there) and ``shortfall_bound`` (the controller's (u_end − u_start)/(γD)).
+  top rung: the top rung could not hold the target there) and
+  ``shortfall_bound`` (the controller's (u_end − u_start)/(γD)).
 
 ``operating.frontier.<scope>.<rule>.<split>`` is that stream's frontier, one
 point per rung, in ladder order (least asking first), and
