@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -52,9 +52,26 @@ from biteask.cli.common import (
     protocol_config,
     simulated_banner,
 )
+from biteask.cli.operating_options import (
+    CalibrationRoundsOption,
+    DeltaOption,
+    GammaOption,
+    HoldoutItemsOption,
+    OperatingChoice,
+    OperatingOption,
+    StreamRoundsOption,
+    TargetSrOption,
+)
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.metrics import EndToEndOutcome
+from biteask.operating.controller import DEFAULT_GAMMA
+from biteask.operating.ltt import DEFAULT_DELTA
+from biteask.operating.settings import (
+    DEFAULT_CALIBRATION_ROUNDS,
+    DEFAULT_HOLDOUT_ITEMS,
+    DEFAULT_STREAM_ROUNDS,
+)
 from biteask.paths import check_output_dir
 from biteask.protocol.run import (
     DEFAULT_SEED,
@@ -93,7 +110,9 @@ class _Inputs:
 
 
 def _setup(
-    inputs: _Inputs, config_of: Callable[[tuple[Module, ...]], ProtocolConfig]
+    inputs: _Inputs,
+    config_of: Callable[[tuple[Module, ...]], ProtocolConfig],
+    operating: OperatingChoice | None = None,
 ) -> tuple[Backend, tuple[Dish, ...], FoodCatalog, ProtocolConfig, DecayingWorkload]:
     """Check every option and input file of ``reproduce``; build what the run needs."""
     # Before the run, not after it: a report folder that cannot be written
@@ -104,6 +123,9 @@ def _setup(
         raise BiteaskInputError("--seed", f"must be >= 0, got {inputs.seed}")
     catalog = load_catalog(inputs.foods)
     config = config_of(pipeline(inputs.modules, catalog))
+    if operating is not None:
+        simulated = inputs.backend.partition(":")[0] == "simulated"
+        config = replace(config, operating=operating.settings(config, simulated))
     chosen, brought = make_backend(
         inputs.backend,
         catalog,
@@ -201,8 +223,20 @@ def reproduce(
     alpha_schedule: AlphaScheduleOption = None,
     memory: MemoryOption = False,
     modules: ModulesOption = None,
+    target_sr: TargetSrOption = None,
+    operating: OperatingOption = None,
+    delta: DeltaOption = DEFAULT_DELTA,
+    gamma: GammaOption = DEFAULT_GAMMA,
+    stream_rounds: StreamRoundsOption = DEFAULT_STREAM_ROUNDS,
+    calibration_rounds: CalibrationRoundsOption = DEFAULT_CALIBRATION_ROUNDS,
+    holdout_items: HoldoutItemsOption = DEFAULT_HOLDOUT_ITEMS,
 ) -> None:
-    """Run the paper's protocol and print Tables I and II; write a report folder."""
+    """Run the paper's protocol and print Tables I and II; write a report folder.
+
+    With ``--target-sr`` every rule with a knob also runs at operating points
+    chosen without the test dishes (a table after Tables I and II, and
+    ``operating.json``); Tables I and II are the same either way.
+    """
     started = time.perf_counter()
     inputs = _Inputs(
         out, seed, backend, foods, dishes, sim_profile, sim_difficulty, sim_temperature, profile,
@@ -228,6 +262,15 @@ def reproduce(
                 memory=memory,
                 modules=pipeline_modules,
             ),
+            OperatingChoice(
+                target_sr,
+                operating,
+                delta,
+                gamma,
+                stream_rounds,
+                calibration_rounds,
+                holdout_items,
+            ),
         )
     )
     _show_and_write(_run(*built), out, compare_paper, plots, started)
@@ -239,6 +282,11 @@ def _show_and_write(
     """The tables on the console, the report folder, and one line saying where it is."""
     print_tables(result, compare_paper)
     written = _write_report(result, out, compare_paper, plots)
+    if result.operating is not None:
+        from biteask.report.operating import operating_table, write_operating
+
+        console.print(operating_table(result.operating))
+        written.append(write_operating(result.operating, out))
     names = ", ".join(p.name for p in written)
     console.print(
         f"\nReport: {escape(str(out))}/ ({names}) in {time.perf_counter() - started:.2f} s"

@@ -218,6 +218,10 @@ class StudyOptions:
         if self.workers is not None and self.workers < 1:
             raise BiteaskInputError("--workers", f"must be >= 1, got {self.workers}")
         catalog = load_catalog(self.foods)
+        config = replace(config, modules=pipeline(self.modules, catalog))
+        # Before the backend is built: a bad target is named before a bad recording.
+        simulated = self.backend.partition(":")[0] == "simulated"
+        config = replace(config, operating=self.operating.settings(config, simulated))
         sim_profile = None if self.sim_profile is None else Path(self.sim_profile)
         chosen, brought = make_backend(
             self.backend,
@@ -229,11 +233,7 @@ class StudyOptions:
         )
         if brought is None:
             load_dishes(catalog, self.dishes)
-        config = replace(
-            config, holdout=self._holdout(config), modules=pipeline(self.modules, catalog)
-        )
-        simulated = self.backend.partition(":")[0] == "simulated"
-        config = replace(config, operating=self.operating.settings(config, simulated))
+        config = replace(config, holdout=self._holdout(config))
         spec = StudySpec(
             backend=self.backend,
             config=config,

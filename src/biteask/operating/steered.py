@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -76,6 +76,13 @@ class SteeredRule(Rule):
         self.rules = list(rules)
         self.steering = steering
         self.leader = leader
+        tags = tags_of(self.rules[0])
+        #: The keyword a one-call decision passes the knob under (None: one call per rung).
+        self.elementwise: str | None = None
+        if tags.knob_elementwise and tags.knob is not None:
+            self.elementwise = tags.knob
+        elif tags.epsilon_elementwise and getattr(self.rules[0], "epsilon", None) is not None:
+            self.elementwise = "epsilon"
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
         """Each instance decided by its item's rung's rule."""
@@ -88,6 +95,21 @@ class SteeredRule(Rule):
         if self.leader and fresh.any():
             self.steering.draw_rungs(meals[fresh], item_coins(features.draw[fresh]))
         rungs = self.steering.rungs(meals)
+        values = np.asarray(self.steering.ladder.values, dtype=np.float64)[rungs]
+        keyword = self.elementwise
+        if keyword is not None:
+            # The rule reads its knob elementwise: one call, each instance at its rung's value
+            # (the rungs' rules differ only in the knob: one calibration fits them all).
+            one: Any = self.rules[0]
+            part = one.decide_many(features, workload, **{keyword: values})
+            return Verdicts(
+                part.queried,
+                {
+                    **part.quantities,
+                    "knob_value": values,
+                    "position": np.full(rungs.size, float(self.steering.source.position)),
+                },
+            )
         n = rungs.size
         queried = np.zeros(n, dtype=bool)
         quantities: dict[str, FloatArray] = {}
@@ -95,9 +117,9 @@ class SteeredRule(Rule):
             at = np.flatnonzero(rungs == rung)
             part = self.rules[rung].decide_many(features.take(at), workload[at])
             queried[at] = part.queried
-            for key, values in part.quantities.items():
-                quantities.setdefault(key, np.full(n, np.nan))[at] = values
-        quantities["knob_value"] = np.asarray(self.steering.ladder.values, dtype=np.float64)[rungs]
+            for key, found in part.quantities.items():
+                quantities.setdefault(key, np.full(n, np.nan))[at] = found
+        quantities["knob_value"] = values
         quantities["position"] = np.full(n, float(self.steering.source.position))
         return Verdicts(queried, quantities)
 

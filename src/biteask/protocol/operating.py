@@ -14,7 +14,8 @@ bytes with and without it):
    the population LTT's guarantee speaks of. On each, every rung runs (the
    rule's own frontier on the same items, for comparison) and the adaptive
    controller runs from LTT's position, round after round, its state carried
-   across the rounds; the meals of one round run side by side. The steered
+   across the rounds; the meals of one round run side by side (on the
+   holdout, those of :data:`HOLDOUT_SIDE_BY_SIDE` rounds). The steered
    rule draws a rung at every decision from the position then (so the climb
    after a failure reaches the item's retry). LTT's choice
    is read off the rungs' counts: with a coin per item its expected counts are
@@ -60,6 +61,8 @@ __all__ = [
 
 #: The seed-sequence words of LTT's calibration draw, the test stream and the holdout.
 LTT_STREAM, TEST_STREAM, HOLDOUT_STREAM = 3, 4, 5
+#: Rounds of the holdout that meet the adaptive controller side by side.
+HOLDOUT_SIDE_BY_SIDE = 6
 #: The splits an operating point is judged on.
 OPERATING_SPLITS: tuple[str, ...] = (HOLDOUT_SPLIT, Split.TEST.value)
 
@@ -151,13 +154,12 @@ def _rounds(dishes: Sequence[Dish], count: int, tag: str) -> Iterator[list[Dish]
 
 
 class _Runs:
-    """The runs of one round: every rung of every (scope, rule), then the steered ones."""
+    """Runs on one set of features: every rung of some (scope, rule) pairs, or steered ones."""
 
-    def __init__(
-        self, run: ProtocolRun, features: dict[str, SplitFeatures], dishes: Sequence[Dish]
-    ) -> None:
-        self.run, self.features = run, features
-        self.n_items = sum(len(d.images) for d in dishes)
+    def __init__(self, phase: _Phase, features: dict[str, SplitFeatures]) -> None:
+        self.phase, self.features = phase, features
+        first = next(iter(features.values()))
+        self.n_items = int(np.count_nonzero(first.layout >= 0))
         self.module_runs: dict[str, list[list[Stage]]] = {}
         self.module_keys: dict[str, list[tuple[str, str, int | None]]] = {}
         self.e2e_runs: list[list[Stage]] = []
@@ -166,27 +168,19 @@ class _Runs:
     def rungs(self, scope: Scope, rule: str, ladder: KnobLadder) -> None:
         """One run per rung (key ``(rule, "rung", i)``)."""
         for i, value in enumerate(ladder.values):
-            self._add(scope, rule, "rung", i, self._rules(scope, rule, value))
+            self._add(scope, rule, "rung", i, self.phase.rules(scope, rule, value))
 
     def steered(self, scope: Scope, rule: str, ladder: KnobLadder, source: Position) -> None:
         """One run of the rule steered by ``source`` (key ``(rule, "steered", None)``)."""
         # The controller's climb after a failure should reach the item's own retry.
         steering = Steering(ladder, source, per_decision=True)
-        per_value = [self._rules(scope, rule, v) for v in ladder.values]
+        per_value = [self.phase.rules(scope, rule, v) for v in ladder.values]
         names = list(per_value[0])
         made = {
             name: steered([rules[name] for rules in per_value], steering, leader=k == 0)
             for k, name in enumerate(names)
         }
         self._add(scope, rule, "steered", None, made)
-
-    def _rules(self, scope: Scope, rule: str, value: float) -> Mapping[str, Rule]:
-        modules = (
-            self.run.modules
-            if scope.end_to_end
-            else [m for m in self.run.modules if m.name == scope.name]
-        )
-        return {m.name: self.run.rule(m, rule, value) for m in modules}
 
     def _add(
         self, scope: Scope, rule: str, kind: str, index: int | None, rules: Mapping[str, Rule]
@@ -196,7 +190,7 @@ class _Runs:
             self.e2e_keys.append((rule, kind, index))
             return
         (module_rule,) = rules.values()
-        module = next(m for m in self.run.modules if m.name == scope.name)
+        module = next(m for m in self.phase.run.modules if m.name == scope.name)
         stage = Stage(module, module_rule, self.features[rule].features(module.name))
         self.module_runs.setdefault(scope.name, []).append([stage])
         self.module_keys.setdefault(scope.name, []).append((rule, kind, index))
@@ -204,18 +198,25 @@ class _Runs:
     def simulate(
         self, split: Split
     ) -> Iterator[tuple[Scope, tuple[str, str, int | None], KnobCounts]]:
-        """Every run's counts on this round."""
-        n_items = self.n_items
+        """Every run's counts."""
+        run, n_items = self.phase.run, self.n_items
         for name, runs in self.module_runs.items():
-            outcomes = self.run.simulate(self.features, runs, split, Mode.MODULE, False)
+            outcomes = run.simulate(self.features, runs, split, Mode.MODULE, False)
             for key, outcome in zip(self.module_keys[name], outcomes, strict=True):
                 yield Scope.of(name), key, _module_counts(outcome.confusions[0], n_items)
         if self.e2e_runs:
-            outcomes = self.run.simulate(
-                self.features, self.e2e_runs, split, Mode.END_TO_END, False
-            )
+            outcomes = run.simulate(self.features, self.e2e_runs, split, Mode.END_TO_END, False)
             for key, outcome in zip(self.e2e_keys, outcomes, strict=True):
                 yield END_TO_END, key, _e2e_counts(outcome.end_to_end, n_items)
+
+
+def _rows(features: dict[str, SplitFeatures], rows: slice) -> dict[str, SplitFeatures]:
+    """The features of dishes ``rows`` only (the same arrays; shared objects stay shared)."""
+    made: dict[int, SplitFeatures] = {}
+    for f in features.values():
+        if id(f) not in made:
+            made[id(f)] = replace(f, layout=f.layout[rows])
+    return {name: made[id(f)] for name, f in features.items()}
 
 
 def _module_counts(confusion: Confusion, items: int) -> KnobCounts:
@@ -246,6 +247,7 @@ class _Phase:
         self.run, self.settings = run, settings
         config = run.config
         self.targets = _targets(config, settings)
+        self.fitted: dict[tuple[str, str, float], Rule] = {}
         self.pairs = [
             (scope, target, rule, ladder)
             for scope, target in self.targets
@@ -253,116 +255,151 @@ class _Phase:
             if operable(config, rule, scope) and (ladder := ladder_of(config, rule)) is not None
         ]
 
+    def rules(self, scope: Scope, rule: str, value: float) -> Mapping[str, Rule]:
+        """``rule`` at ``value``, fitted, per module of ``scope`` (fitted once per run)."""
+        modules = (
+            self.run.modules
+            if scope.end_to_end
+            else [m for m in self.run.modules if m.name == scope.name]
+        )
+        out: dict[str, Rule] = {}
+        for m in modules:
+            key = (m.name, rule, value)
+            if key not in self.fitted:
+                self.fitted[key] = self.run.rule(m, rule, value)
+            out[m.name] = self.fitted[key]
+        return out
+
     def rung_counts(
         self,
-        rounds: Iterable[list[Dish]],
+        rounds: Sequence[list[Dish]],
         rng: np.random.Generator,
         split: Split,
-        sources: dict[tuple[Scope, str], Position] | None = None,
-    ) -> tuple[
-        dict[tuple[Scope, str], list[KnobCounts | None]], dict[tuple[Scope, str], KnobCounts], int
-    ]:
-        """Every rung's counts over ``rounds`` (and the steered runs' with ``sources``)."""
-        rung_totals: dict[tuple[Scope, str], list[KnobCounts | None]] = {}
+        sources: Mapping[tuple[Scope, str], Position] | None = None,
+        side_by_side: int = 1,
+    ) -> tuple[dict[tuple[Scope, str], list[KnobCounts]], dict[tuple[Scope, str], KnobCounts]]:
+        """Every rung's counts over ``rounds``, and the steered runs' with ``sources``.
+
+        Every round is drawn at once; the rungs run over all of them in one
+        pass (they learn nothing), the steered runs ``side_by_side`` rounds
+        at a time, in order, so a controller meets the rounds in turn.
+        """
+        features = self.run.features([d for r in rounds for d in r], rng, draws=True)
+        everything = _Runs(self, features)
+        for scope, _, rule, ladder in self.pairs:
+            everything.rungs(scope, rule, ladder)
+        rung_totals: dict[tuple[Scope, str], list[KnobCounts]] = {
+            (scope, rule): [] for scope, _, rule, _ in self.pairs
+        }
+        for scope, (rule, _, _), counts in everything.simulate(split):
+            rung_totals[(scope, rule)].append(counts)  # in rung order
         steered_totals: dict[tuple[Scope, str], KnobCounts] = {}
-        count = 0
-        for dishes in rounds:
-            count += 1
-            features = self.run.features(dishes, rng, draws=True)
-            runs = _Runs(self.run, features, dishes)
+        if sources is None:
+            return rung_totals, steered_totals
+        first = 0
+        for at in range(0, len(rounds), side_by_side):
+            size = sum(len(r) for r in rounds[at : at + side_by_side])
+            one = _Runs(self, _rows(features, slice(first, first + size)))
+            first += size
             for scope, _, rule, ladder in self.pairs:
-                if (scope, rule) not in rung_totals:
-                    rung_totals[(scope, rule)] = [None] * len(ladder.values)
-                runs.rungs(scope, rule, ladder)
-                if sources is not None:
-                    runs.steered(scope, rule, ladder, sources[(scope, rule)])
-            for scope, (rule, kind, index), counts in runs.simulate(split):
-                if kind == "rung":
-                    assert index is not None
-                    rung_totals[(scope, rule)][index] = _add(
-                        rung_totals[(scope, rule)][index], counts
-                    )
-                else:
-                    steered_totals[(scope, rule)] = _add(steered_totals.get((scope, rule)), counts)
-        return rung_totals, steered_totals, count
+                one.steered(scope, rule, ladder, sources[(scope, rule)])
+            for scope, (rule, _, _), counts in one.simulate(split):
+                steered_totals[(scope, rule)] = _add(steered_totals.get((scope, rule)), counts)
+        return rung_totals, steered_totals
 
     def carry_out(
         self, calibration_dishes: Sequence[Dish], test_dishes: Sequence[Dish]
     ) -> OperatingResult:
+        """LTT on the calibration draws, then both streams (see the module docstring)."""
         seed, s = self.run.config.seed, self.settings
         timesteps = self.run.config.settings.max_timesteps
-        tuned, _, _ = self.rung_counts(
-            _rounds(calibration_dishes, s.calibration_rounds, "tune"),
+        tuned, _ = self.rung_counts(
+            list(_rounds(calibration_dishes, s.calibration_rounds, "tune")),
             np.random.default_rng([seed, LTT_STREAM]),
             Split.CALIBRATION,
         )
-        ltt: dict[tuple[Scope, str], LttChoice] = {}
-        for scope, target, rule, _ in self.pairs:
-            counts = [c for c in tuned[(scope, rule)] if c is not None]
-            ltt[(scope, rule)] = choose(counts, target, timesteps, s.delta, s.mix_steps)
-        outcomes: dict[tuple[Scope, str, str, str], OperatingOutcome] = {}
-        rungs_out: dict[tuple[Scope, str, str], tuple[tuple[KnobCounts, ...], int]] = {}
-        streams = [(Split.TEST.value, test_dishes, s.stream_rounds, TEST_STREAM, Split.TEST)]
+        ltt = {
+            (scope, rule): choose(tuned[(scope, rule)], target, timesteps, s.delta, s.mix_steps)
+            for scope, target, rule, _ in self.pairs
+        }
+        result = OperatingResult(ltt, {}, {})
         n_cal = sum(len(d.images) for d in calibration_dishes)
         if s.holdout_items > 0 and n_cal:
-            holdout_rounds = math.ceil(s.holdout_items / n_cal)
-            streams.insert(
-                0,
-                (
-                    HOLDOUT_SPLIT,
-                    calibration_dishes,
-                    holdout_rounds,
-                    HOLDOUT_STREAM,
-                    Split.CALIBRATION,
-                ),
+            rounds = math.ceil(s.holdout_items / n_cal)
+            # The holdout stands for the population: its rounds meet the controller
+            # HOLDOUT_SIDE_BY_SIDE at a time (a stream of fewer, larger steps).
+            self.stream(
+                result,
+                HOLDOUT_SPLIT,
+                calibration_dishes,
+                rounds,
+                HOLDOUT_STREAM,
+                HOLDOUT_SIDE_BY_SIDE,
             )
-        for split_name, dishes, count, stream, split in streams:
-            controllers: dict[tuple[Scope, str], Position] = {}
-            targets = {}
-            for scope, target, rule, ladder in self.pairs:
-                start = ltt[(scope, rule)].position if s.start == "ltt" else ladder.top
-                controllers[(scope, rule)] = KnobController(target, s.gamma, start, top=ladder.top)
-                targets[(scope, rule)] = target
-            rung_totals, steered_totals, n_rounds = self.rung_counts(
-                _rounds(dishes, count, split_name),
-                np.random.default_rng([seed, stream]),
-                split,
-                controllers if "adaptive" in s.methods else None,
+        self.stream(result, Split.TEST.value, test_dishes, s.stream_rounds, TEST_STREAM)
+        return result
+
+    def stream(
+        self,
+        result: OperatingResult,
+        name: str,
+        dishes: Sequence[Dish],
+        count: int,
+        word: int,
+        side_by_side: int = 1,
+    ) -> None:
+        """One split's stream of ``count`` rounds of ``dishes`` (random stream [seed, word]);
+        the steered runs meet ``side_by_side`` rounds at a time."""
+        s = self.settings
+        controllers = {
+            (scope, rule): KnobController(
+                target,
+                s.gamma,
+                result.ltt[(scope, rule)].position if s.start == "ltt" else ladder.top,
+                top=ladder.top,
             )
-            for scope, target, rule, ladder in self.pairs:
-                rung_counts = tuple(c for c in rung_totals[(scope, rule)] if c is not None)
-                rungs_out[(scope, rule, split_name)] = (rung_counts, n_rounds)
-                choice = ltt[(scope, rule)]
-                if "ltt" in s.methods:
-                    lower, weight = ladder.split(choice.position)
-                    upper = min(lower + 1, len(rung_counts) - 1)
-                    outcomes[(scope, rule, "ltt", split_name)] = OperatingOutcome(
-                        "ltt",
-                        target,
-                        choice.position,
-                        choice.position,
-                        ladder.value_at(choice.position),
-                        rung_counts[lower].mixed(rung_counts[upper], weight),
-                        n_rounds,
-                        certified=choice.certified,
-                        p_value=choice.p_value,
-                    )
-                if "adaptive" in s.methods:
-                    controller = controllers[(scope, rule)]
-                    assert isinstance(controller, KnobController)
-                    c = steered_totals[(scope, rule)]
-                    outcomes[(scope, rule, "adaptive", split_name)] = OperatingOutcome(
-                        "adaptive",
-                        target,
-                        controller.start,
-                        controller.position,
-                        ladder.value_at(controller.position),
-                        (float(c.items), float(c.decisions), float(c.failures), c.questions),
-                        n_rounds,
-                        shortfall_bound=controller.shortfall_bound(),
-                        above_top=controller.above_top,
-                    )
-        return OperatingResult(ltt, outcomes, rungs_out)
+            for scope, target, rule, ladder in self.pairs
+        }
+        split = Split.TEST if name == Split.TEST.value else Split.CALIBRATION
+        rung_totals, steered_totals = self.rung_counts(
+            list(_rounds(dishes, count, name)),
+            np.random.default_rng([self.run.config.seed, word]),
+            split,
+            controllers if "adaptive" in s.methods else None,
+            side_by_side,
+        )
+        for scope, target, rule, ladder in self.pairs:
+            counts = tuple(rung_totals[(scope, rule)])
+            result.rungs[(scope, rule, name)] = (counts, count)
+            choice = result.ltt[(scope, rule)]
+            if "ltt" in s.methods:
+                lower, weight = ladder.split(choice.position)
+                upper = counts[min(lower + 1, len(counts) - 1)]
+                result.outcomes[(scope, rule, "ltt", name)] = OperatingOutcome(
+                    "ltt",
+                    target,
+                    choice.position,
+                    choice.position,
+                    ladder.value_at(choice.position),
+                    counts[lower].mixed(upper, weight),
+                    count,
+                    certified=choice.certified,
+                    p_value=choice.p_value,
+                )
+            if "adaptive" in s.methods:
+                controller = controllers[(scope, rule)]
+                c = steered_totals[(scope, rule)]
+                result.outcomes[(scope, rule, "adaptive", name)] = OperatingOutcome(
+                    "adaptive",
+                    target,
+                    controller.start,
+                    controller.position,
+                    ladder.value_at(controller.position),
+                    (float(c.items), float(c.decisions), float(c.failures), c.questions),
+                    count,
+                    shortfall_bound=controller.shortfall_bound(),
+                    above_top=controller.above_top,
+                )
 
 
 def run_operating(
