@@ -11,7 +11,7 @@ import pytest
 from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.errors import BiteaskInputError
 from biteask.foods import load_catalog, load_dishes
-from biteask.operating.controller import FixedPosition, KnobController
+from biteask.operating.controller import BudgetPacer, FixedPosition, KnobController
 from biteask.operating.ladder import KnobLadder, item_coins
 from biteask.operating.ltt import KnobCounts, choose, hb_p_value, positions
 from biteask.operating.settings import OperatingSettings, parse_methods, parse_targets
@@ -321,3 +321,41 @@ def test_the_phase_leaves_the_protocols_own_numbers_alone() -> None:
     assert plain.operating is None
     assert plain.results == result.results and plain.end_to_end == result.end_to_end
     assert plain.frontier == result.frontier
+
+
+# -------------------------------------------------------------- budget ---
+
+
+def test_the_pacer_steers_the_wanted_questions_to_the_budget_per_meal() -> None:
+    # Budget 2 a meal of 4 items: ρ = 0.5 questions per item.
+    pacer = BudgetPacer(budget=2.0, items_per_meal=4.0, gamma=1.0, position=3.0)
+    # Two items begin and the rule wants 2 questions: u += 1·(0.5·2 − 2) = −1.
+    pacer.spend(items=2, questions=2)
+    assert pacer.position == 2.0
+    # A retry timestep: no item begins, one question wanted: −1.
+    pacer.spend(items=0, questions=1)
+    assert pacer.position == 1.0
+    # Six items begin, none asked: +3; then five questions at once: clipped at 0.
+    pacer.spend(items=6, questions=0)
+    assert pacer.position == 4.0
+    pacer.spend(items=0, questions=5)
+    assert pacer.position == 0.0
+    assert (pacer.items, pacer.questions) == (8, 8)
+    with pytest.raises(BiteaskInputError, match="--question-budget"):
+        BudgetPacer(budget=0.0, items_per_meal=4.0)
+
+
+def test_a_meal_that_has_spent_its_budget_asks_no_more() -> None:
+    ladder = KnobLadder("p", (0.0, 1.0))
+    steering = Steering(ladder, FixedPosition(1.0), budget=2)
+    rule = steered([Random(p=0.0), Random(p=1.0)], steering)
+    asked = []
+    for attempt in (1, 2, 3):
+        features = flat(3, attempt)
+        # Meals 0, 1, 2 each decide once a timestep; p = 1 wants a question every time.
+        asked.append(rule.decide_many(features, np.zeros(3)).queried.tolist())
+    assert asked == [[True] * 3, [True] * 3, [False] * 3]
+    assert steering.asked_in_meal == {0: 2, 1: 2, 2: 2}
+    # What the rule wanted (9) is what a pacer is told, not what was asked (6); three items
+    # began (the first timestep's), counted by the leading module.
+    assert steering.step_questions == 9 and steering.step_items == 3

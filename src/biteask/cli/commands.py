@@ -53,12 +53,14 @@ from biteask.cli.common import (
     simulated_banner,
 )
 from biteask.cli.operating_options import (
+    AdaptiveStartOption,
     CalibrationRoundsOption,
     DeltaOption,
     GammaOption,
     HoldoutItemsOption,
     OperatingChoice,
     OperatingOption,
+    QuestionBudgetOption,
     StreamRoundsOption,
     TargetSrOption,
 )
@@ -230,6 +232,8 @@ def reproduce(
     stream_rounds: StreamRoundsOption = DEFAULT_STREAM_ROUNDS,
     calibration_rounds: CalibrationRoundsOption = DEFAULT_CALIBRATION_ROUNDS,
     holdout_items: HoldoutItemsOption = DEFAULT_HOLDOUT_ITEMS,
+    question_budget: QuestionBudgetOption = None,
+    adaptive_start: AdaptiveStartOption = "ltt",
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder.
 
@@ -270,6 +274,8 @@ def reproduce(
                 stream_rounds,
                 calibration_rounds,
                 holdout_items,
+                question_budget,
+                adaptive_start,
             ),
         )
     )

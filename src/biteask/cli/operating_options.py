@@ -22,6 +22,7 @@ from biteask.operating.settings import (
     DEFAULT_HOLDOUT_ITEMS,
     DEFAULT_METHOD,
     DEFAULT_STREAM_ROUNDS,
+    STARTS,
     OperatingSettings,
     parse_methods,
     parse_targets,
@@ -70,6 +71,22 @@ CalibrationRoundsOption = Annotated[
         help="Fresh draws of the calibration dishes that LTT chooses on (14 items a round).",
     ),
 ]
+QuestionBudgetOption = Annotated[
+    float | None,
+    typer.Option(
+        "--question-budget",
+        help="Questions per meal the person allows: every rule with a knob also runs "
+        "paced to it (in every scope), and a meal that has spent it asks no more.",
+    ),
+]
+AdaptiveStartOption = Annotated[
+    str,
+    typer.Option(
+        "--adaptive-start",
+        help="Where the adaptive knob starts: ltt (LTT's choice on the calibration draws) "
+        "or top (asking the most).",
+    ),
+]
 HoldoutItemsOption = Annotated[
     int,
     typer.Option(
@@ -91,16 +108,18 @@ class OperatingChoice:
     stream_rounds: int = DEFAULT_STREAM_ROUNDS
     calibration_rounds: int = DEFAULT_CALIBRATION_ROUNDS
     holdout_items: int = DEFAULT_HOLDOUT_ITEMS
+    question_budget: float | None = None
+    adaptive_start: str = "ltt"
 
     def settings(self, config: ProtocolConfig, simulated: bool) -> OperatingSettings | None:
         """The checked settings (None: no ``--target-sr``); bad input names the option."""
-        if self.target_sr is None:
+        if self.target_sr is None and self.question_budget is None:
             if self.operating is not None:
                 raise BiteaskInputError("--operating", "needs --target-sr (what to aim at)")
             return None
         if not simulated:
             raise BiteaskInputError(
-                "--target-sr",
+                "--target-sr" if self.target_sr is not None else "--question-budget",
                 "operating points need the simulator: they draw the dishes afresh (a "
                 "recording holds one answer per image)",
             )
@@ -108,12 +127,18 @@ class OperatingChoice:
         if config.end_to_end:
             scopes.append(END_TO_END.name)
         methods = parse_methods(self.operating) if self.operating else (DEFAULT_METHOD,)
+        if self.adaptive_start not in STARTS:
+            raise BiteaskInputError(
+                "--adaptive-start", f"expected ltt or top, got {self.adaptive_start!r}"
+            )
         return OperatingSettings(
-            targets=parse_targets(self.target_sr, scopes),
+            targets=() if self.target_sr is None else parse_targets(self.target_sr, scopes),
             methods=methods,
             delta=self.delta,
             gamma=self.gamma,
             calibration_rounds=self.calibration_rounds,
             stream_rounds=self.stream_rounds,
             holdout_items=self.holdout_items,
+            start=self.adaptive_start,
+            budget=self.question_budget,
         )

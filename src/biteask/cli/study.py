@@ -62,12 +62,14 @@ from biteask.cli.common import (
 )
 from biteask.cli.family import Finish, family_profiles
 from biteask.cli.operating_options import (
+    AdaptiveStartOption,
     CalibrationRoundsOption,
     DeltaOption,
     GammaOption,
     HoldoutItemsOption,
     OperatingChoice,
     OperatingOption,
+    QuestionBudgetOption,
     StreamRoundsOption,
     TargetSrOption,
 )
@@ -316,6 +318,8 @@ def study(
     stream_rounds: StreamRoundsOption = DEFAULT_STREAM_ROUNDS,
     calibration_rounds: CalibrationRoundsOption = DEFAULT_CALIBRATION_ROUNDS,
     holdout_items: HoldoutItemsOption = DEFAULT_HOLDOUT_ITEMS,
+    question_budget: QuestionBudgetOption = None,
+    adaptive_start: AdaptiveStartOption = "ltt",
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
     run_study(
@@ -354,6 +358,8 @@ def study(
                 stream_rounds,
                 calibration_rounds,
                 holdout_items,
+                question_budget,
+                adaptive_start,
             ),
         )
     )

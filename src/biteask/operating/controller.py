@@ -43,7 +43,7 @@ import numpy as np
 from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray
 
-__all__ = ["DEFAULT_GAMMA", "FixedPosition", "KnobController"]
+__all__ = ["DEFAULT_GAMMA", "BudgetPacer", "FixedPosition", "KnobController"]
 
 #: γ in ladder rungs per unit of error: one failure at α = 0.36 climbs 0.64 of a rung.
 DEFAULT_GAMMA = 1.0
@@ -153,3 +153,55 @@ class KnobController:
                 "controller state",
                 f"expected target, gamma, position, decisions, failures, start; got {state!r}",
             ) from exc
+
+
+@dataclass
+class BudgetPacer:
+    """A knob position that spends ``budget`` questions per meal, paced item by item.
+
+    The same update as :class:`KnobController`, on questions instead of
+    failures: after a timestep that began i items and wanted q questions,
+
+        u ← max(0, u + γ · (ρ·i − q)),   ρ = budget / items per meal,
+
+    so the questions the rule *wants* average ρ per item, the budget per
+    meal (the same telescoping sum as the controller's). Items per meal are
+    the plate's, known before the meal (not shifted, unlike retries). q
+    counts questions before the cap: the pacer sets the knob where the rule,
+    left alone, would ask the budget on average; the steered rule's cap
+    (:class:`~biteask.operating.steered.Steering` ``budget``) keeps every
+    meal within it, so a meal that wanted more asks no more once it has
+    spent it.
+
+    >>> pacer = BudgetPacer(budget=2.0, items_per_meal=4.0, gamma=1.0, position=1.0)
+    >>> pacer.spend(items=2, questions=2); pacer.position  # 1 + (0.5·2 − 2)
+    0.0
+    """
+
+    budget: float
+    items_per_meal: float
+    gamma: float = DEFAULT_GAMMA
+    position: float = 0.0
+    items: int = 0
+    questions: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.budget > 0.0:
+            raise BiteaskInputError("--question-budget", f"must be > 0, got {self.budget!r}")
+        if not self.items_per_meal > 0.0:
+            raise ValueError(f"items per meal must be > 0, got {self.items_per_meal}")
+
+    @property
+    def rate(self) -> float:
+        """ρ, the questions per item the pacer aims at."""
+        return self.budget / self.items_per_meal
+
+    def observe(self, failed: BoolArray) -> None:
+        """Nothing: a budget follows questions, not failures (see :meth:`spend`)."""
+
+    def spend(self, items: int, questions: int) -> None:
+        """One timestep: ``items`` begun, ``questions`` wanted (before the cap)."""
+        self.items += items
+        self.questions += questions
+        moved = self.position + self.gamma * (self.rate * items - questions)
+        self.position = max(0.0, round(moved, 12))

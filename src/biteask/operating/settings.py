@@ -100,7 +100,8 @@ class OperatingSettings:
     ``stream_rounds``: rounds of the test dishes in the stream a study runs;
     ``holdout_items``: items of the large holdout (0: none);
     ``start``: where the adaptive controller starts, at LTT's choice (the
-    calibration dishes' best guess) or at the top rung (asking most).
+    calibration dishes' best guess) or at the top rung (asking most);
+    ``budget``: questions per meal (None: no budget), run in every scope.
     """
 
     targets: tuple[tuple[str, float], ...]
@@ -112,6 +113,7 @@ class OperatingSettings:
     stream_rounds: int = DEFAULT_STREAM_ROUNDS
     holdout_items: int = DEFAULT_HOLDOUT_ITEMS
     start: Start = "ltt"
+    budget: float | None = None
 
     def __post_init__(self) -> None:
         checks = (
@@ -143,6 +145,12 @@ class OperatingSettings:
             )
         if not self.methods:
             raise BiteaskInputError("--operating", "expected ltt, adaptive or both")
+        if self.budget is not None and not self.budget > 0:
+            raise BiteaskInputError(
+                "--question-budget", f"questions per meal must be > 0, got {self.budget}"
+            )
+        if not self.targets and self.budget is None:
+            raise BiteaskInputError("--target-sr", "expected a target (or --question-budget)")
 
     def target(self, scope: str) -> float | None:
         """The target SR of ``scope`` (None: no target there)."""

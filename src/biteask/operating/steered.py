@@ -46,7 +46,32 @@ class Steering:
     #: Draw a rung at every decision (True), not once per item: a controller's
     #: climb after a failure then reaches the item's own retry.
     per_decision: bool = False
+    #: Questions a meal may ask (None: no cap); once spent, its modules act.
+    budget: float | None = None
     rung_of_meal: dict[int, int] = field(default_factory=dict)
+    #: Questions asked per meal (every module's), and those the rules wanted this
+    #: timestep so far (before the cap: what a pacer steers).
+    asked_in_meal: dict[int, int] = field(default_factory=dict)
+    step_questions: int = 0
+    #: Items begun this timestep (counted by the leading module).
+    step_items: int = 0
+
+    def allowed(self, meals: IntArray) -> BoolArray:
+        """Which meals may still ask (all, without a budget)."""
+        if self.budget is None:
+            return np.ones(meals.size, dtype=bool)
+        spent = np.array([self.asked_in_meal.get(m, 0) for m in meals.tolist()])
+        allowed: BoolArray = spent < self.budget
+        return allowed
+
+    def note_questions(self, meals: IntArray, queried: BoolArray, wanted: BoolArray) -> None:
+        """Count the questions ``meals`` asked and those the rule wanted (before the
+        budget's cap)."""
+        for meal in meals.tolist():
+            self.asked_in_meal.setdefault(meal, 0)
+        for meal in meals[queried].tolist():
+            self.asked_in_meal[meal] += 1
+        self.step_questions += int(wanted.sum())
 
     def draw_rungs(self, meals: IntArray, coins: FloatArray) -> None:
         """New items of ``meals``: their rungs at the current position."""
@@ -85,12 +110,22 @@ class SteeredRule(Rule):
             self.elementwise = "epsilon"
 
     def decide_many(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
+        """Each instance decided by its item's rung's rule, within the meal's budget."""
+        verdicts = self._by_rung(features, workload)
+        assert features.meal is not None
+        queried = verdicts.queried & self.steering.allowed(features.meal)
+        self.steering.note_questions(features.meal, queried, verdicts.queried)
+        return Verdicts(queried, verdicts.quantities)
+
+    def _by_rung(self, features: TimestepFeatures, workload: FloatArray) -> Verdicts:
         """Each instance decided by its item's rung's rule."""
         meals, attempt = features.meal, features.attempt
         if meals is None or attempt is None or features.draw is None:
             raise ValueError(
                 "a steered rule reads the meal, the attempt and the draw of each decision"
             )
+        if self.leader:
+            self.steering.step_items += int(np.count_nonzero(attempt == 1))
         fresh = np.ones(attempt.shape, dtype=bool) if self.steering.per_decision else attempt == 1
         if self.leader and fresh.any():
             self.steering.draw_rungs(meals[fresh], item_coins(features.draw[fresh]))
@@ -124,9 +159,18 @@ class SteeredRule(Rule):
         return Verdicts(queried, quantities)
 
     def observe(self, failed: BoolArray) -> None:
-        """One timestep's outcomes (True: failed), passed on by the leading module only."""
-        if self.leader:
-            self.steering.source.observe(failed)
+        """One timestep's outcomes (True: failed), passed on by the leading module only.
+
+        A source that spends a budget (``spend``) is also told the items the
+        timestep began and the questions its modules wanted.
+        """
+        if not self.leader:
+            return
+        self.steering.source.observe(failed)
+        spend = getattr(self.steering.source, "spend", None)
+        if spend is not None:
+            spend(self.steering.step_items, self.steering.step_questions)
+        self.steering.step_questions = self.steering.step_items = 0
 
 
 _CLASSES: dict[type, type[SteeredRule]] = {}

@@ -1,4 +1,4 @@
-"""Operating points chosen without the test dishes: Learn-then-Test and the adaptive knob.
+"""Operating points chosen without the test dishes: Learn-then-Test, the adaptive knob, a budget.
 
 With ``ProtocolConfig.operating`` a run also carries out, after the paper's
 protocol and on random streams of its own (so every other number is the same
@@ -21,30 +21,35 @@ bytes with and without it):
    is read off the rungs' counts: with a coin per item its expected counts are
    exactly the weighted sum of its two rungs' (:mod:`biteask.operating.ladder`).
 
+3. **A question budget** (``budget``, questions per meal), in every scope:
+   each rule steered by a :class:`~biteask.operating.controller.BudgetPacer`
+   from the position where the calibration draws asked ``budget`` questions
+   per meal, and capped: a meal that has spent its budget asks no more.
+
 Rules without a knob, the oracle's kin (they read the truth through the
 engine) and rules that learn online are not run; a rule that plans the
-whole bite runs per module only.
+whole bite runs per module only. The runs themselves are
+:mod:`biteask.protocol.operating_runs`'.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from biteask.foods import Dish
-from biteask.metrics import Confusion, EndToEndOutcome
-from biteask.operating.controller import KnobController
+from biteask.operating.controller import BudgetPacer, KnobController
 from biteask.operating.ladder import KnobLadder
 from biteask.operating.ltt import KnobCounts, LttChoice, choose
 from biteask.operating.settings import OperatingSettings
-from biteask.operating.steered import Position, Steering, steered
-from biteask.protocol.simulation import SplitFeatures, Stage, end_to_end_stages
+from biteask.operating.steered import Position
+from biteask.protocol.operating_runs import RunSet, add_counts, rounds_of, rows_of
 from biteask.rules import Rule, tags_of
-from biteask.spec import END_TO_END, HOLDOUT_SPLIT, Mode, Scope, Split
+from biteask.spec import END_TO_END, HOLDOUT_SPLIT, Scope, Split
 
 if TYPE_CHECKING:  # the run reads this module: a cycle at run time
     from biteask.protocol.config import ProtocolConfig
@@ -88,6 +93,8 @@ class OperatingOutcome:
     shortfall_bound: float | None = None
     #: Updates of the adaptive controller that ended above the top rung.
     above_top: int = 0
+    #: Questions each meal of the stream asked (a budget's outcome only).
+    meal_questions: tuple[int, ...] = ()
 
     @property
     def sr(self) -> float:
@@ -110,6 +117,8 @@ class OperatingResult:
     outcomes: dict[tuple[Scope, str, str, str], OperatingOutcome]
     #: (scope, rule, split) → each rung's counts on the split's stream, and its rounds.
     rungs: dict[tuple[Scope, str, str], tuple[tuple[KnobCounts, ...], int]]
+    #: split → meals (dishes) in one round of its stream.
+    meals_per_round: dict[str, int]
 
 
 def ladder_of(config: ProtocolConfig, rule: str) -> KnobLadder | None:
@@ -129,115 +138,13 @@ def operable(config: ProtocolConfig, rule: str, scope: Scope) -> bool:
     return not (scope.end_to_end and tags.plans_bite)
 
 
-def _targets(config: ProtocolConfig, settings: OperatingSettings) -> list[tuple[Scope, float]]:
-    out = []
-    for name, target in settings.targets:
-        scope = END_TO_END if name == END_TO_END.name else Scope.of(name)
-        if scope.end_to_end and not config.end_to_end:
-            continue
-        out.append((scope, target))
-    return out
+def _scope(name: str) -> Scope:
+    return END_TO_END if name == END_TO_END.name else Scope.of(name)
 
 
-def _rounds(dishes: Sequence[Dish], count: int, tag: str) -> Iterator[list[Dish]]:
-    """``count`` rounds of ``dishes``, every plate image renamed ``image@TAGr`` (fresh draws)."""
-    for r in range(count):
-        yield [
-            replace(
-                dish,
-                images=tuple(
-                    replace(image, image_id=f"{image.image_id}@{tag}{r}") for image in dish.images
-                ),
-            )
-            for dish in dishes
-        ]
-
-
-class _Runs:
-    """Runs on one set of features: every rung of some (scope, rule) pairs, or steered ones."""
-
-    def __init__(self, phase: _Phase, features: dict[str, SplitFeatures]) -> None:
-        self.phase, self.features = phase, features
-        first = next(iter(features.values()))
-        self.n_items = int(np.count_nonzero(first.layout >= 0))
-        self.module_runs: dict[str, list[list[Stage]]] = {}
-        self.module_keys: dict[str, list[tuple[str, str, int | None]]] = {}
-        self.e2e_runs: list[list[Stage]] = []
-        self.e2e_keys: list[tuple[str, str, int | None]] = []
-
-    def rungs(self, scope: Scope, rule: str, ladder: KnobLadder) -> None:
-        """One run per rung (key ``(rule, "rung", i)``)."""
-        for i, value in enumerate(ladder.values):
-            self._add(scope, rule, "rung", i, self.phase.rules(scope, rule, value))
-
-    def steered(self, scope: Scope, rule: str, ladder: KnobLadder, source: Position) -> None:
-        """One run of the rule steered by ``source`` (key ``(rule, "steered", None)``)."""
-        # The controller's climb after a failure should reach the item's own retry.
-        steering = Steering(ladder, source, per_decision=True)
-        per_value = [self.phase.rules(scope, rule, v) for v in ladder.values]
-        names = list(per_value[0])
-        made = {
-            name: steered([rules[name] for rules in per_value], steering, leader=k == 0)
-            for k, name in enumerate(names)
-        }
-        self._add(scope, rule, "steered", None, made)
-
-    def _add(
-        self, scope: Scope, rule: str, kind: str, index: int | None, rules: Mapping[str, Rule]
-    ) -> None:
-        if scope.end_to_end:
-            self.e2e_runs.append(end_to_end_stages(self.features[rule], dict(rules)))
-            self.e2e_keys.append((rule, kind, index))
-            return
-        (module_rule,) = rules.values()
-        module = next(m for m in self.phase.run.modules if m.name == scope.name)
-        stage = Stage(module, module_rule, self.features[rule].features(module.name))
-        self.module_runs.setdefault(scope.name, []).append([stage])
-        self.module_keys.setdefault(scope.name, []).append((rule, kind, index))
-
-    def simulate(
-        self, split: Split
-    ) -> Iterator[tuple[Scope, tuple[str, str, int | None], KnobCounts]]:
-        """Every run's counts."""
-        run, n_items = self.phase.run, self.n_items
-        for name, runs in self.module_runs.items():
-            outcomes = run.simulate(self.features, runs, split, Mode.MODULE, False)
-            for key, outcome in zip(self.module_keys[name], outcomes, strict=True):
-                yield Scope.of(name), key, _module_counts(outcome.confusions[0], n_items)
-        if self.e2e_runs:
-            outcomes = run.simulate(self.features, self.e2e_runs, split, Mode.END_TO_END, False)
-            for key, outcome in zip(self.e2e_keys, outcomes, strict=True):
-                yield END_TO_END, key, _e2e_counts(outcome.end_to_end, n_items)
-
-
-def _rows(features: dict[str, SplitFeatures], rows: slice) -> dict[str, SplitFeatures]:
-    """The features of dishes ``rows`` only (the same arrays; shared objects stay shared)."""
-    made: dict[int, SplitFeatures] = {}
-    for f in features.values():
-        if id(f) not in made:
-            made[id(f)] = replace(f, layout=f.layout[rows])
-    return {name: made[id(f)] for name, f in features.items()}
-
-
-def _module_counts(confusion: Confusion, items: int) -> KnobCounts:
-    return KnobCounts(items, confusion.n, confusion.fn, float(confusion.n_queries))
-
-
-def _e2e_counts(outcome: EndToEndOutcome, items: int) -> KnobCounts:
-    return KnobCounts(
-        items, outcome.timesteps, outcome.timesteps - outcome.successes, float(outcome.questions)
-    )
-
-
-def _add(a: KnobCounts | None, b: KnobCounts) -> KnobCounts:
-    if a is None:
-        return b
-    return KnobCounts(
-        a.items + b.items,
-        a.decisions + b.decisions,
-        a.failures + b.failures,
-        a.questions + b.questions,
-    )
+def _scopes(config: ProtocolConfig) -> list[Scope]:
+    """Every scope of the run: each module, and end to end if it runs."""
+    return [Scope.of(m.name) for m in config.modules] + ([END_TO_END] if config.end_to_end else [])
 
 
 class _Phase:
@@ -246,14 +153,30 @@ class _Phase:
     def __init__(self, run: ProtocolRun, settings: OperatingSettings) -> None:
         self.run, self.settings = run, settings
         config = run.config
-        self.targets = _targets(config, settings)
         self.fitted: dict[tuple[str, str, float], Rule] = {}
+        scopes = _scopes(config)
+        wanted = [(_scope(n), t) for n, t in settings.targets if _scope(n) in scopes]
+        #: (scope, target SR, rule, ladder) of every rule aimed at a target.
         self.pairs = [
             (scope, target, rule, ladder)
-            for scope, target in self.targets
+            for scope, target in wanted
             for rule in config.rules
             if operable(config, rule, scope) and (ladder := ladder_of(config, rule)) is not None
         ]
+        #: (scope, rule, ladder) run within the budget: every scope.
+        self.budgeted = (
+            [
+                (scope, rule, ladder)
+                for scope in scopes
+                for rule in config.rules
+                if operable(config, rule, scope) and (ladder := ladder_of(config, rule)) is not None
+            ]
+            if settings.budget is not None
+            else []
+        )
+        #: Every (scope, rule) whose rungs run, and its ladder.
+        self.ladders = {(scope, rule): ladder for scope, _, rule, ladder in self.pairs}
+        self.ladders.update({(scope, rule): ladder for scope, rule, ladder in self.budgeted})
 
     def rules(self, scope: Scope, rule: str, value: float) -> Mapping[str, Rule]:
         """``rule`` at ``value``, fitted, per module of ``scope`` (fitted once per run)."""
@@ -270,135 +193,177 @@ class _Phase:
             out[m.name] = self.fitted[key]
         return out
 
-    def rung_counts(
-        self,
-        rounds: Sequence[list[Dish]],
-        rng: np.random.Generator,
-        split: Split,
-        sources: Mapping[tuple[Scope, str], Position] | None = None,
-        side_by_side: int = 1,
-    ) -> tuple[dict[tuple[Scope, str], list[KnobCounts]], dict[tuple[Scope, str], KnobCounts]]:
-        """Every rung's counts over ``rounds``, and the steered runs' with ``sources``.
-
-        Every round is drawn at once; the rungs run over all of them in one
-        pass (they learn nothing), the steered runs ``side_by_side`` rounds
-        at a time, in order, so a controller meets the rounds in turn.
-        """
-        features = self.run.features([d for r in rounds for d in r], rng, draws=True)
-        everything = _Runs(self, features)
-        for scope, _, rule, ladder in self.pairs:
-            everything.rungs(scope, rule, ladder)
-        rung_totals: dict[tuple[Scope, str], list[KnobCounts]] = {
-            (scope, rule): [] for scope, _, rule, _ in self.pairs
-        }
-        for scope, (rule, _, _), counts in everything.simulate(split):
-            rung_totals[(scope, rule)].append(counts)  # in rung order
-        steered_totals: dict[tuple[Scope, str], KnobCounts] = {}
-        if sources is None:
-            return rung_totals, steered_totals
-        first = 0
-        for at in range(0, len(rounds), side_by_side):
-            size = sum(len(r) for r in rounds[at : at + side_by_side])
-            one = _Runs(self, _rows(features, slice(first, first + size)))
-            first += size
-            for scope, _, rule, ladder in self.pairs:
-                one.steered(scope, rule, ladder, sources[(scope, rule)])
-            for scope, (rule, _, _), counts in one.simulate(split):
-                steered_totals[(scope, rule)] = _add(steered_totals.get((scope, rule)), counts)
-        return rung_totals, steered_totals
-
     def carry_out(
         self, calibration_dishes: Sequence[Dish], test_dishes: Sequence[Dish]
     ) -> OperatingResult:
         """LTT on the calibration draws, then both streams (see the module docstring)."""
         seed, s = self.run.config.seed, self.settings
         timesteps = self.run.config.settings.max_timesteps
-        tuned, _ = self.rung_counts(
-            list(_rounds(calibration_dishes, s.calibration_rounds, "tune")),
-            np.random.default_rng([seed, LTT_STREAM]),
-            Split.CALIBRATION,
+        tuning = rounds_of(calibration_dishes, s.calibration_rounds, "tune")
+        self.tuned, _, _ = self.stream_counts(
+            tuning, np.random.default_rng([seed, LTT_STREAM]), Split.CALIBRATION, {}, {}
         )
+        self.tuning_meals = len(calibration_dishes) * s.calibration_rounds
         ltt = {
-            (scope, rule): choose(tuned[(scope, rule)], target, timesteps, s.delta, s.mix_steps)
+            (scope, rule): choose(
+                self.tuned[(scope, rule)], target, timesteps, s.delta, s.mix_steps
+            )
             for scope, target, rule, _ in self.pairs
         }
-        result = OperatingResult(ltt, {}, {})
+        result = OperatingResult(ltt, {}, {}, {})
         n_cal = sum(len(d.images) for d in calibration_dishes)
         if s.holdout_items > 0 and n_cal:
             rounds = math.ceil(s.holdout_items / n_cal)
             # The holdout stands for the population: its rounds meet the controller
             # HOLDOUT_SIDE_BY_SIDE at a time (a stream of fewer, larger steps).
-            self.stream(
-                result,
-                HOLDOUT_SPLIT,
-                calibration_dishes,
-                rounds,
-                HOLDOUT_STREAM,
-                HOLDOUT_SIDE_BY_SIDE,
-            )
+            self.stream(result, HOLDOUT_SPLIT, calibration_dishes, rounds, HOLDOUT_STREAM)
         self.stream(result, Split.TEST.value, test_dishes, s.stream_rounds, TEST_STREAM)
         return result
 
-    def stream(
+    def stream_counts(
         self,
-        result: OperatingResult,
-        name: str,
-        dishes: Sequence[Dish],
-        count: int,
-        word: int,
+        rounds: Sequence[list[Dish]],
+        rng: np.random.Generator,
+        split: Split,
+        sources: Mapping[tuple[Scope, str, str], Position],
+        budgets: Mapping[tuple[Scope, str, str], float],
         side_by_side: int = 1,
-    ) -> None:
-        """One split's stream of ``count`` rounds of ``dishes`` (random stream [seed, word]);
-        the steered runs meet ``side_by_side`` rounds at a time."""
+    ) -> tuple[
+        dict[tuple[Scope, str], list[KnobCounts]],
+        dict[tuple[Scope, str, str], KnobCounts],
+        dict[tuple[Scope, str, str], list[int]],
+    ]:
+        """Every rung's counts over ``rounds``; each steered run's, and its meals' questions.
+
+        Every round is drawn at once; the rungs run over all of them in one
+        pass (they learn nothing), each steered run (``sources``: (scope,
+        rule, kind) → its position) ``side_by_side`` rounds at a time, in
+        order, so that a controller meets the rounds in turn.
+        """
+        features = self.run.features([d for r in rounds for d in r], rng, draws=True)
+        everything = RunSet(self, features)
+        for (scope, rule), ladder in self.ladders.items():
+            everything.rungs(scope, rule, ladder)
+        rung_totals: dict[tuple[Scope, str], list[KnobCounts]] = {k: [] for k in self.ladders}
+        for scope, (rule, _, _), counts in everything.simulate(split):
+            rung_totals[(scope, rule)].append(counts)  # in rung order
+        steered_totals: dict[tuple[Scope, str, str], KnobCounts] = {}
+        meal_questions: dict[tuple[Scope, str, str], list[int]] = {k: [] for k in sources}
+        first = 0
+        for at in range(0, len(rounds) if sources else 0, side_by_side):
+            size = sum(len(r) for r in rounds[at : at + side_by_side])
+            some = RunSet(self, rows_of(features, slice(first, first + size)))
+            first += size
+            for (scope, rule, kind), source in sources.items():
+                ladder = self.ladders[(scope, rule)]
+                some.steered(scope, rule, kind, ladder, source, budgets.get((scope, rule, kind)))
+            for scope, (rule, kind, _), counts in some.simulate(split):
+                key = (scope, rule, kind)
+                steered_totals[key] = add_counts(steered_totals.get(key), counts)
+            for key in sources:
+                meal_questions[key] += some.meal_questions(*key)
+        return rung_totals, steered_totals, meal_questions
+
+    def sources(
+        self, result: OperatingResult, items_per_meal: float
+    ) -> tuple[dict[tuple[Scope, str, str], Position], dict[tuple[Scope, str, str], float]]:
+        """A fresh adaptive controller per target pair, a pacer per budgeted pair (the
+        stream's meals hold ``items_per_meal`` items on average: their plates)."""
         s = self.settings
-        controllers = {
-            (scope, rule): KnobController(
-                target,
-                s.gamma,
-                result.ltt[(scope, rule)].position if s.start == "ltt" else ladder.top,
-                top=ladder.top,
-            )
-            for scope, target, rule, ladder in self.pairs
-        }
+        sources: dict[tuple[Scope, str, str], Position] = {}
+        if "adaptive" in s.methods:
+            for scope, target, rule, ladder in self.pairs:
+                start = result.ltt[(scope, rule)].position if s.start == "ltt" else ladder.top
+                sources[(scope, rule, "adaptive")] = KnobController(
+                    target, s.gamma, start, top=ladder.top
+                )
+        budgets: dict[tuple[Scope, str, str], float] = {}
+        if s.budget is not None:
+            for scope, rule, _ in self.budgeted:
+                start = self.budget_start(scope, rule, s.budget)
+                sources[(scope, rule, "budget")] = BudgetPacer(
+                    s.budget, items_per_meal, s.gamma, start
+                )
+                budgets[(scope, rule, "budget")] = s.budget
+        return sources, budgets
+
+    def budget_start(self, scope: Scope, rule: str, budget: float) -> float:
+        """Where the calibration draws asked ``budget`` questions per meal (linear between
+        rungs; the top if none did, the bottom if every rung did)."""
+        per_meal = [c.questions / self.tuning_meals for c in self.tuned[(scope, rule)]]
+        for i in range(1, len(per_meal)):
+            q0, q1 = per_meal[i - 1], per_meal[i]
+            if q0 <= budget <= q1 and q1 > q0:
+                return i - 1 + (budget - q0) / (q1 - q0)
+        if per_meal and per_meal[0] >= budget:
+            return 0.0
+        return float(len(per_meal) - 1)
+
+    def stream(
+        self, result: OperatingResult, name: str, dishes: Sequence[Dish], count: int, word: int
+    ) -> None:
+        """One split's stream of ``count`` rounds of ``dishes`` (random stream [seed, word])."""
+        s = self.settings
+        sources, budgets = self.sources(
+            result, sum(len(d.images) for d in dishes) / max(len(dishes), 1)
+        )
         split = Split.TEST if name == Split.TEST.value else Split.CALIBRATION
-        rung_totals, steered_totals = self.rung_counts(
-            list(_rounds(dishes, count, name)),
+        side_by_side = HOLDOUT_SIDE_BY_SIDE if name == HOLDOUT_SPLIT else 1
+        rung_totals, steered_totals, meal_questions = self.stream_counts(
+            rounds_of(dishes, count, name),
             np.random.default_rng([self.run.config.seed, word]),
             split,
-            controllers if "adaptive" in s.methods else None,
+            sources,
+            budgets,
             side_by_side,
         )
+        result.meals_per_round[name] = len(dishes)
+        for (scope, rule), counts in rung_totals.items():
+            result.rungs[(scope, rule, name)] = (tuple(counts), count)
         for scope, target, rule, ladder in self.pairs:
-            counts = tuple(rung_totals[(scope, rule)])
-            result.rungs[(scope, rule, name)] = (counts, count)
+            counts_of = result.rungs[(scope, rule, name)][0]
             choice = result.ltt[(scope, rule)]
             if "ltt" in s.methods:
                 lower, weight = ladder.split(choice.position)
-                upper = counts[min(lower + 1, len(counts) - 1)]
+                upper = counts_of[min(lower + 1, len(counts_of) - 1)]
                 result.outcomes[(scope, rule, "ltt", name)] = OperatingOutcome(
                     "ltt",
                     target,
                     choice.position,
                     choice.position,
                     ladder.value_at(choice.position),
-                    counts[lower].mixed(upper, weight),
+                    counts_of[lower].mixed(upper, weight),
                     count,
                     certified=choice.certified,
                     p_value=choice.p_value,
                 )
-            if "adaptive" in s.methods:
-                controller = controllers[(scope, rule)]
-                c = steered_totals[(scope, rule)]
-                result.outcomes[(scope, rule, "adaptive", name)] = OperatingOutcome(
-                    "adaptive",
-                    target,
-                    controller.start,
-                    controller.position,
-                    ladder.value_at(controller.position),
-                    (float(c.items), float(c.decisions), float(c.failures), c.questions),
+        for (scope, rule, kind), source in sources.items():
+            ladder = self.ladders[(scope, rule)]
+            c = steered_totals[(scope, rule, kind)]
+            realised = (float(c.items), float(c.decisions), float(c.failures), c.questions)
+            if isinstance(source, KnobController):
+                result.outcomes[(scope, rule, kind, name)] = OperatingOutcome(
+                    kind,
+                    source.target,
+                    source.start,
+                    source.position,
+                    ladder.value_at(source.position),
+                    realised,
                     count,
-                    shortfall_bound=controller.shortfall_bound(),
-                    above_top=controller.above_top,
+                    shortfall_bound=source.shortfall_bound(),
+                    above_top=source.above_top,
+                )
+            else:
+                assert isinstance(source, BudgetPacer) and s.budget is not None
+                result.outcomes[(scope, rule, kind, name)] = OperatingOutcome(
+                    kind,
+                    s.budget,
+                    self.budget_start(scope, rule, s.budget),
+                    source.position,
+                    ladder.value_at(source.position),
+                    realised,
+                    count,
+                    meal_questions=tuple(meal_questions[(scope, rule, kind)]),
                 )
 
 

@@ -21,6 +21,12 @@ each is run) holds, over seeds:
   top rung: the top rung could not hold the target there) and
   ``shortfall_bound`` (the controller's (u_end − u_start)/(γD)).
 
+A budget (``--question-budget Q``; method ``budget``, in every scope) holds
+``sr``, ``questions``, ``questions_per_meal``, ``met_share`` (the share of
+all meals, over seeds, that asked at most Q), ``frontier_sr`` (the stream
+frontier's mean SR at Q questions per meal, linear between rungs) and
+``sr_gap`` (SR minus that).
+
 ``operating.frontier.<scope>.<rule>.<split>`` is that stream's frontier, one
 point per rung, in ladder order (least asking first), and
 ``operating.settings`` the settings.
@@ -31,8 +37,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
+
 from biteask.operating.ltt import KnobCounts
-from biteask.protocol.operating import OPERATING_SPLITS, ladder_of
+from biteask.protocol.operating import OPERATING_SPLITS, OperatingOutcome, ladder_of
 from biteask.protocol.run import ProtocolConfig
 from biteask.study.runs import SeedMetrics
 from biteask.study.targets import questions_at
@@ -61,6 +69,51 @@ def _stream_frontier(
     ]
 
 
+def sr_at_questions(points: Sequence[dict[str, Any]], questions: float) -> float:
+    """Mean SR along a frontier (points by mean questions, joined linearly) at ``questions``.
+
+    >>> pts = [{"questions": {"mean": q}, "sr": {"mean": s}} for q, s in ((0, 0.4), (4, 0.8))]
+    >>> round(sr_at_questions(pts, 1.0), 6)
+    0.5
+    """
+    ordered = sorted(points, key=lambda p: float(p["questions"]["mean"]))
+    xs = [float(p["questions"]["mean"]) for p in ordered]
+    ys = [float(p["sr"]["mean"]) for p in ordered]
+    return float(np.interp(questions, xs, ys))
+
+
+def _budget_cell(
+    found: Sequence[OperatingOutcome],
+    frontier: Sequence[dict[str, Any]],
+    meals_per_round: int,
+    summarize: Summarize,
+) -> dict[str, Any]:
+    """A budget's cell: SR, questions per meal, the share of meals within it, the frontier."""
+    budget = found[0].target
+    per_meal = [q for o in found for q in o.meal_questions]
+    sr = summarize([o.sr for o in found])
+    # The frontier's questions are per round of the split's dishes: per meal, divided.
+    by_meal = [
+        {"questions": {"mean": float(p["questions"]["mean"]) / meals_per_round}, "sr": p["sr"]}
+        for p in frontier
+    ]
+    frontier_sr = sr_at_questions(by_meal, budget)
+    return {
+        "target": budget,
+        "method": "budget",
+        "position": summarize([o.position for o in found]),
+        "knob_value": summarize([o.knob_value for o in found]),
+        "sr": sr,
+        "questions": summarize([o.questions for o in found]),
+        "questions_per_meal": summarize(
+            [sum(o.meal_questions) / len(o.meal_questions) for o in found]
+        ),
+        "met_share": round(sum(q <= budget for q in per_meal) / len(per_meal), 4),
+        "frontier_sr": round(frontier_sr, 4),
+        "sr_gap": round(float(sr["mean"]) - frontier_sr, 4),
+    }
+
+
 def _ratio(a: float, b: float | None) -> float | None:
     return None if b is None or b <= 0 else round(a / b, 4)
 
@@ -83,6 +136,8 @@ def operating_section(
             "calibration_rounds": settings.calibration_rounds,
             "stream_rounds": settings.stream_rounds,
             "holdout_items": settings.holdout_items,
+            "adaptive_start": settings.start,
+            "question_budget": settings.budget,
         },
         "frontier": {},
     }
@@ -99,11 +154,15 @@ def operating_section(
         found = [
             m.operating.outcomes[(scope, rule, method, split)] for m in per_seed if m.operating
         ]
+        tree = out.setdefault(scope.name, {}).setdefault(rule, {}).setdefault(split, {})
+        curve = out["frontier"][scope.name][rule][split]
+        if method == "budget":
+            tree[method] = _budget_cell(found, curve, first.meals_per_round[split], summarize)
+            continue
         target = found[0].target
         sr = summarize([o.sr for o in found])
         questions = summarize([o.questions for o in found])
-        frontier = out["frontier"][scope.name][rule][split]
-        hindsight = questions_at(frontier, float(sr["mean"]))
+        hindsight = questions_at(curve, float(sr["mean"]))
         random_q = None
         if RANDOM in config.rules and (scope, RANDOM, split) in first.rungs:
             random_q = questions_at(out["frontier"][scope.name][RANDOM][split], float(sr["mean"]))
@@ -126,7 +185,6 @@ def operating_section(
             bounds = [o.shortfall_bound for o in found if o.shortfall_bound is not None]
             cell["shortfall_bound"] = summarize(bounds) if bounds else None
             cell["above_top_share"] = round(sum(o.above_top > 0 for o in found) / len(found), 4)
-        tree = out.setdefault(scope.name, {}).setdefault(rule, {}).setdefault(split, {})
         tree[method] = cell
     assert set(OPERATING_SPLITS) >= {s for (_, _, s) in first.rungs}
     return {"operating": out}
