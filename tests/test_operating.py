@@ -22,7 +22,7 @@ from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.simulation import SimulationSettings
 from biteask.rules import NeverQuery, Random, Rule1a, Rule2, TimestepFeatures
-from biteask.rules.expected_cost import ExpectedCost
+from biteask.rules.expected_cost import COST_RATIO_GRID, ExpectedCost
 from biteask.rules.retry import AskAtRetry
 from biteask.spec import END_TO_END, Scope
 from biteask.workload import DecayingWorkload
@@ -264,7 +264,7 @@ def operated() -> ProtocolResult:
         holdout_items=30,
     )
     config = ProtocolConfig(
-        rules=("baseline", "rule_2", "random", "oracle", "thinned_oracle"),
+        rules=("baseline", "rule_2", "random", "oracle", "thinned_oracle", "expected_cost_bite"),
         epsilons=(0.1, 0.3, 0.5),
         settings=SimulationSettings(3, 4),
         seed=5,
@@ -281,12 +281,19 @@ def test_the_phase_runs_every_rule_with_a_knob_it_can_steer_in_each_targeted_sco
     assert result.operating is not None
     pairs = {(scope, rule) for scope, rule in result.operating.ltt}
     m1 = Scope.of("m1")
-    # The baseline has no knob; the oracle's kin read the truth through the engine.
-    assert pairs == {(m1, "rule_2"), (m1, "random"), (END_TO_END, "rule_2"), (END_TO_END, "random")}
+    # The baseline has no knob; the oracle's kin read the truth through the engine; a rule
+    # that plans the bite runs per module only.
+    assert pairs == {
+        (m1, "rule_2"),
+        (m1, "random"),
+        (m1, "expected_cost_bite"),
+        (END_TO_END, "rule_2"),
+        (END_TO_END, "random"),
+    }
     for scope, rule in pairs:
         for split in ("holdout", "test"):
             rungs, rounds = result.operating.rungs[(scope, rule, split)]
-            assert len(rungs) == (3 if rule == "rule_2" else 8)
+            assert len(rungs) == {"rule_2": 3, "random": 8}.get(rule, len(COST_RATIO_GRID))
             # 30 holdout items are three rounds of the 14 calibration items; two test rounds.
             assert rounds == (3 if split == "holdout" else 2)
             assert rungs[0].items == (42 if split == "holdout" else 32)

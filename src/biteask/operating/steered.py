@@ -182,10 +182,12 @@ def steered(rules: Sequence[Rule], steering: Steering, leader: bool = True) -> S
     cls = _CLASSES.get(base)
     if cls is None:
         tags = tags_of(base)
-        if tags.oracle or tags.blame or tags.plans_bite or tags.learns_online:
+        # A rule that plans the bite is steered one module at a time (its own
+        # decide_many); the engine plans no bite of a steered rule.
+        if tags.oracle or tags.blame or tags.learns_online:
             raise ValueError(
-                f"{base.name} cannot run at an operating point: it plans the bite, learns "
-                "online or reads the truth through the engine"
+                f"{base.name} cannot run at an operating point: it learns online or reads "
+                "the truth through the engine"
             )
         own = replace(
             SteeredRule.tags,
