@@ -188,3 +188,93 @@ def operating_section(
         tree[method] = cell
     assert set(OPERATING_SPLITS) >= {s for (_, _, s) in first.rungs}
     return {"operating": out}
+
+
+def _number(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def operating_markdown(document: dict[str, Any], title_of: Callable[[str], str]) -> list[str]:
+    """study.md's "Operating points" tables (none without ``operating``)."""
+    section = document.get("operating")
+    if not section:
+        return []
+    header = [
+        "Scope",
+        "Rule",
+        "Split",
+        "Method",
+        "Target",
+        "SR",
+        "met",
+        "questions",
+        "own frontier",
+        "× frontier",
+        "random",
+        "× random",
+    ]
+    rows, budget_rows = [], []
+    for scope in (s for s in section if s not in ("settings", "frontier")):
+        for rule, splits in section[scope].items():
+            for split, methods in splits.items():
+                for method, cell in methods.items():
+                    where = [scope.replace("end_to_end", "end to end"), title_of(rule), split]
+                    if method == "budget":
+                        budget_rows.append(
+                            [
+                                *where,
+                                _number(cell["target"]),
+                                f"{cell['sr']['mean']:.3f}",
+                                f"{cell['questions_per_meal']['mean']:.2f}",
+                                f"{cell['met_share']:.3f}",
+                                f"{cell['frontier_sr']:.3f}",
+                                f"{cell['sr_gap']:+.3f}",
+                            ]
+                        )
+                        continue
+                    rows.append(
+                        [
+                            *where,
+                            method,
+                            f"{cell['target']:.2f}",
+                            f"{cell['sr']['mean']:.3f}",
+                            f"{cell['met_share']:.2f}",
+                            f"{cell['questions']['mean']:.2f}",
+                            _number(cell["frontier_questions"]),
+                            _number(cell["vs_frontier"]),
+                            _number(cell["random_questions"]),
+                            _number(cell["vs_random"]),
+                        ]
+                    )
+    parts = ["## Operating points (chosen without the test dishes)", ""]
+    if rows:
+        parts += [
+            "SR and questions per round of the split's dishes, mean over seeds; met: the "
+            "share of seeds at or above the target; own frontier and random: the questions "
+            "each needs for that SR on the same stream, with hindsight (docs/rules.md, "
+            "'Operating points').",
+            "",
+            "| " + " | ".join(header) + " |",
+            "| " + " | ".join("---" for _ in header) + " |",
+            *("| " + " | ".join(r) + " |" for r in rows),
+            "",
+        ]
+    if budget_rows:
+        head = [
+            "Scope",
+            "Rule",
+            "Split",
+            "Budget",
+            "SR",
+            "Q/meal",
+            "meals within",
+            "frontier SR",
+            "ΔSR",
+        ]
+        parts += [
+            "| " + " | ".join(head) + " |",
+            "| " + " | ".join("---" for _ in head) + " |",
+            *("| " + " | ".join(r) + " |" for r in budget_rows),
+            "",
+        ]
+    return parts

@@ -18,6 +18,7 @@ from biteask.report.results import end_to_end_module
 from biteask.rules import describe_rule
 from biteask.spec import Mode, Split
 from biteask.study.beyond import beyond_markdown
+from biteask.study.operating import operating_markdown
 from biteask.study.runs import SeedMetrics
 from biteask.study.summary import (
     CALIBRATION_STATISTICS,
@@ -200,6 +201,7 @@ def study_markdown(document: dict[str, Any]) -> str:
     parts += _calibration_and_best_sections(document)
     parts += _versus_random_section(document)
     parts += beyond_markdown(document, lambda rule: describe_rule(rule).title)
+    parts += operating_markdown(document, lambda rule: describe_rule(rule).title)
     return "\n".join(parts)
 
 
