@@ -52,28 +52,10 @@ from biteask.cli.common import (
     protocol_config,
     simulated_banner,
 )
-from biteask.cli.operating_options import (
-    AdaptiveStartOption,
-    CalibrationRoundsOption,
-    DeltaOption,
-    GammaOption,
-    HoldoutItemsOption,
-    OperatingChoice,
-    OperatingOption,
-    QuestionBudgetOption,
-    StreamRoundsOption,
-    TargetSrOption,
-)
+from biteask.cli.operating_options import OperatingChoice, with_operating_options
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.metrics import EndToEndOutcome
-from biteask.operating.controller import DEFAULT_GAMMA
-from biteask.operating.ltt import DEFAULT_DELTA
-from biteask.operating.settings import (
-    DEFAULT_CALIBRATION_ROUNDS,
-    DEFAULT_HOLDOUT_ITEMS,
-    DEFAULT_STREAM_ROUNDS,
-)
 from biteask.paths import check_output_dir
 from biteask.protocol.run import (
     DEFAULT_SEED,
@@ -202,6 +184,7 @@ ComparePaperOption = Annotated[
 
 
 @app.command()
+@with_operating_options
 def reproduce(
     backend: ReproduceBackendOption = "simulated",
     out: Annotated[Path, typer.Option(help="Report folder to write.")] = Path("biteask-report"),
@@ -225,21 +208,11 @@ def reproduce(
     alpha_schedule: AlphaScheduleOption = None,
     memory: MemoryOption = False,
     modules: ModulesOption = None,
-    target_sr: TargetSrOption = None,
-    operating: OperatingOption = None,
-    delta: DeltaOption = DEFAULT_DELTA,
-    gamma: GammaOption = DEFAULT_GAMMA,
-    stream_rounds: StreamRoundsOption = DEFAULT_STREAM_ROUNDS,
-    calibration_rounds: CalibrationRoundsOption = DEFAULT_CALIBRATION_ROUNDS,
-    holdout_items: HoldoutItemsOption = DEFAULT_HOLDOUT_ITEMS,
-    question_budget: QuestionBudgetOption = None,
-    adaptive_start: AdaptiveStartOption = "ltt",
+    operating_choice: OperatingChoice | None = None,
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder.
 
-    With ``--target-sr`` every rule with a knob also runs at operating points
-    chosen without the test dishes (a table after Tables I and II, and
-    ``operating.json``); Tables I and II are the same either way.
+    With --target-sr, also operating points (operating.json); the tables are the same.
     """
     started = time.perf_counter()
     inputs = _Inputs(
@@ -266,17 +239,7 @@ def reproduce(
                 memory=memory,
                 modules=pipeline_modules,
             ),
-            OperatingChoice(
-                target_sr,
-                operating,
-                delta,
-                gamma,
-                stream_rounds,
-                calibration_rounds,
-                holdout_items,
-                question_budget,
-                adaptive_start,
-            ),
+            operating_choice or OperatingChoice(),
         )
     )
     _show_and_write(_run(*built), out, compare_paper, plots, started)

@@ -9,8 +9,11 @@ Without ``--target-sr`` nothing changes: the paper's protocol, the same bytes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Annotated
+import functools
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Annotated, Any
 
 import typer
 
@@ -142,3 +145,50 @@ class OperatingChoice:
             start=self.adaptive_start,
             budget=self.question_budget,
         )
+
+
+#: Each field of :class:`OperatingChoice` as a command-line option: its annotation.
+_OPTIONS: dict[str, Any] = {
+    "target_sr": TargetSrOption,
+    "operating": OperatingOption,
+    "delta": DeltaOption,
+    "gamma": GammaOption,
+    "stream_rounds": StreamRoundsOption,
+    "calibration_rounds": CalibrationRoundsOption,
+    "holdout_items": HoldoutItemsOption,
+    "question_budget": QuestionBudgetOption,
+    "adaptive_start": AdaptiveStartOption,
+}
+
+
+def with_operating_options(
+    command: Callable[..., None], into: str = "operating_choice"
+) -> Callable[..., None]:
+    """``command`` (with a keyword ``into`` taking an :class:`OperatingChoice`) taking every
+    operating option on the command line instead, one group for every command with them.
+
+    The options are appended to the command's signature (typer reads it), and
+    gathered back into one :class:`OperatingChoice` when it runs.
+    """
+    signature = inspect.signature(command)
+    kept = [p for p in signature.parameters.values() if p.name != into]
+    defaults = OperatingChoice()
+    added = [
+        inspect.Parameter(
+            f.name,
+            inspect.Parameter.KEYWORD_ONLY,
+            default=getattr(defaults, f.name),
+            annotation=_OPTIONS[f.name],
+        )
+        for f in fields(OperatingChoice)
+    ]
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> None:
+        choice = OperatingChoice(**{f.name: kwargs.pop(f.name) for f in fields(OperatingChoice)})
+        command(*args, **{into: choice}, **kwargs)
+
+    run.__signature__ = signature.replace(parameters=[*kept, *added])  # type: ignore[attr-defined]
+    annotations = {k: v for k, v in command.__annotations__.items() if k != into}
+    run.__annotations__ = {**annotations, **_OPTIONS}
+    return run

@@ -61,27 +61,9 @@ from biteask.cli.common import (
     run_alone,
 )
 from biteask.cli.family import Finish, family_profiles
-from biteask.cli.operating_options import (
-    AdaptiveStartOption,
-    CalibrationRoundsOption,
-    DeltaOption,
-    GammaOption,
-    HoldoutItemsOption,
-    OperatingChoice,
-    OperatingOption,
-    QuestionBudgetOption,
-    StreamRoundsOption,
-    TargetSrOption,
-)
+from biteask.cli.operating_options import OperatingChoice, with_operating_options
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
-from biteask.operating.controller import DEFAULT_GAMMA
-from biteask.operating.ltt import DEFAULT_DELTA
-from biteask.operating.settings import (
-    DEFAULT_CALIBRATION_ROUNDS,
-    DEFAULT_HOLDOUT_ITEMS,
-    DEFAULT_STREAM_ROUNDS,
-)
 from biteask.paths import check_output_dir
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES, describe_rule
@@ -311,58 +293,12 @@ def study(
     memory: MemoryOption = False,
     references: ReferencesOption = True,
     modules: ModulesOption = None,
-    target_sr: TargetSrOption = None,
-    operating: OperatingOption = None,
-    delta: DeltaOption = DEFAULT_DELTA,
-    gamma: GammaOption = DEFAULT_GAMMA,
-    stream_rounds: StreamRoundsOption = DEFAULT_STREAM_ROUNDS,
-    calibration_rounds: CalibrationRoundsOption = DEFAULT_CALIBRATION_ROUNDS,
-    holdout_items: HoldoutItemsOption = DEFAULT_HOLDOUT_ITEMS,
-    question_budget: QuestionBudgetOption = None,
-    adaptive_start: AdaptiveStartOption = "ltt",
+    operating: OperatingChoice | None = None,
 ) -> None:
     """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
-    run_study(
-        StudyOptions(
-            seeds=seeds,
-            backend=backend,
-            out=out,
-            rules=rules,
-            epsilons=epsilons,
-            n_batch=n_batch,
-            max_timesteps=max_timesteps,
-            profile=profile,
-            foods=foods,
-            dishes=dishes,
-            sim_difficulty=sim_difficulty,
-            sim_temperature=sim_temperature,
-            sim_profile=sim_profile,
-            tie_break=tie_break,
-            samples=samples,
-            plots=plots,
-            end_to_end=end_to_end,
-            workers=workers,
-            executor=executor,
-            ray_address=ray_address,
-            alpha=alpha,
-            alpha_schedule=alpha_schedule,
-            holdout=holdout,
-            memory=memory,
-            references=references,
-            modules=modules,
-            operating=OperatingChoice(
-                target_sr,
-                operating,
-                delta,
-                gamma,
-                stream_rounds,
-                calibration_rounds,
-                holdout_items,
-                question_budget,
-                adaptive_start,
-            ),
-        )
-    )
+    # Every parameter is a field of StudyOptions, under its own name.
+    arguments = {k: v for k, v in locals().items() if k != "operating"}
+    run_study(StudyOptions(**arguments, operating=operating or OperatingChoice()))
 
 
 def run_study(options: StudyOptions) -> None:
@@ -508,7 +444,7 @@ def print_study(document: dict[str, Any]) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add the ``study`` command to ``app``."""
-    app.command("study")(study)
+    app.command("study")(with_operating_options(study, into="operating"))
 
 
 def main() -> None:

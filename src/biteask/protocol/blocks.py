@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from biteask.outputs import FloatArray, IntArray
+from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import TimestepFeatures, Verdicts
 from biteask.rules.base import tags_of
 from biteask.rules.runtime import decide_checked
@@ -97,3 +97,20 @@ class Block:
         # elementwise, so every lane decides as its run's rule would.
         values = self.epsilons[runs - self.start]
         return decide_checked(rule, features, workload, values, self.knob)
+
+
+def tell_steered(
+    blocks: Sequence[Sequence[Block]], edges: Sequence[IntArray], lanes: IntArray, failed: BoolArray
+) -> None:
+    """Tell each steered rule (tag ``steered``) its lanes' outcomes this timestep.
+
+    ``blocks[k]`` are stage k's blocks, ``edges[k]`` where their lanes begin
+    (and the last ends); ``failed`` is per lane of ``lanes``, sorted.
+    """
+    for stage_blocks, stage_edges in zip(blocks, edges, strict=True):
+        bounds = np.searchsorted(lanes, stage_edges)
+        for b, block in enumerate(stage_blocks):
+            lo, hi = int(bounds[b]), int(bounds[b + 1])
+            rule: Any = block.stages[0].rule
+            if lo < hi and tags_of(rule).steered:
+                rule.observe(failed[lo:hi])

@@ -36,7 +36,7 @@ from biteask.metrics import (
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.protocol.answer_memory import NO_FOOD, AnswerMemory, FoodMemory, meal_verdicts
 from biteask.protocol.bite_plan import BitePlan
-from biteask.protocol.blocks import Block
+from biteask.protocol.blocks import Block, tell_steered
 from biteask.protocol.decision_table import DecisionTable, table_of
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.protocol.samples import ModuleFeatures
@@ -247,23 +247,13 @@ class _Lockstep:
                 done &= queried | correct
                 asked_before = queried
             done = self.slipped.apply(done, lanes, step.inst, p, t)
-            if self.steered:
-                self._tell_steered(lanes, ~done)
+            if self.steered:  # the bite's outcome, after every module decided
+                tell_steered(self.blocks, self.edges, lanes, ~done)
             self.tracker.tick(lanes)
             self.clock[lanes] += 1
             self.food.note_failures(lanes[~done], food[~done])
             lanes = lanes[~done]
         self.food.next_item()
-
-    def _tell_steered(self, lanes: IntArray, failed: BoolArray) -> None:
-        """Each steered rule's lanes' outcomes this timestep (the bite's, after every module)."""
-        for k, blocks in enumerate(self.blocks):
-            bounds = np.searchsorted(lanes, self.edges[k])
-            for b, block in enumerate(blocks):
-                lo, hi = int(bounds[b]), int(bounds[b + 1])
-                rule: Any = block.stages[0].rule
-                if lo < hi and tags_of(rule).steered:
-                    rule.observe(failed[lo:hi])
 
     def _decide_stage(
         self,

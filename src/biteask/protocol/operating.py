@@ -320,51 +320,79 @@ class _Phase:
         result.meals_per_round[name] = len(dishes)
         for (scope, rule), counts in rung_totals.items():
             result.rungs[(scope, rule, name)] = (tuple(counts), count)
+        if "ltt" in s.methods:
+            self.ltt_outcomes(result, name, count)
+        for (scope, rule, kind), source in sources.items():
+            start = (
+                self.budget_start(scope, rule, s.budget)
+                if isinstance(source, BudgetPacer) and s.budget is not None
+                else source.position
+            )
+            result.outcomes[(scope, rule, kind, name)] = _steered_outcome(
+                kind,
+                source,
+                self.ladders[(scope, rule)],
+                steered_totals[(scope, rule, kind)],
+                count,
+                start,
+                meal_questions[(scope, rule, kind)],
+            )
+
+    def ltt_outcomes(self, result: OperatingResult, name: str, count: int) -> None:
+        """LTT's choices on split ``name``: each the weighted sum of its two rungs' counts."""
         for scope, target, rule, ladder in self.pairs:
             counts_of = result.rungs[(scope, rule, name)][0]
             choice = result.ltt[(scope, rule)]
-            if "ltt" in s.methods:
-                lower, weight = ladder.split(choice.position)
-                upper = counts_of[min(lower + 1, len(counts_of) - 1)]
-                result.outcomes[(scope, rule, "ltt", name)] = OperatingOutcome(
-                    "ltt",
-                    target,
-                    choice.position,
-                    choice.position,
-                    ladder.value_at(choice.position),
-                    counts_of[lower].mixed(upper, weight),
-                    count,
-                    certified=choice.certified,
-                    p_value=choice.p_value,
-                )
-        for (scope, rule, kind), source in sources.items():
-            ladder = self.ladders[(scope, rule)]
-            c = steered_totals[(scope, rule, kind)]
-            realised = (float(c.items), float(c.decisions), float(c.failures), c.questions)
-            if isinstance(source, KnobController):
-                result.outcomes[(scope, rule, kind, name)] = OperatingOutcome(
-                    kind,
-                    source.target,
-                    source.start,
-                    source.position,
-                    ladder.value_at(source.position),
-                    realised,
-                    count,
-                    shortfall_bound=source.shortfall_bound(),
-                    above_top=source.above_top,
-                )
-            else:
-                assert isinstance(source, BudgetPacer) and s.budget is not None
-                result.outcomes[(scope, rule, kind, name)] = OperatingOutcome(
-                    kind,
-                    s.budget,
-                    self.budget_start(scope, rule, s.budget),
-                    source.position,
-                    ladder.value_at(source.position),
-                    realised,
-                    count,
-                    meal_questions=tuple(meal_questions[(scope, rule, kind)]),
-                )
+            lower, weight = ladder.split(choice.position)
+            upper = counts_of[min(lower + 1, len(counts_of) - 1)]
+            result.outcomes[(scope, rule, "ltt", name)] = OperatingOutcome(
+                "ltt",
+                target,
+                choice.position,
+                choice.position,
+                ladder.value_at(choice.position),
+                counts_of[lower].mixed(upper, weight),
+                count,
+                certified=choice.certified,
+                p_value=choice.p_value,
+            )
+
+
+def _steered_outcome(
+    kind: str,
+    source: Position,
+    ladder: KnobLadder,
+    counts: KnobCounts,
+    rounds: int,
+    start: float,
+    meal_questions: Sequence[int],
+) -> OperatingOutcome:
+    """A steered run's outcome: the adaptive controller's or the budget pacer's."""
+    realised = (float(counts.items), float(counts.decisions), float(counts.failures))
+    every = (*realised, counts.questions)
+    if isinstance(source, KnobController):
+        return OperatingOutcome(
+            kind,
+            source.target,
+            source.start,
+            source.position,
+            ladder.value_at(source.position),
+            every,
+            rounds,
+            shortfall_bound=source.shortfall_bound(),
+            above_top=source.above_top,
+        )
+    assert isinstance(source, BudgetPacer)
+    return OperatingOutcome(
+        kind,
+        source.budget,
+        start,
+        source.position,
+        ladder.value_at(source.position),
+        every,
+        rounds,
+        meal_questions=tuple(meal_questions),
+    )
 
 
 def run_operating(

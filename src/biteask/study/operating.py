@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from biteask.operating.ltt import KnobCounts
+from biteask.operating.settings import OperatingSettings
 from biteask.protocol.operating import OPERATING_SPLITS, OperatingOutcome, ladder_of
 from biteask.protocol.run import ProtocolConfig
 from biteask.study.runs import SeedMetrics
@@ -118,6 +119,72 @@ def _ratio(a: float, b: float | None) -> float | None:
     return None if b is None or b <= 0 else round(a / b, 4)
 
 
+def _settings(settings: OperatingSettings) -> dict[str, Any]:
+    return {
+        "targets": dict(settings.targets),
+        "methods": list(settings.methods),
+        "delta": settings.delta,
+        "mix_steps": settings.mix_steps,
+        "gamma": settings.gamma,
+        "calibration_rounds": settings.calibration_rounds,
+        "stream_rounds": settings.stream_rounds,
+        "holdout_items": settings.holdout_items,
+        "adaptive_start": settings.start,
+        "question_budget": settings.budget,
+    }
+
+
+def _frontiers(
+    config: ProtocolConfig, per_seed: Sequence[SeedMetrics], summarize: Summarize
+) -> dict[str, Any]:
+    """``operating.frontier``: every stream's frontier, one point per rung."""
+    first = per_seed[0].operating
+    assert first is not None
+    out: dict[str, Any] = {}
+    for scope, rule, split in sorted(first.rungs, key=str):
+        ladder = ladder_of(config, rule)
+        assert ladder is not None
+        points = _stream_frontier(per_seed, (scope, rule, split), summarize)
+        for point, value in zip(points, ladder.values, strict=True):
+            point["knob"] = value
+        out.setdefault(scope.name, {}).setdefault(rule, {})[split] = points
+    return out
+
+
+def _target_cell(
+    found: Sequence[OperatingOutcome],
+    curve: Sequence[dict[str, Any]],
+    random_curve: Sequence[dict[str, Any]] | None,
+    summarize: Summarize,
+) -> dict[str, Any]:
+    """An LTT or adaptive cell: where it ran, what it reached, and hindsight's questions."""
+    target, method = found[0].target, found[0].method
+    sr = summarize([o.sr for o in found])
+    questions = summarize([o.questions for o in found])
+    hindsight = questions_at(curve, float(sr["mean"]))
+    random_q = None if random_curve is None else questions_at(random_curve, float(sr["mean"]))
+    cell: dict[str, Any] = {
+        "target": target,
+        "method": method,
+        "position": summarize([o.position for o in found]),
+        "knob_value": summarize([o.knob_value for o in found]),
+        "sr": sr,
+        "questions": questions,
+        "met_share": round(sum(o.sr >= target - 1e-12 for o in found) / len(found), 4),
+        "frontier_questions": None if hindsight is None else round(hindsight, 4),
+        "random_questions": None if random_q is None else round(random_q, 4),
+        "vs_frontier": _ratio(float(questions["mean"]), hindsight),
+        "vs_random": _ratio(float(questions["mean"]), random_q),
+    }
+    if method == "ltt":
+        cell["certified_share"] = round(sum(bool(o.certified) for o in found) / len(found), 4)
+    else:
+        bounds = [o.shortfall_bound for o in found if o.shortfall_bound is not None]
+        cell["shortfall_bound"] = summarize(bounds) if bounds else None
+        cell["above_top_share"] = round(sum(o.above_top > 0 for o in found) / len(found), 4)
+    return cell
+
+
 def operating_section(
     config: ProtocolConfig, per_seed: Sequence[SeedMetrics], summarize: Summarize
 ) -> dict[str, Any]:
@@ -126,155 +193,18 @@ def operating_section(
     first = per_seed[0].operating
     if settings is None or first is None:
         return {}
-    out: dict[str, Any] = {
-        "settings": {
-            "targets": dict(settings.targets),
-            "methods": list(settings.methods),
-            "delta": settings.delta,
-            "mix_steps": settings.mix_steps,
-            "gamma": settings.gamma,
-            "calibration_rounds": settings.calibration_rounds,
-            "stream_rounds": settings.stream_rounds,
-            "holdout_items": settings.holdout_items,
-            "adaptive_start": settings.start,
-            "question_budget": settings.budget,
-        },
-        "frontier": {},
-    }
-    for (scope, rule, split), _ in sorted(first.rungs.items(), key=lambda kv: str(kv[0])):
-        ladder = ladder_of(config, rule)
-        assert ladder is not None
-        points = _stream_frontier(per_seed, (scope, rule, split), summarize)
-        for point, value in zip(points, ladder.values, strict=True):
-            point["knob"] = value
-        out["frontier"].setdefault(scope.name, {}).setdefault(rule, {})[split] = points
-    for (scope, rule, method, split), _ in sorted(
-        first.outcomes.items(), key=lambda kv: str(kv[0])
-    ):
+    frontier = _frontiers(config, per_seed, summarize)
+    out: dict[str, Any] = {"settings": _settings(settings), "frontier": frontier}
+    for scope, rule, method, split in sorted(first.outcomes, key=str):
         found = [
             m.operating.outcomes[(scope, rule, method, split)] for m in per_seed if m.operating
         ]
         tree = out.setdefault(scope.name, {}).setdefault(rule, {}).setdefault(split, {})
-        curve = out["frontier"][scope.name][rule][split]
+        curve = frontier[scope.name][rule][split]
         if method == "budget":
             tree[method] = _budget_cell(found, curve, first.meals_per_round[split], summarize)
             continue
-        target = found[0].target
-        sr = summarize([o.sr for o in found])
-        questions = summarize([o.questions for o in found])
-        hindsight = questions_at(curve, float(sr["mean"]))
-        random_q = None
-        if RANDOM in config.rules and (scope, RANDOM, split) in first.rungs:
-            random_q = questions_at(out["frontier"][scope.name][RANDOM][split], float(sr["mean"]))
-        cell: dict[str, Any] = {
-            "target": target,
-            "method": method,
-            "position": summarize([o.position for o in found]),
-            "knob_value": summarize([o.knob_value for o in found]),
-            "sr": sr,
-            "questions": questions,
-            "met_share": round(sum(o.sr >= target - 1e-12 for o in found) / len(found), 4),
-            "frontier_questions": None if hindsight is None else round(hindsight, 4),
-            "random_questions": None if random_q is None else round(random_q, 4),
-            "vs_frontier": _ratio(float(questions["mean"]), hindsight),
-            "vs_random": _ratio(float(questions["mean"]), random_q),
-        }
-        if method == "ltt":
-            cell["certified_share"] = round(sum(bool(o.certified) for o in found) / len(found), 4)
-        else:
-            bounds = [o.shortfall_bound for o in found if o.shortfall_bound is not None]
-            cell["shortfall_bound"] = summarize(bounds) if bounds else None
-            cell["above_top_share"] = round(sum(o.above_top > 0 for o in found) / len(found), 4)
-        tree[method] = cell
+        random_curve = frontier[scope.name].get(RANDOM, {}).get(split)
+        tree[method] = _target_cell(found, curve, random_curve, summarize)
     assert set(OPERATING_SPLITS) >= {s for (_, _, s) in first.rungs}
     return {"operating": out}
-
-
-def _number(value: float | None, digits: int = 2) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
-
-
-def operating_markdown(document: dict[str, Any], title_of: Callable[[str], str]) -> list[str]:
-    """study.md's "Operating points" tables (none without ``operating``)."""
-    section = document.get("operating")
-    if not section:
-        return []
-    header = [
-        "Scope",
-        "Rule",
-        "Split",
-        "Method",
-        "Target",
-        "SR",
-        "met",
-        "questions",
-        "own frontier",
-        "× frontier",
-        "random",
-        "× random",
-    ]
-    rows, budget_rows = [], []
-    for scope in (s for s in section if s not in ("settings", "frontier")):
-        for rule, splits in section[scope].items():
-            for split, methods in splits.items():
-                for method, cell in methods.items():
-                    where = [scope.replace("end_to_end", "end to end"), title_of(rule), split]
-                    if method == "budget":
-                        budget_rows.append(
-                            [
-                                *where,
-                                _number(cell["target"]),
-                                f"{cell['sr']['mean']:.3f}",
-                                f"{cell['questions_per_meal']['mean']:.2f}",
-                                f"{cell['met_share']:.3f}",
-                                f"{cell['frontier_sr']:.3f}",
-                                f"{cell['sr_gap']:+.3f}",
-                            ]
-                        )
-                        continue
-                    rows.append(
-                        [
-                            *where,
-                            method,
-                            f"{cell['target']:.2f}",
-                            f"{cell['sr']['mean']:.3f}",
-                            f"{cell['met_share']:.2f}",
-                            f"{cell['questions']['mean']:.2f}",
-                            _number(cell["frontier_questions"]),
-                            _number(cell["vs_frontier"]),
-                            _number(cell["random_questions"]),
-                            _number(cell["vs_random"]),
-                        ]
-                    )
-    parts = ["## Operating points (chosen without the test dishes)", ""]
-    if rows:
-        parts += [
-            "SR and questions per round of the split's dishes, mean over seeds; met: the "
-            "share of seeds at or above the target; own frontier and random: the questions "
-            "each needs for that SR on the same stream, with hindsight (docs/rules.md, "
-            "'Operating points').",
-            "",
-            "| " + " | ".join(header) + " |",
-            "| " + " | ".join("---" for _ in header) + " |",
-            *("| " + " | ".join(r) + " |" for r in rows),
-            "",
-        ]
-    if budget_rows:
-        head = [
-            "Scope",
-            "Rule",
-            "Split",
-            "Budget",
-            "SR",
-            "Q/meal",
-            "meals within",
-            "frontier SR",
-            "ΔSR",
-        ]
-        parts += [
-            "| " + " | ".join(head) + " |",
-            "| " + " | ".join("---" for _ in head) + " |",
-            *("| " + " | ".join(r) + " |" for r in budget_rows),
-            "",
-        ]
-    return parts

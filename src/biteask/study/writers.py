@@ -18,7 +18,7 @@ from biteask.report.results import end_to_end_module
 from biteask.rules import describe_rule
 from biteask.spec import Mode, Split
 from biteask.study.beyond import beyond_markdown
-from biteask.study.operating import operating_markdown
+from biteask.study.operating_report import operating_markdown
 from biteask.study.runs import SeedMetrics
 from biteask.study.summary import (
     CALIBRATION_STATISTICS,
