@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from biteask.errors import BiteaskInputError
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources
+from biteask.operating.controller import DEFAULT_GAMMA
+from biteask.operating.settings import DEFAULT_METHOD, parse_methods, parse_targets
 
 RobotOption = Annotated[str, typer.Option(help="The robot: simulated (or rosbridge:HOST:PORT).")]
 DishOption = Annotated[
@@ -42,6 +45,59 @@ MemoryFileOption = Annotated[
         " on every answer); implies --memory.",
     ),
 ]
+TargetSrOption = Annotated[
+    str | None,
+    typer.Option(
+        "--target-sr",
+        help="SCOPE=S[,SCOPE=S]: steer the rule of a module (m1, m2, ...) or of every module"
+        " (end_to_end) online, so that its SR on this person's bites follows S"
+        " (docs/session.md, 'The operating point live').",
+    ),
+]
+LiveOperatingOption = Annotated[
+    str | None,
+    typer.Option(
+        "--operating",
+        help="How --target-sr is followed: adaptive (the default, the only method live; ltt's"
+        " fixed choice is made offline by biteask reproduce/study).",
+    ),
+]
+GammaOption = Annotated[
+    float | None,
+    typer.Option(
+        "--gamma",
+        help=f"The adaptive step, in knob rungs per unit of error (default {DEFAULT_GAMMA}).",
+    ),
+]
+
+
+def operating_values(
+    target_sr: str | None, operating: str | None, gamma: float | None, scopes: Sequence[str]
+) -> dict[str, Any]:
+    """``--target-sr``, ``--operating`` and ``--gamma`` as session settings, checked.
+
+    ``ltt`` is refused live: its fixed choice is made offline, on calibration data.
+    """
+    if target_sr is None:
+        for given, option in ((operating, "--operating"), (gamma, "--gamma")):
+            if given is not None:
+                raise BiteaskInputError(
+                    option, "steers the operating point --target-sr sets; give --target-sr too"
+                )
+        return {}
+    targets = parse_targets(target_sr, scopes)
+    methods = parse_methods(operating or DEFAULT_METHOD)
+    if "ltt" in methods:
+        raise BiteaskInputError(
+            "--operating",
+            "ltt does not run live: its fixed choice is made offline, by biteask reproduce/study "
+            "--target-sr ... --operating ltt; a live meal runs adaptive",
+        )
+    return {
+        "targets": targets,
+        "operating": DEFAULT_METHOD,
+        "gamma": DEFAULT_GAMMA if gamma is None else gamma,
+    }
 
 
 def alpha_value(text: str) -> float:
@@ -104,12 +160,14 @@ def meal_settings(
     memory: bool = False,
     memory_file: Path | None = None,
     rule: list[str] | None = None,
+    operating: Mapping[str, Any] | None = None,
 ) -> SessionSettings:
     """The session settings the options say (checked when the session opens).
 
     ``--memory-file`` implies ``--memory``: answers from other meals are
     looked up only where this meal's are. ``--rule m1=NAME`` and ``--rule
     m2=NAME`` stand for ``--rule-m1`` and ``--rule-m2`` (and win over them).
+    ``operating``: what :func:`operating_values` made of ``--target-sr``.
     """
     named = module_rules(rule)
     return SessionSettings(
@@ -126,6 +184,7 @@ def meal_settings(
         alpha=alpha_value(alpha),
         memory=memory or memory_file is not None,
         memory_file=path_text(memory_file),
+        **dict(operating or {}),
     )
 
 

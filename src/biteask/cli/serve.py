@@ -45,7 +45,9 @@ from biteask.cli.live_options import (
     DishOption,
     EpsilonM1Option,
     EpsilonM2Option,
+    GammaOption,
     ImagesOption,
+    LiveOperatingOption,
     MemoryFileOption,
     ModuleRuleOption,
     OutcomeOption,
@@ -53,12 +55,15 @@ from biteask.cli.live_options import (
     RuleM1Option,
     RuleM2Option,
     SeedOption,
+    TargetSrOption,
     meal_settings,
     meal_sources,
+    operating_values,
 )
 from biteask.errors import BiteaskInputError
+from biteask.live.operating import plan_operating
 from biteask.live.session_data import SessionSettings
-from biteask.live.session_setup import SessionSources, build_rules, live_modules
+from biteask.live.session_setup import SessionSources, build_rules, live_modules, live_scopes
 
 if TYPE_CHECKING:
     import uvicorn
@@ -135,12 +140,24 @@ def serve(
     memory: MemoryOption = False,
     memory_file: MemoryFileOption = None,
     modules: ModulesOption = None,
+    target_sr: TargetSrOption = None,
+    operating: LiveOperatingOption = None,
+    gamma: GammaOption = None,
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:
     """Serve the person's web page (one question per screen, STOP during motion) for live meals."""
     guard(_check_extra)
     guard(lambda: _check_port(port))
+    sources = meal_sources(
+        backend=backend,
+        robot=robot,
+        foods=foods,
+        dishes=dishes,
+        dish=dish,
+        images=images,
+        modules=modules,
+    )
     meal = guard(
         lambda: meal_settings(
             rule_m1=rule_m1,
@@ -156,16 +173,8 @@ def serve(
             memory=memory,
             memory_file=memory_file,
             rule=rule,
+            operating=operating_values(target_sr, operating, gamma, live_scopes(sources)),
         )
-    )
-    sources = meal_sources(
-        backend=backend,
-        robot=robot,
-        foods=foods,
-        dishes=dishes,
-        dish=dish,
-        images=images,
-        modules=modules,
     )
     settings = _hub_settings(meal, sources, heartbeat_timeout, motion_seconds)
     _open_and_listen(folder, host, port, token, new, settings)
@@ -195,7 +204,9 @@ def _open_and_listen(
     def prepare() -> Access:
         # A modules file a meal cannot run is refused now, not when the person starts a meal;
         # so is a rule (--rule MODULE=NAME) for a module the pipeline does not have.
-        build_rules(settings.settings, live_modules(settings.sources))
+        # So is a --target-sr scope it lacks, or a rule without a knob to steer.
+        modules = live_modules(settings.sources)
+        plan_operating(settings.settings, modules, build_rules(settings.settings, modules))
         if folder.exists() and not folder.is_dir():
             raise BiteaskInputError("--dir", f"{folder} is a file; the sessions need a folder")
         try:

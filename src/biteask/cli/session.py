@@ -44,7 +44,9 @@ from biteask.cli.live_options import (
     DishOption,
     EpsilonM1Option,
     EpsilonM2Option,
+    GammaOption,
     ImagesOption,
+    LiveOperatingOption,
     MemoryFileOption,
     ModuleRuleOption,
     OutcomeOption,
@@ -52,13 +54,15 @@ from biteask.cli.live_options import (
     RuleM1Option,
     RuleM2Option,
     SeedOption,
+    TargetSrOption,
     meal_settings,
     meal_sources,
+    operating_values,
 )
 from biteask.errors import BiteaskInputError
 from biteask.io.locking import FileLock
 from biteask.live.session import Session
-from biteask.live.session_setup import open_session
+from biteask.live.session_setup import live_scopes, open_session
 from biteask.live.terminal import InputEnded, TerminalFrontEnd
 from biteask.rules.runtime import RuleFault
 
@@ -99,10 +103,23 @@ def session(
     memory: MemoryOption = False,
     memory_file: MemoryFileOption = None,
     modules: ModulesOption = None,
+    target_sr: TargetSrOption = None,
+    operating: LiveOperatingOption = None,
+    gamma: GammaOption = None,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
 
     def prepare() -> Session:
+        sources = meal_sources(
+            backend=backend,
+            robot=robot,
+            foods=foods,
+            dishes=dishes,
+            dish=dish,
+            images=images,
+            camera=camera,
+            modules=modules,
+        )
         settings = meal_settings(
             rule_m1=rule_m1,
             rule_m2=rule_m2,
@@ -117,16 +134,7 @@ def session(
             memory=memory,
             memory_file=memory_file,
             rule=rule,
-        )
-        sources = meal_sources(
-            backend=backend,
-            robot=robot,
-            foods=foods,
-            dishes=dishes,
-            dish=dish,
-            images=images,
-            camera=camera,
-            modules=modules,
+            operating=operating_values(target_sr, operating, gamma, live_scopes(sources)),
         )
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)

@@ -20,6 +20,7 @@ from biteask.live.bite_turns import decides_in_turn, first_turn, logged_first_tu
 from biteask.live.history import item_history, meal_recall
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, bite_question
+from biteask.live.operating import decide_steered
 from biteask.live.questions import question_id
 from biteask.live.session_data import (
     Bite,
@@ -77,7 +78,11 @@ class ModuleDecisions:
             answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
             tried = (*chain, (module, answer))
             history = item_history(self.log, number, timestep, module, food or answer, tried)
-            verdict = self._rule_decision(number, timestep, bite, module, outputs, (w, history))
+            if tags_of(rule).steered:
+                live = (number, bite, module.name, self.settings)
+                verdict = decide_steered(rule, outputs, w, history, live)
+            else:
+                verdict = self._rule_decision(number, timestep, bite, module, outputs, (w, history))
             queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
             if self.memory is not None and history.food_failures:
                 # What the meal taught (--memory): this food failed at an earlier bite.

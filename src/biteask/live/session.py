@@ -45,6 +45,13 @@ from biteask.live.decisions import ModuleDecisions
 from biteask.live.history import ask_reason
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, bite_question
+from biteask.live.operating import (
+    LiveOperating,
+    draw_item,
+    observe_attempt,
+    restore,
+    set_target,
+)
 from biteask.live.questions import (
     MORE_FOODS,
     SOMETHING_ELSE,
@@ -126,6 +133,10 @@ class Session(ModuleDecisions):
     on_question: Callable[[str], None] | None = None
     memory: LiveMemory | None = None
     modules: tuple[Module, ...] = MODULES
+    #: The scopes ``--target-sr`` steers (:mod:`biteask.live.operating`), none by default.
+    operating: tuple[LiveOperating, ...] = ()
+    #: Told after each controller update (the web hub keeps it in the person's settings).
+    on_knob: Callable[[LiveOperating], None] | None = None
     history: list[PastQuery] = field(default_factory=list)
     clock: int = 0
 
@@ -148,6 +159,8 @@ class Session(ModuleDecisions):
             },
             key="start",
         )
+        # A resumed meal's controllers go on from the log's last state of each.
+        restore(self.log, self.operating)
         reason = "finished"
         try:
             async for number, bite in self._each_bite():
@@ -207,6 +220,8 @@ class Session(ModuleDecisions):
             key=f"bite-{number}/image",
         )
         last_bite = not isinstance(self.bites, CameraBites) and number == len(self.bites)
+        for op in self.operating:
+            draw_item(self.log, op, number, bite, self.settings)
         for timestep in range(1, self.settings.max_timesteps + 1):
             try:
                 got = await self._timestep(number, timestep, bite)
@@ -250,7 +265,20 @@ class Session(ModuleDecisions):
         del answers[M1.name]
         got = await self._robot_steps().attempt(number, timestep, food, action, answers)
         self.clock += 1
+        for op in self.operating:
+            if observe_attempt(self.log, op, number, timestep, got) and self.on_knob is not None:
+                self.on_knob(op)
         return got
+
+    def set_target(self, scope: str, target: float, why: str = "person") -> None:
+        """A new target SR for the steered ``scope`` (logged as ``knob_target``)."""
+        for op in self.operating:
+            if op.scope == scope:
+                set_target(self.log, op, target, why)
+                if self.on_knob is not None:
+                    self.on_knob(op)
+                return
+        raise KeyError(scope)
 
     # ---------------------------------------------------------- a module ---
 

@@ -30,6 +30,7 @@ import numpy as np
 from biteask.backends.base import Answer
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodItem, PlateImage
+from biteask.operating.controller import DEFAULT_GAMMA
 from biteask.outputs import Candidate, ModuleOutput
 from biteask.spec import Module
 
@@ -54,7 +55,10 @@ class SessionSettings:
     (WCAG 2.2.1): the session never moves on by itself after telling the
     person something. ``rules`` names the rule of a module after m2 (pairs
     of module and rule, from ``--rule MODULE=NAME``); a module it does not
-    name takes ``rule_m2``.
+    name takes ``rule_m2``. ``targets`` (from ``--target-sr``) steers the rule
+    of each named scope (a module, or ``end_to_end``) online, by ``operating``
+    (``adaptive``, the only method live) with step ``gamma``
+    (:mod:`biteask.live.operating`).
     """
 
     rule_m1: str = "rule_2"
@@ -72,20 +76,28 @@ class SessionSettings:
     memory: bool = False
     memory_file: str | None = None
     rules: tuple[tuple[str, str], ...] = ()
+    targets: tuple[tuple[str, float], ...] = ()
+    operating: str = "adaptive"
+    gamma: float = DEFAULT_GAMMA
 
     def as_dict(self) -> dict[str, Any]:
         """The settings as the log's meta keeps them (no ``rules`` when none is named, so a
-        meal without ``--rule`` keeps the meta it always had)."""
+        meal without ``--rule`` keeps the meta it always had; no ``targets``, ``operating``
+        nor ``gamma`` without ``--target-sr``)."""
         data = asdict(self)
         if not self.rules:
             del data["rules"]
+        if not self.targets:
+            for name in ("targets", "operating", "gamma"):
+                del data[name]
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SessionSettings:
         """Settings back from the log's meta."""
         rules = tuple((str(m), str(r)) for m, r in data.get("rules", ()))
-        return cls(**{**data, "rules": rules})
+        targets = tuple((str(s), float(t)) for s, t in data.get("targets", ()))
+        return cls(**{**data, "rules": rules, "targets": targets})
 
     def rule_of(self, module: str, first: bool) -> tuple[str, str]:
         """The rule named for ``module`` and the option that named it: ``--rule-m1`` for
@@ -109,6 +121,20 @@ class SessionSettings:
             raise BiteaskInputError("--alpha", f"must be in (0, 1), got {self.alpha!r}")
         if self.auto_continue:
             raise BiteaskInputError("--auto-continue", "auto-continue is not available yet")
+        if self.operating != "adaptive":
+            raise BiteaskInputError(
+                "--operating",
+                f"{self.operating} does not run live: its fixed choice is made offline, by "
+                "biteask reproduce/study --target-sr ... --operating ltt; "
+                "a live meal runs adaptive",
+            )
+        if not (isinstance(self.gamma, int | float) and self.gamma > 0.0):
+            raise BiteaskInputError("--gamma", f"must be > 0, got {self.gamma!r}")
+        for scope, target in self.targets:
+            if not 0.0 < target < 1.0:
+                raise BiteaskInputError(
+                    "--target-sr", f"{scope}'s target must be in (0, 1), got {target!r}"
+                )
         return self
 
 

@@ -20,7 +20,7 @@ run is refused before the log is made (:func:`check_live_pipeline`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,15 @@ from biteask.formats.modules import load_modules
 from biteask.live.camera import Camera, CameraBites, frames_folder
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory
+from biteask.live.operating import (
+    END_TO_END,
+    LiveOperating,
+    OperatingPlan,
+    plan_operating,
+    rung_rules,
+    start_events,
+    steer_rules,
+)
 from biteask.live.questions import Control
 from biteask.live.session import FrontEnd, Session
 from biteask.live.session_data import Bite, SessionSettings, dish_bites, folder_bites
@@ -117,8 +126,13 @@ def fit_rules(
     catalog: FoodCatalog,
     seed: int,
     modules: tuple[Module, ...] = MODULES,
+    module_of: Mapping[str, str] | None = None,
 ) -> dict[str, Rule]:
-    """Fit the rules that learn, on one calibration run of ``backend`` on the calibration dishes."""
+    """Fit the rules that learn, on one calibration run of ``backend`` on the calibration dishes.
+
+    ``rules`` is keyed by module name, or by any key ``module_of`` maps to one
+    (a steered module's rungs).
+    """
     if not any(_needs_fit(rule) for rule in rules.values()):
         return dict(rules)
     images = [image for dish in split_dishes(dishes, "calibration") for image in dish.images]
@@ -135,10 +149,32 @@ def fit_rules(
         vocabularies=pipeline_vocabularies(modules, catalog, labels, actions),
     )
     named = {module.name: module for module in modules}
+    of = module_of or {}
     return {
-        name: _fit(rule, data, named[name]) if _needs_fit(rule) else rule
+        name: _fit(rule, data, named[of.get(name, name)]) if _needs_fit(rule) else rule
         for name, rule in rules.items()
     }
+
+
+def _fitted_rules(
+    rules: Mapping[str, Rule],
+    plans: Sequence[OperatingPlan],
+    settings: SessionSettings,
+    fit: Callable[[Mapping[str, Rule], Mapping[str, str]], dict[str, Rule]],
+    carried: Mapping[str, Mapping[str, Any]] | None,
+) -> tuple[dict[str, Rule], tuple[LiveOperating, ...], dict[str, str]]:
+    """The meal's rules fitted, a steered module's as one rule of its fitted rungs."""
+    rungs = rung_rules(plans, settings.alpha)
+    flat: dict[str, Rule] = dict(rules)
+    module_of: dict[str, str] = {}
+    for module, per_rung in rungs.items():
+        for k, rule in enumerate(per_rung):
+            flat[f"{module}#{k}"] = rule
+            module_of[f"{module}#{k}"] = module
+    fitted = fit(flat, module_of)
+    own = {name: fitted[name] for name in rules}
+    fitted_rungs = {m: [fitted[f"{m}#{k}"] for k in range(len(r))] for m, r in rungs.items()}
+    return steer_rules(plans, own, fitted_rungs, settings.gamma, carried)
 
 
 def meal_bites(dishes: Sequence[Dish], dish: str | None, images: Path | None) -> tuple[Bite, ...]:
@@ -217,6 +253,11 @@ def live_modules(sources: SessionSources, catalog: FoodCatalog | None = None) ->
     return check_live_pipeline(modules, catalog, sources.modules)
 
 
+def live_scopes(sources: SessionSources) -> tuple[str, ...]:
+    """The scopes ``--target-sr`` may name for this meal: its modules, and ``end_to_end``."""
+    return (*(module.name for module in live_modules(sources)), END_TO_END)
+
+
 def _check_backend_asks(backend: Backend, modules: tuple[Module, ...]) -> None:
     """A backend with prompts (openai) refuses now a module it cannot ask, not mid-meal."""
     # Built the prompt of each later module offline: no request is sent.
@@ -237,11 +278,15 @@ def open_session(
     settings: SessionSettings | None = None,
     *,
     resume: bool = False,
+    carried: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Session:
     """A new session in ``db`` (which must not exist), or, with ``resume``, the one it holds.
 
     A resumed session takes its sources and settings from the log (those
-    given here are ignored), so it goes on exactly as it began.
+    given here are ignored), so it goes on exactly as it began, and its
+    steered rules from the log's last controller state. ``carried`` (a new
+    session only): per steered scope, the controller an earlier meal of the
+    person left (:meth:`~biteask.live.operating.LiveOperating.record`).
     """
     log: SessionLog | None = None
     if resume:
@@ -254,14 +299,19 @@ def open_session(
         raise BiteaskInputError("--db", f"{db} exists; pass --resume to continue that session")
     sources = sources or SessionSources()
     settings = (settings or SessionSettings()).check()
-    parts = _build_parts(sources, settings, frames_folder(db))
+    parts = _build_parts(sources, settings, frames_folder(db), None if resume else carried)
+    origin = parts.pop("origin")
     if log is None:
         log = SessionLog.create(db, {"sources": sources.as_dict(), "settings": settings.as_dict()})
+        start_events(log, parts["operating"], origin)
     return Session(log=log, front=front, settings=settings, **parts)
 
 
 def _build_parts(
-    sources: SessionSources, settings: SessionSettings, frames: Path
+    sources: SessionSources,
+    settings: SessionSettings,
+    frames: Path,
+    carried: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Everything a session is built of, checked before a log file is made."""
     if settings.profile not in INITIAL_WORKLOAD:
@@ -272,6 +322,7 @@ def _build_parts(
     catalog = load_catalog(_path(sources.foods))
     modules = live_modules(sources, catalog)
     rules = build_rules(settings, modules)
+    plans = plan_operating(settings, modules, rules)
     backend, brought = build_backend(sources.backend, BackendOptions(catalog, settings.seed))
     dishes = brought if brought is not None else load_dishes(catalog, _path(sources.dishes))
     _check_backend_asks(backend, modules)
@@ -291,11 +342,18 @@ def _build_parts(
         bites = CameraBites(robot, frames)
     else:
         bites = meal_bites(dishes, sources.dish, _path(sources.images))
+
+    def fit(flat: Mapping[str, Rule], module_of: Mapping[str, str]) -> dict[str, Rule]:
+        return fit_rules(flat, backend, dishes, catalog, settings.seed, modules, module_of)
+
+    fitted, operating, origin = _fitted_rules(rules, plans, settings, fit, carried)
     return {
         "backend": backend,
         "robot": robot,
         "bites": bites,
-        "rules": fit_rules(rules, backend, dishes, catalog, settings.seed, modules),
+        "rules": fitted,
+        "operating": operating,
+        "origin": origin,
         "modules": modules,
         "catalog": catalog,
         "workload": DecayingWorkload.for_profile(settings.profile),  # type: ignore[arg-type]
