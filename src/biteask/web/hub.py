@@ -21,6 +21,7 @@ from typing import Any
 
 from biteask.errors import BiteaskInputError
 from biteask.io.locking import FileLock
+from biteask.live.operating import TARGET_RANGE, LiveOperating, asking_words, nudge
 from biteask.live.session import Session
 from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources, open_session
@@ -28,7 +29,7 @@ from biteask.robot.simulated import SimulatedRobot
 from biteask.rules.runtime import RuleFault
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot
-from biteask.web.person import PersonSettings, load_person, save_person
+from biteask.web.person import SETTINGS_EVENT, PersonSettings, load_person, save_person
 
 SESSION_ID = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
 #: The session settings a request may set when it opens a session (JSON API).
@@ -55,6 +56,38 @@ class LiveSession:
         """The person changed their settings: keep them with the session."""
         save_person(self.engine.log, settings)
         self.person = settings
+
+    def kept_knob(self, op: LiveOperating) -> None:
+        """A controller moved: the person's settings keep its state and target (next meal)."""
+        self.set_person(
+            self.person.model_copy(
+                update={
+                    "operating": {**self.person.operating, op.scope: op.record()},
+                    "asking": {**self.person.asking, op.scope: op.controller.target},
+                }
+            )
+        )
+
+    def ask(self, direction: str) -> None:
+        """ "Ask me less" (``less``) or "Ask me more" (``more``): each steered target a step on."""
+        for op in self.engine.operating:
+            target = nudge(op.controller.target, direction)
+            if target != op.controller.target:
+                self.engine.set_target(op.scope, target)
+
+    def asking_levels(self) -> list[dict[str, Any]]:
+        """Each steered scope's target now, and in plain words (the settings page shows them)."""
+        low, high = TARGET_RANGE
+        return [
+            {
+                "scope": op.scope,
+                "target": op.controller.target,
+                "words": asking_words(op.scope, op.controller.target),
+                "least": op.controller.target <= low,
+                "most": op.controller.target >= high,
+            }
+            for op in self.engine.operating
+        ]
 
     def auto_continue_wait(self) -> float | None:
         """Seconds a CONTINUE question waits for the person (None: forever), as set now."""
@@ -170,7 +203,18 @@ class SessionHub:
             if dish is not None:
                 sources = replace(sources, dish=dish)
             front = WebFrontEnd()
-            engine = open_session(db, front, sources, settings, resume=resume)
+            person = None if resume else self._latest_person()
+            if person is not None and settings.targets:
+                # The person's own targets (Ask me less / more) hold for the scopes steered.
+                own = dict(person.asking)
+                settings = replace(
+                    settings, targets=tuple((s, own.get(s, t)) for s, t in settings.targets)
+                )
+            carried = None if person is None else person.operating
+            engine = open_session(db, front, sources, settings, resume=resume, carried=carried)
+            if person is not None:
+                # The person's settings are theirs, not the meal's: the new meal keeps them.
+                save_person(engine.log, person)
         except BaseException:
             lock.release()
             raise
@@ -181,11 +225,21 @@ class SessionHub:
         )
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
+        engine.on_knob = live.kept_knob
         front.auto_continue_s = live.auto_continue_wait
         # One guard window, the person's: no answer is taken and no motion starts in it.
         front.stop_guard_s = lambda: live.person.stop_guard_s
         robot.guard_s = lambda: live.person.stop_guard_s
         return live
+
+    def _latest_person(self) -> PersonSettings | None:
+        """The person's latest settings in this folder's sessions (None: never set)."""
+        latest: tuple[float, PersonSettings] | None = None
+        for live in self.sessions.values():
+            event = live.engine.log.last(SETTINGS_EVENT)
+            if event is not None and (latest is None or event.at > latest[0]):
+                latest = (event.at, PersonSettings.model_validate(event.data))
+        return None if latest is None else latest[1]
 
     def _start(self, live: LiveSession) -> None:
         live.task = asyncio.get_running_loop().create_task(self._run(live), name=live.sid)

@@ -10,6 +10,14 @@ Auto-continue is off by default (WCAG 2.2.1); when on, it waits
 ``continue_s`` (default 10 s) and the person may set anything up to 300 s,
 thirty times the default.
 
+**How often the robot asks** (a server run with ``--target-sr``): ``asking``
+holds the person's own target SR per steered scope ("Ask me less" / "Ask me
+more" move it by :data:`~biteask.live.operating.ASK_STEP`), and ``operating``
+the controller each scope's last meal left
+(:meth:`~biteask.live.operating.LiveOperating.record`), updated after every
+bite: a new meal of the same server folder starts from the latest person's
+settings there, so the next meal starts where the last ended.
+
 After STOP no press of any kind is taken for ``stop_guard_s`` seconds (default
 3 s, from 1 to 30): a panicked second press, a tremor's, or a key or switch
 press buffered behind STOP must not move the robot again. The server holds
@@ -34,6 +42,8 @@ from biteask.live.log import SessionLog
 from biteask.live.questions import STOP_GUARD_S
 
 TEXT_SIZES = (100, 125, 150, 200)
+#: The fields no form sets (they carry over when the form is saved).
+_NOT_IN_FORM = ("asking", "operating")
 SETTINGS_EVENT = "person_settings"
 ScanMode = Literal["off", "auto", "step"]
 
@@ -72,6 +82,16 @@ class PersonSettings(BaseModel):
         description="After STOP, seconds in which no press is taken (1 to 30).",
     )
 
+    asking: dict[str, float] = Field(
+        default_factory=dict,
+        description="The person's target SR per steered scope (Ask me less / more); "
+        "none: the server's --target-sr.",
+    )
+    operating: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Per steered scope, the controller the last meal left (rule, ladder, state).",
+    )
+
     @field_validator("text_size")
     @classmethod
     def _known_size(cls, value: int) -> int:
@@ -79,10 +99,24 @@ class PersonSettings(BaseModel):
             raise ValueError(f"must be one of {', '.join(map(str, TEXT_SIZES))}")
         return value
 
+    @field_validator("asking")
+    @classmethod
+    def _targets(cls, value: dict[str, float]) -> dict[str, float]:
+        for scope, target in value.items():
+            if not 0.0 < target < 1.0:
+                raise ValueError(f"{scope}'s target must be in (0, 1), got {target}")
+        return value
+
     @classmethod
     def from_form(cls, form: Mapping[str, str]) -> PersonSettings:
-        """Settings from a submitted form (checkboxes are present when on); bad → a field error."""
-        data: dict[str, Any] = {k: v for k, v in form.items() if k in cls.model_fields}
+        """Settings from a submitted form (checkboxes are present when on); bad → a field error.
+
+        The form does not hold ``asking`` nor ``operating`` (they are the person's presses
+        and the meals' state): a form sets neither.
+        """
+        data: dict[str, Any] = {
+            k: v for k, v in form.items() if k in cls.model_fields and k not in _NOT_IN_FORM
+        }
         for flag in ("speech", "auto_continue"):
             data[flag] = form.get(flag) in ("on", "true", "1")
         try:

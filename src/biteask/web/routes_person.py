@@ -219,6 +219,8 @@ async def settings_page(request: Request, sid: str) -> HTMLResponse:
         "sid": sid,
         "csrf": access.csrf(sid),
         "person": live.person.model_dump(),
+        "asking": live.asking_levels(),
+        "asking_url": f"/s/{sid}/asking",
         "lang": "en",
         "back_url": f"/s/{sid}",
         **urls(sid),
@@ -235,8 +237,25 @@ async def save_settings(request: Request, sid: str) -> Response:
         settings = PersonSettings.from_form(fields)
     except BiteaskInputError as exc:
         raise HTTPException(422, str(exc)) from None
-    live.set_person(settings)
+    # How often the robot asks is not on this form: it carries over.
+    kept = {"asking": live.person.asking, "operating": live.person.operating}
+    live.set_person(settings.model_copy(update=kept))
     return RedirectResponse(f"/s/{sid}", status_code=303)
+
+
+@router.post("/s/{sid}/asking")
+async def asking(request: Request, sid: str) -> Response:
+    """ "Ask me less" or "Ask me more" (field ``direction``): every steered target one step
+    down or up; 409 when the meal steers nothing, 422 for another direction."""
+    live = live_session(request, sid)
+    fields = await checked_form(request, sid)
+    if not live.engine.operating:
+        raise HTTPException(409, "this meal's asking is fixed: the server runs no --target-sr")
+    try:
+        live.ask(fields.get("direction", ""))
+    except BiteaskInputError as exc:
+        raise HTTPException(422, str(exc)) from None
+    return RedirectResponse(f"/s/{sid}/settings#asking", status_code=303)
 
 
 @router.get("/s/{sid}/image/{bite}")
