@@ -23,6 +23,9 @@ def test_the_defaults_are_the_contracts() -> None:
         "continue_s": 10.0,
         # After STOP no press is taken for 3 s: a panicked second press is within it.
         "stop_guard_s": 3.0,
+        # How often the robot asks: the server's --target-sr until the person presses.
+        "asking": {},
+        "operating": {},
     }
 
 

@@ -144,7 +144,8 @@ def test_the_settings_form_sends_back_the_settings_it_shows(person: dict[str, An
     assert reader.sent.pop("csrf") == samples.CSRF
     # Saved unchanged, the form gives the same settings back (every field is on the form).
     assert person_module.PersonSettings.from_form(reader.sent) == settings
-    assert set(reader.sent) | {"speech", "auto_continue"} == set(
+    # How often the robot asks is no field of this form (its own buttons post it).
+    assert set(reader.sent) | {"speech", "auto_continue", "asking", "operating"} == set(
         person_module.PersonSettings.model_fields
     )
     assert reader.options["text_size"] == [str(size) for size in person_module.TEXT_SIZES]

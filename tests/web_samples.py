@@ -273,6 +273,18 @@ def settings_context(person: dict[str, Any] | None = None) -> dict[str, Any]:
         "person": {**PERSON, **(person or {})},
         "settings_url": urls()["settings_url"],
         "back_url": f"/s/{SID}",
+        # A meal run with --target-sr m1=0.64: "Ask me less" / "Ask me more" are shown.
+        "asking": [
+            {
+                "scope": "m1",
+                "target": 0.64,
+                "words": "Which food it is: the robot aims for at most 36 wrong guesses in 100,"
+                " and asks you when unsure.",
+                "least": False,
+                "most": False,
+            }
+        ],
+        "asking_url": f"/s/{SID}/asking",
     }
 
 

@@ -188,6 +188,33 @@ def meal_settings(
     )
 
 
+#: The options of ``session`` and ``serve`` that :func:`meal_settings` reads, by name.
+_MEAL_OPTIONS = (
+    "rule_m1",
+    "rule_m2",
+    "epsilon_m1",
+    "epsilon_m2",
+    "n_batch",
+    "max_timesteps",
+    "profile",
+    "outcome",
+    "seed",
+    "alpha",
+    "memory",
+    "memory_file",
+    "rule",
+)
+
+
+def settings_of(options: Mapping[str, Any], scopes: Sequence[str]) -> SessionSettings:
+    """The session settings of a command's options (by name: ``rule_m1``, …, ``target_sr``,
+    ``operating``, ``gamma``); ``scopes``: what ``--target-sr`` may name."""
+    operating = operating_values(
+        options["target_sr"], options["operating"], options["gamma"], scopes
+    )
+    return meal_settings(**{name: options[name] for name in _MEAL_OPTIONS}, operating=operating)
+
+
 def meal_sources(
     *,
     backend: str,

@@ -56,9 +56,8 @@ from biteask.cli.live_options import (
     RuleM2Option,
     SeedOption,
     TargetSrOption,
-    meal_settings,
     meal_sources,
-    operating_values,
+    settings_of,
 )
 from biteask.errors import BiteaskInputError
 from biteask.live.operating import plan_operating
@@ -147,6 +146,7 @@ def serve(
     motion_seconds: MotionOption = 2.0,
 ) -> None:
     """Serve the person's web page (one question per screen, STOP during motion) for live meals."""
+    options = dict(locals())
     guard(_check_extra)
     guard(lambda: _check_port(port))
     sources = meal_sources(
@@ -158,24 +158,7 @@ def serve(
         images=images,
         modules=modules,
     )
-    meal = guard(
-        lambda: meal_settings(
-            rule_m1=rule_m1,
-            rule_m2=rule_m2,
-            epsilon_m1=epsilon_m1,
-            epsilon_m2=epsilon_m2,
-            n_batch=n_batch,
-            max_timesteps=max_timesteps,
-            profile=profile,
-            outcome=outcome,
-            seed=seed,
-            alpha=alpha,
-            memory=memory,
-            memory_file=memory_file,
-            rule=rule,
-            operating=operating_values(target_sr, operating, gamma, live_scopes(sources)),
-        )
-    )
+    meal = guard(lambda: settings_of(options, live_scopes(sources)))
     settings = _hub_settings(meal, sources, heartbeat_timeout, motion_seconds)
     _open_and_listen(folder, host, port, token, new, settings)
 

@@ -55,9 +55,8 @@ from biteask.cli.live_options import (
     RuleM2Option,
     SeedOption,
     TargetSrOption,
-    meal_settings,
     meal_sources,
-    operating_values,
+    settings_of,
 )
 from biteask.errors import BiteaskInputError
 from biteask.io.locking import FileLock
@@ -108,6 +107,7 @@ def session(
     gamma: GammaOption = None,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
+    options = dict(locals())
 
     def prepare() -> Session:
         sources = meal_sources(
@@ -120,22 +120,7 @@ def session(
             camera=camera,
             modules=modules,
         )
-        settings = meal_settings(
-            rule_m1=rule_m1,
-            rule_m2=rule_m2,
-            epsilon_m1=epsilon_m1,
-            epsilon_m2=epsilon_m2,
-            n_batch=n_batch,
-            max_timesteps=max_timesteps,
-            profile=profile,
-            outcome=outcome,
-            seed=seed,
-            alpha=alpha,
-            memory=memory,
-            memory_file=memory_file,
-            rule=rule,
-            operating=operating_values(target_sr, operating, gamma, live_scopes(sources)),
-        )
+        settings = settings_of(options, live_scopes(sources))
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)
 

@@ -78,11 +78,7 @@ class ModuleDecisions:
             answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
             tried = (*chain, (module, answer))
             history = item_history(self.log, number, timestep, module, food or answer, tried)
-            if tags_of(rule).steered:
-                live = (number, bite, module.name, self.settings)
-                verdict = decide_steered(rule, outputs, w, history, live)
-            else:
-                verdict = self._rule_decision(number, timestep, bite, module, outputs, (w, history))
+            verdict = self._rule_decision(number, timestep, bite, module, outputs, (w, history))
             queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
             if self.memory is not None and history.food_failures:
                 # What the meal taught (--memory): this food failed at an earlier bite.
@@ -118,8 +114,13 @@ class ModuleDecisions:
         outputs: Sequence[ModuleOutput],
         inputs: tuple[float, ItemHistory],
     ) -> Decision:
-        """The rule's decision; a bite rule deciding in turn gets m2's or m1's part too."""
+        """The rule's decision; a bite rule deciding in turn gets m2's or m1's part too, a
+        steered rule the meal, the attempt and its draw (:mod:`biteask.live.operating`)."""
         rule, (w, history) = self.rules[module.name], inputs
+        if tags_of(rule).steered:
+            return decide_steered(
+                rule, outputs, w, history, (number, bite, module.name, self.settings)
+            )
         if not decides_in_turn(rule):
             return rule.decide(outputs, w, history)
         if module is M1:

@@ -255,7 +255,8 @@ async def asking(request: Request, sid: str) -> Response:
         live.ask(fields.get("direction", ""))
     except BiteaskInputError as exc:
         raise HTTPException(422, str(exc)) from None
-    return RedirectResponse(f"/s/{sid}/settings#asking", status_code=303)
+    # Back to the settings page at its top, where the buttons were (no scrolling anchor).
+    return RedirectResponse(f"/s/{sid}/settings", status_code=303)
 
 
 @router.get("/s/{sid}/image/{bite}")
