@@ -166,7 +166,7 @@ def test_a_terminal_meal_with_a_target_steers_m1_by_the_aci_law(tmp_path: Path) 
         weight = item["position"] - lower
         assert item["rung"] == (lower + 1 if item["coin"] < weight else lower)
         m1 = decisions[f"bite-{item['bite']}/t-1/m1/decision"]
-        assert m1["quantities"]["knob_value"] == item["knob_value"]
+        assert m1["quantities"]["knob_value"] == item["knob_value"] == m1["epsilon"]
     with SessionLog.open(db) as log:
         assert log.meta["settings"]["targets"] == [["m1", 0.75]]
 

@@ -92,7 +92,7 @@ class ModuleDecisions:
             "clock": self.clock,
             "module": module.name,
             "rule": rule.name,
-            "epsilon": rule.epsilon,
+            "epsilon": _epsilon(rule, quantities),
             "queried": bool(queried),
             "answer": answer,
             "workload": w,
@@ -153,6 +153,15 @@ class ModuleDecisions:
         picked = [pick_detection(a.outputs, plate, bite.target_label, rng) for a in readable]
         outputs = [a.outputs[i] for a, i in zip(readable, picked, strict=True) if i is not None]
         return outputs, picked, plate
+
+
+def _epsilon(rule: Rule, quantities: Mapping[str, float | None]) -> float | None:
+    """The rule's ε; a steered ε rule's is the ε of the rung it decided at."""
+    if tags_of(rule).steered:
+        steered: Any = rule
+        if steered.steering.ladder.knob == "epsilon":
+            return quantities.get("knob_value")
+    return rule.epsilon
 
 
 def _json_quantities(quantities: Mapping[str, float]) -> dict[str, float | None]:
