@@ -16,6 +16,11 @@ runs its modules in order at each bite; m1 takes ``--rule-m1``, and m2 and
 every later module take ``--rule-m2`` and its ε, unless ``--rule MODULE=NAME``
 gives a module its own rule (at ``--epsilon-m2``'s ε). What a live meal cannot
 run is refused before the log is made (:func:`check_live_pipeline`).
+
+**A target** (``--target-sr``, :mod:`biteask.live.operating`) is checked before
+the log is made too; its scope's rule is built and fitted once per rung of its
+knob's ladder (on the same calibration run) and wrapped as one steered rule,
+and a new log starts with each controller's ``knob_start`` event.
 """
 
 from __future__ import annotations
