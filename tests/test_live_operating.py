@@ -171,6 +171,37 @@ def test_a_terminal_meal_with_a_target_steers_m1_by_the_aci_law(tmp_path: Path) 
         assert log.meta["settings"]["targets"] == [["m1", 0.75]]
 
 
+def test_end_to_end_steers_both_modules_at_one_rung_and_counts_each_attempt(
+    tmp_path: Path,
+) -> None:
+    db = tmp_path / "meal.db"
+    args = ("--rule-m1", "rule_1a", "--rule-m2", "rule_1a", "--target-sr", "end_to_end=0.7")
+    code, output = _session(db, *args)
+    assert code == 0, output
+    events = _events(db)
+    decisions = {d["key"]: d for d in events["decision"]}
+    # One update per attempt the robot made, failed iff the attempt failed.
+    assert [(c["bite"], c["timestep"]) for c in events["knob_change"]] == [
+        (o["bite"], o["timestep"]) for o in events["outcome"]
+    ]
+    position = events["knob_start"][0]["position"]
+    for change in events["knob_change"]:
+        failed = _outcome_failed(events, change["bite"], change["timestep"])
+        assert (change["decisions"], change["failures"]) == (1, int(failed))
+        expected = min(max(round(position + (failed - 0.3), 12), 0.0), 9.0)
+        assert change["new_position"] == pytest.approx(expected)
+        position = expected
+    # m2 runs at the rung m1's bite drew (the leader draws, both modules run it).
+    for item in events["operating_item"]:
+        for module in ("m1", "m2"):
+            at = [
+                d
+                for k, d in decisions.items()
+                if k.startswith(f"bite-{item['bite']}/") and d["module"] == module
+            ]
+            assert {d["quantities"]["knob_value"] for d in at} == {item["knob_value"]}
+
+
 def test_a_meal_resumed_after_its_input_ended_goes_on_from_the_logged_state(
     tmp_path: Path,
 ) -> None:
