@@ -45,7 +45,9 @@ from biteask.cli.live_options import (
     DishOption,
     EpsilonM1Option,
     EpsilonM2Option,
+    GammaOption,
     ImagesOption,
+    LiveOperatingOption,
     MemoryFileOption,
     ModuleRuleOption,
     OutcomeOption,
@@ -53,12 +55,14 @@ from biteask.cli.live_options import (
     RuleM1Option,
     RuleM2Option,
     SeedOption,
-    meal_settings,
+    TargetSrOption,
     meal_sources,
+    settings_of,
 )
 from biteask.errors import BiteaskInputError
+from biteask.live.operating import plan_operating
 from biteask.live.session_data import SessionSettings
-from biteask.live.session_setup import SessionSources, build_rules, live_modules
+from biteask.live.session_setup import SessionSources, build_rules, live_modules, live_scopes
 
 if TYPE_CHECKING:
     import uvicorn
@@ -135,29 +139,16 @@ def serve(
     memory: MemoryOption = False,
     memory_file: MemoryFileOption = None,
     modules: ModulesOption = None,
+    target_sr: TargetSrOption = None,
+    operating: LiveOperatingOption = None,
+    gamma: GammaOption = None,
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:
     """Serve the person's web page (one question per screen, STOP during motion) for live meals."""
+    options = dict(locals())
     guard(_check_extra)
     guard(lambda: _check_port(port))
-    meal = guard(
-        lambda: meal_settings(
-            rule_m1=rule_m1,
-            rule_m2=rule_m2,
-            epsilon_m1=epsilon_m1,
-            epsilon_m2=epsilon_m2,
-            n_batch=n_batch,
-            max_timesteps=max_timesteps,
-            profile=profile,
-            outcome=outcome,
-            seed=seed,
-            alpha=alpha,
-            memory=memory,
-            memory_file=memory_file,
-            rule=rule,
-        )
-    )
     sources = meal_sources(
         backend=backend,
         robot=robot,
@@ -167,6 +158,7 @@ def serve(
         images=images,
         modules=modules,
     )
+    meal = guard(lambda: settings_of(options, live_scopes(sources)))
     settings = _hub_settings(meal, sources, heartbeat_timeout, motion_seconds)
     _open_and_listen(folder, host, port, token, new, settings)
 
@@ -195,7 +187,9 @@ def _open_and_listen(
     def prepare() -> Access:
         # A modules file a meal cannot run is refused now, not when the person starts a meal;
         # so is a rule (--rule MODULE=NAME) for a module the pipeline does not have.
-        build_rules(settings.settings, live_modules(settings.sources))
+        # So is a --target-sr scope it lacks, or a rule without a knob to steer.
+        modules = live_modules(settings.sources)
+        plan_operating(settings.settings, modules, build_rules(settings.settings, modules))
         if folder.exists() and not folder.is_dir():
             raise BiteaskInputError("--dir", f"{folder} is a file; the sessions need a folder")
         try:

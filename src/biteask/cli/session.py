@@ -44,7 +44,9 @@ from biteask.cli.live_options import (
     DishOption,
     EpsilonM1Option,
     EpsilonM2Option,
+    GammaOption,
     ImagesOption,
+    LiveOperatingOption,
     MemoryFileOption,
     ModuleRuleOption,
     OutcomeOption,
@@ -52,13 +54,14 @@ from biteask.cli.live_options import (
     RuleM1Option,
     RuleM2Option,
     SeedOption,
-    meal_settings,
+    TargetSrOption,
     meal_sources,
+    settings_of,
 )
 from biteask.errors import BiteaskInputError
 from biteask.io.locking import FileLock
 from biteask.live.session import Session
-from biteask.live.session_setup import open_session
+from biteask.live.session_setup import live_scopes, open_session
 from biteask.live.terminal import InputEnded, TerminalFrontEnd
 from biteask.rules.runtime import RuleFault
 
@@ -99,25 +102,14 @@ def session(
     memory: MemoryOption = False,
     memory_file: MemoryFileOption = None,
     modules: ModulesOption = None,
+    target_sr: TargetSrOption = None,
+    operating: LiveOperatingOption = None,
+    gamma: GammaOption = None,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
+    options = dict(locals())
 
     def prepare() -> Session:
-        settings = meal_settings(
-            rule_m1=rule_m1,
-            rule_m2=rule_m2,
-            epsilon_m1=epsilon_m1,
-            epsilon_m2=epsilon_m2,
-            n_batch=n_batch,
-            max_timesteps=max_timesteps,
-            profile=profile,
-            outcome=outcome,
-            seed=seed,
-            alpha=alpha,
-            memory=memory,
-            memory_file=memory_file,
-            rule=rule,
-        )
         sources = meal_sources(
             backend=backend,
             robot=robot,
@@ -128,6 +120,7 @@ def session(
             camera=camera,
             modules=modules,
         )
+        settings = settings_of(options, live_scopes(sources))
         front = TerminalFrontEnd(console, sys.stdin)
         return open_session(db, front, sources, settings, resume=resume)
 

@@ -20,6 +20,7 @@ from biteask.live.bite_turns import decides_in_turn, first_turn, logged_first_tu
 from biteask.live.history import item_history, meal_recall
 from biteask.live.log import SessionLog
 from biteask.live.memory import LiveMemory, bite_question
+from biteask.live.operating import decide_steered
 from biteask.live.questions import question_id
 from biteask.live.session_data import (
     Bite,
@@ -91,7 +92,7 @@ class ModuleDecisions:
             "clock": self.clock,
             "module": module.name,
             "rule": rule.name,
-            "epsilon": rule.epsilon,
+            "epsilon": _epsilon(rule, quantities),
             "queried": bool(queried),
             "answer": answer,
             "workload": w,
@@ -113,8 +114,13 @@ class ModuleDecisions:
         outputs: Sequence[ModuleOutput],
         inputs: tuple[float, ItemHistory],
     ) -> Decision:
-        """The rule's decision; a bite rule deciding in turn gets m2's or m1's part too."""
+        """The rule's decision; a bite rule deciding in turn gets m2's or m1's part too, a
+        steered rule the meal, the attempt and its draw (:mod:`biteask.live.operating`)."""
         rule, (w, history) = self.rules[module.name], inputs
+        if tags_of(rule).steered:
+            return decide_steered(
+                rule, outputs, w, history, (number, bite, module.name, self.settings)
+            )
         if not decides_in_turn(rule):
             return rule.decide(outputs, w, history)
         if module is M1:
@@ -147,6 +153,15 @@ class ModuleDecisions:
         picked = [pick_detection(a.outputs, plate, bite.target_label, rng) for a in readable]
         outputs = [a.outputs[i] for a, i in zip(readable, picked, strict=True) if i is not None]
         return outputs, picked, plate
+
+
+def _epsilon(rule: Rule, quantities: Mapping[str, float | None]) -> float | None:
+    """The rule's ε; a steered ε rule's is the ε of the rung it decided at."""
+    if tags_of(rule).steered:
+        steered: Any = rule
+        if steered.steering.ladder.knob == "epsilon":
+            return quantities.get("knob_value")
+    return rule.epsilon
 
 
 def _json_quantities(quantities: Mapping[str, float]) -> dict[str, float | None]:
