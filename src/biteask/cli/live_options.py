@@ -62,6 +62,14 @@ LiveOperatingOption = Annotated[
         " fixed choice is made offline by biteask reproduce/study).",
     ),
 ]
+QuestionBudgetOption = Annotated[
+    float | None,
+    typer.Option(
+        "--question-budget",
+        help="Questions the rules may ask in a meal: once spent, a rule that would ask acts"
+        " (a question only the person can answer, when the model named nothing, is still asked).",
+    ),
+]
 GammaOption = Annotated[
     float | None,
     typer.Option(
@@ -208,10 +216,15 @@ _MEAL_OPTIONS = (
 
 def settings_of(options: Mapping[str, Any], scopes: Sequence[str]) -> SessionSettings:
     """The session settings of a command's options (by name: ``rule_m1``, …, ``target_sr``,
-    ``operating``, ``gamma``); ``scopes``: what ``--target-sr`` may name."""
+    ``operating``, ``gamma``, ``question_budget``); ``scopes``: what ``--target-sr`` may name."""
     operating = operating_values(
         options["target_sr"], options["operating"], options["gamma"], scopes
     )
+    budget = options.get("question_budget")
+    if budget is not None:
+        if not budget > 0:
+            raise BiteaskInputError("--question-budget", f"must be > 0, got {budget:g}")
+        operating = {**operating, "question_budget": float(budget)}
     return meal_settings(**{name: options[name] for name in _MEAL_OPTIONS}, operating=operating)
 
 

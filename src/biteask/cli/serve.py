@@ -51,6 +51,7 @@ from biteask.cli.live_options import (
     MemoryFileOption,
     ModuleRuleOption,
     OutcomeOption,
+    QuestionBudgetOption,
     RobotOption,
     RuleM1Option,
     RuleM2Option,
@@ -142,6 +143,7 @@ def serve(
     target_sr: TargetSrOption = None,
     operating: LiveOperatingOption = None,
     gamma: GammaOption = None,
+    question_budget: QuestionBudgetOption = None,
     heartbeat_timeout: HeartbeatOption = 4.0,
     motion_seconds: MotionOption = 2.0,
 ) -> None:

@@ -50,6 +50,7 @@ from biteask.cli.live_options import (
     MemoryFileOption,
     ModuleRuleOption,
     OutcomeOption,
+    QuestionBudgetOption,
     RobotOption,
     RuleM1Option,
     RuleM2Option,
@@ -105,6 +106,7 @@ def session(
     target_sr: TargetSrOption = None,
     operating: LiveOperatingOption = None,
     gamma: GammaOption = None,
+    question_budget: QuestionBudgetOption = None,
 ) -> None:
     """Run a meal in the terminal: the robot asks, the person answers, every answer is kept."""
     options = dict(locals())

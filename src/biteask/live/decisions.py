@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -106,6 +107,28 @@ class ModuleDecisions:
         return decision
 
     def _rule_decision(
+        self,
+        number: int,
+        timestep: int,
+        bite: Bite,
+        module: Module,
+        outputs: Sequence[ModuleOutput],
+        inputs: tuple[float, ItemHistory],
+    ) -> Decision:
+        """The rule's decision, within the meal's question budget (``--question-budget``:
+        once the rules have asked it, a rule that would ask acts, ``budget_spent``)."""
+        decision = self._rule_verdict(number, timestep, bite, module, outputs, inputs)
+        budget = self.settings.question_budget
+        if budget is None or not decision.queried:
+            return decision
+        asked = sum(1 for e in self.log.events("decision") if e.data["queried"])
+        if asked < budget:
+            return decision
+        return replace(
+            decision, queried=False, quantities={**decision.quantities, "budget_spent": 1.0}
+        )
+
+    def _rule_verdict(
         self,
         number: int,
         timestep: int,

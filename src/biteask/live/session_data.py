@@ -58,7 +58,8 @@ class SessionSettings:
     name takes ``rule_m2``. ``targets`` (from ``--target-sr``) steers the rule
     of each named scope (a module, or ``end_to_end``) online, by ``operating``
     (``adaptive``, the only method live) with step ``gamma``
-    (:mod:`biteask.live.operating`).
+    (:mod:`biteask.live.operating`). ``question_budget`` caps the questions
+    the rules ask in a meal: once spent, a rule that would ask acts instead.
     """
 
     rule_m1: str = "rule_2"
@@ -79,6 +80,8 @@ class SessionSettings:
     targets: tuple[tuple[str, float], ...] = ()
     operating: str = "adaptive"
     gamma: float = DEFAULT_GAMMA
+    #: Questions of a rule's own a meal may ask (``--question-budget``; None: no cap).
+    question_budget: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The settings as the log's meta keeps them (no ``rules`` when none is named, so a
@@ -90,6 +93,8 @@ class SessionSettings:
         if not self.targets:
             for name in ("targets", "operating", "gamma"):
                 del data[name]
+        if self.question_budget is None:
+            del data["question_budget"]
         return data
 
     @classmethod
