@@ -27,6 +27,9 @@ from urllib.parse import parse_qs, urlsplit
 
 from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
 
+from biteask.live.questions import UNREACHABLE_TEXT
+from biteask.web.views import UNREACHABLE_HELP
+
 if TYPE_CHECKING:
     from playwright.sync_api import ViewportSize
 
@@ -197,14 +200,11 @@ MOTION = {"food": "strawberry", "action": "skewer", "text": "I am going to skewe
 UNREACHABLE_Q = _question(
     "bite-1/attempt-1/unreachable-1",
     "unreachable",
-    "The robot cannot be reached. If it moves, use the robot's own emergency stop.",
+    UNREACHABLE_TEXT,
     _choices(("Look for the robot again", "retry", "retry")),
     controls=[{"key": "q", "value": "stop", "text": "End the meal", "icon": "stop"}],
 )
-UNREACHABLE = {
-    "text": UNREACHABLE_Q["text"],
-    "help": "STOP still works here. You can end the meal.",
-}
+UNREACHABLE = {"text": UNREACHABLE_Q["text"], "help": UNREACHABLE_HELP}
 
 #: Every screen the person can see, by the name its screenshots carry.
 SCREENS: dict[str, dict[str, Any]] = {
