@@ -37,6 +37,9 @@ def rows(name: str, document: dict[str, Any]) -> list[str]:
             if adaptive is None or ltt is None:
                 continue
             gap = adaptive["sr"]["mean"] - adaptive["target"]
+            # The most asking rung's SR on the same stream: a target above it is out of reach.
+            top = section["frontier"][scope][rule]["test"][-1]["sr"]["mean"]
+            reach = "" if top >= adaptive["target"] else " (out of reach)"
             held = holdout.get("ltt")
             out.append(
                 "| "
@@ -47,7 +50,7 @@ def rows(name: str, document: dict[str, Any]) -> list[str]:
                         rule,
                         f"{adaptive['target']:.2f}",
                         f"{adaptive['sr']['mean']:.3f}",
-                        f"{gap:+.3f}",
+                        f"{gap:+.3f}{reach}",
                         f"{adaptive['questions']['mean']:.2f}",
                         _f(adaptive["frontier_questions"]),
                         _f(adaptive["vs_frontier"]),

@@ -16,9 +16,12 @@ each is run) holds, over seeds:
   (choosing the knob on these items) would have needed; ``random_questions``
   the same on random's frontier, when random runs; ``vs_frontier`` and
   ``vs_random`` the ratios of the questions to those two;
+* ``top_rung_sr``: the mean SR of the most asking rung on the same stream (a
+  target above it is out of the rule's reach);
 * LTT: ``certified_share`` (seeds where a test certified the choice);
-  adaptive: ``above_top_share`` (seeds where the controller climbed past the
-  top rung: the top rung could not hold the target there) and
+  adaptive: ``above_top_share`` (seeds where the position passed the top
+  rung at least once: for a while the top rung ran, and with it the most
+  questions) and
   ``shortfall_bound`` (the controller's (u_end − u_start)/(γD)).
 
 A budget (``--question-budget Q``; method ``budget``, in every scope) holds
@@ -175,6 +178,8 @@ def _target_cell(
         "random_questions": None if random_q is None else round(random_q, 4),
         "vs_frontier": _ratio(float(questions["mean"]), hindsight),
         "vs_random": _ratio(float(questions["mean"]), random_q),
+        # Whether the target is within the rule's reach at all: its most asking rung.
+        "top_rung_sr": curve[-1]["sr"]["mean"],
     }
     if method == "ltt":
         cell["certified_share"] = round(sum(bool(o.certified) for o in found) / len(found), 4)
