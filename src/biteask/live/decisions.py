@@ -79,7 +79,9 @@ class ModuleDecisions:
             answer = majority_token(outputs) if tags_of(rule).uses_batch else outputs[0].top.token
             tried = (*chain, (module, answer))
             history = item_history(self.log, number, timestep, module, food or answer, tried)
-            verdict = self._rule_decision(number, timestep, bite, module, outputs, (w, history))
+            verdict = self._within_budget(
+                self._rule_decision(number, timestep, bite, module, outputs, (w, history))
+            )
             queried, quantities = verdict.queried, _json_quantities(verdict.quantities)
             if self.memory is not None and history.food_failures:
                 # What the meal taught (--memory): this food failed at an earlier bite.
@@ -106,29 +108,19 @@ class ModuleDecisions:
             decision["remembered"] = True
         return decision
 
-    def _rule_decision(
-        self,
-        number: int,
-        timestep: int,
-        bite: Bite,
-        module: Module,
-        outputs: Sequence[ModuleOutput],
-        inputs: tuple[float, ItemHistory],
-    ) -> Decision:
-        """The rule's decision, within the meal's question budget (``--question-budget``:
-        once the rules have asked it, a rule that would ask acts, ``budget_spent``)."""
-        decision = self._rule_verdict(number, timestep, bite, module, outputs, inputs)
+    def _within_budget(self, decision: Decision) -> Decision:
+        """``decision`` within the meal's question budget (``--question-budget``): once the
+        rules have asked it, a rule that would ask acts (``budget_spent``)."""
         budget = self.settings.question_budget
         if budget is None or not decision.queried:
             return decision
         asked = sum(1 for e in self.log.events("decision") if e.data["queried"])
         if asked < budget:
             return decision
-        return replace(
-            decision, queried=False, quantities={**decision.quantities, "budget_spent": 1.0}
-        )
+        spent = {**decision.quantities, "budget_spent": 1.0}
+        return replace(decision, queried=False, quantities=spent)
 
-    def _rule_verdict(
+    def _rule_decision(
         self,
         number: int,
         timestep: int,
