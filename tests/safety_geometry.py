@@ -73,13 +73,17 @@ def is_safety(form: str) -> bool:
     """Whether a form is a safety screen (screen.html's data-safety): the robot moving, or
     any question not about the food or the pace (Stopped, "Try again?")."""
     kind = form.split(":")
-    return kind[0] == "motion" or (kind[0] == "question" and kind[1] not in FOOD_AND_PACE)
+    if kind[0] in ("motion", "unreachable"):  # the robot moves, or may: STOP is the point
+        return True
+    return kind[0] == "question" and kind[1] not in FOOD_AND_PACE
 
 
 def form_of(screen: Screen, held: bool) -> str:
     """The form of ``screen``; ``held``: within the guard window after STOP."""
     if screen.kind == "motion":
         return "motion:may-move" if screen.may_move else "motion"
+    if screen.kind == "unreachable":  # its question, or STOP alone (before it, after the end)
+        return "unreachable" if screen.question is not None else "unreachable:bare"
     if screen.kind == "question" and screen.question is not None:
         kind = screen.question.kind.value
         return f"question:{kind}:held" if kind == "stopped" and held else f"question:{kind}"

@@ -53,7 +53,7 @@ from browser import (
     wait_past,
 )
 from browser_ways import answer_the_guesses, middle
-from web_samples import MOTION, PLATE, SCREENS, FakeServer, screen
+from web_samples import MOTION, PLATE, SCREENS, UNREACHABLE_BARE, FakeServer, screen
 
 pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 
@@ -385,6 +385,8 @@ def geometry_forms() -> dict[str, tuple[dict[str, Any], int]]:
         "question:stopped:held": (SCREENS["stopped-question"], 30_000),
         "working": (SCREENS["working"], 0),
         "ended": (SCREENS["ended"], 0),
+        "unreachable": (SCREENS["unreachable"], 0),
+        "unreachable:bare": (screen("unreachable", 11, unreachable=UNREACHABLE_BARE), 0),
     }
 
 

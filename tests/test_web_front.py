@@ -23,8 +23,9 @@ from biteask.live.questions import (
     continue_question,
     label_question,
     stopped_question,
+    unreachable_question,
 )
-from biteask.web.front import Held, NotOffered, StaleAnswer, WebFrontEnd
+from biteask.web.front import CONTROL_KEYS, Held, NotOffered, StaleAnswer, WebFrontEnd
 
 T = TypeVar("T")
 LABEL = label_question("bite-1/t-1/m1", "banana", ("banana", "strawberry"))
@@ -248,5 +249,30 @@ def test_auto_continue_waits_out_the_window_after_stop() -> None:
         assert not task.done()  # its 10 ms are up, but the window after STOP is not
         reply = await asyncio.wait_for(task, 2.0)
         assert reply.modality == "auto-continue" and reply.latency_s >= 0.2
+
+    run(go)
+
+
+def test_ending_the_meal_while_the_robot_is_out_of_reach_keeps_stop_on_screen() -> None:
+    # The safety state machine's find: link down, the settle gave up, "End the meal". The
+    # robot may still move: the page keeps its unreachable screen (STOP), also once ended.
+    async def go() -> None:
+        front = WebFrontEnd()
+        front.robot_unreachable()
+        question = unreachable_question("bite-1/attempt-1/unreachable-1")
+        task = await shown(front, question)
+        assert front.screen.kind == "unreachable"
+        end = question.controls[0]
+        front.answer(question.id, CONTROL_KEYS[end][0].value, "pointer")
+        await task
+        assert (front.screen.kind, front.screen.question) == ("unreachable", None)
+        front.ended("Stopped. Everything so far is saved.")
+        assert front.screen.kind == "unreachable"
+        assert front.screen.message == "Stopped. Everything so far is saved."
+        # Found again (the settle's motion screen, then done): the end is an ordinary one.
+        front.motion_started("banana", "skewer", 1)
+        front.motion_ended()
+        front.ended("The meal has ended.")
+        assert front.screen.kind == "ended"
 
     run(go)

@@ -28,7 +28,7 @@ from urllib.parse import parse_qs, urlsplit
 from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
 
 from biteask.live.questions import UNREACHABLE_TEXT
-from biteask.web.views import UNREACHABLE_HELP
+from biteask.web.views import UNREACHABLE_BARE_HELP, UNREACHABLE_HELP
 
 if TYPE_CHECKING:
     from playwright.sync_api import ViewportSize
@@ -205,6 +205,8 @@ UNREACHABLE_Q = _question(
     controls=[{"key": "q", "value": "stop", "text": "End the meal", "icon": "stop"}],
 )
 UNREACHABLE = {"text": UNREACHABLE_Q["text"], "help": UNREACHABLE_HELP}
+#: The same screen without its question: STOP alone (before the question, after the end).
+UNREACHABLE_BARE = {"text": UNREACHABLE_Q["text"], "help": UNREACHABLE_BARE_HELP}
 
 #: Every screen the person can see, by the name its screenshots carry.
 SCREENS: dict[str, dict[str, Any]] = {

@@ -98,6 +98,15 @@ class FrontEnd(Protocol):
         ...
 
 
+def _may_still_move(log: SessionLog) -> bool:
+    """Whether the robot was last logged out of reach (no settle after it): it may move."""
+    last = {"robot_unreachable": -1, "robot_settled": -1}
+    for index, event in enumerate(log.events()):
+        if event.kind in last:
+            last[event.kind] = index
+    return last["robot_unreachable"] > last["robot_settled"]
+
+
 class _Stopped(Exception):
     """The person said stop, skip this food, or the meal is done."""
 
@@ -144,6 +153,12 @@ class Session(ModuleDecisions):
         """Run the meal to its end; returns how it ended (finished, stop, done)."""
         ended = self.log.find("end")
         if ended is not None:
+            if _may_still_move(self.log):
+                # It ended with the robot out of reach: a page keeps STOP (its own
+                # unreachable screen); the robot's own emergency stop is the way.
+                unreachable = getattr(self.front, "robot_unreachable", None)
+                if unreachable is not None:
+                    unreachable()
             await self.front.tell(f"This meal has already ended ({ended.data['reason']}).")
             return str(ended.data["reason"])
         self.log.append(

@@ -202,7 +202,11 @@ class WebFrontEnd:
             self.working()
 
     def ended(self, text: str) -> None:
-        """The meal is over; ``text`` says how."""
+        """The meal is over; ``text`` says how. A robot out of reach may still move: its
+        screen (STOP, and what to do) stays, with ``text``."""
+        if self._screen.kind == "unreachable":
+            self._show(question=None, message=text, auto_continue_s=None)
+            return
         self._show(kind="ended", question=None, motion=None, message=text, auto_continue_s=None)
 
     # ------------------------------------------------ the person's side ---
@@ -244,6 +248,9 @@ class WebFrontEnd:
             raise NotOffered(f"{value!r} is not an answer to {question_id!r}")
         reply = Reply(value, round(time.perf_counter() - self._shown_at, 3), modality)
         pending.set_result(reply)
-        # The message was said with this question: the next screen starts without it.
-        self._show(kind="working", question=None, motion=None, auto_continue_s=None, message=None)
+        # The message was said with this question: the next screen starts without it. After
+        # the unreachable question the robot may still move: STOP stays (its bare screen)
+        # until the robot is found (motion_started) or not.
+        after = "unreachable" if self._screen.kind == "unreachable" else "working"
+        self._show(kind=after, question=None, motion=None, auto_continue_s=None, message=None)
         return reply

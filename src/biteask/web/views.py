@@ -45,6 +45,7 @@ _CONTROL_ICONS = {"skip": "skip", "done": "done", "stop": "stop"}
 MAY_MOVE = "The robot may still be moving. I am stopping it."
 #: The unreachable screen's words under its heading, and its end-meal button (the ``q`` control).
 UNREACHABLE_HELP = "STOP still works here. You can end the meal."
+UNREACHABLE_BARE_HELP = "STOP still works here."
 END_MEAL = "End the meal"
 
 
@@ -164,7 +165,11 @@ def screen_view(screen: Screen, log: SessionLog, sid: str) -> ScreenView:
     )
     unreachable = None
     if screen.kind == "unreachable":
-        unreachable = {"text": UNREACHABLE_TEXT, "help": UNREACHABLE_HELP}
+        # Without the question (before it, or once the meal has ended) only STOP answers.
+        unreachable = {
+            "text": UNREACHABLE_TEXT,
+            "help": UNREACHABLE_HELP if question is not None else UNREACHABLE_BARE_HELP,
+        }
         for control in question["controls"] if question is not None else []:
             if control["value"] == "stop":  # here "Stop now" means the meal: say so
                 control["text"] = END_MEAL
