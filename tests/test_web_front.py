@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 import pytest
 
 from biteask.live.questions import (
+    CONTROL_KEYS,
     Question,
     Reply,
     continue_question,
@@ -25,7 +26,7 @@ from biteask.live.questions import (
     stopped_question,
     unreachable_question,
 )
-from biteask.web.front import CONTROL_KEYS, Held, NotOffered, StaleAnswer, WebFrontEnd
+from biteask.web.front import Held, NotOffered, StaleAnswer, WebFrontEnd
 
 T = TypeVar("T")
 LABEL = label_question("bite-1/t-1/m1", "banana", ("banana", "strawberry"))
@@ -253,6 +254,11 @@ def test_auto_continue_waits_out_the_window_after_stop() -> None:
     run(go)
 
 
+def kind_of(front: WebFrontEnd) -> str:
+    """The screen's kind, read anew (not narrowed by an earlier assert)."""
+    return front.screen.kind
+
+
 def test_ending_the_meal_while_the_robot_is_out_of_reach_keeps_stop_on_screen() -> None:
     # The safety state machine's find: link down, the settle gave up, "End the meal". The
     # robot may still move: the page keeps its unreachable screen (STOP), also once ended.
@@ -273,6 +279,6 @@ def test_ending_the_meal_while_the_robot_is_out_of_reach_keeps_stop_on_screen() 
         front.motion_started("banana", "skewer", 1)
         front.motion_ended()
         front.ended("The meal has ended.")
-        assert front.screen.kind == "ended"
+        assert kind_of(front) == "ended"
 
     run(go)
