@@ -51,8 +51,11 @@ def test_a_hard_link_to_a_recording_in_use_is_refused(plates: Path, tmp_path: Pa
         assert code == cli_record.EXIT_BAD_INPUT, output
         assert f"another `biteask record` (pid {first.process.pid})" in output
         assert "is writing this recording" in output and "hard link" in output
-        # Refused: no cache, state or lock file of its own name.
-        assert files_under(tmp_path) == before
+        # Refused: no cache, state or lock file of its own name. (The first recorder goes on
+        # writing meanwhile: its state file's ".partial" step may come and go.)
+        mine = {p for p in files_under(tmp_path) ^ before if p.name.startswith(link.name)}
+        assert mine == set(), mine
+        assert {p for p in before if p.name.startswith(link.name)} == {link}
         first.kill()
         code, output = run_record(srv, plates, link, *options, "--test-dish", "pasta")
     assert code == 0, output
