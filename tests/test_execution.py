@@ -29,6 +29,7 @@ from biteask.protocol.samples import SplitSamples
 from biteask.protocol.slips import slip_array
 from biteask.robot.base import AcquisitionStatus, Attempt
 from biteask.robot.execution import ExecutionTable, execution_of, success_probability
+from biteask.robot.fork_report import ForkReportModel
 from biteask.robot.registry import build_robot
 from biteask.robot.simulated import SimulatedRobot, SuccessModel
 
@@ -81,8 +82,29 @@ def _message(tmp_path: Path, table: str) -> str:
             "field `execution.foods.bananas`: food 'banana' is given twice",
         ),
         (
+            "[execution.report]\naccuracy = 1.0\n",
+            "field `execution.report.accuracy`: must be in (0, 1), got 1.0",
+        ),
+        (
+            "[execution.report]\nconcentration = 0\n",
+            "field `execution.report.concentration`: must be > 0, got 0.0",
+        ),
+        (
+            "[execution.report]\nwrong_item_on_fork = 1.5\n",
+            "field `execution.report.wrong_item_on_fork`: must be a probability in [0, 1], got 1.5",
+        ),
+        (
+            "[execution.report]\naccuracy = 'high'\n",
+            "field `execution.report.accuracy`: must be a number, got 'high'",
+        ),
+        (
+            "[execution.report]\nnoise = 0.1\n",
+            "field `execution.report.noise`: unknown field; expected one of accuracy, "
+            "concentration, wrong_item_on_fork",
+        ),
+        (
             "[execution]\nskewer = 0.5\n",
-            "field `execution.skewer`: unknown field; expected one of actions, foods",
+            "field `execution.skewer`: unknown field; expected one of actions, foods, report",
         ),
     ],
 )
@@ -117,11 +139,24 @@ def test_every_profile_without_a_table_has_none_and_the_writer_round_trips(
     assert load_simulator_profile(catalog, path).execution == slips.execution
 
 
+def test_a_report_table_is_read_written_and_defaults_what_it_omits(tmp_path: Path) -> None:
+    path = tmp_path / "profile.toml"
+    table = "[execution.report]\naccuracy = 0.9\n"
+    path.write_text(BUILTIN + "\n" + table, encoding="utf-8")
+    profile = load_simulator_profile(default_catalog(), path)
+    assert profile.execution == ExecutionTable({}, {}, ForkReportModel(accuracy=0.9))
+    assert "[execution.report]\naccuracy = 0.9\nconcentration = 6.0\n" in profile_to_toml(profile)
+    path.write_text(profile_to_toml(profile), encoding="utf-8")
+    assert load_simulator_profile(default_catalog(), path) == profile
+
+
 def test_paper_slips_is_paper_plus_the_published_rates() -> None:
     catalog = default_catalog()
     paper = load_simulator_profile(catalog, "paper")
     slips = load_simulator_profile(catalog, "paper-slips")
-    assert slips.execution == ExecutionTable({"skewer": 0.71, "scoop": 0.87, "twirl": 0.80})
+    rates = {"skewer": 0.71, "scoop": 0.87, "twirl": 0.80}
+    # The report's numbers are assumed (the defaults): none is published.
+    assert slips.execution == ExecutionTable(rates, {}, ForkReportModel())
     assert slips.name == "paper-slips"
     # Every other number is paper's (the file is a copy: this holds the two together).
     assert replace(slips, name=paper.name, description=paper.description, execution=None) == paper
@@ -135,7 +170,8 @@ def test_paper_slips_is_paper_plus_the_published_rates() -> None:
 def test_paper_slips_is_selectable_wherever_paper_is() -> None:
     options = BackendOptions(default_catalog(), simulator_profile=Path("paper-slips"))
     backend, _ = build_backend("simulated", options)
-    assert execution_of(backend) == ExecutionTable({"skewer": 0.71, "scoop": 0.87, "twirl": 0.8})
+    rates = {"skewer": 0.71, "scoop": 0.87, "twirl": 0.8}
+    assert execution_of(backend) == ExecutionTable(rates, {}, ForkReportModel())
     paper, _ = build_backend("simulated", replace(options, simulator_profile=Path("paper")))
     assert execution_of(paper) is None
     assert "paper-slips" in backend.model  # the Backend line names the profile

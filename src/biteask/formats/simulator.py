@@ -12,7 +12,9 @@ Every food and confusable must be a catalog food, except in the built-in
 profile (``builtin``), which covers the built-in catalog: with a smaller
 ``--foods`` catalog, its other foods are skipped. An optional ``[execution]``
 table (``[execution.actions]``, ``[execution.foods]``) gives the robot's
-success probability of a right bite (:mod:`biteask.robot.execution`).
+success probability of a right bite (:mod:`biteask.robot.execution`), and its
+optional ``[execution.report]`` the noise of the robot's food-on-fork report
+(:mod:`biteask.robot.fork_report`).
 """
 
 from __future__ import annotations
@@ -148,6 +150,26 @@ def _probability(value: float) -> float:
 Probability = Annotated[Finite, AfterValidator(_probability)]
 
 
+def _open_unit(value: float) -> float:
+    if not 0.0 < value < 1.0:
+        raise ValueError(f"must be in (0, 1), got {value}")
+    return value
+
+
+class ReportSpec(FileModel):
+    """``[execution.report]``: the food-on-fork report's noise (:mod:`biteask.robot.fork_report`).
+
+    ``accuracy`` is the detector's mean report given food on the fork (in (0,
+    1)), ``concentration`` how tightly its reports gather (> 0), and
+    ``wrong_item_on_fork`` the chance a failed bite on a wrong label still
+    holds that wrong item.
+    """
+
+    accuracy: Annotated[Finite, AfterValidator(_open_unit)] = 0.8
+    concentration: Annotated[Finite, _positive("")] = 6.0
+    wrong_item_on_fork: Probability = 0.5
+
+
 class ExecutionSpec(FileModel):
     """``[execution]``: how often a right bite is acquired (:mod:`biteask.robot.execution`).
 
@@ -157,6 +179,8 @@ class ExecutionSpec(FileModel):
 
     actions: dict[str, Probability] = Field(default_factory=dict)
     foods: dict[str, Probability] = Field(default_factory=dict)
+    #: Optional: the robot's food-on-fork report (absent: the robot reports nothing).
+    report: ReportSpec | None = None
 
     @field_validator("actions")
     @classmethod

@@ -7,6 +7,9 @@ asked) slip with probability ``1 − success(action, food)``; the live
 own action against the same number. ``foods[food]`` (a food's own rate, with
 its own action) wins over ``actions[action]``; an action the table does not
 list always succeeds (1.0), as every bite did before the table existed.
+``report`` (optional) is the noise of the robot's food-on-fork report after a
+bite (:class:`~biteask.robot.fork_report.ForkReportModel`; None: the robot
+reports nothing).
 
 >>> table = ExecutionTable({"skewer": 0.71}, {"banana": 0.5})
 >>> table.success("skewer", "strawberry"), table.success("skewer", "banana")
@@ -21,6 +24,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from biteask.robot.fork_report import ForkReportModel
+
 if TYPE_CHECKING:
     from biteask.backends.base import Backend
 
@@ -33,6 +38,8 @@ class ExecutionTable:
 
     actions: Mapping[str, float] = field(default_factory=dict)
     foods: Mapping[str, float] = field(default_factory=dict)
+    #: The food-on-fork report's noise (``[execution.report]``), or None: no report.
+    report: ForkReportModel | None = None
 
     def __post_init__(self) -> None:
         for where, table in (("actions", self.actions), ("foods", self.foods)):

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 from typing import overload
 
 import numpy as np
-from scipy import stats
 
 from biteask.outputs import BoolArray, FloatArray
 
@@ -85,6 +84,8 @@ class ForkReportModel:
 
     def report(self, on_fork: bool | BoolArray, u: float | FloatArray) -> float | FloatArray:
         """The detector's probability, drawn from the uniform ``u`` in [0, 1) (inverse CDF)."""
+        from scipy import stats  # here: every profile reads this module, few draw a report
+
         a, b = self._shapes(on_fork)
         drawn = np.asarray(stats.beta.ppf(u, a, b), dtype=np.float64)
         return float(drawn) if drawn.ndim == 0 else drawn
@@ -110,6 +111,8 @@ class ForkReportModel:
 
     def density(self, report: float | FloatArray, on_fork: bool | BoolArray) -> float | FloatArray:
         """The Beta pdf of ``report`` given food on the fork (or not): a likelihood for rules."""
+        from scipy import stats
+
         a, b = self._shapes(on_fork)
         pdf = np.asarray(stats.beta.pdf(report, a, b), dtype=np.float64)
         return float(pdf) if pdf.ndim == 0 else pdf

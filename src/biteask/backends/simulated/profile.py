@@ -23,11 +23,13 @@ from biteask.formats.simulator import (
     MAX_CONFUSABLE,
     SIMULATOR_SCHEMA,
     SIMULATOR_SCHEMA_2,
+    ExecutionSpec,
     ModuleSpec,
     ModuleSpec2,
     file_model,
 )
 from biteask.robot.execution import ExecutionTable
+from biteask.robot.fork_report import ForkReportModel
 from biteask.spec import MODULES, Module, module_named
 
 __all__ = [
@@ -184,11 +186,7 @@ def load_simulator_profile(
         for label, spec in file.foods.items()
     }
     name = file.name or (Path(where).stem if builtin is None else "")
-    execution = (
-        None
-        if file.execution is None
-        else ExecutionTable(dict(file.execution.actions), dict(file.execution.foods))
-    )
+    execution = None if file.execution is None else _execution_table(file.execution)
     return SimulatorProfile(
         modules["m1"],
         modules["m2"],
@@ -199,6 +197,18 @@ def load_simulator_profile(
         file.description,
         execution,
     )
+
+
+def _execution_table(spec: ExecutionSpec) -> ExecutionTable:
+    """The ``[execution]`` table as the robot reads it (with its report model, if given)."""
+    report = (
+        None
+        if spec.report is None
+        else ForkReportModel(
+            spec.report.accuracy, spec.report.concentration, spec.report.wrong_item_on_fork
+        )
+    )
+    return ExecutionTable(dict(spec.actions), dict(spec.foods), report)
 
 
 def _builtin_file(path: Path | str | None) -> str | None:
@@ -260,4 +270,9 @@ def profile_to_toml(profile: SimulatorProfile, comment: Sequence[str] = ()) -> s
             lines += ["", f"[execution.{part}]"]
             for key, p in sorted(getattr(profile.execution, part).items()):
                 lines.append(f"{_key(key)} = {p!r}")
+        report = profile.execution.report
+        if report is not None:
+            lines += ["", "[execution.report]"]
+            for field in fields(ForkReportModel):
+                lines.append(f"{field.name} = {getattr(report, field.name)!r}")
     return "\n".join(lines) + "\n"
