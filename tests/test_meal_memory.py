@@ -15,7 +15,7 @@ from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import FloatArray, Vocabulary
 from biteask.protocol.answer_memory import FoodMemory, meal_verdicts
-from biteask.protocol.engine import RunOutcome
+from biteask.protocol.decision_table import RunOutcome
 from biteask.protocol.run import ProtocolConfig, ProtocolResult, run_protocol
 from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.simulation import Stage, simulate_runs

@@ -20,7 +20,7 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import build_rules
 from biteask.metrics import Confusion
 from biteask.outputs import Vocabulary
-from biteask.protocol.engine import RunOutcome
+from biteask.protocol.decision_table import RunOutcome
 from biteask.protocol.run import ProtocolConfig, run_protocol
 from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.simulation import SimulationSettings, Stage, simulate_runs

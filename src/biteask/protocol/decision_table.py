@@ -1,6 +1,7 @@
 """What a run of the engine decided, as columns: :class:`DecisionTable`, one per module and run.
 
-Metrics and reports read these; :mod:`biteask.protocol.engine` fills them.
+Metrics and reports read these; :mod:`biteask.protocol.engine` fills them and
+returns them, with a run's counts, as a :class:`RunOutcome`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from biteask.metrics import Confusion
+from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
 from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules import QueryRule
 from biteask.rules.base import knob_value, tags_of
@@ -107,3 +108,20 @@ def table_of(
         answer=cols["answer"][order],
         quantities={k: np.concatenate(v)[mine][order] for k, v in quantity_parts.items()},
     )
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What one run of :func:`~biteask.protocol.engine.simulate_runs` gave.
+
+    ``confusions`` has one entry per stage (module); ``end_to_end`` is the
+    timestep-level outcome of all stages together (with one stage, that
+    stage's own outcome); ``tables`` holds one decision table per stage, or
+    nothing when tables were not kept. ``first_step`` holds each stage's
+    first-timestep decisions, then those of all stages together.
+    """
+
+    confusions: tuple[Confusion, ...]
+    end_to_end: EndToEndOutcome
+    tables: tuple[DecisionTable, ...] = ()
+    first_step: tuple[FirstStep, ...] = ()

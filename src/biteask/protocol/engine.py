@@ -11,7 +11,9 @@ the predicted workload), and
   item at the next timestep; after T timesteps the item fails;
 * with ``slips`` (an execution table, :mod:`biteask.protocol.slips`), a
   timestep where every stage asked or was right may still fail: the robot
-  fumbled the right bite, and the item is retried as after a wrong one.
+  fumbled the right bite, and the item is retried as after a wrong one;
+* with ``fork`` (a report table, :mod:`biteask.protocol.fork_reports`), each
+  failed timestep leaves a food-on-fork report the item's next attempt sees.
 
 Every decision can be kept in a :class:`DecisionTable` (one row per module,
 item and timestep), which is what metrics and reports read.
@@ -26,10 +28,7 @@ from typing import Any
 import numpy as np
 
 from biteask.metrics import (
-    Confusion,
-    EndToEndOutcome,
     FirstRows,
-    FirstStep,
     first_steps,
     run_counts,
 )
@@ -37,7 +36,8 @@ from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.protocol.answer_memory import NO_FOOD, AnswerMemory, FoodMemory, meal_verdicts
 from biteask.protocol.bite_plan import BitePlan
 from biteask.protocol.blocks import Block, tell_steered
-from biteask.protocol.decision_table import DecisionTable, table_of
+from biteask.protocol.decision_table import DecisionTable, RunOutcome, table_of
+from biteask.protocol.fork_reports import ForkDraws, ForkLog
 from biteask.protocol.gather import Gathered, gather, history, meal_features, true_tokens
 from biteask.protocol.samples import ModuleFeatures
 from biteask.protocol.slips import SlipLog
@@ -75,23 +75,6 @@ class Stage:
         return module_named(self.module)
 
 
-@dataclass(frozen=True)
-class RunOutcome:
-    """What one run of :func:`simulate_runs` gave.
-
-    ``confusions`` has one entry per stage (module); ``end_to_end`` is the
-    timestep-level outcome of all stages together (with one stage, that
-    stage's own outcome); ``tables`` holds one decision table per stage, or
-    nothing when tables were not kept. ``first_step`` holds each stage's
-    first-timestep decisions, then those of all stages together.
-    """
-
-    confusions: tuple[Confusion, ...]
-    end_to_end: EndToEndOutcome
-    tables: tuple[DecisionTable, ...] = ()
-    first_step: tuple[FirstStep, ...] = ()
-
-
 def simulate_runs(
     layout: IntArray,
     runs: Sequence[Sequence[Stage]],
@@ -102,6 +85,7 @@ def simulate_runs(
     keep_tables: bool = True,
     memory: bool = False,
     slips: BoolArray | None = None,
+    fork: ForkDraws | None = None,
 ) -> list[RunOutcome]:
     """The simulation engine: many runs and every dish in lockstep, item by item, step by step.
 
@@ -120,7 +104,8 @@ def simulate_runs(
     which is what a study of many seeds or a very large split needs. With
     ``memory`` a question answered before in the meal is not asked again
     (:mod:`biteask.protocol.answer_memory`); repeat questions are counted either way.
-    ``slips[instance, t]`` (optional) says where a right bite slips.
+    ``slips[instance, t]`` (optional) says where a right bite slips; ``fork``
+    (optional) draws the report after each failed timestep (``fork_report``).
     """
     if not runs:
         return []
@@ -130,6 +115,7 @@ def simulate_runs(
             raise ValueError("every run must have the same modules in the same order")
     lockstep = _Lockstep(layout, runs, workload_model, keep_tables, memory)
     lockstep.slipped = SlipLog(slips, keep_tables)
+    lockstep.fork = ForkLog(fork, lockstep.n_runs * lockstep.n_dishes)
     for position in range(layout.shape[1]):
         lockstep.advance_position(position, max_timesteps)
     rows = (lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct)
@@ -179,6 +165,7 @@ class _Lockstep:
         ]
         self.row_lanes: list[IntArray] = []
         self.slipped = SlipLog(None, keep_tables)
+        self.fork = ForkLog(None, 0)
         self.row_queried: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.row_correct: list[list[BoolArray]] = [[] for _ in range(self.n_stages)]
         self.first = FirstRows(self.n_stages)
@@ -209,6 +196,7 @@ class _Lockstep:
             self.tried = TriedAnswers(self.n_stages, self.n_runs * self.n_dishes, max_timesteps)
         tried = self.tried
         self.at_fault[:, lanes] = False
+        self.fork.start(lanes)
         for t in range(max_timesteps):
             if lanes.size == 0:
                 break
@@ -246,14 +234,20 @@ class _Lockstep:
                 self.at_fault[k, lanes] = ~(queried | correct)
                 done &= queried | correct
                 asked_before = queried
-            done = self.slipped.apply(done, lanes, step.inst, p, t)
-            if self.steered:  # the bite's outcome, after every module decided
-                tell_steered(self.blocks, self.edges, lanes, ~done)
-            self.tracker.tick(lanes)
-            self.clock[lanes] += 1
-            self.food.note_failures(lanes[~done], food[~done])
-            lanes = lanes[~done]
+            lanes = self._bite_outcome(step, done, food)
         self.food.next_item()
+
+    def _bite_outcome(self, step: _Step, done: BoolArray, food: IntArray) -> IntArray:
+        """The bite's outcome, after every module of ``step`` decided: the lanes to retry."""
+        lanes, failed = step.lanes, ~self.slipped.apply(done, step.lanes, step.inst, step.p, step.t)
+        self.fork.note(lanes, step.inst, step.t, failed, self.at_fault[0, lanes])
+        if self.steered:
+            tell_steered(self.blocks, self.edges, lanes, failed)
+        self.tracker.tick(lanes)
+        self.clock[lanes] += 1
+        self.food.note_failures(lanes[failed], food[failed])
+        retried: IntArray = lanes[failed]
+        return retried
 
     def _decide_stage(
         self,
@@ -375,11 +369,12 @@ class _Lockstep:
         prefix: KeyArray,
         answer: IntArray,
     ) -> TimestepFeatures:
-        """``feats`` with ``repeats_failure``: stage ``k`` would act on what failed before."""
+        """``feats`` with ``repeats_failure`` (stage ``k`` would act on what failed before)
+        and ``fork_report`` (the robot's report after the item's last failed attempt)."""
         assert self.tried is not None
-        key = chain(prefix, answer)
+        key, part = chain(prefix, answer), step.lanes[rows]
         return feats.with_values(
-            repeats_failure=self.tried.repeats(k, step.lanes[rows], step.t, key)
+            repeats_failure=self.tried.repeats(k, part, step.t, key), fork_report=self.fork.at(part)
         )
 
     def _verdicts(

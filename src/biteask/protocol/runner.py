@@ -31,6 +31,7 @@ from biteask.protocol.config import (
     select_best,
     split_key,
 )
+from biteask.protocol.fork_reports import with_fork_reports
 from biteask.protocol.frontier import frontier_values
 from biteask.protocol.simulation import (
     RunOutcome,
@@ -159,8 +160,13 @@ class ProtocolRun:
         parts = split_trial_blocks(drawn, self.blocks)
         seed = self.config.seed if self.config.needs_draws or draws else None
         features = [
-            with_slips(
-                split_features(part, self.config.needs_candidates, seed),
+            with_fork_reports(
+                with_slips(
+                    split_features(part, self.config.needs_candidates, seed),
+                    part,
+                    self.execution,
+                    self.config.seed,
+                ),
                 part,
                 self.execution,
                 self.config.seed,
@@ -236,8 +242,9 @@ class ProtocolRun:
             mode,
             keep_tables,
             self.config.memory,
-            # A whole bite is carried out end to end only (protocol.slips).
+            # A whole bite is carried out end to end only (protocol.slips, fork_reports).
             first.slips if mode == Mode.END_TO_END else None,
+            first.fork if mode == Mode.END_TO_END else None,
         )
 
     def choose(self, module: Module, sweep_results: list[Confusion], tally: Tally) -> None:

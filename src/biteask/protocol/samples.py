@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from biteask.outputs import BoolArray, FloatArray, IntArray, OutputArrays, Vocab
 from biteask.rules import QueryRule, TimestepFeatures
 from biteask.rules.base import tags_of
 from biteask.spec import Module, module_named
+
+if TYPE_CHECKING:
+    from biteask.protocol.fork_reports import ForkDraws
 
 
 @dataclass(frozen=True)
@@ -217,6 +221,9 @@ class SplitFeatures:
     #: ``(n, T)``: whether a right bite of the instance slips at that timestep (None: no
     #: execution table, never; :mod:`biteask.protocol.slips`). The engine's, never a rule's.
     slips: BoolArray | None = None
+    #: The food-on-fork report's draws (None: no report table, no report;
+    #: :mod:`biteask.protocol.fork_reports`). What a rule sees of them is ``fork_report``.
+    fork: ForkDraws | None = None
 
     def index(self, module: Module | str) -> int:
         """The position of ``module`` in the pipeline; ValueError names the known ones."""

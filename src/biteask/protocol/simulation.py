@@ -48,8 +48,8 @@ from biteask.protocol.collection import (
     resolve_instance_outputs,
     split_trial_blocks,
 )
-from biteask.protocol.decision_table import DECISION_COLUMNS, DecisionTable
-from biteask.protocol.engine import RunOutcome, Stage, simulate_runs
+from biteask.protocol.decision_table import DECISION_COLUMNS, DecisionTable, RunOutcome
+from biteask.protocol.engine import Stage, simulate_runs
 from biteask.protocol.samples import (
     ModuleFeatures,
     ModuleSamples,

@@ -61,6 +61,12 @@ class TimestepFeatures:
     is one the robot acted on at an earlier failed attempt of this item
     (:mod:`biteask.protocol.tried`): alone, a module that repeats a failed
     answer is wrong for sure; False at a first attempt or after asking.
+    ``fork_report``: the robot's own food-on-fork probability after this item's
+    last failed attempt (ada_feeding's food-on-fork detection; offline drawn
+    from the profile's ``[execution.report]``, :mod:`biteask.protocol.fork_reports`):
+    NaN at a first attempt, None where the robot reports nothing. A high
+    report after a failure says the robot holds food, so the bite went to the
+    wrong item: the first module's label was likely wrong.
 
     ``draw`` is a uniform number in [0, 1) fixed per decision, a stable hash
     of (the run's seed, module, dish, item, timestep), for a rule that asks at
@@ -87,6 +93,7 @@ class TimestepFeatures:
     food_failures: IntArray | None = None
     food_asked: BoolArray | None = None
     repeats_failure: BoolArray | None = None
+    fork_report: FloatArray | None = None
 
     @classmethod
     def from_batch(cls, batch: OutputArrays) -> TimestepFeatures:
@@ -174,6 +181,7 @@ class TimestepFeatures:
             food_failures=history.food_failures,
             food_asked=history.food_asked,
             repeats_failure=history.repeats_failure,
+            fork_report=history.fork_report,
         )
 
     @property

@@ -30,6 +30,7 @@ class HistoryArrays:
     food_failures: IntArray | None = None
     food_asked: BoolArray | None = None
     repeats_failure: BoolArray | None = None
+    fork_report: FloatArray | None = None
 
     def part(self, lo: int, hi: int) -> HistoryArrays:
         """Instances ``lo`` … ``hi − 1`` (views)."""
@@ -60,6 +61,9 @@ class ItemHistory:
     #: item; None where the answers tried are not known (a rule then takes every
     #: retry to repeat one).
     repeats_failure: bool | None = None
+    #: The robot's food-on-fork report after this item's last failed attempt: NaN at a
+    #: first attempt (no failure yet); None where the robot reports nothing.
+    fork_report: float | None = None
 
     def __post_init__(self) -> None:
         if self.attempt < 1 or not 0 <= self.failures < self.attempt:
@@ -71,6 +75,10 @@ class ItemHistory:
             raise ValueError(f"food_failures must be >= 0, got {self.food_failures}")
         if self.repeats_failure and not self.failures:
             raise ValueError("repeats_failure needs an earlier failed attempt (failures >= 1)")
+        if self.fork_report is not None and not (
+            np.isnan(self.fork_report) or 0.0 <= self.fork_report <= 1.0
+        ):
+            raise ValueError(f"fork_report must be NaN or in [0, 1], got {self.fork_report}")
         if self.draw is not None and not 0.0 <= self.draw < 1.0:
             raise ValueError(f"a decision's draw must lie in [0, 1), got {self.draw}")
 
@@ -86,4 +94,5 @@ class ItemHistory:
             np.array([self.food_failures], dtype=np.int64),
             np.array([self.food_asked]),
             None if self.repeats_failure is None else np.array([self.repeats_failure]),
+            None if self.fork_report is None else np.array([self.fork_report], dtype=np.float64),
         )
