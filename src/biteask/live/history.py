@@ -16,6 +16,12 @@ is read from the earlier bites' attempts: each robot command names the food and
 action the robot acted on (its module's answer, or the person's), and its
 outcome whether it failed. The food is the one the robot believed, never
 the plate's truth.
+
+The robot's own food-on-fork report after the bite's last failed attempt
+(``fork_report``) is read from that attempt's logged ``robot_outcome``
+(:func:`fork_report`): NaN at a first attempt, or where that attempt carries
+no report; None while no robot outcome of the meal carries one (a robot that
+reports nothing, or none yet: the meal's first attempt).
 """
 
 from __future__ import annotations
@@ -131,6 +137,29 @@ def repeats_failure(
     )
 
 
+def fork_report(log: SessionLog, bite: int, timestep: int) -> float | None:
+    """The robot's food-on-fork report after the bite's last failed attempt before ``timestep``.
+
+    NaN where there is none (a first attempt, or an attempt without a report);
+    None while no robot outcome in the log carries a report at all.
+    """
+    if not any("food_on_fork" in e.data for e in log.events("robot_outcome")):
+        return None
+    last: str | None = None
+    for event in log.events("outcome"):
+        if (
+            event.data.get("bite") == bite
+            and int(event.data.get("timestep", timestep)) < timestep
+            and not event.data.get("succeeded")
+            and event.key is not None
+        ):
+            last = event.key
+    # An outcome's key is its robot command's key and "/outcome"; the robot's report "/robot".
+    robot = None if last is None else log.find(f"{last.removesuffix('/outcome')}/robot")
+    value = None if robot is None else robot.data.get("food_on_fork")
+    return float("nan") if value is None else float(value)
+
+
 def item_history(
     log: SessionLog,
     bite: int,
@@ -167,6 +196,7 @@ def item_history(
             if tried is None
             else bool(failures) and repeats_failure(log, bite, timestep, module, tried)
         ),
+        fork_report=fork_report(log, bite, timestep),
     )
 
 

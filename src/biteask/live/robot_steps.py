@@ -141,7 +141,8 @@ class RobotSteps:
         """Send the command and log the report; None if a crash lost the report of a sent one."""
         logged = self.log.find(f"{key}/robot")
         if logged is not None:
-            return AcquisitionOutcome(AcquisitionStatus(logged.data["code"]), logged.data["detail"])
+            status, detail = AcquisitionStatus(logged.data["code"]), logged.data["detail"]
+            return AcquisitionOutcome(status, detail, logged.data.get("food_on_fork"))
         if self.log.find(key) is not None:
             # A resumed session: the arm may still move on a goal of the killed process.
             await self._settle_after_crash(key, food, action)
@@ -168,16 +169,15 @@ class RobotSteps:
         return outcome
 
     def _log_outcome(self, key: str, outcome: AcquisitionOutcome) -> None:
-        self.log.append(
-            "robot_outcome",
-            {
-                "status": outcome.status.name,
-                "code": int(outcome.status),
-                "detail": outcome.detail,
-                "succeeded": outcome.succeeded,
-            },
-            key=f"{key}/robot",
-        )
+        data: dict[str, Any] = {
+            "status": outcome.status.name,
+            "code": int(outcome.status),
+            "detail": outcome.detail,
+            "succeeded": outcome.succeeded,
+        }
+        if outcome.food_on_fork is not None:  # only a robot that reports: old logs keep their bytes
+            data["food_on_fork"] = outcome.food_on_fork
+        self.log.append("robot_outcome", data, key=f"{key}/robot")
 
     async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""

@@ -4,6 +4,9 @@ A robot is asked for one thing: acquire this food with this action. It answers
 with an :class:`AcquisitionOutcome` whose status values are those of the
 ``ada_feeding_msgs/action/AcquireFood`` result, so a real feeding robot's
 answer passes through unchanged and the simulated one speaks the same words.
+With it may come the robot's own food-on-fork probability after the attempt
+(``food_on_fork``: ada_feeding's ``FoodOnForkDetection``; the simulated robot
+draws one from :class:`~biteask.robot.fork_report.ForkReportModel`).
 """
 
 from __future__ import annotations
@@ -28,10 +31,16 @@ class AcquisitionStatus(IntEnum):
 
 @dataclass(frozen=True)
 class AcquisitionOutcome:
-    """The robot's report of one attempt: its status and, for a person or a log, a detail."""
+    """The robot's report of one attempt: its status and, for a person or a log, a detail.
+
+    ``food_on_fork`` is the robot's probability in [0, 1] that the fork holds
+    food after the attempt, or None where the robot reports none (no
+    detector, a detector error, a stopped motion).
+    """
 
     status: AcquisitionStatus
     detail: str = ""
+    food_on_fork: float | None = None
 
     @property
     def succeeded(self) -> bool:

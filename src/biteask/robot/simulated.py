@@ -9,6 +9,12 @@ and that key alone (:func:`attempt_draw`): a meal killed and resumed any number
 of times draws the same number for the same attempt as the meal never killed.
 A call without an attempt (a script, a doctest) draws from the robot's own
 sequential generator instead: same seed, same sequence of calls, same outcomes.
+
+With a report model (the profile's ``[execution.report]``, on the model's
+``execution`` table) each attempt also reports a food-on-fork probability,
+drawn from the attempt's own key ``KEY/fork`` (:func:`fork_report_of`): food
+is on the fork exactly when the attempt got the bite (this robot acquires
+nothing it was not sent for, so a miss leaves the fork empty).
 """
 
 from __future__ import annotations
@@ -100,6 +106,29 @@ class SuccessModel:
         return self.wrong
 
 
+def fork_report_of(
+    execution: ExecutionTable | None, seed: int, key: str, on_fork: bool
+) -> float | None:
+    """The attempt ``key``'s food-on-fork report (None without a report model).
+
+    Drawn by the report model's inverse CDF from the attempt's own uniform
+    ``attempt_draw(seed, key + "/fork")``: the same attempt always reports the
+    same number, in a resumed session too.
+
+    >>> from biteask.robot.fork_report import ForkReportModel
+    >>> table = ExecutionTable(report=ForkReportModel())
+    >>> fork_report_of(table, 0, "bite-1/t-1/robot", True) == fork_report_of(
+    ...     table, 0, "bite-1/t-1/robot", True
+    ... )
+    True
+    >>> fork_report_of(None, 0, "bite-1/t-1/robot", True) is None
+    True
+    """
+    if execution is None or execution.report is None:
+        return None
+    return execution.report.report(on_fork, attempt_draw(seed, key + "/fork"))
+
+
 class SimulatedRobot:
     """A :class:`~biteask.robot.base.Robot` that draws each outcome from a :class:`SuccessModel`.
 
@@ -168,9 +197,20 @@ class SimulatedRobot:
         what = f"{action} {food}" + (f" (item {item_id})" if item_id else "")
         if cancelled.is_set():
             return AcquisitionOutcome(AcquisitionStatus.CANCELED, f"{what}: cancelled")
+        report = self._report(attempt, hit)
         if hit:
-            return AcquisitionOutcome(AcquisitionStatus.SUCCESS, f"{what}: acquired (p={p:g})")
-        return AcquisitionOutcome(self.failure_status, f"{what}: missed (p={p:g})")
+            detail = f"{what}: acquired (p={p:g})"
+            return AcquisitionOutcome(AcquisitionStatus.SUCCESS, detail, report)
+        return AcquisitionOutcome(self.failure_status, f"{what}: missed (p={p:g})", report)
+
+    def _report(self, attempt: Attempt | None, hit: bool) -> float | None:
+        """The attempt's food-on-fork report: keyed by the attempt, else the robot's sequence."""
+        execution = self.model.execution
+        if execution is None or execution.report is None:
+            return None
+        if attempt is None:  # no key: the robot's own sequence, as its outcome's draw
+            return execution.report.report(hit, float(self._rng.random()))
+        return fork_report_of(execution, self.seed, attempt.key, hit)
 
     def recall(self, food: str, action: str, key: str) -> AcquisitionOutcome | None:
         """How the attempt ``key`` ended, for a session resumed after its report was lost.
@@ -182,7 +222,10 @@ class SimulatedRobot:
         p = self.model.probability(food, action)
         hit = attempt_draw(self.seed, key) < p
         status = AcquisitionStatus.SUCCESS if hit else self.failure_status
-        return AcquisitionOutcome(status, f"{action} {food}: recalled after a restart (p={p:g})")
+        detail = f"{action} {food}: recalled after a restart (p={p:g})"
+        return AcquisitionOutcome(
+            status, detail, fork_report_of(self.model.execution, self.seed, key, hit)
+        )
 
     async def cancel(self) -> None:
         """STOP: every attempt in flight returns CANCELED."""
