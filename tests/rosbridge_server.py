@@ -42,6 +42,15 @@ has the ROS 2 action's own interfaces: ``ACTION/_action/cancel_goal``
 ``most_active`` is the most goals of one action active at once;
 ``goals_and_cancels`` lists the goals and cancels of an action in the order they
 came.
+
+:meth:`~RosbridgeLoopback.detect_food_on_fork` adds ada_feeding_perception's
+food-on-fork node: the ``std_srvs/SetBool`` service
+``/toggle_food_on_fork_detection`` and, only while it is on,
+``FoodOnForkDetection`` messages on ``/food_on_fork_detection``
+(``food_on_fork_detection.py``: ``toggle_food_on_fork_detection`` sets
+``is_on``, ``FoodOnForkDetectionNode.run`` publishes at its rate only while it
+is set; the names as ``ada_feeding_perception.launch.py`` remaps them).
+Without it the stack has no such service: a toggle is answered "does not exist".
 """
 
 from __future__ import annotations
@@ -79,6 +88,12 @@ CANCEL_ERROR_NONE = 0
 CANCEL_ERROR_REJECTED = 1
 #: As ada_feeding's report service is named (ada_feeding_launch.xml remaps ~/action_report).
 REPORT_SERVICE = "/ada_feeding_action_select/action_report"
+#: The food-on-fork node's topic and toggle, as ada_feeding_perception.launch.py remaps them.
+FORK_TOPIC = "/food_on_fork_detection"
+FORK_TOGGLE = "/toggle_food_on_fork_detection"
+#: ada_feeding_msgs/msg/FoodOnForkDetection status constants.
+FORK_SUCCESS = 1
+FORK_TOO_FEW_POINTS = -1
 HEADER = {"stamp": {"sec": 12, "nanosec": 5}, "frame_id": "camera_color_optical_frame"}
 CAMERA_INFO = {"height": 480, "width": 640, "k": [1.0] * 9}
 FEEDBACK = {
@@ -167,6 +182,9 @@ class RosbridgeLoopback:
         self.subscribed = threading.Event()
         self.published: list[tuple[str, bytes]] = []
         self._streams: list[asyncio.Task[None]] = []
+        #: The food-on-fork node's is_on, and every detection it published.
+        self.fork_on = False
+        self.fork_published: list[Json] = []
 
     def __enter__(self) -> RosbridgeLoopback:
         self._thread.start()
@@ -216,6 +234,45 @@ class RosbridgeLoopback:
             result={"status": 0}, feedback=[FEEDBACK], hold=hold
         )
         self.services[REPORT_SERVICE] = lambda args: {"success": True, "status": "Success"}
+
+    def detect_food_on_fork(
+        self, probability: float, status: int = FORK_SUCCESS, period_s: float = 0.02
+    ) -> None:
+        """Run ada_feeding_perception's food-on-fork node, reporting ``probability``.
+
+        ``FoodOnForkDetectionNode.toggle_food_on_fork_detection`` sets ``is_on``
+        from the request's ``data`` and answers success; ``run`` publishes one
+        ``FoodOnForkDetection`` per period only while ``is_on`` (ada_feeding at
+        10 Hz; faster here). Its message at ``ERROR_TOO_FEW_POINTS`` is the
+        node's own text.
+        """
+        message = {
+            "header": HEADER,
+            "status": status,
+            "probability": probability,
+            "message": "No errors."
+            if status == FORK_SUCCESS
+            else "Error: Too few detected points. This typically means there is no food on "
+            "the fork.",
+        }
+
+        def toggle(args: Json) -> Json:
+            self.fork_on = bool(args.get("data"))
+            return {"success": True, "message": f"Successfully set is_on to {self.fork_on}"}
+
+        async def run() -> None:
+            while True:
+                await asyncio.sleep(period_s)
+                if not self.fork_on:
+                    continue  # run(): "if not is_on: continue"
+                for connection in list(self.subscribers.get(FORK_TOPIC, [])):
+                    with contextlib.suppress(ConnectionClosed):
+                        publish = {"op": "publish", "topic": FORK_TOPIC, "msg": message}
+                        await _send(connection, publish)
+                        self.fork_published.append(message)
+
+        self.services[FORK_TOGGLE] = toggle
+        self._loop.call_soon_threadsafe(lambda: self._streams.append(self._loop.create_task(run())))
 
     def active(self, action: str) -> list[str]:
         """The ids of the goals of ``action`` active now (held, not cancelled)."""

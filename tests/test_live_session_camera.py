@@ -29,7 +29,7 @@ from biteask.live.log import Event, SessionLog
 from camera_frames import TOPIC, jpeg_frame
 from live_testkit import ALWAYS, question_ids
 from openai_testkit import stub
-from rosbridge_server import RosbridgeLoopback
+from rosbridge_server import FORK_TOPIC, RosbridgeLoopback
 
 pytestmark = pytest.mark.slow  # the slow tier: pytest -m 'not slow' leaves it out
 
@@ -87,7 +87,9 @@ def test_a_meal_on_camera_frames_goes_on_until_the_person_says_done(
     assert end is not None and end.data["reason"] == "done"
     assert start is not None and start.data["bites"] is None  # no fixed number of bites
     assert len(commands) == 2
-    (subscribe,) = robot.ops("subscribe")
+    # The camera, and the food-on-fork detection the shipped mapping reads after each bite.
+    camera = [s for s in robot.ops("subscribe") if s["topic"] != FORK_TOPIC]
+    (subscribe,) = camera
     assert subscribe["topic"] == TOPIC
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import copy
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -17,6 +18,7 @@ from biteask.robot.rosbridge import RosbridgeRobot
 from rosbridge_server import (
     CAMERA_INFO,
     FEEDBACK,
+    FORK_TOGGLE,
     HEADER,
     REPORT_SERVICE,
     ActionScript,
@@ -33,6 +35,11 @@ def server() -> Iterator[RosbridgeLoopback]:
     with RosbridgeLoopback() as loopback:
         loopback.speak_ada_feeding(copy.deepcopy(ITEMS))
         yield loopback
+
+
+def reports(server: RosbridgeLoopback) -> list[dict[str, Any]]:
+    """The service calls but the food-on-fork toggle (tests/test_fork_report_rosbridge.py)."""
+    return [call for call in server.ops("call_service") if call["service"] != FORK_TOGGLE]
 
 
 def attempt(server: RosbridgeLoopback, item_id: str | None = None) -> AcquisitionOutcome:
@@ -64,7 +71,7 @@ def test_one_acquisition_sends_segment_acquire_and_report_as_mapped(
         "camera_info": CAMERA_INFO,
         "detected_food": ITEMS[1],
     }
-    (report,) = server.ops("call_service")
+    (report,) = reports(server)
     assert report["service"] == REPORT_SERVICE
     assert report["args"] == {"id": "sel-7", "posthoc": [0.5], "action_index": 2, "loss": 0.0}
 
@@ -85,7 +92,7 @@ def test_an_item_id_not_detected_is_a_perception_failure_and_no_goal(
 def test_a_failed_segmentation_is_a_perception_failure(server: RosbridgeLoopback) -> None:
     server.actions["SegmentAllItems"] = ActionScript(result={"status": 1})
     assert attempt(server).status is AcquisitionStatus.PERCEPTION_FAILED
-    assert server.ops("call_service") == []
+    assert reports(server) == []
 
 
 @pytest.mark.parametrize("status", list(AcquisitionStatus))
@@ -96,7 +103,7 @@ def test_each_acquire_food_status_maps_to_its_acquisition_status(
         result={"status": int(status)}, feedback=[FEEDBACK]
     )
     assert attempt(server).status is status
-    (report,) = server.ops("call_service")
+    (report,) = reports(server)
     assert report["args"]["loss"] == (0.0 if status is AcquisitionStatus.SUCCESS else 1.0)
 
 
@@ -111,7 +118,7 @@ def test_no_report_without_action_info_as_the_web_app(server: RosbridgeLoopback)
         result={"status": 0}, feedback=[{**FEEDBACK, "action_info_populated": False}]
     )
     assert attempt(server).succeeded
-    assert server.ops("call_service") == []
+    assert reports(server) == []
 
 
 def test_stop_cancels_the_goal_in_flight(server: RosbridgeLoopback) -> None:

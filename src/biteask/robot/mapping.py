@@ -12,6 +12,10 @@ A goal or request field is filled from a *source*:
 ``[camera]`` names the compressed image topic (``sensor_msgs/msg/CompressedImage``)
 that ``biteask session --camera`` takes each bite's plate image from.
 
+``[fork]`` names the robot's food-on-fork detection topic and the service that
+turns it on: after each acquisition the robot's probability that the fork holds
+food is read from it (:mod:`biteask.robot.fork_topic`).
+
 The shipped ``data/ada_feeding.toml`` targets ``ada_feeding_msgs``.
 """
 
@@ -128,14 +132,52 @@ class CameraTopic(FileModel):
     timeout_s: float = Field(default=5.0, gt=0)
 
 
+class ForkDetection(FileModel):
+    """``[fork]``: the food-on-fork detection read after each acquisition.
+
+    ``topic`` publishes ``type`` messages whose ``status_field`` equals
+    ``success_status`` when ``probability_field`` holds a probability;
+    ``toggle`` (optional) is a ``std_srvs/srv/SetBool`` service that turns
+    the detection on (it publishes only while on). No message within
+    ``timeout_s`` seconds: no report.
+    """
+
+    topic: str = Field(min_length=1)
+    type: str = "ada_feeding_msgs/msg/FoodOnForkDetection"
+    status_field: str = "status"
+    success_status: int = 1
+    probability_field: str = "probability"
+    toggle: str | None = None
+    toggle_type: str = "std_srvs/srv/SetBool"
+    timeout_s: float = Field(default=1.0, gt=0)
+
+    def probability_of(self, message: dict[str, Any]) -> float | None:
+        """The message's probability if its status is a success (and it is one), else None.
+
+        >>> fork = ForkDetection(topic="/food_on_fork_detection")
+        >>> fork.probability_of({"status": 1, "probability": 0.8})
+        0.8
+        >>> fork.probability_of({"status": -1, "probability": 0.0}) is None
+        True
+        """
+        value = message.get(self.probability_field)
+        if message.get(self.status_field) != self.success_status:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return None
+        return float(value) if 0.0 <= value <= 1.0 else None  # NaN fails both
+
+
 class RobotMapping(FileModel):
-    """A whole mapping file: the acquisition action, optionally segmentation, report, camera."""
+    """A whole mapping file: the acquisition action, optionally segmentation, report, camera,
+    food-on-fork detection."""
 
     schema_: str = Field(alias="schema")
     segment: SegmentAction | None = None
     acquire: AcquireAction
     report: ReportService | None = None
     camera: CameraTopic | None = None
+    fork: ForkDetection | None = None
 
     @model_validator(mode="before")
     @classmethod

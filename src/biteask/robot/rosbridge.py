@@ -3,9 +3,11 @@
 One acquisition runs the mapping's segmentation action (if any), picks the
 item, sends the acquisition goal filled from the mapping, maps the result's
 status to :class:`~biteask.robot.base.AcquisitionStatus`, then calls the report
-service. roslibpy runs its own (twisted) event loop in a thread; its callbacks
-come back to the session's asyncio loop through ``call_soon_threadsafe``, so a
-goal in flight never blocks the loop and STOP is heard at once.
+service; with a ``[fork]`` table it then reads the robot's food-on-fork
+detection (:mod:`biteask.robot.fork_topic`). roslibpy runs its own (twisted)
+event loop in a thread; its callbacks come back to the session's asyncio loop
+through ``call_soon_threadsafe``, so a goal in flight never blocks the loop and
+STOP is heard at once.
 
 A dropped link does not end the arm's goal: the goals in flight when it
 dropped are kept as *orphans*, and the first thing sent on the next connection
@@ -40,7 +42,7 @@ import asyncio
 import concurrent.futures
 import contextlib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +55,7 @@ from biteask.robot.base import (
     RobotRefused,
     RobotStatus,
 )
+from biteask.robot.fork_topic import ForkReader
 from biteask.robot.mapping import RobotMapping, SegmentAction, load_mapping
 from biteask.robot.ros_messages import (
     ACTION_SERVERS,
@@ -134,6 +137,8 @@ class RosbridgeRobot:
         self._frame_waiters: list[asyncio.Future[Values]] = []
         #: The replies of the cancels sent as a new link's first messages, by action.
         self._first_cancels: dict[str, Reply] = {}
+        fork = self.mapping.fork
+        self._fork = None if fork is None else ForkReader(self._roslibpy, fork)
 
     @property
     def address(self) -> str:
@@ -324,6 +329,9 @@ class RosbridgeRobot:
         context["loss"] = 0.0 if ended.succeeded else 1.0
         if not stop:  # a stopped goal is no attempt: ada_feeding's selector learns nothing
             await self._report(context)
+            if self._fork is not None:  # the robot's own word on the fork (robot.fork_topic)
+                report = await self._fork.read(await self._connection(), self._call, self._reply)
+                ended = replace(ended, food_on_fork=report)
         return ended
 
     async def _segment(
