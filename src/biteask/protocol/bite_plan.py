@@ -125,12 +125,13 @@ class BitePlan:
         peer = self.runs[block.start][SECOND]
         at = (step.inst[rows], np.full(lanes.size, step.t))
         after = peer.after_query if peer.after_query is not None else peer.features
-        # m2's history as it will stand at its turn (upstream_asked: as planned for m1).
+        # m2's history as it will stand at its turn (upstream_asked: as planned for m1);
+        # the robot's report after the last failure is the item's, the same as m1 sees.
         asked2 = self.memory.recall(SECOND, step.run_of[rows], step.inst[rows])
         m2, m2_told = (
-            f.features.take(at).with_history(
-                history(step.t, asked2, np.full(lanes.size, told), lanes)
-            )
+            f.features.take(at)
+            .with_history(history(step.t, asked2, np.full(lanes.size, told), lanes))
+            .with_values(fork_report=feats.fork_report)
             for f, told in ((peer.features, False), (after, True))
         )
         ask1, ask2, quantities = planner.plan(feats, m2, m2_told, w[rows])
