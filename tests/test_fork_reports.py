@@ -102,11 +102,18 @@ def test_a_failed_bites_report_follows_from_the_streams(wrong_item_on_fork: floa
     assert np.isnan(reports[0]) and np.isnan(reports[1])  # a first attempt: no report yet
     assert reports[2:4] == pytest.approx([after_t1, after_t1])
     assert reports[4:6] == pytest.approx([after_t2, after_t2])
+    # The decision tables keep, per row, the report after the row's timestep (NaN: landed).
+    for table in outcome.tables:
+        assert table.timestep.tolist() == [1, 2, 3]
+        assert table.fork_report is not None
+        assert table.fork_report[:2] == pytest.approx([after_t1, after_t2])
+        assert np.isnan(table.fork_report[2])
 
 
 def test_without_a_report_table_the_feature_is_none_and_nothing_changes() -> None:
     plain, seen = scripted(None)
     assert [r for _, r in seen] == [None] * 6
+    assert all(table.fork_report is None for table in plain.tables)
     drawn, _ = scripted(ForkDraws.keyed(ForkReportModel(), SEED, ["tiny"], ["tiny/0"], T))
     # Reports change no count: a rule that does not read them decides the same.
     assert plain.end_to_end == drawn.end_to_end

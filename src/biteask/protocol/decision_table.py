@@ -59,6 +59,10 @@ class DecisionTable:
     #: Per row, whether the bite slipped (end to end with an execution table; None: no
     #: table in force, :mod:`biteask.protocol.slips`). The same on every module's row.
     slipped: BoolArray | None = None
+    #: Per row, the robot's food-on-fork report after the row's timestep: NaN where the
+    #: bite landed; None: no report table in force (:mod:`biteask.protocol.fork_reports`).
+    #: The same on every module's row; the decision log does not write it.
+    fork_report: FloatArray | None = None
 
     def __len__(self) -> int:
         return len(self.queried)

@@ -115,7 +115,7 @@ def simulate_runs(
             raise ValueError("every run must have the same modules in the same order")
     lockstep = _Lockstep(layout, runs, workload_model, keep_tables, memory)
     lockstep.slipped = SlipLog(slips, keep_tables)
-    lockstep.fork = ForkLog(fork, lockstep.n_runs * lockstep.n_dishes)
+    lockstep.fork = ForkLog(fork, lockstep.n_runs * lockstep.n_dishes, keep_tables)
     for position in range(layout.shape[1]):
         lockstep.advance_position(position, max_timesteps)
     rows = (lockstep.row_lanes, lockstep.row_queried, lockstep.row_correct)
@@ -240,7 +240,7 @@ class _Lockstep:
     def _bite_outcome(self, step: _Step, done: BoolArray, food: IntArray) -> IntArray:
         """The bite's outcome, after every module of ``step`` decided: the lanes to retry."""
         lanes, failed = step.lanes, ~self.slipped.apply(done, step.lanes, step.inst, step.p, step.t)
-        self.fork.note(lanes, step.inst, step.t, failed, self.at_fault[0, lanes])
+        self.fork.note(lanes, step.inst, (step.p, step.t), failed, self.at_fault[0, lanes])
         if self.steered:
             tell_steered(self.blocks, self.edges, lanes, failed)
         self.tracker.tick(lanes)
@@ -476,6 +476,7 @@ class _Lockstep:
                     )
                     lane = r * self.n_dishes + table.dish
                     table.slipped = self.slipped.marks(lane, table.position, table.timestep)
+                    table.fork_report = self.fork.marks(lane, table.position, table.timestep)
                     tables[r].append(table)
         return tables
 

@@ -76,11 +76,18 @@ def with_fork_reports(
 
 
 class ForkLog:
-    """The engine's reports: per lane, the report after the current item's last failed attempt."""
+    """The engine's reports: per lane, the report after the current item's last failed attempt.
 
-    def __init__(self, draws: ForkDraws | None, n_lanes: int) -> None:
+    With ``keep_tables`` it also keeps every report with where it was drawn
+    (lanes, position, 1-based timestep), for the decision tables (:meth:`marks`).
+    """
+
+    def __init__(self, draws: ForkDraws | None, n_lanes: int, keep_tables: bool = False) -> None:
         self.draws = draws
         self.last: FloatArray = np.full(n_lanes if draws is not None else 0, np.nan)
+        self.keep_tables = keep_tables
+        #: ``(lanes, position, timestep, reports)`` of every failed timestep, for the tables.
+        self.drawn: list[tuple[IntArray, int, int, FloatArray]] = []
 
     def start(self, lanes: IntArray) -> None:
         """A new item on ``lanes``: no report yet (NaN at its first attempt)."""
@@ -88,12 +95,35 @@ class ForkLog:
             self.last[lanes] = np.nan
 
     def note(
-        self, lanes: IntArray, inst: IntArray, t: int, failed: BoolArray, m1_wrong: BoolArray
+        self,
+        lanes: IntArray,
+        inst: IntArray,
+        pt: tuple[int, int],
+        failed: BoolArray,
+        m1_wrong: BoolArray,
     ) -> None:
-        """After timestep ``t``: each failed lane's report (``m1_wrong``: stage 0 acted wrongly)."""
+        """After timestep ``t`` of position ``p`` (``pt``, t 0-based): each failed lane's report.
+
+        ``m1_wrong``: per lane, stage 0 acted on a wrong answer at that timestep.
+        """
+        p, t = pt
         if self.draws is not None and failed.any():
-            self.last[lanes[failed]] = self.draws.reports(inst[failed], t, m1_wrong[failed])
+            reports = self.draws.reports(inst[failed], t, m1_wrong[failed])
+            self.last[lanes[failed]] = reports
+            if self.keep_tables:
+                self.drawn.append((lanes[failed], p, t + 1, reports))
 
     def at(self, lanes: IntArray) -> FloatArray | None:
         """``fork_report`` of ``lanes`` (a copy), or None without a report table."""
         return None if self.draws is None else self.last[lanes]
+
+    def marks(self, lane: IntArray, position: IntArray, timestep: IntArray) -> FloatArray | None:
+        """Per decision row, the report after its timestep (NaN where the bite landed)."""
+        if self.draws is None:
+            return None
+        marked: FloatArray = np.full(lane.size, np.nan)
+        for lanes, p, t, reports in self.drawn:
+            rows = np.isin(lane, lanes) & (position == p) & (timestep == t)
+            # The engine's lanes are ascending: each row's report is found by bisection.
+            marked[rows] = reports[np.searchsorted(lanes, lane[rows])]
+        return marked
