@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from biteask.outputs import (
     Vocabulary,
 )
 from biteask.spec import MODULES, Module, module_named
+
+if TYPE_CHECKING:
+    from biteask.robot.execution_trials import ExecutionTrials
 
 #: Slack for the closed-interval tests: confidences have two decimals, and
 #: μ ± σ computed in floating point may land 1e-14 off a decimal boundary.
@@ -329,13 +333,20 @@ class CalibrationData:
 
     ``CalibrationData(m1, m2)`` holds the paper's two; a longer pipeline names
     its modules: ``CalibrationData(m1, m2, m3, modules=pipeline)``.
+    ``executions`` is the robot's own calibration, right bites carried out and
+    counted (:mod:`biteask.robot.execution_trials`; None: none was run, as
+    without an execution table).
     """
 
     datasets: tuple[ModuleCalibration, ...]
     modules: tuple[Module, ...]
+    executions: ExecutionTrials | None
 
     def __init__(
-        self, *datasets: ModuleCalibration, modules: tuple[Module, ...] | None = None
+        self,
+        *datasets: ModuleCalibration,
+        modules: tuple[Module, ...] | None = None,
+        executions: ExecutionTrials | None = None,
     ) -> None:
         modules = MODULES if modules is None else modules
         if len(datasets) != len(modules):
@@ -343,6 +354,11 @@ class CalibrationData:
             raise ValueError(f"{len(datasets)} calibration datasets for the modules {names}")
         object.__setattr__(self, "datasets", datasets)
         object.__setattr__(self, "modules", modules)
+        object.__setattr__(self, "executions", executions)
+
+    def with_executions(self, executions: ExecutionTrials | None) -> CalibrationData:
+        """The same datasets with the robot's own calibration ``executions``."""
+        return CalibrationData(*self.datasets, modules=self.modules, executions=executions)
 
     @property
     def m1(self) -> ConfidenceIntervals:

@@ -47,6 +47,7 @@ from biteask.protocol.simulation import (
 )
 from biteask.protocol.slips import with_slips
 from biteask.robot.execution import execution_of
+from biteask.robot.execution_trials import draw_execution_trials
 from biteask.rules import Rule, build_rule, tags_of
 from biteask.spec import Mode, Module, Split
 from biteask.workload import WorkloadModel
@@ -109,7 +110,14 @@ class ProtocolRun:
             )
             # Without the datasets, a chunk's part is cut down to its confidences at once.
             parts.append(part if keep_datasets else intervals_only([part]))
-        self.calibration = merge_calibrations(parts) if keep_datasets else intervals_only(parts)
+        merged = merge_calibrations(parts) if keep_datasets else intervals_only(parts)
+        # The robot's own calibration, where a right bite can slip (execution_trials).
+        trials = (
+            None
+            if self.execution is None
+            else draw_execution_trials(self.execution, self.catalog, self.config.seed)
+        )
+        self.calibration = merged.with_executions(trials)
         self.tick("calibration", 1)
 
     @property

@@ -40,6 +40,24 @@ least expected cost of the whole bite:
   where m1 acted, iff P(fails | ∅) − r₁ > cost_ratio · (1 + w), what asking m2
   saves.
 
+* **the robot as a third cause**: where the robot can fumble a right bite
+  (a profile with an ``[execution]`` table), the run calibrates the robot too
+  (:mod:`biteask.robot.execution_trials`: right bites carried out and counted
+  per action), and the rule estimates its success s per action, (landed +
+  1)/(tried + 2); s is that of m2's answer at m2's turn, their mean s̄ at m1's.
+  A failed bite is then blamed over three causes: it fails with 1 − (1 −
+  p₁)(1 − p₂)s, the robot is to blame with (1 − p₁)(1 − p₂)(1 − s) over that,
+  and where one module asked, the other module shares the blame with the
+  robot (m1: p₁ / (p₁ + (1 − p₁)(1 − s))). After k failed attempts of the
+  item a slip is the cause of all of them with (1 − s)^k, a wrong answer
+  fails every time, so the blame reads s_k = 1 − (1 − s)^k (the k attempts
+  are taken to have had the same answers). Every P(fails | S) counts the
+  slip, P ↦ P + (1 − P)(1 − s), and where both answers repeat, the robot's
+  cause b_R does not persist: P(fails | ∅) = (1 − b_R)(persistence + (1 −
+  persistence)(1 − (1 − p₁)(1 − p₂)s)) + b_R(1 − s). Without the robot's
+  calibration s = 1, and every formula above is the two-cause one, to the
+  bit.
+
 So at a retry it asks the module more likely at fault, and both only when
 the other's risk alone is worth a question. The same two calls decide
 offline and in a live session. Alone on one module (the per-module tables) it
@@ -55,7 +73,7 @@ import numpy as np
 
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
-from biteask.outputs import BoolArray, FloatArray
+from biteask.outputs import BoolArray, FloatArray, IntArray
 from biteask.rules.base import NotFittedError, RuleTags, TimestepFeatures, Verdicts
 from biteask.rules.expected_cost import (
     COST_RATIO_GRID,
@@ -81,31 +99,62 @@ def _model(data: CalibrationData, module: Module, prior_strength: float) -> Mode
     return fit_model(c, ~np.asarray(calibration.identified, dtype=bool), prior_strength)
 
 
-def blamed(
-    p1: FloatArray, p2: FloatArray, asked1: BoolArray, asked2: BoolArray
-) -> tuple[FloatArray, FloatArray]:
-    """P(each module was wrong | the bite failed), per lane (module doc).
+def _share(part: FloatArray, whole: FloatArray) -> FloatArray:
+    """``part / whole``, 1 where ``whole`` is 0 (the only cause left is to blame)."""
+    safe = np.where(whole > 0, whole, 1.0)
+    out: FloatArray = np.where(whole > 0, part / safe, 1.0)
+    return out
 
-    m1 wrong with 0.1, m2 with 0.4: the bite fails with 1 − 0.9 · 0.6 = 0.46,
-    so m1 is to blame with 0.1/0.46, m2 with 0.4/0.46; once m2 has asked, m1.
+
+def blamed(
+    p1: FloatArray,
+    p2: FloatArray,
+    asked1: BoolArray,
+    asked2: BoolArray,
+    success: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """P(m1, m2, the robot was to blame | the bite failed), per lane (module doc).
+
+    The robot lands a right bite with ``success`` s (None: always, s = 1).
+    m1 wrong with 0.1, m2 with 0.4, s = 1: the bite fails with 1 − 0.9 · 0.6 =
+    0.46, so m1 is to blame with 0.1/0.46, m2 with 0.4/0.46; once m2 has
+    asked, m1. With s = 0.5 the bite fails with 1 − 0.54 · 0.5 = 0.73, and the
+    robot is to blame with 0.27/0.73; once m2 has asked, m1 with 0.1/(0.1 +
+    0.9 · 0.5) = 0.1818.
 
     >>> no, yes = np.array([False]), np.array([True])
-    >>> [round(float(b[0]), 4) for b in blamed(np.array([0.1]), np.array([0.4]), no, no)]
-    [0.2174, 0.8696]
-    >>> [float(b[0]) for b in blamed(np.array([0.1]), np.array([0.4]), no, yes)]
-    [1.0, 0.4]
+    >>> p1, p2, half = np.array([0.1]), np.array([0.4]), np.array([0.5])
+    >>> [round(float(b[0]), 4) for b in blamed(p1, p2, no, no)]
+    [0.2174, 0.8696, 0.0]
+    >>> [float(b[0]) for b in blamed(p1, p2, no, yes)]
+    [1.0, 0.4, 0.0]
+    >>> [round(float(b[0]), 4) for b in blamed(p1, p2, no, no, half)]
+    [0.137, 0.5479, 0.3699]
+    >>> [round(float(b[0]), 4) for b in blamed(p1, p2, no, yes, half)]
+    [0.1818, 0.4, 0.8182]
     """
-    fails = 1.0 - (1.0 - p1) * (1.0 - p2)
+    s = np.ones(p1.shape) if success is None else success
+    slip = 1.0 - s
+    fails = 1.0 - (1.0 - p1) * (1.0 - p2) * s
     only1, only2 = asked1 & ~asked2, asked2 & ~asked1
-    b1: FloatArray = np.where(only2, 1.0, np.where(only1, p1, np.minimum(1.0, p1 / fails)))
-    b2: FloatArray = np.where(only1, 1.0, np.where(only2, p2, np.minimum(1.0, p2 / fails)))
-    return b1, b2
+    # One module asked (it was right): the other module or the robot failed.
+    alone1, alone2 = _share(p1, p1 + (1.0 - p1) * slip), _share(p2, p2 + (1.0 - p2) * slip)
+    b1: FloatArray = np.where(only2, alone1, np.where(only1, p1, np.minimum(1.0, p1 / fails)))
+    b2: FloatArray = np.where(only1, alone2, np.where(only2, p2, np.minimum(1.0, p2 / fails)))
+    robot: FloatArray = np.where(
+        only2,
+        1.0 - alone1,
+        np.where(only1, 1.0 - alone2, (1.0 - p1) * (1.0 - p2) * slip / fails),
+    )
+    return b1, b2, robot
 
 
 @dataclass(frozen=True)
 class BiteRisks:
     """Per lane: first-attempt P(wrong) pᵢ, P(wrong) now rᵢ, m1's blame b₁ (p₁ where
-    m1's answer is new), and whether both answers repeat the failed bite (module doc)."""
+    m1's answer is new), whether both answers repeat the failed bite, the
+    robot's success s on a right bite now, and the robot's blame b_R where both
+    repeat (0 elsewhere; module doc)."""
 
     p1: FloatArray
     p2: FloatArray
@@ -113,6 +162,13 @@ class BiteRisks:
     r2: FloatArray
     b1: FloatArray
     both_repeat: BoolArray
+    success: FloatArray
+    robot: FloatArray
+
+    def slipped(self, fails: FloatArray) -> FloatArray:
+        """P(the bite fails) when the modules fail with ``fails`` and the robot may slip."""
+        out: FloatArray = fails + (1.0 - fails) * (1.0 - self.success)
+        return out
 
 
 class ExpectedCostBite(ExpectedCost):
@@ -133,6 +189,11 @@ class ExpectedCostBite(ExpectedCost):
     models_: tuple[Model, Model]
     #: p₂′: m2's mean P(wrong) over its calibration set, told the true label.
     m2_told_risk_: float
+    #: The robot's success on a right bite per m2 answer id, from its own
+    #: calibration (:mod:`biteask.robot.execution_trials`); None: it always lands.
+    robot_success_: FloatArray | None = None
+    #: The mean of those over the actions tried: s before m2 has answered.
+    robot_mean_: float = 1.0
 
     def __init__(
         self,
@@ -157,7 +218,25 @@ class ExpectedCostBite(ExpectedCost):
         m2_c = np.asarray(calibration.of(M2).outputs.top_confidences, dtype=np.float64)
         self.m2_told_risk_ = float(first_attempt_p(self.models_[1], m2_c).mean())
         self.model_ = self.models_[0] if module_named(module) is M1 else self.models_[1]
+        self.robot_success_, self.robot_mean_ = None, 1.0
+        if calibration.executions is not None:
+            rates = calibration.executions.success_rates()
+            self.robot_mean_ = float(np.mean(list(rates.values()))) if rates else 1.0
+            tokens = calibration.of(M2).outputs.vocabulary.tokens
+            self.robot_success_ = np.array([rates.get(t, self.robot_mean_) for t in tokens])
         return self
+
+    def success_of(self, answers: IntArray | None, shape: tuple[int, ...]) -> FloatArray:
+        """The robot's success s on a right bite with m2's ``answers`` (ids; None: not
+        yet answered, the mean over actions): 1 where it has no calibration of its own."""
+        table = self.robot_success_
+        if table is None:
+            return np.ones(shape)
+        if answers is None:
+            return np.full(shape, self.robot_mean_)
+        known = (answers >= 0) & (answers < table.size)
+        out: FloatArray = np.where(known, table[np.where(known, answers, 0)], self.robot_mean_)
+        return out
 
     def risks(self, m1: TimestepFeatures, m2: TimestepFeatures) -> BiteRisks:
         """Each module's P(wrong) now, and what a retry says of the failed bite (module doc)."""
@@ -166,45 +245,60 @@ class ExpectedCostBite(ExpectedCost):
         except AttributeError:
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
         p1, p2 = first_attempt_p(model1, m1.c_star), first_attempt_p(model2, m2.c_star)
-        return self._bite(m1, p1, p2, m2.asked, m2.repeats_failure)
+        success = self.success_of(m2.top_id, p1.shape)
+        return self._bite(m1, (p1, p2, success), m2.asked, m2.repeats_failure)
 
     def _bite(
         self,
         m1: TimestepFeatures,
-        p1: FloatArray,
-        p2: FloatArray,
+        chances: tuple[FloatArray, FloatArray, FloatArray],
         asked2: BoolArray | None,
         repeats2: BoolArray | None,
     ) -> BiteRisks:
-        """The bite's risks from p₁, p₂, m1's history and m2's (whether it asked about the
-        item before, whether its answer repeats a failed one): Bayes' blame at a retry."""
+        """The bite's risks from (p₁, p₂, s), m1's history and m2's (whether it asked
+        about the item before, whether its answer repeats a failed one): Bayes' blame
+        over m1, m2 and the robot at a retry."""
+        p1, p2, success = chances
         none = np.zeros(p1.shape, dtype=bool)
         if m1.failures is None:
-            return BiteRisks(p1, p2, p1, p2, p1, none)
+            return BiteRisks(p1, p2, p1, p2, p1, none, success, np.zeros(p1.shape))
         asked1 = none if m1.asked is None else m1.asked
-        b1, b2 = blamed(p1, p2, asked1, none if asked2 is None else asked2)
+        # k failed attempts all slipped: (1 - s)^k (a wrong answer fails every time).
+        k = np.maximum(m1.failures, 1)
+        slips_all = 1.0 - (1.0 - success) ** k
+        b1, b2, robot = blamed(p1, p2, asked1, none if asked2 is None else asked2, slips_all)
         retry, keep = m1.failures >= 1, self.persistence
         # Without the answers tried (an older log), every retry is taken to repeat.
         rep1 = retry if m1.repeats_failure is None else retry & m1.repeats_failure
         rep2 = retry if repeats2 is None else retry & repeats2
         r1 = np.where(rep1, keep * b1 + (1 - keep) * p1, p1)
         r2 = np.where(rep2, keep * b2 + (1 - keep) * p2, p2)
-        return BiteRisks(p1, p2, r1, r2, np.where(rep1, b1, p1), rep1 & rep2)
+        both = rep1 & rep2
+        return BiteRisks(
+            p1, p2, r1, r2, np.where(rep1, b1, p1), both, success, np.where(both, robot, 0.0)
+        )
 
     def fails_acting(self, risks: BiteRisks) -> FloatArray:
         """P(the bite fails) if neither module asks (module doc)."""
-        keep = self.persistence
-        either = 1.0 - (1.0 - risks.p1) * (1.0 - risks.p2)
-        repeated = keep + (1 - keep) * either
+        keep, robot = self.persistence, risks.robot
+        fresh = risks.slipped(1.0 - (1.0 - risks.p1) * (1.0 - risks.p2))
+        # Both repeat: a module's failure persists; a slip's cause (both were right) does not.
+        repeated = (1 - robot) * (keep + (1 - keep) * fresh) + robot * (1.0 - risks.success)
         out: FloatArray = np.where(
-            risks.both_repeat, repeated, 1.0 - (1.0 - risks.r1) * (1.0 - risks.r2)
+            risks.both_repeat, repeated, risks.slipped(1.0 - (1.0 - risks.r1) * (1.0 - risks.r2))
         )
         return out
 
     def fails_asking_m1(self, risks: BiteRisks) -> FloatArray:
         """P(the bite fails) if m1 asks and m2, told the true label, acts (module doc)."""
-        keep, told, b1 = self.persistence, self.m2_told_risk_, risks.b1
-        repeated = (1 - b1) * (keep + (1 - keep) * told) + b1 * told
+        keep, b1, robot = self.persistence, risks.b1, risks.robot
+        told = risks.slipped(np.full(b1.shape, self.m2_told_risk_))
+        # m2 repeats where it failed with a right label; the robot's cause does not persist.
+        repeated = (
+            (1 - b1 - robot) * (keep + (1 - keep) * told)
+            + b1 * told
+            + robot * (1.0 - risks.success)
+        )
         out: FloatArray = np.where(risks.both_repeat, repeated, told)
         return out
 
@@ -221,7 +315,8 @@ class ExpectedCostBite(ExpectedCost):
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
         p1 = first_attempt_p(model1, m1.c_star)
         p2 = np.full(p1.shape, self.m2_told_risk_)
-        return self._bite(m1, p1, p2, m2_asked, m1.repeats_failure)
+        success = self.success_of(None, p1.shape)
+        return self._bite(m1, (p1, p2, success), m2_asked, m1.repeats_failure)
 
     def first(
         self, m1: TimestepFeatures, workload: FloatArray, m2_asked: BoolArray | None = None
@@ -234,7 +329,12 @@ class ExpectedCostBite(ExpectedCost):
         """
         risks = self.unheard(m1, m2_asked)
         ask = self.cost_ratio * (1.0 + self.workload_weight * workload)
-        fails = (self.fails_acting(risks), self.fails_asking_m1(risks), risks.r1, 0.0 * ask)
+        fails = (
+            self.fails_acting(risks),
+            self.fails_asking_m1(risks),
+            risks.slipped(risks.r1),
+            risks.slipped(0.0 * ask),
+        )
         costs = np.stack(
             [
                 np.round(ask * sum(option) + chance, 12)
@@ -271,12 +371,15 @@ class ExpectedCostBite(ExpectedCost):
         asking m2 leaves m1's risk r₁ alone.
         """
         risks = self.risks(m1, m2)
-        keep, p2 = self.persistence, risks.p2
+        keep, p2, success = self.persistence, risks.p2, risks.success
         retry = np.zeros(p2.shape, dtype=bool) if m2.failures is None else m2.failures >= 1
         # Without the answers tried (an older log), every retry is taken to repeat.
         confirmed = asked1 & (retry if m2.repeats_failure is None else retry & m2.repeats_failure)
-        r2 = np.where(confirmed, keep + (1 - keep) * p2, risks.r2)
-        gain = np.where(asked1, r2, self.fails_acting(risks) - risks.r1)
+        # Its label was right, so m2 or the robot failed: b₂ = p₂ / (p₂ + (1 − p₂)(1 − s)).
+        b2 = _share(p2, p2 + (1.0 - p2) * (1.0 - success))
+        r2 = np.where(confirmed, keep * b2 + (1 - keep) * p2, risks.r2)
+        # Asking m2 saves its failures only where the robot then lands the bite (s).
+        gain = np.where(asked1, r2 * success, self.fails_acting(risks) - risks.slipped(risks.r1))
         ask = self.cost_ratio * (1.0 + self.workload_weight * workload)
         asks: BoolArray = np.round(gain, 12) > np.round(ask, 12)
         quantities = {
