@@ -167,15 +167,22 @@ class ExpectedCost(Rule):
         self.model_ = fit_model(c, wrong, self.prior_strength)
         return self
 
-    def p_wrong(self, features: TimestepFeatures) -> FloatArray:
-        """P(the module's answer is wrong) per instance (first attempt, then the retry prior)."""
+    def fitted_model(self) -> Model:
+        """The fitted (a, b), or :class:`NotFittedError`."""
         try:
-            model = self.model_
+            return self.model_
         except AttributeError:
             raise NotFittedError(
                 f"{self.name} is not fitted: call fit(calibration) first"
             ) from None
-        first = first_attempt_p(model, features.c_star)
+
+    def first_attempt(self, features: TimestepFeatures) -> FloatArray:
+        """P(wrong) of an answer seen afresh: the model on the first trial's c*."""
+        return first_attempt_p(self.fitted_model(), features.c_star)
+
+    def p_wrong(self, features: TimestepFeatures) -> FloatArray:
+        """P(the module's answer is wrong) per instance (first attempt, then the retry prior)."""
+        first = self.first_attempt(features)
         if features.failures is None:
             return first
         retry = features.failures >= 1

@@ -26,6 +26,7 @@ from biteask.rules.base import QueryRule, Rule, tags_of
 from biteask.rules.builtin import AlwaysQuery, NeverQuery, Rule1a, Rule1b, Rule2
 from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, ConformalOnline
 from biteask.rules.expected_cost import ExpectedCost
+from biteask.rules.expected_cost_batch import ExpectedCostBatch
 from biteask.rules.expected_cost_bite import ExpectedCostBite
 from biteask.rules.reference import Oracle, PerfectBlame, Random, ThinnedOracle
 from biteask.rules.retry import RETRY_SUFFIX, AskAtRetry, with_retry
@@ -53,6 +54,7 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         AskAtRetry,
         ExpectedCost,
         ExpectedCostBite,
+        ExpectedCostBatch,
     )
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
@@ -69,6 +71,7 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
     "ask_at_retry",
     "expected_cost",
     "expected_cost_bite",
+    "expected_cost_batch",
 )
 #: The references every study can run beside the rules (not for use with a person).
 REFERENCE_RULES: tuple[str, ...] = ("random", "oracle", "thinned_oracle", "perfect_blame")
