@@ -119,12 +119,10 @@ def test_every_profile_without_a_table_has_none_and_the_writer_round_trips(
 
 def test_paper_slips_is_paper_plus_the_published_rates() -> None:
     catalog = default_catalog()
-    paper = load_simulator_profile(catalog, "paper")
     slips = load_simulator_profile(catalog, "paper-slips")
     assert slips.execution == ExecutionTable({"skewer": 0.71, "scoop": 0.87, "twirl": 0.80})
     assert slips.name == "paper-slips"
-    # Every other number is paper's (the file is a copy: this holds the two together).
-    assert replace(slips, name=paper.name, description=paper.description, execution=None) == paper
+    # Every other number is paper's by `base = "paper"` (tests/test_simulator_base.py).
     for cited in ("Sundaresan", "Grannen", "Nanavati"):
         assert cited in slips.description
     assert BUILTIN_PROFILES["paper-slips"] == "simulator-paper-slips.toml"

@@ -13,10 +13,21 @@ profile (``builtin``), which covers the built-in catalog: with a smaller
 ``--foods`` catalog, its other foods are skipped. An optional ``[execution]``
 table (``[execution.actions]``, ``[execution.foods]``) gives the robot's
 success probability of a right bite (:mod:`biteask.robot.execution`).
+
+A profile may start from a built-in one: a top-level ``base = "NAME"``
+(:func:`lay_over_base`). Every table of the base the file does not give is
+the base's, whole; a table the file gives (``[m1]``, ``[m2]``, ``[clutter]``,
+``[foods]``, ``[execution]``) replaces the base's table of that name, whole
+(no merge inside a table); ``schema``, ``name`` and ``description`` are the
+file's own, and ``schema`` must be the base's. A base is a built-in profile
+without a base of its own (no chains). Tables taken from a built-in base are
+checked as the built-in's are (``context["inherited"]``, their names): a
+smaller ``--foods`` catalog skips their other foods.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Annotated, Any
 
 from pydantic import AfterValidator, Field, ValidationInfo, field_validator, model_validator
@@ -139,6 +150,32 @@ class FoodProfileSpec(FileModel):
         return confusable
 
 
+def lenient(context: Mapping[str, Any], table: str) -> bool:
+    """Whether ``table`` comes from a built-in profile (its file, or a built-in ``base``).
+
+    A built-in covers the built-in catalog: its foods outside a smaller
+    ``--foods`` catalog are skipped, not errors.
+    """
+    return bool(context.get("builtin", False)) or table in context.get("inherited", ())
+
+
+#: The top-level keys a profile with a ``base`` never takes from the base.
+OWN_KEYS = ("schema", "name", "description")
+
+
+def lay_over_base(
+    data: Mapping[str, Any], base: Mapping[str, Any]
+) -> tuple[dict[str, Any], frozenset[str]]:
+    """A profile's parsed ``data`` laid over its (parsed) ``base``; and the tables taken from it.
+
+    Each top-level key of ``data`` but ``base`` wins whole over the base's of
+    that name; the base's other keys are taken, but for :data:`OWN_KEYS`.
+    """
+    taken = {k: v for k, v in base.items() if k not in OWN_KEYS and k not in data}
+    merged = {**taken, **{k: v for k, v in data.items() if k != "base"}}
+    return merged, frozenset(taken)
+
+
 def _probability(value: float) -> float:
     if not 0.0 <= value <= 1.0:
         raise ValueError(f"must be a probability in [0, 1], got {value}")
@@ -176,7 +213,7 @@ class ExecutionSpec(FileModel):
         out: dict[str, float] = {}
         for label, p in foods.items():
             canonical = catalog.canonical_label(label)
-            if canonical is None and context.get("builtin", False):
+            if canonical is None and lenient(context, "execution"):
                 continue  # as [foods]: a smaller --foods catalog has fewer foods
             if canonical is None:
                 fail((label,), f"food {label!r} is not in the food catalog")
@@ -213,7 +250,7 @@ class SimulatorFile(FileModel):
     ) -> dict[str, FoodProfileSpec]:
         context = info.context or {}
         catalog: FoodCatalog = context["catalog"]
-        builtin = bool(context.get("builtin", False))
+        builtin = lenient(context, "foods")
         out: dict[str, FoodProfileSpec] = {}
         for label, spec in foods.items():
             canonical = catalog.canonical_label(label)

@@ -21,11 +21,13 @@ from biteask.foods import FoodCatalog
 from biteask.formats.base import Finite, read_toml, validate_file
 from biteask.formats.simulator import (
     MAX_CONFUSABLE,
+    SCHEMAS,
     SIMULATOR_SCHEMA,
     SIMULATOR_SCHEMA_2,
     ModuleSpec,
     ModuleSpec2,
     file_model,
+    lay_over_base,
 )
 from biteask.robot.execution import ExecutionTable
 from biteask.spec import MODULES, Module, module_named
@@ -154,7 +156,8 @@ def load_simulator_profile(
     None is the default profile (``paper``). A name of :data:`BUILTIN_PROFILES`
     wins over a file of the same name (write ``./paper`` for the file); any
     other value must be a readable file, or the error names ``--sim-profile``
-    and the built-in names.
+    and the built-in names. A profile with ``base = "NAME"`` is laid over that
+    built-in profile (:func:`biteask.formats.simulator.lay_over_base`).
     """
     builtin = _builtin_file(path)
     if builtin is None:
@@ -175,7 +178,8 @@ def load_simulator_profile(
         data, where = read_toml(file_path, "")
     else:
         data, where = read_toml(None, builtin)
-    context = {"catalog": catalog, "builtin": builtin is not None}
+    data, inherited = _with_base(data, where)
+    context = {"catalog": catalog, "builtin": builtin is not None, "inherited": inherited}
     file = validate_file(file_model(data), data, where, context)
     modules = {m.name: ModuleProfile.from_spec(getattr(file, m.name)) for m in MODULES}
     clutter = {m.name: dict(getattr(file.clutter, m.name)) for m in MODULES}
@@ -199,6 +203,36 @@ def load_simulator_profile(
         file.description,
         execution,
     )
+
+
+def _with_base(data: dict[str, Any], where: str) -> tuple[dict[str, Any], frozenset[str]]:
+    """``data`` laid over its ``base`` (none: as it is), and the tables taken from the base.
+
+    A base is a built-in profile without a base of its own; anything else,
+    or a schema other than the base's, is an error naming ``where`` and the field.
+    """
+    if "base" not in data:
+        return data, frozenset()
+    name = data["base"]
+    roots = [n for n, f in BUILTIN_PROFILES.items() if "base" not in read_toml(None, f)[0]]
+    expected = f"expected the name of a built-in profile without a base ({', '.join(roots)})"
+    if not isinstance(name, str) or name not in BUILTIN_PROFILES:
+        raise BiteaskInputError(where, f"field `base`: {expected}, got {name!r}")
+    base, _ = read_toml(None, BUILTIN_PROFILES[name])
+    if "base" in base:
+        raise BiteaskInputError(
+            where,
+            f"field `base`: {name!r} has a base of its own ({base['base']!r}); "
+            f"a base cannot have one: {expected}",
+        )
+    schema = data.get("schema")
+    if schema in SCHEMAS and schema != base.get("schema"):
+        raise BiteaskInputError(
+            where,
+            f"field `schema`: {schema!r}, but base {name!r} is {base.get('schema')!r}; "
+            "a profile with a base has its base's schema",
+        )
+    return lay_over_base(data, base)
 
 
 def _builtin_file(path: Path | str | None) -> str | None:
