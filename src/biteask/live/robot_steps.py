@@ -14,7 +14,10 @@ back. A robot that stays out of reach past the settle's bound is logged
 only cancels), or end the meal. A goal the robot refuses (``robot_refused``:
 ada_feeding rejects one while another is active or its watchdog fails, or the
 action has no server) is said in plain words ("The robot refused: …") and
-is no attempt: nothing is counted, "Try again" sends it again.
+is no attempt: nothing is counted, "Try again" sends it again. A resumed
+session whose command's last try was refused (:func:`last_try`; each try
+marks its own ``robot_sent``) asks that refusal's question again, never
+"Did I get it?".
 
 When the report is CANCELED (the person pressed STOP, or the page's
 heartbeat was lost and the motion was stopped), the attempt neither got nor
@@ -142,17 +145,27 @@ class RobotSteps:
         logged = self.log.find(f"{key}/robot")
         if logged is not None:
             return AcquisitionOutcome(AcquisitionStatus(logged.data["code"]), logged.data["detail"])
+        first = 1
         if self.log.find(key) is not None:
             # A resumed session: the arm may still move on a goal of the killed process.
             await self._settle_after_crash(key, food, action)
-            if self.log.find(f"{key}/sent") is not None:
+            tried, how = last_try(self.log, key)
+            if how == "sent":
                 # Sent, its report lost: the robot's word if it has one, else the person's.
                 outcome = recalled(self.robot, food, action, key)
                 if outcome is not None:
                     self._log_outcome(key, outcome)
                 return outcome
-            # Logged but never sent: no attempt happened. Marked so, and sent now.
-            self.log.append("robot_not_sent", {"command": key}, key=f"{key}/not-sent")
+            if how == "refused":
+                # Refused: nothing moved, no attempt. Its question again (a logged answer
+                # is replayed), then the goal is sent again, as it would have been.
+                error = self.log.find(f"{key}/refused-{tried}")
+                assert error is not None
+                await self._ask_after_refusal(key, tried, str(error.data["error"]))
+            else:
+                # Logged but never sent: no attempt happened. Marked so, and sent now.
+                self.log.append("robot_not_sent", {"command": key}, key=f"{key}/not-sent")
+            first = tried + 1
         else:
             command: dict[str, Any] = {
                 "robot": self.robot.name,
@@ -163,7 +176,7 @@ class RobotSteps:
             if extras:
                 command["extras"] = dict(extras)
             self.log.append("robot_command", command, key=key)
-        outcome = await self._acquire(key, food, action)
+        outcome = await self._acquire(key, food, action, first)
         self._log_outcome(key, outcome)
         return outcome
 
@@ -265,19 +278,26 @@ class RobotSteps:
         if data["source"] == "person":
             self.note(QueryType.CONFIRM)
 
-    async def _acquire(self, key: str, food: str, action: str) -> AcquisitionOutcome:
-        """The robot's report of one command; a dropped link is settled, then "Try again?"."""
+    async def _acquire(
+        self, key: str, food: str, action: str, first: int = 1
+    ) -> AcquisitionOutcome:
+        """The robot's report of one command; a dropped link is settled, then "Try again?".
+
+        The command's tries are numbered from ``first`` (a resumed one goes on
+        after the tries its log marks, :func:`last_try`).
+        """
         plate = tuple(self._plate(key))
-        for attempt in range(1, 1_000_000):
-            sent = _SentMark(self.log, key)
+        for attempt in range(first, 1_000_000):
+            sent = _SentMark(self.log, key, attempt)
             stops = stops_of(self.robot)
             try:
                 return await self.robot.acquire(food, action, attempt=Attempt(key, sent, plate))
             except RobotRefused as exc:
                 # No attempt: nothing moved. Said as the robot said it; sent again on "Try again".
-                where = f"{key}/refused-{attempt}"
-                self.log.append("robot_refused", {"error": str(exc)}, key=where)
-                await self.ask(retry_question(f"{where}/retry", f"The robot refused: {exc}."))
+                self.log.append(
+                    "robot_refused", {"error": str(exc)}, key=f"{key}/refused-{attempt}"
+                )
+                await self._ask_after_refusal(key, attempt, str(exc))
                 continue
             except RobotDisconnected as exc:
                 where = f"{key}/error-{attempt}"
@@ -289,6 +309,11 @@ class RobotSteps:
                 return AcquisitionOutcome(AcquisitionStatus.CANCELED, "STOP while out of reach")
             await self.ask(retry_question(f"{where}/retry", NOT_CONNECTED))
         raise AssertionError("unreachable")
+
+    async def _ask_after_refusal(self, key: str, attempt: int, error: str) -> None:
+        """The question after try ``attempt`` was refused: "The robot refused: …" (Try again)."""
+        where = f"{key}/refused-{attempt}"
+        await self.ask(retry_question(f"{where}/retry", f"The robot refused: {error}."))
 
     def _plate(self, key: str) -> list[str]:
         """The foods on the bite's plate, as its first m1 decision saw them (else none)."""
@@ -309,16 +334,48 @@ def last_food(log: SessionLog, number: int) -> str | None:
     return foods[-1] if foods else None
 
 
-class _SentMark:
-    """An attempt's ``sent``: logs ``robot_sent`` once, when the robot says the goal went out."""
+def sent_key(key: str, attempt: int) -> str:
+    """The key of ``robot_sent`` for try ``attempt`` of command ``key`` (the first: plain).
 
-    def __init__(self, log: SessionLog, key: str) -> None:
-        self.log, self.key, self.done = log, key, False
+    >>> sent_key("bite-1/t-1/robot", 1), sent_key("bite-1/t-1/robot", 2)
+    ('bite-1/t-1/robot/sent', 'bite-1/t-1/robot/sent-2')
+    """
+    return f"{key}/sent" if attempt == 1 else f"{key}/sent-{attempt}"
+
+
+def last_try(log: SessionLog, key: str) -> tuple[int, str]:
+    """The last try of command ``key`` its log marks, and how it ended: (number, how).
+
+    A try is one ``acquire`` of the command (a refused goal or a dropped link
+    is followed by another). ``how`` is "refused" (``robot_refused``: nothing
+    moved, even if the goal was marked sent first, as over rosbridge), "sent"
+    (``robot_sent`` and no refusal: the arm may have moved) or "not sent" (a
+    dropped link before the goal went out, or no try marked at all: number 0).
+    """
+    tried = 0
+    for attempt in itertools.count(1):
+        marks = (sent_key(key, attempt), f"{key}/refused-{attempt}", f"{key}/error-{attempt}")
+        if all(log.find(mark) is None for mark in marks):
+            break
+        tried = attempt
+    if tried and log.find(f"{key}/refused-{tried}") is not None:
+        return tried, "refused"
+    if tried and log.find(sent_key(key, tried)) is not None:
+        return tried, "sent"
+    return tried, "not sent"
+
+
+class _SentMark:
+    """A try's ``sent``: logs ``robot_sent`` once, when the robot says the goal went out."""
+
+    def __init__(self, log: SessionLog, key: str, attempt: int = 1) -> None:
+        self.log, self.key, self.attempt, self.done = log, key, attempt, False
 
     def __call__(self) -> None:
         if not self.done:
             self.done = True
-            self.log.append("robot_sent", {"command": self.key}, key=f"{self.key}/sent")
+            mark = sent_key(self.key, self.attempt)
+            self.log.append("robot_sent", {"command": self.key}, key=mark)
 
 
 async def _maybe_busy(robot: Robot) -> bool:
