@@ -60,12 +60,21 @@ OTHER_REFERENCES = ("oracle", "oracle_line", "thinned_oracle", "perfect_blame")
 NOT_CANDIDATES = {"random", "baseline", "always", *OTHER_REFERENCES}
 DEFAULT_PROFILE = "paper"
 #: What ``--run`` runs: every simulator profile, issue 18's rules (and the references).
-RUN_PROFILES = "paper,confident-errors,informative"
+RUN_PROFILES = "paper,paper-slips,confident-errors,informative"
 RUN_RULES = (
-    "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,"
+    "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,expected_cost_batch,"
     "conformal,conformal+retry,conformal_joint,conformal_online"
 )
 RATIO_GOAL = 0.6
+#: The best rule's questions within this many times the thinned oracle's (issue 25).
+ORACLE_GOAL = 1.3
+#: The profiles where the ratio goals apply: the default, and it with the robot's slips.
+RATIO_PROFILES = (DEFAULT_PROFILE, "paper-slips")
+#: Named --targets: the paper's best test SRs, and issue 25's hard targets.
+TARGET_SETS: dict[str, dict[str, float]] = {
+    "paper": dict(TARGETS),
+    "hard": {"m1": 0.80, "m2": 0.95, "end_to_end": 0.70},
+}
 #: SR margins over random's curve within this of 0 are ties (see above_random).
 TIE = 0.001
 
@@ -138,7 +147,11 @@ def _baseline_sr(document: dict[str, Any], cells: dict[str, Any], scope: str) ->
 
 
 def scope_rows(
-    frontier: dict[str, Any], scope: str, where: str, document: dict[str, Any] | None = None
+    frontier: dict[str, Any],
+    scope: str,
+    where: str,
+    document: dict[str, Any] | None = None,
+    targets: dict[str, float] = TARGETS,
 ) -> dict[str, Any]:
     """Per rule: its questions at the target (mean and CI ends) and its points."""
     curves = frontier.get(scope)
@@ -152,7 +165,7 @@ def scope_rows(
         curves.update({} if line is None else {"oracle_line": line})
     elif line is not None and "oracle" not in curves:
         curves["oracle"] = line
-    target = TARGETS[scope]
+    target = targets[scope]
     rows: dict[str, Any] = {}
     for rule, points in curves.items():
         for k, point in enumerate(points):
@@ -230,7 +243,11 @@ def _paired(cell: dict[str, Any] | None) -> str:
 
 
 def scope_report(
-    profile: str, scope: str, rows: dict[str, Any], paired: dict[str, Any] | None = None
+    profile: str,
+    scope: str,
+    rows: dict[str, Any],
+    paired: dict[str, Any] | None = None,
+    target: float | None = None,
 ) -> tuple[list[str], list[str]]:
     """The lines of one profile and scope, and its goal lines.
 
@@ -241,8 +258,9 @@ def scope_report(
     """
     random, oracle = rows["random"]["mean"], rows.get("oracle", {}).get("mean")
     paired = paired or {}
+    target = TARGETS[scope] if target is None else target
     lines = [
-        f"### {profile} · {scope} · target SR {TARGETS[scope]:.2f}",
+        f"### {profile} · {scope} · target SR {target:.2f}",
         "| rule | questions | 95% CI | / random | / oracle | − random (paired 95% CI) "
         "| − oracle (paired 95% CI) |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -257,7 +275,7 @@ def scope_report(
         )
     best = best_rule(rows)
     if best is None:
-        return lines, [f"FAIL {profile} {scope}: no biteask rule reaches SR {TARGETS[scope]:.2f}"]
+        return lines, [f"FAIL {profile} {scope}: no biteask rule reaches SR {target:.2f}"]
     return lines, _goals(profile, scope, rows, best, paired.get(best, {}).get("random"))
 
 
@@ -277,7 +295,14 @@ def _goals(
         )
         how = "CIs apart"
     goals = [_goal(fewer, profile, scope, f"{best} needs fewer questions than random ({how})")]
-    if profile == DEFAULT_PROFILE:
+    oracle = rows.get("oracle", {}).get("mean")
+    if profile in RATIO_PROFILES and oracle:
+        ratio = mine["mean"] / oracle
+        ok = ratio <= ORACLE_GOAL
+        goals.append(
+            _goal(ok, profile, scope, f"{best} at {ratio:.3f}x the oracle (goal <= {ORACLE_GOAL})")
+        )
+    if profile in RATIO_PROFILES:
         ratio = None if random in (None, 0) else mine["mean"] / random
         ok = ratio is not None and ratio <= RATIO_GOAL
         said = "-" if ratio is None else f"{ratio:.3f}"
@@ -332,13 +357,15 @@ def read_study(folder: Path) -> dict[str, dict[str, Any]]:
     return profiles_of(document)
 
 
-def _paired_cells(curves: dict[str, Any], scope: str, resamples: int) -> dict[str, Any]:
+def _paired_cells(
+    curves: dict[str, Any], scope: str, resamples: int, target: float
+) -> dict[str, Any]:
     """Per rule (the oracle too), its paired differences with random and the oracle."""
     from retry_goals_paired import paired_cells
 
     by_rule = curves.get(scope, {})
     rules = [r for r in by_rule if r not in NOT_CANDIDATES or r in OTHER_REFERENCES]
-    return paired_cells(by_rule, rules, REFERENCES, TARGETS[scope], resamples)
+    return paired_cells(by_rule, rules, REFERENCES, target, resamples)
 
 
 def _summary_rows(rows: dict[str, Any], paired: dict[str, Any]) -> dict[str, Any]:
@@ -361,10 +388,12 @@ def report(
     where: str,
     curves: dict[str, dict[str, Any]] | None = None,
     resamples: int = 2000,
+    targets: dict[str, float] = TARGETS,
 ) -> tuple[str, dict[str, Any]]:
     """The report of each profile's study document, and its numbers as a JSON-ready dict.
 
-    ``curves`` (``--run``): per profile, its per-seed curves, for the paired CIs.
+    ``curves`` (``--run``): per profile, its per-seed curves, for the paired CIs;
+    ``targets``: the SR per scope (the paper's, or ``--targets``).
     """
     lines: list[str] = []
     goals: list[str] = []
@@ -374,16 +403,18 @@ def report(
         if not isinstance(frontier, dict):
             raise GoalsInputError(f"{where}: profile {profile} has no frontier (run random)")
         numbers[profile] = {}
-        for scope in TARGETS:
+        for scope, target in targets.items():
             if scope not in frontier:
                 continue
-            rows = scope_rows(frontier, scope, where, doc)
-            paired = {} if curves is None else _paired_cells(curves[profile], scope, resamples)
-            part, said = scope_report(profile, scope, rows, paired)
+            rows = scope_rows(frontier, scope, where, doc, targets)
+            paired = (
+                {} if curves is None else _paired_cells(curves[profile], scope, resamples, target)
+            )
+            part, said = scope_report(profile, scope, rows, paired, target)
             lines += [*part, ""]
             goals += said
             numbers[profile][scope] = {
-                "target_sr": TARGETS[scope],
+                "target_sr": target,
                 "best": best_rule(rows),
                 "rules": _summary_rows(rows, paired),
                 "goals": said,
@@ -410,7 +441,35 @@ def _arguments(argv: Sequence[str]) -> argparse.Namespace:
         "--from-raw", help="report on --raw files (comma-separated: their rules side by side)"
     )
     parser.add_argument("--json", type=Path, help="also write the numbers here")
+    parser.add_argument(
+        "--targets",
+        default="paper",
+        help="'paper' (m1 0.64, m2 0.58, end to end 0.50), 'hard' (issue 25's: m1 0.80, "
+        "m2 0.95, end to end 0.70) or SCOPE=SR,…",
+    )
     return parser.parse_args(list(argv))
+
+
+def parse_targets(text: str) -> dict[str, float]:
+    """``--targets``: a named set, or SCOPE=SR pairs (bad input: GoalsInputError)."""
+    if text in TARGET_SETS:
+        return dict(TARGET_SETS[text])
+    targets: dict[str, float] = {}
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        scope, _, value = part.partition("=")
+        try:
+            sr = float(value)
+        except ValueError:
+            sr = float("nan")
+        if scope not in TARGETS or not 0.0 < sr <= 1.0:
+            raise GoalsInputError(
+                f"--targets: {part!r} must be SCOPE=SR with SCOPE one of {', '.join(TARGETS)} "
+                f"and 0 < SR <= 1, or one of {', '.join(TARGET_SETS)}"
+            )
+        targets[scope] = sr
+    if not targets:
+        raise GoalsInputError("--targets: give at least one SCOPE=SR")
+    return targets
 
 
 def _raw(args: argparse.Namespace) -> dict[str, Any]:
@@ -450,14 +509,16 @@ def main(argv: Sequence[str]) -> int:
     """Print the report (a study folder, ``--run`` or ``--from-raw``); 2 on bad input."""
     args = _arguments(argv)
     try:
+        targets = parse_targets(args.targets)
         if args.run or args.from_raw is not None:
             raw = _raw(args)
             profiles = {p: v["document"] for p, v in raw["profiles"].items()}
             curves = {p: v["seeds"] for p, v in raw["profiles"].items()}
-            text, numbers = report(profiles, "--run", curves, args.resamples)
+            text, numbers = report(profiles, "--run", curves, args.resamples, targets)
             numbers = {"seeds": raw["seeds"], "resamples": args.resamples, **numbers}
         elif args.folder is not None:
-            text, numbers = report(read_study(args.folder), str(args.folder / "study.json"))
+            where = str(args.folder / "study.json")
+            text, numbers = report(read_study(args.folder), where, targets=targets)
         else:
             raise GoalsInputError("give a STUDY_FOLDER, --run or --from-raw")
     except GoalsInputError as exc:

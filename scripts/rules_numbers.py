@@ -57,11 +57,22 @@ PROBE_SEEDS = (0, 1)
 ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 CONFORMAL = ("conformal", "conformal_joint", "conformal_online")
 KNOBLESS = ("which_module", "which_module_both", "which_module_m1_first")
-#: The rules that see the bite's history (issue 18): a retry asks.
-RETRY_RULES = ("ask_at_retry", "rule_2+retry", "conformal+retry", "expected_cost")
+#: The rules that see the bite's history (issue 18): a retry asks; expected_cost_bite
+#: blames the robot too where it can slip, expected_cost_batch reads the batch (issue 25).
+RETRY_RULES = (
+    "ask_at_retry",
+    "rule_2+retry",
+    "conformal+retry",
+    "expected_cost",
+    "expected_cost_bite",
+    "expected_cost_batch",
+)
 RULES = (*PAPER_RULES, *CONFORMAL, *KNOBLESS, *RETRY_RULES)
 MEMORY_RULES = ("rule_2", "conformal", "which_module")
 SCOPES = (("m1", "m1 (food item)"), ("m2", "m2 (action)"), ("end_to_end", "end to end"))
+#: The profile whose robot fumbles a right bite, measured beside the default (end to end).
+SLIPS_PROFILE = "paper-slips"
+SLIPS_TITLE = f"end to end, {SLIPS_PROFILE}"
 
 
 @dataclass(frozen=True)
@@ -74,14 +85,18 @@ class Point:
     questions: dict[str, Any]
 
 
-def study(config: ProtocolConfig, seeds: Sequence[int]) -> dict[str, Any]:
-    """``biteask study`` with ``config`` over ``seeds``, as study.json's dict."""
-    spec = StudySpec(config=config)
+def study(
+    config: ProtocolConfig, seeds: Sequence[int], profile: str | None = None
+) -> dict[str, Any]:
+    """``biteask study`` with ``config`` over ``seeds`` (on simulator ``profile``), as
+    study.json's dict."""
+    spec = StudySpec(config=config, sim_profile=None if profile is None else Path(profile))
     return aggregate(StudyInfo(spec, tuple(seeds)), run_seeds(spec, tuple(seeds)))
 
 
 def documents(seeds: Sequence[int]) -> dict[str, Any]:
-    """Every study the block reads: all rules, the α sweep (holdout at α = 0.1), memory.
+    """Every study the block reads: all rules, the α sweep (holdout at α = 0.1), memory,
+    and all rules on :data:`SLIPS_PROFILE` (``slips``; its conformal rules at α = 0.1).
 
     The sweep is keyed by α written ``f"{α:g}"`` (a JSON key is a string).
     """
@@ -96,6 +111,7 @@ def documents(seeds: Sequence[int]) -> dict[str, Any]:
         "main": study(ProtocolConfig(rules=(*RULES, *REFERENCES)), seeds),
         "sweep": sweep,
         "memory": study(ProtocolConfig(rules=MEMORY_RULES, memory=True), seeds),
+        "slips": study(ProtocolConfig(rules=(*RULES, *REFERENCES)), seeds, SLIPS_PROFILE),
     }
 
 
@@ -129,11 +145,11 @@ def points(docs: dict[str, Any], scope: str) -> dict[str, list[Point]]:
     """Per rule, its points on the test dishes (a conformal rule: one per α)."""
     out: dict[str, list[Point]] = {}
     for rule in RULES:
-        if rule in CONFORMAL:
+        if rule in CONFORMAL and "sweep" in docs:
             cells: list[tuple[float | None, dict[str, Any]]] = [
                 (float(a), _cell(d, scope, rule)) for a, d in docs["sweep"].items()
             ]
-        else:
+        else:  # (without the α sweep, a conformal rule is its point at α = 0.1)
             cells = [(None, _cell(docs["main"], scope, rule))]
         chosen = [Point(rule, a, c["SR"], c["questions"]) for a, c in cells]
         # A rule with a knob (ε, p, k, cost ratio) also has its frontier: every knob
@@ -201,7 +217,8 @@ def equal_success_lines(docs: dict[str, Any], scope: str, title: str) -> list[st
         needed = questions_at(curves[rule], target)
         ratio = "-" if needed is None or reference_q == 0 else f"{needed / reference_q:.2f}"
         # One point: reaching the target with q questions says "at most q".
-        bound = "≤ " if rule in KNOBLESS else ""
+        one_point = rule in KNOBLESS or (rule in CONFORMAL and "sweep" not in docs)
+        bound = "≤ " if one_point else ""
         rows.append(
             [
                 row_title(rule, scope),
@@ -325,6 +342,12 @@ def block(docs: dict[str, Any]) -> str:
     ]
     for scope, title in SCOPES:
         lines += equal_success_lines(docs, scope, title)
+    lines += [
+        f"On `{SLIPS_PROFILE}` (`paper` plus the robot's published execution rates: a right "
+        "bite slips, and the item is retried; conformal rules at α = 0.1 only):",
+        "",
+        *equal_success_lines({"main": docs["slips"]}, "end_to_end", SLIPS_TITLE),
+    ]
     lines += [
         "**The guarantee on `holdout`** (a fresh draw of the calibration dishes), α = 0.1, "
         "first-timestep decisions:",

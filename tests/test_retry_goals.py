@@ -269,3 +269,17 @@ def test_the_results_goals_table_is_the_committed_measurement() -> None:
             q = [best["questions"], rules["random"]["questions"], rules["oracle"]["questions"]]
             cells.append(", ".join(f"{x:.2f}" for x in q) + f" ({best['ratio_random']:.2f}×)")
         assert f"| {profile} | {' | '.join(cells)} |" in results
+
+
+def test_targets_are_a_named_set_or_scope_pairs_and_bad_ones_are_refused(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    goals = _load()
+    assert goals.parse_targets("hard") == {"m1": 0.80, "m2": 0.95, "end_to_end": 0.70}
+    assert goals.parse_targets("paper") == {"m1": 0.64, "m2": 0.58, "end_to_end": 0.50}
+    assert goals.parse_targets("m2=0.9, end_to_end=0.6") == {"m2": 0.9, "end_to_end": 0.6}
+    for bad in ("m3=0.5", "m1=1.5", "m1=high", ","):
+        with pytest.raises(goals.GoalsInputError, match="--targets"):
+            goals.parse_targets(bad)
+    assert goals.main(["some-folder", "--targets", "m1=0"]) == 2
+    assert "--targets" in capsys.readouterr().err
