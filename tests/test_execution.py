@@ -152,14 +152,12 @@ def test_a_report_table_is_read_written_and_defaults_what_it_omits(tmp_path: Pat
 
 def test_paper_slips_is_paper_plus_the_published_rates() -> None:
     catalog = default_catalog()
-    paper = load_simulator_profile(catalog, "paper")
     slips = load_simulator_profile(catalog, "paper-slips")
     rates = {"skewer": 0.71, "scoop": 0.87, "twirl": 0.80}
     # The report's numbers are assumed (the defaults): none is published.
     assert slips.execution == ExecutionTable(rates, {}, ForkReportModel())
     assert slips.name == "paper-slips"
-    # Every other number is paper's (the file is a copy: this holds the two together).
-    assert replace(slips, name=paper.name, description=paper.description, execution=None) == paper
+    # Every other number is paper's by `base = "paper"` (tests/test_simulator_base.py).
     for cited in ("Sundaresan", "Grannen", "Nanavati"):
         assert cited in slips.description
     assert BUILTIN_PROFILES["paper-slips"] == "simulator-paper-slips.toml"
