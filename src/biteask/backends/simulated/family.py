@@ -135,7 +135,9 @@ def draw_profile(family: Family, index: int) -> SimulatorProfile:
             actions[parts[2]] = value
         else:
             modules[parts[0]] = replace(modules[parts[0]], **{parts[1]: value})
-    execution = ExecutionTable(actions, foods) if actions or foods else None
+    # The centre's food-on-fork report model (if any) is kept: a family draws no report numbers.
+    report = centre.execution.report if centre.execution else None
+    execution = ExecutionTable(actions, foods, report) if actions or foods or report else None
     drawn = ", ".join(f"{field} {value:g}" for field, value in values.items())
     return replace(
         centre,
