@@ -44,9 +44,11 @@ from biteask.protocol.runner import ProtocolRun
 from biteask.robot.execution import ExecutionTable
 from biteask.robot.execution_trials import (
     TRIALS_PER_ACTION,
+    DetectorFit,
     ExecutionTrials,
     draw_execution_trials,
 )
+from biteask.robot.fork_report import ForkReportModel
 from biteask.rules import ExpectedCostBite, ItemHistory, TimestepFeatures
 from biteask.spec import M1, M2, Split
 from biteask.workload import DecayingWorkload
@@ -187,3 +189,39 @@ def test_a_run_calibrates_the_robot_only_where_it_can_slip() -> None:
             tokens = run.intervals.of(M2).outputs.vocabulary.tokens
             assert rule.robot_success_ is not None
             assert dict(zip(tokens, rule.robot_success_.tolist(), strict=True)) == rates
+
+
+def test_a_full_fork_after_a_failed_bite_blames_m1_and_an_empty_one_clears_it() -> None:
+    # The detector reads a full fork as Beta(8, 2), an empty one as Beta(2, 8); q = 0.5.
+    # A report of 0.6: λ = 0.5 · (0.6/0.4)^6 + 0.5 = 6.1953; of 0.1: λ = 0.5 + 0.5 · (1/9)^6.
+    rule = _fitted(0.3, HALF)
+    rule.detector_ = DetectorFit((8.0, 2.0), (2.0, 8.0))
+    fail = 0.634375  # 1 − 0.975 · 0.75 · 0.5, as above
+    for report, lam in ((0.6, 0.5 * 1.5**6 + 0.5), (0.1, 0.5 + 0.5 / 9**6)):
+        history = ItemHistory(attempt=2, failures=1, repeats_failure=True, fork_report=report)
+        risks = rule.unheard(_features(history))
+        whole = 0.025 * lam + fail - 0.025
+        assert float(risks.b1[0]) == pytest.approx(0.025 * lam / whole)
+        assert float(risks.robot[0]) == pytest.approx(0.365625 / whole)
+    # No report (NaN, a first attempt's) leaves the blame as without a detector.
+    plain = ItemHistory(attempt=2, failures=1, repeats_failure=True, fork_report=float("nan"))
+    assert float(rule.unheard(_features(plain)).b1[0]) == pytest.approx(0.039409, abs=1e-6)
+
+
+def test_the_detector_is_learned_from_the_robot_s_own_trials() -> None:
+    catalog = default_catalog()
+    table = ExecutionTable({"skewer": 0.5, "scoop": 0.5, "twirl": 0.5}, report=ForkReportModel())
+    trials = draw_execution_trials(table, catalog, seed=3)
+    assert trials.reports is not None
+    fit = trials.detector()
+    assert fit is not None
+    # The profile's detector: full forks read Beta(4.8, 1.2) (mean 0.8), empty Beta(1.2, 4.8).
+    full_mean = fit.full[0] / sum(fit.full)
+    empty_mean = fit.empty[0] / sum(fit.empty)
+    assert full_mean == pytest.approx(0.8, abs=0.08) and empty_mean == pytest.approx(0.2, abs=0.08)
+    assert (
+        draw_execution_trials(ExecutionTable({"skewer": 0.5}), catalog, seed=3).detector() is None
+    )
+    # Too few of a kind (every bite lands): no fit rather than a made-up one.
+    landed = ExecutionTable({"skewer": 1.0, "scoop": 1.0, "twirl": 1.0}, report=ForkReportModel())
+    assert draw_execution_trials(landed, catalog, seed=3).detector() is None

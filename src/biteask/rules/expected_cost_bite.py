@@ -56,7 +56,17 @@ least expected cost of the whole bite:
   cause b_R does not persist: P(fails | ∅) = (1 − b_R)(persistence + (1 −
   persistence)(1 − (1 − p₁)(1 − p₂)s)) + b_R(1 − s). Without the robot's
   calibration s = 1, and every formula above is the two-cause one, to the
-  bit.
+  bit;
+* **the robot's own report** (``fork_report``, the food-on-fork probability
+  after the failed attempt; :mod:`biteask.robot.fork_report`): a wrong label
+  leaves the wrong item on the fork with ``wrong_item_on_fork`` (0.5 by
+  default: no calibration measures it), a right label whose bite failed
+  leaves the fork empty. The detector's reading of a full and an empty fork
+  is learned from the robot's own calibration trials (each keeps its report:
+  :class:`~biteask.robot.execution_trials.DetectorFit`), and the report's
+  likelihood ratio λ multiplies m1's weight in the blame (:func:`reported`).
+  Without reports in the calibration, or at a timestep without a report, the
+  blame is as above.
 
 So at a retry it asks the module more likely at fault, and both only when
 the other's risk alone is worth a question. The same two calls decide
@@ -74,6 +84,7 @@ import numpy as np
 from biteask.calibration import CalibrationData
 from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray, IntArray
+from biteask.robot.execution_trials import DetectorFit
 from biteask.rules.base import NotFittedError, RuleTags, TimestepFeatures, Verdicts
 from biteask.rules.expected_cost import (
     COST_RATIO_GRID,
@@ -91,6 +102,52 @@ OPTIONS: tuple[tuple[bool, bool], ...] = (
     (False, True),
     (True, True),
 )
+
+
+def reported(
+    blame: tuple[FloatArray, FloatArray, FloatArray],
+    chances: tuple[FloatArray, FloatArray, FloatArray],
+    asked: tuple[BoolArray, BoolArray],
+    evidence: FloatArray | None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``blame`` (m1, m2, the robot) after the robot's report of the failed bite.
+
+    ``evidence`` is the report's likelihood ratio λ of "m1's label was wrong"
+    against "it was right" (:meth:`~biteask.robot.execution_trials.DetectorFit.likelihood_ratio`;
+    None, or NaN where there is no report: ``blame`` as it is). With (p₁, p₂,
+    s) = ``chances``, m1's prior weight p₁ becomes p₁λ: the bite fails with
+    Z = p₁λ + (1 − p₁)(1 − (1 − p₂)s), and m1 is to blame with p₁λ/Z, m2 with
+    (p₁p₂λ + (1 − p₁)p₂)/Z, the robot with (1 − p₁)(1 − p₂)(1 − s)/Z. Where m2
+    asked, m1 shares with the robot: p₁λ/(p₁λ + (1 − p₁)(1 − s)). Where m1 asked
+    (its label was right, the fork empty), the report says nothing.
+
+    λ = 4, p₁ = 0.1, p₂ = 0.4, s = 0.5: Z = 0.4 + 0.9 · 0.7 = 1.03, so m1 is to
+    blame with 0.3883, m2 with (0.16 + 0.36)/1.03 = 0.5049, the robot with 0.27/1.03.
+
+    >>> no = np.array([False])
+    >>> chances = (np.array([0.1]), np.array([0.4]), np.array([0.5]))
+    >>> old = blamed(*chances[:2], no, no, chances[2])
+    >>> [round(float(b[0]), 4) for b in reported(old, chances, (no, no), np.array([4.0]))]
+    [0.3883, 0.5049, 0.2621]
+    """
+    if evidence is None:
+        return blame
+    p1, p2, s = chances
+    asked1, asked2 = asked
+    known = np.isfinite(evidence) & ~asked1
+    lr = np.where(known, evidence, 1.0)
+    weight = p1 * lr
+    whole = weight + (1.0 - p1) * (1.0 - (1.0 - p2) * s)
+    alone = _share(weight, weight + (1.0 - p1) * (1.0 - s))  # m2 asked: m1 or the robot
+    only2 = asked2 & ~asked1
+    b1 = np.where(only2, alone, weight / whole)
+    b2 = np.where(only2, p2, (weight * p2 + (1.0 - p1) * p2) / whole)
+    robot = np.where(only2, 1.0 - alone, (1.0 - p1) * (1.0 - p2) * (1.0 - s) / whole)
+    return (
+        np.where(known, np.minimum(b1, 1.0), blame[0]),
+        np.where(known, np.minimum(b2, 1.0), blame[1]),
+        np.where(known, robot, blame[2]),
+    )
 
 
 def _model(data: CalibrationData, module: Module, prior_strength: float) -> Model:
@@ -194,6 +251,9 @@ class ExpectedCostBite(ExpectedCost):
     robot_success_: FloatArray | None = None
     #: The mean of those over the actions tried: s before m2 has answered.
     robot_mean_: float = 1.0
+    #: How the robot's food-on-fork detector reads a full and an empty fork, from its
+    #: own calibration (None: no reports there, and the rule reads none).
+    detector_: DetectorFit | None = None
 
     def __init__(
         self,
@@ -201,8 +261,20 @@ class ExpectedCostBite(ExpectedCost):
         persistence: float = 0.8,
         prior_strength: float = 2.0,
         workload_weight: float = 1.0,
+        wrong_item_on_fork: float = 0.5,
     ) -> None:
         super().__init__(cost_ratio, persistence, prior_strength)
+        if isinstance(wrong_item_on_fork, bool) or not isinstance(wrong_item_on_fork, int | float):
+            raise BiteaskInputError(
+                "wrong_item_on_fork", f"must be a number, got {wrong_item_on_fork!r}"
+            )
+        if not 0.0 <= wrong_item_on_fork <= 1.0:
+            raise BiteaskInputError(
+                "wrong_item_on_fork", f"must be a probability in [0, 1], got {wrong_item_on_fork!r}"
+            )
+        #: P(food on the fork | m1's label was wrong): no calibration measures it (the
+        #: robot's own trials are all right bites), so the even guess by default.
+        self.wrong_item_on_fork = float(wrong_item_on_fork)
         if isinstance(workload_weight, bool) or not isinstance(workload_weight, int | float):
             raise BiteaskInputError("workload_weight", f"must be a number, got {workload_weight!r}")
         if not workload_weight >= 0:
@@ -218,13 +290,20 @@ class ExpectedCostBite(ExpectedCost):
         m2_c = np.asarray(calibration.of(M2).outputs.top_confidences, dtype=np.float64)
         self.m2_told_risk_ = float(first_attempt_p(self.models_[1], m2_c).mean())
         self.model_ = self.models_[0] if module_named(module) is M1 else self.models_[1]
-        self.robot_success_, self.robot_mean_ = None, 1.0
+        self.robot_success_, self.robot_mean_, self.detector_ = None, 1.0, None
         if calibration.executions is not None:
+            self.detector_ = calibration.executions.detector()
             rates = calibration.executions.success_rates()
             self.robot_mean_ = float(np.mean(list(rates.values()))) if rates else 1.0
             tokens = calibration.of(M2).outputs.vocabulary.tokens
             self.robot_success_ = np.array([rates.get(t, self.robot_mean_) for t in tokens])
         return self
+
+    def report_evidence(self, reports: FloatArray | None) -> FloatArray | None:
+        """The likelihood ratio of each report for "m1's label was wrong" (None: unread)."""
+        if reports is None or self.detector_ is None:
+            return None
+        return self.detector_.likelihood_ratio(reports, self.wrong_item_on_fork)
 
     def success_of(self, answers: IntArray | None, shape: tuple[int, ...]) -> FloatArray:
         """The robot's success s on a right bite with m2's ``answers`` (ids; None: not
@@ -266,7 +345,13 @@ class ExpectedCostBite(ExpectedCost):
         # k failed attempts all slipped: (1 - s)^k (a wrong answer fails every time).
         k = np.maximum(m1.failures, 1)
         slips_all = 1.0 - (1.0 - success) ** k
-        b1, b2, robot = blamed(p1, p2, asked1, none if asked2 is None else asked2, slips_all)
+        asked2 = none if asked2 is None else asked2
+        b1, b2, robot = reported(
+            blamed(p1, p2, asked1, asked2, slips_all),
+            (p1, p2, slips_all),
+            (asked1, asked2),
+            self.report_evidence(m1.fork_report),
+        )
         retry, keep = m1.failures >= 1, self.persistence
         # Without the answers tried (an older log), every retry is taken to repeat.
         rep1 = retry if m1.repeats_failure is None else retry & m1.repeats_failure
