@@ -36,18 +36,13 @@ import pytest
 
 from biteask.backends.simulated.backend import SimulatedBackend
 from biteask.backends.simulated.profile import load_simulator_profile
-from biteask.calibration import CalibrationData, ModuleCalibration
+from biteask.calibration import CalibrationData, DetectorFit, ExecutionTrials, ModuleCalibration
 from biteask.foods import default_catalog, load_dishes
 from biteask.outputs import Candidate, ModuleOutput, OutputArrays, Vocabulary
 from biteask.protocol.run import ProtocolConfig, SplitView
 from biteask.protocol.runner import ProtocolRun
 from biteask.robot.execution import ExecutionTable
-from biteask.robot.execution_trials import (
-    TRIALS_PER_ACTION,
-    DetectorFit,
-    ExecutionTrials,
-    draw_execution_trials,
-)
+from biteask.robot.execution_trials import TRIALS_PER_ACTION, draw_execution_trials
 from biteask.robot.fork_report import ForkReportModel
 from biteask.rules import ExpectedCostBite, ItemHistory, TimestepFeatures
 from biteask.spec import M1, M2, Split

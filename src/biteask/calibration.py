@@ -9,6 +9,9 @@
   Rules 1a and 1b.
 * :class:`SuccessRateIntervals` — s*, σ*, s+, σ+ and the majority token of a
   batch of N_batch trials, and I_TopSucc, I_SecondTopSucc used by Rule 2.
+* :class:`ExecutionTrials`, :class:`DetectorFit` — the robot's own
+  calibration: right bites carried out and counted, with their food-on-fork
+  reports (drawn by :mod:`biteask.robot.execution_trials`).
 
 Standard deviations are population standard deviations (ddof = 0), for the
 confidences as for the binary successes. A missing second candidate counts
@@ -19,9 +22,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy import stats
 
 from biteask.outputs import (
     NO_TOKEN,
@@ -33,9 +36,6 @@ from biteask.outputs import (
     Vocabulary,
 )
 from biteask.spec import MODULES, Module, module_named
-
-if TYPE_CHECKING:
-    from biteask.robot.execution_trials import ExecutionTrials
 
 #: Slack for the closed-interval tests: confidences have two decimals, and
 #: μ ± σ computed in floating point may land 1e-14 off a decimal boundary.
@@ -325,6 +325,87 @@ def truth_confidence(outputs: OutputArrays, truth: Sequence[str]) -> FloatArray:
     found = np.where(match, np.nan_to_num(outputs.confidences, nan=0.0), 0.0)
     result: FloatArray = found.max(axis=-1) if found.shape[-1] else np.zeros(len(ids))
     return result
+
+
+#: Reports are kept this far inside (0, 1) where a density is read.
+REPORT_EDGE = 1e-6
+
+
+@dataclass(frozen=True)
+class DetectorFit:
+    """How the food-on-fork detector reads a full fork and an empty one: Beta(a, b) each.
+
+    Fitted by the method of moments on the robot's own trials (module doc).
+    ``likelihood_ratio(r, q)`` is how much a report r after a failed bite
+    favours "the first module's label was wrong" over "it was right": a wrong
+    label leaves food on the fork with probability q (the wrong item was
+    picked up), a right one whose bite failed leaves the fork empty, so the
+    ratio is q · f_full(r)/f_empty(r) + (1 − q).
+
+    >>> fit = DetectorFit((8.0, 2.0), (2.0, 8.0))
+    >>> [round(float(fit.likelihood_ratio(np.array([r]), 0.5)[0]), 4) for r in (0.6, 0.5, 0.1)]
+    [6.1953, 1.0, 0.5]
+    """
+
+    full: tuple[float, float]
+    empty: tuple[float, float]
+
+    @classmethod
+    def of(cls, reports: FloatArray, on_fork: BoolArray) -> DetectorFit | None:
+        """The fit on ``reports`` (full where ``on_fork``); None without two distinct of each."""
+        pairs = []
+        for kind in (on_fork, ~on_fork):
+            values = reports[kind & np.isfinite(reports)]
+            if values.size < 2:
+                return None
+            mean, var = float(values.mean()), float(values.var())
+            if not var > 0.0 or not 0.0 < mean < 1.0:
+                return None
+            common = mean * (1.0 - mean) / var - 1.0
+            if not common > 0.0:
+                return None
+            pairs.append((mean * common, (1.0 - mean) * common))
+        return cls(pairs[0], pairs[1])
+
+    def likelihood_ratio(self, reports: FloatArray, wrong_item_on_fork: float) -> FloatArray:
+        """q · f_full(r)/f_empty(r) + (1 − q) per report; 1 where there is none (NaN)."""
+        known = np.isfinite(reports)
+        r = np.clip(np.where(known, reports, 0.5), REPORT_EDGE, 1.0 - REPORT_EDGE)
+        log_ratio = stats.beta.logpdf(r, *self.full) - stats.beta.logpdf(r, *self.empty)
+        ratio = np.exp(np.clip(log_ratio, -700.0, 700.0))
+        q = wrong_item_on_fork
+        out: FloatArray = np.where(known, q * ratio + (1.0 - q), 1.0)
+        return out
+
+
+@dataclass(frozen=True)
+class ExecutionTrials:
+    """Right bites the robot carried out: each one's action and food, and whether it landed."""
+
+    actions: tuple[str, ...]
+    foods: tuple[str, ...]
+    succeeded: BoolArray
+    #: Each trial's food-on-fork report (None: the robot reports none).
+    reports: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if not len(self.actions) == len(self.foods) == self.succeeded.size:
+            raise ValueError("every execution trial needs an action, a food and an outcome")
+        if self.reports is not None and self.reports.shape != self.succeeded.shape:
+            raise ValueError("every execution trial needs its report, or none has one")
+
+    def detector(self) -> DetectorFit | None:
+        """How the detector reads a full and an empty fork, from these trials (or None)."""
+        return None if self.reports is None else DetectorFit.of(self.reports, self.succeeded)
+
+    def success_rates(self) -> dict[str, float]:
+        """Per action tried: (successes + 1) / (trials + 2), the posterior mean (module doc)."""
+        actions = np.array(self.actions, dtype=object)
+        rates: dict[str, float] = {}
+        for action in dict.fromkeys(self.actions):
+            landed = self.succeeded[actions == action]
+            rates[action] = (float(landed.sum()) + 1.0) / (landed.size + 2.0)
+        return rates
 
 
 @dataclass(frozen=True, init=False)

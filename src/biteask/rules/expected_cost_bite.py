@@ -81,10 +81,9 @@ from typing import Self
 
 import numpy as np
 
-from biteask.calibration import CalibrationData
+from biteask.calibration import CalibrationData, DetectorFit
 from biteask.errors import BiteaskInputError
 from biteask.outputs import BoolArray, FloatArray, IntArray
-from biteask.robot.execution_trials import DetectorFit
 from biteask.rules.base import NotFittedError, RuleTags, TimestepFeatures, Verdicts
 from biteask.rules.expected_cost import (
     COST_RATIO_GRID,
