@@ -255,20 +255,23 @@ def test_runs_put_side_by_side_must_share_their_seeds(
     assert "nope" in capsys.readouterr().err
 
 
-def test_the_results_goals_table_is_the_committed_measurement() -> None:
-    # docs/results.md's "On every profile, at issue 18's targets" table, row by row, from
-    # scripts/retry_goals.json (the 200-seed run): best rule, random, oracle, × random.
+def test_the_results_goals_tables_are_the_committed_measurements() -> None:
+    # docs/results.md's tables at the paper's and at the hard targets, row by row, from
+    # scripts/retry_goals.json and retry_goals_hard.json (the 200-seed runs): the best
+    # rule, random, the thinned oracle, × random, × the thinned oracle.
     root = Path(__file__).resolve().parents[1]
-    measured = json.loads((root / "scripts" / "retry_goals.json").read_text(encoding="utf-8"))
     results = (root / "docs" / "results.md").read_text(encoding="utf-8")
-    for profile, scopes in measured["profiles"].items():
-        cells = []
-        for scope in ("m1", "m2", "end_to_end"):
-            rules = scopes[scope]["rules"]
-            best = rules[scopes[scope]["best"]]
-            q = [best["questions"], rules["random"]["questions"], rules["oracle"]["questions"]]
-            cells.append(", ".join(f"{x:.2f}" for x in q) + f" ({best['ratio_random']:.2f}×)")
-        assert f"| {profile} | {' | '.join(cells)} |" in results
+    for name in ("retry_goals.json", "retry_goals_hard.json"):
+        measured = json.loads((root / "scripts" / name).read_text(encoding="utf-8"))
+        for profile, scopes in measured["profiles"].items():
+            cells = []
+            for scope in ("m1", "m2", "end_to_end"):
+                rules = scopes[scope]["rules"]
+                best = rules[scopes[scope]["best"]]
+                q = [best["questions"], rules["random"]["questions"], rules["oracle"]["questions"]]
+                ratios = f"({best['ratio_random']:.2f}×; {best['ratio_oracle']:.2f}×)"
+                cells.append(", ".join(f"{x:.2f}" for x in q) + f" {ratios}")
+            assert f"| {profile} | {' | '.join(cells)} |" in results, (name, profile)
 
 
 def test_targets_are_a_named_set_or_scope_pairs_and_bad_ones_are_refused(
