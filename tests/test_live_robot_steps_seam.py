@@ -167,3 +167,25 @@ def test_the_robot_steps_run_a_stopped_attempt_with_no_session(tmp_path: Path) -
     assert food_asks == [("bite-1/t-1/robot/back/m1", "banana", [])]
     assert noted == [QueryType.LABEL, QueryType.ACTION]
     assert told == ["I got the strawberry."]
+
+
+def test_no_class_of_the_live_session_is_built_of_another_s_halves() -> None:
+    # ModuleDecisions was a mixin of Session that read Session's fields; now it is an
+    # object the session holds. No class in biteask.live subclasses another of biteask.live.
+    trees = {path: ast.parse(path.read_text(encoding="utf-8")) for path in LIVE_MODULES}
+    ours = {
+        node.name
+        for tree in trees.values()
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ClassDef)
+    }
+    inherited = sorted(
+        (path.name, node.name, base.id)
+        for path, tree in trees.items()
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ClassDef)
+        for base in node.bases
+        if isinstance(base, ast.Name) and base.id in ours
+    )
+    assert inherited == [], inherited
+    assert Session.__bases__ == (object,)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -36,18 +36,19 @@ from biteask.spec import M1, M2, Module
 from biteask.workload import PastQuery, WorkloadModel
 
 
+@dataclass(frozen=True)
 class ModuleDecisions:
-    """The session's decisions (a mixin of :class:`~biteask.live.session.Session`)."""
+    """A meal's module decisions: what its log, rules, settings, workload model and memory
+    say of each step. The session holds one and asks it at every step, telling it the
+    meal's clock and questions so far (``now``)."""
 
     log: SessionLog
     rules: Mapping[str, Rule]
     settings: SessionSettings
     workload: WorkloadModel
     memory: LiveMemory | None
-    history: list[PastQuery]
-    clock: int
 
-    def _decide(
+    def decide(
         self,
         number: int,
         timestep: int,
@@ -56,15 +57,18 @@ class ModuleDecisions:
         answers: Sequence[Answer],
         told: tuple[str | None, str | None],
         chain: tuple[tuple[Module, str], ...],
+        now: tuple[int, Sequence[PastQuery]],
     ) -> dict[str, Any]:
         """The rule's decision on this step's outputs (or a remembered answer), and its inputs.
 
-        ``told`` is (what the module is told, the food the bite is believed to be).
+        ``told`` is (what the module is told, the food the bite is believed to be);
+        ``now`` the meal's clock and its questions so far (the workload model reads them).
         """
         upstream, food = told
+        clock, past = now
         rule = self.rules[module.name]
         outputs, picked, plate = self._outputs(number, timestep, bite, module, answers)
-        w = self.workload.predict(module.query_type, self.clock, self.history)
+        w = self.workload.predict(module.query_type, clock, past)
         recalled = None
         if self.memory is not None:
             recalled = self.memory.recall(bite_question(bite, module, upstream)) or meal_recall(
@@ -92,7 +96,7 @@ class ModuleDecisions:
         decision = {
             "bite": number,
             "timestep": timestep,
-            "clock": self.clock,
+            "clock": clock,
             "module": module.name,
             "rule": rule.name,
             "epsilon": _epsilon(rule, quantities),

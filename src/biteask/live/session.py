@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import itertools
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -116,7 +117,7 @@ class _Stopped(Exception):
 
 
 @dataclass
-class Session(ModuleDecisions):
+class Session:
     """One meal with one person: run it (or resume it) with :meth:`run`.
 
     ``rules`` maps a module name to its fitted rule. ``on_decision`` and
@@ -186,6 +187,11 @@ class Session(ModuleDecisions):
         self.log.append("stop", {"reason": reason, "questions": len(self.history)}, key="end")
         await self.front.tell(farewell_words(reason))
         return reason
+
+    @functools.cached_property
+    def decisions(self) -> ModuleDecisions:
+        """The meal's module decisions (its log, rules, settings, workload model, memory)."""
+        return ModuleDecisions(self.log, self.rules, self.settings, self.workload, self.memory)
 
     def _names(self) -> list[str]:
         return [module.name for module in self.modules]
@@ -321,10 +327,13 @@ class Session(ModuleDecisions):
         base = question_id(number, timestep, module.name)
         query = Query(bite.image, module, "simulation", trials, upstream)
         answers = await self._answers(f"{base}/model", query)
+        now = (self.clock, self.history)
         decision = self._logged(
             f"{base}/decision",
             "decision",
-            lambda: self._decide(number, timestep, bite, module, answers, (upstream, food), chain),
+            lambda: self.decisions.decide(
+                number, timestep, bite, module, answers, (upstream, food), chain, now
+            ),
         )
         if self.on_decision is not None:
             self.on_decision(base)
