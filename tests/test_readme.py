@@ -3,8 +3,9 @@
 What it checks: README.md has at most 300 lines; every relative link and image
 in it names a file of the repository (and, with ``#anchor``, a heading of that
 file, spelled as GitHub spells heading anchors); and each row of its short
-results table equals, column by column, the row of the same rule in the
-generated end-to-end table of docs/results.md (which tests/test_rules_numbers.py
+results tables (the default profile and `paper-slips`) equals, column by
+column, the row of the same rule in the generated end-to-end table of
+docs/results.md (which tests/test_rules_numbers.py
 keeps equal to the committed measurement). What it does not check: links to
 other sites, or that the prose is right.
 """
@@ -13,6 +14,8 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -97,11 +100,20 @@ def test_a_broken_link_is_found(tmp_path: Path) -> None:
     ]
 
 
-def test_the_short_results_table_quotes_the_generated_one() -> None:
-    header, rows = _table_after(README.read_text(encoding="utf-8"), "## Results, in short")
+@pytest.mark.parametrize(
+    ("readme_marker", "results_marker"),
+    [
+        ("## Results, in short", "**end to end**"),
+        ("On `paper-slips`", "**end to end, paper-slips**"),
+    ],
+)
+def test_the_short_results_tables_quote_the_generated_ones(
+    readme_marker: str, results_marker: str
+) -> None:
+    header, rows = _table_after(README.read_text(encoding="utf-8"), readme_marker)
     results = RESULTS.read_text(encoding="utf-8")
     block = results[results.index("<!-- rules-numbers:begin -->") :]
-    full_header, full_rows = _table_after(block, "**end to end**")
+    full_header, full_rows = _table_after(block, results_marker)
     by_rule = {row[0]: dict(zip(full_header, row, strict=True)) for row in full_rows}
     assert header[0] == "Rule" and set(header) <= set(full_header), header
     assert 3 <= len(rows) <= 8, "a few rows"
