@@ -225,6 +225,16 @@ def above_random(rows: dict[str, Any], rule: str) -> bool:
     return margin is None or margin[0] > -TIE
 
 
+def margin_line(rows: dict[str, Any]) -> str:
+    """Every biteask rule's smallest SR margin over random's curve, and at which knob."""
+    said = []
+    for rule in rows:
+        margin = None if rule in NOT_CANDIDATES else frontier_margin(rows, rule)
+        if margin is not None:
+            said.append(f"{rule} {margin[0]:+.3f} (knob {margin[1]})")
+    return "\nFrontier above random's, smallest margin: " + ("; ".join(said) or "-")
+
+
 def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
@@ -273,6 +283,7 @@ def scope_report(
             f"| {_ratio(r['mean'], oracle)} | {_paired(mine.get('random'))} "
             f"| {_paired(mine.get('oracle'))} |"
         )
+    lines.append(margin_line(rows))
     best = best_rule(rows)
     if best is None:
         return lines, [f"FAIL {profile} {scope}: no biteask rule reaches SR {target:.2f}"]
