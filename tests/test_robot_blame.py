@@ -220,3 +220,23 @@ def test_the_detector_is_learned_from_the_robot_s_own_trials() -> None:
     # Too few of a kind (every bite lands): no fit rather than a made-up one.
     landed = ExecutionTable({"skewer": 1.0, "scoop": 1.0, "twirl": 1.0}, report=ForkReportModel())
     assert draw_execution_trials(landed, catalog, seed=3).detector() is None
+
+
+def test_a_live_session_on_a_slipping_profile_calibrates_its_robot_as_a_run_does() -> None:
+    from biteask.live.session_setup import fit_rules
+
+    catalog = default_catalog()
+    dishes = load_dishes(catalog)
+    for profile, calibrated in (("paper", False), ("paper-slips", True)):
+        backend = SimulatedBackend(catalog, load_simulator_profile(catalog, profile), seed=5)
+        fitted = fit_rules({"m1": ExpectedCostBite()}, backend, dishes, catalog, seed=5)
+        rule = fitted["m1"]
+        assert isinstance(rule, ExpectedCostBite)
+        assert (rule.robot_success_ is not None) is calibrated
+        if calibrated:  # the same trials as the offline run of that profile and seed
+            table = load_simulator_profile(catalog, profile).execution
+            assert table is not None
+            rates = draw_execution_trials(table, catalog, 5).success_rates()
+            assert rule.robot_success_ is not None
+            assert sorted(rule.robot_success_.tolist()) == sorted(rates.values())
+            assert rule.detector_ is not None  # paper-slips' trials keep their reports

@@ -57,6 +57,7 @@ from biteask.protocol.calibrate import build_calibration
 from biteask.protocol.chunks import module_calibration
 from biteask.protocol.collection import pipeline_vocabularies
 from biteask.robot.execution import execution_of
+from biteask.robot.execution_trials import draw_execution_trials
 from biteask.robot.registry import build_robot
 from biteask.rules import Rule, build_rule, resolve_rule
 from biteask.rules.base import tags_of
@@ -153,6 +154,11 @@ def fit_rules(
         modules=modules,
         vocabularies=pipeline_vocabularies(modules, catalog, labels, actions),
     )
+    table = execution_of(backend)
+    if table is not None:
+        # The robot's own calibration, as an offline run of the same profile and seed
+        # makes it (robot/execution_trials.py): a bite rule blames the robot too.
+        data = data.with_executions(draw_execution_trials(table, catalog, seed))
     named = {module.name: module for module in modules}
     of = module_of or {}
     return {
