@@ -194,14 +194,15 @@ def test_a_robot_made_after_a_crash_cancels_every_goal_the_dead_one_left(
     finally:
         fresh.close()
     assert server.active("AcquireFood") == []
-    # Every goal of each action, by the ROS 2 action's own cancel service (the new link's
-    # first messages), then rosapi's list of servers; each cancel's reply says what to wait for.
+    # Every goal of each action, by the ROS 2 action's own cancel service, and rosapi's list
+    # of servers; each cancel's reply says what to wait for. The cancels go out in the
+    # actions' order. roslibpy sends from its reactor thread (callFromThread), so where the
+    # rosapi read falls among them is not fixed (under load it has come first); it is a
+    # read, and no goal goes out before the cancels (the safety tests hold that).
     services = [call["service"] for call in server.ops("call_service")]
-    assert services == [
-        "AcquireFood/_action/cancel_goal",
-        "SegmentAllItems/_action/cancel_goal",
-        "/rosapi/action_servers",
-    ]
+    cancels = ["AcquireFood/_action/cancel_goal", "SegmentAllItems/_action/cancel_goal"]
+    assert sorted(services) == sorted([*cancels, "/rosapi/action_servers"])
+    assert [s for s in services if s in cancels] == cancels
     topics = [sub["topic"] for sub in server.ops("subscribe")]
     assert topics[:1] == ["AcquireFood/_action/status"]  # the cancelled goal's end is heard
 
