@@ -64,16 +64,12 @@ class ModuleDecisions:
         ``told`` is (what the module is told, the food the bite is believed to be);
         ``now`` the meal's clock and its questions so far (the workload model reads them).
         """
-        upstream, food = told
+        food = told[1]
         clock, past = now
         rule = self.rules[module.name]
         outputs, picked, plate = self._outputs(number, timestep, bite, module, answers)
         w = self.workload.predict(module.query_type, clock, past)
-        recalled = None
-        if self.memory is not None:
-            recalled = self.memory.recall(bite_question(bite, module, upstream)) or meal_recall(
-                self.log, number, timestep, module, food
-            )
+        recalled = self._recalled(number, timestep, bite, module, told)
         answer: str | None
         quantities: dict[str, float | None]
         if recalled is not None:
@@ -111,6 +107,22 @@ class ModuleDecisions:
         if recalled is not None:
             decision["remembered"] = True
         return decision
+
+    def _recalled(
+        self,
+        number: int,
+        timestep: int,
+        bite: Bite,
+        module: Module,
+        told: tuple[str | None, str | None],
+    ) -> str | None:
+        """With memory, the person's earlier answer to this question (or about this food)."""
+        if self.memory is None:
+            return None
+        upstream, food = told
+        return self.memory.recall(bite_question(bite, module, upstream)) or meal_recall(
+            self.log, number, timestep, module, food
+        )
 
     def _within_budget(self, decision: Decision) -> Decision:
         """``decision`` within the meal's question budget (``--question-budget``): once the
