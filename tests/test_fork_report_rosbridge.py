@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -50,8 +51,18 @@ def attempt(server: RosbridgeLoopback) -> AcquisitionOutcome:
         robot.close()
 
 
-def toggles(server: RosbridgeLoopback) -> list[bool]:
-    return [c["args"]["data"] for c in server.ops("call_service") if c["service"] == FORK_TOGGLE]
+def toggles(server: RosbridgeLoopback, expected: int = 0, wait_s: float = 10.0) -> list[bool]:
+    """The toggle calls the server got, waiting up to ``wait_s`` for ``expected`` of them.
+
+    The robot turns detection off without awaiting the reply (fork_topic.py), so that
+    call may reach the server after the acquisition has returned, later under load.
+    """
+    deadline = time.monotonic() + wait_s
+    while True:
+        calls = [c for c in server.ops("call_service") if c["service"] == FORK_TOGGLE]
+        if len(calls) >= expected or time.monotonic() > deadline:
+            return [c["args"]["data"] for c in calls]
+        time.sleep(0.02)
 
 
 def test_the_shipped_mapping_names_ada_feedings_detector() -> None:
@@ -76,7 +87,7 @@ def test_the_report_after_an_acquisition_is_the_detectors_probability(
     # Subscribed with the message type; detection turned on after the result, off after.
     (subscribe,) = [s for s in server.ops("subscribe") if s["topic"] == FORK_TOPIC]
     assert subscribe["type"] == "ada_feeding_msgs/msg/FoodOnForkDetection"
-    assert toggles(server) == [True, False]
+    assert toggles(server, expected=2) == [True, False]
     services = [c["service"] for c in server.ops("call_service")]
     assert services.index(REPORT_SERVICE) < services.index(FORK_TOGGLE)
     assert server.fork_published  # published only while on
