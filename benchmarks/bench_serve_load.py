@@ -16,8 +16,9 @@ time. Run:
 (``--stop-share 0.2``: the share of the rounds in motion in which a client presses STOP,
 for more STOP figures: the STOP POST's round trip p50/p95/max, which answers once the
 cancel is sent; the server's own time from reading the press to the cancel sent, from
-the logs' ``cancel_ms``; and the clients' own event-loop lag, which every round trip
-they time includes)
+the logs' ``cancel_ms``; the click to the robot's cancel, from the client's send to the
+logs' ``cancel_at``, both by this machine's wall clock; and the clients' own event-loop
+lag, which every round trip they time includes)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
 answers, restarting it on the same folder each time).
 """
@@ -68,6 +69,25 @@ def cancel_ms(folder: Path) -> list[float]:
     return found
 
 
+def click_to_cancel(folder: Path, runs: list[MealRun]) -> list[float]:
+    """Ms from each STOP's click (the client's send) to the robot's cancel (``cancel_at``).
+
+    Both are ``time.time()`` on this machine. A client's STOPs are answered
+    one at a time and logged in order, so its n-th click is its log's n-th
+    ``stop_pressed``; a session whose counts differ (a STOP sent as the server
+    died) is left out rather than paired wrongly.
+    """
+    found = []
+    for run in runs:
+        with SessionLog.open(folder / f"{run.sid}.db") as log:
+            stops = [e.data for e in log.events("stop_pressed")]
+        if len(stops) != len(run.stop_sent) or not all("cancel_at" in d for d in stops):
+            continue
+        pairs = zip(stops, run.stop_sent, strict=True)
+        found += [(data["cancel_at"] - sent) * 1000 for data, sent in pairs]
+    return found
+
+
 async def with_lag(meals: Awaitable[list[MealRun]]) -> tuple[list[MealRun], list[float]]:
     """The meals, and the clients' own event-loop lag meanwhile (ms late on a 10 ms sleep).
 
@@ -92,7 +112,11 @@ async def with_lag(meals: Awaitable[list[MealRun]]) -> tuple[list[MealRun], list
 
 
 def report(
-    runs: list[MealRun], found: Audit, wall: float, cancels: list[float], lag: list[float]
+    runs: list[MealRun],
+    found: Audit,
+    wall: float,
+    cancels: tuple[list[float], list[float]],
+    lag: list[float],
 ) -> None:
     """Print the figures of one load run."""
     refused = sum(len(run.refused) for run in runs)
@@ -112,7 +136,8 @@ def report(
     print("  " + _latency("answer -> next question", [p for run in runs for p in run.next_ms]))
     print("STOP latency, ms (POST round trip, the cancel sent before it answers):")
     print("  " + _latency("STOP POST round trip", [p for run in runs for p in run.stop_ms]))
-    print("  " + _latency("press read -> cancel sent", cancels))
+    print("  " + _latency("press read -> cancel sent", cancels[0]))
+    print("  " + _latency("click -> robot's cancel", cancels[1]))
     print("  " + _latency("clients' own loop lag", lag))
     print(f"wall time                    {wall:.1f} s")
     print(f"log events (one commit each) {found.events} ({found.events / wall:.0f}/s)")
@@ -170,7 +195,7 @@ def main() -> int:
         finally:
             server.stop()
         found = audit(folder, runs)
-        cancels = cancel_ms(folder)
+        cancels = (cancel_ms(folder), click_to_cancel(folder, runs))
     report(runs, found, wall, cancels, lag)
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
     return 1 if problems or found.stops_unlogged else 0

@@ -82,6 +82,8 @@ class MealRun:
     stops: int = 0
     #: Milliseconds of each accepted STOP's POST round trip.
     stop_ms: list[float] = field(default_factory=list)
+    #: time.time() just before each accepted STOP was sent (its click), in order.
+    stop_sent: list[float] = field(default_factory=list)
     #: Answers refused because they came within the guard window after a STOP (423).
     held: int = 0
     #: Answers and STOPs sent when the server went away: applied or not, no one can say.
@@ -202,6 +204,7 @@ class MealClient:
         return response.status_code
 
     async def _stop(self) -> None:
+        clicked = time.time()  # the wall clock: the server's cancel_at is on the same one
         started = time.perf_counter()
         try:
             response = await self.client.post(
@@ -212,6 +215,7 @@ class MealClient:
             raise
         assert response.status_code == 200, f"{self.sid}: stop → {response.status_code}"
         self.run.stop_ms.append((time.perf_counter() - started) * 1000)
+        self.run.stop_sent.append(clicked)
         self.run.stops += 1
 
     async def meal(self, limits: Limits) -> MealRun:

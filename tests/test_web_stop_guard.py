@@ -129,7 +129,7 @@ def test_stop_answers_once_the_cancel_is_out_and_logs_the_press_after(
             return log.events("stop_pressed")
 
     (press,) = _until(logged)
-    assert set(press.data) == {"screen", "cancel_ms"}
+    assert set(press.data) == {"screen", "cancel_ms", "cancel_at"}
 
 
 def test_a_stop_with_a_bad_token_starts_no_window(server: ServeProcess) -> None:

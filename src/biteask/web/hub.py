@@ -296,6 +296,9 @@ class SessionHub:
             raise
         # How long the cancel took to go out once the press was read (the log's own figure).
         press["cancel_ms"] = round((time.perf_counter() - pressed) * 1000, 3)
+        # When the robot had it, by the wall clock a client on this machine shares: the
+        # click-to-cancel figure (the simulated robot's cancel is this call itself).
+        press["cancel_at"] = time.time()
         return press
 
     async def log_stop(self, sid: str, press: dict[str, Any]) -> None:
