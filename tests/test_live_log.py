@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import json
 import sqlite3
@@ -112,7 +113,59 @@ def test_the_file_is_wal_and_its_tables_are_the_documented_ones(log: SessionLog)
 
 def test_the_connection_is_durable_on_every_commit(log: SessionLog) -> None:
     # synchronous=FULL (2): each commit fsyncs the WAL, so an event survives a power cut.
-    assert log._connection().execute("PRAGMA synchronous").fetchone()[0] == 2
+    # The commits are the commit thread's, on its own connection: that one is asked.
+    asked = log._commits.submit(lambda db: db.execute("PRAGMA synchronous").fetchone()[0])
+    assert asked.result(timeout=10) == 2
+
+
+def test_commits_are_made_on_a_thread_of_their_own_and_awaited(log: SessionLog) -> None:
+    async def meal() -> tuple[Event, Event]:
+        first = await log.append_async("answer", {"choice": 1}, key="q1")
+        again = await log.append_async("answer", {"choice": 2}, key="q1")
+        return first, again
+
+    committer = log._commits.submit(lambda db: threading.get_ident()).result(timeout=10)
+    assert committer != threading.get_ident()
+    first, again = asyncio.run(meal())
+    assert first.seq == 1 and again == first and log.events() == [first]
+
+
+def test_an_append_handed_over_comes_before_the_next_and_its_failure_is_the_nexts(
+    log: SessionLog,
+) -> None:
+    # The robot's "goal sent" is handed over without waiting: it is in the log before
+    # whatever is appended after it, and a commit of it that fails is never silent.
+    log.append("robot_command", {"food": "kiwi"}, key="bite-1/t-1/robot")
+    sent = log.append_later("robot_sent", {}, key="bite-1/t-1/robot/sent")
+    outcome = log.append("robot_outcome", {"code": 4}, key="bite-1/t-1/robot/robot")
+    assert sent.result(timeout=10).seq == 2 and outcome.seq == 3
+    # The same key for another kind: that commit fails, and so does every later one.
+    failed = log.append_later("robot_sent", {}, key="bite-1/t-1/robot")
+    with pytest.raises(BiteaskInputError, match=r"already names event 1"):
+        failed.result(timeout=10)
+    with pytest.raises(
+        BiteaskInputError,
+        match=r"cannot write the outcome event: an earlier robot_sent event was not written",
+    ):
+        log.append("outcome", {"succeeded": True})
+    assert [e.kind for e in log.events()] == ["robot_command", "robot_sent", "robot_outcome"]
+
+
+def test_a_bad_event_is_refused_at_once_not_by_the_commit_thread(log: SessionLog) -> None:
+    with pytest.raises(BiteaskInputError, match=r"event kind"):
+        log.append_later("", {})
+    with pytest.raises(BiteaskInputError, match=r"event data"):
+        asyncio.run(log.append_async("image", {"size": float("nan")}))
+    assert log.events() == []
+
+
+def test_closing_writes_every_append_handed_over_first(tmp_path: Path) -> None:
+    log = SessionLog.create(tmp_path / "meal.db", META)
+    handed = [log.append_later("step", {"n": n}) for n in range(20)]
+    log.close()
+    assert all(future.done() for future in handed)
+    with SessionLog.open(tmp_path / "meal.db") as again:
+        assert [e.data["n"] for e in again.events()] == list(range(20))
 
 
 def test_a_closed_log_says_so(log: SessionLog) -> None:

@@ -20,12 +20,22 @@ data``). ``seq`` counts 1, 2, 3, … in append order: events are never deleted
 and a failed append rolls back, so there are no gaps. ``PRAGMA user_version``
 is the version of this layout (:data:`LOG_FILE`, see :mod:`biteask.io.sqlite_store`).
 
-Threading: a :class:`SessionLog` belongs to the thread that opened it
-(sqlite3's ``check_same_thread``); an asyncio engine opens it and appends from
-its event-loop thread. An append blocks for one commit (a few milliseconds,
-one ``fsync``) on purpose: the next step must not start before it is durable.
-One process writes a session at a time; others may read it (WAL readers do
-not block the writer).
+Threading: a :class:`SessionLog` belongs to the thread that opened it (an
+asyncio engine's event loop): only that thread appends and reads. Its commits
+are made on a thread of its own (:mod:`biteask.live.log_commits`), which
+holds the log's one writing connection, so one meal's ``fsync`` never holds
+the loop that serves every other meal and every STOP. The caller still waits
+for its commit, on purpose: the next step must not start before its event is
+durable. An engine awaits :meth:`SessionLog.append_async` (the loop
+runs meanwhile); :meth:`SessionLog.append` blocks its thread for the commit
+(a terminal session, a script; on a loop it holds the loop, as before);
+:meth:`SessionLog.append_later` hands one over without waiting (the robot's
+"goal sent", which the robot calls synchronously): its commit comes before
+any append handed over after it, and if it fails, every later one fails
+saying so, so its loss surfaces at the meal's next step. Reads use the
+opener's connection: a commit in progress does not block them (WAL) and they
+see every commit acknowledged. One process writes a session at a time;
+others may read it.
 
 >>> import tempfile
 >>> from pathlib import Path
@@ -44,6 +54,7 @@ not block the writer).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -51,12 +62,14 @@ import sqlite3
 import tempfile
 import threading
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from biteask.errors import BiteaskInputError
 from biteask.io.sqlite_store import Schema, migrate, refuse_newer
+from biteask.live.log_commits import Committer
 from biteask.live.log_json import check_json_object
 
 LOG_SCHEMA = "biteask.session-log/1"
@@ -116,12 +129,20 @@ class SessionLog:
     existing one); it is a context manager that closes the file.
     """
 
-    def __init__(self, path: Path, db: sqlite3.Connection, meta: dict[str, Any]) -> None:
-        """Wrap an open, checked connection; use :meth:`create` or :meth:`open` instead."""
+    def __init__(
+        self, path: Path, db: sqlite3.Connection, writer: sqlite3.Connection, meta: dict[str, Any]
+    ) -> None:
+        """Wrap open, checked connections; use :meth:`create` or :meth:`open` instead.
+
+        ``db`` is for reading, on this thread; ``writer`` goes to the log's commit thread.
+        """
         self.path = path
         self._db: sqlite3.Connection | None = db
+        self._commits = Committer(writer, f"log {path.name}")
         self._meta_text = _dumps(meta)
         self._thread = threading.get_ident()
+        #: A commit handed over without waiting that failed (read and set on the commit thread).
+        self._lost: str | None = None
 
     @classmethod
     def create(cls, path: Path, meta: dict[str, Any]) -> SessionLog:
@@ -181,21 +202,32 @@ class SessionLog:
             )
         except sqlite3.Error as exc:
             raise BiteaskInputError(str(path), f"cannot open as a session log ({exc})") from None
+        writer: sqlite3.Connection | None = None
         try:
             # A log of a newer biteask is said so, not called damaged for its new columns.
             refuse_newer(db, str(path), str(path), LOG_FILE)
             meta = _check_log(path, db)
             _set_pragmas(db)
             migrate(db, str(path), str(path), LOG_FILE)
-        except BiteaskInputError:
+            # The commit thread's own connection (no other thread uses it; see the docstring).
+            writer = sqlite3.connect(
+                f"{path.resolve().as_uri()}?mode=rw",
+                uri=True,
+                timeout=10.0,
+                isolation_level=None,
+                check_same_thread=False,
+            )
+            _set_pragmas(writer)
+        except (BiteaskInputError, sqlite3.Error) as exc:
             db.close()
-            raise
-        except sqlite3.Error as exc:
-            db.close()
+            if writer is not None:
+                writer.close()
+            if isinstance(exc, BiteaskInputError):
+                raise
             raise BiteaskInputError(
                 str(path), f"is not a usable session log ({LOG_SCHEMA}): {exc}"
             ) from None
-        return cls(path, db, meta)
+        return cls(path, db, writer, meta)
 
     @property
     def meta(self) -> dict[str, Any]:
@@ -213,8 +245,37 @@ class SessionLog:
         :class:`BiteaskInputError` when ``kind`` is empty, ``key`` is an
         empty string, or ``data`` is not a JSON object (naming the field
         that is not JSON: ``data.quantities.g``).
+
+        It blocks this thread until the commit is on disk: on an event loop,
+        await :meth:`append_async` instead, which frees the loop meanwhile.
         """
-        db = self._connection()
+        return self._submit(kind, data, key, waited=True).result()
+
+    async def append_async(self, kind: str, data: dict[str, Any], key: str | None = None) -> Event:
+        """:meth:`append`, awaited: it returns once the event is durable, and the loop runs on.
+
+        The commit is the log's commit thread's; a bad event is refused at
+        once, a failed commit raises here, as from :meth:`append`.
+        """
+        return await asyncio.wrap_future(self._submit(kind, data, key, waited=True))
+
+    def append_later(
+        self, kind: str, data: dict[str, Any], key: str | None = None
+    ) -> Future[Event]:
+        """Hand one event to the commit thread without waiting; the future of its commit.
+
+        For a caller that cannot wait (a synchronous callback on the event
+        loop). Every append handed over after it is committed after it; if
+        its commit fails, each of them fails too, naming it, so the loss is
+        never silent. A bad event is refused at once, as by :meth:`append`.
+        """
+        return self._submit(kind, data, key, waited=False)
+
+    def _submit(
+        self, kind: str, data: dict[str, Any], key: str | None, waited: bool
+    ) -> Future[Event]:
+        """Check the event here (errors at once), commit it on the commit thread."""
+        self._connection()
         if not isinstance(kind, str) or not kind:
             raise BiteaskInputError(
                 f"{self.path}: event kind", f"must be a non-empty string, not {kind!r}"
@@ -225,6 +286,23 @@ class SessionLog:
             )
         check_json_object(data, f"{self.path}: {kind} event data")
         text = _dumps(data)
+
+        def work(db: sqlite3.Connection) -> Event:
+            if self._lost is not None:
+                raise BiteaskInputError(
+                    str(self.path), f"cannot write the {kind} event: {self._lost}"
+                )
+            try:
+                return self._commit(db, kind, text, key)
+            except BaseException as exc:
+                if not waited:  # nobody waits for this one: the next append says it
+                    self._lost = f"an earlier {kind} event was not written ({exc})"
+                raise
+
+        return self._commits.submit(work)
+
+    def _commit(self, db: sqlite3.Connection, kind: str, text: str, key: str | None) -> Event:
+        """Write one checked event (on the commit thread): the event, or the one its key names."""
         try:
             # IMMEDIATE takes the write lock first, so the key lookup and the
             # insert see the same log even if another process writes too.
@@ -289,8 +367,9 @@ class SessionLog:
         return None if row is None else _event(row)
 
     def close(self) -> None:
-        """Close the file; closing twice is harmless."""
+        """Close the file, once every append handed over is written; closing twice is harmless."""
         if self._db is not None:
+            self._commits.close()
             self._db.close()
             self._db = None
 
