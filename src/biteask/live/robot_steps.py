@@ -155,7 +155,7 @@ class RobotSteps:
                 # Sent, its report lost: the robot's word if it has one, else the person's.
                 outcome = recalled(self.robot, food, action, key)
                 if outcome is not None:
-                    self._log_outcome(key, outcome)
+                    await self._log_outcome(key, outcome)
                 return outcome
             if how == "refused":
                 # Refused: nothing moved, no attempt. Its question again (a logged answer
@@ -165,7 +165,9 @@ class RobotSteps:
                 await self._ask_after_refusal(key, tried, str(error.data["error"]))
             else:
                 # Logged but never sent: no attempt happened. Marked so, and sent now.
-                self.log.append("robot_not_sent", {"command": key}, key=f"{key}/not-sent")
+                await self.log.append_async(
+                    "robot_not_sent", {"command": key}, key=f"{key}/not-sent"
+                )
             first = tried + 1
         else:
             command: dict[str, Any] = {
@@ -176,12 +178,12 @@ class RobotSteps:
             }
             if extras:
                 command["extras"] = dict(extras)
-            self.log.append("robot_command", command, key=key)
+            await self.log.append_async("robot_command", command, key=key)
         outcome = await self._acquire(key, food, action, first)
-        self._log_outcome(key, outcome)
+        await self._log_outcome(key, outcome)
         return outcome
 
-    def _log_outcome(self, key: str, outcome: AcquisitionOutcome) -> None:
+    async def _log_outcome(self, key: str, outcome: AcquisitionOutcome) -> None:
         data: dict[str, Any] = {
             "status": outcome.status.name,
             "code": int(outcome.status),
@@ -190,13 +192,13 @@ class RobotSteps:
         }
         if outcome.food_on_fork is not None:  # only a robot that reports: old logs keep their bytes
             data["food_on_fork"] = outcome.food_on_fork
-        self.log.append("robot_outcome", data, key=f"{key}/robot")
+        await self.log.append_async("robot_outcome", data, key=f"{key}/robot")
 
     async def _settle_after_crash(self, key: str, food: str, action: str) -> None:
         """Cancel every goal until the robot reports none, before anything is asked or sent."""
         # Every resumed process settles again: the one before may have sent the command anew.
         looks = await self._settled(f"{key}/resumed", key, food, action, tell=None)
-        self.log.append("robot_settled", {"command": key, "looks": looks})
+        await self.log.append_async("robot_settled", {"command": key, "looks": looks})
 
     async def _settled(
         self,
@@ -220,7 +222,7 @@ class RobotSteps:
                     gone = exc
             where = f"{qid}/unreachable-{look}"
             data = {"command": key, "error": str(gone)}
-            self.log.append("robot_unreachable", data, key=f"{where}/gone")
+            await self.log.append_async("robot_unreachable", data, key=f"{where}/gone")
             await self.ask(unreachable_question(where))
             gone = None
         raise AssertionError("unreachable")
@@ -260,7 +262,7 @@ class RobotSteps:
         else:
             assert outcome is not None
             got = outcome.succeeded
-        self.log.append(
+        await self.log.append_async(
             "outcome",
             {
                 "bite": number,
@@ -294,14 +296,14 @@ class RobotSteps:
                 return await self.robot.acquire(food, action, attempt=Attempt(key, sent, plate))
             except RobotRefused as exc:
                 # No attempt: nothing moved. Said as the robot said it; sent again on "Try again".
-                self.log.append(
+                await self.log.append_async(
                     "robot_refused", {"error": str(exc)}, key=f"{key}/refused-{attempt}"
                 )
                 await self._ask_after_refusal(key, attempt, str(exc))
                 continue
             except RobotDisconnected as exc:
                 where = f"{key}/error-{attempt}"
-                self.log.append("error", {"error": str(exc)}, key=where)
+                await self.log.append_async("error", {"error": str(exc)}, key=where)
                 gone = exc if isinstance(exc, RobotUnreachable) else None
                 if gone is not None or sent.done or await _maybe_busy(self.robot):
                     await self._settled(where, key, food, action, gone)
@@ -366,7 +368,15 @@ def last_try(log: SessionLog, key: str) -> tuple[int, str]:
 
 
 class _SentMark:
-    """A try's ``sent``: logs ``robot_sent`` once, when the robot says the goal went out."""
+    """A try's ``sent``: logs ``robot_sent`` once, when the robot says the goal went out.
+
+    The robot calls it synchronously, on the event loop, so it hands the event
+    to the log's commit thread without waiting (``append_later``): the commit
+    comes before the try's next event (its outcome, a refusal, an error),
+    and if it fails that next event fails saying so. A crash before it is on
+    disk is a crash just before it was marked, as it always could be: the
+    resumed session settles the robot first, then sends the command again.
+    """
 
     def __init__(self, log: SessionLog, key: str, attempt: int = 1) -> None:
         self.log, self.key, self.attempt, self.done = log, key, attempt, False
@@ -375,7 +385,7 @@ class _SentMark:
         if not self.done:
             self.done = True
             mark = sent_key(self.key, self.attempt)
-            self.log.append("robot_sent", {"command": self.key}, key=mark)
+            self.log.append_later("robot_sent", {"command": self.key}, key=mark)
 
 
 async def _maybe_busy(robot: Robot) -> bool:

@@ -162,7 +162,7 @@ class Session:
                     unreachable()
             await self.front.tell(f"This meal has already ended ({ended.data['reason']}).")
             return str(ended.data["reason"])
-        self.log.append(
+        await self.log.append_async(
             "start",
             {
                 "backend": self.backend.name,
@@ -184,7 +184,9 @@ class Session:
         except _Stopped as stop:
             reason = stop.control.value
             await self._cancel_robot()
-        self.log.append("stop", {"reason": reason, "questions": len(self.history)}, key="end")
+        await self.log.append_async(
+            "stop", {"reason": reason, "questions": len(self.history)}, key="end"
+        )
         await self.front.tell(farewell_words(reason))
         return reason
 
@@ -225,7 +227,7 @@ class Session:
 
     async def _bite(self, number: int, bite: Bite) -> None:
         image = bite.image
-        self.log.append(
+        await self.log.append_async(
             "image",
             {
                 "bite": number,
@@ -257,11 +259,11 @@ class Session:
             except _Stopped as stop:
                 if stop.control is not Control.SKIP:
                     raise
-                self.log.append("skip", {"bite": number}, key=f"bite-{number}/skip")
+                await self.log.append_async("skip", {"bite": number}, key=f"bite-{number}/skip")
                 food = last_food(self.log, number)
                 await self.front.tell(skip_words(food, where(self.log, number)))
                 return
-        self.log.append("give_up", {"bite": number}, key=f"bite-{number}/give-up")
+        await self.log.append_async("give_up", {"bite": number}, key=f"bite-{number}/give-up")
         food, tries = last_food(self.log, number), self.settings.max_timesteps
         await self.front.tell(gave_up_words(food, where(self.log, number), tries))
         if not last_bite and self.settings.confirm_next:
@@ -328,7 +330,7 @@ class Session:
         query = Query(bite.image, module, "simulation", trials, upstream)
         answers = await self._answers(f"{base}/model", query)
         now = (self.clock, self.history)
-        decision = self._logged(
+        decision = await self._logged(
             f"{base}/decision",
             "decision",
             lambda: self.decisions.decide(
@@ -351,10 +353,10 @@ class Session:
                 base, module, self.catalog, upstream or "", food or "", guess
             )
             value = (await self._ask(because(question, reason))).value
-        self._remember(base, bite, module, upstream, value)
+        await self._remember(base, bite, module, upstream, value)
         return value
 
-    def _remember(
+    async def _remember(
         self, base: str, bite: Bite, module: Module, upstream: str | None, answer: str
     ) -> None:
         """With memory, the person's answer as a ``remember`` event, and in the memory."""
@@ -363,7 +365,7 @@ class Session:
         question = bite_question(bite, module, upstream)
         key = f"{base}/remember"
         # A resumed walk finds the event again: the memory grows as it first did.
-        event = self.log.find(key) or self.log.append(
+        event = self.log.find(key) or await self.log.append_async(
             "remember", {**question.as_dict(), "answer": answer}, key=key
         )
         self.memory.note(event.data, event.at)
@@ -428,7 +430,7 @@ class Session:
                     f"{type(exc).__name__}: {exc}",
                     "I cannot reach the model.",
                 )
-        self.log.append(
+        await self.log.append_async(
             "model",
             {
                 "module": query.module.name,
@@ -442,7 +444,7 @@ class Session:
 
     async def _trouble(self, key: str, error: str, words: str) -> None:
         """Log a failure, tell the person, and wait until they say try again (or stop)."""
-        self.log.append("error", {"error": error}, key=key)
+        await self.log.append_async("error", {"error": error}, key=key)
         await self._ask(retry_question(f"{key}/retry", words))
 
     # ----------------------------------------------------- the person ---
@@ -455,11 +457,11 @@ class Session:
                 answered.data["value"], answered.data["latency_s"], answered.data["modality"]
             )
         else:
-            self.log.append("question", question.as_dict(), key=question.id)
+            await self.log.append_async("question", question.as_dict(), key=question.id)
             if self.on_question is not None:
                 self.on_question(question.id)
             reply = await self.front.ask(question)
-            self.log.append(
+            await self.log.append_async(
                 "answer",
                 {
                     "question": question.id,
@@ -474,8 +476,10 @@ class Session:
             raise _Stopped(reply.control)
         return reply
 
-    def _logged(self, key: str, kind: str, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    async def _logged(
+        self, key: str, kind: str, compute: Callable[[], dict[str, Any]]
+    ) -> dict[str, Any]:
         found = self.log.find(key)
         if found is not None:
             return dict(found.data)
-        return dict(self.log.append(kind, compute(), key=key).data)
+        return dict((await self.log.append_async(kind, compute(), key=key)).data)

@@ -108,7 +108,10 @@ def _log_late_cancel(live: LiveSession, press: dict[str, Any], done: asyncio.Fut
     if done.cancelled() or done.exception() is None:
         return
     with contextlib.suppress(Exception):  # the log may be closed by now (the meal ended)
-        live.engine.log.append("stop_pressed", {**press, "cancel_failed": repr(done.exception())})
+        # A callback cannot wait: handed over, and a failed commit fails the meal's next append.
+        live.engine.log.append_later(
+            "stop_pressed", {**press, "cancel_failed": repr(done.exception())}
+        )
 
 
 @dataclass
@@ -249,12 +252,15 @@ class SessionHub:
             live.reason = await live.engine.run()
             live.front.ended(live.front.screen.message or "The meal has ended.")
         except BiteaskInputError as exc:
-            live.engine.log.append("error", {"error": str(exc)})
-            live.front.ended(f"The session stopped: {exc}")
+            try:
+                await live.engine.log.append_async("error", {"error": str(exc)})
+            finally:
+                # A log that cannot take the error either (a failed disk): the page still says it.
+                live.front.ended(f"The session stopped: {exc}")
         except RuleFault as exc:
             # A bug in a rule, not the person's doing: the meal ends, what was answered is
             # kept, the log names the rule and its file, and the server goes on serving.
-            live.engine.log.append(
+            await live.engine.log.append_async(
                 "rule_fault", {"rule": exc.rule, "file": exc.file, "problem": exc.problem}
             )
             live.front.ended(
@@ -270,9 +276,10 @@ class SessionHub:
         The guard window starts first (memory only: from now no answer is taken
         for the person's ``stop_guard_s`` seconds), then the cancel goes out,
         and nothing is written to disk before it: the press's record is
-        returned, for :meth:`log_stop` once the answer to STOP is sent (one
-        commit waits behind every other meal's on a busy server). A cancel
-        that fails is logged at once.
+        returned, for :meth:`log_stop` once the answer to STOP is sent. Nor
+        does anything wait for another meal's commits: those are made on each
+        log's own thread (:mod:`biteask.live.log_commits`), never on this loop.
+        A cancel that fails is logged at once.
         """
         live = self.get(sid)
         pressed = time.perf_counter()
@@ -292,7 +299,9 @@ class SessionHub:
             pending.add_done_callback(lambda done: _log_late_cancel(live, press, done))
             return press
         except BaseException as exc:
-            live.engine.log.append("stop_pressed", {**press, "cancel_failed": repr(exc)})
+            await live.engine.log.append_async(
+                "stop_pressed", {**press, "cancel_failed": repr(exc)}
+            )
             raise
         # How long the cancel took to go out once the press was read (the log's own figure).
         press["cancel_ms"] = round((time.perf_counter() - pressed) * 1000, 3)
@@ -305,7 +314,8 @@ class SessionHub:
         """Write a STOP's record (from :meth:`stop`) to its session's log, if it is still open."""
         live = self.sessions.get(sid)
         if live is not None:
-            live.engine.log.append("stop_pressed", press)
+            # Awaited: the commit is the log's thread's, so no other meal waits for it.
+            await live.engine.log.append_async("stop_pressed", press)
 
     async def close(self) -> None:
         """Stop every robot, end every task, close every log (the server is going down)."""

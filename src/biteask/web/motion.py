@@ -111,7 +111,7 @@ class PageGuardedRobot:
             while not moving.done():
                 await asyncio.wait({moving}, timeout=WATCH_INTERVAL_S)
                 if not moving.done() and not self.page_alive():
-                    self.log.append(
+                    await self.log.append_async(
                         "heartbeat_lost",
                         {"item_id": item_id, "timeout_s": self.heartbeat_timeout},
                     )
