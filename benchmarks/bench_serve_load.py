@@ -19,6 +19,8 @@ cancel is sent; the server's own time from reading the press to the cancel sent,
 the logs' ``cancel_ms``; the click to the robot's cancel, from the client's send to the
 logs' ``cancel_at``, both by this machine's wall clock; and the clients' own event-loop
 lag, which every round trip they time includes)
+(``--raw FILE``: append the run's STOP figures to FILE as one JSON line, to pool
+several runs' STOPs into one p95: ``benchmarks/stop_pool.py FILE``)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
 answers, restarting it on the same folder each time).
 """
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import sys
 import tempfile
 import time
@@ -176,6 +179,12 @@ def main() -> int:
     parser.add_argument(
         "--stop-share", type=float, default=0.1, help="share of the motions seen that are stopped"
     )
+    parser.add_argument(
+        "--raw",
+        type=Path,
+        default=None,
+        help="append this run's STOP figures (ms, one JSON line) to this file, to pool runs",
+    )
     args = parser.parse_args()
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
@@ -197,6 +206,12 @@ def main() -> int:
         found = audit(folder, runs)
         cancels = (cancel_ms(folder), click_to_cancel(folder, runs))
     report(runs, found, wall, cancels, lag)
+    if args.raw is not None:
+        stop_post = [p for run in runs for p in run.stop_ms]
+        line = {"sessions": args.sessions, "seed": args.seed, "stop_post_ms": stop_post}
+        line["click_to_cancel_ms"] = cancels[1]
+        with args.raw.open("a", encoding="utf-8") as out:
+            out.write(json.dumps(line) + "\n")
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
     return 1 if problems or found.stops_unlogged else 0
 

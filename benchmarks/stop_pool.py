@@ -1,0 +1,45 @@
+"""Pool the STOP figures of several ``bench_serve_load.py --raw FILE`` runs, by session count.
+
+A load run sees few STOPs (a handful per meal), too few for a p95 of its own;
+this prints, per ``--sessions``, how many STOPs the runs saw together and
+the STOP POST round trip and the click to the robot's cancel, p50/p95/max
+in ms, then the ratio of the STOP POST p95s (the most sessions over one).
+Run: ``python benchmarks/stop_pool.py FILE``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from test_web_load import percentile
+
+
+def main(path: Path) -> int:
+    """Print the pooled figures of the runs in ``path``."""
+    pooled: dict[int, dict[str, list[float]]] = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        run = json.loads(line)
+        figures = pooled.setdefault(int(run["sessions"]), {"post": [], "click": []})
+        figures["post"] += run["stop_post_ms"]
+        figures["click"] += run["click_to_cancel_ms"]
+    p95: dict[int, float] = {}
+    for sessions, figures in sorted(pooled.items()):
+        print(f"{sessions} sessions: {len(figures['post'])} STOPs")
+        for name, values in (("STOP POST", figures["post"]), ("click -> cancel", figures["click"])):
+            if values:
+                low, high = percentile(values, 0.5), percentile(values, 0.95)
+                print(f"  {name:<16} p50 {low:7.1f}  p95 {high:7.1f}  max {max(values):7.1f}")
+        if figures["post"]:
+            p95[sessions] = percentile(figures["post"], 0.95)
+    if 1 in p95 and len(p95) > 1:
+        most = max(p95)
+        print(f"STOP POST p95 ratio, {most} sessions over 1: {p95[most] / p95[1]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(Path(sys.argv[1])))
