@@ -4,7 +4,8 @@ arm that speaks the Robot protocol, and one server life (engine, page, guarded r
 **The clock.** :class:`VirtualLoop` is an asyncio loop whose time moves only when nothing is
 ready to run: a sleep of 10 s (the page's watchdog, the guard window, the settle loop's pause)
 takes no real time, so a sequence of steps is cheap and timing-free. Model calls run inline
-(:class:`InlineExecutor`), not in a thread, so nothing happens behind the loop's back.
+(:class:`InlineExecutor`), not in a thread, and so do the log's commits (``inline=True``), so
+nothing happens behind the loop's back.
 
 **The arm.** :class:`Arm` holds the goals. They outlive a dropped link and a killed server, as
 a real arm's do: only the arm finishing, or a cancel that reaches it, ends one. It answers as
@@ -206,7 +207,12 @@ class ServerLife:
         front = WebFrontEnd()
         resume = db.exists()
         template = _template()
-        log = SessionLog.open(db) if resume else SessionLog.create(db, template.log.meta)
+        # Commits inline: on virtual time a commit thread would finish behind the clock's back.
+        log = (
+            SessionLog.open(db, inline=True)
+            if resume
+            else SessionLog.create(db, template.log.meta, inline=True)
+        )
         # The template's parts (backend, rules, bites) hold no state of a meal: shared.
         engine = dataclasses.replace(template, log=log, front=front, history=[], clock=0)
         robot = PageGuardedRobot(

@@ -130,6 +130,19 @@ def test_commits_are_made_on_a_thread_of_their_own_and_awaited(log: SessionLog) 
     assert first.seq == 1 and again == first and log.events() == [first]
 
 
+def test_inline_commits_run_in_the_callers_thread_and_are_done_on_return(tmp_path: Path) -> None:
+    # For a loop on virtual time: no commit may finish behind the loop's back.
+    with SessionLog.create(tmp_path / "meal.db", META, inline=True) as log:
+        committer = log._commits.submit(lambda db: threading.get_ident()).result(timeout=0)
+        assert committer == threading.get_ident()
+        sent = log.append_later("robot_sent", {}, key="bite-1/t-1/robot/sent")
+        assert sent.done() and sent.result().seq == 1
+        later = log.append_later("robot_sent", {}, key="bite-1/t-1/robot/sent")
+        assert later.result() == sent.result()  # its key names it: nothing written twice
+    with SessionLog.open(tmp_path / "meal.db", inline=True) as again:
+        assert [e.kind for e in again.events()] == ["robot_sent"]
+
+
 def test_an_append_handed_over_comes_before_the_next_and_its_failure_is_the_nexts(
     log: SessionLog,
 ) -> None:

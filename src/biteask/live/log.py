@@ -130,22 +130,28 @@ class SessionLog:
     """
 
     def __init__(
-        self, path: Path, db: sqlite3.Connection, writer: sqlite3.Connection, meta: dict[str, Any]
+        self,
+        path: Path,
+        db: sqlite3.Connection,
+        writer: sqlite3.Connection,
+        meta: dict[str, Any],
+        inline: bool = False,
     ) -> None:
         """Wrap open, checked connections; use :meth:`create` or :meth:`open` instead.
 
-        ``db`` is for reading, on this thread; ``writer`` goes to the log's commit thread.
+        ``db`` is for reading, on this thread; ``writer`` goes to the log's commit
+        thread (``inline``: commits run in the caller's thread, see :class:`Committer`).
         """
         self.path = path
         self._db: sqlite3.Connection | None = db
-        self._commits = Committer(writer, f"log {path.name}")
+        self._commits = Committer(writer, f"log {path.name}", inline=inline)
         self._meta_text = _dumps(meta)
         self._thread = threading.get_ident()
         #: A commit handed over without waiting that failed (read and set on the commit thread).
         self._lost: str | None = None
 
     @classmethod
-    def create(cls, path: Path, meta: dict[str, Any]) -> SessionLog:
+    def create(cls, path: Path, meta: dict[str, Any], inline: bool = False) -> SessionLog:
         """Create a new session log at ``path`` holding the session settings ``meta``.
 
         The file appears whole or not at all: it is built under a temporary
@@ -176,16 +182,17 @@ class SessionLog:
             raise BiteaskInputError(
                 str(path), f"cannot create a session log here ({exc})"
             ) from None
-        return cls.open(path)
+        return cls.open(path, inline=inline)
 
     @classmethod
-    def open(cls, path: Path) -> SessionLog:
+    def open(cls, path: Path, inline: bool = False) -> SessionLog:
         """Open the session log at ``path`` to read it or to resume its session.
 
         Raises :class:`BiteaskInputError` naming ``path`` when there is no
         file there, when it is a folder, not an SQLite database, an SQLite
         database that is not a biteask session log, a log of another schema,
-        or a damaged one.
+        or a damaged one. ``inline``: every commit runs at once in the
+        caller's thread, not on the log's commit thread (a loop on virtual time).
         """
         if not path.exists():
             raise BiteaskInputError(
@@ -227,7 +234,7 @@ class SessionLog:
             raise BiteaskInputError(
                 str(path), f"is not a usable session log ({LOG_SCHEMA}): {exc}"
             ) from None
-        return cls(path, db, writer, meta)
+        return cls(path, db, writer, meta, inline)
 
     @property
     def meta(self) -> dict[str, Any]:

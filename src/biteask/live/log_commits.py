@@ -14,6 +14,11 @@ meanwhile.
 One thread per connection: the writing connection is opened by the log's
 opener and then used (and closed) by this thread alone; the log's reads use
 the opener's own connection, which a commit in progress never blocks (WAL).
+
+``inline=True`` runs each commit at once in the caller's thread, with no
+thread at all: for an event loop on virtual time (the safety state machine's
+tests), where a commit finishing behind the loop's back would let the clock
+jump ahead of it. The order and the errors are the same.
 """
 
 from __future__ import annotations
@@ -36,34 +41,53 @@ class _Job:
 class Committer:
     """The thread that runs a log's writes on its writing connection, in order."""
 
-    def __init__(self, db: sqlite3.Connection, name: str) -> None:
-        """Start the thread; from now ``db`` (``check_same_thread=False``) is the thread's alone."""
+    def __init__(self, db: sqlite3.Connection, name: str, inline: bool = False) -> None:
+        """Start the thread; from now ``db`` (``check_same_thread=False``) is the thread's alone.
+
+        With ``inline`` there is no thread: each job runs in :meth:`submit`'s caller.
+        """
         self._db = db
         self._jobs: queue.SimpleQueue[_Job | None] = queue.SimpleQueue()
-        # A daemon: a log its program never closed must not keep the program from exiting.
-        # A commit cut off so was never acknowledged: a kill, which the log survives.
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if not inline:
+            # A daemon: a log its program never closed must not keep the program from exiting.
+            # A commit cut off so was never acknowledged: a kill, which the log survives.
+            self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+            self._thread.start()
 
     def submit(self, work: Callable[[sqlite3.Connection], Any]) -> Future[Any]:
         """Run ``work(db)`` after every job handed over before it; its result or its error."""
         done: Future[Any] = Future()
         self._jobs.put(_Job(work, done))
+        if self._thread is None:
+            self._run_ready()
         return done
 
     def close(self) -> None:
         """Run the jobs handed over so far, then close the connection and end the thread."""
         self._jobs.put(None)
-        self._thread.join()
+        if self._thread is None:
+            self._run_ready()
+            self._db.close()
+        else:
+            self._thread.join()
 
     def _run(self) -> None:
         try:
             while (job := self._jobs.get()) is not None:
-                if not job.done.set_running_or_notify_cancel():
-                    continue  # its caller gave up before it began: nothing written
-                try:
-                    job.done.set_result(job.work(self._db))
-                except BaseException as exc:  # every error reaches the caller waiting for it
-                    job.done.set_exception(exc)
+                self._do(job)
         finally:
             self._db.close()
+
+    def _run_ready(self) -> None:
+        """Inline: run every job queued so far, up to the end mark if there is one."""
+        while not self._jobs.empty() and (job := self._jobs.get()) is not None:
+            self._do(job)
+
+    def _do(self, job: _Job) -> None:
+        if not job.done.set_running_or_notify_cancel():
+            return  # its caller gave up before it began: nothing written
+        try:
+            job.done.set_result(job.work(self._db))
+        except BaseException as exc:  # every error reaches the caller waiting for it
+            job.done.set_exception(exc)
