@@ -3,7 +3,8 @@
 A test file that drives a browser, kills a process, loads the server with
 meals, fits the simulator to recordings or runs a study's executors is
 marked ``slow`` (``pytestmark = pytest.mark.slow``); the fast tier keeps at
-least 1,200 tests, so it still covers most of the package.
+least 1,200 tests, so it still covers most of the package. CI (``.ci/run``)
+runs the README's test command as written, every tier, on every core.
 """
 
 from __future__ import annotations
@@ -112,3 +113,21 @@ def fast_tier_size(listing: str) -> int:
 def test_a_listing_is_counted_in_either_form() -> None:
     assert fast_tier_size("tests/test_a.py: 3\ntests/test_b.py: 4\n") == 7
     assert fast_tier_size("tests/test_a.py::t1\ntests/test_a.py::t2\n\n2 tests collected") == 2
+
+
+def _readme_test_command() -> str:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    commands = re.findall(r"^python3 -m venv \.venv && .*$", readme, re.MULTILINE)
+    tests = [c for c in commands if "bin/pytest" in c]
+    assert len(tests) == 1, f"README.md: expected one test command, found {tests}"
+    return tests[0]
+
+
+def test_ci_runs_the_readme_test_command_on_every_core_and_every_tier() -> None:
+    command = _readme_test_command()
+    ci_lines = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+    assert command in ci_lines, ".ci/run does not run the README's test command as written"
+    pytest_part = command.split(".venv/bin/pytest", 1)[1]
+    # Every tier: no -m; every core, one file per worker so a module's fixture is made once.
+    assert " -m " not in f"{pytest_part} " and "-n auto" in pytest_part, pytest_part
+    assert "--dist loadfile" in pytest_part, pytest_part
