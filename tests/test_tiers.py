@@ -117,7 +117,7 @@ def test_a_listing_is_counted_in_either_form() -> None:
 
 def _readme_test_command() -> str:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    commands = re.findall(r"^python3 -m venv \.venv && .*$", readme, re.MULTILINE)
+    commands: list[str] = re.findall(r"^python3 -m venv \.venv && .*$", readme, re.MULTILINE)
     tests = [c for c in commands if "bin/pytest" in c]
     assert len(tests) == 1, f"README.md: expected one test command, found {tests}"
     return tests[0]
