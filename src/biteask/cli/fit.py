@@ -96,12 +96,42 @@ def _report(
         console.print(table)
 
 
-def _comment(result: FitResult, names: Sequence[str]) -> list[str]:
+def execution_lines(result: FitResult, missing: Sequence[str]) -> list[str]:
+    """What the fit says of the ``[execution]`` table: each rate and interval, or why none."""
+    fit = result.execution
+    if fit is None:
+        return [
+            "execution: no recording carries robot trials (REC.jsonl.execution.json, "
+            "written by `biteask record` on a profile with an [execution] table), so the "
+            "fit fits no execution table: the fitted profile's right bites always land"
+        ]
+    lines = []
+    for action, interval in fit.actions.items():
+        landed, tried = fit.counts[action]
+        lines.append(
+            f"execution.actions.{action} = {interval.value:.3f} "
+            f"[{interval.low:.3f}, {interval.high:.3f}] ({landed} of {tried} right bites landed)"
+        )
+    for name, interval in fit.report.items():
+        lines.append(
+            f"execution.report.{name} = {interval.value:.3f} "
+            f"[{interval.low:.3f}, {interval.high:.3f}] (bootstrap)"
+        )
+    lines += [f"note: {note}" for note in fit.notes]
+    if missing:
+        lines.append(
+            f"note: execution: {', '.join(missing)} carry no robot trials; fitted on the others"
+        )
+    return lines
+
+
+def _comment(result: FitResult, names: Sequence[str], missing: Sequence[str]) -> list[str]:
     """The TOML's header: where it came from, and each fitted scalar's interval and verdict."""
     lines = [
         f"Simulator profile fitted by `biteask fit-simulator` to {', '.join(names)}.",
         "The generative model is documented in biteask's built-in simulator.toml.",
-        "95 % intervals from the observed Fisher information (value ± 1.96 SE):",
+        "95 % intervals from the observed Fisher information (value ± 1.96 SE; execution:",
+        "the Beta posterior of its counts under a uniform prior):",
     ]
     for module in MODULES:
         for ident in result.modules[module.name].identification:
@@ -116,6 +146,7 @@ def _comment(result: FitResult, names: Sequence[str]) -> list[str]:
                 "on its plate (whose list reads the same); read only as right or wrong"
             )
     lines.append("  rest: not identifiable from ranked lists (the built-in value)")
+    lines += [f"  {line}" for line in execution_lines(result, missing)]
     return lines
 
 
@@ -148,18 +179,28 @@ def fit_simulator(
 ) -> None:
     """Fit a simulator profile (simulator.toml format) to recordings of a real model."""
     # Imported here: scipy's optimizers cost every other command half a second.
-    from biteask.backends.simulated.fit import fit_profile, posterior_check, profile_to_toml
+    from biteask.backends.simulated.fit import (
+        fit_profile,
+        posterior_check,
+        profile_to_toml,
+        recorded_trials,
+    )
 
     # The per-food table is wide; when output is not a terminal do not wrap it.
     console = Console() if sys.stdout.isatty() else Console(width=120)
     try:
         catalog = load_catalog(foods)
         samples = _read_all(recordings, catalog)
+        trials = recorded_trials(recordings)
+        missing = [p.name for p, t in trials.items() if t is None]
+        executions = [t for t in trials.values() if t is not None]
         try:
-            result = fit_profile(samples, catalog)
+            result = fit_profile(samples, catalog, executions=executions)
         except ValueError as exc:
             raise BiteaskInputError(", ".join(map(str, recordings)), str(exc)) from None
-        text = profile_to_toml(result.profile, _comment(result, [p.name for p in recordings]))
+        missing = missing if executions else []
+        comment = _comment(result, [p.name for p in recordings], missing)
+        text = profile_to_toml(result.profile, comment)
         try:
             out.write_text(text, encoding="utf-8")
         except OSError as exc:
@@ -176,6 +217,8 @@ def fit_simulator(
         raise typer.Exit(EXIT_BAD_INPUT) from None
     if not quiet:
         _report(console, result, posterior_check(result, samples, catalog, seed))
+        for line in execution_lines(result, missing):
+            console.print(line, highlight=False)
         console.print(f"wrote {out}")
 
 

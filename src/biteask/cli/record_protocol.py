@@ -8,6 +8,12 @@ Recording runs that protocol with the backend wrapped in a
 :class:`~biteask.backends.recording.RecordingBackend`, so the recording holds
 exactly the answers the run was given, and ``biteask reproduce --backend
 replay:OUT`` with the same options rebuilds the same report, byte for byte.
+
+A run whose simulated profile has an ``[execution]`` table also carries out
+the robot's own calibration, right bites counted per action; no model
+answer shows them, so they are written beside the recording
+(``OUT.execution.json``, :mod:`biteask.record.execution`), where
+``biteask fit-simulator`` finds them to fit the profile's execution table.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog, load_catalog, load_dishes
 from biteask.protocol.run import SAMPLE_SHARING, ProtocolConfig, run_protocol
 from biteask.protocol.simulation import SimulationSettings
+from biteask.record.execution import execution_trials_path, write_execution_trials
 from biteask.record.store import RecordingLock, RecordingWriter, check_recording_path
 
 
@@ -38,6 +45,8 @@ class ProtocolRecording:
     lines_written: int
     problems: int
     repaired_bytes: int
+    #: Where the run's robot calibration trials were written (None: the run had none).
+    execution_trials: Path | None = None
 
 
 def record_protocol(
@@ -58,11 +67,17 @@ def record_protocol(
         try:
             _check_same_model(writer, backend)
             wrapped = RecordingBackend(backend, writer)
-            run_protocol(wrapped, dishes, catalog, config)
+            result = run_protocol(wrapped, dishes, catalog, config)
         finally:
             writer.close()
+        trials_path = None
+        executions = result.calibration.executions
+        if executions is not None:
+            # The same draws the run made (keyed by its seed), so a rerun writes the same file.
+            trials_path = execution_trials_path(out)
+            write_execution_trials(trials_path, executions, config.seed)
     return ProtocolRecording(
-        writer.existing, wrapped.written, wrapped.problems, writer.repaired_bytes
+        writer.existing, wrapped.written, wrapped.problems, writer.repaired_bytes, trials_path
     )
 
 
@@ -145,3 +160,9 @@ def record_protocol_command(options: ProtocolRecordOptions, console: Console) ->
         "with the same --seed, --max-timesteps, --n-batch, --rules, --samples and --modules",
         highlight=False,
     )
+    if done.execution_trials is not None:
+        console.print(
+            f"{escape(str(done.execution_trials))}: the robot's calibration trials "
+            "(its [execution] table), read by biteask fit-simulator",
+            highlight=False,
+        )

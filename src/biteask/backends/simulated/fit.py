@@ -48,6 +48,7 @@ import math
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy import stats
@@ -62,6 +63,7 @@ from biteask.backends.simulated.backend import (
     SimulatorProfile,
     load_simulator_profile,
 )
+from biteask.backends.simulated.fit_execution import ExecutionFit, fit_execution
 from biteask.backends.simulated.latent import (
     BOUNDARY_CRITICAL,
     RANGES,
@@ -86,8 +88,10 @@ from biteask.backends.simulated.observe import (
     statistics_of,
 )
 from biteask.backends.simulated.profile import profile_to_toml
+from biteask.calibration import ExecutionTrials
 from biteask.foods import FoodCatalog
-from biteask.record.lines import RecordedSample
+from biteask.record.execution import execution_trials_path, read_execution_trials
+from biteask.record.lines import RecordedSample, read_recording
 from biteask.spec import M1, M2, MODULES, Module, module_named
 
 __all__ = [
@@ -102,12 +106,14 @@ __all__ = [
     "Ranked",
     "Trial",
     "fit_profile",
+    "fit_recordings",
     "observe",
     "observe_answers",
     "p_systematic",
     "pool_recordings",
     "posterior_check",
     "profile_to_toml",
+    "recorded_trials",
     "recording_images",
     "simulate_recording",
     "simulated_answers",
@@ -168,6 +174,9 @@ class FitResult:
     #: module → food → the fitted P(systematic error), averaged over the food's
     #: image-items in the recording (each on its own dish, with its clutter).
     systematic: Mapping[str, Mapping[str, float]]
+    #: The ``[execution]`` table fitted to the robot's calibration trials (None: the
+    #: recordings carry none, and the fitted profile has no table).
+    execution: ExecutionFit | None = None
 
 
 def _temperature(obs: Sequence[ItemObservations], module: Module) -> float | None:
@@ -331,8 +340,14 @@ def fit_profile(
     samples: Sequence[RecordedSample],
     catalog: FoodCatalog,
     base: SimulatorProfile | None = None,
+    executions: Sequence[ExecutionTrials] = (),
 ) -> FitResult:
-    """Fit every number of the module docstring; the rest comes from ``base`` (built-in)."""
+    """Fit every number of the module docstring; the rest comes from ``base`` (built-in).
+
+    ``executions``, the robot's calibration trials of the recordings, give the
+    profile its ``[execution]`` table (:mod:`~biteask.backends.simulated.fit_execution`);
+    without any it has none.
+    """
     base = base or load_simulator_profile(catalog)
     observations = observe(samples, catalog)
     fits: dict[str, ModuleFit] = {}
@@ -355,11 +370,13 @@ def fit_profile(
             confusable=tuple(confusable.get(food, ())),
             wrong_action=action if action != catalog.action_of(food) else None,
         )
+    execution = fit_execution(executions) if executions else None
     profile = SimulatorProfile(
         fits[M1.name].profile,
         fits[M2.name].profile,
         {m.name: dict(fits[m.name].clutter) for m in MODULES},
         foods,
+        execution=None if execution is None else execution.table,
     )
     observed = {m.name: statistics_of(observations[m.name]) for m in MODULES}
     systematic: dict[str, dict[str, float]] = {}
@@ -368,7 +385,7 @@ def fit_profile(
         for o in observations[module.name]:
             per_food[o.food].append(p_systematic(profile, module, o.food, o.dish))
         systematic[module.name] = {f: float(np.mean(v)) for f, v in sorted(per_food.items())}
-    return FitResult(profile, fits, observed, systematic)
+    return FitResult(profile, fits, observed, systematic, execution)
 
 
 def pool_recordings(
@@ -393,6 +410,23 @@ def pool_recordings(
             )
         pooled += [s.model_copy(update={"instance": f"{k}:{s.instance}"}) for s in samples]
     return pooled
+
+
+def fit_recordings(paths: Sequence[Path], catalog: FoodCatalog) -> FitResult:
+    """:func:`fit_profile` of the recordings at ``paths``, pooled (:func:`pool_recordings`),
+    with the robot trials found beside them (:func:`recorded_trials`)."""
+    read = [(str(path), read_recording(path)) for path in paths]
+    executions = [t for t in recorded_trials(paths).values() if t is not None]
+    return fit_profile(pool_recordings(read, catalog), catalog, executions=executions)
+
+
+def recorded_trials(paths: Sequence[Path]) -> dict[Path, ExecutionTrials | None]:
+    """Per recording, the robot's calibration trials kept beside it (None: there are none)."""
+    out: dict[Path, ExecutionTrials | None] = {}
+    for path in paths:
+        beside = execution_trials_path(path)
+        out[path] = read_execution_trials(beside) if beside.exists() else None
+    return out
 
 
 def posterior_check(
