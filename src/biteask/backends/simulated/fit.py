@@ -54,9 +54,7 @@ import numpy as np
 from scipy import stats
 
 from biteask.backends.simulated.backend import (
-    CONFUSABLE_LOGITS,
     MAX_CONFUSABLE,
-    OTHER_ACTION_LOGIT,
     FoodProfile,
     ModuleProfile,
     SimulatedBackend,
@@ -88,6 +86,7 @@ from biteask.backends.simulated.observe import (
     statistics_of,
 )
 from biteask.backends.simulated.profile import profile_to_toml
+from biteask.backends.simulated.scales import debias, raw_scales
 from biteask.calibration import ExecutionTrials
 from biteask.foods import FoodCatalog
 from biteask.record.execution import execution_trials_path, read_execution_trials
@@ -120,11 +119,6 @@ __all__ = [
     "statistics_of",
 ]
 
-#: The logit gap between the second and third candidates that the model fixes.
-SECOND_THIRD_GAP = {
-    M1.name: CONFUSABLE_LOGITS[0] - CONFUSABLE_LOGITS[1],
-    M2.name: -OTHER_ACTION_LOGIT,
-}
 #: A label is a food's confusable when it is named instead of the food, or
 #: ranked second or third behind it, in at least this share of its trials.
 CONFUSABLE_SHARE = 0.05
@@ -179,29 +173,6 @@ class FitResult:
     execution: ExecutionFit | None = None
 
 
-def _temperature(obs: Sequence[ItemObservations], module: Module) -> float | None:
-    """``gap / median(log(p2 / p3))`` over third candidates of at least 0.5 %; None below 5."""
-    gaps = [t.wide_gap for o in obs for t in o.trials if math.isfinite(t.wide_gap)]
-    if len(gaps) < 5:
-        gaps = [t.gap for o in obs for t in o.trials if math.isfinite(t.gap) and t.gap > 0]
-    if len(gaps) < 5:
-        return None
-    return SECOND_THIRD_GAP[module.name] / float(np.median(gaps))
-
-
-def _call_noise(obs: Sequence[ItemObservations], temperature: float) -> float | None:
-    """``T · sqrt(pooled within-item variance of the signed lead / 2)`` (all leads exact)."""
-    squares, dof = 0.0, 0
-    for o in obs:
-        values = np.array([t.lead if t.correct else -t.lead for t in o.trials])
-        if len(values) >= 2 and np.isfinite(values).all():
-            squares += float(((values - values.mean()) ** 2).sum())
-            dof += len(values) - 1
-    if dof < 5:
-        return None
-    return temperature * math.sqrt(squares / dof / 2.0)
-
-
 def _identification(latent: LatentFit) -> tuple[Identification, ...]:
     """Each scalar's 95 % interval (value ± 1.96 SE, within its range) and its verdict."""
     out = []
@@ -240,19 +211,48 @@ def _identification(latent: LatentFit) -> tuple[Identification, ...]:
     return tuple(out)
 
 
-def _fit_module(
-    module: Module, obs: Sequence[ItemObservations], builtin: ModuleProfile
-) -> ModuleFit:
-    notes: list[str] = []
-    temperature = _temperature(obs, module)
+def _module_scales(
+    module: Module,
+    obs: Sequence[ItemObservations],
+    builtin: ModuleProfile,
+    scales: tuple[float, float] | None,
+    notes: list[str],
+) -> tuple[float, float]:
+    """(temperature, call_noise): ``scales`` if given, else as read, else the built-in's."""
+    raw = raw_scales(obs)
+    temperature, call_noise = scales if scales is not None else (None, None)
+    if scales is not None:
+        read_t = raw.temperature(module.name) or math.nan
+        notes.append(
+            f"temperature, call_noise: as read {read_t:.3f}, "
+            f"{raw.call_noise(read_t) or math.nan:.3f}; freed of the reading's selection "
+            "by simulating the fit on the recording's image-items"
+        )
+    if temperature is None:
+        temperature = raw.temperature(module.name)
     if temperature is None:
         temperature = builtin.temperature
         notes.append("temperature: too few third-ranked confidences; kept the built-in value")
-    call_noise = _call_noise(obs, temperature)
+    if call_noise is None:
+        call_noise = raw.call_noise(temperature)
     if call_noise is None:
         call_noise = builtin.call_noise
         notes.append("call_noise: too few repeated trials; kept the built-in value")
-    latent = fit_latent(obs, temperature, call_noise)
+    return temperature, call_noise
+
+
+def _fit_module(
+    module: Module,
+    obs: Sequence[ItemObservations],
+    builtin: ModuleProfile,
+    scales: tuple[float, float] | None = None,
+    quick: bool = False,
+) -> ModuleFit:
+    """One module's fit; ``scales`` (temperature, call_noise) as :func:`debias` freed them,
+    else as read (:func:`raw_scales`); ``quick``: the first pass, no intervals."""
+    notes: list[str] = []
+    temperature, call_noise = _module_scales(module, obs, builtin, scales, notes)
+    latent = fit_latent(obs, temperature, call_noise, quick=quick)
     if not latent.converged:
         notes.append("the likelihood's optimiser did not report convergence")
     identification = _identification(latent)
@@ -350,7 +350,6 @@ def fit_profile(
     """
     base = base or load_simulator_profile(catalog)
     observations = observe(samples, catalog)
-    fits: dict[str, ModuleFit] = {}
     for module in MODULES:
         if not observations[module.name]:
             # A module with an upstream is read only where it was told the truth.
@@ -358,7 +357,37 @@ def fit_profile(
             raise ValueError(
                 f"the recording holds no {module.name} sample about a catalog food{told}"
             )
-        fits[module.name] = _fit_module(module, observations[module.name], base.module(module))
+    # First pass with the scales as read, to simulate; then the scales freed of the
+    # reading's selection (scales.py), and the fit again with them.
+    first = {
+        m.name: _fit_module(m, observations[m.name], base.module(m), quick=True) for m in MODULES
+    }
+    raw = {m.name: raw_scales(observations[m.name]) for m in MODULES}
+    images, n_trials = recording_images(samples, catalog), _n_trials(samples)
+    freed = debias(_assemble(first, observations, catalog), raw, catalog, images, n_trials)
+    fits = {
+        m.name: _fit_module(m, observations[m.name], base.module(m), freed.get(m.name))
+        for m in MODULES
+    }
+    execution = fit_execution(executions) if executions else None
+    profile = _assemble(fits, observations, catalog, execution)
+    observed = {m.name: statistics_of(observations[m.name]) for m in MODULES}
+    systematic: dict[str, dict[str, float]] = {}
+    for module in MODULES:
+        per_food: dict[str, list[float]] = defaultdict(list)
+        for o in observations[module.name]:
+            per_food[o.food].append(p_systematic(profile, module, o.food, o.dish))
+        systematic[module.name] = {f: float(np.mean(v)) for f, v in sorted(per_food.items())}
+    return FitResult(profile, fits, observed, systematic, execution)
+
+
+def _assemble(
+    fits: Mapping[str, ModuleFit],
+    observations: Mapping[str, Sequence[ItemObservations]],
+    catalog: FoodCatalog,
+    execution: ExecutionFit | None = None,
+) -> SimulatorProfile:
+    """The profile of the modules' fits, with each food's confusables and wrong action."""
     confusable = _confusables(observations[M1.name], catalog)
     wrong_action = _wrong_actions(observations[M2.name])
     foods: dict[str, FoodProfile] = {}
@@ -370,22 +399,19 @@ def fit_profile(
             confusable=tuple(confusable.get(food, ())),
             wrong_action=action if action != catalog.action_of(food) else None,
         )
-    execution = fit_execution(executions) if executions else None
-    profile = SimulatorProfile(
+    return SimulatorProfile(
         fits[M1.name].profile,
         fits[M2.name].profile,
         {m.name: dict(fits[m.name].clutter) for m in MODULES},
         foods,
         execution=None if execution is None else execution.table,
     )
-    observed = {m.name: statistics_of(observations[m.name]) for m in MODULES}
-    systematic: dict[str, dict[str, float]] = {}
-    for module in MODULES:
-        per_food: dict[str, list[float]] = defaultdict(list)
-        for o in observations[module.name]:
-            per_food[o.food].append(p_systematic(profile, module, o.food, o.dish))
-        systematic[module.name] = {f: float(np.mean(v)) for f, v in sorted(per_food.items())}
-    return FitResult(profile, fits, observed, systematic, execution)
+
+
+def _n_trials(samples: Sequence[RecordedSample]) -> int:
+    """The median number of m1 samples per instance (the calls of one image-item)."""
+    counts = Counter(s.instance for s in samples if s.module == M1.name)
+    return max(1, round(float(np.median(list(counts.values()))))) if counts else 1
 
 
 def pool_recordings(
@@ -443,8 +469,7 @@ def posterior_check(
     image-items per food one draw alone would mostly show its own luck.
     """
     images = recording_images(samples, catalog)
-    counts = Counter(s.instance for s in samples if s.module == M1.name)
-    n_trials = max(1, round(float(np.median(list(counts.values()))))) if counts else 1
+    n_trials = _n_trials(samples)
     pooled: dict[str, list[ItemObservations]] = {m.name: [] for m in MODULES}
     for k in range(repeats):
         backend = SimulatedBackend(catalog, result.profile, seed=seed + k)

@@ -194,7 +194,10 @@ def summarise(
 
 
 def _minimise(
-    loss: PenalisedLoss, x0: FloatArray, bounds: Sequence[tuple[float, float]]
+    loss: PenalisedLoss,
+    x0: FloatArray,
+    bounds: Sequence[tuple[float, float]],
+    starts: Sequence[tuple[float, float, float]] = ERROR_STARTS,
 ) -> tuple[FloatArray, bool]:
     """The minimum of ``loss`` by L-BFGS-B from ``x0`` and from each of :data:`ERROR_STARTS`.
 
@@ -221,7 +224,7 @@ def _minimise(
             method="L-BFGS-B",
             bounds=bounds[:5],
         )
-        for start in ERROR_STARTS
+        for start in starts
     ]
     # Each other optimum the tries found (its foods still stage 1's, so its
     # loss alone does not rank it): everything fitted again from it.
@@ -243,35 +246,42 @@ def _minimise(
     return best, converged
 
 
+def _held(
+    loss: PenalisedLoss, x: FloatArray, bounds: Sequence[tuple[float, float]], i: int
+) -> tuple[FloatArray, float, list[tuple[float, float]]]:
+    """The fit with parameter ``i`` held at its lower bound: its optimum, ``2 · Δ log-likelihood``
+    against ``x``, and the bounds that hold it."""
+    low = bounds[i][0]
+    trial = [*bounds[:i], (low, low), *bounds[i + 1 :]]  # (one held before stays held)
+    start = np.concatenate([x[:i], [low], x[i + 1 :]])
+    result = optimize.minimize(
+        loss.value_and_gradient, start, jac=True, method="L-BFGS-B", bounds=trial, options=_OPTIONS
+    )
+    return result.x, max(0.0, 2.0 * (float(result.fun) - loss(x))), trial
+
+
 def _hold_at_boundary(
     loss: PenalisedLoss, x: FloatArray, bounds: Sequence[tuple[float, float]]
 ) -> tuple[FloatArray, dict[str, float]]:
     """Each of :data:`BOUNDARY_NULL` held at its lower bound unless the data reject that.
 
     The fit is redone with the scalar fixed there; it is kept if it costs
-    less than :data:`BOUNDARY_CRITICAL` in ``2 · Δ log-likelihood``. Returns
-    the parameters and, per scalar held this way, that statistic.
+    less than :data:`BOUNDARY_CRITICAL` in ``2 · Δ log-likelihood``. The two
+    are confounded (a jump on either side of the boundary explains much of
+    the same data), so the one the data need less (the smaller statistic,
+    each held alone) is tested first and the other given that: tested in a
+    fixed order, the first was held whenever the second could stand in for
+    it (a right answer's jump fitted as an error's). Returns the parameters
+    and, per scalar held this way, that statistic.
     """
     held: dict[str, float] = {}
+    index = {name: SCALARS.index(name) - 1 for name in BOUNDARY_NULL}
+    alone = {name: _held(loss, x, bounds, i) for name, i in index.items() if x[i] > bounds[i][0]}
     fixed = list(bounds)
-    for name in BOUNDARY_NULL:
-        i = SCALARS.index(name) - 1
-        low = bounds[i][0]
-        if x[i] <= low:
-            continue
-        trial = [*fixed[:i], (low, low), *fixed[i + 1 :]]  # (one held before stays held)
-        start = np.concatenate([x[:i], [low], x[i + 1 :]])
-        result = optimize.minimize(
-            loss.value_and_gradient,
-            start,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=trial,
-            options=_OPTIONS,
-        )
-        statistic = max(0.0, 2.0 * (float(result.fun) - loss(x)))
+    for k, name in enumerate(sorted(alone, key=lambda n: alone[n][1])):
+        held_x, statistic, trial = alone[name] if k == 0 else _held(loss, x, fixed, index[name])
         if statistic < BOUNDARY_CRITICAL:
-            x, held[name], fixed = result.x, statistic, trial
+            x, held[name], fixed = held_x, statistic, trial
     return x, held
 
 
@@ -295,8 +305,14 @@ def _hessian(loss: Loss, x: FloatArray, bounds: Sequence[tuple[float, float]]) -
     return out
 
 
-def fit_latent(obs: Sequence[ItemObservations], temperature: float, call_noise: float) -> LatentFit:
-    """The latent model of one module by penalised maximum likelihood (module docstring)."""
+def fit_latent(
+    obs: Sequence[ItemObservations], temperature: float, call_noise: float, quick: bool = False
+) -> LatentFit:
+    """The latent model of one module by penalised maximum likelihood (module docstring).
+
+    ``quick``: one start and no intervals (infinite standard errors), for a
+    first pass whose profile is only simulated.
+    """
     foods = sorted({o.food for o in obs})
     dishes = sorted({o.dish for o in obs})
     items = summarise(obs, temperature, call_noise, foods, dishes)
@@ -307,10 +323,12 @@ def fit_latent(obs: Sequence[ItemObservations], temperature: float, call_noise: 
     right = ~items.stuck & ~items.censored
     start = float(np.median(items.lead[right])) if right.any() else 1.0
     x0 = np.concatenate([[1.0, 0.1, 0.1, 1.0, 0.5], np.full(n_foods, start), np.zeros(len(dishes))])
-    x, converged = _minimise(loss, x0, bounds)
+    x, converged = _minimise(loss, x0, bounds, starts=() if quick else ERROR_STARTS)
     x, held = _hold_at_boundary(loss, x, bounds)
     free = np.array([SCALARS[i + 1] not in held for i in range(5)] + [True] * (len(x) - 5))
-    covariance = _covariance(loss, x, bounds, free)
+    # Quick: no information, so every standard error is infinite, every correlation NaN.
+    zeros = np.zeros((len(x), len(x)))
+    covariance = zeros if quick else _covariance(loss, x, bounds, free)
     # margin is the foods' mean margin (the difficulties are centred on 0).
     food_margin = x[5 : 5 + n_foods]
     margin = float(food_margin.mean())
