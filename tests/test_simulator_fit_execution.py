@@ -19,10 +19,10 @@ from scipy import stats
 from typer.testing import CliRunner
 
 from biteask.backends.simulated.backend import SimulatedBackend, load_simulator_profile
-from biteask.backends.simulated.fit import simulate_recording
+from biteask.backends.simulated.fit import FitResult, recorded_trials, simulate_recording
 from biteask.backends.simulated.fit_execution import fit_execution
 from biteask.calibration import ExecutionTrials
-from biteask.cli.fit import register
+from biteask.cli.fit import execution_lines, register
 from biteask.cli.record_protocol import record_protocol
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodItem, PlateImage, default_catalog, load_dishes
@@ -173,6 +173,16 @@ def _small_recording(path: Path) -> None:
     path.write_text("".join(s.to_line() for s in samples), encoding="utf-8")
 
 
+def test_without_trials_the_fit_says_it_fits_no_execution_table(tmp_path: Path) -> None:
+    rec = tmp_path / "rec.jsonl"
+    _small_recording(rec)
+    assert recorded_trials([rec]) == {rec: None}
+    result = FitResult(load_simulator_profile(default_catalog()), {}, {}, {})
+    (line,) = execution_lines(result, [])
+    assert "no recording carries robot trials" in line and "fits no execution table" in line
+
+
+@pytest.mark.slow  # a whole fit: about 10 s, 20 s on a loaded machine
 def test_a_recording_without_trials_fits_no_execution_table_and_says_so(tmp_path: Path) -> None:
     rec, out = tmp_path / "rec.jsonl", tmp_path / "fitted.toml"
     _small_recording(rec)
@@ -183,6 +193,7 @@ def test_a_recording_without_trials_fits_no_execution_table_and_says_so(tmp_path
     assert "[execution" not in out.read_text(encoding="utf-8").replace("# ", "").split("schema")[1]
 
 
+@pytest.mark.slow  # a whole fit: about 10 s, 20 s on a loaded machine
 def test_the_fit_writes_the_execution_table_from_the_trials_beside_a_recording(
     tmp_path: Path,
 ) -> None:

@@ -163,6 +163,6 @@ def record_protocol_command(options: ProtocolRecordOptions, console: Console) ->
     if done.execution_trials is not None:
         console.print(
             f"{escape(str(done.execution_trials))}: the robot's calibration trials "
-            "(its [execution] table), read by biteask fit-simulator",
+            "(its \\[execution] table), read by biteask fit-simulator",
             highlight=False,
         )

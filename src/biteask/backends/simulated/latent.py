@@ -53,7 +53,9 @@ RANGES: Mapping[str, tuple[float, float]] = {
     "image_noise": (0.02, 20.0),
     "right_margin": (0.0, 10.0),
     "error_margin": (0.0, 10.0),
-    "error_gain": (0.0, 5.0),
+    # Above 0: with error_margin held at 0 a gain of 0 gives no lead, which no profile
+    # may have (a systematic error always leads); a tiny recording's fit reached it.
+    "error_gain": (0.001, 5.0),
     "error_noise": (0.01, 3.0),
 }
 #: Starts of (error_margin, error_gain, error_noise) tried after the first fit. Where the
