@@ -9,6 +9,12 @@ prints what it fitted next to what the recordings show and what the fitted
 profile does on the same image-items. ``biteask reproduce --sim-profile profile.toml`` then runs the
 protocol on a simulator that fails the way that model failed.
 
+The robot's calibration trials beside a recording (``REC.jsonl.execution.json``,
+written by ``biteask record`` on a profile with an ``[execution]`` table) give
+the profile its ``[execution]`` table
+(:mod:`biteask.backends.simulated.fit_execution`); without any, it says it
+fits none.
+
 Exit codes: 0 the profile is written; 2 bad input (the message names the
 file, line or option).
 
