@@ -19,7 +19,7 @@ fitted) profile and prints the best rule's ratio to random end to end
 (questions to reach the target SR along the rule's frontier over random's,
 ``study.json`` ``family``), a slower reading.
 
-Run (about 7 minutes for K = 5 on a loaded 2-core machine; ``--ratios`` adds
+Run (about 5 minutes for K = 5 on a loaded 2-core machine; ``--ratios`` adds
 about 3 more per profile)::
 
     PYTHONPATH=src python benchmarks/fit_family.py --profiles 5 [--recordings 8]
