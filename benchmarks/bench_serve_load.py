@@ -180,6 +180,14 @@ def main() -> int:
         "--stop-share", type=float, default=0.1, help="share of the motions seen that are stopped"
     )
     parser.add_argument(
+        "--poll-ms",
+        type=float,
+        default=POLL_S * 1000,
+        help="ms between a client's state reads while no question is shown (the load test's"
+        " 20 by default; the page itself is told of changes on its event stream, and beats"
+        " once a second)",
+    )
+    parser.add_argument(
         "--raw",
         type=Path,
         default=None,
@@ -188,7 +196,7 @@ def main() -> int:
     args = parser.parse_args()
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
-    print(f"biteask serve {' '.join(serve_args)}; clients poll every {POLL_S * 1000:.0f} ms")
+    print(f"biteask serve {' '.join(serve_args)}; clients poll every {args.poll_ms:g} ms")
     with tempfile.TemporaryDirectory() as name:
         folder = Path(name)
         server = ServeProcess.start(folder, *serve_args)
@@ -197,7 +205,13 @@ def main() -> int:
             limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
             meanwhile = _killer(server, args.kills, args.kill_every) if args.kills else None
             meals = run_meals(
-                server.base, args.sessions, limits, args.seed, meanwhile, args.stop_share
+                server.base,
+                args.sessions,
+                limits,
+                args.seed,
+                meanwhile,
+                args.stop_share,
+                args.poll_ms / 1000,
             )
             runs, lag = asyncio.run(with_lag(meals))
             wall = time.perf_counter() - started
@@ -208,7 +222,8 @@ def main() -> int:
     report(runs, found, wall, cancels, lag)
     if args.raw is not None:
         stop_post = [p for run in runs for p in run.stop_ms]
-        line = {"sessions": args.sessions, "seed": args.seed, "stop_post_ms": stop_post}
+        line = {"sessions": args.sessions, "seed": args.seed, "poll_ms": args.poll_ms}
+        line["stop_post_ms"] = stop_post
         line["click_to_cancel_ms"] = cancels[1]
         with args.raw.open("a", encoding="utf-8") as out:
             out.write(json.dumps(line) + "\n")

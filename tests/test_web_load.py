@@ -159,6 +159,8 @@ class MealClient:
         self._answered_at: float | None = None
         #: The share of the motions seen that this client stops.
         self.stop_share = STOP_SHARE
+        #: Seconds between state reads while no question is shown.
+        self.poll_s = POLL_S
 
     async def _beat(self) -> None:
         now = time.perf_counter()
@@ -257,7 +259,7 @@ class MealClient:
             await self._stop()
         question = self.state["question"]
         if question is None:
-            await asyncio.sleep(POLL_S)
+            await asyncio.sleep(self.poll_s)
             return False
         if self.state.get("hold_s"):
             # After STOP no answer is taken for a while (the person's guard window): wait it out.
@@ -307,12 +309,14 @@ async def run_meals(
     seed: int = 0,
     meanwhile: Meanwhile | None = None,
     stop_share: float = STOP_SHARE,
+    poll_s: float = POLL_S,
 ) -> list[MealRun]:
     """Open ``count`` sessions and answer all their meals at the same time.
 
     ``meanwhile`` runs alongside (it kills and restarts the server, say); the
     clients then wait out the server's absences. ``stop_share``: the share of
-    the motions a client sees that it stops.
+    the motions a client sees that it stops; ``poll_s``: seconds between its
+    state reads while no question is shown.
     """
     opened = await open_sessions(base, count)
     runs = [MealRun(sid) for sid, _ in opened]
@@ -321,7 +325,7 @@ async def run_meals(
         pool = httpx.Limits(max_connections=1)
         async with httpx.AsyncClient(base_url=base, timeout=30.0, limits=pool) as client:
             meal = MealClient(client, runs[number], csrf, seed * 1000 + number, outages)
-            meal.stop_share = stop_share
+            meal.stop_share, meal.poll_s = stop_share, poll_s
             return await meal.meal(limits)
 
     outages = meanwhile is not None

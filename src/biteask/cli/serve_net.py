@@ -27,7 +27,10 @@ _PROBE = ("192.0.2.1", 9)
 def bind(host: str, port: int) -> socket.socket:
     """A TCP socket bound to (``host``, ``port``) and listening; BiteaskInputError if it cannot."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # IPPROTO_TCP named, not 0: asyncio sets TCP_NODELAY on an accepted connection only when
+    # its socket's proto says TCP (base_events._set_nodelay). With proto 0 every reply on a
+    # kept-alive connection (headers and body written apart) waited ~40 ms for a delayed ACK.
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     # As uvicorn does: a port left in TIME_WAIT by the last run may be bound again at once
     # (on Linux this never lets two servers listen on one port).
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
