@@ -4,6 +4,7 @@ A load run sees few STOPs (a handful per meal), too few for a p95 of its own;
 this prints, per ``--sessions``, how many STOPs the runs saw together and
 the STOP POST round trip and the click to the robot's cancel, p50/p95/max
 in ms, then the ratio of the STOP POST p95s (the most sessions over one).
+A file of runs at several ``--poll-ms`` is refused (exit 2): they load the server apart.
 Run: ``python benchmarks/stop_pool.py FILE``.
 """
 
@@ -21,8 +22,13 @@ from test_web_load import percentile
 def main(path: Path) -> int:
     """Print the pooled figures of the runs in ``path``."""
     pooled: dict[int, dict[str, list[float]]] = {}
-    for line in path.read_text(encoding="utf-8").splitlines():
-        run = json.loads(line)
+    runs = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
+    # Runs polled at other rates load the server differently: never pooled into one p95.
+    polls = {float(run.get("poll_ms", 20.0)) for run in runs}  # runs before --poll-ms: 20 ms
+    if len(polls) > 1:
+        print(f"{path}: runs of several --poll-ms ({sorted(polls)}); one file per poll rate")
+        return 2
+    for run in runs:
         figures = pooled.setdefault(int(run["sessions"]), {"post": [], "click": []})
         figures["post"] += run["stop_post_ms"]
         figures["click"] += run["click_to_cancel_ms"]
