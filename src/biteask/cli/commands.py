@@ -34,6 +34,7 @@ from biteask.cli.common import (
     MemoryOption,
     ModulesOption,
     NBatchOption,
+    PipelineRuleOption,
     PlotsOption,
     ProfileOption,
     RulesOption,
@@ -208,6 +209,7 @@ def reproduce(
     alpha_schedule: AlphaScheduleOption = None,
     memory: MemoryOption = False,
     modules: ModulesOption = None,
+    rule: PipelineRuleOption = None,
     operating_choice: OperatingChoice | None = None,
 ) -> None:
     """Run the paper's protocol and print Tables I and II; write a report folder.
@@ -238,6 +240,7 @@ def reproduce(
                 alpha_schedule=alpha_schedule,
                 memory=memory,
                 modules=pipeline_modules,
+                module_rules=rule,
             ),
             operating_choice or OperatingChoice(),
         )

@@ -27,6 +27,7 @@ from biteask.backends.registry import (
 from biteask.backends.simulated.profile import BUILTIN_PROFILES
 from biteask.errors import BiteaskInputError
 from biteask.foods import Dish, FoodCatalog
+from biteask.protocol.pipeline_rules import parse_module_rules
 from biteask.protocol.run import (
     DEFAULT_SEED,
     EPSILON_GRID,
@@ -282,6 +283,15 @@ PlotsOption = Annotated[
     bool, typer.Option(help=f"Write plots (needs matplotlib: {escape('biteask[plots]')}).")
 ]
 EndToEndOption = Annotated[bool, typer.Option(help="Also simulate both modules together.")]
+PipelineRuleOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--rule",
+        help="MODULE=NAME (repeatable, every module once): one more end-to-end row, each module"
+        " under a rule of --rules at the ε chosen for it on that module; the row is named"
+        " m1=NAME+m2=NAME.",
+    ),
+]
 
 
 def protocol_config(
@@ -302,6 +312,7 @@ def protocol_config(
     holdout: bool = False,
     memory: bool = False,
     modules: tuple[Module, ...] = MODULES,
+    module_rules: list[str] | None = None,
 ) -> ProtocolConfig:
     """Check the protocol's options and build its config; bad input names the option."""
     if n_batch < 1:
@@ -334,6 +345,7 @@ def protocol_config(
         holdout=holdout,
         memory=memory,
         modules=modules,
+        module_rules=parse_module_rules(module_rules),
     )
 
 

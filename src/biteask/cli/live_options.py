@@ -13,6 +13,7 @@ from biteask.live.session_data import SessionSettings
 from biteask.live.session_setup import SessionSources
 from biteask.operating.controller import DEFAULT_GAMMA
 from biteask.operating.settings import DEFAULT_METHOD, parse_methods, parse_targets
+from biteask.protocol.pipeline_rules import parse_module_rules
 
 RobotOption = Annotated[str, typer.Option(help="The robot: simulated (or rosbridge:HOST:PORT).")]
 DishOption = Annotated[
@@ -134,18 +135,9 @@ def module_rules(texts: list[str] | None) -> dict[str, str]:
 
     Whether the module is in the pipeline and the rule in the registry is
     checked when the session opens (:func:`~biteask.live.session_setup.build_rules`).
+    The syntax is that of ``reproduce`` and ``study`` (one parser for all).
     """
-    rules: dict[str, str] = {}
-    for text in texts or ():
-        module, equals, rule = (part.strip() for part in text.partition("="))
-        if not equals or not module or not rule:
-            raise BiteaskInputError(
-                "--rule", f"expected MODULE=NAME (e.g. m3=always), got {text!r}"
-            )
-        if module in rules:
-            raise BiteaskInputError("--rule", f"module {module!r} is given a rule twice")
-        rules[module] = rule
-    return rules
+    return parse_module_rules(texts)
 
 
 def path_text(path: Path | None) -> str | None:

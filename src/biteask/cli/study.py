@@ -43,6 +43,7 @@ from biteask.cli.common import (
     MemoryOption,
     ModulesOption,
     NBatchOption,
+    PipelineRuleOption,
     PlotsOption,
     ProfileOption,
     RulesOption,
@@ -65,6 +66,7 @@ from biteask.cli.operating_options import OperatingChoice, with_operating_option
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog, load_dishes
 from biteask.paths import check_output_dir
+from biteask.protocol.pipeline_rules import parse_module_rules
 from biteask.protocol.run import ProtocolConfig
 from biteask.rules import REFERENCE_RULES, describe_rule
 from biteask.study import StudyInfo, StudySpec, parse_seeds, study_json, write_study
@@ -165,6 +167,7 @@ class StudyOptions:
     memory: bool = False
     references: bool = True
     modules: Path | None = None
+    rule: list[str] | None = None
     operating: OperatingChoice = field(default_factory=OperatingChoice)
 
     def rule_list(self) -> str:
@@ -202,7 +205,12 @@ class StudyOptions:
         if self.workers is not None and self.workers < 1:
             raise BiteaskInputError("--workers", f"must be >= 1, got {self.workers}")
         catalog = load_catalog(self.foods)
-        config = replace(config, modules=pipeline(self.modules, catalog))
+        # --rule names the pipeline's modules, so it is checked with them.
+        config = replace(
+            config,
+            modules=pipeline(self.modules, catalog),
+            module_rules=tuple(parse_module_rules(self.rule).items()),
+        )
         # Before the backend is built: a bad target is named before a bad recording.
         simulated = self.backend.partition(":")[0] == "simulated"
         config = replace(config, operating=self.operating.settings(config, simulated))
@@ -293,9 +301,14 @@ def study(
     memory: MemoryOption = False,
     references: ReferencesOption = True,
     modules: ModulesOption = None,
+    rule: PipelineRuleOption = None,
     operating: OperatingChoice | None = None,
 ) -> None:
-    """Run the protocol over many seeds (or bootstrap resamples) and report the spread."""
+    """Run the protocol over many seeds (or bootstrap resamples) and report the spread.
+
+    With --rule MODULE=NAME for every module, one more end-to-end row: each module
+    under its own rule.
+    """
     # Every parameter is a field of StudyOptions, under its own name.
     arguments = {k: v for k, v in locals().items() if k != "operating"}
     run_study(StudyOptions(**arguments, operating=operating or OperatingChoice()))
@@ -439,6 +452,13 @@ def print_study(document: dict[str, Any]) -> None:
         if document["end_to_end"]:
             row.append(sr(document["end_to_end"][rule]["test"]["SR"]))
         table.add_row(*row)
+    for name, parts in document["settings"].get("module_rules", {}).items():
+        # A pipeline's module cells are its rules' own (each at its ε for that module).
+        row = [name]
+        for module in document["modules"]:
+            test = document["modules"][module][parts[module]]["test"]
+            row += [f"{test['Nq']['mean']:.1f}", sr(test["SR"])]
+        table.add_row(*row, sr(document["end_to_end"][name]["test"]["SR"]))
     console.print(table)
 
 

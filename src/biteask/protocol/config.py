@@ -7,7 +7,7 @@ protocol (the paper's ε grid, the default seed, tie-breaks, sample sharing).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, get_args
 
@@ -16,6 +16,7 @@ from biteask.errors import BiteaskInputError
 from biteask.foods import Split as SplitName
 from biteask.metrics import Confusion, EndToEndOutcome, FirstStep
 from biteask.operating.settings import OperatingSettings
+from biteask.protocol.pipeline_rules import PipelineRules, check_pipeline_rules, pipeline_name
 from biteask.protocol.simulation import (
     DETECTION_CHUNK,
     DecisionTable,
@@ -78,6 +79,9 @@ class ProtocolConfig:
     on the test dishes (:mod:`biteask.protocol.frontier`; no tables).
     ``operating``: targets and methods of operating points chosen without the
     test dishes (:mod:`biteask.protocol.operating`; simulator only).
+    ``module_rules``: one rule per module (module → rule, ``--rule MODULE=NAME``),
+    run end to end as one more row beside the rules' own
+    (:mod:`biteask.protocol.pipeline_rules`); empty: no such row.
     """
 
     rules: tuple[str, ...]
@@ -95,6 +99,7 @@ class ProtocolConfig:
     frontier: bool
     modules: tuple[Module, ...]
     operating: OperatingSettings | None
+    module_rules: PipelineRules
 
     def __init__(
         self,
@@ -113,6 +118,7 @@ class ProtocolConfig:
         frontier: bool = False,
         modules: tuple[Module, ...] = MODULES,
         operating: OperatingSettings | None = None,
+        module_rules: Mapping[str, str] | PipelineRules = (),
     ) -> None:
         # rule_classes is given back by dataclasses.replace(); users name rules in `rules`.
         specs = tuple(rules)
@@ -138,6 +144,7 @@ class ProtocolConfig:
             frontier=frontier,
             modules=tuple(modules),
             operating=operating,
+            module_rules=tuple(dict(module_rules).items()),
         )
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -187,6 +194,29 @@ class ProtocolConfig:
         if self.chunk_items < 1:
             raise BiteaskInputError("chunk_items", f"must be >= 1, got {self.chunk_items}")
         self._check_modules()
+        self._check_pipeline()
+
+    def _check_pipeline(self) -> None:
+        """``--rule MODULE=NAME``: every module named, rules of ``--rules``, shared samples."""
+        pairs = check_pipeline_rules(
+            dict(self.module_rules), self.modules, self.rules, self.rule_classes
+        )
+        object.__setattr__(self, "module_rules", pairs)
+        if not pairs:
+            return
+        if not self.end_to_end:
+            raise BiteaskInputError("--rule", "a pipeline runs end to end; drop --no-end-to-end")
+        if self.samples != "shared":
+            # Per-rule samples give each rule its own answers; a pipeline of two
+            # rules would read neither's consistently.
+            raise BiteaskInputError(
+                "--rule", "a pipeline of rules needs --samples shared, not per-rule"
+            )
+
+    @property
+    def pipeline_names(self) -> tuple[str, ...]:
+        """The pipeline row's name (``m1=A+m2=B``), or () without ``--rule``."""
+        return (pipeline_name(self.module_rules),) if self.module_rules else ()
 
     def _check_modules(self) -> None:
         """The pipeline is a chain, and a rule that plans a bite of m1 and m2 gets just those."""
@@ -333,5 +363,5 @@ def select_best(points: Sequence[SweepPoint], tie_break: TieBreak = "smallest") 
 def progress_steps(config: ProtocolConfig) -> int:
     """How many progress ticks :func:`~biteask.protocol.run.run_protocol` makes (a bar's total)."""
     per_module = sum(len(config.grid(r)) + 1 for r in config.rules)
-    together = len(config.rules) if config.end_to_end else 0
+    together = len(config.rules) + len(config.pipeline_names) if config.end_to_end else 0
     return 3 + len(config.modules) * per_module + together

@@ -36,7 +36,7 @@ from biteask.protocol.holdout import (
 )
 from biteask.protocol.operating import run_operating
 from biteask.protocol.runner import ProtocolRun
-from biteask.protocol.simulation import SplitFeatures, iter_dish_chunks
+from biteask.protocol.simulation import RunOutcome, SplitFeatures, iter_dish_chunks
 from biteask.spec import END_TO_END, Mode, Scope, Split
 
 CALIBRATION, TEST = Split.CALIBRATION, Split.TEST
@@ -75,7 +75,9 @@ class _Pass:
         together = self.lean_test(test_dishes, tally)
         if self.run.config.end_to_end:
             together[CALIBRATION] = self.lean_end_to_end_calibration(kept, spill, tally.best)
-            for k, name in enumerate(self.run.config.rules):
+            # The rules' rows, then the --rule pipeline's (if any).
+            names = (*self.run.config.rules, *self.run.config.pipeline_names)
+            for k, name in enumerate(names):
                 for split in Split:
                     tally.end_to_end[(name, split_key(split))] = together[split][k]
                 self.run.tick(f"end to end {name}", 1)
@@ -130,7 +132,7 @@ class _Pass:
         """Every module's test at its best ε, chunk by chunk; the end-to-end test outcomes."""
         rules = self.run.config.rules
         tested = {m.name: [NO_DECISIONS] * len(rules) for m in self.run.modules}
-        together = {split: [NO_OUTCOME] * len(rules) for split in Split}
+        together = {split: [NO_OUTCOME] * self.n_rows for split in Split}
         test_firsts = {m.name: [NO_FIRST] * len(rules) for m in self.run.modules}
         self.firsts[(END_TO_END, TEST)] = [NO_FIRST] * len(rules)
         config = self.run.config
@@ -165,7 +167,8 @@ class _Pass:
                 )
                 outcomes = self.run.simulate(features, runs, TEST, Mode.END_TO_END, False)
                 tested_now = [outcomes[k] for k in at_test]
-                together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in tested_now])
+                rows = tested_now + self.pipeline(features, tally.best, TEST)
+                together[TEST] = add_outcomes(together[TEST], [o.end_to_end for o in rows])
                 self.add_firsts((END_TO_END, TEST), stage_firsts(tested_now, -1))
                 if points:
                     found_e2e = [outcomes[k].end_to_end for k in at_frontier]
@@ -185,15 +188,32 @@ class _Pass:
         best: dict[tuple[str, str], float | None],
     ) -> list[EndToEndOutcome]:
         """Every rule end to end on the calibration chunks, from kept or spilled features."""
-        together = [NO_OUTCOME] * len(self.run.config.rules)
+        together = [NO_OUTCOME] * self.n_rows
         self.firsts[(END_TO_END, CALIBRATION)] = [NO_FIRST] * len(self.run.config.rules)
         for features_kept in kept:
             features = features_kept if features_kept is not None else spill.get()
             runs = self.run.end_to_end_runs(best, features)
             outcomes = self.run.simulate(features, runs, CALIBRATION, Mode.END_TO_END, False)
-            together = add_outcomes(together, [o.end_to_end for o in outcomes])
+            rows = outcomes + self.pipeline(features, best, CALIBRATION)
+            together = add_outcomes(together, [o.end_to_end for o in rows])
             self.add_firsts((END_TO_END, CALIBRATION), stage_firsts(outcomes, -1))
         return together
+
+    @property
+    def n_rows(self) -> int:
+        """End-to-end rows: one per rule, and the ``--rule`` pipeline's."""
+        return len(self.run.config.rules) + len(self.run.config.pipeline_names)
+
+    def pipeline(
+        self,
+        features: dict[str, SplitFeatures],
+        best: dict[tuple[str, str], float | None],
+        split: Split,
+    ) -> list[RunOutcome]:
+        """The ``--rule`` pipeline's outcome on one chunk (an engine pass of its own, so that
+        the rules' runs are simulated exactly as without it); [] without ``--rule``."""
+        runs = self.run.pipeline_runs(best, features)
+        return self.run.simulate(features, runs, split, Mode.END_TO_END, False) if runs else []
 
     def add_firsts(self, key: tuple[Scope, Split], parts: list[FirstStep]) -> None:
         """Add one chunk's first steps to the lean run's running totals under ``key``."""

@@ -49,7 +49,7 @@ from biteask.protocol.simulation import (
 from biteask.protocol.slips import with_slips
 from biteask.robot.execution import execution_of
 from biteask.robot.execution_trials import draw_execution_trials
-from biteask.rules import Rule, build_rule, tags_of
+from biteask.rules import QueryRule, Rule, build_rule, tags_of
 from biteask.spec import Mode, Module, Split
 from biteask.workload import WorkloadModel
 
@@ -231,6 +231,24 @@ class ProtocolRun:
             )
             for name in self.config.rules
         ]
+
+    def pipeline_runs(
+        self, best: dict[tuple[str, str], float | None], features: dict[str, SplitFeatures]
+    ) -> list[list[Stage]]:
+        """The ``--rule MODULE=NAME`` pipeline (none without it): each module under its own
+        rule, at the ε that rule was given for that module.
+
+        The samples are shared (the config refuses per-rule ones), so any rule's
+        features are every rule's: the first module's rule's are taken.
+        """
+        pairs = self.config.module_rules
+        if not pairs:
+            return []
+        named = dict(pairs)
+        rules: dict[str, QueryRule] = {
+            m.name: self.rule(m, named[m.name], best[(m.name, named[m.name])]) for m in self.modules
+        }
+        return [end_to_end_stages(features[pairs[0][1]], rules)]
 
     def simulate(
         self,

@@ -88,3 +88,11 @@ def _end_to_end(
             tally.end_to_end[(name, split_key(split))] = outcome.end_to_end
             tally.first_step[(END_TO_END, name, split_key(split))] = outcome.first_step[-1]
         run.tick(f"end to end {name}", 1)
+    for name in run.config.pipeline_names:
+        # Its tables are not kept: a decision log keys end-to-end rows by one rule, and
+        # this row's modules have rules of their own (results.json holds its numbers).
+        for split in Split:
+            runs = run.pipeline_runs(tally.best, features[split])
+            (outcome,) = run.simulate(features[split], runs, split, Mode.END_TO_END, False)
+            tally.end_to_end[(name, split_key(split))] = outcome.end_to_end
+        run.tick(f"end to end {name}", 1)

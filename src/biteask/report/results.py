@@ -109,6 +109,8 @@ class Results:
     titles: tuple[str, ...] = tuple(m.title for m in MODULES)
     #: Whether an execution table was in force: a right bite end to end could slip.
     slips: bool = False
+    #: End-to-end rows of one rule per module (``--rule MODULE=NAME``), after the rules'.
+    pipelines: tuple[str, ...] = ()
     _index: dict[tuple[str, str, str, str], ResultRow] = field(
         init=False, repr=False, compare=False
     )
@@ -122,7 +124,10 @@ class Results:
         object.__setattr__(self, "_index", index)
 
     def rule_info(self, rule: str) -> RuleInfo:
-        """How the reports show ``rule`` (:func:`biteask.rules.describe_rule`)."""
+        """How the reports show ``rule`` (:func:`biteask.rules.describe_rule`); a pipeline
+        row (``m1=A+m2=B``) by its name."""
+        if rule in self.pipelines:
+            return RuleInfo(rule, rule, "black", ".", False)
         return describe_rule(rule)
 
     def takes_epsilon(self, rule: str) -> bool:
@@ -173,8 +178,9 @@ class Results:
 
     @property
     def end_to_end_rules(self) -> tuple[str, ...]:
-        """Rules with end-to-end rows on the test dishes, in table order."""
-        return tuple(r for r in self.rules if self.end_to_end(r, Split.TEST) is not None)
+        """Rules with end-to-end rows on the test dishes, in table order (then the pipeline's)."""
+        named = (*self.rules, *self.pipelines)
+        return tuple(r for r in named if self.end_to_end(r, Split.TEST) is not None)
 
     def module_rows(self) -> Iterator[ResultRow]:
         """Module, rule and split at the chosen ε, in module, rule, split order."""
@@ -207,7 +213,8 @@ def from_protocol(result: ProtocolResult) -> Results:
             ]
             test = result.confusion(module, rule, Split.TEST)
             rows.append(ResultRow(Mode.MODULE, module.name, rule, Split.TEST, best, True, test))
-    for rule in rules:
+    pipelines = result.config.pipeline_names
+    for rule in (*rules, *pipelines):
         for split in Split:
             if (rule, split) in result.end_to_end:
                 outcome = result.end_to_end_of(rule, split)
@@ -237,6 +244,7 @@ def from_protocol(result: ProtocolResult) -> Results:
         modules=names,
         titles=tuple(m.title for m in modules),
         slips=any(t.slipped is not None for t in result.tables),
+        pipelines=pipelines,
     )
 
 

@@ -199,6 +199,12 @@ class StudyInfo:
             "sim_difficulty": None if spec.bootstrap else spec.sim_difficulty,
             "sim_temperature": None if spec.bootstrap else spec.sim_temperature,
             "sim_profile": None if spec.bootstrap else name(spec.sim_profile),
+            # --rule only: a study without it keeps its bytes.
+            **(
+                {"module_rules": {config.pipeline_names[0]: dict(config.module_rules)}}
+                if config.module_rules
+                else {}
+            ),
         }
 
 
@@ -259,7 +265,8 @@ def aggregate(info: StudyInfo, per_seed: Sequence[SeedMetrics]) -> dict[str, Any
     end_to_end: dict[str, Any] = {}
     if config.end_to_end:
         end_to_end = _end_to_end_tree(
-            rules, lambda r, sp, k: summarize(end_to_end_values(per_seed, r, sp, k))
+            (*rules, *config.pipeline_names),
+            lambda r, sp, k: summarize(end_to_end_values(per_seed, r, sp, k)),
         )
     return {
         "schema": STUDY_SCHEMA,
@@ -326,5 +333,6 @@ def differences(config: ProtocolConfig, per_seed: Sequence[SeedMetrics]) -> dict
         )
 
     modules = _module_tree(others, module_gain, config.modules)
-    end_to_end = _end_to_end_tree(others, end_to_end_gain) if config.end_to_end else {}
+    rows = (*others, *config.pipeline_names)  # the --rule pipeline's row too
+    end_to_end = _end_to_end_tree(rows, end_to_end_gain) if config.end_to_end else {}
     return {"baseline": BASELINE, "modules": modules, "end_to_end": end_to_end}

@@ -110,13 +110,14 @@ def _end_to_end_section(document: dict[str, Any]) -> list[str]:
     header = ["Rule", "Split", "N_q", "questions", "SR", "ΔSR vs baseline"]
     gains = document["differences_vs_baseline"]["end_to_end"]
     rows = []
-    for rule in document["settings"]["rules"]:
+    pipelines = list(document["settings"].get("module_rules", {}))
+    for rule in [*document["settings"]["rules"], *pipelines]:
         for split in Split:
             cell = document["end_to_end"][rule][split]
             diff = gains.get(rule, {}).get(split)
             rows.append(
                 [
-                    describe_rule(rule).title,
+                    rule if rule in pipelines else describe_rule(rule).title,
                     split.value,
                     _fmt(cell["Nq"], 1),
                     _fmt(cell["questions"], 1),
