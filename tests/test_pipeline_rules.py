@@ -185,3 +185,18 @@ def test_help_describes_the_rule_option(command: str) -> None:
     done = runner.invoke(app, [command, "--help"], env={"COLUMNS": "300"})
     assert done.exit_code == 0
     assert "--rule" in done.output and "MODULE=NAME" in done.output
+
+
+def test_a_pipeline_of_three_modules_names_each(tmp_path: Path) -> None:
+    example = Path(__file__).parent.parent / "examples" / "three_modules.toml"
+    common = ["reproduce", "--modules", str(example), "--rules", RULES, "--no-plots"]
+    three = ["--rule", "m1=always", "--rule", "m2=rule_2", "--rule", "m3=baseline"]
+    done = runner.invoke(app, [*common, "--out", str(tmp_path / "a"), *three])
+    assert done.exit_code == 0, done.output
+    results = json.loads((tmp_path / "a" / "results.json").read_text())
+    row = results["end_to_end"]["m1=always+m2=rule_2+m3=baseline"]
+    # m1 asks at every timestep, m3 never; m2 at times (so N_q counts every timestep).
+    assert row["test"]["Nq"] == row["test"]["timesteps"] <= row["test"]["questions"]
+    done = runner.invoke(app, [*common, "--out", str(tmp_path / "b"), *three[:4]])
+    assert done.exit_code == 2
+    assert "error: --rule: every module needs a rule: m3 has none" in done.output
