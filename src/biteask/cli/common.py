@@ -287,7 +287,8 @@ PipelineRuleOption = Annotated[
     list[str] | None,
     typer.Option(
         "--rule",
-        help="MODULE=NAME (repeatable, every module once): one more end-to-end row, each module"
+        metavar="MODULE=NAME",
+        help="Repeatable, every module once: one more end-to-end row, each module"
         " under a rule of --rules at the ε chosen for it on that module; the row is named"
         " m1=NAME+m2=NAME.",
     ),
