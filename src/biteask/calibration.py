@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from biteask.outputs import (
     NO_TOKEN,
@@ -369,6 +368,9 @@ class DetectorFit:
 
     def likelihood_ratio(self, reports: FloatArray, wrong_item_on_fork: float) -> FloatArray:
         """q · f_full(r)/f_empty(r) + (1 − q) per report; 1 where there is none (NaN)."""
+        # Imported here, not at the top: scipy.stats costs ~1 s of every CLI start.
+        from scipy import stats
+
         known = np.isfinite(reports)
         r = np.clip(np.where(known, reports, 0.5), REPORT_EDGE, 1.0 - REPORT_EDGE)
         log_ratio = stats.beta.logpdf(r, *self.full) - stats.beta.logpdf(r, *self.empty)

@@ -37,8 +37,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from scipy.stats import binom
-
 from biteask.errors import BiteaskInputError
 
 __all__ = ["DEFAULT_DELTA", "DEFAULT_MIX_STEPS", "KnobCounts", "LttChoice", "choose", "hb_p_value"]
@@ -104,6 +102,9 @@ def hb_p_value(mean_loss: float, n: int, level: float) -> float:
         return 1.0
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
+    # Imported here, not at the top: scipy.stats costs ~1 s of every CLI start.
+    from scipy.stats import binom
+
     r_hat = min(max(mean_loss, 0.0), 1.0)
     hoeffding = math.exp(-n * _kl(min(r_hat, level), level))
     bentkus = math.e * float(binom.cdf(math.ceil(round(n * r_hat, 9)), n, level))

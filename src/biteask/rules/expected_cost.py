@@ -50,7 +50,7 @@ from __future__ import annotations
 from typing import Any, Self
 
 import numpy as np
-from scipy import optimize, special
+from scipy import special
 
 from biteask.calibration import ModuleCalibration
 from biteask.errors import BiteaskInputError
@@ -123,6 +123,9 @@ def fit_model(
         value = float(np.sum(np.logaddexp(0.0, z) - y * z) + precision * penalty @ penalty / 2)
         gradient = np.array([residual.sum(), residual @ x]) + precision * penalty
         return value, gradient
+
+    # Imported here: scipy.optimize would add ~0.3 s to every CLI start.
+    from scipy import optimize
 
     found = optimize.minimize(loss, centre, jac=True, method="L-BFGS-B")
     if len(_MODELS) >= _MODELS_KEPT:

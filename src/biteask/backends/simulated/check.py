@@ -46,7 +46,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from biteask.backends.simulated.backend import SimulatedBackend, SimulatorProfile
 from biteask.foods import Dish, FoodCatalog
@@ -196,6 +195,9 @@ def first_attempt_auroc(result: ProtocolResult, module: str, split: Split) -> fl
     ``sklearn.metrics.roc_auc_score`` gives); NaN when every answer is right or
     every one wrong.
     """
+    # Imported here, not at the top: scipy.stats costs ~1 s of every CLI start.
+    from scipy import stats
+
     features = result.samples[split_key(split)].features(module)
     score = -np.asarray(features.features.c_star[:, 0], dtype=np.float64)
     wrong = ~np.asarray(features.correct_single[:, 0], dtype=bool)
@@ -329,6 +331,9 @@ class Summary:
 
 def summarize(targets: Sequence[Target], values: Mapping[str, FloatArray]) -> list[Summary]:
     """Mean and Student-t 95% interval of the mean per target (over defined seeds)."""
+    # Imported here, not at the top: scipy.stats costs ~1 s of every CLI start.
+    from scipy import stats
+
     out = []
     for target in targets:
         x = values[target.key]

@@ -51,7 +51,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 from biteask.backends.simulated.backend import (
     MAX_CONFUSABLE,
@@ -482,6 +481,9 @@ def p_systematic(
     profile: SimulatorProfile, module: Module | str, food: str, dish: str = ""
 ) -> float:
     """P(an image-item of ``food`` on ``dish`` is systematically wrong) under ``profile``."""
+    # Imported here, not at the top: scipy.stats costs ~1 s of every CLI start.
+    from scipy import stats
+
     name = module_named(module).name
     prof = profile.module(name)
     spec = profile.foods.get(food, FoodProfile())

@@ -29,7 +29,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from biteask.calibration import ExecutionTrials
 from biteask.outputs import FloatArray
@@ -107,6 +106,9 @@ def fit_execution(parts: Sequence[ExecutionTrials]) -> ExecutionFit:
     """The ``[execution]`` table of the module docstring, from the recordings' trials."""
     trials = pool_trials(parts)
     names = np.array(trials.actions, dtype=object)
+    # Imported here, not at the top: scipy.stats costs ~1 s of every CLI start.
+    from scipy import stats
+
     actions: dict[str, Interval] = {}
     counts: dict[str, tuple[int, int]] = {}
     for action in dict.fromkeys(trials.actions):
