@@ -63,6 +63,7 @@ DEFAULT_PROFILE = "paper"
 RUN_PROFILES = "paper,paper-slips,confident-errors,informative"
 RUN_RULES = (
     "ask_at_retry,rule_2+retry,expected_cost,expected_cost_bite,expected_cost_batch,"
+    "expected_cost_bite_batch,"
     "conformal,conformal+retry,conformal_joint,conformal_online"
 )
 RATIO_GOAL = 0.6

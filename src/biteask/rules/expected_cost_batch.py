@@ -45,12 +45,21 @@ from scipy import special
 
 from biteask.outputs import FloatArray
 from biteask.rules.base import RuleTags, TimestepFeatures
-from biteask.rules.expected_cost import COST_RATIO_GRID, ExpectedCost, first_attempt_p
+from biteask.rules.expected_cost import COST_RATIO_GRID, ExpectedCost, Model, first_attempt_p
 
-__all__ = ["AGREEMENT_CLIP", "ExpectedCostBatch"]
+__all__ = ["AGREEMENT_CLIP", "ExpectedCostBatch", "batch_p"]
 
 #: s* is clipped to this range before its log-odds: one trial in N_batch = 10 either way.
 AGREEMENT_CLIP = (0.05, 0.95)
+
+
+def batch_p(model: Model, features: TimestepFeatures) -> FloatArray:
+    """P(wrong) of the batch's majority answer under ``model``: c̄* and the agreement s*."""
+    stated = first_attempt_p(model, features.c_bar_star)
+    agreement = np.clip(features.s_top, *AGREEMENT_CLIP)
+    z = special.logit(stated) + np.log((1.0 - agreement) / agreement)
+    p: FloatArray = special.expit(z)
+    return p
 
 
 class ExpectedCostBatch(ExpectedCost):
@@ -69,8 +78,4 @@ class ExpectedCostBatch(ExpectedCost):
 
     def first_attempt(self, features: TimestepFeatures) -> FloatArray:
         """P(wrong) of the batch's majority answer: c̄* and the agreement s* (module doc)."""
-        stated = first_attempt_p(self.fitted_model(), features.c_bar_star)
-        agreement = np.clip(features.s_top, *AGREEMENT_CLIP)
-        z = special.logit(stated) + np.log((1.0 - agreement) / agreement)
-        p: FloatArray = special.expit(z)
-        return p
+        return batch_p(self.fitted_model(), features)

@@ -298,6 +298,11 @@ class ExpectedCostBite(ExpectedCost):
             self.robot_success_ = np.array([rates.get(t, self.robot_mean_) for t in tokens])
         return self
 
+    def first_p(self, model: Model, features: TimestepFeatures) -> FloatArray:
+        """A module's first-attempt P(wrong) under ``model``: from its c* (a subclass may
+        read more of ``features``)."""
+        return first_attempt_p(model, features.c_star)
+
     def report_evidence(self, reports: FloatArray | None) -> FloatArray | None:
         """The likelihood ratio of each report for "m1's label was wrong" (None: unread)."""
         if reports is None or self.detector_ is None:
@@ -322,7 +327,7 @@ class ExpectedCostBite(ExpectedCost):
             model1, model2 = self.models_
         except AttributeError:
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
-        p1, p2 = first_attempt_p(model1, m1.c_star), first_attempt_p(model2, m2.c_star)
+        p1, p2 = self.first_p(model1, m1), self.first_p(model2, m2)
         success = self.success_of(m2.top_id, p1.shape)
         return self._bite(m1, (p1, p2, success), m2.asked, m2.repeats_failure)
 
@@ -397,7 +402,7 @@ class ExpectedCostBite(ExpectedCost):
             model1 = self.models_[0]
         except AttributeError:
             raise NotFittedError(f"{self.name} is not fitted: call fit_bite first") from None
-        p1 = first_attempt_p(model1, m1.c_star)
+        p1 = self.first_p(model1, m1)
         p2 = np.full(p1.shape, self.m2_told_risk_)
         success = self.success_of(None, p1.shape)
         return self._bite(m1, (p1, p2, success), m2_asked, m1.repeats_failure)

@@ -28,6 +28,7 @@ from biteask.rules.conformal import AlphaSchedule, Conformal, ConformalJoint, Co
 from biteask.rules.expected_cost import ExpectedCost
 from biteask.rules.expected_cost_batch import ExpectedCostBatch
 from biteask.rules.expected_cost_bite import ExpectedCostBite
+from biteask.rules.expected_cost_bite_batch import ExpectedCostBiteBatch
 from biteask.rules.reference import Oracle, PerfectBlame, Random, ThinnedOracle
 from biteask.rules.retry import RETRY_SUFFIX, AskAtRetry, with_retry
 from biteask.rules.which_module import AskBoth, AskM1First, WhichModule
@@ -55,6 +56,7 @@ BUILTIN_RULES: dict[str, type[Rule]] = {
         ExpectedCost,
         ExpectedCostBite,
         ExpectedCostBatch,
+        ExpectedCostBiteBatch,
     )
 }
 RULE_NAMES: tuple[str, ...] = tuple(BUILTIN_RULES)
@@ -72,6 +74,7 @@ BEYOND_PAPER_RULES: tuple[str, ...] = (
     "expected_cost",
     "expected_cost_bite",
     "expected_cost_batch",
+    "expected_cost_bite_batch",
 )
 #: The references every study can run beside the rules (not for use with a person).
 REFERENCE_RULES: tuple[str, ...] = ("random", "oracle", "thinned_oracle", "perfect_blame")
