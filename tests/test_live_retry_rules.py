@@ -137,8 +137,9 @@ def test_a_served_meal_with_the_retry_rules(tmp_path: Path) -> None:
     ]
 
 
-def test_a_served_meal_decides_expected_cost_bite_in_turn(tmp_path: Path) -> None:
-    _, log = _served_meal(tmp_path, "expected_cost_bite", tiny=False)
+@pytest.mark.parametrize("rule", ["expected_cost_bite", "expected_cost_bite_batch"])
+def test_a_served_meal_decides_expected_cost_bite_in_turn(tmp_path: Path, rule: str) -> None:
+    _, log = _served_meal(tmp_path, rule, tiny=False)
     decided = dict(_decisions(log))
     assert {"bite-1/t-1/m1/decision", "bite-1/t-2/m2/decision"} <= set(decided)
     for key, data in decided.items():
