@@ -13,6 +13,10 @@ next question from the state (the clients poll every ``POLL_S`` when no
 question is shown, so that figure is up to that much late), and the wall
 time. Run:
 ``python benchmarks/bench_serve_load.py [--sessions 20] [--motion-seconds 0.05] [--seed 0]``
+(``--sessions 1,20 --stop-share 0.5,0.2``: both loads in the same run, one after the
+other, each on a fresh server and folder, its own stop share; then both STOP POST p95s and
+their ratio, as the goal "p95 with 20 meals at most twice the one with 1, in the same run"
+is worded)
 (``--stop-share 0.2``: the share of the rounds in motion in which a client presses STOP,
 for more STOP figures: the STOP POST's round trip p50/p95/max, which answers once the
 cancel is sent; the server's own time from reading the press to the cancel sent, from
@@ -165,10 +169,20 @@ def _killer(server: ServeProcess, kills: int, every: int) -> Meanwhile:
     return kill
 
 
-def main() -> int:
-    """Run the load once and print its figures; 1 when an answer was lost or misapplied."""
+def _counts(text: str, name: str) -> list[str]:
+    parts = [part.strip() for part in text.split(",")]
+    if not all(parts):
+        raise SystemExit(f"{name}: expected a value or a comma-separated list, got {text!r}")
+    return parts
+
+
+def _arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sessions", type=int, default=20)
+    parser.add_argument(
+        "--sessions",
+        default="20",
+        help="meals at once; a list (1,20) runs each load in turn, each on a fresh server",
+    )
     parser.add_argument("--motion-seconds", type=float, default=0.05)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--deadline", type=float, default=300.0, help="seconds per meal, at most")
@@ -177,7 +191,9 @@ def main() -> int:
     )
     parser.add_argument("--kill-every", type=int, default=200, help="answers between kills")
     parser.add_argument(
-        "--stop-share", type=float, default=0.1, help="share of the motions seen that are stopped"
+        "--stop-share",
+        default="0.1",
+        help="share of the motions seen that are stopped; a list gives one per --sessions",
     )
     parser.add_argument(
         "--poll-ms",
@@ -191,9 +207,27 @@ def main() -> int:
         "--raw",
         type=Path,
         default=None,
-        help="append this run's STOP figures (ms, one JSON line) to this file, to pool runs",
+        help="append each load's STOP figures (ms, one JSON line) to this file, to pool runs",
     )
     args = parser.parse_args()
+    try:
+        args.loads = [int(n) for n in _counts(args.sessions, "--sessions")]
+        shares = [float(x) for x in _counts(args.stop_share, "--stop-share")]
+    except ValueError as exc:
+        raise SystemExit(f"--sessions or --stop-share: {exc}") from None
+    if len(shares) == 1:
+        shares *= len(args.loads)
+    if len(shares) != len(args.loads) or min(args.loads) < 1:
+        raise SystemExit("--stop-share: one value, or one per --sessions (each at least 1)")
+    args.shares = shares
+    return args
+
+
+def run_load(
+    args: argparse.Namespace, sessions: int, stop_share: float
+) -> tuple[list[float], bool]:
+    """One load on a fresh server: print its figures; its STOP POST round trips, and whether
+    every answer was kept (none lost or misapplied, every meal ended, every STOP logged)."""
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
     print(f"biteask serve {' '.join(serve_args)}; clients poll every {args.poll_ms:g} ms")
@@ -205,13 +239,7 @@ def main() -> int:
             limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
             meanwhile = _killer(server, args.kills, args.kill_every) if args.kills else None
             meals = run_meals(
-                server.base,
-                args.sessions,
-                limits,
-                args.seed,
-                meanwhile,
-                args.stop_share,
-                args.poll_ms / 1000,
+                server.base, sessions, limits, args.seed, meanwhile, stop_share, args.poll_ms / 1000
             )
             runs, lag = asyncio.run(with_lag(meals))
             wall = time.perf_counter() - started
@@ -220,15 +248,38 @@ def main() -> int:
         found = audit(folder, runs)
         cancels = (cancel_ms(folder), click_to_cancel(folder, runs))
     report(runs, found, wall, cancels, lag)
+    stop_post = [p for run in runs for p in run.stop_ms]
     if args.raw is not None:
-        stop_post = [p for run in runs for p in run.stop_ms]
-        line = {"sessions": args.sessions, "seed": args.seed, "poll_ms": args.poll_ms}
+        line = {"sessions": sessions, "seed": args.seed, "poll_ms": args.poll_ms}
         line["stop_post_ms"] = stop_post
         line["click_to_cancel_ms"] = cancels[1]
         with args.raw.open("a", encoding="utf-8") as out:
             out.write(json.dumps(line) + "\n")
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
-    return 1 if problems or found.stops_unlogged else 0
+    return stop_post, not problems and not found.stops_unlogged
+
+
+def main() -> int:
+    """Run each load once and print its figures; 1 when an answer was lost or misapplied."""
+    args = _arguments()
+    p95: dict[int, float] = {}
+    kept = True
+    for number, (sessions, share) in enumerate(zip(args.loads, args.shares, strict=True)):
+        if number:
+            print()
+        stop_post, ok = run_load(args, sessions, share)
+        kept = kept and ok
+        if stop_post:
+            p95[sessions] = percentile(stop_post, 0.95)
+    if len(args.loads) > 1:
+        # The goal's own wording: both loads in the same run, one after the other.
+        print()
+        figures = ", ".join(f"{n} sessions {p95[n]:.1f}" for n in args.loads if n in p95)
+        print(f"STOP POST p95, ms: {figures}")
+        low, high = min(args.loads), max(args.loads)
+        if low in p95 and high in p95 and low != high:
+            print(f"STOP POST p95 ratio, {high} sessions over {low}: {p95[high] / p95[low]:.2f}")
+    return 0 if kept else 1
 
 
 if __name__ == "__main__":
