@@ -68,3 +68,32 @@ def test_an_answer_never_committed_is_a_503(monkeypatch: pytest.MonkeyPatch) -> 
         return 200
 
     assert asyncio.run(scenario()) == 503
+
+
+def test_the_request_is_woken_by_the_commit_not_by_reading_the_log(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The log is looked at again only every 30 s here: the request answers at once all the
+    # same, because the engine says so when its commit is done (Session.on_answer).
+    monkeypatch.setattr(routes_person, "COMMIT_RECHECK_S", 30.0)
+
+    async def scenario() -> float:
+        front, log = WebFrontEnd(), SlowLog()
+        question = confirm_question("bite-1/t-1/outcome", "kiwi")
+        asking = asyncio.ensure_future(front.ask(question))
+        await asyncio.sleep(0)
+
+        async def engine() -> None:
+            await asking
+            await asyncio.sleep(0.05)  # a slow fsync
+            log.committed.add(f"{question.id}/answer")
+            front.answer_committed(question.id)
+
+        committing = asyncio.ensure_future(engine())
+        live: Any = SimpleNamespace(front=front, engine=SimpleNamespace(log=log))
+        started = asyncio.get_running_loop().time()
+        await apply_answer(live, question.id, "yes", "keyboard")
+        await committing
+        return asyncio.get_running_loop().time() - started
+
+    assert asyncio.run(scenario()) < 1.0

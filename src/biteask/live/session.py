@@ -141,6 +141,8 @@ class Session:
     workload: WorkloadModel
     on_decision: Callable[[str], None] | None = None
     on_question: Callable[[str], None] | None = None
+    #: Told each question's id once its answer is committed (a web request waits for it).
+    on_answer: Callable[[str], None] | None = None
     memory: LiveMemory | None = None
     modules: tuple[Module, ...] = MODULES
     #: The scopes ``--target-sr`` steers (:mod:`biteask.live.operating`), none by default.
@@ -472,6 +474,8 @@ class Session:
                 },
                 key=f"{question.id}/answer",
             )
+            if self.on_answer is not None:
+                self.on_answer(question.id)
         if reply.control is not None:
             raise _Stopped(reply.control)
         return reply

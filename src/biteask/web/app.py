@@ -9,7 +9,7 @@ robot is stopped and every log closed. ``/`` redirects to the current meal's pag
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -20,14 +20,10 @@ from fastapi.staticfiles import StaticFiles
 from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
+from biteask.web.guard import GuardMiddleware
+from biteask.web.hot_paths import HotPaths
 from biteask.web.hub import SessionHub
-from biteask.web.security import LOOPBACK_HOSTS, TOKEN_COOKIE, Access
-
-CONTENT_SECURITY_POLICY = (
-    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
-    "img-src 'self' data:; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; "
-    "form-action 'self'"
-)
+from biteask.web.security import LOOPBACK_HOSTS, Access
 
 
 def template_environment() -> Environment:
@@ -96,44 +92,14 @@ def current_session(hub: SessionHub) -> str | None:
 
 
 def _add_security(app: FastAPI, access: Access) -> None:
+    # Innermost of these: STOP, the state and the heartbeats pass the host and token checks.
+    app.add_middleware(HotPaths, hub=app.state.hub, access=access)
     if access.token is None:
         # Loopback: the Host header must name this machine (no DNS rebinding).
         hosts = [h for h in LOOPBACK_HOSTS if h != "::1"] + ["[::1]", "testserver"]
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts)
-
-    @app.middleware("http")
-    async def guard(
-        request: Request, call_next: Callable[[Request], Awaitable[Response]]
-    ) -> Response:
-        if access.token is not None:
-            given = request.query_params.get("token")
-            if given is not None and access.token_ok(given) and request.method == "GET":
-                # The token leaves the URL at once: it lives in a cookie from here on.
-                target = request.url.remove_query_params("token")
-                response: Response = RedirectResponse(str(target), status_code=303)
-                response.set_cookie(TOKEN_COOKIE, given, httponly=True, samesite="strict", path="/")
-                return _headers(response)
-            if not access.token_ok(_token(request)):
-                return _headers(
-                    JSONResponse({"detail": "a valid session token is required"}, status_code=401)
-                )
-        return _headers(await call_next(request))
-
-
-def _token(request: Request) -> str | None:
-    bearer = request.headers.get("authorization", "")
-    if bearer.lower().startswith("bearer "):
-        return bearer[7:].strip()
-    return request.cookies.get(TOKEN_COOKIE)
-
-
-def _headers(response: Response) -> Response:
-    response.headers["Content-Security-Policy"] = CONTENT_SECURITY_POLICY
-    response.headers["X-Content-Type-Options"] = "nosniff"
-    # The page's URL may carry the token: never send it on.
-    response.headers["Referrer-Policy"] = "no-referrer"
-    response.headers["Cache-Control"] = "no-store"
-    return response
+    # Outermost: every answer, the other middleware's refusals too, carries the headers.
+    app.add_middleware(GuardMiddleware, access=access)
 
 
 def _add_error_pages(app: FastAPI) -> None:

@@ -106,6 +106,8 @@ class WebFrontEnd:
         self.stop_guard_s = stop_guard_s
         self._clock = clock
         self._stopped_at: float | None = None
+        #: The answers whose requests wait for their commit, by question id.
+        self._commits: dict[str, asyncio.Event] = {}
 
     @property
     def screen(self) -> Screen:
@@ -209,7 +211,23 @@ class WebFrontEnd:
             return
         self._show(kind="ended", question=None, motion=None, message=text, auto_continue_s=None)
 
+    def answer_committed(self, question_id: str) -> None:
+        """The engine has the answer to ``question_id`` on disk: its request may answer."""
+        waiting = self._commits.pop(question_id, None)
+        if waiting is not None:
+            waiting.set()
+
     # ------------------------------------------------ the person's side ---
+
+    async def wait_committed(self, question_id: str, timeout: float) -> None:
+        """Wait until :meth:`answer_committed` names ``question_id``, or ``timeout`` s."""
+        waiting = self._commits.setdefault(question_id, asyncio.Event())
+        try:
+            async with asyncio.timeout(timeout):
+                await waiting.wait()
+        except TimeoutError:
+            if self._commits.get(question_id) is waiting:
+                del self._commits[question_id]
 
     def stop_pressed(self) -> None:
         """STOP was pressed: the guard window starts (again) now. Memory only, no disk."""

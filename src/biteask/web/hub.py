@@ -30,6 +30,7 @@ from biteask.rules.runtime import RuleFault
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot
 from biteask.web.person import SETTINGS_EVENT, PersonSettings, load_person, save_person
+from biteask.web.state_json import StateCache
 
 SESSION_ID = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
 #: The session settings a request may set when it opens a session (JSON API).
@@ -51,6 +52,17 @@ class LiveSession:
     lock: FileLock
     task: asyncio.Task[None] | None = None
     reason: str | None = None
+    #: The JSON API's state, encoded once per change (every client polls it).
+    state_json: StateCache = field(default_factory=StateCache)
+
+    def summary(self) -> dict[str, str]:
+        """Its id, status and URLs (an entry of ``/api/sessions``; the state's first keys)."""
+        return {
+            "id": self.sid,
+            "status": self.status,
+            "url": f"/s/{self.sid}",
+            "researcher_url": f"/s/{self.sid}/researcher",
+        }
 
     def set_person(self, settings: PersonSettings) -> None:
         """The person changed their settings: keep them with the session."""
@@ -229,6 +241,8 @@ class SessionHub:
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
         engine.on_knob = live.kept_knob
+        # An answer's request waits for its commit: woken by it, not by polling the log.
+        engine.on_answer = front.answer_committed
         front.auto_continue_s = live.auto_continue_wait
         # One guard window, the person's: no answer is taken and no motion starts in it.
         front.stop_guard_s = lambda: live.person.stop_guard_s

@@ -9,18 +9,17 @@ within the guard window after STOP (the state's ``hold_s`` says how long).
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, BackgroundTasks, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from biteask.errors import BiteaskInputError
-from biteask.web.hub import LiveSession
+from biteask.web.hot_paths import STOPPED
 from biteask.web.routes_person import apply_answer, hub_of, live_session
 from biteask.web.security import API_SCOPE, CSRF_HEADER, Access
-from biteask.web.views import question_view
 
 router = APIRouter(prefix="/api")
+#: The body of an accepted answer, which never changes (JSON).
+ACCEPTED = b'{"accepted":true}'
 
 
 class NewSession(BaseModel):
@@ -53,15 +52,6 @@ def _check_csrf(request: Request, scope: str) -> None:
         raise HTTPException(403, f"the {CSRF_HEADER} header is missing or wrong")
 
 
-def _summary(live: LiveSession) -> dict[str, str]:
-    return {
-        "id": live.sid,
-        "status": live.status,
-        "url": f"/s/{live.sid}",
-        "researcher_url": f"/s/{live.sid}/researcher",
-    }
-
-
 @router.get("/csrf")
 async def csrf(request: Request) -> dict[str, str]:
     """The CSRF token for opening sessions (readable only by this origin)."""
@@ -72,7 +62,7 @@ async def csrf(request: Request) -> dict[str, str]:
 @router.get("/sessions")
 async def sessions(request: Request) -> dict[str, list[dict[str, str]]]:
     """Every session this server runs."""
-    return {"sessions": [_summary(live) for live in hub_of(request).sessions.values()]}
+    return {"sessions": [live.summary() for live in hub_of(request).sessions.values()]}
 
 
 @router.post("/sessions", status_code=201)
@@ -86,50 +76,42 @@ async def open_new(request: Request, body: NewSession) -> dict[str, str]:
     except BiteaskInputError as exc:
         raise HTTPException(422, str(exc)) from None
     access: Access = request.app.state.access
-    return {**_summary(hub_of(request).get(sid)), "csrf": access.csrf(sid)}
+    return {**hub_of(request).get(sid).summary(), "csrf": access.csrf(sid)}
 
 
 @router.get("/sessions/{sid}")
-async def state(request: Request, sid: str) -> dict[str, Any]:
-    """What the session's page shows now, as data."""
+async def state(request: Request, sid: str) -> Response:
+    """What the session's page shows now, as data (encoded once per change: ETag, 304)."""
     live = live_session(request, sid)
-    screen = live.front.screen
     access: Access = request.app.state.access
-    question = None
-    if screen.kind in ("question", "unreachable") and screen.question is not None:
-        question = question_view(screen.question, screen.auto_continue_s)
-    return {
-        **_summary(live),
-        "version": screen.version,
-        "csrf": access.csrf(sid),
-        "question": question,
-        "message": screen.message,
-        "motion": None
-        if screen.motion is None
-        else dict(zip(("food", "action"), screen.motion, strict=True)),
-        "reason": live.reason,
-        # Seconds left of the guard window after STOP: no answer is taken until then.
-        "hold_s": round(live.front.held_for(), 3),
-    }
+    return live.state_json.answer(
+        live.front,
+        live.summary(),
+        access.csrf(sid),
+        live.reason,
+        request.headers.get("if-none-match"),
+    )
 
 
 @router.post("/sessions/{sid}/answer")
-async def answer(request: Request, sid: str, body: AnswerIn) -> dict[str, bool]:
+async def answer(request: Request, sid: str, body: AnswerIn) -> Response:
     """Answer the question shown now (409 stale, 422 not offered, 423 within STOP's window)."""
     live = live_session(request, sid)
     _check_csrf(request, sid)
     await apply_answer(live, body.question, body.value, body.modality)
-    return {"accepted": True}
+    return Response(ACCEPTED, media_type="application/json")
 
 
 @router.post("/sessions/{sid}/stop")
-async def stop(request: Request, sid: str, background: BackgroundTasks) -> dict[str, bool]:
+async def stop(request: Request, sid: str, background: BackgroundTasks) -> Response:
     """STOP: cancel every robot goal of the session (the press is logged after the answer)."""
     live_session(request, sid)
     _check_csrf(request, sid)
     press = await hub_of(request).stop(sid)
     background.add_task(hub_of(request).log_stop, sid, press)
-    return {"stopped": True}
+    # A Response as it is: no validation or encoding of a reply that never changes. FastAPI
+    # runs ``background`` after it is sent all the same.
+    return Response(STOPPED, media_type="application/json")
 
 
 @router.post("/sessions/{sid}/heartbeat")

@@ -162,6 +162,8 @@ async def answer(request: Request, sid: str) -> Response:
 HELD_STATUS = 423
 #: How long an answer's request waits for the engine to commit it (it takes milliseconds).
 COMMIT_WAIT_S = 5.0
+#: Seconds between looks at the log while an answer's request waits for its commit.
+COMMIT_RECHECK_S = 0.05
 #: Longest question id the server reads (ids are short: ``bite-3/t-2/m1/which/page-2``).
 MAX_ID_LENGTH = 200
 
@@ -184,11 +186,15 @@ async def apply_answer(live: LiveSession, question: str, value: str, modality: s
     except Held as exc:
         raise HTTPException(HELD_STATUS, str(exc)) from None
     key = f"{question}/answer"
-    deadline = asyncio.get_running_loop().time() + COMMIT_WAIT_S
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + COMMIT_WAIT_S
     while live.engine.log.find(key) is None:
-        if asyncio.get_running_loop().time() > deadline:
+        left = deadline - loop.time()
+        if left <= 0:
             raise HTTPException(503, "the answer was taken but is not on disk yet; reload")
-        await asyncio.sleep(0.002)
+        # Woken by the engine once it has committed (no read of the log every 2 ms, which
+        # 20 meals' answers made on the loop); the log is looked at again now and then.
+        await live.front.wait_committed(question, min(left, COMMIT_RECHECK_S))
 
 
 @router.post("/s/{sid}/stop")
