@@ -7,6 +7,7 @@ f failures among d decisions, u ← clip(u + γ(f − α·d), 0, top), α = 1 �
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +58,7 @@ def test_a_module_fails_only_where_it_acted_and_the_bite_failed(tmp_path: Path) 
             [(False, False), (False, True), (True, False), (True, True), (False, False)], start=1
         ):
             _decided(log, bite, 1, "m1", queried)
-            change = observe_attempt(log, op, bite, 1, got)
+            change = asyncio.run(observe_attempt(log, op, bite, 1, got))
             assert change is not None
             path.append(change["new_position"])
         events = log.events("knob_change")
@@ -74,8 +75,8 @@ def test_end_to_end_fails_where_the_bite_failed_asked_or_not(tmp_path: Path) -> 
     with SessionLog.create(tmp_path / "m.db", {}) as log:
         _decided(log, 1, 1, "m1", True)
         _decided(log, 1, 1, "m2", True)
-        first = observe_attempt(log, op, 1, 1, False)
-        second = observe_attempt(log, op, 1, 2, True)
+        first = asyncio.run(observe_attempt(log, op, 1, 1, False))
+        second = asyncio.run(observe_attempt(log, op, 1, 2, True))
     assert first is not None and second is not None
     assert (first["decisions"], first["failures"], first["new_position"]) == (1, 1, 1.5)
     assert second["new_position"] == 1.0
@@ -88,11 +89,11 @@ def test_a_remembered_answer_is_no_decision_and_an_update_is_applied_once(
     with SessionLog.create(tmp_path / "m.db", {}) as log:
         # The rule was not consulted (a remembered answer): no quantities of its own.
         log.append("decision", {"queried": False, "quantities": {}}, key="bite-1/t-1/m2/decision")
-        assert observe_attempt(log, op, 1, 1, False) is None
+        assert asyncio.run(observe_attempt(log, op, 1, 1, False)) is None
         _decided(log, 2, 1, "m2", False)
-        assert observe_attempt(log, op, 2, 1, False) is not None
+        assert asyncio.run(observe_attempt(log, op, 2, 1, False)) is not None
         # A resumed walk replays the attempt: the log has the update, nothing moves again.
-        assert observe_attempt(log, op, 2, 1, False) is None
+        assert asyncio.run(observe_attempt(log, op, 2, 1, False)) is None
     assert op.controller.position == 2.75
 
 
@@ -100,10 +101,10 @@ def test_a_resumed_meal_takes_the_last_logged_state_of_each_scope(tmp_path: Path
     op = _scope("m1", 0.75, 2.0)
     with SessionLog.create(tmp_path / "m.db", {}) as log:
         _decided(log, 1, 1, "m1", False)
-        observe_attempt(log, op, 1, 1, False)  # 2.0 → 2.75
-        set_target(log, op, 0.8, "person")  # the counts start afresh at 2.75
+        asyncio.run(observe_attempt(log, op, 1, 1, False))  # 2.0 → 2.75
+        asyncio.run(set_target(log, op, 0.8, "person"))  # the counts start afresh at 2.75
         _decided(log, 2, 1, "m1", False)
-        observe_attempt(log, op, 2, 1, True)  # 2.75 − 0.2 = 2.55
+        asyncio.run(observe_attempt(log, op, 2, 1, True))  # 2.75 − 0.2 = 2.55
         again = _scope("m1", 0.75, 2.0)  # a new process builds it at the default start
         restore(log, [again])
     assert again.controller.state() == op.controller.state()

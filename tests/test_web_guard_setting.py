@@ -25,10 +25,10 @@ def test_the_robots_window_is_the_persons(tmp_path: Path) -> None:
     sid = hub.open_new()  # opened, not started: no event loop, no robot motion
     live = hub.get(sid)
     try:
-        live.set_person(PersonSettings(stop_guard_s=12.5))
+        asyncio.run(live.set_person(PersonSettings(stop_guard_s=12.5)))
         assert live.front.stop_guard_s() == 12.5
         assert live.robot.guard_s() == 12.5
-        live.set_person(PersonSettings(stop_guard_s=1.0))
+        asyncio.run(live.set_person(PersonSettings(stop_guard_s=1.0)))
         assert live.robot.guard_s() == 1.0
     finally:
         hub._close(live)

@@ -7,6 +7,7 @@ starts from them (``knob_start`` says ``carried``), also after the server restar
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +30,9 @@ def test_presses_move_the_target_and_the_persons_settings_keep_it(tmp_path: Path
     hub = _hub(tmp_path)
     live = hub.get(hub.open_new())
     try:
-        live.ask("more")
-        live.ask("more")
-        live.ask("less")
+        asyncio.run(live.ask("more"))
+        asyncio.run(live.ask("more"))
+        asyncio.run(live.ask("less"))
         assert live.engine.operating[0].controller.target == 0.69
         assert live.person.asking == {"m1": 0.69}
         targets = [
@@ -42,7 +43,7 @@ def test_presses_move_the_target_and_the_persons_settings_keep_it(tmp_path: Path
         (level,) = live.asking_levels()
         assert "at most 31 wrong guesses in 100" in level["words"]
         with pytest.raises(BiteaskInputError, match="direction"):
-            live.ask("sideways")
+            asyncio.run(live.ask("sideways"))
     finally:
         hub._close(live)
 
@@ -51,8 +52,8 @@ def test_a_press_at_the_end_of_the_range_changes_nothing(tmp_path: Path) -> None
     hub = _hub(tmp_path, SessionSettings(rule_m1="rule_2", targets=(("m1", 0.94),)))
     live = hub.get(hub.open_new())
     try:
-        live.ask("more")
-        live.ask("more")  # 0.95 is the most: no event, the level says so
+        asyncio.run(live.ask("more"))
+        asyncio.run(live.ask("more"))  # 0.95 is the most: no event, the level says so
         assert [e.data["new_target"] for e in live.engine.log.events("knob_target")] == [0.95]
         assert live.asking_levels()[0]["most"] is True
     finally:
@@ -65,10 +66,10 @@ def test_the_next_meal_starts_where_the_persons_last_one_ended(tmp_path: Path) -
     op = first.engine.operating[0]
     (start,) = first.engine.log.events("knob_start")
     assert (start.data["from"], start.data["position"]) == ("default", 2.0)
-    first.ask("more")  # target 0.69: α = 0.31
+    asyncio.run(first.ask("more"))  # target 0.69: α = 0.31
     # One attempt where m1 acted and the bite failed, as the session tells its controller.
     op.controller.observe(np.array([True]))
-    first.kept_knob(op)
+    asyncio.run(first.kept_knob(op))
     assert first.person.operating["m1"]["state"]["position"] == pytest.approx(2.69)
     second = hub.get(hub.open_new())
     (carried,) = second.engine.log.events("knob_start")
@@ -95,7 +96,7 @@ def test_the_next_meal_starts_where_the_persons_last_one_ended(tmp_path: Path) -
 def test_a_carried_state_of_another_rule_is_not_taken(tmp_path: Path) -> None:
     hub = _hub(tmp_path)
     first = hub.get(hub.open_new())
-    first.ask("less")
+    asyncio.run(first.ask("less"))
     hub._close(first)
     # The server now steers rule_1a on m1: rule_2's ladder means nothing to it.
     other = _hub(tmp_path, SessionSettings(rule_m1="rule_1a", targets=(("m1", 0.64),)))

@@ -298,7 +298,7 @@ def _draw(seed: int, module: str, number: int, bite: Bite, timestep: int, timest
     return float(draws[0, timestep - 1])
 
 
-def draw_item(
+async def draw_item(
     log: SessionLog, op: LiveOperating, number: int, bite: Bite, settings: SessionSettings
 ) -> None:
     """Bite ``number``'s rung at the position now (logged; a resumed bite reads it back)."""
@@ -310,7 +310,8 @@ def draw_item(
         coin = float(item_coins(np.array([draw]))[0])
         position = op.controller.position
         rung = int(op.plan.ladder.rungs(position, np.array([coin]))[0])
-        event = log.append(
+        # Awaited: the commit is the log's thread's, the event loop (every meal) runs on.
+        event = await log.append_async(
             "operating_item",
             {
                 "scope": op.scope,
@@ -341,7 +342,7 @@ def decide_steered(
     return rule.decision(decide_checked(rule, features, np.array([workload])))
 
 
-def observe_attempt(
+async def observe_attempt(
     log: SessionLog, op: LiveOperating, number: int, timestep: int, got: bool
 ) -> dict[str, Any] | None:
     """The controller told one attempt's outcome; its ``knob_change`` event (None: nothing
@@ -375,7 +376,7 @@ def observe_attempt(
         "new_value": op.value(),
         "state": controller.state(),
     }
-    return log.append("knob_change", data, key=key).data
+    return (await log.append_async("knob_change", data, key=key)).data
 
 
 def nudge(target: float, direction: str) -> float:
@@ -391,7 +392,7 @@ def nudge(target: float, direction: str) -> float:
     return round(min(max(target + step, low), high), 2)
 
 
-def set_target(log: SessionLog, op: LiveOperating, target: float, why: str) -> dict[str, Any]:
+async def set_target(log: SessionLog, op: LiveOperating, target: float, why: str) -> dict[str, Any]:
     """A new target for ``op`` (the person pressed); the position goes on from where it is.
 
     The counts start afresh (the long-run bound is of one target): a
@@ -400,7 +401,7 @@ def set_target(log: SessionLog, op: LiveOperating, target: float, why: str) -> d
     old = op.controller
     new = KnobController(target=target, gamma=old.gamma, position=old.position, top=old.top)
     op.steering.source = new
-    return log.append(
+    event = await log.append_async(
         "knob_target",
         {
             "scope": op.scope,
@@ -411,7 +412,8 @@ def set_target(log: SessionLog, op: LiveOperating, target: float, why: str) -> d
             "value": op.value(),
             "state": new.state(),
         },
-    ).data
+    )
+    return event.data
 
 
 #: What each scope's target is about, in the person's words.

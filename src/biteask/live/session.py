@@ -35,7 +35,7 @@ import asyncio
 import contextlib
 import functools
 import itertools
-from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -148,7 +148,7 @@ class Session:
     #: The scopes ``--target-sr`` steers (:mod:`biteask.live.operating`), none by default.
     operating: tuple[LiveOperating, ...] = ()
     #: Told after each controller update (the web hub keeps it in the person's settings).
-    on_knob: Callable[[LiveOperating], None] | None = None
+    on_knob: Callable[[LiveOperating], Awaitable[None]] | None = None
     history: list[PastQuery] = field(default_factory=list)
     clock: int = 0
 
@@ -246,7 +246,7 @@ class Session:
         )
         last_bite = not isinstance(self.bites, CameraBites) and number == len(self.bites)
         for op in self.operating:
-            draw_item(self.log, op, number, bite, self.settings)
+            await draw_item(self.log, op, number, bite, self.settings)
         for timestep in range(1, self.settings.max_timesteps + 1):
             try:
                 got = await self._timestep(number, timestep, bite)
@@ -291,17 +291,18 @@ class Session:
         got = await self._robot_steps().attempt(number, timestep, food, action, answers)
         self.clock += 1
         for op in self.operating:
-            if observe_attempt(self.log, op, number, timestep, got) and self.on_knob is not None:
-                self.on_knob(op)
+            changed = await observe_attempt(self.log, op, number, timestep, got)
+            if changed and self.on_knob is not None:
+                await self.on_knob(op)
         return got
 
-    def set_target(self, scope: str, target: float, why: str = "person") -> None:
+    async def set_target(self, scope: str, target: float, why: str = "person") -> None:
         """A new target SR for the steered ``scope`` (logged as ``knob_target``)."""
         for op in self.operating:
             if op.scope == scope:
-                set_target(self.log, op, target, why)
+                await set_target(self.log, op, target, why)
                 if self.on_knob is not None:
-                    self.on_knob(op)
+                    await self.on_knob(op)
                 return
         raise KeyError(scope)
 

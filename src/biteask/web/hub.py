@@ -29,7 +29,13 @@ from biteask.robot.simulated import SimulatedRobot
 from biteask.rules.runtime import RuleFault
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot
-from biteask.web.person import SETTINGS_EVENT, PersonSettings, load_person, save_person
+from biteask.web.person import (
+    SETTINGS_EVENT,
+    PersonSettings,
+    load_person,
+    save_person,
+    save_person_async,
+)
 from biteask.web.state_json import StateCache
 
 SESSION_ID = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
@@ -64,14 +70,17 @@ class LiveSession:
             "researcher_url": f"/s/{self.sid}/researcher",
         }
 
-    def set_person(self, settings: PersonSettings) -> None:
-        """The person changed their settings: keep them with the session."""
-        save_person(self.engine.log, settings)
+    async def set_person(self, settings: PersonSettings) -> None:
+        """The person changed their settings: keep them with the session (once on disk).
+
+        Awaited, as every commit on the loop: another meal's STOP never waits for it.
+        """
+        await save_person_async(self.engine.log, settings)
         self.person = settings
 
-    def kept_knob(self, op: LiveOperating) -> None:
+    async def kept_knob(self, op: LiveOperating) -> None:
         """A controller moved: the person's settings keep its state and target (next meal)."""
-        self.set_person(
+        await self.set_person(
             self.person.model_copy(
                 update={
                     "operating": {**self.person.operating, op.scope: op.record()},
@@ -80,12 +89,12 @@ class LiveSession:
             )
         )
 
-    def ask(self, direction: str) -> None:
+    async def ask(self, direction: str) -> None:
         """ "Ask me less" (``less``) or "Ask me more" (``more``): each steered target a step on."""
         for op in self.engine.operating:
             target = nudge(op.controller.target, direction)
             if target != op.controller.target:
-                self.engine.set_target(op.scope, target)
+                await self.engine.set_target(op.scope, target)
 
     def asking_levels(self) -> list[dict[str, Any]]:
         """Each steered scope's target now, and in plain words (the settings page shows them)."""

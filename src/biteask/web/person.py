@@ -132,5 +132,10 @@ def load_person(log: SessionLog) -> PersonSettings:
 
 
 def save_person(log: SessionLog, settings: PersonSettings) -> None:
-    """Append ``settings`` to the log: from now on they are the person's."""
+    """Append ``settings`` to the log: from now on they are the person's (a meal opening)."""
     log.append(SETTINGS_EVENT, settings.model_dump())
+
+
+async def save_person_async(log: SessionLog, settings: PersonSettings) -> None:
+    """:func:`save_person`, awaited: the commit is the log's thread's, the loop runs on."""
+    await log.append_async(SETTINGS_EVENT, settings.model_dump())

@@ -245,7 +245,7 @@ async def save_settings(request: Request, sid: str) -> Response:
         raise HTTPException(422, str(exc)) from None
     # How often the robot asks is not on this form: it carries over.
     kept = {"asking": live.person.asking, "operating": live.person.operating}
-    live.set_person(settings.model_copy(update=kept))
+    await live.set_person(settings.model_copy(update=kept))
     return RedirectResponse(f"/s/{sid}", status_code=303)
 
 
@@ -258,7 +258,7 @@ async def asking(request: Request, sid: str) -> Response:
     if not live.engine.operating:
         raise HTTPException(409, "this meal's asking is fixed: the server runs no --target-sr")
     try:
-        live.ask(fields.get("direction", ""))
+        await live.ask(fields.get("direction", ""))
     except BiteaskInputError as exc:
         raise HTTPException(422, str(exc)) from None
     # Back to the settings page at its top, where the buttons were (no scrolling anchor).
