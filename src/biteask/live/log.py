@@ -34,7 +34,8 @@ runs meanwhile); :meth:`SessionLog.append` blocks its thread for the commit
 any append handed over after it, and if it fails, every later one fails
 saying so, so its loss surfaces at the meal's next step. Reads use the
 opener's connection: a commit in progress does not block them (WAL) and they
-see every commit acknowledged. One process writes a session at a time;
+see every commit acknowledged; :meth:`SessionLog.find` reads an index of the
+keys in memory instead, which each commit adds to. One process writes a session at a time;
 others may read it.
 
 >>> import tempfile
@@ -57,9 +58,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import os
 import sqlite3
-import tempfile
 import threading
 import time
 from concurrent.futures import Future
@@ -68,29 +67,19 @@ from pathlib import Path
 from typing import Any
 
 from biteask.errors import BiteaskInputError
-from biteask.io.sqlite_store import Schema, migrate, refuse_newer
+from biteask.io.sqlite_store import migrate, refuse_newer
 from biteask.live.log_commits import Committer
+from biteask.live.log_file import (
+    LOG_FILE,
+    LOG_SCHEMA,
+    build_and_link,
+    check_log,
+    dumps,
+    set_pragmas,
+)
 from biteask.live.log_json import check_json_object
 
-LOG_SCHEMA = "biteask.session-log/1"
-
-_EVENT_COLUMNS = ("seq", "kind", "at", "key", "data")
-#: The log file's migrations (see :mod:`biteask.io.sqlite_store`); 1: as before versions.
-LOG_FILE = Schema(
-    "a session log",
-    (
-        (
-            "CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)",
-            "CREATE TABLE IF NOT EXISTS events ("
-            " seq INTEGER PRIMARY KEY,"
-            " kind TEXT NOT NULL CHECK (kind <> ''),"
-            " at REAL NOT NULL,"
-            " key TEXT UNIQUE,"
-            " data TEXT NOT NULL)",
-            "CREATE INDEX IF NOT EXISTS events_kind ON events (kind, seq)",
-        ),
-    ),
-)
+__all__ = ["LOG_FILE", "LOG_SCHEMA", "Event", "SessionLog"]
 _SELECT = "SELECT seq, kind, at, key, data FROM events"
 
 
@@ -117,11 +106,6 @@ def _event(row: tuple[Any, ...]) -> Event:
     return Event(seq=int(seq), kind=str(kind), at=float(at), key=key, data=json.loads(data))
 
 
-def _dumps(value: dict[str, Any]) -> str:
-    # Sorted keys: the same data is the same bytes in every log and export.
-    return json.dumps(value, sort_keys=True, ensure_ascii=False, allow_nan=False)
-
-
 class SessionLog:
     """An append-only, crash-safe log of one live session (see the module docstring).
 
@@ -145,10 +129,14 @@ class SessionLog:
         self.path = path
         self._db: sqlite3.Connection | None = db
         self._commits = Committer(writer, f"log {path.name}", inline=inline)
-        self._meta_text = _dumps(meta)
+        self._meta_text = dumps(meta)
         self._thread = threading.get_ident()
         #: A commit handed over without waiting that failed (read and set on the commit thread).
         self._lost: str | None = None
+        #: Every keyed event's row, by key: what :meth:`find` reads, with no query (see there).
+        self._keys: dict[str, tuple[Any, ...]] = {
+            row[3]: row for row in db.execute(f"{_SELECT} WHERE key IS NOT NULL")
+        }
 
     @classmethod
     def create(cls, path: Path, meta: dict[str, Any], inline: bool = False) -> SessionLog:
@@ -172,7 +160,7 @@ class SessionLog:
         except OSError as exc:
             raise BiteaskInputError(str(path), f"cannot create its folder ({exc})") from None
         try:
-            _build_and_link(path, meta)
+            build_and_link(path, meta)
         except FileExistsError:
             # Another process created it between the check above and the link.
             raise BiteaskInputError(
@@ -213,8 +201,8 @@ class SessionLog:
         try:
             # A log of a newer biteask is said so, not called damaged for its new columns.
             refuse_newer(db, str(path), str(path), LOG_FILE)
-            meta = _check_log(path, db)
-            _set_pragmas(db)
+            meta = check_log(path, db)
+            set_pragmas(db)
             migrate(db, str(path), str(path), LOG_FILE)
             # The commit thread's own connection (no other thread uses it; see the docstring).
             writer = sqlite3.connect(
@@ -224,7 +212,7 @@ class SessionLog:
                 isolation_level=None,
                 check_same_thread=False,
             )
-            _set_pragmas(writer)
+            set_pragmas(writer)
         except (BiteaskInputError, sqlite3.Error) as exc:
             db.close()
             if writer is not None:
@@ -292,7 +280,7 @@ class SessionLog:
                 f"{self.path}: {kind} event key", f"must be a non-empty string or None, not {key!r}"
             )
         check_json_object(data, f"{self.path}: {kind} event data")
-        text = _dumps(data)
+        text = dumps(data)
 
         def work(db: sqlite3.Connection) -> Event:
             if self._lost is not None:
@@ -341,11 +329,22 @@ class SessionLog:
             return existing
         seq = cursor.lastrowid
         assert seq is not None
+        if key is not None:
+            self._keys[key] = (seq, kind, at, key, text)  # committed: find() may say so
         return Event(seq=seq, kind=kind, at=at, key=key, data=json.loads(text))
 
     def find(self, key: str) -> Event | None:
-        """The event with idempotency key ``key``, or ``None``."""
-        return self._find(self._connection(), key)
+        """The event with idempotency key ``key``, or ``None``.
+
+        Read from the log's index of its keys (loaded on opening, and added to
+        by each commit once it is on disk), not by a query: an engine looks up
+        a key before nearly every step, and a query hands the GIL over to the
+        other meals' commit threads each time. The index holds because one
+        log object writes a session at a time (``biteask serve`` locks it).
+        """
+        self._connection()  # closed, or another thread's: the same errors as a query's
+        row = self._keys.get(key)
+        return None if row is None else _event(row)
 
     def events(self, kind: str | None = None, after: int = 0) -> list[Event]:
         """Events with ``seq > after`` in append order, only those of ``kind`` if given."""
@@ -406,84 +405,3 @@ class SessionLog:
     def _find(db: sqlite3.Connection, key: str) -> Event | None:
         row = db.execute(f"{_SELECT} WHERE key = ?", (key,)).fetchone()
         return None if row is None else _event(row)
-
-
-def _set_pragmas(db: sqlite3.Connection) -> None:
-    # WAL: an append is one small sequential write, readers (an export while
-    # the meal runs) do not block it, and a torn last write is ignored on
-    # recovery. synchronous=FULL: each commit fsyncs the WAL, so a committed
-    # event survives a power cut or an OS crash too, not only a killed
-    # process (NORMAL would keep it only against the latter).
-    mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-    if str(mode).lower() != "wal":
-        raise sqlite3.OperationalError(f"the file system does not allow WAL mode ({mode})")
-    db.execute("PRAGMA synchronous=FULL")
-
-
-def _check_log(path: Path, db: sqlite3.Connection) -> dict[str, Any]:
-    """The session settings of a biteask session log; errors say what the file is instead."""
-    tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-    if "meta" not in tables:
-        raise BiteaskInputError(
-            str(path), f"is an SQLite database but not a session log ({LOG_SCHEMA}): no meta table"
-        )
-    rows = dict(db.execute("SELECT name, value FROM meta").fetchall())
-    schema = rows.get("schema")
-    if schema != LOG_SCHEMA:
-        found = "no schema" if schema is None else f"schema {schema!r}"
-        raise BiteaskInputError(
-            str(path), f"has {found}; expected a session log of schema {LOG_SCHEMA!r}"
-        )
-    columns = tuple(row[1] for row in db.execute("PRAGMA table_info(events)"))
-    if columns != _EVENT_COLUMNS:
-        raise BiteaskInputError(
-            str(path), f"is damaged: its events table has columns {columns}, not {_EVENT_COLUMNS}"
-        )
-    check = db.execute("PRAGMA quick_check").fetchone()[0]
-    if check != "ok":
-        raise BiteaskInputError(str(path), f"is damaged (SQLite quick_check: {check})")
-    try:
-        meta = json.loads(rows["meta"])
-    except (KeyError, TypeError, ValueError):
-        raise BiteaskInputError(str(path), "is damaged: its session settings are missing") from None
-    if not isinstance(meta, dict):
-        raise BiteaskInputError(str(path), "is damaged: its session settings are not an object")
-    return meta
-
-
-def _build_and_link(path: Path, meta: dict[str, Any]) -> None:
-    """Write a complete new log under a temporary name, then link it to ``path``.
-
-    ``os.link`` fails if ``path`` exists, so two sessions racing for one
-    file cannot both create it, and ``path`` is never seen half-built.
-    """
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".creating", dir=path.parent)
-    os.close(fd)
-    temporary = Path(name)
-    try:
-        db = sqlite3.connect(str(temporary), isolation_level=None)
-        try:
-            db.execute("PRAGMA synchronous=FULL")
-            db.execute("BEGIN")
-            for statement in LOG_FILE.statements():
-                db.execute(statement)
-            db.executemany(
-                "INSERT INTO meta (name, value) VALUES (?, ?)",
-                [("schema", LOG_SCHEMA), ("created", repr(time.time())), ("meta", _dumps(meta))],
-            )
-            db.execute("COMMIT")
-        finally:
-            db.close()
-        _fsync(temporary)
-        os.link(temporary, path)
-        _fsync(path.parent)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
