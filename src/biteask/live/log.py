@@ -133,10 +133,13 @@ class SessionLog:
         self._thread = threading.get_ident()
         #: A commit handed over without waiting that failed (read and set on the commit thread).
         self._lost: str | None = None
-        #: Every keyed event's row, by key: what :meth:`find` reads, with no query (see there).
-        self._keys: dict[str, tuple[Any, ...]] = {
-            row[3]: row for row in db.execute(f"{_SELECT} WHERE key IS NOT NULL")
-        }
+        #: Every event's row, in seq order, and by kind and by key: what the reads read, with
+        #: no query (see :meth:`find`). Added to by the commit thread once a commit is on disk.
+        self._rows: list[tuple[Any, ...]] = []
+        self._kinds: dict[str, list[tuple[Any, ...]]] = {}
+        self._keys: dict[str, tuple[Any, ...]] = {}
+        for row in db.execute(f"{_SELECT} ORDER BY seq"):
+            self._keep(row)
 
     @classmethod
     def create(cls, path: Path, meta: dict[str, Any], inline: bool = False) -> SessionLog:
@@ -329,18 +332,26 @@ class SessionLog:
             return existing
         seq = cursor.lastrowid
         assert seq is not None
-        if key is not None:
-            self._keys[key] = (seq, kind, at, key, text)  # committed: find() may say so
+        self._keep((seq, kind, at, key, text))  # committed: the reads may say so
         return Event(seq=seq, kind=kind, at=at, key=key, data=json.loads(text))
+
+    def _keep(self, row: tuple[Any, ...]) -> None:
+        """Add one committed event's row to what the reads read."""
+        self._rows.append(row)
+        self._kinds.setdefault(row[1], []).append(row)
+        if row[3] is not None:
+            self._keys[row[3]] = row
 
     def find(self, key: str) -> Event | None:
         """The event with idempotency key ``key``, or ``None``.
 
-        Read from the log's index of its keys (loaded on opening, and added to
-        by each commit once it is on disk), not by a query: an engine looks up
-        a key before nearly every step, and a query hands the GIL over to the
-        other meals' commit threads each time. The index holds because one
-        log object writes a session at a time (``biteask serve`` locks it).
+        The reads (this, :meth:`events`, :meth:`last`) read the log's events
+        as kept in memory (read on opening, added to by each commit once it
+        is on disk), not by a query: an engine looks a key up before nearly
+        every step and reads the bite's outcomes at every decision, and each
+        query handed the GIL over to the other meals' commit threads. They
+        hold because one log object writes a session at a time (``biteask
+        serve`` locks it); each event is parsed afresh, as a query's would be.
         """
         self._connection()  # closed, or another thread's: the same errors as a query's
         row = self._keys.get(key)
@@ -348,29 +359,19 @@ class SessionLog:
 
     def events(self, kind: str | None = None, after: int = 0) -> list[Event]:
         """Events with ``seq > after`` in append order, only those of ``kind`` if given."""
-        db = self._connection()
+        self._connection()
         if isinstance(after, bool) or not isinstance(after, int) or after < 0:
             raise BiteaskInputError(
                 f"{self.path}: after", f"must be a seq (int >= 0), not {after!r}"
             )
-        if kind is None:
-            rows = db.execute(f"{_SELECT} WHERE seq > ? ORDER BY seq", (after,)).fetchall()
-        else:
-            rows = db.execute(
-                f"{_SELECT} WHERE kind = ? AND seq > ? ORDER BY seq", (kind, after)
-            ).fetchall()
-        return [_event(row) for row in rows]
+        rows = self._rows if kind is None else self._kinds.get(kind, [])
+        return [_event(row) for row in list(rows) if row[0] > after]
 
     def last(self, kind: str | None = None) -> Event | None:
         """The most recent event (of ``kind`` if given), or ``None`` when there is none."""
-        db = self._connection()
-        if kind is None:
-            row = db.execute(f"{_SELECT} ORDER BY seq DESC LIMIT 1").fetchone()
-        else:
-            row = db.execute(
-                f"{_SELECT} WHERE kind = ? ORDER BY seq DESC LIMIT 1", (kind,)
-            ).fetchone()
-        return None if row is None else _event(row)
+        self._connection()
+        rows = self._rows if kind is None else self._kinds.get(kind, [])
+        return _event(rows[-1]) if rows else None
 
     def close(self) -> None:
         """Close the file, once every append handed over is written; closing twice is harmless."""
