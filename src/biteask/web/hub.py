@@ -29,7 +29,14 @@ from biteask.robot.simulated import SimulatedRobot
 from biteask.rules.runtime import RuleFault
 from biteask.web.front import WebFrontEnd
 from biteask.web.motion import PageGuardedRobot
-from biteask.web.person import SETTINGS_EVENT, PersonSettings, load_person, save_person
+from biteask.web.person import (
+    SETTINGS_EVENT,
+    PersonSettings,
+    load_person,
+    save_person,
+    save_person_async,
+)
+from biteask.web.state_json import StateCache
 
 SESSION_ID = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
 #: The session settings a request may set when it opens a session (JSON API).
@@ -51,15 +58,29 @@ class LiveSession:
     lock: FileLock
     task: asyncio.Task[None] | None = None
     reason: str | None = None
+    #: The JSON API's state, encoded once per change (every client polls it).
+    state_json: StateCache = field(default_factory=StateCache)
 
-    def set_person(self, settings: PersonSettings) -> None:
-        """The person changed their settings: keep them with the session."""
-        save_person(self.engine.log, settings)
+    def summary(self) -> dict[str, str]:
+        """Its id, status and URLs (an entry of ``/api/sessions``; the state's first keys)."""
+        return {
+            "id": self.sid,
+            "status": self.status,
+            "url": f"/s/{self.sid}",
+            "researcher_url": f"/s/{self.sid}/researcher",
+        }
+
+    async def set_person(self, settings: PersonSettings) -> None:
+        """The person changed their settings: keep them with the session (once on disk).
+
+        Awaited, as every commit on the loop: another meal's STOP never waits for it.
+        """
+        await save_person_async(self.engine.log, settings)
         self.person = settings
 
-    def kept_knob(self, op: LiveOperating) -> None:
+    async def kept_knob(self, op: LiveOperating) -> None:
         """A controller moved: the person's settings keep its state and target (next meal)."""
-        self.set_person(
+        await self.set_person(
             self.person.model_copy(
                 update={
                     "operating": {**self.person.operating, op.scope: op.record()},
@@ -68,12 +89,12 @@ class LiveSession:
             )
         )
 
-    def ask(self, direction: str) -> None:
+    async def ask(self, direction: str) -> None:
         """ "Ask me less" (``less``) or "Ask me more" (``more``): each steered target a step on."""
         for op in self.engine.operating:
             target = nudge(op.controller.target, direction)
             if target != op.controller.target:
-                self.engine.set_target(op.scope, target)
+                await self.engine.set_target(op.scope, target)
 
     def asking_levels(self) -> list[dict[str, Any]]:
         """Each steered scope's target now, and in plain words (the settings page shows them)."""
@@ -229,6 +250,8 @@ class SessionHub:
         engine.robot = robot
         live = LiveSession(sid, engine, front, robot, load_person(engine.log), lock)
         engine.on_knob = live.kept_knob
+        # An answer's request waits for its commit: woken by it, not by polling the log.
+        engine.on_answer = front.answer_committed
         front.auto_continue_s = live.auto_continue_wait
         # One guard window, the person's: no answer is taken and no motion starts in it.
         front.stop_guard_s = lambda: live.person.stop_guard_s

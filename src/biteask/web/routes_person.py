@@ -162,6 +162,8 @@ async def answer(request: Request, sid: str) -> Response:
 HELD_STATUS = 423
 #: How long an answer's request waits for the engine to commit it (it takes milliseconds).
 COMMIT_WAIT_S = 5.0
+#: Seconds between looks at the log while an answer's request waits for its commit.
+COMMIT_RECHECK_S = 0.05
 #: Longest question id the server reads (ids are short: ``bite-3/t-2/m1/which/page-2``).
 MAX_ID_LENGTH = 200
 
@@ -184,11 +186,15 @@ async def apply_answer(live: LiveSession, question: str, value: str, modality: s
     except Held as exc:
         raise HTTPException(HELD_STATUS, str(exc)) from None
     key = f"{question}/answer"
-    deadline = asyncio.get_running_loop().time() + COMMIT_WAIT_S
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + COMMIT_WAIT_S
     while live.engine.log.find(key) is None:
-        if asyncio.get_running_loop().time() > deadline:
+        left = deadline - loop.time()
+        if left <= 0:
             raise HTTPException(503, "the answer was taken but is not on disk yet; reload")
-        await asyncio.sleep(0.002)
+        # Woken by the engine once it has committed (no read of the log every 2 ms, which
+        # 20 meals' answers made on the loop); the log is looked at again now and then.
+        await live.front.wait_committed(question, min(left, COMMIT_RECHECK_S))
 
 
 @router.post("/s/{sid}/stop")
@@ -239,7 +245,7 @@ async def save_settings(request: Request, sid: str) -> Response:
         raise HTTPException(422, str(exc)) from None
     # How often the robot asks is not on this form: it carries over.
     kept = {"asking": live.person.asking, "operating": live.person.operating}
-    live.set_person(settings.model_copy(update=kept))
+    await live.set_person(settings.model_copy(update=kept))
     return RedirectResponse(f"/s/{sid}", status_code=303)
 
 
@@ -252,7 +258,7 @@ async def asking(request: Request, sid: str) -> Response:
     if not live.engine.operating:
         raise HTTPException(409, "this meal's asking is fixed: the server runs no --target-sr")
     try:
-        live.ask(fields.get("direction", ""))
+        await live.ask(fields.get("direction", ""))
     except BiteaskInputError as exc:
         raise HTTPException(422, str(exc)) from None
     # Back to the settings page at its top, where the buttons were (no scrolling anchor).
