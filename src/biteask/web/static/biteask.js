@@ -31,6 +31,7 @@
     lastPress: -Infinity, // when the last press was accepted (performance.now())
     synthetic: false, // true while this script clicks a button itself
     answered: false, // one answer per screen: a second press waits for the next one
+    streamFresh: false, // true from a (re)connect of the stream until its first screen came
     scanIndex: -1,
     scanTimer: 0,
     countdownTimer: 0,
@@ -383,6 +384,12 @@
   function onSseMessage(event) {
     const data = event.detail?.data;
     if (typeof data !== "string") return;
+    // The first screen of a new stream: only now is the screen shown the server's own
+    // (a restarted server may not have asked again yet), so only now is it "connected".
+    if (state.streamFresh) {
+      state.streamFresh = false;
+      showConnection(false);
+    }
     const incoming = new DOMParser().parseFromString(data, "text/html").getElementById("screen");
     if (incoming && screen() && signatureOf(incoming) === state.signature) event.preventDefault();
   }
@@ -423,7 +430,11 @@
   document.addEventListener("keyup", onKeyUp);
   document.body.addEventListener("htmx:afterSettle", onScreen);
   document.body.addEventListener("htmx:sseBeforeMessage", onSseMessage);
-  document.body.addEventListener("htmx:sseOpen", () => showConnection(false));
+  // Open is not yet connected: the screen shown may be the last server's until the new
+  // stream's first screen comes (onSseMessage), and a press on it would be refused.
+  document.body.addEventListener("htmx:sseOpen", () => {
+    state.streamFresh = true;
+  });
   document.body.addEventListener("htmx:sseError", () => showConnection(true));
   document.body.addEventListener("htmx:sendError", () => {
     pressFailed();
