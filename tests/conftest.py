@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 from live_testkit import TINY
+
+# The suite caches bytecode even where PYTHONDONTWRITEBYTECODE is set (as in many
+# container images): it starts hundreds of Python processes (servers, killed and
+# resumed sessions, CLI runs), and without the cache each one compiles biteask's
+# sources again (0.25 s of CPU each), and each xdist worker rewrites every test
+# file's asserts again. Set before the workers start, so they and every process a
+# test starts inherit it; the caches go to __pycache__/, which git ignores.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 
 
 @pytest.fixture
@@ -31,3 +41,22 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = cores or 1
     return min(2 * cores, cores + 8)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The slow tier's files first, each file's tests in their order.
+
+    With ``--dist loadfile`` a file is one unit of work, handed out in this order
+    (``--no-loadscope-reorder`` in the project's addopts: xdist's default order, by
+    number of tests, would put the files of one or two long tests last, where a
+    worker runs them alone while the others wait). Long files first, short ones
+    after, fill the workers evenly to the end.
+    """
+    files: dict[str, int] = {}
+    for item in items:
+        files.setdefault(item.nodeid.split("::")[0], len(files))
+
+    def slow_first(item: pytest.Item) -> tuple[bool, int]:
+        return item.get_closest_marker("slow") is None, files[item.nodeid.split("::")[0]]
+
+    items.sort(key=slow_first)  # stable: a file's own tests keep their order
