@@ -195,8 +195,14 @@ class SessionLog:
             )
         try:
             # mode=rw: opening must never create or convert a file that is not a log.
+            # check_same_thread off: the log's own check (_connection) holds it to one
+            # thread, in its own words, and :meth:`adopt` may hand it to another.
             db = sqlite3.connect(
-                f"{path.resolve().as_uri()}?mode=rw", uri=True, timeout=10.0, isolation_level=None
+                f"{path.resolve().as_uri()}?mode=rw",
+                uri=True,
+                timeout=10.0,
+                isolation_level=None,
+                check_same_thread=False,
             )
         except sqlite3.Error as exc:
             raise BiteaskInputError(str(path), f"cannot open as a session log ({exc})") from None
@@ -226,6 +232,16 @@ class SessionLog:
                 str(path), f"is not a usable session log ({LOG_SCHEMA}): {exc}"
             ) from None
         return cls(path, db, writer, meta, inline)
+
+    def adopt(self) -> None:
+        """Make the calling thread the log's one user (it was opened on another).
+
+        A server opens a new meal on a worker thread, then hands it to its
+        event loop: from this call on, only the loop may use the log. The
+        hand-over must happen after the opening thread's last use (awaiting
+        the thread's result is such a point).
+        """
+        self._thread = threading.get_ident()
 
     @property
     def meta(self) -> dict[str, Any]:

@@ -154,6 +154,9 @@ class SessionHub:
         self.settings = settings
         self.sessions: dict[str, LiveSession] = {}
         self.on_end: Callable[[LiveSession], None] | None = None
+        #: Sessions being opened on a worker thread (:meth:`create`), by id.
+        self._opening: dict[str, asyncio.Future[LiveSession]] = {}
+        self._closed = False
 
     def path(self, sid: str) -> Path:
         """The log of session ``sid``."""
@@ -187,14 +190,53 @@ class SessionHub:
     def open_new(self, overrides: Mapping[str, Any] | None = None, dish: str | None = None) -> str:
         """Open a new session (the next free ``meal-N``), not yet started; its id."""
         sid = self._next_id()
-        self.sessions[sid] = self._open(sid, resume=False, overrides=overrides or {}, dish=dish)
+        person = self._latest_person()
+        self.sessions[sid] = self._open(
+            sid, resume=False, overrides=overrides or {}, dish=dish, person=person
+        )
         return sid
 
-    def create(self, overrides: Mapping[str, Any] | None = None, dish: str | None = None) -> str:
-        """Open a new session and start it (in the running event loop); its id."""
-        sid = self.open_new(overrides, dish)
-        self._start(self.sessions[sid])
+    async def create(
+        self, overrides: Mapping[str, Any] | None = None, dish: str | None = None
+    ) -> str:
+        """Open a new session and start it (in the running event loop); its id.
+
+        The opening runs on a worker thread: it fits the meal's rules, makes
+        and fsyncs its log file and commits its first events (20–50 ms), and on
+        the loop every other meal's STOP would wait it out. The session is
+        registered when the thread is done, whatever becomes of this request.
+        """
+        sid = self._next_id()
+        person = self._latest_person()  # other meals' logs: read here, on their thread
+        front = WebFrontEnd()
+        opening = asyncio.ensure_future(
+            asyncio.to_thread(
+                self._open,
+                sid,
+                resume=False,
+                overrides=overrides or {},
+                dish=dish,
+                person=person,
+                front=front,
+            )
+        )
+        self._opening[sid] = opening
+        opening.add_done_callback(lambda done: self._opened(sid, done))
+        await asyncio.shield(opening)
         return sid
+
+    def _opened(self, sid: str, opening: asyncio.Future[LiveSession]) -> None:
+        """A session opened on a worker thread, handed to the loop: served, or closed if late."""
+        del self._opening[sid]
+        if opening.cancelled() or opening.exception() is not None:
+            return  # the request that asked for it says why (nothing was made, or it is undone)
+        live = opening.result()
+        live.engine.log.adopt()  # from now its log is the loop's, like every other meal's
+        if self._closed:
+            self._close(live)
+            return
+        self.sessions[sid] = live
+        self._start(live)
 
     def start_all(self) -> None:
         """Start every open session that is not running yet (in the running event loop)."""
@@ -204,7 +246,11 @@ class SessionHub:
 
     def _next_id(self) -> str:
         number = 1
-        while self.path(f"meal-{number}").exists() or f"meal-{number}" in self.sessions:
+        while (
+            self.path(f"meal-{number}").exists()
+            or f"meal-{number}" in self.sessions
+            or f"meal-{number}" in self._opening
+        ):
             number += 1
         return f"meal-{number}"
 
@@ -215,7 +261,14 @@ class SessionHub:
         resume: bool,
         overrides: Mapping[str, Any] | None = None,
         dish: str | None = None,
+        person: PersonSettings | None = None,
+        front: WebFrontEnd | None = None,
     ) -> LiveSession:
+        """Session ``sid``, opened; ``person``: the latest settings of the folder's meals.
+
+        It reads no other session (their logs are the loop's), so it may run on a
+        worker thread (:meth:`create`).
+        """
         db = self.path(sid)
         lock = FileLock(
             db, "biteask serve", "session log", "Two servers would both move the robot."
@@ -226,8 +279,7 @@ class SessionHub:
             sources = self.settings.sources
             if dish is not None:
                 sources = replace(sources, dish=dish)
-            front = WebFrontEnd()
-            person = None if resume else self._latest_person()
+            front = front or WebFrontEnd()
             if person is not None and settings.targets:
                 # The person's own targets (Ask me less / more) hold for the scopes steered.
                 own = dict(person.asking)
@@ -342,6 +394,11 @@ class SessionHub:
 
     async def close(self) -> None:
         """Stop every robot, end every task, close every log (the server is going down)."""
+        self._closed = True
+        for opening in list(self._opening.values()):
+            # A meal being opened is closed once it is (by _opened, seeing _closed).
+            with contextlib.suppress(Exception):
+                await asyncio.shield(opening)
         for live in self.sessions.values():
             with contextlib.suppress(Exception):
                 await live.robot.cancel()

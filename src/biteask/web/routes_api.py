@@ -72,7 +72,7 @@ async def open_new(request: Request, body: NewSession) -> dict[str, str]:
     chosen = body.model_dump(exclude_none=True)
     dish = chosen.pop("dish", None)
     try:
-        sid = hub_of(request).create(chosen, dish=dish)
+        sid = await hub_of(request).create(chosen, dish=dish)
     except BiteaskInputError as exc:
         raise HTTPException(422, str(exc)) from None
     access: Access = request.app.state.access
