@@ -58,7 +58,8 @@ ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 CONFORMAL = ("conformal", "conformal_joint", "conformal_online")
 KNOBLESS = ("which_module", "which_module_both", "which_module_m1_first")
 #: The rules that see the bite's history (issue 18): a retry asks; expected_cost_bite
-#: blames the robot too where it can slip, expected_cost_batch reads the batch (issue 25).
+#: blames the robot too where it can slip, expected_cost_batch reads the batch, and
+#: expected_cost_bite_batch does both (issue 25).
 RETRY_RULES = (
     "ask_at_retry",
     "rule_2+retry",
@@ -66,6 +67,7 @@ RETRY_RULES = (
     "expected_cost",
     "expected_cost_bite",
     "expected_cost_batch",
+    "expected_cost_bite_batch",
 )
 RULES = (*PAPER_RULES, *CONFORMAL, *KNOBLESS, *RETRY_RULES)
 MEMORY_RULES = ("rule_2", "conformal", "which_module")
