@@ -26,7 +26,11 @@ lag, which every round trip they time includes)
 (``--raw FILE``: append the run's STOP figures to FILE as one JSON line, to pool
 several runs' STOPs into one p95: ``benchmarks/stop_pool.py FILE``)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
-answers, restarting it on the same folder each time).
+answers, restarting it on the same folder each time)
+(``--probe``: during each load, one more meal's STOP is pressed every 50–150 ms from a
+process of its own, ``benchmarks/stop_probe.py``, as a person's browser on its own device
+would: its round trips carry none of the load clients' own loop lag. Printed per load,
+and with several loads the ratio of its p95s too; the load's own figures leave its meal out).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -65,10 +70,13 @@ def _latency(name: str, values: list[float]) -> str:
     return f"{name:<28} p50 {figures[0]:7.1f}  p95 {figures[1]:7.1f}  max {figures[2]:7.1f}"
 
 
-def cancel_ms(folder: Path) -> list[float]:
-    """Each STOP's ``cancel_ms`` from the logs: the press read to the cancel sent, in the server."""
+PROBE = Path(__file__).resolve().parent / "stop_probe.py"
+
+
+def cancel_ms(folder: Path, runs: list[MealRun]) -> list[float]:
+    """Each STOP's ``cancel_ms`` from the load's logs: the press read to the cancel sent."""
     found = []
-    for db in sorted(folder.glob("*.db")):
+    for db in (folder / f"{run.sid}.db" for run in runs):
         with SessionLog.open(db) as log:
             stops = log.events("stop_pressed")
             # A server from before cancel_ms was logged has none: then the line says "(none)".
@@ -204,6 +212,11 @@ def _arguments() -> argparse.Namespace:
         " once a second)",
     )
     parser.add_argument(
+        "--probe",
+        action="store_true",
+        help="time STOPs of one more meal from a process of its own (benchmarks/stop_probe.py)",
+    )
+    parser.add_argument(
         "--raw",
         type=Path,
         default=None,
@@ -223,17 +236,37 @@ def _arguments() -> argparse.Namespace:
     return args
 
 
+class Probe:
+    """``stop_probe.py`` on a server, from its start to :meth:`result`."""
+
+    def __init__(self, base: str, folder: Path, seed: int) -> None:
+        self.out = folder.parent / f"{folder.name}.probe.json"
+        command = [sys.executable, str(PROBE), base, str(self.out), "--seed", str(seed)]
+        self.process = subprocess.Popen(command)
+
+    def result(self) -> list[float]:
+        """Stop it; its STOP round trips (ms)."""
+        self.process.terminate()
+        if self.process.wait(timeout=60) != 0:
+            raise SystemExit(f"stop_probe.py exited {self.process.returncode}")
+        timed: list[float] = json.loads(self.out.read_text(encoding="utf-8"))
+        self.out.unlink()
+        return timed
+
+
 def run_load(
     args: argparse.Namespace, sessions: int, stop_share: float
-) -> tuple[list[float], bool]:
-    """One load on a fresh server: print its figures; its STOP POST round trips, and whether
-    every answer was kept (none lost or misapplied, every meal ended, every STOP logged)."""
+) -> tuple[list[float], list[float], bool]:
+    """One load on a fresh server: print its figures; its STOP POST round trips, the probe's
+    (``--probe``; else empty), and whether every answer was kept (none lost or misapplied,
+    every meal ended, every STOP logged)."""
     serve_args = ["--rule-m1", "always", "--rule-m2", "always"]
     serve_args += ["--motion-seconds", str(args.motion_seconds)]
     print(f"biteask serve {' '.join(serve_args)}; clients poll every {args.poll_ms:g} ms")
     with tempfile.TemporaryDirectory() as name:
         folder = Path(name)
         server = ServeProcess.start(folder, *serve_args)
+        probe = Probe(server.base, folder, args.seed) if args.probe else None
         try:
             started = time.perf_counter()
             limits = Limits(max_iterations=100_000, deadline_s=args.deadline)
@@ -243,34 +276,42 @@ def run_load(
             )
             runs, lag = asyncio.run(with_lag(meals))
             wall = time.perf_counter() - started
+            probed = [] if probe is None else probe.result()
         finally:
             server.stop()
         found = audit(folder, runs)
-        cancels = (cancel_ms(folder), click_to_cancel(folder, runs))
+        cancels = (cancel_ms(folder, runs), click_to_cancel(folder, runs))
     report(runs, found, wall, cancels, lag)
+    if probe is not None:
+        print("  " + _latency("probe's STOP POST (own loop)", probed))
     stop_post = [p for run in runs for p in run.stop_ms]
     if args.raw is not None:
         line = {"sessions": sessions, "seed": args.seed, "poll_ms": args.poll_ms}
         line["stop_post_ms"] = stop_post
         line["click_to_cancel_ms"] = cancels[1]
+        if probe is not None:
+            line["probe_stop_post_ms"] = probed
         with args.raw.open("a", encoding="utf-8") as out:
             out.write(json.dumps(line) + "\n")
     problems = found.lost + found.misapplied + found.unaccepted + found.not_ended
-    return stop_post, not problems and not found.stops_unlogged
+    return stop_post, probed, not problems and not found.stops_unlogged
 
 
 def main() -> int:
     """Run each load once and print its figures; 1 when an answer was lost or misapplied."""
     args = _arguments()
     p95: dict[int, float] = {}
+    probe_p95: dict[int, float] = {}
     kept = True
     for number, (sessions, share) in enumerate(zip(args.loads, args.shares, strict=True)):
         if number:
             print()
-        stop_post, ok = run_load(args, sessions, share)
+        stop_post, probed, ok = run_load(args, sessions, share)
         kept = kept and ok
         if stop_post:
             p95[sessions] = percentile(stop_post, 0.95)
+        if probed:
+            probe_p95[sessions] = percentile(probed, 0.95)
     if len(args.loads) > 1:
         # The goal's own wording: both loads in the same run, one after the other.
         print()
@@ -279,6 +320,13 @@ def main() -> int:
         low, high = min(args.loads), max(args.loads)
         if low in p95 and high in p95 and low != high:
             print(f"STOP POST p95 ratio, {high} sessions over {low}: {p95[high] / p95[low]:.2f}")
+        if low in probe_p95 and high in probe_p95 and low != high:
+            figures = f"{low} sessions {probe_p95[low]:.1f}, {high} sessions {probe_p95[high]:.1f}"
+            print(f"probe's STOP POST p95, ms (its meal beside the load's): {figures}")
+            print(
+                f"probe's STOP POST p95 ratio, {high} sessions over {low}: "
+                f"{probe_p95[high] / probe_p95[low]:.2f}"
+            )
     return 0 if kept else 1
 
 

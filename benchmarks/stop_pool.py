@@ -3,7 +3,8 @@
 A load run sees few STOPs (a handful per meal), too few for a p95 of its own;
 this prints, per ``--sessions``, how many STOPs the runs saw together and
 the STOP POST round trip and the click to the robot's cancel, p50/p95/max
-in ms, then the ratio of the STOP POST p95s (the most sessions over one).
+in ms, then the ratio of the STOP POST p95s (the most sessions over one); for runs
+with ``--probe``, the probe's STOP POST too, and the ratio of its p95s.
 A file of runs at several ``--poll-ms`` is refused (exit 2): they load the server apart.
 Run: ``python benchmarks/stop_pool.py FILE``.
 """
@@ -29,21 +30,27 @@ def main(path: Path) -> int:
         print(f"{path}: runs of several --poll-ms ({sorted(polls)}); one file per poll rate")
         return 2
     for run in runs:
-        figures = pooled.setdefault(int(run["sessions"]), {"post": [], "click": []})
+        empty: dict[str, list[float]] = {"post": [], "click": [], "probe": []}
+        figures = pooled.setdefault(int(run["sessions"]), empty)
         figures["post"] += run["stop_post_ms"]
         figures["click"] += run["click_to_cancel_ms"]
-    p95: dict[int, float] = {}
+        figures["probe"] += run.get("probe_stop_post_ms", [])
+    p95: dict[str, dict[int, float]] = {"post": {}, "probe": {}}
+    names = (("post", "STOP POST"), ("click", "click -> cancel"), ("probe", "probe's STOP"))
     for sessions, figures in sorted(pooled.items()):
-        print(f"{sessions} sessions: {len(figures['post'])} STOPs")
-        for name, values in (("STOP POST", figures["post"]), ("click -> cancel", figures["click"])):
+        print(f"{sessions} sessions: {len(figures['post'])} STOPs, {len(figures['probe'])} probed")
+        for key, name in names:
+            values = figures[key]
             if values:
                 low, high = percentile(values, 0.5), percentile(values, 0.95)
                 print(f"  {name:<16} p50 {low:7.1f}  p95 {high:7.1f}  max {max(values):7.1f}")
-        if figures["post"]:
-            p95[sessions] = percentile(figures["post"], 0.95)
-    if 1 in p95 and len(p95) > 1:
-        most = max(p95)
-        print(f"STOP POST p95 ratio, {most} sessions over 1: {p95[most] / p95[1]:.2f}")
+                if key in p95:
+                    p95[key][sessions] = high
+    for key, name in (("post", "STOP POST"), ("probe", "probe's STOP POST")):
+        found = p95[key]
+        if 1 in found and len(found) > 1:
+            most = max(found)
+            print(f"{name} p95 ratio, {most} sessions over 1: {found[most] / found[1]:.2f}")
     return 0
 
 
