@@ -57,6 +57,7 @@ from biteask.robot.base import (
 )
 from biteask.robot.fork_topic import ForkReader
 from biteask.robot.mapping import RobotMapping, SegmentAction, load_mapping
+from biteask.robot.ros_connect import run_until_connected
 from biteask.robot.ros_messages import (
     ACTION_SERVERS,
     CANCEL_ALL,
@@ -155,7 +156,8 @@ class RosbridgeRobot:
             # Registered first: on a reconnect, the cancel goes out before anything else.
             self._ros.on("ready", self._connected)
         try:
-            await asyncio.to_thread(self._ros.run, self.connect_timeout)
+            # Not Ros.run: its wait can miss the connection (see ros_connect).
+            await asyncio.to_thread(run_until_connected, self._ros, self.connect_timeout)
         except Exception as exc:
             raise RobotDisconnected(f"cannot reach rosbridge at {self.address} ({exc})") from exc
         return self._ros
