@@ -7,9 +7,9 @@ roslibpy's default on CPython, ``AutobahnRosBridgeClientFactory.on_ready``
 registers for the next "ready" in two steps on the caller's thread, while the
 reactor's thread may finish the connection in between: that "ready" then goes
 to no one, and ``run`` waits out its whole timeout though the link is up (the
-asyncio transport takes a lock around the same two steps). It happened in the
-suite on a loaded machine: a loopback rosbridge, a 30 s wait, "Failed to
-connect to ROS".
+asyncio transport takes a lock around the same two steps). The likely cause of
+one failure in the suite on a loaded machine: a loopback rosbridge, the whole
+30 s waited, "Failed to connect to ROS".
 
 :func:`run_until_connected` listens for "ready" *before* it looks: a
 connection made after the listener is in place reaches it, and one made
