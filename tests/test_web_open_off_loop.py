@@ -13,6 +13,7 @@ Then meal 2 is served like any other: its page's state, and a STOP.
 
 from __future__ import annotations
 
+import asyncio
 import time
 from pathlib import Path
 
@@ -22,6 +23,7 @@ pytest.importorskip("fastapi")
 
 import httpx
 
+from biteask.io.locking import FileLock
 from biteask.web.app import create_app
 from biteask.web.hub import HubSettings, SessionHub
 from biteask.web.security import API_SCOPE, Access
@@ -83,3 +85,30 @@ def test_a_stop_does_not_wait_for_another_meal_being_opened(
         server.stop()
     assert answered < ANSWERED_WITHIN_S, f"meal 1's STOP took {answered:.3f} s"
     assert (tmp_path / "meal-2.db").is_file()
+
+
+def test_two_meals_opened_at_once_get_their_own_ids_and_a_close_waits_for_both(
+    tmp_path: Path,
+) -> None:
+    # While meal 1 is being opened on its thread its file may not exist yet: the id
+    # must be held for it all the same, or the second opening would take it too.
+    hub = SessionHub(tmp_path, HubSettings())
+    server = LoopThread()
+
+    async def two_then_close() -> tuple[list[str], list[str]]:
+        first = asyncio.ensure_future(hub.create({"seed": 1}))
+        second = asyncio.ensure_future(hub.create({"seed": 2}))
+        ids = list(await asyncio.gather(first, second))
+        served = sorted(hub.sessions)
+        await hub.close()
+        return ids, served
+
+    try:
+        ids, served = server.run(two_then_close).result(timeout=60)
+    finally:
+        server.stop()
+    assert ids == ["meal-1", "meal-2"]
+    assert served == ["meal-1", "meal-2"]
+    assert hub.sessions == {}
+    for sid in ids:  # both closed: their locks are free again (a second server may take them)
+        FileLock(tmp_path / f"{sid}.db", "a test", "session log", "").acquire().release()
