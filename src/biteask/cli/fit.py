@@ -36,6 +36,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from biteask.backends.simulated.backend import load_simulator_profile
+from biteask.backends.simulated.gcpause import cycle_collection_paused
 from biteask.cli.common import run_alone
 from biteask.errors import BiteaskInputError
 from biteask.foods import FoodCatalog, load_catalog
@@ -160,7 +161,8 @@ def _read_all(recordings: Sequence[Path], catalog: FoodCatalog) -> list[Recorded
     """Every recording, read and pooled (their image-items kept apart); errors name the file."""
     from biteask.backends.simulated.fit import pool_recordings
 
-    read = [(str(path), read_recording(path)) for path in recordings]
+    with cycle_collection_paused():  # tens of thousands of samples, no cycles
+        read = [(str(path), read_recording(path)) for path in recordings]
     try:
         return pool_recordings(read, catalog)
     except ValueError as exc:

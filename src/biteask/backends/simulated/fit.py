@@ -61,6 +61,7 @@ from biteask.backends.simulated.backend import (
     load_simulator_profile,
 )
 from biteask.backends.simulated.fit_execution import ExecutionFit, fit_execution
+from biteask.backends.simulated.gcpause import cycle_collection_paused
 from biteask.backends.simulated.latent import (
     BOUNDARY_CRITICAL,
     RANGES,
@@ -335,6 +336,7 @@ def _wrong_actions(obs: Sequence[ItemObservations]) -> dict[str, str]:
     return out
 
 
+@cycle_collection_paused()
 def fit_profile(
     samples: Sequence[RecordedSample],
     catalog: FoodCatalog,
@@ -454,6 +456,7 @@ def recorded_trials(paths: Sequence[Path]) -> dict[Path, ExecutionTrials | None]
     return out
 
 
+@cycle_collection_paused()
 def posterior_check(
     result: FitResult,
     samples: Sequence[RecordedSample],

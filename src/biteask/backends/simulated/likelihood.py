@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 from scipy import special
@@ -49,6 +50,31 @@ class ItemSummary:
     #: ambiguous (:func:`~biteask.backends.simulated.observe.observe`) is read only as
     #: right or wrong, ``P(u ≥ 0)`` or ``P(u < 0)``.
     lead_known: np.ndarray
+
+    @cached_property
+    def branches(self) -> tuple[tuple[np.ndarray, ItemSummary], tuple[np.ndarray, ItemSummary]]:
+        """(mask, those items) of the exact and of the censored leads.
+
+        Computed once: the loss reads the same items at every evaluation (8 per
+        gradient, hundreds per fit), and cutting them out anew each time was a
+        tenth of the fit's time.
+        """
+        exact = self.lead_known & ~self.censored
+        censored = self.lead_known & self.censored
+        return (exact, _subset(self, exact)), (censored, _subset(self, censored))
+
+
+def _logsumexp_rows(x: FloatArray) -> FloatArray:
+    """``log Σ_j exp(x[i, j])`` per row, shifted by the row's largest finite term.
+
+    scipy's ``special.logsumexp`` gives the same, but its checks and its
+    complex-number handling cost more than the sum itself on these small rows
+    (16 or 12 terms), and the fit takes it on every evaluation.
+    """
+    top = x.max(axis=1)
+    shift = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):  # a row of -inf alone sums to 0: log 0 = -inf
+        return np.asarray(shift + np.log(np.exp(x - shift[:, None]).sum(axis=1)))
 
 
 def _norm_logpdf(x: FloatArray, mean: FloatArray, sd: FloatArray) -> FloatArray:
@@ -92,7 +118,7 @@ def _exact_loglik(
     wrong = linear_truncated(
         items.signed[:, None], -em * w, -eg * w, -mu[:, None], s, tau2[:, None]
     )
-    wrong = special.logsumexp(wrong + _Z_LOG_WEIGHTS[None, :], axis=1)
+    wrong = _logsumexp_rows(wrong + _Z_LOG_WEIGHTS[None, :])
     return np.asarray(np.logaddexp(right, wrong))
 
 
@@ -114,7 +140,7 @@ def _censored_loglik(
     location = np.log(em + eg * np.maximum(-u, 0.0) + _TINY)
     bound = np.log(np.maximum(items.lead, _TINY))[:, None]
     above = special.log_ndtr((location - bound) / max(en, _TINY))
-    wrong = p_below + special.logsumexp(above, axis=1) - math.log(len(_GRID))
+    wrong = p_below + _logsumexp_rows(above) - math.log(len(_GRID))
     return np.asarray(np.where(items.stuck, wrong, right))
 
 
@@ -126,12 +152,13 @@ def item_loglik(mu: FloatArray, scalars: Sequence[float], items: ItemSummary) ->
     """
     s, rm, em, eg, en = scalars
     out = special.log_ndtr(np.where(items.stuck, -mu, mu) / s)
-    for group, branch in (
-        (items.lead_known & ~items.censored, _exact_loglik),
-        (items.lead_known & items.censored, _censored_loglik),
+    (exact, exact_items), (censored, censored_items) = items.branches
+    for group, group_items, branch in (
+        (exact, exact_items, _exact_loglik),
+        (censored, censored_items, _censored_loglik),
     ):
         if group.any():  # each branch on its own items only: the loss is evaluated often
-            out[group] = branch(mu[group], s, rm, em, eg, en, _subset(items, group))
+            out[group] = branch(mu[group], s, rm, em, eg, en, group_items)
     return np.asarray(out)
 
 
