@@ -79,8 +79,25 @@ def test_every_test_on_worker_processes_is_in_the_slow_tier() -> None:
     assert unmarked == [], f"mark these @pytest.mark.slow: {unmarked}"
 
 
-@pytest.mark.slow  # it collects the whole suite in a second pytest
-def test_the_fast_tier_keeps_most_of_the_suite() -> None:
+@pytest.mark.slow  # without the whole suite at hand it collects it in a second pytest
+def test_the_fast_tier_keeps_most_of_the_suite(request: pytest.FixtureRequest) -> None:
+    assert fast_tier_count(request.session) >= 1200
+
+
+def fast_tier_count(session: pytest.Session) -> int:
+    """Tests outside the slow tier: this session's own, where it collected the whole suite.
+
+    Under the README's command (and on every xdist worker) the session holds
+    every test file's tests, marks included, so counting those without
+    ``slow`` is what ``pytest -m "not slow" --collect-only`` would count,
+    without its 15 s of collecting everything again. A session of a part of
+    the suite (a file, ``-m``, ``-k``) runs that second pytest instead.
+    """
+    files = {item.nodeid.split("::")[0] for item in session.items}
+    whole = files >= {f"tests/{p.name}" for p in TESTS.glob("test_*.py")}
+    option = session.config.option
+    if whole and not option.markexpr and not option.keyword:
+        return sum(1 for item in session.items if item.get_closest_marker("slow") is None)
     done = subprocess.run(
         [
             sys.executable,
@@ -99,7 +116,7 @@ def test_the_fast_tier_keeps_most_of_the_suite() -> None:
         timeout=600,
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
-    assert fast_tier_size(done.stdout) >= 1200, done.stdout[-500:]
+    return fast_tier_size(done.stdout)
 
 
 def fast_tier_size(listing: str) -> int:
