@@ -3,9 +3,10 @@
 Fitting a profile reads tens of thousands of recorded samples and simulates
 hundreds of thousands of answers: each one a tree of small objects with no
 cycles, freed by reference counting alone. The cycle collector still walks the
-whole growing heap again and again as it grows (a third of the fit's time on
-24 recordings: `benchmarks/bench_fit.py`), and finds nothing to free. Paused,
-the peak memory is the same.
+whole growing heap again and again as it grows, and finds nothing to free: on
+24 recordings the fit took 81.5 s of CPU with it running and 49.0 s paused, at
+the same peak memory, 1.37 GiB (`python benchmarks/bench_fit.py --repeats 1
+--collector-running`).
 """
 
 from __future__ import annotations
