@@ -10,9 +10,14 @@ reply after a connection's first took about 40 ms more (measured: a GET of
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 import socket
+import sys
+from collections.abc import Callable
 
-from biteask.cli.serve_net import bind
+import pytest
+
+from biteask.cli.serve_net import bind, server_parts
 
 
 def test_the_socket_says_it_is_tcp() -> None:
@@ -20,7 +25,7 @@ def test_the_socket_says_it_is_tcp() -> None:
         assert sock.proto == socket.IPPROTO_TCP
 
 
-def _accepted_nodelay(sock: socket.socket) -> int:
+def _accepted_nodelay(sock: socket.socket, run: Callable[..., int] = asyncio.run) -> int:
     """TCP_NODELAY of the server's side of one connection accepted on the listening ``sock``."""
 
     async def serve_one() -> int:
@@ -38,7 +43,7 @@ def _accepted_nodelay(sock: socket.socket) -> int:
             writer.close()
         return flag
 
-    return asyncio.run(serve_one())
+    return run(serve_one())
 
 
 def test_an_accepted_connection_has_nagle_off() -> None:
@@ -51,3 +56,36 @@ def test_with_proto_zero_asyncio_would_leave_nagle_on() -> None:
     sock.bind(("127.0.0.1", 0))
     sock.listen()
     assert _accepted_nodelay(sock) == 0
+
+
+def test_serve_runs_uvloop_and_httptools_where_the_live_extra_installed_them() -> None:
+    # The [live] extra brings both (uvloop only off Windows); the dev install has them.
+    expected_loop = "asyncio" if sys.platform == "win32" else "uvloop"
+    assert server_parts() == (expected_loop, "httptools")
+
+
+@pytest.mark.parametrize(
+    ("missing", "expected"),
+    [
+        ({"uvloop"}, ("asyncio", "httptools")),
+        ({"httptools"}, ("uvloop", "h11")),
+        ({"uvloop", "httptools"}, ("asyncio", "h11")),
+    ],
+)
+def test_without_a_c_part_serve_falls_back_to_uvicorns_pure_python_one(
+    monkeypatch: pytest.MonkeyPatch, missing: set[str], expected: tuple[str, str]
+) -> None:
+    real = importlib.util.find_spec
+
+    def find_spec(name: str) -> object:
+        return None if name in missing else real(name)
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    assert server_parts() == expected
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="uvloop has no Windows build")
+def test_on_uvloop_an_accepted_connection_has_nagle_off_too() -> None:
+    import uvloop
+
+    assert _accepted_nodelay(bind("127.0.0.1", 0), uvloop.run) == 1

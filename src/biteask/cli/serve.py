@@ -215,7 +215,7 @@ def _open_and_listen(
 def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
     import uvicorn
 
-    from biteask.cli.serve_net import bind, reachable_hosts
+    from biteask.cli.serve_net import bind, reachable_hosts, server_parts
     from biteask.web.app import create_app
 
     # Bound first: a busy port is one clear line, and no URL is printed that is not ours.
@@ -240,7 +240,11 @@ def _listen(hub: SessionHub, access: Access, host: str, port: int) -> None:
 
     app = create_app(hub, access, on_ready=ready)
     try:
-        _run_until_signalled(uvicorn.Config(app, host=host, port=port, log_level="warning"), sock)
+        loop, http = server_parts()
+        config = uvicorn.Config(
+            app, host=host, port=port, log_level="warning", loop=loop, http=http
+        )
+        _run_until_signalled(config, sock)
     finally:
         sock.close()
 

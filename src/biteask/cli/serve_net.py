@@ -6,12 +6,14 @@ after it are this server's (a busy port is one clear line, and nothing is
 printed that would open another server's meal). :func:`reachable_hosts` turns
 a wildcard address (``0.0.0.0``, ``::``), which no browser can open, into this
 machine's own addresses: its LAN addresses, then loopback.
+:func:`server_parts` names the event loop and HTTP parser uvicorn runs.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import importlib.util
 import ipaddress
 import socket
 
@@ -22,6 +24,20 @@ WILDCARDS = ("0.0.0.0", "::", "")
 #: A documentation address (TEST-NET-1): "connecting" a UDP socket to it sends nothing,
 #: but makes the system choose the interface it would route through: the LAN address.
 _PROBE = ("192.0.2.1", 9)
+
+
+def server_parts() -> tuple[str, str]:
+    """uvicorn's ``loop`` and ``http``: uvloop and httptools (the ``[live]`` extra) where installed.
+
+    Both are C: with 20 meals on one loop, the pure-Python asyncio loop and h11 parser
+    were most of the loop's work, and a STOP waited behind it (a probe's STOP POST p95
+    24.2 ms beside 20 meals against 9.2 ms beside one, on a busy 2-core machine; 12.7
+    against 8.5 ms with these two: docs/session.md, "STOP under load"). uvloop has no
+    Windows build, so there, and wherever either is missing, uvicorn's pure-Python parts.
+    """
+    loop = "uvloop" if importlib.util.find_spec("uvloop") is not None else "asyncio"
+    http = "httptools" if importlib.util.find_spec("httptools") is not None else "h11"
+    return loop, http
 
 
 def bind(host: str, port: int) -> socket.socket:
