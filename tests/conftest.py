@@ -29,18 +29,22 @@ def tiny(tmp_path: Path) -> Path:
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto``: twice as many workers as cores (at most eight more).
+    """``-n auto``: four workers per core (at most eight more than the cores).
 
     Much of the suite waits rather than computes: on servers it started, on
     Chromium, on killed and resumed sessions, on guard windows. One worker per
-    core leaves a core idle while its worker waits; a second worker per core
-    fills that time. ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still wins (xdist reads it).
+    core leaves a core idle while its worker waits; more workers fill that time.
+    On a machine that other work keeps busy, the suite's share of the cores
+    also grows with its workers (the scheduler shares a core by task). On two
+    cores beside two ``yes`` loops, pytest took 719.8 s with two workers per
+    core and 609.4 s with four (``.ci/run`` on fresh clones; CHANGELOG).
+    ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still wins (xdist reads it).
     """
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
         return None
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = cores or 1
-    return min(2 * cores, cores + 8)
+    return min(4 * cores, cores + 8)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
