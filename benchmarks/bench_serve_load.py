@@ -27,6 +27,9 @@ lag, which every round trip they time includes)
 several runs' STOPs into one p95: ``benchmarks/stop_pool.py FILE``)
 (``--kills N``: SIGKILL the server N times mid-meal, every ``--kill-every`` accepted
 answers, restarting it on the same folder each time)
+(``--client-loop asyncio``: the load clients on asyncio's own loop, as before
+2026-12-25; the default, uvloop, lags less. The server runs on uvloop either way
+where it is installed)
 (``--probe``: during each load, one more meal's STOP is pressed every 50–150 ms from a
 process of its own, ``benchmarks/stop_probe.py``, as a person's browser on its own device
 would: its round trips carry none of the load clients' own loop lag. Printed per load,
@@ -217,6 +220,13 @@ def _arguments() -> argparse.Namespace:
         help="time STOPs of one more meal from a process of its own (benchmarks/stop_probe.py)",
     )
     parser.add_argument(
+        "--client-loop",
+        choices=("asyncio", "uvloop"),
+        default="uvloop",
+        help="the load clients' event loop (uvloop, C, lags less behind 20 meals' clients; "
+        "asyncio: as before 2026-12-25)",
+    )
+    parser.add_argument(
         "--raw",
         type=Path,
         default=None,
@@ -234,6 +244,17 @@ def _arguments() -> argparse.Namespace:
         raise SystemExit("--stop-share: one value, or one per --sessions (each at least 1)")
     args.shares = shares
     return args
+
+
+def _client_runner(
+    name: str,
+) -> Callable[[Awaitable[tuple[list[MealRun], list[float]]]], tuple[list[MealRun], list[float]]]:
+    """``asyncio.run`` or ``uvloop.run``, for the load clients (``--client-loop``)."""
+    if name == "uvloop":
+        import uvloop
+
+        return uvloop.run  # type: ignore[return-value]
+    return asyncio.run  # type: ignore[return-value]
 
 
 class Probe:
@@ -274,7 +295,7 @@ def run_load(
             meals = run_meals(
                 server.base, sessions, limits, args.seed, meanwhile, stop_share, args.poll_ms / 1000
             )
-            runs, lag = asyncio.run(with_lag(meals))
+            runs, lag = _client_runner(args.client_loop)(with_lag(meals))
             wall = time.perf_counter() - started
             probed = [] if probe is None else probe.result()
         finally:
@@ -287,6 +308,7 @@ def run_load(
     stop_post = [p for run in runs for p in run.stop_ms]
     if args.raw is not None:
         line = {"sessions": sessions, "seed": args.seed, "poll_ms": args.poll_ms}
+        line["client_loop"] = args.client_loop
         line["stop_post_ms"] = stop_post
         line["click_to_cancel_ms"] = cancels[1]
         if probe is not None:

@@ -5,7 +5,8 @@ this prints, per ``--sessions``, how many STOPs the runs saw together and
 the STOP POST round trip and the click to the robot's cancel, p50/p95/max
 in ms, then the ratio of the STOP POST p95s (the most sessions over one); for runs
 with ``--probe``, the probe's STOP POST too, and the ratio of its p95s.
-A file of runs at several ``--poll-ms`` is refused (exit 2): they load the server apart.
+A file of runs at several ``--poll-ms`` is refused (exit 2): they load the server apart;
+so is one of several ``--client-loop`` (the load's own STOPs carry its lag).
 Run: ``python benchmarks/stop_pool.py FILE``.
 """
 
@@ -28,6 +29,10 @@ def main(path: Path) -> int:
     polls = {float(run.get("poll_ms", 20.0)) for run in runs}  # runs before --poll-ms: 20 ms
     if len(polls) > 1:
         print(f"{path}: runs of several --poll-ms ({sorted(polls)}); one file per poll rate")
+        return 2
+    loops = {str(run.get("client_loop", "asyncio")) for run in runs}  # before: asyncio
+    if len(loops) > 1:
+        print(f"{path}: runs of several --client-loop ({sorted(loops)}); one file per loop")
         return 2
     for run in runs:
         empty: dict[str, list[float]] = {"post": [], "click": [], "probe": []}
