@@ -29,22 +29,27 @@ def tiny(tmp_path: Path) -> Path:
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto``: four workers per core (at most eight more than the cores).
+    """``-n auto``: four workers per core for a run with the slow tier, two for the fast tier.
 
-    Much of the suite waits rather than computes: on servers it started, on
+    Much of the slow tier waits rather than computes: on servers it started, on
     Chromium, on killed and resumed sessions, on guard windows. One worker per
     core leaves a core idle while its worker waits; more workers fill that time.
     On a machine that other work keeps busy, the suite's share of the cores
     also grows with its workers (the scheduler shares a core by task). On two
     cores beside two ``yes`` loops, pytest took 719.8 s with two workers per
     core and 609.4 s with four (``.ci/run`` on fresh clones; CHANGELOG).
-    ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still wins (xdist reads it).
+    The fast tier (``-m "not slow"``) computes, and each worker collects the
+    whole suite first (about 12 s of CPU), so there four workers per core are
+    slower: 90.6 s against 66.2 s with two, on two quiet cores.
+    At most eight workers more than the cores. ``PYTEST_XDIST_AUTO_NUM_WORKERS``
+    still wins (xdist reads it).
     """
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
         return None
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = cores or 1
-    return min(4 * cores, cores + 8)
+    per_core = 2 if "not slow" in (config.getoption("markexpr") or "") else 4
+    return min(per_core * cores, cores + 8)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -10,6 +10,7 @@ runs the README's test command as written, every tier, on every core.
 from __future__ import annotations
 
 import ast
+import os
 import re
 import subprocess
 import sys
@@ -148,3 +149,31 @@ def test_ci_runs_the_readme_test_command_on_every_core_and_every_tier() -> None:
     # Every tier: no -m; every core, one file per worker so a module's fixture is made once.
     assert " -m " not in f"{pytest_part} " and "-n auto" in pytest_part, pytest_part
     assert "--dist loadfile" in pytest_part, pytest_part
+
+
+class _Options:
+    """A stand-in for ``pytest.Config`` with one option, what the workers hook reads."""
+
+    def __init__(self, markexpr: str) -> None:
+        self.markexpr = markexpr
+
+    def getoption(self, name: str) -> str:
+        assert name == "markexpr", name
+        return self.markexpr
+
+
+def test_auto_workers_are_four_per_core_with_the_slow_tier_and_two_without(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import conftest
+
+    monkeypatch.delenv("PYTEST_XDIST_AUTO_NUM_WORKERS", raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    workers = conftest.pytest_xdist_auto_num_workers
+    assert workers(_Options("")) == 8  # type: ignore[arg-type]
+    assert workers(_Options("slow")) == 8  # type: ignore[arg-type]
+    assert workers(_Options("not slow")) == 4  # type: ignore[arg-type]
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)))
+    assert workers(_Options("")) == 24  # type: ignore[arg-type]  # at most 8 more than cores
+    monkeypatch.setenv("PYTEST_XDIST_AUTO_NUM_WORKERS", "3")
+    assert workers(_Options("")) is None  # type: ignore[arg-type]  # xdist reads it itself
