@@ -46,8 +46,9 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Coroutine
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -246,15 +247,15 @@ def _arguments() -> argparse.Namespace:
     return args
 
 
-def _client_runner(
-    name: str,
-) -> Callable[[Awaitable[tuple[list[MealRun], list[float]]]], tuple[list[MealRun], list[float]]]:
-    """``asyncio.run`` or ``uvloop.run``, for the load clients (``--client-loop``)."""
+def _run_clients(
+    name: str, clients: Coroutine[Any, Any, tuple[list[MealRun], list[float]]]
+) -> tuple[list[MealRun], list[float]]:
+    """Run the load clients on ``asyncio.run`` or ``uvloop.run`` (``--client-loop``)."""
     if name == "uvloop":
         import uvloop
 
-        return uvloop.run  # type: ignore[return-value]
-    return asyncio.run  # type: ignore[return-value]
+        return uvloop.run(clients)
+    return asyncio.run(clients)
 
 
 class Probe:
@@ -295,7 +296,7 @@ def run_load(
             meals = run_meals(
                 server.base, sessions, limits, args.seed, meanwhile, stop_share, args.poll_ms / 1000
             )
-            runs, lag = _client_runner(args.client_loop)(with_lag(meals))
+            runs, lag = _run_clients(args.client_loop, with_lag(meals))
             wall = time.perf_counter() - started
             probed = [] if probe is None else probe.result()
         finally:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -30,8 +31,7 @@ def test_mypy_strict_finds_no_error() -> None:
 
 def test_the_project_asks_mypy_for_strict() -> None:
     # The test above is only as strict as the settings it reads.
-    text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
-    section = text.split("[tool.mypy]", 1)[1].split("\n[", 1)[0]
-    assert "strict = true" in section
-    for folder in ("src", "tests", "benchmarks", "scripts", "examples"):
-        assert f'"{folder}"' in section, folder
+    with (ROOT / "pyproject.toml").open("rb") as file:
+        settings = tomllib.load(file)["tool"]["mypy"]
+    assert settings["strict"] is True
+    assert set(settings["files"]) >= {"src", "tests", "benchmarks", "scripts", "examples"}
